@@ -1,0 +1,84 @@
+"""Plant benchmark: forward dynamics, one 12 ms interval, open-loop real-time factor.
+
+Usage: python benchmarks/plant.py [--json] [--out results/bench_plant.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import time
+from pathlib import Path
+
+import numpy as np
+
+from tiltrotor import load_plant
+from tiltrotor.model.simulate import _native_xdot
+
+
+def _median_us(fn, n: int, repeat: int = 7) -> float:
+    times = []
+    for _ in range(repeat):
+        t = time.perf_counter()
+        for _ in range(n):
+            fn()
+        times.append((time.perf_counter() - t) / n * 1e6)
+    return float(np.median(times))
+
+
+def run() -> dict:
+    plant = load_plant()
+    tr = plant.trim()
+    sim = plant.simulator(dt=1e-3)
+    x = tr.x.copy()
+    x[18] = 0.3
+    u, d = tr.u, np.zeros(3)
+    sim.step(x, u, d, 0.012)  # compile/load outside the timing
+    xdot = _native_xdot()
+    fd_us = _median_us(lambda: xdot(x, u, d, plant.p), 5000)
+    fd_vm_us = _median_us(lambda: plant.accelerations(x[:10], x[10:], u, d), 200)
+    step_samples = []
+    for _ in range(2000):
+        t = time.perf_counter()
+        sim.step(x, u, d, 0.012)
+        step_samples.append((time.perf_counter() - t) * 1e6)
+    interval_us = float(np.median(step_samples))
+    # Open-loop real-time factor: 10 s of simulated flight in 12 ms intervals.
+    t0 = time.perf_counter()
+    xs = tr.x.copy()
+    for _ in range(int(10.0 / 0.012)):
+        xs = sim.step(xs, u, d, 0.012)
+    wall = time.perf_counter() - t0
+    return {
+        "fd_eval_us": fd_us,
+        "fd_eval_casadi_vm_us": fd_vm_us,
+        "fd_speedup_vs_casadi_vm": fd_vm_us / fd_us,
+        "interval_12ms_us": interval_us,
+        "interval_12ms_us_p99": float(np.percentile(step_samples, 99)),
+        "rk4_substeps_per_interval": sim.substeps(0.012),
+        "open_loop_rtf": 10.0 / wall,
+        "machine": platform.processor() or platform.machine(),
+        "python": platform.python_version(),
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--json", action="store_true", help="print one JSON object only")
+    ap.add_argument("--out", default="results/bench_plant.json", help="JSON file to write")
+    args = ap.parse_args()
+    res = run()
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.out).write_text(json.dumps(res, indent=2))
+    if args.json:
+        print(json.dumps(res))
+        return
+    print(f"{'quantity':<36} {'value':>12}")
+    for k, v in res.items():
+        print(f"{k:<36} {v:>12.3f}" if isinstance(v, float) else f"{k:<36} {v!s:>12}")
+    print(f"(written to {args.out})")
+
+
+if __name__ == "__main__":
+    main()

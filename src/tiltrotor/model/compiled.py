@@ -1,0 +1,192 @@
+"""Compile CasADi functions to C shared libraries, cached on disk by a hash of the generated source.
+
+Hot loops call one fused function per step; generating C and compiling it with the system C compiler
+removes the CasADi virtual-machine overhead. When no compiler is available the CasADi function is used
+as it is (same results, slower), and :func:`compile_function` says so once through ``warnings``.
+The cache directory is ``$TILTROTOR_CACHE`` or ``~/.cache/tiltrotor``.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import os
+import shutil
+import subprocess
+import tempfile
+import warnings
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+__all__ = ["cache_dir", "compile_function", "compile_native", "CompileError", "NativeFunction"]
+
+_CFLAGS = ("-O3", "-fPIC", "-shared", "-fno-math-errno")
+_WARNED = False
+
+
+class CompileError(RuntimeError):
+    """The C compiler failed on generated code."""
+
+
+def cache_dir() -> Path:
+    """Directory of compiled functions and cached designs."""
+    root = os.environ.get("TILTROTOR_CACHE") or str(Path.home() / ".cache" / "tiltrotor")
+    path = Path(root)
+    path.mkdir(parents=True, exist_ok=True)
+    return path
+
+
+def _compiler() -> str | None:
+    return os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc")
+
+
+class NativeFunction:
+    """Call a compiled CasADi function through ctypes with preallocated buffers.
+
+    CasADi's own Python call converts every argument and costs tens of microseconds; this wrapper
+    costs a few. Inputs must be dense; outputs are densified. Arguments are copied into internal
+    buffers (any array-like of the right size, column-major for matrices), and outputs are returned
+    as new numpy arrays of the function's output shapes (vectors as 1-D arrays).
+
+    Parameters
+    ----------
+    fun : casadi.Function
+        The symbolic function (for names and shapes).
+    lib : Path
+        Shared library generated from ``fun`` by :func:`compile_function`.
+    """
+
+    def __init__(self, fun: ca.Function, lib: Path):
+        self.name = fun.name()
+        self._lib = ctypes.CDLL(str(lib))
+        self._fn = getattr(self._lib, self.name)
+        self._fn.restype = ctypes.c_int
+        n_in, n_out = fun.n_in(), fun.n_out()
+        self.in_shapes = [fun.size_in(i) for i in range(n_in)]
+        self.out_shapes = [fun.size_out(i) for i in range(n_out)]
+        for i in range(n_in):
+            if not fun.sparsity_in(i).is_dense():
+                raise ValueError(f"{self.name}: input {i} must be dense")
+        self._in = [np.zeros(r * c) for r, c in self.in_shapes]
+        self._out = [np.zeros(r * c) for r, c in self.out_shapes]
+        sz_arg, sz_res, sz_iw, sz_w = (ctypes.c_longlong() for _ in range(4))
+        work = getattr(self._lib, f"{self.name}_work")
+        work(*(ctypes.byref(v) for v in (sz_arg, sz_res, sz_iw, sz_w)))
+        dp = ctypes.POINTER(ctypes.c_double)
+        self._argv = (dp * max(sz_arg.value, n_in))()
+        self._resv = (dp * max(sz_res.value, n_out))()
+        for i, buf in enumerate(self._in):
+            self._argv[i] = buf.ctypes.data_as(dp)
+        for i, buf in enumerate(self._out):
+            self._resv[i] = buf.ctypes.data_as(dp)
+        self._iw = np.zeros(max(sz_iw.value, 1), dtype=np.int64)
+        self._w = np.zeros(max(sz_w.value, 1))
+        self._args = (
+            self._argv,
+            self._resv,
+            self._iw.ctypes.data_as(ctypes.POINTER(ctypes.c_longlong)),
+            self._w.ctypes.data_as(dp),
+            ctypes.c_int(0),
+        )
+        self._vector_out = [c == 1 for _, c in self.out_shapes]
+
+    def __call__(self, *args):
+        if len(args) != len(self._in):
+            raise TypeError(f"{self.name}: expected {len(self._in)} arguments, got {len(args)}")
+        for buf, a in zip(self._in, args, strict=True):
+            if np.ndim(a) > 1:
+                a = np.ravel(a, order="F")
+            buf[:] = a
+        if self._fn(*self._args) != 0:
+            raise RuntimeError(f"{self.name}: evaluation failed")
+        outs = [
+            o.copy() if vec else o.reshape(shape, order="F").copy()
+            for o, vec, shape in zip(self._out, self._vector_out, self.out_shapes, strict=True)
+        ]
+        return outs[0] if len(outs) == 1 else tuple(outs)
+
+
+def compile_native(fun: ca.Function):
+    """Compile ``fun`` and return a fast callable (``NativeFunction``, or a numpy-returning
+    wrapper of the CasADi function when no compiler exists). Outputs are densified."""
+    ins = [ca.MX.sym(fun.name_in(i), fun.sparsity_in(i)) for i in range(fun.n_in())]
+    dense = ca.Function(
+        fun.name(),
+        ins,
+        [ca.densify(o) for o in fun.call(ins)],
+        fun.name_in(),
+        fun.name_out(),
+    )
+    lib = _compile_library(dense)
+    if lib is None:
+        return _VMFunction(dense)
+    return NativeFunction(dense, lib)
+
+
+class _VMFunction:
+    """Fallback with the NativeFunction calling convention on CasADi's virtual machine."""
+
+    def __init__(self, fun: ca.Function):
+        self._f = fun
+        self._vector_out = [fun.size_out(i)[1] == 1 for i in range(fun.n_out())]
+
+    def __call__(self, *args):
+        res = self._f(*args)
+        res = res if isinstance(res, tuple) else (res,)
+        outs = [
+            np.array(r).ravel() if v else np.array(r)
+            for r, v in zip(res, self._vector_out, strict=True)
+        ]
+        return outs[0] if len(outs) == 1 else tuple(outs)
+
+
+def compile_function(fun: ca.Function, allow_fallback: bool = True) -> ca.Function:
+    """Return a compiled equivalent of ``fun`` (same name, inputs and outputs).
+
+    Parameters
+    ----------
+    fun : casadi.Function
+        Function to compile (SX or MX, code-generatable).
+    allow_fallback : bool
+        If no compiler is found, return ``fun`` itself instead of raising.
+    """
+    lib = _compile_library(fun, allow_fallback)
+    return fun if lib is None else ca.external(fun.name(), str(lib))
+
+
+def _compile_library(fun: ca.Function, allow_fallback: bool = True) -> Path | None:
+    global _WARNED
+    cc = _compiler()
+    if cc is None:
+        if not allow_fallback:
+            raise CompileError("no C compiler found (set CC)")
+        if not _WARNED:
+            warnings.warn(
+                "no C compiler found: using CasADi's virtual machine (slower)", stacklevel=3
+            )
+            _WARNED = True
+        return None
+    name = fun.name()
+    with tempfile.TemporaryDirectory() as tmp:
+        cg = ca.CodeGenerator(f"{name}.c", {"with_header": False})
+        cg.add(fun)
+        cg.generate(tmp + os.sep)
+        source = Path(tmp, f"{name}.c").read_text()
+    key = hashlib.sha256((source + " ".join(_CFLAGS) + ca.__version__).encode()).hexdigest()[:16]
+    lib = cache_dir() / f"{name}_{key}.so"
+    if not lib.exists():
+        with tempfile.TemporaryDirectory(dir=cache_dir()) as tmp:
+            src = Path(tmp, f"{name}.c")
+            src.write_text(source)
+            out = Path(tmp, lib.name)
+            proc = subprocess.run(
+                [cc, *_CFLAGS, str(src), "-o", str(out), "-lm"],
+                capture_output=True,
+                text=True,
+            )
+            if proc.returncode != 0:
+                raise CompileError(f"compiling {name} failed:\n{proc.stderr[-2000:]}")
+            os.replace(out, lib)  # atomic: concurrent processes never see a partial library
+    return lib

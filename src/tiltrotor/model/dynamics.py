@@ -1,0 +1,324 @@
+"""Euler-Lagrange model (1)-(6) of the tilt-rotor with suspended load, built by automatic differentiation.
+
+The kinetic and potential energies of the four bodies are written from the kinematics; CasADi then
+gives M(q) = d2T/d(dq)2, the Coriolis matrix from the Christoffel symbols of M, G(q) = dU/dq, and the
+forward dynamics. The physical parameters enter as a symbolic vector ``p`` so that one compiled
+function serves every parameter set (nominal or perturbed plants).
+
+Coordinates and signals (one signature throughout the package)
+--------------------------------------------------------------
+q  = [x, y, z, phi, theta, psi, alpha_R, alpha_L, gamma_1, gamma_2]  (10,) [m, rad]
+dq = time derivative of q                                            (10,) [m/s, rad/s]
+u  = [f_R, f_L, tau_alpha_R, tau_alpha_L]                             (4,)  [N, N, N m, N m]
+d  = [d_x, d_y, d_z] external force on the vehicle in I              (3,)  [N]
+x  = [q, dq]                                                          (20,)
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cached_property
+
+import casadi as ca
+import numpy as np
+
+from .kinematics import (
+    body_to_inertial,
+    euler_rate_matrix,
+    load_offset,
+    load_rate_matrix,
+    load_rotation,
+    rot_x,
+    rot_y,
+)
+from .params import PlantParameters
+
+__all__ = [
+    "NQ",
+    "NU",
+    "ND",
+    "NX",
+    "Q_NAMES",
+    "Q_UNITS",
+    "U_NAMES",
+    "U_UNITS",
+    "D_NAMES",
+    "PARAM_LAYOUT",
+    "pack_parameters",
+    "SymbolicModel",
+    "symbolic_model",
+]
+
+NQ, NU, ND = 10, 4, 3
+NX = 2 * NQ
+Q_NAMES = ("x", "y", "z", "phi", "theta", "psi", "alpha_R", "alpha_L", "gamma_1", "gamma_2")
+Q_UNITS = ("m", "m", "m", "rad", "rad", "rad", "rad", "rad", "rad", "rad")
+U_NAMES = ("f_R", "f_L", "tau_alpha_R", "tau_alpha_L")
+U_UNITS = ("N", "N", "N m", "N m")
+D_NAMES = ("d_x", "d_y", "d_z")
+
+# Order of the symbolic parameter vector p; inertias are packed as (xx, yy, zz, xy, xz, yz).
+PARAM_LAYOUT: tuple[tuple[str, int], ...] = (
+    ("g_z", 1),
+    ("d_C1", 3),
+    ("d_C2", 3),
+    ("d_C3", 3),
+    ("beta", 1),
+    ("rope_length", 1),
+    ("m1", 1),
+    ("m2", 1),
+    ("m3", 1),
+    ("m4", 1),
+    ("I1", 6),
+    ("I2", 6),
+    ("I3", 6),
+    ("I4", 6),
+    ("k_d", 1),
+    ("mu_gamma", 2),
+)
+NP = sum(n for _, n in PARAM_LAYOUT)
+
+
+def _pack_inertia(inertia: np.ndarray) -> list[float]:
+    i = np.asarray(inertia)
+    return [i[0, 0], i[1, 1], i[2, 2], i[0, 1], i[0, 2], i[1, 2]]
+
+
+def _unpack_inertia(v):
+    return ca.vertcat(
+        ca.horzcat(v[0], v[3], v[4]), ca.horzcat(v[3], v[1], v[5]), ca.horzcat(v[4], v[5], v[2])
+    )
+
+
+def pack_parameters(params: PlantParameters) -> np.ndarray:
+    """Numeric parameter vector p, shape (NP,), in the order of :data:`PARAM_LAYOUT`."""
+    out: list[float] = []
+    for name, _ in PARAM_LAYOUT:
+        value = getattr(params, name)
+        if name.startswith("I"):
+            out.extend(_pack_inertia(value))
+        else:
+            out.extend(np.atleast_1d(np.asarray(value, dtype=float)).tolist())
+    return np.asarray(out, dtype=float)
+
+
+@dataclass(frozen=True)
+class _P:
+    """Symbolic parameters unpacked from p."""
+
+    g_z: ca.SX
+    d_C1: ca.SX
+    d_C2: ca.SX
+    d_C3: ca.SX
+    beta: ca.SX
+    rope_length: ca.SX
+    m1: ca.SX
+    m2: ca.SX
+    m3: ca.SX
+    m4: ca.SX
+    I1: ca.SX
+    I2: ca.SX
+    I3: ca.SX
+    I4: ca.SX
+    k_d: ca.SX
+    mu_gamma: ca.SX
+
+
+def _unpack(p: ca.SX) -> _P:
+    fields = {}
+    k = 0
+    for name, n in PARAM_LAYOUT:
+        v = p[k : k + n]
+        fields[name] = _unpack_inertia(v) if name.startswith("I") else (v if n > 1 else v[0])
+        k += n
+    return _P(**fields)
+
+
+class SymbolicModel:
+    """CasADi expressions of the model, in symbols ``q, dq, u, d, p`` (SX).
+
+    Attributes
+    ----------
+    q, dq, u, d, p : casadi.SX
+        Symbols, shapes (10,), (10,), (4,), (3,), (NP,).
+    T, U : casadi.SX
+        Kinetic and potential energy [J].
+    M : casadi.SX, shape (10, 10)
+        Inertia matrix M(q).
+    C : casadi.SX, shape (10, 10)
+        Coriolis matrix from the Christoffel symbols of the first kind.
+    G : casadi.SX, shape (10,)
+        Gravity vector dU/dq.
+    B : casadi.SX, shape (10, 4)
+        Input matrix of eq. (4).
+    mu : casadi.SX, shape (10, 10)
+        Friction matrix of eq. (5).
+    Bd : casadi.SX, shape (10, 3)
+        Disturbance map of eq. (6).
+    bias : casadi.SX, shape (10,)
+        C(q, dq) dq computed without forming C (cheaper; equal by construction).
+    ddq : casadi.SX, shape (10,)
+        Forward dynamics M^-1 (B u - mu dq + Bd d - C dq - G).
+    """
+
+    def __init__(self) -> None:
+        q = ca.SX.sym("q", NQ)
+        dq = ca.SX.sym("dq", NQ)
+        u = ca.SX.sym("u", NU)
+        d = ca.SX.sym("d", ND)
+        p = ca.SX.sym("p", NP)
+        self.q, self.dq, self.u, self.d, self.p = q, dq, u, d, p
+        P = _unpack(p)
+        self._P = P
+
+        xi = q[0:3]
+        phi, theta, psi = q[3], q[4], q[5]
+        a_r, a_l, g1, g2 = q[6], q[7], q[8], q[9]
+        R = body_to_inertial(phi, theta, psi)
+        W = euler_rate_matrix(phi, theta)
+        omega_b = W @ dq[3:6]
+
+        R_c2 = rot_x(-P.beta) @ rot_y(a_r)
+        R_c3 = rot_x(P.beta) @ rot_y(a_l)
+        R_c4 = load_rotation(g1, g2)
+        d_c4 = load_offset(g1, g2, P.rope_length)
+        j = ca.vertcat(0, 1, 0)
+
+        positions = [xi + R @ P.d_C1, xi + R @ P.d_C2, xi + R @ P.d_C3, xi + R @ d_c4]
+        omegas = [
+            omega_b,
+            R_c2.T @ omega_b + j * dq[6],
+            R_c3.T @ omega_b + j * dq[7],
+            R_c4.T @ omega_b + load_rate_matrix(g1) @ dq[8:10],
+        ]
+        masses = [P.m1, P.m2, P.m3, P.m4]
+        inertias = [P.I1, P.I2, P.I3, P.I4]
+
+        T = 0
+        U = 0
+        for pos, om, m, inertia in zip(positions, omegas, masses, inertias, strict=True):
+            v = ca.jtimes(pos, q, dq)
+            T += 0.5 * m * ca.dot(v, v) + 0.5 * ca.dot(om, inertia @ om)
+            U += m * P.g_z * pos[2]
+        self.T, self.U = T, U
+        self.positions = positions
+        self.R, self.W = R, W
+
+        M = ca.hessian(T, dq)[0]
+        M = 0.5 * (M + M.T)
+        self.M = M
+        self.G = ca.gradient(U, q)
+        # Euler-Lagrange: d/dt(dT/d(dq)) - dT/dq = M ddq + C dq; the velocity-product part C dq is a
+        # forward directional derivative (one sweep), far cheaper than forming C for simulation.
+        self.bias = ca.jtimes(ca.gradient(T, dq), q, dq) - ca.gradient(T, q)
+
+        self.B = self._input_matrix(P, R, W, a_r, a_l)
+        self.mu = ca.diag(ca.vertcat(ca.SX.zeros(8), P.mu_gamma))
+        self.Bd = ca.vertcat(ca.SX.eye(3), ca.SX.zeros(7, 3))
+        self.generalized_force = self.B @ u - self.mu @ dq + self.Bd @ d
+        rhs = self.generalized_force - self.bias - self.G
+        self.ddq = cholesky_solve(M, rhs)
+        self.rhs = rhs
+
+    @cached_property
+    def C(self) -> ca.SX:
+        """Coriolis matrix from the Christoffel symbols of the first kind, shape (10, 10).
+
+        C_kj = 1/2 sum_i (dM_kj/dq_i + dM_ki/dq_j - dM_ij/dq_k) dq_i = (Mdot + J - J')/2 with
+        J = d(M dq)/dq.
+        """
+        J = ca.jacobian(self.M @ self.dq, self.q)
+        return 0.5 * (self.Mdot + J - J.T)
+
+    @cached_property
+    def Mdot(self) -> ca.SX:
+        """dM/dt along dq, shape (10, 10)."""
+        return ca.reshape(ca.jacobian(ca.vec(self.M), self.q) @ self.dq, NQ, NQ)
+
+    @staticmethod
+    def _input_matrix(P: _P, R, W, a_r, a_l):
+        """Eq. (4) as printed: thrust directions r_R, r_L and torque vectors tau_R, tau_L."""
+        sb, cb = ca.sin(P.beta), ca.cos(P.beta)
+        sr, cr, sl, cl = ca.sin(a_r), ca.cos(a_r), ca.sin(a_l), ca.cos(a_l)
+        dy = ca.fabs(P.d_C2[1])
+        dz = P.d_C2[2]
+        kd = P.k_d
+        r_r = ca.vertcat(sr, cr * sb, cr * cb)
+        r_l = ca.vertcat(sl, -cl * sb, cl * cb)
+        tau_r = ca.vertcat(-cr * cb * dy - kd * sr, sr * dz + kd * cr * sb, sr * dy + kd * cr * cb)
+        tau_l = ca.vertcat(cl * cb * dy + kd * sl, sl * dz - kd * cl * sb, -sl * dy - kd * cl * cb)
+        col_r = ca.vertcat(R @ r_r, W.T @ tau_r, ca.SX.zeros(4))
+        col_l = ca.vertcat(R @ r_l, W.T @ tau_l, ca.SX.zeros(4))
+        col_ar = ca.vertcat(ca.SX.zeros(6), 1, 0, 0, 0)
+        col_al = ca.vertcat(ca.SX.zeros(6), 0, 1, 0, 0)
+        return ca.horzcat(col_r, col_l, col_ar, col_al)
+
+    def thrust_directions(self):
+        """(r_R, r_L) in B as CasADi expressions of q and p (eq. 4)."""
+        P = self._P
+        sb, cb = ca.sin(P.beta), ca.cos(P.beta)
+        a_r, a_l = self.q[6], self.q[7]
+        return (
+            ca.vertcat(ca.sin(a_r), ca.cos(a_r) * sb, ca.cos(a_r) * cb),
+            ca.vertcat(ca.sin(a_l), -ca.cos(a_l) * sb, ca.cos(a_l) * cb),
+        )
+
+    @cached_property
+    def state(self) -> ca.SX:
+        """x = [q, dq], shape (20,)."""
+        return ca.vertcat(self.q, self.dq)
+
+    @cached_property
+    def xdot(self) -> ca.SX:
+        """State derivative [dq, ddq], shape (20,)."""
+        return ca.vertcat(self.dq, self.ddq)
+
+    def function(self, name: str, inputs: list[str], outputs: dict[str, ca.SX]) -> ca.Function:
+        """A CasADi function of the named symbols (``q``, ``dq``, ``u``, ``d``, ``p``, ``x``)."""
+        sym = {"q": self.q, "dq": self.dq, "u": self.u, "d": self.d, "p": self.p, "x": self.state}
+        return ca.Function(
+            name, [sym[i] for i in inputs], list(outputs.values()), inputs, list(outputs)
+        )
+
+
+def cholesky_solve(A, b):
+    """Solve A x = b for symmetric positive definite A by an unrolled Cholesky factorization.
+
+    Several times fewer operations than CasADi's generic symbolic QR ``solve`` for a dense 10x10.
+    """
+    n = A.shape[0]
+    L = [[None] * n for _ in range(n)]
+    for j in range(n):
+        s = A[j, j]
+        for k in range(j):
+            s -= L[j][k] * L[j][k]
+        L[j][j] = ca.sqrt(s)
+        for i in range(j + 1, n):
+            s = A[i, j]
+            for k in range(j):
+                s -= L[i][k] * L[j][k]
+            L[i][j] = s / L[j][j]
+    y = [None] * n
+    for i in range(n):
+        s = b[i]
+        for k in range(i):
+            s -= L[i][k] * y[k]
+        y[i] = s / L[i][i]
+    x = [None] * n
+    for i in reversed(range(n)):
+        s = y[i]
+        for k in range(i + 1, n):
+            s -= L[k][i] * x[k]
+        x[i] = s / L[i][i]
+    return ca.vertcat(*x)
+
+
+_MODEL: SymbolicModel | None = None
+
+
+def symbolic_model() -> SymbolicModel:
+    """The (process-wide, built once) symbolic model."""
+    global _MODEL
+    if _MODEL is None:
+        _MODEL = SymbolicModel()
+    return _MODEL

@@ -1,0 +1,225 @@
+"""Numeric plant API: M, C, G, B, forward dynamics, energy, hover trim and the simulator.
+
+>>> from tiltrotor import load_plant
+>>> plant = load_plant()                     # paper parameters
+>>> tr = plant.trim()                        # hover trim
+>>> plant.accelerations(tr.q, np.zeros(10), tr.u).round(12)   # at rest
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cache
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+import scipy.optimize
+
+from .compiled import _VMFunction
+from .dynamics import ND, NQ, NU, Q_NAMES, pack_parameters, symbolic_model
+from .params import PlantParameters, load_parameters
+
+__all__ = ["Plant", "Trim", "TrimError", "load_plant", "TRIM_KEYS"]
+
+#: Unknowns of the hover trim, in order (radians, newtons, newton-metres).
+TRIM_KEYS = (
+    "phi",
+    "theta",
+    "alpha_R",
+    "alpha_L",
+    "gamma_1",
+    "gamma_2",
+    "f_R",
+    "f_L",
+    "tau_alpha_R",
+    "tau_alpha_L",
+)
+_TRIM_Q = (3, 4, 6, 7, 8, 9)  # indices of q solved for by the trim
+
+
+class TrimError(RuntimeError):
+    """The hover trim did not converge."""
+
+
+@dataclass(frozen=True)
+class Trim:
+    """Hover equilibrium G(q) = B(q) u with dq = 0 at x = y = z = psi = 0 (psi may be set).
+
+    Attributes
+    ----------
+    q : ndarray, shape (10,)
+        Equilibrium coordinates.
+    u : ndarray, shape (4,)
+        Equilibrium inputs [f_R, f_L, tau_alpha_R, tau_alpha_L].
+    residual : float
+        max |G(q) - B(q) u| [N or N m].
+    """
+
+    q: np.ndarray
+    u: np.ndarray
+    residual: float
+
+    def as_dict(self) -> dict[str, float]:
+        """The ten trim unknowns by name (:data:`TRIM_KEYS`)."""
+        vals = [*(self.q[i] for i in _TRIM_Q), *self.u]
+        return {k: float(v) for k, v in zip(TRIM_KEYS, vals, strict=True)}
+
+    @property
+    def x(self) -> np.ndarray:
+        """Equilibrium state [q, 0], shape (20,)."""
+        return np.concatenate([self.q, np.zeros(NQ)])
+
+
+@cache
+def _functions() -> dict[str, ca.Function]:
+    m = symbolic_model()
+    f = m.function
+    return {
+        "M": f("mass_matrix", ["q", "p"], {"M": m.M}),
+        "C": f("coriolis", ["q", "dq", "p"], {"C": m.C}),
+        "G": f("gravity", ["q", "p"], {"G": m.G}),
+        "B": f("input_matrix", ["q", "p"], {"B": m.B}),
+        "ddq": f("accelerations", ["q", "dq", "u", "d", "p"], {"ddq": m.ddq}),
+        "energy": f("energy", ["q", "dq", "p"], {"T": m.T, "U": m.U}),
+        "Mdot": f("mass_matrix_rate", ["q", "dq", "p"], {"Mdot": m.Mdot}),
+        "trim_res": _trim_residual(m),
+    }
+
+
+def _trim_residual(m) -> ca.Function:
+    z = ca.SX.sym("z", 10)
+    psi = ca.SX.sym("psi")
+    q = ca.vertcat(0, 0, 0, z[0], z[1], psi, z[2], z[3], z[4], z[5])
+    u = z[6:10]
+    res = ca.substitute(m.G - m.B @ m.u, ca.vertcat(m.q, m.u), ca.vertcat(q, u))
+    return ca.Function("trim_residual", [z, psi, m.p], [res, ca.jacobian(res, z)])
+
+
+class Plant:
+    """The nonlinear 10-DOF model (1) with numeric parameters.
+
+    Parameters
+    ----------
+    params : PlantParameters
+        Physical parameters.
+
+    Notes
+    -----
+    All methods take and return numpy arrays: q, dq (10,), u (4,), d (3,). The symbolic CasADi model
+    (for controller design) is :attr:`symbolic` with the numeric parameter vector :attr:`p`.
+    """
+
+    def __init__(self, params: PlantParameters):
+        self.params = params
+        self.p = pack_parameters(params)
+        self.symbolic = symbolic_model()
+        self._f = {k: _VMFunction(v) for k, v in _functions().items()}
+
+    def _q(self, q, n=NQ, name="q"):
+        a = np.asarray(q, dtype=float).reshape(-1)
+        if a.shape != (n,):
+            raise ValueError(f"{name}: expected shape ({n},), got {np.shape(q)}")
+        return a
+
+    def mass_matrix(self, q) -> np.ndarray:
+        """Inertia matrix M(q), shape (10, 10) [kg, kg m, kg m^2]."""
+        return self._f["M"](self._q(q), self.p)
+
+    def mass_matrix_rate(self, q, dq) -> np.ndarray:
+        """dM/dt along dq, shape (10, 10)."""
+        return self._f["Mdot"](self._q(q), self._q(dq, name="dq"), self.p)
+
+    def coriolis(self, q, dq) -> np.ndarray:
+        """Coriolis matrix C(q, dq) from the Christoffel symbols of M, shape (10, 10)."""
+        return self._f["C"](self._q(q), self._q(dq, name="dq"), self.p)
+
+    def gravity(self, q) -> np.ndarray:
+        """Gravity vector G(q) = dU/dq, shape (10,)."""
+        return self._f["G"](self._q(q), self.p)
+
+    def input_matrix(self, q) -> np.ndarray:
+        """Input matrix B(q) of eq. (4), shape (10, 4)."""
+        return self._f["B"](self._q(q), self.p)
+
+    def friction_matrix(self) -> np.ndarray:
+        """Friction matrix mu of eq. (5), shape (10, 10) [N m s/rad]."""
+        mu = np.zeros((NQ, NQ))
+        mu[8, 8], mu[9, 9] = self.params.mu_gamma
+        return mu
+
+    def accelerations(self, q, dq, u, d=None) -> np.ndarray:
+        """Forward dynamics ddq = M^-1 (B u - mu dq + d_gen - C dq - G), shape (10,)."""
+        d = np.zeros(ND) if d is None else self._q(d, ND, "d")
+        return self._f["ddq"](self._q(q), self._q(dq, name="dq"), self._q(u, NU, "u"), d, self.p)
+
+    def kinetic_energy(self, q, dq) -> float:
+        """Kinetic energy T [J]."""
+        return float(self._f["energy"](self._q(q), self._q(dq, name="dq"), self.p)[0][0])
+
+    def potential_energy(self, q) -> float:
+        """Potential energy U = sum m_i g_z z_i [J]."""
+        return float(self._f["energy"](self._q(q), np.zeros(NQ), self.p)[1][0])
+
+    def energy(self, q, dq) -> float:
+        """Total mechanical energy T + U [J]."""
+        t, u = self._f["energy"](self._q(q), self._q(dq, name="dq"), self.p)
+        return float(t[0] + u[0])
+
+    def trim(self, psi: float = 0.0, tol: float = 1e-12, max_iter: int = 50) -> Trim:
+        """Hover trim: solve G(q) = B(q) u at rest for the ten unknowns of :data:`TRIM_KEYS`.
+
+        Parameters
+        ----------
+        psi : float
+            Yaw at which to trim [rad] (the paper's trim is at psi = 0).
+        tol : float
+            Required max-norm of the residual.
+
+        Raises
+        ------
+        TrimError
+            If Newton's method does not reach ``tol``.
+        """
+        fres = _functions()["trim_res"]
+        hover = self.params.total_mass * self.params.g_z / 2.0
+        z0 = np.array([0, 0, 0, 0, 0, 0, hover, hover, 0, 0], dtype=float)
+
+        def fun(z):
+            r, jac = fres(z, psi, self.p)
+            return np.array(r).ravel(), np.array(jac)
+
+        sol = scipy.optimize.root(fun, z0, jac=True, method="hybr", options={"xtol": 1e-14})
+        z = sol.x
+        for _ in range(max_iter):  # polish with plain Newton steps
+            r, jac = fun(z)
+            if np.max(np.abs(r)) < tol:
+                break
+            z = z - np.linalg.solve(jac, r)
+        r, _ = fun(z)
+        residual = float(np.max(np.abs(r)))
+        if not np.isfinite(residual) or residual > max(tol, 1e-10):
+            raise TrimError(f"hover trim did not converge: residual {residual:.3e}")
+        q = np.zeros(NQ)
+        q[list(_TRIM_Q)] = z[:6]
+        q[5] = psi
+        return Trim(q=q, u=z[6:10].copy(), residual=residual)
+
+    def simulator(self, dt: float = 1e-3, method: str = "rk4", **kw):
+        """A :class:`~tiltrotor.model.simulate.PlantSimulator` for this plant."""
+        from .simulate import PlantSimulator
+
+        return PlantSimulator(self, dt=dt, method=method, **kw)
+
+    def with_parameters(self, **scale: float) -> Plant:
+        """A plant whose parameters are scaled, e.g. ``with_parameters(**{"mass.load": 1.3})``."""
+        return Plant(self.params.scaled(scale))
+
+    @staticmethod
+    def coordinate_names() -> tuple[str, ...]:
+        return Q_NAMES
+
+
+def load_plant(path: str | Path | None = None) -> Plant:
+    """Load a plant from a parameter TOML file (the paper's parameters by default)."""
+    return Plant(load_parameters(path))

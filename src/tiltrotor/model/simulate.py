@@ -1,0 +1,158 @@
+"""Integrate the plant over one control interval with zero-order-hold inputs.
+
+The fixed-step RK4 integrator fuses all substeps of an interval into one compiled C function (one
+call from Python per interval). The adaptive option (scipy DOP853, tight tolerances) is a slower
+reference for accuracy checks.
+"""
+
+from __future__ import annotations
+
+from functools import cache
+
+import casadi as ca
+import numpy as np
+import scipy.integrate
+
+from .compiled import compile_native
+from .dynamics import ND, NP, NU, NX, symbolic_model
+
+__all__ = ["PlantSimulator", "SimulationError", "rk4_interval_function"]
+
+
+class SimulationError(FloatingPointError):
+    """The state or an input became NaN/Inf; the simulation stops instead of running on."""
+
+
+@cache
+def _xdot_function() -> ca.Function:
+    m = symbolic_model()
+    return ca.Function(
+        "plant_xdot", [m.state, m.u, m.d, m.p], [m.xdot], ["x", "u", "d", "p"], ["xdot"]
+    )
+
+
+def rk4_interval_function(n_sub: int) -> ca.Function:
+    """Symbolic function ``(x, u, d, p, h) -> x(t + n_sub h)``: n_sub RK4 steps with ZOH u, d."""
+    f = _xdot_function()
+    x = ca.SX.sym("x", NX)
+    u = ca.SX.sym("u", NU)
+    d = ca.SX.sym("d", ND)
+    p = ca.SX.sym("p", NP)
+    h = ca.SX.sym("h")
+    k1 = f(x, u, d, p)
+    k2 = f(x + h / 2 * k1, u, d, p)
+    k3 = f(x + h / 2 * k2, u, d, p)
+    k4 = f(x + h * k3, u, d, p)
+    step = ca.Function("plant_rk4_step", [x, u, d, p, h], [x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)])
+    X = ca.MX.sym("x", NX)
+    U = ca.MX.sym("u", NU)
+    D = ca.MX.sym("d", ND)
+    P = ca.MX.sym("p", NP)
+    H = ca.MX.sym("h")
+    xk = X
+    for _ in range(n_sub):
+        xk = step(xk, U, D, P, H)
+    return ca.Function(
+        f"plant_rk4_x{n_sub}", [X, U, D, P, H], [xk], ["x", "u", "d", "p", "h"], ["xf"]
+    )
+
+
+@cache
+def _native_interval(n_sub: int):
+    return compile_native(rk4_interval_function(n_sub))
+
+
+@cache
+def _native_xdot():
+    return compile_native(_xdot_function())
+
+
+class PlantSimulator:
+    """Zero-order-hold integration of the plant.
+
+    Parameters
+    ----------
+    plant : Plant
+        The plant (its numeric parameter vector is used; nothing else).
+    dt : float
+        RK4 step [s] (default 1 ms). An interval T is split into round(T/dt) equal steps.
+    method : {"rk4", "adaptive"}
+        Fixed-step compiled RK4, or scipy's DOP853 with ``rtol``/``atol`` (reference runs).
+    rtol, atol : float
+        Tolerances of the adaptive method.
+    """
+
+    def __init__(self, plant, dt: float = 1e-3, method: str = "rk4", rtol=1e-10, atol=1e-12):
+        if method not in ("rk4", "adaptive"):
+            raise ValueError(f"method: expected 'rk4' or 'adaptive', got {method!r}")
+        if not (np.isfinite(dt) and dt > 0):
+            raise ValueError(f"dt: must be a positive step in seconds, got {dt}")
+        self.plant = plant
+        self.p = plant.p
+        self.dt = float(dt)
+        self.method = method
+        self.rtol, self.atol = rtol, atol
+
+    def substeps(self, T: float) -> int:
+        """Number of RK4 steps for an interval of T seconds."""
+        return max(1, int(round(T / self.dt)))
+
+    def step(self, x, u, d=None, T: float = 0.012) -> np.ndarray:
+        """State after an interval of T seconds with u and d held constant.
+
+        Parameters
+        ----------
+        x : array_like, shape (20,)
+            State [q, dq].
+        u : array_like, shape (4,)
+            Inputs [f_R, f_L, tau_alpha_R, tau_alpha_L] [N, N, N m, N m].
+        d : array_like, shape (3,), optional
+            Disturbance force in I [N].
+        T : float
+            Interval [s].
+
+        Raises
+        ------
+        SimulationError
+            If an input or the resulting state is not finite.
+        """
+        x = np.asarray(x, dtype=float)
+        u = np.asarray(u, dtype=float)
+        d = np.zeros(ND) if d is None else np.asarray(d, dtype=float)
+        if x.shape != (NX,) or u.shape != (NU,) or d.shape != (ND,):
+            raise ValueError(f"shapes: x {x.shape} (20,), u {u.shape} (4,), d {d.shape} (3,)")
+        if not (np.isfinite(u).all() and np.isfinite(d).all() and np.isfinite(x).all()):
+            raise SimulationError(f"non-finite input to the plant: x={x}, u={u}, d={d}")
+        if self.method == "rk4":
+            n = self.substeps(T)
+            xf = _native_interval(n)(x, u, d, self.p, T / n)
+        else:
+            f = _native_xdot()
+            sol = scipy.integrate.solve_ivp(
+                lambda t, y: f(y, u, d, self.p),
+                (0.0, T),
+                x,
+                method="DOP853",
+                rtol=self.rtol,
+                atol=self.atol,
+            )
+            if not sol.success:
+                raise SimulationError(f"adaptive integration failed: {sol.message}")
+            xf = sol.y[:, -1]
+        if not np.isfinite(xf).all():
+            raise SimulationError(f"state became non-finite after the interval from x={x}, u={u}")
+        return xf
+
+    def xdot(self, x, u, d=None) -> np.ndarray:
+        """State derivative [dq, ddq] (compiled), shape (20,)."""
+        d = np.zeros(ND) if d is None else d
+        return _native_xdot()(x, u, d, self.p)
+
+    def simulate(self, x0, u, d=None, duration: float = 1.0, T: float = 0.012):
+        """Open-loop run with constant u, d. Returns (t, X) with X of shape (n+1, 20)."""
+        n = int(round(duration / T))
+        X = np.empty((n + 1, NX))
+        X[0] = x0
+        for k in range(n):
+            X[k + 1] = self.step(X[k], u, d, T)
+        return np.arange(n + 1) * T, X
