@@ -1,0 +1,136 @@
+"""Validation of TOML tables into frozen dataclasses (shared by controller and scenario configs).
+
+A field's constraints live in its ``metadata``: ``gt``/``ge``/``lt``/``le`` bounds (for numbers and
+every entry of a sequence), ``len`` for sequences, ``choices`` for strings, ``doc`` with the unit.
+Errors are :class:`ConfigError` naming the field as ``section.key``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+import typing
+from pathlib import Path
+from typing import Any
+
+__all__ = ["ConfigError", "spec", "from_table", "read_toml", "to_table"]
+
+
+class ConfigError(ValueError):
+    """A configuration file is malformed; the message names the field."""
+
+
+def spec(default: Any = dataclasses.MISSING, **meta: Any) -> Any:
+    """A dataclass field with validation metadata (see module docstring)."""
+    if isinstance(default, list):
+        default = tuple(default)
+    return dataclasses.field(default=default, metadata=meta)
+
+
+def read_toml(path: str | Path) -> dict:
+    """Read a TOML file, turning parse errors into :class:`ConfigError`."""
+    p = Path(path)
+    try:
+        with open(p, "rb") as fh:
+            return tomllib.load(fh)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{p}: not valid TOML ({exc})") from None
+    except FileNotFoundError:
+        raise ConfigError(f"{p}: no such file") from None
+
+
+def _number(name: str, v: Any, meta: dict, integer: bool = False) -> float | int:
+    if isinstance(v, bool) or not isinstance(v, int | float):
+        raise ConfigError(f"{name}: expected a number, got {type(v).__name__} ({v!r})")
+    if integer and not (isinstance(v, int) or float(v).is_integer()):
+        raise ConfigError(f"{name}: expected an integer, got {v!r}")
+    if not math.isfinite(v):
+        raise ConfigError(f"{name}: must be finite, got {v}")
+    for key, op, word in (
+        ("gt", float.__gt__, ">"),
+        ("ge", float.__ge__, ">="),
+        ("lt", float.__lt__, "<"),
+        ("le", float.__le__, "<="),
+    ):
+        if key in meta and not op(float(v), float(meta[key])):
+            raise ConfigError(f"{name}: must be {word} {meta[key]}, got {v}")
+    return int(v) if integer else float(v)
+
+
+def _value(name: str, tp: Any, v: Any, meta: dict) -> Any:
+    origin = typing.get_origin(tp)
+    if dataclasses.is_dataclass(tp):
+        if not isinstance(v, dict):
+            raise ConfigError(f"{name}: expected a table")
+        return from_table(tp, v, name)
+    if origin is tuple:
+        args = typing.get_args(tp)
+        if not isinstance(v, list | tuple):
+            raise ConfigError(f"{name}: expected a list, got {type(v).__name__}")
+        if "len" in meta and len(v) != meta["len"]:
+            raise ConfigError(f"{name}: expected {meta['len']} entries, got {len(v)}")
+        inner = args[0]
+        if dataclasses.is_dataclass(inner):
+            return tuple(from_table(inner, e, f"{name}[{i}]") for i, e in enumerate(v))
+        return tuple(_value(f"{name}[{i}]", inner, e, meta) for i, e in enumerate(v))
+    if tp is float:
+        return _number(name, v, meta)
+    if tp is int:
+        return _number(name, v, meta, integer=True)
+    if tp is bool:
+        if not isinstance(v, bool):
+            raise ConfigError(f"{name}: expected true or false, got {v!r}")
+        return v
+    if tp is str:
+        if not isinstance(v, str):
+            raise ConfigError(f"{name}: expected a string, got {v!r}")
+        if "choices" in meta and v not in meta["choices"]:
+            raise ConfigError(f"{name}: expected one of {list(meta['choices'])}, got {v!r}")
+        return v
+    if origin is dict:
+        if not isinstance(v, dict):
+            raise ConfigError(f"{name}: expected a table")
+        return {str(k): _number(f"{name}.{k}", x, meta) for k, x in v.items()}
+    raise TypeError(f"{name}: unsupported field type {tp}")
+
+
+def from_table(cls: type, table: dict, prefix: str = "") -> Any:
+    """Validate ``table`` into the frozen dataclass ``cls``.
+
+    Raises
+    ------
+    ConfigError
+        On unknown or missing keys, wrong types, non-finite numbers or violated bounds.
+    """
+    if not isinstance(table, dict):
+        raise ConfigError(f"{prefix or '<root>'}: expected a table")
+    hints = typing.get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
+    for key in table:
+        if key not in fields:
+            raise ConfigError(f"{prefix + '.' if prefix else ''}{key}: unknown key")
+    values = {}
+    for fname, f in fields.items():
+        name = f"{prefix}.{fname}" if prefix else fname
+        if fname not in table:
+            if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
+                raise ConfigError(f"{name}: missing key")
+            continue
+        values[fname] = _value(name, hints[fname], table[fname], dict(f.metadata))
+    obj = cls(**values)
+    check = getattr(obj, "validate", None)
+    if check is not None:
+        check(prefix)
+    return obj
+
+
+def to_table(obj: Any) -> Any:
+    """Inverse of :func:`from_table`: plain dicts/lists for TOML or JSON."""
+    if dataclasses.is_dataclass(obj):
+        return {f.name: to_table(getattr(obj, f.name)) for f in dataclasses.fields(obj) if f.init}
+    if isinstance(obj, tuple | list):
+        return [to_table(v) for v in obj]
+    if isinstance(obj, dict):
+        return {k: to_table(v) for k, v in obj.items()}
+    return obj

@@ -1,0 +1,113 @@
+"""Controller configuration (TOML) validated into frozen dataclasses.
+
+The shipped ``params/controller.toml`` holds the paper's tuning (Sec. 6) and documented defaults for
+the choices the paper leaves open. ``load_controller_config(path)`` reads a user's file with the same
+layout; missing keys take the shipped values only when the user passes ``partial=True``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+
+from .._config import ConfigError, from_table, read_toml, spec, to_table
+
+__all__ = ["InnerConfig", "OuterConfig", "ControllerConfig", "load_controller_config"]
+
+
+@dataclass(frozen=True)
+class InnerConfig:
+    """Inner loop (Sec. 5): IOFL with dynamic extension and discrete mixed H2/Hinf gain."""
+
+    Ts: float = spec(gt=0, doc="s")
+    decoupling: str = spec(choices=("coupled", "literal"))
+    bandwidths: tuple[float, ...] = spec(len=4, gt=0, doc="rad/s")
+    state_weights: tuple[float, ...] = spec(len=5, ge=0)
+    rho: float = spec(gt=0)
+    epsilon_rate: float = spec(ge=0, doc="1/s")
+    varpi_rate: float = spec(gt=0, doc="1/s")
+    singular_det: float = spec(gt=0, lt=1)
+    singular_damping: float = spec(gt=0)
+
+    @property
+    def epsilon(self) -> float:
+        """Lower bound of Re(z) of the closed-loop poles, (41)."""
+        return math.exp(-self.epsilon_rate * self.Ts)
+
+    @property
+    def varpi(self) -> float:
+        """Radius of the pole disc, (42)."""
+        return math.exp(-self.varpi_rate * self.Ts)
+
+    def validate(self, prefix: str) -> None:
+        if self.epsilon >= self.varpi:
+            raise ConfigError(f"{prefix}.epsilon_rate: the pole region is empty (epsilon >= varpi)")
+
+
+@dataclass(frozen=True)
+class OuterConfig:
+    """Outer loop (Sec. 4): tube-based MPC."""
+
+    Ts: float = spec(gt=0, doc="s")
+    Np: int = spec(ge=1)
+    Nc: int = spec(ge=1)
+    accel_max: float = spec(gt=0, doc="m/s^2")
+    E: tuple[float, ...] = spec(len=4, gt=0)
+    V: tuple[float, ...] = spec(len=2, gt=0, doc="N")
+    W: tuple[float, ...] = spec(len=10, ge=0)
+    Q: tuple[float, ...] = spec(len=10, gt=0)
+    R: tuple[float, ...] = spec(len=2, gt=0)
+    initial_condition: str = spec(choices=("measured", "literal"))
+    beyond_Nc: str = spec(choices=("zero", "hold"))
+    rpi_max_iter: int = spec(ge=1)
+
+    def validate(self, prefix: str) -> None:
+        if self.Nc > self.Np:
+            raise ConfigError(f"{prefix}.Nc: the control horizon must not exceed Np={self.Np}")
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    inner: InnerConfig
+    outer: OuterConfig
+
+    def validate(self, prefix: str) -> None:
+        ratio = self.outer.Ts / self.inner.Ts
+        if abs(ratio - round(ratio)) > 1e-9:
+            raise ConfigError("outer.Ts: must be an integer multiple of inner.Ts")
+
+    def to_dict(self) -> dict:
+        return to_table(self)
+
+    @property
+    def inner_steps_per_outer(self) -> int:
+        return int(round(self.outer.Ts / self.inner.Ts))
+
+
+def default_controller_path() -> Path:
+    return Path(str(resources.files("tiltrotor") / "params" / "controller.toml"))
+
+
+def load_controller_config(path: str | Path | None = None, partial: bool = False) -> ControllerConfig:
+    """Load and validate a controller configuration.
+
+    Parameters
+    ----------
+    path : str or Path, optional
+        TOML file; the shipped defaults when omitted.
+    partial : bool
+        Fill keys missing from ``path`` with the shipped defaults.
+    """
+    data = read_toml(default_controller_path())
+    if path is not None:
+        user = read_toml(path)
+        if partial:
+            for section, table in user.items():
+                if section not in data or not isinstance(table, dict):
+                    raise ConfigError(f"{section}: unknown section")
+                data[section].update(table)
+        else:
+            data = user
+    return from_table(ControllerConfig, data)
