@@ -25,3 +25,11 @@ def random_state(rng, scale_q=0.6, scale_dq=1.5):
 @pytest.fixture
 def rng():
     return np.random.default_rng(12345)
+
+
+@pytest.fixture(scope="session")
+def inner_design():
+    from tiltrotor.control.config import load_controller_config
+    from tiltrotor.control.inner import design_inner
+
+    return design_inner(load_controller_config().inner)

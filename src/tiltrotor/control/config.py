@@ -22,7 +22,7 @@ class InnerConfig:
     """Inner loop (Sec. 5): IOFL with dynamic extension and discrete mixed H2/Hinf gain."""
 
     Ts: float = spec(gt=0, doc="s")
-    decoupling: str = spec(choices=("coupled", "literal"))
+    decoupling: str = spec(choices=("coupled", "literal", "full"))
     bandwidths: tuple[float, ...] = spec(len=4, gt=0, doc="rad/s")
     state_weights: tuple[float, ...] = spec(len=5, ge=0)
     rho: float = spec(gt=0)
@@ -60,7 +60,7 @@ class OuterConfig:
     Q: tuple[float, ...] = spec(len=10, gt=0)
     R: tuple[float, ...] = spec(len=2, gt=0)
     initial_condition: str = spec(choices=("measured", "literal"))
-    beyond_Nc: str = spec(choices=("zero", "hold"))
+    beyond_Nc: str = spec(choices=("terminal", "zero", "hold"))
     rpi_max_iter: int = spec(ge=1)
 
     def validate(self, prefix: str) -> None:

@@ -1,0 +1,226 @@
+"""Decoupled inner model (7)/(10) and its input-output linearization with dynamic extension (36).
+
+The inner model is derived from the plant's symbolic model by the selection matrix I_q1 and the
+decoupling assumptions A1-A4 of Sec. 3, never retyped. Two readings are offered
+(``decoupling`` in the controller config):
+
+``"coupled"`` (default)
+    The q1 rows of the full forward dynamics M'^-1 (B u - C dq - G) with the outer coordinates
+    q2 = [x, y, gamma_1, gamma_2] as measured, frozen parameters (d q2 = 0) and A3 applied
+    (m23 = m24 = 0). The attitude then "sees" the effective inertia with the outer coordinates free.
+    This matters: the literal selection keeps the load rigidly attached in J (m4 S(d4)'S(d4) with a
+    1 m rope), which overestimates the pitch inertia about 23x and the roll inertia about 4x
+    compared with the Schur complement M11 - M12 M22^-1 M21 (see the closing note of issue 3).
+``"literal"``
+    M_q1 = I_q1 M I_q1' with A1 (z-eta block zero) and A3 (eta-alpha blocks zero), G_q1 = I_q1 G,
+    B_q1 = I_q1 B, velocity products with d q2 = 0: eq. (7) as printed.
+
+In both readings the z and attitude rows use velocity products with d alpha = 0 (A3: the tilt
+rates do not act on the attitude), which makes every output's relative degree exactly 4 with the
+extended state x_bar = [q1, dq1, f_R, df_R, f_L, df_L] and input u_bar = [d2f_R, d2f_L,
+tau_alpha_R, tau_alpha_L].
+
+The compiled function evaluates, in one call, the output derivatives h, L_f h, L_f^2 h, L_f^3 h,
+the decoupling matrix Delta = L_g L_f^3 h, b = L_f^4 h, the error vector, the linear law v and the
+linearizing input u_bar = Delta^-1 (v - b).
+"""
+
+from __future__ import annotations
+
+from functools import cache
+
+import casadi as ca
+import numpy as np
+
+from ..model.compiled import compile_native
+from ..model.dynamics import cholesky_solve, pack_parameters, symbolic_model
+from ..model.params import PlantParameters
+
+__all__ = [
+    "N_XBAR",
+    "N_OUT",
+    "OUTPUT_NAMES",
+    "DECOUPLINGS",
+    "InnerModel",
+    "extended_state",
+]
+
+N_XBAR = 16
+N_OUT = 4
+N_DERIV = 5  # per output: integral of e, e, de, d2e, d3e
+OUTPUT_NAMES = ("z", "phi", "theta", "psi")
+DECOUPLINGS = ("coupled", "literal", "full")
+Q1 = (2, 3, 4, 5, 6, 7)  # indices of q1 = [z, phi, theta, psi, alpha_R, alpha_L] in q
+
+
+def n_xbar(decoupling: str) -> int:
+    """Size of the extended state: 16 for the decoupled readings, 24 for "full"."""
+    return 24 if decoupling == "full" else N_XBAR
+
+
+def extended_state(
+    x: np.ndarray, f: np.ndarray, df: np.ndarray, decoupling: str = "coupled"
+) -> np.ndarray:
+    """x_bar = [q1, dq1, f_R, df_R, f_L, df_L] (or [q, dq, ...] for "full") from the plant state."""
+    thrust = [f[0], df[0], f[1], df[1]]
+    if decoupling == "full":
+        return np.concatenate([x, thrust])
+    q1 = x[list(Q1)]
+    dq1 = x[[10 + i for i in Q1]]
+    return np.concatenate([q1, dq1, thrust])
+
+
+class InnerModel:
+    """Symbolic decoupled inner model with numeric (nominal) parameters.
+
+    Parameters
+    ----------
+    params : PlantParameters
+        Parameters the controller believes in (the nominal ones).
+    decoupling : {"coupled", "literal"}
+        Reading of the decoupled model (module docstring).
+
+    Attributes
+    ----------
+    xbar, w : casadi.SX
+        Extended state (16,) and exogenous measured load angles [gamma_1, gamma_2] (2,).
+    f_bar : casadi.SX, shape (16,)
+        Drift of (36).
+    g_bar : casadi.SX, shape (16, 4)
+        Input vector fields of (36).
+    lie : list of casadi.SX
+        [h, L_f h, L_f^2 h, L_f^3 h, L_f^4 h], each (4,).
+    Delta : casadi.SX, shape (4, 4)
+        Decoupling matrix L_g L_f^3 h.
+    """
+
+    def __init__(self, params: PlantParameters, decoupling: str = "coupled"):
+        if decoupling not in DECOUPLINGS:
+            raise ValueError(f"decoupling: expected one of {DECOUPLINGS}, got {decoupling!r}")
+        self.params = params
+        self.decoupling = decoupling
+        m = symbolic_model()
+        pn = ca.DM(pack_parameters(params))
+        full = decoupling == "full"
+        nq = 10 if full else 6
+        xb = ca.SX.sym("xbar", 2 * nq + 4)
+        w = ca.SX.sym("gamma", 2)
+        zero = ca.SX(0)
+        if full:
+            # IOFL on the whole model: the outer coordinates evolve with their own dynamics.
+            q, dq_full = xb[0:10], xb[10:20]
+            q1, dq1 = q[2:8], dq_full[2:8]
+            dq_h = ca.vertcat(dq_full[0:6], zero, zero, dq_full[8:10])  # d alpha = 0 (A3)
+        else:
+            q1, dq1 = xb[0:6], xb[6:12]
+            q = ca.vertcat(zero, zero, q1, w[0], w[1])
+            dq_full = ca.vertcat(zero, zero, dq1, zero, zero)  # decoupling: d q2 = 0
+            dq_h = ca.vertcat(zero, zero, dq1[0:4], zero, zero, zero, zero)  # and d alpha = 0 (A3)
+        k0 = 2 * nq
+        f_r, df_r, f_l, df_l = xb[k0], xb[k0 + 1], xb[k0 + 2], xb[k0 + 3]
+
+        def at(expr, dq, u):
+            e = ca.substitute(expr, m.p, pn)
+            return ca.substitute(
+                e, ca.vertcat(m.q, m.dq, m.u, m.d), ca.vertcat(q, dq, u, ca.SX.zeros(3))
+            )
+
+        u_f = ca.vertcat(f_r, f_l, 0, 0)
+        M = at(m.M, dq_full, u_f)
+        rhs_h = at(m.B @ m.u - m.bias - m.G, dq_h, u_f)
+        if decoupling in ("coupled", "full"):
+            M[3:6, 6:8] = 0  # A3
+            M[6:8, 3:6] = 0
+            acc = cholesky_solve(M, rhs_h)
+            a_h = acc[2:6]
+        else:
+            Mh = M[2:6, 2:6]
+            Mh[0, 1:4] = 0  # A1
+            Mh[1:4, 0] = 0
+            a_h = cholesky_solve(Mh, rhs_h[2:6])
+        # Tilt rows: own inertia j' I_i j, full velocity products (with d q2 = 0), torque input.
+        m_alpha = ca.diag(M[6:8, 6:8])
+        a_alpha = at(-(m.bias + m.G)[6:8], dq_full, u_f) / m_alpha
+        self.xbar, self.w = xb, w
+        if full:
+            ddq = ca.vertcat(acc[0:6], a_alpha, acc[8:10])
+            self.f_bar = ca.vertcat(dq_full, ddq, df_r, 0, df_l, 0)
+            i_alpha = (16, 17)
+        else:
+            self.f_bar = ca.vertcat(dq1, a_h, a_alpha, df_r, 0, df_l, 0)
+            i_alpha = (10, 11)
+        g = ca.SX.zeros(xb.shape[0], 4)
+        g[k0 + 1, 0] = 1
+        g[k0 + 3, 1] = 1
+        g[i_alpha[0], 2] = 1 / m_alpha[0]
+        g[i_alpha[1], 3] = 1 / m_alpha[1]
+        self.g_bar = g
+        lie = [q1[0:4]]
+        for _ in range(4):
+            lie.append(ca.jtimes(lie[-1], xb, self.f_bar))
+        self.lie = lie
+        self.Delta = ca.jtimes(lie[3], xb, g)
+
+    def lie_function(self) -> ca.Function:
+        """CasADi function (xbar, gamma) -> (L_g L_f^k h for k = 0..3 stacked (4, 16), Delta, b)."""
+        lg = ca.horzcat(*[ca.jtimes(self.lie[k], self.xbar, self.g_bar) for k in range(4)])
+        return ca.Function(
+            "inner_lie",
+            [self.xbar, self.w],
+            [lg, self.Delta, self.lie[4], ca.vertcat(*self.lie[:4])],
+            ["xbar", "gamma"],
+            ["LgLf", "Delta", "b", "y"],
+        )
+
+    def xbar_dot(self) -> ca.Function:
+        """(xbar, gamma, u_bar) -> f_bar + g_bar u_bar, the extended decoupled model."""
+        ub = ca.SX.sym("ubar", 4)
+        return ca.Function(
+            "inner_xbar_dot", [self.xbar, self.w, ub], [self.f_bar + self.g_bar @ ub]
+        )
+
+    def step_function(self) -> ca.Function:
+        """The fused per-step function of the inner controller.
+
+        Inputs: xbar (16), gamma (2), ref (20: per output [r, dr, d2r, d3r, d4r]), ie (4: integrals
+        of e), K (4x20 feedback gain on e_bar ordered per output [ie, e, de, d2e, d3e]).
+        Outputs: u_bar (4) = Delta^-1 (d4r + K e_bar - b), e_bar (20), Delta (4x4), b (4),
+        det_n (1): determinant of Delta with columns, then rows, normalised to unit 2-norm
+        (|det_n| <= 1; small means near singular whatever the units).
+        """
+        ref = ca.SX.sym("ref", N_OUT * N_DERIV)
+        ie = ca.SX.sym("ie", N_OUT)
+        K = ca.SX.sym("K", N_OUT, N_OUT * N_DERIV)
+        R = ca.reshape(ref, N_DERIV, N_OUT)  # column j: output j's [r, dr, d2r, d3r, d4r]
+        e_cols = []
+        for j in range(N_OUT):
+            e_cols.append(ie[j])
+            for k in range(4):
+                e_cols.append(self.lie[k][j] - R[k, j])
+        e_bar = ca.vertcat(*e_cols)
+        v = R[4, :].T + K @ e_bar
+        D = self.Delta
+        u_bar = ca.solve(D, v - self.lie[4])
+        # Equilibrate columns (inputs of very different units), then rows, before the determinant.
+        Dc = D / ca.repmat(ca.sqrt(ca.sum1(D * D)), N_OUT, 1)
+        Dn = Dc / ca.repmat(ca.sqrt(ca.sum2(Dc * Dc)), 1, N_OUT)
+        det_n = ca.det(Dn)
+        return ca.Function(
+            "inner_step",
+            [self.xbar, self.w, ref, ie, K],
+            [u_bar, e_bar, D, self.lie[4], det_n],
+            ["xbar", "gamma", "ref", "ie", "K"],
+            ["u_bar", "e_bar", "Delta", "b", "det_n"],
+        )
+
+
+@cache
+def _compiled(params: PlantParameters, decoupling: str, which: str):
+    model = InnerModel(params, decoupling)
+    fun = {"step": model.step_function, "lie": model.lie_function, "xdot": model.xbar_dot}[which]
+    return compile_native(fun())
+
+
+def compiled_inner(params: PlantParameters, decoupling: str, which: str = "step"):
+    """Compiled (cached on disk and in memory) inner-model function: 'step', 'lie' or 'xdot'."""
+    return _compiled(params, decoupling, which)

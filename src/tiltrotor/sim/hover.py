@@ -1,0 +1,45 @@
+"""Hover test harness: the inner loop alone on the full plant (outer loop absent, x/y free)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..control.inner import InnerController, InnerDesign, InnerStats
+from .references import StepReference
+
+__all__ = ["HoverResult", "hover_run"]
+
+
+@dataclass(frozen=True)
+class HoverResult:
+    t: np.ndarray  # (n,) [s]
+    x: np.ndarray  # (n, 20) plant state
+    u: np.ndarray  # (n, 4) applied input
+    y: np.ndarray  # (n, 4) outputs z, phi, theta, psi
+    r: np.ndarray  # (n, 4) references
+    stats: InnerStats
+
+
+def hover_run(plant, trim, design: InnerDesign, steps, duration=5.0, d=None, dt=1e-3):
+    """Track smooth steps ``[(channel, t0, duration, amplitude)]`` around the trim from rest."""
+    ctl = InnerController(plant.params, design)
+    ctl.reset(trim.u)
+    sim = plant.simulator(dt=dt)
+    ref = StepReference(trim.q[2:6], steps)
+    T = design.config.Ts
+    n = int(round(duration / T))
+    d = np.zeros(3) if d is None else np.asarray(d, dtype=float)
+    X = np.empty((n + 1, 20))
+    U = np.empty((n, 4))
+    Rr = np.empty((n + 1, 4))
+    X[0] = trim.x
+    for k in range(n):
+        r = ref(k * T)
+        Rr[k] = r[:, 0]
+        U[k] = ctl.step(X[k], r)
+        X[k + 1] = sim.step(X[k], U[k], d, T)
+    Rr[n] = ref(n * T)[:, 0]
+    t = np.arange(n + 1) * T
+    return HoverResult(t=t, x=X, u=np.vstack([U, U[-1:]]), y=X[:, 2:6], r=Rr, stats=ctl.stats)

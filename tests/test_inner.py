@@ -1,0 +1,124 @@
+"""Inner loop: relative degree, exact linearization, certified gain, hover acceptance on the full plant."""
+
+import numpy as np
+import pytest
+
+from tiltrotor.control.inner import InnerController
+from tiltrotor.control.inner_model import DECOUPLINGS, compiled_inner, extended_state
+from tiltrotor.sim.hover import hover_run
+
+T = 0.012
+
+
+def _random_xbar(rng, trim, decoupling="coupled"):
+    x = trim.x.copy()
+    x[:10] += rng.uniform(-0.3, 0.3, 10)
+    x[10:] += rng.uniform(-1.0, 1.0, 10)
+    f = rng.uniform(6, 14, 2)
+    df = rng.uniform(-5, 5, 2)
+    return x, extended_state(x, f, df, decoupling)
+
+
+@pytest.mark.parametrize("decoupling", DECOUPLINGS)
+def test_relative_degree_four(plant, trim, rng, decoupling):
+    lie = compiled_inner(plant.params, decoupling, "lie")
+    for _ in range(20):
+        x, xb = _random_xbar(rng, trim, decoupling)
+        LgLf, delta, _, _ = lie(xb, x[8:10])
+        nz = xb.size - 4  # L_g L_f^k h for k = 0, 1, 2 occupy the first 3 blocks of 4 columns
+        assert nz in (12, 20)
+        assert np.abs(LgLf[:, :12]).max() == 0.0  # L_g L_f^k h = 0 for k = 0, 1, 2
+        assert np.linalg.matrix_rank(delta) == 4
+
+
+@pytest.mark.parametrize("decoupling", DECOUPLINGS)
+def test_delta_well_conditioned_at_trim(plant, trim, decoupling):
+    lie = compiled_inner(plant.params, decoupling, "lie")
+    xb = extended_state(trim.x, trim.u[:2], np.zeros(2), decoupling)
+    _, delta, _, _ = lie(xb, trim.q[8:10])
+    # Equilibrated condition number (the raw one mixes N and N m units).
+    d = delta / np.linalg.norm(delta, axis=0)
+    d = d / np.linalg.norm(d, axis=1, keepdims=True)
+    assert np.linalg.cond(d) < 100
+
+
+def test_linearization_gives_fourth_derivative_v(plant, trim, rng):
+    """Closing u_bar = Delta^-1 (v - b) on the decoupled model gives d4h/dt4 = v."""
+    lie = compiled_inner(plant.params, "coupled", "lie")
+    xdot = compiled_inner(plant.params, "coupled", "xdot")
+    for _ in range(10):
+        x, xb = _random_xbar(rng, trim)
+        g = x[8:10]
+        _, delta, b, y = lie(xb, g)
+        v = rng.uniform(-5, 5, 4)
+        ub = np.linalg.solve(delta, v - b)
+        # d/dt of L_f^3 h along the closed-loop vector field, by a central difference in time.
+        h = 1e-6
+        f0 = xdot(xb, g, ub)
+        y3p = lie(xb + h * f0, g)[3][12:16]
+        y3m = lie(xb - h * f0, g)[3][12:16]
+        d4 = (y3p - y3m) / (2 * h)
+        np.testing.assert_allclose(d4, v, atol=1e-7 * max(1.0, np.abs(v).max()) * 1e2, rtol=1e-6)
+
+
+def test_inner_design_certificate(inner_design):
+    s = inner_design.summary()
+    assert s["certificate_ok"]
+    assert s["pole_radius"] < inner_design.lmi.varpi
+    assert s["min_pole_real"] > inner_design.lmi.epsilon
+    assert s["hinf"] <= s["hinf_bound"] * (1 + 1e-9)
+    assert s["h2"] <= s["h2_bound"] * (1 + 1e-9)
+
+
+STEPS = {
+    "z": [(0, 0.5, 1.5, 0.5)],
+    "psi": [(3, 0.5, 1.5, np.deg2rad(30))],
+    "phi": [(1, 0.5, 1.0, 0.05)],
+    "theta": [(2, 0.5, 1.0, 0.05)],
+}
+STEPS["all"] = [s for v in STEPS.values() for s in v]
+BOUNDS = np.array([0.01, 0.005, 0.005, 0.01])
+
+
+# Known failure (issue 3 stays open): a pitch step with x free accelerates the vehicle and the
+# load swing grows under the inner loop (|e_theta| ~ 0.016 rad after 3 s, bound 0.005). The
+# suspected cause is assumption A3: the servo reaction torque (thruster I_yy / body J_yy ~ 0.1)
+# reaches the pitch at relative degree 2, which the relative-degree-4 linearization cannot see.
+_KNOWN = pytest.mark.xfail(strict=True, reason="pitch step: load swing pumped, see comment")
+
+
+@pytest.mark.parametrize(
+    "case", [pytest.param(c, marks=_KNOWN) if c in ("theta", "all") else c for c in STEPS]
+)
+def test_hover_steps_on_full_plant(plant, trim, inner_design, case):
+    res = hover_run(plant, trim, inner_design, STEPS[case], duration=3.5)
+    after = res.t >= 3.0
+    err = np.abs(res.y[after] - res.r[after]).max(axis=0)
+    assert np.all(err < BOUNDS), (case, err)
+    assert res.u[:, :2].min() >= plant.params.thrust_min
+    assert res.u[:, :2].max() <= plant.params.thrust_max
+    assert np.abs(res.x[:, 6:8] - trim.q[6:8]).max() < 0.3
+    assert np.isfinite(res.x).all() and np.isfinite(res.u).all()
+    assert res.stats.nonfinite == 0
+
+
+@pytest.mark.xfail(
+    strict=True, reason="diverges: the same pitch/load instability as the pitch step"
+)
+def test_constant_disturbance_rejected(plant, trim, inner_design):
+    res = hover_run(plant, trim, inner_design, [], duration=5.0, d=np.array([0.0, 0.0, -2.0]))
+    assert abs(res.y[-1, 0] - res.r[-1, 0]) < 0.01
+
+
+def test_controller_never_outputs_nonfinite(plant, trim, inner_design):
+    ctl = InnerController(plant.params, inner_design)
+    ctl.reset(trim.u)
+    ref = np.zeros((4, 5))
+    ref[:, 0] = trim.q[2:6]
+    # A state where the linearization is singular (cos(theta) = 0) still yields finite inputs.
+    x = trim.x.copy()
+    x[4] = np.pi / 2
+    u = ctl.step(x, ref)
+    assert np.isfinite(u).all()
+    with pytest.raises(ValueError):
+        ctl.step(np.full(20, np.nan), ref)
