@@ -1,0 +1,223 @@
+"""Outer loop (Sec. 4): the robust tube-based MPC in the heading frame.
+
+Offline (:func:`design_outer`): the polytopic LPV model at the hover trim, the Lyapunov matrix P of
+(24)-(25) with its certificate, the vertex gains K_i of (26), and the terminal set Omega of (30)
+(maximal robust positively invariant set of the vertex closed loops within E and K_i x in V).
+
+Online (:class:`OuterController`, every T_so): rotate the planar errors into the heading frame of
+the measured yaw, form the error state (with the integrals it keeps), interpolate A(zeta), B(zeta)
+at the reference acceleration, compute K(zeta) by (26), solve the MPC (tightened by the reachable
+sets), apply Upsilon = Upsilon_tr + K(zeta) e_hat + g_0, rotate it back and invert (12) by (13).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+
+from ..model.dynamics import pack_parameters, symbolic_model
+from ..model.params import PlantParameters
+from .config import OuterConfig
+from .lmi import design_outer_lyapunov, mismatch_gain
+from .mpc import MPCSolution, TubeMPC
+from .outer_model import OuterLPV, build_outer_lpv, upsilon_to_attitude
+from .sets import Box, Polytope, RPIResult, max_rpi
+
+__all__ = ["OuterDesign", "design_outer", "OuterController", "OuterStats", "constraint_set"]
+
+
+@dataclass(frozen=True)
+class OuterDesign:
+    """Offline part of the tube MPC.
+
+    Attributes
+    ----------
+    config : OuterConfig
+    lpv : OuterLPV
+    P : ndarray (10, 10)
+        Lyapunov matrix / terminal weight.
+    K_vertices : ndarray (4, 2, 10)
+        Mismatch gains (26) at the vertices.
+    lyapunov : object
+        The LMI design result (with its certificate).
+    omega : RPIResult
+        Terminal set (30) with its LP certificate.
+    """
+
+    config: OuterConfig
+    lpv: OuterLPV
+    P: np.ndarray
+    K_vertices: np.ndarray
+    lyapunov: object
+    omega: RPIResult
+
+    def summary(self) -> dict:
+        ly = self.lyapunov
+        cl = [self.lpv.A[i] + self.lpv.B[i] @ self.K_vertices[i] for i in range(4)]
+        return {
+            "trace_P": float(np.trace(self.P)),
+            "lmi_certificate_margin": float(ly.lmi_certificate_margin),
+            "lmi_certificate_ok": bool(ly.certificate_ok),
+            "spectral_radius_max": float(max(np.abs(np.linalg.eigvals(a)).max() for a in cl)),
+            "terminal_halfspaces": int(self.omega.polytope.A.shape[0]),
+            "terminal_seconds": float(self.omega.time_s),
+            "terminal_certified": bool(self.omega.certified),
+            "terminal_worst_slack": float(np.max(self.omega.slack)),
+            "lmi_seconds": float(getattr(ly, "solve_time", float("nan"))),
+            "gamma_eq": self.lpv.gamma_eq.tolist(),
+            "vertex_spread_A": float(np.abs(self.lpv.A - self.lpv.A.mean(0)).max()),
+        }
+
+
+def constraint_set(config: OuterConfig, K_list) -> Polytope:
+    """X = E intersected with {K_i x in V for every vertex i} (10-D, unbounded directions allowed)."""
+    n = 10
+    rows, rhs = [], []
+    for j, e in enumerate(config.E):
+        r = np.zeros(n)
+        r[j] = 1.0
+        rows += [r, -r]
+        rhs += [e, e]
+    for K in K_list:
+        for j, v in enumerate(config.V):
+            rows += [K[j], -K[j]]
+            rhs += [v, v]
+    return Polytope(np.array(rows), np.array(rhs))
+
+
+def design_outer(params: PlantParameters, q_trim: np.ndarray, config: OuterConfig) -> OuterDesign:
+    """Offline design; raises if the LMI certificate or the terminal-set certificate fails."""
+    lpv = build_outer_lpv(params, q_trim, config.Ts, config.accel_max)
+    Q = np.diag(config.Q)
+    R = np.diag(config.R)
+    ly = design_outer_lyapunov(list(lpv.A), list(lpv.B), Q, R)
+    P = np.asarray(ly.P)
+    K_v = np.array([mismatch_gain(lpv.A[i], lpv.B[i], P, R) for i in range(4)])
+    closed = [lpv.A[i] + lpv.B[i] @ K_v[i] for i in range(4)]
+    X = constraint_set(config, K_v)
+    omega = max_rpi(closed, Box.symmetric(np.array(config.W)), X, max_iter=config.rpi_max_iter)
+    return OuterDesign(config=config, lpv=lpv, P=P, K_vertices=K_v, lyapunov=ly, omega=omega)
+
+
+def _n_xy_function(params: PlantParameters) -> ca.Function:
+    """(q, dq, u) -> (n_x, n_y, f_z^B): known terms of (11)-(13) from the outer model (8).
+
+    n_xy = [C_q2 dq2 + mu_q2 dq2 + G_q2]_{x,y} - F_xy, with only the outer rates (decoupled model),
+    F_xy the inertial x, y components of R_B^I [f_x^B, f_y^B, 0].
+    """
+    m = symbolic_model()
+    pn = ca.DM(pack_parameters(params))
+    dq2 = ca.vertcat(m.dq[0], m.dq[1], ca.SX.zeros(6), m.dq[8], m.dq[9])
+    r_r, r_l = m.thrust_directions()
+    fb = r_r * m.u[0] + r_l * m.u[1]
+    Fxy = m.R[0:2, 0:2] @ fb[0:2]
+    bias = ca.substitute(m.bias + m.G, m.dq, dq2)[0:2]
+    out = ca.substitute(ca.vertcat(bias - Fxy, fb[2]), m.p, pn)
+    return ca.Function("outer_known", [m.q, m.dq, m.u], [out])
+
+
+@dataclass
+class OuterStats:
+    steps: int = 0
+    qp_status: list[int] = field(default_factory=list)
+    fallbacks: int = 0
+    zeta_clipped: int = 0
+    attitude_saturated: int = 0
+    compute_seconds: list[float] = field(default_factory=list)
+
+
+@dataclass(frozen=True)
+class OuterOutput:
+    phi_d: float
+    theta_d: float
+    upsilon: np.ndarray  # inertial [Upsilon_1, Upsilon_2] [N]
+    error: np.ndarray  # (10,) heading-frame error state
+    solution: MPCSolution
+    K: np.ndarray
+
+
+class OuterController:
+    """The tube MPC outer loop running every T_so.
+
+    Parameters
+    ----------
+    params : PlantParameters
+        Nominal parameters.
+    design : OuterDesign
+    """
+
+    def __init__(self, params: PlantParameters, design: OuterDesign):
+        self.design = design
+        cfg = design.config
+        self.cfg = cfg
+        self.lpv = design.lpv
+        self.R = np.diag(cfg.R)
+        om = design.omega.polytope
+        policy = "terminal" if cfg.beyond_Nc == "terminal" else cfg.beyond_Nc
+        self.mpc = TubeMPC(
+            np.diag(cfg.Q),
+            self.R,
+            design.P,
+            cfg.E,
+            cfg.V,
+            cfg.W,
+            om.A,
+            om.b,
+            cfg.Np,
+            cfg.Nc,
+            policy,
+        )
+        self._known = _n_xy_function(params)
+        self.integral = np.zeros(2)
+        self.stats = OuterStats()
+
+    def reset(self) -> None:
+        self.integral = np.zeros(2)
+        self.mpc.reset()
+        self.stats = OuterStats()
+
+    def step(self, x: np.ndarray, ref: np.ndarray, u: np.ndarray) -> OuterOutput:
+        """One outer step.
+
+        Parameters
+        ----------
+        x : ndarray (20,)
+            Measured plant state.
+        ref : ndarray (2, 3)
+            [x_tr, dx_tr, d2x_tr] and [y_tr, dy_tr, d2y_tr] (inertial).
+        u : ndarray (4,)
+            The input currently applied (for f^B in (13)).
+        """
+        t0 = time.perf_counter()
+        if not np.isfinite(x).all():
+            raise ValueError(f"outer loop: non-finite measurement x={x}")
+        st = self.stats
+        st.steps += 1
+        psi = x[5]
+        c, s = np.cos(psi), np.sin(psi)
+        Rt = np.array([[c, s], [-s, c]])  # inertial -> heading frame
+        e_pos = Rt @ (x[0:2] - ref[:, 0])
+        e_vel = Rt @ (x[10:12] - ref[:, 1])
+        zeta = Rt @ ref[:, 2]
+        g_eq = self.lpv.gamma_eq
+        err = np.concatenate([e_pos, x[8:10] - g_eq, e_vel, x[18:20], self.integral])
+        A, B, clipped = self.lpv.at(zeta)
+        st.zeta_clipped += int(clipped)
+        K = mismatch_gain(A, B, self.design.P, self.R)
+        x0 = err if self.cfg.initial_condition == "measured" else np.zeros(10)
+        sol = self.mpc.solve(A, B, K, x0)
+        st.qp_status.append(sol.status)
+        st.fallbacks += int(bool(sol.fallback))
+        e_hat = err - x0
+        d_ups = K @ e_hat + sol.g[0]
+        ups_h = self.lpv.upsilon_gain @ zeta + d_ups
+        ups = Rt.T @ ups_h
+        known = np.asarray(self._known(x[:10], x[10:], u)).ravel()
+        phi_d, theta_d, sat = upsilon_to_attitude(ups, known[0:2], known[2], psi)
+        st.attitude_saturated += int(sat)
+        self.integral = self.integral + self.lpv.Ts * e_pos
+        st.compute_seconds.append(time.perf_counter() - t0)
+        return OuterOutput(phi_d, theta_d, ups, err, sol, K)
