@@ -1,0 +1,83 @@
+"""Inner-loop benchmark: LMI design time, microseconds per inner step, cond(Delta) over a hover run.
+
+Usage: python benchmarks/inner.py [--json] [--out results/bench_inner.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from tiltrotor import load_plant
+from tiltrotor.control.config import load_controller_config
+from tiltrotor.control.inner import InnerController, design_inner
+from tiltrotor.control.inner_model import compiled_inner, extended_state
+from tiltrotor.sim.hover import hover_run
+
+
+def run() -> dict:
+    plant = load_plant()
+    tr = plant.trim()
+    cfg = load_controller_config().inner
+    t0 = time.perf_counter()
+    design = design_inner(cfg)
+    lmi_wall = time.perf_counter() - t0
+    # z and yaw steps (the cases the inner loop passes; see the issue note for pitch).
+    steps = [(0, 0.5, 1.5, 0.5), (3, 0.5, 1.5, np.deg2rad(30))]
+    res = hover_run(plant, tr, design, steps, duration=4.0)
+    lie = compiled_inner(plant.params, cfg.decoupling, "lie")
+    conds = []
+    for k in range(0, len(res.t) - 1, 5):
+        xb = extended_state(res.x[k], res.u[k, :2], np.zeros(2), cfg.decoupling)
+        d = lie(xb, res.x[k, 8:10])[1]
+        d = d / np.linalg.norm(d, axis=0)
+        d = d / np.linalg.norm(d, axis=1, keepdims=True)
+        conds.append(np.linalg.cond(d))
+    ctl = InnerController(plant.params, design)
+    ctl.reset(tr.u)
+    ref = np.zeros((4, 5))
+    ref[:, 0] = tr.q[2:6]
+    samples = []
+    for _ in range(3000):
+        t = time.perf_counter()
+        ctl.step(tr.x, ref)
+        samples.append((time.perf_counter() - t) * 1e6)
+    s = design.summary()
+    return {
+        "lmi_seconds": s["lmi_seconds"],
+        "lmi_wall_seconds": lmi_wall,
+        "inner_step_us": float(np.median(samples)),
+        "inner_step_us_p99": float(np.percentile(samples, 99)),
+        "h2_bound": s["h2_bound"],
+        "h2": s["h2"],
+        "hinf_bound": s["hinf_bound"],
+        "hinf": s["hinf"],
+        "pole_radius": s["pole_radius"],
+        "certificate_ok": s["certificate_ok"],
+        "cond_delta_equilibrated_max": float(np.max(conds)),
+        "cond_delta_equilibrated_median": float(np.median(conds)),
+        "decoupling": cfg.decoupling,
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--json", action="store_true")
+    ap.add_argument("--out", default="results/bench_inner.json")
+    args = ap.parse_args()
+    res = run()
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.out).write_text(json.dumps(res, indent=2))
+    if args.json:
+        print(json.dumps(res))
+        return
+    for k, v in res.items():
+        print(f"{k:<34} {v:>14.4f}" if isinstance(v, float) else f"{k:<34} {v!s:>14}")
+
+
+if __name__ == "__main__":
+    main()
