@@ -45,6 +45,43 @@ def _cmd_openloop(args) -> int:
     return 0
 
 
+def _cmd_run(args) -> int:
+    """Until the closed loop lands: trim, certified inner and outer designs, an inner-loop hover run."""
+    from pathlib import Path
+
+    from .control.config import load_controller_config
+    from .control.inner import design_inner
+    from .control.outer import design_outer
+    from .model import load_plant
+    from .plots.hover import plot_hover
+    from .sim.hover import hover_run
+
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    plant = load_plant(args.params)
+    tr = plant.trim()
+    cfg = load_controller_config(args.controller)
+    _cmd_trim(argparse.Namespace(params=args.params, psi=0.0, json=False))
+    inner = design_inner(cfg.inner)
+    print("\nInner mixed H2/Hinf design:", json.dumps(inner.summary()["certificate_ok"]))
+    outer = design_outer(plant.params, tr.q, cfg.outer)
+    summary = {"inner": inner.summary(), "outer": outer.summary(), "trim": tr.as_dict()}
+    (out / "design.json").write_text(json.dumps(summary, indent=2))
+    for k, v in outer.summary().items():
+        print(f"  outer {k:<24} {v}")
+    steps = [(0, 0.5, 1.5, 0.5), (3, 0.5, 1.5, np.deg2rad(30))]
+    res = hover_run(plant, tr, inner, steps, duration=4.0)
+    np.savez(out / "hover.npz", t=res.t, x=res.x, u=res.u, y=res.y, r=res.r)
+    figs = plot_hover(out / "hover.npz", out)
+    err = np.abs(res.y[res.t >= 3.0] - res.r[res.t >= 3.0]).max(axis=0)
+    print(f"\nHover run (z +0.5 m, psi +30 deg): max |e| after 3 s = {np.round(err, 5).tolist()}")
+    print("The closed-loop paper scenario is not implemented yet (issue 5).")
+    print(
+        f"Results: {out / 'design.json'}, {out / 'hover.npz'}; figures: {', '.join(map(str, figs))}"
+    )
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="tiltrotor", description=__doc__)
     sub = ap.add_subparsers(dest="command", required=True)
@@ -61,6 +98,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--swing", type=float, default=0.5, help="initial dgamma_1 [rad/s]")
     p.add_argument("--dt", type=float, default=1e-3, help="RK4 step [s]")
     p.set_defaults(func=_cmd_openloop)
+    p = sub.add_parser("run", help="what the project runs end to end today (see README)")
+    p.add_argument("--params", default=None)
+    p.add_argument("--controller", default=None, help="controller TOML (default: shipped)")
+    p.add_argument("--out", default="results", help="output directory")
+    p.set_defaults(func=_cmd_run)
     return ap
 
 
