@@ -5,12 +5,10 @@ Usage: python benchmarks/inner.py [--json] [--out results/bench_inner.json]
 
 from __future__ import annotations
 
-import argparse
-import json
 import time
-from pathlib import Path
 
 import numpy as np
+from _common import bench_main
 
 from tiltrotor import load_plant
 from tiltrotor.control.config import load_controller_config
@@ -64,20 +62,5 @@ def run() -> dict:
     }
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--json", action="store_true")
-    ap.add_argument("--out", default="results/bench_inner.json")
-    args = ap.parse_args()
-    res = run()
-    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(json.dumps(res, indent=2))
-    if args.json:
-        print(json.dumps(res))
-        return
-    for k, v in res.items():
-        print(f"{k:<34} {v:>14.4f}" if isinstance(v, float) else f"{k:<34} {v!s:>14}")
-
-
 if __name__ == "__main__":
-    main()
+    bench_main(run, "inner", __doc__)

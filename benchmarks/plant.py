@@ -5,13 +5,11 @@ Usage: python benchmarks/plant.py [--json] [--out results/bench_plant.json]
 
 from __future__ import annotations
 
-import argparse
-import json
 import platform
 import time
-from pathlib import Path
 
 import numpy as np
+from _common import bench_main
 
 from tiltrotor import load_plant
 from tiltrotor.model.simulate import _native_xdot
@@ -63,22 +61,5 @@ def run() -> dict:
     }
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--json", action="store_true", help="print one JSON object only")
-    ap.add_argument("--out", default="results/bench_plant.json", help="JSON file to write")
-    args = ap.parse_args()
-    res = run()
-    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(json.dumps(res, indent=2))
-    if args.json:
-        print(json.dumps(res))
-        return
-    print(f"{'quantity':<36} {'value':>12}")
-    for k, v in res.items():
-        print(f"{k:<36} {v:>12.3f}" if isinstance(v, float) else f"{k:<36} {v!s:>12}")
-    print(f"(written to {args.out})")
-
-
 if __name__ == "__main__":
-    main()
+    bench_main(run, "plant", __doc__)
