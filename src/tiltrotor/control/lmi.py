@@ -14,7 +14,8 @@ Inner loop (Sec. 5.2, eqs. 38-42)
 Outer loop (Sec. 4.2-4.4, eqs. 16-17 and 21-26)
     :func:`euler_discretize_with_integrators`, :func:`design_outer_lyapunov`,
     :func:`certify_outer_lyapunov`, :func:`mismatch_gain`, :func:`mismatch_gain_batch`,
-    :class:`MismatchGainSchedule`, :func:`box_vertex_weights`.
+    :class:`MismatchGainSchedule`, :func:`box_vertices`, :func:`box_vertex_weights`,
+    :func:`simplex_grid`.
 System norms
     :func:`h2_norm_discrete`, :func:`hinf_norm_discrete`.
 
@@ -36,6 +37,7 @@ from __future__ import annotations
 import itertools
 import math
 import time
+import warnings
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
@@ -43,6 +45,8 @@ import cvxpy as cp
 import numpy as np
 import scipy.linalg as sla
 from scipy.optimize import minimize_scalar
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
 
 __all__ = [
     "LMIDesignError",
@@ -59,25 +63,27 @@ __all__ = [
     "certify_outer_lyapunov",
     "mismatch_gain",
     "mismatch_gain_batch",
+    "box_vertices",
     "box_vertex_weights",
+    "simplex_grid",
+    "raise_if_certificate_failed",
+    "CLARABEL_DEFAULTS",
     "h2_norm_discrete",
     "hinf_norm_discrete",
 ]
 
 Certificate = dict[str, tuple[float, float, bool]]
 
-#: Clarabel settings used unless overridden through ``solver_options``. These SDPs (discrete
-#: models close to the identity, rank-deficient disturbance inputs, several LMIs active at the
-#: optimum) stall at a dual residual of ~1e-9 and a relative duality gap of ~1e-7 .. 1e-6, where
-#: Clarabel then takes a failing step and reports "AlmostSolved" (optimal_inaccurate); which
-#: problems hit this depends on 1e-22 perturbations of the data. The feasibility tolerance is
-#: therefore Clarabel's default 1e-8 (the strictness margins, >= 1e-5, are far larger) and the
-#: relative gap 1e-6 (it only measures how optimal the cost is, not whether the certificate
-#: holds; 1e-6 is immaterial for a controller design). The certificate is always checked
-#: independently of these tolerances.
+#: Clarabel settings used unless overridden through ``solver_options``: Clarabel's own default
+#: tolerances (1e-8 on feasibility and duality gap), only ``max_iter`` raised. Tighter feasibility
+#: tolerances (1e-9) are not reliably reachable on these SDPs (near-identity discrete models,
+#: rank-deficient disturbance inputs, several LMIs active at the optimum): the iteration stalls at
+#: a dual residual of ~1e-9 and Clarabel reports "AlmostSolved" (optimal_inaccurate), for some
+#: data after perturbations of 1e-22. The strictness margins (>= 1e-5 in the scaled coordinates)
+#: are far larger than these residuals, and the certificate is checked independently anyway.
 CLARABEL_DEFAULTS: dict[str, float | int | bool] = {
     "tol_gap_abs": 1e-8,
-    "tol_gap_rel": 1e-6,
+    "tol_gap_rel": 1e-8,
     "tol_feas": 1e-8,
     "max_iter": 400,
 }
@@ -140,6 +146,12 @@ def _frozen(M: np.ndarray) -> np.ndarray:
     return M
 
 
+def _frozen_complex(M: np.ndarray) -> np.ndarray:
+    M = np.array(M, dtype=complex, copy=True)
+    M.setflags(write=False)
+    return M
+
+
 def _min_eig_normalized(M: np.ndarray) -> float:
     """Smallest eigenvalue of the Jacobi-normalised symmetric matrix ``D^-1/2 M D^-1/2``.
 
@@ -179,7 +191,10 @@ def _solve(problem: cp.Problem, solver_options: Mapping | None, what: str) -> tu
     opts = {**CLARABEL_DEFAULTS, **dict(solver_options or {})}
     t0 = time.perf_counter()
     try:
-        problem.solve(solver=cp.CLARABEL, **opts)
+        with warnings.catch_warnings():
+            # cvxpy warns "Solution may be inaccurate"; the status is checked right below
+            warnings.filterwarnings("ignore", message="Solution may be inaccurate")
+            problem.solve(solver=cp.CLARABEL, **opts)
     except cp.error.SolverError as exc:
         # cvxpy raises when Clarabel stops with NumericalError/InsufficientProgress
         raise _status_error(what, "solver_error") from exc
@@ -190,7 +205,16 @@ def _solve(problem: cp.Problem, solver_options: Mapping | None, what: str) -> tu
     return wall, float(solver_time) if solver_time is not None else float("nan")
 
 
-def _raise_if_failed(what: str, certificate: Certificate) -> None:
+def raise_if_certificate_failed(what: str, certificate: Mapping[str, tuple]) -> None:
+    """Raise :class:`LMIDesignError` naming every failed check (name, value, bound).
+
+    Parameters
+    ----------
+    what : str
+        Prefix of the message (the design name).
+    certificate : mapping
+        Check name -> (value, bound, ok).
+    """
     failed = {k: v for k, v in certificate.items() if not v[2]}
     if not failed:
         return
@@ -279,8 +303,10 @@ def h2_norm_discrete(
     n = A.shape[0]
     if np.max(np.abs(np.linalg.eigvals(A))) >= 1.0:
         return float("inf")
-    d = _gramian_scaling(A, B) if state_scaling is None else _positive_scaling(
-        state_scaling, n, "state_scaling"
+    d = (
+        _gramian_scaling(A, B)
+        if state_scaling is None
+        else _positive_scaling(state_scaling, n, "state_scaling")
     )
     As = A / d[:, None] * d[None, :]
     Bs = B / d[:, None]
@@ -297,6 +323,47 @@ def _sigma_max_discrete(A, B, C, D, theta: float) -> float:
     n = A.shape[0]
     G = C @ np.linalg.solve(np.exp(1j * theta) * np.eye(n) - A, B) + D
     return float(np.linalg.svd(G, compute_uv=False)[0])
+
+
+def _cayley(A, B, C, D):
+    """Bilinear map ``z = (1 + s) / (1 - s)`` of a discrete system (requires -1 not in eig A).
+
+    ``G_c(s) = G_d((1 + s) / (1 - s))``; the unit circle ``e^{j theta}`` maps to ``s = j w`` with
+    ``w = tan(theta / 2)``.
+    """
+    n = A.shape[0]
+    Fi = np.linalg.solve(np.eye(n) + A, np.eye(n))
+    Ac = Fi @ (A - np.eye(n))
+    Bc = math.sqrt(2.0) * Fi @ B
+    Cc = math.sqrt(2.0) * C @ Fi
+    Dc = D - C @ Fi @ B
+    return Ac, Bc, Cc, Dc
+
+
+def _hamiltonian_crossings(Ac, Bc, Cc, Dc, g: float) -> np.ndarray:
+    """Frequencies ``w >= 0`` where a singular value of the continuous ``G_c(jw)`` equals ``g``.
+
+    They are the imaginary-axis eigenvalues ``j w`` of the Hamiltonian (g > sigma_max(Dc))::
+
+        [[F, g Bc R^-1 Bc'], [-g Cc' S^-1 Cc, -F']],   F = Ac + Bc R^-1 Dc' Cc,
+        R = g^2 I - Dc' Dc,  S = g^2 I - Dc Dc'.
+    """
+    m = Bc.shape[1]
+    p = Cc.shape[0]
+    R = g * g * np.eye(m) - Dc.T @ Dc
+    S = g * g * np.eye(p) - Dc @ Dc.T
+    Ri = np.linalg.solve(R, np.eye(m))
+    Si = np.linalg.solve(S, np.eye(p))
+    F = Ac + Bc @ Ri @ Dc.T @ Cc
+    Hm = np.block([[F, g * Bc @ Ri @ Bc.T], [-g * Cc.T @ Si @ Cc, -F.T]])
+    ev = np.linalg.eigvals(Hm)
+    scale = max(np.linalg.norm(Hm, 1), 1e-300)
+    return np.sort(ev[(np.abs(ev.real) <= 1e-9 * scale) & (ev.imag >= 0.0)].imag)
+
+
+def _sv_crossings_discrete(A, B, C, D, g: float) -> np.ndarray:
+    """Frequencies theta in [0, pi] (rad/sample) where a singular value of G(e^{j theta}) = g."""
+    return 2.0 * np.arctan(_hamiltonian_crossings(*_cayley(A, B, C, D), g))
 
 
 def hinf_norm_discrete(
@@ -347,8 +414,10 @@ def hinf_norm_discrete(
     D = np.zeros((p, m)) if D is None else _as2d(D, "D")
     if np.max(np.abs(np.linalg.eigvals(A))) >= 1.0:
         return float("inf"), float("nan")
-    d = _gramian_scaling(A, B) if state_scaling is None else _positive_scaling(
-        state_scaling, n, "state_scaling"
+    d = (
+        _gramian_scaling(A, B)
+        if state_scaling is None
+        else _positive_scaling(state_scaling, n, "state_scaling")
     )
     A = A / d[:, None] * d[None, :]
     B = B / d[:, None]
@@ -366,28 +435,14 @@ def hinf_norm_discrete(
     k = int(np.argmax(vals))
     g_lb, th_pk = float(vals[k]), float(thetas[k])
 
-    # bilinear transform
-    Ipa = np.eye(n) + A
-    Fi = np.linalg.solve(Ipa, np.eye(n))
-    Ac = Fi @ (A - np.eye(n))
-    Bc = math.sqrt(2.0) * Fi @ B
-    Cc = math.sqrt(2.0) * C @ Fi
-    Dc = D - C @ Fi @ B
+    Ac, Bc, Cc, Dc = _cayley(A, B, C, D)
     g_lb = max(g_lb, float(np.linalg.svd(Dc, compute_uv=False)[0]) if Dc.size else 0.0)
 
     for _ in range(max_iter):
         g = (1.0 + 2.0 * rtol) * g_lb
         if g <= 0.0:
             break
-        R = g * g * np.eye(m) - Dc.T @ Dc
-        S = g * g * np.eye(p) - Dc @ Dc.T
-        Ri = np.linalg.solve(R, np.eye(m))
-        Si = np.linalg.solve(S, np.eye(p))
-        F = Ac + Bc @ Ri @ Dc.T @ Cc
-        Hm = np.block([[F, g * Bc @ Ri @ Bc.T], [-g * Cc.T @ Si @ Cc, -F.T]])
-        ev = np.linalg.eigvals(Hm)
-        scale = max(np.linalg.norm(Hm, 1), 1e-300)
-        w = np.sort(ev[(np.abs(ev.real) <= 1e-9 * scale) & (ev.imag >= 0.0)].imag)
+        w = _hamiltonian_crossings(Ac, Bc, Cc, Dc, g)
         if w.size == 0:
             break
         cand = w if w.size == 1 else np.concatenate([0.5 * (w[:-1] + w[1:]), w])
@@ -401,8 +456,12 @@ def hinf_norm_discrete(
     # local polish of the peak
     lo, hi = max(th_pk * 0.8 - 1e-9, 0.0), min(th_pk * 1.25 + 1e-9, np.pi)
     if hi > lo:
-        res = minimize_scalar(lambda t: -sig(t), bounds=(lo, hi), method="bounded",
-                              options={"xatol": 1e-12 * max(hi, 1e-6)})
+        res = minimize_scalar(
+            lambda t: -sig(t),
+            bounds=(lo, hi),
+            method="bounded",
+            options={"xatol": 1e-12 * max(hi, 1e-6)},
+        )
         if -res.fun > g_lb:
             g_lb, th_pk = float(-res.fun), float(res.x)
     return g_lb, th_pk
@@ -544,7 +603,7 @@ def default_inner_weights(Ts: float = 0.012) -> dict:
         so ||pi -> z||_inf >= 1 and rho <= 1 is infeasible. Because (39)-(42) share X (and (40)
         shares P with the H2 bound) the H-infinity constraint moves the design even when the
         H2-optimal gain already meets it: rho = 4 drives the damping down to ~0.65 and the
-        fastest poles up to ~20 rad/s (high gains); rho = 9 keeps a damping >= 0.73 and poles
+        fastest poles up to ~20 rad/s (high gains); rho = 9 keeps a damping >= 0.72 and poles
         within 2.6 ... 13.5 rad/s while still guaranteeing a bound of 3 (achieved: ~1.7).
     epsilon = 0.5
         (41) keeps every discrete pole right of Re(z) = 0.5: no pole near the negative real
@@ -613,7 +672,8 @@ class MixedH2HinfDesign:
     n_blocks : int
         Number of independent SDPs solved (see ``decompose`` of :func:`design_mixed_h2_hinf`).
     solve_time : float
-        Wall-clock time of ``problem.solve`` (cvxpy compilation + Clarabel), s.
+        Wall-clock time of ``problem.solve`` (cvxpy compilation + Clarabel), summed over the
+        blocks, s.
     solver_time : float
         Clarabel's own solve time, s.
     state_scaling, input_scaling : arrays
@@ -671,8 +731,13 @@ def _inner_lmi_matrices(A, Bu, Bpi, H, Du, Dpi, rho, epsilon, varpi, X, Y, P, N)
     )
     L41 = AXBY + AXBY.T - 2.0 * epsilon * X
     L42 = np.block([[varpi * X, -AXBY], [-AXBY.T, varpi * X]])  # = -(42) matrix
-    return {"lmi39_h2": L39, "lmi40_hinf": L40, "lmi41_real_part": L41, "lmi42_disc": L42,
-            "X_positive": X}
+    return {
+        "lmi39_h2": L39,
+        "lmi40_hinf": L40,
+        "lmi41_real_part": L41,
+        "lmi42_disc": L42,
+        "X_positive": X,
+    }
 
 
 def certify_mixed_h2_hinf(
@@ -742,9 +807,7 @@ def certify_mixed_h2_hinf(
     """
     A, Bu, Bpi = _as2d(A, "A"), _as2d(Bu, "Bu"), _as2d(Bpi, "Bpi")
     H, Du, Dpi = _as2d(H, "H"), _as2d(Du, "Du"), _as2d(Dpi, "Dpi")
-    K, X, Y, P, N = (_as2d(M, nm) for M, nm in ((K, "K"), (X, "X"), (Y, "Y"), (P, "P"),
-                                                  (N, "N")))
-    n = A.shape[0]
+    K, X, Y, P, N = (_as2d(M, nm) for M, nm in ((K, "K"), (X, "X"), (Y, "Y"), (P, "P"), (N, "N")))
     cert: Certificate = {}
     values: dict = {}
     lmis = _inner_lmi_matrices(A, Bu, Bpi, H, Du, Dpi, rho, epsilon, varpi, X, Y, P, N)
@@ -777,8 +840,16 @@ def certify_mixed_h2_hinf(
     h2b = math.sqrt(trn) if trn > 0 else 0.0
     cert["hinf_norm"] = (hinf, hb * (1.0 + hinf_rtol), bool(hinf <= hb * (1.0 + hinf_rtol)))
     cert["h2_norm"] = (h2, h2b, bool(h2 <= h2b))
-    values.update(h2=h2, h2_bound=h2b, hinf=hinf, hinf_bound=hb, hinf_frequency=th,
-                  poles=poles, spectral_radius=srad, min_real_part=minre)
+    values.update(
+        h2=h2,
+        h2_bound=h2b,
+        hinf=hinf,
+        hinf_bound=hb,
+        hinf_frequency=th,
+        poles=poles,
+        spectral_radius=srad,
+        min_real_part=minre,
+    )
     return cert, values
 
 
@@ -790,8 +861,9 @@ def _inner_auto_scaling(A, Bu, Bpi, H, Du) -> tuple[np.ndarray, np.ndarray]:
         Rw = Du.T @ Du
         Sw = H.T @ Du
         reg = 1e-9 * max(np.trace(Rw) / m, 1e-12)
-        Pd = sla.solve_discrete_are(A, Bu, Qw + 1e-12 * np.trace(Qw) / n * np.eye(n),
-                                    Rw + reg * np.eye(m), s=Sw)
+        Pd = sla.solve_discrete_are(
+            A, Bu, Qw + 1e-12 * np.trace(Qw) / n * np.eye(n), Rw + reg * np.eye(m), s=Sw
+        )
         K0 = -np.linalg.solve(Rw + reg * np.eye(m) + Bu.T @ Pd @ Bu, Bu.T @ Pd @ A + Sw.T)
         Acl = A + Bu @ K0
         if not np.max(np.abs(np.linalg.eigvals(Acl))) < 1.0:
@@ -804,8 +876,9 @@ def _inner_auto_scaling(A, Bu, Bpi, H, Du) -> tuple[np.ndarray, np.ndarray]:
         d = d * np.sqrt(np.abs(np.diag(W)))
         d = np.maximum(d, 1e-12 * d.max())
         Ks = K0 * d[None, :]
-        Ws = sla.solve_discrete_lyapunov(Acl / d[:, None] * d[None, :],
-                                         (Bn / d[:, None]) @ (Bn / d[:, None]).T)
+        Ws = sla.solve_discrete_lyapunov(
+            Acl / d[:, None] * d[None, :], (Bn / d[:, None]) @ (Bn / d[:, None]).T
+        )
         s = np.sqrt(np.abs(np.diag(Ks @ Ws @ Ks.T)))
         s = np.maximum(s, 1e-12 * max(s.max(), 1e-300))
         if not (np.all(np.isfinite(d)) and np.all(np.isfinite(s)) and s.max() > 0):
@@ -820,18 +893,22 @@ def _decouple(A, Bu, Bpi, H, Du, Dpi) -> list[tuple[np.ndarray, ...]] | None:
 
     Nodes are the states, the inputs u, the disturbances pi and the outputs z; every nonzero entry
     of A, Bu, Bpi, H, Du, Dpi is an edge. Returns a list of index arrays (states, u, pi, z) per
-    component, or None when there is only one component or a component has no state.
+    component, or None when there is only one component or a component lacks a state, an input,
+    a disturbance or an output (then the problem is solved as a whole).
     """
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
-
     n, m = Bu.shape
     mp = Bpi.shape[1]
     nz = H.shape[0]
     off_u, off_p, off_z = n, n + m, n + m + mp
     rows, cols = [], []
-    for M, ro, co in ((A, 0, 0), (Bu, 0, off_u), (Bpi, 0, off_p), (H, off_z, 0),
-                      (Du, off_z, off_u), (Dpi, off_z, off_p)):
+    for M, ro, co in (
+        (A, 0, 0),
+        (Bu, 0, off_u),
+        (Bpi, 0, off_p),
+        (H, off_z, 0),
+        (Du, off_z, off_u),
+        (Dpi, off_z, off_p),
+    ):
         r, c = np.nonzero(M)
         rows.append(r + ro)
         cols.append(c + co)
@@ -849,14 +926,13 @@ def _decouple(A, Bu, Bpi, H, Du, Dpi) -> list[tuple[np.ndarray, ...]] | None:
         iu = idx[(idx >= off_u) & (idx < off_p)] - off_u
         ip = idx[(idx >= off_p) & (idx < off_z)] - off_p
         iz = idx[idx >= off_z] - off_z
-        if ix.size == 0:
-            return None
+        if min(ix.size, iu.size, ip.size, iz.size) == 0:
+            return None  # degenerate block (no state, input, disturbance or output): no split
         out.append((ix, iu, ip, iz))
     return out
 
 
-def _solve_mixed_block(A, Bu, Bpi, H, Du, Dpi, rho, epsilon, varpi, d, s, margin,
-                       solver_options):
+def _solve_mixed_block(A, Bu, Bpi, H, Du, Dpi, rho, epsilon, varpi, d, s, margin, solver_options):
     """Solve (39)-(42) for one block in the scaled coordinates; return original-coordinate data."""
     n, m = Bu.shape
     mp = Bpi.shape[1]
@@ -888,8 +964,9 @@ def _solve_mixed_block(A, Bu, Bpi, H, Du, Dpi, rho, epsilon, varpi, d, s, margin
     else:  # pragma: no cover - degenerate block without performance output
         N = None
         l39 = G
-        l40 = cp.bmat([[P, AXBY, Bps], [AXBY.T, G, np.zeros((n, mp))],
-                       [Bps.T, np.zeros((mp, n)), np.eye(mp)]])
+        l40 = cp.bmat(
+            [[P, AXBY, Bps], [AXBY.T, G, np.zeros((n, mp))], [Bps.T, np.zeros((mp, n)), np.eye(mp)]]
+        )
         objective = cp.Constant(0.0)
     # (42) after the constant congruence T = [[I, 0], [I/sqrt(h), I/sqrt(h)]]:
     # T [[varpi X, -AXBY], [*, varpi X]] T' =
@@ -1041,9 +1118,19 @@ def design_mixed_h2_hinf(
     status = cp.OPTIMAL
     for ix, iu, ip, iz in blocks:
         sub = _solve_mixed_block(
-            A[np.ix_(ix, ix)], Bu[np.ix_(ix, iu)], Bpi[np.ix_(ix, ip)], H[np.ix_(iz, ix)],
-            Du[np.ix_(iz, iu)], Dpi[np.ix_(iz, ip)], rho, epsilon, varpi, d[ix], s[iu],
-            margin, solver_options,
+            A[np.ix_(ix, ix)],
+            Bu[np.ix_(ix, iu)],
+            Bpi[np.ix_(ix, ip)],
+            H[np.ix_(iz, ix)],
+            Du[np.ix_(iz, iu)],
+            Dpi[np.ix_(iz, ip)],
+            rho,
+            epsilon,
+            varpi,
+            d[ix],
+            s[iu],
+            margin,
+            solver_options,
         )
         Xb, Yb, Pb, Nb, Kb, w_b, t_b = sub
         Xo[np.ix_(ix, ix)] = Xb
@@ -1055,18 +1142,48 @@ def design_mixed_h2_hinf(
         stime += t_b
 
     cert, vals = certify_mixed_h2_hinf(
-        A, Bu, Bpi, H, Du, Dpi, rho, epsilon, varpi, Ko, Xo, Yo, Po, Nv,
-        lmi_margin=lmi_margin, hinf_rtol=hinf_rtol, state_scaling=d,
+        A,
+        Bu,
+        Bpi,
+        H,
+        Du,
+        Dpi,
+        rho,
+        epsilon,
+        varpi,
+        Ko,
+        Xo,
+        Yo,
+        Po,
+        Nv,
+        lmi_margin=lmi_margin,
+        hinf_rtol=hinf_rtol,
+        state_scaling=d,
     )
-    _raise_if_failed("design_mixed_h2_hinf", cert)
+    raise_if_certificate_failed("design_mixed_h2_hinf", cert)
     return MixedH2HinfDesign(
-        K=_frozen(Ko), X=_frozen(Xo), Y=_frozen(Yo), P=_frozen(Po), N=_frozen(Nv),
-        rho=float(rho), epsilon=float(epsilon), varpi=float(varpi),
-        h2_bound=vals["h2_bound"], hinf_bound=vals["hinf_bound"], h2=vals["h2"],
-        hinf=vals["hinf"], hinf_frequency=vals["hinf_frequency"],
-        poles=np.array(vals["poles"]), spectral_radius=vals["spectral_radius"],
-        min_real_part=vals["min_real_part"], solver_status=str(status), n_blocks=len(blocks),
-        solve_time=wall, solver_time=stime, state_scaling=_frozen(d), input_scaling=_frozen(s),
+        K=_frozen(Ko),
+        X=_frozen(Xo),
+        Y=_frozen(Yo),
+        P=_frozen(Po),
+        N=_frozen(Nv),
+        rho=float(rho),
+        epsilon=float(epsilon),
+        varpi=float(varpi),
+        h2_bound=vals["h2_bound"],
+        hinf_bound=vals["hinf_bound"],
+        h2=vals["h2"],
+        hinf=vals["hinf"],
+        hinf_frequency=vals["hinf_frequency"],
+        poles=_frozen_complex(vals["poles"]),
+        spectral_radius=vals["spectral_radius"],
+        min_real_part=vals["min_real_part"],
+        solver_status=str(status),
+        n_blocks=len(blocks),
+        solve_time=wall,
+        solver_time=stime,
+        state_scaling=_frozen(d),
+        input_scaling=_frozen(s),
         certificate=cert,
     )
 
@@ -1131,9 +1248,7 @@ def mismatch_gain(A: np.ndarray, B: np.ndarray, P: np.ndarray, R: np.ndarray) ->
     return -np.linalg.solve(R + B.T @ PB, PB.T @ A)
 
 
-def mismatch_gain_batch(
-    A: np.ndarray, B: np.ndarray, P: np.ndarray, R: np.ndarray
-) -> np.ndarray:
+def mismatch_gain_batch(A: np.ndarray, B: np.ndarray, P: np.ndarray, R: np.ndarray) -> np.ndarray:
     """Vectorised (26) for a stack of models.
 
     Parameters
@@ -1397,10 +1512,15 @@ def certify_outer_lyapunov(
     cert["P_positive"] = (-pmin, -cm, bool(pmin > cm))
 
     Kv = mismatch_gain_batch(A, B, P, R)
-    lam_v = np.array([np.linalg.eigvalsh(_decrease_matrix(A[i], B[i], P, Q, R, Kv[i]))[-1]
-                      for i in range(A.shape[0])])
-    rad_v = np.array([np.max(np.abs(np.linalg.eigvals(A[i] + B[i] @ Kv[i])))
-                      for i in range(A.shape[0])])
+    lam_v = np.array(
+        [
+            np.linalg.eigvalsh(_decrease_matrix(A[i], B[i], P, Q, R, Kv[i]))[-1]
+            for i in range(A.shape[0])
+        ]
+    )
+    rad_v = np.array(
+        [np.max(np.abs(np.linalg.eigvals(A[i] + B[i] @ Kv[i]))) for i in range(A.shape[0])]
+    )
     cert["lmi23_vertices"] = (float(lam_v.max()), -cm, bool(lam_v.max() <= -cm))
     cert["spectral_radius_vertices"] = (float(rad_v.max()), 1.0, bool(rad_v.max() < 1.0))
 
@@ -1408,10 +1528,13 @@ def certify_outer_lyapunov(
     Ag = np.einsum("kv,vij->kij", iotas, A)
     Bg = np.einsum("kv,vij->kij", iotas, B)
     Kg = mismatch_gain_batch(Ag, Bg, P, R)
-    lam_g = max(np.linalg.eigvalsh(_decrease_matrix(Ag[k], Bg[k], P, Q, R, Kg[k]))[-1]
-                for k in range(iotas.shape[0]))
-    rad_g = max(np.max(np.abs(np.linalg.eigvals(Ag[k] + Bg[k] @ Kg[k])))
-                for k in range(iotas.shape[0]))
+    lam_g = max(
+        np.linalg.eigvalsh(_decrease_matrix(Ag[k], Bg[k], P, Q, R, Kg[k]))[-1]
+        for k in range(iotas.shape[0])
+    )
+    rad_g = max(
+        np.max(np.abs(np.linalg.eigvals(Ag[k] + Bg[k] @ Kg[k]))) for k in range(iotas.shape[0])
+    )
     cert["lmi23_grid"] = (float(lam_g), -cm, bool(lam_g <= -cm))
     cert["spectral_radius_grid"] = (float(rad_g), 1.0, bool(rad_g < 1.0))
     values = {
@@ -1647,7 +1770,8 @@ def design_outer_lyapunov(
             raise LMIDesignError(
                 "design_outer_lyapunov: check 'solver_status' failed: no feasibility trial "
                 f"solved to 'optimal' (trials: {trials[-3:]})",
-                check="solver_status", value=trials[-1][1] if trials else "none",
+                check="solver_status",
+                value=trials[-1][1] if trials else "none",
                 bound="optimal",
             )
         while hi / lo - 1.0 > opt_rtol:
@@ -1665,19 +1789,31 @@ def design_outer_lyapunov(
     So = Ss * e[:, None] * e[None, :]
     Yo = np.array([Yv * v[:, None] * e[None, :] for Yv in Ys_val])
 
-    cert, vals = certify_outer_lyapunov(A, B, Q, R, P, certificate_margin=cmargin,
-                                        grid_divisions=grid_divisions)
-    _raise_if_failed("design_outer_lyapunov", cert)
+    cert, vals = certify_outer_lyapunov(
+        A, B, Q, R, P, certificate_margin=cmargin, grid_divisions=grid_divisions
+    )
+    raise_if_certificate_failed("design_outer_lyapunov", cert)
     return OuterLyapunovDesign(
-        P=_frozen(P), S=_frozen(So), Y=_frozen(Yo), K_vertices=_frozen(vals["K_vertices"]),
+        P=_frozen(P),
+        S=_frozen(So),
+        Y=_frozen(Yo),
+        K_vertices=_frozen(vals["K_vertices"]),
         schedule=MismatchGainSchedule.from_vertices(A, B, P, R),
-        trace_P=float(np.trace(P)), trace_lower_bound=t_lb,
+        trace_P=float(np.trace(P)),
+        trace_lower_bound=t_lb,
         lmi_certificate_margin=float(vals["lmi23_vertex_eigs"].max()),
         grid_certificate_margin=vals["lmi23_grid_max"],
         spectral_radius_vertices=_frozen(vals["spectral_radius_vertices"]),
-        margin=delta, certificate_margin=cmargin, method=method, trials=tuple(trials),
-        solver_status=status, solve_time=wall, solver_time=stime,
-        state_scaling=_frozen(e), input_scaling=_frozen(v), certificate=cert,
+        margin=delta,
+        certificate_margin=cmargin,
+        method=method,
+        trials=tuple(trials),
+        solver_status=status,
+        solve_time=wall,
+        solver_time=stime,
+        state_scaling=_frozen(e),
+        input_scaling=_frozen(v),
+        certificate=cert,
     )
 
 
