@@ -54,21 +54,47 @@ def _cvx_solve(prob):
     return pr.status, g.value
 
 
-def test_qp_matches_independent_solver(outer_design, plant):
-    ctl = OuterController(plant.params, outer_design)
-    rng = np.random.default_rng(7)
+SCALE = np.array([0.1, 0.1, 0.03, 0.03, 0.1, 0.1, 0.05, 0.05, 0.05, 0.05])
+
+
+@pytest.fixture(scope="module")
+def controller(outer_design, plant):
+    return OuterController(plant.params, outer_design)
+
+
+def test_compiled_step_equals_numpy_reference(outer_design, controller):
+    """The fused compiled step (interpolation, K(zeta), tightening, condensation) equals the
+    plain numpy construction of the same QP."""
+    rng = np.random.default_rng(3)
     lpv = outer_design.lpv
     R = np.diag(outer_design.config.R)
-    compared = 0
-    for _ in range(500):
+    mpc = controller.mpc
+    for _ in range(50):
         zeta = rng.uniform(-1, 1, 2)
-        A, B, _ = lpv.at(zeta)
-        K = mismatch_gain(A, B, outer_design.P, R)
-        x0 = rng.normal(0, 1, 10) * np.array(
-            [0.1, 0.1, 0.03, 0.03, 0.1, 0.1, 0.05, 0.05, 0.05, 0.05]
-        )
-        ctl.mpc.reset()
-        sol = ctl.mpc.solve(A, B, K, x0)
+        x0 = rng.normal(0, 1, 10) * SCALE
+        iota, _ = lpv.weights(zeta)
+        mpc.reset()
+        sol, K, A, B = mpc.solve_at(iota, x0)
+        A2, B2, _ = lpv.at(zeta)
+        K2 = mismatch_gain(A2, B2, outer_design.P, R)
+        ref = mpc.build(A2, B2, K2, x0)
+        np.testing.assert_allclose(K, K2, rtol=1e-12, atol=1e-12)
+        for name in ("H", "f", "C", "upper", "tightened_E", "tightened_V", "terminal_rhs"):
+            np.testing.assert_allclose(
+                getattr(sol.problem, name), getattr(ref, name), rtol=1e-11, atol=1e-11
+            )
+
+
+def test_qp_matches_independent_solver(outer_design, controller):
+    rng = np.random.default_rng(7)
+    lpv = outer_design.lpv
+    compared = tried = 0
+    while compared < 500 and tried < 2000:
+        tried += 1
+        iota, _ = lpv.weights(rng.uniform(-1, 1, 2))
+        x0 = rng.normal(0, 1, 10) * SCALE
+        controller.mpc.reset()
+        sol, _, _, _ = controller.mpc.solve_at(iota, x0)
         if sol.fallback:
             continue
         status, g = _cvx_solve(sol.problem)
@@ -76,26 +102,59 @@ def test_qp_matches_independent_solver(outer_design, plant):
         scale = max(1.0, np.abs(g).max())
         np.testing.assert_allclose(sol.g.ravel(), g, atol=1e-6 * scale)
         compared += 1
-    assert compared > 250
+    assert compared == 500
 
 
-def test_infeasible_qp_takes_fallback(outer_design, plant):
-    ctl = OuterController(plant.params, outer_design)
-    A, B, _ = outer_design.lpv.at(np.zeros(2))
-    K = mismatch_gain(A, B, outer_design.P, np.diag(outer_design.config.R))
+def test_infeasible_qp_takes_fallback(outer_design, controller):
+    mpc = controller.mpc
+    mpc.reset()
+    iota, _ = outer_design.lpv.weights(np.zeros(2))
     far = np.zeros(10)
     far[0] = 5.0  # 5 m outside E: no admissible nominal plan
-    sol = ctl.mpc.solve(A, B, K, far)
+    sol, _, _, _ = mpc.solve_at(iota, far)
     assert sol.status != 1 and sol.fallback == "feedback"
-    assert np.all(sol.g == 0)
-    ok = ctl.mpc.solve(A, B, K, np.zeros(10))
+    assert np.all(sol.g == 0) and np.all(sol.x_nom_now == 0)  # K(zeta) acts on the whole error
+    ok, _, _, _ = mpc.solve_at(iota, np.zeros(10))
     assert ok.status == 1 and not ok.fallback
-    again = ctl.mpc.solve(A, B, K, far)
+    again, _, _, _ = mpc.solve_at(iota, far)
     assert again.fallback == "shifted"
+    np.testing.assert_allclose(again.x_nom_now, ok.x_nom[1])
+    third, _, _, _ = mpc.solve_at(iota, far)
+    assert third.fallback == "feedback"  # a second failure in a row: no stale plan
 
 
-def test_outer_step_outputs_finite_attitude(outer_design, plant, trim):
-    ctl = OuterController(plant.params, outer_design)
+def test_literal_initial_condition_makes_mpc_trivial(outer_design, controller):
+    """Eq. (33) read literally: the nominal starts at 0, so g = 0 is optimal and feasible."""
+    rng = np.random.default_rng(11)
+    for _ in range(20):
+        iota, _ = outer_design.lpv.weights(rng.uniform(-1, 1, 2))
+        controller.mpc.reset()
+        sol, _, _, _ = controller.mpc.solve_at(iota, np.zeros(10))
+        assert sol.status == 1
+        assert np.abs(sol.g).max() < 1e-9
+
+
+@pytest.mark.parametrize("policy", ["terminal", "zero", "hold"])
+def test_policy_beyond_control_horizon(outer_design, controller, policy):
+    """What g is for i >= Nc: K x_nom (terminal), 0, or g_{Nc-1}, checked on the prediction."""
+    from tiltrotor.control.mpc import TubeMPC
+
+    m = controller.mpc
+    mpc = TubeMPC(m.Q, m.R, m.P, m.E, m.V, m.W, m.F, m.fo, m.Np, m.Nc, policy)
+    A, B, _ = outer_design.lpv.at(np.array([0.3, -0.2]))
+    K = mismatch_gain(A, B, outer_design.P, np.diag(outer_design.config.R))
+    x0 = np.random.default_rng(2).normal(0, 1, 10) * SCALE
+    sol = mpc.solve(A, B, K, x0)
+    assert sol.status == 1
+    g = sol.g
+    for i in range(m.Nc, m.Np):
+        u_i = {"terminal": K @ sol.x_nom[i], "zero": np.zeros(2), "hold": g[-1]}[policy]
+        np.testing.assert_allclose(sol.x_nom[i + 1], A @ sol.x_nom[i] + B @ u_i, atol=1e-12)
+
+
+def test_outer_step_outputs_finite_attitude(controller, trim):
+    ctl = controller
+    ctl.reset()
     x = trim.x.copy()
     x[0] = 0.2
     out = ctl.step(x, np.zeros((2, 3)), trim.u)

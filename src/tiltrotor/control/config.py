@@ -90,7 +90,9 @@ def default_controller_path() -> Path:
     return Path(str(resources.files("tiltrotor") / "params" / "controller.toml"))
 
 
-def load_controller_config(path: str | Path | None = None, partial: bool = False) -> ControllerConfig:
+def load_controller_config(
+    path: str | Path | None = None, partial: bool = False
+) -> ControllerConfig:
     """Load and validate a controller configuration.
 
     Parameters

@@ -57,6 +57,7 @@ class MPCSolution:
     status: int  # DAQP exit flag (1 = optimal)
     fallback: str  # "", "shifted" or "feedback"
     problem: MPCProblem
+    x_nom_now: np.ndarray  # nominal state the mismatch e_hat = x - x_nom_now refers to
 
 
 class TubeMPC:
@@ -179,38 +180,234 @@ class TubeMPC:
         )
 
     def solve(self, A, B, K, x0) -> MPCSolution:
-        """Build and solve; on failure use the shifted previous plan, then g = 0 (K e alone)."""
+        """Build (numpy) and solve; on failure the shifted previous plan, then K e alone."""
         prob = self.build(A, B, K, x0)
+        px = np.einsum("ijk,k->ij", prob.Phi, x0)
+        return self._solve_problem(prob, px, x0)
+
+    def _solve_problem(self, prob: MPCProblem, px: np.ndarray, x0: np.ndarray) -> MPCSolution:
+        """DAQP on a condensed problem; px[i] = Phi_i x0 (the free response)."""
         nv = self.m * self.Nc
         if np.any(prob.lower > prob.upper):
             status = -1  # a tightened set is empty: infeasible before solving
             g = None
         else:
+            nc = prob.C.shape[0]
+            if getattr(self, "_sense", None) is None or self._sense.size != nc:
+                self._sense = np.zeros(nc, dtype=np.int32)
             g, _, status, _ = daqp.solve(
                 np.ascontiguousarray(prob.H),
                 np.ascontiguousarray(prob.f),
                 np.ascontiguousarray(prob.C),
                 np.ascontiguousarray(prob.upper),
                 np.ascontiguousarray(prob.lower),
-                np.zeros(prob.C.shape[0], dtype=np.int32),
+                self._sense,
             )
         fallback = ""
+        x_now = x0
         if status != 1 or g is None or not np.all(np.isfinite(g)):
             if self._prev is not None:
-                g = np.concatenate([self._prev[self.m :], self._prev[-self.m :]])
+                # Shifted previous plan; the mismatch then refers to the nominal state that plan
+                # predicted for now, so K(zeta) e_hat still acts.
+                g_prev, x_prev = self._prev
+                g = np.concatenate([g_prev[self.m :], g_prev[-self.m :]])
+                x_now = x_prev[1]
+                x_nom = np.vstack([x_prev[1:], x_prev[-1:]])  # the previous prediction, shifted
                 fallback = "shifted"
             else:
+                # No plan: nominal at the origin, the whole error is fed back by K(zeta).
                 g = np.zeros(nv)
+                x_now = np.zeros(self.n)
+                x_nom = np.zeros_like(px)
                 fallback = "feedback"
             self._prev = None  # a second failure in a row falls back to K e alone
         else:
             g = np.asarray(g, dtype=float)
-            self._prev = g.copy()
-        x_nom = np.einsum("ijk,k->ij", prob.Phi, x0) + np.einsum("ijk,k->ij", prob.Gam, g)
+            x_nom = px + np.einsum("ijk,k->ij", prob.Gam, g)
+            self._prev = (g.copy(), x_nom)
         return MPCSolution(
             g=g.reshape(self.Nc, self.m),
             x_nom=x_nom,
             status=int(status),
             fallback=fallback,
             problem=prob,
+            x_nom_now=x_now,
         )
+
+
+def _symbolic_qp(mpc: TubeMPC, A_list, B_list):
+    """CasADi expressions of the whole online step, in the vertex weights iota (4) and x0 (n).
+
+    Mirrors :meth:`TubeMPC.build` (a test checks equality) with A(iota), B(iota) and
+    K(iota) of (26) computed inside, so that one compiled call does interpolation, gain,
+    tightening and condensation.
+    """
+    import casadi as ca
+
+    n, m, Np, Nc = mpc.n, mpc.m, mpc.Np, mpc.Nc
+    nv = m * Nc
+    iota = ca.SX.sym("iota", len(A_list))
+    x0 = ca.SX.sym("x0", n)
+    A = sum(iota[i] * ca.DM(A_list[i]) for i in range(len(A_list)))
+    B = sum(iota[i] * ca.DM(B_list[i]) for i in range(len(B_list)))
+    P, Q, R = ca.DM(mpc.P), ca.DM(mpc.Q), ca.DM(mpc.R)
+    K = -ca.solve(R + B.T @ P @ B, B.T @ P @ A)
+    Af = A + B @ K
+    w = ca.DM(mpc.W)
+    # The terminal-set rows are tightened outside (one BLAS product per step is faster than
+    # unrolled scalar code for ~200 rows); here only the E and V directions.
+    D = ca.vertcat(ca.DM(np.eye(n)[: mpc.nE]), K)
+    h = [ca.SX.zeros(D.shape[0], 1)]
+    Mj = D
+    for _ in range(Np):
+        h.append(h[-1] + ca.fabs(Mj) @ w)
+        Mj = Mj @ Af
+    nE = mpc.nE
+    # Columns of Af^j scaled by the non-zero half-widths of W: h_{R_Np}(F_k) = sum |F AfW|_k.
+    nz = np.flatnonzero(mpc.W)
+    AfW, Pj = [], ca.SX.eye(n)
+    for _ in range(Np):
+        AfW.append(Pj[:, nz.tolist()] @ ca.diag(ca.DM(mpc.W[nz])))
+        Pj = Pj @ Af
+    Phi = [ca.SX.eye(n)]
+    Gam = [ca.SX.zeros(n, nv)]
+    ux_l, ug_l = [], []
+    for i in range(Np):
+        if i < Nc:
+            ux = ca.SX.zeros(m, n)
+            ug = ca.SX.zeros(m, nv)
+            ug[:, i * m : (i + 1) * m] = ca.SX.eye(m)
+        elif mpc.policy == "terminal":
+            ux = K @ Phi[i]
+            ug = K @ Gam[i]
+        elif mpc.policy == "zero":
+            ux = ca.SX.zeros(m, n)
+            ug = ca.SX.zeros(m, nv)
+        else:
+            ux = ca.SX.zeros(m, n)
+            ug = ca.SX.zeros(m, nv)
+            ug[:, (Nc - 1) * m : Nc * m] = ca.SX.eye(m)
+        ux_l.append(ux)
+        ug_l.append(ug)
+        Phi.append(A @ Phi[i] + B @ ux)
+        Gam.append(A @ Gam[i] + B @ ug)
+    Hm = ca.SX.zeros(nv, nv)
+    fv = ca.SX.zeros(nv, 1)
+    px = [x0] + [Phi[i] @ x0 for i in range(1, Np + 1)]
+    for i in range(1, Np + 1):
+        Wt = P if i == Np else Q
+        GW = Gam[i].T @ Wt
+        Hm += GW @ Gam[i]
+        fv += GW @ px[i]
+    for j in range(Nc):
+        Hm[j * m : (j + 1) * m, j * m : (j + 1) * m] += R
+    Hm, fv = 2 * Hm, 2 * fv
+    E = ca.DM(mpc.E)
+    V = ca.DM(mpc.V)
+    rows, lo, up = [], [], []
+    tE = [E - h[i][:nE] for i in range(Np + 1)]
+    for i in range(1, Np):
+        rows.append(Gam[i][:nE, :])
+        off = px[i][:nE]
+        up.append(tE[i] - off)
+        lo.append(-tE[i] - off)
+    tV = [V - h[i][nE : nE + m] for i in range(Np)]
+    for i in range(Np):
+        if i >= Nc and mpc.policy != "terminal":
+            continue
+        off = ux_l[i] @ x0
+        rows.append(ug_l[i])
+        up.append(tV[i] - off)
+        lo.append(-tV[i] - off)
+    F = ca.DM(mpc.F)
+    rows.append(F @ Gam[Np])
+    lo.append(ca.DM.ones(mpc.F.shape[0]) * -_INF)
+    up.append(ca.DM(mpc.fo) - F @ px[Np])  # the support of R_Np is subtracted outside
+    outs = {
+        "H": Hm,
+        "f": fv,
+        "C": ca.vertcat(*rows),
+        "lower": ca.vertcat(*lo),
+        "upper": ca.vertcat(*up),
+        "PhiX": ca.vertcat(*px),
+        "Gam": ca.vertcat(*Gam),
+        "tE": ca.vertcat(*tE),
+        "tV": ca.vertcat(*tV),
+        "AfW": ca.horzcat(*AfW),
+        "K": K,
+        "A": A,
+        "B": B,
+    }
+    return iota, x0, outs
+
+
+class CompiledTubeMPC(TubeMPC):
+    """:class:`TubeMPC` whose whole online step (A(iota), B(iota), K(iota), tightening and QP
+    condensation) is one compiled C function; DAQP solves the QP. ``solve_at(iota, x0)``."""
+
+    def __init__(self, A_list, B_list, *args, **kw):
+        super().__init__(*args, **kw)
+        import hashlib
+
+        import casadi as ca
+
+        from ..model.compiled import compile_native
+
+        self.A_list = np.asarray(A_list)
+        self.B_list = np.asarray(B_list)
+        iota, x0, outs = _symbolic_qp(self, self.A_list, self.B_list)
+        key = hashlib.sha256()
+        for a in (
+            self.A_list,
+            self.B_list,
+            self.P,
+            self.Q,
+            self.R,
+            self.E,
+            self.V,
+            self.W,
+            self.F,
+            self.fo,
+        ):
+            key.update(np.ascontiguousarray(a).tobytes())
+        key.update(f"{self.Np},{self.Nc},{self.policy}".encode())
+        fun = ca.Function(
+            f"tube_mpc_{key.hexdigest()[:12]}",
+            [iota, x0],
+            list(outs.values()),
+            ["iota", "x0"],
+            list(outs),
+        )
+        self._fn = compile_native(fun)
+        self._names = list(outs)
+
+    def evaluate(self, iota, x0) -> dict:
+        """All outputs of the compiled step as numpy arrays (shapes as in :meth:`build`)."""
+        return dict(zip(self._names, self._fn(iota, x0), strict=True))
+
+    def solve_at(self, iota, x0) -> tuple[MPCSolution, np.ndarray, np.ndarray, np.ndarray]:
+        """Solve at vertex weights iota; returns (solution, K, A, B)."""
+        o = self.evaluate(iota, x0)
+        n, Np = self.n, self.Np
+        nv = self.m * self.Nc
+        gam = o["Gam"].reshape(Np + 1, n, nv)
+        px = o["PhiX"].reshape(Np + 1, n)
+        # Terminal rows (31): Omega minus R_Np by the closed-form support on every facet, one
+        # BLAS product over the non-zero directions of W.
+        h_term = np.abs(self.F @ o["AfW"]).sum(axis=1)
+        upper = o["upper"]
+        upper[-h_term.size :] -= h_term
+        prob = MPCProblem(
+            H=o["H"],
+            f=o["f"],
+            C=o["C"],
+            lower=o["lower"],
+            upper=upper,
+            Phi=None,
+            Gam=gam,
+            const=0.0,
+            tightened_E=o["tE"].reshape(Np + 1, self.nE),
+            tightened_V=o["tV"].reshape(Np, self.m),
+            terminal_rhs=self.fo - h_term,
+        )
+        return self._solve_problem(prob, px, x0), o["K"], o["A"], o["B"]

@@ -22,7 +22,7 @@ from ..model.dynamics import pack_parameters, symbolic_model
 from ..model.params import PlantParameters
 from .config import OuterConfig
 from .lmi import design_outer_lyapunov, mismatch_gain
-from .mpc import MPCSolution, TubeMPC
+from .mpc import CompiledTubeMPC, MPCSolution
 from .outer_model import OuterLPV, build_outer_lpv, upsilon_to_attitude
 from .sets import Box, Polytope, RPIResult, max_rpi
 
@@ -156,8 +156,9 @@ class OuterController:
         self.lpv = design.lpv
         self.R = np.diag(cfg.R)
         om = design.omega.polytope
-        policy = "terminal" if cfg.beyond_Nc == "terminal" else cfg.beyond_Nc
-        self.mpc = TubeMPC(
+        self.mpc = CompiledTubeMPC(
+            self.lpv.A,
+            self.lpv.B,
             np.diag(cfg.Q),
             self.R,
             design.P,
@@ -168,7 +169,7 @@ class OuterController:
             om.b,
             cfg.Np,
             cfg.Nc,
-            policy,
+            cfg.beyond_Nc,
         )
         self._known = _n_xy_function(params)
         self.integral = np.zeros(2)
@@ -204,14 +205,13 @@ class OuterController:
         zeta = Rt @ ref[:, 2]
         g_eq = self.lpv.gamma_eq
         err = np.concatenate([e_pos, x[8:10] - g_eq, e_vel, x[18:20], self.integral])
-        A, B, clipped = self.lpv.at(zeta)
+        iota, clipped = self.lpv.weights(zeta)
         st.zeta_clipped += int(clipped)
-        K = mismatch_gain(A, B, self.design.P, self.R)
         x0 = err if self.cfg.initial_condition == "measured" else np.zeros(10)
-        sol = self.mpc.solve(A, B, K, x0)
+        sol, K, _, _ = self.mpc.solve_at(iota, x0)
         st.qp_status.append(sol.status)
         st.fallbacks += int(bool(sol.fallback))
-        e_hat = err - x0
+        e_hat = err - sol.x_nom_now
         d_ups = K @ e_hat + sol.g[0]
         ups_h = self.lpv.upsilon_gain @ zeta + d_ups
         ups = Rt.T @ ups_h
