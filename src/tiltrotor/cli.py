@@ -82,6 +82,54 @@ def _cmd_run(args) -> int:
     return 0
 
 
+def _cmd_design(args) -> int:
+    from .control.config import load_controller_config
+    from .control.design import get_design, tightened_bounds
+    from .model import load_parameters
+
+    params = load_parameters(args.params)
+    cfg = load_controller_config(args.controller)
+    design, cached = get_design(params, cfg, use_cache=not args.no_cache)
+    summary = design.summary()
+    summary.update(tightened_bounds(design))
+    summary["cached"] = cached
+    if args.json:
+        print(json.dumps(summary))
+        return 0
+    print(f"Design {design.key} ({'from cache' if cached else f'{design.seconds:.1f} s'})")
+    inner = summary.pop("inner")
+    print("Outer tube MPC")
+    for k in (
+        "trace_P",
+        "lmi_certificate_margin",
+        "spectral_radius_max",
+        "terminal_halfspaces",
+        "terminal_seconds",
+        "terminal_certified",
+        "terminal_worst_slack",
+        "lmi_seconds",
+    ):
+        print(f"  {k:<26} {summary[k]}")
+    print("  tightened |E| per step (x, y, gamma_1, gamma_2):")
+    for i, row in enumerate(summary["E_per_step"]):
+        print(f"    i={i}: " + "  ".join(f"{v:8.4f}" for v in row))
+    print("  tightened |V| per step (Upsilon_1, Upsilon_2):")
+    for i, row in enumerate(summary["V_per_step"]):
+        print(f"    i={i}: " + "  ".join(f"{v:8.4f}" for v in row))
+    print("Inner mixed H2/Hinf")
+    for k in (
+        "h2",
+        "h2_bound",
+        "hinf",
+        "hinf_bound",
+        "pole_radius",
+        "lmi_seconds",
+        "certificate_ok",
+    ):
+        print(f"  {k:<26} {inner[k]}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="tiltrotor", description=__doc__)
     sub = ap.add_subparsers(dest="command", required=True)
@@ -98,6 +146,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--swing", type=float, default=0.5, help="initial dgamma_1 [rad/s]")
     p.add_argument("--dt", type=float, default=1e-3, help="RK4 step [s]")
     p.set_defaults(func=_cmd_openloop)
+    p = sub.add_parser("design", help="compute (or load from cache) and summarise the design")
+    p.add_argument("--params", default=None)
+    p.add_argument("--controller", default=None)
+    p.add_argument("--no-cache", action="store_true", help="recompute and do not write the cache")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=_cmd_design)
+
     p = sub.add_parser("run", help="what the project runs end to end today (see README)")
     p.add_argument("--params", default=None)
     p.add_argument("--controller", default=None, help="controller TOML (default: shipped)")
