@@ -80,16 +80,7 @@ STEPS["all"] = [s for v in STEPS.values() for s in v]
 BOUNDS = np.array([0.01, 0.005, 0.005, 0.01])
 
 
-# Known failure (issue 3 stays open): a pitch step with x free accelerates the vehicle and the
-# load swing grows under the inner loop (|e_theta| ~ 0.016 rad after 3 s, bound 0.005). The
-# suspected cause is assumption A3: the servo reaction torque (thruster I_yy / body J_yy ~ 0.1)
-# reaches the pitch at relative degree 2, which the relative-degree-4 linearization cannot see.
-_KNOWN = pytest.mark.xfail(strict=True, reason="pitch step: load swing pumped, see comment")
-
-
-@pytest.mark.parametrize(
-    "case", [pytest.param(c, marks=_KNOWN) if c in ("theta", "all") else c for c in STEPS]
-)
+@pytest.mark.parametrize("case", list(STEPS))
 def test_hover_steps_on_full_plant(plant, trim, inner_design, case):
     res = hover_run(plant, trim, inner_design, STEPS[case], duration=3.5)
     after = res.t >= 3.0
@@ -102,9 +93,6 @@ def test_hover_steps_on_full_plant(plant, trim, inner_design, case):
     assert res.stats.nonfinite == 0
 
 
-@pytest.mark.xfail(
-    strict=True, reason="diverges: the same pitch/load instability as the pitch step"
-)
 def test_constant_disturbance_rejected(plant, trim, inner_design):
     res = hover_run(plant, trim, inner_design, [], duration=5.0, d=np.array([0.0, 0.0, -2.0]))
     assert abs(res.y[-1, 0] - res.r[-1, 0]) < 0.01

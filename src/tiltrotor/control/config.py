@@ -7,7 +7,6 @@ layout; missing keys take the shipped values only when the user passes ``partial
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -26,24 +25,14 @@ class InnerConfig:
     bandwidths: tuple[float, ...] = spec(len=4, gt=0, doc="rad/s")
     state_weights: tuple[float, ...] = spec(len=5, ge=0)
     rho: float = spec(gt=0)
-    epsilon_rate: float = spec(ge=0, doc="1/s")
-    varpi_rate: float = spec(gt=0, doc="1/s")
+    epsilon: float = spec(ge=0, lt=1, doc="lower bound of Re(z) of the closed-loop poles, (41)")
+    varpi: float = spec(gt=0, le=1, doc="radius of the pole disc, (42)")
     singular_det: float = spec(gt=0, lt=1)
     singular_damping: float = spec(gt=0)
 
-    @property
-    def epsilon(self) -> float:
-        """Lower bound of Re(z) of the closed-loop poles, (41)."""
-        return math.exp(-self.epsilon_rate * self.Ts)
-
-    @property
-    def varpi(self) -> float:
-        """Radius of the pole disc, (42)."""
-        return math.exp(-self.varpi_rate * self.Ts)
-
     def validate(self, prefix: str) -> None:
         if self.epsilon >= self.varpi:
-            raise ConfigError(f"{prefix}.epsilon_rate: the pole region is empty (epsilon >= varpi)")
+            raise ConfigError(f"{prefix}.epsilon: the pole region is empty (epsilon >= varpi)")
 
 
 @dataclass(frozen=True)

@@ -259,7 +259,7 @@ def _gramian_scaling(A: np.ndarray, B: np.ndarray) -> np.ndarray:
                 s = np.ones(n)
             Ab = A / s[:, None] * s[None, :]
             Bb = B / s[:, None]
-            W = sla.solve_discrete_lyapunov(Ab, Bb @ Bb.T, method="direct")
+            W = sla.solve_discrete_lyapunov(Ab, Bb @ Bb.T, method="bilinear")
             d = np.sqrt(np.abs(np.diag(W))) * s
         except (np.linalg.LinAlgError, ValueError):
             return np.ones(n)
