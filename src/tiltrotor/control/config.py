@@ -29,6 +29,7 @@ class InnerConfig:
     varpi: float = spec(gt=0, le=1, doc="radius of the pole disc, (42)")
     singular_det: float = spec(gt=0, lt=1)
     singular_damping: float = spec(gt=0)
+    reference_filter: float = spec(gt=0, doc="rad/s")
 
     def validate(self, prefix: str) -> None:
         if self.epsilon >= self.varpi:

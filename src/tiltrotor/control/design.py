@@ -25,6 +25,9 @@ from .outer import OuterDesign, design_outer
 
 __all__ = ["ControllerDesign", "get_design", "design_key"]
 
+#: Bumped whenever the pickled design classes change shape.
+DESIGN_FORMAT = 2
+
 
 @dataclass(frozen=True)
 class ControllerDesign:
@@ -49,7 +52,12 @@ class ControllerDesign:
 
 def design_key(params: PlantParameters, config: ControllerConfig) -> str:
     blob = json.dumps(
-        {"params": params.fingerprint(), "config": config.to_dict(), "version": __version__},
+        {
+            "params": params.fingerprint(),
+            "config": config.to_dict(),
+            "version": __version__,
+            "format": DESIGN_FORMAT,
+        },
         sort_keys=True,
     )
     return hashlib.sha256(blob.encode()).hexdigest()[:20]

@@ -23,7 +23,12 @@ from ..model.params import PlantParameters
 from .config import OuterConfig
 from .lmi import design_outer_lyapunov, mismatch_gain
 from .mpc import CompiledTubeMPC, MPCSolution
-from .outer_model import OuterLPV, build_outer_lpv, upsilon_to_attitude
+from .outer_model import (
+    OuterLPV,
+    build_outer_lpv,
+    equivalent_load_angles,
+    upsilon_to_attitude,
+)
 from .sets import Box, Polytope, RPIResult, max_rpi
 
 __all__ = ["OuterDesign", "design_outer", "OuterController", "OuterStats", "constraint_set"]
@@ -53,6 +58,7 @@ class OuterDesign:
     K_vertices: np.ndarray
     lyapunov: object
     omega: RPIResult
+    q_trim: np.ndarray
 
     def summary(self) -> dict:
         ly = self.lyapunov
@@ -99,7 +105,15 @@ def design_outer(params: PlantParameters, q_trim: np.ndarray, config: OuterConfi
     closed = [lpv.A[i] + lpv.B[i] @ K_v[i] for i in range(4)]
     X = constraint_set(config, K_v)
     omega = max_rpi(closed, Box.symmetric(np.array(config.W)), X, max_iter=config.rpi_max_iter)
-    return OuterDesign(config=config, lpv=lpv, P=P, K_vertices=K_v, lyapunov=ly, omega=omega)
+    return OuterDesign(
+        config=config,
+        lpv=lpv,
+        P=P,
+        K_vertices=K_v,
+        lyapunov=ly,
+        omega=omega,
+        q_trim=np.array(q_trim, dtype=float),
+    )
 
 
 def _n_xy_function(params: PlantParameters) -> ca.Function:
@@ -134,6 +148,7 @@ class OuterOutput:
     phi_d: float
     theta_d: float
     upsilon: np.ndarray  # inertial [Upsilon_1, Upsilon_2] [N]
+    delta_upsilon: np.ndarray  # heading-frame K e_hat + g_0 (the input constrained to V) [N]
     error: np.ndarray  # (10,) heading-frame error state
     solution: MPCSolution
     K: np.ndarray
@@ -172,6 +187,8 @@ class OuterController:
             cfg.beyond_Nc,
         )
         self._known = _n_xy_function(params)
+        self.q_trim = design.q_trim
+        self.rope_length = params.rope_length
         self.integral = np.zeros(2)
         self.stats = OuterStats()
 
@@ -204,7 +221,8 @@ class OuterController:
         e_vel = Rt @ (x[10:12] - ref[:, 1])
         zeta = Rt @ ref[:, 2]
         g_eq = self.lpv.gamma_eq
-        err = np.concatenate([e_pos, x[8:10] - g_eq, e_vel, x[18:20], self.integral])
+        gam, dgam = equivalent_load_angles(x[:10], x[10:], self.q_trim, self.rope_length)
+        err = np.concatenate([e_pos, gam - g_eq, e_vel, dgam, self.integral])
         iota, clipped = self.lpv.weights(zeta)
         st.zeta_clipped += int(clipped)
         x0 = err if self.cfg.initial_condition == "measured" else np.zeros(10)
@@ -220,4 +238,4 @@ class OuterController:
         st.attitude_saturated += int(sat)
         self.integral = self.integral + self.lpv.Ts * e_pos
         st.compute_seconds.append(time.perf_counter() - t0)
-        return OuterOutput(phi_d, theta_d, ups, err, sol, K)
+        return OuterOutput(phi_d, theta_d, ups, d_ups, err, sol, K)

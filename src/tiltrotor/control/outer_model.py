@@ -191,3 +191,48 @@ def upsilon_to_attitude(ups, n_xy, f_z: float, psi: float):
     arg_theta = (c * a1 + s * a2) / (f_z * np.cos(phi))
     theta = np.arcsin(np.clip(arg_theta, -1.0, 1.0))
     return float(phi), float(theta), bool(abs(arg_phi) > 1 or abs(arg_theta) > 1)
+
+
+def _rx(a):
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[1.0, 0, 0], [0, c, -s], [0, s, c]])
+
+
+def _ry(a):
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[c, 0, s], [0, 1.0, 0], [-s, 0, c]])
+
+
+def equivalent_load_angles(q, dq, q_trim, length: float):
+    """Load angles and rates re-expressed as if roll and pitch were at the trim.
+
+    The outer model (8) is linearized with the attitude frozen at the hover trim, but the load
+    angles gamma are measured relative to the body, which rolls and pitches: a body pitch of
+    d theta reads as a load swing of -d theta although the rope has not moved. Feeding that back
+    closes a spurious loop (the cascade then goes unstable). So the rope direction is taken in
+    the heading frame, d_H = Ry(theta) Rx(phi) d_C4(gamma), rotated into the trim attitude and
+    converted back to angles: gamma' with d_C4(gamma') = (Ry(theta_tr) Rx(phi_tr))' d_H. At the
+    trim attitude gamma' = gamma exactly.
+
+    Returns
+    -------
+    (gamma', dgamma') : ndarray (2,), ndarray (2,)
+    """
+    phi, theta = q[3], q[4]
+    g1, g2 = q[8], q[9]
+    c1, s1, c2, s2 = np.cos(g1), np.sin(g1), np.cos(g2), np.sin(g2)
+    l = length
+    d_b = np.array([-l * c1 * s2, l * s1, -l * c1 * c2])
+    L = l * np.array([[s1 * s2, -c1 * c2], [c1, 0.0], [s1 * c2, c1 * s2]])
+    R_act = _ry(theta) @ _rx(phi)
+    R_tr = _ry(q_trim[4]) @ _rx(q_trim[3])
+    # Body rate relative to the heading frame: W_eta [dphi, dtheta, 0].
+    w_rel = np.array([dq[3], np.cos(phi) * dq[4], -np.sin(phi) * dq[4]])
+    e = R_tr.T @ (R_act @ d_b)
+    de = R_tr.T @ (R_act @ (np.cross(w_rel, d_b) + L @ dq[8:10]))
+    g1e = np.arcsin(np.clip(e[1] / l, -1.0, 1.0))
+    g2e = np.arctan2(-e[0], -e[2])
+    c1, s1, c2, s2 = np.cos(g1e), np.sin(g1e), np.cos(g2e), np.sin(g2e)
+    Le = l * np.array([[s1 * s2, -c1 * c2], [c1, 0.0], [s1 * c2, c1 * s2]])
+    dg = np.linalg.lstsq(Le, de, rcond=None)[0]
+    return np.array([g1e, g2e]), dg

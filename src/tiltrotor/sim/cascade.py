@@ -1,0 +1,183 @@
+"""The multi-rate closed loop of Sec. 6: outer tube MPC every T_so, reference filter and inner loop
+every T_si, the full nonlinear plant in between with zero-order hold.
+
+The controllers see the plant state (state feedback, as in the paper) and use the nominal
+parameters; the plant may use perturbed ones (``scenario.plant``).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..control.config import ControllerConfig, load_controller_config
+from ..control.design import ControllerDesign, get_design
+from ..control.inner import InnerController
+from ..control.outer import OuterController
+from ..model.params import PlantParameters, load_parameters
+from ..model.plant import Plant
+from .filters import ReferenceFilter
+from .results import Results
+from .scenario import Scenario, Trajectory, load_scenario
+
+__all__ = ["run_closed_loop", "ClosedLoopSetup"]
+
+_FALLBACK_CODES = {"": 0, "shifted": 1, "feedback": 2}
+
+
+@dataclass(frozen=True)
+class ClosedLoopSetup:
+    params: PlantParameters  # nominal (controllers)
+    config: ControllerConfig
+    scenario: Scenario
+    design: ControllerDesign
+
+
+def run_closed_loop(
+    scenario: Scenario | None = None,
+    config: ControllerConfig | None = None,
+    params: PlantParameters | None = None,
+    progress: bool = False,
+    design: ControllerDesign | None = None,
+) -> Results:
+    """Fly the scenario; returns a :class:`~tiltrotor.sim.results.Results` with everything logged."""
+    scenario = scenario or load_scenario()
+    config = config or load_controller_config()
+    params = params or load_parameters()
+    if design is None:
+        design, _ = get_design(params, config)
+    plant_params = params.scaled(scenario.plant) if scenario.plant else params
+    plant = Plant(plant_params)
+    sim = plant.simulator(dt=scenario.simulation.plant_dt)
+    trim = design.trim
+    inner = InnerController(params, design.inner)
+    outer = OuterController(params, design.outer)
+    inner.reset(trim.u)
+    Ts_i = config.inner.Ts
+    ratio = config.inner_steps_per_outer
+    filt = ReferenceFilter(config.inner.reference_filter, Ts_i, 2)
+    filt.reset(trim.q[3:5])
+    traj = Trajectory(scenario.trajectory)
+    n = int(round(scenario.simulation.duration / Ts_i))
+    n_out = (n + ratio - 1) // ratio
+    Np = config.outer.Np
+
+    x = trim.x.copy()
+    x[0:3] += np.array(scenario.initial.position)
+    x[2] += scenario.trajectory.altitude
+    x[8:10] += np.array(scenario.initial.load_angles)
+
+    log = {
+        "t": np.arange(n + 1) * Ts_i,
+        "x": np.empty((n + 1, 20)),
+        "u": np.zeros((n + 1, 4)),
+        "d": np.zeros((n + 1, 3)),
+        "ref": np.zeros((n + 1, 6)),  # x, y, z, phi, theta, psi references
+        "saturated": np.zeros(n + 1, dtype=bool),
+        "t_inner": np.zeros(n),
+        "t_plant": np.zeros(n),
+        "t_outer_log": np.arange(n_out) * Ts_i * ratio,
+        "outer_error": np.zeros((n_out, 10)),
+        "outer_x_nom": np.zeros((n_out, Np + 1, 10)),
+        "outer_tight_E": np.zeros((n_out, Np + 1, 4)),
+        "outer_tight_V": np.zeros((n_out, Np, 2)),
+        "outer_upsilon": np.zeros((n_out, 2)),
+        "outer_delta_upsilon": np.zeros((n_out, 2)),
+        "outer_cmd": np.zeros((n_out, 2)),
+        "outer_status": np.zeros(n_out, dtype=np.int32),
+        "outer_fallback": np.zeros(n_out, dtype=np.int32),
+        "t_outer": np.zeros(n_out),
+    }
+    log["x"][0] = x
+    u = trim.u.copy()
+    cmd = trim.q[3:5].copy()
+    wall0 = time.perf_counter()
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=n, unit="step", desc="closed loop", mininterval=0.5)
+    t_logging = 0.0
+    for k in range(n):
+        t = k * Ts_i
+        if k % ratio == 0:
+            j = k // ratio
+            planar = traj.planar(t)
+            t0 = time.perf_counter()
+            out = outer.step(x, planar, u)
+            log["t_outer"][j] = time.perf_counter() - t0
+            cmd = np.array([out.phi_d, out.theta_d])
+            t1 = time.perf_counter()
+            sol = out.solution
+            log["outer_error"][j] = out.error
+            log["outer_x_nom"][j] = sol.x_nom
+            log["outer_tight_E"][j] = sol.problem.tightened_E
+            log["outer_tight_V"][j] = sol.problem.tightened_V
+            log["outer_upsilon"][j] = out.upsilon
+            log["outer_delta_upsilon"][j] = out.delta_upsilon
+            log["outer_cmd"][j] = cmd
+            log["outer_status"][j] = sol.status
+            log["outer_fallback"][j] = _FALLBACK_CODES[sol.fallback]
+            t_logging += time.perf_counter() - t1
+        fr = filt.step(cmd)
+        ref_inner = traj.inner(t)
+        ref = np.vstack([ref_inner[0], fr[0], fr[1], ref_inner[1]])
+        t0 = time.perf_counter()
+        sat_before = inner.stats.thrust_saturated + inner.stats.torque_saturated
+        u = inner.step(x, ref)
+        t1 = time.perf_counter()
+        d = np.array([_pulse_sum(scenario, ch, t) for ch in ("x", "y", "z")])
+        x = sim.step(x, u, d, Ts_i)
+        t2 = time.perf_counter()
+        log["t_inner"][k] = t1 - t0
+        log["t_plant"][k] = t2 - t1
+        log["x"][k + 1] = x
+        log["u"][k] = u
+        log["d"][k] = d
+        pl = traj.planar(t)
+        log["ref"][k] = [pl[0, 0], pl[1, 0], ref[0, 0], ref[1, 0], ref[2, 0], ref[3, 0]]
+        log["saturated"][k] = (
+            inner.stats.thrust_saturated + inner.stats.torque_saturated > sat_before
+        )
+        t_logging += time.perf_counter() - t2
+        if bar is not None:
+            bar.update(1)
+    if bar is not None:
+        bar.close()
+    wall = time.perf_counter() - wall0
+    log["u"][n] = u
+    log["d"][n] = log["d"][n - 1]
+    log["ref"][n] = log["ref"][n - 1]
+    timing = {
+        "wall_seconds": wall,
+        "plant_seconds": float(log["t_plant"].sum()),
+        "inner_seconds": float(log["t_inner"].sum()),
+        "outer_seconds": float(log["t_outer"].sum()),
+        "logging_seconds": t_logging,
+        "real_time_factor": scenario.simulation.duration / wall,
+    }
+    counters = {
+        "inner_singular_delta": inner.stats.singular_delta,
+        "inner_nonfinite": inner.stats.nonfinite,
+        "inner_thrust_saturated_steps": inner.stats.thrust_saturated,
+        "inner_torque_saturated_steps": inner.stats.torque_saturated,
+        "outer_zeta_clipped": outer.stats.zeta_clipped,
+        "outer_attitude_saturated": outer.stats.attitude_saturated,
+        "outer_fallbacks": outer.stats.fallbacks,
+    }
+    return Results.from_run(
+        log=log,
+        scenario=scenario,
+        config=config,
+        params=params,
+        plant_params=plant_params,
+        design=design,
+        timing=timing,
+        counters=counters,
+    )
+
+
+def _pulse_sum(scenario: Scenario, channel: str, t: float) -> float:
+    return float(sum(p.value(t) for p in scenario.disturbance if p.channel == channel))

@@ -1,0 +1,169 @@
+"""Scenarios: square-like trajectory, yaw head-on, disturbance profile, validated from TOML."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+from .._config import ConfigError, from_table, read_toml, spec, to_table
+from .references import smooth_step
+
+__all__ = [
+    "Scenario",
+    "TrajectoryConfig",
+    "Pulse",
+    "load_scenario",
+    "default_scenario_path",
+    "Trajectory",
+]
+
+_S_MAX = {}  # max |d^k s / d tau^k| of the smooth step, k = 1, 2 (computed once)
+
+
+def _smooth_step_peaks() -> tuple[float, float]:
+    if not _S_MAX:
+        tau = np.linspace(0, 1, 20001)
+        vals = np.array([smooth_step(t, 0.0, 1.0) for t in tau])
+        _S_MAX[1] = float(np.abs(vals[:, 1]).max())
+        _S_MAX[2] = float(np.abs(vals[:, 2]).max())
+    return _S_MAX[1], _S_MAX[2]
+
+
+@dataclass(frozen=True)
+class TrajectoryConfig:
+    side: float = spec(gt=0, doc="m")
+    leg_time: float = spec(gt=0, doc="s")
+    turn_time: float = spec(gt=0, doc="s")
+    hover_time: float = spec(ge=0, doc="s")
+    final_hover: float = spec(ge=0, doc="s")
+    climb: float = spec(doc="m")
+    altitude: float = spec(doc="m")
+
+
+@dataclass(frozen=True)
+class Pulse:
+    channel: str = spec(choices=("x", "y", "z"))
+    start: float = spec(ge=0, doc="s")
+    ramp: float = spec(gt=0, doc="s")
+    hold: float = spec(ge=0, doc="s")
+    amplitude: float = spec(doc="N")
+
+    def value(self, t: float) -> float:
+        a = self.amplitude
+        t1 = self.start + self.ramp
+        t2 = t1 + self.hold
+        t3 = t2 + self.ramp
+        if t <= self.start or t >= t3:
+            return 0.0
+        if t < t1:
+            return a * (t - self.start) / self.ramp
+        if t <= t2:
+            return a
+        return a * (t3 - t) / self.ramp
+
+
+@dataclass(frozen=True)
+class SimulationConfig:
+    duration: float = spec(gt=0, doc="s")
+    plant_dt: float = spec(gt=0, le=0.012, doc="s")
+    seed: int = spec(ge=0)
+
+
+@dataclass(frozen=True)
+class InitialConfig:
+    position: tuple[float, ...] = spec(len=3, doc="m")
+    load_angles: tuple[float, ...] = spec(len=2, doc="rad")
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A closed-loop scenario (see ``scenarios/paper.toml``)."""
+
+    trajectory: TrajectoryConfig
+    simulation: SimulationConfig
+    initial: InitialConfig
+    disturbance: tuple[Pulse, ...] = ()
+    plant: dict[str, float] = field(default_factory=dict)
+
+    def validate(self, prefix: str) -> None:
+        tr = self.trajectory
+        v1, a1 = _smooth_step_peaks()
+        acc = tr.side / tr.leg_time**2 * a1
+        if acc > 1.0 + 1e-12:
+            raise ConfigError(
+                f"trajectory.leg_time: the peak reference acceleration {acc:.3f} m/s^2 leaves the "
+                "polytope |d2x|, |d2y| <= 1 m/s^2 of the outer model (lengthen the legs)"
+            )
+        for key, factor in self.plant.items():
+            if factor <= 0:
+                raise ConfigError(f"plant.{key}: a scale factor must be positive, got {factor}")
+
+    def to_dict(self) -> dict:
+        return to_table(self)
+
+    def with_plant(self, overrides: dict[str, float]) -> Scenario:
+        import dataclasses
+
+        return dataclasses.replace(self, plant=dict(overrides))
+
+    def shortened(self, duration: float) -> Scenario:
+        import dataclasses
+
+        return dataclasses.replace(
+            self, simulation=dataclasses.replace(self.simulation, duration=duration)
+        )
+
+
+def default_scenario_path() -> Path:
+    return Path(str(resources.files("tiltrotor") / "scenarios" / "paper.toml"))
+
+
+def load_scenario(path: str | Path | None = None) -> Scenario:
+    """Load and validate a scenario TOML file (the paper scenario by default)."""
+    data = read_toml(path if path is not None else default_scenario_path())
+    return from_table(Scenario, data)
+
+
+class Trajectory:
+    """The reference of a scenario: positions, yaw and their derivatives at any time.
+
+    ``planar(t)`` -> (2, 3): [x, dx, d2x], [y, dy, d2y]; ``inner(t)`` -> (2, 5): z and psi with
+    four derivatives. Corners: (0,0), (s,0), (s,s), (0,s).
+    """
+
+    def __init__(self, cfg: TrajectoryConfig, z0: float = 0.0):
+        self.cfg = cfg
+        s = cfg.side
+        self.corners = np.array([[0, 0], [s, 0], [s, s], [0, s], [0, 0]], dtype=float)
+        self.z0 = z0
+        self.t_legs = []
+        t = cfg.hover_time
+        for k in range(4):
+            self.t_legs.append(t)
+            t += cfg.leg_time
+            if k < 3:
+                t += cfg.turn_time
+        self.t_end = t
+
+    def planar(self, t: float) -> np.ndarray:
+        out = np.zeros((2, 3))
+        out[:, 0] = self.corners[0]
+        for k, t0 in enumerate(self.t_legs):
+            step = smooth_step(t, t0, self.cfg.leg_time, 3)
+            delta = self.corners[k + 1] - self.corners[k]
+            out += np.outer(delta, step)
+        return out
+
+    def inner(self, t: float) -> np.ndarray:
+        c = self.cfg
+        out = np.zeros((2, 5))
+        out[0] = c.climb * smooth_step(t, self.t_legs[0], c.leg_time)
+        out[0, 0] += self.z0 + c.altitude
+        for k in range(3):
+            t_turn = self.t_legs[k] + c.leg_time
+            out[1] += (math.pi / 2) * smooth_step(t, t_turn, c.turn_time)
+        return out
