@@ -46,39 +46,84 @@ def _cmd_openloop(args) -> int:
 
 
 def _cmd_run(args) -> int:
-    """Until the closed loop lands: trim, certified inner and outer designs, an inner-loop hover run."""
+    """Fly a scenario (the paper's by default), write results, figures and metrics."""
     from pathlib import Path
 
     from .control.config import load_controller_config
-    from .control.inner import design_inner
-    from .control.outer import design_outer
-    from .model import load_plant
-    from .plots.hover import plot_hover
-    from .sim.hover import hover_run
+    from .model import load_parameters
+    from .plots.figures import plot_all
+    from .sim.cascade import run_closed_loop
+    from .sim.scenario import load_scenario
 
+    scenario = load_scenario(args.scenario)
+    if args.duration is not None:
+        scenario = scenario.shortened(args.duration)
+    config = load_controller_config(args.controller)
+    params = load_parameters(args.params)
+    out = Path(args.out)
+    res = run_closed_loop(scenario, config, params, progress=not args.quiet)
+    path = res.save(out / "results.h5")
+    metrics = res.meta["metrics"]
+    if args.metrics_json:
+        Path(args.metrics_json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.metrics_json).write_text(json.dumps(metrics, indent=2))
+    (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
+    figs = [] if args.no_figures else plot_all(res, out / "figures")
+    if not args.quiet:
+        _print_metrics(metrics)
+        print(f"\nresults: {path}")
+        print(f"metrics: {out / 'metrics.json'}")
+        if figs:
+            print(f"figures: {out / 'figures'} ({len(figs)} files: Fig. 2-6 and the tube, PNG+PDF)")
+    return 0
+
+
+def _print_metrics(metrics: dict) -> None:
+    print(f"{'metric':<24} {'value':>14}")
+    for k, v in metrics.items():
+        print(f"{k:<24} {v:>14.6g}" if isinstance(v, float) else f"{k:<24} {v!s:>14}")
+
+
+def _cmd_plot(args) -> int:
+    from pathlib import Path
+
+    from .plots.figures import plot_all
+
+    out = Path(args.out) if args.out else Path(args.results).parent / "figures"
+    paths = plot_all(args.results, out)
+    print(f"{len(paths)} figures written to {out}")
+    return 0
+
+
+def _cmd_robustness(args) -> int:
+    from pathlib import Path
+
+    from .sim.robustness import robustness_table
+
+    rows = robustness_table(
+        args.scenario, args.controller, args.params, duration=args.duration, quiet=args.quiet
+    )
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    plant = load_plant(args.params)
-    tr = plant.trim()
-    cfg = load_controller_config(args.controller)
-    _cmd_trim(argparse.Namespace(params=args.params, psi=0.0, json=False))
-    inner = design_inner(cfg.inner)
-    print("\nInner mixed H2/Hinf design:", json.dumps(inner.summary()["certificate_ok"]))
-    outer = design_outer(plant.params, tr.q, cfg.outer)
-    summary = {"inner": inner.summary(), "outer": outer.summary(), "trim": tr.as_dict()}
-    (out / "design.json").write_text(json.dumps(summary, indent=2))
-    for k, v in outer.summary().items():
-        print(f"  outer {k:<24} {v}")
-    steps = [(0, 0.5, 1.5, 0.5), (3, 0.5, 1.5, np.deg2rad(30))]
-    res = hover_run(plant, tr, inner, steps, duration=4.0)
-    np.savez(out / "hover.npz", t=res.t, x=res.x, u=res.u, y=res.y, r=res.r)
-    figs = plot_hover(out / "hover.npz", out)
-    err = np.abs(res.y[res.t >= 3.0] - res.r[res.t >= 3.0]).max(axis=0)
-    print(f"\nHover run (z +0.5 m, psi +30 deg): max |e| after 3 s = {np.round(err, 5).tolist()}")
-    print("The closed-loop paper scenario is not implemented yet (issue 5).")
-    print(
-        f"Results: {out / 'design.json'}, {out / 'hover.npz'}; figures: {', '.join(map(str, figs))}"
+    (out / "robustness.json").write_text(json.dumps(rows, indent=2))
+    keys = (
+        "case",
+        "stable",
+        "rms_xy",
+        "rms_z",
+        "rms_psi",
+        "max_gamma_dev",
+        "saturation_seconds",
+        "qp_fallbacks",
+        "E_violations",
+        "V_violations",
     )
+    print(" ".join(f"{k:>14}" for k in keys))
+    for r in rows:
+        print(
+            " ".join(f"{r[k]:>14.4g}" if isinstance(r[k], float) else f"{r[k]!s:>14}" for k in keys)
+        )
+    print(f"(written to {out / 'robustness.json'})")
     return 0
 
 
@@ -153,11 +198,30 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_cmd_design)
 
-    p = sub.add_parser("run", help="what the project runs end to end today (see README)")
+    p = sub.add_parser("run", help="fly a scenario: results file, figures, metrics")
+    p.add_argument("scenario", nargs="?", default=None, help="scenario TOML (default: paper)")
     p.add_argument("--params", default=None)
     p.add_argument("--controller", default=None, help="controller TOML (default: shipped)")
     p.add_argument("--out", default="results", help="output directory")
+    p.add_argument("--duration", type=float, default=None, help="shorten the scenario [s]")
+    p.add_argument("--metrics-json", default=None, help="also write the metrics to this file")
+    p.add_argument("--no-figures", action="store_true")
+    p.add_argument("--quiet", action="store_true", help="no progress bar or tables")
     p.set_defaults(func=_cmd_run)
+
+    p = sub.add_parser("plot", help="regenerate every figure from a results file")
+    p.add_argument("results", help="results.h5 written by 'tiltrotor run'")
+    p.add_argument("--out", default=None, help="directory (default: next to the results)")
+    p.set_defaults(func=_cmd_plot)
+
+    p = sub.add_parser("robustness", help="perturbed plants and the literal eq. (33) variant")
+    p.add_argument("scenario", nargs="?", default=None)
+    p.add_argument("--params", default=None)
+    p.add_argument("--controller", default=None)
+    p.add_argument("--duration", type=float, default=None)
+    p.add_argument("--out", default="results")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=_cmd_robustness)
     return ap
 
 
