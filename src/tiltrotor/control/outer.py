@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
+from ..model.compiled import compile_native
 from ..model.dynamics import pack_parameters, symbolic_model
 from ..model.params import PlantParameters
 from .config import OuterConfig
@@ -186,7 +187,7 @@ class OuterController:
             cfg.Nc,
             cfg.beyond_Nc,
         )
-        self._known = _n_xy_function(params)
+        self._known = compile_native(_n_xy_function(params))
         self.q_trim = design.q_trim
         self.rope_length = params.rope_length
         self.integral = np.zeros(2)
@@ -233,7 +234,7 @@ class OuterController:
         d_ups = K @ e_hat + sol.g[0]
         ups_h = self.lpv.upsilon_gain @ zeta + d_ups
         ups = Rt.T @ ups_h
-        known = np.asarray(self._known(x[:10], x[10:], u)).ravel()
+        known = self._known(x[:10], x[10:], u)
         phi_d, theta_d, sat = upsilon_to_attitude(ups, known[0:2], known[2], psi)
         st.attitude_saturated += int(sat)
         self.integral = self.integral + self.lpv.Ts * e_pos

@@ -234,5 +234,6 @@ def equivalent_load_angles(q, dq, q_trim, length: float):
     g2e = np.arctan2(-e[0], -e[2])
     c1, s1, c2, s2 = np.cos(g1e), np.sin(g1e), np.cos(g2e), np.sin(g2e)
     Le = l * np.array([[s1 * s2, -c1 * c2], [c1, 0.0], [s1 * c2, c1 * s2]])
-    dg = np.linalg.lstsq(Le, de, rcond=None)[0]
+    # de is tangent to the sphere, so the normal equations are exact (and cheaper than lstsq).
+    dg = np.linalg.solve(Le.T @ Le, Le.T @ de)
     return np.array([g1e, g2e]), dg

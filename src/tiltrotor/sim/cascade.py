@@ -102,9 +102,9 @@ def run_closed_loop(
     t_logging = 0.0
     for k in range(n):
         t = k * Ts_i
+        planar = traj.planar(t)
         if k % ratio == 0:
             j = k // ratio
-            planar = traj.planar(t)
             t0 = time.perf_counter()
             out = outer.step(x, planar, u)
             log["t_outer"][j] = time.perf_counter() - t0
@@ -136,8 +136,7 @@ def run_closed_loop(
         log["x"][k + 1] = x
         log["u"][k] = u
         log["d"][k] = d
-        pl = traj.planar(t)
-        log["ref"][k] = [pl[0, 0], pl[1, 0], ref[0, 0], ref[1, 0], ref[2, 0], ref[3, 0]]
+        log["ref"][k] = [planar[0, 0], planar[1, 0], ref[0, 0], ref[1, 0], ref[2, 0], ref[3, 0]]
         log["saturated"][k] = (
             inner.stats.thrust_saturated + inner.stats.torque_saturated > sat_before
         )

@@ -12,7 +12,12 @@ __all__ = ["smooth_step", "StepReference"]
 
 # s(tau) = tau^5 (126 - 420 tau + 540 tau^2 - 315 tau^3 + 70 tau^4), tau in [0, 1]
 _S = np.polynomial.Polynomial([0, 0, 0, 0, 0, 126, -420, 540, -315, 70])
-_DS = [_S.deriv(k) for k in range(5)]
+# Row k: coefficients of d^k s / d tau^k on the powers tau^0..tau^9 (one small product per call).
+_C = np.zeros((5, 10))
+for _k in range(5):
+    _c = _S.deriv(_k).coef
+    _C[_k, : _c.size] = _c
+_POW = np.arange(10)
 
 
 def smooth_step(t: float, t0: float, duration: float, n_deriv: int = 5) -> np.ndarray:
@@ -30,9 +35,8 @@ def smooth_step(t: float, t0: float, duration: float, n_deriv: int = 5) -> np.nd
     if tau >= 1:
         out[0] = 1.0
         return out
-    for k in range(n_deriv):
-        out[k] = _DS[k](tau) / duration**k
-    return out
+    vals = _C[:n_deriv] @ (tau**_POW)
+    return vals / duration ** np.arange(n_deriv)
 
 
 class StepReference:

@@ -153,9 +153,13 @@ class Trajectory:
         out = np.zeros((2, 3))
         out[:, 0] = self.corners[0]
         for k, t0 in enumerate(self.t_legs):
-            step = smooth_step(t, t0, self.cfg.leg_time, 3)
+            if t <= t0:
+                break  # later legs have not started
             delta = self.corners[k + 1] - self.corners[k]
-            out += np.outer(delta, step)
+            if t >= t0 + self.cfg.leg_time:
+                out[:, 0] += delta  # completed leg
+                continue
+            out += np.outer(delta, smooth_step(t, t0, self.cfg.leg_time, 3))
         return out
 
     def inner(self, t: float) -> np.ndarray:
