@@ -127,6 +127,37 @@ def _cmd_robustness(args) -> int:
     return 0
 
 
+def _cmd_hover(args) -> int:
+    """Inner loop alone on the full plant: smooth steps in z, yaw, roll and pitch (x, y free)."""
+    from pathlib import Path
+
+    from .control.config import load_controller_config
+    from .control.inner import design_inner
+    from .model import load_plant
+    from .plots.hover import plot_hover
+    from .sim.hover import hover_run
+
+    plant = load_plant(args.params)
+    tr = plant.trim()
+    design = design_inner(load_controller_config(args.controller).inner)
+    steps = [
+        (0, 0.5, 1.5, 0.5),
+        (3, 0.5, 1.5, np.deg2rad(30)),
+        (1, 0.5, 1.0, 0.05),
+        (2, 0.5, 1.0, 0.05),
+    ]
+    res = hover_run(plant, tr, design, steps, duration=args.duration)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    np.savez(out / "hover.npz", t=res.t, x=res.x, u=res.u, y=res.y, r=res.r)
+    figs = plot_hover(out / "hover.npz", out)
+    err = np.abs(res.y[res.t >= 3.0] - res.r[res.t >= 3.0]).max(axis=0)
+    print("steps: z +0.5 m, psi +30 deg, phi +0.05 rad, theta +0.05 rad (together)")
+    print(f"max |e| after 3 s [z, phi, theta, psi]: {np.round(err, 6).tolist()}")
+    print(f"figures: {', '.join(map(str, figs))}")
+    return 0
+
+
 def _cmd_design(args) -> int:
     from .control.config import load_controller_config
     from .control.design import get_design, tightened_bounds
@@ -191,6 +222,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--swing", type=float, default=0.5, help="initial dgamma_1 [rad/s]")
     p.add_argument("--dt", type=float, default=1e-3, help="RK4 step [s]")
     p.set_defaults(func=_cmd_openloop)
+    p = sub.add_parser("hover", help="inner loop alone: step responses on the full plant")
+    p.add_argument("--params", default=None)
+    p.add_argument("--controller", default=None)
+    p.add_argument("--duration", type=float, default=4.0)
+    p.add_argument("--out", default="results/hover")
+    p.set_defaults(func=_cmd_hover)
+
     p = sub.add_parser("design", help="compute (or load from cache) and summarise the design")
     p.add_argument("--params", default=None)
     p.add_argument("--controller", default=None)

@@ -36,7 +36,7 @@ def plot_hover(results_file: str | Path, out_dir: str | Path) -> list[Path]:
     axes.flat[5].legend(fontsize=8)
     for ax in axes[-1]:
         ax.set_xlabel("t [s]")
-    fig.suptitle("Inner loop alone on the full plant: smooth z and yaw steps (x, y free)")
+    fig.suptitle("Inner loop alone on the full plant: smooth steps (x, y free)")
     fig.tight_layout()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
