@@ -52,13 +52,26 @@ def test_linearization_gives_fourth_derivative_v(plant, trim, rng):
         _, delta, b, y = lie(xb, g)
         v = rng.uniform(-5, 5, 4)
         ub = np.linalg.solve(delta, v - b)
-        # d/dt of L_f^3 h along the closed-loop vector field, by a central difference in time.
-        h = 1e-6
-        f0 = xdot(xb, g, ub)
-        y3p = lie(xb + h * f0, g)[3][12:16]
-        y3m = lie(xb - h * f0, g)[3][12:16]
-        d4 = (y3p - y3m) / (2 * h)
-        np.testing.assert_allclose(d4, v, atol=1e-7 * max(1.0, np.abs(v).max()) * 1e2, rtol=1e-6)
+
+        # d/dt of L_f^3 h along the closed-loop vector field (u_bar held), by Richardson-
+        # extrapolated central differences of the flow x(t) (integrated with RK4 substeps).
+        def y3(tau):
+            x_, n = xb.copy(), 4
+            dt = tau / n
+            for _ in range(n):
+                k1 = xdot(x_, g, ub)
+                k2 = xdot(x_ + dt / 2 * k1, g, ub)
+                k3 = xdot(x_ + dt / 2 * k2, g, ub)
+                k4 = xdot(x_ + dt * k3, g, ub)
+                x_ = x_ + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+            return lie(x_, g)[3][12:16]
+
+        def central(h):
+            return (y3(h) - y3(-h)) / (2 * h)
+
+        h = 1e-4
+        d4 = (4 * central(h / 2) - central(h)) / 3
+        np.testing.assert_allclose(d4, v, atol=1e-7 * max(1.0, np.abs(v).max()), rtol=0)
 
 
 def test_inner_design_certificate(inner_design):
