@@ -55,7 +55,7 @@ def test_linearization_gives_fourth_derivative_v(plant, trim, rng):
 
         # d/dt of L_f^3 h along the closed-loop vector field (u_bar held), by Richardson-
         # extrapolated central differences of the flow x(t) (integrated with RK4 substeps).
-        def y3(tau):
+        def y3(tau, xb=xb, g=g, ub=ub):
             x_, n = xb.copy(), 4
             dt = tau / n
             for _ in range(n):
