@@ -91,6 +91,7 @@ def run_closed_loop(
         "t_outer": np.zeros(n_out),
     }
     log["x"][0] = x
+    pulses = [("xyz".index(p.channel), p) for p in scenario.disturbance]
     u = trim.u.copy()
     cmd = trim.q[3:5].copy()
     wall0 = time.perf_counter()
@@ -123,12 +124,15 @@ def run_closed_loop(
             t_logging += time.perf_counter() - t1
         fr = filt.step(cmd)
         ref_inner = traj.inner(t)
-        ref = np.vstack([ref_inner[0], fr[0], fr[1], ref_inner[1]])
+        ref = np.empty((4, 5))
+        ref[0], ref[1], ref[2], ref[3] = ref_inner[0], fr[0], fr[1], ref_inner[1]
         t0 = time.perf_counter()
         sat_before = inner.stats.thrust_saturated + inner.stats.torque_saturated
         u = inner.step(x, ref)
         t1 = time.perf_counter()
-        d = np.array([_pulse_sum(scenario, ch, t) for ch in ("x", "y", "z")])
+        d = np.zeros(3)
+        for ch, pulse in pulses:
+            d[ch] += pulse.value(t)
         x = sim.step(x, u, d, Ts_i)
         t2 = time.perf_counter()
         log["t_inner"][k] = t1 - t0
@@ -176,7 +180,3 @@ def run_closed_loop(
         timing=timing,
         counters=counters,
     )
-
-
-def _pulse_sum(scenario: Scenario, channel: str, t: float) -> float:
-    return float(sum(p.value(t) for p in scenario.disturbance if p.channel == channel))

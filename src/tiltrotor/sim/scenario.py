@@ -165,9 +165,18 @@ class Trajectory:
     def inner(self, t: float) -> np.ndarray:
         c = self.cfg
         out = np.zeros((2, 5))
-        out[0] = c.climb * smooth_step(t, self.t_legs[0], c.leg_time)
+        t0 = self.t_legs[0]
+        if t >= t0 + c.leg_time:
+            out[0, 0] = c.climb
+        elif t > t0:
+            out[0] = c.climb * smooth_step(t, t0, c.leg_time)
         out[0, 0] += self.z0 + c.altitude
         for k in range(3):
             t_turn = self.t_legs[k] + c.leg_time
-            out[1] += (math.pi / 2) * smooth_step(t, t_turn, c.turn_time)
+            if t <= t_turn:
+                break
+            if t >= t_turn + c.turn_time:
+                out[1, 0] += math.pi / 2
+            else:
+                out[1] += (math.pi / 2) * smooth_step(t, t_turn, c.turn_time)
         return out
