@@ -2,7 +2,7 @@
 
 Hot loops call one fused function per step; generating C and compiling it with the system C compiler
 removes the CasADi virtual-machine overhead. When no compiler is available the CasADi function is used
-as it is (same results, slower), and :func:`compile_function` says so once through ``warnings``.
+as it is (same results, slower), and :func:`compile_native` says so once through ``warnings``.
 The cache directory is ``$TILTROTOR_CACHE`` or ``~/.cache/tiltrotor``.
 """
 
@@ -20,7 +20,7 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-__all__ = ["cache_dir", "compile_function", "compile_native", "CompileError", "NativeFunction"]
+__all__ = ["cache_dir", "compile_native", "CompileError", "NativeFunction"]
 
 _CFLAGS = ("-O3", "-fPIC", "-shared", "-fno-math-errno")
 _WARNED = False
@@ -140,20 +140,6 @@ class _VMFunction:
             for r, v in zip(res, self._vector_out, strict=True)
         ]
         return outs[0] if len(outs) == 1 else tuple(outs)
-
-
-def compile_function(fun: ca.Function, allow_fallback: bool = True) -> ca.Function:
-    """Return a compiled equivalent of ``fun`` (same name, inputs and outputs).
-
-    Parameters
-    ----------
-    fun : casadi.Function
-        Function to compile (SX or MX, code-generatable).
-    allow_fallback : bool
-        If no compiler is found, return ``fun`` itself instead of raising.
-    """
-    lib = _compile_library(fun, allow_fallback)
-    return fun if lib is None else ca.external(fun.name(), str(lib))
 
 
 def _compile_library(fun: ca.Function, allow_fallback: bool = True) -> Path | None:
