@@ -55,7 +55,7 @@ class NativeFunction:
     fun : casadi.Function
         The symbolic function (for names and shapes).
     lib : Path
-        Shared library generated from ``fun`` by :func:`compile_function`.
+        Shared library generated from ``fun`` by :func:`compile_native`.
     """
 
     def __init__(self, fun: ca.Function, lib: Path):
