@@ -26,7 +26,7 @@ import numpy as np
 
 from ..model.params import PlantParameters
 from .config import InnerConfig
-from .inner_model import N_OUT, compiled_inner, extended_state
+from .inner_model import N_OUT, Q1, compiled_inner
 from .lmi import MixedH2HinfDesign, design_mixed_h2_hinf, inner_weights, pid_chain_error_model
 
 __all__ = ["InnerDesign", "design_inner", "InnerController", "InnerStats"]
@@ -117,6 +117,13 @@ class InnerController:
         self.u = np.zeros(4)
         self.last_e = np.zeros(5 * N_OUT)
         self.last_delta = np.eye(4)
+        # Measured part of x_bar: q1, dq1 (decoupled readings) or q, dq ("full").
+        if self.cfg.decoupling == "full":
+            self._meas_idx = np.arange(20)
+        else:
+            self._meas_idx = np.array(list(Q1) + [10 + i for i in Q1])
+        self._n_meas = self._meas_idx.size
+        self._xbar = np.zeros(self._n_meas + 4)
 
     def reset(self, u_trim: np.ndarray) -> None:
         """Start from a steady input (e.g. the hover trim): thrust states f = u_trim[0:2], df = 0."""
@@ -146,10 +153,12 @@ class InnerController:
         st.steps += 1
         if not np.isfinite(x).all():
             raise ValueError(f"inner loop: non-finite measurement x={x}")
-        xb = extended_state(x, self.f, self.df, self.cfg.decoupling)
-        gamma = x[8:10]
-        u_bar, e_bar, delta, b, det_n = self._step(xb, gamma, ref.ravel(), self.ie, self._K)
-        if not abs(det_n) > self.cfg.singular_det:
+        xb = self._xbar
+        xb[: self._n_meas] = x[self._meas_idx]
+        f, df = self.f, self.df
+        xb[self._n_meas :] = (f[0], df[0], f[1], df[1])
+        u_bar, e_bar, delta, b, det_n = self._step(xb, x[8:10], ref.ravel(), self.ie, self._K)
+        if not abs(det_n[0]) > self.cfg.singular_det:
             st.singular_delta += 1
             v = np.asarray(ref)[:, 4] + self._K @ e_bar
             lam = self.cfg.singular_damping * float(np.sum(delta * delta))
@@ -158,27 +167,37 @@ class InnerController:
             st.nonfinite += 1
             st.compute_seconds.append(time.perf_counter() - t0)
             return self.u.copy()
+        # Two thrust channels: plain floats are several times cheaper than 2-element arrays.
         T = self.Ts
-        acc = u_bar[0:2]
-        f_mean = self.f + self.df * (T / 2) + acc * (T * T / 6)
-        f_next = self.f + self.df * T + acc * (T * T / 2)
-        df_next = self.df + acc * T
         lo, hi = self.f_lim
-        sat = (f_next < lo) | (f_next > hi)
-        if sat.any():
+        tmax = self.tau_max
+        clamped = thrust_sat = False
+        f_out, f_new, df_new = [0.0, 0.0], [0.0, 0.0], [0.0, 0.0]
+        for i in (0, 1):
+            a = float(u_bar[i])
+            f_mean = f[i] + df[i] * (T / 2) + a * (T * T / 6)
+            fn = f[i] + df[i] * T + a * (T * T / 2)
+            dfn = df[i] + a * T
+            if fn < lo or fn > hi:  # thrust state at its limit: stop its rate (anti-windup)
+                thrust_sat = True
+                fn = min(max(fn, lo), hi)
+                dfn = 0.0
+            fa = min(max(f_mean, lo), hi)
+            clamped = clamped or thrust_sat or fa != f_mean
+            f_out[i], f_new[i], df_new[i] = fa, fn, dfn
+        if thrust_sat:
             st.thrust_saturated += 1
-            f_next = np.clip(f_next, lo, hi)
-            df_next = np.where(sat, 0.0, df_next)
-        f_applied = np.clip(f_mean, lo, hi)
-        tau = u_bar[2:4]
-        tsat = np.abs(tau) > self.tau_max
-        if tsat.any():
+        tau0, tau1 = float(u_bar[2]), float(u_bar[3])
+        if abs(tau0) > tmax or abs(tau1) > tmax:
             st.torque_saturated += 1
-            tau = np.clip(tau, -self.tau_max, self.tau_max)
-        if not (sat.any() or tsat.any() or (f_applied != f_mean).any()):
+            clamped = True
+            tau0 = min(max(tau0, -tmax), tmax)
+            tau1 = min(max(tau1, -tmax), tmax)
+        if not clamped:  # anti-windup: integrate only while no actuator is at a limit
             self.ie = self.ie + e_bar[1::5] * T
-        self.f, self.df = f_next, df_next
-        self.u = np.array([f_applied[0], f_applied[1], tau[0], tau[1]])
+        self.f = np.array(f_new)
+        self.df = np.array(df_new)
+        self.u = np.array([f_out[0], f_out[1], tau0, tau1])
         self.last_e = e_bar
         self.last_delta = delta
         st.compute_seconds.append(time.perf_counter() - t0)
