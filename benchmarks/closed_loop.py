@@ -29,9 +29,9 @@ def run() -> dict:
     best = max(range(REPEATS), key=lambda i: timings[i]["real_time_factor"])
     t = timings[best]
     wall = t["wall_seconds"]
-    other = wall - t["plant_seconds"] - t["inner_seconds"] - t["outer_seconds"] - t[
-        "logging_seconds"
-    ]
+    other = (
+        wall - t["plant_seconds"] - t["inner_seconds"] - t["outer_seconds"] - t["logging_seconds"]
+    )
     m = runs[best].meta["metrics"]
     return {
         "real_time_factor": t["real_time_factor"],

@@ -162,3 +162,21 @@ def test_outer_step_outputs_finite_attitude(controller, trim):
     assert out.theta_d < trim.q[4]  # x too far positive: pitch back (negative theta accelerates -x)
     with pytest.raises(ValueError):
         ctl.step(np.full(20, np.nan), np.zeros((2, 3)), trim.u)
+
+
+def test_integrals_are_inertial_across_yaw(controller, trim):
+    """The x, y integrals accumulate the inertial error and are rotated into the heading frame
+    with the other errors; a yaw turn must not turn what has been accumulated."""
+    ctl = controller
+    ctl.reset()
+    ref = np.zeros((2, 3))
+    x = trim.x.copy()
+    x[0] = 0.1
+    ctl.step(x, ref, trim.u)
+    x[5] = np.pi / 2  # same inertial error, vehicle turned by 90 deg
+    out = ctl.step(x, ref, trim.u)
+    Ts = ctl.lpv.Ts
+    np.testing.assert_allclose(ctl.integral, [2 * 0.1 * Ts, 0.0], atol=1e-15)
+    # In the heading frame (x forward = inertial y) the first integral lies along -y_heading.
+    np.testing.assert_allclose(out.error[8:10], [0.0, -0.1 * Ts], atol=1e-15)
+    np.testing.assert_allclose(out.error[0:2], [0.0, -0.1], atol=1e-12)

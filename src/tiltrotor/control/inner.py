@@ -194,7 +194,16 @@ class InnerController:
             tau0 = min(max(tau0, -tmax), tmax)
             tau1 = min(max(tau1, -tmax), tmax)
         if not clamped:  # anti-windup: integrate only while no actuator is at a limit
-            self.ie = self.ie + e_bar[1::5] * T
+            # Exact zero-order-hold increment of the integral state, as in the certified model
+            # (38): int e grows by T e + T^2/2 de + T^3/6 d2e + T^4/24 d3e + T^5/120 e^(4).
+            e4 = self._K @ e_bar
+            self.ie = self.ie + (
+                e_bar[1::5] * T
+                + e_bar[2::5] * (T**2 / 2)
+                + e_bar[3::5] * (T**3 / 6)
+                + e_bar[4::5] * (T**4 / 24)
+                + e4 * (T**5 / 120)
+            )
         self.f = np.array(f_new)
         self.df = np.array(df_new)
         self.u = np.array([f_out[0], f_out[1], tau0, tau1])

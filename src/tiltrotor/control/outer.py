@@ -223,7 +223,10 @@ class OuterController:
         zeta = Rt @ ref[:, 2]
         g_eq = self.lpv.gamma_eq
         gam, dgam = equivalent_load_angles(x[:10], x[10:], self.q_trim, self.rope_length)
-        err = np.concatenate([e_pos, gam - g_eq, e_vel, dgam, self.integral])
+        # The integrals are kept in the inertial frame (they reject inertial disturbances) and
+        # rotated into the heading frame with the errors; integrating heading-frame errors would
+        # turn the accumulated integral with the vehicle at every corner.
+        err = np.concatenate([e_pos, gam - g_eq, e_vel, dgam, Rt @ self.integral])
         iota, clipped = self.lpv.weights(zeta)
         st.zeta_clipped += int(clipped)
         x0 = err if self.cfg.initial_condition == "measured" else np.zeros(10)
@@ -237,6 +240,6 @@ class OuterController:
         known = self._known(x[:10], x[10:], u)
         phi_d, theta_d, sat = upsilon_to_attitude(ups, known[0:2], known[2], psi)
         st.attitude_saturated += int(sat)
-        self.integral = self.integral + self.lpv.Ts * e_pos
+        self.integral = self.integral + self.lpv.Ts * (x[0:2] - ref[:, 0])
         st.compute_seconds.append(time.perf_counter() - t0)
         return OuterOutput(phi_d, theta_d, ups, d_ups, err, sol, K)

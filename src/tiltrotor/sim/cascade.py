@@ -46,6 +46,7 @@ def run_closed_loop(
     scenario = scenario or load_scenario()
     config = config or load_controller_config()
     params = params or load_parameters()
+    scenario.check_polytope(config.outer.accel_max)
     if design is None:
         design, _ = get_design(params, config)
     plant_params = params.scaled(scenario.plant) if scenario.plant else params
@@ -122,7 +123,8 @@ def run_closed_loop(
             log["outer_status"][j] = sol.status
             log["outer_fallback"][j] = _FALLBACK_CODES[sol.fallback]
             t_logging += time.perf_counter() - t1
-        fr = filt.step(cmd)
+        fr = filt.state.copy()  # references at t_k; the filter then advances to t_k+1
+        filt.step(cmd)
         ref_inner = traj.inner(t)
         ref = np.empty((4, 5))
         ref[0], ref[1], ref[2], ref[3] = ref_inner[0], fr[0], fr[1], ref_inner[1]

@@ -107,7 +107,15 @@ class Results:
         ez = x[:, 2] - ref[:, 2]
         epsi = x[:, 5] - ref[:, 5]
         g_eq = np.array(m["gamma_eq"])
-        gdev = np.abs(x[:, 8:10] - g_eq)
+        gdev = np.abs(x[:, 8:10] - g_eq)  # gamma as defined: relative to the (pitching) body
+        # The rope's swing itself: the load angles re-expressed at the trim attitude.
+        from ..control.outer_model import equivalent_load_angles
+
+        q_trim = np.zeros(10)
+        q_trim[3], q_trim[4] = m["trim"]["phi"], m["trim"]["theta"]
+        rope = m["plant_parameters"]["geometry"]["rope_length"]
+        swing = np.array([equivalent_load_angles(xk[:10], xk[10:], q_trim, rope)[0] for xk in x])
+        swing_dev = np.abs(swing - g_eq)
         E = np.array(m["E"])
         V = np.array(m["V"])
         err = a["outer_error"]
@@ -135,6 +143,7 @@ class Results:
             "rms_psi": float(np.sqrt(np.mean(epsi**2))),
             "max_psi": float(np.max(np.abs(epsi))),
             "max_gamma_dev": float(gdev.max()),
+            "max_load_swing": float(swing_dev.max()),
             "max_thrust": float(u[:, :2].max()),
             "min_thrust": float(u[:, :2].min()),
             "max_abs_tilt_torque": float(np.abs(u[:, 2:]).max()),

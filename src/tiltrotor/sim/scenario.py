@@ -39,7 +39,6 @@ class TrajectoryConfig:
     leg_time: float = spec(gt=0, doc="s")
     turn_time: float = spec(gt=0, doc="s")
     hover_time: float = spec(ge=0, doc="s")
-    final_hover: float = spec(ge=0, doc="s")
     climb: float = spec(doc="m")
     altitude: float = spec(doc="m")
 
@@ -89,15 +88,23 @@ class Scenario:
     disturbance: tuple[Pulse, ...] = ()
     plant: dict[str, float] = field(default_factory=dict)
 
-    def validate(self, prefix: str) -> None:
-        tr = self.trajectory
-        v1, a1 = _smooth_step_peaks()
-        acc = tr.side / tr.leg_time**2 * a1
-        if acc > 1.0 + 1e-12:
+    def peak_acceleration(self) -> float:
+        """Largest |reference acceleration| along a leg [m/s^2] (legs are axis-aligned)."""
+        _, a1 = _smooth_step_peaks()
+        return self.trajectory.side / self.trajectory.leg_time**2 * a1
+
+    def check_polytope(self, accel_max: float) -> None:
+        """Raise if the reference leaves the outer model's polytope |d2x|, |d2y| <= accel_max."""
+        acc = self.peak_acceleration()
+        if acc > accel_max + 1e-12:
             raise ConfigError(
                 f"trajectory.leg_time: the peak reference acceleration {acc:.3f} m/s^2 leaves the "
-                "polytope |d2x|, |d2y| <= 1 m/s^2 of the outer model (lengthen the legs)"
+                f"polytope |d2x|, |d2y| <= {accel_max:g} m/s^2 of the outer model (lengthen the legs)"
             )
+
+    def validate(self, prefix: str) -> None:
+        # The paper's polytope (Sec. 6: 1 m/s^2); run_closed_loop checks the configured one too.
+        self.check_polytope(1.0)
         for key, factor in self.plant.items():
             if factor <= 0:
                 raise ConfigError(f"plant.{key}: a scale factor must be positive, got {factor}")
