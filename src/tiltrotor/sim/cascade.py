@@ -95,6 +95,7 @@ def run_closed_loop(
     pulses = [("xyz".index(p.channel), p) for p in scenario.disturbance]
     u = trim.u.copy()
     cmd = trim.q[3:5].copy()
+    sim.step(x.copy(), u, np.zeros(3), Ts_i)  # load the compiled plant before timing the run
     wall0 = time.perf_counter()
     bar = None
     if progress:
