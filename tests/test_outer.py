@@ -180,3 +180,13 @@ def test_integrals_are_inertial_across_yaw(controller, trim):
     # In the heading frame (x forward = inertial y) the first integral lies along -y_heading.
     np.testing.assert_allclose(out.error[8:10], [0.0, -0.1 * Ts], atol=1e-15)
     np.testing.assert_allclose(out.error[0:2], [0.0, -0.1], atol=1e-12)
+
+
+def test_attitude_inversion_is_finite_without_thrust():
+    from tiltrotor.control.outer_model import upsilon_to_attitude
+
+    for fz in (0.0, -1.0, float("nan")):
+        phi, theta, sat = upsilon_to_attitude(np.array([1.0, 2.0]), np.zeros(2), fz, 0.3)
+        assert np.isfinite([phi, theta]).all() and sat
+    phi, theta, sat = upsilon_to_attitude(np.array([100.0, 0.0]), np.zeros(2), 20.0, 0.0)
+    assert sat and abs(theta - np.pi / 2) < 1e-12  # sigma clips the arcsin argument

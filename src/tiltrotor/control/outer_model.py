@@ -186,6 +186,10 @@ def upsilon_to_attitude(ups, n_xy, f_z: float, psi: float):
     s, c = np.sin(psi), np.cos(psi)
     a1 = ups[0] + n_xy[0]
     a2 = ups[1] + n_xy[1]
+    if not (np.isfinite(f_z) and f_z > 1e-6):
+        # No usable vertical thrust (free fall, or a non-finite measurement): level attitude,
+        # reported as saturated; (13) is undefined there.
+        return 0.0, 0.0, True
     arg_phi = (s * a1 - c * a2) / f_z
     phi = np.arcsin(np.clip(arg_phi, -1.0, 1.0))
     arg_theta = (c * a1 + s * a2) / (f_z * np.cos(phi))
