@@ -44,7 +44,6 @@ class MPCProblem:
     upper: np.ndarray
     Phi: np.ndarray  # (Np+1, n, n): x_i = Phi_i x0 + Gam_i g
     Gam: np.ndarray  # (Np+1, n, 2Nc)
-    const: float  # cost terms independent of g
     tightened_E: np.ndarray  # (Np+1, 4): half-widths of E minus R_i
     tightened_V: np.ndarray  # (Np, 2): half-widths of V minus K R_i
     terminal_rhs: np.ndarray  # (n_omega,): f - h_{R_Np}
@@ -133,14 +132,12 @@ class TubeMPC:
         # Cost (32): stage i = 1..Np-1 (i = 0 is constant), Nc input terms, terminal P.
         H = np.zeros((nv, nv))
         f = np.zeros(nv)
-        const = float(x0 @ self.Q @ x0)
         for i in range(1, Np + 1):
             W_ = self.P if i == Np else self.Q
             GW = Gam[i].T @ W_
             H += GW @ Gam[i]
             px = Phi[i] @ x0
             f += GW @ px
-            const += float(px @ W_ @ px)
         for j in range(Nc):
             H[j * m : (j + 1) * m, j * m : (j + 1) * m] += self.R
         H = 2.0 * H
@@ -173,7 +170,6 @@ class TubeMPC:
             upper=np.concatenate(up),
             Phi=Phi,
             Gam=Gam,
-            const=const,
             tightened_E=tE,
             tightened_V=tV,
             terminal_rhs=t_rhs,
@@ -405,7 +401,6 @@ class CompiledTubeMPC(TubeMPC):
             upper=upper,
             Phi=None,
             Gam=gam,
-            const=0.0,
             tightened_E=o["tE"].reshape(Np + 1, self.nE),
             tightened_V=o["tV"].reshape(Np, self.m),
             terminal_rhs=self.fo - h_term,

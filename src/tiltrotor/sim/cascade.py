@@ -8,7 +8,6 @@ parameters; the plant may use perturbed ones (``scenario.plant``).
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
 
 import numpy as np
 
@@ -22,17 +21,9 @@ from .filters import ReferenceFilter
 from .results import Results
 from .scenario import Scenario, Trajectory, load_scenario
 
-__all__ = ["run_closed_loop", "ClosedLoopSetup"]
+__all__ = ["run_closed_loop"]
 
 _FALLBACK_CODES = {"": 0, "shifted": 1, "feedback": 2}
-
-
-@dataclass(frozen=True)
-class ClosedLoopSetup:
-    params: PlantParameters  # nominal (controllers)
-    config: ControllerConfig
-    scenario: Scenario
-    design: ControllerDesign
 
 
 def run_closed_loop(
