@@ -1,7 +1,33 @@
-import numpy as np
-import pytest
+"""Shared fixtures. The whole session uses its own, initially empty, cache directory.
 
-from tiltrotor import load_plant
+The tests never read or write the user's ``~/.cache/tiltrotor`` (or ``$TILTROTOR_CACHE``): what
+they compile and design is built once per session in a temporary directory, removed at the end.
+Set ``TILTROTOR_TEST_CACHE`` to a directory to keep that cache between sessions while developing.
+"""
+
+import os
+import shutil
+import tempfile
+
+_KEEP = os.environ.get("TILTROTOR_TEST_CACHE")
+_CACHE = _KEEP or tempfile.mkdtemp(prefix="tiltrotor-test-cache-")
+os.environ["TILTROTOR_CACHE"] = _CACHE  # before tiltrotor is imported anywhere
+
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+
+from tiltrotor import load_plant  # noqa: E402
+
+
+def pytest_sessionfinish(session, exitstatus):
+    if not _KEEP:
+        shutil.rmtree(_CACHE, ignore_errors=True)
+
+
+@pytest.fixture(scope="session")
+def test_cache_dir():
+    """The session's cache directory (never the user's)."""
+    return _CACHE
 
 
 @pytest.fixture(scope="session")

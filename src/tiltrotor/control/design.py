@@ -1,32 +1,35 @@
 """The whole offline design (trim, inner gain, outer tube MPC), cached on disk.
 
-The cache key is a hash of the plant parameters, the controller configuration and the package
-version, so a changed vehicle, load or tuning never reuses a stale design.
+The cache key is a hash of the plant parameters, the controller configuration, the package
+version and the package's source files, so a changed vehicle, load, tuning or code never reuses a
+stale design. Designs are stored as data (:mod:`tiltrotor._codec`, an ``.npz`` of JSON and
+arrays, verified by :mod:`tiltrotor._cache`); loading one never executes code.
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
-import pickle
 import time
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from .. import __version__
-from ..model.compiled import cache_dir
+from .._cache import CacheWarning, cache_dir, read_verified, source_hash, write_verified
+from .._codec import CodecError, dumps, loads
 from ..model.params import PlantParameters
 from ..model.plant import Plant, Trim
-from .config import ControllerConfig
+from .config import ControllerConfig, InnerConfig, OuterConfig
 from .inner import InnerDesign, design_inner
+from .lmi import MismatchGainSchedule, MixedH2HinfDesign, OuterLyapunovDesign
 from .outer import OuterDesign, design_outer
+from .outer_model import OuterLPV
+from .sets import Box, Polytope, RPIResult
 
-__all__ = ["ControllerDesign", "get_design", "design_key"]
-
-#: Bumped whenever the pickled design classes change shape.
-DESIGN_FORMAT = 2
+__all__ = ["ControllerDesign", "get_design", "design_key", "DESIGN_TYPES"]
 
 
 @dataclass(frozen=True)
@@ -50,13 +53,34 @@ class ControllerDesign:
         return out
 
 
+#: The only classes a stored design may contain (the decoder's allow-list).
+DESIGN_TYPES = (
+    ControllerDesign,
+    PlantParameters,
+    ControllerConfig,
+    InnerConfig,
+    OuterConfig,
+    Trim,
+    InnerDesign,
+    MixedH2HinfDesign,
+    OuterDesign,
+    OuterLPV,
+    OuterLyapunovDesign,
+    MismatchGainSchedule,
+    RPIResult,
+    Polytope,
+    Box,
+)
+
+
 def design_key(params: PlantParameters, config: ControllerConfig) -> str:
+    """Hash of everything a design depends on: parameters, configuration, version, source."""
     blob = json.dumps(
         {
             "params": params.fingerprint(),
             "config": config.to_dict(),
             "version": __version__,
-            "format": DESIGN_FORMAT,
+            "source": source_hash(),
         },
         sort_keys=True,
     )
@@ -75,15 +99,19 @@ def get_design(
     """
     key = design_key(params, config)
     base = Path(directory) if directory is not None else cache_dir() / "designs"
-    path = base / f"{key}.pkl"
-    if use_cache and path.is_file():
+    path = base / f"{key}.npz"
+    data = read_verified(path, "design") if use_cache else None
+    if data is not None:
         try:
-            with open(path, "rb") as fh:
-                design = pickle.load(fh)
-            if isinstance(design, ControllerDesign) and design.key == key:
-                return design, True
-        except (OSError, pickle.UnpicklingError, EOFError, AttributeError, ImportError):
-            pass  # a corrupt or outdated cache entry is recomputed
+            design = loads(data, DESIGN_TYPES)
+            if not isinstance(design, ControllerDesign) or design.key != key:
+                raise CodecError("the stored design has another key")
+            return design, True
+        except (CodecError, TypeError, ValueError) as exc:
+            # Verified bytes that still do not decode: written by incompatible code.
+            warnings.warn(
+                f"unusable cached design {path} ({exc}): rebuilding it", CacheWarning, stacklevel=2
+            )
     t0 = time.perf_counter()
     trim = Plant(params).trim()
     inner = design_inner(config.inner)
@@ -98,11 +126,7 @@ def get_design(
         key=key,
     )
     if use_cache:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_suffix(".tmp")
-        with open(tmp, "wb") as fh:
-            pickle.dump(design, fh)
-        tmp.replace(path)
+        write_verified(path, dumps(design, DESIGN_TYPES))
     return design, False
 
 

@@ -30,7 +30,7 @@ from .outer_model import (
     equivalent_load_angles,
     upsilon_to_attitude,
 )
-from .sets import Box, Polytope, RPIResult, max_rpi
+from .sets import Box, Polytope, RPIResult, SetComputationError, max_rpi
 
 __all__ = ["OuterDesign", "design_outer", "OuterController", "OuterStats", "constraint_set"]
 
@@ -96,7 +96,15 @@ def constraint_set(config: OuterConfig, K_list) -> Polytope:
 
 
 def design_outer(params: PlantParameters, q_trim: np.ndarray, config: OuterConfig) -> OuterDesign:
-    """Offline design; raises if the LMI certificate or the terminal-set certificate fails."""
+    """Offline design.
+
+    Raises
+    ------
+    LMIDesignError
+        If the Lyapunov design (24)-(25) fails or its certificate does.
+    SetComputationError
+        If the terminal set (30) is empty, unbounded or fails its LP certificate.
+    """
     lpv = build_outer_lpv(params, q_trim, config.Ts, config.accel_max)
     Q = np.diag(config.Q)
     R = np.diag(config.R)
@@ -106,6 +114,13 @@ def design_outer(params: PlantParameters, q_trim: np.ndarray, config: OuterConfi
     closed = [lpv.A[i] + lpv.B[i] @ K_v[i] for i in range(4)]
     X = constraint_set(config, K_v)
     omega = max_rpi(closed, Box.symmetric(np.array(config.W)), X, max_iter=config.rpi_max_iter)
+    if not omega.certified:
+        raise SetComputationError(
+            "terminal set (30) not certified: "
+            f"invariance slack {omega.worst_slack:.3g}, containment slack "
+            f"{omega.containment_slack:.3g}, interior margin {omega.interior_margin:.3g}, "
+            f"Chebyshev radius {omega.chebyshev_radius:.3g} (check 'terminal_set')"
+        )
     return OuterDesign(
         config=config,
         lpv=lpv,

@@ -3,7 +3,8 @@
 Hot loops call one fused function per step; generating C and compiling it with the system C compiler
 removes the CasADi virtual-machine overhead. When no compiler is available the CasADi function is used
 as it is (same results, slower), and :func:`compile_native` says so once through ``warnings``.
-The cache directory is ``$TILTROTOR_CACHE`` or ``~/.cache/tiltrotor``.
+Libraries live in the verified cache of :mod:`tiltrotor._cache`: a damaged one is recompiled,
+never loaded.
 """
 
 from __future__ import annotations
@@ -20,6 +21,8 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
+from .._cache import cache_dir, temporary_directory, verified_path, write_verified
+
 __all__ = ["cache_dir", "compile_native", "CompileError", "NativeFunction"]
 
 _CFLAGS = ("-O3", "-fPIC", "-shared", "-fno-math-errno")
@@ -28,14 +31,6 @@ _WARNED = False
 
 class CompileError(RuntimeError):
     """The C compiler failed on generated code."""
-
-
-def cache_dir() -> Path:
-    """Directory of compiled functions and cached designs."""
-    root = os.environ.get("TILTROTOR_CACHE") or str(Path.home() / ".cache" / "tiltrotor")
-    path = Path(root)
-    path.mkdir(parents=True, exist_ok=True)
-    return path
 
 
 def _compiler() -> str | None:
@@ -162,8 +157,8 @@ def _compile_library(fun: ca.Function, allow_fallback: bool = True) -> Path | No
         source = Path(tmp, f"{name}.c").read_text()
     key = hashlib.sha256((source + " ".join(_CFLAGS) + ca.__version__).encode()).hexdigest()[:16]
     lib = cache_dir() / f"{name}_{key}.so"
-    if not lib.exists():
-        with tempfile.TemporaryDirectory(dir=cache_dir()) as tmp:
+    if verified_path(lib, f"compiled {name}") is None:
+        with temporary_directory() as tmp:
             src = Path(tmp, f"{name}.c")
             src.write_text(source)
             out = Path(tmp, lib.name)
@@ -174,5 +169,5 @@ def _compile_library(fun: ca.Function, allow_fallback: bool = True) -> Path | No
             )
             if proc.returncode != 0:
                 raise CompileError(f"compiling {name} failed:\n{proc.stderr[-2000:]}")
-            os.replace(out, lib)  # atomic: concurrent processes never see a partial library
+            write_verified(lib, out.read_bytes())  # atomic, with its size/hash record
     return lib

@@ -1,0 +1,90 @@
+"""The verified cache: records, damaged entries, the codec's allow-list, stale temporaries."""
+
+import dataclasses
+import os
+import time
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from tiltrotor import _cache
+from tiltrotor._cache import CacheWarning, read_verified, write_verified
+from tiltrotor._codec import CodecError, dumps, loads
+from tiltrotor.model.compiled import compile_native
+
+
+def test_record_detects_any_change(tmp_path):
+    f = write_verified(tmp_path / "a.bin", b"0123456789")
+    assert read_verified(f, "test") == b"0123456789"
+    f.write_bytes(b"0123456788")  # same size, one byte changed
+    with pytest.warns(CacheWarning, match=str(f)):
+        assert read_verified(f, "test") is None
+    f.with_name("a.bin.sha256").unlink()
+    with pytest.warns(CacheWarning):
+        assert read_verified(f, "test") is None
+    assert read_verified(tmp_path / "missing", "test") is None  # absent: silently None
+
+
+def test_truncated_library_is_recompiled_not_loaded(tmp_path, monkeypatch):
+    monkeypatch.setenv("TILTROTOR_CACHE", str(tmp_path))
+    x = ca.SX.sym("x", 2)
+    fun = ca.Function("cache_probe", [x], [ca.sin(x) * 3])
+    f1 = compile_native(fun)
+    (lib,) = tmp_path.glob("cache_probe_*.so")
+    # a killed copy: loading it would crash (SIGBUS). Written to a new inode, as a killed writer
+    # would have, since this process has the original mapped.
+    part = tmp_path / "partial"
+    part.write_bytes(lib.read_bytes()[:200])
+    os.replace(part, lib)
+    with pytest.warns(CacheWarning, match="compiled cache_probe"):
+        f2 = compile_native(fun)
+    np.testing.assert_array_equal(f2([0.5, 1.0]), f1([0.5, 1.0]))
+    assert read_verified(lib, "lib") is not None
+
+
+@dataclasses.dataclass(frozen=True)
+class _Leaf:
+    a: np.ndarray
+    t: tuple
+    v: float
+
+
+@dataclasses.dataclass(frozen=True)
+class _Node:
+    leaf: _Leaf
+    d: dict
+    none: object = None
+
+
+def test_codec_round_trip_and_allow_list():
+    obj = _Node(
+        _Leaf(np.arange(6.0).reshape(2, 3), (1, "s", (True,)), float("nan")),
+        {"x": [1.5, -np.inf], "c": np.array([1 + 2j])},
+    )
+    back = loads(dumps(obj, [_Node, _Leaf]), [_Node, _Leaf])
+    assert type(back.leaf.t[2]) is tuple and back.leaf.t == (1, "s", (True,))
+    np.testing.assert_array_equal(back.leaf.a, obj.leaf.a)
+    assert np.isnan(back.leaf.v) and back.d["x"] == [1.5, -np.inf]
+    assert back.d["c"].dtype == complex and not back.leaf.a.flags.writeable
+    with pytest.raises(CodecError, match="not allowed"):
+        loads(dumps(obj, [_Node, _Leaf]), [_Node])
+    with pytest.raises(CodecError, match="not in the allowed"):
+        dumps(obj, [_Leaf])
+    with pytest.raises(CodecError):
+        dumps(_Leaf(np.array([object()]), (), 0.0), [_Leaf])
+    with pytest.raises(CodecError, match="not a stored design"):
+        loads(b"garbage", [_Node])
+
+
+def test_stale_temporaries_are_removed(tmp_path, monkeypatch):
+    monkeypatch.setenv("TILTROTOR_CACHE", str(tmp_path))
+    stale = tmp_path / ".tmp-123-abc"
+    fresh = tmp_path / ".tmp-456-def"
+    stale.mkdir()
+    fresh.mkdir()
+    old = time.time() - 2 * _cache._STALE_SECONDS
+    os.utime(stale, (old, old))
+    _cache._remove_stale_temporaries.cache_clear()
+    _cache.cache_dir()
+    assert not stale.exists() and fresh.exists()
