@@ -54,6 +54,16 @@ def rng():
 
 
 @pytest.fixture(scope="session")
+def design():
+    """The default controller design, computed once per session (in the session cache)."""
+    from tiltrotor.control.config import load_controller_config
+    from tiltrotor.control.design import get_design
+    from tiltrotor.model import load_parameters
+
+    return get_design(load_parameters(), load_controller_config())[0]
+
+
+@pytest.fixture(scope="session")
 def inner_design():
     from tiltrotor.control.config import load_controller_config
     from tiltrotor.control.inner import design_inner

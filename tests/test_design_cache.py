@@ -4,6 +4,8 @@ import json
 import subprocess
 import sys
 
+import pytest
+
 from tiltrotor.control.config import load_controller_config
 from tiltrotor.control.design import design_key, get_design
 from tiltrotor.model import load_parameters
@@ -21,11 +23,27 @@ def test_key_depends_on_parameters_and_config():
     assert design_key(load_parameters(), load_controller_config()) == k
 
 
-def test_design_is_cached(tmp_path):
+@pytest.fixture
+def computations(monkeypatch, design):
+    """Count design computations; each returns the session's design (the cache logic is tested
+    here, the design itself elsewhere)."""
+    from tiltrotor.control import design as design_mod
+
+    calls = []
+
+    def fake(params, config, key):
+        calls.append(key)
+        return design
+
+    monkeypatch.setattr(design_mod, "_compute_design", fake)
+    return calls
+
+
+def test_design_is_cached(tmp_path, computations):
     p, c = load_parameters(), load_controller_config()
     d1, cached1 = get_design(p, c, directory=tmp_path)
     d2, cached2 = get_design(p, c, directory=tmp_path)
-    assert not cached1 and cached2
+    assert not cached1 and cached2 and len(computations) == 1
     assert d2.key == d1.key
     assert (d2.outer.P == d1.outer.P).all()
 
@@ -88,7 +106,7 @@ def _assert_same_tree(a, b, path="design"):
         assert a == b, path
 
 
-def test_stored_design_is_data_and_round_trips_exactly(tmp_path):
+def test_stored_design_is_data_and_round_trips_exactly(tmp_path, computations):
     import zipfile
 
     p, c = load_parameters(), load_controller_config()
@@ -103,10 +121,8 @@ def test_stored_design_is_data_and_round_trips_exactly(tmp_path):
             assert b"\x80" not in z.read(name)[:16] or name == "__tree__.npy"
 
 
-def test_damaged_or_foreign_design_is_rebuilt_with_a_warning(tmp_path):
+def test_damaged_or_foreign_design_is_rebuilt_with_a_warning(tmp_path, computations):
     import pickle
-
-    import pytest
 
     from tiltrotor._cache import CacheWarning, write_verified
 
@@ -129,3 +145,4 @@ def test_damaged_or_foreign_design_is_rebuilt_with_a_warning(tmp_path):
         d3, cached = get_design(p, c, directory=tmp_path)
     assert not cached and not marker.exists()
     assert get_design(p, c, directory=tmp_path)[1]  # the rebuilt entry is used again
+    assert len(computations) == 3  # first, after the truncation, after the pickle

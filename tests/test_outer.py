@@ -4,14 +4,13 @@ import cvxpy as cp
 import numpy as np
 import pytest
 
-from tiltrotor.control.config import load_controller_config
 from tiltrotor.control.lmi import mismatch_gain
-from tiltrotor.control.outer import OuterController, design_outer
+from tiltrotor.control.outer import OuterController
 
 
 @pytest.fixture(scope="module")
-def outer_design(plant, trim):
-    return design_outer(plant.params, trim.q, load_controller_config().outer)
+def outer_design(design):
+    return design.outer
 
 
 def test_lpv_equilibrium_matches_trim(outer_design, trim):

@@ -39,22 +39,27 @@ def _inertia_with(base, which, matrix):
 
 
 BAD = [
-    ("mass.load", -0.09, "must be positive"),
-    ("mass.main_body", 0.0, "must be positive"),
-    ("geometry.rope_length", -1.0, "must be positive"),
-    ("geometry.beta_deg", 90.0, "must lie in"),
-    ("geometry.beta_deg", -95.0, "must lie in"),
-    ("geometry.d_C1", [0.0, 0.0], "expected shape (3,)"),
+    ("mass.load", -0.09, "must be > 0"),
+    ("mass.main_body", 0.0, "must be > 0"),
+    ("geometry.rope_length", -1.0, "must be > 0"),
+    ("geometry.beta_deg", 90.0, "must be < 90"),
+    ("geometry.beta_deg", -95.0, "must be > -90"),
+    ("geometry.d_C1", [0.0, 0.0], "expected 3 entries"),
     ("geometry.d_C2", [0.0, float("nan"), 0.0], "finite"),
     ("environment.g_z", float("nan"), "finite"),
     ("environment.g_z", float("inf"), "finite"),
     ("aerodynamics.k_d", "abc", "expected a number"),
-    ("friction.mu_gamma_1", -0.1, "non-negative"),
-    ("actuators.thrust_max", -1.0, "must be positive"),
-    ("inertia.main_body", [[1.0, 0.0], [0.0, 1.0]], "expected shape (3, 3)"),
+    ("friction.mu_gamma_1", -0.1, "must be >= 0"),
+    ("actuators.thrust_max", -1.0, "must be > 0"),
+    ("inertia.main_body", [[1.0, 0.0], [0.0, 1.0]], "expected 3 entries"),
     ("inertia.load", [[1e-6, 2e-7, 0], [0, 1e-6, 0], [0, 0, 1e-6]], "symmetric"),
     ("inertia.load", [[1e-6, 0, 0], [0, -1e-6, 0], [0, 0, 1e-6]], "positive definite"),
     ("inertia.thruster_left", [[1e-6, 0, 0], [0, 1e-6, 0], [0, 0, 3e-6]], "triangle"),
+    ("inertia.load", [[1e-6, 0, 0], [0, 1e-6, 0], [0, 0]], "expected 3 entries"),
+    ("source.paper", 3, "expected a string"),
+    # a vehicle that cannot hover (hover needs 10.2 N per rotor) is rejected at load time
+    ("actuators.thrust_max", 5.0, "cannot hover"),
+    ("geometry.beta_deg", 89.9, "cannot hover"),
 ]
 
 
@@ -74,13 +79,21 @@ def test_missing_and_unknown_keys(base):
         PlantParameters.from_dict(_set(base, "mass.lod", 1.0))
     d = copy.deepcopy(base)
     d["massses"] = {}
-    with pytest.raises(ParameterError, match="massses: unknown section"):
+    with pytest.raises(ParameterError, match="massses: unknown key"):
         PlantParameters.from_dict(d)
 
 
 def test_thrust_limits_ordered(base):
     with pytest.raises(ParameterError, match="thrust_max"):
         PlantParameters.from_dict(_set(base, "actuators.thrust_min", 20.0))
+
+
+def test_hover_check_names_the_numbers(base):
+    with pytest.raises(ParameterError) as exc:
+        PlantParameters.from_dict(_set(base, "actuators.thrust_max", 5.0))
+    msg = str(exc.value)
+    assert msg.startswith("actuators.thrust_max: 5 N per rotor cannot hover")
+    assert "10.2" in msg and "\n" not in msg
 
 
 def test_user_toml_file(tmp_path):

@@ -91,7 +91,8 @@ def _value(name: str, tp: Any, v: Any, meta: dict) -> Any:
     if origin is dict:
         if not isinstance(v, dict):
             raise ConfigError(f"{name}: expected a table")
-        return {str(k): _number(f"{name}.{k}", x, meta) for k, x in v.items()}
+        value_type = typing.get_args(tp)[1]
+        return {str(k): _value(f"{name}.{k}", value_type, x, meta) for k, x in v.items()}
     raise TypeError(f"{name}: unsupported field type {tp}")
 
 

@@ -4,11 +4,18 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
+import tempfile
+from pathlib import Path
 
 import numpy as np
 
-__all__ = ["main"]
+__all__ = ["main", "EXIT_BAD_INPUT", "EXIT_LOST_CONTROL", "EXIT_INTERRUPTED"]
+
+EXIT_BAD_INPUT = 2
+EXIT_LOST_CONTROL = 3
+EXIT_INTERRUPTED = 130
 
 
 def _cmd_trim(args) -> int:
@@ -18,7 +25,7 @@ def _cmd_trim(args) -> int:
     tr = plant.trim(psi=args.psi)
     values = tr.as_dict()
     if args.json:
-        print(json.dumps(values))
+        print(_dumps(values))
         return 0
     units = {"f_R": "N", "f_L": "N", "tau_alpha_R": "N m", "tau_alpha_L": "N m"}
     print(f"Hover trim (psi = {args.psi:g} rad), residual max|G - B u| = {tr.residual:.2e}")
@@ -47,12 +54,11 @@ def _cmd_openloop(args) -> int:
 
 def _cmd_run(args) -> int:
     """Fly a scenario (the paper's by default), write results, figures and metrics."""
-    from pathlib import Path
 
     from .control.config import load_controller_config
     from .model import load_parameters
     from .plots.figures import plot_all
-    from .sim.cascade import run_closed_loop
+    from .sim.cascade import IncompleteRun, RunInterrupted, run_closed_loop
     from .sim.scenario import load_scenario
 
     scenario = load_scenario(args.scenario)
@@ -61,13 +67,19 @@ def _cmd_run(args) -> int:
     config = load_controller_config(args.controller)
     params = load_parameters(args.params)
     out = Path(args.out)
-    res = run_closed_loop(scenario, config, params, progress=not args.quiet)
+    _check_writable_dir(out, "--out")  # before the run, so a bad path throws nothing away
+    if args.metrics_json:
+        _check_writable_file(Path(args.metrics_json), "--metrics-json")
+    try:
+        res = run_closed_loop(scenario, config, params, progress=not args.quiet)
+    except IncompleteRun as exc:
+        path = exc.results.save(out / "results.h5")
+        _write_metrics(exc.results.meta["metrics"], out, args.metrics_json)
+        print(f"tiltrotor: {exc} (results so far: {path})", file=sys.stderr)
+        return EXIT_INTERRUPTED if isinstance(exc, RunInterrupted) else EXIT_LOST_CONTROL
     path = res.save(out / "results.h5")
     metrics = res.meta["metrics"]
-    if args.metrics_json:
-        Path(args.metrics_json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.metrics_json).write_text(json.dumps(metrics, indent=2))
-    (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
+    _write_metrics(metrics, out, args.metrics_json)
     figs = [] if args.no_figures else plot_all(res, out / "figures")
     if not args.quiet:
         _print_metrics(metrics)
@@ -78,6 +90,43 @@ def _cmd_run(args) -> int:
     return 0
 
 
+def _json_safe(obj):
+    """NaN and infinities become null: the output is strict JSON."""
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    if isinstance(obj, dict):
+        return {k: _json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_json_safe(v) for v in obj]
+    return obj
+
+
+def _dumps(obj, **kw) -> str:
+    return json.dumps(_json_safe(obj), allow_nan=False, **kw)
+
+
+def _check_writable_dir(path: Path, option: str) -> None:
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=path):
+            pass
+    except OSError as exc:
+        raise OSError(f"{option}: cannot write to {path} ({exc.strerror or exc})") from None
+
+
+def _check_writable_file(path: Path, option: str) -> None:
+    if path.is_dir():
+        raise OSError(f"{option}: {path} is a directory")
+    _check_writable_dir(path.parent, option)
+
+
+def _write_metrics(metrics: dict, out: Path, extra: str | None) -> None:
+    text = _dumps(metrics, indent=2)
+    (out / "metrics.json").write_text(text)
+    if extra:
+        Path(extra).write_text(text)
+
+
 def _print_metrics(metrics: dict) -> None:
     print(f"{'metric':<24} {'value':>14}")
     for k, v in metrics.items():
@@ -85,7 +134,6 @@ def _print_metrics(metrics: dict) -> None:
 
 
 def _cmd_plot(args) -> int:
-    from pathlib import Path
 
     from .plots.figures import plot_all
 
@@ -96,7 +144,6 @@ def _cmd_plot(args) -> int:
 
 
 def _cmd_robustness(args) -> int:
-    from pathlib import Path
 
     from .sim.robustness import robustness_table
 
@@ -105,7 +152,7 @@ def _cmd_robustness(args) -> int:
     )
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    (out / "robustness.json").write_text(json.dumps(rows, indent=2))
+    (out / "robustness.json").write_text(_dumps(rows, indent=2))
     keys = (
         "case",
         "stable",
@@ -129,7 +176,6 @@ def _cmd_robustness(args) -> int:
 
 def _cmd_hover(args) -> int:
     """Inner loop alone on the full plant: smooth steps in z, yaw, roll and pitch (x, y free)."""
-    from pathlib import Path
 
     from .control.config import load_controller_config
     from .control.inner import design_inner
@@ -170,7 +216,7 @@ def _cmd_design(args) -> int:
     summary.update(tightened_bounds(design))
     summary["cached"] = cached
     if args.json:
-        print(json.dumps(summary))
+        print(_dumps(summary))
         return 0
     print(f"Design {design.key} ({'from cache' if cached else f'{design.seconds:.1f} s'})")
     inner = summary.pop("inner")
@@ -268,9 +314,13 @@ def main(argv: list[str] | None = None) -> int:
     np.set_printoptions(precision=6, suppress=True)
     try:
         return int(args.func(args) or 0)
+    except KeyboardInterrupt:
+        print("tiltrotor: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
     except (ValueError, RuntimeError, OSError) as exc:
-        print(f"tiltrotor: error: {exc}", file=sys.stderr)
-        return 2
+        # one line: the messages name the field, file or argument
+        print(f"tiltrotor: error: {' '.join(str(exc).split())}", file=sys.stderr)
+        return EXIT_BAD_INPUT
 
 
 if __name__ == "__main__":

@@ -112,11 +112,18 @@ def get_design(
             warnings.warn(
                 f"unusable cached design {path} ({exc}): rebuilding it", CacheWarning, stacklevel=2
             )
+    design = _compute_design(params, config, key)
+    if use_cache:
+        write_verified(path, dumps(design, DESIGN_TYPES))
+    return design, False
+
+
+def _compute_design(params: PlantParameters, config: ControllerConfig, key: str):
     t0 = time.perf_counter()
     trim = Plant(params).trim()
     inner = design_inner(config.inner)
     outer = design_outer(params, trim.q, config.outer)
-    design = ControllerDesign(
+    return ControllerDesign(
         params=params,
         config=config,
         trim=trim,
@@ -125,9 +132,6 @@ def get_design(
         seconds=time.perf_counter() - t0,
         key=key,
     )
-    if use_cache:
-        write_verified(path, dumps(design, DESIGN_TYPES))
-    return design, False
 
 
 def tightened_bounds(design: ControllerDesign) -> dict:

@@ -26,8 +26,15 @@ import numpy as np
 
 from ..model.params import PlantParameters
 from .config import InnerConfig
+from .guards import require_finite
 from .inner_model import N_OUT, Q1, compiled_inner
-from .lmi import MixedH2HinfDesign, design_mixed_h2_hinf, inner_weights, pid_chain_error_model
+from .lmi import (
+    LMIDesignError,
+    MixedH2HinfDesign,
+    design_mixed_h2_hinf,
+    inner_weights,
+    pid_chain_error_model,
+)
 
 __all__ = ["InnerDesign", "design_inner", "InnerController", "InnerStats"]
 
@@ -72,7 +79,20 @@ def design_inner(config: InnerConfig) -> InnerDesign:
     """Solve (39)-(42) for the 20-state error model discretized at T_si; raises if not certified."""
     A, Bu, Bpi = pid_chain_error_model(N_OUT, 4, config.Ts)
     H, Du, Dpi = inner_weights(config.bandwidths, config.state_weights)
-    lmi = design_mixed_h2_hinf(A, Bu, Bpi, H, Du, Dpi, config.rho, config.epsilon, config.varpi)
+    try:
+        lmi = design_mixed_h2_hinf(A, Bu, Bpi, H, Du, Dpi, config.rho, config.epsilon, config.varpi)
+    except LMIDesignError as exc:
+        if exc.check != "solver_status":
+            raise
+        raise LMIDesignError(
+            f"inner.rho = {config.rho:g}: the mixed H2/Hinf LMIs (39)-(42) are infeasible or "
+            f"numerically unsolvable (Clarabel: {exc.value}) with inner.bandwidths = "
+            f"{list(config.bandwidths)}, inner.epsilon = {config.epsilon:g}, inner.varpi = "
+            f"{config.varpi:g}; raise inner.rho or lower the bandwidths",
+            check=exc.check,
+            value=exc.value,
+            bound=exc.bound,
+        ) from None
     K = np.array(lmi.K)
     K.setflags(write=False)
     return InnerDesign(K=K, lmi=lmi, config=config)
@@ -151,8 +171,7 @@ class InnerController:
         t0 = time.perf_counter()
         st = self.stats
         st.steps += 1
-        if not np.isfinite(x).all():
-            raise ValueError(f"inner loop: non-finite measurement x={x}")
+        require_finite("inner loop", x=x, reference=ref)
         xb = self._xbar
         xb[: self._n_meas] = x[self._meas_idx]
         f, df = self.f, self.df

@@ -22,6 +22,7 @@ from ..model.compiled import compile_native
 from ..model.dynamics import pack_parameters, symbolic_model
 from ..model.params import PlantParameters
 from .config import OuterConfig
+from .guards import ControllerInputError, require_finite
 from .lmi import design_outer_lyapunov, mismatch_gain
 from .mpc import CompiledTubeMPC, MPCSolution
 from .outer_model import (
@@ -32,7 +33,14 @@ from .outer_model import (
 )
 from .sets import Box, Polytope, RPIResult, SetComputationError, max_rpi
 
-__all__ = ["OuterDesign", "design_outer", "OuterController", "OuterStats", "constraint_set"]
+__all__ = [
+    "OuterDesign",
+    "design_outer",
+    "OuterController",
+    "OuterStats",
+    "constraint_set",
+    "ControllerInputError",
+]
 
 
 @dataclass(frozen=True)
@@ -226,8 +234,7 @@ class OuterController:
             The input currently applied (for f^B in (13)).
         """
         t0 = time.perf_counter()
-        if not np.isfinite(x).all():
-            raise ValueError(f"outer loop: non-finite measurement x={x}")
+        require_finite("outer loop", x=x, reference=ref, u=u)
         st = self.stats
         st.steps += 1
         psi = x[5]
@@ -254,6 +261,7 @@ class OuterController:
         ups = Rt.T @ ups_h
         known = self._known(x[:10], x[10:], u)
         phi_d, theta_d, sat = upsilon_to_attitude(ups, known[0:2], known[2], psi)
+        require_finite("outer loop output", phi_d=phi_d, theta_d=theta_d, upsilon=ups)
         st.attitude_saturated += int(sat)
         self.integral = self.integral + self.lpv.Ts * (x[0:2] - ref[:, 0])
         st.compute_seconds.append(time.perf_counter() - t0)

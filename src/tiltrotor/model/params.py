@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import tomllib
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -17,10 +16,12 @@ from typing import Any
 
 import numpy as np
 
+from .._config import ConfigError, from_table, read_toml, spec
+
 __all__ = ["ParameterError", "PlantParameters", "load_parameters", "default_parameter_path"]
 
 
-class ParameterError(ValueError):
+class ParameterError(ConfigError):
     """A parameter file is malformed or physically impossible; the message names the field."""
 
 
@@ -180,143 +181,147 @@ class PlantParameters:
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> PlantParameters:
         """Validate a nested dict in the TOML layout and build the parameters."""
-        r = _Reader(data)
-        params = cls(
-            g_z=r.positive("environment", "g_z"),
-            d_C1=r.vector("geometry", "d_C1", 3),
-            d_C2=r.vector("geometry", "d_C2", 3),
-            d_C3=r.vector("geometry", "d_C3", 3),
-            beta=math.radians(r.scalar("geometry", "beta_deg", lo=-90.0, hi=90.0, open_=True)),
-            rope_length=r.positive("geometry", "rope_length"),
-            m1=r.positive("mass", "main_body"),
-            m2=r.positive("mass", "thruster_right"),
-            m3=r.positive("mass", "thruster_left"),
-            m4=r.positive("mass", "load"),
-            I1=r.inertia("inertia", "main_body"),
-            I2=r.inertia("inertia", "thruster_right"),
-            I3=r.inertia("inertia", "thruster_left"),
-            I4=r.inertia("inertia", "load"),
-            k_d=r.scalar("aerodynamics", "k_d"),
-            mu_gamma=_ro([r.nonneg("friction", "mu_gamma_1"), r.nonneg("friction", "mu_gamma_2")]),
-            thrust_min=r.nonneg("actuators", "thrust_min"),
-            thrust_max=r.positive("actuators", "thrust_max"),
-            tilt_torque_max=r.positive("actuators", "tilt_torque_max"),
-            source=dict(data.get("source", {})),
-        )
-        if params.thrust_max <= params.thrust_min:
-            raise ParameterError("actuators.thrust_max: must exceed actuators.thrust_min")
-        r.check_unknown()
-        return params
-
-
-_LAYOUT: dict[str, tuple[str, ...]] = {
-    "environment": ("g_z",),
-    "geometry": ("d_C1", "d_C2", "d_C3", "beta_deg", "rope_length"),
-    "mass": ("main_body", "thruster_right", "thruster_left", "load"),
-    "inertia": ("main_body", "thruster_right", "thruster_left", "load"),
-    "aerodynamics": ("k_d",),
-    "friction": ("mu_gamma_1", "mu_gamma_2"),
-    "actuators": ("thrust_min", "thrust_max", "tilt_torque_max"),
-}
-_OPTIONAL_SECTIONS = ("source",)
-
-
-class _Reader:
-    """Reads and validates fields, remembering which were used to report unknown ones."""
-
-    def __init__(self, data: dict[str, Any]):
-        if not isinstance(data, dict):
-            raise ParameterError("<root>: expected a table of sections")
-        self.data = data
-        for section, keys in _LAYOUT.items():
-            if section not in data:
-                raise ParameterError(f"{section}: missing section")
-            if not isinstance(data[section], dict):
-                raise ParameterError(f"{section}: expected a table")
-            for key in keys:
-                if key not in data[section]:
-                    raise ParameterError(f"{section}.{key}: missing key")
-
-    def check_unknown(self) -> None:
-        for section, content in self.data.items():
-            if section in _OPTIONAL_SECTIONS:
-                continue
-            if section not in _LAYOUT:
-                raise ParameterError(f"{section}: unknown section")
-            for key in content:
-                if key not in _LAYOUT[section]:
-                    raise ParameterError(f"{section}.{key}: unknown key")
-
-    def _raw(self, section: str, key: str) -> Any:
-        return self.data[section][key]
-
-    def scalar(
-        self,
-        section: str,
-        key: str,
-        lo: float = -math.inf,
-        hi: float = math.inf,
-        open_: bool = False,
-    ) -> float:
-        name = f"{section}.{key}"
-        v = self._raw(section, key)
-        if isinstance(v, bool) or not isinstance(v, int | float):
-            raise ParameterError(f"{name}: expected a number, got {type(v).__name__}")
-        v = float(v)
-        if not math.isfinite(v):
-            raise ParameterError(f"{name}: must be finite, got {v}")
-        if open_ and not (lo < v < hi):
-            raise ParameterError(f"{name}: must lie in ({lo}, {hi}), got {v}")
-        if not open_ and not (lo <= v <= hi):
-            raise ParameterError(f"{name}: must lie in [{lo}, {hi}], got {v}")
-        return v
-
-    def positive(self, section: str, key: str) -> float:
-        v = self.scalar(section, key)
-        if v <= 0:
-            raise ParameterError(f"{section}.{key}: must be positive, got {v}")
-        return v
-
-    def nonneg(self, section: str, key: str) -> float:
-        v = self.scalar(section, key)
-        if v < 0:
-            raise ParameterError(f"{section}.{key}: must be non-negative, got {v}")
-        return v
-
-    def _array(self, section: str, key: str, shape: tuple[int, ...]) -> np.ndarray:
-        name = f"{section}.{key}"
         try:
-            a = np.array(self._raw(section, key), dtype=float)
-        except (TypeError, ValueError) as exc:
-            raise ParameterError(f"{name}: expected numbers with shape {shape} ({exc})") from None
-        if a.shape != shape:
-            raise ParameterError(f"{name}: expected shape {shape}, got {a.shape}")
-        if not np.all(np.isfinite(a)):
-            raise ParameterError(f"{name}: entries must be finite (found NaN or Inf)")
-        return a
+            t = from_table(ParameterFile, data)
+        except ConfigError as exc:
+            raise ParameterError(str(exc)) from None
+        g, m, i, a = t.geometry, t.mass, t.inertia, t.actuators
+        return cls(
+            g_z=t.environment.g_z,
+            d_C1=_ro(g.d_C1),
+            d_C2=_ro(g.d_C2),
+            d_C3=_ro(g.d_C3),
+            beta=math.radians(g.beta_deg),
+            rope_length=g.rope_length,
+            m1=m.main_body,
+            m2=m.thruster_right,
+            m3=m.thruster_left,
+            m4=m.load,
+            I1=_ro(i.main_body),
+            I2=_ro(i.thruster_right),
+            I3=_ro(i.thruster_left),
+            I4=_ro(i.load),
+            k_d=t.aerodynamics.k_d,
+            mu_gamma=_ro([t.friction.mu_gamma_1, t.friction.mu_gamma_2]),
+            thrust_min=a.thrust_min,
+            thrust_max=a.thrust_max,
+            tilt_torque_max=a.tilt_torque_max,
+            source=dict(t.source),
+        )
 
-    def vector(self, section: str, key: str, n: int) -> np.ndarray:
-        return _ro(self._array(section, key, (n,)))
 
-    def inertia(self, section: str, key: str) -> np.ndarray:
-        name = f"{section}.{key}"
-        inertia = self._array(section, key, (3, 3))
-        scale = float(np.max(np.abs(inertia))) or 1.0
-        if not np.allclose(inertia, inertia.T, rtol=0.0, atol=1e-12 * scale):
-            raise ParameterError(f"{name}: inertia tensor must be symmetric")
-        eig = np.linalg.eigvalsh(inertia)
-        if eig[0] <= 0:
-            raise ParameterError(
-                f"{name}: inertia tensor must be positive definite (eigenvalues {eig.tolist()})"
+# The TOML layout, validated by the one mechanism of :mod:`tiltrotor._config`.
+_VEC3 = {"len": 3, "doc": "m"}
+
+
+@dataclass(frozen=True)
+class _Environment:
+    g_z: float = spec(gt=0, doc="m/s^2")
+
+
+@dataclass(frozen=True)
+class _Geometry:
+    d_C1: tuple[float, ...] = spec(**_VEC3)
+    d_C2: tuple[float, ...] = spec(**_VEC3)
+    d_C3: tuple[float, ...] = spec(**_VEC3)
+    beta_deg: float = spec(gt=-90.0, lt=90.0, doc="deg")
+    rope_length: float = spec(gt=0, doc="m")
+
+
+@dataclass(frozen=True)
+class _Mass:
+    main_body: float = spec(gt=0, doc="kg")
+    thruster_right: float = spec(gt=0, doc="kg")
+    thruster_left: float = spec(gt=0, doc="kg")
+    load: float = spec(gt=0, doc="kg")
+
+
+def _check_inertia(name: str, rows) -> None:
+    inertia = np.array(rows, dtype=float)
+    scale = float(np.max(np.abs(inertia))) or 1.0
+    if not np.allclose(inertia, inertia.T, rtol=0.0, atol=1e-12 * scale):
+        raise ConfigError(f"{name}: inertia tensor must be symmetric")
+    eig = np.linalg.eigvalsh(inertia)
+    if eig[0] <= 0:
+        raise ConfigError(
+            f"{name}: inertia tensor must be positive definite (eigenvalues {eig.tolist()})"
+        )
+    # Principal moments of a real body satisfy I_a + I_b >= I_c.
+    if eig[0] + eig[1] < eig[2] - 1e-9 * float(eig.sum()):
+        raise ConfigError(
+            f"{name}: principal moments {eig.tolist()} violate the triangle inequality "
+            "I_a + I_b >= I_c (no physical body has this inertia)"
+        )
+
+
+_MAT3 = {"len": 3, "doc": "kg m^2, [[xx, xy, xz], [xy, yy, yz], [xz, yz, zz]] in the body frame"}
+
+
+@dataclass(frozen=True)
+class _Inertia:
+    main_body: tuple[tuple[float, ...], ...] = spec(**_MAT3)
+    thruster_right: tuple[tuple[float, ...], ...] = spec(**_MAT3)
+    thruster_left: tuple[tuple[float, ...], ...] = spec(**_MAT3)
+    load: tuple[tuple[float, ...], ...] = spec(**_MAT3)
+
+    def validate(self, prefix: str) -> None:
+        for f in dataclasses.fields(self):
+            _check_inertia(f"{prefix}.{f.name}", getattr(self, f.name))
+
+
+@dataclass(frozen=True)
+class _Aerodynamics:
+    k_d: float = spec(doc="m")
+
+
+@dataclass(frozen=True)
+class _Friction:
+    mu_gamma_1: float = spec(ge=0, doc="N m s/rad")
+    mu_gamma_2: float = spec(ge=0, doc="N m s/rad")
+
+
+@dataclass(frozen=True)
+class _Actuators:
+    thrust_min: float = spec(ge=0, doc="N")
+    thrust_max: float = spec(gt=0, doc="N")
+    tilt_torque_max: float = spec(gt=0, doc="N m")
+
+    def validate(self, prefix: str) -> None:
+        if self.thrust_max <= self.thrust_min:
+            raise ConfigError(f"{prefix}.thrust_max: must exceed {prefix}.thrust_min")
+
+
+@dataclass(frozen=True)
+class ParameterFile:
+    """The layout of a parameter TOML file (``params/paper.toml``)."""
+
+    environment: _Environment
+    geometry: _Geometry
+    mass: _Mass
+    inertia: _Inertia
+    aerodynamics: _Aerodynamics
+    friction: _Friction
+    actuators: _Actuators
+    source: dict[str, str] = dataclasses.field(default_factory=dict)
+
+    def validate(self, prefix: str) -> None:
+        # A vehicle that cannot hover is rejected here, before any compilation or design: the
+        # two rotors' largest vertical thrust is 2 f_max cos(beta) (untilted). The exact trim is
+        # checked against the limits again by Plant.trim.
+        a = self.actuators
+        weight = self.environment.g_z * sum(
+            getattr(self.mass, f.name) for f in dataclasses.fields(self.mass)
+        )
+        cos_beta = math.cos(math.radians(self.geometry.beta_deg))
+        need = weight / (2.0 * cos_beta)
+        if need > a.thrust_max:
+            # name what to change: the cant if the vehicle could hover without it
+            field = "geometry.beta_deg" if weight / 2.0 <= a.thrust_max else "actuators.thrust_max"
+            raise ConfigError(
+                f"{field}: {a.thrust_max:g} N per rotor cannot hover this vehicle "
+                f"(weight {weight:.4g} N with beta = {self.geometry.beta_deg:g} deg needs at "
+                f"least {need:.4g} N per rotor)"
             )
-        # Principal moments of a real body satisfy I_a + I_b >= I_c.
-        tol = 1e-9 * float(eig.sum())
-        if eig[0] + eig[1] < eig[2] - tol:
-            raise ParameterError(
-                f"{name}: principal moments {eig.tolist()} violate the triangle inequality "
-                "I_a + I_b >= I_c (no physical body has this inertia)"
-            )
-        return _ro(inertia)
 
 
 def default_parameter_path() -> Path:
@@ -339,8 +344,10 @@ def load_parameters(path: str | Path | None = None) -> PlantParameters:
     """
     p = Path(path) if path is not None else default_parameter_path()
     try:
-        with open(p, "rb") as fh:
-            data = tomllib.load(fh)
-    except tomllib.TOMLDecodeError as exc:
-        raise ParameterError(f"{p}: not valid TOML ({exc})") from None
-    return PlantParameters.from_dict(data)
+        data = read_toml(p)
+    except ConfigError as exc:
+        raise ParameterError(str(exc)) from None
+    try:
+        return PlantParameters.from_dict(data)
+    except ParameterError as exc:
+        raise ParameterError(f"{p}: {exc}") from None

@@ -117,8 +117,8 @@ class Plant:
         self._f = {k: _VMFunction(v) for k, v in _functions().items()}
 
     def _q(self, q, n=NQ, name="q"):
-        a = np.asarray(q, dtype=float).reshape(-1)
-        if a.shape != (n,):
+        a = np.asarray(q, dtype=float)
+        if a.shape != (n,):  # no reshaping: a (2, 5) array is an error, not 10 coordinates
             raise ValueError(f"{name}: expected shape ({n},), got {np.shape(q)}")
         return a
 
@@ -179,7 +179,8 @@ class Plant:
         Raises
         ------
         TrimError
-            If Newton's method does not reach ``tol``.
+            If Newton's method does not reach ``tol``, or a trim thrust lies outside the
+            actuator limits (the vehicle cannot hover).
         """
         fres = _functions()["trim_res"]
         hover = self.params.total_mass * self.params.g_z / 2.0
@@ -203,7 +204,26 @@ class Plant:
         q = np.zeros(NQ)
         q[list(_TRIM_Q)] = z[:6]
         q[5] = psi
+        pr = self.params
+        for name, f in zip(("f_R", "f_L"), z[6:8], strict=True):
+            if not pr.thrust_min <= f <= pr.thrust_max:
+                raise TrimError(
+                    f"actuators.thrust_max: hover needs {name} = {f:.4g} N, outside the thrust "
+                    f"limits [{pr.thrust_min:g}, {pr.thrust_max:g}] N"
+                )
         return Trim(q=q, u=z[6:10].copy(), residual=residual)
+
+    def saturate(self, u) -> tuple[np.ndarray, bool]:
+        """The input the actuators deliver: u (4,) clipped to this plant's own limits.
+
+        Returns (u_applied, saturated). The controllers saturate at their nominal limits; a
+        flown vehicle with other limits (a scenario override) enforces its own here.
+        """
+        p = self.params
+        lo = np.array([p.thrust_min, p.thrust_min, -p.tilt_torque_max, -p.tilt_torque_max])
+        hi = np.array([p.thrust_max, p.thrust_max, p.tilt_torque_max, p.tilt_torque_max])
+        ua = np.clip(self._q(u, NU, "u"), lo, hi)
+        return ua, bool(np.any(ua != u))
 
     def simulator(self, dt: float = 1e-3, method: str = "rk4", **kw):
         """A :class:`~tiltrotor.model.simulate.PlantSimulator` for this plant."""

@@ -16,7 +16,11 @@ import scipy.integrate
 from .compiled import compile_native
 from .dynamics import ND, NP, NU, NX, symbolic_model
 
-__all__ = ["PlantSimulator", "SimulationError", "rk4_interval_function"]
+__all__ = ["PlantSimulator", "SimulationError", "rk4_interval_function", "MAX_SUBSTEPS"]
+
+#: Most RK4 steps in one interval: the fused function unrolls them, so its C code grows with the
+#: count (about 20 kB per step; 120,000 steps of 0.1 us in 12 ms made 23 MB and minutes of gcc).
+MAX_SUBSTEPS = 400
 
 
 class SimulationError(FloatingPointError):
@@ -94,8 +98,28 @@ class PlantSimulator:
         self.rtol, self.atol = rtol, atol
 
     def substeps(self, T: float) -> int:
-        """Number of RK4 steps for an interval of T seconds."""
-        return max(1, int(round(T / self.dt)))
+        """Number of RK4 steps for an interval of T seconds.
+
+        Raises
+        ------
+        ValueError
+            If T is not positive and finite, is not a whole number of steps ``dt`` (the step
+            would silently differ from ``dt``), or needs more than :data:`MAX_SUBSTEPS` steps.
+        """
+        if not (np.isfinite(T) and T > 0):
+            raise ValueError(f"T: the interval must be positive and finite, got {T} s")
+        ratio = T / self.dt
+        n = int(round(ratio))
+        if n < 1 or abs(ratio - n) > 1e-9 * max(ratio, 1.0):
+            raise ValueError(
+                f"dt: the plant step {self.dt:g} s must divide the interval T = {T:g} s"
+            )
+        if n > MAX_SUBSTEPS:
+            raise ValueError(
+                f"dt: {self.dt:g} s needs {n} RK4 steps per {T:g} s interval, more than "
+                f"{MAX_SUBSTEPS} (use dt >= {T / MAX_SUBSTEPS:g} s)"
+            )
+        return n
 
     def step(self, x, u, d=None, T: float = 0.012) -> np.ndarray:
         """State after an interval of T seconds with u and d held constant.
@@ -126,6 +150,8 @@ class PlantSimulator:
         if self.method == "rk4":
             n = self.substeps(T)
             xf = _native_interval(n)(x, u, d, self.p, T / n)
+        elif not (np.isfinite(T) and T > 0):
+            raise ValueError(f"T: the interval must be positive and finite, got {T} s")
         else:
             f = _native_xdot()
             sol = scipy.integrate.solve_ivp(

@@ -11,17 +11,37 @@ import time
 
 import numpy as np
 
+from .._config import ConfigError
 from ..control.config import ControllerConfig, load_controller_config
 from ..control.design import ControllerDesign, get_design
+from ..control.guards import ControllerInputError
 from ..control.inner import InnerController
 from ..control.outer import OuterController
-from ..model.params import PlantParameters, load_parameters
-from ..model.plant import Plant
+from ..model.params import ParameterError, PlantParameters, load_parameters
+from ..model.plant import Plant, TrimError
+from ..model.simulate import SimulationError
 from .filters import ReferenceFilter
 from .results import Results
 from .scenario import Scenario, Trajectory, load_scenario
 
-__all__ = ["run_closed_loop"]
+__all__ = ["run_closed_loop", "IncompleteRun", "RunInterrupted", "LostControl"]
+
+
+class IncompleteRun(RuntimeError):
+    """A run that stopped early; ``results`` holds everything logged until then."""
+
+    def __init__(self, message: str, results: Results):
+        super().__init__(message)
+        self.results = results
+
+
+class RunInterrupted(IncompleteRun):
+    """Ctrl-C during the run (``results.meta["status"] == "interrupted"``)."""
+
+
+class LostControl(IncompleteRun):
+    """The vehicle left the safe envelope or the state became non-finite (``"diverged"``)."""
+
 
 _FALLBACK_CODES = {"": 0, "shifted": 1, "feedback": 2}
 
@@ -38,10 +58,15 @@ def run_closed_loop(
     config = config or load_controller_config()
     params = params or load_parameters()
     scenario.check_polytope(config.outer.accel_max)
+    scenario.check_timing(config.inner.Ts)
+    try:
+        plant_params = params.scaled(scenario.plant) if scenario.plant else params
+        plant = Plant(plant_params)
+        plant.trim()  # the flown vehicle must be able to hover within its own limits
+    except (ParameterError, TrimError) as exc:
+        raise ConfigError(f"scenario plant overrides: {exc}") from None
     if design is None:
         design, _ = get_design(params, config)
-    plant_params = params.scaled(scenario.plant) if scenario.plant else params
-    plant = Plant(plant_params)
     sim = plant.simulator(dt=scenario.simulation.plant_dt)
     trim = design.trim
     inner = InnerController(params, design.inner)
@@ -94,66 +119,78 @@ def run_closed_loop(
 
         bar = tqdm(total=n, unit="step", desc="closed loop", mininterval=0.5)
     t_logging = 0.0
-    for k in range(n):
-        t = k * Ts_i
-        planar = traj.planar(t)
-        if k % ratio == 0:
-            j = k // ratio
+    plant_saturated = 0
+    status, message, n_done = "completed", "", n
+    k = 0
+    try:
+        for k in range(n):
+            t = k * Ts_i
+            planar = traj.planar(t)
+            if k % ratio == 0:
+                j = k // ratio
+                t0 = time.perf_counter()
+                out = outer.step(x, planar, u)
+                log["t_outer"][j] = time.perf_counter() - t0
+                cmd = np.array([out.phi_d, out.theta_d])
+                t1 = time.perf_counter()
+                sol = out.solution
+                log["outer_error"][j] = out.error
+                log["outer_x_nom"][j] = sol.x_nom
+                log["outer_tight_E"][j] = sol.problem.tightened_E
+                log["outer_tight_V"][j] = sol.problem.tightened_V
+                log["outer_upsilon"][j] = out.upsilon
+                log["outer_delta_upsilon"][j] = out.delta_upsilon
+                log["outer_cmd"][j] = cmd
+                log["outer_status"][j] = sol.status
+                log["outer_fallback"][j] = _FALLBACK_CODES[sol.fallback]
+                t_logging += time.perf_counter() - t1
+            fr = filt.state.copy()  # references at t_k; the filter then advances to t_k+1
+            filt.step(cmd)
+            ref_inner = traj.inner(t)
+            ref = np.empty((4, 5))
+            ref[0], ref[1], ref[2], ref[3] = ref_inner[0], fr[0], fr[1], ref_inner[1]
             t0 = time.perf_counter()
-            out = outer.step(x, planar, u)
-            log["t_outer"][j] = time.perf_counter() - t0
-            cmd = np.array([out.phi_d, out.theta_d])
+            sat_before = inner.stats.thrust_saturated + inner.stats.torque_saturated
+            u, plant_sat = plant.saturate(inner.step(x, ref))
+            plant_saturated += plant_sat
             t1 = time.perf_counter()
-            sol = out.solution
-            log["outer_error"][j] = out.error
-            log["outer_x_nom"][j] = sol.x_nom
-            log["outer_tight_E"][j] = sol.problem.tightened_E
-            log["outer_tight_V"][j] = sol.problem.tightened_V
-            log["outer_upsilon"][j] = out.upsilon
-            log["outer_delta_upsilon"][j] = out.delta_upsilon
-            log["outer_cmd"][j] = cmd
-            log["outer_status"][j] = sol.status
-            log["outer_fallback"][j] = _FALLBACK_CODES[sol.fallback]
-            t_logging += time.perf_counter() - t1
-        fr = filt.state.copy()  # references at t_k; the filter then advances to t_k+1
-        filt.step(cmd)
-        ref_inner = traj.inner(t)
-        ref = np.empty((4, 5))
-        ref[0], ref[1], ref[2], ref[3] = ref_inner[0], fr[0], fr[1], ref_inner[1]
-        t0 = time.perf_counter()
-        sat_before = inner.stats.thrust_saturated + inner.stats.torque_saturated
-        u = inner.step(x, ref)
-        t1 = time.perf_counter()
-        d = np.zeros(3)
-        for ch, pulse in pulses:
-            d[ch] += pulse.value(t)
-        x = sim.step(x, u, d, Ts_i)
-        t2 = time.perf_counter()
-        log["t_inner"][k] = t1 - t0
-        log["t_plant"][k] = t2 - t1
-        log["x"][k + 1] = x
-        log["u"][k] = u
-        log["d"][k] = d
-        log["ref"][k] = [planar[0, 0], planar[1, 0], ref[0, 0], ref[1, 0], ref[2, 0], ref[3, 0]]
-        log["saturated"][k] = (
-            inner.stats.thrust_saturated + inner.stats.torque_saturated > sat_before
-        )
-        t_logging += time.perf_counter() - t2
+            d = np.zeros(3)
+            for ch, pulse in pulses:
+                d[ch] += pulse.value(t)
+            x = sim.step(x, u, d, Ts_i)
+            t2 = time.perf_counter()
+            log["t_inner"][k] = t1 - t0
+            log["t_plant"][k] = t2 - t1
+            log["x"][k + 1] = x
+            log["u"][k] = u
+            log["d"][k] = d
+            log["ref"][k] = [planar[0, 0], planar[1, 0], ref[0, 0], ref[1, 0], ref[2, 0], ref[3, 0]]
+            log["saturated"][k] = plant_sat or (
+                inner.stats.thrust_saturated + inner.stats.torque_saturated > sat_before
+            )
+            t_logging += time.perf_counter() - t2
+            if bar is not None:
+                bar.update(1)
+    except KeyboardInterrupt:
+        status, message, n_done = "interrupted", f"interrupted at t = {k * Ts_i:.3f} s", k
+    except (SimulationError, ControllerInputError) as exc:
+        status, message, n_done = "diverged", f"lost control at t = {k * Ts_i:.3f} s: {exc}", k
+    finally:
         if bar is not None:
-            bar.update(1)
-    if bar is not None:
-        bar.close()
+            bar.close()
     wall = time.perf_counter() - wall0
-    log["u"][n] = u
-    log["d"][n] = log["d"][n - 1]
-    log["ref"][n] = log["ref"][n - 1]
+    if n_done < n:
+        log = _truncated(log, n_done, ratio)
+    log["u"][n_done] = u if n_done == n else log["u"][max(n_done - 1, 0)]
+    log["d"][n_done] = log["d"][max(n_done - 1, 0)]
+    log["ref"][n_done] = log["ref"][max(n_done - 1, 0)]
     timing = {
         "wall_seconds": wall,
         "plant_seconds": float(log["t_plant"].sum()),
         "inner_seconds": float(log["t_inner"].sum()),
         "outer_seconds": float(log["t_outer"].sum()),
         "logging_seconds": t_logging,
-        "real_time_factor": scenario.simulation.duration / wall,
+        "real_time_factor": n_done * Ts_i / wall,
     }
     counters = {
         "inner_singular_delta": inner.stats.singular_delta,
@@ -163,8 +200,11 @@ def run_closed_loop(
         "outer_zeta_clipped": outer.stats.zeta_clipped,
         "outer_attitude_saturated": outer.stats.attitude_saturated,
         "outer_fallbacks": outer.stats.fallbacks,
+        "plant_saturated_steps": plant_saturated,
     }
-    return Results.from_run(
+    results = Results.from_run(
+        status=status,
+        message=message,
         log=log,
         scenario=scenario,
         config=config,
@@ -174,3 +214,22 @@ def run_closed_loop(
         timing=timing,
         counters=counters,
     )
+    if status == "interrupted":
+        raise RunInterrupted(message, results)
+    if status == "diverged":
+        raise LostControl(message, results)
+    return results
+
+
+def _truncated(log: dict, n_done: int, ratio: int) -> dict:
+    """The logs of the first ``n_done`` inner steps (and the outer steps among them)."""
+    n_out = (n_done + ratio - 1) // ratio
+    out = {}
+    for name, arr in log.items():
+        if name in ("t", "x", "u", "d", "ref", "saturated"):
+            out[name] = arr[: n_done + 1].copy()
+        elif name in ("t_inner", "t_plant"):
+            out[name] = arr[:n_done].copy()
+        else:  # outer-step arrays
+            out[name] = arr[:n_out].copy()
+    return out

@@ -71,8 +71,22 @@ class Results:
     meta: dict = field(default_factory=dict)
 
     @classmethod
-    def from_run(cls, log, scenario, config, params, plant_params, design, timing, counters):
+    def from_run(
+        cls,
+        log,
+        scenario,
+        config,
+        params,
+        plant_params,
+        design,
+        timing,
+        counters,
+        status="completed",
+        message="",
+    ):
         meta = {
+            "status": status,
+            "status_message": message,
             "scenario": scenario.to_dict(),
             "controller_config": config.to_dict(),
             "nominal_parameters": params.to_dict(),
@@ -122,7 +136,7 @@ class Results:
         dups = a["outer_delta_upsilon"]
         lo, hi = m["thrust_limits"]
         tau_max = m["tilt_torque_max"]
-        dt = float(t[1] - t[0])
+        dt = float(t[1] - t[0]) if t.size > 1 else 0.0
         at_limit = (
             (u[:-1, :2] <= lo + 1e-9).any(axis=1)
             | (u[:-1, :2] >= hi - 1e-9).any(axis=1)
@@ -131,9 +145,10 @@ class Results:
         )
         finite = bool(np.isfinite(x).all() and np.isfinite(u).all())
         timing = m.get("timing", {})
-        t_out = a["t_outer"]
-        t_in = a["t_inner"]
+        t_out = a["t_outer"] if a["t_outer"].size else np.full(1, np.nan)
+        t_in = a["t_inner"] if a["t_inner"].size else np.full(1, np.nan)
         return {
+            "status": m.get("status", "completed"),
             "rms_x": float(np.sqrt(np.mean(ex**2))),
             "rms_y": float(np.sqrt(np.mean(ey**2))),
             "rms_xy": float(np.sqrt(np.mean(ex**2 + ey**2))),
@@ -179,11 +194,17 @@ class Results:
 
     @classmethod
     def load(cls, path: str | Path) -> Results:
+        """Read a file written by :meth:`save`; a ValueError names the file otherwise."""
         import h5py
 
-        with h5py.File(path, "r") as f:
-            if f.attrs.get("format") != "tiltrotor-results-1":
-                raise ValueError(f"{path}: not a tiltrotor results file")
-            arrays = {name: f[name][()] for name in f.keys()}
-            meta = json.loads(f.attrs["meta"])
+        try:
+            with h5py.File(path, "r") as f:
+                if f.attrs.get("format") != "tiltrotor-results-1":
+                    raise ValueError(f"{path}: not a tiltrotor results file")
+                arrays = {name: f[name][()] for name in f.keys()}
+                meta = json.loads(f.attrs["meta"])
+        except FileNotFoundError:
+            raise ValueError(f"{path}: no such results file") from None
+        except (OSError, KeyError, json.JSONDecodeError) as exc:
+            raise ValueError(f"{path}: not a readable tiltrotor results file ({exc})") from None
         return cls(arrays=arrays, meta=meta)
