@@ -18,7 +18,7 @@ maintained elsewhere and not used, so that these tests are independent of it):
 * linearization at the hover trim gamma_eq = (0.000154, 0.0411) along a reference with
   acceleration zeta (the scheduling vector of Sec. 4.2): the only zeta-dependent term is
   -M^-1 (dM/dgamma_j) qdd_tr in the gamma columns. Vertices zeta in {+-1}^2 in the order of
-  lmi.box_vertices. In this simplified model that term gives a vertex spread of ~1e-2 in A_d; the
+  outer_model.VERTICES. In this simplified model that term gives a vertex spread of ~1e-2 in A_d; the
   project's full model gives ~4e-5, so the zeta-dependent part is rescaled to a 4e-5 spread
   (maximum absolute entry difference between vertex matrices of A_d); the physical 1e-2 spread is
   tested too;
@@ -37,6 +37,7 @@ import scipy.linalg as sla
 import scipy.signal as ssig
 
 from tiltrotor.control import lmi
+from tiltrotor.control.outer_model import VERTICES, euler_with_integrators, vertex_weights
 
 TS_IN = 0.012
 TS_OUT = 0.12
@@ -107,12 +108,12 @@ def cart_pendulum_continuous(gamma=GAMMA_EQ, accel=(0.0, 0.0)) -> tuple[np.ndarr
 def outer_vertices(spread: float | None = 4e-5) -> tuple[list[np.ndarray], list[np.ndarray]]:
     """Vertex models (A_d, B_d) at zeta in {+-1}^2; ``spread`` = max |A_i - A_j| (None: physical)."""
     Ac0, Bc0 = cart_pendulum_continuous()
-    dAs = [cart_pendulum_continuous(accel=z)[0] - Ac0 for z in lmi.box_vertices([1.0, 1.0])]
+    dAs = [cart_pendulum_continuous(accel=z)[0] - Ac0 for z in VERTICES]
     phys = TS_OUT * max(np.abs(a - b).max() for a in dAs for b in dAs)
     scale = 1.0 if spread is None else spread / phys
     A_list, B_list = [], []
     for dA in dAs:
-        Ad, Bd = lmi.euler_discretize_with_integrators(Ac0 + scale * dA, Bc0, TS_OUT, 2)
+        Ad, Bd = euler_with_integrators(Ac0 + scale * dA, Bc0, TS_OUT)
         A_list.append(Ad)
         B_list.append(Bd)
     return A_list, B_list
@@ -505,11 +506,11 @@ def test_each_inner_certificate_check_can_fail(
 # ---------------------------------------------------------------------------------------------
 
 
-def test_euler_discretize_with_integrators():
+def test_euler_with_integrators():
     rng = np.random.default_rng(3)
     Ac = rng.standard_normal((8, 8))
     Bc = rng.standard_normal((8, 2))
-    Ad, Bd = lmi.euler_discretize_with_integrators(Ac, Bc, TS_OUT, 2)
+    Ad, Bd = euler_with_integrators(Ac, Bc, TS_OUT)
     assert Ad.shape == (10, 10) and Bd.shape == (10, 2)
     np.testing.assert_allclose(Ad[:8, :8], np.eye(8) + TS_OUT * Ac)
     np.testing.assert_array_equal(Ad[:8, 8:], 0.0)
@@ -583,7 +584,7 @@ def test_gain_schedule_stabilizes_every_vertex(outer_design, outer_model):
     grid = np.linspace(-1.0, 1.0, 7)
     for zx in grid:
         for zy in grid:
-            iota = lmi.box_vertex_weights(np.array([zx, zy]), [1.0, 1.0])
+            iota, _ = vertex_weights(np.array([zx, zy]), 1.0)
             K = outer_design.gain(iota)
             Az = np.einsum("v,vij->ij", iota, np.array(A_list))
             Bz = np.einsum("v,vij->ij", iota, np.array(B_list))
@@ -614,22 +615,21 @@ def test_schedule_and_batch_match_direct_gain(outer_design, outer_model):
     )
 
 
-def test_box_vertex_weights():
-    verts = lmi.box_vertices([1.0, 2.0], center=[0.5, 0.0])
-    np.testing.assert_array_equal(verts, [[-0.5, -2.0], [-0.5, 2.0], [1.5, -2.0], [1.5, 2.0]])
+def test_vertex_weights():
+    accel = 2.0
+    verts = VERTICES * accel
     rng = np.random.default_rng(0)
-    pts = rng.uniform([-0.5, -2.0], [1.5, 2.0], size=(50, 2))
-    iota = lmi.box_vertex_weights(pts, [1.0, 2.0], center=[0.5, 0.0])
-    assert np.all(iota >= 0)
-    np.testing.assert_allclose(iota.sum(axis=1), 1.0)
-    np.testing.assert_allclose(iota @ verts, pts, atol=1e-12)
-    np.testing.assert_allclose(
-        lmi.box_vertex_weights(verts[2], [1.0, 2.0], [0.5, 0.0]), [0, 0, 1, 0]
-    )
+    for p in rng.uniform(-accel, accel, size=(50, 2)):
+        iota, clipped = vertex_weights(p, accel)
+        assert np.all(iota >= 0) and not clipped
+        np.testing.assert_allclose(iota.sum(), 1.0)
+        np.testing.assert_allclose(iota @ verts, p, atol=1e-12)
+    for k, v in enumerate(verts):
+        np.testing.assert_allclose(vertex_weights(v, accel)[0], np.eye(4)[k])
     # points outside are clipped onto the box
-    np.testing.assert_allclose(
-        lmi.box_vertex_weights(np.array([9.0, 9.0]), [1.0, 1.0]), [0, 0, 0, 1]
-    )
+    iota, clipped = vertex_weights(np.array([9.0, 9.0]), accel)
+    assert clipped
+    np.testing.assert_allclose(iota, [0, 0, 0, 1])
 
 
 def _policy_iteration_lqr(A, B, Q, R, K0, n_iter=60):

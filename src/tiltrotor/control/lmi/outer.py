@@ -1,0 +1,584 @@
+"""Outer-loop LMI design (Sec. 4.2-4.4, eqs. 21-26): the common Lyapunov matrix P of the
+polytopic model, its certificate, and the mismatch gain K(zeta) of (26)."""
+
+from __future__ import annotations
+
+import itertools
+import math
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+import cvxpy as cp
+import numpy as np
+import scipy.linalg as sla
+
+from ._common import (
+    Certificate,
+    LMIDesignError,
+    _as2d,
+    _frozen,
+    _positive_scaling,
+    _psd_margin,
+    _solve,
+    _sym,
+    raise_if_certificate_failed,
+)
+
+
+def mismatch_gain(A: np.ndarray, B: np.ndarray, P: np.ndarray, R: np.ndarray) -> np.ndarray:
+    """Adaptive mismatch gain (26): ``K = -(R + B' P B)^-1 B' P A``.
+
+    Parameters
+    ----------
+    A : (n, n) array
+    B : (n, m) array
+    P : (n, n) array
+    R : (m, m) array
+
+    Returns
+    -------
+    K : (m, n) array, the control is ``v = K e``.
+    """
+    PB = P @ B
+    return -np.linalg.solve(R + B.T @ PB, PB.T @ A)
+
+
+def mismatch_gain_batch(A: np.ndarray, B: np.ndarray, P: np.ndarray, R: np.ndarray) -> np.ndarray:
+    """Vectorised (26) for a stack of models.
+
+    Parameters
+    ----------
+    A : (k, n, n) array
+    B : (k, n, m) array
+    P : (n, n) array
+    R : (m, m) array
+
+    Returns
+    -------
+    K : (k, m, n) array
+    """
+    A = np.asarray(A, dtype=float)
+    B = np.asarray(B, dtype=float)
+    PB = np.einsum("ij,kjm->kim", P, B)
+    BtPB = np.einsum("kim,kil->kml", B, PB)
+    BtPA = np.einsum("kim,kin->kmn", PB, A)
+    return -np.linalg.solve(R[None] + BtPB, BtPA)
+
+
+@dataclass(frozen=True)
+class MismatchGainSchedule:
+    """Cheap online evaluation of (26) at ``A(iota) = sum iota_i A_i``, ``B(iota) = sum iota_i B_i``.
+
+    ``B(iota)' P B(iota)`` and ``B(iota)' P A(iota)`` are quadratic forms in the vertex weights, so
+    the vertex products ``B_i' P B_j`` and ``B_i' P A_j`` are precomputed once; an online gain then
+    costs two small contractions and one ``m x m`` solve (m = 2 for the outer loop).
+
+    Attributes
+    ----------
+    BPB : (nv, nv, m, m) array
+    BPA : (nv, nv, m, n) array
+    R : (m, m) array
+    """
+
+    BPB: np.ndarray
+    BPA: np.ndarray
+    R: np.ndarray
+
+    @classmethod
+    def from_vertices(cls, A_list, B_list, P, R) -> MismatchGainSchedule:
+        """Precompute from vertex models ``A_list`` (nv of (n, n)), ``B_list`` (nv of (n, m))."""
+        A = np.asarray(A_list, dtype=float)
+        B = np.asarray(B_list, dtype=float)
+        P = np.asarray(P, dtype=float)
+        PB = np.einsum("ij,vjm->vim", P, B)
+        BPB = np.einsum("vim,wil->vwml", B, PB)
+        BPA = np.einsum("vim,win->vwmn", PB, A)
+        return cls(BPB=_frozen(BPB), BPA=_frozen(BPA), R=_frozen(np.asarray(R, dtype=float)))
+
+    def gain(self, iota: np.ndarray) -> np.ndarray:
+        """K(iota), (m, n), for vertex weights iota (nv,) (nonnegative, summing to one)."""
+        w = np.asarray(iota, dtype=float)
+        W = np.outer(w, w)
+        M = self.R + np.einsum("vw,vwml->ml", W, self.BPB)
+        F = np.einsum("vw,vwmn->mn", W, self.BPA)
+        return -np.linalg.solve(M, F)
+
+    def gains(self, iotas: np.ndarray) -> np.ndarray:
+        """Vectorised :meth:`gain`: iotas (k, nv) -> (k, m, n)."""
+        w = np.asarray(iotas, dtype=float)
+        W = np.einsum("kv,kw->kvw", w, w)
+        M = self.R[None] + np.einsum("kvw,vwml->kml", W, self.BPB)
+        F = np.einsum("kvw,vwmn->kmn", W, self.BPA)
+        return -np.linalg.solve(M, F)
+
+
+def simplex_grid(n_vertices: int, divisions: int) -> np.ndarray:
+    """All convex weights with entries ``k / divisions`` (includes vertices and the centroid).
+
+    Returns
+    -------
+    (n_points, n_vertices) array
+    """
+    pts = [
+        np.array(c, dtype=float) / divisions
+        for c in itertools.product(range(divisions + 1), repeat=n_vertices)
+        if sum(c) == divisions
+    ]
+    pts.append(np.full(n_vertices, 1.0 / n_vertices))
+    return np.array(pts)
+
+
+@dataclass(frozen=True)
+class OuterLyapunovDesign:
+    """Result of :func:`design_outer_lyapunov` (original coordinates).
+
+    Attributes
+    ----------
+    P : (n, n) array
+        Lyapunov / terminal-cost matrix, ``P = S^-1``.
+    S : (n, n) array
+    Y : (nv, m, n) array
+        Vertex variables of (24), ``Y_i = K_i S``.
+    K_vertices : (nv, m, n) array
+        Gains (26) at the vertices.
+    schedule : MismatchGainSchedule
+        Online evaluation of (26) at interior points.
+    trace_P : float
+        ``trace(P)``, the objective of (25).
+    trace_lower_bound : float
+        ``max_i trace(P_dare,i)``, a lower bound of the optimal trace(P) (nan for "minimize").
+    lmi_certificate_margin : float
+        Largest eigenvalue over the vertices of ``A_f' P A_f + K' R K + Q - P`` with K from (26)
+        (negative; must be <= -certificate_margin).
+    grid_certificate_margin : float
+        The same maximum over the grid of convex combinations.
+    spectral_radius_vertices : (nv,) array
+        Spectral radii of ``A_i + B_i K_i``.
+    margin, certificate_margin : float
+        Imposed strictness (Q is replaced by Q + margin I in (24)) and required certificate
+        margin for (23).
+    method : str
+    trials : tuple of (t, status)
+        The feasibility trials ``trace(P) <= t`` of the bisection and their statuses.
+    solver_status : str
+    solve_time, solver_time : float
+        Wall time of all ``problem.solve`` calls (all trials) and Clarabel's own time of the
+        successful ones, s.
+    state_scaling, input_scaling : arrays
+    certificate : dict
+        See :func:`certify_outer_lyapunov`.
+    """
+
+    P: np.ndarray
+    S: np.ndarray
+    Y: np.ndarray
+    K_vertices: np.ndarray
+    schedule: MismatchGainSchedule
+    trace_P: float
+    trace_lower_bound: float
+    lmi_certificate_margin: float
+    grid_certificate_margin: float
+    spectral_radius_vertices: np.ndarray
+    margin: float
+    certificate_margin: float
+    method: str
+    trials: tuple
+    solver_status: str
+    solve_time: float
+    solver_time: float
+    state_scaling: np.ndarray
+    input_scaling: np.ndarray
+    certificate: Certificate
+
+    @property
+    def certificate_ok(self) -> bool:
+        """True when every certificate check passed."""
+        return all(ok for (_, _, ok) in self.certificate.values())
+
+    def gain(self, iota: np.ndarray) -> np.ndarray:
+        """K(iota) of (26) at the convex combination with vertex weights ``iota``."""
+        return self.schedule.gain(iota)
+
+
+def _decrease_matrix(A, B, P, Q, R, K):
+    """Left-hand side of (23): ``A_f' P A_f + K' R K + Q - P`` with ``A_f = A + B K``."""
+    Af = A + B @ K
+    return _sym(Af.T @ P @ Af + K.T @ R @ K + Q - P)
+
+
+def certify_outer_lyapunov(
+    A_list: Sequence[np.ndarray],
+    B_list: Sequence[np.ndarray],
+    Q: np.ndarray,
+    R: np.ndarray,
+    P: np.ndarray,
+    *,
+    certificate_margin: float,
+    grid_divisions: int = 4,
+) -> tuple[Certificate, dict]:
+    """Independent numerical certificate of the outer-loop Lyapunov design.
+
+    With ``K`` from (26) evaluated at each model (vertex or grid point), checks
+    (value vs bound, ``ok`` means ``value <= bound`` or ``<`` for strict ones):
+
+    ``P_positive``
+        ``-lambda_min(P) < -certificate_margin`` (P > 0 with margin).
+    ``lmi23_vertices``
+        max over vertices of ``lambda_max(A_f' P A_f + K' R K + Q - P) <= -certificate_margin``.
+    ``spectral_radius_vertices``
+        max over vertices of ``rho(A_i + B_i K_i) < 1``.
+    ``lmi23_grid``, ``spectral_radius_grid``
+        The same on all convex combinations ``iota`` of :func:`simplex_grid` (the online gain is
+        computed at interior points; the vertex LMIs with vertex-dependent ``Y_i`` guarantee the
+        interior only when ``B`` is constant, so this is checked explicitly).
+
+    Parameters
+    ----------
+    A_list : sequence of (n, n) arrays
+    B_list : sequence of (n, m) arrays
+    Q : (n, n) array
+    R : (m, m) array
+    P : (n, n) array
+    certificate_margin : float
+    grid_divisions : int
+        Resolution of the simplex grid (``k / grid_divisions``).
+
+    Returns
+    -------
+    certificate : dict
+    values : dict
+        ``K_vertices, lmi23_vertex_eigs, spectral_radius_vertices, lmi23_grid_max,
+        spectral_radius_grid_max, P_min_eig``.
+    """
+    A = np.asarray(A_list, dtype=float)
+    B = np.asarray(B_list, dtype=float)
+    Q = _as2d(Q, "Q")
+    R = _as2d(R, "R")
+    P = _sym(_as2d(P, "P"))
+    cm = float(certificate_margin)
+    cert: Certificate = {}
+    pmin = float(np.linalg.eigvalsh(P)[0])
+    cert["P_positive"] = (-pmin, -cm, bool(pmin > cm))
+
+    Kv = mismatch_gain_batch(A, B, P, R)
+    lam_v = np.array(
+        [
+            np.linalg.eigvalsh(_decrease_matrix(A[i], B[i], P, Q, R, Kv[i]))[-1]
+            for i in range(A.shape[0])
+        ]
+    )
+    rad_v = np.array(
+        [np.max(np.abs(np.linalg.eigvals(A[i] + B[i] @ Kv[i]))) for i in range(A.shape[0])]
+    )
+    cert["lmi23_vertices"] = (float(lam_v.max()), -cm, bool(lam_v.max() <= -cm))
+    cert["spectral_radius_vertices"] = (float(rad_v.max()), 1.0, bool(rad_v.max() < 1.0))
+
+    iotas = simplex_grid(A.shape[0], grid_divisions)
+    Ag = np.einsum("kv,vij->kij", iotas, A)
+    Bg = np.einsum("kv,vij->kij", iotas, B)
+    Kg = mismatch_gain_batch(Ag, Bg, P, R)
+    lam_g = max(
+        np.linalg.eigvalsh(_decrease_matrix(Ag[k], Bg[k], P, Q, R, Kg[k]))[-1]
+        for k in range(iotas.shape[0])
+    )
+    rad_g = max(
+        np.max(np.abs(np.linalg.eigvals(Ag[k] + Bg[k] @ Kg[k]))) for k in range(iotas.shape[0])
+    )
+    cert["lmi23_grid"] = (float(lam_g), -cm, bool(lam_g <= -cm))
+    cert["spectral_radius_grid"] = (float(rad_g), 1.0, bool(rad_g < 1.0))
+    values = {
+        "K_vertices": Kv,
+        "lmi23_vertex_eigs": lam_v,
+        "spectral_radius_vertices": rad_v,
+        "lmi23_grid_max": float(lam_g),
+        "spectral_radius_grid_max": float(rad_g),
+        "P_min_eig": pmin,
+    }
+    return cert, values
+
+
+def _outer_auto_scaling(A, B, Q, R) -> tuple[np.ndarray, np.ndarray, float]:
+    """Scaling from the Riccati solution at the mean vertex: ``E = diag(P)^-1/2``,
+    ``V = diag(R + B'PB)^-1/2``; reference cost ``trace(P)``. Bryson scaling as fallback."""
+    Am = A.mean(axis=0)
+    Bm = B.mean(axis=0)
+    try:
+        Pd = _sym(sla.solve_discrete_are(Am, Bm, Q, R))
+        if not (np.all(np.isfinite(Pd)) and np.linalg.eigvalsh(Pd)[0] > 0):
+            raise np.linalg.LinAlgError("DARE failed")
+        e = 1.0 / np.sqrt(np.diag(Pd))
+        v = 1.0 / np.sqrt(np.diag(R + Bm.T @ Pd @ Bm))
+        return e, v, float(np.trace(Pd))
+    except (np.linalg.LinAlgError, ValueError):
+        e = 1.0 / np.sqrt(np.diag(Q))
+        v = 1.0 / np.sqrt(np.diag(R))
+        return e, v, float(np.sum(1.0 / e**2))
+
+
+def _sqrtm_psd(M: np.ndarray) -> np.ndarray:
+    w, V = np.linalg.eigh(_sym(M))
+    return _sym((V * np.sqrt(np.clip(w, 0.0, None))) @ V.T)
+
+
+def design_outer_lyapunov(
+    A_list: Sequence[np.ndarray],
+    B_list: Sequence[np.ndarray],
+    Q: np.ndarray,
+    R: np.ndarray,
+    *,
+    state_scaling: np.ndarray | None = None,
+    input_scaling: np.ndarray | None = None,
+    margin: float | None = None,
+    certificate_margin: float | None = None,
+    method: str = "bisection",
+    opt_rtol: float = 1e-3,
+    grid_divisions: int = 4,
+    solver_options: Mapping | None = None,
+) -> OuterLyapunovDesign:
+    """Common Lyapunov matrix of the polytopic outer-loop model, eqs. (22)-(26).
+
+    For the vertices ``(A_i, B_i)`` the problem (25) is::
+
+        min  trace(Z)  over  S = S' > 0, Y_i, Z = Z'
+        s.t. [[Z, I], [I, S]] >= 0
+             (24) [[S, H_i', S Qm^1/2, Y_i' R^1/2], [H_i, S, 0, 0], [Qm^1/2 S, 0, I, 0],
+                   [R^1/2 Y_i, 0, 0, I]] >= 0,   H_i = A_i S + B_i Y_i,   every vertex i,
+
+    with ``P = S^-1``. (24) is (23) with ``K_i = Y_i S^-1`` after two Schur complements and the
+    congruence ``diag(P^-1, I, I, I)``. The online gain is (26), see :func:`mismatch_gain` and
+    :class:`MismatchGainSchedule`.
+
+    Objective: the paper's ``min trace(P) = trace(S^-1)`` is not linear in S (it is convex, but
+    not an SDP objective). It is replaced by the standard epigraph surrogate ``min trace(Z)`` with
+    ``[[Z, I], [I, S]] >= 0``, i.e. ``Z >= S^-1``. At the optimum ``Z = S^-1``, so the surrogate
+    is in fact exact: its minimum equals the minimum of ``trace(P)``.
+
+    Strictness: ``Qm = Q + margin * I`` is used in (24), which makes (23) hold with
+    ``<= -margin * I`` for ``K_i = Y_i S^-1`` and, since (26) minimises the left-hand side of (23)
+    over K for the given P, also for the gain (26). The certificate requires
+    ``<= -certificate_margin * I`` (default ``margin / 2``), leaving half of the slack for solver
+    residuals. Minimising trace(P) drives (23) to its boundary: without a margin the solver's
+    residuals (amplified by ``|P|^2`` from the S-form to the P-form, ~1e-5 here) decide the sign.
+
+    Solution method (``method``):
+
+    ``"bisection"`` (default)
+        With several (nearly) identical vertices the dual multipliers of (24) are (nearly)
+        non-unique and the optimum lies where nearly parallel constraint boundaries meet; a
+        direct minimisation then stalls at a ~1e-6 relative gap and Clarabel reports
+        ``AlmostSolved`` (``optimal_inaccurate``) or a numerical error, depending on settings and
+        vertex order, even for two identical vertices. Instead the optimum is bracketed by
+        feasibility problems (zero objective, always well posed) ``trace(P) <= t``: the lower
+        bound ``t_lb = max_i trace(P_dare,i)`` is exact a priori (every P feasible for (23) at
+        vertex i dominates the Riccati solution of that vertex with ``Qm``, R); ``t`` is raised
+        from ``(1 + opt_rtol) t_lb`` by doubling the excess until a feasibility problem is
+        solved to ``optimal``, then bisected until ``t_hi / t_lo - 1 <= opt_rtol``. The result
+        satisfies ``trace(P) <= (1 + opt_rtol) * t_lb <= (1 + opt_rtol) * min trace(P)`` when
+        the first trial succeeds (the 4e-5 spread model: one solve), and is within
+        ``opt_rtol`` of the best bracket otherwise. Statuses other than ``optimal`` of a trial
+        count as "not certified feasible".
+    ``"minimize"``
+        The literal direct minimisation (one solve; raises unless ``optimal``).
+
+    Numerics: the SDP is solved for ``x = diag(E) x~``, ``u = diag(V) u~`` (similarity transform
+    of the state, scaling of the input): ``A~ = E^-1 A E``, ``B~ = E^-1 B V``, ``Qm~ = E Qm E``,
+    ``R~ = V R V``, ``S~ = E^-1 S E^-1``, ``Y~ = V^-1 Y E^-1``; the objective is kept as
+    ``trace(P) = trace(E^-1 Z~ E^-1)`` (normalised by the reference value). By default
+    ``E = diag(P_ref)^-1/2`` and ``V = diag(R + B'P_ref B)^-1/2`` with ``P_ref`` the Riccati solution
+    at the mean vertex, so that ``P~`` has a unit diagonal (eigenvalues 0.05 ... 3.1 for the
+    paper's weights, against 0.5 ... 160 unscaled); if that Riccati equation fails, Bryson
+    scaling ``E = diag(Q)^-1/2``, ``V = diag(R)^-1/2`` (which for the paper's R is V = (13, 15)).
+    Writing the vertices as a mean model plus deviations is not needed: cvxpy adds the
+    coefficients back together, and double precision represents the ~1e-5 relative differences
+    to ~1e-11. The certificate is computed in the original coordinates.
+
+    Parameters
+    ----------
+    A_list : sequence of nv (n, n) arrays
+    B_list : sequence of nv (n, m) arrays
+    Q : (n, n) array, Q > 0
+    R : (m, m) array, R > 0
+    state_scaling : (n,) array, optional
+    input_scaling : (m,) array, optional
+    margin : float, optional
+        Strictness of (23) in original coordinates; default ``1e-2 * lambda_min(Q)``
+        (1.1e-4 for the paper's Q).
+    certificate_margin : float, optional
+        Default ``margin / 2``.
+    method : {"bisection", "minimize"}
+    opt_rtol : float
+        Relative optimality tolerance of the bisection on trace(P).
+    grid_divisions : int
+        Resolution of the interior grid of the certificate.
+    solver_options : mapping, optional
+        Clarabel settings overriding :data:`CLARABEL_DEFAULTS`.
+
+    Returns
+    -------
+    OuterLyapunovDesign
+
+    Raises
+    ------
+    LMIDesignError
+        No trial solved to ``optimal`` (check ``"solver_status"``), or a failed certificate check.
+    """
+    A = np.asarray(A_list, dtype=float)
+    B = np.asarray(B_list, dtype=float)
+    if A.ndim != 3 or B.ndim != 3 or A.shape[0] != B.shape[0] or A.shape[0] < 1:
+        raise ValueError("A_list and B_list must be equally long sequences of matrices")
+    nv, n, _ = A.shape
+    m = B.shape[2]
+    if A.shape[1:] != (n, n) or B.shape[1] != n:
+        raise ValueError("inconsistent vertex shapes")
+    Q = _sym(_as2d(Q, "Q"))
+    R = _sym(_as2d(R, "R"))
+    if Q.shape != (n, n) or R.shape != (m, m):
+        raise ValueError("inconsistent shapes of Q, R")
+    qmin = float(np.linalg.eigvalsh(Q)[0])
+    if qmin <= 0 or np.linalg.eigvalsh(R)[0] <= 0:
+        raise ValueError("Q and R must be positive definite")
+    if method not in ("bisection", "minimize"):
+        raise ValueError("method must be 'bisection' or 'minimize'")
+    delta = 1e-2 * qmin if margin is None else float(margin)
+    cmargin = 0.5 * delta if certificate_margin is None else float(certificate_margin)
+    Qm = Q + delta * np.eye(n)
+
+    e_auto, v_auto, p_ref = _outer_auto_scaling(A, B, Q, R)
+    e = e_auto if state_scaling is None else _positive_scaling(state_scaling, n, "state_scaling")
+    v = v_auto if input_scaling is None else _positive_scaling(input_scaling, m, "input_scaling")
+    As = A / e[None, :, None] * e[None, None, :]
+    Bs = B / e[None, :, None] * v[None, None, :]
+    Qh = _sqrtm_psd(Qm * e[:, None] * e[None, :])
+    Rh = _sqrtm_psd(R * v[:, None] * v[None, :])
+
+    S = cp.Variable((n, n), symmetric=True)
+    Z = cp.Variable((n, n), symmetric=True)
+    Ys = [cp.Variable((m, n)) for _ in range(nv)]
+    I_n = np.eye(n)
+    cons = [_psd_margin(cp.bmat([[Z, I_n], [I_n, S]]), 0.0)]
+    for i in range(nv):
+        Hi = As[i] @ S + Bs[i] @ Ys[i]
+        QS = Qh @ S
+        RY = Rh @ Ys[i]
+        L = cp.bmat(
+            [
+                [S, Hi.T, QS.T, RY.T],
+                [Hi, S, np.zeros((n, n)), np.zeros((n, m))],
+                [QS, np.zeros((n, n)), I_n, np.zeros((n, m))],
+                [RY, np.zeros((m, n)), np.zeros((m, n)), np.eye(m)],
+            ]
+        )
+        cons.append(_psd_margin(L, 0.0))
+    # trace(P) = trace(E^-1 Z~ E^-1), normalised by the reference value: O(1) for the solver.
+    trace_scaled = cp.sum(cp.multiply(1.0 / e**2 / p_ref, cp.diag(Z)))
+
+    wall = 0.0
+    stime = 0.0
+    trials: list[tuple[float, str]] = []
+    t_lb = float("nan")
+    if method == "bisection":
+        t_lb = _riccati_trace_lower_bound(A, B, Qm, R)
+    if method == "minimize" or not math.isfinite(t_lb):
+        prob = cp.Problem(cp.Minimize(trace_scaled), cons)
+        wall, stime = _solve(prob, solver_options, "design_outer_lyapunov")
+        sol = (_sym(S.value), [np.asarray(Y.value) for Y in Ys])
+        status = str(prob.status)
+        trials.append((float("nan"), status))
+    else:
+        t_par = cp.Parameter(nonneg=True)
+        prob = cp.Problem(cp.Minimize(0), [*cons, trace_scaled <= t_par])
+        sol = None
+        lo = t_lb
+        hi = float("inf")
+
+        def attempt(t: float):
+            nonlocal wall, stime
+            t_par.value = t / p_ref
+            t0 = time.perf_counter()
+            try:
+                _, s_ = _solve(prob, solver_options, "design_outer_lyapunov")
+            except LMIDesignError as exc:
+                wall += time.perf_counter() - t0
+                trials.append((t, str(exc.value)))
+                return None
+            wall += time.perf_counter() - t0
+            stime += s_
+            trials.append((t, str(prob.status)))
+            return _sym(S.value), [np.asarray(Y.value) for Y in Ys]
+
+        excess = opt_rtol
+        for _ in range(40):
+            t = t_lb * (1.0 + excess)
+            res = attempt(t)
+            if res is not None:
+                sol, hi = res, t
+                break
+            lo = t
+            excess *= 2.0
+        if sol is None:
+            raise LMIDesignError(
+                "design_outer_lyapunov: check 'solver_status' failed: no feasibility trial "
+                f"solved to 'optimal' (trials: {trials[-3:]})",
+                check="solver_status",
+                value=trials[-1][1] if trials else "none",
+                bound="optimal",
+            )
+        while hi / lo - 1.0 > opt_rtol:
+            t = 0.5 * (lo + hi)
+            res = attempt(t)
+            if res is None:
+                lo = t
+            else:
+                sol, hi = res, t
+        status = cp.OPTIMAL
+
+    Ss, Ys_val = sol
+    Ps = _sym(np.linalg.inv(Ss))
+    P = Ps / e[:, None] / e[None, :]
+    So = Ss * e[:, None] * e[None, :]
+    Yo = np.array([Yv * v[:, None] * e[None, :] for Yv in Ys_val])
+
+    cert, vals = certify_outer_lyapunov(
+        A, B, Q, R, P, certificate_margin=cmargin, grid_divisions=grid_divisions
+    )
+    raise_if_certificate_failed("design_outer_lyapunov", cert)
+    return OuterLyapunovDesign(
+        P=_frozen(P),
+        S=_frozen(So),
+        Y=_frozen(Yo),
+        K_vertices=_frozen(vals["K_vertices"]),
+        schedule=MismatchGainSchedule.from_vertices(A, B, P, R),
+        trace_P=float(np.trace(P)),
+        trace_lower_bound=t_lb,
+        lmi_certificate_margin=float(vals["lmi23_vertex_eigs"].max()),
+        grid_certificate_margin=vals["lmi23_grid_max"],
+        spectral_radius_vertices=_frozen(vals["spectral_radius_vertices"]),
+        margin=delta,
+        certificate_margin=cmargin,
+        method=method,
+        trials=tuple(trials),
+        solver_status=status,
+        solve_time=wall,
+        solver_time=stime,
+        state_scaling=_frozen(e),
+        input_scaling=_frozen(v),
+        certificate=cert,
+    )
+
+
+def _riccati_trace_lower_bound(A, B, Qm, R) -> float:
+    """``max_i trace(P_dare,i)``: lower bound of trace(P) over P feasible for (23) at all vertices.
+
+    nan if a Riccati equation cannot be solved.
+    """
+    best = -float("inf")
+    for Ai, Bi in zip(A, B, strict=True):
+        try:
+            Pi = sla.solve_discrete_are(Ai, Bi, Qm, R)
+        except (np.linalg.LinAlgError, ValueError):
+            return float("nan")
+        if not np.all(np.isfinite(Pi)):
+            return float("nan")
+        best = max(best, float(np.trace(Pi)))
+    return best
