@@ -1,7 +1,7 @@
 """Outer-loop benchmark: one tube-MPC step (model interpolation + K(zeta) + tightening + condensed
-QP build in one compiled call + DAQP) against the same step done with numpy (the reference
-construction) and the identical QP in a parameterized cvxpy + OSQP formulation, in the same run;
-plus the offline design times and the size of the terminal set.
+QP build in one compiled call + DAQP) against the identical QP (the same matrices) in a
+parameterized cvxpy + OSQP formulation, in the same run; plus the offline design times and the
+size of the terminal set.
 
 Usage: python benchmarks/outer.py [--json] [--out results/bench_outer.json]
 """
@@ -16,7 +16,6 @@ from _common import bench_main
 
 from tiltrotor import load_plant
 from tiltrotor.control.config import load_controller_config
-from tiltrotor.control.lmi import mismatch_gain
 from tiltrotor.control.outer import OuterController, design_outer
 
 N_SAMPLES = 1000
@@ -55,7 +54,6 @@ def run() -> dict:
     design_s = time.perf_counter() - t0
     ctl = OuterController(plant.params, design)
     mpc = ctl.mpc
-    R = np.diag(cfg.R)
     rng = np.random.default_rng(1)
     scale = np.array([0.1, 0.1, 0.03, 0.03, 0.1, 0.1, 0.05, 0.05, 0.05, 0.05])
     cases = [(rng.uniform(-1, 1, 2), rng.normal(0, 1, 10) * scale) for _ in range(N_SAMPLES)]
@@ -71,13 +69,11 @@ def run() -> dict:
         sols.append(sol)
     ref = CvxpyMPC(sols[0].problem.H.shape[0], sols[0].problem.C.shape[0])
     theirs, diffs = [], []
-    for (zeta, x0), sol in zip(cases, sols, strict=True):
+    for sol in sols:
         if sol.fallback:
             continue
+        qp = sol.problem  # the QP data are given to cvxpy: only its own work is timed
         t = time.perf_counter()
-        A, B, _ = design.lpv.at(zeta)
-        K = mismatch_gain(A, B, design.P, R)
-        qp = mpc.build(A, B, K, x0)
         g = ref.solve(qp)
         theirs.append(time.perf_counter() - t)
         diffs.append(float(np.abs(g - sol.g.ravel()).max()))

@@ -1,6 +1,6 @@
 """An independent numpy evaluation of the model, for tests only.
 
-Written from the paper's printed formulas and the DESIGN-NOTES kinematics without CasADi: body
+Written from the paper's printed formulas and the kinematics of docs/design-notes.md without CasADi: body
 velocities are formed explicitly (v = dxi + R (omega x d) + R d_dot), the inertia matrix by
 polarization of the (quadratic in dq) kinetic energy, and all q-derivatives by complex-step
 differentiation, so the only shared ingredient with the package is the parameter file.

@@ -137,3 +137,13 @@ def test_paper_scenario_is_demanding():
         pulses = [p for p in sc.disturbance if p.channel == ch]
         assert pulses and max(abs(p.amplitude) for p in pulses) >= 1.0
         assert max(p.hold + p.ramp for p in pulses) >= 10.0
+
+
+def test_two_runs_of_a_scenario_are_bit_identical():
+    sc = load_scenario().shortened(3.0)
+    a, b = run_closed_loop(sc), run_closed_loop(sc)
+    assert a.arrays.keys() == b.arrays.keys()
+    for name in a.arrays:
+        if name.startswith("t_") and name != "t_outer_log":
+            continue  # wall-clock timings
+        np.testing.assert_array_equal(a[name], b[name], err_msg=name)

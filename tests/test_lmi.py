@@ -10,7 +10,7 @@ maintained elsewhere and not used, so that these tests are independent of it):
   m_v = m1 + m2 + m3 = 1.98195 kg (paper values), the load m4 = 0.09 kg hangs on a rope of
   l = 1 m, load inertia I4 = 2.645e-6 kg m^2, friction mu = 0.005 N m s/rad on the load angles;
 * load position relative to the vehicle R_y(gamma2) R_x(gamma1) [0, 0, -l]
-  = l [-sin g2 cos g1, sin g1, -cos g1 cos g2] (DESIGN-NOTES convention), hence
+  = l [-sin g2 cos g1, sin g1, -cos g1 cos g2] (docs/design-notes.md convention), hence
   M(gamma) = diag(m_v, m_v, I4, I4) + m4 J' J with J the load-velocity Jacobian; at gamma = 0 this
   is the linearized cart-pendulum M_q = [[m, 0, 0, -m4 l], [0, m, m4 l, 0], [0, m4 l, m4 l^2, 0],
   [-m4 l, 0, 0, m4 l^2]] (m = m_v + m4), gravity stiffness m4 g l on the load angles;

@@ -3,8 +3,10 @@
 import cvxpy as cp
 import numpy as np
 import pytest
+from set_oracles import reach_generators, zonotope_support
 
 from tiltrotor.control.lmi import mismatch_gain
+from tiltrotor.control.mpc import TubeMPC
 from tiltrotor.control.outer import OuterController
 
 
@@ -61,27 +63,92 @@ def controller(outer_design, plant):
     return OuterController(plant.params, outer_design)
 
 
-def test_compiled_step_equals_numpy_reference(outer_design, controller):
-    """The fused compiled step (interpolation, K(zeta), tightening, condensation) equals the
-    plain numpy construction of the same QP."""
+def _oracle_tube_mpc(design, zeta, x0, policy):
+    """The tube MPC (32)-(34) as an uncondensed cvxpy problem: nominal states and inputs as
+    variables, the tightening from explicit zonotopes of the reachable sets (27), K(zeta) by (26)
+    from the interpolated model. Independent of the package's condensation and tightening code."""
+    cfg = design.config
+    A, B, _ = design.lpv.at(zeta)
+    Q, R, P = np.diag(cfg.Q), np.diag(cfg.R), design.P
+    K = mismatch_gain(A, B, P, R)
+    Af = A + B @ K
+    Np, Nc = cfg.Np, cfg.Nc
+    E, V = np.array(cfg.E), np.array(cfg.V)
+    F, f = design.omega.polytope.A, design.omega.polytope.b
+    G = reach_generators(Af, np.array(cfg.W), Np)
+    hE = [zonotope_support(Gi, np.eye(10)[:4]) for Gi in G]
+    hV = [zonotope_support(Gi, K) for Gi in G]
+    x = cp.Variable((Np + 1, 10))
+    g = cp.Variable((Nc, 2))
+    cons = [x[0] == x0]
+    cost = 0
+    for i in range(Np):
+        if i < Nc:
+            u = g[i]
+        else:
+            u = {"terminal": K @ x[i], "zero": np.zeros(2), "hold": g[Nc - 1]}[policy]
+        cons.append(x[i + 1] == A @ x[i] + B @ u)
+        if i < Nc or policy == "terminal":
+            cons.append(cp.abs(u) <= V - hV[i])
+        if i >= 1:
+            cons.append(cp.abs(x[i, :4]) <= E - hE[i])
+            cost += cp.quad_form(x[i], Q)
+    for j in range(Nc):
+        cost += cp.quad_form(g[j], R)
+    cost += cp.quad_form(x[Np], P)
+    cons.append(F @ x[Np] <= f - zonotope_support(G[Np], F))
+    pr = cp.Problem(cp.Minimize(cost), cons)
+    pr.solve(solver=cp.CLARABEL, tol_gap_abs=1e-10, tol_gap_rel=1e-10, tol_feas=1e-10)
+    return pr.status, g.value, K, np.array(hE), np.array(hV[:Np]), f - zonotope_support(G[Np], F)
+
+
+@pytest.mark.parametrize("policy", ["terminal", "zero", "hold"])
+def test_compiled_mpc_equals_uncondensed_oracle(outer_design, controller, policy):
+    """The compiled step (interpolation, K(zeta), tightening, condensation) and DAQP give the
+    solution of the uncondensed problem, with the same tightened bounds."""
     rng = np.random.default_rng(3)
-    lpv = outer_design.lpv
-    R = np.diag(outer_design.config.R)
-    mpc = controller.mpc
-    for _ in range(50):
+    m = controller.mpc
+    mpc = (
+        m
+        if policy == "terminal"
+        else TubeMPC(
+            m.A_list, m.B_list, m.Q, m.R, m.P, m.E, m.V, m.W, m.F, m.fo, m.Np, m.Nc, policy
+        )
+    )
+    compared = 0
+    for _ in range(40 if policy == "terminal" else 10):
         zeta = rng.uniform(-1, 1, 2)
-        x0 = rng.normal(0, 1, 10) * SCALE
-        iota, _ = lpv.weights(zeta)
+        x0 = rng.normal(0, 1, 10) * SCALE * 3
+        iota, _ = outer_design.lpv.weights(zeta)
         mpc.reset()
-        sol, K, A, B = mpc.solve_at(iota, x0)
-        A2, B2, _ = lpv.at(zeta)
-        K2 = mismatch_gain(A2, B2, outer_design.P, R)
-        ref = mpc.build(A2, B2, K2, x0)
-        np.testing.assert_allclose(K, K2, rtol=1e-12, atol=1e-12)
-        for name in ("H", "f", "C", "upper", "tightened_E", "tightened_V", "terminal_rhs"):
-            np.testing.assert_allclose(
-                getattr(sol.problem, name), getattr(ref, name), rtol=1e-11, atol=1e-11
-            )
+        sol, K, _, _ = mpc.solve_at(iota, x0)
+        status, g, K_ref, hE, hV, t_rhs = _oracle_tube_mpc(outer_design, zeta, x0, policy)
+        np.testing.assert_allclose(K, K_ref, rtol=1e-12, atol=1e-12 * np.abs(K_ref).max())
+        np.testing.assert_allclose(sol.problem.tightened_E, np.array(m.E) - hE, atol=1e-12)
+        np.testing.assert_allclose(sol.problem.tightened_V, np.array(m.V) - hV, atol=1e-10)
+        np.testing.assert_allclose(sol.problem.terminal_rhs, t_rhs, atol=1e-10)
+        assert (status == "optimal") == (not sol.fallback)
+        if status == "optimal":
+            scale = max(1.0, np.abs(g).max())
+            np.testing.assert_allclose(sol.g, g, atol=1e-6 * scale)
+            compared += 1
+    assert compared >= 5
+
+
+def test_tightening_bounds_every_disturbance_sequence(outer_design, controller):
+    """Monte Carlo: errors driven by extreme disturbances from W never exceed the support of the
+    reachable sets that tightens E (the tube contains every mismatch trajectory)."""
+    rng = np.random.default_rng(4)
+    iota, _ = outer_design.lpv.weights(np.array([0.4, -0.7]))
+    controller.mpc.reset()
+    sol, K, A, B = controller.mpc.solve_at(iota, np.zeros(10))
+    h = np.array(outer_design.config.E) - sol.problem.tightened_E  # (Np+1, 4)
+    w = np.array(outer_design.config.W)
+    e = np.zeros((20000, 10))
+    for i in range(1, outer_design.config.Np + 1):
+        e = e @ (A + B @ K).T + w * rng.choice([-1.0, 1.0], size=e.shape)
+        assert np.all(np.abs(e[:, :4]) <= h[i] + 1e-12)
+        assert np.all(np.abs(e[:, :4]).max(axis=0) >= 0.3 * h[i])  # and the bound is not loose
 
 
 def test_qp_matches_independent_solver(outer_design, controller):
@@ -136,14 +203,13 @@ def test_literal_initial_condition_makes_mpc_trivial(outer_design, controller):
 @pytest.mark.parametrize("policy", ["terminal", "zero", "hold"])
 def test_policy_beyond_control_horizon(outer_design, controller, policy):
     """What g is for i >= Nc: K x_nom (terminal), 0, or g_{Nc-1}, checked on the prediction."""
-    from tiltrotor.control.mpc import TubeMPC
-
     m = controller.mpc
-    mpc = TubeMPC(m.Q, m.R, m.P, m.E, m.V, m.W, m.F, m.fo, m.Np, m.Nc, policy)
-    A, B, _ = outer_design.lpv.at(np.array([0.3, -0.2]))
+    mpc = TubeMPC(m.A_list, m.B_list, m.Q, m.R, m.P, m.E, m.V, m.W, m.F, m.fo, m.Np, m.Nc, policy)
+    zeta = np.array([0.3, -0.2])
+    A, B, _ = outer_design.lpv.at(zeta)
     K = mismatch_gain(A, B, outer_design.P, np.diag(outer_design.config.R))
     x0 = np.random.default_rng(2).normal(0, 1, 10) * SCALE
-    sol = mpc.solve(A, B, K, x0)
+    sol, _, _, _ = mpc.solve_at(outer_design.lpv.weights(zeta)[0], x0)
     assert sol.status == 1
     g = sol.g
     for i in range(m.Nc, m.Np):

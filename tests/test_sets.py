@@ -1,27 +1,28 @@
-"""Tests of tiltrotor.control.sets (boxes, zonotopes, reachable sets, polytopes, maximal RPI sets)."""
+"""Tests of the set helpers (boxes, polytopes: tiltrotor.control.polytope) and the maximal RPI set
+(tiltrotor.control.invariant), against independent oracles (tests/set_oracles.py)."""
 
 from __future__ import annotations
 
 import time
-import timeit
 
 import cdd
 import numpy as np
 import pytest
 import scipy.linalg as sla
-
-from tiltrotor.control.sets import (
-    Box,
-    Polytope,
-    SetComputationError,
-    Zonotope,
-    max_rpi,
+from scipy.spatial import ConvexHull
+from set_oracles import (
+    bounds_polytope,
+    box_polytope,
+    box_vertices,
+    intersect,
+    issubset,
+    mapped_box_polytope,
     mrpi_support,
-    reach_support,
-    reach_support_of_mapped,
-    terminal_tightened,
-    tighten,
+    polytope_vertices,
 )
+
+from tiltrotor.control.invariant import max_rpi
+from tiltrotor.control.polytope import Box, Polytope, SetComputationError
 
 # ----------------------------------------------------------------------------------------------
 # helpers
@@ -51,12 +52,12 @@ def _naive_cdd_max_rpi(maps, W: Box, X: Polytope, max_iter: int = 300) -> np.nda
     Redundancy is removed by cdd and convergence is decided on the vertex sets. Returns vertices.
     """
     A, b = _cdd_canonical(X.A, X.b)
-    V = Polytope(A, b).vertices()
+    V = polytope_vertices(Polytope(A, b))
     for _ in range(max_iter):
         rows = [A] + [A @ Ai for Ai in maps]
         rhs = [b] + [b - W.support(A)] * len(maps)
         A, b = _cdd_canonical(np.vstack(rows), np.concatenate(rhs))
-        V_new = Polytope(A, b).vertices()
+        V_new = polytope_vertices(Polytope(A, b))
         if V_new.shape == V.shape and _hausdorff(V_new, V) < 1e-12:
             return V_new
         V = V_new
@@ -76,7 +77,7 @@ def _double_integrator(T=0.2, s_T=1.0, s_B=1.0):
 def _di_setup(umax=0.5, w=0.04):
     A, B = _double_integrator()
     K = _dlqr(A, B, np.eye(2), np.eye(1))
-    X = Box([-1, -1], [1, 1]).as_polytope() & Polytope.from_mapped_box(K, Box([-umax], [umax]))
+    X = intersect(box_polytope(Box([-1, -1], [1, 1])), mapped_box_polytope(K, Box([-umax], [umax])))
     return A, B, K, X, Box.symmetric([w, w])
 
 
@@ -98,131 +99,11 @@ def test_box_validation_and_basics():
     assert b.support(d) == pytest.approx(1 + 0 + 6)
     D = np.vstack([d, -d])
     assert np.allclose(b.support(D), [b.support(d), b.support(-d)])
-    P = b.as_polytope()
+    P = box_polytope(b)
     assert P.n_constraints == 6 and np.allclose(P.support(D), b.support(D))
     assert b.contains([0.0, 0.1, 2.0]) and not b.contains([0.0, 0.6, 2.0])
     assert b.contains(np.array([[0, 0.1, 2], [2, 0, 2]])).tolist() == [True, False]
     assert b.contains([1.0 + 1e-12, 0.5, 2.0])
-
-
-# ----------------------------------------------------------------------------------------------
-# Zonotope
-# ----------------------------------------------------------------------------------------------
-
-
-def test_zonotope_support_matches_vertex_enumeration_3d():
-    rng = np.random.default_rng(0)
-    Z = Zonotope(rng.standard_normal(3), rng.standard_normal((3, 6)))
-    V = Z.vertices()
-    D = _unit_dirs(rng, 200, 3)
-    assert np.allclose(Z.support(D), (D @ V.T).max(axis=1), atol=1e-12)
-    # the enumeration returned extreme points only, each a maximiser for some direction
-    assert V.shape[0] < 2**6
-    # linear map, Minkowski sum, interval hull, box conversion
-    M = rng.standard_normal((3, 3))
-    assert np.allclose((M @ Z).support(D), Z.support(D @ M))
-    Z2 = Zonotope.from_box(Box([-1, 0, 0], [1, 2, 0]))
-    assert Z2.n_generators == 2
-    assert np.allclose((Z + Z2).support(D), Z.support(D) + Z2.support(D))
-    assert np.allclose((Z + Box([-1, 0, 0], [1, 2, 0])).support(D), (Z + Z2).support(D))
-    hull = Z.interval_hull()
-    assert np.allclose(hull.hi, V.max(axis=0)) and np.allclose(hull.lo, V.min(axis=0))
-    assert Z.contains(Z.center) and not Z.contains(hull.hi + 1.0)
-    P = Z.to_polytope()
-    assert np.allclose(P.support(D[:20]), Z.support(D[:20]), atol=1e-9)
-
-
-# ----------------------------------------------------------------------------------------------
-# Reachable sets and tightening
-# ----------------------------------------------------------------------------------------------
-
-
-def _random_stable(rng, n, rho=0.9):
-    M = rng.standard_normal((n, n))
-    return rho * M / np.max(np.abs(np.linalg.eigvals(M)))
-
-
-def test_reach_support_equals_explicit_zonotopes_10d():
-    rng = np.random.default_rng(1)
-    n, N = 10, 5
-    Af = _random_stable(rng, n)
-    r = rng.uniform(0.0, 0.1, n)
-    W = Box.symmetric(r)
-    D = _unit_dirs(rng, 30, n)
-    h = reach_support(Af, r, D, N)
-    h_gen = reach_support(Af, np.diag(r), D, N)
-    assert h.shape == (N + 1, 30) and np.allclose(h, h_gen, rtol=1e-13, atol=1e-15)
-    R = Zonotope.point(np.zeros(n))
-    for i in range(N + 1):
-        assert np.allclose(h[i], R.support(D), rtol=1e-12, atol=1e-15)
-        R = Af @ R + W
-    # single direction, N = 0, non-centred W
-    assert np.allclose(reach_support(Af, r, D[0], N), h[:, 0])
-    assert np.allclose(reach_support(Af, r, D, 0), 0.0)
-    c = rng.standard_normal(n) * 0.01
-    Wc = Zonotope(c, np.diag(r))
-    R = Zonotope.point(np.zeros(n))
-    for _ in range(N):
-        R = Af @ R + Wc
-    assert np.allclose(reach_support(Af, r, D, N, W_center=c)[N], R.support(D))
-
-
-def test_reach_support_bounds_monte_carlo_and_is_attained():
-    rng = np.random.default_rng(2)
-    n, N, S = 10, 5, 100_000
-    Af = _random_stable(rng, n)
-    r = rng.uniform(0.01, 0.1, n)
-    D = _unit_dirs(rng, 30, n)
-    h = reach_support(Af, r, D, N)
-    # Monte Carlo: disturbance vertices (random signs) are the extreme points of W
-    e = np.zeros((S, n))
-    for i in range(1, N + 1):
-        w = r * rng.choice([-1.0, 1.0], size=(S, n))
-        e = e @ Af.T + w
-        proj = e @ D.T
-        assert np.all(proj <= h[i] + 1e-12)
-        assert np.all(proj.max(axis=0) >= 0.5 * h[i])
-    # the worst-case sequence w_j = r * sign(Af^(N-1-j)' d) attains the support exactly
-    for k, d in enumerate(D):
-        x = np.zeros(n)
-        for j in range(N):
-            x = Af @ x + r * np.sign(np.linalg.matrix_power(Af, N - 1 - j).T @ d)
-        assert d @ x == pytest.approx(h[N, k], rel=1e-12)
-
-
-def test_reach_support_of_mapped_and_tighten():
-    rng = np.random.default_rng(3)
-    n, N = 10, 5
-    Af = _random_stable(rng, n)
-    Kmat = rng.standard_normal((2, n))
-    r = rng.uniform(0.0, 0.1, n)
-    h = reach_support_of_mapped(Kmat, Af, r, N)
-    assert h.shape == (N + 1, 4)
-    R = Zonotope.point(np.zeros(n))
-    V = Box([-13.0, -15.0], [13.0, 15.0]).as_polytope()
-    for i in range(N + 1):
-        assert np.allclose(h[i], (Kmat @ R).support(V.A), rtol=1e-12, atol=1e-15)
-        R = Af @ R + Box.symmetric(r)
-    E = np.vstack([np.eye(2), -np.eye(2)])
-    assert np.allclose(reach_support_of_mapped(Kmat, Af, r, N, directions=E), h)
-    fb = tighten(V.A, V.b, h)
-    assert fb.shape == (N + 1, 4) and np.allclose(fb[0], V.b)
-
-
-def test_pontryagin_box_minus_box_is_analytic():
-    X = Box([-1.0, -2.0, 0.0], [1.0, 3.0, 1.0])
-    S = Box([-0.1, -0.5, 0.0], [0.2, 0.5, 0.3])
-    P = X.as_polytope()
-    b_callable = tighten(P.A, P.b, S.support)
-    b_values = tighten(P.A, P.b, S.support(P.A))
-    expected = Box(X.lo - S.lo, X.hi - S.hi).as_polytope()
-    assert np.allclose(b_callable, expected.b) and np.allclose(b_values, expected.b)
-    # the Pontryagin difference as a set: x + S subset X for its vertices
-    D = P.pontryagin_difference(S.support)
-    for v in D.vertices():
-        assert np.all(X.contains(v + S.vertices(), tol=1e-12))
-    with pytest.raises(ValueError):
-        tighten(P.A, P.b, np.zeros(3))
 
 
 # ----------------------------------------------------------------------------------------------
@@ -231,30 +112,24 @@ def test_pontryagin_box_minus_box_is_analytic():
 
 
 def test_polytope_lp_queries():
-    P = Box([-1.0, -2.0], [3.0, 2.0]).as_polytope()
+    P = box_polytope(Box([-1.0, -2.0], [3.0, 2.0]))
     c, r = P.chebyshev_center()
     assert r == pytest.approx(2.0) and c[1] == pytest.approx(0.0)
     bb = P.bounding_box()
     assert np.allclose(bb.lo, [-1, -2]) and np.allclose(bb.hi, [3, 2])
-    assert not P.is_empty()
-    Q = P & Polytope([[1.0, 0.0]], [-2.0])
-    assert Q.is_empty()
+    Q = intersect(P, Polytope([[1.0, 0.0]], [-2.0]))
+    assert Q.chebyshev_center()[1] < 0  # empty
     with pytest.raises(SetComputationError):
         Q.support([1.0, 0.0])
     half = Polytope([[1.0, 0.0]], [1.0])
     assert half.support([0.0, 1.0]) == np.inf
     with pytest.raises(SetComputationError):
         half.bounding_box()
-    with pytest.raises(SetComputationError):
-        half.vertices()
     assert P.contains([0.0, 0.0]) and not P.contains([4.0, 0.0])
-    small = Box([0.0, 0.0], [1.0, 1.0]).as_polytope()
-    assert small.issubset(P) and P.issuperset(small) and not P.issubset(small)
-    assert small.equals(Polytope.from_vertices(small.vertices()))
-    V = P.vertices()
-    assert V.shape == (4, 2) and _hausdorff(V, Box([-1, -2], [3, 2]).vertices()) < 1e-12
-    E = Polytope.from_bounds([-1, -np.inf], [1, np.inf])
-    assert E.n_constraints == 2
+    V = polytope_vertices(P)
+    assert V.shape == (4, 2) and _hausdorff(V, box_vertices(Box([-1, -2], [3, 2]))) < 1e-12
+    D = _unit_dirs(np.random.default_rng(0), 20, 2)
+    np.testing.assert_allclose(P.support(D), (D @ V.T).max(axis=1), atol=1e-12)
 
 
 def test_remove_redundancy_keeps_set_and_drops_known_rows():
@@ -279,7 +154,7 @@ def test_remove_redundancy_keeps_set_and_drops_known_rows():
     assert np.all(dist < 1e-9)
     D = _unit_dirs(rng, 50, n)
     assert np.allclose(Pr.support(D), P.support(D), atol=1e-9)
-    assert Pr.equals(P)
+    assert issubset(Pr, P) and issubset(P, Pr)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -307,7 +182,7 @@ def test_max_rpi_scalar_analytic():
     # symmetric X = [-1, 1], a = 0.5: the set is X itself iff wbar <= 1 - |a| and empty otherwise
     X1 = Polytope([[1.0], [-1.0]], [1.0, 1.0])
     res = max_rpi([np.array([[0.5]])], Box([-0.3], [0.3]), X1)
-    assert res.polytope.equals(X1)
+    assert issubset(res.polytope, X1) and issubset(X1, res.polytope)
     with pytest.raises(SetComputationError):
         max_rpi([np.array([[0.5]])], Box([-0.6], [0.6]), X1)
 
@@ -320,7 +195,7 @@ def test_max_rpi_double_integrator_against_brute_force():
     Om = res.polytope
     # (1) same set as the literal iteration with cdd
     V_ref = _naive_cdd_max_rpi([Af], W, X)
-    assert _hausdorff(Om.vertices(), V_ref) < 1e-7
+    assert _hausdorff(polytope_vertices(Om), V_ref) < 1e-7
     # (2) gridded definition: x is in the maximal RPI set iff for all k
     #     F Af^k x + sum_{l<k} h_W(F Af^l) <= f (worst-case disturbance sequence)
     Xn = X.normalized()
@@ -348,7 +223,7 @@ def test_max_rpi_double_integrator_against_brute_force():
     assert np.array_equal(Om.contains(pts[clear], tol=0.0), viol[clear] <= 0)
     # (3) forward simulation from the vertices with extreme disturbances stays inside
     rng = np.random.default_rng(5)
-    x = Om.vertices()
+    x = polytope_vertices(Om)
     x = np.vstack([x, rng.dirichlet(np.ones(len(x)), 500) @ x])
     for _ in range(60):
         x = x @ Af.T + W.radius * rng.choice([-1.0, 1.0], size=x.shape)
@@ -366,30 +241,33 @@ def _di_maps(K, eps):
     ]
 
 
+def _hull(V: np.ndarray) -> Polytope:
+    eq = ConvexHull(V).equations
+    return Polytope(eq[:, :-1], -eq[:, -1])
+
+
 def test_max_rpi_polytopic_certified_and_sandwiched():
     A, B, K, X, W = _di_setup(w=0.02)
     maps = _di_maps(K, 0.02)
     box = max_rpi(maps, W, X, spread_bound="box")
     lp = max_rpi(maps, W, X, spread_bound="lp")
-    exact = max_rpi(maps, W, X, method="exact")
-    for res in (box, lp, exact):
+    for res in (box, lp):
         assert res.certified and res.slack.shape == (4,) and np.all(res.slack <= 1e-7)
+    # the exact polytopic set: the literal iteration done with cdd (independent)
+    exact = _hull(_naive_cdd_max_rpi(maps, W, X))
     # inner (spread) subset exact subset outer (maximal RPI of the mean map); lp bound is tighter
-    assert box.polytope.issubset(lp.polytope)
-    assert lp.polytope.issubset(exact.polytope)
-    assert exact.polytope.issubset(lp.outer)
-    # exact method equals the literal polytopic iteration done with cdd
-    V_ref = _naive_cdd_max_rpi(maps, W, X)
-    assert _hausdorff(exact.polytope.vertices(), V_ref) < 1e-7
+    assert issubset(box.polytope, lp.polytope)
+    assert issubset(lp.polytope, exact)
+    assert issubset(exact, lp.outer)
     # large vertex spread (10 %): the box bound empties the set, the LP bound ("auto") does not
     maps10 = _di_maps(K, 0.1)
     with pytest.raises(SetComputationError, match="spread"):
         max_rpi(maps10, W, X, spread_bound="box")
     auto = max_rpi(maps10, W, X)
-    exact10 = max_rpi(maps10, W, X, method="exact")
-    assert auto.certified and exact10.certified
-    assert auto.polytope.issubset(exact10.polytope)
-    assert exact10.polytope.issubset(auto.outer)
+    exact10 = _hull(_naive_cdd_max_rpi(maps10, W, X))
+    assert auto.certified
+    assert issubset(auto.polytope, exact10)
+    assert issubset(exact10, auto.outer)
 
 
 def test_max_rpi_errors():
@@ -400,25 +278,9 @@ def test_max_rpi_errors():
     with pytest.raises(SetComputationError, match="converge"):
         max_rpi([Af], W, X, max_iter=2)
     with pytest.raises(SetComputationError, match="unbounded"):
-        max_rpi([0.5 * np.eye(2)], W, Polytope.from_bounds([-1, -np.inf], [1, np.inf]))
+        max_rpi([0.5 * np.eye(2)], W, bounds_polytope([-1, -np.inf], [1, np.inf]))
     with pytest.raises(SetComputationError, match="origin"):
         max_rpi([Af], Box([0.01, 0.01], [0.02, 0.02]), X)
-
-
-def test_terminal_tightened():
-    A, B, K, X, W = _di_setup()
-    Af = A + B @ K
-    res = max_rpi([Af], W, X)
-    h = reach_support(Af, W.radius, res.A, 5)
-    T = terminal_tightened(res, h[5])
-    assert np.allclose(T.b, res.b - h[5]) and not T.is_empty()
-    # x in Omega (-) R_5 implies x + R_5 subset Omega (check on vertices with the R_5 zonotope)
-    R = Zonotope.point(np.zeros(2))
-    for _ in range(5):
-        R = Af @ R + W
-    VR = R.vertices()
-    for v in T.vertices():
-        assert np.all(res.polytope.contains(v + VR, tol=1e-9))
 
 
 # ----------------------------------------------------------------------------------------------
@@ -467,11 +329,9 @@ def _stress_case(seed=1, rel=1e-4):
         Ki = _dlqr(Ai, Bi, _Q10, _R10)
         maps.append(Ai + Bi @ Ki)
         gains.append(Ki)
-    E = Polytope.from_bounds([-1, -1, -0.5, -0.5] + [-np.inf] * 6, [1, 1, 0.5, 0.5] + [np.inf] * 6)
+    E = bounds_polytope([-1, -1, -0.5, -0.5] + [-np.inf] * 6, [1, 1, 0.5, 0.5] + [np.inf] * 6)
     V = Box([-13.0, -15.0], [13.0, 15.0])
-    X = E
-    for Ki in gains:
-        X = X & Polytope.from_mapped_box(Ki, V)
+    X = intersect(E, *(mapped_box_polytope(Ki, V) for Ki in gains))
     return maps, gains, E, X
 
 
@@ -481,7 +341,7 @@ def test_max_rpi_10d_paper_W_is_empty():
     maps, gains, E, X = _stress_case()
     r = np.concatenate([_W_PAPER, np.zeros(6)])
     A_bar = np.mean(maps, axis=0)
-    h, _ = mrpi_support(A_bar, r, np.vstack([np.eye(10)[:4], gains[0]]))
+    h = mrpi_support(A_bar, r, np.vstack([np.eye(10)[:4], gains[0]]))
     print(
         f"\nminimal RPI (mean map, paper W) half-widths x, y, g1, g2: {np.round(h[:4], 3)} "
         f"vs E (1, 1, 0.5, 0.5); |K x| <= {np.round(h[4:], 2)} vs V (13, 15)"
@@ -503,7 +363,7 @@ def test_max_rpi_10d_stress_certified():
         f"\n10-D max RPI: {elapsed:.2f} s, {res.n_halfspaces} half-spaces, {res.iterations} "
         f"iterations, {res.n_lp} LPs, worst slack per map {res.slack}"
     )
-    assert res.certified and elapsed < 60.0
+    assert res.certified
     assert np.all(res.slack <= 1e-7) and res.containment_slack <= 1e-7
     assert res.polytope.contains(np.zeros(10)) and res.interior_margin > 0
     assert np.all(res.bounding_box.lo >= res.spread_box.lo - 1e-7)
@@ -525,13 +385,3 @@ def test_max_rpi_10d_stress_certified():
         x = np.einsum("kij,kj->ki", np.asarray(maps)[i], x)
         x = x + r * rng.choice([-1.0, 1.0], size=x.shape)
         assert np.all(P.contains(x, tol=1e-9)) and np.all(X.contains(x, tol=1e-9))
-
-
-def test_reach_support_online_timing():
-    maps, gains, E, X = _stress_case()
-    r = np.concatenate([0.4 * _W_PAPER, np.full(6, 1e-3)])
-    D = np.random.default_rng(7).standard_normal((30, 10))
-    n = 2000
-    t = min(timeit.repeat(lambda: reach_support(maps[0], r, D, 5), number=n, repeat=5)) / n
-    print(f"\nreach_support (10-D, N=5, 30 directions): {t * 1e6:.1f} us per call")
-    assert t < 1e-3

@@ -7,6 +7,7 @@ layout; missing keys take the shipped values only when the user passes ``partial
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -26,14 +27,22 @@ class InnerConfig:
     state_weights: tuple[float, ...] = spec(len=5, ge=0)
     rho: float = spec(gt=0)
     epsilon: float = spec(ge=0, lt=1, doc="lower bound of Re(z) of the closed-loop poles, (41)")
-    varpi: float = spec(gt=0, le=1, doc="radius of the pole disc, (42)")
+    decay_rate: float = spec(gt=0, doc="1/s: every closed-loop mode decays at least this fast")
     singular_det: float = spec(gt=0, lt=1)
     singular_damping: float = spec(gt=0)
     reference_filter: float = spec(gt=0, doc="rad/s")
 
+    @property
+    def varpi(self) -> float:
+        """Radius of the pole disc of (42), ``exp(-Ts * decay_rate)`` (derived, not typed)."""
+        return math.exp(-self.Ts * self.decay_rate)
+
     def validate(self, prefix: str) -> None:
         if self.epsilon >= self.varpi:
-            raise ConfigError(f"{prefix}.epsilon: the pole region is empty (epsilon >= varpi)")
+            raise ConfigError(
+                f"{prefix}.epsilon: the pole region is empty (epsilon >= varpi = "
+                f"exp(-Ts * decay_rate) = {self.varpi:.6g})"
+            )
 
 
 @dataclass(frozen=True)

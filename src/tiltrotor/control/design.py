@@ -24,10 +24,11 @@ from ..model.params import PlantParameters
 from ..model.plant import Plant, Trim
 from .config import ControllerConfig, InnerConfig, OuterConfig
 from .inner import InnerDesign, design_inner
+from .invariant import RPIResult
 from .lmi import MismatchGainSchedule, MixedH2HinfDesign, OuterLyapunovDesign
 from .outer import OuterDesign, design_outer
 from .outer_model import OuterLPV
-from .sets import Box, Polytope, RPIResult
+from .polytope import Box, Polytope
 
 __all__ = ["ControllerDesign", "get_design", "design_key", "DESIGN_TYPES"]
 

@@ -20,12 +20,14 @@ x_nom_Np in Omega minus R_Np.
 
 from __future__ import annotations
 
+import hashlib
 from dataclasses import dataclass
 
+import casadi as ca
 import daqp
 import numpy as np
 
-from .sets import reach_support
+from ..model.compiled import compile_native
 
 __all__ = ["MPCProblem", "MPCSolution", "TubeMPC"]
 
@@ -42,8 +44,7 @@ class MPCProblem:
     C: np.ndarray
     lower: np.ndarray
     upper: np.ndarray
-    Phi: np.ndarray  # (Np+1, n, n): x_i = Phi_i x0 + Gam_i g
-    Gam: np.ndarray  # (Np+1, n, 2Nc)
+    Gam: np.ndarray  # (Np+1, n, 2Nc): x_i = Phi_i x0 + Gam_i g
     tightened_E: np.ndarray  # (Np+1, 4): half-widths of E minus R_i
     tightened_V: np.ndarray  # (Np, 2): half-widths of V minus K R_i
     terminal_rhs: np.ndarray  # (n_omega,): f - h_{R_Np}
@@ -60,10 +61,12 @@ class MPCSolution:
 
 
 class TubeMPC:
-    """Builds and solves the tube MPC QP each outer step.
+    """The tube MPC: its QP is built by one compiled call and solved by DAQP every outer step.
 
     Parameters
     ----------
+    A_list, B_list : ndarray, shapes (4, n, n), (4, n, 2)
+        Vertex models of the polytopic LPV model.
     Q, R, P : ndarray
         Stage, input and terminal weights (10x10, 2x2, 10x10).
     E, V : array_like
@@ -76,7 +79,9 @@ class TubeMPC:
     beyond_Nc : str
     """
 
-    def __init__(self, Q, R, P, E, V, W, Omega_A, Omega_b, Np, Nc, beyond_Nc="terminal"):
+    def __init__(
+        self, A_list, B_list, Q, R, P, E, V, W, Omega_A, Omega_b, Np, Nc, beyond_Nc="terminal"
+    ):
         if beyond_Nc not in _POLICIES:
             raise ValueError(f"beyond_Nc: expected one of {_POLICIES}, got {beyond_Nc!r}")
         self.Q, self.R, self.P = (np.asarray(a, dtype=float) for a in (Q, R, P))
@@ -91,95 +96,65 @@ class TubeMPC:
         self.m = self.R.shape[0]
         self.nE = self.E.size
         self._prev: np.ndarray | None = None
+        self.A_list = np.asarray(A_list, dtype=float)
+        self.B_list = np.asarray(B_list, dtype=float)
+        iota, x0, outs = _symbolic_qp(self, self.A_list, self.B_list)
+        key = hashlib.sha256()
+        for a in (
+            self.A_list,
+            self.B_list,
+            self.P,
+            self.Q,
+            self.R,
+            self.E,
+            self.V,
+            self.W,
+            self.F,
+            self.fo,
+        ):
+            key.update(np.ascontiguousarray(a).tobytes())
+        key.update(f"{self.Np},{self.Nc},{self.policy}".encode())
+        fun = ca.Function(
+            f"tube_mpc_{key.hexdigest()[:12]}",
+            [iota, x0],
+            list(outs.values()),
+            ["iota", "x0"],
+            list(outs),
+        )
+        self._fn = compile_native(fun)
+        self._names = list(outs)
 
     def reset(self) -> None:
         self._prev = None
 
-    def build(self, A, B, K, x0) -> MPCProblem:
-        """Condense the QP for the model (A, B), mismatch gain K and initial nominal state x0."""
-        n, m, Np, Nc = self.n, self.m, self.Np, self.Nc
-        nv = m * Nc
-        Af = A + B @ K
-        # Tightening: one support-function pass for all directions.
-        dirs = np.vstack([np.eye(n)[: self.nE], K, self.F])
-        h = reach_support(Af, self.W, dirs, Np)  # (Np+1, ndirs)
-        hE = h[:, : self.nE]
-        hV = h[:, self.nE : self.nE + m]
-        hO = h[Np, self.nE + m :]
-        Phi = np.empty((Np + 1, n, n))
-        Gam = np.zeros((Np + 1, n, nv))
-        Phi[0] = np.eye(n)
-        in_rows_x, in_rows_g = [], []  # input u_i = Ux_i x0 + Ug_i g
-        for i in range(Np):
-            if i < Nc:
-                ux = np.zeros((m, n))
-                ug = np.zeros((m, nv))
-                ug[:, i * m : (i + 1) * m] = np.eye(m)
-            elif self.policy == "terminal":
-                ux = K @ Phi[i]
-                ug = K @ Gam[i]
-            elif self.policy == "zero":
-                ux = np.zeros((m, n))
-                ug = np.zeros((m, nv))
-            else:  # hold
-                ux = np.zeros((m, n))
-                ug = np.zeros((m, nv))
-                ug[:, (Nc - 1) * m : Nc * m] = np.eye(m)
-            in_rows_x.append(ux)
-            in_rows_g.append(ug)
-            Phi[i + 1] = A @ Phi[i] + B @ ux
-            Gam[i + 1] = A @ Gam[i] + B @ ug
-        # Cost (32): stage i = 1..Np-1 (i = 0 is constant), Nc input terms, terminal P.
-        H = np.zeros((nv, nv))
-        f = np.zeros(nv)
-        for i in range(1, Np + 1):
-            W_ = self.P if i == Np else self.Q
-            GW = Gam[i].T @ W_
-            H += GW @ Gam[i]
-            px = Phi[i] @ x0
-            f += GW @ px
-        for j in range(Nc):
-            H[j * m : (j + 1) * m, j * m : (j + 1) * m] += self.R
-        H = 2.0 * H
-        f = 2.0 * f
-        rows, lo, up = [], [], []
-        tE = self.E[None, :] - hE
-        for i in range(1, Np):
-            rows.append(Gam[i][: self.nE])
-            off = Phi[i][: self.nE] @ x0
-            up.append(tE[i] - off)
-            lo.append(-tE[i] - off)
-        tV = self.V[None, :] - hV[:Np]
-        for i in range(Np):
-            if i >= Nc and self.policy != "terminal":
-                continue  # zero/hold inputs are fixed by the earlier g: nothing new to bound
-            off = in_rows_x[i] @ x0
-            rows.append(in_rows_g[i])
-            up.append(tV[i] - off)
-            lo.append(-tV[i] - off)
-        t_rhs = self.fo - hO
-        rows.append(self.F @ Gam[Np])
-        up.append(t_rhs - self.F @ (Phi[Np] @ x0))
-        lo.append(np.full(self.F.shape[0], -_INF))
-        C = np.vstack(rows)
-        return MPCProblem(
-            H=H,
-            f=f,
-            C=C,
-            lower=np.concatenate(lo),
-            upper=np.concatenate(up),
-            Phi=Phi,
-            Gam=Gam,
-            tightened_E=tE,
-            tightened_V=tV,
-            terminal_rhs=t_rhs,
-        )
+    def evaluate(self, iota, x0) -> dict:
+        """All outputs of the compiled step as numpy arrays, by name (see :func:`_symbolic_qp`)."""
+        return dict(zip(self._names, self._fn(iota, x0), strict=True))
 
-    def solve(self, A, B, K, x0) -> MPCSolution:
-        """Build (numpy) and solve; on failure the shifted previous plan, then K e alone."""
-        prob = self.build(A, B, K, x0)
-        px = np.einsum("ijk,k->ij", prob.Phi, x0)
-        return self._solve_problem(prob, px, x0)
+    def solve_at(self, iota, x0) -> tuple[MPCSolution, np.ndarray, np.ndarray, np.ndarray]:
+        """Solve at vertex weights iota; returns (solution, K, A, B)."""
+        o = self.evaluate(iota, x0)
+        n, Np = self.n, self.Np
+        nv = self.m * self.Nc
+        gam = o["Gam"].reshape(Np + 1, n, nv)
+        px = o["PhiX"].reshape(Np + 1, n)
+        # Terminal rows (31): Omega minus R_Np by the closed-form support on every facet, one
+        # BLAS product over the non-zero directions of W.
+        h_term = np.abs(self.F @ o["AfW"]).sum(axis=1)
+        upper = o["upper"]
+        upper[-h_term.size :] -= h_term
+        prob = MPCProblem(
+            H=o["H"],
+            f=o["f"],
+            C=o["C"],
+            lower=o["lower"],
+            upper=upper,
+            Gam=gam,
+            tightened_E=o["tE"].reshape(Np + 1, self.nE),
+            tightened_V=o["tV"].reshape(Np, self.m),
+            terminal_rhs=self.fo - h_term,
+        )
+        return self._solve_problem(prob, px, x0), o["K"], o["A"], o["B"]
 
     def _solve_problem(self, prob: MPCProblem, px: np.ndarray, x0: np.ndarray) -> MPCSolution:
         """DAQP on a condensed problem; px[i] = Phi_i x0 (the free response)."""
@@ -234,9 +209,9 @@ class TubeMPC:
 def _symbolic_qp(mpc: TubeMPC, A_list, B_list):
     """CasADi expressions of the whole online step, in the vertex weights iota (4) and x0 (n).
 
-    Mirrors :meth:`TubeMPC.build` (a test checks equality) with A(iota), B(iota) and
-    K(iota) of (26) computed inside, so that one compiled call does interpolation, gain,
-    tightening and condensation.
+    The QP is built here only: A(iota), B(iota) and K(iota) of (26) are computed inside, so that
+    one compiled call does interpolation, gain, tightening and condensation. (The tests check it
+    against an independent, uncondensed formulation.)
     """
     import casadi as ca
 
@@ -335,74 +310,3 @@ def _symbolic_qp(mpc: TubeMPC, A_list, B_list):
         "B": B,
     }
     return iota, x0, outs
-
-
-class CompiledTubeMPC(TubeMPC):
-    """:class:`TubeMPC` whose whole online step (A(iota), B(iota), K(iota), tightening and QP
-    condensation) is one compiled C function; DAQP solves the QP. ``solve_at(iota, x0)``."""
-
-    def __init__(self, A_list, B_list, *args, **kw):
-        super().__init__(*args, **kw)
-        import hashlib
-
-        import casadi as ca
-
-        from ..model.compiled import compile_native
-
-        self.A_list = np.asarray(A_list)
-        self.B_list = np.asarray(B_list)
-        iota, x0, outs = _symbolic_qp(self, self.A_list, self.B_list)
-        key = hashlib.sha256()
-        for a in (
-            self.A_list,
-            self.B_list,
-            self.P,
-            self.Q,
-            self.R,
-            self.E,
-            self.V,
-            self.W,
-            self.F,
-            self.fo,
-        ):
-            key.update(np.ascontiguousarray(a).tobytes())
-        key.update(f"{self.Np},{self.Nc},{self.policy}".encode())
-        fun = ca.Function(
-            f"tube_mpc_{key.hexdigest()[:12]}",
-            [iota, x0],
-            list(outs.values()),
-            ["iota", "x0"],
-            list(outs),
-        )
-        self._fn = compile_native(fun)
-        self._names = list(outs)
-
-    def evaluate(self, iota, x0) -> dict:
-        """All outputs of the compiled step as numpy arrays (shapes as in :meth:`build`)."""
-        return dict(zip(self._names, self._fn(iota, x0), strict=True))
-
-    def solve_at(self, iota, x0) -> tuple[MPCSolution, np.ndarray, np.ndarray, np.ndarray]:
-        """Solve at vertex weights iota; returns (solution, K, A, B)."""
-        o = self.evaluate(iota, x0)
-        n, Np = self.n, self.Np
-        nv = self.m * self.Nc
-        gam = o["Gam"].reshape(Np + 1, n, nv)
-        px = o["PhiX"].reshape(Np + 1, n)
-        # Terminal rows (31): Omega minus R_Np by the closed-form support on every facet, one
-        # BLAS product over the non-zero directions of W.
-        h_term = np.abs(self.F @ o["AfW"]).sum(axis=1)
-        upper = o["upper"]
-        upper[-h_term.size :] -= h_term
-        prob = MPCProblem(
-            H=o["H"],
-            f=o["f"],
-            C=o["C"],
-            lower=o["lower"],
-            upper=upper,
-            Phi=None,
-            Gam=gam,
-            tightened_E=o["tE"].reshape(Np + 1, self.nE),
-            tightened_V=o["tV"].reshape(Np, self.m),
-            terminal_rhs=self.fo - h_term,
-        )
-        return self._solve_problem(prob, px, x0), o["K"], o["A"], o["B"]

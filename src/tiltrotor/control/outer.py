@@ -23,15 +23,16 @@ from ..model.dynamics import pack_parameters, symbolic_model
 from ..model.params import PlantParameters
 from .config import OuterConfig
 from .guards import ControllerInputError, require_finite
+from .invariant import RPIResult, max_rpi
 from .lmi import design_outer_lyapunov, mismatch_gain
-from .mpc import CompiledTubeMPC, MPCSolution
+from .mpc import MPCSolution, TubeMPC
 from .outer_model import (
     OuterLPV,
     build_outer_lpv,
     equivalent_load_angles,
     upsilon_to_attitude,
 )
-from .sets import Box, Polytope, RPIResult, SetComputationError, max_rpi
+from .polytope import Box, Polytope, SetComputationError
 
 __all__ = [
     "OuterDesign",
@@ -195,7 +196,7 @@ class OuterController:
         self.lpv = design.lpv
         self.R = np.diag(cfg.R)
         om = design.omega.polytope
-        self.mpc = CompiledTubeMPC(
+        self.mpc = TubeMPC(
             self.lpv.A,
             self.lpv.B,
             np.diag(cfg.Q),

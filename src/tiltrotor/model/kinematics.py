@@ -1,6 +1,6 @@
 """Kinematics of the four bodies (Sec. 2), as CasADi expressions.
 
-Conventions (shared/DESIGN-NOTES.md): inertial frame I has z up; R_B^I = Rz(psi) Ry(theta) Rx(phi);
+Conventions (docs/design-notes.md): inertial frame I has z up; R_B^I = Rz(psi) Ry(theta) Rx(phi);
 omega_B = W_eta d(eta)/dt; R_C2^B = Rx(-beta) Ry(alpha_R), R_C3^B = Rx(+beta) Ry(alpha_L);
 R_C4^B = Ry(gamma_2) Rx(gamma_1) and d_C4^B = R_C4^B [0, 0, -l].
 All functions accept CasADi SX/MX or plain floats.

@@ -1,0 +1,378 @@
+"""The invariant set of the tube MPC (Sec. 4.6): the maximal robust positively invariant set (30)
+of all vertex closed loops of the polytopic model at once, with an LP certificate.
+
+The constraint tightening (28), (29), (31) by the support functions of the reachable sets (27) is
+part of the compiled online step (:mod:`tiltrotor.control.mpc`).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from .polytope import (
+    _INFEASIBLE,
+    _LP_CALLS,
+    _OPTIMAL,
+    Box,
+    Polytope,
+    SetComputationError,
+    _lp_max,
+)
+
+__all__ = ["RPIResult", "max_rpi"]
+
+
+@dataclass(frozen=True, eq=False)
+class RPIResult:
+    """Result of :func:`max_rpi`.
+
+    Attributes
+    ----------
+    polytope : Polytope
+        Irredundant H-representation of the invariant set (unit-norm rows).
+    iterations : int
+        Number of iterations of the last pass (the pre-set depth ``k`` at which it converged).
+    time_s : float
+        Wall-clock time of the whole computation, including the certificate.
+    slack : (n_maps,) ndarray
+        Worst invariance slack per vertex map,
+        ``max_j [max_{x in Omega} F_j A_i x + h_W(F_j') - f_j]`` (``<= 0`` means invariant).
+    certified : bool
+        All LP checks passed: ``slack <= cert_tol``, ``Omega subset X`` up to ``cert_tol``, origin in
+        the interior.
+    containment_slack : float
+        ``max_j [h_Omega(X_j) - x_j]`` over the rows of ``X`` (``<= 0`` means ``Omega subset X``).
+    interior_margin : float
+        Euclidean distance from the origin to the boundary (``min_j f_j`` of the unit-norm rows).
+    chebyshev_radius : float
+    outer : Polytope or None
+        The maximal RPI set of the mean map for the nominal ``W``, an outer
+        bound of the exact polytopic maximal RPI set (``polytope subset exact subset outer``).
+    spread_box : Box or None
+        Box ``B`` (bounding box of ``outer``) used to bound ``D_i x``.
+    bounding_box : Box or None
+        Bounding box of ``polytope`` (inside ``spread_box``).
+    n_lp : int
+        Number of LPs solved.
+    """
+
+    polytope: Polytope
+    iterations: int
+    time_s: float
+    slack: np.ndarray
+    certified: bool
+    containment_slack: float
+    interior_margin: float
+    chebyshev_radius: float
+    outer: Polytope | None = None
+    spread_box: Box | None = None
+    bounding_box: Box | None = None
+    n_lp: int = 0
+
+    @property
+    def A(self) -> np.ndarray:
+        """Constraint rows ``F``, shape ``(q, n)``."""
+        return self.polytope.A
+
+    @property
+    def b(self) -> np.ndarray:
+        """Right-hand side ``f``, shape ``(q,)``."""
+        return self.polytope.b
+
+    @property
+    def n_halfspaces(self) -> int:
+        """Number of half-spaces ``q``."""
+        return self.polytope.n_constraints
+
+    @property
+    def worst_slack(self) -> float:
+        """``max(slack)``."""
+        return float(np.max(self.slack))
+
+
+def _support_fn(W: Box) -> Callable[[np.ndarray], np.ndarray]:
+    if not isinstance(W, Box):
+        raise TypeError("W must be a Box")
+    return W.support
+
+
+def _spread_support(
+    h_W: Callable[[np.ndarray], np.ndarray],
+    D: np.ndarray,
+    B: Box,
+    outer: Polytope | None,
+) -> Callable[[np.ndarray], np.ndarray]:
+    """Support of ``W' = W (+) conv(cup_i D_i S)`` for ``S`` = ``B`` (box) or ``outer`` (by LP).
+
+    ``D`` has shape ``(n_maps, n, n)``. The box bound is ``max_i [y' D_i c_B + |y' D_i| r_B]``. With
+    ``outer`` (a polytope inside ``B``) the bound is ``max_i h_outer(D_i' y)``, one LP per direction
+    and map, used only where the box bound is not negligible compared with ``h_W(y)`` (elsewhere the
+    box bound, which is an upper bound too, is kept).
+    """
+    cB, rB = B.center, B.radius
+
+    def h_ext(Y: np.ndarray) -> np.ndarray:
+        YD = Y @ D  # (n_maps, m, n)
+        hb = YD @ cB + np.abs(YD) @ rB  # (n_maps, m)
+        hw = h_W(Y)
+        if outer is not None:
+            use = hb > 1e-3 * hw + 1e-12
+            for i, j in zip(*np.nonzero(use), strict=True):
+                hb[i, j] = min(hb[i, j], outer.support(YD[i, j]))
+        return hw + np.max(hb, axis=0)
+
+    return h_ext
+
+
+def _max_rpi_single(
+    A: np.ndarray,
+    h_dist: Callable[[np.ndarray], np.ndarray],
+    F: np.ndarray,
+    f: np.ndarray,
+    max_iter: int,
+    tol: float,
+) -> tuple[np.ndarray, np.ndarray, int]:
+    """Incremental maximal RPI set of ``x+ = A x + w`` in ``{F x <= f}`` (Kolmanovsky-Gilbert).
+
+    ``O_k = {x : F A^l x <= f - sum_{j<l} h_W(A^j' F') , l = 0..k}``. At step ``k`` only the rows
+    ``F A^k`` are considered and each is kept only if it is not redundant for ``O_{k-1}`` (one LP, or
+    none if a bounding box of ``O_{k-1}`` already shows redundancy). The iteration stops when all new
+    rows are redundant: then ``O_k = O_{k-1}`` and hence ``O_inf = O_{k-1}``.
+
+    ``F`` must have unit-norm rows. Returns the rows of ``O_inf`` and the converged depth.
+    """
+    n = A.shape[0]
+    cur_A, cur_b = F.copy(), f.copy()
+    G = F.copy()
+    s = np.zeros(F.shape[0])
+    box: Box | None = None
+    next_box = 1
+    for k in range(1, max_iter + 1):
+        s += h_dist(G)
+        G = G @ A
+        rhs = f - s
+        if np.any(rhs < 0.0):
+            j = int(np.argmin(rhs))
+            raise SetComputationError(
+                f"maximal RPI set is empty: at depth {k} the disturbance accumulated along row {j} "
+                f"of X is {s[j]:.6g} > {f[j]:.6g}: the support of the minimal RPI set exceeds X "
+                "(for an unstable map: the set cannot contain the origin)"
+            )
+        nrm = np.linalg.norm(G, axis=1)
+        nz = nrm > 1e-300
+        Gn = G[nz] / nrm[nz, None]
+        rn = rhs[nz] / nrm[nz]
+        undecided = np.ones(Gn.shape[0], dtype=bool)
+        if box is not None:
+            ub = Gn @ box.center + np.abs(Gn) @ box.radius
+            undecided = ub > rn
+        new_rows = []
+        for j in np.flatnonzero(undecided):
+            Aj = np.vstack([cur_A, Gn[j]])
+            bj = np.concatenate([cur_b, [rn[j] + 1.0]])
+            status, val, _ = _lp_max(Gn[j], Aj, bj)
+            if status == _INFEASIBLE:
+                raise SetComputationError(f"maximal RPI set is empty (depth {k})")
+            if val > rn[j] + tol:
+                new_rows.append(j)
+        if not new_rows:
+            return cur_A, cur_b, k - 1
+        cur_A = np.vstack([cur_A, Gn[new_rows]])
+        cur_b = np.concatenate([cur_b, rn[new_rows]])
+        if k >= next_box and cur_A.shape[0] > n:
+            try:
+                box = Polytope(cur_A, cur_b).bounding_box()
+                next_box = 2 * k
+            except SetComputationError:
+                next_box = k + 1
+    raise SetComputationError(f"maximal RPI iteration did not converge in {max_iter} iterations")
+
+
+def _certify(
+    P: Polytope,
+    maps: np.ndarray,
+    h_W: Callable[[np.ndarray], np.ndarray],
+    X: Polytope,
+    box: Box,
+) -> tuple[np.ndarray, float, float, float]:
+    """LP certificate: invariance slack per map, containment slack in ``X``, interior margin and
+    Chebyshev radius."""
+    F, f = P.A, P.b
+    hW = h_W(F)
+    slack = np.empty(len(maps))
+    for i, Ai in enumerate(maps):
+        worst = -np.inf
+        for j in range(F.shape[0]):
+            status, val, _ = _lp_max(F[j] @ Ai, F, f)
+            if status != _OPTIMAL:
+                raise SetComputationError("certificate LP failed (empty or unbounded set)")
+            worst = max(worst, val + hW[j] - f[j])
+        slack[i] = worst
+    XA, Xb = X.A, X.b
+    ub = XA @ box.center + np.abs(XA) @ box.radius - Xb
+    cont = -np.inf
+    for j in range(XA.shape[0]):
+        if ub[j] <= 0.0:  # the bounding box already lies inside the half-space
+            cont = max(cont, ub[j])
+            continue
+        status, val, _ = _lp_max(XA[j], F, f)
+        cont = max(cont, val - Xb[j])
+    _, r = P.chebyshev_center()
+    margin = float(np.min(f / np.linalg.norm(F, axis=1)))
+    return slack, float(cont), margin, float(r)
+
+
+def max_rpi(
+    A_list: Sequence[np.ndarray] | np.ndarray,
+    W: Box,
+    X: Polytope,
+    max_iter: int = 500,
+    tol: float = 1e-9,
+    *,
+    cert_tol: float = 1e-7,
+    spread_bound: str = "auto",
+    spread_gap: float = 0.05,
+) -> RPIResult:
+    """Maximal robust positively invariant set of ``x+ = A_i x + w``, ``w in W``, for all maps ``A_i``.
+
+    This is the set of (30)-(31): the largest set ``Omega subset X`` with ``A_i Omega (+) W subset
+    Omega`` for every vertex map ``A_i`` (the closed loops ``A_hat_i + B_hat_i K_i``), hence for every
+    convex combination of them.
+
+    Method
+    ------
+        Write ``A_i = A_bar + D_i`` with ``A_bar`` the mean map, so ``sum_i D_i = 0``.
+
+        1. Compute ``O = MRPI(A_bar, W, X)`` with the incremental algorithm. Every set that is RPI
+           for all ``A_i`` is RPI for ``A_bar`` (convexity), so the exact polytopic set is contained
+           in ``O``; if ``O`` is empty so is the exact set. Let ``B`` be the bounding box of ``O``.
+        2. For ``x in S`` (``S = B`` or ``S = O``), ``D_i x in D_i S``, whose convex hull over ``i``
+           has support ``max_i h_S(D_i' d) >= 0`` (non-negative because ``sum_i D_i = 0``). Treat it
+           as extra disturbance, ``W' = W (+) conv(cup_i D_i S)``, and compute
+           ``Omega = MRPI(A_bar, W', X)``. Since ``W'`` contains ``W``, ``Omega subset O subset S``,
+           hence for ``x in Omega``: ``A_i x + w = A_bar x + (D_i x + w)`` with ``D_i x + w in W'``,
+           so ``Omega`` is RPI for all ``A_i``: ``Omega subset exact subset O`` (no fixed-point
+           iteration on ``B`` is needed). With ``S = B`` (``spread_bound="box"``) the bound is
+           closed form, ``max_i [d' D_i c_B + |d' D_i| r_B]``; with ``S = O`` (``"lp"``) it is one
+           LP per direction and map: tighter, about twice the time.
+
+        Each pass adds only the rows ``F A_bar^k`` (one LP each), so the representation stays small.
+    The result is certified by LP for every map exactly:
+    ``max_{x in Omega} F_j A_i x + h_W(F_j') <= f_j + cert_tol`` for all facets ``j`` and maps ``i``,
+    ``Omega subset X`` and the origin in the interior.
+
+    Parameters
+    ----------
+    A_list : sequence of (n, n) ndarrays or (n_maps, n, n) ndarray
+        Vertex maps (closed-loop matrices).
+    W : Box
+        Disturbance set.
+    X : Polytope
+        Constraint set (e.g. ``E cap {K_i x in V for all i}``); may be unbounded if the maps make
+        the invariant set bounded.
+    max_iter : int
+        Iteration cap of each pass.
+    tol : float
+        Redundancy tolerance (distance, unit-norm rows).
+    cert_tol : float
+        Tolerance of the final LP certificate.
+    spread_bound : {"auto", "box", "lp"}
+        Bound of ``D_i x`` for the spread method. ``"auto"`` uses the box bound and redoes the pass
+        with the LP bound if the set is empty or its bounding box loses more than ``spread_gap``
+        (relative, in some coordinate) against the bounding box of ``O``.
+    spread_gap : float
+        Threshold of ``"auto"``.
+
+    Returns
+    -------
+    RPIResult
+
+    Raises
+    ------
+    SetComputationError
+        If the set is empty, unbounded, does not contain the origin in its interior, or the
+        iteration does not converge within ``max_iter``.
+    """
+    t0 = time.perf_counter()
+    lp0 = _LP_CALLS[0]
+    maps = np.asarray(A_list, dtype=float)
+    if maps.ndim == 2:
+        maps = maps[None]
+    if maps.ndim != 3 or maps.shape[1] != maps.shape[2]:
+        raise ValueError("A_list must be a sequence of square matrices")
+    n = maps.shape[1]
+    if X.dim != n or W.dim != n:
+        raise ValueError("dimension mismatch between maps, W and X")
+    h_W = _support_fn(W)
+    if not W.contains(np.zeros(n)):
+        raise SetComputationError("W must contain the origin")
+
+    Xn = X.remove_redundancy(tol)
+    F, f = Xn.A, Xn.b
+    if np.any(f <= tol):
+        raise SetComputationError("the origin is not in the interior of X")
+
+    bbox: Box | None = None
+    A_bar = maps.mean(axis=0)
+    D = maps - A_bar
+    OA, Ob, it = _max_rpi_single(A_bar, h_W, F, f, max_iter, tol)
+    outer = Polytope(OA, Ob)
+    try:
+        B = outer.bounding_box()
+    except SetComputationError as exc:
+        raise SetComputationError(
+            "maximal RPI set of the mean map is unbounded (is the pair (A, F) observable?)"
+        ) from exc
+    if np.any(np.abs(D) > 0):
+        if spread_bound not in ("auto", "box", "lp"):
+            raise ValueError(f"unknown spread_bound {spread_bound!r}")
+        outer = outer.remove_redundancy(tol)
+        P, it, err, bbox = None, 0, None, None
+        for bound in ("box", "lp"):
+            if spread_bound not in ("auto", bound):
+                continue
+            h_ext = _spread_support(h_W, D, B, outer if bound == "lp" else None)
+            try:
+                OA, Ob, it_b = _max_rpi_single(A_bar, h_ext, F, f, max_iter, tol)
+            except SetComputationError as exc:
+                err = exc
+                continue
+            P, it = Polytope(OA, Ob).remove_redundancy(tol), it_b
+            bbox = P.bounding_box()
+            # relative loss of the bounding box compared with the outer set
+            loss = np.max((B.radius - bbox.radius) / np.maximum(B.radius, 1e-300))
+            if spread_bound != "auto" or loss <= spread_gap:
+                break
+        if P is None:
+            raise SetComputationError(
+                f"spread method: {err}. The maximal RPI set of the mean map is non-empty, so "
+                "the vertex-spread bound is too conservative (reduce W or the vertex spread)"
+            ) from err
+    else:  # a single map: no spread, one pass
+        P = outer = outer.remove_redundancy(tol)
+    try:
+        bbox = P.bounding_box() if bbox is None else bbox
+    except SetComputationError as exc:
+        raise SetComputationError("maximal RPI set is unbounded") from exc
+    slack, cont, margin, r = _certify(P, maps, h_W, X.normalized(), bbox)
+    certified = bool(np.all(slack <= cert_tol) and cont <= cert_tol and margin > tol and r > 0)
+    if margin <= tol:
+        raise SetComputationError("the origin is not in the interior of the invariant set")
+    return RPIResult(
+        polytope=P,
+        iterations=it,
+        time_s=time.perf_counter() - t0,
+        slack=slack,
+        certified=certified,
+        containment_slack=cont,
+        interior_margin=margin,
+        chebyshev_radius=r,
+        outer=outer,
+        spread_box=B,
+        bounding_box=bbox,
+        n_lp=_LP_CALLS[0] - lp0,
+    )
