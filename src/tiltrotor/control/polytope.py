@@ -97,48 +97,6 @@ def _dedupe_rows(A: np.ndarray, b: np.ndarray, dup_tol: float) -> np.ndarray:
     return np.sort(order[first])
 
 
-def _as_directions(d: np.ndarray, n: int) -> tuple[np.ndarray, bool]:
-    """Return directions as an ``(m, n)`` array and whether a single direction was given."""
-    d = np.asarray(d, dtype=float)
-    single = d.ndim == 1
-    d2 = d[None, :] if single else d
-    if d2.ndim != 2 or d2.shape[1] != n:
-        raise ValueError(f"expected shape (n,) or (m, n) with n={n}, got {d.shape}")
-    return d2, single
-
-
-def _normalize_rows(A: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Scale the rows of ``A x <= b`` to unit Euclidean norm.
-
-    Returns
-    -------
-    A_n : (q', n) ndarray
-    b_n : (q',) ndarray
-    zero_rhs : (z,) ndarray
-        Right-hand sides of the rows with zero normal (dropped from ``A_n``): ``0 <= b``.
-    """
-    nrm = np.linalg.norm(A, axis=1)
-    nz = nrm > 0.0
-    return A[nz] / nrm[nz, None], b[nz] / nrm[nz], b[~nz]
-
-
-def _dedupe_rows(A: np.ndarray, b: np.ndarray, dup_tol: float) -> np.ndarray:
-    """Indices of the rows to keep after merging (near-)identical normalised rows.
-
-    Rows whose normals agree after rounding to a grid of ``dup_tol`` are merged, keeping the smallest
-    right-hand side. Costs one sort, no LP.
-    """
-    if A.shape[0] <= 1:
-        return np.arange(A.shape[0])
-    key = np.round(A / dup_tol).astype(np.int64) if dup_tol > 0 else A
-    _, inv = np.unique(key, axis=0, return_inverse=True)
-    inv = inv.ravel()
-    order = np.lexsort((b, inv))  # group by key, then increasing b
-    first = np.ones(order.size, dtype=bool)
-    first[1:] = inv[order[1:]] != inv[order[:-1]]
-    return np.sort(order[first])
-
-
 @dataclass(frozen=True, eq=False)
 class Box:
     """Axis-aligned box ``{x : lo <= x <= hi}``.

@@ -208,3 +208,14 @@ def _gramian_scaling(A: np.ndarray, B: np.ndarray) -> np.ndarray:
     if not np.all(np.isfinite(d)) or d.max() <= 0:
         return np.ones(n)
     return np.maximum(d, 1e-12 * d.max())
+
+
+class Certified:
+    """Mixin of the design results: ``certificate_ok`` from their ``certificate`` dict."""
+
+    certificate: Certificate
+
+    @property
+    def certificate_ok(self) -> bool:
+        """True when every certificate check passed."""
+        return all(ok for (_, _, ok) in self.certificate.values())

@@ -15,6 +15,7 @@ from scipy.sparse.csgraph import connected_components
 
 from ._common import (
     Certificate,
+    Certified,
     _as2d,
     _frozen,
     _frozen_complex,
@@ -198,7 +199,7 @@ def default_inner_weights(Ts: float = 0.012) -> dict:
 
 
 @dataclass(frozen=True)
-class MixedH2HinfDesign:
+class MixedH2HinfDesign(Certified):
     """Result of :func:`design_mixed_h2_hinf` (original coordinates).
 
     Attributes
@@ -262,11 +263,6 @@ class MixedH2HinfDesign:
     state_scaling: np.ndarray
     input_scaling: np.ndarray
     certificate: Certificate
-
-    @property
-    def certificate_ok(self) -> bool:
-        """True when every certificate check passed."""
-        return all(ok for (_, _, ok) in self.certificate.values())
 
 
 def _inner_lmi_matrices(A, Bu, Bpi, H, Du, Dpi, rho, epsilon, varpi, X, Y, P, N):

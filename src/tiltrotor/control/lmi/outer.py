@@ -15,6 +15,7 @@ import scipy.linalg as sla
 
 from ._common import (
     Certificate,
+    Certified,
     LMIDesignError,
     _as2d,
     _frozen,
@@ -130,7 +131,7 @@ def simplex_grid(n_vertices: int, divisions: int) -> np.ndarray:
 
 
 @dataclass(frozen=True)
-class OuterLyapunovDesign:
+class OuterLyapunovDesign(Certified):
     """Result of :func:`design_outer_lyapunov` (original coordinates).
 
     Attributes
@@ -190,11 +191,6 @@ class OuterLyapunovDesign:
     state_scaling: np.ndarray
     input_scaling: np.ndarray
     certificate: Certificate
-
-    @property
-    def certificate_ok(self) -> bool:
-        """True when every certificate check passed."""
-        return all(ok for (_, _, ok) in self.certificate.values())
 
     def gain(self, iota: np.ndarray) -> np.ndarray:
         """K(iota) of (26) at the convex combination with vertex weights ``iota``."""
