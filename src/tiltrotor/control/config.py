@@ -31,6 +31,9 @@ class InnerConfig:
     singular_det: float = spec(gt=0, lt=1)
     singular_damping: float = spec(gt=0)
     reference_filter: float = spec(gt=0, doc="rad/s")
+    reference_shaper: str = spec("filter", choices=("filter", "smoothstep"))
+    shaper_duration: float = spec(0.24, gt=0, doc="s: C4 smooth step of each command change")
+    shaper_box: int = spec(1, ge=1, doc="inner steps each change is spread over (1: none)")
 
     @property
     def varpi(self) -> float:
@@ -61,6 +64,8 @@ class OuterConfig:
     initial_condition: str = spec(choices=("measured", "literal"))
     beyond_Nc: str = spec(choices=("terminal", "zero", "hold"))
     rpi_max_iter: int = spec(ge=1)
+    load_reference: str = spec("hover", choices=("hover", "accelerated"))
+    delay_steps: int = spec(0, ge=0, le=1, doc="outer steps the shaped attitude lags (predicted)")
 
     def validate(self, prefix: str) -> None:
         if self.Nc > self.Np:

@@ -216,9 +216,20 @@ class OuterController:
         self.rope_length = params.rope_length
         self.integral = np.zeros(2)
         self.stats = OuterStats()
+        # Steady state under a constant reference acceleration zeta (outer model at hover): the
+        # load trails at gamma_eq + S_gamma zeta (about -zeta/g). With load_reference = "hover"
+        # the loop counts that natural swing as an error and its gamma gains fight the
+        # feed-forward (half of the x tracking error of the paper scenario, issue 9).
+        Ac, Bc = self.lpv.Ac.mean(0), self.lpv.Bc.mean(0)
+        ss = np.linalg.solve(
+            np.hstack([Ac[4:8, 2:4], Bc[4:8]]), np.vstack([np.eye(2), np.zeros((2, 2))])
+        )
+        self.S_gamma = ss[0:2] if cfg.load_reference == "accelerated" else np.zeros((2, 2))
+        self._ups_prev: np.ndarray | None = None  # inertial Upsilon in flight (delay_steps = 1)
 
     def reset(self) -> None:
         self.integral = np.zeros(2)
+        self._ups_prev = None
         self.mpc.reset()
         self.stats = OuterStats()
 
@@ -249,17 +260,29 @@ class OuterController:
         # The integrals are kept in the inertial frame (they reject inertial disturbances) and
         # rotated into the heading frame with the errors; integrating heading-frame errors would
         # turn the accumulated integral with the vehicle at every corner.
-        err = np.concatenate([e_pos, gam - g_eq, e_vel, dgam, Rt @ self.integral])
+        g_ref = g_eq + self.S_gamma @ zeta
+        err = np.concatenate([e_pos, gam - g_ref, e_vel, dgam, Rt @ self.integral])
         iota, clipped = self.lpv.weights(zeta)
         st.zeta_clipped += int(clipped)
+        if self.cfg.delay_steps:
+            # The command issued now is realised one outer step later (smooth-step shaper):
+            # predict the error at that time with the outer model and the command in flight.
+            A_, B_, _ = self.lpv.at(zeta)
+            ups_tr = self.lpv.upsilon_gain @ zeta
+            u_fl = ups_tr if self._ups_prev is None else Rt @ self._ups_prev
+            err = A_ @ err + B_ @ (u_fl - ups_tr)
         x0 = err if self.cfg.initial_condition == "measured" else np.zeros(10)
         sol, K, _, _ = self.mpc.solve_at(iota, x0)
         st.qp_status.append(sol.status)
         st.fallbacks += int(bool(sol.fallback))
         e_hat = err - sol.x_nom_now
         d_ups = K @ e_hat + sol.g[0]
+        # The MPC keeps g in V minus K R; a fallback (K e alone) must respect V as well.
+        V = np.asarray(self.cfg.V)
+        d_ups = np.clip(d_ups, -V, V)
         ups_h = self.lpv.upsilon_gain @ zeta + d_ups
         ups = Rt.T @ ups_h
+        self._ups_prev = ups
         known = self._known(x[:10], x[10:], u)
         phi_d, theta_d, sat = upsilon_to_attitude(ups, known[0:2], known[2], psi)
         require_finite("outer loop output", phi_d=phi_d, theta_d=theta_d, upsilon=ups)

@@ -44,8 +44,17 @@ def _lp_max(c: np.ndarray, A: np.ndarray, b: np.ndarray) -> tuple[int, float, np
     """
     _LP_CALLS[0] += 1
     res = None
-    for method in ("highs-ds", "highs-ipm"):
-        res = linprog(-c, A_ub=A, b_ub=b, bounds=(None, None), method=method, options=_LP_OPTIONS)
+    # Tight tolerances first. The RPI iteration produces nearly parallel rows (F A^k turns towards
+    # the slowest left eigenvector; cosines 1 - 3e-12) and leaves lineality directions, on which
+    # HiGHS at 1e-10 feasibility tolerances can stop with model status "Not Set" (scipy status 4)
+    # in both simplex and IPM; its default tolerances solve the same LP. Retry with those.
+    for method, options in (
+        ("highs-ds", _LP_OPTIONS),
+        ("highs-ipm", _LP_OPTIONS),
+        ("highs-ds", {}),
+        ("highs-ipm", {}),
+    ):
+        res = linprog(-c, A_ub=A, b_ub=b, bounds=(None, None), method=method, options=options)
         if res.status == 0:
             return _OPTIMAL, float(-res.fun), res.x
         if res.status == 2:

@@ -20,7 +20,7 @@ from ..control.outer import OuterController
 from ..model.params import ParameterError, PlantParameters, load_parameters
 from ..model.plant import Plant, TrimError
 from ..model.simulate import SimulationError
-from .filters import ReferenceFilter
+from .filters import ReferenceFilter, SmoothStepShaper
 from .results import Results
 from .scenario import Scenario, Trajectory, load_scenario
 
@@ -74,7 +74,13 @@ def run_closed_loop(
     inner.reset(trim.u)
     Ts_i = config.inner.Ts
     ratio = config.inner_steps_per_outer
-    filt = ReferenceFilter(config.inner.reference_filter, Ts_i, 2)
+    if config.inner.reference_shaper == "smoothstep":
+        filt = SmoothStepShaper(config.inner.shaper_duration, Ts_i, 2, config.inner.shaper_box)
+    else:
+        filt = ReferenceFilter(config.inner.reference_filter, Ts_i, 2)
+    # With a predicted shaper delay the command is realised delay_steps later: schedule and
+    # feed forward the reference acceleration of that time (the trajectory is known ahead).
+    lead = config.outer.delay_steps * config.outer.Ts
     filt.reset(trim.q[3:5])
     traj = Trajectory(scenario.trajectory)
     n = int(round(scenario.simulation.duration / Ts_i))
@@ -129,7 +135,11 @@ def run_closed_loop(
             if k % ratio == 0:
                 j = k // ratio
                 t0 = time.perf_counter()
-                out = outer.step(x, planar, u)
+                ref_out = planar
+                if lead > 0:
+                    ref_out = planar.copy()
+                    ref_out[:, 2] = traj.planar(t + lead)[:, 2]
+                out = outer.step(x, ref_out, u)
                 log["t_outer"][j] = time.perf_counter() - t0
                 cmd = np.array([out.phi_d, out.theta_d])
                 t1 = time.perf_counter()
