@@ -2,7 +2,10 @@
 
 A field's constraints live in its ``metadata``: ``gt``/``ge``/``lt``/``le`` bounds (for numbers and
 every entry of a sequence), ``len`` for sequences, ``choices`` for strings, ``doc`` with the unit.
-Errors are :class:`ConfigError` naming the field as ``section.key``.
+A table that can take several forms (e.g. ``[trajectory] type = "hover"``) is a field with
+``variants`` (tag -> dataclass) and ``default_variant`` (the form of a table without ``type``);
+each variant has a ``type`` field of its own tag. Errors are :class:`ConfigError` naming the
+field as ``section.key``.
 """
 
 from __future__ import annotations
@@ -58,8 +61,20 @@ def _number(name: str, v: Any, meta: dict, integer: bool = False) -> float | int
     return int(v) if integer else float(v)
 
 
+def _variant(name: str, v: Any, meta: dict) -> Any:
+    if not isinstance(v, dict):
+        raise ConfigError(f"{name}: expected a table")
+    variants = meta["variants"]
+    tag = v.get("type", meta.get("default_variant"))
+    if tag not in variants:
+        raise ConfigError(f"{name}.type: expected one of {sorted(variants)}, got {tag!r}")
+    return from_table(variants[tag], {**v, "type": tag}, name)
+
+
 def _value(name: str, tp: Any, v: Any, meta: dict) -> Any:
     origin = typing.get_origin(tp)
+    if "variants" in meta and origin is not tuple:
+        return _variant(name, v, meta)
     if dataclasses.is_dataclass(tp):
         if not isinstance(v, dict):
             raise ConfigError(f"{name}: expected a table")
@@ -71,6 +86,8 @@ def _value(name: str, tp: Any, v: Any, meta: dict) -> Any:
         if "len" in meta and len(v) != meta["len"]:
             raise ConfigError(f"{name}: expected {meta['len']} entries, got {len(v)}")
         inner = args[0]
+        if "variants" in meta:
+            return tuple(_variant(f"{name}[{i}]", e, meta) for i, e in enumerate(v))
         if dataclasses.is_dataclass(inner):
             return tuple(from_table(inner, e, f"{name}[{i}]") for i, e in enumerate(v))
         return tuple(_value(f"{name}[{i}]", inner, e, meta) for i, e in enumerate(v))

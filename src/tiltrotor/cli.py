@@ -252,6 +252,69 @@ def _cmd_design(args) -> int:
     return 0
 
 
+def _cmd_envelope(args) -> int:
+    """Recoveries from initial errors, gusts and plant mismatch; table, JSON, CSV, ROA figure."""
+    import csv
+
+    from .control.config import load_controller_config
+    from .control.design import get_design
+    from .model import load_parameters
+    from .plots.envelope import plot_roa
+    from .sim.envelope import run_envelope
+    from .sim.scenario import load_scenario
+
+    out = Path(args.out)
+    _check_writable_dir(out, "--out")
+    base = load_scenario(args.scenario)
+    config = load_controller_config(args.controller)
+    params = load_parameters(args.params)
+    design, _ = get_design(params, config)
+    env = run_envelope(base, config, params, design, quick=args.quick, progress=not args.json)
+    (out / "envelope.json").write_text(_dumps(env, indent=2))
+    keys = [
+        "name",
+        "kind",
+        "value",
+        "required",
+        "recovered",
+        "max_error",
+        "settle_time",
+        "status",
+        "saturation_seconds",
+        "fallbacks",
+        "max_gamma_dev",
+        "rms_xy",
+        "message",
+    ]
+    with open(out / "envelope.csv", "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=keys, extrasaction="ignore")
+        w.writeheader()
+        w.writerows(_json_safe(env["cases"]))
+    figs = plot_roa(env, out)
+    if args.json:
+        print(_dumps(env))
+    else:
+        print(f"{'case':<28} {'kind':<9} {'ok':<4} {'max err':>8} {'settle':>7} {'fb':>4}  status")
+        for r in env["cases"]:
+            mark = (
+                ("yes" if r["recovered"] else "NO")
+                if r["required"]
+                else ("yes" if r["recovered"] else "-")
+            )
+            print(
+                f"{r['name']:<28} {r['kind']:<9} {mark:<4} {r['max_error']:8.3f} "
+                f"{r['settle_time']:7.2f} {r['fallbacks']:4d}  {r['status']} {r['message']}"
+            )
+        fe = env["feasible_extent"]
+        print(
+            f"X_N half-widths: dx {fe['dx']:.3f} m, dy {fe['dy']:.3f} m, "
+            f"dgamma_1 {fe['dgamma_1']:.3f} rad, dgamma_2 {fe['dgamma_2']:.3f} rad"
+        )
+        print(f"all required cases recovered: {env['all_recovered']}")
+        print(f"written: {out / 'envelope.json'}, {out / 'envelope.csv'}, {figs[0]}")
+    return 0 if env["all_recovered"] else 1
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="tiltrotor", description=__doc__)
     sub = ap.add_subparsers(dest="command", required=True)
@@ -297,6 +360,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("results", help="results.h5 written by 'tiltrotor run'")
     p.add_argument("--out", default=None, help="directory (default: next to the results)")
     p.set_defaults(func=_cmd_plot)
+
+    p = sub.add_parser("envelope", help="recoveries from errors, gusts and plant mismatch")
+    p.add_argument("scenario", nargs="?", default=None, help="base scenario (default: paper)")
+    p.add_argument("--params", default=None)
+    p.add_argument("--controller", default=None)
+    p.add_argument("--quick", action="store_true", help="the largest cases only, coarse ROA grid")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--out", default="results/envelope")
+    p.set_defaults(func=_cmd_envelope)
 
     p = sub.add_parser("robustness", help="perturbed plants and the literal eq. (33) variant")
     p.add_argument("scenario", nargs="?", default=None)

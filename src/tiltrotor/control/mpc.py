@@ -131,13 +131,13 @@ class TubeMPC:
         """All outputs of the compiled step as numpy arrays, by name (see :func:`_symbolic_qp`)."""
         return dict(zip(self._names, self._fn(iota, x0), strict=True))
 
-    def solve_at(self, iota, x0) -> tuple[MPCSolution, np.ndarray, np.ndarray, np.ndarray]:
-        """Solve at vertex weights iota; returns (solution, K, A, B)."""
+    def problem_at(self, iota, x0) -> tuple[MPCProblem, dict]:
+        """The condensed QP at vertex weights iota and initial nominal state x0 (no solve);
+        also returns the raw compiled outputs."""
         o = self.evaluate(iota, x0)
         n, Np = self.n, self.Np
         nv = self.m * self.Nc
         gam = o["Gam"].reshape(Np + 1, n, nv)
-        px = o["PhiX"].reshape(Np + 1, n)
         # Terminal rows (31): Omega minus R_Np by the closed-form support on every facet, one
         # BLAS product over the non-zero directions of W.
         h_term = np.abs(self.F @ o["AfW"]).sum(axis=1)
@@ -154,7 +154,29 @@ class TubeMPC:
             tightened_V=o["tV"].reshape(Np, self.m),
             terminal_rhs=self.fo - h_term,
         )
+        return prob, o
+
+    def solve_at(self, iota, x0) -> tuple[MPCSolution, np.ndarray, np.ndarray, np.ndarray]:
+        """Solve at vertex weights iota; returns (solution, K, A, B)."""
+        prob, o = self.problem_at(iota, x0)
+        px = o["PhiX"].reshape(self.Np + 1, self.n)
         return self._solve_problem(prob, px, x0), o["K"], o["A"], o["B"]
+
+    def feasible_set(self, iota) -> tuple[np.ndarray, np.ndarray]:
+        """The MPC's feasible set X_N at iota as ``{(g, x0) : G [g; x0] <= h}``: the measured
+        errors x0 (10,) from which the QP has a solution g (2 Nc,). The constraint bounds are
+        affine in x0 (exactly), so they are read off at x0 = 0 and the unit vectors."""
+        p0, _ = self.problem_at(iota, np.zeros(self.n))
+        Ju, Jl = [], []
+        for j in range(self.n):
+            pj, _ = self.problem_at(iota, np.eye(self.n)[j])
+            Ju.append(pj.upper - p0.upper)
+            Jl.append(pj.lower - p0.lower)
+        Ju, Jl = np.array(Ju).T, np.array(Jl).T
+        finite = p0.lower > -_INF / 2
+        G = np.vstack([np.hstack([p0.C, -Ju]), np.hstack([-p0.C[finite], Jl[finite]])])
+        h = np.concatenate([p0.upper, -p0.lower[finite]])
+        return G, h
 
     def _solve_problem(self, prob: MPCProblem, px: np.ndarray, x0: np.ndarray) -> MPCSolution:
         """DAQP on a condensed problem; px[i] = Phi_i x0 (the free response)."""

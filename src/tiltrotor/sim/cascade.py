@@ -7,6 +7,7 @@ parameters; the plant may use perturbed ones (``scenario.plant``).
 
 from __future__ import annotations
 
+import math
 import time
 
 import numpy as np
@@ -22,7 +23,7 @@ from ..model.plant import Plant, TrimError
 from ..model.simulate import SimulationError
 from .filters import ReferenceFilter, SmoothStepShaper
 from .results import Results
-from .scenario import Scenario, Trajectory, load_scenario
+from .scenario import Scenario, load_scenario
 
 __all__ = ["run_closed_loop", "IncompleteRun", "RunInterrupted", "LostControl"]
 
@@ -82,14 +83,16 @@ def run_closed_loop(
     # feed forward the reference acceleration of that time (the trajectory is known ahead).
     lead = config.outer.delay_steps * config.outer.Ts
     filt.reset(trim.q[3:5])
-    traj = Trajectory(scenario.trajectory)
+    traj = scenario.reference()
     n = int(round(scenario.simulation.duration / Ts_i))
     n_out = (n + ratio - 1) // ratio
     Np = config.outer.Np
 
+    # Start at rest at the trim attitude, on the reference at t = 0, plus the initial offsets.
     x = trim.x.copy()
+    x[0:2] = traj.planar(0.0)[:, 0]
+    x[2], x[5] = traj.inner(0.0)[:, 0]
     x[0:3] += np.array(scenario.initial.position)
-    x[2] += scenario.trajectory.altitude
     x[8:10] += np.array(scenario.initial.load_angles)
 
     log = {
@@ -126,6 +129,7 @@ def run_closed_loop(
         bar = tqdm(total=n, unit="step", desc="closed loop", mininterval=0.5)
     t_logging = 0.0
     plant_saturated = 0
+    monitor = SafetyMonitor(scenario.safety, config.outer.E)
     status, message, n_done = "completed", "", n
     k = 0
     try:
@@ -178,11 +182,16 @@ def run_closed_loop(
             log["saturated"][k] = plant_sat or (
                 inner.stats.thrust_saturated + inner.stats.torque_saturated > sat_before
             )
+            violation = monitor(x, ref_inner, planar)
             t_logging += time.perf_counter() - t2
+            if violation:
+                raise _Unsafe(f"lost control at t = {(k + 1) * Ts_i:.3f} s: {violation}")
             if bar is not None:
                 bar.update(1)
     except KeyboardInterrupt:
         status, message, n_done = "interrupted", f"interrupted at t = {k * Ts_i:.3f} s", k
+    except _Unsafe as exc:
+        status, message, n_done = "diverged", str(exc), k + 1
     except (SimulationError, ControllerInputError) as exc:
         status, message, n_done = "diverged", f"lost control at t = {k * Ts_i:.3f} s: {exc}", k
     finally:
@@ -229,6 +238,50 @@ def run_closed_loop(
     if status == "diverged":
         raise LostControl(message, results)
     return results
+
+
+class _Unsafe(Exception):
+    """The state left the safety envelope (raised inside the loop, reported as LostControl)."""
+
+
+class SafetyMonitor:
+    """The configured safety envelope (``[safety]`` of the scenario), checked every inner step.
+
+    Parameters
+    ----------
+    safety : SafetyConfig
+    E : sequence of 4 floats
+        The MPC's error bounds; the position bound is ``position_error_factor * E_x`` on x and z
+        and ``position_error_factor * E_y`` on y [m].
+    """
+
+    def __init__(self, safety, E):
+        self.tilt_max = safety.tilt_max
+        self.load_max = safety.load_angle_max
+        f = safety.position_error_factor
+        self.pos_max = (f * E[0], f * E[1], f * E[0])
+
+    def __call__(self, x: np.ndarray, ref_inner: np.ndarray, planar: np.ndarray) -> str:
+        """'' inside the envelope, else what left it (one line, with the numbers)."""
+        if not np.isfinite(x).all():
+            return "non-finite state"
+        phi, theta, g1, g2 = float(x[3]), float(x[4]), float(x[8]), float(x[9])
+        cp_, ct = math.cos(phi), math.cos(theta)
+        tilt = math.acos(max(-1.0, min(1.0, cp_ * ct)))
+        if tilt > self.tilt_max:
+            return f"tilt = {tilt:.3g} rad > {self.tilt_max:g} rad"
+        # cosine of the rope's angle to the downward vertical: z row of R_B^I R_C4^B [0, 0, -1]
+        c1 = math.cos(g1)
+        cos_rope = ct * cp_ * c1 * math.cos(g2) - math.sin(theta) * math.sin(g2) * c1
+        cos_rope -= ct * math.sin(phi) * math.sin(g1)
+        rope = math.acos(max(-1.0, min(1.0, cos_rope)))
+        if rope > self.load_max:
+            return f"load angle = {rope:.3g} rad > {self.load_max:g} rad"
+        err = (x[0] - planar[0, 0], x[1] - planar[1, 0], x[2] - ref_inner[0, 0])
+        for axis, e, bound in zip("xyz", err, self.pos_max, strict=True):
+            if abs(e) > bound:
+                return f"|{axis} error| = {abs(e):.3g} m > {bound:g} m"
+        return ""
 
 
 def _truncated(log: dict, n_done: int, ratio: int) -> dict:

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["Results", "UNITS"]
+__all__ = ["Results", "UNITS", "high_frequency_rms", "HF_CUTOFF"]
 
 #: Names and units of the logged series (first axis is time).
 UNITS = {
@@ -61,6 +61,29 @@ def _git_revision() -> str:
         return r.stdout.strip() if r.returncode == 0 else "unknown"
     except (OSError, subprocess.SubprocessError):
         return "unknown"
+
+
+#: Frequency above which servo-torque and tilt-angle content counts as chatter [Hz].
+HF_CUTOFF = 5.0
+
+
+def high_frequency_rms(signals: np.ndarray, dt: float, cutoff: float = HF_CUTOFF) -> float:
+    """RMS of the content above ``cutoff`` [Hz] of each column (mean removed, FFT), worst column.
+
+    Parameters
+    ----------
+    signals : ndarray, shape (n, c)
+        Uniformly sampled signals.
+    dt : float
+        Sampling interval [s].
+    """
+    if signals.shape[0] < 4 or dt <= 0:
+        return float("nan")
+    s = signals - signals.mean(axis=0)
+    F = np.fft.rfft(s, axis=0)
+    F[np.fft.rfftfreq(s.shape[0], dt) < cutoff] = 0.0
+    hf = np.fft.irfft(F, s.shape[0], axis=0)
+    return float(np.sqrt(np.mean(hf**2, axis=0)).max())
 
 
 @dataclass
@@ -174,6 +197,9 @@ class Results:
             "inner_step_us_median": float(np.median(t_in) * 1e6),
             "inner_step_us_max": float(np.max(t_in) * 1e6),
             "real_time_factor": float(timing.get("real_time_factor", float("nan"))),
+            # servo chatter: content above HF_CUTOFF of the inner-rate samples, worst servo
+            "tilt_torque_hf_rms": high_frequency_rms(u[:-1, 2:4], dt),
+            "tilt_angle_hf_rms": high_frequency_rms(x[:, 6:8], dt),
         }
 
     def save(self, path: str | Path) -> Path:

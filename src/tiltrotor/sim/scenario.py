@@ -1,4 +1,6 @@
-"""Scenarios: square-like trajectory, yaw head-on, disturbance profile, validated from TOML."""
+"""Scenarios, validated from TOML: the reference (``[trajectory] type = "square"`` (the paper's,
+the default for files without ``type``) or ``"hover"``), disturbances, the simulation, the
+initial offsets, plant overrides and the safety envelope."""
 
 from __future__ import annotations
 
@@ -10,37 +12,45 @@ from pathlib import Path
 import numpy as np
 
 from .._config import ConfigError, from_table, read_toml, spec, to_table
-from .references import smooth_step
+from .references import make_reference
 
 __all__ = [
     "Scenario",
-    "TrajectoryConfig",
     "Pulse",
     "load_scenario",
     "default_scenario_path",
-    "Trajectory",
+    "SafetyConfig",
+    "SquareTrajectory",
+    "HoverTrajectory",
+    "TRAJECTORY_TYPES",
 ]
-
-_S_MAX = {}  # max |d^k s / d tau^k| of the smooth step, k = 1, 2 (computed once)
-
-
-def _smooth_step_peaks() -> tuple[float, float]:
-    if not _S_MAX:
-        tau = np.linspace(0, 1, 20001)
-        vals = np.array([smooth_step(t, 0.0, 1.0) for t in tau])
-        _S_MAX[1] = float(np.abs(vals[:, 1]).max())
-        _S_MAX[2] = float(np.abs(vals[:, 2]).max())
-    return _S_MAX[1], _S_MAX[2]
 
 
 @dataclass(frozen=True)
-class TrajectoryConfig:
+class SquareTrajectory:
+    """The paper's square (Sec. 6): side, leg and turn times, hover before, climb, altitude."""
+
     side: float = spec(gt=0, doc="m")
     leg_time: float = spec(gt=0, doc="s")
     turn_time: float = spec(gt=0, doc="s")
     hover_time: float = spec(ge=0, doc="s")
     climb: float = spec(doc="m")
     altitude: float = spec(doc="m")
+    type: str = spec("square", choices=("square",))
+
+
+@dataclass(frozen=True)
+class HoverTrajectory:
+    """Hold ``position`` [m] and ``yaw`` [rad] (recoveries from offsets, gust studies)."""
+
+    type: str = spec("hover", choices=("hover",))
+    position: tuple[float, ...] = spec((0.0, 0.0, 0.0), len=3, doc="m")
+    yaw: float = spec(0.0, doc="rad")
+
+
+#: ``[trajectory] type = ...`` -> its table layout.
+TRAJECTORY_TYPES = {"square": SquareTrajectory, "hover": HoverTrajectory}
+TrajectoryConfig = SquareTrajectory | HoverTrajectory
 
 
 @dataclass(frozen=True)
@@ -87,27 +97,53 @@ class InitialConfig:
 
 
 @dataclass(frozen=True)
+class SafetyConfig:
+    """The safety envelope: a run that leaves it stops at once ("lost control", exit code 3)."""
+
+    tilt_max: float = spec(1.0, gt=0, doc="rad: angle between body z and the vertical")
+    load_angle_max: float = spec(1.2, gt=0, doc="rad: angle between the rope and the vertical")
+    position_error_factor: float = spec(
+        3.0, gt=0, doc="x E: |x|, |y| (and |z|) tracking error bound, in multiples of E_x, E_y"
+    )
+
+
+@dataclass(frozen=True)
 class Scenario:
     """A closed-loop scenario (see ``scenarios/paper.toml``)."""
 
-    trajectory: TrajectoryConfig
-    simulation: SimulationConfig
-    initial: InitialConfig
+    trajectory: TrajectoryConfig = spec(variants=TRAJECTORY_TYPES, default_variant="square")
+    simulation: SimulationConfig = spec()
+    initial: InitialConfig = spec()
     disturbance: tuple[Pulse, ...] = ()
     plant: dict[str, float] = field(default_factory=dict)
+    safety: SafetyConfig = field(default_factory=SafetyConfig)
 
-    def peak_acceleration(self) -> float:
-        """Largest |reference acceleration| along a leg [m/s^2] (legs are axis-aligned)."""
-        _, a1 = _smooth_step_peaks()
-        return self.trajectory.side / self.trajectory.leg_time**2 * a1
+    def reference(self):
+        """The reference object (``planar(t)``, ``inner(t)``) of ``[trajectory]``."""
+        return make_reference(self.trajectory)
+
+    def peak_acceleration(self, dt: float = 0.01) -> float:
+        """Largest heading-frame reference acceleration component [m/s^2], sampled every dt [s]
+        over the reference and the run (the outer model's scheduling variable zeta)."""
+        ref = self.reference()
+        t_end = max(ref.t_end, self.simulation.duration)
+        peak = 0.0
+        for t in np.arange(0.0, t_end + dt, dt):
+            acc = ref.planar(t)[:, 2]
+            psi = ref.inner(t)[1, 0]
+            c, s = math.cos(psi), math.sin(psi)
+            zeta = (c * acc[0] + s * acc[1], -s * acc[0] + c * acc[1])
+            peak = max(peak, abs(zeta[0]), abs(zeta[1]))
+        return peak
 
     def check_polytope(self, accel_max: float) -> None:
-        """Raise if the reference leaves the outer model's polytope |d2x|, |d2y| <= accel_max."""
+        """Raise if the reference leaves the outer model's polytope |zeta_1|, |zeta_2| <= accel_max."""
         acc = self.peak_acceleration()
-        if acc > accel_max + 1e-12:
+        if acc > accel_max + 1e-9:
             raise ConfigError(
-                f"trajectory.leg_time: the peak reference acceleration {acc:.3f} m/s^2 leaves the "
-                f"polytope |d2x|, |d2y| <= {accel_max:g} m/s^2 of the outer model (lengthen the legs)"
+                f"trajectory: the peak reference acceleration {acc:.3f} m/s^2 leaves the "
+                f"polytope |d2x|, |d2y| <= {accel_max:g} m/s^2 of the outer model "
+                "(slow the reference down, e.g. a longer trajectory.leg_time)"
             )
 
     def validate(self, prefix: str) -> None:
@@ -155,57 +191,3 @@ def load_scenario(path: str | Path | None = None) -> Scenario:
     """Load and validate a scenario TOML file (the paper scenario by default)."""
     data = read_toml(path if path is not None else default_scenario_path())
     return from_table(Scenario, data)
-
-
-class Trajectory:
-    """The reference of a scenario: positions, yaw and their derivatives at any time.
-
-    ``planar(t)`` -> (2, 3): [x, dx, d2x], [y, dy, d2y]; ``inner(t)`` -> (2, 5): z and psi with
-    four derivatives. Corners: (0,0), (s,0), (s,s), (0,s).
-    """
-
-    def __init__(self, cfg: TrajectoryConfig, z0: float = 0.0):
-        self.cfg = cfg
-        s = cfg.side
-        self.corners = np.array([[0, 0], [s, 0], [s, s], [0, s], [0, 0]], dtype=float)
-        self.z0 = z0
-        self.t_legs = []
-        t = cfg.hover_time
-        for k in range(4):
-            self.t_legs.append(t)
-            t += cfg.leg_time
-            if k < 3:
-                t += cfg.turn_time
-        self.t_end = t
-
-    def planar(self, t: float) -> np.ndarray:
-        out = np.zeros((2, 3))
-        out[:, 0] = self.corners[0]
-        for k, t0 in enumerate(self.t_legs):
-            if t <= t0:
-                break  # later legs have not started
-            delta = self.corners[k + 1] - self.corners[k]
-            if t >= t0 + self.cfg.leg_time:
-                out[:, 0] += delta  # completed leg
-                continue
-            out += np.outer(delta, smooth_step(t, t0, self.cfg.leg_time, 3))
-        return out
-
-    def inner(self, t: float) -> np.ndarray:
-        c = self.cfg
-        out = np.zeros((2, 5))
-        t0 = self.t_legs[0]
-        if t >= t0 + c.leg_time:
-            out[0, 0] = c.climb
-        elif t > t0:
-            out[0] = c.climb * smooth_step(t, t0, c.leg_time)
-        out[0, 0] += self.z0 + c.altitude
-        for k in range(3):
-            t_turn = self.t_legs[k] + c.leg_time
-            if t <= t_turn:
-                break
-            if t >= t_turn + c.turn_time:
-                out[1, 0] += math.pi / 2
-            else:
-                out[1] += (math.pi / 2) * smooth_step(t, t_turn, c.turn_time)
-        return out

@@ -1,0 +1,250 @@
+"""The operating envelope: recoveries from initial errors, gusts and plant mismatch.
+
+Every recovery case is a flight from rest at hover (``[trajectory] type = "hover"``) with one
+initial error or one gust; the mismatch cases fly the paper scenario with a perturbed plant and
+the nominal controller. Each case is judged by the criteria of :data:`CRITERIA`. The region of
+attraction is sampled on a grid of the (Delta x, Delta gamma_2) plane and drawn over the slice of
+the MPC's feasible set X_N computed from the design (:mod:`tiltrotor.control.feasible`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .._config import from_table
+from ..control.config import ControllerConfig
+from ..control.design import ControllerDesign
+from ..control.feasible import feasible_extent, feasible_slice
+from ..control.outer import OuterController
+from .cascade import IncompleteRun, LostControl, run_closed_loop
+from .scenario import HoverTrajectory, Pulse, Scenario
+
+__all__ = ["EnvelopeCase", "CRITERIA", "envelope_cases", "run_case", "run_envelope"]
+
+#: Recovery criteria (issue 9): position error below 0.05 m within 8 s, load-angle deviation
+#: below 0.05 rad within 12 s; gusts: max position error <= 0.5 m and the same settling after
+#: the gust ends; mismatch: rms_xy <= 0.15 m and max_gamma_dev <= 0.3 rad.
+CRITERIA = {
+    "position_tol": 0.05,
+    "position_settle": 8.0,
+    "load_tol": 0.05,
+    "load_settle": 12.0,
+    "gust_max_error": 0.5,
+    "mismatch_rms_xy": 0.15,
+    "mismatch_gamma_dev": 0.3,
+}
+RECOVERY_SECONDS = 20.0
+GUST_START, GUST_RAMP, GUST_HOLD = 1.0, 0.3, 5.0
+#: Half-widths of the ROA grid: 1.5 x E_x and 1.4 x E_gamma.
+ROA_DX, ROA_DGAMMA = 1.5, 0.7
+
+
+@dataclass(frozen=True)
+class EnvelopeCase:
+    """One flight of the envelope.
+
+    ``kind`` is ``position``, ``load``, ``gust`` or ``mismatch``; ``required`` cases count for
+    ``all_recovered``, the others (at and beyond E's boundary) must recover or be stopped by the
+    safety monitor.
+    """
+
+    name: str
+    kind: str
+    value: float
+    scenario: Scenario
+    required: bool = True
+
+
+def _hover(base: Scenario, position=(0.0, 0.0, 0.0), gamma=(0.0, 0.0), gust=None) -> Scenario:
+    data = base.to_dict()
+    data["trajectory"] = dataclasses.asdict(HoverTrajectory())
+    data["simulation"]["duration"] = RECOVERY_SECONDS
+    data["initial"] = {"position": list(position), "load_angles": list(gamma)}
+    data["disturbance"] = []
+    data["plant"] = {}
+    sc = from_table(Scenario, data)
+    if gust is not None:
+        channel, amplitude = gust
+        pulse = Pulse(channel, GUST_START, GUST_RAMP, GUST_HOLD, amplitude)
+        sc = dataclasses.replace(sc, disturbance=(pulse,))
+    return sc
+
+
+def envelope_cases(base: Scenario, quick: bool = False) -> list[EnvelopeCase]:
+    """The sweep: initial errors along x, y and the diagonal, load angles on gamma_1 and gamma_2,
+    gusts along x, y and +-z, and (on ``base``, the paper scenario) plant mismatch."""
+    cases: list[EnvelopeCase] = []
+    offsets = (0.8,) if quick else (0.2, 0.4, 0.6, 0.8)
+    beyond = (1.0, 1.5)
+    for axis, idx in (("x", 0), ("y", 1)):
+        for v in offsets + beyond:
+            pos = [0.0, 0.0, 0.0]
+            pos[idx] = v
+            cases.append(EnvelopeCase(f"{axis} {v:g} m", "position", v, _hover(base, pos), v < 1))
+    for v in ((0.6,) if quick else (0.3, 0.6)) + beyond:
+        d = v / math.sqrt(2.0)
+        cases.append(
+            EnvelopeCase(f"diagonal {v:g} m", "position", v, _hover(base, (d, d, 0.0)), v < 1)
+        )
+    angles = (0.4,) if quick else (0.1, 0.2, 0.3, 0.4)
+    for j in (0, 1):
+        for v in angles + (0.5, 0.7):
+            gam = [0.0, 0.0]
+            gam[j] = v
+            sc = _hover(base, gamma=gam)
+            cases.append(EnvelopeCase(f"gamma_{j + 1} {v:g} rad", "load", v, sc, v < 0.5))
+    amps = (4.0,) if quick else (2.0, 3.0, 4.0)
+    for channel, sign in (("x", 1), ("y", 1), ("z", 1), ("z", -1)):
+        for a in amps:
+            sc = _hover(base, gust=(channel, sign * a))
+            label = f"gust {'+' if sign > 0 else '-'}{channel} {a:g} N"
+            cases.append(EnvelopeCase(label, "gust", sign * a, sc))
+    if not quick:
+        for key, factor in (
+            ("geometry.rope_length", 0.5),
+            ("geometry.rope_length", 2.0),
+            ("mass.load", 0.5),
+            ("mass.load", 3.0),
+            ("mass.main_body", 0.8),
+            ("mass.main_body", 1.2),
+        ):
+            sc = dataclasses.replace(base, plant={key: factor})
+            cases.append(EnvelopeCase(f"{key} x{factor:g}", "mismatch", factor, sc))
+    return cases
+
+
+def _settle_time(t: np.ndarray, err: np.ndarray, tol: float, t0: float = 0.0) -> float:
+    """Time after t0 from which err stays below tol (inf if it never does by the end)."""
+    above = np.flatnonzero((err >= tol) & (t >= t0))
+    if above.size == 0:
+        return 0.0
+    k = above[-1]
+    return math.inf if k == t.size - 1 else float(t[k + 1] - t0)
+
+
+def run_case(
+    case: EnvelopeCase, config: ControllerConfig, params, design: ControllerDesign
+) -> dict:
+    """Fly one case; the row of the envelope table."""
+    try:
+        res = run_closed_loop(case.scenario, config, params, design=design)
+    except LostControl as exc:
+        res = exc.results
+    except IncompleteRun:
+        raise  # Ctrl-C ends the sweep
+    m = res.meta["metrics"]
+    a = res.arrays
+    t, x, ref = a["t"], a["x"], a["ref"]
+    epos = np.linalg.norm(x[:, 0:3] - ref[:, 0:3], axis=1)
+    gdev = np.abs(x[:, 8:10] - np.array(res.meta["gamma_eq"])).max(axis=1)
+    status = m["status"]
+    row = {
+        "name": case.name,
+        "kind": case.kind,
+        "value": case.value,
+        "required": case.required,
+        "status": status,
+        "message": res.meta.get("status_message", ""),
+        "max_error": float(epos.max()),
+        "max_gamma_dev": float(gdev.max()),
+        "saturation_seconds": m["saturation_seconds"],
+        "fallbacks": m["qp_fallbacks"],
+        "rms_xy": m["rms_xy"],
+    }
+    c = CRITERIA
+    ok = status == "completed" and m["no_nan"]
+    if case.kind == "mismatch":
+        row["settle_time"] = float("nan")
+        ok = (
+            ok
+            and m["rms_xy"] <= c["mismatch_rms_xy"]
+            and m["max_gamma_dev"] <= c["mismatch_gamma_dev"]
+        )
+    else:
+        t0 = GUST_START + 2 * GUST_RAMP + GUST_HOLD if case.kind == "gust" else 0.0
+        ts_pos = _settle_time(t, epos, c["position_tol"], t0)
+        ts_load = _settle_time(t, gdev, c["load_tol"], t0)
+        row["settle_time"] = ts_pos
+        row["load_settle_time"] = ts_load
+        ok = ok and ts_pos <= c["position_settle"] and ts_load <= c["load_settle"]
+        if case.kind == "gust":
+            ok = ok and row["max_error"] <= c["gust_max_error"]
+    row["recovered"] = bool(ok)
+    return row
+
+
+def roa_grid(
+    base: Scenario,
+    config,
+    params,
+    design,
+    n_dx: int = 7,
+    n_dgamma: int = 5,
+) -> dict:
+    """Recoveries on a grid of (Delta x, Delta gamma_2) over [-1.5, 1.5] m x [-0.7, 0.7] rad
+    (at and beyond E's boundary): the sampled region of attraction."""
+    dx = np.linspace(-ROA_DX, ROA_DX, n_dx)
+    dgamma = np.linspace(-ROA_DGAMMA, ROA_DGAMMA, n_dgamma)
+    points = []
+    for gx in dx:
+        for gg in dgamma:
+            case = EnvelopeCase("roa", "position", 0.0, _hover(base, (gx, 0, 0), (0, gg)))
+            row = run_case(case, config, params, design)
+            points.append(
+                {
+                    "dx": float(gx),
+                    "dgamma_2": float(gg),
+                    "recovered": row["recovered"],
+                    "status": row["status"],
+                }
+            )
+    return {"points": points}
+
+
+def run_envelope(
+    base: Scenario,
+    config: ControllerConfig,
+    params,
+    design: ControllerDesign,
+    quick: bool = False,
+    progress: bool = False,
+) -> dict:
+    """The whole envelope: the case table, ``all_recovered`` over the required cases,
+    X_N's half-widths and its (Delta x, Delta gamma_2) slice, and the sampled ROA grid."""
+    cases = envelope_cases(base, quick)
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(cases), unit="case", desc="envelope")
+    rows = []
+    try:
+        for case in cases:
+            rows.append(run_case(case, config, params, design))
+            if bar is not None:
+                bar.update(1)
+    finally:
+        if bar is not None:
+            bar.close()
+    mpc = OuterController(params, design.outer).mpc
+    iota, _ = design.outer.lpv.weights(np.zeros(2))
+    extent = feasible_extent(mpc, iota)
+    grid = roa_grid(base, config, params, design, *((5, 3) if quick else (7, 5)))
+    return {
+        "cases": rows,
+        "all_recovered": all(r["recovered"] for r in rows if r["required"]),
+        "feasible_extent": {
+            "dx": float(extent[0]),
+            "dy": float(extent[1]),
+            "dgamma_1": float(extent[2]),
+            "dgamma_2": float(extent[3]),
+        },
+        "feasible_slice_dx_dgamma_2": feasible_slice(mpc, iota, (0, 3)).tolist(),
+        "E": list(config.outer.E),
+        "roa": grid,
+        "criteria": CRITERIA,
+    }
