@@ -38,7 +38,7 @@ def plot_roa(envelope: dict | str | Path, out_dir: str | Path) -> list[Path]:
     ax.set_xlabel("initial Delta x [m]")
     ax.set_ylabel("initial Delta gamma_2 [rad]")
     ax.set_title("Region of attraction from hover (20 s recoveries)")
-    ax.legend(loc="upper right", fontsize=8)
+    ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), fontsize=8)
     ax.grid(alpha=0.3)
     paths = [out_dir / "roa.png", out_dir / "roa.pdf"]
     for p in paths:

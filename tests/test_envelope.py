@@ -1,0 +1,125 @@
+"""Issue 9: the safety monitor, the chatter metrics, the hover reference, the MPC's feasible set
+and the envelope sweep."""
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from tiltrotor._config import ConfigError, from_table
+from tiltrotor.control.feasible import feasible_extent, feasible_slice
+from tiltrotor.control.outer import OuterController
+from tiltrotor.sim.cascade import LostControl, run_closed_loop
+from tiltrotor.sim.results import high_frequency_rms
+from tiltrotor.sim.scenario import Scenario, SquareTrajectory, load_scenario
+
+
+def _hover(duration=6.0, position=(0.0, 0.0, 0.0), gamma=(0.0, 0.0), safety=None):
+    data = load_scenario().to_dict()
+    data["trajectory"] = {"type": "hover", "position": [1.0, -2.0, 3.0], "yaw": 0.5}
+    data["simulation"]["duration"] = duration
+    data["initial"] = {"position": list(position), "load_angles": list(gamma)}
+    data["disturbance"] = []
+    if safety:
+        data["safety"] = safety
+    return from_table(Scenario, data)
+
+
+def test_old_scenarios_are_squares_and_hover_validates():
+    assert isinstance(load_scenario().trajectory, SquareTrajectory)
+    sc = _hover()
+    assert sc.trajectory.type == "hover" and sc.peak_acceleration() == 0.0
+    data = sc.to_dict()
+    data["trajectory"]["type"] = "spiral"
+    with pytest.raises(ConfigError, match="trajectory.type"):
+        from_table(Scenario, data)
+    data["trajectory"] = {"type": "hover", "position": [0.0, 0.0]}
+    with pytest.raises(ConfigError, match="trajectory.position"):
+        from_table(Scenario, data)
+
+
+def test_hover_holds_its_position_and_heading():
+    res = run_closed_loop(_hover(duration=4.0))
+    x = res["x"]
+    np.testing.assert_allclose(x[0, [0, 1, 2, 5]], [1.0, -2.0, 3.0, 0.5])
+    assert np.abs(x[:, [0, 1, 2]] - [1.0, -2.0, 3.0]).max() < 1e-3
+    assert np.abs(x[:, 5] - 0.5).max() < 1e-3
+
+
+def test_safety_monitor_stops_with_one_line_and_keeps_the_data():
+    sc = _hover(duration=10.0, position=(0.5, 0.0, 0.0), safety={"tilt_max": 0.08})
+    with pytest.raises(LostControl) as exc:
+        run_closed_loop(sc)
+    msg = str(exc.value)
+    assert msg.startswith("lost control at t = ") and "tilt = " in msg and "> 0.08 rad" in msg
+    assert "\n" not in msg
+    res = exc.value.results
+    assert res.meta["status"] == "diverged" and res.meta["metrics"]["status"] == "diverged"
+    t_stop = float(msg.split("t = ")[1].split(" s")[0])
+    assert res["t"][-1] == pytest.approx(t_stop) and t_stop < 10.0
+    phi, theta = res["x"][-1, 3], res["x"][-1, 4]
+    assert np.arccos(np.cos(phi) * np.cos(theta)) > 0.08  # the last logged state is the violation
+    assert np.isfinite(res["x"]).all()
+
+
+def test_lost_control_cli_exit_3_writes_results(tmp_path):
+    from tiltrotor.sim.scenario import default_scenario_path
+
+    sc = tmp_path / "tight.toml"
+    base = default_scenario_path().read_text()
+    sc.write_text(
+        base.replace("position = [0.0, 0.0, 0.0]", "position = [0.5, 0.0, 0.0]")
+        + "\n[safety]\ntilt_max = 0.05\n"
+    )
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "tiltrotor.cli",
+            "run",
+            str(sc),
+            "--out",
+            str(tmp_path / "o"),
+            "--quiet",
+            "--no-figures",
+            "--duration",
+            "8",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert proc.returncode == 3, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("tiltrotor: lost control at t = ")
+    from tiltrotor.sim.results import Results
+
+    assert Results.load(tmp_path / "o" / "results.h5").meta["status"] == "diverged"
+
+
+def test_high_frequency_rms_of_known_signals():
+    dt = 0.012
+    t = np.arange(4167) * dt
+    fast = 0.3 * np.sin(2 * np.pi * (1 / 0.12) * t)  # the outer-rate ripple, 8.33 Hz
+    slow = 2.0 * np.sin(2 * np.pi * 0.5 * t) + 7.0
+    sig = np.column_stack([fast + slow, slow])
+    assert high_frequency_rms(sig, dt) == pytest.approx(0.3 / np.sqrt(2), rel=2e-2)
+    assert high_frequency_rms(slow[:, None], dt) < 1e-2
+
+
+def test_feasible_set_matches_qp_feasibility(design, plant):
+    """Points just inside the computed X_N slice are QP-feasible, points just outside are not."""
+    ctl = OuterController(plant.params, design.outer)
+    iota, _ = design.outer.lpv.weights(np.zeros(2))
+    ext = feasible_extent(ctl.mpc, iota)
+    assert np.all(ext > 0) and ext[0] < 3 and ext[2] < 1
+    poly = feasible_slice(ctl.mpc, iota, (0, 3), n_directions=24)
+    c = poly.mean(axis=0)
+    for v in poly[::3]:
+        for scale, feasible in ((0.97, True), (1.03, False)):
+            x0 = np.zeros(10)
+            x0[[0, 3]] = c + scale * (v - c)
+            ctl.mpc.reset()
+            sol, _, _, _ = ctl.mpc.solve_at(iota, x0)
+            assert (sol.status == 1 and not sol.fallback) == feasible, (v, scale, sol.status)
