@@ -58,6 +58,7 @@ class MPCSolution:
     fallback: str  # "", "shifted" or "feedback"
     problem: MPCProblem
     x_nom_now: np.ndarray  # nominal state the mismatch e_hat = x - x_nom_now refers to
+    n_active: int = 0  # constraints active at the QP's optimum (0 when a fallback acts)
 
 
 class TubeMPC:
@@ -183,12 +184,12 @@ class TubeMPC:
         nv = self.m * self.Nc
         if np.any(prob.lower > prob.upper):
             status = -1  # a tightened set is empty: infeasible before solving
-            g = None
+            g, info = None, {}
         else:
             nc = prob.C.shape[0]
             if getattr(self, "_sense", None) is None or self._sense.size != nc:
                 self._sense = np.zeros(nc, dtype=np.int32)
-            g, _, status, _ = daqp.solve(
+            g, _, status, info = daqp.solve(
                 np.ascontiguousarray(prob.H),
                 np.ascontiguousarray(prob.f),
                 np.ascontiguousarray(prob.C),
@@ -198,6 +199,7 @@ class TubeMPC:
             )
         fallback = ""
         x_now = x0
+        n_active = int(np.count_nonzero(info["lam"])) if status == 1 else 0
         if status != 1 or g is None or not np.all(np.isfinite(g)):
             if self._prev is not None:
                 # Shifted previous plan; the mismatch then refers to the nominal state that plan
@@ -225,6 +227,7 @@ class TubeMPC:
             fallback=fallback,
             problem=prob,
             x_nom_now=x_now,
+            n_active=n_active if not fallback else 0,
         )
 
 

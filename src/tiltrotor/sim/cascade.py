@@ -114,6 +114,7 @@ def run_closed_loop(
         "outer_cmd": np.zeros((n_out, 2)),
         "outer_status": np.zeros(n_out, dtype=np.int32),
         "outer_fallback": np.zeros(n_out, dtype=np.int32),
+        "outer_active": np.zeros(n_out, dtype=np.int32),
         "t_outer": np.zeros(n_out),
     }
     log["x"][0] = x
@@ -157,6 +158,7 @@ def run_closed_loop(
                 log["outer_cmd"][j] = cmd
                 log["outer_status"][j] = sol.status
                 log["outer_fallback"][j] = _FALLBACK_CODES[sol.fallback]
+                log["outer_active"][j] = sol.n_active
                 t_logging += time.perf_counter() - t1
             fr = filt.state.copy()  # references at t_k; the filter then advances to t_k+1
             filt.step(cmd)

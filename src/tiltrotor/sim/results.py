@@ -38,6 +38,7 @@ UNITS = {
     "outer_cmd": "rad (phi_d, theta_d)",
     "outer_status": "DAQP exit flag (1 = optimal)",
     "outer_fallback": "0 none, 1 shifted plan, 2 K e only",
+    "outer_active": "number of QP constraints active at the optimum",
     "t_outer": "s",
 }
 
@@ -189,6 +190,9 @@ class Results:
             "qp_optimal": int((a["outer_status"] == 1).sum()),
             "qp_steps": int(a["outer_status"].size),
             "qp_fallbacks": int((a["outer_fallback"] != 0).sum()),
+            "qp_active_fraction": float(np.mean(a["outer_active"] > 0))
+            if "outer_active" in a and a["outer_active"].size
+            else 0.0,
             "E_violations": int((np.abs(err[:, :4]) > E[None, :] + 1e-12).any(axis=1).sum()),
             "V_violations": int((np.abs(dups) > V[None, :] + 1e-12).any(axis=1).sum()),
             "no_nan": finite,
