@@ -12,7 +12,7 @@ from tiltrotor.control.feasible import feasible_extent, feasible_slice
 from tiltrotor.control.outer import OuterController
 from tiltrotor.sim.cascade import LostControl, run_closed_loop
 from tiltrotor.sim.results import high_frequency_rms
-from tiltrotor.sim.scenario import Scenario, SquareTrajectory, load_scenario
+from tiltrotor.sim.scenario import Scenario, SquareTrajectory, load_scenario, peak_acceleration
 
 
 def _hover(duration=6.0, position=(0.0, 0.0, 0.0), gamma=(0.0, 0.0), safety=None):
@@ -29,7 +29,8 @@ def _hover(duration=6.0, position=(0.0, 0.0, 0.0), gamma=(0.0, 0.0), safety=None
 def test_old_scenarios_are_squares_and_hover_validates():
     assert isinstance(load_scenario().trajectory, SquareTrajectory)
     sc = _hover()
-    assert sc.trajectory.type == "hover" and sc.peak_acceleration() == 0.0
+    assert sc.trajectory.type == "hover"
+    assert peak_acceleration(sc.reference(), 10.0) == 0.0
     data = sc.to_dict()
     data["trajectory"]["type"] = "spiral"
     with pytest.raises(ConfigError, match="trajectory.type"):

@@ -18,12 +18,13 @@ from ..control.design import ControllerDesign, get_design
 from ..control.guards import ControllerInputError
 from ..control.inner import InnerController
 from ..control.outer import OuterController
+from ..interfaces import Reference, check_reference
 from ..model.params import ParameterError, PlantParameters, load_parameters
 from ..model.plant import Plant, TrimError
 from ..model.simulate import SimulationError
 from .filters import ReferenceFilter, SmoothStepShaper
 from .results import Results
-from .scenario import Scenario, load_scenario
+from .scenario import Scenario, check_polytope, load_scenario
 
 __all__ = ["run_closed_loop", "IncompleteRun", "RunInterrupted", "LostControl"]
 
@@ -51,14 +52,40 @@ def run_closed_loop(
     scenario: Scenario | None = None,
     config: ControllerConfig | None = None,
     params: PlantParameters | None = None,
+    *,
+    reference: Reference | None = None,
     progress: bool = False,
     design: ControllerDesign | None = None,
 ) -> Results:
-    """Fly the scenario; returns a :class:`~tiltrotor.sim.results.Results` with everything logged."""
+    """Fly the scenario; returns a :class:`~tiltrotor.sim.results.Results` with everything logged.
+
+    Parameters
+    ----------
+    scenario, config, params
+        Defaults: the paper scenario, the shipped controller configuration, the paper's vehicle.
+    reference : Reference, optional
+        Overrides the scenario's ``[trajectory]`` (checked by
+        :func:`tiltrotor.interfaces.check_reference` first).
+    progress : bool
+        Show a progress bar.
+    design : ControllerDesign, optional
+        A design computed before (default: from the cache).
+
+    Raises
+    ------
+    LostControl
+        The vehicle left the safety envelope (``exc.results`` holds the run until then).
+    RunInterrupted
+        Ctrl-C (``exc.results`` holds the run until then).
+    """
     scenario = scenario or load_scenario()
     config = config or load_controller_config()
     params = params or load_parameters()
-    scenario.check_polytope(config.outer.accel_max)
+    if reference is None:
+        reference = scenario.reference()
+    else:
+        check_reference(reference)
+    check_polytope(reference, scenario.simulation.duration, config.outer.accel_max)
     scenario.check_timing(config.inner.Ts)
     try:
         plant_params = params.scaled(scenario.plant) if scenario.plant else params
@@ -83,15 +110,16 @@ def run_closed_loop(
     # feed forward the reference acceleration of that time (the trajectory is known ahead).
     lead = config.outer.delay_steps * config.outer.Ts
     filt.reset(trim.q[3:5])
-    traj = scenario.reference()
+    traj = reference
     n = int(round(scenario.simulation.duration / Ts_i))
     n_out = (n + ratio - 1) // ratio
     Np = config.outer.Np
 
     # Start at rest at the trim attitude, on the reference at t = 0, plus the initial offsets.
     x = trim.x.copy()
-    x[0:2] = traj.planar(0.0)[:, 0]
-    x[2], x[5] = traj.inner(0.0)[:, 0]
+    r0 = traj(0.0)
+    x[0:3] = r0[0:3, 0]
+    x[5] = r0[3, 0]
     x[0:3] += np.array(scenario.initial.position)
     x[8:10] += np.array(scenario.initial.load_angles)
 
@@ -136,14 +164,15 @@ def run_closed_loop(
     try:
         for k in range(n):
             t = k * Ts_i
-            planar = traj.planar(t)
+            r_t = traj(t)
+            planar = r_t[0:2, 0:3]
             if k % ratio == 0:
                 j = k // ratio
                 t0 = time.perf_counter()
                 ref_out = planar
                 if lead > 0:
                     ref_out = planar.copy()
-                    ref_out[:, 2] = traj.planar(t + lead)[:, 2]
+                    ref_out[:, 2] = traj(t + lead)[0:2, 2]
                 out = outer.step(x, ref_out, u)
                 log["t_outer"][j] = time.perf_counter() - t0
                 cmd = np.array([out.phi_d, out.theta_d])
@@ -162,7 +191,7 @@ def run_closed_loop(
                 t_logging += time.perf_counter() - t1
             fr = filt.state.copy()  # references at t_k; the filter then advances to t_k+1
             filt.step(cmd)
-            ref_inner = traj.inner(t)
+            ref_inner = r_t[2:4]
             ref = np.empty((4, 5))
             ref[0], ref[1], ref[2], ref[3] = ref_inner[0], fr[0], fr[1], ref_inner[1]
             t0 = time.perf_counter()

@@ -3,9 +3,12 @@
 ``smooth_step`` is the degree-9 polynomial transition whose first four derivatives vanish at both
 ends, so a step reference has continuous derivatives up to the 4th (the inner loop's feed-forward).
 
-Flight references (built from a scenario's ``[trajectory]`` by :func:`make_reference`) give
-``planar(t)`` -> (2, 3): [x, dx, d2x], [y, dy, d2y] (inertial, for the outer loop) and
-``inner(t)`` -> (2, 5): z and psi with four derivatives (for the inner loop).
+Flight references follow :class:`tiltrotor.interfaces.Reference`: ``ref(t)`` -> (4, 5), rows x, y,
+z [m] and psi [rad], columns the value and its four time derivatives, and ``ref.duration`` [s].
+The built-ins (chosen by ``[trajectory] type`` through :func:`make_reference`) are the paper's
+``square``, ``hover``, and paths flown rest to rest with a C4 speed profile: ``circle``,
+``helix`` and ``lemniscate``. Their yaw is ``head-on`` (along the path tangent, as the paper),
+``fixed`` or ``look-at`` a point, with exact derivatives from :mod:`tiltrotor.sim.jets`.
 """
 
 from __future__ import annotations
@@ -14,7 +17,20 @@ import math
 
 import numpy as np
 
-__all__ = ["smooth_step", "StepReference", "SquareReference", "HoverReference", "make_reference"]
+from . import jets
+
+__all__ = [
+    "smooth_step",
+    "StepReference",
+    "ReferenceBase",
+    "SquareReference",
+    "HoverReference",
+    "PathReference",
+    "SpeedProfile",
+    "Circle",
+    "Lemniscate",
+    "make_reference",
+]
 
 # s(tau) = tau^5 (126 - 420 tau + 540 tau^2 - 315 tau^3 + 70 tau^4), tau in [0, 1]
 _S = np.polynomial.Polynomial([0, 0, 0, 0, 0, 126, -420, 540, -315, 70])
@@ -63,7 +79,18 @@ class StepReference:
         return out
 
 
-class SquareReference:
+class ReferenceBase:
+    """Helpers shared by the built-in references (a user's reference needs only ``__call__`` and
+    ``duration``)."""
+
+    duration: float = 0.0
+
+    def planar(self, t: float) -> np.ndarray:
+        """[x, dx, d2x], [y, dy, d2y] at t, shape (2, 3)."""
+        return self(t)[0:2, 0:3]
+
+
+class SquareReference(ReferenceBase):
     """The paper's square: corners (0,0), (s,0), (s,s), (0,s), rest to rest on each leg with a C4
     smooth step, a climb on the first leg and a head-on 90 deg yaw turn at each corner."""
 
@@ -78,61 +105,218 @@ class SquareReference:
             t += cfg.leg_time
             if k < 3:
                 t += cfg.turn_time
-        self.t_end = t
+        self.duration = t
 
-    def planar(self, t: float) -> np.ndarray:
-        out = np.zeros((2, 3))
-        out[:, 0] = self.corners[0]
+    def __call__(self, t: float) -> np.ndarray:
+        c = self.cfg
+        out = np.zeros((4, 5))
+        out[0:2, 0] = self.corners[0]
         for k, t0 in enumerate(self.t_legs):
             if t <= t0:
                 break  # later legs have not started
             delta = self.corners[k + 1] - self.corners[k]
-            if t >= t0 + self.cfg.leg_time:
-                out[:, 0] += delta  # completed leg
+            if t >= t0 + c.leg_time:
+                out[0:2, 0] += delta  # completed leg
                 continue
-            out += np.outer(delta, smooth_step(t, t0, self.cfg.leg_time, 3))
-        return out
-
-    def inner(self, t: float) -> np.ndarray:
-        c = self.cfg
-        out = np.zeros((2, 5))
+            out[0:2] += np.outer(delta, smooth_step(t, t0, c.leg_time))
         t0 = self.t_legs[0]
         if t >= t0 + c.leg_time:
-            out[0, 0] = c.climb
+            out[2, 0] = c.climb
         elif t > t0:
-            out[0] = c.climb * smooth_step(t, t0, c.leg_time)
-        out[0, 0] += c.altitude
+            out[2] = c.climb * smooth_step(t, t0, c.leg_time)
+        out[2, 0] += c.altitude
         for k in range(3):
             t_turn = self.t_legs[k] + c.leg_time
             if t <= t_turn:
                 break
             if t >= t_turn + c.turn_time:
-                out[1, 0] += math.pi / 2
+                out[3, 0] += math.pi / 2
             else:
-                out[1] += (math.pi / 2) * smooth_step(t, t_turn, c.turn_time)
+                out[3] += (math.pi / 2) * smooth_step(t, t_turn, c.turn_time)
         return out
 
 
-class HoverReference:
+class HoverReference(ReferenceBase):
     """Hold a position [m] and a yaw [rad]: the reference of recovery and gust studies."""
 
     def __init__(self, cfg):
         self.cfg = cfg
-        self.t_end = 0.0
-        self._planar = np.zeros((2, 3))
-        self._planar[:, 0] = cfg.position[:2]
-        self._inner = np.zeros((2, 5))
-        self._inner[0, 0] = cfg.position[2]
-        self._inner[1, 0] = cfg.yaw
+        self.duration = 0.0
+        self._ref = np.zeros((4, 5))
+        self._ref[0:3, 0] = cfg.position
+        self._ref[3, 0] = cfg.yaw
 
-    def planar(self, t: float) -> np.ndarray:
-        return self._planar.copy()
-
-    def inner(self, t: float) -> np.ndarray:
-        return self._inner.copy()
+    def __call__(self, t: float) -> np.ndarray:
+        return self._ref.copy()
 
 
-_REFERENCES = {"square": SquareReference, "hover": HoverReference}
+# the smooth step integrated: 21 tau^6 - 60 tau^7 + 67.5 tau^8 - 35 tau^9 + 7 tau^10
+_I = _S.integ()
+_I_END = float(_I(1.0))  # = 0.5
+
+
+class SpeedProfile:
+    """Rest-to-rest progress s(t) along a path of length ``length``.
+
+    The speed rises from 0 to ``speed`` over ``ramp`` seconds (C4 smooth step) from ``start``,
+    cruises, and falls back to 0 so that the path ends at rest. ``jet(t)`` returns s and its four
+    time derivatives (s in the path's own unit: m for circles, rad for the lemniscate).
+    """
+
+    def __init__(self, length: float, speed: float, ramp: float, start: float = 0.0):
+        if not (length > 0 and speed > 0 and ramp > 0):
+            raise ValueError("length, speed and ramp must be positive")
+        self.length, self.speed, self.ramp, self.start = length, speed, ramp, start
+        self.t_down = start + length / speed  # the ramp-down starts here
+        self.end = self.t_down + ramp
+
+    def _integral(self, t: float, t0: float) -> float:
+        tau = (t - t0) / self.ramp
+        if tau <= 0:
+            return 0.0
+        if tau >= 1:
+            return _I_END + (tau - 1.0)
+        return float(_I(tau))
+
+    def jet(self, t: float) -> np.ndarray:
+        v, T = self.speed, self.ramp
+        out = np.zeros(5)
+        out[0] = v * T * (self._integral(t, self.start) - self._integral(t, self.t_down))
+        out[1:] = v * (smooth_step(t, self.start, T, 4) - smooth_step(t, self.t_down, T, 4))
+        return out
+
+
+class Circle:
+    """Circle of ``radius`` [m] about ``center`` (x, y, z) [m], flown counter-clockwise
+    (``direction`` = 1) or clockwise (-1) from the angle ``phase`` [rad]; ``climb`` [m] per lap
+    makes it a helix. ``jet(s, n)`` -> (3, n+1): position and its derivatives in arc length s."""
+
+    def __init__(self, center, radius, phase=0.0, direction=1, climb=0.0):
+        self.c = np.asarray(center, dtype=float)
+        self.r, self.phase, self.sigma = float(radius), float(phase), float(direction)
+        self.climb_per_m = float(climb) / (2 * math.pi * self.r)
+
+    def jet(self, s: float, n: int = 5) -> np.ndarray:
+        a = self.phase + self.sigma * s / self.r
+        w = self.sigma / self.r
+        out = np.zeros((3, n + 1))
+        for k in range(n + 1):  # d^k/ds^k of r cos(a), r sin(a) with da/ds = w
+            out[0, k] = self.r * w**k * math.cos(a + k * math.pi / 2)
+            out[1, k] = self.r * w**k * math.sin(a + k * math.pi / 2)
+        out[0, 0] += self.c[0]
+        out[1, 0] += self.c[1]
+        out[2, 0] = self.c[2] + self.climb_per_m * s
+        if n >= 1:
+            out[2, 1] = self.climb_per_m
+        return out
+
+
+class Lemniscate:
+    """Figure eight (lemniscate of Gerono) of ``width`` x ``height`` [m] about ``center``:
+    x = (w/2) sin(s), y = (h/2) sin(2 s), s in rad. ``jet(s, n)`` as :class:`Circle`."""
+
+    def __init__(self, center, width, height):
+        self.c = np.asarray(center, dtype=float)
+        self.a, self.b = width / 2.0, height / 2.0
+
+    def jet(self, s: float, n: int = 5) -> np.ndarray:
+        out = np.zeros((3, n + 1))
+        for k in range(n + 1):
+            out[0, k] = self.a * math.sin(s + k * math.pi / 2)
+            out[1, k] = self.b * 2.0**k * math.sin(2 * s + k * math.pi / 2)
+        out[:, 0] += self.c
+        return out
+
+
+class PathReference(ReferenceBase):
+    """A path p(s) flown with a speed profile s(t), and a yaw mode.
+
+    Parameters
+    ----------
+    path : object with ``jet(s, n)`` -> (3, n+1)
+    profile : SpeedProfile
+    yaw : {"head-on", "fixed", "look-at"}
+        ``head-on`` faces along the path tangent (defined at rest too, unlike the velocity).
+    yaw_value : float
+        The yaw of ``fixed`` [rad].
+    look_at : (2,) array_like
+        The point that ``look-at`` faces [m].
+    hold : float
+        Seconds of hover at the end (the reference's ``duration`` includes them).
+    """
+
+    def __init__(
+        self,
+        path,
+        profile: SpeedProfile,
+        yaw="head-on",
+        yaw_value=0.0,
+        look_at=(0.0, 0.0),
+        hold=0.0,
+    ):
+        if yaw not in ("head-on", "fixed", "look-at"):
+            raise ValueError(f"yaw: expected head-on, fixed or look-at, got {yaw!r}")
+        self.path, self.profile, self.yaw = path, profile, yaw
+        self.yaw_value, self.look_at = float(yaw_value), np.asarray(look_at, dtype=float)
+        self.duration = profile.end + hold
+        # The yaw must be continuous: a table of the unwrapped yaw picks atan2's branch.
+        self._dt_tab = 0.01
+        n_tab = max(2, int(np.ceil(self.duration / self._dt_tab)) + 1)
+        raw = np.array(
+            [self._yaw_jet(min(k * self._dt_tab, self.duration))[0] for k in range(n_tab)]
+        )
+        self._yaw_tab = np.unwrap(raw)
+
+    def _position_jet(self, t: float) -> np.ndarray:
+        s = self.profile.jet(t)
+        return jets.compose(self.path.jet(s[0], 4), s)
+
+    def _yaw_jet(self, t: float) -> np.ndarray:
+        if self.yaw == "fixed":
+            out = np.zeros(5)
+            out[0] = self.yaw_value
+            return out
+        if self.yaw == "look-at":
+            p = self._position_jet(t)
+            dx, dy = -p[0], -p[1]
+            dx[0] += self.look_at[0]
+            dy[0] += self.look_at[1]
+            return jets.atan2(dy, dx)
+        s = self.profile.jet(t)
+        tangent = self.path.jet(s[0], 5)[:, 1:]  # dp/ds and its four s-derivatives
+        return jets.compose(jets.atan2(tangent[1], tangent[0]), s)
+
+    def __call__(self, t: float) -> np.ndarray:
+        t = min(max(float(t), 0.0), self.duration)
+        out = np.zeros((4, 5))
+        out[0:3] = self._position_jet(t)
+        yaw = self._yaw_jet(t)
+        k = min(int(round(t / self._dt_tab)), self._yaw_tab.size - 1)
+        yaw[0] += 2 * math.pi * round((self._yaw_tab[k] - yaw[0]) / (2 * math.pi))
+        out[3] = yaw
+        return out
+
+
+def _circle(cfg):
+    center = (cfg.center[0], cfg.center[1], cfg.altitude)
+    path = Circle(center, cfg.radius, cfg.phase, cfg.direction, getattr(cfg, "climb", 0.0))
+    prof = SpeedProfile(cfg.laps * 2 * math.pi * cfg.radius, cfg.speed, cfg.ramp, cfg.start)
+    return PathReference(path, prof, cfg.yaw, cfg.yaw_value, cfg.look_at, cfg.hold)
+
+
+def _lemniscate(cfg):
+    path = Lemniscate((cfg.center[0], cfg.center[1], cfg.altitude), cfg.width, cfg.height)
+    prof = SpeedProfile(cfg.laps * 2 * math.pi, 2 * math.pi / cfg.period, cfg.ramp, cfg.start)
+    return PathReference(path, prof, cfg.yaw, cfg.yaw_value, cfg.look_at, cfg.hold)
+
+
+_REFERENCES = {
+    "square": SquareReference,
+    "hover": HoverReference,
+    "circle": _circle,
+    "helix": _circle,
+    "lemniscate": _lemniscate,
+}
 
 
 def make_reference(cfg):

@@ -23,6 +23,8 @@ __all__ = [
     "SquareTrajectory",
     "HoverTrajectory",
     "TRAJECTORY_TYPES",
+    "peak_acceleration",
+    "check_polytope",
 ]
 
 
@@ -48,9 +50,71 @@ class HoverTrajectory:
     yaw: float = spec(0.0, doc="rad")
 
 
+_YAW = ("head-on", "fixed", "look-at")
+
+
+@dataclass(frozen=True)
+class CircleTrajectory:
+    """``laps`` of a circle flown rest to rest: the speed ramps up over ``ramp`` seconds."""
+
+    radius: float = spec(gt=0, doc="m")
+    speed: float = spec(gt=0, doc="m/s (cruise)")
+    center: tuple[float, ...] = spec((0.0, 0.0), len=2, doc="m")
+    altitude: float = spec(0.0, doc="m")
+    phase: float = spec(-math.pi / 2, doc="rad: start angle on the circle (default: below c)")
+    direction: int = spec(1, ge=-1, le=1, doc="1 counter-clockwise, -1 clockwise")
+    laps: float = spec(1.0, gt=0)
+    ramp: float = spec(3.0, gt=0, doc="s: speed ramp at both ends")
+    start: float = spec(1.0, ge=0, doc="s of hover before the motion")
+    hold: float = spec(2.0, ge=0, doc="s of hover at the end")
+    yaw: str = spec("head-on", choices=_YAW)
+    yaw_value: float = spec(0.0, doc="rad (yaw = fixed)")
+    look_at: tuple[float, ...] = spec((0.0, 0.0), len=2, doc="m (yaw = look-at)")
+    type: str = spec("circle", choices=("circle",))
+
+    def validate(self, prefix: str) -> None:
+        if self.direction == 0:
+            raise ConfigError(f"{prefix}.direction: expected 1 or -1")
+
+
+@dataclass(frozen=True)
+class HelixTrajectory(CircleTrajectory):
+    """A circle that climbs ``climb`` metres per lap."""
+
+    climb: float = spec(1.0, doc="m per lap")
+    type: str = spec("helix", choices=("helix",))
+
+
+@dataclass(frozen=True)
+class LemniscateTrajectory:
+    """Figure eight (lemniscate of Gerono) of ``width`` x ``height``, ``period`` s per loop."""
+
+    width: float = spec(gt=0, doc="m")
+    height: float = spec(gt=0, doc="m")
+    period: float = spec(gt=0, doc="s per loop at cruise")
+    center: tuple[float, ...] = spec((0.0, 0.0), len=2, doc="m")
+    altitude: float = spec(0.0, doc="m")
+    laps: float = spec(1.0, gt=0)
+    ramp: float = spec(3.0, gt=0, doc="s: speed ramp at both ends")
+    start: float = spec(1.0, ge=0, doc="s")
+    hold: float = spec(2.0, ge=0, doc="s")
+    yaw: str = spec("head-on", choices=_YAW)
+    yaw_value: float = spec(0.0, doc="rad")
+    look_at: tuple[float, ...] = spec((0.0, 0.0), len=2, doc="m")
+    type: str = spec("lemniscate", choices=("lemniscate",))
+
+
 #: ``[trajectory] type = ...`` -> its table layout.
-TRAJECTORY_TYPES = {"square": SquareTrajectory, "hover": HoverTrajectory}
-TrajectoryConfig = SquareTrajectory | HoverTrajectory
+TRAJECTORY_TYPES = {
+    "square": SquareTrajectory,
+    "hover": HoverTrajectory,
+    "circle": CircleTrajectory,
+    "helix": HelixTrajectory,
+    "lemniscate": LemniscateTrajectory,
+}
+TrajectoryConfig = (
+    SquareTrajectory | HoverTrajectory | CircleTrajectory | HelixTrajectory | LemniscateTrajectory
+)
 
 
 @dataclass(frozen=True)
@@ -119,32 +183,12 @@ class Scenario:
     safety: SafetyConfig = field(default_factory=SafetyConfig)
 
     def reference(self):
-        """The reference object (``planar(t)``, ``inner(t)``) of ``[trajectory]``."""
+        """The reference (:class:`tiltrotor.interfaces.Reference`) of ``[trajectory]``."""
         return make_reference(self.trajectory)
 
-    def peak_acceleration(self, dt: float = 0.01) -> float:
-        """Largest heading-frame reference acceleration component [m/s^2], sampled every dt [s]
-        over the reference and the run (the outer model's scheduling variable zeta)."""
-        ref = self.reference()
-        t_end = max(ref.t_end, self.simulation.duration)
-        peak = 0.0
-        for t in np.arange(0.0, t_end + dt, dt):
-            acc = ref.planar(t)[:, 2]
-            psi = ref.inner(t)[1, 0]
-            c, s = math.cos(psi), math.sin(psi)
-            zeta = (c * acc[0] + s * acc[1], -s * acc[0] + c * acc[1])
-            peak = max(peak, abs(zeta[0]), abs(zeta[1]))
-        return peak
-
     def check_polytope(self, accel_max: float) -> None:
-        """Raise if the reference leaves the outer model's polytope |zeta_1|, |zeta_2| <= accel_max."""
-        acc = self.peak_acceleration()
-        if acc > accel_max + 1e-9:
-            raise ConfigError(
-                f"trajectory: the peak reference acceleration {acc:.3f} m/s^2 leaves the "
-                f"polytope |d2x|, |d2y| <= {accel_max:g} m/s^2 of the outer model "
-                "(slow the reference down, e.g. a longer trajectory.leg_time)"
-            )
+        """Raise if the scenario's reference leaves the polytope (see :func:`check_polytope`)."""
+        check_polytope(self.reference(), self.simulation.duration, accel_max)
 
     def validate(self, prefix: str) -> None:
         # The paper's polytope (Sec. 6: 1 m/s^2); run_closed_loop checks the configured one too.
@@ -181,6 +225,31 @@ class Scenario:
                 f"simulation.duration: {sim.duration:g} s is shorter than one inner period "
                 f"({inner_Ts:g} s)"
             )
+
+
+def peak_acceleration(reference, duration: float, dt: float = 0.01) -> float:
+    """Largest heading-frame reference acceleration component [m/s^2], sampled every dt [s]
+    over the reference and the run (the outer model's scheduling variable zeta)."""
+    t_end = max(float(reference.duration), duration)
+    peak = 0.0
+    for t in np.arange(0.0, t_end + dt, dt):
+        r = reference(t)
+        acc, psi = r[0:2, 2], r[3, 0]
+        c, s = math.cos(psi), math.sin(psi)
+        peak = max(peak, abs(c * acc[0] + s * acc[1]), abs(-s * acc[0] + c * acc[1]))
+    return peak
+
+
+def check_polytope(reference, duration: float, accel_max: float) -> None:
+    """Raise ConfigError if the reference leaves the outer model's polytope
+    |zeta_1|, |zeta_2| <= accel_max (sampled, heading frame)."""
+    acc = peak_acceleration(reference, duration)
+    if acc > accel_max + 1e-9:
+        raise ConfigError(
+            f"trajectory: the peak reference acceleration {acc:.3f} m/s^2 leaves the "
+            f"polytope |d2x|, |d2y| <= {accel_max:g} m/s^2 of the outer model "
+            "(slow the reference down, e.g. a longer trajectory.leg_time)"
+        )
 
 
 def default_scenario_path() -> Path:

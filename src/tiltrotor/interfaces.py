@@ -1,0 +1,141 @@
+"""Where things plug in: references, disturbances, controllers and outer loops.
+
+Each interface is a :class:`typing.Protocol` (duck typing: any object with these members fits)
+with a conformance checker in the spirit of Gymnasium's ``check_env``: it calls the object the
+way the simulator will and raises :class:`ConformanceError` listing every problem (shapes,
+finiteness, smoothness, identical output on repeat). The built-ins use the same interfaces.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+
+__all__ = [
+    "Reference",
+    "Disturbance",
+    "Controller",
+    "OuterLoop",
+    "ConformanceError",
+    "check_reference",
+    "check_disturbance",
+]
+
+
+class ConformanceError(ValueError):
+    """A plug-in does not follow its interface; the message lists every problem found."""
+
+
+@runtime_checkable
+class Reference(Protocol):
+    """A flight reference.
+
+    ``ref(t)`` returns an array (4, 5): rows x, y, z [m] and psi [rad]; columns the value and its
+    first four time derivatives (the inner loop feeds the fourth forward, so they must be
+    consistent and continuous). ``duration`` [s] is how long it moves (it may be held after).
+    """
+
+    duration: float
+
+    def __call__(self, t: float) -> np.ndarray: ...
+
+
+@runtime_checkable
+class Disturbance(Protocol):
+    """An external force. ``force(t, x)`` -> (3,): the inertial force on the vehicle [N] at time
+    t [s] in state x (20,). A disturbance may also act on the load through an optional
+    ``load_force(t, x)`` -> (3,) [N]."""
+
+    def force(self, t: float, x: np.ndarray) -> np.ndarray: ...
+
+
+@runtime_checkable
+class Controller(Protocol):
+    """A whole flight controller. ``reset(trim)`` before a run (``trim`` has ``q``, ``u``, ``x``);
+    ``step(t, x, reference)`` every inner period with the state (20,) and ``reference(t)``
+    (4, 5), returning the input u (4,) [N, N, N m, N m] and a dict ``info`` of what to log."""
+
+    def reset(self, trim: Any) -> None: ...
+
+    def step(self, t: float, x: np.ndarray, reference: np.ndarray) -> tuple[np.ndarray, dict]: ...
+
+
+@runtime_checkable
+class OuterLoop(Protocol):
+    """The outer loop of the cascade. ``step(x, planar_reference, u)`` every outer period with
+    the state (20,), the planar reference (2, 3) (x and y rows: value, velocity, acceleration) and
+    the input being applied (4,); returns the attitude command [phi_d, theta_d] (2,) [rad] and
+    ``info``."""
+
+    def reset(self) -> None: ...
+
+    def step(
+        self, x: np.ndarray, planar_reference: np.ndarray, u: np.ndarray
+    ) -> tuple[np.ndarray, dict]: ...
+
+
+def _times(duration: float, n: int = 41) -> np.ndarray:
+    return np.linspace(0.0, max(float(duration), 1.0), n)
+
+
+def _time_derivative(ref, t: float, h: float = 1e-3) -> np.ndarray:
+    """d/dt ref(t) by Richardson-extrapolated central differences (error O(h^4))."""
+
+    def central(step):
+        return (np.asarray(ref(t + step)) - np.asarray(ref(t - step))) / (2 * step)
+
+    return (4 * central(h / 2) - central(h)) / 3
+
+
+def check_reference(ref: Any, times=None, rtol: float = 1e-3) -> None:
+    """Check a :class:`Reference`: ``duration`` a finite number >= 0; ``ref(t)`` of shape (4, 5)
+    and finite; the same output on repeat; and each derivative column equal to the time
+    derivative of the previous one (central differences, relative tolerance ``rtol`` of the
+    derivative's magnitude). Raises :class:`ConformanceError` listing the problems."""
+    problems: list[str] = []
+    dur = getattr(ref, "duration", None)
+    if not isinstance(dur, int | float) or not np.isfinite(dur) or dur < 0:
+        raise ConformanceError(f"reference: duration must be a finite number >= 0, got {dur!r}")
+    times = _times(dur) if times is None else np.asarray(times, dtype=float)
+    for t in times:
+        r = np.asarray(ref(float(t)))
+        if r.shape != (4, 5):
+            raise ConformanceError(f"reference({t:g}): shape {r.shape}, expected (4, 5)")
+        if not np.isfinite(r).all():
+            problems.append(f"reference({t:g}) is not finite")
+            continue
+        if not np.array_equal(r, np.asarray(ref(float(t)))):
+            problems.append(f"reference({t:g}) differs on repeat")
+        err = np.abs(_time_derivative(ref, float(t))[:, :4] - r[:, 1:]).max(axis=1)
+        scale = np.maximum(np.abs(r[:, 1:]).max(axis=1), 1e-3)
+        for row in np.flatnonzero(err > rtol * scale):
+            problems.append(
+                f"reference({t:g}) row {('x', 'y', 'z', 'psi')[row]}: the derivatives are not "
+                f"consistent (|d/dt column k - column k+1| = {err[row]:.3g})"
+            )
+    if problems:
+        raise ConformanceError("; ".join(problems[:10]))
+
+
+def check_disturbance(dist: Any, x: np.ndarray, times=None) -> None:
+    """Check a :class:`Disturbance`: ``force(t, x)`` (and ``load_force`` if present) of shape
+    (3,), finite, and the same on repeat. Raises :class:`ConformanceError`."""
+    problems: list[str] = []
+    times = _times(20.0) if times is None else times
+    for name in ("force", "load_force"):
+        fn = getattr(dist, name, None)
+        if fn is None:
+            if name == "force":
+                raise ConformanceError("disturbance: no force(t, x) method")
+            continue
+        for t in times:
+            f = np.asarray(fn(float(t), x))
+            if f.shape != (3,):
+                raise ConformanceError(f"disturbance.{name}({t:g}): shape {f.shape}, expected (3,)")
+            if not np.isfinite(f).all():
+                problems.append(f"disturbance.{name}({t:g}) is not finite")
+            elif not np.array_equal(f, np.asarray(fn(float(t), x))):
+                problems.append(f"disturbance.{name}({t:g}) differs on repeat")
+    if problems:
+        raise ConformanceError("; ".join(problems[:10]))

@@ -1,0 +1,142 @@
+"""References: the conformance checker, the jets behind exact derivatives, the built-in library,
+and a user's own reference flown through run_closed_loop."""
+
+import math
+
+import numpy as np
+import pytest
+
+from tiltrotor._config import ConfigError, from_table
+from tiltrotor.interfaces import ConformanceError, Reference, check_reference
+from tiltrotor.sim import jets, load_scenario, run_closed_loop
+from tiltrotor.sim.references import SpeedProfile
+from tiltrotor.sim.scenario import Scenario, peak_acceleration
+
+
+def _scenario(trajectory: dict, duration: float | None = None) -> Scenario:
+    data = load_scenario().to_dict()
+    data["trajectory"] = trajectory
+    if duration:
+        data["simulation"]["duration"] = duration
+    return from_table(Scenario, data)
+
+
+def test_jets_match_closed_forms():
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        t0 = rng.uniform(-2, 2)
+        # a(t) = 0.7 t^2 + 0.3 t: jet [a, a', a'', 0, 0]
+        a = np.array([0.7 * t0**2 + 0.3 * t0, 1.4 * t0 + 0.3, 1.4, 0.0, 0.0])
+        s = jets.sin(a)
+        # d/dt sin(a) = cos(a) a'; d2 = -sin(a) a'^2 + cos(a) a''
+        assert s[1] == pytest.approx(math.cos(a[0]) * a[1], rel=1e-12, abs=1e-12)
+        assert s[2] == pytest.approx(-math.sin(a[0]) * a[1] ** 2 + math.cos(a[0]) * a[2], abs=1e-12)
+        # atan2(sin a, cos a) = a, derivatives included
+        np.testing.assert_allclose(jets.atan2(jets.sin(a), jets.cos(a))[1:], a[1:], atol=1e-10)
+        # quotient times divisor is the dividend
+        b = np.array([2.0 + t0**2, 2 * t0, 2.0, 0.0, 0.0])
+        np.testing.assert_allclose(jets.mul(jets.div(s, b), b), s, atol=1e-12)
+
+
+TRAJECTORIES = [
+    {"type": "circle", "radius": 1.5, "speed": 0.6},
+    {
+        "type": "circle",
+        "radius": 2.0,
+        "speed": 0.5,
+        "direction": -1,
+        "yaw": "fixed",
+        "yaw_value": 1.0,
+    },
+    {"type": "helix", "radius": 2.0, "speed": 0.7, "climb": 1.5, "laps": 1.5},
+    {"type": "lemniscate", "width": 6.0, "height": 3.0, "period": 30.0},
+    {
+        "type": "lemniscate",
+        "width": 4.0,
+        "height": 4.0,
+        "period": 30.0,
+        "yaw": "look-at",
+        "look_at": [0.0, 3.0],
+    },
+]
+
+
+@pytest.mark.parametrize(
+    "trajectory", TRAJECTORIES, ids=lambda t: f"{t['type']}-{t.get('yaw', 'head-on')}"
+)
+def test_library_references_conform_and_rest_at_the_ends(trajectory):
+    ref = _scenario(trajectory).reference()
+    assert isinstance(ref, Reference)
+    check_reference(ref, times=np.linspace(0, ref.duration, 121))
+    for t in (0.0, ref.duration):
+        np.testing.assert_allclose(ref(t)[0:3, 1:], 0.0, atol=1e-9)  # at rest, C4
+    psi = np.array([ref(t)[3, 0] for t in np.linspace(0, ref.duration, 2001)])
+    assert np.abs(np.diff(psi)).max() < 0.05  # continuous yaw (unwrapped)
+
+
+def test_head_on_yaw_is_the_path_tangent():
+    ref = _scenario(TRAJECTORIES[3]).reference()
+    for t in np.linspace(2.0, ref.duration - 4.0, 13):
+        r = ref(t)
+        v = r[0:2, 1]
+        if np.hypot(*v) > 0.05:
+            assert math.cos(r[3, 0] - math.atan2(v[1], v[0])) == pytest.approx(1.0, abs=1e-9)
+
+
+def test_checker_catches_bad_references():
+    class Inconsistent:
+        duration = 5.0
+
+        def __call__(self, t):
+            out = np.zeros((4, 5))
+            out[0, 0] = math.sin(t)
+            out[0, 1] = 2 * math.cos(t)  # wrong derivative
+            return out
+
+    class WrongShape:
+        duration = 1.0
+
+        def __call__(self, t):
+            return np.zeros((3, 5))
+
+    class Random:
+        duration = 1.0
+
+        def __call__(self, t):
+            return np.random.default_rng().normal(size=(4, 5))
+
+    with pytest.raises(ConformanceError, match="row x"):
+        check_reference(Inconsistent())
+    with pytest.raises(ConformanceError, match="shape"):
+        check_reference(WrongShape())
+    with pytest.raises(ConformanceError, match="repeat"):
+        check_reference(Random())
+    with pytest.raises(ConformanceError):
+        run_closed_loop(load_scenario().shortened(1.0), reference=Inconsistent())
+
+
+def test_too_fast_a_reference_is_refused():
+    with pytest.raises(ConfigError, match="polytope"):
+        _scenario({"type": "lemniscate", "width": 6.0, "height": 3.0, "period": 12.0})
+
+
+class MyCircle:
+    """The README's user reference: 1.5 m circle at 0.6 m/s, C4 speed ramps of 3 s."""
+
+    profile = SpeedProfile(length=2 * np.pi * 1.5, speed=0.6, ramp=3.0)
+    duration = profile.end
+
+    def __call__(self, t):
+        a = self.profile.jet(t) / 1.5  # angle on the circle and 4 derivatives
+        ref = np.zeros((4, 5))  # rows x, y, z, psi; value + 4 derivatives
+        ref[0], ref[1] = 1.5 * jets.sin(a), -1.5 * jets.cos(a)
+        ref[1, 0] += 1.5  # start at the origin
+        return ref
+
+
+def test_user_reference_flies():
+    check_reference(MyCircle())
+    assert peak_acceleration(MyCircle(), 25.0) < 1.0
+    res = run_closed_loop(load_scenario().shortened(25.0), reference=MyCircle())
+    m = res.meta["metrics"]
+    assert m["status"] == "completed" and m["rms_xy"] <= 0.15 and m["saturation_seconds"] == 0
