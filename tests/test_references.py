@@ -140,3 +140,32 @@ def test_user_reference_flies():
     res = run_closed_loop(load_scenario().shortened(25.0), reference=MyCircle())
     m = res.meta["metrics"]
     assert m["status"] == "completed" and m["rms_xy"] <= 0.15 and m["saturation_seconds"] == 0
+
+
+def test_disturbance_library_and_a_user_disturbance():
+    from tiltrotor.interfaces import check_disturbance
+    from tiltrotor.sim.scenario import DISTURBANCE_TYPES
+
+    data = load_scenario().to_dict()
+    data["disturbance"] = [
+        {"type": "step", "channel": "x", "start": 1.0, "amplitude": 2.0},
+        {"type": "sine", "channel": "z", "amplitude": 0.5, "frequency": 0.25, "start": 1.0},
+        {"channel": "y", "start": 0.0, "ramp": 1.0, "hold": 1.0, "amplitude": 1.0},  # pulse
+    ]
+    sc = from_table(Scenario, data)
+    assert [d.type for d in sc.disturbance] == ["step", "sine", "pulse"]
+    for d in sc.disturbance:
+        check_disturbance(d, np.zeros(20))
+    total = sum(d.force(2.0, None) for d in sc.disturbance)
+    np.testing.assert_allclose(total, [2.0, 1.0, 0.5], atol=1e-12)  # step x, pulse y, sine z
+    assert set(DISTURBANCE_TYPES) == {"pulse", "step", "sine"}
+
+    class Gusty:
+        """A user's disturbance: 1.5 N along y from 1 s on."""
+
+        def force(self, t, x):
+            return np.array([0.0, 1.5 if t > 1.0 else 0.0, 0.0])
+
+    res = run_closed_loop(load_scenario().shortened(4.0), disturbance=Gusty())
+    np.testing.assert_array_equal(res["d"][res["t"] > 1.01, 1], 1.5)
+    assert np.all(res["d"][:, 0] == 0.0)  # the scenario's own pulses were replaced

@@ -18,7 +18,7 @@ from ..control.design import ControllerDesign, get_design
 from ..control.guards import ControllerInputError
 from ..control.inner import InnerController
 from ..control.outer import OuterController
-from ..interfaces import Reference, check_reference
+from ..interfaces import Disturbance, Reference, check_disturbance, check_reference
 from ..model.params import ParameterError, PlantParameters, load_parameters
 from ..model.plant import Plant, TrimError
 from ..model.simulate import SimulationError
@@ -54,6 +54,7 @@ def run_closed_loop(
     params: PlantParameters | None = None,
     *,
     reference: Reference | None = None,
+    disturbance: Disturbance | None = None,
     progress: bool = False,
     design: ControllerDesign | None = None,
 ) -> Results:
@@ -66,6 +67,10 @@ def run_closed_loop(
     reference : Reference, optional
         Overrides the scenario's ``[trajectory]`` (checked by
         :func:`tiltrotor.interfaces.check_reference` first).
+    disturbance : Disturbance, optional
+        Replaces the scenario's ``[[disturbance]]`` list (checked by
+        :func:`tiltrotor.interfaces.check_disturbance` first; its ``load_force`` is not modelled
+        yet and is refused).
     progress : bool
         Show a progress bar.
     design : ControllerDesign, optional
@@ -85,6 +90,10 @@ def run_closed_loop(
         reference = scenario.reference()
     else:
         check_reference(reference)
+    if disturbance is not None:
+        check_disturbance(disturbance, np.zeros(20))
+        if hasattr(disturbance, "load_force"):
+            raise ValueError("disturbance.load_force: forces on the load are not modelled yet")
     check_polytope(reference, scenario.simulation.duration, config.outer.accel_max)
     scenario.check_timing(config.inner.Ts)
     try:
@@ -146,7 +155,7 @@ def run_closed_loop(
         "t_outer": np.zeros(n_out),
     }
     log["x"][0] = x
-    pulses = [("xyz".index(p.channel), p) for p in scenario.disturbance]
+    disturbances = list(scenario.disturbance) if disturbance is None else [disturbance]
     u = trim.u.copy()
     cmd = trim.q[3:5].copy()
     sim.step(x.copy(), u, np.zeros(3), Ts_i)  # load the compiled plant before timing the run
@@ -200,8 +209,8 @@ def run_closed_loop(
             plant_saturated += plant_sat
             t1 = time.perf_counter()
             d = np.zeros(3)
-            for ch, pulse in pulses:
-                d[ch] += pulse.value(t)
+            for dist in disturbances:
+                d += dist.force(t, x)
             x = sim.step(x, u, d, Ts_i)
             t2 = time.perf_counter()
             log["t_inner"][k] = t1 - t0

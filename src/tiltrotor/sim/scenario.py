@@ -17,6 +17,9 @@ from .references import make_reference
 __all__ = [
     "Scenario",
     "Pulse",
+    "Step",
+    "Sine",
+    "DISTURBANCE_TYPES",
     "load_scenario",
     "default_scenario_path",
     "SafetyConfig",
@@ -119,11 +122,20 @@ TrajectoryConfig = (
 
 @dataclass(frozen=True)
 class Pulse:
+    """A trapezoid force (the paper scenario's): ramps up over ``ramp``, holds, ramps down.
+    Implements :class:`tiltrotor.interfaces.Disturbance`."""
+
     channel: str = spec(choices=("x", "y", "z"))
     start: float = spec(ge=0, doc="s")
     ramp: float = spec(gt=0, doc="s")
     hold: float = spec(ge=0, doc="s")
     amplitude: float = spec(doc="N")
+    type: str = spec("pulse", choices=("pulse",))
+
+    def force(self, t: float, x=None) -> np.ndarray:
+        f = np.zeros(3)
+        f["xyz".index(self.channel)] = self.value(t)
+        return f
 
     def value(self, t: float) -> float:
         a = self.amplitude
@@ -137,6 +149,48 @@ class Pulse:
         if t <= t2:
             return a
         return a * (t3 - t) / self.ramp
+
+
+@dataclass(frozen=True)
+class Step:
+    """A force switched on at ``start`` through a ``ramp`` and held (a step gust)."""
+
+    channel: str = spec(choices=("x", "y", "z"))
+    start: float = spec(ge=0, doc="s")
+    amplitude: float = spec(doc="N")
+    ramp: float = spec(0.3, gt=0, doc="s")
+    type: str = spec("step", choices=("step",))
+
+    def force(self, t: float, x=None) -> np.ndarray:
+        f = np.zeros(3)
+        f["xyz".index(self.channel)] = self.amplitude * min(
+            max((t - self.start) / self.ramp, 0.0), 1.0
+        )
+        return f
+
+
+@dataclass(frozen=True)
+class Sine:
+    """``amplitude`` sin(2 pi ``frequency`` (t - start) + ``phase``) from ``start`` on."""
+
+    channel: str = spec(choices=("x", "y", "z"))
+    amplitude: float = spec(doc="N")
+    frequency: float = spec(gt=0, doc="Hz")
+    start: float = spec(0.0, ge=0, doc="s")
+    phase: float = spec(0.0, doc="rad")
+    type: str = spec("sine", choices=("sine",))
+
+    def force(self, t: float, x=None) -> np.ndarray:
+        f = np.zeros(3)
+        if t >= self.start:
+            arg = 2 * math.pi * self.frequency * (t - self.start) + self.phase
+            f["xyz".index(self.channel)] = self.amplitude * math.sin(arg)
+        return f
+
+
+#: ``[[disturbance]] type = ...`` -> its table layout (``pulse`` for files without ``type``).
+DISTURBANCE_TYPES = {"pulse": Pulse, "step": Step, "sine": Sine}
+DisturbanceConfig = Pulse | Step | Sine
 
 
 #: Longest run [s]: the logs are preallocated (one hour at 12 ms is 300k samples, about 0.2 GB).
@@ -178,7 +232,9 @@ class Scenario:
     trajectory: TrajectoryConfig = spec(variants=TRAJECTORY_TYPES, default_variant="square")
     simulation: SimulationConfig = spec()
     initial: InitialConfig = spec()
-    disturbance: tuple[Pulse, ...] = ()
+    disturbance: tuple[DisturbanceConfig, ...] = spec(
+        (), variants=DISTURBANCE_TYPES, default_variant="pulse"
+    )
     plant: dict[str, float] = field(default_factory=dict)
     safety: SafetyConfig = field(default_factory=SafetyConfig)
 
