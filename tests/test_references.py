@@ -169,3 +169,37 @@ def test_disturbance_library_and_a_user_disturbance():
     res = run_closed_loop(load_scenario().shortened(4.0), disturbance=Gusty())
     np.testing.assert_array_equal(res["d"][res["t"] > 1.01, 1], 1.5)
     assert np.all(res["d"][:, 0] == 0.0)  # the scenario's own pulses were replaced
+
+
+class PDOuter:
+    """The README's user outer loop: a PD on the planar error, realised by eq. (13)."""
+
+    def __init__(self, params, kp=1.5, kd=2.2):
+        from tiltrotor.control.outer import AttitudeInversion
+
+        self.invert, self.m, self.kp, self.kd = AttitudeInversion(params), params.total_mass, kp, kd
+
+    def reset(self):
+        pass
+
+    def step(self, x, planar, u):
+        e, de = x[0:2] - planar[:, 0], x[10:12] - planar[:, 1]
+        ups = self.m * (planar[:, 2] - self.kp * e - self.kd * de)  # desired planar force [N]
+        phi, theta, _ = self.invert(ups, x, u)  # eq. (13)
+        return np.array([phi, theta]), {"ups": ups}
+
+
+def test_user_outer_loop_plugs_into_the_cascade(design):
+    from tiltrotor.control.cascade import CascadeController
+    from tiltrotor.interfaces import Controller, OuterLoop
+
+    params = design.params
+    pd = PDOuter(params)
+    assert isinstance(pd, OuterLoop)
+    ctl = CascadeController(params, design, outer=pd)
+    assert isinstance(ctl, Controller)
+    res = run_closed_loop(load_scenario().shortened(20.0), controller=ctl)
+    m = res.meta["metrics"]
+    assert m["status"] == "completed" and m["saturation_seconds"] == 0
+    assert m["max_xy"] < 0.6 and m["qp_steps"] == 0  # no MPC ran
+    assert res["outer_ups"].shape == (167, 2)  # the plug-in's info is logged per outer step

@@ -41,6 +41,7 @@ __all__ = [
     "OuterStats",
     "constraint_set",
     "ControllerInputError",
+    "AttitudeInversion",
 ]
 
 
@@ -158,6 +159,22 @@ def _n_xy_function(params: PlantParameters) -> ca.Function:
     return ca.Function("outer_known", [m.q, m.dq, m.u], [out])
 
 
+class AttitudeInversion:
+    """Eq. (13): the roll and pitch that realise a desired planar force Upsilon (inertial, [N]).
+
+    ``inversion(ups, x, u)`` -> (phi_d, theta_d, saturated) with the known terms n_x, n_y and
+    f_z^B of (11)-(12) evaluated (compiled) at the state x (20,) and the applied input u (4,).
+    Any outer loop can use it; the tube MPC does.
+    """
+
+    def __init__(self, params: PlantParameters):
+        self._known = compile_native(_n_xy_function(params))
+
+    def __call__(self, ups, x, u) -> tuple[float, float, bool]:
+        known = self._known(x[:10], x[10:], u)
+        return upsilon_to_attitude(ups, known[0:2], known[2], x[5])
+
+
 @dataclass
 class OuterStats:
     steps: int = 0
@@ -211,7 +228,7 @@ class OuterController:
             cfg.Nc,
             cfg.beyond_Nc,
         )
-        self._known = compile_native(_n_xy_function(params))
+        self.inversion = AttitudeInversion(params)
         self.q_trim = design.q_trim
         self.rope_length = params.rope_length
         self.integral = np.zeros(2)
@@ -283,8 +300,7 @@ class OuterController:
         ups_h = self.lpv.upsilon_gain @ zeta + d_ups
         ups = Rt.T @ ups_h
         self._ups_prev = ups
-        known = self._known(x[:10], x[10:], u)
-        phi_d, theta_d, sat = upsilon_to_attitude(ups, known[0:2], known[2], psi)
+        phi_d, theta_d, sat = self.inversion(ups, x, u)
         require_finite("outer loop output", phi_d=phi_d, theta_d=theta_d, upsilon=ups)
         st.attitude_saturated += int(sat)
         self.integral = self.integral + self.lpv.Ts * (x[0:2] - ref[:, 0])

@@ -1,8 +1,11 @@
-"""The multi-rate closed loop of Sec. 6: outer tube MPC every T_so, reference filter and inner loop
-every T_si, the full nonlinear plant in between with zero-order hold.
+"""The multi-rate closed loop of Sec. 6: a :class:`~tiltrotor.interfaces.Controller` every T_si
+(by default the paper's cascade, whose outer tube MPC runs every T_so), the full nonlinear plant
+in between with zero-order hold, the reference and the disturbances of the scenario (or plug-ins),
+and the safety monitor.
 
-The controllers see the plant state (state feedback, as in the paper) and use the nominal
-parameters; the plant may use perturbed ones (``scenario.plant``).
+The controller sees the plant state (state feedback, as in the paper) and uses the nominal
+parameters; the plant may use perturbed ones (``scenario.plant``) and enforces its own actuator
+limits. The simulator knows nothing of the controller's internals: it logs its ``info``.
 """
 
 from __future__ import annotations
@@ -13,16 +16,14 @@ import time
 import numpy as np
 
 from .._config import ConfigError
+from ..control.cascade import CascadeController
 from ..control.config import ControllerConfig, load_controller_config
 from ..control.design import ControllerDesign, get_design
 from ..control.guards import ControllerInputError
-from ..control.inner import InnerController
-from ..control.outer import OuterController
-from ..interfaces import Disturbance, Reference, check_disturbance, check_reference
+from ..interfaces import Controller, Disturbance, Reference, check_disturbance, check_reference
 from ..model.params import ParameterError, PlantParameters, load_parameters
 from ..model.plant import Plant, TrimError
 from ..model.simulate import SimulationError
-from .filters import ReferenceFilter, SmoothStepShaper
 from .results import Results
 from .scenario import Scenario, check_polytope, load_scenario
 
@@ -45,9 +46,6 @@ class LostControl(IncompleteRun):
     """The vehicle left the safe envelope or the state became non-finite (``"diverged"``)."""
 
 
-_FALLBACK_CODES = {"": 0, "shifted": 1, "feedback": 2}
-
-
 def run_closed_loop(
     scenario: Scenario | None = None,
     config: ControllerConfig | None = None,
@@ -55,6 +53,7 @@ def run_closed_loop(
     *,
     reference: Reference | None = None,
     disturbance: Disturbance | None = None,
+    controller: Controller | None = None,
     progress: bool = False,
     design: ControllerDesign | None = None,
 ) -> Results:
@@ -71,6 +70,10 @@ def run_closed_loop(
         Replaces the scenario's ``[[disturbance]]`` list (checked by
         :func:`tiltrotor.interfaces.check_disturbance` first; its ``load_force`` is not modelled
         yet and is refused).
+    controller : Controller, optional
+        Replaces the paper's cascade (:class:`tiltrotor.control.cascade.CascadeController` on
+        the nominal parameters). It sees the plant state (state feedback); its ``info`` is
+        logged: ``info["outer"]`` on the outer-step time base (``outer_<key>`` arrays).
     progress : bool
         Show a progress bar.
     design : ControllerDesign, optional
@@ -106,27 +109,17 @@ def run_closed_loop(
         design, _ = get_design(params, config)
     sim = plant.simulator(dt=scenario.simulation.plant_dt)
     trim = design.trim
-    inner = InnerController(params, design.inner)
-    outer = OuterController(params, design.outer)
-    inner.reset(trim.u)
+    if controller is None:
+        controller = CascadeController(params, design, config)
+    controller.reset(trim)
     Ts_i = config.inner.Ts
     ratio = config.inner_steps_per_outer
-    if config.inner.reference_shaper == "smoothstep":
-        filt = SmoothStepShaper(config.inner.shaper_duration, Ts_i, 2, config.inner.shaper_box)
-    else:
-        filt = ReferenceFilter(config.inner.reference_filter, Ts_i, 2)
-    # With a predicted shaper delay the command is realised delay_steps later: schedule and
-    # feed forward the reference acceleration of that time (the trajectory is known ahead).
-    lead = config.outer.delay_steps * config.outer.Ts
-    filt.reset(trim.q[3:5])
-    traj = reference
     n = int(round(scenario.simulation.duration / Ts_i))
     n_out = (n + ratio - 1) // ratio
-    Np = config.outer.Np
 
     # Start at rest at the trim attitude, on the reference at t = 0, plus the initial offsets.
     x = trim.x.copy()
-    r0 = traj(0.0)
+    r0 = reference(0.0)
     x[0:3] = r0[0:3, 0]
     x[5] = r0[3, 0]
     x[0:3] += np.array(scenario.initial.position)
@@ -137,27 +130,17 @@ def run_closed_loop(
         "x": np.empty((n + 1, 20)),
         "u": np.zeros((n + 1, 4)),
         "d": np.zeros((n + 1, 3)),
-        "ref": np.zeros((n + 1, 6)),  # x, y, z, phi, theta, psi references
+        "ref": np.full((n + 1, 6), np.nan),  # x, y, z, phi, theta, psi references
         "saturated": np.zeros(n + 1, dtype=bool),
         "t_inner": np.zeros(n),
         "t_plant": np.zeros(n),
         "t_outer_log": np.arange(n_out) * Ts_i * ratio,
-        "outer_error": np.zeros((n_out, 10)),
-        "outer_x_nom": np.zeros((n_out, Np + 1, 10)),
-        "outer_tight_E": np.zeros((n_out, Np + 1, 4)),
-        "outer_tight_V": np.zeros((n_out, Np, 2)),
-        "outer_upsilon": np.zeros((n_out, 2)),
-        "outer_delta_upsilon": np.zeros((n_out, 2)),
-        "outer_cmd": np.zeros((n_out, 2)),
-        "outer_status": np.zeros(n_out, dtype=np.int32),
-        "outer_fallback": np.zeros(n_out, dtype=np.int32),
-        "outer_active": np.zeros(n_out, dtype=np.int32),
         "t_outer": np.zeros(n_out),
     }
+    outer_log = _OuterLog(n_out)
     log["x"][0] = x
     disturbances = list(scenario.disturbance) if disturbance is None else [disturbance]
     u = trim.u.copy()
-    cmd = trim.q[3:5].copy()
     sim.step(x.copy(), u, np.zeros(3), Ts_i)  # load the compiled plant before timing the run
     wall0 = time.perf_counter()
     bar = None
@@ -173,39 +156,10 @@ def run_closed_loop(
     try:
         for k in range(n):
             t = k * Ts_i
-            r_t = traj(t)
-            planar = r_t[0:2, 0:3]
-            if k % ratio == 0:
-                j = k // ratio
-                t0 = time.perf_counter()
-                ref_out = planar
-                if lead > 0:
-                    ref_out = planar.copy()
-                    ref_out[:, 2] = traj(t + lead)[0:2, 2]
-                out = outer.step(x, ref_out, u)
-                log["t_outer"][j] = time.perf_counter() - t0
-                cmd = np.array([out.phi_d, out.theta_d])
-                t1 = time.perf_counter()
-                sol = out.solution
-                log["outer_error"][j] = out.error
-                log["outer_x_nom"][j] = sol.x_nom
-                log["outer_tight_E"][j] = sol.problem.tightened_E
-                log["outer_tight_V"][j] = sol.problem.tightened_V
-                log["outer_upsilon"][j] = out.upsilon
-                log["outer_delta_upsilon"][j] = out.delta_upsilon
-                log["outer_cmd"][j] = cmd
-                log["outer_status"][j] = sol.status
-                log["outer_fallback"][j] = _FALLBACK_CODES[sol.fallback]
-                log["outer_active"][j] = sol.n_active
-                t_logging += time.perf_counter() - t1
-            fr = filt.state.copy()  # references at t_k; the filter then advances to t_k+1
-            filt.step(cmd)
-            ref_inner = r_t[2:4]
-            ref = np.empty((4, 5))
-            ref[0], ref[1], ref[2], ref[3] = ref_inner[0], fr[0], fr[1], ref_inner[1]
+            r_t = reference(t)
             t0 = time.perf_counter()
-            sat_before = inner.stats.thrust_saturated + inner.stats.torque_saturated
-            u, plant_sat = plant.saturate(inner.step(x, ref))
+            u_cmd, info = controller.step(t, x, r_t)
+            u, plant_sat = plant.saturate(u_cmd)
             plant_saturated += plant_sat
             t1 = time.perf_counter()
             d = np.zeros(3)
@@ -213,16 +167,20 @@ def run_closed_loop(
                 d += dist.force(t, x)
             x = sim.step(x, u, d, Ts_i)
             t2 = time.perf_counter()
-            log["t_inner"][k] = t1 - t0
+            outer = info.get("outer")
+            if outer is not None:
+                j = k // ratio
+                log["t_outer"][j] = outer.get("seconds", 0.0)
+                outer_log.record(j, outer)
+            log["t_inner"][k] = t1 - t0 - (outer.get("seconds", 0.0) if outer else 0.0)
             log["t_plant"][k] = t2 - t1
             log["x"][k + 1] = x
             log["u"][k] = u
             log["d"][k] = d
-            log["ref"][k] = [planar[0, 0], planar[1, 0], ref[0, 0], ref[1, 0], ref[2, 0], ref[3, 0]]
-            log["saturated"][k] = plant_sat or (
-                inner.stats.thrust_saturated + inner.stats.torque_saturated > sat_before
-            )
-            violation = monitor(x, ref_inner, planar)
+            log["ref"][k, [0, 1, 2, 5]] = r_t[:, 0]
+            log["ref"][k, 3:5] = info.get("attitude_reference", (np.nan, np.nan))
+            log["saturated"][k] = plant_sat or bool(info.get("saturated", False))
+            violation = monitor(x, r_t[2:4], r_t[0:2])
             t_logging += time.perf_counter() - t2
             if violation:
                 raise _Unsafe(f"lost control at t = {(k + 1) * Ts_i:.3f} s: {violation}")
@@ -238,6 +196,7 @@ def run_closed_loop(
         if bar is not None:
             bar.close()
     wall = time.perf_counter() - wall0
+    log.update(outer_log.arrays())
     if n_done < n:
         log = _truncated(log, n_done, ratio)
     log["u"][n_done] = u if n_done == n else log["u"][max(n_done - 1, 0)]
@@ -251,16 +210,8 @@ def run_closed_loop(
         "logging_seconds": t_logging,
         "real_time_factor": n_done * Ts_i / wall,
     }
-    counters = {
-        "inner_singular_delta": inner.stats.singular_delta,
-        "inner_nonfinite": inner.stats.nonfinite,
-        "inner_thrust_saturated_steps": inner.stats.thrust_saturated,
-        "inner_torque_saturated_steps": inner.stats.torque_saturated,
-        "outer_zeta_clipped": outer.stats.zeta_clipped,
-        "outer_attitude_saturated": outer.stats.attitude_saturated,
-        "outer_fallbacks": outer.stats.fallbacks,
-        "plant_saturated_steps": plant_saturated,
-    }
+    counters = controller.counters() if hasattr(controller, "counters") else {}
+    counters["plant_saturated_steps"] = plant_saturated
     results = Results.from_run(
         status=status,
         message=message,
@@ -278,6 +229,29 @@ def run_closed_loop(
     if status == "diverged":
         raise LostControl(message, results)
     return results
+
+
+class _OuterLog:
+    """The outer loop's ``info`` on the outer-step time base: one array per key (``outer_<key>``),
+    allocated when the key first appears."""
+
+    def __init__(self, n_out: int):
+        self.n_out = n_out
+        self._arrays: dict[str, np.ndarray] = {}
+
+    def record(self, j: int, info: dict) -> None:
+        for key, value in info.items():
+            if key == "seconds":
+                continue
+            arr = self._arrays.get(key)
+            if arr is None:
+                v = np.asarray(value)
+                dtype = np.int32 if v.dtype.kind in "iub" else float
+                arr = self._arrays[key] = np.zeros((self.n_out, *v.shape), dtype=dtype)
+            arr[j] = value
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        return {f"outer_{k}": v for k, v in self._arrays.items()}
 
 
 class _Unsafe(Exception):

@@ -1,8 +1,5 @@
 """Smooth references with the derivatives the loops need.
 
-``smooth_step`` is the degree-9 polynomial transition whose first four derivatives vanish at both
-ends, so a step reference has continuous derivatives up to the 4th (the inner loop's feed-forward).
-
 Flight references follow :class:`tiltrotor.interfaces.Reference`: ``ref(t)`` -> (4, 5), rows x, y,
 z [m] and psi [rad], columns the value and its four time derivatives, and ``ref.duration`` [s].
 The built-ins (chosen by ``[trajectory] type`` through :func:`make_reference`) are the paper's
@@ -17,6 +14,7 @@ import math
 
 import numpy as np
 
+from ..control.shaping import _S, smooth_step
 from . import jets
 
 __all__ = [
@@ -31,34 +29,6 @@ __all__ = [
     "Lemniscate",
     "make_reference",
 ]
-
-# s(tau) = tau^5 (126 - 420 tau + 540 tau^2 - 315 tau^3 + 70 tau^4), tau in [0, 1]
-_S = np.polynomial.Polynomial([0, 0, 0, 0, 0, 126, -420, 540, -315, 70])
-# Row k: coefficients of d^k s / d tau^k on the powers tau^0..tau^9 (one small product per call).
-_C = np.zeros((5, 10))
-for _k in range(5):
-    _c = _S.deriv(_k).coef
-    _C[_k, : _c.size] = _c
-_POW = np.arange(10)
-
-
-def smooth_step(t: float, t0: float, duration: float, n_deriv: int = 5) -> np.ndarray:
-    """Transition 0 -> 1 starting at t0 over ``duration`` seconds and its derivatives.
-
-    Returns
-    -------
-    ndarray, shape (n_deriv,)
-        [s, ds/dt, d2s/dt2, ...] at time t.
-    """
-    out = np.zeros(n_deriv)
-    tau = (t - t0) / duration
-    if tau <= 0:
-        return out
-    if tau >= 1:
-        out[0] = 1.0
-        return out
-    vals = _C[:n_deriv] @ (tau**_POW)
-    return vals / duration ** np.arange(n_deriv)
 
 
 class StepReference:

@@ -156,8 +156,11 @@ class Results:
         swing_dev = np.abs(swing - g_eq)
         E = np.array(m["E"])
         V = np.array(m["V"])
-        err = a["outer_error"]
-        dups = a["outer_delta_upsilon"]
+        # a plug-in controller may log no outer-loop data
+        err = a.get("outer_error", np.zeros((0, 10)))
+        dups = a.get("outer_delta_upsilon", np.zeros((0, 2)))
+        status = a.get("outer_status", np.zeros(0, dtype=np.int32))
+        fallback = a.get("outer_fallback", np.zeros(0, dtype=np.int32))
         lo, hi = m["thrust_limits"]
         tau_max = m["tilt_torque_max"]
         dt = float(t[1] - t[0]) if t.size > 1 else 0.0
@@ -187,9 +190,9 @@ class Results:
             "min_thrust": float(u[:, :2].min()),
             "max_abs_tilt_torque": float(np.abs(u[:, 2:]).max()),
             "saturation_seconds": float(at_limit.sum() * dt),
-            "qp_optimal": int((a["outer_status"] == 1).sum()),
-            "qp_steps": int(a["outer_status"].size),
-            "qp_fallbacks": int((a["outer_fallback"] != 0).sum()),
+            "qp_optimal": int((status == 1).sum()),
+            "qp_steps": int(status.size),
+            "qp_fallbacks": int((fallback != 0).sum()),
             "qp_active_fraction": float(np.mean(a["outer_active"] > 0))
             if "outer_active" in a and a["outer_active"].size
             else 0.0,

@@ -1,9 +1,11 @@
-"""Reference filter: turns the outer loop's piecewise-constant attitude commands into references
-with the four derivatives the inner loop's feed-forward needs.
+"""Attitude-reference shaping: turns the outer loop's piecewise-constant attitude commands into
+references with the four derivatives the inner loop's feed-forward needs.
 
-Per channel a critically damped 5th-order low-pass omega^5 / (s + omega)^5 in controllable
-canonical form: its state is exactly [r, r', r'', r''', r''''], so the derivatives are consistent
-by construction. It is advanced exactly over one inner step (matrix exponential, input held).
+:class:`SmoothStepShaper` (the default) starts a C4 smooth step (:func:`smooth_step`, the
+degree-9 transition whose first four derivatives vanish at both ends) at every command change;
+:class:`ReferenceFilter` is the critically damped 5th-order low-pass omega^5 / (s + omega)^5 in
+controllable canonical form (its state is exactly the value and four derivatives, advanced
+exactly over one inner step).
 """
 
 from __future__ import annotations
@@ -13,7 +15,35 @@ import math
 import numpy as np
 import scipy.linalg
 
-__all__ = ["ReferenceFilter", "SmoothStepShaper"]
+__all__ = ["ReferenceFilter", "SmoothStepShaper", "smooth_step"]
+
+# s(tau) = tau^5 (126 - 420 tau + 540 tau^2 - 315 tau^3 + 70 tau^4), tau in [0, 1]
+_S = np.polynomial.Polynomial([0, 0, 0, 0, 0, 126, -420, 540, -315, 70])
+# Row k: coefficients of d^k s / d tau^k on the powers tau^0..tau^9 (one small product per call).
+_C = np.zeros((5, 10))
+for _k in range(5):
+    _c = _S.deriv(_k).coef
+    _C[_k, : _c.size] = _c
+_POW = np.arange(10)
+
+
+def smooth_step(t: float, t0: float, duration: float, n_deriv: int = 5) -> np.ndarray:
+    """Transition 0 -> 1 starting at t0 over ``duration`` seconds and its derivatives.
+
+    Returns
+    -------
+    ndarray, shape (n_deriv,)
+        [s, ds/dt, d2s/dt2, ...] at time t.
+    """
+    out = np.zeros(n_deriv)
+    tau = (t - t0) / duration
+    if tau <= 0:
+        return out
+    if tau >= 1:
+        out[0] = 1.0
+        return out
+    vals = _C[:n_deriv] @ (tau**_POW)
+    return vals / duration ** np.arange(n_deriv)
 
 
 class ReferenceFilter:
@@ -63,8 +93,6 @@ class SmoothStepShaper:
     def __init__(self, duration: float, Ts: float, n: int = 2, box: int = 1):
         if not (duration > 0 and Ts > 0 and box >= 1):
             raise ValueError("duration and Ts must be positive, box >= 1")
-        from .references import smooth_step
-
         self._smooth_step = smooth_step
         self.duration, self.Ts, self.box, self.n = float(duration), float(Ts), int(box), n
         self.reset(np.zeros(n))

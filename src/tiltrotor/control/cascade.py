@@ -1,0 +1,147 @@
+"""The paper's cascade as one :class:`~tiltrotor.interfaces.Controller`.
+
+Every outer period T_so the outer loop (the tube MPC by default, any
+:class:`~tiltrotor.interfaces.OuterLoop` otherwise) turns the planar reference into an attitude
+command [phi_d, theta_d]; the attitude-reference shaper turns the held commands into references
+with the four derivatives the inner loop feeds forward; every inner period T_si the IOFL inner
+loop computes the input. Everything worth logging comes out through ``info``.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from ..model.params import PlantParameters
+from .config import ControllerConfig
+from .design import ControllerDesign
+from .inner import InnerController
+from .outer import OuterController
+
+__all__ = ["CascadeController", "TubeMPCOuterLoop", "make_shaper", "FALLBACK_CODES"]
+
+#: Codes of the MPC's fallbacks in the logs.
+FALLBACK_CODES = {"": 0, "shifted": 1, "feedback": 2}
+
+
+def make_shaper(config: ControllerConfig):
+    """The attitude-reference shaper of ``config.inner`` (smooth-step FIR or 5th-order filter)."""
+    from .shaping import ReferenceFilter, SmoothStepShaper
+
+    c = config.inner
+    if c.reference_shaper == "smoothstep":
+        return SmoothStepShaper(c.shaper_duration, c.Ts, 2, c.shaper_box)
+    return ReferenceFilter(c.reference_filter, c.Ts, 2)
+
+
+class TubeMPCOuterLoop:
+    """The tube MPC of :class:`~tiltrotor.control.outer.OuterController` behind the
+    :class:`~tiltrotor.interfaces.OuterLoop` interface."""
+
+    def __init__(self, params: PlantParameters, design: ControllerDesign):
+        self.controller = OuterController(params, design.outer)
+        self.Np = design.config.outer.Np
+
+    def reset(self) -> None:
+        self.controller.reset()
+
+    def step(self, x, planar_reference, u) -> tuple[np.ndarray, dict]:
+        out = self.controller.step(x, planar_reference, u)
+        sol = out.solution
+        info = {
+            "error": out.error,
+            "x_nom": sol.x_nom,
+            "tight_E": sol.problem.tightened_E,
+            "tight_V": sol.problem.tightened_V,
+            "upsilon": out.upsilon,
+            "delta_upsilon": out.delta_upsilon,
+            "status": sol.status,
+            "fallback": FALLBACK_CODES[sol.fallback],
+            "active": sol.n_active,
+        }
+        return np.array([out.phi_d, out.theta_d]), info
+
+    def counters(self) -> dict:
+        st = self.controller.stats
+        return {
+            "outer_zeta_clipped": st.zeta_clipped,
+            "outer_attitude_saturated": st.attitude_saturated,
+            "outer_fallbacks": st.fallbacks,
+        }
+
+
+class CascadeController:
+    """Outer loop every T_so, attitude shaping, IOFL inner loop every T_si.
+
+    Parameters
+    ----------
+    params : PlantParameters
+        The controller's (nominal) model.
+    design : ControllerDesign
+        The certified offline design (:func:`tiltrotor.control.design.get_design`).
+    outer : OuterLoop, optional
+        Replaces the tube MPC (e.g. a user's PD on the planar error); it must return attitude
+        commands that the inner loop can fly.
+
+    ``step`` returns ``(u, info)``: ``info["saturated"]`` (an actuator limit hit in this step),
+    ``info["attitude_reference"]`` (phi, theta references [rad]), ``info["inner_seconds"]`` and,
+    on outer steps, ``info["outer"]`` (the outer loop's info plus ``cmd`` and ``seconds``).
+    """
+
+    def __init__(
+        self,
+        params: PlantParameters,
+        design: ControllerDesign,
+        config: ControllerConfig | None = None,
+        outer=None,
+    ):
+        config = config or design.config
+        self.config = config
+        self.inner = InnerController(params, design.inner)
+        self.outer = outer if outer is not None else TubeMPCOuterLoop(params, design)
+        self.shaper = make_shaper(config)
+        self.ratio = config.inner_steps_per_outer
+        self.Ts = config.inner.Ts
+        self._k = 0
+        self._cmd = np.zeros(2)
+
+    def reset(self, trim) -> None:
+        self.inner.reset(trim.u)
+        self.outer.reset()
+        self.shaper.reset(trim.q[3:5])
+        self._cmd = np.array(trim.q[3:5], dtype=float)
+        self._k = 0
+
+    def step(self, t: float, x: np.ndarray, reference: np.ndarray) -> tuple[np.ndarray, dict]:
+        info: dict = {}
+        if self._k % self.ratio == 0:
+            t0 = time.perf_counter()
+            cmd, outer_info = self.outer.step(x, reference[0:2, 0:3], self.inner.u)
+            self._cmd = np.asarray(cmd, dtype=float)
+            info["outer"] = {**outer_info, "cmd": self._cmd, "seconds": time.perf_counter() - t0}
+        self._k += 1
+        fr = self.shaper.state.copy()  # references at t_k; the shaper then advances to t_k+1
+        self.shaper.step(self._cmd)
+        ref = np.empty((4, 5))
+        ref[0], ref[1], ref[2], ref[3] = reference[2], fr[0], fr[1], reference[3]
+        st = self.inner.stats
+        before = st.thrust_saturated + st.torque_saturated
+        t0 = time.perf_counter()
+        u = self.inner.step(x, ref)
+        info["inner_seconds"] = time.perf_counter() - t0
+        info["saturated"] = st.thrust_saturated + st.torque_saturated > before
+        info["attitude_reference"] = (fr[0, 0], fr[1, 0])
+        return u, info
+
+    def counters(self) -> dict:
+        st = self.inner.stats
+        out = {
+            "inner_singular_delta": st.singular_delta,
+            "inner_nonfinite": st.nonfinite,
+            "inner_thrust_saturated_steps": st.thrust_saturated,
+            "inner_torque_saturated_steps": st.torque_saturated,
+        }
+        if hasattr(self.outer, "counters"):
+            out.update(self.outer.counters())
+        return out
