@@ -66,7 +66,7 @@ def _scenario(tmp_path, old, new):
 def test_bad_scenarios_fail_before_flying(tmp_path, old, new, field):
     f = _scenario(tmp_path, old, new)
     _one_line_error(_cli("run", f, "--out", tmp_path / "out", "--quiet"), field)
-    assert not (tmp_path / "out" / "results.h5").exists()
+    assert not (tmp_path / "out" / "results.nc").exists()
 
 
 @pytest.mark.parametrize("value", ["0", "-3", "nan", "1e7"])
@@ -104,10 +104,10 @@ def test_infeasible_inner_rho_names_the_field(tmp_path):
 
 
 def test_plot_of_a_bad_file_names_it(tmp_path):
-    junk = tmp_path / "junk.h5"
+    junk = tmp_path / "junk.nc"
     junk.write_bytes(b"not hdf5 at all")
     _one_line_error(_cli("plot", junk), str(junk))
-    _one_line_error(_cli("plot", tmp_path / "missing.h5"), "missing.h5")
+    _one_line_error(_cli("plot", tmp_path / "missing.nc"), "missing.nc")
 
 
 def test_interrupt_keeps_the_results(tmp_path, design):
@@ -132,7 +132,7 @@ def test_interrupt_keeps_the_results(tmp_path, design):
     assert last.startswith("tiltrotor: interrupted at t = ") and "Traceback" not in err
     from tiltrotor.sim.results import Results
 
-    res = Results.load(out / "results.h5")
+    res = Results.load(out / "results.nc")
     assert res.meta["status"] == "interrupted"
     n = res["t"].size
     assert 1 < n < 3600 / 0.012 and np.isfinite(res["x"]).all()

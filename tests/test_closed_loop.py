@@ -47,7 +47,7 @@ def test_integration_step_does_not_change_the_result():
 
 
 def test_results_file_round_trip_and_plot_without_simulating(short_run, tmp_path, monkeypatch):
-    path = short_run.save(tmp_path / "r.h5")
+    path = short_run.save(tmp_path / "r.nc")
     loaded = Results.load(path)
     assert loaded.meta["metrics"] == short_run.meta["metrics"]
     for k, v in short_run.arrays.items():
@@ -88,6 +88,26 @@ def test_results_file_round_trip_and_plot_without_simulating(short_run, tmp_path
         "tube",
     ):
         assert f"{fig}.png" in names and f"{fig}.pdf" in names
+
+
+def test_results_file_is_a_self_describing_dataset(short_run, tmp_path):
+    import xarray as xr
+
+    path = short_run.save(tmp_path / "r.nc")
+    with xr.open_dataset(path) as ds:
+        # named coordinates and units, one time base and the outer-step axis
+        assert list(ds["x"].dims) == ["time", "state"]
+        assert ds["state"].values[8] == "gamma_1" and ds["state_units"].values[18] == "rad/s"
+        np.testing.assert_array_equal(ds["x"].sel(state="z").values, short_run["x"][:, 2])
+        assert ds["u"].sel(input="f_R").size == ds["time"].size
+        assert ds["time"].attrs["units"] == "s" and ds["d"].attrs["units"] == "N"
+        assert list(ds["outer_tight_E"].dims) == ["outer_time", "horizon", "E_axis"]
+        assert ds["outer_time"].size == ds["outer_error"].shape[0]
+        np.testing.assert_allclose(ds["outer_time"].values[1] - ds["outer_time"].values[0], 0.12)
+        # provenance as attributes
+        assert ds.attrs["status"] == "completed" and ds.attrs["seed"] == 0
+        assert len(ds.attrs["git_revision"]) > 0 and "meta_controller_config" in ds.attrs
+    assert len(Results.load(path).plot(tmp_path / "figs")) == 12
 
 
 @pytest.fixture

@@ -96,7 +96,7 @@ def test_lost_control_cli_exit_3_writes_results(tmp_path):
     assert len(lines) == 1 and lines[0].startswith("tiltrotor: lost control at t = ")
     from tiltrotor.sim.results import Results
 
-    assert Results.load(tmp_path / "o" / "results.h5").meta["status"] == "diverged"
+    assert Results.load(tmp_path / "o" / "results.nc").meta["status"] == "diverged"
 
 
 def test_high_frequency_rms_of_known_signals():

@@ -203,3 +203,14 @@ def test_user_outer_loop_plugs_into_the_cascade(design):
     assert m["status"] == "completed" and m["saturation_seconds"] == 0
     assert m["max_xy"] < 0.6 and m["qp_steps"] == 0  # no MPC ran
     assert res["outer_ups"].shape == (167, 2)  # the plug-in's info is logged per outer step
+
+
+def test_shipped_scenarios_load_by_name():
+    from tiltrotor.sim.scenario import shipped_scenarios
+
+    names = shipped_scenarios()
+    assert {"paper", "figure8"} <= set(names)
+    for name in names:
+        sc = load_scenario(name)
+        check_reference(sc.reference())
+    assert load_scenario("figure8").trajectory.type == "lemniscate"

@@ -73,11 +73,11 @@ def _cmd_run(args) -> int:
     try:
         res = run_closed_loop(scenario, config, params, progress=not args.quiet)
     except IncompleteRun as exc:
-        path = exc.results.save(out / "results.h5")
+        path = exc.results.save(out / "results.nc")
         _write_metrics(exc.results.meta["metrics"], out, args.metrics_json)
         print(f"tiltrotor: {exc} (results so far: {path})", file=sys.stderr)
         return EXIT_INTERRUPTED if isinstance(exc, RunInterrupted) else EXIT_LOST_CONTROL
-    path = res.save(out / "results.h5")
+    path = res.save(out / "results.nc")
     metrics = res.meta["metrics"]
     _write_metrics(metrics, out, args.metrics_json)
     figs = [] if args.no_figures else plot_all(res, out / "figures")
@@ -195,8 +195,7 @@ def _cmd_hover(args) -> int:
     res = hover_run(plant, tr, design, steps, duration=args.duration)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    np.savez(out / "hover.npz", t=res.t, x=res.x, u=res.u, y=res.y, r=res.r)
-    figs = plot_hover(out / "hover.npz", out)
+    figs = plot_hover(res.save(out / "hover.nc"), out)
     err = np.abs(res.y[res.t >= 3.0] - res.r[res.t >= 3.0]).max(axis=0)
     print("steps: z +0.5 m, psi +30 deg, phi +0.05 rad, theta +0.05 rad (together)")
     print(f"max |e| after 3 s [z, phi, theta, psi]: {np.round(err, 6).tolist()}")
@@ -346,7 +345,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_design)
 
     p = sub.add_parser("run", help="fly a scenario: results file, figures, metrics")
-    p.add_argument("scenario", nargs="?", default=None, help="scenario TOML (default: paper)")
+    p.add_argument(
+        "scenario", nargs="?", default=None, help="scenario TOML or shipped name (default: paper)"
+    )
     p.add_argument("--params", default=None)
     p.add_argument("--controller", default=None, help="controller TOML (default: shipped)")
     p.add_argument("--out", default="results", help="output directory")
@@ -357,7 +358,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_run)
 
     p = sub.add_parser("plot", help="regenerate every figure from a results file")
-    p.add_argument("results", help="results.h5 written by 'tiltrotor run'")
+    p.add_argument("results", help="results.nc written by 'tiltrotor run'")
     p.add_argument("--out", default=None, help="directory (default: next to the results)")
     p.set_defaults(func=_cmd_plot)
 

@@ -4,8 +4,6 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import numpy as np
-
 __all__ = ["plot_hover"]
 
 
@@ -15,9 +13,10 @@ def plot_hover(results_file: str | Path, out_dir: str | Path) -> list[Path]:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    import xarray as xr
 
-    data = np.load(results_file)
-    t, y, r, u = data["t"], data["y"], data["r"], data["u"]
+    with xr.open_dataset(results_file, engine="netcdf4") as ds:
+        t, y, r, u = (ds[k].values for k in ("time", "y", "r", "u"))
     fig, axes = plt.subplots(3, 2, figsize=(10, 8), sharex=True)
     labels = [("z", "m"), ("phi", "rad"), ("theta", "rad"), ("psi", "rad")]
     for i, (name, unit) in enumerate(labels):

@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
+import xarray as xr
 
 from ..control.inner import InnerController, InnerDesign, InnerStats
 from .references import StepReference
@@ -20,6 +22,33 @@ class HoverResult:
     y: np.ndarray  # (n, 4) outputs z, phi, theta, psi
     r: np.ndarray  # (n, 4) references
     stats: InnerStats
+
+    def save(self, path) -> Path:
+        """NetCDF4 with named coordinates and units (the format of closed-loop results)."""
+        from .results import AXES
+
+        ds = xr.Dataset(
+            {
+                "x": (("time", "state"), self.x, {"long_name": "plant state [q, dq]"}),
+                "u": (("time", "input"), self.u, {"long_name": "applied input"}),
+                "y": (("time", "output"), self.y, {"long_name": "outputs"}),
+                "r": (("time", "output"), self.r, {"long_name": "references"}),
+            },
+            coords={
+                "time": ("time", self.t, {"units": "s"}),
+                "state": AXES["state"][0],
+                "state_units": ("state", AXES["state"][1]),
+                "input": AXES["input"][0],
+                "input_units": ("input", AXES["input"][1]),
+                "output": ["z", "phi", "theta", "psi"],
+                "output_units": ("output", ["m", "rad", "rad", "rad"]),
+            },
+            attrs={"format": "tiltrotor-hover-1", "kind": "hover run (inner loop alone)"},
+        )
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        ds.to_netcdf(path, engine="netcdf4", format="NETCDF4")
+        return path
 
 
 def hover_run(plant, trim, design: InnerDesign, steps, duration=5.0, d=None, dt=1e-3):

@@ -1,8 +1,10 @@
-"""Results of a closed-loop run: named time series with units, metadata, metrics, HDF5 files.
+"""Results of a closed-loop run: named time series with units, metadata, metrics, NetCDF4 files.
 
-A results file holds every logged array plus, as JSON attributes, the scenario, the controller
-configuration, the nominal and the plant parameters, the seed, package versions and the git
-revision, so that figures and metrics can be regenerated from the file alone.
+A results file (``results.nc``, an :class:`xarray.Dataset`) holds every logged array with named
+coordinates and units plus, as attributes, the scenario, the controller configuration, the
+nominal and the plant parameters, the seed, package versions and the git revision, so that
+figures and metrics can be regenerated from the file alone:
+``xarray.open_dataset("results/results.nc")``.
 """
 
 from __future__ import annotations
@@ -16,36 +18,140 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["Results", "UNITS", "high_frequency_rms", "HF_CUTOFF"]
+from ..model.dynamics import D_NAMES, Q_NAMES, Q_UNITS, U_NAMES, U_UNITS
 
-#: Names and units of the logged series (first axis is time).
-UNITS = {
-    "t": "s",
-    "x": "[m, m, m, rad x7, m/s x3, rad/s x7] (q, dq)",
-    "u": "[N, N, N m, N m]",
-    "d": "N",
-    "ref": "[m, m, m, rad, rad, rad] (x, y, z, phi, theta, psi references)",
-    "saturated": "bool",
-    "t_inner": "s",
-    "t_plant": "s",
-    "t_outer_log": "s",
-    "outer_error": "heading frame [m, m, rad, rad, m/s, m/s, rad/s, rad/s, m s, m s]",
-    "outer_x_nom": "nominal prediction, as outer_error",
-    "outer_tight_E": "tightened half-widths of E per prediction step [m, m, rad, rad]",
-    "outer_tight_V": "tightened half-widths of V per prediction step [N]",
-    "outer_upsilon": "N (inertial)",
-    "outer_delta_upsilon": "N (heading frame)",
-    "outer_cmd": "rad (phi_d, theta_d)",
-    "outer_status": "DAQP exit flag (1 = optimal)",
-    "outer_fallback": "0 none, 1 shifted plan, 2 K e only",
-    "outer_active": "number of QP constraints active at the optimum",
-    "t_outer": "s",
+__all__ = [
+    "Results",
+    "UNITS",
+    "VARIABLES",
+    "AXES",
+    "to_dataset",
+    "from_dataset",
+    "high_frequency_rms",
+    "HF_CUTOFF",
+]
+
+FORMAT = "tiltrotor-results-2"
+
+_STATE = [*Q_NAMES, *(f"d{q}" for q in Q_NAMES)]
+_STATE_UNITS = [*Q_UNITS, *(f"{u}/s" for u in Q_UNITS)]
+_ERROR = [
+    "e_x",
+    "e_y",
+    "e_gamma_1",
+    "e_gamma_2",
+    "e_dx",
+    "e_dy",
+    "e_dgamma_1",
+    "e_dgamma_2",
+    "int_e_x",
+    "int_e_y",
+]
+_ERROR_UNITS = ["m", "m", "rad", "rad", "m/s", "m/s", "rad/s", "rad/s", "m s", "m s"]
+#: Named axes of the dataset: name -> (labels, units of the labelled entries).
+AXES = {
+    "state": (_STATE, _STATE_UNITS),
+    "input": (list(U_NAMES), list(U_UNITS)),
+    "force": (list(D_NAMES), ["N"] * 3),
+    "reference": (["x", "y", "z", "phi", "theta", "psi"], ["m", "m", "m", "rad", "rad", "rad"]),
+    "error_state": (_ERROR, _ERROR_UNITS),
+    "E_axis": (["x", "y", "gamma_1", "gamma_2"], ["m", "m", "rad", "rad"]),
+    "V_axis": (["Upsilon_1", "Upsilon_2"], ["N", "N"]),
+    "attitude": (["phi_d", "theta_d"], ["rad", "rad"]),
 }
+#: Logged arrays: name -> (dimensions, units, description). "time" is the inner-rate time base
+#: (n+1 samples), "step" the n inner steps, "outer_time" the outer steps.
+VARIABLES = {
+    "x": (("time", "state"), "see state_units", "plant state [q, dq]"),
+    "u": (("time", "input"), "see input_units", "input applied by the actuators"),
+    "d": (("time", "force"), "N", "disturbance force on the vehicle, inertial frame"),
+    "ref": (("time", "reference"), "see reference_units", "references (phi, theta: shaped)"),
+    "saturated": (("time",), "1", "an actuator limit was hit in this step"),
+    "t_inner": (("step",), "s", "controller compute time (outer loop excluded)"),
+    "t_plant": (("step",), "s", "plant integration time"),
+    "t_outer": (("outer_time",), "s", "outer-loop compute time"),
+    "outer_error": (
+        ("outer_time", "error_state"),
+        "see error_state_units",
+        "heading-frame error state of the outer loop",
+    ),
+    "outer_x_nom": (
+        ("outer_time", "horizon", "error_state"),
+        "see error_state_units",
+        "nominal prediction of the MPC",
+    ),
+    "outer_tight_E": (
+        ("outer_time", "horizon", "E_axis"),
+        "see E_axis_units",
+        "half-widths of E minus the reachable sets, per prediction step",
+    ),
+    "outer_tight_V": (
+        ("outer_time", "input_step", "V_axis"),
+        "N",
+        "half-widths of V minus K R_i, per prediction step",
+    ),
+    "outer_upsilon": (("outer_time", "V_axis"), "N", "Upsilon, inertial frame"),
+    "outer_delta_upsilon": (
+        ("outer_time", "V_axis"),
+        "N",
+        "K e_hat + g_0 (heading frame, constrained to V)",
+    ),
+    "outer_cmd": (("outer_time", "attitude"), "rad", "attitude command of the outer loop"),
+    "outer_status": (("outer_time",), "1", "DAQP exit flag (1 = optimal)"),
+    "outer_fallback": (("outer_time",), "1", "0 none, 1 shifted plan, 2 K e only"),
+    "outer_active": (("outer_time",), "1", "QP constraints active at the optimum"),
+}
+#: Units of the logged series (what the figures label their axes with).
+UNITS = {name: units for name, (_, units, _) in VARIABLES.items()}
+
+
+def to_dataset(arrays: dict, meta: dict):
+    """Logged arrays and metadata -> :class:`xarray.Dataset` (see :data:`VARIABLES`)."""
+    import xarray as xr
+
+    t = arrays["t"]
+    coords = {
+        "time": ("time", t, {"units": "s", "long_name": "time (inner rate)"}),
+        "step": ("step", t[:-1], {"units": "s", "long_name": "start of each inner step"}),
+        "outer_time": ("outer_time", arrays["t_outer_log"], {"units": "s"}),
+    }
+    for axis, (labels, units) in AXES.items():
+        coords[axis] = (axis, labels)
+        coords[f"{axis}_units"] = (axis, units)
+    data = {}
+    for name, arr in arrays.items():
+        if name in ("t", "t_outer_log"):
+            continue
+        if name in VARIABLES:
+            dims, units, desc = VARIABLES[name]
+        else:  # a plug-in's info: outer-step series with generic extra dimensions
+            dims = ("outer_time", *(f"{name}_dim{i}" for i in range(1, arr.ndim)))
+            units, desc = "", "logged by the controller"
+        data[name] = (dims, arr, {"units": units, "long_name": desc})
+    attrs = {"format": FORMAT, "meta_keys": json.dumps(sorted(meta))}
+    for key, value in meta.items():
+        attrs[f"meta_{key}"] = json.dumps(value)
+    for key in ("status", "seed", "git_revision"):  # the headline provenance, readable as is
+        if key in meta:
+            attrs[key] = meta[key]
+    return xr.Dataset(data, coords=coords, attrs=attrs)
+
+
+def from_dataset(ds) -> tuple[dict, dict]:
+    """Inverse of :func:`to_dataset`."""
+    if ds.attrs.get("format") != FORMAT:
+        raise ValueError(f"not a tiltrotor results dataset (format {ds.attrs.get('format')!r})")
+    arrays = {"t": ds["time"].values, "t_outer_log": ds["outer_time"].values}
+    for name in ds.data_vars:
+        arrays[name] = ds[name].values
+    arrays["saturated"] = arrays["saturated"].astype(bool)
+    meta = {k: json.loads(ds.attrs[f"meta_{k}"]) for k in json.loads(ds.attrs["meta_keys"])}
+    return arrays, meta
 
 
 def _versions() -> dict:
     out = {"python": platform.python_version()}
-    for pkg in ("tiltrotor", "numpy", "scipy", "casadi", "cvxpy", "clarabel", "daqp", "h5py"):
+    for pkg in ("tiltrotor", "numpy", "scipy", "casadi", "cvxpy", "clarabel", "daqp", "xarray"):
         try:
             out[pkg] = metadata.version(pkg)
         except metadata.PackageNotFoundError:
@@ -89,7 +195,8 @@ def high_frequency_rms(signals: np.ndarray, dt: float, cutoff: float = HF_CUTOFF
 
 @dataclass
 class Results:
-    """Arrays by name (see :data:`UNITS`) and metadata (JSON-serialisable)."""
+    """Arrays by name (see :data:`VARIABLES`) and metadata (JSON-serialisable); the run as an
+    :class:`xarray.Dataset` is :attr:`dataset`."""
 
     arrays: dict[str, np.ndarray]
     meta: dict = field(default_factory=dict)
@@ -209,35 +316,42 @@ class Results:
             "tilt_angle_hf_rms": high_frequency_rms(x[:, 6:8], dt),
         }
 
-    def save(self, path: str | Path) -> Path:
-        """Write an HDF5 file (arrays as datasets with a ``units`` attribute, metadata as JSON)."""
-        import h5py
+    @property
+    def dataset(self):
+        """The run as an :class:`xarray.Dataset`: named coordinates (state, input, error and
+        constraint names), units as attributes, one time base plus the outer-step axis, and the
+        provenance (configuration, parameters, seed, versions, git revision) as attributes."""
+        return to_dataset(self.arrays, self.meta)
 
+    def plot(self, out_dir: str | Path) -> list[Path]:
+        """Every figure of the run (delegates to :func:`tiltrotor.plots.figures.plot_all`)."""
+        from ..plots.figures import plot_all
+
+        return plot_all(self, out_dir)
+
+    def save(self, path: str | Path) -> Path:
+        """Write the :attr:`dataset` as NetCDF4 (atomically: a temporary file, then a rename)."""
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_suffix(path.suffix + ".tmp")
-        with h5py.File(tmp, "w") as f:
-            for name, arr in self.arrays.items():
-                ds = f.create_dataset(name, data=arr, compression="gzip", compression_opts=4)
-                ds.attrs["units"] = UNITS.get(name, "")
-            f.attrs["meta"] = json.dumps(self.meta)
-            f.attrs["format"] = "tiltrotor-results-1"
+        tmp = path.with_name(path.name + ".tmp")
+        ds = self.dataset
+        enc = {v: {"zlib": True, "complevel": 4} for v in ds.data_vars if ds[v].ndim >= 1}
+        ds.to_netcdf(tmp, engine="netcdf4", format="NETCDF4", encoding=enc)
         tmp.replace(path)
         return path
 
     @classmethod
     def load(cls, path: str | Path) -> Results:
         """Read a file written by :meth:`save`; a ValueError names the file otherwise."""
-        import h5py
+        import xarray as xr
 
+        path = Path(path)
+        if not path.is_file():
+            raise ValueError(f"{path}: no such results file")
         try:
-            with h5py.File(path, "r") as f:
-                if f.attrs.get("format") != "tiltrotor-results-1":
-                    raise ValueError(f"{path}: not a tiltrotor results file")
-                arrays = {name: f[name][()] for name in f.keys()}
-                meta = json.loads(f.attrs["meta"])
-        except FileNotFoundError:
-            raise ValueError(f"{path}: no such results file") from None
-        except (OSError, KeyError, json.JSONDecodeError) as exc:
+            with xr.open_dataset(path, engine="netcdf4") as ds:
+                ds.load()
+                arrays, meta = from_dataset(ds)
+        except (OSError, ValueError, KeyError, json.JSONDecodeError) as exc:
             raise ValueError(f"{path}: not a readable tiltrotor results file ({exc})") from None
         return cls(arrays=arrays, meta=meta)

@@ -21,6 +21,7 @@ __all__ = [
     "Sine",
     "DISTURBANCE_TYPES",
     "load_scenario",
+    "shipped_scenarios",
     "default_scenario_path",
     "SafetyConfig",
     "SquareTrajectory",
@@ -312,7 +313,15 @@ def default_scenario_path() -> Path:
     return Path(str(resources.files("tiltrotor") / "scenarios" / "paper.toml"))
 
 
+def shipped_scenarios() -> list[str]:
+    """Names of the scenarios that ship with the package (``tiltrotor run NAME``)."""
+    return sorted(p.stem for p in default_scenario_path().parent.glob("*.toml"))
+
+
 def load_scenario(path: str | Path | None = None) -> Scenario:
-    """Load and validate a scenario TOML file (the paper scenario by default)."""
+    """Load and validate a scenario: a TOML file, or the name of a shipped one (``figure8``);
+    the paper scenario by default."""
+    if path is not None and not Path(path).exists() and str(path) in shipped_scenarios():
+        path = default_scenario_path().parent / f"{path}.toml"
     data = read_toml(path if path is not None else default_scenario_path())
     return from_table(Scenario, data)
