@@ -79,7 +79,7 @@ def _times(duration: float, n: int = 41) -> np.ndarray:
     return np.linspace(0.0, max(float(duration), 1.0), n)
 
 
-def _time_derivative(ref, t: float, h: float = 1e-3) -> np.ndarray:
+def _time_derivative(ref, t: float, h: float = 5e-4) -> np.ndarray:
     """d/dt ref(t) by Richardson-extrapolated central differences (error O(h^4))."""
 
     def central(step):
@@ -91,13 +91,14 @@ def _time_derivative(ref, t: float, h: float = 1e-3) -> np.ndarray:
 def check_reference(ref: Any, times=None, rtol: float = 1e-3) -> None:
     """Check a :class:`Reference`: ``duration`` a finite number >= 0; ``ref(t)`` of shape (4, 5)
     and finite; the same output on repeat; and each derivative column equal to the time
-    derivative of the previous one (central differences, relative tolerance ``rtol`` of the
-    derivative's magnitude). Raises :class:`ConformanceError` listing the problems."""
+    derivative of the previous one (Richardson-extrapolated central differences, within ``rtol``
+    of the row's largest derivative). Raises :class:`ConformanceError` listing the problems."""
     problems: list[str] = []
     dur = getattr(ref, "duration", None)
     if not isinstance(dur, int | float) or not np.isfinite(dur) or dur < 0:
         raise ConformanceError(f"reference: duration must be a finite number >= 0, got {dur!r}")
     times = _times(dur) if times is None else np.asarray(times, dtype=float)
+    values, errors = [], []
     for t in times:
         r = np.asarray(ref(float(t)))
         if r.shape != (4, 5):
@@ -107,13 +108,18 @@ def check_reference(ref: Any, times=None, rtol: float = 1e-3) -> None:
             continue
         if not np.array_equal(r, np.asarray(ref(float(t)))):
             problems.append(f"reference({t:g}) differs on repeat")
-        err = np.abs(_time_derivative(ref, float(t))[:, :4] - r[:, 1:]).max(axis=1)
-        scale = np.maximum(np.abs(r[:, 1:]).max(axis=1), 1e-3)
-        for row in np.flatnonzero(err > rtol * scale):
-            problems.append(
-                f"reference({t:g}) row {('x', 'y', 'z', 'psi')[row]}: the derivatives are not "
-                f"consistent (|d/dt column k - column k+1| = {err[row]:.3g})"
-            )
+        values.append(r)
+        errors.append((t, np.abs(_time_derivative(ref, float(t))[:, :4] - r[:, 1:]).max(axis=1)))
+    if values:
+        # Tolerance relative to each row's largest derivative over the samples: a C4 reference
+        # may have a jump in the 5th derivative, which differences see as O(h) errors there.
+        scale = np.maximum(np.abs(np.array(values)[:, :, 1:]).max(axis=(0, 2)), 1e-3)
+        for t, err in errors:
+            for row in np.flatnonzero(err > rtol * scale):
+                problems.append(
+                    f"reference({t:g}) row {('x', 'y', 'z', 'psi')[row]}: the derivatives are "
+                    f"not consistent (|d/dt column k - column k+1| = {err[row]:.3g})"
+                )
     if problems:
         raise ConformanceError("; ".join(problems[:10]))
 
