@@ -214,3 +214,33 @@ def test_shipped_scenarios_load_by_name():
         sc = load_scenario(name)
         check_reference(sc.reference())
     assert load_scenario("figure8").trajectory.type == "lemniscate"
+
+
+def test_noise_is_seeded_gaussian_and_delayed():
+    from tiltrotor.sim.cascade import _Sensor
+    from tiltrotor.sim.scenario import Noise
+
+    noise = Noise(position=0.02, attitude=0.01, rate=0.05)
+    a = _Sensor([noise], seed=3)
+    b = _Sensor([noise], seed=3)
+    x = np.zeros(20)
+    samples = np.array([a(x) for _ in range(4000)])
+    np.testing.assert_array_equal(samples[-1], [b(x) for _ in range(4000)][-1])  # same seed
+    std = samples.std(axis=0)
+    np.testing.assert_allclose(std, noise.std(), rtol=0.06, atol=1e-12)
+    assert not np.array_equal(_Sensor([noise], seed=4)(x), _Sensor([noise], seed=3)(x))
+    delayed = _Sensor([Noise(delay_steps=1)], seed=0)
+    x1, x2 = np.ones(20), 2 * np.ones(20)
+    np.testing.assert_array_equal(delayed(x1), x1)  # nothing earlier: the first measurement
+    np.testing.assert_array_equal(delayed(x2), x1)  # then one step late
+
+
+def test_noisy_runs_are_bit_identical_for_a_seed():
+    sc = load_scenario("noisy").shortened(3.0)
+    a, b = run_closed_loop(sc), run_closed_loop(sc)
+    np.testing.assert_array_equal(a["x"], b["x"])
+    np.testing.assert_array_equal(a["u"], b["u"])
+    import dataclasses
+
+    other = dataclasses.replace(sc, simulation=dataclasses.replace(sc.simulation, seed=2))
+    assert not np.array_equal(run_closed_loop(other)["u"], a["u"])

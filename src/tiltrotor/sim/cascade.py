@@ -25,7 +25,7 @@ from ..model.params import ParameterError, PlantParameters, load_parameters
 from ..model.plant import Plant, TrimError
 from ..model.simulate import SimulationError
 from .results import Results
-from .scenario import Scenario, check_polytope, load_scenario
+from .scenario import Noise, Scenario, check_polytope, load_scenario
 
 __all__ = ["run_closed_loop", "IncompleteRun", "RunInterrupted", "LostControl"]
 
@@ -140,6 +140,7 @@ def run_closed_loop(
     outer_log = _OuterLog(n_out)
     log["x"][0] = x
     disturbances = list(scenario.disturbance) if disturbance is None else [disturbance]
+    sensor = _Sensor([d for d in disturbances if isinstance(d, Noise)], scenario.simulation.seed)
     u = trim.u.copy()
     sim.step(x.copy(), u, np.zeros(3), Ts_i)  # load the compiled plant before timing the run
     wall0 = time.perf_counter()
@@ -158,7 +159,7 @@ def run_closed_loop(
             t = k * Ts_i
             r_t = reference(t)
             t0 = time.perf_counter()
-            u_cmd, info = controller.step(t, x, r_t)
+            u_cmd, info = controller.step(t, sensor(x), r_t)
             u, plant_sat = plant.saturate(u_cmd)
             plant_saturated += plant_sat
             t1 = time.perf_counter()
@@ -229,6 +230,29 @@ def run_closed_loop(
     if status == "diverged":
         raise LostControl(message, results)
     return results
+
+
+class _Sensor:
+    """What the controller measures: the state plus the scenario's noise (seeded: entry i draws
+    from ``SeedSequence(seed).spawn(n)[i]``), delayed by one inner step if one entry asks."""
+
+    def __init__(self, noises: list, seed: int):
+        streams = np.random.SeedSequence(seed).spawn(len(noises))
+        self._noises = [
+            (n.std(), np.random.default_rng(s)) for n, s in zip(noises, streams, strict=True)
+        ]
+        self._delay = any(n.delay_steps for n in noises)
+        self._previous: np.ndarray | None = None
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        meas = x.copy()
+        for std, rng in self._noises:
+            meas += std * rng.standard_normal(x.size)
+        if not self._delay:
+            return meas
+        out = meas if self._previous is None else self._previous
+        self._previous = meas
+        return out
 
 
 class _OuterLog:

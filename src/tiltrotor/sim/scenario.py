@@ -19,6 +19,7 @@ __all__ = [
     "Pulse",
     "Step",
     "Sine",
+    "Noise",
     "DISTURBANCE_TYPES",
     "load_scenario",
     "shipped_scenarios",
@@ -189,9 +190,34 @@ class Sine:
         return f
 
 
+@dataclass(frozen=True)
+class Noise:
+    """Gaussian state-measurement noise (the controller sees x + noise), with per-group standard
+    deviations, and an optional measurement delay of one inner step. It applies no force. Its
+    randomness comes from ``simulation.seed`` (one stream per noise entry)."""
+
+    position: float = spec(0.0, ge=0, doc="m (x, y, z)")
+    attitude: float = spec(0.0, ge=0, doc="rad (phi, theta, psi)")
+    tilt: float = spec(0.0, ge=0, doc="rad (alpha_R, alpha_L)")
+    load_angle: float = spec(0.0, ge=0, doc="rad (gamma_1, gamma_2)")
+    velocity: float = spec(0.0, ge=0, doc="m/s")
+    rate: float = spec(0.0, ge=0, doc="rad/s (all angular rates)")
+    delay_steps: int = spec(0, ge=0, le=1, doc="inner steps of measurement delay")
+    type: str = spec("noise", choices=("noise",))
+
+    def force(self, t: float, x=None) -> np.ndarray:
+        return np.zeros(3)
+
+    def std(self) -> np.ndarray:
+        """Standard deviations of the 20 state entries [q, dq]."""
+        q = [self.position] * 3 + [self.attitude] * 3 + [self.tilt] * 2 + [self.load_angle] * 2
+        dq = [self.velocity] * 3 + [self.rate] * 7
+        return np.array(q + dq)
+
+
 #: ``[[disturbance]] type = ...`` -> its table layout (``pulse`` for files without ``type``).
-DISTURBANCE_TYPES = {"pulse": Pulse, "step": Step, "sine": Sine}
-DisturbanceConfig = Pulse | Step | Sine
+DISTURBANCE_TYPES = {"pulse": Pulse, "step": Step, "sine": Sine, "noise": Noise}
+DisturbanceConfig = Pulse | Step | Sine | Noise
 
 
 #: Longest run [s]: the logs are preallocated (one hour at 12 ms is 300k samples, about 0.2 GB).
