@@ -244,3 +244,25 @@ def test_noisy_runs_are_bit_identical_for_a_seed():
 
     other = dataclasses.replace(sc, simulation=dataclasses.replace(sc.simulation, seed=2))
     assert not np.array_equal(run_closed_loop(other)["u"], a["u"])
+
+
+def test_minimum_snap_closed_form_and_limits():
+    from tiltrotor.sim.references import WaypointsReference, _minsnap_axis, smooth_step
+
+    # one segment rest to rest: the unique degree-9 polynomial is the smooth step
+    c = _minsnap_axis(np.array([1.0, 3.0]), np.array([4.0]))[0]
+    for tau in np.linspace(0, 1, 11):
+        value = np.polynomial.polynomial.polyval(tau, c)
+        assert value == pytest.approx(1.0 + 2.0 * smooth_step(4.0 * tau, 0.0, 4.0)[0], abs=1e-9)
+    pts = [[0, 0, 0], [4, 0, 0], [4, 4, 1], [0, 4, 1]]
+    ref = WaypointsReference(pts, speed=1.0, accel=0.6, yaw="look-at", look_at=(2.0, 2.0))
+    check_reference(ref, times=np.linspace(0, ref.duration, 201))
+    ts = np.linspace(0, ref.duration, 4001)
+    R = np.array([ref(t) for t in ts])
+    assert np.hypot(R[:, 0, 1], R[:, 1, 1]).max() <= 1.0 + 1e-6
+    assert np.abs(R[:, 0:2, 2]).max() <= 0.6 + 1e-6
+    for w in np.asarray(pts, float):  # passes through every waypoint
+        assert np.linalg.norm(R[:, 0:3, 0] - w, axis=1).min() < 0.01
+    # interior waypoints: C4, the snap is continuous across the knots
+    for tk in ref.t_knots[1:-1]:
+        np.testing.assert_allclose(ref(tk - 1e-7)[0:3], ref(tk + 1e-7)[0:3], atol=1e-4)

@@ -1,7 +1,8 @@
 """Validation of TOML tables into frozen dataclasses (shared by controller and scenario configs).
 
 A field's constraints live in its ``metadata``: ``gt``/``ge``/``lt``/``le`` bounds (for numbers and
-every entry of a sequence), ``len`` for sequences, ``choices`` for strings, ``doc`` with the unit.
+every entry of a sequence), ``len`` or ``min_len`` for sequences (``item_len`` for the entries of a
+list of lists), ``choices`` for strings, ``doc`` with the unit.
 A table that can take several forms (e.g. ``[trajectory] type = "hover"``) is a field with
 ``variants`` (tag -> dataclass) and ``default_variant`` (the form of a table without ``type``);
 each variant has a ``type`` field of its own tag. Errors are :class:`ConfigError` naming the
@@ -85,7 +86,12 @@ def _value(name: str, tp: Any, v: Any, meta: dict) -> Any:
             raise ConfigError(f"{name}: expected a list, got {type(v).__name__}")
         if "len" in meta and len(v) != meta["len"]:
             raise ConfigError(f"{name}: expected {meta['len']} entries, got {len(v)}")
+        if "min_len" in meta and len(v) < meta["min_len"]:
+            raise ConfigError(f"{name}: expected at least {meta['min_len']} entries, got {len(v)}")
         inner = args[0]
+        if "item_len" in meta:  # a list of lists: the entries have a length of their own
+            drop = ("len", "min_len", "item_len")
+            meta = {k: x for k, x in meta.items() if k not in drop} | {"len": meta["item_len"]}
         if "variants" in meta:
             return tuple(_variant(f"{name}[{i}]", e, meta) for i, e in enumerate(v))
         if dataclasses.is_dataclass(inner):

@@ -292,3 +292,205 @@ _REFERENCES = {
 def make_reference(cfg):
     """The reference object of a scenario's ``[trajectory]`` table (by its ``type``)."""
     return _REFERENCES[cfg.type](cfg)
+
+
+def _minsnap_axis(points: np.ndarray, durations: np.ndarray) -> np.ndarray:
+    """Minimum-snap degree-9 polynomials through ``points`` (m+1,) with segment ``durations``
+    (m,): C4 at the interior waypoints, at rest (derivatives 1-4 zero) at both ends, minimising
+    the integral of the squared 4th derivative. Returns the coefficients (m, 10) in the
+    normalised time tau = (t - t_i) / T_i of each segment (powers 0..9)."""
+    m = durations.size
+    n = 10 * m
+    k = np.arange(10)
+
+    def deriv_row(order: int, tau: float, T: float) -> np.ndarray:
+        # d^order/dt^order of sum c_k tau^k at tau
+        row = np.zeros(10)
+        for j in range(order, 10):
+            row[j] = math.perm(j, order) * tau ** (j - order) / T**order
+        return row
+
+    A, b = [], []
+    for i, T in enumerate(durations):
+        for tau, value in ((0.0, points[i]), (1.0, points[i + 1])):
+            row = np.zeros(n)
+            row[10 * i : 10 * i + 10] = deriv_row(0, tau, T)
+            A.append(row)
+            b.append(value)
+    for order in range(1, 5):
+        for i, tau in ((0, 0.0), (m - 1, 1.0)):  # rest at both ends
+            row = np.zeros(n)
+            row[10 * i : 10 * i + 10] = deriv_row(order, tau, durations[i])
+            A.append(row)
+            b.append(0.0)
+        for i in range(m - 1):  # C4 at the interior waypoints
+            row = np.zeros(n)
+            row[10 * i : 10 * i + 10] = deriv_row(order, 1.0, durations[i])
+            row[10 * i + 10 : 10 * i + 20] = -deriv_row(order, 0.0, durations[i + 1])
+            A.append(row)
+            b.append(0.0)
+    A, b = np.array(A), np.array(b)
+    Q = np.zeros((n, n))
+    for i, T in enumerate(durations):
+        # integral over the segment of (d4p/dt4)^2 = T^-7 int_0^1 (d4p/dtau4)^2 dtau
+        c4 = np.array([math.perm(j, 4) if j >= 4 else 0.0 for j in k])
+        e = np.add.outer(k, k) - 7.0
+        with np.errstate(divide="ignore", invalid="ignore"):
+            block = np.where(e >= 0, np.outer(c4, c4) / (e + 1.0), 0.0)
+        Q[10 * i : 10 * i + 10, 10 * i : 10 * i + 10] = block / T**7
+    kkt = np.block([[Q, A.T], [A, np.zeros((A.shape[0], A.shape[0]))]])
+    sol = np.linalg.lstsq(kkt, np.concatenate([np.zeros(n), b]), rcond=None)[0]
+    return sol[:n].reshape(m, 10)
+
+
+class WaypointsReference(ReferenceBase):
+    """Minimum-snap piecewise polynomials through waypoints, at rest at both ends, with a time
+    allocation that respects a speed limit and the acceleration polytope (per axis).
+
+    Parameters
+    ----------
+    points : (m+1, 3) array_like
+        Waypoints [m].
+    speed, accel : float
+        Speed limit [m/s] and acceleration limit per horizontal axis [m/s^2].
+    yaw : {"head-on", "fixed", "look-at"}
+        ``head-on`` faces along the velocity (also at the rest points: the direction of the
+        first motion, as its limit).
+    start, hold : float
+        Seconds of hover before and after [s].
+    """
+
+    def __init__(
+        self,
+        points,
+        speed,
+        accel,
+        yaw="head-on",
+        yaw_value=0.0,
+        look_at=(0.0, 0.0),
+        start=1.0,
+        hold=2.0,
+    ):
+        self.points = np.asarray(points, dtype=float)
+        if self.points.ndim != 2 or self.points.shape[1] != 3 or len(self.points) < 2:
+            raise ValueError("points: expected at least two waypoints [x, y, z]")
+        seg = np.linalg.norm(np.diff(self.points, axis=0), axis=1)
+        if np.any(seg <= 0):
+            raise ValueError("points: consecutive waypoints must differ")
+        if yaw not in ("head-on", "fixed", "look-at"):
+            raise ValueError(f"yaw: expected head-on, fixed or look-at, got {yaw!r}")
+        self.yaw, self.yaw_value, self.look_at = yaw, float(yaw_value), np.asarray(look_at, float)
+        self.start, self.hold = float(start), float(hold)
+        T = 2.0 * seg / speed  # rest-to-rest average speed about half the peak
+        for _ in range(50):  # stretch the time allocation until both limits hold
+            self._fit(T)
+            v_peak, a_peak = self._peaks()
+            factor = max(v_peak / speed, math.sqrt(a_peak / accel))
+            if factor <= 1.0 + 1e-6:
+                break
+            T = T * factor * 1.01
+        self.durations = T
+        self.t_knots = self.start + np.concatenate([[0.0], np.cumsum(T)])
+        self.duration = self.t_knots[-1] + self.hold
+        if yaw != "fixed":
+            self._dt_tab = 0.01
+            n_tab = max(2, int(np.ceil(self.duration / self._dt_tab)) + 1)
+            raw = [self._yaw_jet(min(i * self._dt_tab, self.duration))[0] for i in range(n_tab)]
+            self._yaw_tab = np.unwrap(raw)
+
+    def _fit(self, T: np.ndarray) -> None:
+        self.durations = np.asarray(T, dtype=float)
+        self.coef = np.stack([_minsnap_axis(self.points[:, j], self.durations) for j in range(3)])
+        self.t_knots = np.concatenate([[0.0], np.cumsum(self.durations)])
+
+    def _peaks(self) -> tuple[float, float]:
+        v_peak = a_peak = 0.0
+        for i, T in enumerate(self.durations):
+            tau = np.linspace(0, 1, 201)
+            V = (
+                np.polynomial.polynomial.polyval(
+                    tau, np.polynomial.polynomial.polyder(self.coef[:, i].T, 1)
+                )
+                / T
+            )
+            A_ = (
+                np.polynomial.polynomial.polyval(
+                    tau, np.polynomial.polynomial.polyder(self.coef[:, i].T, 2)
+                )
+                / T**2
+            )
+            v_peak = max(v_peak, float(np.linalg.norm(V, axis=0).max()))
+            a_peak = max(a_peak, float(np.abs(A_[:2]).max()))
+        return v_peak, a_peak
+
+    def _segment(self, t: float) -> tuple[int, float]:
+        s = min(max(t - self.start, 0.0), self.t_knots[-1] - self.start)
+        i = int(
+            min(
+                np.searchsorted(self.t_knots - self.start, s, side="right") - 1,
+                self.durations.size - 1,
+            )
+        )
+        return i, (s - (self.t_knots[i] - self.start)) / self.durations[i]
+
+    def _position_jet(self, t: float) -> np.ndarray:
+        i, tau = self._segment(t)
+        c = self.coef[:, i]  # (3, 10)
+        out = np.zeros((3, 5))
+        for order in range(5):
+            d = np.polynomial.polynomial.polyder(c.T, order) if order else c.T
+            out[:, order] = np.polynomial.polynomial.polyval(tau, d) / self.durations[i] ** order
+        return out
+
+    def _yaw_jet(self, t: float) -> np.ndarray:
+        if self.yaw == "fixed":
+            out = np.zeros(5)
+            out[0] = self.yaw_value
+            return out
+        if self.yaw == "look-at":
+            p = self._position_jet(t)
+            dx, dy = -p[0], -p[1]
+            dx[0] += self.look_at[0]
+            dy[0] += self.look_at[1]
+            return jets.atan2(dy, dx)
+        # head-on: the velocity polynomial deflated by its zeros of order 4 at the rest points,
+        # so its direction is defined (and smooth) there too
+        i, tau = self._segment(t)
+        T = self.durations[i]
+        v = np.polynomial.polynomial.polyder(self.coef[:2, i].T, 1).T  # (2, 9) in tau
+        if i == 0:
+            v = v[:, 4:]  # divide by tau^4
+        if i == self.durations.size - 1:
+            v = np.array([np.polynomial.polynomial.polydiv(r, [1, -4, 6, -4, 1])[0] for r in v])
+        tangent = np.zeros((2, 5))
+        for order in range(5):
+            d = np.polynomial.polynomial.polyder(v.T, order) if order else v.T
+            tangent[:, order] = np.polynomial.polynomial.polyval(tau, d) / T**order
+        out = jets.atan2(tangent[1], tangent[0])
+        if not (self.start < t < self.t_knots[-1]):
+            out[1:] = 0.0  # hovering before and after
+        return out
+
+    def __call__(self, t: float) -> np.ndarray:
+        t = min(max(float(t), 0.0), self.duration)
+        out = np.zeros((4, 5))
+        out[0:3] = self._position_jet(t)
+        if not (self.start < t < self.t_knots[-1]):
+            out[0:3, 1:] = 0.0
+        yaw = self._yaw_jet(t)
+        if self.yaw != "fixed":
+            k = min(int(round(t / self._dt_tab)), self._yaw_tab.size - 1)
+            yaw[0] += 2 * math.pi * round((self._yaw_tab[k] - yaw[0]) / (2 * math.pi))
+        out[3] = yaw
+        return out
+
+
+def _waypoints(cfg):
+    pts = np.array(cfg.points, dtype=float)
+    pts[:, 2] += cfg.altitude
+    return WaypointsReference(
+        pts, cfg.speed, cfg.accel, cfg.yaw, cfg.yaw_value, cfg.look_at, cfg.start, cfg.hold
+    )
+
+
+_REFERENCES["waypoints"] = _waypoints

@@ -109,6 +109,23 @@ class LemniscateTrajectory:
     type: str = spec("lemniscate", choices=("lemniscate",))
 
 
+@dataclass(frozen=True)
+class WaypointsTrajectory:
+    """Minimum-snap polynomials through ``points``, at rest at both ends, timed so that the
+    speed stays below ``speed`` and each horizontal acceleration below ``accel``."""
+
+    points: tuple[tuple[float, ...], ...] = spec(min_len=2, item_len=3, doc="m: [x, y, z] each")
+    speed: float = spec(1.0, gt=0, doc="m/s")
+    accel: float = spec(0.6, gt=0, doc="m/s^2 per horizontal axis")
+    altitude: float = spec(0.0, doc="m added to every z")
+    start: float = spec(1.0, ge=0, doc="s")
+    hold: float = spec(2.0, ge=0, doc="s")
+    yaw: str = spec("head-on", choices=_YAW)
+    yaw_value: float = spec(0.0, doc="rad")
+    look_at: tuple[float, ...] = spec((0.0, 0.0), len=2, doc="m")
+    type: str = spec("waypoints", choices=("waypoints",))
+
+
 #: ``[trajectory] type = ...`` -> its table layout.
 TRAJECTORY_TYPES = {
     "square": SquareTrajectory,
@@ -116,9 +133,15 @@ TRAJECTORY_TYPES = {
     "circle": CircleTrajectory,
     "helix": HelixTrajectory,
     "lemniscate": LemniscateTrajectory,
+    "waypoints": WaypointsTrajectory,
 }
 TrajectoryConfig = (
-    SquareTrajectory | HoverTrajectory | CircleTrajectory | HelixTrajectory | LemniscateTrajectory
+    SquareTrajectory
+    | HoverTrajectory
+    | CircleTrajectory
+    | HelixTrajectory
+    | LemniscateTrajectory
+    | WaypointsTrajectory
 )
 
 
