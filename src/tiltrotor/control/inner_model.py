@@ -122,7 +122,7 @@ class InnerModel:
         def at(expr, dq, u):
             e = ca.substitute(expr, m.p, pn)
             return ca.substitute(
-                e, ca.vertcat(m.q, m.dq, m.u, m.d), ca.vertcat(q, dq, u, ca.SX.zeros(3))
+                e, ca.vertcat(m.q, m.dq, m.u, m.d), ca.vertcat(q, dq, u, ca.SX.zeros(m.d.numel()))
             )
 
         u_f = ca.vertcat(f_r, f_l, 0, 0)

@@ -10,7 +10,7 @@ Coordinates and signals (one signature throughout the package)
 q  = [x, y, z, phi, theta, psi, alpha_R, alpha_L, gamma_1, gamma_2]  (10,) [m, rad]
 dq = time derivative of q                                            (10,) [m/s, rad/s]
 u  = [f_R, f_L, tau_alpha_R, tau_alpha_L]                             (4,)  [N, N, N m, N m]
-d  = [d_x, d_y, d_z] external force on the vehicle in I              (3,)  [N]
+d  = [d_x, d_y, d_z, dl_x, dl_y, dl_z] external forces on the vehicle and on the load in I (6,) [N]
 x  = [q, dq]                                                          (20,)
 """
 
@@ -49,13 +49,13 @@ __all__ = [
     "symbolic_model",
 ]
 
-NQ, NU, ND = 10, 4, 3
+NQ, NU, ND = 10, 4, 6
 NX = 2 * NQ
 Q_NAMES = ("x", "y", "z", "phi", "theta", "psi", "alpha_R", "alpha_L", "gamma_1", "gamma_2")
 Q_UNITS = ("m", "m", "m", "rad", "rad", "rad", "rad", "rad", "rad", "rad")
 U_NAMES = ("f_R", "f_L", "tau_alpha_R", "tau_alpha_L")
 U_UNITS = ("N", "N", "N m", "N m")
-D_NAMES = ("d_x", "d_y", "d_z")
+D_NAMES = ("d_x", "d_y", "d_z", "dl_x", "dl_y", "dl_z")
 
 # Order of the symbolic parameter vector p; inertias are packed as (xx, yy, zz, xy, xz, yz).
 PARAM_LAYOUT: tuple[tuple[str, int], ...] = (
@@ -153,7 +153,7 @@ class SymbolicModel:
         Input matrix of eq. (4).
     mu : casadi.SX, shape (10, 10)
         Friction matrix of eq. (5).
-    Bd : casadi.SX, shape (10, 3)
+    Bd : casadi.SX, shape (10, 6)
         Disturbance map of eq. (6).
     bias : casadi.SX, shape (10,)
         C(q, dq) dq computed without forming C (cheaper; equal by construction).
@@ -214,7 +214,10 @@ class SymbolicModel:
 
         self.B = self._input_matrix(P, R, W, a_r, a_l)
         self.mu = ca.diag(ca.vertcat(ca.SX.zeros(8), P.mu_gamma))
-        self.Bd = ca.vertcat(ca.SX.eye(3), ca.SX.zeros(7, 3))
+        # d = [force on the vehicle (acts on x, y, z), force on the load (through the Jacobian of
+        # the load position)], both inertial [N]
+        J_load = ca.jacobian(positions[3], q)
+        self.Bd = ca.horzcat(ca.vertcat(ca.SX.eye(3), ca.SX.zeros(7, 3)), J_load.T)
         self.generalized_force = self.B @ u - self.mu @ dq + self.Bd @ d
         rhs = self.generalized_force - self.bias - self.G
         self.ddq = cholesky_solve(M, rhs)

@@ -17,8 +17,9 @@ import numpy as np
 import scipy.optimize
 
 from .compiled import _VMFunction
-from .dynamics import ND, NQ, NU, Q_NAMES, pack_parameters, symbolic_model
+from .dynamics import NQ, NU, Q_NAMES, pack_parameters, symbolic_model
 from .params import PlantParameters, load_parameters
+from .simulate import _forces
 
 __all__ = ["Plant", "Trim", "TrimError", "load_plant", "TRIM_KEYS"]
 
@@ -150,7 +151,7 @@ class Plant:
 
     def accelerations(self, q, dq, u, d=None) -> np.ndarray:
         """Forward dynamics ddq = M^-1 (B u - mu dq + d_gen - C dq - G), shape (10,)."""
-        d = np.zeros(ND) if d is None else self._q(d, ND, "d")
+        d = _forces(d)
         return self._f["ddq"](self._q(q), self._q(dq, name="dq"), self._q(u, NU, "u"), d, self.p)
 
     def kinetic_energy(self, q, dq) -> float:

@@ -71,6 +71,18 @@ def _native_xdot():
     return compile_native(_xdot_function())
 
 
+def _forces(d) -> np.ndarray:
+    """External forces as the model's (6,): a (3,) force on the vehicle, or (6,) vehicle + load."""
+    if d is None:
+        return np.zeros(ND)
+    d = np.asarray(d, dtype=float)
+    if d.shape == (3,):
+        return np.concatenate([d, np.zeros(3)])
+    if d.shape != (ND,):
+        raise ValueError(f"d: expected shape (3,) or (6,), got {d.shape}")
+    return d
+
+
 class PlantSimulator:
     """Zero-order-hold integration of the plant.
 
@@ -130,8 +142,9 @@ class PlantSimulator:
             State [q, dq].
         u : array_like, shape (4,)
             Inputs [f_R, f_L, tau_alpha_R, tau_alpha_L] [N, N, N m, N m].
-        d : array_like, shape (3,), optional
-            Disturbance force in I [N].
+        d : array_like, shape (3,) or (6,), optional
+            Disturbance force on the vehicle in I [N], optionally followed by the force on the
+            load [N].
         T : float
             Interval [s].
 
@@ -142,9 +155,9 @@ class PlantSimulator:
         """
         x = np.asarray(x, dtype=float)
         u = np.asarray(u, dtype=float)
-        d = np.zeros(ND) if d is None else np.asarray(d, dtype=float)
-        if x.shape != (NX,) or u.shape != (NU,) or d.shape != (ND,):
-            raise ValueError(f"shapes: x {x.shape} (20,), u {u.shape} (4,), d {d.shape} (3,)")
+        d = _forces(d)
+        if x.shape != (NX,) or u.shape != (NU,):
+            raise ValueError(f"shapes: x {x.shape} (20,), u {u.shape} (4,)")
         if not (np.isfinite(u).all() and np.isfinite(d).all() and np.isfinite(x).all()):
             raise SimulationError(f"non-finite input to the plant: x={x}, u={u}, d={d}")
         if self.method == "rk4":
@@ -171,8 +184,7 @@ class PlantSimulator:
 
     def xdot(self, x, u, d=None) -> np.ndarray:
         """State derivative [dq, ddq] (compiled), shape (20,)."""
-        d = np.zeros(ND) if d is None else d
-        return _native_xdot()(x, u, d, self.p)
+        return _native_xdot()(x, u, _forces(d), self.p)
 
     def simulate(self, x0, u, d=None, duration: float = 1.0, T: float = 0.012):
         """Open-loop run with constant u, d. Returns (t, X) with X of shape (n+1, 20)."""

@@ -68,8 +68,8 @@ def run_closed_loop(
         :func:`tiltrotor.interfaces.check_reference` first).
     disturbance : Disturbance, optional
         Replaces the scenario's ``[[disturbance]]`` list (checked by
-        :func:`tiltrotor.interfaces.check_disturbance` first; its ``load_force`` is not modelled
-        yet and is refused).
+        :func:`tiltrotor.interfaces.check_disturbance` first); an optional ``load_force``
+        acts on the load.
     controller : Controller, optional
         Replaces the paper's cascade (:class:`tiltrotor.control.cascade.CascadeController` on
         the nominal parameters). It sees the plant state (state feedback); its ``info`` is
@@ -95,8 +95,6 @@ def run_closed_loop(
         check_reference(reference)
     if disturbance is not None:
         check_disturbance(disturbance, np.zeros(20))
-        if hasattr(disturbance, "load_force"):
-            raise ValueError("disturbance.load_force: forces on the load are not modelled yet")
     check_polytope(reference, scenario.simulation.duration, config.outer.accel_max)
     scenario.check_timing(config.inner.Ts)
     try:
@@ -130,6 +128,7 @@ def run_closed_loop(
         "x": np.empty((n + 1, 20)),
         "u": np.zeros((n + 1, 4)),
         "d": np.zeros((n + 1, 3)),
+        "d_load": np.zeros((n + 1, 3)),
         "ref": np.full((n + 1, 6), np.nan),  # x, y, z, phi, theta, psi references
         "saturated": np.zeros(n + 1, dtype=bool),
         "t_inner": np.zeros(n),
@@ -163,9 +162,11 @@ def run_closed_loop(
             u, plant_sat = plant.saturate(u_cmd)
             plant_saturated += plant_sat
             t1 = time.perf_counter()
-            d = np.zeros(3)
+            d = np.zeros(6)  # on the vehicle, on the load
             for dist in disturbances:
-                d += dist.force(t, x)
+                d[:3] += dist.force(t, x)
+                if hasattr(dist, "load_force"):
+                    d[3:] += dist.load_force(t, x)
             x = sim.step(x, u, d, Ts_i)
             t2 = time.perf_counter()
             outer = info.get("outer")
@@ -177,7 +178,8 @@ def run_closed_loop(
             log["t_plant"][k] = t2 - t1
             log["x"][k + 1] = x
             log["u"][k] = u
-            log["d"][k] = d
+            log["d"][k] = d[:3]
+            log["d_load"][k] = d[3:]
             log["ref"][k, [0, 1, 2, 5]] = r_t[:, 0]
             log["ref"][k, 3:5] = info.get("attitude_reference", (np.nan, np.nan))
             log["saturated"][k] = plant_sat or bool(info.get("saturated", False))
@@ -202,6 +204,7 @@ def run_closed_loop(
         log = _truncated(log, n_done, ratio)
     log["u"][n_done] = u if n_done == n else log["u"][max(n_done - 1, 0)]
     log["d"][n_done] = log["d"][max(n_done - 1, 0)]
+    log["d_load"][n_done] = log["d_load"][max(n_done - 1, 0)]
     log["ref"][n_done] = log["ref"][max(n_done - 1, 0)]
     timing = {
         "wall_seconds": wall,
@@ -327,7 +330,7 @@ def _truncated(log: dict, n_done: int, ratio: int) -> dict:
     n_out = (n_done + ratio - 1) // ratio
     out = {}
     for name, arr in log.items():
-        if name in ("t", "x", "u", "d", "ref", "saturated"):
+        if name in ("t", "x", "u", "d", "d_load", "ref", "saturated"):
             out[name] = arr[: n_done + 1].copy()
         elif name in ("t_inner", "t_plant"):
             out[name] = arr[:n_done].copy()

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..model.dynamics import D_NAMES, Q_NAMES, Q_UNITS, U_NAMES, U_UNITS
+from ..model.dynamics import Q_NAMES, Q_UNITS, U_NAMES, U_UNITS
 
 __all__ = [
     "Results",
@@ -52,7 +52,7 @@ _ERROR_UNITS = ["m", "m", "rad", "rad", "m/s", "m/s", "rad/s", "rad/s", "m s", "
 AXES = {
     "state": (_STATE, _STATE_UNITS),
     "input": (list(U_NAMES), list(U_UNITS)),
-    "force": (list(D_NAMES), ["N"] * 3),
+    "force": (["x", "y", "z"], ["N"] * 3),
     "reference": (["x", "y", "z", "phi", "theta", "psi"], ["m", "m", "m", "rad", "rad", "rad"]),
     "error_state": (_ERROR, _ERROR_UNITS),
     "E_axis": (["x", "y", "gamma_1", "gamma_2"], ["m", "m", "rad", "rad"]),
@@ -65,6 +65,7 @@ VARIABLES = {
     "x": (("time", "state"), "see state_units", "plant state [q, dq]"),
     "u": (("time", "input"), "see input_units", "input applied by the actuators"),
     "d": (("time", "force"), "N", "disturbance force on the vehicle, inertial frame"),
+    "d_load": (("time", "force"), "N", "disturbance force on the load, inertial frame"),
     "ref": (("time", "reference"), "see reference_units", "references (phi, theta: shaped)"),
     "saturated": (("time",), "1", "an actuator limit was hit in this step"),
     "t_inner": (("step",), "s", "controller compute time (outer loop excluded)"),
