@@ -68,6 +68,7 @@ class TubeMPCOuterLoop:
             "outer_zeta_clipped": st.zeta_clipped,
             "outer_attitude_saturated": st.attitude_saturated,
             "outer_fallbacks": st.fallbacks,
+            "outer_rate_dropped": st.rate_dropped,
         }
 
 

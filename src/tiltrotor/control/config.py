@@ -66,6 +66,7 @@ class OuterConfig:
     rpi_max_iter: int = spec(ge=1)
     load_reference: str = spec("hover", choices=("hover", "accelerated"))
     delay_steps: int = spec(0, ge=0, le=1, doc="outer steps the shaped attitude lags (predicted)")
+    rate_limit: float = spec(0.0, ge=0, doc="N per outer step: |change of Delta Upsilon| (0: none)")
 
     def validate(self, prefix: str) -> None:
         if self.Nc > self.Np:

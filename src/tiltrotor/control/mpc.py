@@ -20,6 +20,7 @@ x_nom_Np in Omega minus R_Np.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 from dataclasses import dataclass
 
@@ -97,6 +98,7 @@ class TubeMPC:
         self.m = self.R.shape[0]
         self.nE = self.E.size
         self._prev: np.ndarray | None = None
+        self.rate_dropped = False  # the last solve_at dropped its rate constraint
         self.A_list = np.asarray(A_list, dtype=float)
         self.B_list = np.asarray(B_list, dtype=float)
         iota, x0, outs = _symbolic_qp(self, self.A_list, self.B_list)
@@ -157,10 +159,31 @@ class TubeMPC:
         )
         return prob, o
 
-    def solve_at(self, iota, x0) -> tuple[MPCSolution, np.ndarray, np.ndarray, np.ndarray]:
-        """Solve at vertex weights iota; returns (solution, K, A, B)."""
+    def solve_at(
+        self, iota, x0, rate=None
+    ) -> tuple[MPCSolution, np.ndarray, np.ndarray, np.ndarray]:
+        """Solve at vertex weights iota; returns (solution, K, A, B).
+
+        ``rate = (u_prev, du)`` adds the rate constraint |g_0 - u_prev| <= du. With the measured
+        initial condition the applied Delta Upsilon is g_0, so this bounds the change of the
+        command per outer step. If it makes the QP infeasible it is dropped (``rate_dropped``,
+        counted) and the problem without it is solved (falling back as usual if that fails)."""
         prob, o = self.problem_at(iota, x0)
         px = o["PhiX"].reshape(self.Np + 1, self.n)
+        self.rate_dropped = False
+        if rate is not None:
+            u_prev, du = (np.asarray(a, dtype=float) for a in rate)
+            nv = self.m * self.Nc
+            rprob = dataclasses.replace(
+                prob,
+                C=np.vstack([prob.C, np.eye(self.m, nv)]),
+                lower=np.concatenate([prob.lower, u_prev - du]),
+                upper=np.concatenate([prob.upper, u_prev + du]),
+            )
+            sol = self._solve_problem(rprob, px, x0, fall_back=False)
+            if sol is not None:
+                return sol, o["K"], o["A"], o["B"]
+            self.rate_dropped = True
         return self._solve_problem(prob, px, x0), o["K"], o["A"], o["B"]
 
     def feasible_set(self, iota) -> tuple[np.ndarray, np.ndarray]:
@@ -179,8 +202,11 @@ class TubeMPC:
         h = np.concatenate([p0.upper, -p0.lower[finite]])
         return G, h
 
-    def _solve_problem(self, prob: MPCProblem, px: np.ndarray, x0: np.ndarray) -> MPCSolution:
-        """DAQP on a condensed problem; px[i] = Phi_i x0 (the free response)."""
+    def _solve_problem(
+        self, prob: MPCProblem, px: np.ndarray, x0: np.ndarray, fall_back: bool = True
+    ) -> MPCSolution | None:
+        """DAQP on a condensed problem; px[i] = Phi_i x0 (the free response). With
+        ``fall_back=False`` an infeasible problem returns None (and leaves the stored plan)."""
         nv = self.m * self.Nc
         if np.any(prob.lower > prob.upper):
             status = -1  # a tightened set is empty: infeasible before solving
@@ -201,6 +227,8 @@ class TubeMPC:
         x_now = x0
         n_active = int(np.count_nonzero(info["lam"])) if status == 1 else 0
         if status != 1 or g is None or not np.all(np.isfinite(g)):
+            if not fall_back:
+                return None
             if self._prev is not None:
                 # Shifted previous plan; the mismatch then refers to the nominal state that plan
                 # predicted for now, so K(zeta) e_hat still acts.

@@ -182,6 +182,7 @@ class OuterStats:
     fallbacks: int = 0
     zeta_clipped: int = 0
     attitude_saturated: int = 0
+    rate_dropped: int = 0
     compute_seconds: list[float] = field(default_factory=list)
 
 
@@ -243,10 +244,13 @@ class OuterController:
         )
         self.S_gamma = ss[0:2] if cfg.load_reference == "accelerated" else np.zeros((2, 2))
         self._ups_prev: np.ndarray | None = None  # inertial Upsilon in flight (delay_steps = 1)
+        # Previous applied Delta Upsilon (heading frame); at the start the trim is applied (0).
+        self._dups_prev = np.zeros(2)
 
     def reset(self) -> None:
         self.integral = np.zeros(2)
         self._ups_prev = None
+        self._dups_prev = np.zeros(2)
         self.mpc.reset()
         self.stats = OuterStats()
 
@@ -289,14 +293,22 @@ class OuterController:
             u_fl = ups_tr if self._ups_prev is None else Rt @ self._ups_prev
             err = A_ @ err + B_ @ (u_fl - ups_tr)
         x0 = err if self.cfg.initial_condition == "measured" else np.zeros(10)
-        sol, K, _, _ = self.mpc.solve_at(iota, x0)
+        # Rate constraint on the command: the shaper turns each change of Delta Upsilon into an
+        # attitude transition of fixed duration whose servo torque grows with its size, so the
+        # QP bounds the change per outer step (a fallback is clipped to V only).
+        rate = None
+        if self.cfg.rate_limit > 0:
+            rate = (self._dups_prev, np.full(2, self.cfg.rate_limit))
+        sol, K, _, _ = self.mpc.solve_at(iota, x0, rate)
         st.qp_status.append(sol.status)
         st.fallbacks += int(bool(sol.fallback))
+        st.rate_dropped += int(self.mpc.rate_dropped)
         e_hat = err - sol.x_nom_now
         d_ups = K @ e_hat + sol.g[0]
         # The MPC keeps g in V minus K R; a fallback (K e alone) must respect V as well.
         V = np.asarray(self.cfg.V)
         d_ups = np.clip(d_ups, -V, V)
+        self._dups_prev = d_ups
         ups_h = self.lpv.upsilon_gain @ zeta + d_ups
         ups = Rt.T @ ups_h
         self._ups_prev = ups
