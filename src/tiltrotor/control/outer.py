@@ -308,6 +308,10 @@ class OuterController:
         # The MPC keeps g in V minus K R; a fallback (K e alone) must respect V as well.
         V = np.asarray(self.cfg.V)
         d_ups = np.clip(d_ups, -V, V)
+        if self.cfg.rate_limit > 0 and sol.fallback:
+            # a fallback respects the rate limit too: no command jump the inner loop cannot fly
+            lim = self.cfg.rate_limit
+            d_ups = np.clip(d_ups, self._dups_prev - lim, self._dups_prev + lim)
         self._dups_prev = d_ups
         ups_h = self.lpv.upsilon_gain @ zeta + d_ups
         ups = Rt.T @ ups_h
