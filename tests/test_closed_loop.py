@@ -29,6 +29,9 @@ def test_acceptance_on_shortened_paper_scenario(short_run):
     assert m["qp_fallbacks"] == 0
     assert m["E_violations"] == 0 and m["V_violations"] == 0
     assert within_bounds(m)  # rms_xy <= 0.15, rms_z <= 0.05, rms_psi <= 0.05, max|dgamma| <= 0.3
+    # issue 9: paper-scenario bounds, and no servo chatter above 5 Hz
+    assert m["rms_xy"] <= 0.06 and m["rms_z"] <= 0.012 and m["rms_psi"] <= 0.015
+    assert m["tilt_torque_hf_rms"] <= 5e-4 and m["status"] == "completed"
     # The run really moved: the first leg (4 m), the climb (1 m) and the yaw turn happened.
     x = short_run["x"]
     assert x[:, 0].max() > 3.9 and x[-1, 2] > 0.95 and x[-1, 5] > 1.5

@@ -1,6 +1,7 @@
 """Issue 9: the safety monitor, the chatter metrics, the hover reference, the MPC's feasible set
 and the envelope sweep."""
 
+import json
 import subprocess
 import sys
 
@@ -124,3 +125,26 @@ def test_feasible_set_matches_qp_feasibility(design, plant):
             ctl.mpc.reset()
             sol, _, _, _ = ctl.mpc.solve_at(iota, x0)
             assert (sol.status == 1 and not sol.fallback) == feasible, (v, scale, sol.status)
+
+
+def test_quick_envelope_recovers_and_stops_cleanly(design):
+    """The issue's acceptance on the largest cases: every required case recovers; the cases at
+    and beyond E's boundary recover or are stopped by the safety monitor with one line."""
+    from tiltrotor.sim.envelope import run_envelope
+
+    env = run_envelope(load_scenario(), design.config, design.params, design, quick=True)
+    failed = [r["name"] for r in env["cases"] if r["required"] and not r["recovered"]]
+    assert env["all_recovered"], failed
+    for r in env["cases"]:
+        assert r["status"] in ("completed", "diverged"), r
+        if r["status"] == "diverged":
+            assert r["message"].startswith("lost control at t = ") and "\n" not in r["message"]
+        if r["kind"] == "gust":
+            assert r["max_error"] <= 0.5
+    names = {r["name"] for r in env["cases"]}
+    assert {"x 0.8 m", "y 0.8 m", "diagonal 0.6 m", "gamma_1 0.4 rad", "gamma_2 0.4 rad"} <= names
+    assert {"gust +x 4 N", "gust +y 4 N", "gust +z 4 N", "gust -z 4 N"} <= names
+    fe = env["feasible_extent"]
+    assert 0.2 < fe["dx"] < 3 and 0.1 < fe["dgamma_2"] < 1
+    assert len(env["roa"]["points"]) == 15
+    assert json.loads(json.dumps(env, default=float))  # serialisable

@@ -229,10 +229,14 @@ def test_outer_step_outputs_finite_attitude(controller, trim):
         ctl.step(np.full(20, np.nan), np.zeros((2, 3)), trim.u)
 
 
-def test_integrals_are_inertial_across_yaw(controller, trim):
+def test_integrals_are_inertial_across_yaw(outer_design, plant, trim):
     """The x, y integrals accumulate the inertial error and are rotated into the heading frame
-    with the other errors; a yaw turn must not turn what has been accumulated."""
-    ctl = controller
+    with the other errors; a yaw turn must not turn what has been accumulated. (Checked on the
+    measured error: no one-step delay prediction.)"""
+    import dataclasses
+
+    cfg = dataclasses.replace(outer_design.config, delay_steps=0)
+    ctl = OuterController(plant.params, dataclasses.replace(outer_design, config=cfg))
     ctl.reset()
     ref = np.zeros((2, 3))
     x = trim.x.copy()
