@@ -138,8 +138,9 @@ def test_user_reference_flies():
     check_reference(MyCircle())
     assert peak_acceleration(MyCircle(), 25.0) < 1.0
     res = run_closed_loop(load_scenario().shortened(25.0), reference=MyCircle())
-    m = res.meta["metrics"]
+    m = res.metrics
     assert m["status"] == "completed" and m["rms_xy"] <= 0.15 and m["saturation_seconds"] == 0
+    assert res.dataset["x"].sel(state="x").size == res["t"].size
 
 
 def test_disturbance_library_and_a_user_disturbance():

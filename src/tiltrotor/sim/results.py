@@ -238,14 +238,21 @@ class Results:
             "counters": counters,
         }
         res = cls(arrays=dict(log), meta=meta)
-        res.meta["metrics"] = res.metrics()
+        res.meta["metrics"] = res.compute_metrics()
         return res
 
     def __getitem__(self, name: str) -> np.ndarray:
         return self.arrays[name]
 
+    @property
     def metrics(self) -> dict:
-        """Tracking, constraint and timing metrics of the run."""
+        """Tracking, constraint and timing metrics of the run (a dict, stored with the run)."""
+        if "metrics" not in self.meta:
+            self.meta["metrics"] = self.compute_metrics()
+        return self.meta["metrics"]
+
+    def compute_metrics(self) -> dict:
+        """Tracking, constraint and timing metrics from the logged arrays (vectorised)."""
         a, m = self.arrays, self.meta
         t, x, ref, u = a["t"], a["x"], a["ref"], a["u"]
         ex = x[:, 0] - ref[:, 0]
