@@ -218,8 +218,11 @@ def test_shipped_scenarios_load_by_name():
 
 
 def test_noise_is_seeded_gaussian_and_delayed():
-    from tiltrotor.sim.cascade import _Sensor
+    from tiltrotor.sim.cascade import _Sensor as _S
     from tiltrotor.sim.scenario import Noise
+
+    def _Sensor(noises, seed):
+        return _S(noises, np.random.SeedSequence(seed).spawn(len(noises)))
 
     noise = Noise(position=0.02, attitude=0.01, rate=0.05)
     a = _Sensor([noise], seed=3)
@@ -267,3 +270,62 @@ def test_minimum_snap_closed_form_and_limits():
     # interior waypoints: C4, the snap is continuous across the knots
     for tk in ref.t_knots[1:-1]:
         np.testing.assert_allclose(ref(tk - 1e-7)[0:3], ref(tk + 1e-7)[0:3], atol=1e-4)
+
+
+def test_dryden_wind_statistics_and_drag():
+    from tiltrotor.sim.wind import dryden_parameters, dryden_series
+
+    sigma, L = dryden_parameters("moderate", 10.0)
+    assert sigma[2] == pytest.approx(0.1 * 30 * 0.514444) and sigma[0] > sigma[2]
+    rng = np.random.default_rng(0)
+    series = dryden_series(200_000, 0.012, 4.0, "moderate", 10.0, rng)
+    np.testing.assert_allclose(series.std(axis=0), sigma, rtol=0.08)  # the filters' variance
+    # first-order u filter: correlation exp(-V dt / L) at one step
+    u = series[:, 0]
+    rho = np.corrcoef(u[:-1], u[1:])[0, 1]
+    assert rho == pytest.approx(np.exp(-4.0 * 0.012 / L[0]), abs=2e-3)
+    assert np.array_equal(
+        dryden_series(50, 0.012, 4.0, "light", 10.0, np.random.default_rng(1)),
+        dryden_series(50, 0.012, 4.0, "light", 10.0, np.random.default_rng(1)),
+    )
+
+
+def test_wind_drag_on_vehicle_and_load(plant, trim):
+    from tiltrotor.interfaces import check_disturbance
+    from tiltrotor.sim.scenario import Wind
+
+    calm = Wind(mean_speed=5.0, direction=90.0, intensity="none")
+    wd = calm.prepare(plant.params, 10.0, 0.012, np.random.default_rng(0))
+    check_disturbance(wd, trim.x)
+    p = plant.params
+    f = wd.force(1.0, trim.x)  # at rest in a 5 m/s wind towards +y
+    np.testing.assert_allclose(f, [0, 0.5 * p.air_density * p.drag_area_body * 25.0, 0], atol=1e-12)
+    fl = wd.load_force(1.0, trim.x)
+    np.testing.assert_allclose(fl, [0, 0.5 * p.air_density * p.drag_area_load * 25.0, 0], atol=1e-9)
+    moving = trim.x.copy()
+    moving[11] = 5.0  # flying with the wind: no relative air speed on the vehicle or the load
+    assert np.abs(wd.force(1.0, moving)).max() < 1e-12
+    assert np.abs(wd.load_force(1.0, moving)).max() < 1e-9
+
+
+def test_csv_reference_is_fitted_to_c4_and_flies(tmp_path):
+    t = np.linspace(0.0, 16.0, 65)
+    s = np.clip((t - 2.0) / 12.0, 0, 1)
+    shape = s**3 * (10 - 15 * s + 6 * s**2)  # rest to rest
+    f = tmp_path / "log.csv"
+    np.savetxt(
+        f,
+        np.column_stack([t, 3 * shape, 1.5 * shape, 0.5 * shape]),
+        delimiter=",",
+        header="t,x,y,z",
+        comments="",
+    )
+    sc = _scenario({"type": "csv", "file": str(f)}, duration=18.0)
+    ref = sc.reference()
+    check_reference(ref, times=np.linspace(0, ref.duration, 161))
+    for tk, xk in zip(t, 3 * shape, strict=True):  # interpolates the samples
+        assert ref(tk)[0, 0] == pytest.approx(xk, abs=1e-9)
+    res = run_closed_loop(sc, reference=None)
+    assert res.metrics["status"] == "completed" and res.metrics["rms_xy"] < 0.15
+    with pytest.raises(ConfigError, match="trajectory.file"):
+        _scenario({"type": "csv", "file": str(tmp_path / "missing.csv")})

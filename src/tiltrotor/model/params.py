@@ -57,6 +57,11 @@ class PlantParameters:
         Per-rotor thrust limits [N].
     tilt_torque_max : float
         Servo torque limit [N m] (not in the paper; used for saturation only).
+    air_density : float
+        Air density [kg/m^3] (wind drag only).
+    drag_area_body, drag_area_load : float
+        Drag coefficient times reference area C_d A of the vehicle and of the load [m^2] (not in
+        the paper; used only by the wind disturbance).
     source : dict
         Provenance strings from the file.
     """
@@ -80,6 +85,9 @@ class PlantParameters:
     thrust_min: float
     thrust_max: float
     tilt_torque_max: float
+    air_density: float = 1.225
+    drag_area_body: float = 0.0
+    drag_area_load: float = 0.0
     source: dict = dataclasses.field(default_factory=dict, compare=False)
 
     def __eq__(self, other: object) -> bool:
@@ -121,7 +129,7 @@ class PlantParameters:
         """Nested dict in the TOML layout (SI units), so that ``from_dict(to_dict())`` round-trips."""
         return {
             "source": dict(self.source),
-            "environment": {"g_z": self.g_z},
+            "environment": {"g_z": self.g_z, "air_density": self.air_density},
             "geometry": {
                 "d_C1": self.d_C1.tolist(),
                 "d_C2": self.d_C2.tolist(),
@@ -141,7 +149,11 @@ class PlantParameters:
                 "thruster_left": self.I3.tolist(),
                 "load": self.I4.tolist(),
             },
-            "aerodynamics": {"k_d": self.k_d},
+            "aerodynamics": {
+                "k_d": self.k_d,
+                "drag_area_body": self.drag_area_body,
+                "drag_area_load": self.drag_area_load,
+            },
             "friction": {
                 "mu_gamma_1": float(self.mu_gamma[0]),
                 "mu_gamma_2": float(self.mu_gamma[1]),
@@ -202,6 +214,9 @@ class PlantParameters:
             I3=_ro(i.thruster_left),
             I4=_ro(i.load),
             k_d=t.aerodynamics.k_d,
+            air_density=t.environment.air_density,
+            drag_area_body=t.aerodynamics.drag_area_body,
+            drag_area_load=t.aerodynamics.drag_area_load,
             mu_gamma=_ro([t.friction.mu_gamma_1, t.friction.mu_gamma_2]),
             thrust_min=a.thrust_min,
             thrust_max=a.thrust_max,
@@ -217,6 +232,7 @@ _VEC3 = {"len": 3, "doc": "m"}
 @dataclass(frozen=True)
 class _Environment:
     g_z: float = spec(gt=0, doc="m/s^2")
+    air_density: float = spec(1.225, gt=0, doc="kg/m^3 (ISA sea level)")
 
 
 @dataclass(frozen=True)
@@ -272,6 +288,8 @@ class _Inertia:
 @dataclass(frozen=True)
 class _Aerodynamics:
     k_d: float = spec(doc="m")
+    drag_area_body: float = spec(0.04, ge=0, doc="m^2: C_d A of the vehicle (wind drag)")
+    drag_area_load: float = spec(0.0013, ge=0, doc="m^2: C_d A of the load (wind drag)")
 
 
 @dataclass(frozen=True)

@@ -139,7 +139,16 @@ def run_closed_loop(
     outer_log = _OuterLog(n_out)
     log["x"][0] = x
     disturbances = list(scenario.disturbance) if disturbance is None else [disturbance]
-    sensor = _Sensor([d for d in disturbances if isinstance(d, Noise)], scenario.simulation.seed)
+    # one random stream per entry, by its index: SeedSequence(seed).spawn
+    streams = np.random.SeedSequence(scenario.simulation.seed).spawn(len(disturbances) + 1)
+    noises = [(d, s) for d, s in zip(disturbances, streams, strict=False) if isinstance(d, Noise)]
+    sensor = _Sensor([d for d, _ in noises], [s for _, s in noises])
+    disturbances = [
+        d.prepare(plant_params, scenario.simulation.duration, Ts_i, np.random.default_rng(s))
+        if hasattr(d, "prepare")
+        else d
+        for d, s in zip(disturbances, streams, strict=False)
+    ]
     u = trim.u.copy()
     sim.step(x.copy(), u, np.zeros(3), Ts_i)  # load the compiled plant before timing the run
     wall0 = time.perf_counter()
@@ -236,11 +245,10 @@ def run_closed_loop(
 
 
 class _Sensor:
-    """What the controller measures: the state plus the scenario's noise (seeded: entry i draws
-    from ``SeedSequence(seed).spawn(n)[i]``), delayed by one inner step if one entry asks."""
+    """What the controller measures: the state plus the scenario's noise (each noise entry draws
+    from its own stream), delayed by one inner step if one entry asks."""
 
-    def __init__(self, noises: list, seed: int):
-        streams = np.random.SeedSequence(seed).spawn(len(noises))
+    def __init__(self, noises: list, streams: list):
         self._noises = [
             (n.std(), np.random.default_rng(s)) for n, s in zip(noises, streams, strict=True)
         ]

@@ -494,3 +494,51 @@ def _waypoints(cfg):
 
 
 _REFERENCES["waypoints"] = _waypoints
+
+
+class CsvReference(ReferenceBase):
+    """Time-stamped positions (and optionally yaw) from a CSV file, fitted to C4.
+
+    Columns ``t`` [s], ``x``, ``y``, ``z`` [m] and optionally ``psi`` [rad] (a header row names
+    them). Each is interpolated by a quintic spline (C4) at rest at both ends (first and second
+    derivatives zero), so the four derivatives the loops need are exact for the fitted curve.
+    Without a ``psi`` column the yaw is ``yaw_value``.
+    """
+
+    def __init__(self, path, yaw_value: float = 0.0):
+        from scipy.interpolate import make_interp_spline
+
+        data = np.genfromtxt(path, delimiter=",", names=True)
+        names = data.dtype.names or ()
+        for col in ("t", "x", "y", "z"):
+            if col not in names:
+                raise ValueError(f"{path}: needs columns t, x, y, z (found {list(names)})")
+        t = np.asarray(data["t"], dtype=float)
+        if t.size < 6 or np.any(np.diff(t) <= 0) or not np.all(np.isfinite(t)):
+            raise ValueError(f"{path}: t must be at least 6 increasing finite times")
+        self.t0, self.duration = float(t[0]), float(t[-1])
+        rest = ([(1, 0.0), (2, 0.0)], [(1, 0.0), (2, 0.0)])
+        cols = ["x", "y", "z"] + (["psi"] if "psi" in names else [])
+        self._splines = []
+        for col in cols:
+            v = np.asarray(data[col], dtype=float)
+            if not np.all(np.isfinite(v)):
+                raise ValueError(f"{path}: column {col} has non-finite values")
+            sp = make_interp_spline(t, v, k=5, bc_type=rest)
+            self._splines.append([sp.derivative(k) if k else sp for k in range(5)])
+        self.yaw_value = float(yaw_value)
+
+    def __call__(self, t: float) -> np.ndarray:
+        t = min(max(float(t), self.t0), self.duration)
+        out = np.zeros((4, 5))
+        out[3, 0] = self.yaw_value
+        for row, derivs in enumerate(self._splines):
+            out[row] = [float(d(t)) for d in derivs]
+        return out
+
+
+def _csv(cfg):
+    return CsvReference(cfg.file, cfg.yaw_value)
+
+
+_REFERENCES["csv"] = _csv

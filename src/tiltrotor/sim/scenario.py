@@ -20,6 +20,7 @@ __all__ = [
     "Step",
     "Sine",
     "Noise",
+    "Wind",
     "DISTURBANCE_TYPES",
     "load_scenario",
     "shipped_scenarios",
@@ -126,6 +127,20 @@ class WaypointsTrajectory:
     type: str = spec("waypoints", choices=("waypoints",))
 
 
+@dataclass(frozen=True)
+class CsvTrajectory:
+    """Time-stamped positions from a CSV file (columns t, x, y, z and optionally psi), fitted to
+    C4 (quintic splines at rest at both ends)."""
+
+    file: str = spec(doc="path of the CSV file")
+    yaw_value: float = spec(0.0, doc="rad (without a psi column)")
+    type: str = spec("csv", choices=("csv",))
+
+    def validate(self, prefix: str) -> None:
+        if not Path(self.file).is_file():
+            raise ConfigError(f"{prefix}.file: no such file {self.file!r}")
+
+
 #: ``[trajectory] type = ...`` -> its table layout.
 TRAJECTORY_TYPES = {
     "square": SquareTrajectory,
@@ -134,6 +149,7 @@ TRAJECTORY_TYPES = {
     "helix": HelixTrajectory,
     "lemniscate": LemniscateTrajectory,
     "waypoints": WaypointsTrajectory,
+    "csv": CsvTrajectory,
 }
 TrajectoryConfig = (
     SquareTrajectory
@@ -142,6 +158,7 @@ TrajectoryConfig = (
     | HelixTrajectory
     | LemniscateTrajectory
     | WaypointsTrajectory
+    | CsvTrajectory
 )
 
 
@@ -238,9 +255,32 @@ class Noise:
         return np.array(q + dq)
 
 
+@dataclass(frozen=True)
+class Wind:
+    """A mean wind of ``mean_speed`` blowing towards ``direction`` plus Dryden turbulence
+    (MIL-HDBK-1797, low altitude) of the given intensity, acting through quadratic drag on the
+    vehicle and on the load (drag areas in the plant parameters). Seeded from
+    ``simulation.seed``; built for the run by :meth:`prepare`."""
+
+    mean_speed: float = spec(ge=0, doc="m/s")
+    direction: float = spec(0.0, doc="deg: the direction the wind blows towards, from +x")
+    intensity: str = spec("light", choices=("none", "light", "moderate", "severe"))
+    height: float = spec(10.0, gt=0, doc="m above ground for the turbulence scales")
+    type: str = spec("wind", choices=("wind",))
+
+    def force(self, t: float, x=None) -> np.ndarray:
+        raise RuntimeError("wind: call prepare() to build the run's wind field first")
+
+    def prepare(self, params, duration: float, dt: float, rng):
+        """The run's :class:`tiltrotor.sim.wind.WindDrag` (turbulence generated once)."""
+        from .wind import WindDrag
+
+        return WindDrag(self, params, duration, dt, rng)
+
+
 #: ``[[disturbance]] type = ...`` -> its table layout (``pulse`` for files without ``type``).
-DISTURBANCE_TYPES = {"pulse": Pulse, "step": Step, "sine": Sine, "noise": Noise}
-DisturbanceConfig = Pulse | Step | Sine | Noise
+DISTURBANCE_TYPES = {"pulse": Pulse, "step": Step, "sine": Sine, "noise": Noise, "wind": Wind}
+DisturbanceConfig = Pulse | Step | Sine | Noise | Wind
 
 
 #: Longest run [s]: the logs are preallocated (one hour at 12 ms is 300k samples, about 0.2 GB).

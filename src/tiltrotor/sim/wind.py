@@ -1,0 +1,110 @@
+"""Wind: a mean wind plus Dryden turbulence (MIL-HDBK-1797, low-altitude form), acting through
+quadratic drag on the vehicle and on the load.
+
+The turbulence velocities are white noise through the Dryden shaping filters, discretised exactly
+(zero-order hold) on the inner-step grid and generated once, before the run, from the scenario's
+seed: the disturbance is then a pure function of time and state, identical on repeat.
+"""
+
+from __future__ import annotations
+
+import math
+from functools import cache
+
+import casadi as ca
+import numpy as np
+import scipy.signal
+
+from ..model.compiled import compile_native
+from ..model.dynamics import pack_parameters, symbolic_model
+
+__all__ = ["W20", "dryden_parameters", "dryden_series", "WindDrag"]
+
+_FT = 0.3048
+#: Wind speed at 20 ft [m/s] by turbulence intensity (MIL-HDBK-1797: 15, 30 and 45 knots).
+W20 = {"none": 0.0, "light": 15 * 0.514444, "moderate": 30 * 0.514444, "severe": 45 * 0.514444}
+
+
+def dryden_parameters(intensity: str, height: float) -> tuple[np.ndarray, np.ndarray]:
+    """Standard deviations sigma_u, sigma_v, sigma_w [m/s] and scale lengths L_u, L_v, L_w [m]
+    of the low-altitude Dryden model at ``height`` [m] (clamped to 10 ft ... 1000 ft)."""
+    h = min(max(height / _FT, 10.0), 1000.0)  # [ft]
+    sigma_w = 0.1 * W20[intensity]
+    k = 0.177 + 0.000823 * h
+    sigma_uv = sigma_w / k**0.4
+    L_uv = h / k**1.2 * _FT
+    L_w = h / 2.0 * _FT  # MIL-HDBK-1797: L_w = h / 2 (h in ft)
+    return np.array([sigma_uv, sigma_uv, sigma_w]), np.array([L_uv, L_uv, L_w])
+
+
+def dryden_series(n: int, dt: float, airspeed: float, intensity: str, height: float, rng):
+    """Turbulence velocities (n, 3) [m/s] along the mean wind, across it and vertical."""
+    sigma, L = dryden_parameters(intensity, height)
+    V = max(airspeed, 1.0)
+    out = np.zeros((n, 3))
+    if sigma[2] == 0.0:
+        return out
+    for axis in range(3):
+        tau = L[axis] / V
+        if axis == 0:  # H_u = sigma sqrt(2 L / (pi V)) / (1 + tau s)
+            num, den = [sigma[0] * math.sqrt(2 * L[0] / (math.pi * V))], [tau, 1.0]
+        else:  # H_v, H_w = sigma sqrt(L / (pi V)) (1 + sqrt(3) tau s) / (1 + tau s)^2
+            g = sigma[axis] * math.sqrt(L[axis] / (math.pi * V))
+            num, den = [g * math.sqrt(3) * tau, g], [tau * tau, 2 * tau, 1.0]
+        A, B, C, D, _ = scipy.signal.cont2discrete(scipy.signal.tf2ss(num, den), dt, "zoh")
+        b, a = scipy.signal.ss2tf(A, B, C, D)
+        # The Dryden spectra are one-sided in omega (their integral over [0, inf) is sigma^2):
+        # the white noise held over dt then has variance pi / dt.
+        w = rng.standard_normal(n) * math.sqrt(math.pi / dt)
+        out[:, axis] = scipy.signal.lfilter(b[0], a, w)
+    return out
+
+
+@cache
+def _load_velocity_function():
+    m = symbolic_model()
+    pos = m.positions[3]
+    return ca.Function("load_velocity", [m.q, m.dq, m.p], [ca.jtimes(pos, m.q, m.dq)])
+
+
+class WindDrag:
+    """Mean wind plus turbulence, as drag forces: ``force(t, x)`` on the vehicle and
+    ``load_force(t, x)`` on the load [N], F = 0.5 rho C_d A |v_w - v| (v_w - v).
+
+    Parameters
+    ----------
+    config : scenario ``[[disturbance]] type = "wind"`` table
+    params : PlantParameters
+        The flown vehicle (drag areas, air density, geometry for the load velocity).
+    duration, dt : float
+        Length of the run and inner step [s] (the turbulence grid).
+    rng : numpy.random.Generator
+    """
+
+    def __init__(self, config, params, duration: float, dt: float, rng):
+        c = config
+        self.dt = dt
+        d = math.radians(c.direction)
+        self._axes = np.array(  # columns: along the wind, across it, vertical (inertial)
+            [[math.cos(d), -math.sin(d), 0.0], [math.sin(d), math.cos(d), 0.0], [0.0, 0.0, 1.0]]
+        )
+        n = int(math.ceil(duration / dt)) + 2
+        turb = dryden_series(n, dt, c.mean_speed, c.intensity, c.height, rng)
+        self._wind = c.mean_speed * self._axes[:, 0] + turb @ self._axes.T  # (n, 3) inertial
+        self._k_body = 0.5 * params.air_density * params.drag_area_body
+        self._k_load = 0.5 * params.air_density * params.drag_area_load
+        self._p = pack_parameters(params)
+        self._v_load = compile_native(_load_velocity_function())
+
+    def velocity(self, t: float) -> np.ndarray:
+        """Wind velocity at time t (inertial) [m/s]."""
+        k = min(max(int(t / self.dt), 0), self._wind.shape[0] - 1)
+        return self._wind[k]
+
+    def force(self, t: float, x: np.ndarray) -> np.ndarray:
+        rel = self.velocity(t) - x[10:13]
+        return self._k_body * np.linalg.norm(rel) * rel
+
+    def load_force(self, t: float, x: np.ndarray) -> np.ndarray:
+        rel = self.velocity(t) - self._v_load(x[:10], x[10:], self._p)
+        return self._k_load * np.linalg.norm(rel) * rel
