@@ -159,7 +159,7 @@ def test_disturbance_library_and_a_user_disturbance():
         check_disturbance(d, np.zeros(20))
     total = sum(d.force(2.0, None) for d in sc.disturbance)
     np.testing.assert_allclose(total, [2.0, 1.0, 0.5], atol=1e-12)  # step x, pulse y, sine z
-    assert set(DISTURBANCE_TYPES) == {"pulse", "step", "sine"}
+    assert {"pulse", "step", "sine", "wind", "noise"} <= set(DISTURBANCE_TYPES)
 
     class Gusty:
         """A user's disturbance: 1.5 N along y from 1 s on."""
