@@ -402,6 +402,12 @@ class WaypointsReference(ReferenceBase):
         self.durations = np.asarray(T, dtype=float)
         self.coef = np.stack([_minsnap_axis(self.points[:, j], self.durations) for j in range(3)])
         self.t_knots = np.concatenate([[0.0], np.cumsum(self.durations)])
+        P = np.polynomial.polynomial
+        # derivative coefficients per segment and order, once (not at every evaluation)
+        self._dcoef = [
+            [P.polyder(self.coef[:, i].T, k) if k else self.coef[:, i].T for k in range(5)]
+            for i in range(self.durations.size)
+        ]
 
     def _peaks(self) -> tuple[float, float]:
         v_peak = a_peak = 0.0
@@ -435,10 +441,8 @@ class WaypointsReference(ReferenceBase):
 
     def _position_jet(self, t: float) -> np.ndarray:
         i, tau = self._segment(t)
-        c = self.coef[:, i]  # (3, 10)
         out = np.zeros((3, 5))
-        for order in range(5):
-            d = np.polynomial.polynomial.polyder(c.T, order) if order else c.T
+        for order, d in enumerate(self._dcoef[i]):
             out[:, order] = np.polynomial.polynomial.polyval(tau, d) / self.durations[i] ** order
         return out
 
