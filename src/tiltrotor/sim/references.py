@@ -59,6 +59,31 @@ class ReferenceBase:
         """[x, dx, d2x], [y, dy, d2y] at t, shape (2, 3)."""
         return self(t)[0:2, 0:3]
 
+    # yaw helpers of the references that have yaw, yaw_value, look_at, _position_jet, _yaw_jet
+    def _fixed_or_look_at(self, t: float) -> np.ndarray:
+        if self.yaw == "fixed":
+            out = np.zeros(5)
+            out[0] = self.yaw_value
+            return out
+        p = self._position_jet(t)
+        dx, dy = -p[0], -p[1]
+        dx[0] += self.look_at[0]
+        dy[0] += self.look_at[1]
+        return jets.atan2(dy, dx)
+
+    def _init_yaw_table(self, dt: float = 0.01) -> None:
+        """The yaw must be continuous: a table of the unwrapped yaw picks atan2's branch."""
+        self._dt_tab = dt
+        n_tab = max(2, int(np.ceil(self.duration / dt)) + 1)
+        raw = [self._yaw_jet(min(k * dt, self.duration))[0] for k in range(n_tab)]
+        self._yaw_tab = np.unwrap(raw)
+
+    def _unwrapped_yaw(self, t: float) -> np.ndarray:
+        yaw = self._yaw_jet(t)
+        k = min(int(round(t / self._dt_tab)), self._yaw_tab.size - 1)
+        yaw[0] += 2 * math.pi * round((self._yaw_tab[k] - yaw[0]) / (2 * math.pi))
+        return yaw
+
 
 class SquareReference(ReferenceBase):
     """The paper's square: corners (0,0), (s,0), (s,s), (0,s), rest to rest on each leg with a C4
@@ -229,29 +254,15 @@ class PathReference(ReferenceBase):
         self.path, self.profile, self.yaw = path, profile, yaw
         self.yaw_value, self.look_at = float(yaw_value), np.asarray(look_at, dtype=float)
         self.duration = profile.end + hold
-        # The yaw must be continuous: a table of the unwrapped yaw picks atan2's branch.
-        self._dt_tab = 0.01
-        n_tab = max(2, int(np.ceil(self.duration / self._dt_tab)) + 1)
-        raw = np.array(
-            [self._yaw_jet(min(k * self._dt_tab, self.duration))[0] for k in range(n_tab)]
-        )
-        self._yaw_tab = np.unwrap(raw)
+        self._init_yaw_table()
 
     def _position_jet(self, t: float) -> np.ndarray:
         s = self.profile.jet(t)
         return jets.compose(self.path.jet(s[0], 4), s)
 
     def _yaw_jet(self, t: float) -> np.ndarray:
-        if self.yaw == "fixed":
-            out = np.zeros(5)
-            out[0] = self.yaw_value
-            return out
-        if self.yaw == "look-at":
-            p = self._position_jet(t)
-            dx, dy = -p[0], -p[1]
-            dx[0] += self.look_at[0]
-            dy[0] += self.look_at[1]
-            return jets.atan2(dy, dx)
+        if self.yaw != "head-on":
+            return self._fixed_or_look_at(t)
         s = self.profile.jet(t)
         tangent = self.path.jet(s[0], 5)[:, 1:]  # dp/ds and its four s-derivatives
         return jets.compose(jets.atan2(tangent[1], tangent[0]), s)
@@ -260,10 +271,7 @@ class PathReference(ReferenceBase):
         t = min(max(float(t), 0.0), self.duration)
         out = np.zeros((4, 5))
         out[0:3] = self._position_jet(t)
-        yaw = self._yaw_jet(t)
-        k = min(int(round(t / self._dt_tab)), self._yaw_tab.size - 1)
-        yaw[0] += 2 * math.pi * round((self._yaw_tab[k] - yaw[0]) / (2 * math.pi))
-        out[3] = yaw
+        out[3] = self._unwrapped_yaw(t)
         return out
 
 
@@ -392,11 +400,7 @@ class WaypointsReference(ReferenceBase):
         self.durations = T
         self.t_knots = self.start + np.concatenate([[0.0], np.cumsum(T)])
         self.duration = self.t_knots[-1] + self.hold
-        if yaw != "fixed":
-            self._dt_tab = 0.01
-            n_tab = max(2, int(np.ceil(self.duration / self._dt_tab)) + 1)
-            raw = [self._yaw_jet(min(i * self._dt_tab, self.duration))[0] for i in range(n_tab)]
-            self._yaw_tab = np.unwrap(raw)
+        self._init_yaw_table()
 
     def _fit(self, T: np.ndarray) -> None:
         self.durations = np.asarray(T, dtype=float)
@@ -447,16 +451,8 @@ class WaypointsReference(ReferenceBase):
         return out
 
     def _yaw_jet(self, t: float) -> np.ndarray:
-        if self.yaw == "fixed":
-            out = np.zeros(5)
-            out[0] = self.yaw_value
-            return out
-        if self.yaw == "look-at":
-            p = self._position_jet(t)
-            dx, dy = -p[0], -p[1]
-            dx[0] += self.look_at[0]
-            dy[0] += self.look_at[1]
-            return jets.atan2(dy, dx)
+        if self.yaw != "head-on":
+            return self._fixed_or_look_at(t)
         # head-on: the velocity polynomial deflated by its zeros of order 4 at the rest points,
         # so its direction is defined (and smooth) there too
         i, tau = self._segment(t)
@@ -481,11 +477,7 @@ class WaypointsReference(ReferenceBase):
         out[0:3] = self._position_jet(t)
         if not (self.start < t < self.t_knots[-1]):
             out[0:3, 1:] = 0.0
-        yaw = self._yaw_jet(t)
-        if self.yaw != "fixed":
-            k = min(int(round(t / self._dt_tab)), self._yaw_tab.size - 1)
-            yaw[0] += 2 * math.pi * round((self._yaw_tab[k] - yaw[0]) / (2 * math.pi))
-        out[3] = yaw
+        out[3] = self._unwrapped_yaw(t)
         return out
 
 
