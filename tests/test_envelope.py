@@ -148,3 +148,19 @@ def test_quick_envelope_recovers_and_stops_cleanly(design):
     assert 0.2 < fe["dx"] < 3 and 0.1 < fe["dgamma_2"] < 1
     assert len(env["roa"]["points"]) == 15
     assert json.loads(json.dumps(env, default=float))  # serialisable
+
+
+@pytest.mark.parametrize(
+    "position,gamma",
+    [((-0.18, 0.25, -0.24), (-0.08, -0.28)), ((0.6, -0.4, 0.0), (0.25, -0.25))],
+)
+def test_combined_offsets_and_swing_recover(position, gamma):
+    """Offsets and a load swing together (found by a random sweep: the rate-limit-free plan
+    once jumped the attitude by 0.3 rad and tilted past 1 rad in 0.34 s)."""
+    from tiltrotor.sim.envelope import _hover
+
+    res = run_closed_loop(_hover(load_scenario(), position, gamma))
+    m = res.metrics
+    assert m["status"] == "completed" and m["no_nan"]
+    err = np.linalg.norm(res["x"][:, 0:3] - res["ref"][:, 0:3], axis=1)
+    assert err[res["t"] > 12.0].max() < 0.05

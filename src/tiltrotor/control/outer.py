@@ -308,8 +308,9 @@ class OuterController:
         # The MPC keeps g in V minus K R; a fallback (K e alone) must respect V as well.
         V = np.asarray(self.cfg.V)
         d_ups = np.clip(d_ups, -V, V)
-        if self.cfg.rate_limit > 0 and sol.fallback:
-            # a fallback respects the rate limit too: no command jump the inner loop cannot fly
+        if self.cfg.rate_limit > 0 and (sol.fallback or self.mpc.rate_dropped):
+            # a fallback, or a plan found only without the rate rows, respects the rate limit
+            # too: no command jump the inner loop cannot fly
             lim = self.cfg.rate_limit
             d_ups = np.clip(d_ups, self._dups_prev - lim, self._dups_prev + lim)
         self._dups_prev = d_ups
