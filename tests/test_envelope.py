@@ -164,3 +164,15 @@ def test_combined_offsets_and_swing_recover(position, gamma):
     assert m["status"] == "completed" and m["no_nan"]
     err = np.linalg.norm(res["x"][:, 0:3] - res["ref"][:, 0:3], axis=1)
     assert err[res["t"] > 12.0].max() < 0.05
+
+
+def test_attitude_commands_stay_within_the_configured_tilt(design, plant):
+    import dataclasses
+
+    cfg = dataclasses.replace(design.config.outer, tilt_max=0.1)
+    outer = OuterController(plant.params, dataclasses.replace(design.outer, config=cfg))
+    x = design.trim.x.copy()
+    x[0] = 1.5  # far off: the MPC would command more than 0.1 rad
+    out = outer.step(x, np.zeros((2, 3)), design.trim.u)
+    assert max(abs(out.phi_d), abs(out.theta_d)) <= 0.1 + 1e-15
+    assert outer.stats.attitude_saturated == 1

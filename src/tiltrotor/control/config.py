@@ -67,6 +67,9 @@ class OuterConfig:
     load_reference: str = spec("hover", choices=("hover", "accelerated"))
     delay_steps: int = spec(0, ge=0, le=1, doc="outer steps the shaped attitude lags (predicted)")
     rate_limit: float = spec(0.0, ge=0, doc="N per outer step: |change of Delta Upsilon| (0: none)")
+    tilt_max: float = spec(
+        0.5, gt=0, le=0.5, doc="rad: |phi_d|, |theta_d| of the command, inside E's 0.5"
+    )
 
     def validate(self, prefix: str) -> None:
         if self.Nc > self.Np:

@@ -318,6 +318,9 @@ class OuterController:
         ups = Rt.T @ ups_h
         self._ups_prev = ups
         phi_d, theta_d, sat = self.inversion(ups, x, u)
+        lim = self.cfg.tilt_max  # the inner loop is only asked for attitudes it can fly
+        if abs(phi_d) > lim or abs(theta_d) > lim:
+            phi_d, theta_d, sat = min(max(phi_d, -lim), lim), min(max(theta_d, -lim), lim), True
         require_finite("outer loop output", phi_d=phi_d, theta_d=theta_d, upsilon=ups)
         st.attitude_saturated += int(sat)
         self.integral = self.integral + self.lpv.Ts * (x[0:2] - ref[:, 0])
