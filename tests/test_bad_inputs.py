@@ -187,3 +187,45 @@ def test_the_flown_plant_enforces_its_own_limits(plant):
 def test_json_output_is_strict():
     text = _dumps({"a": float("nan"), "b": [1.0, float("inf")], "c": "x"})
     assert json.loads(text) == {"a": None, "b": [1.0, None], "c": "x"}
+
+
+def test_open_loop_tumble_stops_cleanly_and_keeps_its_data(tmp_path):
+    import xarray as xr
+
+    proc = _cli("openloop", "--out", tmp_path, "--duration", "3")
+    assert proc.returncode == 3 and "Traceback" not in proc.stderr
+    assert proc.stderr.strip().startswith("tiltrotor: lost control at t = ")
+    with xr.open_dataset(tmp_path / "openloop.nc") as ds:
+        assert ds.attrs["status"] == "diverged" and list(ds["x"].dims) == ["time", "state"]
+        assert np.isfinite(ds["x"].values).all() and ds["time"].size > 10
+    ok = _cli("openloop", "--out", tmp_path / "short", "--duration", "1")
+    assert ok.returncode == 0, ok.stderr
+
+
+def test_plug_in_controllers_are_checked(design, plant):
+    from tiltrotor.control.cascade import CascadeController
+    from tiltrotor.interfaces import ConformanceError, check_controller, check_outer_loop
+    from tiltrotor.sim import load_scenario, run_closed_loop
+
+    check_controller(CascadeController(plant.params, design), design.trim)
+
+    class NaNOuter:
+        def reset(self):
+            pass
+
+        def step(self, x, planar, u):
+            return np.array([np.nan, 0.0]), {}
+
+    class NoInfo:
+        def reset(self, trim):
+            pass
+
+        def step(self, t, x, reference):
+            return np.zeros(4)
+
+    with pytest.raises(ConformanceError, match="not finite"):
+        check_outer_loop(NaNOuter(), design.trim)
+    with pytest.raises(ConformanceError, match="not finite"):
+        CascadeController(plant.params, design, outer=NaNOuter())
+    with pytest.raises(ConformanceError, match="info dict"):
+        run_closed_loop(load_scenario().shortened(1.0), controller=NoInfo())

@@ -43,12 +43,32 @@ def _cmd_openloop(args) -> int:
     x0 = tr.x.copy()
     x0[10 + 8] = args.swing  # initial load swing rate dgamma_1 [rad/s]
     sim = plant.simulator(dt=args.dt)
-    t, X = sim.simulate(x0, tr.u, duration=args.duration, T=0.012)
+    out = Path(args.out)
+    _check_writable_dir(out, "--out")
+    t, X = sim.simulate(x0, tr.u, duration=args.duration, T=0.012, stop=True)
+    lost = t.size < int(round(args.duration / 0.012)) + 1  # stopped early: non-finite state
     print(f"Open-loop run at the trim inputs, load kicked with dgamma_1 = {args.swing} rad/s")
     print(f"{'t [s]':>6} " + " ".join(f"{n:>9}" for n in Q_NAMES))
     for k in range(0, len(t), max(1, len(t) // 10)):
         print(f"{t[k]:6.2f} " + " ".join(f"{v:9.4f}" for v in X[k, :10]))
     print("(no controller: the vehicle drifts away from hover, as an unstable open loop should)")
+    from .sim.results import run_dataset
+
+    meta = {
+        "status": "diverged" if lost else "completed",
+        "swing_rate": args.swing,
+        "plant_dt": args.dt,
+        "parameters": _dumps(plant.params.to_dict()),
+    }
+    run_dataset(t, X, tr.u, "openloop", meta).to_netcdf(out / "openloop.nc", engine="netcdf4")
+    print(f"results: {out / 'openloop.nc'}")
+    if lost:
+        print(
+            f"tiltrotor: lost control at t = {t[-1] + 0.012:.3f} s: the open-loop state became "
+            "non-finite (the vehicle tumbled)",
+            file=sys.stderr,
+        )
+        return EXIT_LOST_CONTROL
     return 0
 
 
@@ -329,6 +349,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--duration", type=float, default=3.0, help="[s]")
     p.add_argument("--swing", type=float, default=0.5, help="initial dgamma_1 [rad/s]")
     p.add_argument("--dt", type=float, default=1e-3, help="RK4 step [s]")
+    p.add_argument("--out", default="results/openloop", help="directory of openloop.nc")
     p.set_defaults(func=_cmd_openloop)
     p = sub.add_parser("hover", help="inner loop alone: step responses on the full plant")
     p.add_argument("--params", default=None)

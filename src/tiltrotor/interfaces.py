@@ -20,6 +20,8 @@ __all__ = [
     "ConformanceError",
     "check_reference",
     "check_disturbance",
+    "check_controller",
+    "check_outer_loop",
 ]
 
 
@@ -145,3 +147,64 @@ def check_disturbance(dist: Any, x: np.ndarray, times=None) -> None:
                 problems.append(f"disturbance.{name}({t:g}) differs on repeat")
     if problems:
         raise ConformanceError("; ".join(problems[:10]))
+
+
+def _check_step_output(name: str, out, size: int) -> list[str]:
+    problems = []
+    if not (isinstance(out, tuple) and len(out) == 2 and isinstance(out[1], dict)):
+        return [f"{name}: must return (array, info dict)"]
+    arr = np.asarray(out[0])
+    if arr.shape != (size,):
+        problems.append(f"{name}: output shape {arr.shape}, expected ({size},)")
+    elif not np.isfinite(arr).all():
+        problems.append(f"{name}: output not finite")
+    return problems
+
+
+def check_controller(
+    controller: Any, trim: Any, reference: np.ndarray | None = None, steps: int = 12
+) -> None:
+    """Check a :class:`Controller`: after ``reset(trim)``, ``step(t, x, reference)`` returns a
+    finite input (4,) and a dict, for ``steps`` steps at the trim; a second reset gives the same
+    outputs again. Raises :class:`ConformanceError`."""
+    ref = np.zeros((4, 5)) if reference is None else np.asarray(reference, dtype=float)
+    if reference is None:
+        ref[0:3, 0] = trim.q[0:3]
+        ref[3, 0] = trim.q[5]
+
+    def run() -> list[np.ndarray]:
+        controller.reset(trim)
+        outs = []
+        for k in range(steps):
+            out = controller.step(k * 0.012, trim.x, ref)
+            problems = _check_step_output(f"controller.step (step {k})", out, 4)
+            if problems:
+                raise ConformanceError("; ".join(problems))
+            outs.append(np.array(out[0], dtype=float))
+        return outs
+
+    first, second = run(), run()
+    if any(not np.array_equal(a, b) for a, b in zip(first, second, strict=True)):
+        raise ConformanceError("controller: a second reset(trim) does not give the same outputs")
+
+
+def check_outer_loop(outer: Any, trim: Any, steps: int = 4) -> None:
+    """Check an :class:`OuterLoop`: after ``reset()``, ``step(x, planar_reference, u)`` returns a
+    finite attitude command (2,) and a dict at the trim, the same after a second reset."""
+    planar = np.zeros((2, 3))
+    planar[:, 0] = trim.q[0:2]
+
+    def run() -> list[np.ndarray]:
+        outer.reset()
+        outs = []
+        for k in range(steps):
+            out = outer.step(trim.x, planar, trim.u)
+            problems = _check_step_output(f"outer.step (step {k})", out, 2)
+            if problems:
+                raise ConformanceError("; ".join(problems))
+            outs.append(np.array(out[0], dtype=float))
+        return outs
+
+    first, second = run(), run()
+    if any(not np.array_equal(a, b) for a, b in zip(first, second, strict=True)):
+        raise ConformanceError("outer loop: a second reset() does not give the same outputs")

@@ -100,6 +100,10 @@ class CascadeController:
         config = config or design.config
         self.config = config
         self.inner = InnerController(params, design.inner)
+        if outer is not None:
+            from ..interfaces import check_outer_loop
+
+            check_outer_loop(outer, design.trim)
         self.outer = outer if outer is not None else TubeMPCOuterLoop(params, design)
         self.shaper = make_shaper(config)
         self.ratio = config.inner_steps_per_outer

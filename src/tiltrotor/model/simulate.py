@@ -186,11 +186,20 @@ class PlantSimulator:
         """State derivative [dq, ddq] (compiled), shape (20,)."""
         return _native_xdot()(x, u, _forces(d), self.p)
 
-    def simulate(self, x0, u, d=None, duration: float = 1.0, T: float = 0.012):
-        """Open-loop run with constant u, d. Returns (t, X) with X of shape (n+1, 20)."""
+    def simulate(self, x0, u, d=None, duration: float = 1.0, T: float = 0.012, stop=False):
+        """Open-loop run with constant u, d. Returns (t, X) with X of shape (n+1, 20).
+
+        With ``stop=True`` a state that becomes non-finite ends the run early instead of
+        raising: (t, X) then hold the intervals computed until then.
+        """
         n = int(round(duration / T))
         X = np.empty((n + 1, NX))
         X[0] = x0
         for k in range(n):
-            X[k + 1] = self.step(X[k], u, d, T)
+            try:
+                X[k + 1] = self.step(X[k], u, d, T)
+            except SimulationError:
+                if not stop:
+                    raise
+                return np.arange(k + 1) * T, X[: k + 1]
         return np.arange(n + 1) * T, X

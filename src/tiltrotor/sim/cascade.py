@@ -20,7 +20,14 @@ from ..control.cascade import CascadeController
 from ..control.config import ControllerConfig, load_controller_config
 from ..control.design import ControllerDesign, get_design
 from ..control.guards import ControllerInputError
-from ..interfaces import Controller, Disturbance, Reference, check_disturbance, check_reference
+from ..interfaces import (
+    Controller,
+    Disturbance,
+    Reference,
+    check_controller,
+    check_disturbance,
+    check_reference,
+)
 from ..model.params import ParameterError, PlantParameters, load_parameters
 from ..model.plant import Plant, TrimError
 from ..model.simulate import SimulationError
@@ -109,6 +116,8 @@ def run_closed_loop(
     trim = design.trim
     if controller is None:
         controller = CascadeController(params, design, config)
+    else:
+        check_controller(controller, trim)
     controller.reset(trim)
     Ts_i = config.inner.Ts
     ratio = config.inner_steps_per_outer

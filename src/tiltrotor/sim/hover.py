@@ -6,7 +6,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import xarray as xr
 
 from ..control.inner import InnerController, InnerDesign, InnerStats
 from .references import StepReference
@@ -25,25 +24,13 @@ class HoverResult:
 
     def save(self, path) -> Path:
         """NetCDF4 with named coordinates and units (the format of closed-loop results)."""
-        from .results import AXES
+        from .results import run_dataset
 
-        ds = xr.Dataset(
-            {
-                "x": (("time", "state"), self.x, {"long_name": "plant state [q, dq]"}),
-                "u": (("time", "input"), self.u, {"long_name": "applied input"}),
-                "y": (("time", "output"), self.y, {"long_name": "outputs"}),
-                "r": (("time", "output"), self.r, {"long_name": "references"}),
-            },
-            coords={
-                "time": ("time", self.t, {"units": "s"}),
-                "state": AXES["state"][0],
-                "state_units": ("state", AXES["state"][1]),
-                "input": AXES["input"][0],
-                "input_units": ("input", AXES["input"][1]),
-                "output": ["z", "phi", "theta", "psi"],
-                "output_units": ("output", ["m", "rad", "rad", "rad"]),
-            },
-            attrs={"format": "tiltrotor-hover-1", "kind": "hover run (inner loop alone)"},
+        ds = run_dataset(self.t, self.x, self.u, "hover", {"description": "inner loop alone"})
+        ds["y"] = (("time", "output"), self.y, {"long_name": "outputs"})
+        ds["r"] = (("time", "output"), self.r, {"long_name": "references"})
+        ds = ds.assign_coords(
+            output=["z", "phi", "theta", "psi"], output_units=("output", ["m", "rad", "rad", "rad"])
         )
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)

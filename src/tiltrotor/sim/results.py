@@ -26,6 +26,7 @@ __all__ = [
     "VARIABLES",
     "AXES",
     "to_dataset",
+    "run_dataset",
     "from_dataset",
     "high_frequency_rms",
     "HF_CUTOFF",
@@ -136,6 +137,29 @@ def to_dataset(arrays: dict, meta: dict):
         if key in meta:
             attrs[key] = meta[key]
     return xr.Dataset(data, coords=coords, attrs=attrs)
+
+
+def run_dataset(t, x, u, kind: str, attrs: dict | None = None):
+    """A plain run (hover, open loop) as a Dataset with the closed loop's named axes: states
+    (n, 20) and inputs (n, 4) or (4,) on the time base t [s]."""
+    import xarray as xr
+
+    u = np.asarray(u, dtype=float)
+    u = np.broadcast_to(u, (len(t), 4)) if u.ndim == 1 else u
+    return xr.Dataset(
+        {
+            "x": (("time", "state"), x, {"long_name": "plant state [q, dq]"}),
+            "u": (("time", "input"), u, {"long_name": "applied input"}),
+        },
+        coords={
+            "time": ("time", t, {"units": "s"}),
+            "state": AXES["state"][0],
+            "state_units": ("state", AXES["state"][1]),
+            "input": AXES["input"][0],
+            "input_units": ("input", AXES["input"][1]),
+        },
+        attrs={"format": f"tiltrotor-{kind}-1", "kind": kind, **(attrs or {})},
+    )
 
 
 def from_dataset(ds) -> tuple[dict, dict]:
