@@ -161,23 +161,16 @@ def _check_step_output(name: str, out, size: int) -> list[str]:
     return problems
 
 
-def check_controller(
-    controller: Any, trim: Any, reference: np.ndarray | None = None, steps: int = 12
-) -> None:
-    """Check a :class:`Controller`: after ``reset(trim)``, ``step(t, x, reference)`` returns a
-    finite input (4,) and a dict, for ``steps`` steps at the trim; a second reset gives the same
-    outputs again. Raises :class:`ConformanceError`."""
-    ref = np.zeros((4, 5)) if reference is None else np.asarray(reference, dtype=float)
-    if reference is None:
-        ref[0:3, 0] = trim.q[0:3]
-        ref[3, 0] = trim.q[5]
+def _check_repeatable(name: str, reset, step, size: int, steps: int) -> None:
+    """Run ``reset()`` then ``step(k)`` for k < steps twice: every output a finite (size,) array
+    with an info dict, and the second run identical to the first."""
 
     def run() -> list[np.ndarray]:
-        controller.reset(trim)
+        reset()
         outs = []
         for k in range(steps):
-            out = controller.step(k * 0.012, trim.x, ref)
-            problems = _check_step_output(f"controller.step (step {k})", out, 4)
+            out = step(k)
+            problems = _check_step_output(f"{name}.step (step {k})", out, size)
             if problems:
                 raise ConformanceError("; ".join(problems))
             outs.append(np.array(out[0], dtype=float))
@@ -185,7 +178,30 @@ def check_controller(
 
     first, second = run(), run()
     if any(not np.array_equal(a, b) for a, b in zip(first, second, strict=True)):
-        raise ConformanceError("controller: a second reset(trim) does not give the same outputs")
+        raise ConformanceError(f"{name}: a second reset does not give the same outputs")
+
+
+def check_controller(
+    controller: Any,
+    trim: Any,
+    reference: np.ndarray | None = None,
+    steps: int = 12,
+    dt: float = 0.012,
+) -> None:
+    """Check a :class:`Controller`: after ``reset(trim)``, ``step(t, x, reference)`` returns a
+    finite input (4,) and a dict, for ``steps`` steps of ``dt`` [s] at the trim; a second reset
+    gives the same outputs again. Raises :class:`ConformanceError`."""
+    ref = np.zeros((4, 5)) if reference is None else np.asarray(reference, dtype=float)
+    if reference is None:
+        ref[0:3, 0] = trim.q[0:3]
+        ref[3, 0] = trim.q[5]
+    _check_repeatable(
+        "controller",
+        lambda: controller.reset(trim),
+        lambda k: controller.step(k * dt, trim.x, ref),
+        4,
+        steps,
+    )
 
 
 def check_outer_loop(outer: Any, trim: Any, steps: int = 4) -> None:
@@ -193,18 +209,6 @@ def check_outer_loop(outer: Any, trim: Any, steps: int = 4) -> None:
     finite attitude command (2,) and a dict at the trim, the same after a second reset."""
     planar = np.zeros((2, 3))
     planar[:, 0] = trim.q[0:2]
-
-    def run() -> list[np.ndarray]:
-        outer.reset()
-        outs = []
-        for k in range(steps):
-            out = outer.step(trim.x, planar, trim.u)
-            problems = _check_step_output(f"outer.step (step {k})", out, 2)
-            if problems:
-                raise ConformanceError("; ".join(problems))
-            outs.append(np.array(out[0], dtype=float))
-        return outs
-
-    first, second = run(), run()
-    if any(not np.array_equal(a, b) for a, b in zip(first, second, strict=True)):
-        raise ConformanceError("outer loop: a second reset() does not give the same outputs")
+    _check_repeatable(
+        "outer loop", outer.reset, lambda k: outer.step(trim.x, planar, trim.u), 2, steps
+    )

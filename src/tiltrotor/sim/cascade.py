@@ -117,7 +117,7 @@ def run_closed_loop(
     if controller is None:
         controller = CascadeController(params, design, config)
     else:
-        check_controller(controller, trim)
+        check_controller(controller, trim, dt=config.inner.Ts)
     controller.reset(trim)
     Ts_i = config.inner.Ts
     ratio = config.inner_steps_per_outer
