@@ -59,16 +59,13 @@ class HoverTrajectory:
 _YAW = ("head-on", "fixed", "look-at")
 
 
-@dataclass(frozen=True)
-class CircleTrajectory:
-    """``laps`` of a circle flown rest to rest: the speed ramps up over ``ramp`` seconds."""
+@dataclass(frozen=True, kw_only=True)
+class _PathFlight:
+    """What every path flown rest to rest shares: placement, laps, speed ramps, hover before and
+    after, and the yaw mode."""
 
-    radius: float = spec(gt=0, doc="m")
-    speed: float = spec(gt=0, doc="m/s (cruise)")
     center: tuple[float, ...] = spec((0.0, 0.0), len=2, doc="m")
     altitude: float = spec(0.0, doc="m")
-    phase: float = spec(-math.pi / 2, doc="rad: start angle on the circle (default: below c)")
-    direction: int = spec(1, ge=-1, le=1, doc="1 counter-clockwise, -1 clockwise")
     laps: float = spec(1.0, gt=0)
     ramp: float = spec(3.0, gt=0, doc="s: speed ramp at both ends")
     start: float = spec(1.0, ge=0, doc="s of hover before the motion")
@@ -76,6 +73,16 @@ class CircleTrajectory:
     yaw: str = spec("head-on", choices=_YAW)
     yaw_value: float = spec(0.0, doc="rad (yaw = fixed)")
     look_at: tuple[float, ...] = spec((0.0, 0.0), len=2, doc="m (yaw = look-at)")
+
+
+@dataclass(frozen=True, kw_only=True)
+class CircleTrajectory(_PathFlight):
+    """``laps`` of a circle flown rest to rest: the speed ramps up over ``ramp`` seconds."""
+
+    radius: float = spec(gt=0, doc="m")
+    speed: float = spec(gt=0, doc="m/s (cruise)")
+    phase: float = spec(-math.pi / 2, doc="rad: start angle on the circle (default: below c)")
+    direction: int = spec(1, ge=-1, le=1, doc="1 counter-clockwise, -1 clockwise")
     type: str = spec("circle", choices=("circle",))
 
     def validate(self, prefix: str) -> None:
@@ -83,7 +90,7 @@ class CircleTrajectory:
             raise ConfigError(f"{prefix}.direction: expected 1 or -1")
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class HelixTrajectory(CircleTrajectory):
     """A circle that climbs ``climb`` metres per lap."""
 
@@ -91,22 +98,13 @@ class HelixTrajectory(CircleTrajectory):
     type: str = spec("helix", choices=("helix",))
 
 
-@dataclass(frozen=True)
-class LemniscateTrajectory:
+@dataclass(frozen=True, kw_only=True)
+class LemniscateTrajectory(_PathFlight):
     """Figure eight (lemniscate of Gerono) of ``width`` x ``height``, ``period`` s per loop."""
 
     width: float = spec(gt=0, doc="m")
     height: float = spec(gt=0, doc="m")
     period: float = spec(gt=0, doc="s per loop at cruise")
-    center: tuple[float, ...] = spec((0.0, 0.0), len=2, doc="m")
-    altitude: float = spec(0.0, doc="m")
-    laps: float = spec(1.0, gt=0)
-    ramp: float = spec(3.0, gt=0, doc="s: speed ramp at both ends")
-    start: float = spec(1.0, ge=0, doc="s")
-    hold: float = spec(2.0, ge=0, doc="s")
-    yaw: str = spec("head-on", choices=_YAW)
-    yaw_value: float = spec(0.0, doc="rad")
-    look_at: tuple[float, ...] = spec((0.0, 0.0), len=2, doc="m")
     type: str = spec("lemniscate", choices=("lemniscate",))
 
 
