@@ -18,7 +18,7 @@ import typing
 from pathlib import Path
 from typing import Any
 
-__all__ = ["ConfigError", "spec", "from_table", "read_toml", "to_table"]
+__all__ = ["ConfigError", "spec", "from_table", "read_toml", "to_table", "set_path"]
 
 
 class ConfigError(ValueError):
@@ -97,6 +97,8 @@ def _value(name: str, tp: Any, v: Any, meta: dict) -> Any:
         if dataclasses.is_dataclass(inner):
             return tuple(from_table(inner, e, f"{name}[{i}]") for i, e in enumerate(v))
         return tuple(_value(f"{name}[{i}]", inner, e, meta) for i, e in enumerate(v))
+    if tp is Any:  # validated where it is applied (e.g. by set_path and from_table)
+        return v
     if tp is float:
         return _number(name, v, meta)
     if tp is int:
@@ -158,3 +160,39 @@ def to_table(obj: Any) -> Any:
     if isinstance(obj, dict):
         return {k: to_table(v) for k, v in obj.items()}
     return obj
+
+
+def set_path(table: dict, path: str, value: Any, prefix: str = "") -> None:
+    """Set ``table[a][b][i]`` for the dotted ``path`` ``"a.b.i"`` (list entries by index).
+
+    Only existing entries can be set, so that a typo is an error naming the path, not a new key
+    that nothing reads (the table is validated again afterwards).
+
+    Raises
+    ------
+    ConfigError
+        If a step of ``path`` does not exist.
+    """
+    keys = path.split(".")
+    node: Any = table
+    for depth, key in enumerate(keys):
+        here = ".".join(keys[: depth + 1])
+        last = depth == len(keys) - 1
+        if isinstance(node, dict):
+            if key not in node:
+                raise ConfigError(f"{prefix}{here}: no such entry")
+            if last:
+                node[key] = value
+            else:
+                node = node[key]
+        elif isinstance(node, list):
+            if not key.isdigit() or int(key) >= len(node):
+                raise ConfigError(f"{prefix}{here}: no such entry (a list of {len(node)})")
+            if last:
+                node[int(key)] = value
+            else:
+                node = node[int(key)]
+        else:
+            raise ConfigError(
+                f"{prefix}{here}: no such entry ({'.'.join(keys[:depth])} is a value)"
+            )

@@ -334,6 +334,109 @@ def _cmd_envelope(args) -> int:
     return 0 if env["all_recovered"] else 1
 
 
+def _plan(args, controllers=None):
+    from .sim.campaign import Plan, load_campaign
+
+    campaign, base_dir = load_campaign(args.campaign)
+    if controllers is None and args.controllers:
+        controllers = [c.strip() for c in args.controllers.split(",") if c.strip()]
+    if args.runs is not None and args.runs < 1:
+        raise ValueError(f"--runs: must be >= 1, got {args.runs}")
+    if args.workers is not None and args.workers < 1:
+        raise ValueError(f"--workers: must be >= 1, got {args.workers}")
+    plan = Plan(campaign, base_dir, runs=args.runs, controllers=controllers)
+    store = Path(args.store or Path("results") / f"campaign-{Path(args.campaign).stem}")
+    return plan, store
+
+
+def _execute_campaign(args, plan, store):
+    from .sim.campaign import CampaignInterrupted, run_campaign
+
+    n = plan.n_runs * len(plan.controller_names)
+    print(
+        f"campaign {args.campaign}: {plan.n_runs} runs x {len(plan.controller_names)} "
+        f"controllers ({', '.join(plan.controller_names)}) = {n} flights -> {store}"
+    )
+    try:
+        return run_campaign(
+            plan,
+            store,
+            workers=args.workers,
+            scheduler=args.scheduler,
+            resume=args.resume,
+            progress=not args.quiet,
+        )
+    except CampaignInterrupted as exc:
+        print(f"tiltrotor: {exc}", file=sys.stderr)
+        return None
+
+
+def _cmd_campaign(args) -> int:
+    """Run a campaign on Dask; print its summary."""
+    from .sim.campaign import markdown_table, summary_table
+
+    plan, store = _plan(args)
+    df = _execute_campaign(args, plan, store)
+    if df is None:
+        return EXIT_INTERRUPTED
+    print(markdown_table(summary_table(df)))
+    print(f"store: {store} ({len(df)} rows; `tiltrotor campaign-report {store}`)")
+    return 0
+
+
+def _cmd_campaign_report(args) -> int:
+    from .plots.campaign import campaign_report
+    from .sim.campaign import markdown_table
+
+    out = campaign_report(args.store, args.out)
+    print(markdown_table(out["summary"]))
+    for f in out["files"]:
+        print(f"wrote {f}")
+    return 0
+
+
+def _cmd_compare(args) -> int:
+    """Fly a campaign with several controllers; the side-by-side table."""
+    from .sim.campaign import REPORT_DIR, compare_table, markdown_table
+
+    controllers = [c.strip() for c in args.controllers.split(",") if c.strip()]
+    plan, store = _plan(args, controllers)
+    if args.store is None:
+        store = store.with_name(store.name + "-compare-" + "-".join(controllers))
+    df = _execute_campaign(args, plan, store)
+    if df is None:
+        return EXIT_INTERRUPTED
+    table = compare_table(df)
+    text = markdown_table(table)
+    print(text)
+    out = store / REPORT_DIR
+    out.mkdir(exist_ok=True)
+    table.to_csv(out / "compare.csv", index=False)
+    (out / "compare.md").write_text(text + "\n")
+    print(f"wrote {out / 'compare.csv'} and {out / 'compare.md'}")
+    return 0
+
+
+def _campaign_options(p, controllers_help: str) -> None:
+    p.add_argument("campaign", help="campaign TOML or shipped name (montecarlo, envelope)")
+    p.add_argument("--runs", type=int, default=None, help="Monte-Carlo draws per grid point")
+    p.add_argument(
+        "--workers", type=int, default=None, help="LocalCluster workers (default: cores)"
+    )
+    p.add_argument(
+        "--scheduler", default=None, help="address of a Dask scheduler (tcp://host:8786)"
+    )
+    p.add_argument("--store", default=None, help="Parquet store directory")
+    p.add_argument("--resume", action="store_true", help="continue the store, skip stored runs")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument(
+        "--controllers",
+        default=None,
+        required=controllers_help.startswith("!"),
+        help=controllers_help.lstrip("!"),
+    )
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="tiltrotor", description=__doc__)
     sub = ap.add_subparsers(dest="command", required=True)
@@ -400,6 +503,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="results")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=_cmd_robustness)
+
+    p = sub.add_parser("campaign", help="many flights under sampled uncertainty, on Dask")
+    _campaign_options(p, "comma-separated controller names (default: the campaign's)")
+    p.set_defaults(func=_cmd_campaign)
+
+    p = sub.add_parser("campaign-report", help="summary table and figures of a campaign store")
+    p.add_argument("store", help="the campaign's Parquet store directory")
+    p.add_argument("--out", default=None, help="directory (default: STORE/_report)")
+    p.set_defaults(func=_cmd_campaign_report)
+
+    p = sub.add_parser("compare", help="a campaign flown by several controllers, side by side")
+    _campaign_options(p, "!comma-separated controller names, e.g. tube,lqr,nominal")
+    p.set_defaults(func=_cmd_compare)
     return ap
 
 

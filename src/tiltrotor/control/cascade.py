@@ -36,11 +36,17 @@ def make_shaper(config: ControllerConfig):
 
 
 class TubeMPCOuterLoop:
-    """The tube MPC of :class:`~tiltrotor.control.outer.OuterController` behind the
+    """The tube MPC of :class:`~tiltrotor.control.outer.OuterController` (or of a subclass with
+    another planner, :mod:`tiltrotor.control.baselines`) behind the
     :class:`~tiltrotor.interfaces.OuterLoop` interface."""
 
-    def __init__(self, params: PlantParameters, design: ControllerDesign):
-        self.controller = OuterController(params, design.outer)
+    def __init__(
+        self,
+        params: PlantParameters,
+        design: ControllerDesign,
+        controller_class: type[OuterController] = OuterController,
+    ):
+        self.controller = controller_class(params, design.outer)
         self.Np = design.config.outer.Np
 
     def reset(self) -> None:

@@ -145,7 +145,7 @@ class TubeMPC:
         # BLAS product over the non-zero directions of W.
         h_term = np.abs(self.F @ o["AfW"]).sum(axis=1)
         upper = o["upper"]
-        upper[-h_term.size :] -= h_term
+        upper[upper.size - h_term.size :] -= h_term  # (no rows without a terminal set)
         prob = MPCProblem(
             H=o["H"],
             f=o["f"],

@@ -213,22 +213,7 @@ class OuterController:
         self.cfg = cfg
         self.lpv = design.lpv
         self.R = np.diag(cfg.R)
-        om = design.omega.polytope
-        self.mpc = TubeMPC(
-            self.lpv.A,
-            self.lpv.B,
-            np.diag(cfg.Q),
-            self.R,
-            design.P,
-            cfg.E,
-            cfg.V,
-            cfg.W,
-            om.A,
-            om.b,
-            cfg.Np,
-            cfg.Nc,
-            cfg.beyond_Nc,
-        )
+        self.mpc = self._make_mpc(design)
         self.inversion = AttitudeInversion(params)
         self.q_trim = design.q_trim
         self.rope_length = params.rope_length
@@ -246,6 +231,30 @@ class OuterController:
         self._ups_prev: np.ndarray | None = None  # inertial Upsilon in flight (delay_steps = 1)
         # Previous applied Delta Upsilon (heading frame); at the start the trim is applied (0).
         self._dups_prev = np.zeros(2)
+
+    def _make_mpc(self, design: OuterDesign) -> TubeMPC:
+        """The online MPC: the tube MPC of (32)-(34), tightened by W, with the terminal set."""
+        cfg, om = design.config, design.omega.polytope
+        return TubeMPC(
+            self.lpv.A,
+            self.lpv.B,
+            np.diag(cfg.Q),
+            self.R,
+            design.P,
+            cfg.E,
+            cfg.V,
+            cfg.W,
+            om.A,
+            om.b,
+            cfg.Np,
+            cfg.Nc,
+            cfg.beyond_Nc,
+        )
+
+    def _plan(self, iota, x0, rate) -> tuple[MPCSolution, np.ndarray]:
+        """The nominal plan and the gain K(zeta) at vertex weights iota."""
+        sol, K, _, _ = self.mpc.solve_at(iota, x0, rate)
+        return sol, K
 
     def reset(self) -> None:
         self.integral = np.zeros(2)
@@ -299,7 +308,7 @@ class OuterController:
         rate = None
         if self.cfg.rate_limit > 0:
             rate = (self._dups_prev, np.full(2, self.cfg.rate_limit))
-        sol, K, _, _ = self.mpc.solve_at(iota, x0, rate)
+        sol, K = self._plan(iota, x0, rate)
         st.qp_status.append(sol.status)
         st.fallbacks += int(bool(sol.fallback))
         st.rate_dropped += int(self.mpc.rate_dropped)

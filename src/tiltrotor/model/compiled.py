@@ -21,12 +21,27 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from .._cache import cache_dir, temporary_directory, verified_path, write_verified
+from .._cache import (
+    cache_dir,
+    read_verified,
+    temporary_directory,
+    verified_path,
+    write_verified,
+)
 
-__all__ = ["cache_dir", "compile_native", "CompileError", "NativeFunction"]
+__all__ = [
+    "cache_dir",
+    "compile_native",
+    "CompileError",
+    "NativeFunction",
+    "loaded_artifacts",
+    "install_artifacts",
+]
 
 _CFLAGS = ("-O3", "-fPIC", "-shared", "-fno-math-errno")
 _WARNED = False
+#: Libraries this process has compiled or loaded, by file name (what a campaign ships to workers).
+_LOADED: dict[str, Path] = {}
 
 
 class CompileError(RuntimeError):
@@ -170,4 +185,40 @@ def _compile_library(fun: ca.Function, allow_fallback: bool = True) -> Path | No
             if proc.returncode != 0:
                 raise CompileError(f"compiling {name} failed:\n{proc.stderr[-2000:]}")
             write_verified(lib, out.read_bytes())  # atomic, with its size/hash record
+    _LOADED[lib.name] = lib
     return lib
+
+
+def _platform_tag() -> str:
+    import platform
+    import sys
+
+    return f"{sys.platform}-{platform.machine()}-casadi{ca.__version__}"
+
+
+def loaded_artifacts() -> dict:
+    """The compiled libraries of this process as ``{"platform": tag, "files": {name: bytes}}``,
+    verified against their cache records (to prepare workers without compiling there)."""
+    files = {}
+    for name, path in _LOADED.items():
+        data = read_verified(path, f"compiled {name}")
+        if data is not None:
+            files[name] = data
+    return {"platform": _platform_tag(), "files": files}
+
+
+def install_artifacts(bundle: dict) -> int:
+    """Write the libraries of :func:`loaded_artifacts` into this machine's cache, where missing
+    or damaged; returns how many were written. A bundle from another platform is ignored (the
+    libraries are then compiled here on first use)."""
+    if bundle.get("platform") != _platform_tag():
+        return 0
+    written = 0
+    for name, data in bundle["files"].items():
+        path = cache_dir() / name
+        if Path(name).name != name or not name.endswith(".so"):
+            raise ValueError(f"artifact {name!r}: not a library file name")
+        if read_verified(path, f"compiled {name}") != data:
+            write_verified(path, data)
+            written += 1
+    return written

@@ -34,7 +34,7 @@ from ..model.simulate import SimulationError
 from .results import Results
 from .scenario import Noise, Scenario, check_polytope, load_scenario
 
-__all__ = ["run_closed_loop", "IncompleteRun", "RunInterrupted", "LostControl"]
+__all__ = ["run_closed_loop", "IncompleteRun", "RunInterrupted", "LostControl", "RunTimeout"]
 
 
 class IncompleteRun(RuntimeError):
@@ -53,6 +53,10 @@ class LostControl(IncompleteRun):
     """The vehicle left the safe envelope or the state became non-finite (``"diverged"``)."""
 
 
+class RunTimeout(IncompleteRun):
+    """The run exceeded its wall-clock budget (``"timeout"``)."""
+
+
 def run_closed_loop(
     scenario: Scenario | None = None,
     config: ControllerConfig | None = None,
@@ -63,6 +67,7 @@ def run_closed_loop(
     controller: Controller | None = None,
     progress: bool = False,
     design: ControllerDesign | None = None,
+    timeout: float | None = None,
 ) -> Results:
     """Fly the scenario; returns a :class:`~tiltrotor.sim.results.Results` with everything logged.
 
@@ -85,6 +90,8 @@ def run_closed_loop(
         Show a progress bar.
     design : ControllerDesign, optional
         A design computed before (default: from the cache).
+    timeout : float, optional
+        Wall-clock budget of the loop [s]; the run stops with status ``"timeout"`` beyond it.
 
     Raises
     ------
@@ -92,6 +99,8 @@ def run_closed_loop(
         The vehicle left the safety envelope (``exc.results`` holds the run until then).
     RunInterrupted
         Ctrl-C (``exc.results`` holds the run until then).
+    RunTimeout
+        The wall-clock budget ran out (``exc.results`` holds the run until then).
     """
     scenario = scenario or load_scenario()
     config = config or load_controller_config()
@@ -169,6 +178,7 @@ def run_closed_loop(
     t_logging = 0.0
     plant_saturated = 0
     monitor = SafetyMonitor(scenario.safety, config.outer.E)
+    deadline = math.inf if timeout is None else wall0 + timeout
     status, message, n_done = "completed", "", n
     k = 0
     try:
@@ -205,12 +215,18 @@ def run_closed_loop(
             t_logging += time.perf_counter() - t2
             if violation:
                 raise _Unsafe(f"lost control at t = {(k + 1) * Ts_i:.3f} s: {violation}")
+            if t2 > deadline:
+                raise _Timeout(
+                    f"timeout: {timeout:g} s of wall time spent at t = {(k + 1) * Ts_i:.3f} s"
+                )
             if bar is not None:
                 bar.update(1)
     except KeyboardInterrupt:
         status, message, n_done = "interrupted", f"interrupted at t = {k * Ts_i:.3f} s", k
     except _Unsafe as exc:
         status, message, n_done = "diverged", str(exc), k + 1
+    except _Timeout as exc:
+        status, message, n_done = "timeout", str(exc), k + 1
     except (SimulationError, ControllerInputError) as exc:
         status, message, n_done = "diverged", f"lost control at t = {k * Ts_i:.3f} s: {exc}", k
     finally:
@@ -250,6 +266,8 @@ def run_closed_loop(
         raise RunInterrupted(message, results)
     if status == "diverged":
         raise LostControl(message, results)
+    if status == "timeout":
+        raise RunTimeout(message, results)
     return results
 
 
@@ -296,6 +314,10 @@ class _OuterLog:
 
     def arrays(self) -> dict[str, np.ndarray]:
         return {f"outer_{k}": v for k, v in self._arrays.items()}
+
+
+class _Timeout(Exception):
+    """Internal: the wall-clock budget ran out (raised inside the loop)."""
 
 
 class _Unsafe(Exception):

@@ -324,6 +324,8 @@ class Results:
             "rms_psi": float(np.sqrt(np.mean(epsi**2))),
             "max_psi": float(np.max(np.abs(epsi))),
             "max_gamma_dev": float(gdev.max()),
+            # angle between body z and the vertical (the safety monitor's tilt) [rad]
+            "max_tilt": float(np.arccos(np.clip(np.cos(x[:, 3]) * np.cos(x[:, 4]), -1, 1)).max()),
             "max_load_swing": float(swing_dev.max()),
             "max_thrust": float(u[:, :2].max()),
             "min_thrust": float(u[:, :2].min()),

@@ -1,0 +1,185 @@
+"""Named controllers: the paper's cascade and the baselines it is compared with.
+
+Every entry of ``params/controllers.toml`` (and of a campaign's ``[controllers.NAME]`` tables) is
+a factory ``"module:callable"``, called as ``factory(params, design, config)`` and returning a
+:class:`~tiltrotor.interfaces.Controller`, plus ``config`` overrides of the controller TOML. The
+built-ins below are found the same way a user's factory is.
+
+``tube``
+    The cascade of the paper (:class:`~tiltrotor.control.cascade.CascadeController`).
+``lqr``
+    Baseline (a): the outer gain K(zeta) of (26) alone. Delta Upsilon = K(zeta) e, clipped to V:
+    eq. (33) with the nominal plan g = 0 and no QP.
+``nominal``
+    Baseline (b): the same condensed QP without tightening (W = 0) and without the terminal set
+    (31): a nominal MPC with the terminal controller K(zeta) beyond Nc.
+``paper-r``
+    Baseline (c): the cascade with the paper's R and V.
+
+The error construction (delay prediction, load reference, integral states), the attitude inversion,
+the shaper and the inner loop are the cascade's in every baseline: only the planner differs.
+"""
+
+from __future__ import annotations
+
+import importlib
+from dataclasses import dataclass, field
+from importlib import resources
+from typing import Any
+
+import numpy as np
+
+from .._config import ConfigError, from_table, read_toml, set_path, spec, to_table
+from ..model.params import PlantParameters
+from .cascade import CascadeController, TubeMPCOuterLoop
+from .config import ControllerConfig
+from .design import ControllerDesign
+from .mpc import MPCProblem, MPCSolution, TubeMPC
+from .outer import OuterController, OuterDesign
+
+__all__ = [
+    "ControllerSpec",
+    "builtin_controllers",
+    "resolve_factory",
+    "configure",
+    "cascade",
+    "gain_only",
+    "nominal_mpc",
+]
+
+
+@dataclass(frozen=True)
+class ControllerSpec:
+    """A named controller: its factory and its overrides of the controller configuration."""
+
+    factory: str = spec(doc="module:callable, called as factory(params, design, config)")
+    config: dict[str, Any] = field(default_factory=dict)
+    doc: str = spec("")
+
+    def validate(self, prefix: str) -> None:
+        module, _, attr = self.factory.partition(":")
+        if not module or not attr:
+            raise ConfigError(f"{prefix}.factory: expected 'module:callable', got {self.factory!r}")
+
+
+def builtin_controllers() -> dict[str, ControllerSpec]:
+    """The named controllers of ``params/controllers.toml``."""
+    path = resources.files("tiltrotor") / "params" / "controllers.toml"
+    table = read_toml(str(path))
+    return {name: from_table(ControllerSpec, t, f"controllers.{name}") for name, t in table.items()}
+
+
+def resolve_factory(path: str):
+    """Import the factory ``"module:callable"``.
+
+    Raises
+    ------
+    ConfigError
+        If the module or the attribute does not exist, or it is not callable.
+    """
+    module, _, attr = path.partition(":")
+    try:
+        obj = getattr(importlib.import_module(module), attr)
+    except (ImportError, AttributeError) as exc:
+        raise ConfigError(f"factory {path!r}: cannot import ({exc})") from None
+    if not callable(obj):
+        raise ConfigError(f"factory {path!r}: not callable")
+    return obj
+
+
+def configure(base: ControllerConfig, overrides: dict[str, Any], prefix: str) -> ControllerConfig:
+    """``base`` with the dotted-path ``overrides`` applied, validated again."""
+    if not overrides:
+        return base
+    table = to_table(base)
+    for key, value in overrides.items():
+        set_path(table, key, value, prefix)
+    return from_table(ControllerConfig, table)
+
+
+def cascade(params: PlantParameters, design: ControllerDesign, config: ControllerConfig):
+    """The paper's cascade with the tube MPC."""
+    return CascadeController(params, design, config)
+
+
+class _GainPlanner:
+    """K(zeta) of (26) at the vertex weights, without a QP: the plan is g = 0 from x_nom = 0, so
+    the applied Delta Upsilon is K(zeta) e (the logged status is 1: there is nothing to fail)."""
+
+    rate_dropped = False
+
+    def __init__(self, design: OuterDesign):
+        cfg = design.config
+        self.A, self.B = np.asarray(design.lpv.A), np.asarray(design.lpv.B)
+        self.P, self.R = np.asarray(design.P), np.diag(cfg.R)
+        n, m = self.A.shape[1], self.B.shape[2]
+        self._solution = MPCSolution(
+            g=np.zeros((cfg.Nc, m)),
+            x_nom=np.zeros((cfg.Np + 1, n)),
+            status=1,
+            fallback="",
+            problem=MPCProblem(
+                H=np.zeros((0, 0)),
+                f=np.zeros(0),
+                C=np.zeros((0, 0)),
+                lower=np.zeros(0),
+                upper=np.zeros(0),
+                Gam=np.zeros((cfg.Np + 1, n, 0)),
+                tightened_E=np.tile(cfg.E, (cfg.Np + 1, 1)),
+                tightened_V=np.tile(cfg.V, (cfg.Np, 1)),
+                terminal_rhs=np.zeros(0),
+            ),
+            x_nom_now=np.zeros(n),
+        )
+
+    def reset(self) -> None:
+        pass
+
+    def solve_at(self, iota, x0, rate=None):
+        A = np.tensordot(iota, self.A, axes=1)
+        B = np.tensordot(iota, self.B, axes=1)
+        BP = B.T @ self.P
+        K = -np.linalg.solve(self.R + BP @ B, BP @ A)
+        return self._solution, K, A, B
+
+
+class GainOnlyOuterController(OuterController):
+    """The outer loop with K(zeta) e alone (baseline (a))."""
+
+    def _make_mpc(self, design: OuterDesign):
+        return _GainPlanner(design)
+
+
+class NominalOuterController(OuterController):
+    """The outer loop with the untightened QP and no terminal set (baseline (b))."""
+
+    def _make_mpc(self, design: OuterDesign) -> TubeMPC:
+        cfg = design.config
+        n = design.P.shape[0]
+        return TubeMPC(
+            self.lpv.A,
+            self.lpv.B,
+            np.diag(cfg.Q),
+            self.R,
+            design.P,
+            cfg.E,
+            cfg.V,
+            np.zeros(n),
+            np.zeros((0, n)),
+            np.zeros(0),
+            cfg.Np,
+            cfg.Nc,
+            cfg.beyond_Nc,
+        )
+
+
+def gain_only(params: PlantParameters, design: ControllerDesign, config: ControllerConfig):
+    """Baseline (a): the cascade whose outer loop is K(zeta) e alone."""
+    outer = TubeMPCOuterLoop(params, design, GainOnlyOuterController)
+    return CascadeController(params, design, config, outer=outer)
+
+
+def nominal_mpc(params: PlantParameters, design: ControllerDesign, config: ControllerConfig):
+    """Baseline (b): the cascade with a nominal MPC (no tightening, no terminal set)."""
+    outer = TubeMPCOuterLoop(params, design, NominalOuterController)
+    return CascadeController(params, design, config, outer=outer)

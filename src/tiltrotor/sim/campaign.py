@@ -1,0 +1,879 @@
+"""Campaigns: many flights of one scenario under sampled uncertainty, on Dask distributed.
+
+A campaign (``campaigns/*.toml``) names a base scenario, one or more controllers
+(:mod:`tiltrotor.control.baselines`) and a sampling plan: a grid over named parameter paths
+and/or Monte Carlo draws. Paths are
+
+``plant.SECTION.KEY[.INDEX]``
+    a scale factor on the flown vehicle's parameter (``plant.mass.load``, a factor of 1 is the
+    nominal value; the controllers keep the nominal model);
+``scenario.TABLE.KEY[.INDEX]``
+    a value of the scenario (``scenario.initial.position.0`` [m],
+    ``scenario.disturbance.0.amplitude`` [N]);
+``controller.SECTION.KEY[.INDEX]``
+    a value of the controller configuration (grids only: every value is a design).
+
+Run ``i`` (one per grid point and Monte-Carlo draw; every controller flies it) draws its values
+from ``SeedSequence(seed, spawn_key=(i,))`` (the i-th child of ``SeedSequence(seed).spawn``) and
+its scenario seed (wind turbulence, sensor noise) from the same sequence: a run's flight depends
+on its index only, never on the worker count, the order or an interruption.
+
+Results go to a Parquet store, a directory that ``pandas.read_parquet(store)`` opens: one row
+per (run, controller), written by the main process as results arrive (one file per batch,
+written atomically), with ``_campaign.json`` describing the campaign. ``resume`` skips the rows
+already stored.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+import time
+import uuid
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from distributed import WorkerPlugin
+
+from .._config import ConfigError, from_table, read_toml, set_path, spec, to_table
+from ..control.baselines import ControllerSpec, builtin_controllers, configure, resolve_factory
+from ..control.config import ControllerConfig, load_controller_config
+from ..control.design import ControllerDesign, get_design
+from ..model.params import ParameterError, PlantParameters, load_parameters
+from .cascade import IncompleteRun, LostControl, RunInterrupted, RunTimeout, run_closed_loop
+from .envelope import CRITERIA, _settle_time
+from .scenario import Scenario, load_scenario
+
+__all__ = [
+    "Campaign",
+    "Plan",
+    "load_campaign",
+    "shipped_campaigns",
+    "run_campaign",
+    "read_store",
+    "CampaignInterrupted",
+    "TIMING_COLUMNS",
+]
+
+#: Row columns that measure the machine, not the flight (excluded from determinism checks).
+TIMING_COLUMNS = (
+    "wall_seconds",
+    "real_time_factor",
+    "outer_step_us_median",
+    "outer_step_us_max",
+    "inner_step_us_median",
+    "inner_step_us_max",
+)
+#: Columns every row has before the sampled parameters and the metrics.
+KEY_COLUMNS = ("run", "controller", "grid_point", "seed")
+STATUS_COLUMNS = ("status", "message", "success", "wall_seconds")
+#: Row metrics computed here (on top of :meth:`Results.compute_metrics`): the 3-D position error
+#: and the times after which the position error and the load-angle deviation stay below the
+#: envelope's tolerances (CRITERIA: 0.05 m, 0.05 rad) until the end [s] (inf: never).
+EXTRA_METRICS = ("max_position_error", "position_settle_s", "load_settle_s")
+MANIFEST = "_campaign.json"
+TRAJECTORIES = "_trajectories"  # a leading "_": Parquet readers skip it
+REPORT_DIR = "_report"
+_PATH_ROOTS = ("plant", "scenario", "controller")
+
+
+# ---------------------------------------------------------------------------------------------
+# The campaign file
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Uniform:
+    """Uniform on [low, high]."""
+
+    path: str = spec()
+    low: float = spec()
+    high: float = spec()
+    type: str = spec("uniform", choices=("uniform",))
+
+    def validate(self, prefix: str) -> None:
+        if not self.high >= self.low:
+            raise ConfigError(f"{prefix}.high: must be >= low = {self.low}, got {self.high}")
+
+    def draw(self, rng: np.random.Generator) -> float:
+        return float(rng.uniform(self.low, self.high))
+
+
+@dataclass(frozen=True)
+class Normal:
+    """Normal with ``mean`` and standard deviation ``std``."""
+
+    path: str = spec()
+    mean: float = spec()
+    std: float = spec(ge=0)
+    type: str = spec("normal", choices=("normal",))
+
+    def draw(self, rng: np.random.Generator) -> float:
+        return float(rng.normal(self.mean, self.std))
+
+
+@dataclass(frozen=True)
+class LogNormal:
+    """Log-normal: ``median * exp(sigma * N(0, 1))`` (positive; for scale factors)."""
+
+    path: str = spec()
+    median: float = spec(gt=0)
+    sigma: float = spec(ge=0)
+    type: str = spec("lognormal", choices=("lognormal",))
+
+    def draw(self, rng: np.random.Generator) -> float:
+        return float(self.median * math.exp(self.sigma * rng.standard_normal()))
+
+
+SAMPLE_TYPES = {"uniform": Uniform, "normal": Normal, "lognormal": LogNormal}
+
+
+@dataclass(frozen=True)
+class GridAxis:
+    """One grid axis: explicit ``values`` or ``linspace = [start, stop, num]``."""
+
+    path: str = spec()
+    values: tuple[float, ...] = spec(())
+    linspace: tuple[float, ...] = spec((), len=3)
+
+    def validate(self, prefix: str) -> None:
+        if bool(self.values) == bool(self.linspace):
+            raise ConfigError(f"{prefix}: give exactly one of 'values' and 'linspace'")
+        if self.linspace and (self.linspace[2] < 1 or not float(self.linspace[2]).is_integer()):
+            raise ConfigError(f"{prefix}.linspace: num must be a positive integer")
+
+    def points(self) -> np.ndarray:
+        if self.values:
+            return np.array(self.values, dtype=float)
+        a, b, n = self.linspace
+        return np.linspace(a, b, int(n))
+
+
+@dataclass(frozen=True)
+class CampaignSettings:
+    scenario: str = spec(
+        "paper", doc="a shipped scenario name or a TOML path (relative to the file)"
+    )
+    controllers: tuple[str, ...] = spec(("tube",), min_len=1)
+    params: str = spec("", doc="plant TOML of the nominal vehicle (default: the paper's)")
+    runs: int = spec(1, ge=1, doc="Monte-Carlo draws per grid point")
+    seed: int = spec(0, ge=0)
+    duration: float = spec(0.0, ge=0, doc="s; 0 keeps the scenario's")
+    timeout: float = spec(600.0, gt=0, doc="s of wall time per run")
+    trajectories: bool = spec(False, doc="also store every run as NetCDF")
+    success: dict[str, float] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class Campaign:
+    """A campaign file (see ``campaigns/montecarlo.toml``)."""
+
+    campaign: CampaignSettings = spec()
+    scenario: dict[str, Any] = field(default_factory=dict)
+    sample: tuple[Uniform | Normal | LogNormal, ...] = spec(
+        (), variants=SAMPLE_TYPES, default_variant="uniform"
+    )
+    grid: tuple[GridAxis, ...] = spec(())
+    controllers: dict[str, ControllerSpec] = field(default_factory=dict)
+
+    def validate(self, prefix: str) -> None:
+        seen = set()
+        for kind, entries in (("sample", self.sample), ("grid", self.grid)):
+            for j, e in enumerate(entries):
+                root = e.path.split(".")[0]
+                if root not in _PATH_ROOTS or "." not in e.path:
+                    raise ConfigError(
+                        f"{kind}[{j}].path: {e.path!r} must start with one of "
+                        f"{', '.join(r + '.' for r in _PATH_ROOTS)}"
+                    )
+                if kind == "sample" and root == "controller":
+                    raise ConfigError(
+                        f"sample[{j}].path: {e.path!r}: controller parameters can only be "
+                        "gridded (every value needs its own design)"
+                    )
+                if e.path in seen:
+                    raise ConfigError(f"{kind}[{j}].path: {e.path!r} is sampled twice")
+                seen.add(e.path)
+        for key in self.campaign.success:
+            if key in KEY_COLUMNS + STATUS_COLUMNS:
+                raise ConfigError(f"campaign.success.{key}: not a metric")
+
+
+def campaigns_dir() -> Path:
+    return Path(str(resources.files("tiltrotor") / "campaigns"))
+
+
+def shipped_campaigns() -> list[str]:
+    """Names of the campaigns that ship with the package (``tiltrotor campaign NAME``)."""
+    return sorted(p.stem for p in campaigns_dir().glob("*.toml"))
+
+
+def load_campaign(path: str | Path) -> tuple[Campaign, Path]:
+    """Load and validate a campaign file or a shipped name; returns it and its directory."""
+    p = Path(path)
+    if not p.exists() and str(path) in shipped_campaigns():
+        p = campaigns_dir() / f"{path}.toml"
+    return from_table(Campaign, read_toml(p)), p.resolve().parent
+
+
+# ---------------------------------------------------------------------------------------------
+# The plan: what run i flies
+# ---------------------------------------------------------------------------------------------
+
+
+def _merge(base: dict, over: dict) -> dict:
+    """Deep merge of tables (``over`` wins; lists and values are replaced, and so is a tagged
+    table whose ``type`` changes, e.g. a square trajectory made a hover)."""
+    out = dict(base)
+    for k, v in over.items():
+        old = out.get(k)
+        same_kind = isinstance(old, dict) and v.get("type", old.get("type")) == old.get("type")
+        out[k] = _merge(old, v) if isinstance(v, dict) and same_kind else v
+    return out
+
+
+@dataclass(frozen=True)
+class RunTask:
+    """Everything a worker needs for one flight (plain data)."""
+
+    run: int
+    controller: str
+    factory: str
+    grid_point: int
+    seed: int
+    values: dict[str, float]
+    scenario: dict
+    config: dict
+    design_key: str
+    timeout: float
+    trajectory: str  # NetCDF path, or "" for none
+
+
+class Plan:
+    """A campaign resolved against its base scenario, vehicle and controllers.
+
+    Parameters
+    ----------
+    campaign : Campaign
+    base_dir : Path
+        Directory relative paths of the campaign file refer to.
+    runs : int, optional
+        Overrides ``campaign.runs`` (Monte-Carlo draws per grid point).
+    controllers : sequence of str, optional
+        Overrides ``campaign.controllers``.
+    """
+
+    def __init__(self, campaign: Campaign, base_dir: Path, runs=None, controllers=None):
+        self.campaign = campaign
+        st = campaign.campaign
+        self.runs = int(runs) if runs is not None else st.runs
+        if self.runs < 1:
+            raise ConfigError(f"--runs: must be >= 1, got {self.runs}")
+        self.controller_names = tuple(controllers) if controllers else st.controllers
+        scen = Path(st.scenario)
+        if not scen.is_absolute() and (base_dir / scen).exists():
+            scen = base_dir / scen
+        base = load_scenario(scen if scen.exists() else st.scenario).to_dict()
+        if st.duration > 0:
+            base["simulation"]["duration"] = st.duration
+        self.base_scenario = _merge(base, campaign.scenario)
+        from_table(Scenario, self.base_scenario)  # the merged base must be valid
+        ppath = Path(st.params) if st.params else None
+        if ppath is not None and not ppath.is_absolute():
+            ppath = base_dir / ppath
+        self.params: PlantParameters = load_parameters(ppath)
+        self.base_config = load_controller_config()
+        specs = {**builtin_controllers(), **campaign.controllers}
+        self.specs: dict[str, ControllerSpec] = {}
+        for name in self.controller_names:
+            if name not in specs:
+                raise ConfigError(
+                    f"campaign.controllers: unknown controller {name!r} (known: "
+                    f"{', '.join(sorted(specs))}; define others in [controllers.NAME])"
+                )
+            self.specs[name] = specs[name]
+        self.axes = [(a.path, a.points()) for a in campaign.grid]
+        self.n_grid = int(np.prod([len(p) for _, p in self.axes])) if self.axes else 1
+        self.n_runs = self.n_grid * self.runs
+        self.columns = [a.path for a in campaign.grid] + [s.path for s in campaign.sample]
+        self._seeds_scenario = not any(c == "scenario.simulation.seed" for c in self.columns)
+        # every path is tried on the nominal values now: a typo fails before any flight
+        self.values(0, check=True)
+
+    # -- sampling ---------------------------------------------------------------------------
+    def sequence(self, i: int) -> np.random.SeedSequence:
+        """Run i's randomness: the i-th child of ``SeedSequence(seed).spawn``."""
+        return np.random.SeedSequence(self.campaign.campaign.seed, spawn_key=(i,))
+
+    def grid_point(self, i: int) -> int:
+        return i // self.runs
+
+    def values(self, i: int, check: bool = False) -> dict[str, float]:
+        """The sampled parameter values of run i, by path (grid axes first, in file order)."""
+        out: dict[str, float] = {}
+        if self.axes:
+            idx = np.unravel_index(self.grid_point(i), [len(p) for _, p in self.axes])
+            for (path, pts), j in zip(self.axes, idx, strict=True):
+                out[path] = float(pts[j])
+        rng = np.random.default_rng(self.sequence(i))
+        for s in self.campaign.sample:
+            out[s.path] = s.draw(rng)
+        if check:
+            self.scenario_table(i, out)
+            self.config_table(self.controller_names[0], out)
+        return out
+
+    def run_seed(self, i: int) -> int:
+        """The scenario seed of run i (wind, noise), from its own sequence."""
+        if not self._seeds_scenario:
+            return int(self.values(i)["scenario.simulation.seed"])
+        return int(self.sequence(i).generate_state(1, np.uint32)[0])
+
+    # -- building ---------------------------------------------------------------------------
+    def scenario_table(self, i: int, values: dict[str, float]) -> dict:
+        """Run i's scenario as a table (validated)."""
+        table = json.loads(json.dumps(self.base_scenario))
+        if self._seeds_scenario:
+            table["simulation"]["seed"] = self.run_seed(i)
+        plant = dict(table.get("plant", {}))
+        for path, v in values.items():
+            root, _, rest = path.partition(".")
+            if root == "scenario":
+                value: Any = int(v) if rest == "simulation.seed" else v
+                set_path(table, rest, value, "scenario.")
+            elif root == "plant":
+                key = rest
+                _check_plant_path(self.params, key)
+                plant[key] = plant.get(key, 1.0) * v
+        table["plant"] = plant
+        from_table(Scenario, table)
+        return table
+
+    def config_table(self, controller: str, values: dict[str, float]) -> ControllerConfig:
+        """The controller configuration of ``controller`` at these values."""
+        spec_ = self.specs[controller]
+        cfg = configure(self.base_config, spec_.config, f"controllers.{controller}.config.")
+        over = {p.partition(".")[2]: v for p, v in values.items() if p.startswith("controller.")}
+        return configure(cfg, over, "controller.")
+
+    def task(self, i: int, controller: str, design_key: str, store: Path | None) -> RunTask:
+        values = self.values(i)
+        st = self.campaign.campaign
+        traj = ""
+        if st.trajectories and store is not None:
+            traj = str(store / TRAJECTORIES / f"run-{i:06d}-{controller}.nc")
+        return RunTask(
+            run=i,
+            controller=controller,
+            factory=self.specs[controller].factory,
+            grid_point=self.grid_point(i),
+            seed=self.run_seed(i),
+            values=values,
+            scenario=self.scenario_table(i, values),
+            config=to_table(self.config_table(controller, values)),
+            design_key=design_key,
+            timeout=st.timeout,
+            trajectory=traj,
+        )
+
+    def description(self) -> dict:
+        """What identifies the campaign in its store (``runs`` may grow on resume)."""
+        table = to_table(self.campaign)
+        table["campaign"].pop("runs")
+        return {
+            "campaign": table,
+            "base_scenario": self.base_scenario,
+            "parameters": self.params.to_dict(),
+            "controllers": {n: to_table(s) for n, s in self.specs.items()},
+        }
+
+
+def _check_plant_path(params: PlantParameters, key: str) -> None:
+    try:
+        params.scaled({key: 1.0})
+    except ParameterError as exc:
+        raise ConfigError(f"plant.{exc}") from None
+
+
+# ---------------------------------------------------------------------------------------------
+# One flight (on a worker)
+# ---------------------------------------------------------------------------------------------
+
+_WORKER_CONTROLLERS: dict = {}  # built controllers of this worker process, reused after reset
+
+
+def _controller(task: RunTask, params, design, config):
+    key = (task.factory, task.design_key, json.dumps(task.config, sort_keys=True))
+    ctl = _WORKER_CONTROLLERS.get(key)
+    if ctl is None:
+        ctl = resolve_factory(task.factory)(params, design, config)
+        _WORKER_CONTROLLERS[key] = ctl
+    return ctl
+
+
+def execute(task: RunTask, design: ControllerDesign, params_table: dict, metric_names) -> dict:
+    """Fly one task; always returns its row (a failure is a status, never an exception)."""
+    t0 = time.perf_counter()
+    row: dict[str, Any] = {
+        "run": task.run,
+        "controller": task.controller,
+        "grid_point": task.grid_point,
+        "seed": task.seed,
+        **task.values,
+    }
+    status, message, results = "completed", "", None
+    try:
+        params = PlantParameters.from_dict(params_table)
+        scenario = from_table(Scenario, task.scenario)
+        config = from_table(ControllerConfig, task.config)
+        ctl = _controller(task, params, design, config)
+        results = run_closed_loop(
+            scenario, config, params, controller=ctl, design=design, timeout=task.timeout
+        )
+    except RunInterrupted:
+        raise
+    except (LostControl, RunTimeout) as exc:
+        results = exc.results
+        status, message = results.meta["status"], str(exc)
+    except (ConfigError, ParameterError) as exc:
+        status, message = "invalid", str(exc)
+    except Exception as exc:  # noqa: BLE001 - a campaign records every failure as a row
+        status, message = "error", f"{type(exc).__name__}: {exc}"
+    metrics = dict.fromkeys(metric_names, math.nan)
+    if results is not None:
+        metrics.update(_row_metrics(results))
+        if task.trajectory:
+            try:
+                results.save(task.trajectory)
+            except OSError as exc:
+                message = (message + "; " if message else "") + f"trajectory not saved: {exc}"
+    row.update({k: float(metrics[k]) for k in metric_names})
+    row["status"] = status
+    row["message"] = message[:500]
+    row["wall_seconds"] = time.perf_counter() - t0
+    return row
+
+
+def _row_metrics(results) -> dict:
+    m = {k: v for k, v in results.metrics.items() if k != "status"}
+    a = results.arrays
+    t, x, ref = a["t"], a["x"], a["ref"]
+    epos = np.linalg.norm(x[:, 0:3] - ref[:, 0:3], axis=1)
+    gdev = np.abs(x[:, 8:10] - np.array(results.meta["gamma_eq"])).max(axis=1)
+    m["max_position_error"] = float(epos.max())
+    m["position_settle_s"] = _settle_time(t, epos, CRITERIA["position_tol"])
+    m["load_settle_s"] = _settle_time(t, gdev, CRITERIA["load_tol"])
+    if results.meta["status"] != "completed":  # a stopped flight never settled
+        m["position_settle_s"] = m["load_settle_s"] = math.inf
+    return {k: float(v) for k, v in m.items()}
+
+
+def succeeded(row: dict, success: dict[str, float]) -> bool:
+    """A run succeeds when it completed, stayed finite and keeps every metric bound of
+    ``[campaign.success]`` (``metric <= bound``)."""
+    ok = row["status"] == "completed" and row.get("no_nan") == 1.0
+    return bool(ok and all(row[k] <= b for k, b in success.items()))
+
+
+# ---------------------------------------------------------------------------------------------
+# The store
+# ---------------------------------------------------------------------------------------------
+
+
+class Store:
+    """A directory of Parquet files plus ``_campaign.json``."""
+
+    def __init__(self, path: Path, columns: list[str]):
+        self.path = path
+        self.columns = columns
+
+    @classmethod
+    def open(cls, path: str | Path, plan: Plan, metric_names, resume: bool) -> Store:
+        path = Path(path)
+        desc = plan.description()
+        digest = hashlib.sha256(json.dumps(desc, sort_keys=True).encode()).hexdigest()
+        columns = list(KEY_COLUMNS) + plan.columns + list(STATUS_COLUMNS) + list(metric_names)
+        for key in plan.campaign.campaign.success:
+            if key not in metric_names:
+                raise ConfigError(
+                    f"campaign.success.{key}: not a metric (metrics: {', '.join(metric_names)})"
+                )
+        manifest = path / MANIFEST
+        if manifest.exists():
+            if not resume:
+                raise ConfigError(
+                    f"--store: {path} already holds a campaign (use --resume to continue it, "
+                    "or another --store)"
+                )
+            old = json.loads(manifest.read_text())
+            if old.get("digest") != digest:
+                raise ConfigError(
+                    f"--store: {path} holds another campaign (its campaign file, scenario, "
+                    "vehicle or controllers differ); use another --store"
+                )
+            return cls(path, old["columns"])
+        if path.exists() and any(path.iterdir()):
+            raise ConfigError(f"--store: {path} exists and is not a campaign store")
+        path.mkdir(parents=True, exist_ok=True)
+        from .results import _git_revision, _versions
+
+        record = {
+            "digest": digest,
+            "description": desc,
+            "columns": columns,
+            "parameter_columns": plan.columns,
+            "metric_columns": list(metric_names),
+            "timing_columns": list(TIMING_COLUMNS),
+            "success": dict(plan.campaign.campaign.success),
+            "grid": {p: pts.tolist() for p, pts in plan.axes},
+            "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+            "versions": _versions(),
+            "git_revision": _git_revision(),
+        }
+        tmp = path / f".{MANIFEST}.{uuid.uuid4().hex}.tmp"
+        tmp.write_text(json.dumps(record, indent=1, allow_nan=False))
+        os.replace(tmp, manifest)
+        return cls(path, columns)
+
+    def schema(self):
+        import pyarrow as pa
+
+        types = {
+            "run": pa.int64(),
+            "controller": pa.string(),
+            "grid_point": pa.int64(),
+            "seed": pa.int64(),
+            "status": pa.string(),
+            "message": pa.string(),
+            "success": pa.bool_(),
+        }
+        return pa.schema([(c, types.get(c, pa.float64())) for c in self.columns])
+
+    def done(self) -> set[tuple[int, str]]:
+        df = read_store(self.path)
+        return set(zip(df["run"].tolist(), df["controller"].tolist(), strict=True))
+
+    def append(self, rows: list[dict]) -> None:
+        """Write ``rows`` as one new Parquet file (atomically: a kill leaves it whole or
+        absent)."""
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+
+        if not rows:
+            return
+        table = pa.Table.from_pylist(
+            [{c: r.get(c) for c in self.columns} for r in rows], schema=self.schema()
+        )
+        name = f"part-{time.time_ns():020d}-{uuid.uuid4().hex[:8]}.parquet"
+        tmp = self.path / f".{name}.tmp"
+        pq.write_table(table, tmp)
+        os.replace(tmp, self.path / name)
+
+
+def read_store(path: str | Path):
+    """The store as a :class:`pandas.DataFrame`, one row per (run, controller), sorted by run;
+    ``df.attrs["campaign"]`` holds the manifest."""
+    import pandas as pd
+
+    path = Path(path)
+    manifest = path / MANIFEST
+    if not manifest.exists():
+        raise ConfigError(f"{path}: not a campaign store (no {MANIFEST})")
+    meta = json.loads(manifest.read_text())
+    parts = sorted(path.glob("part-*.parquet"))
+    if not parts:
+        df = pd.DataFrame({c: [] for c in meta["columns"]})
+    else:
+        df = pd.read_parquet(path)
+    order = {c: k for k, c in enumerate(meta["description"]["controllers"])}
+    df = df.assign(_order=df["controller"].map(order))
+    df = df.sort_values(["run", "_order"], kind="stable").drop(columns="_order")
+    df = df.reset_index(drop=True)
+    df.attrs["campaign"] = meta
+    return df
+
+
+# ---------------------------------------------------------------------------------------------
+# Execution
+# ---------------------------------------------------------------------------------------------
+
+
+class CampaignInterrupted(RuntimeError):
+    """Ctrl-C: the rows finished so far are stored (``done`` of ``total``)."""
+
+    def __init__(self, done: int, total: int):
+        super().__init__(f"interrupted: {done} of {total} rows stored (resume with --resume)")
+        self.done, self.total = done, total
+
+
+def prepare(plan: Plan, log=print) -> tuple[dict, dict, list[str]]:
+    """Before any run, in this process: every controller's design (computed or from the cache)
+    and a short warm-up flight of each, which compiles what the runs load. Returns the designs
+    by controller key, the compiled libraries to ship, and the metric names."""
+    from ..model.compiled import loaded_artifacts
+
+    designs: dict[str, ControllerDesign] = {}
+    keys: dict[tuple[str, str], str] = {}
+    metric_names: list[str] = []
+    configs = {}
+    for i in range(plan.n_grid):  # controller values change with the grid point only
+        values = plan.values(i * plan.runs)
+        for name in plan.controller_names:
+            cfg = plan.config_table(name, values)
+            configs.setdefault((name, json.dumps(to_table(cfg), sort_keys=True)), cfg)
+    for (name, cfg_key), cfg in configs.items():
+        t0 = time.perf_counter()
+        design, cached = get_design(plan.params, cfg)
+        if not cached:
+            log(f"designed {name} in {time.perf_counter() - t0:.1f} s")
+        designs[design.key] = design
+        keys[(name, cfg_key)] = design.key
+        scenario = from_table(Scenario, plan.scenario_table(0, plan.values(0)))
+        warm = scenario.shortened(2 * cfg.outer.Ts)
+        ctl = resolve_factory(plan.specs[name].factory)(plan.params, design, cfg)
+        try:
+            res = run_closed_loop(warm, cfg, plan.params, controller=ctl, design=design)
+        except IncompleteRun as exc:
+            if isinstance(exc, RunInterrupted):
+                raise
+            res = exc.results
+        if not metric_names:
+            metric_names = [k for k in _row_metrics(res) if k not in ("status",)]
+    plan._design_keys = keys
+    return designs, loaded_artifacts(), metric_names
+
+
+def design_key_for(plan: Plan, controller: str, values: dict) -> str:
+    cfg = plan.config_table(controller, values)
+    return plan._design_keys[(controller, json.dumps(to_table(cfg), sort_keys=True))]
+
+
+class _Artifacts(WorkerPlugin):
+    """Dask worker plugin: writes the compiled libraries into each worker's cache on start (a
+    worker on another machine then loads them instead of compiling)."""
+
+    name = "tiltrotor-artifacts"
+
+    def __init__(self, bundle: dict):
+        self.bundle = bundle
+
+    def setup(self, worker=None):
+        from ..model.compiled import install_artifacts
+
+        install_artifacts(self.bundle)
+
+
+def _cluster(workers: int | None, scheduler: str | None):
+    from dask.distributed import Client, LocalCluster
+
+    if scheduler:
+        return Client(scheduler), None
+    import importlib.util
+    import logging
+
+    n = workers or os.cpu_count() or 1
+    dashboard = ":0" if importlib.util.find_spec("bokeh") else None
+    cluster = LocalCluster(
+        n_workers=n,
+        threads_per_worker=1,
+        processes=True,
+        dashboard_address=dashboard,
+        silence_logs=logging.ERROR,
+    )
+    return Client(cluster), cluster
+
+
+def run_campaign(
+    plan: Plan,
+    store: str | Path,
+    *,
+    workers: int | None = None,
+    scheduler: str | None = None,
+    resume: bool = False,
+    progress: bool = True,
+    log=print,
+):
+    """Run every (run, controller) of ``plan`` not yet in ``store`` on Dask; returns the store
+    as a DataFrame (:func:`read_store`).
+
+    Parameters
+    ----------
+    workers : int, optional
+        LocalCluster workers (one thread each; default: the number of cores).
+    scheduler : str, optional
+        Address of a running Dask scheduler (``tcp://host:8786``) instead of a LocalCluster.
+    resume : bool
+        Continue a store that holds this campaign, skipping its rows.
+
+    Raises
+    ------
+    CampaignInterrupted
+        On Ctrl-C, after storing the rows finished so far.
+    """
+    from dask.distributed import as_completed
+
+    store = Path(store)
+    designs, artifacts, metric_names = prepare(plan, log)
+    st = Store.open(store, plan, metric_names, resume)
+    done = st.done()
+    total = plan.n_runs * len(plan.controller_names)
+    todo = [(i, c) for i in range(plan.n_runs) for c in plan.controller_names if (i, c) not in done]
+    if not todo:
+        log(f"{store}: all {total} rows already stored")
+        return read_store(store)
+    if plan.campaign.campaign.trajectories:
+        (store / TRAJECTORIES).mkdir(exist_ok=True)
+    client, cluster = _cluster(workers, scheduler)
+    bar = None
+    stored = len(done)
+    try:
+        log(f"dask dashboard: {client.dashboard_link}")
+        client.register_plugin(_Artifacts(artifacts))
+        remote = {k: client.scatter(d, broadcast=True) for k, d in designs.items()}
+        params_table = plan.params.to_dict()
+        futures = []
+        for i, c in todo:
+            task = plan.task(i, c, design_key_for(plan, c, plan.values(i)), store)
+            futures.append(
+                client.submit(
+                    execute,
+                    task,
+                    remote[task.design_key],
+                    params_table,
+                    metric_names,
+                    key=f"run-{i}-{c}-{uuid.uuid4().hex[:6]}",
+                    priority=-i,
+                    pure=False,
+                )
+            )
+        if progress:
+            from tqdm import tqdm
+
+            bar = tqdm(total=total, initial=len(done), unit="run", desc="campaign")
+        pending = {f.key: k for f, k in zip(futures, todo, strict=True)}
+        for batch in as_completed(futures, with_results=True, raise_errors=False).batches():
+            rows = []
+            for fut, result in batch:
+                if isinstance(result, dict):
+                    rows.append(result)
+                else:  # the worker died running it (Dask retried it) or it was cancelled
+                    i, c = pending[fut.key]
+                    rows.append(_lost_row(plan, i, c, metric_names, result))
+            for r in rows:
+                r["success"] = succeeded(r, plan.campaign.campaign.success)
+            st.append(rows)
+            stored += len(rows)
+            if bar is not None:
+                bar.update(len(rows))
+    except KeyboardInterrupt:
+        raise CampaignInterrupted(stored, total) from None
+    finally:
+        if bar is not None:
+            bar.close()
+        client.close()
+        if cluster is not None:
+            cluster.close()
+    return read_store(store)
+
+
+def _lost_row(plan: Plan, i: int, c: str, metric_names, exc) -> dict:
+    row = {
+        "run": i,
+        "controller": c,
+        "grid_point": plan.grid_point(i),
+        "seed": plan.run_seed(i),
+        **plan.values(i),
+        **dict.fromkeys(metric_names, math.nan),
+    }
+    row.update(status="error", message=f"{type(exc).__name__}: {exc}"[:500], wall_seconds=math.nan)
+    return row
+
+
+# ---------------------------------------------------------------------------------------------
+# Tables
+# ---------------------------------------------------------------------------------------------
+
+#: Metrics of the summary table, with their percentiles (5, 50, 95).
+SUMMARY_METRICS = ("rms_xy", "max_gamma_dev", "max_tilt", "saturation_seconds")
+
+
+def summary_table(df):
+    """Per controller: runs, completed and success rates, and the 5/50/95th percentiles of
+    :data:`SUMMARY_METRICS` over the completed runs."""
+    import pandas as pd
+
+    rows = []
+    for name, g in df.groupby("controller", sort=False):
+        done = g[g["status"] == "completed"]
+        row = {
+            "controller": name,
+            "runs": len(g),
+            "completed": float((g["status"] == "completed").mean()),
+            "success_rate": float(g["success"].mean()),
+        }
+        for m in SUMMARY_METRICS:
+            for q in (5, 50, 95):
+                row[f"{m}_p{q}"] = float(np.percentile(done[m], q)) if len(done) else math.nan
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def compare_table(df):
+    """The side-by-side comparison of ``tiltrotor compare``, one row per controller.
+
+    ``E_violation_runs`` / ``V_violation_runs`` are the fractions of runs with at least one outer
+    step outside E / V (``*_violations`` the mean count per run); rms_xy and the load swing are
+    the median and 95th percentile over the completed runs; compute time is the median over runs
+    of each run's median outer step.
+    """
+    import pandas as pd
+
+    rows = []
+    for name, g in df.groupby("controller", sort=False):
+        done = g[g["status"] == "completed"]
+
+        def pct(col, q, d=done):
+            return float(np.percentile(d[col], q)) if len(d) else math.nan
+
+        rows.append(
+            {
+                "controller": name,
+                "runs": len(g),
+                "success_rate": float(g["success"].mean()),
+                "diverged": int((g["status"] == "diverged").sum()),
+                "E_violation_runs": float((g["E_violations"] > 0).mean()),
+                "E_violations": float(g["E_violations"].mean()),
+                "V_violation_runs": float((g["V_violations"] > 0).mean()),
+                "V_violations": float(g["V_violations"].mean()),
+                "rms_xy_median": pct("rms_xy", 50),
+                "rms_xy_p95": pct("rms_xy", 95),
+                "max_load_swing_median": pct("max_load_swing", 50),
+                "max_load_swing_p95": pct("max_load_swing", 95),
+                "saturation_seconds_mean": float(done["saturation_seconds"].mean())
+                if len(done)
+                else math.nan,
+                "outer_step_us_median": float(g["outer_step_us_median"].median()),
+            }
+        )
+    return pd.DataFrame(rows)
+
+
+def markdown_table(table) -> str:
+    """A pandas table as GitHub markdown (no extra dependency), numbers to 4 significant
+    digits."""
+    cols = list(table.columns)
+
+    def fmt(v):
+        if isinstance(v, float):
+            return f"{v:.4g}"
+        return str(v)
+
+    lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+    for _, r in table.iterrows():
+        lines.append("| " + " | ".join(fmt(r[c]) for c in cols) + " |")
+    return "\n".join(lines)
