@@ -281,8 +281,8 @@ class Plan:
         base = load_scenario(scen if scen.exists() else st.scenario).to_dict()
         if st.duration > 0:
             base["simulation"]["duration"] = st.duration
-        self.base_scenario = _merge(base, campaign.scenario)
-        from_table(Scenario, self.base_scenario)  # the merged base must be valid
+        # validated, with every default filled in (so that each path names an existing entry)
+        self.base_scenario = to_table(from_table(Scenario, _merge(base, campaign.scenario)))
         ppath = Path(st.params) if st.params else None
         if ppath is not None and not ppath.is_absolute():
             ppath = base_dir / ppath
@@ -718,6 +718,7 @@ def run_campaign(
     from dask.distributed import as_completed
 
     store = Path(store)
+    t_start = time.perf_counter()
     designs, artifacts, metric_names = prepare(plan, log)
     st = Store.open(store, plan, metric_names, resume)
     done = st.done()
@@ -728,11 +729,14 @@ def run_campaign(
         return read_store(store)
     if plan.campaign.campaign.trajectories:
         (store / TRAJECTORIES).mkdir(exist_ok=True)
+    t_prepared = time.perf_counter()
     client, cluster = _cluster(workers, scheduler)
+    t_cluster = time.perf_counter()
     bar = None
     stored = len(done)
     try:
-        log(f"dask dashboard: {client.dashboard_link}")
+        n_workers = len(client.scheduler_info()["workers"])
+        log(f"dask: {n_workers} workers, dashboard {client.dashboard_link}")
         client.register_plugin(_Artifacts(artifacts))
         remote = {k: client.scatter(d, broadcast=True) for k, d in designs.items()}
         params_table = plan.params.to_dict()
@@ -770,6 +774,7 @@ def run_campaign(
             stored += len(rows)
             if bar is not None:
                 bar.update(len(rows))
+        t_end = time.perf_counter()
     except KeyboardInterrupt:
         raise CampaignInterrupted(stored, total) from None
     finally:
@@ -778,7 +783,15 @@ def run_campaign(
         client.close()
         if cluster is not None:
             cluster.close()
-    return read_store(store)
+    df = read_store(store)
+    df.attrs["timing"] = {
+        "prepare_seconds": t_prepared - t_start,
+        "cluster_start_seconds": t_cluster - t_prepared,
+        "execute_seconds": t_end - t_cluster,
+        "rows_run": len(todo),
+        "workers": n_workers,
+    }
+    return df
 
 
 def _lost_row(plan: Plan, i: int, c: str, metric_names, exc) -> dict:

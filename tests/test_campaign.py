@@ -1,0 +1,399 @@
+"""Campaigns: the plan's seeding, path checks, the Dask engine, the store (resume after SIGKILL),
+failure rows, the tables and the baselines."""
+
+import json
+import math
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from tiltrotor._config import ConfigError
+from tiltrotor.sim.campaign import (
+    TIMING_COLUMNS,
+    Plan,
+    compare_table,
+    load_campaign,
+    read_store,
+    run_campaign,
+    summary_table,
+)
+
+SMALL = """
+[campaign]
+scenario = "paper"
+runs = {runs}
+seed = 7
+duration = {duration}
+controllers = {controllers}
+[campaign.success]
+rms_xy = 0.15
+[[scenario.disturbance]]
+type = "wind"
+mean_speed = 2.0
+intensity = "light"
+[[sample]]
+path = "plant.mass.load"
+low = 0.5
+high = 1.5
+[[sample]]
+path = "scenario.disturbance.0.direction"
+low = 0.0
+high = 360.0
+[[sample]]
+path = "plant.geometry.rope_length"
+type = "lognormal"
+median = 1.0
+sigma = 0.2
+"""
+
+
+def _campaign(tmp_path, runs=6, duration=2.4, controllers=("tube",), extra="", name="c.toml"):
+    text = SMALL.format(runs=runs, duration=duration, controllers=json.dumps(list(controllers)))
+    path = tmp_path / name
+    path.write_text(text + extra)
+    return path
+
+
+def _plan(path, **kw):
+    campaign, base = load_campaign(path)
+    return Plan(campaign, base, **kw)
+
+
+def _flight_columns(df):
+    """Everything but the machine's timing, sorted by run and controller."""
+    out = df.drop(columns=list(TIMING_COLUMNS)).sort_values(["run", "controller"])
+    return out.reset_index(drop=True)
+
+
+# ---------------------------------------------------------------------------------------------
+# The plan
+# ---------------------------------------------------------------------------------------------
+
+
+def test_run_sequence_is_the_spawned_child(tmp_path):
+    plan = _plan(_campaign(tmp_path))
+    children = np.random.SeedSequence(7).spawn(6)
+    for i, child in enumerate(children):
+        np.testing.assert_array_equal(plan.sequence(i).generate_state(4), child.generate_state(4))
+
+
+def test_values_depend_on_the_index_only(tmp_path):
+    few = _plan(_campaign(tmp_path), runs=3)
+    many = _plan(_campaign(tmp_path), runs=50)
+    for i in range(3):
+        assert few.values(i) == many.values(i)
+        assert few.run_seed(i) == many.run_seed(i)
+    draws = np.array([list(many.values(i).values()) for i in range(50)])
+    assert np.all((draws[:, 0] >= 0.5) & (draws[:, 0] <= 1.5))
+    assert np.all((draws[:, 1] >= 0) & (draws[:, 1] <= 360))
+    assert np.all(draws[:, 2] > 0)  # log-normal factors
+    assert len({many.run_seed(i) for i in range(50)}) == 50  # each run its own turbulence
+    # the scenario each run flies carries the sampled values
+    table = many.scenario_table(4, many.values(4))
+    assert (
+        table["disturbance"][0]["direction"] == many.values(4)["scenario.disturbance.0.direction"]
+    )
+    assert table["plant"]["mass.load"] == many.values(4)["plant.mass.load"]
+    assert table["simulation"]["seed"] == many.run_seed(4)
+
+
+def test_grid_enumerates_every_point(tmp_path):
+    extra = """
+[[grid]]
+path = "scenario.initial.position.0"
+values = [-0.3, 0.0, 0.3]
+[[grid]]
+path = "controller.outer.rate_limit"
+linspace = [2.0, 3.0, 2]
+"""
+    plan = _plan(_campaign(tmp_path, runs=2, extra=extra))
+    assert plan.n_grid == 6 and plan.n_runs == 12
+    seen = {
+        (
+            plan.values(i)["scenario.initial.position.0"],
+            plan.values(i)["controller.outer.rate_limit"],
+        )
+        for i in range(plan.n_runs)
+    }
+    assert len(seen) == 6
+    assert plan.grid_point(5) == 2
+    cfg = plan.config_table("tube", plan.values(11))
+    assert cfg.outer.rate_limit == plan.values(11)["controller.outer.rate_limit"]
+
+
+@pytest.mark.parametrize(
+    "extra, field",
+    [
+        ('[[sample]]\npath = "plant.mass.lod"\nlow = 1\nhigh = 2\n', "mass.lod"),
+        ('[[sample]]\npath = "scenario.initial.nope"\nlow = 1\nhigh = 2\n', "initial.nope"),
+        ('[[sample]]\npath = "controller.outer.R.0"\nlow = 1\nhigh = 2\n', "controller"),
+        ('[[sample]]\npath = "wind.speed"\nlow = 1\nhigh = 2\n', "sample[3].path"),
+        ('[[sample]]\npath = "plant.mass.main_body"\nlow = 2\nhigh = 1\n', "high"),
+        ('[[grid]]\npath = "plant.mass.main_body"\n', "exactly one"),
+    ],
+)
+def test_bad_paths_name_the_field(tmp_path, extra, field):
+    with pytest.raises(ConfigError, match=field.replace("[", r"\[").replace("]", r"\]")):
+        _plan(_campaign(tmp_path, extra=extra))
+
+
+def test_unknown_controller(tmp_path):
+    with pytest.raises(ConfigError, match="unknown controller 'mpc9'"):
+        _plan(_campaign(tmp_path), controllers=["mpc9"])
+
+
+# ---------------------------------------------------------------------------------------------
+# The engine
+# ---------------------------------------------------------------------------------------------
+
+
+def test_worker_count_and_order_do_not_change_the_flights(tmp_path, design):
+    path = _campaign(tmp_path, runs=5)
+    one = run_campaign(_plan(path), tmp_path / "one", workers=1, progress=False, log=lambda m: None)
+    # two workers, and the runs submitted in another order: a store that already holds runs
+    # 3 and 4 (from a resumed partial campaign) makes the rest run first
+    partial = _plan(path)
+    run_campaign(partial, tmp_path / "two", workers=1, progress=False, log=lambda m: None)
+    store = read_store(tmp_path / "two")
+    for part in (tmp_path / "two").glob("part-*.parquet"):
+        part.unlink()
+    pd.DataFrame(store[store["run"] >= 3]).to_parquet(
+        tmp_path / "two" / "part-0.parquet", index=False
+    )
+    two = run_campaign(
+        _plan(path), tmp_path / "two", workers=2, resume=True, progress=False, log=lambda m: None
+    )
+    assert len(one) == len(two) == 5
+    assert set(one["status"]) == {"completed"}
+    pd.testing.assert_frame_equal(_flight_columns(one), _flight_columns(two))
+    # rows of every run are different flights (the samples differ)
+    assert one["rms_xy"].nunique() == 5
+
+
+def test_sigkill_then_resume_gives_every_row_once(tmp_path, design):
+    path = _campaign(tmp_path, runs=10, duration=6.0)
+    store = tmp_path / "killed"
+    cmd = [sys.executable, "-m", "tiltrotor.cli", "campaign", str(path), "--store", str(store)]
+    proc = subprocess.Popen(
+        [*cmd, "--workers", "2", "--quiet"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+    )
+    deadline = time.monotonic() + 240
+    while not list(store.glob("part-*.parquet")) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    before = len(read_store(store))
+    assert 1 <= before < 10, before  # killed halfway
+    done = subprocess.run(
+        [*cmd, "--workers", "2", "--quiet", "--resume"], capture_output=True, text=True, timeout=300
+    )
+    assert done.returncode == 0, done.stderr
+    resumed = pd.read_parquet(store)
+    assert len(resumed) == 10 and not resumed["run"].duplicated().any()
+    reference = run_campaign(
+        _plan(path), tmp_path / "ref", workers=1, progress=False, log=lambda m: None
+    )
+    pd.testing.assert_frame_equal(_flight_columns(resumed), _flight_columns(reference))
+
+
+def test_failures_are_rows_not_crashes(tmp_path, design):
+    # a vehicle that cannot hover is invalid; a tiny wall-clock budget times out
+    extra = """
+[[grid]]
+path = "plant.actuators.thrust_max"
+values = [1.0, 0.2]
+"""
+    path = _campaign(tmp_path, runs=1, duration=1.2, extra=extra)
+    df = run_campaign(_plan(path), tmp_path / "s", workers=1, progress=False, log=lambda m: None)
+    status = dict(zip(df["grid_point"], df["status"], strict=True))
+    assert status[0] == "completed" and status[1] == "invalid"
+    bad = df[df["grid_point"] == 1].iloc[0]
+    assert "thrust_max" in bad["message"] and not bad["success"]
+    assert math.isnan(bad["rms_xy"])
+    text = (
+        (tmp_path / "c.toml")
+        .read_text()
+        .replace("duration = 1.2", "duration = 1.2\ntimeout = 1e-4")
+    )
+    (tmp_path / "t.toml").write_text(text)
+    df = run_campaign(
+        _plan(tmp_path / "t.toml"), tmp_path / "t", workers=1, progress=False, log=lambda m: None
+    )
+    first = df[df["grid_point"] == 0].iloc[0]
+    assert first["status"] == "timeout" and "timeout" in first["message"]
+    assert np.isfinite(first["rms_xy"])  # the flight until the stop is measured
+
+
+def test_store_refuses_another_campaign(tmp_path, design):
+    path = _campaign(tmp_path, runs=1, duration=0.6)
+    run_campaign(_plan(path), tmp_path / "s", workers=1, progress=False, log=lambda m: None)
+    with pytest.raises(ConfigError, match="already holds a campaign"):
+        run_campaign(_plan(path), tmp_path / "s", workers=1, progress=False, log=lambda m: None)
+    other = _campaign(tmp_path, runs=1, duration=1.2, name="d.toml")
+    with pytest.raises(ConfigError, match="holds another campaign"):
+        run_campaign(
+            _plan(other), tmp_path / "s", workers=1, resume=True, progress=False, log=lambda m: None
+        )
+    (tmp_path / "junk").mkdir()
+    (tmp_path / "junk" / "x.txt").write_text("x")
+    with pytest.raises(ConfigError, match="not a campaign store"):
+        run_campaign(_plan(path), tmp_path / "junk", workers=1, progress=False, log=lambda m: None)
+
+
+def test_cli_compare_and_report(tmp_path, design):
+    path = _campaign(
+        tmp_path,
+        runs=2,
+        duration=1.2,
+        extra="""
+[[grid]]
+path = "scenario.initial.position.0"
+values = [0.0, 0.2]
+[[grid]]
+path = "scenario.initial.load_angles.1"
+values = [0.0, 0.1]
+""",
+    )
+    store = tmp_path / "cmp"
+    run = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "tiltrotor.cli",
+            "compare",
+            str(path),
+            "--controllers",
+            "tube,lqr,nominal",
+            "--store",
+            str(store),
+            "--workers",
+            "2",
+            "--quiet",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert run.returncode == 0, run.stderr
+    assert "| lqr |" in run.stdout and "| nominal |" in run.stdout
+    df = pd.read_parquet(store)
+    assert len(df) == 8 * 3
+    table = pd.read_csv(store / "_report" / "compare.csv")
+    assert list(table["controller"]) == ["tube", "lqr", "nominal"]
+    rep = subprocess.run(
+        [sys.executable, "-m", "tiltrotor.cli", "campaign-report", str(store)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert rep.returncode == 0, rep.stderr
+    for f in ("summary.csv", "summary.md", "histograms.png", "scatter.png", "grid.png"):
+        assert (store / "_report" / f).stat().st_size > 0
+    assert len(pd.read_parquet(store)) == 24  # the report leaves the store readable
+
+
+def test_cli_bad_campaign_exits_2(tmp_path):
+    path = _campaign(tmp_path, extra='[[sample]]\npath = "plant.mass.lod"\nlow = 1\nhigh = 2\n')
+    run = subprocess.run(
+        [sys.executable, "-m", "tiltrotor.cli", "campaign", str(path)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert run.returncode == 2
+    assert run.stderr.count("\n") == 1 and "mass.lod" in run.stderr
+
+
+# ---------------------------------------------------------------------------------------------
+# Tables
+# ---------------------------------------------------------------------------------------------
+
+
+def _synthetic():
+    rng = np.random.default_rng(3)
+    rows = []
+    for c in ("tube", "lqr"):
+        for i in range(40):
+            ok = i % 10 != 0
+            rows.append(
+                {
+                    "run": i,
+                    "controller": c,
+                    "status": "completed" if ok else "diverged",
+                    "success": ok and i % 5 != 1,
+                    "rms_xy": rng.uniform(0, 0.1),
+                    "max_gamma_dev": rng.uniform(0, 0.3),
+                    "max_tilt": rng.uniform(0, 0.4),
+                    "saturation_seconds": rng.uniform(0, 1),
+                    "E_violations": float(i % 4 == 0),
+                    "V_violations": 0.0,
+                    "max_load_swing": rng.uniform(0, 0.3),
+                    "outer_step_us_median": rng.uniform(50, 100),
+                }
+            )
+    return pd.DataFrame(rows)
+
+
+def test_tables_against_direct_computation():
+    df = _synthetic()
+    s = summary_table(df).set_index("controller")
+    c = compare_table(df).set_index("controller")
+    for name, g in df.groupby("controller"):
+        done = g[g["status"] == "completed"]
+        assert s.loc[name, "success_rate"] == pytest.approx(g["success"].mean())
+        assert s.loc[name, "completed"] == pytest.approx(0.9)
+        assert s.loc[name, "rms_xy_p50"] == pytest.approx(np.median(done["rms_xy"]))
+        assert s.loc[name, "max_tilt_p95"] == pytest.approx(np.percentile(done["max_tilt"], 95))
+        assert c.loc[name, "diverged"] == 4
+        assert c.loc[name, "E_violation_runs"] == pytest.approx(0.25)
+        assert c.loc[name, "max_load_swing_p95"] == pytest.approx(
+            np.percentile(done["max_load_swing"], 95)
+        )
+
+
+# ---------------------------------------------------------------------------------------------
+# Baselines and artifacts
+# ---------------------------------------------------------------------------------------------
+
+
+def test_gain_only_uses_the_mpc_gain(design):
+    from tiltrotor.control.baselines import GainOnlyOuterController, NominalOuterController
+    from tiltrotor.control.outer import OuterController
+    from tiltrotor.model.params import load_parameters
+
+    params = load_parameters()
+    tube = OuterController(params, design.outer)
+    gain = GainOnlyOuterController(params, design.outer)
+    nominal = NominalOuterController(params, design.outer)
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        iota = rng.dirichlet(np.ones(4))
+        x0 = rng.normal(scale=0.1, size=10)
+        _, K_ref, _, _ = tube.mpc.solve_at(iota, x0)
+        sol, K, _, _ = gain.mpc.solve_at(iota, x0)
+        np.testing.assert_allclose(K, K_ref, rtol=1e-9, atol=1e-9 * np.abs(K_ref).max())
+        assert not sol.g.any()
+        nsol, _, _, _ = nominal.mpc.solve_at(iota, x0)
+        # no tightening: the nominal MPC's bounds are E and V themselves
+        np.testing.assert_array_equal(nsol.problem.tightened_E[1], design.config.outer.E)
+        assert nominal.mpc.F.shape[0] == 0
+
+
+def test_artifacts_reach_a_fresh_cache(tmp_path, monkeypatch, design):
+    from tiltrotor.model import compiled
+
+    bundle = compiled.loaded_artifacts()
+    assert bundle["files"], "this process compiled nothing"
+    monkeypatch.setenv("TILTROTOR_CACHE", str(tmp_path / "worker-cache"))
+    assert compiled.install_artifacts(bundle) == len(bundle["files"])
+    assert compiled.install_artifacts(bundle) == 0  # already there, verified
+    for name, data in bundle["files"].items():
+        assert (tmp_path / "worker-cache" / name).read_bytes() == data
+    assert compiled.install_artifacts({**bundle, "platform": "other"}) == 0
+    with pytest.raises(ValueError, match="not a library"):
+        compiled.install_artifacts({**bundle, "files": {"../evil.so": b""}})
