@@ -21,6 +21,8 @@ $(STAMP_TEST): pyproject.toml | $(PY)
 
 run: $(STAMP)
 	$(VENV)/bin/tiltrotor run
+	$(VENV)/bin/tiltrotor report results/results.nc
+	$(VENV)/bin/tiltrotor animate results/results.nc --out results/flight.mp4
 
 test: $(STAMP_TEST)
 	$(PY) -m pytest -q

@@ -286,12 +286,14 @@ values = [0.0, 0.1]
     table = pd.read_csv(store / "_report" / "compare.csv")
     assert list(table["controller"]) == ["tube", "lqr", "nominal"]
     rep = subprocess.run(
-        [sys.executable, "-m", "tiltrotor.cli", "campaign-report", str(store)],
+        [sys.executable, "-m", "tiltrotor.cli", "campaign-report", str(store), "--html"],
         capture_output=True,
         text=True,
         timeout=120,
     )
     assert rep.returncode == 0, rep.stderr
+    html = (store / "_report" / "report.html").read_text()
+    assert 'id="grid"' in html and 'id="scatter"' in html and "Plotly.newPlot" in html
     for f in ("summary.csv", "summary.md", "histograms.png", "scatter.png", "grid.png"):
         assert (store / "_report" / f).stat().st_size > 0
     assert len(pd.read_parquet(store)) == 24  # the report leaves the store readable

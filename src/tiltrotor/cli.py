@@ -390,7 +390,12 @@ def _cmd_campaign_report(args) -> int:
 
     out = campaign_report(args.store, args.out)
     print(markdown_table(out["summary"]))
-    for f in out["files"]:
+    files = list(out["files"])
+    if args.html:
+        from .plots.report import campaign_html
+
+        files.append(campaign_html(args.store, files[0].parent / "report.html"))
+    for f in files:
         print(f"wrote {f}")
     return 0
 
@@ -414,6 +419,29 @@ def _cmd_compare(args) -> int:
     table.to_csv(out / "compare.csv", index=False)
     (out / "compare.md").write_text(text + "\n")
     print(f"wrote {out / 'compare.csv'} and {out / 'compare.md'}")
+    return 0
+
+
+def _cmd_animate(args) -> int:
+    """Render a results file as MP4 or GIF (never simulates)."""
+    from .plots.animation import animate
+    from .sim.results import Results
+
+    res = Results.load(args.results)
+    out = Path(args.out) if args.out else Path(args.results).with_name("flight.mp4")
+    info = animate(
+        res, out, fps=args.fps, speed=args.speed, follow=args.follow, progress=not args.quiet
+    )
+    print(f"wrote {info['path']} ({info['frames']} frames at {info['fps']:g} fps)")
+    return 0
+
+
+def _cmd_report(args) -> int:
+    """The self-contained HTML report of a results file."""
+    from .plots.report import run_report
+
+    out = Path(args.out) if args.out else Path(args.results).with_name("report.html")
+    print(f"wrote {run_report(args.results, out)}")
     return 0
 
 
@@ -504,6 +532,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=_cmd_robustness)
 
+    p = sub.add_parser("animate", help="3-D animation of a results file (MP4 or GIF)")
+    p.add_argument("results", help="results.nc written by 'tiltrotor run'")
+    p.add_argument("--out", default=None, help="flight.mp4 or x.gif (default: next to RESULTS)")
+    p.add_argument("--fps", type=float, default=30.0, help="frames per second")
+    p.add_argument("--speed", type=float, default=1.0, help="flight seconds per video second")
+    p.add_argument("--follow", action="store_true", help="chase camera")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=_cmd_animate)
+
+    p = sub.add_parser("report", help="self-contained interactive HTML report of a results file")
+    p.add_argument("results", help="results.nc written by 'tiltrotor run'")
+    p.add_argument("--out", default=None, help="HTML file (default: report.html next to RESULTS)")
+    p.set_defaults(func=_cmd_report)
+
     p = sub.add_parser("campaign", help="many flights under sampled uncertainty, on Dask")
     _campaign_options(p, "comma-separated controller names (default: the campaign's)")
     p.set_defaults(func=_cmd_campaign)
@@ -511,6 +553,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("campaign-report", help="summary table and figures of a campaign store")
     p.add_argument("store", help="the campaign's Parquet store directory")
     p.add_argument("--out", default=None, help="directory (default: STORE/_report)")
+    p.add_argument("--html", action="store_true", help="also a self-contained report.html")
     p.set_defaults(func=_cmd_campaign_report)
 
     p = sub.add_parser("compare", help="a campaign flown by several controllers, side by side")

@@ -85,7 +85,29 @@ def _functions() -> dict[str, ca.Function]:
         "energy": f("energy", ["q", "dq", "p"], {"T": m.T, "U": m.U}),
         "Mdot": f("mass_matrix_rate", ["q", "dq", "p"], {"Mdot": m.Mdot}),
         "trim_res": _trim_residual(m),
+        "geometry": _geometry(m),
     }
+
+
+#: Points and directions of :meth:`Plant.geometry`, each (3,) in the inertial frame.
+GEOMETRY_KEYS = (
+    "origin",  # body origin xi (the rope's attachment) [m]
+    "body",  # main-body CoM C1 [m]
+    "rotor_right",  # right thruster group CoM C2, on its tilt axis [m]
+    "rotor_left",  # left thruster group CoM C3 [m]
+    "load",  # load C4 [m]
+    "thrust_right",  # unit thrust direction of the right group (eq. 4)
+    "thrust_left",  # unit thrust direction of the left group
+    "body_x",  # body axes (columns of R_B^I)
+    "body_y",
+    "body_z",
+)
+
+
+def _geometry(m) -> ca.Function:
+    r_r, r_l = m.thrust_directions()
+    pts = [m.q[0:3], *m.positions, m.R @ r_r, m.R @ r_l, m.R[:, 0], m.R[:, 1], m.R[:, 2]]
+    return ca.Function("geometry", [m.q, m.p], [ca.horzcat(*pts).T])
 
 
 def _trim_residual(m) -> ca.Function:
@@ -213,6 +235,28 @@ class Plant:
                     f"limits [{pr.thrust_min:g}, {pr.thrust_max:g}] N"
                 )
         return Trim(q=q, u=z[6:10].copy(), residual=residual)
+
+    def geometry(self, q) -> dict[str, np.ndarray]:
+        """Where the bodies are: the points and directions of :data:`GEOMETRY_KEYS`, inertial
+        frame, from the model's own kinematics (Sec. 2).
+
+        Parameters
+        ----------
+        q : array_like, shape (10,) or (N, 10)
+            Coordinates (rows of a logged state may be passed whole: only q is read).
+
+        Returns
+        -------
+        dict of ndarray, each (3,) or (N, 3)
+        """
+        a = np.asarray(q, dtype=float)
+        rows = np.atleast_2d(a)[:, :NQ]
+        f = self._f["geometry"]._f
+        out = np.array(f.map(rows.shape[0])(rows.T, self.p)).reshape(
+            len(GEOMETRY_KEYS), 3, -1, order="F"
+        )
+        res = {k: out[i].T for i, k in enumerate(GEOMETRY_KEYS)}
+        return {k: v[0] for k, v in res.items()} if a.ndim == 1 else res
 
     def saturate(self, u) -> tuple[np.ndarray, bool]:
         """The input the actuators deliver: u (4,) clipped to this plant's own limits.

@@ -35,33 +35,6 @@ def _plt():
     return plt
 
 
-def _load_position(x: np.ndarray, rope: float) -> np.ndarray:
-    """Inertial load position for each row of the state (same kinematics as the model)."""
-    phi, th, psi, g1, g2 = x[:, 3], x[:, 4], x[:, 5], x[:, 8], x[:, 9]
-    d = np.stack(
-        [-rope * np.cos(g1) * np.sin(g2), rope * np.sin(g1), -rope * np.cos(g1) * np.cos(g2)], 1
-    )
-    out = np.empty_like(d)
-    for k in range(x.shape[0]):
-        cf, sf, ct, st, cp, sp = (
-            np.cos(phi[k]),
-            np.sin(phi[k]),
-            np.cos(th[k]),
-            np.sin(th[k]),
-            np.cos(psi[k]),
-            np.sin(psi[k]),
-        )
-        R = np.array(
-            [
-                [cp * ct, cp * st * sf - sp * cf, cp * st * cf + sp * sf],
-                [sp * ct, sp * st * sf + cp * cf, sp * st * cf - cp * sf],
-                [-st, ct * sf, ct * cf],
-            ]
-        )
-        out[k] = x[k, 0:3] + R @ d[k]
-    return out
-
-
 def plot_all(
     results: Results | str | Path, out_dir: str | Path, formats=("png", "pdf")
 ) -> list[Path]:
@@ -82,8 +55,10 @@ def plot_all(
             paths.append(p)
         plt.close(fig)
 
-    rope = m["plant_parameters"]["geometry"]["rope_length"]
-    load = _load_position(x, rope)
+    from ..model.params import PlantParameters
+    from ..model.plant import Plant
+
+    load = Plant(PlantParameters.from_dict(m["plant_parameters"])).geometry(x)["load"]
     fig = plt.figure(figsize=(8, 6))
     ax = fig.add_subplot(111, projection="3d")
     ax.plot(ref[:, 0], ref[:, 1], ref[:, 2], "k--", lw=1, label="reference")

@@ -1,0 +1,472 @@
+"""Self-contained HTML reports (plotly, its JavaScript embedded: they open offline).
+
+:func:`run_report` reads a results file: the metrics and acceptance table, the Figs. 2-6
+equivalents and the tube figure as interactive plots (names and units from the results file), an
+interactive 3-D trajectory of vehicle and load, the configuration, parameters, seed, versions and
+git revision, and the departures from the paper that apply to the run. :func:`campaign_html`
+does the same for a campaign store. Neither simulates.
+"""
+
+from __future__ import annotations
+
+import html
+import json
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+from .._config import read_toml
+from ..model.params import PlantParameters
+from ..model.plant import Plant
+from ..sim.results import AXES, Results
+
+__all__ = ["run_report", "campaign_html", "ACCEPTANCE", "departures"]
+
+#: Acceptance bounds of a run: metric -> (bound, unit); the paper scenario's (issue 5) plus the
+#: constraint and sanity checks that hold for every run.
+ACCEPTANCE = {
+    "rms_xy": (0.15, "m"),
+    "rms_z": (0.05, "m"),
+    "rms_psi": (0.05, "rad"),
+    "max_gamma_dev": (0.3, "rad"),
+    "E_violations": (0, "outer steps"),
+    "V_violations": (0, "outer steps"),
+    "qp_fallbacks": (0, "outer steps"),
+}
+_UNITS = {
+    "rms_x": "m",
+    "rms_y": "m",
+    "max_xy": "m",
+    "max_z": "m",
+    "max_psi": "rad",
+    "max_load_swing": "rad",
+    "max_tilt": "rad",
+    "max_thrust": "N",
+    "min_thrust": "N",
+    "max_abs_tilt_torque": "N m",
+    "saturation_seconds": "s",
+    "outer_step_us_median": "us",
+    "outer_step_us_max": "us",
+    "inner_step_us_median": "us",
+    "inner_step_us_max": "us",
+    "tilt_torque_hf_rms": "N m",
+    "tilt_angle_hf_rms": "rad",
+}
+_MAX_POINTS = 2500  # per time series: the plots stay light; the results file has every sample
+
+
+def _plotly():
+    import plotly.graph_objects as go
+    from plotly.subplots import make_subplots
+
+    return go, make_subplots
+
+
+def departures(config: dict) -> list[dict]:
+    """The entries of ``params/departures.toml`` whose configured value differs from the
+    paper's: key, configured value, paper value and why."""
+    table = read_toml(str(resources.files("tiltrotor") / "params" / "departures.toml"))
+    out = []
+    for d in table["departure"]:
+        node = config
+        for part in d["key"].split("."):
+            node = node[part]
+        value = list(node) if isinstance(node, list | tuple) else node
+        paper = d["paper"]
+        differs = (
+            not np.allclose(value, paper, rtol=1e-9, atol=0.0)
+            if isinstance(paper, list | float | int) and not isinstance(paper, bool)
+            else value != paper
+        )
+        if differs:
+            out.append({"key": d["key"], "value": value, "paper": paper, "why": d["why"]})
+    return out
+
+
+def _stride(n: int) -> int:
+    return max(1, int(np.ceil(n / _MAX_POINTS)))
+
+
+def _names(axis: str) -> tuple[list[str], list[str]]:
+    names, units = AXES[axis]
+    return list(names), list(units)
+
+
+def _figures(res: Results) -> list[tuple[str, object]]:
+    go, make_subplots = _plotly()
+    a, m = res.arrays, res.meta
+    t, x, u, d, ref = a["t"], a["x"], a["u"], a["d"], a["ref"]
+    s = _stride(t.size)
+    ts = t[::s]
+    state, state_u = _names("state")
+    inputs, input_u = _names("input")
+    refs, _ = _names("reference")
+    plant = Plant(PlantParameters.from_dict(m["plant_parameters"]))
+    load = plant.geometry(x[::s])["load"]
+    figs = []
+
+    f = go.Figure()
+    f.add_trace(
+        go.Scatter3d(
+            x=ref[::s, 0],
+            y=ref[::s, 1],
+            z=ref[::s, 2],
+            mode="lines",
+            name="reference",
+            line={"dash": "dash", "color": "black"},
+        )
+    )
+    f.add_trace(
+        go.Scatter3d(
+            x=x[::s, 0],
+            y=x[::s, 1],
+            z=x[::s, 2],
+            mode="lines",
+            name="vehicle",
+            text=[f"t = {v:.2f} s" for v in ts],
+        )
+    )
+    f.add_trace(
+        go.Scatter3d(
+            x=load[:, 0],
+            y=load[:, 1],
+            z=load[:, 2],
+            mode="lines",
+            name="load",
+            text=[f"t = {v:.2f} s" for v in ts],
+        )
+    )
+    for k in np.linspace(0, ts.size - 1, 12).astype(int):
+        f.add_trace(
+            go.Scatter3d(
+                x=[x[k * s, 0], load[k, 0]],
+                y=[x[k * s, 1], load[k, 1]],
+                z=[x[k * s, 2], load[k, 2]],
+                mode="lines",
+                showlegend=False,
+                line={"color": "gray", "width": 2},
+                hoverinfo="skip",
+            )
+        )
+    pts = np.vstack([x[::s, 0:3], load, ref[::s, 0:3]])
+    pts = pts[np.isfinite(pts).all(axis=1)]
+    lo, hi = pts.min(axis=0) - 0.3, pts.max(axis=0) + 0.3  # [m] of margin
+    span = np.maximum(hi - lo, 1.0)
+    ratio = span / span.max()
+    scene = {
+        f"{c}axis": {"title": f"{c} [m]", "range": [float(lo[i]), float(lo[i] + span[i])]}
+        for i, c in enumerate("xyz")
+    }
+    scene["aspectmode"] = "manual"
+    scene["aspectratio"] = {c: float(r) for c, r in zip("xyz", ratio, strict=True)}
+    f.update_layout(title="Fig. 2: vehicle and load in 3-D", height=600, scene=scene)
+    figs.append(("fig2", f))
+
+    f = go.Figure()
+    for i, name in enumerate(("d_x", "d_y", "d_z")):
+        f.add_trace(go.Scatter(x=ts, y=d[::s, i], name=f"{name} [N]"))
+    f.update_layout(
+        title="Fig. 3: disturbance force on the vehicle (inertial)",
+        xaxis_title="t [s]",
+        yaxis_title="force [N]",
+    )
+    figs.append(("fig3", f))
+
+    rows = ((0, 0), (1, 1), (2, 2), (5, 5))
+    f = make_subplots(
+        rows=4,
+        cols=1,
+        shared_xaxes=True,
+        subplot_titles=[f"{state[i]} [{state_u[i]}]" for i, _ in rows],
+    )
+    for r, (i, j) in enumerate(rows, start=1):
+        f.add_trace(go.Scatter(x=ts, y=x[::s, i], name=f"{state[i]} [{state_u[i]}]"), r, 1)
+        f.add_trace(
+            go.Scatter(x=ts, y=ref[::s, j], name=f"{refs[j]} reference", line={"dash": "dash"}),
+            r,
+            1,
+        )
+    f.update_layout(title="Fig. 4: regulated variables and references", height=850)
+    f.update_xaxes(title_text="t [s]", row=4, col=1)
+    figs.append(("fig4", f))
+
+    idx = (3, 4, 6, 7, 8, 9)
+    f = make_subplots(
+        rows=3,
+        cols=2,
+        shared_xaxes=True,
+        subplot_titles=[f"{state[i]} [{state_u[i]}]" for i in idx],
+    )
+    for n, i in enumerate(idx):
+        r, c = n // 2 + 1, n % 2 + 1
+        f.add_trace(go.Scatter(x=ts, y=x[::s, i], name=f"{state[i]} [{state_u[i]}]"), r, c)
+        if i in (3, 4):
+            f.add_trace(
+                go.Scatter(
+                    x=ts, y=ref[::s, i], name=f"{refs[i]} reference (shaped)", line={"dash": "dash"}
+                ),
+                r,
+                c,
+            )
+    f.update_layout(title="Fig. 5: attitude, tilt angles and load angles", height=750)
+    figs.append(("fig5", f))
+
+    lo, hi = m["thrust_limits"]
+    tau = m["tilt_torque_max"]
+    f = make_subplots(
+        rows=2,
+        cols=2,
+        shared_xaxes=True,
+        subplot_titles=[f"{inputs[i]} [{input_u[i]}]" for i in range(4)],
+    )
+    for i in range(4):
+        r, c = i // 2 + 1, i % 2 + 1
+        f.add_trace(go.Scatter(x=ts, y=u[::s, i], name=f"{inputs[i]} [{input_u[i]}]"), r, c)
+    for i, (a_lo, a_hi) in enumerate(((lo, hi), (lo, hi), (-tau, tau), (-tau, tau))):
+        r, c = i // 2 + 1, i % 2 + 1
+        for v in (a_lo, a_hi):
+            f.add_hline(y=v, line={"color": "red", "dash": "dot", "width": 1}, row=r, col=c)
+    f.update_layout(title="Fig. 6: inputs and actuator limits (red)", height=600)
+    figs.append(("fig6", f))
+
+    if "outer_error" in a and a["outer_error"].size:
+        to, err, tE = a["t_outer_log"], a["outer_error"], a["outer_tight_E"]
+        enames, eunits = _names("E_axis")
+        f = make_subplots(
+            rows=4,
+            cols=1,
+            shared_xaxes=True,
+            subplot_titles=[f"{n} error [{un}]" for n, un in zip(enames, eunits, strict=True)],
+        )
+        for c in range(4):
+            r = c + 1
+            f.add_trace(
+                go.Scatter(
+                    x=to, y=tE[:, 1, c], line={"width": 0}, showlegend=False, hoverinfo="skip"
+                ),
+                r,
+                1,
+            )
+            f.add_trace(
+                go.Scatter(
+                    x=to,
+                    y=-tE[:, 1, c],
+                    fill="tonexty",
+                    line={"width": 0},
+                    fillcolor="rgba(128,128,128,0.3)",
+                    name="E minus R_1",
+                ),
+                r,
+                1,
+            )
+            f.add_trace(go.Scatter(x=to, y=err[:, c], name=f"e_{enames[c]} [{eunits[c]}]"), r, 1)
+            for v in (m["E"][c], -m["E"][c]):
+                f.add_hline(y=v, line={"color": "red", "width": 1}, row=r, col=1)
+        f.update_layout(
+            title="Tube: outer-loop error, tightened bound E minus R_1, E (red)", height=850
+        )
+        figs.append(("tube", f))
+    return figs
+
+
+def _table(rows: list[list], header: list[str]) -> str:
+    head = "".join(f"<th>{html.escape(h)}</th>" for h in header)
+    body = "".join(
+        "<tr>" + "".join(f"<td>{html.escape(str(c))}</td>" for c in r) + "</tr>" for r in rows
+    )
+    return f"<table><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>"
+
+
+def _fmt(v) -> str:
+    if isinstance(v, float):
+        return f"{v:.4g}"
+    return str(v)
+
+
+_STYLE = """
+body{font-family:system-ui,sans-serif;margin:2em auto;max-width:1200px;color:#222}
+table{border-collapse:collapse;margin:1em 0}td,th{border:1px solid #ccc;padding:3px 8px;
+text-align:left;font-size:13px}th{background:#f3f3f3}.pass{color:#070}.fail{color:#b00}
+pre{background:#f7f7f7;padding:1em;overflow:auto;font-size:12px;max-height:30em}
+"""
+
+
+def _page(title: str, sections: list[str], figs: list[tuple[str, object]]) -> str:
+    import plotly.io as pio
+
+    parts = []
+    for n, (name, fig) in enumerate(figs):
+        parts.append(
+            pio.to_html(
+                fig,
+                full_html=False,
+                include_plotlyjs=(n == 0),
+                div_id=name,
+                config={"displaylogo": False},
+            )
+        )
+    return (
+        "<!DOCTYPE html><html><head><meta charset='utf-8'>"
+        f"<title>{html.escape(title)}</title><style>{_STYLE}</style></head><body>"
+        f"<h1>{html.escape(title)}</h1>" + "".join(sections) + "".join(parts) + "</body></html>"
+    )
+
+
+def run_report(results, out: str | Path) -> Path:
+    """Write the HTML report of one run to ``out``; returns the path."""
+    res = results if isinstance(results, Results) else Results.load(results)
+    m = res.meta
+    metrics = res.metrics
+    rows = []
+    for k, (bound, unit) in ACCEPTANCE.items():
+        v = metrics[k]
+        ok = v <= bound
+        rows.append([k, _fmt(v), unit, f"<= {bound}", "pass" if ok else "FAIL"])
+    rows.append(["no_nan", metrics["no_nan"], "", "true", "pass" if metrics["no_nan"] else "FAIL"])
+    status = m.get("status", "completed")
+    sections = [
+        f"<p>Status: <b>{html.escape(status)}</b> {html.escape(m.get('status_message', ''))}</p>",
+        "<h2>Acceptance</h2>",
+        _table(rows, ["metric", "value", "unit", "bound", "result"]),
+        "<h2>Metrics</h2>",
+        _table(
+            [[k, _fmt(v), _UNITS.get(k, "")] for k, v in metrics.items()],
+            ["metric", "value", "unit"],
+        ),
+    ]
+    deps = departures(m["controller_config"])
+    sections.append("<h2>Departures from the paper in this run</h2>")
+    if deps:
+        sections.append(
+            _table(
+                [[d["key"], _fmt(d["value"]), _fmt(d["paper"]), d["why"]] for d in deps],
+                ["setting", "this run", "paper", "why"],
+            )
+        )
+    else:
+        sections.append("<p>None: every listed setting has the paper's value.</p>")
+    plant = m.get("scenario", {}).get("plant") or {}
+    if plant:
+        sections.append(
+            "<p>Plant mismatch (the controllers keep the nominal model): "
+            + html.escape(", ".join(f"{k} x {v:g}" for k, v in plant.items()))
+            + "</p>"
+        )
+    prov = {
+        "seed": m.get("seed"),
+        "git_revision": m.get("git_revision"),
+        "versions": m.get("versions"),
+        "design_key": m.get("design_key"),
+        "timing": m.get("timing"),
+        "counters": m.get("counters"),
+    }
+    for title, obj in (
+        ("Provenance", prov),
+        ("Scenario", m.get("scenario")),
+        ("Controller configuration", m.get("controller_config")),
+        ("Plant parameters (flown)", m.get("plant_parameters")),
+        ("Design summary", m.get("design_summary")),
+    ):
+        text = html.escape(json.dumps(obj, indent=1, default=str))
+        sections.append(f"<details><summary><b>{title}</b></summary><pre>{text}</pre></details>")
+    sections.append("<h2>Figures</h2>")
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    page = _page("tiltrotor run report", sections, _figures(res))
+    out.write_text(page, encoding="utf-8")
+    return out
+
+
+def campaign_html(store: str | Path, out: str | Path) -> Path:
+    """Write the HTML report of a campaign store: success summary, histograms, parameter
+    scatter plots and, for two-axis grids, the map of the grid."""
+    from ..sim.campaign import SUMMARY_METRICS, read_store, summary_table
+
+    go, make_subplots = _plotly()
+    df = read_store(store)
+    meta = df.attrs["campaign"]
+    controllers = list(dict.fromkeys(df["controller"]))
+    table = summary_table(df)
+    sections = [
+        f"<p>{len(df)} rows in {html.escape(str(store))}; success means: completed, no NaN and "
+        + html.escape(json.dumps(meta["success"]))
+        + "</p>",
+        _table([[_fmt(v) for v in r] for r in table.itertuples(index=False)], list(table.columns)),
+        "<details><summary><b>Campaign</b></summary><pre>"
+        + html.escape(json.dumps(meta["description"]["campaign"], indent=1))
+        + "</pre></details>",
+        f"<p>git revision {html.escape(str(meta.get('git_revision')))}, versions "
+        + html.escape(json.dumps(meta.get("versions")))
+        + "</p>",
+    ]
+    figs = []
+    done = df[df["status"] == "completed"]
+    f = make_subplots(rows=1, cols=len(SUMMARY_METRICS), subplot_titles=list(SUMMARY_METRICS))
+    for k, metric in enumerate(SUMMARY_METRICS, start=1):
+        for ci, c in enumerate(controllers):
+            v = done.loc[done["controller"] == c, metric]
+            f.add_trace(
+                go.Histogram(
+                    x=v,
+                    name=c,
+                    legendgroup=c,
+                    showlegend=k == 1,
+                    opacity=0.6,
+                    marker_color=f"hsl({ci * 97 % 360},60%,45%)",
+                ),
+                1,
+                k,
+            )
+    f.update_layout(title="Histograms (completed runs)", barmode="overlay", height=400)
+    figs.append(("histograms", f))
+    params = meta["parameter_columns"]
+    if params:
+        f = make_subplots(rows=1, cols=len(params), subplot_titles=params)
+        for k, p in enumerate(params, start=1):
+            for ci, c in enumerate(controllers):
+                g = df[df["controller"] == c]
+                f.add_trace(
+                    go.Scatter(
+                        x=g[p],
+                        y=g["rms_xy"],
+                        mode="markers",
+                        name=c,
+                        legendgroup=c,
+                        showlegend=k == 1,
+                        marker={
+                            "symbol": np.where(g["success"], "circle", "x").tolist(),
+                            "color": f"hsl({ci * 97 % 360},60%,45%)",
+                        },
+                        text=[f"run {r}, {s}" for r, s in zip(g["run"], g["status"], strict=True)],
+                    ),
+                    1,
+                    k,
+                )
+        f.update_layout(title="rms_xy [m] against each sampled parameter (x: failed)", height=380)
+        figs.append(("scatter", f))
+    grid = meta.get("grid", {})
+    if len(grid) == 2:
+        (px, xs), (py, ys) = grid.items()
+        f = make_subplots(rows=1, cols=len(controllers), subplot_titles=controllers)
+        for k, c in enumerate(controllers, start=1):
+            g = df[df["controller"] == c]
+            cell = np.full((len(ys), len(xs)), np.nan)
+            for gp, ok in zip(g["grid_point"], g["success"], strict=True):
+                i, j = np.unravel_index(int(gp), (len(xs), len(ys)))
+                cell[j, i] = ok if np.isnan(cell[j, i]) else min(cell[j, i], ok)
+            f.add_trace(
+                go.Heatmap(
+                    x=xs, y=ys, z=cell, zmin=0, zmax=1, colorscale="RdYlGn", showscale=k == 1
+                ),
+                1,
+                k,
+            )
+            f.update_xaxes(title_text=px, row=1, col=k)
+            f.update_yaxes(title_text=py, row=1, col=k)
+        f.update_layout(title="Success per grid point (green)", height=450)
+        figs.append(("grid", f))
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(_page("tiltrotor campaign report", sections, figs), encoding="utf-8")
+    return out
