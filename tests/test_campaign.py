@@ -399,3 +399,23 @@ def test_artifacts_reach_a_fresh_cache(tmp_path, monkeypatch, design):
     assert compiled.install_artifacts({**bundle, "platform": "other"}) == 0
     with pytest.raises(ValueError, match="not a library"):
         compiled.install_artifacts({**bundle, "files": {"../evil.so": b""}})
+
+
+def test_compaction_survives_a_kill_halfway(tmp_path, design):
+    import pyarrow.parquet as pq
+
+    from tiltrotor.sim.campaign import Store
+
+    path = _campaign(tmp_path, runs=3, duration=0.6)
+    store = tmp_path / "s"
+    df = run_campaign(_plan(path), store, workers=1, progress=False, log=lambda m: None)
+    assert len(list(store.glob("part-*.parquet"))) == 1  # compacted at the end
+    # a kill between writing a compacted file and deleting its sources: both are on disk
+    (part,) = store.glob("part-*.parquet")
+    st = Store(store, df.attrs["campaign"]["columns"])
+    st._write(pq.read_table(part), [part.name])
+    assert len(pd.read_parquet(store)) == 2 * 3  # duplicated until repaired
+    st.repair()
+    again = pd.read_parquet(store)
+    assert len(again) == 3 and not again.duplicated(["run", "controller"]).any()
+    assert not part.exists()

@@ -77,6 +77,7 @@ STATUS_COLUMNS = ("status", "message", "success", "wall_seconds")
 #: envelope's tolerances (CRITERIA: 0.05 m, 0.05 rad) until the end [s] (inf: never).
 EXTRA_METRICS = ("max_position_error", "position_settle_s", "load_settle_s")
 MANIFEST = "_campaign.json"
+_SOURCES_KEY = b"tiltrotor_compacted_from"
 TRAJECTORIES = "_trajectories"  # a leading "_": Parquet readers skip it
 REPORT_DIR = "_report"
 _PATH_ROOTS = ("plant", "scenario", "controller")
@@ -516,7 +517,9 @@ class Store:
                     f"--store: {path} holds another campaign (its campaign file, scenario, "
                     "vehicle or controllers differ); use another --store"
                 )
-            return cls(path, old["columns"])
+            store = cls(path, old["columns"])
+            store.repair()
+            return store
         if path.exists() and any(path.iterdir()):
             raise ConfigError(f"--store: {path} exists and is not a campaign store")
         path.mkdir(parents=True, exist_ok=True)
@@ -562,17 +565,49 @@ class Store:
         """Write ``rows`` as one new Parquet file (atomically: a kill leaves it whole or
         absent)."""
         import pyarrow as pa
-        import pyarrow.parquet as pq
 
         if not rows:
             return
         table = pa.Table.from_pylist(
             [{c: r.get(c) for c in self.columns} for r in rows], schema=self.schema()
         )
+        self._write(table)
+
+    def _write(self, table, sources=()) -> Path:
+        import pyarrow.parquet as pq
+
         name = f"part-{time.time_ns():020d}-{uuid.uuid4().hex[:8]}.parquet"
+        if sources:
+            meta = {_SOURCES_KEY: json.dumps(sorted(sources)).encode()}
+            table = table.replace_schema_metadata({**(table.schema.metadata or {}), **meta})
         tmp = self.path / f".{name}.tmp"
         pq.write_table(table, tmp)
         os.replace(tmp, self.path / name)
+        return self.path / name
+
+    def compact(self) -> None:
+        """Merge the part files into one: the new file lists its sources, which are deleted
+        after it is in place (a kill in between is repaired by :meth:`repair`)."""
+        import pyarrow.parquet as pq
+
+        parts = sorted(self.path.glob("part-*.parquet"))
+        if len(parts) < 2:
+            return
+        table = pq.ParquetDataset(parts).read()
+        self._write(table, [p.name for p in parts])
+        for p in parts:
+            p.unlink(missing_ok=True)
+
+    def repair(self) -> None:
+        """Delete the parts a compacted file already holds (left by a kill during
+        :meth:`compact`)."""
+        import pyarrow.parquet as pq
+
+        for p in sorted(self.path.glob("part-*.parquet")):
+            meta = pq.read_schema(p).metadata or {}
+            if _SOURCES_KEY in meta:
+                for name in json.loads(meta[_SOURCES_KEY]):
+                    (self.path / name).unlink(missing_ok=True)
 
 
 def read_store(path: str | Path):
@@ -775,6 +810,7 @@ def run_campaign(
             if bar is not None:
                 bar.update(len(rows))
         t_end = time.perf_counter()
+        st.compact()  # one file per campaign rather than one per batch
     except KeyboardInterrupt:
         raise CampaignInterrupted(stored, total) from None
     finally:
