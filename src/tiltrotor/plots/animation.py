@@ -106,7 +106,7 @@ class FlightAnimation:
         (self.disk_l,) = ax.plot([], [], [], "C2", lw=1.5)
         (self.thrust_r,) = ax.plot([], [], [], "C3", lw=1.0)
         (self.thrust_l,) = ax.plot([], [], [], "C2", lw=1.0)
-        (self.force,) = ax.plot([], [], [], "m", lw=2.0, label="disturbance (1 m per weight)")
+        (self.force,) = ax.plot([], [], [], "m", lw=2.0, label="disturbance (1 m per quarter weight)")
         self.clock = self.fig.text(0.02, 0.95, "", family="monospace", fontsize=9, va="top")
         ax.set_xlabel("x [m]")
         ax.set_ylabel("y [m]")
@@ -173,7 +173,7 @@ class FlightAnimation:
         ):
             tip = c + direction * self.arrow * f / self.hover_thrust
             line.set_data_3d(*np.vstack([c, tip]).T)
-        tip = g["origin"] + self.d[i] / self.weight  # 1 m of arrow per vehicle weight
+        tip = g["origin"] + 4.0 * self.d[i] / self.weight  # 1 m per quarter of the weight
         self.force.set_data_3d(*np.vstack([g["origin"], tip]).T)
         e = self.x[i, 0:3] - self.ref[i, 0:3]
         gdev = np.abs(self.x[i, 8:10] - self.gamma_eq).max()
