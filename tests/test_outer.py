@@ -259,3 +259,24 @@ def test_attitude_inversion_is_finite_without_thrust():
         assert np.isfinite([phi, theta]).all() and sat
     phi, theta, sat = upsilon_to_attitude(np.array([100.0, 0.0]), np.zeros(2), 20.0, 0.0)
     assert sat and abs(theta - np.pi / 2) < 1e-12  # sigma clips the arcsin argument
+
+
+def test_equivalent_load_angle_series_matches_the_step_function(trim):
+    from tiltrotor.control.outer_model import (
+        equivalent_load_angle_series,
+        equivalent_load_angles,
+    )
+
+    rng = np.random.default_rng(11)
+    X = np.tile(trim.x, (50, 1))
+    X[:, 3:5] += rng.uniform(-0.5, 0.5, (50, 2))
+    X[:, 8:10] += rng.uniform(-0.8, 0.8, (50, 2))
+    X[:, 10:] = rng.normal(size=(50, 10))
+    series = equivalent_load_angle_series(X, trim.q, 1.3)
+    for k in range(50):
+        one, _ = equivalent_load_angles(X[k, :10], X[k, 10:], trim.q, 1.3)
+        np.testing.assert_allclose(series[k], one, rtol=0, atol=1e-12)
+    # at the trim attitude the angles are the body-relative ones
+    Y = np.tile(trim.x, (3, 1))
+    Y[:, 8] = [0.1, -0.2, 0.3]
+    np.testing.assert_allclose(equivalent_load_angle_series(Y, trim.q, 1.0), Y[:, 8:10], atol=1e-12)

@@ -28,6 +28,8 @@ __all__ = [
     "VERTICES",
     "vertex_weights",
     "euler_with_integrators",
+    "equivalent_load_angles",
+    "equivalent_load_angle_series",
 ]
 
 Q2 = (0, 1, 8, 9)
@@ -259,3 +261,33 @@ def equivalent_load_angles(q, dq, q_trim, length: float):
     # de is tangent to the sphere, so the normal equations are exact (and cheaper than lstsq).
     dg = np.linalg.solve(Le.T @ Le, Le.T @ de)
     return np.array([g1e, g2e]), dg
+
+
+def equivalent_load_angle_series(q: np.ndarray, q_trim, length: float) -> np.ndarray:
+    """The angles of :func:`equivalent_load_angles` for many states at once (no rates).
+
+    Parameters
+    ----------
+    q : ndarray, shape (N, >= 10)
+        Coordinates (rows of a logged state may be passed whole).
+
+    Returns
+    -------
+    ndarray, shape (N, 2)
+        gamma' [rad] per row.
+    """
+    q = np.atleast_2d(np.asarray(q, dtype=float))
+    phi, theta, g1, g2 = q[:, 3], q[:, 4], q[:, 8], q[:, 9]
+    c1, s1, c2, s2 = np.cos(g1), np.sin(g1), np.cos(g2), np.sin(g2)
+    d_b = length * np.stack([-c1 * s2, s1, -c1 * c2], axis=1)
+    cf, sf, ct, st = np.cos(phi), np.sin(phi), np.cos(theta), np.sin(theta)
+    # rows of Ry(theta) Rx(phi) applied to d_b, row by row
+    R = np.empty((q.shape[0], 3, 3))
+    R[:, 0] = np.stack([ct, st * sf, st * cf], axis=1)
+    R[:, 1] = np.stack([np.zeros_like(cf), cf, -sf], axis=1)
+    R[:, 2] = np.stack([-st, ct * sf, ct * cf], axis=1)
+    R_tr = _ry(q_trim[4]) @ _rx(q_trim[3])
+    e = np.einsum("ij,nj->ni", R_tr.T, np.einsum("nij,nj->ni", R, d_b))
+    g1e = np.arcsin(np.clip(e[:, 1] / length, -1.0, 1.0))
+    g2e = np.arctan2(-e[:, 0], -e[:, 2])
+    return np.stack([g1e, g2e], axis=1)

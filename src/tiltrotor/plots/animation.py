@@ -106,7 +106,9 @@ class FlightAnimation:
         (self.disk_l,) = ax.plot([], [], [], "C2", lw=1.5)
         (self.thrust_r,) = ax.plot([], [], [], "C3", lw=1.0)
         (self.thrust_l,) = ax.plot([], [], [], "C2", lw=1.0)
-        (self.force,) = ax.plot([], [], [], "m", lw=2.0, label="disturbance (1 m per quarter weight)")
+        (self.force,) = ax.plot(
+            [], [], [], "m", lw=2.0, label="disturbance (1 m per quarter weight)"
+        )
         self.clock = self.fig.text(0.02, 0.95, "", family="monospace", fontsize=9, va="top")
         ax.set_xlabel("x [m]")
         ax.set_ylabel("y [m]")

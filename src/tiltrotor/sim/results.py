@@ -286,12 +286,12 @@ class Results:
         g_eq = np.array(m["gamma_eq"])
         gdev = np.abs(x[:, 8:10] - g_eq)  # gamma as defined: relative to the (pitching) body
         # The rope's swing itself: the load angles re-expressed at the trim attitude.
-        from ..control.outer_model import equivalent_load_angles
+        from ..control.outer_model import equivalent_load_angle_series
 
         q_trim = np.zeros(10)
         q_trim[3], q_trim[4] = m["trim"]["phi"], m["trim"]["theta"]
         rope = m["plant_parameters"]["geometry"]["rope_length"]
-        swing = np.array([equivalent_load_angles(xk[:10], xk[10:], q_trim, rope)[0] for xk in x])
+        swing = equivalent_load_angle_series(x, q_trim, rope)
         swing_dev = np.abs(swing - g_eq)
         E = np.array(m["E"])
         V = np.array(m["V"])
