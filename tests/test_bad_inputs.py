@@ -229,3 +229,26 @@ def test_plug_in_controllers_are_checked(design, plant):
         CascadeController(plant.params, design, outer=NaNOuter())
     with pytest.raises(ConformanceError, match="info dict"):
         run_closed_loop(load_scenario().shortened(1.0), controller=NoInfo())
+
+
+def test_plug_ins_without_their_methods_are_named(design):
+    from tiltrotor.interfaces import (
+        ConformanceError,
+        check_controller,
+        check_disturbance,
+        check_outer_loop,
+        check_reference,
+    )
+
+    class OnlyReset:
+        def reset(self, trim=None):
+            pass
+
+    with pytest.raises(ConformanceError, match=r"controller \(OnlyReset\): no method step\(\)"):
+        check_controller(OnlyReset(), design.trim)
+    with pytest.raises(ConformanceError, match=r"no method reset\(\), step\(\)"):
+        check_outer_loop(object(), design.trim)
+    with pytest.raises(ConformanceError, match="no force"):
+        check_disturbance(type("D", (), {"force": 3.0})(), np.zeros(20))
+    with pytest.raises(ConformanceError, match="not callable"):
+        check_reference(type("R", (), {"duration": 1.0})())

@@ -419,3 +419,48 @@ def test_compaction_survives_a_kill_halfway(tmp_path, design):
     again = pd.read_parquet(store)
     assert len(again) == 3 and not again.duplicated(["run", "controller"]).any()
     assert not part.exists()
+
+
+def test_user_controllers_on_an_existing_scheduler(tmp_path, design):
+    from dask.distributed import LocalCluster
+
+    extra = """
+[controllers.pd]
+factory = "plugin_controllers:make_pd"
+doc = "a user's PD outer loop"
+[controllers.broken]
+factory = "plugin_controllers:make_broken"
+"""
+    path = _campaign(tmp_path, runs=2, duration=1.2, controllers=("tube", "pd"), extra=extra)
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=True) as cluster:
+        df = run_campaign(
+            _plan(path),
+            tmp_path / "s",
+            scheduler=cluster.scheduler_address,
+            progress=False,
+            log=lambda m: None,
+        )
+    assert list(df["controller"]) == ["tube", "pd", "tube", "pd"]
+    assert set(df["status"]) == {"completed"}
+    pd_rows = df[df["controller"] == "pd"]
+    assert pd_rows["qp_steps"].eq(0).all()  # the PD logs no QP
+    assert not np.allclose(pd_rows["rms_xy"].to_numpy(), df[df["controller"] == "tube"]["rms_xy"])
+    with pytest.raises(ConfigError, match="factory 'nowhere:x'"):
+        bad = _campaign(
+            tmp_path,
+            runs=1,
+            controllers=("x",),
+            name="b.toml",
+            extra='[controllers.x]\nfactory = "nowhere:x"\n',
+        )
+        run_campaign(_plan(bad), tmp_path / "b", workers=1, progress=False, log=lambda m: None)
+
+
+def test_a_broken_plugin_fails_before_any_flight(tmp_path, design):
+    from tiltrotor.interfaces import ConformanceError
+
+    extra = '[controllers.broken]\nfactory = "plugin_controllers:make_broken"\n'
+    path = _campaign(tmp_path, runs=2, duration=1.2, controllers=("broken",), extra=extra)
+    with pytest.raises(ConformanceError):
+        run_campaign(_plan(path), tmp_path / "s", workers=1, progress=False, log=lambda m: None)
+    assert not (tmp_path / "s").exists()

@@ -99,6 +99,8 @@ def check_reference(ref: Any, times=None, rtol: float = 1e-3) -> None:
     dur = getattr(ref, "duration", None)
     if not isinstance(dur, int | float) or not np.isfinite(dur) or dur < 0:
         raise ConformanceError(f"reference: duration must be a finite number >= 0, got {dur!r}")
+    if not callable(ref):
+        raise ConformanceError(f"reference ({type(ref).__name__}): not callable as ref(t)")
     times = _times(dur) if times is None else np.asarray(times, dtype=float)
     values, errors = [], []
     for t in times:
@@ -133,7 +135,7 @@ def check_disturbance(dist: Any, x: np.ndarray, times=None) -> None:
     times = _times(20.0) if times is None else times
     for name in ("force", "load_force"):
         fn = getattr(dist, name, None)
-        if fn is None:
+        if not callable(fn):
             if name == "force":
                 raise ConformanceError("disturbance: no force(t, x) method")
             continue
@@ -159,6 +161,14 @@ def _check_step_output(name: str, out, size: int) -> list[str]:
     elif not np.isfinite(arr).all():
         problems.append(f"{name}: output not finite")
     return problems
+
+
+def _require_methods(name: str, obj: Any, methods: tuple[str, ...]) -> None:
+    missing = [m for m in methods if not callable(getattr(obj, m, None))]
+    if missing:
+        raise ConformanceError(
+            f"{name} ({type(obj).__name__}): no method {', '.join(m + '()' for m in missing)}"
+        )
 
 
 def _check_repeatable(name: str, reset, step, size: int, steps: int) -> None:
@@ -191,6 +201,7 @@ def check_controller(
     """Check a :class:`Controller`: after ``reset(trim)``, ``step(t, x, reference)`` returns a
     finite input (4,) and a dict, for ``steps`` steps of ``dt`` [s] at the trim; a second reset
     gives the same outputs again. Raises :class:`ConformanceError`."""
+    _require_methods("controller", controller, ("reset", "step"))
     ref = np.zeros((4, 5)) if reference is None else np.asarray(reference, dtype=float)
     if reference is None:
         ref[0:3, 0] = trim.q[0:3]
@@ -207,6 +218,7 @@ def check_controller(
 def check_outer_loop(outer: Any, trim: Any, steps: int = 4) -> None:
     """Check an :class:`OuterLoop`: after ``reset()``, ``step(x, planar_reference, u)`` returns a
     finite attitude command (2,) and a dict at the trim, the same after a second reset."""
+    _require_methods("outer loop", outer, ("reset", "step"))
     planar = np.zeros((2, 3))
     planar[:, 0] = trim.q[0:2]
     _check_repeatable(
