@@ -31,7 +31,7 @@ def run() -> dict:
     sim = plant.simulator(dt=1e-3)
     x = tr.x.copy()
     x[18] = 0.3
-    u, d = tr.u, np.zeros(3)
+    u, d = tr.u, np.zeros(6)  # forces on the vehicle and on the load [N]
     sim.step(x, u, d, 0.012)  # compile/load outside the timing
     xdot = _native_xdot()
     fd_us = _median_us(lambda: xdot(x, u, d, plant.p), 5000)
