@@ -494,7 +494,11 @@ class Store:
         self.columns = columns
 
     @classmethod
-    def open(cls, path: str | Path, plan: Plan, metric_names, resume: bool) -> Store:
+    def open(
+        cls, path: str | Path, plan: Plan, metric_names, resume: bool, check_only: bool = False
+    ) -> Store | None:
+        """Open (``resume``) or create the store of ``plan``; with ``check_only`` only the checks
+        run and nothing is written (returns None for a store still to be created)."""
         path = Path(path)
         desc = plan.description()
         digest = hashlib.sha256(json.dumps(desc, sort_keys=True).encode()).hexdigest()
@@ -522,6 +526,8 @@ class Store:
             return store
         if path.exists() and any(path.iterdir()):
             raise ConfigError(f"--store: {path} exists and is not a campaign store")
+        if check_only:
+            return None
         path.mkdir(parents=True, exist_ok=True)
         from .results import _git_revision, _versions
 
@@ -755,21 +761,22 @@ def run_campaign(
     store = Path(store)
     t_start = time.perf_counter()
     designs, artifacts, metric_names = prepare(plan, log)
-    st = Store.open(store, plan, metric_names, resume)
-    done = st.done()
+    existing = Store.open(store, plan, metric_names, resume, check_only=True)
+    done = existing.done() if existing is not None else set()
     total = plan.n_runs * len(plan.controller_names)
     todo = [(i, c) for i in range(plan.n_runs) for c in plan.controller_names if (i, c) not in done]
     if not todo:
         log(f"{store}: all {total} rows already stored")
         return read_store(store)
-    if plan.campaign.campaign.trajectories:
-        (store / TRAJECTORIES).mkdir(exist_ok=True)
     t_prepared = time.perf_counter()
-    client, cluster = _cluster(workers, scheduler)
+    client, cluster = _cluster(workers, scheduler)  # the store is written once this works
     t_cluster = time.perf_counter()
     bar = None
     stored = len(done)
     try:
+        st = existing or Store.open(store, plan, metric_names, resume)
+        if plan.campaign.campaign.trajectories:
+            (store / TRAJECTORIES).mkdir(exist_ok=True)
         n_workers = len(client.scheduler_info()["workers"])
         log(f"dask: {n_workers} workers, dashboard {client.dashboard_link}")
         client.register_plugin(_Artifacts(artifacts))
