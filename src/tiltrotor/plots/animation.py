@@ -119,6 +119,10 @@ class FlightAnimation:
         self.fig.subplots_adjust(left=0.0, right=1.0, bottom=0.02, top=0.93)
         if self.follow:
             self._limits(pos[0] - FOLLOW_HALF_WIDTH, pos[0] + FOLLOW_HALF_WIDTH)
+            # the box moves with the vehicle: its tick labels would change every frame, and
+            # their text is most of a full redraw (the clock gives the numbers)
+            for axis in (ax.xaxis, ax.yaxis, ax.zaxis):
+                axis.set_ticklabels([])
         else:
             margin = 0.3  # [m] around everything drawn
             self._limits(lo - margin, np.maximum(hi + margin, lo - margin + 1.0))
