@@ -464,3 +464,18 @@ def test_a_broken_plugin_fails_before_any_flight(tmp_path, design):
     with pytest.raises(ConformanceError):
         run_campaign(_plan(path), tmp_path / "s", workers=1, progress=False, log=lambda m: None)
     assert not (tmp_path / "s").exists()
+
+
+def test_trajectories_are_kept_per_run(tmp_path, design):
+    from tiltrotor.sim.results import Results
+
+    text = _campaign(tmp_path, runs=2, duration=0.6).read_text()
+    path = tmp_path / "traj.toml"
+    path.write_text(text.replace("[campaign]\n", "[campaign]\ntrajectories = true\n", 1))
+    df = run_campaign(_plan(path), tmp_path / "s", workers=1, progress=False, log=lambda m: None)
+    for _, row in df.iterrows():
+        f = tmp_path / "s" / "_trajectories" / f"run-{row['run']:06d}-{row['controller']}.nc"
+        res = Results.load(f)
+        assert res.metrics["rms_xy"] == pytest.approx(row["rms_xy"], rel=1e-12)
+        assert res.meta["seed"] == row["seed"]
+    assert len(pd.read_parquet(tmp_path / "s")) == 2  # the NetCDF files stay out of the table
