@@ -118,6 +118,9 @@ def test_interrupt_keeps_the_results(tmp_path, design):
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
+        # a suite started in the background inherits an ignored SIGINT, which Python keeps;
+        # a terminal's Ctrl-C is what the test imitates
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )
     # wait until the loop runs (the progress bar prints), then Ctrl-C
     deadline = time.monotonic() + 240
