@@ -8,7 +8,7 @@ from tiltrotor.control.outer import AttitudeInversion
 
 
 class PDOuter:
-    """A PD on the planar error, realised by eq. (13)."""
+    """The README's user outer loop: a PD on the planar error, realised by eq. (13)."""
 
     def __init__(self, params, kp=1.5, kd=2.2):
         self.invert, self.m, self.kp, self.kd = AttitudeInversion(params), params.total_mass, kp, kd
@@ -18,9 +18,9 @@ class PDOuter:
 
     def step(self, x, planar, u):
         e, de = x[0:2] - planar[:, 0], x[10:12] - planar[:, 1]
-        ups = self.m * (planar[:, 2] - self.kp * e - self.kd * de)
-        phi, theta, _ = self.invert(ups, x, u)
-        return np.array([phi, theta]), {}
+        ups = self.m * (planar[:, 2] - self.kp * e - self.kd * de)  # desired planar force [N]
+        phi, theta, _ = self.invert(ups, x, u)  # eq. (13)
+        return np.array([phi, theta]), {"ups": ups}
 
 
 def make_pd(params, design, config):

@@ -172,22 +172,7 @@ def test_disturbance_library_and_a_user_disturbance():
     assert np.all(res["d"][:, 0] == 0.0)  # the scenario's own pulses were replaced
 
 
-class PDOuter:
-    """The README's user outer loop: a PD on the planar error, realised by eq. (13)."""
-
-    def __init__(self, params, kp=1.5, kd=2.2):
-        from tiltrotor.control.outer import AttitudeInversion
-
-        self.invert, self.m, self.kp, self.kd = AttitudeInversion(params), params.total_mass, kp, kd
-
-    def reset(self):
-        pass
-
-    def step(self, x, planar, u):
-        e, de = x[0:2] - planar[:, 0], x[10:12] - planar[:, 1]
-        ups = self.m * (planar[:, 2] - self.kp * e - self.kd * de)  # desired planar force [N]
-        phi, theta, _ = self.invert(ups, x, u)  # eq. (13)
-        return np.array([phi, theta]), {"ups": ups}
+from plugin_controllers import PDOuter  # noqa: E402 - the README's user outer loop
 
 
 def test_user_outer_loop_plugs_into_the_cascade(design):

@@ -465,6 +465,10 @@ def _campaign_options(p, controllers_help: str) -> None:
     )
 
 
+def _results_argument(p) -> None:
+    p.add_argument("results", help="results.nc written by 'tiltrotor run'")
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="tiltrotor", description=__doc__)
     sub = ap.add_subparsers(dest="command", required=True)
@@ -510,7 +514,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_run)
 
     p = sub.add_parser("plot", help="regenerate every figure from a results file")
-    p.add_argument("results", help="results.nc written by 'tiltrotor run'")
+    _results_argument(p)
     p.add_argument("--out", default=None, help="directory (default: next to the results)")
     p.set_defaults(func=_cmd_plot)
 
@@ -533,7 +537,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_robustness)
 
     p = sub.add_parser("animate", help="3-D animation of a results file (MP4 or GIF)")
-    p.add_argument("results", help="results.nc written by 'tiltrotor run'")
+    _results_argument(p)
     p.add_argument("--out", default=None, help="flight.mp4 or x.gif (default: next to RESULTS)")
     p.add_argument("--fps", type=float, default=30.0, help="frames per second")
     p.add_argument("--speed", type=float, default=1.0, help="flight seconds per video second")
@@ -542,7 +546,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_animate)
 
     p = sub.add_parser("report", help="self-contained interactive HTML report of a results file")
-    p.add_argument("results", help="results.nc written by 'tiltrotor run'")
+    _results_argument(p)
     p.add_argument("--out", default=None, help="HTML file (default: report.html next to RESULTS)")
     p.set_defaults(func=_cmd_report)
 

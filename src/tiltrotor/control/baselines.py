@@ -154,23 +154,8 @@ class NominalOuterController(OuterController):
     """The outer loop with the untightened QP and no terminal set (baseline (b))."""
 
     def _make_mpc(self, design: OuterDesign) -> TubeMPC:
-        cfg = design.config
         n = design.P.shape[0]
-        return TubeMPC(
-            self.lpv.A,
-            self.lpv.B,
-            np.diag(cfg.Q),
-            self.R,
-            design.P,
-            cfg.E,
-            cfg.V,
-            np.zeros(n),
-            np.zeros((0, n)),
-            np.zeros(0),
-            cfg.Np,
-            cfg.Nc,
-            cfg.beyond_Nc,
-        )
+        return self._mpc(design, np.zeros(n), np.zeros((0, n)), np.zeros(0))
 
 
 def gain_only(params: PlantParameters, design: ControllerDesign, config: ControllerConfig):

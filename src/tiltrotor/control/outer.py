@@ -234,7 +234,12 @@ class OuterController:
 
     def _make_mpc(self, design: OuterDesign) -> TubeMPC:
         """The online MPC: the tube MPC of (32)-(34), tightened by W, with the terminal set."""
-        cfg, om = design.config, design.omega.polytope
+        om = design.omega.polytope
+        return self._mpc(design, design.config.W, om.A, om.b)
+
+    def _mpc(self, design: OuterDesign, W, Omega_A, Omega_b) -> TubeMPC:
+        """The design's QP with the disturbance box W and the terminal set {Omega_A x <= b}."""
+        cfg = design.config
         return TubeMPC(
             self.lpv.A,
             self.lpv.B,
@@ -243,9 +248,9 @@ class OuterController:
             design.P,
             cfg.E,
             cfg.V,
-            cfg.W,
-            om.A,
-            om.b,
+            W,
+            Omega_A,
+            Omega_b,
             cfg.Np,
             cfg.Nc,
             cfg.beyond_Nc,
