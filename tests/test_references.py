@@ -314,3 +314,17 @@ def test_csv_reference_is_fitted_to_c4_and_flies(tmp_path):
     assert res.metrics["status"] == "completed" and res.metrics["rms_xy"] < 0.15
     with pytest.raises(ConfigError, match="trajectory.file"):
         _scenario({"type": "csv", "file": str(tmp_path / "missing.csv")})
+
+
+def test_jet_product_is_the_truncated_cauchy_product():
+    rng = np.random.default_rng(4)
+    for shape in ((5,), (3, 5), (2, 4, 6)):
+        a, b = rng.normal(size=shape), rng.normal(size=shape)
+        n = shape[-1]
+        naive = np.zeros(shape)
+        for k in range(n):  # the definition, coefficient by coefficient
+            naive[..., k] = sum(a[..., i] * b[..., k - i] for i in range(k + 1))
+        np.testing.assert_allclose(jets._mul_c(a, b), naive, rtol=1e-13, atol=1e-13)
+    # broadcasting one series against many
+    a, b = rng.normal(size=5), rng.normal(size=(7, 5))
+    np.testing.assert_allclose(jets._mul_c(a, b)[3], jets._mul_c(a, b[3]), rtol=1e-14)

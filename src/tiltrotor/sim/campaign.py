@@ -652,10 +652,27 @@ class CampaignInterrupted(RuntimeError):
         self.done, self.total = done, total
 
 
-def prepare(plan: Plan, log=print) -> tuple[dict, dict, list[str]]:
+def _config_key(controller: str, config: ControllerConfig) -> tuple[str, str]:
+    return controller, json.dumps(to_table(config), sort_keys=True)
+
+
+@dataclass(frozen=True)
+class Prepared:
+    """What :func:`prepare` made before the runs."""
+
+    designs: dict  # design key -> ControllerDesign
+    design_keys: dict  # (controller, configuration JSON) -> design key
+    artifacts: dict  # the compiled libraries (tiltrotor.model.compiled.loaded_artifacts)
+    metric_names: list
+
+    def design_key(self, plan: Plan, controller: str, values: dict) -> str:
+        """The design run ``values`` of ``controller`` flies with."""
+        return self.design_keys[_config_key(controller, plan.config_table(controller, values))]
+
+
+def prepare(plan: Plan, log=print) -> Prepared:
     """Before any run, in this process: every controller's design (computed or from the cache)
-    and a short warm-up flight of each, which compiles what the runs load. Returns the designs
-    by controller key, the compiled libraries to ship, and the metric names."""
+    and a short warm-up flight of each, which compiles what the runs load."""
     from ..model.compiled import loaded_artifacts
 
     designs: dict[str, ControllerDesign] = {}
@@ -666,7 +683,7 @@ def prepare(plan: Plan, log=print) -> tuple[dict, dict, list[str]]:
         values = plan.values(i * plan.runs)
         for name in plan.controller_names:
             cfg = plan.config_table(name, values)
-            configs.setdefault((name, json.dumps(to_table(cfg), sort_keys=True)), cfg)
+            configs.setdefault(_config_key(name, cfg), cfg)
     for (name, cfg_key), cfg in configs.items():
         t0 = time.perf_counter()
         design, cached = get_design(plan.params, cfg)
@@ -684,14 +701,8 @@ def prepare(plan: Plan, log=print) -> tuple[dict, dict, list[str]]:
                 raise
             res = exc.results
         if not metric_names:
-            metric_names = [k for k in _row_metrics(res) if k not in ("status",)]
-    plan._design_keys = keys
-    return designs, loaded_artifacts(), metric_names
-
-
-def design_key_for(plan: Plan, controller: str, values: dict) -> str:
-    cfg = plan.config_table(controller, values)
-    return plan._design_keys[(controller, json.dumps(to_table(cfg), sort_keys=True))]
+            metric_names = list(_row_metrics(res))
+    return Prepared(designs, keys, loaded_artifacts(), metric_names)
 
 
 class _Artifacts(WorkerPlugin):
@@ -760,7 +771,8 @@ def run_campaign(
 
     store = Path(store)
     t_start = time.perf_counter()
-    designs, artifacts, metric_names = prepare(plan, log)
+    prepared = prepare(plan, log)
+    metric_names = prepared.metric_names
     existing = Store.open(store, plan, metric_names, resume, check_only=True)
     done = existing.done() if existing is not None else set()
     total = plan.n_runs * len(plan.controller_names)
@@ -779,12 +791,12 @@ def run_campaign(
             (store / TRAJECTORIES).mkdir(exist_ok=True)
         n_workers = len(client.scheduler_info()["workers"])
         log(f"dask: {n_workers} workers, dashboard {client.dashboard_link}")
-        client.register_plugin(_Artifacts(artifacts))
-        remote = {k: client.scatter(d, broadcast=True) for k, d in designs.items()}
+        client.register_plugin(_Artifacts(prepared.artifacts))
+        remote = {k: client.scatter(d, broadcast=True) for k, d in prepared.designs.items()}
         params_table = plan.params.to_dict()
         futures = []
         for i, c in todo:
-            task = plan.task(i, c, design_key_for(plan, c, plan.values(i)), store)
+            task = plan.task(i, c, prepared.design_key(plan, c, plan.values(i)), store)
             futures.append(
                 client.submit(
                     execute,

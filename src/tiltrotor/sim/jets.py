@@ -29,12 +29,22 @@ def from_taylor(c: np.ndarray) -> np.ndarray:
     return c * _FACT[: c.shape[-1]]
 
 
+def _cauchy(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Index k - i and mask i <= k of the truncated Cauchy product (lower-triangular Toeplitz)."""
+    k, i = np.meshgrid(np.arange(n), np.arange(n), indexing="ij")
+    return np.where(i <= k, k - i, 0), (i <= k).astype(float)
+
+
+_CAUCHY = {n: _cauchy(n) for n in range(1, 12)}
+
+
 def _mul_c(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Truncated product of Taylor series: out_k = sum_{i <= k} a_i b_{k-i} (one matrix
+    product per series instead of a Python sum per coefficient)."""
     n = a.shape[-1]
-    out = np.zeros(np.broadcast_shapes(a.shape, b.shape))
-    for k in range(n):
-        out[..., k] = sum(a[..., i] * b[..., k - i] for i in range(k + 1))
-    return out
+    idx, mask = _CAUCHY[n] if n in _CAUCHY else _cauchy(n)
+    toeplitz = a[..., idx] * mask  # (..., n, n): row k holds a_{k-i} for i <= k
+    return np.einsum("...ki,...i->...k", toeplitz, b)
 
 
 def _div_c(a: np.ndarray, b: np.ndarray) -> np.ndarray:

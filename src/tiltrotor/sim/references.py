@@ -260,6 +260,21 @@ class PathReference(ReferenceBase):
         s = self.profile.jet(t)
         return jets.compose(self.path.jet(s[0], 4), s)
 
+    def _tangent_coefficients(self, i: int) -> list[np.ndarray]:
+        """Per derivative order 0-4, the coefficients (in tau) of segment i's deflated velocity
+        (computed once per segment)."""
+        cache = self._tangent_cache
+        if i not in cache:
+            v = np.polynomial.polynomial.polyder(self.coef[:2, i].T, 1).T  # (2, 9) in tau
+            if i == 0:
+                v = v[:, 4:]  # divide by tau^4
+            if i == self.durations.size - 1:
+                v = np.array([np.polynomial.polynomial.polydiv(r, [1, -4, 6, -4, 1])[0] for r in v])
+            cache[i] = [
+                np.polynomial.polynomial.polyder(v.T, order) if order else v.T for order in range(5)
+            ]
+        return cache[i]
+
     def _yaw_jet(self, t: float) -> np.ndarray:
         if self.yaw != "head-on":
             return self._fixed_or_look_at(t)
@@ -412,6 +427,7 @@ class WaypointsReference(ReferenceBase):
             [P.polyder(self.coef[:, i].T, k) if k else self.coef[:, i].T for k in range(5)]
             for i in range(self.durations.size)
         ]
+        self._tangent_cache: dict[int, list[np.ndarray]] = {}  # of the new fit
 
     def _peaks(self) -> tuple[float, float]:
         v_peak = a_peak = 0.0
@@ -450,6 +466,21 @@ class WaypointsReference(ReferenceBase):
             out[:, order] = np.polynomial.polynomial.polyval(tau, d) / self.durations[i] ** order
         return out
 
+    def _tangent_coefficients(self, i: int) -> list[np.ndarray]:
+        """Per derivative order 0-4, the coefficients (in tau) of segment i's deflated velocity
+        (computed once per segment)."""
+        cache = self._tangent_cache
+        if i not in cache:
+            v = np.polynomial.polynomial.polyder(self.coef[:2, i].T, 1).T  # (2, 9) in tau
+            if i == 0:
+                v = v[:, 4:]  # divide by tau^4
+            if i == self.durations.size - 1:
+                v = np.array([np.polynomial.polynomial.polydiv(r, [1, -4, 6, -4, 1])[0] for r in v])
+            cache[i] = [
+                np.polynomial.polynomial.polyder(v.T, order) if order else v.T for order in range(5)
+            ]
+        return cache[i]
+
     def _yaw_jet(self, t: float) -> np.ndarray:
         if self.yaw != "head-on":
             return self._fixed_or_look_at(t)
@@ -457,14 +488,8 @@ class WaypointsReference(ReferenceBase):
         # so its direction is defined (and smooth) there too
         i, tau = self._segment(t)
         T = self.durations[i]
-        v = np.polynomial.polynomial.polyder(self.coef[:2, i].T, 1).T  # (2, 9) in tau
-        if i == 0:
-            v = v[:, 4:]  # divide by tau^4
-        if i == self.durations.size - 1:
-            v = np.array([np.polynomial.polynomial.polydiv(r, [1, -4, 6, -4, 1])[0] for r in v])
         tangent = np.zeros((2, 5))
-        for order in range(5):
-            d = np.polynomial.polynomial.polyder(v.T, order) if order else v.T
+        for order, d in enumerate(self._tangent_coefficients(i)):
             tangent[:, order] = np.polynomial.polynomial.polyval(tau, d) / T**order
         out = jets.atan2(tangent[1], tangent[0])
         if not (self.start < t < self.t_knots[-1]):
