@@ -59,6 +59,18 @@ def _campaign(tmp_path, runs=6, duration=2.4, controllers=("tube",), extra="", n
     return path
 
 
+@pytest.fixture(scope="module")
+def shared():
+    """One running 2-worker cluster for the tests that need no cluster of their own (as a user's
+    long-lived cluster: the workers keep their built controllers between campaigns)."""
+    from dask.distributed import LocalCluster
+
+    with LocalCluster(
+        n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0"
+    ) as cluster:
+        yield {"scheduler": cluster.scheduler_address}
+
+
 def _plan(path, **kw):
     campaign, base = load_campaign(path)
     return Plan(campaign, base, **kw)
@@ -201,7 +213,7 @@ def test_sigkill_then_resume_gives_every_row_once(tmp_path, design):
     pd.testing.assert_frame_equal(_flight_columns(resumed), _flight_columns(reference))
 
 
-def test_failures_are_rows_not_crashes(tmp_path, design):
+def test_failures_are_rows_not_crashes(tmp_path, design, shared):
     # a vehicle that cannot hover is invalid; a tiny wall-clock budget times out
     extra = """
 [[grid]]
@@ -209,7 +221,7 @@ path = "plant.actuators.thrust_max"
 values = [1.0, 0.2]
 """
     path = _campaign(tmp_path, runs=1, duration=1.2, extra=extra)
-    df = run_campaign(_plan(path), tmp_path / "s", workers=1, progress=False, log=lambda m: None)
+    df = run_campaign(_plan(path), tmp_path / "s", **shared, progress=False, log=lambda m: None)
     status = dict(zip(df["grid_point"], df["status"], strict=True))
     assert status[0] == "completed" and status[1] == "invalid"
     bad = df[df["grid_point"] == 1].iloc[0]
@@ -222,16 +234,16 @@ values = [1.0, 0.2]
     )
     (tmp_path / "t.toml").write_text(text)
     df = run_campaign(
-        _plan(tmp_path / "t.toml"), tmp_path / "t", workers=1, progress=False, log=lambda m: None
+        _plan(tmp_path / "t.toml"), tmp_path / "t", **shared, progress=False, log=lambda m: None
     )
     first = df[df["grid_point"] == 0].iloc[0]
     assert first["status"] == "timeout" and "timeout" in first["message"]
     assert np.isfinite(first["rms_xy"])  # the flight until the stop is measured
 
 
-def test_store_refuses_another_campaign(tmp_path, design):
+def test_store_refuses_another_campaign(tmp_path, design, shared):
     path = _campaign(tmp_path, runs=1, duration=0.6)
-    run_campaign(_plan(path), tmp_path / "s", workers=1, progress=False, log=lambda m: None)
+    run_campaign(_plan(path), tmp_path / "s", **shared, progress=False, log=lambda m: None)
     with pytest.raises(ConfigError, match="already holds a campaign"):
         run_campaign(_plan(path), tmp_path / "s", workers=1, progress=False, log=lambda m: None)
     other = _campaign(tmp_path, runs=1, duration=1.2, name="d.toml")
@@ -401,14 +413,14 @@ def test_artifacts_reach_a_fresh_cache(tmp_path, monkeypatch, design):
         compiled.install_artifacts({**bundle, "files": {"../evil.so": b""}})
 
 
-def test_compaction_survives_a_kill_halfway(tmp_path, design):
+def test_compaction_survives_a_kill_halfway(tmp_path, design, shared):
     import pyarrow.parquet as pq
 
     from tiltrotor.sim.campaign import Store
 
     path = _campaign(tmp_path, runs=3, duration=0.6)
     store = tmp_path / "s"
-    df = run_campaign(_plan(path), store, workers=1, progress=False, log=lambda m: None)
+    df = run_campaign(_plan(path), store, **shared, progress=False, log=lambda m: None)
     assert len(list(store.glob("part-*.parquet"))) == 1  # compacted at the end
     # a kill between writing a compacted file and deleting its sources: both are on disk
     (part,) = store.glob("part-*.parquet")
@@ -432,7 +444,9 @@ doc = "a user's PD outer loop"
 factory = "plugin_controllers:make_broken"
 """
     path = _campaign(tmp_path, runs=2, duration=1.2, controllers=("tube", "pd"), extra=extra)
-    with LocalCluster(n_workers=1, threads_per_worker=1, processes=True) as cluster:
+    with LocalCluster(
+        n_workers=1, threads_per_worker=1, processes=True, dashboard_address=":0"
+    ) as cluster:
         df = run_campaign(
             _plan(path),
             tmp_path / "s",
@@ -466,13 +480,13 @@ def test_a_broken_plugin_fails_before_any_flight(tmp_path, design):
     assert not (tmp_path / "s").exists()
 
 
-def test_trajectories_are_kept_per_run(tmp_path, design):
+def test_trajectories_are_kept_per_run(tmp_path, design, shared):
     from tiltrotor.sim.results import Results
 
     text = _campaign(tmp_path, runs=2, duration=0.6).read_text()
     path = tmp_path / "traj.toml"
     path.write_text(text.replace("[campaign]\n", "[campaign]\ntrajectories = true\n", 1))
-    df = run_campaign(_plan(path), tmp_path / "s", workers=1, progress=False, log=lambda m: None)
+    df = run_campaign(_plan(path), tmp_path / "s", **shared, progress=False, log=lambda m: None)
     for _, row in df.iterrows():
         f = tmp_path / "s" / "_trajectories" / f"run-{row['run']:06d}-{row['controller']}.nc"
         res = Results.load(f)
