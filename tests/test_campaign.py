@@ -133,7 +133,10 @@ linspace = [2.0, 3.0, 2]
         for i in range(plan.n_runs)
     }
     assert len(seen) == 6
-    assert plan.grid_point(5) == 2
+    # run i flies grid point i mod 6 whatever runs is, so the index keeps its meaning on resume
+    assert [plan.grid_point(i) for i in (0, 5, 6, 11)] == [0, 5, 0, 5]
+    more = _plan(_campaign(tmp_path, runs=5, extra=extra))
+    assert all(more.values(i) == plan.values(i) for i in range(plan.n_runs))
     cfg = plan.config_table("tube", plan.values(11))
     assert cfg.outer.rate_limit == plan.values(11)["controller.outer.rate_limit"]
 
@@ -154,9 +157,11 @@ def test_bad_paths_name_the_field(tmp_path, extra, field):
         _plan(_campaign(tmp_path, extra=extra))
 
 
-def test_unknown_controller(tmp_path):
+def test_unknown_or_repeated_controller(tmp_path):
     with pytest.raises(ConfigError, match="unknown controller 'mpc9'"):
         _plan(_campaign(tmp_path), controllers=["mpc9"])
+    with pytest.raises(ConfigError, match="campaign.controllers: tube listed twice"):
+        _plan(_campaign(tmp_path), controllers=["tube", "lqr", "tube"])
 
 
 # ---------------------------------------------------------------------------------------------
@@ -330,7 +335,23 @@ def test_cli_bad_campaign_exits_2(tmp_path):
 
 def _synthetic():
     rng = np.random.default_rng(3)
-    rows = []
+    rows = [  # an invalid sample per controller: not flown, NaN metrics
+        {"run": 99, "controller": c, "status": "invalid", "success": False}
+        | dict.fromkeys(
+            (
+                "rms_xy",
+                "max_gamma_dev",
+                "max_tilt",
+                "saturation_seconds",
+                "E_violations",
+                "V_violations",
+                "max_load_swing",
+                "outer_step_us_median",
+            ),
+            math.nan,
+        )
+        for c in ("tube", "lqr")
+    ]
     for c in ("tube", "lqr"):
         for i in range(40):
             ok = i % 10 != 0
@@ -360,11 +381,14 @@ def test_tables_against_direct_computation():
     for name, g in df.groupby("controller"):
         done = g[g["status"] == "completed"]
         assert s.loc[name, "success_rate"] == pytest.approx(g["success"].mean())
-        assert s.loc[name, "completed"] == pytest.approx(0.9)
+        assert s.loc[name, "completed"] == pytest.approx(36 / 41)
         assert s.loc[name, "rms_xy_p50"] == pytest.approx(np.median(done["rms_xy"]))
         assert s.loc[name, "max_tilt_p95"] == pytest.approx(np.percentile(done["max_tilt"], 95))
         assert c.loc[name, "diverged"] == 4
+        assert c.loc[name, "runs"] == 41 and c.loc[name, "flown"] == 40
+        # both violation figures are over the 40 flown runs, not the invalid one
         assert c.loc[name, "E_violation_runs"] == pytest.approx(0.25)
+        assert c.loc[name, "E_violations"] == pytest.approx(0.25)
         assert c.loc[name, "max_load_swing_p95"] == pytest.approx(
             np.percentile(done["max_load_swing"], 95)
         )
@@ -426,7 +450,8 @@ def test_compaction_survives_a_kill_halfway(tmp_path, design, shared):
     (part,) = store.glob("part-*.parquet")
     st = Store(store, df.attrs["campaign"]["columns"])
     st._write(pq.read_table(part), [part.name])
-    assert len(pd.read_parquet(store)) == 2 * 3  # duplicated until repaired
+    assert len(pd.read_parquet(store)) == 2 * 3  # duplicated on disk until repaired
+    assert len(read_store(store)) == 3  # but never in what the tools read
     st.repair()
     again = pd.read_parquet(store)
     assert len(again) == 3 and not again.duplicated(["run", "controller"]).any()
@@ -493,3 +518,36 @@ def test_trajectories_are_kept_per_run(tmp_path, design, shared):
         assert res.metrics["rms_xy"] == pytest.approx(row["rms_xy"], rel=1e-12)
         assert res.meta["seed"] == row["seed"]
     assert len(pd.read_parquet(tmp_path / "s")) == 2  # the NetCDF files stay out of the table
+
+
+def test_invalid_draws_are_rows_and_resume_adds_runs(tmp_path, design, shared):
+    # a normal draw of the load factor goes negative for some runs: those are "invalid" rows
+    extra = """
+[[grid]]
+path = "scenario.initial.position.0"
+values = [0.0, 0.2]
+[[sample]]
+path = "plant.mass.main_body"
+type = "normal"
+mean = 0.0
+std = 1.0
+"""
+    path = _campaign(tmp_path, runs=2, duration=0.6, extra=extra)
+    plan = _plan(path)
+    negative = [i for i in range(plan.n_runs) if plan.values(i)["plant.mass.main_body"] <= 0]
+    assert negative and len(negative) < plan.n_runs  # the seed gives both kinds
+    store = tmp_path / "s"
+    df = run_campaign(plan, store, **shared, progress=False, log=lambda m: None)
+    assert len(df) == 4
+    bad = df[df["run"].isin(negative)]
+    assert set(bad["status"]) == {"invalid"} and not bad["success"].any()
+    assert bad["message"].str.contains("main_body").all()
+    # more draws on resume: the stored runs keep their meaning, the new ones are added
+    more = run_campaign(
+        _plan(path, runs=3), store, **shared, resume=True, progress=False, log=lambda m: None
+    )
+    fresh = run_campaign(
+        _plan(path, runs=3), tmp_path / "fresh", **shared, progress=False, log=lambda m: None
+    )
+    assert len(more) == 6 and not more["run"].duplicated().any()
+    pd.testing.assert_frame_equal(_flight_columns(more), _flight_columns(fresh))

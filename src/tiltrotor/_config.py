@@ -18,7 +18,7 @@ import typing
 from pathlib import Path
 from typing import Any
 
-__all__ = ["ConfigError", "spec", "from_table", "read_toml", "to_table", "set_path"]
+__all__ = ["ConfigError", "spec", "from_table", "read_toml", "to_table", "set_path", "get_path"]
 
 
 class ConfigError(ValueError):
@@ -162,6 +162,31 @@ def to_table(obj: Any) -> Any:
     return obj
 
 
+def _locate(table: dict, path: str, prefix: str) -> tuple[Any, Any]:
+    """The container and key of the existing entry at the dotted ``path`` (list entries by
+    index); a ConfigError names the first step that does not exist."""
+    keys = path.split(".")
+    node: Any = table
+    for depth, key in enumerate(keys):
+        here = ".".join(keys[: depth + 1])
+        if isinstance(node, dict):
+            if key not in node:
+                raise ConfigError(f"{prefix}{here}: no such entry")
+            slot: Any = key
+        elif isinstance(node, list):
+            if not key.isdigit() or int(key) >= len(node):
+                raise ConfigError(f"{prefix}{here}: no such entry (a list of {len(node)})")
+            slot = int(key)
+        else:
+            raise ConfigError(
+                f"{prefix}{here}: no such entry ({'.'.join(keys[:depth])} is a value)"
+            )
+        if depth == len(keys) - 1:
+            return node, slot
+        node = node[slot]
+    raise ConfigError(f"{prefix}{path}: empty path")
+
+
 def set_path(table: dict, path: str, value: Any, prefix: str = "") -> None:
     """Set ``table[a][b][i]`` for the dotted ``path`` ``"a.b.i"`` (list entries by index).
 
@@ -173,26 +198,11 @@ def set_path(table: dict, path: str, value: Any, prefix: str = "") -> None:
     ConfigError
         If a step of ``path`` does not exist.
     """
-    keys = path.split(".")
-    node: Any = table
-    for depth, key in enumerate(keys):
-        here = ".".join(keys[: depth + 1])
-        last = depth == len(keys) - 1
-        if isinstance(node, dict):
-            if key not in node:
-                raise ConfigError(f"{prefix}{here}: no such entry")
-            if last:
-                node[key] = value
-            else:
-                node = node[key]
-        elif isinstance(node, list):
-            if not key.isdigit() or int(key) >= len(node):
-                raise ConfigError(f"{prefix}{here}: no such entry (a list of {len(node)})")
-            if last:
-                node[int(key)] = value
-            else:
-                node = node[int(key)]
-        else:
-            raise ConfigError(
-                f"{prefix}{here}: no such entry ({'.'.join(keys[:depth])} is a value)"
-            )
+    node, slot = _locate(table, path, prefix)
+    node[slot] = value
+
+
+def get_path(table: dict, path: str, prefix: str = "") -> Any:
+    """The value at the dotted ``path`` (see :func:`set_path`)."""
+    node, slot = _locate(table, path, prefix)
+    return node[slot]

@@ -51,7 +51,7 @@ class FlightAnimation:
     ----------
     n_frames : int
         ``round(duration * fps / speed)``; frame k shows the logged sample nearest to
-        ``t_0 + k speed / fps``.
+        ``t_0 + k speed / fps``, the last frame the last sample.
     """
 
     def __init__(self, results, fps=30.0, speed=1.0, follow=False, size=(960, 720), dpi=100):
@@ -79,7 +79,10 @@ class FlightAnimation:
         self._build(size, dpi, m)
 
     def sample(self, k: int) -> int:
-        """Index of the logged sample frame k shows."""
+        """Index of the logged sample frame k shows (the last frame shows the end of the log:
+        the end of the flight, or the moment it was stopped)."""
+        if k >= self.n_frames - 1:
+            return self.t.size - 1
         tk = k * self.speed / self.fps
         return int(min(max(round(tk / self.dt), 0), self.t.size - 1))
 
@@ -93,6 +96,9 @@ class FlightAnimation:
         ref = self.ref[:, 0:3]
         finite_ref = ref[np.isfinite(ref).all(axis=1)]
         ax.plot(*finite_ref.T, "k--", lw=0.8, alpha=0.6, label="reference")
+        # its ends as markers: a hover reference is a single point, invisible as a line
+        if len(finite_ref):
+            ax.plot(*finite_ref[[0, -1]].T, "k+", ms=8, alpha=0.6)
         allp = np.vstack([pos, load, finite_ref])
         lo, hi = allp.min(axis=0), allp.max(axis=0)
         centre, half = (lo + hi) / 2, max((hi - lo).max() / 2, 1.0) + 0.3

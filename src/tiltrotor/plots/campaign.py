@@ -15,6 +15,7 @@ import numpy as np  # noqa: E402
 from ..sim.campaign import (  # noqa: E402
     REPORT_DIR,
     SUMMARY_METRICS,
+    grid_success,
     markdown_table,
     read_store,
     summary_table,
@@ -96,24 +97,19 @@ def campaign_report(store: str | Path, out: str | Path | None = None) -> dict:
         written.append(_save(fig, out / "scatter.png"))
 
     grid = meta.get("grid", {})
-    if len(grid) == 2:
-        (px, xs), (py, ys) = grid.items()
+    if grid:
         fig, axes = plt.subplots(
             1, len(controllers), figsize=(5 * len(controllers), 4), squeeze=False
         )
         for ax, c in zip(axes[0], controllers, strict=True):
-            g = df[df["controller"] == c]
-            cell = np.full((len(ys), len(xs)), np.nan)
-            for _, row in g.iterrows():
-                i, j = np.unravel_index(int(row["grid_point"]), (len(xs), len(ys)))
-                prev = cell[j, i]
-                ok = float(row["success"])
-                cell[j, i] = ok if np.isnan(prev) else min(prev, ok)
-            ax.pcolormesh(_edges(xs), _edges(ys), cell, cmap="RdYlGn", vmin=0, vmax=1)
+            px, xs, py, ys, rate = grid_success(df, grid, c)
+            mesh = ax.pcolormesh(_edges(xs), _edges(ys), rate, cmap="RdYlGn", vmin=0, vmax=1)
             ax.set_xlabel(px)
             ax.set_ylabel(py)
-            ax.set_title(f"{c}: success (green) per grid point")
-        fig.tight_layout()
+            if not py:
+                ax.set_yticks([])
+            ax.set_title(f"{c}: success rate per grid point")
+        fig.colorbar(mesh, ax=axes[0].tolist(), shrink=0.8)
         written.append(_save(fig, out / "grid.png"))
     return {"summary": table, "files": written}
 

@@ -35,6 +35,7 @@ ACCEPTANCE = {
     "qp_fallbacks": (0, "outer steps"),
 }
 _UNITS = {
+    **{k: unit for k, (_, unit) in ACCEPTANCE.items()},
     "rms_x": "m",
     "rms_y": "m",
     "max_xy": "m",
@@ -325,6 +326,9 @@ def run_report(results, out: str | Path) -> Path:
         rows.append([k, _fmt(v), unit, f"<= {bound}", "pass" if ok else "FAIL"])
     rows.append(["no_nan", metrics["no_nan"], "", "true", "pass" if metrics["no_nan"] else "FAIL"])
     status = m.get("status", "completed")
+    rows.append(["status", status, "", "completed", "pass" if status == "completed" else "FAIL"])
+    verdict = all(r[-1] == "pass" for r in rows)
+    rows.append(["overall", "", "", "every row passes", "pass" if verdict else "FAIL"])
     sections = [
         f"<p>Status: <b>{html.escape(status)}</b> {html.escape(m.get('status_message', ''))}</p>",
         "<h2>Acceptance</h2>",
@@ -381,7 +385,7 @@ def run_report(results, out: str | Path) -> Path:
 def campaign_html(store: str | Path, out: str | Path) -> Path:
     """Write the HTML report of a campaign store: success summary, histograms, parameter
     scatter plots and, for two-axis grids, the map of the grid."""
-    from ..sim.campaign import SUMMARY_METRICS, read_store, summary_table
+    from ..sim.campaign import SUMMARY_METRICS, grid_success, read_store, summary_table
 
     go, make_subplots = _plotly()
     df = read_store(store)
@@ -446,25 +450,20 @@ def campaign_html(store: str | Path, out: str | Path) -> Path:
         f.update_layout(title="rms_xy [m] against each sampled parameter (x: failed)", height=380)
         figs.append(("scatter", f))
     grid = meta.get("grid", {})
-    if len(grid) == 2:
-        (px, xs), (py, ys) = grid.items()
+    if grid:
         f = make_subplots(rows=1, cols=len(controllers), subplot_titles=controllers)
         for k, c in enumerate(controllers, start=1):
-            g = df[df["controller"] == c]
-            cell = np.full((len(ys), len(xs)), np.nan)
-            for gp, ok in zip(g["grid_point"], g["success"], strict=True):
-                i, j = np.unravel_index(int(gp), (len(xs), len(ys)))
-                cell[j, i] = ok if np.isnan(cell[j, i]) else min(cell[j, i], ok)
+            px, xs, py, ys, rate = grid_success(df, grid, c)
             f.add_trace(
                 go.Heatmap(
-                    x=xs, y=ys, z=cell, zmin=0, zmax=1, colorscale="RdYlGn", showscale=k == 1
+                    x=xs, y=ys, z=rate, zmin=0, zmax=1, colorscale="RdYlGn", showscale=k == 1
                 ),
                 1,
                 k,
             )
             f.update_xaxes(title_text=px, row=1, col=k)
             f.update_yaxes(title_text=py, row=1, col=k)
-        f.update_layout(title="Success per grid point (green)", height=450)
+        f.update_layout(title="Success rate per grid point (green)", height=450)
         figs.append(("grid", f))
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)

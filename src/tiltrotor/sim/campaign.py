@@ -13,7 +13,8 @@ and/or Monte Carlo draws. Paths are
 ``controller.SECTION.KEY[.INDEX]``
     a value of the controller configuration (grids only: every value is a design).
 
-Run ``i`` (one per grid point and Monte-Carlo draw; every controller flies it) draws its values
+Run ``i`` (one per grid point and Monte-Carlo draw; every controller flies it) flies grid point
+``i mod n_grid`` and draws its values
 from ``SeedSequence(seed, spawn_key=(i,))`` (the i-th child of ``SeedSequence(seed).spawn``) and
 its scenario seed (wind turbulence, sensor noise) from the same sequence: a run's flight depends
 on its index only, never on the worker count, the order or an interruption.
@@ -40,7 +41,7 @@ from typing import Any
 import numpy as np
 from distributed import WorkerPlugin
 
-from .._config import ConfigError, from_table, read_toml, set_path, spec, to_table
+from .._config import ConfigError, from_table, get_path, read_toml, set_path, spec, to_table
 from ..control.baselines import ControllerSpec, builtin_controllers, configure, resolve_factory
 from ..control.config import ControllerConfig, load_controller_config
 from ..control.design import ControllerDesign, get_design
@@ -276,6 +277,9 @@ class Plan:
         if self.runs < 1:
             raise ConfigError(f"--runs: must be >= 1, got {self.runs}")
         self.controller_names = tuple(controllers) if controllers else st.controllers
+        twice = sorted({c for c in self.controller_names if self.controller_names.count(c) > 1})
+        if twice:
+            raise ConfigError(f"campaign.controllers: {', '.join(twice)} listed twice")
         scen = Path(st.scenario)
         if not scen.is_absolute() and (base_dir / scen).exists():
             scen = base_dir / scen
@@ -303,8 +307,26 @@ class Plan:
         self.n_runs = self.n_grid * self.runs
         self.columns = [a.path for a in campaign.grid] + [s.path for s in campaign.sample]
         self._seeds_scenario = not any(c == "scenario.simulation.seed" for c in self.columns)
-        # every path is tried on the nominal values now: a typo fails before any flight
-        self.values(0, check=True)
+        self._check_paths()
+
+    def _check_paths(self) -> None:
+        """Every sampled path must name an existing entry (a typo fails before any flight).
+        The check sets each entry to its own base value; sampled values that the vehicle,
+        scenario or controller rejects are rows with status ``invalid`` instead."""
+        nominal: dict[str, float] = {}
+        controller_table = to_table(self.base_config)
+        for path in self.columns:
+            root, _, rest = path.partition(".")
+            if root == "plant":
+                _check_plant_path(self.params, rest)
+                nominal[path] = 1.0
+            elif root == "scenario":
+                nominal[path] = get_path(self.base_scenario, rest, "scenario.")
+            else:
+                nominal[path] = get_path(controller_table, rest, "controller.")
+        self.scenario_table(0, nominal)
+        for name in self.controller_names:
+            self.config_table(name, nominal)
 
     # -- sampling ---------------------------------------------------------------------------
     def sequence(self, i: int) -> np.random.SeedSequence:
@@ -312,9 +334,11 @@ class Plan:
         return np.random.SeedSequence(self.campaign.campaign.seed, spawn_key=(i,))
 
     def grid_point(self, i: int) -> int:
-        return i // self.runs
+        """Run i flies grid point ``i mod n_grid`` (its draw ``i div n_grid``): an index keeps
+        its meaning when ``runs`` grows on resume."""
+        return i % self.n_grid
 
-    def values(self, i: int, check: bool = False) -> dict[str, float]:
+    def values(self, i: int) -> dict[str, float]:
         """The sampled parameter values of run i, by path (grid axes first, in file order)."""
         out: dict[str, float] = {}
         if self.axes:
@@ -324,9 +348,6 @@ class Plan:
         rng = np.random.default_rng(self.sequence(i))
         for s in self.campaign.sample:
             out[s.path] = s.draw(rng)
-        if check:
-            self.scenario_table(i, out)
-            self.config_table(self.controller_names[0], out)
         return out
 
     def run_seed(self, i: int) -> int:
@@ -337,7 +358,8 @@ class Plan:
 
     # -- building ---------------------------------------------------------------------------
     def scenario_table(self, i: int, values: dict[str, float]) -> dict:
-        """Run i's scenario as a table (validated)."""
+        """Run i's scenario as a table (validated by the worker that flies it: an invalid
+        sample is that run's row, not the campaign's end)."""
         table = json.loads(json.dumps(self.base_scenario))
         if self._seeds_scenario:
             table["simulation"]["seed"] = self.run_seed(i)
@@ -348,11 +370,8 @@ class Plan:
                 value: Any = int(v) if rest == "simulation.seed" else v
                 set_path(table, rest, value, "scenario.")
             elif root == "plant":
-                key = rest
-                _check_plant_path(self.params, key)
-                plant[key] = plant.get(key, 1.0) * v
+                plant[rest] = plant.get(rest, 1.0) * v
         table["plant"] = plant
-        from_table(Scenario, table)
         return table
 
     def config_table(self, controller: str, values: dict[str, float]) -> ControllerConfig:
@@ -433,8 +452,9 @@ def execute(task: RunTask, design: ControllerDesign, params_table: dict, metric_
         scenario = from_table(Scenario, task.scenario)
         config = from_table(ControllerConfig, task.config)
         ctl = _controller(task, params, design, config)
+        budget = max(task.timeout - (time.perf_counter() - t0), 0.0)  # setup counts too
         results = run_closed_loop(
-            scenario, config, params, controller=ctl, design=design, timeout=task.timeout
+            scenario, config, params, controller=ctl, design=design, timeout=budget
         )
     except RunInterrupted:
         raise
@@ -607,13 +627,24 @@ class Store:
     def repair(self) -> None:
         """Delete the parts a compacted file already holds (left by a kill during
         :meth:`compact`)."""
-        import pyarrow.parquet as pq
+        live = set(_live_parts(self.path))
+        for p in self.path.glob("part-*.parquet"):
+            if p not in live:
+                p.unlink(missing_ok=True)
 
-        for p in sorted(self.path.glob("part-*.parquet")):
-            meta = pq.read_schema(p).metadata or {}
-            if _SOURCES_KEY in meta:
-                for name in json.loads(meta[_SOURCES_KEY]):
-                    (self.path / name).unlink(missing_ok=True)
+
+def _live_parts(path: Path) -> list[Path]:
+    """The part files, without those a compacted file already holds (a kill during
+    :meth:`Store.compact` leaves both until :meth:`Store.repair`)."""
+    import pyarrow.parquet as pq
+
+    parts = sorted(path.glob("part-*.parquet"))
+    merged: set[str] = set()
+    for p in parts:
+        meta = pq.read_schema(p).metadata or {}
+        if _SOURCES_KEY in meta:
+            merged.update(json.loads(meta[_SOURCES_KEY]))
+    return [p for p in parts if p.name not in merged]
 
 
 def read_store(path: str | Path):
@@ -626,11 +657,13 @@ def read_store(path: str | Path):
     if not manifest.exists():
         raise ConfigError(f"{path}: not a campaign store (no {MANIFEST})")
     meta = json.loads(manifest.read_text())
-    parts = sorted(path.glob("part-*.parquet"))
+    parts = _live_parts(path)
     if not parts:
         df = pd.DataFrame({c: [] for c in meta["columns"]})
     else:
-        df = pd.read_parquet(path)
+        import pyarrow.parquet as pq
+
+        df = pq.ParquetDataset(parts).read().to_pandas()
     order = {c: k for k, c in enumerate(meta["description"]["controllers"])}
     df = df.assign(_order=df["controller"].map(order))
     df = df.sort_values(["run", "_order"], kind="stable").drop(columns="_order")
@@ -680,7 +713,7 @@ def prepare(plan: Plan, log=print) -> Prepared:
     metric_names: list[str] = []
     configs = {}
     for i in range(plan.n_grid):  # controller values change with the grid point only
-        values = plan.values(i * plan.runs)
+        values = plan.values(i)  # run i flies grid point i
         for name in plan.controller_names:
             cfg = plan.config_table(name, values)
             configs.setdefault(_config_key(name, cfg), cfg)
@@ -691,8 +724,7 @@ def prepare(plan: Plan, log=print) -> Prepared:
             log(f"designed {name} in {time.perf_counter() - t0:.1f} s")
         designs[design.key] = design
         keys[(name, cfg_key)] = design.key
-        scenario = from_table(Scenario, plan.scenario_table(0, plan.values(0)))
-        warm = scenario.shortened(2 * cfg.outer.Ts)
+        warm = from_table(Scenario, plan.base_scenario).shortened(2 * cfg.outer.Ts)
         ctl = resolve_factory(plan.specs[name].factory)(plan.params, design, cfg)
         try:
             res = run_closed_loop(warm, cfg, plan.params, controller=ctl, design=design)
@@ -894,8 +926,9 @@ def summary_table(df):
 def compare_table(df):
     """The side-by-side comparison of ``tiltrotor compare``, one row per controller.
 
-    ``E_violation_runs`` / ``V_violation_runs`` are the fractions of runs with at least one outer
-    step outside E / V (``*_violations`` the mean count per run); rms_xy and the load swing are
+    ``flown`` counts the runs that flew (completed or stopped; not invalid or failed to start);
+    ``E_violation_runs`` / ``V_violation_runs`` are the fractions of those with at least one
+    outer step outside E / V (``*_violations`` the mean count per flown run); rms_xy and the load swing are
     the median and 95th percentile over the completed runs; compute time is the median over runs
     of each run's median outer step.
     """
@@ -904,6 +937,10 @@ def compare_table(df):
     rows = []
     for name, g in df.groupby("controller", sort=False):
         done = g[g["status"] == "completed"]
+        flown = g[np.isfinite(g["E_violations"])]  # completed or stopped; not invalid or error
+
+        def frac(values) -> float:
+            return float(values.mean()) if len(values) else math.nan
 
         def pct(col, q, d=done):
             return float(np.percentile(d[col], q)) if len(d) else math.nan
@@ -912,12 +949,13 @@ def compare_table(df):
             {
                 "controller": name,
                 "runs": len(g),
+                "flown": len(flown),
                 "success_rate": float(g["success"].mean()),
                 "diverged": int((g["status"] == "diverged").sum()),
-                "E_violation_runs": float((g["E_violations"] > 0).mean()),
-                "E_violations": float(g["E_violations"].mean()),
-                "V_violation_runs": float((g["V_violations"] > 0).mean()),
-                "V_violations": float(g["V_violations"].mean()),
+                "E_violation_runs": frac(flown["E_violations"] > 0),
+                "E_violations": frac(flown["E_violations"]),
+                "V_violation_runs": frac(flown["V_violations"] > 0),
+                "V_violations": frac(flown["V_violations"]),
                 "rms_xy_median": pct("rms_xy", 50),
                 "rms_xy_p95": pct("rms_xy", 95),
                 "max_load_swing_median": pct("max_load_swing", 50),
@@ -945,3 +983,24 @@ def markdown_table(table) -> str:
     for _, r in table.iterrows():
         lines.append("| " + " | ".join(fmt(r[c]) for c in cols) + " |")
     return "\n".join(lines)
+
+
+def grid_success(df, grid: dict, controller: str):
+    """The success rate per cell of the first two grid axes (averaged over the draws and any
+    further axes); a one-axis grid is one row. Returns ``(x_path, xs, y_path, ys, rate)`` with
+    ``rate`` of shape (len(ys), len(xs)), NaN where no run is stored."""
+    axes = list(grid.items())
+    shape = [len(v) for _, v in axes]
+    (px, xs) = axes[0]
+    (py, ys) = axes[1] if len(axes) > 1 else ("", [0.0])
+    total = np.zeros((len(ys), len(xs)))
+    count = np.zeros((len(ys), len(xs)))
+    g = df[df["controller"] == controller]
+    for gp, ok in zip(g["grid_point"], g["success"], strict=True):
+        idx = np.unravel_index(int(gp), shape)
+        i, j = idx[0], idx[1] if len(idx) > 1 else 0
+        total[j, i] += float(ok)
+        count[j, i] += 1
+    with np.errstate(invalid="ignore", divide="ignore"):
+        rate = np.where(count > 0, total / count, np.nan)
+    return px, list(xs), py, list(ys), rate

@@ -107,11 +107,12 @@ def run_closed_loop(
     params = params or load_parameters()
     if reference is None:
         reference = scenario.reference()
+        scenario.check_polytope(config.outer.accel_max)
     else:
         check_reference(reference)
+        check_polytope(reference, scenario.simulation.duration, config.outer.accel_max)
     if disturbance is not None:
         check_disturbance(disturbance, np.zeros(20))
-    check_polytope(reference, scenario.simulation.duration, config.outer.accel_max)
     scenario.check_timing(config.inner.Ts)
     try:
         plant_params = params.scaled(scenario.plant) if scenario.plant else params

@@ -4,8 +4,10 @@ initial offsets, plant overrides and the safety envelope."""
 
 from __future__ import annotations
 
+import json
 import math
 from dataclasses import dataclass, field
+from functools import lru_cache
 from importlib import resources
 from pathlib import Path
 
@@ -331,8 +333,15 @@ class Scenario:
         return make_reference(self.trajectory)
 
     def check_polytope(self, accel_max: float) -> None:
-        """Raise if the scenario's reference leaves the polytope (see :func:`check_polytope`)."""
-        check_polytope(self.reference(), self.simulation.duration, accel_max)
+        """Raise if the scenario's reference leaves the polytope (see :func:`check_polytope`).
+        The sampled peak is computed once per trajectory table and duration (a campaign
+        validates the same trajectory for every run)."""
+        table = to_table(self.trajectory)
+        if table.get("type") == "csv":  # a file: its content may change, so no cache
+            check_polytope(self.reference(), self.simulation.duration, accel_max)
+            return
+        acc = _peak_of_trajectory(json.dumps(table, sort_keys=True), self.simulation.duration)
+        _raise_outside(acc, accel_max)
 
     def validate(self, prefix: str) -> None:
         # The paper's polytope (Sec. 6: 1 m/s^2); run_closed_loop checks the configured one too.
@@ -387,7 +396,17 @@ def peak_acceleration(reference, duration: float, dt: float = 0.01) -> float:
 def check_polytope(reference, duration: float, accel_max: float) -> None:
     """Raise ConfigError if the reference leaves the outer model's polytope
     |zeta_1|, |zeta_2| <= accel_max (sampled, heading frame)."""
-    acc = peak_acceleration(reference, duration)
+    _raise_outside(peak_acceleration(reference, duration), accel_max)
+
+
+@lru_cache(maxsize=32)
+def _peak_of_trajectory(trajectory_json: str, duration: float) -> float:
+    table = json.loads(trajectory_json)
+    cfg = from_table(TRAJECTORY_TYPES[table["type"]], table)
+    return peak_acceleration(make_reference(cfg), duration)
+
+
+def _raise_outside(acc: float, accel_max: float) -> None:
     if acc > accel_max + 1e-9:
         raise ConfigError(
             f"trajectory: the peak reference acceleration {acc:.3f} m/s^2 leaves the "
