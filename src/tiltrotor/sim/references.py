@@ -260,21 +260,6 @@ class PathReference(ReferenceBase):
         s = self.profile.jet(t)
         return jets.compose(self.path.jet(s[0], 4), s)
 
-    def _tangent_coefficients(self, i: int) -> list[np.ndarray]:
-        """Per derivative order 0-4, the coefficients (in tau) of segment i's deflated velocity
-        (computed once per segment)."""
-        cache = self._tangent_cache
-        if i not in cache:
-            v = np.polynomial.polynomial.polyder(self.coef[:2, i].T, 1).T  # (2, 9) in tau
-            if i == 0:
-                v = v[:, 4:]  # divide by tau^4
-            if i == self.durations.size - 1:
-                v = np.array([np.polynomial.polynomial.polydiv(r, [1, -4, 6, -4, 1])[0] for r in v])
-            cache[i] = [
-                np.polynomial.polynomial.polyder(v.T, order) if order else v.T for order in range(5)
-            ]
-        return cache[i]
-
     def _yaw_jet(self, t: float) -> np.ndarray:
         if self.yaw != "head-on":
             return self._fixed_or_look_at(t)
