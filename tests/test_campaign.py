@@ -3,6 +3,7 @@ failure rows, the tables and the baselines."""
 
 import json
 import math
+import os
 import signal
 import subprocess
 import sys
@@ -551,3 +552,45 @@ std = 1.0
     )
     assert len(more) == 6 and not more["run"].duplicated().any()
     pd.testing.assert_frame_equal(_flight_columns(more), _flight_columns(fresh))
+
+
+def test_a_killed_worker_loses_only_its_flight(tmp_path, design, shared):
+    import threading
+
+    from dask.distributed import Client, LocalCluster
+
+    path = _campaign(tmp_path, runs=8, duration=6.0)
+    store = tmp_path / "s"
+    with (
+        LocalCluster(
+            n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0"
+        ) as cluster,
+        Client(cluster) as client,
+    ):
+        pids = list(client.run(os.getpid).values())
+        out = {}
+
+        def campaign():
+            out["df"] = run_campaign(
+                _plan(path),
+                store,
+                scheduler=cluster.scheduler_address,
+                progress=False,
+                log=lambda m: None,
+            )
+
+        thread = threading.Thread(target=campaign)
+        thread.start()
+        deadline = time.monotonic() + 240
+        while not list(store.glob("part-*.parquet")) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        os.kill(pids[0], signal.SIGKILL)  # the nanny starts a new worker; Dask retries its task
+        thread.join(timeout=600)
+        assert pids[0] not in client.run(os.getpid).values()  # it was killed and replaced
+    df = out["df"]
+    assert len(df) == 8 and not df["run"].duplicated().any()
+    assert set(df["status"]) == {"completed"}
+    reference = run_campaign(
+        _plan(path), tmp_path / "ref", **shared, progress=False, log=lambda m: None
+    )
+    pd.testing.assert_frame_equal(_flight_columns(df), _flight_columns(reference))
