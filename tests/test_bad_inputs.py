@@ -255,3 +255,17 @@ def test_plug_ins_without_their_methods_are_named(design):
         check_disturbance(type("D", (), {"force": 3.0})(), np.zeros(20))
     with pytest.raises(ConformanceError, match="not callable"):
         check_reference(type("R", (), {"duration": 1.0})())
+
+
+def test_a_directory_named_like_a_shipped_scenario_does_not_shadow_it(tmp_path, monkeypatch):
+    from tiltrotor._config import ConfigError, read_toml
+    from tiltrotor.sim.campaign import load_campaign
+    from tiltrotor.sim.scenario import load_scenario
+
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "windy").mkdir()
+    (tmp_path / "montecarlo").mkdir()
+    assert load_scenario("windy").disturbance[0].type == "wind"
+    assert load_campaign("montecarlo")[0].campaign.runs == 200
+    with pytest.raises(ConfigError, match="is a directory"):
+        read_toml(tmp_path / "windy")

@@ -42,6 +42,8 @@ def read_toml(path: str | Path) -> dict:
         raise ConfigError(f"{p}: not valid TOML ({exc})") from None
     except FileNotFoundError:
         raise ConfigError(f"{p}: no such file") from None
+    except IsADirectoryError:
+        raise ConfigError(f"{p}: is a directory, not a TOML file") from None
 
 
 def _number(name: str, v: Any, meta: dict, integer: bool = False) -> float | int:

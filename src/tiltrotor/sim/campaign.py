@@ -218,7 +218,7 @@ def shipped_campaigns() -> list[str]:
 def load_campaign(path: str | Path) -> tuple[Campaign, Path]:
     """Load and validate a campaign file or a shipped name; returns it and its directory."""
     p = Path(path)
-    if not p.exists() and str(path) in shipped_campaigns():
+    if not p.is_file() and str(path) in shipped_campaigns():
         p = campaigns_dir() / f"{path}.toml"
     return from_table(Campaign, read_toml(p)), p.resolve().parent
 
@@ -281,9 +281,9 @@ class Plan:
         if twice:
             raise ConfigError(f"campaign.controllers: {', '.join(twice)} listed twice")
         scen = Path(st.scenario)
-        if not scen.is_absolute() and (base_dir / scen).exists():
-            scen = base_dir / scen
-        base = load_scenario(scen if scen.exists() else st.scenario).to_dict()
+        if not scen.is_absolute() and (base_dir / scen).is_file():
+            scen = base_dir / scen  # a file next to the campaign; otherwise a shipped name
+        base = load_scenario(scen if scen.is_file() else st.scenario).to_dict()
         if st.duration > 0:
             base["simulation"]["duration"] = st.duration
         # validated, with every default filled in (so that each path names an existing entry)

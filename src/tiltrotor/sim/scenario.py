@@ -427,7 +427,7 @@ def shipped_scenarios() -> list[str]:
 def load_scenario(path: str | Path | None = None) -> Scenario:
     """Load and validate a scenario: a TOML file, or the name of a shipped one (``figure8``);
     the paper scenario by default."""
-    if path is not None and not Path(path).exists() and str(path) in shipped_scenarios():
+    if path is not None and not Path(path).is_file() and str(path) in shipped_scenarios():
         path = default_scenario_path().parent / f"{path}.toml"
     data = read_toml(path if path is not None else default_scenario_path())
     return from_table(Scenario, data)
