@@ -123,3 +123,42 @@ def test_controller_never_outputs_nonfinite(plant, trim, inner_design):
     assert np.isfinite(u).all()
     with pytest.raises(ValueError):
         ctl.step(np.full(20, np.nan), ref)
+
+
+@pytest.mark.parametrize("decoupling", ["coupled", "literal"])
+def test_compiled_step_equals_the_python_oracle(decoupling, plant, trim):
+    """The one-call inner step against the step written out in Python, over random states and
+    references large enough to saturate thrust and torque (and to trip the singular fallback
+    near gimbal lock), step after step so that the internal states are compared too."""
+    import dataclasses
+
+    from inner_oracle import PythonInnerStep
+
+    from tiltrotor.control.config import load_controller_config
+    from tiltrotor.control.inner import InnerController, design_inner
+
+    cfg = load_controller_config().inner
+    design = design_inner(dataclasses.replace(cfg, decoupling=decoupling))
+    ctl, oracle = InnerController(plant.params, design), PythonInnerStep(plant.params, design)
+    rng = np.random.default_rng(7)
+    ctl.reset(trim.u)
+    oracle.reset(trim.u)
+    for k in range(400):
+        x = trim.x.copy()
+        scale = 0.02 if k % 50 < 40 else 0.6  # mostly small errors, bursts of large ones
+        x[0:10] += rng.normal(scale=scale, size=10)
+        x[10:] += rng.normal(scale=3 * scale, size=10)
+        if k == 333:
+            x[4] = np.pi / 2 - 1e-9  # gimbal lock: Delta loses rank
+        ref = np.zeros((4, 5))
+        ref[:, 0] = [0.0, trim.q[3], trim.q[4], 0.0]
+        ref += rng.normal(scale=scale, size=(4, 5))
+        u, u_ref = ctl.step(x, ref), oracle.step(x, ref)
+        scale_u = max(1.0, np.abs(u_ref).max())
+        np.testing.assert_allclose(u, u_ref, rtol=0, atol=1e-9 * scale_u, err_msg=f"step {k}")
+        np.testing.assert_allclose(ctl.ie, oracle.ie, rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(ctl.f, oracle.f, rtol=0, atol=1e-9)
+    st = ctl.stats
+    counts = [st.singular_delta, st.nonfinite, st.thrust_saturated, st.torque_saturated]
+    assert counts == oracle.counts.tolist()
+    assert st.thrust_saturated > 0 and st.torque_saturated > 0  # the limits were exercised

@@ -27,7 +27,7 @@ import numpy as np
 from ..model.params import PlantParameters
 from .config import InnerConfig
 from .guards import require_finite
-from .inner_model import N_OUT, Q1, compiled_inner
+from .inner_model import N_OUT, compiled_inner
 from .lmi import (
     LMIDesignError,
     MixedH2HinfDesign,
@@ -126,35 +126,53 @@ class InnerController:
         self.design = design
         self.cfg = design.config
         self.Ts = self.cfg.Ts
-        self._step = compiled_inner(params, self.cfg.decoupling, "step")
+        self._step = compiled_inner(params, self.cfg.decoupling, "controller")
         self._K = np.asarray(design.K, dtype=float)
         self.f_lim = (params.thrust_min, params.thrust_max)
         self.tau_max = params.tilt_torque_max
+        self._c = np.array(
+            [
+                self.Ts,
+                params.thrust_min,
+                params.thrust_max,
+                params.tilt_torque_max,
+                self.cfg.singular_det,
+                self.cfg.singular_damping,
+            ]
+        )
         self.stats = InnerStats()
-        self.f = np.zeros(2)
-        self.df = np.zeros(2)
-        self.ie = np.zeros(N_OUT)
-        self.u = np.zeros(4)
-        self.last_e = np.zeros(5 * N_OUT)
-        self.last_delta = np.eye(4)
-        # Measured part of x_bar: q1, dq1 (decoupled readings) or q, dq ("full").
-        if self.cfg.decoupling == "full":
-            self._meas_idx = np.arange(20)
-        else:
-            self._meas_idx = np.array(list(Q1) + [10 + i for i in Q1])
-        self._n_meas = self._meas_idx.size
-        self._xbar = np.zeros(self._n_meas + 4)
+        # [f_R, f_L, df_R, df_L, integrals of e (4), the input held (4)]
+        self._s = np.zeros(12)
+
+    @property
+    def f(self) -> np.ndarray:
+        """Thrust states [f_R, f_L] of the dynamic extension [N]."""
+        return self._s[0:2].copy()
+
+    @property
+    def df(self) -> np.ndarray:
+        """Their rates [N/s]."""
+        return self._s[2:4].copy()
+
+    @property
+    def ie(self) -> np.ndarray:
+        """Integrals of the output errors (z, phi, theta, psi)."""
+        return self._s[4:8].copy()
+
+    @property
+    def u(self) -> np.ndarray:
+        """The input held since the last step [N, N, N m, N m]."""
+        return self._s[8:12].copy()
 
     def reset(self, u_trim: np.ndarray) -> None:
         """Start from a steady input (e.g. the hover trim): thrust states f = u_trim[0:2], df = 0."""
-        self.f = np.array(u_trim[0:2], dtype=float)
-        self.df = np.zeros(2)
-        self.ie = np.zeros(N_OUT)
-        self.u = np.array(u_trim, dtype=float)
+        u = np.asarray(u_trim, dtype=float)
+        self._s = np.concatenate([u[0:2], np.zeros(2), np.zeros(N_OUT), u])
         self.stats = InnerStats()
 
     def step(self, x: np.ndarray, ref: np.ndarray) -> np.ndarray:
-        """One inner step.
+        """One inner step: one compiled call
+        (:meth:`tiltrotor.control.inner_model.InnerModel.controller_function`).
 
         Parameters
         ----------
@@ -172,61 +190,11 @@ class InnerController:
         st = self.stats
         st.steps += 1
         require_finite("inner loop", x=x, reference=ref)
-        xb = self._xbar
-        xb[: self._n_meas] = x[self._meas_idx]
-        f, df = self.f, self.df
-        xb[self._n_meas :] = (f[0], df[0], f[1], df[1])
-        u_bar, e_bar, delta, b, det_n = self._step(xb, x[8:10], ref.ravel(), self.ie, self._K)
-        if not abs(det_n[0]) > self.cfg.singular_det:
-            st.singular_delta += 1
-            v = np.asarray(ref)[:, 4] + self._K @ e_bar
-            lam = self.cfg.singular_damping * float(np.sum(delta * delta))
-            u_bar = np.linalg.solve(delta.T @ delta + lam * np.eye(4), delta.T @ (v - b))
-        if not np.isfinite(u_bar).all():
-            st.nonfinite += 1
-            st.compute_seconds.append(time.perf_counter() - t0)
-            return self.u.copy()
-        # Two thrust channels: plain floats are several times cheaper than 2-element arrays.
-        T = self.Ts
-        lo, hi = self.f_lim
-        tmax = self.tau_max
-        clamped = thrust_sat = False
-        f_out, f_new, df_new = [0.0, 0.0], [0.0, 0.0], [0.0, 0.0]
-        for i in (0, 1):
-            a = float(u_bar[i])
-            f_mean = f[i] + df[i] * (T / 2) + a * (T * T / 6)
-            fn = f[i] + df[i] * T + a * (T * T / 2)
-            dfn = df[i] + a * T
-            if fn < lo or fn > hi:  # thrust state at its limit: stop its rate (anti-windup)
-                thrust_sat = True
-                fn = min(max(fn, lo), hi)
-                dfn = 0.0
-            fa = min(max(f_mean, lo), hi)
-            clamped = clamped or thrust_sat or fa != f_mean
-            f_out[i], f_new[i], df_new[i] = fa, fn, dfn
-        if thrust_sat:
-            st.thrust_saturated += 1
-        tau0, tau1 = float(u_bar[2]), float(u_bar[3])
-        if abs(tau0) > tmax or abs(tau1) > tmax:
-            st.torque_saturated += 1
-            clamped = True
-            tau0 = min(max(tau0, -tmax), tmax)
-            tau1 = min(max(tau1, -tmax), tmax)
-        if not clamped:  # anti-windup: integrate only while no actuator is at a limit
-            # Exact zero-order-hold increment of the integral state, as in the certified model
-            # (38): int e grows by T e + T^2/2 de + T^3/6 d2e + T^4/24 d3e + T^5/120 e^(4).
-            e4 = self._K @ e_bar
-            self.ie = self.ie + (
-                e_bar[1::5] * T
-                + e_bar[2::5] * (T**2 / 2)
-                + e_bar[3::5] * (T**3 / 6)
-                + e_bar[4::5] * (T**4 / 24)
-                + e4 * (T**5 / 120)
-            )
-        self.f = np.array(f_new)
-        self.df = np.array(df_new)
-        self.u = np.array([f_out[0], f_out[1], tau0, tau1])
-        self.last_e = e_bar
-        self.last_delta = delta
+        u, self._s, flags = self._step(x, np.ravel(ref), self._s, self._K, self._c)
+        if flags.any():
+            st.singular_delta += int(flags[0])
+            st.nonfinite += int(flags[1])
+            st.thrust_saturated += int(flags[2])
+            st.torque_saturated += int(flags[3])
         st.compute_seconds.append(time.perf_counter() - t0)
-        return self.u.copy()
+        return u

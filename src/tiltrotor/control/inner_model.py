@@ -213,11 +213,92 @@ class InnerModel:
             ["u_bar", "e_bar", "Delta", "b", "det_n"],
         )
 
+    def controller_function(self) -> ca.Function:
+        """The whole inner-controller step of :class:`tiltrotor.control.inner.InnerController`
+        as one function: IOFL law, singular-Delta fallback, thrust-state integration with
+        saturation and anti-windup, torque limits and the integral update.
+
+        Inputs: x (20, the measured plant state), ref (20), s (12: f_R, f_L, df_R, df_L, the 4
+        integrals, the previous input u), K (4x20), c (6: T_si [s], thrust_min, thrust_max [N],
+        tilt_torque_max [N m], singular_det, singular_damping).
+        Outputs: u (4, the input to hold), s (12, the next state), flags (4: singular Delta,
+        non-finite law, thrust state saturated, torque saturated; 1 or 0).
+        A non-finite law keeps the previous input and state.
+        """
+        x = ca.SX.sym("x", 20)
+        s = ca.SX.sym("s", 12)
+        c = ca.SX.sym("c", 6)
+        T, lo, hi, tmax, sdet, damp = (c[k] for k in range(6))
+        step = self.step_function()
+        ref = ca.SX.sym("ref", N_OUT * N_DERIV)
+        K = ca.SX.sym("K", N_OUT, N_OUT * N_DERIV)
+        meas = list(range(20)) if self.decoupling == "full" else list(Q1) + [10 + i for i in Q1]
+        f, df, ie, u_prev = s[0:2], s[2:4], s[4:8], s[8:12]
+        xb = ca.vertcat(x[meas], f[0], df[0], f[1], df[1])
+        u_bar, e_bar, D, b, det_n = step(xb, x[8:10], ref, ie, K)
+        singular = ca.logic_not(ca.fabs(det_n) > sdet)  # NaN counts as singular too
+        v = ca.reshape(ref, N_DERIV, N_OUT)[4, :].T + K @ e_bar
+        lam = damp * ca.sumsqr(D)
+        damped = ca.solve(D.T @ D + lam * ca.SX.eye(4), D.T @ (v - b))
+        u_bar = ca.if_else(singular, damped, u_bar)
+        finite = ca.SX(1)
+        for k in range(4):
+            finite = ca.logic_and(finite, u_bar[k] - u_bar[k] == 0)  # false for NaN and inf
+        f_out, f_new, df_new, clamped, thrust_sat = [], [], [], ca.SX(0), ca.SX(0)
+        for i in (0, 1):
+            a = u_bar[i]
+            f_mean = f[i] + df[i] * (T / 2) + a * (T * T / 6)
+            fn = f[i] + df[i] * T + a * (T * T / 2)
+            dfn = df[i] + a * T
+            sat = ca.logic_or(fn < lo, fn > hi)  # at its limit: its rate stops (anti-windup)
+            fn = ca.if_else(sat, ca.fmin(ca.fmax(fn, lo), hi), fn)
+            dfn = ca.if_else(sat, 0, dfn)
+            fa = ca.fmin(ca.fmax(f_mean, lo), hi)
+            clamped = ca.logic_or(ca.logic_or(clamped, sat), fa != f_mean)
+            thrust_sat = ca.logic_or(thrust_sat, sat)
+            f_out.append(fa)
+            f_new.append(fn)
+            df_new.append(dfn)
+        torque_sat = ca.logic_or(ca.fabs(u_bar[2]) > tmax, ca.fabs(u_bar[3]) > tmax)
+        tau = [ca.fmin(ca.fmax(u_bar[k], -tmax), tmax) for k in (2, 3)]
+        clamped = ca.logic_or(clamped, torque_sat)
+        e4 = K @ e_bar
+        ie_step = (
+            e_bar[1::5] * T
+            + e_bar[2::5] * (T**2 / 2)
+            + e_bar[3::5] * (T**3 / 6)
+            + e_bar[4::5] * (T**4 / 24)
+            + e4 * (T**5 / 120)
+        )
+        ie_new = ca.if_else(clamped, ie, ie + ie_step)  # integrate only with no actuator at a limit
+        u_new = ca.vertcat(f_out[0], f_out[1], tau[0], tau[1])
+        s_new = ca.vertcat(f_new[0], f_new[1], df_new[0], df_new[1], ie_new, u_new)
+        u_out = ca.if_else(finite, u_new, u_prev)
+        s_out = ca.if_else(finite, s_new, s)
+        flags = ca.vertcat(
+            singular,
+            ca.logic_not(finite),
+            ca.if_else(finite, thrust_sat, 0),
+            ca.if_else(finite, torque_sat, 0),
+        )
+        return ca.Function(
+            "inner_controller",
+            [x, ref, s, K, c],
+            [u_out, s_out, flags],
+            ["x", "ref", "s", "K", "c"],
+            ["u", "s_next", "flags"],
+        )
+
 
 @cache
 def _compiled(params: PlantParameters, decoupling: str, which: str):
     model = InnerModel(params, decoupling)
-    fun = {"step": model.step_function, "lie": model.lie_function, "xdot": model.xbar_dot}[which]
+    fun = {
+        "step": model.step_function,
+        "lie": model.lie_function,
+        "xdot": model.xbar_dot,
+        "controller": model.controller_function,
+    }[which]
     return compile_native(fun())
 
 

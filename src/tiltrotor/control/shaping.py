@@ -93,7 +93,6 @@ class SmoothStepShaper:
     def __init__(self, duration: float, Ts: float, n: int = 2, box: int = 1):
         if not (duration > 0 and Ts > 0 and box >= 1):
             raise ValueError("duration and Ts must be positive, box >= 1")
-        self._smooth_step = smooth_step
         self.duration, self.Ts, self.box, self.n = float(duration), float(Ts), int(box), n
         self.reset(np.zeros(n))
 
@@ -101,8 +100,11 @@ class SmoothStepShaper:
         """Settle at ``value`` (n,) with zero derivatives."""
         self._base = np.array(value, dtype=float).reshape(self.n)
         self.target = self._base.copy()
-        self._active: list[tuple[float, np.ndarray]] = []
+        # the steps under way: start times (k,) and sizes (k, n), oldest first
+        self._t0 = np.zeros(0)
+        self._d = np.zeros((0, self.n))
         self._t = 0.0
+        self._scale = self.duration ** np.arange(5)
         self.state = np.zeros((self.n, 5))
         self.state[:, 0] = self._base
 
@@ -111,18 +113,22 @@ class SmoothStepShaper:
         u = np.asarray(u, dtype=float)
         if np.any(u != self.target):
             d = (u - self.target) / self.box
-            self._active += [(self._t + i * self.Ts, d) for i in range(self.box)]
+            self._t0 = np.concatenate([self._t0, self._t + np.arange(self.box) * self.Ts])
+            self._d = np.vstack([self._d, np.tile(d, (self.box, 1))])
             self.target = u.copy()
         self._t += self.Ts
+        done = self._t >= self._t0 + self.duration
+        if done.any():
+            for d in self._d[done]:  # finished: fold into the base value, oldest first
+                self._base = self._base + d
+            self._t0, self._d = self._t0[~done], self._d[~done]
         st = np.zeros((self.n, 5))
-        keep = []
-        for t0, d in self._active:
-            if self._t >= t0 + self.duration:
-                self._base = self._base + d  # finished: fold into the base value
-            else:
-                st += np.outer(d, self._smooth_step(self._t, t0, self.duration, 5))
-                keep.append((t0, d))
-        self._active = keep
+        tau = (self._t - self._t0) / self.duration
+        running = tau > 0  # the later steps of a box have not started yet
+        if running.any():
+            # every running smooth step and its derivatives at once (smooth_step, vectorised)
+            S = (tau[running, None] ** _POW) @ _C.T / self._scale
+            st = self._d[running].T @ S
         st[:, 0] += self._base
         self.state = st
         return st.copy()
