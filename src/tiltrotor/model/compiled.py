@@ -32,6 +32,7 @@ from .._cache import (
 __all__ = [
     "cache_dir",
     "compile_native",
+    "compile_sources",
     "CompileError",
     "NativeFunction",
     "loaded_artifacts",
@@ -170,15 +171,34 @@ def _compile_library(fun: ca.Function, allow_fallback: bool = True) -> Path | No
         cg.add(fun)
         cg.generate(tmp + os.sep)
         source = Path(tmp, f"{name}.c").read_text()
-    key = hashlib.sha256((source + " ".join(_CFLAGS) + ca.__version__).encode()).hexdigest()[:16]
-    lib = cache_dir() / f"{name}_{key}.so"
+    return compile_sources(name, {f"{name}.c": source})
+
+
+def compile_sources(name: str, files: dict[str, str]) -> Path:
+    """Compile C sources (``{file name: text}``; the ``.c`` files are compiled, the others are
+    headers they include) into one shared library in the verified cache, keyed by a hash of
+    every file, the flags and the CasADi version. Returns its path.
+
+    Raises
+    ------
+    CompileError
+        If no C compiler exists or it fails.
+    """
+    cc = _compiler()
+    if cc is None:
+        raise CompileError("no C compiler found (set CC)")
+    digest = hashlib.sha256(" ".join(_CFLAGS).encode() + ca.__version__.encode())
+    for fname in sorted(files):
+        digest.update(fname.encode() + b"\0" + files[fname].encode() + b"\0")
+    lib = cache_dir() / f"{name}_{digest.hexdigest()[:16]}.so"
     if verified_path(lib, f"compiled {name}") is None:
         with temporary_directory() as tmp:
-            src = Path(tmp, f"{name}.c")
-            src.write_text(source)
+            for fname, text in files.items():
+                Path(tmp, fname).write_text(text)
             out = Path(tmp, lib.name)
+            sources = [str(Path(tmp, f)) for f in sorted(files) if f.endswith(".c")]
             proc = subprocess.run(
-                [cc, *_CFLAGS, str(src), "-o", str(out), "-lm"],
+                [cc, *_CFLAGS, f"-I{tmp}", *sources, "-o", str(out), "-lm"],
                 capture_output=True,
                 text=True,
             )

@@ -1,0 +1,201 @@
+"""The cascade in its C library (:mod:`tiltrotor.control.native_build`), called through ctypes:
+one call per outer step (the whole tube-MPC step, QP and fallbacks included) and one per inner
+step (shaper and IOFL). :class:`NativeCascade` implements
+:class:`~tiltrotor.interfaces.Controller` with the same ``info`` and counters as
+:class:`~tiltrotor.control.cascade.CascadeController`, the Python reference it is tested against.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import time
+
+import numpy as np
+
+from ..model.compiled import compile_sources
+from ..model.params import PlantParameters
+from .cascade import CascadeController, TubeMPCOuterLoop
+from .config import ControllerConfig
+from .design import ControllerDesign
+from .guards import ControllerInputError
+from .native_build import CascadeSources, cascade_sources
+from .outer import OuterController
+
+__all__ = ["NativeCascade", "native_library", "EVENTS", "FAULTS"]
+
+#: Fault codes of the C library (negative returns), as in the generated ``tiltrotor.h``.
+FAULTS = {
+    -1: "non-finite state or reference",
+    -2: "non-finite command computed (not applied)",
+    -3: "a generated function failed",
+    -4: "more attitude transitions in flight than the shaper holds",
+}
+#: Event bits of the outer (first) and inner (second) step.
+EVENTS = (
+    {"shifted": 1, "feedback": 2, "rate_dropped": 4, "attitude_saturated": 8, "zeta_clipped": 16},
+    {"singular_delta": 1, "nonfinite_law": 2, "thrust_saturated": 4, "torque_saturated": 8},
+)
+
+_D = ctypes.POINTER(ctypes.c_double)
+
+
+class _Counters(ctypes.Structure):
+    _fields_ = [
+        (name, ctypes.c_long)
+        for name in (
+            "outer_steps",
+            "fallbacks",
+            "rate_dropped",
+            "zeta_clipped",
+            "attitude_saturated",
+            "inner_steps",
+            "singular_delta",
+            "nonfinite",
+            "thrust_saturated",
+            "torque_saturated",
+        )
+    ]
+
+
+def _outer_out_type(dims: dict):
+    d = ctypes.c_double
+    return type(
+        "OuterOut",
+        (ctypes.Structure,),
+        {
+            "_fields_": [
+                ("attitude", d * 2),
+                ("upsilon", d * 2),
+                ("delta_upsilon", d * 2),
+                ("error", d * dims["TR_N"]),
+                ("x_nom", d * dims["TR_NXNOM"]),
+                ("tight_E", d * dims["TR_NTE"]),
+                ("tight_V", d * dims["TR_NTV"]),
+                ("qp_status", ctypes.c_int),
+                ("fallback", ctypes.c_int),
+                ("n_active", ctypes.c_int),
+            ]
+        },
+    )
+
+
+def native_library(sources: CascadeSources, name: str = "tiltrotor_cascade") -> ctypes.CDLL:
+    """Compile (cached) and load the cascade library with its signatures declared."""
+    lib = ctypes.CDLL(str(compile_sources(name, sources.files)))
+    vp = ctypes.c_void_p
+    lib.tiltrotor_init.argtypes = [vp]
+    lib.tiltrotor_outer_step.argtypes = [vp, _D, _D, vp]
+    lib.tiltrotor_inner_step.argtypes = [vp, _D, _D, _D, _D]
+    lib.tiltrotor_ctx_size.restype = ctypes.c_ulong
+    lib.tiltrotor_get_counters.argtypes = [vp]
+    lib.tiltrotor_get_counters.restype = ctypes.POINTER(_Counters)
+    return lib
+
+
+class NativeCascade:
+    """The paper's cascade (or a built-in baseline planner) in compiled C.
+
+    Parameters
+    ----------
+    params : PlantParameters
+        The controller's nominal model.
+    design : ControllerDesign
+    config : ControllerConfig, optional
+        Default: the design's.
+    outer_class : type
+        :class:`~tiltrotor.control.outer.OuterController` or a built-in baseline subclass
+        (:mod:`tiltrotor.control.baselines`): its planner's data go into the library.
+    """
+
+    def __init__(
+        self,
+        params: PlantParameters,
+        design: ControllerDesign,
+        config: ControllerConfig | None = None,
+        outer_class: type = OuterController,
+    ):
+        config = config or design.config
+        reference = CascadeController(
+            params, design, config, outer=TubeMPCOuterLoop(params, design, outer_class)
+        )
+        outer = reference.outer.controller
+        self.sources = cascade_sources(
+            outer, reference.inner, reference.shaper, params, config, design.trim
+        )
+        self.dims = self.sources.dims
+        self.lib = native_library(self.sources)
+        self.ratio = config.inner_steps_per_outer
+        self.Np = config.outer.Np
+        self._ctx = ctypes.create_string_buffer(self.lib.tiltrotor_ctx_size())
+        self._out = _outer_out_type(self.dims)()
+        self._x = np.zeros(20)
+        self._ref = np.zeros(20)
+        self._u = np.zeros(4)
+        self._att = np.zeros(2)
+        self._ptr = [a.ctypes.data_as(_D) for a in (self._x, self._ref, self._u, self._att)]
+        self._k = 0
+        self.lib.tiltrotor_init(self._ctx)
+
+    @property
+    def context(self):
+        """The C context (``tiltrotor_ctx``) as a ctypes buffer."""
+        return self._ctx
+
+    def reset(self, trim=None) -> None:
+        self.lib.tiltrotor_init(self._ctx)
+        self._k = 0
+
+    def step(self, t: float, x: np.ndarray, reference: np.ndarray) -> tuple[np.ndarray, dict]:
+        self._x[:] = x
+        self._ref[:] = np.ravel(reference)
+        px, pr, pu, pa = self._ptr
+        info: dict = {}
+        if self._k % self.ratio == 0:
+            t0 = time.perf_counter()
+            ev = self.lib.tiltrotor_outer_step(self._ctx, px, pr, ctypes.byref(self._out))
+            if ev < 0:
+                raise ControllerInputError(f"outer loop: {FAULTS.get(ev, ev)}")
+            info["outer"] = self._outer_info(time.perf_counter() - t0)
+        self._k += 1
+        t0 = time.perf_counter()
+        ev = self.lib.tiltrotor_inner_step(self._ctx, px, pr, pu, pa)
+        if ev < 0:
+            raise ControllerInputError(f"inner loop: {FAULTS.get(ev, ev)}")
+        info["inner_seconds"] = time.perf_counter() - t0
+        info["saturated"] = bool(ev & 12)
+        info["attitude_reference"] = (float(self._att[0]), float(self._att[1]))
+        return self._u.copy(), info
+
+    def _outer_info(self, seconds: float) -> dict:
+        o, Np = self._out, self.Np
+        arr = np.ctypeslib.as_array
+        return {
+            "error": arr(o.error).copy(),
+            "x_nom": arr(o.x_nom).reshape(Np + 1, 10).copy(),
+            "tight_E": arr(o.tight_E).reshape(Np + 1, -1).copy(),
+            "tight_V": arr(o.tight_V).reshape(Np, 2).copy(),
+            "upsilon": arr(o.upsilon).copy(),
+            "delta_upsilon": arr(o.delta_upsilon).copy(),
+            "status": int(o.qp_status),
+            "fallback": int(o.fallback),
+            "active": int(o.n_active),
+            "cmd": arr(o.attitude).copy(),
+            "seconds": seconds,
+        }
+
+    def counters(self) -> dict:
+        return counters_dict(self.lib.tiltrotor_get_counters(self._ctx).contents)
+
+
+def counters_dict(c) -> dict:
+    """The counters of :class:`~tiltrotor.control.cascade.CascadeController` from the C ones."""
+    return {
+        "inner_singular_delta": int(c.singular_delta),
+        "inner_nonfinite": int(c.nonfinite),
+        "inner_thrust_saturated_steps": int(c.thrust_saturated),
+        "inner_torque_saturated_steps": int(c.torque_saturated),
+        "outer_zeta_clipped": int(c.zeta_clipped),
+        "outer_attitude_saturated": int(c.attitude_saturated),
+        "outer_fallbacks": int(c.fallbacks),
+        "outer_rate_dropped": int(c.rate_dropped),
+    }

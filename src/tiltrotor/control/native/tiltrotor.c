@@ -1,0 +1,299 @@
+/* The cascade's glue: the QP with its rate rows, the fallbacks, the memory between steps, the
+ * smooth-step shaper; the symbolic parts are the generated tr_outer_pre, tr_outer_post and
+ * tr_inner (tr_gen.c). See tiltrotor.h. */
+#include <math.h>
+#include <string.h>
+#include "tiltrotor.h"
+#include "tr_gen.h"
+
+static int all_finite(const double *v, int n) {
+    for (int i = 0; i < n; ++i)
+        if (!isfinite(v[i])) return 0;
+    return 1;
+}
+
+static void shaper_reset(tiltrotor_ctx *c) {
+    memset(c->sh_state, 0, sizeof c->sh_state);
+    for (int i = 0; i < 2; ++i) {
+        c->sh_base[i] = c->sh_target[i] = TR_ATT_TRIM[i];
+        c->sh_state[i][0] = TR_ATT_TRIM[i];
+    }
+    c->sh_t = 0.0;
+    c->sh_n = 0;
+}
+
+unsigned long tiltrotor_ctx_size(void) { return (unsigned long)sizeof(tiltrotor_ctx); }
+
+const tiltrotor_counters *tiltrotor_get_counters(const tiltrotor_ctx *c) { return &c->counters; }
+
+int tiltrotor_init(tiltrotor_ctx *c) {
+    memset(c, 0, sizeof *c);
+    for (int i = 0; i < 2; ++i) {
+        c->s[i] = TR_U_TRIM[i];
+        c->cmd[i] = TR_ATT_TRIM[i];
+    }
+    for (int i = 0; i < 4; ++i) c->s[8 + i] = TR_U_TRIM[i];
+    shaper_reset(c);
+    return 0;
+}
+
+void tiltrotor_held_input(const tiltrotor_ctx *c, double u[4]) {
+    for (int i = 0; i < 4; ++i) u[i] = c->s[8 + i];
+}
+
+#if TR_NV > 0
+/* Solve the condensed QP, with the rate rows |g_0 - dups_prev| <= rate appended if rate. */
+static int solve(tiltrotor_ctx *c, int rate, int *n_active) {
+    const int nc = TR_NCON, nv = TR_NV, nr = nc + (rate ? 2 : 0);
+    for (int j = 0; j < nv; ++j) {
+        for (int i = 0; i < nc; ++i) c->qC[i + nr * j] = c->pre.C[i + nc * j];
+        if (rate)
+            for (int i = 0; i < 2; ++i) c->qC[nc + i + nr * j] = (i == j) ? 1.0 : 0.0;
+    }
+    for (int i = 0; i < nc; ++i) {
+        c->qlo[i] = c->pre.lower[i];
+        c->qup[i] = c->pre.upper[i];
+    }
+    if (rate)
+        for (int i = 0; i < 2; ++i) {
+            c->qlo[nc + i] = c->dups_prev[i] - TR_RATE_LIMIT;
+            c->qup[nc + i] = c->dups_prev[i] + TR_RATE_LIMIT;
+        }
+    int st = tr_qp_solve(nv, nr, c->pre.H, c->pre.f, c->qC, c->qlo, c->qup, c->g, c->lam,
+                         n_active, &c->qp);
+    if (st == TR_QP_OPTIMAL && !all_finite(c->g, nv)) st = TR_QP_NONFINITE;
+    return st;
+}
+#endif
+
+int tiltrotor_outer_step(tiltrotor_ctx *c, const double x[20], const double ref[20],
+                         tiltrotor_outer_out *out) {
+    double planar[6], mem[5], u[4], x_now[TR_N], g0[2] = {0.0, 0.0};
+    double att[2], ups[2], dups[2], integral[2], sat, rate_clip = 0.0;
+    double x_nom[TR_NXNOM];
+    int status = TR_QP_OPTIMAL, fallback = 0, n_active = 0, events = 0, rate_dropped = 0;
+    if (!all_finite(x, 20)) return TR_ERR_NONFINITE_INPUT;
+    for (int k = 0; k < 3; ++k) {
+        planar[k] = ref[k];
+        planar[3 + k] = ref[5 + k];
+    }
+    if (!all_finite(planar, 6)) return TR_ERR_NONFINITE_INPUT;
+    tiltrotor_held_input(c, u);
+    mem[0] = c->integral[0];
+    mem[1] = c->integral[1];
+    mem[2] = c->ups_prev[0];
+    mem[3] = c->ups_prev[1];
+    mem[4] = c->have_ups_prev ? 1.0 : 0.0;
+    c->arg[0] = x;
+    c->arg[1] = planar;
+    c->arg[2] = mem;
+    {
+        double *outs[13] = {c->pre.err, c->pre.x0, &c->pre.clipped, c->pre.K, c->pre.tE,
+                            c->pre.tV, c->pre.H, c->pre.f, c->pre.C, c->pre.lower,
+                            c->pre.upper, c->pre.PhiX, c->pre.Gam};
+        for (int i = 0; i < (TR_NV > 0 ? 13 : 6); ++i) c->res[i] = outs[i];
+    }
+    if (tr_outer_pre(c->arg, c->res, c->iw, c->w, 0)) return TR_ERR_EVALUATION;
+    memset(x_now, 0, sizeof x_now);
+    memset(x_nom, 0, sizeof x_nom);
+#if TR_NV > 0
+    {
+        int ok = 0;
+        if (TR_RATE_LIMIT > 0) {
+            status = solve(c, 1, &n_active);
+            ok = status == TR_QP_OPTIMAL;
+            rate_dropped = !ok;
+        }
+        if (!ok) {
+            status = solve(c, 0, &n_active);
+            ok = status == TR_QP_OPTIMAL;
+        }
+        if (ok) {
+            for (int i = 0; i < TR_N; ++i) x_now[i] = c->pre.x0[i];
+            /* x_nom[i][r] = PhiX[i n + r] + Gam[i n + r, :] g */
+            for (int row = 0; row < TR_NXNOM; ++row) {
+                double s = c->pre.PhiX[row];
+                for (int j = 0; j < TR_NV; ++j) s += c->pre.Gam[row + TR_NXNOM * j] * c->g[j];
+                x_nom[row] = s;
+            }
+            g0[0] = c->g[0];
+            g0[1] = c->g[1];
+        } else if (c->have_plan) {
+            /* the previous plan shifted; the mismatch refers to the state it predicted now */
+            fallback = 1;
+            const int off = TR_NV > 2 ? 2 : 0; /* g_1 of the old plan (g_0 if Nc = 1) */
+            g0[0] = c->g_prev[off];
+            g0[1] = c->g_prev[off + 1];
+            for (int i = 0; i < TR_N; ++i) x_now[i] = c->xnom_prev[TR_N + i];
+            for (int row = 0; row < TR_NXNOM - TR_N; ++row) x_nom[row] = c->xnom_prev[TR_N + row];
+            for (int i = 0; i < TR_N; ++i)
+                x_nom[TR_NXNOM - TR_N + i] = c->xnom_prev[TR_NXNOM - TR_N + i];
+        } else {
+            fallback = 2;
+        }
+    }
+#endif
+    c->arg[0] = x;
+    c->arg[1] = planar;
+    c->arg[2] = u;
+    c->arg[3] = c->pre.err;
+    c->arg[4] = x_now;
+    c->arg[5] = g0;
+    c->arg[6] = c->pre.K;
+    c->arg[7] = c->dups_prev;
+    rate_clip = (TR_RATE_LIMIT > 0 && (fallback || rate_dropped)) ? 1.0 : 0.0;
+    c->arg[8] = &rate_clip;
+    c->arg[9] = c->integral;
+    c->res[0] = att;
+    c->res[1] = ups;
+    c->res[2] = dups;
+    c->res[3] = integral;
+    c->res[4] = &sat;
+    if (tr_outer_post(c->arg, c->res, c->iw, c->w, 0)) return TR_ERR_EVALUATION;
+    if (!all_finite(att, 2) || !all_finite(ups, 2) || !all_finite(dups, 2) ||
+        !all_finite(integral, 2))
+        return TR_ERR_NONFINITE_OUTPUT;
+    /* commit the step */
+#if TR_NV > 0
+    if (!fallback && status == TR_QP_OPTIMAL) {
+        for (int j = 0; j < TR_NV; ++j) c->g_prev[j] = c->g[j];
+        memcpy(c->xnom_prev, x_nom, sizeof x_nom);
+        c->have_plan = 1;
+    } else {
+        c->have_plan = 0; /* a second failure in a row falls back to K e alone */
+    }
+#endif
+    for (int i = 0; i < 2; ++i) {
+        c->dups_prev[i] = dups[i];
+        c->ups_prev[i] = ups[i];
+        c->integral[i] = integral[i];
+        c->cmd[i] = att[i];
+    }
+    c->have_ups_prev = 1;
+    if (fallback == 1) events |= TR_EV_FALLBACK_SHIFTED;
+    if (fallback == 2) events |= TR_EV_FALLBACK_FEEDBACK;
+    if (rate_dropped) events |= TR_EV_RATE_DROPPED;
+    if (sat != 0.0) events |= TR_EV_ATTITUDE_SATURATED;
+    if (c->pre.clipped != 0.0) events |= TR_EV_ZETA_CLIPPED;
+    c->counters.outer_steps++;
+    c->counters.fallbacks += fallback != 0;
+    c->counters.rate_dropped += rate_dropped;
+    c->counters.attitude_saturated += sat != 0.0;
+    c->counters.zeta_clipped += c->pre.clipped != 0.0;
+    if (out) {
+        for (int i = 0; i < 2; ++i) {
+            out->attitude[i] = att[i];
+            out->upsilon[i] = ups[i];
+            out->delta_upsilon[i] = dups[i];
+        }
+        memcpy(out->error, c->pre.err, sizeof out->error);
+        memcpy(out->x_nom, x_nom, sizeof out->x_nom);
+        memcpy(out->tight_E, c->pre.tE, sizeof out->tight_E);
+        memcpy(out->tight_V, c->pre.tV, sizeof out->tight_V);
+        out->qp_status = status;
+        out->fallback = fallback;
+        out->n_active = fallback ? 0 : n_active;
+    }
+    return events;
+}
+
+/* Advance the shaper one T_si towards the command (SmoothStepShaper / ReferenceFilter). */
+static int shaper_step(tiltrotor_ctx *c) {
+#if TR_SH_KIND == 1
+    const double *u = c->cmd;
+    if (u[0] != c->sh_target[0] || u[1] != c->sh_target[1]) {
+        if (c->sh_n + TR_SH_BOX > TR_SH_CAP) return TR_ERR_SHAPER_FULL;
+        for (int b = 0; b < TR_SH_BOX; ++b) {
+            c->sh_t0[c->sh_n] = c->sh_t + b * TR_TS_INNER;
+            for (int i = 0; i < 2; ++i) c->sh_d[c->sh_n][i] = (u[i] - c->sh_target[i]) / TR_SH_BOX;
+            c->sh_n++;
+        }
+        c->sh_target[0] = u[0];
+        c->sh_target[1] = u[1];
+    }
+    c->sh_t += TR_TS_INNER;
+    int keep = 0;
+    for (int k = 0; k < c->sh_n; ++k) {
+        if (c->sh_t >= c->sh_t0[k] + TR_SH_DURATION) { /* finished: into the base, oldest first */
+            for (int i = 0; i < 2; ++i) c->sh_base[i] = c->sh_base[i] + c->sh_d[k][i];
+        } else {
+            c->sh_t0[keep] = c->sh_t0[k];
+            c->sh_d[keep][0] = c->sh_d[k][0];
+            c->sh_d[keep][1] = c->sh_d[k][1];
+            ++keep;
+        }
+    }
+    c->sh_n = keep;
+    double st[2][5] = {{0.0}};
+    for (int k = 0; k < c->sh_n; ++k) {
+        double tau = (c->sh_t - c->sh_t0[k]) / TR_SH_DURATION;
+        if (!(tau > 0.0)) continue; /* the later steps of a box have not started */
+        double pw[10], S[5], scale = 1.0;
+        for (int e = 0; e < 10; ++e) pw[e] = pow(tau, (double)e);
+        for (int d = 0; d < 5; ++d) {
+            double s = 0.0;
+            for (int e = 0; e < 10; ++e) s += pw[e] * TR_SH_POLY[e + 10 * d];
+            S[d] = s / scale;
+            scale *= TR_SH_DURATION;
+        }
+        for (int i = 0; i < 2; ++i)
+            for (int d = 0; d < 5; ++d) st[i][d] += c->sh_d[k][i] * S[d];
+    }
+    for (int i = 0; i < 2; ++i) {
+        st[i][0] += c->sh_base[i];
+        for (int d = 0; d < 5; ++d) c->sh_state[i][d] = st[i][d];
+    }
+#else
+    double st[2][5];
+    for (int i = 0; i < 2; ++i)
+        for (int d = 0; d < 5; ++d) {
+            double s = 0.0;
+            for (int e = 0; e < 5; ++e) s += c->sh_state[i][e] * TR_SH_AD[e + 5 * d];
+            st[i][d] = s + c->cmd[i] * TR_SH_BD[d];
+        }
+    memcpy(c->sh_state, st, sizeof st);
+#endif
+    return 0;
+}
+
+int tiltrotor_inner_step(tiltrotor_ctx *c, const double x[20], const double ref[20],
+                         double u[4], double att_ref[2]) {
+    double r[20], s_next[12], flags[4], u_new[4];
+    if (!all_finite(x, 20) || !all_finite(ref + 10, 10)) return TR_ERR_NONFINITE_INPUT;
+    /* references at t_k: z, the shaped phi and theta, psi; the shaper then advances */
+    for (int d = 0; d < 5; ++d) {
+        r[d] = ref[10 + d];
+        r[5 + d] = c->sh_state[0][d];
+        r[10 + d] = c->sh_state[1][d];
+        r[15 + d] = ref[15 + d];
+    }
+    if (att_ref) {
+        att_ref[0] = r[5];
+        att_ref[1] = r[10];
+    }
+    int sh = shaper_step(c);
+    if (sh) return sh;
+    c->arg[0] = x;
+    c->arg[1] = r;
+    c->arg[2] = c->s;
+    c->arg[3] = TR_INNER_K;
+    c->arg[4] = TR_INNER_C;
+    c->res[0] = u_new;
+    c->res[1] = s_next;
+    c->res[2] = flags;
+    if (tr_inner(c->arg, c->res, c->iw, c->w, 0)) return TR_ERR_EVALUATION;
+    if (!all_finite(u_new, 4) || !all_finite(s_next, 12)) return TR_ERR_NONFINITE_OUTPUT;
+    memcpy(c->s, s_next, sizeof s_next);
+    for (int i = 0; i < 4; ++i) u[i] = u_new[i];
+    int events = 0;
+    if (flags[0] != 0.0) events |= TR_EV_SINGULAR_DELTA;
+    if (flags[1] != 0.0) events |= TR_EV_NONFINITE_LAW;
+    if (flags[2] != 0.0) events |= TR_EV_THRUST_SATURATED;
+    if (flags[3] != 0.0) events |= TR_EV_TORQUE_SATURATED;
+    c->counters.inner_steps++;
+    c->counters.singular_delta += flags[0] != 0.0;
+    c->counters.nonfinite += flags[1] != 0.0;
+    c->counters.thrust_saturated += flags[2] != 0.0;
+    c->counters.torque_saturated += flags[3] != 0.0;
+    return events;
+}

@@ -1,0 +1,109 @@
+/* tiltrotor: the cascade controller of one design (tube MPC outer loop every T_so, attitude
+ * shaping and the IOFL inner loop every T_si) as a dependency-free C99 library.
+ *
+ * Units SI (m, rad, N, N m, s). Frames as in the paper: inertial I with z up, Euler angles
+ * roll-pitch-yaw of the body B, servo angles alpha_R, alpha_L, load angles gamma_1, gamma_2 of
+ * the rope in B.
+ *
+ * State x[20] = [q, dq], q = [x, y, z, phi, theta, psi, alpha_R, alpha_L, gamma_1, gamma_2].
+ * Reference ref[20] row-major (4 x 5): rows x, y, z, psi, each [value, d/dt, ..., d^4/dt^4].
+ * Input u[4] = [f_R, f_L, tau_alpha_R, tau_alpha_L].
+ *
+ * Call tiltrotor_outer_step every TR_RATIO inner steps, before the inner step of that instant;
+ * tiltrotor_inner_step every T_si. No dynamic memory, no global state (one context per vehicle),
+ * libm only.
+ *
+ * Return codes: >= 0 success, a bit mask of the events below; < 0 a fault, after which the
+ * context is unchanged and the previous output should be held.
+ */
+#ifndef TILTROTOR_H
+#define TILTROTOR_H
+
+#include "tr_config.h"
+#include "tr_qp.h"
+
+/* events of tiltrotor_outer_step (bits) */
+#define TR_EV_FALLBACK_SHIFTED 1    /* QP failed: the previous plan, shifted, is applied */
+#define TR_EV_FALLBACK_FEEDBACK 2   /* QP failed with no previous plan: K(zeta) e alone */
+#define TR_EV_RATE_DROPPED 4        /* QP infeasible with the rate rows: solved without them */
+#define TR_EV_ATTITUDE_SATURATED 8  /* eq. (13) clipped, or the tilt bound acted */
+#define TR_EV_ZETA_CLIPPED 16       /* reference acceleration outside the LPV box: clipped */
+/* events of tiltrotor_inner_step (bits) */
+#define TR_EV_SINGULAR_DELTA 1      /* near-singular decoupling matrix: damped least squares */
+#define TR_EV_NONFINITE_LAW 2       /* non-finite control law: the previous input is held */
+#define TR_EV_THRUST_SATURATED 4    /* a thrust state at its limit (anti-windup acted) */
+#define TR_EV_TORQUE_SATURATED 8    /* a servo torque clipped */
+/* faults (negative) */
+#define TR_ERR_NONFINITE_INPUT -1   /* NaN or Inf in the state or the reference */
+#define TR_ERR_NONFINITE_OUTPUT -2  /* the computed command is not finite: not applied */
+#define TR_ERR_EVALUATION -3        /* a generated function failed */
+#define TR_ERR_SHAPER_FULL -4       /* more attitude transitions in flight than TR_SH_CAP */
+
+typedef struct {
+    double attitude[2];           /* phi_d, theta_d [rad] handed to the shaper */
+    double upsilon[2];            /* inertial planar force [N] */
+    double delta_upsilon[2];      /* heading-frame K(zeta) e_hat + g_0 [N] */
+    double error[TR_N];           /* heading-frame error state */
+    double x_nom[TR_NXNOM];       /* nominal prediction (Np + 1) x 10, row-major */
+    double tight_E[TR_NTE];       /* half-widths of E minus R_i, (Np + 1) x 4 */
+    double tight_V[TR_NTV];       /* half-widths of V minus K R_i, Np x 2 */
+    int qp_status;                /* TR_QP_* of the last solve (1 without a QP) */
+    int fallback;                 /* 0 none, 1 shifted plan, 2 feedback only */
+    int n_active;                 /* active QP constraints at the optimum */
+} tiltrotor_outer_out;
+
+typedef struct {
+    long outer_steps, fallbacks, rate_dropped, zeta_clipped, attitude_saturated;
+    long inner_steps, singular_delta, nonfinite, thrust_saturated, torque_saturated;
+} tiltrotor_counters;
+
+typedef struct {
+    /* outer loop */
+    double integral[2];           /* inertial integral of the planar position error [m s] */
+    double ups_prev[2];           /* Upsilon in flight (inertial) */
+    int have_ups_prev;
+    double dups_prev[2];          /* previous applied Delta Upsilon (heading frame) */
+    int have_plan;
+    double g_prev[TR_NV + 1];
+    double xnom_prev[TR_NXNOM];
+    double cmd[2];                /* attitude command held for the shaper */
+    /* shaper */
+    double sh_base[2], sh_target[2], sh_t;
+    int sh_n;
+    double sh_t0[TR_SH_CAP], sh_d[TR_SH_CAP][2];
+    double sh_state[2][5];        /* phi, theta references and 4 derivatives */
+    /* inner loop: f_R, f_L, df_R, df_L, 4 integrals, the input held */
+    double s[12];
+    tiltrotor_counters counters;
+    /* work */
+    struct {  /* outputs of tr_outer_pre (dense, column-major) */
+        double err[TR_N], x0[TR_N], clipped, K[2 * TR_N], tE[TR_NTE], tV[TR_NTV];
+        double H[TR_NV * TR_NV + 1], f[TR_NV + 1], C[TR_NCON * TR_NV + 1];
+        double lower[TR_NCON + 1], upper[TR_NCON + 1], PhiX[TR_NXNOM], Gam[TR_NXNOM * TR_NV + 1];
+    } pre;
+    double qC[(TR_NCON + 2) * (TR_NV + 1)], qlo[TR_NCON + 2], qup[TR_NCON + 2];
+    double g[TR_NV + 1], lam[TR_NCON + 2];
+    tr_qp_work qp;
+    const double *arg[TR_SZ_ARG + 10];
+    double *res[TR_SZ_RES + 6];
+    long long iw[TR_SZ_IW + 1];
+    double w[TR_SZ_W + 1];
+} tiltrotor_ctx;
+
+/* Reset to hover at the trim: integrals zero, no plan, thrust states at the trim input. */
+int tiltrotor_init(tiltrotor_ctx *ctx);
+/* One outer step (every T_so) at the measured state x and the reference; out may be NULL. */
+int tiltrotor_outer_step(tiltrotor_ctx *ctx, const double x[20], const double ref[20],
+                         tiltrotor_outer_out *out);
+/* One inner step (every T_si): advances the shaper and writes the input to hold in u;
+ * att_ref (may be NULL) receives the phi, theta references used. */
+int tiltrotor_inner_step(tiltrotor_ctx *ctx, const double x[20], const double ref[20],
+                         double u[4], double att_ref[2]);
+/* The input currently held. */
+void tiltrotor_held_input(const tiltrotor_ctx *ctx, double u[4]);
+/* Event counters since tiltrotor_init. */
+const tiltrotor_counters *tiltrotor_get_counters(const tiltrotor_ctx *ctx);
+/* Size of the context in bytes (the library's whole state). */
+unsigned long tiltrotor_ctx_size(void);
+
+#endif

@@ -1,0 +1,221 @@
+/* Goldfarb-Idnani dual active-set QP; see tr_qp.h. Notation follows Goldfarb & Idnani,
+ * "A numerically stable dual method for solving strictly convex quadratic programs",
+ * Math. Programming 27 (1983): J = L^-T Q with the first q columns spanning the active
+ * normals N (J^T N = [R; 0]), primal step direction z = J2 J2' n+, dual direction r = R^-1 J1' n+. */
+#include <math.h>
+#include "tr_qp.h"
+
+#define IDX(i, j, ld) ((i) + (ld) * (j))
+
+static double row_dot(int nc, int n, const double *C, int i, const double *v) {
+    double s = 0.0;
+    for (int j = 0; j < n; ++j) s += C[IDX(i, j, nc)] * v[j];
+    return s;
+}
+
+/* Columns a, b of J (n x n) rotated by (c, s): a' = c a + s b, b' = -s a + c b. */
+static void rotate_columns(double *J, int n, int a, int b, double c, double s) {
+    for (int i = 0; i < n; ++i) {
+        double ja = J[IDX(i, a, n)], jb = J[IDX(i, b, n)];
+        J[IDX(i, a, n)] = c * ja + s * jb;
+        J[IDX(i, b, n)] = -s * ja + c * jb;
+    }
+}
+
+/* Add the normal whose d = J' n+ is given: rotate d[q+1..n-1] into d[q], R gains column q. */
+static void add_constraint(tr_qp_work *w, int n, int q) {
+    for (int k = n - 1; k > q; --k) {
+        double a = w->d[k - 1], b = w->d[k];
+        if (b == 0.0) continue;
+        double h = hypot(a, b), c = a / h, s = b / h;
+        w->d[k - 1] = h;
+        w->d[k] = 0.0;
+        rotate_columns(w->J, n, k - 1, k, c, s);
+    }
+    for (int i = 0; i <= q; ++i) w->R[IDX(i, q, n)] = w->d[i];
+    for (int i = q + 1; i < n; ++i) w->R[IDX(i, q, n)] = 0.0;
+}
+
+/* Remove active constraint l of q: shift the columns of R, restore its triangle by rotations
+ * of rows l..q-1 (the same rotations act on the columns of J). */
+static void drop_constraint(tr_qp_work *w, int n, int q, int l) {
+    for (int j = l; j < q - 1; ++j) {
+        for (int i = 0; i < n; ++i) w->R[IDX(i, j, n)] = w->R[IDX(i, j + 1, n)];
+        w->u[j] = w->u[j + 1];
+        w->active[j] = w->active[j + 1];
+    }
+    for (int k = l; k < q - 1; ++k) {
+        double a = w->R[IDX(k, k, n)], b = w->R[IDX(k + 1, k, n)];
+        if (b == 0.0) continue;
+        double h = hypot(a, b), c = a / h, s = b / h;
+        for (int j = k; j < q - 1; ++j) {
+            double ra = w->R[IDX(k, j, n)], rb = w->R[IDX(k + 1, j, n)];
+            w->R[IDX(k, j, n)] = c * ra + s * rb;
+            w->R[IDX(k + 1, j, n)] = -s * ra + c * rb;
+        }
+        rotate_columns(w->J, n, k, k + 1, c, s);
+    }
+    for (int i = 0; i < n; ++i) w->R[IDX(i, q - 1, n)] = 0.0;
+}
+
+int tr_qp_solve(int n, int nc, const double *H, const double *f, const double *C,
+                const double *lo, const double *up, double *x, double *lam, int *n_active,
+                tr_qp_work *w) {
+    int q = 0, i, j, k;
+    *n_active = 0;
+    for (i = 0; i < nc; ++i) lam[i] = 0.0;
+    if (n > TR_QP_NMAX || n < 1) return TR_QP_TOO_LARGE;
+    for (i = 0; i < n * n; ++i)
+        if (!isfinite(H[i])) return TR_QP_NONFINITE;
+    for (i = 0; i < n; ++i)
+        if (!isfinite(f[i])) return TR_QP_NONFINITE;
+    for (i = 0; i < nc * n; ++i)
+        if (!isfinite(C[i])) return TR_QP_NONFINITE;
+    for (i = 0; i < nc; ++i) {
+        if (isnan(lo[i]) || isnan(up[i])) return TR_QP_NONFINITE;
+        if (lo[i] > up[i]) return TR_QP_INFEASIBLE;
+    }
+    /* H = L L' */
+    for (j = 0; j < n; ++j) {
+        double s = H[IDX(j, j, n)];
+        for (k = 0; k < j; ++k) s -= w->L[IDX(j, k, n)] * w->L[IDX(j, k, n)];
+        if (!(s > 0.0)) return TR_QP_NOT_CONVEX;
+        double ljj = sqrt(s);
+        w->L[IDX(j, j, n)] = ljj;
+        for (i = j + 1; i < n; ++i) {
+            double t = H[IDX(i, j, n)];
+            for (k = 0; k < j; ++k) t -= w->L[IDX(i, k, n)] * w->L[IDX(j, k, n)];
+            w->L[IDX(i, j, n)] = t / ljj;
+        }
+        for (i = 0; i < j; ++i) w->L[IDX(i, j, n)] = 0.0;
+    }
+    /* J = L^-T (upper triangular): solve L' J = I column by column */
+    for (j = 0; j < n; ++j) {
+        for (i = n - 1; i >= 0; --i) {
+            double s = (i == j) ? 1.0 : 0.0;
+            for (k = i + 1; k < n; ++k) s -= w->L[IDX(k, i, n)] * w->J[IDX(k, j, n)];
+            w->J[IDX(i, j, n)] = s / w->L[IDX(i, i, n)];
+        }
+    }
+    for (i = 0; i < n * n; ++i) w->R[i] = 0.0;
+    /* unconstrained minimiser x = -H^-1 f = -J J' f */
+    for (k = 0; k < n; ++k) {
+        double s = 0.0;
+        for (i = 0; i < n; ++i) s += w->J[IDX(i, k, n)] * f[i];
+        w->d[k] = s;
+    }
+    for (i = 0; i < n; ++i) {
+        double s = 0.0;
+        for (k = 0; k < n; ++k) s += w->J[IDX(i, k, n)] * w->d[k];
+        x[i] = -s;
+    }
+    const int max_iter = 3 * (n + nc) + 10;
+    for (int iter = 0; iter < max_iter; ++iter) {
+        /* Step 1: the most violated constraint (violation over the row norm) */
+        int p = -1, side = 0;
+        double worst = 0.0;
+        for (i = 0; i < nc; ++i) {
+            int is_active = 0;
+            for (k = 0; k < q; ++k)
+                if (w->active[k] / 2 == i) is_active = 1;
+            if (is_active) continue;
+            double v = row_dot(nc, n, C, i, x), nrm = 0.0;
+            for (j = 0; j < n; ++j) nrm += C[IDX(i, j, nc)] * C[IDX(i, j, nc)];
+            if (nrm == 0.0) continue; /* 0 x in [lo, up]: checked by lo <= up and below */
+            nrm = sqrt(nrm);
+            if (lo[i] > -TR_QP_INF) {
+                double viol = (lo[i] - v) / nrm;
+                if (viol > 1e-12 * (1.0 + fabs(lo[i])) && viol > worst) {
+                    worst = viol; p = i; side = 0;
+                }
+            }
+            if (up[i] < TR_QP_INF) {
+                double viol = (v - up[i]) / nrm;
+                if (viol > 1e-12 * (1.0 + fabs(up[i])) && viol > worst) {
+                    worst = viol; p = i; side = 1;
+                }
+            }
+        }
+        if (p < 0) {
+            for (i = 0; i < nc; ++i)
+                if (C[IDX(i, 0, nc)] == 0.0) {
+                    int zero = 1;
+                    for (j = 0; j < n; ++j) zero &= C[IDX(i, j, nc)] == 0.0;
+                    if (zero && (lo[i] > 0.0 || up[i] < 0.0)) return TR_QP_INFEASIBLE;
+                }
+            for (k = 0; k < q; ++k) {
+                int row = w->active[k] / 2;
+                lam[row] = (w->active[k] % 2) ? w->u[k] : -w->u[k];
+            }
+            *n_active = q;
+            return TR_QP_OPTIMAL;
+        }
+        /* the violated half-space n+' x >= b */
+        double sg = side ? -1.0 : 1.0, b = side ? -up[p] : lo[p];
+        for (j = 0; j < n; ++j) w->np[j] = sg * C[IDX(p, j, nc)];
+        double u_plus = 0.0;
+        for (;;) {
+            /* Step 2(a): primal and dual directions */
+            for (k = 0; k < n; ++k) {
+                double s = 0.0;
+                for (i = 0; i < n; ++i) s += w->J[IDX(i, k, n)] * w->np[i];
+                w->d[k] = s;
+            }
+            double znorm = 0.0;
+            for (i = 0; i < n; ++i) {
+                double s = 0.0;
+                for (k = q; k < n; ++k) s += w->J[IDX(i, k, n)] * w->d[k];
+                w->z[i] = s;
+                znorm += s * s;
+            }
+            for (i = q - 1; i >= 0; --i) {
+                double s = w->d[i];
+                for (k = i + 1; k < q; ++k) s -= w->R[IDX(i, k, n)] * w->r[k];
+                w->r[i] = s / w->R[IDX(i, i, n)];
+            }
+            /* Step 2(b): the largest dual step keeping the multipliers >= 0 */
+            double t1 = INFINITY;
+            int l = -1;
+            for (k = 0; k < q; ++k)
+                if (w->r[k] > 0.0 && w->u[k] / w->r[k] < t1) {
+                    t1 = w->u[k] / w->r[k];
+                    l = k;
+                }
+            /* the full step to the violated constraint */
+            double t2 = INFINITY, slack = 0.0, zn = 0.0;
+            for (j = 0; j < n; ++j) {
+                slack += w->np[j] * x[j];
+                zn += w->z[j] * w->np[j];
+            }
+            slack -= b;
+            double dnorm = 0.0;
+            for (k = 0; k < n; ++k) dnorm += w->d[k] * w->d[k];
+            if (znorm > 1e-24 * dnorm && zn > 0.0) t2 = -slack / zn;
+            if (slack >= 0.0) t2 = 0.0; /* satisfied meanwhile: add it without a step */
+            if (!isfinite(t1) && !isfinite(t2)) return TR_QP_INFEASIBLE;
+            if (!isfinite(t2)) {
+                /* Step 2(c) partial step in the dual space only, then drop */
+                for (k = 0; k < q; ++k) w->u[k] -= t1 * w->r[k];
+                u_plus += t1;
+                drop_constraint(w, n, q, l);
+                --q;
+                continue;
+            }
+            double t = t1 < t2 ? t1 : t2;
+            for (j = 0; j < n; ++j) x[j] += t * w->z[j];
+            for (k = 0; k < q; ++k) w->u[k] -= t * w->r[k];
+            u_plus += t;
+            if (t2 <= t1) {
+                /* full step: the constraint becomes active */
+                add_constraint(w, n, q);
+                w->u[q] = u_plus;
+                w->active[q] = 2 * p + side;
+                ++q;
+                break;
+            }
+            drop_constraint(w, n, q, l);
+            --q;
+        }
+    }
+    return TR_QP_ITERATIONS;
+}
