@@ -105,6 +105,7 @@ class CascadeController:
     ):
         config = config or design.config
         self.config = config
+        self.params, self.design = params, design  # what the compiled loop needs to rebuild it
         self.inner = InnerController(params, design.inner)
         if outer is not None:
             from ..interfaces import check_outer_loop

@@ -8,6 +8,7 @@ step (shaper and IOFL). :class:`NativeCascade` implements
 from __future__ import annotations
 
 import ctypes
+import hashlib
 import time
 
 import numpy as np
@@ -37,6 +38,9 @@ EVENTS = (
 )
 
 _D = ctypes.POINTER(ctypes.c_double)
+#: Libraries built in this process, by a digest of what they were built from (oldest first).
+_BUILT: dict[str, tuple] = {}
+_MAX_BUILT = 32
 
 
 class _Counters(ctypes.Structure):
@@ -105,6 +109,9 @@ class NativeCascade:
     outer_class : type
         :class:`~tiltrotor.control.outer.OuterController` or a built-in baseline subclass
         (:mod:`tiltrotor.control.baselines`): its planner's data go into the library.
+    extra_functions, extra_files
+        Compiled into the same library (see
+        :func:`~tiltrotor.control.native_build.cascade_sources`).
     """
 
     def __init__(
@@ -113,17 +120,44 @@ class NativeCascade:
         design: ControllerDesign,
         config: ControllerConfig | None = None,
         outer_class: type = OuterController,
+        extra_functions=(),
+        extra_files=None,
     ):
         config = config or design.config
-        reference = CascadeController(
-            params, design, config, outer=TubeMPCOuterLoop(params, design, outer_class)
-        )
-        outer = reference.outer.controller
-        self.sources = cascade_sources(
-            outer, reference.inner, reference.shaper, params, config, design.trim
-        )
+        key = hashlib.sha256(
+            "\0".join(
+                [
+                    design.key,
+                    repr(config),
+                    repr(params),
+                    f"{outer_class.__module__}.{outer_class.__qualname__}",
+                    *(f.name() for f in extra_functions),
+                    *(f"{k}:{v}" for k, v in sorted((extra_files or {}).items())),
+                ]
+            ).encode()
+        ).hexdigest()
+        built = _BUILT.get(key)
+        if built is None:
+            reference = CascadeController(
+                params, design, config, outer=TubeMPCOuterLoop(params, design, outer_class)
+            )
+            sources = cascade_sources(
+                reference.outer.controller,
+                reference.inner,
+                reference.shaper,
+                params,
+                config,
+                design.trim,
+                extra_functions,
+                extra_files,
+            )
+            built = (sources, native_library(sources))
+            if len(_BUILT) >= _MAX_BUILT:
+                _BUILT.pop(next(iter(_BUILT)))
+            _BUILT[key] = built
+        # the library is stateless (all state lives in the context): shared by every instance
+        self.sources, self.lib = built
         self.dims = self.sources.dims
-        self.lib = native_library(self.sources)
         self.ratio = config.inner_steps_per_outer
         self.Np = config.outer.Np
         self._ctx = ctypes.create_string_buffer(self.lib.tiltrotor_ctx_size())

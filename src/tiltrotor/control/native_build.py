@@ -245,7 +245,9 @@ def _c_array(name: str, values, ctype: str = "double") -> str:
     return f"static const {ctype} {name}[{max(v.size, 1)}] = {{{body}}};\n"
 
 
-def cascade_sources(outer: OuterController, inner, shaper, params, config, trim) -> CascadeSources:
+def cascade_sources(
+    outer: OuterController, inner, shaper, params, config, trim, extra_functions=(), extra_files=None
+) -> CascadeSources:
     """Every file of the cascade's C library.
 
     Parameters
@@ -258,6 +260,11 @@ def cascade_sources(outer: OuterController, inner, shaper, params, config, trim)
         The controller's nominal model.
     config : ControllerConfig
     trim : Trim
+    extra_functions : sequence of casadi.Function
+        Generated into ``tr_gen.c`` as well, densified, under their own names (the simulator's
+        plant, :mod:`tiltrotor.sim.compiled`); the work sizes cover them.
+    extra_files : dict, optional
+        More C files of the same library.
     """
     from .shaping import ReferenceFilter, SmoothStepShaper
 
@@ -269,6 +276,7 @@ def cascade_sources(outer: OuterController, inner, shaper, params, config, trim)
         _dense(post, "tr_outer_post"),
         _dense(inner_fun, "tr_inner"),
     ]
+    funs += [_dense(f, f.name()) for f in extra_functions]
     cg = ca.CodeGenerator("tr_gen.c", {"with_header": True, "casadi_int": "long long int"})
     for f in funs:
         cg.add(f)
@@ -334,6 +342,7 @@ def cascade_sources(outer: OuterController, inner, shaper, params, config, trim)
     body += "#endif\n"
     files = {"tr_config.h": body, "tr_gen.c": gen_c, "tr_gen.h": gen_h}
     files.update({name: read_glue(name) for name in GLUE_FILES})
+    files.update(extra_files or {})
     return CascadeSources(files=files, dims={**defines, **doubles})
 
 

@@ -31,6 +31,7 @@ from ..interfaces import (
 from ..model.params import ParameterError, PlantParameters, load_parameters
 from ..model.plant import Plant, TrimError
 from ..model.simulate import SimulationError
+from .compiled import fly_native, lower
 from .results import Results
 from .scenario import Noise, Scenario, check_polytope, load_scenario
 
@@ -68,6 +69,7 @@ def run_closed_loop(
     progress: bool = False,
     design: ControllerDesign | None = None,
     timeout: float | None = None,
+    loop: str = "auto",
 ) -> Results:
     """Fly the scenario; returns a :class:`~tiltrotor.sim.results.Results` with everything logged.
 
@@ -92,6 +94,11 @@ def run_closed_loop(
         A design computed before (default: from the cache).
     timeout : float, optional
         Wall-clock budget of the loop [s]; the run stops with status ``"timeout"`` beyond it.
+    loop : {"auto", "compiled", "python"}
+        ``"auto"`` flies the compiled loop (:mod:`tiltrotor.sim.compiled`) when every component
+        has a compiled form (the built-in cascade and disturbances) and the Python loop
+        otherwise; ``"python"`` forces the Python loop (the reference implementation);
+        ``"compiled"`` requires the compiled one.
 
     Raises
     ------
@@ -169,6 +176,38 @@ def run_closed_loop(
         for d, s in zip(disturbances, streams, strict=False)
     ]
     u = trim.u.copy()
+    if loop not in ("auto", "compiled", "python"):
+        raise ConfigError(f"loop: expected 'auto', 'compiled' or 'python', got {loop!r}")
+    native = None if loop == "python" else lower(controller, disturbances)
+    if loop == "compiled" and native is None:
+        raise ConfigError(
+            "loop: 'compiled' needs the built-in cascade, built-in disturbances (at most one "
+            "wind) and a C compiler; use loop='auto' to fly the Python loop otherwise"
+        )
+    monitor = SafetyMonitor(scenario.safety, config.outer.E)
+    if native is not None:
+        return _finish_native(
+            native,
+            sim,
+            plant,
+            log,
+            n,
+            ratio,
+            Ts_i,
+            reference,
+            disturbances,
+            sensor,
+            monitor,
+            x,
+            timeout,
+            progress,
+            scenario,
+            config,
+            params,
+            plant_params,
+            design,
+            trim,
+        )
     sim.step(x.copy(), u, np.zeros(3), Ts_i)  # load the compiled plant before timing the run
     wall0 = time.perf_counter()
     bar = None
@@ -178,7 +217,6 @@ def run_closed_loop(
         bar = tqdm(total=n, unit="step", desc="closed loop", mininterval=0.5)
     t_logging = 0.0
     plant_saturated = 0
-    monitor = SafetyMonitor(scenario.safety, config.outer.E)
     deadline = math.inf if timeout is None else wall0 + timeout
     status, message, n_done = "completed", "", n
     k = 0
@@ -235,6 +273,125 @@ def run_closed_loop(
             bar.close()
     wall = time.perf_counter() - wall0
     log.update(outer_log.arrays())
+    counters = controller.counters() if hasattr(controller, "counters") else {}
+    counters["plant_saturated_steps"] = plant_saturated
+    return _results(
+        log,
+        n,
+        n_done,
+        ratio,
+        Ts_i,
+        u,
+        status,
+        message,
+        wall,
+        t_logging,
+        counters,
+        scenario,
+        config,
+        params,
+        plant_params,
+        design,
+    )
+
+
+def _finish_native(
+    native,
+    sim,
+    plant,
+    log,
+    n,
+    ratio,
+    Ts_i,
+    reference,
+    disturbances,
+    sensor,
+    monitor,
+    x,
+    timeout,
+    progress,
+    scenario,
+    config,
+    params,
+    plant_params,
+    design,
+    trim,
+):
+    """The compiled loop (:func:`tiltrotor.sim.compiled.fly_native`), then the same results."""
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=n, unit="step", desc="closed loop (compiled)", mininterval=0.5)
+    wall0 = time.perf_counter()
+    deadline = math.inf if timeout is None else wall0 + timeout
+    try:
+        status, message, n_done, counters, outer = fly_native(
+            native,
+            sim,
+            plant,
+            log,
+            n,
+            ratio,
+            Ts_i,
+            reference,
+            disturbances,
+            sensor,
+            monitor,
+            x,
+            deadline,
+            timeout,
+            bar,
+        )
+    finally:
+        if bar is not None:
+            bar.close()
+    wall = time.perf_counter() - wall0
+    n_out = (n_done + ratio - 1) // ratio if n_done < n else outer["seconds"].size
+    log["t_outer"][:] = outer.pop("seconds")
+    for key, arr in outer.items():
+        log[f"outer_{key}"] = arr
+    u = log["u"][n_done - 1] if n_done > 0 else trim.u.copy()
+    del n_out
+    return _results(
+        log,
+        n,
+        n_done,
+        ratio,
+        Ts_i,
+        u,
+        status,
+        message,
+        wall,
+        0.0,
+        counters,
+        scenario,
+        config,
+        params,
+        plant_params,
+        design,
+    )
+
+
+def _results(
+    log,
+    n,
+    n_done,
+    ratio,
+    Ts_i,
+    u,
+    status,
+    message,
+    wall,
+    t_logging,
+    counters,
+    scenario,
+    config,
+    params,
+    plant_params,
+    design,
+) -> Results:
+    """Truncate the logs to what was flown, build the Results, raise for an incomplete run."""
     if n_done < n:
         log = _truncated(log, n_done, ratio)
     log["u"][n_done] = u if n_done == n else log["u"][max(n_done - 1, 0)]
@@ -249,8 +406,6 @@ def run_closed_loop(
         "logging_seconds": t_logging,
         "real_time_factor": n_done * Ts_i / wall,
     }
-    counters = controller.counters() if hasattr(controller, "counters") else {}
-    counters["plant_saturated_steps"] = plant_saturated
     results = Results.from_run(
         status=status,
         message=message,

@@ -1,0 +1,175 @@
+/* The closed loop of tiltrotor.sim.cascade.run_closed_loop in C, for the built-in components:
+ * the cascade of tiltrotor.c every T_si (outer step every TR_RATIO steps), measurement noise
+ * and delay, the flown plant's actuator limits, state-independent forces plus wind drag, the
+ * RK4 plant (generated tr_plant_rk4, one step of h seconds) and the safety envelope. */
+#include <math.h>
+#include <string.h>
+#include <time.h>
+#include "tiltrotor.h"
+#include "tr_gen.h"
+
+typedef struct {
+    int n_steps, k0, n_sub, delay, have_prev;
+    double h, k_body, k_load;
+    const double *p;           /* plant parameters */
+    const double *ref;         /* n x 20: the reference at every step (row-major 4 x 5) */
+    const double *dext;        /* n x 6: forces on the vehicle and on the load [N] */
+    const double *wind;        /* n x 3 wind velocity or NULL */
+    const double *noise;       /* n x 20 summed measurement noise or NULL */
+    const double *u_lo, *u_hi; /* the flown plant's actuator limits (4) */
+    double tilt_max, load_max, pos_max[3];
+    double prev_meas[20];      /* delayed measurement (delay = 1) */
+    double x[20];              /* state (in: at k0, out: at the last step flown) */
+    /* logs, indexed by the global step k (outer logs by k / TR_RATIO) */
+    double *log_x, *log_u, *log_d, *log_att, *log_ti, *log_tp;
+    int *log_sat;                /* bit 1: a controller limit acted, bit 2: the plant's */
+    double *o_err, *o_xnom, *o_tE, *o_tV, *o_ups, *o_dups, *o_cmd, *o_sec;
+    int *o_status, *o_fallback, *o_active;
+    double t_outer, t_inner, t_plant; /* wall seconds spent */
+    int stop_k, stop_code;      /* where and why the loop stopped (code 0: all flown) */
+} tr_sim;
+
+#define TR_SIM_UNSAFE 1
+#define TR_SIM_CONTROLLER 2
+#define TR_SIM_NONFINITE 3
+
+static double now(void) {
+    struct timespec ts;
+    clock_gettime(CLOCK_MONOTONIC, &ts);
+    return (double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec;
+}
+
+static int unsafe(const tr_sim *s, const double *x, const double *r) {
+    for (int i = 0; i < 20; ++i)
+        if (!isfinite(x[i])) return 1;
+    double cp = cos(x[3]), ct = cos(x[4]);
+    double c = cp * ct;
+    double tilt = acos(c < -1.0 ? -1.0 : (c > 1.0 ? 1.0 : c));
+    if (tilt > s->tilt_max) return 1;
+    double c1 = cos(x[8]);
+    double cr = ct * cp * c1 * cos(x[9]) - sin(x[4]) * sin(x[9]) * c1;
+    cr -= ct * sin(x[3]) * sin(x[8]);
+    double rope = acos(cr < -1.0 ? -1.0 : (cr > 1.0 ? 1.0 : cr));
+    if (rope > s->load_max) return 1;
+    double e[3] = {x[0] - r[0], x[1] - r[5], x[2] - r[10]};
+    for (int i = 0; i < 3; ++i)
+        if (fabs(e[i]) > s->pos_max[i]) return 1;
+    return 0;
+}
+
+int tr_sim_run(tiltrotor_ctx *c, tr_sim *s) {
+    tiltrotor_outer_out out;
+    /* generated functions use arg and res beyond their own arguments as scratch */
+    const double *arg[TR_SZ_ARG + 8];
+    double *res[TR_SZ_RES + 2], d[6], meas[20], u[4], ua[4], xn[20], att[2];
+    long long iw[TR_SZ_IW + 1];
+    double w[TR_SZ_W + 1];
+    s->stop_code = 0;
+    for (int k = s->k0; k < s->k0 + s->n_steps; ++k) {
+        const int i = k - s->k0;
+        const double *r = s->ref + 20 * i;
+        for (int j = 0; j < 20; ++j) meas[j] = s->x[j] + (s->noise ? s->noise[20 * i + j] : 0.0);
+        if (s->delay) {
+            double cur[20];
+            memcpy(cur, meas, sizeof cur);
+            if (s->have_prev) memcpy(meas, s->prev_meas, sizeof meas);
+            memcpy(s->prev_meas, cur, sizeof cur);
+            s->have_prev = 1;
+        }
+        double t0 = now();
+        if (k % TR_RATIO == 0) {
+            int ev = tiltrotor_outer_step(c, meas, r, &out);
+            double t1 = now();
+            if (ev < 0) {
+                s->stop_k = k;
+                s->stop_code = TR_SIM_CONTROLLER * 100 - ev;
+                return s->stop_code;
+            }
+            const int j = k / TR_RATIO;
+            memcpy(s->o_err + TR_N * j, out.error, sizeof out.error);
+            memcpy(s->o_xnom + TR_NXNOM * j, out.x_nom, sizeof out.x_nom);
+            memcpy(s->o_tE + TR_NTE * j, out.tight_E, sizeof out.tight_E);
+            memcpy(s->o_tV + TR_NTV * j, out.tight_V, sizeof out.tight_V);
+            memcpy(s->o_ups + 2 * j, out.upsilon, sizeof out.upsilon);
+            memcpy(s->o_dups + 2 * j, out.delta_upsilon, sizeof out.delta_upsilon);
+            memcpy(s->o_cmd + 2 * j, out.attitude, sizeof out.attitude);
+            s->o_status[j] = out.qp_status;
+            s->o_fallback[j] = out.fallback;
+            s->o_active[j] = out.n_active;
+            s->o_sec[j] = t1 - t0;
+            s->t_outer += t1 - t0;
+            t0 = t1;
+        }
+        int ev = tiltrotor_inner_step(c, meas, r, u, att);
+        double t1 = now();
+        s->t_inner += t1 - t0;
+        s->log_ti[k] = t1 - t0;
+        if (ev < 0) {
+            s->stop_k = k;
+            s->stop_code = TR_SIM_CONTROLLER * 100 - ev;
+            return s->stop_code;
+        }
+        int sat = (ev & (TR_EV_THRUST_SATURATED | TR_EV_TORQUE_SATURATED)) != 0;
+        for (int j = 0; j < 4; ++j) {
+            ua[j] = u[j] < s->u_lo[j] ? s->u_lo[j] : (u[j] > s->u_hi[j] ? s->u_hi[j] : u[j]);
+            if (ua[j] != u[j]) sat |= 2;
+        }
+        for (int j = 0; j < 6; ++j) d[j] = s->dext[6 * i + j];
+        if (s->wind) {
+            double rel[3], nrm = 0.0, vl[3];
+            for (int j = 0; j < 3; ++j) {
+                rel[j] = s->wind[3 * i + j] - s->x[10 + j];
+                nrm += rel[j] * rel[j];
+            }
+            nrm = sqrt(nrm);
+            for (int j = 0; j < 3; ++j) d[j] += s->k_body * nrm * rel[j];
+            arg[0] = s->x;
+            arg[1] = s->x + 10;
+            arg[2] = s->p;
+            res[0] = vl;
+            if (tr_load_velocity(arg, res, iw, w, 0)) return -3;
+            nrm = 0.0;
+            for (int j = 0; j < 3; ++j) {
+                rel[j] = s->wind[3 * i + j] - vl[j];
+                nrm += rel[j] * rel[j];
+            }
+            nrm = sqrt(nrm);
+            for (int j = 0; j < 3; ++j) d[3 + j] += s->k_load * nrm * rel[j];
+        }
+        memcpy(xn, s->x, sizeof xn);
+        for (int sub = 0; sub < s->n_sub; ++sub) {
+            double xs[20];
+            arg[0] = xn;
+            arg[1] = ua;
+            arg[2] = d;
+            arg[3] = s->p;
+            arg[4] = &s->h;
+            res[0] = xs;
+            if (tr_plant_rk4(arg, res, iw, w, 0)) return -3;
+            memcpy(xn, xs, sizeof xs);
+        }
+        double t2 = now();
+        s->t_plant += t2 - t1;
+        s->log_tp[k] = t2 - t1;
+        int finite = 1;
+        for (int j = 0; j < 20; ++j) finite &= isfinite(xn[j]) != 0;
+        if (!finite) {
+            s->stop_k = k;
+            s->stop_code = TR_SIM_NONFINITE;
+            return s->stop_code;
+        }
+        memcpy(s->x, xn, sizeof xn);
+        memcpy(s->log_x + 20 * (k + 1), xn, sizeof xn);
+        memcpy(s->log_u + 4 * k, ua, sizeof ua);
+        memcpy(s->log_d + 6 * k, d, sizeof d);
+        s->log_att[2 * k] = att[0];
+        s->log_att[2 * k + 1] = att[1];
+        s->log_sat[k] = sat;
+        if (unsafe(s, xn, r)) {
+            s->stop_k = k;
+            s->stop_code = TR_SIM_UNSAFE;
+            return s->stop_code;
+        }
+    }
+    return 0;
+}
