@@ -1,13 +1,16 @@
-"""Outer-loop benchmark: one tube-MPC step (model interpolation + K(zeta) + tightening + condensed
-QP build in one compiled call + DAQP) against the identical QP (the same matrices) in a
-parameterized cvxpy + OSQP formulation, in the same run; plus the offline design times and the
-size of the terminal set.
+"""Outer-loop benchmark: one whole tube-MPC step in one compiled call (errors, interpolation,
+K(zeta), tightening, condensed QP with its rate rows solved in C, fallbacks, eq. (13)) against the
+identical QP (the same matrices) in a parameterized cvxpy + OSQP formulation and against the
+Python reference step (numpy glue + DAQP), in the same run; plus the offline design times and
+the size of the terminal set.
 
 Usage: python benchmarks/outer.py [--json] [--out results/bench_outer.json]
 """
 
 from __future__ import annotations
 
+import ctypes
+import platform
 import time
 
 import cvxpy as cp
@@ -16,7 +19,9 @@ from _common import bench_main
 
 from tiltrotor import load_plant
 from tiltrotor.control.config import load_controller_config
-from tiltrotor.control.outer import OuterController, design_outer
+from tiltrotor.control.design import get_design
+from tiltrotor.control.native import NativeCascade
+from tiltrotor.control.outer import OuterController
 
 N_SAMPLES = 1000
 
@@ -35,64 +40,116 @@ class CvxpyMPC:
         cons = [self.C @ self.g <= self.up, self.C @ self.g >= self.lo]
         self.prob = cp.Problem(cp.Minimize(obj), cons)
 
-    def solve(self, qp) -> np.ndarray:
-        self.Hs.value = np.linalg.cholesky(qp.H).T
-        self.f.value = qp.f
-        self.C.value = qp.C
-        self.lo.value = np.maximum(qp.lower, -1e6)
-        self.up.value = qp.upper
+    def solve(self, H, f, C, lo, up) -> np.ndarray:
+        self.Hs.value = np.linalg.cholesky(H).T
+        self.f.value = f
+        self.C.value = C
+        self.lo.value = np.maximum(lo, -1e6)
+        self.up.value = up
         self.prob.solve(solver=cp.OSQP, eps_abs=1e-7, eps_rel=1e-7, warm_start=True)
         return self.g.value
 
 
+def _states(design, rng, n):
+    """Measured states around the hover trim and references with accelerations in the LPV box:
+    position offsets up to 0.6 m (E_x = 1 m), so that tightened and rate rows become active."""
+    cases = []
+    amax = design.config.accel_max
+    for _ in range(n):
+        x = design.trim.x.copy()
+        x[0:2] += rng.uniform(-0.6, 0.6, 2)
+        x[2] += rng.uniform(-0.1, 0.1)
+        x[5] += rng.uniform(-np.pi, np.pi)
+        x[8:10] += rng.uniform(-0.1, 0.1, 2)
+        x[10:12] += rng.uniform(-0.8, 0.8, 2)
+        x[18:20] += rng.uniform(-0.3, 0.3, 2)
+        ref = np.zeros((4, 5))
+        ref[0:2, 2] = rng.uniform(-amax, amax, 2)
+        ref[0:2, 1] = rng.uniform(-0.5, 0.5, 2)
+        cases.append((x, ref))
+    return cases
+
+
 def run() -> dict:
     plant = load_plant()
-    tr = plant.trim()
-    cfg = load_controller_config().outer
+    params = plant.params
+    config = load_controller_config()
     t0 = time.perf_counter()
-    design = design_outer(plant.params, tr.q, cfg)
+    design = get_design(params, config)[0]
     design_s = time.perf_counter() - t0
-    ctl = OuterController(plant.params, design)
-    mpc = ctl.mpc
+    outer = design.outer
+    native = NativeCascade(params, design, config)
+    lib, ctx = native.lib, native.context
+    py = OuterController(params, outer)
     rng = np.random.default_rng(1)
-    scale = np.array([0.1, 0.1, 0.03, 0.03, 0.1, 0.1, 0.05, 0.05, 0.05, 0.05])
-    cases = [(rng.uniform(-1, 1, 2), rng.normal(0, 1, 10) * scale) for _ in range(N_SAMPLES)]
-    # Each implementation runs over all cases in its own loop (steady state, no cache
-    # interference between them), on the same cases in the same process.
-    ours, sols = [], []
-    for zeta, x0 in cases:
-        mpc.reset()
+    cases = _states(outer, rng, N_SAMPLES)
+    # Our step: the whole online outer step in one compiled call (errors, load angles, weights,
+    # delay prediction, K(zeta), tightening, condensation, the QP with its rate rows and
+    # fallbacks, eq. (13)), from a fresh context each time (no previous plan), timed alone.
+    ours, results = [], []
+    out = native._out
+    x_buf, r_buf = native._x, native._ref
+    px, pr = native._ptr[0], native._ptr[1]
+    for x, ref in cases:
+        lib.tiltrotor_init(ctx)
+        x_buf[:] = x
+        r_buf[:] = ref.ravel()
         t = time.perf_counter()
-        iota, _ = design.lpv.weights(zeta)
-        sol, _, _, _ = mpc.solve_at(iota, x0)
+        ev = lib.tiltrotor_outer_step(ctx, px, pr, ctypes.byref(out))
         ours.append(time.perf_counter() - t)
-        sols.append(sol)
-    ref = CvxpyMPC(sols[0].problem.H.shape[0], sols[0].problem.C.shape[0])
-    theirs, diffs = [], []
-    for sol in sols:
-        if sol.fallback:
-            continue
-        qp = sol.problem  # the QP data are given to cvxpy: only its own work is timed
+        results.append((ev, np.ctypeslib.as_array(out.delta_upsilon).copy(), out.error[:]))
+    # The Python reference step (numpy glue, the compiled QP build, DAQP) on the same cases.
+    python = []
+    for x, ref in cases:
+        py.reset()
         t = time.perf_counter()
-        g = ref.solve(qp)
+        py.step(x, ref[0:2, 0:3], design.trim.u)
+        python.append(time.perf_counter() - t)
+    # cvxpy + OSQP on the very QP our step solved (rate rows included), timed alone.
+    lim = config.outer.rate_limit
+    theirs, diffs, active = [], [], 0
+    ref_solver = None
+    for (x, ref), (ev, dups, err) in zip(cases, results, strict=True):
+        if ev < 0 or ev & 7:
+            continue  # a fallback or a dropped rate row: not the same QP
+        psi = x[5]
+        Rt = np.array([[np.cos(psi), np.sin(psi)], [-np.sin(psi), np.cos(psi)]])
+        iota, _ = outer.lpv.weights(Rt @ ref[0:2, 2])
+        qp, _ = py.mpc.problem_at(iota, np.array(err))
+        nv = qp.H.shape[0]
+        C = np.vstack([qp.C, np.eye(2, nv)])
+        lo = np.concatenate([qp.lower, -np.full(2, lim)])
+        up = np.concatenate([qp.upper, np.full(2, lim)])
+        if ref_solver is None:
+            ref_solver = CvxpyMPC(nv, C.shape[0])
+        t = time.perf_counter()
+        g = ref_solver.solve(qp.H, qp.f, C, lo, up)
         theirs.append(time.perf_counter() - t)
-        diffs.append(float(np.abs(g - sol.g.ravel()).max()))
+        diffs.append(float(np.abs(g[:2] - dups).max()))
+        active += int(np.any(C @ g >= up - 1e-6) or np.any(C @ g <= lo + 1e-6))
     ours_us = np.array(ours) * 1e6
     theirs_us = np.array(theirs) * 1e6
+    py_us = np.array(python) * 1e6
     return {
         "mpc_step_us_median": float(np.median(ours_us)),
         "mpc_step_us_p99": float(np.percentile(ours_us, 99)),
+        "mpc_step_us_max": float(np.max(ours_us)),
+        "python_step_us_median": float(np.median(py_us)),
+        "python_step_us_p99": float(np.percentile(py_us, 99)),
         "cvxpy_osqp_step_us_median": float(np.median(theirs_us)),
         "cvxpy_osqp_step_us_p99": float(np.percentile(theirs_us, 99)),
         "speedup": float(np.median(theirs_us) / np.median(ours_us)),
-        "max_abs_difference_g": float(np.max(diffs)),
+        "speedup_vs_python_step": float(np.median(py_us) / np.median(ours_us)),
+        "max_abs_difference_g0": float(np.max(diffs)),
         "compared_cases": len(diffs),
+        "cases_with_active_rows": active,
         "qp_variables": int(qp.H.shape[0]),
-        "qp_constraints": int(qp.C.shape[0]),
+        "qp_constraints": int(C.shape[0]),
         "design_seconds": design_s,
-        "lmi_seconds": float(design.lyapunov.solve_time),
-        "terminal_seconds": float(design.omega.time_s),
-        "terminal_halfspaces": int(design.omega.polytope.A.shape[0]),
+        "lmi_seconds": float(outer.lyapunov.solve_time),
+        "terminal_seconds": float(outer.omega.time_s),
+        "terminal_halfspaces": int(outer.omega.polytope.A.shape[0]),
+        "machine": f"{platform.machine()} {platform.processor()}".strip(),
     }
 
 

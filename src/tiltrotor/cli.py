@@ -91,7 +91,7 @@ def _cmd_run(args) -> int:
     if args.metrics_json:
         _check_writable_file(Path(args.metrics_json), "--metrics-json")
     try:
-        res = run_closed_loop(scenario, config, params, progress=not args.quiet)
+        res = run_closed_loop(scenario, config, params, progress=not args.quiet, loop=args.loop)
     except IncompleteRun as exc:
         path = exc.results.save(out / "results.nc")
         _write_metrics(exc.results.meta["metrics"], out, args.metrics_json)
@@ -511,6 +511,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--metrics-json", default=None, help="also write the metrics to this file")
     p.add_argument("--no-figures", action="store_true")
     p.add_argument("--quiet", action="store_true", help="no progress bar or tables")
+    p.add_argument(
+        "--loop",
+        choices=("auto", "compiled", "python"),
+        default="auto",
+        help="closed loop: compiled when every component allows (auto), or the Python reference",
+    )
     p.set_defaults(func=_cmd_run)
 
     p = sub.add_parser("plot", help="regenerate every figure from a results file")

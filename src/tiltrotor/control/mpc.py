@@ -124,7 +124,7 @@ class TubeMPC:
             ["iota", "x0"],
             list(outs),
         )
-        self._fn = compile_native(fun)
+        self._fun, self._fn = fun, None  # compiled on first use (the C cascade never needs it)
         self._names = list(outs)
 
     def reset(self) -> None:
@@ -132,6 +132,8 @@ class TubeMPC:
 
     def evaluate(self, iota, x0) -> dict:
         """All outputs of the compiled step as numpy arrays, by name (see :func:`_symbolic_qp`)."""
+        if self._fn is None:
+            self._fn = compile_native(self._fun)
         return dict(zip(self._names, self._fn(iota, x0), strict=True))
 
     def problem_at(self, iota, x0) -> tuple[MPCProblem, dict]:

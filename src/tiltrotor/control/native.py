@@ -120,7 +120,7 @@ class NativeCascade:
         design: ControllerDesign,
         config: ControllerConfig | None = None,
         outer_class: type = OuterController,
-        extra_functions=(),
+        extra_functions=None,
         extra_files=None,
     ):
         config = config or design.config
@@ -131,7 +131,7 @@ class NativeCascade:
                     repr(config),
                     repr(params),
                     f"{outer_class.__module__}.{outer_class.__qualname__}",
-                    *(f.name() for f in extra_functions),
+                    *(f"{k}:{f.name()}" for k, fs in (extra_functions or {}).items() for f in fs),
                     *(f"{k}:{v}" for k, v in sorted((extra_files or {}).items())),
                 ]
             ).encode()
@@ -233,3 +233,70 @@ def counters_dict(c) -> dict:
         "outer_fallbacks": int(c.fallbacks),
         "outer_rate_dropped": int(c.rate_dropped),
     }
+
+
+#: Exit codes of ``tr_qp_solve`` (``control/native/tr_qp.h``).
+QP_STATUS = {
+    1: "optimal",
+    -1: "infeasible",
+    -2: "iteration limit",
+    -3: "non-finite data",
+    -4: "not convex",
+    -5: "no variables",
+}
+
+
+class _QPLibrary:
+    """``tr_qp_solve`` alone (for tests, benchmarks and analysis)."""
+
+    def __init__(self):
+        from .native_build import read_glue
+
+        files = {name: read_glue(name) for name in ("tr_qp.h", "tr_qp.c")}
+        self.lib = ctypes.CDLL(str(compile_sources("tr_qp", files)))
+        ip = ctypes.POINTER(ctypes.c_int)
+        self.lib.tr_qp_solve.argtypes = [ctypes.c_int, ctypes.c_int, *[_D] * 7, ip, _D, ip]
+
+
+_QP: _QPLibrary | None = None
+
+
+def solve_qp(H, f, C, lower, upper) -> tuple[np.ndarray, int, np.ndarray, int]:
+    """The C library's QP: minimise 0.5 x'Hx + f'x subject to lower <= C x <= upper.
+
+    Parameters
+    ----------
+    H : ndarray (n, n), positive definite
+    f : ndarray (n,)
+    C : ndarray (nc, n)
+    lower, upper : ndarray (nc,)
+        Bounds beyond +-1e20 are absent.
+
+    Returns
+    -------
+    (x, status, lam, n_active)
+        The solution (n,), the exit code (1 optimal, see :data:`QP_STATUS`), the row
+        multipliers (nc,; > 0 upper bound active, < 0 lower bound active) and the active-set
+        size. Stationarity reads H x + f + C' lam = 0.
+    """
+    global _QP
+    if _QP is None:
+        _QP = _QPLibrary()
+    H = np.asfortranarray(H, dtype=float)
+    C = np.asfortranarray(np.reshape(C, (-1, H.shape[0])), dtype=float)
+    f, lo, up = (np.ascontiguousarray(a, dtype=float) for a in (f, lower, upper))
+    x = np.zeros(H.shape[0])
+    lam = np.zeros(lo.size)
+    na = ctypes.c_int()
+    n = H.shape[0]
+    dwork = np.zeros(3 * n * n + 5 * n)  # TR_QP_DWORK(n)
+    iwork = np.zeros(max(n, 1), dtype=np.intc)  # TR_QP_IWORK(n)
+    st = _QP.lib.tr_qp_solve(
+        n,
+        lo.size,
+        *(a.ctypes.data_as(_D) for a in (H, f, C, lo, up, x, lam)),
+        ctypes.byref(na),
+        dwork.ctypes.data_as(_D),
+        iwork.ctypes.data_as(ctypes.POINTER(ctypes.c_int)),
+    )
+    return x, int(st), lam, int(na.value)

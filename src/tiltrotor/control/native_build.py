@@ -246,7 +246,14 @@ def _c_array(name: str, values, ctype: str = "double") -> str:
 
 
 def cascade_sources(
-    outer: OuterController, inner, shaper, params, config, trim, extra_functions=(), extra_files=None
+    outer: OuterController,
+    inner,
+    shaper,
+    params,
+    config,
+    trim,
+    extra_functions=None,
+    extra_files=None,
 ) -> CascadeSources:
     """Every file of the cascade's C library.
 
@@ -260,9 +267,10 @@ def cascade_sources(
         The controller's nominal model.
     config : ControllerConfig
     trim : Trim
-    extra_functions : sequence of casadi.Function
-        Generated into ``tr_gen.c`` as well, densified, under their own names (the simulator's
-        plant, :mod:`tiltrotor.sim.compiled`); the work sizes cover them.
+    extra_functions : dict, optional
+        ``{file stem: [casadi.Function, ...]}``: generated into ``<stem>.c`` and ``<stem>.h``,
+        densified, under their own names (the simulator's plant, :mod:`tiltrotor.sim.compiled`);
+        the work sizes cover them.
     extra_files : dict, optional
         More C files of the same library.
     """
@@ -271,22 +279,27 @@ def cascade_sources(
     pre, dims = _pre_function(outer)
     post = _post_function(outer, params)
     inner_fun = InnerModel(params, inner.cfg.decoupling).controller_function()
-    funs = [
-        _dense(pre, "tr_outer_pre"),
-        _dense(post, "tr_outer_post"),
-        _dense(inner_fun, "tr_inner"),
-    ]
-    funs += [_dense(f, f.name()) for f in extra_functions]
-    cg = ca.CodeGenerator("tr_gen.c", {"with_header": True, "casadi_int": "long long int"})
-    for f in funs:
-        cg.add(f)
+    # One generated file per part that changes on its own (the outer loop with the design, the
+    # inner loop with the nominal parameters, the plant never): each is compiled once and cached.
+    groups = {
+        "tr_gen_outer": [_dense(pre, "tr_outer_pre"), _dense(post, "tr_outer_post")],
+        "tr_gen_inner": [_dense(inner_fun, "tr_inner")],
+    }
+    for stem, fs in (extra_functions or {}).items():
+        groups[stem] = [_dense(f, f.name()) for f in fs]
+    funs = [f for fs in groups.values() for f in fs]
+    generated = {}
     import tempfile
     from pathlib import Path
 
     with tempfile.TemporaryDirectory() as tmp:
-        cg.generate(tmp + "/")
-        gen_c = Path(tmp, "tr_gen.c").read_text()
-        gen_h = Path(tmp, "tr_gen.h").read_text()
+        for stem, fs in groups.items():
+            cg = ca.CodeGenerator(f"{stem}.c", {"with_header": True, "casadi_int": "long long int"})
+            for f in fs:
+                cg.add(f)
+            cg.generate(tmp + "/")
+            for ext in (".c", ".h"):
+                generated[stem + ext] = Path(tmp, stem + ext).read_text()
     sz = [max(getattr(f, k)() for f in funs) for k in ("sz_arg", "sz_res", "sz_iw", "sz_w")]
     cfg = config.outer
     n, Np = 10, cfg.Np
@@ -340,7 +353,7 @@ def cascade_sources(
     body += _c_array("TR_SH_POLY", _C.T)  # (10 x 5) column-major: [k][power] at k*10 + power
     body += sh_arrays
     body += "#endif\n"
-    files = {"tr_config.h": body, "tr_gen.c": gen_c, "tr_gen.h": gen_h}
+    files = {"tr_config.h": body, **generated}
     files.update({name: read_glue(name) for name in GLUE_FILES})
     files.update(extra_files or {})
     return CascadeSources(files=files, dims={**defines, **doubles})

@@ -176,8 +176,13 @@ def _compile_library(fun: ca.Function, allow_fallback: bool = True) -> Path | No
 
 def compile_sources(name: str, files: dict[str, str]) -> Path:
     """Compile C sources (``{file name: text}``; the ``.c`` files are compiled, the others are
-    headers they include) into one shared library in the verified cache, keyed by a hash of
-    every file, the flags and the CasADi version. Returns its path.
+    headers they include) into one shared library in the verified cache. Returns its path.
+
+    Every ``.c`` file becomes an object file cached under a hash of its text, the headers it
+    includes (``#include "..."``, recursively), the flags and the CasADi version, so a library
+    that shares a large generated file with an earlier one (the plant, the inner loop) only
+    compiles what changed. The library is cached under the hash of those keys: a library in
+    the cache (or installed by :func:`install_artifacts`) loads without its objects.
 
     Raises
     ------
@@ -187,26 +192,66 @@ def compile_sources(name: str, files: dict[str, str]) -> Path:
     cc = _compiler()
     if cc is None:
         raise CompileError("no C compiler found (set CC)")
+    sources = sorted(f for f in files if f.endswith(".c"))
+    keys = {fname: _object_key(fname, files) for fname in sources}
     digest = hashlib.sha256(" ".join(_CFLAGS).encode() + ca.__version__.encode())
-    for fname in sorted(files):
-        digest.update(fname.encode() + b"\0" + files[fname].encode() + b"\0")
+    for fname in sources:
+        digest.update(fname.encode() + b"\0" + keys[fname].encode())
     lib = cache_dir() / f"{name}_{digest.hexdigest()[:16]}.so"
     if verified_path(lib, f"compiled {name}") is None:
         with temporary_directory() as tmp:
-            for fname, text in files.items():
-                Path(tmp, fname).write_text(text)
+            paths = []
+            for fname in sources:
+                path = Path(tmp, fname[:-2] + ".o")
+                path.write_bytes(_compile_object(cc, fname, files, keys[fname]))
+                paths.append(str(path))
             out = Path(tmp, lib.name)
-            sources = [str(Path(tmp, f)) for f in sorted(files) if f.endswith(".c")]
-            proc = subprocess.run(
-                [cc, *_CFLAGS, f"-I{tmp}", *sources, "-o", str(out), "-lm"],
-                capture_output=True,
-                text=True,
-            )
-            if proc.returncode != 0:
-                raise CompileError(f"compiling {name} failed:\n{proc.stderr[-2000:]}")
+            _run([cc, *_CFLAGS, *paths, "-o", str(out), "-lm"], name)
             write_verified(lib, out.read_bytes())  # atomic, with its size/hash record
     _LOADED[lib.name] = lib
     return lib
+
+
+def _includes(fname: str, files: dict[str, str], seen: set) -> list[str]:
+    """The local headers ``fname`` includes, recursively (each once, sorted)."""
+    for line in files[fname].splitlines():
+        line = line.strip()
+        if line.startswith("#include") and '"' in line:
+            inc = line.split('"')[1]
+            if inc in files and inc not in seen:
+                seen.add(inc)
+                _includes(inc, files, seen)
+    return sorted(seen)
+
+
+def _object_key(fname: str, files: dict[str, str]) -> str:
+    """Hash of one source, the local headers it includes, the flags and the CasADi version."""
+    digest = hashlib.sha256(" ".join(_CFLAGS).encode() + ca.__version__.encode())
+    for part in [fname, *_includes(fname, files, set())]:
+        digest.update(part.encode() + b"\0" + files[part].encode() + b"\0")
+    return digest.hexdigest()[:16]
+
+
+def _compile_object(cc: str, fname: str, files: dict[str, str], key: str) -> bytes:
+    """The object file of one source, from the cache or compiled."""
+    obj = cache_dir() / f"{fname[:-2]}_{key}.o"
+    data = read_verified(obj, f"object {fname}")
+    if data is None:
+        with temporary_directory() as tmp:
+            for part, text in files.items():
+                Path(tmp, part).write_text(text)
+            out = Path(tmp, obj.name)
+            flags = [f for f in _CFLAGS if f != "-shared"]
+            _run([cc, *flags, "-c", str(Path(tmp, fname)), "-o", str(out)], fname)
+            data = out.read_bytes()
+            write_verified(obj, data)
+    return data
+
+
+def _run(cmd: list[str], what: str) -> None:
+    proc = subprocess.run(cmd, capture_output=True, text=True)
+    if proc.returncode != 0:
+        raise CompileError(f"compiling {what} failed:\n{proc.stderr[-2000:]}")
 
 
 def _platform_tag() -> str:

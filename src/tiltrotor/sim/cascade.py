@@ -292,6 +292,7 @@ def run_closed_loop(
         params,
         plant_params,
         design,
+        "python",
     )
 
 
@@ -370,6 +371,7 @@ def _finish_native(
         params,
         plant_params,
         design,
+        "compiled",
     )
 
 
@@ -390,6 +392,7 @@ def _results(
     params,
     plant_params,
     design,
+    loop,
 ) -> Results:
     """Truncate the logs to what was flown, build the Results, raise for an incomplete run."""
     if n_done < n:
@@ -417,6 +420,7 @@ def _results(
         design=design,
         timing=timing,
         counters=counters,
+        loop=loop,
     )
     if status == "interrupted":
         raise RunInterrupted(message, results)

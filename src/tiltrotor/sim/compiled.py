@@ -112,7 +112,7 @@ def lower(controller, disturbances) -> NativeCascade | None:
             controller.design,
             controller.config,
             type(outer.controller),
-            extra_functions=_plant_functions(),
+            extra_functions={"tr_gen_plant": list(_plant_functions())},
             extra_files={"tr_sim.c": _sim_source()},
         )
         native.lib.tr_sim_run.argtypes = [ctypes.c_void_p, ctypes.POINTER(_Sim)]

@@ -239,10 +239,12 @@ class Results:
         counters,
         status="completed",
         message="",
+        loop="python",
     ):
         meta = {
             "status": status,
             "status_message": message,
+            "loop": loop,  # which closed loop flew it: "compiled" or "python" (the reference)
             "scenario": scenario.to_dict(),
             "controller_config": config.to_dict(),
             "nominal_parameters": params.to_dict(),

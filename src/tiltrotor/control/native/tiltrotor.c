@@ -1,10 +1,11 @@
 /* The cascade's glue: the QP with its rate rows, the fallbacks, the memory between steps, the
  * smooth-step shaper; the symbolic parts are the generated tr_outer_pre, tr_outer_post and
- * tr_inner (tr_gen.c). See tiltrotor.h. */
+ * tr_inner (tr_gen_outer.c, tr_gen_inner.c). See tiltrotor.h. */
 #include <math.h>
 #include <string.h>
 #include "tiltrotor.h"
-#include "tr_gen.h"
+#include "tr_gen_outer.h"
+#include "tr_gen_inner.h"
 
 static int all_finite(const double *v, int n) {
     for (int i = 0; i < n; ++i)
@@ -60,7 +61,7 @@ static int solve(tiltrotor_ctx *c, int rate, int *n_active) {
             c->qup[nc + i] = c->dups_prev[i] + TR_RATE_LIMIT;
         }
     int st = tr_qp_solve(nv, nr, c->pre.H, c->pre.f, c->qC, c->qlo, c->qup, c->g, c->lam,
-                         n_active, &c->qp);
+                         n_active, c->qp_dwork, c->qp_iwork);
     if (st == TR_QP_OPTIMAL && !all_finite(c->g, nv)) st = TR_QP_NONFINITE;
     return st;
 }

@@ -7,6 +7,13 @@
 
 #define IDX(i, j, ld) ((i) + (ld) * (j))
 
+typedef struct {
+    double *L, *J, *R;   /* Cholesky factor of H (lower); L^-T Q; upper triangular R */
+    double *u;           /* multipliers of the active constraints (>= 0) */
+    double *d, *z, *r, *np;
+    int *active;         /* 2 * row + side (side 0: lower bound, 1: upper) */
+} tr_qp_work;
+
 static double row_dot(int nc, int n, const double *C, int i, const double *v) {
     double s = 0.0;
     for (int j = 0; j < n; ++j) s += C[IDX(i, j, nc)] * v[j];
@@ -60,11 +67,21 @@ static void drop_constraint(tr_qp_work *w, int n, int q, int l) {
 
 int tr_qp_solve(int n, int nc, const double *H, const double *f, const double *C,
                 const double *lo, const double *up, double *x, double *lam, int *n_active,
-                tr_qp_work *w) {
+                double *dwork, int *iwork) {
     int q = 0, i, j, k;
+    tr_qp_work ws, *w = &ws;
     *n_active = 0;
     for (i = 0; i < nc; ++i) lam[i] = 0.0;
-    if (n > TR_QP_NMAX || n < 1) return TR_QP_TOO_LARGE;
+    if (n < 1) return TR_QP_BAD_SIZE;
+    w->L = dwork;
+    w->J = w->L + n * n;
+    w->R = w->J + n * n;
+    w->u = w->R + n * n;
+    w->d = w->u + n;
+    w->z = w->d + n;
+    w->r = w->z + n;
+    w->np = w->r + n;
+    w->active = iwork;
     for (i = 0; i < n * n; ++i)
         if (!isfinite(H[i])) return TR_QP_NONFINITE;
     for (i = 0; i < n; ++i)

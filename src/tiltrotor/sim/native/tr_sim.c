@@ -6,7 +6,7 @@
 #include <string.h>
 #include <time.h>
 #include "tiltrotor.h"
-#include "tr_gen.h"
+#include "tr_gen_plant.h"
 
 typedef struct {
     int n_steps, k0, n_sub, delay, have_prev;

@@ -1,0 +1,321 @@
+"""The cascade in C and the compiled closed loop against their Python references.
+
+The Python loop and :class:`~tiltrotor.control.cascade.CascadeController` (DAQP for the QP) are
+the reference implementation; the compiled loop (``tr_sim.c``) with the C cascade
+(``tiltrotor.c``, the Goldfarb-Idnani QP of ``tr_qp.c``) must agree on every logged state to
+1e-9, on scenarios where the MPC's constraints are active, its fallbacks act, the vehicle is
+lost, and with noise, delay, wind and the other planners and shaper.
+"""
+
+import copy
+import dataclasses
+
+import daqp
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from tiltrotor._config import ConfigError, from_table
+from tiltrotor.control.baselines import builtin_controllers, configure, resolve_factory
+from tiltrotor.control.cascade import CascadeController
+from tiltrotor.control.config import load_controller_config
+from tiltrotor.control.native import NativeCascade, solve_qp
+from tiltrotor.model import load_parameters
+from tiltrotor.sim.cascade import IncompleteRun, RunInterrupted, RunTimeout, run_closed_loop
+from tiltrotor.sim.scenario import Scenario, load_scenario
+
+TOL = 1e-9
+
+
+# ---------------------------------------------------------------- the QP against DAQP
+
+
+def _random_qp(seed: int, n: int, nc: int):
+    rng = np.random.default_rng(seed)
+    M = rng.normal(size=(n, n))
+    H = M @ M.T + 0.1 * np.eye(n)
+    f = 3 * rng.normal(size=n)
+    C = rng.normal(size=(nc, n))
+    centre = 0.5 * rng.normal(size=n)  # a feasible point
+    lo = C @ centre - rng.uniform(0.0, 1.0, nc)
+    up = C @ centre + rng.uniform(0.0, 1.0, nc)
+    lo[rng.uniform(size=nc) < 0.2] = -1e30  # one-sided rows
+    return H, f, C, lo, up
+
+
+@settings(max_examples=300, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), n=st.integers(1, 10), nc=st.integers(0, 60))
+def test_qp_matches_daqp_and_its_kkt_certificate(seed, n, nc):
+    H, f, C, lo, up = _random_qp(seed, n, nc)
+    x, status, lam, n_active = solve_qp(H, f, C, lo, up)
+    assert status == 1
+    ref, _, ref_status, _ = daqp.solve(H, f, C, up, lo, np.zeros(nc, dtype=np.int32))
+    assert ref_status == 1
+    scale = 1.0 + np.abs(ref).max()
+    assert np.abs(x - ref).max() <= 1e-8 * scale
+    # KKT, independent of either solver: feasibility, stationarity, signs, complementarity
+    r = C @ x
+    assert np.all(r >= lo - 1e-9 * (1 + np.abs(lo))) and np.all(r <= up + 1e-9 * (1 + np.abs(up)))
+    grad = H @ x + f + C.T @ lam
+    assert np.abs(grad).max() <= 1e-9 * (1 + np.abs(f).max() + np.abs(C.T @ lam).max())
+    assert np.all((lam <= 0) | np.isclose(r, up, rtol=1e-9, atol=1e-9))
+    assert np.all((lam >= 0) | np.isclose(r, lo, rtol=1e-9, atol=1e-9))
+    assert n_active == np.count_nonzero(lam) <= n
+
+
+def test_qp_reports_infeasible_nonfinite_and_nonconvex_problems():
+    H, f = np.eye(2), np.zeros(2)
+    C = np.array([[1.0, 0.0], [1.0, 0.0]])
+    # x_1 >= 1 and x_1 <= 0
+    assert solve_qp(H, f, C, np.array([1.0, -1e30]), np.array([1e30, 0.0]))[1] == -1
+    assert solve_qp(H, f, C[:1], np.array([1.0]), np.array([0.0]))[1] == -1  # lo > up
+    assert solve_qp(H, np.array([np.nan, 0.0]), C, -np.ones(2), np.ones(2))[1] == -3
+    assert solve_qp(-np.eye(2), f, C, -np.ones(2), np.ones(2))[1] == -4
+    x, status, _, _ = solve_qp(H, np.array([-3.0, 0.0]), C[:1], np.array([-1.0]), np.array([1.0]))
+    assert status == 1 and np.allclose(x, [1.0, 0.0], atol=1e-14)  # the bound is active
+
+
+def test_qp_on_the_mpc_problems_with_active_constraints(design):
+    """The tube MPC's own QPs (tightened, terminal rows), far from the origin so that rows are
+    active: the same optimum as DAQP."""
+    ctrl = CascadeController(load_parameters(), design)
+    mpc = ctrl.outer.controller.mpc
+    rng = np.random.default_rng(3)
+    n_active = n_solved = 0
+    for _ in range(150):
+        iota = rng.dirichlet(np.ones(4))
+        x0 = rng.normal(size=10) * np.array([0.6, 0.6, 0.1, 0.1, 0.8, 0.8, 0.3, 0.3, 0.2, 0.2])
+        prob, _ = mpc.problem_at(iota, x0)
+        x, status, lam, na = solve_qp(prob.H, prob.f, prob.C, prob.lower, prob.upper)
+        ref, _, ref_status, _ = daqp.solve(
+            prob.H, prob.f, prob.C, prob.upper, prob.lower, np.zeros(prob.C.shape[0], np.int32)
+        )
+        assert (status == 1) == (ref_status == 1)
+        if status == 1:
+            assert np.abs(x - ref).max() <= 1e-9 * (1 + np.abs(ref).max())
+            n_active += na
+            n_solved += 1
+    # the sample really exercised active constraints (and infeasible problems)
+    assert n_active >= 20 and 30 <= n_solved < 150
+
+
+# ---------------------------------------------------------------- the loops against each other
+
+
+def _scenario(**tables) -> Scenario:
+    data = copy.deepcopy(load_scenario().to_dict())
+    for key, value in tables.items():
+        data[key] = value
+    return from_table(Scenario, data)
+
+
+def _hover(duration, position=(0.0, 0.0, 0.0), load=(0.0, 0.0), disturbance=()):
+    return _scenario(
+        trajectory={"type": "hover", "position": [0.0, 0.0, 0.0], "yaw": 0.3},
+        disturbance=list(disturbance),
+        initial={"position": list(position), "load_angles": list(load)},
+        simulation={"duration": duration, "plant_dt": 0.003, "seed": 7},
+    )
+
+
+def _both(scenario, config=None, controller=None, **kw):
+    """(python, compiled) runs, or the IncompleteRun results when a run stops early."""
+    out = []
+    for loop in ("python", "compiled"):
+        ctrl = controller() if controller else None
+        try:
+            res = run_closed_loop(scenario, config, controller=ctrl, loop=loop, **kw)
+        except IncompleteRun as exc:
+            res = exc.results
+        out.append(res)
+    assert out[0].meta["loop"] == "python" and out[1].meta["loop"] == "compiled"
+    return out
+
+
+def _assert_agree(a, b, tol=TOL):
+    assert a.meta["status"] == b.meta["status"], (
+        a.meta["status_message"],
+        b.meta["status_message"],
+    )
+    assert a.meta["status_message"] == b.meta["status_message"]
+    for name in a.arrays:
+        if name.startswith("t_") and name != "t_outer_log":
+            continue  # wall-clock timings
+        x, y = a[name], b[name]
+        assert x.shape == y.shape, name
+        if x.dtype.kind in "biu":
+            np.testing.assert_array_equal(x, y, err_msg=name)
+        else:
+            finite = np.isfinite(x)
+            np.testing.assert_array_equal(finite, np.isfinite(y), err_msg=name)
+            scale = max(1.0, float(np.abs(x[finite]).max(initial=0.0)))
+            assert np.abs(x[finite] - y[finite]).max(initial=0.0) <= tol * scale, name
+    assert a.meta["counters"] == b.meta["counters"]
+
+
+def test_loops_agree_on_the_shortened_paper_scenario():
+    a, b = _both(load_scenario().shortened(14.0))
+    _assert_agree(a, b)
+    assert a.meta["status"] == "completed"
+
+
+def test_loops_agree_with_active_constraints_and_rate_rows():
+    """A 0.67 m offset (E_x = 1 m) and a 0.1 rad swing: tightened rows and rate rows are
+    active, the rate rows make the QP infeasible twice (dropped, then the fallback acts)."""
+    a, b = _both(_hover(6.0, position=(0.6, -0.3, 0.0), load=(0.1, 0.0)))
+    _assert_agree(a, b)
+    assert a.meta["status"] == "completed"
+    assert np.count_nonzero(a["outer_active"]) >= 5
+    assert a.meta["counters"]["outer_rate_dropped"] >= 1
+    assert a.meta["counters"]["outer_fallbacks"] >= 1
+
+
+def test_loops_stay_close_at_the_edge_of_the_envelope():
+    """A 0.97 m offset and a 0.27 rad swing: the QP is infeasible at most outer steps (feedback
+    and shifted-plan fallbacks, tilt up to 0.64 rad). The flight is chaotic there, and the
+    1e-13 differences of the two QP solvers' roundings grow to about 3e-7 m over 6 s; the two
+    loops still take the same decisions at every step."""
+    a, b = _both(_hover(6.0, position=(0.8, -0.5, 0.2), load=(0.25, -0.1)))
+    _assert_agree(a, b, tol=1e-6)
+    assert a.meta["counters"]["outer_fallbacks"] >= 20
+
+
+def test_loops_agree_with_wind_noise_delay_and_gusts():
+    sc = _scenario(
+        disturbance=[
+            {"type": "wind", "mean_speed": 3.0, "direction": 40.0, "intensity": "moderate"},
+            {"type": "noise", "position": 0.002, "attitude": 0.002, "rate": 0.01, "delay_steps": 1},
+            {"type": "step", "channel": "y", "start": 2.0, "amplitude": 3.0},
+            {"type": "sine", "channel": "z", "amplitude": 0.5, "frequency": 0.4},
+        ],
+        simulation={"duration": 8.0, "plant_dt": 0.003, "seed": 11},
+    )
+    a, b = _both(sc)
+    _assert_agree(a, b)
+    assert np.abs(a["d_load"]).max() > 0  # the wind's drag on the load was applied
+
+
+def test_loops_agree_when_the_vehicle_is_lost():
+    """An offset far outside the envelope's reach: both stop at the same step, same message,
+    and keep the data up to it."""
+    a, b = _both(_hover(8.0, position=(2.4, 2.4, 0.0), load=(0.6, 0.6)))
+    _assert_agree(a, b)
+    assert a.meta["status"] == "diverged" and "lost control" in a.meta["status_message"]
+    assert a["x"].shape[0] < int(8.0 / 0.012)
+
+
+def test_loops_agree_with_the_fifth_order_filter_and_the_baselines():
+    cfg = load_controller_config()
+    table = dataclasses.asdict(cfg)
+    table["inner"]["reference_shaper"] = "filter"
+    filt = from_table(type(cfg), table)
+    sc = _hover(4.0, position=(0.3, 0.0, 0.0), load=(0.2, 0.0))
+    _assert_agree(*_both(sc, filt))
+    params = load_parameters()
+    for name in ("lqr", "nominal"):
+        spec = builtin_controllers()[name]
+        conf = configure(cfg, spec.config, f"controllers.{name}")
+        from tiltrotor.control.design import get_design
+
+        des = get_design(params, conf)[0]
+
+        def make(spec=spec, conf=conf, des=des):
+            return resolve_factory(spec.factory)(params, des, conf)
+
+        _assert_agree(*_both(sc, conf, controller=make, design=des))
+
+
+def test_the_c_outer_step_falls_back_like_the_python_one(design):
+    """States from which the QP is infeasible: the shifted plan, then feedback only, with the
+    same commands as the Python reference, step by step."""
+    params = load_parameters()
+    py = CascadeController(params, design)
+    nat = NativeCascade(params, design)
+    py.reset(design.trim)
+    nat.reset()
+    ref = np.zeros((4, 5))
+    ref[2, 0] = 0.0
+    x = design.trim.x.copy()
+    fallbacks = []
+    for k, offset in enumerate([0.0, 0.1, 3.0, 3.2, 0.2, 0.1]):
+        xk = x.copy()
+        xk[0] += offset
+        xk[11] = -0.5 * offset
+        for _ in range(10):  # one outer step and its nine inner steps
+            u1, i1 = py.step(0.0, xk, ref)
+            u2, i2 = nat.step(0.0, xk, ref)
+            np.testing.assert_allclose(u2, u1, rtol=0, atol=TOL * (1 + np.abs(u1).max()))
+            if "outer" in i1:
+                for key in ("cmd", "upsilon", "delta_upsilon", "x_nom", "error"):
+                    np.testing.assert_allclose(i2["outer"][key], i1["outer"][key], atol=1e-9)
+                assert i1["outer"]["fallback"] == i2["outer"]["fallback"]
+                fallbacks.append(i1["outer"]["fallback"])
+        assert py.counters() == nat.counters(), k
+    assert 1 in fallbacks and 2 in fallbacks  # shifted plan, then feedback only
+
+
+def test_nothing_non_finite_reaches_the_actuators(design):
+    nat = NativeCascade(load_parameters(), design)
+    x = design.trim.x.copy()
+    x[4] = np.nan
+    from tiltrotor.control.guards import ControllerInputError
+
+    with pytest.raises(ControllerInputError, match="non-finite"):
+        nat.step(0.0, x, np.zeros((4, 5)))
+
+
+def test_compiled_runs_are_deterministic():
+    sc = _scenario(
+        disturbance=[{"type": "noise", "position": 0.003, "rate": 0.01}],
+        simulation={"duration": 3.0, "plant_dt": 0.003, "seed": 5},
+    )
+    a = run_closed_loop(sc, loop="compiled")
+    b = run_closed_loop(sc, loop="compiled")
+    for name in ("x", "u", "outer_x_nom", "ref"):
+        np.testing.assert_array_equal(a[name], b[name])
+
+
+def test_compiled_loop_timeout_and_ctrl_c_keep_the_data(monkeypatch):
+    sc = load_scenario().shortened(6.0)
+    with pytest.raises(RunTimeout) as exc:
+        run_closed_loop(sc, loop="compiled", timeout=0.0)
+    res = exc.value.results
+    assert res.meta["status"] == "timeout" and 0 < res["x"].shape[0] < 500
+    assert np.isfinite(res["x"]).all()
+
+    from tiltrotor.sim import compiled
+
+    real = compiled.NativeFlight.run
+    calls = []
+
+    def interrupted(self, k0, m, reference, Ts):
+        calls.append(k0)
+        if len(calls) == 3:
+            raise KeyboardInterrupt
+        return real(self, k0, m, reference, Ts)
+
+    monkeypatch.setattr(compiled.NativeFlight, "run", interrupted)
+    with pytest.raises(RunInterrupted) as exc:
+        run_closed_loop(sc, loop="compiled")
+    res = exc.value.results
+    assert res.meta["status"] == "interrupted"
+    assert res["x"].shape[0] == calls[2] + 1 and np.isfinite(res["x"]).all()
+
+
+class ConstantDisturbance:
+    """A user's disturbance plug-in: no compiled form."""
+
+    def force(self, t, x):
+        return np.array([0.5, 0.0, 0.0])
+
+
+def test_what_has_no_compiled_form_flies_the_python_loop():
+    sc = load_scenario().shortened(1.0)
+    res = run_closed_loop(sc, disturbance=ConstantDisturbance())
+    assert res.meta["loop"] == "python"
+    assert run_closed_loop(sc).meta["loop"] == "compiled"
+    with pytest.raises(ConfigError, match="loop"):
+        run_closed_loop(sc, disturbance=ConstantDisturbance(), loop="compiled")
+    with pytest.raises(ConfigError, match="loop"):
+        run_closed_loop(sc, loop="fast")
