@@ -110,6 +110,46 @@ def _cmd_run(args) -> int:
     return 0
 
 
+def _cmd_export_c(args) -> int:
+    """Export the cascade as C; with ``--check`` build it and print ``make check``'s JSON."""
+    from ._config import ConfigError, from_table
+    from .control.config import load_controller_config
+    from .control.design import get_design
+    from .control.export import export_c, run_check
+    from .model import load_parameters
+    from .sim.cascade import IncompleteRun, run_closed_loop
+    from .sim.results import Results
+    from .sim.scenario import Scenario, load_scenario
+
+    config = load_controller_config(args.controller)
+    params = load_parameters(args.params)
+    out = Path(args.out)
+    _check_writable_dir(out, "--out")
+    design = get_design(params, config)[0]
+    if args.flight:
+        res = Results.load(args.flight)
+        scenario = from_table(Scenario, res.meta["scenario"])
+    else:
+        scenario = load_scenario(args.scenario)
+        if args.duration is not None:
+            scenario = scenario.shortened(args.duration)
+        try:
+            res = run_closed_loop(scenario, config, params, design=design)
+        except IncompleteRun as exc:
+            res = exc.results  # a lost flight replays as far as it went
+    if res["t"].size < 2:
+        raise ConfigError("--flight: the results hold no step to replay")
+    reference = scenario.reference()
+    t = res["t"][:-1]
+    refs = np.array([reference(float(tk)) for tk in t])
+    export_c(out, params, design, config, res["x"][:-1], refs)
+    print(f"exported: {out} ({t.size} replay steps in check/flight.txt)")
+    if args.check:
+        report, _ = run_check(out)
+        print(_dumps(report))
+    return 0
+
+
 def _json_safe(obj):
     """NaN and infinities become null: the output is strict JSON."""
     if isinstance(obj, float) and not math.isfinite(obj):
@@ -518,6 +558,20 @@ def build_parser() -> argparse.ArgumentParser:
         help="closed loop: compiled when every component allows (auto), or the Python reference",
     )
     p.set_defaults(func=_cmd_run)
+
+    p = sub.add_parser("export-c", help="the designed cascade as a dependency-free C99 library")
+    p.add_argument("--controller", default=None, help="controller TOML (default: shipped)")
+    p.add_argument("--params", default=None, help="vehicle TOML (default: the paper's)")
+    p.add_argument("--out", required=True, help="directory to write")
+    p.add_argument(
+        "--flight", default=None, help="results file whose states and references are replayed"
+    )
+    p.add_argument(
+        "scenario", nargs="?", default=None, help="else: the scenario flown for the replay"
+    )
+    p.add_argument("--duration", type=float, default=None, help="shorten that scenario [s]")
+    p.add_argument("--check", action="store_true", help="then build and run `make check`")
+    p.set_defaults(func=_cmd_export_c)
 
     p = sub.add_parser("plot", help="regenerate every figure from a results file")
     _results_argument(p)

@@ -13,6 +13,7 @@ files serve the Python runtime (:mod:`tiltrotor.control.native`), the compiled c
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass
 from importlib import resources
 
@@ -41,6 +42,7 @@ PRE_OUTPUTS = [
     "upper",
     "PhiX",
     "Gam",
+    "AfW",
 ]
 
 #: The hand-written C files of the cascade library (package data of ``control/native``).
@@ -149,30 +151,24 @@ def _pre_function(outer: OuterController) -> tuple[ca.Function, dict]:
         qfun = ca.Function("qp_build", [qiota, qx0], list(qp.values()))
         res = dict(zip(names, qfun(iota, x0), strict=True))
         outs.update({k: res[k] for k in ("H", "f", "C", "lower", "PhiX", "Gam", "tE", "tV", "K")})
+        # The terminal rows (31) still lack the support of R_Np on the facets of Omega,
+        # h_k = sum_j |F_k AfW_j|: the glue computes it from AfW with loops over the constant F
+        # (unrolled scalar code for F AfW would be megabytes).
         outs["upper"] = res["upper"]
-        pre_sx = ca.Function(
-            "pre_sx", [x, pr, mem], list(outs.values()), ["x", "planar", "mem"], list(outs)
-        )
-        # Terminal rows (31): the support of R_Np on every facet of Omega, h = sum_j |F AfW|_kj,
-        # a dense product in the generated code (unrolled scalar code would be much larger).
-        X, P, M = ca.MX.sym("x", 20), ca.MX.sym("planar", 6), ca.MX.sym("mem", 5)
-        mo = dict(zip(outs, pre_sx(X, P, M), strict=True))
-        afw_fun = ca.Function("afw", [x, pr, mem], [res["AfW"]])
-        nF = planner.F.shape[0]
-        if nF:
-            h_term = ca.sum2(ca.fabs(ca.mtimes(ca.DM(planner.F), afw_fun(X, P, M))))
-            n_up = mo["upper"].shape[0]
-            mo["upper"] = ca.vertcat(mo["upper"][: n_up - nF], mo["upper"][n_up - nF :] - h_term)
+        outs["AfW"] = res["AfW"]
         fun = ca.Function(
             "tr_outer_pre",
-            [X, P, M],
-            [mo[k] for k in PRE_OUTPUTS],
+            [x, pr, mem],
+            [outs[k] for k in PRE_OUTPUTS],
             ["x", "planar", "mem"],
             PRE_OUTPUTS,
         )
         dims = {
             "nv": planner.m * planner.Nc,
             "ncon": int(fun.size_out(PRE_OUTPUTS.index("C"))[0]),
+            "nF": int(planner.F.shape[0]),
+            "nafw": int(fun.size_out(PRE_OUTPUTS.index("AfW"))[1]),
+            "F": planner.F,
         }
     else:  # the gain-only planner: K(zeta) of (26), no QP
         A = sum(iota[i] * ca.DM(lpv.A[i]) for i in range(4))
@@ -185,7 +181,7 @@ def _pre_function(outer: OuterController) -> tuple[ca.Function, dict]:
         fun = ca.Function(
             "tr_outer_pre", [x, pr, mem], [outs[k] for k in names], ["x", "planar", "mem"], names
         )
-        dims = {"nv": 0, "ncon": 0}
+        dims = {"nv": 0, "ncon": 0, "nF": 0, "nafw": 0, "F": np.zeros((0, 10))}
     return fun, dims
 
 
@@ -298,8 +294,8 @@ def cascade_sources(
             for f in fs:
                 cg.add(f)
             cg.generate(tmp + "/")
-            for ext in (".c", ".h"):
-                generated[stem + ext] = Path(tmp, stem + ext).read_text()
+            generated[stem + ".c"] = quiet_unused(Path(tmp, stem + ".c").read_text())
+            generated[stem + ".h"] = Path(tmp, stem + ".h").read_text()
     sz = [max(getattr(f, k)() for f in funs) for k in ("sz_arg", "sz_res", "sz_iw", "sz_w")]
     cfg = config.outer
     n, Np = 10, cfg.Np
@@ -332,6 +328,8 @@ def cascade_sources(
         "TR_SH_CAP": sh["cap"],
         "TR_SH_BOX": sh["box"],
         "TR_RATIO": config.inner_steps_per_outer,
+        "TR_NF": dims["nF"],
+        "TR_NAFW": dims["nafw"],
     }
     doubles = {
         "TR_RATE_LIMIT": cfg.rate_limit,
@@ -346,6 +344,7 @@ def cascade_sources(
     lines += [f"#define {k} {int(v)}" for k, v in defines.items()]
     lines += [f"#define {k} {float(v)!r}" for k, v in doubles.items()]
     body = "\n".join(lines) + "\n"
+    body += _c_array("TR_OMEGA_F", dims["F"])  # terminal set facets, column-major (nF x 10)
     body += _c_array("TR_INNER_K", inner._K)  # column-major (4 x 20)
     body += _c_array("TR_INNER_C", inner._c)
     body += _c_array("TR_U_TRIM", trim.u)
@@ -359,8 +358,32 @@ def cascade_sources(
     return CascadeSources(files=files, dims={**defines, **doubles})
 
 
+_DEFINITION = re.compile(r"^(?:[A-Za-z_][A-Za-z0-9_]*[ *]+)+[A-Za-z_][A-Za-z0-9_]*\((.*)\)\s*\{$")
+
+
+def quiet_unused(source: str) -> str:
+    """Generated C with ``(void)p;`` for every parameter at the top of every function: CasADi's
+    code leaves some unused, which ``-Wall -Wextra -Werror`` refuses."""
+    out = []
+    for line in source.splitlines():
+        out.append(line)
+        m = _DEFINITION.match(line)
+        if m and not line.lstrip().startswith(("if", "for", "while", "switch", "else")):
+            params = [p.strip() for p in m.group(1).split(",")]
+            names = [
+                re.findall(r"[A-Za-z_][A-Za-z0-9_]*", p)[-1] for p in params if p and p != "void"
+            ]
+            if names:
+                out.append("  " + " ".join(f"(void){n};" for n in names))
+    return "\n".join(out) + "\n"
+
+
 def _dense(fun: ca.Function, name: str) -> ca.Function:
-    """``fun`` renamed, with dense inputs and outputs (the C glue reads plain arrays)."""
-    ins = [ca.MX.sym(fun.name_in(i), *fun.size_in(i)) for i in range(fun.n_in())]
+    """``fun`` renamed, as one SX function (MX expanded) with dense inputs and outputs: the C
+    glue reads plain arrays, and SX code keeps its intermediates in registers and locals
+    rather than in the work vector (the library's static RAM)."""
+    if fun.is_a("MXFunction"):
+        fun = fun.expand()
+    ins = [ca.SX.sym(fun.name_in(i), *fun.size_in(i)) for i in range(fun.n_in())]
     outs = [ca.densify(o) for o in fun.call(ins)]
     return ca.Function(name, ins, outs, fun.name_in(), fun.name_out())

@@ -89,12 +89,24 @@ int tiltrotor_outer_step(tiltrotor_ctx *c, const double x[20], const double ref[
     c->arg[1] = planar;
     c->arg[2] = mem;
     {
-        double *outs[13] = {c->pre.err, c->pre.x0, &c->pre.clipped, c->pre.K, c->pre.tE,
+        double *outs[14] = {c->pre.err, c->pre.x0, &c->pre.clipped, c->pre.K, c->pre.tE,
                             c->pre.tV, c->pre.H, c->pre.f, c->pre.C, c->pre.lower,
-                            c->pre.upper, c->pre.PhiX, c->pre.Gam};
-        for (int i = 0; i < (TR_NV > 0 ? 13 : 6); ++i) c->res[i] = outs[i];
+                            c->pre.upper, c->pre.PhiX, c->pre.Gam, c->pre.AfW};
+        for (int i = 0; i < (TR_NV > 0 ? 14 : 6); ++i) c->res[i] = outs[i];
     }
     if (tr_outer_pre(c->arg, c->res, c->iw, c->w, 0)) return TR_ERR_EVALUATION;
+#if TR_NF > 0
+    /* terminal rows (31): minus the support of R_Np, h_k = sum_j |F_k AfW_j| */
+    for (int k = 0; k < TR_NF; ++k) {
+        double h = 0.0;
+        for (int j = 0; j < TR_NAFW; ++j) {
+            double s = 0.0;
+            for (int i = 0; i < TR_N; ++i) s += TR_OMEGA_F[k + TR_NF * i] * c->pre.AfW[i + TR_N * j];
+            h += fabs(s);
+        }
+        c->pre.upper[TR_NCON - TR_NF + k] -= h;
+    }
+#endif
     memset(x_now, 0, sizeof x_now);
     memset(x_nom, 0, sizeof x_nom);
 #if TR_NV > 0

@@ -80,6 +80,7 @@ typedef struct {
         double err[TR_N], x0[TR_N], clipped, K[2 * TR_N], tE[TR_NTE], tV[TR_NTV];
         double H[TR_NV * TR_NV + 1], f[TR_NV + 1], C[TR_NCON * TR_NV + 1];
         double lower[TR_NCON + 1], upper[TR_NCON + 1], PhiX[TR_NXNOM], Gam[TR_NXNOM * TR_NV + 1];
+        double AfW[TR_N * TR_NAFW + 1];  /* generators of R_Np scaled by W, (10 x TR_NAFW) */
     } pre;
     double qC[(TR_NCON + 2) * (TR_NV + 1)], qlo[TR_NCON + 2], qup[TR_NCON + 2];
     double g[TR_NV + 1], lam[TR_NCON + 2];
