@@ -194,7 +194,9 @@ def test_worker_count_and_order_do_not_change_the_flights(tmp_path, design):
 
 
 def test_sigkill_then_resume_gives_every_row_once(tmp_path, design):
-    path = _campaign(tmp_path, runs=10, duration=6.0)
+    # enough flight time (compiled: ~0.1 s of wall time per 30 s flight) to kill it halfway
+    runs = 40
+    path = _campaign(tmp_path, runs=runs, duration=30.0)
     store = tmp_path / "killed"
     cmd = [sys.executable, "-m", "tiltrotor.cli", "campaign", str(path), "--store", str(store)]
     proc = subprocess.Popen(
@@ -206,13 +208,13 @@ def test_sigkill_then_resume_gives_every_row_once(tmp_path, design):
     proc.send_signal(signal.SIGKILL)
     proc.wait()
     before = len(read_store(store))
-    assert 1 <= before < 10, before  # killed halfway
+    assert 1 <= before < runs, before  # killed halfway
     done = subprocess.run(
         [*cmd, "--workers", "2", "--quiet", "--resume"], capture_output=True, text=True, timeout=300
     )
     assert done.returncode == 0, done.stderr
     resumed = pd.read_parquet(store)
-    assert len(resumed) == 10 and not resumed["run"].duplicated().any()
+    assert len(resumed) == runs and not resumed["run"].duplicated().any()
     reference = run_campaign(
         _plan(path), tmp_path / "ref", workers=1, progress=False, log=lambda m: None
     )
@@ -484,6 +486,9 @@ factory = "plugin_controllers:make_broken"
     assert set(df["status"]) == {"completed"}
     pd_rows = df[df["controller"] == "pd"]
     assert pd_rows["qp_steps"].eq(0).all()  # the PD logs no QP
+    # the built-in cascade flies the compiled loop, the user's plug-in the Python one
+    assert set(df[df["controller"] == "tube"]["loop"]) == {"compiled"}
+    assert set(pd_rows["loop"]) == {"python"}
     assert not np.allclose(pd_rows["rms_xy"].to_numpy(), df[df["controller"] == "tube"]["rms_xy"])
     with pytest.raises(ConfigError, match="factory 'nowhere:x'"):
         bad = _campaign(

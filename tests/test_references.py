@@ -74,6 +74,37 @@ def test_library_references_conform_and_rest_at_the_ends(trajectory):
     assert np.abs(np.diff(psi)).max() < 0.05  # continuous yaw (unwrapped)
 
 
+@pytest.mark.parametrize(
+    "trajectory",
+    [
+        *TRAJECTORIES,
+        {"type": "hover", "position": [1.0, -2.0, 0.5], "yaw": 0.7},
+        load_scenario().to_dict()["trajectory"],  # the paper's square
+        {**load_scenario().to_dict()["trajectory"], "hover_time": 0.0, "climb": -0.5},
+    ],
+    ids=lambda t: t["type"],
+)
+def test_sampling_many_times_equals_calling_at_each(trajectory):
+    """``sample`` (vectorised for the square and hover; what the compiled loop calls) is the
+    reference at each time, also at the breakpoints of the legs and turns."""
+    ref = _scenario(trajectory).reference()
+    end = max(ref.duration, 5.0)
+    ts = np.concatenate([np.linspace(-1.0, end + 1.0, 997), np.arange(0, end, 0.5)])
+    got = ref.sample(ts)
+    want = np.array([ref(float(t)) for t in ts])
+    assert got.shape == (ts.size, 4, 5)
+    scale = np.abs(want).max(axis=0) + 1.0  # per entry: the 4th derivatives are large
+    assert np.all(np.abs(got - want) <= 1e-12 * scale)
+
+
+def test_square_sampling_at_its_breakpoints():
+    ref = load_scenario().reference()
+    breaks = np.array(ref.t_legs + [t + ref.cfg.leg_time for t in ref.t_legs])
+    ts = np.concatenate([breaks, np.nextafter(breaks, -np.inf), np.nextafter(breaks, np.inf)])
+    want = np.array([ref(float(t)) for t in ts])
+    np.testing.assert_allclose(ref.sample(ts), want, rtol=0, atol=1e-12 * np.abs(want).max())
+
+
 def test_head_on_yaw_is_the_path_tangent():
     ref = _scenario(TRAJECTORIES[3]).reference()
     for t in np.linspace(2.0, ref.duration - 4.0, 13):

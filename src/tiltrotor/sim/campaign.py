@@ -72,7 +72,7 @@ TIMING_COLUMNS = (
 )
 #: Columns every row has before the sampled parameters and the metrics.
 KEY_COLUMNS = ("run", "controller", "grid_point", "seed")
-STATUS_COLUMNS = ("status", "message", "success", "wall_seconds")
+STATUS_COLUMNS = ("status", "message", "success", "wall_seconds", "loop")
 #: Row metrics computed here (on top of :meth:`Results.compute_metrics`): the 3-D position error
 #: and the times after which the position error and the load-angle deviation stay below the
 #: envelope's tolerances (CRITERIA: 0.05 m, 0.05 rad) until the end [s] (inf: never).
@@ -476,6 +476,8 @@ def execute(task: RunTask, design: ControllerDesign, params_table: dict, metric_
     row.update({k: float(metrics[k]) for k in metric_names})
     row["status"] = status
     row["message"] = message[:500]
+    # which closed loop flew it: "compiled" or "python" (plug-ins); "" when nothing flew
+    row["loop"] = results.meta.get("loop", "") if results is not None else ""
     row["wall_seconds"] = time.perf_counter() - t0
     return row
 
@@ -580,6 +582,7 @@ class Store:
             "status": pa.string(),
             "message": pa.string(),
             "success": pa.bool_(),
+            "loop": pa.string(),
         }
         return pa.schema([(c, types.get(c, pa.float64())) for c in self.columns])
 

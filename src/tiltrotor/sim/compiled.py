@@ -25,6 +25,7 @@ from ..control.outer import OuterController
 from ..control.shaping import ReferenceFilter, SmoothStepShaper
 from ..model.compiled import _compiler
 from ..model.simulate import rk4_interval_function
+from .references import ReferenceBase
 from .scenario import Noise, Pulse, Sine, Step
 from .wind import WindDrag, _load_velocity_function
 
@@ -174,9 +175,10 @@ class NativeFlight:
         """Fly steps k0 .. k0 + m - 1; returns (stop_code, stop_k) (0 when all were flown)."""
         s = self.s
         ts = (k0 + np.arange(m)) * Ts
-        ref = np.empty((m, 4, 5))
-        for i, t in enumerate(ts):
-            ref[i] = reference(float(t))
+        if isinstance(reference, ReferenceBase):
+            ref = np.ascontiguousarray(reference.sample(ts), dtype=float)
+        else:  # a user's reference: called as the Python loop calls it
+            ref = np.array([reference(float(t)) for t in ts], dtype=float)
         dext = np.zeros((m, 6))
         for i, t in enumerate(ts):
             for dist in self.forces:

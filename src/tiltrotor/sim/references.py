@@ -55,6 +55,11 @@ class ReferenceBase:
 
     duration: float = 0.0
 
+    def sample(self, times) -> np.ndarray:
+        """The reference at many times at once, shape (m, 4, 5) (what the compiled loop needs
+        per chunk); a loop over ``__call__`` unless a subclass has a vectorised form."""
+        return np.array([self(float(t)) for t in np.asarray(times, dtype=float)])
+
     def planar(self, t: float) -> np.ndarray:
         """[x, dx, d2x], [y, dy, d2y] at t, shape (2, 3)."""
         return self(t)[0:2, 0:3]
@@ -130,6 +135,49 @@ class SquareReference(ReferenceBase):
                 out[3] += (math.pi / 2) * smooth_step(t, t_turn, c.turn_time)
         return out
 
+    def sample(self, times) -> np.ndarray:
+        """``__call__`` at every time at once (same terms, added in the same order)."""
+        c = self.cfg
+        t = np.asarray(times, dtype=float)
+        out = np.zeros((t.size, 4, 5))
+        out[:, 0:2, 0] = self.corners[0]
+        started_all = np.ones(t.size, dtype=bool)
+        for k, t0 in enumerate(self.t_legs):
+            started_all &= t > t0  # a leg counts only if every earlier one has started
+            delta = self.corners[k + 1] - self.corners[k]
+            done = started_all & (t >= t0 + c.leg_time)
+            running = started_all & ~done
+            out[done, 0:2, 0] += delta
+            if running.any():
+                out[running, 0:2] += (
+                    delta[None, :, None] * _smooth_steps(t[running], t0, c.leg_time)[:, None, :]
+                )
+        t0 = self.t_legs[0]
+        done = t >= t0 + c.leg_time
+        running = ~done & (t > t0)
+        out[done, 2, 0] = c.climb
+        if running.any():
+            out[running, 2] = c.climb * _smooth_steps(t[running], t0, c.leg_time)
+        out[:, 2, 0] += c.altitude
+        turning = np.ones(t.size, dtype=bool)
+        for k in range(3):
+            t_turn = self.t_legs[k] + c.leg_time
+            turning &= t > t_turn
+            done = turning & (t >= t_turn + c.turn_time)
+            running = turning & ~done
+            out[done, 3, 0] += math.pi / 2
+            if running.any():
+                out[running, 3] += (math.pi / 2) * _smooth_steps(t[running], t_turn, c.turn_time)
+        return out
+
+
+def _smooth_steps(t: np.ndarray, t0: float, duration: float) -> np.ndarray:
+    """:func:`smooth_step` at many times (all strictly inside the transition), shape (m, 5)."""
+    from ..control.shaping import _C, _POW
+
+    tau = (t - t0) / duration
+    return ((tau[:, None] ** _POW) @ _C.T) / duration ** np.arange(5)
+
 
 class HoverReference(ReferenceBase):
     """Hold a position [m] and a yaw [rad]: the reference of recovery and gust studies."""
@@ -143,6 +191,9 @@ class HoverReference(ReferenceBase):
 
     def __call__(self, t: float) -> np.ndarray:
         return self._ref.copy()
+
+    def sample(self, times) -> np.ndarray:
+        return np.repeat(self._ref[None], np.size(times), axis=0)
 
 
 # the smooth step integrated: 21 tau^6 - 60 tau^7 + 67.5 tau^8 - 35 tau^9 + 7 tau^10
