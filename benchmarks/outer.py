@@ -50,22 +50,23 @@ class CvxpyMPC:
         return self.g.value
 
 
-def _states(design, rng, n):
-    """Measured states around the hover trim and references with accelerations in the LPV box:
-    position offsets up to 0.6 m (E_x = 1 m), so that tightened and rate rows become active."""
+def _states(design, outer, rng, n):
+    """Measured states around the hover trim in flight-like ranges (position errors up to
+    0.3 m, speeds up to 0.3 m/s, any heading, small swings) and references with accelerations
+    in the LPV box; some make rows of the QP active."""
     cases = []
-    amax = design.config.accel_max
+    amax = outer.config.accel_max
     for _ in range(n):
         x = design.trim.x.copy()
-        x[0:2] += rng.uniform(-0.6, 0.6, 2)
-        x[2] += rng.uniform(-0.1, 0.1)
+        x[0:2] += rng.uniform(-0.3, 0.3, 2)
+        x[2] += rng.uniform(-0.05, 0.05)
         x[5] += rng.uniform(-np.pi, np.pi)
-        x[8:10] += rng.uniform(-0.1, 0.1, 2)
-        x[10:12] += rng.uniform(-0.8, 0.8, 2)
-        x[18:20] += rng.uniform(-0.3, 0.3, 2)
+        x[8:10] += rng.uniform(-0.05, 0.05, 2)
+        x[10:12] += rng.uniform(-0.3, 0.3, 2)
+        x[18:20] += rng.uniform(-0.1, 0.1, 2)
         ref = np.zeros((4, 5))
         ref[0:2, 2] = rng.uniform(-amax, amax, 2)
-        ref[0:2, 1] = rng.uniform(-0.5, 0.5, 2)
+        ref[0:2, 1] = rng.uniform(-0.3, 0.3, 2)
         cases.append((x, ref))
     return cases
 
@@ -82,7 +83,7 @@ def run() -> dict:
     lib, ctx = native.lib, native.context
     py = OuterController(params, outer)
     rng = np.random.default_rng(1)
-    cases = _states(outer, rng, N_SAMPLES)
+    cases = _states(design, outer, rng, N_SAMPLES)
     # Our step: the whole online outer step in one compiled call (errors, load angles, weights,
     # delay prediction, K(zeta), tightening, condensation, the QP with its rate rows and
     # fallbacks, eq. (13)), from a fresh context each time (no previous plan), timed alone.

@@ -190,6 +190,11 @@ def test_disturbance_library_and_a_user_disturbance():
         check_disturbance(d, np.zeros(20))
     total = sum(d.force(2.0, None) for d in sc.disturbance)
     np.testing.assert_allclose(total, [2.0, 1.0, 0.5], atol=1e-12)  # step x, pulse y, sine z
+    # the vectorised forms (what the compiled loop uses), at the breakpoints too
+    ts = np.concatenate([np.linspace(-1.0, 6.0, 701), [0.0, 1.0, 2.0, 3.0]])
+    for d in sc.disturbance:
+        want = np.array([d.force(float(t), None) for t in ts])
+        np.testing.assert_allclose(d.force_series(ts), want, rtol=0, atol=1e-15)
     assert {"pulse", "step", "sine", "wind", "noise"} <= set(DISTURBANCE_TYPES)
 
     class Gusty:

@@ -10,6 +10,7 @@ never loaded.
 from __future__ import annotations
 
 import ctypes
+import functools
 import hashlib
 import os
 import shutil
@@ -39,7 +40,7 @@ __all__ = [
     "install_artifacts",
 ]
 
-_CFLAGS = ("-O3", "-fPIC", "-shared", "-fno-math-errno")
+_BASE_CFLAGS = ("-O3", "-fPIC", "-shared", "-fno-math-errno")
 _WARNED = False
 #: Libraries this process has compiled or loaded, by file name (what a campaign ships to workers).
 _LOADED: dict[str, Path] = {}
@@ -51,6 +52,43 @@ class CompileError(RuntimeError):
 
 def _compiler() -> str | None:
     return os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc")
+
+
+@functools.cache
+def _cpu_identity() -> str:
+    """What ``-march=native`` compiles for: the CPU model and its feature flags (Linux), else
+    the processor string. Part of every cache key and artifact tag, so a library built for one
+    CPU is never loaded on another (a shared cache, a cluster's workers)."""
+    import platform
+
+    try:
+        info = Path("/proc/cpuinfo").read_text()
+        wanted = [ln for ln in info.splitlines() if ln.startswith(("model name", "flags"))]
+        text = "\n".join(sorted(set(wanted)))
+    except OSError:
+        text = f"{platform.machine()} {platform.processor()}"
+    return hashlib.sha256(text.encode()).hexdigest()[:12]
+
+
+@functools.cache
+def _cflags() -> tuple[str, ...]:
+    """The flags of every compiled library: ``-O3`` and, where the compiler accepts it,
+    ``-march=native`` (the CPU's vector and FMA instructions: the plant evaluation 1.5 x
+    faster on the 2-core sandbox, ``benchmarks/plant.py``). ``TILTROTOR_PORTABLE=1`` leaves it
+    out (libraries for a cluster of mixed CPUs)."""
+    cc = _compiler()
+    if cc is None or os.environ.get("TILTROTOR_PORTABLE", "") not in ("", "0"):
+        return _BASE_CFLAGS
+    with tempfile.TemporaryDirectory() as tmp:
+        src = Path(tmp, "probe.c")
+        src.write_text("int tiltrotor_probe(void) { return 0; }\n")
+        probe = subprocess.run(
+            [cc, "-march=native", "-c", str(src), "-o", str(Path(tmp, "probe.o"))],
+            capture_output=True,
+        )
+    if probe.returncode != 0:
+        return _BASE_CFLAGS
+    return (*_BASE_CFLAGS, "-march=native", f"-DTILTROTOR_CPU={_cpu_identity()}")
 
 
 class NativeFunction:
@@ -194,7 +232,7 @@ def compile_sources(name: str, files: dict[str, str]) -> Path:
         raise CompileError("no C compiler found (set CC)")
     sources = sorted(f for f in files if f.endswith(".c"))
     keys = {fname: _object_key(fname, files) for fname in sources}
-    digest = hashlib.sha256(" ".join(_CFLAGS).encode() + ca.__version__.encode())
+    digest = hashlib.sha256(" ".join(_cflags()).encode() + ca.__version__.encode())
     for fname in sources:
         digest.update(fname.encode() + b"\0" + keys[fname].encode())
     lib = cache_dir() / f"{name}_{digest.hexdigest()[:16]}.so"
@@ -206,7 +244,7 @@ def compile_sources(name: str, files: dict[str, str]) -> Path:
                 path.write_bytes(_compile_object(cc, fname, files, keys[fname]))
                 paths.append(str(path))
             out = Path(tmp, lib.name)
-            _run([cc, *_CFLAGS, *paths, "-o", str(out), "-lm"], name)
+            _run([cc, *_cflags(), *paths, "-o", str(out), "-lm"], name)
             write_verified(lib, out.read_bytes())  # atomic, with its size/hash record
     _LOADED[lib.name] = lib
     return lib
@@ -226,7 +264,7 @@ def _includes(fname: str, files: dict[str, str], seen: set) -> list[str]:
 
 def _object_key(fname: str, files: dict[str, str]) -> str:
     """Hash of one source, the local headers it includes, the flags and the CasADi version."""
-    digest = hashlib.sha256(" ".join(_CFLAGS).encode() + ca.__version__.encode())
+    digest = hashlib.sha256(" ".join(_cflags()).encode() + ca.__version__.encode())
     for part in [fname, *_includes(fname, files, set())]:
         digest.update(part.encode() + b"\0" + files[part].encode() + b"\0")
     return digest.hexdigest()[:16]
@@ -241,7 +279,7 @@ def _compile_object(cc: str, fname: str, files: dict[str, str], key: str) -> byt
             for part, text in files.items():
                 Path(tmp, part).write_text(text)
             out = Path(tmp, obj.name)
-            flags = [f for f in _CFLAGS if f != "-shared"]
+            flags = [f for f in _cflags() if f != "-shared"]
             _run([cc, *flags, "-c", str(Path(tmp, fname)), "-o", str(out)], fname)
             data = out.read_bytes()
             write_verified(obj, data)
@@ -258,7 +296,8 @@ def _platform_tag() -> str:
     import platform
     import sys
 
-    return f"{sys.platform}-{platform.machine()}-casadi{ca.__version__}"
+    native = "-native-" + _cpu_identity() if "-march=native" in _cflags() else ""
+    return f"{sys.platform}-{platform.machine()}-casadi{ca.__version__}{native}"
 
 
 def loaded_artifacts() -> dict:

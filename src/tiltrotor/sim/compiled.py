@@ -180,9 +180,8 @@ class NativeFlight:
         else:  # a user's reference: called as the Python loop calls it
             ref = np.array([reference(float(t)) for t in ts], dtype=float)
         dext = np.zeros((m, 6))
-        for i, t in enumerate(ts):
-            for dist in self.forces:
-                dext[i, :3] += dist.force(float(t), None)
+        for dist in self.forces:  # built-ins, state-independent (lower() checked)
+            dext[:, :3] += dist.force_series(ts)
         self._ref, self._dext = ref, dext
         s.ref, s.dext = _ptr(ref), _ptr(dext)
         if self.wind is not None:

@@ -162,6 +162,13 @@ TrajectoryConfig = (
 )
 
 
+def _on_channel(value: np.ndarray, channel: str) -> np.ndarray:
+    """(m,) values on one axis of (m, 3) forces."""
+    out = np.zeros((value.size, 3))
+    out[:, "xyz".index(channel)] = value
+    return out
+
+
 @dataclass(frozen=True)
 class Pulse:
     """A trapezoid force (the paper scenario's): ramps up over ``ramp``, holds, ramps down.
@@ -192,6 +199,19 @@ class Pulse:
             return a
         return a * (t3 - t) / self.ramp
 
+    def force_series(self, times: np.ndarray) -> np.ndarray:
+        """:meth:`force` at many times at once, shape (m, 3) (the compiled loop's input)."""
+        t = np.asarray(times, dtype=float)
+        a, t1 = self.amplitude, self.start + self.ramp
+        t2 = t1 + self.hold
+        t3 = t2 + self.ramp
+        value = np.select(
+            [(t <= self.start) | (t >= t3), t < t1, t <= t2],
+            [0.0, a * (t - self.start) / self.ramp, a],
+            a * (t3 - t) / self.ramp,
+        )
+        return _on_channel(value, self.channel)
+
 
 @dataclass(frozen=True)
 class Step:
@@ -209,6 +229,11 @@ class Step:
             max((t - self.start) / self.ramp, 0.0), 1.0
         )
         return f
+
+    def force_series(self, times: np.ndarray) -> np.ndarray:
+        t = np.asarray(times, dtype=float)
+        value = self.amplitude * np.minimum(np.maximum((t - self.start) / self.ramp, 0.0), 1.0)
+        return _on_channel(value, self.channel)
 
 
 @dataclass(frozen=True)
@@ -229,6 +254,12 @@ class Sine:
             f["xyz".index(self.channel)] = self.amplitude * math.sin(arg)
         return f
 
+    def force_series(self, times: np.ndarray) -> np.ndarray:
+        t = np.asarray(times, dtype=float)
+        arg = 2 * math.pi * self.frequency * (t - self.start) + self.phase
+        value = np.where(t >= self.start, self.amplitude * np.sin(arg), 0.0)
+        return _on_channel(value, self.channel)
+
 
 @dataclass(frozen=True)
 class Noise:
@@ -247,6 +278,9 @@ class Noise:
 
     def force(self, t: float, x=None) -> np.ndarray:
         return np.zeros(3)
+
+    def force_series(self, times: np.ndarray) -> np.ndarray:
+        return np.zeros((np.size(times), 3))
 
     def std(self) -> np.ndarray:
         """Standard deviations of the 20 state entries [q, dq]."""

@@ -84,7 +84,7 @@ typedef struct {
     } pre;
     double qC[(TR_NCON + 2) * (TR_NV + 1)], qlo[TR_NCON + 2], qup[TR_NCON + 2];
     double g[TR_NV + 1], lam[TR_NCON + 2];
-    double qp_dwork[TR_QP_DWORK(TR_NV + 1)];
+    double qp_dwork[TR_QP_DWORK(TR_NV + 1, TR_NCON + 2)];
     int qp_iwork[TR_QP_IWORK(TR_NV + 1)];
     const double *arg[TR_SZ_ARG + 10];
     double *res[TR_SZ_RES + 6];

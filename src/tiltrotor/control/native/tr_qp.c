@@ -11,6 +11,7 @@ typedef struct {
     double *L, *J, *R;   /* Cholesky factor of H (lower); L^-T Q; upper triangular R */
     double *u;           /* multipliers of the active constraints (>= 0) */
     double *d, *z, *r, *np;
+    double *inv_norm;    /* 1 / |C_i| of every row (0 for a zero row) */
     int *active;         /* 2 * row + side (side 0: lower bound, 1: upper) */
 } tr_qp_work;
 
@@ -81,6 +82,7 @@ int tr_qp_solve(int n, int nc, const double *H, const double *f, const double *C
     w->z = w->d + n;
     w->r = w->z + n;
     w->np = w->r + n;
+    w->inv_norm = w->np + n;
     w->active = iwork;
     for (i = 0; i < n * n; ++i)
         if (!isfinite(H[i])) return TR_QP_NONFINITE;
@@ -91,6 +93,10 @@ int tr_qp_solve(int n, int nc, const double *H, const double *f, const double *C
     for (i = 0; i < nc; ++i) {
         if (isnan(lo[i]) || isnan(up[i])) return TR_QP_NONFINITE;
         if (lo[i] > up[i]) return TR_QP_INFEASIBLE;
+        double nrm = 0.0;
+        for (j = 0; j < n; ++j) nrm += C[IDX(i, j, nc)] * C[IDX(i, j, nc)];
+        if (nrm == 0.0 && (lo[i] > 0.0 || up[i] < 0.0)) return TR_QP_INFEASIBLE; /* 0 in [lo, up] */
+        w->inv_norm[i] = nrm > 0.0 ? 1.0 / sqrt(nrm) : 0.0;
     }
     /* H = L L' */
     for (j = 0; j < n; ++j) {
@@ -136,30 +142,23 @@ int tr_qp_solve(int n, int nc, const double *H, const double *f, const double *C
             for (k = 0; k < q; ++k)
                 if (w->active[k] / 2 == i) is_active = 1;
             if (is_active) continue;
-            double v = row_dot(nc, n, C, i, x), nrm = 0.0;
-            for (j = 0; j < n; ++j) nrm += C[IDX(i, j, nc)] * C[IDX(i, j, nc)];
-            if (nrm == 0.0) continue; /* 0 x in [lo, up]: checked by lo <= up and below */
-            nrm = sqrt(nrm);
+            const double s = w->inv_norm[i];
+            if (s == 0.0) continue; /* a zero row: checked above */
+            double v = row_dot(nc, n, C, i, x);
             if (lo[i] > -TR_QP_INF) {
-                double viol = (lo[i] - v) / nrm;
+                double viol = (lo[i] - v) * s;
                 if (viol > 1e-12 * (1.0 + fabs(lo[i])) && viol > worst) {
                     worst = viol; p = i; side = 0;
                 }
             }
             if (up[i] < TR_QP_INF) {
-                double viol = (v - up[i]) / nrm;
+                double viol = (v - up[i]) * s;
                 if (viol > 1e-12 * (1.0 + fabs(up[i])) && viol > worst) {
                     worst = viol; p = i; side = 1;
                 }
             }
         }
         if (p < 0) {
-            for (i = 0; i < nc; ++i)
-                if (C[IDX(i, 0, nc)] == 0.0) {
-                    int zero = 1;
-                    for (j = 0; j < n; ++j) zero &= C[IDX(i, j, nc)] == 0.0;
-                    if (zero && (lo[i] > 0.0 || up[i] < 0.0)) return TR_QP_INFEASIBLE;
-                }
             for (k = 0; k < q; ++k) {
                 int row = w->active[k] / 2;
                 lam[row] = (w->active[k] % 2) ? w->u[k] : -w->u[k];

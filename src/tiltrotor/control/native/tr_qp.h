@@ -10,8 +10,8 @@
 
 #define TR_QP_INF 1e20
 
-/* Workspace sizes for n variables: doubles and ints (the caller owns both). */
-#define TR_QP_DWORK(n) (3 * (n) * (n) + 5 * (n))
+/* Workspace sizes for n variables and nc rows: doubles and ints (the caller owns both). */
+#define TR_QP_DWORK(n, nc) (3 * (n) * (n) + 5 * (n) + (nc))
 #define TR_QP_IWORK(n) (n)
 
 /* Exit status */
@@ -24,7 +24,7 @@
 
 /* Solve. x (n) receives the solution, lam (nc) the row multipliers (> 0: upper bound active,
  * < 0: lower bound active, 0: inactive; H x + f + C' lam = 0), *n_active the size of the final
- * active set. dwork and iwork hold TR_QP_DWORK(n) doubles and TR_QP_IWORK(n) ints.
+ * active set. dwork and iwork hold TR_QP_DWORK(n, nc) doubles and TR_QP_IWORK(n) ints.
  * Returns one of the TR_QP_* codes; on failure x holds the last iterate. */
 int tr_qp_solve(int n, int nc, const double *H, const double *f, const double *C,
                 const double *lo, const double *up, double *x, double *lam, int *n_active,
