@@ -1,4 +1,6 @@
-"""Inner-loop benchmark: LMI design time, microseconds per inner step, cond(Delta) over a hover run.
+"""Inner-loop benchmark: LMI design time, microseconds per inner step (the Python controller's
+step around its one compiled call, and the C library's step through ctypes), cond(Delta) over a
+hover run.
 
 Usage: python benchmarks/inner.py [--json] [--out results/bench_inner.json]
 """
@@ -12,8 +14,10 @@ from _common import bench_main
 
 from tiltrotor import load_plant
 from tiltrotor.control.config import load_controller_config
+from tiltrotor.control.design import get_design
 from tiltrotor.control.inner import InnerController, design_inner
 from tiltrotor.control.inner_model import compiled_inner, extended_state
+from tiltrotor.control.native import NativeCascade
 from tiltrotor.sim.hover import hover_run
 
 
@@ -44,8 +48,25 @@ def run() -> dict:
         t = time.perf_counter()
         ctl.step(tr.x, ref)
         samples.append((time.perf_counter() - t) * 1e6)
+    # The C library's inner step (shaper + fused IOFL step) through ctypes, same state.
+    params = plant.params
+    full = get_design(params, load_controller_config())[0]
+    native = NativeCascade(params, full)
+    lib, ctx = native.lib, native.context
+    native._x[:] = tr.x
+    flight_ref = np.zeros((4, 5))
+    flight_ref[:, 0] = [tr.q[0], tr.q[1], tr.q[2], tr.q[5]]
+    native._ref[:] = flight_ref.ravel()
+    px, pr, pu, pa = native._ptr
+    c_samples = []
+    for _ in range(3000):
+        t = time.perf_counter()
+        lib.tiltrotor_inner_step(ctx, px, pr, pu, pa)
+        c_samples.append((time.perf_counter() - t) * 1e6)
     s = design.summary()
     return {
+        "native_inner_step_us": float(np.median(c_samples)),
+        "native_inner_step_us_p99": float(np.percentile(c_samples, 99)),
         "lmi_seconds": s["lmi_seconds"],
         "lmi_wall_seconds": lmi_wall,
         "inner_step_us": float(np.median(samples)),

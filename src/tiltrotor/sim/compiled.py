@@ -1,7 +1,7 @@
 """The closed loop in one compiled library: the built-in cascade (:mod:`tiltrotor.control.native`)
 and the plant, noise, forces, wind drag and safety envelope of :func:`run_closed_loop
 <tiltrotor.sim.cascade.run_closed_loop>`, flown by ``tr_sim_run`` (``sim/native/tr_sim.c``) in
-chunks of about one simulated second (between chunks: Ctrl-C, the wall-clock budget, progress).
+chunks of a few simulated seconds (between chunks: Ctrl-C, the wall-clock budget, progress).
 
 :func:`lower` decides whether a run can use it: the controller must be the built-in cascade
 (:class:`~tiltrotor.control.cascade.CascadeController` with the tube MPC or a built-in baseline
@@ -32,6 +32,8 @@ from .wind import WindDrag, _load_velocity_function
 __all__ = ["lower", "NativeFlight", "fly_native"]
 
 _PLANNERS = (OuterController, GainOnlyOuterController, NominalOuterController)
+#: Simulated seconds per C call (between them: Ctrl-C, the wall-clock budget, the progress bar).
+CHUNK_SECONDS = 2.4
 _FORCES = (Pulse, Step, Sine, Noise)
 _D = ctypes.POINTER(ctypes.c_double)
 _I = ctypes.POINTER(ctypes.c_int)
@@ -126,6 +128,7 @@ class NativeFlight:
 
     def __init__(self, native, sim, plant, log, outer_arrays, disturbances, sensor, monitor, x0):
         self.native = native
+        self.n = log["ref_in"].shape[0]
         self.log = log
         self.outer = outer_arrays
         s = self.s = _Sim()
@@ -171,29 +174,44 @@ class NativeFlight:
         ):
             setattr(s, field, o[key].ctypes.data_as(_I))
 
-    def run(self, k0: int, m: int, reference, Ts: float) -> tuple[int, int]:
-        """Fly steps k0 .. k0 + m - 1; returns (stop_code, stop_k) (0 when all were flown)."""
-        s = self.s
-        ts = (k0 + np.arange(m)) * Ts
+    #: Steps whose inputs (reference, forces, wind, noise) are computed at once.
+    BLOCK = 2048
+
+    def _inputs(self, k0: int, m: int, reference, Ts: float) -> None:
+        """Compute the inputs of steps k0 .. k0 + m - 1 (and up to BLOCK steps ahead, within
+        the run): one vectorised evaluation per block instead of one per chunk."""
+        b0, b1 = getattr(self, "_block", (0, 0))
+        if b0 <= k0 and k0 + m <= b1:
+            return
+        b1 = min(max(k0 + m, k0 + self.BLOCK), self.n)
+        ts = np.arange(k0, b1) * Ts
         if isinstance(reference, ReferenceBase):
             ref = np.ascontiguousarray(reference.sample(ts), dtype=float)
         else:  # a user's reference: called as the Python loop calls it
             ref = np.array([reference(float(t)) for t in ts], dtype=float)
-        dext = np.zeros((m, 6))
+        dext = np.zeros((ts.size, 6))
         for dist in self.forces:  # built-ins, state-independent (lower() checked)
             dext[:, :3] += dist.force_series(ts)
         self._ref, self._dext = ref, dext
-        s.ref, s.dext = _ptr(ref), _ptr(dext)
         if self.wind is not None:
             self._wind = np.array([self.wind.velocity(float(t)) for t in ts])
-            s.wind = _ptr(self._wind)
         noises = self.sensor._noises
-        if noises:
+        if noises:  # drawn in order: the same numbers as one draw per step
             self._noise = np.ascontiguousarray(
-                sum(std * rng.standard_normal((m, 20)) for std, rng in noises)
+                sum(std * rng.standard_normal((ts.size, 20)) for std, rng in noises)
             )
-            s.noise = _ptr(self._noise)
-        self.log["ref_in"][k0 : k0 + m] = ref
+        self.log["ref_in"][k0:b1] = ref
+        self._block = (k0, b1)
+
+    def run(self, k0: int, m: int, reference, Ts: float) -> tuple[int, int]:
+        """Fly steps k0 .. k0 + m - 1; returns (stop_code, stop_k) (0 when all were flown)."""
+        self._inputs(k0, m, reference, Ts)
+        s, i = self.s, k0 - self._block[0]
+        s.ref, s.dext = _ptr(self._ref[i:]), _ptr(self._dext[i:])
+        if self.wind is not None:
+            s.wind = _ptr(self._wind[i:])
+        if self.sensor._noises:
+            s.noise = _ptr(self._noise[i:])
         s.k0, s.n_steps = k0, m
         self.native.lib.tr_sim_run(self.native.context, ctypes.byref(s))
         return int(s.stop_code), int(s.stop_k)
@@ -262,7 +280,7 @@ def fly_native(
         "ref_in": np.zeros((n, 4, 5)),
     }
     flight = NativeFlight(native, sim, plant, clog, outer, disturbances, sensor, monitor, x0)
-    chunk = ratio * max(1, int(round(1.0 / (Ts * ratio))))
+    chunk = ratio * max(1, int(round(CHUNK_SECONDS / (Ts * ratio))))
     status, message, n_done, k = "completed", "", n, 0
     try:
         while k < n:

@@ -9,6 +9,7 @@ figures and metrics can be regenerated from the file alone:
 
 from __future__ import annotations
 
+import functools
 import json
 import platform
 import subprocess
@@ -175,6 +176,11 @@ def from_dataset(ds) -> tuple[dict, dict]:
 
 
 def _versions() -> dict:
+    return dict(_installed_versions())
+
+
+@functools.cache
+def _installed_versions() -> dict:
     out = {"python": platform.python_version()}
     for pkg in ("tiltrotor", "numpy", "scipy", "casadi", "cvxpy", "clarabel", "daqp", "xarray"):
         try:
