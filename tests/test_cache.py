@@ -88,3 +88,32 @@ def test_stale_temporaries_are_removed(tmp_path, monkeypatch):
     _cache._remove_stale_temporaries.cache_clear()
     _cache.cache_dir()
     assert not stale.exists() and fresh.exists()
+
+
+def test_native_flags_carry_the_cpu_and_portable_mode_drops_them(monkeypatch):
+    """-march=native libraries are keyed by the CPU (a shared cache or a worker on another CPU
+    never loads them); TILTROTOR_PORTABLE=1 compiles without it."""
+    from tiltrotor.model import compiled
+
+    flags = compiled._cflags.__wrapped__()
+    if "-march=native" in flags:
+        assert any(compiled._cpu_identity() in f for f in flags)
+        assert compiled._cpu_identity() in compiled._platform_tag()
+    monkeypatch.setenv("TILTROTOR_PORTABLE", "1")
+    assert "-march=native" not in compiled._cflags.__wrapped__()
+    assert compiled._cflags.__wrapped__() == compiled._BASE_CFLAGS
+
+
+def test_objects_are_shared_between_libraries_and_keyed_by_their_headers(tmp_path, monkeypatch):
+    monkeypatch.setenv("TILTROTOR_CACHE", str(tmp_path))
+    from tiltrotor.model.compiled import compile_sources
+
+    a = {"one.c": '#include "h.h"\nint one(void) { return K; }\n', "h.h": "#define K 1\n"}
+    lib1 = compile_sources("probe", {**a, "two.c": "int two(void) { return 2; }\n"})
+    objects = sorted(p.name for p in tmp_path.glob("*.o"))
+    lib2 = compile_sources("probe", {**a, "two.c": "int two(void) { return 3; }\n"})
+    assert lib1 != lib2
+    new = sorted(p.name for p in tmp_path.glob("*.o"))
+    assert len(new) == 3 and set(objects) <= set(new)  # one.o reused, two.o recompiled
+    lib3 = compile_sources("probe", {**a, "h.h": "#define K 2\n", "two.c": "int two(void);\n"})
+    assert lib3 not in (lib1, lib2) and len(list(tmp_path.glob("one_*.o"))) == 2
