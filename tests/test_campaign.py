@@ -238,7 +238,8 @@ values = [1.0, 0.2]
     text = (
         (tmp_path / "c.toml")
         .read_text()
-        .replace("duration = 1.2", "duration = 1.2\ntimeout = 1e-4")
+        # longer than one chunk of the compiled loop, which checks the budget between chunks
+        .replace("duration = 1.2", "duration = 6.0\ntimeout = 1e-4")
     )
     (tmp_path / "t.toml").write_text(text)
     df = run_campaign(

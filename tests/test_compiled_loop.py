@@ -76,6 +76,19 @@ def test_qp_reports_infeasible_nonfinite_and_nonconvex_problems():
     assert status == 1 and np.allclose(x, [1.0, 0.0], atol=1e-14)  # the bound is active
 
 
+def test_qp_edge_cases_of_bounds_and_scaling():
+    H, f = np.eye(2), np.array([-3.0, 0.0])
+    row = np.array([[1.0, 0.0]])
+    # a lower bound of +inf (or an upper bound of -inf) cannot be met
+    assert solve_qp(H, f, row, np.array([np.inf]), np.array([np.inf]))[1] == -1
+    assert solve_qp(H, f, row, np.array([-np.inf]), np.array([-np.inf]))[1] == -1
+    # a badly scaled row is still met to its own tolerance: 1e8 x_1 >= 1e8
+    x, status, _, _ = solve_qp(H, np.array([-(1 - 5e-5), 0.0]), 1e8 * row, [1e8], [1e30])
+    assert status == 1 and abs(x[0] - 1.0) <= 1e-12
+    # an overflowing unconstrained minimiser is reported, not returned as optimal
+    assert solve_qp(1e-310 * np.eye(2), np.ones(2), row, [-1.0], [1.0])[1] in (-3, -4)
+
+
 def test_qp_on_the_mpc_problems_with_active_constraints(design):
     """The tube MPC's own QPs (tightened, terminal rows), far from the origin so that rows are
     active: the same optimum as DAQP."""
@@ -196,6 +209,19 @@ def test_loops_agree_with_wind_noise_delay_and_gusts():
     assert np.abs(a["d_load"]).max() > 0  # the wind's drag on the load was applied
 
 
+def test_loops_agree_across_input_blocks_with_noise(monkeypatch):
+    """The compiled loop computes its inputs in blocks; a chunk that crosses a block's end must
+    keep the noise already drawn (one draw per step, in order, as the Python loop)."""
+    from tiltrotor.sim import compiled
+
+    monkeypatch.setattr(compiled.NativeFlight, "BLOCK", 300)  # chunks of 200 steps cross it
+    sc = _scenario(
+        disturbance=[{"type": "noise", "position": 0.003, "rate": 0.02, "delay_steps": 1}],
+        simulation={"duration": 8.0, "plant_dt": 0.003, "seed": 3},
+    )
+    _assert_agree(*_both(sc))
+
+
 def test_loops_agree_when_the_vehicle_is_lost():
     """An offset far outside the envelope's reach: both stop at the same step, same message,
     and keep the data up to it."""
@@ -256,12 +282,24 @@ def test_the_c_outer_step_falls_back_like_the_python_one(design):
 
 
 def test_nothing_non_finite_reaches_the_actuators(design):
-    nat = NativeCascade(load_parameters(), design)
-    x = design.trim.x.copy()
-    x[4] = np.nan
     from tiltrotor.control.guards import ControllerInputError
 
+    params = load_parameters()
+    nat = NativeCascade(params, design)
+    x = design.trim.x.copy()
+    x[4] = np.nan
     with pytest.raises(ControllerInputError, match="non-finite"):
+        nat.step(0.0, x, np.zeros((4, 5)))
+    # A finite state whose command overflows to NaN is a fault in C as in Python, not a
+    # saturated command (C's fmin/fmax would drop the NaN: the clips keep it).
+    x = design.trim.x.copy()
+    x[18:20] = 1e200
+    py = CascadeController(params, design)
+    py.reset(design.trim)
+    nat.reset()
+    with pytest.raises(ControllerInputError):
+        py.step(0.0, x, np.zeros((4, 5)))
+    with pytest.raises(ControllerInputError, match="non-finite command"):
         nat.step(0.0, x, np.zeros((4, 5)))
 
 

@@ -63,6 +63,12 @@ class CascadeSources:
     dims: dict
 
 
+def _clip(x, lo, hi):
+    """x clipped to [lo, hi] elementwise, NaN kept (as numpy's clip): C's fmin and fmax drop
+    NaN, which would turn a non-finite command into a saturated finite one."""
+    return ca.if_else(x < lo, lo, ca.if_else(x > hi, hi, x))
+
+
 def _rot(a):
     c, s = ca.cos(a), ca.sin(a)
     return c, s
@@ -91,7 +97,7 @@ def _load_angles(q, dq, q_trim, length):
     w_rel = ca.vertcat(dq[3], ca.cos(phi) * dq[4], -ca.sin(phi) * dq[4])
     e = R_tr.T @ (R_act @ d_b)
     de = R_tr.T @ (R_act @ (ca.cross(w_rel, d_b) + L @ dq[8:10]))
-    g1e = ca.asin(ca.fmin(ca.fmax(e[1] / ll, -1.0), 1.0))
+    g1e = ca.asin(_clip(e[1] / ll, -1.0, 1.0))
     g2e = ca.atan2(-e[0], -e[2])
     c1, s1, c2, s2 = ca.cos(g1e), ca.sin(g1e), ca.cos(g2e), ca.sin(g2e)
     Le = ll * ca.vertcat(
@@ -133,7 +139,7 @@ def _pre_function(outer: OuterController) -> tuple[ca.Function, dict]:
     err = ca.vertcat(e_pos, gam - g_ref, e_vel, dgam, Rt @ mem[0:2])
     sv = zeta / lpv.accel_max
     clipped = ca.logic_or(ca.fabs(sv[0]) > 1.0, ca.fabs(sv[1]) > 1.0)
-    sv = ca.fmin(ca.fmax(sv, -1.0), 1.0)
+    sv = _clip(sv, -1.0, 1.0)
     a, b = (1 + sv[0]) / 2, (1 + sv[1]) / 2
     iota = ca.vertcat((1 - a) * (1 - b), a * (1 - b), (1 - a) * b, a * b)
     if cfg.delay_steps:
@@ -202,10 +208,10 @@ def _post_function(outer: OuterController, params) -> ca.Function:
     Rt = ca.vertcat(ca.horzcat(c, s), ca.horzcat(-s, c))
     zeta = Rt @ pr[[2, 5]]
     V = ca.DM(cfg.V)
-    d_ups = ca.fmin(ca.fmax(K @ (err - x_now) + g0, -V), V)
+    d_ups = _clip(K @ (err - x_now) + g0, -V, V)
     if cfg.rate_limit > 0:
         lim = cfg.rate_limit
-        clipped = ca.fmin(ca.fmax(d_ups, dprev - lim), dprev + lim)
+        clipped = _clip(d_ups, dprev - lim, dprev + lim)
         d_ups = ca.if_else(rclip > 0, clipped, d_ups)
     ups = Rt.T @ (ca.DM(lpv.upsilon_gain) @ zeta + d_ups)
     known = _n_xy_function(params)(x[:10], x[10:], u)
@@ -214,16 +220,16 @@ def _post_function(outer: OuterController, params) -> ca.Function:
     usable = f_z > 1e-6  # eq. (13) undefined without vertical thrust: level, saturated
     fz = ca.if_else(usable, f_z, 1.0)
     arg_phi = (ca.sin(psi) * a1 - ca.cos(psi) * a2) / fz
-    phi = ca.asin(ca.fmin(ca.fmax(arg_phi, -1.0), 1.0))
+    phi = ca.asin(_clip(arg_phi, -1.0, 1.0))
     arg_theta = (ca.cos(psi) * a1 + ca.sin(psi) * a2) / (fz * ca.cos(phi))
-    theta = ca.asin(ca.fmin(ca.fmax(arg_theta, -1.0), 1.0))
+    theta = ca.asin(_clip(arg_theta, -1.0, 1.0))
     sat = ca.logic_or(ca.fabs(arg_phi) > 1, ca.fabs(arg_theta) > 1)
     phi, theta = ca.if_else(usable, phi, 0.0), ca.if_else(usable, theta, 0.0)
     sat = ca.if_else(usable, sat, 1)
     lim = cfg.tilt_max
     over = ca.logic_or(ca.fabs(phi) > lim, ca.fabs(theta) > lim)
-    phi = ca.if_else(over, ca.fmin(ca.fmax(phi, -lim), lim), phi)
-    theta = ca.if_else(over, ca.fmin(ca.fmax(theta, -lim), lim), theta)
+    phi = ca.if_else(over, _clip(phi, -lim, lim), phi)
+    theta = ca.if_else(over, _clip(theta, -lim, lim), theta)
     sat = ca.logic_or(sat, over)
     integral_new = integral + lpv.Ts * (x[0:2] - pr[[0, 3]])
     return ca.Function(

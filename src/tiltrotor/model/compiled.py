@@ -88,7 +88,14 @@ def _cflags() -> tuple[str, ...]:
         )
     if probe.returncode != 0:
         return _BASE_CFLAGS
-    return (*_BASE_CFLAGS, "-march=native", f"-DTILTROTOR_CPU={_cpu_identity()}")
+    # no FMA contraction: every sum and product rounds as numpy and the Python oracles round
+    # (contracted, near-threshold decisions such as the inner loop's singular-Delta test flip)
+    return (
+        *_BASE_CFLAGS,
+        "-march=native",
+        "-ffp-contract=off",
+        f"-DTILTROTOR_CPU={_cpu_identity()}",
+    )
 
 
 class NativeFunction:

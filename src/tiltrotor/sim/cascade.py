@@ -93,7 +93,9 @@ def run_closed_loop(
     design : ControllerDesign, optional
         A design computed before (default: from the cache).
     timeout : float, optional
-        Wall-clock budget of the loop [s]; the run stops with status ``"timeout"`` beyond it.
+        Wall-clock budget of the loop [s]; the run stops with status ``"timeout"`` beyond it
+        (checked every step by the Python loop, between chunks of
+        :data:`~tiltrotor.sim.compiled.CHUNK_SECONDS` of flight by the compiled one).
     loop : {"auto", "compiled", "python"}
         ``"auto"`` flies the compiled loop (:mod:`tiltrotor.sim.compiled`) when every component
         has a compiled form (the built-in cascade and disturbances) and the Python loop

@@ -178,30 +178,36 @@ class NativeFlight:
     BLOCK = 2048
 
     def _inputs(self, k0: int, m: int, reference, Ts: float) -> None:
-        """Compute the inputs of steps k0 .. k0 + m - 1 (and up to BLOCK steps ahead, within
-        the run): one vectorised evaluation per block instead of one per chunk."""
+        """Make the inputs of steps k0 .. k0 + m - 1 available, computing up to BLOCK steps
+        ahead at once (one vectorised evaluation per block instead of one per chunk). Steps
+        already computed are kept, never computed again: the measurement noise is drawn once
+        per step, in order, as the Python loop draws it."""
         b0, b1 = getattr(self, "_block", (0, 0))
         if b0 <= k0 and k0 + m <= b1:
             return
-        b1 = min(max(k0 + m, k0 + self.BLOCK), self.n)
-        ts = np.arange(k0, b1) * Ts
+        if not b0 <= k0 <= b1:
+            raise ValueError(f"internal: chunks must be flown in order (step {k0}, block {b1})")
+        end = min(max(k0 + m, k0 + self.BLOCK), self.n)
+        ts = np.arange(b1, end) * Ts  # the steps not computed yet
         if isinstance(reference, ReferenceBase):
-            ref = np.ascontiguousarray(reference.sample(ts), dtype=float)
+            ref = np.ascontiguousarray(reference.sample(ts), dtype=float).reshape(-1, 4, 5)
         else:  # a user's reference: called as the Python loop calls it
-            ref = np.array([reference(float(t)) for t in ts], dtype=float)
+            ref = np.array([reference(float(t)) for t in ts], dtype=float).reshape(-1, 4, 5)
         dext = np.zeros((ts.size, 6))
         for dist in self.forces:  # built-ins, state-independent (lower() checked)
             dext[:, :3] += dist.force_series(ts)
-        self._ref, self._dext = ref, dext
+        keep = slice(k0 - b0, None)  # computed before, still ahead
+        self._ref = _joined(getattr(self, "_ref", None), keep, ref)
+        self._dext = _joined(getattr(self, "_dext", None), keep, dext)
         if self.wind is not None:
-            self._wind = np.array([self.wind.velocity(float(t)) for t in ts])
+            wind = np.array([self.wind.velocity(float(t)) for t in ts]).reshape(-1, 3)
+            self._wind = _joined(getattr(self, "_wind", None), keep, wind)
         noises = self.sensor._noises
-        if noises:  # drawn in order: the same numbers as one draw per step
-            self._noise = np.ascontiguousarray(
-                sum(std * rng.standard_normal((ts.size, 20)) for std, rng in noises)
-            )
-        self.log["ref_in"][k0:b1] = ref
-        self._block = (k0, b1)
+        if noises:
+            noise = sum(std * rng.standard_normal((ts.size, 20)) for std, rng in noises)
+            self._noise = _joined(getattr(self, "_noise", None), keep, noise)
+        self.log["ref_in"][b1:end] = ref
+        self._block = (k0, end)
 
     def run(self, k0: int, m: int, reference, Ts: float) -> tuple[int, int]:
         """Fly steps k0 .. k0 + m - 1; returns (stop_code, stop_k) (0 when all were flown)."""
@@ -222,6 +228,13 @@ class NativeFlight:
     @staticmethod
     def fault_message(code: int) -> str:
         return FAULTS.get(-(code - 200), f"fault {code}")
+
+
+def _joined(old, keep: slice, new: np.ndarray) -> np.ndarray:
+    """The rows of ``old`` still ahead followed by ``new`` (contiguous, for C)."""
+    if old is None:
+        return np.ascontiguousarray(new, dtype=float)
+    return np.ascontiguousarray(np.concatenate([old[keep], new]), dtype=float)
 
 
 def _ptr(a: np.ndarray):

@@ -13,14 +13,13 @@ static int all_finite(const double *v, int n) {
     return 1;
 }
 
-static void shaper_reset(tiltrotor_ctx *c) {
-    memset(c->sh_state, 0, sizeof c->sh_state);
+static void shaper_reset(tiltrotor_shaper *sh) {
     for (int i = 0; i < 2; ++i) {
-        c->sh_base[i] = c->sh_target[i] = TR_ATT_TRIM[i];
-        c->sh_state[i][0] = TR_ATT_TRIM[i];
+        sh->base[i] = sh->target[i] = TR_ATT_TRIM[i];
+        for (int d = 0; d < 5; ++d) sh->state[i][d] = d == 0 ? TR_ATT_TRIM[i] : 0.0;
     }
-    c->sh_t = 0.0;
-    c->sh_n = 0;
+    sh->t = 0.0;
+    sh->n = 0;
 }
 
 unsigned long tiltrotor_ctx_size(void) { return (unsigned long)sizeof(tiltrotor_ctx); }
@@ -34,7 +33,7 @@ int tiltrotor_init(tiltrotor_ctx *c) {
         c->cmd[i] = TR_ATT_TRIM[i];
     }
     for (int i = 0; i < 4; ++i) c->s[8 + i] = TR_U_TRIM[i];
-    shaper_reset(c);
+    shaper_reset(&c->sh);
     return 0;
 }
 
@@ -216,36 +215,35 @@ int tiltrotor_outer_step(tiltrotor_ctx *c, const double x[20], const double ref[
     return events;
 }
 
-/* Advance the shaper one T_si towards the command (SmoothStepShaper / ReferenceFilter). */
-static int shaper_step(tiltrotor_ctx *c) {
+/* Advance the shaper one T_si towards the command u (SmoothStepShaper / ReferenceFilter). */
+static int shaper_step(tiltrotor_shaper *sh, const double u[2]) {
 #if TR_SH_KIND == 1
-    const double *u = c->cmd;
-    if (u[0] != c->sh_target[0] || u[1] != c->sh_target[1]) {
-        if (c->sh_n + TR_SH_BOX > TR_SH_CAP) return TR_ERR_SHAPER_FULL;
+    if (u[0] != sh->target[0] || u[1] != sh->target[1]) {
+        if (sh->n + TR_SH_BOX > TR_SH_CAP) return TR_ERR_SHAPER_FULL;
         for (int b = 0; b < TR_SH_BOX; ++b) {
-            c->sh_t0[c->sh_n] = c->sh_t + b * TR_TS_INNER;
-            for (int i = 0; i < 2; ++i) c->sh_d[c->sh_n][i] = (u[i] - c->sh_target[i]) / TR_SH_BOX;
-            c->sh_n++;
+            sh->t0[sh->n] = sh->t + b * TR_TS_INNER;
+            for (int i = 0; i < 2; ++i) sh->d[sh->n][i] = (u[i] - sh->target[i]) / TR_SH_BOX;
+            sh->n++;
         }
-        c->sh_target[0] = u[0];
-        c->sh_target[1] = u[1];
+        sh->target[0] = u[0];
+        sh->target[1] = u[1];
     }
-    c->sh_t += TR_TS_INNER;
+    sh->t += TR_TS_INNER;
     int keep = 0;
-    for (int k = 0; k < c->sh_n; ++k) {
-        if (c->sh_t >= c->sh_t0[k] + TR_SH_DURATION) { /* finished: into the base, oldest first */
-            for (int i = 0; i < 2; ++i) c->sh_base[i] = c->sh_base[i] + c->sh_d[k][i];
+    for (int k = 0; k < sh->n; ++k) {
+        if (sh->t >= sh->t0[k] + TR_SH_DURATION) { /* finished: into the base, oldest first */
+            for (int i = 0; i < 2; ++i) sh->base[i] = sh->base[i] + sh->d[k][i];
         } else {
-            c->sh_t0[keep] = c->sh_t0[k];
-            c->sh_d[keep][0] = c->sh_d[k][0];
-            c->sh_d[keep][1] = c->sh_d[k][1];
+            sh->t0[keep] = sh->t0[k];
+            sh->d[keep][0] = sh->d[k][0];
+            sh->d[keep][1] = sh->d[k][1];
             ++keep;
         }
     }
-    c->sh_n = keep;
+    sh->n = keep;
     double st[2][5] = {{0.0}};
-    for (int k = 0; k < c->sh_n; ++k) {
-        double tau = (c->sh_t - c->sh_t0[k]) / TR_SH_DURATION;
+    for (int k = 0; k < sh->n; ++k) {
+        double tau = (sh->t - sh->t0[k]) / TR_SH_DURATION;
         if (!(tau > 0.0)) continue; /* the later steps of a box have not started */
         double pw[10], S[5], scale = 1.0;
         for (int e = 0; e < 10; ++e) pw[e] = pow(tau, (double)e);
@@ -256,21 +254,22 @@ static int shaper_step(tiltrotor_ctx *c) {
             scale *= TR_SH_DURATION;
         }
         for (int i = 0; i < 2; ++i)
-            for (int d = 0; d < 5; ++d) st[i][d] += c->sh_d[k][i] * S[d];
+            for (int d = 0; d < 5; ++d) st[i][d] += sh->d[k][i] * S[d];
     }
     for (int i = 0; i < 2; ++i) {
-        st[i][0] += c->sh_base[i];
-        for (int d = 0; d < 5; ++d) c->sh_state[i][d] = st[i][d];
+        st[i][0] += sh->base[i];
+        for (int d = 0; d < 5; ++d) sh->state[i][d] = st[i][d];
     }
 #else
     double st[2][5];
     for (int i = 0; i < 2; ++i)
         for (int d = 0; d < 5; ++d) {
             double s = 0.0;
-            for (int e = 0; e < 5; ++e) s += c->sh_state[i][e] * TR_SH_AD[e + 5 * d];
-            st[i][d] = s + c->cmd[i] * TR_SH_BD[d];
+            for (int e = 0; e < 5; ++e) s += sh->state[i][e] * TR_SH_AD[e + 5 * d];
+            st[i][d] = s + u[i] * TR_SH_BD[d];
         }
-    memcpy(c->sh_state, st, sizeof st);
+    for (int i = 0; i < 2; ++i)
+        for (int d = 0; d < 5; ++d) sh->state[i][d] = st[i][d];
 #endif
     return 0;
 }
@@ -282,15 +281,13 @@ int tiltrotor_inner_step(tiltrotor_ctx *c, const double x[20], const double ref[
     /* references at t_k: z, the shaped phi and theta, psi; the shaper then advances */
     for (int d = 0; d < 5; ++d) {
         r[d] = ref[10 + d];
-        r[5 + d] = c->sh_state[0][d];
-        r[10 + d] = c->sh_state[1][d];
+        r[5 + d] = c->sh.state[0][d];
+        r[10 + d] = c->sh.state[1][d];
         r[15 + d] = ref[15 + d];
     }
-    if (att_ref) {
-        att_ref[0] = r[5];
-        att_ref[1] = r[10];
-    }
-    int sh = shaper_step(c);
+    /* the shaper advances on a copy, committed with the rest: a fault changes nothing */
+    tiltrotor_shaper next = c->sh;
+    int sh = shaper_step(&next, c->cmd);
     if (sh) return sh;
     c->arg[0] = x;
     c->arg[1] = r;
@@ -303,6 +300,11 @@ int tiltrotor_inner_step(tiltrotor_ctx *c, const double x[20], const double ref[
     if (tr_inner(c->arg, c->res, c->iw, c->w, 0)) return TR_ERR_EVALUATION;
     if (!all_finite(u_new, 4) || !all_finite(s_next, 12)) return TR_ERR_NONFINITE_OUTPUT;
     memcpy(c->s, s_next, sizeof s_next);
+    c->sh = next;
+    if (att_ref) {
+        att_ref[0] = r[5];
+        att_ref[1] = r[10];
+    }
     for (int i = 0; i < 4; ++i) u[i] = u_new[i];
     int events = 0;
     if (flags[0] != 0.0) events |= TR_EV_SINGULAR_DELTA;

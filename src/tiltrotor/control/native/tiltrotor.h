@@ -58,6 +58,13 @@ typedef struct {
 } tiltrotor_counters;
 
 typedef struct {
+    double base[2], target[2], t; /* settled value, last command, time since reset [s] */
+    int n;                        /* transitions in flight */
+    double t0[TR_SH_CAP], d[TR_SH_CAP][2];
+    double state[2][5];           /* phi, theta references and 4 derivatives */
+} tiltrotor_shaper;
+
+typedef struct {
     /* outer loop */
     double integral[2];           /* inertial integral of the planar position error [m s] */
     double ups_prev[2];           /* Upsilon in flight (inertial) */
@@ -67,11 +74,7 @@ typedef struct {
     double g_prev[TR_NV + 1];
     double xnom_prev[TR_NXNOM];
     double cmd[2];                /* attitude command held for the shaper */
-    /* shaper */
-    double sh_base[2], sh_target[2], sh_t;
-    int sh_n;
-    double sh_t0[TR_SH_CAP], sh_d[TR_SH_CAP][2];
-    double sh_state[2][5];        /* phi, theta references and 4 derivatives */
+    tiltrotor_shaper sh;          /* attitude-reference shaper */
     /* inner loop: f_R, f_L, df_R, df_L, 4 integrals, the input held */
     double s[12];
     tiltrotor_counters counters;

@@ -92,7 +92,7 @@ int tr_qp_solve(int n, int nc, const double *H, const double *f, const double *C
         if (!isfinite(C[i])) return TR_QP_NONFINITE;
     for (i = 0; i < nc; ++i) {
         if (isnan(lo[i]) || isnan(up[i])) return TR_QP_NONFINITE;
-        if (lo[i] > up[i]) return TR_QP_INFEASIBLE;
+        if (lo[i] > up[i] || lo[i] == INFINITY || up[i] == -INFINITY) return TR_QP_INFEASIBLE;
         double nrm = 0.0;
         for (j = 0; j < n; ++j) nrm += C[IDX(i, j, nc)] * C[IDX(i, j, nc)];
         if (nrm == 0.0 && (lo[i] > 0.0 || up[i] < 0.0)) return TR_QP_INFEASIBLE; /* 0 in [lo, up] */
@@ -142,23 +142,27 @@ int tr_qp_solve(int n, int nc, const double *H, const double *f, const double *C
             for (k = 0; k < q; ++k)
                 if (w->active[k] / 2 == i) is_active = 1;
             if (is_active) continue;
+            /* a row is violated beyond 1e-12 (1 + |bound|) in its own units; the most
+             * violated one, measured as a distance (over the row norm), enters first */
             const double s = w->inv_norm[i];
             if (s == 0.0) continue; /* a zero row: checked above */
             double v = row_dot(nc, n, C, i, x);
             if (lo[i] > -TR_QP_INF) {
-                double viol = (lo[i] - v) * s;
-                if (viol > 1e-12 * (1.0 + fabs(lo[i])) && viol > worst) {
-                    worst = viol; p = i; side = 0;
+                double raw = lo[i] - v;
+                if (raw > 1e-12 * (1.0 + fabs(lo[i])) && raw * s > worst) {
+                    worst = raw * s; p = i; side = 0;
                 }
             }
             if (up[i] < TR_QP_INF) {
-                double viol = (v - up[i]) * s;
-                if (viol > 1e-12 * (1.0 + fabs(up[i])) && viol > worst) {
-                    worst = viol; p = i; side = 1;
+                double raw = v - up[i];
+                if (raw > 1e-12 * (1.0 + fabs(up[i])) && raw * s > worst) {
+                    worst = raw * s; p = i; side = 1;
                 }
             }
         }
         if (p < 0) {
+            for (j = 0; j < n; ++j)
+                if (!isfinite(x[j])) return TR_QP_NONFINITE; /* overflow in H^-1 f */
             for (k = 0; k < q; ++k) {
                 int row = w->active[k] / 2;
                 lam[row] = (w->active[k] % 2) ? w->u[k] : -w->u[k];

@@ -127,7 +127,11 @@ int tr_sim_run(tiltrotor_ctx *c, tr_sim *s) {
             arg[1] = s->x + 10;
             arg[2] = s->p;
             res[0] = vl;
-            if (tr_load_velocity(arg, res, iw, w, 0)) return -3;
+            if (tr_load_velocity(arg, res, iw, w, 0)) {
+                s->stop_k = k;
+                s->stop_code = TR_SIM_CONTROLLER * 100 - TR_ERR_EVALUATION;
+                return s->stop_code;
+            }
             nrm = 0.0;
             for (int j = 0; j < 3; ++j) {
                 rel[j] = s->wind[3 * i + j] - vl[j];
@@ -145,7 +149,11 @@ int tr_sim_run(tiltrotor_ctx *c, tr_sim *s) {
             arg[3] = s->p;
             arg[4] = &s->h;
             res[0] = xs;
-            if (tr_plant_rk4(arg, res, iw, w, 0)) return -3;
+            if (tr_plant_rk4(arg, res, iw, w, 0)) {
+                s->stop_k = k;
+                s->stop_code = TR_SIM_CONTROLLER * 100 - TR_ERR_EVALUATION;
+                return s->stop_code;
+            }
             memcpy(xn, xs, sizeof xs);
         }
         double t2 = now();
