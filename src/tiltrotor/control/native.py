@@ -85,7 +85,8 @@ def _outer_out_type(dims: dict):
 
 def native_library(sources: CascadeSources, name: str = "tiltrotor_cascade") -> ctypes.CDLL:
     """Compile (cached) and load the cascade library with its signatures declared."""
-    lib = ctypes.CDLL(str(compile_sources(name, sources.files)))
+    # the generated outer-loop file at -O1: compiled in seconds instead of half a minute, as fast
+    lib = ctypes.CDLL(str(compile_sources(name, sources.files, {"tr_gen_outer.c": "-O1"})))
     vp = ctypes.c_void_p
     lib.tiltrotor_init.argtypes = [vp]
     lib.tiltrotor_outer_step.argtypes = [vp, _D, _D, vp]

@@ -219,7 +219,7 @@ def _compile_library(fun: ca.Function, allow_fallback: bool = True) -> Path | No
     return compile_sources(name, {f"{name}.c": source})
 
 
-def compile_sources(name: str, files: dict[str, str]) -> Path:
+def compile_sources(name: str, files: dict[str, str], optimize: dict | None = None) -> Path:
     """Compile C sources (``{file name: text}``; the ``.c`` files are compiled, the others are
     headers they include) into one shared library in the verified cache. Returns its path.
 
@@ -228,6 +228,9 @@ def compile_sources(name: str, files: dict[str, str]) -> Path:
     that shares a large generated file with an earlier one (the plant, the inner loop) only
     compiles what changed. The library is cached under the hash of those keys: a library in
     the cache (or installed by :func:`install_artifacts`) loads without its objects.
+    ``optimize`` maps a source to another optimization flag than ``-O3`` (``"-O1"`` for the
+    generated outer-loop file: straight-line code that gcc compiles 10 x faster at ``-O1`` and
+    runs as fast, while the plant and the inner loop gain from ``-O3``).
 
     Raises
     ------
@@ -238,7 +241,8 @@ def compile_sources(name: str, files: dict[str, str]) -> Path:
     if cc is None:
         raise CompileError("no C compiler found (set CC)")
     sources = sorted(f for f in files if f.endswith(".c"))
-    keys = {fname: _object_key(fname, files) for fname in sources}
+    optimize = optimize or {}
+    keys = {fname: _object_key(fname, files, optimize.get(fname)) for fname in sources}
     digest = hashlib.sha256(" ".join(_cflags()).encode() + ca.__version__.encode())
     for fname in sources:
         digest.update(fname.encode() + b"\0" + keys[fname].encode())
@@ -248,7 +252,9 @@ def compile_sources(name: str, files: dict[str, str]) -> Path:
             paths = []
             for fname in sources:
                 path = Path(tmp, fname[:-2] + ".o")
-                path.write_bytes(_compile_object(cc, fname, files, keys[fname]))
+                path.write_bytes(
+                    _compile_object(cc, fname, files, keys[fname], optimize.get(fname))
+                )
                 paths.append(str(path))
             out = Path(tmp, lib.name)
             _run([cc, *_cflags(), *paths, "-o", str(out), "-lm"], name)
@@ -269,15 +275,22 @@ def _includes(fname: str, files: dict[str, str], seen: set) -> list[str]:
     return sorted(seen)
 
 
-def _object_key(fname: str, files: dict[str, str]) -> str:
+def _object_flags(opt: str | None) -> list[str]:
+    flags = [f for f in _cflags() if f != "-shared"]
+    return flags if opt is None else [opt if f.startswith("-O") else f for f in flags]
+
+
+def _object_key(fname: str, files: dict[str, str], opt: str | None = None) -> str:
     """Hash of one source, the local headers it includes, the flags and the CasADi version."""
-    digest = hashlib.sha256(" ".join(_cflags()).encode() + ca.__version__.encode())
+    digest = hashlib.sha256(" ".join(_object_flags(opt)).encode() + ca.__version__.encode())
     for part in [fname, *_includes(fname, files, set())]:
         digest.update(part.encode() + b"\0" + files[part].encode() + b"\0")
     return digest.hexdigest()[:16]
 
 
-def _compile_object(cc: str, fname: str, files: dict[str, str], key: str) -> bytes:
+def _compile_object(
+    cc: str, fname: str, files: dict[str, str], key: str, opt: str | None = None
+) -> bytes:
     """The object file of one source, from the cache or compiled."""
     obj = cache_dir() / f"{fname[:-2]}_{key}.o"
     data = read_verified(obj, f"object {fname}")
@@ -286,8 +299,7 @@ def _compile_object(cc: str, fname: str, files: dict[str, str], key: str) -> byt
             for part, text in files.items():
                 Path(tmp, part).write_text(text)
             out = Path(tmp, obj.name)
-            flags = [f for f in _cflags() if f != "-shared"]
-            _run([cc, *flags, "-c", str(Path(tmp, fname)), "-o", str(out)], fname)
+            _run([cc, *_object_flags(opt), "-c", str(Path(tmp, fname)), "-o", str(out)], fname)
             data = out.read_bytes()
             write_verified(obj, data)
     return data
