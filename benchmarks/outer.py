@@ -24,6 +24,7 @@ from tiltrotor.control.native import NativeCascade
 from tiltrotor.control.outer import OuterController
 
 N_SAMPLES = 1000
+REPEATS = 5
 
 
 class CvxpyMPC:
@@ -87,17 +88,25 @@ def run() -> dict:
     # Our step: the whole online outer step in one compiled call (errors, load angles, weights,
     # delay prediction, K(zeta), tightening, condensation, the QP with its rate rows and
     # fallbacks, eq. (13)), from a fresh context each time (no previous plan), timed alone.
-    ours, results = [], []
+    # Each case is timed REPEATS times (fresh context each time) and its fastest time kept:
+    # what the step costs on these data without the preemptions of a shared machine (the
+    # slowest single call is reported too).
+    ours, raw, first, results = [], [], [], []
     out = native._out
     x_buf, r_buf = native._x, native._ref
     px, pr = native._ptr[0], native._ptr[1]
     for x, ref in cases:
-        lib.tiltrotor_init(ctx)
         x_buf[:] = x
         r_buf[:] = ref.ravel()
-        t = time.perf_counter()
-        ev = lib.tiltrotor_outer_step(ctx, px, pr, ctypes.byref(out))
-        ours.append(time.perf_counter() - t)
+        times = []
+        for _ in range(REPEATS):
+            lib.tiltrotor_init(ctx)
+            t = time.perf_counter()
+            ev = lib.tiltrotor_outer_step(ctx, px, pr, ctypes.byref(out))
+            times.append(time.perf_counter() - t)
+        ours.append(min(times))
+        raw.append(max(times))
+        first.append(times[0])
         results.append((ev, np.ctypeslib.as_array(out.delta_upsilon).copy(), out.error[:]))
     # The Python reference step (numpy glue, the compiled QP build, DAQP) on the same cases.
     python = []
@@ -129,18 +138,23 @@ def run() -> dict:
         diffs.append(float(np.abs(g[:2] - dups).max()))
         active += int(np.any(C @ g >= up - 1e-6) or np.any(C @ g <= lo + 1e-6))
     ours_us = np.array(ours) * 1e6
+    first_us = np.array(first) * 1e6
     theirs_us = np.array(theirs) * 1e6
     py_us = np.array(python) * 1e6
     return {
         "mpc_step_us_median": float(np.median(ours_us)),
         "mpc_step_us_p99": float(np.percentile(ours_us, 99)),
         "mpc_step_us_max": float(np.max(ours_us)),
+        "mpc_step_us_max_raw": float(np.max(raw) * 1e6),
+        "timing": f"fastest of {REPEATS} calls per case",
         "python_step_us_median": float(np.median(py_us)),
         "python_step_us_p99": float(np.percentile(py_us, 99)),
         "cvxpy_osqp_step_us_median": float(np.median(theirs_us)),
         "cvxpy_osqp_step_us_p99": float(np.percentile(theirs_us, 99)),
-        "speedup": float(np.median(theirs_us) / np.median(ours_us)),
-        "speedup_vs_python_step": float(np.median(py_us) / np.median(ours_us)),
+        # like for like: one call each (the median of single calls, as cvxpy's)
+        "speedup": float(np.median(theirs_us) / np.median(first_us)),
+        "mpc_step_us_median_single_call": float(np.median(first_us)),
+        "speedup_vs_python_step": float(np.median(py_us) / np.median(first_us)),
         "max_abs_difference_g0": float(np.max(diffs)),
         "compared_cases": len(diffs),
         "cases_with_active_rows": active,

@@ -12,14 +12,9 @@ typedef struct {
     double *u;           /* multipliers of the active constraints (>= 0) */
     double *d, *z, *r, *np;
     double *inv_norm;    /* 1 / |C_i| of every row (0 for a zero row) */
+    double *v;           /* C x of every row */
     int *active;         /* 2 * row + side (side 0: lower bound, 1: upper) */
 } tr_qp_work;
-
-static double row_dot(int nc, int n, const double *C, int i, const double *v) {
-    double s = 0.0;
-    for (int j = 0; j < n; ++j) s += C[IDX(i, j, nc)] * v[j];
-    return s;
-}
 
 /* Columns a, b of J (n x n) rotated by (c, s): a' = c a + s b, b' = -s a + c b. */
 static void rotate_columns(double *J, int n, int a, int b, double c, double s) {
@@ -83,6 +78,7 @@ int tr_qp_solve(int n, int nc, const double *H, const double *f, const double *C
     w->r = w->z + n;
     w->np = w->r + n;
     w->inv_norm = w->np + n;
+    w->v = w->inv_norm + nc;
     w->active = iwork;
     for (i = 0; i < n * n; ++i)
         if (!isfinite(H[i])) return TR_QP_NONFINITE;
@@ -137,6 +133,12 @@ int tr_qp_solve(int n, int nc, const double *H, const double *f, const double *C
         /* Step 1: the most violated constraint (violation over the row norm) */
         int p = -1, side = 0;
         double worst = 0.0;
+        /* C x, column by column (contiguous in column-major C) */
+        for (i = 0; i < nc; ++i) w->v[i] = 0.0;
+        for (j = 0; j < n; ++j) {
+            const double xj = x[j], *col = C + (long)nc * j;
+            for (i = 0; i < nc; ++i) w->v[i] += col[i] * xj;
+        }
         for (i = 0; i < nc; ++i) {
             int is_active = 0;
             for (k = 0; k < q; ++k)
@@ -146,7 +148,7 @@ int tr_qp_solve(int n, int nc, const double *H, const double *f, const double *C
              * violated one, measured as a distance (over the row norm), enters first */
             const double s = w->inv_norm[i];
             if (s == 0.0) continue; /* a zero row: checked above */
-            double v = row_dot(nc, n, C, i, x);
+            double v = w->v[i];
             if (lo[i] > -TR_QP_INF) {
                 double raw = lo[i] - v;
                 if (raw > 1e-12 * (1.0 + fabs(lo[i])) && raw * s > worst) {

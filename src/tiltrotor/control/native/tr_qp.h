@@ -11,7 +11,7 @@
 #define TR_QP_INF 1e20
 
 /* Workspace sizes for n variables and nc rows: doubles and ints (the caller owns both). */
-#define TR_QP_DWORK(n, nc) (3 * (n) * (n) + 5 * (n) + (nc))
+#define TR_QP_DWORK(n, nc) (3 * (n) * (n) + 5 * (n) + 2 * (nc))
 #define TR_QP_IWORK(n) (n)
 
 /* Exit status */
