@@ -350,12 +350,10 @@ def _finish_native(
         if bar is not None:
             bar.close()
     wall = time.perf_counter() - wall0
-    n_out = (n_done + ratio - 1) // ratio if n_done < n else outer["seconds"].size
     log["t_outer"][:] = outer.pop("seconds")
     for key, arr in outer.items():
         log[f"outer_{key}"] = arr
     u = log["u"][n_done - 1] if n_done > 0 else trim.u.copy()
-    del n_out
     return _results(
         log,
         n,
@@ -435,20 +433,22 @@ def _results(
 
 class _Sensor:
     """What the controller measures: the state plus the scenario's noise (each noise entry draws
-    from its own stream), delayed by one inner step if one entry asks."""
+    from its own stream), delayed by one inner step if one entry asks. ``noises`` holds
+    (standard deviations (20,), generator) per entry and ``delay`` the delay flag: the compiled
+    loop draws from the same generators in the same order."""
 
     def __init__(self, noises: list, streams: list):
-        self._noises = [
+        self.noises = [
             (n.std(), np.random.default_rng(s)) for n, s in zip(noises, streams, strict=True)
         ]
-        self._delay = any(n.delay_steps for n in noises)
+        self.delay = any(n.delay_steps for n in noises)
         self._previous: np.ndarray | None = None
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
         meas = x.copy()
-        for std, rng in self._noises:
+        for std, rng in self.noises:
             meas += std * rng.standard_normal(x.size)
-        if not self._delay:
+        if not self.delay:
             return meas
         out = meas if self._previous is None else self._previous
         self._previous = meas

@@ -147,7 +147,7 @@ class NativeFlight:
             s.p = _ptr(self._p)
         self.forces = [d for d in disturbances if type(d) is not WindDrag]
         self.sensor = sensor
-        s.delay = int(sensor._delay)
+        s.delay = int(sensor.delay)
         s.tilt_max, s.load_max = monitor.tilt_max, monitor.load_max
         s.pos_max[:] = monitor.pos_max
         s.x[:] = x0
@@ -202,7 +202,7 @@ class NativeFlight:
         if self.wind is not None:
             wind = np.array([self.wind.velocity(float(t)) for t in ts]).reshape(-1, 3)
             self._wind = _joined(getattr(self, "_wind", None), keep, wind)
-        noises = self.sensor._noises
+        noises = self.sensor.noises
         if noises:
             noise = sum(std * rng.standard_normal((ts.size, 20)) for std, rng in noises)
             self._noise = _joined(getattr(self, "_noise", None), keep, noise)
@@ -216,7 +216,7 @@ class NativeFlight:
         s.ref, s.dext = _ptr(self._ref[i:]), _ptr(self._dext[i:])
         if self.wind is not None:
             s.wind = _ptr(self._wind[i:])
-        if self.sensor._noises:
+        if self.sensor.noises:
             s.noise = _ptr(self._noise[i:])
         s.k0, s.n_steps = k0, m
         self.native.lib.tr_sim_run(self.native.context, ctypes.byref(s))
