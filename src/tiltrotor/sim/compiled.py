@@ -13,6 +13,7 @@ logged state to 1e-9 (``tests/test_compiled_loop.py``).
 from __future__ import annotations
 
 import ctypes
+from collections import OrderedDict
 from functools import cache
 from importlib import resources
 
@@ -190,7 +191,7 @@ class NativeFlight:
         end = min(max(k0 + m, k0 + self.BLOCK), self.n)
         ts = np.arange(b1, end) * Ts  # the steps not computed yet
         if isinstance(reference, ReferenceBase):
-            ref = np.ascontiguousarray(reference.sample(ts), dtype=float).reshape(-1, 4, 5)
+            ref = _sampled(reference, b1, end, Ts)
         else:  # a user's reference: called as the Python loop calls it
             ref = np.array([reference(float(t)) for t in ts], dtype=float).reshape(-1, 4, 5)
         dext = np.zeros((ts.size, 6))
@@ -228,6 +229,31 @@ class NativeFlight:
     @staticmethod
     def fault_message(code: int) -> str:
         return FAULTS.get(-(code - 200), f"fault {code}")
+
+
+#: Sampled references by (trajectory table, inner period): a campaign flies the same path in
+#: every run, and the path references have no vectorised form (about 130 us per sample).
+_TABLES: OrderedDict = OrderedDict()
+_MAX_TABLES = 4
+_MAX_TABLE_STEPS = 400_000  # 64 MB
+
+
+def _sampled(reference, k0: int, k1: int, Ts: float) -> np.ndarray:
+    """The reference at steps k0 .. k1 - 1, shape (k1 - k0, 4, 5): from the table of its
+    ``cache_key`` when it has one and no vectorised ``sample`` (extended as needed)."""
+    key = getattr(reference, "cache_key", None)
+    vectorised = type(reference).sample is not ReferenceBase.sample
+    if key is None or vectorised or k1 > _MAX_TABLE_STEPS:
+        ts = np.arange(k0, k1) * Ts
+        return np.ascontiguousarray(reference.sample(ts), dtype=float).reshape(-1, 4, 5)
+    table = _TABLES.pop((key, Ts), np.zeros((0, 4, 5)))
+    if table.shape[0] < k1:
+        more = reference.sample(np.arange(table.shape[0], k1) * Ts)
+        table = np.concatenate([table, np.asarray(more, dtype=float).reshape(-1, 4, 5)])
+    _TABLES[(key, Ts)] = table  # most recent last
+    while len(_TABLES) > _MAX_TABLES:
+        _TABLES.popitem(last=False)
+    return table[k0:k1].copy()
 
 
 def _joined(old, keep: slice, new: np.ndarray) -> np.ndarray:

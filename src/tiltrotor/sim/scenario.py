@@ -363,8 +363,14 @@ class Scenario:
     safety: SafetyConfig = field(default_factory=SafetyConfig)
 
     def reference(self):
-        """The reference (:class:`tiltrotor.interfaces.Reference`) of ``[trajectory]``."""
-        return make_reference(self.trajectory)
+        """The reference (:class:`tiltrotor.interfaces.Reference`) of ``[trajectory]``. It
+        carries ``cache_key``, the trajectory table, since it is a pure function of it (not for
+        a CSV file, whose content may change): the compiled loop keeps sampled tables by it."""
+        ref = make_reference(self.trajectory)
+        table = to_table(self.trajectory)
+        if table.get("type") != "csv":
+            ref.cache_key = json.dumps(table, sort_keys=True)
+        return ref
 
     def check_polytope(self, accel_max: float) -> None:
         """Raise if the scenario's reference leaves the polytope (see :func:`check_polytope`).
