@@ -102,7 +102,7 @@ def export_c(
     native = NativeCascade(params, design, config)
     for name in _LIBRARY_FILES:
         _write_if_changed(out / name, native.sources.files[name])
-    extras = resources.files("tiltrotor") / "control" / "native" / "export"
+    extras = resources.files("tiltrotor") / "control" / "csrc" / "export"
     for name in ("Makefile", "harness.c", "README.md"):
         _write_if_changed(out / name, (extras / name).read_text())
     rows = replay_rows(params, design, config, states, references)

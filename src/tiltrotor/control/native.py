@@ -236,7 +236,7 @@ def counters_dict(c) -> dict:
     }
 
 
-#: Exit codes of ``tr_qp_solve`` (``control/native/tr_qp.h``).
+#: Exit codes of ``tr_qp_solve`` (``control/csrc/tr_qp.h``).
 QP_STATUS = {
     1: "optimal",
     -1: "infeasible",

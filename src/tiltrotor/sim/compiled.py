@@ -1,6 +1,6 @@
 """The closed loop in one compiled library: the built-in cascade (:mod:`tiltrotor.control.native`)
 and the plant, noise, forces, wind drag and safety envelope of :func:`run_closed_loop
-<tiltrotor.sim.cascade.run_closed_loop>`, flown by ``tr_sim_run`` (``sim/native/tr_sim.c``) in
+<tiltrotor.sim.cascade.run_closed_loop>`, flown by ``tr_sim_run`` (``sim/csrc/tr_sim.c``) in
 chunks of a few simulated seconds (between chunks: Ctrl-C, the wall-clock budget, progress).
 
 :func:`lower` decides whether a run can use it: the controller must be the built-in cascade
@@ -93,7 +93,7 @@ def _plant_functions():
 
 
 def _sim_source() -> str:
-    return (resources.files("tiltrotor") / "sim" / "native" / "tr_sim.c").read_text()
+    return (resources.files("tiltrotor") / "sim" / "csrc" / "tr_sim.c").read_text()
 
 
 def lower(controller, disturbances) -> NativeCascade | None:
