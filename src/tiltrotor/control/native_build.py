@@ -14,8 +14,10 @@ files serve the Python runtime (:mod:`tiltrotor.control.native`), the compiled c
 from __future__ import annotations
 
 import re
+import tempfile
 from dataclasses import dataclass
 from importlib import resources
+from pathlib import Path
 
 import casadi as ca
 import numpy as np
@@ -291,9 +293,6 @@ def cascade_sources(
         groups[stem] = [_dense(f, f.name()) for f in fs]
     funs = [f for fs in groups.values() for f in fs]
     generated = {}
-    import tempfile
-    from pathlib import Path
-
     with tempfile.TemporaryDirectory() as tmp:
         for stem, fs in groups.items():
             cg = ca.CodeGenerator(f"{stem}.c", {"with_header": True, "casadi_int": "long long int"})
