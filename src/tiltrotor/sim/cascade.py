@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 import time
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -187,29 +188,12 @@ def run_closed_loop(
             "wind) and a C compiler; use loop='auto' to fly the Python loop otherwise"
         )
     monitor = SafetyMonitor(scenario.safety, config.outer.E)
+    setup = RunSetup(
+        scenario, config, params, plant_params, design, plant, sim, log, n, ratio, Ts_i,
+        reference, disturbances, sensor, monitor, x.copy(), timeout, progress,
+    )  # fmt: skip
     if native is not None:
-        return _finish_native(
-            native,
-            sim,
-            plant,
-            log,
-            n,
-            ratio,
-            Ts_i,
-            reference,
-            disturbances,
-            sensor,
-            monitor,
-            x,
-            timeout,
-            progress,
-            scenario,
-            config,
-            params,
-            plant_params,
-            design,
-            trim,
-        )
+        return _finish_native(native, setup)
     sim.step(x.copy(), u, np.zeros(3), Ts_i)  # load the compiled plant before timing the run
     wall0 = time.perf_counter()
     bar = None
@@ -277,124 +261,38 @@ def run_closed_loop(
     log.update(outer_log.arrays())
     counters = controller.counters() if hasattr(controller, "counters") else {}
     counters["plant_saturated_steps"] = plant_saturated
-    return _results(
-        log,
-        n,
-        n_done,
-        ratio,
-        Ts_i,
-        u,
-        status,
-        message,
-        wall,
-        t_logging,
-        counters,
-        scenario,
-        config,
-        params,
-        plant_params,
-        design,
-        "python",
-    )
+    setup.log = log
+    return _results(setup, n_done, u, status, message, wall, t_logging, counters, "python")
 
 
-def _finish_native(
-    native,
-    sim,
-    plant,
-    log,
-    n,
-    ratio,
-    Ts_i,
-    reference,
-    disturbances,
-    sensor,
-    monitor,
-    x,
-    timeout,
-    progress,
-    scenario,
-    config,
-    params,
-    plant_params,
-    design,
-    trim,
-):
+def _finish_native(native, setup: RunSetup) -> Results:
     """The compiled loop (:func:`tiltrotor.sim.compiled.fly_native`), then the same results."""
     bar = None
-    if progress:
+    if setup.progress:
         from tqdm import tqdm
 
-        bar = tqdm(total=n, unit="step", desc="closed loop (compiled)", mininterval=0.5)
+        bar = tqdm(total=setup.n, unit="step", desc="closed loop (compiled)", mininterval=0.5)
     wall0 = time.perf_counter()
-    deadline = math.inf if timeout is None else wall0 + timeout
+    deadline = math.inf if setup.timeout is None else wall0 + setup.timeout
     try:
-        status, message, n_done, counters, outer = fly_native(
-            native,
-            sim,
-            plant,
-            log,
-            n,
-            ratio,
-            Ts_i,
-            reference,
-            disturbances,
-            sensor,
-            monitor,
-            x,
-            deadline,
-            timeout,
-            bar,
-        )
+        status, message, n_done, counters, outer = fly_native(native, setup, deadline, bar)
     finally:
         if bar is not None:
             bar.close()
     wall = time.perf_counter() - wall0
+    log = setup.log
     log["t_outer"][:] = outer.pop("seconds")
     for key, arr in outer.items():
         log[f"outer_{key}"] = arr
-    u = log["u"][n_done - 1] if n_done > 0 else trim.u.copy()
-    return _results(
-        log,
-        n,
-        n_done,
-        ratio,
-        Ts_i,
-        u,
-        status,
-        message,
-        wall,
-        0.0,
-        counters,
-        scenario,
-        config,
-        params,
-        plant_params,
-        design,
-        "compiled",
-    )
+    u = log["u"][n_done - 1] if n_done > 0 else setup.design.trim.u.copy()
+    return _results(setup, n_done, u, status, message, wall, 0.0, counters, "compiled")
 
 
 def _results(
-    log,
-    n,
-    n_done,
-    ratio,
-    Ts_i,
-    u,
-    status,
-    message,
-    wall,
-    t_logging,
-    counters,
-    scenario,
-    config,
-    params,
-    plant_params,
-    design,
-    loop,
+    setup: RunSetup, n_done, u, status, message, wall, t_logging, counters, loop
 ) -> Results:
     """Truncate the logs to what was flown, build the Results, raise for an incomplete run."""
+    log, n, ratio, Ts_i = setup.log, setup.n, setup.ratio, setup.Ts
     if n_done < n:
         log = _truncated(log, n_done, ratio)
     log["u"][n_done] = u if n_done == n else log["u"][max(n_done - 1, 0)]
@@ -413,11 +311,11 @@ def _results(
         status=status,
         message=message,
         log=log,
-        scenario=scenario,
-        config=config,
-        params=params,
-        plant_params=plant_params,
-        design=design,
+        scenario=setup.scenario,
+        config=setup.config,
+        params=setup.params,
+        plant_params=setup.plant_params,
+        design=setup.design,
         timing=timing,
         counters=counters,
         loop=loop,
@@ -429,6 +327,30 @@ def _results(
     if status == "timeout":
         raise RunTimeout(message, results)
     return results
+
+
+@dataclass
+class RunSetup:
+    """What both closed loops share: the run's configuration, models, logs and inputs."""
+
+    scenario: Scenario
+    config: ControllerConfig
+    params: PlantParameters
+    plant_params: PlantParameters
+    design: ControllerDesign
+    plant: Plant
+    sim: object  # PlantSimulator
+    log: dict
+    n: int  # inner steps to fly
+    ratio: int  # inner steps per outer step
+    Ts: float  # inner period [s]
+    reference: Reference
+    disturbances: list  # prepared
+    sensor: _Sensor
+    monitor: SafetyMonitor
+    x0: np.ndarray  # initial state (20,)
+    timeout: float | None
+    progress: bool
 
 
 class _Sensor:

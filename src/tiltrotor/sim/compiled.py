@@ -269,27 +269,13 @@ def _ptr(a: np.ndarray):
     return a.ctypes.data_as(_D)
 
 
-def fly_native(
-    native,
-    sim,
-    plant,
-    log,
-    n,
-    ratio,
-    Ts,
-    reference,
-    disturbances,
-    sensor,
-    monitor,
-    x0,
-    deadline,
-    timeout,
-    bar,
-):
-    """Fly the run compiled, writing into the Python loop's ``log``; returns (status, message,
-    n_done, counters, outer_arrays)."""
+def fly_native(native, setup, deadline: float, bar) -> tuple:
+    """Fly the run of ``setup`` (:class:`tiltrotor.sim.cascade.RunSetup`) compiled, writing
+    into its ``log``; returns (status, message, n_done, counters, outer_arrays)."""
     import time
 
+    log, n, ratio, Ts = setup.log, setup.n, setup.ratio, setup.Ts
+    reference, monitor, timeout = setup.reference, setup.monitor, setup.timeout
     native.reset()
     n_out = (n + ratio - 1) // ratio
     Np = native.Np
@@ -318,7 +304,17 @@ def fly_native(
         "sat": np.zeros(n + 1, dtype=np.int32),
         "ref_in": np.zeros((n, 4, 5)),
     }
-    flight = NativeFlight(native, sim, plant, clog, outer, disturbances, sensor, monitor, x0)
+    flight = NativeFlight(
+        native,
+        setup.sim,
+        setup.plant,
+        clog,
+        outer,
+        setup.disturbances,
+        setup.sensor,
+        monitor,
+        setup.x0,
+    )
     chunk = ratio * max(1, int(round(CHUNK_SECONDS / (Ts * ratio))))
     status, message, n_done, k = "completed", "", n, 0
     try:
