@@ -374,6 +374,49 @@ def _cmd_envelope(args) -> int:
     return 0 if env["all_recovered"] else 1
 
 
+def _cmd_margins(args) -> int:
+    """Linearised margins of the whole cascade at its operating points (issue 20)."""
+    from .control.config import load_controller_config
+    from .control.design import get_design
+    from .model import load_parameters
+    from .sim.margins import INPUT_NAMES, run_margins
+    from .sim.scenario import load_scenario
+
+    base = load_scenario(args.scenario)
+    config = load_controller_config(args.controller)
+    params = load_parameters(args.params)
+    design, _ = get_design(params, config)
+    res = run_margins(base, config, params, design, quick=args.quick, progress=not args.json)
+    if args.out:
+        out = Path(args.out)
+        _check_writable_file(out, "--out")
+        out.write_text(_dumps(res, indent=2))
+    if args.json:
+        print(_dumps(res))
+        return 0
+    short = {"f_R": "f_R", "f_L": "f_L", "tau_alpha_R": "tau_R", "tau_alpha_L": "tau_L"}
+    head = " ".join(f"{short[n] + ' dB/deg/ms':>17}" for n in INPUT_NAMES)
+    print(f"{'operating point':<30} {'rho':>6} {'sensor ms':>9} {head}  ok")
+    for r in res["points"]:
+        loops = " ".join(
+            f"{v['gain_db']:5.1f}/{v['phase_deg']:4.0f}/{v['delay_margin'] * 1e3:5.1f}"
+            for v in r["loops"].values()
+        )
+        mark = "yes" if r["meets_targets"] else "NO"
+        print(
+            f"{r['point']['name']:<30} {r['spectral_radius']:6.3f} "
+            f"{r['sensor_delay_margin'] * 1e3:9.1f} {loops}  {mark}"
+        )
+    t = res["targets"]
+    print(
+        f"targets: delay margin >= {t['delay_margin'] * 1e3:g} ms; disk margins loop at a time >= "
+        f"{t['hover_gain_db']:g} dB / {t['hover_phase_deg']:g} deg at hover, {t['gain_db']:g} dB"
+        f" / {t['phase_deg']:g} deg elsewhere; rho: closed-loop spectral radius per outer period"
+    )
+    print(f"all points meet the targets: {res['all_meet_targets']}")
+    return 0
+
+
 def _plan(args, controllers=None):
     from .sim.campaign import Plan, load_campaign
 
@@ -586,6 +629,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--out", default="results/envelope")
     p.set_defaults(func=_cmd_envelope)
+
+    p = sub.add_parser("margins", help="linearised stability margins of the whole cascade")
+    p.add_argument("scenario", nargs="?", default=None, help="simulation settings (default: paper)")
+    p.add_argument("--params", default=None)
+    p.add_argument("--controller", default=None)
+    p.add_argument("--quick", action="store_true", help="fewer operating points")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--out", default=None, help="also write the JSON to this file")
+    p.set_defaults(func=_cmd_margins)
 
     p = sub.add_parser("robustness", help="perturbed plants and the literal eq. (33) variant")
     p.add_argument("scenario", nargs="?", default=None)

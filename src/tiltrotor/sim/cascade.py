@@ -10,6 +10,7 @@ limits. The simulator knows nothing of the controller's internals: it logs its `
 
 from __future__ import annotations
 
+import collections
 import math
 import time
 from dataclasses import dataclass
@@ -355,16 +356,17 @@ class RunSetup:
 
 class _Sensor:
     """What the controller measures: the state plus the scenario's noise (each noise entry draws
-    from its own stream), delayed by one inner step if one entry asks. ``noises`` holds
-    (standard deviations (20,), generator) per entry and ``delay`` the delay flag: the compiled
-    loop draws from the same generators in the same order."""
+    from its own stream), ``delay`` inner steps old (the longest delay any entry asks for; at
+    the start, while fewer measurements exist, the first one). ``noises`` holds (standard
+    deviations (20,), generator) per entry: the compiled loop draws from the same generators in
+    the same order and delays the same way."""
 
     def __init__(self, noises: list, streams: list):
         self.noises = [
             (n.std(), np.random.default_rng(s)) for n, s in zip(noises, streams, strict=True)
         ]
-        self.delay = any(n.delay_steps for n in noises)
-        self._previous: np.ndarray | None = None
+        self.delay = max((n.delay_steps for n in noises), default=0)
+        self._held: collections.deque = collections.deque(maxlen=self.delay + 1)
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
         meas = x.copy()
@@ -372,9 +374,8 @@ class _Sensor:
             meas += std * rng.standard_normal(x.size)
         if not self.delay:
             return meas
-        out = meas if self._previous is None else self._previous
-        self._previous = meas
-        return out
+        self._held.append(meas)  # the last delay + 1 measurements, oldest first
+        return self._held[0]
 
 
 class _OuterLog:

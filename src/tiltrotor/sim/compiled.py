@@ -27,7 +27,7 @@ from ..control.shaping import ReferenceFilter, SmoothStepShaper
 from ..model.compiled import _compiler
 from ..model.simulate import rk4_interval_function
 from .references import ReferenceBase
-from .scenario import Noise, Pulse, Sine, Step
+from .scenario import MAX_DELAY_STEPS, Noise, Pulse, Sine, Step
 from .wind import WindDrag, _load_velocity_function
 
 __all__ = ["lower", "NativeFlight", "fly_native"]
@@ -46,7 +46,7 @@ class _Sim(ctypes.Structure):
         ("k0", ctypes.c_int),
         ("n_sub", ctypes.c_int),
         ("delay", ctypes.c_int),
-        ("have_prev", ctypes.c_int),
+        ("n_held", ctypes.c_int),
         ("h", ctypes.c_double),
         ("k_body", ctypes.c_double),
         ("k_load", ctypes.c_double),
@@ -60,7 +60,7 @@ class _Sim(ctypes.Structure):
         ("tilt_max", ctypes.c_double),
         ("load_max", ctypes.c_double),
         ("pos_max", ctypes.c_double * 3),
-        ("prev_meas", ctypes.c_double * 20),
+        ("held", ctypes.c_double * (20 * (MAX_DELAY_STEPS + 1))),
         ("x", ctypes.c_double * 20),
         *[(name, _D) for name in ("log_x", "log_u", "log_d", "log_att", "log_ti", "log_tp")],
         ("log_sat", _I),
@@ -120,6 +120,12 @@ def lower(controller, disturbances) -> NativeCascade | None:
             extra_files={"tr_sim.c": _sim_source()},
         )
         native.lib.tr_sim_run.argtypes = [ctypes.c_void_p, ctypes.POINTER(_Sim)]
+        native.lib.tr_sim_struct_size.restype = ctypes.c_int
+        if native.lib.tr_sim_struct_size() != ctypes.sizeof(_Sim):
+            raise RuntimeError(
+                f"tr_sim.c and sim/compiled.py disagree on the loop struct: "
+                f"{native.lib.tr_sim_struct_size()} != {ctypes.sizeof(_Sim)} bytes"
+            )
         controller._native = native
     return native
 
@@ -148,7 +154,7 @@ class NativeFlight:
             s.p = _ptr(self._p)
         self.forces = [d for d in disturbances if type(d) is not WindDrag]
         self.sensor = sensor
-        s.delay = int(sensor.delay)
+        s.delay = int(sensor.delay)  # inner steps
         s.tilt_max, s.load_max = monitor.tilt_max, monitor.load_max
         s.pos_max[:] = monitor.pos_max
         s.x[:] = x0

@@ -2,7 +2,11 @@
 
 Every recovery case is a flight from rest at hover (``[trajectory] type = "hover"``) with one
 initial error or one gust; the mismatch cases fly the paper scenario with a perturbed plant and
-the nominal controller. Each case is judged by the criteria of :data:`CRITERIA`. The region of
+the nominal controller. The margin cases (issue 20) hold a 4 N force for a whole minute (at
+hover along x, y, the diagonal and +-z; on the figure-8 with head-on yaw and on a circle with
+look-at yaw), delay the measurement by one and two inner steps (hover, the paper square, the
+figure-8, and the square with noise), and force the hovering vehicle with a sine swept across
+the load's pendulum frequency. Each case is judged by the criteria of :data:`CRITERIA`. The region of
 attraction is sampled on a grid of the (Delta x, Delta gamma_2) plane and drawn over the slice of
 the MPC's feasible set X_N computed from the design (:mod:`tiltrotor.control.feasible`).
 """
@@ -23,7 +27,15 @@ from ..control.outer import OuterController
 from .cascade import IncompleteRun, LostControl, run_closed_loop
 from .scenario import HoverTrajectory, Pulse, Scenario
 
-__all__ = ["EnvelopeCase", "CRITERIA", "envelope_cases", "run_case", "run_envelope"]
+__all__ = [
+    "EnvelopeCase",
+    "CRITERIA",
+    "MARGIN_CRITERIA",
+    "envelope_cases",
+    "margin_cases",
+    "run_case",
+    "run_envelope",
+]
 
 #: Recovery criteria (issue 9): position error below 0.05 m within 8 s, load-angle deviation
 #: below 0.05 rad within 12 s; gusts: max position error <= 0.5 m and the same settling after
@@ -39,6 +51,20 @@ CRITERIA = {
 }
 RECOVERY_SECONDS = 20.0
 GUST_START, GUST_RAMP, GUST_HOLD = 1.0, 0.3, 5.0
+#: Margin cases (issue 20): held forces [N] for HELD_SECONDS, judged on the max position error
+#: and on the yaw error after HELD_SETTLE; delayed flights judged on rms_xy; the sine sweep.
+MARGIN_CRITERIA = {
+    "held_max_error": 0.5,
+    "held_psi_error": 0.2,
+    "held_settle": 5.0,
+    "delay_rms_xy": 0.08,
+    "sine_swing": 0.5,
+}
+HELD_FORCE, HELD_SECONDS, HELD_START, HELD_RAMP = 4.0, 60.0, 1.0, 0.3
+DELAYS = (1, 2)  # inner steps
+SINE_FREQUENCIES = tuple(round(0.2 + 0.1 * k, 1) for k in range(14))  # 0.2 ... 1.5 Hz
+SINE_AMPLITUDES = (2.0, 3.0)  # N: the swing bound applies to the first, no loss to both
+SINE_SECONDS = 30.0
 #: Half-widths of the ROA grid: 1.5 x E_x and 1.4 x E_gamma.
 ROA_DX, ROA_DGAMMA = 1.5, 0.7
 
@@ -72,6 +98,104 @@ def _hover(base: Scenario, position=(0.0, 0.0, 0.0), gamma=(0.0, 0.0), gust=None
         pulse = Pulse(channel, GUST_START, GUST_RAMP, GUST_HOLD, amplitude)
         sc = dataclasses.replace(sc, disturbance=(pulse,))
     return sc
+
+
+def _flight(base: Scenario, trajectory: dict, disturbances: list, duration: float) -> Scenario:
+    """``base`` (its simulation settings) flying ``trajectory`` with these disturbance tables."""
+    data = base.to_dict()
+    data["trajectory"] = trajectory
+    data["simulation"]["duration"] = duration
+    data["initial"] = {"position": [0.0, 0.0, 0.0], "load_angles": [0.0, 0.0]}
+    data["disturbance"] = disturbances
+    data["plant"] = {}
+    return from_table(Scenario, data)
+
+
+def _steps(force: dict[str, float], start: float = HELD_START) -> list[dict]:
+    return [
+        {"type": "step", "channel": ch, "start": start, "amplitude": a, "ramp": HELD_RAMP}
+        for ch, a in force.items()
+    ]
+
+
+def margin_cases(base: Scenario, quick: bool = False) -> list[EnvelopeCase]:
+    """Held forces, measurement delays and the sine sweep (issue 20); ``base`` is the paper
+    scenario (its square is one of the delayed flights)."""
+    from .scenario import load_scenario
+
+    hover = dataclasses.asdict(HoverTrajectory())
+    f, r2 = HELD_FORCE, HELD_FORCE / math.sqrt(2.0)
+    held = {"+x": {"x": f}, "-x": {"x": -f}, "+y": {"y": f}, "-y": {"y": -f}}
+    held |= {"diagonal": {"x": r2, "y": r2}, "+z": {"z": f}, "-z": {"z": -f}}
+    if quick:
+        held = {k: held[k] for k in ("+x", "diagonal", "-z")}
+    cases = [
+        EnvelopeCase(f"held {k} {f:g} N", "held", f, _flight(base, hover, _steps(v), HELD_SECONDS))
+        for k, v in held.items()
+    ]
+    fig8 = load_scenario("figure8")
+    fig8_data = fig8.to_dict()
+    fig8_traj = fig8_data["trajectory"]
+    circle = {
+        "type": "circle",
+        "radius": 2.0,
+        "speed": 0.6,
+        "laps": 2.0,
+        "center": [0.0, 2.0],
+        "yaw": "look-at",
+        "look_at": [0.0, 2.0],
+    }
+    if not quick:
+        dur8 = fig8.simulation.duration
+        cases.append(
+            EnvelopeCase(
+                f"held figure8 +y {f:g} N",
+                "held",
+                f,
+                _flight(fig8, fig8_traj, _steps({"y": f}), dur8),
+            )
+        )
+        cases.append(
+            EnvelopeCase(
+                f"held circle look-at +x {f:g} N",
+                "held",
+                f,
+                _flight(base, circle, _steps({"x": f}), HELD_SECONDS),
+            )
+        )
+    paper = base.to_dict()
+    flights = {"hover": (base, hover, [], 20.0)}
+    flights["square"] = (base, paper["trajectory"], paper["disturbance"], base.simulation.duration)
+    if not quick:
+        flights["figure8"] = (fig8, fig8_traj, fig8_data["disturbance"], fig8.simulation.duration)
+    for n in DELAYS if not quick else (2,):
+        for name, (sc, traj, dist, dur) in flights.items():
+            noise = [{"type": "noise", "delay_steps": n}]
+            label = f"delay {n} step{'s' if n > 1 else ''} {name}"
+            cases.append(
+                EnvelopeCase(label, "delay", n, _flight(sc, traj, list(dist) + noise, dur))
+            )
+    noisy = {"type": "noise", "position": 0.01, "attitude": math.radians(0.3), "delay_steps": 1}
+    cases.append(
+        EnvelopeCase(
+            "delay 1 step square + noise",
+            "delay",
+            1,
+            _flight(
+                base,
+                paper["trajectory"],
+                list(paper["disturbance"]) + [noisy],
+                base.simulation.duration,
+            ),
+        )
+    )
+    freqs = (0.5, 0.7, 1.0) if quick else SINE_FREQUENCIES
+    for a in SINE_AMPLITUDES:
+        for fr in freqs:
+            sine = {"type": "sine", "channel": "x", "amplitude": a, "frequency": fr, "start": 1.0}
+            sc = _flight(base, hover, [sine], SINE_SECONDS)
+            cases.append(EnvelopeCase(f"sine x {a:g} N {fr:g} Hz", "sine", a, sc))
+    return cases
 
 
 def envelope_cases(base: Scenario, quick: bool = False) -> list[EnvelopeCase]:
@@ -114,7 +238,7 @@ def envelope_cases(base: Scenario, quick: bool = False) -> list[EnvelopeCase]:
         ):
             sc = dataclasses.replace(base, plant={key: factor})
             cases.append(EnvelopeCase(f"{key} x{factor:g}", "mismatch", factor, sc))
-    return cases
+    return cases + margin_cases(base, quick)
 
 
 def _settle_time(t: np.ndarray, err: np.ndarray, tol: float, t0: float = 0.0) -> float:
@@ -157,7 +281,21 @@ def run_case(
     }
     c = CRITERIA
     ok = status == "completed" and m["no_nan"]
-    if case.kind == "mismatch":
+    mc = MARGIN_CRITERIA
+    if case.kind in ("held", "delay", "sine"):
+        late = t >= mc["held_settle"]
+        epsi = np.abs(x[:, 5] - ref[:, 5])
+        row["settle_time"] = float("nan")
+        row["max_psi_error_late"] = float(epsi[late].max()) if late.any() else float("nan")
+        row["max_load_swing"] = m["max_load_swing"]
+        if case.kind == "held":
+            ok = ok and row["max_error"] <= mc["held_max_error"]
+            ok = ok and row["max_psi_error_late"] <= mc["held_psi_error"]
+        elif case.kind == "delay":
+            ok = ok and m["rms_xy"] <= mc["delay_rms_xy"]
+        elif abs(case.value) <= SINE_AMPLITUDES[0]:
+            ok = ok and m["max_load_swing"] <= mc["sine_swing"]
+    elif case.kind == "mismatch":
         row["settle_time"] = float("nan")
         ok = (
             ok
@@ -247,4 +385,5 @@ def run_envelope(
         "E": list(config.outer.E),
         "roa": grid,
         "criteria": CRITERIA,
+        "margin_criteria": MARGIN_CRITERIA,
     }

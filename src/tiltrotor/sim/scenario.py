@@ -59,6 +59,8 @@ class HoverTrajectory:
 
 
 _YAW = ("head-on", "fixed", "look-at")
+#: The longest measurement delay a noise entry may ask for [inner steps] (tr_sim.c holds as many).
+MAX_DELAY_STEPS = 8
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -264,7 +266,7 @@ class Sine:
 @dataclass(frozen=True)
 class Noise:
     """Gaussian state-measurement noise (the controller sees x + noise), with per-group standard
-    deviations, and an optional measurement delay of one inner step. It applies no force. Its
+    deviations, and an optional measurement delay of ``delay_steps`` inner steps. It applies no force. Its
     randomness comes from ``simulation.seed`` (one stream per noise entry)."""
 
     position: float = spec(0.0, ge=0, doc="m (x, y, z)")
@@ -273,7 +275,9 @@ class Noise:
     load_angle: float = spec(0.0, ge=0, doc="rad (gamma_1, gamma_2)")
     velocity: float = spec(0.0, ge=0, doc="m/s")
     rate: float = spec(0.0, ge=0, doc="rad/s (all angular rates)")
-    delay_steps: int = spec(0, ge=0, le=1, doc="inner steps of measurement delay")
+    delay_steps: int = spec(
+        0, ge=0, le=MAX_DELAY_STEPS, doc="inner steps of measurement delay (the longest entry's)"
+    )
     type: str = spec("noise", choices=("noise",))
 
     def force(self, t: float, x=None) -> np.ndarray:

@@ -8,8 +8,11 @@
 #include "tiltrotor.h"
 #include "tr_gen_plant.h"
 
+/* The longest measurement delay in inner steps; tiltrotor.sim.scenario.MAX_DELAY_STEPS. */
+#define TR_SIM_MAX_DELAY 8
+
 typedef struct {
-    int n_steps, k0, n_sub, delay, have_prev;
+    int n_steps, k0, n_sub, delay, n_held; /* delay: inner steps (<= TR_SIM_MAX_DELAY) */
     double h, k_body, k_load;
     const double *p;           /* plant parameters */
     const double *ref;         /* n x 20: the reference at every step (row-major 4 x 5) */
@@ -18,7 +21,7 @@ typedef struct {
     const double *noise;       /* n x 20 summed measurement noise or NULL */
     const double *u_lo, *u_hi; /* the flown plant's actuator limits (4) */
     double tilt_max, load_max, pos_max[3];
-    double prev_meas[20];      /* delayed measurement (delay = 1) */
+    double held[20 * (TR_SIM_MAX_DELAY + 1)]; /* the last delay + 1 measurements, oldest first */
     double x[20];              /* state (in: at k0, out: at the last step flown) */
     /* logs, indexed by the global step k (outer logs by k / TR_RATIO) */
     double *log_x, *log_u, *log_d, *log_att, *log_ti, *log_tp;
@@ -28,6 +31,9 @@ typedef struct {
     double t_outer, t_inner, t_plant; /* wall seconds spent */
     int stop_k, stop_code;      /* where and why the loop stopped (code 0: all flown) */
 } tr_sim;
+
+/* The struct's size, checked against the ctypes declaration when the library loads. */
+int tr_sim_struct_size(void) { return (int)sizeof(tr_sim); }
 
 #define TR_SIM_UNSAFE 1
 #define TR_SIM_CONTROLLER 2
@@ -70,11 +76,15 @@ int tr_sim_run(tiltrotor_ctx *c, tr_sim *s) {
         const double *r = s->ref + 20 * i;
         for (int j = 0; j < 20; ++j) meas[j] = s->x[j] + (s->noise ? s->noise[20 * i + j] : 0.0);
         if (s->delay) {
-            double cur[20];
-            memcpy(cur, meas, sizeof cur);
-            if (s->have_prev) memcpy(meas, s->prev_meas, sizeof meas);
-            memcpy(s->prev_meas, cur, sizeof cur);
-            s->have_prev = 1;
+            /* the controller sees the measurement of step max(k0', k - delay): keep the last
+             * delay + 1 measurements, oldest first, and hand out the oldest */
+            if (s->n_held == s->delay + 1) {
+                memmove(s->held, s->held + 20, sizeof(double) * 20 * (size_t)s->delay);
+                s->n_held -= 1;
+            }
+            memcpy(s->held + 20 * s->n_held, meas, sizeof meas);
+            s->n_held += 1;
+            memcpy(meas, s->held, sizeof meas);
         }
         double t0 = now();
         if (k % TR_RATIO == 0) {

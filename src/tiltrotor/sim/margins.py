@@ -1,0 +1,684 @@
+"""Stability margins of the whole cascade, linearised at operating points (issue 20).
+
+The cascade is a periodic system: the plant is held for one inner period T_si, the inner loop acts
+every T_si, the outer loop every T_so = N T_si. :func:`linearize` takes, at an operating point
+(a flight flown to its steady state), the exact Jacobians of every component:
+
+- the plant: continuous Jacobians of the forward dynamics (CasADi), discretized with a zero-order
+  hold (matrix exponential), with an optional fractional delay at an input or at the sensor;
+- the inner loop: the compiled inner step (IOFL, dynamic extension, integrals) by central
+  differences in its measured state, its reference and its own state;
+- the attitude-reference shaper: its impulse response (it is linear and time invariant in the
+  command sequence), as a command-history FIR;
+- the outer loop: the built-in outer controller (tube MPC or a baseline planner) by central
+  differences with its constraints inactive (the plan is then affine in the state), in the
+  measured state, the applied input and its own state (the integrals, the command in flight and
+  the previous Delta Upsilon).
+
+:class:`LinearCascade` assembles them over one outer period (the monodromy matrix, whose spectral
+radius decides stability) and lifts the loop broken at the plant input to a linear time-invariant
+system of N-step blocks. A time-invariant complex gain perturbation of a channel is the repeated
+scalar delta I_N in the lifted domain, for which the structured singular value is the spectral
+radius, so the loop-at-a-time disk margin is exactly
+
+    alpha = 1 / sup_theta rho(S(e^{j theta}) - I / 2)        (balanced disk, skew 0)
+
+with S the lifted sensitivity; with N = 1 this is the ordinary disk margin (checked against
+python-control's ``disk_margins`` in the tests). All loops at once uses the unstructured bound
+1 / sup sigma_max(S - I/2), which is conservative. Delay margins are found directly: a delay is
+inserted (exactly, fractional part included) and the closed-loop spectral radius swept.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+import scipy.linalg
+
+from ..control.cascade import CascadeController, TubeMPCOuterLoop, make_shaper
+from ..control.config import ControllerConfig
+from ..control.design import ControllerDesign
+from ..control.outer import OuterController
+from ..model.dynamics import pack_parameters, symbolic_model
+from ..model.params import PlantParameters
+from .cascade import IncompleteRun, run_closed_loop
+from .references import SpeedProfile
+from .scenario import Scenario
+
+__all__ = [
+    "OperatingPoint",
+    "operating_points",
+    "LinearCascade",
+    "linearize",
+    "margins_at",
+    "run_margins",
+    "MARGIN_TARGETS",
+    "INPUT_NAMES",
+]
+
+INPUT_NAMES = ("f_R", "f_L", "tau_alpha_R", "tau_alpha_L")
+#: Acceptance of issue 20: delay margin [s] at every point; disk margins loop at a time at
+#: hover and at every point (gain [dB], phase [deg]).
+MARGIN_TARGETS = {
+    "delay_margin": 0.036,
+    "hover_gain_db": 6.0,
+    "hover_phase_deg": 35.0,
+    "gain_db": 4.0,
+    "phase_deg": 25.0,
+}
+SETTLE_SECONDS = 24.0  # flight to the steady state (a multiple of T_so)
+DELAY_SCAN = 0.12  # [s] longest delay the sweep looks at (10 inner steps)
+_FD = 1e-6
+
+
+@dataclass(frozen=True)
+class OperatingPoint:
+    """A steady state of the cascade: hover at ``position`` and ``yaw``, optionally cruising at
+    ``velocity`` [m/s] (after a C4 speed ramp), under a held ``force`` [N] on the vehicle, with
+    the flown vehicle's parameters scaled by ``plant`` (the controller keeps the nominal ones)."""
+
+    name: str
+    velocity: tuple[float, float] = (0.0, 0.0)
+    force: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    yaw: float = 0.0
+    plant: tuple[tuple[str, float], ...] = ()
+
+
+def operating_points(quick: bool = False) -> list[OperatingPoint]:
+    """Hover; cruise at 0.5, 1, 1.5 m/s along x and y; held 4 N along x, y, the diagonal and
+    +-z; yaw 90 deg (also with 4 N along its nose); rope 0.5 and 2 m; load 0.5 and 3 x."""
+    f, r2 = 4.0, 4.0 / math.sqrt(2.0)
+    pts = [OperatingPoint("hover")]
+    speeds = (1.0,) if quick else (0.5, 1.0, 1.5)
+    for v in speeds:
+        pts.append(OperatingPoint(f"cruise x {v:g} m/s", velocity=(v, 0.0)))
+        pts.append(OperatingPoint(f"cruise y {v:g} m/s", velocity=(0.0, v)))
+    forces = {"+x": (f, 0, 0), "+y": (0, f, 0), "diagonal": (r2, r2, 0)}
+    forces |= {"+z": (0, 0, f), "-z": (0, 0, -f)}
+    if quick:
+        forces = {k: forces[k] for k in ("+x", "-z")}
+    for k, v in forces.items():
+        pts.append(OperatingPoint(f"held {k} {f:g} N", force=tuple(float(c) for c in v)))
+    pts.append(OperatingPoint("yaw 90 deg", yaw=math.pi / 2))
+    if not quick:
+        pts.append(OperatingPoint("yaw 90 deg, held +y 4 N", force=(0.0, f, 0.0), yaw=math.pi / 2))
+        for key, vals in (("geometry.rope_length", (0.5, 2.0)), ("mass.load", (0.5, 3.0))):
+            for s in vals:
+                pts.append(OperatingPoint(f"{key} x{s:g}", plant=((key, s),)))
+    return pts
+
+
+class _Cruise:
+    """Reference: hover, then a C4 speed ramp to ``velocity`` held for ever (yaw fixed)."""
+
+    def __init__(self, velocity, yaw: float, duration: float, altitude: float = 1.0):
+        self.v = np.asarray(velocity, dtype=float)
+        speed = float(np.hypot(*self.v))
+        self.dir = self.v / speed if speed > 0 else np.zeros(2)
+        self.profile = SpeedProfile(length=1e6, speed=max(speed, 1e-9), ramp=3.0, start=1.0)
+        self.yaw, self.altitude, self.duration = yaw, altitude, duration
+
+    def __call__(self, t: float) -> np.ndarray:
+        ref = np.zeros((4, 5))
+        if np.any(self.dir):
+            s = self.profile.jet(t)
+            ref[0], ref[1] = self.dir[0] * s, self.dir[1] * s
+        ref[2, 0], ref[3, 0] = self.altitude, self.yaw
+        return ref
+
+
+class _HeldForce:
+    """A constant force on the vehicle from t = 0.5 s on, ramped over 0.3 s (C4 smooth step)."""
+
+    def __init__(self, force):
+        from ..control.shaping import smooth_step
+
+        self.f = np.asarray(force, dtype=float)
+        self._s = smooth_step
+
+    def force(self, t, x=None) -> np.ndarray:
+        return self.f * self._s(t, 0.5, 0.3, 1)[0]
+
+
+# ----------------------------------------------------------------------------- Jacobians
+
+
+def _central(fun, x0: np.ndarray, n_out: int) -> np.ndarray:
+    """Central-difference Jacobian (n_out, x0.size) of fun at x0, step scaled per entry."""
+    J = np.empty((n_out, x0.size))
+    for i in range(x0.size):
+        h = _FD * max(1.0, abs(x0[i]))
+        xp, xm = x0.copy(), x0.copy()
+        xp[i] += h
+        xm[i] -= h
+        J[:, i] = (fun(xp) - fun(xm)) / (2 * h)
+    return J
+
+
+@functools.cache
+def _jacobian_function() -> ca.Function:
+    m = symbolic_model()
+    jac = [ca.jacobian(m.xdot, m.state), ca.jacobian(m.xdot, m.u)]
+    return ca.Function("plant_jacobians", [m.state, m.u, m.d, m.p], jac)
+
+
+def _plant_jacobians(params: PlantParameters, x, u, d):
+    """Continuous-time A (20, 20), B (20, 4) of the forward dynamics at (x, u, d)."""
+    A, B = _jacobian_function()(x, u, d, pack_parameters(params))
+    return np.array(A), np.array(B)
+
+
+def _zoh(Ac: np.ndarray, Bc: np.ndarray, T: float) -> tuple[np.ndarray, np.ndarray]:
+    """Exact zero-order-hold discretization over T (T = 0 gives I, 0)."""
+    n, m = Bc.shape
+    M = np.zeros((n + m, n + m))
+    M[:n, :n], M[:n, n:] = Ac * T, Bc * T
+    E = scipy.linalg.expm(M)
+    return E[:n, :n], E[:n, n:]
+
+
+def _shaper_fir(config: ControllerConfig, n_max: int = 400) -> np.ndarray:
+    """Impulse response H (n, 5) of one channel of the shaper: the reference row [r, r', ...]
+    seen at step k is sum_i H[i] c_{k-1-i} for the command sequence c."""
+    sh = make_shaper(config)
+    sh.reset(np.zeros(2))
+    rows = []
+    for k in range(n_max):
+        rows.append(sh.step(np.array([1.0 if k == 0 else 0.0, 0.0]))[0].copy())
+        if k > 30 and np.abs(np.array(rows[-20:])).max() < 1e-13:
+            break
+    H = np.array(rows)
+    last = np.flatnonzero(np.abs(H).max(axis=1) > 1e-13)
+    return H[: last[-1] + 1] if last.size else H[:1]
+
+
+@dataclass
+class LinearCascade:
+    """The cascade linearised at one operating point (see the module docstring).
+
+    Attributes (shapes): ``Ac``, ``Bc`` (20, 20), (20, 4) the plant; ``Jx``, ``Jr``, ``Js``
+    (16, 20), (16, 20), (16, 12) the inner step's [u; s_next] in the measured state, the
+    reference (rows z, phi, theta, psi x 5 derivatives) and its state; ``Ox``, ``Ou``, ``Oo``
+    (8, 20), (8, 4), (8, 6) the outer step's [command; outer state] in the measured state, the
+    applied input and its state; ``H`` (n_h, 5) the shaper's FIR; ``ratio`` = T_so / T_si.
+    """
+
+    Ac: np.ndarray
+    Bc: np.ndarray
+    Jx: np.ndarray
+    Jr: np.ndarray
+    Js: np.ndarray
+    Ox: np.ndarray
+    Ou: np.ndarray
+    Oo: np.ndarray
+    H: np.ndarray
+    Ts: float
+    ratio: int
+
+    # layout of the loop state: x (20) | s (12) | command history (2 n_h) | outer (6)
+    @property
+    def n_h(self) -> int:
+        return self.H.shape[0]
+
+    @property
+    def n(self) -> int:
+        return 20 + 12 + 2 * self.n_h + 6
+
+    def _maps(self):
+        """Rows giving, from the loop state Z (and the measured state y), the inner input u,
+        the next inner state, the shaper reference and the outer outputs."""
+        n, nh = self.n, self.n_h
+        ic = 32  # command history: c_{k-1-i} for channel ch at ic + 2 i + ch
+        io = 32 + 2 * nh
+        # reference (20 = 4 outputs x 5) from the history: rows phi (5..9), theta (10..14)
+        Rz = np.zeros((20, n))
+        for ch, row in ((0, 5), (1, 10)):
+            for i in range(nh):
+                Rz[row : row + 5, ic + 2 * i + ch] = self.H[i]
+        return ic, io, Rz
+
+    def _step_maps(self, outer_step: bool):
+        cache = self.__dict__.setdefault("_maps_cache", {})
+        if outer_step not in cache:
+            cache[outer_step] = self.step_maps(outer_step)
+        return cache[outer_step]
+
+    def step_maps(self, outer_step: bool):
+        """(My, Mz): the affine maps [u; Z_next] = My y + Mz Z of one inner step, with y the
+        measured state, before the plant update (the x block of Z_next is left zero here)."""
+        n, nh = self.n, self.n_h
+        ic, io, Rz = self._maps()
+        # the command c_k: the outer output on outer steps, else the one held (c_{k-1})
+        Cy = np.zeros((2, 20))
+        Cz = np.zeros((2, n))
+        Oy = np.zeros((6, 20))
+        Oz = np.zeros((6, n))
+        if outer_step:
+            Cy[:] = self.Ox[0:2]
+            Cz[:, 20 + 8 : 20 + 12] = self.Ou[0:2]  # the input held = inner state s[8:12]
+            Cz[:, io : io + 6] = self.Oo[0:2]
+            Oy[:] = self.Ox[2:8]
+            Oz[:, 20 + 8 : 20 + 12] = self.Ou[2:8]
+            Oz[:, io : io + 6] = self.Oo[2:8]
+        else:
+            Cz[:, ic : ic + 2] = np.eye(2)
+            Oz[:, io : io + 6] = np.eye(6)
+        # inner step: [u; s_next] = Jx y + Jr ref + Js s, ref from the history (before the step)
+        Iy = self.Jx
+        Iz = self.Jr @ Rz
+        Iz[:, 20:32] += self.Js
+        My = np.zeros((4 + n, 20))
+        Mz = np.zeros((4 + n, n))
+        My[0:4], Mz[0:4] = Iy[0:4], Iz[0:4]
+        My[4 + 20 : 4 + 32], Mz[4 + 20 : 4 + 32] = Iy[4:16], Iz[4:16]
+        # history shifts: c_k enters at the front
+        My[4 + ic : 4 + ic + 2], Mz[4 + ic : 4 + ic + 2] = Cy, Cz
+        for i in range(1, nh):
+            Mz[4 + ic + 2 * i : 4 + ic + 2 * i + 2, ic + 2 * (i - 1) : ic + 2 * i] = np.eye(2)
+        My[4 + io : 4 + io + 6], Mz[4 + io : 4 + io + 6] = Oy, Oz
+        return My, Mz
+
+    def periodic_system(
+        self,
+        breaks: tuple[int, ...] = (),
+        meas_delay: float = 0.0,
+        input_delay: tuple[int, float] | None = None,
+        input_gain: tuple[int, float] | None = None,
+    ):
+        """Per-step matrices (A_p, B_p, C_p), p = 0..ratio-1, of the augmented loop state.
+
+        ``breaks``: plant-input channels opened (the plant receives w there, C_p Z is what the
+        controller commands on them; closing w = C Z is the nominal loop). ``meas_delay`` [s]:
+        the controller measures x(t - delay); ``input_delay`` = (channel, seconds): that plant
+        input is delayed; ``input_gain`` = (channel, k): it is multiplied by k.
+        """
+        T = self.Ts
+        n = self.n
+        Ad, Bd = _zoh(self.Ac, self.Bc, T)
+        # ---- measurement delay: y_k = x(t_k - tau), tau = m T + frac
+        m_s, fr_s = _split(meas_delay, T)
+        n_xb = (m_s + (1 if fr_s > 0 else 0)) if meas_delay > 0 else 0  # buffered past x
+        n_ub_s = n_xb if fr_s > 0 else 0  # buffered past u (all 4) for the fractional part
+        # ---- input delay on one channel: u_i(t - tau)
+        ch_d, tau_d = input_delay if input_delay is not None else (None, 0.0)
+        m_d, fr_d = _split(tau_d, T)
+        n_ub_d = (m_d + (1 if fr_d > 0 else 0)) if ch_d is not None and tau_d > 0 else 0
+        N = n + 20 * n_xb + 4 * n_ub_s + n_ub_d
+        ox, ous, oud = n, n + 20 * n_xb, n + 20 * n_xb + 4 * n_ub_s
+        # measured state y as rows over the augmented state
+        Y = np.zeros((20, N))
+        if meas_delay <= 0:
+            Y[:, 0:20] = np.eye(20)
+        elif fr_s == 0:
+            Y[:, ox + 20 * (m_s - 1) : ox + 20 * m_s] = np.eye(20)  # x_{k-m}
+        else:
+            Af, Bf = _zoh(self.Ac, self.Bc, T - fr_s)
+            j = m_s  # x_{k-m-1} sits at buffer slot m (0: x_{k-1})
+            Y[:, ox + 20 * j : ox + 20 * (j + 1)] = Af
+            Y[:, ous + 4 * j : ous + 4 * (j + 1)] = Bf
+        if ch_d is not None and tau_d > 0:
+            Ad_a, Bd_a = _zoh(self.Ac, self.Bc, fr_d)  # the old value for the first fr_d
+            A_b, Bd_b = _zoh(self.Ac, self.Bc, T - fr_d)
+            b_old = A_b @ Bd_a[:, ch_d]
+            b_new = Bd_b[:, ch_d]
+        mats = []
+        nb = len(breaks)
+        for outer_step in (True, False):  # step 0 of the period, then the others
+            My, Mz = self._step_maps(outer_step)
+            U = np.zeros((4, N))  # the controller's u_k over the augmented state
+            U[:, :] = My[0:4] @ Y
+            U[:, :n] += Mz[0:4]
+            A = np.zeros((N, N))
+            A[20:n] = My[4 + 20 :] @ Y
+            A[20:n, :n] += Mz[4 + 20 :]
+            B = np.zeros((N, nb))
+            # the plant input actually applied on each channel: u_k, w, delayed or scaled
+            Upl = U.copy()
+            Upl[list(breaks)] = 0.0
+            if input_gain is not None:
+                Upl[input_gain[0]] *= input_gain[1]
+            A[0:20, 0:20] = Ad
+            if ch_d is not None and tau_d > 0:
+                Upl_d = Upl.copy()
+                Upl_d[ch_d] = 0.0
+                A[0:20] += Bd @ Upl_d
+                # u_i(k - m) held for the last T - fr, u_i(k - m - 1) for the first fr
+                src_new = U[ch_d] if m_d == 0 else _unit(N, oud + m_d - 1)
+                src_old = _unit(N, oud + m_d) if fr_d > 0 else np.zeros(N)
+                if fr_d == 0:
+                    A[0:20] += np.outer(Bd[:, ch_d], src_new)
+                else:
+                    A[0:20] += np.outer(b_new, src_new) + np.outer(b_old, src_old)
+                # shift the channel's buffer: slot 0 <- u_i(k)
+                if n_ub_d:
+                    A[oud] = U[ch_d]
+                    for i in range(1, n_ub_d):
+                        A[oud + i, oud + i - 1] = 1.0
+            else:
+                A[0:20] += Bd @ Upl
+            for j, ch in enumerate(breaks):
+                B[0:20, j] = Bd[:, ch]
+            # measurement buffers: x_{k}, u_k (applied) enter slot 0
+            if n_xb:
+                A[ox : ox + 20, 0:20] = np.eye(20)
+                for i in range(1, n_xb):
+                    A[ox + 20 * i : ox + 20 * (i + 1), ox + 20 * (i - 1) : ox + 20 * i] = np.eye(20)
+            if n_ub_s:
+                A[ous : ous + 4] = Upl
+                for j, ch in enumerate(breaks):
+                    B[ous + ch, j] = 1.0
+                for i in range(1, n_ub_s):
+                    A[ous + 4 * i : ous + 4 * (i + 1), ous + 4 * (i - 1) : ous + 4 * i] = np.eye(4)
+            C = U[list(breaks)] if nb else np.zeros((0, N))
+            mats.append((A, B, C))
+        return [mats[0]] + [mats[1]] * (self.ratio - 1)
+
+    def monodromy(self, **kw) -> np.ndarray:
+        """The closed-loop state transition over one outer period."""
+        mats = self.periodic_system(**kw)
+        (A0, B0, C0), (A1, B1, C1) = mats[0], mats[-1]
+        rest = np.linalg.matrix_power(A1 + B1 @ C1, self.ratio - 1)
+        return rest @ (A0 + B0 @ C0)
+
+    def spectral_radius(self, **kw) -> float:
+        return float(np.abs(np.linalg.eigvals(self.monodromy(**kw))).max())
+
+    def lifted_loop(self, breaks: tuple[int, ...]):
+        """(Phi, Gamma, Psi, D): the open loop lifted over one outer period, from the block of
+        plant inputs w on ``breaks`` (ratio x len(breaks)) to the controller's commands on them."""
+        mats = self.periodic_system(breaks=breaks)
+        N = mats[0][0].shape[0]
+        nb, r = len(breaks), self.ratio
+        Phi = np.eye(N)
+        Gam = np.zeros((N, nb * r))
+        Psi = np.zeros((nb * r, N))
+        D = np.zeros((nb * r, nb * r))
+        for p, (A, B, C) in enumerate(mats):
+            Psi[p * nb : (p + 1) * nb] = C @ Phi
+            D[p * nb : (p + 1) * nb] = C @ Gam
+            Gam = A @ Gam
+            Gam[:, p * nb : (p + 1) * nb] += B
+            Phi = A @ Phi
+        return Phi, Gam, Psi, D
+
+    def disk_margin(self, breaks: tuple[int, ...], n_freq: int = 600) -> dict:
+        """Balanced disk margin of the loop broken at ``breaks`` (see the module docstring):
+        exact for one channel (repeated scalar), the unstructured bound for several."""
+        Phi, Gam, Psi, D = self.lifted_loop(breaks)
+        m = D.shape[0]
+        I = np.eye(m)
+        thetas = np.concatenate(
+            [
+                np.logspace(-4, 0, n_freq // 2) * math.pi,
+                np.linspace(1e-3, 1.0, n_freq // 2) * math.pi,
+            ]
+        )
+        worst, w_at = 0.0, 0.0
+        N = Phi.shape[0]
+        for th in thetas:
+            z = np.exp(1j * th)
+            G = Psi @ np.linalg.solve(z * np.eye(N) - Phi, Gam) + D
+            S = np.linalg.inv(I - G)  # positive feedback w = G w: S = (I + L)^-1 with L = -G
+            M = S - 0.5 * I
+            val = np.abs(np.linalg.eigvals(M)).max() if len(breaks) == 1 else np.linalg.norm(M, 2)
+            if val > worst:
+                worst, w_at = val, th / (self.ratio * self.Ts)
+        alpha = 1.0 / worst
+        return _disk(alpha) | {"frequency": w_at}
+
+    def delay_margin(self, channel: int | None = None, step: float = 0.006) -> float:
+        """Smallest delay [s] (up to DELAY_SCAN) at which the loop is unstable: at plant input
+        ``channel``, or at the sensor (all measured states) when None. inf if none is found."""
+
+        def unstable(tau: float) -> bool:
+            kw = {"meas_delay": tau} if channel is None else {"input_delay": (channel, tau)}
+            return self.spectral_radius(**kw) >= 1.0
+
+        lo = 0.0
+        for tau in np.arange(step, DELAY_SCAN + 1e-12, step):
+            if unstable(float(tau)):
+                hi = float(tau)
+                for _ in range(6):
+                    mid = 0.5 * (lo + hi)
+                    lo, hi = (mid, hi) if not unstable(mid) else (lo, mid)
+                return 0.5 * (lo + hi)
+            lo = float(tau)
+        return math.inf
+
+    def modes(self, k: int = 4):
+        """The k slowest-decaying closed-loop modes: (|lambda| per outer period, frequency [Hz],
+        the 5 plant coordinates with the largest share of the eigenvector)."""
+        from ..model import Q_NAMES
+
+        w, V = np.linalg.eig(self.monodromy())
+        order = np.argsort(-np.abs(w))
+        out = []
+        To = self.ratio * self.Ts
+        for i in order[:k]:
+            v = np.abs(V[:20, i])
+            v = v / max(v.max(), 1e-300)
+            names = [Q_NAMES[j % 10] + ("" if j < 10 else "_dot") for j in np.argsort(-v)[:5]]
+            out.append((float(abs(w[i])), float(abs(np.angle(w[i])) / (2 * math.pi * To)), names))
+        return out
+
+
+def _unit(n: int, i: int) -> np.ndarray:
+    e = np.zeros(n)
+    e[i] = 1.0
+    return e
+
+
+def _split(tau: float, T: float) -> tuple[int, float]:
+    """tau = m T + frac with 0 <= frac < T (frac rounded to 0 within 1e-12 T)."""
+    m = int(math.floor(tau / T + 1e-12))
+    fr = tau - m * T
+    if fr < 1e-12 * T:
+        fr = 0.0
+    return m, fr
+
+
+def _disk(alpha: float) -> dict:
+    """Gain [dB] and phase [deg] margins of the balanced disk of size alpha."""
+    a = alpha / 2
+    gain = math.inf if a >= 1 else 20 * math.log10((1 + a) / (1 - a))
+    return {"alpha": alpha, "gain_db": gain, "phase_deg": math.degrees(2 * math.atan(a))}
+
+
+# ------------------------------------------------------------------------- linearisation
+
+
+def _scenario(base: Scenario, duration: float) -> Scenario:
+    data = base.to_dict()
+    data["simulation"]["duration"] = duration
+    data["disturbance"] = []
+    data["plant"] = {}
+    data["initial"] = {"position": [0.0, 0.0, 0.0], "load_angles": [0.0, 0.0]}
+    from .._config import from_table
+
+    return from_table(Scenario, data)
+
+
+def linearize(
+    point: OperatingPoint,
+    base: Scenario,
+    config: ControllerConfig,
+    params: PlantParameters,
+    design: ControllerDesign,
+) -> tuple[LinearCascade, dict]:
+    """Fly to the steady state of ``point`` (Python loop, the reference implementation) and
+    linearise the cascade there. Returns the linear model and facts about the point."""
+    ratio = config.inner_steps_per_outer
+    To = config.outer.Ts
+    duration = math.ceil(SETTLE_SECONDS / To) * To
+    sc = _scenario(base, duration)
+    if point.plant:
+        sc = dataclasses.replace(sc, plant=dict(point.plant))
+    ref = _Cruise(point.velocity, point.yaw, duration)
+    dist = _HeldForce(point.force)
+    lost = ""
+    for _ in range(4):
+        ctrl = CascadeController(params, design, config)
+        if type(ctrl.outer) is not TubeMPCOuterLoop or not isinstance(
+            ctrl.outer.controller, OuterController
+        ):
+            raise TypeError("margins: only the built-in outer loop can be linearised")
+        try:
+            res = run_closed_loop(
+                sc, config, params, reference=ref, disturbance=dist, controller=ctrl,
+                design=design, loop="python",
+            )  # fmt: skip
+            break
+        except IncompleteRun as exc:
+            # an unstable loop: linearise at a state reached before it ran away (at 60 % of
+            # the time it took), where the flight was still near the equilibrium
+            lost = str(exc)
+            t_lost = float(exc.results.arrays["t"][-1])
+            duration = max(To, math.floor(0.6 * t_lost / To) * To)
+            sc = dataclasses.replace(
+                sc, simulation=dataclasses.replace(sc.simulation, duration=duration)
+            )
+    a = res.arrays
+    x = a["x"][-1].copy()
+    t_end = float(a["t"][-1])
+    u_applied = ctrl.inner.u
+    plant_params = params.scaled(dict(point.plant)) if point.plant else params
+    d6 = np.concatenate([dist.force(t_end), np.zeros(3)])
+    Ac, Bc = _plant_jacobians(plant_params, x, u_applied, d6)
+    # the inner step at (x, ref, s)
+    inner = ctrl.inner
+    r_now = ref(t_end)
+    fr = ctrl.shaper.state.copy()
+    r20 = np.empty((4, 5))
+    r20[0], r20[1], r20[2], r20[3] = r_now[2], fr[0], fr[1], r_now[3]
+    s0 = inner._s.copy()
+    z0 = np.concatenate([x, r20.ravel(), s0])
+
+    def inner_fun(z):
+        u, s_next, _ = inner._step(z[0:20], z[20:40], z[40:52], inner._K, inner._c)
+        return np.concatenate([np.asarray(u).ravel(), np.asarray(s_next).ravel()])
+
+    J = _central(inner_fun, z0, 16)
+    # the outer step at (x, u, its state)
+    oc = ctrl.outer.controller
+    planar = r_now[0:2, 0:3]
+    o0 = np.concatenate(
+        [oc.integral, oc._ups_prev if oc._ups_prev is not None else np.zeros(2), oc._dups_prev]
+    )
+    y0 = np.concatenate([x, u_applied, o0])
+    saved = (
+        oc.integral.copy(),
+        None if oc._ups_prev is None else oc._ups_prev.copy(),
+        oc._dups_prev.copy(),
+    )
+
+    def outer_fun(y):
+        oc.integral, oc._ups_prev, oc._dups_prev = y[24:26].copy(), y[26:28].copy(), y[28:30].copy()
+        out = oc.step(y[0:20], planar, y[20:24])
+        return np.concatenate([[out.phi_d, out.theta_d], oc.integral, oc._ups_prev, oc._dups_prev])
+
+    base_out = outer_fun(y0)
+    active = int(oc.mpc.rate_dropped) + int(bool(oc.step(x, planar, u_applied).solution.n_active))
+    O = _central(outer_fun, y0, 8)
+    oc.integral, oc._ups_prev, oc._dups_prev = saved
+    lin = LinearCascade(
+        Ac=Ac,
+        Bc=Bc,
+        Jx=J[:, 0:20],
+        Jr=J[:, 20:40],
+        Js=J[:, 40:52],
+        Ox=O[:, 0:20],
+        Ou=O[:, 20:24],
+        Oo=O[:, 24:30],
+        H=_shaper_fir(config),
+        Ts=config.inner.Ts,
+        ratio=ratio,
+    )
+    facts = {
+        "lost": lost,
+        "linearized_at": t_end,
+        "theta": float(x[4]),
+        "phi": float(x[3]),
+        "command": base_out[0:2].tolist(),
+        "constraints_active": bool(active),
+        "position_error": float(np.linalg.norm(x[0:3] - r_now[0:3, 0])),
+    }
+    return lin, facts
+
+
+def margins_at(lin: LinearCascade) -> dict:
+    """Spectral radius, disk margins (loop at a time and all at once) and delay margins."""
+    rho = lin.spectral_radius()
+    out = {
+        "spectral_radius": rho,
+        "spectral_radius_per_inner_step": rho ** (1.0 / lin.ratio),
+        "stable": rho < 1.0,
+        "loops": {},
+    }
+    out["slowest_modes"] = lin.modes()
+    if rho >= 1.0:  # margins of an unstable loop mean nothing: all zero
+        zero = {"alpha": 0.0, "gain_db": 0.0, "phase_deg": 0.0, "frequency": math.nan}
+        out["loops"] = {name: zero | {"delay_margin": 0.0} for name in INPUT_NAMES}
+        out["all_loops"] = zero
+        out["sensor_delay_margin"] = 0.0
+        return out
+    for i, name in enumerate(INPUT_NAMES):
+        dm = lin.disk_margin((i,))
+        out["loops"][name] = dm | {"delay_margin": lin.delay_margin(i)}
+    out["all_loops"] = lin.disk_margin(tuple(range(4)))
+    out["sensor_delay_margin"] = lin.delay_margin(None)
+    return out
+
+
+def run_margins(
+    base: Scenario,
+    config: ControllerConfig,
+    params: PlantParameters,
+    design: ControllerDesign,
+    quick: bool = False,
+    progress: bool = False,
+) -> dict:
+    """Margins at every operating point of :func:`operating_points` and the verdict against
+    :data:`MARGIN_TARGETS` (delay margins at the sensor and at every plant input; disk margins
+    loop at a time)."""
+    pts = operating_points(quick)
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(pts), unit="point", desc="margins")
+    rows = []
+    tg = MARGIN_TARGETS
+    try:
+        for p in pts:
+            lin, facts = linearize(p, base, config, params, design)
+            m = margins_at(lin)
+            hover = p.name == "hover"
+            g_min = tg["hover_gain_db"] if hover else tg["gain_db"]
+            ph_min = tg["hover_phase_deg"] if hover else tg["phase_deg"]
+            loops = m["loops"].values()
+            delay = min([m["sensor_delay_margin"]] + [v["delay_margin"] for v in loops])
+            m["min_delay_margin"] = delay
+            m["meets_targets"] = bool(
+                m["stable"]
+                and delay >= tg["delay_margin"]
+                and all(v["gain_db"] >= g_min and v["phase_deg"] >= ph_min for v in loops)
+            )
+            rows.append({"point": dataclasses.asdict(p)} | facts | m)
+            if bar is not None:
+                bar.update(1)
+    finally:
+        if bar is not None:
+            bar.close()
+    return {
+        "points": rows,
+        "targets": dict(tg),
+        "all_meet_targets": all(r["meets_targets"] for r in rows),
+        "method": "exact Jacobians at each steady state; lifted periodic loop (outer period); "
+        "disk margins loop at a time (repeated-scalar mu = spectral radius), all loops at once "
+        "(unstructured bound); delay margins by a closed-loop eigenvalue sweep",
+    }
