@@ -1,0 +1,141 @@
+"""Margins of the linearised cascade (issue 20): the lifted disk margin and the delay sweep
+against python-control on a loop that is time invariant; the held nose-axis push the yaw
+bandwidth fixed; measurement delays of several steps in both loops."""
+
+import dataclasses
+import math
+
+import control
+import numpy as np
+import pytest
+
+from tiltrotor.sim import load_scenario, run_closed_loop
+from tiltrotor.sim.margins import LinearCascade, OperatingPoint, linearize, margins_at
+
+
+@pytest.fixture(scope="module")
+def hover_lin(design):
+    lin, facts = linearize(
+        OperatingPoint("hover"), load_scenario(), design.config, design.params, design
+    )
+    assert not facts["lost"] and not facts["constraints_active"]
+    return lin
+
+
+def _inner_only(lin: LinearCascade) -> LinearCascade:
+    """The inner loop alone: the outer loop frozen (no feedback), every step alike (LTI). The
+    horizontal position is then free (a double integrator at z = 1); a little damping on it
+    makes the closed loop asymptotically stable, as a margin needs."""
+    z = np.zeros_like
+    Ac = lin.Ac.copy()
+    for i in (0, 1):
+        Ac[i, i] -= 0.5
+        Ac[10 + i, 10 + i] -= 1.0
+    return dataclasses.replace(lin, Ac=Ac, Ox=z(lin.Ox), Ou=z(lin.Ou), Oo=z(lin.Oo), ratio=1)
+
+
+def _siso_loop(lin: LinearCascade, channel: int) -> control.StateSpace:
+    """L = -G of the loop broken at one plant input (negative-feedback convention)."""
+    Phi, Gam, Psi, D = lin.lifted_loop((channel,))
+    return control.ss(Phi, Gam, -Psi, -D, dt=lin.Ts)
+
+
+@pytest.mark.parametrize("channel", [0, 2])
+def test_disk_margin_equals_python_control_on_a_time_invariant_loop(hover_lin, channel):
+    lin = _inner_only(hover_lin)
+    assert lin.spectral_radius() < 1
+    ours = lin.disk_margin((channel,), n_freq=2000)
+    omega = np.linspace(1e-3, math.pi / lin.Ts, 4000)
+    dm, dgm, dpm = control.disk_margins(_siso_loop(lin, channel), omega, skew=0.0)
+    assert ours["alpha"] == pytest.approx(float(dm), rel=2e-3)
+    assert ours["phase_deg"] == pytest.approx(float(dpm), rel=2e-3)
+
+
+@pytest.mark.parametrize("channel", [2, 3])
+def test_delay_sweep_agrees_with_the_phase_margin(hover_lin, channel):
+    """The first integer delay that destabilises the closed loop (eigenvalue sweep) is the one
+    the frequency response predicts: ceil(PM / (w_c T)) over every gain crossover."""
+    lin = _inner_only(hover_lin)
+    L = _siso_loop(lin, channel)
+    _, pm, _, _, wc, _ = control.stability_margins(L, returnall=True, method="frd")
+    pm, wc = np.atleast_1d(pm), np.atleast_1d(wc)
+    keep = np.isfinite(pm) & (wc > 0)
+    # delay margin [s] from the Bode plot: the phase lag that brings a crossover onto -180 deg
+    tau = np.min(np.radians(np.mod(pm[keep], 360.0)) / wc[keep])
+    m_pred = math.floor(tau / lin.Ts) + 1  # the first whole number of steps beyond it
+    for m in range(1, m_pred):
+        assert lin.spectral_radius(input_delay=(channel, m * lin.Ts)) < 1
+    assert lin.spectral_radius(input_delay=(channel, m_pred * lin.Ts)) >= 1
+    # the continuous sweep brackets it too
+    dm = lin.delay_margin(channel, step=0.001)
+    assert (m_pred - 1) * lin.Ts <= dm <= m_pred * lin.Ts + 1e-3
+
+
+def test_gain_margin_of_the_disk_is_respected_by_a_real_gain(hover_lin):
+    """The disk margin guarantees stability for every gain inside it (a property of any disk
+    margin): checked on the lifted periodic loop with a real gain on one channel."""
+    m = hover_lin.disk_margin((2,))
+    a = m["alpha"] / 2
+    for k in ((1 - a) / (1 + a) * 1.01, (1 + a) / (1 - a) * 0.99):
+        assert hover_lin.spectral_radius(input_gain=(2, k)) < 1
+
+
+def test_held_nose_axis_push_is_stable_and_flies(design):
+    """Issue 20: with the yaw at 4 rad/s a held 4 N push along the nose was lost (a 0.49 Hz
+    load-swing/yaw mode); the shipped design is stable there and flies a minute."""
+    lin, facts = linearize(
+        OperatingPoint("held +x", force=(4.0, 0.0, 0.0)),
+        load_scenario(),
+        design.config,
+        design.params,
+        design,
+    )
+    assert not facts["lost"]
+    assert facts["theta"] < -0.1  # the body leans into the push
+    assert lin.spectral_radius() < 0.97
+    from tiltrotor.sim.envelope import margin_cases, run_case
+
+    for case in margin_cases(load_scenario(), quick=True):
+        if case.kind == "held":
+            row = run_case(case, design.config, design.params, design)
+            assert row["recovered"], row
+
+
+def test_margins_report_the_unstable_loop_as_zero(hover_lin):
+    unstable = dataclasses.replace(hover_lin, Jx=hover_lin.Jx * 3.0)
+    m = margins_at(unstable)
+    assert not m["stable"] and m["sensor_delay_margin"] == 0.0
+
+
+@pytest.mark.parametrize("steps", [2, 3])
+def test_loops_agree_with_a_multi_step_delay(steps):
+    sc = load_scenario("paper").shortened(2.0)
+    noise = {"type": "noise", "position": 0.002, "rate": 0.01, "delay_steps": steps}
+    data = sc.to_dict()
+    data["disturbance"] = list(data["disturbance"]) + [noise]
+    from tiltrotor._config import from_table
+    from tiltrotor.sim.cascade import IncompleteRun
+    from tiltrotor.sim.scenario import Scenario
+
+    sc = from_table(Scenario, data)
+    out = []
+    for loop in ("compiled", "python"):
+        try:
+            r = run_closed_loop(sc, loop=loop)
+        except IncompleteRun as exc:  # a delay the cascade cannot take: the same loss
+            r = exc.results
+        out.append(r)
+    a, b = (r.dataset.x.values for r in out)
+    assert a.shape == b.shape
+    np.testing.assert_allclose(a, b, rtol=0, atol=1e-9)
+    assert out[0].meta["loop"] == "compiled"
+
+
+def test_sensor_delays_by_whole_steps():
+    from tiltrotor.sim.cascade import _Sensor
+    from tiltrotor.sim.scenario import Noise
+
+    s = _Sensor([Noise(delay_steps=3)], np.random.SeedSequence(0).spawn(1))
+    xs = [np.full(20, float(k)) for k in range(6)]
+    seen = [s(x)[0] for x in xs]
+    assert seen == [0.0, 0.0, 0.0, 0.0, 1.0, 2.0]  # the first one until three are older
