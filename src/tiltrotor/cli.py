@@ -407,6 +407,11 @@ def _cmd_margins(args) -> int:
             f"{r['point']['name']:<30} {r['spectral_radius']:6.3f} "
             f"{r['sensor_delay_margin'] * 1e3:9.1f} {loops}  {mark}"
         )
+    for r in res["points"]:
+        groups = r.get("sensor_delay_margin_by_group")
+        if groups:
+            parts = ", ".join(f"{g} {v * 1e3:.0f}" for g, v in groups.items())
+            print(f"{r['point']['name']}: sensor delay margin [ms] with one group delayed: {parts}")
     t = res["targets"]
     print(
         f"targets: delay margin >= {t['delay_margin'] * 1e3:g} ms; disk margins loop at a time >= "

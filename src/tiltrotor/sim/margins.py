@@ -59,9 +59,21 @@ __all__ = [
     "run_margins",
     "MARGIN_TARGETS",
     "INPUT_NAMES",
+    "STATE_GROUPS",
 ]
 
 INPUT_NAMES = ("f_R", "f_L", "tau_alpha_R", "tau_alpha_L")
+#: Groups of measured states whose delay alone is swept at hover (which latency matters).
+STATE_GROUPS = {
+    "position": (0, 1, 2),
+    "attitude": (3, 4, 5),
+    "tilt": (6, 7),
+    "load angles": (8, 9),
+    "velocity": (10, 11, 12),
+    "body rates": (13, 14, 15),
+    "tilt rates": (16, 17),
+    "load rates": (18, 19),
+}
 #: Acceptance of issue 20: delay margin [s] at every point; disk margins loop at a time at
 #: hover and at every point (gain [dB], phase [deg]).
 MARGIN_TARGETS = {
@@ -289,13 +301,16 @@ class LinearCascade:
         meas_delay: float = 0.0,
         input_delay: tuple[int, float] | None = None,
         input_gain: tuple[int, float] | None = None,
+        delayed_states=None,
     ):
         """Per-step matrices (A_p, B_p, C_p), p = 0..ratio-1, of the augmented loop state.
 
         ``breaks``: plant-input channels opened (the plant receives w there, C_p Z is what the
         controller commands on them; closing w = C Z is the nominal loop). ``meas_delay`` [s]:
         the controller measures x(t - delay); ``input_delay`` = (channel, seconds): that plant
-        input is delayed; ``input_gain`` = (channel, k): it is multiplied by k.
+        input is delayed; ``input_gain`` = (channel, k): it is multiplied by k;
+        ``delayed_states``: indices of the measured states the sensor delay applies to (all 20
+        when None).
         """
         T = self.Ts
         n = self.n
@@ -321,6 +336,10 @@ class LinearCascade:
             j = m_s  # x_{k-m-1} sits at buffer slot m (0: x_{k-1})
             Y[:, ox + 20 * j : ox + 20 * (j + 1)] = Af
             Y[:, ous + 4 * j : ous + 4 * (j + 1)] = Bf
+        if delayed_states is not None and meas_delay > 0:
+            now = np.setdiff1d(np.arange(20), np.asarray(delayed_states, dtype=int))
+            Y[now] = 0.0
+            Y[now, now] = 1.0
         if ch_d is not None and tau_d > 0:
             Ad_a, Bd_a = _zoh(self.Ac, self.Bc, fr_d)  # the old value for the first fr_d
             A_b, Bd_b = _zoh(self.Ac, self.Bc, T - fr_d)
@@ -431,12 +450,16 @@ class LinearCascade:
         alpha = 1.0 / worst
         return _disk(alpha) | {"frequency": w_at}
 
-    def delay_margin(self, channel: int | None = None, step: float = 0.006) -> float:
+    def delay_margin(self, channel: int | None = None, step: float = 0.006, states=None) -> float:
         """Smallest delay [s] (up to DELAY_SCAN) at which the loop is unstable: at plant input
-        ``channel``, or at the sensor (all measured states) when None. inf if none is found."""
+        ``channel``, or at the sensor when None (on the measured ``states``, all when None).
+        inf if none is found."""
 
         def unstable(tau: float) -> bool:
-            kw = {"meas_delay": tau} if channel is None else {"input_delay": (channel, tau)}
+            if channel is None:
+                kw = {"meas_delay": tau, "delayed_states": states}
+            else:
+                kw = {"input_delay": (channel, tau)}
             return self.spectral_radius(**kw) >= 1.0
 
         lo = 0.0
@@ -668,6 +691,10 @@ def run_margins(
                 and delay >= tg["delay_margin"]
                 and all(v["gain_db"] >= g_min and v["phase_deg"] >= ph_min for v in loops)
             )
+            if hover and m["stable"]:
+                m["sensor_delay_margin_by_group"] = {
+                    g: lin.delay_margin(None, states=idx) for g, idx in STATE_GROUPS.items()
+                }
             rows.append({"point": dataclasses.asdict(p)} | facts | m)
             if bar is not None:
                 bar.update(1)
