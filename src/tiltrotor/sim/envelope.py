@@ -59,6 +59,9 @@ MARGIN_CRITERIA = {
     "held_max_error": 0.5,
     "held_psi_error": 0.2,
     "held_settle": 5.0,
+    # servo content above 5 Hz [N m]: a held force must not leave a limit cycle (10 x the
+    # paper scenario's bound; a held +4 N z push leaves 0.031 N m, a 4.2 Hz outer-loop cycle)
+    "held_torque_hf_rms": 5e-3,
     "delay_rms_xy": 0.08,
     "sine_swing": 0.5,
 }
@@ -290,9 +293,11 @@ def run_case(
         row["settle_time"] = float("nan")
         row["max_psi_error_late"] = float(epsi[late].max()) if late.any() else float("nan")
         row["max_load_swing"] = m["max_load_swing"]
+        row["tilt_torque_hf_rms"] = m["tilt_torque_hf_rms"]
         if case.kind == "held":
             ok = ok and row["max_error"] <= mc["held_max_error"]
             ok = ok and row["max_psi_error_late"] <= mc["held_psi_error"]
+            ok = ok and m["tilt_torque_hf_rms"] <= mc["held_torque_hf_rms"]
         elif case.kind == "delay":
             ok = ok and m["rms_xy"] <= mc["delay_rms_xy"]
         elif abs(case.value) <= SINE_AMPLITUDES[0]:

@@ -84,6 +84,7 @@ MARGIN_TARGETS = {
     "phase_deg": 25.0,
 }
 SETTLE_SECONDS = 24.0  # flight to the steady state (a multiple of T_so)
+CRUISE_ACCEL = 0.5  # [m/s^2] peak acceleration of the speed ramp to a cruise point
 DELAY_SCAN = 0.12  # [s] longest delay the sweep looks at (10 inner steps)
 _FD = 1e-6
 
@@ -132,7 +133,9 @@ class _Cruise:
         self.v = np.asarray(velocity, dtype=float)
         speed = float(np.hypot(*self.v))
         self.dir = self.v / speed if speed > 0 else np.zeros(2)
-        self.profile = SpeedProfile(length=1e6, speed=max(speed, 1e-9), ramp=3.0, start=1.0)
+        # the C4 ramp peaks at 2.46 speed / ramp: at most CRUISE_ACCEL
+        ramp = max(3.0, 2.46 * speed / CRUISE_ACCEL)
+        self.profile = SpeedProfile(length=1e6, speed=max(speed, 1e-9), ramp=ramp, start=1.0)
         self.yaw, self.altitude, self.duration = yaw, altitude, duration
 
     def __call__(self, t: float) -> np.ndarray:
