@@ -64,13 +64,13 @@ def test_no_dynamic_memory_and_nothing_beyond_libm(exported):
 
 
 def test_replay_with_active_constraints_and_fallbacks(exported, tmp_path, design):
-    """A 0.67 m offset: tightened and rate rows active, rate rows dropped, a fallback; the C
-    commands still equal the Python ones."""
+    """A 0.97 m offset and a 0.27 rad swing: tightened and rate rows active, rate rows
+    dropped, fallbacks; the C commands still equal the Python ones."""
     sys.path.insert(0, str(__import__("pathlib").Path(__file__).parent))
     from test_compiled_loop import _hover
 
     out, _, _ = exported
-    states, refs = _flight(_hover(5.0, position=(0.6, -0.3, 0.0), load=(0.1, 0.0)))
+    states, refs = _flight(_hover(5.0, position=(0.8, -0.5, 0.2), load=(0.25, -0.1)))
     export_c(out, load_parameters(), design, load_controller_config(), states, refs)
     report, _ = run_check(out)  # the same library: only check/flight.txt changed
     assert report["faults"] == 0 and report["active_steps"] >= 3
