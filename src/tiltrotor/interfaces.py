@@ -1,4 +1,4 @@
-"""Where things plug in: references, disturbances, controllers and outer loops.
+"""Where things plug in: references, disturbances, controllers, outer loops and plants.
 
 Each interface is a :class:`typing.Protocol` (duck typing: any object with these members fits)
 with a conformance checker in the spirit of Gymnasium's ``check_env``: it calls the object the
@@ -17,11 +17,13 @@ __all__ = [
     "Disturbance",
     "Controller",
     "OuterLoop",
+    "Plant",
     "ConformanceError",
     "check_reference",
     "check_disturbance",
     "check_controller",
     "check_outer_loop",
+    "check_plant",
 ]
 
 
@@ -224,3 +226,93 @@ def check_outer_loop(outer: Any, trim: Any, steps: int = 4) -> None:
     _check_repeatable(
         "outer loop", outer.reset, lambda k: outer.step(trim.x, planar, trim.u), 2, steps
     )
+
+
+@runtime_checkable
+class Plant(Protocol):
+    """A simulated vehicle that :func:`~tiltrotor.sim.cascade.run_closed_loop` flies through
+    ``plant=`` (our model behind it is :class:`tiltrotor.sim.harness.ModelPlant`, MuJoCo's
+    :class:`tiltrotor.sim.mujoco_plant.MujocoPlant`).
+
+    State layout: x = [q, dq] (20,) with q = [x, y, z, phi, theta, psi, alpha_R, alpha_L,
+    gamma_1, gamma_2] [m, rad] (:data:`tiltrotor.model.Q_NAMES`: ZYX Euler angles of the body,
+    servo tilts, load angles R_C4^B = Ry(gamma_2) Rx(gamma_1)) and dq its time derivative.
+    Input u = [f_R, f_L, tau_alpha_R, tau_alpha_L] [N, N, N m, N m].
+
+    ``trim()`` returns the hover equilibrium (attributes ``q`` (10,), ``u`` (4,), ``x`` (20,));
+    ``step(x, u, d, d_load, T)`` the state after T seconds [s] with u and the inertial forces
+    on the vehicle d (3,) [N] and on the load d_load (3,) [N] held; ``saturate(u)`` the input
+    the actuators deliver and whether a limit was hit, ``(u_applied (4,), bool)``. A plant may
+    carry ``params`` (:class:`~tiltrotor.model.params.PlantParameters`): the run's metadata
+    then records them as the flown vehicle.
+    """
+
+    def trim(self) -> Any: ...
+
+    def step(
+        self, x: np.ndarray, u: np.ndarray, d: np.ndarray, d_load: np.ndarray, T: float
+    ) -> np.ndarray: ...
+
+    def saturate(self, u: np.ndarray) -> tuple[np.ndarray, bool]: ...
+
+
+def check_plant(plant: Any, T: float = 0.012, tol: float = 1e-6) -> None:
+    """Check a :class:`Plant` the way the closed loop calls it.
+
+    ``trim()`` gives finite q (10,), u (4,) and x = [q, 0] (20,); ``saturate(trim.u)`` returns
+    (u (4,), False) with u = trim.u (the trim lies inside the limits); ``step`` returns a finite
+    (20,) state, the same on repeat, without changing its argument; the trim is an equilibrium
+    (every entry of the state moves less than ``tol`` over one interval T [s]); 1 N more thrust
+    on each rotor accelerates the vehicle upwards and a load force along +x swings the load
+    towards +x, i.e. gamma_2 negative (catches a permuted state or input layout). Raises :class:`ConformanceError`
+    listing the problems.
+    """
+    _require_methods("plant", plant, ("trim", "step", "saturate"))
+    problems: list[str] = []
+    trim = plant.trim()
+    try:
+        q, u, x = (np.asarray(getattr(trim, k), dtype=float) for k in ("q", "u", "x"))
+    except AttributeError as exc:
+        raise ConformanceError(f"plant.trim(): needs attributes q, u and x ({exc})") from None
+    for name, a, n in (("q", q, 10), ("u", u, 4), ("x", x, 20)):
+        if a.shape != (n,) or not np.isfinite(a).all():
+            raise ConformanceError(f"plant.trim().{name}: expected a finite ({n},) array")
+    if not np.array_equal(x, np.concatenate([q, np.zeros(10)])):
+        problems.append("plant.trim().x is not [q, 0]")
+    out = plant.saturate(u.copy())
+    if not (isinstance(out, tuple) and len(out) == 2):
+        raise ConformanceError("plant.saturate(u): must return (u_applied, saturated)")
+    ua = np.asarray(out[0], dtype=float)
+    if ua.shape != (4,) or not np.allclose(ua, u, rtol=0, atol=1e-12) or bool(out[1]):
+        problems.append("plant.saturate(trim.u) changes the trim input or reports saturation")
+    z3 = np.zeros(3)
+
+    def step(x0, u0, d=z3, dl=z3):
+        arg = x0.copy()
+        xn = np.asarray(plant.step(arg, u0.copy(), d.copy(), dl.copy(), T), dtype=float)
+        if xn.shape != (20,):
+            raise ConformanceError(f"plant.step: output shape {xn.shape}, expected (20,)")
+        if not np.array_equal(arg, x0):
+            problems.append("plant.step changes the state passed to it")
+        return xn
+
+    x1 = step(x, u)
+    if not np.isfinite(x1).all():
+        raise ConformanceError("plant.step from the trim: state not finite")
+    if not np.array_equal(x1, step(x, u)):
+        problems.append("plant.step differs on repeat")
+    drift = float(np.abs(x1 - x).max())
+    if drift > tol:
+        problems.append(
+            f"plant.trim() is not an equilibrium of plant.step: the state moves {drift:.3g} "
+            f"in {T:g} s (> {tol:g})"
+        )
+    up = step(x, u + np.array([1.0, 1.0, 0.0, 0.0]))
+    if not up[12] > x1[12]:
+        problems.append("plant.step: more thrust does not accelerate the vehicle up (dz)")
+    swing = step(x, u, z3, np.array([1.0, 0.0, 0.0]))
+    # the load hangs at R_C4^B [0, 0, -l] = [-l sin(gamma_2), ..]: +x on the load is gamma_2 < 0
+    if not swing[19] < x1[19]:
+        problems.append("plant.step: a load force along +x does not swing gamma_2 negative")
+    if problems:
+        raise ConformanceError("; ".join(problems))

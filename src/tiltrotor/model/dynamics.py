@@ -75,6 +75,8 @@ PARAM_LAYOUT: tuple[tuple[str, int], ...] = (
     ("I4", 6),
     ("k_d", 1),
     ("mu_gamma", 2),
+    ("physical", 1),
+    ("spin", 2),
 )
 NP = sum(n for _, n in PARAM_LAYOUT)
 
@@ -91,9 +93,15 @@ def _unpack_inertia(v):
 
 
 def pack_parameters(params: PlantParameters) -> np.ndarray:
-    """Numeric parameter vector p, shape (NP,), in the order of :data:`PARAM_LAYOUT`."""
+    """Numeric parameter vector p, shape (NP,), in the order of :data:`PARAM_LAYOUT`.
+
+    ``physical`` is 1.0 for ``[forces] model = "physical"`` and 0.0 for ``"paper"``; ``spin``
+    the rotors' spin directions (+-1, right then left)."""
     out: list[float] = []
     for name, _ in PARAM_LAYOUT:
+        if name == "physical":
+            out.append(1.0 if params.forces == "physical" else 0.0)
+            continue
         value = getattr(params, name)
         if name.startswith("I"):
             out.extend(_pack_inertia(value))
@@ -122,6 +130,8 @@ class _P:
     I4: ca.SX
     k_d: ca.SX
     mu_gamma: ca.SX
+    physical: ca.SX
+    spin: ca.SX
 
 
 def _unpack(p: ca.SX) -> _P:
@@ -150,7 +160,7 @@ class SymbolicModel:
     G : casadi.SX, shape (10,)
         Gravity vector dU/dq.
     B : casadi.SX, shape (10, 4)
-        Input matrix of eq. (4).
+        Input matrix: eq. (4) as printed, or the physical force model (``[forces]``).
     mu : casadi.SX, shape (10, 10)
         Friction matrix of eq. (5).
     Bd : casadi.SX, shape (10, 6)
@@ -212,7 +222,7 @@ class SymbolicModel:
         # forward directional derivative (one sweep), far cheaper than forming C for simulation.
         self.bias = ca.jtimes(ca.gradient(T, dq), q, dq) - ca.gradient(T, q)
 
-        self.B = self._input_matrix(P, R, W, a_r, a_l)
+        self.B = self._input_matrix(P, R, W, R_c2, R_c3, a_r, a_l)
         self.mu = ca.diag(ca.vertcat(ca.SX.zeros(8), P.mu_gamma))
         # d = [force on the vehicle (acts on x, y, z), force on the load (through the Jacobian of
         # the load position)], both inertial [N]
@@ -239,17 +249,36 @@ class SymbolicModel:
         return ca.reshape(ca.jacobian(ca.vec(self.M), self.q) @ self.dq, NQ, NQ)
 
     @staticmethod
-    def _input_matrix(P: _P, R, W, a_r, a_l):
-        """Eq. (4) as printed: thrust directions r_R, r_L and torque vectors tau_R, tau_L."""
+    def _input_matrix(P: _P, R, W, R_c2, R_c3, a_r, a_l):
+        """Input matrix B(q) (10, 4) of the configured force model (``P.physical`` 0 or 1).
+
+        The thrust columns are [R r_i; W' tau_i; 0] with r_i the unit thrust direction in B and
+        tau_i the moment of rotor i about the body origin in B. ``paper`` (physical = 0) takes
+        tau_i from eq. (4) as printed (the left group with its own arms d_C3); ``physical``
+        (physical = 1) is the moment of the thrust f_i r_i acting at the rotor point d_Ci plus
+        the rotor's drag torque -spin_i k_d f_i r_i along its axis (docs/design-notes.md,
+        "Force models"). The blend (1 - s) tau_paper + s tau_phys is exact for s in {0, 1}.
+        """
         sb, cb = ca.sin(P.beta), ca.cos(P.beta)
         sr, cr, sl, cl = ca.sin(a_r), ca.cos(a_r), ca.sin(a_l), ca.cos(a_l)
-        dy = ca.fabs(P.d_C2[1])
-        dz = P.d_C2[2]
+        dy_r, dz_r = ca.fabs(P.d_C2[1]), P.d_C2[2]
+        dy_l, dz_l = ca.fabs(P.d_C3[1]), P.d_C3[2]
         kd = P.k_d
         r_r = ca.vertcat(sr, cr * sb, cr * cb)
         r_l = ca.vertcat(sl, -cl * sb, cl * cb)
-        tau_r = ca.vertcat(-cr * cb * dy - kd * sr, sr * dz + kd * cr * sb, sr * dy + kd * cr * cb)
-        tau_l = ca.vertcat(cl * cb * dy + kd * sl, sl * dz - kd * cl * sb, -sl * dy - kd * cl * cb)
+        tau_r = ca.vertcat(
+            -cr * cb * dy_r - kd * sr, sr * dz_r + kd * cr * sb, sr * dy_r + kd * cr * cb
+        )
+        tau_l = ca.vertcat(
+            cl * cb * dy_l + kd * sl, sl * dz_l - kd * cl * sb, -sl * dy_l - kd * cl * cb
+        )
+        # physical: the rotor axis is the third column of R_Ci^B (it equals r_i above)
+        n_r, n_l = R_c2[:, 2], R_c3[:, 2]
+        phys_r = ca.cross(P.d_C2, n_r) - P.spin[0] * kd * n_r
+        phys_l = ca.cross(P.d_C3, n_l) - P.spin[1] * kd * n_l
+        s = P.physical
+        tau_r = (1 - s) * tau_r + s * phys_r
+        tau_l = (1 - s) * tau_l + s * phys_l
         col_r = ca.vertcat(R @ r_r, W.T @ tau_r, ca.SX.zeros(4))
         col_l = ca.vertcat(R @ r_l, W.T @ tau_l, ca.SX.zeros(4))
         col_ar = ca.vertcat(ca.SX.zeros(6), 1, 0, 0, 0)

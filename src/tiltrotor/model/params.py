@@ -18,7 +18,16 @@ import numpy as np
 
 from .._config import ConfigError, from_table, read_toml, spec
 
-__all__ = ["ParameterError", "PlantParameters", "load_parameters", "default_parameter_path"]
+__all__ = [
+    "ParameterError",
+    "PlantParameters",
+    "load_parameters",
+    "default_parameter_path",
+    "FORCE_MODELS",
+]
+
+#: The force models of ``[forces] model``: eq. (4) as printed, or the physical rotor wrenches.
+FORCE_MODELS = ("paper", "physical")
 
 
 class ParameterError(ConfigError):
@@ -62,6 +71,14 @@ class PlantParameters:
     drag_area_body, drag_area_load : float
         Drag coefficient times reference area C_d A of the vehicle and of the load [m^2] (not in
         the paper; used only by the wind disturbance).
+    forces : {"paper", "physical"}
+        Force model of the input matrix B(q): eq. (4) as printed (the paper's numbers), or each
+        thrust applied at its rotor point along the tilted axis plus the drag torque along that
+        axis (docs/design-notes.md, "Force models").
+    spin : ndarray, shape (2,)
+        Spin direction of the right and left rotor, +1 when the rotor's angular velocity points
+        along its thrust axis, -1 against it (the drag torque on the vehicle is
+        -spin_i k_d f_i along the axis). Used by ``forces = "physical"`` only.
     source : dict
         Provenance strings from the file.
     """
@@ -88,6 +105,8 @@ class PlantParameters:
     air_density: float = 1.225
     drag_area_body: float = 0.0
     drag_area_load: float = 0.0
+    forces: str = "paper"
+    spin: np.ndarray = dataclasses.field(default_factory=lambda: _ro([-1.0, 1.0]))
     source: dict = dataclasses.field(default_factory=dict, compare=False)
 
     def __eq__(self, other: object) -> bool:
@@ -163,6 +182,7 @@ class PlantParameters:
                 "thrust_max": self.thrust_max,
                 "tilt_torque_max": self.tilt_torque_max,
             },
+            "forces": {"model": self.forces, "spin": [int(v) for v in self.spin]},
         }
 
     def replace(self, **changes: Any) -> PlantParameters:
@@ -176,6 +196,10 @@ class PlantParameters:
                 )
             d[section][name] = value
         return PlantParameters.from_dict(d)
+
+    def with_forces(self, model: str) -> PlantParameters:
+        """Copy with another force model (``"paper"`` or ``"physical"``)."""
+        return self.replace(**{"forces.model": model})
 
     def scaled(self, overrides: dict[str, float]) -> PlantParameters:
         """Copy with multiplicative factors, e.g. ``{"mass.load": 1.3}`` (the TOML key path)."""
@@ -221,6 +245,8 @@ class PlantParameters:
             thrust_min=a.thrust_min,
             thrust_max=a.thrust_max,
             tilt_torque_max=a.tilt_torque_max,
+            forces=t.forces.model,
+            spin=_ro(t.forces.spin),
             source=dict(t.source),
         )
 
@@ -310,6 +336,19 @@ class _Actuators:
 
 
 @dataclass(frozen=True)
+class _Forces:
+    model: str = spec("paper", choices=FORCE_MODELS)
+    spin: tuple[int, ...] = spec(
+        (-1, 1), len=2, doc="+1/-1 per rotor [right, left]: angular velocity along/against the axis"
+    )
+
+    def validate(self, prefix: str) -> None:
+        for i, v in enumerate(self.spin):
+            if v not in (-1, 1):
+                raise ConfigError(f"{prefix}.spin[{i}]: a spin direction is +1 or -1, got {v}")
+
+
+@dataclass(frozen=True)
 class ParameterFile:
     """The layout of a parameter TOML file (``params/paper.toml``)."""
 
@@ -320,6 +359,7 @@ class ParameterFile:
     aerodynamics: _Aerodynamics
     friction: _Friction
     actuators: _Actuators
+    forces: _Forces = dataclasses.field(default_factory=_Forces)
     source: dict[str, str] = dataclasses.field(default_factory=dict)
 
     def validate(self, prefix: str) -> None:
@@ -347,13 +387,15 @@ def default_parameter_path() -> Path:
     return Path(str(resources.files("tiltrotor") / "params" / "paper.toml"))
 
 
-def load_parameters(path: str | Path | None = None) -> PlantParameters:
+def load_parameters(path: str | Path | None = None, forces: str | None = None) -> PlantParameters:
     """Load and validate plant parameters.
 
     Parameters
     ----------
     path : str or Path, optional
         A TOML file with the layout of ``params/paper.toml``; the paper's parameters by default.
+    forces : {"paper", "physical"}, optional
+        Overrides the file's ``[forces] model``.
 
     Raises
     ------
@@ -365,6 +407,8 @@ def load_parameters(path: str | Path | None = None) -> PlantParameters:
         data = read_toml(p)
     except ConfigError as exc:
         raise ParameterError(str(exc)) from None
+    if forces is not None:
+        data.setdefault("forces", {})["model"] = forces
     try:
         return PlantParameters.from_dict(data)
     except ParameterError as exc:

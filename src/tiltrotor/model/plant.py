@@ -285,6 +285,9 @@ class Plant:
         return Q_NAMES
 
 
-def load_plant(path: str | Path | None = None) -> Plant:
-    """Load a plant from a parameter TOML file (the paper's parameters by default)."""
-    return Plant(load_parameters(path))
+def load_plant(path: str | Path | None = None, forces: str | None = None) -> Plant:
+    """Load a plant from a parameter TOML file (the paper's parameters by default).
+
+    ``forces`` ("paper" or "physical") overrides the file's ``[forces] model``.
+    """
+    return Plant(load_parameters(path, forces=forces))
