@@ -83,6 +83,47 @@ def _outer_out_type(dims: dict):
     )
 
 
+def _context_head_type(dims: dict):
+    """The leading fields of ``tiltrotor_ctx`` (``control/csrc/tiltrotor.h``) up to the inner
+    loop's state ``s[12]``, as a ctypes structure laid out as the C compiler lays them out: what
+    :meth:`NativeCascade.reset` sets from a trim."""
+    d, i = ctypes.c_double, ctypes.c_int
+    cap = dims["TR_SH_CAP"]
+    shaper = type(
+        "Shaper",
+        (ctypes.Structure,),
+        {
+            "_fields_": [
+                ("base", d * 2),
+                ("target", d * 2),
+                ("t", d),
+                ("n", i),
+                ("t0", d * cap),
+                ("d", (d * 2) * cap),
+                ("state", (d * 5) * 2),
+            ]
+        },
+    )
+    return type(
+        "ContextHead",
+        (ctypes.Structure,),
+        {
+            "_fields_": [
+                ("integral", d * 2),
+                ("ups_prev", d * 2),
+                ("have_ups_prev", i),
+                ("dups_prev", d * 2),
+                ("have_plan", i),
+                ("g_prev", d * (dims["TR_NV"] + 1)),
+                ("xnom_prev", d * dims["TR_NXNOM"]),
+                ("cmd", d * 2),
+                ("sh", shaper),
+                ("s", d * 12),
+            ]
+        },
+    )
+
+
 def native_library(sources: CascadeSources, name: str = "tiltrotor_cascade") -> ctypes.CDLL:
     """Compile (cached) and load the cascade library with its signatures declared."""
     # the generated outer-loop file at -O1: compiled in seconds instead of half a minute, as fast
@@ -158,6 +199,7 @@ class NativeCascade:
             _BUILT[key] = built
         # the library is stateless (all state lives in the context): shared by every instance
         self.sources, self.lib = built
+        self._built_trim = (np.array(design.trim.u, dtype=float), design.trim.q[3:5].copy())
         self.dims = self.sources.dims
         self.ratio = config.inner_steps_per_outer
         self.Np = config.outer.Np
@@ -177,8 +219,28 @@ class NativeCascade:
         return self._ctx
 
     def reset(self, trim=None) -> None:
+        """Back to hover: integrals zero, no plan. With ``trim`` (``q`` (10,), ``u`` (4,)) the
+        thrust states, the held input, the attitude command and the shaper start at that trim,
+        as :meth:`CascadeController.reset <tiltrotor.control.cascade.CascadeController.reset>`
+        does; without it at the design's trim (compiled into the library)."""
         self.lib.tiltrotor_init(self._ctx)
         self._k = 0
+        if trim is None:
+            return
+        head = _context_head_type(self.dims).from_buffer(self._ctx)
+        u = np.asarray(trim.u, dtype=float)
+        att = np.asarray(trim.q, dtype=float)[3:5]
+        built_u, built_att = self._built_trim
+        # the layout check: tiltrotor_init has just written the built-in trim there
+        if not (np.array_equal(head.s[8:12], built_u) and np.array_equal(head.cmd[:], built_att)):
+            raise RuntimeError("internal: the tiltrotor_ctx layout differs from its ctypes mirror")
+        for i in range(2):
+            head.s[i] = u[i]  # thrust states f_R, f_L (their rates stay zero)
+            head.cmd[i] = att[i]
+            head.sh.base[i] = head.sh.target[i] = att[i]
+            head.sh.state[i][0] = att[i]
+        for i in range(4):
+            head.s[8 + i] = u[i]  # the input held
 
     def step(self, t: float, x: np.ndarray, reference: np.ndarray) -> tuple[np.ndarray, dict]:
         self._x[:] = x

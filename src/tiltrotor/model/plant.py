@@ -21,7 +21,7 @@ from .dynamics import NQ, NU, Q_NAMES, pack_parameters, symbolic_model
 from .params import PlantParameters, load_parameters
 from .simulate import _forces
 
-__all__ = ["Plant", "Trim", "TrimError", "load_plant", "TRIM_KEYS"]
+__all__ = ["Plant", "ModelPlant", "Trim", "TrimError", "load_plant", "TRIM_KEYS"]
 
 #: Unknowns of the hover trim, in order (radians, newtons, newton-metres).
 TRIM_KEYS = (
@@ -291,3 +291,37 @@ def load_plant(path: str | Path | None = None, forces: str | None = None) -> Pla
     ``forces`` ("paper" or "physical") overrides the file's ``[forces] model``.
     """
     return Plant(load_parameters(path, forces=forces))
+
+
+class ModelPlant:
+    """Our Euler-Lagrange model and its RK4 simulator behind the plant seam
+    (:class:`tiltrotor.interfaces.Plant`): what :func:`~tiltrotor.sim.cascade.run_closed_loop`
+    flies when no ``plant=`` is given, and a template for a user's own plant.
+
+    Parameters
+    ----------
+    params : PlantParameters or Plant
+        The flown vehicle (its ``[forces] model`` included).
+    dt : float
+        RK4 step [s]; it must divide the interval T of :meth:`step`.
+    method : {"rk4", "adaptive"}
+        See :class:`~tiltrotor.model.simulate.PlantSimulator`.
+    """
+
+    def __init__(self, params: PlantParameters | Plant, dt: float = 1e-3, method: str = "rk4"):
+        self.model = params if isinstance(params, Plant) else Plant(params)
+        self.params = self.model.params
+        self.simulator = self.model.simulator(dt=dt, method=method)
+
+    def trim(self) -> Trim:
+        """Hover trim of the model (:meth:`Plant.trim`)."""
+        return self.model.trim()
+
+    def step(self, x, u, d, d_load, T: float) -> np.ndarray:
+        """State (20,) after T [s] with u (4,), the vehicle force d (3,) and the load force
+        d_load (3,) [N] held (zero-order hold)."""
+        return self.simulator.step(x, u, np.concatenate([d, d_load]), T)
+
+    def saturate(self, u) -> tuple[np.ndarray, bool]:
+        """The input the actuators deliver (:meth:`Plant.saturate`)."""
+        return self.model.saturate(u)

@@ -6,6 +6,11 @@ and the safety monitor.
 The controller sees the plant state (state feedback, as in the paper) and uses the nominal
 parameters; the plant may use perturbed ones (``scenario.plant``) and enforces its own actuator
 limits. The simulator knows nothing of the controller's internals: it logs its ``info``.
+
+The plant is a seam (:class:`tiltrotor.interfaces.Plant`): by default our model
+(:class:`~tiltrotor.model.plant.ModelPlant`), MuJoCo with ``[simulation] engine = "mujoco"``, or
+any user plant through ``plant=``. A user with a loop of their own takes the pieces from
+:mod:`tiltrotor.sim.harness`.
 """
 
 from __future__ import annotations
@@ -27,16 +32,26 @@ from ..interfaces import (
     Reference,
     check_controller,
     check_disturbance,
+    check_plant,
     check_reference,
 )
+from ..interfaces import Plant as PlantProtocol
 from ..model.params import ParameterError, PlantParameters, load_parameters
-from ..model.plant import Plant, TrimError
+from ..model.plant import ModelPlant, Plant, TrimError
 from ..model.simulate import SimulationError
 from .compiled import fly_native, lower
 from .results import Results
 from .scenario import Noise, Scenario, check_polytope, load_scenario
 
-__all__ = ["run_closed_loop", "IncompleteRun", "RunInterrupted", "LostControl", "RunTimeout"]
+__all__ = [
+    "run_closed_loop",
+    "IncompleteRun",
+    "RunInterrupted",
+    "LostControl",
+    "RunTimeout",
+    "SafetyMonitor",
+    "Sensor",
+]
 
 
 class IncompleteRun(RuntimeError):
@@ -71,6 +86,7 @@ def run_closed_loop(
     design: ControllerDesign | None = None,
     timeout: float | None = None,
     loop: str = "auto",
+    plant: PlantProtocol | None = None,
 ) -> Results:
     """Fly the scenario; returns a :class:`~tiltrotor.sim.results.Results` with everything logged.
 
@@ -101,7 +117,15 @@ def run_closed_loop(
         ``"auto"`` flies the compiled loop (:mod:`tiltrotor.sim.compiled`) when every component
         has a compiled form (the built-in cascade and disturbances) and the Python loop
         otherwise; ``"python"`` forces the Python loop (the reference implementation);
-        ``"compiled"`` requires the compiled one.
+        ``"compiled"`` requires the compiled one. ``results.meta["loop_reason"]`` says why.
+    plant : Plant, optional
+        The vehicle to fly (:class:`tiltrotor.interfaces.Plant`, checked by
+        :func:`tiltrotor.interfaces.check_plant` first) instead of our model or the scenario's
+        ``[simulation] engine``. It flies the Python loop, starting at rest at its own
+        ``trim()`` attitude; with ``loop="auto"`` the built-in cascade runs there compiled
+        (:class:`~tiltrotor.control.native.NativeCascade`), with ``loop="python"`` in Python.
+        A plant with ``params`` (:class:`~tiltrotor.model.params.PlantParameters`) is recorded
+        as the flown vehicle (thrust and torque limits of the metrics included).
 
     Raises
     ------
@@ -124,28 +148,53 @@ def run_closed_loop(
     if disturbance is not None:
         check_disturbance(disturbance, np.zeros(20))
     scenario.check_timing(config.inner.Ts)
+    if loop not in ("auto", "compiled", "python"):
+        raise ConfigError(f"loop: expected 'auto', 'compiled' or 'python', got {loop!r}")
     try:
         plant_params = params.scaled(scenario.plant) if scenario.plant else params
-        plant = Plant(plant_params)
-        plant.trim()  # the flown vehicle must be able to hover within its own limits
+        model = Plant(plant_params)
+        model.trim()  # the flown vehicle must be able to hover within its own limits
     except (ParameterError, TrimError) as exc:
         raise ConfigError(f"scenario plant overrides: {exc}") from None
+    engine = scenario.simulation.engine
+    if plant is None and engine == "mujoco":
+        from .mujoco_plant import MujocoPlant
+
+        plant = MujocoPlant(plant_params, dt=scenario.simulation.plant_dt)
+        seam = "simulation.engine = 'mujoco'"
+    else:
+        seam = f"plant={type(plant).__name__}"
+    if plant is not None:
+        check_plant(plant, T=config.inner.Ts)
+        if loop == "compiled":
+            raise ConfigError(
+                f"loop: 'compiled' flies our own model; {seam} flies the Python loop "
+                "(loop='auto' or 'python')"
+            )
+        if isinstance(getattr(plant, "params", None), PlantParameters):
+            plant_params = plant.params
     if design is None:
         design, _ = get_design(params, config)
-    sim = plant.simulator(dt=scenario.simulation.plant_dt)
+    sim = model.simulator(dt=scenario.simulation.plant_dt)
     trim = design.trim
     if controller is None:
         controller = CascadeController(params, design, config)
     else:
         check_controller(controller, trim, dt=config.inner.Ts)
+    if plant is not None and loop == "auto":
+        # the Python loop drives the user's plant; the built-in cascade may still run compiled
+        native_controller = lower(controller, [])
+        if native_controller is not None:
+            controller = native_controller
     controller.reset(trim)
     Ts_i = config.inner.Ts
     ratio = config.inner_steps_per_outer
     n = int(round(scenario.simulation.duration / Ts_i))
     n_out = (n + ratio - 1) // ratio
 
-    # Start at rest at the trim attitude, on the reference at t = 0, plus the initial offsets.
-    x = trim.x.copy()
+    # Start at rest at the trim attitude (a user plant's own), on the reference at t = 0, plus
+    # the initial offsets.
+    x = trim.x.copy() if plant is None else np.asarray(plant.trim().x, dtype=float).copy()
     r0 = reference(0.0)
     x[0:3] = r0[0:3, 0]
     x[5] = r0[3, 0]
@@ -170,8 +219,7 @@ def run_closed_loop(
     disturbances = list(scenario.disturbance) if disturbance is None else [disturbance]
     # one random stream per entry, by its index: SeedSequence(seed).spawn
     streams = np.random.SeedSequence(scenario.simulation.seed).spawn(len(disturbances) + 1)
-    noises = [(d, s) for d, s in zip(disturbances, streams, strict=False) if isinstance(d, Noise)]
-    sensor = _Sensor([d for d, _ in noises], [s for _, s in noises])
+    sensor = Sensor.for_disturbances(disturbances, streams)
     disturbances = [
         d.prepare(plant_params, scenario.simulation.duration, Ts_i, np.random.default_rng(s))
         if hasattr(d, "prepare")
@@ -179,9 +227,7 @@ def run_closed_loop(
         for d, s in zip(disturbances, streams, strict=False)
     ]
     u = trim.u.copy()
-    if loop not in ("auto", "compiled", "python"):
-        raise ConfigError(f"loop: expected 'auto', 'compiled' or 'python', got {loop!r}")
-    native = None if loop == "python" else lower(controller, disturbances)
+    native = None if loop == "python" or plant is not None else lower(controller, disturbances)
     if loop == "compiled" and native is None:
         raise ConfigError(
             "loop: 'compiled' needs the built-in cascade, built-in disturbances (at most one "
@@ -189,12 +235,22 @@ def run_closed_loop(
         )
     monitor = SafetyMonitor(scenario.safety, config.outer.E)
     setup = RunSetup(
-        scenario, config, params, plant_params, design, plant, sim, log, n, ratio, Ts_i,
+        scenario, config, params, plant_params, design, model, sim, log, n, ratio, Ts_i,
         reference, disturbances, sensor, monitor, x.copy(), timeout, progress,
     )  # fmt: skip
     if native is not None:
+        setup.loop_reason = "the built-in cascade and disturbances have a compiled form"
         return _finish_native(native, setup)
-    sim.step(x.copy(), u, np.zeros(3), Ts_i)  # load the compiled plant before timing the run
+    if plant is not None:
+        how = "compiled" if type(controller).__name__ == "NativeCascade" else "in Python"
+        setup.loop_reason = f"{seam} flies the Python loop (the controller {how})"
+    elif loop == "python":
+        setup.loop_reason = "loop = 'python' was asked for"
+    else:
+        setup.loop_reason = "a component has no compiled form (a plug-in, or no C compiler)"
+    flown = plant if plant is not None else ModelPlant(model, scenario.simulation.plant_dt)
+    z3 = np.zeros(3)
+    flown.step(x.copy(), u, z3, z3, Ts_i)  # load the compiled plant before timing the run
     wall0 = time.perf_counter()
     bar = None
     if progress:
@@ -212,7 +268,7 @@ def run_closed_loop(
             r_t = reference(t)
             t0 = time.perf_counter()
             u_cmd, info = controller.step(t, sensor(x), r_t)
-            u, plant_sat = plant.saturate(u_cmd)
+            u, plant_sat = flown.saturate(u_cmd)
             plant_saturated += plant_sat
             t1 = time.perf_counter()
             d = np.zeros(6)  # on the vehicle, on the load
@@ -220,7 +276,7 @@ def run_closed_loop(
                 d[:3] += dist.force(t, x)
                 if hasattr(dist, "load_force"):
                     d[3:] += dist.load_force(t, x)
-            x = sim.step(x, u, d, Ts_i)
+            x = np.asarray(flown.step(x, u, d[:3], d[3:], Ts_i), dtype=float)
             t2 = time.perf_counter()
             outer = info.get("outer")
             if outer is not None:
@@ -320,6 +376,7 @@ def _results(
         counters=counters,
         loop=loop,
     )
+    results.meta["loop_reason"] = setup.loop_reason
     if status == "interrupted":
         raise RunInterrupted(message, results)
     if status == "diverged":
@@ -351,13 +408,42 @@ class RunSetup:
     x0: np.ndarray  # initial state (20,)
     timeout: float | None
     progress: bool
+    loop_reason: str = ""
 
 
-class _Sensor:
+class Sensor:
     """What the controller measures: the state plus the scenario's noise (each noise entry draws
     from its own stream), delayed by one inner step if one entry asks. ``noises`` holds
     (standard deviations (20,), generator) per entry and ``delay`` the delay flag: the compiled
-    loop draws from the same generators in the same order."""
+    loop draws from the same generators in the same order.
+
+    Parameters
+    ----------
+    noises : list of Noise
+        The scenario's ``type = "noise"`` disturbance entries.
+    streams : list of numpy.random.SeedSequence (or seeds)
+        One per noise entry.
+
+    ``sensor(x)`` takes the true state (20,) and returns the measurement (20,); call it once
+    per inner step, in order (the delay and the random streams advance with each call). For a
+    user's own loop, :meth:`for_scenario` builds the sensor :func:`run_closed_loop` uses.
+    """
+
+    @classmethod
+    def for_disturbances(cls, disturbances: list, streams: list) -> Sensor:
+        """The sensor of a run's disturbance list with its random streams (one per entry, in
+        order: ``SeedSequence(seed).spawn``); the noise entries among them are measured."""
+        pairs = [
+            (d, s) for d, s in zip(disturbances, streams, strict=False) if isinstance(d, Noise)
+        ]
+        return cls([d for d, _ in pairs], [s for _, s in pairs])
+
+    @classmethod
+    def for_scenario(cls, scenario: Scenario) -> Sensor:
+        """The sensor :func:`run_closed_loop` builds for ``scenario`` (same seeds, same draws)."""
+        disturbances = list(scenario.disturbance)
+        streams = np.random.SeedSequence(scenario.simulation.seed).spawn(len(disturbances) + 1)
+        return cls.for_disturbances(disturbances, streams)
 
     def __init__(self, noises: list, streams: list):
         self.noises = [
@@ -408,8 +494,15 @@ class _Unsafe(Exception):
     """The state left the safety envelope (raised inside the loop, reported as LostControl)."""
 
 
+_Sensor = Sensor  # the name before the sensor was public
+
+
 class SafetyMonitor:
     """The configured safety envelope (``[safety]`` of the scenario), checked every inner step.
+
+    ``monitor(x, ref_inner, planar)`` with the state (20,), the reference rows z and psi (2, 5)
+    and x, y (2, 5) (rows of ``reference(t)``: ``r[2:4]`` and ``r[0:2]``) returns ``""`` inside
+    the envelope, else one line saying what left it.
 
     Parameters
     ----------

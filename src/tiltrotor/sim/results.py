@@ -273,6 +273,115 @@ class Results:
         res.meta["metrics"] = res.compute_metrics()
         return res
 
+    @classmethod
+    def from_arrays(
+        cls,
+        t,
+        x,
+        u,
+        ref,
+        *,
+        d=None,
+        d_load=None,
+        saturated=None,
+        outer=None,
+        t_outer=None,
+        scenario=None,
+        config=None,
+        params=None,
+        plant_params=None,
+        design=None,
+        status: str = "completed",
+        message: str = "",
+        timing: dict | None = None,
+        counters: dict | None = None,
+        loop: str = "user",
+    ) -> Results:
+        """Results (metrics computed) from the arrays of a loop of one's own.
+
+        Parameters
+        ----------
+        t : array_like, shape (n+1,)
+            Inner-step times [s], uniformly spaced.
+        x : array_like, shape (n+1, 20)
+            Plant states [q, dq] at ``t``.
+        u : array_like, shape (n+1, 4)
+            Input applied over [t_k, t_k+1) (the last row repeats the one before).
+        ref : array_like, shape (n+1, 6)
+            References x, y, z, phi, theta, psi [m, rad] at ``t`` (NaN where there is none).
+        d, d_load : array_like, shape (n+1, 3), optional
+            Disturbance forces on the vehicle and on the load [N] (zero by default).
+        saturated : array_like of bool, shape (n+1,), optional
+            An actuator limit was hit in the step (False by default).
+        outer : dict of arrays, optional
+            Outer-step series by key, as the cascade's ``info["outer"]`` holds them (``error``
+            (m, 10), ``status`` (m,), ``fallback`` (m,), ...): stored as ``outer_<key>``.
+        t_outer : array_like, shape (m,), optional
+            Start times of the outer steps [s] (by default every ``ratio`` inner steps of the
+            configuration).
+        scenario, config, params, plant_params, design
+            What was flown (defaults: the paper scenario, the shipped controller configuration,
+            the paper's vehicle, ``plant_params = params``, the cached design of those).
+        status, message, timing, counters, loop
+            Recorded in ``meta`` (``loop`` names the loop that flew it).
+        """
+        from ..control.config import load_controller_config
+        from ..control.design import get_design
+        from ..model.params import load_parameters
+        from .scenario import load_scenario
+
+        scenario = scenario or load_scenario()
+        config = config or load_controller_config()
+        params = params or load_parameters()
+        plant_params = plant_params or params
+        if design is None:
+            design, _ = get_design(params, config)
+        t = np.asarray(t, dtype=float)
+        n1 = t.size
+        x = np.asarray(x, dtype=float)
+        u = np.asarray(u, dtype=float)
+        ref = np.asarray(ref, dtype=float)
+        for name, arr, cols in (("x", x, 20), ("u", u, 4), ("ref", ref, 6)):
+            if arr.shape != (n1, cols):
+                raise ValueError(f"{name}: expected shape ({n1}, {cols}), got {arr.shape}")
+
+        def series(a, shape, dtype=float):
+            return np.zeros(shape, dtype=dtype) if a is None else np.asarray(a, dtype=dtype)
+
+        outer = dict(outer or {})
+        n_out = len(next(iter(outer.values()))) if outer else 0
+        if t_outer is None:
+            t_outer = np.arange(n_out) * config.inner.Ts * config.inner_steps_per_outer
+        log = {
+            "t": t,
+            "x": x,
+            "u": u,
+            "d": series(d, (n1, 3)),
+            "d_load": series(d_load, (n1, 3)),
+            "ref": ref,
+            "saturated": series(saturated, n1, bool),
+            "t_inner": np.zeros(n1 - 1),
+            "t_plant": np.zeros(n1 - 1),
+            "t_outer_log": np.asarray(t_outer, dtype=float),
+            "t_outer": np.zeros(n_out),
+        }
+        for key, arr in outer.items():
+            a = np.asarray(arr)
+            log[f"outer_{key}"] = a.astype(np.int32) if a.dtype.kind in "iub" else a.astype(float)
+        return cls.from_run(
+            log=log,
+            scenario=scenario,
+            config=config,
+            params=params,
+            plant_params=plant_params,
+            design=design,
+            timing=dict(timing or {}),
+            counters=dict(counters or {}),
+            status=status,
+            message=message,
+            loop=loop,
+        )
+
     def __getitem__(self, name: str) -> np.ndarray:
         return self.arrays[name]
 

@@ -325,11 +325,18 @@ MAX_DURATION = 3600.0
 MIN_PLANT_DT = 1e-4
 
 
+#: Plant engines of ``[simulation] engine``.
+ENGINES = ("tiltrotor", "mujoco")
+
+
 @dataclass(frozen=True)
 class SimulationConfig:
     duration: float = spec(gt=0, le=MAX_DURATION, doc="s")
     plant_dt: float = spec(ge=MIN_PLANT_DT, le=0.012, doc="s; must divide the inner period")
     seed: int = spec(ge=0)
+    # what integrates the plant: our Euler-Lagrange model, or MuJoCo on the exported MJCF (RK4 at
+    # plant_dt, through the plant seam; needs the mujoco extra and [forces] model = "physical")
+    engine: str = spec("tiltrotor", choices=ENGINES)
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,116 @@
+"""The pieces of :func:`~tiltrotor.sim.cascade.run_closed_loop` for a loop of one's own.
+
+A user whose simulator owns the time loop (a game engine, hardware in the loop) drives our
+controller with these, and gets the same metrics, figures and results files:
+
+- :class:`~tiltrotor.sim.cascade.Sensor`: what the controller measures (the scenario's noise and
+  delay, seeded as the run seeds it);
+- :class:`~tiltrotor.sim.cascade.SafetyMonitor`: the scenario's safety envelope;
+- :class:`OuterLog`: the controller's ``info["outer"]`` gathered on the outer-step time base;
+- :meth:`Results.from_arrays <tiltrotor.sim.results.Results.from_arrays>`: the run as Results,
+  metrics computed;
+- :func:`initial_state`: where ``run_closed_loop`` starts a scenario;
+- :class:`~tiltrotor.model.plant.ModelPlant` and :func:`~tiltrotor.interfaces.check_plant`: our
+  model behind the plant seam, and the seam's conformance check.
+
+Example: the paper scenario, flown by a loop of one's own (``plant`` any
+:class:`~tiltrotor.interfaces.Plant`; this is what ``run_closed_loop(plant=plant,
+loop="python")`` does, and it gives the same Results)::
+
+    import numpy as np
+    from tiltrotor.control.cascade import CascadeController
+    from tiltrotor.control.config import load_controller_config
+    from tiltrotor.control.design import get_design
+    from tiltrotor.model.params import load_parameters
+    from tiltrotor.sim.harness import (
+        ModelPlant, OuterLog, Results, SafetyMonitor, Sensor, initial_state,
+    )
+    from tiltrotor.sim.scenario import load_scenario
+
+    scenario, config, params = load_scenario(), load_controller_config(), load_parameters()
+    design, _ = get_design(params, config)
+    plant = ModelPlant(params, dt=scenario.simulation.plant_dt)
+    controller = CascadeController(params, design, config)
+    controller.reset(design.trim)
+    reference, sensor = scenario.reference(), Sensor.for_scenario(scenario)
+    monitor = SafetyMonitor(scenario.safety, config.outer.E)
+    Ts, n = config.inner.Ts, int(round(scenario.simulation.duration / config.inner.Ts))
+    x = initial_state(plant.trim(), reference, scenario)
+    X, U, REF = [x], [], []
+    outer = OuterLog()
+    for k in range(n):
+        r = reference(k * Ts)
+        u_cmd, info = controller.step(k * Ts, sensor(x), r)
+        u, _ = plant.saturate(u_cmd)
+        d = sum((f.force(k * Ts, x) for f in scenario.disturbance), np.zeros(3))
+        x = plant.step(x, u, d, np.zeros(3), Ts)
+        outer.record(info)
+        X.append(x); U.append(u)
+        REF.append([*r[0:3, 0], *info["attitude_reference"], r[3, 0]])
+        if monitor(x, r[2:4], r[0:2]):
+            break
+    m = len(U)
+    res = Results.from_arrays(
+        np.arange(m + 1) * Ts, np.array(X), np.array([*U, U[-1]]), np.array([*REF, REF[-1]]),
+        outer=outer.arrays(), scenario=scenario, config=config, params=params, design=design,
+    )
+    print(res.metrics["rms_xy"])
+
+(The scenario's pulses act on the vehicle only; a wind acts through
+``Wind.prepare(params, duration, Ts, rng)``, see ``run_closed_loop``.)
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..interfaces import Plant, check_plant
+from ..model.plant import ModelPlant
+from .cascade import SafetyMonitor, Sensor
+from .results import Results
+
+__all__ = [
+    "Plant",
+    "check_plant",
+    "ModelPlant",
+    "Sensor",
+    "SafetyMonitor",
+    "OuterLog",
+    "Results",
+    "initial_state",
+]
+
+
+def initial_state(trim, reference, scenario) -> np.ndarray:
+    """Where :func:`~tiltrotor.sim.cascade.run_closed_loop` starts: at rest at the trim
+    attitude (``trim.x``, (20,)), on ``reference(0)`` in x, y, z and psi, plus the scenario's
+    ``[initial]`` position [m] and load-angle [rad] offsets. Returns x0 (20,)."""
+    x = np.array(trim.x, dtype=float)
+    r0 = reference(0.0)
+    x[0:3] = r0[0:3, 0]
+    x[5] = r0[3, 0]
+    x[0:3] += np.array(scenario.initial.position)
+    x[8:10] += np.array(scenario.initial.load_angles)
+    return x
+
+
+class OuterLog:
+    """The controller's ``info["outer"]`` of every outer step, one array per key (what
+    :meth:`Results.from_arrays` takes as ``outer``). ``record(info)`` after each controller step
+    (steps without ``info["outer"]`` are skipped); ``arrays()`` returns {key: (m, ...)}."""
+
+    def __init__(self) -> None:
+        self._rows: dict[str, list] = {}
+        self.seconds: list[float] = []
+
+    def record(self, info: dict) -> None:
+        outer = info.get("outer")
+        if outer is None:
+            return
+        self.seconds.append(float(outer.get("seconds", 0.0)))
+        for key, value in outer.items():
+            if key != "seconds":
+                self._rows.setdefault(key, []).append(np.asarray(value))
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        return {k: np.array(v) for k, v in self._rows.items()}
