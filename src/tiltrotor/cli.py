@@ -150,6 +150,20 @@ def _cmd_export_c(args) -> int:
     return 0
 
 
+def _cmd_export_mjcf(args) -> int:
+    """The vehicle as MuJoCo MJCF (physical force model), joints in our q order."""
+    from .model import load_parameters
+    from .model.mjcf import write_mjcf
+
+    params = load_parameters(args.params)
+    out = Path(args.out)
+    _check_writable_file(out, "--out")
+    write_mjcf(params, out, timestep=args.dt)
+    note = "" if params.forces == "physical" else " (the file says paper: MJCF is physical)"
+    print(f"wrote {out}: physical force model{note}; qpos = q[[0, 1, 2, 5, 4, 3, 6, 7, 9, 8]]")
+    return 0
+
+
 def _json_safe(obj):
     """NaN and infinities become null: the output is strict JSON."""
     if isinstance(obj, float) and not math.isfinite(obj):
@@ -469,6 +483,15 @@ def _cmd_animate(args) -> int:
 
     res = Results.load(args.results)
     out = Path(args.out) if args.out else Path(args.results).with_name("flight.mp4")
+    if args.renderer == "mujoco":
+        from .plots.mujoco_video import mujoco_animate, mujoco_renderer_problem
+
+        problem = mujoco_renderer_problem()
+        if problem is None:
+            info = mujoco_animate(res, out, fps=args.fps, speed=args.speed)
+            print(f"wrote {info['path']} ({info['frames']} MuJoCo frames at {info['fps']:g} fps)")
+            return 0
+        print(f"MuJoCo rendering unavailable ({problem}): rendering with matplotlib")
     info = animate(
         res, out, fps=args.fps, speed=args.speed, follow=args.follow, progress=not args.quiet
     )
@@ -603,7 +626,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--speed", type=float, default=1.0, help="flight seconds per video second")
     p.add_argument("--follow", action="store_true", help="chase camera")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument(
+        "--renderer",
+        choices=("matplotlib", "mujoco"),
+        default="matplotlib",
+        help="mujoco: MuJoCo's offscreen renderer (MUJOCO_GL=egl or osmesa) where available",
+    )
     p.set_defaults(func=_cmd_animate)
+
+    p = sub.add_parser("export-mjcf", help="the vehicle as MuJoCo MJCF (physical force model)")
+    p.add_argument("--params", default=None, help="vehicle TOML (default: the paper's)")
+    p.add_argument("--out", required=True, help="MJCF file to write, e.g. vehicle.xml")
+    p.add_argument("--dt", type=float, default=1e-3, help="MuJoCo RK4 timestep [s]")
+    p.set_defaults(func=_cmd_export_mjcf)
 
     p = sub.add_parser("report", help="self-contained interactive HTML report of a results file")
     _results_argument(p)

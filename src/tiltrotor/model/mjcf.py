@@ -61,21 +61,12 @@ def mjcf_string(params: PlantParameters, timestep: float = 1e-3) -> str:
     Parameters
     ----------
     params : PlantParameters
-        The vehicle; its ``forces`` must be ``"physical"`` (eq. (4) as printed is not the
-        wrench of any force, so it has no MJCF form).
+        The vehicle. The MJCF always carries the physical force model with the vehicle's
+        ``spin`` directions, whatever ``params.forces`` says: eq. (4) as printed is not the
+        wrench of any force, so it has no MJCF form.
     timestep : float
         MuJoCo's integration step [s] (the RK4 integrator is selected).
-
-    Raises
-    ------
-    ValueError
-        For ``forces = "paper"``.
     """
-    if params.forces != "physical":
-        raise ValueError(
-            "forces.model: MJCF applies each thrust as a wrench at its rotor; eq. (4) as printed "
-            'is not one: use [forces] model = "physical"'
-        )
     p = params
     spin = np.asarray(p.spin, dtype=float)
     arm = abs(float(p.d_C2[1]))  # visual sizes only
@@ -92,13 +83,21 @@ def mjcf_string(params: PlantParameters, timestep: float = 1e-3) -> str:
         "  </option>",
         "  <visual>",
         '    <global offwidth="1280" offheight="720"/>',
+        '    <headlight ambient="0.45 0.45 0.45" diffuse="0.6 0.6 0.6"/>',
         "  </visual>",
+        "  <asset>",
+        '    <texture name="sky" type="skybox" builtin="gradient" rgb1="0.75 0.85 0.95" '
+        'rgb2="1 1 1" width="64" height="64"/>',
+        '    <texture name="grid" type="2d" builtin="checker" rgb1="0.8 0.8 0.78" '
+        'rgb2="0.7 0.7 0.68" width="64" height="64"/>',
+        '    <material name="grid" texture="grid" texrepeat="10 10"/>',
+        "  </asset>",
         "  <default>",
         '    <geom contype="0" conaffinity="0" rgba="0.3 0.3 0.35 1"/>',
         "  </default>",
         "  <worldbody>",
         '    <light pos="0 0 4" dir="0 0 -1" directional="true"/>',
-        '    <geom name="floor" type="plane" size="5 5 0.01" pos="0 0 -2" rgba="0.85 0.85 0.8 1"/>',
+        '    <geom name="floor" type="plane" size="5 5 0.01" pos="0 0 -2" material="grid"/>',
         '    <body name="vehicle">',
         '      <joint name="x" type="slide" axis="1 0 0"/>',
         '      <joint name="y" type="slide" axis="0 1 0"/>',
