@@ -160,8 +160,11 @@ def run_closed_loop(
     if plant is None and engine == "mujoco":
         from .mujoco_plant import MujocoPlant
 
-        plant = MujocoPlant(plant_params, dt=scenario.simulation.plant_dt)
         seam = "simulation.engine = 'mujoco'"
+        try:
+            plant = MujocoPlant(plant_params, dt=scenario.simulation.plant_dt)
+        except (ImportError, ValueError) as exc:
+            raise ConfigError(f"{seam}: {exc}") from None
     else:
         seam = f"plant={type(plant).__name__}"
     if plant is not None:

@@ -36,7 +36,7 @@ def _import_mujoco():
         import mujoco
     except ImportError:
         raise ImportError(
-            "engine mujoco: the mujoco package is not installed (pip install 'tiltrotor[mujoco]')"
+            "the mujoco package is not installed (pip install 'tiltrotor[mujoco]')"
         ) from None
     return mujoco
 
@@ -62,7 +62,7 @@ class MujocoPlant:
         mujoco = _import_mujoco()
         if params.forces != "physical":
             raise ValueError(
-                "engine mujoco: MuJoCo applies each thrust as a wrench at its rotor, and eq. (4) "
+                "forces.model: MuJoCo applies each thrust as a wrench at its rotor, and eq. (4) "
                 'as printed is not one: fly it with [forces] model = "physical" '
                 '(load_parameters(forces="physical"))'
             )
