@@ -162,7 +162,8 @@ class Plant:
         return self._f["G"](self._q(q), self.p)
 
     def input_matrix(self, q) -> np.ndarray:
-        """Input matrix B(q) of eq. (4), shape (10, 4)."""
+        """Input matrix B(q), shape (10, 4): eq. (4) as printed, or the physical rotor wrenches
+        (``params.forces``, docs/design-notes.md "Force models")."""
         return self._f["B"](self._q(q), self.p)
 
     def friction_matrix(self) -> np.ndarray:
