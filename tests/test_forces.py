@@ -150,18 +150,29 @@ def test_both_loops_fly_the_physical_model_alike():
     assert np.abs(a["x"][1, 13]) < 1e-6
 
 
-@pytest.mark.skipif(
-    __import__("shutil").which("make") is None or __import__("shutil").which("cc") is None,
-    reason="the C export check needs cc and make",
-)
-def test_the_c_export_of_the_physical_design_matches_python(tmp_path):
-    from tiltrotor.control.export import export_c, run_check
+def test_the_c_export_carries_the_physical_design(tmp_path):
+    """export-c writes the library the compiled loop flew above (its commands equal the Python
+    controller's there, and test_export.py builds and checks that code with ``make check``),
+    with the physical design's trim and the Python controller's replayed commands."""
+    from tiltrotor.control.export import export_c
+    from tiltrotor.control.native import NativeCascade
 
-    sc = load_scenario().shortened(1.0)
-    p = physical_params()
-    res = run_closed_loop(sc, params=p, design=physical_design())
+    sc = load_scenario().shortened(0.5)
+    p, d, config = physical_params(), physical_design(), load_controller_config()
+    res = run_closed_loop(sc, params=p, design=d)
     ref = sc.reference()
     refs = np.array([ref(float(t)) for t in res["t"][:-1]])
-    export_c(tmp_path, p, physical_design(), load_controller_config(), res["x"][:-1], refs)
-    report, _ = run_check(tmp_path)
-    assert report["faults"] == 0 and report["max_abs_difference"] <= 1e-9
+    export_c(tmp_path, p, d, config, res["x"][:-1], refs)
+    native = NativeCascade(p, d, config)
+    for name in ("tiltrotor.c", "tr_config.h", "tr_gen_outer.c", "tr_gen_inner.c"):
+        assert (tmp_path / name).read_text() == native.sources.files[name], name
+    paper = NativeCascade(load_parameters(), _paper_design(), config)
+    assert paper.sources.files["tr_config.h"] != native.sources.files["tr_config.h"]
+    rows = np.loadtxt(tmp_path / "check" / "flight.txt", skiprows=1)
+    np.testing.assert_allclose(rows[:, 40:44], res["u"][:-1], rtol=0, atol=1e-9)
+
+
+def _paper_design():
+    from tiltrotor.control.design import get_design
+
+    return get_design(load_parameters(), load_controller_config())[0]
