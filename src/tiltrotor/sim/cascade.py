@@ -15,6 +15,7 @@ any user plant through ``plant=``. A user with a loop of their own takes the pie
 
 from __future__ import annotations
 
+import collections
 import math
 import time
 from dataclasses import dataclass
@@ -406,7 +407,7 @@ class RunSetup:
     Ts: float  # inner period [s]
     reference: Reference
     disturbances: list  # prepared
-    sensor: _Sensor
+    sensor: Sensor
     monitor: SafetyMonitor
     x0: np.ndarray  # initial state (20,)
     timeout: float | None
@@ -416,9 +417,10 @@ class RunSetup:
 
 class Sensor:
     """What the controller measures: the state plus the scenario's noise (each noise entry draws
-    from its own stream), delayed by one inner step if one entry asks. ``noises`` holds
-    (standard deviations (20,), generator) per entry and ``delay`` the delay flag: the compiled
-    loop draws from the same generators in the same order.
+    from its own stream), ``delay`` inner steps old (the longest delay any entry asks for; at
+    the start, while fewer measurements exist, the first one). ``noises`` holds (standard
+    deviations (20,), generator) per entry: the compiled loop draws from the same generators in
+    the same order and delays the same way.
 
     Parameters
     ----------
@@ -452,8 +454,8 @@ class Sensor:
         self.noises = [
             (n.std(), np.random.default_rng(s)) for n, s in zip(noises, streams, strict=True)
         ]
-        self.delay = any(n.delay_steps for n in noises)
-        self._previous: np.ndarray | None = None
+        self.delay = max((n.delay_steps for n in noises), default=0)
+        self._held: collections.deque = collections.deque(maxlen=self.delay + 1)
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
         meas = x.copy()
@@ -461,9 +463,8 @@ class Sensor:
             meas += std * rng.standard_normal(x.size)
         if not self.delay:
             return meas
-        out = meas if self._previous is None else self._previous
-        self._previous = meas
-        return out
+        self._held.append(meas)  # the last delay + 1 measurements, oldest first
+        return self._held[0]
 
 
 class _OuterLog:
