@@ -90,31 +90,37 @@ def atan2(y: np.ndarray, x: np.ndarray) -> np.ndarray:
 def compose(f_of_s: np.ndarray, s_of_t: np.ndarray) -> np.ndarray:
     """Jet in t of ``f(s(t))`` from the jet of f in s (at s(t0)) and the jet of s in t.
 
-    ``f_of_s`` has shape (..., n+1); ``s_of_t`` has shape (n+1,).
+    ``f_of_s`` has shape (..., n+1); ``s_of_t`` has shape (n+1,) or a shape that broadcasts
+    against ``f_of_s`` (e.g. (m, 1, n+1) for m times of an (m, 3, n+1) path jet).
     """
     b = to_taylor(f_of_s)
     a = to_taylor(s_of_t)
     n = a.shape[-1]
     delta = a.copy()
-    delta[0] = 0.0  # s(t0 + h) - s(t0) as a series in h
-    power = np.zeros(n)
-    power[0] = 1.0
-    out = np.zeros(b.shape)
+    delta[..., 0] = 0.0  # s(t0 + h) - s(t0) as a series in h
+    power = np.zeros(a.shape)
+    power[..., 0] = 1.0
+    out = np.zeros(np.broadcast_shapes(b.shape, a.shape))
     for k in range(n):
         out = out + b[..., k : k + 1] * power
         power = _mul_c(power, delta)
     return from_taylor(out)
 
 
+def _periodic(a: np.ndarray, first: str) -> np.ndarray:
+    a = np.asarray(a, dtype=float)
+    s, c = np.sin(a[..., 0]), np.cos(a[..., 0])
+    cycle = [s, c, -s, -c] if first == "sin" else [c, -s, -c, s]
+    n = a.shape[-1]
+    derivs = np.stack([cycle[k % 4] for k in range(n)], axis=-1)
+    return compose(derivs, a)
+
+
 def sin(a: np.ndarray) -> np.ndarray:
-    """Jet of sin(a(t)) from the jet of a."""
-    s, c = math.sin(a[0]), math.cos(a[0])
-    n = len(a)
-    return compose(np.array([s, c, -s, -c] * ((n + 3) // 4))[:n], a)
+    """Jet of sin(a(t)) from the jet of a (shape (..., n+1): many jets at once)."""
+    return _periodic(a, "sin")
 
 
 def cos(a: np.ndarray) -> np.ndarray:
-    """Jet of cos(a(t)) from the jet of a."""
-    s, c = math.sin(a[0]), math.cos(a[0])
-    n = len(a)
-    return compose(np.array([c, -s, -c, s] * ((n + 3) // 4))[:n], a)
+    """Jet of cos(a(t)) from the jet of a (shape (..., n+1))."""
+    return _periodic(a, "cos")

@@ -3,9 +3,14 @@
 Flight references follow :class:`tiltrotor.interfaces.Reference`: ``ref(t)`` -> (4, 5), rows x, y,
 z [m] and psi [rad], columns the value and its four time derivatives, and ``ref.duration`` [s].
 The built-ins (chosen by ``[trajectory] type`` through :func:`make_reference`) are the paper's
-``square``, ``hover``, and paths flown rest to rest with a C4 speed profile: ``circle``,
-``helix`` and ``lemniscate``. Their yaw is ``head-on`` (along the path tangent, as the paper),
+``square``, ``hover``, paths flown rest to rest with a C4 speed profile (``circle``, ``helix``
+and ``lemniscate``), minimum-snap ``waypoints`` and a ``csv`` file. Their yaw is ``head-on``,
 ``fixed`` or ``look-at`` a point, with exact derivatives from :mod:`tiltrotor.sim.jets`.
+
+Every built-in has a vectorised :meth:`ReferenceBase.sample` (many times at once, what the
+compiled loop asks for) and ``ref(t)`` is ``sample([t])[0]``, so the two agree exactly.
+:func:`reference_peaks` measures speed, acceleration, jerk and yaw rate, which
+:func:`check_limits` holds against the trajectory's own settings when a scenario loads.
 """
 
 from __future__ import annotations
@@ -13,8 +18,11 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import scipy.sparse
+import scipy.sparse.linalg
 
-from ..control.shaping import _S, smooth_step
+from .._config import ConfigError
+from ..control.shaping import _C, _POW, _S, smooth_step
 from . import jets
 
 __all__ = [
@@ -27,8 +35,24 @@ __all__ = [
     "SpeedProfile",
     "Circle",
     "Lemniscate",
+    "WaypointsReference",
+    "CsvReference",
     "make_reference",
+    "reference_peaks",
+    "check_limits",
+    "MAX_DURATION",
 ]
+
+#: Longest run [s] (and longest reference that is built): one hour.
+MAX_DURATION = 3600.0
+#: Largest |d^k S / d tau^k| of the smooth step S on [0, 1], k = 0..4 (2.46, 9.37, 78.75, 622.5).
+_KAPPA = np.array(
+    [1.0] + [float(np.abs(_S.deriv(k)(np.linspace(0, 1, 20001))).max()) for k in range(1, 5)]
+)
+#: Sampling step of the unwrapping tables and of the limit checks [s].
+_DT_TABLE = 0.01
+#: A look-at point closer than this to the path is refused [m].
+LOOK_AT_CLEARANCE = 0.05
 
 
 class StepReference:
@@ -49,9 +73,23 @@ class StepReference:
         return out
 
 
+def _steps(t: np.ndarray, t0: float, duration: float) -> np.ndarray:
+    """:func:`smooth_step` at many times ``t`` (m,) (any times, also before and after the
+    transition), shape (m, 5)."""
+    t = np.asarray(t, dtype=float)
+    with np.errstate(invalid="ignore"):
+        tau = (t - t0) / duration
+    inside = (tau > 0) & (tau < 1)
+    out = np.zeros((t.size, 5))
+    out[tau >= 1, 0] = 1.0
+    if inside.any():
+        out[inside] = ((tau[inside, None] ** _POW) @ _C.T) / duration ** np.arange(5)
+    return out
+
+
 class ReferenceBase:
     """Helpers shared by the built-in references (a user's reference needs only ``__call__`` and
-    ``duration``)."""
+    ``duration``). A subclass defines :meth:`sample` (vectorised) and ``__call__`` follows."""
 
     duration: float = 0.0
 
@@ -60,34 +98,12 @@ class ReferenceBase:
         per chunk); a loop over ``__call__`` unless a subclass has a vectorised form."""
         return np.array([self(float(t)) for t in np.asarray(times, dtype=float)])
 
+    def __call__(self, t: float) -> np.ndarray:
+        return self.sample(np.array([float(t)]))[0]
+
     def planar(self, t: float) -> np.ndarray:
         """[x, dx, d2x], [y, dy, d2y] at t, shape (2, 3)."""
         return self(t)[0:2, 0:3]
-
-    # yaw helpers of the references that have yaw, yaw_value, look_at, _position_jet, _yaw_jet
-    def _fixed_or_look_at(self, t: float) -> np.ndarray:
-        if self.yaw == "fixed":
-            out = np.zeros(5)
-            out[0] = self.yaw_value
-            return out
-        p = self._position_jet(t)
-        dx, dy = -p[0], -p[1]
-        dx[0] += self.look_at[0]
-        dy[0] += self.look_at[1]
-        return jets.atan2(dy, dx)
-
-    def _init_yaw_table(self, dt: float = 0.01) -> None:
-        """The yaw must be continuous: a table of the unwrapped yaw picks atan2's branch."""
-        self._dt_tab = dt
-        n_tab = max(2, int(np.ceil(self.duration / dt)) + 1)
-        raw = [self._yaw_jet(min(k * dt, self.duration))[0] for k in range(n_tab)]
-        self._yaw_tab = np.unwrap(raw)
-
-    def _unwrapped_yaw(self, t: float) -> np.ndarray:
-        yaw = self._yaw_jet(t)
-        k = min(int(round(t / self._dt_tab)), self._yaw_tab.size - 1)
-        yaw[0] += 2 * math.pi * round((self._yaw_tab[k] - yaw[0]) / (2 * math.pi))
-        return yaw
 
 
 class SquareReference(ReferenceBase):
@@ -206,7 +222,8 @@ class SpeedProfile:
 
     The speed rises from 0 to ``speed`` over ``ramp`` seconds (C4 smooth step) from ``start``,
     cruises, and falls back to 0 so that the path ends at rest. ``jet(t)`` returns s and its four
-    time derivatives (s in the path's own unit: m for circles, rad for the lemniscate).
+    time derivatives (s in the path's own unit: m for circles, rad for the lemniscate);
+    ``jets(times)`` the same at many times, shape (m, 5).
     """
 
     def __init__(self, length: float, speed: float, ramp: float, start: float = 0.0):
@@ -216,62 +233,115 @@ class SpeedProfile:
         self.t_down = start + length / speed  # the ramp-down starts here
         self.end = self.t_down + ramp
 
-    def _integral(self, t: float, t0: float) -> float:
+    def _integrals(self, t: np.ndarray, t0: float) -> np.ndarray:
         tau = (t - t0) / self.ramp
-        if tau <= 0:
-            return 0.0
-        if tau >= 1:
-            return _I_END + (tau - 1.0)
-        return float(_I(tau))
+        inner = _I(np.clip(tau, 0.0, 1.0))
+        return np.where(tau <= 0, 0.0, np.where(tau >= 1, _I_END + (tau - 1.0), inner))
+
+    def jets(self, times) -> np.ndarray:
+        t = np.asarray(times, dtype=float).ravel()
+        v, T = self.speed, self.ramp
+        out = np.empty((t.size, 5))
+        out[:, 0] = v * T * (self._integrals(t, self.start) - self._integrals(t, self.t_down))
+        out[:, 1:] = v * (_steps(t, self.start, T)[:, :4] - _steps(t, self.t_down, T)[:, :4])
+        return out
 
     def jet(self, t: float) -> np.ndarray:
-        v, T = self.speed, self.ramp
-        out = np.zeros(5)
-        out[0] = v * T * (self._integral(t, self.start) - self._integral(t, self.t_down))
-        out[1:] = v * (smooth_step(t, self.start, T, 4) - smooth_step(t, self.t_down, T, 4))
-        return out
+        return self.jets(np.array([float(t)]))[0]
 
 
 class Circle:
     """Circle of ``radius`` [m] about ``center`` (x, y, z) [m], flown counter-clockwise
     (``direction`` = 1) or clockwise (-1) from the angle ``phase`` [rad]; ``climb`` [m] per lap
-    makes it a helix. ``jet(s, n)`` -> (3, n+1): position and its derivatives in arc length s."""
+    makes it a helix. ``jets(s, n)`` -> (m, 3, n+1): position and its derivatives in the
+    horizontal arc length s (m,) [m]; ``jet(s, n)`` -> (3, n+1) at one s."""
 
     def __init__(self, center, radius, phase=0.0, direction=1, climb=0.0):
         self.c = np.asarray(center, dtype=float)
         self.r, self.phase, self.sigma = float(radius), float(phase), float(direction)
         self.climb_per_m = float(climb) / (2 * math.pi * self.r)
+        self.peak_ds = 1.0  # largest horizontal |dp/ds|
 
-    def jet(self, s: float, n: int = 5) -> np.ndarray:
+    def jets(self, s, n: int = 5) -> np.ndarray:
+        s = np.asarray(s, dtype=float).ravel()
         a = self.phase + self.sigma * s / self.r
         w = self.sigma / self.r
-        out = np.zeros((3, n + 1))
+        out = np.zeros((s.size, 3, n + 1))
         for k in range(n + 1):  # d^k/ds^k of r cos(a), r sin(a) with da/ds = w
-            out[0, k] = self.r * w**k * math.cos(a + k * math.pi / 2)
-            out[1, k] = self.r * w**k * math.sin(a + k * math.pi / 2)
-        out[0, 0] += self.c[0]
-        out[1, 0] += self.c[1]
-        out[2, 0] = self.c[2] + self.climb_per_m * s
+            out[:, 0, k] = self.r * w**k * np.cos(a + k * math.pi / 2)
+            out[:, 1, k] = self.r * w**k * np.sin(a + k * math.pi / 2)
+        out[:, 0, 0] += self.c[0]
+        out[:, 1, 0] += self.c[1]
+        out[:, 2, 0] = self.c[2] + self.climb_per_m * s
         if n >= 1:
-            out[2, 1] = self.climb_per_m
+            out[:, 2, 1] = self.climb_per_m
         return out
+
+    def jet(self, s: float, n: int = 5) -> np.ndarray:
+        return self.jets(np.array([float(s)]), n)[0]
 
 
 class Lemniscate:
     """Figure eight (lemniscate of Gerono) of ``width`` x ``height`` [m] about ``center``:
-    x = (w/2) sin(s), y = (h/2) sin(2 s), s in rad. ``jet(s, n)`` as :class:`Circle`."""
+    x = (w/2) sin(s), y = (h/2) sin(2 s), s in rad. ``jets``/``jet`` as :class:`Circle`."""
 
     def __init__(self, center, width, height):
         self.c = np.asarray(center, dtype=float)
         self.a, self.b = width / 2.0, height / 2.0
+        s = np.linspace(0.0, 2 * math.pi, 4001)
+        #: largest |dp/ds| [m/rad]: cruise speed = peak_ds x the angular rate
+        self.peak_ds = float(np.hypot(self.a * np.cos(s), 2 * self.b * np.cos(2 * s)).max())
+
+    def jets(self, s, n: int = 5) -> np.ndarray:
+        s = np.asarray(s, dtype=float).ravel()
+        out = np.zeros((s.size, 3, n + 1))
+        for k in range(n + 1):
+            out[:, 0, k] = self.a * np.sin(s + k * math.pi / 2)
+            out[:, 1, k] = self.b * 2.0**k * np.sin(2 * s + k * math.pi / 2)
+        out[:, :, 0] += self.c
+        return out
 
     def jet(self, s: float, n: int = 5) -> np.ndarray:
-        out = np.zeros((3, n + 1))
-        for k in range(n + 1):
-            out[0, k] = self.a * math.sin(s + k * math.pi / 2)
-            out[1, k] = self.b * 2.0**k * math.sin(2 * s + k * math.pi / 2)
-        out[:, 0] += self.c
-        return out
+        return self.jets(np.array([float(s)]), n)[0]
+
+
+class _Unwrap:
+    """A continuous branch for a yaw computed with atan2: a table of the unwrapped value at
+    ``times`` (every 10 ms), interpolated, picks the multiple of 2 pi at any time (the table
+    moves by far less than pi between its nodes while the yaw rate stays below 300 rad/s)."""
+
+    def __init__(self, times: np.ndarray, raw: np.ndarray):
+        self.times, self.values = np.asarray(times, float), np.unwrap(np.asarray(raw, float))
+
+    def __call__(self, t: np.ndarray, yaw: np.ndarray) -> np.ndarray:
+        ref = np.interp(t, self.times, self.values)
+        yaw = yaw.copy()
+        yaw[:, 0] += 2 * math.pi * np.round((ref - yaw[:, 0]) / (2 * math.pi))
+        return yaw
+
+
+def _grid(t0: float, t1: float) -> np.ndarray:
+    n = max(2, int(math.ceil((t1 - t0) / _DT_TABLE)) + 1)
+    return np.linspace(t0, t1, n)
+
+
+def _look_at_yaw(position: np.ndarray, point: np.ndarray) -> np.ndarray:
+    """Jets (m, 5) of the yaw facing ``point`` (2,) from positions (m, 3, 5)."""
+    dx, dy = -position[:, 0], -position[:, 1]
+    dx[:, 0] += point[0]
+    dy[:, 0] += point[1]
+    return jets.atan2(dy, dx)
+
+
+def _refuse_look_at_on_path(times, position, point) -> None:
+    d = np.hypot(position[:, 0, 0] - point[0], position[:, 1, 0] - point[1])
+    k = int(np.argmin(d))
+    if d[k] < LOOK_AT_CLEARANCE:
+        raise ConfigError(
+            f"trajectory.look_at: the point ({point[0]:g}, {point[1]:g}) is on the path "
+            f"({d[k]:.3f} m from it at t = {times[k]:.2f} s), where the yaw facing it is not "
+            f"defined; choose a point at least {LOOK_AT_CLEARANCE:g} m from the path"
+        )
 
 
 class PathReference(ReferenceBase):
@@ -279,14 +349,16 @@ class PathReference(ReferenceBase):
 
     Parameters
     ----------
-    path : object with ``jet(s, n)`` -> (3, n+1)
+    path : object with ``jets(s, n)`` -> (m, 3, n+1)
     profile : SpeedProfile
     yaw : {"head-on", "fixed", "look-at"}
-        ``head-on`` faces along the path tangent (defined at rest too, unlike the velocity).
+        ``head-on`` faces along the horizontal path tangent dp/ds (defined at rest too, unlike
+        the velocity).
     yaw_value : float
         The yaw of ``fixed`` [rad].
     look_at : (2,) array_like
-        The point that ``look-at`` faces [m].
+        The point that ``look-at`` faces [m]; refused if the path passes within
+        ``LOOK_AT_CLEARANCE`` of it.
     hold : float
         Seconds of hover at the end (the reference's ``duration`` includes them).
     """
@@ -305,24 +377,34 @@ class PathReference(ReferenceBase):
         self.path, self.profile, self.yaw = path, profile, yaw
         self.yaw_value, self.look_at = float(yaw_value), np.asarray(look_at, dtype=float)
         self.duration = profile.end + hold
-        self._init_yaw_table()
+        self._unwrap = None
+        if yaw != "fixed":
+            grid = _grid(0.0, self.duration)
+            raw = self._raw(grid)
+            if yaw == "look-at":
+                _refuse_look_at_on_path(grid, raw, self.look_at)
+            self._unwrap = _Unwrap(grid, raw[:, 3, 0])
 
-    def _position_jet(self, t: float) -> np.ndarray:
-        s = self.profile.jet(t)
-        return jets.compose(self.path.jet(s[0], 4), s)
+    def _raw(self, t: np.ndarray) -> np.ndarray:
+        """Position jets and the yaw on atan2's principal branch, shape (m, 4, 5)."""
+        s = self.profile.jets(t)
+        out = np.zeros((t.size, 4, 5))
+        out[:, 0:3] = jets.compose(self.path.jets(s[:, 0], 4), s[:, None, :])
+        if self.yaw == "head-on":
+            tangent = self.path.jets(s[:, 0], 5)[:, :, 1:]  # dp/ds and four s-derivatives
+            out[:, 3] = jets.compose(jets.atan2(tangent[:, 1], tangent[:, 0]), s)
+        elif self.yaw == "look-at":
+            out[:, 3] = _look_at_yaw(out[:, 0:3], self.look_at)
+        else:
+            out[:, 3, 0] = self.yaw_value
+        return out
 
-    def _yaw_jet(self, t: float) -> np.ndarray:
-        if self.yaw != "head-on":
-            return self._fixed_or_look_at(t)
-        s = self.profile.jet(t)
-        tangent = self.path.jet(s[0], 5)[:, 1:]  # dp/ds and its four s-derivatives
-        return jets.compose(jets.atan2(tangent[1], tangent[0]), s)
-
-    def __call__(self, t: float) -> np.ndarray:
-        t = min(max(float(t), 0.0), self.duration)
-        out = np.zeros((4, 5))
-        out[0:3] = self._position_jet(t)
-        out[3] = self._unwrapped_yaw(t)
+    def sample(self, times) -> np.ndarray:
+        """The reference at many times (m,), shape (m, 4, 5) (clamped to [0, duration])."""
+        t = np.clip(np.asarray(times, dtype=float).ravel(), 0.0, self.duration)
+        out = self._raw(t)
+        if self._unwrap is not None:
+            out[:, 3] = self._unwrap(t, out[:, 3])
         return out
 
 
@@ -333,9 +415,18 @@ def _circle(cfg):
     return PathReference(path, prof, cfg.yaw, cfg.yaw_value, cfg.look_at, cfg.hold)
 
 
+def lemniscate_rate(cfg) -> float:
+    """Angular rate [rad/s] of the figure eight at cruise: from ``period`` [s per loop], or
+    from ``speed`` [m/s], the peak speed along the path."""
+    if getattr(cfg, "speed", 0.0) > 0:
+        path = Lemniscate((0.0, 0.0, 0.0), cfg.width, cfg.height)
+        return cfg.speed / path.peak_ds
+    return 2 * math.pi / cfg.period
+
+
 def _lemniscate(cfg):
     path = Lemniscate((cfg.center[0], cfg.center[1], cfg.altitude), cfg.width, cfg.height)
-    prof = SpeedProfile(cfg.laps * 2 * math.pi, 2 * math.pi / cfg.period, cfg.ramp, cfg.start)
+    prof = SpeedProfile(cfg.laps * 2 * math.pi, lemniscate_rate(cfg), cfg.ramp, cfg.start)
     return PathReference(path, prof, cfg.yaw, cfg.yaw_value, cfg.look_at, cfg.hold)
 
 
@@ -353,200 +444,518 @@ def make_reference(cfg):
     return _REFERENCES[cfg.type](cfg)
 
 
-def _minsnap_axis(points: np.ndarray, durations: np.ndarray) -> np.ndarray:
-    """Minimum-snap degree-9 polynomials through ``points`` (m+1,) with segment ``durations``
-    (m,): C4 at the interior waypoints, at rest (derivatives 1-4 zero) at both ends, minimising
-    the integral of the squared 4th derivative. Returns the coefficients (m, 10) in the
-    normalised time tau = (t - t_i) / T_i of each segment (powers 0..9)."""
-    m = durations.size
+def _deriv_row(order: int, tau: float, T: float) -> np.ndarray:
+    """d^order/dt^order of sum_k c_k tau^k at tau, as a row over c_0..c_9 (tau = t / T)."""
+    row = np.zeros(10)
+    for j in range(order, 10):
+        row[j] = math.perm(j, order) * tau ** (j - order) / T**order
+    return row
+
+
+_C4 = np.array([math.perm(j, 4) if j >= 4 else 0.0 for j in range(10)])
+_E = np.add.outer(np.arange(10), np.arange(10)) - 7.0
+with np.errstate(divide="ignore", invalid="ignore"):
+    #: int_0^1 (d4p/dtau4)^2 dtau as a quadratic form on the coefficients of one segment
+    _QSNAP = np.where(_E >= 0, np.outer(_C4, _C4) / (_E + 1.0), 0.0)
+
+
+def _minsnap(points: np.ndarray, durations: np.ndarray, gradient: bool = False):
+    """Minimum-snap degree-9 polynomials through ``points`` (m+1, d) with segment
+    ``durations`` (m,): C4 at the interior points, at rest (derivatives 1-4 zero) at both ends,
+    minimising the integral of the squared 4th derivative (summed over the d axes).
+
+    Returns
+    -------
+    coef : ndarray, shape (m, d, 10)
+        Coefficients in the normalised time tau = (t - t_i) / T_i of each segment (powers 0..9).
+    cost : float
+        The snap cost.
+    grad : ndarray, shape (m,), only with ``gradient``
+        d cost / d T_i (envelope theorem on the KKT system: c' dQ/dT c + 2 nu' dA/dT c).
+    """
+    P = np.asarray(points, dtype=float).reshape(len(points), -1)
+    T = np.asarray(durations, dtype=float)
+    m, d = T.size, P.shape[1]
     n = 10 * m
-    k = np.arange(10)
+    rows, rhs, orders, blocks = [], [], [], []
 
-    def deriv_row(order: int, tau: float, T: float) -> np.ndarray:
-        # d^order/dt^order of sum c_k tau^k at tau
-        row = np.zeros(10)
-        for j in range(order, 10):
-            row[j] = math.perm(j, order) * tau ** (j - order) / T**order
-        return row
+    def add(entries, order, value):
+        row = np.zeros(n)
+        for i, tau, sign in entries:
+            row[10 * i : 10 * i + 10] += sign * _deriv_row(order, tau, T[i])
+        rows.append(row)
+        rhs.append(value)
+        orders.append(order)
+        blocks.append([i for i, _, _ in entries])
 
-    A, b = [], []
-    for i, T in enumerate(durations):
-        for tau, value in ((0.0, points[i]), (1.0, points[i + 1])):
-            row = np.zeros(n)
-            row[10 * i : 10 * i + 10] = deriv_row(0, tau, T)
-            A.append(row)
-            b.append(value)
+    zero = np.zeros(d)
+    for i in range(m):
+        add([(i, 0.0, 1.0)], 0, P[i])
+        add([(i, 1.0, 1.0)], 0, P[i + 1])
     for order in range(1, 5):
-        for i, tau in ((0, 0.0), (m - 1, 1.0)):  # rest at both ends
-            row = np.zeros(n)
-            row[10 * i : 10 * i + 10] = deriv_row(order, tau, durations[i])
-            A.append(row)
-            b.append(0.0)
-        for i in range(m - 1):  # C4 at the interior waypoints
-            row = np.zeros(n)
-            row[10 * i : 10 * i + 10] = deriv_row(order, 1.0, durations[i])
-            row[10 * i + 10 : 10 * i + 20] = -deriv_row(order, 0.0, durations[i + 1])
-            A.append(row)
-            b.append(0.0)
-    A, b = np.array(A), np.array(b)
+        add([(0, 0.0, 1.0)], order, zero)
+        add([(m - 1, 1.0, 1.0)], order, zero)
+        for i in range(m - 1):
+            add([(i, 1.0, 1.0), (i + 1, 0.0, -1.0)], order, zero)
+    A, b = np.array(rows), np.array(rhs)
     Q = np.zeros((n, n))
-    for i, T in enumerate(durations):
-        # integral over the segment of (d4p/dt4)^2 = T^-7 int_0^1 (d4p/dtau4)^2 dtau
-        c4 = np.array([math.perm(j, 4) if j >= 4 else 0.0 for j in k])
-        e = np.add.outer(k, k) - 7.0
-        with np.errstate(divide="ignore", invalid="ignore"):
-            block = np.where(e >= 0, np.outer(c4, c4) / (e + 1.0), 0.0)
-        Q[10 * i : 10 * i + 10, 10 * i : 10 * i + 10] = block / T**7
-    kkt = np.block([[Q, A.T], [A, np.zeros((A.shape[0], A.shape[0]))]])
-    sol = np.linalg.lstsq(kkt, np.concatenate([np.zeros(n), b]), rcond=None)[0]
-    return sol[:n].reshape(m, 10)
+    for i in range(m):
+        Q[10 * i : 10 * i + 10, 10 * i : 10 * i + 10] = _QSNAP / T[i] ** 7
+    nc = A.shape[0]
+    full = np.concatenate([np.zeros((n, d)), b])
+    # sparse LU: the KKT matrix is block-banded, and a dense solve is slowed down by BLAS
+    # threads on a busy machine (20x at 200 unknowns)
+    Qs, As = scipy.sparse.csc_matrix(Q), scipy.sparse.csc_matrix(A)
+    kkt = scipy.sparse.bmat([[Qs, As.T], [As, None]], format="csc")
+    try:
+        sol = scipy.sparse.linalg.splu(kkt).solve(full)
+    except RuntimeError:  # singular: the least-squares solution
+        sol = np.linalg.lstsq(kkt.toarray(), full, rcond=None)[0]
+    c, nu = sol[:n], sol[n:]
+    Qc = Qs @ c
+    cost = float(np.sum(c * Qc))
+    coef = c.reshape(m, 10, d).transpose(0, 2, 1)
+    if not gradient:
+        return coef, cost
+    grad = np.zeros(m)
+    for i in range(m):
+        sl = slice(10 * i, 10 * i + 10)
+        grad[i] = -7.0 / T[i] * float(np.sum(c[sl] * Qc[sl]))
+    for r in range(nc):
+        if orders[r] == 0:
+            continue
+        for i in blocks[r]:
+            sl = slice(10 * i, 10 * i + 10)
+            dA_c = -orders[r] / T[i] * (A[r, sl] @ c[sl])  # (d,)
+            grad[i] += 2.0 * float(nu[r] @ dA_c)
+    return coef, cost, grad
+
+
+def _minsnap_axis(points: np.ndarray, durations: np.ndarray) -> np.ndarray:
+    """:func:`_minsnap` of one axis: coefficients (m, 10)."""
+    return _minsnap(np.asarray(points, float)[:, None], durations)[0][:, 0, :]
+
+
+def _refine_times(points: np.ndarray, T0: np.ndarray, iterations: int = 25) -> np.ndarray:
+    """Time allocation refined as Richter, Bry and Roy (2016): projected gradient descent of the
+    snap cost over the segment times with their sum fixed (backtracking line search), from
+    ``T0`` (m,). Times stay above a fifth of their initial value."""
+    m = T0.size
+    if m < 2:
+        return T0
+    scale = T0.mean()
+    T = T0 / scale  # normalised: the cost's conditioning does not depend on the mission's size
+    floor = 0.2 * T
+    _, cost, grad = _minsnap(points, T, gradient=True)
+    for _ in range(iterations):
+        g = grad - grad.mean()
+        gmax = np.abs(g).max()
+        if not np.isfinite(gmax) or gmax == 0:
+            break
+        step = 0.3 * T.min() / gmax
+        for _ in range(12):
+            trial = T - step * g
+            if np.all(trial >= floor):
+                _, c_new, g_new = _minsnap(points, trial, gradient=True)
+                if c_new < cost * (1 - 1e-6):
+                    break
+            step /= 2
+        else:
+            break
+        converged = c_new > cost * (1 - 1e-4)
+        T, cost, grad = trial, c_new, g_new
+        if converged:
+            break
+    return T * scale
+
+
+def _segment_distance(x: np.ndarray, p0: np.ndarray, p1: np.ndarray) -> np.ndarray:
+    """Distance [m] of points x (k, 3) to the segment p0-p1."""
+    d = p1 - p0
+    u = np.clip((x - p0) @ d / max(float(d @ d), 1e-300), 0.0, 1.0)
+    return np.linalg.norm(x - (p0 + u[:, None] * d), axis=1)
+
+
+class _HeadOnHold:
+    """A head-on yaw defined everywhere: along the horizontal velocity while the vehicle moves
+    faster than ``v_hold``; held while it is slower (before, after and at stops or turn-arounds),
+    and turned from the heading it arrived with to the one it leaves with by a C4 smooth step
+    over the slow stretch, widened until the turn respects ``rate`` [rad/s] and ``accel``
+    [rad/s^2]. The two blend by a C4 weight over ``blend`` seconds at each end of a slow
+    stretch (in the moving part, so the velocity direction is defined wherever it counts).
+
+    ``velocity(t)`` -> (m, 2, 5): the horizontal velocity and its four derivatives.
+    """
+
+    def __init__(self, velocity, t0, t1, v_hold, rate, accel, blend=1.0, initial=0.0):
+        self.velocity, self.blend = velocity, float(blend)
+        grid = _grid(t0, t1)
+        V = velocity(grid)
+        moving = np.hypot(V[:, 0, 0], V[:, 1, 0]) > v_hold
+        self.intervals: list[list[float]] = []  # [a, b, psi_a, psi_b]: slow stretches
+        self.constant = float(initial)
+        if not moving.any():  # never moves horizontally (e.g. a vertical climb): hold
+            self._nodes = (np.array([t0, t1]), np.zeros(2))
+            return
+        edges = np.diff(np.concatenate([[0], moving.astype(int), [0]]))
+        starts, ends = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1) - 1
+        iv = [[-math.inf, grid[starts[0]]]]
+        iv += [[grid[e], grid[s]] for e, s in zip(ends[:-1], starts[1:], strict=True)]
+        iv.append([grid[ends[-1]], math.inf])
+        self.constant = float(np.arctan2(V[starts[0], 1, 0], V[starts[0], 0, 0]))
+
+        def heading(t):
+            v = velocity(np.array([t]))[0, :, 0]
+            return math.atan2(v[1], v[0])
+
+        for _ in range(8):  # merge slow stretches too close to blend; widen the turns
+            merged = [iv[0]]
+            for a, b in iv[1:]:
+                if a - merged[-1][1] < 2 * self.blend:
+                    merged[-1][1] = b
+                else:
+                    merged.append([a, b])
+            changed = len(merged) != len(iv)
+            iv = merged
+            for k, (a, b) in enumerate(iv):
+                if not (math.isfinite(a) and math.isfinite(b)):
+                    continue
+                turn = abs(math.remainder(heading(b) - heading(a), 2 * math.pi))
+                need = 1.25 * max(_KAPPA[1] * turn / rate, math.sqrt(_KAPPA[2] * turn / accel))
+                if b - a < need * (1 - 1e-9):
+                    c = 0.5 * (a + b)
+                    lo = iv[k - 1][1] if k > 0 else -math.inf
+                    hi = iv[k + 1][0] if k + 1 < len(iv) else math.inf
+                    # widen into the moving stretches (merged next time if they close up)
+                    iv[k] = [max(c - need / 2, lo), min(c + need / 2, hi)]
+                    changed = True
+            if not changed:
+                break
+        if len(iv) == 1:  # one slow stretch from start to end: hold the first heading
+            self._nodes = (np.array([t0, t1]), np.zeros(2))
+            return
+        # the moving stretches between slow ones: their headings unwrapped, each shifted so that
+        # every turn at a slow stretch is the shorter one
+        node_t, node_v, prev = [], [], None
+        for k in range(len(iv) - 1):
+            a, b = iv[k][1], iv[k + 1][0]
+            inner = grid[(grid > a) & (grid < b)]
+            ts = np.concatenate([[a], inner, [b]])
+            V = velocity(ts)
+            th = np.unwrap(np.arctan2(V[:, 1, 0], V[:, 0, 0]))
+            if prev is not None:
+                th += 2 * math.pi * round((prev - th[0]) / (2 * math.pi))
+            if k == 0:
+                self.constant = float(th[0])
+            self.intervals.append([iv[k][0], iv[k][1], prev if prev is not None else th[0], th[0]])
+            prev = float(th[-1])
+            node_t.append(ts)
+            node_v.append(th)
+        self.intervals.append([iv[-1][0], iv[-1][1], prev, prev])
+        self._nodes = (np.concatenate(node_t), np.concatenate(node_v))
+
+    def __call__(self, t: np.ndarray) -> np.ndarray:
+        """The yaw and its four derivatives at times t (m,), shape (m, 5)."""
+        t = np.asarray(t, dtype=float).ravel()
+        out = np.zeros((t.size, 5))
+        out[:, 0] = self.constant
+        if not self.intervals:
+            return out
+        w = np.zeros((t.size, 5))
+        w[:, 0] = 1.0
+        hold = np.zeros((t.size, 5))
+        for a, b, psi_a, psi_b in self.intervals:
+            near = (t > a - self.blend) & (t < b + self.blend)
+            if not near.any():
+                continue
+            tn = t[near]
+            w[near] = (-_steps(tn, a - self.blend, self.blend)) + _steps(tn, b, self.blend)
+            w[near, 0] += 1.0
+            hold[near, 0] = psi_a
+            if math.isfinite(a) and math.isfinite(b) and b > a:
+                hold[near] += (psi_b - psi_a) * _steps(tn, a, b - a)
+        moving = w[:, 0] > 0
+        theta = np.zeros((t.size, 5))
+        if moving.any():
+            V = self.velocity(t[moving])
+            th = jets.atan2(V[:, 1], V[:, 0])
+            ref = np.interp(t[moving], *self._nodes)
+            th[:, 0] += 2 * math.pi * np.round((ref - th[:, 0]) / (2 * math.pi))
+            theta[moving] = th
+        one_minus_w = -w
+        one_minus_w[:, 0] += 1.0
+        return jets.mul(w, theta) + jets.mul(one_minus_w, hold)
 
 
 class WaypointsReference(ReferenceBase):
-    """Minimum-snap piecewise polynomials through waypoints, at rest at both ends, with a time
-    allocation that respects a speed limit and the acceleration polytope (per axis).
+    """Minimum-snap piecewise polynomials through waypoints, at rest at both ends and at every
+    ``stop``, timed from the speed, acceleration and jerk limits.
+
+    The time of each leg starts from the rest-to-rest time its length needs under the limits,
+    is refined by Richter, Bry and Roy's gradient of the snap cost (total time fixed), and the
+    whole section between two stops is then scaled in time so that its peaks meet the limits.
+    The path is checked after the fit: it stays within ``corridor`` of its leg (or, without a
+    corridor, outside the waypoints' bounding box by at most 10 % of the largest leg component
+    along each axis); a leg that
+    leaves it is subdivided (midpoints on the leg, up to 6 times) and, if that is not enough,
+    flown straight (at rest at both ends).
 
     Parameters
     ----------
-    points : (m+1, 3) array_like
-        Waypoints [m].
-    speed, accel : float
-        Speed limit [m/s] and acceleration limit per horizontal axis [m/s^2].
+    points : (n, 3) array_like
+        Waypoints [m] (consecutive repeats are merged into one stop).
+    speed, accel, jerk : float
+        Limits on the speed [m/s], on each axis's acceleration [m/s^2] and jerk [m/s^3].
     yaw : {"head-on", "fixed", "look-at"}
-        ``head-on`` faces along the velocity (also at the rest points: the direction of the
-        first motion, as its limit).
+        ``head-on`` faces along the horizontal velocity, held below ``hold_speed`` [m/s]
+        (see :class:`_HeadOnHold`); with no horizontal motion at all it holds ``yaw_value``.
+    yaw_value : float
+        [rad]
+    look_at : (2,) array_like
+        [m]
     start, hold : float
         Seconds of hover before and after [s].
+    stop, straight : (n,) array_like of bool, optional
+        Come to rest at waypoint k; fly the leg into waypoint k straight (at rest at both ends).
+    corridor : float, optional
+        Largest distance [m] of the path from its leg.
+    yaw_rate, yaw_accel : float
+        The head-on turns at slow stretches are timed for these [rad/s, rad/s^2].
     """
 
     def __init__(
         self,
         points,
-        speed,
-        accel,
+        speed=1.0,
+        accel=0.6,
         yaw="head-on",
         yaw_value=0.0,
         look_at=(0.0, 0.0),
         start=1.0,
         hold=2.0,
+        *,
+        jerk=1.0,
+        stop=None,
+        straight=None,
+        corridor=None,
+        yaw_rate=1.5,
+        yaw_accel=3.0,
+        hold_speed=None,
     ):
-        self.points = np.asarray(points, dtype=float)
-        if self.points.ndim != 2 or self.points.shape[1] != 3 or len(self.points) < 2:
-            raise ValueError("points: expected at least two waypoints [x, y, z]")
-        seg = np.linalg.norm(np.diff(self.points, axis=0), axis=1)
-        if np.any(seg <= 0):
-            raise ValueError("points: consecutive waypoints must differ")
+        pts = np.asarray(points, dtype=float)
+        if pts.ndim != 2 or pts.shape[1] != 3 or len(pts) < 2:
+            raise ConfigError("trajectory.points: expected at least two waypoints [x, y, z]")
+        if not np.all(np.isfinite(pts)):
+            raise ConfigError("trajectory.points: every coordinate must be finite")
         if yaw not in ("head-on", "fixed", "look-at"):
             raise ValueError(f"yaw: expected head-on, fixed or look-at, got {yaw!r}")
+        n = len(pts)
+        stops = np.zeros(n, bool) if stop is None else np.array(stop, dtype=bool)
+        straights = np.zeros(n, bool) if straight is None else np.array(straight, dtype=bool)
+        for k in np.flatnonzero(straights):
+            stops[max(k - 1, 0)] = stops[k] = True
+        keep = [0]
+        for k in range(1, n):  # a repeated waypoint is a stop there
+            if np.linalg.norm(pts[k] - pts[keep[-1]]) < 1e-9:
+                stops[keep[-1]] |= True
+            else:
+                keep.append(k)
+        if len(keep) < 2:
+            raise ConfigError(
+                'trajectory.points: every waypoint is the same point (a hover is type = "hover")'
+            )
+        self.points, stops = pts[keep], stops[keep]
+        stops[0] = stops[-1] = True
+        self.speed, self.accel, self.jerk = float(speed), float(accel), float(jerk)
+        self.corridor = None if corridor is None else float(corridor)
         self.yaw, self.yaw_value, self.look_at = yaw, float(yaw_value), np.asarray(look_at, float)
         self.start, self.hold = float(start), float(hold)
-        T = 2.0 * seg / speed  # rest-to-rest average speed about half the peak
-        for _ in range(50):  # stretch the time allocation until both limits hold
-            self._fit(T)
-            v_peak, a_peak = self._peaks()
-            factor = max(v_peak / speed, math.sqrt(a_peak / accel))
-            if factor <= 1.0 + 1e-6:
+        legs = np.linalg.norm(np.diff(self.points, axis=0), axis=1)
+        self._box = (self.points.min(axis=0), self.points.max(axis=0))
+        # per axis, 10 % of the largest leg component along it (so at most 10 % of the longest
+        # leg; and a climb of 2 m may overshoot by 0.2 m, not by 10 % of a 30 m cruise)
+        self._overshoot = 0.1 * np.abs(np.diff(self.points, axis=0)).max(axis=0)
+        lower = float(legs.sum()) / self.speed  # no allocation can be faster than this
+        if self.start + lower + self.hold > MAX_DURATION:
+            raise ConfigError(
+                f"trajectory.points: the {legs.sum():.4g} m of legs take at least "
+                f"{lower:.4g} s at trajectory.speed = {self.speed:g} m/s, longer than the "
+                f"longest run ({MAX_DURATION:g} s)"
+            )
+        for _ in range(len(legs) + 1):
+            bad = self._plan(stops)
+            if not bad:
                 break
-            T = T * factor * 1.01
-        self.durations = T
-        self.t_knots = self.start + np.concatenate([[0.0], np.cumsum(T)])
-        self.duration = self.t_knots[-1] + self.hold
-        self._init_yaw_table()
-
-    def _fit(self, T: np.ndarray) -> None:
-        self.durations = np.asarray(T, dtype=float)
-        self.coef = np.stack([_minsnap_axis(self.points[:, j], self.durations) for j in range(3)])
-        self.t_knots = np.concatenate([[0.0], np.cumsum(self.durations)])
-        P = np.polynomial.polynomial
-        # derivative coefficients per segment and order, once (not at every evaluation)
-        self._dcoef = [
-            [P.polyder(self.coef[:, i].T, k) if k else self.coef[:, i].T for k in range(5)]
-            for i in range(self.durations.size)
-        ]
-        self._tangent_cache: dict[int, list[np.ndarray]] = {}  # of the new fit
-
-    def _peaks(self) -> tuple[float, float]:
-        v_peak = a_peak = 0.0
-        for i, T in enumerate(self.durations):
-            tau = np.linspace(0, 1, 201)
-            V = (
-                np.polynomial.polynomial.polyval(
-                    tau, np.polynomial.polynomial.polyder(self.coef[:, i].T, 1)
-                )
-                / T
+            for leg in bad:  # fly these legs straight: at rest at both ends
+                stops[leg] = stops[leg + 1] = True
+        else:
+            raise ConfigError("trajectory.corridor: internal: the plan did not converge")
+        self.stops = stops
+        self.t_knots = self.start + np.concatenate([[0.0], np.cumsum(self.durations)])
+        self.waypoint_times = self.t_knots[np.concatenate([[0], np.flatnonzero(self._ends) + 1])]
+        self.duration = float(self.t_knots[-1] + self.hold)
+        if self.duration > MAX_DURATION:
+            raise ConfigError(
+                f"trajectory.points: the flight takes {self.duration:.4g} s, longer than the "
+                f"longest run ({MAX_DURATION:g} s)"
             )
-            A_ = (
-                np.polynomial.polynomial.polyval(
-                    tau, np.polynomial.polynomial.polyder(self.coef[:, i].T, 2)
-                )
-                / T**2
-            )
-            v_peak = max(v_peak, float(np.linalg.norm(V, axis=0).max()))
-            a_peak = max(a_peak, float(np.abs(A_[:2]).max()))
-        return v_peak, a_peak
+        self._yaw = None
+        self._unwrap = None
+        if yaw == "head-on":
+            v_hold = max(0.05, 0.2 * self.speed) if hold_speed is None else float(hold_speed)
+            self._yaw = _HeadOnHold(
+                self._velocity, 0.0, self.duration, v_hold, yaw_rate, yaw_accel,
+                initial=self.yaw_value,
+            )  # fmt: skip
+        elif yaw == "look-at":
+            grid = _grid(0.0, self.duration)
+            pos = self._position(grid)
+            _refuse_look_at_on_path(grid, pos, self.look_at)
+            self._unwrap = _Unwrap(grid, _look_at_yaw(pos, self.look_at)[:, 0])
 
-    def _segment(self, t: float) -> tuple[int, float]:
-        s = min(max(t - self.start, 0.0), self.t_knots[-1] - self.start)
-        i = int(
-            min(
-                np.searchsorted(self.t_knots - self.start, s, side="right") - 1,
-                self.durations.size - 1,
-            )
-        )
-        return i, (s - (self.t_knots[i] - self.start)) / self.durations[i]
-
-    def _position_jet(self, t: float) -> np.ndarray:
-        i, tau = self._segment(t)
-        out = np.zeros((3, 5))
-        for order, d in enumerate(self._dcoef[i]):
-            out[:, order] = np.polynomial.polynomial.polyval(tau, d) / self.durations[i] ** order
-        return out
-
-    def _tangent_coefficients(self, i: int) -> list[np.ndarray]:
-        """Per derivative order 0-4, the coefficients (in tau) of segment i's deflated velocity
-        (computed once per segment)."""
-        cache = self._tangent_cache
-        if i not in cache:
-            v = np.polynomial.polynomial.polyder(self.coef[:2, i].T, 1).T  # (2, 9) in tau
-            if i == 0:
-                v = v[:, 4:]  # divide by tau^4
-            if i == self.durations.size - 1:
-                v = np.array([np.polynomial.polynomial.polydiv(r, [1, -4, 6, -4, 1])[0] for r in v])
-            cache[i] = [
-                np.polynomial.polynomial.polyder(v.T, order) if order else v.T for order in range(5)
+    # --- planning -----------------------------------------------------------------------------
+    def _leg_time(self, length: np.ndarray) -> np.ndarray:
+        """Rest-to-rest time [s] of legs of these lengths [m] under the limits (smooth step)."""
+        return np.maximum.reduce(
+            [
+                _KAPPA[1] * length / self.speed,
+                np.sqrt(_KAPPA[2] * length / self.accel),
+                np.cbrt(_KAPPA[3] * length / self.jerk),
             ]
-        return cache[i]
+        )
 
-    def _yaw_jet(self, t: float) -> np.ndarray:
-        if self.yaw != "head-on":
-            return self._fixed_or_look_at(t)
-        # head-on: the velocity polynomial deflated by its zeros of order 4 at the rest points,
-        # so its direction is defined (and smooth) there too
-        i, tau = self._segment(t)
-        T = self.durations[i]
-        tangent = np.zeros((2, 5))
-        for order, d in enumerate(self._tangent_coefficients(i)):
-            tangent[:, order] = np.polynomial.polynomial.polyval(tau, d) / T**order
-        out = jets.atan2(tangent[1], tangent[0])
-        if not (self.start < t < self.t_knots[-1]):
-            out[1:] = 0.0  # hovering before and after
+    @staticmethod
+    def _dense(coef: np.ndarray, T: np.ndarray, order: int, k: int = 101) -> np.ndarray:
+        """d^order p / dt^order at k points of each segment, shape (m, k, 3)."""
+        tau = np.linspace(0.0, 1.0, k)
+        P = np.polynomial.polynomial
+        out = np.empty((T.size, k, coef.shape[1]))
+        for i in range(T.size):
+            out[i] = P.polyval(tau, P.polyder(coef[i].T, order)).T / T[i] ** order
         return out
 
-    def __call__(self, t: float) -> np.ndarray:
-        t = min(max(float(t), 0.0), self.duration)
-        out = np.zeros((4, 5))
-        out[0:3] = self._position_jet(t)
-        if not (self.start < t < self.t_knots[-1]):
-            out[0:3, 1:] = 0.0
-        out[3] = self._unwrapped_yaw(t)
+    def _scale(self, coef: np.ndarray, T: np.ndarray) -> float:
+        """The time factor that puts the section's peaks on its limits."""
+        v = np.linalg.norm(self._dense(coef, T, 1), axis=2).max()
+        a = np.abs(self._dense(coef, T, 2)).max()
+        j = np.abs(self._dense(coef, T, 3)).max()
+        # 0.1 % margin: the peaks between the 101 samples of a segment are a little higher
+        return 1.001 * max(v / self.speed, math.sqrt(a / self.accel), math.cbrt(j / self.jerk))
+
+    def _violations(self, coef, T, pts, leg_of) -> np.ndarray:
+        """Segments (indices) whose path leaves the corridor of their leg or the box."""
+        x = self._dense(coef, T, 0)
+        bad = []
+        for i in range(T.size):
+            p0, p1 = self.points[leg_of[i]], self.points[leg_of[i] + 1]
+            if self.corridor is not None:
+                worst = _segment_distance(x[i], p0, p1).max() - self.corridor
+            else:
+                lo, hi = self._box
+                worst = (np.maximum(lo - x[i], x[i] - hi) - self._overshoot).max()
+            if worst > 1e-7 * (1.0 + float(np.abs(x[i]).max())):
+                bad.append(i)
+        return np.array(bad, dtype=int)
+
+    def _plan_section(self, i0: int, i1: int):
+        """Waypoints i0..i1 (rest at both): coefficients, times, the leg of each segment, and the
+        legs still outside the corridor (or box) after the subdivisions."""
+        pts = self.points[i0 : i1 + 1].copy()
+        leg_of = np.arange(i0, i1)
+        for attempt in range(7):
+            T = self._leg_time(np.linalg.norm(np.diff(pts, axis=0), axis=1))
+            T = _refine_times(pts, T)
+            coef = _minsnap(pts, T)[0]
+            T = T * self._scale(coef, T)
+            bad = self._violations(coef, T, pts, leg_of)
+            if bad.size == 0 or attempt == 6:
+                break
+            mids = 0.5 * (pts[bad] + pts[bad + 1])  # on the leg: both ends are
+            pts = np.insert(pts, bad + 1, mids, axis=0)
+            leg_of = np.insert(leg_of, bad + 1, leg_of[bad])
+        return coef, T, leg_of, sorted(set(leg_of[bad].tolist()))
+
+    def _plan(self, stops: np.ndarray) -> list[int]:
+        """Plan every section between stops; the legs that still leave their corridor."""
+        idx = np.flatnonzero(stops)
+        coefs, Ts, legs, ends, bad = [], [], [], [], []
+        for i0, i1 in zip(idx[:-1], idx[1:], strict=True):
+            coef, T, leg_of, b = self._plan_section(int(i0), int(i1))
+            coefs.append(coef)
+            Ts.append(T)
+            legs.append(leg_of)
+            # True where a segment ends at a waypoint (not at an inserted point)
+            ends.append(np.append(leg_of[1:] != leg_of[:-1], True))
+            bad += b
+        self.coef = np.concatenate(coefs)
+        self.durations = np.concatenate(Ts)
+        self.leg_of = np.concatenate(legs)
+        self._ends = np.concatenate(ends)
+        P = np.polynomial.polynomial
+        self._dcoef = np.zeros((self.durations.size, 6, 3, 10))  # orders 0..5
+        for i in range(self.durations.size):
+            for order in range(6):
+                d = P.polyder(self.coef[i].T, order).T if order else self.coef[i]
+                self._dcoef[i, order, :, : d.shape[1]] = d
+        return bad
+
+    # --- evaluation ---------------------------------------------------------------------------
+    def _position(self, t: np.ndarray, orders: int = 5) -> np.ndarray:
+        """Position and ``orders - 1`` derivatives at times t (m,), shape (m, 3, orders);
+        at rest before the first and after the last knot."""
+        t = np.asarray(t, dtype=float).ravel()
+        knots = self.t_knots
+        tc = np.clip(t, knots[0], knots[-1])
+        i = np.clip(np.searchsorted(knots, tc, side="right") - 1, 0, self.durations.size - 1)
+        T = self.durations[i]
+        tau = (tc - knots[i]) / T
+        powers = tau[:, None] ** np.arange(10)
+        out = np.einsum("mokc,mc->mko", self._dcoef[i, :orders], powers)
+        out /= T[:, None, None] ** np.arange(orders)
+        out[(t <= knots[0]) | (t >= knots[-1]), :, 1:] = 0.0
+        return out
+
+    def _velocity(self, t: np.ndarray) -> np.ndarray:
+        return self._position(t, 6)[:, 0:2, 1:]
+
+    def sample(self, times) -> np.ndarray:
+        """The reference at many times (m,), shape (m, 4, 5)."""
+        t = np.clip(np.asarray(times, dtype=float).ravel(), 0.0, self.duration)
+        out = np.zeros((t.size, 4, 5))
+        out[:, 0:3] = self._position(t)
+        if self.yaw == "head-on":
+            out[:, 3] = self._yaw(t)
+        elif self.yaw == "look-at":
+            out[:, 3] = self._unwrap(t, _look_at_yaw(out[:, 0:3], self.look_at))
+        else:
+            out[:, 3, 0] = self.yaw_value
         return out
 
 
 def _waypoints(cfg):
-    pts = np.array(cfg.points, dtype=float)
+    if cfg.waypoint:
+        pts = [w.position for w in cfg.waypoint]
+        stop = [w.stop for w in cfg.waypoint]
+        straight = [w.straight for w in cfg.waypoint]
+    else:
+        pts, stop, straight = cfg.points, None, None
+    pts = np.array(pts, dtype=float).reshape(-1, 3)
     pts[:, 2] += cfg.altitude
     return WaypointsReference(
-        pts, cfg.speed, cfg.accel, cfg.yaw, cfg.yaw_value, cfg.look_at, cfg.start, cfg.hold
+        pts,
+        cfg.speed,
+        cfg.accel,
+        cfg.yaw,
+        cfg.yaw_value,
+        cfg.look_at,
+        cfg.start,
+        cfg.hold,
+        jerk=cfg.jerk,
+        stop=stop,
+        straight=straight,
+        corridor=cfg.corridor if cfg.corridor > 0 else None,
+        yaw_rate=cfg.yaw_rate_max,
+        yaw_accel=cfg.yaw_accel_max,
     )
 
 
@@ -557,22 +966,40 @@ class CsvReference(ReferenceBase):
     """Time-stamped positions (and optionally yaw) from a CSV file, fitted to C4.
 
     Columns ``t`` [s], ``x``, ``y``, ``z`` [m] and optionally ``psi`` [rad] (a header row names
-    them). Each is interpolated by a quintic spline (C4) at rest at both ends (first and second
-    derivatives zero), so the four derivatives the loops need are exact for the fitted curve.
-    Without a ``psi`` column the yaw is ``yaw_value``.
+    them; a UTF-8 byte-order mark is accepted). Each is interpolated by a quintic spline (C4) at
+    rest at both ends (first and second derivatives zero), so the four derivatives the loops
+    need are exact for the fitted curve. Without a ``psi`` column the yaw is ``yaw_value``.
     """
 
-    def __init__(self, path, yaw_value: float = 0.0):
+    def __init__(self, path, yaw_value: float = 0.0, field: str = "trajectory.file"):
+        import io
+
         from scipy.interpolate import make_interp_spline
 
-        data = np.genfromtxt(path, delimiter=",", names=True)
+        try:
+            text = open(path, encoding="utf-8-sig").read()
+        except (OSError, UnicodeDecodeError) as exc:
+            raise ConfigError(f"{field}: cannot read {str(path)!r} ({exc})") from None
+        lines = [ln for ln in text.splitlines() if ln.strip() and not ln.lstrip().startswith("#")]
+        if len(lines) < 2:
+            raise ConfigError(
+                f"{field}: {str(path)!r} has no data rows (expected a header t,x,y,z[,psi] "
+                "and at least 6 rows)"
+            )
+        data = np.genfromtxt(io.StringIO("\n".join(lines)), delimiter=",", names=True)
+        data = np.atleast_1d(data)
         names = data.dtype.names or ()
         for col in ("t", "x", "y", "z"):
             if col not in names:
-                raise ValueError(f"{path}: needs columns t, x, y, z (found {list(names)})")
+                raise ConfigError(f"{field}: needs columns t, x, y, z (found {list(names)})")
         t = np.asarray(data["t"], dtype=float)
-        if t.size < 6 or np.any(np.diff(t) <= 0) or not np.all(np.isfinite(t)):
-            raise ValueError(f"{path}: t must be at least 6 increasing finite times")
+        if t.size < 6 or not np.all(np.isfinite(t)) or np.any(np.diff(t) <= 0):
+            raise ConfigError(f"{field}: t must be at least 6 increasing finite times")
+        if t[-1] > MAX_DURATION or t[-1] - t[0] > MAX_DURATION:
+            raise ConfigError(
+                f"{field}: its times run to {t[-1]:.4g} s, longer than the longest run "
+                f"({MAX_DURATION:g} s)"
+            )
         self.t0, self.duration = float(t[0]), float(t[-1])
         rest = ([(1, 0.0), (2, 0.0)], [(1, 0.0), (2, 0.0)])
         cols = ["x", "y", "z"] + (["psi"] if "psi" in names else [])
@@ -580,17 +1007,18 @@ class CsvReference(ReferenceBase):
         for col in cols:
             v = np.asarray(data[col], dtype=float)
             if not np.all(np.isfinite(v)):
-                raise ValueError(f"{path}: column {col} has non-finite values")
+                raise ConfigError(f"{field}: column {col} has non-finite values")
             sp = make_interp_spline(t, v, k=5, bc_type=rest)
             self._splines.append([sp.derivative(k) if k else sp for k in range(5)])
         self.yaw_value = float(yaw_value)
 
-    def __call__(self, t: float) -> np.ndarray:
-        t = min(max(float(t), self.t0), self.duration)
-        out = np.zeros((4, 5))
-        out[3, 0] = self.yaw_value
+    def sample(self, times) -> np.ndarray:
+        t = np.clip(np.asarray(times, dtype=float).ravel(), self.t0, self.duration)
+        out = np.zeros((t.size, 4, 5))
+        out[:, 3, 0] = self.yaw_value
         for row, derivs in enumerate(self._splines):
-            out[row] = [float(d(t)) for d in derivs]
+            for k, d in enumerate(derivs):
+                out[:, row, k] = d(t)
         return out
 
 
@@ -599,3 +1027,126 @@ def _csv(cfg):
 
 
 _REFERENCES["csv"] = _csv
+
+
+def reference_peaks(reference, t_end: float | None = None, dt: float = _DT_TABLE) -> dict:
+    """Peaks of a reference sampled every ``dt`` [s] over [0, t_end] (its duration by default).
+
+    Returns
+    -------
+    dict
+        ``speed`` [m/s] (3-D), ``horizontal_speed`` [m/s], ``accel`` [m/s^2] (largest axis),
+        ``accel_norm`` [m/s^2], ``jerk`` [m/s^3] (largest axis), ``yaw_rate`` [rad/s],
+        ``yaw_accel`` [rad/s^2], each a (value, time [s]) pair, and ``finite`` (bool, with
+        ``first_non_finite`` [s] or None).
+    """
+    t_end = float(reference.duration) if t_end is None else float(t_end)
+    ts = np.arange(0.0, t_end + dt / 2, dt) if t_end > 0 else np.array([0.0])
+    R = np.concatenate(
+        [_sample(reference, ts[i : i + 20000]) for i in range(0, ts.size, 20000)]
+    )  # in blocks: an hour is 360k samples
+    finite = np.isfinite(R).all(axis=(1, 2))
+
+    def peak(values):
+        values = np.where(finite, values, 0.0)
+        k = int(np.argmax(values))
+        return float(values[k]), float(ts[k])
+
+    return {
+        "speed": peak(np.linalg.norm(R[:, 0:3, 1], axis=1)),
+        "horizontal_speed": peak(np.hypot(R[:, 0, 1], R[:, 1, 1])),
+        "accel": peak(np.abs(R[:, 0:3, 2]).max(axis=1)),
+        "accel_norm": peak(np.linalg.norm(R[:, 0:3, 2], axis=1)),
+        "jerk": peak(np.abs(R[:, 0:3, 3]).max(axis=1)),
+        "yaw_rate": peak(np.abs(R[:, 3, 1])),
+        "yaw_accel": peak(np.abs(R[:, 3, 2])),
+        "finite": bool(finite.all()),
+        "first_non_finite": None if finite.all() else float(ts[np.argmin(finite)]),
+    }
+
+
+def _sample(reference, ts: np.ndarray) -> np.ndarray:
+    if isinstance(reference, ReferenceBase):
+        return np.asarray(reference.sample(ts), dtype=float).reshape(-1, 4, 5)
+    return np.array([reference(float(t)) for t in ts], dtype=float).reshape(-1, 4, 5)
+
+
+#: Per trajectory type, the settings that bound each peak: (peak, limit attribute or None,
+#: the setting a too-large peak is fixed with).
+_LIMITS = {
+    "circle": [
+        ("horizontal_speed", "speed", "trajectory.speed"),
+        ("yaw_rate", "yaw_rate_max", "trajectory.yaw_rate_max"),
+        ("yaw_accel", "yaw_accel_max", "trajectory.yaw_accel_max"),
+    ],
+    "lemniscate": [
+        ("horizontal_speed", "speed", "trajectory.speed"),
+        ("yaw_rate", "yaw_rate_max", "trajectory.yaw_rate_max"),
+        ("yaw_accel", "yaw_accel_max", "trajectory.yaw_accel_max"),
+    ],
+    "waypoints": [
+        ("speed", "speed", "trajectory.speed"),
+        ("accel", "accel", "trajectory.accel"),
+        ("jerk", "jerk", "trajectory.jerk"),
+        ("yaw_rate", "yaw_rate_max", "trajectory.yaw_rate_max"),
+        ("yaw_accel", "yaw_accel_max", "trajectory.yaw_accel_max"),
+    ],
+    "csv": [
+        ("yaw_rate", "yaw_rate_max", "trajectory.yaw_rate_max"),
+        ("yaw_accel", "yaw_accel_max", "trajectory.yaw_accel_max"),
+    ],
+}
+_LIMITS["helix"] = _LIMITS["circle"]
+_UNITS = {"speed": "m/s", "accel": "m/s^2", "jerk": "m/s^3"}
+#: What slows each type down (named in the messages).
+SLOWER = {
+    "square": "a longer trajectory.leg_time",
+    "hover": "",
+    "circle": "a lower trajectory.speed or a larger trajectory.radius",
+    "helix": "a lower trajectory.speed or a larger trajectory.radius",
+    "lemniscate": "a longer trajectory.period or a lower trajectory.speed",
+    "waypoints": "a lower trajectory.accel",
+    "csv": "slower motion in trajectory.file",
+}
+
+
+def check_limits(reference, cfg, peaks: dict | None = None) -> dict:
+    """Check a built-in reference when its scenario loads: finite everywhere (sampled every
+    10 ms), C4-consistent (:func:`tiltrotor.interfaces.check_reference`) and within the limits
+    its trajectory table sets (speed, acceleration, jerk, yaw rate and yaw acceleration, by
+    type). Returns the peaks (:func:`reference_peaks`).
+
+    Raises
+    ------
+    ConfigError
+        One line naming the setting: the first limit exceeded, or the reference not finite.
+    """
+    from ..interfaces import ConformanceError, check_reference
+
+    peaks = reference_peaks(reference) if peaks is None else peaks
+    if not peaks["finite"]:
+        raise ConfigError(
+            f"trajectory: the {cfg.type} reference is not finite at "
+            f"t = {peaks['first_non_finite']:.3f} s (a bug: please report this mission)"
+        )
+    try:
+        check_reference(reference)
+    except ConformanceError as exc:
+        raise ConfigError(f"trajectory: the {cfg.type} reference fails its check: {exc}") from None
+    for peak, attr, setting in _LIMITS.get(cfg.type, []):
+        limit = getattr(cfg, attr, 0.0)
+        if cfg.type == "lemniscate" and attr == "speed" and not limit > 0:
+            continue  # timed by its period
+        value, when = peaks[peak]
+        if limit > 0 and value > limit * (1 + 1e-6) + 1e-9:
+            unit = _UNITS.get(attr, "rad/s" if peak == "yaw_rate" else "rad/s^2")
+            where = ""
+            if peak.startswith("yaw") and getattr(cfg, "yaw", "") == "look-at":
+                where = " (the look-at point trajectory.look_at is passed too closely)"
+            elif peak.startswith("yaw") and getattr(cfg, "yaw", "") == "head-on":
+                where = " (the path turns too sharply there: slow down, or stop at that point)"
+            raise ConfigError(
+                f"{setting}: the reference reaches {value:.3g} {unit} at t = {when:.2f} s, "
+                f"above the limit {limit:g} {unit}{where}"
+            )
+    return peaks

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from .._config import ConfigError, from_table, read_toml, spec, to_table
-from .references import make_reference
+from .references import MAX_DURATION, SLOWER, check_limits, lemniscate_rate, make_reference
 
 __all__ = [
     "Scenario",
@@ -48,6 +48,9 @@ class SquareTrajectory:
     altitude: float = spec(doc="m")
     type: str = spec("square", choices=("square",))
 
+    def validate(self, prefix: str) -> None:
+        _check_planned(prefix, "leg_time", self.hover_time + 4 * self.leg_time + 3 * self.turn_time)
+
 
 @dataclass(frozen=True)
 class HoverTrajectory:
@@ -75,6 +78,18 @@ class _PathFlight:
     yaw: str = spec("head-on", choices=_YAW)
     yaw_value: float = spec(0.0, doc="rad (yaw = fixed)")
     look_at: tuple[float, ...] = spec((0.0, 0.0), len=2, doc="m (yaw = look-at)")
+    yaw_rate_max: float = spec(1.5, gt=0, doc="rad/s: the reference's yaw rate must stay below")
+    yaw_accel_max: float = spec(3.0, gt=0, doc="rad/s^2: and its yaw acceleration")
+
+
+def _check_planned(prefix: str, key: str, seconds: float) -> None:
+    """Refuse a trajectory longer than the longest run before its reference is built (a huge
+    ``laps`` would otherwise build tables for hours)."""
+    if not seconds <= MAX_DURATION:
+        raise ConfigError(
+            f"{prefix}.{key}: the trajectory would take {seconds:.4g} s, longer than the "
+            f"longest run ({MAX_DURATION:g} s)"
+        )
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -90,6 +105,8 @@ class CircleTrajectory(_PathFlight):
     def validate(self, prefix: str) -> None:
         if self.direction == 0:
             raise ConfigError(f"{prefix}.direction: expected 1 or -1")
+        moving = self.laps * 2 * math.pi * self.radius / self.speed
+        _check_planned(prefix, "laps", self.start + moving + self.ramp + self.hold)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -102,29 +119,66 @@ class HelixTrajectory(CircleTrajectory):
 
 @dataclass(frozen=True, kw_only=True)
 class LemniscateTrajectory(_PathFlight):
-    """Figure eight (lemniscate of Gerono) of ``width`` x ``height``, ``period`` s per loop."""
+    """Figure eight (lemniscate of Gerono) of ``width`` x ``height``: ``period`` s per loop at
+    cruise, or ``speed``, the peak speed along the path at cruise (one of the two)."""
 
     width: float = spec(gt=0, doc="m")
     height: float = spec(gt=0, doc="m")
-    period: float = spec(gt=0, doc="s per loop at cruise")
+    period: float = spec(0.0, ge=0, doc="s per loop at cruise (or speed)")
+    speed: float = spec(0.0, ge=0, doc="m/s: peak speed at cruise (or period)")
     type: str = spec("lemniscate", choices=("lemniscate",))
+
+    def validate(self, prefix: str) -> None:
+        if (self.period > 0) == (self.speed > 0):
+            raise ConfigError(
+                f"{prefix}.period: set either period (s per loop) or speed (m/s), not "
+                f"{'both' if self.period > 0 else 'neither'}"
+            )
+        moving = self.laps * 2 * math.pi / lemniscate_rate(self)
+        _check_planned(prefix, "laps", self.start + moving + self.ramp + self.hold)
+
+
+@dataclass(frozen=True)
+class Waypoint:
+    """One waypoint: ``position`` [m], and whether to come to rest there (``stop``) and to fly
+    the leg into it straight (``straight``: at rest at both of its ends)."""
+
+    position: tuple[float, ...] = spec(len=3, doc="m: [x, y, z]")
+    stop: bool = spec(False)
+    straight: bool = spec(False)
 
 
 @dataclass(frozen=True)
 class WaypointsTrajectory:
-    """Minimum-snap polynomials through ``points``, at rest at both ends, timed so that the
-    speed stays below ``speed`` and each horizontal acceleration below ``accel``."""
+    """Minimum-snap polynomials through ``points`` (or ``waypoint`` tables, with per-point
+    ``stop`` and ``straight``), at rest at both ends, timed from the speed, acceleration and
+    jerk limits (:class:`tiltrotor.sim.references.WaypointsReference`)."""
 
-    points: tuple[tuple[float, ...], ...] = spec(min_len=2, item_len=3, doc="m: [x, y, z] each")
+    points: tuple[tuple[float, ...], ...] = spec((), item_len=3, doc="m: [x, y, z] each")
+    waypoint: tuple[Waypoint, ...] = spec((), doc="or tables with position, stop, straight")
     speed: float = spec(1.0, gt=0, doc="m/s")
-    accel: float = spec(0.6, gt=0, doc="m/s^2 per horizontal axis")
+    accel: float = spec(0.6, gt=0, doc="m/s^2 per axis")
+    jerk: float = spec(1.0, gt=0, doc="m/s^3 per axis")
+    corridor: float = spec(0.0, ge=0, doc="m: largest distance from the legs (0: none)")
     altitude: float = spec(0.0, doc="m added to every z")
     start: float = spec(1.0, ge=0, doc="s")
     hold: float = spec(2.0, ge=0, doc="s")
     yaw: str = spec("head-on", choices=_YAW)
-    yaw_value: float = spec(0.0, doc="rad")
+    yaw_value: float = spec(0.0, doc="rad (fixed; head-on with no horizontal motion)")
     look_at: tuple[float, ...] = spec((0.0, 0.0), len=2, doc="m")
+    yaw_rate_max: float = spec(1.5, gt=0, doc="rad/s")
+    yaw_accel_max: float = spec(3.0, gt=0, doc="rad/s^2")
     type: str = spec("waypoints", choices=("waypoints",))
+
+    def validate(self, prefix: str) -> None:
+        if self.points and self.waypoint:
+            raise ConfigError(f"{prefix}.waypoint: give either points or waypoint tables")
+        n = len(self.points or self.waypoint)
+        if n < 2:
+            key = "waypoint" if self.waypoint else "points"
+            raise ConfigError(f"{prefix}.{key}: expected at least 2 waypoints, got {n}")
+        if self.waypoint and self.waypoint[0].straight:
+            raise ConfigError(f"{prefix}.waypoint[0].straight: the first waypoint has no leg")
 
 
 @dataclass(frozen=True)
@@ -132,8 +186,10 @@ class CsvTrajectory:
     """Time-stamped positions from a CSV file (columns t, x, y, z and optionally psi), fitted to
     C4 (quintic splines at rest at both ends)."""
 
-    file: str = spec(doc="path of the CSV file")
+    file: str = spec(doc="path of the CSV file (relative: to the scenario file)")
     yaw_value: float = spec(0.0, doc="rad (without a psi column)")
+    yaw_rate_max: float = spec(1.5, gt=0, doc="rad/s (of a psi column)")
+    yaw_accel_max: float = spec(3.0, gt=0, doc="rad/s^2 (of a psi column)")
     type: str = spec("csv", choices=("csv",))
 
     def validate(self, prefix: str) -> None:
@@ -317,8 +373,8 @@ DISTURBANCE_TYPES = {"pulse": Pulse, "step": Step, "sine": Sine, "noise": Noise,
 DisturbanceConfig = Pulse | Step | Sine | Noise | Wind
 
 
-#: Longest run [s]: the logs are preallocated (one hour at 12 ms is 300k samples, about 0.2 GB).
-MAX_DURATION = 3600.0
+# MAX_DURATION (from references): the longest run [s]; the logs are preallocated (one hour at
+# 12 ms is 300k samples, about 0.2 GB), and no longer reference is built.
 #: Smallest plant step [s]: 120 RK4 steps per 12 ms inner period. Below it the fused integrator's
 #: generated C grows past several MB and takes minutes to compile, for no accuracy gain (the
 #: closed-loop metrics at 1 and 3 ms already agree to 1e-9).
@@ -329,13 +385,15 @@ MIN_PLANT_DT = 1e-4
 class SimulationConfig:
     duration: float = spec(gt=0, le=MAX_DURATION, doc="s")
     plant_dt: float = spec(ge=MIN_PLANT_DT, le=0.012, doc="s; must divide the inner period")
-    seed: int = spec(ge=0)
+    seed: int = spec(0, ge=0)
 
 
 @dataclass(frozen=True)
 class InitialConfig:
-    position: tuple[float, ...] = spec(len=3, doc="m")
-    load_angles: tuple[float, ...] = spec(len=2, doc="rad")
+    """Offsets from rest on the reference at t = 0 (default: none)."""
+
+    position: tuple[float, ...] = spec((0.0, 0.0, 0.0), len=3, doc="m")
+    load_angles: tuple[float, ...] = spec((0.0, 0.0), len=2, doc="rad")
 
 
 @dataclass(frozen=True)
@@ -355,7 +413,7 @@ class Scenario:
 
     trajectory: TrajectoryConfig = spec(variants=TRAJECTORY_TYPES, default_variant="square")
     simulation: SimulationConfig = spec()
-    initial: InitialConfig = spec()
+    initial: InitialConfig = field(default_factory=InitialConfig)
     disturbance: tuple[DisturbanceConfig, ...] = spec(
         (), variants=DISTURBANCE_TYPES, default_variant="pulse"
     )
@@ -366,11 +424,18 @@ class Scenario:
         """The reference (:class:`tiltrotor.interfaces.Reference`) of ``[trajectory]``. It
         carries ``cache_key``, the trajectory table, since it is a pure function of it (not for
         a CSV file, whose content may change): the compiled loop keeps sampled tables by it."""
-        ref = make_reference(self.trajectory)
         table = to_table(self.trajectory)
-        if table.get("type") != "csv":
-            ref.cache_key = json.dumps(table, sort_keys=True)
-        return ref
+        if table.get("type") == "csv":
+            return make_reference(self.trajectory)
+        return _checked_reference(json.dumps(table, sort_keys=True))[0]
+
+    def trajectory_peaks(self) -> dict:
+        """The reference's peaks (:func:`tiltrotor.sim.references.reference_peaks`), checked
+        against the trajectory's limits (:func:`tiltrotor.sim.references.check_limits`)."""
+        table = to_table(self.trajectory)
+        if table.get("type") == "csv":
+            return check_limits(make_reference(self.trajectory), self.trajectory)
+        return _checked_reference(json.dumps(table, sort_keys=True))[1]
 
     def check_polytope(self, accel_max: float) -> None:
         """Raise if the scenario's reference leaves the polytope (see :func:`check_polytope`).
@@ -378,13 +443,16 @@ class Scenario:
         validates the same trajectory for every run)."""
         table = to_table(self.trajectory)
         if table.get("type") == "csv":  # a file: its content may change, so no cache
-            check_polytope(self.reference(), self.simulation.duration, accel_max)
+            check_polytope(self.reference(), self.simulation.duration, accel_max, "csv")
             return
         acc = _peak_of_trajectory(json.dumps(table, sort_keys=True), self.simulation.duration)
-        _raise_outside(acc, accel_max)
+        _raise_outside(acc, accel_max, table.get("type"))
 
     def validate(self, prefix: str) -> None:
-        # The paper's polytope (Sec. 6: 1 m/s^2); run_closed_loop checks the configured one too.
+        # Every built-in reference is checked when the scenario loads: finite, C4, within its
+        # own limits; then the paper's polytope (Sec. 6: 1 m/s^2; run_closed_loop checks the
+        # configured one too).
+        self.trajectory_peaks()
         self.check_polytope(1.0)
         for key, factor in self.plant.items():
             if factor <= 0:
@@ -423,35 +491,52 @@ class Scenario:
 def peak_acceleration(reference, duration: float, dt: float = 0.01) -> float:
     """Largest heading-frame reference acceleration component [m/s^2], sampled every dt [s]
     over the reference and the run (the outer model's scheduling variable zeta)."""
+    from .references import _sample
+
     t_end = max(float(reference.duration), duration)
+    ts = np.arange(0.0, t_end + dt, dt)
     peak = 0.0
-    for t in np.arange(0.0, t_end + dt, dt):
-        r = reference(t)
-        acc, psi = r[0:2, 2], r[3, 0]
-        c, s = math.cos(psi), math.sin(psi)
-        peak = max(peak, abs(c * acc[0] + s * acc[1]), abs(-s * acc[0] + c * acc[1]))
+    for i in range(0, ts.size, 20000):
+        r = _sample(reference, ts[i : i + 20000])
+        acc, psi = r[:, 0:2, 2], r[:, 3, 0]
+        c, s = np.cos(psi), np.sin(psi)
+        along, across = c * acc[:, 0] + s * acc[:, 1], -s * acc[:, 0] + c * acc[:, 1]
+        peak = max(peak, float(np.abs(along).max()), float(np.abs(across).max()))
     return peak
 
 
-def check_polytope(reference, duration: float, accel_max: float) -> None:
+def check_polytope(reference, duration: float, accel_max: float, kind: str | None = None) -> None:
     """Raise ConfigError if the reference leaves the outer model's polytope
-    |zeta_1|, |zeta_2| <= accel_max (sampled, heading frame)."""
-    _raise_outside(peak_acceleration(reference, duration), accel_max)
+    |zeta_1|, |zeta_2| <= accel_max (sampled, heading frame); ``kind`` (the trajectory type)
+    picks the setting the message names."""
+    _raise_outside(peak_acceleration(reference, duration), accel_max, kind)
+
+
+@lru_cache(maxsize=8)
+def _checked_reference(trajectory_json: str):
+    """The reference of a trajectory table and its checked peaks (built once per table: a
+    campaign validates the same trajectory for every run). It carries ``cache_key``, the table,
+    since it is a pure function of it."""
+    table = json.loads(trajectory_json)
+    cfg = from_table(TRAJECTORY_TYPES[table["type"]], table, "trajectory")
+    ref = make_reference(cfg)
+    ref.cache_key = trajectory_json
+    return ref, check_limits(ref, cfg)
 
 
 @lru_cache(maxsize=32)
 def _peak_of_trajectory(trajectory_json: str, duration: float) -> float:
-    table = json.loads(trajectory_json)
-    cfg = from_table(TRAJECTORY_TYPES[table["type"]], table)
-    return peak_acceleration(make_reference(cfg), duration)
+    return peak_acceleration(_checked_reference(trajectory_json)[0], duration)
 
 
-def _raise_outside(acc: float, accel_max: float) -> None:
+def _raise_outside(acc: float, accel_max: float, kind: str | None = None) -> None:
     if acc > accel_max + 1e-9:
+        hint = SLOWER.get(kind or "", "") or "a slower reference"
+        field_name = hint.split("trajectory.")[1].split()[0] if "trajectory." in hint else ""
         raise ConfigError(
-            f"trajectory: the peak reference acceleration {acc:.3f} m/s^2 leaves the "
-            f"polytope |d2x|, |d2y| <= {accel_max:g} m/s^2 of the outer model "
-            "(slow the reference down, e.g. a longer trajectory.leg_time)"
+            f"trajectory{'.' + field_name if field_name else ''}: the peak reference "
+            f"acceleration {acc:.3f} m/s^2 leaves the polytope |d2x|, |d2y| <= {accel_max:g} "
+            f"m/s^2 of the outer model (slow the reference down: {hint})"
         )
 
 
@@ -469,5 +554,11 @@ def load_scenario(path: str | Path | None = None) -> Scenario:
     the paper scenario by default."""
     if path is not None and not Path(path).is_file() and str(path) in shipped_scenarios():
         path = default_scenario_path().parent / f"{path}.toml"
-    data = read_toml(path if path is not None else default_scenario_path())
+    path = Path(path) if path is not None else default_scenario_path()
+    data = read_toml(path)
+    traj = data.get("trajectory")
+    if isinstance(traj, dict) and traj.get("type") == "csv" and isinstance(traj.get("file"), str):
+        file = Path(traj["file"]).expanduser()
+        if not file.is_absolute():  # relative to the scenario file, not the working directory
+            traj["file"] = str((path.parent / file).resolve())
     return from_table(Scenario, data)
