@@ -359,21 +359,17 @@ def test_what_has_no_compiled_form_flies_the_python_loop():
         run_closed_loop(sc, loop="fast")
 
 
-def test_path_references_are_sampled_once_per_trajectory():
-    """A path reference has no vectorised form: the compiled loop keeps its samples by the
-    trajectory table, and a run from that table equals a fresh one and the Python loop."""
+def test_path_references_are_sampled_vectorised():
+    """A path reference has a vectorised ``sample`` (issue 22): the compiled loop asks it for
+    each block of steps directly (no table kept), and the run equals the Python loop's."""
     from tiltrotor.sim import compiled
+    from tiltrotor.sim.references import ReferenceBase
 
     sc = load_scenario("figure8").shortened(5.0)
     compiled._TABLES.clear()
     a, b = _both(sc)
     _assert_agree(a, b)
-    assert len(compiled._TABLES) == 1
-    (table,) = compiled._TABLES.values()
-    c = run_closed_loop(sc, loop="compiled")  # from the table
-    np.testing.assert_array_equal(c["x"], b["x"])
+    assert len(compiled._TABLES) == 0
     ref = sc.reference()
-    np.testing.assert_array_equal(table[123], ref(123 * 0.012))
-    from tiltrotor.sim.references import ReferenceBase
-
-    assert type(ref).sample is ReferenceBase.sample  # why the table is used
+    assert type(ref).sample is not ReferenceBase.sample
+    np.testing.assert_array_equal(b["ref"][123, [0, 1, 2, 5]], ref(123 * 0.012)[:, 0])

@@ -110,6 +110,24 @@ def _cmd_run(args) -> int:
     return 0
 
 
+def _cmd_describe(args) -> int:
+    """What a scenario asks of the vehicle: duration, peaks, waypoint times, disturbances."""
+    from .model import load_parameters
+    from .sim.describe import describe_scenario, format_description
+    from .sim.scenario import load_scenario
+
+    scenario = load_scenario(args.scenario)
+    if args.plot:
+        _check_writable_file(Path(args.plot), "--plot")
+    desc = describe_scenario(scenario, load_parameters(args.params))
+    print(_dumps(desc) if args.json else format_description(desc))
+    if args.plot:
+        from .plots.trajectory import plot_trajectory
+
+        print(f"figure: {plot_trajectory(scenario, args.plot)}", file=sys.stderr)
+    return 0
+
+
 def _cmd_export_c(args) -> int:
     """Export the cascade as C; with ``--check`` build it and print ``make check``'s JSON."""
     from ._config import ConfigError, from_table
@@ -558,6 +576,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="closed loop: compiled when every component allows (auto), or the Python reference",
     )
     p.set_defaults(func=_cmd_run)
+
+    p = sub.add_parser("describe", help="a scenario's duration, peaks, waypoint times, gusts")
+    p.add_argument("scenario", nargs="?", default=None, help="TOML or shipped name (paper)")
+    p.add_argument("--params", default=None, help="plant TOML, for the rope (default: paper)")
+    p.add_argument("--plot", default=None, help="also draw the path and speed to this file")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=_cmd_describe)
 
     p = sub.add_parser("export-c", help="the designed cascade as a dependency-free C99 library")
     p.add_argument("--controller", default=None, help="controller TOML (default: shipped)")

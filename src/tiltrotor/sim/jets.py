@@ -44,7 +44,9 @@ def _mul_c(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     n = a.shape[-1]
     idx, mask = _CAUCHY[n] if n in _CAUCHY else _cauchy(n)
     toeplitz = a[..., idx] * mask  # (..., n, n): row k holds a_{k-i} for i <= k
-    return np.einsum("...ki,...i->...k", toeplitz, b)
+    # a plain sum over the last axis (not einsum, whose order may depend on the batch size):
+    # many jets at once give bit for bit the result of one at a time
+    return (toeplitz * b[..., None, :]).sum(axis=-1)
 
 
 def _div_c(a: np.ndarray, b: np.ndarray) -> np.ndarray:

@@ -22,7 +22,7 @@ import scipy.sparse
 import scipy.sparse.linalg
 
 from .._config import ConfigError
-from ..control.shaping import _C, _POW, _S, smooth_step
+from ..control.shaping import _C, _S, smooth_step
 from . import jets
 
 __all__ = [
@@ -73,9 +73,29 @@ class StepReference:
         return out
 
 
-def _steps(t: np.ndarray, t0: float, duration: float) -> np.ndarray:
-    """:func:`smooth_step` at many times ``t`` (m,) (any times, also before and after the
-    transition), shape (m, 5)."""
+def _step_polynomial(r: int) -> np.polynomial.Polynomial:
+    """The smooth step whose derivatives 1..r vanish at both ends (degree 2 r + 1):
+    tau^(r+1) sum_k C(r+k, k) (1 - tau)^k. r = 4 is :func:`smooth_step`."""
+    P = np.polynomial.Polynomial
+    one_minus = P([1.0, -1.0])
+    return P.basis(r + 1) * sum(math.comb(r + k, k) * one_minus**k for k in range(r + 1))
+
+
+#: The yaw's holds and blends use the C6 step: the 5th derivative of the reference stays
+#: continuous there too, so finite differences of the 4th (``check_reference``) see no jump.
+_S6 = _step_polynomial(6)
+_C6 = np.zeros((5, 14))
+for _k in range(5):
+    _c6 = _S6.deriv(_k).coef
+    _C6[_k, : _c6.size] = _c6
+_KAPPA6 = np.array(
+    [1.0] + [float(np.abs(_S6.deriv(k)(np.linspace(0, 1, 20001))).max()) for k in range(1, 5)]
+)
+
+
+def _steps(t: np.ndarray, t0: float, duration: float, smooth: int = 4) -> np.ndarray:
+    """:func:`smooth_step` (``smooth = 4``, or the C6 step with ``smooth = 6``) at many times
+    ``t`` (m,) (any times, also before and after the transition), shape (m, 5)."""
     t = np.asarray(t, dtype=float)
     with np.errstate(invalid="ignore"):
         tau = (t - t0) / duration
@@ -83,7 +103,11 @@ def _steps(t: np.ndarray, t0: float, duration: float) -> np.ndarray:
     out = np.zeros((t.size, 5))
     out[tau >= 1, 0] = 1.0
     if inside.any():
-        out[inside] = ((tau[inside, None] ** _POW) @ _C.T) / duration ** np.arange(5)
+        C = _C if smooth == 4 else _C6
+        powers = tau[inside, None] ** np.arange(C.shape[1])
+        # not a matrix product (BLAS sums in an order that depends on the batch): the same bits
+        # for one time as for many
+        out[inside] = (powers[:, None, :] * C).sum(axis=-1) / duration ** np.arange(5)
     return out
 
 
@@ -452,6 +476,8 @@ def _deriv_row(order: int, tau: float, T: float) -> np.ndarray:
     return row
 
 
+#: _deriv_row(order, tau, 1) for order 0..4 and tau 0, 1 (a row is this / T^order)
+_ROWS = np.array([[_deriv_row(o, tau, 1.0) for tau in (0.0, 1.0)] for o in range(5)])
 _C4 = np.array([math.perm(j, 4) if j >= 4 else 0.0 for j in range(10)])
 _E = np.add.outer(np.arange(10), np.arange(10)) - 7.0
 with np.errstate(divide="ignore", invalid="ignore"):
@@ -482,7 +508,7 @@ def _minsnap(points: np.ndarray, durations: np.ndarray, gradient: bool = False):
     def add(entries, order, value):
         row = np.zeros(n)
         for i, tau, sign in entries:
-            row[10 * i : 10 * i + 10] += sign * _deriv_row(order, tau, T[i])
+            row[10 * i : 10 * i + 10] += sign * _ROWS[order, int(tau)] / T[i] ** order
         rows.append(row)
         rhs.append(value)
         orders.append(order)
@@ -536,7 +562,7 @@ def _minsnap_axis(points: np.ndarray, durations: np.ndarray) -> np.ndarray:
     return _minsnap(np.asarray(points, float)[:, None], durations)[0][:, 0, :]
 
 
-def _refine_times(points: np.ndarray, T0: np.ndarray, iterations: int = 25) -> np.ndarray:
+def _refine_times(points: np.ndarray, T0: np.ndarray, iterations: int = 15) -> np.ndarray:
     """Time allocation refined as Richter, Bry and Roy (2016): projected gradient descent of the
     snap cost over the segment times with their sum fixed (backtracking line search), from
     ``T0`` (m,). Times stay above a fifth of their initial value."""
@@ -577,114 +603,184 @@ def _segment_distance(x: np.ndarray, p0: np.ndarray, p1: np.ndarray) -> np.ndarr
 
 
 class _HeadOnHold:
-    """A head-on yaw defined everywhere: along the horizontal velocity while the vehicle moves
-    faster than ``v_hold``; held while it is slower (before, after and at stops or turn-arounds),
-    and turned from the heading it arrived with to the one it leaves with by a C4 smooth step
-    over the slow stretch, widened until the turn respects ``rate`` [rad/s] and ``accel``
-    [rad/s^2]. The two blend by a C4 weight over ``blend`` seconds at each end of a slow
-    stretch (in the moving part, so the velocity direction is defined wherever it counts).
+    """A head-on yaw defined everywhere.
 
-    ``velocity(t)`` -> (m, 2, 5): the horizontal velocity and its four derivatives.
+    It faces along the horizontal velocity while the vehicle moves faster than ``v_hold`` [m/s]
+    and its heading turns within 80 % of the limits. Where the vehicle is slower (before, after,
+    at stops and turn-arounds) or turns faster, the yaw is a Hermite polynomial instead: it
+    holds the heading the vehicle arrived with and joins the heading it leaves with, matching
+    the velocity direction's value and six derivatives at both ends (C6), over a stretch widened
+    until the yaw rate stays below ``rate`` [rad/s] and the yaw acceleration below ``accel``
+    [rad/s^2]. Before the first and after the last horizontal motion the heading is held
+    constant; with none at all it is ``initial`` [rad].
+
+    ``velocity(t, n)`` -> (m, 2, n + 1): the horizontal velocity and its n derivatives.
     """
 
-    def __init__(self, velocity, t0, t1, v_hold, rate, accel, blend=1.0, initial=0.0):
-        self.velocity, self.blend = velocity, float(blend)
+    ORDER = 6  # derivatives matched at the joins: the 5th stays continuous (finite differences)
+
+    def __init__(self, velocity, t0, t1, v_hold, rate, accel, initial=0.0):
+        self.velocity = velocity
         grid = _grid(t0, t1)
-        V = velocity(grid)
-        moving = np.hypot(V[:, 0, 0], V[:, 1, 0]) > v_hold
-        self.intervals: list[list[float]] = []  # [a, b, psi_a, psi_b]: slow stretches
+        V = velocity(grid, 4)
+        speed = np.hypot(V[:, 0, 0], V[:, 1, 0])
+        moving = speed > v_hold
+        if moving.any():  # and turning slowly enough to be followed head-on
+            th = jets.atan2(V[moving, 1], V[moving, 0])
+            moving[moving] = (np.abs(th[:, 1]) <= 0.8 * rate) & (np.abs(th[:, 2]) <= 0.8 * accel)
         self.constant = float(initial)
+        self.pieces: list[tuple[float, float, np.ndarray]] = []  # (a, b, coefficients in tau)
+        self._nodes = (np.array([t0, t1]), np.zeros(2))
         if not moving.any():  # never moves horizontally (e.g. a vertical climb): hold
-            self._nodes = (np.array([t0, t1]), np.zeros(2))
             return
         edges = np.diff(np.concatenate([[0], moving.astype(int), [0]]))
         starts, ends = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1) - 1
-        iv = [[-math.inf, grid[starts[0]]]]
+        # slow stretches [a, b]; the first starts a ramp of `lead` s before the motion, the last
+        # ends one after it
+        iv = [[grid[starts[0]] - 1.0, grid[starts[0]]]]
         iv += [[grid[e], grid[s]] for e, s in zip(ends[:-1], starts[1:], strict=True)]
-        iv.append([grid[ends[-1]], math.inf])
-        self.constant = float(np.arctan2(V[starts[0], 1, 0], V[starts[0], 0, 0]))
+        iv.append([grid[ends[-1]], grid[ends[-1]] + 1.0])
+        m_lo, m_hi = grid[starts[0]], grid[ends[-1]]  # the first and last motion
 
-        def heading(t):
-            v = velocity(np.array([t]))[0, :, 0]
-            return math.atan2(v[1], v[0])
+        def theta(ts, n=self.ORDER):
+            v = velocity(np.asarray(ts, float), n)
+            return jets.atan2(v[:, 1], v[:, 0])
 
-        for _ in range(8):  # merge slow stretches too close to blend; widen the turns
+        def turn(a, b):
+            """The heading change over [a, b] [rad]: followed along the velocity where it never
+            vanishes, else the shorter way round."""
+            a, b = max(a, m_lo), min(b, m_hi)
+            ts = np.concatenate([[a], grid[(grid > a) & (grid < b)], [b]])
+            v = velocity(ts, 0)[:, :, 0]
+            th = np.unwrap(np.arctan2(v[:, 1], v[:, 0]))
+            if np.hypot(v[:, 0], v[:, 1]).min() > 1e-3 * v_hold:
+                return float(th[-1] - th[0])
+            return math.remainder(th[-1] - th[0], 2 * math.pi)
+
+        for _ in range(12):
             merged = [iv[0]]
             for a, b in iv[1:]:
-                if a - merged[-1][1] < 2 * self.blend:
-                    merged[-1][1] = b
+                if a <= merged[-1][1] + 0.05:
+                    merged[-1][1] = max(b, merged[-1][1])
                 else:
                     merged.append([a, b])
-            changed = len(merged) != len(iv)
             iv = merged
+            self._build(iv, theta, turn, grid, m_lo, m_hi)
+            if len(iv) == 1:  # the motions are all too short to face: hold the first heading
+                self.pieces = []
+                v = velocity(np.array([m_lo]), 0)[0, :, 0]
+                self.constant = math.atan2(v[1], v[0])
+                return
+            wider = False
             for k, (a, b) in enumerate(iv):
-                if not (math.isfinite(a) and math.isfinite(b)):
-                    continue
-                turn = abs(math.remainder(heading(b) - heading(a), 2 * math.pi))
-                need = 1.25 * max(_KAPPA[1] * turn / rate, math.sqrt(_KAPPA[2] * turn / accel))
-                if b - a < need * (1 - 1e-9):
-                    c = 0.5 * (a + b)
-                    lo = iv[k - 1][1] if k > 0 else -math.inf
-                    hi = iv[k + 1][0] if k + 1 < len(iv) else math.inf
-                    # widen into the moving stretches (merged next time if they close up)
-                    iv[k] = [max(c - need / 2, lo), min(c + need / 2, hi)]
-                    changed = True
-            if not changed:
-                break
-        if len(iv) == 1:  # one slow stretch from start to end: hold the first heading
-            self._nodes = (np.array([t0, t1]), np.zeros(2))
-            return
-        # the moving stretches between slow ones: their headings unwrapped, each shifted so that
-        # every turn at a slow stretch is the shorter one
-        node_t, node_v, prev = [], [], None
-        for k in range(len(iv) - 1):
-            a, b = iv[k][1], iv[k + 1][0]
-            inner = grid[(grid > a) & (grid < b)]
-            ts = np.concatenate([[a], inner, [b]])
-            V = velocity(ts)
-            th = np.unwrap(np.arctan2(V[:, 1, 0], V[:, 0, 0]))
+                y = self._hermite(np.linspace(a, b, 200))
+                if np.abs(y[:, 1]).max() > 0.95 * rate or np.abs(y[:, 2]).max() > 0.95 * accel:
+                    grow = 0.3 * (b - a) + 0.2  # and try again (merged if they meet)
+                    iv[k] = [a - grow, b + grow]
+                    wider = True
+            if not wider:
+                return
+        raise ConfigError(
+            "trajectory.yaw_rate_max: the head-on yaw cannot turn within the yaw rate and "
+            "acceleration limits here (slow down, or stop at the sharp turns)"
+        )
+
+    def _build(self, iv, theta, turn, grid, m_lo, m_hi) -> None:
+        """The Hermite pieces of the slow stretches ``iv`` and the unwrapped nodes between."""
+        n = self.ORDER
+        self.pieces, node_t, node_v = [], [], []
+        prev = None  # the unwrapped heading at the end of the previous motion
+        for k in range(1, len(iv)):  # the motion between iv[k - 1] and iv[k]
+            a, b = iv[k - 1][1], iv[k][0]
+            ts = np.concatenate([[a], grid[(grid > a) & (grid < b)], [b]])
+            th = np.unwrap(theta(ts, 0)[:, 0])
             if prev is not None:
-                th += 2 * math.pi * round((prev - th[0]) / (2 * math.pi))
-            if k == 0:
-                self.constant = float(th[0])
-            self.intervals.append([iv[k][0], iv[k][1], prev if prev is not None else th[0], th[0]])
-            prev = float(th[-1])
+                target = prev + turn(iv[k - 1][0], iv[k - 1][1])
+                th += 2 * math.pi * round((target - th[0]) / (2 * math.pi))
             node_t.append(ts)
             node_v.append(th)
-        self.intervals.append([iv[-1][0], iv[-1][1], prev, prev])
+            prev = float(th[-1])
         self._nodes = (np.concatenate(node_t), np.concatenate(node_v))
+        first_heading = float(node_v[0][0])
+        last_heading = float(node_v[-1][-1])
+        for k, (a, b) in enumerate(iv):
+            ja = np.zeros(n + 1)
+            jb = np.zeros(n + 1)
+            if k == 0:
+                ja[0] = first_heading
+            else:
+                ja = self._unwrapped(theta([a])[0], a)
+            if k == len(iv) - 1:
+                jb[0] = last_heading
+            else:
+                jb = self._unwrapped(theta([b])[0], b)
+            self.pieces.append((a, b, _hermite_coefficients(ja, jb, b - a)))
+        self.constant = first_heading
+        self._last = last_heading
+
+    def _unwrapped(self, jet: np.ndarray, t: float) -> np.ndarray:
+        ref = float(np.interp(t, *self._nodes))
+        jet = jet.copy()
+        jet[0] += 2 * math.pi * round((ref - jet[0]) / (2 * math.pi))
+        return jet
+
+    def _hermite(self, t: np.ndarray) -> np.ndarray:
+        """The yaw jets (m, 5) at times t inside the pieces (the pieces' polynomials only)."""
+        out = np.zeros((t.size, 5))
+        for a, b, coef in self.pieces:
+            inside = (t >= a) & (t <= b)
+            if inside.any():
+                out[inside] = _poly_jets(coef, (t[inside] - a) / (b - a), b - a)
+        return out
 
     def __call__(self, t: np.ndarray) -> np.ndarray:
         """The yaw and its four derivatives at times t (m,), shape (m, 5)."""
         t = np.asarray(t, dtype=float).ravel()
         out = np.zeros((t.size, 5))
         out[:, 0] = self.constant
-        if not self.intervals:
+        if not self.pieces:
             return out
-        w = np.zeros((t.size, 5))
-        w[:, 0] = 1.0
-        hold = np.zeros((t.size, 5))
-        for a, b, psi_a, psi_b in self.intervals:
-            near = (t > a - self.blend) & (t < b + self.blend)
-            if not near.any():
-                continue
-            tn = t[near]
-            w[near] = (-_steps(tn, a - self.blend, self.blend)) + _steps(tn, b, self.blend)
-            w[near, 0] += 1.0
-            hold[near, 0] = psi_a
-            if math.isfinite(a) and math.isfinite(b) and b > a:
-                hold[near] += (psi_b - psi_a) * _steps(tn, a, b - a)
-        moving = w[:, 0] > 0
-        theta = np.zeros((t.size, 5))
+        out[t >= self.pieces[-1][1], 0] = self._last
+        done = (t <= self.pieces[0][0]) | (t >= self.pieces[-1][1])
+        for a, b, coef in self.pieces:
+            inside = (t > a) & (t < b)
+            if inside.any():
+                out[inside] = _poly_jets(coef, (t[inside] - a) / (b - a), b - a)
+            done |= inside
+        moving = ~done
         if moving.any():
-            V = self.velocity(t[moving])
-            th = jets.atan2(V[:, 1], V[:, 0])
+            th = jets.atan2(*np.moveaxis(self.velocity(t[moving], 4), 1, 0)[::-1])
             ref = np.interp(t[moving], *self._nodes)
             th[:, 0] += 2 * math.pi * np.round((ref - th[:, 0]) / (2 * math.pi))
-            theta[moving] = th
-        one_minus_w = -w
-        one_minus_w[:, 0] += 1.0
-        return jets.mul(w, theta) + jets.mul(one_minus_w, hold)
+            out[moving] = th
+        return out
+
+
+def _hermite_coefficients(ja: np.ndarray, jb: np.ndarray, duration: float) -> np.ndarray:
+    """The polynomial in tau in [0, 1] (degree 2n + 1) whose value and n derivatives in t are
+    ``ja`` at tau = 0 and ``jb`` at tau = 1 over ``duration`` [s]; coefficients (2n + 2,)."""
+    n = ja.size - 1
+    deg = 2 * n + 1
+    M = np.zeros((deg + 1, deg + 1))
+    rhs = np.zeros(deg + 1)
+    for k in range(n + 1):
+        for j in range(k, deg + 1):
+            M[k, j] = math.perm(j, k) * (1.0 if j == k else 0.0)
+            M[n + 1 + k, j] = math.perm(j, k)
+        rhs[k] = ja[k] * duration**k
+        rhs[n + 1 + k] = jb[k] * duration**k
+    return np.linalg.solve(M, rhs)
+
+
+def _poly_jets(coef: np.ndarray, tau: np.ndarray, duration: float) -> np.ndarray:
+    """Value and four t-derivatives (m, 5) of the polynomial ``coef`` in tau = t / duration."""
+    P = np.polynomial.polynomial
+    powers = tau[:, None] ** np.arange(coef.size)
+    out = np.empty((tau.size, 5))
+    for k in range(5):
+        d = P.polyder(coef, k) if k else coef
+        out[:, k] = (powers[:, : d.size] * d).sum(axis=-1) / duration**k
+    return out
 
 
 class WaypointsReference(ReferenceBase):
@@ -694,9 +790,10 @@ class WaypointsReference(ReferenceBase):
     The time of each leg starts from the rest-to-rest time its length needs under the limits,
     is refined by Richter, Bry and Roy's gradient of the snap cost (total time fixed), and the
     whole section between two stops is then scaled in time so that its peaks meet the limits.
-    The path is checked after the fit: it stays within ``corridor`` of its leg (or, without a
-    corridor, outside the waypoints' bounding box by at most 10 % of the largest leg component
-    along each axis); a leg that
+    The path is checked after the fit: it stays within ``corridor`` of the polyline (its leg and
+    the adjacent ones) or, without a corridor, within 5 % of the leg's length (at least 0.1 m)
+    of it and outside the waypoints' bounding box by at most 10 % of the largest leg component
+    along each axis; a leg that
     leaves it is subdivided (midpoints on the leg, up to 6 times) and, if that is not enough,
     flown straight (at rest at both ends).
 
@@ -775,6 +872,8 @@ class WaypointsReference(ReferenceBase):
         # per axis, 10 % of the largest leg component along it (so at most 10 % of the longest
         # leg; and a climb of 2 m may overshoot by 0.2 m, not by 10 % of a 30 m cruise)
         self._overshoot = 0.1 * np.abs(np.diff(self.points, axis=0)).max(axis=0)
+        # and no farther from the polyline than 5 % of the leg (at least 0.1 m)
+        self._deviation = np.maximum(0.05 * legs, 0.1)
         lower = float(legs.sum()) / self.speed  # no allocation can be faster than this
         if self.start + lower + self.hold > MAX_DURATION:
             raise ConfigError(
@@ -804,9 +903,8 @@ class WaypointsReference(ReferenceBase):
         if yaw == "head-on":
             v_hold = max(0.05, 0.2 * self.speed) if hold_speed is None else float(hold_speed)
             self._yaw = _HeadOnHold(
-                self._velocity, 0.0, self.duration, v_hold, yaw_rate, yaw_accel,
-                initial=self.yaw_value,
-            )  # fmt: skip
+                self._velocity, 0.0, self.duration, v_hold, yaw_rate, yaw_accel, self.yaw_value
+            )
         elif yaw == "look-at":
             grid = _grid(0.0, self.duration)
             pos = self._position(grid)
@@ -843,16 +941,27 @@ class WaypointsReference(ReferenceBase):
         return 1.001 * max(v / self.speed, math.sqrt(a / self.accel), math.cbrt(j / self.jerk))
 
     def _violations(self, coef, T, pts, leg_of) -> np.ndarray:
-        """Segments (indices) whose path leaves the corridor of their leg or the box."""
+        """Segments (indices) whose path leaves the corridor (or deviation) or the box."""
         x = self._dense(coef, T, 0)
         bad = []
+        P, n_legs = self.points, len(self.points) - 1
         for i in range(T.size):
-            p0, p1 = self.points[leg_of[i]], self.points[leg_of[i] + 1]
+            k = int(leg_of[i])
+            # distance to the polyline near the leg (its own and the adjacent legs: a corner
+            # is cut, not bulged)
+            dist = np.min(
+                [
+                    _segment_distance(x[i], P[j], P[j + 1])
+                    for j in range(max(0, k - 1), min(n_legs, k + 2))
+                ],
+                axis=0,
+            ).max()
             if self.corridor is not None:
-                worst = _segment_distance(x[i], p0, p1).max() - self.corridor
+                worst = dist - self.corridor
             else:
                 lo, hi = self._box
-                worst = (np.maximum(lo - x[i], x[i] - hi) - self._overshoot).max()
+                box = (np.maximum(lo - x[i], x[i] - hi) - self._overshoot).max()
+                worst = max(box, dist - self._deviation[k])
             if worst > 1e-7 * (1.0 + float(np.abs(x[i]).max())):
                 bad.append(i)
         return np.array(bad, dtype=int)
@@ -892,9 +1001,9 @@ class WaypointsReference(ReferenceBase):
         self.leg_of = np.concatenate(legs)
         self._ends = np.concatenate(ends)
         P = np.polynomial.polynomial
-        self._dcoef = np.zeros((self.durations.size, 6, 3, 10))  # orders 0..5
+        self._dcoef = np.zeros((self.durations.size, 8, 3, 10))  # orders 0..7
         for i in range(self.durations.size):
-            for order in range(6):
+            for order in range(8):
                 d = P.polyder(self.coef[i].T, order).T if order else self.coef[i]
                 self._dcoef[i, order, :, : d.shape[1]] = d
         return bad
@@ -910,13 +1019,15 @@ class WaypointsReference(ReferenceBase):
         T = self.durations[i]
         tau = (tc - knots[i]) / T
         powers = tau[:, None] ** np.arange(10)
-        out = np.einsum("mokc,mc->mko", self._dcoef[i, :orders], powers)
+        # a sum over the last axis: the same bits for one time as for many
+        out = (self._dcoef[i, :orders] * powers[:, None, None, :]).sum(axis=-1).transpose(0, 2, 1)
         out /= T[:, None, None] ** np.arange(orders)
         out[(t <= knots[0]) | (t >= knots[-1]), :, 1:] = 0.0
         return out
 
-    def _velocity(self, t: np.ndarray) -> np.ndarray:
-        return self._position(t, 6)[:, 0:2, 1:]
+    def _velocity(self, t: np.ndarray, n: int = 4) -> np.ndarray:
+        """Horizontal velocity and its n derivatives at times t (m,), shape (m, 2, n + 1)."""
+        return self._position(t, n + 2)[:, 0:2, 1:]
 
     def sample(self, times) -> np.ndarray:
         """The reference at many times (m,), shape (m, 4, 5)."""
@@ -966,9 +1077,9 @@ class CsvReference(ReferenceBase):
     """Time-stamped positions (and optionally yaw) from a CSV file, fitted to C4.
 
     Columns ``t`` [s], ``x``, ``y``, ``z`` [m] and optionally ``psi`` [rad] (a header row names
-    them; a UTF-8 byte-order mark is accepted). Each is interpolated by a quintic spline (C4) at
-    rest at both ends (first and second derivatives zero), so the four derivatives the loops
-    need are exact for the fitted curve. Without a ``psi`` column the yaw is ``yaw_value``.
+    them; a UTF-8 byte-order mark and ``#`` comment lines are accepted). Each is interpolated by
+    a degree-9 spline at rest at both ends (derivatives 1-4 zero, so C4 where it joins the hover
+    before and after), so the four derivatives the loops need are exact for the fitted curve. Without a ``psi`` column the yaw is ``yaw_value``.
     """
 
     def __init__(self, path, yaw_value: float = 0.0, field: str = "trajectory.file"):
@@ -1001,14 +1112,16 @@ class CsvReference(ReferenceBase):
                 f"({MAX_DURATION:g} s)"
             )
         self.t0, self.duration = float(t[0]), float(t[-1])
-        rest = ([(1, 0.0), (2, 0.0)], [(1, 0.0), (2, 0.0)])
+        # degree 9, derivatives 1-4 zero at both ends: C4 also where the hover before and after
+        # joins (a quintic at rest only in velocity and acceleration jumped in jerk and snap)
+        rest = ([(k, 0.0) for k in range(1, 5)], [(k, 0.0) for k in range(1, 5)])
         cols = ["x", "y", "z"] + (["psi"] if "psi" in names else [])
         self._splines = []
         for col in cols:
             v = np.asarray(data[col], dtype=float)
             if not np.all(np.isfinite(v)):
                 raise ConfigError(f"{field}: column {col} has non-finite values")
-            sp = make_interp_spline(t, v, k=5, bc_type=rest)
+            sp = make_interp_spline(t, v, k=9, bc_type=rest)
             self._splines.append([sp.derivative(k) if k else sp for k in range(5)])
         self.yaw_value = float(yaw_value)
 
@@ -1016,9 +1129,10 @@ class CsvReference(ReferenceBase):
         t = np.clip(np.asarray(times, dtype=float).ravel(), self.t0, self.duration)
         out = np.zeros((t.size, 4, 5))
         out[:, 3, 0] = self.yaw_value
+        moving = (t > self.t0) & (t < self.duration)
         for row, derivs in enumerate(self._splines):
             for k, d in enumerate(derivs):
-                out[:, row, k] = d(t)
+                out[:, row, k] = d(t) if k == 0 else np.where(moving, d(t), 0.0)
         return out
 
 

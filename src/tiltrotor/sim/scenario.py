@@ -449,11 +449,10 @@ class Scenario:
         _raise_outside(acc, accel_max, table.get("type"))
 
     def validate(self, prefix: str) -> None:
-        # Every built-in reference is checked when the scenario loads: finite, C4, within its
-        # own limits; then the paper's polytope (Sec. 6: 1 m/s^2; run_closed_loop checks the
-        # configured one too).
-        self.trajectory_peaks()
+        # The paper's polytope (Sec. 6: 1 m/s^2; run_closed_loop checks the configured one
+        # too); then every built-in reference is checked: finite, C4, within its own limits.
         self.check_polytope(1.0)
+        self.trajectory_peaks()
         for key, factor in self.plant.items():
             if factor <= 0:
                 raise ConfigError(f"plant.{key}: a scale factor must be positive, got {factor}")
@@ -512,21 +511,31 @@ def check_polytope(reference, duration: float, accel_max: float, kind: str | Non
     _raise_outside(peak_acceleration(reference, duration), accel_max, kind)
 
 
+def _trajectory_config(trajectory_json: str):
+    table = json.loads(trajectory_json)
+    return from_table(TRAJECTORY_TYPES[table["type"]], table, "trajectory")
+
+
+@lru_cache(maxsize=8)
+def _built_reference(trajectory_json: str):
+    """The reference of a trajectory table, built once per table (a campaign validates the same
+    trajectory for every run). It carries ``cache_key``, the table, since it is a pure function
+    of it."""
+    ref = make_reference(_trajectory_config(trajectory_json))
+    ref.cache_key = trajectory_json
+    return ref
+
+
 @lru_cache(maxsize=8)
 def _checked_reference(trajectory_json: str):
-    """The reference of a trajectory table and its checked peaks (built once per table: a
-    campaign validates the same trajectory for every run). It carries ``cache_key``, the table,
-    since it is a pure function of it."""
-    table = json.loads(trajectory_json)
-    cfg = from_table(TRAJECTORY_TYPES[table["type"]], table, "trajectory")
-    ref = make_reference(cfg)
-    ref.cache_key = trajectory_json
-    return ref, check_limits(ref, cfg)
+    """The reference and its peaks, checked against the table's limits."""
+    ref = _built_reference(trajectory_json)
+    return ref, check_limits(ref, _trajectory_config(trajectory_json))
 
 
 @lru_cache(maxsize=32)
 def _peak_of_trajectory(trajectory_json: str, duration: float) -> float:
-    return peak_acceleration(_checked_reference(trajectory_json)[0], duration)
+    return peak_acceleration(_built_reference(trajectory_json), duration)
 
 
 def _raise_outside(acc: float, accel_max: float, kind: str | None = None) -> None:
