@@ -606,18 +606,19 @@ class _HeadOnHold:
     """A head-on yaw defined everywhere.
 
     It faces along the horizontal velocity while the vehicle moves faster than ``v_hold`` [m/s]
-    and its heading turns within 80 % of the limits. Where the vehicle is slower (before, after,
-    at stops and turn-arounds) or turns faster, the yaw is a Hermite polynomial instead: it
-    holds the heading the vehicle arrived with and joins the heading it leaves with, matching
-    the velocity direction's value and six derivatives at both ends (C6), over a stretch widened
-    until the yaw rate stays below ``rate`` [rad/s] and the yaw acceleration below ``accel``
-    [rad/s^2]. Before the first and after the last horizontal motion the heading is held
-    constant; with none at all it is ``initial`` [rad].
+    and its heading turns calmly (within a quarter of the limits). Over the other stretches
+    (before, after, stops, turn-arounds, steep climbs, sharp turns) it holds the heading the
+    vehicle arrived with and turns to the one it leaves with by a C6 smooth step, timed for the
+    yaw rate ``rate`` [rad/s] and acceleration ``accel`` [rad/s^2]; at each end of such a
+    stretch it blends over up to 1 s (C6 weight) from the Taylor polynomial of the velocity
+    direction there, so the yaw is C6 wherever the pieces join. Before the first and after the
+    last horizontal motion the heading is held; with none at all it is ``initial`` [rad].
 
     ``velocity(t, n)`` -> (m, 2, n + 1): the horizontal velocity and its n derivatives.
     """
 
     ORDER = 6  # derivatives matched at the joins: the 5th stays continuous (finite differences)
+    CALM = 0.25  # a followed heading turns within this fraction of the yaw limits
 
     def __init__(self, velocity, t0, t1, v_hold, rate, accel, initial=0.0):
         self.velocity = velocity
@@ -625,31 +626,25 @@ class _HeadOnHold:
         V = velocity(grid, 4)
         speed = np.hypot(V[:, 0, 0], V[:, 1, 0])
         moving = speed > v_hold
-        if moving.any():  # and turning slowly enough to be followed head-on
+        if moving.any():  # and turning calmly enough to be followed head-on
             th = jets.atan2(V[moving, 1], V[moving, 0])
-            moving[moving] = (np.abs(th[:, 1]) <= 0.8 * rate) & (np.abs(th[:, 2]) <= 0.8 * accel)
+            calm = (np.abs(th[:, 1]) <= self.CALM * rate) & (np.abs(th[:, 2]) <= self.CALM * accel)
+            moving[moving] = calm
         self.constant = float(initial)
-        self.pieces: list[tuple[float, float, np.ndarray]] = []  # (a, b, coefficients in tau)
+        self.pieces: list[tuple] = []
         self._nodes = (np.array([t0, t1]), np.zeros(2))
         if not moving.any():  # never moves horizontally (e.g. a vertical climb): hold
             return
         edges = np.diff(np.concatenate([[0], moving.astype(int), [0]]))
         starts, ends = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1) - 1
-        # slow stretches [a, b]; the first starts a ramp of `lead` s before the motion, the last
-        # ends one after it
-        iv = [[grid[starts[0]] - 1.0, grid[starts[0]]]]
+        iv = [[-math.inf, grid[starts[0]]]]  # slow stretches [a, b]
         iv += [[grid[e], grid[s]] for e, s in zip(ends[:-1], starts[1:], strict=True)]
-        iv.append([grid[ends[-1]], grid[ends[-1]] + 1.0])
+        iv.append([grid[ends[-1]], math.inf])
         m_lo, m_hi = grid[starts[0]], grid[ends[-1]]  # the first and last motion
-
-        def theta(ts, n=self.ORDER):
-            v = velocity(np.asarray(ts, float), n)
-            return jets.atan2(v[:, 1], v[:, 0])
 
         def turn(a, b):
             """The heading change over [a, b] [rad]: followed along the velocity where it never
             vanishes, else the shorter way round."""
-            a, b = max(a, m_lo), min(b, m_hi)
             ts = np.concatenate([[a], grid[(grid > a) & (grid < b)], [b]])
             v = velocity(ts, 0)[:, :, 0]
             th = np.unwrap(np.arctan2(v[:, 1], v[:, 0]))
@@ -657,7 +652,8 @@ class _HeadOnHold:
                 return float(th[-1] - th[0])
             return math.remainder(th[-1] - th[0], 2 * math.pi)
 
-        for _ in range(12):
+        self._turn = turn
+        for _ in range(20):
             merged = [iv[0]]
             for a, b in iv[1:]:
                 if a <= merged[-1][1] + 0.05:
@@ -665,18 +661,22 @@ class _HeadOnHold:
                 else:
                     merged.append([a, b])
             iv = merged
-            self._build(iv, theta, turn, grid, m_lo, m_hi)
             if len(iv) == 1:  # the motions are all too short to face: hold the first heading
-                self.pieces = []
                 v = velocity(np.array([m_lo]), 0)[0, :, 0]
-                self.constant = math.atan2(v[1], v[0])
+                self.constant, self.pieces = math.atan2(v[1], v[0]), []
                 return
+            self._build(iv, grid)
             wider = False
             for k, (a, b) in enumerate(iv):
-                y = self._hermite(np.linspace(a, b, 200))
-                if np.abs(y[:, 1]).max() > 0.95 * rate or np.abs(y[:, 2]).max() > 0.95 * accel:
-                    grow = 0.3 * (b - a) + 0.2  # and try again (merged if they meet)
-                    iv[k] = [a - grow, b + grow]
+                lo, hi = max(a, m_lo - 2.0), min(b, m_hi + 2.0)
+                y = self(np.linspace(lo, hi, 400))
+                if np.abs(y[:, 1]).max() > 0.97 * rate or np.abs(y[:, 2]).max() > 0.97 * accel:
+                    delta = abs(self.pieces[k][3])
+                    need = 1.25 * max(
+                        _KAPPA6[1] * delta / rate, math.sqrt(_KAPPA6[2] * delta / accel)
+                    )
+                    grow = max(0.5, 0.5 * (need - (b - a))) if math.isfinite(b - a) else 0.5
+                    iv[k] = [a - grow, b + grow]  # and try again (merged if they meet)
                     wider = True
             if not wider:
                 return
@@ -685,38 +685,33 @@ class _HeadOnHold:
             "acceleration limits here (slow down, or stop at the sharp turns)"
         )
 
-    def _build(self, iv, theta, turn, grid, m_lo, m_hi) -> None:
-        """The Hermite pieces of the slow stretches ``iv`` and the unwrapped nodes between."""
-        n = self.ORDER
-        self.pieces, node_t, node_v = [], [], []
-        prev = None  # the unwrapped heading at the end of the previous motion
+    def _theta(self, ts, n=ORDER) -> np.ndarray:
+        v = self.velocity(np.asarray(ts, float), n)
+        return jets.atan2(v[:, 1], v[:, 0])
+
+    def _build(self, iv, grid) -> None:
+        """The pieces of the slow stretches ``iv``: (a, b, start heading, turn, jet at a or None,
+        jet at b or None), and the unwrapped headings of the motions between."""
+        node_t, node_v, prev = [], [], None
         for k in range(1, len(iv)):  # the motion between iv[k - 1] and iv[k]
             a, b = iv[k - 1][1], iv[k][0]
             ts = np.concatenate([[a], grid[(grid > a) & (grid < b)], [b]])
-            th = np.unwrap(theta(ts, 0)[:, 0])
+            th = np.unwrap(self._theta(ts, 0)[:, 0])
             if prev is not None:
-                target = prev + turn(iv[k - 1][0], iv[k - 1][1])
+                target = prev + self._turn(iv[k - 1][0], iv[k - 1][1])
                 th += 2 * math.pi * round((target - th[0]) / (2 * math.pi))
             node_t.append(ts)
             node_v.append(th)
             prev = float(th[-1])
         self._nodes = (np.concatenate(node_t), np.concatenate(node_v))
-        first_heading = float(node_v[0][0])
-        last_heading = float(node_v[-1][-1])
+        self.pieces = []
         for k, (a, b) in enumerate(iv):
-            ja = np.zeros(n + 1)
-            jb = np.zeros(n + 1)
-            if k == 0:
-                ja[0] = first_heading
-            else:
-                ja = self._unwrapped(theta([a])[0], a)
-            if k == len(iv) - 1:
-                jb[0] = last_heading
-            else:
-                jb = self._unwrapped(theta([b])[0], b)
-            self.pieces.append((a, b, _hermite_coefficients(ja, jb, b - a)))
-        self.constant = first_heading
-        self._last = last_heading
+            ja = None if k == 0 else self._unwrapped(self._theta([a])[0], a)
+            jb = None if k == len(iv) - 1 else self._unwrapped(self._theta([b])[0], b)
+            start = jb[0] if ja is None else ja[0]
+            end = ja[0] if jb is None else jb[0]
+            self.pieces.append((a, b, start, end - start, ja, jb))
+        self.constant = self.pieces[0][2]
 
     def _unwrapped(self, jet: np.ndarray, t: float) -> np.ndarray:
         ref = float(np.interp(t, *self._nodes))
@@ -724,13 +719,37 @@ class _HeadOnHold:
         jet[0] += 2 * math.pi * round((ref - jet[0]) / (2 * math.pi))
         return jet
 
-    def _hermite(self, t: np.ndarray) -> np.ndarray:
-        """The yaw jets (m, 5) at times t inside the pieces (the pieces' polynomials only)."""
+    @staticmethod
+    def _taylor(jet: np.ndarray, h: np.ndarray) -> np.ndarray:
+        """Value and four derivatives (m, 5) at offsets h (m,) of the Taylor polynomial ``jet``
+        (value and n derivatives at h = 0)."""
+        n = jet.size - 1
+        out = np.zeros((h.size, 5))
+        for k in range(5):
+            for j in range(k, n + 1):
+                out[:, k] += jet[j] * h ** (j - k) / math.factorial(j - k)
+        return out
+
+    def _piece(self, piece, t: np.ndarray) -> np.ndarray:
+        a, b, start, delta, ja, jb = piece
         out = np.zeros((t.size, 5))
-        for a, b, coef in self.pieces:
-            inside = (t >= a) & (t <= b)
-            if inside.any():
-                out[inside] = _poly_jets(coef, (t[inside] - a) / (b - a), b - a)
+        out[:, 0] = start
+        if math.isfinite(a) and math.isfinite(b) and delta != 0.0:
+            out += delta * _steps(t, a, b - a, 6)
+        length = b - a
+        blend = min(1.0, length / 3) if math.isfinite(length) else 1.0
+        for jet, edge, sign in ((ja, a, 1.0), (jb, b, -1.0)):
+            if jet is None:
+                continue
+            # weight 1 at the edge, 0 at blend seconds inside, C6
+            w = _steps(t, edge - blend if sign < 0 else edge, blend, 6)
+            if sign > 0:
+                w = -w
+                w[:, 0] += 1.0
+            near = w[:, 0] > 0
+            if near.any():
+                diff = self._taylor(jet, t[near] - edge) - out[near]
+                out[near] += jets.mul(w[near], diff)
         return out
 
     def __call__(self, t: np.ndarray) -> np.ndarray:
@@ -740,47 +759,19 @@ class _HeadOnHold:
         out[:, 0] = self.constant
         if not self.pieces:
             return out
-        out[t >= self.pieces[-1][1], 0] = self._last
-        done = (t <= self.pieces[0][0]) | (t >= self.pieces[-1][1])
-        for a, b, coef in self.pieces:
-            inside = (t > a) & (t < b)
+        done = np.zeros(t.size, bool)
+        for piece in self.pieces:
+            inside = (t >= piece[0]) & (t <= piece[1])
             if inside.any():
-                out[inside] = _poly_jets(coef, (t[inside] - a) / (b - a), b - a)
+                out[inside] = self._piece(piece, t[inside])
             done |= inside
         moving = ~done
         if moving.any():
-            th = jets.atan2(*np.moveaxis(self.velocity(t[moving], 4), 1, 0)[::-1])
+            th = self._theta(t[moving], 4)
             ref = np.interp(t[moving], *self._nodes)
             th[:, 0] += 2 * math.pi * np.round((ref - th[:, 0]) / (2 * math.pi))
             out[moving] = th
         return out
-
-
-def _hermite_coefficients(ja: np.ndarray, jb: np.ndarray, duration: float) -> np.ndarray:
-    """The polynomial in tau in [0, 1] (degree 2n + 1) whose value and n derivatives in t are
-    ``ja`` at tau = 0 and ``jb`` at tau = 1 over ``duration`` [s]; coefficients (2n + 2,)."""
-    n = ja.size - 1
-    deg = 2 * n + 1
-    M = np.zeros((deg + 1, deg + 1))
-    rhs = np.zeros(deg + 1)
-    for k in range(n + 1):
-        for j in range(k, deg + 1):
-            M[k, j] = math.perm(j, k) * (1.0 if j == k else 0.0)
-            M[n + 1 + k, j] = math.perm(j, k)
-        rhs[k] = ja[k] * duration**k
-        rhs[n + 1 + k] = jb[k] * duration**k
-    return np.linalg.solve(M, rhs)
-
-
-def _poly_jets(coef: np.ndarray, tau: np.ndarray, duration: float) -> np.ndarray:
-    """Value and four t-derivatives (m, 5) of the polynomial ``coef`` in tau = t / duration."""
-    P = np.polynomial.polynomial
-    powers = tau[:, None] ** np.arange(coef.size)
-    out = np.empty((tau.size, 5))
-    for k in range(5):
-        d = P.polyder(coef, k) if k else coef
-        out[:, k] = (powers[:, : d.size] * d).sum(axis=-1) / duration**k
-    return out
 
 
 class WaypointsReference(ReferenceBase):
@@ -969,8 +960,17 @@ class WaypointsReference(ReferenceBase):
     def _plan_section(self, i0: int, i1: int):
         """Waypoints i0..i1 (rest at both): coefficients, times, the leg of each segment, and the
         legs still outside the corridor (or box) after the subdivisions."""
-        pts = self.points[i0 : i1 + 1].copy()
-        leg_of = np.arange(i0, i1)
+        # a long leg is split evenly (points on the leg) into pieces that can each reach the
+        # speed limit within the acceleration limit, so that it cruises instead of flying one
+        # slow rest-to-rest smooth step
+        cruise = 2.0 * self.speed**2 / self.accel
+        pts, leg_of = [self.points[i0]], []
+        for k in range(i0, i1):
+            n = max(1, int(np.linalg.norm(self.points[k + 1] - self.points[k]) // cruise))
+            for j in range(1, n + 1):
+                pts.append(self.points[k] + j / n * (self.points[k + 1] - self.points[k]))
+                leg_of.append(k)
+        pts, leg_of = np.array(pts), np.array(leg_of)
         for attempt in range(7):
             T = self._leg_time(np.linalg.norm(np.diff(pts, axis=0), axis=1))
             T = _refine_times(pts, T)
