@@ -436,3 +436,22 @@ def test_docs_list_every_key_of_every_type():
     assert kinds >= set(sc_mod.TRAJECTORY_TYPES)  # a shipped example of every type
     yaws = {getattr(load_scenario(n).trajectory, "yaw", None) for n in shipped_scenarios()}
     assert {"head-on", "fixed", "look-at"} <= yaws
+
+
+def test_a_non_finite_built_in_reference_is_refused_at_load_not_flown():
+    """check_limits (run when a scenario loads) refuses a NaN anywhere on the 10 ms grid with
+    one line: it never reaches the loop, where it would read as lost control."""
+    from tiltrotor.sim.references import ReferenceBase, check_limits
+
+    class Broken(ReferenceBase):
+        duration = 5.0
+
+        def sample(self, times):
+            t = np.asarray(times, dtype=float).ravel()
+            out = np.zeros((t.size, 4, 5))
+            out[:, 0, 0] = np.where(np.abs(t - 3.21) < 0.004, np.nan, 0.0)
+            return out
+
+    cfg = _scenario({"type": "hover"}, 2.0).trajectory
+    with pytest.raises(ConfigError, match=r"^trajectory: .*not finite at t = 3\.210 s"):
+        check_limits(Broken(), cfg)
