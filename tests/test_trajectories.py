@@ -455,3 +455,16 @@ def test_a_non_finite_built_in_reference_is_refused_at_load_not_flown():
     cfg = _scenario({"type": "hover"}, 2.0).trajectory
     with pytest.raises(ConfigError, match=r"^trajectory: .*not finite at t = 3\.210 s"):
         check_limits(Broken(), cfg)
+
+
+def test_head_on_yaw_is_c4_across_the_polynomial_knots():
+    """The head-on yaw takes one more derivative of the velocity than the position: with the
+    polynomials only C4 at the waypoints its 4th derivative jumped there (by up to 3 rad/s^4
+    on a turn-around); they are C6 now."""
+    pts = [[0, 0, 0], [6, 0, 0], [6, 0.3, 0], [0, 0.3, 0]]
+    ref = _scenario({"type": "waypoints", "points": pts}, 40.0).reference()
+    knots = ref.t_knots[1:-1]
+    for eps in (1e-6,):
+        jump = np.abs(ref.sample(knots + eps) - ref.sample(knots - eps))
+        scale = np.abs(ref.sample(np.arange(0, ref.duration, 0.01))).max(axis=0)
+        assert np.all(jump[:, :, 4] <= 1e-4 * (scale[:, 4] + 1.0)), jump[:, :, 4].max(axis=0)

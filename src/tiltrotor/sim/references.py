@@ -477,7 +477,7 @@ def _deriv_row(order: int, tau: float, T: float) -> np.ndarray:
 
 
 #: _deriv_row(order, tau, 1) for order 0..4 and tau 0, 1 (a row is this / T^order)
-_ROWS = np.array([[_deriv_row(o, tau, 1.0) for tau in (0.0, 1.0)] for o in range(5)])
+_ROWS = np.array([[_deriv_row(o, tau, 1.0) for tau in (0.0, 1.0)] for o in range(7)])
 _C4 = np.array([math.perm(j, 4) if j >= 4 else 0.0 for j in range(10)])
 _E = np.add.outer(np.arange(10), np.arange(10)) - 7.0
 with np.errstate(divide="ignore", invalid="ignore"):
@@ -487,7 +487,7 @@ with np.errstate(divide="ignore", invalid="ignore"):
 
 def _minsnap(points: np.ndarray, durations: np.ndarray, gradient: bool = False):
     """Minimum-snap degree-9 polynomials through ``points`` (m+1, d) with segment
-    ``durations`` (m,): C4 at the interior points, at rest (derivatives 1-4 zero) at both ends,
+    ``durations`` (m,): C6 at the interior points, at rest (derivatives 1-4 zero) at both ends,
     minimising the integral of the squared 4th derivative (summed over the d axes).
 
     Returns
@@ -518,9 +518,12 @@ def _minsnap(points: np.ndarray, durations: np.ndarray, gradient: bool = False):
     for i in range(m):
         add([(i, 0.0, 1.0)], 0, P[i])
         add([(i, 1.0, 1.0)], 0, P[i + 1])
-    for order in range(1, 5):
-        add([(0, 0.0, 1.0)], order, zero)
-        add([(m - 1, 1.0, 1.0)], order, zero)
+    for order in range(1, 7):
+        if order <= 4:  # at rest at both ends
+            add([(0, 0.0, 1.0)], order, zero)
+            add([(m - 1, 1.0, 1.0)], order, zero)
+        # continuous at the interior points up to the 6th derivative: the head-on yaw, which
+        # takes one more derivative of the velocity, stays C4 (and C5) across them
         for i in range(m - 1):
             add([(i, 1.0, 1.0), (i + 1, 0.0, -1.0)], order, zero)
     A, b = np.array(rows), np.array(rhs)
@@ -775,8 +778,9 @@ class _HeadOnHold:
 
 
 class WaypointsReference(ReferenceBase):
-    """Minimum-snap piecewise polynomials through waypoints, at rest at both ends and at every
-    ``stop``, timed from the speed, acceleration and jerk limits.
+    """Minimum-snap piecewise polynomials through waypoints (degree 9, C6 where flown through),
+    at rest at both ends and at every ``stop``, timed from the speed, acceleration and jerk
+    limits.
 
     The time of each leg starts from the rest-to-rest time its length needs under the limits,
     is refined by Richter, Bry and Roy's gradient of the snap cost (total time fixed), and the
@@ -1224,6 +1228,66 @@ SLOWER = {
 }
 
 
+def _breakpoints(reference) -> np.ndarray:
+    """Times [s] where a built-in reference joins pieces whose 5th derivatives differ (C4
+    there, by construction): the knots of the waypoints, the ends of the speed ramps, the ends
+    of a CSV, the legs and turns of the square."""
+    pts = [0.0, float(reference.duration)]
+    for name in ("t_knots", "t_legs"):
+        pts += list(np.ravel(getattr(reference, name, [])))
+    prof = getattr(reference, "profile", None)
+    if prof is not None:
+        pts += [prof.start, prof.start + prof.ramp, prof.t_down, prof.end]
+    cfg = getattr(reference, "cfg", None)
+    if hasattr(reference, "t_legs") and cfg is not None:
+        pts += [t + cfg.leg_time for t in reference.t_legs]
+        pts += [t + cfg.leg_time + cfg.turn_time for t in reference.t_legs]
+    if hasattr(reference, "t0"):
+        pts.append(float(reference.t0))
+    yaw = getattr(reference, "_yaw", None)
+    for piece in getattr(yaw, "pieces", []):
+        pts += [piece[0], piece[1]]
+    return np.array([p for p in pts if np.isfinite(p)])
+
+
+def _check_times(reference, n: int = 41) -> np.ndarray:
+    """The times of ``check_reference``: n evenly spaced, each moved at least 5 ms away from a
+    breakpoint, where finite differences of a C4 reference see the jump of its 5th derivative
+    as an O(h) error (the joins are checked by :func:`_check_joins` instead)."""
+    times = np.linspace(0.0, max(float(reference.duration), 1.0), n)
+    breaks = _breakpoints(reference)
+    if breaks.size:
+        for _ in range(4):
+            near = np.abs(times[:, None] - breaks[None, :]).min(axis=1) < 5e-3
+            if not near.any():
+                break
+            times[near] += 7e-3
+    return times
+
+
+def _check_joins(reference, cfg) -> None:
+    """The value and four derivatives agree on both sides of every breakpoint (C4 across)."""
+    breaks = _breakpoints(reference)
+    if not breaks.size:
+        return
+
+    def jump(eps):
+        left, right = _sample(reference, breaks - eps), _sample(reference, breaks + eps)
+        return np.abs(right - left), np.abs(np.concatenate([left, right])).max(axis=0)
+
+    near, scale = jump(1e-7)
+    wide, _ = jump(1e-6)
+    # a continuous derivative changes 10 x less over 2e-7 s than over 2e-6 s; a jump does not
+    bad = np.argwhere((near > 1e-7 * (scale + 1.0)) & (near > 0.5 * wide))
+    if bad.size:
+        k, row, col = bad[0]
+        raise ConfigError(
+            f"trajectory: the {cfg.type} reference is not C4 at t = {breaks[k]:.3f} s (row "
+            f"{'xyz'[row] if row < 3 else 'psi'}, derivative {col} jumps by {near[k, row, col]:.3g}"
+            "; a bug: please report this mission)"
+        )
+
+
 def check_limits(reference, cfg, peaks: dict | None = None) -> dict:
     """Check a built-in reference when its scenario loads: finite everywhere (sampled every
     10 ms), C4-consistent (:func:`tiltrotor.interfaces.check_reference`) and within the limits
@@ -1244,9 +1308,10 @@ def check_limits(reference, cfg, peaks: dict | None = None) -> dict:
             f"t = {peaks['first_non_finite']:.3f} s (a bug: please report this mission)"
         )
     try:
-        check_reference(reference)
+        check_reference(reference, times=_check_times(reference))
     except ConformanceError as exc:
         raise ConfigError(f"trajectory: the {cfg.type} reference fails its check: {exc}") from None
+    _check_joins(reference, cfg)
     for peak, attr, setting in _LIMITS.get(cfg.type, []):
         limit = getattr(cfg, attr, 0.0)
         if cfg.type == "lemniscate" and attr == "speed" and not limit > 0:
