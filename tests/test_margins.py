@@ -81,8 +81,9 @@ def test_gain_margin_of_the_disk_is_respected_by_a_real_gain(hover_lin):
 
 
 def test_held_nose_axis_push_is_stable_and_flies(design):
-    """Issue 20: with the yaw at 4 rad/s a held 4 N push along the nose was lost (a 0.49 Hz
-    load-swing/yaw mode); the shipped design is stable there and flies a minute."""
+    """Issue 20: with the yaw at 4 rad/s a held 4 N push along the nose was lost (a 1.15 Hz
+    mode of yaw, roll and lateral load swing); the shipped design is stable there and flies a
+    minute."""
     lin, facts = linearize(
         OperatingPoint("held +x", force=(4.0, 0.0, 0.0)),
         load_scenario(),
