@@ -112,11 +112,13 @@ def _cmd_run(args) -> int:
 
 def _cmd_describe(args) -> int:
     """What a scenario asks of the vehicle: duration, peaks, waypoint times, disturbances."""
+    from .control.config import load_controller_config
     from .model import load_parameters
     from .sim.describe import describe_scenario, format_description
     from .sim.scenario import load_scenario
 
     scenario = load_scenario(args.scenario)
+    scenario.check_timing(load_controller_config().inner.Ts)  # what `run` refuses, refused here
     if args.plot:
         _check_writable_file(Path(args.plot), "--plot")
     desc = describe_scenario(scenario, load_parameters(args.params))

@@ -123,7 +123,8 @@ def run_closed_loop(
         The vehicle to fly (:class:`tiltrotor.interfaces.Plant`, checked by
         :func:`tiltrotor.interfaces.check_plant` first) instead of our model or the scenario's
         ``[simulation] engine``. It flies the Python loop, starting at rest at its own
-        ``trim()`` attitude; with ``loop="auto"`` the built-in cascade runs there compiled
+        ``trim()`` attitude (the scenario's engine starts at the design's trim, as our model
+        does); with ``loop="auto"`` the built-in cascade runs there compiled
         (:class:`~tiltrotor.control.native.NativeCascade`), with ``loop="python"`` in Python.
         A plant with ``params`` (:class:`~tiltrotor.model.params.PlantParameters`) is recorded
         as the flown vehicle (thrust and torque limits of the metrics included).
@@ -158,6 +159,9 @@ def run_closed_loop(
     except (ParameterError, TrimError) as exc:
         raise ConfigError(f"scenario plant overrides: {exc}") from None
     engine = scenario.simulation.engine
+    # a user's plant starts at its own trim; the scenario's engine, like our model, at the
+    # design's (so both engines fly a scenario from the same state, [plant] overrides included)
+    own_trim = plant is not None
     if plant is None and engine == "mujoco":
         from .mujoco_plant import MujocoPlant
 
@@ -198,7 +202,7 @@ def run_closed_loop(
 
     # Start at rest at the trim attitude (a user plant's own), on the reference at t = 0, plus
     # the initial offsets.
-    x = trim.x.copy() if plant is None else np.asarray(plant.trim().x, dtype=float).copy()
+    x = np.asarray(plant.trim().x, dtype=float).copy() if own_trim else trim.x.copy()
     r0 = reference(0.0)
     x[0:3] = r0[0:3, 0]
     x[5] = r0[3, 0]
