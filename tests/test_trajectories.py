@@ -246,6 +246,58 @@ def test_random_waypoints_stay_near_their_box(points):
     assert _box_overshoot(R, points) <= 0.1 * legs.max() + 1e-6
 
 
+# found by the property test above: a head-on yaw hold that starts shortly before a knot (a short
+# last leg after repeated points, or repeated points at the end). Its blend weight was tested by
+# its value alone, which rounds to 0 just before the blend ends while its derivatives do not, so
+# the yaw's derivatives 2-4 dropped to 0 at scattered times there: "not C4 at t = 107.227 s (row
+# psi, derivative 2 jumps by 1.79e-07)" at the knot, and "row psi: the derivatives are not
+# consistent (0.0909)" 7 ms before the blend's end
+_BLEND_CASES = {
+    "not-C4-at-a-knot": [
+        [0, 0, -1.052968],
+        [0, 0, -1.052968],
+        [21.632697, 0, -1.052968],
+        [-5.171452, 9.835904, -1.052968],
+        [1.251296, 9.835904, 1.730612],
+        [-6.660515, 17.071683, -1.714082],
+        [-6.660515, 19.531683, -1.714082],
+        [-6.920095, 19.641281, -1.817068],
+    ],
+    "inconsistent-derivatives": [
+        [-1.052968, 0, 0],
+        [-1.052968, 0, 0],
+        [20.579729, 0, 0],
+        [-6.224419, 9.835904, 0],
+        [-5.949159, 9.955201, 0],
+        [-5.949159, 9.955201, 0],
+        [-5.949159, 9.955201, 0],
+        [-5.949159, 9.955201, 0],
+    ],
+}
+
+
+@pytest.mark.parametrize("points", _BLEND_CASES.values(), ids=_BLEND_CASES.keys())
+def test_head_on_hold_blends_are_c6_to_their_ends(points):
+    points = np.array(points, dtype=float)
+    sc = _scenario({"type": "waypoints", "points": points.tolist()}, 30.0)  # raised ConfigError
+    R = _assert_trustworthy(sc, points)
+    legs = np.linalg.norm(np.diff(points, axis=0), axis=1)
+    assert _box_overshoot(R, points) <= 0.1 * legs.max() + 1e-6
+    # every blend of a hold into the heading it starts or ends with: its derivatives 1-4 are
+    # continuous all the way to where it ends (no time whose derivatives are dropped to 0)
+    ref = sc.reference()
+    for a, b, *_ in ref._yaw.pieces:
+        for edge, inward in ((a, 1.0), (b, -1.0)):
+            if not math.isfinite(edge):
+                continue
+            blend = min(1.0, (b - a) / 3) if math.isfinite(b - a) else 1.0
+            ts = edge + inward * np.linspace(0.0, blend, 20001)  # every 50 us
+            psi = ref.sample(ts)[:, 3]
+            steps = np.abs(np.diff(psi[:, 1:], axis=0)).max(axis=0)
+            bound = 1e-3 * (np.abs(psi[:, 1:]).max(axis=0) + 1e-3)
+            assert np.all(steps <= bound), (edge, steps)
+
+
 @_PROPERTY
 @given(waypoint_sets())
 def test_random_waypoints_stay_in_their_corridor(points):

@@ -93,6 +93,10 @@ _KAPPA6 = np.array(
 )
 
 
+#: (-1)^k, k = 0..4: the derivatives of f(-t) from those of f
+_ALTERNATE = (-1.0) ** np.arange(5)
+
+
 def _steps(t: np.ndarray, t0: float, duration: float, smooth: int = 4) -> np.ndarray:
     """:func:`smooth_step` (``smooth = 4``, or the C6 step with ``smooth = 6``) at many times
     ``t`` (m,) (any times, also before and after the transition), shape (m, 5)."""
@@ -744,12 +748,17 @@ class _HeadOnHold:
         for jet, edge, sign in ((ja, a, 1.0), (jb, b, -1.0)):
             if jet is None:
                 continue
-            # weight 1 at the edge, 0 at blend seconds inside, C6
-            w = _steps(t, edge - blend if sign < 0 else edge, blend, 6)
+            # weight 1 at the edge, 0 at blend seconds inside, C6. At the start edge it is the
+            # step run backwards, S((a + blend - t) / blend), not 1 - S((t - a) / blend): that
+            # rounds to 0 near the inner end, where its derivatives do not
             if sign > 0:
-                w = -w
-                w[:, 0] += 1.0
-            near = w[:, 0] > 0
+                w = _steps(-t, -(edge + blend), blend, 6) * _ALTERNATE
+            else:
+                w = _steps(t, edge - blend, blend, 6)
+            # every time the weight or one of its derivatives is nonzero (a test of the value
+            # alone dropped the blend's derivatives where the value had rounded to 0: the
+            # yaw's derivatives 2-4 jumped to 0 there)
+            near = (w != 0.0).any(axis=1)
             if near.any():
                 diff = self._taylor(jet, t[near] - edge) - out[near]
                 out[near] += jets.mul(w[near], diff)
