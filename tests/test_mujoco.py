@@ -150,3 +150,16 @@ def test_animate_with_mujoco_or_says_why_not(tmp_path, capsys, monkeypatch):
     )
     lines = [ln for ln in capsys.readouterr().out.splitlines() if "unavailable" in ln]
     assert lines == ["MuJoCo rendering unavailable (no GL here): rendering with matplotlib"]
+
+
+def test_both_engines_fly_plant_overrides_from_the_same_state():
+    """[plant] overrides (a heavier load on a shorter rope): both engines start at the design's
+    trim and fly the same (the MuJoCo engine started at the perturbed plant's own trim)."""
+    sc = dataclasses.replace(
+        load_scenario().shortened(1.2), plant={"mass.load": 1.5, "geometry.rope_length": 0.7}
+    )
+    p, design = physical_params(), physical_design()
+    ours = run_closed_loop(sc, params=p, design=design)
+    theirs = run_closed_loop(_with_engine(sc, "mujoco"), params=p, design=design)
+    np.testing.assert_array_equal(ours["x"][0], theirs["x"][0])
+    assert np.abs(ours["x"] - theirs["x"]).max() <= 1e-9

@@ -520,3 +520,57 @@ def test_head_on_yaw_is_c4_across_the_polynomial_knots():
         jump = np.abs(ref.sample(knots + eps) - ref.sample(knots - eps))
         scale = np.abs(ref.sample(np.arange(0, ref.duration, 0.01))).max(axis=0)
         assert np.all(jump[:, :, 4] <= 1e-4 * (scale[:, 4] + 1.0)), jump[:, :, 4].max(axis=0)
+
+
+@pytest.mark.parametrize(
+    "name, text, field, words",
+    [
+        ("short", "t,x,y,z\n" + "".join(f"{k},{k},0,1\n" for k in range(7)) + "7,3\n",
+         "trajectory.file", "comma-separated"),
+        ("semi", "t;x;y;z\n" + "".join(f"{k};{k};0;1\n" for k in range(7)),
+         "trajectory.file", "comma-separated"),
+    ],
+)  # fmt: skip
+def test_malformed_csv_rows_name_the_file(tmp_path, name, text, field, words):
+    (tmp_path / f"{name}.csv").write_text(text)
+    path = tmp_path / "s.toml"
+    path.write_text(
+        f'[trajectory]\ntype = "csv"\nfile = "{name}.csv"\n'
+        "[simulation]\nduration = 10.0\nplant_dt = 0.003\n"
+    )
+    with pytest.raises(ConfigError) as exc:
+        load_scenario(path)
+    msg = str(exc.value)
+    assert msg.startswith(field) and words in msg and "\n" not in msg
+
+
+@pytest.mark.parametrize(
+    "table, field, remedy",
+    [
+        ({"type": "lemniscate", "width": 8.0, "height": 4.0, "speed": 5.0},
+         "trajectory.speed", "trajectory.speed"),
+        ({"type": "circle", "radius": 0.05, "speed": 0.1, "laps": 3.0},
+         "trajectory.yaw_rate_max", "trajectory.radius"),
+    ],
+)  # fmt: skip
+def test_limit_messages_name_the_keys_of_that_type(tmp_path, table, field, remedy):
+    path = tmp_path / "s.toml"
+    lines = "\n".join(f"{k} = {v!r}".replace("'", '"') for k, v in table.items())
+    path.write_text(f"[trajectory]\n{lines}\n[simulation]\nduration = 60.0\nplant_dt = 0.003\n")
+    with pytest.raises(ConfigError) as exc:
+        load_scenario(path)
+    msg = str(exc.value)
+    assert msg.startswith(field) and remedy in msg.split("(")[-1], msg
+    assert "stop at that point" not in msg
+
+
+def test_describe_refuses_the_plant_step_run_refuses(tmp_path, capsys):
+    from tiltrotor.cli import main
+
+    path = tmp_path / "s.toml"
+    path.write_text(
+        '[trajectory]\ntype = "waypoints"\npoints = [[0, 0, 1], [3, 0, 1]]\n'
+        "[simulation]\nduration = 20.0\nplant_dt = 0.005\n"
+    )
+    assert main(["describe", str(path)]) == 2
+    assert "simulation.plant_dt" in capsys.readouterr().err

@@ -1110,8 +1110,19 @@ class CsvReference(ReferenceBase):
                 f"{field}: {str(path)!r} has no data rows (expected a header t,x,y,z[,psi] "
                 "and at least 6 rows)"
             )
-        data = np.genfromtxt(io.StringIO("\n".join(lines)), delimiter=",", names=True)
+        try:
+            data = np.genfromtxt(io.StringIO("\n".join(lines)), delimiter=",", names=True)
+        except ValueError as exc:  # a row with another number of columns
+            detail = " ".join(str(exc).split())
+            raise ConfigError(
+                f"{field}: {str(path)!r} is not comma-separated rows ({detail})"
+            ) from None
         data = np.atleast_1d(data)
+        if data.dtype.names and len(data.dtype.names) < 4:
+            raise ConfigError(
+                f"{field}: {str(path)!r} has {len(data.dtype.names)} column(s) "
+                f"{list(data.dtype.names)}: expected comma-separated t, x, y, z[, psi]"
+            )
         names = data.dtype.names or ()
         for col in ("t", "x", "y", "z"):
             if col not in names:
@@ -1232,6 +1243,7 @@ SLOWER = {
     "circle": "a lower trajectory.speed or a larger trajectory.radius",
     "helix": "a lower trajectory.speed or a larger trajectory.radius",
     "lemniscate": "a longer trajectory.period or a lower trajectory.speed",
+    "lemniscate-speed": "a lower trajectory.speed or a larger trajectory.width and height",
     "waypoints": "a lower trajectory.accel",
     "csv": "slower motion in trajectory.file",
 }
@@ -1332,7 +1344,14 @@ def check_limits(reference, cfg, peaks: dict | None = None) -> dict:
             if peak.startswith("yaw") and getattr(cfg, "yaw", "") == "look-at":
                 where = " (the look-at point trajectory.look_at is passed too closely)"
             elif peak.startswith("yaw") and getattr(cfg, "yaw", "") == "head-on":
-                where = " (the path turns too sharply there: slow down, or stop at that point)"
+                remedy = {
+                    "waypoints": "slow down (trajectory.speed), or stop at that point",
+                    "circle": "a larger trajectory.radius or a lower trajectory.speed",
+                    "helix": "a larger trajectory.radius or a lower trajectory.speed",
+                    "lemniscate": "a larger trajectory.width and height, or a slower "
+                    "trajectory.speed or longer trajectory.period",
+                }.get(cfg.type, "a slower reference")
+                where = f" (the path turns too sharply there: {remedy})"
             raise ConfigError(
                 f"{setting}: the reference reaches {value:.3g} {unit} at t = {when:.2f} s, "
                 f"above the limit {limit:g} {unit}{where}"

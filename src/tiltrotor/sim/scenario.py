@@ -457,7 +457,10 @@ class Scenario:
             check_polytope(self.reference(), self.simulation.duration, accel_max, "csv")
             return
         acc = _peak_of_trajectory(json.dumps(table, sort_keys=True), self.simulation.duration)
-        _raise_outside(acc, accel_max, table.get("type"))
+        kind = table.get("type")
+        if kind == "lemniscate" and table.get("speed", 0) > 0:
+            kind = "lemniscate-speed"  # timed by its speed: name the key the user set
+        _raise_outside(acc, accel_max, kind)
 
     def validate(self, prefix: str) -> None:
         # The paper's polytope (Sec. 6: 1 m/s^2; run_closed_loop checks the configured one
