@@ -112,42 +112,14 @@ def test_animate_with_mujoco_or_says_why_not(tmp_path, capsys, monkeypatch):
     path = res.save(tmp_path / "results.nc")
     out = tmp_path / "flight.gif"
     problem = mujoco_video.mujoco_renderer_problem()
-    assert (
-        main(
-            [
-                "animate",
-                str(path),
-                "--renderer",
-                "mujoco",
-                "--out",
-                str(out),
-                "--quiet",
-                "--fps",
-                "10",
-            ]
-        )
-        == 0
-    )
+    args = ["animate", str(path), "--renderer", "mujoco", "--out", str(out), "--quiet"]
+    args += ["--fps", "10"]
+    assert main(args) == 0
     text = capsys.readouterr().out
     assert out.is_file() and out.stat().st_size > 0
     assert ("MuJoCo frames" in text) == (problem is None)
     monkeypatch.setattr(mujoco_video, "mujoco_renderer_problem", lambda: "no GL here")
-    assert (
-        main(
-            [
-                "animate",
-                str(path),
-                "--renderer",
-                "mujoco",
-                "--out",
-                str(out),
-                "--quiet",
-                "--fps",
-                "10",
-            ]
-        )
-        == 0
-    )
+    assert main(args) == 0
     lines = [ln for ln in capsys.readouterr().out.splitlines() if "unavailable" in ln]
     assert lines == ["MuJoCo rendering unavailable (no GL here): rendering with matplotlib"]
 
