@@ -1,7 +1,8 @@
 """Validation of TOML tables into frozen dataclasses (shared by controller and scenario configs).
 
 A field's constraints live in its ``metadata``: ``gt``/``ge``/``lt``/``le`` bounds (for numbers and
-every entry of a sequence), ``len`` or ``min_len`` for sequences (``item_len`` for the entries of a
+every entry of a sequence), ``int_range = (low, high, text)`` for integers in [low, high) compared exactly,
+``len`` or ``min_len`` for sequences (``item_len`` for the entries of a
 list of lists), ``choices`` for strings, ``doc`` with the unit.
 A table that can take several forms (e.g. ``[trajectory] type = "hover"``) is a field with
 ``variants`` (tag -> dataclass) and ``default_variant`` (the form of a table without ``type``);
@@ -40,6 +41,11 @@ def read_toml(path: str | Path) -> dict:
             return tomllib.load(fh)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{p}: not valid TOML ({exc})") from None
+    except UnicodeDecodeError as exc:
+        raise ConfigError(
+            f"{p}: not UTF-8 text (byte 0x{exc.object[exc.start]:02x} at offset {exc.start}); "
+            "save it as UTF-8"
+        ) from None
     except FileNotFoundError:
         raise ConfigError(f"{p}: no such file") from None
     except IsADirectoryError:
@@ -53,6 +59,10 @@ def _number(name: str, v: Any, meta: dict, integer: bool = False) -> float | int
         raise ConfigError(f"{name}: expected an integer, got {v!r}")
     if not math.isfinite(v):
         raise ConfigError(f"{name}: must be finite, got {v}")
+    if integer and "int_range" in meta:  # exact integer bounds (no rounding through float)
+        lo, hi, text = meta["int_range"]
+        if not lo <= int(v) < hi:
+            raise ConfigError(f"{name}: must be an integer in {text}, got {v}")
     for key, op, word in (
         ("gt", float.__gt__, ">"),
         ("ge", float.__ge__, ">="),

@@ -5,17 +5,48 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
+import signal
 import sys
-import tempfile
+import threading
 from pathlib import Path
 
 import numpy as np
 
-__all__ = ["main", "EXIT_BAD_INPUT", "EXIT_LOST_CONTROL", "EXIT_INTERRUPTED"]
+__all__ = [
+    "main",
+    "EXIT_BAD_INPUT",
+    "EXIT_LOST_CONTROL",
+    "EXIT_INTERRUPTED",
+    "EXIT_TERMINATED",
+]
 
 EXIT_BAD_INPUT = 2
 EXIT_LOST_CONTROL = 3
-EXIT_INTERRUPTED = 130
+EXIT_INTERRUPTED = 130  # Ctrl-C (SIGINT): the results so far are written
+EXIT_TERMINATED = 143  # SIGTERM (a job scheduler, `timeout`): handled like Ctrl-C
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised where Ctrl-C would be, so that every loop keeps what it has."""
+
+
+_SIGTERM = {"received": False}
+
+
+def _on_sigterm(signum, frame) -> None:
+    if _SIGTERM["received"]:
+        return  # a repeated SIGTERM while the results are being written: finish writing them
+    _SIGTERM["received"] = True
+    raise Terminated()
+
+
+def _interrupted_exit() -> int:
+    return EXIT_TERMINATED if _SIGTERM["received"] else EXIT_INTERRUPTED
+
+
+def _interrupt_word() -> str:
+    return " by SIGTERM" if _SIGTERM["received"] else ""
 
 
 def _cmd_trim(args) -> int:
@@ -38,12 +69,18 @@ def _cmd_trim(args) -> int:
 def _cmd_openloop(args) -> int:
     from .model import Q_NAMES, load_plant
 
+    _bounded_duration(args.duration, "--duration")
+    if not (math.isfinite(args.dt) and 0 < args.dt <= 0.012):
+        raise ValueError(f"--dt: must be in (0, 0.012] s, got {args.dt:g}")
+    if not math.isfinite(args.swing):
+        raise ValueError(f"--swing: must be finite, got {args.swing}")
+    out = Path(args.out)
+    _refuse_overwrite(_config_inputs(args), {"--out (openloop.nc)": out / "openloop.nc"})
     plant = load_plant(args.params)
     tr = plant.trim()
     x0 = tr.x.copy()
     x0[10 + 8] = args.swing  # initial load swing rate dgamma_1 [rad/s]
     sim = plant.simulator(dt=args.dt)
-    out = Path(args.out)
     _check_writable_dir(out, "--out")
     t, X = sim.simulate(x0, tr.u, duration=args.duration, T=0.012, stop=True)
     lost = t.size < int(round(args.duration / 0.012)) + 1  # stopped early: non-finite state
@@ -87,7 +124,20 @@ def _cmd_run(args) -> int:
     config = load_controller_config(args.controller)
     params = load_parameters(args.params)
     out = Path(args.out)
+    outputs = {
+        "--out (results.nc)": out / "results.nc",
+        "--out (metrics.json)": out / "metrics.json",
+        "--metrics-json": args.metrics_json,
+    }
+    if args.metrics_json and _same_file(args.metrics_json, out / "metrics.json"):
+        del outputs["--out (metrics.json)"]  # the same metrics twice: one file
+    if not args.no_figures:
+        from .plots.figures import figure_paths
+
+        outputs["--out (figures)"] = figure_paths(out / "figures")
+    _refuse_overwrite(_config_inputs(args, scenario), outputs)
     _check_writable_dir(out, "--out")  # before the run, so a bad path throws nothing away
+    _check_writable_file(out / "results.nc", "--out")
     if args.metrics_json:
         _check_writable_file(Path(args.metrics_json), "--metrics-json")
     try:
@@ -95,8 +145,9 @@ def _cmd_run(args) -> int:
     except IncompleteRun as exc:
         path = exc.results.save(out / "results.nc")
         _write_metrics(exc.results.meta["metrics"], out, args.metrics_json)
-        print(f"tiltrotor: {exc} (results so far: {path})", file=sys.stderr)
-        return EXIT_INTERRUPTED if isinstance(exc, RunInterrupted) else EXIT_LOST_CONTROL
+        word = _interrupt_word() if isinstance(exc, RunInterrupted) else ""
+        print(f"tiltrotor: {exc}{word} (results so far: {path})", file=sys.stderr)
+        return _interrupted_exit() if isinstance(exc, RunInterrupted) else EXIT_LOST_CONTROL
     path = res.save(out / "results.nc")
     metrics = res.meta["metrics"]
     _write_metrics(metrics, out, args.metrics_json)
@@ -113,9 +164,10 @@ def _cmd_run(args) -> int:
 def _cmd_export_c(args) -> int:
     """Export the cascade as C; with ``--check`` build it and print ``make check``'s JSON."""
     from ._config import ConfigError, from_table
+    from ._paths import EXPORT_MARKER, check_export_dir
     from .control.config import load_controller_config
     from .control.design import get_design
-    from .control.export import export_c, run_check
+    from .control.export import _LIBRARY_FILES, export_c, run_check
     from .model import load_parameters
     from .sim.cascade import IncompleteRun, run_closed_loop
     from .sim.results import Results
@@ -124,8 +176,6 @@ def _cmd_export_c(args) -> int:
     config = load_controller_config(args.controller)
     params = load_parameters(args.params)
     out = Path(args.out)
-    _check_writable_dir(out, "--out")
-    design = get_design(params, config)[0]
     if args.flight:
         res = Results.load(args.flight)
         scenario = from_table(Scenario, res.meta["scenario"])
@@ -133,6 +183,13 @@ def _cmd_export_c(args) -> int:
         scenario = load_scenario(args.scenario)
         if args.duration is not None:
             scenario = scenario.shortened(args.duration)
+    names = [*_LIBRARY_FILES, "Makefile", "harness.c", "README.md", "check/flight.txt"]
+    inputs = {**_config_inputs(args, scenario), "--flight": _input_file(args.flight)}
+    _refuse_overwrite(inputs, {"--out": [out / n for n in names] + [out / EXPORT_MARKER]})
+    check_export_dir(out, "--out", args.force)
+    _check_writable_dir(out, "--out")
+    design = get_design(params, config)[0]
+    if not args.flight:
         try:
             res = run_closed_loop(scenario, config, params, design=design)
         except IncompleteRun as exc:
@@ -166,18 +223,56 @@ def _dumps(obj, **kw) -> str:
 
 
 def _check_writable_dir(path: Path, option: str) -> None:
-    try:
-        path.mkdir(parents=True, exist_ok=True)
-        with tempfile.TemporaryFile(dir=path):
-            pass
-    except OSError as exc:
-        raise OSError(f"{option}: cannot write to {path} ({exc.strerror or exc})") from None
+    from ._paths import check_writable_dir
+
+    check_writable_dir(path, option)
 
 
 def _check_writable_file(path: Path, option: str) -> None:
-    if path.is_dir():
-        raise OSError(f"{option}: {path} is a directory")
-    _check_writable_dir(path.parent, option)
+    from ._paths import check_writable_file
+
+    check_writable_file(path, option)
+
+
+def _same_file(a, b) -> bool:
+    from ._paths import same_file
+
+    return same_file(a, b)
+
+
+def _refuse_overwrite(inputs: dict, outputs: dict) -> None:
+    """Every command, before it writes: no output is one of its inputs or another output."""
+    from ._paths import refuse_overwrite
+
+    refuse_overwrite(inputs, outputs)
+
+
+def _input_file(value) -> Path | None:
+    """A command-line input that names a file (shipped names such as ``paper`` do not)."""
+    return Path(value) if value is not None and Path(value).is_file() else None
+
+
+def _config_inputs(args, scenario=None) -> dict:
+    """The configuration files a command reads: --params, --controller, the scenario and the
+    CSV file of its trajectory."""
+    inputs = {
+        "--params": _input_file(getattr(args, "params", None)),
+        "--controller": _input_file(getattr(args, "controller", None)),
+        "SCENARIO": _input_file(getattr(args, "scenario", None)),
+    }
+    csv = getattr(getattr(scenario, "trajectory", None), "file", None)
+    if csv:
+        inputs["trajectory.file"] = Path(csv)
+    return inputs
+
+
+def _bounded_duration(value: float, option: str) -> float:
+    """A flight length [s] in (0, MAX_DURATION] (the bound of a scenario's duration)."""
+    from .sim.scenario import MAX_DURATION
+
+    if not (math.isfinite(value) and 0 < value <= MAX_DURATION):
+        raise ValueError(f"{option}: must be in (0, {MAX_DURATION:g}] s, got {value:g}")
+    return value
 
 
 def _write_metrics(metrics: dict, out: Path, extra: str | None) -> None:
@@ -195,10 +290,14 @@ def _print_metrics(metrics: dict) -> None:
 
 def _cmd_plot(args) -> int:
 
-    from .plots.figures import plot_all
+    from .plots.figures import figure_paths, plot_all
+    from .sim.results import Results
 
     out = Path(args.out) if args.out else Path(args.results).parent / "figures"
-    paths = plot_all(args.results, out)
+    res = Results.load(args.results)
+    _refuse_overwrite({"RESULTS": args.results}, {"--out": figure_paths(out)})
+    _check_writable_dir(out, "--out")
+    paths = plot_all(res, out)
     print(f"{len(paths)} figures written to {out}")
     return 0
 
@@ -207,11 +306,14 @@ def _cmd_robustness(args) -> int:
 
     from .sim.robustness import robustness_table
 
+    out = Path(args.out)
+    if args.duration is not None:
+        _bounded_duration(args.duration, "--duration")
+    _refuse_overwrite(_config_inputs(args), {"--out (robustness.json)": out / "robustness.json"})
+    _check_writable_dir(out, "--out")
     rows = robustness_table(
         args.scenario, args.controller, args.params, duration=args.duration, quiet=args.quiet
     )
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
     (out / "robustness.json").write_text(_dumps(rows, indent=2))
     keys = (
         "case",
@@ -243,6 +345,12 @@ def _cmd_hover(args) -> int:
     from .plots.hover import plot_hover
     from .sim.hover import hover_run
 
+    _bounded_duration(args.duration, "--duration")  # the bound of `run`
+    out = Path(args.out)
+    outputs = {"--out (hover.nc)": out / "hover.nc"}
+    outputs["--out (figures)"] = [out / "hover_steps.png", out / "hover_steps.pdf"]
+    _refuse_overwrite(_config_inputs(args), outputs)
+    _check_writable_dir(out, "--out")
     plant = load_plant(args.params)
     tr = plant.trim()
     design = design_inner(load_controller_config(args.controller).inner)
@@ -253,8 +361,6 @@ def _cmd_hover(args) -> int:
         (2, 0.5, 1.0, 0.05),
     ]
     res = hover_run(plant, tr, design, steps, duration=args.duration)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
     figs = plot_hover(res.save(out / "hover.nc"), out)
     err = np.abs(res.y[res.t >= 3.0] - res.r[res.t >= 3.0]).max(axis=0)
     print("steps: z +0.5 m, psi +30 deg, phi +0.05 rad, theta +0.05 rad (together)")
@@ -323,8 +429,10 @@ def _cmd_envelope(args) -> int:
     from .sim.scenario import load_scenario
 
     out = Path(args.out)
-    _check_writable_dir(out, "--out")
     base = load_scenario(args.scenario)
+    names = ("envelope.json", "envelope.csv", "roa.png", "roa.pdf")
+    _refuse_overwrite(_config_inputs(args, base), {"--out": [out / n for n in names]})
+    _check_writable_dir(out, "--out")
     config = load_controller_config(args.controller)
     params = load_parameters(args.params)
     design, _ = get_design(params, config)
@@ -375,7 +483,7 @@ def _cmd_envelope(args) -> int:
 
 
 def _plan(args, controllers=None):
-    from .sim.campaign import Plan, load_campaign
+    from .sim.campaign import Plan, check_cluster_options, load_campaign
 
     campaign, base_dir = load_campaign(args.campaign)
     if controllers is None and args.controllers:
@@ -384,8 +492,13 @@ def _plan(args, controllers=None):
         raise ValueError(f"--runs: must be >= 1, got {args.runs}")
     if args.workers is not None and args.workers < 1:
         raise ValueError(f"--workers: must be >= 1, got {args.workers}")
+    check_cluster_options(args.workers, args.scheduler, args.connect_timeout)
     plan = Plan(campaign, base_dir, runs=args.runs, controllers=controllers)
     store = Path(args.store or Path("results") / f"campaign-{Path(args.campaign).stem}")
+    inputs = {"CAMPAIGN": _input_file(args.campaign), **plan.input_files()}
+    _refuse_overwrite(inputs, {"--store": store})
+    if store.exists() and not store.is_dir():
+        raise ValueError(f"--store: {store} is a file, not a campaign store directory")
     return plan, store
 
 
@@ -403,11 +516,12 @@ def _execute_campaign(args, plan, store):
             store,
             workers=args.workers,
             scheduler=args.scheduler,
+            connect_timeout=args.connect_timeout,
             resume=args.resume,
             progress=not args.quiet,
         )
     except CampaignInterrupted as exc:
-        print(f"tiltrotor: {exc}", file=sys.stderr)
+        print(f"tiltrotor: {exc}{_interrupt_word()}", file=sys.stderr)
         return None
 
 
@@ -418,23 +532,34 @@ def _cmd_campaign(args) -> int:
     plan, store = _plan(args)
     df = _execute_campaign(args, plan, store)
     if df is None:
-        return EXIT_INTERRUPTED
+        return _interrupted_exit()
     print(markdown_table(summary_table(df)))
     print(f"store: {store} ({len(df)} rows; `tiltrotor campaign-report {store}`)")
     return 0
 
 
 def _cmd_campaign_report(args) -> int:
-    from .plots.campaign import campaign_report
-    from .sim.campaign import markdown_table
+    from .plots.campaign import REPORT_FILES, campaign_report
+    from .sim.campaign import REPORT_DIR, markdown_table, read_store
 
-    out = campaign_report(args.store, args.out)
+    store = Path(args.store)
+    df = read_store(store)  # validated before anything is written
+    target = Path(args.out) if args.out else store / REPORT_DIR
+    if _same_file(target, store):
+        raise ValueError(
+            f"--out: {target} is the campaign store STORE; the report goes to a directory of "
+            f"its own (default: STORE/{REPORT_DIR})"
+        )
+    names = [*REPORT_FILES, "report.html"]
+    _refuse_overwrite({"STORE": store}, {"--out": [target / n for n in names]})
+    _check_writable_dir(target, "--out")
+    out = campaign_report(df, target)
     print(markdown_table(out["summary"]))
     files = list(out["files"])
     if args.html:
         from .plots.report import campaign_html
 
-        files.append(campaign_html(args.store, files[0].parent / "report.html"))
+        files.append(campaign_html(df, target / "report.html"))
     for f in files:
         print(f"wrote {f}")
     return 0
@@ -450,7 +575,7 @@ def _cmd_compare(args) -> int:
         store = store.with_name(store.name + "-compare-" + "-".join(controllers))
     df = _execute_campaign(args, plan, store)
     if df is None:
-        return EXIT_INTERRUPTED
+        return _interrupted_exit()
     table = compare_table(df)
     text = markdown_table(table)
     print(text)
@@ -469,6 +594,8 @@ def _cmd_animate(args) -> int:
 
     res = Results.load(args.results)
     out = Path(args.out) if args.out else Path(args.results).with_name("flight.mp4")
+    _refuse_overwrite({"RESULTS": args.results}, {"--out": out})
+    _check_writable_file(out, "--out")
     info = animate(
         res, out, fps=args.fps, speed=args.speed, follow=args.follow, progress=not args.quiet
     )
@@ -479,9 +606,13 @@ def _cmd_animate(args) -> int:
 def _cmd_report(args) -> int:
     """The self-contained HTML report of a results file."""
     from .plots.report import run_report
+    from .sim.results import Results
 
     out = Path(args.out) if args.out else Path(args.results).with_name("report.html")
-    print(f"wrote {run_report(args.results, out)}")
+    res = Results.load(args.results)
+    _refuse_overwrite({"RESULTS": args.results}, {"--out": out})
+    _check_writable_file(out, "--out")
+    print(f"wrote {run_report(res, out)}")
     return 0
 
 
@@ -493,6 +624,12 @@ def _campaign_options(p, controllers_help: str) -> None:
     )
     p.add_argument(
         "--scheduler", default=None, help="address of a Dask scheduler (tcp://host:8786)"
+    )
+    p.add_argument(
+        "--connect-timeout",
+        type=float,
+        default=5.0,
+        help="seconds to wait for the --scheduler to answer (default: 5)",
     )
     p.add_argument("--store", default=None, help="Parquet store directory")
     p.add_argument("--resume", action="store_true", help="continue the store, skip stored runs")
@@ -571,6 +708,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--duration", type=float, default=None, help="shorten that scenario [s]")
     p.add_argument("--check", action="store_true", help="then build and run `make check`")
+    p.add_argument(
+        "--force",
+        action="store_true",
+        help="write into a non-empty directory that is not an earlier export",
+    )
     p.set_defaults(func=_cmd_export_c)
 
     p = sub.add_parser("plot", help="regenerate every figure from a results file")
@@ -629,15 +771,27 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     np.set_printoptions(precision=6, suppress=True)
+    # SIGTERM (a job scheduler, `timeout`) is handled like Ctrl-C: what ran so far is kept
+    _SIGTERM["received"] = False
+    main_thread = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGTERM, _on_sigterm) if main_thread else None
     try:
         return int(args.func(args) or 0)
     except KeyboardInterrupt:
-        print("tiltrotor: interrupted", file=sys.stderr)
-        return EXIT_INTERRUPTED
+        print(f"tiltrotor: interrupted{_interrupt_word()}", file=sys.stderr)
+        return _interrupted_exit()
+    except BrokenPipeError:
+        # stdout closed by the reader (`| head`): nothing more to say, and nobody to say it to
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        return 1
     except (ValueError, RuntimeError, OSError) as exc:
         # one line: the messages name the field, file or argument
         print(f"tiltrotor: error: {' '.join(str(exc).split())}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    finally:
+        if main_thread:
+            signal.signal(signal.SIGTERM, previous)
 
 
 if __name__ == "__main__":

@@ -13,7 +13,7 @@ import time
 
 import numpy as np
 
-from ..model.compiled import compile_sources
+from ..model.compiled import load_library
 from ..model.params import PlantParameters
 from .cascade import CascadeController, TubeMPCOuterLoop
 from .config import ControllerConfig
@@ -86,7 +86,9 @@ def _outer_out_type(dims: dict):
 def native_library(sources: CascadeSources, name: str = "tiltrotor_cascade") -> ctypes.CDLL:
     """Compile (cached) and load the cascade library with its signatures declared."""
     # the generated outer-loop file at -O1: compiled in seconds instead of half a minute, as fast
-    lib = ctypes.CDLL(str(compile_sources(name, sources.files, {"tr_gen_outer.c": "-O1"})))
+    symbols = ("tiltrotor_init", "tiltrotor_outer_step", "tiltrotor_inner_step")
+    symbols += ("tiltrotor_ctx_size", "tiltrotor_get_counters")
+    lib = load_library(name, sources.files, {"tr_gen_outer.c": "-O1"}, symbols)
     vp = ctypes.c_void_p
     lib.tiltrotor_init.argtypes = [vp]
     lib.tiltrotor_outer_step.argtypes = [vp, _D, _D, vp]
@@ -254,7 +256,7 @@ class _QPLibrary:
         from .native_build import read_glue
 
         files = {name: read_glue(name) for name in ("tr_qp.h", "tr_qp.c")}
-        self.lib = ctypes.CDLL(str(compile_sources("tr_qp", files)))
+        self.lib = load_library("tr_qp", files, symbols=("tr_qp_solve",))
         ip = ctypes.POINTER(ctypes.c_int)
         self.lib.tr_qp_solve.argtypes = [ctypes.c_int, ctypes.c_int, *[_D] * 7, ip, _D, ip]
 

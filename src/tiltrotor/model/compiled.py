@@ -23,6 +23,7 @@ import casadi as ca
 import numpy as np
 
 from .._cache import (
+    CacheWarning,
     cache_dir,
     read_verified,
     temporary_directory,
@@ -34,6 +35,9 @@ __all__ = [
     "cache_dir",
     "compile_native",
     "compile_sources",
+    "load_library",
+    "open_library",
+    "LibraryLoadError",
     "CompileError",
     "NativeFunction",
     "loaded_artifacts",
@@ -116,7 +120,7 @@ class NativeFunction:
 
     def __init__(self, fun: ca.Function, lib: Path):
         self.name = fun.name()
-        self._lib = ctypes.CDLL(str(lib))
+        self._lib = open_library(lib, (self.name, f"{self.name}_work"))
         self._fn = getattr(self._lib, self.name)
         self._fn.restype = ctypes.c_int
         n_in, n_out = fun.n_in(), fun.n_out()
@@ -178,7 +182,11 @@ def compile_native(fun: ca.Function):
     lib = _compile_library(dense)
     if lib is None:
         return _VMFunction(dense)
-    return NativeFunction(dense, lib)
+    try:
+        return NativeFunction(dense, lib)
+    except LibraryLoadError as exc:  # in the cache with a valid record, yet not the library
+        _discard(lib, exc)
+        return NativeFunction(dense, _compile_library(dense, allow_fallback=False))
 
 
 class _VMFunction:
@@ -217,6 +225,53 @@ def _compile_library(fun: ca.Function, allow_fallback: bool = True) -> Path | No
         cg.generate(tmp + os.sep)
         source = Path(tmp, f"{name}.c").read_text()
     return compile_sources(name, {f"{name}.c": source})
+
+
+class LibraryLoadError(CompileError):
+    """A compiled library does not load or lacks an expected symbol."""
+
+
+def open_library(path: Path, symbols=()) -> ctypes.CDLL:
+    """``ctypes.CDLL(path)`` with each of ``symbols`` checked; a library that does not load or
+    lacks one is unloaded again and a :class:`LibraryLoadError` names what is missing."""
+    try:
+        lib = ctypes.CDLL(str(path))
+    except OSError as exc:
+        raise LibraryLoadError(f"{path}: does not load ({exc})") from None
+    missing = [s for s in symbols if not hasattr(lib, s)]
+    if missing:
+        import _ctypes
+
+        _ctypes.dlclose(lib._handle)  # so that the rebuilt file is loaded, not this one again
+        raise LibraryLoadError(f"{path}: no symbol {missing[0]}")
+    return lib
+
+
+def _discard(path: Path, why: Exception) -> None:
+    """Warn about and delete a cached library (and its record) that is not what it should be."""
+    warnings.warn(
+        f"damaged cache entry {path} ({str(why).removeprefix(f'{path}: ')}): rebuilding it",
+        CacheWarning,
+        stacklevel=3,
+    )
+    for p in (path, path.with_name(path.name + ".sha256")):
+        p.unlink(missing_ok=True)
+    _LOADED.pop(path.name, None)
+
+
+def load_library(
+    name: str, files: dict[str, str], optimize: dict | None = None, symbols=()
+) -> ctypes.CDLL:
+    """:func:`compile_sources`, then the library loaded with ``symbols`` checked. A cached
+    library that passes its size/hash record but does not load or lacks a symbol (written by
+    another build, or tampered with together with its record) gets a :class:`CacheWarning` and
+    is rebuilt, as a truncated one is."""
+    path = compile_sources(name, files, optimize)
+    try:
+        return open_library(path, symbols)
+    except LibraryLoadError as exc:
+        _discard(path, exc)
+    return open_library(compile_sources(name, files, optimize), symbols)
 
 
 def compile_sources(name: str, files: dict[str, str], optimize: dict | None = None) -> Path:

@@ -21,7 +21,7 @@ from ..sim.campaign import (  # noqa: E402
     summary_table,
 )
 
-__all__ = ["campaign_report"]
+__all__ = ["campaign_report", "REPORT_FILES"]
 
 _UNITS = {
     "rms_xy": "m",
@@ -40,12 +40,24 @@ def _label(name: str) -> str:
     return f"{name} [{unit}]" if unit else name
 
 
-def campaign_report(store: str | Path, out: str | Path | None = None) -> dict:
+#: The files :func:`campaign_report` may write into its directory.
+REPORT_FILES = ("summary.csv", "summary.md", "histograms.png", "scatter.png", "grid.png")
+
+
+def campaign_report(store, out: str | Path | None = None) -> dict:
     """Write the summary table (CSV and markdown) and the figures of a campaign store into
-    ``out`` (default: ``STORE/_report``, which Parquet readers of the store skip); returns the summary DataFrame and the written paths."""
-    df = read_store(store)
+    ``out`` (default: ``STORE/_report``, which Parquet readers of the store skip); returns the
+    summary DataFrame and the written paths. ``store`` is the store's path or what
+    :func:`~tiltrotor.sim.campaign.read_store` returned for it (then ``out`` is required)."""
+    if isinstance(store, str | Path):
+        df = read_store(store)
+        out = Path(out) if out is not None else Path(store) / REPORT_DIR
+    elif out is None:
+        raise ValueError("campaign_report: give out with a DataFrame")
+    else:
+        df = store
     meta = df.attrs["campaign"]
-    out = Path(out) if out is not None else Path(store) / REPORT_DIR
+    out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     written = []
     table = summary_table(df)
@@ -64,7 +76,7 @@ def campaign_report(store: str | Path, out: str | Path | None = None) -> dict:
                 ax.hist(v, bins=20, alpha=0.5, label=c)
         ax.set_xlabel(_label(m))
         ax.set_ylabel("runs")
-    np.atleast_1d(axes)[0].legend()
+    _legend(np.atleast_1d(axes)[0])
     fig.suptitle(f"{len(df)} rows, {len(done)} completed")
     fig.tight_layout()
     written.append(_save(fig, out / "histograms.png"))
@@ -92,12 +104,12 @@ def campaign_report(store: str | Path, out: str | Path | None = None) -> dict:
                 ax.set_xlabel(p, fontsize=8)
                 if k == 0:
                     ax.set_ylabel(_label(m))
-        axes[0, 0].legend(fontsize=7)
+        _legend(axes[0, 0], fontsize=7)
         fig.tight_layout()
         written.append(_save(fig, out / "scatter.png"))
 
     grid = meta.get("grid", {})
-    if grid:
+    if grid and controllers:  # an empty store has no controller to map
         fig, axes = plt.subplots(
             1, len(controllers), figsize=(5 * len(controllers), 4), squeeze=False
         )
@@ -112,6 +124,12 @@ def campaign_report(store: str | Path, out: str | Path | None = None) -> dict:
         fig.colorbar(mesh, ax=axes[0].tolist(), shrink=0.8)
         written.append(_save(fig, out / "grid.png"))
     return {"summary": table, "files": written}
+
+
+def _legend(ax, **kw) -> None:
+    """A legend when something is labelled (an empty store plots nothing)."""
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(**kw)
 
 
 def _edges(v) -> np.ndarray:

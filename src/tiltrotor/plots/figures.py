@@ -14,7 +14,7 @@ import numpy as np
 
 from ..sim.results import Results
 
-__all__ = ["plot_all", "FIGURES"]
+__all__ = ["plot_all", "FIGURES", "figure_paths"]
 
 FIGURES = (
     "fig2_flight3d",
@@ -33,6 +33,11 @@ def _plt():
     import matplotlib.pyplot as plt
 
     return plt
+
+
+def figure_paths(out_dir: str | Path, formats=("png", "pdf")) -> list[Path]:
+    """The files :func:`plot_all` writes into ``out_dir``."""
+    return [Path(out_dir) / f"{name}.{ext}" for name in FIGURES for ext in formats]
 
 
 def plot_all(

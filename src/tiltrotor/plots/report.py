@@ -382,13 +382,15 @@ def run_report(results, out: str | Path) -> Path:
     return out
 
 
-def campaign_html(store: str | Path, out: str | Path) -> Path:
+def campaign_html(store, out: str | Path) -> Path:
     """Write the HTML report of a campaign store: success summary, histograms, parameter
-    scatter plots and, for two-axis grids, the map of the grid."""
+    scatter plots and, for two-axis grids, the map of the grid. ``store`` is the store's path
+    or what :func:`~tiltrotor.sim.campaign.read_store` returned for it."""
     from ..sim.campaign import SUMMARY_METRICS, grid_success, read_store, summary_table
 
     go, make_subplots = _plotly()
-    df = read_store(store)
+    df = read_store(store) if isinstance(store, str | Path) else store
+    store = df.attrs.get("store", "the store") if not isinstance(store, str | Path) else store
     meta = df.attrs["campaign"]
     controllers = list(dict.fromkeys(df["controller"]))
     table = summary_table(df)
@@ -450,7 +452,7 @@ def campaign_html(store: str | Path, out: str | Path) -> Path:
         f.update_layout(title="rms_xy [m] against each sampled parameter (x: failed)", height=380)
         figs.append(("scatter", f))
     grid = meta.get("grid", {})
-    if grid:
+    if grid and controllers:  # an empty store has no controller to map
         f = make_subplots(rows=1, cols=len(controllers), subplot_titles=controllers)
         for k, c in enumerate(controllers, start=1):
             px, xs, py, ys, rate = grid_success(df, grid, c)

@@ -59,6 +59,9 @@ __all__ = [
     "read_store",
     "CampaignInterrupted",
     "TIMING_COLUMNS",
+    "MAX_FLIGHTS",
+    "WINDOW_PER_WORKER",
+    "check_cluster_options",
 ]
 
 #: Row columns that measure the machine, not the flight (excluded from determinism checks).
@@ -82,6 +85,15 @@ _SOURCES_KEY = b"tiltrotor_compacted_from"
 TRAJECTORIES = "_trajectories"  # a leading "_": Parquet readers skip it
 REPORT_DIR = "_report"
 _PATH_ROOTS = ("plant", "scenario", "controller")
+#: Default bound on a campaign's flights (runs x controllers): a typo such as
+#: ``linspace = [0, 1, 1e9]`` is refused at once instead of planned for hours. A campaign that
+#: means more sets ``campaign.max_flights``.
+MAX_FLIGHTS = 10_000_000
+#: Tasks in flight per worker: the campaign submits them in this window and stores rows as they
+#: finish, so memory stays flat and Ctrl-C stops within seconds whatever the campaign's size.
+WINDOW_PER_WORKER = 4
+#: Local worker processes at most per core (a larger cluster: --scheduler).
+MAX_WORKERS_PER_CORE = 4
 
 
 # ---------------------------------------------------------------------------------------------
@@ -168,6 +180,7 @@ class CampaignSettings:
     duration: float = spec(0.0, ge=0, doc="s; 0 keeps the scenario's")
     timeout: float = spec(600.0, gt=0, doc="s of wall time per run")
     trajectories: bool = spec(False, doc="also store every run as NetCDF")
+    max_flights: int = spec(MAX_FLIGHTS, ge=1, doc="refuse a plan of more flights than this")
     success: dict[str, float] = field(default_factory=dict)
 
 
@@ -276,13 +289,17 @@ class Plan:
         self.runs = int(runs) if runs is not None else st.runs
         if self.runs < 1:
             raise ConfigError(f"--runs: must be >= 1, got {self.runs}")
-        self.controller_names = tuple(controllers) if controllers else st.controllers
+        if controllers is not None and not list(controllers):
+            raise ConfigError("--controllers: no controller named (e.g. --controllers tube,lqr)")
+        self.controller_names = tuple(controllers) if controllers is not None else st.controllers
+        self._check_size()
         twice = sorted({c for c in self.controller_names if self.controller_names.count(c) > 1})
         if twice:
             raise ConfigError(f"campaign.controllers: {', '.join(twice)} listed twice")
         scen = Path(st.scenario)
         if not scen.is_absolute() and (base_dir / scen).is_file():
             scen = base_dir / scen  # a file next to the campaign; otherwise a shipped name
+        self._scenario_file = scen if scen.is_file() else None
         base = load_scenario(scen if scen.is_file() else st.scenario).to_dict()
         if st.duration > 0:
             base["simulation"]["duration"] = st.duration
@@ -291,6 +308,7 @@ class Plan:
         ppath = Path(st.params) if st.params else None
         if ppath is not None and not ppath.is_absolute():
             ppath = base_dir / ppath
+        self._params_file = ppath
         self.params: PlantParameters = load_parameters(ppath)
         self.base_config = load_controller_config()
         specs = {**builtin_controllers(), **campaign.controllers}
@@ -308,6 +326,31 @@ class Plan:
         self.columns = [a.path for a in campaign.grid] + [s.path for s in campaign.sample]
         self._seeds_scenario = not any(c == "scenario.simulation.seed" for c in self.columns)
         self._check_paths()
+
+    def _check_size(self) -> None:
+        """Refuse more flights than ``campaign.max_flights``, before the grid is built."""
+        st = self.campaign.campaign
+        sizes = [len(a.values) if a.values else int(a.linspace[2]) for a in self.campaign.grid]
+        n_grid = math.prod(sizes)
+        flights = n_grid * self.runs * len(self.controller_names)
+        if flights > st.max_flights:
+            axes = " x ".join(
+                f"{n} ({a.path})" for n, a in zip(sizes, self.campaign.grid, strict=True)
+            )
+            raise ConfigError(
+                f"campaign: {flights} flights (grid {axes or '1'}, {self.runs} runs, "
+                f"{len(self.controller_names)} controllers) exceed campaign.max_flights = "
+                f"{st.max_flights}; shrink the plan or raise campaign.max_flights"
+            )
+
+    def input_files(self) -> dict[str, Path]:
+        """The files the plan reads besides the campaign file (scenario and vehicle)."""
+        out = {}
+        if self._scenario_file is not None:
+            out["campaign.scenario"] = self._scenario_file
+        if self._params_file is not None:
+            out["campaign.params"] = self._params_file
+        return out
 
     def _check_paths(self) -> None:
         """Every sampled path must name an existing entry (a typo fails before any flight).
@@ -402,9 +445,11 @@ class Plan:
         )
 
     def description(self) -> dict:
-        """What identifies the campaign in its store (``runs`` may grow on resume)."""
+        """What identifies the campaign in its store (``runs`` may grow on resume; the bound
+        ``max_flights`` changes no flight)."""
         table = to_table(self.campaign)
         table["campaign"].pop("runs")
+        table["campaign"].pop("max_flights")
         return {
             "campaign": table,
             "base_scenario": self.base_scenario,
@@ -418,6 +463,10 @@ def _check_plant_path(params: PlantParameters, key: str) -> None:
         params.scaled({key: 1.0})
     except ParameterError as exc:
         raise ConfigError(f"plant.{exc}") from None
+    except (ValueError, TypeError):  # e.g. a text entry: "source.paper"
+        raise ConfigError(
+            f"plant.{key}: not a numeric parameter (a scale factor needs one)"
+        ) from None
 
 
 # ---------------------------------------------------------------------------------------------
@@ -436,6 +485,10 @@ def _controller(task: RunTask, params, design, config):
     return ctl
 
 
+class _BudgetSpent(Exception):
+    """The run's wall-clock budget went on its setup: it times out without flying."""
+
+
 def execute(task: RunTask, design: ControllerDesign, params_table: dict, metric_names) -> dict:
     """Fly one task; always returns its row (a failure is a status, never an exception)."""
     t0 = time.perf_counter()
@@ -452,10 +505,16 @@ def execute(task: RunTask, design: ControllerDesign, params_table: dict, metric_
         scenario = from_table(Scenario, task.scenario)
         config = from_table(ControllerConfig, task.config)
         ctl = _controller(task, params, design, config)
-        budget = max(task.timeout - (time.perf_counter() - t0), 0.0)  # setup counts too
+        budget = task.timeout - (time.perf_counter() - t0)  # setup counts too
+        if budget <= 0:
+            raise _BudgetSpent(
+                f"timeout: {task.timeout:g} s of wall time spent before the flight started"
+            )
         results = run_closed_loop(
             scenario, config, params, controller=ctl, design=design, timeout=budget
         )
+    except _BudgetSpent as exc:
+        status, message = "timeout", str(exc)
     except RunInterrupted:
         raise
     except (LostControl, RunTimeout) as exc:
@@ -537,7 +596,7 @@ class Store:
                     f"--store: {path} already holds a campaign (use --resume to continue it, "
                     "or another --store)"
                 )
-            old = json.loads(manifest.read_text())
+            old = read_manifest(path)
             if old.get("digest") != digest:
                 raise ConfigError(
                     f"--store: {path} holds another campaign (its campaign file, scenario, "
@@ -546,6 +605,8 @@ class Store:
             store = cls(path, old["columns"])
             store.repair()
             return store
+        if path.exists() and not path.is_dir():
+            raise ConfigError(f"--store: {path} is a file, not a campaign store directory")
         if path.exists() and any(path.iterdir()):
             raise ConfigError(f"--store: {path} exists and is not a campaign store")
         if check_only:
@@ -610,8 +671,12 @@ class Store:
             meta = {_SOURCES_KEY: json.dumps(sorted(sources)).encode()}
             table = table.replace_schema_metadata({**(table.schema.metadata or {}), **meta})
         tmp = self.path / f".{name}.tmp"
-        pq.write_table(table, tmp)
-        os.replace(tmp, self.path / name)
+        try:
+            pq.write_table(table, tmp)
+            os.replace(tmp, self.path / name)
+        except BaseException:  # Ctrl-C while writing: no half file left behind
+            tmp.unlink(missing_ok=True)
+            raise
         return self.path / name
 
     def compact(self) -> None:
@@ -636,42 +701,114 @@ class Store:
                 p.unlink(missing_ok=True)
 
 
-def _live_parts(path: Path) -> list[Path]:
-    """The part files, without those a compacted file already holds (a kill during
-    :meth:`Store.compact` leaves both until :meth:`Store.repair`)."""
+#: What every manifest holds (``_campaign.json``), and every row.
+MANIFEST_KEYS = ("digest", "description", "columns", "parameter_columns", "metric_columns")
+ROW_COLUMNS = ("run", "controller", "grid_point", "status", "success")
+_REPAIR = "move it out of the store, then `tiltrotor campaign ... --resume` flies its rows again"
+
+
+def read_manifest(path: str | Path) -> dict:
+    """The validated ``_campaign.json`` of the store ``path``; a ConfigError (one line) names
+    the file and what is wrong with it."""
+    path = Path(path)
+    manifest = path / MANIFEST
+    if path.exists() and not path.is_dir():
+        raise ConfigError(f"{path}: a file, not a campaign store (a directory)")
+    if not manifest.exists():
+        raise ConfigError(f"{path}: not a campaign store (no {MANIFEST})")
+    again = "restore it, or run the campaign again into a new --store"
+    try:
+        meta = json.loads(manifest.read_bytes().decode("utf-8"))
+    except IsADirectoryError:
+        raise ConfigError(f"{manifest}: a directory, not the store's description") from None
+    except UnicodeDecodeError as exc:
+        raise ConfigError(
+            f"{manifest}: not UTF-8 text (byte 0x{exc.object[exc.start]:02x} at offset "
+            f"{exc.start}): the store's description is damaged; {again}"
+        ) from None
+    except json.JSONDecodeError as exc:
+        raise ConfigError(
+            f"{manifest}: not valid JSON ({exc.msg} at line {exc.lineno} column {exc.colno}): "
+            f"the store's description is damaged; {again}"
+        ) from None
+    except OSError as exc:
+        raise ConfigError(f"{manifest}: cannot read ({exc.strerror or exc})") from None
+    if not isinstance(meta, dict):
+        raise ConfigError(f"{manifest}: expected a JSON object, got {type(meta).__name__}; {again}")
+    for key in MANIFEST_KEYS:
+        if key not in meta:
+            raise ConfigError(
+                f"{manifest}: no {key!r} entry (damaged or not written by tiltrotor); {again}"
+            )
+    if not isinstance(meta["columns"], list) or not all(
+        isinstance(c, str) for c in meta["columns"]
+    ):
+        raise ConfigError(f"{manifest}: 'columns' must be a list of names; {again}")
+    desc = meta["description"]
+    if not isinstance(desc, dict) or not isinstance(desc.get("controllers"), dict):
+        raise ConfigError(f"{manifest}: no 'description.controllers' entry; {again}")
+    return meta
+
+
+def _part_schema(part: Path):
+    import pyarrow as pa
     import pyarrow.parquet as pq
 
+    try:
+        schema = pq.read_schema(part)
+    except (pa.ArrowException, OSError) as exc:
+        raise ConfigError(
+            f"{part}: not a readable Parquet file ({' '.join(str(exc).split())[:120]}); {_REPAIR}"
+        ) from None
+    missing = [c for c in ROW_COLUMNS if c not in schema.names]
+    if missing:
+        raise ConfigError(f"{part}: no column {missing[0]!r} (not a part of this store); {_REPAIR}")
+    return schema
+
+
+def _live_parts(path: Path) -> list[Path]:
+    """The part files, without those a compacted file already holds (a kill during
+    :meth:`Store.compact` leaves both until :meth:`Store.repair`); each one checked."""
     parts = sorted(path.glob("part-*.parquet"))
     merged: set[str] = set()
     for p in parts:
-        meta = pq.read_schema(p).metadata or {}
+        meta = _part_schema(p).metadata or {}
         if _SOURCES_KEY in meta:
-            merged.update(json.loads(meta[_SOURCES_KEY]))
+            try:
+                merged.update(json.loads(meta[_SOURCES_KEY]))
+            except (ValueError, TypeError):
+                raise ConfigError(f"{p}: damaged compaction record; {_REPAIR}") from None
     return [p for p in parts if p.name not in merged]
 
 
 def read_store(path: str | Path):
     """The store as a :class:`pandas.DataFrame`, one row per (run, controller), sorted by run;
-    ``df.attrs["campaign"]`` holds the manifest."""
+    ``df.attrs["campaign"]`` holds the manifest. Every reader of a store comes here: a damaged
+    manifest or part is a ConfigError naming the file and how to repair it."""
     import pandas as pd
+    import pyarrow as pa
 
     path = Path(path)
-    manifest = path / MANIFEST
-    if not manifest.exists():
-        raise ConfigError(f"{path}: not a campaign store (no {MANIFEST})")
-    meta = json.loads(manifest.read_text())
+    meta = read_manifest(path)
     parts = _live_parts(path)
     if not parts:
         df = pd.DataFrame({c: [] for c in meta["columns"]})
     else:
         import pyarrow.parquet as pq
 
-        df = pq.ParquetDataset(parts).read().to_pandas()
+        try:
+            df = pq.ParquetDataset(parts).read().to_pandas()
+        except (pa.ArrowException, OSError) as exc:
+            raise ConfigError(
+                f"{path}: its part files do not read together "
+                f"({' '.join(str(exc).split())[:160]}); {_REPAIR.replace('it', 'the odd part')}"
+            ) from None
     order = {c: k for k, c in enumerate(meta["description"]["controllers"])}
     df = df.assign(_order=df["controller"].map(order))
     df = df.sort_values(["run", "_order"], kind="stable").drop(columns="_order")
     df = df.reset_index(drop=True)
     df.attrs["campaign"] = meta
+    df.attrs["store"] = str(path)
     return df
 
 
@@ -715,7 +852,9 @@ def prepare(plan: Plan, log=print) -> Prepared:
     keys: dict[tuple[str, str], str] = {}
     metric_names: list[str] = []
     configs = {}
-    for i in range(plan.n_grid):  # controller values change with the grid point only
+    # controller values change with the grid point only, and only along controller axes
+    gridded = any(p.startswith("controller.") for p, _ in plan.axes)
+    for i in range(plan.n_grid if gridded else 1):
         values = plan.values(i)  # run i flies grid point i
         for name in plan.controller_names:
             cfg = plan.config_table(name, values)
@@ -728,7 +867,7 @@ def prepare(plan: Plan, log=print) -> Prepared:
         designs[design.key] = design
         keys[(name, cfg_key)] = design.key
         warm = from_table(Scenario, plan.base_scenario).shortened(2 * cfg.outer.Ts)
-        ctl = resolve_factory(plan.specs[name].factory)(plan.params, design, cfg)
+        ctl = build_controller(name, plan.specs[name].factory, plan.params, design, cfg)
         try:
             res = run_closed_loop(warm, cfg, plan.params, controller=ctl, design=design)
         except IncompleteRun as exc:
@@ -738,6 +877,33 @@ def prepare(plan: Plan, log=print) -> Prepared:
         if not metric_names:
             metric_names = list(_row_metrics(res))
     return Prepared(designs, keys, loaded_artifacts(), metric_names)
+
+
+def build_controller(name: str, factory: str, params, design, config):
+    """``factory(params, design, config)``, checked: a campaign file's ``factory`` names code
+    that runs (like a Python configuration file); what it names must build a controller
+    (:func:`tiltrotor.interfaces.check_controller`), else a ConfigError names the field."""
+    from ..interfaces import ConformanceError, check_controller
+
+    field_ = f"controllers.{name}.factory"
+    try:
+        make = resolve_factory(factory)
+    except ConfigError as exc:
+        raise ConfigError(f"{field_}: {exc}") from None
+    try:
+        ctl = make(params, design, config)
+    except TypeError as exc:
+        raise ConfigError(
+            f"{field_}: {factory!r} is not a controller factory: calling it as "
+            f"factory(params, design, config) failed ({exc})"
+        ) from None
+    try:
+        check_controller(ctl, design.trim)
+    except ConformanceError as exc:
+        raise ConfigError(
+            f"{field_}: {factory!r} did not build a controller ({type(ctl).__name__}: {exc})"
+        ) from None
+    return ctl
 
 
 class _Artifacts(WorkerPlugin):
@@ -755,11 +921,59 @@ class _Artifacts(WorkerPlugin):
         install_artifacts(self.bundle)
 
 
-def _cluster(workers: int | None, scheduler: str | None):
+_SCHEMES = ("tcp", "tls", "ws", "wss", "ucx", "inproc")
+
+
+def check_cluster_options(
+    workers: int | None, scheduler: str | None, connect_timeout: float = 5.0
+) -> None:
+    """At once, before any design or flight: the worker count, the form of the scheduler
+    address (``tcp://HOST:PORT``) and the connection timeout [s]."""
+    cores = os.cpu_count() or 1
+    if workers is not None and workers > MAX_WORKERS_PER_CORE * max(cores, 2):
+        raise ConfigError(
+            f"--workers: {workers} local worker processes on {cores} cores (at most "
+            f"{MAX_WORKERS_PER_CORE * max(cores, 2)}; a larger cluster: --scheduler)"
+        )
+    if not (math.isfinite(connect_timeout) and connect_timeout > 0):
+        raise ConfigError(f"--connect-timeout: must be a positive number, got {connect_timeout}")
+    if scheduler is None:
+        return
+    import re
+
+    from distributed.comm.addressing import parse_address, parse_host_port
+
+    bad = ConfigError(
+        f"--scheduler: {scheduler!r} is not a scheduler address (expected SCHEME://HOST:PORT, "
+        "e.g. tcp://127.0.0.1:8786)"
+    )
+    if not re.fullmatch(r"[A-Za-z]+://[^\s/]+", scheduler):
+        raise bad
+    try:
+        scheme, loc = parse_address(scheduler, strict=True)
+        if scheme not in _SCHEMES:
+            raise bad
+        if scheme != "inproc":
+            host, port = parse_host_port(loc)
+            if not host or not 0 < int(port) < 65536:
+                raise bad
+    except (ValueError, TypeError):
+        raise bad from None
+
+
+def _cluster(workers: int | None, scheduler: str | None, connect_timeout: float = 5.0):
     from dask.distributed import Client, LocalCluster
 
     if scheduler:
-        return Client(scheduler), None
+        check_cluster_options(None, scheduler, connect_timeout)
+        try:
+            return Client(scheduler, timeout=connect_timeout), None
+        except (OSError, TimeoutError) as exc:
+            raise ConfigError(
+                f"--scheduler: no Dask scheduler answered at {scheduler} within "
+                f"{connect_timeout:g} s ({type(exc).__name__}); start one (`dask scheduler`) "
+                "or wait longer with --connect-timeout"
+            ) from None
     import importlib.util
     import logging
 
@@ -781,6 +995,7 @@ def run_campaign(
     *,
     workers: int | None = None,
     scheduler: str | None = None,
+    connect_timeout: float = 5.0,
     resume: bool = False,
     progress: bool = True,
     log=print,
@@ -788,22 +1003,29 @@ def run_campaign(
     """Run every (run, controller) of ``plan`` not yet in ``store`` on Dask; returns the store
     as a DataFrame (:func:`read_store`).
 
+    Tasks are submitted in a window of :data:`WINDOW_PER_WORKER` per worker and the rows stored
+    as they finish: a campaign of a million flights starts at once, in flat memory, and Ctrl-C
+    stops it within seconds with every finished row kept.
+
     Parameters
     ----------
     workers : int, optional
         LocalCluster workers (one thread each; default: the number of cores).
     scheduler : str, optional
         Address of a running Dask scheduler (``tcp://host:8786``) instead of a LocalCluster.
+    connect_timeout : float
+        Seconds to wait for that scheduler.
     resume : bool
         Continue a store that holds this campaign, skipping its rows.
 
     Raises
     ------
     CampaignInterrupted
-        On Ctrl-C, after storing the rows finished so far.
+        On Ctrl-C (or SIGTERM in the CLI), after storing the rows finished so far.
     """
     from dask.distributed import as_completed
 
+    check_cluster_options(workers, scheduler, connect_timeout)  # at once
     store = Path(store)
     t_start = time.perf_counter()
     prepared = prepare(plan, log)
@@ -811,15 +1033,21 @@ def run_campaign(
     existing = Store.open(store, plan, metric_names, resume, check_only=True)
     done = existing.done() if existing is not None else set()
     total = plan.n_runs * len(plan.controller_names)
-    todo = [(i, c) for i in range(plan.n_runs) for c in plan.controller_names if (i, c) not in done]
-    if not todo:
+    names = plan.controller_names
+    n_done = sum(1 for i, c in done if i < plan.n_runs and c in names)
+    n_todo = total - n_done
+    if not n_todo:
         log(f"{store}: all {total} rows already stored")
         return read_store(store)
+    todo = ((i, c) for i in range(plan.n_runs) for c in names if (i, c) not in done)
     t_prepared = time.perf_counter()
-    client, cluster = _cluster(workers, scheduler)  # the store is written once this works
+    client, cluster = _cluster(workers, scheduler, connect_timeout)  # then the store is written
     t_cluster = time.perf_counter()
     bar = None
-    stored = len(done)
+    stored = n_done
+    pending: dict[str, tuple[int, str]] = {}
+    futures: dict[str, Any] = {}
+    interrupted = False
     try:
         st = existing or Store.open(store, plan, metric_names, resume)
         if plan.campaign.campaign.trajectories:
@@ -829,11 +1057,13 @@ def run_campaign(
         client.register_plugin(_Artifacts(prepared.artifacts))
         remote = {k: client.scatter(d, broadcast=True) for k, d in prepared.designs.items()}
         params_table = plan.params.to_dict()
-        futures = []
-        for i, c in todo:
-            task = plan.task(i, c, prepared.design_key(plan, c, plan.values(i)), store)
-            futures.append(
-                client.submit(
+        window = WINDOW_PER_WORKER * max(n_workers, 1)
+        running = as_completed(with_results=True, raise_errors=False)
+
+        def submit_next() -> bool:
+            for i, c in todo:
+                task = plan.task(i, c, prepared.design_key(plan, c, plan.values(i)), store)
+                fut = client.submit(
                     execute,
                     task,
                     remote[task.design_key],
@@ -843,20 +1073,29 @@ def run_campaign(
                     priority=-i,
                     pure=False,
                 )
-            )
+                pending[fut.key] = (i, c)
+                futures[fut.key] = fut
+                running.add(fut)
+                return True
+            return False
+
+        for _ in range(window):
+            if not submit_next():
+                break
         if progress:
             from tqdm import tqdm
 
-            bar = tqdm(total=total, initial=len(done), unit="run", desc="campaign")
-        pending = {f.key: k for f, k in zip(futures, todo, strict=True)}
-        for batch in as_completed(futures, with_results=True, raise_errors=False).batches():
+            bar = tqdm(total=total, initial=n_done, unit="run", desc="campaign")
+        for batch in running.batches():
             rows = []
             for fut, result in batch:
+                i, c = pending.pop(fut.key)
+                futures.pop(fut.key, None)
                 if isinstance(result, dict):
                     rows.append(result)
                 else:  # the worker died running it (Dask retried it) or it was cancelled
-                    i, c = pending[fut.key]
                     rows.append(_lost_row(plan, i, c, metric_names, result))
+                submit_next()
             for r in rows:
                 r["success"] = succeeded(r, plan.campaign.campaign.success)
             st.append(rows)
@@ -866,22 +1105,52 @@ def run_campaign(
         t_end = time.perf_counter()
         st.compact()  # one file per campaign rather than one per batch
     except KeyboardInterrupt:
+        interrupted = True
         raise CampaignInterrupted(stored, total) from None
     finally:
         if bar is not None:
             bar.close()
-        client.close()
-        if cluster is not None:
-            cluster.close()
+        _shut_down(client, cluster, list(futures.values()), quiet=interrupted)
     df = read_store(store)
     df.attrs["timing"] = {
         "prepare_seconds": t_prepared - t_start,
         "cluster_start_seconds": t_cluster - t_prepared,
         "execute_seconds": t_end - t_cluster,
-        "rows_run": len(todo),
+        "rows_run": n_todo,
         "workers": n_workers,
     }
     return df
+
+
+def _shut_down(client, cluster, futures, quiet: bool) -> None:
+    """Cancel what is still running and close the client and the local cluster within
+    seconds; after an interruption, the closing workers' connection errors are not printed."""
+    import logging
+
+    levels = {}
+    if quiet:
+        for name in ("distributed", "tornado", "asyncio"):
+            logger = logging.getLogger(name)
+            levels[name] = logger.level
+            logger.setLevel(logging.CRITICAL + 1)
+    try:
+        if futures:
+            try:
+                client.cancel(futures, force=True)
+            except Exception:  # noqa: BLE001 - closing anyway
+                pass
+        try:
+            client.close(timeout=3)
+        except Exception:  # noqa: BLE001
+            pass
+        if cluster is not None:
+            try:
+                cluster.close(timeout=5)
+            except Exception:  # noqa: BLE001
+                pass
+    finally:
+        for name, level in levels.items():
+            logging.getLogger(name).setLevel(level)
 
 
 def _lost_row(plan: Plan, i: int, c: str, metric_names, exc) -> dict:

@@ -31,6 +31,10 @@ __all__ = [
     "from_dataset",
     "high_frequency_rms",
     "HF_CUTOFF",
+    "check_dataset",
+    "ResultsFileError",
+    "REQUIRED_VARIABLES",
+    "REQUIRED_META",
 ]
 
 FORMAT = "tiltrotor-results-2"
@@ -163,15 +167,98 @@ def run_dataset(t, x, u, kind: str, attrs: dict | None = None):
     )
 
 
+#: What every reader of a results file may rely on: variables (with their dimensions) ...
+REQUIRED_VARIABLES = ("x", "u", "d", "ref", "saturated", "t_inner", "t_outer")
+#: ... and metadata entries.
+REQUIRED_META = (
+    "status",
+    "scenario",
+    "controller_config",
+    "plant_parameters",
+    "trim",
+    "gamma_eq",
+    "E",
+    "V",
+    "thrust_limits",
+    "tilt_torque_max",
+)
+
+
+class ResultsFileError(ValueError):
+    """A results file that a reader cannot use; the message names what is missing or wrong."""
+
+
+def check_dataset(ds) -> dict:
+    """Validate a results dataset for every reader (plot, report, animate, export-c --flight);
+    returns its decoded metadata.
+
+    Checks the format, each required variable with its dimensions and axis lengths, the time
+    bases (at least two finite, increasing samples; one step per interval; outer steps) and
+    the required metadata (JSON). Raises :class:`ResultsFileError` naming the first problem.
+    """
+    fmt = ds.attrs.get("format")
+    if fmt != FORMAT:
+        kind = f"a {ds.attrs['kind']} run" if "kind" in ds.attrs else f"format {fmt!r}"
+        raise ResultsFileError(f"not a closed-loop results file ({kind}; expected {FORMAT})")
+    for coord in ("time", "step", "outer_time"):
+        if coord not in ds.coords:
+            raise ResultsFileError(f"no coordinate {coord!r}")
+    t = np.asarray(ds["time"].values, dtype=float)
+    if t.size < 2:
+        raise ResultsFileError(f"time: {t.size} sample(s); a flight has at least 2 (one step)")
+    if not (np.isfinite(t).all() and (np.diff(t) > 0).all()):
+        raise ResultsFileError("time: not finite and strictly increasing")
+    if ds.sizes["step"] != t.size - 1:
+        raise ResultsFileError(
+            f"step: {ds.sizes['step']} entries, expected one per time interval ({t.size - 1})"
+        )
+    if ds.sizes["outer_time"] < 1:
+        raise ResultsFileError("outer_time: no outer step")
+    for name in REQUIRED_VARIABLES:
+        if name not in ds.data_vars:
+            raise ResultsFileError(f"no variable {name!r} ({VARIABLES[name][2]})")
+        dims = VARIABLES[name][0]
+        if tuple(ds[name].dims) != dims:
+            raise ResultsFileError(
+                f"variable {name!r}: dimensions {tuple(ds[name].dims)}, expected {dims}"
+            )
+    for axis, (labels, _) in AXES.items():
+        if axis in ds.sizes and ds.sizes[axis] != len(labels):
+            raise ResultsFileError(
+                f"axis {axis!r}: {ds.sizes[axis]} entries, expected {len(labels)}"
+            )
+    for name in REQUIRED_VARIABLES:
+        for dim in ds[name].dims:
+            if dim in AXES and ds.sizes[dim] != len(AXES[dim][0]):
+                raise ResultsFileError(f"variable {name!r}: axis {dim!r} has the wrong length")
+    if "meta_keys" not in ds.attrs:
+        raise ResultsFileError("no attribute 'meta_keys' (the metadata index)")
+    try:
+        keys = json.loads(ds.attrs["meta_keys"])
+    except (TypeError, ValueError):
+        raise ResultsFileError("attribute 'meta_keys': not JSON") from None
+    meta = {}
+    for k in keys:
+        attr = f"meta_{k}"
+        if attr not in ds.attrs:
+            raise ResultsFileError(f"no attribute {attr!r} (listed in meta_keys)")
+        try:
+            meta[k] = json.loads(ds.attrs[attr])
+        except (TypeError, ValueError):
+            raise ResultsFileError(f"attribute {attr!r}: not JSON") from None
+    for k in REQUIRED_META:
+        if k not in meta:
+            raise ResultsFileError(f"no attribute 'meta_{k}' (metadata {k!r})")
+    return meta
+
+
 def from_dataset(ds) -> tuple[dict, dict]:
-    """Inverse of :func:`to_dataset`."""
-    if ds.attrs.get("format") != FORMAT:
-        raise ValueError(f"not a tiltrotor results dataset (format {ds.attrs.get('format')!r})")
+    """Inverse of :func:`to_dataset` (after :func:`check_dataset`)."""
+    meta = check_dataset(ds)
     arrays = {"t": ds["time"].values, "t_outer_log": ds["outer_time"].values}
     for name in ds.data_vars:
         arrays[name] = ds[name].values
     arrays["saturated"] = arrays["saturated"].astype(bool)
-    meta = {k: json.loads(ds.attrs[f"meta_{k}"]) for k in json.loads(ds.attrs["meta_keys"])}
     return arrays, meta
 
 
@@ -378,8 +465,12 @@ class Results:
         tmp = path.with_name(path.name + ".tmp")
         ds = self.dataset
         enc = {v: {"zlib": True, "complevel": 4} for v in ds.data_vars if ds[v].ndim >= 1}
-        ds.to_netcdf(tmp, engine="netcdf4", format="NETCDF4", encoding=enc)
-        tmp.replace(path)
+        try:
+            ds.to_netcdf(tmp, engine="netcdf4", format="NETCDF4", encoding=enc)
+            tmp.replace(path)
+        except BaseException:  # a failed or interrupted write leaves no .tmp behind
+            tmp.unlink(missing_ok=True)
+            raise
         return path
 
     @classmethod
@@ -388,12 +479,18 @@ class Results:
         import xarray as xr
 
         path = Path(path)
+        if path.is_dir():
+            raise ResultsFileError(f"{path}: a directory, not a results file")
         if not path.is_file():
-            raise ValueError(f"{path}: no such results file")
+            raise ResultsFileError(f"{path}: no such results file")
         try:
             with xr.open_dataset(path, engine="netcdf4") as ds:
                 ds.load()
                 arrays, meta = from_dataset(ds)
-        except (OSError, ValueError, KeyError, json.JSONDecodeError) as exc:
-            raise ValueError(f"{path}: not a readable tiltrotor results file ({exc})") from None
+        except ResultsFileError as exc:
+            raise ResultsFileError(f"{path}: {exc}") from None
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            raise ResultsFileError(
+                f"{path}: not a readable tiltrotor results file ({exc})"
+            ) from None
         return cls(arrays=arrays, meta=meta)

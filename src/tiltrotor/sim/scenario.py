@@ -289,6 +289,11 @@ class Noise:
         return np.array(q + dq)
 
 
+#: Strongest mean wind [m/s] (a category-5 hurricane sustains about 70 m/s): beyond it the drag
+#: overflows instead of describing weather.
+MAX_WIND_SPEED = 100.0
+
+
 @dataclass(frozen=True)
 class Wind:
     """A mean wind of ``mean_speed`` blowing towards ``direction`` plus Dryden turbulence
@@ -296,7 +301,7 @@ class Wind:
     vehicle and on the load (drag areas in the plant parameters). Seeded from
     ``simulation.seed``; built for the run by :meth:`prepare`."""
 
-    mean_speed: float = spec(ge=0, doc="m/s")
+    mean_speed: float = spec(ge=0, le=MAX_WIND_SPEED, doc="m/s")
     direction: float = spec(0.0, doc="deg: the direction the wind blows towards, from +x")
     intensity: str = spec("light", choices=("none", "light", "moderate", "severe"))
     height: float = spec(10.0, gt=0, doc="m above ground for the turbulence scales")
@@ -325,11 +330,15 @@ MAX_DURATION = 3600.0
 MIN_PLANT_DT = 1e-4
 
 
+#: Seeds are stored as signed 64-bit integers (results attributes, campaign rows).
+SEED_RANGE = (0, 2**63, "[0, 2**63)")
+
+
 @dataclass(frozen=True)
 class SimulationConfig:
     duration: float = spec(gt=0, le=MAX_DURATION, doc="s")
     plant_dt: float = spec(ge=MIN_PLANT_DT, le=0.012, doc="s; must divide the inner period")
-    seed: int = spec(ge=0)
+    seed: int = spec(int_range=SEED_RANGE, doc="stored as a 64-bit integer")
 
 
 @dataclass(frozen=True)
@@ -384,6 +393,8 @@ class Scenario:
         _raise_outside(acc, accel_max)
 
     def validate(self, prefix: str) -> None:
+        # The plant step bounds every sampled signal; check_timing checks the inner period too.
+        self._check_sampling(self.simulation.plant_dt, "the plant step simulation.plant_dt")
         # The paper's polytope (Sec. 6: 1 m/s^2); run_closed_loop checks the configured one too.
         self.check_polytope(1.0)
         for key, factor in self.plant.items():
@@ -404,8 +415,22 @@ class Scenario:
         data["simulation"]["duration"] = duration
         return from_table(Scenario, data)
 
+    def _check_sampling(self, dt: float, what: str) -> None:
+        """A sine disturbance sampled every ``dt`` [s] must lie below the Nyquist frequency
+        1 / (2 dt), or it aliases into another, slower force than the one configured."""
+        nyquist = 1.0 / (2.0 * dt)
+        for i, d in enumerate(self.disturbance):
+            if isinstance(d, Sine) and d.frequency >= nyquist:
+                raise ConfigError(
+                    f"disturbance[{i}].frequency: {d.frequency:g} Hz is not below the Nyquist "
+                    f"frequency {nyquist:.4g} Hz of {what} = {dt:g} s (the force would alias)"
+                )
+
     def check_timing(self, inner_Ts: float) -> None:
-        """Raise unless the plant step divides the inner period and the run lasts one period."""
+        """Raise unless the plant step divides the inner period, the run lasts one period and
+        every sine disturbance lies below the Nyquist frequency of the inner period (the loop
+        samples disturbances once per inner step and holds them over the plant steps)."""
+        self._check_sampling(inner_Ts, "the inner period")
         sim = self.simulation
         ratio = inner_Ts / sim.plant_dt
         if abs(ratio - round(ratio)) > 1e-9 * ratio:
