@@ -768,9 +768,25 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
+def _one_line_warning(message, category, filename, lineno, file=None, line=None) -> None:
+    """The package's own warnings (a damaged cache entry being rebuilt) as one line each."""
+    print(f"tiltrotor: warning: {' '.join(str(message).split())}", file=file or sys.stderr)
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     np.set_printoptions(precision=6, suppress=True)
+    import warnings
+
+    from ._cache import CacheWarning
+
+    shown = warnings.showwarning
+
+    def showwarning(message, category, *rest, **kw):
+        writer = _one_line_warning if issubclass(category, CacheWarning) else shown
+        writer(message, category, *rest, **kw)
+
+    warnings.showwarning = showwarning
     # SIGTERM (a job scheduler, `timeout`) is handled like Ctrl-C: what ran so far is kept
     _SIGTERM["received"] = False
     main_thread = threading.current_thread() is threading.main_thread()
@@ -790,6 +806,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"tiltrotor: error: {' '.join(str(exc).split())}", file=sys.stderr)
         return EXIT_BAD_INPUT
     finally:
+        warnings.showwarning = shown
         if main_thread:
             signal.signal(signal.SIGTERM, previous)
 

@@ -30,6 +30,11 @@ __all__ = ["FlightAnimation", "animate"]
 TRAIL_SECONDS = 6.0
 #: Half-width of the chase camera's box [m].
 FOLLOW_HALF_WIDTH = 1.6
+#: Highest frame rate [1/s] (players and GIF timing go no further).
+MAX_FPS = 240.0
+#: Most frames of one video (an hour of flight at 30 fps is 108 000): a typo such as
+#: ``--fps 1e9`` or ``--speed 1e-9`` is refused instead of rendering for days.
+MAX_FRAMES = 500_000
 
 
 class FlightAnimation:
@@ -57,10 +62,18 @@ class FlightAnimation:
     def __init__(self, results, fps=30.0, speed=1.0, follow=False, size=(960, 720), dpi=100):
         if not (fps > 0 and math.isfinite(fps)):
             raise ValueError(f"--fps: must be a positive number, got {fps}")
+        if fps > MAX_FPS:
+            raise ValueError(f"--fps: at most {MAX_FPS:g} frames per second, got {fps:g}")
         if not (speed > 0 and math.isfinite(speed)):
             raise ValueError(f"--speed: must be a positive number, got {speed}")
         res = results if isinstance(results, Results) else Results.load(results)
         a, m = res.arrays, res.meta
+        frames = float(a["t"][-1] - a["t"][0]) * fps / speed
+        if frames > MAX_FRAMES:
+            raise ValueError(
+                f"--speed: {frames:.3g} frames at --fps {fps:g} and --speed {speed:g} (at most "
+                f"{MAX_FRAMES}); raise --speed or lower --fps"
+            )
         self.t, self.x, self.u = a["t"], a["x"], a["u"]
         self.d, self.ref = a["d"], a["ref"]
         self.fps, self.speed, self.follow = float(fps), float(speed), bool(follow)
