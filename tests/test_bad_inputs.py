@@ -269,3 +269,385 @@ def test_a_directory_named_like_a_shipped_scenario_does_not_shadow_it(tmp_path, 
     assert load_campaign("montecarlo")[0].campaign.runs == 200
     with pytest.raises(ConfigError, match="is a directory"):
         read_toml(tmp_path / "windy")
+
+
+# ---------------------------------------------------------------------------------------------
+# Issue 24: nothing a user types overwrites their files, hangs, or ends in a traceback
+# ---------------------------------------------------------------------------------------------
+
+_CAMPAIGN = """
+[campaign]
+scenario = "paper"
+runs = {runs}
+seed = 7
+duration = 0.6
+controllers = {controllers}
+{settings}
+[[sample]]
+path = "plant.mass.load"
+low = 0.5
+high = 1.5
+{extra}
+"""
+
+
+def _campaign_file(path, runs=2, controllers='["tube"]', settings="", extra=""):
+    path.write_text(
+        _CAMPAIGN.format(runs=runs, controllers=controllers, settings=settings, extra=extra)
+    )
+    return path
+
+
+def _main(capsys, *argv):
+    from tiltrotor.cli import main
+
+    code = main([str(a) for a in argv])
+    return code, capsys.readouterr().err
+
+
+def _main_error(capsys, *argv, needles=()):
+    """``tiltrotor ARGV`` in this process: exit code 2 and one line holding every needle."""
+    code, err = _main(capsys, *argv)
+    assert code == 2, err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, err
+    assert lines[0].startswith("tiltrotor: error: ") and "Traceback" not in err
+    for n in needles:
+        assert str(n) in lines[0], lines[0]
+    return lines[0]
+
+
+def _digest(path: Path) -> bytes:
+    import hashlib
+
+    return hashlib.sha256(path.read_bytes()).digest()
+
+
+@pytest.fixture(scope="module")
+def inputs(tmp_path_factory, design):
+    """A short scenario, copies of the vehicle and controller files, one short flight's results
+    file, a directory and a plain file."""
+    from tiltrotor.cli import main
+    from tiltrotor.control.config import default_controller_path
+
+    d = tmp_path_factory.mktemp("inputs")
+    text = default_scenario_path().read_text().replace("duration = 50.0", "duration = 1.2")
+    (d / "S.toml").write_text(text)
+    (d / "P.toml").write_text(default_parameter_path().read_text())
+    (d / "C.toml").write_text(default_controller_path().read_text())
+    assert (
+        main(["run", str(d / "S.toml"), "--out", str(d / "flight"), "--quiet", "--no-figures"]) == 0
+    )
+    (d / "adir").mkdir()
+    (d / "afile").write_text("x")
+    return d
+
+
+@pytest.fixture
+def here(tmp_path, inputs):
+    """A private copy of the inputs (a case may damage them)."""
+    import shutil
+
+    shutil.copytree(inputs, tmp_path / "in")
+    shutil.copy(tmp_path / "in" / "flight" / "results.nc", tmp_path / "in" / "R.nc")
+    return tmp_path / "in"
+
+
+_QUIET = ("--quiet", "--no-figures")
+
+
+_OVERWRITES = [
+    (
+        "I1",
+        ["run", "S.toml", "--metrics-json", "S.toml", "--out", "o", *_QUIET],
+        "S.toml",
+        ["--metrics-json", "SCENARIO"],
+    ),
+    ("I2", ["report", "R.nc", "--out", "R.nc"], "R.nc", ["--out", "RESULTS"]),
+    (
+        "P1",
+        ["run", "S.toml", "--out", "o", "--metrics-json", "o/results.nc", *_QUIET],
+        None,
+        ["--metrics-json", "--out (results.nc)"],
+    ),
+    (
+        "P2",
+        ["run", "S.toml", "--params", "P.toml", "--metrics-json", "P.toml", "--out", "o", *_QUIET],
+        "P.toml",
+        ["--metrics-json", "--params"],
+    ),
+    (
+        "P3",
+        [
+            "run",
+            "S.toml",
+            "--controller",
+            "C.toml",
+            "--metrics-json",
+            "C.toml",
+            "--out",
+            "o",
+            *_QUIET,
+        ],
+        "C.toml",
+        ["--metrics-json", "--controller"],
+    ),
+    (
+        "P4",
+        ["run", "S.toml", "--metrics-json", "link.json", "--out", "o", *_QUIET],
+        "S.toml",
+        ["--metrics-json", "SCENARIO"],
+    ),
+    ("P5", ["report", "R.nc", "--out", "adir/../R.nc"], "R.nc", ["--out", "RESULTS"]),
+    ("P6", ["animate", "R.nc", "--out", "R.nc"], "R.nc", ["--out", "RESULTS"]),
+    ("P8", ["report", "R.nc", "--out", "hard.html"], "R.nc", ["--out", "RESULTS"]),
+    ("P9", ["plot", "R.nc", "--out", "R.nc"], "R.nc", ["--out", "R.nc"]),
+    (
+        "P14",
+        ["campaign", "c.toml", "--store", "c.toml", "--quiet"],
+        "c.toml",
+        ["--store", "CAMPAIGN"],
+    ),
+    (
+        "P25",
+        ["compare", "c.toml", "--controllers", "tube", "--store", "c.toml", "--quiet"],
+        "c.toml",
+        ["--store", "CAMPAIGN"],
+    ),
+    (
+        "P28",
+        ["export-c", "--out", "ex", "--params", "ex/README.md"],
+        "ex/README.md",
+        ["--out", "--params"],
+    ),
+    (
+        "E1",
+        ["envelope", "--params", "envelope.csv", "--out", ".", "--quick"],
+        "envelope.csv",
+        ["--out", "--params"],
+    ),
+    (
+        "H1",
+        ["hover", "--params", "hover.nc", "--out", ".", "--duration", "1"],
+        "hover.nc",
+        ["--out (hover.nc)", "--params"],
+    ),
+    (
+        "O1",
+        ["openloop", "--params", "openloop.nc", "--out", "."],
+        "openloop.nc",
+        ["--out (openloop.nc)", "--params"],
+    ),
+    (
+        "R1",
+        ["robustness", "--controller", "robustness.json", "--out", "."],
+        "robustness.json",
+        ["--out (robustness.json)", "--controller"],
+    ),
+]
+
+
+@pytest.mark.parametrize(
+    "case,argv,watched,needles", [pytest.param(*c, id=c[0]) for c in _OVERWRITES]
+)
+def test_no_output_is_an_input(capsys, here, monkeypatch, case, argv, watched, needles):
+    monkeypatch.chdir(here)
+    (here / "link.json").symlink_to(here / "S.toml")
+    os.link(here / "R.nc", here / "hard.html")
+    _campaign_file(here / "c.toml")
+    (here / "ex" / "check").mkdir(parents=True)
+    (here / "ex" / "check" / "export.json").write_text("{}")
+    (here / "ex" / "README.md").write_text(default_parameter_path().read_text())
+    for name in ("hover.nc", "openloop.nc", "robustness.json", "envelope.csv"):
+        (here / name).write_text(default_parameter_path().read_text())  # inputs named as outputs
+    before = _digest(here / watched) if watched else None
+    _main_error(capsys, *argv, needles=needles)
+    if watched:
+        assert _digest(here / watched) == before
+    assert not (here / "o" / "results.nc").exists()  # refused before flying
+
+
+def test_export_refuses_a_foreign_directory_unless_forced(capsys, here, monkeypatch):
+    monkeypatch.chdir(here)
+    project = here / "project"
+    project.mkdir()
+    (project / "Makefile").write_text("all:\n\techo mine\n")
+    (project / "README.md").write_text("mine\n")
+    mine = _digest(project / "Makefile")
+    _main_error(
+        capsys,
+        "export-c",
+        "--out",
+        project,
+        "--duration",
+        "0.6",
+        needles=["--out", "not empty", "Makefile", "check/export.json", "--force"],
+    )
+    assert _digest(project / "Makefile") == mine
+    # the same with the flight file inside the directory (P18)
+    (here / "d").mkdir()
+    (here / "d" / "R.nc").write_bytes((here / "R.nc").read_bytes())
+    _main_error(capsys, "export-c", "--flight", "d/R.nc", "--out", "d", needles=["not empty"])
+    # an earlier export is recognised and written again; --force writes into anything
+    assert _main(capsys, "export-c", "--out", "ex", "--duration", "0.6")[0] == 0
+    assert (here / "ex" / "check" / "export.json").is_file()
+    assert _main(capsys, "export-c", "--out", "ex", "--duration", "0.6")[0] == 0
+    assert _main(capsys, "export-c", "--out", project, "--duration", "0.6", "--force")[0] == 0
+    assert (project / "check" / "export.json").is_file()
+
+
+_PATH_KINDS = [
+    ("I24a", ["plot", "R.nc", "--out", "afile"], ["--out", "is a file, not a directory"]),
+    ("I24b", ["campaign", "c.toml", "--store", "afile", "--quiet"], ["--store", "is a file"]),
+    ("I24c", ["report", "R.nc", "--out", "adir"], ["--out", "is a directory, not a file"]),
+    ("P7", ["animate", "R.nc", "--out", "adir"], ["--out", "adir"]),
+    ("P10", ["hover", "--out", "afile", "--duration", "1"], ["--out", "is a file"]),
+    ("P11", ["robustness", "--out", "afile", "--quiet"], ["--out", "is a file"]),
+    ("P12", ["envelope", "--quick", "--out", "afile"], ["--out", "is a file"]),
+    ("P13", ["openloop", "--out", "afile", "--duration", "0.5"], ["--out", "is a file"]),
+    ("P15", ["campaign-report", "st", "--out", "afile"], ["--out", "is a file"]),
+    ("P16", ["campaign-report", "st", "--out", "st"], ["--out", "campaign store"]),
+    ("P17", ["export-c", "--out", "afile", "--duration", "0.6"], ["--out", "is a file"]),
+    ("P21", ["plot", "adir"], ["adir", "a directory, not a results file"]),
+    ("P22", ["report", "nope.nc"], ["nope.nc", "no such results file"]),
+    ("P24", ["run", "S.toml", "--out", "S.toml", "--quiet"], ["--out", "is a file"]),
+    ("P26", ["campaign-report", "R.nc"], ["R.nc", "not a campaign store"]),
+    (
+        "P27",
+        ["run", "S.toml", "--metrics-json", "adir", "--out", "o", "--quiet"],
+        ["--metrics-json", "is a directory"],
+    ),
+    ("P29", ["run", "S.toml", "--out", "o2", *_QUIET], ["--out", "results.nc", "directory"]),
+    ("P30", ["report", "R.nc", "--out", "/proc/x.html"], ["--out", "cannot write"]),
+]
+
+
+@pytest.mark.parametrize("case,argv,needles", [pytest.param(*c, id=c[0]) for c in _PATH_KINDS])
+def test_wrong_kinds_of_path_name_the_argument(capsys, here, monkeypatch, case, argv, needles):
+    monkeypatch.chdir(here)
+    _campaign_file(here / "c.toml")
+    _synthetic_store(here / "st", here)
+    (here / "o2" / "results.nc").mkdir(parents=True)
+    _main_error(capsys, *argv, needles=needles)
+
+
+_METRICS = ["rms_xy", "max_gamma_dev", "max_tilt", "saturation_seconds", "no_nan"]
+
+
+def _synthetic_store(path: Path, where: Path, rows: int = 3) -> Path:
+    """A campaign store written by the store's own code, with synthetic rows (no flight)."""
+    from tiltrotor.sim.campaign import Plan, Store, load_campaign
+
+    plan = Plan(*load_campaign(_campaign_file(where / "store-campaign.toml")))
+    store = Store.open(path, plan, _METRICS, resume=False)
+    store.append(
+        [
+            {
+                "run": i,
+                "controller": "tube",
+                "grid_point": 0,
+                "seed": i,
+                "plant.mass.load": 1.0 + 0.1 * i,
+                "status": "completed",
+                "message": "",
+                "success": True,
+                "wall_seconds": 0.1,
+                "loop": "compiled",
+                **{m: 0.01 * (i + 1) for m in _METRICS},
+            }
+            for i in range(rows)
+        ]
+    )
+    return path
+
+
+def _first_part(store: Path) -> Path:
+    return sorted(store.glob("part-*.parquet"))[0]
+
+
+def _manifest_edit(store: Path, edit) -> None:
+    m = json.loads((store / "_campaign.json").read_text())
+    edit(m)
+    (store / "_campaign.json").write_text(json.dumps(m))
+
+
+def _drop(key):
+    return lambda m: m.pop(key)
+
+
+def _damage_part(store):
+    p = _first_part(store)
+    p.write_bytes(p.read_bytes()[:-20])
+
+
+def _empty_part(store):
+    _first_part(store).write_bytes(b"")
+
+
+def _part_without_controller(store):
+    import pyarrow.parquet as pq
+
+    p = _first_part(store)
+    pq.write_table(pq.read_table(p).drop(["controller"]), p)
+
+
+def _manifest_dir(store):
+    (store / "_campaign.json").unlink()
+    (store / "_campaign.json").mkdir()
+
+
+_STORE_DAMAGE = [
+    ("I19", _damage_part, ["part-", "not a readable Parquet file", "--resume"]),
+    (
+        "I20",
+        lambda s: (s / "_campaign.json").write_text('{"digest":\n'),
+        ["_campaign.json", "not valid JSON", "line 2"],
+    ),
+    ("I14", lambda s: _manifest_edit(s, _drop("columns")), ["_campaign.json", "'columns'"]),
+    ("C8", _empty_part, ["part-", "not a readable Parquet file"]),
+    (
+        "C9",
+        lambda s: (s / "_campaign.json").write_bytes(b'{"a": "\xec"}'),
+        ["_campaign.json", "not UTF-8", "0xec"],
+    ),
+    (
+        "C10",
+        lambda s: (s / "_campaign.json").write_text("[1, 2]"),
+        ["_campaign.json", "JSON object"],
+    ),
+    ("C11", lambda s: _manifest_edit(s, _drop("description")), ["'description'"]),
+    ("C12", _part_without_controller, ["part-", "'controller'"]),
+    ("C22", _manifest_dir, ["_campaign.json", "a directory"]),
+    ("C23", lambda s: _manifest_edit(s, lambda m: m.update(columns=3)), ["'columns'"]),
+]
+
+
+@pytest.mark.parametrize("case,damage,needles", [pytest.param(*c, id=c[0]) for c in _STORE_DAMAGE])
+def test_damaged_stores_are_named_by_every_reader(capsys, tmp_path, case, damage, needles):
+    from tiltrotor._config import ConfigError
+    from tiltrotor.sim.campaign import Plan, Store, load_campaign, read_store
+
+    store = _synthetic_store(tmp_path / "st", tmp_path)
+    assert len(read_store(store)) == 3
+    damage(store)
+    line = _main_error(capsys, "campaign-report", store, needles=needles)
+    assert not (store / "_report").exists()  # validated before anything is written
+    # --resume reads the store through the same validator
+    plan = Plan(*load_campaign(tmp_path / "store-campaign.toml"))
+    with pytest.raises(ConfigError) as err:
+        Store.open(store, plan, _METRICS, resume=True)
+    assert needles[0] in str(err.value) and needles[0] in line
+
+
+def test_an_empty_store_reports_without_warnings(capsys, tmp_path):
+    # I21: no rows and a grid gave "Number of columns must be a positive integer, not 0"
+    import warnings
+
+    store = _synthetic_store(tmp_path / "st", tmp_path, rows=0)
+    _manifest_edit(store, lambda m: m.update(grid={"plant.mass.main_body": [1.0, 1.1]}))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        code, err = _main(capsys, "campaign-report", store, "--html")
+    assert code == 0 and err == "", err
+    assert (store / "_report" / "summary.csv").is_file()
+    assert (store / "_report" / "report.html").is_file()
