@@ -651,3 +651,243 @@ def test_an_empty_store_reports_without_warnings(capsys, tmp_path):
     assert code == 0 and err == "", err
     assert (store / "_report" / "summary.csv").is_file()
     assert (store / "_report" / "report.html").is_file()
+
+
+def _results_variant(src: Path, dst: Path, change) -> Path:
+    import xarray as xr
+
+    with xr.open_dataset(src) as ds:
+        ds = change(ds.load())
+    ds.to_netcdf(dst, engine="netcdf4")
+    return dst
+
+
+def _without_attr(name):
+    def change(ds):
+        attrs = dict(ds.attrs)
+        attrs.pop(f"meta_{name}", None)
+        keys = [k for k in json.loads(attrs["meta_keys"]) if k != name]
+        attrs["meta_keys"] = json.dumps(keys)
+        return _with_attrs(ds, attrs)
+
+    return change
+
+
+def _with_attrs(ds, attrs):
+    out = ds.copy()
+    out.attrs = attrs
+    return out
+
+
+def _one_sample(ds):
+    return ds.isel(time=slice(0, 1), step=slice(0, 1), outer_time=slice(0, 1))
+
+
+_BAD_RESULTS = [
+    ("I10a", "plot", lambda ds: ds.drop_vars("x"), ["no variable 'x'"]),
+    ("I10b", "export-c", lambda ds: ds.drop_vars("x"), ["no variable 'x'"]),
+    ("I11", "report", _without_attr("plant_parameters"), ["meta_plant_parameters"]),
+    ("I12", "animate", lambda ds: ds.drop_vars("u"), ["no variable 'u'"]),
+    ("I13", "report", _one_sample, ["time: 1 sample"]),
+    ("I18c", "plot", lambda ds: ds.isel(step=slice(0, 3)), ["step: 3 entries"]),
+    (
+        "C3",
+        "animate",
+        lambda ds: _with_attrs(ds, {k: v for k, v in ds.attrs.items() if k != "meta_keys"}),
+        ["'meta_keys'"],
+    ),
+    (
+        "C4",
+        "report",
+        lambda ds: _with_attrs(ds, {**ds.attrs, "meta_scenario": "{no"}),
+        ["'meta_scenario'", "not JSON"],
+    ),
+    ("C5", "plot", lambda ds: ds.isel(state=slice(0, 19)), ["'state'", "19 entries"]),
+    (
+        "C6",
+        "report",
+        lambda ds: _with_attrs(
+            ds, {**ds.attrs, "format": "tiltrotor-openloop-1", "kind": "openloop"}
+        ),
+        ["openloop run"],
+    ),
+    ("C7", "export-c", _one_sample, ["time: 1 sample"]),
+    ("C24", "animate", lambda ds: ds.drop_vars("ref"), ["no variable 'ref'"]),
+    (
+        "C25",
+        "report",
+        lambda ds: ds.assign_coords(time=ds["time"].values[::-1]),
+        ["time: not finite and strictly increasing"],
+    ),
+    ("C26", "plot", lambda ds: ds.transpose("state", "time", ...), ["'x'", "dimensions"]),
+]
+
+
+@pytest.mark.parametrize(
+    "case,command,change,needles", [pytest.param(*c, id=c[0]) for c in _BAD_RESULTS]
+)
+def test_every_reader_validates_results_files(capsys, here, case, command, change, needles):
+    bad = _results_variant(here / "R.nc", here / "bad.nc", change)
+    out = here / "out"
+    argv = {
+        "plot": ["plot", bad, "--out", out],
+        "report": ["report", bad, "--out", out / "r.html"],
+        "animate": ["animate", bad, "--out", out / "a.gif"],
+        "export-c": ["export-c", "--flight", bad, "--out", out],
+    }[command]
+    _main_error(capsys, *argv, needles=[str(bad), *needles])
+    assert not out.exists()  # nothing written
+
+
+@pytest.mark.parametrize(
+    "case,content,needles",
+    [
+        pytest.param("C1", lambda raw: raw[: len(raw) // 2], ["not a readable"], id="C1"),
+        pytest.param("C2", lambda raw: b"", ["not a readable"], id="C2"),
+    ],
+)
+def test_truncated_results_files_are_named(capsys, here, case, content, needles):
+    bad = here / "bad.nc"
+    bad.write_bytes(content((here / "R.nc").read_bytes()))
+    _main_error(capsys, "report", bad, "--out", here / "r.html", needles=[str(bad), *needles])
+
+
+def test_a_failed_save_leaves_no_temporary(here, monkeypatch):
+    import xarray as xr
+
+    from tiltrotor.sim.results import Results
+
+    res = Results.load(here / "R.nc")
+
+    def broken(self, path, *a, **kw):
+        Path(path).write_bytes(b"partial")
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(xr.Dataset, "to_netcdf", broken)
+    with pytest.raises(OSError, match="No space"):
+        res.save(here / "again.nc")
+    assert not list(here.glob("again.nc*"))
+
+
+_SIZES = [
+    ("I8", ["hover", "--duration", "1e6", "--out", "h"], ["--duration", "3600"]),
+    ("S1", ["openloop", "--duration", "1e6", "--out", "o"], ["--duration", "3600"]),
+    ("S2", ["openloop", "--duration", "-1", "--out", "o"], ["--duration"]),
+    ("S3", ["openloop", "--dt", "0", "--duration", "0.1", "--out", "o"], ["--dt"]),
+    ("S4", ["openloop", "--dt", "nan", "--duration", "0.1", "--out", "o"], ["--dt"]),
+    ("S4b", ["openloop", "--swing", "inf", "--out", "o"], ["--swing"]),
+    ("S5", ["hover", "--duration", "0", "--out", "h"], ["--duration"]),
+    ("S6", ["hover", "--duration", "nan", "--out", "h"], ["--duration"]),
+    ("S7", ["hover", "--duration", "inf", "--out", "h"], ["--duration"]),
+    ("S9", ["animate", "R.nc", "--fps", "1e9", "--out", "a.gif"], ["--fps", "at most"]),
+    ("S9b", ["animate", "R.nc", "--speed", "1e-9", "--out", "a.gif"], ["--speed", "frames"]),
+    ("S22", ["run", "--duration", "3601", "--out", "o", "--quiet"], ["simulation.duration"]),
+    ("S24", ["robustness", "--duration", "1e6", "--out", "o", "--quiet"], ["--duration"]),
+    ("S21", ["export-c", "--out", "e", "--duration", "1e6"], ["simulation.duration"]),
+]
+
+
+@pytest.mark.parametrize("case,argv,needles", [pytest.param(*c, id=c[0]) for c in _SIZES])
+def test_sizes_are_bounded_before_anything_runs(capsys, here, monkeypatch, case, argv, needles):
+    import time as _time
+
+    monkeypatch.chdir(here)
+    t0 = _time.perf_counter()
+    _main_error(capsys, *argv, needles=needles)
+    assert _time.perf_counter() - t0 < 60  # they hung (hover, openloop, animate) before
+
+
+@pytest.mark.parametrize(
+    "case,old,new,needles",
+    [
+        pytest.param(
+            "I5",
+            "seed = 0 ",
+            "seed = 99999999999999999999 ",
+            ["simulation.seed: must be an integer in [0, 2**63)"],
+            id="I5",
+        ),
+        pytest.param(
+            "S17", "seed = 0 ", "seed = 9223372036854775808 ", ["simulation.seed"], id="S17"
+        ),
+        pytest.param(
+            "I26",
+            "the nominal run.",
+            'the nominal run.\n[[disturbance]]\ntype = "sine"\nchannel = "x"\n'
+            "amplitude = 0.5\nfrequency = 1e9\n",
+            ["disturbance[3].frequency", "Nyquist", "plant_dt"],
+            id="I26",
+        ),
+        pytest.param(
+            "G1",
+            "the nominal run.",
+            'the nominal run.\n[[disturbance]]\ntype = "sine"\nchannel = "x"\n'
+            "amplitude = 0.5\nfrequency = 166.67\n",
+            ["disturbance[3].frequency", "Nyquist"],
+            id="G1",
+        ),
+        pytest.param(
+            "G1b",
+            "the nominal run.",
+            'the nominal run.\n[[disturbance]]\ntype = "sine"\nchannel = "x"\n'
+            "amplitude = 0.5\nfrequency = 50.0\n",
+            ["disturbance[3].frequency", "inner period"],
+            id="G1b",
+        ),
+        pytest.param(
+            "I17",
+            "the nominal run.",
+            'the nominal run.\n[[disturbance]]\ntype = "wind"\nmean_speed = 1e300\n',
+            ["disturbance[3].mean_speed", "<= 100"],
+            id="I17",
+        ),
+        pytest.param(
+            "G5",
+            "the nominal run.",
+            'the nominal run.\n[[disturbance]]\ntype = "wind"\nmean_speed = 1e6\n',
+            ["disturbance[3].mean_speed"],
+            id="G5",
+        ),
+    ],
+)
+def test_signals_and_seeds_out_of_range(capsys, here, case, old, new, needles):
+    f = _edited(here, here / "S.toml", old, new, name="bad.toml")
+    _main_error(capsys, "run", f, "--out", here / "o", *_QUIET, needles=needles)
+    assert not (here / "o").exists() or not list((here / "o").iterdir())
+
+
+def test_the_largest_seed_and_a_slow_sine_fly(capsys, here):
+    # S18, G2: the accepted ends of the ranges
+    text = (here / "S.toml").read_text().replace("seed = 0 ", "seed = 9223372036854775807 ")
+    text = text.replace(
+        "the nominal run.",
+        'the nominal run.\n[[disturbance]]\ntype = "sine"\nchannel = "x"\n'
+        "amplitude = 0.2\nfrequency = 10.0\n",
+    )
+    (here / "ok.toml").write_text(text)
+    code, err = _main(capsys, "run", here / "ok.toml", "--out", here / "o", *_QUIET)
+    assert code == 0, err
+    from tiltrotor.sim.results import Results
+
+    assert Results.load(here / "o" / "results.nc").meta["seed"] == 2**63 - 1
+
+
+@pytest.mark.parametrize("case", ["I23", "C14", "C15", "C16"])
+def test_files_that_are_not_utf8_are_named(capsys, here, case):
+    from tiltrotor.control.config import default_controller_path
+
+    f = here / "latin1.toml"
+    source = {
+        "I23": here / "S.toml",
+        "C14": _campaign_file(here / "c.toml"),
+        "C15": default_parameter_path(),
+        "C16": default_controller_path(),
+    }[case]
+    f.write_bytes(b"# caf\xe9 \xec\n" + source.read_bytes())
+    argv = {
+        "I23": ["run", f, "--out", here / "o", "--quiet"],
+        "C14": ["campaign", f, "--store", here / "st", "--quiet"],
+        "C15": ["trim", "--params", f],
+        "C16": ["design", "--controller", f],
+    }[case]
+    _main_error(capsys, *argv, needles=[str(f), "not UTF-8", "0xe9"])
