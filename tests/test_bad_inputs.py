@@ -2,6 +2,7 @@
 with the results so far; the controllers and the simulator refuse NaN instead of passing it on."""
 
 import json
+import math
 import os
 import signal
 import subprocess
@@ -782,6 +783,7 @@ _SIZES = [
     ("S9", ["animate", "R.nc", "--fps", "1e9", "--out", "a.gif"], ["--fps", "at most"]),
     ("S9b", ["animate", "R.nc", "--speed", "1e-9", "--out", "a.gif"], ["--speed", "frames"]),
     ("S22", ["run", "--duration", "3601", "--out", "o", "--quiet"], ["simulation.duration"]),
+    ("S19", ["trim", "--psi", "nan"], ["--psi"]),
     ("S24", ["robustness", "--duration", "1e6", "--out", "o", "--quiet"], ["--duration"]),
     ("S21", ["export-c", "--out", "e", "--duration", "1e6"], ["simulation.duration"]),
 ]
@@ -891,3 +893,110 @@ def test_files_that_are_not_utf8_are_named(capsys, here, case):
         "C16": ["design", "--controller", f],
     }[case]
     _main_error(capsys, *argv, needles=[str(f), "not UTF-8", "0xe9"])
+
+
+_PLANS = [
+    (
+        "I6",
+        {"extra": '[[grid]]\npath = "plant.mass.main_body"\nlinspace = [0.0, 0.1, 1e9]\n'},
+        [],
+        ["campaign: 2000000000 flights", "campaign.max_flights"],
+    ),
+    ("S12", {}, ["--runs", str(10**12)], ["campaign.max_flights"]),
+    (
+        "S13",
+        {
+            "extra": '[[grid]]\npath = "plant.mass.main_body"\nlinspace = [0.9, 1.1, 1e5]\n'
+            '[[grid]]\npath = "plant.geometry.rope_length"\nlinspace = [0.9, 1.1, 1e5]\n'
+        },
+        [],
+        ["20000000000 flights"],
+    ),
+    ("S14", {"runs": 10**7, "controllers": '["tube", "lqr"]'}, [], ["20000000 flights"]),
+    ("S14b", {"settings": "max_flights = 1"}, [], ["2 flights", "max_flights = 1"]),
+    ("I27", {"controllers": "[]"}, [], ["campaign.controllers"]),
+    ("I27b", {}, ["--controllers", ","], ["--controllers: no controller"]),
+    (
+        "I22",
+        {"extra": '[[grid]]\npath = "plant.source.paper"\nvalues = [1.0]\n'},
+        [],
+        ["plant.source.paper", "not a numeric parameter"],
+    ),
+    ("S15", {}, ["--workers", "100000"], ["--workers", "--scheduler"]),
+    ("S20", {"settings": "timeout = nan"}, [], ["campaign.timeout", "finite"]),
+    (
+        "S25",
+        {"extra": '[[grid]]\npath = "plant.mass.main_body"\nlinspace = [0.9, 1.1, 2.5]\n'},
+        [],
+        ["linspace", "positive integer"],
+    ),
+    ("I28a", {}, ["--scheduler", "not an address"], ["--scheduler", "not a scheduler address"]),
+    ("I28c", {}, ["--scheduler", "tcp://host"], ["--scheduler", "SCHEME://HOST:PORT"]),
+    ("I28d", {}, ["--scheduler", "tcp://127.0.0.1:99999"], ["--scheduler"]),
+    (
+        "I28e",
+        {},
+        ["--scheduler", "tcp://127.0.0.1:8786", "--connect-timeout", "0"],
+        ["--connect-timeout"],
+    ),
+]
+
+
+@pytest.mark.parametrize("case,kw,argv,needles", [pytest.param(*c, id=c[0]) for c in _PLANS])
+def test_campaign_plans_refused_at_once(capsys, tmp_path, case, kw, argv, needles):
+    import time as _time
+
+    f = _campaign_file(tmp_path / "c.toml", **kw)
+    t0 = _time.perf_counter()
+    _main_error(
+        capsys, "campaign", f, "--store", tmp_path / "st", "--quiet", *argv, needles=needles
+    )
+    assert _time.perf_counter() - t0 < 20  # no design, no flight, no cluster
+    assert not (tmp_path / "st").exists()
+
+
+def test_an_unreachable_scheduler_fails_within_the_connect_timeout():
+    import time as _time
+
+    from tiltrotor._config import ConfigError
+    from tiltrotor.sim.campaign import _cluster
+
+    t0 = _time.perf_counter()
+    with pytest.raises(ConfigError, match=r"--scheduler: no Dask scheduler answered .* 1 s"):
+        _cluster(None, "tcp://127.0.0.1:9", connect_timeout=1.0)
+    assert _time.perf_counter() - t0 < 10  # 30 s before, whatever the wait
+
+
+@pytest.mark.parametrize(
+    "case,factory,needles",
+    [
+        pytest.param("I15", "os:getcwd", ["not a controller factory", "os:getcwd"], id="I15"),
+        pytest.param("C17", "nonexistent_module_24:make", ["cannot import"], id="C17"),
+        pytest.param("C18", "os.path", ["cannot import"], id="C18"),
+        pytest.param("C19", "builtins:slice", ["did not build a controller", "slice"], id="C19"),
+        pytest.param("C19b", "math:pi", ["not callable"], id="C19b"),
+    ],
+)
+def test_a_factory_that_is_not_a_controller_factory(case, factory, needles, design, plant):
+    from tiltrotor._config import ConfigError
+    from tiltrotor.sim.campaign import build_controller
+
+    with pytest.raises(ConfigError) as err:
+        build_controller("mine", factory, plant.params, design, design.config)
+    msg = str(err.value)
+    assert msg.startswith("controllers.mine.factory: ") and "\n" not in msg
+    for n in needles:
+        assert n in msg, msg
+
+
+def test_a_tiny_timeout_marks_the_row_timeout(tmp_path, design):
+    # I9: with timeout = 1e-6 the flights completed anyway
+    from tiltrotor.sim.campaign import Plan, execute, load_campaign
+
+    f = _campaign_file(tmp_path / "c.toml", settings="timeout = 1e-6")
+    plan = Plan(*load_campaign(f))
+    for i in range(2):
+        task = plan.task(i, "tube", design.key, None)
+        row = execute(task, design, plan.params.to_dict(), _METRICS)
+        assert row["status"] == "timeout" and "timeout" in row["message"], row
+        assert math.isnan(row["rms_xy"])

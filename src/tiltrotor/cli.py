@@ -52,6 +52,8 @@ def _interrupt_word() -> str:
 def _cmd_trim(args) -> int:
     from .model import TRIM_KEYS, load_plant
 
+    if not math.isfinite(args.psi):
+        raise ValueError(f"--psi: must be a finite yaw in rad, got {args.psi}")
     plant = load_plant(args.params)
     tr = plant.trim(psi=args.psi)
     values = tr.as_dict()
