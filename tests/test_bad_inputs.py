@@ -1000,3 +1000,132 @@ def test_a_tiny_timeout_marks_the_row_timeout(tmp_path, design):
         row = execute(task, design, plan.params.to_dict(), _METRICS)
         assert row["status"] == "timeout" and "timeout" in row["message"], row
         assert math.isnan(row["rms_xy"])
+
+
+def _symbol_less_library(tmp_path: Path) -> bytes:
+    import subprocess as sp
+
+    src = tmp_path / "empty.c"
+    src.write_text("int nothing_here(void) { return 0; }\n")
+    sp.run(["cc", "-shared", "-fPIC", str(src), "-o", str(tmp_path / "empty.so")], check=True)
+    return (tmp_path / "empty.so").read_bytes()
+
+
+@pytest.mark.parametrize("case", ["I16", "C20"])
+def test_a_cached_library_without_its_symbols_is_rebuilt(tmp_path, monkeypatch, case):
+    # a valid size/hash record, but the library lacks the symbols (I16) or is not one (C20)
+    from tiltrotor._cache import CacheWarning, write_verified
+    from tiltrotor.model.compiled import compile_sources, load_library
+
+    monkeypatch.setenv("TILTROTOR_CACHE", str(tmp_path / "cache"))
+    name = f"symbol_probe_{case.lower()}"
+    files = {f"{name}.c": "int tiltrotor_init(int x) { return 2 * x; }\n"}
+    path = compile_sources(name, files)  # compiled, not loaded by this process
+    data = _symbol_less_library(tmp_path) if case == "I16" else os.urandom(4096)
+    write_verified(path, data)  # what passes the record check, yet is no such library
+    with pytest.warns(CacheWarning, match=f"damaged cache entry .*{name}.* rebuilding it"):
+        lib = load_library(name, files, symbols=("tiltrotor_init",))
+    assert lib.tiltrotor_init(21) == 42
+    assert path.read_bytes() != data
+
+
+def test_a_compiled_function_without_its_symbols_is_rebuilt(tmp_path, monkeypatch):
+    import casadi as ca
+
+    from tiltrotor._cache import CacheWarning, write_verified
+    from tiltrotor.model.compiled import _compile_library, _densified, compile_native
+
+    monkeypatch.setenv("TILTROTOR_CACHE", str(tmp_path / "cache"))
+    x = ca.SX.sym("x", 2)
+    fun = ca.Function("symbol_probe_fn", [x], [ca.densify(2 * x)], ["x"], ["y"])
+    path = _compile_library(_densified(fun))  # the library compile_native loads, not loaded yet
+    write_verified(path, _symbol_less_library(tmp_path))
+    with pytest.warns(CacheWarning, match="symbol_probe_fn"):
+        f = compile_native(fun)
+    np.testing.assert_allclose(f([1.0, 2.0]), [2.0, 4.0])
+
+
+def _started(proc, marker: str, timeout: float = 240) -> None:
+    """Read the child's stderr until ``marker`` shows (the loop is running)."""
+    deadline = time.monotonic() + timeout
+    seen = ""
+    while marker not in seen and time.monotonic() < deadline:
+        chunk = os.read(proc.stderr.fileno(), 4096).decode(errors="replace")
+        if not chunk:
+            break
+        seen += chunk
+    assert marker in seen, seen
+
+
+def test_sigterm_keeps_the_results_like_ctrl_c(tmp_path, design):
+    # I4: a job scheduler's SIGTERM gave exit 143 and no results.nc
+    out = tmp_path / "out"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "tiltrotor.cli", "run", "--out", str(out), "--no-figures"]
+        + ["--duration", "3600"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    _started(proc, "closed loop")
+    time.sleep(1.0)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 143, err
+    last = err.strip().splitlines()[-1]
+    assert last.startswith("tiltrotor: interrupted at t = ") and "by SIGTERM" in last, err
+    assert "Traceback" not in err
+    from tiltrotor.sim.results import Results
+
+    res = Results.load(out / "results.nc")
+    assert res.meta["status"] == "interrupted" and res["t"].size > 1
+    assert not list(out.glob("*.tmp"))
+
+
+@pytest.mark.parametrize("sig,code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+def test_a_huge_campaign_starts_at_once_and_stops_within_seconds(tmp_path, design, sig, code):
+    # I7: --runs 1000000 stored nothing in 150 s, held 717 MB and ignored Ctrl-C for 120 s
+    import pandas as pd
+
+    f = _campaign_file(tmp_path / "c.toml")
+    store = tmp_path / "st"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "tiltrotor.cli", "campaign", str(f), "--runs", "1000000"]
+        + ["--workers", "1", "--store", str(store), "--quiet"],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )
+    deadline = time.monotonic() + 180
+    while not list(store.glob("part-*.parquet")) and time.monotonic() < deadline:
+        assert proc.poll() is None, proc.stderr.read()
+        time.sleep(0.2)
+    assert list(store.glob("part-*.parquet")), "no row stored"
+    proc.send_signal(sig)
+    t0 = time.monotonic()
+    _, err = proc.communicate(timeout=60)
+    stopped = time.monotonic() - t0
+    assert proc.returncode == code, err
+    assert stopped < 15, stopped
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("tiltrotor: interrupted: "), err
+    rows = pd.read_parquet(store)
+    assert len(rows) >= 1 and not rows["run"].duplicated().any()
+    assert f"{len(rows)} of 1000000 rows stored" in lines[0]
+
+
+def test_a_closed_stdout_is_not_a_traceback(tmp_path):
+    # G9: `tiltrotor trim --json | head -c 0`
+    r, w = os.pipe()
+    os.close(r)
+    proc = subprocess.run(
+        [sys.executable, "-m", "tiltrotor.cli", "trim", "--json"],
+        stdout=w,
+        stderr=subprocess.PIPE,
+        text=True,
+        timeout=120,
+    )
+    os.close(w)
+    assert "Traceback" not in proc.stderr and proc.stderr.strip() == "", proc.stderr
+    assert proc.returncode == 1

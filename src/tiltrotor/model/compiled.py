@@ -171,14 +171,7 @@ class NativeFunction:
 def compile_native(fun: ca.Function):
     """Compile ``fun`` and return a fast callable (``NativeFunction``, or a numpy-returning
     wrapper of the CasADi function when no compiler exists). Outputs are densified."""
-    ins = [ca.MX.sym(fun.name_in(i), fun.sparsity_in(i)) for i in range(fun.n_in())]
-    dense = ca.Function(
-        fun.name(),
-        ins,
-        [ca.densify(o) for o in fun.call(ins)],
-        fun.name_in(),
-        fun.name_out(),
-    )
+    dense = _densified(fun)
     lib = _compile_library(dense)
     if lib is None:
         return _VMFunction(dense)
@@ -187,6 +180,18 @@ def compile_native(fun: ca.Function):
     except LibraryLoadError as exc:  # in the cache with a valid record, yet not the library
         _discard(lib, exc)
         return NativeFunction(dense, _compile_library(dense, allow_fallback=False))
+
+
+def _densified(fun: ca.Function) -> ca.Function:
+    """``fun`` with dense outputs (what :func:`compile_native` compiles)."""
+    ins = [ca.MX.sym(fun.name_in(i), fun.sparsity_in(i)) for i in range(fun.n_in())]
+    return ca.Function(
+        fun.name(),
+        ins,
+        [ca.densify(o) for o in fun.call(ins)],
+        fun.name_in(),
+        fun.name_out(),
+    )
 
 
 class _VMFunction:
