@@ -2,7 +2,6 @@
 with the results so far; the controllers and the simulator refuse NaN instead of passing it on."""
 
 import json
-import math
 import os
 import signal
 import subprocess
@@ -978,10 +977,9 @@ def test_an_unreachable_scheduler_fails_within_the_connect_timeout():
     ],
 )
 def test_a_factory_that_is_not_a_controller_factory(case, factory, needles, design, plant):
-    from tiltrotor._config import ConfigError
     from tiltrotor.sim.campaign import build_controller
 
-    with pytest.raises(ConfigError) as err:
+    with pytest.raises(ValueError) as err:  # ConfigError, or ConformanceError: exit code 2
         build_controller("mine", factory, plant.params, design, design.config)
     msg = str(err.value)
     assert msg.startswith("controllers.mine.factory: ") and "\n" not in msg
@@ -999,7 +997,7 @@ def test_a_tiny_timeout_marks_the_row_timeout(tmp_path, design):
         task = plan.task(i, "tube", design.key, None)
         row = execute(task, design, plan.params.to_dict(), _METRICS)
         assert row["status"] == "timeout" and "timeout" in row["message"], row
-        assert math.isnan(row["rms_xy"])
+        assert np.isfinite(row["rms_xy"])  # what flew is measured
 
 
 def _symbol_less_library(tmp_path: Path) -> bytes:

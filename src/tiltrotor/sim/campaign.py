@@ -485,10 +485,6 @@ def _controller(task: RunTask, params, design, config):
     return ctl
 
 
-class _BudgetSpent(Exception):
-    """The run's wall-clock budget went on its setup: it times out without flying."""
-
-
 def execute(task: RunTask, design: ControllerDesign, params_table: dict, metric_names) -> dict:
     """Fly one task; always returns its row (a failure is a status, never an exception)."""
     t0 = time.perf_counter()
@@ -505,16 +501,16 @@ def execute(task: RunTask, design: ControllerDesign, params_table: dict, metric_
         scenario = from_table(Scenario, task.scenario)
         config = from_table(ControllerConfig, task.config)
         ctl = _controller(task, params, design, config)
-        budget = task.timeout - (time.perf_counter() - t0)  # setup counts too
-        if budget <= 0:
-            raise _BudgetSpent(
-                f"timeout: {task.timeout:g} s of wall time spent before the flight started"
-            )
+        budget = max(task.timeout - (time.perf_counter() - t0), 0.0)  # setup counts too
         results = run_closed_loop(
             scenario, config, params, controller=ctl, design=design, timeout=budget
         )
-    except _BudgetSpent as exc:
-        status, message = "timeout", str(exc)
+        # the compiled loop checks the budget between chunks: a flight shorter than one chunk
+        # completes even when it overran; it is still a run over its budget
+        spent = time.perf_counter() - t0
+        if spent > task.timeout:
+            status = "timeout"
+            message = f"timeout: {spent:.3g} s of wall time, over the {task.timeout:g} s budget"
     except RunInterrupted:
         raise
     except (LostControl, RunTimeout) as exc:
@@ -882,7 +878,8 @@ def prepare(plan: Plan, log=print) -> Prepared:
 def build_controller(name: str, factory: str, params, design, config):
     """``factory(params, design, config)``, checked: a campaign file's ``factory`` names code
     that runs (like a Python configuration file); what it names must build a controller
-    (:func:`tiltrotor.interfaces.check_controller`), else a ConfigError names the field."""
+    (:func:`tiltrotor.interfaces.check_controller`), else a ConfigError (or, for what is not
+    a controller, a ConformanceError) names the field."""
     from ..interfaces import ConformanceError, check_controller
 
     field_ = f"controllers.{name}.factory"
@@ -899,8 +896,8 @@ def build_controller(name: str, factory: str, params, design, config):
         ) from None
     try:
         check_controller(ctl, design.trim)
-    except ConformanceError as exc:
-        raise ConfigError(
+    except ConformanceError as exc:  # the same kind of error, naming the field
+        raise ConformanceError(
             f"{field_}: {factory!r} did not build a controller ({type(ctl).__name__}: {exc})"
         ) from None
     return ctl
