@@ -420,6 +420,7 @@ _OVERWRITES = [
         "ex/README.md",
         ["--out", "--params"],
     ),
+    ("M1", ["margins", "S.toml", "--out", "S.toml", "--quick"], "S.toml", ["--out", "SCENARIO"]),
     (
         "E1",
         ["envelope", "--params", "envelope.csv", "--out", ".", "--quick"],

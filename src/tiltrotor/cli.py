@@ -495,12 +495,13 @@ def _cmd_margins(args) -> int:
     base = load_scenario(args.scenario)
     config = load_controller_config(args.controller)
     params = load_parameters(args.params)
+    if args.out:  # before the linearisations, so a bad path throws nothing away
+        _refuse_overwrite(_config_inputs(args, base), {"--out": args.out})
+        _check_writable_file(Path(args.out), "--out")
     design, _ = get_design(params, config)
     res = run_margins(base, config, params, design, quick=args.quick, progress=not args.json)
     if args.out:
-        out = Path(args.out)
-        _check_writable_file(out, "--out")
-        out.write_text(_dumps(res, indent=2))
+        Path(args.out).write_text(_dumps(res, indent=2))
     if args.json:
         print(_dumps(res))
         return 0
