@@ -92,6 +92,11 @@ MAX_FLIGHTS = 10_000_000
 #: Tasks in flight per worker: the campaign submits them in this window and stores rows as they
 #: finish, so memory stays flat and Ctrl-C stops within seconds whatever the campaign's size.
 WINDOW_PER_WORKER = 4
+#: Finished rows are written as one Parquet part at least this often [s] (or every
+#: FLUSH_ROWS rows): a kill loses at most this much work, and a long campaign leaves parts of
+#: many rows, not one file per flight.
+FLUSH_SECONDS = 2.0
+FLUSH_ROWS = 1000
 #: Local worker processes at most per core (a larger cluster: --scheduler).
 MAX_WORKERS_PER_CORE = 4
 
@@ -1044,7 +1049,18 @@ def run_campaign(
     stored = n_done
     pending: dict[str, tuple[int, str]] = {}
     futures: dict[str, Any] = {}
+    buffer: list[dict] = []
     interrupted = False
+    st = None
+
+    def flush(target) -> int:
+        """Write the finished rows as one part (taken first: an interruption while writing
+        loses them to --resume, never stores them twice)."""
+        rows = buffer[:]
+        del buffer[:]
+        target.append(rows)
+        return len(rows)
+
     try:
         st = existing or Store.open(store, plan, metric_names, resume)
         if plan.campaign.campaign.trajectories:
@@ -1083,26 +1099,29 @@ def run_campaign(
             from tqdm import tqdm
 
             bar = tqdm(total=total, initial=n_done, unit="run", desc="campaign")
+        last_flush = time.monotonic()
         for batch in running.batches():
-            rows = []
             for fut, result in batch:
                 i, c = pending.pop(fut.key)
                 futures.pop(fut.key, None)
-                if isinstance(result, dict):
-                    rows.append(result)
-                else:  # the worker died running it (Dask retried it) or it was cancelled
-                    rows.append(_lost_row(plan, i, c, metric_names, result))
+                if not isinstance(result, dict):
+                    # the worker died running it (Dask retried it) or it was cancelled
+                    result = _lost_row(plan, i, c, metric_names, result)
+                result["success"] = succeeded(result, plan.campaign.campaign.success)
+                buffer.append(result)
                 submit_next()
-            for r in rows:
-                r["success"] = succeeded(r, plan.campaign.campaign.success)
-            st.append(rows)
-            stored += len(rows)
             if bar is not None:
-                bar.update(len(rows))
+                bar.update(len(batch))
+            if len(buffer) >= FLUSH_ROWS or time.monotonic() - last_flush >= FLUSH_SECONDS:
+                stored += flush(st)
+                last_flush = time.monotonic()
+        stored += flush(st)
         t_end = time.perf_counter()
         st.compact()  # one file per campaign rather than one per batch
     except KeyboardInterrupt:
         interrupted = True
+        if st is not None:
+            stored += flush(st)  # the rows that finished before the interruption
         raise CampaignInterrupted(stored, total) from None
     finally:
         if bar is not None:
