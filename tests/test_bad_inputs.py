@@ -1128,3 +1128,26 @@ def test_a_closed_stdout_is_not_a_traceback(tmp_path):
     os.close(w)
     assert "Traceback" not in proc.stderr and proc.stderr.strip() == "", proc.stderr
     assert proc.returncode == 1
+
+
+def test_an_interrupted_cluster_start_finishes_then_is_closed():
+    # SIGTERM during the LocalCluster's start left worker processes that hung the exit
+    from tiltrotor.sim.campaign import _uninterrupted
+
+    undone = []
+
+    def interrupt(signum, frame):
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGALRM, interrupt)
+    try:
+        signal.setitimer(signal.ITIMER_REAL, 0.2)
+        t0 = time.perf_counter()
+        with pytest.raises(KeyboardInterrupt):
+            _uninterrupted(lambda: (time.sleep(1.0), "cluster")[1], undone.append)
+        assert time.perf_counter() - t0 >= 1.0  # the start ran to its end ...
+        assert undone == ["cluster"]  # ... and what it made was closed
+        assert _uninterrupted(lambda: "again", undone.append) == "again"
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        signal.signal(signal.SIGALRM, previous)

@@ -981,14 +981,51 @@ def _cluster(workers: int | None, scheduler: str | None, connect_timeout: float 
 
     n = workers or os.cpu_count() or 1
     dashboard = ":0" if importlib.util.find_spec("bokeh") else None
-    cluster = LocalCluster(
-        n_workers=n,
-        threads_per_worker=1,
-        processes=True,
-        dashboard_address=dashboard,
-        silence_logs=logging.ERROR,
-    )
-    return Client(cluster), cluster
+
+    def start():
+        cluster = LocalCluster(
+            n_workers=n,
+            threads_per_worker=1,
+            processes=True,
+            dashboard_address=dashboard,
+            silence_logs=logging.ERROR,
+        )
+        return Client(cluster), cluster
+
+    return _uninterrupted(start, lambda made: _shut_down(made[0], made[1], [], quiet=True))
+
+
+def _uninterrupted(make, undo):
+    """``make()`` run to its end even when Ctrl-C (or the CLI's SIGTERM) arrives meanwhile: a
+    cluster interrupted half-started leaves worker processes that keep the interpreter from
+    exiting. It runs in a helper thread; an interruption is re-raised once it is done, after
+    ``undo(result)``."""
+    import threading
+
+    box: dict = {}
+    done = threading.Event()  # not Thread.join: an interrupted join can report a live thread dead
+
+    def target():
+        try:
+            box["value"] = make()
+        except BaseException as exc:  # noqa: BLE001 - handed to the caller
+            box["error"] = exc
+        finally:
+            done.set()
+
+    threading.Thread(target=target, name="tiltrotor-cluster-start", daemon=True).start()
+    interrupted = None
+    while not done.is_set():
+        try:
+            done.wait(0.1)
+        except KeyboardInterrupt as exc:  # wait for the start to finish, then stop it
+            interrupted = exc
+    if "error" in box:
+        raise box["error"]
+    if interrupted is not None:
+        undo(box["value"])
+        raise interrupted
+    return box["value"]
 
 
 def run_campaign(
@@ -1043,7 +1080,7 @@ def run_campaign(
         return read_store(store)
     todo = ((i, c) for i in range(plan.n_runs) for c in names if (i, c) not in done)
     t_prepared = time.perf_counter()
-    client, cluster = _cluster(workers, scheduler, connect_timeout)  # then the store is written
+    client = cluster = None
     t_cluster = time.perf_counter()
     bar = None
     stored = n_done
@@ -1062,6 +1099,8 @@ def run_campaign(
         return len(rows)
 
     try:
+        client, cluster = _cluster(workers, scheduler, connect_timeout)  # then the store
+        t_cluster = time.perf_counter()
         st = existing or Store.open(store, plan, metric_names, resume)
         if plan.campaign.campaign.trajectories:
             (store / TRAJECTORIES).mkdir(exist_ok=True)
@@ -1126,7 +1165,8 @@ def run_campaign(
     finally:
         if bar is not None:
             bar.close()
-        _shut_down(client, cluster, list(futures.values()), quiet=interrupted)
+        if client is not None:
+            _shut_down(client, cluster, list(futures.values()), quiet=interrupted)
     df = read_store(store)
     df.attrs["timing"] = {
         "prepare_seconds": t_prepared - t_start,
