@@ -1108,7 +1108,8 @@ def test_a_huge_campaign_starts_at_once_and_stops_within_seconds(tmp_path, desig
     assert proc.returncode == code, err
     assert stopped < 15, stopped
     lines = err.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("tiltrotor: interrupted: "), err
+    word = " by SIGTERM" if sig == signal.SIGTERM else ""
+    assert len(lines) == 1 and lines[0].startswith(f"tiltrotor: interrupted{word}: "), err
     rows = pd.read_parquet(store)
     assert len(rows) >= 1 and not rows["run"].duplicated().any()
     assert f"{len(rows)} of 1000000 rows stored" in lines[0]

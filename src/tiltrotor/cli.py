@@ -567,7 +567,8 @@ def _execute_campaign(args, plan, store):
             progress=not args.quiet,
         )
     except CampaignInterrupted as exc:
-        print(f"tiltrotor: {exc}{_interrupt_word()}", file=sys.stderr)
+        text = str(exc).replace("interrupted:", f"interrupted{_interrupt_word()}:", 1)
+        print(f"tiltrotor: {text}", file=sys.stderr)
         return None
 
 
