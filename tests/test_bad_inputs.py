@@ -421,6 +421,13 @@ _OVERWRITES = [
         ["--out", "--params"],
     ),
     ("M1", ["margins", "S.toml", "--out", "S.toml", "--quick"], "S.toml", ["--out", "SCENARIO"]),
+    ("D1", ["describe", "S.toml", "--plot", "S.toml"], "S.toml", ["--plot", "SCENARIO"]),
+    (
+        "X1",
+        ["export-mjcf", "--params", "P.toml", "--out", "P.toml"],
+        "P.toml",
+        ["--out", "--params"],
+    ),
     (
         "E1",
         ["envelope", "--params", "envelope.csv", "--out", ".", "--quick"],

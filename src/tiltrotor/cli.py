@@ -163,6 +163,27 @@ def _cmd_run(args) -> int:
     return 0
 
 
+def _cmd_describe(args) -> int:
+    """What a scenario asks of the vehicle: duration, peaks, waypoint times, disturbances."""
+    from .control.config import load_controller_config
+    from .model import load_parameters
+    from .sim.describe import describe_scenario, format_description
+    from .sim.scenario import load_scenario
+
+    scenario = load_scenario(args.scenario)
+    scenario.check_timing(load_controller_config().inner.Ts)  # what `run` refuses, refused here
+    if args.plot:
+        _refuse_overwrite(_config_inputs(args, scenario), {"--plot": args.plot})
+        _check_writable_file(Path(args.plot), "--plot")
+    desc = describe_scenario(scenario, load_parameters(args.params))
+    print(_dumps(desc) if args.json else format_description(desc))
+    if args.plot:
+        from .plots.trajectory import plot_trajectory
+
+        print(f"figure: {plot_trajectory(scenario, args.plot)}", file=sys.stderr)
+    return 0
+
+
 def _cmd_export_c(args) -> int:
     """Export the cascade as C; with ``--check`` build it and print ``make check``'s JSON."""
     from ._config import ConfigError, from_table
@@ -206,6 +227,21 @@ def _cmd_export_c(args) -> int:
     if args.check:
         report, _ = run_check(out)
         print(_dumps(report))
+    return 0
+
+
+def _cmd_export_mjcf(args) -> int:
+    """The vehicle as MuJoCo MJCF (physical force model), joints in our q order."""
+    from .model import load_parameters
+    from .model.mjcf import write_mjcf
+
+    params = load_parameters(args.params)
+    out = Path(args.out)
+    _refuse_overwrite(_config_inputs(args), {"--out": out})
+    _check_writable_file(out, "--out")
+    write_mjcf(params, out, timestep=args.dt)
+    note = "" if params.forces == "physical" else " (the file says paper: MJCF is physical)"
+    print(f"wrote {out}: physical force model{note}; qpos = q[[0, 1, 2, 5, 4, 3, 6, 7, 9, 8]]")
     return 0
 
 
@@ -518,6 +554,11 @@ def _cmd_margins(args) -> int:
             f"{r['point']['name']:<30} {r['spectral_radius']:6.3f} "
             f"{r['sensor_delay_margin'] * 1e3:9.1f} {loops}  {mark}"
         )
+    for r in res["points"]:
+        groups = r.get("sensor_delay_margin_by_group")
+        if groups:
+            parts = ", ".join(f"{g} {v * 1e3:.0f}" for g, v in groups.items())
+            print(f"{r['point']['name']}: sensor delay margin [ms] with one group delayed: {parts}")
     t = res["targets"]
     print(
         f"targets: delay margin >= {t['delay_margin'] * 1e3:g} ms; disk margins loop at a time >= "
@@ -643,6 +684,15 @@ def _cmd_animate(args) -> int:
     out = Path(args.out) if args.out else Path(args.results).with_name("flight.mp4")
     _refuse_overwrite({"RESULTS": args.results}, {"--out": out})
     _check_writable_file(out, "--out")
+    if args.renderer == "mujoco":
+        from .plots.mujoco_video import mujoco_animate, mujoco_renderer_problem
+
+        problem = mujoco_renderer_problem()
+        if problem is None:
+            info = mujoco_animate(res, out, fps=args.fps, speed=args.speed)
+            print(f"wrote {info['path']} ({info['frames']} MuJoCo frames at {info['fps']:g} fps)")
+            return 0
+        print(f"MuJoCo rendering unavailable ({problem}): rendering with matplotlib")
     info = animate(
         res, out, fps=args.fps, speed=args.speed, follow=args.follow, progress=not args.quiet
     )
@@ -743,6 +793,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.set_defaults(func=_cmd_run)
 
+    p = sub.add_parser("describe", help="a scenario's duration, peaks, waypoint times, gusts")
+    p.add_argument("scenario", nargs="?", default=None, help="TOML or shipped name (paper)")
+    p.add_argument("--params", default=None, help="plant TOML, for the rope (default: paper)")
+    p.add_argument("--plot", default=None, help="also draw the path and speed to this file")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=_cmd_describe)
+
     p = sub.add_parser("export-c", help="the designed cascade as a dependency-free C99 library")
     p.add_argument("--controller", default=None, help="controller TOML (default: shipped)")
     p.add_argument("--params", default=None, help="vehicle TOML (default: the paper's)")
@@ -801,7 +858,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--speed", type=float, default=1.0, help="flight seconds per video second")
     p.add_argument("--follow", action="store_true", help="chase camera")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument(
+        "--renderer",
+        choices=("matplotlib", "mujoco"),
+        default="matplotlib",
+        help="mujoco: MuJoCo's offscreen renderer (MUJOCO_GL=egl or osmesa) where available",
+    )
     p.set_defaults(func=_cmd_animate)
+
+    p = sub.add_parser("export-mjcf", help="the vehicle as MuJoCo MJCF (physical force model)")
+    p.add_argument("--params", default=None, help="vehicle TOML (default: the paper's)")
+    p.add_argument("--out", required=True, help="MJCF file to write, e.g. vehicle.xml")
+    p.add_argument("--dt", type=float, default=1e-3, help="MuJoCo RK4 timestep [s]")
+    p.set_defaults(func=_cmd_export_mjcf)
 
     p = sub.add_parser("report", help="self-contained interactive HTML report of a results file")
     _results_argument(p)

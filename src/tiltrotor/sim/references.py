@@ -3,9 +3,14 @@
 Flight references follow :class:`tiltrotor.interfaces.Reference`: ``ref(t)`` -> (4, 5), rows x, y,
 z [m] and psi [rad], columns the value and its four time derivatives, and ``ref.duration`` [s].
 The built-ins (chosen by ``[trajectory] type`` through :func:`make_reference`) are the paper's
-``square``, ``hover``, and paths flown rest to rest with a C4 speed profile: ``circle``,
-``helix`` and ``lemniscate``. Their yaw is ``head-on`` (along the path tangent, as the paper),
+``square``, ``hover``, paths flown rest to rest with a C4 speed profile (``circle``, ``helix``
+and ``lemniscate``), minimum-snap ``waypoints`` and a ``csv`` file. Their yaw is ``head-on``,
 ``fixed`` or ``look-at`` a point, with exact derivatives from :mod:`tiltrotor.sim.jets`.
+
+Every built-in has a vectorised :meth:`ReferenceBase.sample` (many times at once, what the
+compiled loop asks for) and ``ref(t)`` is ``sample([t])[0]``, so the two agree exactly.
+:func:`reference_peaks` measures speed, acceleration, jerk and yaw rate, which
+:func:`check_limits` holds against the trajectory's own settings when a scenario loads.
 """
 
 from __future__ import annotations
@@ -13,8 +18,11 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import scipy.sparse
+import scipy.sparse.linalg
 
-from ..control.shaping import _S, smooth_step
+from .._config import ConfigError
+from ..control.shaping import _C, _S, smooth_step
 from . import jets
 
 __all__ = [
@@ -27,8 +35,24 @@ __all__ = [
     "SpeedProfile",
     "Circle",
     "Lemniscate",
+    "WaypointsReference",
+    "CsvReference",
     "make_reference",
+    "reference_peaks",
+    "check_limits",
+    "MAX_DURATION",
 ]
+
+#: Longest run [s] (and longest reference that is built): one hour.
+MAX_DURATION = 3600.0
+#: Largest |d^k S / d tau^k| of the smooth step S on [0, 1], k = 0..4 (2.46, 9.37, 78.75, 622.5).
+_KAPPA = np.array(
+    [1.0] + [float(np.abs(_S.deriv(k)(np.linspace(0, 1, 20001))).max()) for k in range(1, 5)]
+)
+#: Sampling step of the unwrapping tables and of the limit checks [s].
+_DT_TABLE = 0.01
+#: A look-at point closer than this to the path is refused [m].
+LOOK_AT_CLEARANCE = 0.05
 
 
 class StepReference:
@@ -49,9 +73,47 @@ class StepReference:
         return out
 
 
+def _step_polynomial(r: int) -> np.polynomial.Polynomial:
+    """The smooth step whose derivatives 1..r vanish at both ends (degree 2 r + 1):
+    tau^(r+1) sum_k C(r+k, k) (1 - tau)^k. r = 4 is :func:`smooth_step`."""
+    P = np.polynomial.Polynomial
+    one_minus = P([1.0, -1.0])
+    return P.basis(r + 1) * sum(math.comb(r + k, k) * one_minus**k for k in range(r + 1))
+
+
+#: The yaw's holds and blends use the C6 step: the 5th derivative of the reference stays
+#: continuous there too, so finite differences of the 4th (``check_reference``) see no jump.
+_S6 = _step_polynomial(6)
+_C6 = np.zeros((5, 14))
+for _k in range(5):
+    _c6 = _S6.deriv(_k).coef
+    _C6[_k, : _c6.size] = _c6
+_KAPPA6 = np.array(
+    [1.0] + [float(np.abs(_S6.deriv(k)(np.linspace(0, 1, 20001))).max()) for k in range(1, 5)]
+)
+
+
+def _steps(t: np.ndarray, t0: float, duration: float, smooth: int = 4) -> np.ndarray:
+    """:func:`smooth_step` (``smooth = 4``, or the C6 step with ``smooth = 6``) at many times
+    ``t`` (m,) (any times, also before and after the transition), shape (m, 5)."""
+    t = np.asarray(t, dtype=float)
+    with np.errstate(invalid="ignore"):
+        tau = (t - t0) / duration
+    inside = (tau > 0) & (tau < 1)
+    out = np.zeros((t.size, 5))
+    out[tau >= 1, 0] = 1.0
+    if inside.any():
+        C = _C if smooth == 4 else _C6
+        powers = tau[inside, None] ** np.arange(C.shape[1])
+        # not a matrix product (BLAS sums in an order that depends on the batch): the same bits
+        # for one time as for many
+        out[inside] = (powers[:, None, :] * C).sum(axis=-1) / duration ** np.arange(5)
+    return out
+
+
 class ReferenceBase:
     """Helpers shared by the built-in references (a user's reference needs only ``__call__`` and
-    ``duration``)."""
+    ``duration``). A subclass defines :meth:`sample` (vectorised) and ``__call__`` follows."""
 
     duration: float = 0.0
 
@@ -60,34 +122,12 @@ class ReferenceBase:
         per chunk); a loop over ``__call__`` unless a subclass has a vectorised form."""
         return np.array([self(float(t)) for t in np.asarray(times, dtype=float)])
 
+    def __call__(self, t: float) -> np.ndarray:
+        return self.sample(np.array([float(t)]))[0]
+
     def planar(self, t: float) -> np.ndarray:
         """[x, dx, d2x], [y, dy, d2y] at t, shape (2, 3)."""
         return self(t)[0:2, 0:3]
-
-    # yaw helpers of the references that have yaw, yaw_value, look_at, _position_jet, _yaw_jet
-    def _fixed_or_look_at(self, t: float) -> np.ndarray:
-        if self.yaw == "fixed":
-            out = np.zeros(5)
-            out[0] = self.yaw_value
-            return out
-        p = self._position_jet(t)
-        dx, dy = -p[0], -p[1]
-        dx[0] += self.look_at[0]
-        dy[0] += self.look_at[1]
-        return jets.atan2(dy, dx)
-
-    def _init_yaw_table(self, dt: float = 0.01) -> None:
-        """The yaw must be continuous: a table of the unwrapped yaw picks atan2's branch."""
-        self._dt_tab = dt
-        n_tab = max(2, int(np.ceil(self.duration / dt)) + 1)
-        raw = [self._yaw_jet(min(k * dt, self.duration))[0] for k in range(n_tab)]
-        self._yaw_tab = np.unwrap(raw)
-
-    def _unwrapped_yaw(self, t: float) -> np.ndarray:
-        yaw = self._yaw_jet(t)
-        k = min(int(round(t / self._dt_tab)), self._yaw_tab.size - 1)
-        yaw[0] += 2 * math.pi * round((self._yaw_tab[k] - yaw[0]) / (2 * math.pi))
-        return yaw
 
 
 class SquareReference(ReferenceBase):
@@ -206,7 +246,8 @@ class SpeedProfile:
 
     The speed rises from 0 to ``speed`` over ``ramp`` seconds (C4 smooth step) from ``start``,
     cruises, and falls back to 0 so that the path ends at rest. ``jet(t)`` returns s and its four
-    time derivatives (s in the path's own unit: m for circles, rad for the lemniscate).
+    time derivatives (s in the path's own unit: m for circles, rad for the lemniscate);
+    ``jets(times)`` the same at many times, shape (m, 5).
     """
 
     def __init__(self, length: float, speed: float, ramp: float, start: float = 0.0):
@@ -216,62 +257,115 @@ class SpeedProfile:
         self.t_down = start + length / speed  # the ramp-down starts here
         self.end = self.t_down + ramp
 
-    def _integral(self, t: float, t0: float) -> float:
+    def _integrals(self, t: np.ndarray, t0: float) -> np.ndarray:
         tau = (t - t0) / self.ramp
-        if tau <= 0:
-            return 0.0
-        if tau >= 1:
-            return _I_END + (tau - 1.0)
-        return float(_I(tau))
+        inner = _I(np.clip(tau, 0.0, 1.0))
+        return np.where(tau <= 0, 0.0, np.where(tau >= 1, _I_END + (tau - 1.0), inner))
+
+    def jets(self, times) -> np.ndarray:
+        t = np.asarray(times, dtype=float).ravel()
+        v, T = self.speed, self.ramp
+        out = np.empty((t.size, 5))
+        out[:, 0] = v * T * (self._integrals(t, self.start) - self._integrals(t, self.t_down))
+        out[:, 1:] = v * (_steps(t, self.start, T)[:, :4] - _steps(t, self.t_down, T)[:, :4])
+        return out
 
     def jet(self, t: float) -> np.ndarray:
-        v, T = self.speed, self.ramp
-        out = np.zeros(5)
-        out[0] = v * T * (self._integral(t, self.start) - self._integral(t, self.t_down))
-        out[1:] = v * (smooth_step(t, self.start, T, 4) - smooth_step(t, self.t_down, T, 4))
-        return out
+        return self.jets(np.array([float(t)]))[0]
 
 
 class Circle:
     """Circle of ``radius`` [m] about ``center`` (x, y, z) [m], flown counter-clockwise
     (``direction`` = 1) or clockwise (-1) from the angle ``phase`` [rad]; ``climb`` [m] per lap
-    makes it a helix. ``jet(s, n)`` -> (3, n+1): position and its derivatives in arc length s."""
+    makes it a helix. ``jets(s, n)`` -> (m, 3, n+1): position and its derivatives in the
+    horizontal arc length s (m,) [m]; ``jet(s, n)`` -> (3, n+1) at one s."""
 
     def __init__(self, center, radius, phase=0.0, direction=1, climb=0.0):
         self.c = np.asarray(center, dtype=float)
         self.r, self.phase, self.sigma = float(radius), float(phase), float(direction)
         self.climb_per_m = float(climb) / (2 * math.pi * self.r)
+        self.peak_ds = 1.0  # largest horizontal |dp/ds|
 
-    def jet(self, s: float, n: int = 5) -> np.ndarray:
+    def jets(self, s, n: int = 5) -> np.ndarray:
+        s = np.asarray(s, dtype=float).ravel()
         a = self.phase + self.sigma * s / self.r
         w = self.sigma / self.r
-        out = np.zeros((3, n + 1))
+        out = np.zeros((s.size, 3, n + 1))
         for k in range(n + 1):  # d^k/ds^k of r cos(a), r sin(a) with da/ds = w
-            out[0, k] = self.r * w**k * math.cos(a + k * math.pi / 2)
-            out[1, k] = self.r * w**k * math.sin(a + k * math.pi / 2)
-        out[0, 0] += self.c[0]
-        out[1, 0] += self.c[1]
-        out[2, 0] = self.c[2] + self.climb_per_m * s
+            out[:, 0, k] = self.r * w**k * np.cos(a + k * math.pi / 2)
+            out[:, 1, k] = self.r * w**k * np.sin(a + k * math.pi / 2)
+        out[:, 0, 0] += self.c[0]
+        out[:, 1, 0] += self.c[1]
+        out[:, 2, 0] = self.c[2] + self.climb_per_m * s
         if n >= 1:
-            out[2, 1] = self.climb_per_m
+            out[:, 2, 1] = self.climb_per_m
         return out
+
+    def jet(self, s: float, n: int = 5) -> np.ndarray:
+        return self.jets(np.array([float(s)]), n)[0]
 
 
 class Lemniscate:
     """Figure eight (lemniscate of Gerono) of ``width`` x ``height`` [m] about ``center``:
-    x = (w/2) sin(s), y = (h/2) sin(2 s), s in rad. ``jet(s, n)`` as :class:`Circle`."""
+    x = (w/2) sin(s), y = (h/2) sin(2 s), s in rad. ``jets``/``jet`` as :class:`Circle`."""
 
     def __init__(self, center, width, height):
         self.c = np.asarray(center, dtype=float)
         self.a, self.b = width / 2.0, height / 2.0
+        s = np.linspace(0.0, 2 * math.pi, 4001)
+        #: largest |dp/ds| [m/rad]: cruise speed = peak_ds x the angular rate
+        self.peak_ds = float(np.hypot(self.a * np.cos(s), 2 * self.b * np.cos(2 * s)).max())
+
+    def jets(self, s, n: int = 5) -> np.ndarray:
+        s = np.asarray(s, dtype=float).ravel()
+        out = np.zeros((s.size, 3, n + 1))
+        for k in range(n + 1):
+            out[:, 0, k] = self.a * np.sin(s + k * math.pi / 2)
+            out[:, 1, k] = self.b * 2.0**k * np.sin(2 * s + k * math.pi / 2)
+        out[:, :, 0] += self.c
+        return out
 
     def jet(self, s: float, n: int = 5) -> np.ndarray:
-        out = np.zeros((3, n + 1))
-        for k in range(n + 1):
-            out[0, k] = self.a * math.sin(s + k * math.pi / 2)
-            out[1, k] = self.b * 2.0**k * math.sin(2 * s + k * math.pi / 2)
-        out[:, 0] += self.c
-        return out
+        return self.jets(np.array([float(s)]), n)[0]
+
+
+class _Unwrap:
+    """A continuous branch for a yaw computed with atan2: a table of the unwrapped value at
+    ``times`` (every 10 ms), interpolated, picks the multiple of 2 pi at any time (the table
+    moves by far less than pi between its nodes while the yaw rate stays below 300 rad/s)."""
+
+    def __init__(self, times: np.ndarray, raw: np.ndarray):
+        self.times, self.values = np.asarray(times, float), np.unwrap(np.asarray(raw, float))
+
+    def __call__(self, t: np.ndarray, yaw: np.ndarray) -> np.ndarray:
+        ref = np.interp(t, self.times, self.values)
+        yaw = yaw.copy()
+        yaw[:, 0] += 2 * math.pi * np.round((ref - yaw[:, 0]) / (2 * math.pi))
+        return yaw
+
+
+def _grid(t0: float, t1: float) -> np.ndarray:
+    n = max(2, int(math.ceil((t1 - t0) / _DT_TABLE)) + 1)
+    return np.linspace(t0, t1, n)
+
+
+def _look_at_yaw(position: np.ndarray, point: np.ndarray) -> np.ndarray:
+    """Jets (m, 5) of the yaw facing ``point`` (2,) from positions (m, 3, 5)."""
+    dx, dy = -position[:, 0], -position[:, 1]
+    dx[:, 0] += point[0]
+    dy[:, 0] += point[1]
+    return jets.atan2(dy, dx)
+
+
+def _refuse_look_at_on_path(times, position, point) -> None:
+    d = np.hypot(position[:, 0, 0] - point[0], position[:, 1, 0] - point[1])
+    k = int(np.argmin(d))
+    if d[k] < LOOK_AT_CLEARANCE:
+        raise ConfigError(
+            f"trajectory.look_at: the point ({point[0]:g}, {point[1]:g}) is on the path "
+            f"({d[k]:.3f} m from it at t = {times[k]:.2f} s), where the yaw facing it is not "
+            f"defined; choose a point at least {LOOK_AT_CLEARANCE:g} m from the path"
+        )
 
 
 class PathReference(ReferenceBase):
@@ -279,14 +373,16 @@ class PathReference(ReferenceBase):
 
     Parameters
     ----------
-    path : object with ``jet(s, n)`` -> (3, n+1)
+    path : object with ``jets(s, n)`` -> (m, 3, n+1)
     profile : SpeedProfile
     yaw : {"head-on", "fixed", "look-at"}
-        ``head-on`` faces along the path tangent (defined at rest too, unlike the velocity).
+        ``head-on`` faces along the horizontal path tangent dp/ds (defined at rest too, unlike
+        the velocity).
     yaw_value : float
         The yaw of ``fixed`` [rad].
     look_at : (2,) array_like
-        The point that ``look-at`` faces [m].
+        The point that ``look-at`` faces [m]; refused if the path passes within
+        ``LOOK_AT_CLEARANCE`` of it.
     hold : float
         Seconds of hover at the end (the reference's ``duration`` includes them).
     """
@@ -305,24 +401,34 @@ class PathReference(ReferenceBase):
         self.path, self.profile, self.yaw = path, profile, yaw
         self.yaw_value, self.look_at = float(yaw_value), np.asarray(look_at, dtype=float)
         self.duration = profile.end + hold
-        self._init_yaw_table()
+        self._unwrap = None
+        if yaw != "fixed":
+            grid = _grid(0.0, self.duration)
+            raw = self._raw(grid)
+            if yaw == "look-at":
+                _refuse_look_at_on_path(grid, raw, self.look_at)
+            self._unwrap = _Unwrap(grid, raw[:, 3, 0])
 
-    def _position_jet(self, t: float) -> np.ndarray:
-        s = self.profile.jet(t)
-        return jets.compose(self.path.jet(s[0], 4), s)
+    def _raw(self, t: np.ndarray) -> np.ndarray:
+        """Position jets and the yaw on atan2's principal branch, shape (m, 4, 5)."""
+        s = self.profile.jets(t)
+        out = np.zeros((t.size, 4, 5))
+        out[:, 0:3] = jets.compose(self.path.jets(s[:, 0], 4), s[:, None, :])
+        if self.yaw == "head-on":
+            tangent = self.path.jets(s[:, 0], 5)[:, :, 1:]  # dp/ds and four s-derivatives
+            out[:, 3] = jets.compose(jets.atan2(tangent[:, 1], tangent[:, 0]), s)
+        elif self.yaw == "look-at":
+            out[:, 3] = _look_at_yaw(out[:, 0:3], self.look_at)
+        else:
+            out[:, 3, 0] = self.yaw_value
+        return out
 
-    def _yaw_jet(self, t: float) -> np.ndarray:
-        if self.yaw != "head-on":
-            return self._fixed_or_look_at(t)
-        s = self.profile.jet(t)
-        tangent = self.path.jet(s[0], 5)[:, 1:]  # dp/ds and its four s-derivatives
-        return jets.compose(jets.atan2(tangent[1], tangent[0]), s)
-
-    def __call__(self, t: float) -> np.ndarray:
-        t = min(max(float(t), 0.0), self.duration)
-        out = np.zeros((4, 5))
-        out[0:3] = self._position_jet(t)
-        out[3] = self._unwrapped_yaw(t)
+    def sample(self, times) -> np.ndarray:
+        """The reference at many times (m,), shape (m, 4, 5) (clamped to [0, duration])."""
+        t = np.clip(np.asarray(times, dtype=float).ravel(), 0.0, self.duration)
+        out = self._raw(t)
+        if self._unwrap is not None:
+            out[:, 3] = self._unwrap(t, out[:, 3])
         return out
 
 
@@ -333,9 +439,18 @@ def _circle(cfg):
     return PathReference(path, prof, cfg.yaw, cfg.yaw_value, cfg.look_at, cfg.hold)
 
 
+def lemniscate_rate(cfg) -> float:
+    """Angular rate [rad/s] of the figure eight at cruise: from ``period`` [s per loop], or
+    from ``speed`` [m/s], the peak speed along the path."""
+    if getattr(cfg, "speed", 0.0) > 0:
+        path = Lemniscate((0.0, 0.0, 0.0), cfg.width, cfg.height)
+        return cfg.speed / path.peak_ds
+    return 2 * math.pi / cfg.period
+
+
 def _lemniscate(cfg):
     path = Lemniscate((cfg.center[0], cfg.center[1], cfg.altitude), cfg.width, cfg.height)
-    prof = SpeedProfile(cfg.laps * 2 * math.pi, 2 * math.pi / cfg.period, cfg.ramp, cfg.start)
+    prof = SpeedProfile(cfg.laps * 2 * math.pi, lemniscate_rate(cfg), cfg.ramp, cfg.start)
     return PathReference(path, prof, cfg.yaw, cfg.yaw_value, cfg.look_at, cfg.hold)
 
 
@@ -353,200 +468,609 @@ def make_reference(cfg):
     return _REFERENCES[cfg.type](cfg)
 
 
-def _minsnap_axis(points: np.ndarray, durations: np.ndarray) -> np.ndarray:
-    """Minimum-snap degree-9 polynomials through ``points`` (m+1,) with segment ``durations``
-    (m,): C4 at the interior waypoints, at rest (derivatives 1-4 zero) at both ends, minimising
-    the integral of the squared 4th derivative. Returns the coefficients (m, 10) in the
-    normalised time tau = (t - t_i) / T_i of each segment (powers 0..9)."""
-    m = durations.size
+def _deriv_row(order: int, tau: float, T: float) -> np.ndarray:
+    """d^order/dt^order of sum_k c_k tau^k at tau, as a row over c_0..c_9 (tau = t / T)."""
+    row = np.zeros(10)
+    for j in range(order, 10):
+        row[j] = math.perm(j, order) * tau ** (j - order) / T**order
+    return row
+
+
+#: _deriv_row(order, tau, 1) for order 0..4 and tau 0, 1 (a row is this / T^order)
+_ROWS = np.array([[_deriv_row(o, tau, 1.0) for tau in (0.0, 1.0)] for o in range(7)])
+_C4 = np.array([math.perm(j, 4) if j >= 4 else 0.0 for j in range(10)])
+_E = np.add.outer(np.arange(10), np.arange(10)) - 7.0
+with np.errstate(divide="ignore", invalid="ignore"):
+    #: int_0^1 (d4p/dtau4)^2 dtau as a quadratic form on the coefficients of one segment
+    _QSNAP = np.where(_E >= 0, np.outer(_C4, _C4) / (_E + 1.0), 0.0)
+
+
+def _minsnap(points: np.ndarray, durations: np.ndarray, gradient: bool = False):
+    """Minimum-snap degree-9 polynomials through ``points`` (m+1, d) with segment
+    ``durations`` (m,): C6 at the interior points, at rest (derivatives 1-4 zero) at both ends,
+    minimising the integral of the squared 4th derivative (summed over the d axes).
+
+    Returns
+    -------
+    coef : ndarray, shape (m, d, 10)
+        Coefficients in the normalised time tau = (t - t_i) / T_i of each segment (powers 0..9).
+    cost : float
+        The snap cost.
+    grad : ndarray, shape (m,), only with ``gradient``
+        d cost / d T_i (envelope theorem on the KKT system: c' dQ/dT c + 2 nu' dA/dT c).
+    """
+    P = np.asarray(points, dtype=float).reshape(len(points), -1)
+    T = np.asarray(durations, dtype=float)
+    m, d = T.size, P.shape[1]
     n = 10 * m
-    k = np.arange(10)
+    rows, rhs, orders, blocks = [], [], [], []
 
-    def deriv_row(order: int, tau: float, T: float) -> np.ndarray:
-        # d^order/dt^order of sum c_k tau^k at tau
-        row = np.zeros(10)
-        for j in range(order, 10):
-            row[j] = math.perm(j, order) * tau ** (j - order) / T**order
-        return row
+    def add(entries, order, value):
+        row = np.zeros(n)
+        for i, tau, sign in entries:
+            row[10 * i : 10 * i + 10] += sign * _ROWS[order, int(tau)] / T[i] ** order
+        rows.append(row)
+        rhs.append(value)
+        orders.append(order)
+        blocks.append([i for i, _, _ in entries])
 
-    A, b = [], []
-    for i, T in enumerate(durations):
-        for tau, value in ((0.0, points[i]), (1.0, points[i + 1])):
-            row = np.zeros(n)
-            row[10 * i : 10 * i + 10] = deriv_row(0, tau, T)
-            A.append(row)
-            b.append(value)
-    for order in range(1, 5):
-        for i, tau in ((0, 0.0), (m - 1, 1.0)):  # rest at both ends
-            row = np.zeros(n)
-            row[10 * i : 10 * i + 10] = deriv_row(order, tau, durations[i])
-            A.append(row)
-            b.append(0.0)
-        for i in range(m - 1):  # C4 at the interior waypoints
-            row = np.zeros(n)
-            row[10 * i : 10 * i + 10] = deriv_row(order, 1.0, durations[i])
-            row[10 * i + 10 : 10 * i + 20] = -deriv_row(order, 0.0, durations[i + 1])
-            A.append(row)
-            b.append(0.0)
-    A, b = np.array(A), np.array(b)
+    zero = np.zeros(d)
+    for i in range(m):
+        add([(i, 0.0, 1.0)], 0, P[i])
+        add([(i, 1.0, 1.0)], 0, P[i + 1])
+    for order in range(1, 7):
+        if order <= 4:  # at rest at both ends
+            add([(0, 0.0, 1.0)], order, zero)
+            add([(m - 1, 1.0, 1.0)], order, zero)
+        # continuous at the interior points up to the 6th derivative: the head-on yaw, which
+        # takes one more derivative of the velocity, stays C4 (and C5) across them
+        for i in range(m - 1):
+            add([(i, 1.0, 1.0), (i + 1, 0.0, -1.0)], order, zero)
+    A, b = np.array(rows), np.array(rhs)
     Q = np.zeros((n, n))
-    for i, T in enumerate(durations):
-        # integral over the segment of (d4p/dt4)^2 = T^-7 int_0^1 (d4p/dtau4)^2 dtau
-        c4 = np.array([math.perm(j, 4) if j >= 4 else 0.0 for j in k])
-        e = np.add.outer(k, k) - 7.0
-        with np.errstate(divide="ignore", invalid="ignore"):
-            block = np.where(e >= 0, np.outer(c4, c4) / (e + 1.0), 0.0)
-        Q[10 * i : 10 * i + 10, 10 * i : 10 * i + 10] = block / T**7
-    kkt = np.block([[Q, A.T], [A, np.zeros((A.shape[0], A.shape[0]))]])
-    sol = np.linalg.lstsq(kkt, np.concatenate([np.zeros(n), b]), rcond=None)[0]
-    return sol[:n].reshape(m, 10)
+    for i in range(m):
+        Q[10 * i : 10 * i + 10, 10 * i : 10 * i + 10] = _QSNAP / T[i] ** 7
+    nc = A.shape[0]
+    full = np.concatenate([np.zeros((n, d)), b])
+    # sparse LU: the KKT matrix is block-banded, and a dense solve is slowed down by BLAS
+    # threads on a busy machine (20x at 200 unknowns)
+    Qs, As = scipy.sparse.csc_matrix(Q), scipy.sparse.csc_matrix(A)
+    kkt = scipy.sparse.bmat([[Qs, As.T], [As, None]], format="csc")
+    try:
+        sol = scipy.sparse.linalg.splu(kkt).solve(full)
+    except RuntimeError:  # singular: the least-squares solution
+        sol = np.linalg.lstsq(kkt.toarray(), full, rcond=None)[0]
+    c, nu = sol[:n], sol[n:]
+    Qc = Qs @ c
+    cost = float(np.sum(c * Qc))
+    coef = c.reshape(m, 10, d).transpose(0, 2, 1)
+    if not gradient:
+        return coef, cost
+    grad = np.zeros(m)
+    for i in range(m):
+        sl = slice(10 * i, 10 * i + 10)
+        grad[i] = -7.0 / T[i] * float(np.sum(c[sl] * Qc[sl]))
+    for r in range(nc):
+        if orders[r] == 0:
+            continue
+        for i in blocks[r]:
+            sl = slice(10 * i, 10 * i + 10)
+            dA_c = -orders[r] / T[i] * (A[r, sl] @ c[sl])  # (d,)
+            grad[i] += 2.0 * float(nu[r] @ dA_c)
+    return coef, cost, grad
+
+
+def _minsnap_axis(points: np.ndarray, durations: np.ndarray) -> np.ndarray:
+    """:func:`_minsnap` of one axis: coefficients (m, 10)."""
+    return _minsnap(np.asarray(points, float)[:, None], durations)[0][:, 0, :]
+
+
+def _refine_times(points: np.ndarray, T0: np.ndarray, iterations: int = 15) -> np.ndarray:
+    """Time allocation refined as Richter, Bry and Roy (2016): projected gradient descent of the
+    snap cost over the segment times with their sum fixed (backtracking line search), from
+    ``T0`` (m,). Times stay above a fifth of their initial value."""
+    m = T0.size
+    if m < 2:
+        return T0
+    scale = T0.mean()
+    T = T0 / scale  # normalised: the cost's conditioning does not depend on the mission's size
+    floor = 0.2 * T
+    _, cost, grad = _minsnap(points, T, gradient=True)
+    for _ in range(iterations):
+        g = grad - grad.mean()
+        gmax = np.abs(g).max()
+        if not np.isfinite(gmax) or gmax == 0:
+            break
+        step = 0.3 * T.min() / gmax
+        for _ in range(12):
+            trial = T - step * g
+            if np.all(trial >= floor):
+                _, c_new, g_new = _minsnap(points, trial, gradient=True)
+                if c_new < cost * (1 - 1e-6):
+                    break
+            step /= 2
+        else:
+            break
+        converged = c_new > cost * (1 - 1e-4)
+        T, cost, grad = trial, c_new, g_new
+        if converged:
+            break
+    return T * scale
+
+
+def _segment_distance(x: np.ndarray, p0: np.ndarray, p1: np.ndarray) -> np.ndarray:
+    """Distance [m] of points x (k, 3) to the segment p0-p1."""
+    d = p1 - p0
+    u = np.clip((x - p0) @ d / max(float(d @ d), 1e-300), 0.0, 1.0)
+    return np.linalg.norm(x - (p0 + u[:, None] * d), axis=1)
+
+
+class _HeadOnHold:
+    """A head-on yaw defined everywhere.
+
+    It faces along the horizontal velocity while the vehicle moves faster than ``v_hold`` [m/s]
+    and its heading turns calmly (within a quarter of the limits). Over the other stretches
+    (before, after, stops, turn-arounds, steep climbs, sharp turns) it holds the heading the
+    vehicle arrived with and turns to the one it leaves with by a C6 smooth step, timed for the
+    yaw rate ``rate`` [rad/s] and acceleration ``accel`` [rad/s^2]; at each end of such a
+    stretch it blends over up to 1 s (C6 weight) from the Taylor polynomial of the velocity
+    direction there, so the yaw is C6 wherever the pieces join. Before the first and after the
+    last horizontal motion the heading is held; with none at all it is ``initial`` [rad].
+
+    ``velocity(t, n)`` -> (m, 2, n + 1): the horizontal velocity and its n derivatives.
+    """
+
+    ORDER = 6  # derivatives matched at the joins: the 5th stays continuous (finite differences)
+    CALM = 0.25  # a followed heading turns within this fraction of the yaw limits
+
+    def __init__(self, velocity, t0, t1, v_hold, rate, accel, initial=0.0):
+        self.velocity = velocity
+        grid = _grid(t0, t1)
+        V = velocity(grid, 4)
+        speed = np.hypot(V[:, 0, 0], V[:, 1, 0])
+        moving = speed > v_hold
+        if moving.any():  # and turning calmly enough to be followed head-on
+            th = jets.atan2(V[moving, 1], V[moving, 0])
+            calm = (np.abs(th[:, 1]) <= self.CALM * rate) & (np.abs(th[:, 2]) <= self.CALM * accel)
+            moving[moving] = calm
+        self.constant = float(initial)
+        self.pieces: list[tuple] = []
+        self._nodes = (np.array([t0, t1]), np.zeros(2))
+        if not moving.any():  # never moves horizontally (e.g. a vertical climb): hold
+            return
+        edges = np.diff(np.concatenate([[0], moving.astype(int), [0]]))
+        starts, ends = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1) - 1
+        iv = [[-math.inf, grid[starts[0]]]]  # slow stretches [a, b]
+        iv += [[grid[e], grid[s]] for e, s in zip(ends[:-1], starts[1:], strict=True)]
+        iv.append([grid[ends[-1]], math.inf])
+        m_lo, m_hi = grid[starts[0]], grid[ends[-1]]  # the first and last motion
+
+        def turn(a, b):
+            """The heading change over [a, b] [rad]: followed along the velocity where it never
+            vanishes, else the shorter way round."""
+            ts = np.concatenate([[a], grid[(grid > a) & (grid < b)], [b]])
+            v = velocity(ts, 0)[:, :, 0]
+            th = np.unwrap(np.arctan2(v[:, 1], v[:, 0]))
+            if np.hypot(v[:, 0], v[:, 1]).min() > 1e-3 * v_hold:
+                return float(th[-1] - th[0])
+            return math.remainder(th[-1] - th[0], 2 * math.pi)
+
+        self._turn = turn
+        for _ in range(20):
+            merged = [iv[0]]
+            for a, b in iv[1:]:
+                if a <= merged[-1][1] + 0.05:
+                    merged[-1][1] = max(b, merged[-1][1])
+                else:
+                    merged.append([a, b])
+            iv = merged
+            if len(iv) == 1:  # the motions are all too short to face: hold the first heading
+                v = velocity(np.array([m_lo]), 0)[0, :, 0]
+                self.constant, self.pieces = math.atan2(v[1], v[0]), []
+                return
+            self._build(iv, grid)
+            wider = False
+            for k, (a, b) in enumerate(iv):
+                lo, hi = max(a, m_lo - 2.0), min(b, m_hi + 2.0)
+                y = self(np.linspace(lo, hi, 400))
+                if np.abs(y[:, 1]).max() > 0.97 * rate or np.abs(y[:, 2]).max() > 0.97 * accel:
+                    delta = abs(self.pieces[k][3])
+                    need = 1.25 * max(
+                        _KAPPA6[1] * delta / rate, math.sqrt(_KAPPA6[2] * delta / accel)
+                    )
+                    grow = max(0.5, 0.5 * (need - (b - a))) if math.isfinite(b - a) else 0.5
+                    iv[k] = [a - grow, b + grow]  # and try again (merged if they meet)
+                    wider = True
+            if not wider:
+                return
+        raise ConfigError(
+            "trajectory.yaw_rate_max: the head-on yaw cannot turn within the yaw rate and "
+            "acceleration limits here (slow down, or stop at the sharp turns)"
+        )
+
+    def _theta(self, ts, n=ORDER) -> np.ndarray:
+        v = self.velocity(np.asarray(ts, float), n)
+        return jets.atan2(v[:, 1], v[:, 0])
+
+    def _build(self, iv, grid) -> None:
+        """The pieces of the slow stretches ``iv``: (a, b, start heading, turn, jet at a or None,
+        jet at b or None), and the unwrapped headings of the motions between."""
+        node_t, node_v, prev = [], [], None
+        for k in range(1, len(iv)):  # the motion between iv[k - 1] and iv[k]
+            a, b = iv[k - 1][1], iv[k][0]
+            ts = np.concatenate([[a], grid[(grid > a) & (grid < b)], [b]])
+            th = np.unwrap(self._theta(ts, 0)[:, 0])
+            if prev is not None:
+                target = prev + self._turn(iv[k - 1][0], iv[k - 1][1])
+                th += 2 * math.pi * round((target - th[0]) / (2 * math.pi))
+            node_t.append(ts)
+            node_v.append(th)
+            prev = float(th[-1])
+        self._nodes = (np.concatenate(node_t), np.concatenate(node_v))
+        self.pieces = []
+        for k, (a, b) in enumerate(iv):
+            ja = None if k == 0 else self._unwrapped(self._theta([a])[0], a)
+            jb = None if k == len(iv) - 1 else self._unwrapped(self._theta([b])[0], b)
+            start = jb[0] if ja is None else ja[0]
+            end = ja[0] if jb is None else jb[0]
+            self.pieces.append((a, b, start, end - start, ja, jb))
+        self.constant = self.pieces[0][2]
+
+    def _unwrapped(self, jet: np.ndarray, t: float) -> np.ndarray:
+        ref = float(np.interp(t, *self._nodes))
+        jet = jet.copy()
+        jet[0] += 2 * math.pi * round((ref - jet[0]) / (2 * math.pi))
+        return jet
+
+    @staticmethod
+    def _taylor(jet: np.ndarray, h: np.ndarray) -> np.ndarray:
+        """Value and four derivatives (m, 5) at offsets h (m,) of the Taylor polynomial ``jet``
+        (value and n derivatives at h = 0)."""
+        n = jet.size - 1
+        out = np.zeros((h.size, 5))
+        for k in range(5):
+            for j in range(k, n + 1):
+                out[:, k] += jet[j] * h ** (j - k) / math.factorial(j - k)
+        return out
+
+    def _piece(self, piece, t: np.ndarray) -> np.ndarray:
+        a, b, start, delta, ja, jb = piece
+        out = np.zeros((t.size, 5))
+        out[:, 0] = start
+        if math.isfinite(a) and math.isfinite(b) and delta != 0.0:
+            out += delta * _steps(t, a, b - a, 6)
+        length = b - a
+        blend = min(1.0, length / 3) if math.isfinite(length) else 1.0
+        for jet, edge, sign in ((ja, a, 1.0), (jb, b, -1.0)):
+            if jet is None:
+                continue
+            # weight 1 at the edge, 0 at blend seconds inside, C6
+            w = _steps(t, edge - blend if sign < 0 else edge, blend, 6)
+            if sign > 0:
+                w = -w
+                w[:, 0] += 1.0
+            near = w[:, 0] > 0
+            if near.any():
+                diff = self._taylor(jet, t[near] - edge) - out[near]
+                out[near] += jets.mul(w[near], diff)
+        return out
+
+    def __call__(self, t: np.ndarray) -> np.ndarray:
+        """The yaw and its four derivatives at times t (m,), shape (m, 5)."""
+        t = np.asarray(t, dtype=float).ravel()
+        out = np.zeros((t.size, 5))
+        out[:, 0] = self.constant
+        if not self.pieces:
+            return out
+        done = np.zeros(t.size, bool)
+        for piece in self.pieces:
+            inside = (t >= piece[0]) & (t <= piece[1])
+            if inside.any():
+                out[inside] = self._piece(piece, t[inside])
+            done |= inside
+        moving = ~done
+        if moving.any():
+            th = self._theta(t[moving], 4)
+            ref = np.interp(t[moving], *self._nodes)
+            th[:, 0] += 2 * math.pi * np.round((ref - th[:, 0]) / (2 * math.pi))
+            out[moving] = th
+        return out
 
 
 class WaypointsReference(ReferenceBase):
-    """Minimum-snap piecewise polynomials through waypoints, at rest at both ends, with a time
-    allocation that respects a speed limit and the acceleration polytope (per axis).
+    """Minimum-snap piecewise polynomials through waypoints (degree 9, C6 where flown through),
+    at rest at both ends and at every ``stop``, timed from the speed, acceleration and jerk
+    limits.
+
+    The time of each leg starts from the rest-to-rest time its length needs under the limits,
+    is refined by Richter, Bry and Roy's gradient of the snap cost (total time fixed), and the
+    whole section between two stops is then scaled in time so that its peaks meet the limits.
+    The path is checked after the fit: it stays within ``corridor`` of the polyline (its leg and
+    the adjacent ones) or, without a corridor, within 5 % of the leg's length (at least 0.1 m)
+    of it and outside the waypoints' bounding box by at most 10 % of the largest leg component
+    along each axis; a leg that
+    leaves it is subdivided (midpoints on the leg, up to 6 times) and, if that is not enough,
+    flown straight (at rest at both ends).
 
     Parameters
     ----------
-    points : (m+1, 3) array_like
-        Waypoints [m].
-    speed, accel : float
-        Speed limit [m/s] and acceleration limit per horizontal axis [m/s^2].
+    points : (n, 3) array_like
+        Waypoints [m] (consecutive repeats are merged into one stop).
+    speed, accel, jerk : float
+        Limits on the speed [m/s], on each axis's acceleration [m/s^2] and jerk [m/s^3].
     yaw : {"head-on", "fixed", "look-at"}
-        ``head-on`` faces along the velocity (also at the rest points: the direction of the
-        first motion, as its limit).
+        ``head-on`` faces along the horizontal velocity, held below ``hold_speed`` [m/s]
+        (see :class:`_HeadOnHold`); with no horizontal motion at all it holds ``yaw_value``.
+    yaw_value : float
+        [rad]
+    look_at : (2,) array_like
+        [m]
     start, hold : float
         Seconds of hover before and after [s].
+    stop, straight : (n,) array_like of bool, optional
+        Come to rest at waypoint k; fly the leg into waypoint k straight (at rest at both ends).
+    corridor : float, optional
+        Largest distance [m] of the path from its leg.
+    yaw_rate, yaw_accel : float
+        The head-on turns at slow stretches are timed for these [rad/s, rad/s^2].
     """
 
     def __init__(
         self,
         points,
-        speed,
-        accel,
+        speed=1.0,
+        accel=0.6,
         yaw="head-on",
         yaw_value=0.0,
         look_at=(0.0, 0.0),
         start=1.0,
         hold=2.0,
+        *,
+        jerk=1.0,
+        stop=None,
+        straight=None,
+        corridor=None,
+        yaw_rate=1.5,
+        yaw_accel=3.0,
+        hold_speed=None,
     ):
-        self.points = np.asarray(points, dtype=float)
-        if self.points.ndim != 2 or self.points.shape[1] != 3 or len(self.points) < 2:
-            raise ValueError("points: expected at least two waypoints [x, y, z]")
-        seg = np.linalg.norm(np.diff(self.points, axis=0), axis=1)
-        if np.any(seg <= 0):
-            raise ValueError("points: consecutive waypoints must differ")
+        pts = np.asarray(points, dtype=float)
+        if pts.ndim != 2 or pts.shape[1] != 3 or len(pts) < 2:
+            raise ConfigError("trajectory.points: expected at least two waypoints [x, y, z]")
+        if not np.all(np.isfinite(pts)):
+            raise ConfigError("trajectory.points: every coordinate must be finite")
         if yaw not in ("head-on", "fixed", "look-at"):
             raise ValueError(f"yaw: expected head-on, fixed or look-at, got {yaw!r}")
+        n = len(pts)
+        stops = np.zeros(n, bool) if stop is None else np.array(stop, dtype=bool)
+        straights = np.zeros(n, bool) if straight is None else np.array(straight, dtype=bool)
+        for k in np.flatnonzero(straights):
+            stops[max(k - 1, 0)] = stops[k] = True
+        keep = [0]
+        for k in range(1, n):  # a repeated waypoint is a stop there
+            if np.linalg.norm(pts[k] - pts[keep[-1]]) < 1e-9:
+                stops[keep[-1]] |= True
+            else:
+                keep.append(k)
+        if len(keep) < 2:
+            raise ConfigError(
+                'trajectory.points: every waypoint is the same point (a hover is type = "hover")'
+            )
+        self.points, stops = pts[keep], stops[keep]
+        stops[0] = stops[-1] = True
+        self.speed, self.accel, self.jerk = float(speed), float(accel), float(jerk)
+        self.corridor = None if corridor is None else float(corridor)
         self.yaw, self.yaw_value, self.look_at = yaw, float(yaw_value), np.asarray(look_at, float)
         self.start, self.hold = float(start), float(hold)
-        T = 2.0 * seg / speed  # rest-to-rest average speed about half the peak
-        for _ in range(50):  # stretch the time allocation until both limits hold
-            self._fit(T)
-            v_peak, a_peak = self._peaks()
-            factor = max(v_peak / speed, math.sqrt(a_peak / accel))
-            if factor <= 1.0 + 1e-6:
+        legs = np.linalg.norm(np.diff(self.points, axis=0), axis=1)
+        self._box = (self.points.min(axis=0), self.points.max(axis=0))
+        # per axis, 10 % of the largest leg component along it (so at most 10 % of the longest
+        # leg; and a climb of 2 m may overshoot by 0.2 m, not by 10 % of a 30 m cruise)
+        self._overshoot = 0.1 * np.abs(np.diff(self.points, axis=0)).max(axis=0)
+        # and no farther from the polyline than 5 % of the leg (at least 0.1 m)
+        self._deviation = np.maximum(0.05 * legs, 0.1)
+        lower = float(legs.sum()) / self.speed  # no allocation can be faster than this
+        if self.start + lower + self.hold > MAX_DURATION:
+            raise ConfigError(
+                f"trajectory.points: the {legs.sum():.4g} m of legs take at least "
+                f"{lower:.4g} s at trajectory.speed = {self.speed:g} m/s, longer than the "
+                f"longest run ({MAX_DURATION:g} s)"
+            )
+        for _ in range(len(legs) + 1):
+            bad = self._plan(stops)
+            if not bad:
                 break
-            T = T * factor * 1.01
-        self.durations = T
-        self.t_knots = self.start + np.concatenate([[0.0], np.cumsum(T)])
-        self.duration = self.t_knots[-1] + self.hold
-        self._init_yaw_table()
-
-    def _fit(self, T: np.ndarray) -> None:
-        self.durations = np.asarray(T, dtype=float)
-        self.coef = np.stack([_minsnap_axis(self.points[:, j], self.durations) for j in range(3)])
-        self.t_knots = np.concatenate([[0.0], np.cumsum(self.durations)])
-        P = np.polynomial.polynomial
-        # derivative coefficients per segment and order, once (not at every evaluation)
-        self._dcoef = [
-            [P.polyder(self.coef[:, i].T, k) if k else self.coef[:, i].T for k in range(5)]
-            for i in range(self.durations.size)
-        ]
-        self._tangent_cache: dict[int, list[np.ndarray]] = {}  # of the new fit
-
-    def _peaks(self) -> tuple[float, float]:
-        v_peak = a_peak = 0.0
-        for i, T in enumerate(self.durations):
-            tau = np.linspace(0, 1, 201)
-            V = (
-                np.polynomial.polynomial.polyval(
-                    tau, np.polynomial.polynomial.polyder(self.coef[:, i].T, 1)
-                )
-                / T
+            for leg in bad:  # fly these legs straight: at rest at both ends
+                stops[leg] = stops[leg + 1] = True
+        else:
+            raise ConfigError("trajectory.corridor: internal: the plan did not converge")
+        self.stops = stops
+        self.t_knots = self.start + np.concatenate([[0.0], np.cumsum(self.durations)])
+        self.waypoint_times = self.t_knots[np.concatenate([[0], np.flatnonzero(self._ends) + 1])]
+        self.duration = float(self.t_knots[-1] + self.hold)
+        if self.duration > MAX_DURATION:
+            raise ConfigError(
+                f"trajectory.points: the flight takes {self.duration:.4g} s, longer than the "
+                f"longest run ({MAX_DURATION:g} s)"
             )
-            A_ = (
-                np.polynomial.polynomial.polyval(
-                    tau, np.polynomial.polynomial.polyder(self.coef[:, i].T, 2)
-                )
-                / T**2
+        self._yaw = None
+        self._unwrap = None
+        if yaw == "head-on":
+            v_hold = max(0.05, 0.2 * self.speed) if hold_speed is None else float(hold_speed)
+            self._yaw = _HeadOnHold(
+                self._velocity, 0.0, self.duration, v_hold, yaw_rate, yaw_accel, self.yaw_value
             )
-            v_peak = max(v_peak, float(np.linalg.norm(V, axis=0).max()))
-            a_peak = max(a_peak, float(np.abs(A_[:2]).max()))
-        return v_peak, a_peak
+        elif yaw == "look-at":
+            grid = _grid(0.0, self.duration)
+            pos = self._position(grid)
+            _refuse_look_at_on_path(grid, pos, self.look_at)
+            self._unwrap = _Unwrap(grid, _look_at_yaw(pos, self.look_at)[:, 0])
 
-    def _segment(self, t: float) -> tuple[int, float]:
-        s = min(max(t - self.start, 0.0), self.t_knots[-1] - self.start)
-        i = int(
-            min(
-                np.searchsorted(self.t_knots - self.start, s, side="right") - 1,
-                self.durations.size - 1,
-            )
-        )
-        return i, (s - (self.t_knots[i] - self.start)) / self.durations[i]
-
-    def _position_jet(self, t: float) -> np.ndarray:
-        i, tau = self._segment(t)
-        out = np.zeros((3, 5))
-        for order, d in enumerate(self._dcoef[i]):
-            out[:, order] = np.polynomial.polynomial.polyval(tau, d) / self.durations[i] ** order
-        return out
-
-    def _tangent_coefficients(self, i: int) -> list[np.ndarray]:
-        """Per derivative order 0-4, the coefficients (in tau) of segment i's deflated velocity
-        (computed once per segment)."""
-        cache = self._tangent_cache
-        if i not in cache:
-            v = np.polynomial.polynomial.polyder(self.coef[:2, i].T, 1).T  # (2, 9) in tau
-            if i == 0:
-                v = v[:, 4:]  # divide by tau^4
-            if i == self.durations.size - 1:
-                v = np.array([np.polynomial.polynomial.polydiv(r, [1, -4, 6, -4, 1])[0] for r in v])
-            cache[i] = [
-                np.polynomial.polynomial.polyder(v.T, order) if order else v.T for order in range(5)
+    # --- planning -----------------------------------------------------------------------------
+    def _leg_time(self, length: np.ndarray) -> np.ndarray:
+        """Rest-to-rest time [s] of legs of these lengths [m] under the limits (smooth step)."""
+        return np.maximum.reduce(
+            [
+                _KAPPA[1] * length / self.speed,
+                np.sqrt(_KAPPA[2] * length / self.accel),
+                np.cbrt(_KAPPA[3] * length / self.jerk),
             ]
-        return cache[i]
+        )
 
-    def _yaw_jet(self, t: float) -> np.ndarray:
-        if self.yaw != "head-on":
-            return self._fixed_or_look_at(t)
-        # head-on: the velocity polynomial deflated by its zeros of order 4 at the rest points,
-        # so its direction is defined (and smooth) there too
-        i, tau = self._segment(t)
-        T = self.durations[i]
-        tangent = np.zeros((2, 5))
-        for order, d in enumerate(self._tangent_coefficients(i)):
-            tangent[:, order] = np.polynomial.polynomial.polyval(tau, d) / T**order
-        out = jets.atan2(tangent[1], tangent[0])
-        if not (self.start < t < self.t_knots[-1]):
-            out[1:] = 0.0  # hovering before and after
+    @staticmethod
+    def _dense(coef: np.ndarray, T: np.ndarray, order: int, k: int = 101) -> np.ndarray:
+        """d^order p / dt^order at k points of each segment, shape (m, k, 3)."""
+        tau = np.linspace(0.0, 1.0, k)
+        P = np.polynomial.polynomial
+        out = np.empty((T.size, k, coef.shape[1]))
+        for i in range(T.size):
+            out[i] = P.polyval(tau, P.polyder(coef[i].T, order)).T / T[i] ** order
         return out
 
-    def __call__(self, t: float) -> np.ndarray:
-        t = min(max(float(t), 0.0), self.duration)
-        out = np.zeros((4, 5))
-        out[0:3] = self._position_jet(t)
-        if not (self.start < t < self.t_knots[-1]):
-            out[0:3, 1:] = 0.0
-        out[3] = self._unwrapped_yaw(t)
+    def _scale(self, coef: np.ndarray, T: np.ndarray) -> float:
+        """The time factor that puts the section's peaks on its limits."""
+        v = np.linalg.norm(self._dense(coef, T, 1), axis=2).max()
+        a = np.abs(self._dense(coef, T, 2)).max()
+        j = np.abs(self._dense(coef, T, 3)).max()
+        # 0.1 % margin: the peaks between the 101 samples of a segment are a little higher
+        return 1.001 * max(v / self.speed, math.sqrt(a / self.accel), math.cbrt(j / self.jerk))
+
+    def _violations(self, coef, T, pts, leg_of) -> np.ndarray:
+        """Segments (indices) whose path leaves the corridor (or deviation) or the box."""
+        x = self._dense(coef, T, 0)
+        bad = []
+        P, n_legs = self.points, len(self.points) - 1
+        for i in range(T.size):
+            k = int(leg_of[i])
+            # distance to the polyline near the leg (its own and the adjacent legs: a corner
+            # is cut, not bulged)
+            dist = np.min(
+                [
+                    _segment_distance(x[i], P[j], P[j + 1])
+                    for j in range(max(0, k - 1), min(n_legs, k + 2))
+                ],
+                axis=0,
+            ).max()
+            if self.corridor is not None:
+                worst = dist - self.corridor
+            else:
+                lo, hi = self._box
+                box = (np.maximum(lo - x[i], x[i] - hi) - self._overshoot).max()
+                worst = max(box, dist - self._deviation[k])
+            if worst > 1e-7 * (1.0 + float(np.abs(x[i]).max())):
+                bad.append(i)
+        return np.array(bad, dtype=int)
+
+    def _plan_section(self, i0: int, i1: int):
+        """Waypoints i0..i1 (rest at both): coefficients, times, the leg of each segment, and the
+        legs still outside the corridor (or box) after the subdivisions."""
+        # a long leg is split evenly (points on the leg) into pieces that can each reach the
+        # speed limit within the acceleration limit, so that it cruises instead of flying one
+        # slow rest-to-rest smooth step
+        cruise = 2.0 * self.speed**2 / self.accel
+        pts, leg_of = [self.points[i0]], []
+        for k in range(i0, i1):
+            n = max(1, int(np.linalg.norm(self.points[k + 1] - self.points[k]) // cruise))
+            for j in range(1, n + 1):
+                pts.append(self.points[k] + j / n * (self.points[k + 1] - self.points[k]))
+                leg_of.append(k)
+        pts, leg_of = np.array(pts), np.array(leg_of)
+        for attempt in range(7):
+            T = self._leg_time(np.linalg.norm(np.diff(pts, axis=0), axis=1))
+            T = _refine_times(pts, T)
+            coef = _minsnap(pts, T)[0]
+            T = T * self._scale(coef, T)
+            bad = self._violations(coef, T, pts, leg_of)
+            if bad.size == 0 or attempt == 6:
+                break
+            mids = 0.5 * (pts[bad] + pts[bad + 1])  # on the leg: both ends are
+            pts = np.insert(pts, bad + 1, mids, axis=0)
+            leg_of = np.insert(leg_of, bad + 1, leg_of[bad])
+        return coef, T, leg_of, sorted(set(leg_of[bad].tolist()))
+
+    def _plan(self, stops: np.ndarray) -> list[int]:
+        """Plan every section between stops; the legs that still leave their corridor."""
+        idx = np.flatnonzero(stops)
+        coefs, Ts, legs, ends, bad = [], [], [], [], []
+        for i0, i1 in zip(idx[:-1], idx[1:], strict=True):
+            coef, T, leg_of, b = self._plan_section(int(i0), int(i1))
+            coefs.append(coef)
+            Ts.append(T)
+            legs.append(leg_of)
+            # True where a segment ends at a waypoint (not at an inserted point)
+            ends.append(np.append(leg_of[1:] != leg_of[:-1], True))
+            bad += b
+        self.coef = np.concatenate(coefs)
+        self.durations = np.concatenate(Ts)
+        self.leg_of = np.concatenate(legs)
+        self._ends = np.concatenate(ends)
+        P = np.polynomial.polynomial
+        self._dcoef = np.zeros((self.durations.size, 8, 3, 10))  # orders 0..7
+        for i in range(self.durations.size):
+            for order in range(8):
+                d = P.polyder(self.coef[i].T, order).T if order else self.coef[i]
+                self._dcoef[i, order, :, : d.shape[1]] = d
+        return bad
+
+    # --- evaluation ---------------------------------------------------------------------------
+    def _position(self, t: np.ndarray, orders: int = 5) -> np.ndarray:
+        """Position and ``orders - 1`` derivatives at times t (m,), shape (m, 3, orders);
+        at rest before the first and after the last knot."""
+        t = np.asarray(t, dtype=float).ravel()
+        knots = self.t_knots
+        tc = np.clip(t, knots[0], knots[-1])
+        i = np.clip(np.searchsorted(knots, tc, side="right") - 1, 0, self.durations.size - 1)
+        T = self.durations[i]
+        tau = (tc - knots[i]) / T
+        powers = tau[:, None] ** np.arange(10)
+        # a sum over the last axis: the same bits for one time as for many
+        out = (self._dcoef[i, :orders] * powers[:, None, None, :]).sum(axis=-1).transpose(0, 2, 1)
+        out /= T[:, None, None] ** np.arange(orders)
+        out[(t <= knots[0]) | (t >= knots[-1]), :, 1:] = 0.0
+        return out
+
+    def _velocity(self, t: np.ndarray, n: int = 4) -> np.ndarray:
+        """Horizontal velocity and its n derivatives at times t (m,), shape (m, 2, n + 1)."""
+        return self._position(t, n + 2)[:, 0:2, 1:]
+
+    def sample(self, times) -> np.ndarray:
+        """The reference at many times (m,), shape (m, 4, 5)."""
+        t = np.clip(np.asarray(times, dtype=float).ravel(), 0.0, self.duration)
+        out = np.zeros((t.size, 4, 5))
+        out[:, 0:3] = self._position(t)
+        if self.yaw == "head-on":
+            out[:, 3] = self._yaw(t)
+        elif self.yaw == "look-at":
+            out[:, 3] = self._unwrap(t, _look_at_yaw(out[:, 0:3], self.look_at))
+        else:
+            out[:, 3, 0] = self.yaw_value
         return out
 
 
 def _waypoints(cfg):
-    pts = np.array(cfg.points, dtype=float)
+    if cfg.waypoint:
+        pts = [w.position for w in cfg.waypoint]
+        stop = [w.stop for w in cfg.waypoint]
+        straight = [w.straight for w in cfg.waypoint]
+    else:
+        pts, stop, straight = cfg.points, None, None
+    pts = np.array(pts, dtype=float).reshape(-1, 3)
     pts[:, 2] += cfg.altitude
     return WaypointsReference(
-        pts, cfg.speed, cfg.accel, cfg.yaw, cfg.yaw_value, cfg.look_at, cfg.start, cfg.hold
+        pts,
+        cfg.speed,
+        cfg.accel,
+        cfg.yaw,
+        cfg.yaw_value,
+        cfg.look_at,
+        cfg.start,
+        cfg.hold,
+        jerk=cfg.jerk,
+        stop=stop,
+        straight=straight,
+        corridor=cfg.corridor if cfg.corridor > 0 else None,
+        yaw_rate=cfg.yaw_rate_max,
+        yaw_accel=cfg.yaw_accel_max,
     )
 
 
@@ -557,40 +1081,62 @@ class CsvReference(ReferenceBase):
     """Time-stamped positions (and optionally yaw) from a CSV file, fitted to C4.
 
     Columns ``t`` [s], ``x``, ``y``, ``z`` [m] and optionally ``psi`` [rad] (a header row names
-    them). Each is interpolated by a quintic spline (C4) at rest at both ends (first and second
-    derivatives zero), so the four derivatives the loops need are exact for the fitted curve.
-    Without a ``psi`` column the yaw is ``yaw_value``.
+    them; a UTF-8 byte-order mark and ``#`` comment lines are accepted). Each is interpolated by
+    a degree-9 spline at rest at both ends (derivatives 1-4 zero, so C4 where it joins the hover
+    before and after), so the four derivatives the loops need are exact for the fitted curve. Without a ``psi`` column the yaw is ``yaw_value``.
     """
 
-    def __init__(self, path, yaw_value: float = 0.0):
+    def __init__(self, path, yaw_value: float = 0.0, field: str = "trajectory.file"):
+        import io
+
         from scipy.interpolate import make_interp_spline
 
-        data = np.genfromtxt(path, delimiter=",", names=True)
+        try:
+            text = open(path, encoding="utf-8-sig").read()
+        except (OSError, UnicodeDecodeError) as exc:
+            raise ConfigError(f"{field}: cannot read {str(path)!r} ({exc})") from None
+        lines = [ln for ln in text.splitlines() if ln.strip() and not ln.lstrip().startswith("#")]
+        if len(lines) < 2:
+            raise ConfigError(
+                f"{field}: {str(path)!r} has no data rows (expected a header t,x,y,z[,psi] "
+                "and at least 6 rows)"
+            )
+        data = np.genfromtxt(io.StringIO("\n".join(lines)), delimiter=",", names=True)
+        data = np.atleast_1d(data)
         names = data.dtype.names or ()
         for col in ("t", "x", "y", "z"):
             if col not in names:
-                raise ValueError(f"{path}: needs columns t, x, y, z (found {list(names)})")
+                raise ConfigError(f"{field}: needs columns t, x, y, z (found {list(names)})")
         t = np.asarray(data["t"], dtype=float)
-        if t.size < 6 or np.any(np.diff(t) <= 0) or not np.all(np.isfinite(t)):
-            raise ValueError(f"{path}: t must be at least 6 increasing finite times")
+        if t.size < 6 or not np.all(np.isfinite(t)) or np.any(np.diff(t) <= 0):
+            raise ConfigError(f"{field}: t must be at least 6 increasing finite times")
+        if t[-1] > MAX_DURATION or t[-1] - t[0] > MAX_DURATION:
+            raise ConfigError(
+                f"{field}: its times run to {t[-1]:.4g} s, longer than the longest run "
+                f"({MAX_DURATION:g} s)"
+            )
         self.t0, self.duration = float(t[0]), float(t[-1])
-        rest = ([(1, 0.0), (2, 0.0)], [(1, 0.0), (2, 0.0)])
+        # degree 9, derivatives 1-4 zero at both ends: C4 also where the hover before and after
+        # joins (a quintic at rest only in velocity and acceleration jumped in jerk and snap)
+        rest = ([(k, 0.0) for k in range(1, 5)], [(k, 0.0) for k in range(1, 5)])
         cols = ["x", "y", "z"] + (["psi"] if "psi" in names else [])
         self._splines = []
         for col in cols:
             v = np.asarray(data[col], dtype=float)
             if not np.all(np.isfinite(v)):
-                raise ValueError(f"{path}: column {col} has non-finite values")
-            sp = make_interp_spline(t, v, k=5, bc_type=rest)
+                raise ConfigError(f"{field}: column {col} has non-finite values")
+            sp = make_interp_spline(t, v, k=9, bc_type=rest)
             self._splines.append([sp.derivative(k) if k else sp for k in range(5)])
         self.yaw_value = float(yaw_value)
 
-    def __call__(self, t: float) -> np.ndarray:
-        t = min(max(float(t), self.t0), self.duration)
-        out = np.zeros((4, 5))
-        out[3, 0] = self.yaw_value
+    def sample(self, times) -> np.ndarray:
+        t = np.clip(np.asarray(times, dtype=float).ravel(), self.t0, self.duration)
+        out = np.zeros((t.size, 4, 5))
+        out[:, 3, 0] = self.yaw_value
+        moving = (t > self.t0) & (t < self.duration)
         for row, derivs in enumerate(self._splines):
-            out[row] = [float(d(t)) for d in derivs]
+            for k, d in enumerate(derivs):
+                out[:, row, k] = d(t) if k == 0 else np.where(moving, d(t), 0.0)
         return out
 
 
@@ -599,3 +1145,187 @@ def _csv(cfg):
 
 
 _REFERENCES["csv"] = _csv
+
+
+def reference_peaks(reference, t_end: float | None = None, dt: float = _DT_TABLE) -> dict:
+    """Peaks of a reference sampled every ``dt`` [s] over [0, t_end] (its duration by default).
+
+    Returns
+    -------
+    dict
+        ``speed`` [m/s] (3-D), ``horizontal_speed`` [m/s], ``accel`` [m/s^2] (largest axis),
+        ``accel_norm`` [m/s^2], ``jerk`` [m/s^3] (largest axis), ``yaw_rate`` [rad/s],
+        ``yaw_accel`` [rad/s^2], each a (value, time [s]) pair, and ``finite`` (bool, with
+        ``first_non_finite`` [s] or None).
+    """
+    t_end = float(reference.duration) if t_end is None else float(t_end)
+    ts = np.arange(0.0, t_end + dt / 2, dt) if t_end > 0 else np.array([0.0])
+    R = np.concatenate(
+        [_sample(reference, ts[i : i + 20000]) for i in range(0, ts.size, 20000)]
+    )  # in blocks: an hour is 360k samples
+    finite = np.isfinite(R).all(axis=(1, 2))
+
+    def peak(values):
+        values = np.where(finite, values, 0.0)
+        k = int(np.argmax(values))
+        return float(values[k]), float(ts[k])
+
+    return {
+        "speed": peak(np.linalg.norm(R[:, 0:3, 1], axis=1)),
+        "horizontal_speed": peak(np.hypot(R[:, 0, 1], R[:, 1, 1])),
+        "accel": peak(np.abs(R[:, 0:3, 2]).max(axis=1)),
+        "accel_norm": peak(np.linalg.norm(R[:, 0:3, 2], axis=1)),
+        "jerk": peak(np.abs(R[:, 0:3, 3]).max(axis=1)),
+        "yaw_rate": peak(np.abs(R[:, 3, 1])),
+        "yaw_accel": peak(np.abs(R[:, 3, 2])),
+        "finite": bool(finite.all()),
+        "first_non_finite": None if finite.all() else float(ts[np.argmin(finite)]),
+    }
+
+
+def _sample(reference, ts: np.ndarray) -> np.ndarray:
+    if isinstance(reference, ReferenceBase):
+        return np.asarray(reference.sample(ts), dtype=float).reshape(-1, 4, 5)
+    return np.array([reference(float(t)) for t in ts], dtype=float).reshape(-1, 4, 5)
+
+
+#: Per trajectory type, the settings that bound each peak: (peak, limit attribute or None,
+#: the setting a too-large peak is fixed with).
+_LIMITS = {
+    "circle": [
+        ("horizontal_speed", "speed", "trajectory.speed"),
+        ("yaw_rate", "yaw_rate_max", "trajectory.yaw_rate_max"),
+        ("yaw_accel", "yaw_accel_max", "trajectory.yaw_accel_max"),
+    ],
+    "lemniscate": [
+        ("horizontal_speed", "speed", "trajectory.speed"),
+        ("yaw_rate", "yaw_rate_max", "trajectory.yaw_rate_max"),
+        ("yaw_accel", "yaw_accel_max", "trajectory.yaw_accel_max"),
+    ],
+    "waypoints": [
+        ("speed", "speed", "trajectory.speed"),
+        ("accel", "accel", "trajectory.accel"),
+        ("jerk", "jerk", "trajectory.jerk"),
+        ("yaw_rate", "yaw_rate_max", "trajectory.yaw_rate_max"),
+        ("yaw_accel", "yaw_accel_max", "trajectory.yaw_accel_max"),
+    ],
+    "csv": [
+        ("yaw_rate", "yaw_rate_max", "trajectory.yaw_rate_max"),
+        ("yaw_accel", "yaw_accel_max", "trajectory.yaw_accel_max"),
+    ],
+}
+_LIMITS["helix"] = _LIMITS["circle"]
+_UNITS = {"speed": "m/s", "accel": "m/s^2", "jerk": "m/s^3"}
+#: What slows each type down (named in the messages).
+SLOWER = {
+    "square": "a longer trajectory.leg_time",
+    "hover": "",
+    "circle": "a lower trajectory.speed or a larger trajectory.radius",
+    "helix": "a lower trajectory.speed or a larger trajectory.radius",
+    "lemniscate": "a longer trajectory.period or a lower trajectory.speed",
+    "waypoints": "a lower trajectory.accel",
+    "csv": "slower motion in trajectory.file",
+}
+
+
+def _breakpoints(reference) -> np.ndarray:
+    """Times [s] where a built-in reference joins pieces whose 5th derivatives differ (C4
+    there, by construction): the knots of the waypoints, the ends of the speed ramps, the ends
+    of a CSV, the legs and turns of the square."""
+    pts = [0.0, float(reference.duration)]
+    for name in ("t_knots", "t_legs"):
+        pts += list(np.ravel(getattr(reference, name, [])))
+    prof = getattr(reference, "profile", None)
+    if prof is not None:
+        pts += [prof.start, prof.start + prof.ramp, prof.t_down, prof.end]
+    cfg = getattr(reference, "cfg", None)
+    if hasattr(reference, "t_legs") and cfg is not None:
+        pts += [t + cfg.leg_time for t in reference.t_legs]
+        pts += [t + cfg.leg_time + cfg.turn_time for t in reference.t_legs]
+    if hasattr(reference, "t0"):
+        pts.append(float(reference.t0))
+    yaw = getattr(reference, "_yaw", None)
+    for piece in getattr(yaw, "pieces", []):
+        pts += [piece[0], piece[1]]
+    return np.array([p for p in pts if np.isfinite(p)])
+
+
+def _check_times(reference, n: int = 41) -> np.ndarray:
+    """The times of ``check_reference``: n evenly spaced, each moved at least 5 ms away from a
+    breakpoint, where finite differences of a C4 reference see the jump of its 5th derivative
+    as an O(h) error (the joins are checked by :func:`_check_joins` instead)."""
+    times = np.linspace(0.0, max(float(reference.duration), 1.0), n)
+    breaks = _breakpoints(reference)
+    if breaks.size:
+        for _ in range(4):
+            near = np.abs(times[:, None] - breaks[None, :]).min(axis=1) < 5e-3
+            if not near.any():
+                break
+            times[near] += 7e-3
+    return times
+
+
+def _check_joins(reference, cfg) -> None:
+    """The value and four derivatives agree on both sides of every breakpoint (C4 across)."""
+    breaks = _breakpoints(reference)
+    if not breaks.size:
+        return
+
+    def jump(eps):
+        left, right = _sample(reference, breaks - eps), _sample(reference, breaks + eps)
+        return np.abs(right - left), np.abs(np.concatenate([left, right])).max(axis=0)
+
+    near, scale = jump(1e-7)
+    wide, _ = jump(1e-6)
+    # a continuous derivative changes 10 x less over 2e-7 s than over 2e-6 s; a jump does not
+    bad = np.argwhere((near > 1e-7 * (scale + 1.0)) & (near > 0.5 * wide))
+    if bad.size:
+        k, row, col = bad[0]
+        raise ConfigError(
+            f"trajectory: the {cfg.type} reference is not C4 at t = {breaks[k]:.3f} s (row "
+            f"{'xyz'[row] if row < 3 else 'psi'}, derivative {col} jumps by {near[k, row, col]:.3g}"
+            "; a bug: please report this mission)"
+        )
+
+
+def check_limits(reference, cfg, peaks: dict | None = None) -> dict:
+    """Check a built-in reference when its scenario loads: finite everywhere (sampled every
+    10 ms), C4-consistent (:func:`tiltrotor.interfaces.check_reference`) and within the limits
+    its trajectory table sets (speed, acceleration, jerk, yaw rate and yaw acceleration, by
+    type). Returns the peaks (:func:`reference_peaks`).
+
+    Raises
+    ------
+    ConfigError
+        One line naming the setting: the first limit exceeded, or the reference not finite.
+    """
+    from ..interfaces import ConformanceError, check_reference
+
+    peaks = reference_peaks(reference) if peaks is None else peaks
+    if not peaks["finite"]:
+        raise ConfigError(
+            f"trajectory: the {cfg.type} reference is not finite at "
+            f"t = {peaks['first_non_finite']:.3f} s (a bug: please report this mission)"
+        )
+    try:
+        check_reference(reference, times=_check_times(reference))
+    except ConformanceError as exc:
+        raise ConfigError(f"trajectory: the {cfg.type} reference fails its check: {exc}") from None
+    _check_joins(reference, cfg)
+    for peak, attr, setting in _LIMITS.get(cfg.type, []):
+        limit = getattr(cfg, attr, 0.0)
+        if cfg.type == "lemniscate" and attr == "speed" and not limit > 0:
+            continue  # timed by its period
+        value, when = peaks[peak]
+        if limit > 0 and value > limit * (1 + 1e-6) + 1e-9:
+            unit = _UNITS.get(attr, "rad/s" if peak == "yaw_rate" else "rad/s^2")
+            where = ""
+            if peak.startswith("yaw") and getattr(cfg, "yaw", "") == "look-at":
+                where = " (the look-at point trajectory.look_at is passed too closely)"
+            elif peak.startswith("yaw") and getattr(cfg, "yaw", "") == "head-on":
+                where = " (the path turns too sharply there: slow down, or stop at that point)"
+            raise ConfigError(
+                f"{setting}: the reference reaches {value:.3g} {unit} at t = {when:.2f} s, "
+                f"above the limit {limit:g} {unit}{where}"
+            )
+    return peaks
