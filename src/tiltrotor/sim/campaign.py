@@ -1138,7 +1138,7 @@ def run_campaign(
             from tqdm import tqdm
 
             bar = tqdm(total=total, initial=n_done, unit="run", desc="campaign")
-        last_flush = time.monotonic()
+        last_flush = -math.inf  # the first rows at once, then every FLUSH_SECONDS
         for batch in running.batches():
             for fut, result in batch:
                 i, c = pending.pop(fut.key)
