@@ -1159,3 +1159,21 @@ def test_an_interrupted_cluster_start_finishes_then_is_closed():
     finally:
         signal.setitimer(signal.ITIMER_REAL, 0)
         signal.signal(signal.SIGALRM, previous)
+
+
+def test_a_plant_override_on_a_text_entry_names_the_key(tmp_path, capsys):
+    """Issue 24 C21: a [plant] factor on a string entry was `could not convert string to
+    float: 'Tube-based MPC...'`."""
+    from tiltrotor.cli import main
+    from tiltrotor.sim.scenario import default_scenario_path
+
+    text = (
+        Path(default_scenario_path())
+        .read_text()
+        .replace("[plant]", '[plant]\n"source.paper" = 2.0')
+    )
+    sc = tmp_path / "s.toml"
+    sc.write_text(text)
+    assert main(["run", str(sc), "--quiet", "--no-figures", "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "source.paper: not a numeric parameter" in err[0], err

@@ -40,6 +40,13 @@ def _ro(a: np.ndarray) -> np.ndarray:
     return a
 
 
+def _numeric(value: Any) -> bool:
+    """A number, or a (nested) list of numbers: what a scale factor can multiply."""
+    if isinstance(value, list | tuple):
+        return all(_numeric(v) for v in value)
+    return isinstance(value, int | float) and not isinstance(value, bool)
+
+
 @dataclass(frozen=True, eq=False)
 class PlantParameters:
     """Physical parameters (SI units) of the four-body model of Sec. 2.
@@ -211,7 +218,10 @@ class PlantParameters:
                 raise ParameterError(
                     f"{key}: unknown parameter (use 'section.key', e.g. 'mass.load')"
                 )
-            changes[key] = (np.asarray(d[section][name], dtype=float) * float(factor)).tolist()
+            value = d[section][name]
+            if isinstance(value, str | bool) or not _numeric(value):
+                raise ParameterError(f"{key}: not a numeric parameter (a scale factor needs one)")
+            changes[key] = (np.asarray(value, dtype=float) * float(factor)).tolist()
         return self.replace(**changes)
 
     @classmethod
