@@ -20,8 +20,8 @@ from _common import bench_main
 from tiltrotor import load_plant
 from tiltrotor.control.config import load_controller_config
 from tiltrotor.control.design import get_design
-from tiltrotor.control.native import NativeCascade
 from tiltrotor.control.outer import OuterController
+from tiltrotor.native.cascade import NativeCascade
 
 N_SAMPLES = 1000
 REPEATS = 5

@@ -1021,7 +1021,7 @@ def _symbol_less_library(tmp_path: Path) -> bytes:
 def test_a_cached_library_without_its_symbols_is_rebuilt(tmp_path, monkeypatch, case):
     # a valid size/hash record, but the library lacks the symbols (I16) or is not one (C20)
     from tiltrotor._cache import CacheWarning, write_verified
-    from tiltrotor.model.compiled import compile_sources, load_library
+    from tiltrotor.native.build import compile_sources, load_library
 
     monkeypatch.setenv("TILTROTOR_CACHE", str(tmp_path / "cache"))
     name = f"symbol_probe_{case.lower()}"
@@ -1039,7 +1039,7 @@ def test_a_compiled_function_without_its_symbols_is_rebuilt(tmp_path, monkeypatc
     import casadi as ca
 
     from tiltrotor._cache import CacheWarning, write_verified
-    from tiltrotor.model.compiled import _compile_library, _densified, compile_native
+    from tiltrotor.native.build import _compile_library, _densified, compile_native
 
     monkeypatch.setenv("TILTROTOR_CACHE", str(tmp_path / "cache"))
     x = ca.SX.sym("x", 2)

@@ -11,7 +11,7 @@ import pytest
 from tiltrotor import _cache
 from tiltrotor._cache import CacheWarning, read_verified, write_verified
 from tiltrotor._codec import CodecError, dumps, loads
-from tiltrotor.model.compiled import compile_native
+from tiltrotor.native.build import compile_native
 
 
 def test_record_detects_any_change(tmp_path):
@@ -93,7 +93,7 @@ def test_stale_temporaries_are_removed(tmp_path, monkeypatch):
 def test_native_flags_carry_the_cpu_and_portable_mode_drops_them(monkeypatch):
     """-march=native libraries are keyed by the CPU (a shared cache or a worker on another CPU
     never loads them); TILTROTOR_PORTABLE=1 compiles without it."""
-    from tiltrotor.model import compiled
+    from tiltrotor.native import build as compiled
 
     flags = compiled._cflags.__wrapped__()
     if "-march=native" in flags:
@@ -106,7 +106,7 @@ def test_native_flags_carry_the_cpu_and_portable_mode_drops_them(monkeypatch):
 
 def test_objects_are_shared_between_libraries_and_keyed_by_their_headers(tmp_path, monkeypatch):
     monkeypatch.setenv("TILTROTOR_CACHE", str(tmp_path))
-    from tiltrotor.model.compiled import compile_sources
+    from tiltrotor.native.build import compile_sources
 
     a = {"one.c": '#include "h.h"\nint one(void) { return K; }\n', "h.h": "#define K 1\n"}
     lib1 = compile_sources("probe", {**a, "two.c": "int two(void) { return 2; }\n"})

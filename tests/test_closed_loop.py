@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from tiltrotor._config import ConfigError, from_table, read_toml
-from tiltrotor.sim.cascade import run_closed_loop
+from tiltrotor.sim.closed_loop import run_closed_loop
 from tiltrotor.sim.results import Results
 from tiltrotor.sim.robustness import within_bounds
 from tiltrotor.sim.scenario import Scenario, default_scenario_path, load_scenario
@@ -65,7 +65,7 @@ def test_results_file_round_trip_and_plot_without_simulating(short_run, tmp_path
     ):
         assert key in loaded.meta
     import tiltrotor.model.simulate as simulate
-    import tiltrotor.sim.cascade as cascade
+    import tiltrotor.sim.closed_loop as cascade
     from tiltrotor.plots.figures import plot_all
 
     def forbidden(*a, **k):

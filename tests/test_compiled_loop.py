@@ -20,9 +20,9 @@ from tiltrotor._config import ConfigError, from_table
 from tiltrotor.control.baselines import builtin_controllers, configure, resolve_factory
 from tiltrotor.control.cascade import CascadeController
 from tiltrotor.control.config import load_controller_config
-from tiltrotor.control.native import NativeCascade, solve_qp
 from tiltrotor.model import load_parameters
-from tiltrotor.sim.cascade import IncompleteRun, RunInterrupted, RunTimeout, run_closed_loop
+from tiltrotor.native.cascade import NativeCascade, solve_qp
+from tiltrotor.sim.closed_loop import IncompleteRun, RunInterrupted, RunTimeout, run_closed_loop
 from tiltrotor.sim.scenario import Scenario, load_scenario
 
 TOL = 1e-9
@@ -213,7 +213,7 @@ def test_loops_agree_with_wind_noise_delay_and_gusts():
 def test_loops_agree_across_input_blocks_with_noise(monkeypatch):
     """The compiled loop computes its inputs in blocks; a chunk that crosses a block's end must
     keep the noise already drawn (one draw per step, in order, as the Python loop)."""
-    from tiltrotor.sim import compiled
+    from tiltrotor.sim import compiled_loop as compiled
 
     monkeypatch.setattr(compiled.NativeFlight, "BLOCK", 300)  # chunks of 200 steps cross it
     sc = _scenario(
@@ -323,7 +323,7 @@ def test_compiled_loop_timeout_and_ctrl_c_keep_the_data(monkeypatch):
     assert res.meta["status"] == "timeout" and 0 < res["x"].shape[0] < 500
     assert np.isfinite(res["x"]).all()
 
-    from tiltrotor.sim import compiled
+    from tiltrotor.sim import compiled_loop as compiled
 
     real = compiled.NativeFlight.run
     calls = []
@@ -363,7 +363,7 @@ def test_what_has_no_compiled_form_flies_the_python_loop():
 def test_path_references_are_sampled_vectorised():
     """A path reference has a vectorised ``sample`` (issue 22): the compiled loop asks it for
     each block of steps directly (no table kept), and the run equals the Python loop's."""
-    from tiltrotor.sim import compiled
+    from tiltrotor.sim import compiled_loop as compiled
     from tiltrotor.sim.references import ReferenceBase
 
     sc = load_scenario("figure8").shortened(5.0)

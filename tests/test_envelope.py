@@ -11,7 +11,7 @@ import pytest
 from tiltrotor._config import ConfigError, from_table
 from tiltrotor.control.feasible import feasible_extent, feasible_slice
 from tiltrotor.control.outer import OuterController
-from tiltrotor.sim.cascade import LostControl, run_closed_loop
+from tiltrotor.sim.closed_loop import LostControl, run_closed_loop
 from tiltrotor.sim.results import high_frequency_rms
 from tiltrotor.sim.scenario import Scenario, SquareTrajectory, load_scenario, peak_acceleration
 

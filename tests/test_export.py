@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 
 from tiltrotor.control.config import load_controller_config
-from tiltrotor.control.export import export_c, run_check
 from tiltrotor.model import load_parameters
-from tiltrotor.sim.cascade import run_closed_loop
+from tiltrotor.native.export import export_c, run_check
+from tiltrotor.sim.closed_loop import run_closed_loop
 from tiltrotor.sim.scenario import load_scenario
 
 pytestmark = pytest.mark.skipif(

@@ -19,7 +19,7 @@ from tiltrotor._config import ConfigError
 from tiltrotor.control.config import load_controller_config
 from tiltrotor.control.design import design_key
 from tiltrotor.model import ParameterError, Plant, load_parameters, load_plant
-from tiltrotor.sim.cascade import run_closed_loop
+from tiltrotor.sim.closed_loop import run_closed_loop
 from tiltrotor.sim.scenario import load_scenario
 
 
@@ -154,8 +154,8 @@ def test_the_c_export_carries_the_physical_design(tmp_path):
     """export-c writes the library the compiled loop flew above (its commands equal the Python
     controller's there, and test_export.py builds and checks that code with ``make check``),
     with the physical design's trim and the Python controller's replayed commands."""
-    from tiltrotor.control.export import export_c
-    from tiltrotor.control.native import NativeCascade
+    from tiltrotor.native.cascade import NativeCascade
+    from tiltrotor.native.export import export_c
 
     sc = load_scenario().shortened(0.5)
     p, d, config = physical_params(), physical_design(), load_controller_config()

@@ -115,7 +115,7 @@ def test_loops_agree_with_a_multi_step_delay(steps):
     data = sc.to_dict()
     data["disturbance"] = list(data["disturbance"]) + [noise]
     from tiltrotor._config import from_table
-    from tiltrotor.sim.cascade import IncompleteRun
+    from tiltrotor.sim.closed_loop import IncompleteRun
     from tiltrotor.sim.scenario import Scenario
 
     sc = from_table(Scenario, data)
@@ -133,7 +133,7 @@ def test_loops_agree_with_a_multi_step_delay(steps):
 
 
 def test_sensor_delays_by_whole_steps():
-    from tiltrotor.sim.cascade import _Sensor
+    from tiltrotor.sim.closed_loop import _Sensor
     from tiltrotor.sim.scenario import Noise
 
     s = _Sensor([Noise(delay_steps=3)], np.random.SeedSequence(0).spawn(1))

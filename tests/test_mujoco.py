@@ -13,7 +13,7 @@ from tiltrotor.cli import main
 from tiltrotor.interfaces import check_plant
 from tiltrotor.model import Plant, load_parameters
 from tiltrotor.model.mjcf import QPOS_FROM_Q
-from tiltrotor.sim.cascade import run_closed_loop
+from tiltrotor.sim.closed_loop import run_closed_loop
 from tiltrotor.sim.scenario import Scenario, load_scenario
 
 mujoco = pytest.importorskip("mujoco")

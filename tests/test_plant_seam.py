@@ -13,12 +13,12 @@ from forces_support import physical_params
 from tiltrotor._config import ConfigError
 from tiltrotor.control.cascade import CascadeController
 from tiltrotor.control.config import load_controller_config
-from tiltrotor.control.native import NativeCascade
 from tiltrotor.interfaces import ConformanceError, Plant, check_plant
 from tiltrotor.model import load_parameters
 from tiltrotor.model.plant import ModelPlant
 from tiltrotor.model.plant import Plant as Model
-from tiltrotor.sim.cascade import run_closed_loop
+from tiltrotor.native.cascade import NativeCascade
+from tiltrotor.sim.closed_loop import run_closed_loop
 from tiltrotor.sim.harness import OuterLog, Results, SafetyMonitor, Sensor, initial_state
 from tiltrotor.sim.scenario import load_scenario
 

@@ -12,7 +12,7 @@ import pytest
 
 from tiltrotor.plots.animation import FlightAnimation, animate
 from tiltrotor.plots.report import departures, run_report
-from tiltrotor.sim.cascade import run_closed_loop
+from tiltrotor.sim.closed_loop import run_closed_loop
 from tiltrotor.sim.results import Results
 from tiltrotor.sim.scenario import load_scenario
 

@@ -117,7 +117,7 @@ def _cmd_run(args) -> int:
     from .control.config import load_controller_config
     from .model import load_parameters
     from .plots.figures import plot_all
-    from .sim.cascade import IncompleteRun, RunInterrupted, run_closed_loop
+    from .sim.closed_loop import IncompleteRun, RunInterrupted, run_closed_loop
     from .sim.scenario import load_scenario
 
     scenario = load_scenario(args.scenario)
@@ -190,9 +190,9 @@ def _cmd_export_c(args) -> int:
     from ._paths import EXPORT_MARKER, check_export_dir
     from .control.config import load_controller_config
     from .control.design import get_design
-    from .control.export import _LIBRARY_FILES, export_c, run_check
     from .model import load_parameters
-    from .sim.cascade import IncompleteRun, run_closed_loop
+    from .native.export import _LIBRARY_FILES, export_c, run_check
+    from .sim.closed_loop import IncompleteRun, run_closed_loop
     from .sim.results import Results
     from .sim.scenario import Scenario, load_scenario
 
@@ -380,7 +380,7 @@ def _cmd_hover(args) -> int:
     from .control.config import load_controller_config
     from .control.inner import design_inner
     from .model import load_plant
-    from .plots.hover import plot_hover
+    from .plots.hover_figures import plot_hover
     from .sim.hover import hover_run
 
     _bounded_duration(args.duration, "--duration")  # the bound of `run`
@@ -462,7 +462,7 @@ def _cmd_envelope(args) -> int:
     from .control.config import load_controller_config
     from .control.design import get_design
     from .model import load_parameters
-    from .plots.envelope import plot_roa
+    from .plots.envelope_figures import plot_roa
     from .sim.envelope import run_envelope
     from .sim.scenario import load_scenario
 
@@ -627,7 +627,7 @@ def _cmd_campaign(args) -> int:
 
 
 def _cmd_campaign_report(args) -> int:
-    from .plots.campaign import REPORT_FILES, campaign_report
+    from .plots.campaign_figures import REPORT_FILES, campaign_report
     from .sim.campaign import REPORT_DIR, markdown_table, read_store
 
     store = Path(args.store)

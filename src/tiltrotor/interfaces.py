@@ -230,7 +230,7 @@ def check_outer_loop(outer: Any, trim: Any, steps: int = 4) -> None:
 
 @runtime_checkable
 class Plant(Protocol):
-    """A simulated vehicle that :func:`~tiltrotor.sim.cascade.run_closed_loop` flies through
+    """A simulated vehicle that :func:`~tiltrotor.sim.closed_loop.run_closed_loop` flies through
     ``plant=`` (our model behind it is :class:`tiltrotor.sim.harness.ModelPlant`, MuJoCo's
     :class:`tiltrotor.sim.mujoco_plant.MujocoPlant`).
 

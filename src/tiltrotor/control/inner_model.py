@@ -32,9 +32,9 @@ from functools import cache
 import casadi as ca
 import numpy as np
 
-from ..model.compiled import compile_native
 from ..model.dynamics import cholesky_solve, pack_parameters, symbolic_model
 from ..model.params import PlantParameters
+from ..native.build import compile_native
 
 __all__ = [
     "N_XBAR",

@@ -28,7 +28,7 @@ import casadi as ca
 import daqp
 import numpy as np
 
-from ..model.compiled import compile_native
+from ..native.build import compile_native
 
 __all__ = ["MPCProblem", "MPCSolution", "TubeMPC"]
 

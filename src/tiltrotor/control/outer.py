@@ -18,9 +18,9 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
-from ..model.compiled import compile_native
 from ..model.dynamics import pack_parameters, symbolic_model
 from ..model.params import PlantParameters
+from ..native.build import compile_native
 from .config import OuterConfig
 from .guards import ControllerInputError, require_finite
 from .invariant import RPIResult, max_rpi

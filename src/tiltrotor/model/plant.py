@@ -16,7 +16,7 @@ import casadi as ca
 import numpy as np
 import scipy.optimize
 
-from .compiled import _VMFunction
+from ..native.build import _VMFunction
 from .dynamics import NQ, NU, Q_NAMES, pack_parameters, symbolic_model
 from .params import PlantParameters, load_parameters
 from .simulate import _forces
@@ -296,7 +296,7 @@ def load_plant(path: str | Path | None = None, forces: str | None = None) -> Pla
 
 class ModelPlant:
     """Our Euler-Lagrange model and its RK4 simulator behind the plant seam
-    (:class:`tiltrotor.interfaces.Plant`): what :func:`~tiltrotor.sim.cascade.run_closed_loop`
+    (:class:`tiltrotor.interfaces.Plant`): what :func:`~tiltrotor.sim.closed_loop.run_closed_loop`
     flies when no ``plant=`` is given, and a template for a user's own plant.
 
     Parameters

@@ -13,7 +13,7 @@ import casadi as ca
 import numpy as np
 import scipy.integrate
 
-from .compiled import compile_native
+from ..native.build import compile_native
 from .dynamics import ND, NP, NU, NX, symbolic_model
 
 __all__ = ["PlantSimulator", "SimulationError", "rk4_interval_function", "MAX_SUBSTEPS"]

@@ -1,6 +1,6 @@
 """Simulation: scenarios, references, the closed loop, results and the envelope."""
 
-from .cascade import IncompleteRun, LostControl, RunInterrupted, run_closed_loop
+from .closed_loop import IncompleteRun, LostControl, RunInterrupted, run_closed_loop
 from .results import Results
 from .scenario import Scenario, load_scenario
 

@@ -46,7 +46,7 @@ from ..control.baselines import ControllerSpec, builtin_controllers, configure, 
 from ..control.config import ControllerConfig, load_controller_config
 from ..control.design import ControllerDesign, get_design
 from ..model.params import ParameterError, PlantParameters, load_parameters
-from .cascade import IncompleteRun, LostControl, RunInterrupted, RunTimeout, run_closed_loop
+from .closed_loop import IncompleteRun, LostControl, RunInterrupted, RunTimeout, run_closed_loop
 from .envelope import CRITERIA, _settle_time
 from .scenario import Scenario, load_scenario
 
@@ -836,7 +836,7 @@ class Prepared:
 
     designs: dict  # design key -> ControllerDesign
     design_keys: dict  # (controller, configuration JSON) -> design key
-    artifacts: dict  # the compiled libraries (tiltrotor.model.compiled.loaded_artifacts)
+    artifacts: dict  # the compiled libraries (tiltrotor.native.build.loaded_artifacts)
     metric_names: list
 
     def design_key(self, plan: Plan, controller: str, values: dict) -> str:
@@ -847,7 +847,7 @@ class Prepared:
 def prepare(plan: Plan, log=print) -> Prepared:
     """Before any run, in this process: every controller's design (computed or from the cache)
     and a short warm-up flight of each, which compiles what the runs load."""
-    from ..model.compiled import loaded_artifacts
+    from ..native.build import loaded_artifacts
 
     designs: dict[str, ControllerDesign] = {}
     keys: dict[tuple[str, str], str] = {}
@@ -918,7 +918,7 @@ class _Artifacts(WorkerPlugin):
         self.bundle = bundle
 
     def setup(self, worker=None):
-        from ..model.compiled import install_artifacts
+        from ..native.build import install_artifacts
 
         install_artifacts(self.bundle)
 

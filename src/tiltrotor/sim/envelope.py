@@ -26,7 +26,7 @@ from ..control.config import ControllerConfig
 from ..control.design import ControllerDesign
 from ..control.feasible import feasible_extent, feasible_slice
 from ..control.outer import OuterController
-from .cascade import IncompleteRun, LostControl, run_closed_loop
+from .closed_loop import IncompleteRun, LostControl, run_closed_loop
 from .scenario import HoverTrajectory, Pulse, Scenario
 
 __all__ = [

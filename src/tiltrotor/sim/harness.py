@@ -1,11 +1,11 @@
-"""The pieces of :func:`~tiltrotor.sim.cascade.run_closed_loop` for a loop of one's own.
+"""The pieces of :func:`~tiltrotor.sim.closed_loop.run_closed_loop` for a loop of one's own.
 
 A user whose simulator owns the time loop (a game engine, hardware in the loop) drives our
 controller with these, and gets the same metrics, figures and results files:
 
-- :class:`~tiltrotor.sim.cascade.Sensor`: what the controller measures (the scenario's noise and
+- :class:`~tiltrotor.sim.closed_loop.Sensor`: what the controller measures (the scenario's noise and
   delay, seeded as the run seeds it);
-- :class:`~tiltrotor.sim.cascade.SafetyMonitor`: the scenario's safety envelope;
+- :class:`~tiltrotor.sim.closed_loop.SafetyMonitor`: the scenario's safety envelope;
 - :class:`OuterLog`: the controller's ``info["outer"]`` gathered on the outer-step time base;
 - :meth:`Results.from_arrays <tiltrotor.sim.results.Results.from_arrays>`: the run as Results,
   metrics computed;
@@ -66,7 +66,7 @@ import numpy as np
 
 from ..interfaces import Plant, check_plant
 from ..model.plant import ModelPlant
-from .cascade import SafetyMonitor, Sensor
+from .closed_loop import SafetyMonitor, Sensor
 from .results import Results
 
 __all__ = [
@@ -82,7 +82,7 @@ __all__ = [
 
 
 def initial_state(trim, reference, scenario) -> np.ndarray:
-    """Where :func:`~tiltrotor.sim.cascade.run_closed_loop` starts: at rest at the trim
+    """Where :func:`~tiltrotor.sim.closed_loop.run_closed_loop` starts: at rest at the trim
     attitude (``trim.x``, (20,)), on ``reference(0)`` in x, y, z and psi, plus the scenario's
     ``[initial]`` position [m] and load-angle [rad] offsets. Returns x0 (20,)."""
     x = np.array(trim.x, dtype=float)

@@ -46,7 +46,7 @@ from ..control.design import ControllerDesign
 from ..control.outer import OuterController
 from ..model.dynamics import pack_parameters, symbolic_model
 from ..model.params import PlantParameters
-from .cascade import IncompleteRun, run_closed_loop
+from .closed_loop import IncompleteRun, run_closed_loop
 from .references import SpeedProfile
 from .scenario import Scenario
 

@@ -8,7 +8,7 @@ import dataclasses
 from ..control.config import load_controller_config
 from ..model.params import load_parameters
 from ..model.simulate import SimulationError
-from .cascade import run_closed_loop
+from .closed_loop import run_closed_loop
 from .scenario import load_scenario
 
 __all__ = ["CASES", "BOUNDS", "robustness_table", "within_bounds"]

@@ -15,8 +15,8 @@ import casadi as ca
 import numpy as np
 import scipy.signal
 
-from ..model.compiled import compile_native
 from ..model.dynamics import pack_parameters, symbolic_model
+from ..native.build import compile_native
 
 __all__ = ["W20", "dryden_parameters", "dryden_series", "WindDrag"]
 

@@ -10,10 +10,10 @@ Modules
 -------
 :mod:`.norms`
     :func:`h2_norm_discrete`, :func:`hinf_norm_discrete`.
-:mod:`.inner` (Sec. 5.2, eqs. 38-42)
+:mod:`.inner_design` (Sec. 5.2, eqs. 38-42)
     :func:`pid_chain_error_model`, :func:`default_inner_weights`, :func:`inner_weights`,
     :func:`design_mixed_h2_hinf`, :func:`certify_mixed_h2_hinf`.
-:mod:`.outer` (Sec. 4.2-4.4, eqs. 21-26)
+:mod:`.outer_design` (Sec. 4.2-4.4, eqs. 21-26)
     :func:`design_outer_lyapunov`, :func:`certify_outer_lyapunov`, :func:`mismatch_gain`,
     :func:`mismatch_gain_batch`, :class:`MismatchGainSchedule`, :func:`simplex_grid`.
 :mod:`._common`
@@ -21,7 +21,7 @@ Modules
 """
 
 from ._common import CLARABEL_DEFAULTS, LMIDesignError, _solve, raise_if_certificate_failed
-from .inner import (
+from .inner_design import (
     MixedH2HinfDesign,
     certify_mixed_h2_hinf,
     default_inner_weights,
@@ -30,7 +30,7 @@ from .inner import (
     pid_chain_error_model,
 )
 from .norms import _sv_crossings_discrete, h2_norm_discrete, hinf_norm_discrete
-from .outer import (
+from .outer_design import (
     MismatchGainSchedule,
     OuterLyapunovDesign,
     certify_outer_lyapunov,

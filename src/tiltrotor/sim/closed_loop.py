@@ -40,7 +40,7 @@ from ..interfaces import Plant as PlantProtocol
 from ..model.params import ParameterError, PlantParameters, load_parameters
 from ..model.plant import ModelPlant, Plant, TrimError
 from ..model.simulate import SimulationError
-from .compiled import fly_native, lower
+from .compiled_loop import fly_native, lower
 from .results import Results
 from .scenario import Noise, Scenario, check_polytope, load_scenario
 
@@ -113,9 +113,9 @@ def run_closed_loop(
     timeout : float, optional
         Wall-clock budget of the loop [s]; the run stops with status ``"timeout"`` beyond it
         (checked every step by the Python loop, between chunks of
-        :data:`~tiltrotor.sim.compiled.CHUNK_SECONDS` of flight by the compiled one).
+        :data:`~tiltrotor.sim.compiled_loop.CHUNK_SECONDS` of flight by the compiled one).
     loop : {"auto", "compiled", "python"}
-        ``"auto"`` flies the compiled loop (:mod:`tiltrotor.sim.compiled`) when every component
+        ``"auto"`` flies the compiled loop (:mod:`tiltrotor.sim.compiled_loop`) when every component
         has a compiled form (the built-in cascade and disturbances) and the Python loop
         otherwise; ``"python"`` forces the Python loop (the reference implementation);
         ``"compiled"`` requires the compiled one. ``results.meta["loop_reason"]`` says why.
@@ -125,7 +125,7 @@ def run_closed_loop(
         ``[simulation] engine``. It flies the Python loop, starting at rest at its own
         ``trim()`` attitude (the scenario's engine starts at the design's trim, as our model
         does); with ``loop="auto"`` the built-in cascade runs there compiled
-        (:class:`~tiltrotor.control.native.NativeCascade`), with ``loop="python"`` in Python.
+        (:class:`~tiltrotor.native.cascade.NativeCascade`), with ``loop="python"`` in Python.
         A plant with ``params`` (:class:`~tiltrotor.model.params.PlantParameters`) is recorded
         as the flown vehicle (thrust and torque limits of the metrics included).
 
@@ -330,7 +330,7 @@ def run_closed_loop(
 
 
 def _finish_native(native, setup: RunSetup) -> Results:
-    """The compiled loop (:func:`tiltrotor.sim.compiled.fly_native`), then the same results."""
+    """The compiled loop (:func:`tiltrotor.sim.compiled_loop.fly_native`), then the same results."""
     bar = None
     if setup.progress:
         from tqdm import tqdm

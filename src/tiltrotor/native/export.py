@@ -1,6 +1,6 @@
 """``tiltrotor export-c``: the designed cascade as a self-contained C99 library.
 
-The directory holds the same C the Python runtime compiles (:mod:`tiltrotor.control.native`):
+The directory holds the same C the Python runtime compiles (:mod:`tiltrotor.native.cascade`):
 the hand-written glue and QP solver, the generated outer and inner functions with the design's
 offline data as ``static const`` arrays, and ``tr_config.h``. Next to it: a ``Makefile``, the
 replay ``harness.c`` and ``check/flight.txt``, a recorded flight (states and references in) with
@@ -18,11 +18,11 @@ from pathlib import Path
 
 import numpy as np
 
+from ..control.cascade import CascadeController
+from ..control.config import ControllerConfig
+from ..control.design import ControllerDesign
 from ..model.params import PlantParameters
-from .cascade import CascadeController
-from .config import ControllerConfig
-from .design import ControllerDesign
-from .native import NativeCascade
+from .cascade import NativeCascade
 
 __all__ = ["export_c", "replay_rows", "run_check", "FLIGHT_FORMAT"]
 
@@ -102,7 +102,7 @@ def export_c(
     native = NativeCascade(params, design, config)
     for name in _LIBRARY_FILES:
         _write_if_changed(out / name, native.sources.files[name])
-    extras = resources.files("tiltrotor") / "control" / "csrc" / "export"
+    extras = resources.files("tiltrotor") / "native" / "csrc" / "export"
     for name in ("Makefile", "harness.c", "README.md"):
         _write_if_changed(out / name, (extras / name).read_text())
     rows = replay_rows(params, design, config, states, references)

@@ -1,6 +1,6 @@
-"""The closed loop in one compiled library: the built-in cascade (:mod:`tiltrotor.control.native`)
+"""The closed loop in one compiled library: the built-in cascade (:mod:`tiltrotor.native.cascade`)
 and the plant, noise, forces, wind drag and safety envelope of :func:`run_closed_loop
-<tiltrotor.sim.cascade.run_closed_loop>`, flown by ``tr_sim_run`` (``sim/csrc/tr_sim.c``) in
+<tiltrotor.sim.closed_loop.run_closed_loop>`, flown by ``tr_sim_run`` (``native/csrc/tr_sim.c``) in
 chunks of a few simulated seconds (between chunks: Ctrl-C, the wall-clock budget, progress).
 
 :func:`lower` decides whether a run can use it: the controller must be the built-in cascade
@@ -21,11 +21,11 @@ import numpy as np
 
 from ..control.baselines import GainOnlyOuterController, NominalOuterController
 from ..control.cascade import CascadeController, TubeMPCOuterLoop
-from ..control.native import FAULTS, NativeCascade, counters_dict
 from ..control.outer import OuterController
 from ..control.shaping import ReferenceFilter, SmoothStepShaper
-from ..model.compiled import _compiler
 from ..model.simulate import rk4_interval_function
+from ..native.build import _compiler
+from ..native.cascade import FAULTS, NativeCascade, counters_dict
 from .references import ReferenceBase
 from .scenario import MAX_DELAY_STEPS, Noise, Pulse, Sine, Step
 from .wind import WindDrag, _load_velocity_function
@@ -93,7 +93,7 @@ def _plant_functions():
 
 
 def _sim_source() -> str:
-    return (resources.files("tiltrotor") / "sim" / "csrc" / "tr_sim.c").read_text()
+    return (resources.files("tiltrotor") / "native" / "csrc" / "tr_sim.c").read_text()
 
 
 def lower(controller, disturbances) -> NativeCascade | None:
@@ -123,7 +123,7 @@ def lower(controller, disturbances) -> NativeCascade | None:
         native.lib.tr_sim_struct_size.restype = ctypes.c_int
         if native.lib.tr_sim_struct_size() != ctypes.sizeof(_Sim):
             raise RuntimeError(
-                f"tr_sim.c and sim/compiled.py disagree on the loop struct: "
+                f"tr_sim.c and sim/compiled_loop.py disagree on the loop struct: "
                 f"{native.lib.tr_sim_struct_size()} != {ctypes.sizeof(_Sim)} bytes"
             )
         controller._native = native
@@ -276,7 +276,7 @@ def _ptr(a: np.ndarray):
 
 
 def fly_native(native, setup, deadline: float, bar) -> tuple:
-    """Fly the run of ``setup`` (:class:`tiltrotor.sim.cascade.RunSetup`) compiled, writing
+    """Fly the run of ``setup`` (:class:`tiltrotor.sim.closed_loop.RunSetup`) compiled, writing
     into its ``log``; returns (status, message, n_done, counters, outer_arrays)."""
     import time
 

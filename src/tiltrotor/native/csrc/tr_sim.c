@@ -1,4 +1,4 @@
-/* The closed loop of tiltrotor.sim.cascade.run_closed_loop in C, for the built-in components:
+/* The closed loop of tiltrotor.sim.closed_loop.run_closed_loop in C, for the built-in components:
  * the cascade of tiltrotor.c every T_si (outer step every TR_RATIO steps), measurement noise
  * and delay, the flown plant's actuator limits, state-independent forces plus wind drag, the
  * RK4 plant (generated tr_plant_rk4, one step of h seconds) and the safety envelope. */

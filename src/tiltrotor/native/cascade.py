@@ -1,4 +1,4 @@
-"""The cascade in its C library (:mod:`tiltrotor.control.native_build`), called through ctypes:
+"""The cascade in its C library (:mod:`tiltrotor.native.sources`), called through ctypes:
 one call per outer step (the whole tube-MPC step, QP and fallbacks included) and one per inner
 step (shaper and IOFL). :class:`NativeCascade` implements
 :class:`~tiltrotor.interfaces.Controller` with the same ``info`` and counters as
@@ -13,14 +13,14 @@ import time
 
 import numpy as np
 
-from ..model.compiled import load_library
+from ..control.cascade import CascadeController, TubeMPCOuterLoop
+from ..control.config import ControllerConfig
+from ..control.design import ControllerDesign
+from ..control.guards import ControllerInputError
+from ..control.outer import OuterController
 from ..model.params import PlantParameters
-from .cascade import CascadeController, TubeMPCOuterLoop
-from .config import ControllerConfig
-from .design import ControllerDesign
-from .guards import ControllerInputError
-from .native_build import CascadeSources, cascade_sources
-from .outer import OuterController
+from .build import load_library
+from .sources import CascadeSources, cascade_sources
 
 __all__ = ["NativeCascade", "native_library", "EVENTS", "FAULTS"]
 
@@ -84,7 +84,7 @@ def _outer_out_type(dims: dict):
 
 
 def _context_head_type(dims: dict):
-    """The leading fields of ``tiltrotor_ctx`` (``control/csrc/tiltrotor.h``) up to the inner
+    """The leading fields of ``tiltrotor_ctx`` (``native/csrc/tiltrotor.h``) up to the inner
     loop's state ``s[12]``, as a ctypes structure laid out as the C compiler lays them out: what
     :meth:`NativeCascade.reset` sets from a trim."""
     d, i = ctypes.c_double, ctypes.c_int
@@ -155,7 +155,7 @@ class NativeCascade:
         (:mod:`tiltrotor.control.baselines`): its planner's data go into the library.
     extra_functions, extra_files
         Compiled into the same library (see
-        :func:`~tiltrotor.control.native_build.cascade_sources`).
+        :func:`~tiltrotor.native.sources.cascade_sources`).
     """
 
     def __init__(
@@ -300,7 +300,7 @@ def counters_dict(c) -> dict:
     }
 
 
-#: Exit codes of ``tr_qp_solve`` (``control/csrc/tr_qp.h``).
+#: Exit codes of ``tr_qp_solve`` (``native/csrc/tr_qp.h``).
 QP_STATUS = {
     1: "optimal",
     -1: "infeasible",
@@ -315,7 +315,7 @@ class _QPLibrary:
     """``tr_qp_solve`` alone (for tests, benchmarks and analysis)."""
 
     def __init__(self):
-        from .native_build import read_glue
+        from .sources import read_glue
 
         files = {name: read_glue(name) for name in ("tr_qp.h", "tr_qp.c")}
         self.lib = load_library("tr_qp", files, symbols=("tr_qp_solve",))
