@@ -360,17 +360,19 @@ def test_what_has_no_compiled_form_flies_the_python_loop():
         run_closed_loop(sc, loop="fast")
 
 
-def test_path_references_are_sampled_vectorised():
+def test_path_references_are_sampled_vectorised(monkeypatch):
     """A path reference has a vectorised ``sample`` (issue 22): the compiled loop asks it for
     each block of steps directly (no table kept), and the run equals the Python loop's."""
     from tiltrotor.sim import compiled_loop as compiled
     from tiltrotor.sim.references import ReferenceBase
 
     sc = load_scenario("figure8").shortened(5.0)
-    compiled._TABLES.clear()
+    calls = []
+    real = compiled._sampled
+    monkeypatch.setattr(compiled, "_sampled", lambda *a: calls.append(a[1:3]) or real(*a))
     a, b = _both(sc)
     _assert_agree(a, b)
-    assert len(compiled._TABLES) == 0
+    assert calls and calls[0][0] == 0  # in blocks, from the first step on
     ref = sc.reference()
     assert type(ref).sample is not ReferenceBase.sample
     np.testing.assert_array_equal(b["ref"][123, [0, 1, 2, 5]], ref(123 * 0.012)[:, 0])

@@ -133,7 +133,7 @@ def test_loops_agree_with_a_multi_step_delay(steps):
 
 
 def test_sensor_delays_by_whole_steps():
-    from tiltrotor.sim.closed_loop import _Sensor
+    from tiltrotor.sim.closed_loop import Sensor as _Sensor
     from tiltrotor.sim.scenario import Noise
 
     s = _Sensor([Noise(delay_steps=3)], np.random.SeedSequence(0).spawn(1))

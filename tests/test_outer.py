@@ -245,26 +245,46 @@ def test_integrals_are_inertial_across_yaw(outer_design, plant, trim):
     x[5] = np.pi / 2  # same inertial error, vehicle turned by 90 deg
     out = ctl.step(x, ref, trim.u)
     Ts = ctl.lpv.Ts
-    np.testing.assert_allclose(ctl.integral, [2 * 0.1 * Ts, 0.0], atol=1e-15)
+    np.testing.assert_allclose(ctl.memory.integral, [2 * 0.1 * Ts, 0.0], atol=1e-15)
     # In the heading frame (x forward = inertial y) the first integral lies along -y_heading.
     np.testing.assert_allclose(out.error[8:10], [0.0, -0.1 * Ts], atol=1e-15)
     np.testing.assert_allclose(out.error[0:2], [0.0, -0.1], atol=1e-12)
 
 
 def test_attitude_inversion_is_finite_without_thrust():
-    from tiltrotor.control.outer_model import upsilon_to_attitude
+    import casadi as ca
+    from outer_oracle import upsilon_to_attitude
 
+    from tiltrotor.control.outer_step import attitude_inversion
+
+    def generated(ups, nxy, fz, psi):
+        phi, theta, sat = attitude_inversion(ca.DM(ups), ca.DM([*nxy, fz]), psi)
+        return float(phi), float(theta), bool(sat)
+
+    rng = np.random.default_rng(3)
     for fz in (0.0, -1.0, float("nan")):
-        phi, theta, sat = upsilon_to_attitude(np.array([1.0, 2.0]), np.zeros(2), fz, 0.3)
-        assert np.isfinite([phi, theta]).all() and sat
-    phi, theta, sat = upsilon_to_attitude(np.array([100.0, 0.0]), np.zeros(2), 20.0, 0.0)
-    assert sat and abs(theta - np.pi / 2) < 1e-12  # sigma clips the arcsin argument
+        for inversion in (upsilon_to_attitude, generated):
+            phi, theta, sat = inversion(np.array([1.0, 2.0]), np.zeros(2), fz, 0.3)
+            assert np.isfinite([phi, theta]).all() and sat
+    for inversion in (upsilon_to_attitude, generated):
+        phi, theta, sat = inversion(np.array([100.0, 0.0]), np.zeros(2), 20.0, 0.0)
+        assert sat and abs(theta - np.pi / 2) < 1e-12  # sigma clips the arcsin argument
+    for _ in range(50):  # the generated eq. (13) against the numpy oracle
+        ups, nxy = rng.normal(0, 3, 2), rng.normal(0, 1, 2)
+        fz, psi = rng.uniform(5, 30), rng.uniform(-np.pi, np.pi)
+        np.testing.assert_allclose(
+            generated(ups, nxy, fz, psi)[:2], upsilon_to_attitude(ups, nxy, fz, psi)[:2], atol=1e-13
+        )
 
 
-def test_equivalent_load_angle_series_matches_the_step_function(trim):
-    from tiltrotor.control.outer_model import (
+def test_equivalent_load_angles_match_the_numpy_oracle(trim):
+    """The one CasADi source (model.kinematics) against the numpy oracle, angles and rates."""
+    from outer_oracle import equivalent_load_angle_series as oracle_series
+    from outer_oracle import equivalent_load_angles as oracle
+
+    from tiltrotor.model.kinematics import (
+        equivalent_load_angle_function,
         equivalent_load_angle_series,
-        equivalent_load_angles,
     )
 
     rng = np.random.default_rng(11)
@@ -272,11 +292,65 @@ def test_equivalent_load_angle_series_matches_the_step_function(trim):
     X[:, 3:5] += rng.uniform(-0.5, 0.5, (50, 2))
     X[:, 8:10] += rng.uniform(-0.8, 0.8, (50, 2))
     X[:, 10:] = rng.normal(size=(50, 10))
-    series = equivalent_load_angle_series(X, trim.q, 1.3)
+    att = trim.q[3:5]
+    series = equivalent_load_angle_series(X, att, 1.3)
+    np.testing.assert_allclose(series, oracle_series(X, trim.q, 1.3), rtol=0, atol=1e-12)
+    fun = equivalent_load_angle_function()
     for k in range(50):
-        one, _ = equivalent_load_angles(X[k, :10], X[k, 10:], trim.q, 1.3)
+        one, rates = oracle(X[k, :10], X[k, 10:], trim.q, 1.3)
+        g, dg = fun(X[k, :10], X[k, 10:], att, 1.3)
         np.testing.assert_allclose(series[k], one, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(np.array(g).ravel(), one, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(
+            np.array(dg).ravel(), rates, rtol=0, atol=1e-11 * (1 + abs(rates).max())
+        )
     # at the trim attitude the angles are the body-relative ones
     Y = np.tile(trim.x, (3, 1))
     Y[:, 8] = [0.1, -0.2, 0.3]
-    np.testing.assert_allclose(equivalent_load_angle_series(Y, trim.q, 1.0), Y[:, 8:10], atol=1e-12)
+    np.testing.assert_allclose(equivalent_load_angle_series(Y, att, 1.0), Y[:, 8:10], atol=1e-12)
+
+
+@pytest.mark.parametrize("planner", ["tube", "nominal", "lqr"])
+def test_generated_step_equals_the_numpy_oracle(outer_design, plant, trim, planner):
+    """The Python runtime's step (the generated tr_outer_pre and tr_outer_post around the QP)
+    against the numpy step it replaced, over a sequence that exercises the memory: turns, the
+    delay prediction, rate-limited plans, infeasible QPs with shifted and feedback fallbacks."""
+    from outer_oracle import NumpyOuterStep
+
+    from tiltrotor.control.baselines import GainOnlyOuterController, NominalOuterController
+
+    cls = {
+        "tube": OuterController,
+        "nominal": NominalOuterController,
+        "lqr": GainOnlyOuterController,
+    }[planner]
+    ctl, ref_ctl = cls(plant.params, outer_design), cls(plant.params, outer_design)
+    oracle = NumpyOuterStep(ref_ctl, plant.params)
+    ctl.reset()
+    oracle.reset()
+    rng = np.random.default_rng(17)
+    kinds = set()
+    for k in range(60):
+        x = trim.x.copy()
+        far = k % 13 in (5, 6, 7)  # three infeasible steps in a row: shifted, then feedback
+        x[0:2] += rng.normal(0, 2.0 if far else 0.15, 2)
+        x[3:5] += rng.normal(0, 0.03, 2)
+        x[5] = 0.4 * np.sin(0.2 * k)
+        x[8:10] += rng.normal(0, 0.05, 2)
+        x[10:12] += rng.normal(0, 0.2, 2)
+        x[18:20] += rng.normal(0, 0.1, 2)
+        ref = np.column_stack([rng.normal(0, 0.1, 2), rng.normal(0, 0.3, 2), rng.normal(0, 1, 2)])
+        u = trim.u + rng.normal(0, [0.3, 0.3, 0.01, 0.01])
+        out = ctl.step(x, ref, u)
+        phi, theta, ups, d_ups, err, sol, K = oracle.step(x, ref, u)
+        kinds.add(out.solution.fallback)
+        assert out.solution.fallback == sol.fallback and out.solution.status == sol.status
+        np.testing.assert_allclose(out.error, err, rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(out.K, K, rtol=1e-10, atol=1e-10)
+        np.testing.assert_allclose(out.solution.x_nom, sol.x_nom, rtol=1e-8, atol=1e-9)
+        np.testing.assert_allclose(out.delta_upsilon, d_ups, rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(out.upsilon, ups, rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose([out.phi_d, out.theta_d], [phi, theta], rtol=0, atol=1e-11)
+        np.testing.assert_allclose(ctl.memory.integral, oracle.integral, rtol=0, atol=1e-14)
+    if planner != "lqr":
+        assert {"", "shifted", "feedback"} <= kinds

@@ -239,7 +239,7 @@ def test_shipped_scenarios_load_by_name():
 
 
 def test_noise_is_seeded_gaussian_and_delayed():
-    from tiltrotor.sim.closed_loop import _Sensor as _S
+    from tiltrotor.sim.closed_loop import Sensor as _S  # noqa: N814
     from tiltrotor.sim.scenario import Noise
 
     def _Sensor(noises, seed):

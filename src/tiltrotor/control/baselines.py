@@ -102,20 +102,27 @@ def cascade(params: PlantParameters, design: ControllerDesign, config: Controlle
     return CascadeController(params, design, config)
 
 
-class _GainPlanner:
+class GainPlanner:
     """K(zeta) of (26) at the vertex weights, without a QP: the plan is g = 0 from x_nom = 0, so
-    the applied Delta Upsilon is K(zeta) e (the logged status is 1: there is nothing to fail)."""
+    the applied Delta Upsilon is K(zeta) e (the logged status is 1: there is nothing to fail).
+    K(zeta) itself comes from ``tr_outer_pre``, which has no QP outputs for this planner."""
 
     rate_dropped = False
 
     def __init__(self, design: OuterDesign):
         cfg = design.config
-        self.A, self.B = np.asarray(design.lpv.A), np.asarray(design.lpv.B)
-        self.P, self.R = np.asarray(design.P), np.diag(cfg.R)
-        n, m = self.A.shape[1], self.B.shape[2]
-        self._solution = MPCSolution(
-            g=np.zeros((cfg.Nc, m)),
-            x_nom=np.zeros((cfg.Np + 1, n)),
+        self.n, self.m = design.lpv.A.shape[1], design.lpv.B.shape[2]
+        self.Np, self.Nc = cfg.Np, cfg.Nc
+
+    def reset(self) -> None:
+        pass
+
+    def solve_pre(self, o: dict, x0, rate=None) -> MPCSolution:
+        """The fixed plan, with the (untightened) half-widths of ``o``."""
+        Np, n = self.Np, self.n
+        return MPCSolution(
+            g=np.zeros((self.Nc, self.m)),
+            x_nom=np.zeros((Np + 1, n)),
             status=1,
             fallback="",
             problem=MPCProblem(
@@ -124,30 +131,20 @@ class _GainPlanner:
                 C=np.zeros((0, 0)),
                 lower=np.zeros(0),
                 upper=np.zeros(0),
-                Gam=np.zeros((cfg.Np + 1, n, 0)),
-                tightened_E=np.tile(cfg.E, (cfg.Np + 1, 1)),
-                tightened_V=np.tile(cfg.V, (cfg.Np, 1)),
+                Gam=np.zeros((Np + 1, n, 0)),
+                tightened_E=o["tE"].reshape(Np + 1, -1),
+                tightened_V=o["tV"].reshape(Np, self.m),
                 terminal_rhs=np.zeros(0),
             ),
             x_nom_now=np.zeros(n),
         )
-
-    def reset(self) -> None:
-        pass
-
-    def solve_at(self, iota, x0, rate=None):
-        A = np.tensordot(iota, self.A, axes=1)
-        B = np.tensordot(iota, self.B, axes=1)
-        BP = B.T @ self.P
-        K = -np.linalg.solve(self.R + BP @ B, BP @ A)
-        return self._solution, K, A, B
 
 
 class GainOnlyOuterController(OuterController):
     """The outer loop with K(zeta) e alone (baseline (a))."""
 
     def _make_mpc(self, design: OuterDesign):
-        return _GainPlanner(design)
+        return GainPlanner(design)
 
 
 class NominalOuterController(OuterController):

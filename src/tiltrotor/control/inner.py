@@ -126,11 +126,9 @@ class InnerController:
         self.design = design
         self.cfg = design.config
         self.Ts = self.cfg.Ts
-        self._step = compiled_inner(params, self.cfg.decoupling, "controller")
-        self._K = np.asarray(design.K, dtype=float)
-        self.f_lim = (params.thrust_min, params.thrust_max)
-        self.tau_max = params.tilt_torque_max
-        self._c = np.array(
+        self.step_function = compiled_inner(params, self.cfg.decoupling, "controller")
+        self.gain = np.asarray(design.K, dtype=float)
+        self.constants = np.array(
             [
                 self.Ts,
                 params.thrust_min,
@@ -190,7 +188,7 @@ class InnerController:
         st = self.stats
         st.steps += 1
         require_finite("inner loop", x=x, reference=ref)
-        u, self._s, flags = self._step(x, np.ravel(ref), self._s, self._K, self._c)
+        u, self._s, flags = self.step_function(x, np.ravel(ref), self._s, self.gain, self.constants)
         if flags.any():
             st.singular_delta += int(flags[0])
             st.nonfinite += int(flags[1])

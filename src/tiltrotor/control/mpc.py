@@ -29,8 +29,9 @@ import daqp
 import numpy as np
 
 from ..native.build import compile_native
+from .outer_step import mismatch_gain_expr
 
-__all__ = ["MPCProblem", "MPCSolution", "TubeMPC"]
+__all__ = ["MPCProblem", "MPCSolution", "TubeMPC", "symbolic_qp"]
 
 _INF = 1e30
 _POLICIES = ("terminal", "zero", "hold")
@@ -101,7 +102,7 @@ class TubeMPC:
         self.rate_dropped = False  # the last solve_at dropped its rate constraint
         self.A_list = np.asarray(A_list, dtype=float)
         self.B_list = np.asarray(B_list, dtype=float)
-        iota, x0, outs = _symbolic_qp(self, self.A_list, self.B_list)
+        iota, x0, outs = self.qp_expressions()
         key = hashlib.sha256()
         for a in (
             self.A_list,
@@ -131,24 +132,34 @@ class TubeMPC:
         self._prev = None
 
     def evaluate(self, iota, x0) -> dict:
-        """All outputs of the compiled step as numpy arrays, by name (see :func:`_symbolic_qp`)."""
+        """All outputs of the compiled step as numpy arrays, by name (see :func:`symbolic_qp`)."""
         if self._fn is None:
             self._fn = compile_native(self._fun)
         return dict(zip(self._names, self._fn(iota, x0), strict=True))
+
+    def qp_expressions(self):
+        """(iota, x0, outputs): the CasADi expressions of the condensed QP (:func:`symbolic_qp`),
+        which ``tr_outer_pre`` embeds."""
+        return symbolic_qp(self, self.A_list, self.B_list)
 
     def problem_at(self, iota, x0) -> tuple[MPCProblem, dict]:
         """The condensed QP at vertex weights iota and initial nominal state x0 (no solve);
         also returns the raw compiled outputs."""
         o = self.evaluate(iota, x0)
+        return self.problem_from(o), o
+
+    def problem_from(self, o: dict) -> MPCProblem:
+        """The condensed QP from the outputs ``o`` of :func:`symbolic_qp` (or of
+        ``tr_outer_pre``, which embeds it), with the terminal rows tightened."""
         n, Np = self.n, self.Np
         nv = self.m * self.Nc
         gam = o["Gam"].reshape(Np + 1, n, nv)
         # Terminal rows (31): Omega minus R_Np by the closed-form support on every facet, one
         # BLAS product over the non-zero directions of W.
         h_term = np.abs(self.F @ o["AfW"]).sum(axis=1)
-        upper = o["upper"]
+        upper = o["upper"].copy()
         upper[upper.size - h_term.size :] -= h_term  # (no rows without a terminal set)
-        prob = MPCProblem(
+        return MPCProblem(
             H=o["H"],
             f=o["f"],
             C=o["C"],
@@ -159,18 +170,23 @@ class TubeMPC:
             tightened_V=o["tV"].reshape(Np, self.m),
             terminal_rhs=self.fo - h_term,
         )
-        return prob, o
 
     def solve_at(
         self, iota, x0, rate=None
     ) -> tuple[MPCSolution, np.ndarray, np.ndarray, np.ndarray]:
-        """Solve at vertex weights iota; returns (solution, K, A, B).
+        """Solve at vertex weights iota; returns (solution, K, A, B) (see :meth:`solve_pre`)."""
+        o = self.evaluate(iota, x0)
+        return self.solve_pre(o, x0, rate), o["K"], o["A"], o["B"]
+
+    def solve_pre(self, o: dict, x0, rate=None) -> MPCSolution:
+        """Solve the QP whose data ``o`` (the outputs of ``tr_outer_pre`` or of
+        :meth:`evaluate`) were computed at the initial nominal state x0.
 
         ``rate = (u_prev, du)`` adds the rate constraint |g_0 - u_prev| <= du. With the measured
         initial condition the applied Delta Upsilon is g_0, so this bounds the change of the
         command per outer step. If it makes the QP infeasible it is dropped (``rate_dropped``,
         counted) and the problem without it is solved (falling back as usual if that fails)."""
-        prob, o = self.problem_at(iota, x0)
+        prob = self.problem_from(o)
         px = o["PhiX"].reshape(self.Np + 1, self.n)
         self.rate_dropped = False
         if rate is not None:
@@ -184,9 +200,9 @@ class TubeMPC:
             )
             sol = self._solve_problem(rprob, px, x0, fall_back=False)
             if sol is not None:
-                return sol, o["K"], o["A"], o["B"]
+                return sol
             self.rate_dropped = True
-        return self._solve_problem(prob, px, x0), o["K"], o["A"], o["B"]
+        return self._solve_problem(prob, px, x0)
 
     def feasible_set(self, iota) -> tuple[np.ndarray, np.ndarray]:
         """The MPC's feasible set X_N at iota as ``{(g, x0) : G [g; x0] <= h}``: the measured
@@ -261,15 +277,13 @@ class TubeMPC:
         )
 
 
-def _symbolic_qp(mpc: TubeMPC, A_list, B_list):
+def symbolic_qp(mpc: TubeMPC, A_list, B_list):
     """CasADi expressions of the whole online step, in the vertex weights iota (4) and x0 (n).
 
     The QP is built here only: A(iota), B(iota) and K(iota) of (26) are computed inside, so that
     one compiled call does interpolation, gain, tightening and condensation. (The tests check it
     against an independent, uncondensed formulation.)
     """
-    import casadi as ca
-
     n, m, Np, Nc = mpc.n, mpc.m, mpc.Np, mpc.Nc
     nv = m * Nc
     iota = ca.SX.sym("iota", len(A_list))
@@ -277,7 +291,7 @@ def _symbolic_qp(mpc: TubeMPC, A_list, B_list):
     A = sum(iota[i] * ca.DM(A_list[i]) for i in range(len(A_list)))
     B = sum(iota[i] * ca.DM(B_list[i]) for i in range(len(B_list)))
     P, Q, R = ca.DM(mpc.P), ca.DM(mpc.Q), ca.DM(mpc.R)
-    K = -ca.solve(R + B.T @ P @ B, B.T @ P @ A)
+    K = mismatch_gain_expr(A, B, P, R)
     Af = A + B @ K
     w = ca.DM(mpc.W)
     # The terminal-set rows are tightened outside (one BLAS product per step is faster than

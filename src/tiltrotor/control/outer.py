@@ -18,19 +18,19 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
-from ..model.dynamics import pack_parameters, symbolic_model
 from ..model.params import PlantParameters
-from ..native.build import compile_native
+from ..native.build import compile_functions
 from .config import OuterConfig
 from .guards import ControllerInputError, require_finite
 from .invariant import RPIResult, max_rpi
 from .lmi import design_outer_lyapunov, mismatch_gain
 from .mpc import MPCSolution, TubeMPC
-from .outer_model import (
-    OuterLPV,
-    build_outer_lpv,
-    equivalent_load_angles,
-    upsilon_to_attitude,
+from .outer_model import OuterLPV, build_outer_lpv
+from .outer_step import (
+    attitude_inversion,
+    known_terms_function,
+    post_function,
+    pre_function,
 )
 from .polytope import Box, Polytope, SetComputationError
 
@@ -39,6 +39,8 @@ __all__ = [
     "design_outer",
     "OuterController",
     "OuterStats",
+    "OuterMemory",
+    "OuterOutput",
     "constraint_set",
     "ControllerInputError",
     "AttitudeInversion",
@@ -142,37 +144,25 @@ def design_outer(params: PlantParameters, q_trim: np.ndarray, config: OuterConfi
     )
 
 
-def _n_xy_function(params: PlantParameters) -> ca.Function:
-    """(q, dq, u) -> (n_x, n_y, f_z^B): known terms of (11)-(13) from the outer model (8).
-
-    n_xy = [C_q2 dq2 + mu_q2 dq2 + G_q2]_{x,y} - F_xy, with only the outer rates (decoupled model),
-    F_xy the inertial x, y components of R_B^I [f_x^B, f_y^B, 0].
-    """
-    m = symbolic_model()
-    pn = ca.DM(pack_parameters(params))
-    dq2 = ca.vertcat(m.dq[0], m.dq[1], ca.SX.zeros(6), m.dq[8], m.dq[9])
-    r_r, r_l = m.thrust_directions()
-    fb = r_r * m.u[0] + r_l * m.u[1]
-    Fxy = m.R[0:2, 0:2] @ fb[0:2]
-    bias = ca.substitute(m.bias + m.G, m.dq, dq2)[0:2]
-    out = ca.substitute(ca.vertcat(bias - Fxy, fb[2]), m.p, pn)
-    return ca.Function("outer_known", [m.q, m.dq, m.u], [out])
-
-
 class AttitudeInversion:
     """Eq. (13): the roll and pitch that realise a desired planar force Upsilon (inertial, [N]).
 
     ``inversion(ups, x, u)`` -> (phi_d, theta_d, saturated) with the known terms n_x, n_y and
-    f_z^B of (11)-(12) evaluated (compiled) at the state x (20,) and the applied input u (4,).
-    Any outer loop can use it; the tube MPC does.
+    f_z^B of (11)-(12) evaluated at the state x (20,) and the applied input u (4,): the
+    function the tube MPC's own step uses (:func:`~tiltrotor.control.outer_step.attitude_inversion`),
+    compiled. Any outer loop can use it.
     """
 
     def __init__(self, params: PlantParameters):
-        self._known = compile_native(_n_xy_function(params))
+        ups, x, u = ca.SX.sym("ups", 2), ca.SX.sym("x", 20), ca.SX.sym("u", 4)
+        known = known_terms_function(params)(x[:10], x[10:], u)
+        phi, theta, sat = attitude_inversion(ups, known, x[5])
+        fun = ca.Function("tr_attitude_inversion", [ups, x, u], [ca.vertcat(phi, theta, sat)])
+        (self._fn,) = compile_functions("tr_gen_inversion", [fun])
 
     def __call__(self, ups, x, u) -> tuple[float, float, bool]:
-        known = self._known(x[:10], x[10:], u)
-        return upsilon_to_attitude(ups, known[0:2], known[2], x[5])
+        phi, theta, sat = self._fn(ups, x, u)
+        return float(phi), float(theta), bool(sat)
 
 
 @dataclass
@@ -184,6 +174,25 @@ class OuterStats:
     attitude_saturated: int = 0
     rate_dropped: int = 0
     compute_seconds: list[float] = field(default_factory=list)
+
+
+@dataclass(frozen=True)
+class OuterMemory:
+    """What the outer loop keeps between steps.
+
+    Attributes
+    ----------
+    integral : ndarray (2,)
+        Inertial integral of the planar position error [m s].
+    ups : ndarray (2,) or None
+        The inertial Upsilon in flight [N] (None before the first step: the trim is applied).
+    delta_ups : ndarray (2,)
+        The previous applied Delta Upsilon, heading frame [N] (0 at the start).
+    """
+
+    integral: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    ups: np.ndarray | None = None
+    delta_ups: np.ndarray = field(default_factory=lambda: np.zeros(2))
 
 
 @dataclass(frozen=True)
@@ -214,10 +223,8 @@ class OuterController:
         self.lpv = design.lpv
         self.R = np.diag(cfg.R)
         self.mpc = self._make_mpc(design)
-        self.inversion = AttitudeInversion(params)
         self.q_trim = design.q_trim
         self.rope_length = params.rope_length
-        self.integral = np.zeros(2)
         self.stats = OuterStats()
         # Steady state under a constant reference acceleration zeta (outer model at hover): the
         # load trails at gamma_eq + S_gamma zeta (about -zeta/g). With load_reference = "hover"
@@ -228,9 +235,13 @@ class OuterController:
             np.hstack([Ac[4:8, 2:4], Bc[4:8]]), np.vstack([np.eye(2), np.zeros((2, 2))])
         )
         self.S_gamma = ss[0:2] if cfg.load_reference == "accelerated" else np.zeros((2, 2))
-        self._ups_prev: np.ndarray | None = None  # inertial Upsilon in flight (delay_steps = 1)
-        # Previous applied Delta Upsilon (heading frame); at the start the trim is applied (0).
-        self._dups_prev = np.zeros(2)
+        pre, self.pre_dims = pre_function(self)
+        post = post_function(self, params)
+        self._pre_names = pre.name_out()
+        # the file the C library compiles too (tr_gen_outer.c, straight-line code: -O1 compiles
+        # in seconds and runs as fast)
+        self._pre, self._post = compile_functions("tr_gen_outer", [pre, post], optimize="-O1")
+        self.reset()
 
     def _make_mpc(self, design: OuterDesign) -> TubeMPC:
         """The online MPC: the tube MPC of (32)-(34), tightened by W, with the terminal set."""
@@ -256,20 +267,15 @@ class OuterController:
             cfg.beyond_Nc,
         )
 
-    def _plan(self, iota, x0, rate) -> tuple[MPCSolution, np.ndarray]:
-        """The nominal plan and the gain K(zeta) at vertex weights iota."""
-        sol, K, _, _ = self.mpc.solve_at(iota, x0, rate)
-        return sol, K
-
     def reset(self) -> None:
-        self.integral = np.zeros(2)
-        self._ups_prev = None
-        self._dups_prev = np.zeros(2)
+        """Back to the start: integrals zero, no command in flight, no plan, counters zero."""
+        self.memory = OuterMemory()
         self.mpc.reset()
         self.stats = OuterStats()
 
     def step(self, x: np.ndarray, ref: np.ndarray, u: np.ndarray) -> OuterOutput:
-        """One outer step.
+        """One outer step: ``tr_outer_pre``, the planner's QP, ``tr_outer_post``
+        (:mod:`~tiltrotor.control.outer_step`). Nothing changes if it raises.
 
         Parameters
         ----------
@@ -279,64 +285,45 @@ class OuterController:
             [x_tr, dx_tr, d2x_tr] and [y_tr, dy_tr, d2y_tr] (inertial).
         u : ndarray (4,)
             The input currently applied (for f^B in (13)).
+
+        Raises
+        ------
+        ControllerInputError
+            A non-finite input, or a non-finite command computed (not applied).
         """
         t0 = time.perf_counter()
         require_finite("outer loop", x=x, reference=ref, u=u)
-        st = self.stats
-        st.steps += 1
-        psi = x[5]
-        c, s = np.cos(psi), np.sin(psi)
-        Rt = np.array([[c, s], [-s, c]])  # inertial -> heading frame
-        e_pos = Rt @ (x[0:2] - ref[:, 0])
-        e_vel = Rt @ (x[10:12] - ref[:, 1])
-        zeta = Rt @ ref[:, 2]
-        g_eq = self.lpv.gamma_eq
-        gam, dgam = equivalent_load_angles(x[:10], x[10:], self.q_trim, self.rope_length)
-        # The integrals are kept in the inertial frame (they reject inertial disturbances) and
-        # rotated into the heading frame with the errors; integrating heading-frame errors would
-        # turn the accumulated integral with the vehicle at every corner.
-        g_ref = g_eq + self.S_gamma @ zeta
-        err = np.concatenate([e_pos, gam - g_ref, e_vel, dgam, Rt @ self.integral])
-        iota, clipped = self.lpv.weights(zeta)
-        st.zeta_clipped += int(clipped)
-        if self.cfg.delay_steps:
-            # The command issued now is realised one outer step later (smooth-step shaper):
-            # predict the error at that time with the outer model and the command in flight.
-            A_, B_, _ = self.lpv.at(zeta)
-            ups_tr = self.lpv.upsilon_gain @ zeta
-            u_fl = ups_tr if self._ups_prev is None else Rt @ self._ups_prev
-            err = A_ @ err + B_ @ (u_fl - ups_tr)
-        x0 = err if self.cfg.initial_condition == "measured" else np.zeros(10)
+        mem, st = self.memory, self.stats
+        planar = np.ravel(ref)
+        m_in = np.concatenate(
+            [mem.integral, np.zeros(2) if mem.ups is None else mem.ups, [mem.ups is not None]]
+        )
+        o = dict(zip(self._pre_names, self._pre(x, planar, m_in), strict=True))
+        err = o["err"]
         # Rate constraint on the command: the shaper turns each change of Delta Upsilon into an
         # attitude transition of fixed duration whose servo torque grows with its size, so the
         # QP bounds the change per outer step (a fallback is clipped to V only).
         rate = None
         if self.cfg.rate_limit > 0:
-            rate = (self._dups_prev, np.full(2, self.cfg.rate_limit))
-        sol, K = self._plan(iota, x0, rate)
+            rate = (mem.delta_ups, np.full(2, self.cfg.rate_limit))
+        sol = self.mpc.solve_pre(o, o["x0"], rate)
+        rate_dropped = bool(self.mpc.rate_dropped)
+        # a fallback, or a plan found only without the rate rows, respects the rate limit too:
+        # no command jump the inner loop cannot fly
+        clip_rate = float(self.cfg.rate_limit > 0 and (bool(sol.fallback) or rate_dropped))
+        K = o["K"]
+        att, ups, d_ups, integral, sat = self._post(
+            x, planar, u, err, sol.x_nom_now, sol.g[0], K, mem.delta_ups, clip_rate, mem.integral
+        )
+        require_finite(
+            "outer loop output", attitude=att, upsilon=ups, delta_upsilon=d_ups, integral=integral
+        )
+        self.memory = OuterMemory(integral=integral, ups=ups, delta_ups=d_ups)
+        st.steps += 1
         st.qp_status.append(sol.status)
         st.fallbacks += int(bool(sol.fallback))
-        st.rate_dropped += int(self.mpc.rate_dropped)
-        e_hat = err - sol.x_nom_now
-        d_ups = K @ e_hat + sol.g[0]
-        # The MPC keeps g in V minus K R; a fallback (K e alone) must respect V as well.
-        V = np.asarray(self.cfg.V)
-        d_ups = np.clip(d_ups, -V, V)
-        if self.cfg.rate_limit > 0 and (sol.fallback or self.mpc.rate_dropped):
-            # a fallback, or a plan found only without the rate rows, respects the rate limit
-            # too: no command jump the inner loop cannot fly
-            lim = self.cfg.rate_limit
-            d_ups = np.clip(d_ups, self._dups_prev - lim, self._dups_prev + lim)
-        self._dups_prev = d_ups
-        ups_h = self.lpv.upsilon_gain @ zeta + d_ups
-        ups = Rt.T @ ups_h
-        self._ups_prev = ups
-        phi_d, theta_d, sat = self.inversion(ups, x, u)
-        lim = self.cfg.tilt_max  # the inner loop is only asked for attitudes it can fly
-        if abs(phi_d) > lim or abs(theta_d) > lim:
-            phi_d, theta_d, sat = min(max(phi_d, -lim), lim), min(max(theta_d, -lim), lim), True
-        require_finite("outer loop output", phi_d=phi_d, theta_d=theta_d, upsilon=ups)
-        st.attitude_saturated += int(sat)
-        self.integral = self.integral + self.lpv.Ts * (x[0:2] - ref[:, 0])
+        st.rate_dropped += int(rate_dropped)
+        st.zeta_clipped += int(o["clipped"][0] != 0)
+        st.attitude_saturated += int(sat[0] != 0)
         st.compute_seconds.append(time.perf_counter() - t0)
-        return OuterOutput(phi_d, theta_d, ups, d_ups, err, sol, K)
+        return OuterOutput(float(att[0]), float(att[1]), ups, d_ups, err, sol, K)

@@ -24,12 +24,10 @@ __all__ = [
     "OuterModel",
     "OuterLPV",
     "build_outer_lpv",
-    "upsilon_to_attitude",
     "VERTICES",
     "vertex_weights",
+    "vertex_weight_expressions",
     "euler_with_integrators",
-    "equivalent_load_angles",
-    "equivalent_load_angle_series",
 ]
 
 Q2 = (0, 1, 8, 9)
@@ -44,12 +42,18 @@ def vertex_weights(zeta: np.ndarray, accel_max: float) -> tuple[np.ndarray, bool
     The weights are >= 0, sum to one and reproduce the point, ``iota @ VERTICES * accel_max =
     zeta``; a point outside is clipped onto the box. Returns (iota, clipped).
     """
-    s = np.asarray(zeta, dtype=float) / accel_max
-    clipped = bool(np.any(np.abs(s) > 1.0))
-    s = np.clip(s, -1.0, 1.0)
-    a = (1 + s[0]) / 2
-    b = (1 + s[1]) / 2
-    return np.array([(1 - a) * (1 - b), a * (1 - b), (1 - a) * b, a * b]), clipped
+    iota, clipped = vertex_weight_expressions(ca.DM(np.asarray(zeta, dtype=float)), accel_max)
+    return np.array(iota, dtype=float).ravel(), bool(clipped)
+
+
+def vertex_weight_expressions(zeta, accel_max: float):
+    """:func:`vertex_weights` on CasADi expressions (the one source of both): (iota (4,),
+    clipped), NaN kept by the clip."""
+    sv = zeta / accel_max
+    clipped = ca.logic_or(ca.fabs(sv[0]) > 1.0, ca.fabs(sv[1]) > 1.0)
+    sv = ca.if_else(sv < -1.0, -1.0, ca.if_else(sv > 1.0, 1.0, sv))
+    a, b = (1 + sv[0]) / 2, (1 + sv[1]) / 2
+    return ca.vertcat((1 - a) * (1 - b), a * (1 - b), (1 - a) * b, a * b), clipped
 
 
 class OuterModel:
@@ -196,98 +200,3 @@ def build_outer_lpv(
         total_mass=params.total_mass,
         upsilon_gain=gain,
     )
-
-
-def upsilon_to_attitude(ups, n_xy, f_z: float, psi: float):
-    """Eq. (13): desired roll and pitch from Upsilon (inertial), n_x, n_y, f_z^B and yaw.
-
-    Returns (phi_d, theta_d, saturated) where saturated tells whether sigma clipped an argument.
-    """
-    s, c = np.sin(psi), np.cos(psi)
-    a1 = ups[0] + n_xy[0]
-    a2 = ups[1] + n_xy[1]
-    if not (np.isfinite(f_z) and f_z > 1e-6):
-        # No usable vertical thrust (free fall, or a non-finite measurement): level attitude,
-        # reported as saturated; (13) is undefined there.
-        return 0.0, 0.0, True
-    arg_phi = (s * a1 - c * a2) / f_z
-    phi = np.arcsin(np.clip(arg_phi, -1.0, 1.0))
-    arg_theta = (c * a1 + s * a2) / (f_z * np.cos(phi))
-    theta = np.arcsin(np.clip(arg_theta, -1.0, 1.0))
-    return float(phi), float(theta), bool(abs(arg_phi) > 1 or abs(arg_theta) > 1)
-
-
-def _rx(a):
-    c, s = np.cos(a), np.sin(a)
-    return np.array([[1.0, 0, 0], [0, c, -s], [0, s, c]])
-
-
-def _ry(a):
-    c, s = np.cos(a), np.sin(a)
-    return np.array([[c, 0, s], [0, 1.0, 0], [-s, 0, c]])
-
-
-def equivalent_load_angles(q, dq, q_trim, length: float):
-    """Load angles and rates re-expressed as if roll and pitch were at the trim.
-
-    The outer model (8) is linearized with the attitude frozen at the hover trim, but the load
-    angles gamma are measured relative to the body, which rolls and pitches: a body pitch of
-    d theta reads as a load swing of -d theta although the rope has not moved. Feeding that back
-    closes a spurious loop (the cascade then goes unstable). So the rope direction is taken in
-    the heading frame, d_H = Ry(theta) Rx(phi) d_C4(gamma), rotated into the trim attitude and
-    converted back to angles: gamma' with d_C4(gamma') = (Ry(theta_tr) Rx(phi_tr))' d_H. At the
-    trim attitude gamma' = gamma exactly.
-
-    Returns
-    -------
-    (gamma', dgamma') : ndarray (2,), ndarray (2,)
-    """
-    phi, theta = q[3], q[4]
-    g1, g2 = q[8], q[9]
-    c1, s1, c2, s2 = np.cos(g1), np.sin(g1), np.cos(g2), np.sin(g2)
-    l = length
-    d_b = np.array([-l * c1 * s2, l * s1, -l * c1 * c2])
-    L = l * np.array([[s1 * s2, -c1 * c2], [c1, 0.0], [s1 * c2, c1 * s2]])
-    R_act = _ry(theta) @ _rx(phi)
-    R_tr = _ry(q_trim[4]) @ _rx(q_trim[3])
-    # Body rate relative to the heading frame: W_eta [dphi, dtheta, 0].
-    w_rel = np.array([dq[3], np.cos(phi) * dq[4], -np.sin(phi) * dq[4]])
-    e = R_tr.T @ (R_act @ d_b)
-    de = R_tr.T @ (R_act @ (np.cross(w_rel, d_b) + L @ dq[8:10]))
-    g1e = np.arcsin(np.clip(e[1] / l, -1.0, 1.0))
-    g2e = np.arctan2(-e[0], -e[2])
-    c1, s1, c2, s2 = np.cos(g1e), np.sin(g1e), np.cos(g2e), np.sin(g2e)
-    Le = l * np.array([[s1 * s2, -c1 * c2], [c1, 0.0], [s1 * c2, c1 * s2]])
-    # de is tangent to the sphere, so the normal equations are exact (and cheaper than lstsq).
-    dg = np.linalg.solve(Le.T @ Le, Le.T @ de)
-    return np.array([g1e, g2e]), dg
-
-
-def equivalent_load_angle_series(q: np.ndarray, q_trim, length: float) -> np.ndarray:
-    """The angles of :func:`equivalent_load_angles` for many states at once (no rates).
-
-    Parameters
-    ----------
-    q : ndarray, shape (N, >= 10)
-        Coordinates (rows of a logged state may be passed whole).
-
-    Returns
-    -------
-    ndarray, shape (N, 2)
-        gamma' [rad] per row.
-    """
-    q = np.atleast_2d(np.asarray(q, dtype=float))
-    phi, theta, g1, g2 = q[:, 3], q[:, 4], q[:, 8], q[:, 9]
-    c1, s1, c2, s2 = np.cos(g1), np.sin(g1), np.cos(g2), np.sin(g2)
-    d_b = length * np.stack([-c1 * s2, s1, -c1 * c2], axis=1)
-    cf, sf, ct, st = np.cos(phi), np.sin(phi), np.cos(theta), np.sin(theta)
-    # rows of Ry(theta) Rx(phi) applied to d_b, row by row
-    R = np.empty((q.shape[0], 3, 3))
-    R[:, 0] = np.stack([ct, st * sf, st * cf], axis=1)
-    R[:, 1] = np.stack([np.zeros_like(cf), cf, -sf], axis=1)
-    R[:, 2] = np.stack([-st, ct * sf, ct * cf], axis=1)
-    R_tr = _ry(q_trim[4]) @ _rx(q_trim[3])
-    e = np.einsum("ij,nj->ni", R_tr.T, np.einsum("nij,nj->ni", R, d_b))
-    g1e = np.arcsin(np.clip(e[:, 1] / length, -1.0, 1.0))
-    g2e = np.arctan2(-e[:, 0], -e[:, 2])
-    return np.stack([g1e, g2e], axis=1)

@@ -15,16 +15,25 @@ import math
 import numpy as np
 import scipy.linalg
 
-__all__ = ["ReferenceFilter", "SmoothStepShaper", "smooth_step"]
+__all__ = [
+    "ReferenceFilter",
+    "SmoothStepShaper",
+    "smooth_step",
+    "SMOOTH_STEP",
+    "SHAPER_POLYNOMIAL",
+    "POWERS",
+]
 
 # s(tau) = tau^5 (126 - 420 tau + 540 tau^2 - 315 tau^3 + 70 tau^4), tau in [0, 1]
-_S = np.polynomial.Polynomial([0, 0, 0, 0, 0, 126, -420, 540, -315, 70])
-# Row k: coefficients of d^k s / d tau^k on the powers tau^0..tau^9 (one small product per call).
-_C = np.zeros((5, 10))
+SMOOTH_STEP = np.polynomial.Polynomial([0, 0, 0, 0, 0, 126, -420, 540, -315, 70])
+#: Row k: coefficients of d^k s / d tau^k on the powers tau^0..tau^9 (one small product per call).
+SHAPER_POLYNOMIAL = np.zeros((5, 10))
 for _k in range(5):
-    _c = _S.deriv(_k).coef
-    _C[_k, : _c.size] = _c
-_POW = np.arange(10)
+    _c = SMOOTH_STEP.deriv(_k).coef
+    SHAPER_POLYNOMIAL[_k, : _c.size] = _c
+del _k, _c
+#: The powers of tau the rows of :data:`SHAPER_POLYNOMIAL` multiply.
+POWERS = np.arange(10)
 
 
 def smooth_step(t: float, t0: float, duration: float, n_deriv: int = 5) -> np.ndarray:
@@ -42,7 +51,7 @@ def smooth_step(t: float, t0: float, duration: float, n_deriv: int = 5) -> np.nd
     if tau >= 1:
         out[0] = 1.0
         return out
-    vals = _C[:n_deriv] @ (tau**_POW)
+    vals = SHAPER_POLYNOMIAL[:n_deriv] @ (tau**POWERS)
     return vals / duration ** np.arange(n_deriv)
 
 
@@ -127,7 +136,7 @@ class SmoothStepShaper:
         running = tau > 0  # the later steps of a box have not started yet
         if running.any():
             # every running smooth step and its derivatives at once (smooth_step, vectorised)
-            S = (tau[running, None] ** _POW) @ _C.T / self._scale
+            S = (tau[running, None] ** POWERS) @ SHAPER_POLYNOMIAL.T / self._scale
             st = self._d[running].T @ S
         st[:, 0] += self._base
         self.state = st

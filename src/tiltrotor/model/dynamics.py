@@ -45,6 +45,7 @@ __all__ = [
     "D_NAMES",
     "PARAM_LAYOUT",
     "pack_parameters",
+    "load_velocity_function",
     "SymbolicModel",
     "symbolic_model",
 ]
@@ -354,3 +355,10 @@ def symbolic_model() -> SymbolicModel:
     if _MODEL is None:
         _MODEL = SymbolicModel()
     return _MODEL
+
+
+def load_velocity_function() -> ca.Function:
+    """(q, dq, p) -> the load's inertial velocity [m/s] (wind drag on the load)."""
+    m = symbolic_model()
+    pos = m.positions[3]
+    return ca.Function("load_velocity", [m.q, m.dq, m.p], [ca.jtimes(pos, m.q, m.dq)])

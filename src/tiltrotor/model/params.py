@@ -136,6 +136,17 @@ class PlantParameters:
         d.pop("source")
         return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
 
+    def actuator_limits(self) -> tuple[np.ndarray, np.ndarray]:
+        """(lower, upper) bounds of u = [f_R, f_L, tau_alpha_R, tau_alpha_L] [N, N, N m, N m]:
+        what every plant's actuators deliver at most (the Python and the compiled loops)."""
+        lo = np.array(
+            [self.thrust_min, self.thrust_min, -self.tilt_torque_max, -self.tilt_torque_max]
+        )
+        hi = np.array(
+            [self.thrust_max, self.thrust_max, self.tilt_torque_max, self.tilt_torque_max]
+        )
+        return lo, hi
+
     @property
     def total_mass(self) -> float:
         """Total mass m = sum m_i [kg]."""

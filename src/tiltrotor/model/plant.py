@@ -265,9 +265,7 @@ class Plant:
         Returns (u_applied, saturated). The controllers saturate at their nominal limits; a
         flown vehicle with other limits (a scenario override) enforces its own here.
         """
-        p = self.params
-        lo = np.array([p.thrust_min, p.thrust_min, -p.tilt_torque_max, -p.tilt_torque_max])
-        hi = np.array([p.thrust_max, p.thrust_max, p.tilt_torque_max, p.tilt_torque_max])
+        lo, hi = self.params.actuator_limits()
         ua = np.clip(self._q(u, NU, "u"), lo, hi)
         return ua, bool(np.any(ua != u))
 

@@ -13,6 +13,7 @@ import ctypes
 import functools
 import hashlib
 import os
+import re
 import shutil
 import subprocess
 import tempfile
@@ -42,6 +43,11 @@ __all__ = [
     "NativeFunction",
     "loaded_artifacts",
     "install_artifacts",
+    "generate_group",
+    "compiler_available",
+    "compile_functions",
+    "dense_function",
+    "quiet_unused",
 ]
 
 _BASE_CFLAGS = ("-O3", "-fPIC", "-shared", "-fno-math-errno")
@@ -56,6 +62,11 @@ class CompileError(RuntimeError):
 
 def _compiler() -> str | None:
     return os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc")
+
+
+def compiler_available() -> bool:
+    """Whether a C compiler exists (``CC``, ``cc`` or ``gcc``)."""
+    return _compiler() is not None
 
 
 @functools.cache
@@ -405,3 +416,68 @@ def install_artifacts(bundle: dict) -> int:
             write_verified(path, data)
             written += 1
     return written
+
+
+def dense_function(fun: ca.Function, name: str) -> ca.Function:
+    """``fun`` renamed, as one SX function (MX expanded) with dense inputs and outputs: C glue
+    reads plain arrays, and SX code keeps its intermediates in registers and locals rather than
+    in the work vector (a C library's static RAM)."""
+    if fun.is_a("MXFunction"):
+        fun = fun.expand()
+    ins = [ca.SX.sym(fun.name_in(i), *fun.size_in(i)) for i in range(fun.n_in())]
+    outs = [ca.densify(o) for o in fun.call(ins)]
+    return ca.Function(name, ins, outs, fun.name_in(), fun.name_out())
+
+
+_DEFINITION = re.compile(r"^(?:[A-Za-z_][A-Za-z0-9_]*[ *]+)+[A-Za-z_][A-Za-z0-9_]*\((.*)\)\s*\{$")
+
+
+def quiet_unused(source: str) -> str:
+    """Generated C with ``(void)p;`` for every parameter at the top of every function: CasADi's
+    code leaves some unused, which ``-Wall -Wextra -Werror`` refuses."""
+    out = []
+    for line in source.splitlines():
+        out.append(line)
+        m = _DEFINITION.match(line)
+        if m and not line.lstrip().startswith(("if", "for", "while", "switch", "else")):
+            params = [p.strip() for p in m.group(1).split(",")]
+            names = [
+                re.findall(r"[A-Za-z_][A-Za-z0-9_]*", p)[-1] for p in params if p and p != "void"
+            ]
+            if names:
+                out.append("  " + " ".join(f"(void){n};" for n in names))
+    return "\n".join(out) + "\n"
+
+
+def generate_group(stem: str, funs) -> dict[str, str]:
+    """``{stem}.c`` and ``{stem}.h`` of the functions ``funs`` (already dense, see
+    :func:`dense_function`), generated as every library of the package generates them: the
+    Python runtime and the C libraries compile the same text, so they share the object file."""
+    with tempfile.TemporaryDirectory() as tmp:
+        cg = ca.CodeGenerator(f"{stem}.c", {"with_header": True, "casadi_int": "long long int"})
+        for f in funs:
+            cg.add(f)
+        cg.generate(tmp + os.sep)
+        return {
+            f"{stem}.c": quiet_unused(Path(tmp, f"{stem}.c").read_text()),
+            f"{stem}.h": Path(tmp, f"{stem}.h").read_text(),
+        }
+
+
+def compile_functions(stem: str, funs, optimize: str | None = None) -> list:
+    """The dense forms of ``funs`` (renamed as they are) generated into one file, compiled (with
+    ``optimize`` instead of ``-O3`` when given) and loaded: a fast callable per function
+    (:class:`NativeFunction`), or CasADi's virtual machine without a C compiler."""
+    dense = [dense_function(f, f.name()) for f in funs]
+    if _compiler() is None:
+        _compile_library(dense[0])  # warns once
+        return [_VMFunction(f) for f in dense]
+    files = generate_group(stem, dense)
+    opt = {f"{stem}.c": optimize} if optimize else None
+    path = compile_sources(stem, files, opt)
+    try:
+        return [NativeFunction(f, path) for f in dense]
+    except LibraryLoadError as exc:
+        _discard(path, exc)
+        path = compile_sources(stem, files, opt)
+        return [NativeFunction(f, path) for f in dense]

@@ -13,29 +13,25 @@ import time
 
 import numpy as np
 
+from ..control.baselines import GainOnlyOuterController, NominalOuterController
 from ..control.cascade import CascadeController, TubeMPCOuterLoop
 from ..control.config import ControllerConfig
 from ..control.design import ControllerDesign
 from ..control.guards import ControllerInputError
 from ..control.outer import OuterController
+from ..control.shaping import ReferenceFilter, SmoothStepShaper
 from ..model.params import PlantParameters
+from . import abi, lowering
 from .build import load_library
 from .sources import CascadeSources, cascade_sources
 
-__all__ = ["NativeCascade", "native_library", "EVENTS", "FAULTS"]
+__all__ = ["NativeCascade", "native_library", "EVENTS", "FAULTS", "counters_dict", "solve_qp"]
 
-#: Fault codes of the C library (negative returns), as in the generated ``tiltrotor.h``.
-FAULTS = {
-    -1: "non-finite state or reference",
-    -2: "non-finite command computed (not applied)",
-    -3: "a generated function failed",
-    -4: "more attitude transitions in flight than the shaper holds",
-}
-#: Event bits of the outer (first) and inner (second) step.
-EVENTS = (
-    {"shifted": 1, "feedback": 2, "rate_dropped": 4, "attitude_saturated": 8, "zeta_clipped": 16},
-    {"singular_delta": 1, "nonfinite_law": 2, "thrust_saturated": 4, "torque_saturated": 8},
-)
+#: Fault codes of the C library (negative returns), by value.
+FAULTS = abi.code_names(abi.FAULTS)
+#: Event bits of the outer (first) and inner (second) step, by key.
+EVENTS = (abi.code_keys(abi.OUTER_EVENTS), abi.code_keys(abi.INNER_EVENTS))
+_SATURATED = EVENTS[1]["thrust_saturated"] | EVENTS[1]["torque_saturated"]
 
 _D = ctypes.POINTER(ctypes.c_double)
 #: Libraries built in this process, by a digest of what they were built from (oldest first).
@@ -43,100 +39,22 @@ _BUILT: dict[str, tuple] = {}
 _MAX_BUILT = 32
 
 
-class _Counters(ctypes.Structure):
-    _fields_ = [
-        (name, ctypes.c_long)
-        for name in (
-            "outer_steps",
-            "fallbacks",
-            "rate_dropped",
-            "zeta_clipped",
-            "attitude_saturated",
-            "inner_steps",
-            "singular_delta",
-            "nonfinite",
-            "thrust_saturated",
-            "torque_saturated",
-        )
-    ]
-
-
-def _outer_out_type(dims: dict):
-    d = ctypes.c_double
-    return type(
-        "OuterOut",
-        (ctypes.Structure,),
-        {
-            "_fields_": [
-                ("attitude", d * 2),
-                ("upsilon", d * 2),
-                ("delta_upsilon", d * 2),
-                ("error", d * dims["TR_N"]),
-                ("x_nom", d * dims["TR_NXNOM"]),
-                ("tight_E", d * dims["TR_NTE"]),
-                ("tight_V", d * dims["TR_NTV"]),
-                ("qp_status", ctypes.c_int),
-                ("fallback", ctypes.c_int),
-                ("n_active", ctypes.c_int),
-            ]
-        },
-    )
-
-
-def _context_head_type(dims: dict):
-    """The leading fields of ``tiltrotor_ctx`` (``native/csrc/tiltrotor.h``) up to the inner
-    loop's state ``s[12]``, as a ctypes structure laid out as the C compiler lays them out: what
-    :meth:`NativeCascade.reset` sets from a trim."""
-    d, i = ctypes.c_double, ctypes.c_int
-    cap = dims["TR_SH_CAP"]
-    shaper = type(
-        "Shaper",
-        (ctypes.Structure,),
-        {
-            "_fields_": [
-                ("base", d * 2),
-                ("target", d * 2),
-                ("t", d),
-                ("n", i),
-                ("t0", d * cap),
-                ("d", (d * 2) * cap),
-                ("state", (d * 5) * 2),
-            ]
-        },
-    )
-    return type(
-        "ContextHead",
-        (ctypes.Structure,),
-        {
-            "_fields_": [
-                ("integral", d * 2),
-                ("ups_prev", d * 2),
-                ("have_ups_prev", i),
-                ("dups_prev", d * 2),
-                ("have_plan", i),
-                ("g_prev", d * (dims["TR_NV"] + 1)),
-                ("xnom_prev", d * dims["TR_NXNOM"]),
-                ("cmd", d * 2),
-                ("sh", shaper),
-                ("s", d * 12),
-            ]
-        },
-    )
-
-
 def native_library(sources: CascadeSources, name: str = "tiltrotor_cascade") -> ctypes.CDLL:
-    """Compile (cached) and load the cascade library with its signatures declared."""
+    """Compile (cached) and load the cascade library with its signatures declared and its
+    struct layouts checked against :mod:`~tiltrotor.native.abi` (:class:`~.abi.AbiError`)."""
+    symbols = ("tiltrotor_init", "tiltrotor_reset", "tiltrotor_outer_step", "tiltrotor_inner_step")
+    symbols += ("tiltrotor_ctx_size", "tiltrotor_get_counters", "tr_abi_sizeof", "tr_abi_offsetof")
     # the generated outer-loop file at -O1: compiled in seconds instead of half a minute, as fast
-    symbols = ("tiltrotor_init", "tiltrotor_outer_step", "tiltrotor_inner_step")
-    symbols += ("tiltrotor_ctx_size", "tiltrotor_get_counters")
     lib = load_library(name, sources.files, {"tr_gen_outer.c": "-O1"}, symbols)
+    abi.check_layout(lib, sources.dims)
     vp = ctypes.c_void_p
     lib.tiltrotor_init.argtypes = [vp]
+    lib.tiltrotor_reset.argtypes = [vp, _D, _D]
     lib.tiltrotor_outer_step.argtypes = [vp, _D, _D, vp]
     lib.tiltrotor_inner_step.argtypes = [vp, _D, _D, _D, _D]
     lib.tiltrotor_ctx_size.restype = ctypes.c_ulong
     lib.tiltrotor_get_counters.argtypes = [vp]
-    lib.tiltrotor_get_counters.restype = ctypes.POINTER(_Counters)
+    lib.tiltrotor_get_counters.restype = ctypes.POINTER(abi.COUNTERS.ctypes_class())
     return lib
 
 
@@ -156,6 +74,8 @@ class NativeCascade:
     extra_functions, extra_files
         Compiled into the same library (see
         :func:`~tiltrotor.native.sources.cascade_sources`).
+    reference : CascadeController, optional
+        The Python cascade to lower (built from the other arguments by default).
     """
 
     def __init__(
@@ -166,6 +86,7 @@ class NativeCascade:
         outer_class: type = OuterController,
         extra_functions=None,
         extra_files=None,
+        reference: CascadeController | None = None,
     ):
         config = config or design.config
         key = hashlib.sha256(
@@ -182,9 +103,10 @@ class NativeCascade:
         ).hexdigest()
         built = _BUILT.get(key)
         if built is None:
-            reference = CascadeController(
-                params, design, config, outer=TubeMPCOuterLoop(params, design, outer_class)
-            )
+            if reference is None:
+                reference = CascadeController(
+                    params, design, config, outer=TubeMPCOuterLoop(params, design, outer_class)
+                )
             sources = cascade_sources(
                 reference.outer.controller,
                 reference.inner,
@@ -201,12 +123,11 @@ class NativeCascade:
             _BUILT[key] = built
         # the library is stateless (all state lives in the context): shared by every instance
         self.sources, self.lib = built
-        self._built_trim = (np.array(design.trim.u, dtype=float), design.trim.q[3:5].copy())
         self.dims = self.sources.dims
         self.ratio = config.inner_steps_per_outer
         self.Np = config.outer.Np
         self._ctx = ctypes.create_string_buffer(self.lib.tiltrotor_ctx_size())
-        self._out = _outer_out_type(self.dims)()
+        self._out = abi.OUTER_OUT.ctypes_class(self.dims)()
         self._x = np.zeros(20)
         self._ref = np.zeros(20)
         self._u = np.zeros(4)
@@ -225,24 +146,13 @@ class NativeCascade:
         thrust states, the held input, the attitude command and the shaper start at that trim,
         as :meth:`CascadeController.reset <tiltrotor.control.cascade.CascadeController.reset>`
         does; without it at the design's trim (compiled into the library)."""
-        self.lib.tiltrotor_init(self._ctx)
         self._k = 0
         if trim is None:
+            self.lib.tiltrotor_init(self._ctx)
             return
-        head = _context_head_type(self.dims).from_buffer(self._ctx)
-        u = np.asarray(trim.u, dtype=float)
-        att = np.asarray(trim.q, dtype=float)[3:5]
-        built_u, built_att = self._built_trim
-        # the layout check: tiltrotor_init has just written the built-in trim there
-        if not (np.array_equal(head.s[8:12], built_u) and np.array_equal(head.cmd[:], built_att)):
-            raise RuntimeError("internal: the tiltrotor_ctx layout differs from its ctypes mirror")
-        for i in range(2):
-            head.s[i] = u[i]  # thrust states f_R, f_L (their rates stay zero)
-            head.cmd[i] = att[i]
-            head.sh.base[i] = head.sh.target[i] = att[i]
-            head.sh.state[i][0] = att[i]
-        for i in range(4):
-            head.s[8 + i] = u[i]  # the input held
+        u = np.ascontiguousarray(trim.u, dtype=float)
+        att = np.ascontiguousarray(np.asarray(trim.q, dtype=float)[3:5])
+        self.lib.tiltrotor_reset(self._ctx, u.ctypes.data_as(_D), att.ctypes.data_as(_D))
 
     def step(self, t: float, x: np.ndarray, reference: np.ndarray) -> tuple[np.ndarray, dict]:
         self._x[:] = x
@@ -261,7 +171,7 @@ class NativeCascade:
         if ev < 0:
             raise ControllerInputError(f"inner loop: {FAULTS.get(ev, ev)}")
         info["inner_seconds"] = time.perf_counter() - t0
-        info["saturated"] = bool(ev & 12)
+        info["saturated"] = bool(ev & _SATURATED)
         info["attitude_reference"] = (float(self._att[0]), float(self._att[1]))
         return self._u.copy(), info
 
@@ -298,17 +208,6 @@ def counters_dict(c) -> dict:
         "outer_fallbacks": int(c.fallbacks),
         "outer_rate_dropped": int(c.rate_dropped),
     }
-
-
-#: Exit codes of ``tr_qp_solve`` (``native/csrc/tr_qp.h``).
-QP_STATUS = {
-    1: "optimal",
-    -1: "infeasible",
-    -2: "iteration limit",
-    -3: "non-finite data",
-    -4: "not convex",
-    -5: "no variables",
-}
 
 
 class _QPLibrary:
@@ -365,3 +264,39 @@ def solve_qp(H, f, C, lower, upper) -> tuple[np.ndarray, int, np.ndarray, int]:
         iwork.ctypes.data_as(ctypes.POINTER(ctypes.c_int)),
     )
     return x, int(st), lam, int(na.value)
+
+
+def _part(component, **extras):
+    """The lowering of a part whose data :func:`~.sources.cascade_sources` reads itself."""
+    return component
+
+
+def _lower_cascade(controller, extra_functions=None, extra_files=None) -> NativeCascade:
+    """The built-in cascade: its outer loop, planner and shaper must each have a registered
+    compiled form (their exact types)."""
+    outer = controller.outer
+    lowering.require(outer, "the outer loop")
+    lowering.require(outer.controller, "the planner")
+    lowering.require(controller.shaper, "the shaper")
+    return NativeCascade(
+        controller.params,
+        controller.design,
+        controller.config,
+        type(outer.controller),
+        extra_functions,
+        extra_files,
+        reference=controller,
+    )
+
+
+# the built-ins register their compiled forms as a user's component would
+for _cls in (
+    TubeMPCOuterLoop,
+    OuterController,
+    GainOnlyOuterController,
+    NominalOuterController,
+    SmoothStepShaper,
+    ReferenceFilter,
+):
+    lowering.register(_cls, _part)
+lowering.register(CascadeController, _lower_cascade)

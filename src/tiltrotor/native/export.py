@@ -31,6 +31,8 @@ FLIGHT_FORMAT = "tiltrotor-flight 1"
 _LIBRARY_FILES = (
     "tiltrotor.h",
     "tiltrotor.c",
+    "tr_abi.h",
+    "tr_abi.c",
     "tr_qp.h",
     "tr_qp.c",
     "tr_config.h",

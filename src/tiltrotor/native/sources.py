@@ -13,39 +13,19 @@ files serve the Python runtime (:mod:`tiltrotor.native.cascade`), the compiled c
 
 from __future__ import annotations
 
-import re
-import tempfile
 from dataclasses import dataclass
 from importlib import resources
-from pathlib import Path
 
-import casadi as ca
 import numpy as np
 
 from ..control.inner_model import InnerModel
-from ..control.mpc import TubeMPC, _symbolic_qp
-from ..control.outer import OuterController, _n_xy_function
+from ..control.outer import OuterController
+from ..control.outer_step import post_function, pre_function
+from ..control.shaping import SHAPER_POLYNOMIAL, ReferenceFilter, SmoothStepShaper
+from .abi import abi_files
+from .build import dense_function, generate_group
 
 __all__ = ["CascadeSources", "cascade_sources", "GLUE_FILES", "read_glue"]
-
-#: Outputs of ``tr_outer_pre`` in the order the C glue reads them (the gain-only planner has the
-#: first six).
-PRE_OUTPUTS = [
-    "err",
-    "x0",
-    "clipped",
-    "K",
-    "tE",
-    "tV",
-    "H",
-    "f",
-    "C",
-    "lower",
-    "upper",
-    "PhiX",
-    "Gam",
-    "AfW",
-]
 
 #: The hand-written C files of the cascade library (package data of ``native/csrc``).
 GLUE_FILES = ("tr_qp.h", "tr_qp.c", "tiltrotor.h", "tiltrotor.c")
@@ -63,184 +43,6 @@ class CascadeSources:
 
     files: dict
     dims: dict
-
-
-def _clip(x, lo, hi):
-    """x clipped to [lo, hi] elementwise, NaN kept (as numpy's clip): C's fmin and fmax drop
-    NaN, which would turn a non-finite command into a saturated finite one."""
-    return ca.if_else(x < lo, lo, ca.if_else(x > hi, hi, x))
-
-
-def _rot(a):
-    c, s = ca.cos(a), ca.sin(a)
-    return c, s
-
-
-def _load_angles(q, dq, q_trim, length):
-    """CasADi form of :func:`tiltrotor.control.outer_model.equivalent_load_angles`."""
-    phi, theta, g1, g2 = q[3], q[4], q[8], q[9]
-    c1, s1, c2, s2 = ca.cos(g1), ca.sin(g1), ca.cos(g2), ca.sin(g2)
-    ll = length
-    d_b = ca.vertcat(-ll * c1 * s2, ll * s1, -ll * c1 * c2)
-    L = ll * ca.vertcat(
-        ca.horzcat(s1 * s2, -c1 * c2), ca.horzcat(c1, 0), ca.horzcat(s1 * c2, c1 * s2)
-    )
-
-    def rx(a):
-        c, s = _rot(a)
-        return ca.vertcat(ca.horzcat(1, 0, 0), ca.horzcat(0, c, -s), ca.horzcat(0, s, c))
-
-    def ry(a):
-        c, s = _rot(a)
-        return ca.vertcat(ca.horzcat(c, 0, s), ca.horzcat(0, 1, 0), ca.horzcat(-s, 0, c))
-
-    R_act = ry(theta) @ rx(phi)
-    R_tr = ca.DM(_np_ry(q_trim[4]) @ _np_rx(q_trim[3]))
-    w_rel = ca.vertcat(dq[3], ca.cos(phi) * dq[4], -ca.sin(phi) * dq[4])
-    e = R_tr.T @ (R_act @ d_b)
-    de = R_tr.T @ (R_act @ (ca.cross(w_rel, d_b) + L @ dq[8:10]))
-    g1e = ca.asin(_clip(e[1] / ll, -1.0, 1.0))
-    g2e = ca.atan2(-e[0], -e[2])
-    c1, s1, c2, s2 = ca.cos(g1e), ca.sin(g1e), ca.cos(g2e), ca.sin(g2e)
-    Le = ll * ca.vertcat(
-        ca.horzcat(s1 * s2, -c1 * c2), ca.horzcat(c1, 0), ca.horzcat(s1 * c2, c1 * s2)
-    )
-    N = Le.T @ Le
-    rhs = Le.T @ de
-    det = N[0, 0] * N[1, 1] - N[0, 1] * N[1, 0]
-    dg = ca.vertcat(
-        (N[1, 1] * rhs[0] - N[0, 1] * rhs[1]) / det, (N[0, 0] * rhs[1] - N[1, 0] * rhs[0]) / det
-    )
-    return ca.vertcat(g1e, g2e), dg
-
-
-def _np_rx(a):
-    c, s = np.cos(a), np.sin(a)
-    return np.array([[1.0, 0, 0], [0, c, -s], [0, s, c]])
-
-
-def _np_ry(a):
-    c, s = np.cos(a), np.sin(a)
-    return np.array([[c, 0, s], [0, 1.0, 0], [-s, 0, c]])
-
-
-def _pre_function(outer: OuterController) -> tuple[ca.Function, dict]:
-    cfg, lpv = outer.cfg, outer.lpv
-    x = ca.SX.sym("x", 20)
-    pr = ca.SX.sym("planar", 6)  # [x, dx, d2x, y, dy, d2y] of the reference
-    mem = ca.SX.sym("mem", 5)  # integral (2), Upsilon in flight (2), whether it exists
-    psi = x[5]
-    c, s = ca.cos(psi), ca.sin(psi)
-    Rt = ca.vertcat(ca.horzcat(c, s), ca.horzcat(-s, c))
-    ref_pos, ref_vel, ref_acc = pr[[0, 3]], pr[[1, 4]], pr[[2, 5]]
-    e_pos = Rt @ (x[0:2] - ref_pos)
-    e_vel = Rt @ (x[10:12] - ref_vel)
-    zeta = Rt @ ref_acc
-    gam, dgam = _load_angles(x[:10], x[10:], outer.q_trim, outer.rope_length)
-    g_ref = ca.DM(lpv.gamma_eq) + ca.DM(outer.S_gamma) @ zeta
-    err = ca.vertcat(e_pos, gam - g_ref, e_vel, dgam, Rt @ mem[0:2])
-    sv = zeta / lpv.accel_max
-    clipped = ca.logic_or(ca.fabs(sv[0]) > 1.0, ca.fabs(sv[1]) > 1.0)
-    sv = _clip(sv, -1.0, 1.0)
-    a, b = (1 + sv[0]) / 2, (1 + sv[1]) / 2
-    iota = ca.vertcat((1 - a) * (1 - b), a * (1 - b), (1 - a) * b, a * b)
-    if cfg.delay_steps:
-        A_ = sum(iota[i] * ca.DM(lpv.A[i]) for i in range(4))
-        B_ = sum(iota[i] * ca.DM(lpv.B[i]) for i in range(4))
-        ups_tr = ca.DM(lpv.upsilon_gain) @ zeta
-        u_fl = ca.if_else(mem[4] > 0, Rt @ mem[2:4], ups_tr)
-        err = A_ @ err + B_ @ (u_fl - ups_tr)
-    x0 = err if cfg.initial_condition == "measured" else ca.SX.zeros(10)
-    planner = outer.mpc
-    outs = {"err": err, "x0": x0, "clipped": clipped}
-    if isinstance(planner, TubeMPC):
-        qiota, qx0, qp = _symbolic_qp(planner, planner.A_list, planner.B_list)
-        names = list(qp)
-        qfun = ca.Function("qp_build", [qiota, qx0], list(qp.values()))
-        res = dict(zip(names, qfun(iota, x0), strict=True))
-        outs.update({k: res[k] for k in ("H", "f", "C", "lower", "PhiX", "Gam", "tE", "tV", "K")})
-        # The terminal rows (31) still lack the support of R_Np on the facets of Omega,
-        # h_k = sum_j |F_k AfW_j|: the glue computes it from AfW with loops over the constant F
-        # (unrolled scalar code for F AfW would be megabytes).
-        outs["upper"] = res["upper"]
-        outs["AfW"] = res["AfW"]
-        fun = ca.Function(
-            "tr_outer_pre",
-            [x, pr, mem],
-            [outs[k] for k in PRE_OUTPUTS],
-            ["x", "planar", "mem"],
-            PRE_OUTPUTS,
-        )
-        dims = {
-            "nv": planner.m * planner.Nc,
-            "ncon": int(fun.size_out(PRE_OUTPUTS.index("C"))[0]),
-            "nF": int(planner.F.shape[0]),
-            "nafw": int(fun.size_out(PRE_OUTPUTS.index("AfW"))[1]),
-            "F": planner.F,
-        }
-    else:  # the gain-only planner: K(zeta) of (26), no QP
-        A = sum(iota[i] * ca.DM(lpv.A[i]) for i in range(4))
-        B = sum(iota[i] * ca.DM(lpv.B[i]) for i in range(4))
-        P, R = ca.DM(outer.design.P), ca.DM(outer.R)
-        outs["K"] = -ca.solve(R + B.T @ P @ B, B.T @ P @ A)
-        outs["tE"] = ca.DM(np.tile(cfg.E, cfg.Np + 1))
-        outs["tV"] = ca.DM(np.tile(cfg.V, cfg.Np))
-        names = PRE_OUTPUTS[:6]
-        fun = ca.Function(
-            "tr_outer_pre", [x, pr, mem], [outs[k] for k in names], ["x", "planar", "mem"], names
-        )
-        dims = {"nv": 0, "ncon": 0, "nF": 0, "nafw": 0, "F": np.zeros((0, 10))}
-    return fun, dims
-
-
-def _post_function(outer: OuterController, params) -> ca.Function:
-    cfg, lpv = outer.cfg, outer.lpv
-    x = ca.SX.sym("x", 20)
-    pr = ca.SX.sym("planar", 6)
-    u = ca.SX.sym("u", 4)
-    err = ca.SX.sym("err", 10)
-    x_now = ca.SX.sym("x_now", 10)
-    g0 = ca.SX.sym("g0", 2)
-    K = ca.SX.sym("K", 2, 10)
-    dprev = ca.SX.sym("dups_prev", 2)
-    rclip = ca.SX.sym("rate_clip")
-    integral = ca.SX.sym("integral", 2)
-    psi = x[5]
-    c, s = ca.cos(psi), ca.sin(psi)
-    Rt = ca.vertcat(ca.horzcat(c, s), ca.horzcat(-s, c))
-    zeta = Rt @ pr[[2, 5]]
-    V = ca.DM(cfg.V)
-    d_ups = _clip(K @ (err - x_now) + g0, -V, V)
-    if cfg.rate_limit > 0:
-        lim = cfg.rate_limit
-        clipped = _clip(d_ups, dprev - lim, dprev + lim)
-        d_ups = ca.if_else(rclip > 0, clipped, d_ups)
-    ups = Rt.T @ (ca.DM(lpv.upsilon_gain) @ zeta + d_ups)
-    known = _n_xy_function(params)(x[:10], x[10:], u)
-    f_z = known[2]
-    a1, a2 = ups[0] + known[0], ups[1] + known[1]
-    usable = f_z > 1e-6  # eq. (13) undefined without vertical thrust: level, saturated
-    fz = ca.if_else(usable, f_z, 1.0)
-    arg_phi = (ca.sin(psi) * a1 - ca.cos(psi) * a2) / fz
-    phi = ca.asin(_clip(arg_phi, -1.0, 1.0))
-    arg_theta = (ca.cos(psi) * a1 + ca.sin(psi) * a2) / (fz * ca.cos(phi))
-    theta = ca.asin(_clip(arg_theta, -1.0, 1.0))
-    sat = ca.logic_or(ca.fabs(arg_phi) > 1, ca.fabs(arg_theta) > 1)
-    phi, theta = ca.if_else(usable, phi, 0.0), ca.if_else(usable, theta, 0.0)
-    sat = ca.if_else(usable, sat, 1)
-    lim = cfg.tilt_max
-    over = ca.logic_or(ca.fabs(phi) > lim, ca.fabs(theta) > lim)
-    phi = ca.if_else(over, _clip(phi, -lim, lim), phi)
-    theta = ca.if_else(over, _clip(theta, -lim, lim), theta)
-    sat = ca.logic_or(sat, over)
-    integral_new = integral + lpv.Ts * (x[0:2] - pr[[0, 3]])
-    return ca.Function(
-        "tr_outer_post",
-        [x, pr, u, err, x_now, g0, K, dprev, rclip, integral],
-        [ca.vertcat(phi, theta), ups, d_ups, integral_new, sat],
-        ["x", "planar", "u", "err", "x_now", "g0", "K", "dups_prev", "rate_clip", "integral"],
-        ["attitude", "upsilon", "delta_upsilon", "integral_next", "saturated"],
-    )
 
 
 def _c_array(name: str, values, ctype: str = "double") -> str:
@@ -278,29 +80,24 @@ def cascade_sources(
     extra_files : dict, optional
         More C files of the same library.
     """
-    from ..control.shaping import ReferenceFilter, SmoothStepShaper
-
-    pre, dims = _pre_function(outer)
-    post = _post_function(outer, params)
+    pre, dims = pre_function(outer)
+    post = post_function(outer, params)
     inner_fun = InnerModel(params, inner.cfg.decoupling).controller_function()
     # One generated file per part that changes on its own (the outer loop with the design, the
     # inner loop with the nominal parameters, the plant never): each is compiled once and cached.
     groups = {
-        "tr_gen_outer": [_dense(pre, "tr_outer_pre"), _dense(post, "tr_outer_post")],
-        "tr_gen_inner": [_dense(inner_fun, "tr_inner")],
+        "tr_gen_outer": [
+            dense_function(pre, "tr_outer_pre"),
+            dense_function(post, "tr_outer_post"),
+        ],
+        "tr_gen_inner": [dense_function(inner_fun, "tr_inner")],
     }
     for stem, fs in (extra_functions or {}).items():
-        groups[stem] = [_dense(f, f.name()) for f in fs]
+        groups[stem] = [dense_function(f, f.name()) for f in fs]
     funs = [f for fs in groups.values() for f in fs]
     generated = {}
-    with tempfile.TemporaryDirectory() as tmp:
-        for stem, fs in groups.items():
-            cg = ca.CodeGenerator(f"{stem}.c", {"with_header": True, "casadi_int": "long long int"})
-            for f in fs:
-                cg.add(f)
-            cg.generate(tmp + "/")
-            generated[stem + ".c"] = quiet_unused(Path(tmp, stem + ".c").read_text())
-            generated[stem + ".h"] = Path(tmp, stem + ".h").read_text()
+    for stem, fs in groups.items():
+        generated.update(generate_group(stem, fs))
     sz = [max(getattr(f, k)() for f in funs) for k in ("sz_arg", "sz_res", "sz_iw", "sz_w")]
     cfg = config.outer
     n, Np = 10, cfg.Np
@@ -314,8 +111,6 @@ def cascade_sources(
         sh_arrays = _c_array("TR_SH_AD", shaper.Ad.T) + _c_array("TR_SH_BD", shaper.Bd)
     else:
         raise TypeError(f"shaper {type(shaper).__name__}: no C form")
-    from ..control.shaping import _C
-
     defines = {
         "TR_N": n,
         "TR_NP": Np,
@@ -350,45 +145,17 @@ def cascade_sources(
     lines += [f"#define {k} {float(v)!r}" for k, v in doubles.items()]
     body = "\n".join(lines) + "\n"
     body += _c_array("TR_OMEGA_F", dims["F"])  # terminal set facets, column-major (nF x 10)
-    body += _c_array("TR_INNER_K", inner._K)  # column-major (4 x 20)
-    body += _c_array("TR_INNER_C", inner._c)
+    body += _c_array("TR_INNER_K", inner.gain)  # column-major (4 x 20)
+    body += _c_array("TR_INNER_C", inner.constants)
     body += _c_array("TR_U_TRIM", trim.u)
     body += _c_array("TR_ATT_TRIM", trim.q[3:5])
-    body += _c_array("TR_SH_POLY", _C.T)  # (10 x 5) column-major: [k][power] at k*10 + power
+    body += _c_array(
+        "TR_SH_POLY", SHAPER_POLYNOMIAL.T
+    )  # (10 x 5) column-major: [k][power] at k*10 + power
     body += sh_arrays
     body += "#endif\n"
     files = {"tr_config.h": body, **generated}
     files.update({name: read_glue(name) for name in GLUE_FILES})
+    files.update(abi_files())
     files.update(extra_files or {})
     return CascadeSources(files=files, dims={**defines, **doubles})
-
-
-_DEFINITION = re.compile(r"^(?:[A-Za-z_][A-Za-z0-9_]*[ *]+)+[A-Za-z_][A-Za-z0-9_]*\((.*)\)\s*\{$")
-
-
-def quiet_unused(source: str) -> str:
-    """Generated C with ``(void)p;`` for every parameter at the top of every function: CasADi's
-    code leaves some unused, which ``-Wall -Wextra -Werror`` refuses."""
-    out = []
-    for line in source.splitlines():
-        out.append(line)
-        m = _DEFINITION.match(line)
-        if m and not line.lstrip().startswith(("if", "for", "while", "switch", "else")):
-            params = [p.strip() for p in m.group(1).split(",")]
-            names = [
-                re.findall(r"[A-Za-z_][A-Za-z0-9_]*", p)[-1] for p in params if p and p != "void"
-            ]
-            if names:
-                out.append("  " + " ".join(f"(void){n};" for n in names))
-    return "\n".join(out) + "\n"
-
-
-def _dense(fun: ca.Function, name: str) -> ca.Function:
-    """``fun`` renamed, as one SX function (MX expanded) with dense inputs and outputs: the C
-    glue reads plain arrays, and SX code keeps its intermediates in registers and locals
-    rather than in the work vector (the library's static RAM)."""
-    if fun.is_a("MXFunction"):
-        fun = fun.expand()
-    ins = [ca.SX.sym(fun.name_in(i), *fun.size_in(i)) for i in range(fun.n_in())]
-    outs = [ca.densify(o) for o in fun.call(ins)]
-    return ca.Function(name, ins, outs, fun.name_in(), fun.name_out())

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .._config import ConfigError
-from ..control.cascade import CascadeController
+from ..control.baselines import cascade as default_controller
 from ..control.config import ControllerConfig, load_controller_config
 from ..control.design import ControllerDesign, get_design
 from ..control.guards import ControllerInputError
@@ -40,12 +40,18 @@ from ..interfaces import Plant as PlantProtocol
 from ..model.params import ParameterError, PlantParameters, load_parameters
 from ..model.plant import ModelPlant, Plant, TrimError
 from ..model.simulate import SimulationError
-from .compiled_loop import fly_native, lower
+from ..native import lowering
+from .compiled_loop import fly_compiled, lower_run
 from .results import Results
 from .scenario import Noise, Scenario, check_polytope, load_scenario
+from .status import FlightRecord, RunStatus
 
 __all__ = [
     "run_closed_loop",
+    "prepare",
+    "fly_python",
+    "RunSetup",
+    "RunStatus",
     "IncompleteRun",
     "RunInterrupted",
     "LostControl",
@@ -138,6 +144,85 @@ def run_closed_loop(
     RunTimeout
         The wall-clock budget ran out (``exc.results`` holds the run until then).
     """
+    setup = prepare(
+        scenario,
+        config,
+        params,
+        reference=reference,
+        disturbance=disturbance,
+        controller=controller,
+        progress=progress,
+        design=design,
+        timeout=timeout,
+        loop=loop,
+        plant=plant,
+    )
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        what = "closed loop (compiled)" if setup.native is not None else "closed loop"
+        bar = tqdm(total=setup.n, unit="step", desc=what, mininterval=0.5)
+    try:
+        if setup.native is not None:
+            record = fly_compiled(setup.native, setup, bar)
+        else:
+            record = fly_python(setup, bar)
+    finally:
+        if bar is not None:
+            bar.close()
+    return _results(setup, record)
+
+
+@dataclass(kw_only=True)
+class RunSetup:
+    """Everything a run needs, prepared and validated by :func:`prepare`; both loops fly it.
+
+    ``controller`` is what the Python loop steps (the compiled cascade when a user's plant
+    flies a built-in cascade); ``native`` is the compiled closed loop when the run flies it
+    (else None); ``flown`` is the vehicle the Python loop steps; ``loop_reason`` says why.
+    """
+
+    scenario: Scenario
+    config: ControllerConfig
+    params: PlantParameters
+    plant_params: PlantParameters
+    design: ControllerDesign
+    plant: Plant  # our model of the flown vehicle (trim, limits, packed parameters)
+    sim: object  # its PlantSimulator
+    flown: PlantProtocol  # what the Python loop steps (our model, MuJoCo or the user's)
+    controller: Controller
+    native: object | None
+    loop_reason: str
+    log: dict
+    n: int  # inner steps to fly
+    ratio: int  # inner steps per outer step
+    Ts: float  # inner period [s]
+    reference: Reference
+    disturbances: list  # prepared
+    sensor: Sensor
+    monitor: SafetyMonitor
+    x0: np.ndarray  # initial state (20,)
+    timeout: float | None
+
+
+def prepare(
+    scenario: Scenario | None = None,
+    config: ControllerConfig | None = None,
+    params: PlantParameters | None = None,
+    *,
+    reference: Reference | None = None,
+    disturbance: Disturbance | None = None,
+    controller: Controller | None = None,
+    progress: bool = False,
+    design: ControllerDesign | None = None,
+    timeout: float | None = None,
+    loop: str = "auto",
+    plant: PlantProtocol | None = None,
+) -> RunSetup:
+    """Validate the inputs of :func:`run_closed_loop` and prepare its run: the design, the
+    controller, the flown vehicle, the initial state, the logs, the random streams and the
+    loop that flies it. Raises :class:`~tiltrotor._config.ConfigError` for bad input."""
     scenario = scenario or load_scenario()
     config = config or load_controller_config()
     params = params or load_parameters()
@@ -158,57 +243,60 @@ def run_closed_loop(
         model.trim()  # the flown vehicle must be able to hover within its own limits
     except (ParameterError, TrimError) as exc:
         raise ConfigError(f"scenario plant overrides: {exc}") from None
-    engine = scenario.simulation.engine
-    # a user's plant starts at its own trim; the scenario's engine, like our model, at the
-    # design's (so both engines fly a scenario from the same state, [plant] overrides included)
-    own_trim = plant is not None
-    if plant is None and engine == "mujoco":
-        from .mujoco_plant import MujocoPlant
-
-        seam = "simulation.engine = 'mujoco'"
-        try:
-            plant = MujocoPlant(plant_params, dt=scenario.simulation.plant_dt)
-        except (ImportError, ValueError) as exc:
-            raise ConfigError(f"{seam}: {exc}") from None
-    else:
-        seam = f"plant={type(plant).__name__}"
-    if plant is not None:
-        check_plant(plant, T=config.inner.Ts)
-        if loop == "compiled":
-            raise ConfigError(
-                f"loop: 'compiled' flies our own model; {seam} flies the Python loop "
-                "(loop='auto' or 'python')"
-            )
-        if isinstance(getattr(plant, "params", None), PlantParameters):
-            plant_params = plant.params
+    user_plant, seam = _flown_plant(plant, scenario, plant_params, config, loop)
+    if user_plant is not None and isinstance(getattr(user_plant, "params", None), PlantParameters):
+        plant_params = user_plant.params
     if design is None:
         design, _ = get_design(params, config)
-    sim = model.simulator(dt=scenario.simulation.plant_dt)
     trim = design.trim
     if controller is None:
-        controller = CascadeController(params, design, config)
+        controller = default_controller(params, design, config)
     else:
         check_controller(controller, trim, dt=config.inner.Ts)
-    if plant is not None and loop == "auto":
-        # the Python loop drives the user's plant; the built-in cascade may still run compiled
-        native_controller = lower(controller, [])
-        if native_controller is not None:
-            controller = native_controller
-    controller.reset(trim)
     Ts_i = config.inner.Ts
     ratio = config.inner_steps_per_outer
     n = int(round(scenario.simulation.duration / Ts_i))
     n_out = (n + ratio - 1) // ratio
-
     # Start at rest at the trim attitude (a user plant's own), on the reference at t = 0, plus
     # the initial offsets.
-    x = np.asarray(plant.trim().x, dtype=float).copy() if own_trim else trim.x.copy()
+    x = np.asarray(plant.trim().x, dtype=float).copy() if plant is not None else trim.x.copy()
     r0 = reference(0.0)
     x[0:3] = r0[0:3, 0]
     x[5] = r0[3, 0]
     x[0:3] += np.array(scenario.initial.position)
     x[8:10] += np.array(scenario.initial.load_angles)
-
+    disturbances = list(scenario.disturbance) if disturbance is None else [disturbance]
+    # one random stream per entry, by its index: SeedSequence(seed).spawn
+    streams = np.random.SeedSequence(scenario.simulation.seed).spawn(len(disturbances) + 1)
+    sensor = Sensor.for_disturbances(disturbances, streams)
+    disturbances = [
+        d.prepare(plant_params, scenario.simulation.duration, Ts_i, np.random.default_rng(s))
+        if hasattr(d, "prepare")
+        else d
+        for d, s in zip(disturbances, streams, strict=False)
+    ]
+    native, reason = None, ""
+    if user_plant is not None:
+        # the Python loop drives the user's plant; the built-in cascade may still run compiled
+        lowered = lowering.lower(controller) if loop == "auto" else None
+        if lowered is not None and lowered.native is not None:
+            controller = lowered.native
+            reason = f"{seam} flies the Python loop (the controller compiled)"
+        else:
+            why = "loop = 'python'" if lowered is None else lowered.reason
+            reason = f"{seam} flies the Python loop (the controller in Python: {why})"
+    elif loop == "python":
+        reason = "loop = 'python' was asked for"
+    else:
+        lowered = lower_run(controller, disturbances)
+        native = lowered.native
+        if native is not None:
+            reason = "every component has a compiled form"
+        elif loop == "compiled":
+            raise ConfigError(f"loop: 'compiled' impossible here: {lowered.reason}")
+        else:
+            reason = f"the Python loop: {lowered.reason}"
+    controller.reset(trim)
     log = {
         "t": np.arange(n + 1) * Ts_i,
         "x": np.empty((n + 1, 20)),
@@ -222,53 +310,74 @@ def run_closed_loop(
         "t_outer_log": np.arange(n_out) * Ts_i * ratio,
         "t_outer": np.zeros(n_out),
     }
-    outer_log = _OuterLog(n_out)
     log["x"][0] = x
-    disturbances = list(scenario.disturbance) if disturbance is None else [disturbance]
-    # one random stream per entry, by its index: SeedSequence(seed).spawn
-    streams = np.random.SeedSequence(scenario.simulation.seed).spawn(len(disturbances) + 1)
-    sensor = Sensor.for_disturbances(disturbances, streams)
-    disturbances = [
-        d.prepare(plant_params, scenario.simulation.duration, Ts_i, np.random.default_rng(s))
-        if hasattr(d, "prepare")
-        else d
-        for d, s in zip(disturbances, streams, strict=False)
-    ]
-    u = trim.u.copy()
-    native = None if loop == "python" or plant is not None else lower(controller, disturbances)
-    if loop == "compiled" and native is None:
-        raise ConfigError(
-            "loop: 'compiled' needs the built-in cascade, built-in disturbances (at most one "
-            "wind) and a C compiler; use loop='auto' to fly the Python loop otherwise"
-        )
-    monitor = SafetyMonitor(scenario.safety, config.outer.E)
-    setup = RunSetup(
-        scenario, config, params, plant_params, design, model, sim, log, n, ratio, Ts_i,
-        reference, disturbances, sensor, monitor, x.copy(), timeout, progress,
-    )  # fmt: skip
-    if native is not None:
-        setup.loop_reason = "the built-in cascade and disturbances have a compiled form"
-        return _finish_native(native, setup)
-    if plant is not None:
-        how = "compiled" if type(controller).__name__ == "NativeCascade" else "in Python"
-        setup.loop_reason = f"{seam} flies the Python loop (the controller {how})"
-    elif loop == "python":
-        setup.loop_reason = "loop = 'python' was asked for"
+    flown = (
+        user_plant if user_plant is not None else ModelPlant(model, scenario.simulation.plant_dt)
+    )
+    return RunSetup(
+        scenario=scenario,
+        config=config,
+        params=params,
+        plant_params=plant_params,
+        design=design,
+        plant=model,
+        sim=model.simulator(dt=scenario.simulation.plant_dt),
+        flown=flown,
+        controller=controller,
+        native=native,
+        loop_reason=reason,
+        log=log,
+        n=n,
+        ratio=ratio,
+        Ts=Ts_i,
+        reference=reference,
+        disturbances=disturbances,
+        sensor=sensor,
+        monitor=SafetyMonitor(scenario.safety, config.outer.E),
+        x0=x.copy(),
+        timeout=timeout,
+    )
+
+
+def _flown_plant(plant, scenario, plant_params, config, loop):
+    """The vehicle the Python loop flies instead of our model (a user's plant or the
+    scenario's MuJoCo engine, checked), or None; and how the run names it."""
+    if plant is None and scenario.simulation.engine == "mujoco":
+        from .mujoco_plant import MujocoPlant
+
+        seam = "simulation.engine = 'mujoco'"
+        try:
+            plant = MujocoPlant(plant_params, dt=scenario.simulation.plant_dt)
+        except (ImportError, ValueError) as exc:
+            raise ConfigError(f"{seam}: {exc}") from None
+    elif plant is None:
+        return None, ""
     else:
-        setup.loop_reason = "a component has no compiled form (a plug-in, or no C compiler)"
-    flown = plant if plant is not None else ModelPlant(model, scenario.simulation.plant_dt)
+        seam = f"plant={type(plant).__name__}"
+    check_plant(plant, T=config.inner.Ts)
+    if loop == "compiled":
+        raise ConfigError(
+            f"loop: 'compiled' flies our own model; {seam} flies the Python loop "
+            "(loop='auto' or 'python')"
+        )
+    return plant, seam
+
+
+def fly_python(setup: RunSetup, bar=None) -> FlightRecord:
+    """Fly the run of ``setup`` with the Python loop (the reference implementation), writing
+    into ``setup.log``."""
+    log, n, ratio, Ts_i = setup.log, setup.n, setup.ratio, setup.Ts
+    controller, flown, sensor = setup.controller, setup.flown, setup.sensor
+    reference, disturbances, monitor = setup.reference, setup.disturbances, setup.monitor
+    x, u = setup.x0.copy(), setup.design.trim.u.copy()
+    outer_log = _OuterLog(log["t_outer"].size)
     z3 = np.zeros(3)
     flown.step(x.copy(), u, z3, z3, Ts_i)  # load the compiled plant before timing the run
     wall0 = time.perf_counter()
-    bar = None
-    if progress:
-        from tqdm import tqdm
-
-        bar = tqdm(total=n, unit="step", desc="closed loop", mininterval=0.5)
     t_logging = 0.0
     plant_saturated = 0
-    deadline = math.inf if timeout is None else wall0 + timeout
-    status, message, n_done = "completed", "", n
+    deadline = math.inf if setup.timeout is None else wall0 + setup.timeout
+    status, message, n_done = RunStatus.COMPLETED, "", n
     k = 0
     try:
         for k in range(n):
@@ -306,73 +415,46 @@ def run_closed_loop(
                 raise _Unsafe(f"lost control at t = {(k + 1) * Ts_i:.3f} s: {violation}")
             if t2 > deadline:
                 raise _Timeout(
-                    f"timeout: {timeout:g} s of wall time spent at t = {(k + 1) * Ts_i:.3f} s"
+                    f"timeout: {setup.timeout:g} s of wall time spent at t = {(k + 1) * Ts_i:.3f} s"
                 )
             if bar is not None:
                 bar.update(1)
     except KeyboardInterrupt:
-        status, message, n_done = "interrupted", f"interrupted at t = {k * Ts_i:.3f} s", k
+        status, message, n_done = RunStatus.INTERRUPTED, f"interrupted at t = {k * Ts_i:.3f} s", k
     except _Unsafe as exc:
-        status, message, n_done = "diverged", str(exc), k + 1
+        status, message, n_done = RunStatus.DIVERGED, str(exc), k + 1
     except _Timeout as exc:
-        status, message, n_done = "timeout", str(exc), k + 1
+        status, message, n_done = RunStatus.TIMEOUT, str(exc), k + 1
     except (SimulationError, ControllerInputError) as exc:
-        status, message, n_done = "diverged", f"lost control at t = {k * Ts_i:.3f} s: {exc}", k
-    finally:
-        if bar is not None:
-            bar.close()
+        status, n_done = RunStatus.DIVERGED, k
+        message = f"lost control at t = {k * Ts_i:.3f} s: {exc}"
     wall = time.perf_counter() - wall0
     log.update(outer_log.arrays())
     counters = controller.counters() if hasattr(controller, "counters") else {}
     counters["plant_saturated_steps"] = plant_saturated
-    setup.log = log
-    return _results(setup, n_done, u, status, message, wall, t_logging, counters, "python")
+    return FlightRecord(status, message, n_done, u, counters, wall, "python", t_logging)
 
 
-def _finish_native(native, setup: RunSetup) -> Results:
-    """The compiled loop (:func:`tiltrotor.sim.compiled_loop.fly_native`), then the same results."""
-    bar = None
-    if setup.progress:
-        from tqdm import tqdm
-
-        bar = tqdm(total=setup.n, unit="step", desc="closed loop (compiled)", mininterval=0.5)
-    wall0 = time.perf_counter()
-    deadline = math.inf if setup.timeout is None else wall0 + setup.timeout
-    try:
-        status, message, n_done, counters, outer = fly_native(native, setup, deadline, bar)
-    finally:
-        if bar is not None:
-            bar.close()
-    wall = time.perf_counter() - wall0
-    log = setup.log
-    log["t_outer"][:] = outer.pop("seconds")
-    for key, arr in outer.items():
-        log[f"outer_{key}"] = arr
-    u = log["u"][n_done - 1] if n_done > 0 else setup.design.trim.u.copy()
-    return _results(setup, n_done, u, status, message, wall, 0.0, counters, "compiled")
-
-
-def _results(
-    setup: RunSetup, n_done, u, status, message, wall, t_logging, counters, loop
-) -> Results:
+def _results(setup: RunSetup, record: FlightRecord) -> Results:
     """Truncate the logs to what was flown, build the Results, raise for an incomplete run."""
     log, n, ratio, Ts_i = setup.log, setup.n, setup.ratio, setup.Ts
+    n_done, status, message = record.n_done, record.status, record.message
     if n_done < n:
         log = _truncated(log, n_done, ratio)
-    log["u"][n_done] = u if n_done == n else log["u"][max(n_done - 1, 0)]
+    log["u"][n_done] = record.u_last if n_done == n else log["u"][max(n_done - 1, 0)]
     log["d"][n_done] = log["d"][max(n_done - 1, 0)]
     log["d_load"][n_done] = log["d_load"][max(n_done - 1, 0)]
     log["ref"][n_done] = log["ref"][max(n_done - 1, 0)]
     timing = {
-        "wall_seconds": wall,
+        "wall_seconds": record.wall,
         "plant_seconds": float(log["t_plant"].sum()),
         "inner_seconds": float(log["t_inner"].sum()),
         "outer_seconds": float(log["t_outer"].sum()),
-        "logging_seconds": t_logging,
-        "real_time_factor": n_done * Ts_i / wall,
+        "logging_seconds": record.logging_seconds,
+        "real_time_factor": n_done * Ts_i / record.wall,
     }
     results = Results.from_run(
-        status=status,
+        status=str(status),
         message=message,
         log=log,
         scenario=setup.scenario,
@@ -381,42 +463,17 @@ def _results(
         plant_params=setup.plant_params,
         design=setup.design,
         timing=timing,
-        counters=counters,
-        loop=loop,
+        counters=record.counters,
+        loop=record.loop,
+        loop_reason=setup.loop_reason,
     )
-    results.meta["loop_reason"] = setup.loop_reason
-    if status == "interrupted":
+    if status is RunStatus.INTERRUPTED:
         raise RunInterrupted(message, results)
-    if status == "diverged":
+    if status is RunStatus.DIVERGED:
         raise LostControl(message, results)
-    if status == "timeout":
+    if status is RunStatus.TIMEOUT:
         raise RunTimeout(message, results)
     return results
-
-
-@dataclass
-class RunSetup:
-    """What both closed loops share: the run's configuration, models, logs and inputs."""
-
-    scenario: Scenario
-    config: ControllerConfig
-    params: PlantParameters
-    plant_params: PlantParameters
-    design: ControllerDesign
-    plant: Plant
-    sim: object  # PlantSimulator
-    log: dict
-    n: int  # inner steps to fly
-    ratio: int  # inner steps per outer step
-    Ts: float  # inner period [s]
-    reference: Reference
-    disturbances: list  # prepared
-    sensor: Sensor
-    monitor: SafetyMonitor
-    x0: np.ndarray  # initial state (20,)
-    timeout: float | None
-    progress: bool
-    loop_reason: str = ""
 
 
 class Sensor:
@@ -500,9 +557,6 @@ class _Timeout(Exception):
 
 class _Unsafe(Exception):
     """The state left the safety envelope (raised inside the loop, reported as LostControl)."""
-
-
-_Sensor = Sensor  # the name before the sensor was public
 
 
 class SafetyMonitor:

@@ -43,7 +43,7 @@ import scipy.linalg
 from ..control.cascade import CascadeController, TubeMPCOuterLoop, make_shaper
 from ..control.config import ControllerConfig
 from ..control.design import ControllerDesign
-from ..control.outer import OuterController
+from ..control.outer import OuterController, OuterMemory
 from ..model.dynamics import pack_parameters, symbolic_model
 from ..model.params import PlantParameters
 from .closed_loop import IncompleteRun, run_closed_loop
@@ -585,32 +585,27 @@ def linearize(
     z0 = np.concatenate([x, r20.ravel(), s0])
 
     def inner_fun(z):
-        u, s_next, _ = inner._step(z[0:20], z[20:40], z[40:52], inner._K, inner._c)
+        u, s_next, _ = inner.step_function(z[0:20], z[20:40], z[40:52], inner.gain, inner.constants)
         return np.concatenate([np.asarray(u).ravel(), np.asarray(s_next).ravel()])
 
     J = _central(inner_fun, z0, 16)
     # the outer step at (x, u, its state)
     oc = ctrl.outer.controller
     planar = r_now[0:2, 0:3]
-    o0 = np.concatenate(
-        [oc.integral, oc._ups_prev if oc._ups_prev is not None else np.zeros(2), oc._dups_prev]
-    )
-    y0 = np.concatenate([x, u_applied, o0])
-    saved = (
-        oc.integral.copy(),
-        None if oc._ups_prev is None else oc._ups_prev.copy(),
-        oc._dups_prev.copy(),
-    )
+    saved = oc.memory
+    ups0 = saved.ups if saved.ups is not None else np.zeros(2)
+    y0 = np.concatenate([x, u_applied, saved.integral, ups0, saved.delta_ups])
 
     def outer_fun(y):
-        oc.integral, oc._ups_prev, oc._dups_prev = y[24:26].copy(), y[26:28].copy(), y[28:30].copy()
+        oc.memory = OuterMemory(integral=y[24:26], ups=y[26:28], delta_ups=y[28:30])
         out = oc.step(y[0:20], planar, y[20:24])
-        return np.concatenate([[out.phi_d, out.theta_d], oc.integral, oc._ups_prev, oc._dups_prev])
+        m = oc.memory
+        return np.concatenate([[out.phi_d, out.theta_d], m.integral, m.ups, m.delta_ups])
 
     base_out = outer_fun(y0)
     active = int(oc.mpc.rate_dropped) + int(bool(oc.step(x, planar, u_applied).solution.n_active))
     O = _central(outer_fun, y0, 8)
-    oc.integral, oc._ups_prev, oc._dups_prev = saved
+    oc.memory = saved
     lin = LinearCascade(
         Ac=Ac,
         Bc=Bc,

@@ -76,8 +76,7 @@ class MujocoPlant:
         self.data = mujoco.MjData(self.model)
         self._load = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, "load")
         p = params
-        self._lo = np.array([p.thrust_min, p.thrust_min, -p.tilt_torque_max, -p.tilt_torque_max])
-        self._hi = np.array([p.thrust_max, p.thrust_max, p.tilt_torque_max, p.tilt_torque_max])
+        self._lo, self._hi = p.actuator_limits()
         self._trim: Trim | None = None
 
     def _set(self, x, u, d, d_load) -> None:

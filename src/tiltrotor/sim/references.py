@@ -22,7 +22,7 @@ import scipy.sparse
 import scipy.sparse.linalg
 
 from .._config import ConfigError
-from ..control.shaping import _C, _S, smooth_step
+from ..control.shaping import POWERS, SHAPER_POLYNOMIAL, SMOOTH_STEP, smooth_step
 from . import jets
 
 __all__ = [
@@ -47,7 +47,8 @@ __all__ = [
 MAX_DURATION = 3600.0
 #: Largest |d^k S / d tau^k| of the smooth step S on [0, 1], k = 0..4 (2.46, 9.37, 78.75, 622.5).
 _KAPPA = np.array(
-    [1.0] + [float(np.abs(_S.deriv(k)(np.linspace(0, 1, 20001))).max()) for k in range(1, 5)]
+    [1.0]
+    + [float(np.abs(SMOOTH_STEP.deriv(k)(np.linspace(0, 1, 20001))).max()) for k in range(1, 5)]
 )
 #: Sampling step of the unwrapping tables and of the limit checks [s].
 _DT_TABLE = 0.01
@@ -107,7 +108,7 @@ def _steps(t: np.ndarray, t0: float, duration: float, smooth: int = 4) -> np.nda
     out = np.zeros((t.size, 5))
     out[tau >= 1, 0] = 1.0
     if inside.any():
-        C = _C if smooth == 4 else _C6
+        C = SHAPER_POLYNOMIAL if smooth == 4 else _C6
         powers = tau[inside, None] ** np.arange(C.shape[1])
         # not a matrix product (BLAS sums in an order that depends on the batch): the same bits
         # for one time as for many
@@ -217,10 +218,8 @@ class SquareReference(ReferenceBase):
 
 def _smooth_steps(t: np.ndarray, t0: float, duration: float) -> np.ndarray:
     """:func:`smooth_step` at many times (all strictly inside the transition), shape (m, 5)."""
-    from ..control.shaping import _C, _POW
-
     tau = (t - t0) / duration
-    return ((tau[:, None] ** _POW) @ _C.T) / duration ** np.arange(5)
+    return ((tau[:, None] ** POWERS) @ SHAPER_POLYNOMIAL.T) / duration ** np.arange(5)
 
 
 class HoverReference(ReferenceBase):
@@ -241,7 +240,7 @@ class HoverReference(ReferenceBase):
 
 
 # the smooth step integrated: 21 tau^6 - 60 tau^7 + 67.5 tau^8 - 35 tau^9 + 7 tau^10
-_I = _S.integ()
+_I = SMOOTH_STEP.integ()
 _I_END = float(_I(1.0))  # = 0.5
 
 

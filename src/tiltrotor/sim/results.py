@@ -333,11 +333,13 @@ class Results:
         status="completed",
         message="",
         loop="python",
+        loop_reason="",
     ):
         meta = {
             "status": status,
             "status_message": message,
             "loop": loop,  # which closed loop flew it: "compiled" or "python" (the reference)
+            "loop_reason": loop_reason,  # why that one
             "scenario": scenario.to_dict(),
             "controller_config": config.to_dict(),
             "nominal_parameters": params.to_dict(),
@@ -490,12 +492,10 @@ class Results:
         g_eq = np.array(m["gamma_eq"])
         gdev = np.abs(x[:, 8:10] - g_eq)  # gamma as defined: relative to the (pitching) body
         # The rope's swing itself: the load angles re-expressed at the trim attitude.
-        from ..control.outer_model import equivalent_load_angle_series
+        from ..model.kinematics import equivalent_load_angle_series
 
-        q_trim = np.zeros(10)
-        q_trim[3], q_trim[4] = m["trim"]["phi"], m["trim"]["theta"]
         rope = m["plant_parameters"]["geometry"]["rope_length"]
-        swing = equivalent_load_angle_series(x, q_trim, rope)
+        swing = equivalent_load_angle_series(x, (m["trim"]["phi"], m["trim"]["theta"]), rope)
         swing_dev = np.abs(swing - g_eq)
         E = np.array(m["E"])
         V = np.array(m["V"])

@@ -9,13 +9,11 @@ seed: the disturbance is then a pure function of time and state, identical on re
 from __future__ import annotations
 
 import math
-from functools import cache
 
-import casadi as ca
 import numpy as np
 import scipy.signal
 
-from ..model.dynamics import pack_parameters, symbolic_model
+from ..model.dynamics import load_velocity_function, pack_parameters
 from ..native.build import compile_native
 
 __all__ = ["W20", "dryden_parameters", "dryden_series", "WindDrag"]
@@ -60,13 +58,6 @@ def dryden_series(n: int, dt: float, airspeed: float, intensity: str, height: fl
     return out
 
 
-@cache
-def _load_velocity_function():
-    m = symbolic_model()
-    pos = m.positions[3]
-    return ca.Function("load_velocity", [m.q, m.dq, m.p], [ca.jtimes(pos, m.q, m.dq)])
-
-
 class WindDrag:
     """Mean wind plus turbulence, as drag forces: ``force(t, x)`` on the vehicle and
     ``load_force(t, x)`` on the load [N], F = 0.5 rho C_d A |v_w - v| (v_w - v).
@@ -91,10 +82,10 @@ class WindDrag:
         n = int(math.ceil(duration / dt)) + 2
         turb = dryden_series(n, dt, c.mean_speed, c.intensity, c.height, rng)
         self._wind = c.mean_speed * self._axes[:, 0] + turb @ self._axes.T  # (n, 3) inertial
-        self._k_body = 0.5 * params.air_density * params.drag_area_body
-        self._k_load = 0.5 * params.air_density * params.drag_area_load
-        self._p = pack_parameters(params)
-        self._v_load = compile_native(_load_velocity_function())
+        self.k_body = 0.5 * params.air_density * params.drag_area_body
+        self.k_load = 0.5 * params.air_density * params.drag_area_load
+        self.packed_parameters = pack_parameters(params)  # the flown vehicle
+        self._v_load = compile_native(load_velocity_function())
 
     def velocity(self, t: float) -> np.ndarray:
         """Wind velocity at time t (inertial) [m/s]."""
@@ -103,8 +94,8 @@ class WindDrag:
 
     def force(self, t: float, x: np.ndarray) -> np.ndarray:
         rel = self.velocity(t) - x[10:13]
-        return self._k_body * np.linalg.norm(rel) * rel
+        return self.k_body * np.linalg.norm(rel) * rel
 
     def load_force(self, t: float, x: np.ndarray) -> np.ndarray:
-        rel = self.velocity(t) - self._v_load(x[:10], x[10:], self._p)
-        return self._k_load * np.linalg.norm(rel) * rel
+        rel = self.velocity(t) - self._v_load(x[:10], x[10:], self.packed_parameters)
+        return self.k_load * np.linalg.norm(rel) * rel

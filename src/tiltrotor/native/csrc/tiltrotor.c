@@ -13,10 +13,10 @@ static int all_finite(const double *v, int n) {
     return 1;
 }
 
-static void shaper_reset(tiltrotor_shaper *sh) {
+static void shaper_reset(tiltrotor_shaper *sh, const double att[2]) {
     for (int i = 0; i < 2; ++i) {
-        sh->base[i] = sh->target[i] = TR_ATT_TRIM[i];
-        for (int d = 0; d < 5; ++d) sh->state[i][d] = d == 0 ? TR_ATT_TRIM[i] : 0.0;
+        sh->base[i] = sh->target[i] = att[i];
+        for (int d = 0; d < 5; ++d) sh->state[i][d] = d == 0 ? att[i] : 0.0;
     }
     sh->t = 0.0;
     sh->n = 0;
@@ -26,16 +26,18 @@ unsigned long tiltrotor_ctx_size(void) { return (unsigned long)sizeof(tiltrotor_
 
 const tiltrotor_counters *tiltrotor_get_counters(const tiltrotor_ctx *c) { return &c->counters; }
 
-int tiltrotor_init(tiltrotor_ctx *c) {
+int tiltrotor_reset(tiltrotor_ctx *c, const double u_trim[4], const double att_trim[2]) {
     memset(c, 0, sizeof *c);
     for (int i = 0; i < 2; ++i) {
-        c->s[i] = TR_U_TRIM[i];
-        c->cmd[i] = TR_ATT_TRIM[i];
+        c->s[i] = u_trim[i];
+        c->cmd[i] = att_trim[i];
     }
-    for (int i = 0; i < 4; ++i) c->s[8 + i] = TR_U_TRIM[i];
-    shaper_reset(&c->sh);
+    for (int i = 0; i < 4; ++i) c->s[8 + i] = u_trim[i];
+    shaper_reset(&c->sh, att_trim);
     return 0;
 }
+
+int tiltrotor_init(tiltrotor_ctx *c) { return tiltrotor_reset(c, TR_U_TRIM, TR_ATT_TRIM); }
 
 void tiltrotor_held_input(const tiltrotor_ctx *c, double u[4]) {
     for (int i = 0; i < 4; ++i) u[i] = c->s[8 + i];

@@ -19,43 +19,9 @@
 #ifndef TILTROTOR_H
 #define TILTROTOR_H
 
+#include "tr_abi.h" /* the codes and the structs shared with Python, generated */
 #include "tr_config.h"
 #include "tr_qp.h"
-
-/* events of tiltrotor_outer_step (bits) */
-#define TR_EV_FALLBACK_SHIFTED 1    /* QP failed: the previous plan, shifted, is applied */
-#define TR_EV_FALLBACK_FEEDBACK 2   /* QP failed with no previous plan: K(zeta) e alone */
-#define TR_EV_RATE_DROPPED 4        /* QP infeasible with the rate rows: solved without them */
-#define TR_EV_ATTITUDE_SATURATED 8  /* eq. (13) clipped, or the tilt bound acted */
-#define TR_EV_ZETA_CLIPPED 16       /* reference acceleration outside the LPV box: clipped */
-/* events of tiltrotor_inner_step (bits) */
-#define TR_EV_SINGULAR_DELTA 1      /* near-singular decoupling matrix: damped least squares */
-#define TR_EV_NONFINITE_LAW 2       /* non-finite control law: the previous input is held */
-#define TR_EV_THRUST_SATURATED 4    /* a thrust state at its limit (anti-windup acted) */
-#define TR_EV_TORQUE_SATURATED 8    /* a servo torque clipped */
-/* faults (negative) */
-#define TR_ERR_NONFINITE_INPUT -1   /* NaN or Inf in the state or the reference */
-#define TR_ERR_NONFINITE_OUTPUT -2  /* the computed command is not finite: not applied */
-#define TR_ERR_EVALUATION -3        /* a generated function failed */
-#define TR_ERR_SHAPER_FULL -4       /* more attitude transitions in flight than TR_SH_CAP */
-
-typedef struct {
-    double attitude[2];           /* phi_d, theta_d [rad] handed to the shaper */
-    double upsilon[2];            /* inertial planar force [N] */
-    double delta_upsilon[2];      /* heading-frame K(zeta) e_hat + g_0 [N] */
-    double error[TR_N];           /* heading-frame error state */
-    double x_nom[TR_NXNOM];       /* nominal prediction (Np + 1) x 10, row-major */
-    double tight_E[TR_NTE];       /* half-widths of E minus R_i, (Np + 1) x 4 */
-    double tight_V[TR_NTV];       /* half-widths of V minus K R_i, Np x 2 */
-    int qp_status;                /* TR_QP_* of the last solve (1 without a QP) */
-    int fallback;                 /* 0 none, 1 shifted plan, 2 feedback only */
-    int n_active;                 /* active QP constraints at the optimum */
-} tiltrotor_outer_out;
-
-typedef struct {
-    long outer_steps, fallbacks, rate_dropped, zeta_clipped, attitude_saturated;
-    long inner_steps, singular_delta, nonfinite, thrust_saturated, torque_saturated;
-} tiltrotor_counters;
 
 typedef struct {
     double base[2], target[2], t; /* settled value, last command, time since reset [s] */
@@ -97,6 +63,9 @@ typedef struct {
 
 /* Reset to hover at the trim: integrals zero, no plan, thrust states at the trim input. */
 int tiltrotor_init(tiltrotor_ctx *ctx);
+/* tiltrotor_init, then start at another trim: thrust states and the held input at u_trim, the
+ * attitude command and the shaper at att_trim = [phi, theta] (a plant's own hover). */
+int tiltrotor_reset(tiltrotor_ctx *ctx, const double u_trim[4], const double att_trim[2]);
 /* One outer step (every T_so) at the measured state x and the reference; out may be NULL. */
 int tiltrotor_outer_step(tiltrotor_ctx *ctx, const double x[20], const double ref[20],
                          tiltrotor_outer_out *out);

@@ -8,36 +8,15 @@
 #include "tiltrotor.h"
 #include "tr_gen_plant.h"
 
-/* The longest measurement delay in inner steps; tiltrotor.sim.scenario.MAX_DELAY_STEPS. */
-#define TR_SIM_MAX_DELAY 8
+/* tr_sim (the call's inputs, logs and stop), TR_SIM_MAX_DELAY and the TR_SIM_* stop codes are
+ * declared in tr_abi.h, generated from tiltrotor.native.abi with the ctypes side. */
 
-typedef struct {
-    int n_steps, k0, n_sub, delay, n_held; /* delay: inner steps (<= TR_SIM_MAX_DELAY) */
-    double h, k_body, k_load;
-    const double *p;           /* plant parameters */
-    const double *ref;         /* n x 20: the reference at every step (row-major 4 x 5) */
-    const double *dext;        /* n x 6: forces on the vehicle and on the load [N] */
-    const double *wind;        /* n x 3 wind velocity or NULL */
-    const double *noise;       /* n x 20 summed measurement noise or NULL */
-    const double *u_lo, *u_hi; /* the flown plant's actuator limits (4) */
-    double tilt_max, load_max, pos_max[3];
-    double held[20 * (TR_SIM_MAX_DELAY + 1)]; /* the last delay + 1 measurements, oldest first */
-    double x[20];              /* state (in: at k0, out: at the last step flown) */
-    /* logs, indexed by the global step k (outer logs by k / TR_RATIO) */
-    double *log_x, *log_u, *log_d, *log_att, *log_ti, *log_tp;
-    int *log_sat;                /* bit 1: a controller limit acted, bit 2: the plant's */
-    double *o_err, *o_xnom, *o_tE, *o_tV, *o_ups, *o_dups, *o_cmd, *o_sec;
-    int *o_status, *o_fallback, *o_active;
-    double t_outer, t_inner, t_plant; /* wall seconds spent */
-    int stop_k, stop_code;      /* where and why the loop stopped (code 0: all flown) */
-} tr_sim;
-
-/* The struct's size, checked against the ctypes declaration when the library loads. */
-int tr_sim_struct_size(void) { return (int)sizeof(tr_sim); }
-
-#define TR_SIM_UNSAFE 1
-#define TR_SIM_CONTROLLER 2
-#define TR_SIM_NONFINITE 3
+static int stop(tr_sim *s, int k, int code, int fault) {
+    s->stop_k = k;
+    s->stop_code = code;
+    s->stop_fault = fault;
+    return code;
+}
 
 static double now(void) {
     struct timespec ts;
@@ -45,22 +24,25 @@ static double now(void) {
     return (double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec;
 }
 
-static int unsafe(const tr_sim *s, const double *x, const double *r) {
+/* Where the state x (20) is relative to the safety envelope of s at the reference r (20):
+ * TR_SAFE inside, else the first condition it breaks (TR_UNSAFE_*, in the order the Python
+ * monitor checks them; exported for the parity test against SafetyMonitor). */
+int tr_sim_unsafe(const tr_sim *s, const double *x, const double *r) {
     for (int i = 0; i < 20; ++i)
-        if (!isfinite(x[i])) return 1;
+        if (!isfinite(x[i])) return TR_UNSAFE_NONFINITE;
     double cp = cos(x[3]), ct = cos(x[4]);
     double c = cp * ct;
     double tilt = acos(c < -1.0 ? -1.0 : (c > 1.0 ? 1.0 : c));
-    if (tilt > s->tilt_max) return 1;
+    if (tilt > s->tilt_max) return TR_UNSAFE_TILT;
     double c1 = cos(x[8]);
     double cr = ct * cp * c1 * cos(x[9]) - sin(x[4]) * sin(x[9]) * c1;
     cr -= ct * sin(x[3]) * sin(x[8]);
     double rope = acos(cr < -1.0 ? -1.0 : (cr > 1.0 ? 1.0 : cr));
-    if (rope > s->load_max) return 1;
+    if (rope > s->load_max) return TR_UNSAFE_LOAD;
     double e[3] = {x[0] - r[0], x[1] - r[5], x[2] - r[10]};
     for (int i = 0; i < 3; ++i)
-        if (fabs(e[i]) > s->pos_max[i]) return 1;
-    return 0;
+        if (fabs(e[i]) > s->pos_max[i]) return TR_UNSAFE_X + i;
+    return TR_SAFE;
 }
 
 int tr_sim_run(tiltrotor_ctx *c, tr_sim *s) {
@@ -70,7 +52,8 @@ int tr_sim_run(tiltrotor_ctx *c, tr_sim *s) {
     double *res[TR_SZ_RES + 2], d[6], meas[20], u[4], ua[4], xn[20], att[2];
     long long iw[TR_SZ_IW + 1];
     double w[TR_SZ_W + 1];
-    s->stop_code = 0;
+    s->stop_code = TR_SIM_FLOWN;
+    s->stop_fault = 0;
     for (int k = s->k0; k < s->k0 + s->n_steps; ++k) {
         const int i = k - s->k0;
         const double *r = s->ref + 20 * i;
@@ -90,11 +73,7 @@ int tr_sim_run(tiltrotor_ctx *c, tr_sim *s) {
         if (k % TR_RATIO == 0) {
             int ev = tiltrotor_outer_step(c, meas, r, &out);
             double t1 = now();
-            if (ev < 0) {
-                s->stop_k = k;
-                s->stop_code = TR_SIM_CONTROLLER * 100 - ev;
-                return s->stop_code;
-            }
+            if (ev < 0) return stop(s, k, TR_SIM_CONTROLLER_FAULT, ev);
             const int j = k / TR_RATIO;
             memcpy(s->o_err + TR_N * j, out.error, sizeof out.error);
             memcpy(s->o_xnom + TR_NXNOM * j, out.x_nom, sizeof out.x_nom);
@@ -114,11 +93,7 @@ int tr_sim_run(tiltrotor_ctx *c, tr_sim *s) {
         double t1 = now();
         s->t_inner += t1 - t0;
         s->log_ti[k] = t1 - t0;
-        if (ev < 0) {
-            s->stop_k = k;
-            s->stop_code = TR_SIM_CONTROLLER * 100 - ev;
-            return s->stop_code;
-        }
+        if (ev < 0) return stop(s, k, TR_SIM_CONTROLLER_FAULT, ev);
         int sat = (ev & (TR_EV_THRUST_SATURATED | TR_EV_TORQUE_SATURATED)) != 0;
         for (int j = 0; j < 4; ++j) {
             ua[j] = u[j] < s->u_lo[j] ? s->u_lo[j] : (u[j] > s->u_hi[j] ? s->u_hi[j] : u[j]);
@@ -137,11 +112,8 @@ int tr_sim_run(tiltrotor_ctx *c, tr_sim *s) {
             arg[1] = s->x + 10;
             arg[2] = s->p;
             res[0] = vl;
-            if (tr_load_velocity(arg, res, iw, w, 0)) {
-                s->stop_k = k;
-                s->stop_code = TR_SIM_CONTROLLER * 100 - TR_ERR_EVALUATION;
-                return s->stop_code;
-            }
+            if (tr_load_velocity(arg, res, iw, w, 0))
+                return stop(s, k, TR_SIM_CONTROLLER_FAULT, TR_ERR_EVALUATION);
             nrm = 0.0;
             for (int j = 0; j < 3; ++j) {
                 rel[j] = s->wind[3 * i + j] - vl[j];
@@ -159,11 +131,8 @@ int tr_sim_run(tiltrotor_ctx *c, tr_sim *s) {
             arg[3] = s->p;
             arg[4] = &s->h;
             res[0] = xs;
-            if (tr_plant_rk4(arg, res, iw, w, 0)) {
-                s->stop_k = k;
-                s->stop_code = TR_SIM_CONTROLLER * 100 - TR_ERR_EVALUATION;
-                return s->stop_code;
-            }
+            if (tr_plant_rk4(arg, res, iw, w, 0))
+                return stop(s, k, TR_SIM_CONTROLLER_FAULT, TR_ERR_EVALUATION);
             memcpy(xn, xs, sizeof xs);
         }
         double t2 = now();
@@ -171,11 +140,7 @@ int tr_sim_run(tiltrotor_ctx *c, tr_sim *s) {
         s->log_tp[k] = t2 - t1;
         int finite = 1;
         for (int j = 0; j < 20; ++j) finite &= isfinite(xn[j]) != 0;
-        if (!finite) {
-            s->stop_k = k;
-            s->stop_code = TR_SIM_NONFINITE;
-            return s->stop_code;
-        }
+        if (!finite) return stop(s, k, TR_SIM_NONFINITE, 0);
         memcpy(s->x, xn, sizeof xn);
         memcpy(s->log_x + 20 * (k + 1), xn, sizeof xn);
         memcpy(s->log_u + 4 * k, ua, sizeof ua);
@@ -183,11 +148,7 @@ int tr_sim_run(tiltrotor_ctx *c, tr_sim *s) {
         s->log_att[2 * k] = att[0];
         s->log_att[2 * k + 1] = att[1];
         s->log_sat[k] = sat;
-        if (unsafe(s, xn, r)) {
-            s->stop_k = k;
-            s->stop_code = TR_SIM_UNSAFE;
-            return s->stop_code;
-        }
+        if (tr_sim_unsafe(s, xn, r)) return stop(s, k, TR_SIM_UNSAFE, 0);
     }
-    return 0;
+    return TR_SIM_FLOWN;
 }

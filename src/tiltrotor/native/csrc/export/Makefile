@@ -5,8 +5,8 @@
 CC ?= cc
 CFLAGS ?= -std=c99 -O2 -Wall -Wextra -Werror
 AR ?= ar
-OBJS = tiltrotor.o tr_qp.o tr_gen_outer.o tr_gen_inner.o
-HEADERS = tiltrotor.h tr_config.h tr_qp.h tr_gen_outer.h tr_gen_inner.h
+OBJS = tiltrotor.o tr_qp.o tr_abi.o tr_gen_outer.o tr_gen_inner.o
+HEADERS = tiltrotor.h tr_abi.h tr_config.h tr_qp.h tr_gen_outer.h tr_gen_inner.h
 # what an object file may leave undefined: libm, and what C compilers may emit themselves
 ALLOWED = acos asin atan atan2 ceil cos cosh exp fabs floor fmax fmin fmod hypot log pow sin \
           sincos sinh sqrt tan tanh memcpy memmove memset tr_inner tr_outer_post tr_outer_pre \

@@ -1,0 +1,223 @@
+"""The outer step (Sec. 4) as two CasADi functions: the one source of every runtime.
+
+``tr_outer_pre`` (:func:`pre_function`) takes the measured state, the planar reference and the
+loop's memory and returns the heading-frame error state (load angles re-expressed at the trim
+attitude, the integral states rotated into the heading frame, the one-step delay prediction),
+the vertex weights' clip flag, K(zeta) of (26), the tightened half-widths, and the condensed QP
+of the planner (terminal rows without the support of R_Np, which the runtimes subtract from
+``AfW``). ``tr_outer_post`` (:func:`post_function`) takes the plan's first input and the nominal
+state the mismatch refers to and returns Delta Upsilon = K(zeta) e_hat + g_0 clipped to V and to
+the rate limit, Upsilon rotated back, the attitude of eq. (13) within the tilt bound, and the
+next integral.
+
+The Python runtime (:class:`~tiltrotor.control.outer.OuterController`) calls the compiled
+functions and solves the QP with DAQP; the C library (:mod:`tiltrotor.native.sources`)
+generates the same functions into its sources and solves the QP in C. Between the two, only the
+QP solve and the fallback bookkeeping are written twice, and tests pin them to each other.
+"""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+
+from ..model.dynamics import pack_parameters, symbolic_model
+from ..model.kinematics import equivalent_load_angles
+from ..model.params import PlantParameters
+from .outer_model import vertex_weight_expressions
+
+__all__ = [
+    "PRE_OUTPUTS",
+    "GAIN_OUTPUTS",
+    "POST_OUTPUTS",
+    "clip",
+    "mismatch_gain_expr",
+    "known_terms_function",
+    "pre_function",
+    "post_function",
+    "attitude_inversion",
+]
+
+#: Outputs of ``tr_outer_pre``, in the order the C glue reads them.
+PRE_OUTPUTS = (
+    "err",
+    "x0",
+    "clipped",
+    "K",
+    "tE",
+    "tV",
+    "H",
+    "f",
+    "C",
+    "lower",
+    "upper",
+    "PhiX",
+    "Gam",
+    "AfW",
+)
+#: The outputs of a planner without a QP (the gain-only K(zeta) e).
+GAIN_OUTPUTS = PRE_OUTPUTS[:6]
+#: Outputs of ``tr_outer_post``.
+POST_OUTPUTS = ("attitude", "upsilon", "delta_upsilon", "integral_next", "saturated")
+
+
+def clip(x, lo, hi):
+    """x clipped to [lo, hi] elementwise, NaN kept (as numpy's clip): C's fmin and fmax drop
+    NaN, which would turn a non-finite command into a saturated finite one."""
+    return ca.if_else(x < lo, lo, ca.if_else(x > hi, hi, x))
+
+
+def mismatch_gain_expr(A, B, P, R):
+    """Eq. (26) on CasADi expressions: K = -(R + B' P B)^-1 B' P A (the numeric form for the
+    offline design is :func:`tiltrotor.control.lmi.mismatch_gain`)."""
+    return -ca.solve(R + B.T @ P @ B, B.T @ P @ A)
+
+
+def known_terms_function(params: PlantParameters) -> ca.Function:
+    """(q, dq, u) -> (n_x, n_y, f_z^B): known terms of (11)-(13) from the outer model (8).
+
+    n_xy = [C_q2 dq2 + mu_q2 dq2 + G_q2]_{x,y} - F_xy, with only the outer rates (decoupled model),
+    F_xy the inertial x, y components of R_B^I [f_x^B, f_y^B, 0].
+    """
+    m = symbolic_model()
+    pn = ca.DM(pack_parameters(params))
+    dq2 = ca.vertcat(m.dq[0], m.dq[1], ca.SX.zeros(6), m.dq[8], m.dq[9])
+    r_r, r_l = m.thrust_directions()
+    fb = r_r * m.u[0] + r_l * m.u[1]
+    Fxy = m.R[0:2, 0:2] @ fb[0:2]
+    bias = ca.substitute(m.bias + m.G, m.dq, dq2)[0:2]
+    out = ca.substitute(ca.vertcat(bias - Fxy, fb[2]), m.p, pn)
+    return ca.Function("outer_known", [m.q, m.dq, m.u], [out])
+
+
+def attitude_inversion(ups, known, psi, tilt_max=None):
+    """Eq. (13): the roll and pitch realising the inertial planar force ``ups`` (2) given the
+    known terms ``known`` = (n_x, n_y, f_z^B) at yaw ``psi``; returns (phi, theta, saturated).
+    Without vertical thrust the attitude is level and saturated; with ``tilt_max`` both angles
+    are clipped to it (and saturated is set when that acts)."""
+    f_z = known[2]
+    a1, a2 = ups[0] + known[0], ups[1] + known[1]
+    usable = f_z > 1e-6  # eq. (13) undefined without vertical thrust: level, saturated
+    fz = ca.if_else(usable, f_z, 1.0)
+    arg_phi = (ca.sin(psi) * a1 - ca.cos(psi) * a2) / fz
+    phi = ca.asin(clip(arg_phi, -1.0, 1.0))
+    arg_theta = (ca.cos(psi) * a1 + ca.sin(psi) * a2) / (fz * ca.cos(phi))
+    theta = ca.asin(clip(arg_theta, -1.0, 1.0))
+    sat = ca.logic_or(ca.fabs(arg_phi) > 1, ca.fabs(arg_theta) > 1)
+    phi, theta = ca.if_else(usable, phi, 0.0), ca.if_else(usable, theta, 0.0)
+    sat = ca.if_else(usable, sat, 1)
+    if tilt_max is not None:
+        over = ca.logic_or(ca.fabs(phi) > tilt_max, ca.fabs(theta) > tilt_max)
+        phi = ca.if_else(over, clip(phi, -tilt_max, tilt_max), phi)
+        theta = ca.if_else(over, clip(theta, -tilt_max, tilt_max), theta)
+        sat = ca.logic_or(sat, over)
+    return phi, theta, sat
+
+
+def _heading(psi):
+    """The inertial -> heading-frame rotation (2 x 2) at yaw psi."""
+    c, s = ca.cos(psi), ca.sin(psi)
+    return ca.vertcat(ca.horzcat(c, s), ca.horzcat(-s, c))
+
+
+def pre_function(outer) -> tuple[ca.Function, dict]:
+    """``tr_outer_pre(x (20), planar (6), mem (5))`` of one outer controller, with the sizes the
+    runtimes need (``nv``, ``ncon``, ``nF``, ``nafw`` and the terminal facets ``F``).
+
+    ``planar`` = [x, dx, d2x, y, dy, d2y] of the reference; ``mem`` = [integral (2), Upsilon in
+    flight (2, inertial), whether it exists]. A planner with ``qp_expressions(iota, x0)`` (the
+    tube and the nominal MPC, :class:`~tiltrotor.control.mpc.TubeMPC`) adds its condensed QP;
+    one without (the gain-only planner) has :data:`GAIN_OUTPUTS` only.
+    """
+    cfg, lpv = outer.cfg, outer.lpv
+    x = ca.SX.sym("x", 20)
+    pr = ca.SX.sym("planar", 6)
+    mem = ca.SX.sym("mem", 5)
+    Rt = _heading(x[5])
+    e_pos = Rt @ (x[0:2] - pr[[0, 3]])
+    e_vel = Rt @ (x[10:12] - pr[[1, 4]])
+    zeta = Rt @ pr[[2, 5]]
+    gam, dgam = equivalent_load_angles(x[:10], x[10:], outer.q_trim[3:5], outer.rope_length)
+    g_ref = ca.DM(lpv.gamma_eq) + ca.DM(outer.S_gamma) @ zeta
+    # The integrals are kept in the inertial frame (they reject inertial disturbances) and
+    # rotated into the heading frame with the errors: integrating heading-frame errors would
+    # turn the accumulated integral with the vehicle at every corner.
+    err = ca.vertcat(e_pos, gam - g_ref, e_vel, dgam, Rt @ mem[0:2])
+    iota, clipped = vertex_weight_expressions(zeta, lpv.accel_max)
+    A = sum(iota[i] * ca.DM(lpv.A[i]) for i in range(4))
+    B = sum(iota[i] * ca.DM(lpv.B[i]) for i in range(4))
+    if cfg.delay_steps:
+        # The command issued now is realised one outer step later (smooth-step shaper):
+        # predict the error at that time with the outer model and the command in flight.
+        ups_tr = ca.DM(lpv.upsilon_gain) @ zeta
+        u_fl = ca.if_else(mem[4] > 0, Rt @ mem[2:4], ups_tr)
+        err = A @ err + B @ (u_fl - ups_tr)
+    x0 = err if cfg.initial_condition == "measured" else ca.SX.zeros(10)
+    outs = {"err": err, "x0": x0, "clipped": clipped}
+    planner = outer.mpc
+    qp = getattr(planner, "qp_expressions", None)
+    if qp is not None:
+        qiota, qx0, q = qp()
+        res = dict(zip(q, ca.Function("qp", [qiota, qx0], list(q.values()))(iota, x0), strict=True))
+        outs.update({k: res[k] for k in PRE_OUTPUTS[3:]})
+        names = PRE_OUTPUTS
+    else:
+        outs["K"] = mismatch_gain_expr(A, B, ca.DM(outer.design.P), ca.DM(outer.R))
+        outs["tE"] = ca.DM(np.tile(cfg.E, cfg.Np + 1))
+        outs["tV"] = ca.DM(np.tile(cfg.V, cfg.Np))
+        names = GAIN_OUTPUTS
+    fun = ca.Function(
+        "tr_outer_pre", [x, pr, mem], [outs[k] for k in names], ["x", "planar", "mem"], list(names)
+    )
+    if qp is not None:
+        dims = {
+            "nv": planner.m * planner.Nc,
+            "ncon": int(fun.size_out(names.index("C"))[0]),
+            "nF": int(planner.F.shape[0]),
+            "nafw": int(fun.size_out(names.index("AfW"))[1]),
+            "F": planner.F,
+        }
+    else:
+        dims = {"nv": 0, "ncon": 0, "nF": 0, "nafw": 0, "F": np.zeros((0, 10))}
+    return fun, dims
+
+
+def post_function(outer, params: PlantParameters) -> ca.Function:
+    """``tr_outer_post``: Delta Upsilon, Upsilon, the attitude command and the next integral.
+
+    Inputs: the state x (20), planar (6), the applied input u (4, for f^B in (13)), the error
+    state err (10), the nominal state the mismatch refers to x_now (10), the plan's first input
+    g0 (2), K(zeta) (2 x 10), the previous Delta Upsilon (2), whether the rate limit clips (a
+    fallback, or a plan found only without the rate rows), the integral (2).
+    """
+    cfg, lpv = outer.cfg, outer.lpv
+    x = ca.SX.sym("x", 20)
+    pr = ca.SX.sym("planar", 6)
+    u = ca.SX.sym("u", 4)
+    err = ca.SX.sym("err", 10)
+    x_now = ca.SX.sym("x_now", 10)
+    g0 = ca.SX.sym("g0", 2)
+    K = ca.SX.sym("K", 2, 10)
+    dprev = ca.SX.sym("dups_prev", 2)
+    rclip = ca.SX.sym("rate_clip")
+    integral = ca.SX.sym("integral", 2)
+    Rt = _heading(x[5])
+    zeta = Rt @ pr[[2, 5]]
+    V = ca.DM(cfg.V)
+    # The MPC keeps g in V minus K R; a fallback (K e alone) must respect V as well.
+    d_ups = clip(K @ (err - x_now) + g0, -V, V)
+    if cfg.rate_limit > 0:
+        lim = cfg.rate_limit
+        d_ups = ca.if_else(rclip > 0, clip(d_ups, dprev - lim, dprev + lim), d_ups)
+    ups = Rt.T @ (ca.DM(lpv.upsilon_gain) @ zeta + d_ups)
+    known = known_terms_function(params)(x[:10], x[10:], u)
+    # the inner loop is only asked for attitudes it can fly
+    phi, theta, sat = attitude_inversion(ups, known, x[5], cfg.tilt_max)
+    integral_new = integral + lpv.Ts * (x[0:2] - pr[[0, 3]])
+    return ca.Function(
+        "tr_outer_post",
+        [x, pr, u, err, x_now, g0, K, dprev, rclip, integral],
+        [ca.vertcat(phi, theta), ups, d_ups, integral_new, sat],
+        ["x", "planar", "u", "err", "x_now", "g0", "K", "dups_prev", "rate_clip", "integral"],
+        list(POST_OUTPUTS),
+    )

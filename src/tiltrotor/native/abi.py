@@ -1,0 +1,382 @@
+"""The C ABI between Python and the compiled libraries, declared once.
+
+Every struct that crosses the boundary, and every event, fault and stop code, is declared here.
+:func:`header` generates ``tr_abi.h`` (the C side includes it), :func:`layout_source` generates
+``tr_abi.c`` (``sizeof`` and ``offsetof`` of every declared field, as the C compiler laid them
+out) and :meth:`Struct.ctypes_class` builds the ctypes side. :func:`check_layout` compares the
+two when a library loads: a field reordered, resized or retyped on one side only is an
+:class:`AbiError`, never silent memory corruption.
+
+Struct field counts are integers or the names of dimensions: those of the design's
+``tr_config.h`` (``TR_N``, ``TR_NXNOM``, ...) or the constants of :data:`CONSTANTS`.
+"""
+
+from __future__ import annotations
+
+import ctypes
+from dataclasses import dataclass
+
+from .build import CompileError
+
+__all__ = [
+    "MAX_DELAY_STEPS",
+    "CONSTANTS",
+    "Field",
+    "Struct",
+    "Code",
+    "OUTER_EVENTS",
+    "INNER_EVENTS",
+    "FAULTS",
+    "STOPS",
+    "SAFETY",
+    "COUNTERS",
+    "OUTER_OUT",
+    "SIM",
+    "STRUCTS",
+    "AbiError",
+    "header",
+    "layout_source",
+    "abi_files",
+    "check_layout",
+    "declare_layout_functions",
+]
+
+#: The longest measurement delay of the closed loops [inner steps].
+MAX_DELAY_STEPS = 8
+
+#: Dimensions the declarations use besides those of ``tr_config.h``.
+CONSTANTS = {
+    "TR_SIM_MAX_DELAY": MAX_DELAY_STEPS,
+    "TR_SIM_HELD": 20 * (MAX_DELAY_STEPS + 1),  # the last delay + 1 measurements of 20 states
+}
+
+_C_TYPES = {
+    "double": ctypes.c_double,
+    "int": ctypes.c_int,
+    "long": ctypes.c_long,
+    "const double *": ctypes.POINTER(ctypes.c_double),
+    "double *": ctypes.POINTER(ctypes.c_double),
+    "int *": ctypes.POINTER(ctypes.c_int),
+}
+
+
+class AbiError(CompileError):
+    """A compiled library's struct layout differs from its ctypes declaration."""
+
+
+@dataclass(frozen=True)
+class Field:
+    """One struct field: ``ctype`` (a key of the supported C types), ``count`` elements (an
+    integer or a dimension's name; 1 is a scalar), and what it holds."""
+
+    name: str
+    ctype: str
+    count: int | str = 1
+    doc: str = ""
+
+    def length(self, dims: dict) -> int:
+        if isinstance(self.count, int):
+            return self.count
+        if self.count in CONSTANTS:
+            return CONSTANTS[self.count]
+        try:
+            return int(dims[self.count])
+        except KeyError:
+            raise AbiError(f"field {self.name}: unknown dimension {self.count!r}") from None
+
+
+@dataclass(frozen=True)
+class Struct:
+    """A C struct (``typedef struct {...} name;``) and its ctypes mirror."""
+
+    name: str
+    fields: tuple[Field, ...]
+    doc: str = ""
+
+    def c_declaration(self) -> str:
+        lines = [f"/* {self.doc} */", "typedef struct {"]
+        for f in self.fields:
+            if f.ctype not in _C_TYPES:
+                raise AbiError(f"{self.name}.{f.name}: unsupported C type {f.ctype!r}")
+            arr = "" if f.count == 1 else f"[{f.count}]"
+            sep = "" if f.ctype.endswith("*") else " "
+            decl = f"    {f.ctype}{sep}{f.name}{arr};"
+            lines.append(f"{decl:<44}/* {f.doc} */" if f.doc else decl)
+        lines.append(f"}} {self.name};")
+        return "\n".join(lines) + "\n"
+
+    def ctypes_class(self, dims: dict | None = None) -> type[ctypes.Structure]:
+        """The ctypes structure for one design's dimensions ``dims`` (``tr_config.h``)."""
+        dims = dims or {}
+        fields = []
+        for f in self.fields:
+            t = _C_TYPES[f.ctype]
+            n = f.length(dims)
+            fields.append((f.name, t if f.count == 1 else t * n))
+        return type(self.name, (ctypes.Structure,), {"_fields_": fields})
+
+
+@dataclass(frozen=True)
+class Code:
+    """A named integer code: its C macro, its value, the key Python uses, what it means."""
+
+    macro: str
+    value: int
+    key: str
+    doc: str
+
+
+def _d(name, count=1, doc=""):
+    return Field(name, "double", count, doc)
+
+
+def _i(name, count=1, doc=""):
+    return Field(name, "int", count, doc)
+
+
+#: Events of ``tiltrotor_outer_step`` (bits of its return value).
+OUTER_EVENTS = (
+    Code("TR_EV_FALLBACK_SHIFTED", 1, "shifted", "QP failed: the previous plan, shifted"),
+    Code("TR_EV_FALLBACK_FEEDBACK", 2, "feedback", "QP failed with no plan: K(zeta) e alone"),
+    Code("TR_EV_RATE_DROPPED", 4, "rate_dropped", "infeasible with the rate rows: without"),
+    Code("TR_EV_ATTITUDE_SATURATED", 8, "attitude_saturated", "eq. (13) or the tilt bound"),
+    Code("TR_EV_ZETA_CLIPPED", 16, "zeta_clipped", "reference acceleration outside the box"),
+)
+#: Events of ``tiltrotor_inner_step`` (bits of its return value).
+INNER_EVENTS = (
+    Code("TR_EV_SINGULAR_DELTA", 1, "singular_delta", "near-singular decoupling matrix"),
+    Code("TR_EV_NONFINITE_LAW", 2, "nonfinite_law", "non-finite law: previous input held"),
+    Code("TR_EV_THRUST_SATURATED", 4, "thrust_saturated", "a thrust state at its limit"),
+    Code("TR_EV_TORQUE_SATURATED", 8, "torque_saturated", "a servo torque clipped"),
+)
+#: Faults of both steps (negative return values); the context is then unchanged.
+FAULTS = (
+    Code("TR_ERR_NONFINITE_INPUT", -1, "nonfinite_input", "non-finite state or reference"),
+    Code(
+        "TR_ERR_NONFINITE_OUTPUT",
+        -2,
+        "nonfinite_output",
+        "non-finite command computed (not applied)",
+    ),
+    Code("TR_ERR_EVALUATION", -3, "evaluation", "a generated function failed"),
+    Code(
+        "TR_ERR_SHAPER_FULL",
+        -4,
+        "shaper_full",
+        "more attitude transitions in flight than the shaper holds",
+    ),
+)
+#: Why ``tr_sim_run`` stopped (``tr_sim.stop_code``).
+STOPS = (
+    Code("TR_SIM_FLOWN", 0, "flown", "every step asked for was flown"),
+    Code("TR_SIM_UNSAFE", 1, "unsafe", "the state left the safety envelope"),
+    Code("TR_SIM_CONTROLLER_FAULT", 2, "controller_fault", "a controller fault (stop_fault)"),
+    Code("TR_SIM_NONFINITE", 3, "nonfinite", "the plant's state became non-finite"),
+)
+
+#: Where a state is relative to the safety envelope (``tr_sim_unsafe``).
+SAFETY = (
+    Code("TR_SAFE", 0, "safe", "inside the envelope"),
+    Code("TR_UNSAFE_NONFINITE", 1, "nonfinite", "non-finite state"),
+    Code("TR_UNSAFE_TILT", 2, "tilt", "tilt beyond tilt_max"),
+    Code("TR_UNSAFE_LOAD", 3, "load", "rope angle beyond load_angle_max"),
+    Code("TR_UNSAFE_X", 4, "x", "x error beyond its bound"),
+    Code("TR_UNSAFE_Y", 5, "y", "y error beyond its bound"),
+    Code("TR_UNSAFE_Z", 6, "z", "z error beyond its bound"),
+)
+
+COUNTERS = Struct(
+    "tiltrotor_counters",
+    tuple(
+        Field(n, "long")
+        for n in (
+            "outer_steps",
+            "fallbacks",
+            "rate_dropped",
+            "zeta_clipped",
+            "attitude_saturated",
+            "inner_steps",
+            "singular_delta",
+            "nonfinite",
+            "thrust_saturated",
+            "torque_saturated",
+        )
+    ),
+    "event counters since tiltrotor_init",
+)
+
+OUTER_OUT = Struct(
+    "tiltrotor_outer_out",
+    (
+        _d("attitude", 2, "phi_d, theta_d [rad] handed to the shaper"),
+        _d("upsilon", 2, "inertial planar force [N]"),
+        _d("delta_upsilon", 2, "heading-frame K(zeta) e_hat + g_0 [N]"),
+        _d("error", "TR_N", "heading-frame error state"),
+        _d("x_nom", "TR_NXNOM", "nominal prediction (Np + 1) x 10, row-major"),
+        _d("tight_E", "TR_NTE", "half-widths of E minus R_i, (Np + 1) x 4"),
+        _d("tight_V", "TR_NTV", "half-widths of V minus K R_i, Np x 2"),
+        _i("qp_status", 1, "TR_QP_* of the last solve (1 without a QP)"),
+        _i("fallback", 1, "0 none, 1 shifted plan, 2 feedback only"),
+        _i("n_active", 1, "active QP constraints at the optimum"),
+    ),
+    "what one outer step computed",
+)
+
+_DP, _CDP, _IP = "double *", "const double *", "int *"
+SIM = Struct(
+    "tr_sim",
+    (
+        _i("n_steps", 1, "steps to fly in this call"),
+        _i("k0", 1, "global index of the first"),
+        _i("n_sub", 1, "plant substeps per inner step"),
+        _i("delay", 1, "measurement delay [inner steps] <= TR_SIM_MAX_DELAY"),
+        _i("n_held", 1, "measurements held for the delay"),
+        _d("h", 1, "plant substep [s]"),
+        _d("k_body", 1, "wind drag coefficient of the body [N s^2/m^2]"),
+        _d("k_load", 1, "wind drag coefficient of the load [N s^2/m^2]"),
+        Field("p", _CDP, 1, "plant parameters"),
+        Field("ref", _CDP, 1, "n x 20: the reference (row-major 4 x 5) at every step"),
+        Field("dext", _CDP, 1, "n x 6: forces on the vehicle and the load [N]"),
+        Field("wind", _CDP, 1, "n x 3 wind velocity [m/s] or NULL"),
+        Field("noise", _CDP, 1, "n x 20 summed measurement noise or NULL"),
+        Field("u_lo", _CDP, 1, "the flown plant's lower actuator limits (4)"),
+        Field("u_hi", _CDP, 1, "the flown plant's upper actuator limits (4)"),
+        _d("tilt_max", 1, "safety envelope: tilt [rad]"),
+        _d("load_max", 1, "safety envelope: rope angle to the vertical [rad]"),
+        _d("pos_max", 3, "safety envelope: |x|, |y|, |z| errors [m]"),
+        _d("held", "TR_SIM_HELD", "the last delay + 1 measurements, oldest first"),
+        _d("x", 20, "state (in: at k0, out: at the last step flown)"),
+        Field("log_x", _DP, 1, "(n + 1) x 20 states"),
+        Field("log_u", _DP, 1, "n x 4 applied inputs"),
+        Field("log_d", _DP, 1, "n x 6 external forces"),
+        Field("log_att", _DP, 1, "n x 2 shaped attitude references"),
+        Field("log_ti", _DP, 1, "n controller wall times [s]"),
+        Field("log_tp", _DP, 1, "n plant wall times [s]"),
+        Field("log_sat", _IP, 1, "n: bit 1 a controller limit acted, bit 2 the plant's"),
+        *(
+            Field(f"o_{k}", _DP, 1, f"outer log: {k}")
+            for k in ("err", "xnom", "tE", "tV", "ups", "dups", "cmd", "sec")
+        ),
+        *(Field(f"o_{k}", _IP, 1, f"outer log: {k}") for k in ("status", "fallback", "active")),
+        _d("t_outer", 1, "wall seconds in the outer step"),
+        _d("t_inner", 1, "wall seconds in the inner step"),
+        _d("t_plant", 1, "wall seconds in the plant"),
+        _i("stop_k", 1, "the step where the loop stopped"),
+        _i("stop_code", 1, "why: TR_SIM_*"),
+        _i("stop_fault", 1, "the controller's TR_ERR_* with TR_SIM_CONTROLLER_FAULT"),
+    ),
+    "one call of the compiled closed loop: its inputs, logs and where it stopped",
+)
+
+#: Every struct checked when a library loads, in the order of ``tr_abi_sizeof``'s index.
+STRUCTS = (COUNTERS, OUTER_OUT, SIM)
+
+
+def _codes_block(title: str, codes) -> list[str]:
+    lines = [f"/* {title} */"]
+    for c in codes:
+        value = f"({c.value})" if c.value < 0 else str(c.value)
+        lines.append(f"#define {c.macro + ' ' + value:<36} /* {c.doc} */")
+    return lines
+
+
+def header(structs=STRUCTS) -> str:
+    """``tr_abi.h``: the codes, the dimensions of :data:`CONSTANTS` and the structs."""
+    lines = [
+        "/* Generated by tiltrotor.native.abi from its declaration: edit that, not this. */",
+        "#ifndef TR_ABI_H",
+        "#define TR_ABI_H",
+        "",
+        '#include "tr_config.h"',
+        "",
+    ]
+    lines += [f"#define {k} {v}" for k, v in CONSTANTS.items()]
+    lines += _codes_block("events of tiltrotor_outer_step (bits)", OUTER_EVENTS)
+    lines += _codes_block("events of tiltrotor_inner_step (bits)", INNER_EVENTS)
+    lines += _codes_block("faults (negative): the context is unchanged", FAULTS)
+    lines += _codes_block("why tr_sim_run stopped (tr_sim.stop_code)", STOPS)
+    lines += _codes_block("the safety envelope (tr_sim_unsafe)", SAFETY)
+    lines.append("")
+    lines += [s.c_declaration() for s in structs]
+    lines += [
+        "/* sizeof of struct `which` (the order of tiltrotor.native.abi.STRUCTS), -1 if none */",
+        "long tr_abi_sizeof(int which);",
+        "/* offsetof of its field `field` (declaration order), -1 if none */",
+        "long tr_abi_offsetof(int which, int field);",
+        "",
+        "#endif",
+    ]
+    return "\n".join(lines) + "\n"
+
+
+def layout_source(structs=STRUCTS) -> str:
+    """``tr_abi.c``: the layout as the C compiler made it, for :func:`check_layout`."""
+    lines = [
+        "/* Generated by tiltrotor.native.abi: the struct layouts, for the check at load. */",
+        "#include <stddef.h>",
+        '#include "tr_abi.h"',
+        "",
+        "long tr_abi_sizeof(int which) {",
+        "    switch (which) {",
+    ]
+    lines += [f"    case {i}: return (long)sizeof({s.name});" for i, s in enumerate(structs)]
+    lines += ["    default: return -1;", "    }", "}", ""]
+    lines += ["long tr_abi_offsetof(int which, int field) {", "    switch (which) {"]
+    for i, s in enumerate(structs):
+        lines.append(f"    case {i}:")
+        lines.append("        switch (field) {")
+        for j, f in enumerate(s.fields):
+            lines.append(f"        case {j}: return (long)offsetof({s.name}, {f.name});")
+        lines += ["        default: return -1;", "        }"]
+    lines += ["    default: return -1;", "    }", "}"]
+    return "\n".join(lines) + "\n"
+
+
+def abi_files(structs=STRUCTS) -> dict[str, str]:
+    """The generated ABI files of every library: ``tr_abi.h`` and ``tr_abi.c``."""
+    return {"tr_abi.h": header(structs), "tr_abi.c": layout_source(structs)}
+
+
+def declare_layout_functions(lib) -> None:
+    """Declare the signatures of ``tr_abi_sizeof`` and ``tr_abi_offsetof`` on ``lib``."""
+    lib.tr_abi_sizeof.argtypes = [ctypes.c_int]
+    lib.tr_abi_sizeof.restype = ctypes.c_long
+    lib.tr_abi_offsetof.argtypes = [ctypes.c_int, ctypes.c_int]
+    lib.tr_abi_offsetof.restype = ctypes.c_long
+
+
+def check_layout(lib, dims: dict, structs=STRUCTS) -> None:
+    """Compare every struct's size and field offsets in ``lib`` with its ctypes class.
+
+    Raises
+    ------
+    AbiError
+        Naming the first struct and field that differ.
+    """
+    declare_layout_functions(lib)
+    for i, s in enumerate(structs):
+        cls = s.ctypes_class(dims)
+        for j, f in enumerate(s.fields):
+            c_off, py_off = lib.tr_abi_offsetof(i, j), getattr(cls, f.name).offset
+            if c_off != py_off:
+                raise AbiError(
+                    f"{s.name}.{f.name}: at byte {c_off} in the library, {py_off} in ctypes "
+                    "(the library was built from another ABI declaration)"
+                )
+        if lib.tr_abi_offsetof(i, len(s.fields)) != -1:
+            raise AbiError(f"{s.name}: the library has more fields than its declaration")
+        c_size, py_size = lib.tr_abi_sizeof(i), ctypes.sizeof(cls)
+        if c_size != py_size:
+            raise AbiError(f"{s.name}: {c_size} bytes in the library, {py_size} in ctypes")
+    if lib.tr_abi_sizeof(len(structs)) != -1:
+        raise AbiError("the library declares more structs than tiltrotor.native.abi")
+
+
+def code_names(codes) -> dict[int, str]:
+    """``{value: doc}`` of a code group (for messages)."""
+    return {c.value: c.doc for c in codes}
+
+
+def code_keys(codes) -> dict[str, int]:
+    """``{key: value}`` of a code group."""
+    return {c.key: c.value for c in codes}

@@ -1,0 +1,168 @@
+"""The closed loop in C (``csrc/tr_sim.c``): the cascade of :mod:`.cascade` every inner step,
+measurement noise and delay, the flown plant's actuator limits, state-independent forces plus
+wind drag, the RK4 plant and the safety envelope, flown in chunks by ``tr_sim_run``.
+
+:func:`closed_loop_library` lowers a controller together with the plant into one library;
+:class:`CompiledLoop` owns the ``tr_sim`` struct (:data:`~.abi.SIM`) of one flight and flies
+chunks of it. What to feed it (references, forces, noise) is the simulator's business
+(:mod:`tiltrotor.sim.compiled_loop`).
+"""
+
+from __future__ import annotations
+
+import ctypes
+from dataclasses import dataclass
+from functools import cache
+
+import casadi as ca
+import numpy as np
+
+from ..model.dynamics import load_velocity_function
+from ..model.simulate import rk4_interval_function
+from . import abi, lowering
+from .cascade import FAULTS, counters_dict
+from .sources import read_glue
+
+__all__ = ["closed_loop_library", "CompiledLoop", "Stop", "safety_code"]
+
+_D = ctypes.POINTER(ctypes.c_double)
+_I = ctypes.POINTER(ctypes.c_int)
+_STOPS = {c.value: c.key for c in abi.STOPS}
+
+
+@cache
+def _plant_functions() -> tuple[ca.Function, ca.Function]:
+    """The RK4 step of the plant (one step of h seconds) and the load velocity, as C names."""
+    step = rk4_interval_function(1)
+    ins = [ca.MX.sym(step.name_in(i), *step.size_in(i)) for i in range(step.n_in())]
+    rk4 = ca.Function("tr_plant_rk4", ins, step.call(ins), step.name_in(), step.name_out())
+    lv = load_velocity_function()
+    ins = [ca.MX.sym(lv.name_in(i), *lv.size_in(i)) for i in range(lv.n_in())]
+    vel = ca.Function("tr_load_velocity", ins, lv.call(ins))
+    return rk4, vel
+
+
+def closed_loop_library(controller) -> lowering.Lowered:
+    """``controller`` lowered with the plant and ``tr_sim.c`` into one library (built once per
+    controller object), or None with the reason."""
+    lowered = lowering.lower(
+        controller,
+        extra_functions={"tr_gen_plant": list(_plant_functions())},
+        extra_files={"tr_sim.c": read_glue("tr_sim.c")},
+    )
+    if lowered.native is not None:
+        lib = lowered.native.lib
+        lib.tr_sim_run.argtypes = [ctypes.c_void_p, ctypes.c_void_p]
+        lib.tr_sim_unsafe.argtypes = [ctypes.c_void_p, _D, _D]
+    return lowered
+
+
+@dataclass(frozen=True)
+class Stop:
+    """Why a chunk stopped: ``kind`` (a key of :data:`~.abi.STOPS`), at step ``k``, and for a
+    controller fault its message."""
+
+    kind: str
+    k: int
+    fault: str = ""
+
+
+def _ptr(a: np.ndarray):
+    if not (a.flags.c_contiguous and a.dtype == np.float64):
+        raise ValueError("internal: arrays handed to C must be contiguous float64")
+    return a.ctypes.data_as(_D)
+
+
+class CompiledLoop:
+    """One compiled flight: the ``tr_sim`` struct, pointing into the caller's logs.
+
+    Parameters
+    ----------
+    native : NativeCascade
+        From :func:`closed_loop_library`.
+    packed : ndarray
+        The flown vehicle's packed parameters.
+    limits : (ndarray (4,), ndarray (4,))
+        Its actuator limits (:meth:`~tiltrotor.model.params.PlantParameters.actuator_limits`).
+    n_sub, h : int, float
+        Plant substeps per inner step and their length [s].
+    delay : int
+        Measurement delay [inner steps] (at most :data:`~.abi.MAX_DELAY_STEPS`).
+    safety : (float, float, sequence of 3 floats)
+        tilt_max [rad], load_max [rad], |x|, |y|, |z| error bounds [m].
+    drag : (float, float) or None
+        Wind drag coefficients of the body and the load [N s^2/m^2], with a wind.
+    x0 : ndarray (20,)
+    logs : dict
+        ``x`` (n+1, 20), ``u`` (n+1, 4), ``d6`` (n+1, 6), ``att`` (n+1, 2), ``t_inner``,
+        ``t_plant`` (n,), ``sat`` (n+1,) int32; outer: ``error``, ``x_nom``, ``tight_E``,
+        ``tight_V``, ``upsilon``, ``delta_upsilon``, ``cmd``, ``seconds``, ``status``,
+        ``fallback``, ``active``.
+    """
+
+    def __init__(self, native, packed, limits, n_sub, h, delay, safety, drag, x0, logs):
+        if not 0 <= delay <= abi.MAX_DELAY_STEPS:
+            raise ValueError(f"delay: at most {abi.MAX_DELAY_STEPS} inner steps, got {delay}")
+        self.native = native
+        self.s = s = abi.SIM.ctypes_class(native.dims)()
+        self._keep = [np.ascontiguousarray(a, dtype=float) for a in (packed, *limits)]
+        s.p, s.u_lo, s.u_hi = (_ptr(a) for a in self._keep)
+        s.n_sub, s.h, s.delay = int(n_sub), float(h), int(delay)
+        s.tilt_max, s.load_max = safety[0], safety[1]
+        s.pos_max[:] = safety[2]
+        if drag is not None:
+            s.k_body, s.k_load = drag
+        s.x[:] = x0
+        s.log_x, s.log_u, s.log_d = _ptr(logs["x"]), _ptr(logs["u"]), _ptr(logs["d6"])
+        s.log_att, s.log_ti, s.log_tp = (
+            _ptr(logs["att"]),
+            _ptr(logs["t_inner"]),
+            _ptr(logs["t_plant"]),
+        )
+        s.log_sat = logs["sat"].ctypes.data_as(_I)
+        for field, key in (
+            ("o_err", "error"),
+            ("o_xnom", "x_nom"),
+            ("o_tE", "tight_E"),
+            ("o_tV", "tight_V"),
+            ("o_ups", "upsilon"),
+            ("o_dups", "delta_upsilon"),
+            ("o_cmd", "cmd"),
+            ("o_sec", "seconds"),
+        ):
+            setattr(s, field, _ptr(logs[key]))
+        for field, key in (
+            ("o_status", "status"),
+            ("o_fallback", "fallback"),
+            ("o_active", "active"),
+        ):
+            if logs[key].dtype != np.int32 or not logs[key].flags.c_contiguous:
+                raise ValueError("internal: integer logs handed to C must be contiguous int32")
+            setattr(s, field, logs[key].ctypes.data_as(_I))
+
+    def run(self, k0: int, m: int, ref, dext, wind=None, noise=None) -> Stop:
+        """Fly steps k0 .. k0 + m - 1 with the inputs of those steps (rows from k0 on)."""
+        s = self.s
+        s.ref, s.dext = _ptr(ref), _ptr(dext)
+        s.wind = _ptr(wind) if wind is not None else None
+        s.noise = _ptr(noise) if noise is not None else None
+        s.k0, s.n_steps = k0, m
+        self.native.lib.tr_sim_run(self.native.context, ctypes.addressof(s))
+        kind = _STOPS[int(s.stop_code)]
+        fault = FAULTS.get(int(s.stop_fault), f"fault {s.stop_fault}") if s.stop_fault else ""
+        return Stop(kind, int(s.stop_k), fault)
+
+    def counters(self) -> dict:
+        return counters_dict(self.native.lib.tiltrotor_get_counters(self.native.context).contents)
+
+
+def safety_code(native, safety, x, r) -> str:
+    """The key of :data:`~.abi.SAFETY` that ``tr_sim_unsafe`` gives for the state x (20) at the
+    reference r (4, 5) with the envelope ``safety`` = (tilt_max, load_max, pos_max (3))."""
+    s = abi.SIM.ctypes_class(native.dims)()
+    s.tilt_max, s.load_max = safety[0], safety[1]
+    s.pos_max[:] = safety[2]
+    xs = np.ascontiguousarray(x, dtype=float)
+    rs = np.ascontiguousarray(r, dtype=float).ravel()
+    code = native.lib.tr_sim_unsafe(ctypes.addressof(s), _ptr(xs), _ptr(rs))
+    return {c.value: c.key for c in abi.SAFETY}[code]
