@@ -28,8 +28,8 @@ def _cli(*args, timeout=300):
     )
 
 
-def _one_line_error(proc, *needles):
-    assert proc.returncode == 2, proc.stderr
+def _one_line_error(proc, *needles, code=2):
+    assert proc.returncode == code, proc.stderr
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1, proc.stderr
     assert "Traceback" not in proc.stderr
@@ -100,7 +100,8 @@ def test_infeasible_inner_rho_names_the_field(tmp_path):
     from tiltrotor.control.config import default_controller_path
 
     f = _edited(tmp_path, default_controller_path(), "rho = 9.0", "rho = 0.01")
-    _one_line_error(_cli("design", "--controller", f), "inner.rho = 0.01", "infeasible")
+    # a design that fails is exit 4 (EXIT_DESIGN_FAILED), not bad input (issue 19)
+    _one_line_error(_cli("design", "--controller", f), "inner.rho = 0.01", "infeasible", code=4)
 
 
 def test_plot_of_a_bad_file_names_it(tmp_path):
@@ -315,6 +316,96 @@ def _main_error(capsys, *argv, needles=()):
     for n in needles:
         assert str(n) in lines[0], lines[0]
     return lines[0]
+
+
+def _rpi_capped(tmp_path) -> Path:
+    """The shipped controller with a terminal-set iteration cap of 2: the design fails in
+    seconds (SetComputationError)."""
+    from tiltrotor.control.config import default_controller_path
+
+    old = "rpi_max_iter = 400"
+    return _edited(tmp_path, default_controller_path(), old, "rpi_max_iter = 2", "rpi.toml")
+
+
+def test_a_failed_design_exits_4_with_one_line(capsys, tmp_path):
+    from tiltrotor.cli import EXIT_BAD_INPUT, EXIT_DESIGN_FAILED
+
+    f = _rpi_capped(tmp_path)
+    for argv in (["design", "--controller", f], ["run", "--controller", f, "--out", tmp_path]):
+        code, err = _main(capsys, *argv, "--quiet" if argv[0] == "run" else "--json")
+        assert code == EXIT_DESIGN_FAILED == 4, err
+        lines = err.strip().splitlines()
+        assert len(lines) == 1 and "Traceback" not in err, err
+        assert lines[0].startswith("tiltrotor: error: ") and "did not converge" in lines[0]
+    assert not (tmp_path / "results.nc").exists()
+    # bad input is still 2
+    code, err = _main(capsys, "design", "--controller", tmp_path / "missing.toml")
+    assert code == EXIT_BAD_INPUT == 2, err
+    assert len(err.strip().splitlines()) == 1 and "missing.toml" in err
+
+
+def test_a_wrapped_design_failure_is_still_4(capsys, monkeypatch):
+    """A design error re-raised as another type (ValueError from LMIDesignError) stays 4."""
+    import tiltrotor.control.design as design_module
+    from tiltrotor.control.lmi import LMIDesignError
+
+    def failing(*a, **kw):
+        try:
+            raise LMIDesignError("P not positive", check="spectral_radius", value=1.2, bound=1.0)
+        except LMIDesignError as exc:
+            raise ValueError(f"controller design: {exc}") from exc
+
+    monkeypatch.setattr(design_module, "get_design", failing)
+    code, err = _main(capsys, "design")
+    assert code == 4, err
+    assert err.strip() == "tiltrotor: error: controller design: P not positive"
+
+
+@pytest.mark.parametrize("where", ["before", "after"])
+def test_debug_shows_the_traceback_with_the_same_exit_code(capsys, tmp_path, where):
+    f = _rpi_capped(tmp_path)
+    argv = ["design", "--controller", str(f)]
+    argv = ["--debug", *argv] if where == "before" else [*argv, "--debug"]
+    code, err = _main(capsys, *argv)
+    assert code == 4, err
+    assert "Traceback (most recent call last)" in err and "SetComputationError" in err
+    assert err.strip().splitlines()[-1].startswith("tiltrotor: error: ")
+    code, err = _main(capsys, "--debug", "trim", "--psi", "nan")
+    assert code == 2 and "Traceback" in err and "--psi" in err.strip().splitlines()[-1], err
+
+
+def test_a_failed_make_check_exits_4(capsys, here, monkeypatch):
+    """``export-c --check``: a build or ``make check`` that fails is a failed build (4)."""
+    import tiltrotor.native.export as export_module
+
+    def failing(out, make=None):
+        raise RuntimeError("make check failed:\ncc: error: tiltrotor.c: bad\nmake: *** [check]")
+
+    monkeypatch.setattr(export_module, "run_check", failing)
+    code, err = _main(capsys, "export-c", here / "S.toml", "--out", here / "ex", "--check")
+    assert code == 4, err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("tiltrotor: error: --check: "), err
+    assert "make check failed" in lines[0] and "Traceback" not in err
+
+
+def test_a_flight_lost_outside_run_is_3_and_an_interrupt_130(capsys, tmp_path, monkeypatch):
+    """An incomplete flight that escapes a command (not `run`) keeps its own exit code."""
+    import tiltrotor.sim.robustness as robustness_module
+    from tiltrotor.sim.closed_loop import LostControl, RunInterrupted
+
+    for exc, code in (
+        (LostControl("lost control at t = 1 s", None), 3),
+        (RunInterrupted("interrupted at t = 1 s", None), 130),
+    ):
+
+        def failing(*a, _exc=exc, **kw):
+            raise _exc
+
+        monkeypatch.setattr(robustness_module, "robustness_table", failing)
+        got, err = _main(capsys, "robustness", "--out", tmp_path)
+        assert got == code, err
+        assert len(err.strip().splitlines()) == 1 and "at t = 1 s" in err
 
 
 def _digest(path: Path) -> bytes:

@@ -9,22 +9,32 @@ import os
 import signal
 import sys
 import threading
+import traceback
 from pathlib import Path
 
 import numpy as np
 
 __all__ = [
     "main",
+    "EXIT_CHECK_FAILED",
     "EXIT_BAD_INPUT",
     "EXIT_LOST_CONTROL",
+    "EXIT_DESIGN_FAILED",
     "EXIT_INTERRUPTED",
     "EXIT_TERMINATED",
+    "ExportCheckError",
 ]
 
-EXIT_BAD_INPUT = 2
-EXIT_LOST_CONTROL = 3
+EXIT_CHECK_FAILED = 1  # `envelope`: a required case did not recover (also: stdout closed)
+EXIT_BAD_INPUT = 2  # a configuration, parameter, argument or input file is wrong
+EXIT_LOST_CONTROL = 3  # the flight stopped early: lost control or over its time budget
+EXIT_DESIGN_FAILED = 4  # a design (LMIs, terminal set) or a build (C compiler, make check) failed
 EXIT_INTERRUPTED = 130  # Ctrl-C (SIGINT): the results so far are written
 EXIT_TERMINATED = 143  # SIGTERM (a job scheduler, `timeout`): handled like Ctrl-C
+
+
+class ExportCheckError(RuntimeError):
+    """``export-c --check``: the exported library did not build or its ``make check`` failed."""
 
 
 class Terminated(KeyboardInterrupt):
@@ -225,7 +235,10 @@ def _cmd_export_c(args) -> int:
     export_c(out, params, design, config, res["x"][:-1], refs)
     print(f"exported: {out} ({t.size} replay steps in check/flight.txt)")
     if args.check:
-        report, _ = run_check(out)
+        try:
+            report, _ = run_check(out)
+        except (RuntimeError, IndexError, ValueError) as exc:  # IndexError: no JSON line
+            raise ExportCheckError(f"--check: {out}: {exc}") from exc
         print(_dumps(report))
     return 0
 
@@ -517,7 +530,7 @@ def _cmd_envelope(args) -> int:
         )
         print(f"all required cases recovered: {env['all_recovered']}")
         print(f"written: {out / 'envelope.json'}, {out / 'envelope.csv'}, {figs[0]}")
-    return 0 if env["all_recovered"] else 1
+    return 0 if env["all_recovered"] else EXIT_CHECK_FAILED
 
 
 def _cmd_margins(args) -> int:
@@ -745,6 +758,8 @@ def _results_argument(p) -> None:
 
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="tiltrotor", description=__doc__)
+    debug_help = "on an error, the full traceback (the exit code is the same)"
+    ap.add_argument("--debug", action="store_true", help=debug_help)
     sub = ap.add_subparsers(dest="command", required=True)
 
     p = sub.add_parser("trim", help="hover trim of the plant")
@@ -890,6 +905,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("compare", help="a campaign flown by several controllers, side by side")
     _campaign_options(p, "!comma-separated controller names, e.g. tube,lqr,nominal")
     p.set_defaults(func=_cmd_compare)
+    for p in sub.choices.values():  # also after the command; SUPPRESS keeps a --debug before it
+        p.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help=debug_help)
     return ap
 
 
@@ -898,8 +915,52 @@ def _one_line_warning(message, category, filename, lineno, file=None, line=None)
     print(f"tiltrotor: warning: {' '.join(str(message).split())}", file=file or sys.stderr)
 
 
+#: What failed a design or a build (exit 4): module -> exception classes. An exception of a
+#: class whose module was never imported cannot have been raised, so none is imported here.
+_DESIGN_FAILURES = {
+    "tiltrotor.control.lmi._common": ("LMIDesignError",),
+    "tiltrotor.control.polytope": ("SetComputationError",),
+    "tiltrotor.native.build": ("CompileError",),  # and its subclass LibraryLoadError
+}
+
+
+def _loaded_classes(table: dict) -> tuple[type, ...]:
+    found = (
+        getattr(sys.modules.get(mod), name, None) for mod, names in table.items() for name in names
+    )
+    return tuple(c for c in found if isinstance(c, type))
+
+
+def _causes(exc: BaseException):
+    """``exc`` and what it was raised from or while handling (a wrapped error)."""
+    seen: set[int] = set()
+    while exc is not None and id(exc) not in seen:
+        seen.add(id(exc))
+        yield exc
+        exc = exc.__cause__ or exc.__context__
+
+
+def _exit_code(exc: BaseException) -> int | None:
+    """The exit code of an exception a command raised (None: an internal error, a traceback).
+
+    A design or build failure anywhere in the chain of causes is 4, also when it was wrapped
+    into a ValueError or a RuntimeError; an incomplete flight is 3 (130/143 when interrupted);
+    bad input (ConfigError, ParameterError, ConformanceError and every ValueError, an OSError
+    on a file, a vehicle that cannot hover) is 2."""
+    design = (*_loaded_classes(_DESIGN_FAILURES), ExportCheckError)
+    if any(isinstance(e, design) for e in _causes(exc)):
+        return EXIT_DESIGN_FAILED
+    incomplete = _loaded_classes({"tiltrotor.sim.closed_loop": ("IncompleteRun",)})
+    if incomplete and isinstance(exc, incomplete):
+        interrupted = _loaded_classes({"tiltrotor.sim.closed_loop": ("RunInterrupted",)})
+        return _interrupted_exit() if isinstance(exc, interrupted) else EXIT_LOST_CONTROL
+    bad = (ValueError, OSError, *_loaded_classes({"tiltrotor.model.plant": ("TrimError",)}))
+    return EXIT_BAD_INPUT if isinstance(exc, bad) else None
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    debug = bool(getattr(args, "debug", False))
     np.set_printoptions(precision=6, suppress=True)
     import warnings
 
@@ -919,17 +980,28 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return int(args.func(args) or 0)
     except KeyboardInterrupt:
+        if debug:
+            traceback.print_exc()
         print(f"tiltrotor: interrupted{_interrupt_word()}", file=sys.stderr)
         return _interrupted_exit()
     except BrokenPipeError:
         # stdout closed by the reader (`| head`): nothing more to say, and nobody to say it to
         devnull = os.open(os.devnull, os.O_WRONLY)
         os.dup2(devnull, sys.stdout.fileno())
-        return 1
-    except (ValueError, RuntimeError, OSError) as exc:
+        return EXIT_CHECK_FAILED
+    except Exception as exc:
+        code = _exit_code(exc)
+        if code is None:
+            raise  # not bad input, a design or a flight: a bug, with its traceback
+        if debug:
+            traceback.print_exc()
         # one line: the messages name the field, file or argument
-        print(f"tiltrotor: error: {' '.join(str(exc).split())}", file=sys.stderr)
-        return EXIT_BAD_INPUT
+        text = " ".join(str(exc).split())
+        if code in (EXIT_BAD_INPUT, EXIT_DESIGN_FAILED):
+            print(f"tiltrotor: error: {text}", file=sys.stderr)
+        else:  # an incomplete flight, as `run` reports it
+            print(f"tiltrotor: {text}{_interrupt_word()}", file=sys.stderr)
+        return code
     finally:
         warnings.showwarning = shown
         if main_thread:
