@@ -110,7 +110,9 @@ def test_results_file_is_a_self_describing_dataset(short_run, tmp_path):
         # provenance as attributes
         assert ds.attrs["status"] == "completed" and ds.attrs["seed"] == 0
         assert len(ds.attrs["git_revision"]) > 0 and "meta_controller_config" in ds.attrs
-    assert len(Results.load(path).plot(tmp_path / "figs")) == 12
+    from tiltrotor.plots.figures import plot_all
+
+    assert len(plot_all(Results.load(path), tmp_path / "figs")) == 12
 
 
 @pytest.fixture

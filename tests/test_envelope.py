@@ -12,7 +12,7 @@ from tiltrotor._config import ConfigError, from_table
 from tiltrotor.control.feasible import feasible_extent, feasible_slice
 from tiltrotor.control.outer import OuterController
 from tiltrotor.sim.closed_loop import LostControl, run_closed_loop
-from tiltrotor.sim.results import high_frequency_rms
+from tiltrotor.sim.criteria import high_frequency_rms
 from tiltrotor.sim.scenario import Scenario, SquareTrajectory, load_scenario, peak_acceleration
 
 

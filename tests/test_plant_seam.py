@@ -76,8 +76,10 @@ def test_a_wrapped_copy_of_our_plant_gives_the_same_results_and_figures(
     assert theirs.meta["loop"] == "python"
     assert "plant=Wrapped" in theirs.meta["loop_reason"]
     assert "python" in ours_python.meta["loop_reason"]
-    a = ours_python.plot(tmp_path / "ours")
-    b = theirs.plot(tmp_path / "theirs")
+    from tiltrotor.plots.figures import plot_all
+
+    a = plot_all(ours_python, tmp_path / "ours")
+    b = plot_all(theirs, tmp_path / "theirs")
     assert [p.name for p in a] == [p.name for p in b] and a
     for pa, pb in zip(a, b, strict=True):
         if pa.suffix == ".png":

@@ -19,41 +19,11 @@ import numpy as np
 from .._config import read_toml
 from ..model.params import PlantParameters
 from ..model.plant import Plant
+from ..sim.criteria import ACCEPTANCE, METRIC_UNITS, acceptance
 from ..sim.results import AXES, Results
 
 __all__ = ["run_report", "campaign_html", "ACCEPTANCE", "departures"]
 
-#: Acceptance bounds of a run: metric -> (bound, unit); the paper scenario's (issue 5) plus the
-#: constraint and sanity checks that hold for every run.
-ACCEPTANCE = {
-    "rms_xy": (0.15, "m"),
-    "rms_z": (0.05, "m"),
-    "rms_psi": (0.05, "rad"),
-    "max_gamma_dev": (0.3, "rad"),
-    "E_violations": (0, "outer steps"),
-    "V_violations": (0, "outer steps"),
-    "qp_fallbacks": (0, "outer steps"),
-}
-_UNITS = {
-    **{k: unit for k, (_, unit) in ACCEPTANCE.items()},
-    "rms_x": "m",
-    "rms_y": "m",
-    "max_xy": "m",
-    "max_z": "m",
-    "max_psi": "rad",
-    "max_load_swing": "rad",
-    "max_tilt": "rad",
-    "max_thrust": "N",
-    "min_thrust": "N",
-    "max_abs_tilt_torque": "N m",
-    "saturation_seconds": "s",
-    "outer_step_us_median": "us",
-    "outer_step_us_max": "us",
-    "inner_step_us_median": "us",
-    "inner_step_us_max": "us",
-    "tilt_torque_hf_rms": "N m",
-    "tilt_angle_hf_rms": "rad",
-}
 _MAX_POINTS = 2500  # per time series: the plots stay light; the results file has every sample
 
 
@@ -319,14 +289,11 @@ def run_report(results, out: str | Path) -> Path:
     res = results if isinstance(results, Results) else Results.load(results)
     m = res.meta
     metrics = res.metrics
-    rows = []
-    for k, (bound, unit) in ACCEPTANCE.items():
-        v = metrics[k]
-        ok = v <= bound
-        rows.append([k, _fmt(v), unit, f"<= {bound}", "pass" if ok else "FAIL"])
-    rows.append(["no_nan", metrics["no_nan"], "", "true", "pass" if metrics["no_nan"] else "FAIL"])
     status = m.get("status", "completed")
-    rows.append(["status", status, "", "completed", "pass" if status == "completed" else "FAIL"])
+    rows = [
+        [k, _fmt(v) if k in ACCEPTANCE else v, unit, bound, "pass" if ok else "FAIL"]
+        for k, v, unit, bound, ok in acceptance(metrics, status)
+    ]
     verdict = all(r[-1] == "pass" for r in rows)
     rows.append(["overall", "", "", "every row passes", "pass" if verdict else "FAIL"])
     sections = [
@@ -335,7 +302,7 @@ def run_report(results, out: str | Path) -> Path:
         _table(rows, ["metric", "value", "unit", "bound", "result"]),
         "<h2>Metrics</h2>",
         _table(
-            [[k, _fmt(v), _UNITS.get(k, "")] for k, v in metrics.items()],
+            [[k, _fmt(v), METRIC_UNITS.get(k, "")] for k, v in metrics.items()],
             ["metric", "value", "unit"],
         ),
     ]

@@ -47,7 +47,7 @@ from ..control.config import ControllerConfig, load_controller_config
 from ..control.design import ControllerDesign, get_design
 from ..model.params import ParameterError, PlantParameters, load_parameters
 from .closed_loop import IncompleteRun, LostControl, RunInterrupted, RunTimeout, run_closed_loop
-from .envelope import CRITERIA, _settle_time
+from .criteria import recovery_metrics
 from .scenario import Scenario, load_scenario
 
 __all__ = [
@@ -76,10 +76,6 @@ TIMING_COLUMNS = (
 #: Columns every row has before the sampled parameters and the metrics.
 KEY_COLUMNS = ("run", "controller", "grid_point", "seed")
 STATUS_COLUMNS = ("status", "message", "success", "wall_seconds", "loop")
-#: Row metrics computed here (on top of :meth:`Results.compute_metrics`): the 3-D position error
-#: and the times after which the position error and the load-angle deviation stay below the
-#: envelope's tolerances (CRITERIA: 0.05 m, 0.05 rad) until the end [s] (inf: never).
-EXTRA_METRICS = ("max_position_error", "position_settle_s", "load_settle_s")
 MANIFEST = "_campaign.json"
 _SOURCES_KEY = b"tiltrotor_compacted_from"
 TRAJECTORIES = "_trajectories"  # a leading "_": Parquet readers skip it
@@ -543,16 +539,10 @@ def execute(task: RunTask, design: ControllerDesign, params_table: dict, metric_
 
 
 def _row_metrics(results) -> dict:
+    """A row's metrics: the run's (:meth:`Results.compute_metrics`) and the recovery metrics
+    (:func:`tiltrotor.sim.criteria.recovery_metrics`), as floats."""
     m = {k: v for k, v in results.metrics.items() if k != "status"}
-    a = results.arrays
-    t, x, ref = a["t"], a["x"], a["ref"]
-    epos = np.linalg.norm(x[:, 0:3] - ref[:, 0:3], axis=1)
-    gdev = np.abs(x[:, 8:10] - np.array(results.meta["gamma_eq"])).max(axis=1)
-    m["max_position_error"] = float(epos.max())
-    m["position_settle_s"] = _settle_time(t, epos, CRITERIA["position_tol"])
-    m["load_settle_s"] = _settle_time(t, gdev, CRITERIA["load_tol"])
-    if results.meta["status"] != "completed":  # a stopped flight never settled
-        m["position_settle_s"] = m["load_settle_s"] = math.inf
+    m.update(recovery_metrics(results.arrays, results.meta))
     return {k: float(v) for k, v in m.items()}
 
 
@@ -613,7 +603,7 @@ class Store:
         if check_only:
             return None
         path.mkdir(parents=True, exist_ok=True)
-        from .results import _git_revision, _versions
+        from .results import git_revision, package_versions
 
         record = {
             "digest": digest,
@@ -625,8 +615,8 @@ class Store:
             "success": dict(plan.campaign.campaign.success),
             "grid": {p: pts.tolist() for p, pts in plan.axes},
             "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-            "versions": _versions(),
-            "git_revision": _git_revision(),
+            "versions": package_versions(),
+            "git_revision": git_revision(),
         }
         tmp = path / f".{MANIFEST}.{uuid.uuid4().hex}.tmp"
         tmp.write_text(json.dumps(record, indent=1, allow_nan=False))

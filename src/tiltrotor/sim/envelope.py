@@ -8,8 +8,9 @@ look-at yaw), delay the measurement by one and two inner steps (hover, the paper
 figure-8, and the square with noise), and force the hovering vehicle with a sine swept across
 the load's pendulum frequency. The held forces are required; the delays and the sine sweep are
 flown and reported but not yet required (the cascade does not meet them: ``tiltrotor margins``
-gives a sensor delay margin of 2.5 ms at hover). Each case is judged by the criteria of :data:`CRITERIA`. The region of
-attraction is sampled on a grid of the (Delta x, Delta gamma_2) plane and drawn over the slice of
+gives a sensor delay margin of 2.5 ms at hover). Each case is judged by the criteria of
+:data:`~tiltrotor.sim.criteria.CRITERIA` and :data:`~tiltrotor.sim.criteria.MARGIN_CRITERIA`
+(:mod:`tiltrotor.sim.criteria`, re-exported here). The region of attraction is sampled on a grid of the (Delta x, Delta gamma_2) plane and drawn over the slice of
 the MPC's feasible set X_N computed from the design (:mod:`tiltrotor.control.feasible`).
 """
 
@@ -27,6 +28,14 @@ from ..control.design import ControllerDesign
 from ..control.feasible import feasible_extent, feasible_slice
 from ..control.outer import OuterController
 from .closed_loop import IncompleteRun, LostControl, run_closed_loop
+from .criteria import (
+    CRITERIA,
+    MARGIN_CRITERIA,
+    load_angle_deviation,
+    position_error,
+    settle_time,
+    yaw_error,
+)
 from .scenario import HoverTrajectory, Pulse, Scenario
 
 __all__ = [
@@ -39,32 +48,9 @@ __all__ = [
     "run_envelope",
 ]
 
-#: Recovery criteria (issue 9): position error below 0.05 m within 8 s, load-angle deviation
-#: below 0.05 rad within 12 s; gusts: max position error <= 0.5 m and the same settling after
-#: the gust ends; mismatch: rms_xy <= 0.15 m and max_gamma_dev <= 0.3 rad.
-CRITERIA = {
-    "position_tol": 0.05,
-    "position_settle": 8.0,
-    "load_tol": 0.05,
-    "load_settle": 12.0,
-    "gust_max_error": 0.5,
-    "mismatch_rms_xy": 0.15,
-    "mismatch_gamma_dev": 0.3,
-}
 RECOVERY_SECONDS = 20.0
 GUST_START, GUST_RAMP, GUST_HOLD = 1.0, 0.3, 5.0
-#: Margin cases (issue 20): held forces [N] for HELD_SECONDS, judged on the max position error
-#: and on the yaw error after HELD_SETTLE; delayed flights judged on rms_xy; the sine sweep.
-MARGIN_CRITERIA = {
-    "held_max_error": 0.5,
-    "held_psi_error": 0.2,
-    "held_settle": 5.0,
-    # servo content above 5 Hz [N m]: a held force must not leave a limit cycle (10 x the
-    # paper scenario's bound; a held +4 N z push leaves 0.031 N m, a 4.2 Hz outer-loop cycle)
-    "held_torque_hf_rms": 5e-3,
-    "delay_rms_xy": 0.08,
-    "sine_swing": 0.5,
-}
+#: Margin cases (issue 20): held forces [N] for HELD_SECONDS [s] (judged by MARGIN_CRITERIA).
 HELD_FORCE, HELD_SECONDS, HELD_START, HELD_RAMP = 4.0, 60.0, 1.0, 0.3
 DELAYS = (1, 2)  # inner steps
 SINE_FREQUENCIES = tuple(round(0.2 + 0.1 * k, 1) for k in range(14))  # 0.2 ... 1.5 Hz
@@ -246,15 +232,6 @@ def envelope_cases(base: Scenario, quick: bool = False) -> list[EnvelopeCase]:
     return cases + margin_cases(base, quick)
 
 
-def _settle_time(t: np.ndarray, err: np.ndarray, tol: float, t0: float = 0.0) -> float:
-    """Time after t0 from which err stays below tol (inf if it never does by the end)."""
-    above = np.flatnonzero((err >= tol) & (t >= t0))
-    if above.size == 0:
-        return 0.0
-    k = above[-1]
-    return math.inf if k == t.size - 1 else float(t[k + 1] - t0)
-
-
 def run_case(
     case: EnvelopeCase, config: ControllerConfig, params, design: ControllerDesign
 ) -> dict:
@@ -268,8 +245,8 @@ def run_case(
     m = res.meta["metrics"]
     a = res.arrays
     t, x, ref = a["t"], a["x"], a["ref"]
-    epos = np.linalg.norm(x[:, 0:3] - ref[:, 0:3], axis=1)
-    gdev = np.abs(x[:, 8:10] - np.array(res.meta["gamma_eq"])).max(axis=1)
+    epos = position_error(x, ref)
+    gdev = load_angle_deviation(x, res.meta["gamma_eq"]).max(axis=1)
     status = m["status"]
     row = {
         "name": case.name,
@@ -289,7 +266,7 @@ def run_case(
     mc = MARGIN_CRITERIA
     if case.kind in ("held", "delay", "sine"):
         late = t >= mc["held_settle"]
-        epsi = np.abs(x[:, 5] - ref[:, 5])
+        epsi = np.abs(yaw_error(x, ref))
         row["settle_time"] = float("nan")
         row["max_psi_error_late"] = float(epsi[late].max()) if late.any() else float("nan")
         row["max_load_swing"] = m["max_load_swing"]
@@ -311,8 +288,8 @@ def run_case(
         )
     else:
         t0 = GUST_START + 2 * GUST_RAMP + GUST_HOLD if case.kind == "gust" else 0.0
-        ts_pos = _settle_time(t, epos, c["position_tol"], t0)
-        ts_load = _settle_time(t, gdev, c["load_tol"], t0)
+        ts_pos = settle_time(t, epos, c["position_tol"], t0)
+        ts_load = settle_time(t, gdev, c["load_tol"], t0)
         row["settle_time"] = ts_pos
         row["load_settle_time"] = ts_load
         ok = ok and ts_pos <= c["position_settle"] and ts_load <= c["load_settle"]

@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from ..model.dynamics import Q_NAMES, Q_UNITS, U_NAMES, U_UNITS
+from .criteria import HF_CUTOFF, high_frequency_rms, run_metrics
 
 __all__ = [
     "Results",
@@ -29,12 +30,14 @@ __all__ = [
     "to_dataset",
     "run_dataset",
     "from_dataset",
-    "high_frequency_rms",
+    "high_frequency_rms",  # from tiltrotor.sim.criteria, where the metrics live
     "HF_CUTOFF",
     "check_dataset",
     "ResultsFileError",
     "REQUIRED_VARIABLES",
     "REQUIRED_META",
+    "package_versions",
+    "git_revision",
 ]
 
 FORMAT = "tiltrotor-results-2"
@@ -262,7 +265,9 @@ def from_dataset(ds) -> tuple[dict, dict]:
     return arrays, meta
 
 
-def _versions() -> dict:
+def package_versions() -> dict:
+    """The versions of Python and of the packages a run depends on (recorded with every run
+    and campaign store)."""
     return dict(_installed_versions())
 
 
@@ -277,7 +282,8 @@ def _installed_versions() -> dict:
     return out
 
 
-def _git_revision() -> str:
+def git_revision() -> str:
+    """The git revision of the source tree ("unknown" outside a checkout)."""
     try:
         here = Path(__file__).resolve().parent
         r = subprocess.run(
@@ -286,29 +292,6 @@ def _git_revision() -> str:
         return r.stdout.strip() if r.returncode == 0 else "unknown"
     except (OSError, subprocess.SubprocessError):
         return "unknown"
-
-
-#: Frequency above which servo-torque and tilt-angle content counts as chatter [Hz].
-HF_CUTOFF = 5.0
-
-
-def high_frequency_rms(signals: np.ndarray, dt: float, cutoff: float = HF_CUTOFF) -> float:
-    """RMS of the content above ``cutoff`` [Hz] of each column (mean removed, FFT), worst column.
-
-    Parameters
-    ----------
-    signals : ndarray, shape (n, c)
-        Uniformly sampled signals.
-    dt : float
-        Sampling interval [s].
-    """
-    if signals.shape[0] < 4 or dt <= 0:
-        return float("nan")
-    s = signals - signals.mean(axis=0)
-    F = np.fft.rfft(s, axis=0)
-    F[np.fft.rfftfreq(s.shape[0], dt) < cutoff] = 0.0
-    hf = np.fft.irfft(F, s.shape[0], axis=0)
-    return float(np.sqrt(np.mean(hf**2, axis=0)).max())
 
 
 @dataclass
@@ -343,8 +326,8 @@ class Results:
             "nominal_parameters": params.to_dict(),
             "plant_parameters": plant_params.to_dict(),
             "seed": scenario.simulation.seed,
-            "versions": _versions(),
-            "git_revision": _git_revision(),
+            "versions": package_versions(),
+            "git_revision": git_revision(),
             "design_key": design.key,
             "design_summary": design.summary(),
             "trim": design.trim.as_dict(),
@@ -480,79 +463,9 @@ class Results:
         return self.meta["metrics"]
 
     def compute_metrics(self) -> dict:
-        """Tracking, constraint and timing metrics from the logged arrays (vectorised)."""
-        a, m = self.arrays, self.meta
-        t, x, ref, u = a["t"], a["x"], a["ref"], a["u"]
-        ex = x[:, 0] - ref[:, 0]
-        ey = x[:, 1] - ref[:, 1]
-        ez = x[:, 2] - ref[:, 2]
-        epsi = x[:, 5] - ref[:, 5]
-        g_eq = np.array(m["gamma_eq"])
-        gdev = np.abs(x[:, 8:10] - g_eq)  # gamma as defined: relative to the (pitching) body
-        # The rope's swing itself: the load angles re-expressed at the trim attitude.
-        from ..control.outer_model import equivalent_load_angle_series
-
-        q_trim = np.zeros(10)
-        q_trim[3], q_trim[4] = m["trim"]["phi"], m["trim"]["theta"]
-        rope = m["plant_parameters"]["geometry"]["rope_length"]
-        swing = equivalent_load_angle_series(x, q_trim, rope)
-        swing_dev = np.abs(swing - g_eq)
-        E = np.array(m["E"])
-        V = np.array(m["V"])
-        # a plug-in controller may log no outer-loop data
-        err = a.get("outer_error", np.zeros((0, 10)))
-        dups = a.get("outer_delta_upsilon", np.zeros((0, 2)))
-        status = a.get("outer_status", np.zeros(0, dtype=np.int32))
-        fallback = a.get("outer_fallback", np.zeros(0, dtype=np.int32))
-        lo, hi = m["thrust_limits"]
-        tau_max = m["tilt_torque_max"]
-        dt = float(t[1] - t[0]) if t.size > 1 else 0.0
-        at_limit = (
-            (u[:-1, :2] <= lo + 1e-9).any(axis=1)
-            | (u[:-1, :2] >= hi - 1e-9).any(axis=1)
-            | (np.abs(u[:-1, 2:]) >= tau_max - 1e-12).any(axis=1)
-            | a["saturated"][:-1]
-        )
-        finite = bool(np.isfinite(x).all() and np.isfinite(u).all())
-        timing = m.get("timing", {})
-        t_out = a["t_outer"] if a["t_outer"].size else np.full(1, np.nan)
-        t_in = a["t_inner"] if a["t_inner"].size else np.full(1, np.nan)
-        return {
-            "status": m.get("status", "completed"),
-            "rms_x": float(np.sqrt(np.mean(ex**2))),
-            "rms_y": float(np.sqrt(np.mean(ey**2))),
-            "rms_xy": float(np.sqrt(np.mean(ex**2 + ey**2))),
-            "max_xy": float(np.max(np.hypot(ex, ey))),
-            "rms_z": float(np.sqrt(np.mean(ez**2))),
-            "max_z": float(np.max(np.abs(ez))),
-            "rms_psi": float(np.sqrt(np.mean(epsi**2))),
-            "max_psi": float(np.max(np.abs(epsi))),
-            "max_gamma_dev": float(gdev.max()),
-            # angle between body z and the vertical (the safety monitor's tilt) [rad]
-            "max_tilt": float(np.arccos(np.clip(np.cos(x[:, 3]) * np.cos(x[:, 4]), -1, 1)).max()),
-            "max_load_swing": float(swing_dev.max()),
-            "max_thrust": float(u[:, :2].max()),
-            "min_thrust": float(u[:, :2].min()),
-            "max_abs_tilt_torque": float(np.abs(u[:, 2:]).max()),
-            "saturation_seconds": float(at_limit.sum() * dt),
-            "qp_optimal": int((status == 1).sum()),
-            "qp_steps": int(status.size),
-            "qp_fallbacks": int((fallback != 0).sum()),
-            "qp_active_fraction": float(np.mean(a["outer_active"] > 0))
-            if "outer_active" in a and a["outer_active"].size
-            else 0.0,
-            "E_violations": int((np.abs(err[:, :4]) > E[None, :] + 1e-12).any(axis=1).sum()),
-            "V_violations": int((np.abs(dups) > V[None, :] + 1e-12).any(axis=1).sum()),
-            "no_nan": finite,
-            "outer_step_us_median": float(np.median(t_out) * 1e6),
-            "outer_step_us_max": float(np.max(t_out) * 1e6),
-            "inner_step_us_median": float(np.median(t_in) * 1e6),
-            "inner_step_us_max": float(np.max(t_in) * 1e6),
-            "real_time_factor": float(timing.get("real_time_factor", float("nan"))),
-            # servo chatter: content above HF_CUTOFF of the inner-rate samples, worst servo
-            "tilt_torque_hf_rms": high_frequency_rms(u[:-1, 2:4], dt),
-            "tilt_angle_hf_rms": high_frequency_rms(x[:, 6:8], dt),
-        }
+        """Tracking, constraint and timing metrics from the logged arrays (vectorised; see
+        :func:`tiltrotor.sim.criteria.run_metrics`)."""
+        return run_metrics(self.arrays, self.meta)
 
     @property
     def dataset(self):
@@ -560,12 +473,6 @@ class Results:
         constraint names), units as attributes, one time base plus the outer-step axis, and the
         provenance (configuration, parameters, seed, versions, git revision) as attributes."""
         return to_dataset(self.arrays, self.meta)
-
-    def plot(self, out_dir: str | Path) -> list[Path]:
-        """Every figure of the run (delegates to :func:`tiltrotor.plots.figures.plot_all`)."""
-        from ..plots.figures import plot_all
-
-        return plot_all(self, out_dir)
 
     def save(self, path: str | Path) -> Path:
         """Write the :attr:`dataset` as NetCDF4 (atomically: a temporary file, then a rename)."""

@@ -9,6 +9,7 @@ from ..control.config import load_controller_config
 from ..model.params import load_parameters
 from ..model.simulate import SimulationError
 from .closed_loop import run_closed_loop
+from .criteria import PERTURBED_RELAX, TRACKING_BOUNDS, within_bounds
 from .scenario import load_scenario
 
 __all__ = ["CASES", "BOUNDS", "robustness_table", "within_bounds"]
@@ -24,13 +25,9 @@ CASES = (
     ("body mass -10%", {"mass.main_body": 0.9}),
 )
 
-#: Acceptance bounds of the paper scenario (issue 5); the perturbed cases get them relaxed by 2x.
-BOUNDS = {"rms_xy": 0.15, "rms_z": 0.05, "rms_psi": 0.05, "max_gamma_dev": 0.3}
-
-
-def within_bounds(metrics: dict, relax: float = 1.0) -> bool:
-    """All bounds of :data:`BOUNDS` (times ``relax``) hold, and the run has no NaN."""
-    return bool(metrics["no_nan"]) and all(metrics[k] <= v * relax for k, v in BOUNDS.items())
+#: Acceptance bounds of the paper scenario (issue 5), relaxed by PERTURBED_RELAX (2x) for the
+#: perturbed cases: :data:`tiltrotor.sim.criteria.TRACKING_BOUNDS`, re-exported.
+BOUNDS = TRACKING_BOUNDS
 
 
 def robustness_table(
@@ -57,7 +54,7 @@ def robustness_table(
             res = run_closed_loop(sc, cfg, params, progress=not quiet)
             m = res.meta["metrics"]
             row.update(m)
-            relax = 1.0 if name == "nominal" else 2.0
+            relax = 1.0 if name == "nominal" else PERTURBED_RELAX
             row["stable"] = within_bounds(m, relax)
         except SimulationError as exc:
             row.update(

@@ -1,0 +1,350 @@
+"""Criteria and metrics: one source for every bound a flight is judged by and every metric
+computed from a flight's logged arrays.
+
+The tables (each value with its unit):
+
+- :data:`ACCEPTANCE`: the acceptance bounds of a run (``tiltrotor report``);
+- :data:`TRACKING_BOUNDS` and :data:`PERTURBED_RELAX`: the paper scenario's tracking bounds and
+  their relaxation for a perturbed plant (``tiltrotor robustness``, the closed-loop tests);
+- :data:`CRITERIA`: the recovery criteria of the envelope (``tiltrotor envelope``), whose
+  tolerances also give a campaign's settle times (:func:`recovery_metrics`);
+- :data:`MARGIN_CRITERIA`: the margin cases of the envelope (held forces, delays, sine sweep);
+- :data:`METRIC_UNITS`: the unit of every metric of :func:`run_metrics` and
+  :func:`recovery_metrics`.
+
+The metrics: :func:`run_metrics` (what :meth:`Results.compute_metrics
+<tiltrotor.sim.results.Results.compute_metrics>` stores with every run), :func:`recovery_metrics`
+(the extra columns of a campaign row) and the series both they and the envelope's judgement are
+made of: :func:`position_error`, :func:`yaw_error`, :func:`load_angle_deviation`,
+:func:`equivalent_load_angles`, :func:`settle_time` and :func:`high_frequency_rms`.
+
+Nothing here imports the controllers: a metric is a function of the logged arrays and of the
+metadata a results file holds (``gamma_eq``, ``trim``, ``plant_parameters``, ``E``, ``V``, ...).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+__all__ = [
+    "ACCEPTANCE",
+    "TRACKING_BOUNDS",
+    "PERTURBED_RELAX",
+    "CRITERIA",
+    "MARGIN_CRITERIA",
+    "METRIC_UNITS",
+    "HF_CUTOFF",
+    "within_bounds",
+    "acceptance",
+    "position_error",
+    "yaw_error",
+    "load_angle_deviation",
+    "equivalent_load_angles",
+    "settle_time",
+    "high_frequency_rms",
+    "run_metrics",
+    "recovery_metrics",
+]
+
+# ---------------------------------------------------------------------------------------------
+# Bounds and criteria
+# ---------------------------------------------------------------------------------------------
+
+#: Acceptance bounds of a run: metric -> (bound, unit), ``metric <= bound``. The first four are
+#: the paper scenario's tracking bounds (issue 5); the constraint and sanity checks (no step
+#: outside E or V, no QP fallback) hold for every run.
+ACCEPTANCE = {
+    "rms_xy": (0.15, "m"),
+    "rms_z": (0.05, "m"),
+    "rms_psi": (0.05, "rad"),
+    "max_gamma_dev": (0.3, "rad"),
+    "E_violations": (0, "outer steps"),
+    "V_violations": (0, "outer steps"),
+    "qp_fallbacks": (0, "outer steps"),
+}
+#: The paper scenario's tracking bounds (issue 5): metric -> bound [m, m, rad, rad], the first
+#: four rows of :data:`ACCEPTANCE`.
+TRACKING_BOUNDS = {k: ACCEPTANCE[k][0] for k in ("rms_xy", "rms_z", "rms_psi", "max_gamma_dev")}
+#: Factor on :data:`TRACKING_BOUNDS` for a perturbed plant (the robustness table's cases other
+#: than the nominal one) [1].
+PERTURBED_RELAX = 2.0
+
+#: Recovery criteria of the envelope (issue 9): position error [m] below ``position_tol`` within
+#: ``position_settle`` [s], load-angle deviation [rad] below ``load_tol`` within ``load_settle``
+#: [s]; gusts: max position error <= ``gust_max_error`` [m] and the same settling after the gust
+#: ends; mismatch: rms_xy <= ``mismatch_rms_xy`` [m] and max_gamma_dev <= ``mismatch_gamma_dev``
+#: [rad].
+CRITERIA = {
+    "position_tol": 0.05,
+    "position_settle": 8.0,
+    "load_tol": 0.05,
+    "load_settle": 12.0,
+    "gust_max_error": 0.5,
+    "mismatch_rms_xy": 0.15,
+    "mismatch_gamma_dev": 0.3,
+}
+#: Margin cases of the envelope (issue 20): held forces judged on the max position error [m],
+#: on the yaw error [rad] after ``held_settle`` [s] and on the servo content above 5 Hz [N m];
+#: delayed flights on rms_xy [m]; the sine sweep on the load swing [rad].
+MARGIN_CRITERIA = {
+    "held_max_error": 0.5,
+    "held_psi_error": 0.2,
+    "held_settle": 5.0,
+    # servo content above 5 Hz [N m]: a held force must not leave a limit cycle (10 x the
+    # paper scenario's bound; a held +4 N z push leaves 0.031 N m, a 4.2 Hz outer-loop cycle)
+    "held_torque_hf_rms": 5e-3,
+    "delay_rms_xy": 0.08,
+    "sine_swing": 0.5,
+}
+
+#: Frequency above which servo-torque and tilt-angle content counts as chatter [Hz].
+HF_CUTOFF = 5.0
+
+#: Unit of each metric of :func:`run_metrics` and :func:`recovery_metrics` ("" for counts,
+#: flags and ratios not listed).
+METRIC_UNITS = {
+    **{k: unit for k, (_, unit) in ACCEPTANCE.items()},
+    "rms_x": "m",
+    "rms_y": "m",
+    "max_xy": "m",
+    "max_z": "m",
+    "max_psi": "rad",
+    "max_load_swing": "rad",
+    "max_tilt": "rad",
+    "max_thrust": "N",
+    "min_thrust": "N",
+    "max_abs_tilt_torque": "N m",
+    "saturation_seconds": "s",
+    "outer_step_us_median": "us",
+    "outer_step_us_max": "us",
+    "inner_step_us_median": "us",
+    "inner_step_us_max": "us",
+    "tilt_torque_hf_rms": "N m",
+    "tilt_angle_hf_rms": "rad",
+}
+#: ... and of the extra columns of a campaign row (:func:`recovery_metrics`).
+METRIC_UNITS |= {"max_position_error": "m", "position_settle_s": "s", "load_settle_s": "s"}
+
+
+def within_bounds(metrics: dict, relax: float = 1.0) -> bool:
+    """All bounds of :data:`TRACKING_BOUNDS` (times ``relax``) hold, and the run has no NaN."""
+    return bool(metrics["no_nan"]) and all(
+        metrics[k] <= v * relax for k, v in TRACKING_BOUNDS.items()
+    )
+
+
+def acceptance(metrics: dict, status: str) -> list[tuple[str, object, str, str, bool]]:
+    """The acceptance table of a run: (metric, value, unit, bound, passes) per row of
+    :data:`ACCEPTANCE`, then ``no_nan`` and the run's ``status``."""
+    rows = [
+        (k, metrics[k], unit, f"<= {b}", metrics[k] <= b) for k, (b, unit) in ACCEPTANCE.items()
+    ]
+    rows.append(("no_nan", metrics["no_nan"], "", "true", bool(metrics["no_nan"])))
+    rows.append(("status", status, "", "completed", status == "completed"))
+    return rows
+
+
+# ---------------------------------------------------------------------------------------------
+# Series
+# ---------------------------------------------------------------------------------------------
+
+
+def position_error(x: np.ndarray, ref: np.ndarray) -> np.ndarray:
+    """3-D position error |p - p_ref| [m] per sample; ``x`` (n, >= 3), ``ref`` (n, >= 3)."""
+    return np.linalg.norm(x[:, 0:3] - ref[:, 0:3], axis=1)
+
+
+def yaw_error(x: np.ndarray, ref: np.ndarray) -> np.ndarray:
+    """Signed yaw error psi - psi_ref [rad] per sample (state column 5, reference column 5)."""
+    return x[:, 5] - ref[:, 5]
+
+
+def load_angle_deviation(x: np.ndarray, gamma_eq) -> np.ndarray:
+    """|gamma - gamma_eq| [rad] per sample and angle, shape (n, 2): the load angles as defined,
+    relative to the (pitching) body."""
+    return np.abs(x[:, 8:10] - np.asarray(gamma_eq))
+
+
+def _rx(a):
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[1.0, 0, 0], [0, c, -s], [0, s, c]])
+
+
+def _ry(a):
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[c, 0, s], [0, 1.0, 0], [-s, 0, c]])
+
+
+def equivalent_load_angles(q: np.ndarray, q_trim, length: float) -> np.ndarray:
+    """The rope's swing itself: the load angles re-expressed as if roll and pitch were at the
+    trim, for many states at once (no rates).
+
+    The load angles gamma are measured relative to the body, which rolls and pitches: a body
+    pitch of d theta reads as a swing of -d theta although the rope has not moved. The rope
+    direction is taken in the heading frame, d_H = Ry(theta) Rx(phi) d_C4(gamma) (the model's
+    conventions, :mod:`tiltrotor.model.kinematics`), rotated into the trim attitude and
+    converted back to angles. At the trim attitude the angles are gamma exactly. (The outer
+    loop's :func:`tiltrotor.control.outer_model.equivalent_load_angle_series` computes the same
+    for its error state; this one needs only a results file.)
+
+    Parameters
+    ----------
+    q : ndarray, shape (N, >= 10)
+        Coordinates (rows of a logged state may be passed whole).
+    q_trim : array_like
+        Trim coordinates; only roll ``q_trim[3]`` and pitch ``q_trim[4]`` are used [rad].
+    length : float
+        Rope length [m].
+
+    Returns
+    -------
+    ndarray, shape (N, 2)
+        The equivalent gamma_1, gamma_2 [rad] per row.
+    """
+    q = np.atleast_2d(np.asarray(q, dtype=float))
+    phi, theta, g1, g2 = q[:, 3], q[:, 4], q[:, 8], q[:, 9]
+    c1, s1, c2, s2 = np.cos(g1), np.sin(g1), np.cos(g2), np.sin(g2)
+    d_b = length * np.stack([-c1 * s2, s1, -c1 * c2], axis=1)
+    cf, sf, ct, st = np.cos(phi), np.sin(phi), np.cos(theta), np.sin(theta)
+    # rows of Ry(theta) Rx(phi) applied to d_b, row by row
+    R = np.empty((q.shape[0], 3, 3))
+    R[:, 0] = np.stack([ct, st * sf, st * cf], axis=1)
+    R[:, 1] = np.stack([np.zeros_like(cf), cf, -sf], axis=1)
+    R[:, 2] = np.stack([-st, ct * sf, ct * cf], axis=1)
+    R_tr = _ry(q_trim[4]) @ _rx(q_trim[3])
+    e = np.einsum("ij,nj->ni", R_tr.T, np.einsum("nij,nj->ni", R, d_b))
+    g1e = np.arcsin(np.clip(e[:, 1] / length, -1.0, 1.0))
+    g2e = np.arctan2(-e[:, 0], -e[:, 2])
+    return np.stack([g1e, g2e], axis=1)
+
+
+def settle_time(t: np.ndarray, err: np.ndarray, tol: float, t0: float = 0.0) -> float:
+    """Time [s] after ``t0`` from which ``err`` stays below ``tol`` (inf if it never does by the
+    end)."""
+    above = np.flatnonzero((err >= tol) & (t >= t0))
+    if above.size == 0:
+        return 0.0
+    k = above[-1]
+    return math.inf if k == t.size - 1 else float(t[k + 1] - t0)
+
+
+def high_frequency_rms(signals: np.ndarray, dt: float, cutoff: float = HF_CUTOFF) -> float:
+    """RMS of the content above ``cutoff`` [Hz] of each column (mean removed, FFT), worst column.
+
+    Parameters
+    ----------
+    signals : ndarray, shape (n, c)
+        Uniformly sampled signals.
+    dt : float
+        Sampling interval [s].
+    """
+    if signals.shape[0] < 4 or dt <= 0:
+        return float("nan")
+    s = signals - signals.mean(axis=0)
+    F = np.fft.rfft(s, axis=0)
+    F[np.fft.rfftfreq(s.shape[0], dt) < cutoff] = 0.0
+    hf = np.fft.irfft(F, s.shape[0], axis=0)
+    return float(np.sqrt(np.mean(hf**2, axis=0)).max())
+
+
+# ---------------------------------------------------------------------------------------------
+# Metrics
+# ---------------------------------------------------------------------------------------------
+
+
+def run_metrics(arrays: dict, meta: dict) -> dict:
+    """Tracking, constraint and timing metrics of a run from its logged arrays and metadata
+    (see :data:`tiltrotor.sim.results.VARIABLES` and ``REQUIRED_META``); units in
+    :data:`METRIC_UNITS`."""
+    a, m = arrays, meta
+    t, x, ref, u = a["t"], a["x"], a["ref"], a["u"]
+    ex = x[:, 0] - ref[:, 0]
+    ey = x[:, 1] - ref[:, 1]
+    ez = x[:, 2] - ref[:, 2]
+    epsi = yaw_error(x, ref)
+    g_eq = np.array(m["gamma_eq"])
+    gdev = load_angle_deviation(x, g_eq)
+    # The rope's swing itself: the load angles re-expressed at the trim attitude.
+    q_trim = np.zeros(10)
+    q_trim[3], q_trim[4] = m["trim"]["phi"], m["trim"]["theta"]
+    rope = m["plant_parameters"]["geometry"]["rope_length"]
+    swing = equivalent_load_angles(x, q_trim, rope)
+    swing_dev = np.abs(swing - g_eq)
+    E = np.array(m["E"])
+    V = np.array(m["V"])
+    # a plug-in controller may log no outer-loop data
+    err = a.get("outer_error", np.zeros((0, 10)))
+    dups = a.get("outer_delta_upsilon", np.zeros((0, 2)))
+    status = a.get("outer_status", np.zeros(0, dtype=np.int32))
+    fallback = a.get("outer_fallback", np.zeros(0, dtype=np.int32))
+    lo, hi = m["thrust_limits"]
+    tau_max = m["tilt_torque_max"]
+    dt = float(t[1] - t[0]) if t.size > 1 else 0.0
+    at_limit = (
+        (u[:-1, :2] <= lo + 1e-9).any(axis=1)
+        | (u[:-1, :2] >= hi - 1e-9).any(axis=1)
+        | (np.abs(u[:-1, 2:]) >= tau_max - 1e-12).any(axis=1)
+        | a["saturated"][:-1]
+    )
+    finite = bool(np.isfinite(x).all() and np.isfinite(u).all())
+    timing = m.get("timing", {})
+    t_out = a["t_outer"] if a["t_outer"].size else np.full(1, np.nan)
+    t_in = a["t_inner"] if a["t_inner"].size else np.full(1, np.nan)
+    return {
+        "status": m.get("status", "completed"),
+        "rms_x": float(np.sqrt(np.mean(ex**2))),
+        "rms_y": float(np.sqrt(np.mean(ey**2))),
+        "rms_xy": float(np.sqrt(np.mean(ex**2 + ey**2))),
+        "max_xy": float(np.max(np.hypot(ex, ey))),
+        "rms_z": float(np.sqrt(np.mean(ez**2))),
+        "max_z": float(np.max(np.abs(ez))),
+        "rms_psi": float(np.sqrt(np.mean(epsi**2))),
+        "max_psi": float(np.max(np.abs(epsi))),
+        "max_gamma_dev": float(gdev.max()),
+        # angle between body z and the vertical (the safety monitor's tilt) [rad]
+        "max_tilt": float(np.arccos(np.clip(np.cos(x[:, 3]) * np.cos(x[:, 4]), -1, 1)).max()),
+        "max_load_swing": float(swing_dev.max()),
+        "max_thrust": float(u[:, :2].max()),
+        "min_thrust": float(u[:, :2].min()),
+        "max_abs_tilt_torque": float(np.abs(u[:, 2:]).max()),
+        "saturation_seconds": float(at_limit.sum() * dt),
+        "qp_optimal": int((status == 1).sum()),
+        "qp_steps": int(status.size),
+        "qp_fallbacks": int((fallback != 0).sum()),
+        "qp_active_fraction": float(np.mean(a["outer_active"] > 0))
+        if "outer_active" in a and a["outer_active"].size
+        else 0.0,
+        "E_violations": int((np.abs(err[:, :4]) > E[None, :] + 1e-12).any(axis=1).sum()),
+        "V_violations": int((np.abs(dups) > V[None, :] + 1e-12).any(axis=1).sum()),
+        "no_nan": finite,
+        "outer_step_us_median": float(np.median(t_out) * 1e6),
+        "outer_step_us_max": float(np.max(t_out) * 1e6),
+        "inner_step_us_median": float(np.median(t_in) * 1e6),
+        "inner_step_us_max": float(np.max(t_in) * 1e6),
+        "real_time_factor": float(timing.get("real_time_factor", float("nan"))),
+        # servo chatter: content above HF_CUTOFF of the inner-rate samples, worst servo
+        "tilt_torque_hf_rms": high_frequency_rms(u[:-1, 2:4], dt),
+        "tilt_angle_hf_rms": high_frequency_rms(x[:, 6:8], dt),
+    }
+
+
+def recovery_metrics(arrays: dict, meta: dict) -> dict:
+    """The 3-D position error and the recovery times of a flight, with the envelope's
+    tolerances (:data:`CRITERIA` ``position_tol``, ``load_tol``: 0.05 m, 0.05 rad):
+
+    ``max_position_error`` [m]; ``position_settle_s`` and ``load_settle_s``, the times after
+    which the position error and the load-angle deviation stay below them until the end [s]
+    (inf: never, or a flight that stopped early)."""
+    t, x, ref = arrays["t"], arrays["x"], arrays["ref"]
+    epos = position_error(x, ref)
+    gdev = load_angle_deviation(x, meta["gamma_eq"]).max(axis=1)
+    out = {
+        "max_position_error": float(epos.max()),
+        "position_settle_s": settle_time(t, epos, CRITERIA["position_tol"]),
+        "load_settle_s": settle_time(t, gdev, CRITERIA["load_tol"]),
+    }
+    if meta["status"] != "completed":  # a stopped flight never settled
+        out["position_settle_s"] = out["load_settle_s"] = math.inf
+    return out
