@@ -129,6 +129,41 @@ def test_departures_follow_the_configuration():
     assert "outer.V" not in keys_r and "outer.R" not in keys_r and "outer.W" in keys_r
 
 
+@pytest.mark.parametrize(
+    "old,new,field",
+    [
+        ("why = \"The paper's V", "reason = \"The paper's V", "departure[0].reason: unknown key"),
+        ('key = "outer.R"\n', "", "departure[1].key: missing key"),
+        ('paper = "hover"', 'paper = ["hover"]', "departure[7].paper: expected a finite number"),
+        ('key = "outer.tilt_max"', 'key = "outer tilt"', "departure[6].key: expected a dotted"),
+        ('key = "outer.tilt_max"', 'key = "outer.tilt"', "departure[6].key: outer.tilt: no such"),
+        (
+            "why = \"The commanded roll and pitch stay inside E's 0.5 rad with a margin the inner "
+            'loop can fly."',
+            'why = " "',
+            "departure[6].why: empty",
+        ),
+        ("[[departure]]", "[[departures]]", "departures: unknown key"),
+    ],
+)
+def test_a_malformed_departures_file_names_the_field(tmp_path, old, new, field):
+    """params/departures.toml is validated like every TOML (issue 19): one line naming the
+    file and the field of the bad entry."""
+    from tiltrotor._config import ConfigError, to_table
+    from tiltrotor.control.config import load_controller_config
+    from tiltrotor.plots.report import DEPARTURES_PATH, load_departures
+
+    assert len(load_departures()) == 10  # the shipped file is valid
+    text = DEPARTURES_PATH.read_text()
+    assert old in text, old
+    bad = tmp_path / "departures.toml"
+    bad.write_text(text.replace(old, new, 1))
+    with pytest.raises(ConfigError) as err:
+        departures(to_table(load_controller_config()), path=bad)
+    message = str(err.value)
+    assert message.startswith(f"{bad}: ") and field in message and "\n" not in message, message
+
+
 def _browser():
     chromium = shutil.which("chromium") or shutil.which("chromium-browser")
     driver = shutil.which("chromedriver")

@@ -11,18 +11,29 @@ from __future__ import annotations
 
 import html
 import json
+import math
+from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
-from .._config import read_toml
+from .._config import ConfigError, from_table, get_path, read_toml, spec
 from ..model.params import PlantParameters
 from ..model.plant import Plant
 from ..sim.criteria import ACCEPTANCE, METRIC_UNITS, acceptance
 from ..sim.results import AXES, Results
 
-__all__ = ["run_report", "campaign_html", "ACCEPTANCE", "departures"]
+__all__ = [
+    "run_report",
+    "campaign_html",
+    "ACCEPTANCE",
+    "departures",
+    "load_departures",
+    "Departure",
+    "DEPARTURES_PATH",
+]
 
 _MAX_POINTS = 2500  # per time series: the plots stay light; the results file has every sample
 
@@ -34,24 +45,75 @@ def _plotly():
     return go, make_subplots
 
 
-def departures(config: dict) -> list[dict]:
-    """The entries of ``params/departures.toml`` whose configured value differs from the
-    paper's: key, configured value, paper value and why."""
-    table = read_toml(str(resources.files("tiltrotor") / "params" / "departures.toml"))
+#: The departures from the paper, one ``[[departure]]`` table each (:class:`Departure`).
+DEPARTURES_PATH = resources.files("tiltrotor") / "params" / "departures.toml"
+
+
+def _is_number(v) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+
+
+@dataclass(frozen=True)
+class Departure:
+    """One entry of ``params/departures.toml``: a setting whose value departs from the paper."""
+
+    key: str = spec(doc="dotted path into the controller configuration, e.g. 'outer.V'")
+    paper: Any = spec(doc="the paper's value: a number, a list of numbers, a string or a flag")
+    why: str = spec(doc="the reason, as measured (docs/design-notes.md)")
+
+    def validate(self, prefix: str) -> None:
+        parts = self.key.split(".")
+        if not all(p.isidentifier() for p in parts):
+            raise ConfigError(
+                f"{prefix}.key: expected a dotted path such as 'outer.V', got {self.key!r}"
+            )
+        v = self.paper
+        ok = isinstance(v, str | bool) or _is_number(v)
+        ok = ok or (isinstance(v, list) and len(v) > 0 and all(_is_number(e) for e in v))
+        if not ok:
+            raise ConfigError(
+                f"{prefix}.paper: expected a finite number, a list of them, a string or true/false, "
+                f"got {v!r}"
+            )
+        if not self.why.strip():
+            raise ConfigError(f"{prefix}.why: empty; say why the setting departs from the paper")
+
+
+@dataclass(frozen=True)
+class Departures:
+    """The file ``params/departures.toml``."""
+
+    departure: tuple[Departure, ...] = spec(min_len=1)
+
+
+def load_departures(path: str | Path | None = None) -> tuple[Departure, ...]:
+    """The validated entries of ``path`` (default :data:`DEPARTURES_PATH`); a ConfigError names
+    the file and the field of a malformed entry (``departure[2].why: missing key``)."""
+    path = Path(str(DEPARTURES_PATH)) if path is None else Path(path)
+    table = read_toml(path)  # its errors name the file
+    try:
+        return from_table(Departures, table).departure
+    except ConfigError as exc:
+        raise ConfigError(f"{path}: {exc}") from None
+
+
+def departures(config: dict, path: str | Path | None = None) -> list[dict]:
+    """The entries of ``params/departures.toml`` (or ``path``) whose configured value differs
+    from the paper's: key, configured value, paper value and why."""
+    entries = load_departures(path)
+    where = Path(str(DEPARTURES_PATH)) if path is None else Path(path)
     out = []
-    for d in table["departure"]:
-        node = config
-        for part in d["key"].split("."):
-            node = node[part]
+    for i, d in enumerate(entries):
+        node = get_path(config, d.key, f"{where}: departure[{i}].key: ")
         value = list(node) if isinstance(node, list | tuple) else node
-        paper = d["paper"]
+        paper = d.paper
         differs = (
             not np.allclose(value, paper, rtol=1e-9, atol=0.0)
             if isinstance(paper, list | float | int) and not isinstance(paper, bool)
             else value != paper
         )
         if differs:
-            out.append({"key": d["key"], "value": value, "paper": paper, "why": d["why"]})
+            out.append({"key": d.key, "value": value, "paper": paper, "why": d.why})
     return out
 
 
