@@ -8,7 +8,7 @@ import dataclasses
 from ..control.config import load_controller_config
 from ..model.params import load_parameters
 from ..model.simulate import SimulationError
-from .closed_loop import run_closed_loop
+from .closed_loop import LostControl, run_closed_loop
 from .criteria import PERTURBED_RELAX, TRACKING_BOUNDS, within_bounds
 from .scenario import load_scenario
 
@@ -56,7 +56,7 @@ def robustness_table(
             row.update(m)
             relax = 1.0 if name == "nominal" else PERTURBED_RELAX
             row["stable"] = within_bounds(m, relax)
-        except SimulationError as exc:
+        except (SimulationError, LostControl) as exc:  # a lost case is a row, not the end
             row.update(
                 {
                     k: float("nan")
