@@ -19,7 +19,9 @@ DIMS = {"TR_N": 10, "TR_NXNOM": 110, "TR_NTE": 44, "TR_NTV": 20}
 def _library(structs, name):
     config = "".join(f"#define {k} {v}\n" for k, v in DIMS.items())
     files = {"tr_config.h": config, **abi.abi_files(structs)}
-    lib = open_library(compile_sources(name, files), ("tr_abi_sizeof", "tr_abi_offsetof", "tr_abi_fieldsize"))
+    lib = open_library(
+        compile_sources(name, files), ("tr_abi_sizeof", "tr_abi_offsetof", "tr_abi_fieldsize")
+    )
     return lib
 
 

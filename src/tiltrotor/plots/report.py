@@ -11,49 +11,30 @@ from __future__ import annotations
 
 import html
 import json
+import math
+from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
-from .._config import read_toml
+from .._config import ConfigError, from_table, get_path, read_toml, spec
 from ..model.params import PlantParameters
 from ..model.plant import Plant
+from ..sim.criteria import ACCEPTANCE, METRIC_UNITS, acceptance
 from ..sim.results import AXES, Results
 
-__all__ = ["run_report", "campaign_html", "ACCEPTANCE", "departures"]
+__all__ = [
+    "run_report",
+    "campaign_html",
+    "ACCEPTANCE",
+    "departures",
+    "load_departures",
+    "Departure",
+    "DEPARTURES_PATH",
+]
 
-#: Acceptance bounds of a run: metric -> (bound, unit); the paper scenario's (issue 5) plus the
-#: constraint and sanity checks that hold for every run.
-ACCEPTANCE = {
-    "rms_xy": (0.15, "m"),
-    "rms_z": (0.05, "m"),
-    "rms_psi": (0.05, "rad"),
-    "max_gamma_dev": (0.3, "rad"),
-    "E_violations": (0, "outer steps"),
-    "V_violations": (0, "outer steps"),
-    "qp_fallbacks": (0, "outer steps"),
-}
-_UNITS = {
-    **{k: unit for k, (_, unit) in ACCEPTANCE.items()},
-    "rms_x": "m",
-    "rms_y": "m",
-    "max_xy": "m",
-    "max_z": "m",
-    "max_psi": "rad",
-    "max_load_swing": "rad",
-    "max_tilt": "rad",
-    "max_thrust": "N",
-    "min_thrust": "N",
-    "max_abs_tilt_torque": "N m",
-    "saturation_seconds": "s",
-    "outer_step_us_median": "us",
-    "outer_step_us_max": "us",
-    "inner_step_us_median": "us",
-    "inner_step_us_max": "us",
-    "tilt_torque_hf_rms": "N m",
-    "tilt_angle_hf_rms": "rad",
-}
 _MAX_POINTS = 2500  # per time series: the plots stay light; the results file has every sample
 
 
@@ -64,24 +45,75 @@ def _plotly():
     return go, make_subplots
 
 
-def departures(config: dict) -> list[dict]:
-    """The entries of ``params/departures.toml`` whose configured value differs from the
-    paper's: key, configured value, paper value and why."""
-    table = read_toml(str(resources.files("tiltrotor") / "params" / "departures.toml"))
+#: The departures from the paper, one ``[[departure]]`` table each (:class:`Departure`).
+DEPARTURES_PATH = resources.files("tiltrotor") / "params" / "departures.toml"
+
+
+def _is_number(v) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+
+
+@dataclass(frozen=True)
+class Departure:
+    """One entry of ``params/departures.toml``: a setting whose value departs from the paper."""
+
+    key: str = spec(doc="dotted path into the controller configuration, e.g. 'outer.V'")
+    paper: Any = spec(doc="the paper's value: a number, a list of numbers, a string or a flag")
+    why: str = spec(doc="the reason, as measured (docs/design-notes.md)")
+
+    def validate(self, prefix: str) -> None:
+        parts = self.key.split(".")
+        if not all(p.isidentifier() for p in parts):
+            raise ConfigError(
+                f"{prefix}.key: expected a dotted path such as 'outer.V', got {self.key!r}"
+            )
+        v = self.paper
+        ok = isinstance(v, str | bool) or _is_number(v)
+        ok = ok or (isinstance(v, list) and len(v) > 0 and all(_is_number(e) for e in v))
+        if not ok:
+            raise ConfigError(
+                f"{prefix}.paper: expected a finite number, a list of them, a string or true/false, "
+                f"got {v!r}"
+            )
+        if not self.why.strip():
+            raise ConfigError(f"{prefix}.why: empty; say why the setting departs from the paper")
+
+
+@dataclass(frozen=True)
+class Departures:
+    """The file ``params/departures.toml``."""
+
+    departure: tuple[Departure, ...] = spec(min_len=1)
+
+
+def load_departures(path: str | Path | None = None) -> tuple[Departure, ...]:
+    """The validated entries of ``path`` (default :data:`DEPARTURES_PATH`); a ConfigError names
+    the file and the field of a malformed entry (``departure[2].why: missing key``)."""
+    path = Path(str(DEPARTURES_PATH)) if path is None else Path(path)
+    table = read_toml(path)  # its errors name the file
+    try:
+        return from_table(Departures, table).departure
+    except ConfigError as exc:
+        raise ConfigError(f"{path}: {exc}") from None
+
+
+def departures(config: dict, path: str | Path | None = None) -> list[dict]:
+    """The entries of ``params/departures.toml`` (or ``path``) whose configured value differs
+    from the paper's: key, configured value, paper value and why."""
+    entries = load_departures(path)
+    where = Path(str(DEPARTURES_PATH)) if path is None else Path(path)
     out = []
-    for d in table["departure"]:
-        node = config
-        for part in d["key"].split("."):
-            node = node[part]
+    for i, d in enumerate(entries):
+        node = get_path(config, d.key, f"{where}: departure[{i}].key: ")
         value = list(node) if isinstance(node, list | tuple) else node
-        paper = d["paper"]
+        paper = d.paper
         differs = (
             not np.allclose(value, paper, rtol=1e-9, atol=0.0)
             if isinstance(paper, list | float | int) and not isinstance(paper, bool)
             else value != paper
         )
         if differs:
-            out.append({"key": d["key"], "value": value, "paper": paper, "why": d["why"]})
+            out.append({"key": d.key, "value": value, "paper": paper, "why": d.why})
     return out
 
 
@@ -319,14 +351,11 @@ def run_report(results, out: str | Path) -> Path:
     res = results if isinstance(results, Results) else Results.load(results)
     m = res.meta
     metrics = res.metrics
-    rows = []
-    for k, (bound, unit) in ACCEPTANCE.items():
-        v = metrics[k]
-        ok = v <= bound
-        rows.append([k, _fmt(v), unit, f"<= {bound}", "pass" if ok else "FAIL"])
-    rows.append(["no_nan", metrics["no_nan"], "", "true", "pass" if metrics["no_nan"] else "FAIL"])
     status = m.get("status", "completed")
-    rows.append(["status", status, "", "completed", "pass" if status == "completed" else "FAIL"])
+    rows = [
+        [k, _fmt(v) if k in ACCEPTANCE else v, unit, bound, "pass" if ok else "FAIL"]
+        for k, v, unit, bound, ok in acceptance(metrics, status)
+    ]
     verdict = all(r[-1] == "pass" for r in rows)
     rows.append(["overall", "", "", "every row passes", "pass" if verdict else "FAIL"])
     sections = [
@@ -335,7 +364,7 @@ def run_report(results, out: str | Path) -> Path:
         _table(rows, ["metric", "value", "unit", "bound", "result"]),
         "<h2>Metrics</h2>",
         _table(
-            [[k, _fmt(v), _UNITS.get(k, "")] for k, v in metrics.items()],
+            [[k, _fmt(v), METRIC_UNITS.get(k, "")] for k, v in metrics.items()],
             ["metric", "value", "unit"],
         ),
     ]
