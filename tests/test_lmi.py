@@ -405,7 +405,7 @@ def test_inaccurate_solver_status_is_a_failure():
             return 0.0
 
     with pytest.raises(lmi.LMIDesignError) as exc:
-        lmi._solve(FakeProblem(), None, "fake")
+        lmi.solve_problem(FakeProblem(), None, "fake")
     assert exc.value.check == "solver_status"
     assert "optimal_inaccurate" in str(exc.value)
 
@@ -719,7 +719,7 @@ def test_grid_check_catches_interior_failure():
 def test_hamiltonian_crossings_first_order():
     # |b / (e^{j theta} - a)| = g  <=>  cos(theta) = (1 + a^2 - b^2 / g^2) / (2 a)
     a, b, g = 0.8, 0.3, 0.5
-    th = lmi._sv_crossings_discrete(
+    th = lmi.sv_crossings_discrete(
         np.array([[a]]), np.array([[b]]), np.array([[1.0]]), np.zeros((1, 1)), g
     )
     assert th.size == 1
@@ -733,7 +733,7 @@ def test_hamiltonian_crossings_are_singular_value_levels(seed):
     D *= 0.2
     peak, _ = lmi.hinf_norm_discrete(A, B, C, D)
     g = 0.6 * peak
-    th = lmi._sv_crossings_discrete(A, B, C, D, g)
+    th = lmi.sv_crossings_discrete(A, B, C, D, g)
     assert th.size >= 1
     for t in th:
         sv = np.linalg.svd(
@@ -741,4 +741,4 @@ def test_hamiltonian_crossings_are_singular_value_levels(seed):
         )
         assert np.min(np.abs(sv - g)) < 1e-7 * peak
     # above the peak there is no crossing
-    assert lmi._sv_crossings_discrete(A, B, C, D, 1.001 * peak).size == 0
+    assert lmi.sv_crossings_discrete(A, B, C, D, 1.001 * peak).size == 0

@@ -201,7 +201,7 @@ def _cmd_export_c(args) -> int:
     from .control.config import load_controller_config
     from .control.design import get_design
     from .model import load_parameters
-    from .native.export import _LIBRARY_FILES, export_c, run_check
+    from .native.export import LIBRARY_FILES, export_c, run_check
     from .sim.closed_loop import IncompleteRun, run_closed_loop
     from .sim.results import Results
     from .sim.scenario import Scenario, load_scenario
@@ -216,7 +216,7 @@ def _cmd_export_c(args) -> int:
         scenario = load_scenario(args.scenario)
         if args.duration is not None:
             scenario = scenario.shortened(args.duration)
-    names = [*_LIBRARY_FILES, "Makefile", "harness.c", "README.md", "check/flight.txt"]
+    names = [*LIBRARY_FILES, "Makefile", "harness.c", "README.md", "check/flight.txt"]
     inputs = {**_config_inputs(args, scenario), "--flight": _input_file(args.flight)}
     _refuse_overwrite(inputs, {"--out": [out / n for n in names] + [out / EXPORT_MARKER]})
     check_export_dir(out, "--out", args.force)

@@ -135,13 +135,18 @@ def _compute_design(params: PlantParameters, config: ControllerConfig, key: str)
     )
 
 
-def tightened_bounds(design: ControllerDesign) -> dict:
-    """Tightened half-widths of E and V per prediction step at zeta = 0 (for the summary)."""
+def design_mpc(design: ControllerDesign):
+    """The design's online tube MPC (:class:`~tiltrotor.control.mpc.TubeMPC`), for analyses of
+    its QP (feasible sets, tightening)."""
     from .outer import OuterController
 
-    ctl = OuterController(design.params, design.outer)
+    return OuterController(design.params, design.outer).mpc
+
+
+def tightened_bounds(design: ControllerDesign) -> dict:
+    """Tightened half-widths of E and V per prediction step at zeta = 0 (for the summary)."""
     iota, _ = design.outer.lpv.weights(np.zeros(2))
-    sol, _, _, _ = ctl.mpc.solve_at(iota, np.zeros(10))
+    sol, _, _, _ = design_mpc(design).solve_at(iota, np.zeros(10))
     return {
         "E_per_step": sol.problem.tightened_E.tolist(),
         "V_per_step": sol.problem.tightened_V.tolist(),

@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 
 from .mpc import TubeMPC
-from .polytope import _OPTIMAL, SetComputationError, _lp_max
+from .polytope import LP_OPTIMAL, SetComputationError, lp_max
 
 __all__ = ["feasible_extent", "feasible_slice"]
 
@@ -19,8 +19,8 @@ def _support_in_plane(G, h, n_g, axes, direction) -> tuple[float, np.ndarray]:
     Gx = G[:, n_g:]
     A = np.hstack([G[:, :n_g], Gx[:, list(axes)]])
     c = np.concatenate([np.zeros(n_g), np.asarray(direction, dtype=float)])
-    status, val, z = _lp_max(c, A, h)
-    if status != _OPTIMAL:
+    status, val, z = lp_max(c, A, h)
+    if status != LP_OPTIMAL:
         raise SetComputationError(f"feasible set LP along {direction}: status {status}")
     return val, z[n_g : n_g + k]
 

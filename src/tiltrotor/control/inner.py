@@ -36,7 +36,7 @@ from .lmi import (
     pid_chain_error_model,
 )
 
-__all__ = ["InnerDesign", "design_inner", "InnerController", "InnerStats"]
+__all__ = ["InnerDesign", "design_inner", "InnerController", "InnerStats", "inner_controller"]
 
 
 @dataclass(frozen=True)
@@ -162,6 +162,12 @@ class InnerController:
         """The input held since the last step [N, N, N m, N m]."""
         return self._s[8:12].copy()
 
+    @property
+    def state(self) -> np.ndarray:
+        """The state kept between steps (12,): f_R, f_L, df_R, df_L, the 4 integrals, the input
+        held (a copy)."""
+        return self._s.copy()
+
     def reset(self, u_trim: np.ndarray) -> None:
         """Start from a steady input (e.g. the hover trim): thrust states f = u_trim[0:2], df = 0."""
         u = np.asarray(u_trim, dtype=float)
@@ -196,3 +202,9 @@ class InnerController:
             st.torque_saturated += int(flags[3])
         st.compute_seconds.append(time.perf_counter() - t0)
         return u
+
+
+def inner_controller(params: PlantParameters, design: InnerDesign) -> InnerController:
+    """The inner loop of ``design`` on the nominal parameters (what an inner-loop test rig
+    flies without naming the class)."""
+    return InnerController(params, design)

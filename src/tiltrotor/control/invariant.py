@@ -14,13 +14,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from .polytope import (
-    _INFEASIBLE,
     _LP_CALLS,
-    _OPTIMAL,
+    LP_INFEASIBLE,
+    LP_OPTIMAL,
     Box,
     Polytope,
     SetComputationError,
-    _lp_max,
+    lp_max,
 )
 
 __all__ = ["RPIResult", "max_rpi"]
@@ -174,8 +174,8 @@ def _max_rpi_single(
         for j in np.flatnonzero(undecided):
             Aj = np.vstack([cur_A, Gn[j]])
             bj = np.concatenate([cur_b, [rn[j] + 1.0]])
-            status, val, _ = _lp_max(Gn[j], Aj, bj)
-            if status == _INFEASIBLE:
+            status, val, _ = lp_max(Gn[j], Aj, bj)
+            if status == LP_INFEASIBLE:
                 raise SetComputationError(f"maximal RPI set is empty (depth {k})")
             if val > rn[j] + tol:
                 new_rows.append(j)
@@ -207,8 +207,8 @@ def _certify(
     for i, Ai in enumerate(maps):
         worst = -np.inf
         for j in range(F.shape[0]):
-            status, val, _ = _lp_max(F[j] @ Ai, F, f)
-            if status != _OPTIMAL:
+            status, val, _ = lp_max(F[j] @ Ai, F, f)
+            if status != LP_OPTIMAL:
                 raise SetComputationError("certificate LP failed (empty or unbounded set)")
             worst = max(worst, val + hW[j] - f[j])
         slack[i] = worst
@@ -219,7 +219,7 @@ def _certify(
         if ub[j] <= 0.0:  # the bounding box already lies inside the half-space
             cont = max(cont, ub[j])
             continue
-        status, val, _ = _lp_max(XA[j], F, f)
+        status, val, _ = lp_max(XA[j], F, f)
         cont = max(cont, val - Xb[j])
     _, r = P.chebyshev_center()
     margin = float(np.min(f / np.linalg.norm(F, axis=1)))

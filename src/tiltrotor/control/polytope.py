@@ -27,10 +27,10 @@ class SetComputationError(RuntimeError):
 _LP_OPTIONS = {"primal_feasibility_tolerance": 1e-10, "dual_feasibility_tolerance": 1e-10}
 _LP_CALLS = [0]
 
-_OPTIMAL, _INFEASIBLE, _UNBOUNDED = 0, 2, 3
+LP_OPTIMAL, LP_INFEASIBLE, LP_UNBOUNDED = 0, 2, 3
 
 
-def _lp_max(c: np.ndarray, A: np.ndarray, b: np.ndarray) -> tuple[int, float, np.ndarray | None]:
+def lp_max(c: np.ndarray, A: np.ndarray, b: np.ndarray) -> tuple[int, float, np.ndarray | None]:
     """Solve ``max c'x s.t. A x <= b`` (free variables) with HiGHS.
 
     Returns
@@ -56,11 +56,11 @@ def _lp_max(c: np.ndarray, A: np.ndarray, b: np.ndarray) -> tuple[int, float, np
     ):
         res = linprog(-c, A_ub=A, b_ub=b, bounds=(None, None), method=method, options=options)
         if res.status == 0:
-            return _OPTIMAL, float(-res.fun), res.x
+            return LP_OPTIMAL, float(-res.fun), res.x
         if res.status == 2:
-            return _INFEASIBLE, -np.inf, None
+            return LP_INFEASIBLE, -np.inf, None
         if res.status == 3:
-            return _UNBOUNDED, np.inf, None
+            return LP_UNBOUNDED, np.inf, None
     raise SetComputationError(f"LP failed (status {res.status}): {res.message}")
 
 
@@ -272,10 +272,10 @@ class Polytope:
         if max_radius is not None:
             Ar = np.vstack([Ar, c])
             b = np.concatenate([b, [max_radius]])
-        status, val, x = _lp_max(c, Ar, b)
-        if status == _UNBOUNDED:
+        status, val, x = lp_max(c, Ar, b)
+        if status == LP_UNBOUNDED:
             raise SetComputationError("Chebyshev ball is unbounded")
-        if status != _OPTIMAL:
+        if status != LP_OPTIMAL:
             raise SetComputationError("Chebyshev LP infeasible")
         return x[:n], val
 
@@ -298,8 +298,8 @@ class Polytope:
         D, single = _as_directions(d, self.dim)
         out = np.empty(D.shape[0])
         for k, dk in enumerate(D):
-            status, val, _ = _lp_max(dk, self.A, self.b)
-            if status == _INFEASIBLE:
+            status, val, _ = lp_max(dk, self.A, self.b)
+            if status == LP_INFEASIBLE:
                 raise SetComputationError("support of an empty polytope")
             out[k] = val
         return float(out[0]) if single else out
@@ -394,8 +394,8 @@ def _remove_redundant_rows(
         kept[i] = False
         Ai = np.vstack([A[kept], A[i]])
         bi = np.concatenate([b[kept], [b[i] + 1.0]])
-        status, val, _ = _lp_max(A[i], Ai, bi)
-        if status == _INFEASIBLE:
+        status, val, _ = lp_max(A[i], Ai, bi)
+        if status == LP_INFEASIBLE:
             raise SetComputationError("polytope is empty")
         if val > b[i] + tol:
             kept[i] = True

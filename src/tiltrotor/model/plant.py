@@ -16,10 +16,10 @@ import casadi as ca
 import numpy as np
 import scipy.optimize
 
-from ..native.build import _VMFunction
+from ..native.build import VMFunction
 from .dynamics import NQ, NU, Q_NAMES, pack_parameters, symbolic_model
 from .params import PlantParameters, load_parameters
-from .simulate import _forces
+from .simulate import external_forces
 
 __all__ = ["Plant", "ModelPlant", "Trim", "TrimError", "load_plant", "TRIM_KEYS"]
 
@@ -137,7 +137,7 @@ class Plant:
         self.params = params
         self.p = pack_parameters(params)
         self.symbolic = symbolic_model()
-        self._f = {k: _VMFunction(v) for k, v in _functions().items()}
+        self._f = {k: VMFunction(v) for k, v in _functions().items()}
 
     def _q(self, q, n=NQ, name="q"):
         a = np.asarray(q, dtype=float)
@@ -174,7 +174,7 @@ class Plant:
 
     def accelerations(self, q, dq, u, d=None) -> np.ndarray:
         """Forward dynamics ddq = M^-1 (B u - mu dq + d_gen - C dq - G), shape (10,)."""
-        d = _forces(d)
+        d = external_forces(d)
         return self._f["ddq"](self._q(q), self._q(dq, name="dq"), self._q(u, NU, "u"), d, self.p)
 
     def kinetic_energy(self, q, dq) -> float:

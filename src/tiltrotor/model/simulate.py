@@ -71,7 +71,7 @@ def _native_xdot():
     return compile_native(_xdot_function())
 
 
-def _forces(d) -> np.ndarray:
+def external_forces(d) -> np.ndarray:
     """External forces as the model's (6,): a (3,) force on the vehicle, or (6,) vehicle + load."""
     if d is None:
         return np.zeros(ND)
@@ -155,7 +155,7 @@ class PlantSimulator:
         """
         x = np.asarray(x, dtype=float)
         u = np.asarray(u, dtype=float)
-        d = _forces(d)
+        d = external_forces(d)
         if x.shape != (NX,) or u.shape != (NU,):
             raise ValueError(f"shapes: x {x.shape} (20,), u {u.shape} (4,)")
         if not (np.isfinite(u).all() and np.isfinite(d).all() and np.isfinite(x).all()):
@@ -184,7 +184,7 @@ class PlantSimulator:
 
     def xdot(self, x, u, d=None) -> np.ndarray:
         """State derivative [dq, ddq] (compiled), shape (20,)."""
-        return _native_xdot()(x, u, _forces(d), self.p)
+        return _native_xdot()(x, u, external_forces(d), self.p)
 
     def simulate(self, x0, u, d=None, duration: float = 1.0, T: float = 0.012, stop=False):
         """Open-loop run with constant u, d. Returns (t, X) with X of shape (n+1, 20).

@@ -185,7 +185,7 @@ def compile_native(fun: ca.Function):
     dense = _densified(fun)
     lib = _compile_library(dense)
     if lib is None:
-        return _VMFunction(dense)
+        return VMFunction(dense)
     try:
         return NativeFunction(dense, lib)
     except LibraryLoadError as exc:  # in the cache with a valid record, yet not the library
@@ -205,7 +205,7 @@ def _densified(fun: ca.Function) -> ca.Function:
     )
 
 
-class _VMFunction:
+class VMFunction:
     """Fallback with the NativeFunction calling convention on CasADi's virtual machine."""
 
     def __init__(self, fun: ca.Function):
@@ -471,7 +471,7 @@ def compile_functions(stem: str, funs, optimize: str | None = None) -> list:
     dense = [dense_function(f, f.name()) for f in funs]
     if _compiler() is None:
         _compile_library(dense[0])  # warns once
-        return [_VMFunction(f) for f in dense]
+        return [VMFunction(f) for f in dense]
     files = generate_group(stem, dense)
     opt = {f"{stem}.c": optimize} if optimize else None
     path = compile_sources(stem, files, opt)

@@ -28,7 +28,7 @@ __all__ = ["export_c", "replay_rows", "run_check", "FLIGHT_FORMAT"]
 
 #: First line of ``check/flight.txt``: magic, version, steps, inner steps per outer step.
 FLIGHT_FORMAT = "tiltrotor-flight 1"
-_LIBRARY_FILES = (
+LIBRARY_FILES = (
     "tiltrotor.h",
     "tiltrotor.c",
     "tr_abi.h",
@@ -102,7 +102,7 @@ def export_c(
     out = Path(out)
     (out / "check").mkdir(parents=True, exist_ok=True)
     native = NativeCascade(params, design, config)
-    for name in _LIBRARY_FILES:
+    for name in LIBRARY_FILES:
         _write_if_changed(out / name, native.sources.files[name])
     extras = resources.files("tiltrotor") / "native" / "csrc" / "export"
     for name in ("Makefile", "harness.c", "README.md"):

@@ -30,12 +30,12 @@ def plot_trajectory(scenario, path: str | Path, dt: float = 0.02) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from ..sim.references import _sample
+    from ..sim.references import sample_reference
 
     ref = scenario.reference()
     t_end = max(float(ref.duration), scenario.simulation.duration)
     t = np.arange(0.0, t_end + dt / 2, dt)
-    R = _sample(ref, t)
+    R = sample_reference(ref, t)
     fig = plt.figure(figsize=(11, 5))
     ax = fig.add_subplot(1, 2, 1, projection="3d")
     ax.plot(R[:, 0, 0], R[:, 1, 0], R[:, 2, 0], lw=1.5, label="reference")

@@ -24,9 +24,8 @@ import numpy as np
 
 from .._config import from_table
 from ..control.config import ControllerConfig
-from ..control.design import ControllerDesign
+from ..control.design import ControllerDesign, design_mpc
 from ..control.feasible import feasible_extent, feasible_slice
-from ..control.outer import OuterController
 from .closed_loop import IncompleteRun, LostControl, run_closed_loop
 from .criteria import (
     CRITERIA,
@@ -352,7 +351,7 @@ def run_envelope(
     finally:
         if bar is not None:
             bar.close()
-    mpc = OuterController(params, design.outer).mpc
+    mpc = design_mpc(design)
     iota, _ = design.outer.lpv.weights(np.zeros(2))
     extent = feasible_extent(mpc, iota)
     grid = roa_grid(base, config, params, design, *((5, 3) if quick else (7, 5)))

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..control.inner import InnerController, InnerDesign, InnerStats
+from ..control.inner import InnerDesign, InnerStats, inner_controller
 from .references import StepReference
 
 __all__ = ["HoverResult", "hover_run"]
@@ -40,7 +40,7 @@ class HoverResult:
 
 def hover_run(plant, trim, design: InnerDesign, steps, duration=5.0, d=None, dt=1e-3):
     """Track smooth steps ``[(channel, t0, duration, amplitude)]`` around the trim from rest."""
-    ctl = InnerController(plant.params, design)
+    ctl = inner_controller(plant.params, design)
     ctl.reset(trim.u)
     sim = plant.simulator(dt=dt)
     ref = StepReference(trim.q[2:6], steps)

@@ -40,10 +40,11 @@ import casadi as ca
 import numpy as np
 import scipy.linalg
 
-from ..control.cascade import CascadeController, TubeMPCOuterLoop, make_shaper
+from ..control.baselines import cascade as default_controller
+from ..control.cascade import make_shaper
 from ..control.config import ControllerConfig
 from ..control.design import ControllerDesign
-from ..control.outer import OuterController, OuterMemory
+from ..control.outer import OuterMemory
 from ..model.dynamics import pack_parameters, symbolic_model
 from ..model.params import PlantParameters
 from .closed_loop import IncompleteRun, run_closed_loop
@@ -548,11 +549,7 @@ def linearize(
     dist = _HeldForce(point.force)
     lost = ""
     for _ in range(4):
-        ctrl = CascadeController(params, design, config)
-        if type(ctrl.outer) is not TubeMPCOuterLoop or not isinstance(
-            ctrl.outer.controller, OuterController
-        ):
-            raise TypeError("margins: only the built-in outer loop can be linearised")
+        ctrl = default_controller(params, design, config)
         try:
             res = run_closed_loop(
                 sc, config, params, reference=ref, disturbance=dist, controller=ctrl,
@@ -581,7 +578,7 @@ def linearize(
     fr = ctrl.shaper.state.copy()
     r20 = np.empty((4, 5))
     r20[0], r20[1], r20[2], r20[3] = r_now[2], fr[0], fr[1], r_now[3]
-    s0 = inner._s.copy()
+    s0 = inner.state
     z0 = np.concatenate([x, r20.ravel(), s0])
 
     def inner_fun(z):

@@ -1180,7 +1180,7 @@ def reference_peaks(reference, t_end: float | None = None, dt: float = _DT_TABLE
     t_end = float(reference.duration) if t_end is None else float(t_end)
     ts = np.arange(0.0, t_end + dt / 2, dt) if t_end > 0 else np.array([0.0])
     R = np.concatenate(
-        [_sample(reference, ts[i : i + 20000]) for i in range(0, ts.size, 20000)]
+        [sample_reference(reference, ts[i : i + 20000]) for i in range(0, ts.size, 20000)]
     )  # in blocks: an hour is 360k samples
     finite = np.isfinite(R).all(axis=(1, 2))
 
@@ -1202,7 +1202,7 @@ def reference_peaks(reference, t_end: float | None = None, dt: float = _DT_TABLE
     }
 
 
-def _sample(reference, ts: np.ndarray) -> np.ndarray:
+def sample_reference(reference, ts: np.ndarray) -> np.ndarray:
     if isinstance(reference, ReferenceBase):
         return np.asarray(reference.sample(ts), dtype=float).reshape(-1, 4, 5)
     return np.array([reference(float(t)) for t in ts], dtype=float).reshape(-1, 4, 5)
@@ -1292,7 +1292,10 @@ def _check_joins(reference, cfg) -> None:
         return
 
     def jump(eps):
-        left, right = _sample(reference, breaks - eps), _sample(reference, breaks + eps)
+        left, right = (
+            sample_reference(reference, breaks - eps),
+            sample_reference(reference, breaks + eps),
+        )
         return np.abs(right - left), np.abs(np.concatenate([left, right])).max(axis=0)
 
     near, scale = jump(1e-7)

@@ -527,13 +527,13 @@ class Scenario:
 def peak_acceleration(reference, duration: float, dt: float = 0.01) -> float:
     """Largest heading-frame reference acceleration component [m/s^2], sampled every dt [s]
     over the reference and the run (the outer model's scheduling variable zeta)."""
-    from .references import _sample
+    from .references import sample_reference
 
     t_end = max(float(reference.duration), duration)
     ts = np.arange(0.0, t_end + dt, dt)
     peak = 0.0
     for i in range(0, ts.size, 20000):
-        r = _sample(reference, ts[i : i + 20000])
+        r = sample_reference(reference, ts[i : i + 20000])
         acc, psi = r[:, 0:2, 2], r[:, 3, 0]
         c, s = np.cos(psi), np.sin(psi)
         along, across = c * acc[:, 0] + s * acc[:, 1], -s * acc[:, 0] + c * acc[:, 1]

@@ -20,7 +20,7 @@ Modules
     Clarabel settings, status checks, certificates, diagonal scalings.
 """
 
-from ._common import CLARABEL_DEFAULTS, LMIDesignError, _solve, raise_if_certificate_failed
+from ._common import CLARABEL_DEFAULTS, LMIDesignError, raise_if_certificate_failed, solve_problem
 from .inner_design import (
     MixedH2HinfDesign,
     certify_mixed_h2_hinf,
@@ -29,7 +29,7 @@ from .inner_design import (
     inner_weights,
     pid_chain_error_model,
 )
-from .norms import _sv_crossings_discrete, h2_norm_discrete, hinf_norm_discrete
+from .norms import h2_norm_discrete, hinf_norm_discrete, sv_crossings_discrete
 from .outer_design import (
     MismatchGainSchedule,
     OuterLyapunovDesign,
@@ -59,6 +59,6 @@ __all__ = [
     "CLARABEL_DEFAULTS",
     "h2_norm_discrete",
     "hinf_norm_discrete",
-    "_solve",
-    "_sv_crossings_discrete",
+    "solve_problem",
+    "sv_crossings_discrete",
 ]

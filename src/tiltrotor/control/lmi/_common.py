@@ -74,7 +74,7 @@ class LMIDesignError(RuntimeError):
         self.certificate = dict(certificate) if certificate is not None else None
 
 
-def _as2d(M: np.ndarray, name: str) -> np.ndarray:
+def as2d(M: np.ndarray, name: str) -> np.ndarray:
     M = np.asarray(M, dtype=float)
     if M.ndim != 2:
         raise ValueError(f"{name} must be a 2-D array, got shape {M.shape}")
@@ -83,23 +83,23 @@ def _as2d(M: np.ndarray, name: str) -> np.ndarray:
     return M
 
 
-def _sym(M: np.ndarray) -> np.ndarray:
+def symmetric_part(M: np.ndarray) -> np.ndarray:
     return 0.5 * (M + M.T)
 
 
-def _frozen(M: np.ndarray) -> np.ndarray:
+def frozen_array(M: np.ndarray) -> np.ndarray:
     M = np.array(M, dtype=float, copy=True)
     M.setflags(write=False)
     return M
 
 
-def _frozen_complex(M: np.ndarray) -> np.ndarray:
+def frozen_complex(M: np.ndarray) -> np.ndarray:
     M = np.array(M, dtype=complex, copy=True)
     M.setflags(write=False)
     return M
 
 
-def _min_eig_normalized(M: np.ndarray) -> float:
+def min_eig_normalized(M: np.ndarray) -> float:
     """Smallest eigenvalue of the Jacobi-normalised symmetric matrix ``D^-1/2 M D^-1/2``.
 
     ``D = diag(M)``. The normalisation is a congruence, so the sign of the smallest eigenvalue is
@@ -107,7 +107,7 @@ def _min_eig_normalized(M: np.ndarray) -> float:
     makes it a meaningful, scale-free margin. Returns the most negative diagonal entry when the
     diagonal is not positive (then ``M`` is certainly not positive definite).
     """
-    M = _sym(np.asarray(M, dtype=float))
+    M = symmetric_part(np.asarray(M, dtype=float))
     d = np.diag(M)
     if np.any(d <= 0.0):
         return float(np.min(d))
@@ -115,7 +115,7 @@ def _min_eig_normalized(M: np.ndarray) -> float:
     return float(np.linalg.eigvalsh(M * s[:, None] * s[None, :])[0])
 
 
-def _psd_margin(M: cp.Expression, delta: float) -> cp.Constraint:
+def psd_margin(M: cp.Expression, delta: float) -> cp.Constraint:
     """cvxpy constraint ``sym(M) >= delta * I``."""
     n = M.shape[0]
     return 0.5 * (M + M.T) >> delta * np.eye(n)
@@ -130,7 +130,9 @@ def _status_error(what: str, status: str) -> LMIDesignError:
     )
 
 
-def _solve(problem: cp.Problem, solver_options: Mapping | None, what: str) -> tuple[float, float]:
+def solve_problem(
+    problem: cp.Problem, solver_options: Mapping | None, what: str
+) -> tuple[float, float]:
     """Solve with Clarabel; raise unless the status is exactly ``optimal``.
 
     Returns (wall-clock time of ``problem.solve`` in s, solver time in s).
@@ -177,7 +179,7 @@ def raise_if_certificate_failed(what: str, certificate: Mapping[str, tuple]) -> 
     )
 
 
-def _positive_scaling(v: np.ndarray | None, n: int, name: str) -> np.ndarray:
+def positive_scaling(v: np.ndarray | None, n: int, name: str) -> np.ndarray:
     if v is None:
         return np.ones(n)
     v = np.asarray(v, dtype=float).reshape(-1)
@@ -186,7 +188,7 @@ def _positive_scaling(v: np.ndarray | None, n: int, name: str) -> np.ndarray:
     return v
 
 
-def _gramian_scaling(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+def gramian_scaling(A: np.ndarray, B: np.ndarray) -> np.ndarray:
     """Diagonal state scaling ``d`` with ``d_i = sqrt(W_ii)``, W the controllability Gramian.
 
     Used to condition norm computations (any diagonal similarity leaves the norms unchanged).

@@ -16,16 +16,16 @@ from scipy.sparse.csgraph import connected_components
 from ._common import (
     Certificate,
     Certified,
-    _as2d,
-    _frozen,
-    _frozen_complex,
-    _gramian_scaling,
-    _min_eig_normalized,
-    _positive_scaling,
-    _psd_margin,
-    _solve,
-    _sym,
+    as2d,
+    frozen_array,
+    frozen_complex,
+    gramian_scaling,
+    min_eig_normalized,
+    positive_scaling,
+    psd_margin,
     raise_if_certificate_failed,
+    solve_problem,
+    symmetric_part,
 )
 from .norms import h2_norm_discrete, hinf_norm_discrete
 
@@ -358,14 +358,14 @@ def certify_mixed_h2_hinf(
         ``h2, h2_bound, hinf, hinf_bound, hinf_frequency, poles, spectral_radius,
         min_real_part`` and the LMI minimum eigenvalues.
     """
-    A, Bu, Bpi = _as2d(A, "A"), _as2d(Bu, "Bu"), _as2d(Bpi, "Bpi")
-    H, Du, Dpi = _as2d(H, "H"), _as2d(Du, "Du"), _as2d(Dpi, "Dpi")
-    K, X, Y, P, N = (_as2d(M, nm) for M, nm in ((K, "K"), (X, "X"), (Y, "Y"), (P, "P"), (N, "N")))
+    A, Bu, Bpi = as2d(A, "A"), as2d(Bu, "Bu"), as2d(Bpi, "Bpi")
+    H, Du, Dpi = as2d(H, "H"), as2d(Du, "Du"), as2d(Dpi, "Dpi")
+    K, X, Y, P, N = (as2d(M, nm) for M, nm in ((K, "K"), (X, "X"), (Y, "Y"), (P, "P"), (N, "N")))
     cert: Certificate = {}
     values: dict = {}
     lmis = _inner_lmi_matrices(A, Bu, Bpi, H, Du, Dpi, rho, epsilon, varpi, X, Y, P, N)
     for name in ("X_positive", "lmi39_h2", "lmi40_hinf", "lmi41_real_part", "lmi42_disc"):
-        lam = _min_eig_normalized(lmis[name])
+        lam = min_eig_normalized(lmis[name])
         values[name] = lam
         cert[name] = (-lam, -lmi_margin, bool(-lam < -lmi_margin))
     ny = max(np.linalg.norm(Y), 1e-300)
@@ -422,7 +422,7 @@ def _inner_auto_scaling(A, Bu, Bpi, H, Du) -> tuple[np.ndarray, np.ndarray]:
         if not np.max(np.abs(np.linalg.eigvals(Acl))) < 1.0:
             raise np.linalg.LinAlgError("unstable LQR")
         Bn = np.hstack([Bpi, Bu])  # excite through both channels
-        d = _gramian_scaling(Acl, Bn)
+        d = gramian_scaling(Acl, Bn)
         # one refinement in the scaled coordinates
         As = Acl / d[:, None] * d[None, :]
         W = sla.solve_discrete_lyapunov(As, (Bn / d[:, None]) @ (Bn / d[:, None]).T)
@@ -438,7 +438,7 @@ def _inner_auto_scaling(A, Bu, Bpi, H, Du) -> tuple[np.ndarray, np.ndarray]:
             raise np.linalg.LinAlgError("bad scaling")
         return d, s
     except (np.linalg.LinAlgError, ValueError):
-        return _gramian_scaling(A, np.hstack([Bpi, Bu])), np.ones(m)
+        return gramian_scaling(A, np.hstack([Bpi, Bu])), np.ones(m)
 
 
 def _decouple(A, Bu, Bpi, H, Du, Dpi) -> list[tuple[np.ndarray, ...]] | None:
@@ -530,16 +530,16 @@ def _solve_mixed_block(A, Bu, Bpi, H, Du, Dpi, rho, epsilon, varpi, d, s, margin
     dX = varpi * X - AXBY
     l42 = cp.bmat([[varpi * X, dX / math.sqrt(h)], [dX.T / math.sqrt(h), (dX + dX.T) / h]])
     cons = [
-        _psd_margin(X, margin),
-        _psd_margin(l39, margin),
-        _psd_margin(l40, margin),
-        _psd_margin(AXBY + AXBY.T - 2 * epsilon * X, margin),
-        _psd_margin(l42, margin),
+        psd_margin(X, margin),
+        psd_margin(l39, margin),
+        psd_margin(l40, margin),
+        psd_margin(AXBY + AXBY.T - 2 * epsilon * X, margin),
+        psd_margin(l42, margin),
     ]
     prob = cp.Problem(cp.Minimize(objective), cons)
-    wall, stime = _solve(prob, solver_options, "design_mixed_h2_hinf")
-    Xs, Ys, Ps = _sym(X.value), np.asarray(Y.value), _sym(P.value)
-    Ns = _sym(N.value) if N is not None else np.zeros((0, 0))
+    wall, stime = solve_problem(prob, solver_options, "design_mixed_h2_hinf")
+    Xs, Ys, Ps = symmetric_part(X.value), np.asarray(Y.value), symmetric_part(P.value)
+    Ns = symmetric_part(N.value) if N is not None else np.zeros((0, 0))
     Ks = np.linalg.solve(Xs.T, Ys.T).T  # Y X^-1 in scaled coordinates
     Xo = Xs * d[:, None] * d[None, :]
     Po = Ps * d[:, None] * d[None, :]
@@ -641,8 +641,8 @@ def design_mixed_h2_hinf(
         Solver status other than ``optimal`` (infeasible data such as a too small ``rho`` or an
         empty pole region give ``infeasible``), or a failed certificate check.
     """
-    A, Bu, Bpi = _as2d(A, "A"), _as2d(Bu, "Bu"), _as2d(Bpi, "Bpi")
-    H, Du, Dpi = _as2d(H, "H"), _as2d(Du, "Du"), _as2d(Dpi, "Dpi")
+    A, Bu, Bpi = as2d(A, "A"), as2d(Bu, "Bu"), as2d(Bpi, "Bpi")
+    H, Du, Dpi = as2d(H, "H"), as2d(Du, "Du"), as2d(Dpi, "Dpi")
     n, m = Bu.shape
     mp = Bpi.shape[1]
     nz = H.shape[0]
@@ -655,8 +655,8 @@ def design_mixed_h2_hinf(
 
     if state_scaling is None or input_scaling is None:
         d_auto, s_auto = _inner_auto_scaling(A, Bu, Bpi, H, Du)
-    d = d_auto if state_scaling is None else _positive_scaling(state_scaling, n, "state_scaling")
-    s = s_auto if input_scaling is None else _positive_scaling(input_scaling, m, "input_scaling")
+    d = d_auto if state_scaling is None else positive_scaling(state_scaling, n, "state_scaling")
+    s = s_auto if input_scaling is None else positive_scaling(input_scaling, m, "input_scaling")
 
     blocks = _decouple(A, Bu, Bpi, H, Du, Dpi) if decompose else None
     if blocks is None:
@@ -715,11 +715,11 @@ def design_mixed_h2_hinf(
     )
     raise_if_certificate_failed("design_mixed_h2_hinf", cert)
     return MixedH2HinfDesign(
-        K=_frozen(Ko),
-        X=_frozen(Xo),
-        Y=_frozen(Yo),
-        P=_frozen(Po),
-        N=_frozen(Nv),
+        K=frozen_array(Ko),
+        X=frozen_array(Xo),
+        Y=frozen_array(Yo),
+        P=frozen_array(Po),
+        N=frozen_array(Nv),
         rho=float(rho),
         epsilon=float(epsilon),
         varpi=float(varpi),
@@ -728,14 +728,14 @@ def design_mixed_h2_hinf(
         h2=vals["h2"],
         hinf=vals["hinf"],
         hinf_frequency=vals["hinf_frequency"],
-        poles=_frozen_complex(vals["poles"]),
+        poles=frozen_complex(vals["poles"]),
         spectral_radius=vals["spectral_radius"],
         min_real_part=vals["min_real_part"],
         solver_status=str(status),
         n_blocks=len(blocks),
         solve_time=wall,
         solver_time=stime,
-        state_scaling=_frozen(d),
-        input_scaling=_frozen(s),
+        state_scaling=frozen_array(d),
+        input_scaling=frozen_array(s),
         certificate=cert,
     )

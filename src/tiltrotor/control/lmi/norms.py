@@ -10,10 +10,10 @@ import scipy.linalg as sla
 from scipy.optimize import minimize_scalar
 
 from ._common import (
-    _as2d,
-    _gramian_scaling,
-    _positive_scaling,
-    _sym,
+    as2d,
+    gramian_scaling,
+    positive_scaling,
+    symmetric_part,
 )
 
 
@@ -46,24 +46,24 @@ def h2_norm_discrete(
     -------
     float
     """
-    A = _as2d(A, "A")
-    B = _as2d(B, "B")
-    C = _as2d(C, "C")
+    A = as2d(A, "A")
+    B = as2d(B, "B")
+    C = as2d(C, "C")
     n = A.shape[0]
     if np.max(np.abs(np.linalg.eigvals(A))) >= 1.0:
         return float("inf")
     d = (
-        _gramian_scaling(A, B)
+        gramian_scaling(A, B)
         if state_scaling is None
-        else _positive_scaling(state_scaling, n, "state_scaling")
+        else positive_scaling(state_scaling, n, "state_scaling")
     )
     As = A / d[:, None] * d[None, :]
     Bs = B / d[:, None]
     Cs = C * d[None, :]
     W = sla.solve_discrete_lyapunov(As, Bs @ Bs.T)
-    val = float(np.trace(Cs @ _sym(W) @ Cs.T))
+    val = float(np.trace(Cs @ symmetric_part(W) @ Cs.T))
     if D is not None:
-        D = _as2d(D, "D")
+        D = as2d(D, "D")
         val += float(np.sum(D * D))
     return math.sqrt(max(val, 0.0))
 
@@ -110,7 +110,7 @@ def _hamiltonian_crossings(Ac, Bc, Cc, Dc, g: float) -> np.ndarray:
     return np.sort(ev[(np.abs(ev.real) <= 1e-9 * scale) & (ev.imag >= 0.0)].imag)
 
 
-def _sv_crossings_discrete(A, B, C, D, g: float) -> np.ndarray:
+def sv_crossings_discrete(A, B, C, D, g: float) -> np.ndarray:
     """Frequencies theta in [0, pi] (rad/sample) where a singular value of G(e^{j theta}) = g."""
     return 2.0 * np.arctan(_hamiltonian_crossings(*_cayley(A, B, C, D), g))
 
@@ -155,18 +155,18 @@ def hinf_norm_discrete(
     theta : float
         Frequency of the peak in rad/sample, in ``[0, pi]`` (divide by ``Ts`` for rad/s).
     """
-    A = _as2d(A, "A")
-    B = _as2d(B, "B")
-    C = _as2d(C, "C")
+    A = as2d(A, "A")
+    B = as2d(B, "B")
+    C = as2d(C, "C")
     n, m = B.shape
     p = C.shape[0]
-    D = np.zeros((p, m)) if D is None else _as2d(D, "D")
+    D = np.zeros((p, m)) if D is None else as2d(D, "D")
     if np.max(np.abs(np.linalg.eigvals(A))) >= 1.0:
         return float("inf"), float("nan")
     d = (
-        _gramian_scaling(A, B)
+        gramian_scaling(A, B)
         if state_scaling is None
-        else _positive_scaling(state_scaling, n, "state_scaling")
+        else positive_scaling(state_scaling, n, "state_scaling")
     )
     A = A / d[:, None] * d[None, :]
     B = B / d[:, None]

@@ -17,13 +17,13 @@ from ._common import (
     Certificate,
     Certified,
     LMIDesignError,
-    _as2d,
-    _frozen,
-    _positive_scaling,
-    _psd_margin,
-    _solve,
-    _sym,
+    as2d,
+    frozen_array,
+    positive_scaling,
+    psd_margin,
     raise_if_certificate_failed,
+    solve_problem,
+    symmetric_part,
 )
 
 
@@ -95,7 +95,9 @@ class MismatchGainSchedule:
         PB = np.einsum("ij,vjm->vim", P, B)
         BPB = np.einsum("vim,wil->vwml", B, PB)
         BPA = np.einsum("vim,win->vwmn", PB, A)
-        return cls(BPB=_frozen(BPB), BPA=_frozen(BPA), R=_frozen(np.asarray(R, dtype=float)))
+        return cls(
+            BPB=frozen_array(BPB), BPA=frozen_array(BPA), R=frozen_array(np.asarray(R, dtype=float))
+        )
 
     def gain(self, iota: np.ndarray) -> np.ndarray:
         """K(iota), (m, n), for vertex weights iota (nv,) (nonnegative, summing to one)."""
@@ -200,7 +202,7 @@ class OuterLyapunovDesign(Certified):
 def _decrease_matrix(A, B, P, Q, R, K):
     """Left-hand side of (23): ``A_f' P A_f + K' R K + Q - P`` with ``A_f = A + B K``."""
     Af = A + B @ K
-    return _sym(Af.T @ P @ Af + K.T @ R @ K + Q - P)
+    return symmetric_part(Af.T @ P @ Af + K.T @ R @ K + Q - P)
 
 
 def certify_outer_lyapunov(
@@ -249,9 +251,9 @@ def certify_outer_lyapunov(
     """
     A = np.asarray(A_list, dtype=float)
     B = np.asarray(B_list, dtype=float)
-    Q = _as2d(Q, "Q")
-    R = _as2d(R, "R")
-    P = _sym(_as2d(P, "P"))
+    Q = as2d(Q, "Q")
+    R = as2d(R, "R")
+    P = symmetric_part(as2d(P, "P"))
     cm = float(certificate_margin)
     cert: Certificate = {}
     pmin = float(np.linalg.eigvalsh(P)[0])
@@ -300,7 +302,7 @@ def _outer_auto_scaling(A, B, Q, R) -> tuple[np.ndarray, np.ndarray, float]:
     Am = A.mean(axis=0)
     Bm = B.mean(axis=0)
     try:
-        Pd = _sym(sla.solve_discrete_are(Am, Bm, Q, R))
+        Pd = symmetric_part(sla.solve_discrete_are(Am, Bm, Q, R))
         if not (np.all(np.isfinite(Pd)) and np.linalg.eigvalsh(Pd)[0] > 0):
             raise np.linalg.LinAlgError("DARE failed")
         e = 1.0 / np.sqrt(np.diag(Pd))
@@ -313,8 +315,8 @@ def _outer_auto_scaling(A, B, Q, R) -> tuple[np.ndarray, np.ndarray, float]:
 
 
 def _sqrtm_psd(M: np.ndarray) -> np.ndarray:
-    w, V = np.linalg.eigh(_sym(M))
-    return _sym((V * np.sqrt(np.clip(w, 0.0, None))) @ V.T)
+    w, V = np.linalg.eigh(symmetric_part(M))
+    return symmetric_part((V * np.sqrt(np.clip(w, 0.0, None))) @ V.T)
 
 
 def design_outer_lyapunov(
@@ -427,8 +429,8 @@ def design_outer_lyapunov(
     m = B.shape[2]
     if A.shape[1:] != (n, n) or B.shape[1] != n:
         raise ValueError("inconsistent vertex shapes")
-    Q = _sym(_as2d(Q, "Q"))
-    R = _sym(_as2d(R, "R"))
+    Q = symmetric_part(as2d(Q, "Q"))
+    R = symmetric_part(as2d(R, "R"))
     if Q.shape != (n, n) or R.shape != (m, m):
         raise ValueError("inconsistent shapes of Q, R")
     qmin = float(np.linalg.eigvalsh(Q)[0])
@@ -441,8 +443,8 @@ def design_outer_lyapunov(
     Qm = Q + delta * np.eye(n)
 
     e_auto, v_auto, p_ref = _outer_auto_scaling(A, B, Q, R)
-    e = e_auto if state_scaling is None else _positive_scaling(state_scaling, n, "state_scaling")
-    v = v_auto if input_scaling is None else _positive_scaling(input_scaling, m, "input_scaling")
+    e = e_auto if state_scaling is None else positive_scaling(state_scaling, n, "state_scaling")
+    v = v_auto if input_scaling is None else positive_scaling(input_scaling, m, "input_scaling")
     As = A / e[None, :, None] * e[None, None, :]
     Bs = B / e[None, :, None] * v[None, None, :]
     Qh = _sqrtm_psd(Qm * e[:, None] * e[None, :])
@@ -452,7 +454,7 @@ def design_outer_lyapunov(
     Z = cp.Variable((n, n), symmetric=True)
     Ys = [cp.Variable((m, n)) for _ in range(nv)]
     I_n = np.eye(n)
-    cons = [_psd_margin(cp.bmat([[Z, I_n], [I_n, S]]), 0.0)]
+    cons = [psd_margin(cp.bmat([[Z, I_n], [I_n, S]]), 0.0)]
     for i in range(nv):
         Hi = As[i] @ S + Bs[i] @ Ys[i]
         QS = Qh @ S
@@ -465,7 +467,7 @@ def design_outer_lyapunov(
                 [RY, np.zeros((m, n)), np.zeros((m, n)), np.eye(m)],
             ]
         )
-        cons.append(_psd_margin(L, 0.0))
+        cons.append(psd_margin(L, 0.0))
     # trace(P) = trace(E^-1 Z~ E^-1), normalised by the reference value: O(1) for the solver.
     trace_scaled = cp.sum(cp.multiply(1.0 / e**2 / p_ref, cp.diag(Z)))
 
@@ -477,8 +479,8 @@ def design_outer_lyapunov(
         t_lb = _riccati_trace_lower_bound(A, B, Qm, R)
     if method == "minimize" or not math.isfinite(t_lb):
         prob = cp.Problem(cp.Minimize(trace_scaled), cons)
-        wall, stime = _solve(prob, solver_options, "design_outer_lyapunov")
-        sol = (_sym(S.value), [np.asarray(Y.value) for Y in Ys])
+        wall, stime = solve_problem(prob, solver_options, "design_outer_lyapunov")
+        sol = (symmetric_part(S.value), [np.asarray(Y.value) for Y in Ys])
         status = str(prob.status)
         trials.append((float("nan"), status))
     else:
@@ -493,7 +495,7 @@ def design_outer_lyapunov(
             t_par.value = t / p_ref
             t0 = time.perf_counter()
             try:
-                _, s_ = _solve(prob, solver_options, "design_outer_lyapunov")
+                _, s_ = solve_problem(prob, solver_options, "design_outer_lyapunov")
             except LMIDesignError as exc:
                 wall += time.perf_counter() - t0
                 trials.append((t, str(exc.value)))
@@ -501,7 +503,7 @@ def design_outer_lyapunov(
             wall += time.perf_counter() - t0
             stime += s_
             trials.append((t, str(prob.status)))
-            return _sym(S.value), [np.asarray(Y.value) for Y in Ys]
+            return symmetric_part(S.value), [np.asarray(Y.value) for Y in Ys]
 
         excess = opt_rtol
         for _ in range(40):
@@ -530,7 +532,7 @@ def design_outer_lyapunov(
         status = cp.OPTIMAL
 
     Ss, Ys_val = sol
-    Ps = _sym(np.linalg.inv(Ss))
+    Ps = symmetric_part(np.linalg.inv(Ss))
     P = Ps / e[:, None] / e[None, :]
     So = Ss * e[:, None] * e[None, :]
     Yo = np.array([Yv * v[:, None] * e[None, :] for Yv in Ys_val])
@@ -540,16 +542,16 @@ def design_outer_lyapunov(
     )
     raise_if_certificate_failed("design_outer_lyapunov", cert)
     return OuterLyapunovDesign(
-        P=_frozen(P),
-        S=_frozen(So),
-        Y=_frozen(Yo),
-        K_vertices=_frozen(vals["K_vertices"]),
+        P=frozen_array(P),
+        S=frozen_array(So),
+        Y=frozen_array(Yo),
+        K_vertices=frozen_array(vals["K_vertices"]),
         schedule=MismatchGainSchedule.from_vertices(A, B, P, R),
         trace_P=float(np.trace(P)),
         trace_lower_bound=t_lb,
         lmi_certificate_margin=float(vals["lmi23_vertex_eigs"].max()),
         grid_certificate_margin=vals["lmi23_grid_max"],
-        spectral_radius_vertices=_frozen(vals["spectral_radius_vertices"]),
+        spectral_radius_vertices=frozen_array(vals["spectral_radius_vertices"]),
         margin=delta,
         certificate_margin=cmargin,
         method=method,
@@ -557,8 +559,8 @@ def design_outer_lyapunov(
         solver_status=status,
         solve_time=wall,
         solver_time=stime,
-        state_scaling=_frozen(e),
-        input_scaling=_frozen(v),
+        state_scaling=frozen_array(e),
+        input_scaling=frozen_array(v),
         certificate=cert,
     )
 
