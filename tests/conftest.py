@@ -3,6 +3,8 @@
 The tests never read or write the user's ``~/.cache/tiltrotor`` (or ``$TILTROTOR_CACHE``): what
 they compile and design is built once per session in a temporary directory, removed at the end.
 Set ``TILTROTOR_TEST_CACHE`` to a directory to keep that cache between sessions while developing.
+With ``pytest -n N`` (pytest-xdist, what ``make test`` runs) the workers share the controller's
+directory: a design or a library is built by one worker while the others wait for it.
 """
 
 import os
@@ -10,7 +12,12 @@ import shutil
 import tempfile
 
 _KEEP = os.environ.get("TILTROTOR_TEST_CACHE")
-_CACHE = _KEEP or tempfile.mkdtemp(prefix="tiltrotor-test-cache-")
+_WORKER = os.environ.get("PYTEST_XDIST_WORKER")
+# the xdist controller creates the directory before it starts its workers, which inherit it
+_CACHE = _KEEP or os.environ.get("TILTROTOR_TEST_SESSION_CACHE")
+if _CACHE is None:
+    _CACHE = tempfile.mkdtemp(prefix="tiltrotor-test-cache-")
+    os.environ["TILTROTOR_TEST_SESSION_CACHE"] = _CACHE
 os.environ["TILTROTOR_CACHE"] = _CACHE  # before tiltrotor is imported anywhere
 
 import numpy as np  # noqa: E402
@@ -20,7 +27,7 @@ from tiltrotor import load_plant  # noqa: E402
 
 
 def pytest_sessionfinish(session, exitstatus):
-    if not _KEEP:
+    if not _KEEP and _WORKER is None:  # the controller (or a run without workers) cleans up
         shutil.rmtree(_CACHE, ignore_errors=True)
 
 

@@ -140,9 +140,28 @@ def chain_model():
     return lmi.pid_chain_error_model(4, 4, TS_IN)
 
 
+#: A weighting of the chain model for the LMI tests (the shipped one is params/controller.toml):
+#: ``diag(1, 4, 8, 8, 4)`` with unit input weight is the continuous LQR weighting whose optimal
+#: closed loop has poles ``w * {-1, -1.19 +- 0.55j, -0.69 +- 0.32j}``: damping ratio >= 0.91,
+#: slowest real part 0.69 w; 3 rad/s on z and psi, 5 rad/s on phi and theta; rho = 9
+#: (||pi -> z||_inf <= 3), epsilon = 0.5, varpi = exp(-Ts) (every mode decays like exp(-t)).
+TEST_BANDWIDTHS = (3.0, 5.0, 5.0, 3.0)
+TEST_STATE_WEIGHTS = (1.0, 4.0, 8.0, 8.0, 4.0)
+
+
 @pytest.fixture(scope="module")
 def inner_weights_default():
-    return lmi.default_inner_weights(TS_IN)
+    H, Du, Dpi = lmi.inner_weights(TEST_BANDWIDTHS, TEST_STATE_WEIGHTS)
+    return {
+        "bandwidths": list(TEST_BANDWIDTHS),
+        "state_weights": list(TEST_STATE_WEIGHTS),
+        "H": H,
+        "Du": Du,
+        "Dpi": Dpi,
+        "rho": 9.0,
+        "epsilon": 0.5,
+        "varpi": float(np.exp(-1.0 * TS_IN)),
+    }
 
 
 @pytest.fixture(scope="module")
@@ -366,7 +385,7 @@ def test_default_inner_design_certificate(inner_design, chain_model, inner_weigh
 def test_block_decomposition_is_exact():
     # two chains: the joint SDP and the per-chain SDPs have the same optimum
     A, Bu, Bpi = lmi.pid_chain_error_model(2, 4, TS_IN)
-    H, Du, Dpi = lmi.inner_weights([3.0, 5.0])
+    H, Du, Dpi = lmi.inner_weights([3.0, 5.0], TEST_STATE_WEIGHTS)
     args = (A, Bu, Bpi, H, Du, Dpi, 9.0, 0.5, math.exp(-TS_IN))
     d_split = lmi.design_mixed_h2_hinf(*args)
     d_joint = lmi.design_mixed_h2_hinf(*args, decompose=False)
@@ -601,17 +620,15 @@ def test_schedule_and_batch_match_direct_gain(outer_design, outer_model):
     P = np.array(outer_design.P)
     rng = np.random.default_rng(5)
     iotas = rng.dirichlet(np.ones(4), size=20)
-    Ks = outer_design.schedule.gains(iotas)
     Ag = np.einsum("kv,vij->kij", iotas, A)
     Bg = np.einsum("kv,vij->kij", iotas, B)
-    Kb = lmi.mismatch_gain_batch(Ag, Bg, P, R_PAPER)
+    Kb = lmi.mismatch_gain(Ag, Bg, P, R_PAPER)  # the stack at once
     for k in range(iotas.shape[0]):
         Kd = lmi.mismatch_gain(Ag[k], Bg[k], P, R_PAPER)
         np.testing.assert_allclose(outer_design.gain(iotas[k]), Kd, rtol=1e-9, atol=1e-9)
-        np.testing.assert_allclose(Ks[k], Kd, rtol=1e-9, atol=1e-9)
         np.testing.assert_allclose(Kb[k], Kd, rtol=1e-12, atol=1e-12)
     np.testing.assert_allclose(
-        outer_design.K_vertices, lmi.mismatch_gain_batch(A, B, P, R_PAPER), rtol=1e-12
+        outer_design.K_vertices, lmi.mismatch_gain(A, B, P, R_PAPER), rtol=1e-12
     )
 
 

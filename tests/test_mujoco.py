@@ -11,7 +11,7 @@ from forces_support import physical_design, physical_params, random_configuratio
 from tiltrotor._config import ConfigError, from_table
 from tiltrotor.cli import main
 from tiltrotor.interfaces import check_plant
-from tiltrotor.model import Plant, load_parameters
+from tiltrotor.model import Q_NAMES, Plant, load_parameters
 from tiltrotor.model.mjcf import QPOS_FROM_Q
 from tiltrotor.sim.closed_loop import run_closed_loop
 from tiltrotor.sim.scenario import Scenario, load_scenario
@@ -32,7 +32,7 @@ def test_our_accelerations_equal_mujocos_on_the_exported_mjcf(tmp_path, capsys):
     model = mujoco.MjModel.from_xml_path(str(out))
     data = mujoco.MjData(model)
     names = [mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_JOINT, i) for i in range(model.njnt)]
-    q_names = Plant.coordinate_names()
+    q_names = Q_NAMES
     assert names == [q_names[i] for i in QPOS_FROM_Q]
     load = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "load")
     ours = Plant(physical_params())

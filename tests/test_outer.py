@@ -354,3 +354,18 @@ def test_generated_step_equals_the_numpy_oracle(outer_design, plant, trim, plann
         np.testing.assert_allclose(ctl.memory.integral, oracle.integral, rtol=0, atol=1e-14)
     if planner != "lqr":
         assert {"", "shifted", "feedback"} <= kinds
+
+
+def test_the_two_forms_of_eq_26_agree(outer_design):
+    """The offline numeric gain and the generated online expression are one formula."""
+    import casadi as ca
+
+    from tiltrotor.control.outer_step import mismatch_gain_expr
+
+    P, R = outer_design.P, np.diag(outer_design.config.R)
+    rng = np.random.default_rng(4)
+    for iota in rng.dirichlet(np.ones(4), size=10):
+        A = np.tensordot(iota, outer_design.lpv.A, axes=1)
+        B = np.tensordot(iota, outer_design.lpv.B, axes=1)
+        K = np.array(mismatch_gain_expr(ca.DM(A), ca.DM(B), ca.DM(P), ca.DM(R)))
+        np.testing.assert_allclose(K, mismatch_gain(A, B, P, R), rtol=1e-12, atol=1e-13)

@@ -13,6 +13,7 @@ so editing the code (even in an editable install at the same version) never reus
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import os
@@ -69,6 +70,27 @@ def _remove_stale_temporaries(path: Path) -> None:
 def temporary_directory() -> tempfile.TemporaryDirectory:
     """A uniquely named scratch directory inside the cache (same file system: atomic renames)."""
     return tempfile.TemporaryDirectory(prefix=f"{_TMP_PREFIX}{os.getpid()}-", dir=cache_dir())
+
+
+@contextlib.contextmanager
+def exclusive(path: Path):
+    """Hold an exclusive lock on ``path`` (a ``.lock`` file beside it) across processes: a
+    design or a library that several processes need at once (test workers, a campaign's local
+    workers) is built by one while the others wait, then read. Where the platform has no
+    ``fcntl`` the block runs unlocked (built twice at worst, written atomically either way)."""
+    try:
+        import fcntl
+    except ImportError:  # pragma: no cover - not on Linux or macOS
+        yield
+        return
+    lock = path.with_name(path.name + ".lock")
+    lock.parent.mkdir(parents=True, exist_ok=True)
+    with open(lock, "a+b") as fh:
+        fcntl.flock(fh.fileno(), fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(fh.fileno(), fcntl.LOCK_UN)
 
 
 def _record_path(path: Path) -> Path:

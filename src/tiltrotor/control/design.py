@@ -18,14 +18,21 @@ from pathlib import Path
 import numpy as np
 
 from .. import __version__
-from .._cache import CacheWarning, cache_dir, read_verified, source_hash, write_verified
+from .._cache import (
+    CacheWarning,
+    cache_dir,
+    exclusive,
+    read_verified,
+    source_hash,
+    write_verified,
+)
 from .._codec import CodecError, dumps, loads
 from ..model.params import PlantParameters
 from ..model.plant import Plant, Trim
 from .config import ControllerConfig, InnerConfig, OuterConfig
 from .inner import InnerDesign, design_inner
 from .invariant import RPIResult
-from .lmi import MismatchGainSchedule, MixedH2HinfDesign, OuterLyapunovDesign
+from .lmi import MixedH2HinfDesign, OuterLyapunovDesign
 from .outer import OuterDesign, design_outer
 from .outer_model import OuterLPV
 from .polytope import Box, Polytope
@@ -67,7 +74,6 @@ DESIGN_TYPES = (
     OuterDesign,
     OuterLPV,
     OuterLyapunovDesign,
-    MismatchGainSchedule,
     RPIResult,
     Polytope,
     Box,
@@ -101,7 +107,14 @@ def get_design(
     key = design_key(params, config)
     base = Path(directory) if directory is not None else cache_dir() / "designs"
     path = base / f"{key}.npz"
-    data = read_verified(path, "design") if use_cache else None
+    if not use_cache:
+        return _compute_design(params, config, key), False
+    with exclusive(path):  # one process designs, the others wait and read it
+        return _cached_design(params, config, key, path)
+
+
+def _cached_design(params, config, key, path) -> tuple[ControllerDesign, bool]:
+    data = read_verified(path, "design")
     if data is not None:
         try:
             design = loads(data, DESIGN_TYPES)
@@ -114,8 +127,7 @@ def get_design(
                 f"unusable cached design {path} ({exc}): rebuilding it", CacheWarning, stacklevel=2
             )
     design = _compute_design(params, config, key)
-    if use_cache:
-        write_verified(path, dumps(design, DESIGN_TYPES))
+    write_verified(path, dumps(design, DESIGN_TYPES))
     return design, False
 
 

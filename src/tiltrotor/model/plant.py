@@ -17,7 +17,7 @@ import numpy as np
 import scipy.optimize
 
 from ..native.build import VMFunction
-from .dynamics import NQ, NU, Q_NAMES, pack_parameters, symbolic_model
+from .dynamics import NQ, NU, pack_parameters, symbolic_model
 from .params import PlantParameters, load_parameters
 from .simulate import external_forces
 
@@ -274,14 +274,6 @@ class Plant:
         from .simulate import PlantSimulator
 
         return PlantSimulator(self, dt=dt, method=method, **kw)
-
-    def with_parameters(self, **scale: float) -> Plant:
-        """A plant whose parameters are scaled, e.g. ``with_parameters(**{"mass.load": 1.3})``."""
-        return Plant(self.params.scaled(scale))
-
-    @staticmethod
-    def coordinate_names() -> tuple[str, ...]:
-        return Q_NAMES
 
 
 def load_plant(path: str | Path | None = None, forces: str | None = None) -> Plant:

@@ -26,6 +26,7 @@ import numpy as np
 from .._cache import (
     CacheWarning,
     cache_dir,
+    exclusive,
     read_verified,
     temporary_directory,
     verified_path,
@@ -318,20 +319,24 @@ def compile_sources(name: str, files: dict[str, str], optimize: dict | None = No
     for fname in sources:
         digest.update(fname.encode() + b"\0" + keys[fname].encode())
     lib = cache_dir() / f"{name}_{digest.hexdigest()[:16]}.so"
-    if verified_path(lib, f"compiled {name}") is None:
-        with temporary_directory() as tmp:
-            paths = []
-            for fname in sources:
-                path = Path(tmp, fname[:-2] + ".o")
-                path.write_bytes(
-                    _compile_object(cc, fname, files, keys[fname], optimize.get(fname))
-                )
-                paths.append(str(path))
-            out = Path(tmp, lib.name)
-            _run([cc, *_cflags(), *paths, "-o", str(out), "-lm"], name)
-            write_verified(lib, out.read_bytes())  # atomic, with its size/hash record
+    with exclusive(lib):  # one process compiles, the others wait and load it
+        if verified_path(lib, f"compiled {name}") is None:
+            _link(cc, lib, name, sources, files, keys, optimize)
     _LOADED[lib.name] = lib
     return lib
+
+
+def _link(cc, lib: Path, name: str, sources, files, keys, optimize) -> None:
+    """Compile the objects (cached) and link them into ``lib`` (written verified)."""
+    with temporary_directory() as tmp:
+        paths = []
+        for fname in sources:
+            path = Path(tmp, fname[:-2] + ".o")
+            path.write_bytes(_compile_object(cc, fname, files, keys[fname], optimize.get(fname)))
+            paths.append(str(path))
+        out = Path(tmp, lib.name)
+        _run([cc, *_cflags(), *paths, "-o", str(out), "-lm"], name)
+        write_verified(lib, out.read_bytes())  # atomic, with its size/hash record
 
 
 def _includes(fname: str, files: dict[str, str], seen: set) -> list[str]:
@@ -364,6 +369,11 @@ def _compile_object(
 ) -> bytes:
     """The object file of one source, from the cache or compiled."""
     obj = cache_dir() / f"{fname[:-2]}_{key}.o"
+    with exclusive(obj):  # a large generated file is compiled by one process only
+        return _cached_object(cc, fname, files, obj, opt)
+
+
+def _cached_object(cc: str, fname: str, files: dict[str, str], obj: Path, opt) -> bytes:
     data = read_verified(obj, f"object {fname}")
     if data is None:
         with temporary_directory() as tmp:

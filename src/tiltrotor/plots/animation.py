@@ -114,8 +114,6 @@ class FlightAnimation:
             ax.plot(*finite_ref[[0, -1]].T, "k+", ms=8, alpha=0.6)
         allp = np.vstack([pos, load, finite_ref])
         lo, hi = allp.min(axis=0), allp.max(axis=0)
-        centre, half = (lo + hi) / 2, max((hi - lo).max() / 2, 1.0) + 0.3
-        self._box = (centre, half)
         (self.trail,) = ax.plot([], [], [], "C0", lw=1.2, label="vehicle")
         (self.load_trail,) = ax.plot([], [], [], "C1", lw=0.8, label="load")
         (self.arm,) = ax.plot([], [], [], "k", lw=2.5)

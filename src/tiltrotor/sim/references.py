@@ -130,10 +130,6 @@ class ReferenceBase:
     def __call__(self, t: float) -> np.ndarray:
         return self.sample(np.array([float(t)]))[0]
 
-    def planar(self, t: float) -> np.ndarray:
-        """[x, dx, d2x], [y, dy, d2y] at t, shape (2, 3)."""
-        return self(t)[0:2, 0:3]
-
 
 class SquareReference(ReferenceBase):
     """The paper's square: corners (0,0), (s,0), (s,s), (0,s), rest to rest on each leg with a C4

@@ -11,11 +11,11 @@ Modules
 :mod:`.norms`
     :func:`h2_norm_discrete`, :func:`hinf_norm_discrete`.
 :mod:`.inner_design` (Sec. 5.2, eqs. 38-42)
-    :func:`pid_chain_error_model`, :func:`default_inner_weights`, :func:`inner_weights`,
+    :func:`pid_chain_error_model`, :func:`inner_weights`,
     :func:`design_mixed_h2_hinf`, :func:`certify_mixed_h2_hinf`.
 :mod:`.outer_design` (Sec. 4.2-4.4, eqs. 21-26)
     :func:`design_outer_lyapunov`, :func:`certify_outer_lyapunov`, :func:`mismatch_gain`,
-    :func:`mismatch_gain_batch`, :class:`MismatchGainSchedule`, :func:`simplex_grid`.
+    :func:`simplex_grid`.
 :mod:`._common`
     Clarabel settings, status checks, certificates, diagonal scalings.
 """
@@ -24,19 +24,16 @@ from ._common import CLARABEL_DEFAULTS, LMIDesignError, raise_if_certificate_fai
 from .inner_design import (
     MixedH2HinfDesign,
     certify_mixed_h2_hinf,
-    default_inner_weights,
     design_mixed_h2_hinf,
     inner_weights,
     pid_chain_error_model,
 )
 from .norms import h2_norm_discrete, hinf_norm_discrete, sv_crossings_discrete
 from .outer_design import (
-    MismatchGainSchedule,
     OuterLyapunovDesign,
     certify_outer_lyapunov,
     design_outer_lyapunov,
     mismatch_gain,
-    mismatch_gain_batch,
     simplex_grid,
 )
 
@@ -44,16 +41,13 @@ __all__ = [
     "LMIDesignError",
     "MixedH2HinfDesign",
     "OuterLyapunovDesign",
-    "MismatchGainSchedule",
     "pid_chain_error_model",
     "inner_weights",
-    "default_inner_weights",
     "design_mixed_h2_hinf",
     "certify_mixed_h2_hinf",
     "design_outer_lyapunov",
     "certify_outer_lyapunov",
     "mismatch_gain",
-    "mismatch_gain_batch",
     "simplex_grid",
     "raise_if_certificate_failed",
     "CLARABEL_DEFAULTS",

@@ -78,16 +78,9 @@ def pid_chain_error_model(
     return E[:n, :n].copy(), E[:n, n : n + m].copy(), E[:n, n + m :].copy()
 
 
-#: Per-output state weights of :func:`inner_weights` (on the chain normalised by the bandwidth).
-#: ``diag(1, 4, 8, 8, 4)`` with unit input weight is the continuous LQR weighting whose optimal
-#: closed loop has poles ``w * {-1, -1.19 +- 0.55j, -0.69 +- 0.32j}``: damping ratio >= 0.91,
-#: slowest real part 0.69 w, all poles distinct (non-defective).
-INNER_STATE_WEIGHTS = (1.0, 4.0, 8.0, 8.0, 4.0)
-
-
 def inner_weights(
     bandwidths: Sequence[float],
-    state_weights: Sequence[float] = INNER_STATE_WEIGHTS,
+    state_weights: Sequence[float],
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Performance weights ``(H, Du, Dpi)`` for the chain model of :func:`pid_chain_error_model`.
 
@@ -127,75 +120,6 @@ def inner_weights(
     Du = np.vstack([np.zeros((n, no)), np.eye(no)])
     Dpi = np.zeros((n + no, no))
     return H, Du, Dpi
-
-
-#: Default bandwidths (rad/s) of the inner loops z, phi, theta, psi.
-INNER_BANDWIDTHS = (3.0, 5.0, 5.0, 3.0)
-
-
-def default_inner_weights(Ts: float = 0.012) -> dict:
-    """Default data of the mixed H2/Hinf inner-loop design for the 20-state chain model.
-
-    Returns a dict with the compact parameters (for a configuration file) and the matrices::
-
-        {"bandwidths": [3, 5, 5, 3], "state_weights": [1, 4, 8, 8, 4],
-         "H": (24, 20), "Du": (24, 4), "Dpi": (24, 4),
-         "rho": 9.0, "epsilon": 0.5, "varpi": exp(-1.0 * Ts)}
-
-    ``H, Du, Dpi`` are rebuilt from the compact parameters by
-    ``inner_weights(bandwidths, state_weights)``.
-
-    Why these values
-    ----------------
-    bandwidths, state_weights -> H, Du
-        See :func:`inner_weights`. 3 rad/s on z and psi, 5 rad/s on phi and theta (the attitude
-        loops serve the 120 ms outer loop and should be faster than the load pendulum,
-        sqrt(g/l) = 3.1 rad/s). With the weights (1, 4, 8, 8, 4) the pure H2 (LQR) optimum has
-        damping >= 0.9 and continuous-equivalent poles between 0.69 w and 1.31 w. All this is far
-        below the sampling rate (Nyquist 262 rad/s at 12 ms).
-    Dpi = 0
-        The performance output measures error and control effort, not the disturbance itself
-        (a nonzero Dpi only adds a constant floor to the H-infinity norm).
-    rho = 9.0, i.e. ||pi -> z||_inf <= 3
-        With integral action the DC gain from pi to v is exactly -1 for every stabilising gain,
-        so ||pi -> z||_inf >= 1 and rho <= 1 is infeasible. Because (39)-(42) share X (and (40)
-        shares P with the H2 bound) the H-infinity constraint moves the design even when the
-        H2-optimal gain already meets it: rho = 4 drives the damping down to ~0.65 and the
-        fastest poles up to ~20 rad/s (high gains); rho = 9 keeps a damping >= 0.72 and poles
-        within 2.6 ... 13.5 rad/s while still guaranteeing a bound of 3 (achieved: ~1.7).
-    epsilon = 0.5
-        (41) keeps every discrete pole right of Re(z) = 0.5: no pole near the negative real
-        axis (ringing at the sampling rate), real poles slower than ln(2)/Ts = 58 rad/s. It is
-        inactive for these weights (closed-loop Re z >= 0.85) and only excludes aggressive gains.
-    varpi = exp(-1.0 * Ts) (= 0.988 at 12 ms)
-        (42) puts the poles in the disc |z| < varpi: every mode decays at least like exp(-t)
-        (time constant <= 1 s). This constraint is active through the shared X: it pulls the
-        slowest poles from ~2.1 to ~2.6 rad/s on z/psi.
-
-    Achieved at Ts = 0.012 (for the lead's record): see the test suite, which prints the
-    certificate; roughly h2 = 1.067 <= sqrt(tr N) = 1.158, hinf = 1.706 <= 3, spectral radius
-    0.970 < 0.988, min Re(z) = 0.85 > 0.5.
-
-    Parameters
-    ----------
-    Ts : float
-        Inner-loop sampling time in s.
-
-    Returns
-    -------
-    dict
-    """
-    H, Du, Dpi = inner_weights(INNER_BANDWIDTHS, INNER_STATE_WEIGHTS)
-    return {
-        "bandwidths": list(INNER_BANDWIDTHS),
-        "state_weights": list(INNER_STATE_WEIGHTS),
-        "H": H,
-        "Du": Du,
-        "Dpi": Dpi,
-        "rho": 9.0,
-        "epsilon": 0.5,
-        "varpi": float(math.exp(-1.0 * Ts)),
-    }
 
 
 @dataclass(frozen=True)

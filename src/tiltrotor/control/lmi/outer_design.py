@@ -28,92 +28,26 @@ from ._common import (
 
 
 def mismatch_gain(A: np.ndarray, B: np.ndarray, P: np.ndarray, R: np.ndarray) -> np.ndarray:
-    """Adaptive mismatch gain (26): ``K = -(R + B' P B)^-1 B' P A``.
+    """Adaptive mismatch gain (26): ``K = -(R + B' P B)^-1 B' P A``, for one model or a stack.
+
+    The online step computes the same formula on CasADi expressions
+    (:func:`tiltrotor.control.outer_step.mismatch_gain_expr`); a test pins the two together.
 
     Parameters
     ----------
-    A : (n, n) array
-    B : (n, m) array
+    A : (..., n, n) array
+    B : (..., n, m) array
     P : (n, n) array
     R : (m, m) array
 
     Returns
     -------
-    K : (m, n) array, the control is ``v = K e``.
-    """
-    PB = P @ B
-    return -np.linalg.solve(R + B.T @ PB, PB.T @ A)
-
-
-def mismatch_gain_batch(A: np.ndarray, B: np.ndarray, P: np.ndarray, R: np.ndarray) -> np.ndarray:
-    """Vectorised (26) for a stack of models.
-
-    Parameters
-    ----------
-    A : (k, n, n) array
-    B : (k, n, m) array
-    P : (n, n) array
-    R : (m, m) array
-
-    Returns
-    -------
-    K : (k, m, n) array
+    K : (..., m, n) array, the control is ``v = K e``.
     """
     A = np.asarray(A, dtype=float)
     B = np.asarray(B, dtype=float)
-    PB = np.einsum("ij,kjm->kim", P, B)
-    BtPB = np.einsum("kim,kil->kml", B, PB)
-    BtPA = np.einsum("kim,kin->kmn", PB, A)
-    return -np.linalg.solve(R[None] + BtPB, BtPA)
-
-
-@dataclass(frozen=True)
-class MismatchGainSchedule:
-    """Cheap online evaluation of (26) at ``A(iota) = sum iota_i A_i``, ``B(iota) = sum iota_i B_i``.
-
-    ``B(iota)' P B(iota)`` and ``B(iota)' P A(iota)`` are quadratic forms in the vertex weights, so
-    the vertex products ``B_i' P B_j`` and ``B_i' P A_j`` are precomputed once; an online gain then
-    costs two small contractions and one ``m x m`` solve (m = 2 for the outer loop).
-
-    Attributes
-    ----------
-    BPB : (nv, nv, m, m) array
-    BPA : (nv, nv, m, n) array
-    R : (m, m) array
-    """
-
-    BPB: np.ndarray
-    BPA: np.ndarray
-    R: np.ndarray
-
-    @classmethod
-    def from_vertices(cls, A_list, B_list, P, R) -> MismatchGainSchedule:
-        """Precompute from vertex models ``A_list`` (nv of (n, n)), ``B_list`` (nv of (n, m))."""
-        A = np.asarray(A_list, dtype=float)
-        B = np.asarray(B_list, dtype=float)
-        P = np.asarray(P, dtype=float)
-        PB = np.einsum("ij,vjm->vim", P, B)
-        BPB = np.einsum("vim,wil->vwml", B, PB)
-        BPA = np.einsum("vim,win->vwmn", PB, A)
-        return cls(
-            BPB=frozen_array(BPB), BPA=frozen_array(BPA), R=frozen_array(np.asarray(R, dtype=float))
-        )
-
-    def gain(self, iota: np.ndarray) -> np.ndarray:
-        """K(iota), (m, n), for vertex weights iota (nv,) (nonnegative, summing to one)."""
-        w = np.asarray(iota, dtype=float)
-        W = np.outer(w, w)
-        M = self.R + np.einsum("vw,vwml->ml", W, self.BPB)
-        F = np.einsum("vw,vwmn->mn", W, self.BPA)
-        return -np.linalg.solve(M, F)
-
-    def gains(self, iotas: np.ndarray) -> np.ndarray:
-        """Vectorised :meth:`gain`: iotas (k, nv) -> (k, m, n)."""
-        w = np.asarray(iotas, dtype=float)
-        W = np.einsum("kv,kw->kvw", w, w)
-        M = self.R[None] + np.einsum("kvw,vwml->kml", W, self.BPB)
-        F = np.einsum("kvw,vwmn->kmn", W, self.BPA)
-        return -np.linalg.solve(M, F)
+    PB = P @ B
+    return -np.linalg.solve(R + np.swapaxes(B, -1, -2) @ PB, np.swapaxes(PB, -1, -2) @ A)
 
 
 def simplex_grid(n_vertices: int, divisions: int) -> np.ndarray:
@@ -145,8 +79,9 @@ class OuterLyapunovDesign(Certified):
         Vertex variables of (24), ``Y_i = K_i S``.
     K_vertices : (nv, m, n) array
         Gains (26) at the vertices.
-    schedule : MismatchGainSchedule
-        Online evaluation of (26) at interior points.
+    A_vertices, B_vertices : (nv, n, n), (nv, n, m) arrays
+        The vertex models, for (26) at interior points (:meth:`gain`).
+    R : (m, m) array
     trace_P : float
         ``trace(P)``, the objective of (25).
     trace_lower_bound : float
@@ -177,7 +112,9 @@ class OuterLyapunovDesign(Certified):
     S: np.ndarray
     Y: np.ndarray
     K_vertices: np.ndarray
-    schedule: MismatchGainSchedule
+    A_vertices: np.ndarray
+    B_vertices: np.ndarray
+    R: np.ndarray
     trace_P: float
     trace_lower_bound: float
     lmi_certificate_margin: float
@@ -196,7 +133,10 @@ class OuterLyapunovDesign(Certified):
 
     def gain(self, iota: np.ndarray) -> np.ndarray:
         """K(iota) of (26) at the convex combination with vertex weights ``iota``."""
-        return self.schedule.gain(iota)
+        w = np.asarray(iota, dtype=float)
+        A = np.tensordot(w, self.A_vertices, axes=1)
+        B = np.tensordot(w, self.B_vertices, axes=1)
+        return mismatch_gain(A, B, self.P, self.R)
 
 
 def _decrease_matrix(A, B, P, Q, R, K):
@@ -259,7 +199,7 @@ def certify_outer_lyapunov(
     pmin = float(np.linalg.eigvalsh(P)[0])
     cert["P_positive"] = (-pmin, -cm, bool(pmin > cm))
 
-    Kv = mismatch_gain_batch(A, B, P, R)
+    Kv = mismatch_gain(A, B, P, R)
     lam_v = np.array(
         [
             np.linalg.eigvalsh(_decrease_matrix(A[i], B[i], P, Q, R, Kv[i]))[-1]
@@ -275,7 +215,7 @@ def certify_outer_lyapunov(
     iotas = simplex_grid(A.shape[0], grid_divisions)
     Ag = np.einsum("kv,vij->kij", iotas, A)
     Bg = np.einsum("kv,vij->kij", iotas, B)
-    Kg = mismatch_gain_batch(Ag, Bg, P, R)
+    Kg = mismatch_gain(Ag, Bg, P, R)
     lam_g = max(
         np.linalg.eigvalsh(_decrease_matrix(Ag[k], Bg[k], P, Q, R, Kg[k]))[-1]
         for k in range(iotas.shape[0])
@@ -345,7 +285,7 @@ def design_outer_lyapunov(
 
     with ``P = S^-1``. (24) is (23) with ``K_i = Y_i S^-1`` after two Schur complements and the
     congruence ``diag(P^-1, I, I, I)``. The online gain is (26), see :func:`mismatch_gain` and
-    :class:`MismatchGainSchedule`.
+    :meth:`OuterLyapunovDesign.gain`.
 
     Objective: the paper's ``min trace(P) = trace(S^-1)`` is not linear in S (it is convex, but
     not an SDP objective). It is replaced by the standard epigraph surrogate ``min trace(Z)`` with
@@ -546,7 +486,9 @@ def design_outer_lyapunov(
         S=frozen_array(So),
         Y=frozen_array(Yo),
         K_vertices=frozen_array(vals["K_vertices"]),
-        schedule=MismatchGainSchedule.from_vertices(A, B, P, R),
+        A_vertices=frozen_array(np.asarray(A, dtype=float)),
+        B_vertices=frozen_array(np.asarray(B, dtype=float)),
+        R=frozen_array(np.asarray(R, dtype=float)),
         trace_P=float(np.trace(P)),
         trace_lower_bound=t_lb,
         lmi_certificate_margin=float(vals["lmi23_vertex_eigs"].max()),
