@@ -24,8 +24,10 @@ run: $(STAMP)
 	$(VENV)/bin/tiltrotor report results/results.nc
 	$(VENV)/bin/tiltrotor animate results/results.nc --out results/flight.mp4
 
+# the tests in parallel, one worker per core (at most 4: each holds about 1 GB); the workers
+# share one cache, so a design or a library is built once
 test: $(STAMP_TEST)
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q -n auto --maxprocesses 4 --dist worksteal
 
 lint: $(STAMP_TEST)
 	$(VENV)/bin/ruff check src tests benchmarks

@@ -87,9 +87,9 @@ def test_the_cascade_library_is_checked_when_it_loads(design, monkeypatch):
     """The real library: NativeCascade's load runs the check (a mismatch would raise)."""
     from tiltrotor.native import cascade
 
+    nat = cascade.NativeCascade(design.params, design)
     calls = []
     real = abi.check_layout
     monkeypatch.setattr(abi, "check_layout", lambda *a, **k: calls.append(a[1]) or real(*a, **k))
-    cascade._BUILT.clear()
-    nat = cascade.NativeCascade(design.params, design)
+    cascade.native_library(nat.sources)  # loaded again (from the cache): checked again
     assert calls and calls[0]["TR_NXNOM"] == nat.dims["TR_NXNOM"]

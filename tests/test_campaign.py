@@ -414,13 +414,19 @@ def test_gain_only_uses_the_mpc_gain(design):
     nominal = NominalOuterController(params, design.outer)
     rng = np.random.default_rng(0)
     for _ in range(5):
-        iota = rng.dirichlet(np.ones(4))
-        x0 = rng.normal(scale=0.1, size=10)
-        _, K_ref, _, _ = tube.mpc.solve_at(iota, x0)
-        sol, K, _, _ = gain.mpc.solve_at(iota, x0)
+        # one outer step of each at the same measured state and reference acceleration
+        x = design.trim.x.copy()
+        x[0:2] += rng.normal(scale=0.1, size=2)
+        x[10:12] += rng.normal(scale=0.1, size=2)
+        ref = np.zeros((2, 3))
+        ref[:, 2] = rng.uniform(-1, 1, 2) * design.config.outer.accel_max
+        out_ref = tube.step(x, ref, design.trim.u)
+        out = gain.step(x, ref, design.trim.u)
+        K_ref, K = out_ref.K, out.K
         np.testing.assert_allclose(K, K_ref, rtol=1e-9, atol=1e-9 * np.abs(K_ref).max())
-        assert not sol.g.any()
-        nsol, _, _, _ = nominal.mpc.solve_at(iota, x0)
+        assert not out.solution.g.any()
+        iota, _ = design.outer.lpv.weights(ref[:, 2])  # yaw 0: heading = inertial
+        nsol, _, _, _ = nominal.mpc.solve_at(iota, np.zeros(10))
         # no tightening: the nominal MPC's bounds are E and V themselves
         np.testing.assert_array_equal(nsol.problem.tightened_E[1], design.config.outer.E)
         assert nominal.mpc.F.shape[0] == 0

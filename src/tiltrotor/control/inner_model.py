@@ -299,7 +299,8 @@ def _compiled(params: PlantParameters, decoupling: str, which: str):
         "xdot": model.xbar_dot,
         "controller": model.controller_function,
     }[which]
-    return compile_native(fun())
+    # the Lie derivatives and the model's drift serve analysis and tests, not flight: -O1
+    return compile_native(fun(), optimize="-O1" if which in ("lie", "xdot") else None)
 
 
 def compiled_inner(params: PlantParameters, decoupling: str, which: str = "step"):

@@ -324,23 +324,22 @@ def layout_source(structs=STRUCTS) -> str:
     ]
     lines += [f"    case {i}: return (long)sizeof({s.name});" for i, s in enumerate(structs)]
     lines += ["    default: return -1;", "    }", "}", ""]
-    lines += ["long tr_abi_offsetof(int which, int field) {", "    switch (which) {"]
-    for i, s in enumerate(structs):
-        lines.append(f"    case {i}:")
-        lines.append("        switch (field) {")
-        for j, f in enumerate(s.fields):
-            lines.append(f"        case {j}: return (long)offsetof({s.name}, {f.name});")
-        lines += ["        default: return -1;", "        }"]
-    lines += ["    default: return -1;", "    }", "}", ""]
-    lines += ["long tr_abi_fieldsize(int which, int field) {", "    switch (which) {"]
-    for i, s in enumerate(structs):
-        lines.append(f"    case {i}:")
-        lines.append("        switch (field) {")
-        for j, f in enumerate(s.fields):
-            lines.append(f"        case {j}: return (long)sizeof((({s.name} *)0)->{f.name});")
-        lines += ["        default: return -1;", "        }"]
-    lines += ["    default: return -1;", "    }", "}"]
+    lines += _per_field("tr_abi_offsetof", structs, "offsetof({s}, {f})")
+    lines += [""] + _per_field("tr_abi_fieldsize", structs, "sizeof((({s} *)0)->{f})")
     return "\n".join(lines) + "\n"
+
+
+def _per_field(name: str, structs, expression: str) -> list[str]:
+    """A C function ``long name(int which, int field)`` returning ``expression`` (with ``{s}``
+    the struct and ``{f}`` the field) for every declared field, -1 for any other."""
+    lines = [f"long {name}(int which, int field) {{", "    switch (which) {"]
+    for i, s in enumerate(structs):
+        lines += [f"    case {i}:", "        switch (field) {"]
+        for j, f in enumerate(s.fields):
+            value = expression.format(s=s.name, f=f.name)
+            lines.append(f"        case {j}: return (long){value};")
+        lines += ["        default: return -1;", "        }"]
+    return lines + ["    default: return -1;", "    }", "}"]
 
 
 def abi_files(structs=STRUCTS) -> dict[str, str]:

@@ -180,18 +180,21 @@ class NativeFunction:
         return outs[0] if len(outs) == 1 else tuple(outs)
 
 
-def compile_native(fun: ca.Function):
+def compile_native(fun: ca.Function, optimize: str | None = None):
     """Compile ``fun`` and return a fast callable (``NativeFunction``, or a numpy-returning
-    wrapper of the CasADi function when no compiler exists). Outputs are densified."""
+    wrapper of the CasADi function when no compiler exists). Outputs are densified.
+    ``optimize`` replaces ``-O3`` (``"-O1"`` for large analysis-only functions: compiled in a
+    fraction of the time)."""
     dense = _densified(fun)
-    lib = _compile_library(dense)
+    lib = _compile_library(dense, optimize=optimize)
     if lib is None:
         return VMFunction(dense)
     try:
         return NativeFunction(dense, lib)
     except LibraryLoadError as exc:  # in the cache with a valid record, yet not the library
         _discard(lib, exc)
-        return NativeFunction(dense, _compile_library(dense, allow_fallback=False))
+        lib = _compile_library(dense, allow_fallback=False, optimize=optimize)
+        return NativeFunction(dense, lib)
 
 
 def _densified(fun: ca.Function) -> ca.Function:
@@ -223,7 +226,9 @@ class VMFunction:
         return outs[0] if len(outs) == 1 else tuple(outs)
 
 
-def _compile_library(fun: ca.Function, allow_fallback: bool = True) -> Path | None:
+def _compile_library(
+    fun: ca.Function, allow_fallback: bool = True, optimize: str | None = None
+) -> Path | None:
     global _WARNED
     cc = _compiler()
     if cc is None:
@@ -241,7 +246,9 @@ def _compile_library(fun: ca.Function, allow_fallback: bool = True) -> Path | No
         cg.add(fun)
         cg.generate(tmp + os.sep)
         source = Path(tmp, f"{name}.c").read_text()
-    return compile_sources(name, {f"{name}.c": source})
+    return compile_sources(
+        name, {f"{name}.c": source}, {f"{name}.c": optimize} if optimize else None
+    )
 
 
 class LibraryLoadError(CompileError):

@@ -86,54 +86,15 @@ def run_closed_loop(
     config: ControllerConfig | None = None,
     params: PlantParameters | None = None,
     *,
-    reference: Reference | None = None,
-    disturbance: Disturbance | None = None,
-    controller: Controller | None = None,
     progress: bool = False,
-    design: ControllerDesign | None = None,
-    timeout: float | None = None,
-    loop: str = "auto",
-    plant: PlantProtocol | None = None,
+    **options,
 ) -> Results:
     """Fly the scenario; returns a :class:`~tiltrotor.sim.results.Results` with everything logged.
 
-    Parameters
-    ----------
-    scenario, config, params
-        Defaults: the paper scenario, the shipped controller configuration, the paper's vehicle.
-    reference : Reference, optional
-        Overrides the scenario's ``[trajectory]`` (checked by
-        :func:`tiltrotor.interfaces.check_reference` first).
-    disturbance : Disturbance, optional
-        Replaces the scenario's ``[[disturbance]]`` list (checked by
-        :func:`tiltrotor.interfaces.check_disturbance` first); an optional ``load_force``
-        acts on the load.
-    controller : Controller, optional
-        Replaces the paper's cascade (:class:`tiltrotor.control.cascade.CascadeController` on
-        the nominal parameters). It sees the plant state (state feedback); its ``info`` is
-        logged: ``info["outer"]`` on the outer-step time base (``outer_<key>`` arrays).
-    progress : bool
-        Show a progress bar.
-    design : ControllerDesign, optional
-        A design computed before (default: from the cache).
-    timeout : float, optional
-        Wall-clock budget of the loop [s]; the run stops with status ``"timeout"`` beyond it
-        (checked every step by the Python loop, between chunks of
-        :data:`~tiltrotor.sim.compiled_loop.CHUNK_SECONDS` of flight by the compiled one).
-    loop : {"auto", "compiled", "python"}
-        ``"auto"`` flies the compiled loop (:mod:`tiltrotor.sim.compiled_loop`) when every component
-        has a compiled form (the built-in cascade and disturbances) and the Python loop
-        otherwise; ``"python"`` forces the Python loop (the reference implementation);
-        ``"compiled"`` requires the compiled one. ``results.meta["loop_reason"]`` says why.
-    plant : Plant, optional
-        The vehicle to fly (:class:`tiltrotor.interfaces.Plant`, checked by
-        :func:`tiltrotor.interfaces.check_plant` first) instead of our model or the scenario's
-        ``[simulation] engine``. It flies the Python loop, starting at rest at its own
-        ``trim()`` attitude (the scenario's engine starts at the design's trim, as our model
-        does); with ``loop="auto"`` the built-in cascade runs there compiled
-        (:class:`~tiltrotor.native.cascade.NativeCascade`), with ``loop="python"`` in Python.
-        A plant with ``params`` (:class:`~tiltrotor.model.params.PlantParameters`) is recorded
-        as the flown vehicle (thrust and torque limits of the metrics included).
+    :func:`prepare` (with ``scenario``, ``config``, ``params`` and the keyword ``options``:
+    ``reference``, ``disturbance``, ``controller``, ``design``, ``timeout``, ``loop``, ``plant``;
+    see there), then the loop it chose (:func:`fly_python` or
+    :func:`~tiltrotor.sim.compiled_loop.fly_compiled`), with a progress bar if ``progress``.
 
     Raises
     ------
@@ -143,20 +104,10 @@ def run_closed_loop(
         Ctrl-C (``exc.results`` holds the run until then).
     RunTimeout
         The wall-clock budget ran out (``exc.results`` holds the run until then).
+    ConfigError
+        Bad input (one line naming the field).
     """
-    setup = prepare(
-        scenario,
-        config,
-        params,
-        reference=reference,
-        disturbance=disturbance,
-        controller=controller,
-        progress=progress,
-        design=design,
-        timeout=timeout,
-        loop=loop,
-        plant=plant,
-    )
+    setup = prepare(scenario, config, params, **options)
     bar = None
     if progress:
         from tqdm import tqdm
@@ -214,7 +165,6 @@ def prepare(
     reference: Reference | None = None,
     disturbance: Disturbance | None = None,
     controller: Controller | None = None,
-    progress: bool = False,
     design: ControllerDesign | None = None,
     timeout: float | None = None,
     loop: str = "auto",
@@ -222,7 +172,44 @@ def prepare(
 ) -> RunSetup:
     """Validate the inputs of :func:`run_closed_loop` and prepare its run: the design, the
     controller, the flown vehicle, the initial state, the logs, the random streams and the
-    loop that flies it. Raises :class:`~tiltrotor._config.ConfigError` for bad input."""
+    loop that flies it. Raises :class:`~tiltrotor._config.ConfigError` for bad input.
+
+    Parameters
+    ----------
+    scenario, config, params
+        Defaults: the paper scenario, the shipped controller configuration, the paper's vehicle.
+    reference : Reference, optional
+        Overrides the scenario's ``[trajectory]`` (checked by
+        :func:`tiltrotor.interfaces.check_reference` first).
+    disturbance : Disturbance, optional
+        Replaces the scenario's ``[[disturbance]]`` list (checked by
+        :func:`tiltrotor.interfaces.check_disturbance` first); an optional ``load_force``
+        acts on the load.
+    controller : Controller, optional
+        Replaces the paper's cascade (:class:`tiltrotor.control.cascade.CascadeController` on
+        the nominal parameters). It sees the plant state (state feedback); its ``info`` is
+        logged: ``info["outer"]`` on the outer-step time base (``outer_<key>`` arrays).
+    design : ControllerDesign, optional
+        A design computed before (default: from the cache).
+    timeout : float, optional
+        Wall-clock budget of the loop [s]; the run stops with status ``"timeout"`` beyond it
+        (checked every step by the Python loop, between chunks of
+        :data:`~tiltrotor.sim.compiled_loop.CHUNK_SECONDS` of flight by the compiled one).
+    loop : {"auto", "compiled", "python"}
+        ``"auto"`` flies the compiled loop (:mod:`tiltrotor.sim.compiled_loop`) when every component
+        has a compiled form (the built-in cascade and disturbances) and the Python loop
+        otherwise; ``"python"`` forces the Python loop (the reference implementation);
+        ``"compiled"`` requires the compiled one. ``results.meta["loop_reason"]`` says why.
+    plant : Plant, optional
+        The vehicle to fly (:class:`tiltrotor.interfaces.Plant`, checked by
+        :func:`tiltrotor.interfaces.check_plant` first) instead of our model or the scenario's
+        ``[simulation] engine``. It flies the Python loop, starting at rest at its own
+        ``trim()`` attitude (the scenario's engine starts at the design's trim, as our model
+        does); with ``loop="auto"`` the built-in cascade runs there compiled
+        (:class:`~tiltrotor.native.cascade.NativeCascade`), with ``loop="python"`` in Python.
+        A plant with ``params`` (:class:`~tiltrotor.model.params.PlantParameters`) is recorded
+        as the flown vehicle (thrust and torque limits of the metrics included).
+    """
     scenario = scenario or load_scenario()
     config = config or load_controller_config()
     params = params or load_parameters()
