@@ -17,7 +17,7 @@ from tiltrotor.control.config import load_controller_config
 from tiltrotor.control.design import get_design
 from tiltrotor.control.inner import InnerController, design_inner
 from tiltrotor.control.inner_model import compiled_inner, extended_state
-from tiltrotor.native.cascade import NativeCascade
+from tiltrotor.native.library import NativeCascade
 from tiltrotor.sim.hover import hover_run
 
 

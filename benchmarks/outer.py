@@ -21,7 +21,7 @@ from tiltrotor import load_plant
 from tiltrotor.control.config import load_controller_config
 from tiltrotor.control.design import get_design
 from tiltrotor.control.outer import OuterController
-from tiltrotor.native.cascade import NativeCascade
+from tiltrotor.native.library import NativeCascade
 
 N_SAMPLES = 1000
 REPEATS = 5

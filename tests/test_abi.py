@@ -85,7 +85,7 @@ def test_a_struct_the_declaration_lacks_is_refused():
 
 def test_the_cascade_library_is_checked_when_it_loads(design, monkeypatch):
     """The real library: NativeCascade's load runs the check (a mismatch would raise)."""
-    from tiltrotor.native import cascade
+    from tiltrotor.native import library as cascade
 
     nat = cascade.NativeCascade(design.params, design)
     calls = []

@@ -21,7 +21,7 @@ from tiltrotor.control.baselines import builtin_controllers, configure, resolve_
 from tiltrotor.control.cascade import CascadeController
 from tiltrotor.control.config import load_controller_config
 from tiltrotor.model import load_parameters
-from tiltrotor.native.cascade import NativeCascade, solve_qp
+from tiltrotor.native.library import NativeCascade, solve_qp
 from tiltrotor.sim.closed_loop import IncompleteRun, RunInterrupted, RunTimeout, run_closed_loop
 from tiltrotor.sim.scenario import Scenario, load_scenario
 

@@ -154,8 +154,8 @@ def test_the_c_export_carries_the_physical_design(tmp_path):
     """export-c writes the library the compiled loop flew above (its commands equal the Python
     controller's there, and test_export.py builds and checks that code with ``make check``),
     with the physical design's trim and the Python controller's replayed commands."""
-    from tiltrotor.native.cascade import NativeCascade
     from tiltrotor.native.export import export_c
+    from tiltrotor.native.library import NativeCascade
 
     sc = load_scenario().shortened(0.5)
     p, d, config = physical_params(), physical_design(), load_controller_config()

@@ -17,7 +17,7 @@ from tiltrotor.interfaces import ConformanceError, Plant, check_plant
 from tiltrotor.model import load_parameters
 from tiltrotor.model.plant import ModelPlant
 from tiltrotor.model.plant import Plant as Model
-from tiltrotor.native.cascade import NativeCascade
+from tiltrotor.native.library import NativeCascade
 from tiltrotor.sim.closed_loop import run_closed_loop
 from tiltrotor.sim.harness import OuterLog, Results, SafetyMonitor, Sensor, initial_state
 from tiltrotor.sim.scenario import load_scenario

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .polytope import (
-    _LP_CALLS,
+    LP_CALLS,
     LP_INFEASIBLE,
     LP_OPTIMAL,
     Box,
@@ -298,7 +298,7 @@ def max_rpi(
         iteration does not converge within ``max_iter``.
     """
     t0 = time.perf_counter()
-    lp0 = _LP_CALLS[0]
+    lp0 = LP_CALLS[0]
     maps = np.asarray(A_list, dtype=float)
     if maps.ndim == 2:
         maps = maps[None]
@@ -374,5 +374,5 @@ def max_rpi(
         outer=outer,
         spread_box=B,
         bounding_box=bbox,
-        n_lp=_LP_CALLS[0] - lp0,
+        n_lp=LP_CALLS[0] - lp0,
     )

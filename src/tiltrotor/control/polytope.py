@@ -25,7 +25,7 @@ class SetComputationError(RuntimeError):
 
 
 _LP_OPTIONS = {"primal_feasibility_tolerance": 1e-10, "dual_feasibility_tolerance": 1e-10}
-_LP_CALLS = [0]
+LP_CALLS = [0]
 
 LP_OPTIMAL, LP_INFEASIBLE, LP_UNBOUNDED = 0, 2, 3
 
@@ -42,7 +42,7 @@ def lp_max(c: np.ndarray, A: np.ndarray, b: np.ndarray) -> tuple[int, float, np.
     x : (n,) ndarray or None
         Maximiser when optimal.
     """
-    _LP_CALLS[0] += 1
+    LP_CALLS[0] += 1
     res = None
     # Tight tolerances first. The RPI iteration produces nearly parallel rows (F A^k turns towards
     # the slowest left eigenvector; cosines 1 - 3e-12) and leaves lineality directions, on which

@@ -1,6 +1,6 @@
 """``tiltrotor export-c``: the designed cascade as a self-contained C99 library.
 
-The directory holds the same C the Python runtime compiles (:mod:`tiltrotor.native.cascade`):
+The directory holds the same C the Python runtime compiles (:mod:`tiltrotor.native.library`):
 the hand-written glue and QP solver, the generated outer and inner functions with the design's
 offline data as ``static const`` arrays, and ``tr_config.h``. Next to it: a ``Makefile``, the
 replay ``harness.c`` and ``check/flight.txt``, a recorded flight (states and references in) with
@@ -22,7 +22,7 @@ from ..control.cascade import CascadeController
 from ..control.config import ControllerConfig
 from ..control.design import ControllerDesign
 from ..model.params import PlantParameters
-from .cascade import NativeCascade
+from .library import NativeCascade
 
 __all__ = ["export_c", "replay_rows", "run_check", "FLIGHT_FORMAT"]
 

@@ -1,4 +1,4 @@
-"""The closed loop in C (``csrc/tr_sim.c``): the cascade of :mod:`.cascade` every inner step,
+"""The closed loop in C (``csrc/tr_sim.c``): the cascade of :mod:`.library` every inner step,
 measurement noise and delay, the flown plant's actuator limits, state-independent forces plus
 wind drag, the RK4 plant and the safety envelope, flown in chunks by ``tr_sim_run``.
 
@@ -20,7 +20,7 @@ import numpy as np
 from ..model.dynamics import load_velocity_function
 from ..model.simulate import rk4_interval_function
 from . import abi, lowering
-from .cascade import FAULTS, counters_dict
+from .library import FAULTS, counters_dict
 from .sources import read_glue
 
 __all__ = ["closed_loop_library", "CompiledLoop", "Stop", "safety_code"]

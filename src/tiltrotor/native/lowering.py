@@ -4,7 +4,7 @@ A component type registers its lowering with :func:`register` (a function of the
 that returns its compiled form, or a :class:`NotLowerable` reason). :func:`lower` dispatches on
 the *exact* type: a subclass may change anything, so it flies the Python loop until it
 registers a lowering of its own, and the run says why (``results.meta["loop"]``). The built-in
-cascade registers itself in :mod:`tiltrotor.native.cascade` exactly as a user's component
+cascade registers itself in :mod:`tiltrotor.native.library` exactly as a user's component
 would.
 """
 

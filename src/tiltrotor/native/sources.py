@@ -7,7 +7,7 @@ tightening and the condensed QP, terminal rows included), ``tr_outer_post`` (K(z
 the V and rate clips, eq. (13) with its tilt bound, the integral) and ``tr_inner`` (the fused IOFL
 step of :meth:`~tiltrotor.control.inner_model.InnerModel.controller_function`), and
 ``tr_config.h``, the design's dimensions and offline data as ``static const`` arrays. The same
-files serve the Python runtime (:mod:`tiltrotor.native.cascade`), the compiled closed loop of
+files serve the Python runtime (:mod:`tiltrotor.native.library`), the compiled closed loop of
 :mod:`tiltrotor.sim.compiled_loop` and ``tiltrotor export-c``.
 """
 

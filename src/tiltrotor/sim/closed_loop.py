@@ -206,7 +206,7 @@ def prepare(
         ``[simulation] engine``. It flies the Python loop, starting at rest at its own
         ``trim()`` attitude (the scenario's engine starts at the design's trim, as our model
         does); with ``loop="auto"`` the built-in cascade runs there compiled
-        (:class:`~tiltrotor.native.cascade.NativeCascade`), with ``loop="python"`` in Python.
+        (:class:`~tiltrotor.native.library.NativeCascade`), with ``loop="python"`` in Python.
         A plant with ``params`` (:class:`~tiltrotor.model.params.PlantParameters`) is recorded
         as the flown vehicle (thrust and torque limits of the metrics included).
     """

@@ -1,0 +1,123 @@
+"""The package's layout: dependencies point one way (model <- control <- native <- sim <-
+plots, cli), everything that crosses into C lives in tiltrotor.native, no two modules share a
+name, no private name is imported across modules, and the simulator names no concrete
+controller class."""
+
+import ast
+from pathlib import Path
+
+import pytest
+
+import tiltrotor
+
+ROOT = Path(tiltrotor.__file__).parent
+LAYERS = ["model", "control", "native", "sim", "plots"]  # each may import only those before it
+#: The one leaf of native/ that the model and the controllers use (compiling CasADi functions).
+LEAF = "tiltrotor.native.build"
+CONTROL_CLASSES = {
+    "CascadeController",
+    "TubeMPCOuterLoop",
+    "OuterController",
+    "GainOnlyOuterController",
+    "NominalOuterController",
+    "InnerController",
+    "TubeMPC",
+    "GainPlanner",
+}
+
+
+def _modules():
+    for path in sorted(ROOT.rglob("*.py")):
+        rel = path.relative_to(ROOT.parent).with_suffix("")
+        parts = list(rel.parts)
+        if parts[-1] == "__init__":
+            parts = parts[:-1]
+        yield path, ".".join(parts)
+
+
+def _imports(path: Path, module: str):
+    """(imported module, names) of every import in the file, relative ones resolved."""
+    tree = ast.parse(path.read_text())
+    package = module.split(".") if path.name == "__init__.py" else module.split(".")[:-1]
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            for a in node.names:
+                yield a.name, []
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = package[: len(package) - node.level + 1]
+                target = ".".join(base + ([node.module] if node.module else []))
+            else:
+                target = node.module or ""
+            yield target, [a.name for a in node.names]
+
+
+def _layer(module: str) -> str | None:
+    parts = module.split(".")
+    return parts[1] if len(parts) > 1 and parts[0] == "tiltrotor" and parts[1] in LAYERS else None
+
+
+def test_dependencies_point_one_way():
+    bad = []
+    for path, module in _modules():
+        own = _layer(module)
+        if own is None:
+            continue
+        for target, names in _imports(path, module):
+            for full in [target] + [f"{target}.{n}" for n in names]:
+                other = _layer(full)
+                if other is None or LAYERS.index(other) <= LAYERS.index(own):
+                    continue
+                if other == "native" and (full == LEAF or full.startswith(LEAF + ".")):
+                    continue
+                if full == "tiltrotor.native" and names and all(n == "build" for n in names):
+                    continue
+                bad.append(f"{module} imports {full}")
+                break
+    assert not bad, bad
+
+
+def test_the_c_boundary_lives_in_native():
+    outside = [
+        str(p.relative_to(ROOT))
+        for p in ROOT.rglob("*")
+        if p.suffix in (".c", ".h") and "native" not in p.relative_to(ROOT).parts
+    ]
+    assert not outside
+    users = sorted(
+        module
+        for path, module in _modules()
+        if any(t == "ctypes" or t.startswith("ctypes.") for t, _ in _imports(path, module))
+        and not module.startswith("tiltrotor.native")
+    )
+    assert not users, users
+
+
+def test_no_two_modules_share_a_name():
+    names: dict[str, list[str]] = {}
+    for path, module in _modules():
+        if path.name != "__init__.py":
+            names.setdefault(path.stem, []).append(module)
+    assert {k: v for k, v in names.items() if len(v) > 1} == {}
+
+
+def test_no_private_name_is_imported_across_modules():
+    bad = []
+    for path, module in _modules():
+        for target, names in _imports(path, module):
+            if target == "__future__":
+                continue
+            bad += [
+                f"{module}: {target}.{n}"
+                for n in names
+                if n.startswith("_") and not (n.startswith("__") and n.endswith("__"))
+            ]
+    assert not bad, bad
+
+
+@pytest.mark.parametrize("name", ["closed_loop", "compiled_loop", "margins", "envelope", "hover"])
+def test_the_simulator_names_no_concrete_controller_class(name):
+    tree = ast.parse((ROOT / "sim" / f"{name}.py").read_text())
+    used = {n.id for n in ast.walk(tree) if isinstance(n, ast.Name)}
+    used |= {a.name for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) for a in n.names}
+    assert not used & CONTROL_CLASSES
