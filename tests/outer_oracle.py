@@ -39,6 +39,7 @@ class NumpyOuterStep:
         err = np.concatenate([e_pos, gam - g_ref, e_vel, dgam, Rt @ self.integral])
         iota, _ = lpv.weights(zeta)
         A_, B_, _ = lpv.at(zeta)
+        self._measured = err.copy()
         if cfg.delay_steps:
             ups_tr = lpv.upsilon_gain @ zeta
             u_fl = ups_tr if self.ups_prev is None else Rt @ self.ups_prev
@@ -48,7 +49,9 @@ class NumpyOuterStep:
         if cfg.rate_limit > 0:
             rate = (self.dups_prev, np.full(2, cfg.rate_limit))
         planner = outer.mpc
-        if hasattr(planner, "qp_expressions"):
+        has_qp = hasattr(planner, "qp_expressions")
+        err_meas = self._measured
+        if has_qp:
             sol, K, _, _ = planner.solve_at(iota, x0, rate)
             dropped = planner.rate_dropped
         else:  # the gain-only planner: K(zeta) by (26) directly
@@ -56,10 +59,11 @@ class NumpyOuterStep:
             K = -np.linalg.solve(R + B_.T @ P @ B_, B_.T @ P @ A_)
             o = {"tE": np.tile(cfg.E, cfg.Np + 1), "tV": np.tile(cfg.V, cfg.Np)}
             sol, dropped = planner.solve_pre(o, x0), False
-        d_ups = K @ (err - sol.x_nom_now) + sol.g[0]
+        demand = K @ (err - sol.x_nom_now) + sol.g[0]
         V = np.asarray(cfg.V)
-        d_ups = np.clip(d_ups, -V, V)
-        if cfg.rate_limit > 0 and (sol.fallback or dropped):
+        d_ups = np.clip(demand, -V, V)
+        # the rate limit: the QP's rate rows, else (a fallback, rows dropped, no QP) a clip
+        if cfg.rate_limit > 0 and (sol.fallback or dropped or not has_qp):
             lim = cfg.rate_limit
             d_ups = np.clip(d_ups, self.dups_prev - lim, self.dups_prev + lim)
         self.dups_prev = d_ups
@@ -70,6 +74,8 @@ class NumpyOuterStep:
         lim = cfg.tilt_max
         phi_d, theta_d = min(max(phi_d, -lim), lim), min(max(theta_d, -lim), lim)
         self.integral = self.integral + lpv.Ts * (x[0:2] - ref[:, 0])
+        prediction = err if cfg.delay_steps else A_ @ err + B_ @ d_ups
+        self.extra = {"error_measured": err_meas, "prediction": prediction, "demand": demand}
         return phi_d, theta_d, ups, d_ups, err, sol, K
 
 

@@ -20,7 +20,8 @@ def _library(structs, name):
     config = "".join(f"#define {k} {v}\n" for k, v in DIMS.items())
     files = {"tr_config.h": config, **abi.abi_files(structs)}
     lib = open_library(
-        compile_sources(name, files), ("tr_abi_sizeof", "tr_abi_offsetof", "tr_abi_fieldsize")
+        compile_sources(name, files),
+        ("tr_abi_sizeof", "tr_abi_offsetof", "tr_abi_fieldsize", "tr_abi_fieldname"),
     )
     return lib
 
@@ -54,9 +55,10 @@ def test_the_header_declares_every_code_and_field_once():
 
 
 def test_one_changed_field_changes_both_sides_and_a_mismatch_is_refused():
-    """Reorder two fields of the outer output and retype one counter: the header and the
-    ctypes classes change together; a library built from one declaration and checked against
-    the other is refused, naming the field."""
+    """Reorder two fields of the outer output (the same size: only their names tell them
+    apart), then two of different sizes, and retype one counter: the header and the ctypes
+    classes change together; a library built from one declaration and checked against the
+    other is refused, naming the struct."""
     changed = (abi.COUNTERS, _swapped(abi.OUTER_OUT, 3, 7), abi.SIM)
     assert abi.header(changed) != abi.header()
     old, new = abi.OUTER_OUT.ctypes_class(DIMS), changed[1].ctypes_class(DIMS)
@@ -68,6 +70,9 @@ def test_one_changed_field_changes_both_sides_and_a_mismatch_is_refused():
     lib = _library(abi.STRUCTS, "tr_abi_test")
     with pytest.raises(abi.AbiError, match="tiltrotor_outer_out"):
         abi.check_layout(lib, DIMS, changed)
+    sizes = (abi.COUNTERS, _swapped(abi.OUTER_OUT, 0, 4), abi.SIM)  # attitude[2], x_nom[..]
+    with pytest.raises(abi.AbiError, match="tiltrotor_outer_out"):
+        abi.check_layout(lib, DIMS, sizes)
     # a field of another size at the end, which padding hides from sizeof
     retyped = list(abi.COUNTERS.fields)
     retyped[-1] = dataclasses.replace(retyped[-1], ctype="int")

@@ -250,7 +250,14 @@ def test_loops_agree_with_the_fifth_order_filter_and_the_baselines():
         def make(spec=spec, conf=conf, des=des):
             return resolve_factory(spec.factory)(params, des, conf)
 
-        _assert_agree(*_both(sc, conf, controller=make, design=des))
+        a, b = _both(sc, conf, controller=make, design=des)
+        _assert_agree(a, b)
+        # every planner is rate limited, the gain-only one (no QP, no rate rows) by its clip
+        steps = np.abs(np.diff(a["outer_delta_upsilon"], axis=0))
+        assert steps.max() <= conf.outer.rate_limit * (1 + 1e-12)
+        # the one-step delay: the plan starts from the prediction of the next measurement
+        if conf.outer.delay_steps:
+            np.testing.assert_array_equal(a["outer_prediction"], a["outer_error"])
 
 
 def test_the_c_outer_step_falls_back_like_the_python_one(design):

@@ -177,3 +177,74 @@ def test_recovery_metrics_of_a_synthetic_flight():
     assert r["load_settle_s"] == 0.0  # |gamma - gamma_eq| <= 0.01 < 0.05 throughout
     assert r["position_settle_s"] > 0.0  # 0.1 sin(t) crosses 0.05 m at t = pi/6
     assert recovery_metrics(arrays, dict(meta, status="diverged"))["load_settle_s"] == math.inf
+
+
+def _tube_logs(n=40, horizon=3, seed=0):
+    """Synthetic outer logs with a known residual and known tubes."""
+    rng = np.random.default_rng(seed)
+    e = rng.normal(0, 0.05, (n, 10))
+    w_true = rng.normal(0, 0.02, (n - 1, 10))
+    pred = np.zeros((n, 10))
+    pred[:-1] = e[1:] - w_true  # so that e_{k+1} - pred_k = w_true_k
+    x_nom = np.zeros((n, horizon + 1, 10))
+    tE = np.zeros((n, horizon + 1, 4))
+    E = np.array([1.0, 1.0, 0.5, 0.5])
+    for i in range(horizon + 1):
+        tE[:, i] = E - 0.03 * i  # R_i half-widths 0.03 i on the E components
+    return (
+        {
+            "outer_error_measured": e,
+            "outer_prediction": pred,
+            "outer_x_nom": x_nom,
+            "outer_tight_E": tE,
+        },
+        w_true,
+        E,
+    )
+
+
+def test_tube_residuals_and_w_in_W_are_exact():
+    from tiltrotor.sim.criteria import tube_metrics, tube_residuals
+
+    logs, w_true, E = _tube_logs()
+    np.testing.assert_allclose(tube_residuals(logs), w_true, atol=1e-15)
+    W = np.full(10, 0.025)
+    meta = {"E": E, "V": [5.0, 5.0], "controller_config": {"outer": {"W": W, "Ts": 0.12}}}
+    m = tube_metrics({**logs, "outer_demand": np.zeros((40, 2))}, meta)
+    inside = (np.abs(w_true) <= W).all(axis=1)
+    assert m["w_in_W_fraction"] == pytest.approx(inside.mean())
+    assert m["w_in_W_worst"] == pytest.approx((np.abs(w_true) <= W).mean(axis=0).min())
+    assert tube_residuals({}).shape == (0, 10)  # a plug-in without the logs
+
+
+def test_tube_containment_compares_each_plan_with_what_came():
+    from tiltrotor.sim.criteria import tube_containment
+
+    logs, _, E = _tube_logs(n=6, horizon=2)
+    e = np.zeros((6, 10))
+    e[3, 0] = 0.05  # 0.05 m off at step 3: outside R_1 (0.03), inside R_2 (0.06)
+    logs["outer_error_measured"] = e
+    inside = tube_containment(logs, 0, E)
+    assert inside.shape == (6, 2)
+    assert not inside[2, 0] and inside[1, 1]  # plan 2 at i = 1; plan 1 at i = 2
+    assert inside[[0, 3, 4, 5], 0].all()
+    # with the one-step delay the plan's first state predicts the next measurement
+    delayed = tube_containment(logs, 1, E)
+    assert not delayed[1, 0] and delayed[0, 1]
+
+
+def test_E_is_judged_on_the_measured_error_and_V_on_the_demand():
+    from tiltrotor.sim.criteria import tube_metrics
+
+    E, V = np.array([1.0, 1.0, 0.5, 0.5]), np.array([5.0, 5.0])
+    meas = np.zeros((10, 10))
+    meas[2, 1] = 1.2  # measured y error outside E at one step
+    pred = np.zeros((10, 10))
+    pred[5, 2] = 0.6  # the predicted error outside at another
+    demand = np.zeros((10, 2))
+    demand[[1, 7], 0] = 6.0
+    logs = {"outer_error_measured": meas, "outer_error": pred, "outer_demand": demand}
+    m = tube_metrics(logs, {"E": E, "V": V, "controller_config": {"outer": {"Ts": 0.12}}})
+    assert m["E_violations"] == 1 and m["time_outside_E"] == pytest.approx(0.12)
+    assert m["E_violations_predicted"] == 1
+    assert m["V_violations"] == 2

@@ -352,6 +352,9 @@ def test_generated_step_equals_the_numpy_oracle(outer_design, plant, trim, plann
         np.testing.assert_allclose(out.upsilon, ups, rtol=1e-9, atol=1e-9)
         np.testing.assert_allclose([out.phi_d, out.theta_d], [phi, theta], rtol=0, atol=1e-11)
         np.testing.assert_allclose(ctl.memory.integral, oracle.integral, rtol=0, atol=1e-14)
+        np.testing.assert_allclose(out.error_measured, oracle.extra["error_measured"], atol=1e-12)
+        np.testing.assert_allclose(out.prediction, oracle.extra["prediction"], atol=1e-9)
+        np.testing.assert_allclose(out.demand, oracle.extra["demand"], rtol=1e-9, atol=1e-9)
     if planner != "lqr":
         assert {"", "shifted", "feedback"} <= kinds
 

@@ -65,6 +65,9 @@ class TubeMPCOuterLoop:
             "status": sol.status,
             "fallback": FALLBACK_CODES[sol.fallback],
             "active": sol.n_active,
+            "error_measured": out.error_measured,
+            "prediction": out.prediction,
+            "demand": out.demand,
         }
         return np.array([out.phi_d, out.theta_d]), info
 

@@ -299,8 +299,9 @@ def _compiled(params: PlantParameters, decoupling: str, which: str):
         "xdot": model.xbar_dot,
         "controller": model.controller_function,
     }[which]
-    # the Lie derivatives and the model's drift serve analysis and tests, not flight: -O1
-    return compile_native(fun(), optimize="-O1" if which in ("lie", "xdot") else None)
+    # the Lie derivatives and the model's drift serve analysis and tests, not flight: compiled
+    # without optimisation (the full model's are large: seconds instead of half a minute)
+    return compile_native(fun(), optimize="-O0" if which in ("lie", "xdot") else None)
 
 
 def compiled_inner(params: PlantParameters, decoupling: str, which: str = "step"):

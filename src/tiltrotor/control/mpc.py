@@ -133,8 +133,8 @@ class TubeMPC:
 
     def evaluate(self, iota, x0) -> dict:
         """All outputs of the compiled step as numpy arrays, by name (see :func:`symbolic_qp`)."""
-        if self._fn is None:
-            self._fn = compile_native(self._fun)
+        if self._fn is None:  # analysis and tests only (flight uses tr_outer_pre): -O1
+            self._fn = compile_native(self._fun, optimize="-O1")
         return dict(zip(self._names, self._fn(iota, x0), strict=True))
 
     def qp_expressions(self):

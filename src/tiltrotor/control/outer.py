@@ -201,9 +201,12 @@ class OuterOutput:
     theta_d: float
     upsilon: np.ndarray  # inertial [Upsilon_1, Upsilon_2] [N]
     delta_upsilon: np.ndarray  # heading-frame K e_hat + g_0 (the input constrained to V) [N]
-    error: np.ndarray  # (10,) heading-frame error state
+    error: np.ndarray  # (10,) heading-frame error state the plan starts from
     solution: MPCSolution
     K: np.ndarray
+    error_measured: np.ndarray  # (10,) the error measured now (before the delay prediction)
+    prediction: np.ndarray  # (10,) the model's prediction of the next measured error
+    demand: np.ndarray  # (2,) K e_hat + g_0 before the V clip [N]
 
 
 class OuterController:
@@ -312,8 +315,19 @@ class OuterController:
         # no command jump the inner loop cannot fly
         clip_rate = float(self.cfg.rate_limit > 0 and (bool(sol.fallback) or rate_dropped))
         K = o["K"]
-        att, ups, d_ups, integral, sat = self._post(
-            x, planar, u, err, sol.x_nom_now, sol.g[0], K, mem.delta_ups, clip_rate, mem.integral
+        att, ups, d_ups, integral, sat, prediction, demand = self._post(
+            x,
+            planar,
+            u,
+            err,
+            sol.x_nom_now,
+            sol.g[0],
+            K,
+            mem.delta_ups,
+            clip_rate,
+            mem.integral,
+            o["A"],
+            o["B"],
         )
         require_finite(
             "outer loop output", attitude=att, upsilon=ups, delta_upsilon=d_ups, integral=integral
@@ -326,4 +340,6 @@ class OuterController:
         st.zeta_clipped += int(o["clipped"][0] != 0)
         st.attitude_saturated += int(sat[0] != 0)
         st.compute_seconds.append(time.perf_counter() - t0)
-        return OuterOutput(float(att[0]), float(att[1]), ups, d_ups, err, sol, K)
+        return OuterOutput(
+            float(att[0]), float(att[1]), ups, d_ups, err, sol, K, o["err_meas"], prediction, demand
+        )

@@ -46,6 +46,9 @@ PRE_OUTPUTS = (
     "K",
     "tE",
     "tV",
+    "err_meas",
+    "A",
+    "B",
     "H",
     "f",
     "C",
@@ -56,9 +59,17 @@ PRE_OUTPUTS = (
     "AfW",
 )
 #: The outputs of a planner without a QP (the gain-only K(zeta) e).
-GAIN_OUTPUTS = PRE_OUTPUTS[:6]
+GAIN_OUTPUTS = PRE_OUTPUTS[:9]
 #: Outputs of ``tr_outer_post``.
-POST_OUTPUTS = ("attitude", "upsilon", "delta_upsilon", "integral_next", "saturated")
+POST_OUTPUTS = (
+    "attitude",
+    "upsilon",
+    "delta_upsilon",
+    "integral_next",
+    "saturated",
+    "prediction",
+    "demand",
+)
 
 
 def clip(x, lo, hi):
@@ -143,6 +154,7 @@ def pre_function(outer) -> tuple[ca.Function, dict]:
     # rotated into the heading frame with the errors: integrating heading-frame errors would
     # turn the accumulated integral with the vehicle at every corner.
     err = ca.vertcat(e_pos, gam - g_ref, e_vel, dgam, Rt @ mem[0:2])
+    err_meas = err  # the error as measured now (E is judged on it)
     iota, clipped = vertex_weight_expressions(zeta, lpv.accel_max)
     A = sum(iota[i] * ca.DM(lpv.A[i]) for i in range(4))
     B = sum(iota[i] * ca.DM(lpv.B[i]) for i in range(4))
@@ -153,13 +165,13 @@ def pre_function(outer) -> tuple[ca.Function, dict]:
         u_fl = ca.if_else(mem[4] > 0, Rt @ mem[2:4], ups_tr)
         err = A @ err + B @ (u_fl - ups_tr)
     x0 = err if cfg.initial_condition == "measured" else ca.SX.zeros(10)
-    outs = {"err": err, "x0": x0, "clipped": clipped}
+    outs = {"err": err, "x0": x0, "clipped": clipped, "err_meas": err_meas, "A": A, "B": B}
     planner = outer.mpc
     qp = getattr(planner, "qp_expressions", None)
     if qp is not None:
         qiota, qx0, q = qp()
         res = dict(zip(q, ca.Function("qp", [qiota, qx0], list(q.values()))(iota, x0), strict=True))
-        outs.update({k: res[k] for k in PRE_OUTPUTS[3:]})
+        outs.update({k: res[k] for k in PRE_OUTPUTS[3:] if k not in outs})
         names = PRE_OUTPUTS
     else:
         outs["K"] = mismatch_gain_expr(A, B, ca.DM(outer.design.P), ca.DM(outer.R))
@@ -188,7 +200,14 @@ def post_function(outer, params: PlantParameters) -> ca.Function:
     Inputs: the state x (20), planar (6), the applied input u (4, for f^B in (13)), the error
     state err (10), the nominal state the mismatch refers to x_now (10), the plan's first input
     g0 (2), K(zeta) (2 x 10), the previous Delta Upsilon (2), whether the rate limit clips (a
-    fallback, or a plan found only without the rate rows), the integral (2).
+    fallback, or a plan found only without the rate rows), the integral (2), and A(zeta),
+    B(zeta) (10 x 10, 10 x 2).
+
+    Besides the command it returns what makes the tube checkable in flight: ``prediction``,
+    the outer model's prediction of the error the next step will measure (the residual
+    w = measured - predicted is what W must bound), and ``demand``, K(zeta) e_hat + g_0 before
+    the V clip (V is judged on it). A planner without a QP (the gain-only K(zeta) e) has its
+    command rate limited always, as the MPC's are by their rate rows.
     """
     cfg, lpv = outer.cfg, outer.lpv
     x = ca.SX.sym("x", 20)
@@ -201,23 +220,44 @@ def post_function(outer, params: PlantParameters) -> ca.Function:
     dprev = ca.SX.sym("dups_prev", 2)
     rclip = ca.SX.sym("rate_clip")
     integral = ca.SX.sym("integral", 2)
+    A = ca.SX.sym("A", 10, 10)
+    B = ca.SX.sym("B", 10, 2)
     Rt = _heading(x[5])
     zeta = Rt @ pr[[2, 5]]
     V = ca.DM(cfg.V)
     # The MPC keeps g in V minus K R; a fallback (K e alone) must respect V as well.
-    d_ups = clip(K @ (err - x_now) + g0, -V, V)
+    demand = K @ (err - x_now) + g0
+    d_ups = clip(demand, -V, V)
     if cfg.rate_limit > 0:
         lim = cfg.rate_limit
-        d_ups = ca.if_else(rclip > 0, clip(d_ups, dprev - lim, dprev + lim), d_ups)
+        clipped = clip(d_ups, dprev - lim, dprev + lim)
+        has_qp = getattr(outer.mpc, "qp_expressions", None) is not None
+        d_ups = ca.if_else(rclip > 0, clipped, d_ups) if has_qp else clipped
     ups = Rt.T @ (ca.DM(lpv.upsilon_gain) @ zeta + d_ups)
     known = known_terms_function(params)(x[:10], x[10:], u)
     # the inner loop is only asked for attitudes it can fly
     phi, theta, sat = attitude_inversion(ups, known, x[5], cfg.tilt_max)
     integral_new = integral + lpv.Ts * (x[0:2] - pr[[0, 3]])
+    # with the one-step delay, err is already the prediction of the next measured error (the
+    # command in flight acts until then); without it, the command just computed acts
+    prediction = err if cfg.delay_steps else A @ err + B @ d_ups
     return ca.Function(
         "tr_outer_post",
-        [x, pr, u, err, x_now, g0, K, dprev, rclip, integral],
-        [ca.vertcat(phi, theta), ups, d_ups, integral_new, sat],
-        ["x", "planar", "u", "err", "x_now", "g0", "K", "dups_prev", "rate_clip", "integral"],
+        [x, pr, u, err, x_now, g0, K, dprev, rclip, integral, A, B],
+        [ca.vertcat(phi, theta), ups, d_ups, integral_new, sat, prediction, demand],
+        [
+            "x",
+            "planar",
+            "u",
+            "err",
+            "x_now",
+            "g0",
+            "K",
+            "dups_prev",
+            "rate_clip",
+            "integral",
+            "A",
+            "B",
+        ],
         list(POST_OUTPUTS),
     )

@@ -215,6 +215,9 @@ OUTER_OUT = Struct(
         _d("x_nom", "TR_NXNOM", "nominal prediction (Np + 1) x 10, row-major"),
         _d("tight_E", "TR_NTE", "half-widths of E minus R_i, (Np + 1) x 4"),
         _d("tight_V", "TR_NTV", "half-widths of V minus K R_i, Np x 2"),
+        _d("error_measured", "TR_N", "the error measured now (before the delay prediction)"),
+        _d("prediction", "TR_N", "the model's prediction of the next measured error"),
+        _d("demand", 2, "K(zeta) e_hat + g_0 before the V clip [N]"),
         _i("qp_status", 1, "TR_QP_* of the last solve (1 without a QP)"),
         _i("fallback", 1, "0 none, 1 shifted plan, 2 feedback only"),
         _i("n_active", 1, "active QP constraints at the optimum"),
@@ -255,7 +258,19 @@ SIM = Struct(
         Field("log_sat", _IP, 1, "n: bit 1 a controller limit acted, bit 2 the plant's"),
         *(
             Field(f"o_{k}", _DP, 1, f"outer log: {k}")
-            for k in ("err", "xnom", "tE", "tV", "ups", "dups", "cmd", "sec")
+            for k in (
+                "err",
+                "xnom",
+                "tE",
+                "tV",
+                "ups",
+                "dups",
+                "cmd",
+                "sec",
+                "emeas",
+                "pred",
+                "dem",
+            )
         ),
         *(Field(f"o_{k}", _IP, 1, f"outer log: {k}") for k in ("status", "fallback", "active")),
         _d("t_outer", 1, "wall seconds in the outer step"),
@@ -305,6 +320,8 @@ def header(structs=STRUCTS) -> str:
         "long tr_abi_offsetof(int which, int field);",
         "/* sizeof of that field, -1 if none */",
         "long tr_abi_fieldsize(int which, int field);",
+        '/* its name, "" if none */',
+        "const char *tr_abi_fieldname(int which, int field);",
         "",
         "#endif",
     ]
@@ -326,20 +343,22 @@ def layout_source(structs=STRUCTS) -> str:
     lines += ["    default: return -1;", "    }", "}", ""]
     lines += _per_field("tr_abi_offsetof", structs, "offsetof({s}, {f})")
     lines += [""] + _per_field("tr_abi_fieldsize", structs, "sizeof((({s} *)0)->{f})")
+    lines += [""] + _per_field("tr_abi_fieldname", structs, '"{f}"', "const char *", '""')
     return "\n".join(lines) + "\n"
 
 
-def _per_field(name: str, structs, expression: str) -> list[str]:
-    """A C function ``long name(int which, int field)`` returning ``expression`` (with ``{s}``
-    the struct and ``{f}`` the field) for every declared field, -1 for any other."""
-    lines = [f"long {name}(int which, int field) {{", "    switch (which) {"]
+def _per_field(name: str, structs, expression: str, ctype="long", none="-1") -> list[str]:
+    """A C function ``ctype name(int which, int field)`` returning ``expression`` (with ``{s}``
+    the struct and ``{f}`` the field) for every declared field, ``none`` for any other."""
+    cast = "(long)" if ctype == "long" else ""
+    lines = [f"{ctype} {name}(int which, int field) {{".replace("* ", "*"), "    switch (which) {"]
     for i, s in enumerate(structs):
         lines += [f"    case {i}:", "        switch (field) {"]
         for j, f in enumerate(s.fields):
             value = expression.format(s=s.name, f=f.name)
-            lines.append(f"        case {j}: return (long){value};")
-        lines += ["        default: return -1;", "        }"]
-    return lines + ["    default: return -1;", "    }", "}"]
+            lines.append(f"        case {j}: return {cast}{value};")
+        lines += [f"        default: return {none};", "        }"]
+    return lines + [f"    default: return {none};", "    }", "}"]
 
 
 def abi_files(structs=STRUCTS) -> dict[str, str]:
@@ -355,6 +374,8 @@ def declare_layout_functions(lib) -> None:
     lib.tr_abi_offsetof.restype = ctypes.c_long
     lib.tr_abi_fieldsize.argtypes = [ctypes.c_int, ctypes.c_int]
     lib.tr_abi_fieldsize.restype = ctypes.c_long
+    lib.tr_abi_fieldname.argtypes = [ctypes.c_int, ctypes.c_int]
+    lib.tr_abi_fieldname.restype = ctypes.c_char_p
 
 
 def check_layout(lib, dims: dict, structs=STRUCTS) -> None:
@@ -369,6 +390,12 @@ def check_layout(lib, dims: dict, structs=STRUCTS) -> None:
     for i, s in enumerate(structs):
         cls = s.ctypes_class(dims)
         for j, f in enumerate(s.fields):
+            c_name = lib.tr_abi_fieldname(i, j).decode()
+            if c_name != f.name:
+                raise AbiError(
+                    f"{s.name}: field {j} is {c_name!r} in the library, {f.name!r} in ctypes "
+                    "(built from another ABI declaration)"
+                )
             c_off, py_off = lib.tr_abi_offsetof(i, j), getattr(cls, f.name).offset
             c_size, py_size = lib.tr_abi_fieldsize(i, j), getattr(cls, f.name).size
             if (c_off, c_size) != (py_off, py_size):

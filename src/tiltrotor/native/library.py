@@ -44,7 +44,7 @@ def native_library(sources: CascadeSources, name: str = "tiltrotor_cascade") -> 
     struct layouts checked against :mod:`~tiltrotor.native.abi` (:class:`~.abi.AbiError`)."""
     symbols = ("tiltrotor_init", "tiltrotor_reset", "tiltrotor_outer_step", "tiltrotor_inner_step")
     symbols += ("tiltrotor_ctx_size", "tiltrotor_get_counters", "tr_abi_sizeof", "tr_abi_offsetof")
-    symbols += ("tr_abi_fieldsize",)
+    symbols += ("tr_abi_fieldsize", "tr_abi_fieldname")
     # the generated outer-loop file at -O1: compiled in seconds instead of half a minute, as fast
     lib = load_library(name, sources.files, {"tr_gen_outer.c": "-O1"}, symbols)
     abi.check_layout(lib, sources.dims)
@@ -189,6 +189,9 @@ class NativeCascade:
             "status": int(o.qp_status),
             "fallback": int(o.fallback),
             "active": int(o.n_active),
+            "error_measured": arr(o.error_measured).copy(),
+            "prediction": arr(o.prediction).copy(),
+            "demand": arr(o.demand).copy(),
             "cmd": arr(o.attitude).copy(),
             "seconds": seconds,
         }

@@ -97,7 +97,7 @@ class CompiledLoop:
         ``x`` (n+1, 20), ``u`` (n+1, 4), ``d6`` (n+1, 6), ``att`` (n+1, 2), ``t_inner``,
         ``t_plant`` (n,), ``sat`` (n+1,) int32; outer: ``error``, ``x_nom``, ``tight_E``,
         ``tight_V``, ``upsilon``, ``delta_upsilon``, ``cmd``, ``seconds``, ``status``,
-        ``fallback``, ``active``.
+        ``fallback``, ``active``, ``error_measured``, ``prediction``, ``demand``.
     """
 
     def __init__(self, native, packed, limits, n_sub, h, delay, safety, drag, x0, logs):
@@ -129,6 +129,9 @@ class CompiledLoop:
             ("o_dups", "delta_upsilon"),
             ("o_cmd", "cmd"),
             ("o_sec", "seconds"),
+            ("o_emeas", "error_measured"),
+            ("o_pred", "prediction"),
+            ("o_dem", "demand"),
         ):
             setattr(s, field, _ptr(logs[key]))
         for field, key in (

@@ -167,6 +167,9 @@ def fly_compiled(native, setup, bar=None) -> FlightRecord:
         "active": np.zeros(n_out, dtype=np.int32),
         "cmd": np.zeros((n_out, 2)),
         "seconds": np.zeros(n_out),
+        "error_measured": np.zeros((n_out, 10)),
+        "prediction": np.zeros((n_out, 10)),
+        "demand": np.zeros((n_out, 2)),
     }
     clog = {
         "Ts": Ts,

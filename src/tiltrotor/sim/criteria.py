@@ -46,6 +46,9 @@ __all__ = [
     "settle_time",
     "high_frequency_rms",
     "run_metrics",
+    "tube_metrics",
+    "tube_residuals",
+    "tube_containment",
     "recovery_metrics",
 ]
 
@@ -124,6 +127,12 @@ METRIC_UNITS = {
     "inner_step_us_max": "us",
     "tilt_torque_hf_rms": "N m",
     "tilt_angle_hf_rms": "rad",
+    "time_outside_E": "s",
+    "E_violations_predicted": "outer steps",
+    "w_in_W_fraction": "1",
+    "w_in_W_worst": "1",
+    "tube_containment_fraction": "1",
+    "tube_containment_first": "1",
 }
 #: ... and of the extra columns of a campaign row (:func:`recovery_metrics`).
 METRIC_UNITS |= {"max_position_error": "m", "position_settle_s": "s", "load_settle_s": "s"}
@@ -202,6 +211,87 @@ def high_frequency_rms(signals: np.ndarray, dt: float, cutoff: float = HF_CUTOFF
 # ---------------------------------------------------------------------------------------------
 
 
+def tube_residuals(arrays: dict) -> np.ndarray:
+    """The realised disturbance of the outer model, w_k = e_{k+1} - prediction_k (n_out - 1,
+    10): the error measured at each outer step minus what the outer model predicted for it one
+    step before (the prediction the MPC plans with). W must bound it for the tube to hold.
+    Empty for a run without those logs (a plug-in controller)."""
+    e = arrays.get("outer_error_measured")
+    p = arrays.get("outer_prediction")
+    if e is None or p is None or len(e) < 2:
+        return np.zeros((0, 10))
+    return e[1:] - p[:-1]
+
+
+def tube_containment(arrays: dict, delay_steps: int, E) -> np.ndarray:
+    """(n_out, Np) booleans: whether the error measured i steps after step k lies in the tube of
+    the plan made at k, x_nom_{k,i} + R_i, on the constrained components (the half-widths of
+    R_i on them are E minus the logged tightened E_i). ``delay_steps`` aligns the plan's
+    first state with the measurement it predicts. Steps without a measurement to compare
+    (the last ones) are True."""
+    x_nom = arrays.get("outer_x_nom")
+    e = arrays.get("outer_error_measured")
+    tE = arrays.get("outer_tight_E")
+    if x_nom is None or e is None or tE is None or not len(e):
+        return np.ones((0, 0), dtype=bool)
+    n_out, horizon = x_nom.shape[0], x_nom.shape[1] - 1
+    E = np.asarray(E, dtype=float)
+    nE = E.size
+    inside = np.ones((n_out, horizon), dtype=bool)
+    for i in range(1, horizon + 1):
+        j = np.arange(n_out) + i + delay_steps  # x_nom_{k,0} predicts e_{k + delay_steps}
+        ok = j < n_out
+        radius = E[None, :] - tE[ok, i, :nE]
+        gap = np.abs(e[j[ok], :nE] - x_nom[ok, i, :nE])
+        inside[ok, i - 1] = (gap <= radius + 1e-9 * (1 + np.abs(radius))).all(axis=1)
+    return inside
+
+
+def tube_metrics(arrays: dict, meta: dict) -> dict:
+    """The constraint metrics, judged on what happened, not on what was planned.
+
+    - ``E_violations`` / ``time_outside_E``: outer steps (and seconds) whose *measured* error
+      left E; ``E_violations_predicted``: those whose delay-predicted error did (the old count).
+    - ``V_violations``: steps whose demand K e_hat + g_0 *before* the V clip left V (the
+      applied Delta Upsilon never does: it is clipped).
+    - ``w_in_W_fraction``: outer steps whose realised residual (:func:`tube_residuals`) lies
+      in W on every component; ``w_in_W_worst``: the worst component's own fraction.
+    - ``tube_containment_fraction``: steps whose plan's tube contained the measured errors at
+      every horizon step (:func:`tube_containment`); ``tube_containment_first``: at its first.
+    """
+    cfg = meta.get("controller_config", {}).get("outer", {})
+    E, V = np.array(meta["E"]), np.array(meta["V"])
+    nE = E.size
+    pred = arrays.get("outer_error", np.zeros((0, 10)))
+    meas = arrays.get("outer_error_measured", pred)
+    demand = arrays.get("outer_demand", arrays.get("outer_delta_upsilon", np.zeros((0, 2))))
+    T_so = float(cfg.get("Ts", 0.0))
+    outside = (np.abs(meas[:, :nE]) > E[None, :] + 1e-12).any(axis=1)
+    out = {
+        "E_violations": int(outside.sum()),
+        "time_outside_E": float(outside.sum() * T_so),
+        "E_violations_predicted": int(
+            (np.abs(pred[:, :nE]) > E[None, :] + 1e-12).any(axis=1).sum()
+        ),
+        "V_violations": int((np.abs(demand) > V[None, :] + 1e-12).any(axis=1).sum()),
+    }
+    w = tube_residuals(arrays)
+    W = np.asarray(cfg.get("W", np.full(10, np.inf)), dtype=float)
+    if len(w):
+        in_w = np.abs(w) <= W[None, :] + 1e-12
+        out["w_in_W_fraction"] = float(in_w.all(axis=1).mean())
+        out["w_in_W_worst"] = float(in_w.mean(axis=0).min())
+    else:
+        out["w_in_W_fraction"] = out["w_in_W_worst"] = float("nan")
+    inside = tube_containment(arrays, int(cfg.get("delay_steps", 0)), E)
+    if inside.size:
+        out["tube_containment_fraction"] = float(inside.all(axis=1).mean())
+        out["tube_containment_first"] = float(inside[:, 0].mean())
+    else:
+        out["tube_containment_fraction"] = out["tube_containment_first"] = float("nan")
+    return out
+
+
 def run_metrics(arrays: dict, meta: dict) -> dict:
     """Tracking, constraint and timing metrics of a run from its logged arrays and metadata
     (see :data:`tiltrotor.sim.results.VARIABLES` and ``REQUIRED_META``); units in
@@ -218,11 +308,7 @@ def run_metrics(arrays: dict, meta: dict) -> dict:
     rope = m["plant_parameters"]["geometry"]["rope_length"]
     swing = equivalent_load_angle_series(x, (m["trim"]["phi"], m["trim"]["theta"]), rope)
     swing_dev = np.abs(swing - g_eq)
-    E = np.array(m["E"])
-    V = np.array(m["V"])
     # a plug-in controller may log no outer-loop data
-    err = a.get("outer_error", np.zeros((0, 10)))
-    dups = a.get("outer_delta_upsilon", np.zeros((0, 2)))
     status = a.get("outer_status", np.zeros(0, dtype=np.int32))
     fallback = a.get("outer_fallback", np.zeros(0, dtype=np.int32))
     lo, hi = m["thrust_limits"]
@@ -262,8 +348,7 @@ def run_metrics(arrays: dict, meta: dict) -> dict:
         "qp_active_fraction": float(np.mean(a["outer_active"] > 0))
         if "outer_active" in a and a["outer_active"].size
         else 0.0,
-        "E_violations": int((np.abs(err[:, :4]) > E[None, :] + 1e-12).any(axis=1).sum()),
-        "V_violations": int((np.abs(dups) > V[None, :] + 1e-12).any(axis=1).sum()),
+        **tube_metrics(a, m),
         "no_nan": finite,
         "outer_step_us_median": float(np.median(t_out) * 1e6),
         "outer_step_us_max": float(np.max(t_out) * 1e6),

@@ -123,8 +123,7 @@ class MujocoPlant:
         if n < 1 or abs(ratio - n) > 1e-9 * max(ratio, 1.0):
             raise ValueError(f"dt: the plant step {self.dt:g} s must divide the interval {T:g} s")
         self._set(x, u, d, d_load)
-        for _ in range(n):
-            self._mj.mj_step(self.model, self.data)
+        self._mj.mj_step(self.model, self.data, nstep=n)  # one call: n steps inside MuJoCo
         out = np.concatenate([self.data.qpos[_PERM], self.data.qvel[_PERM]])
         if not np.isfinite(out).all():
             raise SimulationError(f"state became non-finite after the interval from x={x}, u={u}")

@@ -83,7 +83,22 @@ VARIABLES = {
     "outer_error": (
         ("outer_time", "error_state"),
         "see error_state_units",
-        "heading-frame error state of the outer loop",
+        "heading-frame error state the plan starts from (delay-predicted)",
+    ),
+    "outer_error_measured": (
+        ("outer_time", "error_state"),
+        "see error_state_units",
+        "heading-frame error state measured at the outer step (E is judged on it)",
+    ),
+    "outer_prediction": (
+        ("outer_time", "error_state"),
+        "see error_state_units",
+        "the outer model's prediction of the next step's measured error",
+    ),
+    "outer_demand": (
+        ("outer_time", "V_axis"),
+        "N",
+        "K e_hat + g_0 before the V clip (V is judged on it)",
     ),
     "outer_x_nom": (
         ("outer_time", "horizon", "error_state"),

@@ -72,6 +72,7 @@ int tiltrotor_outer_step(tiltrotor_ctx *c, const double x[20], const double ref[
                          tiltrotor_outer_out *out) {
     double planar[6], mem[5], u[4], x_now[TR_N], g0[2] = {0.0, 0.0};
     double att[2], ups[2], dups[2], integral[2], sat, rate_clip = 0.0;
+    double prediction[TR_N], demand[2];
     double x_nom[TR_NXNOM];
     int status = TR_QP_OPTIMAL, fallback = 0, n_active = 0, events = 0, rate_dropped = 0;
     if (!all_finite(x, 20)) return TR_ERR_NONFINITE_INPUT;
@@ -90,10 +91,14 @@ int tiltrotor_outer_step(tiltrotor_ctx *c, const double x[20], const double ref[
     c->arg[1] = planar;
     c->arg[2] = mem;
     {
-        double *outs[14] = {c->pre.err, c->pre.x0, &c->pre.clipped, c->pre.K, c->pre.tE,
-                            c->pre.tV, c->pre.H, c->pre.f, c->pre.C, c->pre.lower,
-                            c->pre.upper, c->pre.PhiX, c->pre.Gam, c->pre.AfW};
-        for (int i = 0; i < (TR_NV > 0 ? 14 : 6); ++i) c->res[i] = outs[i];
+        /* in the order of tiltrotor.control.outer_step.PRE_OUTPUTS (a planner without a QP
+         * has the first 9) */
+        double *outs[17] = {c->pre.err,   c->pre.x0,    &c->pre.clipped, c->pre.K,
+                            c->pre.tE,    c->pre.tV,    c->pre.err_meas, c->pre.A,
+                            c->pre.B,     c->pre.H,     c->pre.f,        c->pre.C,
+                            c->pre.lower, c->pre.upper, c->pre.PhiX,     c->pre.Gam,
+                            c->pre.AfW};
+        for (int i = 0; i < (TR_NV > 0 ? 17 : 9); ++i) c->res[i] = outs[i];
     }
     if (tr_outer_pre(c->arg, c->res, c->iw, c->w, 0)) return TR_ERR_EVALUATION;
 #if TR_NF > 0
@@ -164,11 +169,15 @@ int tiltrotor_outer_step(tiltrotor_ctx *c, const double x[20], const double ref[
     rate_clip = (TR_RATE_LIMIT > 0 && (fallback || rate_dropped)) ? 1.0 : 0.0;
     c->arg[8] = &rate_clip;
     c->arg[9] = c->integral;
+    c->arg[10] = c->pre.A;
+    c->arg[11] = c->pre.B;
     c->res[0] = att;
     c->res[1] = ups;
     c->res[2] = dups;
     c->res[3] = integral;
     c->res[4] = &sat;
+    c->res[5] = prediction;
+    c->res[6] = demand;
     if (tr_outer_post(c->arg, c->res, c->iw, c->w, 0)) return TR_ERR_EVALUATION;
     if (!all_finite(att, 2) || !all_finite(ups, 2) || !all_finite(dups, 2) ||
         !all_finite(integral, 2))
@@ -207,6 +216,9 @@ int tiltrotor_outer_step(tiltrotor_ctx *c, const double x[20], const double ref[
             out->delta_upsilon[i] = dups[i];
         }
         memcpy(out->error, c->pre.err, sizeof out->error);
+        memcpy(out->error_measured, c->pre.err_meas, sizeof out->error_measured);
+        memcpy(out->prediction, prediction, sizeof out->prediction);
+        memcpy(out->demand, demand, sizeof out->demand);
         memcpy(out->x_nom, x_nom, sizeof out->x_nom);
         memcpy(out->tight_E, c->pre.tE, sizeof out->tight_E);
         memcpy(out->tight_V, c->pre.tV, sizeof out->tight_V);

@@ -47,6 +47,7 @@ typedef struct {
     /* work */
     struct {  /* outputs of tr_outer_pre (dense, column-major) */
         double err[TR_N], x0[TR_N], clipped, K[2 * TR_N], tE[TR_NTE], tV[TR_NTV];
+        double err_meas[TR_N], A[TR_N * TR_N], B[TR_N * 2];
         double H[TR_NV * TR_NV + 1], f[TR_NV + 1], C[TR_NCON * TR_NV + 1];
         double lower[TR_NCON + 1], upper[TR_NCON + 1], PhiX[TR_NXNOM], Gam[TR_NXNOM * TR_NV + 1];
         double AfW[TR_N * TR_NAFW + 1];  /* generators of R_Np scaled by W, (10 x TR_NAFW) */
@@ -55,8 +56,8 @@ typedef struct {
     double g[TR_NV + 1], lam[TR_NCON + 2];
     double qp_dwork[TR_QP_DWORK(TR_NV + 1, TR_NCON + 2)];
     int qp_iwork[TR_QP_IWORK(TR_NV + 1)];
-    const double *arg[TR_SZ_ARG + 10];
-    double *res[TR_SZ_RES + 6];
+    const double *arg[TR_SZ_ARG + 12];
+    double *res[TR_SZ_RES + 17];
     long long iw[TR_SZ_IW + 1];
     double w[TR_SZ_W + 1];
 } tiltrotor_ctx;

@@ -82,6 +82,9 @@ int tr_sim_run(tiltrotor_ctx *c, tr_sim *s) {
             memcpy(s->o_ups + 2 * j, out.upsilon, sizeof out.upsilon);
             memcpy(s->o_dups + 2 * j, out.delta_upsilon, sizeof out.delta_upsilon);
             memcpy(s->o_cmd + 2 * j, out.attitude, sizeof out.attitude);
+            memcpy(s->o_emeas + TR_N * j, out.error_measured, sizeof out.error_measured);
+            memcpy(s->o_pred + TR_N * j, out.prediction, sizeof out.prediction);
+            memcpy(s->o_dem + 2 * j, out.demand, sizeof out.demand);
             s->o_status[j] = out.qp_status;
             s->o_fallback[j] = out.fallback;
             s->o_active[j] = out.n_active;
