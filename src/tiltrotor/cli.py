@@ -533,6 +533,66 @@ def _cmd_envelope(args) -> int:
     return 0 if env["all_recovered"] else EXIT_CHECK_FAILED
 
 
+def _cmd_identify_w(args) -> int:
+    """Fit W from the loop's own residuals over flights across the envelope (issue 21)."""
+    from .control.config import default_controller_path, load_controller_config
+    from .control.design import get_design
+    from .model import load_parameters
+    from .sim.identify import (
+        ERROR_NAMES,
+        design_with,
+        fly_residuals,
+        identification_flights,
+        identify_w,
+        store_residuals,
+        write_controller,
+    )
+
+    config = load_controller_config(args.controller)
+    params = load_parameters(args.params)
+    source = Path(args.controller) if args.controller else default_controller_path()
+    if args.out:  # before any flight, so a bad path throws nothing away
+        _refuse_overwrite({"--controller": source}, {"--out": args.out})
+        _check_writable_file(Path(args.out), "--out")
+    sets = store_residuals(args.store) if args.store else []
+    if not args.store or args.with_envelope:
+        design, _ = get_design(params, config)
+        flights = identification_flights(quick=args.quick)
+        sets += fly_residuals(flights, config, params, design, progress=not args.json)
+    ident = identify_w(sets, args.coverage, config.outer.W)
+    out = {"identification": ident.to_dict()}
+    if args.design:
+        out["designs"] = design_with(params, config, ident.W, (1.0, 0.5, 0.25, 0.1))
+    if args.out:
+        write_controller(source, ident, args.out)
+        out["written"] = str(args.out)
+    if args.json:
+        print(_dumps(out))
+        return 0
+    print(
+        f"W from {ident.n_steps} outer steps of {len(ident.flights)} flights, coverage "
+        f"{ident.coverage:g} per component ({100 * ident.joint_coverage:.2f} % of the steps "
+        f"inside on every component; the configured W: {100 * ident.shipped_inside:.2f} %)"
+    )
+    print(f"{'component':<10} {'W before':>9} {'W':>9} {'max |w|':>9} {'p99':>9} {'in before':>9}")
+    for j, name in enumerate(ERROR_NAMES):
+        c = ident.per_component[name]
+        print(
+            f"{name:<10} {ident.shipped_W[j]:9.4g} {ident.W[j]:9.4g} {c['max']:9.4g} "
+            f"{c['p99']:9.4g} {100 * c['inside_shipped']:8.1f}%"
+        )
+    for row in out.get("designs", []):
+        what = (
+            f"designed ({row['terminal_halfspaces']} terminal half-spaces)"
+            if row["designed"]
+            else f"no design: {row['message']}"
+        )
+        print(f"tube design with {row['scale']:g} x W: {what}")
+    if args.out:
+        print(f"written: {args.out} (and {args.out}.json)")
+    return 0
+
+
 def _cmd_margins(args) -> int:
     """Linearised margins of the whole cascade at its operating points (issue 20)."""
     from .control.config import load_controller_config
@@ -847,6 +907,26 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--out", default="results/envelope")
     p.set_defaults(func=_cmd_envelope)
+
+    p = sub.add_parser("identify-w", help="fit the tube's W from the loop's own residuals")
+    p.add_argument(
+        "store", nargs="?", default=None, help="a campaign store with trajectories (optional)"
+    )
+    p.add_argument("--coverage", type=float, default=0.999, help="per-component quantile")
+    p.add_argument("--params", default=None)
+    p.add_argument("--controller", default=None)
+    p.add_argument("--quick", action="store_true", help="the envelope's quick set of recoveries")
+    p.add_argument(
+        "--with-envelope",
+        action="store_true",
+        help="with STORE: also the shipped scenarios and the recoveries",
+    )
+    p.add_argument(
+        "--design", action="store_true", help="try the tube design with 1, 0.5, 0.25, 0.1 x W"
+    )
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--out", default=None, help="write a controller TOML with the fitted W")
+    p.set_defaults(func=_cmd_identify_w)
 
     p = sub.add_parser("margins", help="linearised stability margins of the whole cascade")
     p.add_argument("scenario", nargs="?", default=None, help="simulation settings (default: paper)")

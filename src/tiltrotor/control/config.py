@@ -70,6 +70,11 @@ class OuterConfig:
     tilt_max: float = spec(
         0.5, gt=0, le=0.5, doc="rad: |phi_d|, |theta_d| of the command, inside E's 0.5"
     )
+    discretisation: str = spec(
+        "euler",
+        choices=("euler", "zoh"),
+        doc="the outer model's: Euler (16)-(17) as the paper, or zero-order hold",
+    )
 
     def validate(self, prefix: str) -> None:
         if self.Nc > self.Np:

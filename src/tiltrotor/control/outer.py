@@ -117,7 +117,7 @@ def design_outer(params: PlantParameters, q_trim: np.ndarray, config: OuterConfi
     SetComputationError
         If the terminal set (30) is empty, unbounded or fails its LP certificate.
     """
-    lpv = build_outer_lpv(params, q_trim, config.Ts, config.accel_max)
+    lpv = build_outer_lpv(params, q_trim, config.Ts, config.accel_max, config.discretisation)
     Q = np.diag(config.Q)
     R = np.diag(config.R)
     ly = design_outer_lyapunov(list(lpv.A), list(lpv.B), Q, R)

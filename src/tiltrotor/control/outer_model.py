@@ -28,6 +28,7 @@ __all__ = [
     "vertex_weights",
     "vertex_weight_expressions",
     "euler_with_integrators",
+    "zoh_with_integrators",
 ]
 
 Q2 = (0, 1, 8, 9)
@@ -173,10 +174,32 @@ def euler_with_integrators(Ac: np.ndarray, Bc: np.ndarray, T: float):
     return np.eye(n + 2) + T * Ah, T * Bh
 
 
+def zoh_with_integrators(Ac: np.ndarray, Bc: np.ndarray, T: float):
+    """The zero-order-hold discretisation of (Ac, Bc) over T, augmented with the integrals of
+    the x, y errors as the controller integrates them (Euler: i+ = i + T e, eq. (16))."""
+    import scipy.linalg
+
+    n, m = Bc.shape
+    M = np.zeros((n + m, n + m))
+    M[:n, :n], M[:n, n:] = Ac * T, Bc * T
+    Phi = scipy.linalg.expm(M)
+    A = np.eye(n + 2)
+    A[:n, :n] = Phi[:n, :n]
+    A[n, 0] = A[n + 1, 1] = T
+    B = np.vstack([Phi[:n, n:], np.zeros((2, m))])
+    return A, B
+
+
 def build_outer_lpv(
-    params: PlantParameters, q_trim: np.ndarray, Ts: float, accel_max: float
+    params: PlantParameters,
+    q_trim: np.ndarray,
+    Ts: float,
+    accel_max: float,
+    discretisation: str = "euler",
 ) -> OuterLPV:
-    """The vertex models of the outer loop at the hover trim."""
+    """The vertex models of the outer loop at the hover trim, discretised by Euler (the
+    paper's (16)-(17)) or by zero-order hold (``"zoh"``)."""
+    discretise = {"euler": euler_with_integrators, "zoh": zoh_with_integrators}[discretisation]
     om = OuterModel(params, q_trim)
     g_eq = om.equilibrium()
     jac = om.jacobians(g_eq)
@@ -185,7 +208,7 @@ def build_outer_lpv(
         a, b, _ = (np.array(o) for o in jac(v))
         Ac.append(a)
         Bc.append(b)
-        ad, bd = euler_with_integrators(a, b, Ts)
+        ad, bd = discretise(a, b, Ts)
         A.append(ad)
         B.append(bd)
     gain = np.column_stack([np.array(jac(e)[2]).ravel() for e in np.eye(2)])

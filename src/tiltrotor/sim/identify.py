@@ -1,0 +1,229 @@
+"""Identify the tube MPC's disturbance set W from the loop's own residuals (issue 21).
+
+The paper leaves W to "try-and-error". Here it is measured: every outer step logs the error it
+measured and the outer model's prediction of the next one (``outer_error_measured``,
+``outer_prediction``), so each flight yields the realised residuals w_k = e_{k+1} -
+prediction_k (:func:`~tiltrotor.sim.criteria.tube_residuals`), the disturbance the model did
+not explain. :func:`identify_w` pools them over flights across the envelope (the shipped
+scenarios, the envelope's recoveries, and optionally a campaign store's Monte Carlo flights with
+wind and mismatch) and fits the box W, per component, as the ``coverage`` quantile of |w|.
+:func:`write_controller` writes it into a controller TOML with its provenance, and
+:func:`design_with` tries the tube design (24)-(30) with it, and with W scaled down when the
+terminal set does not exist, to show the best coverage a design achieves.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import re
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..control.config import ControllerConfig
+from ..control.design import ControllerDesign, get_design
+from .closed_loop import IncompleteRun, LostControl, run_closed_loop
+from .criteria import tube_residuals
+from .envelope import envelope_cases
+from .results import Results, git_revision
+from .scenario import load_scenario, shipped_scenarios
+
+__all__ = [
+    "ERROR_NAMES",
+    "WIdentification",
+    "identification_flights",
+    "fly_residuals",
+    "store_residuals",
+    "identify_w",
+    "write_controller",
+    "design_with",
+]
+
+#: The 10 error states W bounds, in order.
+ERROR_NAMES = ("x", "y", "gamma_1", "gamma_2", "dx", "dy", "dgamma_1", "dgamma_2", "ix", "iy")
+
+
+@dataclass(frozen=True)
+class WIdentification:
+    """The fitted W and what it covers.
+
+    Attributes
+    ----------
+    W : ndarray (10,)
+        Half-widths of the box, the ``coverage`` quantile of |w| per component.
+    coverage : float
+        The quantile asked for.
+    joint_coverage : float
+        Fraction of the pooled outer steps whose residual lies in W on every component.
+    per_component : dict
+        name -> {"max", "p99", "p999", "inside"} (|w| statistics, the fraction inside W).
+    n_steps : int
+        Outer steps pooled.
+    flights : list of str
+        The flights they came from.
+    shipped_W : ndarray (10,)
+        The configuration's W before, and ``shipped_inside`` the fraction of steps it covers.
+    """
+
+    W: np.ndarray
+    coverage: float
+    joint_coverage: float
+    per_component: dict
+    n_steps: int
+    flights: list
+    shipped_W: np.ndarray
+    shipped_inside: float
+    revision: str
+
+    def to_dict(self) -> dict:
+        d = dataclasses.asdict(self)
+        d["W"] = self.W.tolist()
+        d["shipped_W"] = self.shipped_W.tolist()
+        return d
+
+
+def identification_flights(quick: bool = False) -> list[tuple[str, object]]:
+    """(name, scenario) of the flights W is identified from: every shipped scenario and the
+    envelope's required recoveries (initial errors, load angles, gusts; with ``quick`` the
+    envelope's quick set)."""
+    flights = [(name, load_scenario(name)) for name in shipped_scenarios()]
+    base = load_scenario()
+    for case in envelope_cases(base, quick):
+        if case.required and case.kind in ("position", "load", "gust", "mismatch"):
+            flights.append((f"envelope: {case.name}", case.scenario))
+    return flights
+
+
+def fly_residuals(
+    flights, config: ControllerConfig, params, design: ControllerDesign, progress: bool = False
+) -> list[tuple[str, np.ndarray]]:
+    """Fly each (name, scenario) and return (name, residuals (n, 10)); a flight that is lost
+    keeps the residuals flown until then."""
+    out = []
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(flights), unit="flight", desc="identify W")
+    try:
+        for name, sc in flights:
+            try:
+                res = run_closed_loop(sc, config, params, design=design)
+            except LostControl as exc:
+                res = exc.results
+            except IncompleteRun:
+                raise
+            out.append((name, tube_residuals(res.arrays)))
+            if bar is not None:
+                bar.update(1)
+    finally:
+        if bar is not None:
+            bar.close()
+    return out
+
+
+def store_residuals(store: str | Path) -> list[tuple[str, np.ndarray]]:
+    """(name, residuals) of every flight a campaign store keeps (``trajectories = true``)."""
+    from .campaign import TRAJECTORIES
+
+    folder = Path(store) / TRAJECTORIES
+    files = sorted(folder.glob("*.nc")) if folder.is_dir() else []
+    if not files:
+        raise ValueError(
+            f"{store}: no stored flights in {TRAJECTORIES}/ (fly the campaign with "
+            "[campaign] trajectories = true)"
+        )
+    return [(f"{Path(store).name}/{f.stem}", tube_residuals(Results.load(f).arrays)) for f in files]
+
+
+def identify_w(
+    residual_sets, coverage: float = 0.999, shipped_W=None
+) -> WIdentification:
+    """Fit W (10,) as the per-component ``coverage`` quantile of |w| over the pooled
+    residuals of ``residual_sets`` [(name, (n, 10))]."""
+    if not 0.0 < coverage <= 1.0:
+        raise ValueError(f"--coverage: expected a fraction in (0, 1], got {coverage}")
+    sets = [(name, np.asarray(w, dtype=float)) for name, w in residual_sets if len(w)]
+    if not sets:
+        raise ValueError("no residuals: no flight logged its outer steps")
+    w = np.abs(np.vstack([s for _, s in sets]))
+    w = w[np.isfinite(w).all(axis=1)]
+    W = np.quantile(w, coverage, axis=0, method="higher")
+    inside = w <= W[None, :]
+    shipped = np.full(10, np.inf) if shipped_W is None else np.asarray(shipped_W, dtype=float)
+    per = {
+        name: {
+            "max": float(w[:, j].max()),
+            "p99": float(np.quantile(w[:, j], 0.99)),
+            "p999": float(np.quantile(w[:, j], 0.999)),
+            "inside": float(inside[:, j].mean()),
+            "inside_shipped": float((w[:, j] <= shipped[j]).mean()),
+        }
+        for j, name in enumerate(ERROR_NAMES)
+    }
+    return WIdentification(
+        W=W,
+        coverage=float(coverage),
+        joint_coverage=float(inside.all(axis=1).mean()),
+        per_component=per,
+        n_steps=int(w.shape[0]),
+        flights=[name for name, _ in sets],
+        shipped_W=shipped,
+        shipped_inside=float((w <= shipped[None, :]).all(axis=1).mean()),
+        revision=git_revision(),
+    )
+
+
+_W_LINE = re.compile(r"^W\s*=\s*\[[^\]]*\].*$", re.M)
+
+
+def write_controller(source: str | Path, ident: WIdentification, path: str | Path) -> Path:
+    """A copy of the controller TOML ``source`` with ``[outer] W`` replaced by ``ident.W`` and
+    its provenance as comments above it (flights, steps, coverage, git revision); validated
+    by loading it back. A JSON sidecar (``path`` + ``.json``) keeps every statistic."""
+    from ..control.config import load_controller_config
+
+    text = Path(source).read_text()
+    if len(_W_LINE.findall(text)) != 1:
+        raise ValueError(f"{source}: expected exactly one line 'W = [...]' in [outer]")
+    values = ", ".join(f"{v:.6g}" for v in ident.W)
+    note = (
+        f"# W identified by `tiltrotor identify-w` (git {ident.revision}): the {ident.coverage:g}"
+        f" quantile of |w| per component over {ident.n_steps} outer steps of "
+        f"{len(ident.flights)} flights;\n# jointly {100 * ident.joint_coverage:.2f} % of the "
+        f"steps lie in it (the W before covered {100 * ident.shipped_inside:.2f} %)."
+    )
+    out = _W_LINE.sub(lambda _: f"{note}\nW = [{values}]", text)
+    path = Path(path)
+    path.write_text(out)
+    Path(str(path) + ".json").write_text(json.dumps(ident.to_dict(), indent=1))
+    load_controller_config(path)  # what was written is a valid configuration
+    return path
+
+
+def design_with(params, config: ControllerConfig, W, scales=(1.0,)) -> list[dict]:
+    """Try the tube design with ``scales`` x W: per scale, whether the LMI design and the
+    terminal set (30) exist (the message of the failure otherwise)."""
+    from ..control.lmi import LMIDesignError
+    from ..control.polytope import SetComputationError
+
+    rows = []
+    for s in scales:
+        outer = dataclasses.replace(config.outer, W=tuple(float(v) * s for v in W))
+        cfg = dataclasses.replace(config, outer=outer)
+        try:
+            design, _ = get_design(params, cfg)
+            summary = design.outer.summary()
+            rows.append(
+                {
+                    "scale": float(s),
+                    "designed": True,
+                    "terminal_halfspaces": summary["terminal_halfspaces"],
+                    "message": "",
+                }
+            )
+        except (LMIDesignError, SetComputationError) as exc:
+            rows.append({"scale": float(s), "designed": False, "message": str(exc)})
+    return rows

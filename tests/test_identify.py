@@ -1,0 +1,64 @@
+"""identify-w (issue 21): W fitted from the loop's own residuals, written with its provenance."""
+
+import json
+
+import numpy as np
+import pytest
+
+from tiltrotor.control.config import default_controller_path, load_controller_config
+from tiltrotor.sim.identify import ERROR_NAMES, identify_w, write_controller
+
+
+def test_w_is_the_per_component_quantile_and_says_what_it_covers():
+    rng = np.random.default_rng(2)
+    a = rng.normal(0, 0.01, (500, 10))
+    b = rng.normal(0, 0.02, (300, 10))
+    ident = identify_w([("a", a), ("b", b), ("empty", np.zeros((0, 10)))], 0.99, np.full(10, 0.01))
+    pooled = np.abs(np.vstack([a, b]))
+    np.testing.assert_allclose(ident.W, np.quantile(pooled, 0.99, axis=0, method="higher"))
+    assert ident.n_steps == 800 and ident.flights == ["a", "b"]
+    inside = (pooled <= ident.W).all(axis=1).mean()
+    assert ident.joint_coverage == pytest.approx(inside)
+    for j, name in enumerate(ERROR_NAMES):  # each component covers at least its quantile
+        assert ident.per_component[name]["inside"] >= 0.99
+        assert ident.per_component[name]["max"] == pytest.approx(pooled[:, j].max())
+    assert ident.shipped_inside == pytest.approx((pooled <= 0.01).all(axis=1).mean())
+    with pytest.raises(ValueError, match="coverage"):
+        identify_w([("a", a)], 1.5)
+    with pytest.raises(ValueError, match="no residuals"):
+        identify_w([("a", np.zeros((0, 10)))])
+
+
+def test_the_written_controller_carries_w_and_its_provenance(tmp_path):
+    rng = np.random.default_rng(3)
+    ident = identify_w([("f", rng.normal(0, 0.05, (200, 10)))], 0.999)
+    path = write_controller(default_controller_path(), ident, tmp_path / "c.toml")
+    cfg = load_controller_config(path)
+    np.testing.assert_allclose(cfg.outer.W, ident.W, rtol=1e-5)
+    text = path.read_text()
+    assert "identified by `tiltrotor identify-w`" in text and "200 outer steps" in text
+    side = json.loads((tmp_path / "c.toml.json").read_text())
+    assert side["n_steps"] == 200 and side["revision"] == ident.revision
+    # everything else as shipped
+    shipped = load_controller_config()
+    assert cfg.outer.E == shipped.outer.E and cfg.inner == shipped.inner
+
+
+def test_identify_w_cli_flies_the_set_and_fits_w(tmp_path, monkeypatch, capsys):
+    """The command on two short flights (the full set is the shipped scenarios and the
+    envelope's recoveries): the residuals of a flight are e_{k+1} - prediction_k."""
+    from tiltrotor import cli
+    from tiltrotor.sim import identify
+    from tiltrotor.sim.scenario import load_scenario
+
+    short = [
+        ("paper 6 s", load_scenario().shortened(6.0)),
+        ("windy 4 s", load_scenario("windy").shortened(4.0)),
+    ]
+    monkeypatch.setattr(identify, "identification_flights", lambda quick=False: short)
+    out = tmp_path / "c.toml"
+    assert cli.main(["identify-w", "--json", "--out", str(out)]) == 0
+    res = json.loads(capsys.readouterr().out)["identification"]
+    assert res["flights"] == ["paper 6 s", "windy 4 s"]
+    assert res["n_steps"] == (50 - 1) + (34 - 1)  # outer steps minus one per flight
+    assert load_controller_config(out).outer.W == pytest.approx(res["W"], rel=1e-5)
