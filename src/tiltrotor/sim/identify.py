@@ -138,9 +138,7 @@ def store_residuals(store: str | Path) -> list[tuple[str, np.ndarray]]:
     return [(f"{Path(store).name}/{f.stem}", tube_residuals(Results.load(f).arrays)) for f in files]
 
 
-def identify_w(
-    residual_sets, coverage: float = 0.999, shipped_W=None
-) -> WIdentification:
+def identify_w(residual_sets, coverage: float = 0.999, shipped_W=None) -> WIdentification:
     """Fit W (10,) as the per-component ``coverage`` quantile of |w| over the pooled
     residuals of ``residual_sets`` [(name, (n, 10))]."""
     if not 0.0 < coverage <= 1.0:
