@@ -120,6 +120,17 @@ class CascadeController:
         self.Ts = config.inner.Ts
         self._k = 0
         self._cmd = np.zeros(2)
+        # a known measurement delay, compensated by prediction (control/predictor.py)
+        self.predict_steps = config.inner.predict_steps
+        self._u_hist = np.zeros((4, self.predict_steps))
+        if self.predict_steps:
+            from ..native.build import compile_functions
+            from .predictor import predictor_function
+
+            fun = predictor_function(
+                params, self.Ts, self.predict_steps, config.inner.predict_substeps
+            )
+            (self._predict,) = compile_functions("tr_gen_predict", [fun], expand=False)
 
     def reset(self, trim) -> None:
         self.inner.reset(trim.u)
@@ -127,9 +138,12 @@ class CascadeController:
         self.shaper.reset(trim.q[3:5])
         self._cmd = np.array(trim.q[3:5], dtype=float)
         self._k = 0
+        self._u_hist[:] = np.asarray(trim.u, dtype=float)[:, None]  # at rest on the trim
 
     def step(self, t: float, x: np.ndarray, reference: np.ndarray) -> tuple[np.ndarray, dict]:
         info: dict = {}
+        if self.predict_steps:  # the measurement is predict_steps old: carry it to now
+            x = np.asarray(self._predict(x, self._u_hist), dtype=float)
         if self._k % self.ratio == 0:
             t0 = time.perf_counter()
             cmd, outer_info = self.outer.step(x, reference[0:2, 0:3], self.inner.u)
@@ -144,6 +158,8 @@ class CascadeController:
         before = st.thrust_saturated + st.torque_saturated
         t0 = time.perf_counter()
         u = self.inner.step(x, ref)
+        if self.predict_steps:
+            self._u_hist = np.column_stack([self._u_hist[:, 1:], u])
         info["inner_seconds"] = time.perf_counter() - t0
         info["saturated"] = st.thrust_saturated + st.torque_saturated > before
         info["attitude_reference"] = (fr[0, 0], fr[1, 0])

@@ -34,6 +34,14 @@ class InnerConfig:
     reference_shaper: str = spec("filter", choices=("filter", "smoothstep"))
     shaper_duration: float = spec(0.24, gt=0, doc="s: C4 smooth step of each command change")
     shaper_box: int = spec(1, ge=1, doc="inner steps each change is spread over (1: none)")
+    predict_steps: int = spec(
+        0,
+        ge=0,
+        le=8,
+        doc="inner steps of measurement delay the controller compensates: it predicts the "
+        "state that many steps ahead with its nominal model and the inputs it applied (0: none)",
+    )
+    predict_substeps: int = spec(4, ge=1, le=16, doc="RK4 substeps per inner step of it")
 
     @property
     def varpi(self) -> float:

@@ -435,13 +435,15 @@ def install_artifacts(bundle: dict) -> int:
     return written
 
 
-def dense_function(fun: ca.Function, name: str) -> ca.Function:
+def dense_function(fun: ca.Function, name: str, expand: bool = True) -> ca.Function:
     """``fun`` renamed, as one SX function (MX expanded) with dense inputs and outputs: C glue
     reads plain arrays, and SX code keeps its intermediates in registers and locals rather than
-    in the work vector (a C library's static RAM)."""
-    if fun.is_a("MXFunction"):
+    in the work vector (a C library's static RAM). With ``expand=False`` an MX function stays
+    MX (its maps and loops stay loops in the generated code instead of being unrolled)."""
+    if fun.is_a("MXFunction") and expand:
         fun = fun.expand()
-    ins = [ca.SX.sym(fun.name_in(i), *fun.size_in(i)) for i in range(fun.n_in())]
+    sym = ca.SX.sym if fun.is_a("SXFunction") else ca.MX.sym
+    ins = [sym(fun.name_in(i), *fun.size_in(i)) for i in range(fun.n_in())]
     outs = [ca.densify(o) for o in fun.call(ins)]
     return ca.Function(name, ins, outs, fun.name_in(), fun.name_out())
 
@@ -481,11 +483,14 @@ def generate_group(stem: str, funs) -> dict[str, str]:
         }
 
 
-def compile_functions(stem: str, funs, optimize: str | None = None) -> list:
-    """The dense forms of ``funs`` (renamed as they are) generated into one file, compiled (with
-    ``optimize`` instead of ``-O3`` when given) and loaded: a fast callable per function
-    (:class:`NativeFunction`), or CasADi's virtual machine without a C compiler."""
-    dense = [dense_function(f, f.name()) for f in funs]
+def compile_functions(
+    stem: str, funs, optimize: str | None = None, expand: bool = True
+) -> list:
+    """The dense forms of ``funs`` (renamed as they are; see :func:`dense_function` for
+    ``expand``) generated into one file, compiled (with ``optimize`` instead of ``-O3`` when
+    given) and loaded: a fast callable per function (:class:`NativeFunction`), or CasADi's
+    virtual machine without a C compiler."""
+    dense = [dense_function(f, f.name(), expand) for f in funs]
     if _compiler() is None:
         _compile_library(dense[0])  # warns once
         return [VMFunction(f) for f in dense]

@@ -43,6 +43,10 @@ LIBRARY_FILES = (
 )
 
 
+#: Generated when the controller compensates a measurement delay (``inner.predict_steps``).
+PREDICTOR_FILES = ("tr_gen_predict.c", "tr_gen_predict.h")
+
+
 def replay_rows(
     params: PlantParameters,
     design: ControllerDesign,
@@ -102,7 +106,8 @@ def export_c(
     out = Path(out)
     (out / "check").mkdir(parents=True, exist_ok=True)
     native = NativeCascade(params, design, config)
-    for name in LIBRARY_FILES:
+    predictor = tuple(n for n in PREDICTOR_FILES if n in native.sources.files)  # if configured
+    for name in LIBRARY_FILES + predictor:
         _write_if_changed(out / name, native.sources.files[name])
     extras = resources.files("tiltrotor") / "native" / "csrc" / "export"
     for name in ("Makefile", "harness.c", "README.md"):

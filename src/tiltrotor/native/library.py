@@ -43,6 +43,7 @@ def native_library(sources: CascadeSources, name: str = "tiltrotor_cascade") -> 
     """Compile (cached) and load the cascade library with its signatures declared and its
     struct layouts checked against :mod:`~tiltrotor.native.abi` (:class:`~.abi.AbiError`)."""
     symbols = ("tiltrotor_init", "tiltrotor_reset", "tiltrotor_outer_step", "tiltrotor_inner_step")
+    symbols += ("tiltrotor_predict",)
     symbols += ("tiltrotor_ctx_size", "tiltrotor_get_counters", "tr_abi_sizeof", "tr_abi_offsetof")
     symbols += ("tr_abi_fieldsize", "tr_abi_fieldname")
     # the generated outer-loop file at -O1: compiled in seconds instead of half a minute, as fast
@@ -53,6 +54,7 @@ def native_library(sources: CascadeSources, name: str = "tiltrotor_cascade") -> 
     lib.tiltrotor_reset.argtypes = [vp, _D, _D]
     lib.tiltrotor_outer_step.argtypes = [vp, _D, _D, vp]
     lib.tiltrotor_inner_step.argtypes = [vp, _D, _D, _D, _D]
+    lib.tiltrotor_predict.argtypes = [vp, _D, _D]
     lib.tiltrotor_ctx_size.restype = ctypes.c_ulong
     lib.tiltrotor_get_counters.argtypes = [vp]
     lib.tiltrotor_get_counters.restype = ctypes.POINTER(abi.COUNTERS.ctypes_class())
@@ -160,6 +162,11 @@ class NativeCascade:
         self._ref[:] = np.ravel(reference)
         px, pr, pu, pa = self._ptr
         info: dict = {}
+        if self.sources.dims["TR_PRED"]:  # a known measurement delay: carried to now
+            meas = np.ascontiguousarray(x, dtype=float)
+            ev = self.lib.tiltrotor_predict(self._ctx, meas.ctypes.data_as(_D), px)
+            if ev < 0:
+                raise ControllerInputError(f"delay prediction: {FAULTS.get(ev, ev)}")
         if self._k % self.ratio == 0:
             t0 = time.perf_counter()
             ev = self.lib.tiltrotor_outer_step(self._ctx, px, pr, ctypes.byref(self._out))

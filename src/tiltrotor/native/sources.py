@@ -21,6 +21,7 @@ import numpy as np
 from ..control.inner_model import InnerModel
 from ..control.outer import OuterController
 from ..control.outer_step import post_function, pre_function
+from ..control.predictor import predictor_function
 from ..control.shaping import SHAPER_POLYNOMIAL, ReferenceFilter, SmoothStepShaper
 from .abi import abi_files
 from .build import dense_function, generate_group
@@ -92,6 +93,10 @@ def cascade_sources(
         ],
         "tr_gen_inner": [dense_function(inner_fun, "tr_inner")],
     }
+    pred = config.inner.predict_steps
+    if pred:  # the delay compensation: the very function CascadeController compiles
+        fun = predictor_function(params, config.inner.Ts, pred, config.inner.predict_substeps)
+        groups["tr_gen_predict"] = [dense_function(fun, "tr_predict", expand=False)]
     for stem, fs in (extra_functions or {}).items():
         groups[stem] = [dense_function(f, f.name()) for f in fs]
     funs = [f for fs in groups.values() for f in fs]
@@ -130,6 +135,7 @@ def cascade_sources(
         "TR_RATIO": config.inner_steps_per_outer,
         "TR_NF": dims["nF"],
         "TR_NAFW": dims["nafw"],
+        "TR_PRED": pred,
     }
     doubles = {
         "TR_RATE_LIMIT": cfg.rate_limit,

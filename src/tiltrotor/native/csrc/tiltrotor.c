@@ -6,6 +6,9 @@
 #include "tiltrotor.h"
 #include "tr_gen_outer.h"
 #include "tr_gen_inner.h"
+#if TR_PRED > 0
+#include "tr_gen_predict.h"
+#endif
 
 static int all_finite(const double *v, int n) {
     for (int i = 0; i < n; ++i)
@@ -33,7 +36,27 @@ int tiltrotor_reset(tiltrotor_ctx *c, const double u_trim[4], const double att_t
         c->cmd[i] = att_trim[i];
     }
     for (int i = 0; i < 4; ++i) c->s[8 + i] = u_trim[i];
+    for (int j = 0; j < TR_PRED; ++j)
+        for (int i = 0; i < 4; ++i) c->u_hist[4 * j + i] = u_trim[i];
     shaper_reset(&c->sh, att_trim);
+    return 0;
+}
+
+int tiltrotor_predict(const tiltrotor_ctx *c, const double x_meas[20], double x_hat[20]) {
+#if TR_PRED > 0
+    const double *arg[TR_SZ_ARG + 2];
+    double *res[TR_SZ_RES + 1];
+    long long iw[TR_SZ_IW + 1];
+    double w[TR_SZ_W + 1];
+    if (!all_finite(x_meas, 20)) return TR_ERR_NONFINITE_INPUT;
+    arg[0] = x_meas;
+    arg[1] = c->u_hist;
+    res[0] = x_hat;
+    if (tr_predict(arg, res, iw, w, 0)) return TR_ERR_EVALUATION;
+#else
+    (void)c;
+    memcpy(x_hat, x_meas, sizeof(double) * 20);
+#endif
     return 0;
 }
 
@@ -315,6 +338,11 @@ int tiltrotor_inner_step(tiltrotor_ctx *c, const double x[20], const double ref[
     if (!all_finite(u_new, 4) || !all_finite(s_next, 12)) return TR_ERR_NONFINITE_OUTPUT;
     memcpy(c->s, s_next, sizeof s_next);
     c->sh = next;
+#if TR_PRED > 0
+    /* the input just computed joins the history, the oldest leaves */
+    memmove(c->u_hist, c->u_hist + 4, sizeof(double) * 4 * (size_t)(TR_PRED - 1));
+    for (int i = 0; i < 4; ++i) c->u_hist[4 * (TR_PRED - 1) + i] = u_new[i];
+#endif
     if (att_ref) {
         att_ref[0] = r[5];
         att_ref[1] = r[10];

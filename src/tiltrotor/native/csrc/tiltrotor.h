@@ -43,6 +43,8 @@ typedef struct {
     tiltrotor_shaper sh;          /* attitude-reference shaper */
     /* inner loop: f_R, f_L, df_R, df_L, 4 integrals, the input held */
     double s[12];
+    /* the inputs of the last TR_PRED inner steps, oldest first (delay compensation) */
+    double u_hist[4 * (TR_PRED + 1)];
     tiltrotor_counters counters;
     /* work */
     struct {  /* outputs of tr_outer_pre (dense, column-major) */
@@ -74,6 +76,10 @@ int tiltrotor_outer_step(tiltrotor_ctx *ctx, const double x[20], const double re
  * att_ref (may be NULL) receives the phi, theta references used. */
 int tiltrotor_inner_step(tiltrotor_ctx *ctx, const double x[20], const double ref[20],
                          double u[4], double att_ref[2]);
+/* The state the sensor will report TR_PRED inner steps from now: the measurement x_meas
+ * (TR_PRED steps old) carried forward with the nominal model and the inputs applied since
+ * (a copy when TR_PRED is 0). Call it first every inner step and give x_hat to both steps. */
+int tiltrotor_predict(const tiltrotor_ctx *ctx, const double x_meas[20], double x_hat[20]);
 /* The input currently held. */
 void tiltrotor_held_input(const tiltrotor_ctx *ctx, double u[4]);
 /* Event counters since tiltrotor_init. */

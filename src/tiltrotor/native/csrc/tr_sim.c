@@ -70,6 +70,12 @@ int tr_sim_run(tiltrotor_ctx *c, tr_sim *s) {
             memcpy(meas, s->held, sizeof meas);
         }
         double t0 = now();
+        {
+            double x_hat[20]; /* the delay the controller knows of, compensated */
+            int pv = tiltrotor_predict(c, meas, x_hat);
+            if (pv < 0) return stop(s, k, TR_SIM_CONTROLLER_FAULT, pv);
+            memcpy(meas, x_hat, sizeof meas);
+        }
         if (k % TR_RATIO == 0) {
             int ev = tiltrotor_outer_step(c, meas, r, &out);
             double t1 = now();

@@ -5,12 +5,14 @@
 CC ?= cc
 CFLAGS ?= -std=c99 -O2 -Wall -Wextra -Werror
 AR ?= ar
-OBJS = tiltrotor.o tr_qp.o tr_abi.o tr_gen_outer.o tr_gen_inner.o
-HEADERS = tiltrotor.h tr_abi.h tr_config.h tr_qp.h tr_gen_outer.h tr_gen_inner.h
+# tr_gen_predict.c exists when the controller compensates a measurement delay
+PREDICT = $(wildcard tr_gen_predict.c)
+OBJS = tiltrotor.o tr_qp.o tr_abi.o tr_gen_outer.o tr_gen_inner.o $(PREDICT:.c=.o)
+HEADERS = tiltrotor.h tr_abi.h tr_config.h tr_qp.h tr_gen_outer.h tr_gen_inner.h $(PREDICT:.c=.h)
 # what an object file may leave undefined: libm, and what C compilers may emit themselves
 ALLOWED = acos asin atan atan2 ceil cos cosh exp fabs floor fmax fmin fmod hypot log pow sin \
           sincos sinh sqrt tan tanh memcpy memmove memset tr_inner tr_outer_post tr_outer_pre \
-          tr_qp_solve
+          tr_qp_solve tr_predict
 
 all: libtiltrotor.a harness
 

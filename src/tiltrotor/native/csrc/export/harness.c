@@ -76,9 +76,14 @@ int main(int argc, char **argv) {
         tiltrotor_init(&ctx);
         n_out = 0;
         for (int k = 0; k < n; ++k) {
-            const double *x = data + (long)k * row, *ref = x + 20, *u_py = x + 40, *cmd_py = x + 44;
-            double u[4];
+            const double *x_meas = data + (long)k * row, *ref = x_meas + 20;
+            const double *u_py = x_meas + 40, *cmd_py = x_meas + 44;
+            double u[4], x[20];
             tiltrotor_outer_out out;
+            if (tiltrotor_predict(&ctx, x_meas, x) < 0) {
+                faults += pass == 0;
+                continue;
+            }
             if (k % ratio == 0) {
                 double t0 = now_us();
                 int ev = tiltrotor_outer_step(&ctx, x, ref, &out);
