@@ -13,9 +13,10 @@ from tiltrotor.sim.closed_loop import IncompleteRun, run_closed_loop
 from tiltrotor.sim.scenario import Scenario, load_scenario
 
 
-def _config(steps: int):
+def _config(steps: int, measured: bool = True):
     cfg = load_controller_config()
-    return dataclasses.replace(cfg, inner=dataclasses.replace(cfg.inner, predict_steps=steps))
+    inner = dataclasses.replace(cfg.inner, predict_steps=steps, predict_measured_delay=measured)
+    return dataclasses.replace(cfg, inner=inner)
 
 
 def _delayed(name: str, duration: float, delay: int, noise=None) -> Scenario:
@@ -44,12 +45,17 @@ def test_a_compensated_delay_flies_as_if_there_were_none(delay):
     plain = from_table(Scenario, data)
     ref = _fly(plain, load_controller_config())
     data["disturbance"] = [{"type": "noise", "delay_steps": delay}]
-    res = _fly(from_table(Scenario, data), _config(delay))
+    delayed = from_table(Scenario, data)
+    res = _fly(delayed, _config(delay))  # the delay configured
     assert res.meta["status"] == ref.meta["status"] == "completed"
     scale = np.abs(ref["x"]).max()
     assert np.abs(res["x"] - ref["x"]).max() <= 1e-9 * scale
+    # by default the controller compensates the delay the sensor reports: the same flight
+    measured = _fly(delayed, load_controller_config())
+    assert measured.meta["controller_config"]["inner"]["predict_steps"] == delay
+    assert np.abs(measured["x"] - ref["x"]).max() <= 1e-9 * scale
     # and without the compensation the same delay is lost or far worse
-    bare = _fly(from_table(Scenario, data), load_controller_config())
+    bare = _fly(delayed, _config(0, measured=False))
     assert bare.meta["status"] != "completed" or bare.metrics["rms_xy"] > 2 * ref.metrics["rms_xy"]
 
 

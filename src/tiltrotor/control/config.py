@@ -42,6 +42,11 @@ class InnerConfig:
         "state that many steps ahead with its nominal model and the inputs it applied (0: none)",
     )
     predict_substeps: int = spec(4, ge=1, le=16, doc="RK4 substeps per inner step of it")
+    predict_measured_delay: bool = spec(
+        True,
+        doc="with predict_steps = 0: compensate the delay the sensor reports with each "
+        "measurement (its age, as a timestamp gives it)",
+    )
 
     @property
     def varpi(self) -> float:

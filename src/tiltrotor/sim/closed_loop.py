@@ -16,6 +16,7 @@ any user plant through ``plant=``. A user with a loop of their own takes the pie
 from __future__ import annotations
 
 import collections
+import dataclasses
 import math
 import time
 from dataclasses import dataclass
@@ -236,10 +237,6 @@ def prepare(
     if design is None:
         design, _ = get_design(params, config)
     trim = design.trim
-    if controller is None:
-        controller = default_controller(params, design, config)
-    else:
-        check_controller(controller, trim, dt=config.inner.Ts)
     Ts_i = config.inner.Ts
     ratio = config.inner_steps_per_outer
     n = int(round(scenario.simulation.duration / Ts_i))
@@ -256,6 +253,16 @@ def prepare(
     # one random stream per entry, by its index: SeedSequence(seed).spawn
     streams = np.random.SeedSequence(scenario.simulation.seed).spawn(len(disturbances) + 1)
     sensor = Sensor.for_disturbances(disturbances, streams)
+    if controller is None:
+        # the sensor reports how old its measurement is (a timestamp): the built-in cascade
+        # compensates that delay unless the configuration fixes its own (issue 20)
+        inner = config.inner
+        if inner.predict_measured_delay and not inner.predict_steps and sensor.delay:
+            inner = dataclasses.replace(inner, predict_steps=int(sensor.delay))
+            config = dataclasses.replace(config, inner=inner)
+        controller = default_controller(params, design, config)
+    else:
+        check_controller(controller, trim, dt=config.inner.Ts)
     disturbances = [
         d.prepare(plant_params, scenario.simulation.duration, Ts_i, np.random.default_rng(s))
         if hasattr(d, "prepare")
