@@ -163,14 +163,13 @@ def margin_cases(base: Scenario, quick: bool = False) -> list[EnvelopeCase]:
             noise = [{"type": "noise", "delay_steps": n}]
             label = f"delay {n} step{'s' if n > 1 else ''} {name}"
             sc_d = _flight(sc, traj, list(dist) + noise, dur)
-            cases.append(EnvelopeCase(label, "delay", n, sc_d, required=False))
+            cases.append(EnvelopeCase(label, "delay", n, sc_d))
     noisy = {"type": "noise", "position": 0.01, "attitude": math.radians(0.3), "delay_steps": 1}
     cases.append(
         EnvelopeCase(
             "delay 1 step square + noise",
             "delay",
             1,
-            required=False,
             scenario=_flight(
                 base,
                 paper["trajectory"],
