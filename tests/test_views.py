@@ -153,8 +153,8 @@ def test_a_malformed_departures_file_names_the_field(tmp_path, old, new, field):
     from tiltrotor.control.config import load_controller_config
     from tiltrotor.plots.report import DEPARTURES_PATH, load_departures
 
-    assert len(load_departures()) == 10  # the shipped file is valid
     text = DEPARTURES_PATH.read_text()
+    assert len(load_departures()) == text.count("[[departure]]")  # the shipped file is valid
     assert old in text, old
     bad = tmp_path / "departures.toml"
     bad.write_text(text.replace(old, new, 1))
