@@ -52,7 +52,14 @@ class NumpyOuterStep:
         has_qp = hasattr(planner, "qp_expressions")
         err_meas = self._measured
         if has_qp:
-            sol, K, _, _ = planner.solve_at(iota, x0, rate)
+            o = planner.evaluate(iota, x0)
+            w = np.asarray(cfg.rate_weight, dtype=float)
+            if np.any(w > 0):  # the cost on the command's change: + sum_j w_j (g_0,j - prev_j)^2
+                o["H"] = o["H"] + np.diag(np.concatenate([2 * w, np.zeros(o["H"].shape[0] - 2)]))
+                o["f"] = o["f"] - np.concatenate(
+                    [2 * w * self.dups_prev, np.zeros(o["f"].size - 2)]
+                )
+            sol, K = planner.solve_pre(o, x0, rate), o["K"]
             dropped = planner.rate_dropped
         else:  # the gain-only planner: K(zeta) by (26) directly
             P, R = outer.design.P, outer.R

@@ -239,6 +239,11 @@ def test_loops_agree_with_the_fifth_order_filter_and_the_baselines():
     filt = from_table(type(cfg), table)
     sc = _hover(4.0, position=(0.3, 0.0, 0.0), load=(0.2, 0.0))
     _assert_agree(*_both(sc, filt))
+    # the QP's cost on the command's change (one edit of tr_outer_pre serves both loops)
+    weighted = dataclasses.replace(
+        cfg, outer=dataclasses.replace(cfg.outer, rate_weight=(0.05, 0.05))
+    )
+    _assert_agree(*_both(sc, weighted))
     params = load_parameters()
     for name in ("lqr", "nominal"):
         spec = builtin_controllers()[name]

@@ -310,7 +310,7 @@ def test_equivalent_load_angles_match_the_numpy_oracle(trim):
     np.testing.assert_allclose(equivalent_load_angle_series(Y, att, 1.0), Y[:, 8:10], atol=1e-12)
 
 
-@pytest.mark.parametrize("planner", ["tube", "nominal", "lqr"])
+@pytest.mark.parametrize("planner", ["tube", "nominal", "lqr", "tube-rate-weight"])
 def test_generated_step_equals_the_numpy_oracle(outer_design, plant, trim, planner):
     """The Python runtime's step (the generated tr_outer_pre and tr_outer_post around the QP)
     against the numpy step it replaced, over a sequence that exercises the memory: turns, the
@@ -323,7 +323,13 @@ def test_generated_step_equals_the_numpy_oracle(outer_design, plant, trim, plann
         "tube": OuterController,
         "nominal": NominalOuterController,
         "lqr": GainOnlyOuterController,
+        "tube-rate-weight": OuterController,
     }[planner]
+    if planner == "tube-rate-weight":  # the QP's cost on the command's change
+        import dataclasses
+
+        cfg = dataclasses.replace(outer_design.config, rate_weight=(0.05, 0.2))
+        outer_design = dataclasses.replace(outer_design, config=cfg)
     ctl, ref_ctl = cls(plant.params, outer_design), cls(plant.params, outer_design)
     oracle = NumpyOuterStep(ref_ctl, plant.params)
     ctl.reset()

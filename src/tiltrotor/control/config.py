@@ -80,6 +80,9 @@ class OuterConfig:
     load_reference: str = spec("hover", choices=("hover", "accelerated"))
     delay_steps: int = spec(0, ge=0, le=1, doc="outer steps the shaped attitude lags (predicted)")
     rate_limit: float = spec(0.0, ge=0, doc="N per outer step: |change of Delta Upsilon| (0: none)")
+    rate_weight: tuple[float, ...] = spec(
+        (0.0, 0.0), len=2, ge=0, doc="1/N^2: QP cost on the change of Delta Upsilon per step"
+    )
     tilt_max: float = spec(
         0.5, gt=0, le=0.5, doc="rad: |phi_d|, |theta_d| of the command, inside E's 0.5"
     )

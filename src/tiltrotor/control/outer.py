@@ -299,7 +299,12 @@ class OuterController:
         mem, st = self.memory, self.stats
         planar = np.ravel(ref)
         m_in = np.concatenate(
-            [mem.integral, np.zeros(2) if mem.ups is None else mem.ups, [mem.ups is not None]]
+            [
+                mem.integral,
+                np.zeros(2) if mem.ups is None else mem.ups,
+                [mem.ups is not None],
+                mem.delta_ups,
+            ]
         )
         o = dict(zip(self._pre_names, self._pre(x, planar, m_in), strict=True))
         err = o["err"]

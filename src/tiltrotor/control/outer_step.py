@@ -136,14 +136,16 @@ def pre_function(outer) -> tuple[ca.Function, dict]:
     runtimes need (``nv``, ``ncon``, ``nF``, ``nafw`` and the terminal facets ``F``).
 
     ``planar`` = [x, dx, d2x, y, dy, d2y] of the reference; ``mem`` = [integral (2), Upsilon in
-    flight (2, inertial), whether it exists]. A planner with ``qp_expressions(iota, x0)`` (the
+    flight (2, inertial), whether it exists, the previous Delta Upsilon (2, heading frame)]. With
+    ``rate_weight`` the QP's cost also weighs the change of the command, sum_j w_j (g_0,j -
+    Delta Upsilon_prev,j)^2 (a damping of the command's step-to-step oscillation). A planner with ``qp_expressions(iota, x0)`` (the
     tube and the nominal MPC, :class:`~tiltrotor.control.mpc.TubeMPC`) adds its condensed QP;
     one without (the gain-only planner) has :data:`GAIN_OUTPUTS` only.
     """
     cfg, lpv = outer.cfg, outer.lpv
     x = ca.SX.sym("x", 20)
     pr = ca.SX.sym("planar", 6)
-    mem = ca.SX.sym("mem", 5)
+    mem = ca.SX.sym("mem", 7)
     Rt = _heading(x[5])
     e_pos = Rt @ (x[0:2] - pr[[0, 3]])
     e_vel = Rt @ (x[10:12] - pr[[1, 4]])
@@ -172,6 +174,15 @@ def pre_function(outer) -> tuple[ca.Function, dict]:
         qiota, qx0, q = qp()
         res = dict(zip(q, ca.Function("qp", [qiota, qx0], list(q.values()))(iota, x0), strict=True))
         outs.update({k: res[k] for k in PRE_OUTPUTS[3:] if k not in outs})
+        weight = np.asarray(cfg.rate_weight, dtype=float)
+        if np.any(weight > 0):  # the cost 0.5 g'Hg + f'g gains sum_j w_j (g_0,j - prev_j)^2
+            m = planner.m
+            H = ca.SX(res["H"])
+            f = ca.SX(res["f"])
+            for j in range(m):
+                H[j, j] += 2 * weight[j]
+                f[j] -= 2 * weight[j] * mem[5 + j]
+            outs["H"], outs["f"] = H, f
         names = PRE_OUTPUTS
     else:
         outs["K"] = mismatch_gain_expr(A, B, ca.DM(outer.design.P), ca.DM(outer.R))

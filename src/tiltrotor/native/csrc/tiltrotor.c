@@ -93,7 +93,7 @@ static int solve(tiltrotor_ctx *c, int rate, int *n_active) {
 
 int tiltrotor_outer_step(tiltrotor_ctx *c, const double x[20], const double ref[20],
                          tiltrotor_outer_out *out) {
-    double planar[6], mem[5], u[4], x_now[TR_N], g0[2] = {0.0, 0.0};
+    double planar[6], mem[7], u[4], x_now[TR_N], g0[2] = {0.0, 0.0};
     double att[2], ups[2], dups[2], integral[2], sat, rate_clip = 0.0;
     double prediction[TR_N], demand[2];
     double x_nom[TR_NXNOM];
@@ -110,6 +110,8 @@ int tiltrotor_outer_step(tiltrotor_ctx *c, const double x[20], const double ref[
     mem[2] = c->ups_prev[0];
     mem[3] = c->ups_prev[1];
     mem[4] = c->have_ups_prev ? 1.0 : 0.0;
+    mem[5] = c->dups_prev[0];
+    mem[6] = c->dups_prev[1];
     c->arg[0] = x;
     c->arg[1] = planar;
     c->arg[2] = mem;
