@@ -8,8 +8,11 @@ from collections.abc import Callable
 from pathlib import Path
 
 
-def bench_main(run: Callable[[], dict], name: str, doc: str | None) -> None:
-    """Parse ``--json``/``--out``, call ``run()``, write ``results/bench_<name>.json``, print."""
+def bench_main(
+    run: Callable[[], dict], name: str, doc: str | None, table: Callable[[dict], str] | None = None
+) -> None:
+    """Parse ``--json``/``--out``, call ``run()``, write ``results/bench_<name>.json``, print
+    (``table(result)`` when given, else one row per quantity)."""
     ap = argparse.ArgumentParser(description=doc)
     ap.add_argument("--json", action="store_true", help="print one JSON object only")
     ap.add_argument("--out", default=f"results/bench_{name}.json", help="JSON file to write")
@@ -19,6 +22,10 @@ def bench_main(run: Callable[[], dict], name: str, doc: str | None) -> None:
     Path(args.out).write_text(json.dumps(res, indent=2))
     if args.json:
         print(json.dumps(res))
+        return
+    if table is not None:
+        print(table(res))
+        print(f"(written to {args.out})")
         return
     print(f"{'quantity':<36} {'value':>14}")
     for k, v in res.items():

@@ -483,9 +483,7 @@ def generate_group(stem: str, funs) -> dict[str, str]:
         }
 
 
-def compile_functions(
-    stem: str, funs, optimize: str | None = None, expand: bool = True
-) -> list:
+def compile_functions(stem: str, funs, optimize: str | None = None, expand: bool = True) -> list:
     """The dense forms of ``funs`` (renamed as they are; see :func:`dense_function` for
     ``expand``) generated into one file, compiled (with ``optimize`` instead of ``-O3`` when
     given) and loaded: a fast callable per function (:class:`NativeFunction`), or CasADi's
