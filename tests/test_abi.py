@@ -90,9 +90,12 @@ def test_a_struct_the_declaration_lacks_is_refused():
 
 def test_the_cascade_library_is_checked_when_it_loads(design, monkeypatch):
     """The real library: NativeCascade's load runs the check (a mismatch would raise)."""
+    from tiltrotor.control.baselines import cascade as default_cascade
     from tiltrotor.native import library as cascade
+    from tiltrotor.native.loop import closed_loop_library
 
-    nat = cascade.NativeCascade(design.params, design)
+    # the library of the compiled loop (every test that flies builds it: loaded from the cache)
+    nat = closed_loop_library(default_cascade(design.params, design, design.config)).native
     calls = []
     real = abi.check_layout
     monkeypatch.setattr(abi, "check_layout", lambda *a, **k: calls.append(a[1]) or real(*a, **k))

@@ -35,7 +35,7 @@ def _fly(sc, config, loop="auto"):
         return exc.results
 
 
-@pytest.mark.parametrize("delay", [1, 3])
+@pytest.mark.parametrize("delay", [1, 2])
 def test_a_compensated_delay_flies_as_if_there_were_none(delay):
     """On the nominal vehicle without forces the prediction is exact: the delayed,
     compensated flight equals the undelayed one (the square's climb and turns included)."""

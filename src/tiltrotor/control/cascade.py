@@ -130,7 +130,10 @@ class CascadeController:
             fun = predictor_function(
                 params, self.Ts, self.predict_steps, config.inner.predict_substeps
             )
-            (self._predict,) = compile_functions("tr_gen_predict", [fun], expand=False)
+            # -O1: the plant model inside compiles several times faster, and runs nearly as fast
+            (self._predict,) = compile_functions(
+                "tr_gen_predict", [fun], optimize="-O1", expand=False
+            )
 
     def reset(self, trim) -> None:
         self.inner.reset(trim.u)

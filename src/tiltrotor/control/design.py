@@ -80,12 +80,20 @@ DESIGN_TYPES = (
 )
 
 
+#: Keys of the inner configuration no offline design reads (the run reads them from its own
+#: configuration): a change of them reuses the cached design.
+RUN_TIME_KEYS = ("predict_steps", "predict_substeps", "predict_measured_delay")
+
+
 def design_key(params: PlantParameters, config: ControllerConfig) -> str:
-    """Hash of everything a design depends on: parameters, configuration, version, source."""
+    """Hash of everything a design depends on: parameters, configuration (less
+    :data:`RUN_TIME_KEYS`), version, source."""
+    table = config.to_dict()
+    table["inner"] = {k: v for k, v in table["inner"].items() if k not in RUN_TIME_KEYS}
     blob = json.dumps(
         {
             "params": params.fingerprint(),
-            "config": config.to_dict(),
+            "config": table,
             "version": __version__,
             "source": source_hash(),
         },

@@ -24,6 +24,9 @@ all: libtiltrotor.a harness
 tr_gen_outer.o: tr_gen_outer.c $(HEADERS)
 	$(CC) $(CFLAGS) -O1 -c $< -o $@
 
+tr_gen_predict.o: tr_gen_predict.c $(HEADERS)
+	$(CC) $(CFLAGS) -O1 -c $< -o $@
+
 libtiltrotor.a: $(OBJS)
 	$(AR) rcs $@ $(OBJS)
 
