@@ -134,6 +134,7 @@ def _flight(n=401, dt=0.003):
         "t_outer": np.full(10, 1e-3),
         "outer_error": np.zeros((10, 10)),
         "outer_delta_upsilon": np.zeros((10, 2)),
+        "outer_demand": np.zeros((10, 2)),
         "outer_status": np.ones(10, np.int32),
         "outer_fallback": np.zeros(10, np.int32),
     }
@@ -231,6 +232,31 @@ def test_tube_containment_compares_each_plan_with_what_came():
     # with the one-step delay the plan's first state predicts the next measurement
     delayed = tube_containment(logs, 1, E)
     assert not delayed[1, 0] and delayed[0, 1]
+
+
+def test_a_plug_in_without_logs_is_judged_on_the_plant_state():
+    """No error state, no demand logged (a user's controller): E from the plant's heading-frame
+    position error, V unknown (NaN), not 0."""
+    from tiltrotor.sim.criteria import tube_metrics
+
+    arrays, meta = _flight()
+    for k in [k for k in arrays if k.startswith("outer_")]:
+        del arrays[k]
+    yaw = np.pi / 4
+    arrays["x"][:, 5] = yaw
+    arrays["x"][:, 0] = 1.2  # 1.2 m along x: 0.85 m along the nose and -0.85 m sideways
+    m = tube_metrics(arrays, {**meta, "controller_config": {"outer": {"Ts": meta_ts(arrays)}}})
+    assert m["E_violations"] == 0 and math.isnan(m["V_violations"])
+    arrays["x"][:, 0] = 1.5  # 1.06 m along the nose: outside E_x = 1 m at every outer step
+    m = tube_metrics(arrays, {**meta, "controller_config": {"outer": {"Ts": meta_ts(arrays)}}})
+    assert m["E_violations"] > 0 and m["time_outside_E"] == pytest.approx(
+        m["E_violations"] * meta_ts(arrays)
+    )
+
+
+def meta_ts(arrays) -> float:
+    """An outer period of 10 inner steps of the synthetic flight."""
+    return 10 * float(arrays["t"][1] - arrays["t"][0])
 
 
 def test_E_is_judged_on_the_measured_error_and_V_on_the_demand():

@@ -202,7 +202,7 @@ def _cmd_export_c(args) -> int:
     from .control.design import get_design
     from .model import load_parameters
     from .native.export import LIBRARY_FILES, export_c, run_check
-    from .sim.closed_loop import IncompleteRun, run_closed_loop
+    from .sim.closed_loop import IncompleteRun, Sensor, compensated, run_closed_loop
     from .sim.results import Results
     from .sim.scenario import Scenario, load_scenario
 
@@ -222,6 +222,9 @@ def _cmd_export_c(args) -> int:
     check_export_dir(out, "--out", args.force)
     _check_writable_dir(out, "--out")
     design = get_design(params, config)[0]
+    # the library exported is the one that flew: with the delay the scenario's sensor reports
+    # compensated as run_closed_loop compensates it
+    config = compensated(config, Sensor.for_scenario(scenario).delay)
     if not args.flight:
         try:
             res = run_closed_loop(scenario, config, params, design=design)
@@ -233,7 +236,9 @@ def _cmd_export_c(args) -> int:
     t = res["t"][:-1]
     refs = np.array([reference(float(tk)) for tk in t])
     export_c(out, params, design, config, res["x"][:-1], refs)
-    print(f"exported: {out} ({t.size} replay steps in check/flight.txt)")
+    delay = config.inner.predict_steps
+    extra = f"; a measurement delay of {delay} inner steps compensated" if delay else ""
+    print(f"exported: {out} ({t.size} replay steps in check/flight.txt{extra})")
     if args.check:
         try:
             report, _ = run_check(out)
@@ -548,6 +553,10 @@ def _cmd_identify_w(args) -> int:
         write_controller,
     )
 
+    if not 0.0 < args.coverage <= 1.0:  # before any flight
+        raise ValueError(f"--coverage: expected a fraction in (0, 1], got {args.coverage}")
+    if args.store and not Path(args.store).is_dir():
+        raise ValueError(f"STORE {args.store}: no such campaign store directory")
     config = load_controller_config(args.controller)
     params = load_parameters(args.params)
     source = Path(args.controller) if args.controller else default_controller_path()
@@ -561,10 +570,29 @@ def _cmd_identify_w(args) -> int:
         sets += fly_residuals(flights, config, params, design, progress=not args.json)
     ident = identify_w(sets, args.coverage, config.outer.W)
     out = {"identification": ident.to_dict()}
-    if args.design:
-        out["designs"] = design_with(params, config, ident.W, (1.0, 0.5, 0.25, 0.1))
+    if args.design or args.out:  # a written W is always tried: the file says whether it designs
+        scales = (1.0, 0.5, 0.25, 0.1) if args.design else (1.0,)
+        out["designs"] = design_with(params, config, ident.W, scales)
     if args.out:
-        write_controller(source, ident, args.out)
+        flights = ("the quick set" if args.quick else "the full set") if not args.store else ""
+        what = ", ".join(
+            p
+            for p in (
+                f"campaign store {args.store}" if args.store else "",
+                f"the shipped scenarios and the envelope's recoveries ({flights})"
+                if not args.store or args.with_envelope
+                else "",
+                f"parameters {args.params or 'paper'}",
+            )
+            if p
+        )
+        first = out["designs"][0]
+        designs = (
+            "the tube design with it exists"
+            if first["designed"]
+            else f"the tube design with it FAILS ({first['message']})"
+        )
+        write_controller(source, ident, args.out, flights=what, design=designs)
         out["written"] = str(args.out)
     if args.json:
         print(_dumps(out))
@@ -590,6 +618,8 @@ def _cmd_identify_w(args) -> int:
         print(f"tube design with {row['scale']:g} x W: {what}")
     if args.out:
         print(f"written: {args.out} (and {args.out}.json)")
+        if not out["designs"][0]["designed"]:
+            print("tiltrotor: warning: the tube design with the written W fails", file=sys.stderr)
     return 0
 
 

@@ -18,6 +18,7 @@ from .config import ControllerConfig
 from .design import ControllerDesign
 from .inner import InnerController
 from .outer import OuterController
+from .predictor import predict
 
 __all__ = ["CascadeController", "TubeMPCOuterLoop", "make_shaper", "FALLBACK_CODES"]
 
@@ -124,16 +125,14 @@ class CascadeController:
         self.predict_steps = config.inner.predict_steps
         self._u_hist = np.zeros((4, self.predict_steps))
         if self.predict_steps:
+            from ..model.dynamics import pack_parameters
+            from ..model.simulate import plant_step_functions
             from ..native.build import compile_functions
-            from .predictor import predictor_function
 
-            fun = predictor_function(
-                params, self.Ts, self.predict_steps, config.inner.predict_substeps
-            )
-            # -O1: the plant model inside compiles several times faster, and runs nearly as fast
-            (self._predict,) = compile_functions(
-                "tr_gen_predict", [fun], optimize="-O1", expand=False
-            )
+            # the compiled loop's plant file: one object for both
+            self._predict_step, _ = compile_functions("tr_gen_plant", plant_step_functions())
+            self._predict_p = pack_parameters(params)
+            self._predict_substeps = config.inner.predict_substeps
 
     def reset(self, trim) -> None:
         self.inner.reset(trim.u)
@@ -146,7 +145,14 @@ class CascadeController:
     def step(self, t: float, x: np.ndarray, reference: np.ndarray) -> tuple[np.ndarray, dict]:
         info: dict = {}
         if self.predict_steps:  # the measurement is predict_steps old: carry it to now
-            x = np.asarray(self._predict(x, self._u_hist), dtype=float)
+            x = predict(
+                self._predict_step,
+                x,
+                self._u_hist,
+                self._predict_p,
+                self.Ts,
+                self._predict_substeps,
+            )
         if self._k % self.ratio == 0:
             t0 = time.perf_counter()
             cmd, outer_info = self.outer.step(x, reference[0:2, 0:3], self.inner.u)

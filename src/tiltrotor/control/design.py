@@ -8,6 +8,7 @@ arrays, verified by :mod:`tiltrotor._cache`); loading one never executes code.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import time
@@ -118,7 +119,18 @@ def get_design(
     if not use_cache:
         return _compute_design(params, config, key), False
     with exclusive(path):  # one process designs, the others wait and read it
-        return _cached_design(params, config, key, path)
+        design, cached = _cached_design(params, config, key, path)
+    return _with_run_time_keys(design, config), cached
+
+
+def _with_run_time_keys(design: ControllerDesign, config: ControllerConfig) -> ControllerDesign:
+    """The design with the configuration asked for: a cached design may have been computed
+    for a configuration that differs only in :data:`RUN_TIME_KEYS`, which its own copies of the
+    configuration must not carry into the run."""
+    if design.config == config:
+        return design
+    inner = dataclasses.replace(design.inner, config=config.inner)
+    return dataclasses.replace(design, config=config, inner=inner)
 
 
 def _cached_design(params, config, key, path) -> tuple[ControllerDesign, bool]:

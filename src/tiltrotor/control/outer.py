@@ -125,7 +125,13 @@ def design_outer(params: PlantParameters, q_trim: np.ndarray, config: OuterConfi
     K_v = np.array([mismatch_gain(lpv.A[i], lpv.B[i], P, R) for i in range(4)])
     closed = [lpv.A[i] + lpv.B[i] @ K_v[i] for i in range(4)]
     X = constraint_set(config, K_v)
-    omega = max_rpi(closed, Box.symmetric(np.array(config.W)), X, max_iter=config.rpi_max_iter)
+    try:
+        omega = max_rpi(closed, Box.symmetric(np.array(config.W)), X, max_iter=config.rpi_max_iter)
+    except SetComputationError as exc:
+        raise SetComputationError(
+            f"terminal set (30) with outer.W, outer.rpi_max_iter = {config.rpi_max_iter} and "
+            f"outer.discretisation = {config.discretisation!r}: {exc}"
+        ) from exc
     if not omega.certified:
         raise SetComputationError(
             "terminal set (30) not certified: "

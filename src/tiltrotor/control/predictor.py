@@ -6,33 +6,31 @@ controller's nominal model (RK4, ``substeps`` per inner step, no external force)
 the controller applied in them, which it knows: the classic predictor for a known delay. The
 loop then acts on the predicted state, so a delay it was told about costs it only the model's
 prediction error (forces and parameters it does not know), not the phase of the delay.
-``tr_predict`` (:func:`predictor_function`) is one CasADi function that both runtimes call:
-:class:`~tiltrotor.control.cascade.CascadeController` compiled, the C library generated.
+
+The model step is ``tr_plant_rk4`` of :func:`tiltrotor.model.simulate.plant_step_functions`
+(one RK4 step, parameters and step length as inputs): the one CasADi function both runtimes
+call, ``steps x substeps`` times per inner step (:func:`predict` here, ``tiltrotor_predict``
+in the C library), generated into the same file the compiled loop's plant is, so it is
+compiled once for every delay, every vehicle and both uses.
 """
 
 from __future__ import annotations
 
-import casadi as ca
+import numpy as np
 
-from ..model.dynamics import ND, NU, NX, pack_parameters
-from ..model.params import PlantParameters
-from ..model.simulate import rk4_interval_function
+from ..model.dynamics import ND
 
-__all__ = ["predictor_function"]
+__all__ = ["predict"]
 
 
-def predictor_function(params: PlantParameters, Ts: float, steps: int, substeps: int):
-    """``tr_predict(x (20), u_hist (4, steps)) -> x_hat (20)``: x carried forward ``steps``
-    inner steps of ``Ts`` [s] with the inputs of ``u_hist`` (oldest first), the nominal model
-    ``params`` and ``substeps`` RK4 steps per inner step (a loop in the generated code, not
-    unrolled)."""
-    if steps < 1:
-        raise ValueError(f"predict_steps: at least 1 to build a predictor, got {steps}")
-    rk4 = rk4_interval_function(substeps)
-    p = ca.DM(pack_parameters(params))
-    x, u = ca.MX.sym("x", NX), ca.MX.sym("u", NU)
-    one = ca.Function("tr_predict_step", [x, u], [rk4(x, u, ca.DM.zeros(ND), p, Ts / substeps)])
-    run = one.mapaccum("tr_predict_run", steps)
-    X, U = ca.MX.sym("x", NX), ca.MX.sym("u_hist", NU, steps)
-    out = run(X, U)
-    return ca.Function("tr_predict", [X, U], [out[:, -1]], ["x", "u_hist"], ["x_hat"])
+def predict(step, x, u_hist, p, Ts: float, substeps: int) -> np.ndarray:
+    """x (20) carried over the inner steps of ``u_hist`` (4, steps; oldest first) of ``Ts``
+    [s] each, ``substeps`` RK4 steps per inner step, with the compiled ``step``
+    (``tr_plant_rk4``), no external force and the packed nominal parameters ``p``."""
+    h = Ts / substeps
+    x = np.asarray(x, dtype=float)
+    d = np.zeros(ND)
+    for j in range(u_hist.shape[1]):
+        for _ in range(substeps):
+            x = np.asarray(step(x, u_hist[:, j], d, p, h), dtype=float)
+    return x

@@ -7,6 +7,7 @@ reference for accuracy checks.
 
 from __future__ import annotations
 
+import functools
 from functools import cache
 
 import casadi as ca
@@ -33,6 +34,22 @@ def _xdot_function() -> ca.Function:
     return ca.Function(
         "plant_xdot", [m.state, m.u, m.d, m.p], [m.xdot], ["x", "u", "d", "p"], ["xdot"]
     )
+
+
+@functools.cache
+def plant_step_functions() -> tuple[ca.Function, ca.Function]:
+    """``tr_plant_rk4(x, u, d, p, h)``, one RK4 step of h [s], and ``tr_load_velocity(q, dq,
+    p)``, the load's inertial velocity, under the names every C library gives them: the
+    compiled loop's plant and the controller's delay predictor compile the same file."""
+    from .dynamics import load_velocity_function
+
+    step = rk4_interval_function(1)
+    ins = [ca.MX.sym(step.name_in(i), *step.size_in(i)) for i in range(step.n_in())]
+    rk4 = ca.Function("tr_plant_rk4", ins, step.call(ins), step.name_in(), step.name_out())
+    lv = load_velocity_function()
+    ins = [ca.MX.sym(lv.name_in(i), *lv.size_in(i)) for i in range(lv.n_in())]
+    vel = ca.Function("tr_load_velocity", ins, lv.call(ins))
+    return rk4, vel
 
 
 def rk4_interval_function(n_sub: int) -> ca.Function:

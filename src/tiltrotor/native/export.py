@@ -44,7 +44,7 @@ LIBRARY_FILES = (
 
 
 #: Generated when the controller compensates a measurement delay (``inner.predict_steps``).
-PREDICTOR_FILES = ("tr_gen_predict.c", "tr_gen_predict.h")
+PREDICTOR_FILES = ("tr_gen_plant.c", "tr_gen_plant.h")
 
 
 def replay_rows(

@@ -47,8 +47,7 @@ def native_library(sources: CascadeSources, name: str = "tiltrotor_cascade") -> 
     symbols += ("tiltrotor_ctx_size", "tiltrotor_get_counters", "tr_abi_sizeof", "tr_abi_offsetof")
     symbols += ("tr_abi_fieldsize", "tr_abi_fieldname")
     # the generated outer-loop file at -O1: compiled in seconds instead of half a minute, as fast
-    optimize = {"tr_gen_outer.c": "-O1", "tr_gen_predict.c": "-O1"}  # as the Python runtime
-    lib = load_library(name, sources.files, optimize, symbols)
+    lib = load_library(name, sources.files, {"tr_gen_outer.c": "-O1"}, symbols)
     abi.check_layout(lib, sources.dims)
     vp = ctypes.c_void_p
     lib.tiltrotor_init.argtypes = [vp]

@@ -12,13 +12,10 @@ from __future__ import annotations
 
 import ctypes
 from dataclasses import dataclass
-from functools import cache
 
-import casadi as ca
 import numpy as np
 
-from ..model.dynamics import load_velocity_function
-from ..model.simulate import rk4_interval_function
+from ..model.simulate import plant_step_functions
 from . import abi, lowering
 from .library import FAULTS, counters_dict
 from .sources import read_glue
@@ -30,24 +27,12 @@ _I = ctypes.POINTER(ctypes.c_int)
 _STOPS = {c.value: c.key for c in abi.STOPS}
 
 
-@cache
-def _plant_functions() -> tuple[ca.Function, ca.Function]:
-    """The RK4 step of the plant (one step of h seconds) and the load velocity, as C names."""
-    step = rk4_interval_function(1)
-    ins = [ca.MX.sym(step.name_in(i), *step.size_in(i)) for i in range(step.n_in())]
-    rk4 = ca.Function("tr_plant_rk4", ins, step.call(ins), step.name_in(), step.name_out())
-    lv = load_velocity_function()
-    ins = [ca.MX.sym(lv.name_in(i), *lv.size_in(i)) for i in range(lv.n_in())]
-    vel = ca.Function("tr_load_velocity", ins, lv.call(ins))
-    return rk4, vel
-
-
 def closed_loop_library(controller) -> lowering.Lowered:
     """``controller`` lowered with the plant and ``tr_sim.c`` into one library (built once per
     controller object), or None with the reason."""
     lowered = lowering.lower(
         controller,
-        extra_functions={"tr_gen_plant": list(_plant_functions())},
+        extra_functions={"tr_gen_plant": list(plant_step_functions())},
         extra_files={"tr_sim.c": read_glue("tr_sim.c")},
     )
     if lowered.native is not None:

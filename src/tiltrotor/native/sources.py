@@ -21,8 +21,9 @@ import numpy as np
 from ..control.inner_model import InnerModel
 from ..control.outer import OuterController
 from ..control.outer_step import post_function, pre_function
-from ..control.predictor import predictor_function
 from ..control.shaping import SHAPER_POLYNOMIAL, ReferenceFilter, SmoothStepShaper
+from ..model.dynamics import pack_parameters
+from ..model.simulate import plant_step_functions
 from .abi import abi_files
 from .build import dense_function, generate_group
 
@@ -94,9 +95,9 @@ def cascade_sources(
         "tr_gen_inner": [dense_function(inner_fun, "tr_inner")],
     }
     pred = config.inner.predict_steps
-    if pred:  # the delay compensation: the very function CascadeController compiles
-        fun = predictor_function(params, config.inner.Ts, pred, config.inner.predict_substeps)
-        groups["tr_gen_predict"] = [dense_function(fun, "tr_predict", expand=False)]
+    if pred:  # the delay compensation: the model step CascadeController compiles (the same
+        # file as the compiled loop's plant, which then adds nothing)
+        groups["tr_gen_plant"] = [dense_function(f, f.name()) for f in plant_step_functions()]
     for stem, fs in (extra_functions or {}).items():
         groups[stem] = [dense_function(f, f.name()) for f in fs]
     funs = [f for fs in groups.values() for f in fs]
@@ -136,8 +137,10 @@ def cascade_sources(
         "TR_NF": dims["nF"],
         "TR_NAFW": dims["nafw"],
         "TR_PRED": pred,
+        "TR_PRED_SUB": config.inner.predict_substeps,
     }
     doubles = {
+        "TR_PRED_H": config.inner.Ts / config.inner.predict_substeps,
         "TR_RATE_LIMIT": cfg.rate_limit,
         "TR_TS_INNER": config.inner.Ts,
         "TR_SH_DURATION": sh["duration"],
@@ -155,6 +158,7 @@ def cascade_sources(
     body += _c_array("TR_INNER_C", inner.constants)
     body += _c_array("TR_U_TRIM", trim.u)
     body += _c_array("TR_ATT_TRIM", trim.q[3:5])
+    body += _c_array("TR_PRED_P", pack_parameters(params) if pred else np.zeros(1))
     body += _c_array(
         "TR_SH_POLY", SHAPER_POLYNOMIAL.T
     )  # (10 x 5) column-major: [k][power] at k*10 + power

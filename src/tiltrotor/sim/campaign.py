@@ -1170,7 +1170,9 @@ def run_campaign(
 
 def _shut_down(client, cluster, futures, quiet: bool) -> None:
     """Cancel what is still running and close the client and the local cluster within
-    seconds; after an interruption, the closing workers' connection errors are not printed."""
+    seconds; after an interruption, the closing workers' connection errors are not printed
+    (nor later: the loggers stay silenced, since the event loop may report a closed stream
+    after the close returned, as the process ends)."""
     import logging
 
     levels = {}
@@ -1195,8 +1197,9 @@ def _shut_down(client, cluster, futures, quiet: bool) -> None:
             except Exception:  # noqa: BLE001
                 pass
     finally:
-        for name, level in levels.items():
-            logging.getLogger(name).setLevel(level)
+        if not quiet:
+            for name, level in levels.items():
+                logging.getLogger(name).setLevel(level)
 
 
 def _lost_row(plan: Plan, i: int, c: str, metric_names, exc) -> dict:

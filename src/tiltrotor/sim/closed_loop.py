@@ -53,6 +53,7 @@ __all__ = [
     "fly_python",
     "RunSetup",
     "RunStatus",
+    "compensated",
     "IncompleteRun",
     "RunInterrupted",
     "LostControl",
@@ -254,12 +255,7 @@ def prepare(
     streams = np.random.SeedSequence(scenario.simulation.seed).spawn(len(disturbances) + 1)
     sensor = Sensor.for_disturbances(disturbances, streams)
     if controller is None:
-        # the sensor reports how old its measurement is (a timestamp): the built-in cascade
-        # compensates that delay unless the configuration fixes its own (issue 20)
-        inner = config.inner
-        if inner.predict_measured_delay and not inner.predict_steps and sensor.delay:
-            inner = dataclasses.replace(inner, predict_steps=int(sensor.delay))
-            config = dataclasses.replace(config, inner=inner)
+        config = compensated(config, sensor.delay)
         controller = default_controller(params, design, config)
     else:
         check_controller(controller, trim, dt=config.inner.Ts)
@@ -331,6 +327,17 @@ def prepare(
         x0=x.copy(),
         timeout=timeout,
     )
+
+
+def compensated(config: ControllerConfig, delay: int) -> ControllerConfig:
+    """The configuration the built-in cascade flies with a sensor ``delay`` inner steps old:
+    the sensor reports how old its measurement is (a timestamp), and the cascade compensates
+    that delay unless the configuration fixes its own (``[inner] predict_steps``, issue 20)."""
+    inner = config.inner
+    if inner.predict_measured_delay and not inner.predict_steps and delay:
+        inner = dataclasses.replace(inner, predict_steps=int(delay))
+        return dataclasses.replace(config, inner=inner)
+    return config
 
 
 def _flown_plant(plant, scenario, plant_params, config, loop):

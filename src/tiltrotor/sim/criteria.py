@@ -47,6 +47,7 @@ __all__ = [
     "high_frequency_rms",
     "run_metrics",
     "tube_metrics",
+    "plant_state_errors",
     "tube_residuals",
     "tube_containment",
     "recovery_metrics",
@@ -247,13 +248,33 @@ def tube_containment(arrays: dict, delay_steps: int, E) -> np.ndarray:
     return inside
 
 
+def plant_state_errors(arrays: dict, meta: dict, T_so: float) -> np.ndarray:
+    """The constrained error components at each outer step from the plant state alone (n_out,
+    4): the planar position error in the heading frame of the yaw and the load angles
+    re-expressed at the trim attitude minus gamma_eq (E's box as the tube MPC defines it)."""
+    t, x, ref = arrays["t"], arrays["x"], arrays["ref"]
+    dt = float(t[1] - t[0]) if t.size > 1 else T_so
+    ratio = max(1, int(round(T_so / dt))) if T_so > 0 else 1
+    k = np.arange(0, x.shape[0] - 1, ratio)
+    psi = x[k, 5]
+    c, s = np.cos(psi), np.sin(psi)
+    ex, ey = x[k, 0] - ref[k, 0], x[k, 1] - ref[k, 1]
+    rope = meta["plant_parameters"]["geometry"]["rope_length"]
+    trim = (meta["trim"]["phi"], meta["trim"]["theta"])
+    gam = equivalent_load_angle_series(x[k], trim, rope) - np.asarray(meta["gamma_eq"])
+    return np.column_stack([c * ex + s * ey, -s * ex + c * ey, gam])
+
+
 def tube_metrics(arrays: dict, meta: dict) -> dict:
     """The constraint metrics, judged on what happened, not on what was planned.
 
     - ``E_violations`` / ``time_outside_E``: outer steps (and seconds) whose *measured* error
-      left E; ``E_violations_predicted``: those whose delay-predicted error did (the old count).
+      left E (a box in the heading frame of the yaw, on x, y and the load angles); a
+      controller that logs no error state is judged on the plant's state
+      (:func:`plant_state_errors`). ``E_violations_predicted``: steps whose delay-predicted
+      error did (the count before issue 21; NaN without the log).
     - ``V_violations``: steps whose demand K e_hat + g_0 *before* the V clip left V (the
-      applied Delta Upsilon never does: it is clipped).
+      applied Delta Upsilon never does: it is clipped); NaN without the log.
     - ``w_in_W_fraction``: outer steps whose realised residual (:func:`tube_residuals`) lies
       in W on every component; ``w_in_W_worst``: the worst component's own fraction.
     - ``tube_containment_fraction``: steps whose plan's tube contained the measured errors at
@@ -262,18 +283,24 @@ def tube_metrics(arrays: dict, meta: dict) -> dict:
     cfg = meta.get("controller_config", {}).get("outer", {})
     E, V = np.array(meta["E"]), np.array(meta["V"])
     nE = E.size
-    pred = arrays.get("outer_error", np.zeros((0, 10)))
-    meas = arrays.get("outer_error_measured", pred)
-    demand = arrays.get("outer_demand", arrays.get("outer_delta_upsilon", np.zeros((0, 2))))
     T_so = float(cfg.get("Ts", 0.0))
+    pred = arrays.get("outer_error")
+    meas = arrays.get("outer_error_measured", pred)
+    if meas is None:  # a plug-in logs no error state: E judged on the plant's own state
+        meas = plant_state_errors(arrays, meta, T_so)
     outside = (np.abs(meas[:, :nE]) > E[None, :] + 1e-12).any(axis=1)
+    demand = arrays.get("outer_demand")
+    nan = float("nan")
     out = {
         "E_violations": int(outside.sum()),
         "time_outside_E": float(outside.sum() * T_so),
-        "E_violations_predicted": int(
-            (np.abs(pred[:, :nE]) > E[None, :] + 1e-12).any(axis=1).sum()
-        ),
-        "V_violations": int((np.abs(demand) > V[None, :] + 1e-12).any(axis=1).sum()),
+        "E_violations_predicted": nan
+        if pred is None
+        else int((np.abs(pred[:, :nE]) > E[None, :] + 1e-12).any(axis=1).sum()),
+        # without a logged demand (a plug-in) V cannot be judged
+        "V_violations": nan
+        if demand is None
+        else int((np.abs(demand) > V[None, :] + 1e-12).any(axis=1).sum()),
     }
     w = tube_residuals(arrays)
     W = np.asarray(cfg.get("W", np.full(10, np.inf)), dtype=float)

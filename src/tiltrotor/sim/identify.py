@@ -177,10 +177,17 @@ def identify_w(residual_sets, coverage: float = 0.999, shipped_W=None) -> WIdent
 _W_LINE = re.compile(r"^W\s*=\s*\[[^\]]*\].*$", re.M)
 
 
-def write_controller(source: str | Path, ident: WIdentification, path: str | Path) -> Path:
+def write_controller(
+    source: str | Path,
+    ident: WIdentification,
+    path: str | Path,
+    flights: str = "",
+    design: str = "",
+) -> Path:
     """A copy of the controller TOML ``source`` with ``[outer] W`` replaced by ``ident.W`` and
-    its provenance as comments above it (flights, steps, coverage, git revision); validated
-    by loading it back. A JSON sidecar (``path`` + ``.json``) keeps every statistic."""
+    its provenance as comments above it (which flights, steps, coverage, git revision, and
+    ``design``: whether the tube design exists with it); validated by loading it back. A JSON
+    sidecar (``path`` + ``.json``) keeps every statistic and the flights' names."""
     from ..control.config import load_controller_config
 
     text = Path(source).read_text()
@@ -188,10 +195,13 @@ def write_controller(source: str | Path, ident: WIdentification, path: str | Pat
         raise ValueError(f"{source}: expected exactly one line 'W = [...]' in [outer]")
     values = ", ".join(f"{v:.6g}" for v in ident.W)
     note = (
-        f"# W identified by `tiltrotor identify-w` (git {ident.revision}): the {ident.coverage:g}"
-        f" quantile of |w| per component over {ident.n_steps} outer steps of "
-        f"{len(ident.flights)} flights;\n# jointly {100 * ident.joint_coverage:.2f} % of the "
-        f"steps lie in it (the W before covered {100 * ident.shipped_inside:.2f} %)."
+        f"# This W replaces the one described above: identified by `tiltrotor identify-w` (git "
+        f"{ident.revision}), the {ident.coverage:g} quantile of |w| per component over "
+        f"{ident.n_steps} outer steps of {len(ident.flights)} flights"
+        + (f" ({flights})" if flights else "")
+        + f";\n# jointly {100 * ident.joint_coverage:.2f} % of the steps lie in it (the W "
+        f"before covered {100 * ident.shipped_inside:.2f} %)."
+        + (f"\n# {design}." if design else "")
     )
     out = _W_LINE.sub(lambda _: f"{note}\nW = [{values}]", text)
     path = Path(path)

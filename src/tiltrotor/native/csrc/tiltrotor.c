@@ -7,7 +7,7 @@
 #include "tr_gen_outer.h"
 #include "tr_gen_inner.h"
 #if TR_PRED > 0
-#include "tr_gen_predict.h"
+#include "tr_gen_plant.h"
 #endif
 
 static int all_finite(const double *v, int n) {
@@ -44,15 +44,25 @@ int tiltrotor_reset(tiltrotor_ctx *c, const double u_trim[4], const double att_t
 
 int tiltrotor_predict(const tiltrotor_ctx *c, const double x_meas[20], double x_hat[20]) {
 #if TR_PRED > 0
-    const double *arg[TR_SZ_ARG + 2];
+    /* TR_PRED inner steps of TR_PRED_SUB RK4 steps of the nominal model, the inputs held */
+    const double *arg[TR_SZ_ARG + 4];
     double *res[TR_SZ_RES + 1];
     long long iw[TR_SZ_IW + 1];
-    double w[TR_SZ_W + 1];
+    double w[TR_SZ_W + 1], xa[20], xb[20], d[6] = {0.0}, h = TR_PRED_H;
     if (!all_finite(x_meas, 20)) return TR_ERR_NONFINITE_INPUT;
-    arg[0] = x_meas;
-    arg[1] = c->u_hist;
-    res[0] = x_hat;
-    if (tr_predict(arg, res, iw, w, 0)) return TR_ERR_EVALUATION;
+    memcpy(xa, x_meas, sizeof xa);
+    for (int j = 0; j < TR_PRED; ++j)
+        for (int k = 0; k < TR_PRED_SUB; ++k) {
+            arg[0] = xa;
+            arg[1] = c->u_hist + 4 * j;
+            arg[2] = d; /* no external force: the controller does not know it */
+            arg[3] = TR_PRED_P;
+            arg[4] = &h;
+            res[0] = xb;
+            if (tr_plant_rk4(arg, res, iw, w, 0)) return TR_ERR_EVALUATION;
+            memcpy(xa, xb, sizeof xa);
+        }
+    memcpy(x_hat, xa, sizeof xa);
 #else
     (void)c;
     memcpy(x_hat, x_meas, sizeof(double) * 20);

@@ -5,14 +5,15 @@
 CC ?= cc
 CFLAGS ?= -std=c99 -O2 -Wall -Wextra -Werror
 AR ?= ar
-# tr_gen_predict.c exists when the controller compensates a measurement delay
-PREDICT = $(wildcard tr_gen_predict.c)
+# tr_gen_plant.c (the nominal model's RK4 step) exists when the controller compensates a
+# measurement delay
+PREDICT = $(wildcard tr_gen_plant.c)
 OBJS = tiltrotor.o tr_qp.o tr_abi.o tr_gen_outer.o tr_gen_inner.o $(PREDICT:.c=.o)
 HEADERS = tiltrotor.h tr_abi.h tr_config.h tr_qp.h tr_gen_outer.h tr_gen_inner.h $(PREDICT:.c=.h)
 # what an object file may leave undefined: libm, and what C compilers may emit themselves
 ALLOWED = acos asin atan atan2 ceil cos cosh exp fabs floor fmax fmin fmod hypot log pow sin \
           sincos sinh sqrt tan tanh memcpy memmove memset tr_inner tr_outer_post tr_outer_pre \
-          tr_qp_solve tr_predict
+          tr_qp_solve tr_plant_rk4 tr_load_velocity
 
 all: libtiltrotor.a harness
 
@@ -22,9 +23,6 @@ all: libtiltrotor.a harness
 # the generated outer step is long straight-line code: -O1 compiles it several times faster
 # than -O2 and it runs as fast (the library tiltrotor builds for itself does the same)
 tr_gen_outer.o: tr_gen_outer.c $(HEADERS)
-	$(CC) $(CFLAGS) -O1 -c $< -o $@
-
-tr_gen_predict.o: tr_gen_predict.c $(HEADERS)
 	$(CC) $(CFLAGS) -O1 -c $< -o $@
 
 libtiltrotor.a: $(OBJS)
