@@ -12,6 +12,7 @@ sets), apply Upsilon = Upsilon_tr + K(zeta) e_hat + g_0, rotate it back and inve
 
 from __future__ import annotations
 
+import hashlib
 import time
 from dataclasses import dataclass, field
 
@@ -159,12 +160,17 @@ class AttitudeInversion:
     compiled. Any outer loop can use it.
     """
 
+    _BUILT: dict = {}  # by the parameters' fingerprint
+
     def __init__(self, params: PlantParameters):
-        ups, x, u = ca.SX.sym("ups", 2), ca.SX.sym("x", 20), ca.SX.sym("u", 4)
-        known = known_terms_function(params)(x[:10], x[10:], u)
-        phi, theta, sat = attitude_inversion(ups, known, x[5])
-        fun = ca.Function("tr_attitude_inversion", [ups, x, u], [ca.vertcat(phi, theta, sat)])
-        (self._fn,) = compile_functions("tr_gen_inversion", [fun])
+        key = params.fingerprint()
+        if key not in self._BUILT:
+            ups, x, u = ca.SX.sym("ups", 2), ca.SX.sym("x", 20), ca.SX.sym("u", 4)
+            known = known_terms_function(params)(x[:10], x[10:], u)
+            phi, theta, sat = attitude_inversion(ups, known, x[5])
+            fun = ca.Function("tr_attitude_inversion", [ups, x, u], [ca.vertcat(phi, theta, sat)])
+            (self._BUILT[key],) = compile_functions("tr_gen_inversion", [fun])
+        self._fn = self._BUILT[key]
 
     def __call__(self, ups, x, u) -> tuple[float, float, bool]:
         phi, theta, sat = self._fn(ups, x, u)
@@ -215,6 +221,39 @@ class OuterOutput:
     demand: np.ndarray  # (2,) K e_hat + g_0 before the V clip [N]
 
 
+#: The compiled step functions by what they are built from (a campaign builds a controller per
+#: flight: generating the step's C again for each costs seconds); most recent last.
+_STEPS: dict = {}
+_MAX_STEPS = 16
+
+
+def _step_functions(outer: OuterController, params: PlantParameters):
+    """(output names of tr_outer_pre, its sizes, (pre, post) compiled) of ``outer``, built once
+    per design, planner, parameters and configuration in this process."""
+    d = outer.design
+    h = hashlib.sha256()
+    planner = outer.mpc
+    arrays = [d.P, d.lpv.A, d.lpv.B, d.q_trim, outer.S_gamma]
+    arrays += [getattr(planner, k) for k in ("W", "F", "fo", "Q", "R", "P") if hasattr(planner, k)]
+    for a in arrays:
+        h.update(np.ascontiguousarray(a, dtype=float).tobytes())
+    kinds = (type(outer).__module__, type(outer).__qualname__, type(planner).__qualname__)
+    h.update(repr((d.config, params.fingerprint(), kinds)).encode())
+    key = h.hexdigest()
+    built = _STEPS.pop(key, None)
+    if built is None:
+        pre, dims = pre_function(outer)
+        post = post_function(outer, params)
+        # the file the C library compiles too (tr_gen_outer.c, straight-line code: -O1 compiles
+        # in seconds and runs as fast)
+        fns = compile_functions("tr_gen_outer", [pre, post], optimize="-O1")
+        built = (pre.name_out(), dims, tuple(fns))
+    _STEPS[key] = built
+    while len(_STEPS) > _MAX_STEPS:
+        _STEPS.pop(next(iter(_STEPS)))
+    return built
+
+
 class OuterController:
     """The tube MPC outer loop running every T_so.
 
@@ -244,12 +283,7 @@ class OuterController:
             np.hstack([Ac[4:8, 2:4], Bc[4:8]]), np.vstack([np.eye(2), np.zeros((2, 2))])
         )
         self.S_gamma = ss[0:2] if cfg.load_reference == "accelerated" else np.zeros((2, 2))
-        pre, self.pre_dims = pre_function(self)
-        post = post_function(self, params)
-        self._pre_names = pre.name_out()
-        # the file the C library compiles too (tr_gen_outer.c, straight-line code: -O1 compiles
-        # in seconds and runs as fast)
-        self._pre, self._post = compile_functions("tr_gen_outer", [pre, post], optimize="-O1")
+        self._pre_names, self.pre_dims, (self._pre, self._post) = _step_functions(self, params)
         self.reset()
 
     def _make_mpc(self, design: OuterDesign) -> TubeMPC:
