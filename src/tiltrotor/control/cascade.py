@@ -9,6 +9,7 @@ loop computes the input. Everything worth logging comes out through ``info``.
 
 from __future__ import annotations
 
+import functools
 import time
 
 import numpy as np
@@ -82,6 +83,16 @@ class TubeMPCOuterLoop:
         }
 
 
+@functools.cache
+def _predictor_step():
+    """The compiled model step of the delay predictor, once per process: the compiled loop's
+    plant file (``tr_gen_plant``), so one object serves both."""
+    from ..model.simulate import plant_step_functions
+    from ..native.build import compile_functions
+
+    return compile_functions("tr_gen_plant", plant_step_functions())[0]
+
+
 class CascadeController:
     """Outer loop every T_so, attitude shaping, IOFL inner loop every T_si.
 
@@ -126,11 +137,8 @@ class CascadeController:
         self._u_hist = np.zeros((4, self.predict_steps))
         if self.predict_steps:
             from ..model.dynamics import pack_parameters
-            from ..model.simulate import plant_step_functions
-            from ..native.build import compile_functions
 
-            # the compiled loop's plant file: one object for both
-            self._predict_step, _ = compile_functions("tr_gen_plant", plant_step_functions())
+            self._predict_step = _predictor_step()
             self._predict_p = pack_parameters(params)
             self._predict_substeps = config.inner.predict_substeps
 
