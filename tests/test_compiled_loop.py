@@ -173,26 +173,44 @@ def test_loops_agree_on_the_shortened_paper_scenario():
     assert a.meta["status"] == "completed"
 
 
+def _hard_config():
+    """The shipped configuration without the soft problem: an infeasible QP falls back."""
+    cfg = load_controller_config()
+    return dataclasses.replace(cfg, outer=dataclasses.replace(cfg.outer, soft_penalty=0.0))
+
+
 def test_loops_agree_with_active_constraints_and_rate_rows():
     """A 0.97 m offset (E_x = 1 m) and a 0.27 rad swing: tightened rows and rate rows are
     active at 5 steps, the rate rows make the QP infeasible 7 times (dropped, then the fallback
-    acts)."""
-    a, b = _both(_hover(6.0, position=(0.8, -0.5, 0.2), load=(0.25, -0.1)))
+    acts; with the soft problem, that solves it)."""
+    sc = _hover(6.0, position=(0.8, -0.5, 0.2), load=(0.25, -0.1))
+    a, b = _both(sc, _hard_config())
     _assert_agree(a, b)
     assert a.meta["status"] == "completed"
     assert np.count_nonzero(a["outer_active"]) >= 5
     assert a.meta["counters"]["outer_rate_dropped"] >= 1
     assert a.meta["counters"]["outer_fallbacks"] >= 1
+    a, b = _both(sc)
+    _assert_agree(a, b)
+    c = a.meta["counters"]
+    assert c["outer_fallbacks"] == 0 and c["outer_soft_steps"] >= 1
+    assert 1 <= c["outer_feasibility_lost"] <= c["outer_soft_steps"]
+    assert np.count_nonzero(a["outer_slack"]) == c["outer_soft_steps"]
 
 
 def test_loops_stay_close_at_the_edge_of_the_envelope():
     """A 1.2 m offset (beyond E) and a 0.32 rad swing: the QP is infeasible at 17 outer steps
-    (feedback and shifted-plan fallbacks). The flight is chaotic there, and the 1e-13
-    differences of the two QP solvers' roundings grow over 6 s; the two loops still take the
-    same decisions at every step."""
-    a, b = _both(_hover(6.0, position=(1.1, -0.5, 0.2), load=(0.3, -0.1)))
+    (feedback and shifted-plan fallbacks, or the soft problem). The flight is chaotic there, and
+    the 1e-13 differences of the two QP solvers' roundings grow over 6 s; the two loops still
+    take the same decisions at every step."""
+    sc = _hover(6.0, position=(1.1, -0.5, 0.2), load=(0.3, -0.1))
+    a, b = _both(sc, _hard_config())
     _assert_agree(a, b, tol=1e-6)
     assert a.meta["counters"]["outer_fallbacks"] >= 12
+    a, b = _both(sc)
+    _assert_agree(a, b, tol=1e-6)
+    assert a.meta["counters"]["outer_fallbacks"] == 0
+    assert a.meta["counters"]["outer_soft_steps"] >= 12
 
 
 def test_loops_agree_with_wind_noise_delay_and_gusts():
@@ -265,10 +283,16 @@ def test_loops_agree_with_the_fifth_order_filter_and_the_baselines():
             np.testing.assert_array_equal(a["outer_prediction"], a["outer_error"])
 
 
-def test_the_c_outer_step_falls_back_like_the_python_one(design):
-    """States from which the QP is infeasible: the shifted plan, then feedback only, with the
-    same commands as the Python reference, step by step."""
+@pytest.mark.parametrize("soft", [False, True])
+def test_the_c_outer_step_falls_back_like_the_python_one(design, soft):
+    """States from which the QP is infeasible: the shifted plan, then feedback only (or the
+    soft problem, with the same slack), with the same commands as the Python reference, step
+    by step."""
+    from tiltrotor.control.design import get_design
+
     params = load_parameters()
+    if not soft:
+        design = get_design(params, _hard_config())[0]
     py = CascadeController(params, design)
     nat = NativeCascade(params, design)
     py.reset(design.trim)
@@ -276,7 +300,7 @@ def test_the_c_outer_step_falls_back_like_the_python_one(design):
     ref = np.zeros((4, 5))
     ref[2, 0] = 0.0
     x = design.trim.x.copy()
-    fallbacks = []
+    fallbacks, slacks = [], []
     for k, offset in enumerate([0.0, 0.1, 3.0, 3.2, 0.2, 0.1]):
         xk = x.copy()
         xk[0] += offset
@@ -289,9 +313,15 @@ def test_the_c_outer_step_falls_back_like_the_python_one(design):
                 for key in ("cmd", "upsilon", "delta_upsilon", "x_nom", "error"):
                     np.testing.assert_allclose(i2["outer"][key], i1["outer"][key], atol=1e-9)
                 assert i1["outer"]["fallback"] == i2["outer"]["fallback"]
+                assert i2["outer"]["slack"] == pytest.approx(i1["outer"]["slack"], abs=1e-9)
                 fallbacks.append(i1["outer"]["fallback"])
+                slacks.append(i1["outer"]["slack"])
         assert py.counters() == nat.counters(), k
-    assert 1 in fallbacks and 2 in fallbacks  # shifted plan, then feedback only
+    if soft:
+        assert set(fallbacks) == {0} and sum(s > 0 for s in slacks) >= 2
+        assert py.counters()["outer_feasibility_lost"] >= 1
+    else:
+        assert 1 in fallbacks and 2 in fallbacks  # shifted plan, then feedback only
 
 
 def test_nothing_non_finite_reaches_the_actuators(design):

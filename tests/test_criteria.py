@@ -50,6 +50,7 @@ def test_the_tables_keep_their_values():
         "E_violations": (0, "outer steps"),
         "V_violations": (0, "outer steps"),
         "qp_fallbacks": (0, "outer steps"),
+        "qp_soft_steps": (0, "outer steps"),
     }
     assert TRACKING_BOUNDS == {"rms_xy": 0.15, "rms_z": 0.05, "rms_psi": 0.05, "max_gamma_dev": 0.3}
     assert PERTURBED_RELAX == 2.0

@@ -124,7 +124,9 @@ def test_feasible_set_matches_qp_feasibility(design, plant):
             x0[[0, 3]] = c + scale * (v - c)
             ctl.mpc.reset()
             sol, _, _, _ = ctl.mpc.solve_at(iota, x0)
-            assert (sol.status == 1 and not sol.fallback) == feasible, (v, scale, sol.status)
+            # the hard QP: solved with no slack (outside X_N the soft problem has sigma > 0)
+            hard_ok = sol.status == 1 and not sol.fallback and sol.slack == 0
+            assert hard_ok == feasible, (v, scale, sol.status, sol.slack)
 
 
 def test_quick_envelope_recovers_and_stops_cleanly(design):

@@ -1,6 +1,7 @@
 """Outer loop: LPV model, certified design, terminal set, and the QP against an independent solver."""
 
 import cvxpy as cp
+import daqp
 import numpy as np
 import pytest
 from set_oracles import reach_generators, zonotope_support
@@ -63,6 +64,20 @@ def controller(outer_design, plant):
     return OuterController(plant.params, outer_design)
 
 
+def _planner(m: TubeMPC, policy=None, soft_penalty=0.0) -> TubeMPC:
+    """The controller's MPC with another policy or soft penalty (0: hard, with fallbacks)."""
+    return TubeMPC(
+        m.A_list, m.B_list, m.Q, m.R, m.P, m.E, m.V, m.W, m.F, m.fo, m.Np, m.Nc,
+        policy or m.policy, soft_penalty,
+    )  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def hard(controller):
+    """The MPC with hard constraints only (an infeasible QP falls back)."""
+    return _planner(controller.mpc)
+
+
 def _oracle_tube_mpc(design, zeta, x0, policy):
     """The tube MPC (32)-(34) as an uncondensed cvxpy problem: nominal states and inputs as
     variables, the tightening from explicit zonotopes of the reachable sets (27), K(zeta) by (26)
@@ -103,18 +118,12 @@ def _oracle_tube_mpc(design, zeta, x0, policy):
 
 
 @pytest.mark.parametrize("policy", ["terminal", "zero", "hold"])
-def test_compiled_mpc_equals_uncondensed_oracle(outer_design, controller, policy):
+def test_compiled_mpc_equals_uncondensed_oracle(outer_design, controller, hard, policy):
     """The compiled step (interpolation, K(zeta), tightening, condensation) and DAQP give the
     solution of the uncondensed problem, with the same tightened bounds."""
     rng = np.random.default_rng(3)
     m = controller.mpc
-    mpc = (
-        m
-        if policy == "terminal"
-        else TubeMPC(
-            m.A_list, m.B_list, m.Q, m.R, m.P, m.E, m.V, m.W, m.F, m.fo, m.Np, m.Nc, policy
-        )
-    )
+    mpc = hard if policy == "terminal" else _planner(m, policy)
     compared = 0
     for _ in range(40 if policy == "terminal" else 10):
         zeta = rng.uniform(-1, 1, 2)
@@ -151,7 +160,7 @@ def test_tightening_bounds_every_disturbance_sequence(outer_design, controller):
         assert np.all(np.abs(e[:, :4]).max(axis=0) >= 0.3 * h[i])  # and the bound is not loose
 
 
-def test_qp_matches_independent_solver(outer_design, controller):
+def test_qp_matches_independent_solver(outer_design, hard):
     rng = np.random.default_rng(7)
     lpv = outer_design.lpv
     compared = tried = 0
@@ -159,8 +168,8 @@ def test_qp_matches_independent_solver(outer_design, controller):
         tried += 1
         iota, _ = lpv.weights(rng.uniform(-1, 1, 2))
         x0 = rng.normal(0, 1, 10) * SCALE
-        controller.mpc.reset()
-        sol, _, _, _ = controller.mpc.solve_at(iota, x0)
+        hard.reset()
+        sol, _, _, _ = hard.solve_at(iota, x0)
         if sol.fallback:
             continue
         status, g = _cvx_solve(sol.problem)
@@ -171,8 +180,8 @@ def test_qp_matches_independent_solver(outer_design, controller):
     assert compared == 500
 
 
-def test_infeasible_qp_takes_fallback(outer_design, controller):
-    mpc = controller.mpc
+def test_infeasible_qp_takes_fallback(outer_design, hard):
+    mpc = hard
     mpc.reset()
     iota, _ = outer_design.lpv.weights(np.zeros(2))
     far = np.zeros(10)
@@ -187,6 +196,90 @@ def test_infeasible_qp_takes_fallback(outer_design, controller):
     np.testing.assert_allclose(again.x_nom_now, ok.x_nom[1])
     third, _, _, _ = mpc.solve_at(iota, far)
     assert third.fallback == "feedback"  # a second failure in a row: no stale plan
+
+
+def _lp_min_violation(sp, nv):
+    """The least sigma of the soft problem's rows by an LP (HiGHS), independent of the QP."""
+    from scipy.optimize import linprog
+
+    c = np.zeros(nv + 1)
+    c[nv] = 1.0
+    big = 1e20
+    up, lo = sp.upper < big, sp.lower > -big
+    A = np.vstack([sp.C[up], -sp.C[lo]])
+    b = np.concatenate([sp.upper[up], -sp.lower[lo]])
+    res = linprog(c, A_ub=A, b_ub=b, bounds=[(None, None)] * (nv + 1), method="highs")
+    assert res.status == 0, res.message
+    return res.fun
+
+
+def test_soft_problem_is_an_exact_penalty(outer_design, hard):
+    """Where the hard QP is feasible, the soft problem with a penalty above the dual norm
+    sum_i |lambda_i| s_i of the hard multipliers gives the hard solution with sigma = 0; below
+    it, it may trade violation for cost. The rows of g_0 .. g_{Nc-1} are hard (scale 0)."""
+    rng = np.random.default_rng(21)
+    lpv, nv = outer_design.lpv, hard.m * hard.Nc
+    s = hard.soft_scale
+    assert s.shape == (hard.E.size * (hard.Np - 1) + hard.m * hard.Np + hard.F.shape[0],)
+    assert np.all(s[hard.E.size * (hard.Np - 1) :][:nv] == 0)
+    checked = binding = 0
+    for _ in range(500):
+        iota, _ = lpv.weights(rng.uniform(-1, 1, 2))
+        x0 = rng.normal(0, 1, 10) * SCALE * 5  # near the edge of the feasible set
+        o = hard.evaluate(iota, x0)
+        prob = hard.problem_from(o)
+        nc = prob.C.shape[0]
+        g, _, status, info = daqp.solve(
+            prob.H, prob.f, prob.C, prob.upper, prob.lower, np.zeros(nc, dtype=np.int32)
+        )
+        if status != 1:
+            continue
+        dual = float(np.abs(info["lam"]) @ s)
+        binding += dual > 0
+        rho = 2.0 * dual + 1.0
+        soft = _planner(hard, soft_penalty=rho)
+        sp = soft.soft_problem(prob)
+        z, _, st, _ = daqp.solve(
+            sp.H, sp.f, sp.C, sp.upper, sp.lower, np.zeros(sp.C.shape[0], dtype=np.int32)
+        )
+        assert st == 1
+        scale = max(1.0, np.abs(g).max())
+        np.testing.assert_allclose(z[:nv], g, atol=1e-7 * scale)
+        assert abs(z[nv]) <= 1e-9
+        checked += 1
+    assert checked >= 80 and binding >= 5
+
+
+def test_infeasible_qp_is_solved_soft(outer_design, hard):
+    """Outside the feasible set the soft problem replaces the fallback: sigma is the least
+    violation (an LP's) when the penalty dominates, g stays in V and within the rate limit,
+    and the loss of recursive feasibility is counted once per feasible-to-infeasible change."""
+    iota, _ = outer_design.lpv.weights(np.zeros(2))
+    nv = hard.m * hard.Nc
+    far = np.zeros(10)
+    far[0], far[2] = 2.5, 0.4
+    soft = _planner(hard, soft_penalty=1e6)
+    sol, _, _, _ = soft.solve_at(iota, far)
+    assert sol.status == 1 and not sol.fallback and sol.slack > 0 and sol.feasibility_lost
+    prob = sol.problem
+    sp = soft.soft_problem(prob)
+    assert sol.slack == pytest.approx(_lp_min_violation(sp, nv), rel=1e-6, abs=1e-9)
+    V = np.array(outer_design.config.V)
+    assert np.all(np.abs(sol.g) <= V + 1e-9)
+    # the rate rows stay hard
+    prev, du = np.array([1.0, -1.0]), np.full(2, 0.5)
+    sol2, _, _, _ = soft.solve_at(iota, far, rate=(prev, du))
+    assert np.all(np.abs(sol2.g[0] - prev) <= du + 1e-9) and sol2.slack >= sol.slack - 1e-9
+    assert not sol2.feasibility_lost  # still infeasible: lost once, not again
+    ok, _, _, _ = soft.solve_at(iota, np.zeros(10))
+    assert ok.slack == 0 and not ok.feasibility_lost
+    again, _, _, _ = soft.solve_at(iota, far)
+    assert again.feasibility_lost and again.slack > 0
+    # the flight's penalty: the same rows, a plan that weighs violation against cost
+    rho = outer_design.config.soft_penalty
+    assert rho > 0
+    gentle = _planner(hard, soft_penalty=rho).solve_at(iota, far)[0]
+    assert gentle.slack >= sol.slack - 1e-9 and np.all(np.abs(gentle.g) <= V + 1e-9)
 
 
 def test_literal_initial_condition_makes_mpc_trivial(outer_design, controller):
@@ -310,7 +403,7 @@ def test_equivalent_load_angles_match_the_numpy_oracle(trim):
     np.testing.assert_allclose(equivalent_load_angle_series(Y, att, 1.0), Y[:, 8:10], atol=1e-12)
 
 
-@pytest.mark.parametrize("planner", ["tube", "nominal", "lqr", "tube-rate-weight"])
+@pytest.mark.parametrize("planner", ["tube", "nominal", "lqr", "tube-rate-weight", "tube-hard"])
 def test_generated_step_equals_the_numpy_oracle(outer_design, plant, trim, planner):
     """The Python runtime's step (the generated tr_outer_pre and tr_outer_post around the QP)
     against the numpy step it replaced, over a sequence that exercises the memory: turns, the
@@ -324,18 +417,22 @@ def test_generated_step_equals_the_numpy_oracle(outer_design, plant, trim, plann
         "nominal": NominalOuterController,
         "lqr": GainOnlyOuterController,
         "tube-rate-weight": OuterController,
+        "tube-hard": OuterController,
     }[planner]
-    if planner == "tube-rate-weight":  # the QP's cost on the command's change
-        import dataclasses
+    import dataclasses
 
+    if planner == "tube-rate-weight":  # the QP's cost on the command's change
         cfg = dataclasses.replace(outer_design.config, rate_weight=(0.05, 0.2))
+        outer_design = dataclasses.replace(outer_design, config=cfg)
+    if planner == "tube-hard":  # no soft problem: the fallbacks act
+        cfg = dataclasses.replace(outer_design.config, soft_penalty=0.0)
         outer_design = dataclasses.replace(outer_design, config=cfg)
     ctl, ref_ctl = cls(plant.params, outer_design), cls(plant.params, outer_design)
     oracle = NumpyOuterStep(ref_ctl, plant.params)
     ctl.reset()
     oracle.reset()
     rng = np.random.default_rng(17)
-    kinds = set()
+    kinds, slacks = set(), []
     for k in range(60):
         x = trim.x.copy()
         far = k % 13 in (5, 6, 7)  # three infeasible steps in a row: shifted, then feedback
@@ -350,7 +447,9 @@ def test_generated_step_equals_the_numpy_oracle(outer_design, plant, trim, plann
         out = ctl.step(x, ref, u)
         phi, theta, ups, d_ups, err, sol, K = oracle.step(x, ref, u)
         kinds.add(out.solution.fallback)
+        slacks.append(out.solution.slack)
         assert out.solution.fallback == sol.fallback and out.solution.status == sol.status
+        assert out.solution.slack == pytest.approx(sol.slack, rel=1e-9, abs=1e-12)
         np.testing.assert_allclose(out.error, err, rtol=1e-10, atol=1e-12)
         np.testing.assert_allclose(out.K, K, rtol=1e-10, atol=1e-10)
         np.testing.assert_allclose(out.solution.x_nom, sol.x_nom, rtol=1e-8, atol=1e-9)
@@ -361,8 +460,10 @@ def test_generated_step_equals_the_numpy_oracle(outer_design, plant, trim, plann
         np.testing.assert_allclose(out.error_measured, oracle.extra["error_measured"], atol=1e-12)
         np.testing.assert_allclose(out.prediction, oracle.extra["prediction"], atol=1e-9)
         np.testing.assert_allclose(out.demand, oracle.extra["demand"], rtol=1e-9, atol=1e-9)
-    if planner != "lqr":
+    if planner == "tube-hard":
         assert {"", "shifted", "feedback"} <= kinds
+    elif planner != "lqr":  # the soft problem instead of every fallback
+        assert kinds == {""} and sum(s > 0 for s in slacks) >= 3
 
 
 def test_the_two_forms_of_eq_26_agree(outer_design):

@@ -380,6 +380,7 @@ def _cmd_robustness(args) -> int:
         "max_gamma_dev",
         "saturation_seconds",
         "qp_fallbacks",
+        "qp_soft_steps",
         "E_violations",
         "V_violations",
     )
@@ -505,6 +506,7 @@ def _cmd_envelope(args) -> int:
         "status",
         "saturation_seconds",
         "fallbacks",
+        "soft_steps",
         "max_gamma_dev",
         "rms_xy",
         "message",
@@ -517,7 +519,10 @@ def _cmd_envelope(args) -> int:
     if args.json:
         print(_dumps(env))
     else:
-        print(f"{'case':<28} {'kind':<9} {'ok':<4} {'max err':>8} {'settle':>7} {'fb':>4}  status")
+        print(
+            f"{'case':<28} {'kind':<9} {'ok':<4} {'max err':>8} {'settle':>7} {'fb':>4} "
+            f"{'soft':>4}  status"
+        )
         for r in env["cases"]:
             mark = (
                 ("yes" if r["recovered"] else "NO")
@@ -526,7 +531,8 @@ def _cmd_envelope(args) -> int:
             )
             print(
                 f"{r['name']:<28} {r['kind']:<9} {mark:<4} {r['max_error']:8.3f} "
-                f"{r['settle_time']:7.2f} {r['fallbacks']:4d}  {r['status']} {r['message']}"
+                f"{r['settle_time']:7.2f} {r['fallbacks']:4d} {r['soft_steps']:4d}  "
+                f"{r['status']} {r['message']}"
             )
         fe = env["feasible_extent"]
         print(

@@ -70,6 +70,7 @@ class TubeMPCOuterLoop:
             "error_measured": out.error_measured,
             "prediction": out.prediction,
             "demand": out.demand,
+            "slack": sol.slack,
         }
         return np.array([out.phi_d, out.theta_d]), info
 
@@ -80,6 +81,8 @@ class TubeMPCOuterLoop:
             "outer_attitude_saturated": st.attitude_saturated,
             "outer_fallbacks": st.fallbacks,
             "outer_rate_dropped": st.rate_dropped,
+            "outer_soft_steps": st.soft_steps,
+            "outer_feasibility_lost": st.feasibility_lost,
         }
 
 

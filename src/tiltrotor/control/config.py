@@ -86,6 +86,12 @@ class OuterConfig:
     tilt_max: float = spec(
         0.5, gt=0, le=0.5, doc="rad: |phi_d|, |theta_d| of the command, inside E's 0.5"
     )
+    soft_penalty: float = spec(
+        0.0,
+        ge=0,
+        doc="penalty of the slack when the QP is infeasible: state, input and terminal rows "
+        "relaxed (exact penalty), the rate rows hard; 0: no soft problem, a fallback",
+    )
     discretisation: str = spec(
         "euler",
         choices=("euler", "zoh"),

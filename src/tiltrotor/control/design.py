@@ -81,9 +81,10 @@ DESIGN_TYPES = (
 )
 
 
-#: Keys of the inner configuration no offline design reads (the run reads them from its own
-#: configuration): a change of them reuses the cached design.
+#: Keys of the inner and outer configurations no offline design reads (the run reads them from
+#: its own configuration): a change of them reuses the cached design.
 RUN_TIME_KEYS = ("predict_steps", "predict_substeps", "predict_measured_delay")
+OUTER_RUN_TIME_KEYS = ("soft_penalty",)
 
 
 def design_key(params: PlantParameters, config: ControllerConfig) -> str:
@@ -91,6 +92,7 @@ def design_key(params: PlantParameters, config: ControllerConfig) -> str:
     :data:`RUN_TIME_KEYS`), version, source."""
     table = config.to_dict()
     table["inner"] = {k: v for k, v in table["inner"].items() if k not in RUN_TIME_KEYS}
+    table["outer"] = {k: v for k, v in table["outer"].items() if k not in OUTER_RUN_TIME_KEYS}
     blob = json.dumps(
         {
             "params": params.fingerprint(),
@@ -125,12 +127,14 @@ def get_design(
 
 def _with_run_time_keys(design: ControllerDesign, config: ControllerConfig) -> ControllerDesign:
     """The design with the configuration asked for: a cached design may have been computed
-    for a configuration that differs only in :data:`RUN_TIME_KEYS`, which its own copies of the
+    for a configuration that differs only in :data:`RUN_TIME_KEYS` (and
+    :data:`OUTER_RUN_TIME_KEYS`), which its own copies of the
     configuration must not carry into the run."""
     if design.config == config:
         return design
     inner = dataclasses.replace(design.inner, config=config.inner)
-    return dataclasses.replace(design, config=config, inner=inner)
+    outer = dataclasses.replace(design.outer, config=config.outer)
+    return dataclasses.replace(design, config=config, inner=inner, outer=outer)
 
 
 def _cached_design(params, config, key, path) -> tuple[ControllerDesign, bool]:

@@ -16,6 +16,17 @@ default, 0 for the literal eq. (33)); beyond the control horizon the nominal inp
 Constraints, all tightened online by the support functions of the reachable sets R_i of (27):
 (28) x_nom_i in E minus R_i for i = 1..Np-1, (29) g_i in V minus K R_i for i = 0..Nc-1, and (31)
 x_nom_Np in Omega minus R_Np.
+
+Soft constraints (``soft_penalty`` > 0, a departure from the paper, issue 21): when the QP is
+infeasible, with and without the rate rows, the rows that depend on the state (E, the terminal
+controller's inputs, Omega) are relaxed by one slack sigma >= 0, each by sigma times its own
+scale (its half-width in E or V, its facet's offset in Omega), and ``soft_penalty * sigma`` (plus
+a small quadratic for strict convexity) is added to the cost; the inputs g stay in V and the rate
+rows stay hard. With a penalty above the dual norm sum_i |lambda_i| s_i of the hard problem's
+multipliers this is an exact penalty: the hard solution whenever one exists. It is asked only
+when none exists, and replaces the shifted-plan and feedback fallbacks. A step whose
+hard problem is infeasible right after a feasible one is counted as a loss of recursive
+feasibility (``feasibility_lost``).
 """
 
 from __future__ import annotations
@@ -61,6 +72,8 @@ class MPCSolution:
     problem: MPCProblem
     x_nom_now: np.ndarray  # nominal state the mismatch e_hat = x - x_nom_now refers to
     n_active: int = 0  # constraints active at the QP's optimum (0 when a fallback acts)
+    slack: float = 0.0  # sigma of the soft problem (0: the hard problem was solved)
+    feasibility_lost: bool = False  # the hard problem infeasible after a feasible step
 
 
 class TubeMPC:
@@ -80,10 +93,29 @@ class TubeMPC:
         Terminal set {F x <= f}.
     Np, Nc : int
     beyond_Nc : str
+    soft_penalty : float
+        Penalty of the soft problem's slack (0: no soft problem; an infeasible QP falls back).
     """
 
+    #: weight of sigma^2 in the soft problem relative to the penalty (strict convexity only)
+    SOFT_QUADRATIC = 1e-3
+
     def __init__(
-        self, A_list, B_list, Q, R, P, E, V, W, Omega_A, Omega_b, Np, Nc, beyond_Nc="terminal"
+        self,
+        A_list,
+        B_list,
+        Q,
+        R,
+        P,
+        E,
+        V,
+        W,
+        Omega_A,
+        Omega_b,
+        Np,
+        Nc,
+        beyond_Nc="terminal",
+        soft_penalty=0.0,
     ):
         if beyond_Nc not in _POLICIES:
             raise ValueError(f"beyond_Nc: expected one of {_POLICIES}, got {beyond_Nc!r}")
@@ -100,6 +132,8 @@ class TubeMPC:
         self.nE = self.E.size
         self._prev: np.ndarray | None = None
         self.rate_dropped = False  # the last solve_at dropped its rate constraint
+        self.soft_penalty = float(soft_penalty)
+        self._hard_ok = True  # the previous step's hard problem was feasible
         self.A_list = np.asarray(A_list, dtype=float)
         self.B_list = np.asarray(B_list, dtype=float)
         iota, x0, outs = self.qp_expressions()
@@ -130,6 +164,18 @@ class TubeMPC:
 
     def reset(self) -> None:
         self._prev = None
+        self._hard_ok = True
+
+    @property
+    def soft_scale(self) -> np.ndarray:
+        """The scale of each QP row in the soft problem (ncon,): the half-width of E for the
+        state rows, of V for the terminal controller's inputs beyond Nc, the facet's offset for
+        the terminal rows, 0 (hard) for the inputs g_0 .. g_{Nc-1}, whose rows do not depend on
+        the state (in the row order of :func:`symbolic_qp`)."""
+        n_v = self.Nc if self.policy != "terminal" else self.Np
+        v = np.tile(self.V, n_v)
+        v[: self.m * self.Nc] = 0.0  # the inputs g themselves stay in V (rows free of x0)
+        return np.concatenate([np.tile(self.E, self.Np - 1), v, np.maximum(self.fo, 1e-9)])
 
     def evaluate(self, iota, x0) -> dict:
         """All outputs of the compiled step as numpy arrays, by name (see :func:`symbolic_qp`)."""
@@ -200,9 +246,80 @@ class TubeMPC:
             )
             sol = self._solve_problem(rprob, px, x0, fall_back=False)
             if sol is not None:
+                self._hard_ok = True
                 return sol
             self.rate_dropped = True
-        return self._solve_problem(prob, px, x0)
+        soft = self.soft_penalty > 0
+        sol = self._solve_problem(prob, px, x0, fall_back=not soft)
+        lost = False
+        if sol is None or sol.fallback:
+            lost = self._hard_ok
+            self._hard_ok = False
+        else:
+            self._hard_ok = True
+        if sol is None:
+            sol = self._solve_soft(prob, px, x0, rate)
+        return dataclasses.replace(sol, feasibility_lost=lost)
+
+    def soft_problem(self, prob: MPCProblem, rate=None) -> MPCProblem:
+        """The soft problem of ``prob`` in [g; sigma]: each row relaxed by sigma times its
+        :attr:`soft_scale` (a two-sided row becomes two one-sided ones), sigma >= 0, the rate
+        rows ``rate = (u_prev, du)`` on g_0 hard."""
+        nc, nv = prob.C.shape
+        s = self.soft_scale
+        two = prob.lower > -_INF / 2
+        z = np.zeros((1, nv + 1))
+        z[0, nv] = 1.0
+        C = [np.hstack([prob.C, -s[:, None]]), np.hstack([prob.C[two], s[two, None]]), z]
+        lo = [np.full(nc, -_INF), prob.lower[two], [0.0]]
+        up = [prob.upper, np.full(int(two.sum()), _INF), [_INF]]
+        if rate is not None:
+            u_prev, du = (np.asarray(a, dtype=float) for a in rate)
+            C.append(np.eye(self.m, nv + 1))
+            lo.append(u_prev - du)
+            up.append(u_prev + du)
+        H = np.zeros((nv + 1, nv + 1))
+        H[:nv, :nv] = prob.H
+        H[nv, nv] = 2 * self.SOFT_QUADRATIC * self.soft_penalty
+        return dataclasses.replace(
+            prob,
+            H=H,
+            f=np.concatenate([prob.f, [self.soft_penalty]]),
+            C=np.vstack(C),
+            lower=np.concatenate(lo),
+            upper=np.concatenate(up),
+        )
+
+    def _solve_soft(self, prob: MPCProblem, px, x0, rate) -> MPCSolution:
+        """The soft problem (always feasible: only the rate rows, on g_0 alone, stay hard);
+        a numerical failure falls back as usual."""
+        sp = self.soft_problem(prob, rate)
+        nv = self.m * self.Nc
+        nc = sp.C.shape[0]
+        z, _, status, info = daqp.solve(
+            np.ascontiguousarray(sp.H),
+            np.ascontiguousarray(sp.f),
+            np.ascontiguousarray(sp.C),
+            np.ascontiguousarray(sp.upper),
+            np.ascontiguousarray(sp.lower),
+            np.zeros(nc, dtype=np.int32),
+        )
+        if status != 1 or z is None or not np.all(np.isfinite(z)):
+            return self._fall_back(prob, px, int(status))
+        z = np.asarray(z, dtype=float)
+        g = z[:nv]
+        x_nom = px + np.einsum("ijk,k->ij", prob.Gam, g)
+        self._prev = (g.copy(), x_nom)
+        return MPCSolution(
+            g=g.reshape(self.Nc, self.m),
+            x_nom=x_nom,
+            status=int(status),
+            fallback="",
+            problem=prob,
+            x_nom_now=x0,
+            n_active=int(np.count_nonzero(info["lam"])),
+            slack=float(max(z[nv], 0.0)),
+        )
 
     def feasible_set(self, iota) -> tuple[np.ndarray, np.ndarray]:
         """The MPC's feasible set X_N at iota as ``{(g, x0) : G [g; x0] <= h}``: the measured
@@ -225,7 +342,6 @@ class TubeMPC:
     ) -> MPCSolution | None:
         """DAQP on a condensed problem; px[i] = Phi_i x0 (the free response). With
         ``fall_back=False`` an infeasible problem returns None (and leaves the stored plan)."""
-        nv = self.m * self.Nc
         if np.any(prob.lower > prob.upper):
             status = -1  # a tightened set is empty: infeasible before solving
             g, info = None, {}
@@ -241,39 +357,45 @@ class TubeMPC:
                 np.ascontiguousarray(prob.lower),
                 self._sense,
             )
-        fallback = ""
-        x_now = x0
-        n_active = int(np.count_nonzero(info["lam"])) if status == 1 else 0
         if status != 1 or g is None or not np.all(np.isfinite(g)):
-            if not fall_back:
-                return None
-            if self._prev is not None:
-                # Shifted previous plan; the mismatch then refers to the nominal state that plan
-                # predicted for now, so K(zeta) e_hat still acts.
-                g_prev, x_prev = self._prev
-                g = np.concatenate([g_prev[self.m :], g_prev[-self.m :]])
-                x_now = x_prev[1]
-                x_nom = np.vstack([x_prev[1:], x_prev[-1:]])  # the previous prediction, shifted
-                fallback = "shifted"
-            else:
-                # No plan: nominal at the origin, the whole error is fed back by K(zeta).
-                g = np.zeros(nv)
-                x_now = np.zeros(self.n)
-                x_nom = np.zeros_like(px)
-                fallback = "feedback"
-            self._prev = None  # a second failure in a row falls back to K e alone
-        else:
-            g = np.asarray(g, dtype=float)
-            x_nom = px + np.einsum("ijk,k->ij", prob.Gam, g)
-            self._prev = (g.copy(), x_nom)
+            return self._fall_back(prob, px, int(status)) if fall_back else None
+        g = np.asarray(g, dtype=float)
+        x_nom = px + np.einsum("ijk,k->ij", prob.Gam, g)
+        self._prev = (g.copy(), x_nom)
         return MPCSolution(
             g=g.reshape(self.Nc, self.m),
             x_nom=x_nom,
             status=int(status),
+            fallback="",
+            problem=prob,
+            x_nom_now=x0,
+            n_active=int(np.count_nonzero(info["lam"])),
+        )
+
+    def _fall_back(self, prob: MPCProblem, px: np.ndarray, status: int) -> MPCSolution:
+        """No QP solution: the previous plan shifted, else K(zeta) e alone."""
+        if self._prev is not None:
+            # Shifted previous plan; the mismatch then refers to the nominal state that plan
+            # predicted for now, so K(zeta) e_hat still acts.
+            g_prev, x_prev = self._prev
+            g = np.concatenate([g_prev[self.m :], g_prev[-self.m :]])
+            x_now = x_prev[1]
+            x_nom = np.vstack([x_prev[1:], x_prev[-1:]])  # the previous prediction, shifted
+            fallback = "shifted"
+        else:
+            # No plan: nominal at the origin, the whole error is fed back by K(zeta).
+            g = np.zeros(self.m * self.Nc)
+            x_now = np.zeros(self.n)
+            x_nom = np.zeros_like(px)
+            fallback = "feedback"
+        self._prev = None  # a second failure in a row falls back to K e alone
+        return MPCSolution(
+            g=g.reshape(self.Nc, self.m),
+            x_nom=x_nom,
+            status=status,
             fallback=fallback,
             problem=prob,
             x_nom_now=x_now,
-            n_active=n_active if not fallback else 0,
         )
 
 

@@ -185,6 +185,8 @@ class OuterStats:
     zeta_clipped: int = 0
     attitude_saturated: int = 0
     rate_dropped: int = 0
+    soft_steps: int = 0  # infeasible QPs solved by the soft problem
+    feasibility_lost: int = 0  # hard problem infeasible right after a feasible step
     compute_seconds: list[float] = field(default_factory=list)
 
 
@@ -308,6 +310,7 @@ class OuterController:
             cfg.Np,
             cfg.Nc,
             cfg.beyond_Nc,
+            cfg.soft_penalty,
         )
 
     def reset(self) -> None:
@@ -382,6 +385,8 @@ class OuterController:
         st.qp_status.append(sol.status)
         st.fallbacks += int(bool(sol.fallback))
         st.rate_dropped += int(rate_dropped)
+        st.soft_steps += int(sol.slack > 0)
+        st.feasibility_lost += int(sol.feasibility_lost)
         st.zeta_clipped += int(o["clipped"][0] != 0)
         st.attitude_saturated += int(sat[0] != 0)
         st.compute_seconds.append(time.perf_counter() - t0)

@@ -199,9 +199,11 @@ def pre_function(outer) -> tuple[ca.Function, dict]:
             "nF": int(planner.F.shape[0]),
             "nafw": int(fun.size_out(names.index("AfW"))[1]),
             "F": planner.F,
+            "soft_scale": planner.soft_scale,
         }
     else:
         dims = {"nv": 0, "ncon": 0, "nF": 0, "nafw": 0, "F": np.zeros((0, 10))}
+        dims["soft_scale"] = np.zeros(0)
     return fun, dims
 
 

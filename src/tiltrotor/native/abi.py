@@ -141,6 +141,13 @@ OUTER_EVENTS = (
     Code("TR_EV_RATE_DROPPED", 4, "rate_dropped", "infeasible with the rate rows: without"),
     Code("TR_EV_ATTITUDE_SATURATED", 8, "attitude_saturated", "eq. (13) or the tilt bound"),
     Code("TR_EV_ZETA_CLIPPED", 16, "zeta_clipped", "reference acceleration outside the box"),
+    Code("TR_EV_SOFT", 32, "soft", "QP infeasible: the soft problem solved it"),
+    Code(
+        "TR_EV_FEASIBILITY_LOST",
+        64,
+        "feasibility_lost",
+        "QP infeasible right after a feasible step",
+    ),
 )
 #: Events of ``tiltrotor_inner_step`` (bits of its return value).
 INNER_EVENTS = (
@@ -195,6 +202,8 @@ COUNTERS = Struct(
             "rate_dropped",
             "zeta_clipped",
             "attitude_saturated",
+            "soft_steps",
+            "feasibility_lost",
             "inner_steps",
             "singular_delta",
             "nonfinite",
@@ -221,6 +230,7 @@ OUTER_OUT = Struct(
         _i("qp_status", 1, "TR_QP_* of the last solve (1 without a QP)"),
         _i("fallback", 1, "0 none, 1 shifted plan, 2 feedback only"),
         _i("n_active", 1, "active QP constraints at the optimum"),
+        _d("slack", 1, "sigma of the soft problem (0: the hard one was solved)"),
     ),
     "what one outer step computed",
 )
@@ -270,6 +280,7 @@ SIM = Struct(
                 "emeas",
                 "pred",
                 "dem",
+                "slack",
             )
         ),
         *(Field(f"o_{k}", _IP, 1, f"outer log: {k}") for k in ("status", "fallback", "active")),

@@ -199,6 +199,7 @@ class NativeCascade:
             "error_measured": arr(o.error_measured).copy(),
             "prediction": arr(o.prediction).copy(),
             "demand": arr(o.demand).copy(),
+            "slack": float(o.slack),
             "cmd": arr(o.attitude).copy(),
             "seconds": seconds,
         }
@@ -218,6 +219,8 @@ def counters_dict(c) -> dict:
         "outer_attitude_saturated": int(c.attitude_saturated),
         "outer_fallbacks": int(c.fallbacks),
         "outer_rate_dropped": int(c.rate_dropped),
+        "outer_soft_steps": int(c.soft_steps),
+        "outer_feasibility_lost": int(c.feasibility_lost),
     }
 
 

@@ -59,7 +59,7 @@ __all__ = [
 
 #: Acceptance bounds of a run: metric -> (bound, unit), ``metric <= bound``. The first four are
 #: the paper scenario's tracking bounds (issue 5); the constraint and sanity checks (no step
-#: outside E or V, no QP fallback) hold for every run.
+#: outside E or V, no QP fallback, no QP that needed the soft problem) hold for every run.
 ACCEPTANCE = {
     "rms_xy": (0.15, "m"),
     "rms_z": (0.05, "m"),
@@ -68,6 +68,7 @@ ACCEPTANCE = {
     "E_violations": (0, "outer steps"),
     "V_violations": (0, "outer steps"),
     "qp_fallbacks": (0, "outer steps"),
+    "qp_soft_steps": (0, "outer steps"),
 }
 #: The paper scenario's tracking bounds (issue 5): metric -> bound [m, m, rad, rad], the first
 #: four rows of :data:`ACCEPTANCE`.
@@ -134,6 +135,7 @@ METRIC_UNITS = {
     "w_in_W_worst": "1",
     "tube_containment_fraction": "1",
     "tube_containment_first": "1",
+    "max_slack": "1",
 }
 #: ... and of the extra columns of a campaign row (:func:`recovery_metrics`).
 METRIC_UNITS |= {"max_position_error": "m", "position_settle_s": "s", "load_settle_s": "s"}
@@ -372,6 +374,11 @@ def run_metrics(arrays: dict, meta: dict) -> dict:
         "qp_optimal": int((status == 1).sum()),
         "qp_steps": int(status.size),
         "qp_fallbacks": int((fallback != 0).sum()),
+        # infeasible QPs the soft problem solved, and its largest relative violation
+        "qp_soft_steps": int((a["outer_slack"] > 0).sum()) if "outer_slack" in a else 0,
+        "max_slack": float(a["outer_slack"].max())
+        if "outer_slack" in a and a["outer_slack"].size
+        else 0.0,
         "qp_active_fraction": float(np.mean(a["outer_active"] > 0))
         if "outer_active" in a and a["outer_active"].size
         else 0.0,

@@ -257,6 +257,7 @@ def run_case(
         "max_gamma_dev": float(gdev.max()),
         "saturation_seconds": m["saturation_seconds"],
         "fallbacks": m["qp_fallbacks"],
+        "soft_steps": m["qp_soft_steps"],
         "rms_xy": m["rms_xy"],
     }
     c = CRITERIA

@@ -125,6 +125,11 @@ VARIABLES = {
     "outer_status": (("outer_time",), "1", "DAQP exit flag (1 = optimal)"),
     "outer_fallback": (("outer_time",), "1", "0 none, 1 shifted plan, 2 K e only"),
     "outer_active": (("outer_time",), "1", "QP constraints active at the optimum"),
+    "outer_slack": (
+        ("outer_time",),
+        "1",
+        "slack sigma of the soft problem, relative to each row's scale (0: the hard QP)",
+    ),
 }
 #: Units of the logged series (what the figures label their axes with).
 UNITS = {name: units for name, (_, units, _) in VARIABLES.items()}

@@ -66,6 +66,7 @@ def robustness_table(
             row.update(
                 {
                     "qp_fallbacks": -1,
+                    "qp_soft_steps": -1,
                     "E_violations": -1,
                     "V_violations": -1,
                     "stable": False,

@@ -31,6 +31,7 @@ const tiltrotor_counters *tiltrotor_get_counters(const tiltrotor_ctx *c) { retur
 
 int tiltrotor_reset(tiltrotor_ctx *c, const double u_trim[4], const double att_trim[2]) {
     memset(c, 0, sizeof *c);
+    c->hard_ok = 1;
     for (int i = 0; i < 2; ++i) {
         c->s[i] = u_trim[i];
         c->cmd[i] = att_trim[i];
@@ -99,6 +100,51 @@ static int solve(tiltrotor_ctx *c, int rate, int *n_active) {
     if (st == TR_QP_OPTIMAL && !all_finite(c->g, nv)) st = TR_QP_NONFINITE;
     return st;
 }
+
+#if TR_SOFT
+/* The soft problem in [g; sigma] (tiltrotor.control.mpc.TubeMPC.soft_problem): every
+ * condensed row relaxed by sigma times its scale TR_SOFT_S (a two-sided row split into two
+ * one-sided ones), sigma >= 0, cost + TR_SOFT_RHO sigma + TR_SOFT_Q sigma^2, the rate rows hard;
+ * *slack receives sigma. */
+static int solve_soft(tiltrotor_ctx *c, int rate, int *n_active, double *slack) {
+    const int nc = TR_NCON, nv = TR_NV, n = TR_NV + 1;
+    int nr = 0, row[2 * TR_NCON + 1], side[2 * TR_NCON + 1];
+    for (int i = 0; i < nc; ++i) {
+        row[nr] = i, side[nr++] = 1;
+        if (c->pre.lower[i] > -TR_QP_INF) row[nr] = i, side[nr++] = -1;
+    }
+    const int nt = nr + 1 + (rate ? 2 : 0);
+    for (int k = 0; k < nt * n; ++k) c->qC[k] = 0.0;
+    for (int r = 0; r < nr; ++r) {
+        const int i = row[r];
+        for (int j = 0; j < nv; ++j) c->qC[r + nt * j] = c->pre.C[i + nc * j];
+        c->qC[r + nt * nv] = -side[r] * TR_SOFT_S[i];
+        c->qlo[r] = side[r] > 0 ? -2 * TR_QP_INF : c->pre.lower[i];
+        c->qup[r] = side[r] > 0 ? c->pre.upper[i] : 2 * TR_QP_INF;
+    }
+    c->qC[nr + nt * nv] = 1.0; /* sigma >= 0 */
+    c->qlo[nr] = 0.0;
+    c->qup[nr] = 2 * TR_QP_INF;
+    if (rate)
+        for (int i = 0; i < 2; ++i) {
+            c->qC[nr + 1 + i + nt * i] = 1.0;
+            c->qlo[nr + 1 + i] = c->dups_prev[i] - TR_RATE_LIMIT;
+            c->qup[nr + 1 + i] = c->dups_prev[i] + TR_RATE_LIMIT;
+        }
+    for (int k = 0; k < n * n; ++k) c->qH[k] = 0.0;
+    for (int j = 0; j < nv; ++j) {
+        for (int i = 0; i < nv; ++i) c->qH[i + n * j] = c->pre.H[i + nv * j];
+        c->qf[j] = c->pre.f[j];
+    }
+    c->qH[nv + n * nv] = 2.0 * TR_SOFT_Q * TR_SOFT_RHO;
+    c->qf[nv] = TR_SOFT_RHO;
+    int st = tr_qp_solve(n, nt, c->qH, c->qf, c->qC, c->qlo, c->qup, c->g, c->lam, n_active,
+                         c->qp_dwork, c->qp_iwork);
+    if (st == TR_QP_OPTIMAL && !all_finite(c->g, n)) st = TR_QP_NONFINITE;
+    *slack = st == TR_QP_OPTIMAL ? fmax(c->g[nv], 0.0) : 0.0;
+    return st;
+}
+#endif
 #endif
 
 int tiltrotor_outer_step(tiltrotor_ctx *c, const double x[20], const double ref[20],
@@ -108,6 +154,8 @@ int tiltrotor_outer_step(tiltrotor_ctx *c, const double x[20], const double ref[
     double prediction[TR_N], demand[2];
     double x_nom[TR_NXNOM];
     int status = TR_QP_OPTIMAL, fallback = 0, n_active = 0, events = 0, rate_dropped = 0;
+    int lost = 0;
+    double slack = 0.0;
     if (!all_finite(x, 20)) return TR_ERR_NONFINITE_INPUT;
     for (int k = 0; k < 3; ++k) {
         planar[k] = ref[k];
@@ -167,7 +215,17 @@ int tiltrotor_outer_step(tiltrotor_ctx *c, const double x[20], const double ref[
         if (!ok) {
             status = solve(c, 0, &n_active);
             ok = status == TR_QP_OPTIMAL;
+            lost = !ok && c->hard_ok; /* recursive feasibility broken */
+            c->hard_ok = ok;
+        } else {
+            c->hard_ok = 1;
         }
+#if TR_SOFT
+        if (!ok) {
+            status = solve_soft(c, TR_RATE_LIMIT > 0, &n_active, &slack);
+            ok = status == TR_QP_OPTIMAL;
+        }
+#endif
         if (ok) {
             for (int i = 0; i < TR_N; ++i) x_now[i] = c->pre.x0[i];
             /* x_nom[i][r] = PhiX[i n + r] + Gam[i n + r, :] g */
@@ -239,7 +297,11 @@ int tiltrotor_outer_step(tiltrotor_ctx *c, const double x[20], const double ref[
     if (rate_dropped) events |= TR_EV_RATE_DROPPED;
     if (sat != 0.0) events |= TR_EV_ATTITUDE_SATURATED;
     if (c->pre.clipped != 0.0) events |= TR_EV_ZETA_CLIPPED;
+    if (slack > 0.0) events |= TR_EV_SOFT;
+    if (lost) events |= TR_EV_FEASIBILITY_LOST;
     c->counters.outer_steps++;
+    c->counters.soft_steps += slack > 0.0;
+    c->counters.feasibility_lost += lost;
     c->counters.fallbacks += fallback != 0;
     c->counters.rate_dropped += rate_dropped;
     c->counters.attitude_saturated += sat != 0.0;
@@ -260,6 +322,7 @@ int tiltrotor_outer_step(tiltrotor_ctx *c, const double x[20], const double ref[
         out->qp_status = status;
         out->fallback = fallback;
         out->n_active = fallback ? 0 : n_active;
+        out->slack = slack;
     }
     return events;
 }

@@ -23,6 +23,9 @@
 #include "tr_config.h"
 #include "tr_qp.h"
 
+/* rows of the largest QP: the soft problem, 2 per condensed row, sigma >= 0 and 2 rate rows */
+#define TR_QP_ROWS (2 * TR_NCON + 3)
+
 typedef struct {
     double base[2], target[2], t; /* settled value, last command, time since reset [s] */
     int n;                        /* transitions in flight */
@@ -54,10 +57,14 @@ typedef struct {
         double lower[TR_NCON + 1], upper[TR_NCON + 1], PhiX[TR_NXNOM], Gam[TR_NXNOM * TR_NV + 1];
         double AfW[TR_N * TR_NAFW + 1];  /* generators of R_Np scaled by W, (10 x TR_NAFW) */
     } pre;
-    double qC[(TR_NCON + 2) * (TR_NV + 1)], qlo[TR_NCON + 2], qup[TR_NCON + 2];
-    double g[TR_NV + 1], lam[TR_NCON + 2];
-    double qp_dwork[TR_QP_DWORK(TR_NV + 1, TR_NCON + 2)];
+    /* the QP handed to the solver: the condensed rows plus the rate rows, or the soft problem
+     * in [g; sigma] (every row relaxed, a two-sided one split, sigma >= 0, the rate rows) */
+    double qH[(TR_NV + 1) * (TR_NV + 1)], qf[TR_NV + 1];
+    double qC[TR_QP_ROWS * (TR_NV + 1)], qlo[TR_QP_ROWS], qup[TR_QP_ROWS];
+    double g[TR_NV + 1], lam[TR_QP_ROWS];
+    double qp_dwork[TR_QP_DWORK(TR_NV + 1, TR_QP_ROWS)];
     int qp_iwork[TR_QP_IWORK(TR_NV + 1)];
+    int hard_ok;                  /* the previous step's hard problem was feasible */
     const double *arg[TR_SZ_ARG + 12];
     double *res[TR_SZ_RES + 17];
     long long iw[TR_SZ_IW + 1];
