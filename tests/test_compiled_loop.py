@@ -418,3 +418,16 @@ def test_path_references_are_sampled_vectorised(monkeypatch):
     ref = sc.reference()
     assert type(ref).sample is not ReferenceBase.sample
     np.testing.assert_array_equal(b["ref"][123, [0, 1, 2, 5]], ref(123 * 0.012)[:, 0])
+
+
+def test_the_compiled_loop_flies_a_design_edited_in_memory(design):
+    """A design changed with dataclasses.replace keeps its key; the compiled loop must still
+    fly its own gains, not a library built earlier in the process for the original."""
+    sc = _hover(2.0, position=(0.3, 0.0, 0.0), load=(0.1, 0.0))
+    a = run_closed_loop(sc, loop="compiled")  # builds (and keeps) the shipped library
+    K = np.array(design.inner.K) * 0.8
+    K.setflags(write=False)
+    edited = dataclasses.replace(design, inner=dataclasses.replace(design.inner, K=K))
+    py, nat = _both(sc, design=edited)
+    _assert_agree(py, nat)
+    assert np.abs(nat["u"] - a["u"]).max() > 1e-3  # the edited gains flew

@@ -96,6 +96,7 @@ class NativeCascade:
             "\0".join(
                 [
                     design.key,
+                    _design_digest(design),
                     repr(config),
                     repr(params),
                     f"{outer_class.__module__}.{outer_class.__qualname__}",
@@ -222,6 +223,18 @@ def counters_dict(c) -> dict:
         "outer_soft_steps": int(c.soft_steps),
         "outer_feasibility_lost": int(c.feasibility_lost),
     }
+
+
+def _design_digest(design: ControllerDesign) -> str:
+    """A digest of the numbers a library bakes in from ``design``: a design edited in memory
+    (``dataclasses.replace``, a gain of one's own) keeps the key of the one it came from."""
+    o = design.outer
+    arrays = [design.inner.K, o.P, o.K_vertices, o.lpv.A, o.lpv.B, o.q_trim]
+    arrays += [o.omega.polytope.A, o.omega.polytope.b, design.trim.q, design.trim.u]
+    h = hashlib.sha256()
+    for a in arrays:
+        h.update(np.ascontiguousarray(a, dtype=float).tobytes())
+    return h.hexdigest()
 
 
 class _QPLibrary:
