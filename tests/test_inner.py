@@ -27,8 +27,20 @@ def test_relative_degree_four(plant, trim, rng, decoupling):
         LgLf, delta, _, _ = lie(xb, x[8:10])
         nz = xb.size - 4  # L_g L_f^k h for k = 0, 1, 2 occupy the first 3 blocks of 4 columns
         assert nz in (12, 20)
-        assert np.abs(LgLf[:, :12]).max() == 0.0  # L_g L_f^k h = 0 for k = 0, 1, 2
         assert np.linalg.matrix_rank(delta) == 4
+        if decoupling != "reaction":
+            assert np.abs(LgLf[:, :12]).max() == 0.0  # L_g L_f^k h = 0 for k = 0, 1, 2
+            continue
+        # the locked outputs: tau does not reach h nor dh (to round-off); it reaches d2h only
+        # through the velocity products of the rates (neglected: about 1e-3 of Delta at 1 rad/s)
+        big = np.abs(delta).max()
+        assert np.abs(LgLf[:, :8]).max() <= 1e-12 * big
+        assert np.abs(LgLf[:, 8:12]).max() <= 3e-3 * big
+        x0 = x.copy()
+        x0[10:] = 0.0  # at rest the torque's path to d2h vanishes exactly
+        xb0 = extended_state(x0, xb[[-4, -2]], xb[[-3, -1]], decoupling)  # same thrust states
+        LgLf0, delta0, _, _ = lie(xb0, x0[8:10])
+        assert np.abs(LgLf0[:, :12]).max() <= 1e-12 * np.abs(delta0).max()
 
 
 @pytest.mark.parametrize("decoupling", DECOUPLINGS)
@@ -125,7 +137,7 @@ def test_controller_never_outputs_nonfinite(plant, trim, inner_design):
         ctl.step(np.full(20, np.nan), ref)
 
 
-@pytest.mark.parametrize("decoupling", ["coupled", "literal"])
+@pytest.mark.parametrize("decoupling", ["coupled", "literal", "reaction"])
 def test_compiled_step_equals_the_python_oracle(decoupling, plant, trim):
     """The one-call inner step against the step written out in Python, over random states and
     references large enough to saturate thrust and torque (and to trip the singular fallback
@@ -162,3 +174,27 @@ def test_compiled_step_equals_the_python_oracle(decoupling, plant, trim):
     counts = [st.singular_delta, st.nonfinite, st.thrust_saturated, st.torque_saturated]
     assert counts == oracle.counts.tolist()
     assert st.thrust_saturated > 0 and st.torque_saturated > 0  # the limits were exercised
+
+
+def test_reaction_model_is_the_full_dynamics_with_the_outer_coordinates_frozen(plant, trim, rng):
+    """The "reaction" reading keeps the servo torque's reaction on the body that A3 drops:
+    with the outer coordinates and tilts at rest (d q2 = 0, d alpha = 0, where its velocity
+    products are exact) its accelerations of [z, phi, theta, psi, alpha] are the plant's."""
+    xdot = compiled_inner(plant.params, "reaction", "xdot")
+    coupled = compiled_inner(plant.params, "coupled", "xdot")
+    worst_a3 = 0.0
+    for _ in range(10):
+        x = trim.x.copy()
+        x[:10] += rng.uniform(-0.3, 0.3, 10)
+        x[10:] += rng.uniform(-1.0, 1.0, 10)
+        x[[10, 11, 16, 17, 18, 19]] = 0.0
+        u = np.concatenate([rng.uniform(6, 14, 2), rng.uniform(-0.05, 0.05, 2)])
+        ddq = plant.accelerations(x[:10], x[10:], u)
+        xb = extended_state(x, u[:2], np.zeros(2), "reaction")
+        ub = np.array([0.0, 0.0, u[2], u[3]])
+        got = np.asarray(xdot(xb, x[8:10], ub)).ravel()[6:12]
+        scale = np.abs(ddq[2:8]).max()
+        np.testing.assert_allclose(got, ddq[2:8], rtol=0, atol=1e-10 * scale)
+        a3 = np.asarray(coupled(xb, x[8:10], ub)).ravel()[6:12]
+        worst_a3 = max(worst_a3, np.abs(a3[2] - ddq[4]) / np.abs(u[2:]).max())
+    assert worst_a3 > 100  # what A3 drops: hundreds of rad/s^2 of pitch per N m of servo torque

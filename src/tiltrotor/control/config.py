@@ -22,7 +22,7 @@ class InnerConfig:
     """Inner loop (Sec. 5): IOFL with dynamic extension and discrete mixed H2/Hinf gain."""
 
     Ts: float = spec(gt=0, doc="s")
-    decoupling: str = spec(choices=("coupled", "literal", "full"))
+    decoupling: str = spec(choices=("coupled", "literal", "full", "reaction"))
     bandwidths: tuple[float, ...] = spec(len=4, gt=0, doc="rad/s")
     state_weights: tuple[float, ...] = spec(len=5, ge=0)
     rho: float = spec(gt=0)

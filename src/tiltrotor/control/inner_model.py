@@ -14,6 +14,14 @@ decoupling assumptions A1-A4 of Sec. 3, never retyped. Two readings are offered
 ``"literal"``
     M_q1 = I_q1 M I_q1' with A1 (z-eta block zero) and A3 (eta-alpha blocks zero), G_q1 = I_q1 G,
     B_q1 = I_q1 B, velocity products with d q2 = 0: eq. (7) as printed.
+``"reaction"``
+    "coupled" without A3 in the mass matrix: a servo torque also accelerates the body
+    (theta'' = -609 tau at hover on the paper's vehicle, which A3 drops). tau then reaches the
+    attitude's second derivative, so the outputs are the locked attitudes
+    h = [z, phi, theta, psi] + C (alpha - alpha_trim), C = -Minv[h, alpha] Minv[alpha, alpha]^-1
+    (the combination the torque does not accelerate; C_theta = 0.106 per rotor), which have
+    relative degree 4 again. At the trim the references are the body's; elsewhere the body's
+    attitude differs from its reference by -C (alpha - alpha_trim).
 
 In both readings the z and attitude rows use velocity products with d alpha = 0 (A3: the tilt
 rates do not act on the attitude), which makes every output's relative degree exactly 4 with the
@@ -34,6 +42,7 @@ import numpy as np
 
 from ..model.dynamics import cholesky_solve, pack_parameters, symbolic_model
 from ..model.params import PlantParameters
+from ..model.plant import Plant
 from ..native.build import compile_native
 
 __all__ = [
@@ -49,7 +58,7 @@ N_XBAR = 16
 N_OUT = 4
 N_DERIV = 5  # per output: integral of e, e, de, d2e, d3e
 OUTPUT_NAMES = ("z", "phi", "theta", "psi")
-DECOUPLINGS = ("coupled", "literal", "full")
+DECOUPLINGS = ("coupled", "literal", "full", "reaction")
 Q1 = (2, 3, 4, 5, 6, 7)  # indices of q1 = [z, phi, theta, psi, alpha_R, alpha_L] in q
 
 
@@ -77,7 +86,7 @@ class InnerModel:
     ----------
     params : PlantParameters
         Parameters the controller believes in (the nominal ones).
-    decoupling : {"coupled", "literal"}
+    decoupling : {"coupled", "literal", "full", "reaction"}
         Reading of the decoupled model (module docstring).
 
     Attributes
@@ -128,7 +137,28 @@ class InnerModel:
         u_f = ca.vertcat(f_r, f_l, 0, 0)
         M = at(m.M, dq_full, u_f)
         rhs_h = at(m.B @ m.u - m.bias - m.G, dq_h, u_f)
-        if decoupling in ("coupled", "full"):
+        locked = None
+        if decoupling == "reaction":
+            # The tilt reaction kept (no A3 in the mass matrix): a servo torque accelerates the
+            # body too. Rows of z, phi, theta, psi, alpha from the full forward dynamics, with the
+            # tilt rows' own velocity products; the output is the locked attitude
+            # h = q1[0:4] + C (alpha - alpha_trim) with C = -Minv[h, alpha] Minv[alpha, alpha]^-1
+            # frozen in the derivatives and evaluated at the measured configuration, so that tau
+            # does not reach d2h (relative degree 4 again).
+            rhs = ca.vertcat(
+                rhs_h[0:6], at(m.B @ m.u - m.bias - m.G, dq_full, u_f)[6:8], rhs_h[8:10]
+            )
+            acc = cholesky_solve(M, rhs)
+            a_h = acc[2:6]
+            a_alpha_full = acc[6:8]
+            e_alpha = ca.SX.zeros(10, 2)
+            e_alpha[6, 0] = 1
+            e_alpha[7, 1] = 1
+            g_tau = ca.horzcat(*[cholesky_solve(M, e_alpha[:, k]) for k in (0, 1)])
+            c_expr = -g_tau[2:6, :] @ ca.inv(g_tau[6:8, :])
+            c_sym = ca.SX.sym("C", 4, 2)
+            locked = (c_sym, c_expr)
+        elif decoupling in ("coupled", "full"):
             M[3:6, 6:8] = 0  # A3
             M[6:8, 3:6] = 0
             acc = cholesky_solve(M, rhs_h)
@@ -142,6 +172,8 @@ class InnerModel:
         m_alpha = ca.diag(M[6:8, 6:8])
         a_alpha = at(-(m.bias + m.G)[6:8], dq_full, u_f) / m_alpha
         self.xbar, self.w = xb, w
+        if locked is not None:
+            a_alpha = a_alpha_full
         if full:
             ddq = ca.vertcat(acc[0:6], a_alpha, acc[8:10])
             self.f_bar = ca.vertcat(dq_full, ddq, df_r, 0, df_l, 0)
@@ -152,14 +184,30 @@ class InnerModel:
         g = ca.SX.zeros(xb.shape[0], 4)
         g[k0 + 1, 0] = 1
         g[k0 + 3, 1] = 1
-        g[i_alpha[0], 2] = 1 / m_alpha[0]
-        g[i_alpha[1], 3] = 1 / m_alpha[1]
+        if locked is not None:
+            g[6:10, 2:4] = g_tau[2:6, :]
+            g[10:12, 2:4] = g_tau[6:8, :]
+        else:
+            g[i_alpha[0], 2] = 1 / m_alpha[0]
+            g[i_alpha[1], 3] = 1 / m_alpha[1]
         self.g_bar = g
-        lie = [q1[0:4]]
+        if locked is not None:
+            # zero at the hover trim, whose tilt is not zero (alpha = 0.041 rad on the paper's
+            # vehicle): the attitude references stay those of the body there
+            alpha0 = Plant(params).trim().q[6:8]
+            lie = [q1[0:4] + locked[0] @ (q1[4:6] - ca.DM(alpha0))]
+        else:
+            lie = [q1[0:4]]
         for _ in range(4):
             lie.append(ca.jtimes(lie[-1], xb, self.f_bar))
+        Delta = ca.jtimes(lie[3], xb, g)
+        if locked is not None:
+            # C frozen in the derivatives, then evaluated where the model is
+            c_sym, c_expr = locked
+            lie = [ca.substitute(e, c_sym, c_expr) for e in lie]
+            Delta = ca.substitute(Delta, c_sym, c_expr)
         self.lie = lie
-        self.Delta = ca.jtimes(lie[3], xb, g)
+        self.Delta = Delta
 
     def lie_function(self) -> ca.Function:
         """CasADi function (xbar, gamma) -> (L_g L_f^k h for k = 0..3 stacked (4, 16), Delta, b)."""
