@@ -173,10 +173,19 @@ def test_loops_agree_on_the_shortened_paper_scenario():
     assert a.meta["status"] == "completed"
 
 
+def _tuned(**outer):
+    """The shipped configuration with these outer settings."""
+    cfg = load_controller_config()
+    return dataclasses.replace(cfg, outer=dataclasses.replace(cfg.outer, **outer))
+
+
 def _hard_config():
     """The shipped configuration without the soft problem: an infeasible QP falls back."""
-    cfg = load_controller_config()
-    return dataclasses.replace(cfg, outer=dataclasses.replace(cfg.outer, soft_penalty=0.0))
+    return _tuned(soft_penalty=0.0)
+
+
+#: The tuning before issue 20's (a 3 N rate limit, no rate weight): its rate rows bind more often
+LEGACY = {"rate_limit": 3.0, "rate_weight": (0.0, 0.0)}
 
 
 def test_loops_agree_with_active_constraints_and_rate_rows():
@@ -184,13 +193,14 @@ def test_loops_agree_with_active_constraints_and_rate_rows():
     active at 5 steps, the rate rows make the QP infeasible 7 times (dropped, then the fallback
     acts; with the soft problem, that solves it)."""
     sc = _hover(6.0, position=(0.8, -0.5, 0.2), load=(0.25, -0.1))
-    a, b = _both(sc, _hard_config())
+    a, b = _both(sc, _tuned(soft_penalty=0.0, **LEGACY))
     _assert_agree(a, b)
     assert a.meta["status"] == "completed"
     assert np.count_nonzero(a["outer_active"]) >= 5
     assert a.meta["counters"]["outer_rate_dropped"] >= 1
     assert a.meta["counters"]["outer_fallbacks"] >= 1
-    a, b = _both(sc)
+    _assert_agree(*_both(sc))  # the shipped tuning
+    a, b = _both(sc, _tuned(**LEGACY))
     _assert_agree(a, b)
     c = a.meta["counters"]
     assert c["outer_fallbacks"] == 0 and c["outer_soft_steps"] >= 1
@@ -204,13 +214,13 @@ def test_loops_stay_close_at_the_edge_of_the_envelope():
     the 1e-13 differences of the two QP solvers' roundings grow over 6 s; the two loops still
     take the same decisions at every step."""
     sc = _hover(6.0, position=(1.1, -0.5, 0.2), load=(0.3, -0.1))
-    a, b = _both(sc, _hard_config())
+    a, b = _both(sc, _tuned(soft_penalty=0.0, **LEGACY))
     _assert_agree(a, b, tol=1e-6)
     assert a.meta["counters"]["outer_fallbacks"] >= 12
-    a, b = _both(sc)
+    a, b = _both(sc)  # the shipped tuning, with the soft problem
     _assert_agree(a, b, tol=1e-6)
     assert a.meta["counters"]["outer_fallbacks"] == 0
-    assert a.meta["counters"]["outer_soft_steps"] >= 12
+    assert a.meta["counters"]["outer_soft_steps"] >= 8
 
 
 def test_loops_agree_with_wind_noise_delay_and_gusts():
@@ -254,6 +264,7 @@ def test_loops_agree_with_the_fifth_order_filter_and_the_baselines():
     cfg = load_controller_config()
     table = dataclasses.asdict(cfg)
     table["inner"]["reference_shaper"] = "filter"
+    table["outer"]["rate_limit"] = 3.0  # the filter's transients lose a 5 N step at once
     filt = from_table(type(cfg), table)
     sc = _hover(4.0, position=(0.3, 0.0, 0.0), load=(0.2, 0.0))
     _assert_agree(*_both(sc, filt))
