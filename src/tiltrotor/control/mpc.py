@@ -291,35 +291,13 @@ class TubeMPC:
         )
 
     def _solve_soft(self, prob: MPCProblem, px, x0, rate) -> MPCSolution:
-        """The soft problem (always feasible: only the rate rows, on g_0 alone, stay hard);
-        a numerical failure falls back as usual."""
-        sp = self.soft_problem(prob, rate)
+        """The soft problem (feasible whenever V's tightening is not empty: only the rows of
+        the inputs g and the rate rows stay hard); a numerical failure falls back as usual."""
+        z, status, info = self._daqp(self.soft_problem(prob, rate))
+        if status != 1:
+            return self._fall_back(prob, px, status)
         nv = self.m * self.Nc
-        nc = sp.C.shape[0]
-        z, _, status, info = daqp.solve(
-            np.ascontiguousarray(sp.H),
-            np.ascontiguousarray(sp.f),
-            np.ascontiguousarray(sp.C),
-            np.ascontiguousarray(sp.upper),
-            np.ascontiguousarray(sp.lower),
-            np.zeros(nc, dtype=np.int32),
-        )
-        if status != 1 or z is None or not np.all(np.isfinite(z)):
-            return self._fall_back(prob, px, int(status))
-        z = np.asarray(z, dtype=float)
-        g = z[:nv]
-        x_nom = px + np.einsum("ijk,k->ij", prob.Gam, g)
-        self._prev = (g.copy(), x_nom)
-        return MPCSolution(
-            g=g.reshape(self.Nc, self.m),
-            x_nom=x_nom,
-            status=int(status),
-            fallback="",
-            problem=prob,
-            x_nom_now=x0,
-            n_active=int(np.count_nonzero(info["lam"])),
-            slack=float(max(z[nv], 0.0)),
-        )
+        return self._solution(prob, px, x0, z[:nv], status, info, slack=max(z[nv], 0.0))
 
     def feasible_set(self, iota) -> tuple[np.ndarray, np.ndarray]:
         """The MPC's feasible set X_N at iota as ``{(g, x0) : G [g; x0] <= h}``: the measured
@@ -342,34 +320,46 @@ class TubeMPC:
     ) -> MPCSolution | None:
         """DAQP on a condensed problem; px[i] = Phi_i x0 (the free response). With
         ``fall_back=False`` an infeasible problem returns None (and leaves the stored plan)."""
+        g, status, info = self._daqp(prob)
+        if status != 1:
+            return self._fall_back(prob, px, status) if fall_back else None
+        return self._solution(prob, px, x0, g, status, info)
+
+    def _daqp(self, prob: MPCProblem) -> tuple[np.ndarray | None, int, dict]:
+        """DAQP on ``prob``: (solution, exit flag, info); a non-finite solution is flag -3."""
         if np.any(prob.lower > prob.upper):
-            status = -1  # a tightened set is empty: infeasible before solving
-            g, info = None, {}
+            return None, -1, {}  # a tightened set is empty: infeasible before solving
+        nc = prob.C.shape[0]
+        if getattr(self, "_sense", None) is None or self._sense.size != nc:
+            self._sense = np.zeros(nc, dtype=np.int32)
         else:
-            nc = prob.C.shape[0]
-            if getattr(self, "_sense", None) is None or self._sense.size != nc:
-                self._sense = np.zeros(nc, dtype=np.int32)
-            g, _, status, info = daqp.solve(
-                np.ascontiguousarray(prob.H),
-                np.ascontiguousarray(prob.f),
-                np.ascontiguousarray(prob.C),
-                np.ascontiguousarray(prob.upper),
-                np.ascontiguousarray(prob.lower),
-                self._sense,
-            )
-        if status != 1 or g is None or not np.all(np.isfinite(g)):
-            return self._fall_back(prob, px, int(status)) if fall_back else None
-        g = np.asarray(g, dtype=float)
+            self._sense[:] = 0
+        z, _, status, info = daqp.solve(
+            np.ascontiguousarray(prob.H),
+            np.ascontiguousarray(prob.f),
+            np.ascontiguousarray(prob.C),
+            np.ascontiguousarray(prob.upper),
+            np.ascontiguousarray(prob.lower),
+            self._sense,
+        )
+        if status == 1 and (z is None or not np.all(np.isfinite(z))):
+            status = -3
+        return (np.asarray(z, dtype=float) if status == 1 else None), int(status), info
+
+    def _solution(self, prob, px, x0, g, status, info, slack=0.0) -> MPCSolution:
+        """The plan g (2 Nc,) of ``prob`` from the measured x0; it becomes the plan a fallback
+        shifts."""
         x_nom = px + np.einsum("ijk,k->ij", prob.Gam, g)
         self._prev = (g.copy(), x_nom)
         return MPCSolution(
             g=g.reshape(self.Nc, self.m),
             x_nom=x_nom,
-            status=int(status),
+            status=status,
             fallback="",
             problem=prob,
             x_nom_now=x0,
             n_active=int(np.count_nonzero(info["lam"])),
+            slack=float(slack),
         )
 
     def _fall_back(self, prob: MPCProblem, px: np.ndarray, status: int) -> MPCSolution:
