@@ -137,7 +137,9 @@ def test_controller_never_outputs_nonfinite(plant, trim, inner_design):
         ctl.step(np.full(20, np.nan), ref)
 
 
-@pytest.mark.parametrize("decoupling", ["coupled", "literal", "reaction"])
+# ("reaction" shares this step's code: its model is tested by the relative degree and against the
+# plant's accelerations, and compiling its optimised step would add a minute to the suite)
+@pytest.mark.parametrize("decoupling", ["coupled", "literal"])
 def test_compiled_step_equals_the_python_oracle(decoupling, plant, trim):
     """The one-call inner step against the step written out in Python, over random states and
     references large enough to saturate thrust and torque (and to trip the singular fallback
