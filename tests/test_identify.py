@@ -62,3 +62,28 @@ def test_identify_w_cli_flies_the_set_and_fits_w(tmp_path, monkeypatch, capsys):
     assert res["flights"] == ["paper 6 s", "windy 4 s"]
     assert res["n_steps"] == (50 - 1) + (34 - 1)  # outer steps minus one per flight
     assert load_controller_config(out).outer.W == pytest.approx(res["W"], rel=1e-5)
+
+
+def test_the_tightening_left_of_e_and_v_matches_the_reachable_sets(design):
+    """E minus R_Np and V minus K R_{Np-1} from the online QP's tightening, against the supports
+    of the vertex reachable sets summed directly; a W too large leaves them empty."""
+    from tiltrotor.sim.identify import tightening_with
+
+    o = design.outer
+    cfg = o.config
+    W = np.array(cfg.W) * 3.0
+    Np = cfg.Np
+    hE, hV = np.zeros((4, 4)), np.zeros((4, 2))
+    for i in range(4):
+        Af = o.lpv.A[i] + o.lpv.B[i] @ o.K_vertices[i]
+        M = np.eye(10)
+        for j in range(Np):
+            if j < Np - 1:
+                hV[i] += np.abs(o.K_vertices[i] @ M) @ W
+            hE[i] += np.abs(M[:4]) @ W
+            M = Af @ M
+    t = tightening_with(design, W)
+    np.testing.assert_allclose(t["E_left"], np.array(cfg.E) - hE.max(axis=0), atol=1e-10)
+    np.testing.assert_allclose(t["V_left"], np.array(cfg.V) - hV.max(axis=0), atol=1e-9)
+    assert not t["empty"]
+    assert tightening_with(design, np.array(cfg.W) * 40.0)["empty"]

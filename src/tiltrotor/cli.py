@@ -622,6 +622,11 @@ def _cmd_identify_w(args) -> int:
             else f"no design: {row['message']}"
         )
         print(f"tube design with {row['scale']:g} x W: {what}")
+        if "tightening" in row:
+            t = row["tightening"]
+            left = ", ".join(f"{v:.3g}" for v in (*t["E_left"], *t["V_left"]))
+            note = " (empty: no tube MPC with these gains)" if t["empty"] else ""
+            print(f"  E and V left by the tightening [x, y, g1, g2 | V1, V2]: {left}{note}")
     if args.out:
         print(f"written: {args.out} (and {args.out}.json)")
         if not out["designs"][0]["designed"]:

@@ -211,27 +211,72 @@ def write_controller(
     return path
 
 
+def tightening_with(design, W) -> dict:
+    """What the constraint tightening leaves of E and V with the disturbance box ``W`` (10,),
+    under the tube gains K_i of ``design`` (the vertex gains do not depend on W): the least
+    half-widths, over the four vertices and the horizon, of E minus R_i (4,) and of V minus
+    K R_i (2,). A negative entry means E or V minus the reachable set is empty there: no tube
+    MPC with these gains exists for W, whatever its terminal set."""
+    from ..control.mpc import TubeMPC
+
+    o = design.outer
+    cfg = o.config
+    mpc = TubeMPC(
+        o.lpv.A,
+        o.lpv.B,
+        np.diag(cfg.Q),
+        np.diag(cfg.R),
+        o.P,
+        cfg.E,
+        cfg.V,
+        np.asarray(W, dtype=float),
+        o.omega.polytope.A,
+        o.omega.polytope.b,
+        cfg.Np,
+        cfg.Nc,
+        cfg.beyond_Nc,
+    )
+    tE, tV = [], []
+    for i in range(o.lpv.A.shape[0]):
+        prob, _ = mpc.problem_at(np.eye(o.lpv.A.shape[0])[i], np.zeros(mpc.n))
+        tE.append(prob.tightened_E.min(axis=0))
+        tV.append(prob.tightened_V.min(axis=0))
+    tE, tV = np.min(tE, axis=0), np.min(tV, axis=0)
+    return {
+        "E_left": [float(v) for v in tE],
+        "V_left": [float(v) for v in tV],
+        "empty": bool(np.any(tE < 0) or np.any(tV < 0)),
+    }
+
+
 def design_with(params, config: ControllerConfig, W, scales=(1.0,)) -> list[dict]:
     """Try the tube design with ``scales`` x W: per scale, whether the LMI design and the
-    terminal set (30) exist (the message of the failure otherwise)."""
+    terminal set (30) exist (the message of the failure otherwise), and what the tightening
+    leaves of E and V (:func:`tightening_with`, with the gains of ``config``'s own design)."""
     from ..control.lmi import LMIDesignError
     from ..control.polytope import SetComputationError
 
+    try:
+        base, _ = get_design(params, config)
+    except (LMIDesignError, SetComputationError):
+        base = None  # the configuration's own W does not design either: no gains to use
     rows = []
     for s in scales:
-        outer = dataclasses.replace(config.outer, W=tuple(float(v) * s for v in W))
+        Ws = tuple(float(v) * s for v in W)
+        outer = dataclasses.replace(config.outer, W=Ws)
         cfg = dataclasses.replace(config, outer=outer)
+        row = {"scale": float(s)}
+        if base is not None:
+            row["tightening"] = tightening_with(base, Ws)
         try:
             design, _ = get_design(params, cfg)
             summary = design.outer.summary()
-            rows.append(
-                {
-                    "scale": float(s),
-                    "designed": True,
-                    "terminal_halfspaces": summary["terminal_halfspaces"],
-                    "message": "",
-                }
-            )
+            row |= {
+                "designed": True,
+                "terminal_halfspaces": summary["terminal_halfspaces"],
+                "message": "",
+            }
         except (LMIDesignError, SetComputationError) as exc:
-            rows.append({"scale": float(s), "designed": False, "message": str(exc)})
+            row |= {"designed": False, "message": str(exc)}
+        rows.append(row)
     return rows
