@@ -479,3 +479,19 @@ def test_the_two_forms_of_eq_26_agree(outer_design):
         B = np.tensordot(iota, outer_design.lpv.B, axes=1)
         K = np.array(mismatch_gain_expr(ca.DM(A), ca.DM(B), ca.DM(P), ca.DM(R)))
         np.testing.assert_allclose(K, mismatch_gain(A, B, P, R), rtol=1e-12, atol=1e-13)
+
+
+def test_the_zero_order_hold_model_designs_with_a_certified_terminal_set(plant, trim, outer_design):
+    """outer.discretisation = "zoh": the RPI iteration has LPs that HiGHS with presolve stops
+    on ("Not Set", every method); without presolve they solve, and the set is certified."""
+    import dataclasses
+
+    from tiltrotor.control.config import load_controller_config
+    from tiltrotor.control.outer import design_outer
+
+    cfg = load_controller_config().outer
+    d = design_outer(plant.params, trim.q, dataclasses.replace(cfg, discretisation="zoh"))
+    s = d.summary()
+    assert s["terminal_certified"] and s["terminal_halfspaces"] > 0
+    assert d.omega.polytope.contains(np.zeros(10))
+    assert not np.allclose(d.lpv.A, outer_design.lpv.A)  # another model than the Euler one

@@ -48,11 +48,16 @@ def lp_max(c: np.ndarray, A: np.ndarray, b: np.ndarray) -> tuple[int, float, np.
     # the slowest left eigenvector; cosines 1 - 3e-12) and leaves lineality directions, on which
     # HiGHS at 1e-10 feasibility tolerances can stop with model status "Not Set" (scipy status 4)
     # in both simplex and IPM; its default tolerances solve the same LP. Retry with those.
+    # The zero-order-hold outer model's RPI iteration has LPs on which every one of those stops
+    # "Not Set" too; without presolve the simplex solves them (the result is still certified by
+    # the set's own LP certificate).
     for method, options in (
         ("highs-ds", _LP_OPTIONS),
         ("highs-ipm", _LP_OPTIONS),
         ("highs-ds", {}),
         ("highs-ipm", {}),
+        ("highs-ds", {"presolve": False}),
+        ("highs-ipm", {"presolve": False}),
     ):
         res = linprog(-c, A_ub=A, b_ub=b, bounds=(None, None), method=method, options=options)
         if res.status == 0:
