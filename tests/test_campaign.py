@@ -373,6 +373,8 @@ def _synthetic():
                     "V_violations": 0.0,
                     "max_load_swing": rng.uniform(0, 0.3),
                     "outer_step_us_median": rng.uniform(50, 100),
+                    "qp_fallbacks": float(c == "tube" and i % 8 == 3),
+                    "qp_soft_steps": float(c == "tube" and i % 8 == 5) * 3.0,
                 }
             )
     return pd.DataFrame(rows)
@@ -393,6 +395,8 @@ def test_tables_against_direct_computation():
         # both violation figures are over the 40 flown runs, not the invalid one
         assert c.loc[name, "E_violation_runs"] == pytest.approx(0.25)
         assert c.loc[name, "E_violations"] == pytest.approx(0.25)
+        # a fallback (i = 3, 11, ...) or soft steps (i = 5, 13, ...): 10 of the 40 tube runs
+        assert c.loc[name, "infeasible_qp_runs"] == pytest.approx(0.25 if name == "tube" else 0)
         assert c.loc[name, "max_load_swing_p95"] == pytest.approx(
             np.percentile(done["max_load_swing"], 95)
         )

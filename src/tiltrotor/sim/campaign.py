@@ -1249,7 +1249,9 @@ def compare_table(df):
 
     ``flown`` counts the runs that flew (completed or stopped; not invalid or failed to start);
     ``E_violation_runs`` / ``V_violation_runs`` are the fractions of those with at least one
-    outer step outside E / V (``*_violations`` the mean count per flown run); rms_xy and the load swing are
+    outer step outside E / V (``*_violations`` the mean count per flown run), and
+    ``infeasible_qp_runs`` of those whose QP was infeasible at least once (a fallback or the soft
+    problem, so a baseline without a QP has 0); rms_xy and the load swing are
     the median and 95th percentile over the completed runs; compute time is the median over runs
     of each run's median outer step.
     """
@@ -1266,6 +1268,12 @@ def compare_table(df):
         def pct(col, q, d=done):
             return float(np.percentile(d[col], q)) if len(d) else math.nan
 
+        def infeasible(d):
+            """Infeasible QPs per run: fallbacks and soft-problem steps (columns a store of
+            an older version may lack)."""
+            cols = [c for c in ("qp_fallbacks", "qp_soft_steps") if c in d]
+            return d[cols].sum(axis=1) if cols else pd.Series(0, index=d.index)
+
         rows.append(
             {
                 "controller": name,
@@ -1277,6 +1285,7 @@ def compare_table(df):
                 "E_violations": frac(flown["E_violations"]),
                 "V_violation_runs": frac(flown["V_violations"] > 0),
                 "V_violations": frac(flown["V_violations"]),
+                "infeasible_qp_runs": frac(infeasible(flown) > 0),
                 "rms_xy_median": pct("rms_xy", 50),
                 "rms_xy_p95": pct("rms_xy", 95),
                 "max_load_swing_median": pct("max_load_swing", 50),
