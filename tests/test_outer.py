@@ -495,3 +495,17 @@ def test_the_zero_order_hold_model_designs_with_a_certified_terminal_set(plant, 
     assert s["terminal_certified"] and s["terminal_halfspaces"] > 0
     assert d.omega.polytope.contains(np.zeros(10))
     assert not np.allclose(d.lpv.A, outer_design.lpv.A)  # another model than the Euler one
+
+
+def test_the_step_evaluates_alike_compiled_or_not(controller):
+    """evaluate(compiled=False) (analysis without a compile) returns what the compiled step
+    does, shaped alike."""
+    mpc = controller.mpc
+    iota, x0 = np.array([0.1, 0.2, 0.3, 0.4]), np.linspace(-0.05, 0.05, 10)
+    a, b = mpc.evaluate(iota, x0), mpc.evaluate(iota, x0, compiled=False)
+    assert a.keys() == b.keys()
+    for k in a:
+        assert a[k].shape == b[k].shape, k
+        np.testing.assert_allclose(
+            b[k], a[k], rtol=1e-12, atol=1e-12 * max(1.0, np.abs(a[k]).max())
+        )

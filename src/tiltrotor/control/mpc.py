@@ -177,8 +177,17 @@ class TubeMPC:
         v[: self.m * self.Nc] = 0.0  # the inputs g themselves stay in V (rows free of x0)
         return np.concatenate([np.tile(self.E, self.Np - 1), v, np.maximum(self.fo, 1e-9)])
 
-    def evaluate(self, iota, x0) -> dict:
-        """All outputs of the compiled step as numpy arrays, by name (see :func:`symbolic_qp`)."""
+    def evaluate(self, iota, x0, compiled: bool = True) -> dict:
+        """All outputs of the step as numpy arrays, by name (see :func:`symbolic_qp`); with
+        ``compiled=False`` from the CasADi function itself (a few evaluations: no compile)."""
+        if not compiled:  # shaped as the compiled wrapper returns them: a column is 1-D
+            out = self._fun(iota=iota, x0=x0)
+            return {
+                k: np.asarray(v, dtype=float).ravel()
+                if v.size2() == 1
+                else np.asarray(v, dtype=float)
+                for k, v in out.items()
+            }
         if self._fn is None:  # analysis and tests only (flight uses tr_outer_pre): -O1
             self._fn = compile_native(self._fun, optimize="-O1")
         return dict(zip(self._names, self._fn(iota, x0), strict=True))
@@ -188,10 +197,10 @@ class TubeMPC:
         which ``tr_outer_pre`` embeds."""
         return symbolic_qp(self, self.A_list, self.B_list)
 
-    def problem_at(self, iota, x0) -> tuple[MPCProblem, dict]:
+    def problem_at(self, iota, x0, compiled: bool = True) -> tuple[MPCProblem, dict]:
         """The condensed QP at vertex weights iota and initial nominal state x0 (no solve);
-        also returns the raw compiled outputs."""
-        o = self.evaluate(iota, x0)
+        also returns the raw outputs (``compiled`` as in :meth:`evaluate`)."""
+        o = self.evaluate(iota, x0, compiled)
         return self.problem_from(o), o
 
     def problem_from(self, o: dict) -> MPCProblem:

@@ -238,7 +238,7 @@ def tightening_with(design, W) -> dict:
     )
     tE, tV = [], []
     for i in range(o.lpv.A.shape[0]):
-        prob, _ = mpc.problem_at(np.eye(o.lpv.A.shape[0])[i], np.zeros(mpc.n))
+        prob, _ = mpc.problem_at(np.eye(o.lpv.A.shape[0])[i], np.zeros(mpc.n), compiled=False)
         tE.append(prob.tightened_E.min(axis=0))
         tV.append(prob.tightened_V.min(axis=0))
     tE, tV = np.min(tE, axis=0), np.min(tV, axis=0)
