@@ -245,13 +245,12 @@ class TubeMPC:
         px = o["PhiX"].reshape(self.Np + 1, self.n)
         self.rate_dropped = False
         if rate is not None:
-            u_prev, du = (np.asarray(a, dtype=float) for a in rate)
-            nv = self.m * self.Nc
+            Cr, lo_r, up_r = self._rate_rows(rate, prob.C.shape[1])
             rprob = dataclasses.replace(
                 prob,
-                C=np.vstack([prob.C, np.eye(self.m, nv)]),
-                lower=np.concatenate([prob.lower, u_prev - du]),
-                upper=np.concatenate([prob.upper, u_prev + du]),
+                C=np.vstack([prob.C, Cr]),
+                lower=np.concatenate([prob.lower, lo_r]),
+                upper=np.concatenate([prob.upper, up_r]),
             )
             sol = self._solve_problem(rprob, px, x0, fall_back=False)
             if sol is not None:
@@ -270,6 +269,12 @@ class TubeMPC:
             sol = self._solve_soft(prob, px, x0, rate)
         return dataclasses.replace(sol, feasibility_lost=lost)
 
+    def _rate_rows(self, rate, n_cols: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The rows |g_0 - u_prev| <= du of ``rate = (u_prev, du)`` over ``n_cols`` variables
+        (g first): (C, lower, upper)."""
+        u_prev, du = (np.asarray(a, dtype=float) for a in rate)
+        return np.eye(self.m, n_cols), u_prev - du, u_prev + du
+
     def soft_problem(self, prob: MPCProblem, rate=None) -> MPCProblem:
         """The soft problem of ``prob`` in [g; sigma]: each row relaxed by sigma times its
         :attr:`soft_scale` (a two-sided row becomes two one-sided ones), sigma >= 0, the rate
@@ -283,10 +288,8 @@ class TubeMPC:
         lo = [np.full(nc, -_INF), prob.lower[two], [0.0]]
         up = [prob.upper, np.full(int(two.sum()), _INF), [_INF]]
         if rate is not None:
-            u_prev, du = (np.asarray(a, dtype=float) for a in rate)
-            C.append(np.eye(self.m, nv + 1))
-            lo.append(u_prev - du)
-            up.append(u_prev + du)
+            for rows, part in zip((C, lo, up), self._rate_rows(rate, nv + 1), strict=True):
+                rows.append(part)
         H = np.zeros((nv + 1, nv + 1))
         H[:nv, :nv] = prob.H
         H[nv, nv] = 2 * self.SOFT_QUADRATIC * self.soft_penalty
