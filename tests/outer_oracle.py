@@ -24,6 +24,8 @@ class NumpyOuterStep:
         self.integral = np.zeros(2)
         self.ups_prev = None
         self.dups_prev = np.zeros(2)
+        self.prediction = np.zeros(10)
+        self.dhat = np.zeros(2)  # inertial
         self.outer.mpc.reset()
 
     def step(self, x, ref, u):
@@ -40,10 +42,16 @@ class NumpyOuterStep:
         iota, _ = lpv.weights(zeta)
         A_, B_, _ = lpv.at(zeta)
         self._measured = err.copy()
+        d_h = Rt @ self.dhat
+        if cfg.disturbance_gain > 0 and self.ups_prev is not None:
+            # offset-free estimate: the force that explains the last residual, least squares
+            r = err - self.prediction
+            d_h = d_h + cfg.disturbance_gain * np.linalg.lstsq(B_, r, rcond=None)[0]
+        self.dhat = Rt.T @ d_h
         if cfg.delay_steps:
             ups_tr = lpv.upsilon_gain @ zeta
             u_fl = ups_tr if self.ups_prev is None else Rt @ self.ups_prev
-            err = A_ @ err + B_ @ (u_fl - ups_tr)
+            err = A_ @ err + B_ @ (u_fl - ups_tr + d_h)
         x0 = err if cfg.initial_condition == "measured" else np.zeros(10)
         rate = None
         if cfg.rate_limit > 0:
@@ -74,7 +82,7 @@ class NumpyOuterStep:
             lim = cfg.rate_limit
             d_ups = np.clip(d_ups, self.dups_prev - lim, self.dups_prev + lim)
         self.dups_prev = d_ups
-        ups = Rt.T @ (lpv.upsilon_gain @ zeta + d_ups)
+        ups = Rt.T @ (lpv.upsilon_gain @ zeta + d_ups - d_h)
         self.ups_prev = ups
         known = np.array(self._known(x[:10], x[10:], u)).ravel()
         phi_d, theta_d, _ = upsilon_to_attitude(ups, known[0:2], known[2], psi)
@@ -82,7 +90,13 @@ class NumpyOuterStep:
         phi_d, theta_d = min(max(phi_d, -lim), lim), min(max(theta_d, -lim), lim)
         self.integral = self.integral + lpv.Ts * (x[0:2] - ref[:, 0])
         prediction = err if cfg.delay_steps else A_ @ err + B_ @ d_ups
-        self.extra = {"error_measured": err_meas, "prediction": prediction, "demand": demand}
+        self.prediction = prediction
+        self.extra = {
+            "error_measured": err_meas,
+            "prediction": prediction,
+            "demand": demand,
+            "disturbance": self.dhat.copy(),
+        }
         return phi_d, theta_d, ups, d_ups, err, sol, K
 
 

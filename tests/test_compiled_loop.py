@@ -208,6 +208,30 @@ def test_loops_agree_with_active_constraints_and_rate_rows():
     assert np.count_nonzero(a["outer_slack"]) == c["outer_soft_steps"]
 
 
+def test_loops_agree_with_the_disturbance_estimate_and_it_finds_a_held_force():
+    """The offset-free estimate (issue 21) in both loops: a held 3 N push along y, under a yaw
+    of 0.3 rad (the estimate is kept inertial), is estimated to 2 % within 6 s of its start, and
+    the residual the tube sees after the transient is a tenth of the one without the estimate."""
+    from tiltrotor.sim.criteria import tube_residuals
+
+    sc = _hover(
+        12.0, disturbance=[{"type": "step", "channel": "y", "start": 2.0, "amplitude": 3.0}]
+    )
+    a, b = _both(sc, _tuned(disturbance_gain=0.1))
+    _assert_agree(a, b)
+    assert a.meta["status"] == "completed"
+    d = a["outer_disturbance"]
+    t = a["t_outer_log"]
+    assert np.abs(d[t < 2.0]).max() < 1e-12  # at rest, nothing to estimate
+    late = t >= 8.0
+    np.testing.assert_allclose(d[late], np.tile([0.0, 3.0], (late.sum(), 1)), atol=0.06)
+    plain = run_closed_loop(sc, _tuned(), loop="compiled")
+    w, w0 = np.abs(tube_residuals(a.arrays)), np.abs(tube_residuals(plain.arrays))
+    calm = t[1:] >= 8.0
+    assert w[calm][:, 4:8].max() < 0.1 * w0[calm][:, 4:8].max()
+    assert not plain["outer_disturbance"].any()
+
+
 def test_loops_stay_close_at_the_edge_of_the_envelope():
     """A 1.2 m offset (beyond E) and a 0.32 rad swing: the QP is infeasible at 17 outer steps
     (feedback and shifted-plan fallbacks, or the soft problem). The flight is chaotic there, and

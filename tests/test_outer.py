@@ -403,11 +403,15 @@ def test_equivalent_load_angles_match_the_numpy_oracle(trim):
     np.testing.assert_allclose(equivalent_load_angle_series(Y, att, 1.0), Y[:, 8:10], atol=1e-12)
 
 
-@pytest.mark.parametrize("planner", ["tube", "nominal", "lqr", "tube-rate-weight", "tube-hard"])
+@pytest.mark.parametrize(
+    "planner",
+    ["tube", "nominal", "lqr", "tube-rate-weight", "tube-hard", "tube-estimate", "lqr-estimate"],
+)
 def test_generated_step_equals_the_numpy_oracle(outer_design, plant, trim, planner):
     """The Python runtime's step (the generated tr_outer_pre and tr_outer_post around the QP)
     against the numpy step it replaced, over a sequence that exercises the memory: turns, the
-    delay prediction, rate-limited plans, infeasible QPs with shifted and feedback fallbacks."""
+    delay prediction, rate-limited plans, infeasible QPs with shifted and feedback fallbacks,
+    and (``-estimate``) the offset-free disturbance estimate."""
     from outer_oracle import NumpyOuterStep
 
     from tiltrotor.control.baselines import GainOnlyOuterController, NominalOuterController
@@ -418,6 +422,8 @@ def test_generated_step_equals_the_numpy_oracle(outer_design, plant, trim, plann
         "lqr": GainOnlyOuterController,
         "tube-rate-weight": OuterController,
         "tube-hard": OuterController,
+        "tube-estimate": OuterController,
+        "lqr-estimate": GainOnlyOuterController,
     }[planner]
     import dataclasses
 
@@ -426,6 +432,9 @@ def test_generated_step_equals_the_numpy_oracle(outer_design, plant, trim, plann
         outer_design = dataclasses.replace(outer_design, config=cfg)
     if planner == "tube-hard":  # no soft problem: the fallbacks act
         cfg = dataclasses.replace(outer_design.config, soft_penalty=0.0)
+        outer_design = dataclasses.replace(outer_design, config=cfg)
+    if planner.endswith("-estimate"):
+        cfg = dataclasses.replace(outer_design.config, disturbance_gain=0.4)
         outer_design = dataclasses.replace(outer_design, config=cfg)
     ctl, ref_ctl = cls(plant.params, outer_design), cls(plant.params, outer_design)
     oracle = NumpyOuterStep(ref_ctl, plant.params)
@@ -460,9 +469,15 @@ def test_generated_step_equals_the_numpy_oracle(outer_design, plant, trim, plann
         np.testing.assert_allclose(out.error_measured, oracle.extra["error_measured"], atol=1e-12)
         np.testing.assert_allclose(out.prediction, oracle.extra["prediction"], atol=1e-9)
         np.testing.assert_allclose(out.demand, oracle.extra["demand"], rtol=1e-9, atol=1e-9)
+        dh = oracle.extra["disturbance"]
+        np.testing.assert_allclose(out.disturbance, dh, rtol=1e-9, atol=1e-9 * (1 + abs(dh).max()))
+        if planner.endswith("-estimate") and k > 0:
+            assert np.abs(out.disturbance).max() > 0.1  # the estimate acts
+        elif not planner.endswith("-estimate"):
+            assert not out.disturbance.any()
     if planner == "tube-hard":
         assert {"", "shifted", "feedback"} <= kinds
-    elif planner != "lqr":  # the soft problem instead of every fallback
+    elif not planner.startswith("lqr"):  # the soft problem instead of every fallback
         assert kinds == {""} and sum(s > 0 for s in slacks) >= 3
 
 

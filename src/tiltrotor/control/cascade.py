@@ -70,6 +70,7 @@ class TubeMPCOuterLoop:
             "error_measured": out.error_measured,
             "prediction": out.prediction,
             "demand": out.demand,
+            "disturbance": out.disturbance,
             "slack": sol.slack,
         }
         return np.array([out.phi_d, out.theta_d]), info

@@ -92,6 +92,14 @@ class OuterConfig:
         doc="penalty of the slack when the QP is infeasible: state, input and terminal rows "
         "relaxed (exact penalty), the rate rows hard; 0: no soft problem, a fallback",
     )
+    disturbance_gain: float = spec(
+        0.0,
+        ge=0,
+        le=1,
+        doc="gain of the offset-free disturbance estimate, a planar force entering like "
+        "Delta Upsilon, updated from each step's residual and compensated in the command "
+        "(0: none, the paper)",
+    )
     discretisation: str = spec(
         "euler",
         choices=("euler", "zoh"),

@@ -201,12 +201,32 @@ class OuterMemory:
     ups : ndarray (2,) or None
         The inertial Upsilon in flight [N] (None before the first step: the trim is applied).
     delta_ups : ndarray (2,)
-        The previous applied Delta Upsilon, heading frame [N] (0 at the start).
+        The previous effective Delta Upsilon, heading frame [N] (0 at the start).
+    prediction : ndarray (10,)
+        The previous step's prediction of the error measured now (the disturbance estimate's
+        residual refers to it).
+    dhat : ndarray (2,)
+        The disturbance estimate, inertial [N] (0 without ``disturbance_gain``).
     """
 
     integral: np.ndarray = field(default_factory=lambda: np.zeros(2))
     ups: np.ndarray | None = None
     delta_ups: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    prediction: np.ndarray = field(default_factory=lambda: np.zeros(10))
+    dhat: np.ndarray = field(default_factory=lambda: np.zeros(2))
+
+    def vector(self) -> np.ndarray:
+        """The ``mem`` argument of ``tr_outer_pre`` (:data:`~tiltrotor.control.outer_step.MEMORY_SIZE`)."""
+        return np.concatenate(
+            [
+                self.integral,
+                np.zeros(2) if self.ups is None else self.ups,
+                [self.ups is not None],
+                self.delta_ups,
+                self.prediction,
+                self.dhat,
+            ]
+        )
 
 
 @dataclass(frozen=True)
@@ -214,13 +234,14 @@ class OuterOutput:
     phi_d: float
     theta_d: float
     upsilon: np.ndarray  # inertial [Upsilon_1, Upsilon_2] [N]
-    delta_upsilon: np.ndarray  # heading-frame K e_hat + g_0 (the input constrained to V) [N]
+    delta_upsilon: np.ndarray  # heading-frame K e_hat + g_0 (the effective input, in V) [N]
     error: np.ndarray  # (10,) heading-frame error state the plan starts from
     solution: MPCSolution
     K: np.ndarray
     error_measured: np.ndarray  # (10,) the error measured now (before the delay prediction)
     prediction: np.ndarray  # (10,) the model's prediction of the next measured error
     demand: np.ndarray  # (2,) K e_hat + g_0 before the V clip [N]
+    disturbance: np.ndarray  # (2,) the disturbance estimate d_hat, inertial [N]
 
 
 #: The compiled step functions by what they are built from (a campaign builds a controller per
@@ -341,14 +362,7 @@ class OuterController:
         require_finite("outer loop", x=x, reference=ref, u=u)
         mem, st = self.memory, self.stats
         planar = np.ravel(ref)
-        m_in = np.concatenate(
-            [
-                mem.integral,
-                np.zeros(2) if mem.ups is None else mem.ups,
-                [mem.ups is not None],
-                mem.delta_ups,
-            ]
-        )
+        m_in = mem.vector()
         o = dict(zip(self._pre_names, self._pre(x, planar, m_in), strict=True))
         err = o["err"]
         # Rate constraint on the command: the shaper turns each change of Delta Upsilon into an
@@ -376,11 +390,23 @@ class OuterController:
             mem.integral,
             o["A"],
             o["B"],
+            o["dhat"],
         )
         require_finite(
-            "outer loop output", attitude=att, upsilon=ups, delta_upsilon=d_ups, integral=integral
+            "outer loop output",
+            attitude=att,
+            upsilon=ups,
+            delta_upsilon=d_ups,
+            integral=integral,
+            disturbance=o["dhat"],
         )
-        self.memory = OuterMemory(integral=integral, ups=ups, delta_ups=d_ups)
+        self.memory = OuterMemory(
+            integral=integral,
+            ups=ups,
+            delta_ups=d_ups,
+            prediction=np.asarray(prediction, dtype=float).ravel(),
+            dhat=np.asarray(o["dhat"], dtype=float).ravel(),
+        )
         st.steps += 1
         st.qp_status.append(sol.status)
         st.fallbacks += int(bool(sol.fallback))
@@ -391,5 +417,15 @@ class OuterController:
         st.attitude_saturated += int(sat[0] != 0)
         st.compute_seconds.append(time.perf_counter() - t0)
         return OuterOutput(
-            float(att[0]), float(att[1]), ups, d_ups, err, sol, K, o["err_meas"], prediction, demand
+            float(att[0]),
+            float(att[1]),
+            ups,
+            d_ups,
+            err,
+            sol,
+            K,
+            o["err_meas"],
+            prediction,
+            demand,
+            o["dhat"],
         )

@@ -29,6 +29,7 @@ from .outer_model import vertex_weight_expressions
 __all__ = [
     "PRE_OUTPUTS",
     "GAIN_OUTPUTS",
+    "MEMORY_SIZE",
     "POST_OUTPUTS",
     "clip",
     "mismatch_gain_expr",
@@ -49,6 +50,7 @@ PRE_OUTPUTS = (
     "err_meas",
     "A",
     "B",
+    "dhat",
     "H",
     "f",
     "C",
@@ -59,7 +61,9 @@ PRE_OUTPUTS = (
     "AfW",
 )
 #: The outputs of a planner without a QP (the gain-only K(zeta) e).
-GAIN_OUTPUTS = PRE_OUTPUTS[:9]
+GAIN_OUTPUTS = PRE_OUTPUTS[:10]
+#: Length of the loop's memory ``mem`` (:func:`pre_function`).
+MEMORY_SIZE = 19
 #: Outputs of ``tr_outer_post``.
 POST_OUTPUTS = (
     "attitude",
@@ -132,11 +136,22 @@ def _heading(psi):
 
 
 def pre_function(outer) -> tuple[ca.Function, dict]:
-    """``tr_outer_pre(x (20), planar (6), mem (5))`` of one outer controller, with the sizes the
+    """``tr_outer_pre(x (20), planar (6), mem (19))`` of one outer controller, with the sizes the
     runtimes need (``nv``, ``ncon``, ``nF``, ``nafw`` and the terminal facets ``F``).
 
     ``planar`` = [x, dx, d2x, y, dy, d2y] of the reference; ``mem`` = [integral (2), Upsilon in
-    flight (2, inertial), whether it exists, the previous Delta Upsilon (2, heading frame)]. With
+    flight (2, inertial), whether it exists, the previous Delta Upsilon (2, heading frame), the
+    previous step's ``prediction`` of the error measured now (10), the disturbance estimate
+    (2, inertial)] (:data:`MEMORY_SIZE`).
+
+    With ``disturbance_gain`` L > 0 (offset-free MPC, issue 21) the loop estimates a planar
+    force d [N] that enters like Delta Upsilon, e+ = A e + B (Delta Upsilon + d) + w: the
+    residual of the last prediction, r = e_meas - prediction, updates d_hat += L B^+ r (B^+ the
+    least-squares inverse of B(zeta)), so d_hat is a first-order filter of d with pole 1 - L,
+    whatever the loop does. The plan is made for the effective input Delta Upsilon + d_hat (in
+    V, rate limited), the command applied is that minus d_hat, and every prediction carries
+    d_hat: a constant force is estimated instead of being left in W. Output ``dhat`` is the
+    updated estimate (inertial: it rotates with the heading as the integrals do). With
     ``rate_weight`` the QP's cost also weighs the change of the command, sum_j w_j (g_0,j -
     Delta Upsilon_prev,j)^2 (a damping of the command's step-to-step oscillation). A planner with ``qp_expressions(iota, x0)`` (the
     tube and the nominal MPC, :class:`~tiltrotor.control.mpc.TubeMPC`) adds its condensed QP;
@@ -145,7 +160,7 @@ def pre_function(outer) -> tuple[ca.Function, dict]:
     cfg, lpv = outer.cfg, outer.lpv
     x = ca.SX.sym("x", 20)
     pr = ca.SX.sym("planar", 6)
-    mem = ca.SX.sym("mem", 7)
+    mem = ca.SX.sym("mem", MEMORY_SIZE)
     Rt = _heading(x[5])
     e_pos = Rt @ (x[0:2] - pr[[0, 3]])
     e_vel = Rt @ (x[10:12] - pr[[1, 4]])
@@ -160,14 +175,20 @@ def pre_function(outer) -> tuple[ca.Function, dict]:
     iota, clipped = vertex_weight_expressions(zeta, lpv.accel_max)
     A = sum(iota[i] * ca.DM(lpv.A[i]) for i in range(4))
     B = sum(iota[i] * ca.DM(lpv.B[i]) for i in range(4))
+    d_hat = Rt @ mem[17:19]  # heading frame
+    if cfg.disturbance_gain > 0:
+        residual = err_meas - mem[7:17]
+        update = cfg.disturbance_gain * ca.solve(B.T @ B, B.T @ residual)
+        d_hat = d_hat + ca.if_else(mem[4] > 0, update, ca.DM.zeros(2))  # none before a step
     if cfg.delay_steps:
         # The command issued now is realised one outer step later (smooth-step shaper):
         # predict the error at that time with the outer model and the command in flight.
         ups_tr = ca.DM(lpv.upsilon_gain) @ zeta
         u_fl = ca.if_else(mem[4] > 0, Rt @ mem[2:4], ups_tr)
-        err = A @ err + B @ (u_fl - ups_tr)
+        err = A @ err + B @ (u_fl - ups_tr + d_hat)
     x0 = err if cfg.initial_condition == "measured" else ca.SX.zeros(10)
     outs = {"err": err, "x0": x0, "clipped": clipped, "err_meas": err_meas, "A": A, "B": B}
+    outs["dhat"] = Rt.T @ d_hat
     planner = outer.mpc
     qp = getattr(planner, "qp_expressions", None)
     if qp is not None:
@@ -213,8 +234,12 @@ def post_function(outer, params: PlantParameters) -> ca.Function:
     Inputs: the state x (20), planar (6), the applied input u (4, for f^B in (13)), the error
     state err (10), the nominal state the mismatch refers to x_now (10), the plan's first input
     g0 (2), K(zeta) (2 x 10), the previous Delta Upsilon (2), whether the rate limit clips (a
-    fallback, or a plan found only without the rate rows), the integral (2), and A(zeta),
-    B(zeta) (10 x 10, 10 x 2).
+    fallback, or a plan found only without the rate rows), the integral (2), A(zeta),
+    B(zeta) (10 x 10, 10 x 2) and the disturbance estimate ``dhat`` (2, inertial, the
+    ``dhat`` of ``tr_outer_pre``).
+
+    ``delta_upsilon`` is the effective input, in V and rate limited; the command applied,
+    ``upsilon``, is Upsilon_tr + delta_upsilon - dhat (rotated back to the inertial frame).
 
     Besides the command it returns what makes the tube checkable in flight: ``prediction``,
     the outer model's prediction of the error the next step will measure (the residual
@@ -235,6 +260,7 @@ def post_function(outer, params: PlantParameters) -> ca.Function:
     integral = ca.SX.sym("integral", 2)
     A = ca.SX.sym("A", 10, 10)
     B = ca.SX.sym("B", 10, 2)
+    dhat = ca.SX.sym("dhat", 2)
     Rt = _heading(x[5])
     zeta = Rt @ pr[[2, 5]]
     V = ca.DM(cfg.V)
@@ -246,7 +272,8 @@ def post_function(outer, params: PlantParameters) -> ca.Function:
         clipped = clip(d_ups, dprev - lim, dprev + lim)
         has_qp = getattr(outer.mpc, "qp_expressions", None) is not None
         d_ups = ca.if_else(rclip > 0, clipped, d_ups) if has_qp else clipped
-    ups = Rt.T @ (ca.DM(lpv.upsilon_gain) @ zeta + d_ups)
+    # the estimated disturbance is compensated: the plant receives the effective input minus it
+    ups = Rt.T @ (ca.DM(lpv.upsilon_gain) @ zeta + d_ups - Rt @ dhat)
     known = known_terms_function(params)(x[:10], x[10:], u)
     # the inner loop is only asked for attitudes it can fly
     phi, theta, sat = attitude_inversion(ups, known, x[5], cfg.tilt_max)
@@ -256,7 +283,7 @@ def post_function(outer, params: PlantParameters) -> ca.Function:
     prediction = err if cfg.delay_steps else A @ err + B @ d_ups
     return ca.Function(
         "tr_outer_post",
-        [x, pr, u, err, x_now, g0, K, dprev, rclip, integral, A, B],
+        [x, pr, u, err, x_now, g0, K, dprev, rclip, integral, A, B, dhat],
         [ca.vertcat(phi, theta), ups, d_ups, integral_new, sat, prediction, demand],
         [
             "x",
@@ -271,6 +298,7 @@ def post_function(outer, params: PlantParameters) -> ca.Function:
             "integral",
             "A",
             "B",
+            "dhat",
         ],
         list(POST_OUTPUTS),
     )

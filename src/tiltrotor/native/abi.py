@@ -227,6 +227,7 @@ OUTER_OUT = Struct(
         _d("error_measured", "TR_N", "the error measured now (before the delay prediction)"),
         _d("prediction", "TR_N", "the model's prediction of the next measured error"),
         _d("demand", 2, "K(zeta) e_hat + g_0 before the V clip [N]"),
+        _d("disturbance", 2, "the disturbance estimate d_hat, inertial [N]"),
         _i("qp_status", 1, "TR_QP_* of the last solve (1 without a QP)"),
         _i("fallback", 1, "0 none, 1 shifted plan, 2 feedback only"),
         _i("n_active", 1, "active QP constraints at the optimum"),
@@ -280,6 +281,7 @@ SIM = Struct(
                 "emeas",
                 "pred",
                 "dem",
+                "dist",
                 "slack",
             )
         ),

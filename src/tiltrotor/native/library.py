@@ -200,6 +200,7 @@ class NativeCascade:
             "error_measured": arr(o.error_measured).copy(),
             "prediction": arr(o.prediction).copy(),
             "demand": arr(o.demand).copy(),
+            "disturbance": arr(o.disturbance).copy(),
             "slack": float(o.slack),
             "cmd": arr(o.attitude).copy(),
             "seconds": seconds,

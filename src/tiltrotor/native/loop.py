@@ -82,7 +82,7 @@ class CompiledLoop:
         ``x`` (n+1, 20), ``u`` (n+1, 4), ``d6`` (n+1, 6), ``att`` (n+1, 2), ``t_inner``,
         ``t_plant`` (n,), ``sat`` (n+1,) int32; outer: ``error``, ``x_nom``, ``tight_E``,
         ``tight_V``, ``upsilon``, ``delta_upsilon``, ``cmd``, ``seconds``, ``status``,
-        ``fallback``, ``active``, ``error_measured``, ``prediction``, ``demand``, ``slack``.
+        ``fallback``, ``active``, ``error_measured``, ``prediction``, ``demand``, ``disturbance``, ``slack``.
     """
 
     def __init__(self, native, packed, limits, n_sub, h, delay, safety, drag, x0, logs):
@@ -117,6 +117,7 @@ class CompiledLoop:
             ("o_emeas", "error_measured"),
             ("o_pred", "prediction"),
             ("o_dem", "demand"),
+            ("o_dist", "disturbance"),
             ("o_slack", "slack"),
         ):
             setattr(s, field, _ptr(logs[key]))

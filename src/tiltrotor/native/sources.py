@@ -21,7 +21,7 @@ import numpy as np
 from ..control.inner_model import InnerModel
 from ..control.mpc import TubeMPC
 from ..control.outer import OuterController
-from ..control.outer_step import post_function, pre_function
+from ..control.outer_step import MEMORY_SIZE, post_function, pre_function
 from ..control.shaping import SHAPER_POLYNOMIAL, ReferenceFilter, SmoothStepShaper
 from ..model.dynamics import pack_parameters
 from ..model.simulate import plant_step_functions
@@ -127,6 +127,7 @@ def cascade_sources(
         "TR_NXNOM": (Np + 1) * n,
         "TR_NTE": (Np + 1) * len(cfg.E),
         "TR_NTV": Np * 2,
+        "TR_MEM": MEMORY_SIZE,
         "TR_SZ_ARG": sz[0],
         "TR_SZ_RES": sz[1],
         "TR_SZ_IW": sz[2],

@@ -170,6 +170,7 @@ def fly_compiled(native, setup, bar=None) -> FlightRecord:
         "error_measured": np.zeros((n_out, 10)),
         "prediction": np.zeros((n_out, 10)),
         "demand": np.zeros((n_out, 2)),
+        "disturbance": np.zeros((n_out, 2)),
         "slack": np.zeros(n_out),
     }
     clog = {

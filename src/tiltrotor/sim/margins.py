@@ -220,8 +220,9 @@ class LinearCascade:
     Attributes (shapes): ``Ac``, ``Bc`` (20, 20), (20, 4) the plant; ``Jx``, ``Jr``, ``Js``
     (16, 20), (16, 20), (16, 12) the inner step's [u; s_next] in the measured state, the
     reference (rows z, phi, theta, psi x 5 derivatives) and its state; ``Ox``, ``Ou``, ``Oo``
-    (8, 20), (8, 4), (8, 6) the outer step's [command; outer state] in the measured state, the
-    applied input and its state; ``H`` (n_h, 5) the shaper's FIR; ``ratio`` = T_so / T_si.
+    (2 + n_o, 20), (2 + n_o, 4), (2 + n_o, n_o) the outer step's [command; outer state] in the
+    measured state, the applied input and its state (n_o = 6: integral, Upsilon in flight, the
+    previous Delta Upsilon; 18 with the disturbance estimate: its prediction and estimate too); ``H`` (n_h, 5) the shaper's FIR; ``ratio`` = T_so / T_si.
     """
 
     Ac: np.ndarray
@@ -236,14 +237,18 @@ class LinearCascade:
     Ts: float
     ratio: int
 
-    # layout of the loop state: x (20) | s (12) | command history (2 n_h) | outer (6)
+    # layout of the loop state: x (20) | s (12) | command history (2 n_h) | outer (n_o)
     @property
     def n_h(self) -> int:
         return self.H.shape[0]
 
     @property
+    def n_o(self) -> int:
+        return self.Oo.shape[1]
+
+    @property
     def n(self) -> int:
-        return 20 + 12 + 2 * self.n_h + 6
+        return 20 + 12 + 2 * self.n_h + self.n_o
 
     def _maps(self):
         """Rows giving, from the loop state Z (and the measured state y), the inner input u,
@@ -267,23 +272,23 @@ class LinearCascade:
     def step_maps(self, outer_step: bool):
         """(My, Mz): the affine maps [u; Z_next] = My y + Mz Z of one inner step, with y the
         measured state, before the plant update (the x block of Z_next is left zero here)."""
-        n, nh = self.n, self.n_h
+        n, nh, no = self.n, self.n_h, self.n_o
         ic, io, Rz = self._maps()
         # the command c_k: the outer output on outer steps, else the one held (c_{k-1})
         Cy = np.zeros((2, 20))
         Cz = np.zeros((2, n))
-        Oy = np.zeros((6, 20))
-        Oz = np.zeros((6, n))
+        Oy = np.zeros((no, 20))
+        Oz = np.zeros((no, n))
         if outer_step:
             Cy[:] = self.Ox[0:2]
             Cz[:, 20 + 8 : 20 + 12] = self.Ou[0:2]  # the input held = inner state s[8:12]
-            Cz[:, io : io + 6] = self.Oo[0:2]
-            Oy[:] = self.Ox[2:8]
-            Oz[:, 20 + 8 : 20 + 12] = self.Ou[2:8]
-            Oz[:, io : io + 6] = self.Oo[2:8]
+            Cz[:, io : io + no] = self.Oo[0:2]
+            Oy[:] = self.Ox[2:]
+            Oz[:, 20 + 8 : 20 + 12] = self.Ou[2:]
+            Oz[:, io : io + no] = self.Oo[2:]
         else:
             Cz[:, ic : ic + 2] = np.eye(2)
-            Oz[:, io : io + 6] = np.eye(6)
+            Oz[:, io : io + no] = np.eye(no)
         # inner step: [u; s_next] = Jx y + Jr ref + Js s, ref from the history (before the step)
         Iy = self.Jx
         Iz = self.Jr @ Rz
@@ -296,7 +301,7 @@ class LinearCascade:
         My[4 + ic : 4 + ic + 2], Mz[4 + ic : 4 + ic + 2] = Cy, Cz
         for i in range(1, nh):
             Mz[4 + ic + 2 * i : 4 + ic + 2 * i + 2, ic + 2 * (i - 1) : ic + 2 * i] = np.eye(2)
-        My[4 + io : 4 + io + 6], Mz[4 + io : 4 + io + 6] = Oy, Oz
+        My[4 + io : 4 + io + no], Mz[4 + io : 4 + io + no] = Oy, Oz
         return My, Mz
 
     def periodic_system(
@@ -591,17 +596,25 @@ def linearize(
     planar = r_now[0:2, 0:3]
     saved = oc.memory
     ups0 = saved.ups if saved.ups is not None else np.zeros(2)
-    y0 = np.concatenate([x, u_applied, saved.integral, ups0, saved.delta_ups])
+    # the disturbance estimate's memory (the last prediction and the estimate) is loop state
+    # only when it acts: without it the estimate is a constant, a mode at 1 no input reaches
+    estimate = oc.cfg.disturbance_gain > 0
+    y0 = np.concatenate(
+        [x, u_applied, saved.integral, ups0, saved.delta_ups]
+        + ([saved.prediction, saved.dhat] if estimate else [])
+    )
 
     def outer_fun(y):
-        oc.memory = OuterMemory(integral=y[24:26], ups=y[26:28], delta_ups=y[28:30])
+        extra = {"prediction": y[30:40], "dhat": y[40:42]} if estimate else {}
+        oc.memory = OuterMemory(integral=y[24:26], ups=y[26:28], delta_ups=y[28:30], **extra)
         out = oc.step(y[0:20], planar, y[20:24])
         m = oc.memory
-        return np.concatenate([[out.phi_d, out.theta_d], m.integral, m.ups, m.delta_ups])
+        parts = [[out.phi_d, out.theta_d], m.integral, m.ups, m.delta_ups]
+        return np.concatenate(parts + ([m.prediction, m.dhat] if estimate else []))
 
     base_out = outer_fun(y0)
     active = int(oc.mpc.rate_dropped) + int(bool(oc.step(x, planar, u_applied).solution.n_active))
-    O = _central(outer_fun, y0, 8)
+    O = _central(outer_fun, y0, y0.size - 22)
     oc.memory = saved
     lin = LinearCascade(
         Ac=Ac,
@@ -611,7 +624,7 @@ def linearize(
         Js=J[:, 40:52],
         Ox=O[:, 0:20],
         Ou=O[:, 20:24],
-        Oo=O[:, 24:30],
+        Oo=O[:, 24:],
         H=_shaper_fir(config),
         Ts=config.inner.Ts,
         ratio=ratio,

@@ -100,6 +100,11 @@ VARIABLES = {
         "N",
         "K e_hat + g_0 before the V clip (V is judged on it)",
     ),
+    "outer_disturbance": (
+        ("outer_time", "V_axis"),
+        "N",
+        "the disturbance estimate d_hat, inertial (offset-free MPC; 0 without it)",
+    ),
     "outer_x_nom": (
         ("outer_time", "horizon", "error_state"),
         "see error_state_units",

@@ -149,7 +149,7 @@ static int solve_soft(tiltrotor_ctx *c, int rate, int *n_active, double *slack) 
 
 int tiltrotor_outer_step(tiltrotor_ctx *c, const double x[20], const double ref[20],
                          tiltrotor_outer_out *out) {
-    double planar[6], mem[7], u[4], x_now[TR_N], g0[2] = {0.0, 0.0};
+    double planar[6], mem[TR_MEM], u[4], x_now[TR_N], g0[2] = {0.0, 0.0};
     double att[2], ups[2], dups[2], integral[2], sat, rate_clip = 0.0;
     double prediction[TR_N], demand[2];
     double x_nom[TR_NXNOM];
@@ -170,18 +170,21 @@ int tiltrotor_outer_step(tiltrotor_ctx *c, const double x[20], const double ref[
     mem[4] = c->have_ups_prev ? 1.0 : 0.0;
     mem[5] = c->dups_prev[0];
     mem[6] = c->dups_prev[1];
+    memcpy(mem + 7, c->pred_prev, sizeof c->pred_prev);
+    mem[7 + TR_N] = c->dhat[0];
+    mem[8 + TR_N] = c->dhat[1];
     c->arg[0] = x;
     c->arg[1] = planar;
     c->arg[2] = mem;
     {
         /* in the order of tiltrotor.control.outer_step.PRE_OUTPUTS (a planner without a QP
-         * has the first 9) */
-        double *outs[17] = {c->pre.err,   c->pre.x0,    &c->pre.clipped, c->pre.K,
+         * has the first 10) */
+        double *outs[18] = {c->pre.err,   c->pre.x0,    &c->pre.clipped, c->pre.K,
                             c->pre.tE,    c->pre.tV,    c->pre.err_meas, c->pre.A,
-                            c->pre.B,     c->pre.H,     c->pre.f,        c->pre.C,
-                            c->pre.lower, c->pre.upper, c->pre.PhiX,     c->pre.Gam,
-                            c->pre.AfW};
-        for (int i = 0; i < (TR_NV > 0 ? 17 : 9); ++i) c->res[i] = outs[i];
+                            c->pre.B,     c->pre.dhat,  c->pre.H,        c->pre.f,
+                            c->pre.C,     c->pre.lower, c->pre.upper,    c->pre.PhiX,
+                            c->pre.Gam,   c->pre.AfW};
+        for (int i = 0; i < (TR_NV > 0 ? 18 : 10); ++i) c->res[i] = outs[i];
     }
     if (tr_outer_pre(c->arg, c->res, c->iw, c->w, 0)) return TR_ERR_EVALUATION;
 #if TR_NF > 0
@@ -264,6 +267,7 @@ int tiltrotor_outer_step(tiltrotor_ctx *c, const double x[20], const double ref[
     c->arg[9] = c->integral;
     c->arg[10] = c->pre.A;
     c->arg[11] = c->pre.B;
+    c->arg[12] = c->pre.dhat;
     c->res[0] = att;
     c->res[1] = ups;
     c->res[2] = dups;
@@ -273,7 +277,7 @@ int tiltrotor_outer_step(tiltrotor_ctx *c, const double x[20], const double ref[
     c->res[6] = demand;
     if (tr_outer_post(c->arg, c->res, c->iw, c->w, 0)) return TR_ERR_EVALUATION;
     if (!all_finite(att, 2) || !all_finite(ups, 2) || !all_finite(dups, 2) ||
-        !all_finite(integral, 2))
+        !all_finite(integral, 2) || !all_finite(c->pre.dhat, 2))
         return TR_ERR_NONFINITE_OUTPUT;
     /* commit the step */
 #if TR_NV > 0
@@ -290,7 +294,9 @@ int tiltrotor_outer_step(tiltrotor_ctx *c, const double x[20], const double ref[
         c->ups_prev[i] = ups[i];
         c->integral[i] = integral[i];
         c->cmd[i] = att[i];
+        c->dhat[i] = c->pre.dhat[i];
     }
+    memcpy(c->pred_prev, prediction, sizeof c->pred_prev);
     c->have_ups_prev = 1;
     if (fallback == 1) events |= TR_EV_FALLBACK_SHIFTED;
     if (fallback == 2) events |= TR_EV_FALLBACK_FEEDBACK;
@@ -316,6 +322,7 @@ int tiltrotor_outer_step(tiltrotor_ctx *c, const double x[20], const double ref[
         memcpy(out->error_measured, c->pre.err_meas, sizeof out->error_measured);
         memcpy(out->prediction, prediction, sizeof out->prediction);
         memcpy(out->demand, demand, sizeof out->demand);
+        memcpy(out->disturbance, c->pre.dhat, sizeof out->disturbance);
         memcpy(out->x_nom, x_nom, sizeof out->x_nom);
         memcpy(out->tight_E, c->pre.tE, sizeof out->tight_E);
         memcpy(out->tight_V, c->pre.tV, sizeof out->tight_V);

@@ -38,7 +38,9 @@ typedef struct {
     double integral[2];           /* inertial integral of the planar position error [m s] */
     double ups_prev[2];           /* Upsilon in flight (inertial) */
     int have_ups_prev;
-    double dups_prev[2];          /* previous applied Delta Upsilon (heading frame) */
+    double dups_prev[2];          /* previous effective Delta Upsilon (heading frame) */
+    double pred_prev[TR_N];       /* the last prediction of the error measured now */
+    double dhat[2];               /* disturbance estimate (inertial) [N] */
     int have_plan;
     double g_prev[TR_NV + 1];
     double xnom_prev[TR_NXNOM];
@@ -52,7 +54,7 @@ typedef struct {
     /* work */
     struct {  /* outputs of tr_outer_pre (dense, column-major) */
         double err[TR_N], x0[TR_N], clipped, K[2 * TR_N], tE[TR_NTE], tV[TR_NTV];
-        double err_meas[TR_N], A[TR_N * TR_N], B[TR_N * 2];
+        double err_meas[TR_N], A[TR_N * TR_N], B[TR_N * 2], dhat[2];
         double H[TR_NV * TR_NV + 1], f[TR_NV + 1], C[TR_NCON * TR_NV + 1];
         double lower[TR_NCON + 1], upper[TR_NCON + 1], PhiX[TR_NXNOM], Gam[TR_NXNOM * TR_NV + 1];
         double AfW[TR_N * TR_NAFW + 1];  /* generators of R_Np scaled by W, (10 x TR_NAFW) */
@@ -65,8 +67,8 @@ typedef struct {
     double qp_dwork[TR_QP_DWORK(TR_NV + 1, TR_QP_ROWS)];
     int qp_iwork[TR_QP_IWORK(TR_NV + 1)];
     int hard_ok;                  /* the previous step's hard problem was feasible */
-    const double *arg[TR_SZ_ARG + 12];
-    double *res[TR_SZ_RES + 17];
+    const double *arg[TR_SZ_ARG + 13];
+    double *res[TR_SZ_RES + 18];
     long long iw[TR_SZ_IW + 1];
     double w[TR_SZ_W + 1];
 } tiltrotor_ctx;

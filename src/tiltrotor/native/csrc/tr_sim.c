@@ -91,6 +91,7 @@ int tr_sim_run(tiltrotor_ctx *c, tr_sim *s) {
             memcpy(s->o_emeas + TR_N * j, out.error_measured, sizeof out.error_measured);
             memcpy(s->o_pred + TR_N * j, out.prediction, sizeof out.prediction);
             memcpy(s->o_dem + 2 * j, out.demand, sizeof out.demand);
+            memcpy(s->o_dist + 2 * j, out.disturbance, sizeof out.disturbance);
             s->o_status[j] = out.qp_status;
             s->o_fallback[j] = out.fallback;
             s->o_active[j] = out.n_active;
