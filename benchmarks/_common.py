@@ -9,15 +9,22 @@ from pathlib import Path
 
 
 def bench_main(
-    run: Callable[[], dict], name: str, doc: str | None, table: Callable[[dict], str] | None = None
+    run: Callable[..., dict],
+    name: str,
+    doc: str | None,
+    table: Callable[[dict], str] | None = None,
+    arguments: Callable[[argparse.ArgumentParser], None] | None = None,
 ) -> None:
-    """Parse ``--json``/``--out``, call ``run()``, write ``results/bench_<name>.json``, print
+    """Parse ``--json``/``--out`` (and what ``arguments`` adds to the parser), call ``run()``
+    (``run(args)`` with ``arguments``), write ``results/bench_<name>.json``, print
     (``table(result)`` when given, else one row per quantity)."""
     ap = argparse.ArgumentParser(description=doc)
     ap.add_argument("--json", action="store_true", help="print one JSON object only")
     ap.add_argument("--out", default=f"results/bench_{name}.json", help="JSON file to write")
+    if arguments is not None:
+        arguments(ap)
     args = ap.parse_args()
-    res = run()
+    res = run(args) if arguments is not None else run()
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps(res, indent=2))
     if args.json:

@@ -225,7 +225,7 @@ def test_loops_agree_with_the_disturbance_estimate_and_it_finds_a_held_force():
     assert np.abs(d[t < 2.0]).max() < 1e-12  # at rest, nothing to estimate
     late = t >= 8.0
     np.testing.assert_allclose(d[late], np.tile([0.0, 3.0], (late.sum(), 1)), atol=0.06)
-    plain = run_closed_loop(sc, _tuned(), loop="compiled")
+    plain = run_closed_loop(sc, _tuned(disturbance_gain=0.0), loop="compiled")
     w, w0 = np.abs(tube_residuals(a.arrays)), np.abs(tube_residuals(plain.arrays))
     calm = t[1:] >= 8.0
     assert w[calm][:, 4:8].max() < 0.1 * w0[calm][:, 4:8].max()

@@ -2,6 +2,7 @@
 against python-control on a loop that is time invariant; the held nose-axis push the yaw
 bandwidth fixed; measurement delays of several steps in both loops."""
 
+import copy
 import dataclasses
 import math
 
@@ -9,7 +10,11 @@ import control
 import numpy as np
 import pytest
 
+from tiltrotor._config import from_table
+from tiltrotor.control.design import get_design
 from tiltrotor.sim import load_scenario, run_closed_loop
+from tiltrotor.sim.closed_loop import IncompleteRun
+from tiltrotor.sim.scenario import Scenario
 from tiltrotor.sim.margins import LinearCascade, OperatingPoint, linearize, margins_at
 
 
@@ -140,3 +145,39 @@ def test_sensor_delays_by_whole_steps():
     xs = [np.full(20, float(k)) for k in range(6)]
     seen = [s(x)[0] for x in xs]
     assert seen == [0.0, 0.0, 0.0, 0.0, 1.0, 2.0]  # the first one until three are older
+
+
+def test_the_disturbance_estimate_is_loop_state_and_its_fast_gain_is_unstable(design):
+    """The offset-free estimate's memory (the last prediction and d_hat) enters the linearised
+    loop when it acts (18 outer states, 6 without it), and the linear analysis and the flight
+    agree on where it stops working: the shipped gain is stable at hover and holds a 3 N push,
+    0.3 is unstable (rho > 1) and the same push is lost."""
+    cfg0 = design.config
+
+    def with_gain(g):
+        return dataclasses.replace(cfg0, outer=dataclasses.replace(cfg0.outer, disturbance_gain=g))
+
+    rho, status = {}, {}
+    data = copy.deepcopy(load_scenario().to_dict())
+    data.update(
+        trajectory={"type": "hover", "position": [0.0, 0.0, 0.0], "yaw": 0.3},
+        disturbance=[{"type": "step", "channel": "y", "start": 2.0, "amplitude": 3.0}],
+        initial={"position": [0.0, 0.0, 0.0], "load_angles": [0.0, 0.0]},
+        simulation={"duration": 12.0, "plant_dt": 0.003, "seed": 7},
+    )
+    push = from_table(Scenario, data)
+    for g in (0.0, cfg0.outer.disturbance_gain, 0.3):
+        cfg = with_gain(g)
+        d = get_design(design.params, cfg)[0]
+        lin, _ = linearize(OperatingPoint("hover"), load_scenario(), cfg, design.params, d)
+        assert lin.n_o == (18 if g > 0 else 6)
+        rho[g] = lin.spectral_radius()
+        try:
+            status[g] = run_closed_loop(push, cfg).meta["status"]
+        except IncompleteRun as exc:
+            status[g] = exc.results.meta["status"]
+    assert cfg0.outer.disturbance_gain > 0
+    assert rho[cfg0.outer.disturbance_gain] < 0.97 and rho[0.0] < 0.97
+    assert rho[0.3] > 1.0
+    assert status[0.0] == status[cfg0.outer.disturbance_gain] == "completed"
+    assert status[0.3] == "diverged"

@@ -405,7 +405,16 @@ def test_equivalent_load_angles_match_the_numpy_oracle(trim):
 
 @pytest.mark.parametrize(
     "planner",
-    ["tube", "nominal", "lqr", "tube-rate-weight", "tube-hard", "tube-estimate", "lqr-estimate"],
+    [
+        "tube",
+        "nominal",
+        "lqr",
+        "tube-rate-weight",
+        "tube-hard",
+        "tube-estimate",
+        "lqr-estimate",
+        "tube-no-estimate",
+    ],
 )
 def test_generated_step_equals_the_numpy_oracle(outer_design, plant, trim, planner):
     """The Python runtime's step (the generated tr_outer_pre and tr_outer_post around the QP)
@@ -424,6 +433,7 @@ def test_generated_step_equals_the_numpy_oracle(outer_design, plant, trim, plann
         "tube-hard": OuterController,
         "tube-estimate": OuterController,
         "lqr-estimate": GainOnlyOuterController,
+        "tube-no-estimate": OuterController,
     }[planner]
     import dataclasses
 
@@ -433,8 +443,9 @@ def test_generated_step_equals_the_numpy_oracle(outer_design, plant, trim, plann
     if planner == "tube-hard":  # no soft problem: the fallbacks act
         cfg = dataclasses.replace(outer_design.config, soft_penalty=0.0)
         outer_design = dataclasses.replace(outer_design, config=cfg)
-    if planner.endswith("-estimate"):
-        cfg = dataclasses.replace(outer_design.config, disturbance_gain=0.4)
+    if planner.endswith("-estimate"):  # a fast estimate, or (no-) none
+        gain = 0.0 if planner.endswith("no-estimate") else 0.4
+        cfg = dataclasses.replace(outer_design.config, disturbance_gain=gain)
         outer_design = dataclasses.replace(outer_design, config=cfg)
     ctl, ref_ctl = cls(plant.params, outer_design), cls(plant.params, outer_design)
     oracle = NumpyOuterStep(ref_ctl, plant.params)
@@ -471,9 +482,9 @@ def test_generated_step_equals_the_numpy_oracle(outer_design, plant, trim, plann
         np.testing.assert_allclose(out.demand, oracle.extra["demand"], rtol=1e-9, atol=1e-9)
         dh = oracle.extra["disturbance"]
         np.testing.assert_allclose(out.disturbance, dh, rtol=1e-9, atol=1e-9 * (1 + abs(dh).max()))
-        if planner.endswith("-estimate") and k > 0:
-            assert np.abs(out.disturbance).max() > 0.1  # the estimate acts
-        elif not planner.endswith("-estimate"):
+        if outer_design.config.disturbance_gain > 0 and k > 0:
+            assert np.abs(out.disturbance).max() > 0.01  # the estimate acts
+        elif outer_design.config.disturbance_gain == 0:
             assert not out.disturbance.any()
     if planner == "tube-hard":
         assert {"", "shifted", "feedback"} <= kinds

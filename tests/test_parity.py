@@ -3,6 +3,7 @@
 flight stops (the envelope, a non-finite state, a controller fault)."""
 
 import copy
+import dataclasses
 
 import numpy as np
 import pytest
@@ -83,14 +84,20 @@ def test_safety_monitor_conditions_agree(design):
 
 def test_actuator_clip_with_limits_below_the_controllers():
     """The flown vehicle has less thrust and servo torque than the controller assumes: both
-    loops clip the same steps to the same values and count them alike."""
+    loops clip the same steps to the same values and count them alike. Without the disturbance
+    estimate: the vehicle is lost within a second, and an estimate read from the residuals of
+    that flight amplifies the two QP solvers' 1e-13 roundings a thousandfold per outer step
+    (2e-8 at the loss; the estimate's parity is pinned on a flight that holds, in
+    test_compiled_loop)."""
     sc = _scenario(
         trajectory={"type": "hover", "position": [0.0, 0.0, 0.0], "yaw": 0.0},
         initial={"position": [0.4, -0.3, 0.15], "load_angles": [0.1, 0.0]},
         plant={"actuators.thrust_max": 0.85, "actuators.tilt_torque_max": 0.02},
         simulation={"duration": 4.0, "plant_dt": 0.003, "seed": 2},
     )
-    a, b = _both(sc)
+    cfg = load_controller_config()
+    cfg = dataclasses.replace(cfg, outer=dataclasses.replace(cfg.outer, disturbance_gain=0.0))
+    a, b = _both(sc, config=cfg)
     assert a.meta["status"] == b.meta["status"]
     assert a.meta["counters"] == b.meta["counters"]
     assert a.meta["counters"]["plant_saturated_steps"] > 0
