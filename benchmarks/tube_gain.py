@@ -74,7 +74,7 @@ def direct_search(A, B, W, E, V, starts, iterations=4000) -> tuple[float, np.nda
     best = (np.inf, None)
     for K0 in starts:
         res = scipy.optimize.minimize(
-            lambda k: fit_ratio(A, B, k.reshape(K0.shape), W, E, V),
+            lambda k, shape=K0.shape: fit_ratio(A, B, k.reshape(shape), W, E, V),
             K0.ravel(),
             method="Nelder-Mead",
             options={"maxiter": iterations, "maxfev": iterations, "xatol": 1e-6, "fatol": 1e-6},

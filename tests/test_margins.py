@@ -14,8 +14,8 @@ from tiltrotor._config import from_table
 from tiltrotor.control.design import get_design
 from tiltrotor.sim import load_scenario, run_closed_loop
 from tiltrotor.sim.closed_loop import IncompleteRun
-from tiltrotor.sim.scenario import Scenario
 from tiltrotor.sim.margins import LinearCascade, OperatingPoint, linearize, margins_at
+from tiltrotor.sim.scenario import Scenario
 
 
 @pytest.fixture(scope="module")
