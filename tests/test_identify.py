@@ -87,3 +87,39 @@ def test_the_tightening_left_of_e_and_v_matches_the_reachable_sets(design):
     np.testing.assert_allclose(t["V_left"], np.array(cfg.V) - hV.max(axis=0), atol=1e-9)
     assert not t["empty"]
     assert tightening_with(design, np.array(cfg.W) * 40.0)["empty"]
+
+
+@pytest.fixture(scope="module")
+def shipped_residuals():
+    """The residuals of the identification flights with the shipped controller (once)."""
+    from tiltrotor.control.design import get_design
+    from tiltrotor.model import load_parameters
+    from tiltrotor.sim.identify import fly_residuals, identification_flights
+
+    cfg, params = load_controller_config(), load_parameters()
+    return fly_residuals(identification_flights(), cfg, params, get_design(params, cfg)[0])
+
+
+@pytest.mark.parametrize(("name", "coverage"), [("corridor", 0.86), ("fragile-load", 0.79)])
+def test_the_demonstration_campaigns_fly_the_w_they_say_and_it_designs(
+    name, coverage, shipped_residuals
+):
+    """The corridor and fragile-load campaigns (issue 21, item 5): the tube's W is the one
+    ``identify-w --coverage`` fits with the shipped controller (to the 4 digits written), every
+    controller shares one design that exists with the campaign's E, and the three are judged on
+    that E (not the shipped one)."""
+    from tiltrotor.control.design import get_design
+    from tiltrotor.sim.campaign import Plan, load_campaign
+
+    camp, base = load_campaign(name)
+    plan = Plan(camp, base, runs=1)
+    assert set(plan.controller_names) == {"tube", "nominal", "lqr"}
+    cfgs = {c: plan.config_table(c, plan.values(0)) for c in plan.controller_names}
+    shipped = load_controller_config()
+    for c, cfg in cfgs.items():
+        assert cfg.outer.E != shipped.outer.E
+        assert cfg.outer.E == cfgs["tube"].outer.E and cfg.outer.W == cfgs["tube"].outer.W, c
+    design, _ = get_design(plan.params, cfgs["tube"])  # raises if the terminal set is empty
+    assert design.outer.summary()["terminal_certified"]
+    ident = identify_w(shipped_residuals, coverage)
+    np.testing.assert_allclose(cfgs["tube"].outer.W, ident.W, rtol=5e-4, atol=1e-9)

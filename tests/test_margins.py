@@ -98,7 +98,9 @@ def test_held_nose_axis_push_is_stable_and_flies(design):
     )
     assert not facts["lost"]
     assert facts["theta"] < -0.1  # the body leans into the push
-    assert lin.spectral_radius() < 0.97
+    # 1.13 with the 4 rad/s yaw; the slowest mode now is the disturbance estimate's own pole
+    # 1 - disturbance_gain (0.97), the loop's without it 0.939
+    assert lin.spectral_radius() < 1 - design.config.outer.disturbance_gain + 1e-4
     from tiltrotor.sim.envelope import margin_cases, run_case
 
     for case in margin_cases(load_scenario(), quick=True):
@@ -177,7 +179,9 @@ def test_the_disturbance_estimate_is_loop_state_and_its_fast_gain_is_unstable(de
         except IncompleteRun as exc:
             status[g] = exc.results.meta["status"]
     assert cfg0.outer.disturbance_gain > 0
-    assert rho[cfg0.outer.disturbance_gain] < 0.97 and rho[0.0] < 0.97
+    g = cfg0.outer.disturbance_gain
+    assert rho[0.0] < 0.97 and rho[g] < 0.99
+    assert rho[g] >= 1 - g - 1e-3  # the estimate's own pole 1 - L is a mode of the loop
     assert rho[0.3] > 1.0
     assert status[0.0] == status[cfg0.outer.disturbance_gain] == "completed"
     assert status[0.3] == "diverged"
