@@ -123,3 +123,29 @@ def test_the_demonstration_campaigns_fly_the_w_they_say_and_it_designs(
     assert design.outer.summary()["terminal_certified"]
     ident = identify_w(shipped_residuals, coverage)
     np.testing.assert_allclose(cfgs["tube"].outer.W, ident.W, rtol=5e-4, atol=1e-9)
+
+
+def test_best_coverage_finds_the_edge_where_the_design_stops():
+    """The bisection against a design criterion known in closed form (W designs iff its first
+    component is at most 0.3, on residuals uniform in [0, 1]): the edge is the 0.3 quantile,
+    found to the bracket's resolution; a bracket that designs at its top, or not at its bottom,
+    says so."""
+    from tiltrotor.sim.identify import best_coverage
+
+    rng = np.random.default_rng(5)
+    sets = [("a", rng.uniform(-1, 1, (4000, 10)))]
+    res = best_coverage(
+        sets, None, None, lo=0.05, hi=0.999, steps=10, designs=lambda W: W[0] <= 0.3
+    )
+    assert res["coverage"] <= res["upper"] and res["upper"] - res["coverage"] < 1e-3
+    w = np.abs(sets[0][1][:, 0])
+    assert np.quantile(w, res["coverage"], method="higher") <= 0.3
+    assert np.quantile(w, res["upper"], method="higher") > 0.3
+    assert abs(res["coverage"] - 0.3) < 0.02
+    assert res["tried"][0] == (0.999, False)
+    top = best_coverage(sets, None, None, designs=lambda W: True)
+    assert top["coverage"] == 0.999 and top["upper"] is None and len(top["tried"]) == 1
+    none = best_coverage(sets, None, None, designs=lambda W: False)
+    assert none["coverage"] is None and none["W"] is None
+    with pytest.raises(ValueError, match="bracket"):
+        best_coverage(sets, None, None, lo=0.9, hi=0.5)

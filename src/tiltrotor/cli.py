@@ -551,6 +551,7 @@ def _cmd_identify_w(args) -> int:
     from .model import load_parameters
     from .sim.identify import (
         ERROR_NAMES,
+        best_coverage,
         design_with,
         fly_residuals,
         identification_flights,
@@ -579,6 +580,8 @@ def _cmd_identify_w(args) -> int:
     if args.design or args.out:  # a written W is always tried: the file says whether it designs
         scales = (1.0, 0.5, 0.25, 0.1) if args.design else (1.0,)
         out["designs"] = design_with(params, config, ident.W, scales)
+    if args.best_coverage:
+        out["best_coverage"] = best_coverage(sets, params, config)
     if args.out:
         flights = ("the quick set" if args.quick else "the full set") if not args.store else ""
         what = ", ".join(
@@ -627,6 +630,17 @@ def _cmd_identify_w(args) -> int:
             left = ", ".join(f"{v:.3g}" for v in (*t["E_left"], *t["V_left"]))
             note = " (empty: no tube MPC with these gains)" if t["empty"] else ""
             print(f"  E and V left by the tightening [x, y, g1, g2 | V1, V2]: {left}{note}")
+    if "best_coverage" in out:
+        b = out["best_coverage"]
+        if b["coverage"] is None:
+            print(f"no quantile from {b['upper']:g} up has a W that designs")
+        else:
+            above = f"; {b['upper']:.4g} does not" if b["upper"] is not None else ""
+            print(
+                f"largest per-component quantile whose W designs: {b['coverage']:.4g} "
+                f"({100 * b['joint_coverage']:.1f} % of the steps inside on every component)"
+                f"{above}"
+            )
     if args.out:
         print(f"written: {args.out} (and {args.out}.json)")
         if not out["designs"][0]["designed"]:
@@ -964,6 +978,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--design", action="store_true", help="try the tube design with 1, 0.5, 0.25, 0.1 x W"
+    )
+    p.add_argument(
+        "--best-coverage",
+        action="store_true",
+        help="find the largest per-component quantile whose W still designs (bisection)",
     )
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--out", default=None, help="write a controller TOML with the fitted W")

@@ -39,6 +39,8 @@ __all__ = [
     "identify_w",
     "write_controller",
     "design_with",
+    "designs_with",
+    "best_coverage",
 ]
 
 #: The 10 error states W bounds, in order.
@@ -246,6 +248,73 @@ def tightening_with(design, W) -> dict:
         "E_left": [float(v) for v in tE],
         "V_left": [float(v) for v in tV],
         "empty": bool(np.any(tE < 0) or np.any(tV < 0)),
+    }
+
+
+def designs_with(params, config: ControllerConfig, W) -> bool:
+    """Whether the tube design (the LMIs (24)-(25) and the terminal set (30), certified) exists
+    with ``config`` and the disturbance box ``W`` (10,)."""
+    from ..control.lmi import LMIDesignError
+    from ..control.polytope import SetComputationError
+
+    outer = dataclasses.replace(config.outer, W=tuple(float(v) for v in W))
+    try:
+        get_design(params, dataclasses.replace(config, outer=outer))
+    except (LMIDesignError, SetComputationError):
+        return False
+    return True
+
+
+def best_coverage(
+    residual_sets, params, config: ControllerConfig, lo=0.5, hi=0.999, steps=7, designs=None
+) -> dict:
+    """The largest per-component quantile of the residuals whose W still designs (bisection on
+    [``lo``, ``hi``], ``steps`` halvings): how much of the residual a tube that exists can
+    cover. ``designs(W) -> bool`` defaults to :func:`designs_with` (``params``, ``config``).
+
+    Returns {"coverage": q or None (not even ``lo`` designs), "joint_coverage": the fraction
+    of steps inside that W on every component, "W": its half-widths, "upper": the least
+    quantile found not to design (None if ``hi`` designs), "tried": [(q, designed)]}.
+    """
+    if not 0.0 < lo < hi <= 1.0:
+        raise ValueError(f"coverage bracket: expected 0 < lo < hi <= 1, got {lo}, {hi}")
+    designs = designs or (lambda W: designs_with(params, config, W))
+    tried = []
+
+    def attempt(q):
+        ident = identify_w(residual_sets, q)
+        ok = bool(designs(ident.W))
+        tried.append((float(q), ok))
+        return ok, ident
+
+    ok, ident = attempt(hi)
+    if ok:
+        best, upper = ident, None
+    else:
+        ok, ident = attempt(lo)
+        if not ok:
+            return {
+                "coverage": None,
+                "joint_coverage": None,
+                "W": None,
+                "upper": lo,
+                "tried": tried,
+            }
+        best, upper = ident, hi
+        a, b = lo, hi
+        for _ in range(steps):
+            mid = 0.5 * (a + b)
+            ok, ident = attempt(mid)
+            if ok:
+                a, best = mid, ident
+            else:
+                b = upper = mid
+    return {
+        "coverage": best.coverage,
+        "joint_coverage": best.joint_coverage,
+        "W": best.W.tolist(),
+        "upper": upper,
+        "tried": tried,
     }
 
 
