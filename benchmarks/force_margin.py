@@ -7,7 +7,7 @@ is not lost, its position error stays within 0.5 m and its yaw error within 0.2 
 (the envelope's criteria). A sine case counts as flown if it is not lost; its peak rope swing
 is reported. Amplitudes are searched on a grid (0.5 N steps).
 
-Usage: python benchmarks/force_margin.py [--json] [--out results/bench_force_margin.json]
+Usage: python benchmarks/force_margin.py [--controller TOML] [--json] [--out results/bench_force_margin.json]
 """
 
 from __future__ import annotations
@@ -16,6 +16,7 @@ import numpy as np
 from _common import bench_main
 
 from tiltrotor._config import from_table
+from tiltrotor.control.config import load_controller_config
 from tiltrotor.sim.closed_loop import IncompleteRun, run_closed_loop
 from tiltrotor.sim.criteria import yaw_error
 from tiltrotor.sim.scenario import Scenario
@@ -37,19 +38,20 @@ def _hover(disturbance: dict, duration: float) -> Scenario:
     )
 
 
-def _fly(sc: Scenario):
+def _fly(sc: Scenario, config=None):
     try:
-        return run_closed_loop(sc)
+        return run_closed_loop(sc, config)
     except IncompleteRun as exc:
         return exc.results
 
 
-def _held(channel: str, amplitude: float) -> dict:
+def _held(channel: str, amplitude: float, config=None) -> dict:
     res = _fly(
         _hover(
             {"type": "step", "channel": channel, "start": 1.0, "amplitude": amplitude, "ramp": 0.3},
             61.0,
-        )
+        ),
+        config,
     )
     m = res.metrics
     t = res["t"]
@@ -60,7 +62,7 @@ def _held(channel: str, amplitude: float) -> dict:
     return {"ok": bool(ok), "max_error": pos, "psi_late": psi, "status": m["status"]}
 
 
-def _sine(amplitude: float, frequency: float) -> dict:
+def _sine(amplitude: float, frequency: float, config=None) -> dict:
     res = _fly(
         _hover(
             {
@@ -71,7 +73,8 @@ def _sine(amplitude: float, frequency: float) -> dict:
                 "start": 1.0,
             },
             30.0,
-        )
+        ),
+        config,
     )
     m = res.metrics
     return {"ok": res.meta["status"] == "completed", "swing": m["max_load_swing"]}
@@ -87,12 +90,13 @@ def _largest(flags: list[tuple[float, bool]]) -> float | None:
     return best
 
 
-def run() -> dict:
+def run(args) -> dict:
+    config = load_controller_config(args.controller)
     held = {}
     for name, (ch, sign) in HELD.items():
         cells = []
         for a in HELD_AMPLITUDES:
-            r = _held(ch, sign * float(a))
+            r = _held(ch, sign * float(a), config)
             cells.append((float(a), r["ok"], r))
             if not r["ok"]:
                 break
@@ -104,7 +108,7 @@ def run() -> dict:
     for f in SINE_FREQUENCIES:
         cells = []
         for a in SINE_AMPLITUDES:
-            r = _sine(float(a), f)
+            r = _sine(float(a), f, config)
             cells.append((float(a), r["ok"], r))
             if not r["ok"]:
                 break
@@ -112,11 +116,14 @@ def run() -> dict:
             "largest_N": _largest([(a, ok) for a, ok, _ in cells]),
             "cells": {f"{a:g}": r for a, _, r in cells},
         }
-    return {"held": held, "sine": sine}
+    return {"controller": args.controller or "shipped", "held": held, "sine": sine}
 
 
 def _table(res: dict) -> str:
-    lines = ["held force at hover, 60 s: the largest amplitude flown [N] (first failure)"]
+    lines = [
+        f"controller {res['controller']}",
+        "held force at hover, 60 s: the largest amplitude flown [N] (first failure)",
+    ]
     for name, r in res["held"].items():
         last = list(r["cells"].items())[-1]
         why = "" if last[1]["ok"] else f"  ({last[0]} N: {last[1]['status']}, "
@@ -135,4 +142,12 @@ def _table(res: dict) -> str:
 
 
 if __name__ == "__main__":
-    bench_main(run, "force_margin", __doc__, table=_table)
+    bench_main(
+        run,
+        "force_margin",
+        __doc__,
+        table=_table,
+        arguments=lambda ap: ap.add_argument(
+            "--controller", default=None, help="controller TOML (default: shipped)"
+        ),
+    )
