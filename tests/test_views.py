@@ -108,9 +108,12 @@ def test_report_is_self_contained(results_file, tmp_path):
     # nothing fetched from the network: no external scripts, styles or images
     assert not re.search(r"<(script|link|img)[^>]+(src|href)=[\"']?(https?:)?//", text)
     assert "Plotly.newPlot" in text
-    for div in ("fig2", "fig3", "fig4", "fig5", "fig6", "tube"):
+    # the shipped cascade estimates the disturbance: its figure shows d_hat against the force
+    assert np.any(Results.load(results_file)["outer_disturbance"])
+    for div in ("fig2", "fig3", "fig4", "fig5", "fig6", "tube", "disturbance"):
         assert f'id="{div}"' in text
-    for word in ("Acceptance", "rms_xy", "git_revision", "Departures from the paper", "outer.V"):
+    words = ("Acceptance", "rms_xy", "git_revision", "Departures from the paper", "outer.V")
+    for word in (*words, "outer.disturbance_gain"):
         assert word in text
     # names and units of the results file
     assert "alpha_R [rad]" in text and "f_R [N]" in text

@@ -300,6 +300,21 @@ def _figures(res: Results) -> list[tuple[str, object]]:
             title="Tube: outer-loop error, tightened bound E minus R_1, E (red)", height=850
         )
         figs.append(("tube", f))
+
+    if "outer_disturbance" in a and np.any(a["outer_disturbance"]):
+        to, dh = a["t_outer_log"], a["outer_disturbance"]
+        f = make_subplots(rows=2, cols=1, shared_xaxes=True, subplot_titles=["x [N]", "y [N]"])
+        for c in range(2):
+            f.add_trace(
+                go.Scatter(x=t[::s], y=d[::s, c], name=f"force on the vehicle, {'xy'[c]}"), c + 1, 1
+            )
+            f.add_trace(go.Scatter(x=to, y=dh[:, c], name=f"estimate d_hat, {'xy'[c]}"), c + 1, 1)
+        f.update_layout(
+            title="Disturbance estimate d_hat against the force applied to the vehicle (inertial;"
+            " d_hat also absorbs what the outer model misses, e.g. the load's drag)",
+            height=500,
+        )
+        figs.append(("disturbance", f))
     return figs
 
 
