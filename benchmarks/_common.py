@@ -38,3 +38,8 @@ def bench_main(
     for k, v in res.items():
         print(f"{k:<36} {v:>14.4f}" if isinstance(v, float) else f"{k:<36} {v!s:>14}")
     print(f"(written to {args.out})")
+
+
+def controller_argument(ap: argparse.ArgumentParser) -> None:
+    """``--controller TOML``: the controller a benchmark flies (default: the shipped one)."""
+    ap.add_argument("--controller", default=None, help="controller TOML (default: shipped)")

@@ -13,7 +13,7 @@ Usage: python benchmarks/force_margin.py [--controller TOML] [--json] [--out res
 from __future__ import annotations
 
 import numpy as np
-from _common import bench_main
+from _common import bench_main, controller_argument
 
 from tiltrotor._config import from_table
 from tiltrotor.control.config import load_controller_config
@@ -147,7 +147,5 @@ if __name__ == "__main__":
         "force_margin",
         __doc__,
         table=_table,
-        arguments=lambda ap: ap.add_argument(
-            "--controller", default=None, help="controller TOML (default: shipped)"
-        ),
+        arguments=controller_argument,
     )

@@ -22,7 +22,7 @@ import itertools
 
 import numpy as np
 import scipy.linalg
-from _common import bench_main
+from _common import bench_main, controller_argument
 
 from tiltrotor.control.config import load_controller_config
 from tiltrotor.control.design import get_design
@@ -198,7 +198,5 @@ if __name__ == "__main__":
         "tube_gain",
         __doc__,
         table=_table,
-        arguments=lambda ap: ap.add_argument(
-            "--controller", default=None, help="controller TOML (default: shipped)"
-        ),
+        arguments=controller_argument,
     )

@@ -251,18 +251,23 @@ def tightening_with(design, W) -> dict:
     }
 
 
-def designs_with(params, config: ControllerConfig, W) -> bool:
-    """Whether the tube design (the LMIs (24)-(25) and the terminal set (30), certified) exists
-    with ``config`` and the disturbance box ``W`` (10,)."""
+def _design_with_w(params, config: ControllerConfig, W):
+    """(the design with ``config`` and the disturbance box ``W`` (10,), "") if the LMIs
+    (24)-(25) and the terminal set (30) exist and certify, else (None, why not)."""
     from ..control.lmi import LMIDesignError
     from ..control.polytope import SetComputationError
 
     outer = dataclasses.replace(config.outer, W=tuple(float(v) for v in W))
     try:
-        get_design(params, dataclasses.replace(config, outer=outer))
-    except (LMIDesignError, SetComputationError):
-        return False
-    return True
+        return get_design(params, dataclasses.replace(config, outer=outer))[0], ""
+    except (LMIDesignError, SetComputationError) as exc:
+        return None, str(exc)
+
+
+def designs_with(params, config: ControllerConfig, W) -> bool:
+    """Whether the tube design (the LMIs (24)-(25) and the terminal set (30), certified) exists
+    with ``config`` and the disturbance box ``W`` (10,)."""
+    return _design_with_w(params, config, W)[0] is not None
 
 
 def best_coverage(
@@ -322,30 +327,19 @@ def design_with(params, config: ControllerConfig, W, scales=(1.0,)) -> list[dict
     """Try the tube design with ``scales`` x W: per scale, whether the LMI design and the
     terminal set (30) exist (the message of the failure otherwise), and what the tightening
     leaves of E and V (:func:`tightening_with`, with the gains of ``config``'s own design)."""
-    from ..control.lmi import LMIDesignError
-    from ..control.polytope import SetComputationError
-
-    try:
-        base, _ = get_design(params, config)
-    except (LMIDesignError, SetComputationError):
-        base = None  # the configuration's own W does not design either: no gains to use
+    # the configuration's own W may not design either: then there are no gains to use
+    base, _ = _design_with_w(params, config, config.outer.W)
     rows = []
     for s in scales:
         Ws = tuple(float(v) * s for v in W)
-        outer = dataclasses.replace(config.outer, W=Ws)
-        cfg = dataclasses.replace(config, outer=outer)
         row = {"scale": float(s)}
         if base is not None:
             row["tightening"] = tightening_with(base, Ws)
-        try:
-            design, _ = get_design(params, cfg)
-            summary = design.outer.summary()
-            row |= {
-                "designed": True,
-                "terminal_halfspaces": summary["terminal_halfspaces"],
-                "message": "",
-            }
-        except (LMIDesignError, SetComputationError) as exc:
-            row |= {"designed": False, "message": str(exc)}
+        design, message = _design_with_w(params, config, Ws)
+        if design is not None:
+            halfspaces = design.outer.summary()["terminal_halfspaces"]
+            row |= {"designed": True, "terminal_halfspaces": halfspaces, "message": ""}
+        else:
+            row |= {"designed": False, "message": message}
         rows.append(row)
     return rows
