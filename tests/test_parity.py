@@ -1,6 +1,6 @@
 """Parity of every branch of logic written in both Python and C: the flown plant's actuator clip
 (with limits below the controller's), each condition of the safety monitor, and each way a
-flight stops (the envelope, a non-finite state, a controller fault)."""
+flight stops (the envelope, a non-finite state, a plug-in fault)."""
 
 import copy
 import dataclasses
@@ -110,8 +110,8 @@ def test_actuator_clip_with_limits_below_the_controllers():
     assert np.abs(a["x"] - b["x"]).max() <= 1e-9 * max(1.0, np.abs(a["x"]).max())
 
 
-def _stopped_alike(a, b):
-    assert a.meta["status"] == b.meta["status"] == "diverged"
+def _stopped_alike(a, b, status="diverged"):
+    assert a.meta["status"] == b.meta["status"] == status
     assert a["x"].shape == b["x"].shape  # the same step
     ta = a.meta["status_message"].split(":")[0]
     assert ta == b.meta["status_message"].split(":")[0]  # "lost control at t = ... s"
@@ -138,7 +138,8 @@ def test_each_stop_code_stops_both_loops_at_the_same_step():
     ma, mb = _stopped_alike(*_both(blown))
     assert "non-finite" in ma and "non-finite" in mb
 
-    # a controller fault: a user's reference that turns non-finite beyond its own duration
+    # a plug-in fault: a user's reference that turns non-finite beyond its own duration
+    # (stopped before it reaches the controller, with its own status)
     class Failing:
         duration = 1.5
 
@@ -146,7 +147,8 @@ def test_each_stop_code_stops_both_loops_at_the_same_step():
             r = np.zeros((4, 5))
             return r * np.nan if t >= 2.0 else r
 
-    ma, mb = _stopped_alike(
-        *_both(_scenario(trajectory=hover, simulation=sim), reference=Failing())
-    )
-    assert "non-finite" in ma and "non-finite" in mb
+    a, b = _both(_scenario(trajectory=hover, simulation=sim), reference=Failing())
+    assert a["x"].shape == b["x"].shape
+    ma, mb = a.meta["status_message"], b.meta["status_message"]
+    assert a.meta["status"] == b.meta["status"] == "plugin_fault"
+    assert ma == mb and ma.startswith("reference at t = 2.004 s returned a non-finite value")

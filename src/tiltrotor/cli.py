@@ -127,7 +127,7 @@ def _cmd_run(args) -> int:
     from .control.config import load_controller_config
     from .model import load_parameters
     from .plots.figures import plot_all
-    from .sim.closed_loop import IncompleteRun, RunInterrupted, run_closed_loop
+    from .sim.closed_loop import IncompleteRun, run_closed_loop
     from .sim.scenario import load_scenario
 
     scenario = load_scenario(args.scenario)
@@ -157,9 +157,10 @@ def _cmd_run(args) -> int:
     except IncompleteRun as exc:
         path = exc.results.save(out / "results.nc")
         _write_metrics(exc.results.meta["metrics"], out, args.metrics_json)
-        word = _interrupt_word() if isinstance(exc, RunInterrupted) else ""
+        code = _exit_code(exc)
+        word = _interrupt_word() if code in (EXIT_INTERRUPTED, EXIT_TERMINATED) else ""
         print(f"tiltrotor: {exc}{word} (results so far: {path})", file=sys.stderr)
-        return _interrupted_exit() if isinstance(exc, RunInterrupted) else EXIT_LOST_CONTROL
+        return code
     path = res.save(out / "results.nc")
     metrics = res.meta["metrics"]
     _write_metrics(metrics, out, args.metrics_json)
@@ -1093,6 +1094,9 @@ def _exit_code(exc: BaseException) -> int | None:
     incomplete = _loaded_classes({"tiltrotor.sim.closed_loop": ("IncompleteRun",)})
     if incomplete and isinstance(exc, incomplete):
         interrupted = _loaded_classes({"tiltrotor.sim.closed_loop": ("RunInterrupted",)})
+        plugin = _loaded_classes({"tiltrotor.sim.closed_loop": ("PluginFailed",)})
+        if isinstance(exc, plugin):  # a plug-in's output: bad input, the run kept
+            return EXIT_BAD_INPUT
         return _interrupted_exit() if isinstance(exc, interrupted) else EXIT_LOST_CONTROL
     bad = (ValueError, OSError, *_loaded_classes({"tiltrotor.model.plant": ("TrimError",)}))
     return EXIT_BAD_INPUT if isinstance(exc, bad) else None

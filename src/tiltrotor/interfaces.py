@@ -19,6 +19,11 @@ __all__ = [
     "OuterLoop",
     "Plant",
     "ConformanceError",
+    "PluginFault",
+    "reference_value",
+    "first_bad_reference",
+    "force_value",
+    "controller_output",
     "check_reference",
     "check_disturbance",
     "check_controller",
@@ -29,6 +34,102 @@ __all__ = [
 
 class ConformanceError(ValueError):
     """A plug-in does not follow its interface; the message lists every problem found."""
+
+
+class PluginFault(ConformanceError):
+    """A plug-in returned, in flight, what its protocol forbids (a non-finite value, a wrong
+    shape or type). One line naming the component, the time, what it returned and what the
+    protocol expects; the closed loop stops cleanly on it and keeps the run until then.
+
+    Attributes
+    ----------
+    component : str
+        ``"reference"``, ``"disturbance[i].force"``, ``"controller.step"``, ...
+    t : float
+        The time of the call [s].
+    """
+
+    def __init__(self, component: str, t: float, what: str, expected: str):
+        self.component, self.t = component, float(t)
+        super().__init__(f"{component} at t = {t:.3f} s returned {what}; {expected}")
+
+
+#: What each in-flight call must return (quoted in :class:`PluginFault`).
+_EXPECT_REFERENCE = "the Reference protocol expects a finite (4, 5) array"
+_EXPECT_FORCE = "the Disturbance protocol expects a finite (3,) array [N]"
+_EXPECT_CONTROLLER = (
+    "the Controller protocol expects (u, info): u a finite (4,) array [N, N, N m, N m] and "
+    "info a dict"
+)
+_ROWS = ("x", "y", "z", "psi")
+
+
+def _shown(value: Any) -> str:
+    """A short description of what a plug-in returned, for a one-line message."""
+    if isinstance(value, np.ndarray):
+        return f"an array of shape {value.shape} ({value.dtype})"
+    text = repr(value)
+    return f"{text[:60]}{'...' if len(text) > 60 else ''} ({type(value).__name__})"
+
+
+def _as_array(
+    value: Any, component: str, t: float, shape: tuple, expected: str, label: str = ""
+) -> np.ndarray:
+    """``value`` as a float array of ``shape``, finite; else :class:`PluginFault` (``label``
+    names the returned item, e.g. ``"u "``)."""
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise PluginFault(component, t, f"{label}{_shown(value)}", expected) from None
+    if arr.shape != shape:
+        raise PluginFault(component, t, f"{label}of shape {arr.shape}", expected)
+    if not np.isfinite(arr).all():
+        bad = np.argwhere(~np.isfinite(arr))[0]
+        where = f" in row {_ROWS[bad[0]]}" if shape == (4, 5) else f" at index {int(bad[-1])}"
+        value = arr[tuple(bad)]
+        raise PluginFault(component, t, f"{label}a non-finite value ({value}){where}", expected)
+    return arr
+
+
+def reference_value(ref: Any, t: float) -> np.ndarray:
+    """``ref(t)`` checked as the loop uses it: a finite (4, 5) float array, else
+    :class:`PluginFault` naming the row."""
+    return _as_array(ref(t), "reference", t, (4, 5), _EXPECT_REFERENCE)
+
+
+def first_bad_reference(values: np.ndarray, ts: np.ndarray) -> tuple[int, PluginFault] | None:
+    """The index and the fault of the first non-finite sample of a block of reference values
+    (n, 4, 5) at the times ``ts`` (n,) [s], or None when every sample is finite (the compiled
+    loop checks each block it samples ahead)."""
+    bad = ~np.isfinite(values).reshape(len(ts), -1).all(axis=1)
+    if not bad.any():
+        return None
+    i = int(np.argmax(bad))
+    try:
+        _as_array(values[i], "reference", float(ts[i]), (4, 5), _EXPECT_REFERENCE)
+    except PluginFault as exc:
+        return i, exc
+    raise AssertionError("internal: a non-finite sample passed the check")  # pragma: no cover
+
+
+def force_value(value: Any, component: str, t: float) -> np.ndarray:
+    """A disturbance's force checked: a finite (3,) float array, else :class:`PluginFault`."""
+    return _as_array(value, component, t, (3,), _EXPECT_FORCE)
+
+
+def controller_output(out: Any, t: float) -> tuple[np.ndarray, dict]:
+    """A controller's ``step`` output checked against its protocol: ``(u, info)`` with u a
+    finite (4,) array and info a dict; else :class:`PluginFault` saying what it returned."""
+    component = "controller.step"
+    if not (isinstance(out, tuple) and len(out) == 2):
+        what = f"a {len(out)}-tuple" if isinstance(out, tuple) else _shown(out)
+        raise PluginFault(component, t, what, _EXPECT_CONTROLLER)
+    u, info = out
+    if not isinstance(info, dict):
+        raise PluginFault(component, t, f"info = {_shown(info)}", _EXPECT_CONTROLLER)
+    if isinstance(u, str | bytes):
+        raise PluginFault(component, t, f"u = {_shown(u)}", _EXPECT_CONTROLLER)
+    return _as_array(u, component, t, (4,), _EXPECT_CONTROLLER, "u "), info
 
 
 @runtime_checkable
@@ -92,17 +193,27 @@ def _time_derivative(ref, t: float, h: float = 5e-4) -> np.ndarray:
     return (4 * central(h / 2) - central(h)) / 3
 
 
-def check_reference(ref: Any, times=None, rtol: float = 1e-3) -> None:
-    """Check a :class:`Reference`: ``duration`` a finite number >= 0; ``ref(t)`` of shape (4, 5)
-    and finite; the same output on repeat; and each derivative column equal to the time
-    derivative of the previous one (Richardson-extrapolated central differences, within ``rtol``
-    of the row's largest derivative). Raises :class:`ConformanceError` listing the problems."""
+def check_reference(
+    ref: Any, times=None, rtol: float = 1e-3, max_duration: float = np.inf
+) -> None:
+    """Check a :class:`Reference`: callable; ``duration`` a finite number in [0,
+    ``max_duration``] [s]; ``ref(t)`` of shape (4, 5) and finite; the same output on repeat; and
+    each derivative column equal to the time derivative of the previous one
+    (Richardson-extrapolated central differences, within ``rtol`` of the row's largest
+    derivative). Raises :class:`ConformanceError` listing the problems."""
     problems: list[str] = []
-    dur = getattr(ref, "duration", None)
-    if not isinstance(dur, int | float) or not np.isfinite(dur) or dur < 0:
-        raise ConformanceError(f"reference: duration must be a finite number >= 0, got {dur!r}")
     if not callable(ref):
-        raise ConformanceError(f"reference ({type(ref).__name__}): not callable as ref(t)")
+        raise ConformanceError(
+            f"reference: {_shown(ref)} is not a Reference (an object with duration [s] and "
+            "__call__(t) -> (4, 5) array)"
+        )
+    dur = getattr(ref, "duration", None)
+    if isinstance(dur, bool) or not isinstance(dur, int | float) or not np.isfinite(dur) or dur < 0:
+        raise ConformanceError(f"reference: duration must be a finite number >= 0, got {dur!r}")
+    if dur > max_duration:
+        raise ConformanceError(
+            f"reference.duration: {dur:g} s is longer than the longest run ({max_duration:g} s)"
+        )
     times = _times(dur) if times is None else np.asarray(times, dtype=float)
     values, errors = [], []
     for t in times:

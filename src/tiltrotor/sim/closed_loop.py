@@ -31,8 +31,12 @@ from ..control.guards import ControllerInputError
 from ..interfaces import (
     Controller,
     Disturbance,
+    PluginFault,
     Reference,
     check_controller,
+    controller_output,
+    force_value,
+    reference_value,
     check_disturbance,
     check_plant,
     check_reference,
@@ -44,6 +48,7 @@ from ..model.simulate import SimulationError
 from ..native import lowering
 from .compiled_loop import fly_compiled, lower_run
 from .results import Results
+from .references import MAX_DURATION
 from .scenario import Noise, Scenario, check_polytope, load_scenario
 from .status import FlightRecord, RunStatus
 
@@ -58,6 +63,7 @@ __all__ = [
     "RunInterrupted",
     "LostControl",
     "RunTimeout",
+    "PluginFailed",
     "SafetyMonitor",
     "Sensor",
 ]
@@ -83,6 +89,12 @@ class RunTimeout(IncompleteRun):
     """The run exceeded its wall-clock budget (``"timeout"``)."""
 
 
+class PluginFailed(IncompleteRun):
+    """A plug-in returned, in flight, what its protocol forbids (``"plugin_fault"``): the
+    message names the component, the time and what it returned
+    (:class:`~tiltrotor.interfaces.PluginFault`)."""
+
+
 def run_closed_loop(
     scenario: Scenario | None = None,
     config: ControllerConfig | None = None,
@@ -106,6 +118,9 @@ def run_closed_loop(
         Ctrl-C (``exc.results`` holds the run until then).
     RunTimeout
         The wall-clock budget ran out (``exc.results`` holds the run until then).
+    PluginFailed
+        A plug-in returned a non-finite value or a wrong shape or type in flight (one line
+        naming it and the time; ``exc.results`` holds the run until then).
     ConfigError
         Bad input (one line naming the field).
     """
@@ -219,8 +234,10 @@ def prepare(
         reference = scenario.reference()
         scenario.check_polytope(config.outer.accel_max)
     else:
-        check_reference(reference)
+        check_reference(reference, max_duration=MAX_DURATION)
         check_polytope(reference, scenario.simulation.duration, config.outer.accel_max)
+    if timeout is not None and not (isinstance(timeout, int | float) and timeout > 0):
+        raise ConfigError(f"timeout: a wall-clock budget [s] > 0 or None, got {timeout!r}")
     if disturbance is not None:
         check_disturbance(disturbance, np.zeros(20))
     scenario.check_timing(config.inner.Ts)
@@ -245,7 +262,7 @@ def prepare(
     # Start at rest at the trim attitude (a user plant's own), on the reference at t = 0, plus
     # the initial offsets.
     x = np.asarray(plant.trim().x, dtype=float).copy() if plant is not None else trim.x.copy()
-    r0 = reference(0.0)
+    r0 = reference_value(reference, 0.0)
     x[0:3] = r0[0:3, 0]
     x[5] = r0[3, 0]
     x[0:3] += np.array(scenario.initial.position)
@@ -383,17 +400,17 @@ def fly_python(setup: RunSetup, bar=None) -> FlightRecord:
     try:
         for k in range(n):
             t = k * Ts_i
-            r_t = reference(t)
+            r_t = reference_value(reference, t)
             t0 = time.perf_counter()
-            u_cmd, info = controller.step(t, sensor(x), r_t)
+            u_cmd, info = controller_output(controller.step(t, sensor(x), r_t), t)
             u, plant_sat = flown.saturate(u_cmd)
             plant_saturated += plant_sat
             t1 = time.perf_counter()
             d = np.zeros(6)  # on the vehicle, on the load
-            for dist in disturbances:
-                d[:3] += dist.force(t, x)
+            for i, dist in enumerate(disturbances):
+                d[:3] += force_value(dist.force(t, x), f"disturbance[{i}].force", t)
                 if hasattr(dist, "load_force"):
-                    d[3:] += dist.load_force(t, x)
+                    d[3:] += force_value(dist.load_force(t, x), f"disturbance[{i}].load_force", t)
             x = np.asarray(flown.step(x, u, d[:3], d[3:], Ts_i), dtype=float)
             t2 = time.perf_counter()
             outer = info.get("outer")
@@ -426,6 +443,8 @@ def fly_python(setup: RunSetup, bar=None) -> FlightRecord:
         status, message, n_done = RunStatus.DIVERGED, str(exc), k + 1
     except _Timeout as exc:
         status, message, n_done = RunStatus.TIMEOUT, str(exc), k + 1
+    except PluginFault as exc:  # nothing of step k was applied: the run ends at t_k
+        status, message, n_done = RunStatus.PLUGIN_FAULT, str(exc), k
     except (SimulationError, ControllerInputError) as exc:
         status, n_done = RunStatus.DIVERGED, k
         message = f"lost control at t = {k * Ts_i:.3f} s: {exc}"
@@ -474,6 +493,8 @@ def _results(setup: RunSetup, record: FlightRecord) -> Results:
         raise LostControl(message, results)
     if status is RunStatus.TIMEOUT:
         raise RunTimeout(message, results)
+    if status is RunStatus.PLUGIN_FAULT:
+        raise PluginFailed(message, results)
     return results
 
 

@@ -17,6 +17,7 @@ import time
 
 import numpy as np
 
+from ..interfaces import PluginFault, first_bad_reference, reference_value
 from ..native import lowering
 from ..native.loop import CompiledLoop, closed_loop_library
 from .references import ReferenceBase
@@ -71,6 +72,8 @@ class NativeFlight:
         self.wind = winds[0] if winds else None
         self.forces = [d for d in disturbances if d is not self.wind]
         self.sensor = sensor
+        #: the first reference sample a plug-in got wrong: (step, PluginFault), or None
+        self.fault = None
         n_sub = sim.substeps(log["Ts"])
         # with a wind, its packed parameters are the flown vehicle's (the same as the plant's)
         packed = self.wind.packed_parameters if self.wind is not None else plant.p
@@ -105,8 +108,21 @@ class NativeFlight:
         ts = np.arange(b1, end) * Ts  # the steps not computed yet
         if isinstance(reference, ReferenceBase):
             ref = _sampled(reference, b1, end, Ts)
-        else:  # a user's reference: called as the Python loop calls it
-            ref = np.array([reference(float(t)) for t in ts], dtype=float).reshape(-1, 4, 5)
+            bad = first_bad_reference(ref, ts)
+            if bad is not None:
+                self.fault = (b1 + bad[0], bad[1])
+        else:  # a user's reference: called (and checked) as the Python loop calls it
+            rows = []
+            for j, t in enumerate(ts):
+                try:
+                    rows.append(reference_value(reference, float(t)))
+                except PluginFault as exc:
+                    self.fault = (b1 + j, exc)
+                    break
+            ref = np.array(rows, dtype=float).reshape(-1, 4, 5)
+        if self.fault is not None:  # the inputs end where the reference failed
+            end = self.fault[0]
+            ts, ref = ts[: end - b1], ref[: end - b1]
         dext = np.zeros((ts.size, 6))
         for dist in self.forces:  # built-ins, state-independent (lower() checked)
             dext[:, :3] += dist.force_series(ts)
@@ -123,8 +139,15 @@ class NativeFlight:
         self.log["ref_in"][b1:end] = ref
         self._block = (k0, end)
 
+    def flyable(self, k0: int, m: int, reference, Ts: float) -> int:
+        """Make the inputs of steps k0 .. k0 + m - 1 available; returns how many of them can
+        be flown (fewer than ``m`` when the reference fails before; :attr:`fault` says why)."""
+        self._inputs(k0, m, reference, Ts)
+        return m if self.fault is None else max(0, min(m, self.fault[0] - k0))
+
     def run(self, k0: int, m: int, reference, Ts: float):
-        """Fly steps k0 .. k0 + m - 1; returns the :class:`~tiltrotor.native.loop.Stop`."""
+        """Fly steps k0 .. k0 + m - 1 (their inputs made available by :meth:`flyable`);
+        returns the :class:`~tiltrotor.native.loop.Stop`."""
         self._inputs(k0, m, reference, Ts)
         i = k0 - self._block[0]
         wind = self._wind[i:] if self.wind is not None else None
@@ -201,7 +224,10 @@ def fly_compiled(native, setup, bar=None) -> FlightRecord:
     deadline = wall0 + timeout if timeout is not None else float("inf")
     try:
         while k < n:
-            m = min(chunk, n - k)
+            m = flight.flyable(k, min(chunk, n - k), reference, Ts)
+            if not m:  # the reference returned what its protocol forbids
+                status, message, n_done = RunStatus.PLUGIN_FAULT, str(flight.fault[1]), k
+                break
             stop = flight.run(k, m, reference, Ts)
             ks = stop.k
             if stop.kind == "unsafe":  # the safety envelope: the Python monitor words it

@@ -349,7 +349,12 @@ def run_metrics(arrays: dict, meta: dict) -> dict:
         | (np.abs(u[:-1, 2:]) >= tau_max - 1e-12).any(axis=1)
         | a["saturated"][:-1]
     )
-    finite = bool(np.isfinite(x).all() and np.isfinite(u).all())
+    # the flown state, the inputs and the position and yaw references the errors are taken
+    # against (a metric is never NaN beside no_nan; the attitude references are NaN where a
+    # plug-in controller logs none)
+    finite = bool(
+        np.isfinite(x).all() and np.isfinite(u).all() and np.isfinite(ref[:, [0, 1, 2, 5]]).all()
+    )
     timing = m.get("timing", {})
     t_out = a["t_outer"] if a["t_outer"].size else np.full(1, np.nan)
     t_in = a["t_inner"] if a["t_inner"].size else np.full(1, np.nan)

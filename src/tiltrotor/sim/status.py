@@ -17,6 +17,8 @@ class RunStatus(enum.StrEnum):
     DIVERGED = "diverged"  # left the safety envelope, a non-finite state or a controller fault
     INTERRUPTED = "interrupted"  # Ctrl-C or SIGTERM
     TIMEOUT = "timeout"  # the wall-clock budget ran out
+    # a plug-in (reference, disturbance, controller) returned what its protocol forbids
+    PLUGIN_FAULT = "plugin_fault"
 
 
 @dataclass
