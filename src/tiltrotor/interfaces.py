@@ -193,9 +193,7 @@ def _time_derivative(ref, t: float, h: float = 5e-4) -> np.ndarray:
     return (4 * central(h / 2) - central(h)) / 3
 
 
-def check_reference(
-    ref: Any, times=None, rtol: float = 1e-3, max_duration: float = np.inf
-) -> None:
+def check_reference(ref: Any, times=None, rtol: float = 1e-3, max_duration: float = np.inf) -> None:
     """Check a :class:`Reference`: callable; ``duration`` a finite number in [0,
     ``max_duration``] [s]; ``ref(t)`` of shape (4, 5) and finite; the same output on repeat; and
     each derivative column equal to the time derivative of the previous one

@@ -34,12 +34,12 @@ from ..interfaces import (
     PluginFault,
     Reference,
     check_controller,
-    controller_output,
-    force_value,
-    reference_value,
     check_disturbance,
     check_plant,
     check_reference,
+    controller_output,
+    force_value,
+    reference_value,
 )
 from ..interfaces import Plant as PlantProtocol
 from ..model.params import ParameterError, PlantParameters, load_parameters
@@ -47,8 +47,8 @@ from ..model.plant import ModelPlant, Plant, TrimError
 from ..model.simulate import SimulationError
 from ..native import lowering
 from .compiled_loop import fly_compiled, lower_run
-from .results import Results
 from .references import MAX_DURATION
+from .results import Results
 from .scenario import Noise, Scenario, check_polytope, load_scenario
 from .status import FlightRecord, RunStatus
 
