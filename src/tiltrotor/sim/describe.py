@@ -56,7 +56,9 @@ def describe_scenario(scenario, params=None) -> dict:
         the position [m] and time [s] of each waypoint (or corner) and whether it stops there;
         ``start``/``end`` of the reference (position [m], yaw [rad]); ``disturbances``;
         ``pendulum``: the rope length [m] and the load's swing frequency [Hz] and period [s]
-        with the vehicle held (sqrt(g / l)) and free (sqrt(g / l (M + m) / M)).
+        with the vehicle held (sqrt(g / l)) and free (sqrt(g / l (M + m) / M)); for a ``csv``
+        path, ``fit``: the ``tolerance``, ``samples``, ``knots`` and per column (x, y, z, psi)
+        the largest ``deviation`` of the fit from the samples ``{"value", "t", "unit"}``.
     """
     from ..model import load_parameters
 
@@ -93,7 +95,15 @@ def describe_scenario(scenario, params=None) -> dict:
     body = params.total_mass - params.m4
     w_held = math.sqrt(g / length)
     w_free = math.sqrt(g / length * params.total_mass / body)
-    return {
+    fit = None
+    if hasattr(ref, "deviation"):  # a CSV path: how far its fit strays from the samples
+        fit = {
+            "tolerance": float(ref.tolerance),
+            "samples": int(ref.n_samples),
+            "knots": int(ref.n_knots),
+            "deviation": {k: dict(v) for k, v in ref.deviation.items()},
+        }
+    out = {
         "type": scenario.trajectory.type,
         "duration": float(ref.duration),
         "simulation_duration": float(scenario.simulation.duration),
@@ -110,6 +120,9 @@ def describe_scenario(scenario, params=None) -> dict:
             "period_free": 2 * math.pi / w_free,
         },
     }
+    if fit is not None:
+        out["fit"] = fit
+    return out
 
 
 def format_description(desc: dict) -> str:
@@ -136,6 +149,14 @@ def format_description(desc: dict) -> str:
     for key, label in labels.items():
         p = desc["peaks"][key]
         lines.append(f"  {label:<28} {p['value']:9.4g} {p['unit']:<8} at t = {p['t']:.2f} s")
+    fit = desc.get("fit")
+    if fit:
+        lines.append(
+            f"fit of the csv path ({fit['samples']} samples, {fit['knots']} knots, tolerance "
+            f"{fit['tolerance']:g} m / rad), largest deviation from the samples:"
+        )
+        for col, d in fit["deviation"].items():
+            lines.append(f"  {col:<4} {d['value']:9.3g} {d['unit']:<4} at t = {d['t']:.3f} s")
     if desc["waypoints"]:
         lines.append("waypoints (time at each):")
         for w in desc["waypoints"]:

@@ -186,9 +186,15 @@ class WaypointsTrajectory:
 @dataclass(frozen=True)
 class CsvTrajectory:
     """Time-stamped positions from a CSV file (columns t, x, y, z and optionally psi), fitted to
-    C4 (quintic splines at rest at both ends)."""
+    C4 within ``tolerance`` of every sample (least-squares degree-9 splines at rest at both ends,
+    :class:`tiltrotor.sim.references.CsvReference`)."""
 
     file: str = spec(doc="path of the CSV file (relative: to the scenario file)")
+    # 1 mm: a motion-capture system's accuracy, a tenth of the vehicle's tracking error in the
+    # shipped scenarios, and far above the rounding of values written with 4 or more decimals
+    tolerance: float = spec(
+        1e-3, gt=0, doc="m (x, y, z) and rad (psi): largest distance of the fit from a sample"
+    )
     yaw_value: float = spec(0.0, doc="rad (without a psi column)")
     yaw_rate_max: float = spec(1.5, gt=0, doc="rad/s (of a psi column)")
     yaw_accel_max: float = spec(3.0, gt=0, doc="rad/s^2 (of a psi column)")
