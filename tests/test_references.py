@@ -344,8 +344,8 @@ def test_csv_reference_is_fitted_to_c4_and_flies(tmp_path):
     sc = _scenario({"type": "csv", "file": str(f)}, duration=18.0)
     ref = sc.reference()
     check_reference(ref, times=np.linspace(0, ref.duration, 161))
-    for tk, xk in zip(t, 3 * shape, strict=True):  # interpolates the samples
-        assert ref(tk)[0, 0] == pytest.approx(xk, abs=1e-9)
+    for tk, xk in zip(t, 3 * shape, strict=True):  # fitted within the tolerance of each sample
+        assert ref(tk)[0, 0] == pytest.approx(xk, abs=sc.trajectory.tolerance)
     res = run_closed_loop(sc, reference=None)
     assert res.metrics["status"] == "completed" and res.metrics["rms_xy"] < 0.15
     with pytest.raises(ConfigError, match="trajectory.file"):

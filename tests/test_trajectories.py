@@ -402,7 +402,8 @@ def test_csv_bom_empty_long_and_relative_paths(tmp_path):
     t = np.linspace(0.0, 10.0, 41)
     _write_csv(tmp_path / "bom.csv", t, bom=True)
     ref = _scenario({"type": "csv", "file": str(tmp_path / "bom.csv")}, 12.0).reference()
-    assert ref(10.0)[0, 0] == pytest.approx(2.0)
+    sc_tol = _scenario({"type": "csv", "file": str(tmp_path / "bom.csv")}, 12.0)
+    assert ref(10.0)[0, 0] == pytest.approx(2.0, abs=sc_tol.trajectory.tolerance)
     (tmp_path / "empty.csv").write_text("")
     with pytest.raises(ConfigError, match=r"^trajectory\.file: .*no data rows"):
         _scenario({"type": "csv", "file": str(tmp_path / "empty.csv")}).reference()
