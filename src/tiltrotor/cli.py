@@ -207,6 +207,12 @@ def _cmd_export_c(args) -> int:
     from .sim.results import Results
     from .sim.scenario import Scenario, load_scenario
 
+    if args.flight and (args.scenario is not None or args.duration is not None):
+        given = "SCENARIO" if args.scenario is not None else "--duration"
+        raise ValueError(
+            f"{given}: cannot act with --flight (the flight replays its own scenario and "
+            "length); give --flight or a SCENARIO, not both"
+        )
     config = load_controller_config(args.controller)
     params = load_parameters(args.params)
     out = Path(args.out)
@@ -1052,7 +1058,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _one_line_warning(message, category, filename, lineno, file=None, line=None) -> None:
-    """The package's own warnings (a damaged cache entry being rebuilt) as one line each."""
+    """The package's own warnings (a damaged cache entry being rebuilt, a run drawn up to its
+    last finite sample) as one line each."""
     print(f"tiltrotor: warning: {' '.join(str(message).split())}", file=file or sys.stderr)
 
 
@@ -1113,7 +1120,8 @@ def main(argv: list[str] | None = None) -> int:
     shown = warnings.showwarning
 
     def showwarning(message, category, *rest, **kw):
-        writer = _one_line_warning if issubclass(category, CacheWarning) else shown
+        ours = issubclass(category, CacheWarning) or category.__module__.startswith("tiltrotor.")
+        writer = _one_line_warning if ours else shown
         writer(message, category, *rest, **kw)
 
     warnings.showwarning = showwarning

@@ -21,7 +21,7 @@ from .dynamics import NQ, NU, pack_parameters, symbolic_model
 from .params import PlantParameters, load_parameters
 from .simulate import external_forces
 
-__all__ = ["Plant", "ModelPlant", "Trim", "TrimError", "load_plant", "TRIM_KEYS"]
+__all__ = ["Plant", "ModelPlant", "Trim", "TrimError", "load_plant", "TRIM_KEYS", "TRIM_TOL"]
 
 #: Unknowns of the hover trim, in order (radians, newtons, newton-metres).
 TRIM_KEYS = (
@@ -37,6 +37,9 @@ TRIM_KEYS = (
     "tau_alpha_L",
 )
 _TRIM_Q = (3, 4, 6, 7, 8, 9)  # indices of q solved for by the trim
+#: The largest residual of the trim equations G(q) = B(q) u accepted [N, N m] (a stricter
+#: ``tol`` may be asked for): 5e-12 of the paper vehicle's weight.
+TRIM_TOL = 1e-10
 
 
 class TrimError(RuntimeError):
@@ -116,7 +119,12 @@ def _trim_residual(m) -> ca.Function:
     q = ca.vertcat(0, 0, 0, z[0], z[1], psi, z[2], z[3], z[4], z[5])
     u = z[6:10]
     res = ca.substitute(m.G - m.B @ m.u, ca.vertcat(m.q, m.u), ca.vertcat(q, u))
-    return ca.Function("trim_residual", [z, psi, m.p], [res, ca.jacobian(res, z)])
+    # the size of the terms that cancel in each equation, |G_i| + sum_j |B_ij u_j|: the scale
+    # of the residual double precision can reach
+    size = ca.substitute(
+        ca.fabs(m.G) + ca.fabs(m.B) @ ca.fabs(m.u), ca.vertcat(m.q, m.u), ca.vertcat(q, u)
+    )
+    return ca.Function("trim_residual", [z, psi, m.p], [res, ca.jacobian(res, z), size])
 
 
 class Plant:
@@ -190,7 +198,33 @@ class Plant:
         t, u = self._f["energy"](self._q(q), self._q(dq, name="dq"), self.p)
         return float(t[0] + u[0])
 
-    def trim(self, psi: float = 0.0, tol: float = 1e-12, max_iter: int = 50) -> Trim:
+    def _culprits(self, psi: float) -> str:
+        """Which parameters keep the trim from converging: those whose shipped value (the
+        paper's vehicle), put back alone, lets it converge; '' when none does."""
+        shipped = load_parameters()
+        mine, ref = self.params.to_dict(), shipped.to_dict()
+        found = []
+        for section, table in mine.items():
+            if section in ("source", "forces"):
+                continue
+            for key, value in table.items():
+                if value == ref[section][key]:
+                    continue
+                try:
+                    candidate = self.params.replace(**{f"{section}.{key}": ref[section][key]})
+                    Plant(candidate).trim(psi, explain=False)
+                except (TrimError, ValueError):
+                    continue
+                found.append(
+                    f"{section}.{key} = {value} (it trims at the shipped {ref[section][key]})"
+                )
+        if not found:
+            return ""
+        return f"; the parameter behind it: {', '.join(found)}: check its value and unit"
+
+    def trim(
+        self, psi: float = 0.0, tol: float = 1e-12, max_iter: int = 50, explain: bool = True
+    ) -> Trim:
         """Hover trim: solve G(q) = B(q) u at rest for the ten unknowns of :data:`TRIM_KEYS`.
 
         Parameters
@@ -198,7 +232,10 @@ class Plant:
         psi : float
             Yaw at which to trim [rad] (the paper's trim is at psi = 0).
         tol : float
-            Required max-norm of the residual.
+            Required max-norm of the residual [N, N m] (at least :data:`TRIM_TOL` is accepted).
+        explain : bool
+            On failure, name the parameters behind it (each one put back at its shipped value
+            alone, the trim converges).
 
         Raises
         ------
@@ -211,7 +248,7 @@ class Plant:
         z0 = np.array([0, 0, 0, 0, 0, 0, hover, hover, 0, 0], dtype=float)
 
         def fun(z):
-            r, jac = fres(z, psi, self.p)
+            r, jac, _ = fres(z, psi, self.p)
             return np.array(r).ravel(), np.array(jac)
 
         sol = scipy.optimize.root(fun, z0, jac=True, method="hybr", options={"xtol": 1e-14})
@@ -221,10 +258,18 @@ class Plant:
             if np.max(np.abs(r)) < tol:
                 break
             z = z - np.linalg.solve(jac, r)
-        r, _ = fun(z)
-        residual = float(np.max(np.abs(r)))
-        if not np.isfinite(residual) or residual > max(tol, 1e-10):
-            raise TrimError(f"hover trim did not converge: residual {residual:.3e}")
+        r, _, size = fres(z, psi, self.p)
+        residual = float(np.max(np.abs(np.array(r))))
+        bound = max(tol, TRIM_TOL)
+        if not np.isfinite(residual) or residual > bound:
+            # the terms that cancel in the equations: double precision reaches about 1e-16 of
+            # them, so a vehicle whose forces are huge cannot trim to the tolerance
+            scale = float(np.max(np.abs(np.array(size))))
+            raise TrimError(
+                f"hover trim did not converge: residual {residual:.3e} (N, N m) > the "
+                f"tolerance {bound:.3g} (the largest term of the equations is {scale:.3g})"
+                f"{self._culprits(psi) if explain else ''}"
+            )
         q = np.zeros(NQ)
         q[list(_TRIM_Q)] = z[:6]
         q[5] = psi

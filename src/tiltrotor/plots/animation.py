@@ -22,7 +22,7 @@ import numpy as np  # noqa: E402
 
 from ..model.params import PlantParameters  # noqa: E402
 from ..model.plant import Plant  # noqa: E402
-from ..sim.results import Results  # noqa: E402
+from ..sim.results import drawable  # noqa: E402
 
 __all__ = ["FlightAnimation", "animate"]
 
@@ -66,7 +66,7 @@ class FlightAnimation:
             raise ValueError(f"--fps: at most {MAX_FPS:g} frames per second, got {fps:g}")
         if not (speed > 0 and math.isfinite(speed)):
             raise ValueError(f"--speed: must be a positive number, got {speed}")
-        res = results if isinstance(results, Results) else Results.load(results)
+        res = drawable(results)
         a, m = res.arrays, res.meta
         frames = float(a["t"][-1] - a["t"][0]) * fps / speed
         if frames > MAX_FRAMES:

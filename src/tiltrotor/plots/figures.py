@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..sim.results import Results
+from ..sim.results import Results, drawable
 
 __all__ = ["plot_all", "FIGURES", "figure_paths"]
 
@@ -44,7 +44,7 @@ def plot_all(
     results: Results | str | Path, out_dir: str | Path, formats=("png", "pdf")
 ) -> list[Path]:
     """Write every figure to ``out_dir``; returns the paths."""
-    res = results if isinstance(results, Results) else Results.load(results)
+    res = drawable(results)
     plt = _plt()
     a, m = res.arrays, res.meta
     t, x, u, d, ref = a["t"], a["x"], a["u"], a["d"], a["ref"]

@@ -22,7 +22,7 @@ import numpy as np
 
 from ..model.mjcf import QPOS_FROM_Q, mjcf_string
 from ..model.params import PlantParameters
-from ..sim.results import Results
+from ..sim.results import Results, drawable
 
 __all__ = ["mujoco_renderer_problem", "mujoco_animate"]
 
@@ -89,10 +89,8 @@ def mujoco_animate(results, out: str | Path, fps: float = 30.0, speed: float = 1
     if out.suffix.lower() not in (".mp4", ".gif"):
         raise ValueError(f"--out: {out.name}: expected a .mp4 or .gif file")
     with tempfile.TemporaryDirectory() as tmp:
-        if isinstance(results, Results):
-            path = results.save(Path(tmp) / "results.nc")
-        else:
-            path = Path(results)
+        # drawn up to its last finite sample (said here: the child's warnings are not shown)
+        path = drawable(results).save(Path(tmp) / "results.nc")
         cmd = [sys.executable, "-m", __name__, str(path), str(out), repr(fps), repr(speed)]
         proc = subprocess.run(cmd, capture_output=True, text=True, env=_child_env())
     if proc.returncode != 0:

@@ -23,7 +23,7 @@ from .._config import ConfigError, from_table, get_path, read_toml, spec
 from ..model.params import PlantParameters
 from ..model.plant import Plant
 from ..sim.criteria import ACCEPTANCE, METRIC_UNITS, acceptance
-from ..sim.results import AXES, Results
+from ..sim.results import AXES, Results, drawable
 
 __all__ = [
     "run_report",
@@ -363,7 +363,7 @@ def _page(title: str, sections: list[str], figs: list[tuple[str, object]]) -> st
 
 def run_report(results, out: str | Path) -> Path:
     """Write the HTML report of one run to ``out``; returns the path."""
-    res = results if isinstance(results, Results) else Results.load(results)
+    res = drawable(results)
     m = res.meta
     metrics = res.metrics
     status = m.get("status", "completed")

@@ -212,6 +212,22 @@ REQUIRED_META = (
 )
 
 
+class DrawWarning(UserWarning):
+    """A run is drawn up to its last finite sample (:meth:`Results.drawable`)."""
+
+
+def drawable(results, label: str | None = None) -> Results:
+    """``results`` (a :class:`Results` or a results file's path) as the figures draw it: up
+    to its last finite sample, with a :class:`DrawWarning` saying where it was cut."""
+    import warnings
+
+    res = results if isinstance(results, Results) else Results.load(results)
+    res, note = res.drawable(label or res.source or "the run")
+    if note:
+        warnings.warn(note, DrawWarning, stacklevel=3)
+    return res
+
+
 class ResultsFileError(ValueError):
     """A results file that a reader cannot use; the message names what is missing or wrong."""
 
@@ -326,6 +342,8 @@ class Results:
 
     arrays: dict[str, np.ndarray]
     meta: dict = field(default_factory=dict)
+    #: the file it was loaded from (messages name it), None for a run in memory
+    source: str | None = field(default=None, compare=False, repr=False)
 
     @classmethod
     def from_run(
@@ -482,6 +500,57 @@ class Results:
     def __getitem__(self, name: str) -> np.ndarray:
         return self.arrays[name]
 
+    #: The series a figure draws against time, checked by :meth:`drawable`.
+    DRAWN = ("x", "u", "d")
+
+    def drawable(self, label: str = "the run") -> tuple[Results, str]:
+        """The run up to its last sample where every drawn series (:attr:`DRAWN`: the state,
+        the input, the force) is finite, and a one-line note saying where it was cut ('' when
+        nothing was). The figures, the report and the animation draw this, so a run that ends
+        in NaN is drawn up to its last finite sample instead of failing in matplotlib.
+
+        Raises
+        ------
+        ResultsFileError
+            Fewer than two finite samples from the start: nothing to draw (the message names
+            ``label`` and the variable).
+        """
+        t = self.arrays["t"]
+        n = t.size
+        first_bad, culprit = n, ""
+        for name in self.DRAWN:
+            a = np.asarray(self.arrays[name], dtype=float).reshape(n, -1)
+            bad = ~np.isfinite(a).all(axis=1)
+            if bad.any() and int(np.argmax(bad)) < first_bad:
+                k = int(np.argmax(bad))
+                first_bad, culprit = k, f"{name}[{int(np.argmax(~np.isfinite(a[k])))}]"
+        if first_bad == n:
+            return self, ""
+        if first_bad < 2:
+            raise ResultsFileError(
+                f"{label}: variable {culprit.split('[')[0]!r} is not finite from t = "
+                f"{t[first_bad]:g} s ({culprit}): nothing to draw"
+            )
+        t_cut = t[first_bad - 1]
+        arrays = {}
+        for name, value in self.arrays.items():
+            dims = VARIABLES[name][0] if name in VARIABLES else ()
+            if name == "t" or (dims and dims[0] == "time"):
+                arrays[name] = value[:first_bad]
+            elif dims and dims[0] == "step":
+                arrays[name] = value[: first_bad - 1]
+            elif name == "t_outer_log" or (dims and dims[0] == "outer_time"):
+                keep = int(np.searchsorted(self.arrays["t_outer_log"], t_cut, side="right"))
+                arrays[name] = value[:keep]
+            else:
+                arrays[name] = value
+        meta = {k: v for k, v in self.meta.items() if k != "metrics"}
+        note = (
+            f"{label}: {culprit} is not finite from t = {t[first_bad]:g} s; drawing up to "
+            f"t = {t_cut:g} s"
+        )
+        return Results(arrays=arrays, meta=meta, source=self.source), note
+
     @property
     def metrics(self) -> dict:
         """Tracking, constraint and timing metrics of the run (a dict, stored with the run)."""
@@ -536,4 +605,4 @@ class Results:
             raise ResultsFileError(
                 f"{path}: not a readable tiltrotor results file ({exc})"
             ) from None
-        return cls(arrays=arrays, meta=meta)
+        return cls(arrays=arrays, meta=meta, source=str(path))
