@@ -12,7 +12,6 @@ import dataclasses
 import hashlib
 import json
 import time
-import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -20,8 +19,8 @@ import numpy as np
 
 from .. import __version__
 from .._cache import (
-    CacheWarning,
     cache_dir,
+    discard,
     exclusive,
     read_verified,
     source_hash,
@@ -145,11 +144,9 @@ def _cached_design(params, config, key, path) -> tuple[ControllerDesign, bool]:
             if not isinstance(design, ControllerDesign) or design.key != key:
                 raise CodecError("the stored design has another key")
             return design, True
-        except (CodecError, TypeError, ValueError) as exc:
+        except Exception as exc:  # noqa: BLE001 - any decode failure (BadZipFile, EOFError...)
             # Verified bytes that still do not decode: written by incompatible code.
-            warnings.warn(
-                f"unusable cached design {path} ({exc}): rebuilding it", CacheWarning, stacklevel=2
-            )
+            discard(path, f"unusable cached design: {type(exc).__name__}: {exc}")
     design = _compute_design(params, config, key)
     write_verified(path, dumps(design, DESIGN_TYPES))
     return design, False

@@ -3,8 +3,8 @@
 Hot loops call one fused function per step; generating C and compiling it with the system C compiler
 removes the CasADi virtual-machine overhead. When no compiler is available the CasADi function is used
 as it is (same results, slower), and :func:`compile_native` says so once through ``warnings``.
-Libraries live in the verified cache of :mod:`tiltrotor._cache`: a damaged one is recompiled,
-never loaded.
+Libraries live in the verified cache of :mod:`tiltrotor._cache`: a damaged one, or one whose
+record was not written with the cache's secret (planted there), is recompiled, never loaded.
 """
 
 from __future__ import annotations
@@ -24,8 +24,8 @@ import casadi as ca
 import numpy as np
 
 from .._cache import (
-    CacheWarning,
     cache_dir,
+    discard,
     exclusive,
     read_verified,
     temporary_directory,
@@ -273,13 +273,7 @@ def open_library(path: Path, symbols=()) -> ctypes.CDLL:
 
 def _discard(path: Path, why: Exception) -> None:
     """Warn about and delete a cached library (and its record) that is not what it should be."""
-    warnings.warn(
-        f"damaged cache entry {path} ({str(why).removeprefix(f'{path}: ')}): rebuilding it",
-        CacheWarning,
-        stacklevel=3,
-    )
-    for p in (path, path.with_name(path.name + ".sha256")):
-        p.unlink(missing_ok=True)
+    discard(path, str(why).removeprefix(f"{path}: "))
     _LOADED.pop(path.name, None)
 
 
@@ -287,7 +281,7 @@ def load_library(
     name: str, files: dict[str, str], optimize: dict | None = None, symbols=()
 ) -> ctypes.CDLL:
     """:func:`compile_sources`, then the library loaded with ``symbols`` checked. A cached
-    library that passes its size/hash record but does not load or lacks a symbol (written by
+    library that passes its size/HMAC record but does not load or lacks a symbol (written by
     another build, or tampered with together with its record) gets a :class:`CacheWarning` and
     is rebuilt, as a truncated one is."""
     path = compile_sources(name, files, optimize)
@@ -343,7 +337,7 @@ def _link(cc, lib: Path, name: str, sources, files, keys, optimize) -> None:
             paths.append(str(path))
         out = Path(tmp, lib.name)
         _run([cc, *_cflags(), *paths, "-o", str(out), "-lm"], name)
-        write_verified(lib, out.read_bytes())  # atomic, with its size/hash record
+        write_verified(lib, out.read_bytes())  # atomic, with its size/HMAC record
 
 
 def _includes(fname: str, files: dict[str, str], seen: set) -> list[str]:
