@@ -143,3 +143,83 @@ def test_metrics_of_a_flight_are_json_and_finite(short_flight):
     json.dumps(m)
     assert m["no_nan"] is True
     assert all(math.isfinite(v) for k, v in m.items() if k.startswith("rms"))
+
+
+# -- bounded designs -----------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "key, value, field",
+    [
+        ("Np = 5 ", "Np = 200 ", "outer.Np: must be <= 50"),
+        ("Nc = 2 ", "Nc = 60 ", "outer.Nc: must be <= 50"),
+        ("rpi_max_iter = 400 ", "rpi_max_iter = 100000 ", "outer.rpi_max_iter: must be <= 5000"),
+        ("shaper_box = 10 ", "shaper_box = 1000 ", "inner.shaper_box: must be <= 100"),
+    ],
+)
+def test_size_like_keys_are_bounded_before_anything_runs(tmp_path, capsys, key, value, field):
+    from tiltrotor.control.config import default_controller_path
+
+    text = default_controller_path().read_text()
+    assert "\n" + key in text, key
+    f = tmp_path / "c.toml"
+    f.write_text(text.replace("\n" + key, "\n" + value, 1))
+    code = main(["design", "--controller", str(f)])
+    _one_line(capsys, code, 2, field)
+
+
+def test_a_budget_stops_a_design_step_and_names_it():
+    import time
+
+    from tiltrotor._progress import BudgetExceeded, budget, check, remaining, stage
+
+    assert remaining() is None
+    with budget(0.05):
+        assert 0 < remaining() <= 0.05
+        with pytest.raises(BudgetExceeded, match=r"^--timeout: .* 0.05 s, in a step"):
+            with stage("a step", total=10, show=False) as st:
+                st.advance()
+                time.sleep(0.06)
+                st.advance()
+        with pytest.raises(BudgetExceeded, match=r"in later"):
+            check("later")
+    check("outside the budget")  # no budget: nothing to stop
+    with pytest.raises(ValueError, match=r"^--timeout: a wall-clock budget"):
+        with budget(0):
+            pass
+
+
+def test_design_timeout_exits_4_with_one_line(tmp_path, capsys, monkeypatch):
+    # a fresh cache: the design (tens of seconds) is computed, and stopped after 1 s
+    monkeypatch.setenv("TILTROTOR_CACHE", str(tmp_path / "cache"))
+    code = main(["design", "--no-cache", "--timeout", "1"])
+    line = _one_line(capsys, code, 4, "tiltrotor: error: --timeout: the design stopped after")
+    assert "1 s, in " in line
+    code = main(["design", "--timeout", "-3"])
+    _one_line(capsys, code, 2, "--timeout: a wall-clock budget [s] > 0")
+
+
+def test_a_long_step_shows_progress_after_two_seconds_on_a_terminal(monkeypatch):
+    import io
+    import sys
+    import time
+
+    from tiltrotor._progress import SHOW_AFTER, stage
+
+    class Terminal(io.StringIO):
+        def isatty(self):
+            return True
+
+    term = Terminal()
+    monkeypatch.setattr(sys, "stderr", term)
+    with stage("quick"):
+        pass
+    assert "quick" not in term.getvalue()
+    with stage("slow step"):
+        time.sleep(SHOW_AFTER + 1.5)
+    assert "slow step" in term.getvalue()
+    log = io.StringIO()  # not a terminal: no progress lines
+    monkeypatch.setattr(sys, "stderr", log)
+    with stage("slow again"):
+        time.sleep(SHOW_AFTER + 1.5)
+    assert log.getvalue() == ""

@@ -434,15 +434,17 @@ def _cmd_hover(args) -> int:
 
 
 def _cmd_design(args) -> int:
+    from ._progress import budget
     from .control.config import load_controller_config
     from .control.design import get_design, tightened_bounds
     from .model import load_parameters
 
     params = load_parameters(args.params)
     cfg = load_controller_config(args.controller)
-    design, cached = get_design(params, cfg, use_cache=not args.no_cache)
-    summary = design.summary()
-    summary.update(tightened_bounds(design))
+    with budget(args.timeout):  # the design and the compiled step the summary evaluates
+        design, cached = get_design(params, cfg, use_cache=not args.no_cache)
+        summary = design.summary()
+        summary.update(tightened_bounds(design))
     summary["cached"] = cached
     if args.json:
         print(_dumps(summary))
@@ -909,6 +911,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--controller", default=None)
     p.add_argument("--no-cache", action="store_true", help="recompute and do not write the cache")
     p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument(
+        "--timeout",
+        type=float,
+        default=None,
+        help="stop the design after this many seconds of wall time (exit 4)",
+    )
     p.set_defaults(func=_cmd_design)
 
     p = sub.add_parser("run", help="fly a scenario: results file, figures, metrics")
@@ -1069,6 +1077,7 @@ _DESIGN_FAILURES = {
     "tiltrotor.control.lmi._common": ("LMIDesignError",),
     "tiltrotor.control.polytope": ("SetComputationError",),
     "tiltrotor.native.build": ("CompileError",),  # and its subclass LibraryLoadError
+    "tiltrotor._progress": ("BudgetExceeded",),  # design --timeout
 }
 
 

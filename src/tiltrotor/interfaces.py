@@ -202,8 +202,8 @@ def check_reference(ref: Any, times=None, rtol: float = 1e-3, max_duration: floa
     problems: list[str] = []
     if not callable(ref):
         raise ConformanceError(
-            f"reference: {_shown(ref)} is not a Reference (an object with duration [s] and "
-            "__call__(t) -> (4, 5) array)"
+            f"reference: {_shown(ref)} is not a Reference: not callable as ref(t) (a Reference "
+            "has duration [s] and __call__(t) -> (4, 5) array)"
         )
     dur = getattr(ref, "duration", None)
     if isinstance(dur, bool) or not isinstance(dur, int | float) or not np.isfinite(dur) or dur < 0:

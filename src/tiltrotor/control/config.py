@@ -33,7 +33,11 @@ class InnerConfig:
     reference_filter: float = spec(gt=0, doc="rad/s")
     reference_shaper: str = spec("filter", choices=("filter", "smoothstep"))
     shaper_duration: float = spec(0.24, gt=0, doc="s: C4 smooth step of each command change")
-    shaper_box: int = spec(1, ge=1, doc="inner steps each change is spread over (1: none)")
+    # the box filter keeps one entry per step in the compiled step's memory: 100 steps is 1.2 s
+    # at the paper's T_si, far longer than any outer period
+    shaper_box: int = spec(
+        1, ge=1, le=100, doc="inner steps each change is spread over (1: none); <= 100"
+    )
     predict_steps: int = spec(
         0,
         ge=0,
@@ -66,8 +70,11 @@ class OuterConfig:
     """Outer loop (Sec. 4): tube-based MPC."""
 
     Ts: float = spec(gt=0, doc="s")
-    Np: int = spec(ge=1)
-    Nc: int = spec(ge=1)
+    # The outer step is generated straight-line C whose size grows with Np^2: compiling it (and
+    # the design around it) took 89 s at Np = 10, 148 s at 20 and 387 s at 40 on the 2-core
+    # sandbox (`tiltrotor design`, empty cache), so Np = 200 would run for hours.
+    Np: int = spec(ge=1, le=50, doc="outer steps; <= 50, the compiled step grows with Np^2")
+    Nc: int = spec(ge=1, le=50, doc="outer steps; <= Np")
     accel_max: float = spec(gt=0, doc="m/s^2")
     E: tuple[float, ...] = spec(len=4, gt=0)
     V: tuple[float, ...] = spec(len=2, gt=0, doc="N")
@@ -76,7 +83,9 @@ class OuterConfig:
     R: tuple[float, ...] = spec(len=2, gt=0)
     initial_condition: str = spec(choices=("measured", "literal"))
     beyond_Nc: str = spec(choices=("terminal", "zero", "hold"))
-    rpi_max_iter: int = spec(ge=1)
+    # each depth of the terminal-set iteration solves up to one LP per new row (0.01-0.03 s each
+    # here): 5000 depths bound it to minutes, where the shipped design converges in tens
+    rpi_max_iter: int = spec(ge=1, le=5000, doc="iterations; <= 5000")
     load_reference: str = spec("hover", choices=("hover", "accelerated"))
     delay_steps: int = spec(0, ge=0, le=1, doc="outer steps the shaped attitude lags (predicted)")
     rate_limit: float = spec(0.0, ge=0, doc="N per outer step: |change of Delta Upsilon| (0: none)")

@@ -27,6 +27,7 @@ from .._cache import (
     write_verified,
 )
 from .._codec import CodecError, dumps, loads
+from .._progress import stage
 from ..model.params import PlantParameters
 from ..model.plant import Plant, Trim
 from .config import ControllerConfig, InnerConfig, OuterConfig
@@ -155,8 +156,10 @@ def _cached_design(params, config, key, path) -> tuple[ControllerDesign, bool]:
 def _compute_design(params: PlantParameters, config: ControllerConfig, key: str):
     t0 = time.perf_counter()
     trim = Plant(params).trim()
-    inner = design_inner(config.inner)
-    outer = design_outer(params, trim.q, config.outer)
+    with stage("design: inner loop (mixed H2/Hinf LMIs)"):
+        inner = design_inner(config.inner)
+    with stage("design: outer loop (LMIs (24)-(25), terminal set (30))"):
+        outer = design_outer(params, trim.q, config.outer)
     return ControllerDesign(
         params=params,
         config=config,

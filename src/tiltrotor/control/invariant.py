@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .._progress import stage
 from .polytope import (
     LP_CALLS,
     LP_INFEASIBLE,
@@ -145,6 +146,12 @@ def _max_rpi_single(
 
     ``F`` must have unit-norm rows. Returns the rows of ``O_inf`` and the converged depth.
     """
+    with stage("terminal set (30): maximal RPI iteration", total=max_iter) as progress:
+        return _max_rpi_iterate(A, h_dist, F, f, max_iter, tol, progress)
+
+
+def _max_rpi_iterate(A, h_dist, F, f, max_iter, tol, progress):
+    """The iteration of :func:`_max_rpi_single`, one ``progress.advance()`` per depth."""
     n = A.shape[0]
     cur_A, cur_b = F.copy(), f.copy()
     G = F.copy()
@@ -152,6 +159,7 @@ def _max_rpi_single(
     box: Box | None = None
     next_box = 1
     for k in range(1, max_iter + 1):
+        progress.advance()
         s += h_dist(G)
         G = G @ A
         rhs = f - s

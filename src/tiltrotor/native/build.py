@@ -32,6 +32,7 @@ from .._cache import (
     verified_path,
     write_verified,
 )
+from .._progress import check, stage, subprocess_timeout
 
 __all__ = [
     "cache_dir",
@@ -322,7 +323,8 @@ def compile_sources(name: str, files: dict[str, str], optimize: dict | None = No
     lib = cache_dir() / f"{name}_{digest.hexdigest()[:16]}.so"
     with exclusive(lib):  # one process compiles, the others wait and load it
         if verified_path(lib, f"compiled {name}") is None:
-            _link(cc, lib, name, sources, files, keys, optimize)
+            with stage(f"compiling {name}"):
+                _link(cc, lib, name, sources, files, keys, optimize)
     _LOADED[lib.name] = lib
     return lib
 
@@ -388,7 +390,11 @@ def _cached_object(cc: str, fname: str, files: dict[str, str], obj: Path, opt) -
 
 
 def _run(cmd: list[str], what: str) -> None:
-    proc = subprocess.run(cmd, capture_output=True, text=True)
+    try:  # inside a wall-clock budget (design --timeout) the compiler gets what is left
+        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=subprocess_timeout())
+    except subprocess.TimeoutExpired:
+        check(f"compiling {what}")  # the budget is spent: say so
+        raise
     if proc.returncode != 0:
         raise CompileError(f"compiling {what} failed:\n{proc.stderr[-2000:]}")
 
