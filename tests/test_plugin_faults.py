@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from tiltrotor._config import ConfigError, from_table
+from tiltrotor.control.config import load_controller_config
 from tiltrotor.interfaces import (
     ConformanceError,
     PluginFault,
@@ -224,3 +225,106 @@ def test_no_nan_sees_a_non_finite_reference_in_a_log():
     assert run_metrics(arrays, res.meta)["no_nan"] is True
     arrays["ref"][5, 0] = np.nan
     assert run_metrics(arrays, res.meta)["no_nan"] is False
+
+
+class _BadLater:
+    """A user's outer loop (the README's PD) that returns ``bad(cmd, info)`` from t_bad on (the
+    cascade counts its own steps: the outer loop gets no time, so it counts calls)."""
+
+    def __init__(self, params, bad, calls_ok=10):
+        import sys
+
+        sys.path.insert(0, str(__import__("pathlib").Path(__file__).parent))
+        from plugin_controllers import PDOuter
+
+        self.pd, self.bad, self.calls_ok, self.calls = PDOuter(params), bad, calls_ok, 0
+
+    def reset(self):
+        self.calls = 0
+
+    def step(self, x, planar, u):
+        self.calls += 1
+        cmd, info = self.pd.step(x, planar, u)
+        return (cmd, info) if self.calls <= self.calls_ok else self.bad(cmd, info)
+
+
+@pytest.mark.parametrize(
+    "bad, said",
+    [
+        (lambda c, i: (c * np.nan, i), "command a non-finite value (nan) at index 0"),
+        (lambda c, i: (c, None), "info = None (NoneType)"),
+        (lambda c, i: (c[:1], i), "command of shape (1,)"),
+        (lambda c, i: c, "an array of shape (2,)"),
+    ],
+)
+def test_a_user_outer_loop_that_returns_the_wrong_thing_in_flight_is_named(bad, said):
+    from tiltrotor.control.cascade import CascadeController
+    from tiltrotor.control.design import get_design
+    from tiltrotor.model import load_parameters
+
+    params = load_parameters()
+    design, _ = get_design(params, load_controller_config())
+    outer = _BadLater(params, bad)
+    # the conformance check calls it 2 x 4 times at reset; then 10 good outer steps in flight
+    ctrl = CascadeController(params, design, outer=outer)
+    outer.calls_ok = 10
+    exc = _fly(controller=ctrl, loop="python")
+    assert str(exc).startswith("outer_loop.step at t = ")
+    assert said in str(exc) and "OuterLoop protocol expects (command, info)" in str(exc)
+    Ts_o = design.config.outer.Ts
+    assert f"t = {10 * Ts_o:.3f} s" in str(exc)
+
+
+class _Plant:
+    """Our model behind the Plant protocol, returning ``bad`` from ``t_bad`` on."""
+
+    def __init__(self, bad_step=None, bad_saturate=None, after=30):
+        from tiltrotor.model import Plant, load_parameters
+
+        self.params = load_parameters()
+        self._model = Plant(self.params)
+        self._sim = self._model.simulator(dt=0.003)
+        self.bad_step, self.bad_saturate, self.after, self.calls = bad_step, bad_saturate, after, 0
+
+    def trim(self):
+        return self._model.trim()
+
+    def step(self, x, u, d, d_load, T):
+        xn = self._sim.step(x, u, np.concatenate([d, d_load]), T)
+        self.calls += 1
+        return self.bad_step(xn) if self.bad_step and self.calls > self.after else xn
+
+    def saturate(self, u):
+        out = self._model.saturate(u)
+        return self.bad_saturate(out) if self.bad_saturate and self.calls > self.after else out
+
+
+@pytest.mark.parametrize(
+    "plant, said",
+    [
+        (_Plant(bad_step=lambda x: x[:10]), "plant.step at t = "),
+        (_Plant(bad_step=lambda x: "x"), "plant.step at t = "),
+        (_Plant(bad_saturate=lambda o: o[0]), "plant.saturate at t = "),
+        (_Plant(bad_saturate=lambda o: (o[0], "no")), "saturated = 'no' (str)"),
+        (_Plant(bad_saturate=lambda o: (o[0] * np.nan, False)), "u_applied a non-finite"),
+    ],
+)
+def test_a_user_plant_that_breaks_its_protocol_in_flight_is_named(plant, said):
+    plant.calls = -(10**6)  # the conformance check's calls are not counted
+    from tiltrotor.interfaces import check_plant
+
+    check_plant(plant)
+    plant.calls = 0
+    exc = _fly(plant=plant)
+    assert said in str(exc) and "Plant protocol expects" in str(exc)
+    assert exc.results.meta["status"] == "plugin_fault"
+
+
+def test_a_user_plant_whose_state_turns_nan_diverges_as_before():
+    plant = _Plant(bad_step=lambda x: x * np.nan)
+    plant.calls = -(10**6)
+    from tiltrotor.sim.closed_loop import LostControl
+
+    with pytest.raises(LostControl, match="non-finite state"):
+        plant.calls = 0
+        run_closed_loop(_scenario(), plant=plant)

@@ -24,6 +24,9 @@ __all__ = [
     "first_bad_reference",
     "force_value",
     "controller_output",
+    "outer_output",
+    "plant_state",
+    "plant_saturation",
     "check_reference",
     "check_disturbance",
     "check_controller",
@@ -191,6 +194,58 @@ def _time_derivative(ref, t: float, h: float = 5e-4) -> np.ndarray:
         return (np.asarray(ref(t + step)) - np.asarray(ref(t - step))) / (2 * step)
 
     return (4 * central(h / 2) - central(h)) / 3
+
+
+_EXPECT_OUTER = (
+    "the OuterLoop protocol expects (command, info): command a finite (2,) array [rad] and "
+    "info a dict"
+)
+_EXPECT_PLANT_STEP = "the Plant protocol expects the state after T: a (20,) array"
+_EXPECT_SATURATE = (
+    "the Plant protocol expects (u_applied, saturated): a finite (4,) array and a bool"
+)
+
+
+def outer_output(out: Any, t: float) -> tuple[np.ndarray, dict]:
+    """An outer loop's ``step`` output checked against its protocol (see
+    :func:`controller_output`)."""
+    component = "outer_loop.step"
+    if not (isinstance(out, tuple) and len(out) == 2):
+        what = f"a {len(out)}-tuple" if isinstance(out, tuple) else _shown(out)
+        raise PluginFault(component, t, what, _EXPECT_OUTER)
+    cmd, info = out
+    if not isinstance(info, dict):
+        raise PluginFault(component, t, f"info = {_shown(info)}", _EXPECT_OUTER)
+    if isinstance(cmd, str | bytes):
+        raise PluginFault(component, t, f"command = {_shown(cmd)}", _EXPECT_OUTER)
+    return _as_array(cmd, component, t, (2,), _EXPECT_OUTER, "command "), info
+
+
+def plant_state(value: Any, t: float) -> np.ndarray:
+    """A plant's ``step`` output: a (20,) float array (a non-finite state is the flight's
+    divergence, reported by the safety monitor, not the protocol's), else
+    :class:`PluginFault`."""
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise PluginFault("plant.step", t, _shown(value), _EXPECT_PLANT_STEP) from None
+    if arr.shape != (20,):
+        raise PluginFault("plant.step", t, f"of shape {arr.shape}", _EXPECT_PLANT_STEP)
+    return arr
+
+
+def plant_saturation(out: Any, t: float) -> tuple[np.ndarray, bool]:
+    """A plant's ``saturate`` output checked: (finite (4,) array, bool)."""
+    component = "plant.saturate"
+    if not (isinstance(out, tuple) and len(out) == 2):
+        what = f"a {len(out)}-tuple" if isinstance(out, tuple) else _shown(out)
+        raise PluginFault(component, t, what, _EXPECT_SATURATE)
+    u, sat = out
+    if not isinstance(sat, bool | np.bool_):
+        raise PluginFault(component, t, f"saturated = {_shown(sat)}", _EXPECT_SATURATE)
+    if isinstance(u, str | bytes):
+        raise PluginFault(component, t, f"u_applied = {_shown(u)}", _EXPECT_SATURATE)
+    return _as_array(u, component, t, (4,), _EXPECT_SATURATE, "u_applied "), bool(sat)
 
 
 def check_reference(ref: Any, times=None, rtol: float = 1e-3, max_duration: float = np.inf) -> None:

@@ -14,6 +14,7 @@ import time
 
 import numpy as np
 
+from ..interfaces import outer_output
 from ..model.params import PlantParameters
 from .config import ControllerConfig
 from .design import ControllerDesign
@@ -167,8 +168,8 @@ class CascadeController:
             )
         if self._k % self.ratio == 0:
             t0 = time.perf_counter()
-            cmd, outer_info = self.outer.step(x, reference[0:2, 0:3], self.inner.u)
-            self._cmd = np.asarray(cmd, dtype=float)
+            out = self.outer.step(x, reference[0:2, 0:3], self.inner.u)
+            self._cmd, outer_info = outer_output(out, t)  # a user's outer loop, checked
             info["outer"] = {**outer_info, "cmd": self._cmd, "seconds": time.perf_counter() - t0}
         self._k += 1
         fr = self.shaper.state.copy()  # references at t_k; the shaper then advances to t_k+1

@@ -39,6 +39,8 @@ from ..interfaces import (
     check_reference,
     controller_output,
     force_value,
+    plant_saturation,
+    plant_state,
     reference_value,
 )
 from ..interfaces import Plant as PlantProtocol
@@ -403,7 +405,7 @@ def fly_python(setup: RunSetup, bar=None) -> FlightRecord:
             r_t = reference_value(reference, t)
             t0 = time.perf_counter()
             u_cmd, info = controller_output(controller.step(t, sensor(x), r_t), t)
-            u, plant_sat = flown.saturate(u_cmd)
+            u, plant_sat = plant_saturation(flown.saturate(u_cmd), t)
             plant_saturated += plant_sat
             t1 = time.perf_counter()
             d = np.zeros(6)  # on the vehicle, on the load
@@ -411,7 +413,7 @@ def fly_python(setup: RunSetup, bar=None) -> FlightRecord:
                 d[:3] += force_value(dist.force(t, x), f"disturbance[{i}].force", t)
                 if hasattr(dist, "load_force"):
                     d[3:] += force_value(dist.load_force(t, x), f"disturbance[{i}].load_force", t)
-            x = np.asarray(flown.step(x, u, d[:3], d[3:], Ts_i), dtype=float)
+            x = plant_state(flown.step(x, u, d[:3], d[3:], Ts_i), t)
             t2 = time.perf_counter()
             outer = info.get("outer")
             if outer is not None:
