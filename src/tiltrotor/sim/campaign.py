@@ -27,10 +27,12 @@ already stored.
 
 from __future__ import annotations
 
+import errno
 import hashlib
 import json
 import math
 import os
+import tempfile
 import time
 import uuid
 from dataclasses import dataclass, field
@@ -93,6 +95,9 @@ WINDOW_PER_WORKER = 4
 #: many rows, not one file per flight.
 FLUSH_SECONDS = 2.0
 FLUSH_ROWS = 1000
+#: Free space a campaign asks of its store's file system, as a multiple of its rows' estimated
+#: size (:func:`check_disk_space`): the final compaction holds every part and the merged file.
+DISK_SAFETY = 2.0
 #: Local worker processes at most per core (a larger cluster: --scheduler).
 MAX_WORKERS_PER_CORE = 4
 
@@ -502,7 +507,9 @@ def execute(task: RunTask, design: ControllerDesign, params_table: dict, metric_
         scenario = from_table(Scenario, task.scenario)
         config = from_table(ControllerConfig, task.config)
         ctl = _controller(task, params, design, config)
-        budget = max(task.timeout - (time.perf_counter() - t0), 0.0)  # setup counts too
+        # setup counts too; a budget spent in setup is the smallest one run_closed_loop takes
+        # (> 0): the loop stops at its first check, a timeout with the flight until then
+        budget = max(task.timeout - (time.perf_counter() - t0), math.ulp(0.0))
         results = run_closed_loop(
             scenario, config, params, controller=ctl, design=design, timeout=budget
         )
@@ -517,6 +524,12 @@ def execute(task: RunTask, design: ControllerDesign, params_table: dict, metric_
     except (LostControl, RunTimeout) as exc:
         results = exc.results
         status, message = results.meta["status"], str(exc)
+        if isinstance(exc, RunTimeout):  # the task's budget, setup included (not the loop's)
+            spent = time.perf_counter() - t0
+            message = (
+                f"timeout: {spent:.3g} s of wall time, over the {task.timeout:g} s budget "
+                f"(stopped at t = {float(results.arrays['t'][-1]):.3f} s)"
+            )
     except (ConfigError, ParameterError) as exc:
         status, message = "invalid", str(exc)
     except Exception as exc:  # noqa: BLE001 - a campaign records every failure as a row
@@ -573,33 +586,18 @@ class Store:
         run and nothing is written (returns None for a store still to be created)."""
         path = Path(path)
         desc = plan.description()
-        digest = hashlib.sha256(json.dumps(desc, sort_keys=True).encode()).hexdigest()
-        columns = list(KEY_COLUMNS) + plan.columns + list(STATUS_COLUMNS) + list(metric_names)
+        digest = _digest(desc)
+        columns = store_columns(plan, metric_names)
         for key in plan.campaign.campaign.success:
             if key not in metric_names:
                 raise ConfigError(
                     f"campaign.success.{key}: not a metric (metrics: {', '.join(metric_names)})"
                 )
-        manifest = path / MANIFEST
-        if manifest.exists():
-            if not resume:
-                raise ConfigError(
-                    f"--store: {path} already holds a campaign (use --resume to continue it, "
-                    "or another --store)"
-                )
-            old = read_manifest(path)
-            if old.get("digest") != digest:
-                raise ConfigError(
-                    f"--store: {path} holds another campaign (its campaign file, scenario, "
-                    "vehicle or controllers differ); use another --store"
-                )
+        old = cls._held(path, digest, resume)
+        if old is not None:
             store = cls(path, old["columns"])
             store.repair()
             return store
-        if path.exists() and not path.is_dir():
-            raise ConfigError(f"--store: {path} is a file, not a campaign store directory")
-        if path.exists() and any(path.iterdir()):
-            raise ConfigError(f"--store: {path} exists and is not a campaign store")
         if check_only:
             return None
         path.mkdir(parents=True, exist_ok=True)
@@ -620,8 +618,31 @@ class Store:
         }
         tmp = path / f".{MANIFEST}.{uuid.uuid4().hex}.tmp"
         tmp.write_text(json.dumps(record, indent=1, allow_nan=False))
-        os.replace(tmp, manifest)
+        os.replace(tmp, path / MANIFEST)
         return cls(path, columns)
+
+    @staticmethod
+    def _held(path: Path, digest: str, resume: bool) -> dict | None:
+        """The manifest of the campaign ``path`` holds (``resume`` and the same ``digest``), or
+        None for an absent or empty directory; anything else is a ConfigError."""
+        if (path / MANIFEST).exists():
+            if not resume:
+                raise ConfigError(
+                    f"--store: {path} already holds a campaign (use --resume to continue it, "
+                    "or another --store)"
+                )
+            old = read_manifest(path)
+            if old.get("digest") != digest:
+                raise ConfigError(
+                    f"--store: {path} holds another campaign (its campaign file, scenario, "
+                    "vehicle or controllers differ); use another --store"
+                )
+            return old
+        if path.exists() and not path.is_dir():
+            raise ConfigError(f"--store: {path} is a file, not a campaign store directory")
+        if path.exists() and any(path.iterdir()):
+            raise ConfigError(f"--store: {path} exists and is not a campaign store")
+        return None
 
     def schema(self):
         import pyarrow as pa
@@ -690,6 +711,117 @@ class Store:
         for p in self.path.glob("part-*.parquet"):
             if p not in live:
                 p.unlink(missing_ok=True)
+
+
+def _digest(description: dict) -> str:
+    return hashlib.sha256(json.dumps(description, sort_keys=True).encode()).hexdigest()
+
+
+def store_columns(plan: Plan, metric_names) -> list[str]:
+    """The columns of ``plan``'s rows, in their order in the store."""
+    return list(KEY_COLUMNS) + plan.columns + list(STATUS_COLUMNS) + list(metric_names)
+
+
+def check_store(store: str | Path, plan: Plan, resume: bool) -> None:
+    """At once, before any design or flight: ``store`` is a directory this process can write
+    or can create (nothing is created yet: a campaign that fails before its first row leaves
+    no store; a path under a file, in ``/proc``, on a read-only file system or without write
+    permission is refused) that holds nothing or, with ``resume``, this campaign. A ConfigError
+    (or a PathError) names ``--store``."""
+    from .._paths import PathError, check_writable_dir
+
+    store = Path(store)
+    if store.exists() and not store.is_dir():
+        raise ConfigError(f"--store: {store} is a file, not a campaign store directory")
+    Store._held(store, _digest(plan.description()), resume)
+    if store.exists():
+        check_writable_dir(store, "--store")
+        if plan.campaign.campaign.trajectories and (store / TRAJECTORIES).exists():
+            check_writable_dir(store / TRAJECTORIES, "--store")
+        return
+    parent = store.absolute().parent
+    while not parent.exists() and not parent.is_symlink():
+        parent = parent.parent
+    try:
+        if not parent.is_dir():
+            raise NotADirectoryError(errno.ENOTDIR, os.strerror(errno.ENOTDIR))
+        with tempfile.TemporaryFile(dir=parent):  # what creating the store needs, unnamed
+            pass
+    except OSError as exc:
+        raise PathError(f"--store: cannot write to {store} ({exc.strerror or exc})") from None
+
+
+def parquet_bytes(columns: list[str], controllers, rows: int) -> float:
+    """Bytes ``rows`` rows take as Parquet parts of at most :data:`FLUSH_ROWS` rows: each row's
+    values and each part's own (footer, column statistics), measured by writing rows of the
+    store's schema in memory. The values are random (incompressible: an upper bound on the
+    data; a real row, with counts and zeros, compresses further). It counts the fewest parts;
+    a campaign of slow flights writes more (one per :data:`FLUSH_SECONDS`), each adding its
+    footer."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    schema = Store(Path("."), columns).schema()
+    text = {"controller": max(controllers, key=len), "status": "completed", "loop": "compiled"}
+    rng = np.random.default_rng(0)
+
+    def size(n: int) -> int:
+        arrays = []
+        for f in schema:
+            if pa.types.is_floating(f.type):
+                arrays.append(pa.array(rng.random(n), f.type))
+            elif pa.types.is_integer(f.type):
+                arrays.append(pa.array(rng.integers(0, 2**62, n), f.type))
+            elif pa.types.is_boolean(f.type):
+                arrays.append(pa.array(rng.random(n) < 0.5, f.type))
+            else:
+                arrays.append(pa.array([text.get(f.name, "")] * n, f.type))
+        sink = pa.BufferOutputStream()
+        pq.write_table(pa.Table.from_arrays(arrays, schema=schema), sink)
+        return sink.getvalue().size
+
+    one, full = size(1), size(FLUSH_ROWS)
+    per_row = (full - one) / (FLUSH_ROWS - 1)
+    per_part = one - per_row
+    return rows * per_row + math.ceil(rows / FLUSH_ROWS) * per_part
+
+
+def _free_bytes(path: Path) -> int:
+    """Free bytes of the file system ``path`` is (or will be created) on."""
+    import shutil
+
+    path = Path(path).absolute()
+    while not path.exists():
+        path = path.parent
+    return shutil.disk_usage(path).free
+
+
+def _size(n: float) -> str:
+    for unit in ("B", "kB", "MB", "GB", "TB"):
+        if n < 1000 or unit == "TB":
+            return f"{n:.3g} {unit}"
+        n /= 1000
+    raise AssertionError  # unreachable
+
+
+def check_disk_space(
+    store: Path, columns: list[str], controllers, rows: int, trajectory_bytes: float = 0.0
+) -> None:
+    """Refuse, before the first flight, a campaign whose rows cannot fit the free space of the
+    store's file system: :func:`parquet_bytes` times :data:`DISK_SAFETY` (the final compaction
+    writes the merged file before it deletes the parts), plus ``trajectory_bytes`` [B] per row
+    when the campaign keeps trajectories (one NetCDF file each). A ConfigError names
+    ``--store``, the space needed and the space free."""
+    rows_bytes = parquet_bytes(columns, controllers, rows)
+    need = DISK_SAFETY * rows_bytes + rows * trajectory_bytes
+    free = _free_bytes(store)
+    if need > free:
+        traj = f" and {_size(trajectory_bytes)} per trajectory" if trajectory_bytes else ""
+        raise ConfigError(
+            f"--store: {store} has {_size(free)} free; the {rows} rows to run need about "
+            f"{_size(need)} ({_size(rows_bytes / rows)} per row, {DISK_SAFETY:g} times for the "
+            f"final compaction{traj}); free some space or choose another --store"
+        )
 
 
 #: What every manifest holds (``_campaign.json``), and every row.
@@ -828,6 +960,9 @@ class Prepared:
     design_keys: dict  # (controller, configuration JSON) -> design key
     artifacts: dict  # the compiled libraries (tiltrotor.native.build.loaded_artifacts)
     metric_names: list
+    #: a stored trajectory's bytes per second of flight [B/s], uncompressed (an upper bound:
+    #: the NetCDF files are zlib-compressed), measured on the warm-up flight
+    trajectory_rate: float = 0.0
 
     def design_key(self, plan: Plan, controller: str, values: dict) -> str:
         """The design run ``values`` of ``controller`` flies with."""
@@ -842,6 +977,7 @@ def prepare(plan: Plan, log=print) -> Prepared:
     designs: dict[str, ControllerDesign] = {}
     keys: dict[tuple[str, str], str] = {}
     metric_names: list[str] = []
+    rate = 0.0
     configs = {}
     # controller values change with the grid point only, and only along controller axes
     gridded = any(p.startswith("controller.") for p, _ in plan.axes)
@@ -867,7 +1003,12 @@ def prepare(plan: Plan, log=print) -> Prepared:
             res = exc.results
         if not metric_names:
             metric_names = list(_row_metrics(res))
-    return Prepared(designs, keys, loaded_artifacts(), metric_names)
+        t = np.asarray(res.arrays["t"], dtype=float)
+        flown = float(t[-1] - t[0]) if t.size > 1 else 0.0
+        if flown > 0:
+            nbytes = sum(np.asarray(a).nbytes for a in res.arrays.values())
+            rate = max(rate, nbytes / flown)
+    return Prepared(designs, keys, loaded_artifacts(), metric_names, rate)
 
 
 def build_controller(name: str, factory: str, params, design, config):
@@ -911,6 +1052,41 @@ class _Artifacts(WorkerPlugin):
         from ..native.build import install_artifacts
 
         install_artifacts(self.bundle)
+
+
+class _QuietWorker(WorkerPlugin):
+    """Dask worker plugin of the local workers only: the worker process ignores SIGINT.
+
+    A terminal sends Ctrl-C to its whole foreground process group, the LocalCluster's worker
+    processes too; there each would end its event loop with a KeyboardInterrupt traceback. The
+    main process stops them instead (it cancels their tasks and closes the cluster). From the
+    process's start until this setup runs, SIGINT is blocked (:func:`_cluster`); SIGTERM keeps
+    its default (the process ends at once, without a word): the nanny stops a worker with it.
+    Not given to the workers of a ``--scheduler``: their own process decides.
+    """
+
+    name = "tiltrotor-quiet-worker"
+
+    def setup(self, worker=None):
+        import signal
+        import threading
+
+        if threading.current_thread() is threading.main_thread():  # a worker's event loop
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def _spawn_without_sigint() -> None:
+    """Block SIGINT in the calling thread (not the main thread): the threads it starts inherit
+    the mask, and so do the processes they spawn, across ``exec``, until
+    :class:`_QuietWorker` makes them ignore it. The main thread still receives Ctrl-C.
+
+    multiprocessing's resource tracker is started first: starting it unblocks SIGINT in the
+    thread that starts it, which would otherwise be the one that spawns the first worker."""
+    import signal
+    from multiprocessing import resource_tracker
+
+    resource_tracker.ensure_running()
+    signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
 
 
 _SCHEMES = ("tcp", "tls", "ws", "wss", "ucx", "inproc")
@@ -972,13 +1148,15 @@ def _cluster(workers: int | None, scheduler: str | None, connect_timeout: float 
     n = workers or os.cpu_count() or 1
     dashboard = ":0" if importlib.util.find_spec("bokeh") else None
 
-    def start():
+    def start():  # in a helper thread (see _uninterrupted)
+        _spawn_without_sigint()  # Ctrl-C is the main process's to handle, not the workers'
         cluster = LocalCluster(
             n_workers=n,
             threads_per_worker=1,
             processes=True,
             dashboard_address=dashboard,
             silence_logs=logging.ERROR,
+            plugins=(_QuietWorker(),),
         )
         return Client(cluster), cluster
 
@@ -989,7 +1167,7 @@ def _uninterrupted(make, undo):
     """``make()`` run to its end even when Ctrl-C (or the CLI's SIGTERM) arrives meanwhile: a
     cluster interrupted half-started leaves worker processes that keep the interpreter from
     exiting. It runs in a helper thread; an interruption is re-raised once it is done, after
-    ``undo(result)``."""
+    ``undo(result)`` (and rather than an error of ``make``)."""
     import threading
 
     box: dict = {}
@@ -1010,11 +1188,12 @@ def _uninterrupted(make, undo):
             done.wait(0.1)
         except KeyboardInterrupt as exc:  # wait for the start to finish, then stop it
             interrupted = exc
+    if interrupted is not None:  # also when the start failed meanwhile (maybe because of it)
+        if "value" in box:
+            undo(box["value"])
+        raise interrupted
     if "error" in box:
         raise box["error"]
-    if interrupted is not None:
-        undo(box["value"])
-        raise interrupted
     return box["value"]
 
 
@@ -1056,6 +1235,7 @@ def run_campaign(
 
     check_cluster_options(workers, scheduler, connect_timeout)  # at once
     store = Path(store)
+    check_store(store, plan, resume)  # and before the designs, which may take minutes
     t_start = time.perf_counter()
     prepared = prepare(plan, log)
     metric_names = prepared.metric_names
@@ -1068,6 +1248,14 @@ def run_campaign(
     if not n_todo:
         log(f"{store}: all {total} rows already stored")
         return read_store(store)
+    keep = plan.campaign.campaign.trajectories  # one file per row
+    check_disk_space(
+        store,
+        existing.columns if existing is not None else store_columns(plan, metric_names),
+        names,
+        n_todo,
+        prepared.trajectory_rate * plan.base_scenario["simulation"]["duration"] if keep else 0.0,
+    )
     todo = ((i, c) for i in range(plan.n_runs) for c in names if (i, c) not in done)
     t_prepared = time.perf_counter()
     client = cluster = None
