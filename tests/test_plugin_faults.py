@@ -328,3 +328,19 @@ def test_a_user_plant_whose_state_turns_nan_diverges_as_before():
     with pytest.raises(LostControl, match="non-finite state"):
         plant.calls = 0
         run_closed_loop(_scenario(), plant=plant)
+
+
+@pytest.mark.parametrize(
+    "bad, said", [(lambda r: r[:, :4], "of shape (4, 4)"), (lambda r: None, "None (NoneType)")]
+)
+def test_a_reference_misshapen_between_the_check_samples_is_named_before_the_flight(bad, said):
+    # the conformance check samples every 0.05 s; the polytope check every 0.01 s finds it
+    ref = NaNWindow()
+    ref.__class__ = type(
+        "Misshapen",
+        (NaNWindow,),
+        {"__call__": lambda s, t: bad(np.zeros((4, 5))) if 0.51 <= t < 0.54 else np.zeros((4, 5))},
+    )
+    with pytest.raises(PluginFault, match=r"^reference at t = 0.5[1-3]0 s returned ") as info:
+        run_closed_loop(_scenario(), reference=ref)
+    assert said in str(info.value)

@@ -76,17 +76,25 @@ def _shown(value: Any) -> str:
 
 
 def _as_array(
-    value: Any, component: str, t: float, shape: tuple, expected: str, label: str = ""
+    value: Any,
+    component: str,
+    t: float,
+    shape: tuple,
+    expected: str,
+    label: str = "",
+    finite: bool = True,
 ) -> np.ndarray:
-    """``value`` as a float array of ``shape``, finite; else :class:`PluginFault` (``label``
-    names the returned item, e.g. ``"u "``)."""
+    """``value`` as a float array of ``shape``, finite unless ``finite`` is False; else
+    :class:`PluginFault` (``label`` names the returned item, e.g. ``"u "``)."""
     try:
         arr = np.asarray(value, dtype=float)
     except (TypeError, ValueError):
         raise PluginFault(component, t, f"{label}{_shown(value)}", expected) from None
     if arr.shape != shape:
-        raise PluginFault(component, t, f"{label}of shape {arr.shape}", expected)
-    if not np.isfinite(arr).all():
+        sequence = isinstance(value, np.ndarray | list | tuple)
+        what = f"of shape {arr.shape}" if sequence else _shown(value)
+        raise PluginFault(component, t, f"{label}{what}", expected)
+    if finite and not np.isfinite(arr).all():
         bad = np.argwhere(~np.isfinite(arr))[0]
         where = f" in row {_ROWS[bad[0]]}" if shape == (4, 5) else f" at index {int(bad[-1])}"
         value = arr[tuple(bad)]
@@ -94,10 +102,11 @@ def _as_array(
     return arr
 
 
-def reference_value(ref: Any, t: float) -> np.ndarray:
+def reference_value(ref: Any, t: float, finite: bool = True) -> np.ndarray:
     """``ref(t)`` checked as the loop uses it: a finite (4, 5) float array, else
-    :class:`PluginFault` naming the row."""
-    return _as_array(ref(t), "reference", t, (4, 5), _EXPECT_REFERENCE)
+    :class:`PluginFault` naming the row (``finite=False``: the shape and type only, for
+    analyses that sample a reference before its flight and leave NaN to the flight)."""
+    return _as_array(ref(t), "reference", t, (4, 5), _EXPECT_REFERENCE, finite=finite)
 
 
 def first_bad_reference(values: np.ndarray, ts: np.ndarray) -> tuple[int, PluginFault] | None:

@@ -23,6 +23,7 @@ import scipy.sparse.linalg
 
 from .._config import ConfigError
 from ..control.shaping import POWERS, SHAPER_POLYNOMIAL, SMOOTH_STEP, smooth_step
+from ..interfaces import reference_value
 from . import jets
 
 __all__ = [
@@ -1389,7 +1390,10 @@ def reference_peaks(reference, t_end: float | None = None, dt: float = _DT_TABLE
 def sample_reference(reference, ts: np.ndarray) -> np.ndarray:
     if isinstance(reference, ReferenceBase):
         return np.asarray(reference.sample(ts), dtype=float).reshape(-1, 4, 5)
-    return np.array([reference(float(t)) for t in ts], dtype=float).reshape(-1, 4, 5)
+    # a user's reference: each sample a (4, 5) array (named otherwise, with its time)
+    return np.array([reference_value(reference, float(t), finite=False) for t in ts]).reshape(
+        -1, 4, 5
+    )
 
 
 #: Per trajectory type, the settings that bound each peak: (peak, limit attribute or None,
