@@ -19,7 +19,17 @@ import typing
 from pathlib import Path
 from typing import Any
 
-__all__ = ["ConfigError", "spec", "from_table", "read_toml", "to_table", "set_path", "get_path"]
+__all__ = [
+    "ConfigError",
+    "spec",
+    "from_table",
+    "read_toml",
+    "to_table",
+    "set_path",
+    "get_path",
+    "merged_over",
+    "defaults_in_code",
+]
 
 
 class ConfigError(ValueError):
@@ -161,6 +171,43 @@ def from_table(cls: type, table: dict, prefix: str = "") -> Any:
     if check is not None:
         check(prefix)
     return obj
+
+
+def merged_over(shipped: dict, user: dict, prefix: str = "") -> tuple[dict, list[str]]:
+    """``user``'s keys over the ``shipped`` table (sub-tables merged key by key, any other value
+    replaced whole): a user file that omits a key gets the shipped value, so the shipped TOML
+    is the one source of defaults. Returns the merged table and the dotted keys the user set
+    (for the ``--debug`` view of where each value came from). A user table where the shipped
+    file has a value, or a value where it has a table, is a :class:`ConfigError`."""
+    out = dict(shipped)
+    mine: list[str] = []
+    for key, value in user.items():
+        name = f"{prefix}.{key}" if prefix else key
+        base = shipped.get(key)
+        if isinstance(base, dict) and isinstance(value, dict):
+            out[key], sub = merged_over(base, value, name)
+            mine += sub
+        elif isinstance(base, dict) != isinstance(value, dict) and key in shipped:
+            kind = "a table" if isinstance(base, dict) else "a value"
+            raise ConfigError(f"{name}: expected {kind}, as in the shipped file")
+        else:
+            out[key] = value
+            mine.append(name)
+    return out, mine
+
+
+def defaults_in_code(cls: type, prefix: str = "") -> list[str]:
+    """The dotted fields of ``cls`` (and its nested dataclasses) that have a default in code:
+    none may, where the shipped TOML is the one source of defaults (a test holds this)."""
+    hints = typing.get_type_hints(cls)
+    found = []
+    for f in dataclasses.fields(cls):
+        name = f"{prefix}.{f.name}" if prefix else f.name
+        if f.default is not dataclasses.MISSING or f.default_factory is not dataclasses.MISSING:
+            found.append(name)
+        if dataclasses.is_dataclass(hints[f.name]):
+            found += defaults_in_code(hints[f.name], name)
+    return found
 
 
 def to_table(obj: Any) -> Any:

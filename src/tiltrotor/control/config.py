@@ -2,7 +2,8 @@
 
 The shipped ``params/controller.toml`` holds the paper's tuning (Sec. 6) and documented defaults for
 the choices the paper leaves open. ``load_controller_config(path)`` reads a user's file with the same
-layout; missing keys take the shipped values only when the user passes ``partial=True``.
+layout; every key it omits takes the shipped value: the shipped file is the one source of
+defaults (no field has a default in code).
 """
 
 from __future__ import annotations
@@ -12,9 +13,15 @@ from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 
-from .._config import ConfigError, from_table, read_toml, spec, to_table
+from .._config import ConfigError, from_table, merged_over, read_toml, spec, to_table
 
-__all__ = ["InnerConfig", "OuterConfig", "ControllerConfig", "load_controller_config"]
+__all__ = [
+    "InnerConfig",
+    "OuterConfig",
+    "ControllerConfig",
+    "load_controller_config",
+    "controller_table",
+]
 
 
 @dataclass(frozen=True)
@@ -31,23 +38,21 @@ class InnerConfig:
     singular_det: float = spec(gt=0, lt=1)
     singular_damping: float = spec(gt=0)
     reference_filter: float = spec(gt=0, doc="rad/s")
-    reference_shaper: str = spec("filter", choices=("filter", "smoothstep"))
-    shaper_duration: float = spec(0.24, gt=0, doc="s: C4 smooth step of each command change")
+    reference_shaper: str = spec(choices=("filter", "smoothstep"))
+    shaper_duration: float = spec(gt=0, doc="s: C4 smooth step of each command change")
     # the box filter keeps one entry per step in the compiled step's memory: 100 steps is 1.2 s
     # at the paper's T_si, far longer than any outer period
     shaper_box: int = spec(
-        1, ge=1, le=100, doc="inner steps each change is spread over (1: none); <= 100"
+        ge=1, le=100, doc="inner steps each change is spread over (1: none); <= 100"
     )
     predict_steps: int = spec(
-        0,
         ge=0,
         le=8,
         doc="inner steps of measurement delay the controller compensates: it predicts the "
         "state that many steps ahead with its nominal model and the inputs it applied (0: none)",
     )
-    predict_substeps: int = spec(4, ge=1, le=16, doc="RK4 substeps per inner step of it")
+    predict_substeps: int = spec(ge=1, le=16, doc="RK4 substeps per inner step of it")
     predict_measured_delay: bool = spec(
-        True,
         doc="with predict_steps = 0: compensate the delay the sensor reports with each "
         "measurement (its age, as a timestamp gives it)",
     )
@@ -86,23 +91,21 @@ class OuterConfig:
     # each depth of the terminal-set iteration solves up to one LP per new row (0.01-0.03 s each
     # here): 5000 depths bound it to minutes, where the shipped design converges in tens
     rpi_max_iter: int = spec(ge=1, le=5000, doc="iterations; <= 5000")
-    load_reference: str = spec("hover", choices=("hover", "accelerated"))
-    delay_steps: int = spec(0, ge=0, le=1, doc="outer steps the shaped attitude lags (predicted)")
-    rate_limit: float = spec(0.0, ge=0, doc="N per outer step: |change of Delta Upsilon| (0: none)")
+    load_reference: str = spec(choices=("hover", "accelerated"))
+    delay_steps: int = spec(ge=0, le=1, doc="outer steps the shaped attitude lags (predicted)")
+    rate_limit: float = spec(ge=0, doc="N per outer step: |change of Delta Upsilon| (0: none)")
     rate_weight: tuple[float, ...] = spec(
-        (0.0, 0.0), len=2, ge=0, doc="1/N^2: QP cost on the change of Delta Upsilon per step"
+        len=2, ge=0, doc="1/N^2: QP cost on the change of Delta Upsilon per step"
     )
     tilt_max: float = spec(
-        0.5, gt=0, le=0.5, doc="rad: |phi_d|, |theta_d| of the command, inside E's 0.5"
+        gt=0, le=0.5, doc="rad: |phi_d|, |theta_d| of the command, inside E's 0.5"
     )
     soft_penalty: float = spec(
-        0.0,
         ge=0,
         doc="penalty of the slack when the QP is infeasible: state, input and terminal rows "
         "relaxed (exact penalty), the rate rows hard; 0: no soft problem, a fallback",
     )
     disturbance_gain: float = spec(
-        0.0,
         ge=0,
         le=1,
         doc="gain of the offset-free disturbance estimate, a planar force entering like "
@@ -110,7 +113,6 @@ class OuterConfig:
         "(0: none, the paper)",
     )
     discretisation: str = spec(
-        "euler",
         choices=("euler", "zoh"),
         doc="the outer model's: Euler (16)-(17) as the paper, or zero-order hold",
     )
@@ -142,26 +144,27 @@ def default_controller_path() -> Path:
     return Path(str(resources.files("tiltrotor") / "params" / "controller.toml"))
 
 
-def load_controller_config(
-    path: str | Path | None = None, partial: bool = False
-) -> ControllerConfig:
+def controller_table(path: str | Path | None = None) -> tuple[dict, list[str]]:
+    """The controller table a file gives: its keys over the shipped ``params/controller.toml``
+    (the one source of defaults), and the dotted keys the file set."""
+    data = read_toml(default_controller_path())
+    if path is None:
+        return data, []
+    user = read_toml(path)
+    try:
+        return merged_over(data, user)
+    except ConfigError as exc:
+        raise ConfigError(f"{path}: {exc}") from None
+
+
+def load_controller_config(path: str | Path | None = None) -> ControllerConfig:
     """Load and validate a controller configuration.
 
     Parameters
     ----------
     path : str or Path, optional
-        TOML file; the shipped defaults when omitted.
-    partial : bool
-        Fill keys missing from ``path`` with the shipped defaults.
+        TOML file with the layout of the shipped ``params/controller.toml``; every key it omits
+        takes the shipped value (:func:`controller_table` says which keys it set). The shipped
+        configuration when omitted.
     """
-    data = read_toml(default_controller_path())
-    if path is not None:
-        user = read_toml(path)
-        if partial:
-            for section, table in user.items():
-                if section not in data or not isinstance(table, dict):
-                    raise ConfigError(f"{section}: unknown section")
-                data[section].update(table)
-        else:
-            data = user
-    return from_table(ControllerConfig, data)
+    return from_table(ControllerConfig, controller_table(path)[0])

@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from .._config import ConfigError, from_table, read_toml, spec
+from .._config import ConfigError, from_table, merged_over, read_toml, spec
 
 __all__ = [
     "ParameterError",
@@ -109,11 +109,11 @@ class PlantParameters:
     thrust_min: float
     thrust_max: float
     tilt_torque_max: float
-    air_density: float = 1.225
-    drag_area_body: float = 0.0
-    drag_area_load: float = 0.0
-    forces: str = "paper"
-    spin: np.ndarray = dataclasses.field(default_factory=lambda: _ro([-1.0, 1.0]))
+    air_density: float
+    drag_area_body: float
+    drag_area_load: float
+    forces: str
+    spin: np.ndarray
     source: dict = dataclasses.field(default_factory=dict, compare=False)
 
     def __eq__(self, other: object) -> bool:
@@ -279,7 +279,7 @@ _VEC3 = {"len": 3, "doc": "m"}
 @dataclass(frozen=True)
 class _Environment:
     g_z: float = spec(gt=0, doc="m/s^2")
-    air_density: float = spec(1.225, gt=0, doc="kg/m^3 (ISA sea level)")
+    air_density: float = spec(gt=0, doc="kg/m^3 (ISA sea level)")
 
 
 @dataclass(frozen=True)
@@ -335,8 +335,8 @@ class _Inertia:
 @dataclass(frozen=True)
 class _Aerodynamics:
     k_d: float = spec(doc="m")
-    drag_area_body: float = spec(0.04, ge=0, doc="m^2: C_d A of the vehicle (wind drag)")
-    drag_area_load: float = spec(0.0013, ge=0, doc="m^2: C_d A of the load (wind drag)")
+    drag_area_body: float = spec(ge=0, doc="m^2: C_d A of the vehicle (wind drag)")
+    drag_area_load: float = spec(ge=0, doc="m^2: C_d A of the load (wind drag)")
 
 
 @dataclass(frozen=True)
@@ -358,9 +358,9 @@ class _Actuators:
 
 @dataclass(frozen=True)
 class _Forces:
-    model: str = spec("paper", choices=FORCE_MODELS)
+    model: str = spec(choices=FORCE_MODELS)
     spin: tuple[int, ...] = spec(
-        (-1, 1), len=2, doc="+1/-1 per rotor [right, left]: angular velocity along/against the axis"
+        len=2, doc="+1/-1 per rotor [right, left]: angular velocity along/against the axis"
     )
 
     def validate(self, prefix: str) -> None:
@@ -380,7 +380,8 @@ class ParameterFile:
     aerodynamics: _Aerodynamics
     friction: _Friction
     actuators: _Actuators
-    forces: _Forces = dataclasses.field(default_factory=_Forces)
+    forces: _Forces
+    # provenance strings, not a physical value: a file's own (never the shipped file's)
     source: dict[str, str] = dataclasses.field(default_factory=dict)
 
     def validate(self, prefix: str) -> None:
@@ -408,13 +409,29 @@ def default_parameter_path() -> Path:
     return Path(str(resources.files("tiltrotor") / "params" / "paper.toml"))
 
 
+def parameter_table(path: str | Path | None = None) -> tuple[dict, list[str]]:
+    """The parameter table a vehicle file gives: its keys over the shipped ``params/paper.toml``
+    (the one source of defaults; its ``[source]`` provenance is the file's own, never the
+    shipped one's), and the dotted keys the file set."""
+    shipped = read_toml(default_parameter_path())
+    if path is None:
+        return shipped, []
+    user = read_toml(path)
+    try:
+        data, mine = merged_over({k: v for k, v in shipped.items() if k != "source"}, user)
+    except ConfigError as exc:
+        raise ConfigError(f"{path}: {exc}") from None
+    return data, mine
+
+
 def load_parameters(path: str | Path | None = None, forces: str | None = None) -> PlantParameters:
     """Load and validate plant parameters.
 
     Parameters
     ----------
     path : str or Path, optional
-        A TOML file with the layout of ``params/paper.toml``; the paper's parameters by default.
+        A TOML file with the layout of ``params/paper.toml`` (every key it omits takes the
+        shipped value: :func:`parameter_table` says which it set); the paper's by default.
     forces : {"paper", "physical"}, optional
         Overrides the file's ``[forces] model``.
 
@@ -425,7 +442,7 @@ def load_parameters(path: str | Path | None = None, forces: str | None = None) -
     """
     p = Path(path) if path is not None else default_parameter_path()
     try:
-        data = read_toml(p)
+        data = parameter_table(path)[0]
     except ConfigError as exc:
         raise ParameterError(str(exc)) from None
     if forces is not None:
