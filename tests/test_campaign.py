@@ -386,17 +386,19 @@ def test_tables_against_direct_computation():
     c = compare_table(df).set_index("controller")
     for name, g in df.groupby("controller"):
         done = g[g["status"] == "completed"]
-        assert s.loc[name, "success_rate"] == pytest.approx(g["success"].mean())
-        assert s.loc[name, "completed"] == pytest.approx(36 / 41)
+        assert s.loc[name, "success_fraction"] == pytest.approx(g["success"].mean())
+        assert s.loc[name, "completed_fraction"] == pytest.approx(36 / 41)
         assert s.loc[name, "rms_xy_p50"] == pytest.approx(np.median(done["rms_xy"]))
         assert s.loc[name, "max_tilt_p95"] == pytest.approx(np.percentile(done["max_tilt"], 95))
-        assert c.loc[name, "diverged"] == 4
-        assert c.loc[name, "runs"] == 41 and c.loc[name, "flown"] == 40
+        assert c.loc[name, "diverged_runs"] == 4
+        assert c.loc[name, "runs"] == 41 and c.loc[name, "flown_runs"] == 40
         # both violation figures are over the 40 flown runs, not the invalid one
-        assert c.loc[name, "E_violation_runs"] == pytest.approx(0.25)
-        assert c.loc[name, "E_violations"] == pytest.approx(0.25)
+        assert c.loc[name, "E_violation_run_fraction"] == pytest.approx(0.25)
+        assert c.loc[name, "E_violations_per_run"] == pytest.approx(0.25)
         # a fallback (i = 3, 11, ...) or soft steps (i = 5, 13, ...): 10 of the 40 tube runs
-        assert c.loc[name, "infeasible_qp_runs"] == pytest.approx(0.25 if name == "tube" else 0)
+        assert c.loc[name, "infeasible_qp_run_fraction"] == pytest.approx(
+            0.25 if name == "tube" else 0
+        )
         assert c.loc[name, "max_load_swing_p95"] == pytest.approx(
             np.percentile(done["max_load_swing"], 95)
         )

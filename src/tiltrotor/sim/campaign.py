@@ -1412,8 +1412,9 @@ SUMMARY_METRICS = ("rms_xy", "max_gamma_dev", "max_tilt", "saturation_seconds")
 
 
 def summary_table(df):
-    """Per controller: runs, completed and success rates, and the 5/50/95th percentiles of
-    :data:`SUMMARY_METRICS` over the completed runs."""
+    """Per controller: ``runs`` (a count), ``completed_fraction`` and ``success_fraction`` (of
+    the runs), and the 5/50/95th percentiles of :data:`SUMMARY_METRICS` over the completed
+    runs."""
     import pandas as pd
 
     rows = []
@@ -1422,8 +1423,8 @@ def summary_table(df):
         row = {
             "controller": name,
             "runs": len(g),
-            "completed": float((g["status"] == "completed").mean()),
-            "success_rate": float(g["success"].mean()),
+            "completed_fraction": float((g["status"] == "completed").mean()),
+            "success_fraction": float(g["success"].mean()),
         }
         for m in SUMMARY_METRICS:
             for q in (5, 50, 95):
@@ -1435,13 +1436,15 @@ def summary_table(df):
 def compare_table(df):
     """The side-by-side comparison of ``tiltrotor compare``, one row per controller.
 
-    ``flown`` counts the runs that flew (completed or stopped; not invalid or failed to start);
-    ``E_violation_runs`` / ``V_violation_runs`` are the fractions of those with at least one
-    outer step outside E / V (``*_violations`` the mean count per flown run), and
-    ``infeasible_qp_runs`` of those whose QP was infeasible at least once (a fallback or the soft
-    problem, so a baseline without a QP has 0); rms_xy and the load swing are
-    the median and 95th percentile over the completed runs; compute time is the median over runs
-    of each run's median outer step.
+    Counts are named as counts, fractions as fractions: ``runs``; ``flown_runs`` the runs that
+    flew (completed or stopped; not invalid or failed to start); ``diverged_runs``;
+    ``success_fraction`` of the runs; ``E_violation_run_fraction`` /
+    ``V_violation_run_fraction`` the fractions of the flown runs with at least one outer step
+    outside E / V (``*_violations_per_run`` the mean count per flown run), and
+    ``infeasible_qp_run_fraction`` of those whose QP was infeasible at least once (a fallback
+    or the soft problem, so a baseline without a QP has 0); rms_xy [m] and the load swing
+    [rad] are the median and 95th percentile over the completed runs; compute time is the
+    median over runs of each run's median outer step [us].
     """
     import pandas as pd
 
@@ -1466,14 +1469,14 @@ def compare_table(df):
             {
                 "controller": name,
                 "runs": len(g),
-                "flown": len(flown),
-                "success_rate": float(g["success"].mean()),
-                "diverged": int((g["status"] == "diverged").sum()),
-                "E_violation_runs": frac(flown["E_violations"] > 0),
-                "E_violations": frac(flown["E_violations"]),
-                "V_violation_runs": frac(flown["V_violations"] > 0),
-                "V_violations": frac(flown["V_violations"]),
-                "infeasible_qp_runs": frac(infeasible(flown) > 0),
+                "flown_runs": len(flown),
+                "success_fraction": float(g["success"].mean()),
+                "diverged_runs": int((g["status"] == "diverged").sum()),
+                "E_violation_run_fraction": frac(flown["E_violations"] > 0),
+                "E_violations_per_run": frac(flown["E_violations"]),
+                "V_violation_run_fraction": frac(flown["V_violations"] > 0),
+                "V_violations_per_run": frac(flown["V_violations"]),
+                "infeasible_qp_run_fraction": frac(infeasible(flown) > 0),
                 "rms_xy_median": pct("rms_xy", 50),
                 "rms_xy_p95": pct("rms_xy", 95),
                 "max_load_swing_median": pct("max_load_swing", 50),
