@@ -15,8 +15,8 @@ from _common import bench_main
 from tiltrotor.control.config import load_controller_config
 from tiltrotor.control.design import get_design
 from tiltrotor.model import load_parameters
+from tiltrotor.scenario.scenario import load_scenario
 from tiltrotor.sim.closed_loop import run_closed_loop
-from tiltrotor.sim.scenario import load_scenario
 
 REPEATS = 3
 

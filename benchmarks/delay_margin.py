@@ -15,8 +15,8 @@ from _common import bench_main
 
 from tiltrotor._config import from_table
 from tiltrotor.control.config import load_controller_config
+from tiltrotor.scenario.scenario import Scenario, load_scenario
 from tiltrotor.sim.closed_loop import IncompleteRun, run_closed_loop
-from tiltrotor.sim.scenario import Scenario, load_scenario
 
 MAX_DELAY = 8
 MISMATCH = (

@@ -17,9 +17,9 @@ from _common import bench_main, controller_argument
 
 from tiltrotor._config import from_table
 from tiltrotor.control.config import load_controller_config
+from tiltrotor.scenario.scenario import Scenario
 from tiltrotor.sim.closed_loop import IncompleteRun, run_closed_loop
 from tiltrotor.sim.criteria import yaw_error
-from tiltrotor.sim.scenario import Scenario
 
 HELD = {"+x": ("x", 1.0), "-x": ("x", -1.0), "+y": ("y", 1.0), "+z": ("z", 1.0), "-z": ("z", -1.0)}
 HELD_AMPLITUDES = np.arange(4.0, 10.01, 0.5)

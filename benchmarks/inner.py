@@ -13,12 +13,12 @@ import numpy as np
 from _common import bench_main
 
 from tiltrotor import load_plant
+from tiltrotor.analysis.hover import hover_run
 from tiltrotor.control.config import load_controller_config
 from tiltrotor.control.design import get_design
 from tiltrotor.control.inner import InnerController, design_inner
 from tiltrotor.control.inner_model import compiled_inner, extended_state
 from tiltrotor.native.library import NativeCascade
-from tiltrotor.sim.hover import hover_run
 
 
 def run() -> dict:

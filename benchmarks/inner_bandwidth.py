@@ -30,8 +30,8 @@ from tiltrotor.control.design import get_design
 from tiltrotor.control.inner import design_inner
 from tiltrotor.control.lmi import LMIDesignError, pid_chain_error_model
 from tiltrotor.model import load_parameters
+from tiltrotor.scenario.scenario import load_scenario
 from tiltrotor.sim.closed_loop import IncompleteRun, run_closed_loop
-from tiltrotor.sim.scenario import load_scenario
 
 LMI_BANDWIDTHS = (5.0, 8.0, 10.0, 12.0, 15.0, 20.0)
 POLE_SPEEDS = (7.0, 10.0, 14.0, 18.0, 25.0)

@@ -24,10 +24,10 @@ import numpy as np
 import scipy.linalg
 from _common import bench_main, controller_argument
 
+from tiltrotor.analysis.identify import fly_residuals, identification_flights, identify_w
 from tiltrotor.control.config import load_controller_config
 from tiltrotor.control.design import get_design
 from tiltrotor.model import load_parameters
-from tiltrotor.sim.identify import fly_residuals, identification_flights, identify_w
 
 PAPER_V = np.array([13.0, 15.0])
 

@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 
 from tiltrotor._config import ConfigError, from_table, read_toml
+from tiltrotor.analysis.robustness import within_bounds
+from tiltrotor.scenario.scenario import Scenario, default_scenario_path, load_scenario
 from tiltrotor.sim.closed_loop import run_closed_loop
 from tiltrotor.sim.results import Results
-from tiltrotor.sim.robustness import within_bounds
-from tiltrotor.sim.scenario import Scenario, default_scenario_path, load_scenario
 
 # First leg with the climb, the first corner with its 90 deg yaw turn, and the x disturbance.
 SHORT = 16.0

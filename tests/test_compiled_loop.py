@@ -22,8 +22,8 @@ from tiltrotor.control.cascade import CascadeController
 from tiltrotor.control.config import load_controller_config
 from tiltrotor.model import load_parameters
 from tiltrotor.native.library import NativeCascade, solve_qp
+from tiltrotor.scenario.scenario import Scenario, load_scenario
 from tiltrotor.sim.closed_loop import IncompleteRun, RunInterrupted, RunTimeout, run_closed_loop
-from tiltrotor.sim.scenario import Scenario, load_scenario
 
 TOL = 1e-9
 
@@ -440,8 +440,8 @@ def test_what_has_no_compiled_form_flies_the_python_loop():
 def test_path_references_are_sampled_vectorised(monkeypatch):
     """A path reference has a vectorised ``sample`` (issue 22): the compiled loop asks it for
     each block of steps directly (no table kept), and the run equals the Python loop's."""
+    from tiltrotor.scenario.references import ReferenceBase
     from tiltrotor.sim import compiled_loop as compiled
-    from tiltrotor.sim.references import ReferenceBase
 
     sc = load_scenario("figure8").shortened(5.0)
     calls = []

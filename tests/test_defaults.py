@@ -20,8 +20,8 @@ from tiltrotor.model.params import (
     load_parameters,
     parameter_table,
 )
+from tiltrotor.scenario.scenario import load_scenario
 from tiltrotor.sim.closed_loop import run_closed_loop
-from tiltrotor.sim.scenario import load_scenario
 
 
 def test_no_configuration_field_has_a_default_in_code():

@@ -9,8 +9,8 @@ import pytest
 
 from tiltrotor._config import from_table
 from tiltrotor.control.config import load_controller_config
+from tiltrotor.scenario.scenario import Scenario, load_scenario
 from tiltrotor.sim.closed_loop import IncompleteRun, run_closed_loop
-from tiltrotor.sim.scenario import Scenario, load_scenario
 
 
 def _config(steps: int, measured: bool = True):

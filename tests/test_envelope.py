@@ -11,9 +11,9 @@ import pytest
 from tiltrotor._config import ConfigError, from_table
 from tiltrotor.control.feasible import feasible_extent, feasible_slice
 from tiltrotor.control.outer import OuterController
+from tiltrotor.scenario.scenario import Scenario, SquareTrajectory, load_scenario, peak_acceleration
 from tiltrotor.sim.closed_loop import LostControl, run_closed_loop
 from tiltrotor.sim.criteria import high_frequency_rms
-from tiltrotor.sim.scenario import Scenario, SquareTrajectory, load_scenario, peak_acceleration
 
 
 def _hover(duration=6.0, position=(0.0, 0.0, 0.0), gamma=(0.0, 0.0), safety=None):
@@ -66,7 +66,7 @@ def test_safety_monitor_stops_with_one_line_and_keeps_the_data():
 
 
 def test_lost_control_cli_exit_3_writes_results(tmp_path):
-    from tiltrotor.sim.scenario import default_scenario_path
+    from tiltrotor.scenario.scenario import default_scenario_path
 
     sc = tmp_path / "tight.toml"
     base = default_scenario_path().read_text()
@@ -132,7 +132,7 @@ def test_feasible_set_matches_qp_feasibility(design, plant):
 def test_quick_envelope_recovers_and_stops_cleanly(design):
     """The issue's acceptance on the largest cases: every required case recovers; the cases at
     and beyond E's boundary recover or are stopped by the safety monitor with one line."""
-    from tiltrotor.sim.envelope import run_envelope
+    from tiltrotor.analysis.envelope import run_envelope
 
     env = run_envelope(load_scenario(), design.config, design.params, design, quick=True)
     failed = [r["name"] for r in env["cases"] if r["required"] and not r["recovered"]]
@@ -159,7 +159,7 @@ def test_quick_envelope_recovers_and_stops_cleanly(design):
 def test_combined_offsets_and_swing_recover(position, gamma):
     """Offsets and a load swing together (found by a random sweep: the rate-limit-free plan
     once jumped the attitude by 0.3 rad and tilted past 1 rad in 0.34 s)."""
-    from tiltrotor.sim.envelope import _hover
+    from tiltrotor.analysis.envelope import _hover
 
     res = run_closed_loop(_hover(load_scenario(), position, gamma))
     m = res.metrics

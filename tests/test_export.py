@@ -13,8 +13,8 @@ import pytest
 from tiltrotor.control.config import load_controller_config
 from tiltrotor.model import load_parameters
 from tiltrotor.native.export import export_c, run_check
+from tiltrotor.scenario.scenario import load_scenario
 from tiltrotor.sim.closed_loop import run_closed_loop
-from tiltrotor.sim.scenario import load_scenario
 
 pytestmark = pytest.mark.skipif(
     shutil.which("cc") is None or shutil.which("make") is None or shutil.which("nm") is None,

@@ -19,8 +19,8 @@ from tiltrotor._config import ConfigError
 from tiltrotor.control.config import load_controller_config
 from tiltrotor.control.design import design_key
 from tiltrotor.model import ParameterError, Plant, load_parameters, load_plant
+from tiltrotor.scenario.scenario import load_scenario
 from tiltrotor.sim.closed_loop import run_closed_loop
-from tiltrotor.sim.scenario import load_scenario
 
 
 def _eq4(q, u, p):

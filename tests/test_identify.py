@@ -5,8 +5,8 @@ import json
 import numpy as np
 import pytest
 
+from tiltrotor.analysis.identify import ERROR_NAMES, identify_w, write_controller
 from tiltrotor.control.config import default_controller_path, load_controller_config
-from tiltrotor.sim.identify import ERROR_NAMES, identify_w, write_controller
 
 
 def test_w_is_the_per_component_quantile_and_says_what_it_covers():
@@ -48,8 +48,8 @@ def test_identify_w_cli_flies_the_set_and_fits_w(tmp_path, monkeypatch, capsys):
     """The command on two short flights (the full set is the shipped scenarios and the
     envelope's recoveries): the residuals of a flight are e_{k+1} - prediction_k."""
     from tiltrotor import cli
+    from tiltrotor.scenario.scenario import load_scenario
     from tiltrotor.sim import identify
-    from tiltrotor.sim.scenario import load_scenario
 
     short = [
         ("paper 6 s", load_scenario().shortened(6.0)),
@@ -67,7 +67,7 @@ def test_identify_w_cli_flies_the_set_and_fits_w(tmp_path, monkeypatch, capsys):
 def test_the_tightening_left_of_e_and_v_matches_the_reachable_sets(design):
     """E minus R_Np and V minus K R_{Np-1} from the online QP's tightening, against the supports
     of the vertex reachable sets summed directly; a W too large leaves them empty."""
-    from tiltrotor.sim.identify import tightening_with
+    from tiltrotor.analysis.identify import tightening_with
 
     o = design.outer
     cfg = o.config
@@ -92,9 +92,9 @@ def test_the_tightening_left_of_e_and_v_matches_the_reachable_sets(design):
 @pytest.fixture(scope="module")
 def shipped_residuals():
     """The residuals of the identification flights with the shipped controller (once)."""
+    from tiltrotor.analysis.identify import fly_residuals, identification_flights
     from tiltrotor.control.design import get_design
     from tiltrotor.model import load_parameters
-    from tiltrotor.sim.identify import fly_residuals, identification_flights
 
     cfg, params = load_controller_config(), load_parameters()
     return fly_residuals(identification_flights(), cfg, params, get_design(params, cfg)[0])
@@ -108,8 +108,8 @@ def test_the_demonstration_campaigns_fly_the_w_they_say_and_it_designs(
     ``identify-w --coverage`` fits with the shipped controller (to the 4 digits written), every
     controller shares one design that exists with the campaign's E, and the three are judged on
     that E (not the shipped one)."""
+    from tiltrotor.campaign.campaign import Plan, load_campaign
     from tiltrotor.control.design import get_design
-    from tiltrotor.sim.campaign import Plan, load_campaign
 
     camp, base = load_campaign(name)
     plan = Plan(camp, base, runs=1)
@@ -130,7 +130,7 @@ def test_best_coverage_finds_the_edge_where_the_design_stops():
     component is at most 0.3, on residuals uniform in [0, 1]): the edge is the 0.3 quantile,
     found to the bracket's resolution; a bracket that designs at its top, or not at its bottom,
     says so."""
-    from tiltrotor.sim.identify import best_coverage
+    from tiltrotor.analysis.identify import best_coverage
 
     rng = np.random.default_rng(5)
     sets = [("a", rng.uniform(-1, 1, (4000, 10)))]

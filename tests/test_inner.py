@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
+from tiltrotor.analysis.hover import hover_run
 from tiltrotor.control.inner import InnerController
 from tiltrotor.control.inner_model import DECOUPLINGS, compiled_inner, extended_state
-from tiltrotor.sim.hover import hover_run
 
 T = 0.012
 

@@ -1,5 +1,5 @@
-"""The package's layout: dependencies point one way (model <- control <- native <- sim <-
-plots, cli), everything that crosses into C lives in tiltrotor.native, no two modules share a
+"""The package's layout: dependencies point one way (model <- control <- native <- scenario <-
+sim <- campaign <- analysis <- plots, cli), everything that crosses into C lives in tiltrotor.native, no two modules share a
 name, no private name is imported across modules, and the simulator names no concrete
 controller class."""
 
@@ -11,7 +11,9 @@ import pytest
 import tiltrotor
 
 ROOT = Path(tiltrotor.__file__).parent
-LAYERS = ["model", "control", "native", "sim", "plots"]  # each may import only those before it
+#: Each may import only those before it: what a flight asks (scenario) comes before the loops
+#: that fly it (sim), campaigns fly many, analyses read both (identify-w reads a store).
+LAYERS = ["model", "control", "native", "scenario", "sim", "campaign", "analysis", "plots"]
 #: The one leaf of native/ that the model and the controllers use (compiling CasADi functions).
 LEAF = "tiltrotor.native.build"
 CONTROL_CLASSES = {
@@ -115,9 +117,12 @@ def test_no_private_name_is_imported_across_modules():
     assert not bad, bad
 
 
-@pytest.mark.parametrize("name", ["closed_loop", "compiled_loop", "margins", "envelope", "hover"])
+@pytest.mark.parametrize(
+    "name",
+    ["sim/closed_loop", "sim/compiled_loop", "analysis/margins", "analysis/envelope", "analysis/hover"],
+)
 def test_the_simulator_names_no_concrete_controller_class(name):
-    tree = ast.parse((ROOT / "sim" / f"{name}.py").read_text())
+    tree = ast.parse((ROOT / f"{name}.py").read_text())
     used = {n.id for n in ast.walk(tree) if isinstance(n, ast.Name)}
     used |= {a.name for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) for a in n.names}
     assert not used & CONTROL_CLASSES

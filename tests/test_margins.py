@@ -11,11 +11,11 @@ import numpy as np
 import pytest
 
 from tiltrotor._config import from_table
+from tiltrotor.analysis.margins import LinearCascade, OperatingPoint, linearize, margins_at
 from tiltrotor.control.design import get_design
+from tiltrotor.scenario.scenario import Scenario
 from tiltrotor.sim import load_scenario, run_closed_loop
 from tiltrotor.sim.closed_loop import IncompleteRun
-from tiltrotor.sim.margins import LinearCascade, OperatingPoint, linearize, margins_at
-from tiltrotor.sim.scenario import Scenario
 
 
 @pytest.fixture(scope="module")
@@ -101,7 +101,7 @@ def test_held_nose_axis_push_is_stable_and_flies(design):
     # 1.13 with the 4 rad/s yaw; the slowest mode now is the disturbance estimate's own pole
     # 1 - disturbance_gain (0.97), the loop's without it 0.939
     assert lin.spectral_radius() < 1 - design.config.outer.disturbance_gain + 1e-4
-    from tiltrotor.sim.envelope import margin_cases, run_case
+    from tiltrotor.analysis.envelope import margin_cases, run_case
 
     for case in margin_cases(load_scenario(), quick=True):
         if case.kind == "held":
@@ -122,8 +122,8 @@ def test_loops_agree_with_a_multi_step_delay(steps):
     data = sc.to_dict()
     data["disturbance"] = list(data["disturbance"]) + [noise]
     from tiltrotor._config import from_table
+    from tiltrotor.scenario.scenario import Scenario
     from tiltrotor.sim.closed_loop import IncompleteRun
-    from tiltrotor.sim.scenario import Scenario
 
     sc = from_table(Scenario, data)
     out = []
@@ -140,8 +140,8 @@ def test_loops_agree_with_a_multi_step_delay(steps):
 
 
 def test_sensor_delays_by_whole_steps():
+    from tiltrotor.scenario.scenario import Noise
     from tiltrotor.sim.closed_loop import Sensor as _Sensor
-    from tiltrotor.sim.scenario import Noise
 
     s = _Sensor([Noise(delay_steps=3)], np.random.SeedSequence(0).spawn(1))
     xs = [np.full(20, float(k)) for k in range(6)]

@@ -13,8 +13,8 @@ from tiltrotor.cli import main
 from tiltrotor.interfaces import check_plant
 from tiltrotor.model import Q_NAMES, Plant, load_parameters
 from tiltrotor.model.mjcf import QPOS_FROM_Q
+from tiltrotor.scenario.scenario import Scenario, load_scenario
 from tiltrotor.sim.closed_loop import run_closed_loop
-from tiltrotor.sim.scenario import Scenario, load_scenario
 
 mujoco = pytest.importorskip("mujoco")
 

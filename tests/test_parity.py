@@ -14,8 +14,8 @@ from tiltrotor.control.config import load_controller_config
 from tiltrotor.model import load_parameters
 from tiltrotor.native.build import compiler_available
 from tiltrotor.native.loop import closed_loop_library, safety_code
+from tiltrotor.scenario.scenario import Scenario, load_scenario
 from tiltrotor.sim.closed_loop import IncompleteRun, SafetyMonitor, run_closed_loop
-from tiltrotor.sim.scenario import Scenario, load_scenario
 
 pytestmark = pytest.mark.skipif(not compiler_available(), reason="no C compiler")
 

@@ -18,9 +18,9 @@ from tiltrotor.model import load_parameters
 from tiltrotor.model.plant import ModelPlant
 from tiltrotor.model.plant import Plant as Model
 from tiltrotor.native.library import NativeCascade
+from tiltrotor.scenario.scenario import load_scenario
 from tiltrotor.sim.closed_loop import run_closed_loop
 from tiltrotor.sim.harness import OuterLog, Results, SafetyMonitor, Sensor, initial_state
-from tiltrotor.sim.scenario import load_scenario
 
 DT = 0.003
 

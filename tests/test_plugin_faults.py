@@ -21,9 +21,9 @@ from tiltrotor.interfaces import (
     reference_value,
 )
 from tiltrotor.native.build import compiler_available
+from tiltrotor.scenario.scenario import Scenario, load_scenario
 from tiltrotor.sim.closed_loop import PluginFailed, run_closed_loop
 from tiltrotor.sim.criteria import run_metrics
-from tiltrotor.sim.scenario import Scenario, load_scenario
 
 HOVER = {"type": "hover", "position": [0.0, 0.0, 0.0], "yaw": 0.0}
 

@@ -15,8 +15,7 @@ from pathlib import Path
 import pytest
 
 from tiltrotor._config import ConfigError
-from tiltrotor.sim import campaign as cmod
-from tiltrotor.sim.campaign import (
+from tiltrotor.campaign.campaign import (
     FLUSH_ROWS,
     Plan,
     Store,
@@ -27,6 +26,7 @@ from tiltrotor.sim.campaign import (
     run_campaign,
     store_columns,
 )
+from tiltrotor.sim import campaign as cmod
 
 CLI = [sys.executable, "-m", "tiltrotor.cli"]
 #: Far more flights than run before the signal (a paper flight takes ~0.5-3 s of wall time).

@@ -8,9 +8,9 @@ import pytest
 
 from tiltrotor._config import ConfigError, from_table
 from tiltrotor.interfaces import ConformanceError, Reference, check_reference
+from tiltrotor.scenario.references import SpeedProfile
+from tiltrotor.scenario.scenario import Scenario, peak_acceleration
 from tiltrotor.sim import jets, load_scenario, run_closed_loop
-from tiltrotor.sim.references import SpeedProfile
-from tiltrotor.sim.scenario import Scenario, peak_acceleration
 
 
 def _scenario(trajectory: dict, duration: float | None = None) -> Scenario:
@@ -176,7 +176,7 @@ def test_user_reference_flies():
 
 def test_disturbance_library_and_a_user_disturbance():
     from tiltrotor.interfaces import check_disturbance
-    from tiltrotor.sim.scenario import DISTURBANCE_TYPES
+    from tiltrotor.scenario.scenario import DISTURBANCE_TYPES
 
     data = load_scenario().to_dict()
     data["disturbance"] = [
@@ -228,7 +228,7 @@ def test_user_outer_loop_plugs_into_the_cascade(design):
 
 
 def test_shipped_scenarios_load_by_name():
-    from tiltrotor.sim.scenario import shipped_scenarios
+    from tiltrotor.scenario.scenario import shipped_scenarios
 
     names = shipped_scenarios()
     assert {"paper", "figure8"} <= set(names)
@@ -239,8 +239,8 @@ def test_shipped_scenarios_load_by_name():
 
 
 def test_noise_is_seeded_gaussian_and_delayed():
+    from tiltrotor.scenario.scenario import Noise
     from tiltrotor.sim.closed_loop import Sensor as _S  # noqa: N814
-    from tiltrotor.sim.scenario import Noise
 
     def _Sensor(noises, seed):
         return _S(noises, np.random.SeedSequence(seed).spawn(len(noises)))
@@ -272,7 +272,7 @@ def test_noisy_runs_are_bit_identical_for_a_seed():
 
 
 def test_minimum_snap_closed_form_and_limits():
-    from tiltrotor.sim.references import WaypointsReference, _minsnap_axis, smooth_step
+    from tiltrotor.scenario.references import WaypointsReference, _minsnap_axis, smooth_step
 
     # one segment rest to rest: the unique degree-9 polynomial is the smooth step
     c = _minsnap_axis(np.array([1.0, 3.0]), np.array([4.0]))[0]
@@ -294,7 +294,7 @@ def test_minimum_snap_closed_form_and_limits():
 
 
 def test_dryden_wind_statistics_and_drag():
-    from tiltrotor.sim.wind import dryden_parameters, dryden_series
+    from tiltrotor.scenario.wind import dryden_parameters, dryden_series
 
     sigma, L = dryden_parameters("moderate", 10.0)
     assert sigma[2] == pytest.approx(0.1 * 30 * 0.514444) and sigma[0] > sigma[2]
@@ -313,7 +313,7 @@ def test_dryden_wind_statistics_and_drag():
 
 def test_wind_drag_on_vehicle_and_load(plant, trim):
     from tiltrotor.interfaces import check_disturbance
-    from tiltrotor.sim.scenario import Wind
+    from tiltrotor.scenario.scenario import Wind
 
     calm = Wind(mean_speed=5.0, direction=90.0, intensity="none")
     wd = calm.prepare(plant.params, 10.0, 0.012, np.random.default_rng(0))

@@ -10,9 +10,9 @@ import pytest
 from tiltrotor.cli import main
 from tiltrotor.model import Plant, TrimError, load_parameters
 from tiltrotor.model.plant import TRIM_TOL
+from tiltrotor.scenario.scenario import load_scenario
 from tiltrotor.sim.closed_loop import run_closed_loop
 from tiltrotor.sim.results import DrawWarning, Results, ResultsFileError
-from tiltrotor.sim.scenario import load_scenario
 
 
 def _one_line(capsys, code, expected, *needles):

@@ -12,9 +12,9 @@ import pytest
 
 from tiltrotor.plots.animation import FlightAnimation, animate
 from tiltrotor.plots.report import departures, run_report
+from tiltrotor.scenario.scenario import load_scenario
 from tiltrotor.sim.closed_loop import run_closed_loop
 from tiltrotor.sim.results import Results
-from tiltrotor.sim.scenario import load_scenario
 
 DURATION = 3.0
 

@@ -127,8 +127,8 @@ def _cmd_run(args) -> int:
     from .control.config import load_controller_config
     from .model import load_parameters
     from .plots.figures import plot_all
+    from .scenario.scenario import load_scenario
     from .sim.closed_loop import IncompleteRun, run_closed_loop
-    from .sim.scenario import load_scenario
 
     scenario = load_scenario(args.scenario)
     if args.duration is not None:
@@ -178,8 +178,8 @@ def _cmd_describe(args) -> int:
     """What a scenario asks of the vehicle: duration, peaks, waypoint times, disturbances."""
     from .control.config import load_controller_config
     from .model import load_parameters
-    from .sim.describe import describe_scenario, format_description
-    from .sim.scenario import load_scenario
+    from .scenario.describe import describe_scenario, format_description
+    from .scenario.scenario import load_scenario
 
     scenario = load_scenario(args.scenario)
     scenario.check_timing(load_controller_config().inner.Ts)  # what `run` refuses, refused here
@@ -203,9 +203,9 @@ def _cmd_export_c(args) -> int:
     from .control.design import get_design
     from .model import load_parameters
     from .native.export import LIBRARY_FILES, export_c, run_check
+    from .scenario.scenario import Scenario, load_scenario
     from .sim.closed_loop import IncompleteRun, Sensor, compensated, run_closed_loop
     from .sim.results import Results
-    from .sim.scenario import Scenario, load_scenario
 
     if args.flight and (args.scenario is not None or args.duration is not None):
         given = "SCENARIO" if args.scenario is not None else "--duration"
@@ -331,7 +331,7 @@ def _config_inputs(args, scenario=None) -> dict:
 
 def _bounded_duration(value: float, option: str) -> float:
     """A flight length [s] in (0, MAX_DURATION] (the bound of a scenario's duration)."""
-    from .sim.scenario import MAX_DURATION
+    from .scenario.scenario import MAX_DURATION
 
     if not (math.isfinite(value) and 0 < value <= MAX_DURATION):
         raise ValueError(f"{option}: must be in (0, {MAX_DURATION:g}] s, got {value:g}")
@@ -367,7 +367,7 @@ def _cmd_plot(args) -> int:
 
 def _cmd_robustness(args) -> int:
 
-    from .sim.robustness import robustness_table
+    from .analysis.robustness import robustness_table
 
     out = Path(args.out)
     if args.duration is not None:
@@ -403,11 +403,11 @@ def _cmd_robustness(args) -> int:
 def _cmd_hover(args) -> int:
     """Inner loop alone on the full plant: smooth steps in z, yaw, roll and pitch (x, y free)."""
 
+    from .analysis.hover import hover_run
     from .control.config import load_controller_config
     from .control.inner import design_inner
     from .model import load_plant
     from .plots.hover_figures import plot_hover
-    from .sim.hover import hover_run
 
     _bounded_duration(args.duration, "--duration")  # the bound of `run`
     out = Path(args.out)
@@ -487,12 +487,12 @@ def _cmd_envelope(args) -> int:
     """Recoveries from initial errors, gusts and plant mismatch; table, JSON, CSV, ROA figure."""
     import csv
 
+    from .analysis.envelope import run_envelope
     from .control.config import load_controller_config
     from .control.design import get_design
     from .model import load_parameters
     from .plots.envelope_figures import plot_roa
-    from .sim.envelope import run_envelope
-    from .sim.scenario import load_scenario
+    from .scenario.scenario import load_scenario
 
     out = Path(args.out)
     base = load_scenario(args.scenario)
@@ -555,10 +555,7 @@ def _cmd_envelope(args) -> int:
 
 def _cmd_identify_w(args) -> int:
     """Fit W from the loop's own residuals over flights across the envelope (issue 21)."""
-    from .control.config import default_controller_path, load_controller_config
-    from .control.design import get_design
-    from .model import load_parameters
-    from .sim.identify import (
+    from .analysis.identify import (
         ERROR_NAMES,
         best_coverage,
         design_with,
@@ -568,6 +565,9 @@ def _cmd_identify_w(args) -> int:
         store_residuals,
         write_controller,
     )
+    from .control.config import default_controller_path, load_controller_config
+    from .control.design import get_design
+    from .model import load_parameters
 
     if not 0.0 < args.coverage <= 1.0:  # before any flight
         raise ValueError(f"--coverage: expected a fraction in (0, 1], got {args.coverage}")
@@ -659,11 +659,11 @@ def _cmd_identify_w(args) -> int:
 
 def _cmd_margins(args) -> int:
     """Linearised margins of the whole cascade at its operating points (issue 20)."""
+    from .analysis.margins import INPUT_NAMES, run_margins
     from .control.config import load_controller_config
     from .control.design import get_design
     from .model import load_parameters
-    from .sim.margins import INPUT_NAMES, run_margins
-    from .sim.scenario import load_scenario
+    from .scenario.scenario import load_scenario
 
     base = load_scenario(args.scenario)
     config = load_controller_config(args.controller)
@@ -707,7 +707,7 @@ def _cmd_margins(args) -> int:
 
 
 def _plan(args, controllers=None):
-    from .sim.campaign import Plan, check_cluster_options, load_campaign
+    from .campaign.campaign import Plan, check_cluster_options, load_campaign
 
     campaign, base_dir = load_campaign(args.campaign)
     if controllers is None and args.controllers:
@@ -727,7 +727,7 @@ def _plan(args, controllers=None):
 
 
 def _execute_campaign(args, plan, store):
-    from .sim.campaign import CampaignInterrupted, run_campaign
+    from .campaign.campaign import CampaignInterrupted, run_campaign
 
     n = plan.n_runs * len(plan.controller_names)
     print(
@@ -752,7 +752,7 @@ def _execute_campaign(args, plan, store):
 
 def _cmd_campaign(args) -> int:
     """Run a campaign on Dask; print its summary."""
-    from .sim.campaign import markdown_table, summary_table
+    from .campaign.campaign import markdown_table, summary_table
 
     plan, store = _plan(args)
     df = _execute_campaign(args, plan, store)
@@ -764,8 +764,8 @@ def _cmd_campaign(args) -> int:
 
 
 def _cmd_campaign_report(args) -> int:
+    from .campaign.campaign import REPORT_DIR, markdown_table, read_store
     from .plots.campaign_figures import REPORT_FILES, campaign_report
-    from .sim.campaign import REPORT_DIR, markdown_table, read_store
 
     store = Path(args.store)
     df = read_store(store)  # validated before anything is written
@@ -792,7 +792,7 @@ def _cmd_campaign_report(args) -> int:
 
 def _cmd_compare(args) -> int:
     """Fly a campaign with several controllers; the side-by-side table."""
-    from .sim.campaign import REPORT_DIR, compare_table, markdown_table
+    from .campaign.campaign import REPORT_DIR, compare_table, markdown_table
 
     controllers = [c.strip() for c in args.controllers.split(",") if c.strip()]
     plan, store = _plan(args, controllers)

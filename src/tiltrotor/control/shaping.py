@@ -87,7 +87,7 @@ class ReferenceFilter:
 
 class SmoothStepShaper:
     """FIR reference shaper: every change of the command starts a C4 smooth step (degree 9,
-    :func:`tiltrotor.sim.references.smooth_step`) of ``duration`` seconds, optionally spread over
+    :func:`tiltrotor.scenario.references.smooth_step`) of ``duration`` seconds, optionally spread over
     ``box`` consecutive inner steps; the reference is the superposition of them all.
 
     The state [r, r', r'', r''', r''''] is exact and every component is continuous, so the inner

@@ -48,10 +48,10 @@ from ..model.params import ParameterError, PlantParameters, load_parameters
 from ..model.plant import ModelPlant, Plant, TrimError
 from ..model.simulate import SimulationError
 from ..native import lowering
+from ..scenario.references import MAX_DURATION
+from ..scenario.scenario import Noise, Scenario, check_polytope, load_scenario
 from .compiled_loop import fly_compiled, lower_run
-from .references import MAX_DURATION
 from .results import Results
-from .scenario import Noise, Scenario, check_polytope, load_scenario
 from .status import FlightRecord, RunStatus
 
 __all__ = [

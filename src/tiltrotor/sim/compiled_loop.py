@@ -20,10 +20,10 @@ import numpy as np
 from ..interfaces import PluginFault, first_bad_reference, reference_value
 from ..native import lowering
 from ..native.loop import CompiledLoop, closed_loop_library
-from .references import ReferenceBase
-from .scenario import Noise, Pulse, Sine, Step
+from ..scenario.references import ReferenceBase
+from ..scenario.scenario import Noise, Pulse, Sine, Step
+from ..scenario.wind import WindDrag
 from .status import FlightRecord, RunStatus
-from .wind import WindDrag
 
 __all__ = ["lower_run", "NativeFlight", "fly_compiled", "CHUNK_SECONDS"]
 

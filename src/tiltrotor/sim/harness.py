@@ -25,7 +25,7 @@ loop="python")`` does, and it gives the same Results)::
     from tiltrotor.sim.harness import (
         ModelPlant, OuterLog, Results, SafetyMonitor, Sensor, initial_state,
     )
-    from tiltrotor.sim.scenario import load_scenario
+    from tiltrotor.scenario.scenario import load_scenario
 
     scenario, config, params = load_scenario(), load_controller_config(), load_parameters()
     design, _ = get_design(params, config)

@@ -443,7 +443,7 @@ class Results:
         from ..control.config import load_controller_config
         from ..control.design import get_design
         from ..model.params import load_parameters
-        from .scenario import load_scenario
+        from ..scenario.scenario import load_scenario
 
         scenario = scenario or load_scenario()
         config = config or load_controller_config()

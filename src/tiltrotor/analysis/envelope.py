@@ -26,8 +26,9 @@ from .._config import from_table
 from ..control.config import ControllerConfig
 from ..control.design import ControllerDesign, design_mpc
 from ..control.feasible import feasible_extent, feasible_slice
-from .closed_loop import IncompleteRun, LostControl, run_closed_loop
-from .criteria import (
+from ..scenario.scenario import HoverTrajectory, Pulse, Scenario
+from ..sim.closed_loop import IncompleteRun, LostControl, run_closed_loop
+from ..sim.criteria import (
     CRITERIA,
     MARGIN_CRITERIA,
     load_angle_deviation,
@@ -35,7 +36,6 @@ from .criteria import (
     settle_time,
     yaw_error,
 )
-from .scenario import HoverTrajectory, Pulse, Scenario
 
 __all__ = [
     "EnvelopeCase",
@@ -111,7 +111,7 @@ def _steps(force: dict[str, float], start: float = HELD_START) -> list[dict]:
 def margin_cases(base: Scenario, quick: bool = False) -> list[EnvelopeCase]:
     """Held forces, measurement delays and the sine sweep (issue 20); ``base`` is the paper
     scenario (its square is one of the delayed flights)."""
-    from .scenario import load_scenario
+    from ..scenario.scenario import load_scenario
 
     hover = dataclasses.asdict(HoverTrajectory())
     f, r2 = HELD_FORCE, HELD_FORCE / math.sqrt(2.0)

@@ -5,7 +5,7 @@ z [m] and psi [rad], columns the value and its four time derivatives, and ``ref.
 The built-ins (chosen by ``[trajectory] type`` through :func:`make_reference`) are the paper's
 ``square``, ``hover``, paths flown rest to rest with a C4 speed profile (``circle``, ``helix``
 and ``lemniscate``), minimum-snap ``waypoints`` and a ``csv`` file. Their yaw is ``head-on``,
-``fixed`` or ``look-at`` a point, with exact derivatives from :mod:`tiltrotor.sim.jets`.
+``fixed`` or ``look-at`` a point, with exact derivatives from :mod:`tiltrotor.scenario.jets`.
 
 Every built-in has a vectorised :meth:`ReferenceBase.sample` (many times at once, what the
 compiled loop asks for) and ``ref(t)`` is ``sample([t])[0]``, so the two agree exactly.

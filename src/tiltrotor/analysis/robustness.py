@@ -8,9 +8,9 @@ import dataclasses
 from ..control.config import load_controller_config
 from ..model.params import load_parameters
 from ..model.simulate import SimulationError
-from .closed_loop import LostControl, run_closed_loop
-from .criteria import PERTURBED_RELAX, TRACKING_BOUNDS, within_bounds
-from .scenario import load_scenario
+from ..scenario.scenario import load_scenario
+from ..sim.closed_loop import LostControl, run_closed_loop
+from ..sim.criteria import PERTURBED_RELAX, TRACKING_BOUNDS, within_bounds
 
 __all__ = ["CASES", "BOUNDS", "robustness_table", "within_bounds"]
 

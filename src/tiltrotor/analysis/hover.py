@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from ..control.inner import InnerDesign, InnerStats, inner_controller
-from .references import StepReference
+from ..scenario.references import StepReference
 
 __all__ = ["HoverResult", "hover_run"]
 
@@ -24,7 +24,7 @@ class HoverResult:
 
     def save(self, path) -> Path:
         """NetCDF4 with named coordinates and units (the format of closed-loop results)."""
-        from .results import run_dataset
+        from ..sim.results import run_dataset
 
         ds = run_dataset(self.t, self.x, self.u, "hover", {"description": "inner loop alone"})
         ds["y"] = (("time", "output"), self.y, {"long_name": "outputs"})

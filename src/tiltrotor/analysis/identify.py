@@ -24,11 +24,11 @@ import numpy as np
 
 from ..control.config import ControllerConfig
 from ..control.design import ControllerDesign, get_design
-from .closed_loop import IncompleteRun, LostControl, run_closed_loop
-from .criteria import tube_residuals
+from ..scenario.scenario import load_scenario, shipped_scenarios
+from ..sim.closed_loop import IncompleteRun, LostControl, run_closed_loop
+from ..sim.criteria import tube_residuals
+from ..sim.results import Results, git_revision
 from .envelope import envelope_cases
-from .results import Results, git_revision
-from .scenario import load_scenario, shipped_scenarios
 
 __all__ = [
     "ERROR_NAMES",
@@ -128,7 +128,7 @@ def fly_residuals(
 
 def store_residuals(store: str | Path) -> list[tuple[str, np.ndarray]]:
     """(name, residuals) of every flight a campaign store keeps (``trajectories = true``)."""
-    from .campaign import TRAJECTORIES
+    from ..campaign.campaign import TRAJECTORIES
 
     folder = Path(store) / TRAJECTORIES
     files = sorted(folder.glob("*.nc")) if folder.is_dir() else []

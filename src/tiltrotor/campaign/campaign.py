@@ -48,9 +48,15 @@ from ..control.baselines import ControllerSpec, builtin_controllers, configure, 
 from ..control.config import ControllerConfig, load_controller_config
 from ..control.design import ControllerDesign, get_design
 from ..model.params import ParameterError, PlantParameters, load_parameters
-from .closed_loop import IncompleteRun, LostControl, RunInterrupted, RunTimeout, run_closed_loop
-from .criteria import recovery_metrics
-from .scenario import Scenario, load_scenario
+from ..scenario.scenario import Scenario, load_scenario
+from ..sim.closed_loop import (
+    IncompleteRun,
+    LostControl,
+    RunInterrupted,
+    RunTimeout,
+    run_closed_loop,
+)
+from ..sim.criteria import recovery_metrics
 
 __all__ = [
     "Campaign",
@@ -601,7 +607,7 @@ class Store:
         if check_only:
             return None
         path.mkdir(parents=True, exist_ok=True)
-        from .results import git_revision, package_versions
+        from ..sim.results import git_revision, package_versions
 
         record = {
             "digest": digest,

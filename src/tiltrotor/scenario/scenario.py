@@ -154,7 +154,7 @@ class Waypoint:
 class WaypointsTrajectory:
     """Minimum-snap polynomials through ``points`` (or ``waypoint`` tables, with per-point
     ``stop`` and ``straight``), at rest at both ends, timed from the speed, acceleration and
-    jerk limits (:class:`tiltrotor.sim.references.WaypointsReference`)."""
+    jerk limits (:class:`tiltrotor.scenario.references.WaypointsReference`)."""
 
     points: tuple[tuple[float, ...], ...] = spec((), item_len=3, doc="m: [x, y, z] each")
     waypoint: tuple[Waypoint, ...] = spec((), doc="or tables with position, stop, straight")
@@ -187,7 +187,7 @@ class WaypointsTrajectory:
 class CsvTrajectory:
     """Time-stamped positions from a CSV file (columns t, x, y, z and optionally psi), fitted to
     C4 within ``tolerance`` of every sample (least-squares degree-9 splines at rest at both ends,
-    :class:`tiltrotor.sim.references.CsvReference`)."""
+    :class:`tiltrotor.scenario.references.CsvReference`)."""
 
     file: str = spec(doc="path of the CSV file (relative: to the scenario file)")
     # 1 mm: a motion-capture system's accuracy, a tenth of the vehicle's tracking error in the
@@ -377,7 +377,7 @@ class Wind:
         raise RuntimeError("wind: call prepare() to build the run's wind field first")
 
     def prepare(self, params, duration: float, dt: float, rng):
-        """The run's :class:`tiltrotor.sim.wind.WindDrag` (turbulence generated once)."""
+        """The run's :class:`tiltrotor.scenario.wind.WindDrag` (turbulence generated once)."""
         from .wind import WindDrag
 
         return WindDrag(self, params, duration, dt, rng)
@@ -454,8 +454,8 @@ class Scenario:
         return _checked_reference(json.dumps(table, sort_keys=True))[0]
 
     def trajectory_peaks(self) -> dict:
-        """The reference's peaks (:func:`tiltrotor.sim.references.reference_peaks`), checked
-        against the trajectory's limits (:func:`tiltrotor.sim.references.check_limits`)."""
+        """The reference's peaks (:func:`tiltrotor.scenario.references.reference_peaks`), checked
+        against the trajectory's limits (:func:`tiltrotor.scenario.references.check_limits`)."""
         table = to_table(self.trajectory)
         if table.get("type") == "csv":
             return check_limits(make_reference(self.trajectory), self.trajectory)

@@ -47,9 +47,9 @@ from ..control.design import ControllerDesign
 from ..control.outer import OuterMemory
 from ..model.dynamics import pack_parameters, symbolic_model
 from ..model.params import PlantParameters
-from .closed_loop import IncompleteRun, run_closed_loop
-from .references import SpeedProfile
-from .scenario import Scenario
+from ..scenario.references import SpeedProfile
+from ..scenario.scenario import Scenario
+from ..sim.closed_loop import IncompleteRun, run_closed_loop
 
 __all__ = [
     "OperatingPoint",
