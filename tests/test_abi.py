@@ -8,8 +8,8 @@ import re
 
 import pytest
 
+from tiltrotor.build.compiler import compile_sources, compiler_available, open_library
 from tiltrotor.native import abi
-from tiltrotor.native.build import compile_sources, compiler_available, open_library
 
 pytestmark = pytest.mark.skipif(not compiler_available(), reason="no C compiler")
 

@@ -1111,8 +1111,8 @@ def _symbol_less_library(tmp_path: Path) -> bytes:
 @pytest.mark.parametrize("case", ["I16", "C20"])
 def test_a_cached_library_without_its_symbols_is_rebuilt(tmp_path, monkeypatch, case):
     # a valid size/hash record, but the library lacks the symbols (I16) or is not one (C20)
-    from tiltrotor._cache import CacheWarning, write_verified
-    from tiltrotor.native.build import compile_sources, load_library
+    from tiltrotor.build.cache import CacheWarning, write_verified
+    from tiltrotor.build.compiler import compile_sources, load_library
 
     monkeypatch.setenv("TILTROTOR_CACHE", str(tmp_path / "cache"))
     name = f"symbol_probe_{case.lower()}"
@@ -1129,8 +1129,8 @@ def test_a_cached_library_without_its_symbols_is_rebuilt(tmp_path, monkeypatch, 
 def test_a_compiled_function_without_its_symbols_is_rebuilt(tmp_path, monkeypatch):
     import casadi as ca
 
-    from tiltrotor._cache import CacheWarning, write_verified
-    from tiltrotor.native.build import _compile_library, _densified, compile_native
+    from tiltrotor.build.cache import CacheWarning, write_verified
+    from tiltrotor.build.compiler import _compile_library, _densified, compile_native
 
     monkeypatch.setenv("TILTROTOR_CACHE", str(tmp_path / "cache"))
     x = ca.SX.sym("x", 2)

@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 from tiltrotor import _cache
-from tiltrotor._cache import CacheWarning, read_verified, write_verified
 from tiltrotor._codec import CodecError, dumps, loads
-from tiltrotor.native.build import compile_native
+from tiltrotor.build.cache import CacheWarning, read_verified, write_verified
+from tiltrotor.build.compiler import compile_native
 
 
 def test_record_detects_any_change(tmp_path):
@@ -106,7 +106,7 @@ def test_native_flags_carry_the_cpu_and_portable_mode_drops_them(monkeypatch):
 
 def test_objects_are_shared_between_libraries_and_keyed_by_their_headers(tmp_path, monkeypatch):
     monkeypatch.setenv("TILTROTOR_CACHE", str(tmp_path))
-    from tiltrotor.native.build import compile_sources
+    from tiltrotor.build.compiler import compile_sources
 
     a = {"one.c": '#include "h.h"\nint one(void) { return K; }\n', "h.h": "#define K 1\n"}
     lib1 = compile_sources("probe", {**a, "two.c": "int two(void) { return 2; }\n"})

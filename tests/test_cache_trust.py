@@ -22,7 +22,7 @@ from pathlib import Path
 import pytest
 
 from tiltrotor import _cache
-from tiltrotor._cache import CacheError, CacheWarning, cache_dir, read_verified, write_verified
+from tiltrotor.build.cache import CacheError, CacheWarning, cache_dir, read_verified, write_verified
 
 NOBODY = 65534
 
@@ -400,7 +400,7 @@ def _constructor_library(tmp_path: Path, marker: Path) -> bytes:
 
 
 def test_a_planted_library_with_a_plain_sha256_is_never_loaded(tmp_path, monkeypatch):
-    from tiltrotor.native.build import compile_sources, compiler_available, load_library
+    from tiltrotor.build.compiler import compile_sources, compiler_available, load_library
 
     if not compiler_available():
         pytest.skip("no C compiler")
@@ -420,7 +420,7 @@ def test_a_planted_library_with_a_plain_sha256_is_never_loaded(tmp_path, monkeyp
 
 
 def test_damaged_objects_and_libraries_each_warn(tmp_path, monkeypatch):
-    from tiltrotor.native.build import compile_sources, compiler_available
+    from tiltrotor.build.compiler import compile_sources, compiler_available
 
     if not compiler_available():
         pytest.skip("no C compiler")

@@ -124,7 +124,7 @@ def test_stored_design_is_data_and_round_trips_exactly(tmp_path, computations):
 def test_damaged_or_foreign_design_is_rebuilt_with_a_warning(tmp_path, computations):
     import pickle
 
-    from tiltrotor._cache import CacheWarning, write_verified
+    from tiltrotor.build.cache import CacheWarning, write_verified
 
     p, c = load_parameters(), load_controller_config()
     d1, _ = get_design(p, c, directory=tmp_path)

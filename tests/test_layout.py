@@ -1,5 +1,6 @@
-"""The package's layout: dependencies point one way (model <- control <- native <- scenario <-
-sim <- campaign <- analysis <- plots, cli), everything that crosses into C lives in tiltrotor.native, no two modules share a
+"""The package's layout: dependencies point one way (build <- model <- control <- native <-
+scenario <- sim <- campaign <- analysis <- plots, cli; build, the compiled-code cache, imports
+nothing else of ours and no two packages import each other), everything that crosses into C lives in tiltrotor.native, no two modules share a
 name, no private name is imported across modules, and the simulator names no concrete
 controller class."""
 
@@ -13,9 +14,7 @@ import tiltrotor
 ROOT = Path(tiltrotor.__file__).parent
 #: Each may import only those before it: what a flight asks (scenario) comes before the loops
 #: that fly it (sim), campaigns fly many, analyses read both (identify-w reads a store).
-LAYERS = ["model", "control", "native", "scenario", "sim", "campaign", "analysis", "plots"]
-#: The one leaf of native/ that the model and the controllers use (compiling CasADi functions).
-LEAF = "tiltrotor.native.build"
+LAYERS = ["build", "model", "control", "native", "scenario", "sim", "campaign", "analysis", "plots"]
 CONTROL_CLASSES = {
     "CascadeController",
     "TubeMPCOuterLoop",
@@ -70,10 +69,6 @@ def test_dependencies_point_one_way():
                 other = _layer(full)
                 if other is None or LAYERS.index(other) <= LAYERS.index(own):
                     continue
-                if other == "native" and (full == LEAF or full.startswith(LEAF + ".")):
-                    continue
-                if full == "tiltrotor.native" and names and all(n == "build" for n in names):
-                    continue
                 bad.append(f"{module} imports {full}")
                 break
     assert not bad, bad
@@ -90,8 +85,8 @@ def test_the_c_boundary_lives_in_native():
         module
         for path, module in _modules()
         if any(t == "ctypes" or t.startswith("ctypes.") for t, _ in _imports(path, module))
-        and not module.startswith("tiltrotor.native")
-    )
+        and not module.startswith(("tiltrotor.native", "tiltrotor.build.compiler"))
+    )  # the compiler loads what it builds
     assert not users, users
 
 
@@ -119,10 +114,42 @@ def test_no_private_name_is_imported_across_modules():
 
 @pytest.mark.parametrize(
     "name",
-    ["sim/closed_loop", "sim/compiled_loop", "analysis/margins", "analysis/envelope", "analysis/hover"],
+    [
+        "sim/closed_loop",
+        "sim/compiled_loop",
+        "analysis/margins",
+        "analysis/envelope",
+        "analysis/hover",
+    ],
 )
 def test_the_simulator_names_no_concrete_controller_class(name):
     tree = ast.parse((ROOT / f"{name}.py").read_text())
     used = {n.id for n in ast.walk(tree) if isinstance(n, ast.Name)}
     used |= {a.name for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) for a in n.names}
     assert not used & CONTROL_CLASSES
+
+
+def test_the_build_leaf_imports_nothing_else_of_ours():
+    bad = [
+        f"{module} imports {target}"
+        for path, module in _modules()
+        if module.startswith("tiltrotor.build")
+        for target, _ in _imports(path, module)
+        if target.startswith("tiltrotor") and not target.startswith("tiltrotor.build")
+    ]
+    assert not bad, bad
+
+
+def test_the_source_hash_covers_the_whole_package():
+    # cache keys hold it: a file anywhere in the package (not only in build/) must enter it
+    import hashlib
+
+    from tiltrotor.build.cache import source_hash
+
+    h = hashlib.sha256()
+    for f in sorted(ROOT.resolve().rglob("*")):
+        if f.suffix in (".py", ".toml") and f.is_file():
+            h.update(str(f.relative_to(ROOT.resolve())).encode())
+            h.update(f.read_bytes())
+    assert source_hash() == h.hexdigest()[:16]
+    assert any(p.suffix == ".py" for p in (ROOT / "sim").iterdir())

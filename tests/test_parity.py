@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 
 from tiltrotor._config import from_table
+from tiltrotor.build.compiler import compiler_available
 from tiltrotor.control.baselines import cascade
 from tiltrotor.control.config import load_controller_config
 from tiltrotor.model import load_parameters
-from tiltrotor.native.build import compiler_available
 from tiltrotor.native.loop import closed_loop_library, safety_code
 from tiltrotor.scenario.scenario import Scenario, load_scenario
 from tiltrotor.sim.closed_loop import IncompleteRun, SafetyMonitor, run_closed_loop

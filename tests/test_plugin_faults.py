@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from tiltrotor._config import ConfigError, from_table
+from tiltrotor.build.compiler import compiler_available
 from tiltrotor.control.config import load_controller_config
 from tiltrotor.interfaces import (
     ConformanceError,
@@ -20,7 +21,6 @@ from tiltrotor.interfaces import (
     force_value,
     reference_value,
 )
-from tiltrotor.native.build import compiler_available
 from tiltrotor.scenario.scenario import Scenario, load_scenario
 from tiltrotor.sim.closed_loop import PluginFailed, run_closed_loop
 from tiltrotor.sim.criteria import run_metrics

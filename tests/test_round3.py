@@ -171,7 +171,7 @@ def test_size_like_keys_are_bounded_before_anything_runs(tmp_path, capsys, key, 
 def test_a_budget_stops_a_design_step_and_names_it():
     import time
 
-    from tiltrotor._progress import BudgetExceeded, budget, check, remaining, stage
+    from tiltrotor.build.progress import BudgetExceeded, budget, check, remaining, stage
 
     assert remaining() is None
     with budget(0.05):
@@ -204,7 +204,7 @@ def test_a_long_step_shows_progress_after_two_seconds_on_a_terminal(monkeypatch)
     import sys
     import time
 
-    from tiltrotor._progress import SHOW_AFTER, stage
+    from tiltrotor.build.progress import SHOW_AFTER, stage
 
     class Terminal(io.StringIO):
         def isatty(self):

@@ -434,7 +434,7 @@ def _cmd_hover(args) -> int:
 
 
 def _cmd_design(args) -> int:
-    from ._progress import budget
+    from .build.progress import budget
     from .control.config import load_controller_config
     from .control.design import get_design, tightened_bounds
     from .model import load_parameters
@@ -1076,8 +1076,8 @@ def _one_line_warning(message, category, filename, lineno, file=None, line=None)
 _DESIGN_FAILURES = {
     "tiltrotor.control.lmi._common": ("LMIDesignError",),
     "tiltrotor.control.polytope": ("SetComputationError",),
-    "tiltrotor.native.build": ("CompileError",),  # and its subclass LibraryLoadError
-    "tiltrotor._progress": ("BudgetExceeded",),  # design --timeout
+    "tiltrotor.build.compiler": ("CompileError",),  # and its subclass LibraryLoadError
+    "tiltrotor.build.progress": ("BudgetExceeded",),  # design --timeout
 }
 
 
@@ -1150,7 +1150,7 @@ def main(argv: list[str] | None = None) -> int:
     np.set_printoptions(precision=6, suppress=True)
     import warnings
 
-    from ._cache import CacheWarning
+    from .build.cache import CacheWarning
 
     shown = warnings.showwarning
 

@@ -964,7 +964,7 @@ class Prepared:
 
     designs: dict  # design key -> ControllerDesign
     design_keys: dict  # (controller, configuration JSON) -> design key
-    artifacts: dict  # the compiled libraries (tiltrotor.native.build.loaded_artifacts)
+    artifacts: dict  # the compiled libraries (tiltrotor.build.compiler.loaded_artifacts)
     metric_names: list
     #: a stored trajectory's bytes per second of flight [B/s], uncompressed (an upper bound:
     #: the NetCDF files are zlib-compressed), measured on the warm-up flight
@@ -978,7 +978,7 @@ class Prepared:
 def prepare(plan: Plan, log=print) -> Prepared:
     """Before any run, in this process: every controller's design (computed or from the cache)
     and a short warm-up flight of each, which compiles what the runs load."""
-    from ..native.build import loaded_artifacts
+    from ..build.compiler import loaded_artifacts
 
     designs: dict[str, ControllerDesign] = {}
     keys: dict[tuple[str, str], str] = {}
@@ -1055,7 +1055,7 @@ class _Artifacts(WorkerPlugin):
         self.bundle = bundle
 
     def setup(self, worker=None):
-        from ..native.build import install_artifacts
+        from ..build.compiler import install_artifacts
 
         install_artifacts(self.bundle)
 

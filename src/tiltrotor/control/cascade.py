@@ -92,8 +92,8 @@ class TubeMPCOuterLoop:
 def _predictor_step():
     """The compiled model step of the delay predictor, once per process: the compiled loop's
     plant file (``tr_gen_plant``), so one object serves both."""
+    from ..build.compiler import compile_functions
     from ..model.simulate import plant_step_functions
-    from ..native.build import compile_functions
 
     return compile_functions("tr_gen_plant", plant_step_functions())[0]
 

@@ -3,7 +3,7 @@
 The cache key is a hash of the plant parameters, the controller configuration, the package
 version and the package's source files, so a changed vehicle, load, tuning or code never reuses a
 stale design. Designs are stored as data (:mod:`tiltrotor._codec`, an ``.npz`` of JSON and
-arrays, verified by :mod:`tiltrotor._cache`); loading one never executes code.
+arrays, verified by :mod:`tiltrotor.build.cache`); loading one never executes code.
 """
 
 from __future__ import annotations
@@ -18,7 +18,8 @@ from pathlib import Path
 import numpy as np
 
 from .. import __version__
-from .._cache import (
+from .._codec import CodecError, dumps, loads
+from ..build.cache import (
     cache_dir,
     discard,
     exclusive,
@@ -26,8 +27,7 @@ from .._cache import (
     source_hash,
     write_verified,
 )
-from .._codec import CodecError, dumps, loads
-from .._progress import stage
+from ..build.progress import stage
 from ..model.params import PlantParameters
 from ..model.plant import Plant, Trim
 from .config import ControllerConfig, InnerConfig, OuterConfig

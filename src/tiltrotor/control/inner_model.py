@@ -40,10 +40,10 @@ from functools import cache
 import casadi as ca
 import numpy as np
 
+from ..build.compiler import compile_native
 from ..model.dynamics import cholesky_solve, pack_parameters, symbolic_model
 from ..model.params import PlantParameters
 from ..model.plant import Plant
-from ..native.build import compile_native
 
 __all__ = [
     "N_XBAR",

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .._progress import stage
+from ..build.progress import stage
 from .polytope import (
     LP_CALLS,
     LP_INFEASIBLE,

@@ -39,7 +39,7 @@ import casadi as ca
 import daqp
 import numpy as np
 
-from ..native.build import compile_native
+from ..build.compiler import compile_native
 from .outer_step import mismatch_gain_expr
 
 __all__ = ["MPCProblem", "MPCSolution", "TubeMPC", "symbolic_qp"]

@@ -19,8 +19,8 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
+from ..build.compiler import compile_functions
 from ..model.params import PlantParameters
-from ..native.build import compile_functions
 from .config import OuterConfig
 from .guards import ControllerInputError, require_finite
 from .invariant import RPIResult, max_rpi

@@ -16,7 +16,7 @@ import casadi as ca
 import numpy as np
 import scipy.optimize
 
-from ..native.build import VMFunction
+from ..build.compiler import VMFunction
 from .dynamics import NQ, NU, pack_parameters, symbolic_model
 from .params import PlantParameters, load_parameters
 from .simulate import external_forces

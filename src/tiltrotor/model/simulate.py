@@ -14,7 +14,7 @@ import casadi as ca
 import numpy as np
 import scipy.integrate
 
-from ..native.build import compile_native
+from ..build.compiler import compile_native
 from .dynamics import ND, NP, NU, NX, symbolic_model
 
 __all__ = ["PlantSimulator", "SimulationError", "rk4_interval_function", "MAX_SUBSTEPS"]

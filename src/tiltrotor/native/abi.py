@@ -16,7 +16,7 @@ from __future__ import annotations
 import ctypes
 from dataclasses import dataclass
 
-from .build import CompileError
+from ..build.compiler import CompileError
 
 __all__ = [
     "MAX_DELAY_STEPS",

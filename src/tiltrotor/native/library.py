@@ -13,6 +13,7 @@ import time
 
 import numpy as np
 
+from ..build.compiler import load_library
 from ..control.baselines import GainOnlyOuterController, NominalOuterController
 from ..control.cascade import CascadeController, TubeMPCOuterLoop
 from ..control.config import ControllerConfig
@@ -22,7 +23,6 @@ from ..control.outer import OuterController
 from ..control.shaping import ReferenceFilter, SmoothStepShaper
 from ..model.params import PlantParameters
 from . import abi, lowering
-from .build import load_library
 from .sources import CascadeSources, cascade_sources
 
 __all__ = ["NativeCascade", "native_library", "EVENTS", "FAULTS", "counters_dict", "solve_qp"]

@@ -14,7 +14,7 @@ import weakref
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from .build import compiler_available
+from ..build.compiler import compiler_available
 
 __all__ = ["register", "lower", "Lowered", "NotLowerable", "registered"]
 

@@ -18,6 +18,7 @@ from importlib import resources
 
 import numpy as np
 
+from ..build.compiler import dense_function, generate_group
 from ..control.inner_model import InnerModel
 from ..control.mpc import TubeMPC
 from ..control.outer import OuterController
@@ -26,7 +27,6 @@ from ..control.shaping import SHAPER_POLYNOMIAL, ReferenceFilter, SmoothStepShap
 from ..model.dynamics import pack_parameters
 from ..model.simulate import plant_step_functions
 from .abi import abi_files
-from .build import dense_function, generate_group
 
 __all__ = ["CascadeSources", "cascade_sources", "GLUE_FILES", "read_glue"]
 

@@ -13,8 +13,8 @@ import math
 import numpy as np
 import scipy.signal
 
+from ..build.compiler import compile_native
 from ..model.dynamics import load_velocity_function, pack_parameters
-from ..native.build import compile_native
 
 __all__ = ["W20", "dryden_parameters", "dryden_series", "WindDrag"]
 

@@ -60,8 +60,11 @@ _KEY_NAME = ".hmac-key"
 _KEY_BYTES = 32
 _ENV = "TILTROTOR_CACHE"
 #: Where the package's own frames are (a warning names the first caller outside them).
-_PACKAGE_DIRS = tuple(
-    {str(Path(__file__).parent) + os.sep, str(Path(__file__).resolve().parent) + os.sep}
+_PACKAGE_DIRS = tuple(  # the package's root (this module lives in its build/ leaf)
+    {
+        str(Path(__file__).parent.parent) + os.sep,
+        str(Path(__file__).resolve().parent.parent) + os.sep,
+    }
 )
 _NOFOLLOW = getattr(os, "O_NOFOLLOW", 0) | getattr(os, "O_CLOEXEC", 0)
 #: Reading: never follow a link, never block on a FIFO planted as an entry.
@@ -446,7 +449,7 @@ def discard(path: Path, why: str) -> None:
 @cache
 def source_hash() -> str:
     """SHA-256 (hex, 16 characters) of every ``.py`` and ``.toml`` file of the package."""
-    root = Path(__file__).resolve().parent
+    root = Path(__file__).resolve().parent.parent  # the package, not just its build/ leaf
     h = hashlib.sha256()
     for f in sorted(root.rglob("*")):
         if f.suffix in (".py", ".toml") and f.is_file():

@@ -3,7 +3,7 @@
 Hot loops call one fused function per step; generating C and compiling it with the system C compiler
 removes the CasADi virtual-machine overhead. When no compiler is available the CasADi function is used
 as it is (same results, slower), and :func:`compile_native` says so once through ``warnings``.
-Libraries live in the verified cache of :mod:`tiltrotor._cache`: a damaged one, or one whose
+Libraries live in the verified cache of :mod:`tiltrotor.build.cache`: a damaged one, or one whose
 record was not written with the cache's secret (planted there), is recompiled, never loaded.
 """
 
@@ -23,7 +23,7 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from .._cache import (
+from .cache import (
     cache_dir,
     discard,
     exclusive,
@@ -32,7 +32,7 @@ from .._cache import (
     verified_path,
     write_verified,
 )
-from .._progress import check, stage, subprocess_timeout
+from .progress import check, stage, subprocess_timeout
 
 __all__ = [
     "cache_dir",
