@@ -19,7 +19,7 @@ from pathlib import Path
 
 from _common import bench_main
 
-from tiltrotor.campaign.campaign import Plan, load_campaign, run_campaign
+from tiltrotor.campaign import Plan, load_campaign, run_campaign
 
 RUNS = int(os.environ.get("RUNS", "16"))
 

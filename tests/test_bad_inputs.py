@@ -260,7 +260,7 @@ def test_plug_ins_without_their_methods_are_named(design):
 
 def test_a_directory_named_like_a_shipped_scenario_does_not_shadow_it(tmp_path, monkeypatch):
     from tiltrotor._config import ConfigError, read_toml
-    from tiltrotor.campaign.campaign import load_campaign
+    from tiltrotor.campaign import load_campaign
     from tiltrotor.scenario.scenario import load_scenario
 
     monkeypatch.chdir(tmp_path)
@@ -635,7 +635,7 @@ _METRICS = ["rms_xy", "max_gamma_dev", "max_tilt", "saturation_seconds", "no_nan
 
 def _synthetic_store(path: Path, where: Path, rows: int = 3) -> Path:
     """A campaign store written by the store's own code, with synthetic rows (no flight)."""
-    from tiltrotor.campaign.campaign import Plan, Store, load_campaign
+    from tiltrotor.campaign import Plan, Store, load_campaign
 
     plan = Plan(*load_campaign(_campaign_file(where / "store-campaign.toml")))
     store = Store.open(path, plan, _METRICS, resume=False)
@@ -724,7 +724,7 @@ _STORE_DAMAGE = [
 @pytest.mark.parametrize("case,damage,needles", [pytest.param(*c, id=c[0]) for c in _STORE_DAMAGE])
 def test_damaged_stores_are_named_by_every_reader(capsys, tmp_path, case, damage, needles):
     from tiltrotor._config import ConfigError
-    from tiltrotor.campaign.campaign import Plan, Store, load_campaign, read_store
+    from tiltrotor.campaign import Plan, Store, load_campaign, read_store
 
     store = _synthetic_store(tmp_path / "st", tmp_path)
     assert len(read_store(store)) == 3
@@ -1057,7 +1057,7 @@ def test_an_unreachable_scheduler_fails_within_the_connect_timeout():
     import time as _time
 
     from tiltrotor._config import ConfigError
-    from tiltrotor.campaign.campaign import _cluster
+    from tiltrotor.campaign.runner import _cluster
 
     t0 = _time.perf_counter()
     with pytest.raises(ConfigError, match=r"--scheduler: no Dask scheduler answered .* 1 s"):
@@ -1076,7 +1076,7 @@ def test_an_unreachable_scheduler_fails_within_the_connect_timeout():
     ],
 )
 def test_a_factory_that_is_not_a_controller_factory(case, factory, needles, design, plant):
-    from tiltrotor.campaign.campaign import build_controller
+    from tiltrotor.campaign import build_controller
 
     with pytest.raises(ValueError) as err:  # ConfigError, or ConformanceError: exit code 2
         build_controller("mine", factory, plant.params, design, design.config)
@@ -1088,7 +1088,7 @@ def test_a_factory_that_is_not_a_controller_factory(case, factory, needles, desi
 
 def test_a_tiny_timeout_marks_the_row_timeout(tmp_path, design):
     # I9: with timeout = 1e-6 the flights completed anyway
-    from tiltrotor.campaign.campaign import Plan, execute, load_campaign
+    from tiltrotor.campaign import Plan, execute, load_campaign
 
     f = _campaign_file(tmp_path / "c.toml", settings="timeout = 1e-6")
     plan = Plan(*load_campaign(f))
@@ -1231,7 +1231,7 @@ def test_a_closed_stdout_is_not_a_traceback(tmp_path):
 
 def test_an_interrupted_cluster_start_finishes_then_is_closed():
     # SIGTERM during the LocalCluster's start left worker processes that hung the exit
-    from tiltrotor.campaign.campaign import _uninterrupted
+    from tiltrotor.campaign.runner import _uninterrupted
 
     undone = []
 

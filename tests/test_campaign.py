@@ -14,7 +14,7 @@ import pandas as pd
 import pytest
 
 from tiltrotor._config import ConfigError
-from tiltrotor.campaign.campaign import (
+from tiltrotor.campaign import (
     TIMING_COLUMNS,
     Plan,
     compare_table,
@@ -456,7 +456,7 @@ def test_artifacts_reach_a_fresh_cache(tmp_path, monkeypatch, design):
 def test_compaction_survives_a_kill_halfway(tmp_path, design, shared):
     import pyarrow.parquet as pq
 
-    from tiltrotor.campaign.campaign import Store
+    from tiltrotor.campaign import Store
 
     path = _campaign(tmp_path, runs=3, duration=0.6)
     store = tmp_path / "s"

@@ -108,7 +108,7 @@ def test_the_demonstration_campaigns_fly_the_w_they_say_and_it_designs(
     ``identify-w --coverage`` fits with the shipped controller (to the 4 digits written), every
     controller shares one design that exists with the campaign's E, and the three are judged on
     that E (not the shipped one)."""
-    from tiltrotor.campaign.campaign import Plan, load_campaign
+    from tiltrotor.campaign import Plan, load_campaign
     from tiltrotor.control.design import get_design
 
     camp, base = load_campaign(name)

@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 
 from tiltrotor._config import ConfigError
-from tiltrotor.campaign.campaign import (
+from tiltrotor.campaign import (
     FLUSH_ROWS,
     Plan,
     Store,
@@ -26,7 +26,9 @@ from tiltrotor.campaign.campaign import (
     run_campaign,
     store_columns,
 )
-from tiltrotor.sim import campaign as cmod
+from tiltrotor.campaign import runner as cmod
+from tiltrotor.campaign import store as smod
+from tiltrotor.campaign.plan import DISK_SAFETY
 
 CLI = [sys.executable, "-m", "tiltrotor.cli"]
 #: Far more flights than run before the signal (a paper flight takes ~0.5-3 s of wall time).
@@ -380,11 +382,11 @@ def test_too_little_free_space_is_refused_before_the_cluster(tmp_path, monkeypat
         raise AssertionError("the cluster started")
 
     monkeypatch.setattr(cmod, "_cluster", no_cluster)
-    need = cmod.DISK_SAFETY * parquet_bytes(store_columns(plan, METRICS), ["tube"], 5000)
-    monkeypatch.setattr(cmod, "_free_bytes", lambda path: int(need * 0.9))
+    need = DISK_SAFETY * parquet_bytes(store_columns(plan, METRICS), ["tube"], 5000)
+    monkeypatch.setattr(smod, "_free_bytes", lambda path: int(need * 0.9))
     with pytest.raises(ConfigError, match=r"^--store: .* free; the 5000 rows to run need about"):
         run_campaign(plan, tmp_path / "s", workers=1, progress=False, log=lambda m: None)
     # just enough: the campaign goes on (to the cluster)
-    monkeypatch.setattr(cmod, "_free_bytes", lambda path: int(need) + 1)
+    monkeypatch.setattr(smod, "_free_bytes", lambda path: int(need) + 1)
     with pytest.raises(AssertionError, match="the cluster started"):
         run_campaign(plan, tmp_path / "s", workers=1, progress=False, log=lambda m: None)

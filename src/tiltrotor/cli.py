@@ -707,7 +707,7 @@ def _cmd_margins(args) -> int:
 
 
 def _plan(args, controllers=None):
-    from .campaign.campaign import Plan, check_cluster_options, load_campaign
+    from .campaign import Plan, check_cluster_options, load_campaign
 
     campaign, base_dir = load_campaign(args.campaign)
     if controllers is None and args.controllers:
@@ -727,7 +727,7 @@ def _plan(args, controllers=None):
 
 
 def _execute_campaign(args, plan, store):
-    from .campaign.campaign import CampaignInterrupted, run_campaign
+    from .campaign import CampaignInterrupted, run_campaign
 
     n = plan.n_runs * len(plan.controller_names)
     print(
@@ -752,7 +752,7 @@ def _execute_campaign(args, plan, store):
 
 def _cmd_campaign(args) -> int:
     """Run a campaign on Dask; print its summary."""
-    from .campaign.campaign import markdown_table, summary_table
+    from .campaign import markdown_table, summary_table
 
     plan, store = _plan(args)
     df = _execute_campaign(args, plan, store)
@@ -764,7 +764,7 @@ def _cmd_campaign(args) -> int:
 
 
 def _cmd_campaign_report(args) -> int:
-    from .campaign.campaign import REPORT_DIR, markdown_table, read_store
+    from .campaign import REPORT_DIR, markdown_table, read_store
     from .plots.campaign_figures import REPORT_FILES, campaign_report
 
     store = Path(args.store)
@@ -792,7 +792,7 @@ def _cmd_campaign_report(args) -> int:
 
 def _cmd_compare(args) -> int:
     """Fly a campaign with several controllers; the side-by-side table."""
-    from .campaign.campaign import REPORT_DIR, compare_table, markdown_table
+    from .campaign import REPORT_DIR, compare_table, markdown_table
 
     controllers = [c.strip() for c in args.controllers.split(",") if c.strip()]
     plan, store = _plan(args, controllers)

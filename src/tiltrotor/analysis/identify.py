@@ -128,7 +128,7 @@ def fly_residuals(
 
 def store_residuals(store: str | Path) -> list[tuple[str, np.ndarray]]:
     """(name, residuals) of every flight a campaign store keeps (``trajectories = true``)."""
-    from ..campaign.campaign import TRAJECTORIES
+    from ..campaign import TRAJECTORIES
 
     folder = Path(store) / TRAJECTORIES
     files = sorted(folder.glob("*.nc")) if folder.is_dir() else []

@@ -1,2 +1,53 @@
-"""Many flights under sampled uncertainty on Dask: the plan, the Parquet store, the runner and
-the summary and comparison tables."""
+"""Many flights under sampled uncertainty on Dask: the plan (:mod:`.plan`: the campaign file
+and what run i flies), the Parquet store (:mod:`.store`), the runner (:mod:`.runner`: one
+flight on a worker, the cluster, the window of tasks) and the tables (:mod:`.tables`)."""
+
+from .plan import (
+    FLUSH_ROWS,
+    MAX_FLIGHTS,
+    REPORT_DIR,
+    TIMING_COLUMNS,
+    TRAJECTORIES,
+    WINDOW_PER_WORKER,
+    Campaign,
+    Plan,
+    load_campaign,
+    shipped_campaigns,
+)
+from .runner import (
+    CampaignInterrupted,
+    build_controller,
+    check_cluster_options,
+    execute,
+    run_campaign,
+)
+from .store import Store, check_store, parquet_bytes, read_store, store_columns
+from .tables import SUMMARY_METRICS, compare_table, grid_success, markdown_table, summary_table
+
+__all__ = [
+    "Campaign",
+    "Plan",
+    "load_campaign",
+    "shipped_campaigns",
+    "run_campaign",
+    "read_store",
+    "CampaignInterrupted",
+    "TIMING_COLUMNS",
+    "MAX_FLIGHTS",
+    "WINDOW_PER_WORKER",
+    "check_cluster_options",
+    "FLUSH_ROWS",
+    "REPORT_DIR",
+    "SUMMARY_METRICS",
+    "Store",
+    "TRAJECTORIES",
+    "build_controller",
+    "check_store",
+    "compare_table",
+    "execute",
+    "grid_success",
+    "markdown_table",
+    "parquet_bytes",
+    "store_columns",
+    "summary_table",
+]

@@ -1,6 +1,6 @@
 """Figures of a campaign store: histograms, metric-against-parameter scatter plots and, for grid
 plans of two axes, a map of the grid (success per cell, like the envelope's ROA figure). They read
-the store only (:func:`tiltrotor.campaign.campaign.read_store`)."""
+the store only (:func:`tiltrotor.campaign.store.read_store`)."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from ..campaign.campaign import (  # noqa: E402
+from ..campaign import (  # noqa: E402
     REPORT_DIR,
     SUMMARY_METRICS,
     grid_success,
@@ -48,7 +48,7 @@ def campaign_report(store, out: str | Path | None = None) -> dict:
     """Write the summary table (CSV and markdown) and the figures of a campaign store into
     ``out`` (default: ``STORE/_report``, which Parquet readers of the store skip); returns the
     summary DataFrame and the written paths. ``store`` is the store's path or what
-    :func:`~tiltrotor.campaign.campaign.read_store` returned for it (then ``out`` is required)."""
+    :func:`~tiltrotor.campaign.store.read_store` returned for it (then ``out`` is required)."""
     if isinstance(store, str | Path):
         df = read_store(store)
         out = Path(out) if out is not None else Path(store) / REPORT_DIR

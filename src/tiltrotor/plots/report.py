@@ -429,8 +429,8 @@ def run_report(results, out: str | Path) -> Path:
 def campaign_html(store, out: str | Path) -> Path:
     """Write the HTML report of a campaign store: success summary, histograms, parameter
     scatter plots and, for two-axis grids, the map of the grid. ``store`` is the store's path
-    or what :func:`~tiltrotor.campaign.campaign.read_store` returned for it."""
-    from ..campaign.campaign import SUMMARY_METRICS, grid_success, read_store, summary_table
+    or what :func:`~tiltrotor.campaign.store.read_store` returned for it."""
+    from ..campaign import SUMMARY_METRICS, grid_success, read_store, summary_table
 
     go, make_subplots = _plotly()
     df = read_store(store) if isinstance(store, str | Path) else store

@@ -1,0 +1,600 @@
+"""Running a campaign: one flight on a worker (its row, never an exception), the Dask cluster
+(local or a scheduler), the window of tasks, Ctrl-C and SIGTERM, and the rows stored as they
+finish."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+import uuid
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from distributed import WorkerPlugin
+
+from .._config import ConfigError, from_table, to_table
+from ..control.baselines import resolve_factory
+from ..control.config import ControllerConfig
+from ..control.design import ControllerDesign, get_design
+from ..model.params import ParameterError, PlantParameters
+from ..scenario.scenario import Scenario
+from ..sim.closed_loop import (
+    IncompleteRun,
+    LostControl,
+    RunInterrupted,
+    RunTimeout,
+    run_closed_loop,
+)
+from ..sim.criteria import recovery_metrics
+from .plan import (
+    FLUSH_ROWS,
+    FLUSH_SECONDS,
+    MAX_WORKERS_PER_CORE,
+    TRAJECTORIES,
+    WINDOW_PER_WORKER,
+    Plan,
+    RunTask,
+)
+from .store import Store, check_disk_space, check_store, read_store, store_columns
+
+# ---------------------------------------------------------------------------------------------
+# One flight (on a worker)
+# ---------------------------------------------------------------------------------------------
+
+_WORKER_CONTROLLERS: dict = {}  # built controllers of this worker process, reused after reset
+
+
+def _controller(task: RunTask, params, design, config):
+    key = (task.factory, task.design_key, json.dumps(task.config, sort_keys=True))
+    ctl = _WORKER_CONTROLLERS.get(key)
+    if ctl is None:
+        ctl = resolve_factory(task.factory)(params, design, config)
+        _WORKER_CONTROLLERS[key] = ctl
+    return ctl
+
+
+def execute(task: RunTask, design: ControllerDesign, params_table: dict, metric_names) -> dict:
+    """Fly one task; always returns its row (a failure is a status, never an exception)."""
+    t0 = time.perf_counter()
+    row: dict[str, Any] = {
+        "run": task.run,
+        "controller": task.controller,
+        "grid_point": task.grid_point,
+        "seed": task.seed,
+        **task.values,
+    }
+    status, message, results = "completed", "", None
+    try:
+        params = PlantParameters.from_dict(params_table)
+        scenario = from_table(Scenario, task.scenario)
+        config = from_table(ControllerConfig, task.config)
+        ctl = _controller(task, params, design, config)
+        # setup counts too; a budget spent in setup is the smallest one run_closed_loop takes
+        # (> 0): the loop stops at its first check, a timeout with the flight until then
+        budget = max(task.timeout - (time.perf_counter() - t0), math.ulp(0.0))
+        results = run_closed_loop(
+            scenario, config, params, controller=ctl, design=design, timeout=budget
+        )
+        # the compiled loop checks the budget between chunks: a flight shorter than one chunk
+        # completes even when it overran; it is still a run over its budget
+        spent = time.perf_counter() - t0
+        if spent > task.timeout:
+            status = "timeout"
+            message = f"timeout: {spent:.3g} s of wall time, over the {task.timeout:g} s budget"
+    except RunInterrupted:
+        raise
+    except (LostControl, RunTimeout) as exc:
+        results = exc.results
+        status, message = results.meta["status"], str(exc)
+        if isinstance(exc, RunTimeout):  # the task's budget, setup included (not the loop's)
+            spent = time.perf_counter() - t0
+            message = (
+                f"timeout: {spent:.3g} s of wall time, over the {task.timeout:g} s budget "
+                f"(stopped at t = {float(results.arrays['t'][-1]):.3f} s)"
+            )
+    except (ConfigError, ParameterError) as exc:
+        status, message = "invalid", str(exc)
+    except Exception as exc:  # noqa: BLE001 - a campaign records every failure as a row
+        status, message = "error", f"{type(exc).__name__}: {exc}"
+    metrics = dict.fromkeys(metric_names, math.nan)
+    if results is not None:
+        metrics.update(_row_metrics(results))
+        if task.trajectory:
+            try:
+                results.save(task.trajectory)
+            except OSError as exc:
+                message = (message + "; " if message else "") + f"trajectory not saved: {exc}"
+    row.update({k: float(metrics[k]) for k in metric_names})
+    row["status"] = status
+    row["message"] = message[:500]
+    # which closed loop flew it: "compiled" or "python" (plug-ins); "" when nothing flew
+    row["loop"] = results.meta.get("loop", "") if results is not None else ""
+    row["wall_seconds"] = time.perf_counter() - t0
+    return row
+
+
+def _row_metrics(results) -> dict:
+    """A row's metrics: the run's (:meth:`Results.compute_metrics`) and the recovery metrics
+    (:func:`tiltrotor.sim.criteria.recovery_metrics`), as floats."""
+    m = {k: v for k, v in results.metrics.items() if k != "status"}
+    m.update(recovery_metrics(results.arrays, results.meta))
+    return {k: float(v) for k, v in m.items()}
+
+
+def succeeded(row: dict, success: dict[str, float]) -> bool:
+    """A run succeeds when it completed, stayed finite and keeps every metric bound of
+    ``[campaign.success]`` (``metric <= bound``)."""
+    ok = row["status"] == "completed" and row.get("no_nan") == 1.0
+    return bool(ok and all(row[k] <= b for k, b in success.items()))
+
+
+# ---------------------------------------------------------------------------------------------
+# Execution
+# ---------------------------------------------------------------------------------------------
+
+
+class CampaignInterrupted(RuntimeError):
+    """Ctrl-C: the rows finished so far are stored (``done`` of ``total``)."""
+
+    def __init__(self, done: int, total: int):
+        super().__init__(f"interrupted: {done} of {total} rows stored (resume with --resume)")
+        self.done, self.total = done, total
+
+
+def _config_key(controller: str, config: ControllerConfig) -> tuple[str, str]:
+    return controller, json.dumps(to_table(config), sort_keys=True)
+
+
+@dataclass(frozen=True)
+class Prepared:
+    """What :func:`prepare` made before the runs."""
+
+    designs: dict  # design key -> ControllerDesign
+    design_keys: dict  # (controller, configuration JSON) -> design key
+    artifacts: dict  # the compiled libraries (tiltrotor.build.compiler.loaded_artifacts)
+    metric_names: list
+    #: a stored trajectory's bytes per second of flight [B/s], uncompressed (an upper bound:
+    #: the NetCDF files are zlib-compressed), measured on the warm-up flight
+    trajectory_rate: float = 0.0
+
+    def design_key(self, plan: Plan, controller: str, values: dict) -> str:
+        """The design run ``values`` of ``controller`` flies with."""
+        return self.design_keys[_config_key(controller, plan.config_table(controller, values))]
+
+
+def prepare(plan: Plan, log=print) -> Prepared:
+    """Before any run, in this process: every controller's design (computed or from the cache)
+    and a short warm-up flight of each, which compiles what the runs load."""
+    from ..build.compiler import loaded_artifacts
+
+    designs: dict[str, ControllerDesign] = {}
+    keys: dict[tuple[str, str], str] = {}
+    metric_names: list[str] = []
+    rate = 0.0
+    configs = {}
+    # controller values change with the grid point only, and only along controller axes
+    gridded = any(p.startswith("controller.") for p, _ in plan.axes)
+    for i in range(plan.n_grid if gridded else 1):
+        values = plan.values(i)  # run i flies grid point i
+        for name in plan.controller_names:
+            cfg = plan.config_table(name, values)
+            configs.setdefault(_config_key(name, cfg), cfg)
+    for (name, cfg_key), cfg in configs.items():
+        t0 = time.perf_counter()
+        design, cached = get_design(plan.params, cfg)
+        if not cached:
+            log(f"designed {name} in {time.perf_counter() - t0:.1f} s")
+        designs[design.key] = design
+        keys[(name, cfg_key)] = design.key
+        warm = from_table(Scenario, plan.base_scenario).shortened(2 * cfg.outer.Ts)
+        ctl = build_controller(name, plan.specs[name].factory, plan.params, design, cfg)
+        try:
+            res = run_closed_loop(warm, cfg, plan.params, controller=ctl, design=design)
+        except IncompleteRun as exc:
+            if isinstance(exc, RunInterrupted):
+                raise
+            res = exc.results
+        if not metric_names:
+            metric_names = list(_row_metrics(res))
+        t = np.asarray(res.arrays["t"], dtype=float)
+        flown = float(t[-1] - t[0]) if t.size > 1 else 0.0
+        if flown > 0:
+            nbytes = sum(np.asarray(a).nbytes for a in res.arrays.values())
+            rate = max(rate, nbytes / flown)
+    return Prepared(designs, keys, loaded_artifacts(), metric_names, rate)
+
+
+def build_controller(name: str, factory: str, params, design, config):
+    """``factory(params, design, config)``, checked: a campaign file's ``factory`` names code
+    that runs (like a Python configuration file); what it names must build a controller
+    (:func:`tiltrotor.interfaces.check_controller`), else a ConfigError (or, for what is not
+    a controller, a ConformanceError) names the field."""
+    from ..interfaces import ConformanceError, check_controller
+
+    field_ = f"controllers.{name}.factory"
+    try:
+        make = resolve_factory(factory)
+    except ConfigError as exc:
+        raise ConfigError(f"{field_}: {exc}") from None
+    try:
+        ctl = make(params, design, config)
+    except TypeError as exc:
+        raise ConfigError(
+            f"{field_}: {factory!r} is not a controller factory: calling it as "
+            f"factory(params, design, config) failed ({exc})"
+        ) from None
+    try:
+        check_controller(ctl, design.trim)
+    except ConformanceError as exc:  # the same kind of error, naming the field
+        raise ConformanceError(
+            f"{field_}: {factory!r} did not build a controller ({type(ctl).__name__}: {exc})"
+        ) from None
+    return ctl
+
+
+class _Artifacts(WorkerPlugin):
+    """Dask worker plugin: writes the compiled libraries into each worker's cache on start (a
+    worker on another machine then loads them instead of compiling)."""
+
+    name = "tiltrotor-artifacts"
+
+    def __init__(self, bundle: dict):
+        self.bundle = bundle
+
+    def setup(self, worker=None):
+        from ..build.compiler import install_artifacts
+
+        install_artifacts(self.bundle)
+
+
+class _QuietWorker(WorkerPlugin):
+    """Dask worker plugin of the local workers only: the worker process ignores SIGINT.
+
+    A terminal sends Ctrl-C to its whole foreground process group, the LocalCluster's worker
+    processes too; there each would end its event loop with a KeyboardInterrupt traceback. The
+    main process stops them instead (it cancels their tasks and closes the cluster). From the
+    process's start until this setup runs, SIGINT is blocked (:func:`_cluster`); SIGTERM keeps
+    its default (the process ends at once, without a word): the nanny stops a worker with it.
+    Not given to the workers of a ``--scheduler``: their own process decides.
+    """
+
+    name = "tiltrotor-quiet-worker"
+
+    def setup(self, worker=None):
+        import signal
+        import threading
+
+        if threading.current_thread() is threading.main_thread():  # a worker's event loop
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def _spawn_without_sigint() -> None:
+    """Block SIGINT in the calling thread (not the main thread): the threads it starts inherit
+    the mask, and so do the processes they spawn, across ``exec``, until
+    :class:`_QuietWorker` makes them ignore it. The main thread still receives Ctrl-C.
+
+    multiprocessing's resource tracker is started first: starting it unblocks SIGINT in the
+    thread that starts it, which would otherwise be the one that spawns the first worker."""
+    import signal
+    from multiprocessing import resource_tracker
+
+    resource_tracker.ensure_running()
+    signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+
+
+_SCHEMES = ("tcp", "tls", "ws", "wss", "ucx", "inproc")
+
+
+def check_cluster_options(
+    workers: int | None, scheduler: str | None, connect_timeout: float = 5.0
+) -> None:
+    """At once, before any design or flight: the worker count, the form of the scheduler
+    address (``tcp://HOST:PORT``) and the connection timeout [s]."""
+    cores = os.cpu_count() or 1
+    if workers is not None and workers > MAX_WORKERS_PER_CORE * max(cores, 2):
+        raise ConfigError(
+            f"--workers: {workers} local worker processes on {cores} cores (at most "
+            f"{MAX_WORKERS_PER_CORE * max(cores, 2)}; a larger cluster: --scheduler)"
+        )
+    if not (math.isfinite(connect_timeout) and connect_timeout > 0):
+        raise ConfigError(f"--connect-timeout: must be a positive number, got {connect_timeout}")
+    if scheduler is None:
+        return
+    import re
+
+    from distributed.comm.addressing import parse_address, parse_host_port
+
+    bad = ConfigError(
+        f"--scheduler: {scheduler!r} is not a scheduler address (expected SCHEME://HOST:PORT, "
+        "e.g. tcp://127.0.0.1:8786)"
+    )
+    if not re.fullmatch(r"[A-Za-z]+://[^\s/]+", scheduler):
+        raise bad
+    try:
+        scheme, loc = parse_address(scheduler, strict=True)
+        if scheme not in _SCHEMES:
+            raise bad
+        if scheme != "inproc":
+            host, port = parse_host_port(loc)
+            if not host or not 0 < int(port) < 65536:
+                raise bad
+    except (ValueError, TypeError):
+        raise bad from None
+
+
+def _cluster(workers: int | None, scheduler: str | None, connect_timeout: float = 5.0):
+    from dask.distributed import Client, LocalCluster
+
+    if scheduler:
+        check_cluster_options(None, scheduler, connect_timeout)
+        try:
+            return Client(scheduler, timeout=connect_timeout), None
+        except (OSError, TimeoutError) as exc:
+            raise ConfigError(
+                f"--scheduler: no Dask scheduler answered at {scheduler} within "
+                f"{connect_timeout:g} s ({type(exc).__name__}); start one (`dask scheduler`) "
+                "or wait longer with --connect-timeout"
+            ) from None
+    import importlib.util
+    import logging
+
+    n = workers or os.cpu_count() or 1
+    dashboard = ":0" if importlib.util.find_spec("bokeh") else None
+
+    def start():  # in a helper thread (see _uninterrupted)
+        _spawn_without_sigint()  # Ctrl-C is the main process's to handle, not the workers'
+        cluster = LocalCluster(
+            n_workers=n,
+            threads_per_worker=1,
+            processes=True,
+            dashboard_address=dashboard,
+            silence_logs=logging.ERROR,
+            plugins=(_QuietWorker(),),
+        )
+        return Client(cluster), cluster
+
+    return _uninterrupted(start, lambda made: _shut_down(made[0], made[1], [], quiet=True))
+
+
+def _uninterrupted(make, undo):
+    """``make()`` run to its end even when Ctrl-C (or the CLI's SIGTERM) arrives meanwhile: a
+    cluster interrupted half-started leaves worker processes that keep the interpreter from
+    exiting. It runs in a helper thread; an interruption is re-raised once it is done, after
+    ``undo(result)`` (and rather than an error of ``make``)."""
+    import threading
+
+    box: dict = {}
+    done = threading.Event()  # not Thread.join: an interrupted join can report a live thread dead
+
+    def target():
+        try:
+            box["value"] = make()
+        except BaseException as exc:  # noqa: BLE001 - handed to the caller
+            box["error"] = exc
+        finally:
+            done.set()
+
+    threading.Thread(target=target, name="tiltrotor-cluster-start", daemon=True).start()
+    interrupted = None
+    while not done.is_set():
+        try:
+            done.wait(0.1)
+        except KeyboardInterrupt as exc:  # wait for the start to finish, then stop it
+            interrupted = exc
+    if interrupted is not None:  # also when the start failed meanwhile (maybe because of it)
+        if "value" in box:
+            undo(box["value"])
+        raise interrupted
+    if "error" in box:
+        raise box["error"]
+    return box["value"]
+
+
+def run_campaign(
+    plan: Plan,
+    store: str | Path,
+    *,
+    workers: int | None = None,
+    scheduler: str | None = None,
+    connect_timeout: float = 5.0,
+    resume: bool = False,
+    progress: bool = True,
+    log=print,
+):
+    """Run every (run, controller) of ``plan`` not yet in ``store`` on Dask; returns the store
+    as a DataFrame (:func:`read_store`).
+
+    Tasks are submitted in a window of :data:`WINDOW_PER_WORKER` per worker and the rows stored
+    as they finish: a campaign of a million flights starts at once, in flat memory, and Ctrl-C
+    stops it within seconds with every finished row kept.
+
+    Parameters
+    ----------
+    workers : int, optional
+        LocalCluster workers (one thread each; default: the number of cores).
+    scheduler : str, optional
+        Address of a running Dask scheduler (``tcp://host:8786``) instead of a LocalCluster.
+    connect_timeout : float
+        Seconds to wait for that scheduler.
+    resume : bool
+        Continue a store that holds this campaign, skipping its rows.
+
+    Raises
+    ------
+    CampaignInterrupted
+        On Ctrl-C (or SIGTERM in the CLI), after storing the rows finished so far.
+    """
+    from dask.distributed import as_completed
+
+    check_cluster_options(workers, scheduler, connect_timeout)  # at once
+    store = Path(store)
+    check_store(store, plan, resume)  # and before the designs, which may take minutes
+    t_start = time.perf_counter()
+    prepared = prepare(plan, log)
+    metric_names = prepared.metric_names
+    existing = Store.open(store, plan, metric_names, resume, check_only=True)
+    done = existing.done() if existing is not None else set()
+    total = plan.n_runs * len(plan.controller_names)
+    names = plan.controller_names
+    n_done = sum(1 for i, c in done if i < plan.n_runs and c in names)
+    n_todo = total - n_done
+    if not n_todo:
+        log(f"{store}: all {total} rows already stored")
+        return read_store(store)
+    keep = plan.campaign.campaign.trajectories  # one file per row
+    check_disk_space(
+        store,
+        existing.columns if existing is not None else store_columns(plan, metric_names),
+        names,
+        n_todo,
+        prepared.trajectory_rate * plan.base_scenario["simulation"]["duration"] if keep else 0.0,
+    )
+    todo = ((i, c) for i in range(plan.n_runs) for c in names if (i, c) not in done)
+    t_prepared = time.perf_counter()
+    client = cluster = None
+    t_cluster = time.perf_counter()
+    bar = None
+    stored = n_done
+    pending: dict[str, tuple[int, str]] = {}
+    futures: dict[str, Any] = {}
+    buffer: list[dict] = []
+    interrupted = False
+    st = None
+
+    def flush(target) -> int:
+        """Write the finished rows as one part (taken first: an interruption while writing
+        loses them to --resume, never stores them twice)."""
+        rows = buffer[:]
+        del buffer[:]
+        target.append(rows)
+        return len(rows)
+
+    try:
+        client, cluster = _cluster(workers, scheduler, connect_timeout)  # then the store
+        t_cluster = time.perf_counter()
+        st = existing or Store.open(store, plan, metric_names, resume)
+        if plan.campaign.campaign.trajectories:
+            (store / TRAJECTORIES).mkdir(exist_ok=True)
+        n_workers = len(client.scheduler_info()["workers"])
+        log(f"dask: {n_workers} workers, dashboard {client.dashboard_link}")
+        client.register_plugin(_Artifacts(prepared.artifacts))
+        remote = {k: client.scatter(d, broadcast=True) for k, d in prepared.designs.items()}
+        params_table = plan.params.to_dict()
+        window = WINDOW_PER_WORKER * max(n_workers, 1)
+        running = as_completed(with_results=True, raise_errors=False)
+
+        def submit_next() -> bool:
+            for i, c in todo:
+                task = plan.task(i, c, prepared.design_key(plan, c, plan.values(i)), store)
+                fut = client.submit(
+                    execute,
+                    task,
+                    remote[task.design_key],
+                    params_table,
+                    metric_names,
+                    key=f"run-{i}-{c}-{uuid.uuid4().hex[:6]}",
+                    priority=-i,
+                    pure=False,
+                )
+                pending[fut.key] = (i, c)
+                futures[fut.key] = fut
+                running.add(fut)
+                return True
+            return False
+
+        for _ in range(window):
+            if not submit_next():
+                break
+        if progress:
+            from tqdm import tqdm
+
+            bar = tqdm(total=total, initial=n_done, unit="run", desc="campaign")
+        last_flush = -math.inf  # the first rows at once, then every FLUSH_SECONDS
+        for batch in running.batches():
+            for fut, result in batch:
+                i, c = pending.pop(fut.key)
+                futures.pop(fut.key, None)
+                if not isinstance(result, dict):
+                    # the worker died running it (Dask retried it) or it was cancelled
+                    result = _lost_row(plan, i, c, metric_names, result)
+                result["success"] = succeeded(result, plan.campaign.campaign.success)
+                buffer.append(result)
+                submit_next()
+            if bar is not None:
+                bar.update(len(batch))
+            if len(buffer) >= FLUSH_ROWS or time.monotonic() - last_flush >= FLUSH_SECONDS:
+                stored += flush(st)
+                last_flush = time.monotonic()
+        stored += flush(st)
+        t_end = time.perf_counter()
+        st.compact()  # one file per campaign rather than one per batch
+    except KeyboardInterrupt:
+        interrupted = True
+        if st is not None:
+            stored += flush(st)  # the rows that finished before the interruption
+        raise CampaignInterrupted(stored, total) from None
+    finally:
+        if bar is not None:
+            bar.close()
+        if client is not None:
+            _shut_down(client, cluster, list(futures.values()), quiet=interrupted)
+    df = read_store(store)
+    df.attrs["timing"] = {
+        "prepare_seconds": t_prepared - t_start,
+        "cluster_start_seconds": t_cluster - t_prepared,
+        "execute_seconds": t_end - t_cluster,
+        "rows_run": n_todo,
+        "workers": n_workers,
+    }
+    return df
+
+
+def _shut_down(client, cluster, futures, quiet: bool) -> None:
+    """Cancel what is still running and close the client and the local cluster within
+    seconds; after an interruption, the closing workers' connection errors are not printed
+    (nor later: the loggers stay silenced, since the event loop may report a closed stream
+    after the close returned, as the process ends)."""
+    import logging
+
+    levels = {}
+    if quiet:
+        for name in ("distributed", "tornado", "asyncio"):
+            logger = logging.getLogger(name)
+            levels[name] = logger.level
+            logger.setLevel(logging.CRITICAL + 1)
+    try:
+        if futures:
+            try:
+                client.cancel(futures, force=True)
+            except Exception:  # noqa: BLE001 - closing anyway
+                pass
+        try:
+            client.close(timeout=3)
+        except Exception:  # noqa: BLE001
+            pass
+        if cluster is not None:
+            try:
+                cluster.close(timeout=5)
+            except Exception:  # noqa: BLE001
+                pass
+    finally:
+        if not quiet:
+            for name, level in levels.items():
+                logging.getLogger(name).setLevel(level)
+
+
+def _lost_row(plan: Plan, i: int, c: str, metric_names, exc) -> dict:
+    row = {
+        "run": i,
+        "controller": c,
+        "grid_point": plan.grid_point(i),
+        "seed": plan.run_seed(i),
+        **plan.values(i),
+        **dict.fromkeys(metric_names, math.nan),
+    }
+    row.update(status="error", message=f"{type(exc).__name__}: {exc}"[:500], wall_seconds=math.nan)
+    return row

@@ -1,0 +1,131 @@
+"""The campaign's tables: the summary per controller, the side-by-side comparison and the
+markdown they print as."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+# ---------------------------------------------------------------------------------------------
+# Tables
+# ---------------------------------------------------------------------------------------------
+
+#: Metrics of the summary table, with their percentiles (5, 50, 95).
+SUMMARY_METRICS = ("rms_xy", "max_gamma_dev", "max_tilt", "saturation_seconds")
+
+
+def summary_table(df):
+    """Per controller: ``runs`` (a count), ``completed_fraction`` and ``success_fraction`` (of
+    the runs), and the 5/50/95th percentiles of :data:`SUMMARY_METRICS` over the completed
+    runs."""
+    import pandas as pd
+
+    rows = []
+    for name, g in df.groupby("controller", sort=False):
+        done = g[g["status"] == "completed"]
+        row = {
+            "controller": name,
+            "runs": len(g),
+            "completed_fraction": float((g["status"] == "completed").mean()),
+            "success_fraction": float(g["success"].mean()),
+        }
+        for m in SUMMARY_METRICS:
+            for q in (5, 50, 95):
+                row[f"{m}_p{q}"] = float(np.percentile(done[m], q)) if len(done) else math.nan
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def compare_table(df):
+    """The side-by-side comparison of ``tiltrotor compare``, one row per controller.
+
+    Counts are named as counts, fractions as fractions: ``runs``; ``flown_runs`` the runs that
+    flew (completed or stopped; not invalid or failed to start); ``diverged_runs``;
+    ``success_fraction`` of the runs; ``E_violation_run_fraction`` /
+    ``V_violation_run_fraction`` the fractions of the flown runs with at least one outer step
+    outside E / V (``*_violations_per_run`` the mean count per flown run), and
+    ``infeasible_qp_run_fraction`` of those whose QP was infeasible at least once (a fallback
+    or the soft problem, so a baseline without a QP has 0); rms_xy [m] and the load swing
+    [rad] are the median and 95th percentile over the completed runs; compute time is the
+    median over runs of each run's median outer step [us].
+    """
+    import pandas as pd
+
+    rows = []
+    for name, g in df.groupby("controller", sort=False):
+        done = g[g["status"] == "completed"]
+        flown = g[np.isfinite(g["E_violations"])]  # completed or stopped; not invalid or error
+
+        def frac(values) -> float:
+            return float(values.mean()) if len(values) else math.nan
+
+        def pct(col, q, d=done):
+            return float(np.percentile(d[col], q)) if len(d) else math.nan
+
+        def infeasible(d):
+            """Infeasible QPs per run: fallbacks and soft-problem steps (columns a store of
+            an older version may lack)."""
+            cols = [c for c in ("qp_fallbacks", "qp_soft_steps") if c in d]
+            return d[cols].sum(axis=1) if cols else pd.Series(0, index=d.index)
+
+        rows.append(
+            {
+                "controller": name,
+                "runs": len(g),
+                "flown_runs": len(flown),
+                "success_fraction": float(g["success"].mean()),
+                "diverged_runs": int((g["status"] == "diverged").sum()),
+                "E_violation_run_fraction": frac(flown["E_violations"] > 0),
+                "E_violations_per_run": frac(flown["E_violations"]),
+                "V_violation_run_fraction": frac(flown["V_violations"] > 0),
+                "V_violations_per_run": frac(flown["V_violations"]),
+                "infeasible_qp_run_fraction": frac(infeasible(flown) > 0),
+                "rms_xy_median": pct("rms_xy", 50),
+                "rms_xy_p95": pct("rms_xy", 95),
+                "max_load_swing_median": pct("max_load_swing", 50),
+                "max_load_swing_p95": pct("max_load_swing", 95),
+                "saturation_seconds_mean": float(done["saturation_seconds"].mean())
+                if len(done)
+                else math.nan,
+                "outer_step_us_median": float(g["outer_step_us_median"].median()),
+            }
+        )
+    return pd.DataFrame(rows)
+
+
+def markdown_table(table) -> str:
+    """A pandas table as GitHub markdown (no extra dependency), numbers to 4 significant
+    digits."""
+    cols = list(table.columns)
+
+    def fmt(v):
+        if isinstance(v, float):
+            return f"{v:.4g}"
+        return str(v)
+
+    lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+    for _, r in table.iterrows():
+        lines.append("| " + " | ".join(fmt(r[c]) for c in cols) + " |")
+    return "\n".join(lines)
+
+
+def grid_success(df, grid: dict, controller: str):
+    """The success rate per cell of the first two grid axes (averaged over the draws and any
+    further axes); a one-axis grid is one row. Returns ``(x_path, xs, y_path, ys, rate)`` with
+    ``rate`` of shape (len(ys), len(xs)), NaN where no run is stored."""
+    axes = list(grid.items())
+    shape = [len(v) for _, v in axes]
+    (px, xs) = axes[0]
+    (py, ys) = axes[1] if len(axes) > 1 else ("", [0.0])
+    total = np.zeros((len(ys), len(xs)))
+    count = np.zeros((len(ys), len(xs)))
+    g = df[df["controller"] == controller]
+    for gp, ok in zip(g["grid_point"], g["success"], strict=True):
+        idx = np.unravel_index(int(gp), shape)
+        i, j = idx[0], idx[1] if len(idx) > 1 else 0
+        total[j, i] += float(ok)
+        count[j, i] += 1
+    with np.errstate(invalid="ignore", divide="ignore"):
+        rate = np.where(count > 0, total / count, np.nan)
+    return px, list(xs), py, list(ys), rate
