@@ -21,7 +21,7 @@ from pathlib import Path
 
 import pytest
 
-from tiltrotor import _cache
+from tiltrotor.build import cache as _cache
 from tiltrotor.build.cache import CacheError, CacheWarning, cache_dir, read_verified, write_verified
 
 NOBODY = 65534

@@ -75,8 +75,9 @@ def test_the_tables_keep_their_values():
 
 
 def test_every_user_reads_the_one_table():
+    from tiltrotor.analysis import envelope, robustness
     from tiltrotor.plots import report
-    from tiltrotor.sim import envelope, results, robustness
+    from tiltrotor.sim import results
 
     assert envelope.CRITERIA is CRITERIA and envelope.MARGIN_CRITERIA is MARGIN_CRITERIA
     assert robustness.BOUNDS is TRACKING_BOUNDS and robustness.within_bounds is within_bounds

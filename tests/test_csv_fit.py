@@ -11,10 +11,10 @@ import pytest
 
 from tiltrotor._config import ConfigError, from_table
 from tiltrotor.interfaces import check_reference
+from tiltrotor.scenario import csv_path as refs
 from tiltrotor.scenario.describe import describe_scenario, format_description
 from tiltrotor.scenario.scenario import Scenario
 from tiltrotor.sim import load_scenario, run_closed_loop
-from tiltrotor.sim import references as refs
 
 PERIOD = 200.0  # [s] of the cosine path
 OMEGA = 2 * math.pi / PERIOD

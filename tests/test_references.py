@@ -8,9 +8,10 @@ import pytest
 
 from tiltrotor._config import ConfigError, from_table
 from tiltrotor.interfaces import ConformanceError, Reference, check_reference
+from tiltrotor.scenario import jets
 from tiltrotor.scenario.references import SpeedProfile
 from tiltrotor.scenario.scenario import Scenario, peak_acceleration
-from tiltrotor.sim import jets, load_scenario, run_closed_loop
+from tiltrotor.sim import load_scenario, run_closed_loop
 
 
 def _scenario(trajectory: dict, duration: float | None = None) -> Scenario:
@@ -272,7 +273,8 @@ def test_noisy_runs_are_bit_identical_for_a_seed():
 
 
 def test_minimum_snap_closed_form_and_limits():
-    from tiltrotor.scenario.references import WaypointsReference, _minsnap_axis, smooth_step
+    from tiltrotor.control.shaping import smooth_step
+    from tiltrotor.scenario.waypoints import WaypointsReference, _minsnap_axis
 
     # one segment rest to rest: the unique degree-9 polynomial is the smooth step
     c = _minsnap_axis(np.array([1.0, 3.0]), np.array([4.0]))[0]

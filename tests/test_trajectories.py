@@ -13,8 +13,9 @@ from hypothesis import strategies as st
 
 from tiltrotor._config import ConfigError, from_table
 from tiltrotor.interfaces import check_reference
-from tiltrotor.scenario.references import _segment_distance, reference_peaks
+from tiltrotor.scenario.reference_checks import reference_peaks
 from tiltrotor.scenario.scenario import Scenario, load_scenario, shipped_scenarios
+from tiltrotor.scenario.waypoints import _segment_distance
 from tiltrotor.sim import run_closed_loop
 
 
@@ -167,7 +168,7 @@ def test_corridor_is_enforced_and_leg_times_follow_the_limits():
 
 
 def test_richter_bry_roy_refinement_lowers_the_snap():
-    from tiltrotor.scenario.references import _minsnap, _refine_times
+    from tiltrotor.scenario.waypoints import _minsnap, _refine_times
 
     pts = np.array([[0, 0, 0], [1, 0, 0], [1, 8, 0], [3, 8, 1], [3, 9, 1]], float)
     T0 = np.array([2.0, 6.0, 3.0, 2.0])
@@ -494,7 +495,8 @@ def test_docs_list_every_key_of_every_type():
 def test_a_non_finite_built_in_reference_is_refused_at_load_not_flown():
     """check_limits (run when a scenario loads) refuses a NaN anywhere on the 10 ms grid with
     one line: it never reaches the loop, where it would read as lost control."""
-    from tiltrotor.scenario.references import ReferenceBase, check_limits
+    from tiltrotor.scenario.reference_checks import check_limits
+    from tiltrotor.scenario.references import ReferenceBase
 
     class Broken(ReferenceBase):
         duration = 5.0

@@ -30,7 +30,7 @@ def plot_trajectory(scenario, path: str | Path, dt: float = 0.02) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from ..scenario.references import sample_reference
+    from ..scenario.reference_checks import sample_reference
 
     ref = scenario.reference()
     t_end = max(float(ref.duration), scenario.simulation.duration)

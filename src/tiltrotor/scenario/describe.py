@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import math
 
-from .references import reference_peaks
+from .reference_checks import reference_peaks
 
 __all__ = ["describe_scenario", "format_description"]
 

@@ -14,7 +14,9 @@ from pathlib import Path
 import numpy as np
 
 from .._config import ConfigError, from_table, read_toml, spec, to_table
-from .references import MAX_DURATION, SLOWER, check_limits, lemniscate_rate, make_reference
+from .catalog import make_reference
+from .reference_checks import SLOWER, check_limits
+from .references import MAX_DURATION, lemniscate_rate
 
 __all__ = [
     "Scenario",
@@ -154,7 +156,7 @@ class Waypoint:
 class WaypointsTrajectory:
     """Minimum-snap polynomials through ``points`` (or ``waypoint`` tables, with per-point
     ``stop`` and ``straight``), at rest at both ends, timed from the speed, acceleration and
-    jerk limits (:class:`tiltrotor.scenario.references.WaypointsReference`)."""
+    jerk limits (:class:`tiltrotor.scenario.waypoints.WaypointsReference`)."""
 
     points: tuple[tuple[float, ...], ...] = spec((), item_len=3, doc="m: [x, y, z] each")
     waypoint: tuple[Waypoint, ...] = spec((), doc="or tables with position, stop, straight")
@@ -187,7 +189,7 @@ class WaypointsTrajectory:
 class CsvTrajectory:
     """Time-stamped positions from a CSV file (columns t, x, y, z and optionally psi), fitted to
     C4 within ``tolerance`` of every sample (least-squares degree-9 splines at rest at both ends,
-    :class:`tiltrotor.scenario.references.CsvReference`)."""
+    :class:`tiltrotor.scenario.csv_path.CsvReference`)."""
 
     file: str = spec(doc="path of the CSV file (relative: to the scenario file)")
     # 1 mm: a motion-capture system's accuracy, a tenth of the vehicle's tracking error in the
@@ -454,8 +456,8 @@ class Scenario:
         return _checked_reference(json.dumps(table, sort_keys=True))[0]
 
     def trajectory_peaks(self) -> dict:
-        """The reference's peaks (:func:`tiltrotor.scenario.references.reference_peaks`), checked
-        against the trajectory's limits (:func:`tiltrotor.scenario.references.check_limits`)."""
+        """The reference's peaks (:func:`tiltrotor.scenario.reference_checks.reference_peaks`), checked
+        against the trajectory's limits (:func:`tiltrotor.scenario.reference_checks.check_limits`)."""
         table = to_table(self.trajectory)
         if table.get("type") == "csv":
             return check_limits(make_reference(self.trajectory), self.trajectory)
@@ -533,7 +535,7 @@ class Scenario:
 def peak_acceleration(reference, duration: float, dt: float = 0.01) -> float:
     """Largest heading-frame reference acceleration component [m/s^2], sampled every dt [s]
     over the reference and the run (the outer model's scheduling variable zeta)."""
-    from .references import sample_reference
+    from .reference_checks import sample_reference
 
     t_end = max(float(reference.duration), duration)
     ts = np.arange(0.0, t_end + dt, dt)
