@@ -8,8 +8,8 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from tiltrotor.build import cache as _cache
 from tiltrotor._codec import CodecError, dumps, loads
+from tiltrotor.build import cache as _cache
 from tiltrotor.build.cache import CacheWarning, read_verified, write_verified
 from tiltrotor.build.compiler import compile_native
 

@@ -153,3 +153,66 @@ def test_the_source_hash_covers_the_whole_package():
             h.update(f.read_bytes())
     assert source_hash() == h.hexdigest()[:16]
     assert any(p.suffix == ".py" for p in (ROOT / "sim").iterdir())
+
+
+#: Private attributes of the standard library that the package reads on purpose.
+_STDLIB_PRIVATE = {"_getframe", "_handle"}  # sys._getframe (warnings' caller), ctypes' handle
+
+
+def _private_attribute_reads(tree: ast.AST) -> list[tuple[int, str]]:
+    """(line, name) of each ``obj._name`` read (and ``getattr(obj, "_name")``) whose object is
+    not ``self`` or ``cls``."""
+    found = []
+    for n in ast.walk(tree):
+        if isinstance(n, ast.Attribute):
+            name, base = n.attr, n.value
+            if isinstance(base, ast.Name) and base.id in ("self", "cls"):
+                continue
+        elif (
+            isinstance(n, ast.Call)
+            and isinstance(n.func, ast.Name)
+            and n.func.id in ("getattr", "hasattr", "setattr")
+            and len(n.args) >= 2
+            and isinstance(n.args[1], ast.Constant)
+            and isinstance(n.args[1].value, str)
+        ):
+            name = n.args[1].value
+        else:
+            continue
+        if name.startswith("_") and not (name.startswith("__") and name.endswith("__")):
+            found.append((n.lineno, name))
+    return found
+
+
+def _own_private_names(tree: ast.AST) -> set[str]:
+    """The private names a module defines itself (functions, classes, attributes it assigns)."""
+    own = set()
+    for n in ast.walk(tree):
+        if isinstance(n, ast.FunctionDef | ast.ClassDef | ast.AsyncFunctionDef):
+            own.add(n.name)
+        elif isinstance(n, ast.Attribute) and isinstance(n.ctx, ast.Store):
+            own.add(n.attr)
+        elif isinstance(n, ast.Name) and isinstance(n.ctx, ast.Store):
+            own.add(n.id)
+    return own
+
+
+def test_no_module_reads_another_ones_private_attributes():
+    # analysis uses public APIs (the controllers' snapshot/restore and step maps), never another
+    # module's private state
+    bad = []
+    for path, module in _modules():
+        tree = ast.parse(path.read_text())
+        own = _own_private_names(tree) | _STDLIB_PRIVATE
+        bad += [
+            f"{module}:{line}: {name}"
+            for line, name in _private_attribute_reads(tree)
+            if name not in own
+        ]
+    assert not bad, bad
+
+
+def test_the_private_attribute_check_sees_a_reach_in():
+    tree = ast.parse("def f(ctrl):\n    return ctrl._memory, getattr(ctrl, '_yaw', None)\n")
+    assert {name for _, name in _private_attribute_reads(tree)} == {"_memory", "_yaw"}
+    assert not _own_private_names(tree) & {"_memory", "_yaw"}

@@ -196,7 +196,7 @@ def _times(duration: float, n: int = 41) -> np.ndarray:
     return np.linspace(0.0, max(float(duration), 1.0), n)
 
 
-def _time_derivative(ref, t: float, h: float = 5e-4) -> np.ndarray:
+def time_derivative(ref, t: float, h: float = 5e-4) -> np.ndarray:
     """d/dt ref(t) by Richardson-extrapolated central differences (error O(h^4))."""
 
     def central(step):
@@ -288,7 +288,7 @@ def check_reference(ref: Any, times=None, rtol: float = 1e-3, max_duration: floa
         if not np.array_equal(r, np.asarray(ref(float(t)))):
             problems.append(f"reference({t:g}) differs on repeat")
         values.append(r)
-        errors.append((t, np.abs(_time_derivative(ref, float(t))[:, :4] - r[:, 1:]).max(axis=1)))
+        errors.append((t, np.abs(time_derivative(ref, float(t))[:, :4] - r[:, 1:]).max(axis=1)))
     if values:
         # Tolerance relative to each row's largest derivative over the samples: a C4 reference
         # may have a jump in the 5th derivative, which differences see as O(h) errors there.

@@ -580,21 +580,20 @@ def linearize(
     # the inner step at (x, ref, s)
     inner = ctrl.inner
     r_now = ref(t_end)
-    fr = ctrl.shaper.state.copy()
+    fr = ctrl.shaped_attitude()
     r20 = np.empty((4, 5))
     r20[0], r20[1], r20[2], r20[3] = r_now[2], fr[0], fr[1], r_now[3]
     s0 = inner.state
     z0 = np.concatenate([x, r20.ravel(), s0])
 
     def inner_fun(z):
-        u, s_next, _ = inner.step_function(z[0:20], z[20:40], z[40:52], inner.gain, inner.constants)
-        return np.concatenate([np.asarray(u).ravel(), np.asarray(s_next).ravel()])
+        return np.concatenate(inner.step_map(z[0:20], z[20:40], z[40:52]))
 
     J = _central(inner_fun, z0, 16)
     # the outer step at (x, u, its state)
     oc = ctrl.outer.controller
     planar = r_now[0:2, 0:3]
-    saved = oc.memory
+    saved = oc.snapshot()
     ups0 = saved.ups if saved.ups is not None else np.zeros(2)
     # the disturbance estimate's memory (the last prediction and the estimate) is loop state
     # only when it acts: without it the estimate is a constant, a mode at 1 no input reaches
@@ -606,16 +605,16 @@ def linearize(
 
     def outer_fun(y):
         extra = {"prediction": y[30:40], "dhat": y[40:42]} if estimate else {}
-        oc.memory = OuterMemory(integral=y[24:26], ups=y[26:28], delta_ups=y[28:30], **extra)
-        out = oc.step(y[0:20], planar, y[20:24])
-        m = oc.memory
+        mem = OuterMemory(integral=y[24:26], ups=y[26:28], delta_ups=y[28:30], **extra)
+        out, m = oc.step_from(mem, y[0:20], planar, y[20:24])
         parts = [[out.phi_d, out.theta_d], m.integral, m.ups, m.delta_ups]
         return np.concatenate(parts + ([m.prediction, m.dhat] if estimate else []))
 
     base_out = outer_fun(y0)
-    active = int(oc.mpc.rate_dropped) + int(bool(oc.step(x, planar, u_applied).solution.n_active))
+    step_now, _ = oc.step_from(saved, x, planar, u_applied)
+    active = int(step_now.rate_dropped) + int(bool(step_now.solution.n_active))
     O = _central(outer_fun, y0, y0.size - 22)
-    oc.memory = saved
+    oc.restore(saved)
     lin = LinearCascade(
         Ac=Ac,
         Bc=Bc,

@@ -217,6 +217,11 @@ class VMFunction:
         self._f = fun
         self._vector_out = [fun.size_out(i)[1] == 1 for i in range(fun.n_out())]
 
+    @property
+    def function(self) -> ca.Function:
+        """The CasADi function it evaluates (e.g. to ``map`` it over many points)."""
+        return self._f
+
     def __call__(self, *args):
         res = self._f(*args)
         res = res if isinstance(res, tuple) else (res,)

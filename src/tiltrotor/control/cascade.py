@@ -155,6 +155,11 @@ class CascadeController:
         self._k = 0
         self._u_hist[:] = np.asarray(trim.u, dtype=float)[:, None]  # at rest on the trim
 
+    def shaped_attitude(self) -> np.ndarray:
+        """The attitude references the shaper holds now (2, 5): phi_d and theta_d with their four
+        derivatives [rad, rad/s^k] (a copy; the inner step's phi and theta rows)."""
+        return np.array(self.shaper.state, dtype=float)
+
     def step(self, t: float, x: np.ndarray, reference: np.ndarray) -> tuple[np.ndarray, dict]:
         info: dict = {}
         if self.predict_steps:  # the measurement is predict_steps old: carry it to now

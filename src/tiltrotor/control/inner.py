@@ -168,6 +168,18 @@ class InnerController:
         held (a copy)."""
         return self._s.copy()
 
+    def step_map(
+        self, x: np.ndarray, ref: np.ndarray, s: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """The inner step as a map, without changing the loop: from the state x (20,), the
+        reference (4, 5) (or its 20 entries) and the loop's state s (12,) (:attr:`state`), the
+        input u (4,) and the next loop state (12,) (the compiled step :meth:`step` calls)."""
+        u, s_next, _ = self.step_function(
+            np.asarray(x, dtype=float), np.ravel(ref), np.asarray(s, dtype=float), self.gain,
+            self.constants,
+        )  # fmt: skip
+        return np.asarray(u, dtype=float).ravel(), np.asarray(s_next, dtype=float).ravel()
+
     def reset(self, u_trim: np.ndarray) -> None:
         """Start from a steady input (e.g. the hover trim): thrust states f = u_trim[0:2], df = 0."""
         u = np.asarray(u_trim, dtype=float)

@@ -242,6 +242,7 @@ class OuterOutput:
     prediction: np.ndarray  # (10,) the model's prediction of the next measured error
     demand: np.ndarray  # (2,) K e_hat + g_0 before the V clip [N]
     disturbance: np.ndarray  # (2,) the disturbance estimate d_hat, inertial [N]
+    rate_dropped: bool = False  # the QP was solved without its rate rows this step
 
 
 #: The compiled step functions by what they are built from (a campaign builds a controller per
@@ -340,6 +341,35 @@ class OuterController:
         self.mpc.reset()
         self.stats = OuterStats()
 
+    def snapshot(self) -> OuterMemory:
+        """A copy of what the loop keeps between steps (:class:`OuterMemory`), for
+        :meth:`restore` or :meth:`step_from` (analyses that evaluate the step elsewhere)."""
+        m = self.memory
+        return OuterMemory(
+            integral=np.array(m.integral, dtype=float),
+            ups=None if m.ups is None else np.array(m.ups, dtype=float),
+            delta_ups=np.array(m.delta_ups, dtype=float),
+            prediction=np.array(m.prediction, dtype=float),
+            dhat=np.array(m.dhat, dtype=float),
+        )
+
+    def restore(self, memory: OuterMemory) -> None:
+        """Continue from ``memory`` (a :meth:`snapshot`)."""
+        self.memory = memory
+
+    def step_from(
+        self, memory: OuterMemory, x: np.ndarray, ref: np.ndarray, u: np.ndarray
+    ) -> tuple[OuterOutput, OuterMemory]:
+        """One :meth:`step` from ``memory`` instead of the loop's own, and the memory it leaves;
+        the loop's own memory is as it was afterwards (the step as a map, for linearisation)."""
+        saved = self.memory
+        try:
+            self.memory = memory
+            out = self.step(x, ref, u)
+            return out, self.memory
+        finally:
+            self.memory = saved
+
     def step(self, x: np.ndarray, ref: np.ndarray, u: np.ndarray) -> OuterOutput:
         """One outer step: ``tr_outer_pre``, the planner's QP, ``tr_outer_post``
         (:mod:`~tiltrotor.control.outer_step`). Nothing changes if it raises.
@@ -428,4 +458,5 @@ class OuterController:
             prediction,
             demand,
             o["dhat"],
+            rate_dropped,
         )

@@ -297,7 +297,7 @@ class Plant:
         """
         a = np.asarray(q, dtype=float)
         rows = np.atleast_2d(a)[:, :NQ]
-        f = self._f["geometry"]._f
+        f = self._f["geometry"].function
         out = np.array(f.map(rows.shape[0])(rows.T, self.p)).reshape(
             len(GEOMETRY_KEYS), 3, -1, order="F"
         )

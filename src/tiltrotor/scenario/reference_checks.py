@@ -112,8 +112,7 @@ def _breakpoints(reference) -> np.ndarray:
         pts += [t + cfg.leg_time + cfg.turn_time for t in reference.t_legs]
     if hasattr(reference, "t0"):
         pts.append(float(reference.t0))
-    yaw = getattr(reference, "_yaw", None)
-    for piece in getattr(yaw, "pieces", []):
+    for piece in getattr(reference, "yaw_pieces", []):
         pts += [piece[0], piece[1]]
     return np.array([p for p in pts if np.isfinite(p)])
 
@@ -165,14 +164,14 @@ def _check_failure(reference, cfg, times: np.ndarray, problems: str) -> str:
     check does), the row and the largest disagreement, and what to change."""
     import inspect
 
-    from ..interfaces import _time_derivative, check_reference
+    from ..interfaces import time_derivative, check_reference
 
     rtol = inspect.signature(check_reference).parameters["rtol"].default
     R = sample_reference(reference, times)
     finite = np.isfinite(R).all(axis=(1, 2))
     err = np.zeros((times.size, 4))
     for i in np.flatnonzero(finite):
-        D = np.asarray(_time_derivative(reference, float(times[i])), dtype=float)
+        D = np.asarray(time_derivative(reference, float(times[i])), dtype=float)
         err[i] = np.abs(D[:, :4] - R[i, :, 1:]).max(axis=1)
     err[~np.isfinite(err)] = np.inf
     scale = np.maximum(np.abs(R[finite][:, :, 1:]).max(axis=(0, 2)), 1e-3) if finite.any() else 1

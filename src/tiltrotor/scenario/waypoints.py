@@ -595,6 +595,12 @@ class WaypointsReference(ReferenceBase):
         """Horizontal velocity and its n derivatives at times t (m,), shape (m, 2, n + 1)."""
         return self._position(t, n + 2)[:, 0:2, 1:]
 
+    @property
+    def yaw_pieces(self) -> list[tuple]:
+        """The head-on yaw's holds and turns (start [s], end [s], start heading, turn, ...);
+        empty for another yaw (the times where the reference joins pieces)."""
+        return list(self._yaw.pieces) if self._yaw is not None else []
+
     def sample(self, times) -> np.ndarray:
         """The reference at many times (m,), shape (m, 4, 5)."""
         t = np.clip(np.asarray(times, dtype=float).ravel(), 0.0, self.duration)
