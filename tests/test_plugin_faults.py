@@ -193,7 +193,7 @@ def test_what_is_not_a_reference_is_named_as_such(bad):
         run_closed_loop(_scenario(), reference=bad)
 
 
-@pytest.mark.parametrize("timeout", [0, -1.0, "10", float("nan")])
+@pytest.mark.parametrize("timeout", [-1.0, "10", float("nan"), True])
 def test_a_timeout_that_is_not_a_budget_is_refused(timeout):
     with pytest.raises(ConfigError, match=r"^timeout: "):
         run_closed_loop(_scenario(), timeout=timeout)

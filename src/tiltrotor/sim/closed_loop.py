@@ -238,8 +238,10 @@ def prepare(
     else:
         check_reference(reference, max_duration=MAX_DURATION)
         check_polytope(reference, scenario.simulation.duration, config.outer.accel_max)
-    if timeout is not None and not (isinstance(timeout, int | float) and timeout > 0):
-        raise ConfigError(f"timeout: a wall-clock budget [s] > 0 or None, got {timeout!r}")
+    if timeout is not None and not (
+        isinstance(timeout, int | float) and not isinstance(timeout, bool) and timeout >= 0
+    ):  # 0: the loop stops at its first check
+        raise ConfigError(f"timeout: a wall-clock budget [s] >= 0 or None, got {timeout!r}")
     if disturbance is not None:
         check_disturbance(disturbance, np.zeros(20))
     scenario.check_timing(config.inner.Ts)
