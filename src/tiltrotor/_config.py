@@ -94,31 +94,83 @@ def _variant(name: str, v: Any, meta: dict) -> Any:
     return from_table(variants[tag], {**v, "type": tag}, name)
 
 
-def _value(name: str, tp: Any, v: Any, meta: dict) -> Any:
-    origin = typing.get_origin(tp)
-    if "variants" in meta and origin is not tuple:
-        return _variant(name, v, meta)
-    if dataclasses.is_dataclass(tp):
-        if not isinstance(v, dict):
-            raise ConfigError(f"{name}: expected a table")
-        return from_table(tp, v, name)
-    if origin is tuple:
-        args = typing.get_args(tp)
-        if not isinstance(v, list | tuple):
-            raise ConfigError(f"{name}: expected a list, got {type(v).__name__}")
-        if "len" in meta and len(v) != meta["len"]:
-            raise ConfigError(f"{name}: expected {meta['len']} entries, got {len(v)}")
-        if "min_len" in meta and len(v) < meta["min_len"]:
-            raise ConfigError(f"{name}: expected at least {meta['min_len']} entries, got {len(v)}")
-        inner = args[0]
-        if "item_len" in meta:  # a list of lists: the entries have a length of their own
-            drop = ("len", "min_len", "item_len")
-            meta = {k: x for k, x in meta.items() if k not in drop} | {"len": meta["item_len"]}
-        if "variants" in meta:
-            return tuple(_variant(f"{name}[{i}]", e, meta) for i, e in enumerate(v))
-        if dataclasses.is_dataclass(inner):
-            return tuple(from_table(inner, e, f"{name}[{i}]") for i, e in enumerate(v))
-        return tuple(_value(f"{name}[{i}]", inner, e, meta) for i, e in enumerate(v))
+def _table_value(name: str, tp: type, v: Any) -> Any:
+    """A nested table validated into the dataclass ``tp``.
+
+    Parameters
+    ----------
+    name : str
+        The dotted field name, for messages.
+    tp : type
+        The dataclass of the sub-table.
+    v : Any
+        The TOML value (must be a table).
+    """
+    if not isinstance(v, dict):
+        raise ConfigError(f"{name}: expected a table")
+    return from_table(tp, v, name)
+
+
+def _tuple_value(name: str, tp: Any, v: Any, meta: dict) -> tuple:
+    """A list validated into a tuple: its length (``len``/``min_len``), then every entry.
+
+    Parameters
+    ----------
+    name : str
+        The dotted field name; entries are named ``name[i]``.
+    tp : Any
+        The annotation, ``tuple[T, ...]``.
+    v : Any
+        The TOML value (must be a list).
+    meta : dict
+        The field's metadata; ``item_len`` moves to the entries (a list of lists).
+    """
+    if not isinstance(v, list | tuple):
+        raise ConfigError(f"{name}: expected a list, got {type(v).__name__}")
+    if "len" in meta and len(v) != meta["len"]:
+        raise ConfigError(f"{name}: expected {meta['len']} entries, got {len(v)}")
+    if "min_len" in meta and len(v) < meta["min_len"]:
+        raise ConfigError(f"{name}: expected at least {meta['min_len']} entries, got {len(v)}")
+    inner = typing.get_args(tp)[0]
+    if "item_len" in meta:  # a list of lists: the entries have a length of their own
+        drop = ("len", "min_len", "item_len")
+        meta = {k: x for k, x in meta.items() if k not in drop} | {"len": meta["item_len"]}
+    if "variants" in meta:
+        return tuple(_variant(f"{name}[{i}]", e, meta) for i, e in enumerate(v))
+    if dataclasses.is_dataclass(inner):
+        return tuple(from_table(inner, e, f"{name}[{i}]") for i, e in enumerate(v))
+    return tuple(_value(f"{name}[{i}]", inner, e, meta) for i, e in enumerate(v))
+
+
+def _dict_value(name: str, tp: Any, v: Any, meta: dict) -> dict:
+    """A table of free keys (``dict[str, T]``), every value validated as a ``T``.
+
+    Parameters
+    ----------
+    name : str
+        The dotted field name; values are named ``name.key``.
+    tp : Any
+        The annotation, ``dict[str, T]``.
+    v : Any
+        The TOML value (must be a table).
+    meta : dict
+        The field's metadata, applied to every value.
+    """
+    if not isinstance(v, dict):
+        raise ConfigError(f"{name}: expected a table")
+    value_type = typing.get_args(tp)[1]
+    return {str(k): _value(f"{name}.{k}", value_type, x, meta) for k, x in v.items()}
+
+
+def _scalar_value(name: str, tp: Any, v: Any, meta: dict) -> Any:
+    """A single value: a number (with its bounds), a boolean, a string (with its ``choices``),
+    or ``Any`` passed through.
+
+    Raises
+    ------
+    TypeError
+        If ``tp`` is none of these (a field type this module does not support).
+    """
     if tp is Any:  # validated where it is applied (e.g. by set_path and from_table)
         return v
     if tp is float:
@@ -135,12 +187,22 @@ def _value(name: str, tp: Any, v: Any, meta: dict) -> Any:
         if "choices" in meta and v not in meta["choices"]:
             raise ConfigError(f"{name}: expected one of {list(meta['choices'])}, got {v!r}")
         return v
-    if origin is dict:
-        if not isinstance(v, dict):
-            raise ConfigError(f"{name}: expected a table")
-        value_type = typing.get_args(tp)[1]
-        return {str(k): _value(f"{name}.{k}", value_type, x, meta) for k, x in v.items()}
     raise TypeError(f"{name}: unsupported field type {tp}")
+
+
+def _value(name: str, tp: Any, v: Any, meta: dict) -> Any:
+    """The TOML value ``v`` of the field ``name`` validated against its annotation ``tp``
+    and its metadata ``meta``: dispatches on the kind of field."""
+    origin = typing.get_origin(tp)
+    if "variants" in meta and origin is not tuple:
+        return _variant(name, v, meta)
+    if dataclasses.is_dataclass(tp):
+        return _table_value(name, tp, v)
+    if origin is tuple:
+        return _tuple_value(name, tp, v, meta)
+    if origin is dict:
+        return _dict_value(name, tp, v, meta)
+    return _scalar_value(name, tp, v, meta)
 
 
 def from_table(cls: type, table: dict, prefix: str = "") -> Any:
