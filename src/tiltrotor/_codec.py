@@ -33,40 +33,74 @@ def _type_name(cls: type) -> str:
     return f"{cls.__module__}.{cls.__qualname__}"
 
 
-def _encode(obj, arrays: dict, allowed: dict):
+# the values stored in the JSON tree itself (numpy scalars become Python ones)
+_SCALARS = (type(None), bool, str, np.bool_, int, np.integer, float, np.floating)
+
+
+def _encode_scalar(obj):
+    """A scalar (one of ``_SCALARS``) as JSON: a non-finite float as ``{"__float__": repr}``,
+    since JSON has no NaN or infinities."""
     if obj is None or isinstance(obj, bool | str):
         return obj
     if isinstance(obj, np.bool_):
         return bool(obj)
     if isinstance(obj, int | np.integer):
         return int(obj)
-    if isinstance(obj, float | np.floating):
-        v = float(obj)
-        return v if math.isfinite(v) else {"__float__": repr(v)}
-    if isinstance(obj, np.ndarray):
-        if obj.dtype.kind not in "biufc":
-            raise CodecError(f"array of dtype {obj.dtype} cannot be stored as data")
-        key = f"a{len(arrays)}"
-        arrays[key] = obj
-        return {"__array__": key}
+    v = float(obj)
+    return v if math.isfinite(v) else {"__float__": repr(v)}
+
+
+def _encode_array(obj: np.ndarray, arrays: dict) -> dict:
+    """A numeric array stored beside the tree in ``arrays`` (under a fresh key) and referred
+    to by ``{"__array__": key}``; object or string arrays are refused (they would need pickle)."""
+    if obj.dtype.kind not in "biufc":
+        raise CodecError(f"array of dtype {obj.dtype} cannot be stored as data")
+    key = f"a{len(arrays)}"
+    arrays[key] = obj
+    return {"__array__": key}
+
+
+def _encode_container(obj: tuple | list | dict, arrays: dict, allowed: dict):
+    """A tuple (tagged ``__tuple__``, so that it decodes as a tuple), a list, or a dict whose
+    keys are strings that cannot be mistaken for the ``__tag__`` keys."""
     if isinstance(obj, tuple):
         return {"__tuple__": [_encode(v, arrays, allowed) for v in obj]}
     if isinstance(obj, list):
         return [_encode(v, arrays, allowed) for v in obj]
-    if isinstance(obj, dict):
-        if not all(isinstance(k, str) and not k.startswith("__") for k in obj):
-            raise CodecError("dict keys must be strings not starting with '__'")
-        return {k: _encode(v, arrays, allowed) for k, v in obj.items()}
+    if not all(isinstance(k, str) and not k.startswith("__") for k in obj):
+        raise CodecError("dict keys must be strings not starting with '__'")
+    return {k: _encode(v, arrays, allowed) for k, v in obj.items()}
+
+
+def _encode_dataclass(obj, arrays: dict, allowed: dict) -> dict:
+    """A dataclass instance of an allowed type, as its type name and its ``init`` fields."""
+    name = _type_name(type(obj))
+    if name not in allowed:
+        raise CodecError(f"{name} is not in the allowed types")
+    fields = {
+        f.name: _encode(getattr(obj, f.name), arrays, allowed)
+        for f in dataclasses.fields(obj)
+        if f.init
+    }
+    return {"__dataclass__": name, "fields": fields}
+
+
+def _encode(obj, arrays: dict, allowed: dict):
+    """``obj`` as a JSON tree, its arrays moved into ``arrays``; dispatches on the kind of value.
+
+    Raises
+    ------
+    CodecError
+        For a value outside the supported ones (see module docstring).
+    """
+    if isinstance(obj, _SCALARS):
+        return _encode_scalar(obj)
+    if isinstance(obj, np.ndarray):
+        return _encode_array(obj, arrays)
+    if isinstance(obj, tuple | list | dict):
+        return _encode_container(obj, arrays, allowed)
     if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
-        name = _type_name(type(obj))
-        if name not in allowed:
-            raise CodecError(f"{name} is not in the allowed types")
-        fields = {
-            f.name: _encode(getattr(obj, f.name), arrays, allowed)
-            for f in dataclasses.fields(obj)
-            if f.init
-        }
-        return {"__dataclass__": name, "fields": fields}
+        return _encode_dataclass(obj, arrays, allowed)
     raise CodecError(f"cannot store a {type(obj).__name__} as data")
 
 
