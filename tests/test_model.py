@@ -155,6 +155,8 @@ def test_simulator_rejects_non_finite(plant, trim):
 
     sim = plant.simulator()
     with pytest.raises(SimulationError):
-        sim.step(trim.x, np.array([np.nan, 1, 0, 0]))
+        sim.step(trim.x, np.array([np.nan, 1, 0, 0]), T=0.012)
     with pytest.raises(SimulationError):
-        sim.step(np.full(20, np.inf), trim.u)
+        sim.step(np.full(20, np.inf), trim.u, T=0.012)
+    with pytest.raises(ValueError, match=r"^T: the interval \[s\] is required"):
+        sim.step(trim.x, trim.u)

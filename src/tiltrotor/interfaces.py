@@ -371,11 +371,13 @@ def check_controller(
     trim: Any,
     reference: np.ndarray | None = None,
     steps: int = 12,
-    dt: float = 0.012,
+    dt: float | None = None,
 ) -> None:
     """Check a :class:`Controller`: after ``reset(trim)``, ``step(t, x, reference)`` returns a
-    finite input (4,) and a dict, for ``steps`` steps of ``dt`` [s] at the trim; a second reset
-    gives the same outputs again. Raises :class:`ConformanceError`."""
+    finite input (4,) and a dict, for ``steps`` steps of ``dt`` [s] at the trim (default: the
+    shipped controller's inner period); a second reset gives the same outputs again. Raises
+    :class:`ConformanceError`."""
+    dt = _inner_period() if dt is None else dt
     _require_methods("controller", controller, ("reset", "step"))
     ref = np.zeros((4, 5)) if reference is None else np.asarray(reference, dtype=float)
     if reference is None:
@@ -429,7 +431,14 @@ class Plant(Protocol):
     def saturate(self, u: np.ndarray) -> tuple[np.ndarray, bool]: ...
 
 
-def check_plant(plant: Any, T: float = 0.012, tol: float = 1e-6) -> None:
+def _inner_period() -> float:
+    """The shipped controller's inner period [s] (the checks' default step)."""
+    from .control.config import load_controller_config
+
+    return load_controller_config().inner.Ts
+
+
+def check_plant(plant: Any, T: float | None = None, tol: float = 1e-6) -> None:
     """Check a :class:`Plant` the way the closed loop calls it.
 
     ``trim()`` gives finite q (10,), u (4,) and x = [q, 0] (20,); ``saturate(trim.u)`` returns
@@ -440,6 +449,7 @@ def check_plant(plant: Any, T: float = 0.012, tol: float = 1e-6) -> None:
     towards +x, i.e. gamma_2 negative (catches a permuted state or input layout). Raises :class:`ConformanceError`
     listing the problems.
     """
+    T = _inner_period() if T is None else T
     _require_methods("plant", plant, ("trim", "step", "saturate"))
     problems: list[str] = []
     trim = plant.trim()

@@ -150,7 +150,7 @@ class PlantSimulator:
             )
         return n
 
-    def step(self, x, u, d=None, T: float = 0.012) -> np.ndarray:
+    def step(self, x, u, d=None, T: float | None = None) -> np.ndarray:
         """State after an interval of T seconds with u and d held constant.
 
         Parameters
@@ -163,13 +163,15 @@ class PlantSimulator:
             Disturbance force on the vehicle in I [N], optionally followed by the force on the
             load [N].
         T : float
-            Interval [s].
+            Interval [s] (required: the loop's period, e.g. the controller's ``inner.Ts``).
 
         Raises
         ------
         SimulationError
             If an input or the resulting state is not finite.
         """
+        if T is None:
+            raise ValueError("T: the interval [s] is required (e.g. the controller's inner.Ts)")
         x = np.asarray(x, dtype=float)
         u = np.asarray(u, dtype=float)
         d = external_forces(d)
@@ -203,12 +205,15 @@ class PlantSimulator:
         """State derivative [dq, ddq] (compiled), shape (20,)."""
         return _native_xdot()(x, u, external_forces(d), self.p)
 
-    def simulate(self, x0, u, d=None, duration: float = 1.0, T: float = 0.012, stop=False):
+    def simulate(self, x0, u, d=None, duration: float = 1.0, T: float | None = None, stop=False):
         """Open-loop run with constant u, d. Returns (t, X) with X of shape (n+1, 20).
 
         With ``stop=True`` a state that becomes non-finite ends the run early instead of
-        raising: (t, X) then hold the intervals computed until then.
+        raising: (t, X) then hold the intervals computed until then. ``T`` [s] is the
+        interval the input is held over (required).
         """
+        if T is None:
+            raise ValueError("T: the interval [s] is required (e.g. the controller's inner.Ts)")
         n = int(round(duration / T))
         X = np.empty((n + 1, NX))
         X[0] = x0

@@ -407,7 +407,8 @@ ENGINES = ("tiltrotor", "mujoco")
 @dataclass(frozen=True)
 class SimulationConfig:
     duration: float = spec(gt=0, le=MAX_DURATION, doc="s")
-    plant_dt: float = spec(ge=MIN_PLANT_DT, le=0.012, doc="s; must divide the inner period")
+    # no fixed upper bound: check_timing requires it to divide the controller's inner period
+    plant_dt: float = spec(ge=MIN_PLANT_DT, doc="s; must divide the inner period")
     seed: int = spec(0, int_range=SEED_RANGE, doc="stored as a 64-bit integer")
     # what integrates the plant: our Euler-Lagrange model, or MuJoCo on the exported MJCF (RK4 at
     # plant_dt, through the plant seam; needs the mujoco extra and [forces] model = "physical")

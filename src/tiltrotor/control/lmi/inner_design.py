@@ -31,7 +31,7 @@ from .norms import h2_norm_discrete, hinf_norm_discrete
 
 
 def pid_chain_error_model(
-    n_outputs: int = 4, order: int = 4, Ts: float = 0.012
+    n_outputs: int, order: int, Ts: float
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Discrete error model of the IOFL loop (paper Sec. 5.1, eqs. 37-38), exact ZOH.
 
@@ -53,7 +53,7 @@ def pid_chain_error_model(
     order : int
         Relative degree of each output (>= 1).
     Ts : float
-        Sampling time in s (paper: T_si = 0.012).
+        Sampling time in s (the controller configuration's ``inner.Ts``; the paper's T_si).
 
     Returns
     -------
