@@ -232,27 +232,8 @@ def prepare(
     scenario = scenario or load_scenario()
     config = config or load_controller_config()
     params = params or load_parameters()
-    if reference is None:
-        reference = scenario.reference()
-        scenario.check_polytope(config.outer.accel_max)
-    else:
-        check_reference(reference, max_duration=MAX_DURATION)
-        check_polytope(reference, scenario.simulation.duration, config.outer.accel_max)
-    if timeout is not None and not (
-        isinstance(timeout, int | float) and not isinstance(timeout, bool) and timeout >= 0
-    ):  # 0: the loop stops at its first check
-        raise ConfigError(f"timeout: a wall-clock budget [s] >= 0 or None, got {timeout!r}")
-    if disturbance is not None:
-        check_disturbance(disturbance, np.zeros(20))
-    scenario.check_timing(config.inner.Ts)
-    if loop not in ("auto", "compiled", "python"):
-        raise ConfigError(f"loop: expected 'auto', 'compiled' or 'python', got {loop!r}")
-    try:
-        plant_params = params.scaled(scenario.plant) if scenario.plant else params
-        model = Plant(plant_params)
-        model.trim()  # the flown vehicle must be able to hover within its own limits
-    except (ParameterError, TrimError) as exc:
-        raise ConfigError(f"scenario plant overrides: {exc}") from None
+    reference = _checked_inputs(scenario, config, reference, disturbance, timeout, loop)
+    plant_params, model = _flown_model(params, scenario)
     user_plant, seam = _flown_plant(plant, scenario, plant_params, config, loop)
     if user_plant is not None and isinstance(getattr(user_plant, "params", None), PlantParameters):
         plant_params = user_plant.params
@@ -262,65 +243,21 @@ def prepare(
     Ts_i = config.inner.Ts
     ratio = config.inner_steps_per_outer
     n = int(round(scenario.simulation.duration / Ts_i))
-    n_out = (n + ratio - 1) // ratio
-    # Start at rest at the trim attitude (a user plant's own), on the reference at t = 0, plus
-    # the initial offsets.
-    x = np.asarray(plant.trim().x, dtype=float).copy() if plant is not None else trim.x.copy()
-    r0 = reference_value(reference, 0.0)
-    x[0:3] = r0[0:3, 0]
-    x[5] = r0[3, 0]
-    x[0:3] += np.array(scenario.initial.position)
-    x[8:10] += np.array(scenario.initial.load_angles)
+    x = _initial_state(scenario, reference, plant, trim)
     disturbances = list(scenario.disturbance) if disturbance is None else [disturbance]
     # one random stream per entry, by its index: SeedSequence(seed).spawn
     streams = np.random.SeedSequence(scenario.simulation.seed).spawn(len(disturbances) + 1)
     sensor = Sensor.for_disturbances(disturbances, streams)
-    if controller is None:
-        config = compensated(config, sensor.delay)
-        controller = default_controller(params, design, config)
-    else:
-        check_controller(controller, trim, dt=config.inner.Ts)
+    controller, config = _run_controller(controller, config, params, design, sensor.delay)
     disturbances = [
         d.prepare(plant_params, scenario.simulation.duration, Ts_i, np.random.default_rng(s))
         if hasattr(d, "prepare")
         else d
         for d, s in zip(disturbances, streams, strict=False)
     ]
-    native, reason = None, ""
-    if user_plant is not None:
-        # the Python loop drives the user's plant; the built-in cascade may still run compiled
-        lowered = lowering.lower(controller) if loop == "auto" else None
-        if lowered is not None and lowered.native is not None:
-            controller = lowered.native
-            reason = f"{seam} flies the Python loop (the controller compiled)"
-        else:
-            why = "loop = 'python'" if lowered is None else lowered.reason
-            reason = f"{seam} flies the Python loop (the controller in Python: {why})"
-    elif loop == "python":
-        reason = "loop = 'python' was asked for"
-    else:
-        lowered = lower_run(controller, disturbances)
-        native = lowered.native
-        if native is not None:
-            reason = "every component has a compiled form"
-        elif loop == "compiled":
-            raise ConfigError(f"loop: 'compiled' impossible here: {lowered.reason}")
-        else:
-            reason = f"the Python loop: {lowered.reason}"
+    controller, native, reason = _choose_loop(controller, disturbances, user_plant, seam, loop)
     controller.reset(trim)
-    log = {
-        "t": np.arange(n + 1) * Ts_i,
-        "x": np.empty((n + 1, 20)),
-        "u": np.zeros((n + 1, 4)),
-        "d": np.zeros((n + 1, 3)),
-        "d_load": np.zeros((n + 1, 3)),
-        "ref": np.full((n + 1, 6), np.nan),  # x, y, z, phi, theta, psi references
-        "saturated": np.zeros(n + 1, dtype=bool),
-        "t_inner": np.zeros(n),
-        "t_plant": np.zeros(n),
-        "t_outer_log": np.arange(n_out) * Ts_i * ratio,
-        "t_outer": np.zeros(n_out),
-    }
+    log = _empty_log(n, ratio, Ts_i)
     log["x"][0] = x
     flown = (
         user_plant if user_plant is not None else ModelPlant(model, scenario.simulation.plant_dt)
@@ -348,6 +285,133 @@ def prepare(
         x0=x.copy(),
         timeout=timeout,
     )
+
+
+def _checked_inputs(scenario, config, reference, disturbance, timeout, loop) -> Reference:
+    """Check the inputs of :func:`prepare` that need no design, in the order the errors are
+    reported: the reference (the scenario's if None) and its acceleration polytope, the
+    ``timeout``, the ``disturbance`` plug-in, the scenario's timing and the ``loop``.
+
+    Returns
+    -------
+    Reference
+        The reference to fly. Raises :class:`~tiltrotor._config.ConfigError` for bad input.
+    """
+    if reference is None:
+        reference = scenario.reference()
+        scenario.check_polytope(config.outer.accel_max)
+    else:
+        check_reference(reference, max_duration=MAX_DURATION)
+        check_polytope(reference, scenario.simulation.duration, config.outer.accel_max)
+    if timeout is not None and not (
+        isinstance(timeout, int | float) and not isinstance(timeout, bool) and timeout >= 0
+    ):  # 0: the loop stops at its first check
+        raise ConfigError(f"timeout: a wall-clock budget [s] >= 0 or None, got {timeout!r}")
+    if disturbance is not None:
+        check_disturbance(disturbance, np.zeros(20))
+    scenario.check_timing(config.inner.Ts)
+    if loop not in ("auto", "compiled", "python"):
+        raise ConfigError(f"loop: expected 'auto', 'compiled' or 'python', got {loop!r}")
+    return reference
+
+
+def _flown_model(params: PlantParameters, scenario: Scenario) -> tuple[PlantParameters, Plant]:
+    """The parameters of the flown vehicle (``params`` scaled by the scenario's ``[plant]``
+    overrides) and our model of it, which must be able to hover within its own limits.
+
+    Raises :class:`~tiltrotor._config.ConfigError` (``scenario plant overrides: ...``) if the
+    overrides are invalid or the vehicle cannot trim.
+    """
+    try:
+        plant_params = params.scaled(scenario.plant) if scenario.plant else params
+        model = Plant(plant_params)
+        model.trim()
+    except (ParameterError, TrimError) as exc:
+        raise ConfigError(f"scenario plant overrides: {exc}") from None
+    return plant_params, model
+
+
+def _initial_state(scenario: Scenario, reference: Reference, plant, trim) -> np.ndarray:
+    """The initial state (20,): at rest at the trim attitude (a user ``plant``'s own, else the
+    design's ``trim``), on the reference at t = 0 (position [m], yaw [rad]), plus the
+    scenario's initial position [m] and load-angle [rad] offsets."""
+    x = np.asarray(plant.trim().x, dtype=float).copy() if plant is not None else trim.x.copy()
+    r0 = reference_value(reference, 0.0)
+    x[0:3] = r0[0:3, 0]
+    x[5] = r0[3, 0]
+    x[0:3] += np.array(scenario.initial.position)
+    x[8:10] += np.array(scenario.initial.load_angles)
+    return x
+
+
+def _run_controller(controller, config, params, design, delay: int):
+    """The controller the run flies and the configuration it runs with: the paper's cascade
+    on the nominal ``params`` (its configuration :func:`compensated` for a sensor ``delay``
+    [inner steps]) if ``controller`` is None, else the user's, checked at the design's trim.
+
+    Returns
+    -------
+    (Controller, ControllerConfig)
+    """
+    if controller is None:
+        config = compensated(config, delay)
+        controller = default_controller(params, design, config)
+    else:
+        check_controller(controller, design.trim, dt=config.inner.Ts)
+    return controller, config
+
+
+def _choose_loop(controller, disturbances, user_plant, seam: str, loop: str):
+    """Which loop flies the run, and why.
+
+    A user's (or MuJoCo) plant flies the Python loop, the built-in cascade compiled there when
+    ``loop == "auto"`` can lower it; else the compiled closed loop when every component has a
+    compiled form and ``loop`` allows it.
+
+    Returns
+    -------
+    (Controller, native or None, str)
+        The controller the Python loop steps, the compiled closed loop (None for the Python
+        loop) and the reason (``results.meta["loop_reason"]``). Raises
+        :class:`~tiltrotor._config.ConfigError` if ``loop == "compiled"`` is impossible.
+    """
+    if user_plant is not None:
+        # the Python loop drives the user's plant; the built-in cascade may still run compiled
+        lowered = lowering.lower(controller) if loop == "auto" else None
+        if lowered is not None and lowered.native is not None:
+            return lowered.native, None, f"{seam} flies the Python loop (the controller compiled)"
+        why = "loop = 'python'" if lowered is None else lowered.reason
+        return controller, None, f"{seam} flies the Python loop (the controller in Python: {why})"
+    if loop == "python":
+        return controller, None, "loop = 'python' was asked for"
+    lowered = lower_run(controller, disturbances)
+    native = lowered.native
+    if native is not None:
+        return controller, native, "every component has a compiled form"
+    if loop == "compiled":
+        raise ConfigError(f"loop: 'compiled' impossible here: {lowered.reason}")
+    return controller, None, f"the Python loop: {lowered.reason}"
+
+
+def _empty_log(n: int, ratio: int, Ts_i: float) -> dict:
+    """The run's logs, allocated for ``n`` inner steps of ``Ts_i`` [s] (``n + 1`` samples of
+    the state ``x`` (·, 20), input ``u`` (·, 4), disturbances ``d``/``d_load`` (·, 3), references
+    ``ref`` (·, 6), saturation flags; per-step timings) and the outer steps, one every ``ratio``
+    inner steps. ``x[0]`` is left for the caller."""
+    n_out = (n + ratio - 1) // ratio
+    return {
+        "t": np.arange(n + 1) * Ts_i,
+        "x": np.empty((n + 1, 20)),
+        "u": np.zeros((n + 1, 4)),
+        "d": np.zeros((n + 1, 3)),
+        "d_load": np.zeros((n + 1, 3)),
+        "ref": np.full((n + 1, 6), np.nan),  # x, y, z, phi, theta, psi references
+        "saturated": np.zeros(n + 1, dtype=bool),
+        "t_inner": np.zeros(n),
+        "t_plant": np.zeros(n),
+        "t_outer_log": np.arange(n_out) * Ts_i * ratio,
+        "t_outer": np.zeros(n_out),
+    }
 
 
 def compensated(config: ControllerConfig, delay: int) -> ControllerConfig:
