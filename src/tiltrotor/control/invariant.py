@@ -234,6 +234,121 @@ def _certify(
     return slack, float(cont), margin, float(r)
 
 
+def _checked_maps(
+    A_list: Sequence[np.ndarray] | np.ndarray, W: Box, X: Polytope
+) -> tuple[np.ndarray, Callable[[np.ndarray], np.ndarray]]:
+    """The vertex maps as one ``(n_maps, n, n)`` array and the support function of ``W``,
+    after checking the shapes and that ``W`` contains the origin.
+
+    Raises
+    ------
+    ValueError
+        If the maps are not square or their dimension differs from that of ``W`` or ``X``.
+    TypeError
+        If ``W`` is not a :class:`Box`.
+    SetComputationError
+        If ``W`` does not contain the origin.
+    """
+    maps = np.asarray(A_list, dtype=float)
+    if maps.ndim == 2:
+        maps = maps[None]
+    if maps.ndim != 3 or maps.shape[1] != maps.shape[2]:
+        raise ValueError("A_list must be a sequence of square matrices")
+    n = maps.shape[1]
+    if X.dim != n or W.dim != n:
+        raise ValueError("dimension mismatch between maps, W and X")
+    h_W = _support_fn(W)
+    if not W.contains(np.zeros(n)):
+        raise SetComputationError("W must contain the origin")
+    return maps, h_W
+
+
+def _interior_rows(X: Polytope, tol: float) -> tuple[np.ndarray, np.ndarray]:
+    """The irredundant rows ``(F, f)`` of ``X`` (unit norm), shapes ``(q, n)`` and ``(q,)``,
+    after checking that the origin is in its interior (every ``f_j > tol``)."""
+    Xn = X.remove_redundancy(tol)
+    F, f = Xn.A, Xn.b
+    if np.any(f <= tol):
+        raise SetComputationError("the origin is not in the interior of X")
+    return F, f
+
+
+def _mean_map_set(
+    A_bar: np.ndarray,
+    h_W: Callable[[np.ndarray], np.ndarray],
+    F: np.ndarray,
+    f: np.ndarray,
+    max_iter: int,
+    tol: float,
+) -> tuple[Polytope, Box, int]:
+    """Step 1 of :func:`max_rpi`: the maximal RPI set ``O`` of the mean map ``A_bar`` (an outer
+    bound of the exact set), its bounding box ``B`` and the converged depth.
+
+    Raises
+    ------
+    SetComputationError
+        If ``O`` is empty or unbounded.
+    """
+    OA, Ob, it = _max_rpi_single(A_bar, h_W, F, f, max_iter, tol)
+    outer = Polytope(OA, Ob)
+    try:
+        B = outer.bounding_box()
+    except SetComputationError as exc:
+        raise SetComputationError(
+            "maximal RPI set of the mean map is unbounded (is the pair (A, F) observable?)"
+        ) from exc
+    return outer, B, it
+
+
+def _spread_set(
+    A_bar: np.ndarray,
+    D: np.ndarray,
+    h_W: Callable[[np.ndarray], np.ndarray],
+    B: Box,
+    outer: Polytope,
+    F: np.ndarray,
+    f: np.ndarray,
+    max_iter: int,
+    tol: float,
+    spread_bound: str,
+    spread_gap: float,
+) -> tuple[Polytope, int, Box]:
+    """Step 2 of :func:`max_rpi`: the maximal RPI set of ``A_bar`` for ``W (+) conv(cup_i D_i S)``,
+    with the box bound first and (for ``"auto"``, if the box pass fails or loses more than
+    ``spread_gap`` of the bounding box of ``outer``) the LP bound.
+
+    ``D`` has shape ``(n_maps, n, n)``; ``outer`` is the irredundant set of the mean map, ``B``
+    its bounding box. Returns the irredundant set, its converged depth and its bounding box.
+
+    Raises
+    ------
+    SetComputationError
+        If no pass gives a set (the vertex-spread bound is too conservative).
+    """
+    P, it, err, bbox = None, 0, None, None
+    for bound in ("box", "lp"):
+        if spread_bound not in ("auto", bound):
+            continue
+        h_ext = _spread_support(h_W, D, B, outer if bound == "lp" else None)
+        try:
+            OA, Ob, it_b = _max_rpi_single(A_bar, h_ext, F, f, max_iter, tol)
+        except SetComputationError as exc:
+            err = exc
+            continue
+        P, it = Polytope(OA, Ob).remove_redundancy(tol), it_b
+        bbox = P.bounding_box()
+        # relative loss of the bounding box compared with the outer set
+        loss = np.max((B.radius - bbox.radius) / np.maximum(B.radius, 1e-300))
+        if spread_bound != "auto" or loss <= spread_gap:
+            break
+    if P is None:
+        raise SetComputationError(
+            f"spread method: {err}. The maximal RPI set of the mean map is non-empty, so "
+            "the vertex-spread bound is too conservative (reduce W or the vertex spread)"
+        ) from err
+    return P, it, bbox
+
+
 def max_rpi(
     A_list: Sequence[np.ndarray] | np.ndarray,
     W: Box,
@@ -307,59 +422,19 @@ def max_rpi(
     """
     t0 = time.perf_counter()
     lp0 = LP_CALLS[0]
-    maps = np.asarray(A_list, dtype=float)
-    if maps.ndim == 2:
-        maps = maps[None]
-    if maps.ndim != 3 or maps.shape[1] != maps.shape[2]:
-        raise ValueError("A_list must be a sequence of square matrices")
-    n = maps.shape[1]
-    if X.dim != n or W.dim != n:
-        raise ValueError("dimension mismatch between maps, W and X")
-    h_W = _support_fn(W)
-    if not W.contains(np.zeros(n)):
-        raise SetComputationError("W must contain the origin")
-
-    Xn = X.remove_redundancy(tol)
-    F, f = Xn.A, Xn.b
-    if np.any(f <= tol):
-        raise SetComputationError("the origin is not in the interior of X")
-
+    maps, h_W = _checked_maps(A_list, W, X)
+    F, f = _interior_rows(X, tol)
     bbox: Box | None = None
     A_bar = maps.mean(axis=0)
     D = maps - A_bar
-    OA, Ob, it = _max_rpi_single(A_bar, h_W, F, f, max_iter, tol)
-    outer = Polytope(OA, Ob)
-    try:
-        B = outer.bounding_box()
-    except SetComputationError as exc:
-        raise SetComputationError(
-            "maximal RPI set of the mean map is unbounded (is the pair (A, F) observable?)"
-        ) from exc
+    outer, B, it = _mean_map_set(A_bar, h_W, F, f, max_iter, tol)
     if np.any(np.abs(D) > 0):
         if spread_bound not in ("auto", "box", "lp"):
             raise ValueError(f"unknown spread_bound {spread_bound!r}")
         outer = outer.remove_redundancy(tol)
-        P, it, err, bbox = None, 0, None, None
-        for bound in ("box", "lp"):
-            if spread_bound not in ("auto", bound):
-                continue
-            h_ext = _spread_support(h_W, D, B, outer if bound == "lp" else None)
-            try:
-                OA, Ob, it_b = _max_rpi_single(A_bar, h_ext, F, f, max_iter, tol)
-            except SetComputationError as exc:
-                err = exc
-                continue
-            P, it = Polytope(OA, Ob).remove_redundancy(tol), it_b
-            bbox = P.bounding_box()
-            # relative loss of the bounding box compared with the outer set
-            loss = np.max((B.radius - bbox.radius) / np.maximum(B.radius, 1e-300))
-            if spread_bound != "auto" or loss <= spread_gap:
-                break
-        if P is None:
-            raise SetComputationError(
-                f"spread method: {err}. The maximal RPI set of the mean map is non-empty, so "
-                "the vertex-spread bound is too conservative (reduce W or the vertex spread)"
-            ) from err
+        P, it, bbox = _spread_set(
+            A_bar, D, h_W, B, outer, F, f, max_iter, tol, spread_bound, spread_gap
+        )
     else:  # a single map: no spread, one pass
         P = outer = outer.remove_redundancy(tol)
     try:
