@@ -142,6 +142,96 @@ def _fit_rest_spline(t, Y, tolerance, columns, units):
     )
 
 
+def _read_csv_rows(text: str, path, field: str) -> tuple[list[str], np.ndarray]:
+    """The header names and the numbers (n, len(names)) of a CSV ``text`` (blank and ``#``
+    lines skipped); a ConfigError naming ``field`` and ``path`` if it is not a header with at
+    least the columns t, x, y, z over comma-separated rows of numbers."""
+    import io
+
+    lines = [ln for ln in text.splitlines() if ln.strip() and not ln.lstrip().startswith("#")]
+    if len(lines) < 2:
+        raise ConfigError(
+            f"{field}: {str(path)!r} has no data rows (expected a header t,x,y,z[,psi] "
+            "and at least 6 rows)"
+        )
+    names = [h.strip().strip('"').strip() for h in lines[0].split(",")]
+    if len(names) < 4:
+        raise ConfigError(
+            f"{field}: {str(path)!r} has {len(names)} column(s) {names}: expected "
+            "comma-separated t, x, y, z[, psi]"
+        )
+    for col in ("t", "x", "y", "z"):
+        if col not in names:
+            raise ConfigError(f"{field}: needs columns t, x, y, z (found {names})")
+    try:  # np.loadtxt: 200,000 rows in a quarter of a second
+        data = np.loadtxt(io.StringIO("\n".join(lines[1:])), delimiter=",", ndmin=2)
+    except ValueError as exc:  # a row with another number of columns, or not a number
+        detail = " ".join(str(exc).split())
+        raise ConfigError(
+            f"{field}: {str(path)!r} is not comma-separated rows of numbers ({detail})"
+        ) from None
+    if data.shape[1] != len(names):
+        raise ConfigError(
+            f"{field}: {str(path)!r} is not comma-separated rows ({data.shape[1]} values a "
+            f"row under a header of {len(names)} columns {names})"
+        )
+    return names, data
+
+
+def _csv_columns(
+    names: list[str], data: np.ndarray, field: str
+) -> tuple[np.ndarray, np.ndarray, list[str]]:
+    """The times ``t`` (n,) [s] and the fitted columns ``Y`` (n, c) (x, y, z [m], and psi
+    [rad] unwrapped if there is one) of the rows ``data``, checked: at least 6 increasing
+    finite times within :data:`MAX_DURATION`, finite values. Returns ``t``, ``Y`` and the
+    column names."""
+    t = data[:, names.index("t")]
+    if t.size < 6 or not np.all(np.isfinite(t)) or np.any(np.diff(t) <= 0):
+        raise ConfigError(f"{field}: t must be at least 6 increasing finite times")
+    if t[-1] > MAX_DURATION or t[-1] - t[0] > MAX_DURATION:
+        raise ConfigError(
+            f"{field}: its times run to {t[-1]:.4g} s, longer than the longest run "
+            f"({MAX_DURATION:g} s)"
+        )
+    cols = ["x", "y", "z"] + (["psi"] if "psi" in names else [])
+    Y = data[:, [names.index(c) for c in cols]]
+    for j, col in enumerate(cols):
+        if not np.all(np.isfinite(Y[:, j])):
+            raise ConfigError(f"{field}: column {col} has non-finite values")
+    if "psi" in cols:
+        Y[:, 3] = np.unwrap(Y[:, 3])
+    return t, Y, cols
+
+
+def _fit_csv_columns(t: np.ndarray, Y: np.ndarray, cols: list[str], tolerance: float) -> dict:
+    """Fit the columns ``Y`` (n, c) sampled at ``t`` (n,) [s] within ``tolerance``
+    (:func:`_fit_rest_spline`); returns the fit as :meth:`CsvReference._fit` does."""
+    from scipy.interpolate import BSpline
+
+    # fitted about the first row: the normal equations then carry the motion, not the offset
+    origin = Y[0].copy()
+    units = ["m", "m", "m", "rad"]
+    knots, coef, resid = _fit_rest_spline(t, Y - origin, tolerance, cols, units)
+    splines = []
+    for j in range(len(cols)):
+        sp = BSpline(knots, coef[:, j] + origin[j], 9)
+        splines.append([sp.derivative(k) if k else sp for k in range(5)])
+    absr = np.abs(resid)
+    worst = np.argmax(absr, axis=0)
+    deviation = {
+        col: {"value": float(absr[worst[j], j]), "t": float(t[worst[j]]), "unit": units[j]}
+        for j, col in enumerate(cols)
+    }
+    return {
+        "t0": float(t[0]),
+        "duration": float(t[-1]),
+        "splines": splines,
+        "deviation": deviation,
+        "n_samples": int(t.size),
+        "n_knots": int(np.unique(knots).size),
+    }
+
+
 class CsvReference(ReferenceBase):
     """Time-stamped positions (and optionally yaw) from a CSV file, fitted to C4.
 
@@ -194,74 +284,18 @@ class CsvReference(ReferenceBase):
 
     @staticmethod
     def _fit(text: str, path, tolerance: float, field: str) -> dict:
-        import io
+        """Read the CSV ``text`` of ``path`` and fit its columns within ``tolerance``.
 
-        from scipy.interpolate import BSpline
-
-        lines = [ln for ln in text.splitlines() if ln.strip() and not ln.lstrip().startswith("#")]
-        if len(lines) < 2:
-            raise ConfigError(
-                f"{field}: {str(path)!r} has no data rows (expected a header t,x,y,z[,psi] "
-                "and at least 6 rows)"
-            )
-        names = [h.strip().strip('"').strip() for h in lines[0].split(",")]
-        if len(names) < 4:
-            raise ConfigError(
-                f"{field}: {str(path)!r} has {len(names)} column(s) {names}: expected "
-                "comma-separated t, x, y, z[, psi]"
-            )
-        for col in ("t", "x", "y", "z"):
-            if col not in names:
-                raise ConfigError(f"{field}: needs columns t, x, y, z (found {names})")
-        try:  # np.loadtxt: 200,000 rows in a quarter of a second
-            data = np.loadtxt(io.StringIO("\n".join(lines[1:])), delimiter=",", ndmin=2)
-        except ValueError as exc:  # a row with another number of columns, or not a number
-            detail = " ".join(str(exc).split())
-            raise ConfigError(
-                f"{field}: {str(path)!r} is not comma-separated rows of numbers ({detail})"
-            ) from None
-        if data.shape[1] != len(names):
-            raise ConfigError(
-                f"{field}: {str(path)!r} is not comma-separated rows ({data.shape[1]} values a "
-                f"row under a header of {len(names)} columns {names})"
-            )
-        t = data[:, names.index("t")]
-        if t.size < 6 or not np.all(np.isfinite(t)) or np.any(np.diff(t) <= 0):
-            raise ConfigError(f"{field}: t must be at least 6 increasing finite times")
-        if t[-1] > MAX_DURATION or t[-1] - t[0] > MAX_DURATION:
-            raise ConfigError(
-                f"{field}: its times run to {t[-1]:.4g} s, longer than the longest run "
-                f"({MAX_DURATION:g} s)"
-            )
-        cols = ["x", "y", "z"] + (["psi"] if "psi" in names else [])
-        Y = data[:, [names.index(c) for c in cols]]
-        for j, col in enumerate(cols):
-            if not np.all(np.isfinite(Y[:, j])):
-                raise ConfigError(f"{field}: column {col} has non-finite values")
-        if "psi" in cols:
-            Y[:, 3] = np.unwrap(Y[:, 3])
-        # fitted about the first row: the normal equations then carry the motion, not the offset
-        origin = Y[0].copy()
-        units = ["m", "m", "m", "rad"]
-        knots, coef, resid = _fit_rest_spline(t, Y - origin, tolerance, cols, units)
-        splines = []
-        for j in range(len(cols)):
-            sp = BSpline(knots, coef[:, j] + origin[j], 9)
-            splines.append([sp.derivative(k) if k else sp for k in range(5)])
-        absr = np.abs(resid)
-        worst = np.argmax(absr, axis=0)
-        deviation = {
-            col: {"value": float(absr[worst[j], j]), "t": float(t[worst[j]]), "unit": units[j]}
-            for j, col in enumerate(cols)
-        }
-        return {
-            "t0": float(t[0]),
-            "duration": float(t[-1]),
-            "splines": splines,
-            "deviation": deviation,
-            "n_samples": int(t.size),
-            "n_knots": int(np.unique(knots).size),
-        }
+        Returns
+        -------
+        dict
+            ``t0``, ``duration`` [s], ``splines`` (per column, the fit and its derivatives
+            1-4), ``deviation`` (per column), ``n_samples`` and ``n_knots``. Raises
+            :class:`~tiltrotor._config.ConfigError` naming ``field`` for a file it cannot use.
+        """
+        names, data = _read_csv_rows(text, path, field)
+        t, Y, cols = _csv_columns(names, data, field)
+        return _fit_csv_columns(t, Y, cols, tolerance)
 
     def sample(self, times) -> np.ndarray:
         t = np.clip(np.asarray(times, dtype=float).ravel(), self.t0, self.duration)
