@@ -7,7 +7,7 @@ import itertools
 import math
 import time
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import cvxpy as cp
 import numpy as np
@@ -361,11 +361,82 @@ def design_outer_lyapunov(
     LMIDesignError
         No trial solved to ``optimal`` (check ``"solver_status"``), or a failed certificate check.
     """
+    A, B, Q, R, qmin = _checked_vertices(A_list, B_list, Q, R, method)
+    n = A.shape[1]
+    delta = 1e-2 * qmin if margin is None else float(margin)
+    cmargin = 0.5 * delta if certificate_margin is None else float(certificate_margin)
+    Qm = Q + delta * np.eye(n)
+    e, v, p_ref = _outer_scaling(A, B, Q, R, state_scaling, input_scaling)
+    sdp = _outer_sdp(A, B, Qm, R, e, v, p_ref)
+    t_lb = float("nan")
+    if method == "bisection":
+        t_lb = _riccati_trace_lower_bound(A, B, Qm, R)
+    if method == "minimize" or not math.isfinite(t_lb):
+        run = _minimize_trace(sdp, solver_options)
+    else:
+        run = _bisect_trace(sdp, t_lb, p_ref, opt_rtol, solver_options)
+    P, So, Yo = _original_coordinates(run.solution, e, v)
+
+    cert, vals = certify_outer_lyapunov(
+        A, B, Q, R, P, certificate_margin=cmargin, grid_divisions=grid_divisions
+    )
+    raise_if_certificate_failed("design_outer_lyapunov", cert)
+    return OuterLyapunovDesign(
+        P=frozen_array(P),
+        S=frozen_array(So),
+        Y=frozen_array(Yo),
+        K_vertices=frozen_array(vals["K_vertices"]),
+        A_vertices=frozen_array(np.asarray(A, dtype=float)),
+        B_vertices=frozen_array(np.asarray(B, dtype=float)),
+        R=frozen_array(np.asarray(R, dtype=float)),
+        trace_P=float(np.trace(P)),
+        trace_lower_bound=t_lb,
+        lmi_certificate_margin=float(vals["lmi23_vertex_eigs"].max()),
+        grid_certificate_margin=vals["lmi23_grid_max"],
+        spectral_radius_vertices=frozen_array(vals["spectral_radius_vertices"]),
+        margin=delta,
+        certificate_margin=cmargin,
+        method=method,
+        trials=tuple(run.trials),
+        solver_status=run.status,
+        solve_time=run.wall,
+        solver_time=run.stime,
+        state_scaling=frozen_array(e),
+        input_scaling=frozen_array(v),
+        certificate=cert,
+    )
+
+
+def _checked_vertices(
+    A_list: Sequence[np.ndarray],
+    B_list: Sequence[np.ndarray],
+    Q: np.ndarray,
+    R: np.ndarray,
+    method: str,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float]:
+    """The vertices and weights of :func:`design_outer_lyapunov` as arrays, checked.
+
+    Returns
+    -------
+    A : (nv, n, n) array
+    B : (nv, n, m) array
+    Q : (n, n) array
+        Symmetric part of ``Q``.
+    R : (m, m) array
+        Symmetric part of ``R``.
+    qmin : float
+        ``lambda_min(Q)`` (> 0), the scale of the default margin.
+
+    Raises
+    ------
+    ValueError
+        On inconsistent shapes, ``Q`` or ``R`` not positive definite, or an unknown ``method``.
+    """
     A = np.asarray(A_list, dtype=float)
     B = np.asarray(B_list, dtype=float)
     if A.ndim != 3 or B.ndim != 3 or A.shape[0] != B.shape[0] or A.shape[0] < 1:
         raise ValueError("A_list and B_list must be equally long sequences of matrices")
-    nv, n, _ = A.shape
+    _, n, _ = A.shape
     m = B.shape[2]
     if A.shape[1:] != (n, n) or B.shape[1] != n:
         raise ValueError("inconsistent vertex shapes")
@@ -378,13 +449,77 @@ def design_outer_lyapunov(
         raise ValueError("Q and R must be positive definite")
     if method not in ("bisection", "minimize"):
         raise ValueError("method must be 'bisection' or 'minimize'")
-    delta = 1e-2 * qmin if margin is None else float(margin)
-    cmargin = 0.5 * delta if certificate_margin is None else float(certificate_margin)
-    Qm = Q + delta * np.eye(n)
+    return A, B, Q, R, qmin
 
+
+def _outer_scaling(
+    A: np.ndarray,
+    B: np.ndarray,
+    Q: np.ndarray,
+    R: np.ndarray,
+    state_scaling: np.ndarray | None,
+    input_scaling: np.ndarray | None,
+) -> tuple[np.ndarray, np.ndarray, float]:
+    """The state and input scalings ``e`` (n,) and ``v`` (m,) of the SDP (the given ones, else
+    those of :func:`_outer_auto_scaling`) and the reference value of ``trace(P)``."""
+    n, m = A.shape[1], B.shape[2]
     e_auto, v_auto, p_ref = _outer_auto_scaling(A, B, Q, R)
     e = e_auto if state_scaling is None else positive_scaling(state_scaling, n, "state_scaling")
     v = v_auto if input_scaling is None else positive_scaling(input_scaling, m, "input_scaling")
+    return e, v, p_ref
+
+
+@dataclass(frozen=True)
+class _OuterSDP:
+    """The SDP (24)-(25) in scaled coordinates: variables, constraints and the objective.
+
+    Attributes
+    ----------
+    S : cvxpy Variable (n, n)
+        ``S~`` (scaled ``P^-1``).
+    Ys : list of nv cvxpy Variables (m, n)
+        ``Y~_i``.
+    constraints : list
+        ``[[Z, I], [I, S]] >= 0`` and (24) at every vertex.
+    trace_scaled : cvxpy Expression
+        ``trace(P) / p_ref`` through the epigraph variable ``Z``.
+    """
+
+    S: cp.Variable
+    Ys: list
+    constraints: list
+    trace_scaled: cp.Expression
+
+    def solution(self) -> tuple[np.ndarray, list[np.ndarray]]:
+        """The solved ``(S~, [Y~_i])``, shapes (n, n) and nv times (m, n)."""
+        return symmetric_part(self.S.value), [np.asarray(Y.value) for Y in self.Ys]
+
+
+def _outer_sdp(
+    A: np.ndarray,
+    B: np.ndarray,
+    Qm: np.ndarray,
+    R: np.ndarray,
+    e: np.ndarray,
+    v: np.ndarray,
+    p_ref: float,
+) -> _OuterSDP:
+    """Build the SDP (24)-(25) for ``x = diag(e) x~``, ``u = diag(v) u~``.
+
+    Parameters
+    ----------
+    A : (nv, n, n) array
+    B : (nv, n, m) array
+    Qm : (n, n) array
+        ``Q + margin * I``.
+    R : (m, m) array
+    e : (n,) array
+    v : (m,) array
+    p_ref : float
+        Reference value of ``trace(P)`` normalising the objective.
+    """
+    nv, n, _ = A.shape
+    m = B.shape[2]
     As = A / e[None, :, None] * e[None, None, :]
     Bs = B / e[None, :, None] * v[None, None, :]
     Qh = _sqrtm_psd(Qm * e[:, None] * e[None, :])
@@ -410,101 +545,136 @@ def design_outer_lyapunov(
         cons.append(psd_margin(L, 0.0))
     # trace(P) = trace(E^-1 Z~ E^-1), normalised by the reference value: O(1) for the solver.
     trace_scaled = cp.sum(cp.multiply(1.0 / e**2 / p_ref, cp.diag(Z)))
+    return _OuterSDP(S=S, Ys=Ys, constraints=cons, trace_scaled=trace_scaled)
 
-    wall = 0.0
-    stime = 0.0
-    trials: list[tuple[float, str]] = []
-    t_lb = float("nan")
-    if method == "bisection":
-        t_lb = _riccati_trace_lower_bound(A, B, Qm, R)
-    if method == "minimize" or not math.isfinite(t_lb):
-        prob = cp.Problem(cp.Minimize(trace_scaled), cons)
-        wall, stime = solve_problem(prob, solver_options, "design_outer_lyapunov")
-        sol = (symmetric_part(S.value), [np.asarray(Y.value) for Y in Ys])
-        status = str(prob.status)
-        trials.append((float("nan"), status))
-    else:
-        t_par = cp.Parameter(nonneg=True)
-        prob = cp.Problem(cp.Minimize(0), [*cons, trace_scaled <= t_par])
-        sol = None
-        lo = t_lb
-        hi = float("inf")
 
-        def attempt(t: float):
-            nonlocal wall, stime
-            t_par.value = t / p_ref
-            t0 = time.perf_counter()
-            try:
-                _, s_ = solve_problem(prob, solver_options, "design_outer_lyapunov")
-            except LMIDesignError as exc:
-                wall += time.perf_counter() - t0
-                trials.append((t, str(exc.value)))
-                return None
-            wall += time.perf_counter() - t0
-            stime += s_
-            trials.append((t, str(prob.status)))
-            return symmetric_part(S.value), [np.asarray(Y.value) for Y in Ys]
+@dataclass
+class _TraceRun:
+    """The outcome of the solves of :func:`design_outer_lyapunov`.
 
-        excess = opt_rtol
-        for _ in range(40):
-            t = t_lb * (1.0 + excess)
-            res = attempt(t)
-            if res is not None:
-                sol, hi = res, t
-                break
+    Attributes
+    ----------
+    solution : tuple of (n, n) array and list of (m, n) arrays
+        The scaled ``(S~, [Y~_i])`` (None until a trial succeeds).
+    status : str
+        Solver status of the result.
+    wall, stime : float
+        Wall time of all solves and Clarabel's time of the successful ones, s.
+    trials : list of (t, status)
+        The feasibility trials (one ``(nan, status)`` for the direct minimisation).
+    """
+
+    solution: tuple | None = None
+    status: str = ""
+    wall: float = 0.0
+    stime: float = 0.0
+    trials: list = field(default_factory=list)
+
+
+def _minimize_trace(sdp: _OuterSDP, solver_options: Mapping | None) -> _TraceRun:
+    """The direct minimisation of ``trace(P)`` (one solve; raises unless ``optimal``)."""
+    prob = cp.Problem(cp.Minimize(sdp.trace_scaled), sdp.constraints)
+    wall, stime = solve_problem(prob, solver_options, "design_outer_lyapunov")
+    run = _TraceRun(solution=sdp.solution(), status=str(prob.status), wall=wall, stime=stime)
+    run.trials.append((float("nan"), run.status))
+    return run
+
+
+class _FeasibilityTrials:
+    """The feasibility problems ``trace(P) <= t`` of the bisection (one parametrised problem),
+    each trial timed and logged in ``run``."""
+
+    def __init__(self, sdp: _OuterSDP, p_ref: float, solver_options: Mapping | None):
+        self.sdp = sdp
+        self.p_ref = p_ref
+        self.solver_options = solver_options
+        self.t_par = cp.Parameter(nonneg=True)
+        self.prob = cp.Problem(cp.Minimize(0), [*sdp.constraints, sdp.trace_scaled <= self.t_par])
+        self.run = _TraceRun()
+
+    def attempt(self, t: float) -> tuple[np.ndarray, list[np.ndarray]] | None:
+        """Solve with ``trace(P) <= t``; the scaled ``(S~, [Y~_i])``, or None unless ``optimal``."""
+        run = self.run
+        self.t_par.value = t / self.p_ref
+        t0 = time.perf_counter()
+        try:
+            _, s_ = solve_problem(self.prob, self.solver_options, "design_outer_lyapunov")
+        except LMIDesignError as exc:
+            run.wall += time.perf_counter() - t0
+            run.trials.append((t, str(exc.value)))
+            return None
+        run.wall += time.perf_counter() - t0
+        run.stime += s_
+        run.trials.append((t, str(self.prob.status)))
+        return self.sdp.solution()
+
+
+def _first_feasible(
+    trials: _FeasibilityTrials, t_lb: float, opt_rtol: float
+) -> tuple[tuple, float, float]:
+    """Raise ``t`` from ``(1 + opt_rtol) t_lb``, doubling the excess, until a trial succeeds.
+
+    Returns the solution and the bracket ``(lo, hi)`` of the optimal ``trace(P)``.
+
+    Raises
+    ------
+    LMIDesignError
+        If none of 40 trials solves to ``optimal`` (check ``"solver_status"``).
+    """
+    lo = t_lb
+    excess = opt_rtol
+    for _ in range(40):
+        t = t_lb * (1.0 + excess)
+        res = trials.attempt(t)
+        if res is not None:
+            return res, lo, t
+        lo = t
+        excess *= 2.0
+    log = trials.run.trials
+    raise LMIDesignError(
+        "design_outer_lyapunov: check 'solver_status' failed: no feasibility trial "
+        f"solved to 'optimal' (trials: {log[-3:]})",
+        check="solver_status",
+        value=log[-1][1] if log else "none",
+        bound="optimal",
+    )
+
+
+def _bisect_trace(
+    sdp: _OuterSDP,
+    t_lb: float,
+    p_ref: float,
+    opt_rtol: float,
+    solver_options: Mapping | None,
+) -> _TraceRun:
+    """The bisection on ``trace(P)`` (see :func:`design_outer_lyapunov`): bracket the optimum
+    above the Riccati lower bound ``t_lb``, then halve the bracket until
+    ``hi / lo - 1 <= opt_rtol``; the result is the best feasible trial."""
+    trials = _FeasibilityTrials(sdp, p_ref, solver_options)
+    sol, lo, hi = _first_feasible(trials, t_lb, opt_rtol)
+    while hi / lo - 1.0 > opt_rtol:
+        t = 0.5 * (lo + hi)
+        res = trials.attempt(t)
+        if res is None:
             lo = t
-            excess *= 2.0
-        if sol is None:
-            raise LMIDesignError(
-                "design_outer_lyapunov: check 'solver_status' failed: no feasibility trial "
-                f"solved to 'optimal' (trials: {trials[-3:]})",
-                check="solver_status",
-                value=trials[-1][1] if trials else "none",
-                bound="optimal",
-            )
-        while hi / lo - 1.0 > opt_rtol:
-            t = 0.5 * (lo + hi)
-            res = attempt(t)
-            if res is None:
-                lo = t
-            else:
-                sol, hi = res, t
-        status = cp.OPTIMAL
+        else:
+            sol, hi = res, t
+    run = trials.run
+    run.solution, run.status = sol, cp.OPTIMAL
+    return run
 
-    Ss, Ys_val = sol
+
+def _original_coordinates(
+    solution: tuple, e: np.ndarray, v: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``P`` (n, n), ``S`` (n, n) and ``Y`` (nv, m, n) in the original coordinates from the
+    scaled ``(S~, [Y~_i])``."""
+    Ss, Ys_val = solution
     Ps = symmetric_part(np.linalg.inv(Ss))
     P = Ps / e[:, None] / e[None, :]
     So = Ss * e[:, None] * e[None, :]
     Yo = np.array([Yv * v[:, None] * e[None, :] for Yv in Ys_val])
-
-    cert, vals = certify_outer_lyapunov(
-        A, B, Q, R, P, certificate_margin=cmargin, grid_divisions=grid_divisions
-    )
-    raise_if_certificate_failed("design_outer_lyapunov", cert)
-    return OuterLyapunovDesign(
-        P=frozen_array(P),
-        S=frozen_array(So),
-        Y=frozen_array(Yo),
-        K_vertices=frozen_array(vals["K_vertices"]),
-        A_vertices=frozen_array(np.asarray(A, dtype=float)),
-        B_vertices=frozen_array(np.asarray(B, dtype=float)),
-        R=frozen_array(np.asarray(R, dtype=float)),
-        trace_P=float(np.trace(P)),
-        trace_lower_bound=t_lb,
-        lmi_certificate_margin=float(vals["lmi23_vertex_eigs"].max()),
-        grid_certificate_margin=vals["lmi23_grid_max"],
-        spectral_radius_vertices=frozen_array(vals["spectral_radius_vertices"]),
-        margin=delta,
-        certificate_margin=cmargin,
-        method=method,
-        trials=tuple(trials),
-        solver_status=status,
-        solve_time=wall,
-        solver_time=stime,
-        state_scaling=frozen_array(e),
-        input_scaling=frozen_array(v),
-        certificate=cert,
-    )
+    return P, So, Yo
 
 
 def _riccati_trace_lower_bound(A, B, Qm, R) -> float:
