@@ -127,18 +127,56 @@ def _names(axis: str) -> tuple[list[str], list[str]]:
 
 
 def _figures(res: Results) -> list[tuple[str, object]]:
-    go, make_subplots = _plotly()
-    a, m = res.arrays, res.meta
-    t, x, u, d, ref = a["t"], a["x"], a["u"], a["d"], a["ref"]
-    s = _stride(t.size)
-    ts = t[::s]
-    state, state_u = _names("state")
-    inputs, input_u = _names("input")
-    refs, _ = _names("reference")
-    plant = Plant(PlantParameters.from_dict(m["plant_parameters"]))
-    load = plant.geometry(x[::s])["load"]
-    figs = []
+    """The report's figures as ``(div id, plotly figure)`` in page order: Figs. 2-6, then the
+    tube and the disturbance estimate where the run logged them."""
+    a = res.arrays
+    s = _stride(a["t"].size)
+    figs = [
+        ("fig2", _trajectory_3d_figure(res, s)),
+        ("fig3", _disturbance_figure(res, s)),
+        ("fig4", _regulated_figure(res, s)),
+        ("fig5", _attitude_figure(res, s)),
+        ("fig6", _inputs_figure(res, s)),
+    ]
+    if "outer_error" in a and a["outer_error"].size:
+        figs.append(("tube", _tube_figure(res)))
+    if "outer_disturbance" in a and np.any(a["outer_disturbance"]):
+        figs.append(("disturbance", _estimate_figure(res, s)))
+    return figs
 
+
+def _scene(pts: np.ndarray) -> dict:
+    """A plotly 3-D scene around the points ``pts`` (k, 3) [m]: 0.3 m of margin, at least 1 m
+    per axis, equal scales on the three axes (non-finite rows ignored)."""
+    pts = pts[np.isfinite(pts).all(axis=1)]
+    lo, hi = pts.min(axis=0) - 0.3, pts.max(axis=0) + 0.3  # [m] of margin
+    span = np.maximum(hi - lo, 1.0)
+    ratio = span / span.max()
+    scene = {
+        f"{c}axis": {"title": f"{c} [m]", "range": [float(lo[i]), float(lo[i] + span[i])]}
+        for i, c in enumerate("xyz")
+    }
+    scene["aspectmode"] = "manual"
+    scene["aspectratio"] = {c: float(r) for c, r in zip("xyz", ratio, strict=True)}
+    return scene
+
+
+def _trajectory_3d_figure(res: Results, s: int):
+    """Fig. 2: the reference, the vehicle and the load in 3-D, with the cable at 12 instants.
+
+    Parameters
+    ----------
+    res : Results
+        The run.
+    s : int
+        Stride of the plotted samples.
+    """
+    go, _ = _plotly()
+    a = res.arrays
+    t, x, ref = a["t"], a["x"], a["ref"]
+    ts = t[::s]
+    plant = Plant(PlantParameters.from_dict(res.meta["plant_parameters"]))
+    load = plant.geometry(x[::s])["load"]
     f = go.Figure()
     f.add_trace(
         go.Scatter3d(
@@ -182,20 +220,15 @@ def _figures(res: Results) -> list[tuple[str, object]]:
                 hoverinfo="skip",
             )
         )
-    pts = np.vstack([x[::s, 0:3], load, ref[::s, 0:3]])
-    pts = pts[np.isfinite(pts).all(axis=1)]
-    lo, hi = pts.min(axis=0) - 0.3, pts.max(axis=0) + 0.3  # [m] of margin
-    span = np.maximum(hi - lo, 1.0)
-    ratio = span / span.max()
-    scene = {
-        f"{c}axis": {"title": f"{c} [m]", "range": [float(lo[i]), float(lo[i] + span[i])]}
-        for i, c in enumerate("xyz")
-    }
-    scene["aspectmode"] = "manual"
-    scene["aspectratio"] = {c: float(r) for c, r in zip("xyz", ratio, strict=True)}
+    scene = _scene(np.vstack([x[::s, 0:3], load, ref[::s, 0:3]]))
     f.update_layout(title="Fig. 2: vehicle and load in 3-D", height=600, scene=scene)
-    figs.append(("fig2", f))
+    return f
 
+
+def _disturbance_figure(res: Results, s: int):
+    """Fig. 3: the disturbance force on the vehicle [N] (inertial), every ``s``-th sample."""
+    go, _ = _plotly()
+    ts, d = res.arrays["t"][::s], res.arrays["d"]
     f = go.Figure()
     for i, name in enumerate(("d_x", "d_y", "d_z")):
         f.add_trace(go.Scatter(x=ts, y=d[::s, i], name=f"{name} [N]"))
@@ -204,8 +237,17 @@ def _figures(res: Results) -> list[tuple[str, object]]:
         xaxis_title="t [s]",
         yaxis_title="force [N]",
     )
-    figs.append(("fig3", f))
+    return f
 
+
+def _regulated_figure(res: Results, s: int):
+    """Fig. 4: the regulated states (x, y, z, yaw) against their references, every ``s``-th
+    sample."""
+    go, make_subplots = _plotly()
+    a = res.arrays
+    ts, x, ref = a["t"][::s], a["x"], a["ref"]
+    state, state_u = _names("state")
+    refs, _ = _names("reference")
     rows = ((0, 0), (1, 1), (2, 2), (5, 5))
     f = make_subplots(
         rows=4,
@@ -222,8 +264,17 @@ def _figures(res: Results) -> list[tuple[str, object]]:
         )
     f.update_layout(title="Fig. 4: regulated variables and references", height=850)
     f.update_xaxes(title_text="t [s]", row=4, col=1)
-    figs.append(("fig4", f))
+    return f
 
+
+def _attitude_figure(res: Results, s: int):
+    """Fig. 5: roll and pitch (with their shaped references), tilt angles and load angles,
+    every ``s``-th sample."""
+    go, make_subplots = _plotly()
+    a = res.arrays
+    ts, x, ref = a["t"][::s], a["x"], a["ref"]
+    state, state_u = _names("state")
+    refs, _ = _names("reference")
     idx = (3, 4, 6, 7, 8, 9)
     f = make_subplots(
         rows=3,
@@ -243,10 +294,16 @@ def _figures(res: Results) -> list[tuple[str, object]]:
                 c,
             )
     f.update_layout(title="Fig. 5: attitude, tilt angles and load angles", height=750)
-    figs.append(("fig5", f))
+    return f
 
-    lo, hi = m["thrust_limits"]
-    tau = m["tilt_torque_max"]
+
+def _inputs_figure(res: Results, s: int):
+    """Fig. 6: the four inputs, every ``s``-th sample, with the thrust and tilt-torque limits."""
+    go, make_subplots = _plotly()
+    ts, u = res.arrays["t"][::s], res.arrays["u"]
+    inputs, input_u = _names("input")
+    lo, hi = res.meta["thrust_limits"]
+    tau = res.meta["tilt_torque_max"]
     f = make_subplots(
         rows=2,
         cols=2,
@@ -261,61 +318,69 @@ def _figures(res: Results) -> list[tuple[str, object]]:
         for v in (a_lo, a_hi):
             f.add_hline(y=v, line={"color": "red", "dash": "dot", "width": 1}, row=r, col=c)
     f.update_layout(title="Fig. 6: inputs and actuator limits (red)", height=600)
-    figs.append(("fig6", f))
+    return f
 
-    if "outer_error" in a and a["outer_error"].size:
-        to, err, tE = a["t_outer_log"], a["outer_error"], a["outer_tight_E"]
-        enames, eunits = _names("E_axis")
-        f = make_subplots(
-            rows=4,
-            cols=1,
-            shared_xaxes=True,
-            subplot_titles=[f"{n} error [{un}]" for n, un in zip(enames, eunits, strict=True)],
-        )
-        for c in range(4):
-            r = c + 1
-            f.add_trace(
-                go.Scatter(
-                    x=to, y=tE[:, 1, c], line={"width": 0}, showlegend=False, hoverinfo="skip"
-                ),
-                r,
-                1,
-            )
-            f.add_trace(
-                go.Scatter(
-                    x=to,
-                    y=-tE[:, 1, c],
-                    fill="tonexty",
-                    line={"width": 0},
-                    fillcolor="rgba(128,128,128,0.3)",
-                    name="E minus R_1",
-                ),
-                r,
-                1,
-            )
-            f.add_trace(go.Scatter(x=to, y=err[:, c], name=f"e_{enames[c]} [{eunits[c]}]"), r, 1)
-            for v in (m["E"][c], -m["E"][c]):
-                f.add_hline(y=v, line={"color": "red", "width": 1}, row=r, col=1)
-        f.update_layout(
-            title="Tube: outer-loop error, tightened bound E minus R_1, E (red)", height=850
-        )
-        figs.append(("tube", f))
 
-    if "outer_disturbance" in a and np.any(a["outer_disturbance"]):
-        to, dh = a["t_outer_log"], a["outer_disturbance"]
-        f = make_subplots(rows=2, cols=1, shared_xaxes=True, subplot_titles=["x [N]", "y [N]"])
-        for c in range(2):
-            f.add_trace(
-                go.Scatter(x=t[::s], y=d[::s, c], name=f"force on the vehicle, {'xy'[c]}"), c + 1, 1
-            )
-            f.add_trace(go.Scatter(x=to, y=dh[:, c], name=f"estimate d_hat, {'xy'[c]}"), c + 1, 1)
-        f.update_layout(
-            title="Disturbance estimate d_hat against the force applied to the vehicle (inertial;"
-            " d_hat also absorbs what the outer model misses, e.g. the load's drag)",
-            height=500,
+def _tube_figure(res: Results):
+    """The tube: the logged outer-loop error per axis inside the tightened bound ``E minus R_1``
+    (grey band) and ``E`` (red), at the outer-loop log times (every sample)."""
+    go, make_subplots = _plotly()
+    a, m = res.arrays, res.meta
+    to, err, tE = a["t_outer_log"], a["outer_error"], a["outer_tight_E"]
+    enames, eunits = _names("E_axis")
+    f = make_subplots(
+        rows=4,
+        cols=1,
+        shared_xaxes=True,
+        subplot_titles=[f"{n} error [{un}]" for n, un in zip(enames, eunits, strict=True)],
+    )
+    for c in range(4):
+        r = c + 1
+        f.add_trace(
+            go.Scatter(x=to, y=tE[:, 1, c], line={"width": 0}, showlegend=False, hoverinfo="skip"),
+            r,
+            1,
         )
-        figs.append(("disturbance", f))
-    return figs
+        f.add_trace(
+            go.Scatter(
+                x=to,
+                y=-tE[:, 1, c],
+                fill="tonexty",
+                line={"width": 0},
+                fillcolor="rgba(128,128,128,0.3)",
+                name="E minus R_1",
+            ),
+            r,
+            1,
+        )
+        f.add_trace(go.Scatter(x=to, y=err[:, c], name=f"e_{enames[c]} [{eunits[c]}]"), r, 1)
+        for v in (m["E"][c], -m["E"][c]):
+            f.add_hline(y=v, line={"color": "red", "width": 1}, row=r, col=1)
+    f.update_layout(
+        title="Tube: outer-loop error, tightened bound E minus R_1, E (red)", height=850
+    )
+    return f
+
+
+def _estimate_figure(res: Results, s: int):
+    """The disturbance estimate ``d_hat`` (x, y) [N] at the outer-loop log times against the
+    force applied to the vehicle (every ``s``-th sample)."""
+    go, make_subplots = _plotly()
+    a = res.arrays
+    t, d = a["t"], a["d"]
+    to, dh = a["t_outer_log"], a["outer_disturbance"]
+    f = make_subplots(rows=2, cols=1, shared_xaxes=True, subplot_titles=["x [N]", "y [N]"])
+    for c in range(2):
+        f.add_trace(
+            go.Scatter(x=t[::s], y=d[::s, c], name=f"force on the vehicle, {'xy'[c]}"), c + 1, 1
+        )
+        f.add_trace(go.Scatter(x=to, y=dh[:, c], name=f"estimate d_hat, {'xy'[c]}"), c + 1, 1)
+    f.update_layout(
+        title="Disturbance estimate d_hat against the force applied to the vehicle (inertial;"
+        " d_hat also absorbs what the outer model misses, e.g. the load's drag)",
+        height=500,
+    )
+    return f
 
 
 def _table(rows: list[list], header: list[str]) -> str:
