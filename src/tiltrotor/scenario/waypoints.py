@@ -339,6 +339,46 @@ class _HeadOnHold:
         return out
 
 
+def _checked_waypoints(points) -> np.ndarray:
+    """The waypoints (n, 3) [m] as floats; a ConfigError unless there are at least two, each
+    [x, y, z] and finite."""
+    pts = np.asarray(points, dtype=float)
+    if pts.ndim != 2 or pts.shape[1] != 3 or len(pts) < 2:
+        raise ConfigError("trajectory.points: expected at least two waypoints [x, y, z]")
+    if not np.all(np.isfinite(pts)):
+        raise ConfigError("trajectory.points: every coordinate must be finite")
+    return pts
+
+
+def _merged_stops(pts: np.ndarray, stop, straight) -> tuple[np.ndarray, np.ndarray]:
+    """The waypoints with consecutive repeats merged into one stop, and where the path comes
+    to rest: at the ends, at each ``stop``, at a repeat and at both ends of a ``straight``
+    leg (``stop``, ``straight``: (n,) bools or None).
+
+    Returns
+    -------
+    (m, 3) ndarray, (m,) bool ndarray
+    """
+    n = len(pts)
+    stops = np.zeros(n, bool) if stop is None else np.array(stop, dtype=bool)
+    straights = np.zeros(n, bool) if straight is None else np.array(straight, dtype=bool)
+    for k in np.flatnonzero(straights):
+        stops[max(k - 1, 0)] = stops[k] = True
+    keep = [0]
+    for k in range(1, n):  # a repeated waypoint is a stop there
+        if np.linalg.norm(pts[k] - pts[keep[-1]]) < 1e-9:
+            stops[keep[-1]] |= True
+        else:
+            keep.append(k)
+    if len(keep) < 2:
+        raise ConfigError(
+            'trajectory.points: every waypoint is the same point (a hover is type = "hover")'
+        )
+    stops = stops[keep]
+    stops[0] = stops[-1] = True
+    return pts[keep], stops
+
+
 class WaypointsReference(ReferenceBase):
     """Minimum-snap piecewise polynomials through waypoints (degree 9, C6 where flown through),
     at rest at both ends and at every ``stop``, timed from the speed, acceleration and jerk
@@ -396,34 +436,30 @@ class WaypointsReference(ReferenceBase):
         yaw_accel=3.0,
         hold_speed=None,
     ):
-        pts = np.asarray(points, dtype=float)
-        if pts.ndim != 2 or pts.shape[1] != 3 or len(pts) < 2:
-            raise ConfigError("trajectory.points: expected at least two waypoints [x, y, z]")
-        if not np.all(np.isfinite(pts)):
-            raise ConfigError("trajectory.points: every coordinate must be finite")
+        pts = _checked_waypoints(points)
         if yaw not in ("head-on", "fixed", "look-at"):
             raise ValueError(f"yaw: expected head-on, fixed or look-at, got {yaw!r}")
-        n = len(pts)
-        stops = np.zeros(n, bool) if stop is None else np.array(stop, dtype=bool)
-        straights = np.zeros(n, bool) if straight is None else np.array(straight, dtype=bool)
-        for k in np.flatnonzero(straights):
-            stops[max(k - 1, 0)] = stops[k] = True
-        keep = [0]
-        for k in range(1, n):  # a repeated waypoint is a stop there
-            if np.linalg.norm(pts[k] - pts[keep[-1]]) < 1e-9:
-                stops[keep[-1]] |= True
-            else:
-                keep.append(k)
-        if len(keep) < 2:
-            raise ConfigError(
-                'trajectory.points: every waypoint is the same point (a hover is type = "hover")'
-            )
-        self.points, stops = pts[keep], stops[keep]
-        stops[0] = stops[-1] = True
+        self.points, stops = _merged_stops(pts, stop, straight)
         self.speed, self.accel, self.jerk = float(speed), float(accel), float(jerk)
         self.corridor = None if corridor is None else float(corridor)
         self.yaw, self.yaw_value, self.look_at = yaw, float(yaw_value), np.asarray(look_at, float)
         self.start, self.hold = float(start), float(hold)
+        self._set_path_bounds()
+        self.stops = self._plan_within_bounds(stops)
+        self.t_knots = self.start + np.concatenate([[0.0], np.cumsum(self.durations)])
+        self.waypoint_times = self.t_knots[np.concatenate([[0], np.flatnonzero(self._ends) + 1])]
+        self.duration = float(self.t_knots[-1] + self.hold)
+        if self.duration > MAX_DURATION:
+            raise ConfigError(
+                f"trajectory.points: the flight takes {self.duration:.4g} s, longer than the "
+                f"longest run ({MAX_DURATION:g} s)"
+            )
+        self._set_yaw(hold_speed, yaw_rate, yaw_accel)
+
+    def _set_path_bounds(self) -> None:
+        """Set how far the fitted path may stray (the waypoints' box, the overshoot beyond it
+        per axis and the deviation from each leg [m]); refuse legs that no timing flies
+        within :data:`MAX_DURATION` at ``speed``."""
         legs = np.linalg.norm(np.diff(self.points, axis=0), axis=1)
         self._box = (self.points.min(axis=0), self.points.max(axis=0))
         # per axis, 10 % of the largest leg component along it (so at most 10 % of the longest
@@ -438,31 +474,30 @@ class WaypointsReference(ReferenceBase):
                 f"{lower:.4g} s at trajectory.speed = {self.speed:g} m/s, longer than the "
                 f"longest run ({MAX_DURATION:g} s)"
             )
-        for _ in range(len(legs) + 1):
+
+    def _plan_within_bounds(self, stops: np.ndarray) -> np.ndarray:
+        """Plan the path (:meth:`_plan`), flying straight (at rest at both ends) each leg that
+        leaves its bounds, until none does; returns the stops (n,) of the final plan."""
+        for _ in range(len(self.points)):  # one round per leg, and a last one
             bad = self._plan(stops)
             if not bad:
-                break
+                return stops
             for leg in bad:  # fly these legs straight: at rest at both ends
                 stops[leg] = stops[leg + 1] = True
-        else:
-            raise ConfigError("trajectory.corridor: internal: the plan did not converge")
-        self.stops = stops
-        self.t_knots = self.start + np.concatenate([[0.0], np.cumsum(self.durations)])
-        self.waypoint_times = self.t_knots[np.concatenate([[0], np.flatnonzero(self._ends) + 1])]
-        self.duration = float(self.t_knots[-1] + self.hold)
-        if self.duration > MAX_DURATION:
-            raise ConfigError(
-                f"trajectory.points: the flight takes {self.duration:.4g} s, longer than the "
-                f"longest run ({MAX_DURATION:g} s)"
-            )
+        raise ConfigError("trajectory.corridor: internal: the plan did not converge")
+
+    def _set_yaw(self, hold_speed, yaw_rate: float, yaw_accel: float) -> None:
+        """Set the yaw of the path: head-on (held below ``hold_speed`` [m/s], turns timed for
+        ``yaw_rate`` [rad/s] and ``yaw_accel`` [rad/s^2]), look-at (refused where the path
+        passes over the point) or fixed."""
         self._yaw = None
         self._unwrap = None
-        if yaw == "head-on":
+        if self.yaw == "head-on":
             v_hold = max(0.05, 0.2 * self.speed) if hold_speed is None else float(hold_speed)
             self._yaw = _HeadOnHold(
                 self._velocity, 0.0, self.duration, v_hold, yaw_rate, yaw_accel, self.yaw_value
             )
-        elif yaw == "look-at":
+        elif self.yaw == "look-at":
             grid = time_grid(0.0, self.duration)
             pos = self._position(grid)
             refuse_look_at_on_path(grid, pos, self.look_at)
