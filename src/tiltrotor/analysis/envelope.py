@@ -260,42 +260,87 @@ def run_case(
         "soft_steps": m["qp_soft_steps"],
         "rms_xy": m["rms_xy"],
     }
-    c = CRITERIA
     ok = status == "completed" and m["no_nan"]
-    mc = MARGIN_CRITERIA
     if case.kind in ("held", "delay", "sine"):
-        late = t >= mc["held_settle"]
-        epsi = np.abs(yaw_error(x, ref))
-        row["settle_time"] = float("nan")
-        row["max_psi_error_late"] = float(epsi[late].max()) if late.any() else float("nan")
-        row["max_load_swing"] = m["max_load_swing"]
-        row["tilt_torque_hf_rms"] = m["tilt_torque_hf_rms"]
-        if case.kind == "held":
-            ok = ok and row["max_error"] <= mc["held_max_error"]
-            ok = ok and row["max_psi_error_late"] <= mc["held_psi_error"]
-            ok = ok and m["tilt_torque_hf_rms"] <= mc["held_torque_hf_rms"]
-        elif case.kind == "delay":
-            ok = ok and m["rms_xy"] <= mc["delay_rms_xy"]
-        elif abs(case.value) <= SINE_AMPLITUDES[0]:
-            ok = ok and m["max_load_swing"] <= mc["sine_swing"]
+        ok = _judge_margin_case(case, row, m, t, x, ref, ok)
     elif case.kind == "mismatch":
         row["settle_time"] = float("nan")
+        c = CRITERIA
         ok = (
             ok
             and m["rms_xy"] <= c["mismatch_rms_xy"]
             and m["max_gamma_dev"] <= c["mismatch_gamma_dev"]
         )
     else:
-        t0 = GUST_START + 2 * GUST_RAMP + GUST_HOLD if case.kind == "gust" else 0.0
-        ts_pos = settle_time(t, epos, c["position_tol"], t0)
-        ts_load = settle_time(t, gdev, c["load_tol"], t0)
-        row["settle_time"] = ts_pos
-        row["load_settle_time"] = ts_load
-        ok = ok and ts_pos <= c["position_settle"] and ts_load <= c["load_settle"]
-        if case.kind == "gust":
-            ok = ok and row["max_error"] <= c["gust_max_error"]
+        ok = _judge_recovery(case, row, t, epos, gdev, ok)
     row["recovered"] = bool(ok)
     return row
+
+
+def _judge_margin_case(case: EnvelopeCase, row: dict, m: dict, t, x, ref, ok) -> bool:
+    """Judge a held, delay or sine case (:func:`margin_cases`) against
+    :data:`MARGIN_CRITERIA`, adding its late yaw error [rad], load swing and tilt-torque
+    ripple to ``row``.
+
+    Parameters
+    ----------
+    m : dict
+        The run's metrics.
+    t, x, ref : ndarray
+        Its times (n,) [s], states (n, 20) and references (n, 6).
+    ok : bool
+        Whether the run completed with finite states.
+
+    Returns
+    -------
+    bool
+        Whether the case is recovered.
+    """
+    mc = MARGIN_CRITERIA
+    late = t >= mc["held_settle"]
+    epsi = np.abs(yaw_error(x, ref))
+    row["settle_time"] = float("nan")
+    row["max_psi_error_late"] = float(epsi[late].max()) if late.any() else float("nan")
+    row["max_load_swing"] = m["max_load_swing"]
+    row["tilt_torque_hf_rms"] = m["tilt_torque_hf_rms"]
+    if case.kind == "held":
+        ok = ok and row["max_error"] <= mc["held_max_error"]
+        ok = ok and row["max_psi_error_late"] <= mc["held_psi_error"]
+        ok = ok and m["tilt_torque_hf_rms"] <= mc["held_torque_hf_rms"]
+    elif case.kind == "delay":
+        ok = ok and m["rms_xy"] <= mc["delay_rms_xy"]
+    elif abs(case.value) <= SINE_AMPLITUDES[0]:
+        ok = ok and m["max_load_swing"] <= mc["sine_swing"]
+    return ok
+
+
+def _judge_recovery(case: EnvelopeCase, row: dict, t, epos, gdev, ok) -> bool:
+    """Judge a position, load or gust case against :data:`CRITERIA`: the position and load
+    settle within their times (counted from the gust's end for a gust) and a gust's largest
+    error stays bounded; adds the settle times [s] to ``row``.
+
+    Parameters
+    ----------
+    t, epos, gdev : ndarray
+        The run's times (n,) [s], position errors (n,) [m] and load-angle deviations (n,) [rad].
+    ok : bool
+        Whether the run completed with finite states.
+
+    Returns
+    -------
+    bool
+        Whether the case is recovered.
+    """
+    c = CRITERIA
+    t0 = GUST_START + 2 * GUST_RAMP + GUST_HOLD if case.kind == "gust" else 0.0
+    ts_pos = settle_time(t, epos, c["position_tol"], t0)
+    ts_load = settle_time(t, gdev, c["load_tol"], t0)
+    row["settle_time"] = ts_pos
+    row["load_settle_time"] = ts_load
+    ok = ok and ts_pos <= c["position_settle"] and ts_load <= c["load_settle"]
+    if case.kind == "gust":
+        ok = ok and row["max_error"] <= c["gust_max_error"]
+    return ok
 
 
 def roa_grid(
