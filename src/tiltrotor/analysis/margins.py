@@ -213,6 +213,65 @@ def _shaper_fir(config: ControllerConfig, n_max: int = 400) -> np.ndarray:
     return H[: last[-1] + 1] if last.size else H[:1]
 
 
+@dataclass(frozen=True)
+class _DelayBuffers:
+    """Where the delay buffers sit in the loop state of :meth:`LinearCascade.periodic_system`,
+    augmented to N: the loop state (n), then ``n_xb`` past plant states (20 each) for the sensor
+    delay, ``n_ub_s`` past inputs (4 each) for its fractional part and ``n_ub_d`` past values
+    of the delayed input channel."""
+
+    n: int  # the loop state
+    meas_delay: float  # sensor delay [s] = m_s T + fr_s
+    m_s: int
+    fr_s: float
+    n_xb: int
+    n_ub_s: int
+    ch_d: int | None  # the delayed plant input (None: none), by tau_d [s] = m_d T + fr_d
+    tau_d: float
+    m_d: int
+    fr_d: float
+    n_ub_d: int
+
+    @classmethod
+    def of(cls, n: int, T: float, meas_delay: float, input_delay) -> _DelayBuffers:
+        """The buffers a sensor delay ``meas_delay`` [s] and an ``input_delay`` (channel,
+        seconds) or None need, at the inner period ``T`` [s]."""
+        # ---- measurement delay: y_k = x(t_k - tau), tau = m T + frac
+        m_s, fr_s = _split(meas_delay, T)
+        n_xb = (m_s + (1 if fr_s > 0 else 0)) if meas_delay > 0 else 0  # buffered past x
+        n_ub_s = n_xb if fr_s > 0 else 0  # buffered past u (all 4) for the fractional part
+        # ---- input delay on one channel: u_i(t - tau)
+        ch_d, tau_d = input_delay if input_delay is not None else (None, 0.0)
+        m_d, fr_d = _split(tau_d, T)
+        n_ub_d = (m_d + (1 if fr_d > 0 else 0)) if ch_d is not None and tau_d > 0 else 0
+        return cls(n, meas_delay, m_s, fr_s, n_xb, n_ub_s, ch_d, tau_d, m_d, fr_d, n_ub_d)
+
+    @property
+    def input_delayed(self) -> bool:
+        """Whether a plant input is delayed."""
+        return self.ch_d is not None and self.tau_d > 0
+
+    @property
+    def N(self) -> int:
+        """Size of the augmented state."""
+        return self.n + 20 * self.n_xb + 4 * self.n_ub_s + self.n_ub_d
+
+    @property
+    def ox(self) -> int:
+        """Offset of the past plant states."""
+        return self.n
+
+    @property
+    def ous(self) -> int:
+        """Offset of the past inputs (sensor delay)."""
+        return self.n + 20 * self.n_xb
+
+    @property
+    def oud(self) -> int:
+        """Offset of the delayed channel's past values."""
+        return self.n + 20 * self.n_xb + 4 * self.n_ub_s
+
+
 @dataclass
 class LinearCascade:
     """The cascade linearised at one operating point (see the module docstring).
@@ -322,21 +381,24 @@ class LinearCascade:
         when None).
         """
         T = self.Ts
-        n = self.n
         Ad, Bd = _zoh(self.Ac, self.Bc, T)
-        # ---- measurement delay: y_k = x(t_k - tau), tau = m T + frac
-        m_s, fr_s = _split(meas_delay, T)
-        n_xb = (m_s + (1 if fr_s > 0 else 0)) if meas_delay > 0 else 0  # buffered past x
-        n_ub_s = n_xb if fr_s > 0 else 0  # buffered past u (all 4) for the fractional part
-        # ---- input delay on one channel: u_i(t - tau)
-        ch_d, tau_d = input_delay if input_delay is not None else (None, 0.0)
-        m_d, fr_d = _split(tau_d, T)
-        n_ub_d = (m_d + (1 if fr_d > 0 else 0)) if ch_d is not None and tau_d > 0 else 0
-        N = n + 20 * n_xb + 4 * n_ub_s + n_ub_d
-        ox, ous, oud = n, n + 20 * n_xb, n + 20 * n_xb + 4 * n_ub_s
-        # measured state y as rows over the augmented state
-        Y = np.zeros((20, N))
-        if meas_delay <= 0:
+        buf = _DelayBuffers.of(self.n, T, meas_delay, input_delay)
+        Y = self._measured_rows(buf, delayed_states)
+        b_cols = self._delayed_input_columns(buf) if buf.input_delayed else None
+        mats = [  # step 0 of the period, then the others
+            self._period_step(outer_step, buf, Y, Ad, Bd, breaks, input_gain, b_cols)
+            for outer_step in (True, False)
+        ]
+        return [mats[0]] + [mats[1]] * (self.ratio - 1)
+
+    def _measured_rows(self, buf: _DelayBuffers, delayed_states) -> np.ndarray:
+        """The measured state y as rows (20, N) over the augmented state: x_k, or x(t_k - tau)
+        from the buffers (the fractional part by the plant's own step from the buffered state
+        and input); the states not in ``delayed_states`` (None: all delayed) measured now."""
+        T, ox, ous = self.Ts, buf.ox, buf.ous
+        m_s, fr_s = buf.m_s, buf.fr_s
+        Y = np.zeros((20, buf.N))
+        if buf.meas_delay <= 0:
             Y[:, 0:20] = np.eye(20)
         elif fr_s == 0:
             Y[:, ox + 20 * (m_s - 1) : ox + 20 * m_s] = np.eye(20)  # x_{k-m}
@@ -345,66 +407,48 @@ class LinearCascade:
             j = m_s  # x_{k-m-1} sits at buffer slot m (0: x_{k-1})
             Y[:, ox + 20 * j : ox + 20 * (j + 1)] = Af
             Y[:, ous + 4 * j : ous + 4 * (j + 1)] = Bf
-        if delayed_states is not None and meas_delay > 0:
+        if delayed_states is not None and buf.meas_delay > 0:
             now = np.setdiff1d(np.arange(20), np.asarray(delayed_states, dtype=int))
             Y[now] = 0.0
             Y[now, now] = 1.0
-        if ch_d is not None and tau_d > 0:
-            Ad_a, Bd_a = _zoh(self.Ac, self.Bc, fr_d)  # the old value for the first fr_d
-            A_b, Bd_b = _zoh(self.Ac, self.Bc, T - fr_d)
-            b_old = A_b @ Bd_a[:, ch_d]
-            b_new = Bd_b[:, ch_d]
-        mats = []
-        nb = len(breaks)
-        for outer_step in (True, False):  # step 0 of the period, then the others
-            My, Mz = self._step_maps(outer_step)
-            U = np.zeros((4, N))  # the controller's u_k over the augmented state
-            U[:, :] = My[0:4] @ Y
-            U[:, :n] += Mz[0:4]
-            A = np.zeros((N, N))
-            A[20:n] = My[4 + 20 :] @ Y
-            A[20:n, :n] += Mz[4 + 20 :]
-            B = np.zeros((N, nb))
-            # the plant input actually applied on each channel: u_k, w, delayed or scaled
-            Upl = U.copy()
-            Upl[list(breaks)] = 0.0
-            if input_gain is not None:
-                Upl[input_gain[0]] *= input_gain[1]
-            A[0:20, 0:20] = Ad
-            if ch_d is not None and tau_d > 0:
-                Upl_d = Upl.copy()
-                Upl_d[ch_d] = 0.0
-                A[0:20] += Bd @ Upl_d
-                # u_i(k - m) held for the last T - fr, u_i(k - m - 1) for the first fr
-                src_new = U[ch_d] if m_d == 0 else _unit(N, oud + m_d - 1)
-                src_old = _unit(N, oud + m_d) if fr_d > 0 else np.zeros(N)
-                if fr_d == 0:
-                    A[0:20] += np.outer(Bd[:, ch_d], src_new)
-                else:
-                    A[0:20] += np.outer(b_new, src_new) + np.outer(b_old, src_old)
-                # shift the channel's buffer: slot 0 <- u_i(k)
-                if n_ub_d:
-                    A[oud] = U[ch_d]
-                    for i in range(1, n_ub_d):
-                        A[oud + i, oud + i - 1] = 1.0
-            else:
-                A[0:20] += Bd @ Upl
-            for j, ch in enumerate(breaks):
-                B[0:20, j] = Bd[:, ch]
-            # measurement buffers: x_{k}, u_k (applied) enter slot 0
-            if n_xb:
-                A[ox : ox + 20, 0:20] = np.eye(20)
-                for i in range(1, n_xb):
-                    A[ox + 20 * i : ox + 20 * (i + 1), ox + 20 * (i - 1) : ox + 20 * i] = np.eye(20)
-            if n_ub_s:
-                A[ous : ous + 4] = Upl
-                for j, ch in enumerate(breaks):
-                    B[ous + ch, j] = 1.0
-                for i in range(1, n_ub_s):
-                    A[ous + 4 * i : ous + 4 * (i + 1), ous + 4 * (i - 1) : ous + 4 * i] = np.eye(4)
-            C = U[list(breaks)] if nb else np.zeros((0, N))
-            mats.append((A, B, C))
-        return [mats[0]] + [mats[1]] * (self.ratio - 1)
+        return Y
+
+    def _delayed_input_columns(self, buf: _DelayBuffers) -> tuple[np.ndarray, np.ndarray]:
+        """(b_old, b_new), each (20,): how the delayed channel's older value (held for the
+        first fr_d of the step) and newer value (for the rest) move the plant over one step."""
+        Ad_a, Bd_a = _zoh(self.Ac, self.Bc, buf.fr_d)  # the old value for the first fr_d
+        A_b, Bd_b = _zoh(self.Ac, self.Bc, self.Ts - buf.fr_d)
+        return A_b @ Bd_a[:, buf.ch_d], Bd_b[:, buf.ch_d]
+
+    def _period_step(self, outer_step, buf, Y, Ad, Bd, breaks, input_gain, b_cols):
+        """(A, B, C) of one inner step over the augmented state (N): the controller's step
+        (an outer step or not), the plant input it applies (opened on ``breaks``, scaled by
+        ``input_gain``, delayed), the plant's zero-order hold ``Ad``, ``Bd`` and the buffers'
+        shifts; B (N, len(breaks)) takes the opened inputs w, C the commands on them."""
+        n, N, nb = self.n, buf.N, len(breaks)
+        My, Mz = self._step_maps(outer_step)
+        U = np.zeros((4, N))  # the controller's u_k over the augmented state
+        U[:, :] = My[0:4] @ Y
+        U[:, :n] += Mz[0:4]
+        A = np.zeros((N, N))
+        A[20:n] = My[4 + 20 :] @ Y
+        A[20:n, :n] += Mz[4 + 20 :]
+        B = np.zeros((N, nb))
+        # the plant input actually applied on each channel: u_k, w, delayed or scaled
+        Upl = U.copy()
+        Upl[list(breaks)] = 0.0
+        if input_gain is not None:
+            Upl[input_gain[0]] *= input_gain[1]
+        A[0:20, 0:20] = Ad
+        if buf.input_delayed:
+            _apply_delayed_input(A, U, Upl, Bd, buf, b_cols)
+        else:
+            A[0:20] += Bd @ Upl
+        for j, ch in enumerate(breaks):
+            B[0:20, j] = Bd[:, ch]
+        _shift_measurement_buffers(A, B, Upl, buf, breaks)
+        C = U[list(breaks)] if nb else np.zeros((0, N))
+        return A, B, C
 
     def monodromy(self, **kw) -> np.ndarray:
         """The closed-loop state transition over one outer period."""
@@ -497,6 +541,46 @@ class LinearCascade:
             names = [Q_NAMES[j % 10] + ("" if j < 10 else "_dot") for j in np.argsort(-v)[:5]]
             out.append((float(abs(w[i])), float(abs(np.angle(w[i])) / (2 * math.pi * To)), names))
         return out
+
+
+def _apply_delayed_input(A, U, Upl, Bd, buf: _DelayBuffers, b_cols) -> None:
+    """Add to the plant rows of ``A`` (N, N) the applied inputs ``Upl`` (4, N) with the delayed
+    channel taken from its buffer (u_i(k - m) for the last T - fr_d of the step, u_i(k - m - 1)
+    for the first fr_d: ``b_cols`` = (b_old, b_new)), and shift that buffer (slot 0 <- u_i(k)
+    of ``U``)."""
+    N, ch_d, m_d, fr_d, oud = buf.N, buf.ch_d, buf.m_d, buf.fr_d, buf.oud
+    Upl_d = Upl.copy()
+    Upl_d[ch_d] = 0.0
+    A[0:20] += Bd @ Upl_d
+    # u_i(k - m) held for the last T - fr, u_i(k - m - 1) for the first fr
+    src_new = U[ch_d] if m_d == 0 else _unit(N, oud + m_d - 1)
+    src_old = _unit(N, oud + m_d) if fr_d > 0 else np.zeros(N)
+    if fr_d == 0:
+        A[0:20] += np.outer(Bd[:, ch_d], src_new)
+    else:
+        b_old, b_new = b_cols
+        A[0:20] += np.outer(b_new, src_new) + np.outer(b_old, src_old)
+    # shift the channel's buffer: slot 0 <- u_i(k)
+    if buf.n_ub_d:
+        A[oud] = U[ch_d]
+        for i in range(1, buf.n_ub_d):
+            A[oud + i, oud + i - 1] = 1.0
+
+
+def _shift_measurement_buffers(A, B, Upl, buf: _DelayBuffers, breaks) -> None:
+    """Shift the sensor delay's buffers in ``A`` (N, N) and ``B`` (N, len(breaks)): x_k and
+    the applied u_k (``Upl`` (4, N), plus the opened inputs w) enter slot 0."""
+    ox, ous = buf.ox, buf.ous
+    if buf.n_xb:
+        A[ox : ox + 20, 0:20] = np.eye(20)
+        for i in range(1, buf.n_xb):
+            A[ox + 20 * i : ox + 20 * (i + 1), ox + 20 * (i - 1) : ox + 20 * i] = np.eye(20)
+    if buf.n_ub_s:
+        A[ous : ous + 4] = Upl
+        for j, ch in enumerate(breaks):
+            B[ous + ch, j] = 1.0
+        for i in range(1, buf.n_ub_s):
+            A[ous + 4 * i : ous + 4 * (i + 1), ous + 4 * (i - 1) : ous + 4 * i] = np.eye(4)
 
 
 def _unit(n: int, i: int) -> np.ndarray:
