@@ -240,10 +240,23 @@ def check_dataset(ds) -> dict:
     bases (at least two finite, increasing samples; one step per interval; outer steps) and
     the required metadata (JSON). Raises :class:`ResultsFileError` naming the first problem.
     """
+    _check_format(ds)
+    _check_time_bases(ds)
+    _check_variables(ds)
+    return _decoded_meta(ds)
+
+
+def _check_format(ds) -> None:
+    """The ``format`` attribute is the closed loop's :data:`FORMAT` (another run kind is named)."""
     fmt = ds.attrs.get("format")
     if fmt != FORMAT:
         kind = f"a {ds.attrs['kind']} run" if "kind" in ds.attrs else f"format {fmt!r}"
         raise ResultsFileError(f"not a closed-loop results file ({kind}; expected {FORMAT})")
+
+
+def _check_time_bases(ds) -> None:
+    """The coordinates ``time`` (at least two finite, strictly increasing samples [s]),
+    ``step`` (one per time interval) and ``outer_time`` (at least one outer step)."""
     for coord in ("time", "step", "outer_time"):
         if coord not in ds.coords:
             raise ResultsFileError(f"no coordinate {coord!r}")
@@ -258,6 +271,11 @@ def check_dataset(ds) -> dict:
         )
     if ds.sizes["outer_time"] < 1:
         raise ResultsFileError("outer_time: no outer step")
+
+
+def _check_variables(ds) -> None:
+    """Every one of :data:`REQUIRED_VARIABLES` is there with its dimensions, and every named
+    axis (:data:`AXES`) has its number of labels."""
     for name in REQUIRED_VARIABLES:
         if name not in ds.data_vars:
             raise ResultsFileError(f"no variable {name!r} ({VARIABLES[name][2]})")
@@ -275,6 +293,11 @@ def check_dataset(ds) -> dict:
         for dim in ds[name].dims:
             if dim in AXES and ds.sizes[dim] != len(AXES[dim][0]):
                 raise ResultsFileError(f"variable {name!r}: axis {dim!r} has the wrong length")
+
+
+def _decoded_meta(ds) -> dict:
+    """The metadata: every key of the ``meta_keys`` index decoded from its JSON attribute
+    ``meta_<key>``, with every one of :data:`REQUIRED_META` present."""
     if "meta_keys" not in ds.attrs:
         raise ResultsFileError("no attribute 'meta_keys' (the metadata index)")
     try:
