@@ -93,7 +93,7 @@ def test_stale_temporaries_are_removed(tmp_path, monkeypatch):
 def test_native_flags_carry_the_cpu_and_portable_mode_drops_them(monkeypatch):
     """-march=native libraries are keyed by the CPU (a shared cache or a worker on another CPU
     never loads them); TILTROTOR_PORTABLE=1 compiles without it."""
-    from tiltrotor.native import build as compiled
+    from tiltrotor.build import compiler as compiled
 
     flags = compiled._cflags.__wrapped__()
     if "-march=native" in flags:

@@ -439,7 +439,7 @@ def test_gain_only_uses_the_mpc_gain(design):
 
 
 def test_artifacts_reach_a_fresh_cache(tmp_path, monkeypatch, design):
-    from tiltrotor.native import build as compiled
+    from tiltrotor.build import compiler as compiled
 
     bundle = compiled.loaded_artifacts()
     assert bundle["files"], "this process compiled nothing"

@@ -49,7 +49,7 @@ def test_identify_w_cli_flies_the_set_and_fits_w(tmp_path, monkeypatch, capsys):
     envelope's recoveries): the residuals of a flight are e_{k+1} - prediction_k."""
     from tiltrotor import cli
     from tiltrotor.scenario.scenario import load_scenario
-    from tiltrotor.sim import identify
+    from tiltrotor.analysis import identify
 
     short = [
         ("paper 6 s", load_scenario().shortened(6.0)),

@@ -471,7 +471,7 @@ def test_docs_list_every_key_of_every_type():
     import dataclasses
     from pathlib import Path
 
-    from tiltrotor.sim import scenario as sc_mod
+    from tiltrotor.scenario import scenario as sc_mod
 
     text = (Path(__file__).parent.parent / "docs" / "scenarios.md").read_text()
     tables = [
