@@ -216,3 +216,27 @@ def test_the_private_attribute_check_sees_a_reach_in():
     tree = ast.parse("def f(ctrl):\n    return ctrl._memory, getattr(ctrl, '_yaw', None)\n")
     assert {name for _, name in _private_attribute_reads(tree)} == {"_memory", "_yaw"}
     assert not _own_private_names(tree) & {"_memory", "_yaw"}
+
+
+def test_every_import_in_the_package_resolves():
+    # function-level imports too (a moved module leaves no import behind that only fails when
+    # its function first runs)
+    import importlib
+
+    bad = []
+    for path, module in _modules():
+        for target, names in _imports(path, module):
+            if not target.startswith("tiltrotor"):
+                continue
+            try:
+                mod = importlib.import_module(target)
+            except ImportError as exc:
+                bad.append(f"{module}: {target} ({exc})")
+                continue
+            for n in names:
+                if n != "*" and not hasattr(mod, n):
+                    try:
+                        importlib.import_module(f"{target}.{n}")
+                    except ImportError:
+                        bad.append(f"{module}: {target}.{n}")
+    assert not bad, bad
