@@ -267,7 +267,22 @@ class Plan:
 
     def __init__(self, campaign: Campaign, base_dir: Path, runs=None, controllers=None):
         self.campaign = campaign
-        st = campaign.campaign
+        self._choose_runs_and_controllers(runs, controllers)
+        self._load_base_scenario(base_dir)
+        self._load_params(base_dir)
+        self.base_config = load_controller_config()
+        self._resolve_controllers()
+        self.axes = [(a.path, a.points()) for a in campaign.grid]
+        self.n_grid = int(np.prod([len(p) for _, p in self.axes])) if self.axes else 1
+        self.n_runs = self.n_grid * self.runs
+        self.columns = [a.path for a in campaign.grid] + [s.path for s in campaign.sample]
+        self._seeds_scenario = not any(c == "scenario.simulation.seed" for c in self.columns)
+        self._check_paths()
+
+    def _choose_runs_and_controllers(self, runs, controllers) -> None:
+        """Set ``runs`` and ``controller_names`` (the overrides, else the campaign's), checked:
+        at least one run and one controller, none listed twice, at most ``max_flights``."""
+        st = self.campaign.campaign
         self.runs = int(runs) if runs is not None else st.runs
         if self.runs < 1:
             raise ConfigError(f"--runs: must be >= 1, got {self.runs}")
@@ -278,6 +293,12 @@ class Plan:
         twice = sorted({c for c in self.controller_names if self.controller_names.count(c) > 1})
         if twice:
             raise ConfigError(f"campaign.controllers: {', '.join(twice)} listed twice")
+
+    def _load_base_scenario(self, base_dir: Path) -> None:
+        """Set ``base_scenario``: the campaign's scenario (a file next to the campaign, a path
+        or a shipped name) with its ``duration`` and ``[scenario]`` overrides, validated, with
+        every default filled in (so that each path names an existing entry)."""
+        st = self.campaign.campaign
         scen = Path(st.scenario)
         if not scen.is_absolute() and (base_dir / scen).is_file():
             scen = base_dir / scen  # a file next to the campaign; otherwise a shipped name
@@ -285,15 +306,22 @@ class Plan:
         base = load_scenario(scen if scen.is_file() else st.scenario).to_dict()
         if st.duration > 0:
             base["simulation"]["duration"] = st.duration
-        # validated, with every default filled in (so that each path names an existing entry)
-        self.base_scenario = to_table(from_table(Scenario, _merge(base, campaign.scenario)))
+        self.base_scenario = to_table(from_table(Scenario, _merge(base, self.campaign.scenario)))
+
+    def _load_params(self, base_dir: Path) -> None:
+        """Set ``params``: the campaign's vehicle (a path relative to ``base_dir``), else the
+        paper's."""
+        st = self.campaign.campaign
         ppath = Path(st.params) if st.params else None
         if ppath is not None and not ppath.is_absolute():
             ppath = base_dir / ppath
         self._params_file = ppath
         self.params: PlantParameters = load_parameters(ppath)
-        self.base_config = load_controller_config()
-        specs = {**builtin_controllers(), **campaign.controllers}
+
+    def _resolve_controllers(self) -> None:
+        """Set ``specs``: each named controller's spec, built in or from ``[controllers.NAME]``;
+        an unknown name is refused."""
+        specs = {**builtin_controllers(), **self.campaign.controllers}
         self.specs: dict[str, ControllerSpec] = {}
         for name in self.controller_names:
             if name not in specs:
@@ -302,12 +330,6 @@ class Plan:
                     f"{', '.join(sorted(specs))}; define others in [controllers.NAME])"
                 )
             self.specs[name] = specs[name]
-        self.axes = [(a.path, a.points()) for a in campaign.grid]
-        self.n_grid = int(np.prod([len(p) for _, p in self.axes])) if self.axes else 1
-        self.n_runs = self.n_grid * self.runs
-        self.columns = [a.path for a in campaign.grid] + [s.path for s in campaign.sample]
-        self._seeds_scenario = not any(c == "scenario.simulation.seed" for c in self.columns)
-        self._check_paths()
 
     def _check_size(self) -> None:
         """Refuse more flights than ``campaign.max_flights``, before the grid is built."""
