@@ -428,129 +428,188 @@ def run_campaign(
     CampaignInterrupted
         On Ctrl-C (or SIGTERM in the CLI), after storing the rows finished so far.
     """
-    from dask.distributed import as_completed
-
     check_cluster_options(workers, scheduler, connect_timeout)  # at once
     store = Path(store)
     check_store(store, plan, resume)  # and before the designs, which may take minutes
     t_start = time.perf_counter()
     prepared = prepare(plan, log)
-    metric_names = prepared.metric_names
-    existing = Store.open(store, plan, metric_names, resume, check_only=True)
-    done = existing.done() if existing is not None else set()
-    total = plan.n_runs * len(plan.controller_names)
-    names = plan.controller_names
-    n_done = sum(1 for i, c in done if i < plan.n_runs and c in names)
-    n_todo = total - n_done
-    if not n_todo:
-        log(f"{store}: all {total} rows already stored")
+    existing = Store.open(store, plan, prepared.metric_names, resume, check_only=True)
+    flights = _Flights(plan, store, prepared, existing)
+    if not flights.n_todo:
+        log(f"{store}: all {flights.total} rows already stored")
         return read_store(store)
-    keep = plan.campaign.campaign.trajectories  # one file per row
-    check_disk_space(
-        store,
-        existing.columns if existing is not None else store_columns(plan, metric_names),
-        names,
-        n_todo,
-        prepared.trajectory_rate * plan.base_scenario["simulation"]["duration"] if keep else 0.0,
-    )
-    todo = ((i, c) for i in range(plan.n_runs) for c in names if (i, c) not in done)
+    flights.check_disk_space()
     t_prepared = time.perf_counter()
     client = cluster = None
     t_cluster = time.perf_counter()
-    bar = None
-    stored = n_done
-    pending: dict[str, tuple[int, str]] = {}
-    futures: dict[str, Any] = {}
-    buffer: list[dict] = []
     interrupted = False
-    st = None
-
-    def flush(target) -> int:
-        """Write the finished rows as one part (taken first: an interruption while writing
-        loses them to --resume, never stores them twice)."""
-        rows = buffer[:]
-        del buffer[:]
-        target.append(rows)
-        return len(rows)
-
     try:
         client, cluster = _cluster(workers, scheduler, connect_timeout)  # then the store
         t_cluster = time.perf_counter()
-        st = existing or Store.open(store, plan, metric_names, resume)
-        if plan.campaign.campaign.trajectories:
-            (store / TRAJECTORIES).mkdir(exist_ok=True)
-        n_workers = len(client.scheduler_info()["workers"])
-        log(f"dask: {n_workers} workers, dashboard {client.dashboard_link}")
-        client.register_plugin(_Artifacts(prepared.artifacts))
-        remote = {k: client.scatter(d, broadcast=True) for k, d in prepared.designs.items()}
-        params_table = plan.params.to_dict()
-        window = WINDOW_PER_WORKER * max(n_workers, 1)
-        running = as_completed(with_results=True, raise_errors=False)
-
-        def submit_next() -> bool:
-            for i, c in todo:
-                task = plan.task(i, c, prepared.design_key(plan, c, plan.values(i)), store)
-                fut = client.submit(
-                    execute,
-                    task,
-                    remote[task.design_key],
-                    params_table,
-                    metric_names,
-                    key=f"run-{i}-{c}-{uuid.uuid4().hex[:6]}",
-                    priority=-i,
-                    pure=False,
-                )
-                pending[fut.key] = (i, c)
-                futures[fut.key] = fut
-                running.add(fut)
-                return True
-            return False
-
-        for _ in range(window):
-            if not submit_next():
-                break
-        if progress:
-            from tqdm import tqdm
-
-            bar = tqdm(total=total, initial=n_done, unit="run", desc="campaign")
-        last_flush = -math.inf  # the first rows at once, then every FLUSH_SECONDS
-        for batch in running.batches():
-            for fut, result in batch:
-                i, c = pending.pop(fut.key)
-                futures.pop(fut.key, None)
-                if not isinstance(result, dict):
-                    # the worker died running it (Dask retried it) or it was cancelled
-                    result = _lost_row(plan, i, c, metric_names, result)
-                result["success"] = succeeded(result, plan.campaign.campaign.success)
-                buffer.append(result)
-                submit_next()
-            if bar is not None:
-                bar.update(len(batch))
-            if len(buffer) >= FLUSH_ROWS or time.monotonic() - last_flush >= FLUSH_SECONDS:
-                stored += flush(st)
-                last_flush = time.monotonic()
-        stored += flush(st)
+        flights.open_store(resume)
+        n_workers = flights.connect(client, log)
+        flights.fly(progress)
         t_end = time.perf_counter()
-        st.compact()  # one file per campaign rather than one per batch
+        flights.target.compact()  # one file per campaign rather than one per batch
     except KeyboardInterrupt:
         interrupted = True
-        if st is not None:
-            stored += flush(st)  # the rows that finished before the interruption
-        raise CampaignInterrupted(stored, total) from None
+        if flights.target is not None:
+            flights.flush()  # the rows that finished before the interruption
+        raise CampaignInterrupted(flights.stored, flights.total) from None
     finally:
-        if bar is not None:
-            bar.close()
+        if flights.bar is not None:
+            flights.bar.close()
         if client is not None:
-            _shut_down(client, cluster, list(futures.values()), quiet=interrupted)
+            _shut_down(client, cluster, list(flights.futures.values()), quiet=interrupted)
     df = read_store(store)
     df.attrs["timing"] = {
         "prepare_seconds": t_prepared - t_start,
         "cluster_start_seconds": t_cluster - t_prepared,
         "execute_seconds": t_end - t_cluster,
-        "rows_run": n_todo,
+        "rows_run": flights.n_todo,
         "workers": n_workers,
     }
     return df
+
+
+class _Flights:
+    """The flights of one :func:`run_campaign`: the rows still to run, the window of tasks in
+    flight on the cluster, the finished rows not yet stored, the store they go to and the
+    progress bar (what an interruption stores and closes).
+
+    Parameters
+    ----------
+    plan : Plan
+    store : Path
+        The store's directory.
+    prepared : Prepared
+        The designs, artifacts and metric names (:func:`prepare`).
+    existing : Store or None
+        The store already on disk (its rows are skipped), None for a new one.
+    """
+
+    def __init__(self, plan: Plan, store: Path, prepared: Prepared, existing: Store | None):
+        self.plan, self.path, self.prepared, self.existing = plan, store, prepared, existing
+        done = existing.done() if existing is not None else set()
+        names = plan.controller_names
+        self.total = plan.n_runs * len(names)
+        n_done = sum(1 for i, c in done if i < plan.n_runs and c in names)
+        self.n_todo = self.total - n_done
+        self.stored = n_done  # rows in the store, these included
+        self.todo = ((i, c) for i in range(plan.n_runs) for c in names if (i, c) not in done)
+        self.pending: dict[str, tuple[int, str]] = {}  # (run, controller) by task key
+        self.futures: dict[str, Any] = {}  # in flight, by task key
+        self.buffer: list[dict] = []  # finished rows not yet stored
+        self.target: Store | None = None  # the store, once opened
+        self.bar = None
+        # set by connect: the client, the scattered designs, the window, the finishing tasks
+        self.client = self.remote = self.params_table = self.running = None
+        self.window = 0
+
+    def check_disk_space(self) -> None:
+        """Refuse a campaign whose rows (and trajectories, if kept: one file per row) would
+        not fit on the store's disk (:func:`~tiltrotor.campaign.store.check_disk_space`)."""
+        plan, existing, metric_names = self.plan, self.existing, self.prepared.metric_names
+        keep = plan.campaign.campaign.trajectories
+        check_disk_space(
+            self.path,
+            existing.columns if existing is not None else store_columns(plan, metric_names),
+            plan.controller_names,
+            self.n_todo,
+            self.prepared.trajectory_rate * plan.base_scenario["simulation"]["duration"]
+            if keep
+            else 0.0,
+        )
+
+    def open_store(self, resume: bool) -> None:
+        """Open the store (the existing one, else a new one) and its trajectory folder."""
+        plan = self.plan
+        self.target = self.existing or Store.open(
+            self.path, plan, self.prepared.metric_names, resume
+        )
+        if plan.campaign.campaign.trajectories:
+            (self.path / TRAJECTORIES).mkdir(exist_ok=True)
+
+    def connect(self, client, log) -> int:
+        """Give the cluster of ``client`` the compiled artifacts and the designs; returns its
+        number of workers."""
+        from dask.distributed import as_completed
+
+        self.client = client
+        n_workers = len(client.scheduler_info()["workers"])
+        log(f"dask: {n_workers} workers, dashboard {client.dashboard_link}")
+        client.register_plugin(_Artifacts(self.prepared.artifacts))
+        self.remote = {
+            k: client.scatter(d, broadcast=True) for k, d in self.prepared.designs.items()
+        }
+        self.params_table = self.plan.params.to_dict()
+        self.window = WINDOW_PER_WORKER * max(n_workers, 1)
+        self.running = as_completed(with_results=True, raise_errors=False)
+        return n_workers
+
+    def submit_next(self) -> bool:
+        """Submit the next row still to run; False when none is left."""
+        plan, prepared = self.plan, self.prepared
+        for i, c in self.todo:
+            task = plan.task(i, c, prepared.design_key(plan, c, plan.values(i)), self.path)
+            fut = self.client.submit(
+                execute,
+                task,
+                self.remote[task.design_key],
+                self.params_table,
+                prepared.metric_names,
+                key=f"run-{i}-{c}-{uuid.uuid4().hex[:6]}",
+                priority=-i,
+                pure=False,
+            )
+            self.pending[fut.key] = (i, c)
+            self.futures[fut.key] = fut
+            self.running.add(fut)
+            return True
+        return False
+
+    def fly(self, progress: bool) -> None:
+        """Fill the window, then store the rows as they finish (the first at once, then in
+        parts of :data:`FLUSH_ROWS` rows or every :data:`FLUSH_SECONDS`), submitting one task
+        for each finished one, until every row is stored."""
+        for _ in range(self.window):
+            if not self.submit_next():
+                break
+        if progress:
+            from tqdm import tqdm
+
+            self.bar = tqdm(total=self.total, initial=self.stored, unit="run", desc="campaign")
+        last_flush = -math.inf  # the first rows at once, then every FLUSH_SECONDS
+        for batch in self.running.batches():
+            for fut, result in batch:
+                self.collect(fut, result)
+            if self.bar is not None:
+                self.bar.update(len(batch))
+            if len(self.buffer) >= FLUSH_ROWS or time.monotonic() - last_flush >= FLUSH_SECONDS:
+                self.flush()
+                last_flush = time.monotonic()
+        self.flush()
+
+    def collect(self, fut, result) -> None:
+        """Buffer the row of a finished task, judged by the campaign's success criteria (a
+        lost row if it returned none), and submit the next task."""
+        plan = self.plan
+        i, c = self.pending.pop(fut.key)
+        self.futures.pop(fut.key, None)
+        if not isinstance(result, dict):
+            # the worker died running it (Dask retried it) or it was cancelled
+            result = _lost_row(plan, i, c, self.prepared.metric_names, result)
+        result["success"] = succeeded(result, plan.campaign.campaign.success)
+        self.buffer.append(result)
+        self.submit_next()
+
+    def flush(self) -> None:
+        """Write the finished rows as one part (taken first: an interruption while writing
+        loses them to --resume, never stores them twice)."""
+        rows = self.buffer[:]
+        del self.buffer[:]
+        self.target.append(rows)
+        self.stored += len(rows)
 
 
 def _shut_down(client, cluster, futures, quiet: bool) -> None:
