@@ -164,7 +164,7 @@ def _check_failure(reference, cfg, times: np.ndarray, problems: str) -> str:
     check does), the row and the largest disagreement, and what to change."""
     import inspect
 
-    from ..interfaces import time_derivative, check_reference
+    from ..interfaces import check_reference, time_derivative
 
     rtol = inspect.signature(check_reference).parameters["rtol"].default
     R = sample_reference(reference, times)
