@@ -84,7 +84,8 @@ def test_every_user_reads_the_one_table():
     assert report.ACCEPTANCE is ACCEPTANCE
     assert results.high_frequency_rms is criteria.high_frequency_rms
     # no copy of a table or of a metric left behind in the users' sources
-    for path in (SIM / "envelope.py", SIM / "campaign.py", SIM / "robustness.py"):
+    users = [SIM.parent / "analysis" / "envelope.py", SIM.parent / "analysis" / "robustness.py"]
+    for path in users + sorted((SIM.parent / "campaign").glob("*.py")):
         text = path.read_text()
         for copy in ('"position_tol": 0.05', '"rms_xy": 0.15', "np.linalg.norm(x[:, 0:3]"):
             assert copy not in text, (path.name, copy)

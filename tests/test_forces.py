@@ -19,6 +19,7 @@ from tiltrotor._config import ConfigError
 from tiltrotor.control.config import load_controller_config
 from tiltrotor.control.design import design_key
 from tiltrotor.model import ParameterError, Plant, load_parameters, load_plant
+from tiltrotor.model.params import default_parameter_path
 from tiltrotor.scenario.scenario import load_scenario
 from tiltrotor.sim.closed_loop import run_closed_loop
 
@@ -110,7 +111,7 @@ def test_trims_of_both_models():
     assert extra[4] == pytest.approx(0.0238, abs=5e-4)
 
 
-def test_the_force_model_is_a_validated_parameter():
+def test_the_force_model_is_a_validated_parameter(tmp_path):
     p = load_parameters()
     assert p.forces == "paper" and list(p.spin) == [-1, 1]
     f = p.with_forces("physical")
@@ -122,10 +123,12 @@ def test_the_force_model_is_a_validated_parameter():
         p.replace(**{"forces.model": "exact"})
     with pytest.raises(ParameterError, match=r"forces\.spin\[1\]"):
         p.replace(**{"forces.spin": [1, 0]})
-    # a file without [forces] is the paper's model
-    data = p.to_dict()
-    del data["forces"]
-    assert type(p).from_dict(data) == p
+    # a file without [forces] is the paper's model (the shipped file's, the one source of defaults)
+    text = default_parameter_path().read_text()
+    assert text.count("[forces]") == 1
+    no_forces = tmp_path / "no_forces.toml"
+    no_forces.write_text(text.split("[forces]")[0])
+    assert load_parameters(no_forces) == p
     with pytest.raises((ParameterError, ConfigError), match="forces"):
         load_parameters(forces="fast")
 
