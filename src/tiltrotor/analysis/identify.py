@@ -41,6 +41,7 @@ __all__ = [
     "design_with",
     "designs_with",
     "best_coverage",
+    "run_identification",
 ]
 
 #: The 10 error states W bounds, in order.
@@ -343,3 +344,85 @@ def design_with(params, config: ControllerConfig, W, scales=(1.0,)) -> list[dict
             row |= {"designed": False, "message": message}
         rows.append(row)
     return rows
+
+
+def run_identification(
+    config: ControllerConfig,
+    params,
+    *,
+    store: str | Path | None = None,
+    with_envelope: bool = False,
+    quick: bool = False,
+    coverage: float = 0.999,
+    try_scales: bool = False,
+    find_best_coverage: bool = False,
+    source: str | Path | None = None,
+    out: str | Path | None = None,
+    params_name: str | None = None,
+    progress: bool = False,
+) -> dict:
+    """``tiltrotor identify-w``: pool the residuals, fit W, try the designs with it and write it.
+
+    Parameters
+    ----------
+    config, params
+        The controller configuration (its ``outer.W`` is the W before) and the vehicle flown.
+    store : path, optional
+        A campaign store whose stored flights give residuals (:func:`store_residuals`).
+    with_envelope : bool
+        With ``store``: also fly :func:`identification_flights` (they are flown without one).
+    quick : bool
+        The envelope's quick set of recoveries among those flights.
+    coverage : float
+        The per-component quantile of |w| in (0, 1] (:func:`identify_w`).
+    try_scales : bool
+        Try the tube design with 1, 0.5, 0.25 and 0.1 x W (:func:`design_with`); with ``out``
+        and without it, 1 x W only (the file says whether it designs).
+    find_best_coverage : bool
+        Also the largest quantile whose W designs (:func:`best_coverage`).
+    source, out : path, optional
+        The controller TOML ``config`` was read from, and the copy with the fitted W to write
+        (:func:`write_controller`, with the flights, the parameters and the design's verdict).
+    params_name : str, optional
+        The vehicle's parameter file as given (None: the paper's), for the provenance.
+    progress : bool
+        A progress bar over the flights.
+
+    Returns
+    -------
+    dict
+        ``"identification"``: :meth:`WIdentification.to_dict`; ``"designs"``: the rows of
+        :func:`design_with` (with ``try_scales`` or ``out``); ``"best_coverage"``: that of
+        :func:`best_coverage` (with ``find_best_coverage``); ``"written"``: ``out`` as a
+        string (with ``out``).
+    """
+    flown = not store or with_envelope
+    sets = store_residuals(store) if store else []
+    if flown:
+        design, _ = get_design(params, config)
+        flights = identification_flights(quick=quick)
+        sets += fly_residuals(flights, config, params, design, progress=progress)
+    ident = identify_w(sets, coverage, config.outer.W)
+    report = {"identification": ident.to_dict()}
+    if try_scales or out:  # a written W is always tried: the file says whether it designs
+        scales = (1.0, 0.5, 0.25, 0.1) if try_scales else (1.0,)
+        report["designs"] = design_with(params, config, ident.W, scales)
+    if find_best_coverage:
+        report["best_coverage"] = best_coverage(sets, params, config)
+    if out:
+        which = ("the quick set" if quick else "the full set") if not store else ""
+        provenance = (
+            f"campaign store {store}" if store else "",
+            f"the shipped scenarios and the envelope's recoveries ({which})" if flown else "",
+            f"parameters {params_name or 'paper'}",
+        )
+        first = report["designs"][0]
+        verdict = (
+            "the tube design with it exists"
+            if first["designed"]
+            else f"the tube design with it FAILS ({first['message']})"
+        )
+        what = ", ".join(p for p in provenance if p)
+        write_controller(source, ident, out, flights=what, design=verdict)
+        report["written"] = str(out)
+    return report
