@@ -129,19 +129,26 @@ def force_value(value: Any, component: str, t: float) -> np.ndarray:
     return _as_array(value, component, t, (3,), _EXPECT_FORCE)
 
 
+def _array_and(
+    out: Any, component: str, t: float, shape: tuple, names: tuple[str, str], second, expected: str
+) -> tuple[np.ndarray, Any]:
+    """A ``(array, second)`` pair checked: a 2-tuple, its second item of type ``second``, its
+    first a finite float array of ``shape`` (``names`` label the two in the message)."""
+    if not (isinstance(out, tuple) and len(out) == 2):
+        what = f"a {len(out)}-tuple" if isinstance(out, tuple) else _shown(out)
+        raise PluginFault(component, t, what, expected)
+    arr, other = out
+    if not isinstance(other, second):
+        raise PluginFault(component, t, f"{names[1]} = {_shown(other)}", expected)
+    if isinstance(arr, str | bytes):
+        raise PluginFault(component, t, f"{names[0]} = {_shown(arr)}", expected)
+    return _as_array(arr, component, t, shape, expected, f"{names[0]} "), other
+
+
 def controller_output(out: Any, t: float) -> tuple[np.ndarray, dict]:
     """A controller's ``step`` output checked against its protocol: ``(u, info)`` with u a
     finite (4,) array and info a dict; else :class:`PluginFault` saying what it returned."""
-    component = "controller.step"
-    if not (isinstance(out, tuple) and len(out) == 2):
-        what = f"a {len(out)}-tuple" if isinstance(out, tuple) else _shown(out)
-        raise PluginFault(component, t, what, _EXPECT_CONTROLLER)
-    u, info = out
-    if not isinstance(info, dict):
-        raise PluginFault(component, t, f"info = {_shown(info)}", _EXPECT_CONTROLLER)
-    if isinstance(u, str | bytes):
-        raise PluginFault(component, t, f"u = {_shown(u)}", _EXPECT_CONTROLLER)
-    return _as_array(u, component, t, (4,), _EXPECT_CONTROLLER, "u "), info
+    return _array_and(out, "controller.step", t, (4,), ("u", "info"), dict, _EXPECT_CONTROLLER)
 
 
 @runtime_checkable
@@ -218,16 +225,8 @@ _EXPECT_SATURATE = (
 def outer_output(out: Any, t: float) -> tuple[np.ndarray, dict]:
     """An outer loop's ``step`` output checked against its protocol (see
     :func:`controller_output`)."""
-    component = "outer_loop.step"
-    if not (isinstance(out, tuple) and len(out) == 2):
-        what = f"a {len(out)}-tuple" if isinstance(out, tuple) else _shown(out)
-        raise PluginFault(component, t, what, _EXPECT_OUTER)
-    cmd, info = out
-    if not isinstance(info, dict):
-        raise PluginFault(component, t, f"info = {_shown(info)}", _EXPECT_OUTER)
-    if isinstance(cmd, str | bytes):
-        raise PluginFault(component, t, f"command = {_shown(cmd)}", _EXPECT_OUTER)
-    return _as_array(cmd, component, t, (2,), _EXPECT_OUTER, "command "), info
+    names = ("command", "info")
+    return _array_and(out, "outer_loop.step", t, (2,), names, dict, _EXPECT_OUTER)
 
 
 def plant_state(value: Any, t: float) -> np.ndarray:
@@ -245,16 +244,9 @@ def plant_state(value: Any, t: float) -> np.ndarray:
 
 def plant_saturation(out: Any, t: float) -> tuple[np.ndarray, bool]:
     """A plant's ``saturate`` output checked: (finite (4,) array, bool)."""
-    component = "plant.saturate"
-    if not (isinstance(out, tuple) and len(out) == 2):
-        what = f"a {len(out)}-tuple" if isinstance(out, tuple) else _shown(out)
-        raise PluginFault(component, t, what, _EXPECT_SATURATE)
-    u, sat = out
-    if not isinstance(sat, bool | np.bool_):
-        raise PluginFault(component, t, f"saturated = {_shown(sat)}", _EXPECT_SATURATE)
-    if isinstance(u, str | bytes):
-        raise PluginFault(component, t, f"u_applied = {_shown(u)}", _EXPECT_SATURATE)
-    return _as_array(u, component, t, (4,), _EXPECT_SATURATE, "u_applied "), bool(sat)
+    names, kinds = ("u_applied", "saturated"), bool | np.bool_
+    u, sat = _array_and(out, "plant.saturate", t, (4,), names, kinds, _EXPECT_SATURATE)
+    return u, bool(sat)
 
 
 def check_reference(ref: Any, times=None, rtol: float = 1e-3, max_duration: float = np.inf) -> None:
