@@ -89,12 +89,14 @@ def _cmd_trim(args) -> int:
 
 def _cmd_openloop(args) -> int:
     from .cli_output import openloop_table
+    from .control.config import load_controller_config
     from .model import load_plant
     from .sim.results import run_dataset
 
+    Ts = load_controller_config().inner.Ts  # the input is held over the inner period
     _bounded_duration(args.duration, "--duration")
-    if not (math.isfinite(args.dt) and 0 < args.dt <= 0.012):
-        raise ValueError(f"--dt: must be in (0, 0.012] s, got {args.dt:g}")
+    if not (math.isfinite(args.dt) and 0 < args.dt <= Ts):
+        raise ValueError(f"--dt: must be in (0, {Ts:g}] s, got {args.dt:g}")
     if not math.isfinite(args.swing):
         raise ValueError(f"--swing: must be finite, got {args.swing}")
     out = Path(args.out)
@@ -105,8 +107,8 @@ def _cmd_openloop(args) -> int:
     x0[10 + 8] = args.swing  # initial load swing rate dgamma_1 [rad/s]
     sim = plant.simulator(dt=args.dt)
     check_writable_dir(out, "--out")
-    t, X = sim.simulate(x0, tr.u, duration=args.duration, T=0.012, stop=True)
-    lost = t.size < int(round(args.duration / 0.012)) + 1  # stopped early: non-finite state
+    t, X = sim.simulate(x0, tr.u, duration=args.duration, T=Ts, stop=True)
+    lost = t.size < int(round(args.duration / Ts)) + 1  # stopped early: non-finite state
     print(openloop_table(t, X, args.swing))
     meta = {
         "status": "diverged" if lost else "completed",
@@ -118,7 +120,7 @@ def _cmd_openloop(args) -> int:
     print(f"results: {out / 'openloop.nc'}")
     if lost:
         print(
-            f"tiltrotor: lost control at t = {t[-1] + 0.012:.3f} s: the open-loop state became "
+            f"tiltrotor: lost control at t = {t[-1] + Ts:.3f} s: the open-loop state became "
             "non-finite (the vehicle tumbled)",
             file=sys.stderr,
         )
