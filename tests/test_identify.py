@@ -48,8 +48,8 @@ def test_identify_w_cli_flies_the_set_and_fits_w(tmp_path, monkeypatch, capsys):
     """The command on two short flights (the full set is the shipped scenarios and the
     envelope's recoveries): the residuals of a flight are e_{k+1} - prediction_k."""
     from tiltrotor import cli
-    from tiltrotor.scenario.scenario import load_scenario
     from tiltrotor.analysis import identify
+    from tiltrotor.scenario.scenario import load_scenario
 
     short = [
         ("paper 6 s", load_scenario().shortened(6.0)),
