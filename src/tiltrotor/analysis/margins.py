@@ -8,12 +8,10 @@ every T_si, the outer loop every T_so = N T_si. :func:`linearize` takes, at an o
   hold (matrix exponential), with an optional fractional delay at an input or at the sensor;
 - the inner loop: the compiled inner step (IOFL, dynamic extension, integrals) by central
   differences in its measured state, its reference and its own state;
-- the attitude-reference shaper: its impulse response (it is linear and time invariant in the
-  command sequence), as a command-history FIR;
-- the outer loop: the built-in outer controller (tube MPC or a baseline planner) by central
-  differences with its constraints inactive (the plan is then affine in the state), in the
-  measured state, the applied input and its own state (the integrals, the command in flight and
-  the previous Delta Upsilon).
+- the attitude-reference shaper: its impulse response (linear, time invariant), as a FIR;
+- the outer loop: the built-in outer controller by central differences with its constraints
+  inactive (the plan is then affine), in the measured state, the applied input and its memory
+  (through its public ``step_from``).
 
 :class:`LinearCascade` assembles them over one outer period (the monodromy matrix, whose spectral
 radius decides stability) and lifts the loop broken at the plant input to a linear time-invariant
