@@ -90,7 +90,7 @@ def _cmd_trim(args) -> int:
 def _cmd_openloop(args) -> int:
     from .cli_output import openloop_table
     from .control.config import load_controller_config
-    from .model import load_plant
+    from .model import layout, load_plant
     from .sim.results import run_dataset
 
     Ts = load_controller_config().inner.Ts  # the input is held over the inner period
@@ -104,7 +104,7 @@ def _cmd_openloop(args) -> int:
     plant = load_plant(args.params)
     tr = plant.trim()
     x0 = tr.x.copy()
-    x0[10 + 8] = args.swing  # initial load swing rate dgamma_1 [rad/s]
+    x0[layout.rate(layout.GAMMA_1)] = args.swing  # initial load swing rate dgamma_1 [rad/s]
     sim = plant.simulator(dt=args.dt)
     check_writable_dir(out, "--out")
     t, X = sim.simulate(x0, tr.u, duration=args.duration, T=Ts, stop=True)

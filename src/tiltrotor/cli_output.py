@@ -107,14 +107,14 @@ def openloop_table(t: np.ndarray, X: np.ndarray, swing: float) -> str:
     swing : float
         The initial load swing rate dgamma_1 [rad/s] of the kick.
     """
-    from .model import Q_NAMES
+    from .model.layout import Q_NAMES, Q_SLICE
 
     lines = [
         f"Open-loop run at the trim inputs, load kicked with dgamma_1 = {swing} rad/s",
         f"{'t [s]':>6} " + " ".join(f"{n:>9}" for n in Q_NAMES),
     ]
     for k in range(0, len(t), max(1, len(t) // 10)):
-        lines.append(f"{t[k]:6.2f} " + " ".join(f"{v:9.4f}" for v in X[k, :10]))
+        lines.append(f"{t[k]:6.2f} " + " ".join(f"{v:9.4f}" for v in X[k, Q_SLICE]))
     lines.append(
         "(no controller: the vehicle drifts away from hover, as an unstable open loop should)"
     )

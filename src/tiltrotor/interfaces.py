@@ -12,6 +12,25 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
+from .model.layout import (
+    GAMMA_2,
+    NQ,
+    NU,
+    NX,
+    PLANAR,
+    PLANAR_ORDERS,
+    POSITION,
+    PSI,
+    REF_PLANAR,
+    REF_POSITION,
+    REF_PSI,
+    REF_ROW_NAMES,
+    REF_SHAPE,
+    THRUST,
+    Z,
+    rate,
+)
+
 __all__ = [
     "Reference",
     "Disturbance",
@@ -58,13 +77,12 @@ class PluginFault(ConformanceError):
 
 
 #: What each in-flight call must return (quoted in :class:`PluginFault`).
-_EXPECT_REFERENCE = "the Reference protocol expects a finite (4, 5) array"
+_EXPECT_REFERENCE = f"the Reference protocol expects a finite {REF_SHAPE} array"
 _EXPECT_FORCE = "the Disturbance protocol expects a finite (3,) array [N]"
 _EXPECT_CONTROLLER = (
-    "the Controller protocol expects (u, info): u a finite (4,) array [N, N, N m, N m] and "
+    f"the Controller protocol expects (u, info): u a finite ({NU},) array [N, N, N m, N m] and "
     "info a dict"
 )
-_ROWS = ("x", "y", "z", "psi")
 
 
 def _shown(value: Any) -> str:
@@ -96,7 +114,11 @@ def _as_array(
         raise PluginFault(component, t, f"{label}{what}", expected)
     if finite and not np.isfinite(arr).all():
         bad = np.argwhere(~np.isfinite(arr))[0]
-        where = f" in row {_ROWS[bad[0]]}" if shape == (4, 5) else f" at index {int(bad[-1])}"
+        where = (
+            f" in row {REF_ROW_NAMES[bad[0]]}"
+            if shape == REF_SHAPE
+            else f" at index {int(bad[-1])}"
+        )
         value = arr[tuple(bad)]
         raise PluginFault(component, t, f"{label}a non-finite value ({value}){where}", expected)
     return arr
@@ -106,7 +128,7 @@ def reference_value(ref: Any, t: float, finite: bool = True) -> np.ndarray:
     """``ref(t)`` checked as the loop uses it: a finite (4, 5) float array, else
     :class:`PluginFault` naming the row (``finite=False``: the shape and type only, for
     analyses that sample a reference before its flight and leave NaN to the flight)."""
-    return _as_array(ref(t), "reference", t, (4, 5), _EXPECT_REFERENCE, finite=finite)
+    return _as_array(ref(t), "reference", t, REF_SHAPE, _EXPECT_REFERENCE, finite=finite)
 
 
 def first_bad_reference(values: np.ndarray, ts: np.ndarray) -> tuple[int, PluginFault] | None:
@@ -118,7 +140,7 @@ def first_bad_reference(values: np.ndarray, ts: np.ndarray) -> tuple[int, Plugin
         return None
     i = int(np.argmax(bad))
     try:
-        _as_array(values[i], "reference", float(ts[i]), (4, 5), _EXPECT_REFERENCE)
+        _as_array(values[i], "reference", float(ts[i]), REF_SHAPE, _EXPECT_REFERENCE)
     except PluginFault as exc:
         return i, exc
     raise AssertionError("internal: a non-finite sample passed the check")  # pragma: no cover
@@ -148,7 +170,7 @@ def _array_and(
 def controller_output(out: Any, t: float) -> tuple[np.ndarray, dict]:
     """A controller's ``step`` output checked against its protocol: ``(u, info)`` with u a
     finite (4,) array and info a dict; else :class:`PluginFault` saying what it returned."""
-    return _array_and(out, "controller.step", t, (4,), ("u", "info"), dict, _EXPECT_CONTROLLER)
+    return _array_and(out, "controller.step", t, (NU,), ("u", "info"), dict, _EXPECT_CONTROLLER)
 
 
 @runtime_checkable
@@ -216,9 +238,9 @@ _EXPECT_OUTER = (
     "the OuterLoop protocol expects (command, info): command a finite (2,) array [rad] and "
     "info a dict"
 )
-_EXPECT_PLANT_STEP = "the Plant protocol expects the state after T: a (20,) array"
+_EXPECT_PLANT_STEP = f"the Plant protocol expects the state after T: a ({NX},) array"
 _EXPECT_SATURATE = (
-    "the Plant protocol expects (u_applied, saturated): a finite (4,) array and a bool"
+    f"the Plant protocol expects (u_applied, saturated): a finite ({NU},) array and a bool"
 )
 
 
@@ -237,7 +259,7 @@ def plant_state(value: Any, t: float) -> np.ndarray:
         arr = np.asarray(value, dtype=float)
     except (TypeError, ValueError):
         raise PluginFault("plant.step", t, _shown(value), _EXPECT_PLANT_STEP) from None
-    if arr.shape != (20,):
+    if arr.shape != (NX,):
         raise PluginFault("plant.step", t, f"of shape {arr.shape}", _EXPECT_PLANT_STEP)
     return arr
 
@@ -245,7 +267,7 @@ def plant_state(value: Any, t: float) -> np.ndarray:
 def plant_saturation(out: Any, t: float) -> tuple[np.ndarray, bool]:
     """A plant's ``saturate`` output checked: (finite (4,) array, bool)."""
     names, kinds = ("u_applied", "saturated"), bool | np.bool_
-    u, sat = _array_and(out, "plant.saturate", t, (4,), names, kinds, _EXPECT_SATURATE)
+    u, sat = _array_and(out, "plant.saturate", t, (NU,), names, kinds, _EXPECT_SATURATE)
     return u, bool(sat)
 
 
@@ -272,8 +294,8 @@ def check_reference(ref: Any, times=None, rtol: float = 1e-3, max_duration: floa
     values, errors = [], []
     for t in times:
         r = np.asarray(ref(float(t)))
-        if r.shape != (4, 5):
-            raise ConformanceError(f"reference({t:g}): shape {r.shape}, expected (4, 5)")
+        if r.shape != REF_SHAPE:
+            raise ConformanceError(f"reference({t:g}): shape {r.shape}, expected {REF_SHAPE}")
         if not np.isfinite(r).all():
             problems.append(f"reference({t:g}) is not finite")
             continue
@@ -371,15 +393,15 @@ def check_controller(
     :class:`ConformanceError`."""
     dt = _inner_period() if dt is None else dt
     _require_methods("controller", controller, ("reset", "step"))
-    ref = np.zeros((4, 5)) if reference is None else np.asarray(reference, dtype=float)
+    ref = np.zeros(REF_SHAPE) if reference is None else np.asarray(reference, dtype=float)
     if reference is None:
-        ref[0:3, 0] = trim.q[0:3]
-        ref[3, 0] = trim.q[5]
+        ref[REF_POSITION, 0] = trim.q[POSITION]
+        ref[REF_PSI, 0] = trim.q[PSI]
     _check_repeatable(
         "controller",
         lambda: controller.reset(trim),
         lambda k: controller.step(k * dt, trim.x, ref),
-        4,
+        NU,
         steps,
     )
 
@@ -388,8 +410,8 @@ def check_outer_loop(outer: Any, trim: Any, steps: int = 4) -> None:
     """Check an :class:`OuterLoop`: after ``reset()``, ``step(x, planar_reference, u)`` returns a
     finite attitude command (2,) and a dict at the trim, the same after a second reset."""
     _require_methods("outer loop", outer, ("reset", "step"))
-    planar = np.zeros((2, 3))
-    planar[:, 0] = trim.q[0:2]
+    planar = np.zeros((REF_PLANAR.stop - REF_PLANAR.start, PLANAR_ORDERS))
+    planar[:, 0] = trim.q[PLANAR]
     _check_repeatable(
         "outer loop", outer.reset, lambda k: outer.step(trim.x, planar, trim.u), 2, steps
     )
@@ -449,24 +471,24 @@ def check_plant(plant: Any, T: float | None = None, tol: float = 1e-6) -> None:
         q, u, x = (np.asarray(getattr(trim, k), dtype=float) for k in ("q", "u", "x"))
     except AttributeError as exc:
         raise ConformanceError(f"plant.trim(): needs attributes q, u and x ({exc})") from None
-    for name, a, n in (("q", q, 10), ("u", u, 4), ("x", x, 20)):
+    for name, a, n in (("q", q, NQ), ("u", u, NU), ("x", x, NX)):
         if a.shape != (n,) or not np.isfinite(a).all():
             raise ConformanceError(f"plant.trim().{name}: expected a finite ({n},) array")
-    if not np.array_equal(x, np.concatenate([q, np.zeros(10)])):
+    if not np.array_equal(x, np.concatenate([q, np.zeros(NQ)])):
         problems.append("plant.trim().x is not [q, 0]")
     out = plant.saturate(u.copy())
     if not (isinstance(out, tuple) and len(out) == 2):
         raise ConformanceError("plant.saturate(u): must return (u_applied, saturated)")
     ua = np.asarray(out[0], dtype=float)
-    if ua.shape != (4,) or not np.allclose(ua, u, rtol=0, atol=1e-12) or bool(out[1]):
+    if ua.shape != (NU,) or not np.allclose(ua, u, rtol=0, atol=1e-12) or bool(out[1]):
         problems.append("plant.saturate(trim.u) changes the trim input or reports saturation")
     z3 = np.zeros(3)
 
     def step(x0, u0, d=z3, dl=z3):
         arg = x0.copy()
         xn = np.asarray(plant.step(arg, u0.copy(), d.copy(), dl.copy(), T), dtype=float)
-        if xn.shape != (20,):
-            raise ConformanceError(f"plant.step: output shape {xn.shape}, expected (20,)")
+        if xn.shape != (NX,):
+            raise ConformanceError(f"plant.step: output shape {xn.shape}, expected ({NX},)")
         if not np.array_equal(arg, x0):
             problems.append("plant.step changes the state passed to it")
         return xn
@@ -482,12 +504,14 @@ def check_plant(plant: Any, T: float | None = None, tol: float = 1e-6) -> None:
             f"plant.trim() is not an equilibrium of plant.step: the state moves {drift:.3g} "
             f"in {T:g} s (> {tol:g})"
         )
-    up = step(x, u + np.array([1.0, 1.0, 0.0, 0.0]))
-    if not up[12] > x1[12]:
+    more = np.zeros(NU)
+    more[THRUST] = 1.0  # 1 N more on each rotor
+    up = step(x, u + more)
+    if not up[rate(Z)] > x1[rate(Z)]:
         problems.append("plant.step: more thrust does not accelerate the vehicle up (dz)")
     swing = step(x, u, z3, np.array([1.0, 0.0, 0.0]))
     # the load hangs at R_C4^B [0, 0, -l] = [-l sin(gamma_2), ..]: +x on the load is gamma_2 < 0
-    if not swing[19] < x1[19]:
+    if not swing[rate(GAMMA_2)] < x1[rate(GAMMA_2)]:
         problems.append("plant.step: a load force along +x does not swing gamma_2 negative")
     if problems:
         raise ConformanceError("; ".join(problems))

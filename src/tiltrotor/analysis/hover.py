@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from ..control.inner import InnerDesign, InnerStats, inner_controller
+from ..model.layout import INNER_OUTPUTS, NU, NX
 from ..scenario.references import StepReference
 
 __all__ = ["HoverResult", "hover_run"]
@@ -43,13 +44,13 @@ def hover_run(plant, trim, design: InnerDesign, steps, duration=5.0, d=None, dt=
     ctl = inner_controller(plant.params, design)
     ctl.reset(trim.u)
     sim = plant.simulator(dt=dt)
-    ref = StepReference(trim.q[2:6], steps)
+    ref = StepReference(trim.q[INNER_OUTPUTS], steps)
     T = design.config.Ts
     n = int(round(duration / T))
     d = np.zeros(3) if d is None else np.asarray(d, dtype=float)
-    X = np.empty((n + 1, 20))
-    U = np.empty((n, 4))
-    Rr = np.empty((n + 1, 4))
+    X = np.empty((n + 1, NX))
+    U = np.empty((n, NU))
+    Rr = np.empty((n + 1, INNER_OUTPUTS.stop - INNER_OUTPUTS.start))
     X[0] = trim.x
     for k in range(n):
         r = ref(k * T)
@@ -58,4 +59,6 @@ def hover_run(plant, trim, design: InnerDesign, steps, duration=5.0, d=None, dt=
         X[k + 1] = sim.step(X[k], U[k], d, T)
     Rr[n] = ref(n * T)[:, 0]
     t = np.arange(n + 1) * T
-    return HoverResult(t=t, x=X, u=np.vstack([U, U[-1:]]), y=X[:, 2:6], r=Rr, stats=ctl.stats)
+    return HoverResult(
+        t=t, x=X, u=np.vstack([U, U[-1:]]), y=X[:, INNER_OUTPUTS], r=Rr, stats=ctl.stats
+    )

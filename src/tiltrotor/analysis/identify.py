@@ -24,6 +24,7 @@ import numpy as np
 
 from ..control.config import ControllerConfig
 from ..control.design import ControllerDesign, get_design
+from ..model.layout import N_ERROR
 from ..scenario.scenario import load_scenario, shipped_scenarios
 from ..sim.closed_loop import IncompleteRun, LostControl, run_closed_loop
 from ..sim.criteria import tube_residuals
@@ -153,7 +154,7 @@ def identify_w(residual_sets, coverage: float = 0.999, shipped_W=None) -> WIdent
     w = w[np.isfinite(w).all(axis=1)]
     W = np.quantile(w, coverage, axis=0, method="higher")
     inside = w <= W[None, :]
-    shipped = np.full(10, np.inf) if shipped_W is None else np.asarray(shipped_W, dtype=float)
+    shipped = np.full(N_ERROR, np.inf) if shipped_W is None else np.asarray(shipped_W, dtype=float)
     per = {
         name: {
             "max": float(w[:, j].max()),

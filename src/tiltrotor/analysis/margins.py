@@ -39,10 +39,11 @@ import numpy as np
 import scipy.linalg
 
 from ..control.baselines import cascade as default_controller
-from ..control.cascade import make_shaper
+from ..control.cascade import inner_reference, make_shaper
 from ..control.config import ControllerConfig
 from ..control.design import ControllerDesign
 from ..control.outer import OuterMemory
+from ..model import layout
 from ..model.dynamics import pack_parameters, symbolic_model
 from ..model.params import PlantParameters
 from ..scenario.references import SpeedProfile
@@ -64,14 +65,14 @@ __all__ = [
 INPUT_NAMES = ("f_R", "f_L", "tau_alpha_R", "tau_alpha_L")
 #: Groups of measured states whose delay alone is swept at hover (which latency matters).
 STATE_GROUPS = {
-    "position": (0, 1, 2),
-    "attitude": (3, 4, 5),
-    "tilt": (6, 7),
-    "load angles": (8, 9),
-    "velocity": (10, 11, 12),
-    "body rates": (13, 14, 15),
-    "tilt rates": (16, 17),
-    "load rates": (18, 19),
+    "position": tuple(range(layout.NX))[layout.POSITION],
+    "attitude": tuple(range(layout.NX))[layout.ATTITUDE],
+    "tilt": tuple(range(layout.NX))[layout.TILT],
+    "load angles": tuple(range(layout.NX))[layout.LOAD],
+    "velocity": tuple(range(layout.NX))[layout.VELOCITY],
+    "body rates": tuple(range(layout.NX))[layout.ATTITUDE_RATE],
+    "tilt rates": tuple(range(layout.NX))[layout.TILT_RATE],
+    "load rates": tuple(range(layout.NX))[layout.LOAD_RATE],
 }
 #: Acceptance of issue 20: delay margin [s] at every point; disk margins loop at a time at
 #: hover and at every point (gain [dB], phase [deg]).
@@ -252,7 +253,7 @@ class _DelayBuffers:
     @property
     def N(self) -> int:
         """Size of the augmented state."""
-        return self.n + 20 * self.n_xb + 4 * self.n_ub_s + self.n_ub_d
+        return self.oud + self.n_ub_d
 
     @property
     def ox(self) -> int:
@@ -262,12 +263,18 @@ class _DelayBuffers:
     @property
     def ous(self) -> int:
         """Offset of the past inputs (sensor delay)."""
-        return self.n + 20 * self.n_xb
+        return self.n + layout.NX * self.n_xb
 
     @property
     def oud(self) -> int:
         """Offset of the delayed channel's past values."""
-        return self.n + 20 * self.n_xb + 4 * self.n_ub_s
+        return self.ous + layout.NU * self.n_ub_s
+
+
+#: In the loop state: where the command history starts (after x and s), the input s holds.
+_IC = layout.NX + layout.NS
+_HELD = slice(layout.NX + layout.S_INPUT.start, layout.NX + layout.S_INPUT.stop)
+_MODE_NAMES = [*layout.Q_NAMES, *(f"{q}_dot" for q in layout.Q_NAMES)]  # of x's entries
 
 
 @dataclass
@@ -294,7 +301,7 @@ class LinearCascade:
     Ts: float
     ratio: int
 
-    # layout of the loop state: x (20) | s (12) | command history (2 n_h) | outer (n_o)
+    # layout of the loop state: x (NX) | s (NS) | command history (2 n_h) | outer (n_o)
     @property
     def n_h(self) -> int:
         return self.H.shape[0]
@@ -305,19 +312,19 @@ class LinearCascade:
 
     @property
     def n(self) -> int:
-        return 20 + 12 + 2 * self.n_h + self.n_o
+        return _IC + 2 * self.n_h + self.n_o
 
     def _maps(self):
         """Rows giving, from the loop state Z (and the measured state y), the inner input u,
         the next inner state, the shaper reference and the outer outputs."""
-        n, nh = self.n, self.n_h
-        ic = 32  # command history: c_{k-1-i} for channel ch at ic + 2 i + ch
-        io = 32 + 2 * nh
-        # reference (20 = 4 outputs x 5) from the history: rows phi (5..9), theta (10..14)
-        Rz = np.zeros((20, n))
-        for ch, row in ((0, 5), (1, 10)):
+        n, nh, ic = self.n, self.n_h, _IC  # c_{k-1-i} of channel ch at ic + 2 i + ch
+        io = ic + 2 * nh
+        # the inner reference (4 outputs x 5, row-major) from the history: rows phi and theta
+        Rz = np.zeros((layout.REF_SIZE, n))
+        for ch, out in enumerate((layout.OUT_PHI, layout.OUT_THETA)):
+            row = out * layout.REF_ORDERS
             for i in range(nh):
-                Rz[row : row + 5, ic + 2 * i + ch] = self.H[i]
+                Rz[row : row + layout.REF_ORDERS, ic + 2 * i + ch] = self.H[i]
         return ic, io, Rz
 
     def _step_maps(self, outer_step: bool):
@@ -329,19 +336,17 @@ class LinearCascade:
     def step_maps(self, outer_step: bool):
         """(My, Mz): the affine maps [u; Z_next] = My y + Mz Z of one inner step, with y the
         measured state, before the plant update (the x block of Z_next is left zero here)."""
-        n, nh, no = self.n, self.n_h, self.n_o
+        n, nh, no, nx, nu = self.n, self.n_h, self.n_o, layout.NX, layout.NU
         ic, io, Rz = self._maps()
         # the command c_k: the outer output on outer steps, else the one held (c_{k-1})
-        Cy = np.zeros((2, 20))
-        Cz = np.zeros((2, n))
-        Oy = np.zeros((no, 20))
-        Oz = np.zeros((no, n))
+        Cy, Cz = np.zeros((2, nx)), np.zeros((2, n))
+        Oy, Oz = np.zeros((no, nx)), np.zeros((no, n))
         if outer_step:
             Cy[:] = self.Ox[0:2]
-            Cz[:, 20 + 8 : 20 + 12] = self.Ou[0:2]  # the input held = inner state s[8:12]
+            Cz[:, _HELD] = self.Ou[0:2]  # the input held: the inner state's S_INPUT
             Cz[:, io : io + no] = self.Oo[0:2]
             Oy[:] = self.Ox[2:]
-            Oz[:, 20 + 8 : 20 + 12] = self.Ou[2:]
+            Oz[:, _HELD] = self.Ou[2:]
             Oz[:, io : io + no] = self.Oo[2:]
         else:
             Cz[:, ic : ic + 2] = np.eye(2)
@@ -349,16 +354,15 @@ class LinearCascade:
         # inner step: [u; s_next] = Jx y + Jr ref + Js s, ref from the history (before the step)
         Iy = self.Jx
         Iz = self.Jr @ Rz
-        Iz[:, 20:32] += self.Js
-        My = np.zeros((4 + n, 20))
-        Mz = np.zeros((4 + n, n))
-        My[0:4], Mz[0:4] = Iy[0:4], Iz[0:4]
-        My[4 + 20 : 4 + 32], Mz[4 + 20 : 4 + 32] = Iy[4:16], Iz[4:16]
+        Iz[:, nx:ic] += self.Js
+        My, Mz = np.zeros((nu + n, nx)), np.zeros((nu + n, n))
+        My[:nu], Mz[:nu] = Iy[:nu], Iz[:nu]
+        My[nu + nx : nu + ic], Mz[nu + nx : nu + ic] = Iy[nu:], Iz[nu:]
         # history shifts: c_k enters at the front
-        My[4 + ic : 4 + ic + 2], Mz[4 + ic : 4 + ic + 2] = Cy, Cz
+        My[nu + ic : nu + ic + 2], Mz[nu + ic : nu + ic + 2] = Cy, Cz
         for i in range(1, nh):
-            Mz[4 + ic + 2 * i : 4 + ic + 2 * i + 2, ic + 2 * (i - 1) : ic + 2 * i] = np.eye(2)
-        My[4 + io : 4 + io + no], Mz[4 + io : 4 + io + no] = Oy, Oz
+            Mz[nu + ic + 2 * i : nu + ic + 2 * i + 2, ic + 2 * (i - 1) : ic + 2 * i] = np.eye(2)
+        My[nu + io : nu + io + no], Mz[nu + io : nu + io + no] = Oy, Oz
         return My, Mz
 
     def periodic_system(
@@ -393,20 +397,20 @@ class LinearCascade:
         """The measured state y as rows (20, N) over the augmented state: x_k, or x(t_k - tau)
         from the buffers (the fractional part by the plant's own step from the buffered state
         and input); the states not in ``delayed_states`` (None: all delayed) measured now."""
-        T, ox, ous = self.Ts, buf.ox, buf.ous
+        T, ox, ous, nx, nu = self.Ts, buf.ox, buf.ous, layout.NX, layout.NU
         m_s, fr_s = buf.m_s, buf.fr_s
-        Y = np.zeros((20, buf.N))
+        Y = np.zeros((nx, buf.N))
         if buf.meas_delay <= 0:
-            Y[:, 0:20] = np.eye(20)
+            Y[:, 0:nx] = np.eye(nx)
         elif fr_s == 0:
-            Y[:, ox + 20 * (m_s - 1) : ox + 20 * m_s] = np.eye(20)  # x_{k-m}
+            Y[:, ox + nx * (m_s - 1) : ox + nx * m_s] = np.eye(nx)  # x_{k-m}
         else:
             Af, Bf = _zoh(self.Ac, self.Bc, T - fr_s)
             j = m_s  # x_{k-m-1} sits at buffer slot m (0: x_{k-1})
-            Y[:, ox + 20 * j : ox + 20 * (j + 1)] = Af
-            Y[:, ous + 4 * j : ous + 4 * (j + 1)] = Bf
+            Y[:, ox + nx * j : ox + nx * (j + 1)] = Af
+            Y[:, ous + nu * j : ous + nu * (j + 1)] = Bf
         if delayed_states is not None and buf.meas_delay > 0:
-            now = np.setdiff1d(np.arange(20), np.asarray(delayed_states, dtype=int))
+            now = np.setdiff1d(np.arange(nx), np.asarray(delayed_states, dtype=int))
             Y[now] = 0.0
             Y[now, now] = 1.0
         return Y
@@ -423,27 +427,27 @@ class LinearCascade:
         (an outer step or not), the plant input it applies (opened on ``breaks``, scaled by
         ``input_gain``, delayed), the plant's zero-order hold ``Ad``, ``Bd`` and the buffers'
         shifts; B (N, len(breaks)) takes the opened inputs w, C the commands on them."""
-        n, N, nb = self.n, buf.N, len(breaks)
+        n, N, nb, nx, nu = self.n, buf.N, len(breaks), layout.NX, layout.NU
         My, Mz = self._step_maps(outer_step)
-        U = np.zeros((4, N))  # the controller's u_k over the augmented state
-        U[:, :] = My[0:4] @ Y
-        U[:, :n] += Mz[0:4]
+        U = np.zeros((nu, N))  # the controller's u_k over the augmented state
+        U[:, :] = My[:nu] @ Y
+        U[:, :n] += Mz[:nu]
         A = np.zeros((N, N))
-        A[20:n] = My[4 + 20 :] @ Y
-        A[20:n, :n] += Mz[4 + 20 :]
+        A[nx:n] = My[nu + nx :] @ Y
+        A[nx:n, :n] += Mz[nu + nx :]
         B = np.zeros((N, nb))
         # the plant input actually applied on each channel: u_k, w, delayed or scaled
         Upl = U.copy()
         Upl[list(breaks)] = 0.0
         if input_gain is not None:
             Upl[input_gain[0]] *= input_gain[1]
-        A[0:20, 0:20] = Ad
+        A[:nx, :nx] = Ad
         if buf.input_delayed:
             _apply_delayed_input(A, U, Upl, Bd, buf, b_cols)
         else:
-            A[0:20] += Bd @ Upl
+            A[:nx] += Bd @ Upl
         for j, ch in enumerate(breaks):
-            B[0:20, j] = Bd[:, ch]
+            B[:nx, j] = Bd[:, ch]
         _shift_measurement_buffers(A, B, Upl, buf, breaks)
         C = U[list(breaks)] if nb else np.zeros((0, N))
         return A, B, C
@@ -527,16 +531,14 @@ class LinearCascade:
     def modes(self, k: int = 4):
         """The k slowest-decaying closed-loop modes: (|lambda| per outer period, frequency [Hz],
         the 5 plant coordinates with the largest share of the eigenvector)."""
-        from ..model import Q_NAMES
-
         w, V = np.linalg.eig(self.monodromy())
         order = np.argsort(-np.abs(w))
         out = []
         To = self.ratio * self.Ts
         for i in order[:k]:
-            v = np.abs(V[:20, i])
+            v = np.abs(V[: layout.NX, i])
             v = v / max(v.max(), 1e-300)
-            names = [Q_NAMES[j % 10] + ("" if j < 10 else "_dot") for j in np.argsort(-v)[:5]]
+            names = [_MODE_NAMES[j] for j in np.argsort(-v)[:5]]
             out.append((float(abs(w[i])), float(abs(np.angle(w[i])) / (2 * math.pi * To)), names))
         return out
 
@@ -549,15 +551,16 @@ def _apply_delayed_input(A, U, Upl, Bd, buf: _DelayBuffers, b_cols) -> None:
     N, ch_d, m_d, fr_d, oud = buf.N, buf.ch_d, buf.m_d, buf.fr_d, buf.oud
     Upl_d = Upl.copy()
     Upl_d[ch_d] = 0.0
-    A[0:20] += Bd @ Upl_d
+    nx = layout.NX
+    A[:nx] += Bd @ Upl_d
     # u_i(k - m) held for the last T - fr, u_i(k - m - 1) for the first fr
     src_new = U[ch_d] if m_d == 0 else _unit(N, oud + m_d - 1)
     src_old = _unit(N, oud + m_d) if fr_d > 0 else np.zeros(N)
     if fr_d == 0:
-        A[0:20] += np.outer(Bd[:, ch_d], src_new)
+        A[:nx] += np.outer(Bd[:, ch_d], src_new)
     else:
         b_old, b_new = b_cols
-        A[0:20] += np.outer(b_new, src_new) + np.outer(b_old, src_old)
+        A[:nx] += np.outer(b_new, src_new) + np.outer(b_old, src_old)
     # shift the channel's buffer: slot 0 <- u_i(k)
     if buf.n_ub_d:
         A[oud] = U[ch_d]
@@ -568,17 +571,17 @@ def _apply_delayed_input(A, U, Upl, Bd, buf: _DelayBuffers, b_cols) -> None:
 def _shift_measurement_buffers(A, B, Upl, buf: _DelayBuffers, breaks) -> None:
     """Shift the sensor delay's buffers in ``A`` (N, N) and ``B`` (N, len(breaks)): x_k and
     the applied u_k (``Upl`` (4, N), plus the opened inputs w) enter slot 0."""
-    ox, ous = buf.ox, buf.ous
+    ox, ous, nx, nu = buf.ox, buf.ous, layout.NX, layout.NU
     if buf.n_xb:
-        A[ox : ox + 20, 0:20] = np.eye(20)
+        A[ox : ox + nx, 0:nx] = np.eye(nx)
         for i in range(1, buf.n_xb):
-            A[ox + 20 * i : ox + 20 * (i + 1), ox + 20 * (i - 1) : ox + 20 * i] = np.eye(20)
+            A[ox + nx * i : ox + nx * (i + 1), ox + nx * (i - 1) : ox + nx * i] = np.eye(nx)
     if buf.n_ub_s:
-        A[ous : ous + 4] = Upl
+        A[ous : ous + nu] = Upl
         for j, ch in enumerate(breaks):
             B[ous + ch, j] = 1.0
         for i in range(1, buf.n_ub_s):
-            A[ous + 4 * i : ous + 4 * (i + 1), ous + 4 * (i - 1) : ous + 4 * i] = np.eye(4)
+            A[ous + nu * i : ous + nu * (i + 1), ous + nu * (i - 1) : ous + nu * i] = np.eye(nu)
 
 
 def _unit(n: int, i: int) -> np.ndarray:
@@ -659,53 +662,49 @@ def linearize(
     plant_params = params.scaled(dict(point.plant)) if point.plant else params
     d6 = np.concatenate([dist.force(t_end), np.zeros(3)])
     Ac, Bc = _plant_jacobians(plant_params, x, u_applied, d6)
-    # the inner step at (x, ref, s)
+    # the inner step at z = [x, the inner reference (row-major), the inner state s]
     inner = ctrl.inner
     r_now = ref(t_end)
-    fr = ctrl.shaped_attitude()
-    r20 = np.empty((4, 5))
-    r20[0], r20[1], r20[2], r20[3] = r_now[2], fr[0], fr[1], r_now[3]
-    s0 = inner.state
-    z0 = np.concatenate([x, r20.ravel(), s0])
+    z0 = np.concatenate([x, inner_reference(r_now, ctrl.shaped_attitude()).ravel(), inner.state])
+    zc = np.cumsum([layout.NX, layout.REF_SIZE])  # where the reference and s start
 
     def inner_fun(z):
-        return np.concatenate(inner.step_map(z[0:20], z[20:40], z[40:52]))
+        return np.concatenate(inner.step_map(*np.split(z, zc)))
 
-    J = _central(inner_fun, z0, 16)
-    # the outer step at (x, u, its state)
+    J = _central(inner_fun, z0, layout.NU + layout.NS)
+    # the outer step at y = [x, u, its memory]
     oc = ctrl.outer.controller
-    planar = r_now[0:2, 0:3]
+    planar = r_now[layout.REF_PLANAR, : layout.PLANAR_ORDERS]
     saved = oc.snapshot()
     ups0 = saved.ups if saved.ups is not None else np.zeros(2)
     # the disturbance estimate's memory (the last prediction and the estimate) is loop state
     # only when it acts: without it the estimate is a constant, a mode at 1 no input reaches
     estimate = oc.cfg.disturbance_gain > 0
-    y0 = np.concatenate(
-        [x, u_applied, saved.integral, ups0, saved.delta_ups]
-        + ([saved.prediction, saved.dhat] if estimate else [])
-    )
+    pieces = [x, u_applied, saved.integral, ups0, saved.delta_ups]
+    pieces += [saved.prediction, saved.dhat] if estimate else []
+    y0 = np.concatenate(pieces)
+    yc = np.cumsum([np.size(p) for p in pieces])[:-1]  # where each piece starts (after x)
 
     def outer_fun(y):
-        extra = {"prediction": y[30:40], "dhat": y[40:42]} if estimate else {}
-        mem = OuterMemory(integral=y[24:26], ups=y[26:28], delta_ups=y[28:30], **extra)
-        out, m = oc.step_from(mem, y[0:20], planar, y[20:24])
+        x_y, u_y, *memory = np.split(y, yc)
+        out, m = oc.step_from(OuterMemory(*memory), x_y, planar, u_y)
         parts = [[out.phi_d, out.theta_d], m.integral, m.ups, m.delta_ups]
         return np.concatenate(parts + ([m.prediction, m.dhat] if estimate else []))
 
     base_out = outer_fun(y0)
     step_now, _ = oc.step_from(saved, x, planar, u_applied)
     active = int(step_now.rate_dropped) + int(bool(step_now.solution.n_active))
-    O = _central(outer_fun, y0, y0.size - 22)
+    O = _central(outer_fun, y0, 2 + y0.size - yc[1])  # the command and the memory
     oc.restore(saved)
     lin = LinearCascade(
         Ac=Ac,
         Bc=Bc,
-        Jx=J[:, 0:20],
-        Jr=J[:, 20:40],
-        Js=J[:, 40:52],
-        Ox=O[:, 0:20],
-        Ou=O[:, 20:24],
-        Oo=O[:, 24:],
+        Jx=J[:, : zc[0]],
+        Jr=J[:, zc[0] : zc[1]],
+        Js=J[:, zc[1] :],
+        Ox=O[:, : yc[0]],
+        Ou=O[:, yc[0] : yc[1]],
+        Oo=O[:, yc[1] :],
         H=_shaper_fir(config),
         Ts=config.inner.Ts,
         ratio=ratio,
@@ -713,11 +712,11 @@ def linearize(
     facts = {
         "lost": lost,
         "linearized_at": t_end,
-        "theta": float(x[4]),
-        "phi": float(x[3]),
+        "theta": float(x[layout.THETA]),
+        "phi": float(x[layout.PHI]),
         "command": base_out[0:2].tolist(),
         "constraints_active": bool(active),
-        "position_error": float(np.linalg.norm(x[0:3] - r_now[0:3, 0])),
+        "position_error": float(np.linalg.norm(x[layout.POSITION] - r_now[layout.REF_POSITION, 0])),
     }
     return lin, facts
 

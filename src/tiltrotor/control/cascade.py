@@ -15,6 +15,18 @@ import time
 import numpy as np
 
 from ..interfaces import outer_output
+from ..model.layout import (
+    OUT_PSI,
+    OUT_ROLL_PITCH,
+    OUT_Z,
+    PLANAR_ORDERS,
+    REF_ORDERS,
+    REF_PLANAR,
+    REF_PSI,
+    REF_ROWS,
+    REF_Z,
+    ROLL_PITCH,
+)
 from ..model.params import PlantParameters
 from .config import ControllerConfig
 from .design import ControllerDesign
@@ -22,7 +34,13 @@ from .inner import InnerController
 from .outer import OuterController
 from .predictor import predict
 
-__all__ = ["CascadeController", "TubeMPCOuterLoop", "make_shaper", "FALLBACK_CODES"]
+__all__ = [
+    "CascadeController",
+    "TubeMPCOuterLoop",
+    "make_shaper",
+    "inner_reference",
+    "FALLBACK_CODES",
+]
 
 #: Codes of the MPC's fallbacks in the logs.
 FALLBACK_CODES = {"": 0, "shifted": 1, "feedback": 2}
@@ -36,6 +54,14 @@ def make_shaper(config: ControllerConfig):
     if c.reference_shaper == "smoothstep":
         return SmoothStepShaper(c.shaper_duration, c.Ts, 2, c.shaper_box)
     return ReferenceFilter(c.reference_filter, c.Ts, 2)
+
+
+def inner_reference(reference: np.ndarray, attitude: np.ndarray) -> np.ndarray:
+    """The inner loop's reference (4, 5), rows z, phi, theta, psi: z and psi from the flight's
+    ``reference`` (4, 5), phi and theta the shaped attitude references ``attitude`` (2, 5)."""
+    ref = np.empty((REF_ROWS, REF_ORDERS))
+    ref[OUT_Z], ref[OUT_ROLL_PITCH], ref[OUT_PSI] = reference[REF_Z], attitude, reference[REF_PSI]
+    return ref
 
 
 class TubeMPCOuterLoop:
@@ -150,8 +176,8 @@ class CascadeController:
     def reset(self, trim) -> None:
         self.inner.reset(trim.u)
         self.outer.reset()
-        self.shaper.reset(trim.q[3:5])
-        self._cmd = np.array(trim.q[3:5], dtype=float)
+        self.shaper.reset(trim.q[ROLL_PITCH])
+        self._cmd = np.array(trim.q[ROLL_PITCH], dtype=float)
         self._k = 0
         self._u_hist[:] = np.asarray(trim.u, dtype=float)[:, None]  # at rest on the trim
 
@@ -173,14 +199,13 @@ class CascadeController:
             )
         if self._k % self.ratio == 0:
             t0 = time.perf_counter()
-            out = self.outer.step(x, reference[0:2, 0:3], self.inner.u)
+            out = self.outer.step(x, reference[REF_PLANAR, :PLANAR_ORDERS], self.inner.u)
             self._cmd, outer_info = outer_output(out, t)  # a user's outer loop, checked
             info["outer"] = {**outer_info, "cmd": self._cmd, "seconds": time.perf_counter() - t0}
         self._k += 1
         fr = self.shaper.state.copy()  # references at t_k; the shaper then advances to t_k+1
         self.shaper.step(self._cmd)
-        ref = np.empty((4, 5))
-        ref[0], ref[1], ref[2], ref[3] = reference[2], fr[0], fr[1], reference[3]
+        ref = inner_reference(reference, fr)
         st = self.inner.stats
         before = st.thrust_saturated + st.torque_saturated
         t0 = time.perf_counter()

@@ -28,6 +28,7 @@ from ..build.cache import (
     write_verified,
 )
 from ..build.progress import stage
+from ..model.layout import N_ERROR
 from ..model.params import PlantParameters
 from ..model.plant import Plant, Trim
 from .config import ControllerConfig, InnerConfig, OuterConfig
@@ -182,7 +183,7 @@ def design_mpc(design: ControllerDesign):
 def tightened_bounds(design: ControllerDesign) -> dict:
     """Tightened half-widths of E and V per prediction step at zeta = 0 (for the summary)."""
     iota, _ = design.outer.lpv.weights(np.zeros(2))
-    sol, _, _, _ = design_mpc(design).solve_at(iota, np.zeros(10))
+    sol, _, _, _ = design_mpc(design).solve_at(iota, np.zeros(N_ERROR))
     return {
         "E_per_step": sol.problem.tightened_E.tolist(),
         "V_per_step": sol.problem.tightened_V.tolist(),

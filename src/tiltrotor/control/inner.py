@@ -24,6 +24,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..model.layout import NS, S_INPUT, S_INTEGRAL, S_THRUST, S_THRUST_RATE, THRUST
 from ..model.params import PlantParameters
 from .config import InnerConfig
 from .guards import require_finite
@@ -140,27 +141,27 @@ class InnerController:
         )
         self.stats = InnerStats()
         # [f_R, f_L, df_R, df_L, integrals of e (4), the input held (4)]
-        self._s = np.zeros(12)
+        self._s = np.zeros(NS)
 
     @property
     def f(self) -> np.ndarray:
         """Thrust states [f_R, f_L] of the dynamic extension [N]."""
-        return self._s[0:2].copy()
+        return self._s[S_THRUST].copy()
 
     @property
     def df(self) -> np.ndarray:
         """Their rates [N/s]."""
-        return self._s[2:4].copy()
+        return self._s[S_THRUST_RATE].copy()
 
     @property
     def ie(self) -> np.ndarray:
         """Integrals of the output errors (z, phi, theta, psi)."""
-        return self._s[4:8].copy()
+        return self._s[S_INTEGRAL].copy()
 
     @property
     def u(self) -> np.ndarray:
         """The input held since the last step [N, N, N m, N m]."""
-        return self._s[8:12].copy()
+        return self._s[S_INPUT].copy()
 
     @property
     def state(self) -> np.ndarray:
@@ -181,9 +182,10 @@ class InnerController:
         return np.asarray(u, dtype=float).ravel(), np.asarray(s_next, dtype=float).ravel()
 
     def reset(self, u_trim: np.ndarray) -> None:
-        """Start from a steady input (e.g. the hover trim): thrust states f = u_trim[0:2], df = 0."""
+        """Start from a steady input (e.g. the hover trim): thrust states f = u_trim[THRUST],
+        df = 0."""
         u = np.asarray(u_trim, dtype=float)
-        self._s = np.concatenate([u[0:2], np.zeros(2), np.zeros(N_OUT), u])
+        self._s = np.concatenate([u[THRUST], np.zeros(2), np.zeros(N_OUT), u])
         self.stats = InnerStats()
 
     def step(self, x: np.ndarray, ref: np.ndarray) -> np.ndarray:

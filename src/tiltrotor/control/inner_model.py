@@ -42,11 +42,38 @@ import numpy as np
 
 from ..build.compiler import compile_native
 from ..model.dynamics import cholesky_solve, pack_parameters, symbolic_model
+from ..model.layout import (
+    ALPHA_L,
+    ALPHA_R,
+    ATTITUDE,
+    INNER_OUTPUTS,
+    INNER_Q,
+    LOAD,
+    N_Q1,
+    N_XBAR,
+    NQ,
+    NS,
+    NU,
+    NX,
+    OUT_ATTITUDE,
+    OUT_Z,
+    POSE,
+    Q1,
+    Q_NAMES,
+    REF_ORDERS,
+    S_INPUT,
+    S_INTEGRAL,
+    S_THRUST,
+    S_THRUST_RATE,
+    TILT,
+    TILT_TORQUE,
+    Z,
+    rate,
+)
 from ..model.params import PlantParameters
 from ..model.plant import Plant
 
 __all__ = [
-    "N_XBAR",
     "N_OUT",
     "OUTPUT_NAMES",
     "DECOUPLINGS",
@@ -54,17 +81,24 @@ __all__ = [
     "extended_state",
 ]
 
-N_XBAR = 16
-N_OUT = 4
-N_DERIV = 5  # per output: integral of e, e, de, d2e, d3e
-OUTPUT_NAMES = ("z", "phi", "theta", "psi")
+OUTPUT_NAMES = Q_NAMES[INNER_OUTPUTS]  # z, phi, theta, psi
+N_OUT = len(OUTPUT_NAMES)
+N_DERIV = REF_ORDERS  # per output: integral of e, e, de, d2e, d3e (and r, ..., d4r)
 DECOUPLINGS = ("coupled", "literal", "full", "reaction")
-Q1 = (2, 3, 4, 5, 6, 7)  # indices of q1 = [z, phi, theta, psi, alpha_R, alpha_L] in q
+_N_THRUST = N_XBAR - 2 * N_Q1  # the dynamic extension [f_R, df_R, f_L, df_L]
+# within q1 (and dq1): the outputs h = [z, phi, theta, psi], then the tilts
+_Q1_H = slice(INNER_OUTPUTS.start - Z, INNER_OUTPUTS.stop - Z)
+_Q1_TILT = slice(TILT.start - Z, TILT.stop - Z)
 
 
 def n_xbar(decoupling: str) -> int:
     """Size of the extended state: 16 for the decoupled readings, 24 for "full"."""
-    return 24 if decoupling == "full" else N_XBAR
+    return NX + _N_THRUST if decoupling == "full" else N_XBAR
+
+
+def _measured(decoupling: str) -> list[int]:
+    """The entries of the plant state x in x_bar: [q1, dq1], or all of x for "full"."""
+    return list(range(NX)) if decoupling == "full" else list(Q1) + list(rate(Q1))
 
 
 def extended_state(
@@ -72,11 +106,7 @@ def extended_state(
 ) -> np.ndarray:
     """x_bar = [q1, dq1, f_R, df_R, f_L, df_L] (or [q, dq, ...] for "full") from the plant state."""
     thrust = [f[0], df[0], f[1], df[1]]
-    if decoupling == "full":
-        return np.concatenate([x, thrust])
-    q1 = x[list(Q1)]
-    dq1 = x[[10 + i for i in Q1]]
-    return np.concatenate([q1, dq1, thrust])
+    return np.concatenate([x[_measured(decoupling)], thrust])
 
 
 class InnerModel:
@@ -111,20 +141,22 @@ class InnerModel:
         m = symbolic_model()
         pn = ca.DM(pack_parameters(params))
         full = decoupling == "full"
-        nq = 10 if full else 6
-        xb = ca.SX.sym("xbar", 2 * nq + 4)
+        nq = NQ if full else N_Q1
+        first = 0 if full else Z  # the coordinate of q that x_bar starts with
+        xb = ca.SX.sym("xbar", 2 * nq + _N_THRUST)
         w = ca.SX.sym("gamma", 2)
         zero = ca.SX(0)
         if full:
             # IOFL on the whole model: the outer coordinates evolve with their own dynamics.
-            q, dq_full = xb[0:10], xb[10:20]
-            q1, dq1 = q[2:8], dq_full[2:8]
-            dq_h = ca.vertcat(dq_full[0:6], zero, zero, dq_full[8:10])  # d alpha = 0 (A3)
+            q, dq_full = xb[0:nq], xb[nq : 2 * nq]
+            q1, dq1 = q[INNER_Q], dq_full[INNER_Q]
+            dq_h = ca.vertcat(dq_full[POSE], zero, zero, dq_full[LOAD])  # d alpha = 0 (A3)
         else:
-            q1, dq1 = xb[0:6], xb[6:12]
-            q = ca.vertcat(zero, zero, q1, w[0], w[1])
+            q1, dq1 = xb[0:nq], xb[nq : 2 * nq]
+            q = ca.vertcat(zero, zero, q1, w[0], w[1])  # [x, y, q1, gamma_1, gamma_2]
             dq_full = ca.vertcat(zero, zero, dq1, zero, zero)  # decoupling: d q2 = 0
-            dq_h = ca.vertcat(zero, zero, dq1[0:4], zero, zero, zero, zero)  # and d alpha = 0 (A3)
+            # and d alpha = 0 (A3)
+            dq_h = ca.vertcat(zero, zero, dq1[_Q1_H], zero, zero, zero, zero)
         k0 = 2 * nq
         f_r, df_r, f_l, df_l = xb[k0], xb[k0 + 1], xb[k0 + 2], xb[k0 + 3]
 
@@ -146,58 +178,59 @@ class InnerModel:
             # frozen in the derivatives and evaluated at the measured configuration, so that tau
             # does not reach d2h (relative degree 4 again).
             rhs = ca.vertcat(
-                rhs_h[0:6], at(m.B @ m.u - m.bias - m.G, dq_full, u_f)[6:8], rhs_h[8:10]
+                rhs_h[POSE], at(m.B @ m.u - m.bias - m.G, dq_full, u_f)[TILT], rhs_h[LOAD]
             )
             acc = cholesky_solve(M, rhs)
-            a_h = acc[2:6]
-            a_alpha_full = acc[6:8]
-            e_alpha = ca.SX.zeros(10, 2)
-            e_alpha[6, 0] = 1
-            e_alpha[7, 1] = 1
+            a_h = acc[INNER_OUTPUTS]
+            a_alpha_full = acc[TILT]
+            e_alpha = ca.SX.zeros(NQ, 2)
+            e_alpha[ALPHA_R, 0] = 1
+            e_alpha[ALPHA_L, 1] = 1
             g_tau = ca.horzcat(*[cholesky_solve(M, e_alpha[:, k]) for k in (0, 1)])
-            c_expr = -g_tau[2:6, :] @ ca.inv(g_tau[6:8, :])
-            c_sym = ca.SX.sym("C", 4, 2)
+            c_expr = -g_tau[INNER_OUTPUTS, :] @ ca.inv(g_tau[TILT, :])
+            c_sym = ca.SX.sym("C", N_OUT, 2)
             locked = (c_sym, c_expr)
         elif decoupling in ("coupled", "full"):
-            M[3:6, 6:8] = 0  # A3
-            M[6:8, 3:6] = 0
+            M[ATTITUDE, TILT] = 0  # A3
+            M[TILT, ATTITUDE] = 0
             acc = cholesky_solve(M, rhs_h)
-            a_h = acc[2:6]
+            a_h = acc[INNER_OUTPUTS]
         else:
-            Mh = M[2:6, 2:6]
-            Mh[0, 1:4] = 0  # A1
-            Mh[1:4, 0] = 0
-            a_h = cholesky_solve(Mh, rhs_h[2:6])
+            Mh = M[INNER_OUTPUTS, INNER_OUTPUTS]
+            Mh[OUT_Z, OUT_ATTITUDE] = 0  # A1
+            Mh[OUT_ATTITUDE, OUT_Z] = 0
+            a_h = cholesky_solve(Mh, rhs_h[INNER_OUTPUTS])
         # Tilt rows: own inertia j' I_i j, full velocity products (with d q2 = 0), torque input.
-        m_alpha = ca.diag(M[6:8, 6:8])
-        a_alpha = at(-(m.bias + m.G)[6:8], dq_full, u_f) / m_alpha
+        m_alpha = ca.diag(M[TILT, TILT])
+        a_alpha = at(-(m.bias + m.G)[TILT], dq_full, u_f) / m_alpha
         self.xbar, self.w = xb, w
         if locked is not None:
             a_alpha = a_alpha_full
         if full:
-            ddq = ca.vertcat(acc[0:6], a_alpha, acc[8:10])
+            ddq = ca.vertcat(acc[POSE], a_alpha, acc[LOAD])
             self.f_bar = ca.vertcat(dq_full, ddq, df_r, 0, df_l, 0)
-            i_alpha = (16, 17)
         else:
             self.f_bar = ca.vertcat(dq1, a_h, a_alpha, df_r, 0, df_l, 0)
-            i_alpha = (10, 11)
-        g = ca.SX.zeros(xb.shape[0], 4)
+        # the rows of x_bar the servo torques enter: d alpha, and d h with the tilt reaction
+        i_alpha = (nq + ALPHA_R - first, nq + ALPHA_L - first)
+        d_h = slice(nq + _Q1_H.start, nq + _Q1_H.stop)
+        g = ca.SX.zeros(xb.shape[0], NU)
         g[k0 + 1, 0] = 1
         g[k0 + 3, 1] = 1
         if locked is not None:
-            g[6:10, 2:4] = g_tau[2:6, :]
-            g[10:12, 2:4] = g_tau[6:8, :]
+            g[d_h, TILT_TORQUE] = g_tau[INNER_OUTPUTS, :]
+            g[i_alpha[0] : i_alpha[1] + 1, TILT_TORQUE] = g_tau[TILT, :]
         else:
-            g[i_alpha[0], 2] = 1 / m_alpha[0]
-            g[i_alpha[1], 3] = 1 / m_alpha[1]
+            g[i_alpha[0], TILT_TORQUE.start] = 1 / m_alpha[0]
+            g[i_alpha[1], TILT_TORQUE.start + 1] = 1 / m_alpha[1]
         self.g_bar = g
         if locked is not None:
             # zero at the hover trim, whose tilt is not zero (alpha = 0.041 rad on the paper's
             # vehicle): the attitude references stay those of the body there
-            alpha0 = Plant(params).trim().q[6:8]
-            lie = [q1[0:4] + locked[0] @ (q1[4:6] - ca.DM(alpha0))]
+            alpha0 = Plant(params).trim().q[TILT]
+            lie = [q1[_Q1_H] + locked[0] @ (q1[_Q1_TILT] - ca.DM(alpha0))]
         else:
-            lie = [q1[0:4]]
+            lie = [q1[_Q1_H]]
         for _ in range(4):
             lie.append(ca.jtimes(lie[-1], xb, self.f_bar))
         Delta = ca.jtimes(lie[3], xb, g)
@@ -273,17 +306,17 @@ class InnerModel:
         non-finite law, thrust state saturated, torque saturated; 1 or 0).
         A non-finite law keeps the previous input and state.
         """
-        x = ca.SX.sym("x", 20)
-        s = ca.SX.sym("s", 12)
+        x = ca.SX.sym("x", NX)
+        s = ca.SX.sym("s", NS)
         c = ca.SX.sym("c", 6)
         T, lo, hi, tmax, sdet, damp = (c[k] for k in range(6))
         step = self.step_function()
         ref = ca.SX.sym("ref", N_OUT * N_DERIV)
         K = ca.SX.sym("K", N_OUT, N_OUT * N_DERIV)
-        meas = list(range(20)) if self.decoupling == "full" else list(Q1) + [10 + i for i in Q1]
-        f, df, ie, u_prev = s[0:2], s[2:4], s[4:8], s[8:12]
+        meas = _measured(self.decoupling)
+        f, df, ie, u_prev = s[S_THRUST], s[S_THRUST_RATE], s[S_INTEGRAL], s[S_INPUT]
         xb = ca.vertcat(x[meas], f[0], df[0], f[1], df[1])
-        u_bar, e_bar, D, b, det_n = step(xb, x[8:10], ref, ie, K)
+        u_bar, e_bar, D, b, det_n = step(xb, x[LOAD], ref, ie, K)
         singular = ca.logic_not(ca.fabs(det_n) > sdet)  # NaN counts as singular too
         v = ca.reshape(ref, N_DERIV, N_OUT)[4, :].T + K @ e_bar
         lam = damp * ca.sumsqr(D)
@@ -312,10 +345,10 @@ class InnerModel:
         clamped = ca.logic_or(clamped, torque_sat)
         e4 = K @ e_bar
         ie_step = (
-            e_bar[1::5] * T
-            + e_bar[2::5] * (T**2 / 2)
-            + e_bar[3::5] * (T**3 / 6)
-            + e_bar[4::5] * (T**4 / 24)
+            e_bar[1::N_DERIV] * T
+            + e_bar[2::N_DERIV] * (T**2 / 2)
+            + e_bar[3::N_DERIV] * (T**3 / 6)
+            + e_bar[4::N_DERIV] * (T**4 / 24)
             + e4 * (T**5 / 120)
         )
         ie_new = ca.if_else(clamped, ie, ie + ie_step)  # integrate only with no actuator at a limit

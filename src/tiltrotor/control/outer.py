@@ -20,6 +20,23 @@ import casadi as ca
 import numpy as np
 
 from ..build.compiler import compile_functions
+from ..model.layout import (
+    DQ_SLICE,
+    E_DQ2,
+    E_LOAD,
+    MEM_DELTA_UPSILON,
+    MEM_DHAT,
+    MEM_HAS_UPSILON,
+    MEM_INTEGRAL,
+    MEM_PREDICTION,
+    MEM_UPSILON,
+    MEMORY_SIZE,
+    N_ERROR,
+    NU,
+    NX,
+    PSI,
+    Q_SLICE,
+)
 from ..model.params import PlantParameters
 from .config import OuterConfig
 from .guards import ControllerInputError, require_finite
@@ -94,7 +111,7 @@ class OuterDesign:
 
 def constraint_set(config: OuterConfig, K_list) -> Polytope:
     """X = E intersected with {K_i x in V for every vertex i} (10-D, unbounded directions allowed)."""
-    n = 10
+    n = N_ERROR
     rows, rhs = [], []
     for j, e in enumerate(config.E):
         r = np.zeros(n)
@@ -165,9 +182,9 @@ class AttitudeInversion:
     def __init__(self, params: PlantParameters):
         key = params.fingerprint()
         if key not in self._BUILT:
-            ups, x, u = ca.SX.sym("ups", 2), ca.SX.sym("x", 20), ca.SX.sym("u", 4)
-            known = known_terms_function(params)(x[:10], x[10:], u)
-            phi, theta, sat = attitude_inversion(ups, known, x[5])
+            ups, x, u = ca.SX.sym("ups", 2), ca.SX.sym("x", NX), ca.SX.sym("u", NU)
+            known = known_terms_function(params)(x[Q_SLICE], x[DQ_SLICE], u)
+            phi, theta, sat = attitude_inversion(ups, known, x[PSI])
             fun = ca.Function("tr_attitude_inversion", [ups, x, u], [ca.vertcat(phi, theta, sat)])
             (self._BUILT[key],) = compile_functions("tr_gen_inversion", [fun])
         self._fn = self._BUILT[key]
@@ -212,21 +229,20 @@ class OuterMemory:
     integral: np.ndarray = field(default_factory=lambda: np.zeros(2))
     ups: np.ndarray | None = None
     delta_ups: np.ndarray = field(default_factory=lambda: np.zeros(2))
-    prediction: np.ndarray = field(default_factory=lambda: np.zeros(10))
+    prediction: np.ndarray = field(default_factory=lambda: np.zeros(N_ERROR))
     dhat: np.ndarray = field(default_factory=lambda: np.zeros(2))
 
     def vector(self) -> np.ndarray:
-        """The ``mem`` argument of ``tr_outer_pre`` (:data:`~tiltrotor.control.outer_step.MEMORY_SIZE`)."""
-        return np.concatenate(
-            [
-                self.integral,
-                np.zeros(2) if self.ups is None else self.ups,
-                [self.ups is not None],
-                self.delta_ups,
-                self.prediction,
-                self.dhat,
-            ]
-        )
+        """The ``mem`` argument of ``tr_outer_pre`` (:data:`~tiltrotor.model.layout.MEMORY_SIZE`)."""
+        mem = np.zeros(MEMORY_SIZE)
+        mem[MEM_INTEGRAL] = self.integral
+        if self.ups is not None:
+            mem[MEM_UPSILON] = self.ups
+            mem[MEM_HAS_UPSILON] = 1.0
+        mem[MEM_DELTA_UPSILON] = self.delta_ups
+        mem[MEM_PREDICTION] = self.prediction
+        mem[MEM_DHAT] = self.dhat
+        return mem
 
 
 @dataclass(frozen=True)
@@ -303,8 +319,9 @@ class OuterController:
         # the loop counts that natural swing as an error and its gamma gains fight the
         # feed-forward (half of the x tracking error of the paper scenario, issue 9).
         Ac, Bc = self.lpv.Ac.mean(0), self.lpv.Bc.mean(0)
+        # unknowns [gamma (2), Upsilon (2)]: the accelerations of q2 are [zeta, 0, 0]
         ss = np.linalg.solve(
-            np.hstack([Ac[4:8, 2:4], Bc[4:8]]), np.vstack([np.eye(2), np.zeros((2, 2))])
+            np.hstack([Ac[E_DQ2, E_LOAD], Bc[E_DQ2]]), np.vstack([np.eye(2), np.zeros((2, 2))])
         )
         self.S_gamma = ss[0:2] if cfg.load_reference == "accelerated" else np.zeros((2, 2))
         self._pre_names, self.pre_dims, (self._pre, self._post) = _step_functions(self, params)

@@ -23,13 +23,37 @@ import numpy as np
 
 from ..model.dynamics import pack_parameters, symbolic_model
 from ..model.kinematics import equivalent_load_angles
+from ..model.layout import (
+    DQ_SLICE,
+    GAMMA_1,
+    GAMMA_2,
+    MEM_DELTA_UPSILON,
+    MEM_DHAT,
+    MEM_HAS_UPSILON,
+    MEM_INTEGRAL,
+    MEM_PREDICTION,
+    MEM_UPSILON,
+    MEMORY_SIZE,
+    N_ERROR,
+    N_Q1,
+    NU,
+    NX,
+    PLANAR,
+    PLANAR_SIZE,
+    PLANAR_VELOCITY,
+    PSI,
+    Q_SLICE,
+    ROLL_PITCH,
+    X,
+    Y,
+    planar_entries,
+)
 from ..model.params import PlantParameters
 from .outer_model import vertex_weight_expressions
 
 __all__ = [
     "PRE_OUTPUTS",
     "GAIN_OUTPUTS",
-    "MEMORY_SIZE",
     "POST_OUTPUTS",
     "clip",
     "mismatch_gain_expr",
@@ -62,8 +86,6 @@ PRE_OUTPUTS = (
 )
 #: The outputs of a planner without a QP (the gain-only K(zeta) e).
 GAIN_OUTPUTS = PRE_OUTPUTS[:10]
-#: Length of the loop's memory ``mem`` (:func:`pre_function`).
-MEMORY_SIZE = 19
 #: Outputs of ``tr_outer_post``.
 POST_OUTPUTS = (
     "attitude",
@@ -96,11 +118,11 @@ def known_terms_function(params: PlantParameters) -> ca.Function:
     """
     m = symbolic_model()
     pn = ca.DM(pack_parameters(params))
-    dq2 = ca.vertcat(m.dq[0], m.dq[1], ca.SX.zeros(6), m.dq[8], m.dq[9])
+    dq2 = ca.vertcat(m.dq[X], m.dq[Y], ca.SX.zeros(N_Q1), m.dq[GAMMA_1], m.dq[GAMMA_2])
     r_r, r_l = m.thrust_directions()
     fb = r_r * m.u[0] + r_l * m.u[1]
-    Fxy = m.R[0:2, 0:2] @ fb[0:2]
-    bias = ca.substitute(m.bias + m.G, m.dq, dq2)[0:2]
+    Fxy = m.R[PLANAR, PLANAR] @ fb[PLANAR]
+    bias = ca.substitute(m.bias + m.G, m.dq, dq2)[PLANAR]
     out = ca.substitute(ca.vertcat(bias - Fxy, fb[2]), m.p, pn)
     return ca.Function("outer_known", [m.q, m.dq, m.u], [out])
 
@@ -158,35 +180,37 @@ def pre_function(outer) -> tuple[ca.Function, dict]:
     one without (the gain-only planner) has :data:`GAIN_OUTPUTS` only.
     """
     cfg, lpv = outer.cfg, outer.lpv
-    x = ca.SX.sym("x", 20)
-    pr = ca.SX.sym("planar", 6)
+    x = ca.SX.sym("x", NX)
+    pr = ca.SX.sym("planar", PLANAR_SIZE)
     mem = ca.SX.sym("mem", MEMORY_SIZE)
-    Rt = _heading(x[5])
-    e_pos = Rt @ (x[0:2] - pr[[0, 3]])
-    e_vel = Rt @ (x[10:12] - pr[[1, 4]])
-    zeta = Rt @ pr[[2, 5]]
-    gam, dgam = equivalent_load_angles(x[:10], x[10:], outer.q_trim[3:5], outer.rope_length)
+    Rt = _heading(x[PSI])
+    e_pos = Rt @ (x[PLANAR] - pr[planar_entries(0)])
+    e_vel = Rt @ (x[PLANAR_VELOCITY] - pr[planar_entries(1)])
+    zeta = Rt @ pr[planar_entries(2)]
+    att_trim = outer.q_trim[ROLL_PITCH]
+    gam, dgam = equivalent_load_angles(x[Q_SLICE], x[DQ_SLICE], att_trim, outer.rope_length)
     g_ref = ca.DM(lpv.gamma_eq) + ca.DM(outer.S_gamma) @ zeta
     # The integrals are kept in the inertial frame (they reject inertial disturbances) and
     # rotated into the heading frame with the errors: integrating heading-frame errors would
     # turn the accumulated integral with the vehicle at every corner.
-    err = ca.vertcat(e_pos, gam - g_ref, e_vel, dgam, Rt @ mem[0:2])
+    err = ca.vertcat(e_pos, gam - g_ref, e_vel, dgam, Rt @ mem[MEM_INTEGRAL])
     err_meas = err  # the error as measured now (E is judged on it)
     iota, clipped = vertex_weight_expressions(zeta, lpv.accel_max)
     A = sum(iota[i] * ca.DM(lpv.A[i]) for i in range(4))
     B = sum(iota[i] * ca.DM(lpv.B[i]) for i in range(4))
-    d_hat = Rt @ mem[17:19]  # heading frame
+    d_hat = Rt @ mem[MEM_DHAT]  # heading frame
+    in_flight = mem[MEM_HAS_UPSILON] > 0
     if cfg.disturbance_gain > 0:
-        residual = err_meas - mem[7:17]
+        residual = err_meas - mem[MEM_PREDICTION]
         update = cfg.disturbance_gain * ca.solve(B.T @ B, B.T @ residual)
-        d_hat = d_hat + ca.if_else(mem[4] > 0, update, ca.DM.zeros(2))  # none before a step
+        d_hat = d_hat + ca.if_else(in_flight, update, ca.DM.zeros(2))  # none before a step
     if cfg.delay_steps:
         # The command issued now is realised one outer step later (smooth-step shaper):
         # predict the error at that time with the outer model and the command in flight.
         ups_tr = ca.DM(lpv.upsilon_gain) @ zeta
-        u_fl = ca.if_else(mem[4] > 0, Rt @ mem[2:4], ups_tr)
+        u_fl = ca.if_else(in_flight, Rt @ mem[MEM_UPSILON], ups_tr)
         err = A @ err + B @ (u_fl - ups_tr + d_hat)
-    x0 = err if cfg.initial_condition == "measured" else ca.SX.zeros(10)
+    x0 = err if cfg.initial_condition == "measured" else ca.SX.zeros(N_ERROR)
     outs = {"err": err, "x0": x0, "clipped": clipped, "err_meas": err_meas, "A": A, "B": B}
     outs["dhat"] = Rt.T @ d_hat
     planner = outer.mpc
@@ -202,7 +226,7 @@ def pre_function(outer) -> tuple[ca.Function, dict]:
             f = ca.SX(res["f"])
             for j in range(m):
                 H[j, j] += 2 * weight[j]
-                f[j] -= 2 * weight[j] * mem[5 + j]
+                f[j] -= 2 * weight[j] * mem[MEM_DELTA_UPSILON.start + j]
             outs["H"], outs["f"] = H, f
         names = PRE_OUTPUTS
     else:
@@ -223,7 +247,7 @@ def pre_function(outer) -> tuple[ca.Function, dict]:
             "soft_scale": planner.soft_scale,
         }
     else:
-        dims = {"nv": 0, "ncon": 0, "nF": 0, "nafw": 0, "F": np.zeros((0, 10))}
+        dims = {"nv": 0, "ncon": 0, "nF": 0, "nafw": 0, "F": np.zeros((0, N_ERROR))}
         dims["soft_scale"] = np.zeros(0)
     return fun, dims
 
@@ -248,21 +272,21 @@ def post_function(outer, params: PlantParameters) -> ca.Function:
     command rate limited always, as the MPC's are by their rate rows.
     """
     cfg, lpv = outer.cfg, outer.lpv
-    x = ca.SX.sym("x", 20)
-    pr = ca.SX.sym("planar", 6)
-    u = ca.SX.sym("u", 4)
-    err = ca.SX.sym("err", 10)
-    x_now = ca.SX.sym("x_now", 10)
+    x = ca.SX.sym("x", NX)
+    pr = ca.SX.sym("planar", PLANAR_SIZE)
+    u = ca.SX.sym("u", NU)
+    err = ca.SX.sym("err", N_ERROR)
+    x_now = ca.SX.sym("x_now", N_ERROR)
     g0 = ca.SX.sym("g0", 2)
-    K = ca.SX.sym("K", 2, 10)
+    K = ca.SX.sym("K", 2, N_ERROR)
     dprev = ca.SX.sym("dups_prev", 2)
     rclip = ca.SX.sym("rate_clip")
     integral = ca.SX.sym("integral", 2)
-    A = ca.SX.sym("A", 10, 10)
-    B = ca.SX.sym("B", 10, 2)
+    A = ca.SX.sym("A", N_ERROR, N_ERROR)
+    B = ca.SX.sym("B", N_ERROR, 2)
     dhat = ca.SX.sym("dhat", 2)
-    Rt = _heading(x[5])
-    zeta = Rt @ pr[[2, 5]]
+    Rt = _heading(x[PSI])
+    zeta = Rt @ pr[planar_entries(2)]
     V = ca.DM(cfg.V)
     # The MPC keeps g in V minus K R; a fallback (K e alone) must respect V as well.
     demand = K @ (err - x_now) + g0
@@ -274,10 +298,10 @@ def post_function(outer, params: PlantParameters) -> ca.Function:
         d_ups = ca.if_else(rclip > 0, clipped, d_ups) if has_qp else clipped
     # the estimated disturbance is compensated: the plant receives the effective input minus it
     ups = Rt.T @ (ca.DM(lpv.upsilon_gain) @ zeta + d_ups - Rt @ dhat)
-    known = known_terms_function(params)(x[:10], x[10:], u)
+    known = known_terms_function(params)(x[Q_SLICE], x[DQ_SLICE], u)
     # the inner loop is only asked for attitudes it can fly
-    phi, theta, sat = attitude_inversion(ups, known, x[5], cfg.tilt_max)
-    integral_new = integral + lpv.Ts * (x[0:2] - pr[[0, 3]])
+    phi, theta, sat = attitude_inversion(ups, known, x[PSI], cfg.tilt_max)
+    integral_new = integral + lpv.Ts * (x[PLANAR] - pr[planar_entries(0)])
     # with the one-step delay, err is already the prediction of the next measured error (the
     # command in flight acts until then); without it, the command just computed acts
     prediction = err if cfg.delay_steps else A @ err + B @ d_ups

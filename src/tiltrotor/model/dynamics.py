@@ -5,8 +5,9 @@ gives M(q) = d2T/d(dq)2, the Coriolis matrix from the Christoffel symbols of M, 
 forward dynamics. The physical parameters enter as a symbolic vector ``p`` so that one compiled
 function serves every parameter set (nominal or perturbed plants).
 
-Coordinates and signals (one signature throughout the package)
---------------------------------------------------------------
+Coordinates and signals (one signature throughout the package; the names, indices and slices
+in :mod:`tiltrotor.model.layout`)
+---------------------------------------------------------------------------------------------
 q  = [x, y, z, phi, theta, psi, alpha_R, alpha_L, gamma_1, gamma_2]  (10,) [m, rad]
 dq = time derivative of q                                            (10,) [m/s, rad/s]
 u  = [f_R, f_L, tau_alpha_R, tau_alpha_L]                             (4,)  [N, N, N m, N m]
@@ -31,6 +32,27 @@ from .kinematics import (
     rot_x,
     rot_y,
 )
+from .layout import (
+    ALPHA_L,
+    ALPHA_R,
+    ATTITUDE,
+    D_NAMES,
+    GAMMA_1,
+    GAMMA_2,
+    LOAD,
+    ND,
+    NQ,
+    NU,
+    NX,
+    PHI,
+    POSITION,
+    PSI,
+    Q_NAMES,
+    Q_UNITS,
+    THETA,
+    U_NAMES,
+    U_UNITS,
+)
 from .params import PlantParameters
 
 __all__ = [
@@ -50,13 +72,6 @@ __all__ = [
     "symbolic_model",
 ]
 
-NQ, NU, ND = 10, 4, 6
-NX = 2 * NQ
-Q_NAMES = ("x", "y", "z", "phi", "theta", "psi", "alpha_R", "alpha_L", "gamma_1", "gamma_2")
-Q_UNITS = ("m", "m", "m", "rad", "rad", "rad", "rad", "rad", "rad", "rad")
-U_NAMES = ("f_R", "f_L", "tau_alpha_R", "tau_alpha_L")
-U_UNITS = ("N", "N", "N m", "N m")
-D_NAMES = ("d_x", "d_y", "d_z", "dl_x", "dl_y", "dl_z")
 
 # Order of the symbolic parameter vector p; inertias are packed as (xx, yy, zz, xy, xz, yz).
 PARAM_LAYOUT: tuple[tuple[str, int], ...] = (
@@ -182,12 +197,12 @@ class SymbolicModel:
         P = _unpack(p)
         self._P = P
 
-        xi = q[0:3]
-        phi, theta, psi = q[3], q[4], q[5]
-        a_r, a_l, g1, g2 = q[6], q[7], q[8], q[9]
+        xi = q[POSITION]
+        phi, theta, psi = q[PHI], q[THETA], q[PSI]
+        a_r, a_l, g1, g2 = q[ALPHA_R], q[ALPHA_L], q[GAMMA_1], q[GAMMA_2]
         R = body_to_inertial(phi, theta, psi)
         W = euler_rate_matrix(phi, theta)
-        omega_b = W @ dq[3:6]
+        omega_b = W @ dq[ATTITUDE]
 
         R_c2 = rot_x(-P.beta) @ rot_y(a_r)
         R_c3 = rot_x(P.beta) @ rot_y(a_l)
@@ -198,9 +213,9 @@ class SymbolicModel:
         positions = [xi + R @ P.d_C1, xi + R @ P.d_C2, xi + R @ P.d_C3, xi + R @ d_c4]
         omegas = [
             omega_b,
-            R_c2.T @ omega_b + j * dq[6],
-            R_c3.T @ omega_b + j * dq[7],
-            R_c4.T @ omega_b + load_rate_matrix(g1) @ dq[8:10],
+            R_c2.T @ omega_b + j * dq[ALPHA_R],
+            R_c3.T @ omega_b + j * dq[ALPHA_L],
+            R_c4.T @ omega_b + load_rate_matrix(g1) @ dq[LOAD],
         ]
         masses = [P.m1, P.m2, P.m3, P.m4]
         inertias = [P.I1, P.I2, P.I3, P.I4]
@@ -290,7 +305,7 @@ class SymbolicModel:
         """(r_R, r_L) in B as CasADi expressions of q and p (eq. 4)."""
         P = self._P
         sb, cb = ca.sin(P.beta), ca.cos(P.beta)
-        a_r, a_l = self.q[6], self.q[7]
+        a_r, a_l = self.q[ALPHA_R], self.q[ALPHA_L]
         return (
             ca.vertcat(ca.sin(a_r), ca.cos(a_r) * sb, ca.cos(a_r) * cb),
             ca.vertcat(ca.sin(a_l), -ca.cos(a_l) * sb, ca.cos(a_l) * cb),

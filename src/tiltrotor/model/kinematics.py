@@ -13,6 +13,8 @@ import functools
 import casadi as ca
 import numpy as np
 
+from .layout import GAMMA_1, GAMMA_2, LOAD, NQ, PHI, Q_SLICE, THETA
+
 __all__ = [
     "rot_x",
     "rot_y",
@@ -113,14 +115,14 @@ def equivalent_load_angles(q, dq, att_trim, length):
     -------
     (gamma', dgamma') : two (2, 1) expressions [rad], [rad/s]
     """
-    phi, theta, g1, g2 = q[3], q[4], q[8], q[9]
+    phi, theta, g1, g2 = q[PHI], q[THETA], q[GAMMA_1], q[GAMMA_2]
     d_b = load_offset(g1, g2, length)
     R_act = rot_y(theta) @ rot_x(phi)
     R_tr = rot_y(att_trim[1]) @ rot_x(att_trim[0])
     # body rate relative to the heading frame: W_eta [dphi, dtheta, 0]
-    w_rel = ca.vertcat(dq[3], ca.cos(phi) * dq[4], -ca.sin(phi) * dq[4])
+    w_rel = ca.vertcat(dq[PHI], ca.cos(phi) * dq[THETA], -ca.sin(phi) * dq[THETA])
     e = R_tr.T @ (R_act @ d_b)
-    de = R_tr.T @ (R_act @ (ca.cross(w_rel, d_b) + load_offset_jacobian(g1, g2, length) @ dq[8:10]))
+    de = R_tr.T @ (R_act @ (ca.cross(w_rel, d_b) + load_offset_jacobian(g1, g2, length) @ dq[LOAD]))
     s1 = e[1] / length  # clipped to [-1, 1] with NaN kept
     s1 = ca.if_else(s1 < -1.0, -1.0, ca.if_else(s1 > 1.0, 1.0, s1))
     g1e, g2e = ca.asin(s1), ca.atan2(-e[0], -e[2])
@@ -136,7 +138,7 @@ def equivalent_load_angles(q, dq, att_trim, length):
 
 def equivalent_load_angle_function() -> ca.Function:
     """:func:`equivalent_load_angles` as a function of (q (10), dq (10), att_trim (2), length)."""
-    q, dq = ca.SX.sym("q", 10), ca.SX.sym("dq", 10)
+    q, dq = ca.SX.sym("q", NQ), ca.SX.sym("dq", NQ)
     att, length = ca.SX.sym("att_trim", 2), ca.SX.sym("length")
     g, dg = equivalent_load_angles(q, dq, att, length)
     return ca.Function(
@@ -170,7 +172,7 @@ def equivalent_load_angle_series(q, att_trim, length: float) -> np.ndarray:
     ndarray, shape (N, 2)
         gamma' [rad] per row.
     """
-    q = np.atleast_2d(np.asarray(q, dtype=float))[:, :10]
+    q = np.atleast_2d(np.asarray(q, dtype=float))[:, Q_SLICE]
     if q.shape[0] == 0:
         return np.zeros((0, 2))
     f = _angle_function().map(q.shape[0])

@@ -17,6 +17,7 @@ import ctypes
 from dataclasses import dataclass
 
 from ..build.compiler import CompileError
+from ..model.layout import NX
 
 __all__ = [
     "MAX_DELAY_STEPS",
@@ -47,7 +48,7 @@ MAX_DELAY_STEPS = 8
 #: Dimensions the declarations use besides those of ``tr_config.h``.
 CONSTANTS = {
     "TR_SIM_MAX_DELAY": MAX_DELAY_STEPS,
-    "TR_SIM_HELD": 20 * (MAX_DELAY_STEPS + 1),  # the last delay + 1 measurements of 20 states
+    "TR_SIM_HELD": NX * (MAX_DELAY_STEPS + 1),  # the last delay + 1 measurements of the state
 }
 
 _C_TYPES = {
@@ -259,7 +260,7 @@ SIM = Struct(
         _d("load_max", 1, "safety envelope: rope angle to the vertical [rad]"),
         _d("pos_max", 3, "safety envelope: |x|, |y|, |z| errors [m]"),
         _d("held", "TR_SIM_HELD", "the last delay + 1 measurements, oldest first"),
-        _d("x", 20, "state (in: at k0, out: at the last step flown)"),
+        _d("x", NX, "state (in: at k0, out: at the last step flown)"),
         Field("log_x", _DP, 1, "(n + 1) x 20 states"),
         Field("log_u", _DP, 1, "n x 4 applied inputs"),
         Field("log_d", _DP, 1, "n x 6 external forces"),

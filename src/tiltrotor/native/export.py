@@ -21,6 +21,7 @@ import numpy as np
 from ..control.cascade import CascadeController
 from ..control.config import ControllerConfig
 from ..control.design import ControllerDesign
+from ..model.layout import NU, NX, REF_SIZE
 from ..model.params import PlantParameters
 from .library import NativeCascade
 
@@ -72,15 +73,18 @@ def replay_rows(
     ctrl = CascadeController(params, design, config)
     ctrl.reset(design.trim)
     n = states.shape[0]
-    rows = np.zeros((n, 46))
+    # the columns of a row: x | the reference | u | the attitude command (2)
+    o_ref, o_u = NX, NX + REF_SIZE
+    o_cmd = o_u + NU
+    rows = np.zeros((n, o_cmd + 2))
     Ts = config.inner.Ts
     for k in range(n):
         u, info = ctrl.step(k * Ts, states[k], references[k])
-        rows[k, 0:20] = states[k]
-        rows[k, 20:40] = references[k].ravel()
-        rows[k, 40:44] = u
+        rows[k, :o_ref] = states[k]
+        rows[k, o_ref:o_u] = references[k].ravel()
+        rows[k, o_u:o_cmd] = u
         if "outer" in info:
-            rows[k, 44:46] = info["outer"]["cmd"]
+            rows[k, o_cmd:] = info["outer"]["cmd"]
     return rows
 
 

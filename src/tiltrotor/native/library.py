@@ -21,6 +21,7 @@ from ..control.design import ControllerDesign
 from ..control.guards import ControllerInputError
 from ..control.outer import OuterController
 from ..control.shaping import ReferenceFilter, SmoothStepShaper
+from ..model.layout import NU, NX, REF_SIZE, ROLL_PITCH
 from ..model.params import PlantParameters
 from . import abi, lowering
 from .sources import CascadeSources, cascade_sources
@@ -132,9 +133,9 @@ class NativeCascade:
         self.Np = config.outer.Np
         self._ctx = ctypes.create_string_buffer(self.lib.tiltrotor_ctx_size())
         self._out = abi.OUTER_OUT.ctypes_class(self.dims)()
-        self._x = np.zeros(20)
-        self._ref = np.zeros(20)
-        self._u = np.zeros(4)
+        self._x = np.zeros(NX)
+        self._ref = np.zeros(REF_SIZE)
+        self._u = np.zeros(NU)
         self._att = np.zeros(2)
         self._ptr = [a.ctypes.data_as(_D) for a in (self._x, self._ref, self._u, self._att)]
         self._k = 0
@@ -155,7 +156,7 @@ class NativeCascade:
             self.lib.tiltrotor_init(self._ctx)
             return
         u = np.ascontiguousarray(trim.u, dtype=float)
-        att = np.ascontiguousarray(np.asarray(trim.q, dtype=float)[3:5])
+        att = np.ascontiguousarray(np.asarray(trim.q, dtype=float)[ROLL_PITCH])
         self.lib.tiltrotor_reset(self._ctx, u.ctypes.data_as(_D), att.ctypes.data_as(_D))
 
     def step(self, t: float, x: np.ndarray, reference: np.ndarray) -> tuple[np.ndarray, dict]:

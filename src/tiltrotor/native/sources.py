@@ -22,9 +22,10 @@ from ..build.compiler import dense_function, generate_group
 from ..control.inner_model import InnerModel
 from ..control.mpc import TubeMPC
 from ..control.outer import OuterController
-from ..control.outer_step import MEMORY_SIZE, post_function, pre_function
+from ..control.outer_step import post_function, pre_function
 from ..control.shaping import SHAPER_POLYNOMIAL, ReferenceFilter, SmoothStepShaper
 from ..model.dynamics import pack_parameters
+from ..model.layout import MEMORY_SIZE, ROLL_PITCH
 from ..model.simulate import plant_step_functions
 from .abi import abi_files
 
@@ -163,7 +164,7 @@ def cascade_sources(
     body += _c_array("TR_INNER_K", inner.gain)  # column-major (4 x 20)
     body += _c_array("TR_INNER_C", inner.constants)
     body += _c_array("TR_U_TRIM", trim.u)
-    body += _c_array("TR_ATT_TRIM", trim.q[3:5])
+    body += _c_array("TR_ATT_TRIM", trim.q[ROLL_PITCH])
     body += _c_array("TR_PRED_P", pack_parameters(params) if pred else np.zeros(1))
     body += _c_array(
         "TR_SH_POLY", SHAPER_POLYNOMIAL.T

@@ -20,6 +20,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from ..model.layout import LOAD, POSITION, PSI  # noqa: E402
 from ..model.params import PlantParameters  # noqa: E402
 from ..model.plant import Plant  # noqa: E402
 from ..sim.results import drawable  # noqa: E402
@@ -104,9 +105,9 @@ class FlightAnimation:
         self.fig = plt.figure(figsize=(w / dpi, h / dpi), dpi=dpi)
         ax = self.fig.add_subplot(111, projection="3d")
         self.ax = ax
-        pos = self.x[:, 0:3]
+        pos = self.x[:, POSITION]
         load = self.geo["load"]
-        ref = self.ref[:, 0:3]
+        ref = self.ref[:, POSITION]
         finite_ref = ref[np.isfinite(ref).all(axis=1)]
         ax.plot(*finite_ref.T, "k--", lw=0.8, alpha=0.6, label="reference")
         # its ends as markers: a hover reference is a single point, invisible as a line
@@ -181,7 +182,7 @@ class FlightAnimation:
         i = self.sample(k)
         g = {key: v[i] for key, v in self.geo.items()}
         j0 = max(0, i - int(TRAIL_SECONDS / self.dt))
-        pos, load = self.x[j0 : i + 1, 0:3], self.geo["load"][j0 : i + 1]
+        pos, load = self.x[j0 : i + 1, POSITION], self.geo["load"][j0 : i + 1]
         self.trail.set_data_3d(*pos.T)
         self.load_trail.set_data_3d(*load.T)
         arm = np.vstack([g["rotor_left"], g["body"], g["rotor_right"]])
@@ -198,17 +199,17 @@ class FlightAnimation:
             line.set_data_3d(*np.vstack([c, tip]).T)
         tip = g["origin"] + 4.0 * self.d[i] / self.weight  # 1 m per quarter of the weight
         self.force.set_data_3d(*np.vstack([g["origin"], tip]).T)
-        e = self.x[i, 0:3] - self.ref[i, 0:3]
-        gdev = np.abs(self.x[i, 8:10] - self.gamma_eq).max()
+        e = self.x[i, POSITION] - self.ref[i, POSITION]
+        gdev = np.abs(self.x[i, LOAD] - self.gamma_eq).max()
         self.clock.set_text(
             f"t = {self.t[i]:6.2f} s   |e_xy| = {math.hypot(e[0], e[1]):.3f} m   "
             f"|e_z| = {abs(e[2]):.3f} m   |gamma - gamma_eq| = {gdev:.3f} rad   "
             f"|d| = {np.linalg.norm(self.d[i]):.2f} N"
         )
         if self.follow:
-            c = self.x[i, 0:3]
+            c = self.x[i, POSITION]
             self._limits(c - FOLLOW_HALF_WIDTH, c + FOLLOW_HALF_WIDTH)
-            self.ax.view_init(elev=20.0, azim=math.degrees(self.x[i, 5]) + 180.0)
+            self.ax.view_init(elev=20.0, azim=math.degrees(self.x[i, PSI]) + 180.0)
         return i
 
     def frame(self, k: int) -> np.ndarray:

@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..model.layout import POSITION, Q_SLICE, Z
 from ..model.mjcf import QPOS_FROM_Q, mjcf_string
 from ..model.params import PlantParameters
 from ..sim.results import Results, drawable
@@ -116,7 +117,7 @@ def _render(results, out: str | Path, fps: float, speed: float, size=(960, 720))
     data = mujoco.MjData(model)
     t, x = res["t"], res["x"]
     floor = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, "floor")
-    model.geom_pos[floor, 2] = float(x[:, 2].min()) - params.rope_length - 0.5
+    model.geom_pos[floor, 2] = float(x[:, Z].min()) - params.rope_length - 0.5
     n_frames = max(1, int(round((t[-1] - t[0]) * fps / speed)))
     samples = np.searchsorted(t, t[0] + np.arange(n_frames) * speed / fps).clip(0, t.size - 1)
     samples[-1] = t.size - 1
@@ -137,9 +138,9 @@ def _render(results, out: str | Path, fps: float, speed: float, size=(960, 720))
     try:
         with mujoco.Renderer(model, h, w) as renderer:
             for k in samples:
-                data.qpos[:] = x[k, :10][QPOS_FROM_Q]
+                data.qpos[:] = x[k, Q_SLICE][QPOS_FROM_Q]
                 mujoco.mj_kinematics(model, data)
-                cam.lookat[:] = x[k, 0:3]
+                cam.lookat[:] = x[k, POSITION]
                 renderer.update_scene(data, cam)
                 writer.send(np.ascontiguousarray(renderer.render()).tobytes())
         writer.close()

@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from .._config import ConfigError, from_table, get_path, read_toml, spec
+from ..model.layout import POSITION
 from ..model.params import PlantParameters
 from ..model.plant import Plant
 from ..sim.criteria import ACCEPTANCE, METRIC_UNITS, acceptance
@@ -220,7 +221,7 @@ def _trajectory_3d_figure(res: Results, s: int):
                 hoverinfo="skip",
             )
         )
-    scene = _scene(np.vstack([x[::s, 0:3], load, ref[::s, 0:3]]))
+    scene = _scene(np.vstack([x[::s, POSITION], load, ref[::s, POSITION]]))
     f.update_layout(title="Fig. 2: vehicle and load in 3-D", height=600, scene=scene)
     return f
 

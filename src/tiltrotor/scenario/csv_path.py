@@ -10,6 +10,7 @@ import scipy.sparse
 import scipy.sparse.linalg
 
 from .._config import ConfigError
+from ..model.layout import REF_PSI, REF_SHAPE
 from .references import DT_TABLE, MAX_DURATION, ReferenceBase
 
 #: The knots of a CSV fit are never closer than this [s] (unless the samples are): the peaks and
@@ -299,8 +300,8 @@ class CsvReference(ReferenceBase):
 
     def sample(self, times) -> np.ndarray:
         t = np.clip(np.asarray(times, dtype=float).ravel(), self.t0, self.duration)
-        out = np.zeros((t.size, 4, 5))
-        out[:, 3, 0] = self.yaw_value
+        out = np.zeros((t.size, *REF_SHAPE))
+        out[:, REF_PSI, 0] = self.yaw_value
         moving = (t > self.t0) & (t < self.duration)
         for row, derivs in enumerate(self._splines):
             for k, d in enumerate(derivs):

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import math
 
+from ..model.layout import REF_POSITION, REF_PSI
 from .reference_checks import reference_peaks
 
 __all__ = ["describe_scenario", "format_description"]
@@ -81,14 +82,15 @@ def describe_scenario(scenario, params=None) -> dict:
     waypoints = []
     if hasattr(ref, "waypoint_times"):
         for j, (tk, stop) in enumerate(zip(ref.waypoint_times, ref.stops, strict=True)):
-            p = ref(tk)[0:3, 0]
+            p = ref(tk)[REF_POSITION, 0]
             waypoints.append(
                 {"index": j, "position": p.tolist(), "t": float(tk), "stop": bool(stop)}
             )
     elif hasattr(ref, "t_legs"):  # the square's corners
         corner_times = [ref.t_legs[0]] + [t + ref.cfg.leg_time for t in ref.t_legs]
         for j, tk in enumerate(corner_times):
-            waypoints.append({"index": j, "position": ref(tk)[0:3, 0].tolist(), "t": float(tk)})
+            p = ref(tk)[REF_POSITION, 0].tolist()
+            waypoints.append({"index": j, "position": p, "t": float(tk)})
     r0, r1 = ref(0.0), ref(ref.duration)
     g = abs(float(params.g_z))
     length = float(params.rope_length)
@@ -109,8 +111,8 @@ def describe_scenario(scenario, params=None) -> dict:
         "simulation_duration": float(scenario.simulation.duration),
         "peaks": out_peaks,
         "waypoints": waypoints,
-        "start": {"position": r0[0:3, 0].tolist(), "yaw": float(r0[3, 0])},
-        "end": {"position": r1[0:3, 0].tolist(), "yaw": float(r1[3, 0])},
+        "start": {"position": r0[REF_POSITION, 0].tolist(), "yaw": float(r0[REF_PSI, 0])},
+        "end": {"position": r1[REF_POSITION, 0].tolist(), "yaw": float(r1[REF_PSI, 0])},
         "disturbances": [_disturbance_line(d) for d in scenario.disturbance],
         "pendulum": {
             "rope_length": length,

@@ -8,6 +8,7 @@ import numpy as np
 
 from .._config import ConfigError
 from ..interfaces import reference_value
+from ..model.layout import REF_POSITION, REF_PSI, REF_SHAPE, REF_X, REF_Y
 from .references import DT_TABLE, ReferenceBase
 
 
@@ -35,13 +36,13 @@ def reference_peaks(reference, t_end: float | None = None, dt: float = DT_TABLE)
         return float(values[k]), float(ts[k])
 
     return {
-        "speed": peak(np.linalg.norm(R[:, 0:3, 1], axis=1)),
-        "horizontal_speed": peak(np.hypot(R[:, 0, 1], R[:, 1, 1])),
-        "accel": peak(np.abs(R[:, 0:3, 2]).max(axis=1)),
-        "accel_norm": peak(np.linalg.norm(R[:, 0:3, 2], axis=1)),
-        "jerk": peak(np.abs(R[:, 0:3, 3]).max(axis=1)),
-        "yaw_rate": peak(np.abs(R[:, 3, 1])),
-        "yaw_accel": peak(np.abs(R[:, 3, 2])),
+        "speed": peak(np.linalg.norm(R[:, REF_POSITION, 1], axis=1)),
+        "horizontal_speed": peak(np.hypot(R[:, REF_X, 1], R[:, REF_Y, 1])),
+        "accel": peak(np.abs(R[:, REF_POSITION, 2]).max(axis=1)),
+        "accel_norm": peak(np.linalg.norm(R[:, REF_POSITION, 2], axis=1)),
+        "jerk": peak(np.abs(R[:, REF_POSITION, 3]).max(axis=1)),
+        "yaw_rate": peak(np.abs(R[:, REF_PSI, 1])),
+        "yaw_accel": peak(np.abs(R[:, REF_PSI, 2])),
         "finite": bool(finite.all()),
         "first_non_finite": None if finite.all() else float(ts[np.argmin(finite)]),
     }
@@ -49,10 +50,10 @@ def reference_peaks(reference, t_end: float | None = None, dt: float = DT_TABLE)
 
 def sample_reference(reference, ts: np.ndarray) -> np.ndarray:
     if isinstance(reference, ReferenceBase):
-        return np.asarray(reference.sample(ts), dtype=float).reshape(-1, 4, 5)
+        return np.asarray(reference.sample(ts), dtype=float).reshape(-1, *REF_SHAPE)
     # a user's reference: each sample a (4, 5) array (named otherwise, with its time)
     return np.array([reference_value(reference, float(t), finite=False) for t in ts]).reshape(
-        -1, 4, 5
+        -1, *REF_SHAPE
     )
 
 

@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from .._config import ConfigError, from_table, read_toml, spec, to_table
+from ..model.layout import ATTITUDE, ATTITUDE_RATE, LOAD, NX, POSITION, TILT, VELOCITY
 from .catalog import make_reference
 from .reference_checks import SLOWER, check_limits
 from .references import MAX_DURATION, lemniscate_rate
@@ -351,10 +352,13 @@ class Noise:
         return np.zeros((np.size(times), 3))
 
     def std(self) -> np.ndarray:
-        """Standard deviations of the 20 state entries [q, dq]."""
-        q = [self.position] * 3 + [self.attitude] * 3 + [self.tilt] * 2 + [self.load_angle] * 2
-        dq = [self.velocity] * 3 + [self.rate] * 7
-        return np.array(q + dq)
+        """Standard deviations of the state's entries [q, dq] (NX,)."""
+        std = np.empty(NX)
+        std[POSITION], std[ATTITUDE] = self.position, self.attitude
+        std[TILT], std[LOAD] = self.tilt, self.load_angle
+        std[VELOCITY] = self.velocity
+        std[ATTITUDE_RATE.start :] = self.rate  # every angular rate
+        return std
 
 
 #: Strongest mean wind [m/s] (a category-5 hurricane sustains about 70 m/s): beyond it the drag

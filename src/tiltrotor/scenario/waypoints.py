@@ -10,6 +10,7 @@ import scipy.sparse
 import scipy.sparse.linalg
 
 from .._config import ConfigError
+from ..model.layout import REF_PLANAR, REF_POSITION, REF_PSI, REF_SHAPE
 from . import jets
 from .references import (
     ALTERNATE,
@@ -628,7 +629,7 @@ class WaypointsReference(ReferenceBase):
 
     def _velocity(self, t: np.ndarray, n: int = 4) -> np.ndarray:
         """Horizontal velocity and its n derivatives at times t (m,), shape (m, 2, n + 1)."""
-        return self._position(t, n + 2)[:, 0:2, 1:]
+        return self._position(t, n + 2)[:, REF_PLANAR, 1:]
 
     @property
     def yaw_pieces(self) -> list[tuple]:
@@ -639,14 +640,14 @@ class WaypointsReference(ReferenceBase):
     def sample(self, times) -> np.ndarray:
         """The reference at many times (m,), shape (m, 4, 5)."""
         t = np.clip(np.asarray(times, dtype=float).ravel(), 0.0, self.duration)
-        out = np.zeros((t.size, 4, 5))
-        out[:, 0:3] = self._position(t)
+        out = np.zeros((t.size, *REF_SHAPE))
+        out[:, REF_POSITION] = self._position(t)
         if self.yaw == "head-on":
-            out[:, 3] = self._yaw(t)
+            out[:, REF_PSI] = self._yaw(t)
         elif self.yaw == "look-at":
-            out[:, 3] = self._unwrap(t, look_at_yaw(out[:, 0:3], self.look_at))
+            out[:, REF_PSI] = self._unwrap(t, look_at_yaw(out[:, REF_POSITION], self.look_at))
         else:
-            out[:, 3, 0] = self.yaw_value
+            out[:, REF_PSI, 0] = self.yaw_value
         return out
 
 

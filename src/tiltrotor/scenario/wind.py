@@ -15,6 +15,7 @@ import scipy.signal
 
 from ..build.compiler import compile_native
 from ..model.dynamics import load_velocity_function, pack_parameters
+from ..model.layout import DQ_SLICE, Q_SLICE, VELOCITY
 
 __all__ = ["W20", "dryden_parameters", "dryden_series", "WindDrag"]
 
@@ -93,9 +94,9 @@ class WindDrag:
         return self._wind[k]
 
     def force(self, t: float, x: np.ndarray) -> np.ndarray:
-        rel = self.velocity(t) - x[10:13]
+        rel = self.velocity(t) - x[VELOCITY]
         return self.k_body * np.linalg.norm(rel) * rel
 
     def load_force(self, t: float, x: np.ndarray) -> np.ndarray:
-        rel = self.velocity(t) - self._v_load(x[:10], x[10:], self.packed_parameters)
+        rel = self.velocity(t) - self._v_load(x[Q_SLICE], x[DQ_SLICE], self.packed_parameters)
         return self.k_load * np.linalg.norm(rel) * rel

@@ -44,6 +44,32 @@ from ..interfaces import (
     reference_value,
 )
 from ..interfaces import Plant as PlantProtocol
+from ..model.layout import (
+    D_LOAD,
+    D_VEHICLE,
+    GAMMA_1,
+    GAMMA_2,
+    LOAD,
+    ND,
+    NU,
+    NX,
+    PHI,
+    POSE,
+    POSITION,
+    PSI,
+    REF_IN_Q,
+    REF_INNER,
+    REF_PLANAR,
+    REF_POSITION,
+    REF_PSI,
+    REF_X,
+    REF_Y,
+    ROLL_PITCH,
+    THETA,
+    X,
+    Y,
+    Z,
+)
 from ..model.params import ParameterError, PlantParameters, load_parameters
 from ..model.plant import ModelPlant, Plant, TrimError
 from ..model.simulate import SimulationError
@@ -308,7 +334,7 @@ def _checked_inputs(scenario, config, reference, disturbance, timeout, loop) -> 
     ):  # 0: the loop stops at its first check
         raise ConfigError(f"timeout: a wall-clock budget [s] >= 0 or None, got {timeout!r}")
     if disturbance is not None:
-        check_disturbance(disturbance, np.zeros(20))
+        check_disturbance(disturbance, np.zeros(NX))
     scenario.check_timing(config.inner.Ts)
     if loop not in ("auto", "compiled", "python"):
         raise ConfigError(f"loop: expected 'auto', 'compiled' or 'python', got {loop!r}")
@@ -337,10 +363,10 @@ def _initial_state(scenario: Scenario, reference: Reference, plant, trim) -> np.
     scenario's initial position [m] and load-angle [rad] offsets."""
     x = np.asarray(plant.trim().x, dtype=float).copy() if plant is not None else trim.x.copy()
     r0 = reference_value(reference, 0.0)
-    x[0:3] = r0[0:3, 0]
-    x[5] = r0[3, 0]
-    x[0:3] += np.array(scenario.initial.position)
-    x[8:10] += np.array(scenario.initial.load_angles)
+    x[POSITION] = r0[REF_POSITION, 0]
+    x[PSI] = r0[REF_PSI, 0]
+    x[POSITION] += np.array(scenario.initial.position)
+    x[LOAD] += np.array(scenario.initial.load_angles)
     return x
 
 
@@ -401,11 +427,11 @@ def _empty_log(n: int, ratio: int, Ts_i: float) -> dict:
     n_out = (n + ratio - 1) // ratio
     return {
         "t": np.arange(n + 1) * Ts_i,
-        "x": np.empty((n + 1, 20)),
-        "u": np.zeros((n + 1, 4)),
-        "d": np.zeros((n + 1, 3)),
-        "d_load": np.zeros((n + 1, 3)),
-        "ref": np.full((n + 1, 6), np.nan),  # x, y, z, phi, theta, psi references
+        "x": np.empty((n + 1, NX)),
+        "u": np.zeros((n + 1, NU)),
+        "d": np.zeros((n + 1, D_VEHICLE.stop - D_VEHICLE.start)),
+        "d_load": np.zeros((n + 1, D_LOAD.stop - D_LOAD.start)),
+        "ref": np.full((n + 1, POSE.stop), np.nan),  # x, y, z, phi, theta, psi references
         "saturated": np.zeros(n + 1, dtype=bool),
         "t_inner": np.zeros(n),
         "t_plant": np.zeros(n),
@@ -474,12 +500,13 @@ def fly_python(setup: RunSetup, bar=None) -> FlightRecord:
             u, plant_sat = plant_saturation(flown.saturate(u_cmd), t)
             plant_saturated += plant_sat
             t1 = time.perf_counter()
-            d = np.zeros(6)  # on the vehicle, on the load
+            d = np.zeros(ND)  # on the vehicle, on the load
             for i, dist in enumerate(disturbances):
-                d[:3] += force_value(dist.force(t, x), f"disturbance[{i}].force", t)
+                d[D_VEHICLE] += force_value(dist.force(t, x), f"disturbance[{i}].force", t)
                 if hasattr(dist, "load_force"):
-                    d[3:] += force_value(dist.load_force(t, x), f"disturbance[{i}].load_force", t)
-            x = plant_state(flown.step(x, u, d[:3], d[3:], Ts_i), t)
+                    load = force_value(dist.load_force(t, x), f"disturbance[{i}].load_force", t)
+                    d[D_LOAD] += load
+            x = plant_state(flown.step(x, u, d[D_VEHICLE], d[D_LOAD], Ts_i), t)
             t2 = time.perf_counter()
             outer = info.get("outer")
             if outer is not None:
@@ -490,12 +517,12 @@ def fly_python(setup: RunSetup, bar=None) -> FlightRecord:
             log["t_plant"][k] = t2 - t1
             log["x"][k + 1] = x
             log["u"][k] = u
-            log["d"][k] = d[:3]
-            log["d_load"][k] = d[3:]
-            log["ref"][k, [0, 1, 2, 5]] = r_t[:, 0]
-            log["ref"][k, 3:5] = info.get("attitude_reference", (np.nan, np.nan))
+            log["d"][k] = d[D_VEHICLE]
+            log["d_load"][k] = d[D_LOAD]
+            log["ref"][k, REF_IN_Q] = r_t[:, 0]
+            log["ref"][k, ROLL_PITCH] = info.get("attitude_reference", (np.nan, np.nan))
             log["saturated"][k] = plant_sat or bool(info.get("saturated", False))
-            violation = monitor(x, r_t[2:4], r_t[0:2])
+            violation = monitor(x, r_t[REF_INNER], r_t[REF_PLANAR])
             t_logging += time.perf_counter() - t2
             if violation:
                 raise _Unsafe(f"lost control at t = {(k + 1) * Ts_i:.3f} s: {violation}")
@@ -674,7 +701,7 @@ class SafetyMonitor:
         """'' inside the envelope, else what left it (one line, with the numbers)."""
         if not np.isfinite(x).all():
             return "non-finite state"
-        phi, theta, g1, g2 = float(x[3]), float(x[4]), float(x[8]), float(x[9])
+        phi, theta, g1, g2 = float(x[PHI]), float(x[THETA]), float(x[GAMMA_1]), float(x[GAMMA_2])
         cp_, ct = math.cos(phi), math.cos(theta)
         tilt = math.acos(max(-1.0, min(1.0, cp_ * ct)))
         if tilt > self.tilt_max:
@@ -686,7 +713,8 @@ class SafetyMonitor:
         rope = math.acos(max(-1.0, min(1.0, cos_rope)))
         if rope > self.load_max:
             return f"load angle = {rope:.3g} rad > {self.load_max:g} rad"
-        err = (x[0] - planar[0, 0], x[1] - planar[1, 0], x[2] - ref_inner[0, 0])
+        # ref_inner's first row is z
+        err = (x[X] - planar[REF_X, 0], x[Y] - planar[REF_Y, 0], x[Z] - ref_inner[0, 0])
         for axis, e, bound in zip("xyz", err, self.pos_max, strict=True):
             if abs(e) > bound:
                 return f"|{axis} error| = {abs(e):.3g} m > {bound:g} m"

@@ -18,6 +18,17 @@ import time
 import numpy as np
 
 from ..interfaces import PluginFault, first_bad_reference, reference_value
+from ..model.layout import (
+    D_LOAD,
+    D_VEHICLE,
+    ND,
+    NX,
+    REF_IN_Q,
+    REF_INNER,
+    REF_PLANAR,
+    REF_SHAPE,
+    ROLL_PITCH,
+)
 from ..native import lowering
 from ..native.loop import CompiledLoop, closed_loop_library
 from ..scenario.references import ReferenceBase
@@ -119,13 +130,13 @@ class NativeFlight:
                 except PluginFault as exc:
                     self.fault = (b1 + j, exc)
                     break
-            ref = np.array(rows, dtype=float).reshape(-1, 4, 5)
+            ref = np.array(rows, dtype=float).reshape(-1, *REF_SHAPE)
         if self.fault is not None:  # the inputs end where the reference failed
             end = self.fault[0]
             ts, ref = ts[: end - b1], ref[: end - b1]
-        dext = np.zeros((ts.size, 6))
+        dext = np.zeros((ts.size, ND))
         for dist in self.forces:  # built-ins, state-independent (lower() checked)
-            dext[:, :3] += dist.force_series(ts)
+            dext[:, D_VEHICLE] += dist.force_series(ts)
         keep = slice(k0 - b0, None)  # computed before, still ahead
         self._ref = _joined(getattr(self, "_ref", None), keep, ref)
         self._dext = _joined(getattr(self, "_dext", None), keep, dext)
@@ -134,7 +145,7 @@ class NativeFlight:
             self._wind = _joined(getattr(self, "_wind", None), keep, wind)
         noises = self.sensor.noises
         if noises:
-            noise = sum(std * rng.standard_normal((ts.size, 20)) for std, rng in noises)
+            noise = sum(std * rng.standard_normal((ts.size, NX)) for std, rng in noises)
             self._noise = _joined(getattr(self, "_noise", None), keep, noise)
         self.log["ref_in"][b1:end] = ref
         self._block = (k0, end)
@@ -159,7 +170,7 @@ def _sampled(reference, k0: int, k1: int, Ts: float) -> np.ndarray:
     """The reference at steps k0 .. k1 - 1, shape (k1 - k0, 4, 5), by its vectorised
     ``sample`` (every built-in reference has one)."""
     ts = np.arange(k0, k1) * Ts
-    return np.ascontiguousarray(reference.sample(ts), dtype=float).reshape(-1, 4, 5)
+    return np.ascontiguousarray(reference.sample(ts), dtype=float).reshape(-1, *REF_SHAPE)
 
 
 def _joined(old, keep: slice, new: np.ndarray) -> np.ndarray:
@@ -232,7 +243,8 @@ def fly_compiled(native, setup, bar=None) -> FlightRecord:
             ks = stop.k
             if stop.kind == "unsafe":  # the safety envelope: the Python monitor words it
                 r = clog["ref_in"][ks]
-                why = monitor(log["x"][ks + 1], r[2:4], r[0:2]) or "left the safety envelope"
+                why = monitor(log["x"][ks + 1], r[REF_INNER], r[REF_PLANAR])
+                why = why or "left the safety envelope"
                 status, n_done = RunStatus.DIVERGED, ks + 1
                 message = f"lost control at t = {(ks + 1) * Ts:.3f} s: {why}"
                 break
@@ -252,10 +264,10 @@ def fly_compiled(native, setup, bar=None) -> FlightRecord:
         status, message, n_done = RunStatus.INTERRUPTED, f"interrupted at t = {k * Ts:.3f} s", k
     wall = time.perf_counter() - wall0
     nd = n_done
-    log["d"][:nd] = clog["d6"][:nd, :3]
-    log["d_load"][:nd] = clog["d6"][:nd, 3:]
-    log["ref"][:nd, [0, 1, 2, 5]] = clog["ref_in"][:nd, :, 0]
-    log["ref"][:nd, 3:5] = clog["att"][:nd]
+    log["d"][:nd] = clog["d6"][:nd, D_VEHICLE]
+    log["d_load"][:nd] = clog["d6"][:nd, D_LOAD]
+    log["ref"][:nd, REF_IN_Q] = clog["ref_in"][:nd, :, 0]
+    log["ref"][:nd, ROLL_PITCH] = clog["att"][:nd]
     log["saturated"][:nd] = clog["sat"][:nd] != 0
     log["t_outer"][:] = outer.pop("seconds")
     for key, arr in outer.items():

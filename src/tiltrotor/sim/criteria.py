@@ -29,6 +29,21 @@ import math
 import numpy as np
 
 from ..model.kinematics import equivalent_load_angle_series
+from ..model.layout import (
+    LOAD,
+    N_ERROR,
+    PHI,
+    POSITION,
+    PSI,
+    REF_IN_Q,
+    THETA,
+    THRUST,
+    TILT,
+    TILT_TORQUE,
+    X,
+    Y,
+    Z,
+)
 
 __all__ = [
     "ACCEPTANCE",
@@ -166,18 +181,18 @@ def acceptance(metrics: dict, status: str) -> list[tuple[str, object, str, str, 
 
 def position_error(x: np.ndarray, ref: np.ndarray) -> np.ndarray:
     """3-D position error |p - p_ref| [m] per sample; ``x`` (n, >= 3), ``ref`` (n, >= 3)."""
-    return np.linalg.norm(x[:, 0:3] - ref[:, 0:3], axis=1)
+    return np.linalg.norm(x[:, POSITION] - ref[:, POSITION], axis=1)
 
 
 def yaw_error(x: np.ndarray, ref: np.ndarray) -> np.ndarray:
     """Signed yaw error psi - psi_ref [rad] per sample (state column 5, reference column 5)."""
-    return x[:, 5] - ref[:, 5]
+    return x[:, PSI] - ref[:, PSI]
 
 
 def load_angle_deviation(x: np.ndarray, gamma_eq) -> np.ndarray:
     """|gamma - gamma_eq| [rad] per sample and angle, shape (n, 2): the load angles as defined,
     relative to the (pitching) body."""
-    return np.abs(x[:, 8:10] - np.asarray(gamma_eq))
+    return np.abs(x[:, LOAD] - np.asarray(gamma_eq))
 
 
 def settle_time(t: np.ndarray, err: np.ndarray, tol: float, t0: float = 0.0) -> float:
@@ -222,7 +237,7 @@ def tube_residuals(arrays: dict) -> np.ndarray:
     e = arrays.get("outer_error_measured")
     p = arrays.get("outer_prediction")
     if e is None or p is None or len(e) < 2:
-        return np.zeros((0, 10))
+        return np.zeros((0, N_ERROR))
     return e[1:] - p[:-1]
 
 
@@ -305,7 +320,7 @@ def tube_metrics(arrays: dict, meta: dict) -> dict:
         else int((np.abs(demand) > V[None, :] + 1e-12).any(axis=1).sum()),
     }
     w = tube_residuals(arrays)
-    W = np.asarray(cfg.get("W", np.full(10, np.inf)), dtype=float)
+    W = np.asarray(cfg.get("W", np.full(N_ERROR, np.inf)), dtype=float)
     if len(w):
         in_w = np.abs(w) <= W[None, :] + 1e-12
         out["w_in_W_fraction"] = float(in_w.all(axis=1).mean())
@@ -327,9 +342,9 @@ def run_metrics(arrays: dict, meta: dict) -> dict:
     :data:`METRIC_UNITS`."""
     a, m = arrays, meta
     t, x, ref, u = a["t"], a["x"], a["ref"], a["u"]
-    ex = x[:, 0] - ref[:, 0]
-    ey = x[:, 1] - ref[:, 1]
-    ez = x[:, 2] - ref[:, 2]
+    ex = x[:, X] - ref[:, X]  # the reference log's columns are those of q[POSE]
+    ey = x[:, Y] - ref[:, Y]
+    ez = x[:, Z] - ref[:, Z]
     epsi = yaw_error(x, ref)
     g_eq = np.array(m["gamma_eq"])
     gdev = load_angle_deviation(x, g_eq)
@@ -344,16 +359,16 @@ def run_metrics(arrays: dict, meta: dict) -> dict:
     tau_max = m["tilt_torque_max"]
     dt = float(t[1] - t[0]) if t.size > 1 else 0.0
     at_limit = (
-        (u[:-1, :2] <= lo + 1e-9).any(axis=1)
-        | (u[:-1, :2] >= hi - 1e-9).any(axis=1)
-        | (np.abs(u[:-1, 2:]) >= tau_max - 1e-12).any(axis=1)
+        (u[:-1, THRUST] <= lo + 1e-9).any(axis=1)
+        | (u[:-1, THRUST] >= hi - 1e-9).any(axis=1)
+        | (np.abs(u[:-1, TILT_TORQUE]) >= tau_max - 1e-12).any(axis=1)
         | a["saturated"][:-1]
     )
     # the flown state, the inputs and the position and yaw references the errors are taken
     # against (a metric is never NaN beside no_nan; the attitude references are NaN where a
     # plug-in controller logs none)
     finite = bool(
-        np.isfinite(x).all() and np.isfinite(u).all() and np.isfinite(ref[:, [0, 1, 2, 5]]).all()
+        np.isfinite(x).all() and np.isfinite(u).all() and np.isfinite(ref[:, REF_IN_Q]).all()
     )
     timing = m.get("timing", {})
     t_out = a["t_outer"] if a["t_outer"].size else np.full(1, np.nan)
@@ -370,11 +385,11 @@ def run_metrics(arrays: dict, meta: dict) -> dict:
         "max_psi": float(np.max(np.abs(epsi))),
         "max_gamma_dev": float(gdev.max()),
         # angle between body z and the vertical (the safety monitor's tilt) [rad]
-        "max_tilt": float(np.arccos(np.clip(np.cos(x[:, 3]) * np.cos(x[:, 4]), -1, 1)).max()),
+        "max_tilt": float(np.arccos(np.clip(np.cos(x[:, PHI]) * np.cos(x[:, THETA]), -1, 1)).max()),
         "max_load_swing": float(swing_dev.max()),
-        "max_thrust": float(u[:, :2].max()),
-        "min_thrust": float(u[:, :2].min()),
-        "max_abs_tilt_torque": float(np.abs(u[:, 2:]).max()),
+        "max_thrust": float(u[:, THRUST].max()),
+        "min_thrust": float(u[:, THRUST].min()),
+        "max_abs_tilt_torque": float(np.abs(u[:, TILT_TORQUE]).max()),
         "saturation_seconds": float(at_limit.sum() * dt),
         "qp_optimal": int((status == 1).sum()),
         "qp_steps": int(status.size),
@@ -395,8 +410,8 @@ def run_metrics(arrays: dict, meta: dict) -> dict:
         "inner_step_us_max": float(np.max(t_in) * 1e6),
         "real_time_factor": float(timing.get("real_time_factor", float("nan"))),
         # servo chatter: content above HF_CUTOFF of the inner-rate samples, worst servo
-        "tilt_torque_hf_rms": high_frequency_rms(u[:-1, 2:4], dt),
-        "tilt_angle_hf_rms": high_frequency_rms(x[:, 6:8], dt),
+        "tilt_torque_hf_rms": high_frequency_rms(u[:-1, TILT_TORQUE], dt),
+        "tilt_angle_hf_rms": high_frequency_rms(x[:, TILT], dt),
     }
 
 

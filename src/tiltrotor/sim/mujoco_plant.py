@@ -10,7 +10,19 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..model.dynamics import NQ, NU, NX
+from ..model.layout import (
+    ALPHA_L,
+    ALPHA_R,
+    DQ_SLICE,
+    GAMMA_1,
+    GAMMA_2,
+    NQ,
+    NU,
+    NX,
+    PHI,
+    Q_SLICE,
+    THETA,
+)
 from ..model.mjcf import QPOS_FROM_Q, mjcf_string
 from ..model.params import PlantParameters
 from ..model.plant import Plant, Trim, TrimError
@@ -19,7 +31,8 @@ from ..model.simulate import SimulationError
 __all__ = ["MujocoPlant", "mujoco_available"]
 
 _PERM = QPOS_FROM_Q  # an involution: q -> qpos and qpos -> q alike
-_TRIM_Q = (3, 4, 6, 7, 8, 9)
+_TRIM_Q = (PHI, THETA, ALPHA_R, ALPHA_L, GAMMA_1, GAMMA_2)  # the coordinates a trim solves for
+_N_TRIM = len(_TRIM_Q) + NU  # its unknowns: those and the input
 
 
 def mujoco_available() -> bool:
@@ -81,8 +94,8 @@ class MujocoPlant:
 
     def _set(self, x, u, d, d_load) -> None:
         dat = self.data
-        dat.qpos[:] = x[:NQ][_PERM]
-        dat.qvel[:] = x[NQ:][_PERM]
+        dat.qpos[:] = x[Q_SLICE][_PERM]
+        dat.qvel[:] = x[DQ_SLICE][_PERM]
         dat.ctrl[:] = u
         dat.qfrc_applied[:] = 0.0
         dat.qfrc_applied[0:3] = d
@@ -155,17 +168,17 @@ class MujocoPlant:
 
         def residual(zz):
             q = np.zeros(NQ)
-            q[list(_TRIM_Q)] = zz[:6]
-            return self.accelerations(q, zero, zz[6:])
+            q[list(_TRIM_Q)] = zz[: len(_TRIM_Q)]
+            return self.accelerations(q, zero, zz[len(_TRIM_Q) :])
 
         r = residual(z)
         for _ in range(max_iter):
             if np.abs(r).max() < tol:
                 break
             h = 1e-6
-            J = np.empty((NQ, 10))
-            for i in range(10):
-                e = np.zeros(10)
+            J = np.empty((NQ, _N_TRIM))
+            for i in range(_N_TRIM):
+                e = np.zeros(_N_TRIM)
                 e[i] = h
                 J[:, i] = (residual(z + e) - residual(z - e)) / (2 * h)
             z = z - np.linalg.solve(J, r)
@@ -174,6 +187,6 @@ class MujocoPlant:
         if not res < tol:
             raise TrimError(f"MuJoCo hover trim did not converge: acceleration {res:.3e}")
         q = np.zeros(NQ)
-        q[list(_TRIM_Q)] = z[:6]
-        self._trim = Trim(q=q, u=z[6:].copy(), residual=res)
+        q[list(_TRIM_Q)] = z[: len(_TRIM_Q)]
+        self._trim = Trim(q=q, u=z[len(_TRIM_Q) :].copy(), residual=res)
         return self._trim

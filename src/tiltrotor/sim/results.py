@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..model.dynamics import Q_NAMES, Q_UNITS, U_NAMES, U_UNITS
+from ..model.layout import NU, NX, POSE, Q_NAMES, Q_UNITS, U_NAMES, U_UNITS
 from .criteria import HF_CUTOFF, high_frequency_rms, run_metrics
 
 __all__ = [
@@ -62,7 +62,7 @@ AXES = {
     "state": (_STATE, _STATE_UNITS),
     "input": (list(U_NAMES), list(U_UNITS)),
     "force": (["x", "y", "z"], ["N"] * 3),
-    "reference": (["x", "y", "z", "phi", "theta", "psi"], ["m", "m", "m", "rad", "rad", "rad"]),
+    "reference": (list(Q_NAMES[POSE]), list(Q_UNITS[POSE])),  # the log's columns: q[POSE]
     "error_state": (_ERROR, _ERROR_UNITS),
     "E_axis": (["x", "y", "gamma_1", "gamma_2"], ["m", "m", "rad", "rad"]),
     "V_axis": (["Upsilon_1", "Upsilon_2"], ["N", "N"]),
@@ -479,7 +479,7 @@ class Results:
         x = np.asarray(x, dtype=float)
         u = np.asarray(u, dtype=float)
         ref = np.asarray(ref, dtype=float)
-        for name, arr, cols in (("x", x, 20), ("u", u, 4), ("ref", ref, 6)):
+        for name, arr, cols in (("x", x, NX), ("u", u, NU), ("ref", ref, POSE.stop)):
             if arr.shape != (n1, cols):
                 raise ValueError(f"{name}: expected shape ({n1}, {cols}), got {arr.shape}")
 
