@@ -223,3 +223,27 @@ def test_native_cascade_reset_honours_the_trim(design):
     np.testing.assert_allclose(
         nat.step(0.0, other.x, ref)[0], py.step(0.0, other.x, ref)[0], rtol=0, atol=1e-12
     )
+
+
+def test_one_initial_state_serves_the_loop_and_the_harness(design):
+    from tiltrotor._config import from_table
+    from tiltrotor.model.layout import LOAD, POSITION, PSI, REF_POSITION, REF_PSI
+    from tiltrotor.scenario.scenario import Scenario
+    from tiltrotor.sim import closed_loop, harness
+
+    assert harness.initial_state is closed_loop.initial_state
+    data = load_scenario().shortened(2 * load_controller_config().inner.Ts).to_dict()
+    offsets = {"position": [0.1, -0.2, 0.05], "load_angles": [0.03, -0.02]}
+    sc = from_table(Scenario, data | {"initial": offsets})
+    r0 = sc.reference()(0.0)
+    user = Wrapped(load_parameters())
+    for plant, trim in ((None, design.trim), (user, user.trim())):  # ours, a user's
+        x0 = initial_state(trim, sc.reference(), sc)
+        res = run_closed_loop(sc, design=design, loop="python", plant=plant)
+        np.testing.assert_array_equal(res["x"][0], x0)  # where the loop started
+        np.testing.assert_allclose(x0[POSITION], r0[REF_POSITION, 0] + offsets["position"])
+        assert x0[PSI] == r0[REF_PSI, 0]
+        np.testing.assert_allclose(x0[LOAD], trim.q[LOAD] + offsets["load_angles"])
+        rest = np.ones(x0.size, dtype=bool)
+        rest[[*range(x0.size)[POSITION], PSI, *range(x0.size)[LOAD]]] = False
+        np.testing.assert_array_equal(x0[rest], trim.x[rest])  # at rest at the trim attitude

@@ -83,6 +83,7 @@ from .status import FlightRecord, RunStatus
 __all__ = [
     "run_closed_loop",
     "prepare",
+    "initial_state",
     "fly_python",
     "RunSetup",
     "RunStatus",
@@ -269,7 +270,7 @@ def prepare(
     Ts_i = config.inner.Ts
     ratio = config.inner_steps_per_outer
     n = int(round(scenario.simulation.duration / Ts_i))
-    x = _initial_state(scenario, reference, plant, trim)
+    x = initial_state(plant.trim() if plant is not None else trim, reference, scenario)
     disturbances = list(scenario.disturbance) if disturbance is None else [disturbance]
     # one random stream per entry, by its index: SeedSequence(seed).spawn
     streams = np.random.SeedSequence(scenario.simulation.seed).spawn(len(disturbances) + 1)
@@ -357,11 +358,13 @@ def _flown_model(params: PlantParameters, scenario: Scenario) -> tuple[PlantPara
     return plant_params, model
 
 
-def _initial_state(scenario: Scenario, reference: Reference, plant, trim) -> np.ndarray:
-    """The initial state (20,): at rest at the trim attitude (a user ``plant``'s own, else the
-    design's ``trim``), on the reference at t = 0 (position [m], yaw [rad]), plus the
-    scenario's initial position [m] and load-angle [rad] offsets."""
-    x = np.asarray(plant.trim().x, dtype=float).copy() if plant is not None else trim.x.copy()
+def initial_state(trim, reference: Reference, scenario: Scenario) -> np.ndarray:
+    """Where :func:`run_closed_loop` starts a scenario (and a loop of one's own,
+    :mod:`tiltrotor.sim.harness`): at rest at the trim attitude (``trim.x`` (20,): the design's
+    trim, or a user ``plant``'s own), on ``reference(0)`` in x, y, z [m] and psi [rad] (checked
+    as the loop checks it), plus the scenario's ``[initial]`` position [m] and load-angle [rad]
+    offsets. Returns x0 (20,)."""
+    x = np.array(trim.x, dtype=float)
     r0 = reference_value(reference, 0.0)
     x[POSITION] = r0[REF_POSITION, 0]
     x[PSI] = r0[REF_PSI, 0]

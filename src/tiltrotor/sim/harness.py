@@ -9,7 +9,8 @@ controller with these, and gets the same metrics, figures and results files:
 - :class:`OuterLog`: the controller's ``info["outer"]`` gathered on the outer-step time base;
 - :meth:`Results.from_arrays <tiltrotor.sim.results.Results.from_arrays>`: the run as Results,
   metrics computed;
-- :func:`initial_state`: where ``run_closed_loop`` starts a scenario;
+- :func:`~tiltrotor.sim.closed_loop.initial_state`: where ``run_closed_loop`` starts a scenario
+  (the one function both use);
 - :class:`~tiltrotor.model.plant.ModelPlant` and :func:`~tiltrotor.interfaces.check_plant`: our
   model behind the plant seam, and the seam's conformance check.
 
@@ -66,7 +67,7 @@ import numpy as np
 
 from ..interfaces import Plant, check_plant
 from ..model.plant import ModelPlant
-from .closed_loop import SafetyMonitor, Sensor
+from .closed_loop import SafetyMonitor, Sensor, initial_state
 from .results import Results
 
 __all__ = [
@@ -79,19 +80,6 @@ __all__ = [
     "Results",
     "initial_state",
 ]
-
-
-def initial_state(trim, reference, scenario) -> np.ndarray:
-    """Where :func:`~tiltrotor.sim.closed_loop.run_closed_loop` starts: at rest at the trim
-    attitude (``trim.x``, (20,)), on ``reference(0)`` in x, y, z and psi, plus the scenario's
-    ``[initial]`` position [m] and load-angle [rad] offsets. Returns x0 (20,)."""
-    x = np.array(trim.x, dtype=float)
-    r0 = reference(0.0)
-    x[0:3] = r0[0:3, 0]
-    x[5] = r0[3, 0]
-    x[0:3] += np.array(scenario.initial.position)
-    x[8:10] += np.array(scenario.initial.load_angles)
-    return x
 
 
 class OuterLog:
