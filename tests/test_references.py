@@ -152,6 +152,25 @@ def test_too_fast_a_reference_is_refused():
         _scenario({"type": "lemniscate", "width": 6.0, "height": 3.0, "period": 12.0})
 
 
+def test_a_scenario_builds_its_reference_once_from_its_configuration(monkeypatch):
+    import tiltrotor.scenario.scenario as module
+
+    built = []
+    make = module.make_reference
+    monkeypatch.setattr(module, "make_reference", lambda cfg: built.append(cfg) or make(cfg))
+    # a trajectory no other test builds: validated (polytope and limits) when it loads
+    sc = _scenario({"type": "hover", "position": [0.0123, -0.0456, 1.0], "yaw": 0.25})
+    assert built == [sc.trajectory]  # from the frozen configuration itself, no text round trip
+    ref = sc.reference(1.0)  # what a run asks: its limits and the polytope over the run
+    assert sc.shortened(2.0).reference(0.5) is ref  # another scenario with the trajectory
+    assert len(built) == 1
+    # the checks still act on that one object: a tighter polytope is refused, naming it
+    slow = _scenario({"type": "lemniscate", "width": 6.0, "height": 3.0, "period": 40.0})
+    with pytest.raises(ConfigError, match=r"polytope \|d2x\|, \|d2y\| <= 0.001 m/s\^2"):
+        slow.reference(1e-3)
+    assert len(built) == 2
+
+
 class MyCircle:
     """The README's user reference: 1.5 m circle at 0.6 m/s, C4 speed ramps of 3 s."""
 

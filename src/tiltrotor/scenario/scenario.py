@@ -4,7 +4,6 @@ initial offsets, plant overrides and the safety envelope."""
 
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import dataclass, field
 from functools import lru_cache
@@ -14,7 +13,17 @@ from pathlib import Path
 import numpy as np
 
 from .._config import ConfigError, from_table, read_toml, spec, to_table
-from ..model.layout import ATTITUDE, ATTITUDE_RATE, LOAD, NX, POSITION, TILT, VELOCITY
+from ..model.layout import (
+    ATTITUDE,
+    ATTITUDE_RATE,
+    LOAD,
+    NX,
+    POSITION,
+    REF_PLANAR,
+    REF_PSI,
+    TILT,
+    VELOCITY,
+)
 from .catalog import make_reference
 from .reference_checks import SLOWER, check_limits
 from .references import MAX_DURATION, lemniscate_rate
@@ -36,6 +45,7 @@ __all__ = [
     "TRAJECTORY_TYPES",
     "peak_acceleration",
     "check_polytope",
+    "CheckedTrajectory",
 ]
 
 
@@ -451,44 +461,34 @@ class Scenario:
     plant: dict[str, float] = field(default_factory=dict)
     safety: SafetyConfig = field(default_factory=SafetyConfig)
 
-    def reference(self):
-        """The reference (:class:`tiltrotor.interfaces.Reference`) of ``[trajectory]``. It
-        carries ``cache_key``, the trajectory table, since it is a pure function of it (not for
-        a CSV file, whose content may change): the compiled loop keeps sampled tables by it."""
-        table = to_table(self.trajectory)
-        if table.get("type") == "csv":
-            return make_reference(self.trajectory)
-        return _checked_reference(json.dumps(table, sort_keys=True))[0]
+    def checked_trajectory(self) -> CheckedTrajectory:
+        """The ``[trajectory]``'s reference with its checks, built once per trajectory (a
+        campaign validates the same one for every run); a CSV file's anew (its content may
+        change)."""
+        if isinstance(self.trajectory, CsvTrajectory):
+            return CheckedTrajectory(self.trajectory)
+        return _checked_trajectory(self.trajectory)
 
-    def trajectory_peaks(self) -> dict:
-        """The reference's peaks (:func:`tiltrotor.scenario.reference_checks.reference_peaks`), checked
-        against the trajectory's limits (:func:`tiltrotor.scenario.reference_checks.check_limits`)."""
-        table = to_table(self.trajectory)
-        if table.get("type") == "csv":
-            return check_limits(make_reference(self.trajectory), self.trajectory)
-        return _checked_reference(json.dumps(table, sort_keys=True))[1]
-
-    def check_polytope(self, accel_max: float) -> None:
-        """Raise if the scenario's reference leaves the polytope (see :func:`check_polytope`).
-        The sampled peak is computed once per trajectory table and duration (a campaign
-        validates the same trajectory for every run)."""
-        table = to_table(self.trajectory)
-        if table.get("type") == "csv":  # a file: its content may change, so no cache
-            check_polytope(self.reference(), self.simulation.duration, accel_max, "csv")
-            return
-        acc = _peak_of_trajectory(json.dumps(table, sort_keys=True), self.simulation.duration)
-        kind = table.get("type")
-        if kind == "lemniscate" and table.get("speed", 0) > 0:
-            kind = "lemniscate-speed"  # timed by its speed: name the key the user set
-        _raise_outside(acc, accel_max, kind)
+    def reference(self, accel_max: float | None = None):
+        """The reference (:class:`tiltrotor.interfaces.Reference`) of ``[trajectory]``; a
+        built-in one checked against its limits (:meth:`CheckedTrajectory.check_limits`), and
+        with ``accel_max`` [m/s^2] every one against the outer model's polytope over the run
+        (:meth:`CheckedTrajectory.check_polytope`): one reference for both checks."""
+        checked = self.checked_trajectory()
+        if not isinstance(self.trajectory, CsvTrajectory):
+            checked.check_limits()
+        if accel_max is not None:
+            checked.check_polytope(self.simulation.duration, accel_max)
+        return checked.reference
 
     def validate(self, prefix: str) -> None:
         # The plant step bounds every sampled signal; check_timing checks the inner period too.
         self._check_sampling(self.simulation.plant_dt, "the plant step simulation.plant_dt")
         # The paper's polytope (Sec. 6: 1 m/s^2; run_closed_loop checks the configured one
         # too); then every built-in reference is checked: finite, C4, within its own limits.
-        self.check_polytope(1.0)
-        self.trajectory_peaks()
+        checked = self.checked_trajectory()  # one reference for both checks
+        checked.check_polytope(self.simulation.duration, 1.0)
+        checked.check_limits()
         for key, factor in self.plant.items():
             if factor <= 0:
                 raise ConfigError(f"plant.{key}: a scale factor must be positive, got {factor}")
@@ -547,7 +547,7 @@ def peak_acceleration(reference, duration: float, dt: float = 0.01) -> float:
     peak = 0.0
     for i in range(0, ts.size, 20000):
         r = sample_reference(reference, ts[i : i + 20000])
-        acc, psi = r[:, 0:2, 2], r[:, 3, 0]
+        acc, psi = r[:, REF_PLANAR, 2], r[:, REF_PSI, 0]
         c, s = np.cos(psi), np.sin(psi)
         along, across = c * acc[:, 0] + s * acc[:, 1], -s * acc[:, 0] + c * acc[:, 1]
         peak = max(peak, float(np.abs(along).max()), float(np.abs(across).max()))
@@ -561,31 +561,50 @@ def check_polytope(reference, duration: float, accel_max: float, kind: str | Non
     _raise_outside(peak_acceleration(reference, duration), accel_max, kind)
 
 
-def _trajectory_config(trajectory_json: str):
-    table = json.loads(trajectory_json)
-    return from_table(TRAJECTORY_TYPES[table["type"]], table, "trajectory")
+class CheckedTrajectory:
+    """A ``[trajectory]``'s reference, built once from its (frozen) configuration, and the
+    checks a scenario runs on it, each computed once: the outer model's polytope over a run
+    (:meth:`check_polytope`) and the limits of the table (:meth:`check_limits`).
+
+    Parameters
+    ----------
+    config : one of :data:`TRAJECTORY_TYPES`
+        The validated ``[trajectory]`` table.
+    """
+
+    def __init__(self, config):
+        self.config = config
+        self.reference = make_reference(config)
+        self._peak_accel: dict[float, float] = {}
+        self._peaks: dict | None = None
+
+    def peak_acceleration(self, duration: float) -> float:
+        """:func:`peak_acceleration` [m/s^2] of the reference over a run of ``duration`` [s]."""
+        if duration not in self._peak_accel:
+            self._peak_accel[duration] = peak_acceleration(self.reference, duration)
+        return self._peak_accel[duration]
+
+    def check_polytope(self, duration: float, accel_max: float) -> None:
+        """Raise ConfigError if the reference leaves |zeta_1|, |zeta_2| <= ``accel_max``
+        [m/s^2] in a run of ``duration`` [s] (:func:`check_polytope`), naming the setting."""
+        kind = self.config.type
+        if kind == "lemniscate" and self.config.speed > 0:
+            kind = "lemniscate-speed"  # timed by its speed: name the key the user set
+        _raise_outside(self.peak_acceleration(duration), accel_max, kind)
+
+    def check_limits(self) -> dict:
+        """The reference's peaks, checked against the table's limits
+        (:func:`tiltrotor.scenario.reference_checks.check_limits`; raises ConfigError)."""
+        if self._peaks is None:
+            self._peaks = check_limits(self.reference, self.config)
+        return self._peaks
 
 
 @lru_cache(maxsize=8)
-def _built_reference(trajectory_json: str):
-    """The reference of a trajectory table, built once per table (a campaign validates the same
-    trajectory for every run). It carries ``cache_key``, the table, since it is a pure function
-    of it."""
-    ref = make_reference(_trajectory_config(trajectory_json))
-    ref.cache_key = trajectory_json
-    return ref
-
-
-@lru_cache(maxsize=8)
-def _checked_reference(trajectory_json: str):
-    """The reference and its peaks, checked against the table's limits."""
-    ref = _built_reference(trajectory_json)
-    return ref, check_limits(ref, _trajectory_config(trajectory_json))
-
-
-@lru_cache(maxsize=32)
-def _peak_of_trajectory(trajectory_json: str, duration: float) -> float:
-    return peak_acceleration(_built_reference(trajectory_json), duration)
+def _checked_trajectory(config) -> CheckedTrajectory:
+    """The :class:`CheckedTrajectory` of a built-in trajectory, by its configuration (a frozen,
+    hashable dataclass)."""
+    return CheckedTrajectory(config)
 
 
 def _raise_outside(acc: float, accel_max: float, kind: str | None = None) -> None:

@@ -324,9 +324,8 @@ def _checked_inputs(scenario, config, reference, disturbance, timeout, loop) -> 
     Reference
         The reference to fly. Raises :class:`~tiltrotor._config.ConfigError` for bad input.
     """
-    if reference is None:
-        reference = scenario.reference()
-        scenario.check_polytope(config.outer.accel_max)
+    if reference is None:  # the scenario's, checked against its limits and the polytope
+        reference = scenario.reference(config.outer.accel_max)
     else:
         check_reference(reference, max_duration=MAX_DURATION)
         check_polytope(reference, scenario.simulation.duration, config.outer.accel_max)
