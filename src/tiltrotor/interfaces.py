@@ -229,16 +229,17 @@ def outer_output(out: Any, t: float) -> tuple[np.ndarray, dict]:
     return _array_and(out, "outer_loop.step", t, (2,), names, dict, _EXPECT_OUTER)
 
 
-def plant_state(value: Any, t: float) -> np.ndarray:
-    """A plant's ``step`` output: a (20,) float array (a non-finite state is the flight's
-    divergence, reported by the safety monitor, not the protocol's), else
-    :class:`PluginFault`."""
+def plant_state(value: Any, t: float, n: int = 20) -> np.ndarray:
+    """A plant's ``step`` output: a (n,) float array, the (20,) rigid-body state followed by
+    the plant's actuator states if it has any (a non-finite state is the flight's divergence,
+    reported by the safety monitor, not the protocol's), else :class:`PluginFault`."""
     try:
         arr = np.asarray(value, dtype=float)
     except (TypeError, ValueError):
         raise PluginFault("plant.step", t, _shown(value), _EXPECT_PLANT_STEP) from None
-    if arr.shape != (20,):
-        raise PluginFault("plant.step", t, f"of shape {arr.shape}", _EXPECT_PLANT_STEP)
+    if arr.shape != (n,):
+        expect = _EXPECT_PLANT_STEP if n == 20 else f"the (20 + {n - 20},) state it was given"
+        raise PluginFault("plant.step", t, f"of shape {arr.shape}", expect)
     return arr
 
 
@@ -404,7 +405,13 @@ class Plant(Protocol):
     State layout: x = [q, dq] (20,) with q = [x, y, z, phi, theta, psi, alpha_R, alpha_L,
     gamma_1, gamma_2] [m, rad] (:data:`tiltrotor.model.Q_NAMES`: ZYX Euler angles of the body,
     servo tilts, load angles R_C4^B = Ry(gamma_2) Rx(gamma_1)) and dq its time derivative.
-    Input u = [f_R, f_L, tau_alpha_R, tau_alpha_L] [N, N, N m, N m].
+    Input u = [f_R, f_L, tau_alpha_R, tau_alpha_L] [N, N, N m, N m] (with position servos the
+    commanded tilt angles [rad] instead of the torques).
+
+    A plant with actuator dynamics that have states of their own (a rotor lag) lists them in
+    ``actuator_states`` (a tuple of (name, unit)); its ``step`` then takes and returns the
+    (20 + n,) state, those n after the rigid-body 20, and ``actuator_trim(trim)`` gives their
+    values at the hover trim (n,). The closed loop measures only the first 20.
 
     ``trim()`` returns the hover equilibrium (attributes ``q`` (10,), ``u`` (4,), ``x`` (20,));
     ``step(x, u, d, d_load, T)`` the state after T seconds [s] with u and the inertial forces
@@ -461,20 +468,27 @@ def check_plant(plant: Any, T: float | None = None, tol: float = 1e-6) -> None:
     if ua.shape != (4,) or not np.allclose(ua, u, rtol=0, atol=1e-12) or bool(out[1]):
         problems.append("plant.saturate(trim.u) changes the trim input or reports saturation")
     z3 = np.zeros(3)
+    n_act = len(getattr(plant, "actuator_states", ()))
+    x_act = np.asarray(plant.actuator_trim(trim), dtype=float) if n_act else np.zeros(0)
+    if x_act.shape != (n_act,) or not np.isfinite(x_act).all():
+        raise ConformanceError(f"plant.actuator_trim(trim): expected a finite ({n_act},) array")
 
     def step(x0, u0, d=z3, dl=z3):
-        arg = x0.copy()
+        arg = np.concatenate([x0, x_act])
         xn = np.asarray(plant.step(arg, u0.copy(), d.copy(), dl.copy(), T), dtype=float)
-        if xn.shape != (20,):
-            raise ConformanceError(f"plant.step: output shape {xn.shape}, expected (20,)")
-        if not np.array_equal(arg, x0):
+        if xn.shape != arg.shape:
+            raise ConformanceError(
+                f"plant.step: output shape {xn.shape}, expected {arg.shape} (its input's)"
+            )
+        if not np.array_equal(arg, np.concatenate([x0, x_act])):
             problems.append("plant.step changes the state passed to it")
         return xn
 
-    x1 = step(x, u)
+    x = np.concatenate([x, x_act])  # compared with whole steps below
+    x1 = step(x[:20], u)
     if not np.isfinite(x1).all():
         raise ConformanceError("plant.step from the trim: state not finite")
-    if not np.array_equal(x1, step(x, u)):
+    if not np.array_equal(x1, step(x[:20], u)):
         problems.append("plant.step differs on repeat")
     drift = float(np.abs(x1 - x).max())
     if drift > tol:
@@ -482,10 +496,10 @@ def check_plant(plant: Any, T: float | None = None, tol: float = 1e-6) -> None:
             f"plant.trim() is not an equilibrium of plant.step: the state moves {drift:.3g} "
             f"in {T:g} s (> {tol:g})"
         )
-    up = step(x, u + np.array([1.0, 1.0, 0.0, 0.0]))
+    up = step(x[:20], u + np.array([1.0, 1.0, 0.0, 0.0]))
     if not up[12] > x1[12]:
         problems.append("plant.step: more thrust does not accelerate the vehicle up (dz)")
-    swing = step(x, u, z3, np.array([1.0, 0.0, 0.0]))
+    swing = step(x[:20], u, z3, np.array([1.0, 0.0, 0.0]))
     # the load hangs at R_C4^B [0, 0, -l] = [-l sin(gamma_2), ..]: +x on the load is gamma_2 < 0
     if not swing[19] < x1[19]:
         problems.append("plant.step: a load force along +x does not swing gamma_2 negative")

@@ -28,7 +28,14 @@ from ..build.cache import (
     write_verified,
 )
 from ..build.progress import stage
-from ..model.params import PlantParameters
+from ..model.params import (
+    FirstOrderResponse,
+    PlantParameters,
+    PositionServo,
+    RotorLag,
+    SecondOrderResponse,
+    TorqueServo,
+)
 from ..model.plant import Plant, Trim
 from .config import ControllerConfig, InnerConfig, OuterConfig
 from .inner import InnerDesign, design_inner
@@ -66,6 +73,11 @@ class ControllerDesign:
 DESIGN_TYPES = (
     ControllerDesign,
     PlantParameters,
+    RotorLag,
+    TorqueServo,
+    PositionServo,
+    FirstOrderResponse,
+    SecondOrderResponse,
     ControllerConfig,
     InnerConfig,
     OuterConfig,

@@ -319,6 +319,12 @@ def cholesky_solve(A, b):
 
     Several times fewer operations than CasADi's generic symbolic QR ``solve`` for a dense 10x10.
     """
+    return cholesky_solve_columns(A, b)[:, 0]
+
+
+def cholesky_solve_columns(A, B):
+    """A^-1 B, column by column, for symmetric positive definite A (n, n) and B (n, m): one
+    unrolled Cholesky factorization for every column."""
     n = A.shape[0]
     L = [[None] * n for _ in range(n)]
     for j in range(n):
@@ -331,19 +337,22 @@ def cholesky_solve(A, b):
             for k in range(j):
                 s -= L[i][k] * L[j][k]
             L[i][j] = s / L[j][j]
-    y = [None] * n
-    for i in range(n):
-        s = b[i]
-        for k in range(i):
-            s -= L[i][k] * y[k]
-        y[i] = s / L[i][i]
-    x = [None] * n
-    for i in reversed(range(n)):
-        s = y[i]
-        for k in range(i + 1, n):
-            s -= L[k][i] * x[k]
-        x[i] = s / L[i][i]
-    return ca.vertcat(*x)
+    cols = []
+    for c in range(B.shape[1]):
+        y = [None] * n
+        for i in range(n):
+            s = B[i, c]
+            for k in range(i):
+                s -= L[i][k] * y[k]
+            y[i] = s / L[i][i]
+        x = [None] * n
+        for i in reversed(range(n)):
+            s = y[i]
+            for k in range(i + 1, n):
+                s -= L[k][i] * x[k]
+            x[i] = s / L[i][i]
+        cols.append(ca.vertcat(*x))
+    return ca.horzcat(*cols)
 
 
 _MODEL: SymbolicModel | None = None

@@ -16,10 +16,24 @@ from typing import Any
 
 import numpy as np
 
-from .._config import ConfigError, from_table, merged_over, read_toml, spec
+from .._config import (
+    ConfigError,
+    from_table,
+    get_path,
+    merged_over,
+    read_toml,
+    set_path,
+    spec,
+    to_table,
+)
 
 __all__ = [
     "ParameterError",
+    "RotorLag",
+    "TorqueServo",
+    "PositionServo",
+    "FirstOrderResponse",
+    "SecondOrderResponse",
     "PlantParameters",
     "load_parameters",
     "default_parameter_path",
@@ -72,7 +86,13 @@ class PlantParameters:
     thrust_min, thrust_max : float
         Per-rotor thrust limits [N].
     tilt_torque_max : float
-        Servo torque limit [N m] (not in the paper; used for saturation only).
+        Servo torque limit [N m] (not in the paper): the torque input's saturation, or the most a
+        position servo exerts.
+    rotor : RotorLag
+        First-order thrust lag of each rotor (``[actuators.rotor]``; zero time constants are the
+        paper's instantaneous thrust).
+    tilt : TorqueServo or PositionServo
+        The tilt servos (``[actuators.tilt]``): the paper's torque input, or position-controlled.
     air_density : float
         Air density [kg/m^3] (wind drag only).
     drag_area_body, drag_area_load : float
@@ -109,6 +129,8 @@ class PlantParameters:
     thrust_min: float
     thrust_max: float
     tilt_torque_max: float
+    rotor: RotorLag
+    tilt: TorqueServo | PositionServo
     air_density: float
     drag_area_body: float
     drag_area_load: float
@@ -137,15 +159,25 @@ class PlantParameters:
         return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
 
     def actuator_limits(self) -> tuple[np.ndarray, np.ndarray]:
-        """(lower, upper) bounds of u = [f_R, f_L, tau_alpha_R, tau_alpha_L] [N, N, N m, N m]:
+        """(lower, upper) bounds of u: [f_R, f_L, tau_alpha_R, tau_alpha_L] [N, N, N m, N m] with
+        torque servos, [f_R, f_L, alpha_c_R, alpha_c_L] [N, N, rad, rad] with position servos:
         what every plant's actuators deliver at most (the Python and the compiled loops)."""
-        lo = np.array(
-            [self.thrust_min, self.thrust_min, -self.tilt_torque_max, -self.tilt_torque_max]
-        )
-        hi = np.array(
-            [self.thrust_max, self.thrust_max, self.tilt_torque_max, self.tilt_torque_max]
-        )
+        if isinstance(self.tilt, PositionServo):
+            a_lo, a_hi = (
+                math.radians(self.tilt.angle_min_deg),
+                math.radians(self.tilt.angle_max_deg),
+            )
+        else:
+            a_lo, a_hi = -self.tilt_torque_max, self.tilt_torque_max
+        lo = np.array([self.thrust_min, self.thrust_min, a_lo, a_lo])
+        hi = np.array([self.thrust_max, self.thrust_max, a_hi, a_hi])
         return lo, hi
+
+    @property
+    def ideal_actuators(self) -> bool:
+        """True for the paper's actuators: instantaneous thrust and torque-input tilt joints
+        (the plant is then exactly the model of Sec. 2, with no actuator state)."""
+        return not self.rotor.lagged and isinstance(self.tilt, TorqueServo)
 
     @property
     def total_mass(self) -> float:
@@ -199,6 +231,8 @@ class PlantParameters:
                 "thrust_min": self.thrust_min,
                 "thrust_max": self.thrust_max,
                 "tilt_torque_max": self.tilt_torque_max,
+                "rotor": to_table(self.rotor),
+                "tilt": to_table(self.tilt),
             },
             "forces": {"model": self.forces, "spin": [int(v) for v in self.spin]},
         }
@@ -207,12 +241,8 @@ class PlantParameters:
         """Copy with some fields changed; the copy is validated again."""
         d = self.to_dict()
         for key, value in changes.items():
-            section, _, name = key.partition(".")
-            if not name or section not in d or name not in d[section]:
-                raise ParameterError(
-                    f"{key}: unknown parameter (use 'section.key', e.g. 'mass.load')"
-                )
-            d[section][name] = value
+            _parameter_at(d, key)
+            set_path(d, key, value)
         return PlantParameters.from_dict(d)
 
     def with_forces(self, model: str) -> PlantParameters:
@@ -224,12 +254,7 @@ class PlantParameters:
         d = self.to_dict()
         changes = {}
         for key, factor in overrides.items():
-            section, _, name = key.partition(".")
-            if not name or section not in d or name not in d[section]:
-                raise ParameterError(
-                    f"{key}: unknown parameter (use 'section.key', e.g. 'mass.load')"
-                )
-            value = d[section][name]
+            value = _parameter_at(d, key)
             if isinstance(value, str | bool) or not _numeric(value):
                 raise ParameterError(f"{key}: not a numeric parameter (a scale factor needs one)")
             changes[key] = (np.asarray(value, dtype=float) * float(factor)).tolist()
@@ -266,10 +291,28 @@ class PlantParameters:
             thrust_min=a.thrust_min,
             thrust_max=a.thrust_max,
             tilt_torque_max=a.tilt_torque_max,
+            rotor=a.rotor,
+            tilt=a.tilt,
             forces=t.forces.model,
             spin=_ro(t.forces.spin),
             source=dict(t.source),
         )
+
+
+def _parameter_at(table: dict, key: str) -> Any:
+    """The value at the dotted ``key`` of a parameter table (``section.key``, or deeper as
+    ``actuators.rotor.tau_up``); a :class:`ParameterError` names an unknown one."""
+    if "." not in key or key.startswith("source."):
+        raise ParameterError(f"{key}: unknown parameter (use 'section.key', e.g. 'mass.load')")
+    try:
+        value = get_path(table, key)
+    except ConfigError:
+        raise ParameterError(
+            f"{key}: unknown parameter (use 'section.key', e.g. 'mass.load')"
+        ) from None
+    if isinstance(value, dict):
+        raise ParameterError(f"{key}: a table, not a parameter (name one of its keys)")
+    return value
 
 
 # The TOML layout, validated by the one mechanism of :mod:`tiltrotor._config`.
@@ -346,10 +389,107 @@ class _Friction:
 
 
 @dataclass(frozen=True)
+class RotorLag:
+    """First-order thrust lag of each rotor, f' = clip((f_c - f) / tau, +-slew) with tau =
+    ``tau_up`` while the command is above the thrust and ``tau_down`` below it. Both zero: the
+    paper's instantaneous thrust (no rotor state)."""
+
+    tau_up: float = spec(ge=0, lt=1.0, doc="s: time constant of a rising thrust")
+    tau_down: float = spec(ge=0, lt=1.0, doc="s: time constant of a falling thrust")
+    slew: float = spec(ge=0, doc="N/s: largest |df/dt| (0: no limit)")
+
+    @property
+    def lagged(self) -> bool:
+        """Whether the thrust is a state (a nonzero time constant)."""
+        return self.tau_up > 0 or self.tau_down > 0
+
+    def validate(self, prefix: str) -> None:
+        if (self.tau_up > 0) != (self.tau_down > 0):
+            raise ConfigError(
+                f"{prefix}.tau_down: both time constants are zero (instantaneous thrust) or both "
+                f"positive, got tau_up = {self.tau_up:g} s, tau_down = {self.tau_down:g} s"
+            )
+        if self.slew > 0 and not self.lagged:
+            raise ConfigError(
+                f"{prefix}.slew: a slew limit needs the thrust lag (tau_up, tau_down > 0)"
+            )
+
+
+@dataclass(frozen=True)
+class TorqueServo:
+    """The paper's tilt joints: the servo torque is the input (eq. 4)."""
+
+    type: str = spec(choices=("torque",))
+
+
+@dataclass(frozen=True)
+class FirstOrderResponse:
+    """alpha' ~ (alpha_c - alpha) / tau: a position loop of gain 1/tau [1/s] around the
+    servo's velocity loop of time constant ``velocity_tau`` (the servo law in
+    :mod:`tiltrotor.model.actuators`)."""
+
+    type: str = spec(choices=("first_order",))
+    tau: float = spec(gt=0, lt=1.0, doc="s: position time constant")
+    velocity_tau: float = spec(gt=0, lt=1.0, doc="s: the servo's velocity-loop time constant")
+
+    def gains(self) -> tuple[float, float]:
+        """(kp [1/s], kv [1/s]) of the servo law."""
+        return 1.0 / self.tau, 1.0 / self.velocity_tau
+
+    def validate(self, prefix: str) -> None:
+        if self.velocity_tau >= self.tau:
+            raise ConfigError(
+                f"{prefix}.velocity_tau: the velocity loop ({self.velocity_tau:g} s) must be "
+                f"faster than the position response (tau = {self.tau:g} s)"
+            )
+
+
+@dataclass(frozen=True)
+class SecondOrderResponse:
+    """alpha'' = omega_n^2 (alpha_c - alpha) - 2 zeta omega_n alpha' in the small: position gain
+    omega_n / (2 zeta) around a velocity loop of bandwidth 2 zeta omega_n."""
+
+    type: str = spec(choices=("second_order",))
+    omega_n: float = spec(gt=0, doc="rad/s: natural frequency")
+    zeta: float = spec(gt=0, doc="1: damping ratio")
+
+    def gains(self) -> tuple[float, float]:
+        """(kp [1/s], kv [1/s]) of the servo law."""
+        return self.omega_n / (2.0 * self.zeta), 2.0 * self.zeta * self.omega_n
+
+
+@dataclass(frozen=True)
+class PositionServo:
+    """A position-controlled tilt servo: the input is the commanded angle; the servo's own
+    loop (:mod:`tiltrotor.model.actuators`) exerts the torque, up to ``tilt_torque_max``."""
+
+    type: str = spec(choices=("position",))
+    response: FirstOrderResponse | SecondOrderResponse = spec(
+        variants={"first_order": FirstOrderResponse, "second_order": SecondOrderResponse},
+        doc="the servo's small-signal response",
+    )
+    slew_deg_s: float = spec(gt=0, doc="deg/s: largest tilt rate the servo demands")
+    angle_min_deg: float = spec(gt=-180.0, lt=180.0, doc="deg: lowest commanded angle")
+    angle_max_deg: float = spec(gt=-180.0, lt=180.0, doc="deg: highest commanded angle")
+    encoder_resolution_deg: float = spec(
+        ge=0, lt=10.0, doc="deg: the servo's encoder step (0: exact)"
+    )
+    deadband_deg: float = spec(ge=0, lt=10.0, doc="deg: error the servo ignores")
+
+    def validate(self, prefix: str) -> None:
+        if self.angle_max_deg <= self.angle_min_deg:
+            raise ConfigError(f"{prefix}.angle_max_deg: must exceed {prefix}.angle_min_deg")
+
+
+@dataclass(frozen=True)
 class _Actuators:
     thrust_min: float = spec(ge=0, doc="N")
     thrust_max: float = spec(gt=0, doc="N")
     tilt_torque_max: float = spec(gt=0, doc="N m")
+    rotor: RotorLag
+    tilt: TorqueServo | PositionServo = spec(
+        variants={"torque": TorqueServo, "position": PositionServo}, doc="the tilt servos"
+    )
 
     def validate(self, prefix: str) -> None:
         if self.thrust_max <= self.thrust_min:

@@ -18,7 +18,7 @@ import scipy.optimize
 
 from ..build.compiler import VMFunction
 from .dynamics import NQ, NU, pack_parameters, symbolic_model
-from .params import PlantParameters, load_parameters
+from .params import PlantParameters, PositionServo, load_parameters
 from .simulate import external_forces
 
 __all__ = ["Plant", "ModelPlant", "Trim", "TrimError", "load_plant", "TRIM_KEYS", "TRIM_TOL"]
@@ -334,6 +334,10 @@ class ModelPlant:
     (:class:`tiltrotor.interfaces.Plant`): what :func:`~tiltrotor.sim.closed_loop.run_closed_loop`
     flies when no ``plant=`` is given, and a template for a user's own plant.
 
+    With actuator dynamics (``[actuators.rotor]``, ``[actuators.tilt]``, see
+    :mod:`~tiltrotor.model.actuators`) the inputs are commands, and a rotor lag appends the two
+    thrusts to the state (:attr:`actuator_states`).
+
     Parameters
     ----------
     params : PlantParameters or Plant
@@ -342,21 +346,43 @@ class ModelPlant:
         RK4 step [s]; it must divide the interval T of :meth:`step`.
     method : {"rk4", "adaptive"}
         See :class:`~tiltrotor.model.simulate.PlantSimulator`.
+
+    Attributes
+    ----------
+    actuator_states : tuple of (str, str)
+        Name and unit of each state after the rigid-body (20,): ``("f_R", "N"), ("f_L", "N")``
+        with a rotor lag, else none.
     """
 
     def __init__(self, params: PlantParameters | Plant, dt: float = 1e-3, method: str = "rk4"):
         self.model = params if isinstance(params, Plant) else Plant(params)
         self.params = self.model.params
         self.simulator = self.model.simulator(dt=dt, method=method)
+        n = self.simulator.n_actuator_states
+        self.actuator_states = tuple(zip(("f_R", "f_L")[:n], ("N", "N")[:n], strict=True))
 
     def trim(self) -> Trim:
-        """Hover trim of the model (:meth:`Plant.trim`)."""
-        return self.model.trim()
+        """Hover trim of the model (:meth:`Plant.trim`), its ``u`` the commands that hold it:
+        with position servos the tilt angles [rad] instead of the holding torques."""
+        tr = self.model.trim()
+        if isinstance(self.params.tilt, PositionServo):
+            u = np.concatenate([tr.u[:2], tr.q[6:8]])
+            return Trim(q=tr.q, u=u, residual=tr.residual)
+        return tr
+
+    def actuator_trim(self, trim: Trim) -> np.ndarray:
+        """The actuator states (:attr:`actuator_states`) at the hover ``trim``: its thrusts."""
+        return np.asarray(trim.u[: len(self.actuator_states)], dtype=float).copy()
 
     def step(self, x, u, d, d_load, T: float) -> np.ndarray:
-        """State (20,) after T [s] with u (4,), the vehicle force d (3,) and the load force
-        d_load (3,) [N] held (zero-order hold)."""
+        """State (20 + len(actuator_states),) after T [s] with u (4,), the vehicle force d (3,)
+        and the load force d_load (3,) [N] held (zero-order hold)."""
         return self.simulator.step(x, u, np.concatenate([d, d_load]), T)
+
+    @property
+    def last_effort(self) -> np.ndarray:
+        """What the actuators exerted at the start of the last interval (4,) [N, N, N m, N m]."""
+        return self.simulator.last_effort
 
     def saturate(self, u) -> tuple[np.ndarray, bool]:
         """The input the actuators deliver (:meth:`Plant.saturate`)."""

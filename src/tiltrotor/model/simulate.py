@@ -88,6 +88,20 @@ def _native_xdot():
     return compile_native(_xdot_function())
 
 
+@cache
+def _native_actuated_interval(n_sub: int):
+    from .actuators import actuated_interval_function
+
+    return compile_native(actuated_interval_function(n_sub))
+
+
+@cache
+def _native_actuated_xdot():
+    from .actuators import actuated_xdot_function
+
+    return compile_native(actuated_xdot_function())
+
+
 def external_forces(d) -> np.ndarray:
     """External forces as the model's (6,): a (3,) force on the vehicle, or (6,) vehicle + load."""
     if d is None:
@@ -125,6 +139,20 @@ class PlantSimulator:
         self.dt = float(dt)
         self.method = method
         self.rtol, self.atol = rtol, atol
+        params = getattr(plant, "params", None)
+        #: Actuator dynamics between the commands and the model (:mod:`.actuators`), or None
+        #: for the paper's ideal actuators (then the state is the model's (20,)).
+        self.actuators = None
+        if params is not None and not params.ideal_actuators:
+            from .actuators import pack_actuators
+
+            self.actuators = pack_actuators(params)
+        #: Rotor-thrust states appended to the state (2 with a rotor lag, else 0).
+        self.n_actuator_states = 2 if params is not None and params.rotor.lagged else 0
+        self.nx = NX + self.n_actuator_states
+        #: What the actuators exerted at the start of the last interval [N, N, N m, N m]
+        #: (:data:`~.actuators.EFFORT_NAMES`; the input itself with ideal actuators).
+        self.last_effort = np.full(NU, np.nan)
 
     def substeps(self, T: float) -> int:
         """Number of RK4 steps for an interval of T seconds.
@@ -155,10 +183,11 @@ class PlantSimulator:
 
         Parameters
         ----------
-        x : array_like, shape (20,)
-            State [q, dq].
+        x : array_like, shape (nx,)
+            State [q, dq] (20,), followed by the rotor thrusts [N] with a rotor lag.
         u : array_like, shape (4,)
-            Inputs [f_R, f_L, tau_alpha_R, tau_alpha_L] [N, N, N m, N m].
+            Inputs [f_R, f_L, tau_alpha_R, tau_alpha_L] [N, N, N m, N m], or with position
+            servos [f_R, f_L, alpha_c_R, alpha_c_L] [N, N, rad, rad] (commands).
         d : array_like, shape (3,) or (6,), optional
             Disturbance force on the vehicle in I [N], optionally followed by the force on the
             load [N].
@@ -175,35 +204,60 @@ class PlantSimulator:
         x = np.asarray(x, dtype=float)
         u = np.asarray(u, dtype=float)
         d = external_forces(d)
-        if x.shape != (NX,) or u.shape != (NU,):
-            raise ValueError(f"shapes: x {x.shape} (20,), u {u.shape} (4,)")
+        if x.shape != (self.nx,) or u.shape != (NU,):
+            raise ValueError(f"shapes: x {x.shape} ({self.nx},), u {u.shape} (4,)")
         if not (np.isfinite(u).all() and np.isfinite(d).all() and np.isfinite(x).all()):
             raise SimulationError(f"non-finite input to the plant: x={x}, u={u}, d={d}")
-        if self.method == "rk4":
+        if self.actuators is not None:
+            xf = self._actuated_step(x, u, d, T)
+        elif self.method == "rk4":
             n = self.substeps(T)
             xf = _native_interval(n)(x, u, d, self.p, T / n)
-        elif not (np.isfinite(T) and T > 0):
-            raise ValueError(f"T: the interval must be positive and finite, got {T} s")
+            self.last_effort = u.copy()
         else:
-            f = _native_xdot()
-            sol = scipy.integrate.solve_ivp(
-                lambda t, y: f(y, u, d, self.p),
-                (0.0, T),
-                x,
-                method="DOP853",
-                rtol=self.rtol,
-                atol=self.atol,
-            )
-            if not sol.success:
-                raise SimulationError(f"adaptive integration failed: {sol.message}")
-            xf = sol.y[:, -1]
+            xf = self._adaptive(_native_xdot(), x, (u, d, self.p), T)
+            self.last_effort = u.copy()
         if not np.isfinite(xf).all():
             raise SimulationError(f"state became non-finite after the interval from x={x}, u={u}")
         return xf
 
+    def _actuated_step(self, x, u, d, T: float) -> np.ndarray:
+        """The interval with the actuator dynamics: the state (nx,) after T [s]."""
+        # without a rotor lag the thrust states are not states: carried, never read
+        xa = x if self.n_actuator_states else np.concatenate([x, u[:2]])
+        if self.method == "rk4":
+            n = self.substeps(T)
+            xf, effort = _native_actuated_interval(n)(xa, u, d, self.p, self.actuators, T / n)
+        else:
+            f = _native_actuated_xdot()
+            effort = f(xa, u, d, self.p, self.actuators)[1]
+            xf = self._adaptive(lambda *a: f(*a)[0], xa, (u, d, self.p, self.actuators), T)
+        self.last_effort = np.asarray(effort, dtype=float).ravel()
+        return np.asarray(xf, dtype=float).ravel()[: self.nx]
+
+    def _adaptive(self, f, x, args: tuple, T: float) -> np.ndarray:
+        """The state after T [s] by scipy's DOP853 on ``f(x, *args)`` (the reference method)."""
+        if not (np.isfinite(T) and T > 0):
+            raise ValueError(f"T: the interval must be positive and finite, got {T} s")
+        sol = scipy.integrate.solve_ivp(
+            lambda t, y: np.asarray(f(y, *args)).ravel(),
+            (0.0, T),
+            x,
+            method="DOP853",
+            rtol=self.rtol,
+            atol=self.atol,
+        )
+        if not sol.success:
+            raise SimulationError(f"adaptive integration failed: {sol.message}")
+        return sol.y[:, -1]
+
     def xdot(self, x, u, d=None) -> np.ndarray:
-        """State derivative [dq, ddq] (compiled), shape (20,)."""
-        return _native_xdot()(x, u, external_forces(d), self.p)
+        """State derivative (compiled): [dq, ddq] (20,), then the thrust rates with a rotor lag."""
+        if self.actuators is None:
+            return _native_xdot()(x, u, external_forces(d), self.p)
+        xa = x if self.n_actuator_states else np.concatenate([x, np.asarray(u)[:2]])
+        out = _native_actuated_xdot()(xa, u, external_forces(d), self.p, self.actuators)[0]
+        return np.asarray(out, dtype=float).ravel()[: self.nx]
 
     def simulate(self, x0, u, d=None, duration: float = 1.0, T: float | None = None, stop=False):
         """Open-loop run with constant u, d. Returns (t, X) with X of shape (n+1, 20).
@@ -215,7 +269,7 @@ class PlantSimulator:
         if T is None:
             raise ValueError("T: the interval [s] is required (e.g. the controller's inner.Ts)")
         n = int(round(duration / T))
-        X = np.empty((n + 1, NX))
+        X = np.empty((n + 1, self.nx))
         X[0] = x0
         for k in range(n):
             try:

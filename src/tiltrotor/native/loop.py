@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..model.actuators import actuated_step_function
 from ..model.simulate import plant_step_functions
 from . import abi, lowering
 from .library import FAULTS, counters_dict
@@ -32,7 +33,10 @@ def closed_loop_library(controller) -> lowering.Lowered:
     controller object), or None with the reason."""
     lowered = lowering.lower(
         controller,
-        extra_functions={"tr_gen_plant": list(plant_step_functions())},
+        extra_functions={
+            "tr_gen_plant": list(plant_step_functions()),
+            "tr_gen_actuated": [actuated_step_function()],
+        },
         extra_files={"tr_sim.c": read_glue("tr_sim.c")},
     )
     if lowered.native is not None:
@@ -78,6 +82,11 @@ class CompiledLoop:
     drag : (float, float) or None
         Wind drag coefficients of the body and the load [N s^2/m^2], with a wind.
     x0 : ndarray (20,)
+    actuators : (ndarray (NA,), ndarray (2,) or None), optional
+        The flown vehicle's packed actuator vector (:func:`~tiltrotor.model.actuators.pack_actuators`)
+        and its rotor thrusts at the start (None without a rotor lag); None for ideal
+        actuators (the model of Sec. 2). The logs then hold ``effort`` (n+1, 4) and, with a
+        lag, ``rotor_thrust`` (n+1, 2).
     logs : dict
         ``x`` (n+1, 20), ``u`` (n+1, 4), ``d6`` (n+1, 6), ``att`` (n+1, 2), ``t_inner``,
         ``t_plant`` (n,), ``sat`` (n+1,) int32; outer: ``error``, ``x_nom``, ``tight_E``,
@@ -85,7 +94,9 @@ class CompiledLoop:
         ``fallback``, ``active``, ``error_measured``, ``prediction``, ``demand``, ``disturbance``, ``slack``.
     """
 
-    def __init__(self, native, packed, limits, n_sub, h, delay, safety, drag, x0, logs):
+    def __init__(
+        self, native, packed, limits, n_sub, h, delay, safety, drag, x0, logs, actuators=None
+    ):
         if not 0 <= delay <= abi.MAX_DELAY_STEPS:
             raise ValueError(f"delay: at most {abi.MAX_DELAY_STEPS} inner steps, got {delay}")
         self.native = native
@@ -98,6 +109,15 @@ class CompiledLoop:
         if drag is not None:
             s.k_body, s.k_load = drag
         s.x[:] = x0
+        if actuators is not None:  # (packed actuator vector, rotor thrusts at k0 or None)
+            a, thrust = actuators
+            self._keep.append(np.ascontiguousarray(a, dtype=float))
+            s.actuated, s.a = 1, _ptr(self._keep[-1])
+            s.log_eff = _ptr(logs["effort"])
+            if thrust is not None:
+                s.lagged = 1
+                s.xa[:] = thrust
+                s.log_act = _ptr(logs["rotor_thrust"])
         s.log_x, s.log_u, s.log_d = _ptr(logs["x"]), _ptr(logs["u"]), _ptr(logs["d6"])
         s.log_att, s.log_ti, s.log_tp = (
             _ptr(logs["att"]),

@@ -44,6 +44,7 @@ from ..interfaces import (
     reference_value,
 )
 from ..interfaces import Plant as PlantProtocol
+from ..model.dynamics import NU, NX
 from ..model.params import ParameterError, PlantParameters, load_parameters
 from ..model.plant import ModelPlant, Plant, TrimError
 from ..model.simulate import SimulationError
@@ -188,6 +189,7 @@ def prepare(
     timeout: float | None = None,
     loop: str = "auto",
     plant: PlantProtocol | None = None,
+    vehicle: PlantParameters | None = None,
 ) -> RunSetup:
     """Validate the inputs of :func:`run_closed_loop` and prepare its run: the design, the
     controller, the flown vehicle, the initial state, the logs, the random streams and the
@@ -228,12 +230,16 @@ def prepare(
         (:class:`~tiltrotor.native.library.NativeCascade`), with ``loop="python"`` in Python.
         A plant with ``params`` (:class:`~tiltrotor.model.params.PlantParameters`) is recorded
         as the flown vehicle (thrust and torque limits of the metrics included).
+    vehicle : PlantParameters, optional
+        The flown vehicle's parameters, when they differ from the ``params`` the controller is
+        designed on (e.g. actuator dynamics the controller does not know of): our model of
+        them flies, in either loop; the scenario's ``[plant]`` factors scale them.
     """
     scenario = scenario or load_scenario()
     config = config or load_controller_config()
     params = params or load_parameters()
     reference = _checked_inputs(scenario, config, reference, disturbance, timeout, loop)
-    plant_params, model = _flown_model(params, scenario)
+    plant_params, model = _flown_model(vehicle or params, scenario)
     user_plant, seam = _flown_plant(plant, scenario, plant_params, config, loop)
     if user_plant is not None and isinstance(getattr(user_plant, "params", None), PlantParameters):
         plant_params = user_plant.params
@@ -262,6 +268,7 @@ def prepare(
     flown = (
         user_plant if user_plant is not None else ModelPlant(model, scenario.simulation.plant_dt)
     )
+    _actuator_logs(flown, log)
     return RunSetup(
         scenario=scenario,
         config=config,
@@ -316,8 +323,8 @@ def _checked_inputs(scenario, config, reference, disturbance, timeout, loop) -> 
 
 
 def _flown_model(params: PlantParameters, scenario: Scenario) -> tuple[PlantParameters, Plant]:
-    """The parameters of the flown vehicle (``params`` scaled by the scenario's ``[plant]``
-    overrides) and our model of it, which must be able to hover within its own limits.
+    """The parameters of the flown vehicle (``params``, the nominal or the run's ``vehicle``,
+    scaled by the scenario's ``[plant]`` overrides) and our model of it, which must be able to hover within its own limits.
 
     Raises :class:`~tiltrotor._config.ConfigError` (``scenario plant overrides: ...``) if the
     overrides are invalid or the vehicle cannot trim.
@@ -449,13 +456,37 @@ def _flown_plant(plant, scenario, plant_params, config, loop):
     return plant, seam
 
 
+def plant_start(plant, x0: np.ndarray) -> np.ndarray:
+    """The flown plant's initial state: the rigid-body ``x0`` (20,) followed by the plant's
+    actuator states at its trim (a plant with ``actuator_states``, e.g. a rotor lag)."""
+    if not getattr(plant, "actuator_states", ()):
+        return x0.copy()
+    return np.concatenate([x0, plant.actuator_trim(plant.trim())])
+
+
+def _actuator_logs(plant, log: dict) -> bool:
+    """Allocate the actuator logs in ``log`` for a plant with actuator dynamics (rotor states
+    and what the actuators exert); False for the paper's ideal actuators."""
+    params = getattr(plant, "params", None)
+    if not isinstance(params, PlantParameters) or params.ideal_actuators:
+        return False
+    n = log["x"].shape[0]
+    log["effort"] = np.full((n, NU), np.nan)
+    if getattr(plant, "actuator_states", ()):
+        log["rotor_thrust"] = np.full((n, len(plant.actuator_states)), np.nan)
+        log["rotor_thrust"][0] = plant.actuator_trim(plant.trim())
+    return True
+
+
 def fly_python(setup: RunSetup, bar=None) -> FlightRecord:
     """Fly the run of ``setup`` with the Python loop (the reference implementation), writing
     into ``setup.log``."""
     log, n, ratio, Ts_i = setup.log, setup.n, setup.ratio, setup.Ts
     controller, flown, sensor = setup.controller, setup.flown, setup.sensor
     reference, disturbances, monitor = setup.reference, setup.disturbances, setup.monitor
-    x, u = setup.x0.copy(), setup.design.trim.u.copy()
+    u = setup.design.trim.u.copy()
+    x = plant_start(flown, setup.x0)  # the rigid-body state, then any actuator states
+    actuated = "effort" in log
     outer_log = _OuterLog(log["t_outer"].size)
     z3 = np.zeros(3)
     flown.step(x.copy(), u, z3, z3, Ts_i)  # load the compiled plant before timing the run
@@ -470,16 +501,17 @@ def fly_python(setup: RunSetup, bar=None) -> FlightRecord:
             t = k * Ts_i
             r_t = reference_value(reference, t)
             t0 = time.perf_counter()
-            u_cmd, info = controller_output(controller.step(t, sensor(x), r_t), t)
+            u_cmd, info = controller_output(controller.step(t, sensor(x[:NX]), r_t), t)
             u, plant_sat = plant_saturation(flown.saturate(u_cmd), t)
             plant_saturated += plant_sat
             t1 = time.perf_counter()
             d = np.zeros(6)  # on the vehicle, on the load
             for i, dist in enumerate(disturbances):
-                d[:3] += force_value(dist.force(t, x), f"disturbance[{i}].force", t)
+                d[:3] += force_value(dist.force(t, x[:NX]), f"disturbance[{i}].force", t)
                 if hasattr(dist, "load_force"):
-                    d[3:] += force_value(dist.load_force(t, x), f"disturbance[{i}].load_force", t)
-            x = plant_state(flown.step(x, u, d[:3], d[3:], Ts_i), t)
+                    f_load = dist.load_force(t, x[:NX])
+                    d[3:] += force_value(f_load, f"disturbance[{i}].load_force", t)
+            x = plant_state(flown.step(x, u, d[:3], d[3:], Ts_i), t, x.size)
             t2 = time.perf_counter()
             outer = info.get("outer")
             if outer is not None:
@@ -488,14 +520,17 @@ def fly_python(setup: RunSetup, bar=None) -> FlightRecord:
                 outer_log.record(j, outer)
             log["t_inner"][k] = t1 - t0 - (outer.get("seconds", 0.0) if outer else 0.0)
             log["t_plant"][k] = t2 - t1
-            log["x"][k + 1] = x
+            log["x"][k + 1] = x[:NX]
+            if actuated:
+                log["rotor_thrust"][k + 1] = x[NX:]
+                log["effort"][k] = flown.last_effort
             log["u"][k] = u
             log["d"][k] = d[:3]
             log["d_load"][k] = d[3:]
             log["ref"][k, [0, 1, 2, 5]] = r_t[:, 0]
             log["ref"][k, 3:5] = info.get("attitude_reference", (np.nan, np.nan))
             log["saturated"][k] = plant_sat or bool(info.get("saturated", False))
-            violation = monitor(x, r_t[2:4], r_t[0:2])
+            violation = monitor(x[:NX], r_t[2:4], r_t[0:2])
             t_logging += time.perf_counter() - t2
             if violation:
                 raise _Unsafe(f"lost control at t = {(k + 1) * Ts_i:.3f} s: {violation}")
@@ -533,6 +568,8 @@ def _results(setup: RunSetup, record: FlightRecord) -> Results:
     log["d"][n_done] = log["d"][max(n_done - 1, 0)]
     log["d_load"][n_done] = log["d_load"][max(n_done - 1, 0)]
     log["ref"][n_done] = log["ref"][max(n_done - 1, 0)]
+    if "effort" in log:
+        log["effort"][n_done] = log["effort"][max(n_done - 1, 0)]
     timing = {
         "wall_seconds": record.wall,
         "plant_seconds": float(log["t_plant"].sum()),
@@ -698,7 +735,7 @@ def _truncated(log: dict, n_done: int, ratio: int) -> dict:
     n_out = (n_done + ratio - 1) // ratio
     out = {}
     for name, arr in log.items():
-        if name in ("t", "x", "u", "d", "d_load", "ref", "saturated"):
+        if name in ("t", "x", "u", "d", "d_load", "ref", "saturated", "rotor_thrust", "effort"):
             out[name] = arr[: n_done + 1].copy()
         elif name in ("t_inner", "t_plant"):
             out[name] = arr[:n_done].copy()

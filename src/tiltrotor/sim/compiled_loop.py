@@ -18,6 +18,7 @@ import time
 import numpy as np
 
 from ..interfaces import PluginFault, first_bad_reference, reference_value
+from ..model.actuators import pack_actuators
 from ..native import lowering
 from ..native.loop import CompiledLoop, closed_loop_library
 from ..scenario.references import ReferenceBase
@@ -89,6 +90,7 @@ class NativeFlight:
             drag,
             x0,
             {**log, **outer_arrays},
+            _actuators(plant.params, log),
         )
 
     #: Steps whose inputs (reference, forces, wind, noise) are computed at once.
@@ -155,6 +157,15 @@ class NativeFlight:
         return self.loop.run(k0, m, self._ref[i:], self._dext[i:], wind, noise)
 
 
+def _actuators(params, log: dict):
+    """What the C loop needs of the vehicle's actuator dynamics: (packed vector, rotor thrusts
+    at the start or None), or None for the paper's ideal actuators."""
+    if params.ideal_actuators:
+        return None
+    thrust = log["rotor_thrust"][0] if "rotor_thrust" in log else None
+    return pack_actuators(params), thrust
+
+
 def _sampled(reference, k0: int, k1: int, Ts: float) -> np.ndarray:
     """The reference at steps k0 .. k1 - 1, shape (k1 - k0, 4, 5), by its vectorised
     ``sample`` (every built-in reference has one)."""
@@ -207,6 +218,9 @@ def fly_compiled(native, setup, bar=None) -> FlightRecord:
         "sat": np.zeros(n + 1, dtype=np.int32),
         "ref_in": np.zeros((n, 4, 5)),
     }
+    for key in ("effort", "rotor_thrust"):  # actuator dynamics: written by the C loop
+        if key in log:
+            clog[key] = log[key]
     flight = NativeFlight(
         native,
         setup.sim,

@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..model.actuators import EFFORT_NAMES, EFFORT_UNITS, ROTOR_STATE_NAMES
 from ..model.dynamics import Q_NAMES, Q_UNITS, U_NAMES, U_UNITS
 from .criteria import HF_CUTOFF, high_frequency_rms, run_metrics
 
@@ -67,6 +68,8 @@ AXES = {
     "E_axis": (["x", "y", "gamma_1", "gamma_2"], ["m", "m", "rad", "rad"]),
     "V_axis": (["Upsilon_1", "Upsilon_2"], ["N", "N"]),
     "attitude": (["phi_d", "theta_d"], ["rad", "rad"]),
+    "rotor": (list(ROTOR_STATE_NAMES), ["N"] * len(ROTOR_STATE_NAMES)),
+    "actuator": (list(EFFORT_NAMES), list(EFFORT_UNITS)),
 }
 #: Logged arrays: name -> (dimensions, units, description). "time" is the inner-rate time base
 #: (n+1 samples), "step" the n inner steps, "outer_time" the outer steps.
@@ -77,6 +80,12 @@ VARIABLES = {
     "d_load": (("time", "force"), "N", "disturbance force on the load, inertial frame"),
     "ref": (("time", "reference"), "see reference_units", "references (phi, theta: shaped)"),
     "saturated": (("time",), "1", "an actuator limit was hit in this step"),
+    "rotor_thrust": (("time", "rotor"), "N", "rotor thrust states (a rotor lag; not measured)"),
+    "effort": (
+        ("time", "actuator"),
+        "see actuator_units",
+        "what the actuators exerted at the start of each step (actuator dynamics only)",
+    ),
     "t_inner": (("step",), "s", "controller compute time (outer loop excluded)"),
     "t_plant": (("step",), "s", "plant integration time"),
     "t_outer": (("outer_time",), "s", "outer-loop compute time"),
@@ -140,6 +149,15 @@ VARIABLES = {
 UNITS = {name: units for name, (_, units, _) in VARIABLES.items()}
 
 
+def input_units(plant_parameters: dict | None) -> list[str]:
+    """Units of u for a vehicle (its ``to_dict()`` table): the servo torques [N m], or with
+    position servos the commanded tilt angles [rad]."""
+    tilt = ((plant_parameters or {}).get("actuators") or {}).get("tilt") or {}
+    if tilt.get("type") == "position":
+        return [*U_UNITS[:2], "rad", "rad"]
+    return list(U_UNITS)
+
+
 def to_dataset(arrays: dict, meta: dict):
     """Logged arrays and metadata -> :class:`xarray.Dataset` (see :data:`VARIABLES`)."""
     import xarray as xr
@@ -153,6 +171,7 @@ def to_dataset(arrays: dict, meta: dict):
     for axis, (labels, units) in AXES.items():
         coords[axis] = (axis, labels)
         coords[f"{axis}_units"] = (axis, units)
+    coords["input_units"] = ("input", input_units(meta.get("plant_parameters")))
     data = {}
     for name, arr in arrays.items():
         if name in ("t", "t_outer_log"):

@@ -7,6 +7,7 @@
 #include <time.h>
 #include "tiltrotor.h"
 #include "tr_gen_plant.h"
+#include "tr_gen_actuated.h"
 
 /* tr_sim (the call's inputs, logs and stop), TR_SIM_MAX_DELAY and the TR_SIM_* stop codes are
  * declared in tr_abi.h, generated from tiltrotor.native.abi with the ctypes side. */
@@ -49,7 +50,7 @@ int tr_sim_run(tiltrotor_ctx *c, tr_sim *s) {
     tiltrotor_outer_out out;
     /* generated functions use arg and res beyond their own arguments as scratch */
     const double *arg[TR_SZ_ARG + 8];
-    double *res[TR_SZ_RES + 2], d[6], meas[20], u[4], ua[4], xn[20], att[2];
+    double *res[TR_SZ_RES + 3], d[6], meas[20], u[4], ua[4], xn[20], att[2];
     long long iw[TR_SZ_IW + 1];
     double w[TR_SZ_W + 1];
     s->stop_code = TR_SIM_FLOWN;
@@ -134,17 +135,46 @@ int tr_sim_run(tiltrotor_ctx *c, tr_sim *s) {
             for (int j = 0; j < 3; ++j) d[3 + j] += s->k_load * nrm * rel[j];
         }
         memcpy(xn, s->x, sizeof xn);
-        for (int sub = 0; sub < s->n_sub; ++sub) {
-            double xs[20];
-            arg[0] = xn;
-            arg[1] = ua;
-            arg[2] = d;
-            arg[3] = s->p;
-            arg[4] = &s->h;
-            res[0] = xs;
-            if (tr_plant_rk4(arg, res, iw, w, 0))
-                return stop(s, k, TR_SIM_CONTROLLER_FAULT, TR_ERR_EVALUATION);
-            memcpy(xn, xs, sizeof xs);
+        if (s->actuated) {
+            /* x_a = [x, f_R, f_L]: the thrusts are states with a rotor lag, else carried (the
+             * commands, never read), as tiltrotor.model.simulate carries them */
+            double xa[22], xs[22], eff[4];
+            memcpy(xa, xn, sizeof xn);
+            xa[20] = s->lagged ? s->xa[0] : ua[0];
+            xa[21] = s->lagged ? s->xa[1] : ua[1];
+            for (int sub = 0; sub < s->n_sub; ++sub) {
+                arg[0] = xa;
+                arg[1] = ua;
+                arg[2] = d;
+                arg[3] = s->p;
+                arg[4] = s->a;
+                arg[5] = &s->h;
+                res[0] = xs;
+                res[1] = eff;
+                if (tr_plant_act_rk4(arg, res, iw, w, 0))
+                    return stop(s, k, TR_SIM_CONTROLLER_FAULT, TR_ERR_EVALUATION);
+                if (sub == 0 && s->log_eff) memcpy(s->log_eff + 4 * k, eff, sizeof eff);
+                memcpy(xa, xs, sizeof xs);
+            }
+            memcpy(xn, xa, sizeof xn);
+            if (s->lagged) {
+                s->xa[0] = xa[20];
+                s->xa[1] = xa[21];
+                if (s->log_act) memcpy(s->log_act + 2 * (k + 1), s->xa, sizeof s->xa);
+            }
+        } else {
+            for (int sub = 0; sub < s->n_sub; ++sub) {
+                double xs[20];
+                arg[0] = xn;
+                arg[1] = ua;
+                arg[2] = d;
+                arg[3] = s->p;
+                arg[4] = &s->h;
+                res[0] = xs;
+                if (tr_plant_rk4(arg, res, iw, w, 0))
+                    return stop(s, k, TR_SIM_CONTROLLER_FAULT, TR_ERR_EVALUATION);
+                memcpy(xn, xs, sizeof xs);
+            }
         }
         double t2 = now();
         s->t_plant += t2 - t1;
