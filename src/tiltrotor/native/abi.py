@@ -57,6 +57,7 @@ _C_TYPES = {
     "const double *": ctypes.POINTER(ctypes.c_double),
     "double *": ctypes.POINTER(ctypes.c_double),
     "int *": ctypes.POINTER(ctypes.c_int),
+    "const int *": ctypes.POINTER(ctypes.c_int),
 }
 
 
@@ -236,7 +237,7 @@ OUTER_OUT = Struct(
     "what one outer step computed",
 )
 
-_DP, _CDP, _IP = "double *", "const double *", "int *"
+_DP, _CDP, _IP, _CIP = "double *", "const double *", "int *", "const int *"
 SIM = Struct(
     "tr_sim",
     (
@@ -266,6 +267,14 @@ SIM = Struct(
         _d("xa", 2, "rotor thrust states [N] (in: at k0, out: at the last step flown)"),
         Field("log_act", _DP, 1, "(n + 1) x 2 rotor thrust states or NULL"),
         Field("log_eff", _DP, 1, "(n + 1) x 4 what the actuators exerted, or NULL"),
+        _i("chain", 1, "1: the sensor chain reads the history (tiltrotor.sim.sensor_chain)"),
+        _i("depth", 1, "rows of the chain's history"),
+        _i("head", 1, "its newest row (in/out)"),
+        _d("fz", 40, "the chain's filter states, (2, 20) column-major (in/out)"),
+        Field("fcoef", _CDP, 1, "20 x 5 biquad coefficients per state entry"),
+        Field("hist", _DP, 1, "depth x 20 history of the filtered state"),
+        Field("back", _CIP, 1, "n x 20 rows back of each reading"),
+        Field("frac", _CDP, 1, "n x 20 fraction of each reading toward the row before"),
         Field("log_x", _DP, 1, "(n + 1) x 20 states"),
         Field("log_u", _DP, 1, "n x 4 applied inputs"),
         Field("log_d", _DP, 1, "n x 6 external forces"),

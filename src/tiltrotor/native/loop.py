@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..model.actuators import actuated_step_function
+from ..model.sensing import sensor_filter_function
 from ..model.simulate import plant_step_functions
 from . import abi, lowering
 from .library import FAULTS, counters_dict
@@ -36,6 +37,7 @@ def closed_loop_library(controller) -> lowering.Lowered:
         extra_functions={
             "tr_gen_plant": list(plant_step_functions()),
             "tr_gen_actuated": [actuated_step_function()],
+            "tr_gen_sensor": [sensor_filter_function()],
         },
         extra_files={"tr_sim.c": read_glue("tr_sim.c")},
     )
@@ -87,6 +89,9 @@ class CompiledLoop:
         and its rotor thrusts at the start (None without a rotor lag); None for ideal
         actuators (the model of Sec. 2). The logs then hold ``effort`` (n+1, 4) and, with a
         lag, ``rotor_thrust`` (n+1, 2).
+    chain : (ndarray (20, 5), ndarray (2, 20), ndarray (depth, 20)), optional
+        A sensor chain's coefficients, filter state and history at the start
+        (:class:`~tiltrotor.sim.sensor_chain.SensorChain`); its readings come with :meth:`run`.
     logs : dict
         ``x`` (n+1, 20), ``u`` (n+1, 4), ``d6`` (n+1, 6), ``att`` (n+1, 2), ``t_inner``,
         ``t_plant`` (n,), ``sat`` (n+1,) int32; outer: ``error``, ``x_nom``, ``tight_E``,
@@ -95,7 +100,19 @@ class CompiledLoop:
     """
 
     def __init__(
-        self, native, packed, limits, n_sub, h, delay, safety, drag, x0, logs, actuators=None
+        self,
+        native,
+        packed,
+        limits,
+        n_sub,
+        h,
+        delay,
+        safety,
+        drag,
+        x0,
+        logs,
+        actuators=None,
+        chain=None,
     ):
         if not 0 <= delay <= abi.MAX_DELAY_STEPS:
             raise ValueError(f"delay: at most {abi.MAX_DELAY_STEPS} inner steps, got {delay}")
@@ -118,6 +135,13 @@ class CompiledLoop:
                 s.lagged = 1
                 s.xa[:] = thrust
                 s.log_act = _ptr(logs["rotor_thrust"])
+        if chain is not None:  # (coefficients (20, 5), filter state (2, 20), history (depth, 20))
+            coeffs, z0, hist = chain
+            self._keep += [np.ascontiguousarray(coeffs, dtype=float)]
+            self._hist = np.ascontiguousarray(hist, dtype=float)
+            s.chain, s.depth, s.head = 1, self._hist.shape[0], self._hist.shape[0] - 1
+            s.fz[:] = np.asarray(z0, dtype=float).T.ravel()  # CasADi's column-major (2, 20)
+            s.fcoef, s.hist = _ptr(self._keep[-1]), _ptr(self._hist)
         s.log_x, s.log_u, s.log_d = _ptr(logs["x"]), _ptr(logs["u"]), _ptr(logs["d6"])
         s.log_att, s.log_ti, s.log_tp = (
             _ptr(logs["att"]),
@@ -150,10 +174,16 @@ class CompiledLoop:
                 raise ValueError("internal: integer logs handed to C must be contiguous int32")
             setattr(s, field, logs[key].ctypes.data_as(_I))
 
-    def run(self, k0: int, m: int, ref, dext, wind=None, noise=None) -> Stop:
-        """Fly steps k0 .. k0 + m - 1 with the inputs of those steps (rows from k0 on)."""
+    def run(self, k0: int, m: int, ref, dext, wind=None, noise=None, readings=None) -> Stop:
+        """Fly steps k0 .. k0 + m - 1 with the inputs of those steps (rows from k0 on);
+        ``readings`` = (back int32, frac) (·, 20) of a sensor chain from k0 on."""
         s = self.s
         s.ref, s.dext = _ptr(ref), _ptr(dext)
+        if readings is not None:
+            back, frac = readings
+            if back.dtype != np.int32 or not back.flags.c_contiguous:
+                raise ValueError("internal: integer arrays handed to C must be contiguous int32")
+            s.back, s.frac = back.ctypes.data_as(_I), _ptr(frac)
         s.wind = _ptr(wind) if wind is not None else None
         s.noise = _ptr(noise) if noise is not None else None
         s.k0, s.n_steps = k0, m

@@ -15,6 +15,7 @@ import numpy as np
 
 from .._config import ConfigError, from_table, read_toml, spec, to_table
 from .catalog import make_reference
+from .measurement import Measurement, check_measurements
 from .reference_checks import SLOWER, check_limits
 from .references import MAX_DURATION, lemniscate_rate
 
@@ -446,6 +447,8 @@ class Scenario:
     )
     plant: dict[str, float] = field(default_factory=dict)
     safety: SafetyConfig = field(default_factory=SafetyConfig)
+    # the sensor chain (scenario/measurement.py): none, every state exact and on time
+    measurement: tuple[Measurement, ...] = spec(())
 
     def reference(self):
         """The reference (:class:`tiltrotor.interfaces.Reference`) of ``[trajectory]``. It
@@ -481,6 +484,7 @@ class Scenario:
     def validate(self, prefix: str) -> None:
         # The plant step bounds every sampled signal; check_timing checks the inner period too.
         self._check_sampling(self.simulation.plant_dt, "the plant step simulation.plant_dt")
+        check_measurements(self.measurement, self.simulation.plant_dt)
         # The paper's polytope (Sec. 6: 1 m/s^2; run_closed_loop checks the configured one
         # too); then every built-in reference is checked: finite, C4, within its own limits.
         self.check_polytope(1.0)

@@ -53,6 +53,7 @@ from ..scenario.references import MAX_DURATION
 from ..scenario.scenario import Noise, Scenario, check_polytope, load_scenario
 from .compiled_loop import fly_compiled, lower_run
 from .results import Results
+from .sensor_chain import SensorChain
 from .status import FlightRecord, RunStatus
 
 __all__ = [
@@ -175,6 +176,7 @@ class RunSetup:
     monitor: SafetyMonitor
     x0: np.ndarray  # initial state (20,)
     timeout: float | None
+    chain: SensorChain | None = None  # the scenario's [[measurement]] chain, if any
 
 
 def prepare(
@@ -254,6 +256,10 @@ def prepare(
     # one random stream per entry, by its index: SeedSequence(seed).spawn
     streams = np.random.SeedSequence(scenario.simulation.seed).spawn(len(disturbances) + 1)
     sensor = Sensor.for_disturbances(disturbances, streams)
+    chain = None
+    if scenario.measurement:  # the spare last stream: the disturbances' draws stay as they were
+        rng = np.random.default_rng(streams[-1])
+        chain = SensorChain(scenario.measurement, n, Ts_i, scenario.simulation.plant_dt, rng)
     controller, config = _run_controller(controller, config, params, design, sensor.delay)
     disturbances = [
         d.prepare(plant_params, scenario.simulation.duration, Ts_i, np.random.default_rng(s))
@@ -291,6 +297,7 @@ def prepare(
         monitor=SafetyMonitor(scenario.safety, config.outer.E),
         x0=x.copy(),
         timeout=timeout,
+        chain=chain,
     )
 
 
@@ -478,6 +485,21 @@ def _actuator_logs(plant, log: dict) -> bool:
     return True
 
 
+def _plant_interval(flown, x, u, d, Ts: float, chain, t: float):
+    """The plant over one inner period: the state after it and what the actuators exerted at
+    its start (its ``last_effort``, or None). With a sensor chain the plant is stepped one
+    plant step at a time, each state pushed through the chain."""
+    if chain is None:
+        x = plant_state(flown.step(x, u, d[:3], d[3:], Ts), t, x.size)
+        return x, getattr(flown, "last_effort", None)
+    effort = None
+    for _ in range(int(round(Ts / chain.h))):
+        x = plant_state(flown.step(x, u, d[:3], d[3:], chain.h), t, x.size)
+        effort = getattr(flown, "last_effort", None) if effort is None else effort
+        chain.push(x[:NX])
+    return x, effort
+
+
 def fly_python(setup: RunSetup, bar=None) -> FlightRecord:
     """Fly the run of ``setup`` with the Python loop (the reference implementation), writing
     into ``setup.log``."""
@@ -487,6 +509,9 @@ def fly_python(setup: RunSetup, bar=None) -> FlightRecord:
     u = setup.design.trim.u.copy()
     x = plant_start(flown, setup.x0)  # the rigid-body state, then any actuator states
     actuated = "effort" in log
+    chain = setup.chain
+    if chain is not None:
+        chain.reset(setup.x0)
     outer_log = _OuterLog(log["t_outer"].size)
     z3 = np.zeros(3)
     flown.step(x.copy(), u, z3, z3, Ts_i)  # load the compiled plant before timing the run
@@ -501,7 +526,8 @@ def fly_python(setup: RunSetup, bar=None) -> FlightRecord:
             t = k * Ts_i
             r_t = reference_value(reference, t)
             t0 = time.perf_counter()
-            u_cmd, info = controller_output(controller.step(t, sensor(x[:NX]), r_t), t)
+            true = x[:NX] if chain is None else chain.read(k)
+            u_cmd, info = controller_output(controller.step(t, sensor(true), r_t), t)
             u, plant_sat = plant_saturation(flown.saturate(u_cmd), t)
             plant_saturated += plant_sat
             t1 = time.perf_counter()
@@ -511,7 +537,7 @@ def fly_python(setup: RunSetup, bar=None) -> FlightRecord:
                 if hasattr(dist, "load_force"):
                     f_load = dist.load_force(t, x[:NX])
                     d[3:] += force_value(f_load, f"disturbance[{i}].load_force", t)
-            x = plant_state(flown.step(x, u, d[:3], d[3:], Ts_i), t, x.size)
+            x, effort = _plant_interval(flown, x, u, d, Ts_i, chain, t)
             t2 = time.perf_counter()
             outer = info.get("outer")
             if outer is not None:
@@ -523,7 +549,7 @@ def fly_python(setup: RunSetup, bar=None) -> FlightRecord:
             log["x"][k + 1] = x[:NX]
             if actuated:
                 log["rotor_thrust"][k + 1] = x[NX:]
-                log["effort"][k] = flown.last_effort
+                log["effort"][k] = effort
             log["u"][k] = u
             log["d"][k] = d[:3]
             log["d_load"][k] = d[3:]

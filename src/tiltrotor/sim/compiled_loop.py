@@ -66,7 +66,9 @@ def lower_run(controller, disturbances) -> lowering.Lowered:
 class NativeFlight:
     """State of one compiled flight: the logs it writes into and the C loop's struct."""
 
-    def __init__(self, native, sim, plant, log, outer_arrays, disturbances, sensor, monitor, x0):
+    def __init__(
+        self, native, sim, plant, log, outer_arrays, disturbances, sensor, monitor, x0, chain=None
+    ):
         self.n = log["ref_in"].shape[0]
         self.log = log
         winds = [d for d in disturbances if lowering.registered(type(d)) is _wind]
@@ -91,7 +93,9 @@ class NativeFlight:
             x0,
             {**log, **outer_arrays},
             _actuators(plant.params, log),
+            None if chain is None else (chain.coeffs, *chain.at_rest(x0)),
         )
+        self.chain = chain
 
     #: Steps whose inputs (reference, forces, wind, noise) are computed at once.
     BLOCK = 2048
@@ -154,7 +158,8 @@ class NativeFlight:
         i = k0 - self._block[0]
         wind = self._wind[i:] if self.wind is not None else None
         noise = self._noise[i:] if self.sensor.noises else None
-        return self.loop.run(k0, m, self._ref[i:], self._dext[i:], wind, noise)
+        readings = self.chain.readings(k0) if self.chain is not None else None
+        return self.loop.run(k0, m, self._ref[i:], self._dext[i:], wind, noise, readings)
 
 
 def _actuators(params, log: dict):
@@ -231,6 +236,7 @@ def fly_compiled(native, setup, bar=None) -> FlightRecord:
         setup.sensor,
         monitor,
         setup.x0,
+        setup.chain,
     )
     chunk = ratio * max(1, int(round(CHUNK_SECONDS / (Ts * ratio))))
     status, message, n_done, k = RunStatus.COMPLETED, "", n, 0

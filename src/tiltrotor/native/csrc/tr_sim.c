@@ -8,6 +8,7 @@
 #include "tiltrotor.h"
 #include "tr_gen_plant.h"
 #include "tr_gen_actuated.h"
+#include "tr_gen_sensor.h"
 
 /* tr_sim (the call's inputs, logs and stop), TR_SIM_MAX_DELAY and the TR_SIM_* stop codes are
  * declared in tr_abi.h, generated from tiltrotor.native.abi with the ctypes side. */
@@ -46,6 +47,33 @@ int tr_sim_unsafe(const tr_sim *s, const double *x, const double *r) {
     return TR_SAFE;
 }
 
+/* One plant step of the sensor chain: the true state x (20) filtered into the history. */
+static int chain_push(tr_sim *s, const double *x, const double **arg, double **res, long long *iw,
+                      double *w) {
+    double zf[40];
+    s->head = (s->head + 1) % s->depth;
+    arg[0] = s->fz;
+    arg[1] = x;
+    arg[2] = s->fcoef;
+    res[0] = zf;
+    res[1] = s->hist + 20 * s->head;
+    if (tr_sensor_filter(arg, res, iw, w, 0)) return 1;
+    memcpy(s->fz, zf, sizeof zf);
+    return 0;
+}
+
+/* What the chain delivers at step i of the call (20): each entry's history back[j] rows
+ * before the newest, frac[j] of the way to the row before that. */
+static void chain_read(const tr_sim *s, int i, double *meas) {
+    const int *back = s->back + 20 * i;
+    const double *frac = s->frac + 20 * i;
+    for (int j = 0; j < 20; ++j) {
+        int r0 = ((s->head - back[j]) % s->depth + s->depth) % s->depth;
+        int r1 = (r0 - 1 + s->depth) % s->depth;
+        meas[j] = (1.0 - frac[j]) * s->hist[20 * r0 + j] + frac[j] * s->hist[20 * r1 + j];
+    }
+}
+
 int tr_sim_run(tiltrotor_ctx *c, tr_sim *s) {
     tiltrotor_outer_out out;
     /* generated functions use arg and res beyond their own arguments as scratch */
@@ -58,7 +86,9 @@ int tr_sim_run(tiltrotor_ctx *c, tr_sim *s) {
     for (int k = s->k0; k < s->k0 + s->n_steps; ++k) {
         const int i = k - s->k0;
         const double *r = s->ref + 20 * i;
-        for (int j = 0; j < 20; ++j) meas[j] = s->x[j] + (s->noise ? s->noise[20 * i + j] : 0.0);
+        if (s->chain) chain_read(s, i, meas);
+        else memcpy(meas, s->x, sizeof meas);
+        for (int j = 0; j < 20; ++j) meas[j] += s->noise ? s->noise[20 * i + j] : 0.0;
         if (s->delay) {
             /* the controller sees the measurement of step max(k0', k - delay): keep the last
              * delay + 1 measurements, oldest first, and hand out the oldest */
@@ -155,6 +185,8 @@ int tr_sim_run(tiltrotor_ctx *c, tr_sim *s) {
                     return stop(s, k, TR_SIM_CONTROLLER_FAULT, TR_ERR_EVALUATION);
                 if (sub == 0 && s->log_eff) memcpy(s->log_eff + 4 * k, eff, sizeof eff);
                 memcpy(xa, xs, sizeof xs);
+                if (s->chain && chain_push(s, xa, arg, res, iw, w))
+                    return stop(s, k, TR_SIM_CONTROLLER_FAULT, TR_ERR_EVALUATION);
             }
             memcpy(xn, xa, sizeof xn);
             if (s->lagged) {
@@ -174,6 +206,8 @@ int tr_sim_run(tiltrotor_ctx *c, tr_sim *s) {
                 if (tr_plant_rk4(arg, res, iw, w, 0))
                     return stop(s, k, TR_SIM_CONTROLLER_FAULT, TR_ERR_EVALUATION);
                 memcpy(xn, xs, sizeof xs);
+                if (s->chain && chain_push(s, xn, arg, res, iw, w))
+                    return stop(s, k, TR_SIM_CONTROLLER_FAULT, TR_ERR_EVALUATION);
             }
         }
         double t2 = now();
