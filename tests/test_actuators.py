@@ -321,3 +321,23 @@ def test_the_paper_run_logs_no_actuator_state():
 
     res = run_closed_loop(load_scenario().shortened(0.5))
     assert "rotor_thrust" not in res.arrays and "effort" not in res.arrays
+
+
+def test_the_built_in_cascade_refuses_position_servos_in_one_line():
+    from tiltrotor._config import ConfigError
+    from tiltrotor.scenario import load_scenario
+    from tiltrotor.sim.closed_loop import run_closed_loop
+
+    with pytest.raises(ConfigError, match=r"^actuators\.tilt\.type: .*commanded angles"):
+        run_closed_loop(load_scenario().shortened(0.5), vehicle=servo())
+
+
+def test_the_shipped_hardware_vehicle_is_the_paper_one_with_real_actuators():
+    hw = load_parameters("hardware")
+    assert not hw.ideal_actuators and hw.rotor.lagged
+    assert hw.tilt.type == "position" and hw.tilt.response.type == "first_order"
+    rigid = hw.to_dict()
+    ref = PAPER.to_dict()
+    for section in ("geometry", "mass", "inertia", "friction", "environment"):
+        assert rigid[section] == ref[section]
+    check_plant(ModelPlant(hw), T=TS)

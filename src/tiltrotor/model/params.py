@@ -37,6 +37,7 @@ __all__ = [
     "PlantParameters",
     "load_parameters",
     "default_parameter_path",
+    "shipped_vehicles",
     "FORCE_MODELS",
 ]
 
@@ -549,11 +550,25 @@ def default_parameter_path() -> Path:
     return Path(str(resources.files("tiltrotor") / "params" / "paper.toml"))
 
 
+def shipped_vehicles() -> tuple[str, ...]:
+    """Names of the shipped vehicle files (``params/<name>.toml``): ``paper``, ``hardware``."""
+    folder = default_parameter_path().parent
+    return tuple(n for n in ("paper", "hardware") if (folder / f"{n}.toml").is_file())
+
+
+def shipped_vehicle(path: str | Path | None) -> str | Path | None:
+    """``path``, or the shipped file of that name (``"hardware"``) when no such file exists."""
+    if path is not None and not Path(path).is_file() and str(path) in shipped_vehicles():
+        return default_parameter_path().parent / f"{path}.toml"
+    return path
+
+
 def parameter_table(path: str | Path | None = None) -> tuple[dict, list[str]]:
     """The parameter table a vehicle file gives: its keys over the shipped ``params/paper.toml``
     (the one source of defaults; its ``[source]`` provenance is the file's own, never the
     shipped one's), and the dotted keys the file set."""
     shipped = read_toml(default_parameter_path())
+    path = shipped_vehicle(path)
     if path is None:
         return shipped, []
     user = read_toml(path)
@@ -571,7 +586,8 @@ def load_parameters(path: str | Path | None = None, forces: str | None = None) -
     ----------
     path : str or Path, optional
         A TOML file with the layout of ``params/paper.toml`` (every key it omits takes the
-        shipped value: :func:`parameter_table` says which it set); the paper's by default.
+        shipped value: :func:`parameter_table` says which it set), or the name of a shipped
+        vehicle (:func:`shipped_vehicles`: ``"hardware"``); the paper's by default.
     forces : {"paper", "physical"}, optional
         Overrides the file's ``[forces] model``.
 
@@ -580,6 +596,7 @@ def load_parameters(path: str | Path | None = None, forces: str | None = None) -
     ParameterError
         If a field is missing, unknown, of the wrong shape, non-finite or physically impossible.
     """
+    path = shipped_vehicle(path)
     p = Path(path) if path is not None else default_parameter_path()
     try:
         data = parameter_table(path)[0]

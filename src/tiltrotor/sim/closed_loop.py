@@ -45,7 +45,7 @@ from ..interfaces import (
 )
 from ..interfaces import Plant as PlantProtocol
 from ..model.dynamics import NU, NX
-from ..model.params import ParameterError, PlantParameters, load_parameters
+from ..model.params import ParameterError, PlantParameters, PositionServo, load_parameters
 from ..model.plant import ModelPlant, Plant, TrimError
 from ..model.simulate import SimulationError
 from ..native import lowering
@@ -242,6 +242,7 @@ def prepare(
     params = params or load_parameters()
     reference = _checked_inputs(scenario, config, reference, disturbance, timeout, loop)
     plant_params, model = _flown_model(vehicle or params, scenario)
+    _check_tilt_inputs(plant_params, controller)
     user_plant, seam = _flown_plant(plant, scenario, plant_params, config, loop)
     if user_plant is not None and isinstance(getattr(user_plant, "params", None), PlantParameters):
         plant_params = user_plant.params
@@ -327,6 +328,17 @@ def _checked_inputs(scenario, config, reference, disturbance, timeout, loop) -> 
     if loop not in ("auto", "compiled", "python"):
         raise ConfigError(f"loop: expected 'auto', 'compiled' or 'python', got {loop!r}")
     return reference
+
+
+def _check_tilt_inputs(vehicle: PlantParameters, controller) -> None:
+    """The built-in cascade commands the paper's servo torques: a vehicle whose servos take
+    angle commands needs a controller that gives them (a user's, through ``controller=``)."""
+    if controller is None and isinstance(vehicle.tilt, PositionServo):
+        raise ConfigError(
+            "actuators.tilt.type: the vehicle's tilt servos take commanded angles "
+            "('position'); the built-in cascade commands servo torques (the paper's "
+            "'torque'): fly it with a controller of your own (controller=) or torque servos"
+        )
 
 
 def _flown_model(params: PlantParameters, scenario: Scenario) -> tuple[PlantParameters, Plant]:
