@@ -340,6 +340,24 @@ def _cmd_robustness(args) -> int:
     return 0
 
 
+def _cmd_actuator_sweeps(args) -> int:
+    from .analysis.actuator_sweeps import run_actuator_sweeps
+    from .cli_output import sweeps_text
+
+    if args.duration is not None:
+        _bounded_duration(args.duration, "--duration")
+    families = tuple(f for f in args.families.split(",") if f)
+    scenarios = tuple(s for s in args.scenarios.split(",") if s)
+    results = run_actuator_sweeps(  # a bad name is a ValueError: exit 2, one line
+        args.params, args.controller, families, scenarios, duration=args.duration
+    )
+    if args.out:
+        refuse_overwrite(_config_inputs(args), {"--out": Path(args.out)})
+        Path(args.out).write_text(_dumps(results, indent=2))
+    print(_dumps(results) if args.json else sweeps_text(results))
+    return 0
+
+
 def _cmd_hover(args) -> int:
     """Inner loop alone on the full plant: smooth steps in z, yaw, roll and pitch (x, y free)."""
 
@@ -636,6 +654,7 @@ _HANDLERS = {
     "identify-w": _cmd_identify_w,
     "margins": _cmd_margins,
     "robustness": _cmd_robustness,
+    "actuator-sweeps": _cmd_actuator_sweeps,
     "animate": _cmd_animate,
     "export-mjcf": _cmd_export_mjcf,
     "report": _cmd_report,

@@ -128,6 +128,16 @@ def robustness_text(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
+def sweeps_text(results: list[dict]) -> str:
+    """`actuator-sweeps`' table: one line per family, where it stops flying."""
+    from .analysis.actuator_sweeps import boundary_table
+
+    rows = boundary_table(results)
+    lines = [f"{'family':<12} {'flies to':>14}  lost at"]
+    lines += [f"{r['family']:<12} {r['flies to']:>14}  {r['lost at']}" for r in rows]
+    return "\n".join(lines)
+
+
 def design_text(design, summary: dict, cached: bool) -> str:
     """`design`'s summary: the outer tube MPC's certificates and tightened bounds per step, the
     inner loop's norms and bounds.

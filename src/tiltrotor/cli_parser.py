@@ -192,6 +192,22 @@ def build_parser(
     p.add_argument("--out", default="results")
     p.add_argument("--quiet", action="store_true")
 
+    p = command(
+        "actuator-sweeps",
+        help="where the controller stops flying: servo lag and slew, rotor lag, unmodelled delay",
+    )
+    p.add_argument("--params", default=None, help="vehicle TOML or shipped name (hardware)")
+    p.add_argument("--controller", default=None)
+    p.add_argument(
+        "--families",
+        default="servo_tau,servo_slew,rotor_lag,delay",
+        help="comma-separated: servo_tau, servo_slew, rotor_lag, delay",
+    )
+    p.add_argument("--scenarios", default="paper,figure8,delivery", help="shipped scenarios")
+    p.add_argument("--duration", type=float, default=None, help="shorten each scenario [s]")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--out", default=None, help="also write the JSON to this file")
+
     p = command("animate", help="3-D animation of a results file (MP4 or GIF)")
     _results_argument(p)
     p.add_argument("--out", default=None, help="flight.mp4 or x.gif (default: next to RESULTS)")
