@@ -43,6 +43,7 @@ from ..control.cascade import make_shaper
 from ..control.config import ControllerConfig
 from ..control.design import ControllerDesign
 from ..control.outer import OuterMemory
+from ..control.shaping import SMOOTH_STEP_PEAKS, smooth_step
 from ..model.dynamics import pack_parameters, symbolic_model
 from ..model.params import PlantParameters
 from ..scenario.references import SpeedProfile
@@ -132,8 +133,9 @@ class _Cruise:
         self.v = np.asarray(velocity, dtype=float)
         speed = float(np.hypot(*self.v))
         self.dir = self.v / speed if speed > 0 else np.zeros(2)
-        # the C4 ramp peaks at 2.46 speed / ramp: at most CRUISE_ACCEL
-        ramp = max(3.0, 2.46 * speed / CRUISE_ACCEL)
+        # the C4 ramp's acceleration peaks at SMOOTH_STEP_PEAKS[1] speed / ramp: at most
+        # CRUISE_ACCEL
+        ramp = max(3.0, SMOOTH_STEP_PEAKS[1] * speed / CRUISE_ACCEL)
         self.profile = SpeedProfile(length=1e6, speed=max(speed, 1e-9), ramp=ramp, start=1.0)
         self.yaw, self.altitude, self.duration = yaw, altitude, duration
 
@@ -150,13 +152,10 @@ class _HeldForce:
     """A constant force on the vehicle from t = 0.5 s on, ramped over 0.3 s (C4 smooth step)."""
 
     def __init__(self, force):
-        from ..control.shaping import smooth_step
-
         self.f = np.asarray(force, dtype=float)
-        self._s = smooth_step
 
     def force(self, t, x=None) -> np.ndarray:
-        return self.f * self._s(t, 0.5, 0.3, 1)[0]
+        return self.f * smooth_step(t, 0.5, 0.3, 1)[0]
 
 
 # ----------------------------------------------------------------------------- Jacobians

@@ -10,6 +10,7 @@ exactly over one inner step).
 
 from __future__ import annotations
 
+import fractions
 import math
 
 import numpy as np
@@ -18,41 +19,101 @@ import scipy.linalg
 __all__ = [
     "ReferenceFilter",
     "SmoothStepShaper",
+    "step_polynomial",
+    "jet_table",
+    "peak_derivatives",
+    "jets_at",
+    "smooth_step_jets",
     "smooth_step",
     "SMOOTH_STEP",
     "SHAPER_POLYNOMIAL",
-    "POWERS",
+    "SMOOTH_STEP_PEAKS",
 ]
 
-# s(tau) = tau^5 (126 - 420 tau + 540 tau^2 - 315 tau^3 + 70 tau^4), tau in [0, 1]
-SMOOTH_STEP = np.polynomial.Polynomial([0, 0, 0, 0, 0, 126, -420, 540, -315, 70])
-#: Row k: coefficients of d^k s / d tau^k on the powers tau^0..tau^9 (one small product per call).
-SHAPER_POLYNOMIAL = np.zeros((5, 10))
-for _k in range(5):
-    _c = SMOOTH_STEP.deriv(_k).coef
-    SHAPER_POLYNOMIAL[_k, : _c.size] = _c
-del _k, _c
-#: The powers of tau the rows of :data:`SHAPER_POLYNOMIAL` multiply.
-POWERS = np.arange(10)
+
+def step_polynomial(r: int) -> np.polynomial.Polynomial:
+    """The smooth step 0 -> 1 on tau in [0, 1] whose derivatives 1..r vanish at both ends
+    (degree 2 r + 1): tau^(r+1) sum_k C(r+k, k) (1 - tau)^k (integer coefficients, exact)."""
+    P = np.polynomial.Polynomial
+    one_minus = P([1.0, -1.0])
+    return P.basis(r + 1) * sum(math.comb(r + k, k) * one_minus**k for k in range(r + 1))
+
+
+def jet_table(poly: np.polynomial.Polynomial, n: int = 5) -> np.ndarray:
+    """Row k (k = 0..n-1): the coefficients of d^k poly / d tau^k on the powers tau^0..tau^deg,
+    shape (n, deg + 1)."""
+    table = np.zeros((n, poly.degree() + 1))
+    for k in range(n):
+        c = poly.deriv(k).coef
+        table[k, : c.size] = c
+    return table
+
+
+def peak_derivatives(poly: np.polynomial.Polynomial, n: int = 5) -> np.ndarray:
+    """max |d^k poly / d tau^k| over tau in [0, 1], k = 0..n-1, shape (n,).
+
+    Each maximum lies at an end or at a root of the next derivative: the candidates are the
+    ends and the real parts of those roots (clipped to [0, 1]: a candidate that is no critical
+    point only adds a value below the maximum), each evaluated exactly in rational arithmetic
+    from the (integer) coefficients.
+    """
+    peaks = np.zeros(n)
+    for k in range(n):
+        d = poly.deriv(k)
+        coef = [fractions.Fraction(c) for c in d.coef]
+        candidates = np.concatenate([[0.0, 1.0], np.clip(d.deriv().roots().real, 0.0, 1.0)])
+        peaks[k] = max(
+            abs(float(sum(c * fractions.Fraction(x) ** j for j, c in enumerate(coef))))
+            for x in candidates
+        )
+    return peaks
+
+
+#: The C4 smooth step s(tau) = tau^5 (126 - 420 tau + 540 tau^2 - 315 tau^3 + 70 tau^4).
+SMOOTH_STEP = step_polynomial(4)
+#: Its jet table (:func:`jet_table`, (5, 10)): what every evaluation of it (and the C shaper)
+#: multiplies.
+SHAPER_POLYNOMIAL = jet_table(SMOOTH_STEP)
+#: max |d^k s / d tau^k| on [0, 1], k = 0..4: 1, 2.4609375, 9.372, 78.75, 622.53 (a step of
+#: duration T peaks at SMOOTH_STEP_PEAKS[k] / T^k in its k-th time derivative).
+SMOOTH_STEP_PEAKS = peak_derivatives(SMOOTH_STEP)
+
+
+def jets_at(tau: np.ndarray, table: np.ndarray = SHAPER_POLYNOMIAL, per_time: bool = False):
+    """The smooth step of ``table`` (:func:`jet_table`) and its tau-derivatives at tau (m,)
+    (inside the transition), shape (m, table rows): the one evaluation of every smooth step.
+
+    ``per_time`` sums elementwise, giving the same bits for one time as for many; the default
+    is BLAS's matrix product, whose rounding depends on the batch, and which the square
+    reference and the shaper keep: the paper flight's bits are those (the elementwise sum
+    moves its states by 1e-11).
+    """
+    powers = tau[:, None] ** np.arange(table.shape[1])
+    if per_time:
+        return (powers[:, None, :] * table).sum(axis=-1)
+    return powers @ table.T
+
+
+def smooth_step_jets(
+    t, t0: float, duration: float, table: np.ndarray = SHAPER_POLYNOMIAL, per_time: bool = False
+) -> np.ndarray:
+    """The transition 0 -> 1 starting at t0 over ``duration`` seconds and its time derivatives
+    at the times t (m,) (before and after the transition too), shape (m, table rows):
+    [s, ds/dt, d2s/dt2, ...] (:func:`jets_at` with ``per_time``)."""
+    t = np.asarray(t, dtype=float).ravel()
+    with np.errstate(invalid="ignore"):
+        tau = (t - t0) / duration
+    inside = (tau > 0) & (tau < 1)
+    out = np.zeros((t.size, table.shape[0]))
+    out[tau >= 1, 0] = 1.0
+    if inside.any():
+        out[inside] = jets_at(tau[inside], table, per_time) / duration ** np.arange(table.shape[0])
+    return out
 
 
 def smooth_step(t: float, t0: float, duration: float, n_deriv: int = 5) -> np.ndarray:
-    """Transition 0 -> 1 starting at t0 over ``duration`` seconds and its derivatives.
-
-    Returns
-    -------
-    ndarray, shape (n_deriv,)
-        [s, ds/dt, d2s/dt2, ...] at time t.
-    """
-    out = np.zeros(n_deriv)
-    tau = (t - t0) / duration
-    if tau <= 0:
-        return out
-    if tau >= 1:
-        out[0] = 1.0
-        return out
-    vals = SHAPER_POLYNOMIAL[:n_deriv] @ (tau**POWERS)
-    return vals / duration ** np.arange(n_deriv)
+    """:func:`smooth_step_jets` at one time t [s]: [s, ds/dt, d2s/dt2, ...], shape (n_deriv,)."""
+    return smooth_step_jets(np.array([float(t)]), t0, duration)[0, :n_deriv]
 
 
 class ReferenceFilter:
@@ -87,7 +148,7 @@ class ReferenceFilter:
 
 class SmoothStepShaper:
     """FIR reference shaper: every change of the command starts a C4 smooth step (degree 9,
-    :func:`tiltrotor.scenario.references.smooth_step`) of ``duration`` seconds, optionally spread over
+    :func:`smooth_step`) of ``duration`` seconds, optionally spread over
     ``box`` consecutive inner steps; the reference is the superposition of them all.
 
     The state [r, r', r'', r''', r''''] is exact and every component is continuous, so the inner
@@ -135,8 +196,7 @@ class SmoothStepShaper:
         tau = (self._t - self._t0) / self.duration
         running = tau > 0  # the later steps of a box have not started yet
         if running.any():
-            # every running smooth step and its derivatives at once (smooth_step, vectorised)
-            S = (tau[running, None] ** POWERS) @ SHAPER_POLYNOMIAL.T / self._scale
+            S = jets_at(tau[running]) / self._scale  # every running smooth step at once
             st = self._d[running].T @ S
         st[:, 0] += self._base
         self.state = st

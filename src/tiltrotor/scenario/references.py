@@ -20,16 +20,18 @@ import math
 import numpy as np
 
 from .._config import ConfigError
-from ..control.shaping import POWERS, SHAPER_POLYNOMIAL, SMOOTH_STEP, smooth_step
+from ..control.shaping import (
+    SMOOTH_STEP,
+    jet_table,
+    peak_derivatives,
+    smooth_step,
+    smooth_step_jets,
+    step_polynomial,
+)
 from . import jets
 
 #: Longest run [s] (and longest reference that is built): one hour.
 MAX_DURATION = 3600.0
-#: Largest |d^k S / d tau^k| of the smooth step S on [0, 1], k = 0..4 (2.46, 9.37, 78.75, 622.5).
-KAPPA = np.array(
-    [1.0]
-    + [float(np.abs(SMOOTH_STEP.deriv(k)(np.linspace(0, 1, 20001))).max()) for k in range(1, 5)]
-)
 #: Sampling step of the unwrapping tables and of the limit checks [s].
 DT_TABLE = 0.01
 #: A look-at point closer than this to the path is refused [m].
@@ -54,46 +56,15 @@ class StepReference:
         return out
 
 
-def _step_polynomial(r: int) -> np.polynomial.Polynomial:
-    """The smooth step whose derivatives 1..r vanish at both ends (degree 2 r + 1):
-    tau^(r+1) sum_k C(r+k, k) (1 - tau)^k. r = 4 is :func:`smooth_step`."""
-    P = np.polynomial.Polynomial
-    one_minus = P([1.0, -1.0])
-    return P.basis(r + 1) * sum(math.comb(r + k, k) * one_minus**k for k in range(r + 1))
-
-
 #: The yaw's holds and blends use the C6 step: the 5th derivative of the reference stays
 #: continuous there too, so finite differences of the 4th (``check_reference``) see no jump.
-_S6 = _step_polynomial(6)
-_C6 = np.zeros((5, 14))
-for _k in range(5):
-    _c6 = _S6.deriv(_k).coef
-    _C6[_k, : _c6.size] = _c6
-KAPPA6 = np.array(
-    [1.0] + [float(np.abs(_S6.deriv(k)(np.linspace(0, 1, 20001))).max()) for k in range(1, 5)]
-)
+#: Its jet table and its peaks max |d^k S6 / d tau^k|, k = 0..4.
+C6_TABLE = jet_table(step_polynomial(6))
+KAPPA6 = peak_derivatives(step_polynomial(6))
 
 
 #: (-1)^k, k = 0..4: the derivatives of f(-t) from those of f
 ALTERNATE = (-1.0) ** np.arange(5)
-
-
-def step_jets(t: np.ndarray, t0: float, duration: float, smooth: int = 4) -> np.ndarray:
-    """:func:`smooth_step` (``smooth = 4``, or the C6 step with ``smooth = 6``) at many times
-    ``t`` (m,) (any times, also before and after the transition), shape (m, 5)."""
-    t = np.asarray(t, dtype=float)
-    with np.errstate(invalid="ignore"):
-        tau = (t - t0) / duration
-    inside = (tau > 0) & (tau < 1)
-    out = np.zeros((t.size, 5))
-    out[tau >= 1, 0] = 1.0
-    if inside.any():
-        C = SHAPER_POLYNOMIAL if smooth == 4 else _C6
-        powers = tau[inside, None] ** np.arange(C.shape[1])
-        # not a matrix product (BLAS sums in an order that depends on the batch): the same bits
-        # for one time as for many
-        out[inside] = (powers[:, None, :] * C).sum(axis=-1) / duration ** np.arange(5)
-    return out
 
 
 class ReferenceBase:
@@ -171,14 +142,14 @@ class SquareReference(ReferenceBase):
             out[done, 0:2, 0] += delta
             if running.any():
                 out[running, 0:2] += (
-                    delta[None, :, None] * _smooth_steps(t[running], t0, c.leg_time)[:, None, :]
+                    delta[None, :, None] * smooth_step_jets(t[running], t0, c.leg_time)[:, None, :]
                 )
         t0 = self.t_legs[0]
         done = t >= t0 + c.leg_time
         running = ~done & (t > t0)
         out[done, 2, 0] = c.climb
         if running.any():
-            out[running, 2] = c.climb * _smooth_steps(t[running], t0, c.leg_time)
+            out[running, 2] = c.climb * smooth_step_jets(t[running], t0, c.leg_time)
         out[:, 2, 0] += c.altitude
         turning = np.ones(t.size, dtype=bool)
         for k in range(3):
@@ -188,14 +159,8 @@ class SquareReference(ReferenceBase):
             running = turning & ~done
             out[done, 3, 0] += math.pi / 2
             if running.any():
-                out[running, 3] += (math.pi / 2) * _smooth_steps(t[running], t_turn, c.turn_time)
+                out[running, 3] += (math.pi / 2) * smooth_step_jets(t[running], t_turn, c.turn_time)
         return out
-
-
-def _smooth_steps(t: np.ndarray, t0: float, duration: float) -> np.ndarray:
-    """:func:`smooth_step` at many times (all strictly inside the transition), shape (m, 5)."""
-    tau = (t - t0) / duration
-    return ((tau[:, None] ** POWERS) @ SHAPER_POLYNOMIAL.T) / duration ** np.arange(5)
 
 
 class HoverReference(ReferenceBase):
@@ -246,7 +211,10 @@ class SpeedProfile:
         v, T = self.speed, self.ramp
         out = np.empty((t.size, 5))
         out[:, 0] = v * T * (self._integrals(t, self.start) - self._integrals(t, self.t_down))
-        out[:, 1:] = v * (step_jets(t, self.start, T)[:, :4] - step_jets(t, self.t_down, T)[:, :4])
+        up, down = (
+            smooth_step_jets(t, t0, T, per_time=True)[:, :4] for t0 in (self.start, self.t_down)
+        )
+        out[:, 1:] = v * (up - down)
         return out
 
     def jet(self, t: float) -> np.ndarray:

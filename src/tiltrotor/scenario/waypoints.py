@@ -10,17 +10,17 @@ import scipy.sparse
 import scipy.sparse.linalg
 
 from .._config import ConfigError
+from ..control.shaping import SMOOTH_STEP_PEAKS, smooth_step_jets
 from . import jets
 from .references import (
     ALTERNATE,
-    KAPPA,
+    C6_TABLE,
     KAPPA6,
     MAX_DURATION,
     ReferenceBase,
     Unwrap,
     look_at_yaw,
     refuse_look_at_on_path,
-    step_jets,
     time_grid,
 )
 
@@ -295,7 +295,7 @@ class _HeadOnHold:
         out = np.zeros((t.size, 5))
         out[:, 0] = start
         if math.isfinite(a) and math.isfinite(b) and delta != 0.0:
-            out += delta * step_jets(t, a, b - a, 6)
+            out += delta * smooth_step_jets(t, a, b - a, C6_TABLE, per_time=True)
         length = b - a
         blend = min(1.0, length / 3) if math.isfinite(length) else 1.0
         for jet, edge, sign in ((ja, a, 1.0), (jb, b, -1.0)):
@@ -305,9 +305,9 @@ class _HeadOnHold:
             # step run backwards, S((a + blend - t) / blend), not 1 - S((t - a) / blend): that
             # rounds to 0 near the inner end, where its derivatives do not
             if sign > 0:
-                w = step_jets(-t, -(edge + blend), blend, 6) * ALTERNATE
+                w = smooth_step_jets(-t, -(edge + blend), blend, C6_TABLE, True) * ALTERNATE
             else:
-                w = step_jets(t, edge - blend, blend, 6)
+                w = smooth_step_jets(t, edge - blend, blend, C6_TABLE, True)
             # every time the weight or one of its derivatives is nonzero (a test of the value
             # alone dropped the blend's derivatives where the value had rounded to 0: the
             # yaw's derivatives 2-4 jumped to 0 there)
@@ -508,9 +508,9 @@ class WaypointsReference(ReferenceBase):
         """Rest-to-rest time [s] of legs of these lengths [m] under the limits (smooth step)."""
         return np.maximum.reduce(
             [
-                KAPPA[1] * length / self.speed,
-                np.sqrt(KAPPA[2] * length / self.accel),
-                np.cbrt(KAPPA[3] * length / self.jerk),
+                SMOOTH_STEP_PEAKS[1] * length / self.speed,
+                np.sqrt(SMOOTH_STEP_PEAKS[2] * length / self.accel),
+                np.cbrt(SMOOTH_STEP_PEAKS[3] * length / self.jerk),
             ]
         )
 
