@@ -58,6 +58,8 @@ class TubeMPCOuterLoop:
     def step(self, x, planar_reference, u) -> tuple[np.ndarray, dict]:
         out = self.controller.step(x, planar_reference, u)
         sol = out.solution
+        # the entries of :data:`~tiltrotor.control.outer_log.OUTER_LOG` (less the cascade's
+        # cmd and seconds), where their values come from
         info = {
             "error": out.error,
             "x_nom": sol.x_nom,

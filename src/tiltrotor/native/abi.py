@@ -16,7 +16,10 @@ from __future__ import annotations
 import ctypes
 from dataclasses import dataclass
 
+import numpy as np
+
 from ..build.compiler import CompileError
+from ..control.outer_log import OUTER_LOG
 
 __all__ = [
     "MAX_DELAY_STEPS",
@@ -268,24 +271,11 @@ SIM = Struct(
         Field("log_tp", _DP, 1, "n plant wall times [s]"),
         Field("log_sat", _IP, 1, "n: bit 1 a controller limit acted, bit 2 the plant's"),
         *(
-            Field(f"o_{k}", _DP, 1, f"outer log: {k}")
-            for k in (
-                "err",
-                "xnom",
-                "tE",
-                "tV",
-                "ups",
-                "dups",
-                "cmd",
-                "sec",
-                "emeas",
-                "pred",
-                "dem",
-                "dist",
-                "slack",
-            )
+            Field(f"o_{f.c_log}", _IP if f.dtype is np.int32 else _DP, 1, f"outer log: {f.c_log}")
+            for dtype in (float, np.int32)  # the doubles, then the integers
+            for f in OUTER_LOG
+            if f.dtype is dtype
         ),
-        *(Field(f"o_{k}", _IP, 1, f"outer log: {k}") for k in ("status", "fallback", "active")),
         _d("t_outer", 1, "wall seconds in the outer step"),
         _d("t_inner", 1, "wall seconds in the inner step"),
         _d("t_plant", 1, "wall seconds in the plant"),

@@ -20,6 +20,7 @@ from ..control.config import ControllerConfig
 from ..control.design import ControllerDesign
 from ..control.guards import ControllerInputError
 from ..control.outer import OuterController
+from ..control.outer_log import OUTER_LOG
 from ..control.shaping import ReferenceFilter, SmoothStepShaper
 from ..model.params import PlantParameters
 from . import abi, lowering
@@ -185,26 +186,19 @@ class NativeCascade:
         return self._u.copy(), info
 
     def _outer_info(self, seconds: float) -> dict:
-        o, Np = self._out, self.Np
-        arr = np.ctypeslib.as_array
-        return {
-            "error": arr(o.error).copy(),
-            "x_nom": arr(o.x_nom).reshape(Np + 1, 10).copy(),
-            "tight_E": arr(o.tight_E).reshape(Np + 1, -1).copy(),
-            "tight_V": arr(o.tight_V).reshape(Np, 2).copy(),
-            "upsilon": arr(o.upsilon).copy(),
-            "delta_upsilon": arr(o.delta_upsilon).copy(),
-            "status": int(o.qp_status),
-            "fallback": int(o.fallback),
-            "active": int(o.n_active),
-            "error_measured": arr(o.error_measured).copy(),
-            "prediction": arr(o.prediction).copy(),
-            "demand": arr(o.demand).copy(),
-            "disturbance": arr(o.disturbance).copy(),
-            "slack": float(o.slack),
-            "cmd": arr(o.attitude).copy(),
-            "seconds": seconds,
-        }
+        """The outer step's ``info["outer"]`` read from ``tiltrotor_outer_out`` (its entries of
+        :data:`~tiltrotor.control.outer_log.OUTER_LOG`) and its wall time [s]."""
+        info: dict = {}
+        for f in OUTER_LOG:
+            if not f.c_out:
+                continue
+            value = getattr(self._out, f.c_out)
+            if f.axes:
+                info[f.name] = np.ctypeslib.as_array(value).reshape(f.shape(self.Np)).copy()
+            else:
+                info[f.name] = int(value) if f.dtype is np.int32 else float(value)
+        info["seconds"] = seconds
+        return info
 
     def counters(self) -> dict:
         return counters_dict(self.lib.tiltrotor_get_counters(self._ctx).contents)

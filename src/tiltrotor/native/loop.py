@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..control.outer_log import OUTER_LOG
 from ..model.simulate import plant_step_functions
 from . import abi, lowering
 from .library import FAULTS, counters_dict
@@ -80,9 +81,8 @@ class CompiledLoop:
     x0 : ndarray (20,)
     logs : dict
         ``x`` (n+1, 20), ``u`` (n+1, 4), ``d6`` (n+1, 6), ``att`` (n+1, 2), ``t_inner``,
-        ``t_plant`` (n,), ``sat`` (n+1,) int32; outer: ``error``, ``x_nom``, ``tight_E``,
-        ``tight_V``, ``upsilon``, ``delta_upsilon``, ``cmd``, ``seconds``, ``status``,
-        ``fallback``, ``active``, ``error_measured``, ``prediction``, ``demand``, ``disturbance``, ``slack``.
+        ``t_plant`` (n,), ``sat`` (n+1,) int32; and every entry of the outer-step log
+        (:func:`tiltrotor.control.outer_log.allocate`).
     """
 
     def __init__(self, native, packed, limits, n_sub, h, delay, safety, drag, x0, logs):
@@ -105,30 +105,14 @@ class CompiledLoop:
             _ptr(logs["t_plant"]),
         )
         s.log_sat = logs["sat"].ctypes.data_as(_I)
-        for field, key in (
-            ("o_err", "error"),
-            ("o_xnom", "x_nom"),
-            ("o_tE", "tight_E"),
-            ("o_tV", "tight_V"),
-            ("o_ups", "upsilon"),
-            ("o_dups", "delta_upsilon"),
-            ("o_cmd", "cmd"),
-            ("o_sec", "seconds"),
-            ("o_emeas", "error_measured"),
-            ("o_pred", "prediction"),
-            ("o_dem", "demand"),
-            ("o_dist", "disturbance"),
-            ("o_slack", "slack"),
-        ):
-            setattr(s, field, _ptr(logs[key]))
-        for field, key in (
-            ("o_status", "status"),
-            ("o_fallback", "fallback"),
-            ("o_active", "active"),
-        ):
-            if logs[key].dtype != np.int32 or not logs[key].flags.c_contiguous:
-                raise ValueError("internal: integer logs handed to C must be contiguous int32")
-            setattr(s, field, logs[key].ctypes.data_as(_I))
+        for f in OUTER_LOG:
+            arr = logs[f.name]
+            if f.dtype is np.int32:
+                if arr.dtype != np.int32 or not arr.flags.c_contiguous:
+                    raise ValueError("internal: integer logs handed to C must be contiguous int32")
+                setattr(s, f"o_{f.c_log}", arr.ctypes.data_as(_I))
+            else:
+                setattr(s, f"o_{f.c_log}", _ptr(arr))
 
     def run(self, k0: int, m: int, ref, dext, wind=None, noise=None) -> Stop:
         """Fly steps k0 .. k0 + m - 1 with the inputs of those steps (rows from k0 on)."""

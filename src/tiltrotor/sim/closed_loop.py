@@ -28,6 +28,7 @@ from ..control.baselines import cascade as default_controller
 from ..control.config import ControllerConfig, load_controller_config
 from ..control.design import ControllerDesign, get_design
 from ..control.guards import ControllerInputError
+from ..control.outer_log import OuterLog
 from ..interfaces import (
     Controller,
     Disturbance,
@@ -456,7 +457,7 @@ def fly_python(setup: RunSetup, bar=None) -> FlightRecord:
     controller, flown, sensor = setup.controller, setup.flown, setup.sensor
     reference, disturbances, monitor = setup.reference, setup.disturbances, setup.monitor
     x, u = setup.x0.copy(), setup.design.trim.u.copy()
-    outer_log = _OuterLog(log["t_outer"].size)
+    outer_log = OuterLog(log["t_outer"].size)
     z3 = np.zeros(3)
     flown.step(x.copy(), u, z3, z3, Ts_i)  # load the compiled plant before timing the run
     wall0 = time.perf_counter()
@@ -485,7 +486,7 @@ def fly_python(setup: RunSetup, bar=None) -> FlightRecord:
             if outer is not None:
                 j = k // ratio
                 log["t_outer"][j] = outer.get("seconds", 0.0)
-                outer_log.record(j, outer)
+                outer_log.record(info, j)
             log["t_inner"][k] = t1 - t0 - (outer.get("seconds", 0.0) if outer else 0.0)
             log["t_plant"][k] = t2 - t1
             log["x"][k + 1] = x
@@ -517,7 +518,7 @@ def fly_python(setup: RunSetup, bar=None) -> FlightRecord:
         status, n_done = RunStatus.DIVERGED, k
         message = f"lost control at t = {k * Ts_i:.3f} s: {exc}"
     wall = time.perf_counter() - wall0
-    log.update(outer_log.arrays())
+    log.update(outer_log.arrays("outer_"))
     counters = controller.counters() if hasattr(controller, "counters") else {}
     counters["plant_saturated_steps"] = plant_saturated
     return FlightRecord(status, message, n_done, u, counters, wall, "python", t_logging)
@@ -616,29 +617,6 @@ class Sensor:
             return meas
         self._held.append(meas)  # the last delay + 1 measurements, oldest first
         return self._held[0]
-
-
-class _OuterLog:
-    """The outer loop's ``info`` on the outer-step time base: one array per key (``outer_<key>``),
-    allocated when the key first appears."""
-
-    def __init__(self, n_out: int):
-        self.n_out = n_out
-        self._arrays: dict[str, np.ndarray] = {}
-
-    def record(self, j: int, info: dict) -> None:
-        for key, value in info.items():
-            if key == "seconds":
-                continue
-            arr = self._arrays.get(key)
-            if arr is None:
-                v = np.asarray(value)
-                dtype = np.int32 if v.dtype.kind in "iub" else float
-                arr = self._arrays[key] = np.zeros((self.n_out, *v.shape), dtype=dtype)
-            arr[j] = value
-
-    def arrays(self) -> dict[str, np.ndarray]:
-        return {f"outer_{k}": v for k, v in self._arrays.items()}
 
 
 class _Timeout(Exception):

@@ -17,6 +17,7 @@ import time
 
 import numpy as np
 
+from ..control.outer_log import allocate
 from ..interfaces import PluginFault, first_bad_reference, reference_value
 from ..native import lowering
 from ..native.loop import CompiledLoop, closed_loop_library
@@ -176,26 +177,7 @@ def fly_compiled(native, setup, bar=None) -> FlightRecord:
     reference, monitor, timeout = setup.reference, setup.monitor, setup.timeout
     native.reset()
     n_out = (n + ratio - 1) // ratio
-    Np = native.Np
-    d = native.dims
-    outer = {
-        "error": np.zeros((n_out, 10)),
-        "x_nom": np.zeros((n_out, Np + 1, 10)),
-        "tight_E": np.zeros((n_out, Np + 1, d["TR_NTE"] // (Np + 1))),
-        "tight_V": np.zeros((n_out, Np, 2)),
-        "upsilon": np.zeros((n_out, 2)),
-        "delta_upsilon": np.zeros((n_out, 2)),
-        "status": np.zeros(n_out, dtype=np.int32),
-        "fallback": np.zeros(n_out, dtype=np.int32),
-        "active": np.zeros(n_out, dtype=np.int32),
-        "cmd": np.zeros((n_out, 2)),
-        "seconds": np.zeros(n_out),
-        "error_measured": np.zeros((n_out, 10)),
-        "prediction": np.zeros((n_out, 10)),
-        "demand": np.zeros((n_out, 2)),
-        "disturbance": np.zeros((n_out, 2)),
-        "slack": np.zeros(n_out),
-    }
+    outer = allocate(n_out, native.Np)
     clog = {
         "Ts": Ts,
         "x": log["x"],

@@ -6,7 +6,8 @@ controller with these, and gets the same metrics, figures and results files:
 - :class:`~tiltrotor.sim.closed_loop.Sensor`: what the controller measures (the scenario's noise and
   delay, seeded as the run seeds it);
 - :class:`~tiltrotor.sim.closed_loop.SafetyMonitor`: the scenario's safety envelope;
-- :class:`OuterLog`: the controller's ``info["outer"]`` gathered on the outer-step time base;
+- :class:`~tiltrotor.control.outer_log.OuterLog`: the controller's ``info["outer"]`` gathered on the
+  outer-step time base;
 - :meth:`Results.from_arrays <tiltrotor.sim.results.Results.from_arrays>`: the run as Results,
   metrics computed;
 - :func:`initial_state`: where ``run_closed_loop`` starts a scenario;
@@ -64,6 +65,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..control.outer_log import OuterLog
 from ..interfaces import Plant, check_plant
 from ..model.plant import ModelPlant
 from .closed_loop import SafetyMonitor, Sensor
@@ -92,25 +94,3 @@ def initial_state(trim, reference, scenario) -> np.ndarray:
     x[0:3] += np.array(scenario.initial.position)
     x[8:10] += np.array(scenario.initial.load_angles)
     return x
-
-
-class OuterLog:
-    """The controller's ``info["outer"]`` of every outer step, one array per key (what
-    :meth:`Results.from_arrays` takes as ``outer``). ``record(info)`` after each controller step
-    (steps without ``info["outer"]`` are skipped); ``arrays()`` returns {key: (m, ...)}."""
-
-    def __init__(self) -> None:
-        self._rows: dict[str, list] = {}
-        self.seconds: list[float] = []
-
-    def record(self, info: dict) -> None:
-        outer = info.get("outer")
-        if outer is None:
-            return
-        self.seconds.append(float(outer.get("seconds", 0.0)))
-        for key, value in outer.items():
-            if key != "seconds":
-                self._rows.setdefault(key, []).append(np.asarray(value))
-
-    def arrays(self) -> dict[str, np.ndarray]:
-        return {k: np.array(v) for k, v in self._rows.items()}

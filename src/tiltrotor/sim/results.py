@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..control.outer_log import OUTER_FIELDS, OUTER_LOG
 from ..model.dynamics import Q_NAMES, Q_UNITS, U_NAMES, U_UNITS
 from .criteria import HF_CUTOFF, high_frequency_rms, run_metrics
 
@@ -79,62 +80,12 @@ VARIABLES = {
     "saturated": (("time",), "1", "an actuator limit was hit in this step"),
     "t_inner": (("step",), "s", "controller compute time (outer loop excluded)"),
     "t_plant": (("step",), "s", "plant integration time"),
-    "t_outer": (("outer_time",), "s", "outer-loop compute time"),
-    "outer_error": (
-        ("outer_time", "error_state"),
-        "see error_state_units",
-        "heading-frame error state the plan starts from (delay-predicted)",
-    ),
-    "outer_error_measured": (
-        ("outer_time", "error_state"),
-        "see error_state_units",
-        "heading-frame error state measured at the outer step (E is judged on it)",
-    ),
-    "outer_prediction": (
-        ("outer_time", "error_state"),
-        "see error_state_units",
-        "the outer model's prediction of the next step's measured error",
-    ),
-    "outer_demand": (
-        ("outer_time", "V_axis"),
-        "N",
-        "K e_hat + g_0 before the V clip (V is judged on it)",
-    ),
-    "outer_disturbance": (
-        ("outer_time", "V_axis"),
-        "N",
-        "the disturbance estimate d_hat, inertial (offset-free MPC; 0 without it)",
-    ),
-    "outer_x_nom": (
-        ("outer_time", "horizon", "error_state"),
-        "see error_state_units",
-        "nominal prediction of the MPC",
-    ),
-    "outer_tight_E": (
-        ("outer_time", "horizon", "E_axis"),
-        "see E_axis_units",
-        "half-widths of E minus the reachable sets, per prediction step",
-    ),
-    "outer_tight_V": (
-        ("outer_time", "input_step", "V_axis"),
-        "N",
-        "half-widths of V minus K R_i, per prediction step",
-    ),
-    "outer_upsilon": (("outer_time", "V_axis"), "N", "Upsilon, inertial frame"),
-    "outer_delta_upsilon": (
-        ("outer_time", "V_axis"),
-        "N",
-        "K e_hat + g_0 (heading frame, constrained to V)",
-    ),
-    "outer_cmd": (("outer_time", "attitude"), "rad", "attitude command of the outer loop"),
-    "outer_status": (("outer_time",), "1", "DAQP exit flag (1 = optimal)"),
-    "outer_fallback": (("outer_time",), "1", "0 none, 1 shifted plan, 2 K e only"),
-    "outer_active": (("outer_time",), "1", "QP constraints active at the optimum"),
-    "outer_slack": (
-        ("outer_time",),
-        "1",
-        "slack sigma of the soft problem, relative to each row's scale (0: the hard QP)",
-    ),
+    "t_outer": (("outer_time",), OUTER_FIELDS["seconds"].units, OUTER_FIELDS["seconds"].doc),
+    **{
+        f"outer_{f.name}": (("outer_time", *f.axes), f.units, f.doc)
+        for f in OUTER_LOG
+        if f.name != "seconds"
+    },
 }
 #: Units of the logged series (what the figures label their axes with).
 UNITS = {name: units for name, (_, units, _) in VARIABLES.items()}
