@@ -185,3 +185,23 @@ def test_the_disturbance_estimate_is_loop_state_and_its_fast_gain_is_unstable(de
     assert rho[0.3] > 1.0
     assert status[0.0] == status[cfg0.outer.disturbance_gain] == "completed"
     assert status[0.3] == "diverged"
+
+
+def test_margins_and_the_envelope_hold_one_force_case():
+    """The held 4 N case is one definition: every held point of the margins is an envelope
+    case of the same name, with the same steps (start, ramp, amplitude per axis)."""
+    from tiltrotor.analysis.envelope import HELD, margin_cases
+    from tiltrotor.analysis.margins import operating_points
+
+    envelope = {c.name: c.scenario for c in margin_cases(load_scenario()) if c.kind == "held"}
+    held = [p for p in operating_points() if any(p.force) and p.yaw == 0.0]
+    assert len(held) == 5
+    for p in held:
+        steps = envelope[p.name].disturbance
+        assert {(s.start, s.ramp) for s in steps} == {(HELD.start, HELD.ramp)}
+        force = np.zeros(3)
+        for s in steps:
+            force["xyz".index(s.channel)] += s.amplitude
+        np.testing.assert_array_equal(force, p.force)
+        assert math.isclose(np.linalg.norm(force), HELD.magnitude)
+        assert envelope[p.name].simulation.duration == HELD.duration

@@ -39,6 +39,9 @@ from ..sim.criteria import (
 
 __all__ = [
     "EnvelopeCase",
+    "HeldForce",
+    "HELD",
+    "HELD_AXES",
     "CRITERIA",
     "MARGIN_CRITERIA",
     "envelope_cases",
@@ -49,8 +52,6 @@ __all__ = [
 
 RECOVERY_SECONDS = 20.0
 GUST_START, GUST_RAMP, GUST_HOLD = 1.0, 0.3, 5.0
-#: Margin cases (issue 20): held forces [N] for HELD_SECONDS [s] (judged by MARGIN_CRITERIA).
-HELD_FORCE, HELD_SECONDS, HELD_START, HELD_RAMP = 4.0, 60.0, 1.0, 0.3
 DELAYS = (1, 2)  # inner steps
 SINE_FREQUENCIES = tuple(round(0.2 + 0.1 * k, 1) for k in range(14))  # 0.2 ... 1.5 Hz
 SINE_AMPLITUDES = (2.0, 3.0)  # N: the swing bound applies to the first, no loss to both
@@ -73,6 +74,46 @@ class EnvelopeCase:
     value: float
     scenario: Scenario
     required: bool = True
+
+
+@dataclass(frozen=True)
+class HeldForce:
+    """The held-force case of issue 20: ``magnitude`` [N] on the vehicle along an axis of
+    :data:`HELD_AXES`, switched on at ``start`` [s] through a linear ``ramp`` [s] (the
+    scenario's ``step`` disturbance, one per inertial axis it acts on) and held for
+    ``duration`` [s]. The envelope flies it for ``duration`` (judged by MARGIN_CRITERIA);
+    :mod:`tiltrotor.analysis.margins` flies it to its steady state and linearises there."""
+
+    magnitude: float
+    start: float
+    ramp: float
+    duration: float
+
+    def along(self, axis: str) -> tuple[float, float, float]:
+        """The force [N] (3,) along ``axis`` (a key of :data:`HELD_AXES`)."""
+        return tuple(self.magnitude * c for c in HELD_AXES[axis])
+
+    def steps(self, force) -> list[dict]:
+        """The scenario's ``[[disturbance]]`` tables of the force (3,) [N] (x, y, z)."""
+        return [
+            {"type": "step", "channel": ch, "start": self.start, "amplitude": a, "ramp": self.ramp}
+            for ch, a in zip("xyz", force, strict=True)
+            if a != 0.0
+        ]
+
+
+#: Unit directions of the held forces (inertial x, y, z).
+HELD_AXES = {
+    "+x": (1.0, 0.0, 0.0),
+    "-x": (-1.0, 0.0, 0.0),
+    "+y": (0.0, 1.0, 0.0),
+    "-y": (0.0, -1.0, 0.0),
+    "diagonal": (1.0 / math.sqrt(2.0), 1.0 / math.sqrt(2.0), 0.0),
+    "+z": (0.0, 0.0, 1.0),
+    "-z": (0.0, 0.0, -1.0),
+}
+#: Issue 20: 4 N held for a minute, on from 1 s (after the hover has settled) through 0.3 s.
+HELD = HeldForce(magnitude=4.0, start=1.0, ramp=0.3, duration=60.0)
 
 
 def _hover(base: Scenario, position=(0.0, 0.0, 0.0), gamma=(0.0, 0.0), gust=None) -> Scenario:
@@ -101,27 +142,22 @@ def _flight(base: Scenario, trajectory: dict, disturbances: list, duration: floa
     return from_table(Scenario, data)
 
 
-def _steps(force: dict[str, float], start: float = HELD_START) -> list[dict]:
-    return [
-        {"type": "step", "channel": ch, "start": start, "amplitude": a, "ramp": HELD_RAMP}
-        for ch, a in force.items()
-    ]
-
-
 def margin_cases(base: Scenario, quick: bool = False) -> list[EnvelopeCase]:
     """Held forces, measurement delays and the sine sweep (issue 20); ``base`` is the paper
     scenario (its square is one of the delayed flights)."""
     from ..scenario.scenario import load_scenario
 
     hover = dataclasses.asdict(HoverTrajectory())
-    f, r2 = HELD_FORCE, HELD_FORCE / math.sqrt(2.0)
-    held = {"+x": {"x": f}, "-x": {"x": -f}, "+y": {"y": f}, "-y": {"y": -f}}
-    held |= {"diagonal": {"x": r2, "y": r2}, "+z": {"z": f}, "-z": {"z": -f}}
-    if quick:
-        held = {k: held[k] for k in ("+x", "diagonal", "-z")}
+    f = HELD.magnitude
+    axes = ("+x", "diagonal", "-z") if quick else tuple(HELD_AXES)
     cases = [
-        EnvelopeCase(f"held {k} {f:g} N", "held", f, _flight(base, hover, _steps(v), HELD_SECONDS))
-        for k, v in held.items()
+        EnvelopeCase(
+            f"held {k} {f:g} N",
+            "held",
+            f,
+            _flight(base, hover, HELD.steps(HELD.along(k)), HELD.duration),
+        )
+        for k in axes
     ]
     fig8 = load_scenario("figure8")
     fig8_data = fig8.to_dict()
@@ -142,7 +178,7 @@ def margin_cases(base: Scenario, quick: bool = False) -> list[EnvelopeCase]:
                 f"held figure8 +y {f:g} N",
                 "held",
                 f,
-                _flight(fig8, fig8_traj, _steps({"y": f}), dur8),
+                _flight(fig8, fig8_traj, HELD.steps(HELD.along("+y")), dur8),
             )
         )
         cases.append(
@@ -150,7 +186,7 @@ def margin_cases(base: Scenario, quick: bool = False) -> list[EnvelopeCase]:
                 f"held circle look-at +x {f:g} N",
                 "held",
                 f,
-                _flight(base, circle, _steps({"x": f}), HELD_SECONDS),
+                _flight(base, circle, HELD.steps(HELD.along("+x")), HELD.duration),
             )
         )
     paper = base.to_dict()

@@ -43,12 +43,13 @@ from ..control.cascade import make_shaper
 from ..control.config import ControllerConfig
 from ..control.design import ControllerDesign
 from ..control.outer import OuterMemory
-from ..control.shaping import SMOOTH_STEP_PEAKS, smooth_step
+from ..control.shaping import SMOOTH_STEP_PEAKS
 from ..model.dynamics import pack_parameters, symbolic_model
 from ..model.params import PlantParameters
 from ..scenario.references import SpeedProfile
 from ..scenario.scenario import Scenario
 from ..sim.closed_loop import IncompleteRun, run_closed_loop
+from .envelope import HELD
 
 __all__ = [
     "OperatingPoint",
@@ -92,7 +93,8 @@ _FD = 1e-6
 @dataclass(frozen=True)
 class OperatingPoint:
     """A steady state of the cascade: hover at ``position`` and ``yaw``, optionally cruising at
-    ``velocity`` [m/s] (after a C4 speed ramp), under a held ``force`` [N] on the vehicle, with
+    ``velocity`` [m/s] (after a C4 speed ramp), under a held ``force`` [N] on the vehicle (the
+    held-force case :data:`~tiltrotor.analysis.envelope.HELD`, flown to the steady state), with
     the flown vehicle's parameters scaled by ``plant`` (the controller keeps the nominal ones)."""
 
     name: str
@@ -105,21 +107,19 @@ class OperatingPoint:
 def operating_points(quick: bool = False) -> list[OperatingPoint]:
     """Hover; cruise at 0.5, 1, 1.5 m/s along x and y; held 4 N along x, y, the diagonal and
     +-z; yaw 90 deg (also with 4 N along its nose); rope 0.5 and 2 m; load 0.5 and 3 x."""
-    f, r2 = 4.0, 4.0 / math.sqrt(2.0)
+    f = HELD.magnitude
     pts = [OperatingPoint("hover")]
     speeds = (1.0,) if quick else (0.5, 1.0, 1.5)
     for v in speeds:
         pts.append(OperatingPoint(f"cruise x {v:g} m/s", velocity=(v, 0.0)))
         pts.append(OperatingPoint(f"cruise y {v:g} m/s", velocity=(0.0, v)))
-    forces = {"+x": (f, 0, 0), "+y": (0, f, 0), "diagonal": (r2, r2, 0)}
-    forces |= {"+z": (0, 0, f), "-z": (0, 0, -f)}
-    if quick:
-        forces = {k: forces[k] for k in ("+x", "-z")}
-    for k, v in forces.items():
-        pts.append(OperatingPoint(f"held {k} {f:g} N", force=tuple(float(c) for c in v)))
+    for k in ("+x", "-z") if quick else ("+x", "+y", "diagonal", "+z", "-z"):
+        pts.append(OperatingPoint(f"held {k} {f:g} N", force=HELD.along(k)))
     pts.append(OperatingPoint("yaw 90 deg", yaw=math.pi / 2))
     if not quick:
-        pts.append(OperatingPoint("yaw 90 deg, held +y 4 N", force=(0.0, f, 0.0), yaw=math.pi / 2))
+        pts.append(
+            OperatingPoint(f"yaw 90 deg, held +y {f:g} N", force=HELD.along("+y"), yaw=math.pi / 2)
+        )
         for key, vals in (("geometry.rope_length", (0.5, 2.0)), ("mass.load", (0.5, 3.0))):
             for s in vals:
                 pts.append(OperatingPoint(f"{key} x{s:g}", plant=((key, s),)))
@@ -146,16 +146,6 @@ class _Cruise:
             ref[0], ref[1] = self.dir[0] * s, self.dir[1] * s
         ref[2, 0], ref[3, 0] = self.altitude, self.yaw
         return ref
-
-
-class _HeldForce:
-    """A constant force on the vehicle from t = 0.5 s on, ramped over 0.3 s (C4 smooth step)."""
-
-    def __init__(self, force):
-        self.f = np.asarray(force, dtype=float)
-
-    def force(self, t, x=None) -> np.ndarray:
-        return self.f * smooth_step(t, 0.5, 0.3, 1)[0]
 
 
 # ----------------------------------------------------------------------------- Jacobians
@@ -605,10 +595,10 @@ def _disk(alpha: float) -> dict:
 # ------------------------------------------------------------------------- linearisation
 
 
-def _scenario(base: Scenario, duration: float) -> Scenario:
+def _scenario(base: Scenario, duration: float, force) -> Scenario:
     data = base.to_dict()
     data["simulation"]["duration"] = duration
-    data["disturbance"] = []
+    data["disturbance"] = HELD.steps(force)
     data["plant"] = {}
     data["initial"] = {"position": [0.0, 0.0, 0.0], "load_angles": [0.0, 0.0]}
     from .._config import from_table
@@ -628,17 +618,16 @@ def linearize(
     ratio = config.inner_steps_per_outer
     To = config.outer.Ts
     duration = math.ceil(SETTLE_SECONDS / To) * To
-    sc = _scenario(base, duration)
+    sc = _scenario(base, duration, point.force)
     if point.plant:
         sc = dataclasses.replace(sc, plant=dict(point.plant))
     ref = _Cruise(point.velocity, point.yaw, duration)
-    dist = _HeldForce(point.force)
     lost = ""
     for _ in range(4):
         ctrl = default_controller(params, design, config)
         try:
             res = run_closed_loop(
-                sc, config, params, reference=ref, disturbance=dist, controller=ctrl,
+                sc, config, params, reference=ref, controller=ctrl,
                 design=design, loop="python",
             )  # fmt: skip
             break
@@ -656,7 +645,7 @@ def linearize(
     t_end = float(a["t"][-1])
     u_applied = ctrl.inner.u
     plant_params = params.scaled(dict(point.plant)) if point.plant else params
-    d6 = np.concatenate([dist.force(t_end), np.zeros(3)])
+    d6 = np.concatenate([sum((d.force(t_end) for d in sc.disturbance), np.zeros(3)), np.zeros(3)])
     Ac, Bc = _plant_jacobians(plant_params, x, u_applied, d6)
     # the inner step at (x, ref, s)
     inner = ctrl.inner
