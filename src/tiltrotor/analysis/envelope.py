@@ -8,10 +8,12 @@ look-at yaw), delay the measurement by one and two inner steps (hover, the paper
 figure-8, and the square with noise), and force the hovering vehicle with a sine swept across
 the load's pendulum frequency. The held forces are required; the delays and the sine sweep are
 flown and reported but not yet required (the cascade does not meet them: ``tiltrotor margins``
-gives a sensor delay margin of 2.5 ms at hover). Each case is judged by the criteria of
-:data:`~tiltrotor.sim.criteria.CRITERIA` and :data:`~tiltrotor.sim.criteria.MARGIN_CRITERIA`
-(:mod:`tiltrotor.sim.criteria`, re-exported here). The region of attraction is sampled on a grid of the (Delta x, Delta gamma_2) plane and drawn over the slice of
-the MPC's feasible set X_N computed from the design (:mod:`tiltrotor.control.feasible`).
+gives a sensor delay margin of 2.5 ms at hover). Each case is judged by the ``recovery`` and
+``margin_cases`` criteria of the thresholds (``params/thresholds.toml``,
+:mod:`tiltrotor.sim.thresholds`; the shipped ones are :data:`~tiltrotor.sim.criteria.CRITERIA`
+and :data:`~tiltrotor.sim.criteria.MARGIN_CRITERIA`, re-exported here). The region of
+attraction is sampled on a grid of the (Delta x, Delta gamma_2) plane and drawn over the slice
+of the MPC's feasible set X_N computed from the design (:mod:`tiltrotor.control.feasible`).
 """
 
 from __future__ import annotations
@@ -36,6 +38,7 @@ from ..sim.criteria import (
     settle_time,
     yaw_error,
 )
+from ..sim.thresholds import MarginCases, Recovery, Thresholds, shipped_thresholds
 
 __all__ = [
     "EnvelopeCase",
@@ -81,7 +84,7 @@ class HeldForce:
     """The held-force case of issue 20: ``magnitude`` [N] on the vehicle along an axis of
     :data:`HELD_AXES`, switched on at ``start`` [s] through a linear ``ramp`` [s] (the
     scenario's ``step`` disturbance, one per inertial axis it acts on) and held for
-    ``duration`` [s]. The envelope flies it for ``duration`` (judged by MARGIN_CRITERIA);
+    ``duration`` [s]. The envelope flies it for ``duration`` (judged by its margin cases);
     :mod:`tiltrotor.analysis.margins` flies it to its steady state and linearises there."""
 
     magnitude: float
@@ -267,9 +270,15 @@ def envelope_cases(base: Scenario, quick: bool = False) -> list[EnvelopeCase]:
 
 
 def run_case(
-    case: EnvelopeCase, config: ControllerConfig, params, design: ControllerDesign
+    case: EnvelopeCase,
+    config: ControllerConfig,
+    params,
+    design: ControllerDesign,
+    thresholds: Thresholds | None = None,
 ) -> dict:
-    """Fly one case; the row of the envelope table."""
+    """Fly one case; the row of the envelope table, judged by ``thresholds`` (the shipped
+    ``params/thresholds.toml`` by default: its ``recovery`` and ``margin_cases``)."""
+    th = thresholds or shipped_thresholds()
     try:
         res = run_closed_loop(case.scenario, config, params, design=design)
     except LostControl as exc:
@@ -298,60 +307,59 @@ def run_case(
     }
     ok = status == "completed" and m["no_nan"]
     if case.kind in ("held", "delay", "sine"):
-        ok = _judge_margin_case(case, row, m, t, x, ref, ok)
+        ok = _judge_margin_case(case, row, m, (t, x, ref), ok, th.margin_cases)
     elif case.kind == "mismatch":
         row["settle_time"] = float("nan")
-        c = CRITERIA
-        ok = (
-            ok
-            and m["rms_xy"] <= c["mismatch_rms_xy"]
-            and m["max_gamma_dev"] <= c["mismatch_gamma_dev"]
-        )
+        c = th.recovery
+        ok = ok and m["rms_xy"] <= c.mismatch_rms_xy and m["max_gamma_dev"] <= c.mismatch_gamma_dev
     else:
-        ok = _judge_recovery(case, row, t, epos, gdev, ok)
+        ok = _judge_recovery(case, row, t, epos, gdev, ok, th.recovery)
     row["recovered"] = bool(ok)
     return row
 
 
-def _judge_margin_case(case: EnvelopeCase, row: dict, m: dict, t, x, ref, ok) -> bool:
-    """Judge a held, delay or sine case (:func:`margin_cases`) against
-    :data:`MARGIN_CRITERIA`, adding its late yaw error [rad], load swing and tilt-torque
-    ripple to ``row``.
+def _judge_margin_case(case: EnvelopeCase, row: dict, m: dict, flight, ok, mc: MarginCases) -> bool:
+    """Judge a held, delay or sine case (:func:`margin_cases`) against the margin-case
+    criteria ``mc``, adding its late yaw error [rad], load swing and tilt-torque ripple to
+    ``row``.
 
     Parameters
     ----------
     m : dict
         The run's metrics.
-    t, x, ref : ndarray
+    flight : (ndarray, ndarray, ndarray)
         Its times (n,) [s], states (n, 20) and references (n, 6).
     ok : bool
         Whether the run completed with finite states.
+    mc : MarginCases
+        The criteria (:data:`MARGIN_CRITERIA` for the shipped thresholds).
 
     Returns
     -------
     bool
         Whether the case is recovered.
     """
-    mc = MARGIN_CRITERIA
-    late = t >= mc["held_settle"]
+    t, x, ref = flight
+    late = t >= mc.held_settle
     epsi = np.abs(yaw_error(x, ref))
     row["settle_time"] = float("nan")
     row["max_psi_error_late"] = float(epsi[late].max()) if late.any() else float("nan")
     row["max_load_swing"] = m["max_load_swing"]
     row["tilt_torque_hf_rms"] = m["tilt_torque_hf_rms"]
     if case.kind == "held":
-        ok = ok and row["max_error"] <= mc["held_max_error"]
-        ok = ok and row["max_psi_error_late"] <= mc["held_psi_error"]
-        ok = ok and m["tilt_torque_hf_rms"] <= mc["held_torque_hf_rms"]
+        ok = ok and row["max_error"] <= mc.held_max_error
+        ok = ok and row["max_psi_error_late"] <= mc.held_psi_error
+        ok = ok and m["tilt_torque_hf_rms"] <= mc.held_torque_hf_rms
     elif case.kind == "delay":
-        ok = ok and m["rms_xy"] <= mc["delay_rms_xy"]
+        ok = ok and m["rms_xy"] <= mc.delay_rms_xy
     elif abs(case.value) <= SINE_AMPLITUDES[0]:
-        ok = ok and m["max_load_swing"] <= mc["sine_swing"]
+        ok = ok and m["max_load_swing"] <= mc.sine_swing
     return ok
 
 
-def _judge_recovery(case: EnvelopeCase, row: dict, t, epos, gdev, ok) -> bool:
-    """Judge a position, load or gust case against :data:`CRITERIA`: the position and load
+def _judge_recovery(case: EnvelopeCase, row: dict, t, epos, gdev, ok, c: Recovery) -> bool:
+    """Judge a position, load or gust case against the recovery criteria ``c``
+    (:data:`CRITERIA` for the shipped thresholds): the position and load
     settle within their times (counted from the gust's end for a gust) and a gust's largest
     error stays bounded; adds the settle times [s] to ``row``.
 
@@ -367,15 +375,14 @@ def _judge_recovery(case: EnvelopeCase, row: dict, t, epos, gdev, ok) -> bool:
     bool
         Whether the case is recovered.
     """
-    c = CRITERIA
     t0 = GUST_START + 2 * GUST_RAMP + GUST_HOLD if case.kind == "gust" else 0.0
-    ts_pos = settle_time(t, epos, c["position_tol"], t0)
-    ts_load = settle_time(t, gdev, c["load_tol"], t0)
+    ts_pos = settle_time(t, epos, c.position_tol, t0)
+    ts_load = settle_time(t, gdev, c.load_tol, t0)
     row["settle_time"] = ts_pos
     row["load_settle_time"] = ts_load
-    ok = ok and ts_pos <= c["position_settle"] and ts_load <= c["load_settle"]
+    ok = ok and ts_pos <= c.position_settle and ts_load <= c.load_settle
     if case.kind == "gust":
-        ok = ok and row["max_error"] <= c["gust_max_error"]
+        ok = ok and row["max_error"] <= c.gust_max_error
     return ok
 
 
@@ -386,6 +393,7 @@ def roa_grid(
     design,
     n_dx: int = 7,
     n_dgamma: int = 5,
+    thresholds: Thresholds | None = None,
 ) -> dict:
     """Recoveries on a grid of (Delta x, Delta gamma_2) over [-1.5, 1.5] m x [-0.7, 0.7] rad
     (at and beyond E's boundary): the sampled region of attraction."""
@@ -395,7 +403,7 @@ def roa_grid(
     for gx in dx:
         for gg in dgamma:
             case = EnvelopeCase("roa", "position", 0.0, _hover(base, (gx, 0, 0), (0, gg)))
-            row = run_case(case, config, params, design)
+            row = run_case(case, config, params, design, thresholds)
             points.append(
                 {
                     "dx": float(gx),
@@ -414,9 +422,12 @@ def run_envelope(
     design: ControllerDesign,
     quick: bool = False,
     progress: bool = False,
+    thresholds: Thresholds | None = None,
 ) -> dict:
-    """The whole envelope: the case table, ``all_recovered`` over the required cases,
-    X_N's half-widths and its (Delta x, Delta gamma_2) slice, and the sampled ROA grid."""
+    """The whole envelope: the case table, ``all_recovered`` over the required cases (judged by
+    ``thresholds``, the shipped ones by default), X_N's half-widths and its (Delta x,
+    Delta gamma_2) slice, and the sampled ROA grid."""
+    th = thresholds or shipped_thresholds()
     cases = envelope_cases(base, quick)
     bar = None
     if progress:
@@ -426,7 +437,7 @@ def run_envelope(
     rows = []
     try:
         for case in cases:
-            rows.append(run_case(case, config, params, design))
+            rows.append(run_case(case, config, params, design, th))
             if bar is not None:
                 bar.update(1)
     finally:
@@ -435,7 +446,7 @@ def run_envelope(
     mpc = design_mpc(design)
     iota, _ = design.outer.lpv.weights(np.zeros(2))
     extent = feasible_extent(mpc, iota)
-    grid = roa_grid(base, config, params, design, *((5, 3) if quick else (7, 5)))
+    grid = roa_grid(base, config, params, design, *((5, 3) if quick else (7, 5)), th)
     return {
         "cases": rows,
         "all_recovered": all(r["recovered"] for r in rows if r["required"]),
@@ -448,6 +459,6 @@ def run_envelope(
         "feasible_slice_dx_dgamma_2": feasible_slice(mpc, iota, (0, 3)).tolist(),
         "E": list(config.outer.E),
         "roa": grid,
-        "criteria": CRITERIA,
-        "margin_criteria": MARGIN_CRITERIA,
+        "criteria": dataclasses.asdict(th.recovery),
+        "margin_criteria": dataclasses.asdict(th.margin_cases),
     }

@@ -49,6 +49,7 @@ from ..model.params import PlantParameters
 from ..scenario.references import SpeedProfile
 from ..scenario.scenario import Scenario
 from ..sim.closed_loop import IncompleteRun, run_closed_loop
+from ..sim.thresholds import MarginTargets, Thresholds, shipped_thresholds
 from .envelope import HELD
 
 __all__ = [
@@ -58,6 +59,7 @@ __all__ = [
     "linearize",
     "margins_at",
     "run_margins",
+    "meets_targets",
     "MARGIN_TARGETS",
     "INPUT_NAMES",
     "STATE_GROUPS",
@@ -75,15 +77,10 @@ STATE_GROUPS = {
     "tilt rates": (16, 17),
     "load rates": (18, 19),
 }
-#: Acceptance of issue 20: delay margin [s] at every point; disk margins loop at a time at
-#: hover and at every point (gain [dB], phase [deg]).
-MARGIN_TARGETS = {
-    "delay_margin": 0.036,
-    "hover_gain_db": 6.0,
-    "hover_phase_deg": 35.0,
-    "gain_db": 4.0,
-    "phase_deg": 25.0,
-}
+#: Acceptance of issue 20 (the ``margins`` targets of the shipped ``params/thresholds.toml``):
+#: delay margin [s] at every point; disk margins loop at a time at hover and at every point
+#: (gain [dB], phase [deg]).
+MARGIN_TARGETS = dataclasses.asdict(shipped_thresholds().margins)
 SETTLE_SECONDS = 24.0  # flight to the steady state (a multiple of T_so)
 CRUISE_ACCEL = 0.5  # [m/s^2] peak acceleration of the speed ramp to a cruise point
 DELAY_SCAN = 0.12  # [s] longest delay the sweep looks at (10 inner steps)
@@ -734,6 +731,22 @@ def margins_at(lin: LinearCascade) -> dict:
     return out
 
 
+def meets_targets(margins: dict, hover: bool, targets: MarginTargets | None = None) -> bool:
+    """Whether a point's :func:`margins_at` (plus ``min_delay_margin`` [s]) meet ``targets``
+    (the shipped thresholds' by default): stable, the delay margin, every loop's disk gain [dB]
+    and phase [deg] margins (the hover targets at ``hover``)."""
+    tg = targets or shipped_thresholds().margins
+    g_min = tg.hover_gain_db if hover else tg.gain_db
+    ph_min = tg.hover_phase_deg if hover else tg.phase_deg
+    return bool(
+        margins["stable"]
+        and margins["min_delay_margin"] >= tg.delay_margin
+        and all(
+            v["gain_db"] >= g_min and v["phase_deg"] >= ph_min for v in margins["loops"].values()
+        )
+    )
+
+
 def run_margins(
     base: Scenario,
     config: ControllerConfig,
@@ -741,10 +754,12 @@ def run_margins(
     design: ControllerDesign,
     quick: bool = False,
     progress: bool = False,
+    thresholds: Thresholds | None = None,
 ) -> dict:
     """Margins at every operating point of :func:`operating_points` and the verdict against
-    :data:`MARGIN_TARGETS` (delay margins at the sensor and at every plant input; disk margins
-    loop at a time)."""
+    the ``margins`` targets of ``thresholds`` (:data:`MARGIN_TARGETS`, the shipped ones, by
+    default): delay margins at the sensor and at every plant input; disk margins loop at a
+    time."""
     pts = operating_points(quick)
     bar = None
     if progress:
@@ -752,22 +767,17 @@ def run_margins(
 
         bar = tqdm(total=len(pts), unit="point", desc="margins")
     rows = []
-    tg = MARGIN_TARGETS
+    targets = (thresholds or shipped_thresholds()).margins
     try:
         for p in pts:
             lin, facts = linearize(p, base, config, params, design)
             m = margins_at(lin)
             hover = p.name == "hover"
-            g_min = tg["hover_gain_db"] if hover else tg["gain_db"]
-            ph_min = tg["hover_phase_deg"] if hover else tg["phase_deg"]
             loops = m["loops"].values()
-            delay = min([m["sensor_delay_margin"]] + [v["delay_margin"] for v in loops])
-            m["min_delay_margin"] = delay
-            m["meets_targets"] = bool(
-                m["stable"]
-                and delay >= tg["delay_margin"]
-                and all(v["gain_db"] >= g_min and v["phase_deg"] >= ph_min for v in loops)
+            m["min_delay_margin"] = min(
+                [m["sensor_delay_margin"]] + [v["delay_margin"] for v in loops]
             )
+            m["meets_targets"] = meets_targets(m, hover, targets)
             if hover and m["stable"]:
                 m["sensor_delay_margin_by_group"] = {
                     g: lin.delay_margin(None, states=idx) for g, idx in STATE_GROUPS.items()
@@ -780,7 +790,7 @@ def run_margins(
             bar.close()
     return {
         "points": rows,
-        "targets": dict(tg),
+        "targets": dataclasses.asdict(targets),
         "all_meet_targets": all(r["meets_targets"] for r in rows),
         "method": "exact Jacobians at each steady state; lifted periodic loop (outer period); "
         "disk margins loop at a time (repeated-scalar mu = spectral radius), all loops at once "

@@ -41,6 +41,7 @@ from ..control.baselines import ControllerSpec, builtin_controllers, configure
 from ..control.config import ControllerConfig, load_controller_config
 from ..model.params import ParameterError, PlantParameters, load_parameters
 from ..scenario.scenario import Scenario, load_scenario
+from ..sim.thresholds import threshold
 
 #: Row columns that measure the machine, not the flight (excluded from determinism checks).
 TIMING_COLUMNS = (
@@ -215,7 +216,28 @@ def load_campaign(path: str | Path) -> tuple[Campaign, Path]:
     p = Path(path)
     if not p.is_file() and str(path) in shipped_campaigns():
         p = campaigns_dir() / f"{path}.toml"
-    return from_table(Campaign, read_toml(p)), p.resolve().parent
+    return from_table(Campaign, _named_thresholds(read_toml(p))), p.resolve().parent
+
+
+def _named_thresholds(table: dict) -> dict:
+    """The campaign table with every ``[campaign.success]`` bound given as the name of a
+    threshold (its dotted path in ``params/thresholds.toml``, ``"acceptance.rms_xy"``) replaced
+    by that threshold's value: the campaigns judge by the report's and the envelope's numbers."""
+    settings = table.get("campaign")
+    success = settings.get("success") if isinstance(settings, dict) else None
+    if not isinstance(success, dict):
+        return table  # from_table names what is wrong
+    bounds = {}
+    for key, bound in success.items():
+        if isinstance(bound, str):
+            try:
+                bound = threshold(bound)
+            except ConfigError as exc:
+                raise ConfigError(
+                    f"campaign.success.{key}: {exc} (params/thresholds.toml)"
+                ) from None
+        bounds[key] = bound
+    return {**table, "campaign": {**settings, "success": bounds}}
 
 
 # ---------------------------------------------------------------------------------------------

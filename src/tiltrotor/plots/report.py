@@ -24,6 +24,7 @@ from ..model.params import PlantParameters
 from ..model.plant import Plant
 from ..sim.criteria import ACCEPTANCE, METRIC_UNITS, acceptance
 from ..sim.results import AXES, Results, drawable
+from ..sim.thresholds import Thresholds
 
 __all__ = [
     "run_report",
@@ -426,15 +427,16 @@ def _page(title: str, sections: list[str], figs: list[tuple[str, object]]) -> st
     )
 
 
-def run_report(results, out: str | Path) -> Path:
-    """Write the HTML report of one run to ``out``; returns the path."""
+def run_report(results, out: str | Path, thresholds: Thresholds | None = None) -> Path:
+    """Write the HTML report of one run to ``out``, its acceptance judged by ``thresholds``
+    (the shipped ``params/thresholds.toml`` by default); returns the path."""
     res = drawable(results)
     m = res.meta
     metrics = res.metrics
     status = m.get("status", "completed")
     rows = [
         [k, _fmt(v) if k in ACCEPTANCE else v, unit, bound, "pass" if ok else "FAIL"]
-        for k, v, unit, bound, ok in acceptance(metrics, status)
+        for k, v, unit, bound, ok in acceptance(metrics, status, thresholds)
     ]
     verdict = all(r[-1] == "pass" for r in rows)
     rows.append(["overall", "", "", "every row passes", "pass" if verdict else "FAIL"])

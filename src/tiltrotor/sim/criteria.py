@@ -1,7 +1,8 @@
-"""Criteria and metrics: one source for every bound a flight is judged by and every metric
-computed from a flight's logged arrays.
+"""Criteria and metrics: every bound a flight is judged by (read from the one thresholds file,
+``params/thresholds.toml``: :mod:`tiltrotor.sim.thresholds`) and every metric computed from a
+flight's logged arrays.
 
-The tables (each value with its unit):
+The tables of the shipped thresholds (each value with its unit):
 
 - :data:`ACCEPTANCE`: the acceptance bounds of a run (``tiltrotor report``);
 - :data:`TRACKING_BOUNDS` and :data:`PERTURBED_RELAX`: the paper scenario's tracking bounds and
@@ -24,11 +25,13 @@ metadata a results file holds (``gamma_eq``, ``trim``, ``plant_parameters``, ``E
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
 
 from ..model.kinematics import equivalent_load_angle_series
+from .thresholds import Thresholds, shipped_thresholds
 
 __all__ = [
     "ACCEPTANCE",
@@ -57,53 +60,29 @@ __all__ = [
 # Bounds and criteria
 # ---------------------------------------------------------------------------------------------
 
+# The tables of the shipped thresholds (params/thresholds.toml, :mod:`tiltrotor.sim.thresholds`);
+# every function judging by them takes ``thresholds=`` (a user's file) as well.
+_SHIPPED = shipped_thresholds()
 #: Acceptance bounds of a run: metric -> (bound, unit), ``metric <= bound``. The first four are
 #: the paper scenario's tracking bounds (issue 5); the constraint and sanity checks (no step
 #: outside E or V, no QP fallback, no QP that needed the soft problem) hold for every run.
-ACCEPTANCE = {
-    "rms_xy": (0.15, "m"),
-    "rms_z": (0.05, "m"),
-    "rms_psi": (0.05, "rad"),
-    "max_gamma_dev": (0.3, "rad"),
-    "E_violations": (0, "outer steps"),
-    "V_violations": (0, "outer steps"),
-    "qp_fallbacks": (0, "outer steps"),
-    "qp_soft_steps": (0, "outer steps"),
-}
+ACCEPTANCE = _SHIPPED.acceptance.table()
 #: The paper scenario's tracking bounds (issue 5): metric -> bound [m, m, rad, rad], the first
 #: four rows of :data:`ACCEPTANCE`.
-TRACKING_BOUNDS = {k: ACCEPTANCE[k][0] for k in ("rms_xy", "rms_z", "rms_psi", "max_gamma_dev")}
+TRACKING_BOUNDS = _SHIPPED.tracking_bounds
 #: Factor on :data:`TRACKING_BOUNDS` for a perturbed plant (the robustness table's cases other
 #: than the nominal one) [1].
-PERTURBED_RELAX = 2.0
-
+PERTURBED_RELAX = _SHIPPED.robustness.perturbed_relax
 #: Recovery criteria of the envelope (issue 9): position error [m] below ``position_tol`` within
 #: ``position_settle`` [s], load-angle deviation [rad] below ``load_tol`` within ``load_settle``
 #: [s]; gusts: max position error <= ``gust_max_error`` [m] and the same settling after the gust
 #: ends; mismatch: rms_xy <= ``mismatch_rms_xy`` [m] and max_gamma_dev <= ``mismatch_gamma_dev``
 #: [rad].
-CRITERIA = {
-    "position_tol": 0.05,
-    "position_settle": 8.0,
-    "load_tol": 0.05,
-    "load_settle": 12.0,
-    "gust_max_error": 0.5,
-    "mismatch_rms_xy": 0.15,
-    "mismatch_gamma_dev": 0.3,
-}
+CRITERIA = dataclasses.asdict(_SHIPPED.recovery)
 #: Margin cases of the envelope (issue 20): held forces judged on the max position error [m],
 #: on the yaw error [rad] after ``held_settle`` [s] and on the servo content above 5 Hz [N m];
 #: delayed flights on rms_xy [m]; the sine sweep on the load swing [rad].
-MARGIN_CRITERIA = {
-    "held_max_error": 0.5,
-    "held_psi_error": 0.2,
-    "held_settle": 5.0,
-    # servo content above 5 Hz [N m]: a held force must not leave a limit cycle (10 x the
-    # paper scenario's bound; a held +4 N z push leaves 0.031 N m, a 4.2 Hz outer-loop cycle)
-    "held_torque_hf_rms": 5e-3,
-    "delay_rms_xy": 0.08,
-    "sine_swing": 0.5,
-}
+MARGIN_CRITERIA = dataclasses.asdict(_SHIPPED.margin_cases)
 
 #: Frequency above which servo-torque and tilt-angle content counts as chatter [Hz].
 HF_CUTOFF = 5.0
@@ -141,19 +120,20 @@ METRIC_UNITS = {
 METRIC_UNITS |= {"max_position_error": "m", "position_settle_s": "s", "load_settle_s": "s"}
 
 
-def within_bounds(metrics: dict, relax: float = 1.0) -> bool:
-    """All bounds of :data:`TRACKING_BOUNDS` (times ``relax``) hold, and the run has no NaN."""
-    return bool(metrics["no_nan"]) and all(
-        metrics[k] <= v * relax for k, v in TRACKING_BOUNDS.items()
-    )
+def within_bounds(metrics: dict, relax: float = 1.0, thresholds: Thresholds | None = None) -> bool:
+    """All tracking bounds (:data:`TRACKING_BOUNDS`, or those of ``thresholds``) times ``relax``
+    hold, and the run has no NaN."""
+    bounds = (thresholds or _SHIPPED).tracking_bounds
+    return bool(metrics["no_nan"]) and all(metrics[k] <= v * relax for k, v in bounds.items())
 
 
-def acceptance(metrics: dict, status: str) -> list[tuple[str, object, str, str, bool]]:
+def acceptance(
+    metrics: dict, status: str, thresholds: Thresholds | None = None
+) -> list[tuple[str, object, str, str, bool]]:
     """The acceptance table of a run: (metric, value, unit, bound, passes) per row of
-    :data:`ACCEPTANCE`, then ``no_nan`` and the run's ``status``."""
-    rows = [
-        (k, metrics[k], unit, f"<= {b}", metrics[k] <= b) for k, (b, unit) in ACCEPTANCE.items()
-    ]
+    :data:`ACCEPTANCE` (or of ``thresholds``), then ``no_nan`` and the run's ``status``."""
+    table = (thresholds or _SHIPPED).acceptance.table()
+    rows = [(k, metrics[k], unit, f"<= {b}", metrics[k] <= b) for k, (b, unit) in table.items()]
     rows.append(("no_nan", metrics["no_nan"], "", "true", bool(metrics["no_nan"])))
     rows.append(("status", status, "", "completed", status == "completed"))
     return rows
@@ -400,9 +380,10 @@ def run_metrics(arrays: dict, meta: dict) -> dict:
     }
 
 
-def recovery_metrics(arrays: dict, meta: dict) -> dict:
+def recovery_metrics(arrays: dict, meta: dict, thresholds: Thresholds | None = None) -> dict:
     """The 3-D position error and the recovery times of a flight, with the envelope's
-    tolerances (:data:`CRITERIA` ``position_tol``, ``load_tol``: 0.05 m, 0.05 rad):
+    tolerances (``recovery.position_tol``, ``load_tol`` of ``thresholds``, by default the
+    shipped 0.05 m, 0.05 rad):
 
     ``max_position_error`` [m]; ``position_settle_s`` and ``load_settle_s``, the times after
     which the position error and the load-angle deviation stay below them until the end [s]
@@ -410,10 +391,11 @@ def recovery_metrics(arrays: dict, meta: dict) -> dict:
     t, x, ref = arrays["t"], arrays["x"], arrays["ref"]
     epos = position_error(x, ref)
     gdev = load_angle_deviation(x, meta["gamma_eq"]).max(axis=1)
+    tol = (thresholds or _SHIPPED).recovery
     out = {
         "max_position_error": float(epos.max()),
-        "position_settle_s": settle_time(t, epos, CRITERIA["position_tol"]),
-        "load_settle_s": settle_time(t, gdev, CRITERIA["load_tol"]),
+        "position_settle_s": settle_time(t, epos, tol.position_tol),
+        "load_settle_s": settle_time(t, gdev, tol.load_tol),
     }
     if meta["status"] != "completed":  # a stopped flight never settled
         out["position_settle_s"] = out["load_settle_s"] = math.inf
