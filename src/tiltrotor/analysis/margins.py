@@ -43,11 +43,14 @@ from ..control.cascade import make_shaper
 from ..control.config import ControllerConfig
 from ..control.design import ControllerDesign
 from ..control.outer import OuterMemory
+from ..control.shaping import SMOOTH_STEP_PEAKS
 from ..model.dynamics import pack_parameters, symbolic_model
 from ..model.params import PlantParameters
 from ..scenario.references import SpeedProfile
 from ..scenario.scenario import Scenario
 from ..sim.closed_loop import IncompleteRun, run_closed_loop
+from ..sim.thresholds import MarginTargets, Thresholds, shipped_thresholds
+from .envelope import HELD
 
 __all__ = [
     "OperatingPoint",
@@ -56,6 +59,7 @@ __all__ = [
     "linearize",
     "margins_at",
     "run_margins",
+    "meets_targets",
     "MARGIN_TARGETS",
     "INPUT_NAMES",
     "STATE_GROUPS",
@@ -73,15 +77,10 @@ STATE_GROUPS = {
     "tilt rates": (16, 17),
     "load rates": (18, 19),
 }
-#: Acceptance of issue 20: delay margin [s] at every point; disk margins loop at a time at
-#: hover and at every point (gain [dB], phase [deg]).
-MARGIN_TARGETS = {
-    "delay_margin": 0.036,
-    "hover_gain_db": 6.0,
-    "hover_phase_deg": 35.0,
-    "gain_db": 4.0,
-    "phase_deg": 25.0,
-}
+#: Acceptance of issue 20 (the ``margins`` targets of the shipped ``params/thresholds.toml``):
+#: delay margin [s] at every point; disk margins loop at a time at hover and at every point
+#: (gain [dB], phase [deg]).
+MARGIN_TARGETS = dataclasses.asdict(shipped_thresholds().margins)
 SETTLE_SECONDS = 24.0  # flight to the steady state (a multiple of T_so)
 CRUISE_ACCEL = 0.5  # [m/s^2] peak acceleration of the speed ramp to a cruise point
 DELAY_SCAN = 0.12  # [s] longest delay the sweep looks at (10 inner steps)
@@ -91,7 +90,8 @@ _FD = 1e-6
 @dataclass(frozen=True)
 class OperatingPoint:
     """A steady state of the cascade: hover at ``position`` and ``yaw``, optionally cruising at
-    ``velocity`` [m/s] (after a C4 speed ramp), under a held ``force`` [N] on the vehicle, with
+    ``velocity`` [m/s] (after a C4 speed ramp), under a held ``force`` [N] on the vehicle (the
+    held-force case :data:`~tiltrotor.analysis.envelope.HELD`, flown to the steady state), with
     the flown vehicle's parameters scaled by ``plant`` (the controller keeps the nominal ones)."""
 
     name: str
@@ -104,21 +104,19 @@ class OperatingPoint:
 def operating_points(quick: bool = False) -> list[OperatingPoint]:
     """Hover; cruise at 0.5, 1, 1.5 m/s along x and y; held 4 N along x, y, the diagonal and
     +-z; yaw 90 deg (also with 4 N along its nose); rope 0.5 and 2 m; load 0.5 and 3 x."""
-    f, r2 = 4.0, 4.0 / math.sqrt(2.0)
+    f = HELD.magnitude
     pts = [OperatingPoint("hover")]
     speeds = (1.0,) if quick else (0.5, 1.0, 1.5)
     for v in speeds:
         pts.append(OperatingPoint(f"cruise x {v:g} m/s", velocity=(v, 0.0)))
         pts.append(OperatingPoint(f"cruise y {v:g} m/s", velocity=(0.0, v)))
-    forces = {"+x": (f, 0, 0), "+y": (0, f, 0), "diagonal": (r2, r2, 0)}
-    forces |= {"+z": (0, 0, f), "-z": (0, 0, -f)}
-    if quick:
-        forces = {k: forces[k] for k in ("+x", "-z")}
-    for k, v in forces.items():
-        pts.append(OperatingPoint(f"held {k} {f:g} N", force=tuple(float(c) for c in v)))
+    for k in ("+x", "-z") if quick else ("+x", "+y", "diagonal", "+z", "-z"):
+        pts.append(OperatingPoint(f"held {k} {f:g} N", force=HELD.along(k)))
     pts.append(OperatingPoint("yaw 90 deg", yaw=math.pi / 2))
     if not quick:
-        pts.append(OperatingPoint("yaw 90 deg, held +y 4 N", force=(0.0, f, 0.0), yaw=math.pi / 2))
+        pts.append(
+            OperatingPoint(f"yaw 90 deg, held +y {f:g} N", force=HELD.along("+y"), yaw=math.pi / 2)
+        )
         for key, vals in (("geometry.rope_length", (0.5, 2.0)), ("mass.load", (0.5, 3.0))):
             for s in vals:
                 pts.append(OperatingPoint(f"{key} x{s:g}", plant=((key, s),)))
@@ -132,8 +130,9 @@ class _Cruise:
         self.v = np.asarray(velocity, dtype=float)
         speed = float(np.hypot(*self.v))
         self.dir = self.v / speed if speed > 0 else np.zeros(2)
-        # the C4 ramp peaks at 2.46 speed / ramp: at most CRUISE_ACCEL
-        ramp = max(3.0, 2.46 * speed / CRUISE_ACCEL)
+        # the C4 ramp's acceleration peaks at SMOOTH_STEP_PEAKS[1] speed / ramp: at most
+        # CRUISE_ACCEL
+        ramp = max(3.0, SMOOTH_STEP_PEAKS[1] * speed / CRUISE_ACCEL)
         self.profile = SpeedProfile(length=1e6, speed=max(speed, 1e-9), ramp=ramp, start=1.0)
         self.yaw, self.altitude, self.duration = yaw, altitude, duration
 
@@ -144,19 +143,6 @@ class _Cruise:
             ref[0], ref[1] = self.dir[0] * s, self.dir[1] * s
         ref[2, 0], ref[3, 0] = self.altitude, self.yaw
         return ref
-
-
-class _HeldForce:
-    """A constant force on the vehicle from t = 0.5 s on, ramped over 0.3 s (C4 smooth step)."""
-
-    def __init__(self, force):
-        from ..control.shaping import smooth_step
-
-        self.f = np.asarray(force, dtype=float)
-        self._s = smooth_step
-
-    def force(self, t, x=None) -> np.ndarray:
-        return self.f * self._s(t, 0.5, 0.3, 1)[0]
 
 
 # ----------------------------------------------------------------------------- Jacobians
@@ -606,10 +592,10 @@ def _disk(alpha: float) -> dict:
 # ------------------------------------------------------------------------- linearisation
 
 
-def _scenario(base: Scenario, duration: float) -> Scenario:
+def _scenario(base: Scenario, duration: float, force) -> Scenario:
     data = base.to_dict()
     data["simulation"]["duration"] = duration
-    data["disturbance"] = []
+    data["disturbance"] = HELD.steps(force)
     data["plant"] = {}
     data["initial"] = {"position": [0.0, 0.0, 0.0], "load_angles": [0.0, 0.0]}
     from .._config import from_table
@@ -629,17 +615,16 @@ def linearize(
     ratio = config.inner_steps_per_outer
     To = config.outer.Ts
     duration = math.ceil(SETTLE_SECONDS / To) * To
-    sc = _scenario(base, duration)
+    sc = _scenario(base, duration, point.force)
     if point.plant:
         sc = dataclasses.replace(sc, plant=dict(point.plant))
     ref = _Cruise(point.velocity, point.yaw, duration)
-    dist = _HeldForce(point.force)
     lost = ""
     for _ in range(4):
         ctrl = default_controller(params, design, config)
         try:
             res = run_closed_loop(
-                sc, config, params, reference=ref, disturbance=dist, controller=ctrl,
+                sc, config, params, reference=ref, controller=ctrl,
                 design=design, loop="python",
             )  # fmt: skip
             break
@@ -657,7 +642,7 @@ def linearize(
     t_end = float(a["t"][-1])
     u_applied = ctrl.inner.u
     plant_params = params.scaled(dict(point.plant)) if point.plant else params
-    d6 = np.concatenate([dist.force(t_end), np.zeros(3)])
+    d6 = np.concatenate([sum((d.force(t_end) for d in sc.disturbance), np.zeros(3)), np.zeros(3)])
     Ac, Bc = _plant_jacobians(plant_params, x, u_applied, d6)
     # the inner step at (x, ref, s)
     inner = ctrl.inner
@@ -746,6 +731,22 @@ def margins_at(lin: LinearCascade) -> dict:
     return out
 
 
+def meets_targets(margins: dict, hover: bool, targets: MarginTargets | None = None) -> bool:
+    """Whether a point's :func:`margins_at` (plus ``min_delay_margin`` [s]) meet ``targets``
+    (the shipped thresholds' by default): stable, the delay margin, every loop's disk gain [dB]
+    and phase [deg] margins (the hover targets at ``hover``)."""
+    tg = targets or shipped_thresholds().margins
+    g_min = tg.hover_gain_db if hover else tg.gain_db
+    ph_min = tg.hover_phase_deg if hover else tg.phase_deg
+    return bool(
+        margins["stable"]
+        and margins["min_delay_margin"] >= tg.delay_margin
+        and all(
+            v["gain_db"] >= g_min and v["phase_deg"] >= ph_min for v in margins["loops"].values()
+        )
+    )
+
+
 def run_margins(
     base: Scenario,
     config: ControllerConfig,
@@ -753,10 +754,12 @@ def run_margins(
     design: ControllerDesign,
     quick: bool = False,
     progress: bool = False,
+    thresholds: Thresholds | None = None,
 ) -> dict:
     """Margins at every operating point of :func:`operating_points` and the verdict against
-    :data:`MARGIN_TARGETS` (delay margins at the sensor and at every plant input; disk margins
-    loop at a time)."""
+    the ``margins`` targets of ``thresholds`` (:data:`MARGIN_TARGETS`, the shipped ones, by
+    default): delay margins at the sensor and at every plant input; disk margins loop at a
+    time."""
     pts = operating_points(quick)
     bar = None
     if progress:
@@ -764,22 +767,17 @@ def run_margins(
 
         bar = tqdm(total=len(pts), unit="point", desc="margins")
     rows = []
-    tg = MARGIN_TARGETS
+    targets = (thresholds or shipped_thresholds()).margins
     try:
         for p in pts:
             lin, facts = linearize(p, base, config, params, design)
             m = margins_at(lin)
             hover = p.name == "hover"
-            g_min = tg["hover_gain_db"] if hover else tg["gain_db"]
-            ph_min = tg["hover_phase_deg"] if hover else tg["phase_deg"]
             loops = m["loops"].values()
-            delay = min([m["sensor_delay_margin"]] + [v["delay_margin"] for v in loops])
-            m["min_delay_margin"] = delay
-            m["meets_targets"] = bool(
-                m["stable"]
-                and delay >= tg["delay_margin"]
-                and all(v["gain_db"] >= g_min and v["phase_deg"] >= ph_min for v in loops)
+            m["min_delay_margin"] = min(
+                [m["sensor_delay_margin"]] + [v["delay_margin"] for v in loops]
             )
+            m["meets_targets"] = meets_targets(m, hover, targets)
             if hover and m["stable"]:
                 m["sensor_delay_margin_by_group"] = {
                     g: lin.delay_margin(None, states=idx) for g, idx in STATE_GROUPS.items()
@@ -792,7 +790,7 @@ def run_margins(
             bar.close()
     return {
         "points": rows,
-        "targets": dict(tg),
+        "targets": dataclasses.asdict(targets),
         "all_meet_targets": all(r["meets_targets"] for r in rows),
         "method": "exact Jacobians at each steady state; lifted periodic loop (outer period); "
         "disk margins loop at a time (repeated-scalar mu = spectral radius), all loops at once "
