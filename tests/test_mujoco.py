@@ -13,6 +13,7 @@ from tiltrotor.cli import main
 from tiltrotor.interfaces import check_plant
 from tiltrotor.model import Q_NAMES, Plant, load_parameters
 from tiltrotor.model.mjcf import QPOS_FROM_Q
+from tiltrotor.model.params import PositionServo
 from tiltrotor.scenario.scenario import Scenario, load_scenario
 from tiltrotor.sim.closed_loop import run_closed_loop
 
@@ -135,3 +136,164 @@ def test_both_engines_fly_plant_overrides_from_the_same_state():
     theirs = run_closed_loop(_with_engine(sc, "mujoco"), params=p, design=design)
     np.testing.assert_array_equal(ours["x"][0], theirs["x"][0])
     assert np.abs(ours["x"] - theirs["x"]).max() <= 1e-9
+
+
+# --- actuator dynamics (issue 31, item 1): MuJoCo with the same rotor lag and servos ---
+
+TS = 0.012  # one inner period of the shipped controller [s]
+
+
+def _lagged(params, up=0.03, down=0.05, slew=0.0):
+    keys = ("actuators.rotor.tau_up", "actuators.rotor.tau_down", "actuators.rotor.slew")
+    return params.replace(**dict(zip(keys, (up, down, slew), strict=True)))
+
+
+def _servo(params, response=None, **fields):
+    """``params`` with position servos (a first-order 50 ms servo by default)."""
+    tilt = {
+        "type": "position",
+        "response": response or {"type": "first_order", "tau": 0.05, "velocity_tau": 0.005},
+        "slew_deg_s": 300.0,
+        "angle_min_deg": -60.0,
+        "angle_max_deg": 60.0,
+        "encoder_resolution_deg": 0.0,
+        "deadband_deg": 0.0,
+    }
+    d = params.to_dict()
+    d["actuators"]["tilt"] = tilt | fields
+    return type(params).from_dict(d)
+
+
+def _actuated(case):
+    p = physical_params()
+    second = {"type": "second_order", "omega_n": 40.0, "zeta": 0.7}
+    return {
+        "rotor lag": lambda: _lagged(p),
+        "rotor lag with slew": lambda: _lagged(p, slew=50.0),
+        "first-order servo": lambda: _servo(p),
+        "second-order servo, torque-limited": lambda: _servo(p, second).replace(
+            **{"actuators.tilt_torque_max": 0.02}
+        ),
+        "servo, lag, encoder, deadband": lambda: _servo(
+            _lagged(p), encoder_resolution_deg=360 / 4096, deadband_deg=0.1
+        ),
+    }[case]()
+
+
+ACTUATED = (
+    "rotor lag",
+    "rotor lag with slew",
+    "first-order servo",
+    "second-order servo, torque-limited",
+    "servo, lag, encoder, deadband",
+)
+
+
+@pytest.mark.parametrize("case", ACTUATED)
+def test_mujocos_actuated_state_derivative_and_efforts_are_ours(case):
+    """100 random states, thrust states and commands: MuJoCo's state derivative with its
+    activations and callbacks, and what its actuators exert (MuJoCo's own actuator_force),
+    against the actuated model's (model/actuators.py)."""
+    from tiltrotor.model.actuators import actuated_xdot_function, pack_actuators
+    from tiltrotor.model.dynamics import pack_parameters
+    from tiltrotor.model.plant import ModelPlant
+    from tiltrotor.sim.mujoco_plant import MujocoPlant
+
+    params = _actuated(case)
+    ours, theirs = ModelPlant(params), MujocoPlant(params)
+    lagged = bool(ours.actuator_states)
+    assert theirs.actuator_states == ours.actuator_states and theirs.model.na == 2 * lagged
+    tr = ours.trim()
+    f = actuated_xdot_function()
+    p, a = pack_parameters(params), pack_actuators(params)
+    rng = np.random.default_rng(3131)
+    worst, limited = 0.0, 0
+    for _ in range(100):
+        x = tr.x + np.concatenate([0.2 * rng.standard_normal(10), 0.5 * rng.standard_normal(10)])
+        u = tr.u + np.array([2.0, 2.0, 0.1, 0.1]) * rng.standard_normal(4)
+        xa = np.concatenate([x, tr.u[:2] + 2.0 * rng.standard_normal(2)])
+        d = np.concatenate([rng.uniform(-4, 4, 3), rng.uniform(-1, 1, 3)])
+        want, effort = (np.asarray(v).ravel() for v in f(xa, u, d, p, a))
+        xa = xa if lagged else x
+        got = theirs.xdot(xa, u, d[:3], d[3:])
+        scale = np.abs(want).max()
+        worst = max(worst, np.abs(got - want[: xa.size]).max() / scale)
+        worst = max(worst, np.abs(theirs.data.actuator_force - effort).max() / scale)
+        limited += np.any(np.abs(effort[2:]) == params.tilt_torque_max)
+    assert worst <= 1e-12, worst
+    # the torque-limited servo hits its limit at some of these states, the others never
+    assert (limited > 0) == (params.tilt_torque_max < 1.0), limited
+
+
+@pytest.mark.parametrize("case", ACTUATED)
+def test_the_actuated_mujoco_plant_flies_our_model_open_loop(case):
+    """Command steps for 1 s from the hover trim (thrusts, and the tilt angles of position
+    servos): every state and effort agrees with our model's; the plant conforms, its trim
+    commands hold the hover, and MuJoCo's global callbacks are its own only while it steps."""
+    from tiltrotor.model.plant import ModelPlant
+    from tiltrotor.sim.mujoco_plant import MujocoPlant
+
+    params = _actuated(case)
+    ours, theirs = ModelPlant(params), MujocoPlant(params)
+    check_plant(theirs, T=TS)
+    tr, trm = ours.trim(), theirs.trim()
+    np.testing.assert_allclose(trm.u, tr.u, rtol=0, atol=1e-9)  # angles with position servos
+    np.testing.assert_array_equal(theirs.actuator_trim(trm), trm.u[: len(ours.actuator_states)])
+    x = np.concatenate([tr.x, ours.actuator_trim(tr)])
+    xm, z3 = x.copy(), np.zeros(3)
+    # thrust steps, and the servo torque held or (position servos) tilt-angle steps
+    steps = [np.array([1.0, -1.0, 0.1, -0.05]), np.array([-0.5, 0.8, -0.1, 0.08])]
+    servo = float(isinstance(params.tilt, PositionServo))
+    keep = np.array([1.0, 1.0, servo, servo])
+    assert mujoco.get_mjcb_control() is None and mujoco.get_mjcb_act_dyn() is None
+    worst = 0.0
+    for k in range(round(1.0 / TS)):
+        u = tr.u + keep * steps[(k // 20) % 2]
+        x = ours.step(x, u, z3, z3, TS)
+        xm = theirs.step(xm, u, z3, z3, TS)
+        worst = max(
+            worst, np.abs(x - xm).max(), np.abs(ours.last_effort - theirs.last_effort).max()
+        )
+    assert mujoco.get_mjcb_control() is None and mujoco.get_mjcb_act_dyn() is None
+    assert worst <= 1e-9 * max(1.0, np.abs(x).max()), worst
+    assert np.abs(x[:20] - tr.x).max() > 1e-2  # the steps moved the vehicle
+
+
+def test_mujoco_integrates_the_rotor_lag_with_its_rk4():
+    """Thrust steps up on one rotor and down on the other, from the hover: MuJoCo's activation
+    follows RK4's amplification factor of each linear lag, 1 - z + z^2/2 - z^3/6 + z^4/24 per
+    step of z = dt / tau, exactly; and what the rotors exert is the thrust state."""
+    from tiltrotor.sim.mujoco_plant import MujocoPlant
+
+    up, down = 0.03, 0.05
+    plant = MujocoPlant(_lagged(physical_params(), up, down), dt=1e-3)
+    tr = plant.trim()
+    f0 = plant.actuator_trim(tr)
+    u = tr.u + np.array([1.0, -1.0, 0.0, 0.0])
+    x, z3 = np.concatenate([tr.x, f0]), np.zeros(3)
+    z = plant.dt / np.array([up, down])
+    rk4 = 1 - z + z**2 / 2 - z**3 / 6 + z**4 / 24
+    for k in range(1, 6):
+        before = x[20:].copy()
+        x = plant.step(x, u, z3, z3, TS)
+        np.testing.assert_allclose(x[20:], u[:2] + (f0 - u[:2]) * rk4 ** (12 * k), 0, 1e-12)
+        np.testing.assert_array_equal(plant.last_effort, np.concatenate([before, tr.u[2:]]))
+
+
+def test_the_paper_scenario_with_a_rotor_lag_agrees_on_both_engines():
+    """The paper scenario (50 s) on the physical vehicle with PX4's x500 rotor lag (12.5 ms up,
+    25 ms down; the cascade does not know it): the compiled loop on our model and the
+    scenario's MuJoCo engine fly the same states, thrust states and efforts."""
+    p, design = physical_params(), physical_design()
+    vehicle = _lagged(p, 0.0125, 0.025)
+    sc = load_scenario()
+    ours = run_closed_loop(sc, params=p, vehicle=vehicle, design=design)
+    theirs = run_closed_loop(_with_engine(sc, "mujoco"), params=p, vehicle=vehicle, design=design)
+    assert ours.meta["loop"] == "compiled" and "engine = 'mujoco'" in theirs.meta["loop_reason"]
+    assert theirs.metrics["status"] == "completed" and ours["x"].shape == theirs["x"].shape
+    for key in ("x", "u", "rotor_thrust", "effort"):
+        assert np.nanmax(np.abs(ours[key] - theirs[key])) <= 1e-9, key
+    assert ours.meta["counters"] == theirs.meta["counters"]
+    # the thrust lags its command on MuJoCo too (the effort is the thrust state)
+    lag = np.abs(theirs["rotor_thrust"][1:-1] - theirs["u"][:-2, :2]).max()
+    assert lag > 1e-2, lag

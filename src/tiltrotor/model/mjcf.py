@@ -19,6 +19,15 @@ thruster hinges alpha_R, alpha_L next, MuJoCo's coordinates are
 The generalized forces of the disturbances: the force on the vehicle acts on the slides
 (``qfrc_applied[0:3]``, as the model's B_d), the force on the load at its centre of mass
 (``xfrc_applied`` of body ``load``). The rope joints' viscous friction is joint damping.
+
+Actuator dynamics
+-----------------
+The actuators are the model's efforts: thrusts [N] and servo torques [N m]. A rotor lag
+(``[actuators.rotor]``) is written only on request (``rotor_states``): each thrust actuator then
+carries a MuJoCo activation, ``act`` = the thrust [N] and ``ctrl`` = its command, whose rate is
+the lag of :mod:`tiltrotor.model.actuators` (``dyntype="user"``: MuJoCo's ``mjcb_act_dyn``, which
+:class:`tiltrotor.sim.mujoco_plant.MujocoPlant` supplies). Position servos have no MJCF form:
+MujocoPlant computes their torque at every evaluation.
 """
 
 from __future__ import annotations
@@ -55,7 +64,7 @@ def _quat_x(angle: float) -> str:
     return _v([math.cos(angle / 2), math.sin(angle / 2), 0.0, 0.0])
 
 
-def mjcf_string(params: PlantParameters, timestep: float = 1e-3) -> str:
+def mjcf_string(params: PlantParameters, timestep: float = 1e-3, rotor_states: bool = False) -> str:
     """The MJCF text of the vehicle.
 
     Parameters
@@ -66,6 +75,9 @@ def mjcf_string(params: PlantParameters, timestep: float = 1e-3) -> str:
         wrench of any force, so it has no MJCF form.
     timestep : float
         MuJoCo's integration step [s] (the RK4 integrator is selected).
+    rotor_states : bool
+        Give each thrust actuator an activation (the lagged thrust, ``dyntype="user"``; see
+        "Actuator dynamics" above). MuJoCo without the rate callback holds ``act`` constant.
     """
     p = params
     spin = np.asarray(p.spin, dtype=float)
@@ -142,9 +154,11 @@ def mjcf_string(params: PlantParameters, timestep: float = 1e-3) -> str:
         "  <actuator>",
         "    <!-- thrust along the rotor axis with its drag torque -spin k_d about that axis -->",
     ]
+    # a general actuator's default gain is 1 on act (with an activation) or on ctrl
+    kind, dyn = ("general", ' dyntype="user"') if rotor_states else ("motor", "")
     for name, side, s in (("f_R", "right", spin[0]), ("f_L", "left", spin[1])):
         lines.append(
-            f'    <motor name="{name}" site="rotor_{side}" gear="0 0 1 0 0 {_v(-s * p.k_d)}"/>'
+            f'    <{kind} name="{name}" site="rotor_{side}" gear="0 0 1 0 0 {_v(-s * p.k_d)}"{dyn}/>'
         )
     lines += [
         '    <motor name="tau_alpha_R" joint="alpha_R"/>',
