@@ -16,7 +16,10 @@ from __future__ import annotations
 import ctypes
 from dataclasses import dataclass
 
+import numpy as np
+
 from ..build.compiler import CompileError
+from ..control.outer_log import OUTER_LOG
 from ..model.layout import NX
 
 __all__ = [
@@ -58,6 +61,7 @@ _C_TYPES = {
     "const double *": ctypes.POINTER(ctypes.c_double),
     "double *": ctypes.POINTER(ctypes.c_double),
     "int *": ctypes.POINTER(ctypes.c_int),
+    "const int *": ctypes.POINTER(ctypes.c_int),
 }
 
 
@@ -237,7 +241,7 @@ OUTER_OUT = Struct(
     "what one outer step computed",
 )
 
-_DP, _CDP, _IP = "double *", "const double *", "int *"
+_DP, _CDP, _IP, _CIP = "double *", "const double *", "int *", "const int *"
 SIM = Struct(
     "tr_sim",
     (
@@ -261,6 +265,20 @@ SIM = Struct(
         _d("pos_max", 3, "safety envelope: |x|, |y|, |z| errors [m]"),
         _d("held", "TR_SIM_HELD", "the last delay + 1 measurements, oldest first"),
         _d("x", NX, "state (in: at k0, out: at the last step flown)"),
+        _i("actuated", 1, "1: the actuated plant tr_plant_act_rk4 (rotor lag, position servos)"),
+        _i("lagged", 1, "1: the rotor thrusts are states (xa)"),
+        Field("a", _CDP, 1, "actuator parameters (tiltrotor.model.actuators.ACTUATOR_LAYOUT)"),
+        _d("xa", 2, "rotor thrust states [N] (in: at k0, out: at the last step flown)"),
+        Field("log_act", _DP, 1, "(n + 1) x 2 rotor thrust states or NULL"),
+        Field("log_eff", _DP, 1, "(n + 1) x 4 what the actuators exerted, or NULL"),
+        _i("chain", 1, "1: the sensor chain reads the history (tiltrotor.sim.sensor_chain)"),
+        _i("depth", 1, "rows of the chain's history"),
+        _i("head", 1, "its newest row (in/out)"),
+        _d("fz", 2 * NX, "the chain's filter states, (2, 20) column-major (in/out)"),
+        Field("fcoef", _CDP, 1, "20 x 5 biquad coefficients per state entry"),
+        Field("hist", _DP, 1, "depth x 20 history of the filtered state"),
+        Field("back", _CIP, 1, "n x 20 rows back of each reading"),
+        Field("frac", _CDP, 1, "n x 20 fraction of each reading toward the row before"),
         Field("log_x", _DP, 1, "(n + 1) x 20 states"),
         Field("log_u", _DP, 1, "n x 4 applied inputs"),
         Field("log_d", _DP, 1, "n x 6 external forces"),
@@ -269,24 +287,11 @@ SIM = Struct(
         Field("log_tp", _DP, 1, "n plant wall times [s]"),
         Field("log_sat", _IP, 1, "n: bit 1 a controller limit acted, bit 2 the plant's"),
         *(
-            Field(f"o_{k}", _DP, 1, f"outer log: {k}")
-            for k in (
-                "err",
-                "xnom",
-                "tE",
-                "tV",
-                "ups",
-                "dups",
-                "cmd",
-                "sec",
-                "emeas",
-                "pred",
-                "dem",
-                "dist",
-                "slack",
-            )
+            Field(f"o_{f.c_log}", _IP if f.dtype is np.int32 else _DP, 1, f"outer log: {f.c_log}")
+            for dtype in (float, np.int32)  # the doubles, then the integers
+            for f in OUTER_LOG
+            if f.dtype is dtype
         ),
-        *(Field(f"o_{k}", _IP, 1, f"outer log: {k}") for k in ("status", "fallback", "active")),
         _d("t_outer", 1, "wall seconds in the outer step"),
         _d("t_inner", 1, "wall seconds in the inner step"),
         _d("t_plant", 1, "wall seconds in the plant"),

@@ -15,6 +15,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..control.outer_log import OUTER_LOG
+from ..model.actuators import actuated_step_function
+from ..model.sensing import sensor_filter_function
 from ..model.simulate import plant_step_functions
 from . import abi, lowering
 from .library import FAULTS, counters_dict
@@ -32,7 +35,11 @@ def closed_loop_library(controller) -> lowering.Lowered:
     controller object), or None with the reason."""
     lowered = lowering.lower(
         controller,
-        extra_functions={"tr_gen_plant": list(plant_step_functions())},
+        extra_functions={
+            "tr_gen_plant": list(plant_step_functions()),
+            "tr_gen_actuated": [actuated_step_function()],
+            "tr_gen_sensor": [sensor_filter_function()],
+        },
         extra_files={"tr_sim.c": read_glue("tr_sim.c")},
     )
     if lowered.native is not None:
@@ -78,14 +85,35 @@ class CompiledLoop:
     drag : (float, float) or None
         Wind drag coefficients of the body and the load [N s^2/m^2], with a wind.
     x0 : ndarray (20,)
+    actuators : (ndarray (NA,), ndarray (2,) or None), optional
+        The flown vehicle's packed actuator vector (:func:`~tiltrotor.model.actuators.pack_actuators`)
+        and its rotor thrusts at the start (None without a rotor lag); None for ideal
+        actuators (the model of Sec. 2). The logs then hold ``effort`` (n+1, 4) and, with a
+        lag, ``rotor_thrust`` (n+1, 2).
+    chain : (ndarray (20, 5), ndarray (2, 20), ndarray (depth, 20)), optional
+        A sensor chain's coefficients, filter state and history at the start
+        (:class:`~tiltrotor.sim.sensor_chain.SensorChain`); its readings come with :meth:`run`.
     logs : dict
         ``x`` (n+1, 20), ``u`` (n+1, 4), ``d6`` (n+1, 6), ``att`` (n+1, 2), ``t_inner``,
-        ``t_plant`` (n,), ``sat`` (n+1,) int32; outer: ``error``, ``x_nom``, ``tight_E``,
-        ``tight_V``, ``upsilon``, ``delta_upsilon``, ``cmd``, ``seconds``, ``status``,
-        ``fallback``, ``active``, ``error_measured``, ``prediction``, ``demand``, ``disturbance``, ``slack``.
+        ``t_plant`` (n,), ``sat`` (n+1,) int32; and every entry of the outer-step log
+        (:func:`tiltrotor.control.outer_log.allocate`).
     """
 
-    def __init__(self, native, packed, limits, n_sub, h, delay, safety, drag, x0, logs):
+    def __init__(
+        self,
+        native,
+        packed,
+        limits,
+        n_sub,
+        h,
+        delay,
+        safety,
+        drag,
+        x0,
+        logs,
+        actuators=None,
+        chain=None,
+    ):
         if not 0 <= delay <= abi.MAX_DELAY_STEPS:
             raise ValueError(f"delay: at most {abi.MAX_DELAY_STEPS} inner steps, got {delay}")
         self.native = native
@@ -98,6 +126,22 @@ class CompiledLoop:
         if drag is not None:
             s.k_body, s.k_load = drag
         s.x[:] = x0
+        if actuators is not None:  # (packed actuator vector, rotor thrusts at k0 or None)
+            a, thrust = actuators
+            self._keep.append(np.ascontiguousarray(a, dtype=float))
+            s.actuated, s.a = 1, _ptr(self._keep[-1])
+            s.log_eff = _ptr(logs["effort"])
+            if thrust is not None:
+                s.lagged = 1
+                s.xa[:] = thrust
+                s.log_act = _ptr(logs["rotor_thrust"])
+        if chain is not None:  # (coefficients (20, 5), filter state (2, 20), history (depth, 20))
+            coeffs, z0, hist = chain
+            self._keep += [np.ascontiguousarray(coeffs, dtype=float)]
+            self._hist = np.ascontiguousarray(hist, dtype=float)
+            s.chain, s.depth, s.head = 1, self._hist.shape[0], self._hist.shape[0] - 1
+            s.fz[:] = np.asarray(z0, dtype=float).T.ravel()  # CasADi's column-major (2, 20)
+            s.fcoef, s.hist = _ptr(self._keep[-1]), _ptr(self._hist)
         s.log_x, s.log_u, s.log_d = _ptr(logs["x"]), _ptr(logs["u"]), _ptr(logs["d6"])
         s.log_att, s.log_ti, s.log_tp = (
             _ptr(logs["att"]),
@@ -105,35 +149,25 @@ class CompiledLoop:
             _ptr(logs["t_plant"]),
         )
         s.log_sat = logs["sat"].ctypes.data_as(_I)
-        for field, key in (
-            ("o_err", "error"),
-            ("o_xnom", "x_nom"),
-            ("o_tE", "tight_E"),
-            ("o_tV", "tight_V"),
-            ("o_ups", "upsilon"),
-            ("o_dups", "delta_upsilon"),
-            ("o_cmd", "cmd"),
-            ("o_sec", "seconds"),
-            ("o_emeas", "error_measured"),
-            ("o_pred", "prediction"),
-            ("o_dem", "demand"),
-            ("o_dist", "disturbance"),
-            ("o_slack", "slack"),
-        ):
-            setattr(s, field, _ptr(logs[key]))
-        for field, key in (
-            ("o_status", "status"),
-            ("o_fallback", "fallback"),
-            ("o_active", "active"),
-        ):
-            if logs[key].dtype != np.int32 or not logs[key].flags.c_contiguous:
-                raise ValueError("internal: integer logs handed to C must be contiguous int32")
-            setattr(s, field, logs[key].ctypes.data_as(_I))
+        for f in OUTER_LOG:
+            arr = logs[f.name]
+            if f.dtype is np.int32:
+                if arr.dtype != np.int32 or not arr.flags.c_contiguous:
+                    raise ValueError("internal: integer logs handed to C must be contiguous int32")
+                setattr(s, f"o_{f.c_log}", arr.ctypes.data_as(_I))
+            else:
+                setattr(s, f"o_{f.c_log}", _ptr(arr))
 
-    def run(self, k0: int, m: int, ref, dext, wind=None, noise=None) -> Stop:
-        """Fly steps k0 .. k0 + m - 1 with the inputs of those steps (rows from k0 on)."""
+    def run(self, k0: int, m: int, ref, dext, wind=None, noise=None, readings=None) -> Stop:
+        """Fly steps k0 .. k0 + m - 1 with the inputs of those steps (rows from k0 on);
+        ``readings`` = (back int32, frac) (·, 20) of a sensor chain from k0 on."""
         s = self.s
         s.ref, s.dext = _ptr(ref), _ptr(dext)
+        if readings is not None:
+            back, frac = readings
+            if back.dtype != np.int32 or not back.flags.c_contiguous:
+                raise ValueError("internal: integer arrays handed to C must be contiguous int32")
+            s.back, s.frac = back.ctypes.data_as(_I), _ptr(frac)
         s.wind = _ptr(wind) if wind is not None else None
         s.noise = _ptr(noise) if noise is not None else None
         s.k0, s.n_steps = k0, m

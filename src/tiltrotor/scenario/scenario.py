@@ -25,6 +25,7 @@ from ..model.layout import (
     VELOCITY,
 )
 from .catalog import make_reference
+from .measurement import Measurement, check_measurements
 from .reference_checks import SLOWER, check_limits
 from .references import MAX_DURATION, lemniscate_rate
 
@@ -460,6 +461,8 @@ class Scenario:
     )
     plant: dict[str, float] = field(default_factory=dict)
     safety: SafetyConfig = field(default_factory=SafetyConfig)
+    # the sensor chain (scenario/measurement.py): none, every state exact and on time
+    measurement: tuple[Measurement, ...] = spec(())
 
     def checked_trajectory(self) -> CheckedTrajectory:
         """The ``[trajectory]``'s reference with its checks, built once per trajectory (a
@@ -484,6 +487,7 @@ class Scenario:
     def validate(self, prefix: str) -> None:
         # The plant step bounds every sampled signal; check_timing checks the inner period too.
         self._check_sampling(self.simulation.plant_dt, "the plant step simulation.plant_dt")
+        check_measurements(self.measurement, self.simulation.plant_dt)
         # The paper's polytope (Sec. 6: 1 m/s^2; run_closed_loop checks the configured one
         # too); then every built-in reference is checked: finite, C4, within its own limits.
         checked = self.checked_trajectory()  # one reference for both checks

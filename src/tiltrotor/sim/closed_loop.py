@@ -28,6 +28,7 @@ from ..control.baselines import cascade as default_controller
 from ..control.config import ControllerConfig, load_controller_config
 from ..control.design import ControllerDesign, get_design
 from ..control.guards import ControllerInputError
+from ..control.outer_log import OuterLog
 from ..interfaces import (
     Controller,
     Disturbance,
@@ -70,7 +71,7 @@ from ..model.layout import (
     Y,
     Z,
 )
-from ..model.params import ParameterError, PlantParameters, load_parameters
+from ..model.params import ParameterError, PlantParameters, PositionServo, load_parameters
 from ..model.plant import ModelPlant, Plant, TrimError
 from ..model.simulate import SimulationError
 from ..native import lowering
@@ -78,6 +79,7 @@ from ..scenario.references import MAX_DURATION
 from ..scenario.scenario import Noise, Scenario, check_polytope, load_scenario
 from .compiled_loop import fly_compiled, lower_run
 from .results import Results
+from .sensor_chain import SensorChain
 from .status import FlightRecord, RunStatus
 
 __all__ = [
@@ -201,6 +203,7 @@ class RunSetup:
     monitor: SafetyMonitor
     x0: np.ndarray  # initial state (20,)
     timeout: float | None
+    chain: SensorChain | None = None  # the scenario's [[measurement]] chain, if any
 
 
 def prepare(
@@ -215,6 +218,7 @@ def prepare(
     timeout: float | None = None,
     loop: str = "auto",
     plant: PlantProtocol | None = None,
+    vehicle: PlantParameters | None = None,
 ) -> RunSetup:
     """Validate the inputs of :func:`run_closed_loop` and prepare its run: the design, the
     controller, the flown vehicle, the initial state, the logs, the random streams and the
@@ -255,12 +259,17 @@ def prepare(
         (:class:`~tiltrotor.native.library.NativeCascade`), with ``loop="python"`` in Python.
         A plant with ``params`` (:class:`~tiltrotor.model.params.PlantParameters`) is recorded
         as the flown vehicle (thrust and torque limits of the metrics included).
+    vehicle : PlantParameters, optional
+        The flown vehicle's parameters, when they differ from the ``params`` the controller is
+        designed on (e.g. actuator dynamics the controller does not know of): our model of
+        them flies, in either loop; the scenario's ``[plant]`` factors scale them.
     """
     scenario = scenario or load_scenario()
     config = config or load_controller_config()
     params = params or load_parameters()
     reference = _checked_inputs(scenario, config, reference, disturbance, timeout, loop)
-    plant_params, model = _flown_model(params, scenario)
+    plant_params, model = _flown_model(vehicle or params, scenario)
+    _check_tilt_inputs(plant_params, controller)
     user_plant, seam = _flown_plant(plant, scenario, plant_params, config, loop)
     if user_plant is not None and isinstance(getattr(user_plant, "params", None), PlantParameters):
         plant_params = user_plant.params
@@ -275,6 +284,10 @@ def prepare(
     # one random stream per entry, by its index: SeedSequence(seed).spawn
     streams = np.random.SeedSequence(scenario.simulation.seed).spawn(len(disturbances) + 1)
     sensor = Sensor.for_disturbances(disturbances, streams)
+    chain = None
+    if scenario.measurement:  # the spare last stream: the disturbances' draws stay as they were
+        rng = np.random.default_rng(streams[-1])
+        chain = SensorChain(scenario.measurement, n, Ts_i, scenario.simulation.plant_dt, rng)
     controller, config = _run_controller(controller, config, params, design, sensor.delay)
     disturbances = [
         d.prepare(plant_params, scenario.simulation.duration, Ts_i, np.random.default_rng(s))
@@ -289,6 +302,7 @@ def prepare(
     flown = (
         user_plant if user_plant is not None else ModelPlant(model, scenario.simulation.plant_dt)
     )
+    _actuator_logs(flown, log)
     return RunSetup(
         scenario=scenario,
         config=config,
@@ -311,6 +325,7 @@ def prepare(
         monitor=SafetyMonitor(scenario.safety, config.outer.E),
         x0=x.copy(),
         timeout=timeout,
+        chain=chain,
     )
 
 
@@ -341,9 +356,20 @@ def _checked_inputs(scenario, config, reference, disturbance, timeout, loop) -> 
     return reference
 
 
+def _check_tilt_inputs(vehicle: PlantParameters, controller) -> None:
+    """The built-in cascade commands the paper's servo torques: a vehicle whose servos take
+    angle commands needs a controller that gives them (a user's, through ``controller=``)."""
+    if controller is None and isinstance(vehicle.tilt, PositionServo):
+        raise ConfigError(
+            "actuators.tilt.type: the vehicle's tilt servos take commanded angles "
+            "('position'); the built-in cascade commands servo torques (the paper's "
+            "'torque'): fly it with a controller of your own (controller=) or torque servos"
+        )
+
+
 def _flown_model(params: PlantParameters, scenario: Scenario) -> tuple[PlantParameters, Plant]:
-    """The parameters of the flown vehicle (``params`` scaled by the scenario's ``[plant]``
-    overrides) and our model of it, which must be able to hover within its own limits.
+    """The parameters of the flown vehicle (``params``, the nominal or the run's ``vehicle``,
+    scaled by the scenario's ``[plant]`` overrides) and our model of it, which must be able to hover within its own limits.
 
     Raises :class:`~tiltrotor._config.ConfigError` (``scenario plant overrides: ...``) if the
     overrides are invalid or the vehicle cannot trim.
@@ -477,14 +503,56 @@ def _flown_plant(plant, scenario, plant_params, config, loop):
     return plant, seam
 
 
+def plant_start(plant, x0: np.ndarray) -> np.ndarray:
+    """The flown plant's initial state: the rigid-body ``x0`` (20,) followed by the plant's
+    actuator states at its trim (a plant with ``actuator_states``, e.g. a rotor lag)."""
+    if not getattr(plant, "actuator_states", ()):
+        return x0.copy()
+    return np.concatenate([x0, plant.actuator_trim(plant.trim())])
+
+
+def _actuator_logs(plant, log: dict) -> bool:
+    """Allocate the actuator logs in ``log`` for a plant with actuator dynamics (rotor states
+    and what the actuators exert); False for the paper's ideal actuators."""
+    params = getattr(plant, "params", None)
+    if not isinstance(params, PlantParameters) or params.ideal_actuators:
+        return False
+    n = log["x"].shape[0]
+    log["effort"] = np.full((n, NU), np.nan)
+    if getattr(plant, "actuator_states", ()):
+        log["rotor_thrust"] = np.full((n, len(plant.actuator_states)), np.nan)
+        log["rotor_thrust"][0] = plant.actuator_trim(plant.trim())
+    return True
+
+
+def _plant_interval(flown, x, u, d, Ts: float, chain, t: float):
+    """The plant over one inner period: the state after it and what the actuators exerted at
+    its start (its ``last_effort``, or None). With a sensor chain the plant is stepped one
+    plant step at a time, each state pushed through the chain."""
+    if chain is None:
+        x = plant_state(flown.step(x, u, d[D_VEHICLE], d[D_LOAD], Ts), t, x.size)
+        return x, getattr(flown, "last_effort", None)
+    effort = None
+    for _ in range(int(round(Ts / chain.h))):
+        x = plant_state(flown.step(x, u, d[D_VEHICLE], d[D_LOAD], chain.h), t, x.size)
+        effort = getattr(flown, "last_effort", None) if effort is None else effort
+        chain.push(x[:NX])
+    return x, effort
+
+
 def fly_python(setup: RunSetup, bar=None) -> FlightRecord:
     """Fly the run of ``setup`` with the Python loop (the reference implementation), writing
     into ``setup.log``."""
     log, n, ratio, Ts_i = setup.log, setup.n, setup.ratio, setup.Ts
     controller, flown, sensor = setup.controller, setup.flown, setup.sensor
     reference, disturbances, monitor = setup.reference, setup.disturbances, setup.monitor
-    x, u = setup.x0.copy(), setup.design.trim.u.copy()
-    outer_log = _OuterLog(log["t_outer"].size)
+    u = setup.design.trim.u.copy()
+    x = plant_start(flown, setup.x0)  # the rigid-body state, then any actuator states
+    actuated = "effort" in log
+    chain = setup.chain
+    if chain is not None:
+        chain.reset(setup.x0)
+    outer_log = OuterLog(log["t_outer"].size)
     z3 = np.zeros(3)
     flown.step(x.copy(), u, z3, z3, Ts_i)  # load the compiled plant before timing the run
     wall0 = time.perf_counter()
@@ -498,33 +566,37 @@ def fly_python(setup: RunSetup, bar=None) -> FlightRecord:
             t = k * Ts_i
             r_t = reference_value(reference, t)
             t0 = time.perf_counter()
-            u_cmd, info = controller_output(controller.step(t, sensor(x), r_t), t)
+            true = x[:NX] if chain is None else chain.read(k)
+            u_cmd, info = controller_output(controller.step(t, sensor(true), r_t), t)
             u, plant_sat = plant_saturation(flown.saturate(u_cmd), t)
             plant_saturated += plant_sat
             t1 = time.perf_counter()
             d = np.zeros(ND)  # on the vehicle, on the load
             for i, dist in enumerate(disturbances):
-                d[D_VEHICLE] += force_value(dist.force(t, x), f"disturbance[{i}].force", t)
+                d[D_VEHICLE] += force_value(dist.force(t, x[:NX]), f"disturbance[{i}].force", t)
                 if hasattr(dist, "load_force"):
-                    load = force_value(dist.load_force(t, x), f"disturbance[{i}].load_force", t)
-                    d[D_LOAD] += load
-            x = plant_state(flown.step(x, u, d[D_VEHICLE], d[D_LOAD], Ts_i), t)
+                    f_load = dist.load_force(t, x[:NX])
+                    d[D_LOAD] += force_value(f_load, f"disturbance[{i}].load_force", t)
+            x, effort = _plant_interval(flown, x, u, d, Ts_i, chain, t)
             t2 = time.perf_counter()
             outer = info.get("outer")
             if outer is not None:
                 j = k // ratio
                 log["t_outer"][j] = outer.get("seconds", 0.0)
-                outer_log.record(j, outer)
+                outer_log.record(info, j)
             log["t_inner"][k] = t1 - t0 - (outer.get("seconds", 0.0) if outer else 0.0)
             log["t_plant"][k] = t2 - t1
-            log["x"][k + 1] = x
+            log["x"][k + 1] = x[:NX]
+            if actuated:
+                log["rotor_thrust"][k + 1] = x[NX:]
+                log["effort"][k] = effort
             log["u"][k] = u
             log["d"][k] = d[D_VEHICLE]
             log["d_load"][k] = d[D_LOAD]
             log["ref"][k, REF_IN_Q] = r_t[:, 0]
             log["ref"][k, ROLL_PITCH] = info.get("attitude_reference", (np.nan, np.nan))
             log["saturated"][k] = plant_sat or bool(info.get("saturated", False))
-            violation = monitor(x, r_t[REF_INNER], r_t[REF_PLANAR])
+            violation = monitor(x[:NX], r_t[REF_INNER], r_t[REF_PLANAR])
             t_logging += time.perf_counter() - t2
             if violation:
                 raise _Unsafe(f"lost control at t = {(k + 1) * Ts_i:.3f} s: {violation}")
@@ -546,7 +618,7 @@ def fly_python(setup: RunSetup, bar=None) -> FlightRecord:
         status, n_done = RunStatus.DIVERGED, k
         message = f"lost control at t = {k * Ts_i:.3f} s: {exc}"
     wall = time.perf_counter() - wall0
-    log.update(outer_log.arrays())
+    log.update(outer_log.arrays("outer_"))
     counters = controller.counters() if hasattr(controller, "counters") else {}
     counters["plant_saturated_steps"] = plant_saturated
     return FlightRecord(status, message, n_done, u, counters, wall, "python", t_logging)
@@ -562,6 +634,8 @@ def _results(setup: RunSetup, record: FlightRecord) -> Results:
     log["d"][n_done] = log["d"][max(n_done - 1, 0)]
     log["d_load"][n_done] = log["d_load"][max(n_done - 1, 0)]
     log["ref"][n_done] = log["ref"][max(n_done - 1, 0)]
+    if "effort" in log:
+        log["effort"][n_done] = log["effort"][max(n_done - 1, 0)]
     timing = {
         "wall_seconds": record.wall,
         "plant_seconds": float(log["t_plant"].sum()),
@@ -647,29 +721,6 @@ class Sensor:
         return self._held[0]
 
 
-class _OuterLog:
-    """The outer loop's ``info`` on the outer-step time base: one array per key (``outer_<key>``),
-    allocated when the key first appears."""
-
-    def __init__(self, n_out: int):
-        self.n_out = n_out
-        self._arrays: dict[str, np.ndarray] = {}
-
-    def record(self, j: int, info: dict) -> None:
-        for key, value in info.items():
-            if key == "seconds":
-                continue
-            arr = self._arrays.get(key)
-            if arr is None:
-                v = np.asarray(value)
-                dtype = np.int32 if v.dtype.kind in "iub" else float
-                arr = self._arrays[key] = np.zeros((self.n_out, *v.shape), dtype=dtype)
-            arr[j] = value
-
-    def arrays(self) -> dict[str, np.ndarray]:
-        return {f"outer_{k}": v for k, v in self._arrays.items()}
-
-
 class _Timeout(Exception):
     """Internal: the wall-clock budget ran out (raised inside the loop)."""
 
@@ -728,7 +779,7 @@ def _truncated(log: dict, n_done: int, ratio: int) -> dict:
     n_out = (n_done + ratio - 1) // ratio
     out = {}
     for name, arr in log.items():
-        if name in ("t", "x", "u", "d", "d_load", "ref", "saturated"):
+        if name in ("t", "x", "u", "d", "d_load", "ref", "saturated", "rotor_thrust", "effort"):
             out[name] = arr[: n_done + 1].copy()
         elif name in ("t_inner", "t_plant"):
             out[name] = arr[:n_done].copy()

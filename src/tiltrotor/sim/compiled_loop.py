@@ -17,7 +17,9 @@ import time
 
 import numpy as np
 
+from ..control.outer_log import allocate
 from ..interfaces import PluginFault, first_bad_reference, reference_value
+from ..model.actuators import pack_actuators
 from ..model.layout import (
     D_LOAD,
     D_VEHICLE,
@@ -76,7 +78,9 @@ def lower_run(controller, disturbances) -> lowering.Lowered:
 class NativeFlight:
     """State of one compiled flight: the logs it writes into and the C loop's struct."""
 
-    def __init__(self, native, sim, plant, log, outer_arrays, disturbances, sensor, monitor, x0):
+    def __init__(
+        self, native, sim, plant, log, outer_arrays, disturbances, sensor, monitor, x0, chain=None
+    ):
         self.n = log["ref_in"].shape[0]
         self.log = log
         winds = [d for d in disturbances if lowering.registered(type(d)) is _wind]
@@ -100,7 +104,10 @@ class NativeFlight:
             drag,
             x0,
             {**log, **outer_arrays},
+            _actuators(plant.params, log),
+            None if chain is None else (chain.coeffs, *chain.at_rest(x0)),
         )
+        self.chain = chain
 
     #: Steps whose inputs (reference, forces, wind, noise) are computed at once.
     BLOCK = 2048
@@ -163,7 +170,17 @@ class NativeFlight:
         i = k0 - self._block[0]
         wind = self._wind[i:] if self.wind is not None else None
         noise = self._noise[i:] if self.sensor.noises else None
-        return self.loop.run(k0, m, self._ref[i:], self._dext[i:], wind, noise)
+        readings = self.chain.readings(k0) if self.chain is not None else None
+        return self.loop.run(k0, m, self._ref[i:], self._dext[i:], wind, noise, readings)
+
+
+def _actuators(params, log: dict):
+    """What the C loop needs of the vehicle's actuator dynamics: (packed vector, rotor thrusts
+    at the start or None), or None for the paper's ideal actuators."""
+    if params.ideal_actuators:
+        return None
+    thrust = log["rotor_thrust"][0] if "rotor_thrust" in log else None
+    return pack_actuators(params), thrust
 
 
 def _sampled(reference, k0: int, k1: int, Ts: float) -> np.ndarray:
@@ -187,26 +204,7 @@ def fly_compiled(native, setup, bar=None) -> FlightRecord:
     reference, monitor, timeout = setup.reference, setup.monitor, setup.timeout
     native.reset()
     n_out = (n + ratio - 1) // ratio
-    Np = native.Np
-    d = native.dims
-    outer = {
-        "error": np.zeros((n_out, 10)),
-        "x_nom": np.zeros((n_out, Np + 1, 10)),
-        "tight_E": np.zeros((n_out, Np + 1, d["TR_NTE"] // (Np + 1))),
-        "tight_V": np.zeros((n_out, Np, 2)),
-        "upsilon": np.zeros((n_out, 2)),
-        "delta_upsilon": np.zeros((n_out, 2)),
-        "status": np.zeros(n_out, dtype=np.int32),
-        "fallback": np.zeros(n_out, dtype=np.int32),
-        "active": np.zeros(n_out, dtype=np.int32),
-        "cmd": np.zeros((n_out, 2)),
-        "seconds": np.zeros(n_out),
-        "error_measured": np.zeros((n_out, 10)),
-        "prediction": np.zeros((n_out, 10)),
-        "demand": np.zeros((n_out, 2)),
-        "disturbance": np.zeros((n_out, 2)),
-        "slack": np.zeros(n_out),
-    }
+    outer = allocate(n_out, native.Np)
     clog = {
         "Ts": Ts,
         "x": log["x"],
@@ -218,6 +216,9 @@ def fly_compiled(native, setup, bar=None) -> FlightRecord:
         "sat": np.zeros(n + 1, dtype=np.int32),
         "ref_in": np.zeros((n, 4, 5)),
     }
+    for key in ("effort", "rotor_thrust"):  # actuator dynamics: written by the C loop
+        if key in log:
+            clog[key] = log[key]
     flight = NativeFlight(
         native,
         setup.sim,
@@ -228,6 +229,7 @@ def fly_compiled(native, setup, bar=None) -> FlightRecord:
         setup.sensor,
         monitor,
         setup.x0,
+        setup.chain,
     )
     chunk = ratio * max(1, int(round(CHUNK_SECONDS / (Ts * ratio))))
     status, message, n_done, k = RunStatus.COMPLETED, "", n, 0

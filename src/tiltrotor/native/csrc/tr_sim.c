@@ -7,6 +7,8 @@
 #include <time.h>
 #include "tiltrotor.h"
 #include "tr_gen_plant.h"
+#include "tr_gen_actuated.h"
+#include "tr_gen_sensor.h"
 
 /* tr_sim (the call's inputs, logs and stop), TR_SIM_MAX_DELAY and the TR_SIM_* stop codes are
  * declared in tr_abi.h, generated from tiltrotor.native.abi with the ctypes side. */
@@ -45,11 +47,38 @@ int tr_sim_unsafe(const tr_sim *s, const double *x, const double *r) {
     return TR_SAFE;
 }
 
+/* One plant step of the sensor chain: the true state x (20) filtered into the history. */
+static int chain_push(tr_sim *s, const double *x, const double **arg, double **res, long long *iw,
+                      double *w) {
+    double zf[40];
+    s->head = (s->head + 1) % s->depth;
+    arg[0] = s->fz;
+    arg[1] = x;
+    arg[2] = s->fcoef;
+    res[0] = zf;
+    res[1] = s->hist + 20 * s->head;
+    if (tr_sensor_filter(arg, res, iw, w, 0)) return 1;
+    memcpy(s->fz, zf, sizeof zf);
+    return 0;
+}
+
+/* What the chain delivers at step i of the call (20): each entry's history back[j] rows
+ * before the newest, frac[j] of the way to the row before that. */
+static void chain_read(const tr_sim *s, int i, double *meas) {
+    const int *back = s->back + 20 * i;
+    const double *frac = s->frac + 20 * i;
+    for (int j = 0; j < 20; ++j) {
+        int r0 = ((s->head - back[j]) % s->depth + s->depth) % s->depth;
+        int r1 = (r0 - 1 + s->depth) % s->depth;
+        meas[j] = (1.0 - frac[j]) * s->hist[20 * r0 + j] + frac[j] * s->hist[20 * r1 + j];
+    }
+}
+
 int tr_sim_run(tiltrotor_ctx *c, tr_sim *s) {
     tiltrotor_outer_out out;
     /* generated functions use arg and res beyond their own arguments as scratch */
     const double *arg[TR_SZ_ARG + 8];
-    double *res[TR_SZ_RES + 2], d[6], meas[20], u[4], ua[4], xn[20], att[2];
+    double *res[TR_SZ_RES + 3], d[6], meas[20], u[4], ua[4], xn[20], att[2];
     long long iw[TR_SZ_IW + 1];
     double w[TR_SZ_W + 1];
     s->stop_code = TR_SIM_FLOWN;
@@ -57,7 +86,9 @@ int tr_sim_run(tiltrotor_ctx *c, tr_sim *s) {
     for (int k = s->k0; k < s->k0 + s->n_steps; ++k) {
         const int i = k - s->k0;
         const double *r = s->ref + 20 * i;
-        for (int j = 0; j < 20; ++j) meas[j] = s->x[j] + (s->noise ? s->noise[20 * i + j] : 0.0);
+        if (s->chain) chain_read(s, i, meas);
+        else memcpy(meas, s->x, sizeof meas);
+        for (int j = 0; j < 20; ++j) meas[j] += s->noise ? s->noise[20 * i + j] : 0.0;
         if (s->delay) {
             /* the controller sees the measurement of step max(k0', k - delay): keep the last
              * delay + 1 measurements, oldest first, and hand out the oldest */
@@ -134,17 +165,50 @@ int tr_sim_run(tiltrotor_ctx *c, tr_sim *s) {
             for (int j = 0; j < 3; ++j) d[3 + j] += s->k_load * nrm * rel[j];
         }
         memcpy(xn, s->x, sizeof xn);
-        for (int sub = 0; sub < s->n_sub; ++sub) {
-            double xs[20];
-            arg[0] = xn;
-            arg[1] = ua;
-            arg[2] = d;
-            arg[3] = s->p;
-            arg[4] = &s->h;
-            res[0] = xs;
-            if (tr_plant_rk4(arg, res, iw, w, 0))
-                return stop(s, k, TR_SIM_CONTROLLER_FAULT, TR_ERR_EVALUATION);
-            memcpy(xn, xs, sizeof xs);
+        if (s->actuated) {
+            /* x_a = [x, f_R, f_L]: the thrusts are states with a rotor lag, else carried (the
+             * commands, never read), as tiltrotor.model.simulate carries them */
+            double xa[22], xs[22], eff[4];
+            memcpy(xa, xn, sizeof xn);
+            xa[20] = s->lagged ? s->xa[0] : ua[0];
+            xa[21] = s->lagged ? s->xa[1] : ua[1];
+            for (int sub = 0; sub < s->n_sub; ++sub) {
+                arg[0] = xa;
+                arg[1] = ua;
+                arg[2] = d;
+                arg[3] = s->p;
+                arg[4] = s->a;
+                arg[5] = &s->h;
+                res[0] = xs;
+                res[1] = eff;
+                if (tr_plant_act_rk4(arg, res, iw, w, 0))
+                    return stop(s, k, TR_SIM_CONTROLLER_FAULT, TR_ERR_EVALUATION);
+                if (sub == 0 && s->log_eff) memcpy(s->log_eff + 4 * k, eff, sizeof eff);
+                memcpy(xa, xs, sizeof xs);
+                if (s->chain && chain_push(s, xa, arg, res, iw, w))
+                    return stop(s, k, TR_SIM_CONTROLLER_FAULT, TR_ERR_EVALUATION);
+            }
+            memcpy(xn, xa, sizeof xn);
+            if (s->lagged) {
+                s->xa[0] = xa[20];
+                s->xa[1] = xa[21];
+                if (s->log_act) memcpy(s->log_act + 2 * (k + 1), s->xa, sizeof s->xa);
+            }
+        } else {
+            for (int sub = 0; sub < s->n_sub; ++sub) {
+                double xs[20];
+                arg[0] = xn;
+                arg[1] = ua;
+                arg[2] = d;
+                arg[3] = s->p;
+                arg[4] = &s->h;
+                res[0] = xs;
+                if (tr_plant_rk4(arg, res, iw, w, 0))
+                    return stop(s, k, TR_SIM_CONTROLLER_FAULT, TR_ERR_EVALUATION);
+                memcpy(xn, xs, sizeof xs);
+                if (s->chain && chain_push(s, xn, arg, res, iw, w))
+                    return stop(s, k, TR_SIM_CONTROLLER_FAULT, TR_ERR_EVALUATION);
+            }
         }
         double t2 = now();
         s->t_plant += t2 - t1;
