@@ -17,6 +17,7 @@ __all__ = [
     "Disturbance",
     "Controller",
     "OuterLoop",
+    "Estimator",
     "Plant",
     "ConformanceError",
     "PluginFault",
@@ -25,12 +26,14 @@ __all__ = [
     "force_value",
     "controller_output",
     "outer_output",
+    "estimator_output",
     "plant_state",
     "plant_saturation",
     "check_reference",
     "check_disturbance",
     "check_controller",
     "check_outer_loop",
+    "check_estimator",
     "check_plant",
 ]
 
@@ -186,6 +189,20 @@ class Controller(Protocol):
 
 
 @runtime_checkable
+class Estimator(Protocol):
+    """What turns the measurements into the state the controller reads. ``reset(trim)`` before
+    a run; ``step(t, y, u)`` every inner period with the measurements ``y`` (a dict; today
+    ``y["state"]``, the measured state (20,): the true state through the scenario's sensor
+    chain, noise and delay) and the input u (4,) applied over the period before (the trim's at
+    the first step); returns the estimate x_hat (20,) in the plant's state layout and a dict
+    ``info`` (logged as the run's ``x_estimate``)."""
+
+    def reset(self, trim: Any) -> None: ...
+
+    def step(self, t: float, y: dict, u: np.ndarray) -> tuple[np.ndarray, dict]: ...
+
+
+@runtime_checkable
 class OuterLoop(Protocol):
     """The outer loop of the cascade. ``step(x, planar_reference, u)`` every outer period with
     the state (20,), the planar reference (2, 3) (x and y rows: value, velocity, acceleration) and
@@ -217,6 +234,7 @@ _EXPECT_OUTER = (
     "info a dict"
 )
 _EXPECT_PLANT_STEP = "the Plant protocol expects the state after T: a (20,) array"
+_EXPECT_ESTIMATOR = "the Estimator protocol expects (x_hat, info): a finite (20,) array and a dict"
 _EXPECT_SATURATE = (
     "the Plant protocol expects (u_applied, saturated): a finite (4,) array and a bool"
 )
@@ -383,6 +401,39 @@ def check_controller(
         4,
         steps,
     )
+
+
+def estimator_output(out: Any, t: float) -> tuple[np.ndarray, dict]:
+    """An estimator's ``step`` output checked in flight: (finite (20,) array, dict)."""
+    return _array_and(out, "estimator.step", t, (20,), ("x_hat", "info"), dict, _EXPECT_ESTIMATOR)
+
+
+def check_estimator(estimator: Any, trim: Any, steps: int = 12, dt: float | None = None) -> None:
+    """Check an :class:`Estimator` the way the closed loop calls it: after ``reset(trim)``,
+    ``step(t, {"state": trim.x}, trim.u)`` returns a finite estimate (20,) and a dict for
+    ``steps`` steps of ``dt`` [s] (default: the shipped inner period), the same after a second
+    reset; and measuring the hover trim at rest, the estimate stays at it (within 1e-6 of each
+    entry's scale, which catches a permuted state layout). Raises :class:`ConformanceError`."""
+    dt = _inner_period() if dt is None else dt
+    _require_methods("estimator", estimator, ("reset", "step"))
+    x = np.asarray(trim.x, dtype=float)
+    outs = []
+
+    def step(k):
+        out = estimator.step(k * dt, {"state": x.copy()}, np.asarray(trim.u, dtype=float).copy())
+        outs.append(out)
+        return out
+
+    _check_repeatable("estimator", lambda: estimator.reset(trim), step, 20, steps)
+    last = np.asarray(outs[-1][0], dtype=float)
+    scale = np.maximum(np.abs(x), 1.0)
+    off = np.abs(last - x) / scale
+    if off.max() > 1e-6:
+        i = int(np.argmax(off))
+        raise ConformanceError(
+            f"estimator: measuring the hover trim at rest, the estimate leaves it (entry {i} of "
+            f"the state is {last[i]:.6g}, the trim's {x[i]:.6g}): a permuted state layout?"
+        )
 
 
 def check_outer_loop(outer: Any, trim: Any, steps: int = 4) -> None:

@@ -32,13 +32,16 @@ from ..control.outer_log import OuterLog
 from ..interfaces import (
     Controller,
     Disturbance,
+    Estimator,
     PluginFault,
     Reference,
     check_controller,
     check_disturbance,
+    check_estimator,
     check_plant,
     check_reference,
     controller_output,
+    estimator_output,
     force_value,
     plant_saturation,
     plant_state,
@@ -178,6 +181,7 @@ class RunSetup:
     x0: np.ndarray  # initial state (20,)
     timeout: float | None
     chain: SensorChain | None = None  # the scenario's [[measurement]] chain, if any
+    estimator: Estimator | None = None  # between the measurements and the controller
 
 
 def prepare(
@@ -193,6 +197,7 @@ def prepare(
     loop: str = "auto",
     plant: PlantProtocol | None = None,
     vehicle: PlantParameters | None = None,
+    estimator: Estimator | None = None,
 ) -> RunSetup:
     """Validate the inputs of :func:`run_closed_loop` and prepare its run: the design, the
     controller, the flown vehicle, the initial state, the logs, the random streams and the
@@ -237,6 +242,11 @@ def prepare(
         The flown vehicle's parameters, when they differ from the ``params`` the controller is
         designed on (e.g. actuator dynamics the controller does not know of): our model of
         them flies, in either loop; the scenario's ``[plant]`` factors scale them.
+    estimator : Estimator, optional
+        Between the measurements and the controller (:class:`tiltrotor.interfaces.Estimator`,
+        checked by :func:`tiltrotor.interfaces.check_estimator` first); the controller then
+        reads its estimate, logged as ``x_estimate``. It flies the Python loop. None: the
+        controller reads the measured state (the paper's state feedback).
     """
     scenario = scenario or load_scenario()
     config = config or load_controller_config()
@@ -269,10 +279,19 @@ def prepare(
         else d
         for d, s in zip(disturbances, streams, strict=False)
     ]
-    controller, native, reason = _choose_loop(controller, disturbances, user_plant, seam, loop)
+    if estimator is not None:
+        check_estimator(estimator, trim, dt=Ts_i)
+        if loop == "compiled":
+            raise ConfigError("loop: 'compiled' impossible here: an estimator flies Python")
+        if user_plant is None:  # like a user's plant: the Python loop, the cascade compiled
+            seam = f"estimator={type(estimator).__name__}"
+    python_only = user_plant if user_plant is not None else estimator
+    controller, native, reason = _choose_loop(controller, disturbances, python_only, seam, loop)
     controller.reset(trim)
     log = _empty_log(n, ratio, Ts_i)
     log["x"][0] = x
+    if estimator is not None:
+        log["x_estimate"] = np.full((n + 1, NX), np.nan)
     flown = (
         user_plant if user_plant is not None else ModelPlant(model, scenario.simulation.plant_dt)
     )
@@ -300,6 +319,7 @@ def prepare(
         x0=x.copy(),
         timeout=timeout,
         chain=chain,
+        estimator=estimator,
     )
 
 
@@ -388,10 +408,11 @@ def _run_controller(controller, config, params, design, delay: int):
     return controller, config
 
 
-def _choose_loop(controller, disturbances, user_plant, seam: str, loop: str):
+def _choose_loop(controller, disturbances, python_only, seam: str, loop: str):
     """Which loop flies the run, and why.
 
-    A user's (or MuJoCo) plant flies the Python loop, the built-in cascade compiled there when
+    A user's (or MuJoCo) plant, or an estimator (``python_only``, named by ``seam``), flies
+    the Python loop, the built-in cascade compiled there when
     ``loop == "auto"`` can lower it; else the compiled closed loop when every component has a
     compiled form and ``loop`` allows it.
 
@@ -402,7 +423,7 @@ def _choose_loop(controller, disturbances, user_plant, seam: str, loop: str):
         loop) and the reason (``results.meta["loop_reason"]``). Raises
         :class:`~tiltrotor._config.ConfigError` if ``loop == "compiled"`` is impossible.
     """
-    if user_plant is not None:
+    if python_only is not None:
         # the Python loop drives the user's plant; the built-in cascade may still run compiled
         lowered = lowering.lower(controller) if loop == "auto" else None
         if lowered is not None and lowered.native is not None:
@@ -522,9 +543,11 @@ def fly_python(setup: RunSetup, bar=None) -> FlightRecord:
     u = setup.design.trim.u.copy()
     x = plant_start(flown, setup.x0)  # the rigid-body state, then any actuator states
     actuated = "effort" in log
-    chain = setup.chain
+    chain, estimator = setup.chain, setup.estimator
     if chain is not None:
         chain.reset(setup.x0)
+    if estimator is not None:
+        estimator.reset(setup.design.trim)
     outer_log = OuterLog(log["t_outer"].size)
     z3 = np.zeros(3)
     flown.step(x.copy(), u, z3, z3, Ts_i)  # load the compiled plant before timing the run
@@ -540,7 +563,11 @@ def fly_python(setup: RunSetup, bar=None) -> FlightRecord:
             r_t = reference_value(reference, t)
             t0 = time.perf_counter()
             true = x[:NX] if chain is None else chain.read(k)
-            u_cmd, info = controller_output(controller.step(t, sensor(true), r_t), t)
+            seen = sensor(true)
+            if estimator is not None:  # u: the input applied over the period before
+                seen, _ = estimator_output(estimator.step(t, {"state": seen}, u.copy()), t)
+                log["x_estimate"][k] = seen
+            u_cmd, info = controller_output(controller.step(t, seen, r_t), t)
             u, plant_sat = plant_saturation(flown.saturate(u_cmd), t)
             plant_saturated += plant_sat
             t1 = time.perf_counter()
@@ -746,12 +773,27 @@ class SafetyMonitor:
         return ""
 
 
+#: Logs with a row per inner-step sample (n + 1 rows).
+_PER_SAMPLE = (
+    "t",
+    "x",
+    "u",
+    "d",
+    "d_load",
+    "ref",
+    "saturated",
+    "rotor_thrust",
+    "effort",
+    "x_estimate",
+)
+
+
 def _truncated(log: dict, n_done: int, ratio: int) -> dict:
     """The logs of the first ``n_done`` inner steps (and the outer steps among them)."""
     n_out = (n_done + ratio - 1) // ratio
     out = {}
     for name, arr in log.items():
-        if name in ("t", "x", "u", "d", "d_load", "ref", "saturated", "rotor_thrust", "effort"):
+        if name in _PER_SAMPLE:
             out[name] = arr[: n_done + 1].copy()
         elif name in ("t_inner", "t_plant"):
             out[name] = arr[:n_done].copy()

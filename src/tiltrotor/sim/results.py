@@ -82,6 +82,11 @@ VARIABLES = {
     "ref": (("time", "reference"), "see reference_units", "references (phi, theta: shaped)"),
     "saturated": (("time",), "1", "an actuator limit was hit in this step"),
     "rotor_thrust": (("time", "rotor"), "N", "rotor thrust states (a rotor lag; not measured)"),
+    "x_estimate": (
+        ("time", "state"),
+        "see state_units",
+        "the estimator's state, what the controller read",
+    ),
     "effort": (
         ("time", "actuator"),
         "see actuator_units",
