@@ -20,7 +20,7 @@ SERVO_KP, SERVO_KV = 20.0, 200.0
 ROTOR_UP, ROTOR_DOWN = 0.03, 0.05
 ROTOR_MODEL = 0.04  # [s] the controller's one time constant between the two
 # The shipped inner tuning (params/controller.toml) with the pole region (41) opened below the
-# servo's own velocity pole (z = exp(-T kv / (1 + ...)) ~ 0.12)
+# servo's own fast pole (s^2 + kv s + kv kp: -177.5 rad/s, z = exp(-177.5 T) = 0.12)
 BANDWIDTHS, WEIGHTS, RHO, EPSILON = (4.0, 20.0, 20.0, 8.0), (1.0, 4.0, 8.0, 8.0, 4.0), 9.0, 0.05
 VARPI = float(np.exp(-T * 1.0))
 KEEP = [i for i in range(22) if i not in (0, 1, 10, 11)]  # x, y, dx, dy: not fed back
