@@ -1,8 +1,8 @@
 """Margins of candidate inner loops for the hardware vehicle, per operating point.
 
 Usage (from the worktree):
-  PYTHONPATH=$PWD/src:/tmp/research/servo TILTROTOR_CACHE=/tmp/cache-h3 \
-    /work/main/.venv/bin/python /tmp/research/servo/analysis.py CANDIDATE [--points 0,7] [--inner-only]
+  PYTHONPATH=$PWD/src:$PWD \
+    python ./analysis.py CANDIDATE [--points 0,7] [--inner-only]
 """
 
 from __future__ import annotations
@@ -24,8 +24,8 @@ from tiltrotor.model import load_parameters
 
 TS = 0.012
 RATIO = 10
-PTS = np.load("/tmp/research/servo/points.npz")
-FACTS = json.load(open("/tmp/research/servo/points.json"))
+PTS = np.load("./points.npz")
+FACTS = json.load(open("./points.json"))
 INNER_ONLY_KEEP = [i for i in range(22) if i not in (0, 1, 10, 11)]
 
 

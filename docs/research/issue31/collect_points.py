@@ -2,7 +2,7 @@
 steady state, the applied input and the outer loop's / shaper's linearisation (they do not depend
 on the actuator model: at a steady state the actuators sit at their commands).
 
-Usage: PYTHONPATH=$WT/src TILTROTOR_CACHE=/tmp/cache-h3 python collect_points.py [--quick]
+Usage: PYTHONPATH=$WT/src python collect_points.py [--quick]
 Writes points.npz (one entry set per point, keyed by index) and points.json (names, facts)."""
 import json, sys, time
 import numpy as np
@@ -35,5 +35,5 @@ for i, p in enumerate(pts):
     f["name"] = p.name; f["plant"] = list(p.plant); f["seconds"] = time.time() - t0
     facts.append(f)
     print(i, p.name, f"{f['seconds']:.1f}s", flush=True)
-    np.savez("/tmp/research/servo/points.npz", **out)
-    json.dump(facts, open("/tmp/research/servo/points.json", "w"), indent=1)
+    np.savez("./points.npz", **out)
+    json.dump(facts, open("./points.json", "w"), indent=1)

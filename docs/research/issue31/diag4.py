@@ -2,7 +2,7 @@ import analysis, modes as md
 from modes import *
 import numpy as np
 def with_zeroed(cols):
-    PT = dict(np.load("/tmp/research/servo/points.npz"))
+    PT = dict(np.load("./points.npz"))
     O = PT["0_Ox"].copy(); O[:, cols] = 0.0; PT["0_Ox"] = O
     analysis.PTS = PT; md.PTS = PT
 c = Candidate("C", rotor="lag", design_model="actuated", epsilon=0.05)

@@ -9,9 +9,9 @@ pts = [0]
 for a in sys.argv:
     if a.startswith("--points="): pts = [int(p) for p in a.split("=")[1].split(",")]
 full = "--full" in sys.argv
-PT = dict(np.load("/tmp/research/servo/points.npz"))
+PT = dict(np.load("./points.npz"))
 if tag != "shipped":
-    PT.update({k: v for k, v in np.load(f"/tmp/research/servo/outer_{tag}.npz").items()})
+    PT.update({k: v for k, v in np.load(f"./outer_{tag}.npz").items()})
 analysis.PTS = PT; md.PTS = PT
 c = Candidate("C", rotor="lag", design_model="actuated", epsilon=0.05)
 for dur, box in shapers or [(0.14, 10)]:

@@ -33,4 +33,4 @@ for i, p in enumerate(pts):
     out[f"{i}_Ox"], out[f"{i}_Ou"], out[f"{i}_Oo"], out[f"{i}_H"] = lin.Ox, lin.Ou, lin.Oo, lin.H
     out[f"{i}_rho_paper"] = lin.spectral_radius()
     print(i, p.name, "paper-vehicle rho", round(lin.spectral_radius(), 4), f["lost"][:50], flush=True)
-np.savez(f"/tmp/research/servo/outer_{tag}.npz", **out)
+np.savez(f"./outer_{tag}.npz", **out)

@@ -15,4 +15,4 @@ CANDS = {
   "C25": Candidate("C25", rotor="lag", design_model="actuated", epsilon=0.05, bandwidths=(4.0, 25.0, 25.0, 12.0)),
 }
 rows = evaluate(CANDS[name], pts, groups=("--groups" in sys.argv))
-json.dump(rows, open(f"/tmp/research/servo/res_{name}_{dur}_{box}.json", "w"), indent=1, default=float)
+json.dump(rows, open(f"./res_{name}_{dur}_{box}.json", "w"), indent=1, default=float)
