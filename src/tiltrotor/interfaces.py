@@ -432,14 +432,21 @@ def estimator_output(out: Any, t: float) -> tuple[np.ndarray, dict]:
     return _array_and(out, "estimator.step", t, (NX,), ("x_hat", "info"), dict, _EXPECT_ESTIMATOR)
 
 
-def check_estimator(estimator: Any, trim: Any, steps: int = 12, dt: float | None = None) -> None:
+def check_estimator(
+    estimator: Any, trim: Any = None, steps: int = 12, dt: float | None = None
+) -> None:
     """Check an :class:`Estimator` the way the closed loop calls it: after ``reset(trim)``,
     ``step(t, {"state": trim.x}, trim.u)`` returns a finite estimate (20,) and a dict for
     ``steps`` steps of ``dt`` [s] (default: the shipped inner period), the same after a second
     reset; and measuring the hover trim at rest, the estimate stays at it (within 1e-6 of each
-    entry's scale, which catches a permuted state layout). Raises :class:`ConformanceError`."""
+    entry's scale, which catches a permuted state layout). ``trim``: the paper vehicle's hover
+    trim by default. Raises :class:`ConformanceError`."""
     dt = _inner_period() if dt is None else dt
     _require_methods("estimator", estimator, ("reset", "step"))
+    if trim is None:
+        from .model.plant import load_plant
+
+        trim = load_plant().trim()
     x = np.asarray(trim.x, dtype=float)
     outs = []
 
@@ -512,21 +519,9 @@ def _inner_period() -> float:
     return load_controller_config().inner.Ts
 
 
-def check_plant(plant: Any, T: float | None = None, tol: float = 1e-6) -> None:
-    """Check a :class:`Plant` the way the closed loop calls it.
-
-    ``trim()`` gives finite q (10,), u (4,) and x = [q, 0] (20,); ``saturate(trim.u)`` returns
-    (u (4,), False) with u = trim.u (the trim lies inside the limits); ``step`` returns a finite
-    (20,) state, the same on repeat, without changing its argument; the trim is an equilibrium
-    (every entry of the state moves less than ``tol`` over one interval T [s]); 1 N more thrust
-    on each rotor accelerates the vehicle upwards and a load force along +x swings the load
-    towards +x, i.e. gamma_2 negative (catches a permuted state or input layout). Raises :class:`ConformanceError`
-    listing the problems.
-    """
-    T = _inner_period() if T is None else T
-    _require_methods("plant", plant, ("trim", "step", "saturate"))
+def _checked_trim(plant: Any, trim: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, list]:
+    """A plant's trim checked: (q, u, x, the problems found); a malformed trim raises."""
     problems: list[str] = []
-    trim = plant.trim()
     try:
         q, u, x = (np.asarray(getattr(trim, k), dtype=float) for k in ("q", "u", "x"))
     except AttributeError as exc:
@@ -542,6 +537,24 @@ def check_plant(plant: Any, T: float | None = None, tol: float = 1e-6) -> None:
     ua = np.asarray(out[0], dtype=float)
     if ua.shape != (NU,) or not np.allclose(ua, u, rtol=0, atol=1e-12) or bool(out[1]):
         problems.append("plant.saturate(trim.u) changes the trim input or reports saturation")
+    return q, u, x, problems
+
+
+def check_plant(plant: Any, T: float | None = None, tol: float = 1e-6) -> None:
+    """Check a :class:`Plant` the way the closed loop calls it.
+
+    ``trim()`` gives finite q (10,), u (4,) and x = [q, 0] (20,); ``saturate(trim.u)`` returns
+    (u (4,), False) with u = trim.u (the trim lies inside the limits); ``step`` returns a finite
+    (20,) state, the same on repeat, without changing its argument; the trim is an equilibrium
+    (every entry of the state moves less than ``tol`` over one interval T [s]); 1 N more thrust
+    on each rotor accelerates the vehicle upwards and a load force along +x swings the load
+    towards +x, i.e. gamma_2 negative (catches a permuted state or input layout). Raises :class:`ConformanceError`
+    listing the problems.
+    """
+    T = _inner_period() if T is None else T
+    _require_methods("plant", plant, ("trim", "step", "saturate"))
+    trim = plant.trim()
+    q, u, x, problems = _checked_trim(plant, trim)
     z3 = np.zeros(3)
     n_act = len(getattr(plant, "actuator_states", ()))
     x_act = np.asarray(plant.actuator_trim(trim), dtype=float) if n_act else np.zeros(0)

@@ -15,7 +15,6 @@ any user plant through ``plant=``. A user with a loop of their own takes the pie
 
 from __future__ import annotations
 
-import collections
 import dataclasses
 import math
 import time
@@ -41,10 +40,8 @@ from ..interfaces import (
     check_plant,
     check_reference,
     controller_output,
-    estimator_output,
     force_value,
     plant_saturation,
-    plant_state,
     reference_value,
 )
 from ..interfaces import Plant as PlantProtocol
@@ -79,8 +76,10 @@ from ..model.plant import ModelPlant, Plant, TrimError
 from ..model.simulate import SimulationError
 from ..native import lowering
 from ..scenario.references import MAX_DURATION
-from ..scenario.scenario import Noise, Scenario, check_polytope, load_scenario
+from ..scenario.scenario import Scenario, check_polytope, load_scenario
 from .compiled_loop import fly_compiled, lower_run
+from .flown import actuator_logs, plant_interval, plant_start
+from .measuring import Sensor, measure
 from .results import Results
 from .sensor_chain import SensorChain
 from .status import FlightRecord, RunStatus
@@ -321,7 +320,7 @@ def prepare(
     flown = (
         user_plant if user_plant is not None else ModelPlant(model, scenario.simulation.plant_dt)
     )
-    _actuator_logs(flown, log)
+    actuator_logs(flown, log)
     return RunSetup(
         scenario=scenario,
         config=config,
@@ -524,43 +523,6 @@ def _flown_plant(plant, scenario, plant_params, config, loop):
     return plant, seam
 
 
-def plant_start(plant, x0: np.ndarray) -> np.ndarray:
-    """The flown plant's initial state: the rigid-body ``x0`` (20,) followed by the plant's
-    actuator states at its trim (a plant with ``actuator_states``, e.g. a rotor lag)."""
-    if not getattr(plant, "actuator_states", ()):
-        return x0.copy()
-    return np.concatenate([x0, plant.actuator_trim(plant.trim())])
-
-
-def _actuator_logs(plant, log: dict) -> bool:
-    """Allocate the actuator logs in ``log`` for a plant with actuator dynamics (rotor states
-    and what the actuators exert); False for the paper's ideal actuators."""
-    params = getattr(plant, "params", None)
-    if not isinstance(params, PlantParameters) or params.ideal_actuators:
-        return False
-    n = log["x"].shape[0]
-    log["effort"] = np.full((n, NU), np.nan)
-    if getattr(plant, "actuator_states", ()):
-        log["rotor_thrust"] = np.full((n, len(plant.actuator_states)), np.nan)
-        log["rotor_thrust"][0] = plant.actuator_trim(plant.trim())
-    return True
-
-
-def _plant_interval(flown, x, u, d, Ts: float, chain, t: float):
-    """The plant over one inner period: the state after it and what the actuators exerted at
-    its start (its ``last_effort``, or None). With a sensor chain the plant is stepped one
-    plant step at a time, each state pushed through the chain."""
-    if chain is None:
-        x = plant_state(flown.step(x, u, d[D_VEHICLE], d[D_LOAD], Ts), t, x.size)
-        return x, getattr(flown, "last_effort", None)
-    effort = None
-    for _ in range(int(round(Ts / chain.h))):
-        x = plant_state(flown.step(x, u, d[D_VEHICLE], d[D_LOAD], chain.h), t, x.size)
-        effort = getattr(flown, "last_effort", None) if effort is None else effort
-        chain.push(x[:NX])
-    return x, effort
-
-
 def fly_python(setup: RunSetup, bar=None) -> FlightRecord:
     """Fly the run of ``setup`` with the Python loop (the reference implementation), writing
     into ``setup.log``."""
@@ -589,11 +551,7 @@ def fly_python(setup: RunSetup, bar=None) -> FlightRecord:
             t = k * Ts_i
             r_t = reference_value(reference, t)
             t0 = time.perf_counter()
-            true = x[:NX] if chain is None else chain.read(k)
-            seen = sensor(true)
-            if estimator is not None:  # u: the input applied over the period before
-                seen, _ = estimator_output(estimator.step(t, {"state": seen}, u.copy()), t)
-                log["x_estimate"][k] = seen
+            seen = measure(k, t, x, u, chain, sensor, estimator, log)
             u_cmd, info = controller_output(controller.step(t, seen, r_t), t)
             u, plant_sat = plant_saturation(flown.saturate(u_cmd), t)
             plant_saturated += plant_sat
@@ -604,7 +562,7 @@ def fly_python(setup: RunSetup, bar=None) -> FlightRecord:
                 if hasattr(dist, "load_force"):
                     f_load = dist.load_force(t, x[:NX])
                     d[D_LOAD] += force_value(f_load, f"disturbance[{i}].load_force", t)
-            x, effort = _plant_interval(flown, x, u, d, Ts_i, chain, t)
+            x, effort = plant_interval(flown, x, u, d, Ts_i, chain, t)
             t2 = time.perf_counter()
             outer = info.get("outer")
             if outer is not None:
@@ -694,58 +652,6 @@ def _results(setup: RunSetup, record: FlightRecord) -> Results:
     if status is RunStatus.PLUGIN_FAULT:
         raise PluginFailed(message, results)
     return results
-
-
-class Sensor:
-    """What the controller measures: the state plus the scenario's noise (each noise entry draws
-    from its own stream), ``delay`` inner steps old (the longest delay any entry asks for; at
-    the start, while fewer measurements exist, the first one). ``noises`` holds (standard
-    deviations (20,), generator) per entry: the compiled loop draws from the same generators in
-    the same order and delays the same way.
-
-    Parameters
-    ----------
-    noises : list of Noise
-        The scenario's ``type = "noise"`` disturbance entries.
-    streams : list of numpy.random.SeedSequence (or seeds)
-        One per noise entry.
-
-    ``sensor(x)`` takes the true state (20,) and returns the measurement (20,); call it once
-    per inner step, in order (the delay and the random streams advance with each call). For a
-    user's own loop, :meth:`for_scenario` builds the sensor :func:`run_closed_loop` uses.
-    """
-
-    @classmethod
-    def for_disturbances(cls, disturbances: list, streams: list) -> Sensor:
-        """The sensor of a run's disturbance list with its random streams (one per entry, in
-        order: ``SeedSequence(seed).spawn``); the noise entries among them are measured."""
-        pairs = [
-            (d, s) for d, s in zip(disturbances, streams, strict=False) if isinstance(d, Noise)
-        ]
-        return cls([d for d, _ in pairs], [s for _, s in pairs])
-
-    @classmethod
-    def for_scenario(cls, scenario: Scenario) -> Sensor:
-        """The sensor :func:`run_closed_loop` builds for ``scenario`` (same seeds, same draws)."""
-        disturbances = list(scenario.disturbance)
-        streams = np.random.SeedSequence(scenario.simulation.seed).spawn(len(disturbances) + 1)
-        return cls.for_disturbances(disturbances, streams)
-
-    def __init__(self, noises: list, streams: list):
-        self.noises = [
-            (n.std(), np.random.default_rng(s)) for n, s in zip(noises, streams, strict=True)
-        ]
-        self.delay = max((n.delay_steps for n in noises), default=0)
-        self._held: collections.deque = collections.deque(maxlen=self.delay + 1)
-
-    def __call__(self, x: np.ndarray) -> np.ndarray:
-        meas = x.copy()
-        for std, rng in self.noises:
-            meas += std * rng.standard_normal(x.size)
-        if not self.delay:
-            return meas
-        self._held.append(meas)  # the last delay + 1 measurements, oldest first
-        return self._held[0]
 
 
 class _Timeout(Exception):
