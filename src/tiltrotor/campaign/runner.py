@@ -621,7 +621,11 @@ def _shut_down(client, cluster, futures, quiet: bool) -> None:
 
     levels = {}
     if quiet:
-        for name in ("distributed", "tornado", "asyncio"):
+        # every logger of theirs: Dask's configuration sets levels of its own on some children
+        # (tornado.application: error), which a parent's level does not override
+        roots = ("distributed", "tornado", "asyncio")
+        names = [n for n in list(logging.root.manager.loggerDict) if n.split(".")[0] in roots]
+        for name in {*roots, *names}:
             logger = logging.getLogger(name)
             levels[name] = logger.level
             logger.setLevel(logging.CRITICAL + 1)

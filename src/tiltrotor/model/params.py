@@ -303,7 +303,7 @@ class PlantParameters:
 def _parameter_at(table: dict, key: str) -> Any:
     """The value at the dotted ``key`` of a parameter table (``section.key``, or deeper as
     ``actuators.rotor.tau_up``); a :class:`ParameterError` names an unknown one."""
-    if "." not in key or key.startswith("source."):
+    if "." not in key:
         raise ParameterError(f"{key}: unknown parameter (use 'section.key', e.g. 'mass.load')")
     try:
         value = get_path(table, key)
