@@ -297,3 +297,11 @@ def test_the_paper_scenario_with_a_rotor_lag_agrees_on_both_engines():
     # the thrust lags its command on MuJoCo too (the effort is the thrust state)
     lag = np.abs(theirs["rotor_thrust"][1:-1] - theirs["u"][:-2, :2]).max()
     assert lag > 1e-2, lag
+
+
+def test_export_mjcf_says_when_the_vehicles_actuators_are_not_in_the_file(tmp_path, capsys):
+    assert main(["export-mjcf", "--params", "hardware", "--out", str(tmp_path / "hw.xml")]) == 0
+    out = capsys.readouterr().out
+    assert "note: the file's actuators are ideal" in out and "MujocoPlant" in out
+    assert main(["export-mjcf", "--out", str(tmp_path / "paper.xml")]) == 0
+    assert "note:" not in capsys.readouterr().out

@@ -255,6 +255,11 @@ def _cmd_export_mjcf(args) -> int:
     write_mjcf(params, out, timestep=args.dt)
     note = "" if params.forces == "physical" else " (the file says paper: MJCF is physical)"
     print(f"wrote {out}: physical force model{note}; qpos = q[[0, 1, 2, 5, 4, 3, 6, 7, 9, 8]]")
+    if not params.ideal_actuators:  # the lag and the servo law live in MujocoPlant's callbacks
+        print(
+            "note: the file's actuators are ideal (thrust and servo-torque motors); the vehicle's "
+            "rotor lag and position servos fly through tiltrotor.sim.mujoco_plant.MujocoPlant"
+        )
     return 0
 
 

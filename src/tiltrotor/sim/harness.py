@@ -3,8 +3,10 @@
 A user whose simulator owns the time loop (a game engine, hardware in the loop) drives our
 controller with these, and gets the same metrics, figures and results files:
 
-- :class:`~tiltrotor.sim.closed_loop.Sensor`: what the controller measures (the scenario's noise and
-  delay, seeded as the run seeds it);
+- :class:`~tiltrotor.sim.measuring.Sensor`: what the controller measures (the scenario's noise and
+  delay, seeded as the run seeds it; a scenario's ``[[measurement]]`` chain is
+  :class:`~tiltrotor.sim.sensor_chain.SensorChain`, fed every plant step's state, as
+  ``run_closed_loop`` feeds it);
 - :class:`~tiltrotor.sim.closed_loop.SafetyMonitor`: the scenario's safety envelope;
 - :class:`~tiltrotor.control.outer_log.OuterLog`: the controller's ``info["outer"]`` gathered on the
   outer-step time base;
