@@ -12,6 +12,7 @@ import math
 import numpy as np
 import pytest
 import scipy.integrate
+from actuator_support import with_lag, with_servo
 
 from tiltrotor.interfaces import check_plant
 from tiltrotor.model.actuators import NA, NXA, actuated_xdot_function, pack_actuators
@@ -24,30 +25,12 @@ TS = 0.012  # one inner period of the shipped controller [s]
 
 
 def servo(response=None, **fields):
-    """The paper's vehicle with position servos (a first-order 50 ms servo by default)."""
-    tilt = {
-        "type": "position",
-        "response": response or {"type": "first_order", "tau": 0.05, "velocity_tau": 0.005},
-        "slew_deg_s": 300.0,
-        "angle_min_deg": -60.0,
-        "angle_max_deg": 60.0,
-        "encoder_resolution_deg": 0.0,
-        "deadband_deg": 0.0,
-    }
-    tilt.update(fields)
-    d = PAPER.to_dict()
-    d["actuators"]["tilt"] = tilt
-    return type(PAPER).from_dict(d)
+    """The paper's vehicle with position servos (:func:`actuator_support.with_servo`)."""
+    return with_servo(PAPER, response, **fields)
 
 
 def lagged(params=PAPER, up=0.03, down=0.05, slew=0.0):
-    return params.replace(
-        **{
-            "actuators.rotor.tau_up": up,
-            "actuators.rotor.tau_down": down,
-            "actuators.rotor.slew": slew,
-        }
-    )
+    return with_lag(params, up, down, slew)
 
 
 def xdot(params, xa, u, d=None):

@@ -6,6 +6,7 @@ import dataclasses
 
 import numpy as np
 import pytest
+from actuator_support import with_lag, with_servo
 from forces_support import physical_design, physical_params, random_configuration
 
 from tiltrotor._config import ConfigError, from_table
@@ -143,39 +144,18 @@ def test_both_engines_fly_plant_overrides_from_the_same_state():
 TS = 0.012  # one inner period of the shipped controller [s]
 
 
-def _lagged(params, up=0.03, down=0.05, slew=0.0):
-    keys = ("actuators.rotor.tau_up", "actuators.rotor.tau_down", "actuators.rotor.slew")
-    return params.replace(**dict(zip(keys, (up, down, slew), strict=True)))
-
-
-def _servo(params, response=None, **fields):
-    """``params`` with position servos (a first-order 50 ms servo by default)."""
-    tilt = {
-        "type": "position",
-        "response": response or {"type": "first_order", "tau": 0.05, "velocity_tau": 0.005},
-        "slew_deg_s": 300.0,
-        "angle_min_deg": -60.0,
-        "angle_max_deg": 60.0,
-        "encoder_resolution_deg": 0.0,
-        "deadband_deg": 0.0,
-    }
-    d = params.to_dict()
-    d["actuators"]["tilt"] = tilt | fields
-    return type(params).from_dict(d)
-
-
 def _actuated(case):
     p = physical_params()
     second = {"type": "second_order", "omega_n": 40.0, "zeta": 0.7}
     return {
-        "rotor lag": lambda: _lagged(p),
-        "rotor lag with slew": lambda: _lagged(p, slew=50.0),
-        "first-order servo": lambda: _servo(p),
-        "second-order servo, torque-limited": lambda: _servo(p, second).replace(
+        "rotor lag": lambda: with_lag(p),
+        "rotor lag with slew": lambda: with_lag(p, slew=50.0),
+        "first-order servo": lambda: with_servo(p),
+        "second-order servo, torque-limited": lambda: with_servo(p, second).replace(
             **{"actuators.tilt_torque_max": 0.02}
         ),
-        "servo, lag, encoder, deadband": lambda: _servo(
-            _lagged(p), encoder_resolution_deg=360 / 4096, deadband_deg=0.1
+        "servo, lag, encoder, deadband": lambda: with_servo(
+            with_lag(p), encoder_resolution_deg=360 / 4096, deadband_deg=0.1
         ),
     }[case]()
 
@@ -266,7 +246,7 @@ def test_mujoco_integrates_the_rotor_lag_with_its_rk4():
     from tiltrotor.sim.mujoco_plant import MujocoPlant
 
     up, down = 0.03, 0.05
-    plant = MujocoPlant(_lagged(physical_params(), up, down), dt=1e-3)
+    plant = MujocoPlant(with_lag(physical_params(), up, down), dt=1e-3)
     tr = plant.trim()
     f0 = plant.actuator_trim(tr)
     u = tr.u + np.array([1.0, -1.0, 0.0, 0.0])
@@ -285,7 +265,7 @@ def test_the_paper_scenario_with_a_rotor_lag_agrees_on_both_engines():
     25 ms down; the cascade does not know it): the compiled loop on our model and the
     scenario's MuJoCo engine fly the same states, thrust states and efforts."""
     p, design = physical_params(), physical_design()
-    vehicle = _lagged(p, 0.0125, 0.025)
+    vehicle = with_lag(p, 0.0125, 0.025)
     sc = load_scenario()
     ours = run_closed_loop(sc, params=p, vehicle=vehicle, design=design)
     theirs = run_closed_loop(_with_engine(sc, "mujoco"), params=p, vehicle=vehicle, design=design)
