@@ -140,14 +140,16 @@ def test_relative_degree_four_at_rest(plant, trim, model):
 def _inner_loop(plant, trim, model, gain, rotor_tau):
     """The sampled inner loop linearised at the hover trim on the independent servo plant:
     (Ad, Bd) of the plant (kept states), the controller's Jacobians, the fixed point."""
-    F = model.controller_function(T)
+    F = model.controller_function()
     x = trim.x
-    s = model.steady_state(trim.u[0:2])
+    s = model.steady_state(trim.u[0:2], trim.q[6:8])
+    p = plant.params
+    c = [T, p.thrust_min, p.thrust_max, -np.pi / 3, np.pi / 3, 1e-6, 1e-3]  # stops at +-60 deg
     ref = np.zeros(20)
     y = np.array(model.lie_function()(_xbar(x, trim.u[0:2]), trim.q[8:10])[3]).ravel()
     ref[0::5] = y[0:4]  # r = h: the fixed point with the integrals at zero
-    xs, ss = ca.SX.sym("x", 20), ca.SX.sym("s", 8)
-    u, sn, _ = F(xs, ref, ss, ca.DM(gain.K))
+    xs, ss = ca.SX.sym("x", 20), ca.SX.sym("s", 12)
+    u, sn, _ = F(xs, ref, ss, ca.DM(gain.K), c)
     out = ca.vertcat(u, sn)
     J = ca.Function("J", [xs, ss], [out, ca.jacobian(out, xs), ca.jacobian(out, ss)])
     o, Jx, Js = (np.array(v) for v in J(x, s))

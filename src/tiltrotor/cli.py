@@ -21,7 +21,7 @@ from ._paths import (
     refuse_overwrite,
     same_file,
 )
-from .cli_parser import build_parser
+from .cli_parser import build_parser, print_sources, vehicle_defaults
 
 __all__ = [
     "main",
@@ -722,35 +722,11 @@ def _exit_code(exc: BaseException) -> int | None:
     return EXIT_BAD_INPUT if isinstance(exc, bad) else None
 
 
-def _print_sources(args) -> None:
-    """``--debug``: which keys of --controller and --params their files set; every other key
-    is the shipped file's (the one source of defaults)."""
-    from ._config import ConfigError
-    from .control.config import controller_table, default_controller_path
-    from .model.params import default_parameter_path, parameter_table
-
-    for option, table, shipped in (
-        ("--controller", controller_table, default_controller_path()),
-        ("--params", parameter_table, default_parameter_path()),
-    ):
-        path = getattr(args, option[2:], None)
-        if not path:
-            continue
-        try:
-            keys = table(path)[1]
-        except (ConfigError, OSError):
-            continue  # the command itself reports the file
-        said = ", ".join(keys) if keys else "no key"
-        print(
-            f"tiltrotor: {option} {path} sets {said}; every other key: {shipped}", file=sys.stderr
-        )
-
-
 def main(argv: list[str] | None = None) -> int:
     args = build_parser(_HANDLERS, __doc__).parse_args(argv)
     debug = bool(getattr(args, "debug", False))
     if debug:
-        _print_sources(args)
+        print_sources(args)
     np.set_printoptions(precision=6, suppress=True)
     import warnings
 
@@ -769,6 +745,7 @@ def main(argv: list[str] | None = None) -> int:
     main_thread = threading.current_thread() is threading.main_thread()
     previous = signal.signal(signal.SIGTERM, _on_sigterm) if main_thread else None
     try:
+        vehicle_defaults(args)
         return int(args.func(args) or 0)
     except KeyboardInterrupt:
         if debug:

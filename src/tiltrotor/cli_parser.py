@@ -4,6 +4,7 @@ its arguments and their help."""
 from __future__ import annotations
 
 import argparse
+import sys
 from collections.abc import Callable, Mapping
 
 __all__ = ["build_parser"]
@@ -244,3 +245,38 @@ def build_parser(
     for p in sub.choices.values():  # also after the command; SUPPRESS keeps a --debug before it
         p.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help=debug_help)
     return ap
+
+
+def vehicle_defaults(args: argparse.Namespace) -> None:
+    """Fill ``--controller`` from ``--params`` when only the vehicle is named: a vehicle whose
+    tilt servos take angles flies the shipped controller for them
+    (:func:`tiltrotor.control.config.vehicle_controller`), as the library does."""
+    if getattr(args, "controller", "") is None and getattr(args, "params", None) is not None:
+        from .control.config import vehicle_controller
+        from .model import load_parameters
+
+        args.controller = vehicle_controller(load_parameters(args.params))
+
+
+def print_sources(args) -> None:
+    """``--debug``: which keys of --controller and --params their files set; every other key
+    is the shipped file's (the one source of defaults)."""
+    from ._config import ConfigError
+    from .control.config import controller_table, default_controller_path
+    from .model.params import default_parameter_path, parameter_table
+
+    for option, table, shipped in (
+        ("--controller", controller_table, default_controller_path()),
+        ("--params", parameter_table, default_parameter_path()),
+    ):
+        path = getattr(args, option[2:], None)
+        if not path:
+            continue
+        try:
+            keys = table(path)[1]
+        except (ConfigError, OSError):
+            continue  # the command itself reports the file
+        said = ", ".join(keys) if keys else "no key"
+        print(
+            f"tiltrotor: {option} {path} sets {said}; every other key: {shipped}", file=sys.stderr
+        )

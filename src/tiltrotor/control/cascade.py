@@ -14,6 +14,7 @@ import time
 
 import numpy as np
 
+from .._config import ConfigError
 from ..interfaces import outer_output
 from ..model.layout import (
     OUT_PSI,
@@ -33,6 +34,7 @@ from .design import ControllerDesign
 from .inner import InnerController
 from .outer import OuterController
 from .predictor import predict
+from .servo_inner import ServoInnerController, uses_servo_inner
 
 __all__ = [
     "CascadeController",
@@ -154,7 +156,15 @@ class CascadeController:
         config = config or design.config
         self.config = config
         self.params, self.design = params, design  # what the compiled loop needs to rebuild it
-        self.inner = InnerController(params, design.inner)
+        # a vehicle with position servos flies the inner loop designed for them (issue 31)
+        servo = uses_servo_inner(params)
+        if servo and (config.inner.predict_steps or config.inner.predict_measured_delay):
+            raise ConfigError(
+                "inner.predict_steps: the delay predictor steps the paper's torque-input model; "
+                "a vehicle with position servos flies without it (0, predict_measured_delay off)"
+            )
+        inner_class = ServoInnerController if servo else InnerController
+        self.inner = inner_class(params, design.inner)
         if outer is not None:
             from ..interfaces import check_outer_loop
 

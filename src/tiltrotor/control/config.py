@@ -14,6 +14,7 @@ from importlib import resources
 from pathlib import Path
 
 from .._config import ConfigError, from_table, merged_over, read_toml, spec, to_table
+from ..model.params import PlantParameters, PositionServo
 
 __all__ = [
     "InnerConfig",
@@ -21,6 +22,9 @@ __all__ = [
     "ControllerConfig",
     "load_controller_config",
     "controller_table",
+    "shipped_controller",
+    "vehicle_controller",
+    "SHIPPED_CONTROLLERS",
 ]
 
 
@@ -144,10 +148,33 @@ def default_controller_path() -> Path:
     return Path(str(resources.files("tiltrotor") / "params" / "controller.toml"))
 
 
+#: The shipped controllers by name: ``params/controller.toml`` (the paper's) and
+#: ``params/<name>-controller.toml`` read over it.
+SHIPPED_CONTROLLERS = ("paper", "hardware")
+
+
+def shipped_controller(path: str | Path | None) -> str | Path | None:
+    """``path``, or the shipped controller file of that name (``"hardware"``) when no such file
+    exists (``"paper"``: the shipped ``params/controller.toml`` itself)."""
+    if path is None or Path(path).is_file() or str(path) not in SHIPPED_CONTROLLERS:
+        return path
+    if str(path) == "paper":
+        return None
+    return default_controller_path().parent / f"{path}-controller.toml"
+
+
+def vehicle_controller(params: PlantParameters) -> str | None:
+    """The shipped controller a vehicle flies when none is named: ``"hardware"`` (the inner loop
+    for position servos and its tuning) for a vehicle whose tilts take angles, else None (the
+    paper's)."""
+    return "hardware" if isinstance(params.tilt, PositionServo) else None
+
+
 def controller_table(path: str | Path | None = None) -> tuple[dict, list[str]]:
     """The controller table a file gives: its keys over the shipped ``params/controller.toml``
     (the one source of defaults), and the dotted keys the file set."""
     data = read_toml(default_controller_path())
+    path = shipped_controller(path)
     if path is None:
         return data, []
     user = read_toml(path)
@@ -164,7 +191,8 @@ def load_controller_config(path: str | Path | None = None) -> ControllerConfig:
     ----------
     path : str or Path, optional
         TOML file with the layout of the shipped ``params/controller.toml``; every key it omits
-        takes the shipped value (:func:`controller_table` says which keys it set). The shipped
-        configuration when omitted.
+        takes the shipped value (:func:`controller_table` says which keys it set), or the name of
+        a shipped controller (:data:`SHIPPED_CONTROLLERS`). The shipped configuration when
+        omitted.
     """
     return from_table(ControllerConfig, controller_table(path)[0])

@@ -45,6 +45,7 @@ from .lmi import MixedH2HinfDesign, OuterLyapunovDesign
 from .outer import OuterDesign, design_outer
 from .outer_model import OuterLPV
 from .polytope import Box, Polytope
+from .servo_inner import design_servo_inner, uses_servo_inner
 
 __all__ = ["ControllerDesign", "get_design", "design_key", "DESIGN_TYPES"]
 
@@ -170,7 +171,12 @@ def _compute_design(params: PlantParameters, config: ControllerConfig, key: str)
     t0 = time.perf_counter()
     trim = Plant(params).trim()
     with stage("design: inner loop (mixed H2/Hinf LMIs)"):
-        inner = design_inner(config.inner)
+        # position servos: the same LMIs on the error model that keeps the actuators' dynamics
+        inner = (
+            design_servo_inner(params, config.inner)
+            if uses_servo_inner(params)
+            else design_inner(config.inner)
+        )
     with stage("design: outer loop (LMIs (24)-(25), terminal set (30))"):
         outer = design_outer(params, trim.q, config.outer)
     return ControllerDesign(

@@ -28,7 +28,7 @@ from ..model.layout import NS, S_INPUT, S_INTEGRAL, S_THRUST, S_THRUST_RATE, THR
 from ..model.params import PlantParameters
 from .config import InnerConfig
 from .guards import require_finite
-from .inner_model import N_OUT, compiled_inner
+from .inner_model import N_OUT, InnerModel, compiled_inner
 from .lmi import (
     LMIDesignError,
     MixedH2HinfDesign,
@@ -181,11 +181,19 @@ class InnerController:
         )  # fmt: skip
         return np.asarray(u, dtype=float).ravel(), np.asarray(s_next, dtype=float).ravel()
 
-    def reset(self, u_trim: np.ndarray) -> None:
-        """Start from a steady input (e.g. the hover trim): thrust states f = u_trim[THRUST],
-        df = 0."""
+    def controller_function(self):
+        """The CasADi function :attr:`step_function` compiles (what the C library generates)."""
+        return InnerModel(self.params, self.cfg.decoupling).controller_function()
+
+    def initial_state(self, u_trim: np.ndarray) -> np.ndarray:
+        """The loop's state (12,) at rest on the steady input ``u_trim`` (4,): thrust states
+        f = u_trim[THRUST], df = 0, integrals zero, the input held u_trim."""
         u = np.asarray(u_trim, dtype=float)
-        self._s = np.concatenate([u[THRUST], np.zeros(2), np.zeros(N_OUT), u])
+        return np.concatenate([u[THRUST], np.zeros(2), np.zeros(N_OUT), u])
+
+    def reset(self, u_trim: np.ndarray) -> None:
+        """Start from a steady input (e.g. the hover trim): :meth:`initial_state`."""
+        self._s = self.initial_state(u_trim)
         self.stats = InnerStats()
 
     def step(self, x: np.ndarray, ref: np.ndarray) -> np.ndarray:

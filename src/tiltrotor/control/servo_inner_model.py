@@ -1,4 +1,4 @@
-"""Inner model for position-controlled tilt servos and rotor lag (issue 31, item 2; prototype).
+"""Inner model for position-controlled tilt servos and rotor lag (issue 31).
 
 Derived from the plant's symbolic model (:func:`tiltrotor.model.dynamics.symbolic_model`), never
 retyped, as :mod:`tiltrotor.control.inner_model` is. The controller's model:
@@ -12,7 +12,8 @@ retyped, as :mod:`tiltrotor.control.inner_model` is. The controller's model:
   d alpha = 0 (A3);
 - the rotor thrust lags its command, f' = (f_c - f) / rotor_tau, and the command carries one
   integrator of dynamic extension, f_c' = u_f; f (not measured) is the controller's own estimate,
-  its exact discrete lag driven by the command it applies.
+  its exact discrete lag driven by the command it applies. A vehicle with instantaneous
+  thrust keeps the paper's extension instead, f'' = u_f, and x_bar[14:16] are the thrust rates.
 
 The outputs are the locked attitudes h = [z, phi, theta, psi] + C (alpha - alpha_trim), with
 C = (M_bb^-1 M_b,alpha)[z, phi, theta, psi] frozen in the derivatives: the servo's reaction then
@@ -28,23 +29,21 @@ alpha_c, not v, over the sampling period.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
 
 from ..model.dynamics import pack_parameters, symbolic_model
-from ..model.params import PlantParameters
+from ..model.layout import LOAD, NQ, NS, NX, S_INPUT, S_INTEGRAL, S_THRUST, S_THRUST_RATE
+from ..model.params import PlantParameters, PositionServo
 from ..model.plant import Plant
 from .inner_model import N_DERIV, N_OUT, Q1
 
-__all__ = ["ServoActuatorModel", "ServoInnerModel", "N_SERVO_STATE"]
+__all__ = ["ServoActuatorModel", "ServoInnerModel", "natural_dynamics", "rest_state"]
 
 BODY = (0, 1, 2, 3, 4, 5, 8, 9)  # every coordinate but the tilts
 TILT = (6, 7)
-#: The loop's own state: [f_R, f_L (the thrust estimate), f_c_R, f_c_L, 4 integrals of e].
-N_SERVO_STATE = 8
 
 
 @dataclass(frozen=True)
@@ -57,17 +56,52 @@ class ServoActuatorModel:
         Servo position gain [1/s] (first-order servo: 1 / tau).
     kv : float
         Servo velocity-loop gain [1/s] (1 / velocity_tau).
-    rotor_tau : float
-        Rotor lag time constant [s] (> 0).
+    rotor_tau : float or None
+        Rotor lag time constant [s] (> 0); None: instantaneous thrust (the paper's rotors, with
+        the paper's dynamic extension d2f = u_f).
     """
 
     kp: float
     kv: float
-    rotor_tau: float
+    rotor_tau: float | None
 
     def __post_init__(self):
-        if not (self.kp > 0 and self.kv > 0 and self.rotor_tau > 0):
+        if not (self.kp > 0 and self.kv > 0 and (self.rotor_tau is None or self.rotor_tau > 0)):
             raise ValueError("kp, kv and rotor_tau must be > 0")
+
+    @classmethod
+    def of(cls, params: PlantParameters) -> ServoActuatorModel:
+        """The actuators of a vehicle with position servos: the servo law's gains, and one
+        rotor time constant, the mean of the rising and falling ones (a linear model has no
+        direction; the vehicle's 30 / 50 ms give 40 ms), or None for instantaneous thrust."""
+        if not isinstance(params.tilt, PositionServo):
+            raise ValueError("the vehicle's tilt servos are not position servos")
+        kp, kv = params.tilt.response.gains()
+        r = params.rotor
+        return cls(kp, kv, 0.5 * (r.tau_up + r.tau_down) if r.lagged else None)
+
+
+def natural_dynamics(a: ServoActuatorModel) -> np.ndarray:
+    """Lambda (4, 5): what the actuators contribute by themselves to each output's e'''' in
+    [int e, e, de, d2e, d3e], for the error model of
+    :func:`~tiltrotor.control.lmi.actuated.actuated_chain_error_model`: the thrust-driven z and
+    phi get the rotor lag's -d3e / rotor_tau (nothing without a lag), the tilt-driven theta and
+    psi the servo's -kv kp d2e - kv d3e (exact at hover, where Delta pairs them so)."""
+    lam = np.zeros((N_OUT, N_DERIV))
+    if a.rotor_tau is not None:
+        lam[0, 4] = lam[1, 4] = -1.0 / a.rotor_tau
+    lam[2, 3] = lam[3, 3] = -a.kv * a.kp
+    lam[2, 4] = lam[3, 4] = -a.kv
+    return lam
+
+
+def rest_state(a: ServoActuatorModel, thrust: np.ndarray, angles: np.ndarray) -> np.ndarray:
+    """The loop's state (12,) at rest on the thrusts ``thrust`` (2,) [N] with the tilts at
+    ``angles`` (2,) [rad]: estimate and command equal to it (without a lag: thrust rates zero),
+    integrals zero, the input held [thrust, angles]."""
+    t = np.asarray(thrust, dtype=float)
+    second = np.zeros(2) if a.rotor_tau is None else t
+    return np.concatenate([t, second, np.zeros(N_OUT), t, np.asarray(angles, dtype=float)])
 
 
 class ServoInnerModel:
@@ -117,7 +151,10 @@ class ServoInnerModel:
         kp, kv = actuators.kp, actuators.kv
         a_drift = kv * (-kp * q1[4:6] - dq1[4:6])  # alpha'' with alpha_c = 0
         acc_att = ca.solve(M[b, b], rhs[b])[2:6] - coupling[2:6, :] @ a_drift
-        f_dot = (f_c - f) / actuators.rotor_tau
+        if actuators.rotor_tau is None:  # xbar[14:16] are the thrust rates df
+            f_dot = f_c
+        else:
+            f_dot = (f_c - f) / actuators.rotor_tau
         self.f_bar = ca.vertcat(dq1, acc_att, a_drift, f_dot, 0, 0)
         g = ca.SX.zeros(16, 4)
         g[6:10, 2:4] = -coupling[2:6, :] * (kv * kp)
@@ -135,17 +172,8 @@ class ServoInnerModel:
         self.xbar, self.w = xb, w
 
     def natural_dynamics(self) -> np.ndarray:
-        """Lambda (4, 5): what the actuators contribute by themselves to each output's
-        e'''' in [int e, e, de, d2e, d3e], for the error model of
-        :func:`~tiltrotor.control.lmi.actuated.actuated_chain_error_model`: the thrust-driven
-        z and phi get the rotor lag's -d3e / rotor_tau, the tilt-driven theta and psi the
-        servo's -kv kp d2e - kv d3e (exact at hover, where Delta pairs them so)."""
-        a = self.actuators
-        lam = np.zeros((N_OUT, N_DERIV))
-        lam[0, 4] = lam[1, 4] = -1.0 / a.rotor_tau
-        lam[2, 3] = lam[3, 3] = -a.kv * a.kp
-        lam[2, 4] = lam[3, 4] = -a.kv
-        return lam
+        """Lambda (4, 5) of the controller's actuators (:func:`natural_dynamics`)."""
+        return natural_dynamics(self.actuators)
 
     def lie_function(self) -> ca.Function:
         """(xbar, gamma) -> (L_g L_f^k h for k = 0..3 stacked (4, 16), Delta, b, y)."""
@@ -158,26 +186,37 @@ class ServoInnerModel:
             ["LgLf", "Delta", "b", "y"],
         )
 
-    def controller_function(self, Ts: float) -> ca.Function:
-        """One inner step as a map.
+    def controller_function(self) -> ca.Function:
+        """The whole inner step of :class:`~tiltrotor.control.servo_inner.ServoInnerController`
+        as one function, with the guards of the paper's
+        (:meth:`~tiltrotor.control.inner_model.InnerModel.controller_function`).
 
         Inputs: x (20, the measured plant state [q, dq]), ref (20: per output [r, dr, d2r, d3r,
-        d4r]), s (8: :data:`N_SERVO_STATE`), K (4x20).
+        d4r]), s (12: :data:`~tiltrotor.model.layout.NS`, [f_R, f_L (the thrust estimate, or
+        the thrust states without a lag), f_c_R, f_c_L (the commands, or the thrust rates
+        without a lag), the 4 integrals of e, the input held]), K (4x20), c (7: T_si [s],
+        thrust_min, thrust_max [N], angle_min, angle_max [rad], singular_det,
+        singular_damping).
         Outputs: u (4: the thrust commands [N] and the servo angle commands [rad] to hold for
-        Ts), s_next (8), e_bar (20).
+        T_si), s_next (12), flags (4: singular Delta, non-finite law, thrust saturated, angle
+        command at a stop; 1 or 0).
 
-        The thrust command applied is the mean of the f_c ramp over the step, clamped to the
-        rotor limits; a clamped command stops its ramp and freezes the integrals (anti-windup).
+        With a rotor lag the thrust command applied is the mean of the f_c ramp over the step,
+        clamped to the rotor limits (a clamped command stops its ramp), and the estimate follows
+        the lag's exact step with that command held; without one the thrust states integrate
+        d2f = u_f as the paper's extension. Any actuator at a limit freezes the integrals
+        (anti-windup); a non-finite law keeps the previous input and state.
         """
-        p = self.params
-        x = ca.SX.sym("x", 20)
+        x = ca.SX.sym("x", NX)
         ref = ca.SX.sym("ref", N_OUT * N_DERIV)
-        s = ca.SX.sym("s", N_SERVO_STATE)
+        s = ca.SX.sym("s", NS)
         K = ca.SX.sym("K", N_OUT, N_OUT * N_DERIV)
-        f, f_c, ie = s[0:2], s[2:4], s[4:8]
-        meas = list(Q1) + [10 + i for i in Q1]
+        c = ca.SX.sym("c", 7)
+        T, lo, hi, amin, amax, sdet, damp = (c[k] for k in range(7))
+        f, g2, ie, u_prev = s[S_THRUST], s[S_THRUST_RATE], s[S_INTEGRAL], s[S_INPUT]
+        meas = list(Q1) + [NQ + i for i in Q1]
         names = ca.vertcat(self.xbar, self.w)
-        values = ca.vertcat(x[meas], f, f_c, x[8:10])
+        values = ca.vertcat(x[meas], f, g2, x[LOAD])
         lie = [ca.substitute(e, names, values) for e in self.lie]
         D = ca.substitute(self.Delta, names, values)
         R = ca.reshape(ref, N_DERIV, N_OUT)
@@ -188,31 +227,67 @@ class ServoInnerModel:
         e_bar = ca.vertcat(*cols)
         v = R[4, :].T + K @ e_bar
         u_bar = ca.solve(D, v - lie[4])
-        f_cmd = f_c + u_bar[0:2] * (Ts / 2)
-        f_applied = ca.fmin(ca.fmax(f_cmd, p.thrust_min), p.thrust_max)
-        clamped = ca.logic_or(f_applied[0] != f_cmd[0], f_applied[1] != f_cmd[1])
-        f_c_next = ca.if_else(clamped, f_applied, f_c + u_bar[0:2] * Ts)
-        decay = math.exp(-Ts / self.actuators.rotor_tau)  # the lag's exact step, command held
-        f_next = decay * f + (1 - decay) * f_applied
+        # near-singular Delta (columns, then rows, normalised): a damped least-squares solve
+        Dc = D / ca.repmat(ca.sqrt(ca.sum1(D * D)), N_OUT, 1)
+        Dn = Dc / ca.repmat(ca.sqrt(ca.sum2(Dc * Dc)), 1, N_OUT)
+        singular = ca.logic_not(ca.fabs(ca.det(Dn)) > sdet)  # NaN counts as singular too
+        damped = ca.solve(D.T @ D + damp * ca.sumsqr(D) * ca.SX.eye(4), D.T @ (v - lie[4]))
+        u_bar = ca.if_else(singular, damped, u_bar)
+        finite = ca.SX(1)
+        for k in range(4):
+            finite = ca.logic_and(finite, u_bar[k] - u_bar[k] == 0)  # false for NaN and inf
+        f_applied, f_next, g2_next, thrust_sat = self._thrust_step(f, g2, u_bar[0:2], T, lo, hi)
+        alpha_c = ca.fmin(ca.fmax(u_bar[2:4], amin), amax)
+        angle_sat = ca.logic_or(alpha_c[0] != u_bar[2], alpha_c[1] != u_bar[3])
+        clamped = ca.logic_or(thrust_sat, angle_sat)
         ie_step = (
-            e_bar[1::5] * Ts
-            + e_bar[2::5] * (Ts**2 / 2)
-            + e_bar[3::5] * (Ts**3 / 6)
-            + e_bar[4::5] * (Ts**4 / 24)
-            + (K @ e_bar) * (Ts**5 / 120)
+            e_bar[1::N_DERIV] * T
+            + e_bar[2::N_DERIV] * (T**2 / 2)
+            + e_bar[3::N_DERIV] * (T**3 / 6)
+            + e_bar[4::N_DERIV] * (T**4 / 24)
+            + (K @ e_bar) * (T**5 / 120)
         )
-        ie_next = ca.if_else(clamped, ie, ie + ie_step)
+        u_new = ca.vertcat(f_applied, alpha_c)
+        s_new = ca.vertcat(f_next, g2_next, ca.if_else(clamped, ie, ie + ie_step), u_new)
+        flags = ca.vertcat(
+            singular,
+            ca.logic_not(finite),
+            ca.if_else(finite, thrust_sat, 0),
+            ca.if_else(finite, angle_sat, 0),
+        )
         return ca.Function(
             "servo_inner_controller",
-            [x, ref, s, K],
-            [ca.vertcat(f_applied, u_bar[2:4]), ca.vertcat(f_next, f_c_next, ie_next), e_bar],
-            ["x", "ref", "s", "K"],
-            ["u", "s_next", "e_bar"],
+            [x, ref, s, K, c],
+            [ca.if_else(finite, u_new, u_prev), ca.if_else(finite, s_new, s), flags],
+            ["x", "ref", "s", "K", "c"],
+            ["u", "s_next", "flags"],
+            # the substituted Lie derivatives repeat the coupling's solve: common subexpressions
+            # shrink the function 150k -> 53k instructions (its C compiles in a third the time)
+            {"cse": True},
         )
 
-    @staticmethod
-    def steady_state(thrust: np.ndarray) -> np.ndarray:
-        """The loop's state (8,) at rest on the thrusts ``thrust`` (2,) [N]: estimate and command
-        equal to it, integrals zero."""
-        t = np.asarray(thrust, dtype=float)
-        return np.concatenate([t, t, np.zeros(N_OUT)])
+    def _thrust_step(self, f, g2, u_f, T, lo, hi):
+        """(thrust applied (2,), f next, g2 next, saturated) of one step of the thrust model."""
+        tau = self.actuators.rotor_tau
+        if tau is None:  # the paper's extension: f' = df, df' = u_f, held over T
+            mean = f + g2 * (T / 2) + u_f * (T * T / 6)
+            fn = f + g2 * T + u_f * (T * T / 2)
+            dfn = g2 + u_f * T
+            at = ca.logic_or(fn < lo, fn > hi)  # elementwise
+            fn = ca.if_else(at, ca.fmin(ca.fmax(fn, lo), hi), fn)
+            dfn = ca.if_else(at, 0, dfn)
+            applied = ca.fmin(ca.fmax(mean, lo), hi)
+            sat = ca.logic_or(
+                ca.logic_or(at[0], at[1]), ca.logic_or(*(applied[i] != mean[i] for i in (0, 1)))
+            )
+            return applied, fn, dfn, sat
+        cmd = g2 + u_f * (T / 2)
+        applied = ca.fmin(ca.fmax(cmd, lo), hi)
+        sat = ca.logic_or(applied[0] != cmd[0], applied[1] != cmd[1])
+        g2_next = ca.if_else(sat, applied, g2 + u_f * T)
+        decay = ca.exp(-T / tau)  # the lag's exact step with the command held
+        return applied, decay * f + (1 - decay) * applied, g2_next, sat
+
+    def steady_state(self, thrust: np.ndarray, angles: np.ndarray) -> np.ndarray:
+        """:func:`rest_state` of the controller's actuators."""
+        return rest_state(self.actuators, thrust, angles)

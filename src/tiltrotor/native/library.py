@@ -19,8 +19,10 @@ from ..control.cascade import CascadeController, TubeMPCOuterLoop
 from ..control.config import ControllerConfig
 from ..control.design import ControllerDesign
 from ..control.guards import ControllerInputError
+from ..control.inner import InnerController
 from ..control.outer import OuterController
 from ..control.outer_log import OUTER_LOG
+from ..control.servo_inner import ServoInnerController
 from ..control.shaping import ReferenceFilter, SmoothStepShaper
 from ..model.layout import NU, NX, REF_SIZE, ROLL_PITCH
 from ..model.params import PlantParameters
@@ -298,6 +300,7 @@ def _lower_cascade(controller, extra_functions=None, extra_files=None) -> Native
     """The built-in cascade: its outer loop, planner and shaper must each have a registered
     compiled form (their exact types)."""
     outer = controller.outer
+    lowering.require(controller.inner, "the inner loop")
     lowering.require(outer, "the outer loop")
     lowering.require(outer.controller, "the planner")
     lowering.require(controller.shaper, "the shaper")
@@ -314,6 +317,8 @@ def _lower_cascade(controller, extra_functions=None, extra_files=None) -> Native
 
 # the built-ins register their compiled forms as a user's component would
 for _cls in (
+    InnerController,
+    ServoInnerController,
     TubeMPCOuterLoop,
     OuterController,
     GainOnlyOuterController,

@@ -19,13 +19,12 @@ from importlib import resources
 import numpy as np
 
 from ..build.compiler import dense_function, generate_group
-from ..control.inner_model import InnerModel
 from ..control.mpc import TubeMPC
 from ..control.outer import OuterController
 from ..control.outer_step import post_function, pre_function
 from ..control.shaping import SHAPER_POLYNOMIAL, ReferenceFilter, SmoothStepShaper
 from ..model.dynamics import pack_parameters
-from ..model.layout import MEMORY_SIZE, ROLL_PITCH
+from ..model.layout import MEMORY_SIZE, NU, ROLL_PITCH
 from ..model.simulate import plant_step_functions
 from .abi import abi_files
 
@@ -86,7 +85,7 @@ def cascade_sources(
     """
     pre, dims = pre_function(outer)
     post = post_function(outer, params)
-    inner_fun = InnerModel(params, inner.cfg.decoupling).controller_function()
+    inner_fun = inner.controller_function()  # the paper's IOFL, or the one for position servos
     # One generated file per part that changes on its own (the outer loop with the design, the
     # inner loop with the nominal parameters, the plant never): each is compiled once and cached.
     groups = {
@@ -163,6 +162,11 @@ def cascade_sources(
     body += _c_array("TR_OMEGA_F", dims["F"])  # terminal set facets, column-major (nF x 10)
     body += _c_array("TR_INNER_K", inner.gain)  # column-major (4 x 20)
     body += _c_array("TR_INNER_C", inner.constants)
+    # the inner state at rest on a trim input u, affine in u (inner.initial_state): s0 = B + A u
+    s0_b = inner.initial_state(np.zeros(NU))
+    s0_a = np.column_stack([inner.initial_state(np.eye(NU)[j]) - s0_b for j in range(NU)])
+    body += _c_array("TR_INNER_S0_A", s0_a)  # column-major (12 x 4)
+    body += _c_array("TR_INNER_S0_B", s0_b)
     body += _c_array("TR_U_TRIM", trim.u)
     body += _c_array("TR_ATT_TRIM", trim.q[ROLL_PITCH])
     body += _c_array("TR_PRED_P", pack_parameters(params) if pred else np.zeros(1))

@@ -24,7 +24,7 @@ import numpy as np
 
 from .._config import ConfigError
 from ..control.baselines import cascade as default_controller
-from ..control.config import ControllerConfig, load_controller_config
+from ..control.config import ControllerConfig, load_controller_config, vehicle_controller
 from ..control.design import ControllerDesign, get_design
 from ..control.guards import ControllerInputError
 from ..control.outer_log import OuterLog
@@ -274,11 +274,11 @@ def prepare(
         controller reads the measured state (the paper's state feedback).
     """
     scenario = scenario or load_scenario()
-    config = config or load_controller_config()
     params = params or load_parameters()
+    config = config or load_controller_config(vehicle_controller(params))
     reference = _checked_inputs(scenario, config, reference, disturbance, timeout, loop)
     plant_params, model = _flown_model(vehicle or params, scenario)
-    _check_tilt_inputs(plant_params, controller)
+    _check_tilt_inputs(plant_params, params, controller)
     user_plant, seam = _flown_plant(plant, scenario, plant_params, config, loop)
     if user_plant is not None and isinstance(getattr(user_plant, "params", None), PlantParameters):
         plant_params = user_plant.params
@@ -375,14 +375,18 @@ def _checked_inputs(scenario, config, reference, disturbance, timeout, loop) -> 
     return reference
 
 
-def _check_tilt_inputs(vehicle: PlantParameters, controller) -> None:
-    """The built-in cascade commands the paper's servo torques: a vehicle whose servos take
-    angle commands needs a controller that gives them (a user's, through ``controller=``)."""
-    if controller is None and isinstance(vehicle.tilt, PositionServo):
+def _check_tilt_inputs(vehicle: PlantParameters, params: PlantParameters, controller) -> None:
+    """The built-in cascade commands what its model's tilt servos take (torques for the paper's,
+    angles for position servos, :mod:`tiltrotor.control.servo_inner`): the flown vehicle's
+    servos must take the same (a user's controller, through ``controller=``, is its own
+    judge)."""
+    flown, modelled = (isinstance(p.tilt, PositionServo) for p in (vehicle, params))
+    if controller is None and flown != modelled:
+        kind = {True: "commanded angles ('position')", False: "torques ('torque')"}
         raise ConfigError(
-            "actuators.tilt.type: the vehicle's tilt servos take commanded angles "
-            "('position'); the built-in cascade commands servo torques (the paper's "
-            "'torque'): fly it with a controller of your own (controller=) or torque servos"
+            f"actuators.tilt.type: the flown vehicle's tilt servos take {kind[flown]}; the "
+            f"controller's model (params) has servos that take {kind[modelled]}: fly the "
+            "vehicle with its own parameters as the controller's model"
         )
 
 

@@ -32,13 +32,17 @@ const tiltrotor_counters *tiltrotor_get_counters(const tiltrotor_ctx *c) { retur
 int tiltrotor_reset(tiltrotor_ctx *c, const double u_trim[4], const double att_trim[2]) {
     memset(c, 0, sizeof *c);
     c->hard_ok = 1;
-    for (int i = 0; i < 2; ++i) {
-        c->s[i] = u_trim[i];
-        c->cmd[i] = att_trim[i];
+    for (int i = 0; i < 2; ++i) c->cmd[i] = att_trim[i];
+    /* the inner state at rest on the trim input, s = B + A u (the inner loop's initial_state):
+     * its thrust states and the input it holds (the servo angles at the trim for position
+     * servos) */
+    for (int i = 0; i < 12; ++i) {
+        double v = TR_INNER_S0_B[i];
+        for (int j = 0; j < 4; ++j) v += TR_INNER_S0_A[12 * j + i] * u_trim[j];
+        c->s[i] = v;
     }
-    for (int i = 0; i < 4; ++i) c->s[8 + i] = u_trim[i];
     for (int j = 0; j < TR_PRED; ++j)
-        for (int i = 0; i < 4; ++i) c->u_hist[4 * j + i] = u_trim[i];
+        for (int i = 0; i < 4; ++i) c->u_hist[4 * j + i] = c->s[8 + i];
     shaper_reset(&c->sh, att_trim);
     return 0;
 }
