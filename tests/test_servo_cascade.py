@@ -114,3 +114,19 @@ def test_the_servos_take_angle_commands_they_track(flights, hardware_design):
     counters = res.meta["counters"]
     assert counters["inner_nonfinite"] == 0 and counters["inner_singular_delta"] == 0
     assert res.meta["metrics"]["rms_xy"] < 0.06
+
+
+def test_the_cli_gives_a_servo_vehicle_its_controller():
+    from argparse import Namespace
+
+    from tiltrotor.cli_parser import vehicle_defaults
+
+    for given, expected in (
+        (Namespace(controller=None, params="hardware"), "hardware"),
+        (Namespace(controller=None, params="paper"), None),
+        (Namespace(controller=None, params=None), None),
+        (Namespace(controller="mine.toml", params="hardware"), "mine.toml"),
+        (Namespace(params="hardware"), None),  # a command without --controller
+    ):
+        vehicle_defaults(given)
+        assert getattr(given, "controller", None) == expected
