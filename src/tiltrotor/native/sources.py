@@ -55,6 +55,23 @@ def _c_array(name: str, values, ctype: str = "double") -> str:
     return f"static const {ctype} {name}[{max(v.size, 1)}] = {{{body}}};\n"
 
 
+def _c_int_array(name: str, values) -> str:
+    v = [int(a) for a in np.ravel(values)]
+    body = ", ".join(map(str, v)) if v else "0"
+    return f"static const int {name}[{max(len(v), 1)}] = {{{body}}};\n"
+
+
+def _afw_pattern(pre) -> tuple[np.ndarray, np.ndarray]:
+    """Column starts (nafw + 1,) and rows of the structural nonzeros of ``pre``'s ``AfW``
+    (compressed columns): the runtime's support sum skips the entries that are zero whatever
+    the inputs (adding a product with an exact zero changes no sum but the sign of a zero, which
+    the absolute value drops). A planner without a QP has no such output: empty."""
+    if "AfW" not in pre.name_out():
+        return np.zeros(1, dtype=int), np.zeros(0, dtype=int)
+    sp = pre.sparsity_out(pre.name_out().index("AfW"))
+    return np.asarray(sp.colind(), dtype=int), np.asarray(sp.row(), dtype=int)
+
+
 def cascade_sources(
     outer: OuterController,
     inner,
@@ -85,6 +102,7 @@ def cascade_sources(
         More C files of the same library.
     """
     pre, dims = pre_function(outer)
+    afw_start, afw_row = _afw_pattern(pre)
     post = post_function(outer, params)
     inner_fun = InnerModel(params, inner.cfg.decoupling).controller_function()
     # One generated file per part that changes on its own (the outer loop with the design, the
@@ -161,6 +179,8 @@ def cascade_sources(
     body = "\n".join(lines) + "\n"
     body += _c_array("TR_SOFT_S", dims["soft_scale"])  # scale of each QP row when soft
     body += _c_array("TR_OMEGA_F", dims["F"])  # terminal set facets, column-major (nF x 10)
+    body += _c_int_array("TR_AFW_START", afw_start)  # AfW's structural nonzeros (CCS)
+    body += _c_int_array("TR_AFW_ROW", afw_row)
     body += _c_array("TR_INNER_K", inner.gain)  # column-major (4 x 20)
     body += _c_array("TR_INNER_C", inner.constants)
     body += _c_array("TR_U_TRIM", trim.u)

@@ -189,16 +189,27 @@ int tiltrotor_outer_step(tiltrotor_ctx *c, const double x[20], const double ref[
     if (tr_outer_pre(c->arg, c->res, c->iw, c->w, 0)) return TR_ERR_EVALUATION;
 #if TR_NF > 0
     /* terminal rows (31): minus the support of R_Np, h_k = sum_j |F_k AfW_j|; the innermost
-     * loop runs down a column of F (contiguous), one generator at a time */
+     * loop runs down a column of F (contiguous), one generator at a time. A generator with
+     * structural zeros (TR_AFW_START, TR_AFW_ROW) adds its structural nonzeros only: a product
+     * with an exact zero changes no sum. */
     {
         double h[TR_NF], g[TR_NF];
         for (int k = 0; k < TR_NF; ++k) h[k] = 0.0;
         for (int j = 0; j < TR_NAFW; ++j) {
             for (int k = 0; k < TR_NF; ++k) g[k] = 0.0;
-            for (int i = 0; i < TR_N; ++i) {
-                const double a = c->pre.AfW[i + TR_N * j];
-                const double *col = TR_OMEGA_F + TR_NF * i;
-                for (int k = 0; k < TR_NF; ++k) g[k] += col[k] * a;
+            if (TR_AFW_START[j + 1] - TR_AFW_START[j] == TR_N) {
+                for (int i = 0; i < TR_N; ++i) {
+                    const double a = c->pre.AfW[i + TR_N * j];
+                    const double *col = TR_OMEGA_F + TR_NF * i;
+                    for (int k = 0; k < TR_NF; ++k) g[k] += col[k] * a;
+                }
+            } else {
+                for (int e = TR_AFW_START[j]; e < TR_AFW_START[j + 1]; ++e) {
+                    const int i = TR_AFW_ROW[e];
+                    const double a = c->pre.AfW[i + TR_N * j];
+                    const double *col = TR_OMEGA_F + TR_NF * i;
+                    for (int k = 0; k < TR_NF; ++k) g[k] += col[k] * a;
+                }
             }
             for (int k = 0; k < TR_NF; ++k) h[k] += fabs(g[k]);
         }

@@ -11,10 +11,16 @@ typedef struct {
     double *L, *J, *R;   /* Cholesky factor of H (lower); L^-T Q; upper triangular R */
     double *u;           /* multipliers of the active constraints (>= 0) */
     double *d, *z, *r, *np;
-    double *inv_norm;    /* 1 / |C_i| of every row (0 for a zero row) */
+    double *inv_norm;    /* 1 / |C_i| of every row once needed, -|C_i|^2 before; 0: zero row */
     double *v;           /* C x of every row */
     int *active;         /* 2 * row + side (side 0: lower bound, 1: upper) */
 } tr_qp_work;
+
+/* 1 / |C_i| of a nonzero row i, computed at its first use in a solve. */
+static double row_scale(tr_qp_work *w, int i) {
+    if (w->inv_norm[i] < 0.0) w->inv_norm[i] = 1.0 / sqrt(-w->inv_norm[i]);
+    return w->inv_norm[i];
+}
 
 /* Columns a, b of J (n x n) rotated by (c, s): a' = c a + s b, b' = -s a + c b. */
 static void rotate_columns(double *J, int n, int a, int b, double c, double s) {
@@ -92,7 +98,9 @@ int tr_qp_solve(int n, int nc, const double *H, const double *f, const double *C
         double nrm = 0.0;
         for (j = 0; j < n; ++j) nrm += C[IDX(i, j, nc)] * C[IDX(i, j, nc)];
         if (nrm == 0.0 && (lo[i] > 0.0 || up[i] < 0.0)) return TR_QP_INFEASIBLE; /* 0 in [lo, up] */
-        w->inv_norm[i] = nrm > 0.0 ? 1.0 / sqrt(nrm) : 0.0;
+        /* the square root and division wait for the first violation of the row: most rows
+         * of a condensed tube-MPC problem are never violated in a solve */
+        w->inv_norm[i] = -nrm;
     }
     /* H = L L' */
     for (j = 0; j < n; ++j) {
@@ -146,19 +154,24 @@ int tr_qp_solve(int n, int nc, const double *H, const double *f, const double *C
             if (is_active) continue;
             /* a row is violated beyond 1e-12 (1 + |bound|) in its own units; the most
              * violated one, measured as a distance (over the row norm), enters first */
-            const double s = w->inv_norm[i];
-            if (s == 0.0) continue; /* a zero row: checked above */
+            if (w->inv_norm[i] == 0.0) continue; /* a zero row: checked above */
             double v = w->v[i];
             if (lo[i] > -TR_QP_INF) {
                 double raw = lo[i] - v;
-                if (raw > 1e-12 * (1.0 + fabs(lo[i])) && raw * s > worst) {
-                    worst = raw * s; p = i; side = 0;
+                if (raw > 1e-12 * (1.0 + fabs(lo[i]))) {
+                    const double s = row_scale(w, i);
+                    if (raw * s > worst) {
+                        worst = raw * s; p = i; side = 0;
+                    }
                 }
             }
             if (up[i] < TR_QP_INF) {
                 double raw = v - up[i];
-                if (raw > 1e-12 * (1.0 + fabs(up[i])) && raw * s > worst) {
-                    worst = raw * s; p = i; side = 1;
+                if (raw > 1e-12 * (1.0 + fabs(up[i]))) {
+                    const double s = row_scale(w, i);
+                    if (raw * s > worst) {
+                        worst = raw * s; p = i; side = 1;
+                    }
                 }
             }
         }
