@@ -4,7 +4,12 @@ identical QP (the same matrices) in a parameterized cvxpy + OSQP formulation and
 Python reference step (numpy glue + DAQP), in the same run; plus the offline design times and
 the size of the terminal set.
 
-Usage: python benchmarks/outer.py [--json] [--out results/bench_outer.json]
+With ``--baseline SRC`` (a source tree such as ``/work/main/src``), the same library built with
+that tree's hand-written C files (``native/csrc``; the generated files are this tree's) steps
+the same cases alternately with ours: its median and p99, ours over it, and whether every
+output of every case is bit-identical.
+
+Usage: python benchmarks/outer.py [--json] [--out results/bench_outer.json] [--baseline SRC]
 """
 
 from __future__ import annotations
@@ -12,16 +17,20 @@ from __future__ import annotations
 import ctypes
 import platform
 import time
+from pathlib import Path
 
 import cvxpy as cp
 import numpy as np
 from _common import bench_main
 
 from tiltrotor import load_plant
+from tiltrotor.build.compiler import load_library
 from tiltrotor.control.config import load_controller_config
 from tiltrotor.control.design import get_design
 from tiltrotor.control.outer import OuterController
-from tiltrotor.native.library import NativeCascade
+from tiltrotor.native import abi
+from tiltrotor.native.library import NativeCascade, solve_qp
+from tiltrotor.native.sources import GLUE_FILES
 
 N_SAMPLES = 1000
 REPEATS = 5
@@ -72,7 +81,53 @@ def _states(design, outer, rng, n):
     return cases
 
 
-def run() -> dict:
+def _against_baseline(native, cases, src: str) -> dict:
+    """Our outer step and the baseline's (its C glue) on every case, alternating, fastest of
+    REPEATS calls each from a fresh context; whether their outputs are bit-identical."""
+    files = dict(native.sources.files)
+    files.update({n: Path(src, "tiltrotor", "native", "csrc", n).read_text() for n in GLUE_FILES})
+    base = load_library(
+        "tiltrotor_cascade",
+        files,
+        {"tr_gen_outer.c": "-O1"},
+        ("tiltrotor_init", "tiltrotor_outer_step"),
+    )
+    d = ctypes.POINTER(ctypes.c_double)
+    base.tiltrotor_init.argtypes = [ctypes.c_void_p]
+    base.tiltrotor_outer_step.argtypes = [ctypes.c_void_p, d, d, ctypes.c_void_p]
+    libs = {"ours": native.lib, "baseline": base}
+    ctx = {k: ctypes.create_string_buffer(native.lib.tiltrotor_ctx_size()) for k in libs}
+    out_t = abi.OUTER_OUT.ctypes_class(native.dims)
+    x, r = np.zeros(20), np.zeros(20)
+    px, pr = x.ctypes.data_as(d), r.ctypes.data_as(d)
+    times = {k: [] for k in libs}
+    same = True
+    for xc, ref in cases:
+        x[:], r[:] = xc, ref.ravel()
+        outs = {}
+        for k, lib in libs.items():
+            out, best = out_t(), np.inf
+            for _ in range(REPEATS):
+                lib.tiltrotor_init(ctx[k])
+                t = time.perf_counter()
+                lib.tiltrotor_outer_step(ctx[k], px, pr, ctypes.byref(out))
+                best = min(best, time.perf_counter() - t)
+            times[k].append(best * 1e6)
+            outs[k] = bytes(out)
+        same &= outs["ours"] == outs["baseline"]
+    med = {k: float(np.median(v)) for k, v in times.items()}
+    return {
+        "baseline_src": str(Path(src).resolve()),
+        "baseline_mpc_step_us_median": med["baseline"],
+        "baseline_mpc_step_us_p99": float(np.percentile(times["baseline"], 99)),
+        "ours_alternating_us_median": med["ours"],
+        "ours_alternating_us_p99": float(np.percentile(times["ours"], 99)),
+        "speedup_vs_baseline": med["baseline"] / med["ours"],
+        "outputs_bit_identical_to_baseline": bool(same),
+    }
+
+
+def run(args) -> dict:
     plant = load_plant()
     params = plant.params
     config = load_controller_config()
@@ -119,7 +174,7 @@ def run() -> dict:
     lim = config.outer.rate_limit
     theirs, diffs, active = [], [], 0
     ref_solver = None
-    for (x, ref), (ev, dups, err) in zip(cases, results, strict=True):
+    for (x, ref), (ev, _dups, err) in zip(cases, results, strict=True):
         if ev < 0 or ev & 7:
             continue  # a fallback or a dropped rate row: not the same QP
         psi = x[5]
@@ -135,13 +190,17 @@ def run() -> dict:
         t = time.perf_counter()
         g = ref_solver.solve(qp.H, qp.f, C, lo, up)
         theirs.append(time.perf_counter() - t)
-        diffs.append(float(np.abs(g[:2] - dups).max()))
+        # against our C solver on this very QP (Delta Upsilon adds K(zeta) e_hat to g_0)
+        g_c = solve_qp(qp.H, qp.f, C, lo, up)[0]
+        diffs.append(float(np.abs(g[:2] - g_c[:2]).max()))
         active += int(np.any(C @ g >= up - 1e-6) or np.any(C @ g <= lo + 1e-6))
     ours_us = np.array(ours) * 1e6
     first_us = np.array(first) * 1e6
     theirs_us = np.array(theirs) * 1e6
     py_us = np.array(python) * 1e6
+    extra = _against_baseline(native, cases, args.baseline) if args.baseline else {}
     return {
+        **extra,
         "mpc_step_us_median": float(np.median(ours_us)),
         "mpc_step_us_p99": float(np.percentile(ours_us, 99)),
         "mpc_step_us_max": float(np.max(ours_us)),
@@ -168,5 +227,9 @@ def run() -> dict:
     }
 
 
+def _arguments(ap) -> None:
+    ap.add_argument("--baseline", default=None, help="a source tree whose C glue is compared")
+
+
 if __name__ == "__main__":
-    bench_main(run, "outer", __doc__)
+    bench_main(run, "outer", __doc__, arguments=_arguments)
