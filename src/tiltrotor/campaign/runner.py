@@ -46,6 +46,9 @@ from .store import Store, check_disk_space, check_store, read_store, store_colum
 # ---------------------------------------------------------------------------------------------
 
 _WORKER_CONTROLLERS: dict = {}  # built controllers of this worker process, reused after reset
+#: parsed tables of this worker process (frozen dataclasses), by their JSON: every task of a
+#: campaign carries the same vehicle table and few controller tables
+_WORKER_TABLES: dict = {}
 
 
 def _controller(task: RunTask, params, design, config):
@@ -55,6 +58,16 @@ def _controller(task: RunTask, params, design, config):
         ctl = resolve_factory(task.factory)(params, design, config)
         _WORKER_CONTROLLERS[key] = ctl
     return ctl
+
+
+def _parsed(kind, table: dict):
+    """``kind`` (PlantParameters or ControllerConfig) read from ``table``, once per process."""
+    key = (kind.__name__, json.dumps(table, sort_keys=True))
+    value = _WORKER_TABLES.get(key)
+    if value is None:
+        value = kind.from_dict(table) if kind is PlantParameters else from_table(kind, table)
+        _WORKER_TABLES[key] = value
+    return value
 
 
 def execute(task: RunTask, design: ControllerDesign, params_table: dict, metric_names) -> dict:
@@ -69,9 +82,9 @@ def execute(task: RunTask, design: ControllerDesign, params_table: dict, metric_
     }
     status, message, results = "completed", "", None
     try:
-        params = PlantParameters.from_dict(params_table)
+        params = _parsed(PlantParameters, params_table)
         scenario = from_table(Scenario, task.scenario)
-        config = from_table(ControllerConfig, task.config)
+        config = _parsed(ControllerConfig, task.config)
         ctl = _controller(task, params, design, config)
         # setup counts too; a budget spent in setup is the smallest one run_closed_loop takes
         # (> 0): the loop stops at its first check, a timeout with the flight until then

@@ -93,6 +93,11 @@ class WindDrag:
         k = min(max(int(t / self.dt), 0), self._wind.shape[0] - 1)
         return self._wind[k]
 
+    def velocity_series(self, ts: np.ndarray) -> np.ndarray:
+        """:meth:`velocity` at every time of ts (n,) [s] at once: (n, 3) [m/s]."""
+        k = np.clip(np.trunc(np.asarray(ts, dtype=float) / self.dt), 0, self._wind.shape[0] - 1)
+        return self._wind[k.astype(np.intp)]
+
     def force(self, t: float, x: np.ndarray) -> np.ndarray:
         rel = self.velocity(t) - x[VELOCITY]
         return self.k_body * np.linalg.norm(rel) * rel

@@ -148,7 +148,7 @@ class NativeFlight:
         self._ref = _joined(getattr(self, "_ref", None), keep, ref)
         self._dext = _joined(getattr(self, "_dext", None), keep, dext)
         if self.wind is not None:
-            wind = np.array([self.wind.velocity(float(t)) for t in ts]).reshape(-1, 3)
+            wind = self.wind.velocity_series(ts).reshape(-1, 3)
             self._wind = _joined(getattr(self, "_wind", None), keep, wind)
         noises = self.sensor.noises
         if noises:
