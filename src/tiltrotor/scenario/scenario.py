@@ -28,6 +28,7 @@ from .catalog import make_reference
 from .measurement import Measurement, check_measurements
 from .reference_checks import SLOWER, check_limits
 from .references import MAX_DURATION, lemniscate_rate
+from .sensors import SENSOR_TYPES, EstimatorConfig, SensorConfig, sensor_rows
 
 __all__ = [
     "Scenario",
@@ -463,6 +464,14 @@ class Scenario:
     safety: SafetyConfig = field(default_factory=SafetyConfig)
     # the sensor chain (scenario/measurement.py): none, every state exact and on time
     measurement: tuple[Measurement, ...] = spec(())
+    # the vehicle's sensors and its estimator (scenario/sensors.py): none, the state is read
+    estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
+    sensor: tuple[SensorConfig, ...] = spec((), variants=SENSOR_TYPES)
+
+    def sensors(self) -> tuple:
+        """The sensors this scenario flies: ``[estimator] sensors``' profile with the
+        ``[[sensor]]`` rows over it (:func:`tiltrotor.scenario.sensors.sensor_rows`)."""
+        return sensor_rows(self.estimator, self.sensor)
 
     def checked_trajectory(self) -> CheckedTrajectory:
         """The ``[trajectory]``'s reference with its checks, built once per trajectory (a
@@ -488,6 +497,7 @@ class Scenario:
         # The plant step bounds every sampled signal; check_timing checks the inner period too.
         self._check_sampling(self.simulation.plant_dt, "the plant step simulation.plant_dt")
         check_measurements(self.measurement, self.simulation.plant_dt)
+        self._check_sensors()
         # The paper's polytope (Sec. 6: 1 m/s^2; run_closed_loop checks the configured one
         # too); then every built-in reference is checked: finite, C4, within its own limits.
         checked = self.checked_trajectory()  # one reference for both checks
@@ -496,6 +506,20 @@ class Scenario:
         for key, factor in self.plant.items():
             if factor <= 0:
                 raise ConfigError(f"plant.{key}: a scale factor must be positive, got {factor}")
+
+    def _check_sensors(self) -> None:
+        """One row per sensor type; sensors only with an estimator, an EKF only with an IMU."""
+        types = [r.type for r in self.sensor]
+        for i, kind in enumerate(types):
+            if kind in types[:i]:
+                raise ConfigError(f"sensor[{i}].type: a second {kind!r} row (one per type)")
+        rows = self.sensors()
+        if self.estimator.type == "none" and rows:
+            raise ConfigError(
+                "estimator.type: 'none' reads the state; sensors need an estimator ('ekf')"
+            )
+        if self.estimator.type == "ekf" and not any(r.type == "imu" for r in rows):
+            raise ConfigError("sensor: the EKF needs an IMU (a row of type 'imu' or a profile)")
 
     def to_dict(self) -> dict:
         return to_table(self)

@@ -45,6 +45,7 @@ from ..interfaces import (
     reference_value,
 )
 from ..interfaces import Plant as PlantProtocol
+from ..model.dynamics import pack_parameters
 from ..model.layout import (
     D_LOAD,
     D_VEHICLE,
@@ -78,7 +79,9 @@ from ..native import lowering
 from ..scenario.references import MAX_DURATION
 from ..scenario.scenario import Scenario, check_polytope, load_scenario
 from .compiled_loop import fly_compiled, lower_run
+from .estimator import LOG_PREFIXES, ExtendedKalmanFilter
 from .flown import actuator_logs, plant_interval, plant_start
+from .instruments import SensorSuite
 from .measuring import Sensor, measure
 from .results import Results
 from .sensor_chain import SensorChain
@@ -207,6 +210,7 @@ class RunSetup:
     timeout: float | None
     chain: SensorChain | None = None  # the scenario's [[measurement]] chain, if any
     estimator: Estimator | None = None  # between the measurements and the controller
+    instruments: SensorSuite | None = None  # the scenario's [[sensor]] rows, if any
 
 
 def prepare(
@@ -290,8 +294,10 @@ def prepare(
     n = int(round(scenario.simulation.duration / Ts_i))
     x = initial_state(plant.trim() if plant is not None else trim, reference, scenario)
     disturbances = list(scenario.disturbance) if disturbance is None else [disturbance]
-    # one random stream per entry, by its index: SeedSequence(seed).spawn
-    streams = np.random.SeedSequence(scenario.simulation.seed).spawn(len(disturbances) + 1)
+    # one random stream per entry, by its index: SeedSequence(seed).spawn; then the sensor
+    # chain's and the sensors' (spawned children are the same whatever their number)
+    streams = np.random.SeedSequence(scenario.simulation.seed).spawn(len(disturbances) + 2)
+    sensor_stream = streams.pop()
     sensor = Sensor.for_disturbances(disturbances, streams)
     chain = None
     if scenario.measurement:  # the spare last stream: the disturbances' draws stay as they were
@@ -304,6 +310,9 @@ def prepare(
         else d
         for d, s in zip(disturbances, streams, strict=False)
     ]
+    instruments, estimator = _sensors_and_estimator(
+        scenario, estimator, params, plant_params, n, Ts_i, sensor_stream
+    )
     if estimator is not None:
         check_estimator(estimator, trim, dt=Ts_i)
         if loop == "compiled":
@@ -317,6 +326,9 @@ def prepare(
     log["x"][0] = x
     if estimator is not None:
         log["x_estimate"] = np.full((n + 1, NX), np.nan)
+        logs = estimator.logs() if callable(getattr(estimator, "logs", None)) else {}
+        for name, width in logs.items():
+            log[name] = np.full((n + 1, width) if width > 1 else n + 1, np.nan)
     flown = (
         user_plant if user_plant is not None else ModelPlant(model, scenario.simulation.plant_dt)
     )
@@ -345,7 +357,28 @@ def prepare(
         timeout=timeout,
         chain=chain,
         estimator=estimator,
+        instruments=instruments,
     )
+
+
+def _sensors_and_estimator(scenario, estimator, params, plant_params, n, Ts, stream):
+    """The scenario's sensors (a :class:`~tiltrotor.sim.instruments.SensorSuite` drawing from
+    ``stream``, or None) and the estimator the run flies: the user's, else the scenario's
+    ``[estimator]`` (an :class:`~tiltrotor.sim.estimator.ExtendedKalmanFilter` on the nominal
+    ``params``), else None."""
+    rows = scenario.sensors()
+    if not rows:
+        return None, estimator
+    for row in rows:
+        if row.type == "imu" and row.rate_hz * Ts < 1.0 - 1e-9:
+            raise ConfigError(
+                f"sensor: the IMU's rate_hz {row.rate_hz:g} Hz is below the inner rate "
+                f"{1 / Ts:g} Hz (each reading is the mean of an inner period's samples)"
+            )
+    suite = SensorSuite(rows, n, Ts, stream, pack_parameters(plant_params))
+    if estimator is None:
+        estimator = ExtendedKalmanFilter(scenario.estimator, rows, params, Ts)
+    return suite, estimator
 
 
 def _checked_inputs(scenario, config, reference, disturbance, timeout, loop) -> Reference:
@@ -537,6 +570,8 @@ def fly_python(setup: RunSetup, bar=None) -> FlightRecord:
         chain.reset(setup.x0)
     if estimator is not None:
         estimator.reset(setup.design.trim)
+    if setup.instruments is not None:
+        setup.instruments.reset(setup.x0)
     outer_log = OuterLog(log["t_outer"].size)
     z3 = np.zeros(3)
     flown.step(x.copy(), u, z3, z3, Ts_i)  # load the compiled plant before timing the run
@@ -551,7 +586,7 @@ def fly_python(setup: RunSetup, bar=None) -> FlightRecord:
             t = k * Ts_i
             r_t = reference_value(reference, t)
             t0 = time.perf_counter()
-            seen = measure(k, t, x, u, chain, sensor, estimator, log)
+            seen = measure(k, t, x, u, chain, sensor, estimator, log, setup.instruments)
             u_cmd, info = controller_output(controller.step(t, seen, r_t), t)
             u, plant_sat = plant_saturation(flown.saturate(u_cmd), t)
             plant_saturated += plant_sat
@@ -606,6 +641,9 @@ def fly_python(setup: RunSetup, bar=None) -> FlightRecord:
     log.update(outer_log.arrays("outer_"))
     counters = controller.counters() if hasattr(controller, "counters") else {}
     counters["plant_saturated_steps"] = plant_saturated
+    for part in (estimator, setup.instruments):
+        if callable(getattr(part, "counters", None)):
+            counters.update(part.counters())
     return FlightRecord(status, message, n_done, u, counters, wall, "python", t_logging)
 
 
@@ -727,7 +765,7 @@ def _truncated(log: dict, n_done: int, ratio: int) -> dict:
     n_out = (n_done + ratio - 1) // ratio
     out = {}
     for name, arr in log.items():
-        if name in _PER_SAMPLE:
+        if name in _PER_SAMPLE or name.startswith(LOG_PREFIXES):
             out[name] = arr[: n_done + 1].copy()
         elif name in ("t_inner", "t_plant"):
             out[name] = arr[:n_done].copy()

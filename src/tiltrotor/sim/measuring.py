@@ -66,15 +66,28 @@ class Sensor:
         return self._held[0]
 
 
-def measure(k: int, t: float, x, u, chain, sensor: Sensor, estimator, log: dict) -> np.ndarray:
+def measure(
+    k: int, t: float, x, u, chain, sensor: Sensor, estimator, log: dict, instruments=None
+) -> np.ndarray:
     """What the controller reads at inner step k (time t [s]) of the Python loop: the plant
     state x (its first 20 entries; through the sensor ``chain`` if there is one), with the
     ``sensor``'s noise and delay, then through the ``estimator`` if there is one, given the
-    input u (4,) applied over the period before (its estimate logged in ``log["x_estimate"]``).
+    input u (4,) applied over the period before (its estimate logged in ``log["x_estimate"]``,
+    and each entry of its ``info`` that names a log of the run in that log). The run's
+    ``instruments`` (:class:`~tiltrotor.sim.instruments.SensorSuite`), if any, add their
+    readings as ``y["readings"]``, from the true state and the forces of the period before.
     Returns (20,)."""
     true = x[:NX] if chain is None else chain.read(k)
     seen = sensor(true)
     if estimator is not None:
-        seen, _ = estimator_output(estimator.step(t, {"state": seen}, u.copy()), t)
+        y = {"state": seen}
+        if instruments is not None:
+            before = max(k - 1, 0)  # the forces of the period before (none before t = 0)
+            d = np.concatenate([log["d"][before], log["d_load"][before]]) if k else np.zeros(6)
+            y["readings"] = instruments.read(k, x[:NX], u, d)
+        seen, info = estimator_output(estimator.step(t, y, u.copy()), t)
         log["x_estimate"][k] = seen
+        for name, value in info.items():
+            if name in log and name != "x_estimate":
+                log[name][k] = value
     return seen

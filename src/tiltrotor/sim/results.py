@@ -21,6 +21,7 @@ import numpy as np
 
 from ..control.outer_log import OUTER_FIELDS, OUTER_LOG
 from ..model.actuators import EFFORT_NAMES, EFFORT_UNITS, ROTOR_STATE_NAMES
+from ..model.estimation import AUGMENTED_NAMES, AUGMENTED_UNITS, MEASUREMENTS
 from ..model.layout import NU, NX, POSE, Q_NAMES, Q_UNITS, U_NAMES, U_UNITS
 from .criteria import HF_CUTOFF, high_frequency_rms, run_metrics
 
@@ -72,6 +73,13 @@ AXES = {
     "rotor": (list(ROTOR_STATE_NAMES), ["N"] * len(ROTOR_STATE_NAMES)),
     "actuator": (list(EFFORT_NAMES), list(EFFORT_UNITS)),
 }
+#: The estimator's axes (in a dataset only when it has the variables along them): its augmented
+#: state, the extra entries beyond the plant state, each measurement kind's components.
+ESTIMATE_AXES = {
+    "augmented": (list(AUGMENTED_NAMES), [f"({u})^2" for u in AUGMENTED_UNITS]),
+    "augmented_extra": (list(AUGMENTED_NAMES[NX:]), list(AUGMENTED_UNITS[NX:])),
+    **{f"{k}_axis": (list(m.labels), list(m.units)) for k, m in MEASUREMENTS.items()},
+}
 #: Logged arrays: name -> (dimensions, units, description). "time" is the inner-rate time base
 #: (n+1 samples), "step" the n inner steps, "outer_time" the outer steps.
 VARIABLES = {
@@ -87,6 +95,28 @@ VARIABLES = {
         "see state_units",
         "the estimator's state, what the controller read",
     ),
+    "estimate_variance": (
+        ("time", "augmented"),
+        "see augmented_units",
+        "the estimator's covariance diagonal (plant state, IMU biases, force on the vehicle)",
+    ),
+    "estimate_extra": (
+        ("time", "augmented_extra"),
+        "see augmented_extra_units",
+        "the estimator's IMU biases and force on the vehicle (inertial)",
+    ),
+    **{
+        f"innovation_{k}": (
+            ("time", f"{k}_axis"),
+            f"see {k}_axis_units",
+            f"innovation of the {k} reading first fused in the step (NaN: none)",
+        )
+        for k in MEASUREMENTS
+    },
+    **{
+        f"nis_{k}": (("time",), "1", f"its normalised innovation squared ({k}; gated on)")
+        for k in MEASUREMENTS
+    },
     "effort": (
         ("time", "actuator"),
         "see actuator_units",
@@ -128,6 +158,11 @@ def to_dataset(arrays: dict, meta: dict):
         coords[axis] = (axis, labels)
         coords[f"{axis}_units"] = (axis, units)
     coords["input_units"] = ("input", input_units(meta.get("plant_parameters")))
+    used = {d for name in arrays if name in VARIABLES for d in VARIABLES[name][0]}
+    for axis, (labels, units) in ESTIMATE_AXES.items():
+        if axis in used:
+            coords[axis] = (axis, labels)
+            coords[f"{axis}_units"] = (axis, units)
     data = {}
     for name, arr in arrays.items():
         if name in ("t", "t_outer_log"):

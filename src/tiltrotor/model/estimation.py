@@ -1,0 +1,228 @@
+"""The state estimator's model, one CasADi source: an extended Kalman filter on the plant's own
+Euler-Lagrange model (:mod:`tiltrotor.model.dynamics`), augmented with the IMU biases and an
+external force on the vehicle, and the sensors' measurement functions.
+
+Augmented state (:data:`NE`,)
+-----------------------------
+xe = [x (20): the plant state [q, dq];
+      b_g (3): gyro bias [rad/s]; b_a (3): accelerometer bias [m/s^2];
+      f (3): external force on the vehicle, inertial frame [N]]
+
+The biases and the force are random walks; the plant state follows the model with the applied
+input held over the step and the force f on the vehicle (none on the load).
+
+Measurements (:data:`MEASUREMENTS`)
+-----------------------------------
+- ``imu``: [gyro (3), accelerometer (3)], the body rate and the specific force at the body
+  origin in the body frame plus the biases: omega_B = W(phi, theta) d(phi, theta, psi)/dt,
+  f_B = R^T (d2xi/dt2 + [0, 0, g_z]) with d2xi/dt2 from the model (the input of the period
+  before, the force estimate). The simulated IMU evaluates the same function on the true state
+  with the true forces (:func:`imu_function`).
+- ``position``, ``attitude``, ``heading``, ``tilt``, ``load``: coordinates of q, each sampled
+  ``tau`` seconds after the state it is fused against (a buffered state, for a delayed
+  sample): h = q_I + tau dq_I (exact to O(tau^2)); angles' innovations are wrapped to (-pi, pi].
+- ``velocity``: rates of the position, h = dq_I + tau ddq_I.
+
+Every function is a CasADi Function of numbers only (no Python callbacks), so that the C
+generation of the compiled loop can take them as they are: ``tr_ekf_predict`` and one
+``tr_ekf_update_<kind>`` per measurement kind (:func:`predict_function`,
+:func:`update_function`). The update keeps the covariance symmetric positive definite by the
+Joseph form, P+ = (I - K H) P (I - K H)^T + K R K^T, symmetrised.
+"""
+
+from __future__ import annotations
+
+from functools import cache
+
+import casadi as ca
+
+from .dynamics import NP, NQ, NU, NX, cholesky_solve_columns, symbolic_model
+from .kinematics import body_to_inertial, euler_rate_matrix
+from .layout import ATTITUDE, GAMMA_1, GAMMA_2, PHI, POSITION, PSI, Q_NAMES, Q_UNITS, THETA, TILT
+
+__all__ = [
+    "NE",
+    "GYRO_BIAS",
+    "ACCEL_BIAS",
+    "FORCE",
+    "AUGMENTED_NAMES",
+    "AUGMENTED_UNITS",
+    "MEASUREMENTS",
+    "Measured",
+    "imu_function",
+    "predict_function",
+    "update_function",
+]
+
+GYRO_BIAS = slice(NX, NX + 3)
+ACCEL_BIAS = slice(NX + 3, NX + 6)
+FORCE = slice(NX + 6, NX + 9)
+NE = FORCE.stop
+_STATE_NAMES = (*Q_NAMES, *(f"d{q}" for q in Q_NAMES))
+_STATE_UNITS = (*Q_UNITS, *(f"{u}/s" for u in Q_UNITS))
+#: Names and units of the augmented state's entries.
+AUGMENTED_NAMES = (
+    *_STATE_NAMES,
+    "b_gyro_x",
+    "b_gyro_y",
+    "b_gyro_z",
+    "b_accel_x",
+    "b_accel_y",
+    "b_accel_z",
+    "f_x",
+    "f_y",
+    "f_z",
+)
+AUGMENTED_UNITS = (*_STATE_UNITS, *("rad/s",) * 3, *("m/s^2",) * 3, *("N",) * 3)
+
+
+class Measured:
+    """What one measurement kind measures: ``indices`` of q (or of dq for ``order`` 1), the
+    ``labels`` and ``units`` of its components, and which of them are angles (wrapped)."""
+
+    def __init__(self, indices, order, labels, units, angles):
+        self.indices, self.order = tuple(indices), order
+        self.labels, self.units, self.angles = tuple(labels), tuple(units), tuple(angles)
+
+    @property
+    def size(self) -> int:
+        return len(self.labels)
+
+
+def _coordinates(part, labels, units, order=0, angle=False) -> Measured:
+    indices = tuple(range(NQ))[part] if isinstance(part, slice) else tuple(part)
+    return Measured(indices, order, labels, units, [angle] * len(indices))
+
+
+#: The measurement kinds: name -> what it measures.
+MEASUREMENTS = {
+    "imu": Measured(
+        (),
+        None,
+        ("gyro_x", "gyro_y", "gyro_z", "accel_x", "accel_y", "accel_z"),
+        ("rad/s",) * 3 + ("m/s^2",) * 3,
+        (False,) * 6,
+    ),
+    "position": _coordinates(POSITION, ("x", "y", "z"), ("m",) * 3),
+    "velocity": _coordinates(POSITION, ("dx", "dy", "dz"), ("m/s",) * 3, order=1),
+    "attitude": _coordinates(ATTITUDE, ("phi", "theta", "psi"), ("rad",) * 3, angle=True),
+    "heading": _coordinates((PSI,), ("psi",), ("rad",), angle=True),
+    "tilt": _coordinates(TILT, ("alpha_R", "alpha_L"), ("rad",) * 2, angle=True),
+    "load": _coordinates((GAMMA_1, GAMMA_2), ("gamma_1", "gamma_2"), ("rad",) * 2, angle=True),
+}
+
+
+@cache
+def _xdot() -> ca.Function:
+    m = symbolic_model()
+    return ca.Function("xdot", [m.state, m.u, m.d, m.p], [m.xdot])
+
+
+@cache
+def imu_function() -> ca.Function:
+    """``tr_imu(x (20), u (4), d (6), p) -> (gyro (3) [rad/s], specific force (3) [m/s^2])``:
+    what an ideal IMU at the body origin measures, in the body frame, with the input u and the
+    forces d on the vehicle and the load (inertial, [N]) acting."""
+    x, u = ca.SX.sym("x", NX), ca.SX.sym("u", NU)
+    d, p = ca.SX.sym("d", 6), ca.SX.sym("p", NP)
+    gyro, accel = _imu(x, u, d, p)
+    return ca.Function("tr_imu", [x, u, d, p], [gyro, accel], ["x", "u", "d", "p"], ["w", "f"])
+
+
+def _imu(x, u, d, p):
+    phi, theta, psi = x[PHI], x[THETA], x[PSI]
+    gyro = euler_rate_matrix(phi, theta) @ x[NQ + PHI : NQ + PSI + 1]
+    ddq = _xdot()(x, u, d, p)[NQ:]
+    g_z = p[0]  # the first entry of PARAM_LAYOUT
+    accel = body_to_inertial(phi, theta, psi).T @ (ddq[POSITION] + ca.vertcat(0, 0, g_z))
+    return gyro, accel
+
+
+def _forces(xe):
+    """d (6) of the model from the augmented state: the force estimate on the vehicle."""
+    return ca.vertcat(xe[FORCE], ca.SX.zeros(3))
+
+
+@cache
+def predict_function(substeps: int) -> ca.Function:
+    """``tr_ekf_predict(xe (NE), P (NE, NE), u (4), p, h, q (NE)) -> (xe', P')``: the state
+    carried over ``substeps`` RK4 steps of h [s] with u held; its covariance through
+    F = exp(A T) (its Taylor series to the third order, T = substeps h, A the model's Jacobian
+    at xe), P' = F P F^T + diag(q) T (q: the white-noise intensities driving each entry,
+    [unit^2/s]), symmetrised. The Jacobian of the RK4 map itself would be exact but is six
+    times the code (about 700k instructions, minutes of C compilation)."""
+    xe, P = ca.SX.sym("xe", NE), ca.SX.sym("P", NE, NE)
+    u, p, h, q = ca.SX.sym("u", NU), ca.SX.sym("p", NP), ca.SX.sym("h"), ca.SX.sym("q", NE)
+    f = _xdot()
+
+    def rate(z):
+        return ca.vertcat(f(z[:NX], u, _forces(z), p), ca.SX.zeros(NE - NX))
+
+    z = xe
+    for _ in range(substeps):
+        k1 = rate(z)
+        k2 = rate(z + h / 2 * k1)
+        k3 = rate(z + h / 2 * k2)
+        k4 = rate(z + h * k3)
+        z = z + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    T = substeps * h
+    AT = ca.jacobian(rate(xe), xe) * T
+    AT2 = AT @ AT
+    F = ca.SX.eye(NE) + AT + AT2 / 2 + AT2 @ AT / 6
+    Pn = F @ P @ F.T + ca.diag(q) * T
+    return ca.Function(
+        "tr_ekf_predict",
+        [xe, P, u, p, h, q],
+        [z, 0.5 * (Pn + Pn.T)],
+        ["xe", "P", "u", "p", "h", "q"],
+        ["xe_next", "P_next"],
+    )
+
+
+def _measurement(kind: str, xe, u, p, tau):
+    """h(xe) of a measurement kind (module docstring)."""
+    if kind == "imu":
+        gyro, accel = _imu(xe[:NX], u, _forces(xe), p)
+        return ca.vertcat(gyro + xe[GYRO_BIAS], accel + xe[ACCEL_BIAS])
+    m = MEASUREMENTS[kind]
+    idx = list(m.indices)
+    if m.order == 0:
+        return xe[idx] + tau * xe[[NQ + i for i in idx]]
+    ddq = _xdot()(xe[:NX], u, _forces(xe), p)[NQ:]
+    return xe[[NQ + i for i in idx]] + tau * ddq[idx]
+
+
+@cache
+def update_function(kind: str) -> ca.Function:
+    """``tr_ekf_update_<kind>(xe, P, y, r, u, p, tau) -> (xe+, P+, nu, nis)``: the update with
+    the measurement y of ``kind`` (its size m) and its noise variances r (m,), sampled tau [s]
+    after the state xe (the input u (4) held then): the innovation nu = y - h(xe) (angles
+    wrapped), its normalised square nis = nu^T S^-1 nu (chi-square with m degrees of freedom
+    for a consistent filter; the caller gates on it and keeps xe, P for a rejected one), and
+    the Joseph-form update."""
+    m = MEASUREMENTS[kind]
+    xe, P = ca.SX.sym("xe", NE), ca.SX.sym("P", NE, NE)
+    y, r = ca.SX.sym("y", m.size), ca.SX.sym("r", m.size)
+    u, p, tau = ca.SX.sym("u", NU), ca.SX.sym("p", NP), ca.SX.sym("tau")
+    h = _measurement(kind, xe, u, p, tau)
+    H = ca.jacobian(h, xe)
+    nu = y - h
+    wrapped = [
+        ca.atan2(ca.sin(nu[i]), ca.cos(nu[i])) if a else nu[i] for i, a in enumerate(m.angles)
+    ]
+    nu = ca.vertcat(*wrapped)
+    R = ca.diag(r)
+    S = H @ P @ H.T + R
+    S = 0.5 * (S + S.T)
+    SinvHP = cholesky_solve_columns(S, H @ P)  # S^-1 H P (m, NE): K = (S^-1 H P)^T
+    K = SinvHP.T
+    nis = ca.dot(nu, cholesky_solve_columns(S, nu)[:, 0])
+    A = ca.SX.eye(NE) - K @ H
+    Pn = A @ P @ A.T + K @ R @ K.T
+    return ca.Function(
+        f"tr_ekf_update_{kind}",
+        [xe, P, y, r, u, p, tau],
+        [xe + K @ nu, 0.5 * (Pn + Pn.T), nu, nis],
+        ["xe", "P", "y", "r", "u", "p", "tau"],
+        ["xe_next", "P_next", "nu", "nis"],
+    )

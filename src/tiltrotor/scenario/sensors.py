@@ -1,0 +1,225 @@
+"""The vehicle's sensors and its estimator, as scenario tables: ``[estimator]`` and ``[[sensor]]``.
+
+``[estimator] type = "ekf"`` puts the extended Kalman filter of :mod:`tiltrotor.sim.estimator`
+between the sensors and the controller; ``"none"`` (the default) keeps the paper's state
+feedback (the controller reads the state, through ``[[measurement]]`` and the ``noise``
+disturbances if the scenario has them). The sensors come from a shipped profile
+(``sensors = "mocap-lab"``, ``"rtk-outdoor"`` or ``"gnss-outdoor"``: ``params/sensors.toml``,
+every number with its source) and the scenario's own ``[[sensor]]`` rows, each of which
+replaces the profile's row of its ``type`` (or adds one)::
+
+    [estimator]
+    type = "ekf"
+    sensors = "mocap-lab"
+
+    [[sensor]]              # the load encoder of the profile, replaced by a coarser one
+    type = "load"
+    rate_hz = 100.0
+    resolution = 0.005
+
+Sensor types: ``imu`` (gyro and accelerometer: noise density, bias random walk, turn-on bias,
+range), ``position`` (a position fix from ``mocap``, ``rtk`` or ``gnss``, with velocity),
+``attitude`` (from motion capture), ``heading`` (a magnetometer's yaw), ``tilt`` (the servos'
+encoders) and ``load`` (a two-axis encoder at the rope's attachment). Every sampled sensor has
+a rate, a transport delay, a dropout probability per sample and outage windows; the position
+fix also has glitches (a jump of its velocity and position with a probability per sample).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cache
+from importlib import resources
+from pathlib import Path
+
+from .._config import ConfigError, from_table, read_toml, spec
+from .measurement import MAX_DELAY_MS
+
+__all__ = [
+    "Imu",
+    "PositionFix",
+    "AttitudeFix",
+    "HeadingFix",
+    "TiltEncoder",
+    "LoadEncoder",
+    "SENSOR_TYPES",
+    "EstimatorConfig",
+    "ESTIMATOR_TYPES",
+    "sensor_profiles",
+    "sensor_rows",
+    "profiles_path",
+]
+
+_PROBABILITY = {"ge": 0, "lt": 1}
+
+
+@dataclass(frozen=True, kw_only=True)
+class _Sampled:
+    """What every sampled sensor shares: rate, delay, dropouts and outages."""
+
+    rate_hz: float = spec(ge=1, doc="Hz: samples per second (read at most once per inner step)")
+    delay_ms: float = spec(0.0, ge=0, le=MAX_DELAY_MS, doc="ms: from sampling to arrival")
+    dropout: float = spec(0.0, **_PROBABILITY, doc="probability that a sample is lost")
+    outages: tuple[tuple[float, ...], ...] = spec(
+        (), item_len=2, doc="s: [start, end) windows without samples"
+    )
+
+    def validate(self, prefix: str) -> None:
+        for i, (start, end) in enumerate(self.outages):
+            if not end > start:
+                raise ConfigError(f"{prefix}.outages[{i}]: end {end:g} s must follow {start:g} s")
+
+
+@dataclass(frozen=True, kw_only=True)
+class Imu:
+    """Gyro and accelerometer at the body origin, body axes. Each reading is the mean of the
+    samples of one inner period (so the rate must reach the inner rate), with white noise of
+    the given density, a bias that starts at a draw of ``*_bias_initial`` per axis and walks,
+    and clipped to the range (each clipped reading counted)."""
+
+    rate_hz: float = spec(gt=0, doc="Hz: sample rate")
+    gyro_noise_density: float = spec(ge=0, doc="rad/s/sqrt(Hz)")
+    gyro_bias_walk: float = spec(ge=0, doc="rad/s^2/sqrt(Hz): bias random walk")
+    gyro_bias_initial: float = spec(0.0, ge=0, doc="rad/s: turn-on bias (std per axis)")
+    gyro_range: float = spec(gt=0, doc="rad/s: full scale")
+    accel_noise_density: float = spec(ge=0, doc="m/s^2/sqrt(Hz)")
+    accel_bias_walk: float = spec(ge=0, doc="m/s^3/sqrt(Hz): bias random walk")
+    accel_bias_initial: float = spec(0.0, ge=0, doc="m/s^2: turn-on bias (std per axis)")
+    accel_range: float = spec(gt=0, doc="m/s^2: full scale")
+    type: str = spec("imu", choices=("imu",))
+
+
+@dataclass(frozen=True, kw_only=True)
+class PositionFix(_Sampled):
+    """A position fix (motion capture, RTK or plain GNSS) with its velocity."""
+
+    source: str = spec(choices=("mocap", "rtk", "gnss"), doc="what it stands for")
+    noise: tuple[float, ...] = spec(len=3, ge=0, doc="m: white noise std on x, y, z")
+    velocity_noise: float = spec(gt=0, doc="m/s: white noise std of the velocity")
+    glitch_probability: float = spec(0.0, **_PROBABILITY, doc="per sample")
+    glitch_velocity: float = spec(0.0, ge=0, doc="m/s: the velocity jump of a glitch")
+    glitch_position: float = spec(0.0, ge=0, doc="m: the position jump of a glitch")
+    type: str = spec("position", choices=("position",))
+
+
+@dataclass(frozen=True, kw_only=True)
+class AttitudeFix(_Sampled):
+    """The body's attitude (ZYX Euler angles) from motion capture."""
+
+    noise: float = spec(ge=0, doc="rad: white noise std per angle")
+    type: str = spec("attitude", choices=("attitude",))
+
+
+@dataclass(frozen=True, kw_only=True)
+class HeadingFix(_Sampled):
+    """The yaw from a magnetometer (after its calibration and declination)."""
+
+    noise: float = spec(ge=0, doc="rad: white noise std")
+    type: str = spec("heading", choices=("heading",))
+
+
+@dataclass(frozen=True, kw_only=True)
+class TiltEncoder(_Sampled):
+    """The two servo tilt angles, quantised to the encoder's resolution."""
+
+    resolution: float = spec(gt=0, doc="rad: one count")
+    type: str = spec("tilt", choices=("tilt",))
+
+
+@dataclass(frozen=True, kw_only=True)
+class LoadEncoder(_Sampled):
+    """A two-axis encoder at the rope's attachment: gamma_1, gamma_2 quantised, plus noise."""
+
+    resolution: float = spec(gt=0, doc="rad: one count")
+    noise: float = spec(0.0, ge=0, doc="rad: white noise std (the rope's own flex)")
+    type: str = spec("load", choices=("load",))
+
+
+#: ``[[sensor]] type = ...`` -> its table layout.
+SENSOR_TYPES = {
+    "imu": Imu,
+    "position": PositionFix,
+    "attitude": AttitudeFix,
+    "heading": HeadingFix,
+    "tilt": TiltEncoder,
+    "load": LoadEncoder,
+}
+SensorConfig = Imu | PositionFix | AttitudeFix | HeadingFix | TiltEncoder | LoadEncoder
+ESTIMATOR_TYPES = ("none", "ekf")
+
+
+@dataclass(frozen=True)
+class EstimatorConfig:
+    """``[estimator]``: which estimator reads the sensors, and the EKF's tuning.
+
+    The process noise drives the model's rates (white accelerations: the model's error; the
+    forces it does not know are the force estimate's), the force estimate and the biases (random
+    walks). The model is the plant's own, so its rates' noise is small: with 15 times more on
+    the velocity and 10 times more on the body rates the accelerometer's information went into
+    the process noise and the load angles' error reached 0.03 rad at hover. Defaults:
+    PX4's EKF2 where it has the quantity (EKF2_GYR_B_NOISE = 1e-3 rad/s^2, EKF2_ACC_B_NOISE =
+    3e-3 m/s^3; ArduPilot's EKF3 has the same gyro value), else tuned on the paper scenario
+    with ``mocap-lab`` (docs in the module of the runtime, :mod:`tiltrotor.sim.estimator`).
+    """
+
+    type: str = spec("none", choices=ESTIMATOR_TYPES)
+    sensors: str = spec("", doc="a shipped sensor profile (params/sensors.toml), or none")
+    gate_probability: float = spec(
+        0.9999, gt=0, lt=1, doc="chi-square gate: a consistent innovation passes this often"
+    )
+    substeps: int = spec(1, int_range=(1, 9, "1..8"), doc="RK4 steps per inner period")
+    velocity_noise: float = spec(0.02, gt=0, doc="m/s^2/sqrt(Hz) on the velocity")
+    rate_noise: float = spec(0.1, gt=0, doc="rad/s^2/sqrt(Hz) on the body rates")
+    tilt_rate_noise: float = spec(0.3, gt=0, doc="rad/s^2/sqrt(Hz) on the tilt rates")
+    load_rate_noise: float = spec(0.01, gt=0, doc="rad/s^2/sqrt(Hz) on the load rates")
+    angle_noise: float = spec(1e-4, gt=0, doc="m or rad/sqrt(Hz) on q (numerical floor)")
+    force_noise: float = spec(0.5, gt=0, doc="N/sqrt(s): random walk of the force")
+    gyro_bias_noise: float = spec(1e-3, gt=0, doc="rad/s^2/sqrt(Hz) (EKF2_GYR_B_NOISE)")
+    accel_bias_noise: float = spec(3e-3, gt=0, doc="m/s^3/sqrt(Hz) (EKF2_ACC_B_NOISE)")
+    initial_position: float = spec(10.0, gt=0, doc="m: std before the first fix")
+    initial_yaw: float = spec(3.2, gt=0, doc="rad: std before the first attitude or heading")
+    initial_angle: float = spec(0.05, gt=0, doc="rad: std of the other angles at the start")
+    initial_rate: float = spec(0.05, gt=0, doc="m/s, rad/s: std of the rates at the start")
+    initial_load: float = spec(
+        0.005, gt=0, doc="rad, rad/s: std of the load's angles and rates (at rest, hanging)"
+    )
+    initial_force: float = spec(1.0, gt=0, doc="N: std of the force at the start")
+    initial_gyro_bias: float = spec(0.02, gt=0, doc="rad/s: std at the start")
+    initial_accel_bias: float = spec(0.2, gt=0, doc="m/s^2: std at the start")
+
+    def validate(self, prefix: str) -> None:
+        if self.sensors and self.sensors not in sensor_profiles():
+            raise ConfigError(
+                f"{prefix}.sensors: no shipped profile {self.sensors!r} "
+                f"(expected one of {sorted(sensor_profiles())})"
+            )
+
+
+def profiles_path() -> Path:
+    """The shipped sensor profiles (``params/sensors.toml``)."""
+    return Path(str(resources.files("tiltrotor") / "params" / "sensors.toml"))
+
+
+@cache
+def sensor_profiles() -> dict[str, tuple]:
+    """The shipped sensor profiles: name -> its rows (validated sensor tables)."""
+    path = profiles_path()
+    out = {}
+    for name, table in read_toml(path).items():
+        rows = []
+        for i, row in enumerate(table.get("sensor", [])):
+            where = f"{path.name}: {name}.sensor[{i}]"
+            if row.get("type") not in SENSOR_TYPES:
+                raise ConfigError(f"{where}.type: expected one of {sorted(SENSOR_TYPES)}")
+            rows.append(from_table(SENSOR_TYPES[row["type"]], row, where))
+        out[name] = tuple(rows)
+    return out
+
+
+def sensor_rows(estimator: EstimatorConfig, rows: tuple) -> tuple:
+    """The sensors a scenario flies: its profile's rows, each replaced by the scenario's row of
+    the same type, then the scenario's other rows (in their order)."""
+    own = {r.type: r for r in rows}
+    base = sensor_profiles()[estimator.sensors] if estimator.sensors else ()
+    merged = [own.pop(r.type, r) for r in base]
+    return tuple(merged + [r for r in rows if r.type in own])

@@ -1,0 +1,231 @@
+"""The extended Kalman filter in flight: ``[estimator] type = "ekf"`` of a scenario.
+
+It implements :class:`tiltrotor.interfaces.Estimator` on the readings of the run's sensors
+(``y["readings"]``, :class:`~tiltrotor.sim.instruments.Reading`; it never reads
+``y["state"]``), with the CasADi functions of :mod:`tiltrotor.model.estimation` compiled: the
+plant's own model predicts, each reading updates.
+
+**Delayed measurements** are fused against the buffered state of their own time: the filter
+keeps, for the last inner steps, the state and covariance before that step's updates, the input
+held over the step and the readings that belong to it (those sampled in [t_j, t_j+1), fused at
+tau = t - t_j). A reading that arrives late joins its step's list, and the filter runs again from
+there to now with the inputs it applied (PX4's EKF2 instead fuses on a delayed time horizon and
+predicts the output forward; the re-run gives the estimate and covariance of now exactly).
+
+**Gating**: each reading's normalised innovation squared is tested against the chi-square
+quantile of ``gate_probability`` with as many degrees of freedom as it has components; a reading
+outside is rejected and counted (``estimator_rejected_<kind>``). The decision is taken once,
+when the reading is first fused, and kept in the re-runs.
+
+**Initialisation**: at the hover trim, with the position's and the yaw's uncertainty large
+(``initial_position``, ``initial_yaw``): the first fix (the newest sample taken before t = 0,
+while the vehicle rests at its start) sets them.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from functools import cache
+
+import numpy as np
+import scipy.stats
+
+from ..build.compiler import compile_native
+from ..model.dynamics import pack_parameters
+from ..model.estimation import (
+    ACCEL_BIAS,
+    FORCE,
+    GYRO_BIAS,
+    MEASUREMENTS,
+    NE,
+    predict_function,
+    update_function,
+)
+from ..model.layout import (
+    ATTITUDE_RATE,
+    DQ_SLICE,
+    LOAD,
+    LOAD_RATE,
+    NX,
+    POSITION,
+    PSI,
+    TILT_RATE,
+    VELOCITY,
+)
+from ..model.params import PlantParameters
+from ..scenario.sensors import EstimatorConfig
+
+__all__ = ["ExtendedKalmanFilter", "measured_kinds", "LOG_PREFIXES"]
+
+#: Every per-sample log the filter writes starts with one of these (the loop truncates them
+#: with the state's).
+LOG_PREFIXES = ("estimate_", "innovation_", "nis_")
+#: The measurement kinds each sensor type reports.
+_KINDS = {
+    "imu": ("imu",),
+    "position": ("position", "velocity"),
+    "attitude": ("attitude",),
+    "heading": ("heading",),
+    "tilt": ("tilt",),
+    "load": ("load",),
+}
+
+
+def measured_kinds(rows) -> tuple[str, ...]:
+    """The measurement kinds the sensor rows report, in :data:`MEASUREMENTS` order."""
+    kinds = {k for r in rows for k in _KINDS[r.type]}
+    return tuple(k for k in MEASUREMENTS if k in kinds)
+
+
+@cache
+def _predict(substeps: int):
+    return compile_native(predict_function(substeps), optimize="-O1")
+
+
+@cache
+def _update(kind: str):
+    return compile_native(update_function(kind), optimize="-O1")
+
+
+@dataclass
+class _Step:
+    """One inner step of the buffer: the state before its updates, the input held over the
+    period before it, its readings (with their gating decision once made) and the state after."""
+
+    prior: tuple[np.ndarray, np.ndarray]
+    u_before: np.ndarray
+    readings: list = field(default_factory=list)
+    post: tuple[np.ndarray, np.ndarray] | None = None
+
+
+class ExtendedKalmanFilter:
+    """The EKF over the plant state, the IMU biases and a force on the vehicle (module
+    docstring).
+
+    Parameters
+    ----------
+    config : EstimatorConfig
+        The scenario's ``[estimator]`` table (tuning).
+    rows : tuple
+        The run's sensors (for the kinds it logs and the buffer's depth).
+    params : PlantParameters
+        The model it predicts with (the controller's nominal vehicle).
+    Ts : float
+        The inner period [s].
+    """
+
+    def __init__(self, config: EstimatorConfig, rows, params: PlantParameters, Ts: float):
+        self.config, self.Ts = config, Ts
+        self.p = pack_parameters(params)
+        self.kinds = measured_kinds(rows)
+        self._predict = _predict(config.substeps)
+        self._updates = {k: _update(k) for k in self.kinds}
+        self._gates = {
+            k: scipy.stats.chi2.ppf(config.gate_probability, MEASUREMENTS[k].size)
+            for k in self.kinds
+        }
+        delays = [getattr(r, "delay_ms", 0.0) * 1e-3 for r in rows]
+        self.depth = math.ceil(max(delays, default=0.0) / Ts) + 3
+        c = config
+        q = np.full(NE, c.angle_noise**2)
+        q[VELOCITY] = c.velocity_noise**2
+        q[ATTITUDE_RATE] = c.rate_noise**2
+        q[TILT_RATE] = c.tilt_rate_noise**2
+        q[LOAD_RATE] = c.load_rate_noise**2
+        q[GYRO_BIAS], q[ACCEL_BIAS] = c.gyro_bias_noise**2, c.accel_bias_noise**2
+        q[FORCE] = c.force_noise**2
+        self.q = q
+        p0 = np.full(NE, c.initial_angle**2)
+        p0[POSITION], p0[PSI] = c.initial_position**2, c.initial_yaw**2
+        p0[DQ_SLICE] = c.initial_rate**2
+        p0[LOAD], p0[LOAD_RATE] = c.initial_load**2, c.initial_load**2
+        p0[GYRO_BIAS], p0[ACCEL_BIAS] = c.initial_gyro_bias**2, c.initial_accel_bias**2
+        p0[FORCE] = c.initial_force**2
+        self.P0 = np.diag(p0)
+        self._buffer: list[_Step] = []
+        self._k = 0
+        self._counts: dict[str, int] = {}
+
+    def logs(self) -> dict[str, int]:
+        """The per-sample logs it fills (name -> width; ``info`` carries them each step)."""
+        out = {"estimate_variance": NE, "estimate_extra": NE - NX}
+        for k in self.kinds:
+            out[f"innovation_{k}"] = MEASUREMENTS[k].size
+            out[f"nis_{k}"] = 1
+        return out
+
+    def counters(self) -> dict[str, int]:
+        """Readings accepted and rejected per kind, and those too old for the buffer."""
+        return dict(self._counts)
+
+    def reset(self, trim) -> None:
+        x = np.zeros(NE)
+        x[:NX] = np.asarray(trim.x, dtype=float)
+        self._buffer = [_Step((x, self.P0.copy()), np.asarray(trim.u, dtype=float).copy())]
+        self._k = 0
+        self._counts = {
+            f"estimator_{w}_{k}": 0 for k in self.kinds for w in ("accepted", "rejected")
+        }
+        self._counts["estimator_too_old"] = 0
+
+    def step(self, t: float, y: dict, u: np.ndarray) -> tuple[np.ndarray, dict]:
+        """The estimate at t = k Ts (20,) and ``info`` (its logs), from the readings arrived
+        by t and the input u applied over the period before."""
+        k = self._k
+        if k > 0:
+            self._buffer.append(_Step(None, np.asarray(u, dtype=float).copy()))
+            if len(self._buffer) > self.depth:
+                self._buffer.pop(0)
+        first = k - len(self._buffer) + 1  # the step of buffer[0]
+        start = k
+        for r in y.get("readings", ()):
+            j = max(int(math.floor(r.time / self.Ts + 1e-9)), 0)
+            if j < first:
+                self._counts["estimator_too_old"] += 1
+                continue
+            self._buffer[j - first].readings.append([r, None])
+            start = min(start, j)
+        info = {n: np.full(w, np.nan) if w > 1 else np.nan for n, w in self.logs().items()}
+        for s in range(start, k + 1):
+            self._run(s - first, s, info)
+        self._k += 1
+        x, P = self._buffer[-1].post
+        info["estimate_variance"] = np.diag(P).copy()
+        info["estimate_extra"] = x[NX:].copy()
+        return x[:NX].copy(), info
+
+    def _run(self, i: int, s: int, info: dict) -> None:
+        """Buffer entry i (step s): predicted from the one before (unless it is the oldest,
+        whose prior is kept), then each of its readings fused in time order."""
+        entry = self._buffer[i]
+        if i > 0:  # the step before may have changed: predict again
+            x, P = self._buffer[i - 1].post
+            entry.prior = tuple(
+                np.asarray(a, dtype=float)
+                for a in self._predict(
+                    x, P, entry.u_before, self.p, self.Ts / self.config.substeps, self.q
+                )
+            )
+        x, P = entry.prior
+        u_after = self._buffer[i + 1].u_before if i + 1 < len(self._buffer) else entry.u_before
+        entry.readings.sort(key=lambda item: (item[0].time, item[0].kind == "imu"))
+        for item in entry.readings:
+            r, decided = item
+            if decided is False:
+                continue
+            u = entry.u_before if r.kind == "imu" else u_after
+            xn, Pn, nu, nis = self._updates[r.kind](
+                x, P, r.value, r.variance, u, self.p, r.time - s * self.Ts
+            )
+            if decided is None:
+                nis = float(np.asarray(nis).ravel()[0])
+                item[1] = nis <= self._gates[r.kind]
+                word = "accepted" if item[1] else "rejected"
+                self._counts[f"estimator_{word}_{r.kind}"] += 1
+                info[f"innovation_{r.kind}"] = np.asarray(nu, dtype=float).ravel()
+                info[f"nis_{r.kind}"] = nis
+                if not item[1]:
+                    continue
+            x, P = np.asarray(xn, dtype=float).ravel(), np.asarray(Pn, dtype=float)
+        entry.post = (x, P)
