@@ -218,3 +218,57 @@ def test_the_default_scenario_has_no_estimator_and_no_sensor_logs():
     res = run_closed_loop(load_scenario().shortened(0.24))
     assert "x_estimate" not in res.arrays and not any(k.startswith("nis_") for k in res.arrays)
     assert "augmented" not in res.dataset.coords
+
+
+def _with_fix(**fix) -> Scenario:
+    rows = [dict(type="position", source="mocap", rate_hz=120.0, delay_ms=5.0)]
+    rows[0].update(noise=[0.001] * 3, velocity_noise=0.034, **fix)
+    return rows
+
+
+def test_an_ekf_flight_is_deterministic_by_its_seed():
+    a = run_closed_loop(_scenario(duration=0.6, seed=5))
+    b = run_closed_loop(_scenario(duration=0.6, seed=5))
+    c = run_closed_loop(_scenario(duration=0.6, seed=6))
+    assert np.array_equal(a["x"], b["x"]) and np.array_equal(
+        a["x_estimate"], b["x_estimate"], equal_nan=True
+    )
+    assert not np.array_equal(a["x_estimate"], c["x_estimate"], equal_nan=True)
+
+
+def test_glitches_are_rejected_by_the_gate_and_counted():
+    sensor = _with_fix(glitch_probability=0.1, glitch_velocity=5.0)
+    res = run_closed_loop(_scenario(duration=1.2, sensor=sensor))
+    counters = res.meta["counters"]
+    assert counters["estimator_rejected_velocity"] >= 5  # about 0.1 x 100 samples read
+    assert counters["estimator_rejected_position"] <= 1
+    err = res["x_estimate"][:-1, 10:13] - res["x"][:-1, 10:13]
+    assert np.abs(err).max() < 0.05  # no 5 m/s jump got through
+
+
+def test_an_outage_of_the_position_fix_and_attitude_flies_on():
+    outage = [[0.3, 1.3]]
+    sensor = _with_fix(outages=outage)
+    sensor.append(dict(type="attitude", rate_hz=120.0, delay_ms=5.0, noise=1.5e-3, outages=outage))
+    res = run_closed_loop(_scenario(duration=1.8, sensor=sensor))
+    n = res["x"].shape[0] - 1
+    inside = (res["t"][:-1] > 0.32) & (res["t"][:-1] < 1.3)
+    assert np.isnan(res["nis_position"][:-1][inside]).all()  # nothing fused in the window
+    assert res.meta["counters"]["estimator_accepted_position"] < 0.5 * n
+    err = res["x_estimate"][:-1, POSITION] - res["x"][:-1, POSITION]
+    assert np.abs(err).max() < 0.05
+
+
+def test_a_reading_older_than_the_buffer_is_counted_not_fused():
+    from tiltrotor.sim.instruments import Reading
+
+    sc = _scenario()
+    ekf = ExtendedKalmanFilter(sc.estimator, sc.sensors(), load_parameters(), TS)
+    trim = load_plant().trim()
+    ekf.reset(trim)
+    for k in range(ekf.depth + 2):
+        ekf.step(k * TS, {"state": trim.x}, trim.u)
+    old = Reading("position", 0.0, np.ones(3), np.full(3, 1e-6))
+    x, info = ekf.step((ekf.depth + 2) * TS, {"readings": (old,)}, trim.u)
+    assert ekf.counters()["estimator_too_old"] == 1
+    assert np.isnan(info["nis_position"]) and np.abs(x[POSITION] - trim.x[POSITION]).max() < 1e-9

@@ -153,13 +153,16 @@ class EstimatorConfig:
     """``[estimator]``: which estimator reads the sensors, and the EKF's tuning.
 
     The process noise drives the model's rates (white accelerations: the model's error; the
-    forces it does not know are the force estimate's), the force estimate and the biases (random
-    walks). The model is the plant's own, so its rates' noise is small: with 15 times more on
-    the velocity and 10 times more on the body rates the accelerometer's information went into
-    the process noise and the load angles' error reached 0.03 rad at hover. Defaults:
-    PX4's EKF2 where it has the quantity (EKF2_GYR_B_NOISE = 1e-3 rad/s^2, EKF2_ACC_B_NOISE =
-    3e-3 m/s^3; ArduPilot's EKF3 has the same gyro value), else tuned on the paper scenario
-    with ``mocap-lab`` (docs in the module of the runtime, :mod:`tiltrotor.sim.estimator`).
+    forces it does not know are the force estimate's) and the force estimate (a random walk);
+    the biases walk as the IMU's table says. The model is the plant's own, so its rates' noise
+    is small: with 30 times more on the velocity and 10 times more on the body rates the
+    accelerometer's information went into the process noise and the load angles' error reached
+    0.03 rad at hover; the defaults are tuned on the paper scenario with ``mocap-lab`` for a
+    consistent filter (each normalised squared error's mean near 1,
+    ``benchmarks/estimation.py``). The start's priors matter outdoors: the accelerometer's
+    turn-on bias, the force and a roll or pitch error are one unobservable combination at a
+    constant attitude, so a loose prior (0.05 rad, 1 N) let a plain-GNSS flight start with a
+    0.05 rad attitude error and be lost in 3.3 s.
     """
 
     type: str = spec("none", choices=ESTIMATOR_TYPES)
@@ -168,22 +171,22 @@ class EstimatorConfig:
         0.9999, gt=0, lt=1, doc="chi-square gate: a consistent innovation passes this often"
     )
     substeps: int = spec(1, int_range=(1, 9, "1..8"), doc="RK4 steps per inner period")
-    velocity_noise: float = spec(0.02, gt=0, doc="m/s^2/sqrt(Hz) on the velocity")
+    velocity_noise: float = spec(0.01, gt=0, doc="m/s^2/sqrt(Hz) on the velocity")
     rate_noise: float = spec(0.1, gt=0, doc="rad/s^2/sqrt(Hz) on the body rates")
-    tilt_rate_noise: float = spec(0.3, gt=0, doc="rad/s^2/sqrt(Hz) on the tilt rates")
+    tilt_rate_noise: float = spec(0.1, gt=0, doc="rad/s^2/sqrt(Hz) on the tilt rates")
     load_rate_noise: float = spec(0.01, gt=0, doc="rad/s^2/sqrt(Hz) on the load rates")
     angle_noise: float = spec(1e-4, gt=0, doc="m or rad/sqrt(Hz) on q (numerical floor)")
     force_noise: float = spec(0.5, gt=0, doc="N/sqrt(s): random walk of the force")
-    gyro_bias_noise: float = spec(1e-3, gt=0, doc="rad/s^2/sqrt(Hz) (EKF2_GYR_B_NOISE)")
-    accel_bias_noise: float = spec(3e-3, gt=0, doc="m/s^3/sqrt(Hz) (EKF2_ACC_B_NOISE)")
-    initial_position: float = spec(10.0, gt=0, doc="m: std before the first fix")
-    initial_yaw: float = spec(3.2, gt=0, doc="rad: std before the first attitude or heading")
-    initial_angle: float = spec(0.05, gt=0, doc="rad: std of the other angles at the start")
+    initial_position: float = spec(0.1, gt=0, doc="m: std of the launch point")
+    initial_yaw: float = spec(0.1, gt=0, doc="rad: std of the yaw at the launch point")
+    initial_angle: float = spec(
+        0.01, gt=0, doc="rad: std of the other angles at the start (levelled at the trim)"
+    )
     initial_rate: float = spec(0.05, gt=0, doc="m/s, rad/s: std of the rates at the start")
     initial_load: float = spec(
         0.005, gt=0, doc="rad, rad/s: std of the load's angles and rates (at rest, hanging)"
     )
-    initial_force: float = spec(1.0, gt=0, doc="N: std of the force at the start")
+    initial_force: float = spec(0.2, gt=0, doc="N: std of the force at the start")
     initial_gyro_bias: float = spec(0.02, gt=0, doc="rad/s: std at the start")
     initial_accel_bias: float = spec(0.2, gt=0, doc="m/s^2: std at the start")
 

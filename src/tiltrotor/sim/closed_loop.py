@@ -327,8 +327,8 @@ def prepare(
     if estimator is not None:
         log["x_estimate"] = np.full((n + 1, NX), np.nan)
         logs = estimator.logs() if callable(getattr(estimator, "logs", None)) else {}
-        for name, width in logs.items():
-            log[name] = np.full((n + 1, width) if width > 1 else n + 1, np.nan)
+        for name, shape in logs.items():  # one sample's shape each
+            log[name] = np.full((n + 1, *shape), np.nan)
     flown = (
         user_plant if user_plant is not None else ModelPlant(model, scenario.simulation.plant_dt)
     )

@@ -17,9 +17,12 @@ quantile of ``gate_probability`` with as many degrees of freedom as it has compo
 outside is rejected and counted (``estimator_rejected_<kind>``). The decision is taken once,
 when the reading is first fused, and kept in the re-runs.
 
-**Initialisation**: at the hover trim, with the position's and the yaw's uncertainty large
-(``initial_position``, ``initial_yaw``): the first fix (the newest sample taken before t = 0,
-while the vehicle rests at its start) sets them.
+**Initialisation**: at the hover trim, at the launch point: the position and the yaw of the
+first ``y["state"]`` (the vehicle at rest where it was put down, a surveyed pad or what the
+fixes averaged before take-off give), with the uncertainties ``initial_position`` and
+``initial_yaw``; the first fixes (the newest samples taken before t = 0) are fused at once.
+Without this a plain GNSS fix 2 m off at t = 0 was a 2 m step of the error the controller saw,
+and the vehicle was lost in 0.3 s. Afterwards ``y["state"]`` is never read.
 """
 
 from __future__ import annotations
@@ -133,7 +136,9 @@ class ExtendedKalmanFilter:
         q[ATTITUDE_RATE] = c.rate_noise**2
         q[TILT_RATE] = c.tilt_rate_noise**2
         q[LOAD_RATE] = c.load_rate_noise**2
-        q[GYRO_BIAS], q[ACCEL_BIAS] = c.gyro_bias_noise**2, c.accel_bias_noise**2
+        imu = next((r for r in rows if r.type == "imu"), None)
+        if imu is not None:  # its bias walks as its table says
+            q[GYRO_BIAS], q[ACCEL_BIAS] = imu.gyro_bias_walk**2, imu.accel_bias_walk**2
         q[FORCE] = c.force_noise**2
         self.q = q
         p0 = np.full(NE, c.initial_angle**2)
@@ -147,12 +152,13 @@ class ExtendedKalmanFilter:
         self._k = 0
         self._counts: dict[str, int] = {}
 
-    def logs(self) -> dict[str, int]:
-        """The per-sample logs it fills (name -> width; ``info`` carries them each step)."""
-        out = {"estimate_variance": NE, "estimate_extra": NE - NX}
+    def logs(self) -> dict[str, tuple]:
+        """The per-sample logs it fills (name -> the shape of one sample; ``info`` carries
+        them each step)."""
+        out = {"estimate_variance": (NE,), "estimate_extra": (NE - NX,)}
         for k in self.kinds:
-            out[f"innovation_{k}"] = MEASUREMENTS[k].size
-            out[f"nis_{k}"] = 1
+            out[f"innovation_{k}"] = (MEASUREMENTS[k].size,)
+            out[f"nis_{k}"] = ()
         return out
 
     def counters(self) -> dict[str, int]:
@@ -173,6 +179,10 @@ class ExtendedKalmanFilter:
         """The estimate at t = k Ts (20,) and ``info`` (its logs), from the readings arrived
         by t and the input u applied over the period before."""
         k = self._k
+        if k == 0 and "state" in y:  # the launch point (module docstring)
+            launch = np.asarray(y["state"], dtype=float)
+            self._buffer[0].prior[0][POSITION] = launch[POSITION]
+            self._buffer[0].prior[0][PSI] = launch[PSI]
         if k > 0:
             self._buffer.append(_Step(None, np.asarray(u, dtype=float).copy()))
             if len(self._buffer) > self.depth:
@@ -186,7 +196,7 @@ class ExtendedKalmanFilter:
                 continue
             self._buffer[j - first].readings.append([r, None])
             start = min(start, j)
-        info = {n: np.full(w, np.nan) if w > 1 else np.nan for n, w in self.logs().items()}
+        info = {name: np.full(shape, np.nan) for name, shape in self.logs().items()}
         for s in range(start, k + 1):
             self._run(s - first, s, info)
         self._k += 1
@@ -220,7 +230,7 @@ class ExtendedKalmanFilter:
             )
             if decided is None:
                 nis = float(np.asarray(nis).ravel()[0])
-                item[1] = nis <= self._gates[r.kind]
+                item[1] = bool(nis <= self._gates[r.kind])  # kept for the re-runs
                 word = "accepted" if item[1] else "rejected"
                 self._counts[f"estimator_{word}_{r.kind}"] += 1
                 info[f"innovation_{r.kind}"] = np.asarray(nu, dtype=float).ravel()

@@ -143,6 +143,11 @@ class SensorSuite:
         self._history = {}
         self.saturated = 0
 
+    def imu_bias(self) -> np.ndarray:
+        """The IMU's true biases at every inner step, (n + 1, 6): gyro [rad/s], accelerometer
+        [m/s^2] (what an estimate of them is judged against)."""
+        return self._imu[1].copy()
+
     def counters(self) -> dict:
         """What the sensors did: clipped IMU readings, dropped samples per sensor."""
         out = {"imu_saturated_readings": int(self.saturated)}
