@@ -213,9 +213,11 @@ class Controller(Protocol):
 @runtime_checkable
 class Estimator(Protocol):
     """What turns the measurements into the state the controller reads. ``reset(trim)`` before
-    a run; ``step(t, y, u)`` every inner period with the measurements ``y`` (a dict; today
+    a run; ``step(t, y, u)`` every inner period with the measurements ``y`` (a dict:
     ``y["state"]``, the measured state (20,): the true state through the scenario's sensor
-    chain, noise and delay) and the input u (4,) applied over the period before (the trim's at
+    chain, noise and delay; with ``[[sensor]]`` rows also ``y["readings"]``, the sensors'
+    readings arrived since the step before, :class:`tiltrotor.sim.instruments.Reading`) and
+    the input u (4,) applied over the period before (the trim's at
     the first step); returns the estimate x_hat (20,) in the plant's state layout and a dict
     ``info`` (logged as the run's ``x_estimate``)."""
 
