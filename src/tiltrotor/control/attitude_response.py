@@ -94,7 +94,7 @@ def shaper_taps(duration: float, box: int, Ts: float, ratio: int, lag=None) -> n
         z = np.zeros(A.shape[0])
         y = np.zeros_like(r)
         for k in range(r.size):
-            y[k] = float(C @ z)
+            y[k] = (C @ z)[0]
             z = A @ z + B[:, 0] * r[k]
         r = y
     return _trim(_period_means(r, ratio))
