@@ -7,7 +7,8 @@ usage: h7_outer.py TAG [--taps=shaper|a,b,c,...] [--hw=1e-3] [--R=1] [--points=0
        [key=value ...]   (controller config overrides as outer_variant.py: inner.shaper_duration=0.12)
 --taps: the model's share of a command per outer period (default: the shaper's, exact), one
   list for both channels or 'x-list/y-list' (Upsilon_1 / Upsilon_2);
---hw: Q weight of each past command relative to R; --R: factor on R."""
+--hw: Q weight of each past command relative to R; --R: factor on R; --fly=SECONDS: fly the
+paper scenario (0: whole) with the shipped outer loop and the variant first (points only if given)."""
 import dataclasses, json, math, sys, time
 import numpy as np
 from tiltrotor.analysis import margins as mg
@@ -103,6 +104,17 @@ def linearize(point):
     return lin, lost, err, res
 
 
+if "fly" in opts:  # the paper scenario, the shipped cascade and the variant in this process
+    sc = base if float(opts["fly"]) <= 0 else base.shortened(float(opts["fly"]))
+    for label, ctrl in (("shipped", None), (tag, make_ctrl())):
+        try:
+            r = run_closed_loop(sc, cfg, params, controller=ctrl, design=design, loop="python")
+            m = r.meta["metrics"]
+            print(f"paper scenario ({sc.simulation.duration:g} s) {label}: completed, " + ", ".join(
+                f"{k} {m[k]:.4f}" for k in ("rms_xy", "rms_z", "max_gamma_dev") if k in m), flush=True)
+        except IncompleteRun as exc:
+            print(f"paper scenario {label}: LOST {str(exc)[:120]}", flush=True)
+    sel = [int(p) for p in opts["points"].split(",")] if "points" in opts else []
 out = {}
 for i in sel:
     p = pts[i]
