@@ -1,7 +1,7 @@
 """h7: eval_outer.py with the inner candidate C's bandwidths as an option.
-usage: h7_eval.py TAG dur,box [--bw=4,20,20,8] [--points=0,7] [--full]
+usage: h7_eval.py TAG dur,box [--bw=4,20,20,8] [--points=0,7] [--full | --inner]
 Without --full: rho and sensor delay margin for plant rotor lags 30 / 50 ms; --full: evaluate()
-(rho, delay, loop-at-a-time disks at f_R, f_L, alpha_c R, alpha_c L, both rotor lags)."""
+(rho, delay, loop-at-a-time disks at f_R, f_L, alpha_c R, alpha_c L, both rotor lags); --inner: the same for the inner loop alone."""
 import sys
 import numpy as np
 import analysis, modes as md
@@ -19,7 +19,10 @@ analysis.PTS = PT; md.PTS = PT
 analysis.SHAPER["H"] = analysis.shaper_fir(dur, int(box))
 c = Candidate("C", rotor="lag", design_model="actuated", epsilon=0.05, bandwidths=bw)
 K, _ = analysis.design(c)
-if "full" in opts:
+if "inner" in opts:  # the inner loop alone (outer loop open; x, y, dx, dy dropped)
+    print(f"inner alone, bw {bw}", flush=True)
+    evaluate(c, pts, inner_only=True, K=K)
+elif "full" in opts:
     print(f"{tag} shaper {dur},{int(box)} bw {bw}", flush=True)
     evaluate(c, pts, K=K)
 else:
