@@ -6,7 +6,7 @@ for that period, as a change of Upsilon of fz rad per N) goes through the shaper
 loop and the plant; the output is the inertial planar thrust force (R_B^I f^B)[x, y] linearised,
 divided by f_z (so 1 rad of command realised = 1). Averaged over each outer period (the input of
 the outer Euler model) it is the taps the variant's model must have.
-usage: h7_response.py [dur,box ...]   (default 0.14,10)"""
+usage: h7_response.py [dur,box ...] [--point=0]   (default 0.14,10, hover)"""
 import sys
 import casadi as ca
 import numpy as np
@@ -59,16 +59,17 @@ def period_avg(y):
     return yt[: n * RATIO].reshape(n, RATIO).mean(1)
 
 
-shapers = [tuple(float(v) for v in a.split(",")) for a in sys.argv[1:]] or [(0.14, 10)]
+shapers = [tuple(float(v) for v in a.split(",")) for a in sys.argv[1:] if not a.startswith("--")] or [(0.14, 10)]
+POINT = next((int(a.split("=")[1]) for a in sys.argv[1:] if a.startswith("--point=")), 0)
 base = load_parameters()
-g = lambda k: PTS[f"0_{k}"]
+g = lambda k: PTS[f"{POINT}_{k}"]
 x = g("x"); u = g("u")
 J = force_rows(base, x)
 Fq, Fu = (np.array(v) for v in J(x[0:10], u))
-fz = float(u[0] + u[1]) * np.cos(x[6])  # vertical body thrust at hover (alpha ~ trim)
+fz = float(u[0] + u[1]) * np.cos(x[6])  # vertical body thrust (alpha ~ trim)
 c = Candidate("C", rotor="lag", design_model="actuated", epsilon=0.05)
 K, _ = design(c)
-ref, s0, (Jxh, Jrh, Jsh), chk = steady_controller(c, base, 0, K)
+ref, s0, (Jxh, Jrh, Jsh), chk = steady_controller(c, base, POINT, K)
 np.set_printoptions(precision=4, suppress=True, linewidth=150)
 for dur, box in shapers:
     H = analysis.shaper_fir(dur, int(box))
@@ -76,7 +77,7 @@ for dur, box in shapers:
     for ch, name in ((1, "theta -> F_x"), (0, "phi -> F_y")):
         p = response(g("Ac"), g("Bc"), g("Jx"), g("Jr"), g("Js"), H, 20, False, Fq, Fu, fz, ch)
         for tr in (0.03, 0.05):
-            Ac, Bc = linearize_plant(base, x, u, g("d"), Actuators(rotor_tau=tr))
+            Ac, Bc = linearize_plant(point_params(base, POINT), x, u, g("d"), Actuators(rotor_tau=tr))
             h = response(Ac, Bc, Jxh, Jrh, Jsh, H, 22, True, Fq, Fu, fz, ch)
             if tr == 0.03:
                 print(f"  {name}: ref         ", period_avg(p[:, 0])[:6])
