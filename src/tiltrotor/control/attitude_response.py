@@ -293,7 +293,6 @@ class AttitudeResponseOuterLoop:
             cfg.beyond_Nc,
             cfg.soft_penalty,
         )
-        self.ups_trim = np.zeros(2)
         self.reset()
 
     def reset(self) -> None:
