@@ -24,6 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..build.compiler import compile_functions
 from ..model.layout import (
     MEM_DHAT,
     MEM_HAS_UPSILON,
@@ -39,6 +40,7 @@ from .lmi import design_outer_lyapunov, mismatch_gain
 from .mpc import TubeMPC
 from .outer import OuterController, OuterDesign
 from .outer_model import OuterLPV, vertex_weights
+from .outer_step import post_function, pre_function
 from .polytope import Box, Polytope
 from .shaping import SmoothStepShaper
 
@@ -271,6 +273,12 @@ class AttitudeResponseOuterLoop:
 
     def __init__(self, params: PlantParameters, design, response: ResponseOuterDesign):
         self.oc = OuterController(params, design.outer)
+        # the shipped step's functions, from their public builders (the same generated file)
+        pre, _ = pre_function(self.oc)
+        self._pre_names = pre.name_out()
+        self._pre, self._post = compile_functions(
+            "tr_gen_outer", [pre, post_function(self.oc, params)], optimize="-O1"
+        )
         self.cfg = design.outer.config
         self.lpv = design.outer.lpv
         self.response = response
@@ -321,7 +329,7 @@ class AttitudeResponseOuterLoop:
         m_in[MEM_PREDICTION] = mem.prediction
         m_in[MEM_DHAT] = mem.dhat
         m_in[MEM_INTEGRAL] = mem.integral
-        o = dict(zip(oc._pre_names, oc._pre(x, planar, m_in), strict=True))
+        o = dict(zip(self._pre_names, self._pre(x, planar, m_in), strict=True))
         err = np.asarray(o["err_meas"], dtype=float).ravel()
         A, B = np.asarray(o["A"]), np.asarray(o["B"])
         dhat_i = np.asarray(o["dhat"], dtype=float).ravel()  # inertial, updated
@@ -347,7 +355,7 @@ class AttitudeResponseOuterLoop:
         demand = q["K"] @ (xi - sol.x_nom_now) + sol.g[0]
         clip_rate = float(cfg.rate_limit > 0 and (bool(sol.fallback) or self.mpc.rate_dropped))
         zero = np.zeros(N_ERROR)
-        att, ups, d_ups, integral, sat, _, _ = oc._post(
+        att, ups, d_ups, integral, sat, _, _ = self._post(
             x, planar, u, zero, zero, demand, np.zeros((2, N_ERROR)), mem.delta_ups,
             clip_rate, mem.integral, A, B, dhat_i,
         )  # fmt: skip
