@@ -13,7 +13,10 @@ from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 
+import numpy as np
+
 from .._config import ConfigError, from_table, merged_over, read_toml, spec, to_table
+from ..model.layout import N_ERROR
 
 __all__ = [
     "InnerConfig",
@@ -116,10 +119,41 @@ class OuterConfig:
         choices=("euler", "zoh"),
         doc="the outer model's: Euler (16)-(17) as the paper, or zero-order hold",
     )
+    guarantee: str = spec(
+        choices=("robust", "stochastic"),
+        doc="robust: the tube of W (the paper); stochastic: chance constraints at chance_level "
+        "by indirect feedback (Hewing, Wabersich & Zeilinger 2020)",
+    )
+    chance_level: float = spec(
+        gt=0,
+        lt=1,
+        doc="with guarantee = stochastic: each E and V row holds with this probability per step",
+    )
+    prs: str = spec(
+        choices=("chebyshev", "gaussian", "chi2"),
+        doc="the probabilistic reachable set's quantile: Chebyshev (any distribution with the "
+        "second moment), Gaussian per row, or the chi-square ellipsoid of all rows",
+    )
+    w_second_moment: tuple[tuple[float, ...], ...] = spec(
+        len=N_ERROR,
+        item_len=N_ERROR,
+        doc="E[w w'] of the outer model's residual (10 x 10), with guarantee = stochastic",
+    )
 
     def validate(self, prefix: str) -> None:
         if self.Nc > self.Np:
             raise ConfigError(f"{prefix}.Nc: the control horizon must not exceed Np={self.Np}")
+        M = np.array(self.w_second_moment, dtype=float)
+        if not np.allclose(M, M.T, rtol=0.0, atol=1e-12 * max(1.0, np.abs(M).max())):
+            raise ConfigError(f"{prefix}.w_second_moment: must be symmetric")
+        eig = np.linalg.eigvalsh(M)
+        # printed to 6 digits, a positive semidefinite matrix may round to tiny negative
+        # eigenvalues: tolerated up to 1e-9 of the largest
+        if eig.min() < -1e-9 * max(eig.max(), 0.0) or eig.max() <= 0:
+            raise ConfigError(
+                f"{prefix}.w_second_moment: must be positive semidefinite and non-zero "
+                f"(least eigenvalue {eig.min():.3g})"
+            )
 
 
 @dataclass(frozen=True)
