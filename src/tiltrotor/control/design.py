@@ -45,6 +45,7 @@ from .lmi import MixedH2HinfDesign, OuterLyapunovDesign
 from .outer import OuterDesign, design_outer
 from .outer_model import OuterLPV
 from .polytope import Box, Polytope
+from .prs import PRSResult
 
 __all__ = ["ControllerDesign", "get_design", "design_key", "DESIGN_TYPES"]
 
@@ -91,6 +92,7 @@ DESIGN_TYPES = (
     RPIResult,
     Polytope,
     Box,
+    PRSResult,
 )
 
 

@@ -95,6 +95,11 @@ class TubeMPC:
     beyond_Nc : str
     soft_penalty : float
         Penalty of the soft problem's slack (0: no soft problem; an infeasible QP falls back).
+    prs_E, prs_S : array_like, optional
+        The stochastic tube (issue 34, :mod:`~tiltrotor.control.prs`): the tightening of E
+        (nE,) and c^2 Sigma (n, n), whose K(zeta) c^2 Sigma K(zeta)' diagonal tightens V, in
+        place of the reachable sets of W (then 0) at every step; x0 is the nominal state and
+        the cost follows the prediction from the measured state (output ``Fd``).
     """
 
     #: weight of sigma^2 in the soft problem relative to the penalty (strict convexity only)
@@ -116,6 +121,8 @@ class TubeMPC:
         Nc,
         beyond_Nc="terminal",
         soft_penalty=0.0,
+        prs_E=None,
+        prs_S=None,
     ):
         if beyond_Nc not in _POLICIES:
             raise ValueError(f"beyond_Nc: expected one of {_POLICIES}, got {beyond_Nc!r}")
@@ -136,6 +143,9 @@ class TubeMPC:
         self._hard_ok = True  # the previous step's hard problem was feasible
         self.A_list = np.asarray(A_list, dtype=float)
         self.B_list = np.asarray(B_list, dtype=float)
+        self.stochastic = prs_E is not None
+        self.prs_E = np.zeros(0) if prs_E is None else np.asarray(prs_E, dtype=float)
+        self.prs_S = np.zeros((0, 0)) if prs_S is None else np.asarray(prs_S, dtype=float)
         iota, x0, outs = self.qp_expressions()
         key = hashlib.sha256()
         for a in (
@@ -149,6 +159,8 @@ class TubeMPC:
             self.W,
             self.F,
             self.fo,
+            self.prs_E,
+            self.prs_S,
         ):
             key.update(np.ascontiguousarray(a).tobytes())
         key.update(f"{self.Np},{self.Nc},{self.policy}".encode())
@@ -421,11 +433,15 @@ def symbolic_qp(mpc: TubeMPC, A_list, B_list):
     # The terminal-set rows are tightened outside (one BLAS product per step is faster than
     # unrolled scalar code for ~200 rows); here only the E and V directions.
     D = ca.vertcat(ca.DM(np.eye(n)[: mpc.nE]), K)
-    h = [ca.SX.zeros(D.shape[0], 1)]
-    Mj = D
-    for _ in range(Np):
-        h.append(h[-1] + ca.fabs(Mj) @ w)
-        Mj = Mj @ Af
+    if mpc.stochastic:  # the PRS, the same at every step (it bounds the error from time 0)
+        cV = ca.sqrt(ca.diag(K @ ca.DM(mpc.prs_S) @ K.T))
+        h = [ca.vertcat(ca.DM(mpc.prs_E), cV)] * (Np + 1)
+    else:
+        h = [ca.SX.zeros(D.shape[0], 1)]
+        Mj = D
+        for _ in range(Np):
+            h.append(h[-1] + ca.fabs(Mj) @ w)
+            Mj = Mj @ Af
     nE = mpc.nE
     # Columns of Af^j scaled by the non-zero half-widths of W: h_{R_Np}(F_k) = sum |F AfW|_k.
     nz = np.flatnonzero(mpc.W)
@@ -457,12 +473,18 @@ def symbolic_qp(mpc: TubeMPC, A_list, B_list):
         Gam.append(A @ Gam[i] + B @ ug)
     Hm = ca.SX.zeros(nv, nv)
     fv = ca.SX.zeros(nv, 1)
+    Fd = ca.SX.zeros(nv, n)
+    Afi = ca.SX.eye(n)
     px = [x0] + [Phi[i] @ x0 for i in range(1, Np + 1)]
     for i in range(1, Np + 1):
         Wt = P if i == Np else Q
         GW = Gam[i].T @ Wt
         Hm += GW @ Gam[i]
         fv += GW @ px[i]
+        # indirect feedback: the cost is on the prediction from the measured state, z_i +
+        # Af^i (x - z), so f gains 2 Fd (x - z)
+        Afi = Afi @ Af
+        Fd += GW @ Afi
     for j in range(Nc):
         Hm[j * m : (j + 1) * m, j * m : (j + 1) * m] += R
     Hm, fv = 2 * Hm, 2 * fv
@@ -502,4 +524,6 @@ def symbolic_qp(mpc: TubeMPC, A_list, B_list):
         "A": A,
         "B": B,
     }
+    if mpc.stochastic:
+        outs["Fd"] = 2 * Fd
     return iota, x0, outs

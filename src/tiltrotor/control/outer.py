@@ -28,6 +28,7 @@ from ..model.layout import (
     MEM_DHAT,
     MEM_HAS_UPSILON,
     MEM_INTEGRAL,
+    MEM_NOMINAL,
     MEM_PREDICTION,
     MEM_UPSILON,
     MEMORY_SIZE,
@@ -51,6 +52,7 @@ from .outer_step import (
     pre_function,
 )
 from .polytope import Box, Polytope, SetComputationError
+from .prs import PRSResult, design_prs
 
 __all__ = [
     "OuterDesign",
@@ -90,6 +92,7 @@ class OuterDesign:
     lyapunov: object
     omega: RPIResult
     q_trim: np.ndarray
+    prs: PRSResult | None = None  # guarantee = "stochastic": the PRS; omega is then nominal
 
     def summary(self) -> dict:
         ly = self.lyapunov
@@ -106,23 +109,58 @@ class OuterDesign:
             "lmi_seconds": float(getattr(ly, "solve_time", float("nan"))),
             "gamma_eq": self.lpv.gamma_eq.tolist(),
             "vertex_spread_A": float(np.abs(self.lpv.A - self.lpv.A.mean(0)).max()),
+            "guarantee": self.config.guarantee,
+            **({"prs": self.prs.summary()} if self.prs is not None else {}),
         }
 
 
-def constraint_set(config: OuterConfig, K_list) -> Polytope:
-    """X = E intersected with {K_i x in V for every vertex i} (10-D, unbounded directions allowed)."""
+def constraint_set(config: OuterConfig, K_list, prs: PRSResult | None = None) -> Polytope:
+    """X = E intersected with {K_i x in V for every vertex i} (10-D, unbounded directions allowed);
+    with ``prs`` each half-width less its tightening (the nominal state's constraints)."""
     n = N_ERROR
+    E = np.asarray(config.E, dtype=float)
+    V = np.tile(np.asarray(config.V, dtype=float), (len(K_list), 1))
+    if prs is not None:
+        E, V = E - prs.tight_E, V - prs.tight_V
     rows, rhs = [], []
-    for j, e in enumerate(config.E):
+    for j, e in enumerate(E):
         r = np.zeros(n)
         r[j] = 1.0
         rows += [r, -r]
         rhs += [e, e]
-    for K in K_list:
-        for j, v in enumerate(config.V):
+    for i, K in enumerate(K_list):
+        for j, v in enumerate(V[i]):
             rows += [K[j], -K[j]]
             rhs += [v, v]
     return Polytope(np.array(rows), np.array(rhs))
+
+
+def _stochastic_prs(config: OuterConfig, closed, K_v) -> PRSResult:
+    """The PRS of a stochastic design (:func:`~tiltrotor.control.prs.design_prs`), refused when
+    its certificate fails or the tightening empties E or V."""
+    prs = design_prs(
+        closed,
+        K_v,
+        np.array(config.w_second_moment),
+        len(config.E),
+        config.chance_level,
+        config.prs,
+    )
+    if not prs.certified:
+        raise SetComputationError(
+            f"the PRS at outer.chance_level = {config.chance_level} (outer.prs = "
+            f"{config.prs!r}) is not certified: Lyapunov margin {prs.lyapunov_margin:.3g}, "
+            f"Monte Carlo levels {np.round(prs.mc_levels, 4).tolist()}"
+        )
+    left_E = np.asarray(config.E) - prs.tight_E
+    left_V = np.asarray(config.V)[None, :] - prs.tight_V
+    if left_E.min() <= 0 or left_V.min() <= 0:
+        raise SetComputationError(
+            f"the PRS at outer.chance_level = {config.chance_level} (outer.prs = "
+            f"{config.prs!r}) empties the constraints: E less it {left_E.round(4).tolist()}, "
+            f"V less it {left_V.min(axis=0).round(4).tolist()}"
+        )
+    return prs
 
 
 def design_outer(params: PlantParameters, q_trim: np.ndarray, config: OuterConfig) -> OuterDesign:
@@ -142,9 +180,15 @@ def design_outer(params: PlantParameters, q_trim: np.ndarray, config: OuterConfi
     P = np.asarray(ly.P)
     K_v = np.array([mismatch_gain(lpv.A[i], lpv.B[i], P, R) for i in range(4)])
     closed = [lpv.A[i] + lpv.B[i] @ K_v[i] for i in range(4)]
-    X = constraint_set(config, K_v)
+    prs = None
+    W = np.array(config.W)
+    if config.guarantee == "stochastic":
+        # indirect feedback: the terminal set is the nominal one (W = 0) in the tightened set
+        prs = _stochastic_prs(config, closed, K_v)
+        W = np.zeros(N_ERROR)
+    X = constraint_set(config, K_v, prs)
     try:
-        omega = max_rpi(closed, Box.symmetric(np.array(config.W)), X, max_iter=config.rpi_max_iter)
+        omega = max_rpi(closed, Box.symmetric(W), X, max_iter=config.rpi_max_iter)
     except SetComputationError as exc:
         raise SetComputationError(
             f"terminal set (30) with outer.W, outer.rpi_max_iter = {config.rpi_max_iter} and "
@@ -165,6 +209,7 @@ def design_outer(params: PlantParameters, q_trim: np.ndarray, config: OuterConfi
         lyapunov=ly,
         omega=omega,
         q_trim=np.array(q_trim, dtype=float),
+        prs=prs,
     )
 
 
@@ -224,6 +269,9 @@ class OuterMemory:
         residual refers to it).
     dhat : ndarray (2,)
         The disturbance estimate, inertial [N] (0 without ``disturbance_gain``).
+    nominal : ndarray (10,)
+        The stochastic tube's nominal state for the next step, z+ = A z + B g_0, with its
+        planar pairs inertial (issue 34; kept, unused, by the other planners).
     """
 
     integral: np.ndarray = field(default_factory=lambda: np.zeros(2))
@@ -231,6 +279,7 @@ class OuterMemory:
     delta_ups: np.ndarray = field(default_factory=lambda: np.zeros(2))
     prediction: np.ndarray = field(default_factory=lambda: np.zeros(N_ERROR))
     dhat: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    nominal: np.ndarray = field(default_factory=lambda: np.zeros(N_ERROR))
 
     def vector(self) -> np.ndarray:
         """The ``mem`` argument of ``tr_outer_pre`` (:data:`~tiltrotor.model.layout.MEMORY_SIZE`)."""
@@ -242,6 +291,7 @@ class OuterMemory:
         mem[MEM_DELTA_UPSILON] = self.delta_ups
         mem[MEM_PREDICTION] = self.prediction
         mem[MEM_DHAT] = self.dhat
+        mem[MEM_NOMINAL] = self.nominal
         return mem
 
 
@@ -274,7 +324,11 @@ def _step_functions(outer: OuterController, params: PlantParameters):
     h = hashlib.sha256()
     planner = outer.mpc
     arrays = [d.P, d.lpv.A, d.lpv.B, d.q_trim, outer.S_gamma]
-    arrays += [getattr(planner, k) for k in ("W", "F", "fo", "Q", "R", "P") if hasattr(planner, k)]
+    arrays += [
+        getattr(planner, k)
+        for k in ("W", "F", "fo", "Q", "R", "P", "prs_E", "prs_S")
+        if hasattr(planner, k)
+    ]
     for a in arrays:
         h.update(np.ascontiguousarray(a, dtype=float).tobytes())
     kinds = (type(outer).__module__, type(outer).__qualname__, type(planner).__qualname__)
@@ -328,12 +382,19 @@ class OuterController:
         self.reset()
 
     def _make_mpc(self, design: OuterDesign) -> TubeMPC:
-        """The online MPC: the tube MPC of (32)-(34), tightened by W, with the terminal set."""
+        """The online MPC: the tube MPC of (32)-(34), tightened by W, with the terminal set; with
+        a PRS (``guarantee = "stochastic"``) tightened by it, the terminal set nominal."""
         om = design.omega.polytope
+        if design.prs is not None:
+            prs = design.prs
+            return self._mpc(
+                design, np.zeros(N_ERROR), om.A, om.b, prs.tight_E, prs.factor**2 * prs.sigma
+            )
         return self._mpc(design, design.config.W, om.A, om.b)
 
-    def _mpc(self, design: OuterDesign, W, Omega_A, Omega_b) -> TubeMPC:
-        """The design's QP with the disturbance box W and the terminal set {Omega_A x <= b}."""
+    def _mpc(self, design: OuterDesign, W, Omega_A, Omega_b, prs_E=None, prs_S=None) -> TubeMPC:
+        """The design's QP with the disturbance box W and the terminal set {Omega_A x <= b}
+        (with ``prs_E``, ``prs_S`` the stochastic tube's, :class:`TubeMPC`)."""
         cfg = design.config
         return TubeMPC(
             self.lpv.A,
@@ -350,6 +411,8 @@ class OuterController:
             cfg.Nc,
             cfg.beyond_Nc,
             cfg.soft_penalty,
+            prs_E,
+            prs_S,
         )
 
     def reset(self) -> None:
@@ -368,6 +431,7 @@ class OuterController:
             delta_ups=np.array(m.delta_ups, dtype=float),
             prediction=np.array(m.prediction, dtype=float),
             dhat=np.array(m.dhat, dtype=float),
+            nominal=np.array(m.nominal, dtype=float),
         )
 
     def restore(self, memory: OuterMemory) -> None:
@@ -417,14 +481,18 @@ class OuterController:
         # QP bounds the change per outer step (a fallback is clipped to V only).
         rate = None
         if self.cfg.rate_limit > 0:
-            rate = (mem.delta_ups, np.full(2, self.cfg.rate_limit))
+            ref_rate = mem.delta_ups
+            if getattr(self.mpc, "stochastic", False):
+                # the applied K(zeta) (e - z) + g_0 is what the rate limit bounds
+                ref_rate = mem.delta_ups - o["K"] @ (err - o["x0"])
+            rate = (ref_rate, np.full(2, self.cfg.rate_limit))
         sol = self.mpc.solve_pre(o, o["x0"], rate)
         rate_dropped = bool(self.mpc.rate_dropped)
         # a fallback, or a plan found only without the rate rows, respects the rate limit too:
         # no command jump the inner loop cannot fly
         clip_rate = float(self.cfg.rate_limit > 0 and (bool(sol.fallback) or rate_dropped))
         K = o["K"]
-        att, ups, d_ups, integral, sat, prediction, demand = self._post(
+        att, ups, d_ups, integral, sat, prediction, demand, nominal = self._post(
             x,
             planar,
             u,
@@ -453,6 +521,7 @@ class OuterController:
             delta_ups=d_ups,
             prediction=np.asarray(prediction, dtype=float).ravel(),
             dhat=np.asarray(o["dhat"], dtype=float).ravel(),
+            nominal=np.asarray(nominal, dtype=float).ravel(),
         )
         st.steps += 1
         st.qp_status.append(sol.status)

@@ -25,12 +25,16 @@ from ..model.dynamics import pack_parameters, symbolic_model
 from ..model.kinematics import equivalent_load_angles
 from ..model.layout import (
     DQ_SLICE,
+    E_INTEGRAL,
+    E_POSITION,
+    E_VELOCITY,
     GAMMA_1,
     GAMMA_2,
     MEM_DELTA_UPSILON,
     MEM_DHAT,
     MEM_HAS_UPSILON,
     MEM_INTEGRAL,
+    MEM_NOMINAL,
     MEM_PREDICTION,
     MEM_UPSILON,
     MEMORY_SIZE,
@@ -95,6 +99,7 @@ POST_OUTPUTS = (
     "saturated",
     "prediction",
     "demand",
+    "nominal_next",
 )
 
 
@@ -157,6 +162,15 @@ def _heading(psi):
     return ca.vertcat(ca.horzcat(c, s), ca.horzcat(-s, c))
 
 
+def _heading_error(Rt):
+    """The rotation ``Rt`` (2 x 2) applied to the planar pairs of an error state (10 x 10):
+    position, velocity and integral; the load angles are not rotated."""
+    rot = ca.SX.eye(N_ERROR)
+    for pair in (E_POSITION, E_VELOCITY, E_INTEGRAL):
+        rot[pair, pair] = Rt
+    return rot
+
+
 def pre_function(outer) -> tuple[ca.Function, dict]:
     """``tr_outer_pre(x (20), planar (6), mem (19))`` of one outer controller, with the sizes the
     runtimes need (``nv``, ``ncon``, ``nF``, ``nafw`` and the terminal facets ``F``).
@@ -210,14 +224,23 @@ def pre_function(outer) -> tuple[ca.Function, dict]:
         ups_tr = ca.DM(lpv.upsilon_gain) @ zeta
         u_fl = ca.if_else(in_flight, Rt @ mem[MEM_UPSILON], ups_tr)
         err = A @ err + B @ (u_fl - ups_tr + d_hat)
-    x0 = err if cfg.initial_condition == "measured" else ca.SX.zeros(N_ERROR)
+    planner = outer.mpc
+    stochastic = bool(getattr(planner, "stochastic", False))
+    if stochastic:
+        # indirect feedback (issue 34): the plan starts from the nominal state the previous
+        # plan predicted for now (kept with its planar pairs inertial), the first from err
+        z = _heading_error(Rt) @ mem[MEM_NOMINAL]
+        x0 = ca.if_else(in_flight, z, err)
+    else:
+        x0 = err if cfg.initial_condition == "measured" else ca.SX.zeros(N_ERROR)
     outs = {"err": err, "x0": x0, "clipped": clipped, "err_meas": err_meas, "A": A, "B": B}
     outs["dhat"] = Rt.T @ d_hat
-    planner = outer.mpc
     qp = getattr(planner, "qp_expressions", None)
     if qp is not None:
         qiota, qx0, q = qp()
         res = dict(zip(q, ca.Function("qp", [qiota, qx0], list(q.values()))(iota, x0), strict=True))
+        if stochastic:  # the cost on the prediction from the measured error
+            res["f"] = res["f"] + res["Fd"] @ (err - x0)
         outs.update({k: res[k] for k in PRE_OUTPUTS[3:] if k not in outs})
         weight = np.asarray(cfg.rate_weight, dtype=float)
         if np.any(weight > 0):  # the cost 0.5 g'Hg + f'g gains sum_j w_j (g_0,j - prev_j)^2
@@ -305,10 +328,13 @@ def post_function(outer, params: PlantParameters) -> ca.Function:
     # with the one-step delay, err is already the prediction of the next measured error (the
     # command in flight acts until then); without it, the command just computed acts
     prediction = err if cfg.delay_steps else A @ err + B @ d_ups
+    # the nominal state of the next step, z+ = A z + B g_0 (the stochastic tube's; its planar
+    # pairs inertial, as the memory keeps it)
+    nominal_next = _heading_error(Rt).T @ (A @ x_now + B @ g0)
     return ca.Function(
         "tr_outer_post",
         [x, pr, u, err, x_now, g0, K, dprev, rclip, integral, A, B, dhat],
-        [ca.vertcat(phi, theta), ups, d_ups, integral_new, sat, prediction, demand],
+        [ca.vertcat(phi, theta), ups, d_ups, integral_new, sat, prediction, demand, nominal_next],
         [
             "x",
             "planar",

@@ -112,6 +112,7 @@ __all__ = [
     "MEM_DELTA_UPSILON",
     "MEM_PREDICTION",
     "MEM_DHAT",
+    "MEM_NOMINAL",
     "MEMORY_SIZE",
 ]
 
@@ -217,4 +218,6 @@ MEM_HAS_UPSILON = 4  # 1 once a command is in flight
 MEM_DELTA_UPSILON = slice(5, 7)  # the previous Delta Upsilon, heading frame [N]
 MEM_PREDICTION = slice(7, 7 + N_ERROR)  # the previous step's prediction of the error now
 MEM_DHAT = slice(MEM_PREDICTION.stop, MEM_PREDICTION.stop + 2)  # disturbance estimate [N]
-MEMORY_SIZE = MEM_DHAT.stop
+# the stochastic tube's nominal state for now (issue 34), its planar pairs inertial
+MEM_NOMINAL = slice(MEM_DHAT.stop, MEM_DHAT.stop + N_ERROR)
+MEMORY_SIZE = MEM_NOMINAL.stop

@@ -142,6 +142,7 @@ def cascade_sources(
         "TR_PRED": pred,
         "TR_PRED_SUB": config.inner.predict_substeps,
         "TR_SOFT": int(cfg.soft_penalty > 0 and dims["nv"] > 0),
+        "TR_STOCH": int(getattr(outer.mpc, "stochastic", False)),
     }
     doubles = {
         "TR_PRED_H": config.inner.Ts / config.inner.predict_substeps,

@@ -92,8 +92,8 @@ static int solve(tiltrotor_ctx *c, int rate, int *n_active) {
     }
     if (rate)
         for (int i = 0; i < 2; ++i) {
-            c->qlo[nc + i] = c->dups_prev[i] - TR_RATE_LIMIT;
-            c->qup[nc + i] = c->dups_prev[i] + TR_RATE_LIMIT;
+            c->qlo[nc + i] = c->rate_ref[i] - TR_RATE_LIMIT;
+            c->qup[nc + i] = c->rate_ref[i] + TR_RATE_LIMIT;
         }
     int st = tr_qp_solve(nv, nr, c->pre.H, c->pre.f, c->qC, c->qlo, c->qup, c->g, c->lam,
                          n_active, c->qp_dwork, c->qp_iwork);
@@ -128,8 +128,8 @@ static int solve_soft(tiltrotor_ctx *c, int rate, int *n_active, double *slack) 
     if (rate)
         for (int i = 0; i < 2; ++i) {
             c->qC[nr + 1 + i + nt * i] = 1.0;
-            c->qlo[nr + 1 + i] = c->dups_prev[i] - TR_RATE_LIMIT;
-            c->qup[nr + 1 + i] = c->dups_prev[i] + TR_RATE_LIMIT;
+            c->qlo[nr + 1 + i] = c->rate_ref[i] - TR_RATE_LIMIT;
+            c->qup[nr + 1 + i] = c->rate_ref[i] + TR_RATE_LIMIT;
         }
     for (int k = 0; k < n * n; ++k) c->qH[k] = 0.0;
     for (int j = 0; j < nv; ++j) {
@@ -151,7 +151,7 @@ int tiltrotor_outer_step(tiltrotor_ctx *c, const double x[20], const double ref[
                          tiltrotor_outer_out *out) {
     double planar[6], mem[TR_MEM], u[4], x_now[TR_N], g0[2] = {0.0, 0.0};
     double att[2], ups[2], dups[2], integral[2], sat, rate_clip = 0.0;
-    double prediction[TR_N], demand[2];
+    double prediction[TR_N], demand[2], nominal[TR_N];
     double x_nom[TR_NXNOM];
     int status = TR_QP_OPTIMAL, fallback = 0, n_active = 0, events = 0, rate_dropped = 0;
     int lost = 0;
@@ -173,6 +173,7 @@ int tiltrotor_outer_step(tiltrotor_ctx *c, const double x[20], const double ref[
     memcpy(mem + 7, c->pred_prev, sizeof c->pred_prev);
     mem[7 + TR_N] = c->dhat[0];
     mem[8 + TR_N] = c->dhat[1];
+    memcpy(mem + 9 + TR_N, c->nominal, sizeof c->nominal);
     c->arg[0] = x;
     c->arg[1] = planar;
     c->arg[2] = mem;
@@ -207,6 +208,14 @@ int tiltrotor_outer_step(tiltrotor_ctx *c, const double x[20], const double ref[
 #endif
     memset(x_now, 0, sizeof x_now);
     memset(x_nom, 0, sizeof x_nom);
+    for (int i = 0; i < 2; ++i) {
+        double s = c->dups_prev[i];
+#if TR_STOCH
+        /* the applied K (err - z) + g_0 is what the rate limit bounds (z = x0) */
+        for (int j = 0; j < TR_N; ++j) s -= c->pre.K[i + 2 * j] * (c->pre.err[j] - c->pre.x0[j]);
+#endif
+        c->rate_ref[i] = s;
+    }
 #if TR_NV > 0
     {
         int ok = 0;
@@ -275,6 +284,7 @@ int tiltrotor_outer_step(tiltrotor_ctx *c, const double x[20], const double ref[
     c->res[4] = &sat;
     c->res[5] = prediction;
     c->res[6] = demand;
+    c->res[7] = nominal;
     if (tr_outer_post(c->arg, c->res, c->iw, c->w, 0)) return TR_ERR_EVALUATION;
     if (!all_finite(att, 2) || !all_finite(ups, 2) || !all_finite(dups, 2) ||
         !all_finite(integral, 2) || !all_finite(c->pre.dhat, 2))
@@ -297,6 +307,7 @@ int tiltrotor_outer_step(tiltrotor_ctx *c, const double x[20], const double ref[
         c->dhat[i] = c->pre.dhat[i];
     }
     memcpy(c->pred_prev, prediction, sizeof c->pred_prev);
+    memcpy(c->nominal, nominal, sizeof c->nominal);
     c->have_ups_prev = 1;
     if (fallback == 1) events |= TR_EV_FALLBACK_SHIFTED;
     if (fallback == 2) events |= TR_EV_FALLBACK_FEEDBACK;

@@ -41,6 +41,9 @@ typedef struct {
     double dups_prev[2];          /* previous effective Delta Upsilon (heading frame) */
     double pred_prev[TR_N];       /* the last prediction of the error measured now */
     double dhat[2];               /* disturbance estimate (inertial) [N] */
+    double nominal[TR_N];         /* stochastic tube: nominal state for now (planar inertial) */
+    double rate_ref[2];           /* the rate rows' reference for g_0 (dups_prev; stochastic:
+                                     less K (err - z)) */
     int have_plan;
     double g_prev[TR_NV + 1];
     double xnom_prev[TR_NXNOM];

@@ -1,0 +1,23 @@
+"""Statistics shared across layers (the PRS certificates of :mod:`tiltrotor.control.prs` and the
+chance-constraint metrics of :mod:`tiltrotor.sim.criteria`)."""
+
+from __future__ import annotations
+
+from scipy import stats
+
+__all__ = ["CONFIDENCE", "clopper_pearson"]
+
+#: Confidence of the Clopper-Pearson intervals.
+CONFIDENCE = 0.95
+
+
+def clopper_pearson(k, n, confidence: float = CONFIDENCE) -> tuple[float, float]:
+    """The exact (Clopper-Pearson) interval of a binomial proportion k / n at ``confidence``
+    (NaN for n = 0)."""
+    k, n = int(k), int(n)
+    if n <= 0:
+        return float("nan"), float("nan")
+    a = 0.5 * (1.0 - confidence)
+    lo = 0.0 if k == 0 else float(stats.beta.ppf(a, k, n - k + 1))
+    hi = 1.0 if k == n else float(stats.beta.ppf(1.0 - a, k + 1, n - k))
+    return lo, hi
