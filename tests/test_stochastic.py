@@ -280,3 +280,82 @@ def test_loops_agree_in_the_stochastic_mode():
     _assert_agree(a, b)
     assert np.count_nonzero(a["outer_active"]) >= 1  # constraints acted
 
+
+# ---------------------------------------------------------------- metrics and tables
+
+
+def test_chance_metrics_count_each_constraint_and_its_interval():
+    from tiltrotor.sim.criteria import CHANCE_CONSTRAINTS, chance_metrics
+
+    n = 200
+    meas = np.zeros((n, 10))
+    meas[:7, 1] = 0.25  # 7 steps outside E_y = 0.2
+    meas[:3, 2] = -0.6  # 3 outside E_gamma_1
+    demand = np.zeros((n, 2))
+    demand[10:12, 0] = 7.5
+    tE = np.tile(np.array([1.0, 0.2, 0.5, 0.5]), (n, 6, 1))
+    tE[:, 1] *= 0.8
+    tV = np.tile(np.array([7.0, 7.0]), (n, 5, 1))
+    arrays = {
+        "outer_error_measured": meas,
+        "outer_demand": demand,
+        "outer_tight_E": tE,
+        "outer_tight_V": tV,
+    }
+    meta = {"E": [1.0, 0.2, 0.5, 0.5], "V": [7.0, 7.0], "controller_config": {"outer": {}}}
+    m = chance_metrics(arrays, meta)
+    counts = [m[f"step_violations_{c}"] for c in CHANCE_CONSTRAINTS]
+    assert counts == [0, 7, 3, 0, 2, 0] and m["chance_steps"] == n
+    assert m["step_violation_frequency_max"] == 7 / n
+    ref = stats.binomtest(7, n).proportion_ci(0.95, method="exact")
+    assert m["step_violation_ci_low"] == pytest.approx(ref.low, rel=1e-9)
+    assert m["step_violation_ci_high"] == pytest.approx(ref.high, rel=1e-9)
+    assert m["tightened_E_fraction"] == pytest.approx(0.8) and m["tightened_V_fraction"] == 1.0
+    del arrays["outer_demand"]  # a plug-in: V not judged
+    m = chance_metrics(arrays, meta)
+    assert np.isnan(m["step_violations_V_1"]) and m["step_violation_frequency_max"] == 7 / n
+
+
+def test_the_campaign_tables_pool_the_steps_of_every_flight():
+    import pandas as pd
+
+    from tiltrotor.campaign import chance_table, compare_table
+    from tiltrotor.sim.criteria import CHANCE_CONSTRAINTS
+
+    rows = []
+    for name, k in (("stochastic90", (3, 5, 0)), ("lqr", (40, 0, 2))):
+        for run, kk in enumerate(k):
+            row = {c: float(run == 0) for c in ("E_violations", "V_violations")}
+            row |= {f"step_violations_{c}": 0.0 for c in CHANCE_CONSTRAINTS}
+            row["step_violations_E_y"] = float(kk)
+            row |= {"controller": name, "chance_steps": 100.0, "status": "completed"}
+            row |= {"success": True, "qp_fallbacks": 0.0, "qp_soft_steps": float(run)}
+            row |= dict.fromkeys(
+                ("rms_xy", "max_load_swing", "saturation_seconds", "outer_step_us_median"), 1.0
+            )
+            row |= {"tightened_E_fraction": 0.9, "tightened_V_fraction": 0.8}
+            rows.append(row)
+    df = pd.DataFrame(rows)
+    ch = chance_table(df)
+    y = ch[(ch.controller == "stochastic90") & (ch.constraint == "E_y")].iloc[0]
+    assert (y.steps, y.violations, y.frequency) == (300, 8, 8 / 300)
+    assert (y.ci_low, y.ci_high) == pytest.approx(clopper_pearson(8, 300))
+    assert y.run_fraction == pytest.approx(2 / 3)
+    t = compare_table(df).set_index("controller")
+    assert t.loc["lqr", "step_violation_frequency_max"] == pytest.approx(42 / 300)
+    assert t.loc["stochastic90", "infeasible_qps_per_run"] == pytest.approx(1.0)
+    assert t.loc["stochastic90", "tightened_V_fraction"] == pytest.approx(0.8)
+
+
+def test_identify_w_fits_the_second_moment_and_writes_it(tmp_path):
+    from tiltrotor.analysis.identify import identify_w, write_controller
+    from tiltrotor.control.config import default_controller_path
+
+    rng = np.random.default_rng(2)
+    w = rng.standard_t(5, size=(4000, 10)) * 0.01 + 0.002
+    ident = identify_w([("a", w[:1500]), ("b", w[1500:])], 0.99)
+    np.testing.assert_allclose(ident.second_moment, w.T @ w / len(w), rtol=1e-12)
+    assert np.all(ident.excess_kurtosis > 1.0)  # t(5): 6
+    path = write_controller(default_controller_path(), ident, tmp_path / "c.toml")
+    cfg = load_controller_config(path)
+    np.testing.assert_allclose(cfg.outer.w_second_moment, ident.second_moment, rtol=1e-5)

@@ -587,7 +587,7 @@ def _cmd_campaign_report(args) -> int:
 
 def _cmd_compare(args) -> int:
     """Fly a campaign with several controllers; the side-by-side table."""
-    from .campaign import REPORT_DIR, compare_table, markdown_table
+    from .campaign import REPORT_DIR, chance_table, compare_table, markdown_table
 
     controllers = [c.strip() for c in args.controllers.split(",") if c.strip()]
     plan, store = _plan(args, controllers)
@@ -597,13 +597,18 @@ def _cmd_compare(args) -> int:
     if df is None:
         return _interrupted_exit()
     table = compare_table(df)
+    chance = chance_table(df)
     text = markdown_table(table)
     print(text)
+    chance_text = markdown_table(chance)
+    print("\nper-step violations of each chance constraint (95 % Clopper-Pearson):")
+    print(chance_text)
     out = store / REPORT_DIR
     out.mkdir(exist_ok=True)
     table.to_csv(out / "compare.csv", index=False)
-    (out / "compare.md").write_text(text + "\n")
-    print(f"wrote {out / 'compare.csv'} and {out / 'compare.md'}")
+    chance.to_csv(out / "chance.csv", index=False)
+    (out / "compare.md").write_text(text + "\n\n" + chance_text + "\n")
+    print(f"wrote {out / 'compare.csv'}, {out / 'chance.csv'} and {out / 'compare.md'}")
     return 0
 
 

@@ -22,7 +22,14 @@ from .runner import (
     run_campaign,
 )
 from .store import Store, check_store, parquet_bytes, read_store, store_columns
-from .tables import SUMMARY_METRICS, compare_table, grid_success, markdown_table, summary_table
+from .tables import (
+    SUMMARY_METRICS,
+    chance_table,
+    compare_table,
+    grid_success,
+    markdown_table,
+    summary_table,
+)
 
 __all__ = [
     "Campaign",
@@ -44,6 +51,7 @@ __all__ = [
     "build_controller",
     "check_store",
     "compare_table",
+    "chance_table",
     "execute",
     "grid_success",
     "markdown_table",

@@ -7,6 +7,9 @@ import math
 
 import numpy as np
 
+from .._stats import clopper_pearson
+from ..sim.criteria import CHANCE_CONSTRAINTS
+
 # ---------------------------------------------------------------------------------------------
 # Tables
 # ---------------------------------------------------------------------------------------------
@@ -89,8 +92,73 @@ def compare_table(df):
                 if len(done)
                 else math.nan,
                 "outer_step_us_median": float(g["outer_step_us_median"].median()),
+                **_pooled_chance(flown),
             }
         )
+    return pd.DataFrame(rows)
+
+
+def _pooled_steps(d, constraint: str) -> tuple[int, int]:
+    """(violating steps, steps) of one chance constraint pooled over the runs ``d`` that judge it
+    (a column a store of an older version lacks counts none)."""
+    col = f"step_violations_{constraint}"
+    if col not in d or "chance_steps" not in d:
+        return 0, 0
+    ok = np.isfinite(d[col]) & np.isfinite(d["chance_steps"])
+    return int(d.loc[ok, col].sum()), int(d.loc[ok, "chance_steps"].sum())
+
+
+def _pooled_chance(flown) -> dict:
+    """The compare table's chance-constraint columns: the worst constraint's per-step violation
+    frequency pooled over the flown runs, with its 95 % Clopper-Pearson interval, the infeasible
+    QPs per run (the hard problem without its rate rows: solved soft or fallen back) and the
+    conservatism (median tightened fractions of E and V)."""
+    pooled = [_pooled_steps(flown, c) for c in CHANCE_CONSTRAINTS]
+    k, n = max(pooled, key=lambda kn: kn[0] / kn[1] if kn[1] else -1.0)
+    lo, hi = clopper_pearson(k, n)
+    cols = [c for c in ("qp_fallbacks", "qp_soft_steps") if c in flown]
+    per_run = flown[cols].sum(axis=1).mean() if cols and len(flown) else math.nan
+
+    def median(col):
+        return float(flown[col].median()) if col in flown and len(flown) else math.nan
+
+    return {
+        "step_violation_frequency_max": k / n if n else math.nan,
+        "step_violation_ci_low": lo,
+        "step_violation_ci_high": hi,
+        "infeasible_qps_per_run": float(per_run),
+        "tightened_E_fraction": median("tightened_E_fraction"),
+        "tightened_V_fraction": median("tightened_V_fraction"),
+    }
+
+
+def chance_table(df):
+    """Per controller and chance constraint (:data:`~tiltrotor.sim.criteria.CHANCE_CONSTRAINTS`):
+    the outer steps pooled over the flown runs, the violating ones, their frequency and its 95 %
+    Clopper-Pearson interval (the steps of a flight are correlated, so the interval is narrower
+    than one over independent flights would be), and the fraction of runs with any violation."""
+    import pandas as pd
+
+    rows = []
+    for name, g in df.groupby("controller", sort=False):
+        flown = g[np.isfinite(g["E_violations"])]
+        for c in CHANCE_CONSTRAINTS:
+            k, n = _pooled_steps(flown, c)
+            lo, hi = clopper_pearson(k, n)
+            col = f"step_violations_{c}"
+            runs = float((flown[col] > 0).mean()) if col in flown and len(flown) else math.nan
+            rows.append(
+                {
+                    "controller": name,
+                    "constraint": c,
+                    "steps": n,
+                    "violations": k,
+                    "frequency": k / n if n else math.nan,
+                    "ci_low": lo,
+                    "ci_high": hi,
+                    "run_fraction": runs,
+                }
+            )
     return pd.DataFrame(rows)
 
 

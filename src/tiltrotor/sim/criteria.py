@@ -30,6 +30,7 @@ import math
 
 import numpy as np
 
+from .._stats import clopper_pearson
 from ..model.kinematics import equivalent_load_angle_series
 from ..model.layout import (
     LOAD,
@@ -69,6 +70,8 @@ __all__ = [
     "tube_residuals",
     "tube_containment",
     "recovery_metrics",
+    "CHANCE_CONSTRAINTS",
+    "chance_metrics",
 ]
 
 # ---------------------------------------------------------------------------------------------
@@ -130,6 +133,12 @@ METRIC_UNITS = {
     "tube_containment_fraction": "1",
     "tube_containment_first": "1",
     "max_slack": "1",
+    "chance_steps": "outer steps",
+    "step_violation_frequency_max": "1",
+    "step_violation_ci_low": "1",
+    "step_violation_ci_high": "1",
+    "tightened_E_fraction": "1",
+    "tightened_V_fraction": "1",
 }
 #: ... and of the extra columns of a campaign row (:func:`recovery_metrics`).
 METRIC_UNITS |= {"max_position_error": "m", "position_settle_s": "s", "load_settle_s": "s"}
@@ -316,6 +325,57 @@ def tube_metrics(arrays: dict, meta: dict) -> dict:
     return out
 
 
+#: The chance constraints of the stochastic tube (issue 34), one per E and V component: the
+#: measured error's |x|, |y|, |gamma_1|, |gamma_2| within E and the demand's |Upsilon_j| within V.
+CHANCE_CONSTRAINTS = ("E_x", "E_y", "E_gamma_1", "E_gamma_2", "V_1", "V_2")
+METRIC_UNITS |= {f"step_violations_{c}": "outer steps" for c in CHANCE_CONSTRAINTS}
+
+
+def chance_metrics(arrays: dict, meta: dict) -> dict:
+    """Per chance constraint c of :data:`CHANCE_CONSTRAINTS`, ``step_violations_<c>``: the outer
+    steps that violated it (E on the measured error, V on the demand before the clip, as
+    :func:`tube_metrics` judges them), of ``chance_steps``; the worst constraint's per-step
+    frequency ``step_violation_frequency_max`` with its 95 % Clopper-Pearson interval
+    (``step_violation_ci_low``, ``_high``; the steps of one flight are not independent, so
+    pool flights, :func:`tiltrotor.campaign.tables.chance_table`); and the conservatism, the
+    median over the steps of the least tightened half-width of E and of V relative to the
+    untightened one (``tightened_E_fraction``, ``tightened_V_fraction``; 1 without
+    tightening, NaN without the log)."""
+    cfg = meta.get("controller_config", {}).get("outer", {})
+    E, V = np.array(meta["E"], dtype=float), np.array(meta["V"], dtype=float)
+    meas = arrays.get("outer_error_measured", arrays.get("outer_error"))
+    if meas is None:
+        meas = plant_state_errors(arrays, meta, float(cfg.get("Ts", 0.0)))
+    demand = arrays.get("outer_demand")
+    n = int(meas.shape[0])
+    counts = list((np.abs(meas[:, : E.size]) > E[None, :] + 1e-12).sum(axis=0))
+    if demand is None:
+        counts += [math.nan] * V.size
+    else:
+        counts += list((np.abs(demand) > V[None, :] + 1e-12).sum(axis=0))
+    out = {"chance_steps": n}
+    out |= {
+        f"step_violations_{c}": float(k) for c, k in zip(CHANCE_CONSTRAINTS, counts, strict=True)
+    }
+    finite = [k for k in counts if math.isfinite(k)]
+    worst = max(finite) if finite and n else math.nan
+    lo, hi = clopper_pearson(worst, n) if math.isfinite(worst) else (math.nan, math.nan)
+    out["step_violation_frequency_max"] = worst / n if n else math.nan
+    out["step_violation_ci_low"], out["step_violation_ci_high"] = lo, hi
+    for key, name, full in (
+        ("tightened_E_fraction", "outer_tight_E", E),
+        ("tightened_V_fraction", "outer_tight_V", V),
+    ):
+        t = arrays.get(name)
+        # step 1 of each plan: the first the QP constrains (step 0 of E is the measurement)
+        out[key] = (
+            float(np.median((t[:, 1, : full.size] / full[None, :]).min(axis=1)))
+            if t is not None and t.ndim == 3 and t.shape[0] and t.shape[1] > 1
+            else math.nan
+        )
+    return out
+
+
 def run_metrics(arrays: dict, meta: dict) -> dict:
     """Tracking, constraint and timing metrics of a run from its logged arrays and metadata
     (see :data:`tiltrotor.sim.results.VARIABLES` and ``REQUIRED_META``); units in
@@ -383,6 +443,7 @@ def run_metrics(arrays: dict, meta: dict) -> dict:
         if "outer_active" in a and a["outer_active"].size
         else 0.0,
         **tube_metrics(a, m),
+        **chance_metrics(a, m),
         "no_nan": finite,
         "outer_step_us_median": float(np.median(t_out) * 1e6),
         "outer_step_us_max": float(np.max(t_out) * 1e6),
