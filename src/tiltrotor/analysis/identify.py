@@ -21,6 +21,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from scipy import stats
 
 from ..control.config import ControllerConfig
 from ..control.design import ControllerDesign, get_design
@@ -69,6 +70,10 @@ class WIdentification:
         The flights they came from.
     shipped_W : ndarray (10,)
         The configuration's W before, and ``shipped_inside`` the fraction of steps it covers.
+    second_moment : ndarray (10, 10)
+        E[w w'] over the pooled steps, the residual distribution of the stochastic tube's PRS
+        (``[outer] w_second_moment``, issue 34); ``excess_kurtosis`` (10,) says how far from
+        Gaussian each component is (0 for a Gaussian).
     """
 
     W: np.ndarray
@@ -80,11 +85,15 @@ class WIdentification:
     shipped_W: np.ndarray
     shipped_inside: float
     revision: str
+    second_moment: np.ndarray
+    excess_kurtosis: np.ndarray
 
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)
         d["W"] = self.W.tolist()
         d["shipped_W"] = self.shipped_W.tolist()
+        d["second_moment"] = self.second_moment.tolist()
+        d["excess_kurtosis"] = self.excess_kurtosis.tolist()
         return d
 
 
@@ -150,8 +159,9 @@ def identify_w(residual_sets, coverage: float = 0.999, shipped_W=None) -> WIdent
     sets = [(name, np.asarray(w, dtype=float)) for name, w in residual_sets if len(w)]
     if not sets:
         raise ValueError("no residuals: no flight logged its outer steps")
-    w = np.abs(np.vstack([s for _, s in sets]))
-    w = w[np.isfinite(w).all(axis=1)]
+    signed = np.vstack([s for _, s in sets])
+    signed = signed[np.isfinite(signed).all(axis=1)]
+    w = np.abs(signed)
     W = np.quantile(w, coverage, axis=0, method="higher")
     inside = w <= W[None, :]
     shipped = np.full(N_ERROR, np.inf) if shipped_W is None else np.asarray(shipped_W, dtype=float)
@@ -175,10 +185,14 @@ def identify_w(residual_sets, coverage: float = 0.999, shipped_W=None) -> WIdent
         shipped_W=shipped,
         shipped_inside=float((w <= shipped[None, :]).all(axis=1).mean()),
         revision=git_revision(),
+        second_moment=signed.T @ signed / signed.shape[0],
+        excess_kurtosis=np.asarray(stats.kurtosis(signed, axis=0), dtype=float),
     )
 
 
 _W_LINE = re.compile(r"^W\s*=\s*\[[^\]]*\].*$", re.M)
+#: The multi-line ``w_second_moment = [[...], ...]`` of ``[outer]`` (a list of 10 lists).
+_M_BLOCK = re.compile(r"^w_second_moment\s*=\s*\[\s*(?:\[[^\]]*\],?\s*)*\]", re.M)
 
 
 def write_controller(
@@ -188,8 +202,8 @@ def write_controller(
     flights: str = "",
     design: str = "",
 ) -> Path:
-    """A copy of the controller TOML ``source`` with ``[outer] W`` replaced by ``ident.W`` and
-    its provenance as comments above it (which flights, steps, coverage, git revision, and
+    """A copy of the controller TOML ``source`` with ``[outer] W`` replaced by ``ident.W`` (and
+    ``w_second_moment`` by ``ident.second_moment`` where the file has one) and its provenance as comments above it (which flights, steps, coverage, git revision, and
     ``design``: whether the tube design exists with it); validated by loading it back. A JSON
     sidecar (``path`` + ``.json``) keeps every statistic and the flights' names."""
     from ..control.config import load_controller_config
@@ -208,6 +222,16 @@ def write_controller(
         + (f"\n# {design}." if design else "")
     )
     out = _W_LINE.sub(lambda _: f"{note}\nW = [{values}]", text)
+    if len(_M_BLOCK.findall(out)) == 1:  # the stochastic tube's residual distribution too
+        rows = "\n".join(
+            "    [" + ", ".join(f"{v:.6g}" for v in r) + "]," for r in ident.second_moment
+        )
+        moment = (
+            f"# This w_second_moment replaces the one described above: E[w w'] over the same "
+            f"{ident.n_steps} outer steps (git "
+            f"{ident.revision}).\nw_second_moment = [\n{rows}\n]"
+        )
+        out = _M_BLOCK.sub(lambda _: moment, out)
     path = Path(path)
     path.write_text(out)
     Path(str(path) + ".json").write_text(json.dumps(ident.to_dict(), indent=1))
