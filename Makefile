@@ -15,8 +15,11 @@ $(STAMP): pyproject.toml | $(PY)
 	$(PY) -m pip install --quiet --no-compile -e .
 	touch $@
 
+# ampyc (the cross-check of the stochastic tube's PRS, tests/test_ampyc.py) without its declared
+# jupyter and PyQt6, which its PRS never imports: --no-deps, with the one package it needs
 $(STAMP_TEST): pyproject.toml | $(PY)
 	$(PY) -m pip install --quiet --no-compile -e '.[test]'
+	$(PY) -m pip install --quiet --no-compile --no-deps ampyc==0.0.3 polytope==0.2.5
 	touch $@ $(STAMP)
 
 run: $(STAMP)

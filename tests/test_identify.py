@@ -149,3 +149,13 @@ def test_best_coverage_finds_the_edge_where_the_design_stops():
     assert none["coverage"] is None and none["W"] is None
     with pytest.raises(ValueError, match="bracket"):
         best_coverage(sets, None, None, lo=0.9, hi=0.5)
+
+
+def test_the_shipped_residual_second_moment_is_the_one_identify_w_fits(shipped_residuals):
+    """``[outer] w_second_moment`` (the stochastic tube's residual distribution, issue 34) is
+    E[w w'] over the identification flights with the shipped controller (to the 6 digits
+    written), and those residuals are far from Gaussian (the reason for the Chebyshev PRS)."""
+    ident = identify_w(shipped_residuals, 0.999)
+    shipped = np.array(load_controller_config().outer.w_second_moment)
+    np.testing.assert_allclose(shipped, ident.second_moment, rtol=1e-5, atol=1e-11)
+    assert ident.excess_kurtosis.min() > 20.0
