@@ -306,6 +306,8 @@ values = [0.0, 0.1]
     assert len(df) == 8 * 3
     table = pd.read_csv(store / "_report" / "compare.csv")
     assert list(table["controller"]) == ["tube", "lqr", "nominal"]
+    chance = pd.read_csv(store / "_report" / "chance.csv")  # every chance constraint pooled
+    assert len(chance) == 3 * 6 and (chance["steps"] > 0).all()
     rep = subprocess.run(
         [sys.executable, "-m", "tiltrotor.cli", "campaign-report", str(store), "--html"],
         capture_output=True,

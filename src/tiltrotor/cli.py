@@ -596,18 +596,15 @@ def _cmd_compare(args) -> int:
     df = _execute_campaign(args, plan, store)
     if df is None:
         return _interrupted_exit()
-    table = compare_table(df)
-    chance = chance_table(df)
-    text = markdown_table(table)
+    table, chance = compare_table(df), chance_table(df)
+    text = f"{markdown_table(table)}\n\nper-step violations (95 % Clopper-Pearson):\n"
+    text += markdown_table(chance)
     print(text)
-    chance_text = markdown_table(chance)
-    print("\nper-step violations of each chance constraint (95 % Clopper-Pearson):")
-    print(chance_text)
     out = store / REPORT_DIR
     out.mkdir(exist_ok=True)
     table.to_csv(out / "compare.csv", index=False)
     chance.to_csv(out / "chance.csv", index=False)
-    (out / "compare.md").write_text(text + "\n\n" + chance_text + "\n")
+    (out / "compare.md").write_text(text + "\n")
     print(f"wrote {out / 'compare.csv'}, {out / 'chance.csv'} and {out / 'compare.md'}")
     return 0
 
