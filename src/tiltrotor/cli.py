@@ -587,7 +587,7 @@ def _cmd_campaign_report(args) -> int:
 
 def _cmd_compare(args) -> int:
     """Fly a campaign with several controllers; the side-by-side table."""
-    from .campaign import REPORT_DIR, compare_table, markdown_table
+    from .campaign import REPORT_DIR, chance_table, compare_table, markdown_table
 
     controllers = [c.strip() for c in args.controllers.split(",") if c.strip()]
     plan, store = _plan(args, controllers)
@@ -596,14 +596,16 @@ def _cmd_compare(args) -> int:
     df = _execute_campaign(args, plan, store)
     if df is None:
         return _interrupted_exit()
-    table = compare_table(df)
-    text = markdown_table(table)
+    table, chance = compare_table(df), chance_table(df)
+    text = f"{markdown_table(table)}\n\nper-step violations (95 % Clopper-Pearson):\n"
+    text += markdown_table(chance)
     print(text)
     out = store / REPORT_DIR
     out.mkdir(exist_ok=True)
     table.to_csv(out / "compare.csv", index=False)
+    chance.to_csv(out / "chance.csv", index=False)
     (out / "compare.md").write_text(text + "\n")
-    print(f"wrote {out / 'compare.csv'} and {out / 'compare.md'}")
+    print(f"wrote {out / 'compare.csv'}, {out / 'chance.csv'} and {out / 'compare.md'}")
     return 0
 
 

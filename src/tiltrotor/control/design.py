@@ -45,6 +45,7 @@ from .lmi import MixedH2HinfDesign, OuterLyapunovDesign
 from .outer import OuterDesign, design_outer
 from .outer_model import OuterLPV
 from .polytope import Box, Polytope
+from .prs import PRSResult
 from .servo_inner import design_servo_inner, uses_servo_inner
 
 __all__ = ["ControllerDesign", "get_design", "design_key", "DESIGN_TYPES"]
@@ -92,6 +93,7 @@ DESIGN_TYPES = (
     RPIResult,
     Polytope,
     Box,
+    PRSResult,
 )
 
 
