@@ -205,3 +205,56 @@ def test_margins_and_the_envelope_hold_one_force_case():
         np.testing.assert_array_equal(force, p.force)
         assert math.isclose(np.linalg.norm(force), HELD.magnitude)
         assert envelope[p.name].simulation.duration == HELD.duration
+
+
+def test_the_frequency_response_at_once_equals_one_solve_per_frequency():
+    """The Schur back substitution over all frequencies (analysis/lifted.py) against a dense
+    solve at each, on a random system with an eigenvalue near the circle."""
+    from tiltrotor.analysis.lifted import frequency_response
+
+    rng = np.random.default_rng(3)
+    N, m, p = 30, 3, 2
+    Phi = rng.normal(size=(N, N)) / np.sqrt(N)
+    Phi[0, 0] = 0.999 * np.abs(np.linalg.eigvals(Phi)).max() + 1.0  # a pole outside too
+    Gam, Psi, D = rng.normal(size=(N, m)), rng.normal(size=(p, N)), rng.normal(size=(p, m))
+    z = np.exp(1j * np.linspace(1e-3, math.pi, 37))
+    G = frequency_response(Phi, Gam, Psi, D, z)
+    assert G.shape == (37, p, m)
+    for f, zf in enumerate(z):
+        dense = Psi @ np.linalg.solve(zf * np.eye(N) - Phi, Gam) + D
+        np.testing.assert_allclose(G[f], dense, rtol=1e-10, atol=1e-12)
+
+
+def test_the_sensitivity_peak_is_that_of_dense_inverses_where_those_are_well_posed(hover_lin):
+    """S from the closed loop's realization equals inv(I - G) frequency by frequency; with all
+    four inputs opened, above 0.05 rad (where I - G is well conditioned; below, the open loop's
+    integrators make it singular to working precision, issue 33)."""
+    from tiltrotor.analysis.lifted import sensitivity_peak
+
+    for breaks, low in (((2,), 0.0), ((0, 1, 2, 3), 0.05)):
+        Phi, Gam, Psi, D = hover_lin.lifted_loop(breaks)
+        thetas = np.linspace(max(low, 1e-3), math.pi, 21)
+        ours, at = sensitivity_peak(Phi, Gam, Psi, D, thetas, len(breaks) == 1)
+        eye = np.eye(D.shape[0])
+        dense = []
+        for th in thetas:
+            G = Psi @ np.linalg.solve(np.exp(1j * th) * np.eye(Phi.shape[0]) - Phi, Gam) + D
+            M = np.linalg.inv(eye - G) - 0.5 * eye
+            dense.append(
+                np.abs(np.linalg.eigvals(M)).max() if len(breaks) == 1 else np.linalg.norm(M, 2)
+            )
+        assert ours == pytest.approx(max(dense), rel=1e-9)
+        assert at == int(np.argmax(dense))
+
+
+def test_the_cruise_reference_looks_up_its_steps_bit_for_bit():
+    """The operating points' cruise reference: its precomputed steps are what it computes at
+    those times, and any other time is computed."""
+    from tiltrotor.analysis.margins import _Cruise
+
+    ref = _Cruise((0.6, -0.8), 0.3, 24.0, 0.012)
+    times = [k * 0.012 for k in (0, 1, 250, 2000)] + [0.0071, 5.5, 30.0]
+    for t in times:
+        np.testing.assert_array_equal(ref(t), ref.sample([t])[0])
+    assert ref(5.5)[0, 1] > 0 and ref(5.5)[1, 1] < 0  # moving along +x, -y
+    np.testing.assert_array_equal(ref(0.0)[2:, 0], [1.0, 0.3])

@@ -36,7 +36,7 @@ from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
-import scipy.linalg
+from threadpoolctl import threadpool_limits
 
 from ..control.baselines import cascade as default_controller
 from ..control.cascade import inner_reference, make_shaper
@@ -47,11 +47,18 @@ from ..control.shaping import SMOOTH_STEP_PEAKS
 from ..model import layout
 from ..model.dynamics import pack_parameters, symbolic_model
 from ..model.params import PlantParameters
-from ..scenario.references import SpeedProfile
+from ..scenario.references import ReferenceBase, SpeedProfile
 from ..scenario.scenario import Scenario
 from ..sim.closed_loop import IncompleteRun, run_closed_loop
 from ..sim.thresholds import MarginTargets, Thresholds, shipped_thresholds
 from .envelope import HELD
+from .lifted import (
+    DelayBuffers,
+    apply_delayed_input,
+    sensitivity_peak,
+    shift_measurement_buffers,
+    zoh,
+)
 
 __all__ = [
     "OperatingPoint",
@@ -124,10 +131,12 @@ def operating_points(quick: bool = False) -> list[OperatingPoint]:
     return pts
 
 
-class _Cruise:
-    """Reference: hover, then a C4 speed ramp to ``velocity`` held for ever (yaw fixed)."""
+class _Cruise(ReferenceBase):
+    """Reference: hover, then a C4 speed ramp to ``velocity`` held for ever (yaw fixed). The
+    loop's own steps (multiples of the inner period ``Ts`` [s] up to ``duration``) are sampled
+    once, vectorised, and looked up; any other time is computed."""
 
-    def __init__(self, velocity, yaw: float, duration: float, altitude: float = 1.0):
+    def __init__(self, velocity, yaw: float, duration: float, Ts: float, altitude: float = 1.0):
         self.v = np.asarray(velocity, dtype=float)
         speed = float(np.hypot(*self.v))
         self.dir = self.v / speed if speed > 0 else np.zeros(2)
@@ -135,15 +144,23 @@ class _Cruise:
         # CRUISE_ACCEL
         ramp = max(3.0, SMOOTH_STEP_PEAKS[1] * speed / CRUISE_ACCEL)
         self.profile = SpeedProfile(length=1e6, speed=max(speed, 1e-9), ramp=ramp, start=1.0)
-        self.yaw, self.altitude, self.duration = yaw, altitude, duration
+        self.yaw, self.altitude, self.duration, self.Ts = yaw, altitude, duration, Ts
+        self._steps = self.sample(np.arange(math.ceil(duration / Ts) + 1) * Ts)
+
+    def sample(self, times) -> np.ndarray:
+        t = np.asarray(times, dtype=float).ravel()
+        ref = np.zeros((t.size, 4, 5))
+        if np.any(self.dir):
+            s = self.profile.jets(t)
+            ref[:, 0], ref[:, 1] = self.dir[0] * s, self.dir[1] * s
+        ref[:, 2, 0], ref[:, 3, 0] = self.altitude, self.yaw
+        return ref
 
     def __call__(self, t: float) -> np.ndarray:
-        ref = np.zeros((4, 5))
-        if np.any(self.dir):
-            s = self.profile.jet(t)
-            ref[0], ref[1] = self.dir[0] * s, self.dir[1] * s
-        ref[2, 0], ref[3, 0] = self.altitude, self.yaw
-        return ref
+        k = round(t / self.Ts)
+        if 0 <= k < len(self._steps) and k * self.Ts == t:
+            return self._steps[k].copy()
+        return self.sample([t])[0]
 
 
 # ----------------------------------------------------------------------------- Jacobians
@@ -174,15 +191,6 @@ def _plant_jacobians(params: PlantParameters, x, u, d):
     return np.array(A), np.array(B)
 
 
-def _zoh(Ac: np.ndarray, Bc: np.ndarray, T: float) -> tuple[np.ndarray, np.ndarray]:
-    """Exact zero-order-hold discretization over T (T = 0 gives I, 0)."""
-    n, m = Bc.shape
-    M = np.zeros((n + m, n + m))
-    M[:n, :n], M[:n, n:] = Ac * T, Bc * T
-    E = scipy.linalg.expm(M)
-    return E[:n, :n], E[:n, n:]
-
-
 def _shaper_fir(config: ControllerConfig, n_max: int = 400) -> np.ndarray:
     """Impulse response H (n, 5) of one channel of the shaper: the reference row [r, r', ...]
     seen at step k is sum_i H[i] c_{k-1-i} for the command sequence c."""
@@ -196,65 +204,6 @@ def _shaper_fir(config: ControllerConfig, n_max: int = 400) -> np.ndarray:
     H = np.array(rows)
     last = np.flatnonzero(np.abs(H).max(axis=1) > 1e-13)
     return H[: last[-1] + 1] if last.size else H[:1]
-
-
-@dataclass(frozen=True)
-class _DelayBuffers:
-    """Where the delay buffers sit in the loop state of :meth:`LinearCascade.periodic_system`,
-    augmented to N: the loop state (n), then ``n_xb`` past plant states (20 each) for the sensor
-    delay, ``n_ub_s`` past inputs (4 each) for its fractional part and ``n_ub_d`` past values
-    of the delayed input channel."""
-
-    n: int  # the loop state
-    meas_delay: float  # sensor delay [s] = m_s T + fr_s
-    m_s: int
-    fr_s: float
-    n_xb: int
-    n_ub_s: int
-    ch_d: int | None  # the delayed plant input (None: none), by tau_d [s] = m_d T + fr_d
-    tau_d: float
-    m_d: int
-    fr_d: float
-    n_ub_d: int
-
-    @classmethod
-    def of(cls, n: int, T: float, meas_delay: float, input_delay) -> _DelayBuffers:
-        """The buffers a sensor delay ``meas_delay`` [s] and an ``input_delay`` (channel,
-        seconds) or None need, at the inner period ``T`` [s]."""
-        # ---- measurement delay: y_k = x(t_k - tau), tau = m T + frac
-        m_s, fr_s = _split(meas_delay, T)
-        n_xb = (m_s + (1 if fr_s > 0 else 0)) if meas_delay > 0 else 0  # buffered past x
-        n_ub_s = n_xb if fr_s > 0 else 0  # buffered past u (all 4) for the fractional part
-        # ---- input delay on one channel: u_i(t - tau)
-        ch_d, tau_d = input_delay if input_delay is not None else (None, 0.0)
-        m_d, fr_d = _split(tau_d, T)
-        n_ub_d = (m_d + (1 if fr_d > 0 else 0)) if ch_d is not None and tau_d > 0 else 0
-        return cls(n, meas_delay, m_s, fr_s, n_xb, n_ub_s, ch_d, tau_d, m_d, fr_d, n_ub_d)
-
-    @property
-    def input_delayed(self) -> bool:
-        """Whether a plant input is delayed."""
-        return self.ch_d is not None and self.tau_d > 0
-
-    @property
-    def N(self) -> int:
-        """Size of the augmented state."""
-        return self.oud + self.n_ub_d
-
-    @property
-    def ox(self) -> int:
-        """Offset of the past plant states."""
-        return self.n
-
-    @property
-    def ous(self) -> int:
-        """Offset of the past inputs (sensor delay)."""
-        return self.n + layout.NX * self.n_xb
-
-    @property
-    def oud(self) -> int:
-        """Offset of the delayed channel's past values."""
-        return self.ous + layout.NU * self.n_ub_s
 
 
 #: In the loop state: where the command history starts (after x and s), the input s holds.
@@ -313,6 +262,13 @@ class LinearCascade:
                 Rz[row : row + layout.REF_ORDERS, ic + 2 * i + ch] = self.H[i]
         return ic, io, Rz
 
+    def _hold(self, T: float) -> tuple[np.ndarray, np.ndarray]:
+        """The plant's zero-order hold over T [s] (:func:`zoh`), computed once per T."""
+        cache = self.__dict__.setdefault("_hold_cache", {})
+        if T not in cache:
+            cache[T] = zoh(self.Ac, self.Bc, T)
+        return cache[T]
+
     def _step_maps(self, outer_step: bool):
         cache = self.__dict__.setdefault("_maps_cache", {})
         if outer_step not in cache:
@@ -369,8 +325,8 @@ class LinearCascade:
         when None).
         """
         T = self.Ts
-        Ad, Bd = _zoh(self.Ac, self.Bc, T)
-        buf = _DelayBuffers.of(self.n, T, meas_delay, input_delay)
+        Ad, Bd = self._hold(T)
+        buf = DelayBuffers.of(self.n, T, meas_delay, input_delay)
         Y = self._measured_rows(buf, delayed_states)
         b_cols = self._delayed_input_columns(buf) if buf.input_delayed else None
         mats = [  # step 0 of the period, then the others
@@ -379,7 +335,7 @@ class LinearCascade:
         ]
         return [mats[0]] + [mats[1]] * (self.ratio - 1)
 
-    def _measured_rows(self, buf: _DelayBuffers, delayed_states) -> np.ndarray:
+    def _measured_rows(self, buf: DelayBuffers, delayed_states) -> np.ndarray:
         """The measured state y as rows (20, N) over the augmented state: x_k, or x(t_k - tau)
         from the buffers (the fractional part by the plant's own step from the buffered state
         and input); the states not in ``delayed_states`` (None: all delayed) measured now."""
@@ -391,7 +347,7 @@ class LinearCascade:
         elif fr_s == 0:
             Y[:, ox + nx * (m_s - 1) : ox + nx * m_s] = np.eye(nx)  # x_{k-m}
         else:
-            Af, Bf = _zoh(self.Ac, self.Bc, T - fr_s)
+            Af, Bf = self._hold(T - fr_s)
             j = m_s  # x_{k-m-1} sits at buffer slot m (0: x_{k-1})
             Y[:, ox + nx * j : ox + nx * (j + 1)] = Af
             Y[:, ous + nu * j : ous + nu * (j + 1)] = Bf
@@ -401,11 +357,11 @@ class LinearCascade:
             Y[now, now] = 1.0
         return Y
 
-    def _delayed_input_columns(self, buf: _DelayBuffers) -> tuple[np.ndarray, np.ndarray]:
+    def _delayed_input_columns(self, buf: DelayBuffers) -> tuple[np.ndarray, np.ndarray]:
         """(b_old, b_new), each (20,): how the delayed channel's older value (held for the
         first fr_d of the step) and newer value (for the rest) move the plant over one step."""
-        Ad_a, Bd_a = _zoh(self.Ac, self.Bc, buf.fr_d)  # the old value for the first fr_d
-        A_b, Bd_b = _zoh(self.Ac, self.Bc, self.Ts - buf.fr_d)
+        Ad_a, Bd_a = self._hold(buf.fr_d)  # the old value for the first fr_d
+        A_b, Bd_b = self._hold(self.Ts - buf.fr_d)
         return A_b @ Bd_a[:, buf.ch_d], Bd_b[:, buf.ch_d]
 
     def _period_step(self, outer_step, buf, Y, Ad, Bd, breaks, input_gain, b_cols):
@@ -429,12 +385,12 @@ class LinearCascade:
             Upl[input_gain[0]] *= input_gain[1]
         A[:nx, :nx] = Ad
         if buf.input_delayed:
-            _apply_delayed_input(A, U, Upl, Bd, buf, b_cols)
+            apply_delayed_input(A, U, Upl, Bd, buf, b_cols)
         else:
             A[:nx] += Bd @ Upl
         for j, ch in enumerate(breaks):
             B[:nx, j] = Bd[:, ch]
-        _shift_measurement_buffers(A, B, Upl, buf, breaks)
+        shift_measurement_buffers(A, B, Upl, buf, breaks)
         C = U[list(breaks)] if nb else np.zeros((0, N))
         return A, B, C
 
@@ -469,25 +425,14 @@ class LinearCascade:
     def disk_margin(self, breaks: tuple[int, ...], n_freq: int = 600) -> dict:
         """Balanced disk margin of the loop broken at ``breaks`` (see the module docstring):
         exact for one channel (repeated scalar), the unstructured bound for several."""
-        Phi, Gam, Psi, D = self.lifted_loop(breaks)
-        m = D.shape[0]
-        I = np.eye(m)
         thetas = np.concatenate(
             [
                 np.logspace(-4, 0, n_freq // 2) * math.pi,
                 np.linspace(1e-3, 1.0, n_freq // 2) * math.pi,
             ]
         )
-        worst, w_at = 0.0, 0.0
-        N = Phi.shape[0]
-        for th in thetas:
-            z = np.exp(1j * th)
-            G = Psi @ np.linalg.solve(z * np.eye(N) - Phi, Gam) + D
-            S = np.linalg.inv(I - G)  # positive feedback w = G w: S = (I + L)^-1 with L = -G
-            M = S - 0.5 * I
-            val = np.abs(np.linalg.eigvals(M)).max() if len(breaks) == 1 else np.linalg.norm(M, 2)
-            if val > worst:
-                worst, w_at = val, th / (self.ratio * self.Ts)
+        worst, i = sensitivity_peak(*self.lifted_loop(breaks), thetas, len(breaks) == 1)
+        w_at = thetas[i] / (self.ratio * self.Ts)
         alpha = 1.0 / worst
         return _disk(alpha) | {"frequency": w_at}
 
@@ -529,62 +474,6 @@ class LinearCascade:
         return out
 
 
-def _apply_delayed_input(A, U, Upl, Bd, buf: _DelayBuffers, b_cols) -> None:
-    """Add to the plant rows of ``A`` (N, N) the applied inputs ``Upl`` (4, N) with the delayed
-    channel taken from its buffer (u_i(k - m) for the last T - fr_d of the step, u_i(k - m - 1)
-    for the first fr_d: ``b_cols`` = (b_old, b_new)), and shift that buffer (slot 0 <- u_i(k)
-    of ``U``)."""
-    N, ch_d, m_d, fr_d, oud = buf.N, buf.ch_d, buf.m_d, buf.fr_d, buf.oud
-    Upl_d = Upl.copy()
-    Upl_d[ch_d] = 0.0
-    nx = layout.NX
-    A[:nx] += Bd @ Upl_d
-    # u_i(k - m) held for the last T - fr, u_i(k - m - 1) for the first fr
-    src_new = U[ch_d] if m_d == 0 else _unit(N, oud + m_d - 1)
-    src_old = _unit(N, oud + m_d) if fr_d > 0 else np.zeros(N)
-    if fr_d == 0:
-        A[:nx] += np.outer(Bd[:, ch_d], src_new)
-    else:
-        b_old, b_new = b_cols
-        A[:nx] += np.outer(b_new, src_new) + np.outer(b_old, src_old)
-    # shift the channel's buffer: slot 0 <- u_i(k)
-    if buf.n_ub_d:
-        A[oud] = U[ch_d]
-        for i in range(1, buf.n_ub_d):
-            A[oud + i, oud + i - 1] = 1.0
-
-
-def _shift_measurement_buffers(A, B, Upl, buf: _DelayBuffers, breaks) -> None:
-    """Shift the sensor delay's buffers in ``A`` (N, N) and ``B`` (N, len(breaks)): x_k and
-    the applied u_k (``Upl`` (4, N), plus the opened inputs w) enter slot 0."""
-    ox, ous, nx, nu = buf.ox, buf.ous, layout.NX, layout.NU
-    if buf.n_xb:
-        A[ox : ox + nx, 0:nx] = np.eye(nx)
-        for i in range(1, buf.n_xb):
-            A[ox + nx * i : ox + nx * (i + 1), ox + nx * (i - 1) : ox + nx * i] = np.eye(nx)
-    if buf.n_ub_s:
-        A[ous : ous + nu] = Upl
-        for j, ch in enumerate(breaks):
-            B[ous + ch, j] = 1.0
-        for i in range(1, buf.n_ub_s):
-            A[ous + nu * i : ous + nu * (i + 1), ous + nu * (i - 1) : ous + nu * i] = np.eye(nu)
-
-
-def _unit(n: int, i: int) -> np.ndarray:
-    e = np.zeros(n)
-    e[i] = 1.0
-    return e
-
-
-def _split(tau: float, T: float) -> tuple[int, float]:
-    """tau = m T + frac with 0 <= frac < T (frac rounded to 0 within 1e-12 T)."""
-    m = int(math.floor(tau / T + 1e-12))
-    fr = tau - m * T
-    if fr < 1e-12 * T:
-        fr = 0.0
-    return m, fr
-
-
 def _disk(alpha: float) -> dict:
     """Gain [dB] and phase [deg] margins of the balanced disk of size alpha."""
     a = alpha / 2
@@ -621,7 +510,7 @@ def linearize(
     sc = _scenario(base, duration, point.force)
     if point.plant:
         sc = dataclasses.replace(sc, plant=dict(point.plant))
-    ref = _Cruise(point.velocity, point.yaw, duration)
+    ref = _Cruise(point.velocity, point.yaw, duration, config.inner.Ts)
     lost = ""
     for _ in range(4):
         ctrl = default_controller(params, design, config)
@@ -746,6 +635,21 @@ def meets_targets(margins: dict, hover: bool, targets: MarginTargets | None = No
     )
 
 
+def _point_margins(p: OperatingPoint, base, config, params, design, targets) -> dict:
+    """The row of :func:`run_margins` for one operating point."""
+    lin, facts = linearize(p, base, config, params, design)
+    m = margins_at(lin)
+    hover = p.name == "hover"
+    loops = m["loops"].values()
+    m["min_delay_margin"] = min([m["sensor_delay_margin"]] + [v["delay_margin"] for v in loops])
+    m["meets_targets"] = meets_targets(m, hover, targets)
+    if hover and m["stable"]:
+        m["sensor_delay_margin_by_group"] = {
+            g: lin.delay_margin(None, states=idx) for g, idx in STATE_GROUPS.items()
+        }
+    return {"point": dataclasses.asdict(p)} | facts | m
+
+
 def run_margins(
     base: Scenario,
     config: ControllerConfig,
@@ -767,26 +671,16 @@ def run_margins(
         bar = tqdm(total=len(pts), unit="point", desc="margins")
     rows = []
     targets = (thresholds or shipped_thresholds()).margins
-    try:
-        for p in pts:
-            lin, facts = linearize(p, base, config, params, design)
-            m = margins_at(lin)
-            hover = p.name == "hover"
-            loops = m["loops"].values()
-            m["min_delay_margin"] = min(
-                [m["sensor_delay_margin"]] + [v["delay_margin"] for v in loops]
-            )
-            m["meets_targets"] = meets_targets(m, hover, targets)
-            if hover and m["stable"]:
-                m["sensor_delay_margin_by_group"] = {
-                    g: lin.delay_margin(None, states=idx) for g, idx in STATE_GROUPS.items()
-                }
-            rows.append({"point": dataclasses.asdict(p)} | facts | m)
+    # the matrices are small (N <= 300): threads of BLAS would only wait on each other
+    with threadpool_limits(limits=1, user_api="blas"):
+        try:
+            for p in pts:
+                rows.append(_point_margins(p, base, config, params, design, targets))
+                if bar is not None:
+                    bar.update(1)
+        finally:
             if bar is not None:
-                bar.update(1)
-    finally:
-        if bar is not None:
-            bar.close()
+                bar.close()
     return {
         "points": rows,
         "targets": dataclasses.asdict(targets),
