@@ -1,0 +1,106 @@
+"""`tiltrotor margins` benchmark (issue 33): the whole command (18 operating points: flights to
+the steady states, linearisation, disk and delay margins) timed in a fresh process, wall and
+CPU seconds (the process and its workers), the design cached beforehand. With ``--reference
+SRC`` (another checkout's ``src``, e.g. the main branch's) that checkout's command runs in the
+same benchmark, alternating, and the figures of both are compared: the largest relative
+difference of every number, and of every number but the all-loops bound (``all_loops``).
+
+Usage: python benchmarks/margins.py [--reference SRC] [--repeats N] [--json]
+       [--out results/bench_margins.json]
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import platform
+import resource
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from _common import bench_main
+
+OURS = Path(__file__).resolve().parents[1] / "src"
+_CLI = "import sys; from tiltrotor.cli import main; sys.exit(main(sys.argv[1:]))"
+
+
+def _command(src: Path, args: list[str]) -> tuple[str, float, float]:
+    """Run ``tiltrotor ARGS`` with the package at ``src``: (stdout, wall [s], CPU [s] of the
+    process and its children)."""
+    env = dict(os.environ, PYTHONPATH=str(src))
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    t0 = time.perf_counter()
+    out = subprocess.run(
+        [sys.executable, "-c", _CLI, *args], env=env, capture_output=True, text=True, check=True
+    )
+    wall = time.perf_counter() - t0
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    return out.stdout, wall, cpu
+
+
+def _differences(a, b, path=(), out=None) -> dict:
+    """The largest relative difference per number (keyed by its path without list indices)."""
+    out = {} if out is None else out
+    if isinstance(a, dict):
+        for k in a:
+            _differences(a[k], b[k], (*path, k), out)
+    elif isinstance(a, list):
+        for u, v in zip(a, b, strict=True):
+            _differences(u, v, path, out)
+    elif isinstance(a, float | int) and not isinstance(a, bool):
+        same = a == b or (math.isnan(a) and math.isnan(b))
+        r = 0.0 if same else abs(a - b) / max(abs(a), abs(b))
+        key = "/".join(path)
+        out[key] = max(out.get(key, 0.0), r)
+    return out
+
+
+def _arguments(ap) -> None:
+    ap.add_argument("--reference", type=Path, default=None, help="another checkout's src")
+    ap.add_argument("--repeats", type=int, default=1, help="timed runs of each (alternating)")
+
+
+def run(args) -> dict:
+    checkouts = {"ours": OURS} | ({"reference": args.reference} if args.reference else {})
+    for src in checkouts.values():  # the design built and cached outside the timing
+        _command(src, ["design", "--json"])
+    times = {k: [] for k in checkouts}
+    figures = {}
+    for _ in range(args.repeats):
+        for name, src in checkouts.items():
+            stdout, wall, cpu = _command(src, ["margins", "--json"])
+            times[name].append((wall, cpu))
+            figures[name] = json.loads(stdout)
+    out = {
+        "points": len(figures["ours"]["points"]),
+        "wall_seconds": min(w for w, _ in times["ours"]),
+        "wall_seconds_all": [w for w, _ in times["ours"]],
+        "cpu_seconds": min(c for _, c in times["ours"]),
+    }
+    if args.reference:
+        diff = _differences(figures["reference"], figures["ours"])
+        out |= {
+            "reference_wall_seconds": min(w for w, _ in times["reference"]),
+            "reference_wall_seconds_all": [w for w, _ in times["reference"]],
+            "reference_cpu_seconds": min(c for _, c in times["reference"]),
+            "max_relative_difference": max(diff.values()),
+            "max_relative_difference_but_all_loops": max(
+                v for k, v in diff.items() if "all_loops" not in k
+            ),
+        }
+        out["speedup"] = out["reference_wall_seconds"] / out["wall_seconds"]
+    return out | {
+        "repeats": args.repeats,
+        "load_average": os.getloadavg()[0],
+        "cores": os.cpu_count(),
+        "machine": f"{platform.machine()} {platform.processor()}".strip(),
+        "python": platform.python_version(),
+    }
+
+
+if __name__ == "__main__":
+    bench_main(run, "margins", __doc__, arguments=_arguments)
