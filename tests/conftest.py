@@ -3,6 +3,7 @@
 The tests never read or write the user's ``~/.cache/tiltrotor`` (or ``$TILTROTOR_CACHE``): what
 they compile and design is built once per session in a temporary directory, removed at the end.
 Set ``TILTROTOR_TEST_CACHE`` to a directory to keep that cache between sessions while developing.
+The libraries are compiled at ``-O1`` (``TILTROTOR_OPTIMIZE``): quicker to build, the same numbers.
 With ``pytest -n N`` (pytest-xdist, what ``make test`` runs) the workers share the controller's
 directory: a design or a library is built by one worker while the others wait for it.
 """
@@ -19,6 +20,11 @@ if _CACHE is None:
     _CACHE = tempfile.mkdtemp(prefix="tiltrotor-test-cache-")
     os.environ["TILTROTOR_TEST_SESSION_CACHE"] = _CACHE
 os.environ["TILTROTOR_CACHE"] = _CACHE  # before tiltrotor is imported anywhere
+# the generated C compiled at -O1: about a quarter less compiler time than -O3 (the plant: 6.1
+# against 7.9 CPU-seconds) and the same numbers (no fast-math, no FMA contraction: IEEE rounding
+# at any level; tests/test_cache.py compares the plant bit for bit); TILTROTOR_OPTIMIZE=-O3 (or
+# another level) in the environment overrides
+os.environ.setdefault("TILTROTOR_OPTIMIZE", "-O1")
 
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402

@@ -100,6 +100,7 @@ def test_native_flags_carry_the_cpu_and_portable_mode_drops_them(monkeypatch):
         assert any(compiled._cpu_identity() in f for f in flags)
         assert compiled._cpu_identity() in compiled._platform_tag()
     monkeypatch.setenv("TILTROTOR_PORTABLE", "1")
+    monkeypatch.delenv("TILTROTOR_OPTIMIZE")  # the default level (the tests compile at -O1)
     assert "-march=native" not in compiled._cflags.__wrapped__()
     assert compiled._cflags.__wrapped__() == compiled._BASE_CFLAGS
 
@@ -117,3 +118,26 @@ def test_objects_are_shared_between_libraries_and_keyed_by_their_headers(tmp_pat
     assert len(new) == 3 and set(objects) <= set(new)  # one.o reused, two.o recompiled
     lib3 = compile_sources("probe", {**a, "h.h": "#define K 2\n", "two.c": "int two(void);\n"})
     assert lib3 not in (lib1, lib2) and len(list(tmp_path.glob("one_*.o"))) == 2
+
+
+def test_the_optimization_level_changes_no_number_of_the_plant(monkeypatch):
+    """TILTROTOR_OPTIMIZE (the tests compile at -O1): the plant's forward dynamics compiled at
+    -O1 and at -O3 give the same bits on random states, inputs and forces (no fast-math, no FMA
+    contraction); a level that is not one is refused, naming the variable."""
+    from tiltrotor.build import compiler as compiled
+    from tiltrotor.model import load_parameters
+    from tiltrotor.model.dynamics import pack_parameters
+    from tiltrotor.model.simulate import _xdot_function
+
+    fun = _xdot_function()
+    fast, slow = (compile_native(fun, optimize=level) for level in ("-O1", "-O3"))
+    rng = np.random.default_rng(33)
+    p = pack_parameters(load_parameters())
+    for _ in range(50):
+        x = rng.uniform(-0.5, 0.5, 20)
+        u = np.concatenate([rng.uniform(5, 15, 2), rng.uniform(-0.05, 0.05, 2)])
+        d = rng.uniform(-3, 3, 6)
+        np.testing.assert_array_equal(fast(x, u, d, p), slow(x, u, d, p))
+    monkeypatch.setenv("TILTROTOR_OPTIMIZE", "-Ofast")
+    with pytest.raises(compiled.CompileError, match="TILTROTOR_OPTIMIZE"):
+        compiled._cflags.__wrapped__()

@@ -53,6 +53,7 @@ __all__ = [
 ]
 
 _BASE_CFLAGS = ("-O3", "-fPIC", "-shared", "-fno-math-errno")
+_LEVELS = ("", "-O0", "-O1", "-O2", "-O3")  # TILTROTOR_OPTIMIZE (empty: -O3)
 _WARNED = False
 #: Libraries this process has compiled or loaded, by file name (what a campaign ships to workers).
 _LOADED: dict[str, Path] = {}
@@ -92,10 +93,17 @@ def _cflags() -> tuple[str, ...]:
     """The flags of every compiled library: ``-O3`` and, where the compiler accepts it,
     ``-march=native`` (the CPU's vector and FMA instructions: the plant evaluation 1.5 x
     faster on the 2-core sandbox, ``benchmarks/plant.py``). ``TILTROTOR_PORTABLE=1`` leaves it
-    out (libraries for a cluster of mixed CPUs)."""
+    out (libraries for a cluster of mixed CPUs). ``TILTROTOR_OPTIMIZE`` (``-O0`` .. ``-O3``)
+    replaces ``-O3`` (the test suite sets ``-O1``: the generated plant compiles in a quarter
+    less time, with the same numbers: no fast-math and no FMA contraction, so every operation
+    rounds as IEEE 754 says at any level); it is in every cache key."""
     cc = _compiler()
+    level = os.environ.get("TILTROTOR_OPTIMIZE", "")
+    if level not in _LEVELS:
+        raise CompileError(f"TILTROTOR_OPTIMIZE: expected one of {', '.join(_LEVELS[1:])}")
+    base = tuple(level if f == "-O3" and level else f for f in _BASE_CFLAGS)
     if cc is None or os.environ.get("TILTROTOR_PORTABLE", "") not in ("", "0"):
-        return _BASE_CFLAGS
+        return base
     with tempfile.TemporaryDirectory() as tmp:
         src = Path(tmp, "probe.c")
         src.write_text("int tiltrotor_probe(void) { return 0; }\n")
@@ -104,11 +112,11 @@ def _cflags() -> tuple[str, ...]:
             capture_output=True,
         )
     if probe.returncode != 0:
-        return _BASE_CFLAGS
+        return base
     # no FMA contraction: every sum and product rounds as numpy and the Python oracles round
     # (contracted, near-threshold decisions such as the inner loop's singular-Delta test flip)
     return (
-        *_BASE_CFLAGS,
+        *base,
         "-march=native",
         "-ffp-contract=off",
         f"-DTILTROTOR_CPU={_cpu_identity()}",
