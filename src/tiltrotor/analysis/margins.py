@@ -34,6 +34,7 @@ import functools
 import math
 import multiprocessing
 import os
+import signal
 from dataclasses import dataclass
 
 import casadi as ca
@@ -661,6 +662,13 @@ def _job_margins(p: OperatingPoint) -> dict:
     return _point_margins(p, *_JOB)
 
 
+def _worker_signals() -> None:
+    """A worker leaves Ctrl-C to its parent (which stops the pool) and dies quietly on the
+    parent's SIGTERM (not through the command line's handler, inherited by the fork)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+
+
 def _workers(requested: int | None, n_points: int) -> int:
     """Processes for the points: ``requested``, else one per core this process may use; one
     where fork is unavailable (the design cannot be sent to a spawned process)."""
@@ -699,16 +707,20 @@ def run_margins(
     # limit holds in the forked workers too)
     with threadpool_limits(limits=1, user_api="blas"):
         _JOB = (base, config, params, design, targets)
-        pool = multiprocessing.get_context("fork").Pool(n_proc) if n_proc > 1 else None
+        fork = multiprocessing.get_context("fork")
+        pool = fork.Pool(n_proc, initializer=_worker_signals) if n_proc > 1 else None
         try:
             done = map(_job_margins, pts) if pool is None else pool.imap(_job_margins, pts)
             for row in done:
                 rows.append(row)
                 if bar is not None:
                     bar.update(1)
+            if pool is not None:
+                pool.close()
+                pool.join()
         finally:
             if pool is not None:
-                pool.terminate()
+                pool.terminate()  # after an error or Ctrl-C: the workers still busy
             _JOB = None
             if bar is not None:
                 bar.close()
