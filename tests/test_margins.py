@@ -260,22 +260,16 @@ def test_the_cruise_reference_looks_up_its_steps_bit_for_bit():
     np.testing.assert_array_equal(ref(0.0)[2:, 0], [1.0, 0.3])
 
 
-def test_the_points_are_computed_in_forked_workers_in_order(monkeypatch):
-    """run_margins' pool: every point once, in the order of operating_points, by two worker
-    processes (the point's own computation stubbed: what it computes is the same function
-    either way); one worker computes them in this process."""
-    import os
-
+def test_every_point_is_computed_once_in_order(monkeypatch):
+    """run_margins: every point once, in the order of operating_points (the point's own
+    computation stubbed)."""
     from tiltrotor.analysis import margins
 
     def point(p, *job):
-        return {"point": {"name": p.name}, "pid": os.getpid(), "meets_targets": True}
+        return {"point": {"name": p.name}, "meets_targets": True}
 
     monkeypatch.setattr(margins, "_point_margins", point)
     names = [p.name for p in margins.operating_points()]
-    for workers in (1, 2):
-        res = margins.run_margins(None, None, None, None, workers=workers)
-        assert [r["point"]["name"] for r in res["points"]] == names
-        pids = {r["pid"] for r in res["points"]}
-        assert (pids == {os.getpid()}) if workers == 1 else (os.getpid() not in pids)
-    assert margins._JOB is None
+    res = margins.run_margins(None, None, None, None)
+    assert [r["point"]["name"] for r in res["points"]] == names
+    assert res["all_meet_targets"]

@@ -32,9 +32,6 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
-import multiprocessing
-import os
-import signal
 from dataclasses import dataclass
 
 import casadi as ca
@@ -653,31 +650,6 @@ def _point_margins(p: OperatingPoint, base, config, params, design, targets) -> 
     return {"point": dataclasses.asdict(p)} | facts | m
 
 
-#: What the forked workers of :func:`run_margins` compute with: (base, config, params, design,
-#: targets), set before the pool forks (the design holds compiled libraries: never pickled).
-_JOB: tuple | None = None
-
-
-def _job_margins(p: OperatingPoint) -> dict:
-    return _point_margins(p, *_JOB)
-
-
-def _worker_signals() -> None:
-    """A worker leaves Ctrl-C to its parent (which stops the pool) and dies quietly on the
-    parent's SIGTERM (not through the command line's handler, inherited by the fork)."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    signal.signal(signal.SIGTERM, signal.SIG_DFL)
-
-
-def _workers(requested: int | None, n_points: int) -> int:
-    """Processes for the points: ``requested``, else one per core this process may use; one
-    where fork is unavailable (the design cannot be sent to a spawned process)."""
-    if "fork" not in multiprocessing.get_all_start_methods():
-        return 1
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-    return max(1, min(n_points, requested if requested is not None else cores or 1))
-
-
 def run_margins(
     base: Scenario,
     config: ControllerConfig,
@@ -686,14 +658,11 @@ def run_margins(
     quick: bool = False,
     progress: bool = False,
     thresholds: Thresholds | None = None,
-    workers: int | None = None,
 ) -> dict:
     """Margins at every operating point of :func:`operating_points` and the verdict against
     the ``margins`` targets of ``thresholds`` (:data:`MARGIN_TARGETS`, the shipped ones, by
     default): delay margins at the sensor and at every plant input; disk margins loop at a
-    time. The points are independent: ``workers`` forked processes (default: one per core)
-    compute them, in order; each row is what one process computes alone."""
-    global _JOB
+    time."""
     pts = operating_points(quick)
     bar = None
     if progress:
@@ -702,26 +671,14 @@ def run_margins(
         bar = tqdm(total=len(pts), unit="point", desc="margins")
     rows = []
     targets = (thresholds or shipped_thresholds()).margins
-    n_proc = _workers(workers, len(pts))
-    # the matrices are small (N <= 300): threads of BLAS would only wait on each other (the
-    # limit holds in the forked workers too)
+    # the matrices are small (N <= 300): threads of BLAS would only wait on each other
     with threadpool_limits(limits=1, user_api="blas"):
-        _JOB = (base, config, params, design, targets)
-        fork = multiprocessing.get_context("fork")
-        pool = fork.Pool(n_proc, initializer=_worker_signals) if n_proc > 1 else None
         try:
-            done = map(_job_margins, pts) if pool is None else pool.imap(_job_margins, pts)
-            for row in done:
-                rows.append(row)
+            for p in pts:
+                rows.append(_point_margins(p, base, config, params, design, targets))
                 if bar is not None:
                     bar.update(1)
-            if pool is not None:
-                pool.close()
-                pool.join()
         finally:
-            if pool is not None:
-                pool.terminate()  # after an error or Ctrl-C: the workers still busy
-            _JOB = None
             if bar is not None:
                 bar.close()
     return {
