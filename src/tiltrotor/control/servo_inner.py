@@ -14,18 +14,16 @@ has the interface of :class:`~tiltrotor.control.inner.InnerController` (``reset`
 from __future__ import annotations
 
 import math
-import time
 from functools import cache
 
 import numpy as np
 
 from ..build.compiler import compile_native
-from ..model.layout import S_INPUT, S_INTEGRAL, S_THRUST, THRUST, TILT
+from ..model.layout import S_INPUT, THRUST, TILT
 from ..model.params import PlantParameters, PositionServo
 from ..model.plant import Plant
 from .config import InnerConfig
-from .guards import require_finite
-from .inner import InnerDesign, InnerStats
+from .inner import InnerController, InnerDesign, InnerStats
 from .lmi import LMIDesignError
 from .lmi.actuated import design_actuated_inner
 from .servo_inner_model import ServoActuatorModel, ServoInnerModel, natural_dynamics, rest_state
@@ -80,8 +78,10 @@ def _compiled(params: PlantParameters):
     )
 
 
-class ServoInnerController:
-    """The inner controller of a vehicle with position servos, every T_si, on the full state.
+class ServoInnerController(InnerController):
+    """The inner controller of a vehicle with position servos, every T_si, on the full state:
+    :class:`~tiltrotor.control.inner.InnerController`'s loop (one compiled call per step, the
+    same guards and counters) on :meth:`ServoInnerModel.controller_function`.
 
     Parameters
     ----------
@@ -91,8 +91,9 @@ class ServoInnerController:
         From :func:`design_servo_inner`.
 
     The input it holds is u = [f_R, f_L [N], alpha_c_R, alpha_c_L [rad]] (angle commands, inside
-    the servo's stops). ``stats.torque_saturated`` counts the steps an angle command was at a
-    stop.
+    the servo's stops). Its state's thrust entries are the thrust estimate and the thrust
+    commands (:attr:`f`, :attr:`df`; without a rotor lag the paper's thrust states and rates).
+    ``stats.torque_saturated`` counts the steps an angle command was at a stop.
     """
 
     def __init__(self, params: PlantParameters, design: InnerDesign):
@@ -121,36 +122,6 @@ class ServoInnerController:
         self.stats = InnerStats()
         self._s = np.zeros(S_INPUT.stop)
 
-    @property
-    def f(self) -> np.ndarray:
-        """The controller's thrust estimate (or thrust states) [f_R, f_L] [N]."""
-        return self._s[S_THRUST].copy()
-
-    @property
-    def ie(self) -> np.ndarray:
-        """Integrals of the output errors (z, phi, theta, psi)."""
-        return self._s[S_INTEGRAL].copy()
-
-    @property
-    def u(self) -> np.ndarray:
-        """The input held since the last step [N, N, rad, rad]."""
-        return self._s[S_INPUT].copy()
-
-    @property
-    def state(self) -> np.ndarray:
-        """The state kept between steps (12,): thrust estimate, thrust commands (or rates), the
-        4 integrals, the input held (a copy)."""
-        return self._s.copy()
-
-    def step_map(self, x, ref, s) -> tuple[np.ndarray, np.ndarray]:
-        """The inner step as a map (x (20,), ref (4, 5), s (12,)) -> (u (4,), s_next (12,)),
-        without changing the loop."""
-        u, s_next, _ = self.step_function(
-            np.asarray(x, dtype=float), np.ravel(ref), np.asarray(s, dtype=float), self.gain,
-            self.constants,
-        )  # fmt: skip
-        return np.asarray(u, dtype=float).ravel(), np.asarray(s_next, dtype=float).ravel()
-
     def controller_function(self):
         """The CasADi function :attr:`step_function` compiles (what the C library generates)."""
         return ServoInnerModel(self.params, self.actuators).controller_function()
@@ -161,23 +132,3 @@ class ServoInnerController:
         return rest_state(
             self.actuators, np.asarray(u_trim, dtype=float)[THRUST], self._trim_angles
         )
-
-    def reset(self, u_trim: np.ndarray) -> None:
-        """Start at rest on the hover thrusts: :meth:`initial_state`."""
-        self._s = self.initial_state(u_trim)
-        self.stats = InnerStats()
-
-    def step(self, x: np.ndarray, ref: np.ndarray) -> np.ndarray:
-        """One inner step (one compiled call); returns u (4,) [N, N, rad, rad], always finite."""
-        t0 = time.perf_counter()
-        st = self.stats
-        st.steps += 1
-        require_finite("inner loop", x=x, reference=ref)
-        u, self._s, flags = self.step_function(x, np.ravel(ref), self._s, self.gain, self.constants)
-        if flags.any():
-            st.singular_delta += int(flags[0])
-            st.nonfinite += int(flags[1])
-            st.thrust_saturated += int(flags[2])
-            st.torque_saturated += int(flags[3])
-        st.compute_seconds.append(time.perf_counter() - t0)
-        return u
