@@ -159,3 +159,15 @@ def test_the_shipped_residual_second_moment_is_the_one_identify_w_fits(shipped_r
     shipped = np.array(load_controller_config().outer.w_second_moment)
     np.testing.assert_allclose(shipped, ident.second_moment, rtol=1e-5, atol=1e-11)
     assert ident.excess_kurtosis.min() > 20.0
+
+
+def test_the_identification_flies_the_state_feedback_scenarios_only():
+    """W is the full-state loop's: every shipped scenario whose controller reads the state is
+    flown, none that flies through an estimator (its residuals hold the estimation error)."""
+    from tiltrotor.analysis.identify import identification_flights
+    from tiltrotor.scenario.scenario import load_scenario, shipped_scenarios
+
+    names = {n for n, _ in identification_flights(quick=True) if not n.startswith("envelope: ")}
+    estimated = {n for n in shipped_scenarios() if load_scenario(n).estimator.type != "none"}
+    assert estimated  # the shipped sensor profiles' scenarios exist
+    assert names == set(shipped_scenarios()) - estimated

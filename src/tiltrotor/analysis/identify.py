@@ -98,10 +98,13 @@ class WIdentification:
 
 
 def identification_flights(quick: bool = False) -> list[tuple[str, object]]:
-    """(name, scenario) of the flights W is identified from: every shipped scenario and the
-    envelope's required recoveries (initial errors, load angles, gusts; with ``quick`` the
-    envelope's quick set)."""
+    """(name, scenario) of the flights W is identified from: every shipped scenario whose
+    controller reads the state (the tube's W is the full-state loop's; a flight through an
+    estimator, ``[estimator]``, adds its estimation error and is left out), and the envelope's
+    required recoveries (initial errors, load angles, gusts; with ``quick`` the envelope's quick
+    set)."""
     flights = [(name, load_scenario(name)) for name in shipped_scenarios()]
+    flights = [(name, sc) for name, sc in flights if sc.estimator.type == "none"]
     base = load_scenario()
     for case in envelope_cases(base, quick):
         if case.required and case.kind in ("position", "load", "gust", "mismatch"):
