@@ -163,7 +163,10 @@ def _cmd_run(args) -> int:
         print(f"\nresults: {path}")
         print(f"metrics: {out / 'metrics.json'}")
         if figs:
-            print(f"figures: {out / 'figures'} ({len(figs)} files: Fig. 2-6 and the tube, PNG+PDF)")
+            estimation = " and the estimation error" if scenario.estimator.type != "none" else ""
+            print(
+                f"figures: {out / 'figures'} ({len(figs)} files: Fig. 2-6, the tube{estimation}, PNG+PDF)"
+            )
     return 0
 
 
@@ -180,7 +183,8 @@ def _check_run_outputs(args, scenario, out: Path) -> None:
     if not args.no_figures:
         from .plots.figures import figure_paths
 
-        outputs["--out (figures)"] = figure_paths(out / "figures")
+        flown_estimate = scenario.estimator.type != "none"
+        outputs["--out (figures)"] = figure_paths(out / "figures", estimate=flown_estimate)
     refuse_overwrite(_config_inputs(args, scenario), outputs)
     check_writable_dir(out, "--out")
     check_writable_file(out / "results.nc", "--out")
@@ -315,12 +319,15 @@ def _write_metrics(metrics: dict, out: Path, extra: str | None) -> None:
 
 def _cmd_plot(args) -> int:
 
+    from .plots.estimation import has_estimate
     from .plots.figures import figure_paths, plot_all
     from .sim.results import Results
 
     out = Path(args.out) if args.out else Path(args.results).parent / "figures"
     res = Results.load(args.results)
-    refuse_overwrite({"RESULTS": args.results}, {"--out": figure_paths(out)})
+    refuse_overwrite(
+        {"RESULTS": args.results}, {"--out": figure_paths(out, estimate=has_estimate(res))}
+    )
     check_writable_dir(out, "--out")
     paths = plot_all(res, out)
     print(f"{len(paths)} figures written to {out}")

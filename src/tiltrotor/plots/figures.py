@@ -3,7 +3,8 @@ object). Plotting never simulates.
 
 Fig. 2: 3-D flight with the load; Fig. 3: disturbance forces; Fig. 4: x, y, z, psi against the
 references; Fig. 5: phi, theta, alpha_R, alpha_L, gamma_1, gamma_2; Fig. 6: inputs with limits;
-tube: the actual outer error, the nominal prediction and the tightened bounds of E.
+tube: the actual outer error, the nominal prediction and the tightened bounds of E;
+estimation (a run flown through an estimator): the estimation error with its 3-sigma band.
 """
 
 from __future__ import annotations
@@ -13,8 +14,9 @@ from pathlib import Path
 import numpy as np
 
 from ..sim.results import Results, drawable
+from .estimation import SIGMAS, estimation_error, has_estimate
 
-__all__ = ["plot_all", "FIGURES", "figure_paths"]
+__all__ = ["plot_all", "FIGURES", "ESTIMATION_FIGURE", "figure_paths"]
 
 FIGURES = (
     "fig2_flight3d",
@@ -24,6 +26,9 @@ FIGURES = (
     "fig6_inputs",
     "tube",
 )
+
+#: Written too when the run flew through an estimator.
+ESTIMATION_FIGURE = "estimation"
 
 
 def _plt():
@@ -35,9 +40,11 @@ def _plt():
     return plt
 
 
-def figure_paths(out_dir: str | Path, formats=("png", "pdf")) -> list[Path]:
-    """The files :func:`plot_all` writes into ``out_dir``."""
-    return [Path(out_dir) / f"{name}.{ext}" for name in FIGURES for ext in formats]
+def figure_paths(out_dir: str | Path, formats=("png", "pdf"), estimate: bool = False) -> list[Path]:
+    """The files :func:`plot_all` writes into ``out_dir`` (``estimate``: for a run flown
+    through an estimator, which adds :data:`ESTIMATION_FIGURE`)."""
+    names = (*FIGURES, ESTIMATION_FIGURE) if estimate else FIGURES
+    return [Path(out_dir) / f"{name}.{ext}" for name in names for ext in formats]
 
 
 def plot_all(
@@ -172,4 +179,24 @@ def plot_all(
     axes[-1].set_xlabel("t [s]")
     fig.suptitle("Tube: actual error, nominal prediction and tightened bounds (E in red)")
     save(fig, "tube")
+    if has_estimate(res):
+        save(_estimation_figure(plt, res), ESTIMATION_FIGURE)
     return paths
+
+
+def _estimation_figure(plt, res: Results):
+    """The estimation error of the position, the yaw and the load's angles, each with the
+    estimator's own 3-sigma band and the fraction of samples inside it."""
+    e = estimation_error(res)
+    inside = e.inside_fraction()
+    fig, axes = plt.subplots(3, 2, figsize=(10, 8), sharex=True)
+    for c, ax in enumerate(axes.T.flat):
+        ax.fill_between(e.t, -e.band[:, c], e.band[:, c], color="0.85", label=f"+-{SIGMAS:g} sigma")
+        ax.plot(e.t, e.error[:, c], lw=0.8, label="estimate - truth")
+        ax.set_ylabel(f"{e.names[c]} error [{e.units[c]}]")
+        ax.text(0.01, 0.9, f"{100 * inside[c]:.1f} % inside", transform=ax.transAxes, fontsize=7)
+    axes[0, 0].legend(fontsize=7, loc="upper right")
+    for ax in axes[-1]:
+        ax.set_xlabel("t [s]")
+    fig.suptitle(f"Estimation error and the estimator's {SIGMAS:g}-sigma band")
+    return fig

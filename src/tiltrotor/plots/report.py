@@ -26,6 +26,7 @@ from ..model.plant import Plant
 from ..sim.criteria import ACCEPTANCE, METRIC_UNITS, acceptance
 from ..sim.results import AXES, Results, drawable
 from ..sim.thresholds import Thresholds
+from .estimation import SIGMAS, estimation_error, has_estimate
 
 __all__ = [
     "run_report",
@@ -144,6 +145,8 @@ def _figures(res: Results) -> list[tuple[str, object]]:
         figs.append(("tube", _tube_figure(res)))
     if "outer_disturbance" in a and np.any(a["outer_disturbance"]):
         figs.append(("disturbance", _estimate_figure(res, s)))
+    if has_estimate(res):
+        figs.append(("estimation", _estimation_figure(res, s)))
     return figs
 
 
@@ -382,6 +385,40 @@ def _estimate_figure(res: Results, s: int):
         " d_hat also absorbs what the outer model misses, e.g. the load's drag)",
         height=500,
     )
+    return f
+
+
+def _estimation_figure(res: Results, s: int):
+    """The estimation error of the position, the yaw and the load's angles with the
+    estimator's 3-sigma band (every ``s``-th sample; :mod:`tiltrotor.plots.estimation`)."""
+    go, make_subplots = _plotly()
+    e = estimation_error(res)
+    inside = e.inside_fraction()
+    titles = [
+        f"{n} [{u}]: {100 * f:.1f} % inside"
+        for n, u, f in zip(e.names, e.units, inside, strict=True)
+    ]
+    f = make_subplots(rows=3, cols=2, shared_xaxes=True, subplot_titles=titles)
+    t = e.t[::s]
+    for c in range(len(e.names)):
+        row, col = c % 3 + 1, c // 3 + 1
+        band = e.band[::s, c]
+        f.add_trace(
+            go.Scatter(
+                x=np.concatenate([t, t[::-1]]),
+                y=np.concatenate([band, -band[::-1]]),
+                fill="toself",
+                line={"width": 0},
+                fillcolor="rgba(150,150,150,0.3)",
+                name=f"+-{SIGMAS:g} sigma, {e.names[c]}",
+            ),
+            row,
+            col,
+        )
+        f.add_trace(
+            go.Scatter(x=t, y=e.error[::s, c], name=f"estimate - truth, {e.names[c]}"), row, col
+        )
+    f.update_layout(title=f"Estimation error and the estimator's {SIGMAS:g}-sigma band", height=800)
     return f
 
 
