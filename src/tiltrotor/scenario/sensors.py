@@ -159,9 +159,15 @@ class EstimatorConfig:
     accelerometer's information went into the process noise and the load angles' error reached
     0.03 rad at hover; the defaults are tuned on the paper scenario with ``mocap-lab`` for a
     consistent filter (each normalised squared error's mean near 1,
-    ``benchmarks/estimation.py``). The start's priors matter outdoors: the accelerometer's
-    turn-on bias, the force and a roll or pitch error are one unobservable combination at a
-    constant attitude, so a loose prior (0.05 rad, 1 N) let a plain-GNSS flight start with a
+    ``benchmarks/estimation.py``): with 0.01 m/s^2, 0.1 rad/s^2 and 0.01 rad/s^2 on the
+    velocity, tilt and load rates the state's NEES was inside its 95 % bounds on 74-78 % of
+    the samples (the filter overestimated its variance, most of all the velocity's and the
+    tilt rates'); with 0.001, 0.005 and 0.0005, on 84-86 % (seeds 0-2, 50 s), and the load
+    angles' rms error fell from 0.004-0.008 to 0.0008-0.0011 rad. What is left is mostly the
+    load's angles: a steady load angle and a force on the vehicle are one combination at
+    hover, which the force's random walk keeps uncertain. The start's priors matter outdoors:
+    the accelerometer's turn-on bias, the force and a roll or pitch error are one unobservable
+    combination at a constant attitude, so a loose prior (0.05 rad, 1 N) let a plain-GNSS flight start with a
     0.05 rad attitude error and be lost in 3.3 s.
     """
 
@@ -171,10 +177,10 @@ class EstimatorConfig:
         0.9999, gt=0, lt=1, doc="chi-square gate: a consistent innovation passes this often"
     )
     substeps: int = spec(1, int_range=(1, 9, "1..8"), doc="RK4 steps per inner period")
-    velocity_noise: float = spec(0.01, gt=0, doc="m/s^2/sqrt(Hz) on the velocity")
+    velocity_noise: float = spec(0.001, gt=0, doc="m/s^2/sqrt(Hz) on the velocity")
     rate_noise: float = spec(0.1, gt=0, doc="rad/s^2/sqrt(Hz) on the body rates")
-    tilt_rate_noise: float = spec(0.1, gt=0, doc="rad/s^2/sqrt(Hz) on the tilt rates")
-    load_rate_noise: float = spec(0.01, gt=0, doc="rad/s^2/sqrt(Hz) on the load rates")
+    tilt_rate_noise: float = spec(0.005, gt=0, doc="rad/s^2/sqrt(Hz) on the tilt rates")
+    load_rate_noise: float = spec(0.0005, gt=0, doc="rad/s^2/sqrt(Hz) on the load rates")
     angle_noise: float = spec(1e-4, gt=0, doc="m or rad/sqrt(Hz) on q (numerical floor)")
     force_noise: float = spec(0.5, gt=0, doc="N/sqrt(s): random walk of the force")
     initial_position: float = spec(0.1, gt=0, doc="m: std of the launch point")
