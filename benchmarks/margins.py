@@ -4,8 +4,10 @@ CPU seconds (the process and its workers), the design cached beforehand. With ``
 SRC`` (another checkout's ``src``, e.g. the main branch's) that checkout's command runs in the
 same benchmark, alternating, and the figures of both are compared: the largest relative
 difference of every number, and of every number but the all-loops bound (``all_loops``).
+``--params hardware`` times the vehicle with actuator dynamics (issue 31) instead of the paper's
+(its own controller, as the command chooses it).
 
-Usage: python benchmarks/margins.py [--reference SRC] [--repeats N] [--json]
+Usage: python benchmarks/margins.py [--params NAME] [--reference SRC] [--repeats N] [--json]
        [--out results/bench_margins.json]
 """
 
@@ -62,20 +64,23 @@ def _differences(a, b, path=(), out=None) -> dict:
 def _arguments(ap) -> None:
     ap.add_argument("--reference", type=Path, default=None, help="another checkout's src")
     ap.add_argument("--repeats", type=int, default=1, help="timed runs of each (alternating)")
+    ap.add_argument("--params", default=None, help="the vehicle (default: the paper's)")
 
 
 def run(args) -> dict:
     checkouts = {"ours": OURS} | ({"reference": args.reference} if args.reference else {})
+    vehicle = ["--params", args.params] if args.params else []
     for src in checkouts.values():  # the design built and cached outside the timing
-        _command(src, ["design", "--json"])
+        _command(src, ["design", "--json", *vehicle])
     times = {k: [] for k in checkouts}
     figures = {}
     for _ in range(args.repeats):
         for name, src in checkouts.items():
-            stdout, wall, cpu = _command(src, ["margins", "--json"])
+            stdout, wall, cpu = _command(src, ["margins", "--json", *vehicle])
             times[name].append((wall, cpu))
             figures[name] = json.loads(stdout)
     out = {
+        "params": args.params or "paper",
         "points": len(figures["ours"]["points"]),
         "wall_seconds": min(w for w, _ in times["ours"]),
         "wall_seconds_all": [w for w, _ in times["ours"]],

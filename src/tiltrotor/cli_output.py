@@ -259,11 +259,17 @@ def margins_text(res: dict) -> str:
     """`margins`' table (:func:`~tiltrotor.analysis.margins.run_margins`): per operating point
     the closed-loop spectral radius, the sensor delay margin [ms] and per plant input the disk
     margin [dB/deg] and delay margin [ms]; the margins by state group at hover, the targets
-    and the verdict."""
+    and the verdict; for an actuated vehicle what its linearisation leaves out."""
     from .analysis.margins import INPUT_NAMES
 
-    short = {"f_R": "f_R", "f_L": "f_L", "tau_alpha_R": "tau_R", "tau_alpha_L": "tau_L"}
-    head = " ".join(f"{short[n] + ' dB/deg/ms':>17}" for n in INPUT_NAMES)
+    short = {
+        "tau_alpha_R": "tau_R",
+        "tau_alpha_L": "tau_L",
+        "alpha_c_R": "a_c_R",
+        "alpha_c_L": "a_c_L",
+    }
+    names = list(res["points"][0]["loops"]) if res["points"] else list(INPUT_NAMES)
+    head = " ".join(f"{short.get(n, n) + ' dB/deg/ms':>17}" for n in names)
     lines = [f"{'operating point':<30} {'rho':>6} {'sensor ms':>9} {head}  ok"]
     for r in res["points"]:
         loops = " ".join(
@@ -288,5 +294,7 @@ def margins_text(res: dict) -> str:
         f"{t['hover_gain_db']:g} dB / {t['hover_phase_deg']:g} deg at hover, {t['gain_db']:g} dB"
         f" / {t['phase_deg']:g} deg elsewhere; rho: closed-loop spectral radius per outer period"
     )
+    notes = {r["linearization"] for r in res["points"] if "linearization" in r}
+    lines.extend(f"plant: {n}" for n in sorted(notes))
     lines.append(f"all points meet the targets: {res['all_meet_targets']}")
     return "\n".join(lines)

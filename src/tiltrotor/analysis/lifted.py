@@ -116,9 +116,9 @@ def zoh(Ac: np.ndarray, Bc: np.ndarray, T: float) -> tuple[np.ndarray, np.ndarra
 class DelayBuffers:
     """Where the delay buffers sit in the loop state of
     :meth:`~tiltrotor.analysis.margins.LinearCascade.periodic_system`, augmented to N: the loop
-    state (n), then ``n_xb`` past plant states (20 each) for the sensor
-    delay, ``n_ub_s`` past inputs (4 each) for its fractional part and ``n_ub_d`` past values
-    of the delayed input channel."""
+    state (n), then ``n_xb`` past plant states (``nx`` each: the rigid body's 20, then any
+    actuator states) for the sensor delay, ``n_ub_s`` past inputs (4 each) for its fractional
+    part and ``n_ub_d`` past values of the delayed input channel."""
 
     n: int  # the loop state
     meas_delay: float  # sensor delay [s] = m_s T + fr_s
@@ -131,11 +131,14 @@ class DelayBuffers:
     m_d: int
     fr_d: float
     n_ub_d: int
+    nx: int = layout.NX  # the plant state's size
 
     @classmethod
-    def of(cls, n: int, T: float, meas_delay: float, input_delay) -> DelayBuffers:
+    def of(
+        cls, n: int, T: float, meas_delay: float, input_delay, nx: int = layout.NX
+    ) -> DelayBuffers:
         """The buffers a sensor delay ``meas_delay`` [s] and an ``input_delay`` (channel,
-        seconds) or None need, at the inner period ``T`` [s]."""
+        seconds) or None need, at the inner period ``T`` [s], for a plant of ``nx`` states."""
         # ---- measurement delay: y_k = x(t_k - tau), tau = m T + frac
         m_s, fr_s = split_delay(meas_delay, T)
         n_xb = (m_s + (1 if fr_s > 0 else 0)) if meas_delay > 0 else 0  # buffered past x
@@ -144,7 +147,7 @@ class DelayBuffers:
         ch_d, tau_d = input_delay if input_delay is not None else (None, 0.0)
         m_d, fr_d = split_delay(tau_d, T)
         n_ub_d = (m_d + (1 if fr_d > 0 else 0)) if ch_d is not None and tau_d > 0 else 0
-        return cls(n, meas_delay, m_s, fr_s, n_xb, n_ub_s, ch_d, tau_d, m_d, fr_d, n_ub_d)
+        return cls(n, meas_delay, m_s, fr_s, n_xb, n_ub_s, ch_d, tau_d, m_d, fr_d, n_ub_d, nx)
 
     @property
     def input_delayed(self) -> bool:
@@ -164,7 +167,7 @@ class DelayBuffers:
     @property
     def ous(self) -> int:
         """Offset of the past inputs (sensor delay)."""
-        return self.n + layout.NX * self.n_xb
+        return self.n + self.nx * self.n_xb
 
     @property
     def oud(self) -> int:
@@ -180,7 +183,7 @@ def apply_delayed_input(A, U, Upl, Bd, buf: DelayBuffers, b_cols) -> None:
     N, ch_d, m_d, fr_d, oud = buf.N, buf.ch_d, buf.m_d, buf.fr_d, buf.oud
     Upl_d = Upl.copy()
     Upl_d[ch_d] = 0.0
-    nx = layout.NX
+    nx = buf.nx
     A[:nx] += Bd @ Upl_d
     # u_i(k - m) held for the last T - fr, u_i(k - m - 1) for the first fr
     src_new = U[ch_d] if m_d == 0 else unit_vector(N, oud + m_d - 1)
@@ -200,7 +203,7 @@ def apply_delayed_input(A, U, Upl, Bd, buf: DelayBuffers, b_cols) -> None:
 def shift_measurement_buffers(A, B, Upl, buf: DelayBuffers, breaks) -> None:
     """Shift the sensor delay's buffers in ``A`` (N, N) and ``B`` (N, len(breaks)): x_k and
     the applied u_k (``Upl`` (4, N), plus the opened inputs w) enter slot 0."""
-    ox, ous, nx, nu = buf.ox, buf.ous, layout.NX, layout.NU
+    ox, ous, nx, nu = buf.ox, buf.ous, buf.nx, layout.NU
     if buf.n_xb:
         A[ox : ox + nx, 0:nx] = np.eye(nx)
         for i in range(1, buf.n_xb):

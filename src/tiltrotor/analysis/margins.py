@@ -5,7 +5,8 @@ every T_si, the outer loop every T_so = N T_si. :func:`linearize` takes, at an o
 (a flight flown to its steady state), the exact Jacobians of every component:
 
 - the plant: continuous Jacobians of the forward dynamics (CasADi), discretized with a zero-order
-  hold (matrix exponential), with an optional fractional delay at an input or at the sensor;
+  hold (matrix exponential), with an optional fractional delay at an input or at the sensor; a
+  vehicle with actuator dynamics with its actuator states (:mod:`.actuated_plant`, issue 31);
 - the inner loop: the compiled inner step (IOFL, dynamic extension, integrals) by central
   differences in its measured state, its reference and its own state;
 - the attitude-reference shaper: its impulse response (linear, time invariant), as a FIR;
@@ -51,6 +52,13 @@ from ..scenario.references import ReferenceBase, SpeedProfile
 from ..scenario.scenario import Scenario
 from ..sim.closed_loop import IncompleteRun, run_closed_loop
 from ..sim.thresholds import MarginTargets, Thresholds, shipped_thresholds
+from .actuated_plant import (
+    LINEARIZATION_NOTE,
+    input_names,
+    plant_linearizations,
+    state_names,
+    worst_case,
+)
 from .envelope import HELD
 from .lifted import (
     DelayBuffers,
@@ -206,9 +214,6 @@ def _shaper_fir(config: ControllerConfig, n_max: int = 400) -> np.ndarray:
     return H[: last[-1] + 1] if last.size else H[:1]
 
 
-#: In the loop state: where the command history starts (after x and s), the input s holds.
-_IC = layout.NX + layout.NS
-_HELD = slice(layout.NX + layout.S_INPUT.start, layout.NX + layout.S_INPUT.stop)
 _MODE_NAMES = [*layout.Q_NAMES, *(f"{q}_dot" for q in layout.Q_NAMES)]  # of x's entries
 
 
@@ -216,12 +221,16 @@ _MODE_NAMES = [*layout.Q_NAMES, *(f"{q}_dot" for q in layout.Q_NAMES)]  # of x's
 class LinearCascade:
     """The cascade linearised at one operating point (see the module docstring).
 
-    Attributes (shapes): ``Ac``, ``Bc`` (20, 20), (20, 4) the plant; ``Jx``, ``Jr``, ``Js``
+    Attributes (shapes): ``Ac``, ``Bc`` (nx, nx), (nx, 4) the plant (nx = 20, the rigid body,
+    or 22 with the rotor thrusts of an actuated vehicle, :mod:`.actuated_plant`; the first 20
+    states are the measured ones); ``Jx``, ``Jr``, ``Js``
     (16, 20), (16, 20), (16, 12) the inner step's [u; s_next] in the measured state, the
     reference (rows z, phi, theta, psi x 5 derivatives) and its state; ``Ox``, ``Ou``, ``Oo``
     (2 + n_o, 20), (2 + n_o, 4), (2 + n_o, n_o) the outer step's [command; outer state] in the
     measured state, the applied input and its state (n_o = 6: integral, Upsilon in flight, the
-    previous Delta Upsilon; 18 with the disturbance estimate: its prediction and estimate too); ``H`` (n_h, 5) the shaper's FIR; ``ratio`` = T_so / T_si.
+    previous Delta Upsilon; 18 with the disturbance estimate: its prediction and estimate too); ``H`` (n_h, 5) the shaper's FIR; ``ratio`` = T_so / T_si; ``inputs`` the
+    names of the plant inputs (4,); ``actuator_states`` the names of the plant states after
+    the rigid body's 20.
     """
 
     Ac: np.ndarray
@@ -235,8 +244,25 @@ class LinearCascade:
     H: np.ndarray
     Ts: float
     ratio: int
+    inputs: tuple[str, ...] = INPUT_NAMES
+    actuator_states: tuple[str, ...] = ()
 
-    # layout of the loop state: x (NX) | s (NS) | command history (2 n_h) | outer (n_o)
+    # layout of the loop state: x (nx) | s (NS) | command history (2 n_h) | outer (n_o)
+    @property
+    def nx(self) -> int:
+        """The plant state's size."""
+        return self.Ac.shape[0]
+
+    @property
+    def _ic(self) -> int:
+        """Where the command history starts in the loop state (after x and s)."""
+        return self.nx + layout.NS
+
+    @property
+    def _held(self) -> slice:
+        """Where the input the inner state holds (its S_INPUT) sits in the loop state."""
+        return slice(self.nx + layout.S_INPUT.start, self.nx + layout.S_INPUT.stop)
+
     @property
     def n_h(self) -> int:
         return self.H.shape[0]
@@ -247,12 +273,12 @@ class LinearCascade:
 
     @property
     def n(self) -> int:
-        return _IC + 2 * self.n_h + self.n_o
+        return self._ic + 2 * self.n_h + self.n_o
 
     def _maps(self):
         """Rows giving, from the loop state Z (and the measured state y), the inner input u,
         the next inner state, the shaper reference and the outer outputs."""
-        n, nh, ic = self.n, self.n_h, _IC  # c_{k-1-i} of channel ch at ic + 2 i + ch
+        n, nh, ic = self.n, self.n_h, self._ic  # c_{k-1-i} of channel ch at ic + 2 i + ch
         io = ic + 2 * nh
         # the inner reference (4 outputs x 5, row-major) from the history: rows phi and theta
         Rz = np.zeros((layout.REF_SIZE, n))
@@ -277,18 +303,19 @@ class LinearCascade:
 
     def step_maps(self, outer_step: bool):
         """(My, Mz): the affine maps [u; Z_next] = My y + Mz Z of one inner step, with y the
-        measured state, before the plant update (the x block of Z_next is left zero here)."""
-        n, nh, no, nx, nu = self.n, self.n_h, self.n_o, layout.NX, layout.NU
+        measured state (20,), before the plant update (the x block of Z_next is left zero)."""
+        n, nh, no, nu = self.n, self.n_h, self.n_o, layout.NU
+        nm, nx, held = layout.NX, self.nx, self._held  # measured and plant states
         ic, io, Rz = self._maps()
         # the command c_k: the outer output on outer steps, else the one held (c_{k-1})
-        Cy, Cz = np.zeros((2, nx)), np.zeros((2, n))
-        Oy, Oz = np.zeros((no, nx)), np.zeros((no, n))
+        Cy, Cz = np.zeros((2, nm)), np.zeros((2, n))
+        Oy, Oz = np.zeros((no, nm)), np.zeros((no, n))
         if outer_step:
             Cy[:] = self.Ox[0:2]
-            Cz[:, _HELD] = self.Ou[0:2]  # the input held: the inner state's S_INPUT
+            Cz[:, held] = self.Ou[0:2]  # the input held: the inner state's S_INPUT
             Cz[:, io : io + no] = self.Oo[0:2]
             Oy[:] = self.Ox[2:]
-            Oz[:, _HELD] = self.Ou[2:]
+            Oz[:, held] = self.Ou[2:]
             Oz[:, io : io + no] = self.Oo[2:]
         else:
             Cz[:, ic : ic + 2] = np.eye(2)
@@ -297,7 +324,7 @@ class LinearCascade:
         Iy = self.Jx
         Iz = self.Jr @ Rz
         Iz[:, nx:ic] += self.Js
-        My, Mz = np.zeros((nu + n, nx)), np.zeros((nu + n, n))
+        My, Mz = np.zeros((nu + n, nm)), np.zeros((nu + n, n))
         My[:nu], Mz[:nu] = Iy[:nu], Iz[:nu]
         My[nu + nx : nu + ic], Mz[nu + nx : nu + ic] = Iy[nu:], Iz[nu:]
         # history shifts: c_k enters at the front
@@ -319,14 +346,15 @@ class LinearCascade:
 
         ``breaks``: plant-input channels opened (the plant receives w there, C_p Z is what the
         controller commands on them; closing w = C Z is the nominal loop). ``meas_delay`` [s]:
-        the controller measures x(t - delay); ``input_delay`` = (channel, seconds): that plant
+        the controller measures x(t - delay) (every measured state when ``delayed_states`` is
+        None); ``input_delay`` = (channel, seconds): that plant
         input is delayed; ``input_gain`` = (channel, k): it is multiplied by k;
         ``delayed_states``: indices of the measured states the sensor delay applies to (all 20
         when None).
         """
         T = self.Ts
         Ad, Bd = self._hold(T)
-        buf = DelayBuffers.of(self.n, T, meas_delay, input_delay)
+        buf = DelayBuffers.of(self.n, T, meas_delay, input_delay, self.nx)
         Y = self._measured_rows(buf, delayed_states)
         b_cols = self._delayed_input_columns(buf) if buf.input_delayed else None
         mats = [  # step 0 of the period, then the others
@@ -338,27 +366,29 @@ class LinearCascade:
     def _measured_rows(self, buf: DelayBuffers, delayed_states) -> np.ndarray:
         """The measured state y as rows (20, N) over the augmented state: x_k, or x(t_k - tau)
         from the buffers (the fractional part by the plant's own step from the buffered state
-        and input); the states not in ``delayed_states`` (None: all delayed) measured now."""
-        T, ox, ous, nx, nu = self.Ts, buf.ox, buf.ous, layout.NX, layout.NU
+        and input); the states not in ``delayed_states`` (None: all delayed) measured now. The
+        measured state is the plant state's first 20 entries (the rigid body)."""
+        T, ox, ous, nx, nu, nm = self.Ts, buf.ox, buf.ous, self.nx, layout.NU, layout.NX
         m_s, fr_s = buf.m_s, buf.fr_s
-        Y = np.zeros((nx, buf.N))
+        Y = np.zeros((nm, buf.N))
         if buf.meas_delay <= 0:
-            Y[:, 0:nx] = np.eye(nx)
+            Y[:, 0:nm] = np.eye(nm)
         elif fr_s == 0:
-            Y[:, ox + nx * (m_s - 1) : ox + nx * m_s] = np.eye(nx)  # x_{k-m}
+            at = ox + nx * (m_s - 1)  # x_{k-m}
+            Y[:, at : at + nm] = np.eye(nm)
         else:
             Af, Bf = self._hold(T - fr_s)
             j = m_s  # x_{k-m-1} sits at buffer slot m (0: x_{k-1})
-            Y[:, ox + nx * j : ox + nx * (j + 1)] = Af
-            Y[:, ous + nu * j : ous + nu * (j + 1)] = Bf
+            Y[:, ox + nx * j : ox + nx * (j + 1)] = Af[:nm]
+            Y[:, ous + nu * j : ous + nu * (j + 1)] = Bf[:nm]
         if delayed_states is not None and buf.meas_delay > 0:
-            now = np.setdiff1d(np.arange(nx), np.asarray(delayed_states, dtype=int))
+            now = np.setdiff1d(np.arange(nm), np.asarray(delayed_states, dtype=int))
             Y[now] = 0.0
             Y[now, now] = 1.0
         return Y
 
     def _delayed_input_columns(self, buf: DelayBuffers) -> tuple[np.ndarray, np.ndarray]:
-        """(b_old, b_new), each (20,): how the delayed channel's older value (held for the
+        """(b_old, b_new), each (nx,): how the delayed channel's older value (held for the
         first fr_d of the step) and newer value (for the rest) move the plant over one step."""
         Ad_a, Bd_a = self._hold(buf.fr_d)  # the old value for the first fr_d
         A_b, Bd_b = self._hold(self.Ts - buf.fr_d)
@@ -369,7 +399,7 @@ class LinearCascade:
         (an outer step or not), the plant input it applies (opened on ``breaks``, scaled by
         ``input_gain``, delayed), the plant's zero-order hold ``Ad``, ``Bd`` and the buffers'
         shifts; B (N, len(breaks)) takes the opened inputs w, C the commands on them."""
-        n, N, nb, nx, nu = self.n, buf.N, len(breaks), layout.NX, layout.NU
+        n, N, nb, nx, nu = self.n, buf.N, len(breaks), self.nx, layout.NU
         My, Mz = self._step_maps(outer_step)
         U = np.zeros((nu, N))  # the controller's u_k over the augmented state
         U[:, :] = My[:nu] @ Y
@@ -467,9 +497,9 @@ class LinearCascade:
         out = []
         To = self.ratio * self.Ts
         for i in order[:k]:
-            v = np.abs(V[: layout.NX, i])
+            v = np.abs(V[: self.nx, i])
             v = v / max(v.max(), 1e-300)
-            names = [_MODE_NAMES[j] for j in np.argsort(-v)[:5]]
+            names = [(*_MODE_NAMES, *self.actuator_states)[j] for j in np.argsort(-v)[:5]]
             out.append((float(abs(w[i])), float(abs(np.angle(w[i])) / (2 * math.pi * To)), names))
         return out
 
@@ -503,8 +533,16 @@ def linearize(
     design: ControllerDesign,
 ) -> tuple[LinearCascade, dict]:
     """Fly to the steady state of ``point`` (Python loop, the reference implementation) and
-    linearise the cascade there. Returns the linear model and facts about the point."""
-    ratio = config.inner_steps_per_outer
+    linearise the cascade there. Returns the linear model and facts about the point; for a
+    vehicle whose rotor lag has two time constants, the model at the first
+    (:func:`linearizations` gives both)."""
+    lins, facts = linearizations(point, base, config, params, design)
+    return lins[0], facts
+
+
+def _settle(point: OperatingPoint, base: Scenario, config, params, design):
+    """Fly to the steady state of ``point``: (results, the controller, the scenario flown, its
+    reference, why the full flight was lost or '')."""
     To = config.outer.Ts
     duration = math.ceil(SETTLE_SECONDS / To) * To
     sc = _scenario(base, duration, point.force)
@@ -529,13 +567,44 @@ def linearize(
             sc = dataclasses.replace(
                 sc, simulation=dataclasses.replace(sc.simulation, duration=duration)
             )
+    return res, ctrl, sc, ref, lost
+
+
+def _plant_cases(plant_params: PlantParameters, res, x, u, d6) -> list[tuple[str, tuple]]:
+    """[(label, (Ac, Bc))] of the flown plant at the flight's end: the rigid body's (20
+    states) for the paper's ideal actuators, the actuated plant's
+    (:func:`~.actuated_plant.plant_linearizations`) otherwise, one per rotor time constant."""
+    if plant_params.ideal_actuators:
+        return [("", _plant_jacobians(plant_params, x, u, d6))]
+    rotors = res.arrays["rotor_thrust"][-1] if plant_params.rotor.lagged else np.zeros(0)
+    xa = np.concatenate([x, rotors])
+    cases = plant_linearizations(plant_params, xa, u, d6)
+    return [("" if tau is None else f"rotor lag {tau * 1e3:g} ms", (A, B)) for tau, A, B in cases]
+
+
+def linearizations(
+    point: OperatingPoint,
+    base: Scenario,
+    config: ControllerConfig,
+    params: PlantParameters,
+    design: ControllerDesign,
+) -> tuple[list[LinearCascade], dict]:
+    """Fly to the steady state of ``point`` and linearise the cascade there (see the module
+    docstring): one :class:`LinearCascade` per plant linearisation, the same controller's.
+
+    The paper's vehicle gives one, on its 20 states. A vehicle with actuator dynamics gives its
+    actuated plant (:mod:`.actuated_plant`: the rotor thrusts as states, position servos with
+    their own loop, the dead band and the encoder left out) once per rotor time constant
+    (``facts["plant_cases"]`` names them). Returns the models and facts about the point."""
+    ratio = config.inner_steps_per_outer
+    res, ctrl, sc, ref, lost = _settle(point, base, config, params, design)
     a = res.arrays
     x = a["x"][-1].copy()
     t_end = float(a["t"][-1])
     u_applied = ctrl.inner.u
     plant_params = params.scaled(dict(point.plant)) if point.plant else params
     d6 = np.concatenate([sum((d.force(t_end) for d in sc.disturbance), np.zeros(3)), np.zeros(3)])
-    Ac, Bc = _plant_jacobians(plant_params, x, u_applied, d6)
+    cases = _plant_cases(plant_params, res, x, u_applied, d6)
     # the inner step at z = [x, the inner reference (row-major), the inner state s]
     inner = ctrl.inner
     r_now = ref(t_end)
@@ -570,19 +639,25 @@ def linearize(
     active = int(step_now.rate_dropped) + int(bool(step_now.solution.n_active))
     O = _central(outer_fun, y0, 2 + y0.size - yc[1])  # the command and the memory
     oc.restore(saved)
-    lin = LinearCascade(
-        Ac=Ac,
-        Bc=Bc,
-        Jx=J[:, : zc[0]],
-        Jr=J[:, zc[0] : zc[1]],
-        Js=J[:, zc[1] :],
-        Ox=O[:, : yc[0]],
-        Ou=O[:, yc[0] : yc[1]],
-        Oo=O[:, yc[1] :],
-        H=_shaper_fir(config),
-        Ts=config.inner.Ts,
-        ratio=ratio,
-    )
+    H = _shaper_fir(config)
+    lins = [
+        LinearCascade(
+            Ac=Ac,
+            Bc=Bc,
+            Jx=J[:, : zc[0]],
+            Jr=J[:, zc[0] : zc[1]],
+            Js=J[:, zc[1] :],
+            Ox=O[:, : yc[0]],
+            Ou=O[:, yc[0] : yc[1]],
+            Oo=O[:, yc[1] :],
+            H=H,
+            Ts=config.inner.Ts,
+            ratio=ratio,
+            inputs=input_names(plant_params),
+            actuator_states=state_names(plant_params),
+        )
+        for _, (Ac, Bc) in cases
+    ]
     facts = {
         "lost": lost,
         "linearized_at": t_end,
@@ -592,7 +667,11 @@ def linearize(
         "constraints_active": bool(active),
         "position_error": float(np.linalg.norm(x[layout.POSITION] - r_now[layout.REF_POSITION, 0])),
     }
-    return lin, facts
+    if not plant_params.ideal_actuators:
+        facts["plant_states"] = lins[0].nx
+        facts["plant_cases"] = [label for label, _ in cases]
+        facts["linearization"] = LINEARIZATION_NOTE
+    return lins, facts
 
 
 def margins_at(lin: LinearCascade) -> dict:
@@ -607,11 +686,11 @@ def margins_at(lin: LinearCascade) -> dict:
     out["slowest_modes"] = lin.modes()
     if rho >= 1.0:  # margins of an unstable loop mean nothing: all zero
         zero = {"alpha": 0.0, "gain_db": 0.0, "phase_deg": 0.0, "frequency": math.nan}
-        out["loops"] = {name: zero | {"delay_margin": 0.0} for name in INPUT_NAMES}
+        out["loops"] = {name: zero | {"delay_margin": 0.0} for name in lin.inputs}
         out["all_loops"] = zero
         out["sensor_delay_margin"] = 0.0
         return out
-    for i, name in enumerate(INPUT_NAMES):
+    for i, name in enumerate(lin.inputs):
         dm = lin.disk_margin((i,))
         out["loops"][name] = dm | {"delay_margin": lin.delay_margin(i)}
     out["all_loops"] = lin.disk_margin(tuple(range(4)))
@@ -636,16 +715,21 @@ def meets_targets(margins: dict, hover: bool, targets: MarginTargets | None = No
 
 
 def _point_margins(p: OperatingPoint, base, config, params, design, targets) -> dict:
-    """The row of :func:`run_margins` for one operating point."""
-    lin, facts = linearize(p, base, config, params, design)
-    m = margins_at(lin)
+    """The row of :func:`run_margins` for one operating point: with several plant
+    linearisations (a rotor lag's two time constants) the worse of each figure, and each
+    case's own under ``plant_cases``."""
+    lins, facts = linearizations(p, base, config, params, design)
+    m = margins_at(lins[0]) if len(lins) == 1 else worst_case(list(map(margins_at, lins)))
+    if len(lins) > 1:
+        m["plant_cases"] = dict(zip(facts["plant_cases"], m.pop("cases"), strict=True))
     hover = p.name == "hover"
     loops = m["loops"].values()
     m["min_delay_margin"] = min([m["sensor_delay_margin"]] + [v["delay_margin"] for v in loops])
     m["meets_targets"] = meets_targets(m, hover, targets)
     if hover and m["stable"]:
         m["sensor_delay_margin_by_group"] = {
-            g: lin.delay_margin(None, states=idx) for g, idx in STATE_GROUPS.items()
+            g: min(lin.delay_margin(None, states=idx) for lin in lins)
+            for g, idx in STATE_GROUPS.items()
         }
     return {"point": dataclasses.asdict(p)} | facts | m
 

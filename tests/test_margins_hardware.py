@@ -1,0 +1,195 @@
+"""Margins of the hardware vehicle (issue 31): the actuated plant's linearisation against the
+plant's own step, and the linear figures against flights of the compiled loop (an offset's decay
+rate, the sensor delay margin flown just below and just above)."""
+
+import math
+
+import numpy as np
+import pytest
+
+from tiltrotor._config import from_table
+from tiltrotor.analysis import margins
+from tiltrotor.analysis.actuated_plant import (
+    LINEARIZATION_NOTE,
+    POSITION_INPUT_NAMES,
+    plant_linearizations,
+    rotor_lag_cases,
+)
+from tiltrotor.analysis.lifted import zoh
+from tiltrotor.cli_output import margins_text
+from tiltrotor.control.config import load_controller_config
+from tiltrotor.model.params import load_parameters
+from tiltrotor.model.plant import ModelPlant
+from tiltrotor.scenario.scenario import Scenario, load_scenario
+from tiltrotor.sim import run_closed_loop
+from tiltrotor.sim.closed_loop import IncompleteRun
+
+HW = load_parameters("hardware")
+CONFIG = load_controller_config("hardware")
+TS = CONFIG.inner.Ts
+#: The servo without the dead band and the encoder steps: what the linearisation keeps.
+LINEAR_SERVO = {"actuators.tilt.deadband_deg": 0.0, "actuators.tilt.encoder_resolution_deg": 0.0}
+
+
+def _with_lag(tau: float) -> dict:
+    return {"actuators.rotor.tau_up": tau, "actuators.rotor.tau_down": tau}
+
+
+def _step_jacobian(params, xa, u, d, dt: float, h: float = 1e-6, sided: int = 0):
+    """[dx+/dxa, dx+/du] (22, 26) of the plant's own step over T_si (RK4 of ``dt`` [s]) by
+    central differences (``sided`` = +1 / -1: forward / backward)."""
+    plant = ModelPlant(params, dt=dt)
+    z0 = np.concatenate([xa, u])
+
+    def step(z):
+        return plant.step(z[:22], z[22:], d[:3], d[3:], TS)
+
+    J = np.empty((22, 26))
+    for i in range(26):
+        e = np.zeros(26)
+        e[i] = h * max(1.0, abs(z0[i]))
+        hi = z0 + e if sided >= 0 else z0
+        lo = z0 - e if sided <= 0 else z0
+        J[:, i] = (step(hi) - step(lo)) / (hi[i] - lo[i])
+    return J
+
+
+@pytest.fixture(scope="module")
+def trim_point():
+    plant = ModelPlant(HW)
+    tr = plant.trim()
+    return np.concatenate([tr.x, plant.actuator_trim(tr)]), tr.u.copy(), np.zeros(6)
+
+
+def test_the_linearisation_is_the_plant_step_s_derivative(trim_point):
+    """exp of the actuated Jacobians over T_si equals the finite difference of the plant's own
+    step (RK4), rotor lag by rotor lag, with the dead band and the encoder off. What remains is
+    the integrator's error: it falls as dt^4 (a 16th per halving), so the Jacobians are exact."""
+    xa, u, d = trim_point
+    assert rotor_lag_cases(HW) == (HW.rotor.tau_up, HW.rotor.tau_down)
+    cases = plant_linearizations(HW, xa, u, d)
+    assert [c[0] for c in cases] == list(rotor_lag_cases(HW))
+    for tau, Ac, Bc in cases:
+        assert Ac.shape == (22, 22) and Bc.shape == (22, 4)
+        ref = np.hstack(zoh(Ac, Bc, TS))
+        params = HW.replace(**LINEAR_SERVO, **_with_lag(tau))
+        err = [np.abs(_step_jacobian(params, xa, u, d, dt) - ref).max() for dt in (1e-3, 5e-4)]
+        scale = np.abs(ref).max()
+        assert err[1] < 1e-6 * scale
+        assert 8.0 < err[0] / err[1] < 32.0  # RK4's dt^4
+
+
+def test_the_two_lag_cases_are_the_flown_lag_s_one_sided_derivatives(trim_point):
+    """The flown lag takes tau_up while the command is above the thrust and tau_down below: a
+    thrust command raised is followed as the tau_up case says, one lowered as the tau_down case;
+    and a command change inside the servo's dead band moves nothing (why the linearisation
+    leaves the dead band out)."""
+    xa, u, d = trim_point
+    (_, A_up, B_up), (_, A_dn, B_dn) = plant_linearizations(HW, xa, u, d)
+    up, down = zoh(A_up, B_up, TS)[1], zoh(A_dn, B_dn, TS)[1]
+    flown = HW.replace(**LINEAR_SERVO)
+    raised = _step_jacobian(flown, xa, u, d, 5e-4, sided=+1)[:, 22:]
+    lowered = _step_jacobian(flown, xa, u, d, 5e-4, sided=-1)[:, 22:]
+    for ch in (0, 1):
+        scale = np.abs(up[:, ch]).max()
+        np.testing.assert_allclose(raised[:, ch], up[:, ch], rtol=0, atol=1e-5 * scale)
+        np.testing.assert_allclose(lowered[:, ch], down[:, ch], rtol=0, atol=1e-5 * scale)
+        assert np.abs(up[:, ch] - down[:, ch]).max() > 1e-2 * scale  # the cases differ
+    shipped = _step_jacobian(HW, xa, u, d, 5e-4)[:, 22:]
+    assert np.abs(shipped[:, 2:]).max() == 0.0  # inside the dead band: the servo sits still
+    assert np.abs(up[:, 2:]).max() > 0.1
+
+
+@pytest.fixture(scope="module")
+def hover():
+    """`margins` of the hardware vehicle at hover, as the command computes it (its operating
+    points cut to hover): (result, the hover row, the design)."""
+    from tiltrotor.control.design import get_design
+
+    design = get_design(HW, CONFIG)[0]
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(margins, "operating_points", lambda quick: [margins.OperatingPoint("hover")])
+        res = margins.run_margins(load_scenario(), CONFIG, HW, design)
+    return res, res["points"][0], design
+
+
+def test_hover_is_linearised_with_the_actuator_states_and_the_worse_lag(hover):
+    res, row, _ = hover
+    assert not row["lost"] and not row["constraints_active"] and row["stable"]
+    assert row["plant_states"] == 22
+    assert row["linearization"] == LINEARIZATION_NOTE
+    assert tuple(row["loops"]) == POSITION_INPUT_NAMES
+    cases = row["plant_cases"]
+    assert list(cases) == ["rotor lag 30 ms", "rotor lag 50 ms"]
+    # every figure is the worse of the two lags
+    assert row["sensor_delay_margin"] == min(c["sensor_delay_margin"] for c in cases.values())
+    assert row["spectral_radius"] == max(c["spectral_radius"] for c in cases.values())
+    for name, loop in row["loops"].items():
+        assert loop["gain_db"] == min(c["loops"][name]["gain_db"] for c in cases.values())
+        assert loop["delay_margin"] == min(c["loops"][name]["delay_margin"] for c in cases.values())
+    # issue 31's sensor target at hover (>= 20 ms) and the thrust loops' disks are met
+    assert row["sensor_delay_margin"] > 0.020
+    for name in POSITION_INPUT_NAMES[:2]:
+        assert row["loops"][name]["gain_db"] > 6.0 and row["loops"][name]["phase_deg"] > 35.0
+    text = margins_text(res)
+    assert "a_c_R dB/deg/ms" in text and f"plant: {LINEARIZATION_NOTE}" in text
+
+
+def _hover_flight(design, duration: float, offset: float, delay_ms: float = 0.0):
+    """The compiled loop at the margins' hover point (1 m, yaw 0, no disturbance) from an
+    ``offset`` [m] along x, the servo without dead band and encoder steps (as linearised), every
+    measurement ``delay_ms`` late (unknown to the controller): (t, position error norm, whether
+    the flight completed)."""
+    data = load_scenario("hover").to_dict()
+    data["trajectory"] = {"type": "hover", "position": [0.0, 0.0, 1.0], "yaw": 0.0}
+    data["disturbance"] = []
+    data["initial"] = {"position": [offset, 0.0, 0.0], "load_angles": [0.0, 0.0]}
+    data["simulation"]["duration"] = duration
+    if delay_ms:
+        data["measurement"] = [{"group": "all", "delay_ms": delay_ms}]
+    vehicle = HW.replace(**LINEAR_SERVO)
+    try:
+        r = run_closed_loop(
+            from_table(Scenario, data), CONFIG, HW, vehicle=vehicle, design=design, loop="compiled"
+        )
+    except IncompleteRun as exc:  # lost: what was flown until then
+        r = exc.results
+    assert r.meta["loop"] == "compiled"
+    x = r.arrays["x"]
+    error = np.linalg.norm(x[:, :3] - np.array([0.0, 0.0, 1.0]), axis=1)
+    return r.arrays["t"], error, r.meta["status"] == "completed"
+
+
+def _peak(t, e, start: float, width: float = 4.0) -> float:
+    """The largest error in [start, start + width) [s]: the envelope of an oscillating decay."""
+    return float(e[(t >= start) & (t < start + width)].max())
+
+
+def test_an_offset_decays_at_the_rate_of_the_dominant_eigenvalue(hover):
+    """A 5 cm offset flown by the compiled loop decays, once the fast modes are gone (after
+    10 s), at ln|lambda_max| / T_so: the slowest mode 0.976 per outer period (-0.205 /s, a
+    0.8 Hz load swing). The next modes are the disturbance estimate's 0.970 (-0.254 /s, 24 %
+    faster) and 0.949 (-0.43 /s); 10 % tells the dominant from them, and the flight's
+    nonlinearity at amplitudes of 1e-3 m and below moves the rate by far less."""
+    _, row, design = hover
+    lam = row["slowest_modes"][0][0]
+    predicted = math.log(lam) / CONFIG.outer.Ts
+    t, e, completed = _hover_flight(design, 34.0, 0.05)
+    assert completed
+    first, last = _peak(t, e, 10.0), _peak(t, e, 30.0)
+    measured = math.log(last / first) / 20.0
+    assert measured == pytest.approx(predicted, rel=0.10)
+    assert last < 1e-3 * 0.05  # decayed three orders of magnitude: the linear regime
+
+
+def test_the_sensor_delay_margin_is_where_hover_stops_flying(hover):
+    """Every measurement delayed, unknown to the controller: 5 % below the computed sensor
+    delay margin the offset still decays, 5 % above it grows (the closed loop's eigenvalue has
+    crossed the circle)."""
+    _, row, design = hover
+    margin_ms = row["sensor_delay_margin"] * 1e3
+    ratios = {}
+    for f in (0.95, 1.05):
+        t, e, completed = _hover_flight(design, 40.0, 0.05, delay_ms=f * margin_ms)
+        ratios[f] = _peak(t, e, 36.0) / _peak(t, e, 8.0) if completed else math.inf
+    assert ratios[0.95] < 0.9 and ratios[1.05] > 1.2
