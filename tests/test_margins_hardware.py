@@ -135,11 +135,12 @@ def test_hover_is_linearised_with_the_actuator_states_and_the_worse_lag(hover):
     assert "a_c_R dB/deg/ms" in text and f"plant: {LINEARIZATION_NOTE}" in text
 
 
-def _hover_flight(design, duration: float, offset: float, delay_ms: float = 0.0):
+def _hover_flight(design, duration, offset, delay_ms=0.0, plant=None, vehicle=None):
     """The compiled loop at the margins' hover point (1 m, yaw 0, no disturbance) from an
-    ``offset`` [m] along x, the servo without dead band and encoder steps (as linearised), every
-    measurement ``delay_ms`` late (unknown to the controller): (t, position error norm, whether
-    the flight completed)."""
+    ``offset`` [m] along x, the servo without dead band and encoder steps (as linearised; or
+    the ``vehicle`` given), scaled by ``plant`` (the scenario's overrides), every measurement
+    ``delay_ms`` late (unknown to the controller): (t, position error norm, whether the flight
+    completed)."""
     data = load_scenario("hover").to_dict()
     data["trajectory"] = {"type": "hover", "position": [0.0, 0.0, 1.0], "yaw": 0.0}
     data["disturbance"] = []
@@ -147,7 +148,9 @@ def _hover_flight(design, duration: float, offset: float, delay_ms: float = 0.0)
     data["simulation"]["duration"] = duration
     if delay_ms:
         data["measurement"] = [{"group": "all", "delay_ms": delay_ms}]
-    vehicle = HW.replace(**LINEAR_SERVO)
+    if plant:
+        data["plant"] = plant
+    vehicle = vehicle or HW.replace(**LINEAR_SERVO)
     try:
         r = run_closed_loop(
             from_table(Scenario, data), CONFIG, HW, vehicle=vehicle, design=design, loop="compiled"
@@ -193,3 +196,19 @@ def test_the_sensor_delay_margin_is_where_hover_stops_flying(hover):
         t, e, completed = _hover_flight(design, 40.0, 0.05, delay_ms=f * margin_ms)
         ratios[f] = _peak(t, e, 36.0) / _peak(t, e, 8.0) if completed else math.inf
     assert ratios[0.95] < 0.9 and ratios[1.05] > 1.2
+
+
+def test_a_point_the_analysis_finds_unstable_is_unstable_in_flight(hover):
+    """Half the rope length: the linearised loop is unstable (rho > 1 with either lag), and the
+    compiled loop flown there without the servo's dead band grows from a 2 cm offset until it
+    is lost; with the shipped dead band the same growth stops in a limit cycle of millimetres
+    (the servo sits still inside it), which a linear margin does not describe."""
+    _, _, design = hover
+    point = margins.OperatingPoint("rope x0.5", plant=(("geometry.rope_length", 0.5),))
+    lins, _ = margins.linearizations(point, load_scenario(), CONFIG, HW, design)
+    assert all(lin.spectral_radius() > 1.01 for lin in lins)
+    plant = dict(point.plant)
+    _, _, completed = _hover_flight(design, 30.0, 0.02, plant=plant)
+    assert not completed
+    t, e, completed = _hover_flight(design, 30.0, 0.02, plant=plant, vehicle=HW)
+    assert completed and _peak(t, e, 26.0) < 0.01
