@@ -15,6 +15,8 @@ from tiltrotor.sim.thresholds import (
     load_thresholds,
     shipped_thresholds,
     threshold,
+    vehicle_thresholds,
+    vehicle_thresholds_path,
 )
 
 
@@ -109,6 +111,19 @@ def test_the_margins_verdict_reads_its_targets():
     assert not meets_targets(m, hover=False, targets=th.margins)
     th = _with(shipped_thresholds(), "margins", hover_gain_db=4.0, hover_phase_deg=20.0)
     assert meets_targets(m, hover=True, targets=th.margins)
+
+
+def test_a_vehicle_with_position_servos_is_judged_by_its_own_margin_target():
+    from tiltrotor.model.params import load_parameters
+
+    paper, hardware = load_parameters(), load_parameters("hardware")
+    assert vehicle_thresholds_path(paper) is None
+    assert vehicle_thresholds(paper) == shipped_thresholds()
+    th = vehicle_thresholds(hardware)
+    assert vehicle_thresholds_path(hardware).parent == default_thresholds_path().parent
+    # issue 31's 20 ms; every other key is the shipped one
+    assert th.margins.delay_margin == 0.020 < shipped_thresholds().margins.delay_margin
+    assert th == _with(shipped_thresholds(), "margins", delay_margin=0.020)
 
 
 def test_campaign_bounds_may_name_a_threshold(tmp_path):

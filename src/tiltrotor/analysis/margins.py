@@ -51,7 +51,7 @@ from ..model.params import PlantParameters
 from ..scenario.references import ReferenceBase, SpeedProfile
 from ..scenario.scenario import Scenario
 from ..sim.closed_loop import IncompleteRun, run_closed_loop
-from ..sim.thresholds import MarginTargets, Thresholds, shipped_thresholds
+from ..sim.thresholds import MarginTargets, Thresholds, shipped_thresholds, vehicle_thresholds
 from .actuated_plant import (
     LINEARIZATION_NOTE,
     input_names,
@@ -744,9 +744,10 @@ def run_margins(
     thresholds: Thresholds | None = None,
 ) -> dict:
     """Margins at every operating point of :func:`operating_points` and the verdict against
-    the ``margins`` targets of ``thresholds`` (:data:`MARGIN_TARGETS`, the shipped ones, by
-    default): delay margins at the sensor and at every plant input; disk margins loop at a
-    time."""
+    the ``margins`` targets of ``thresholds`` (by default the vehicle's,
+    :func:`~tiltrotor.sim.thresholds.vehicle_thresholds`: the shipped ones, or
+    ``params/hardware-thresholds.toml``'s for position servos): delay margins at the sensor and
+    at every plant input; disk margins loop at a time."""
     pts = operating_points(quick)
     bar = None
     if progress:
@@ -754,7 +755,7 @@ def run_margins(
 
         bar = tqdm(total=len(pts), unit="point", desc="margins")
     rows = []
-    targets = (thresholds or shipped_thresholds()).margins
+    targets = (thresholds or vehicle_thresholds(params)).margins
     # the matrices are small (N <= 300): threads of BLAS would only wait on each other
     with threadpool_limits(limits=1, user_api="blas"):
         try:

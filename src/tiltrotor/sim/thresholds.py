@@ -149,6 +149,24 @@ def shipped_thresholds() -> Thresholds:
     return load_thresholds()
 
 
+def vehicle_thresholds_path(params) -> Path | None:
+    """The shipped thresholds file a vehicle is judged by when none is named:
+    ``params/hardware-thresholds.toml`` for a vehicle whose tilt servos take angles, else None
+    (the shipped ones)."""
+    from ..model.params import PositionServo
+
+    if isinstance(params.tilt, PositionServo):
+        return default_thresholds_path().parent / "hardware-thresholds.toml"
+    return None
+
+
+def vehicle_thresholds(params) -> Thresholds:
+    """The thresholds ``params`` (a :class:`~tiltrotor.model.params.PlantParameters`) is judged
+    by when none are named (:func:`vehicle_thresholds_path`)."""
+    path = vehicle_thresholds_path(params)
+    return shipped_thresholds() if path is None else load_thresholds(path)
+
+
 def threshold(name: str, thresholds: Thresholds | None = None) -> float:
     """The threshold at the dotted ``name`` (``"acceptance.rms_xy"``) of ``thresholds`` (the
     shipped ones by default); a :class:`ConfigError` names it if there is none."""
