@@ -3,6 +3,7 @@
 import dataclasses
 import os
 import time
+from pathlib import Path
 
 import casadi as ca
 import numpy as np
@@ -141,3 +142,96 @@ def test_the_optimization_level_changes_no_number_of_the_plant(monkeypatch):
     monkeypatch.setenv("TILTROTOR_OPTIMIZE", "-Ofast")
     with pytest.raises(compiled.CompileError, match="TILTROTOR_OPTIMIZE"):
         compiled._cflags.__wrapped__()
+
+
+# -- concurrent processes (pytest -n, a campaign's local workers) share one cache ---------------
+
+#: Processes that build the same entry at once.
+_RACERS = 3
+#: How long each build holds its step [s]: the other processes arrive while it runs.
+_HOLD_SECONDS = 0.5
+
+
+def _in_forked_processes(build, n=_RACERS):
+    """``build()`` in ``n`` forked processes released at the same moment. Returns, per process,
+    (its value, the warnings it emitted); a process that raised fails the test with its error."""
+    import multiprocessing
+    import warnings
+
+    ctx = multiprocessing.get_context("fork")  # no re-import: the processes start at once
+    barrier, results = ctx.Barrier(n), ctx.Queue()
+
+    def child():
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            try:
+                barrier.wait(60)
+                value, error = build(), None
+            except BaseException as exc:  # noqa: BLE001 - reported to the parent
+                value, error = None, f"{type(exc).__name__}: {exc}"
+        results.put((value, error, [str(w.message) for w in caught]))
+
+    procs = [ctx.Process(target=child) for _ in range(n)]
+    for p in procs:
+        p.start()
+    out = [results.get(timeout=300) for _ in procs]
+    for p in procs:
+        p.join(60)
+        assert p.exitcode == 0
+    assert [e for _, e, _ in out] == [None] * n, out
+    return [(v, w) for v, _, w in out]
+
+
+def _logging(fun, log):
+    """``fun`` that first appends this process's id to ``log``, then holds for a while."""
+
+    def logged(*args, **kw):
+        with open(log, "a") as fh:
+            fh.write(f"{os.getpid()}\n")
+        time.sleep(_HOLD_SECONDS)
+        return fun(*args, **kw)
+
+    return logged
+
+
+def test_concurrent_processes_compile_a_library_once_into_verified_entries(tmp_path, monkeypatch):
+    """Processes that build the same two-object library at once in a new cache directory (its
+    secret key created by whichever comes first): each object and the link run once, every
+    process gets the same verified library, nobody warns, no temporary file is left."""
+    from tiltrotor.build import compiler
+
+    root = tmp_path / "cache"
+    monkeypatch.setenv("TILTROTOR_CACHE", str(root))
+    log = tmp_path / "compiler-runs"
+    monkeypatch.setattr(compiler, "_run", _logging(compiler._run, log))
+    files = {"a.c": "int a(void) { return 1; }\n", "b.c": "int b(void) { return 2; }\n"}
+
+    out = _in_forked_processes(lambda: str(compiler.compile_sources("race_probe", files)))
+    assert {w for _, ws in out for w in ws} == set()
+    (lib,) = {Path(v) for v, _ in out}
+    assert len(log.read_text().splitlines()) == 3  # two objects and one link
+    for entry in [lib, *root.glob("*.o")]:
+        assert read_verified(entry, "entry") is not None, entry
+    assert len(list(root.glob("*.o"))) == 2
+    assert not list(root.rglob(".tmp-*"))
+
+
+def test_concurrent_processes_compute_a_design_once(tmp_path, monkeypatch, design):
+    """Processes that need the same design at once: one computes it (the session's design
+    stands in for the LMIs), the others wait and read it from the cache, verified."""
+    from tiltrotor.control import design as design_mod
+    from tiltrotor.control.config import load_controller_config
+    from tiltrotor.model import load_parameters
+
+    log = tmp_path / "computations"
+    monkeypatch.setattr(design_mod, "_compute_design", _logging(lambda p, c, k: design, log))
+    p, c = load_parameters(), load_controller_config()
+    where = tmp_path / "designs"
+
+    out = _in_forked_processes(lambda: design_mod.get_design(p, c, directory=where)[1])
+    assert {w for _, ws in out for w in ws} == set()
+    assert sorted(cached for cached, _ in out) == [False] + [True] * (_RACERS - 1)
+    assert len(log.read_text().splitlines()) == 1
+    (stored,) = where.glob("*.npz")
+    assert read_verified(stored, "design") is not None
+    assert not list(where.glob(".tmp-*"))
