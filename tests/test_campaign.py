@@ -171,12 +171,17 @@ def test_unknown_or_repeated_controller(tmp_path):
 
 
 def test_worker_count_and_order_do_not_change_the_flights(tmp_path, design):
+    import shutil
+
     path = _campaign(tmp_path, runs=5)
     one = run_campaign(_plan(path), tmp_path / "one", workers=1, progress=False, log=lambda m: None)
     # two workers, and the runs submitted in another order: a store that already holds runs
-    # 3 and 4 (from a resumed partial campaign) makes the rest run first
-    partial = _plan(path)
-    run_campaign(partial, tmp_path / "two", workers=1, progress=False, log=lambda m: None)
+    # 3 and 4 (from a resumed partial campaign) makes the rest run first. Its runs 3 and 4 are
+    # the one-worker campaign's own: flying them again would only repeat a one-worker campaign,
+    # and that a campaign flown again gives the same rows is checked by
+    # test_invalid_draws_are_rows_and_resume_adds_runs and
+    # test_sigkill_then_resume_gives_every_row_once
+    shutil.copytree(tmp_path / "one", tmp_path / "two")
     store = read_store(tmp_path / "two")
     for part in (tmp_path / "two").glob("part-*.parquet"):
         part.unlink()
@@ -193,7 +198,7 @@ def test_worker_count_and_order_do_not_change_the_flights(tmp_path, design):
     assert one["rms_xy"].nunique() == 5
 
 
-def test_sigkill_then_resume_gives_every_row_once(tmp_path, design):
+def test_sigkill_then_resume_gives_every_row_once(tmp_path, design, shared):
     # enough flight time (compiled: ~0.1 s of wall time per 30 s flight) to kill it halfway
     runs = 40
     path = _campaign(tmp_path, runs=runs, duration=30.0)
@@ -215,8 +220,10 @@ def test_sigkill_then_resume_gives_every_row_once(tmp_path, design):
     assert done.returncode == 0, done.stderr
     resumed = pd.read_parquet(store)
     assert len(resumed) == runs and not resumed["run"].duplicated().any()
+    # the reference on the module's running cluster (the worker count changes no flight:
+    # test_worker_count_and_order_do_not_change_the_flights), not on a cluster of its own
     reference = run_campaign(
-        _plan(path), tmp_path / "ref", workers=1, progress=False, log=lambda m: None
+        _plan(path), tmp_path / "ref", **shared, progress=False, log=lambda m: None
     )
     pd.testing.assert_frame_equal(_flight_columns(resumed), _flight_columns(reference))
 
@@ -476,9 +483,7 @@ def test_compaction_survives_a_kill_halfway(tmp_path, design, shared):
     assert not part.exists()
 
 
-def test_user_controllers_on_an_existing_scheduler(tmp_path, design):
-    from dask.distributed import LocalCluster
-
+def test_user_controllers_on_an_existing_scheduler(tmp_path, design, shared):
     extra = """
 [controllers.pd]
 factory = "plugin_controllers:make_pd"
@@ -487,16 +492,8 @@ doc = "a user's PD outer loop"
 factory = "plugin_controllers:make_broken"
 """
     path = _campaign(tmp_path, runs=2, duration=1.2, controllers=("tube", "pd"), extra=extra)
-    with LocalCluster(
-        n_workers=1, threads_per_worker=1, processes=True, dashboard_address=":0"
-    ) as cluster:
-        df = run_campaign(
-            _plan(path),
-            tmp_path / "s",
-            scheduler=cluster.scheduler_address,
-            progress=False,
-            log=lambda m: None,
-        )
+    # the module's running cluster: a scheduler the campaign did not start
+    df = run_campaign(_plan(path), tmp_path / "s", **shared, progress=False, log=lambda m: None)
     assert list(df["controller"]) == ["tube", "pd", "tube", "pd"]
     assert set(df["status"]) == {"completed"}
     pd_rows = df[df["controller"] == "pd"]
