@@ -289,14 +289,14 @@ def test_loops_agree_with_the_fifth_order_filter_and_the_baselines():
     table = dataclasses.asdict(cfg)
     table["inner"]["reference_shaper"] = "filter"
     table["outer"]["rate_limit"] = 3.0  # the filter's transients lose a 5 N step at once
+    # and a QP cost on the command's change other than the shipped one (one edit of
+    # tr_outer_pre serves both loops): in the same flight, so one design and one library
+    # serve both (the inner shaper and the outer QP are separate steps of both loops)
+    table["outer"]["rate_weight"] = [0.05, 0.05]
     filt = from_table(type(cfg), table)
+    assert filt.outer.rate_weight != cfg.outer.rate_weight
     sc = _hover(4.0, position=(0.3, 0.0, 0.0), load=(0.2, 0.0))
     _assert_agree(*_both(sc, filt))
-    # the QP's cost on the command's change (one edit of tr_outer_pre serves both loops)
-    weighted = dataclasses.replace(
-        cfg, outer=dataclasses.replace(cfg.outer, rate_weight=(0.05, 0.05))
-    )
-    _assert_agree(*_both(sc, weighted))
     params = load_parameters()
     for name in ("lqr", "nominal"):
         spec = builtin_controllers()[name]
