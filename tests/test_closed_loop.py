@@ -1,8 +1,6 @@
 """Closed loop on a shortened paper scenario: acceptance bounds, results files, plotting, scenarios."""
 
 import copy
-import subprocess
-import sys
 
 import numpy as np
 import pytest
@@ -49,7 +47,9 @@ def test_integration_step_does_not_change_the_result():
         assert abs(a[k] - b[k]) < 1e-6 * max(1.0, b[k])
 
 
-def test_results_file_round_trip_and_plot_without_simulating(short_run, tmp_path, monkeypatch):
+def test_results_file_round_trip_and_plot_without_simulating(
+    short_run, tmp_path, monkeypatch, capsys
+):
     path = short_run.save(tmp_path / "r.nc")
     loaded = Results.load(path)
     assert loaded.meta["metrics"] == short_run.meta["metrics"]
@@ -66,21 +66,17 @@ def test_results_file_round_trip_and_plot_without_simulating(short_run, tmp_path
         assert key in loaded.meta
     import tiltrotor.model.simulate as simulate
     import tiltrotor.sim.closed_loop as cascade
-    from tiltrotor.plots.figures import plot_all
+    from tiltrotor.cli import main
 
     def forbidden(*a, **k):
         raise AssertionError("plotting must not simulate")
 
     monkeypatch.setattr(cascade, "run_closed_loop", forbidden)
     monkeypatch.setattr(simulate.PlantSimulator, "step", forbidden)
-    assert len(plot_all(path, tmp_path / "inproc")) == 12
-    out = subprocess.run(
-        [sys.executable, "-m", "tiltrotor.cli", "plot", str(path), "--out", str(tmp_path / "f")],
-        capture_output=True,
-        text=True,
-        check=True,
-    )
-    assert "12 figures" in out.stdout
+    # `tiltrotor plot` in this process (the file alone draws every figure, nothing simulates);
+    # the command's own process, `python -m tiltrotor.cli`, is what every other CLI test runs
+    assert main(["plot", str(path), "--out", str(tmp_path / "f")]) == 0
+    assert "12 figures" in capsys.readouterr().out
     names = {p.name for p in (tmp_path / "f").iterdir()}
     for fig in (
         "fig2_flight3d",
@@ -110,9 +106,7 @@ def test_results_file_is_a_self_describing_dataset(short_run, tmp_path):
         # provenance as attributes
         assert ds.attrs["status"] == "completed" and ds.attrs["seed"] == 0
         assert len(ds.attrs["git_revision"]) > 0 and "meta_controller_config" in ds.attrs
-    from tiltrotor.plots.figures import plot_all
-
-    assert len(plot_all(Results.load(path), tmp_path / "figs")) == 12
+    # that the saved file alone draws every figure: the round trip's `tiltrotor plot` above
 
 
 @pytest.fixture
