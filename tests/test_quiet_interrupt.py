@@ -47,6 +47,9 @@ class _Command:
             stderr=subprocess.PIPE,
             start_new_session=True,
             cwd=cwd,
+            # a suite started in the background inherits an ignored SIGINT, which Python keeps
+            # (the command would never see the Ctrl-C): a terminal's foreground job has it
+            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
         )
         self.pgid = self.proc.pid
         self.out, self.err = bytearray(), bytearray()
