@@ -212,13 +212,15 @@ def update_function(kind: str) -> ca.Function:
     ]
     nu = ca.vertcat(*wrapped)
     R = ca.diag(r)
-    S = H @ P @ H.T + R
+    HP = H @ P
+    S = HP @ H.T + R
     S = 0.5 * (S + S.T)
-    SinvHP = cholesky_solve_columns(S, H @ P)  # S^-1 H P (m, NE): K = (S^-1 H P)^T
-    K = SinvHP.T
+    K = cholesky_solve_columns(S, HP).T  # (S^-1 H P)^T
     nis = ca.dot(nu, cholesky_solve_columns(S, nu)[:, 0])
-    A = ca.SX.eye(NE) - K @ H
-    Pn = A @ P @ A.T + K @ R @ K.T
+    # the Joseph form (I - K H) P (I - K H)^T + K R K^T as two rank-m corrections: the same
+    # products associated so that no (NE, NE) matrix multiplies another (a third of the code)
+    AP = P - K @ HP
+    Pn = AP - (AP @ H.T) @ K.T + K @ R @ K.T
     return ca.Function(
         f"tr_ekf_update_{kind}",
         [xe, P, y, r, u, p, tau],

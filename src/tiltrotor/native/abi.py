@@ -20,6 +20,7 @@ import numpy as np
 
 from ..build.compiler import CompileError
 from ..control.outer_log import OUTER_LOG
+from ..model.estimation import MEASUREMENTS, NE
 from ..model.layout import NX
 
 __all__ = [
@@ -36,6 +37,7 @@ __all__ = [
     "COUNTERS",
     "OUTER_OUT",
     "SIM",
+    "EKF",
     "STRUCTS",
     "AbiError",
     "header",
@@ -52,6 +54,9 @@ MAX_DELAY_STEPS = 8
 CONSTANTS = {
     "TR_SIM_MAX_DELAY": MAX_DELAY_STEPS,
     "TR_SIM_HELD": NX * (MAX_DELAY_STEPS + 1),  # the last delay + 1 measurements of the state
+    "TR_EKF_NE": NE,  # the EKF's augmented state (tiltrotor.model.estimation)
+    "TR_EKF_KINDS": len(MEASUREMENTS),  # its measurement kinds, in MEASUREMENTS order
+    "TR_EKF_NNU": sum(m.size for m in MEASUREMENTS.values()),  # their innovations, end to end
 }
 
 _C_TYPES = {
@@ -62,6 +67,7 @@ _C_TYPES = {
     "double *": ctypes.POINTER(ctypes.c_double),
     "int *": ctypes.POINTER(ctypes.c_int),
     "const int *": ctypes.POINTER(ctypes.c_int),
+    "void *": ctypes.c_void_p,
 }
 
 
@@ -292,6 +298,7 @@ SIM = Struct(
             for f in OUTER_LOG
             if f.dtype is dtype
         ),
+        Field("ekf", "void *", 1, "the estimator's tr_ekf (tr_ekf.c), or NULL"),
         _d("t_outer", 1, "wall seconds in the outer step"),
         _d("t_inner", 1, "wall seconds in the inner step"),
         _d("t_plant", 1, "wall seconds in the plant"),
@@ -302,8 +309,57 @@ SIM = Struct(
     "one call of the compiled closed loop: its inputs, logs and where it stopped",
 )
 
+EKF = Struct(
+    "tr_ekf",
+    (
+        _i("depth", 1, "steps the buffer holds"),
+        _i("len", 1, "steps in it (in/out)"),
+        _i("head", 1, "the slot of its oldest (in/out)"),
+        _i("max_readings", 1, "readings one step of it holds"),
+        _d("Ts", 1, "the inner period [s]"),
+        _d("h", 1, "the prediction's RK4 step [s]"),
+        _d("q", "TR_EKF_NE", "process noise intensities [unit^2/s]"),
+        _d("gate", "TR_EKF_KINDS", "chi-square gate of each kind"),
+        Field("p", _CDP, 1, "the model's packed parameters (the controller's nominal vehicle)"),
+        Field("prior", _DP, 1, "depth x (NE + NE^2): state and covariance before the updates"),
+        Field("post", _DP, 1, "depth x (NE + NE^2): after them"),
+        Field("u_before", _DP, 1, "depth x 4: the input held over the period before"),
+        Field("n_read", _IP, 1, "depth: readings of each step"),
+        Field("read_id", _IP, 1, "depth x max_readings: which, in time order"),
+        Field("mid", _DP, 1, "depth x max_readings x (NE + NE^2): the state after each"),
+        Field("valid", _IP, 1, "depth: how many of those hold (the rest to fuse again)"),
+        Field("r_first", _CIP, 1, "n + 1: the first reading arriving at each step, then R"),
+        Field("r_kind", _CIP, 1, "R: the measurement kind"),
+        Field("r_time", _CDP, 1, "R: sample time [s]"),
+        Field("r_offset", _CDP, 1, "R x 6: noise added to the state's entries"),
+        Field("r_glitch", _CDP, 1, "R x 6: then the glitch"),
+        Field("r_var", _CDP, 1, "R x 6: noise variances"),
+        Field("r_res", _CDP, 1, "R: quantisation step (0: none)"),
+        Field("r_value", _DP, 1, "R x 6: the values (written on arrival)"),
+        Field("r_decided", _IP, 1, "R: -1 not yet fused, 0 rejected, 1 accepted (in/out)"),
+        _i("imu", 1, "1: an IMU reads every step"),
+        Field("imu_bias", _CDP, 1, "(n + 1) x 6 its biases"),
+        Field("imu_noise", _CDP, 1, "(n + 1) x 6 its noise"),
+        _d("imu_limit", 6, "its ranges"),
+        _i("hist_depth", 1, "rows of the true-state history"),
+        Field("hist", _DP, 1, "hist_depth x 20 true states, by step modulo hist_depth"),
+        _d("x0", NX, "the true state at rest before t = 0"),
+        _d("u0", 4, "the input before t = 0"),
+        Field("log_xe", _DP, 1, "(n + 1) x 20 the estimate"),
+        Field("log_var", _DP, 1, "(n + 1) x NE its variances"),
+        Field("log_extra", _DP, 1, "(n + 1) x (NE - 20) biases and force"),
+        Field("log_nu", _DP, 1, "(n + 1) x TR_EKF_NNU innovations (NaN: none)"),
+        Field("log_nis", _DP, 1, "(n + 1) x TR_EKF_KINDS normalised innovations squared"),
+        _i("accepted", "TR_EKF_KINDS", "readings fused per kind"),
+        _i("rejected", "TR_EKF_KINDS", "readings the gate rejected per kind"),
+        _i("too_old", 1, "readings older than the buffer"),
+        _i("imu_saturated", 1, "IMU readings clipped to its range"),
+    ),
+    "the EKF of tiltrotor.sim.estimator in the compiled loop: its buffer, readings, logs",
+)
+
 #: Every struct checked when a library loads, in the order of ``tr_abi_sizeof``'s index.
-STRUCTS = (COUNTERS, OUTER_OUT, SIM)
+STRUCTS = (COUNTERS, OUTER_OUT, SIM, EKF)
 
 
 def _codes_block(title: str, codes) -> list[str]:

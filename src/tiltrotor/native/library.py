@@ -27,6 +27,7 @@ from ..control.shaping import ReferenceFilter, SmoothStepShaper
 from ..model.layout import NU, NX, REF_SIZE, ROLL_PITCH
 from ..model.params import PlantParameters
 from . import abi, lowering
+from .ekf import EKF_OPTIMIZE, EKF_STEM
 from .sources import CascadeSources, cascade_sources
 
 __all__ = ["NativeCascade", "native_library", "EVENTS", "FAULTS", "counters_dict", "solve_qp"]
@@ -51,7 +52,9 @@ def native_library(sources: CascadeSources, name: str = "tiltrotor_cascade") -> 
     symbols += ("tiltrotor_ctx_size", "tiltrotor_get_counters", "tr_abi_sizeof", "tr_abi_offsetof")
     symbols += ("tr_abi_fieldsize", "tr_abi_fieldname")
     # the generated outer-loop file at -O1: compiled in seconds instead of half a minute, as fast
-    lib = load_library(name, sources.files, {"tr_gen_outer.c": "-O1"}, symbols)
+    # (the EKF's at its own level: the object the Python filter loads, shared)
+    optimize = {"tr_gen_outer.c": "-O1", f"{EKF_STEM}.c": EKF_OPTIMIZE}
+    lib = load_library(name, sources.files, optimize, symbols)
     abi.check_layout(lib, sources.dims)
     vp = ctypes.c_void_p
     lib.tiltrotor_init.argtypes = [vp]

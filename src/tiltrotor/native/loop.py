@@ -20,6 +20,7 @@ from ..model.actuators import actuated_step_function
 from ..model.sensing import sensor_filter_function
 from ..model.simulate import plant_step_functions
 from . import abi, lowering
+from .ekf import EKF_STEM, KINDS, NO_EKF, ekf_files, ekf_functions
 from .library import FAULTS, counters_dict
 from .sources import read_glue
 
@@ -30,18 +31,21 @@ _I = ctypes.POINTER(ctypes.c_int)
 _STOPS = {c.value: c.key for c in abi.STOPS}
 
 
-def closed_loop_library(controller) -> lowering.Lowered:
+def closed_loop_library(controller, ekf_substeps: int | None = None) -> lowering.Lowered:
     """``controller`` lowered with the plant and ``tr_sim.c`` into one library (built once per
-    controller object), or None with the reason."""
-    lowered = lowering.lower(
-        controller,
-        extra_functions={
-            "tr_gen_plant": list(plant_step_functions()),
-            "tr_gen_actuated": [actuated_step_function()],
-            "tr_gen_sensor": [sensor_filter_function()],
-        },
-        extra_files={"tr_sim.c": read_glue("tr_sim.c")},
-    )
+    controller object), or None with the reason. With ``ekf_substeps`` the library has the
+    extended Kalman filter (:mod:`.ekf`) predicting with that many RK4 steps."""
+    functions = {
+        "tr_gen_plant": list(plant_step_functions()),
+        "tr_gen_actuated": [actuated_step_function()],
+        "tr_gen_sensor": [sensor_filter_function()],
+    }
+    files = {"tr_sim.c": read_glue("tr_sim.c"), **NO_EKF}
+    if ekf_substeps is not None:
+        functions[EKF_STEM] = ekf_functions(ekf_substeps, KINDS)
+        files.update({name: read_glue(name) for name in ("tr_ekf.h", "tr_ekf.c")})
+        files.update(ekf_files(ekf_substeps, KINDS))
+    lowered = lowering.lower(controller, extra_functions=functions, extra_files=files)
     if lowered.native is not None:
         lib = lowered.native.lib
         lib.tr_sim_run.argtypes = [ctypes.c_void_p, ctypes.c_void_p]
@@ -93,6 +97,10 @@ class CompiledLoop:
     chain : (ndarray (20, 5), ndarray (2, 20), ndarray (depth, 20)), optional
         A sensor chain's coefficients, filter state and history at the start
         (:class:`~tiltrotor.sim.sensor_chain.SensorChain`); its readings come with :meth:`run`.
+    estimator : CompiledEstimator, optional
+        The extended Kalman filter between the measurement and the controller
+        (:class:`~.ekf.CompiledEstimator`; the library from ``closed_loop_library(...,
+        ekf_substeps)``).
     logs : dict
         ``x`` (n+1, 20), ``u`` (n+1, 4), ``d6`` (n+1, 6), ``att`` (n+1, 2), ``t_inner``,
         ``t_plant`` (n,), ``sat`` (n+1,) int32; and every entry of the outer-step log
@@ -113,6 +121,7 @@ class CompiledLoop:
         logs,
         actuators=None,
         chain=None,
+        estimator=None,
     ):
         if not 0 <= delay <= abi.MAX_DELAY_STEPS:
             raise ValueError(f"delay: at most {abi.MAX_DELAY_STEPS} inner steps, got {delay}")
@@ -142,6 +151,9 @@ class CompiledLoop:
             s.chain, s.depth, s.head = 1, self._hist.shape[0], self._hist.shape[0] - 1
             s.fz[:] = np.asarray(z0, dtype=float).T.ravel()  # CasADi's column-major (2, 20)
             s.fcoef, s.hist = _ptr(self._keep[-1]), _ptr(self._hist)
+        if estimator is not None:  # a CompiledEstimator (its library has the filter)
+            self.estimator = estimator
+            s.ekf = ctypes.addressof(estimator.struct)
         s.log_x, s.log_u, s.log_d = _ptr(logs["x"]), _ptr(logs["u"]), _ptr(logs["d6"])
         s.log_att, s.log_ti, s.log_tp = (
             _ptr(logs["att"]),

@@ -78,7 +78,7 @@ from ..model.simulate import SimulationError
 from ..native import lowering
 from ..scenario.references import MAX_DURATION
 from ..scenario.scenario import Scenario, check_polytope, load_scenario
-from .compiled_loop import fly_compiled, lower_run
+from .compiled_loop import estimator_lowering, fly_compiled, lower_run
 from .estimator import LOG_PREFIXES, ExtendedKalmanFilter
 from .flown import actuator_logs, plant_interval, plant_start
 from .instruments import SensorSuite
@@ -274,7 +274,9 @@ def prepare(
     estimator : Estimator, optional
         Between the measurements and the controller (:class:`tiltrotor.interfaces.Estimator`,
         checked by :func:`tiltrotor.interfaces.check_estimator` first); the controller then
-        reads its estimate, logged as ``x_estimate``. It flies the Python loop. None: the
+        reads its estimate, logged as ``x_estimate``. The built-in EKF on the scenario's
+        sensors flies either loop (:func:`~tiltrotor.sim.compiled_loop.estimator_lowering`),
+        any other the Python loop. None: the
         controller reads the measured state (the paper's state feedback).
     """
     scenario = scenario or load_scenario()
@@ -313,14 +315,21 @@ def prepare(
     instruments, estimator = _sensors_and_estimator(
         scenario, estimator, params, plant_params, n, Ts_i, sensor_stream
     )
+    lowered_estimator = None  # the built-in EKF on the scenario's sensors flies compiled
     if estimator is not None:
         check_estimator(estimator, trim, dt=Ts_i)
-        if loop == "compiled":
-            raise ConfigError("loop: 'compiled' impossible here: an estimator flies Python")
-        if user_plant is None:  # like a user's plant: the Python loop, the cascade compiled
+        why = estimator_lowering(estimator, instruments)
+        if why and loop == "compiled":
+            raise ConfigError(f"loop: 'compiled' impossible here: {why}")
+        if why and user_plant is None:  # like a user's plant: the Python loop, the cascade compiled
             seam = f"estimator={type(estimator).__name__}"
-    python_only = user_plant if user_plant is not None else estimator
-    controller, native, reason = _choose_loop(controller, disturbances, python_only, seam, loop)
+        lowered_estimator = None if why else estimator
+    python_only = user_plant
+    if python_only is None and estimator is not None and lowered_estimator is None:
+        python_only = estimator
+    controller, native, reason = _choose_loop(
+        controller, disturbances, python_only, seam, loop, lowered_estimator
+    )
     controller.reset(trim)
     log = _empty_log(n, ratio, Ts_i)
     log["x"][0] = x
@@ -471,13 +480,13 @@ def _run_controller(controller, config, params, design, delay: int):
     return controller, config
 
 
-def _choose_loop(controller, disturbances, python_only, seam: str, loop: str):
+def _choose_loop(controller, disturbances, python_only, seam: str, loop: str, estimator=None):
     """Which loop flies the run, and why.
 
     A user's (or MuJoCo) plant, or an estimator (``python_only``, named by ``seam``), flies
     the Python loop, the built-in cascade compiled there when
     ``loop == "auto"`` can lower it; else the compiled closed loop when every component has a
-    compiled form and ``loop`` allows it.
+    compiled form and ``loop`` allows it (with the built-in EKF ``estimator`` in it, if given).
 
     Returns
     -------
@@ -495,7 +504,7 @@ def _choose_loop(controller, disturbances, python_only, seam: str, loop: str):
         return controller, None, f"{seam} flies the Python loop (the controller in Python: {why})"
     if loop == "python":
         return controller, None, "loop = 'python' was asked for"
-    lowered = lower_run(controller, disturbances)
+    lowered = lower_run(controller, disturbances, estimator)
     native = lowered.native
     if native is not None:
         return controller, native, "every component has a compiled form"

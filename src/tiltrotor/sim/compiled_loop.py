@@ -20,6 +20,7 @@ import numpy as np
 from ..control.outer_log import allocate
 from ..interfaces import PluginFault, first_bad_reference, reference_value
 from ..model.actuators import pack_actuators
+from ..model.estimation import MEASUREMENTS
 from ..model.layout import (
     D_LOAD,
     D_VEHICLE,
@@ -31,14 +32,16 @@ from ..model.layout import (
     REF_SHAPE,
     ROLL_PITCH,
 )
-from ..native import lowering
+from ..native import abi, lowering
+from ..native.ekf import KINDS, CompiledEstimator
 from ..native.loop import CompiledLoop, closed_loop_library
 from ..scenario.references import ReferenceBase
 from ..scenario.scenario import Noise, Pulse, Sine, Step
 from ..scenario.wind import WindDrag
+from .estimator import ExtendedKalmanFilter
 from .status import FlightRecord, RunStatus
 
-__all__ = ["lower_run", "NativeFlight", "fly_compiled", "CHUNK_SECONDS"]
+__all__ = ["lower_run", "estimator_lowering", "NativeFlight", "fly_compiled", "CHUNK_SECONDS"]
 
 #: Simulated seconds per C call (between them: Ctrl-C, the wall-clock budget, the progress bar).
 CHUNK_SECONDS = 2.4
@@ -59,9 +62,20 @@ for _cls in (Pulse, Step, Sine, Noise):
 lowering.register(WindDrag, _wind)
 
 
-def lower_run(controller, disturbances) -> lowering.Lowered:
-    """The compiled closed loop of ``controller`` for these (prepared) disturbances, or None and
-    the reason (a component without a compiled form, more than one wind, no C compiler)."""
+def estimator_lowering(estimator, instruments) -> str:
+    """Why ``estimator`` reading ``instruments`` cannot fly the compiled loop ("" if it can:
+    the built-in EKF, exact type, on the scenario's sensors)."""
+    if type(estimator) is not ExtendedKalmanFilter:
+        return f"the estimator {type(estimator).__qualname__} has no compiled form"
+    if instruments is None:
+        return "the estimator reads no [[sensor]] (the compiled filter fuses only those)"
+    return ""
+
+
+def lower_run(controller, disturbances, estimator=None) -> lowering.Lowered:
+    """The compiled closed loop of ``controller`` for these (prepared) disturbances, with the
+    built-in EKF ``estimator`` if given (:func:`estimator_lowering`), or None and the reason (a
+    component without a compiled form, more than one wind, no C compiler)."""
     kinds = []
     for d in disturbances:
         fn = lowering.registered(type(d))
@@ -72,14 +86,25 @@ def lower_run(controller, disturbances) -> lowering.Lowered:
         kinds.append(fn(d))
     if kinds.count("wind") > 1:
         return lowering.Lowered(None, "more than one wind (the compiled loop drags one)")
-    return closed_loop_library(controller)
+    return closed_loop_library(controller, None if estimator is None else estimator.config.substeps)
 
 
 class NativeFlight:
     """State of one compiled flight: the logs it writes into and the C loop's struct."""
 
     def __init__(
-        self, native, sim, plant, log, outer_arrays, disturbances, sensor, monitor, x0, chain=None
+        self,
+        native,
+        sim,
+        plant,
+        log,
+        outer_arrays,
+        disturbances,
+        sensor,
+        monitor,
+        x0,
+        chain=None,
+        estimator=None,
     ):
         self.n = log["ref_in"].shape[0]
         self.log = log
@@ -106,6 +131,7 @@ class NativeFlight:
             {**log, **outer_arrays},
             _actuators(plant.params, log),
             None if chain is None else (chain.coeffs, *chain.at_rest(x0)),
+            estimator,
         )
         self.chain = chain
 
@@ -174,6 +200,49 @@ class NativeFlight:
         return self.loop.run(k0, m, self._ref[i:], self._dext[i:], wind, noise, readings)
 
 
+class _Estimation:
+    """The built-in EKF of a run in the compiled loop: the filter's start, the readings'
+    tables (their draws, from the run's :class:`~tiltrotor.sim.instruments.SensorSuite`) and
+    the logs it writes (those of :meth:`ExtendedKalmanFilter.logs`, the innovations and NIS of
+    every kind first in one array each)."""
+
+    def __init__(self, setup):
+        ekf, suite, log, n = setup.estimator, setup.instruments, setup.log, setup.n
+        self.kinds = ekf.kinds
+        readings = suite.schedule(n)
+        readings["hist_depth"] = readings["history"] + 1
+        readings["x0"] = np.asarray(setup.x0, dtype=float)[:NX]
+        self.suite = suite
+        self.logs = {
+            "x_estimate": log["x_estimate"],
+            "estimate_variance": log["estimate_variance"],
+            "estimate_extra": log["estimate_extra"],
+            "innovations": np.full((n + 1, abi.CONSTANTS["TR_EKF_NNU"]), np.nan),
+            "nis": np.full((n + 1, len(KINDS)), np.nan),
+        }
+        self.compiled = CompiledEstimator(ekf.compiled_form(setup.design.trim), readings, self.logs)
+
+    def finish(self, log: dict) -> dict:
+        """Each kind's innovations and NIS into the run's ``log``; the counters of the Python
+        filter and sensors (:meth:`ExtendedKalmanFilter.counters`,
+        :meth:`~tiltrotor.sim.instruments.SensorSuite.counters`), in their order."""
+        at = 0
+        for i, (kind, m) in enumerate(MEASUREMENTS.items()):
+            if kind in self.kinds:
+                log[f"innovation_{kind}"][:] = self.logs["innovations"][:, at : at + m.size]
+                log[f"nis_{kind}"][:] = self.logs["nis"][:, i]
+            at += m.size
+        accepted, rejected, too_old, saturated = self.compiled.counters()
+        out = {}
+        for kind in self.kinds:
+            out[f"estimator_accepted_{kind}"] = accepted[kind]
+            out[f"estimator_rejected_{kind}"] = rejected[kind]
+        out["estimator_too_old"] = too_old
+        sensors = self.suite.counters()
+        sensors["imu_saturated_readings"] = saturated
+        return {**out, **sensors}
+
+
 def _actuators(params, log: dict):
     """What the C loop needs of the vehicle's actuator dynamics: (packed vector, rotor thrusts
     at the start or None), or None for the paper's ideal actuators."""
@@ -219,6 +288,7 @@ def fly_compiled(native, setup, bar=None) -> FlightRecord:
     for key in ("effort", "rotor_thrust"):  # actuator dynamics: written by the C loop
         if key in log:
             clog[key] = log[key]
+    estimation = _Estimation(setup) if setup.estimator is not None else None
     flight = NativeFlight(
         native,
         setup.sim,
@@ -230,6 +300,7 @@ def fly_compiled(native, setup, bar=None) -> FlightRecord:
         monitor,
         setup.x0,
         setup.chain,
+        None if estimation is None else estimation.compiled,
     )
     chunk = ratio * max(1, int(round(CHUNK_SECONDS / (Ts * ratio))))
     status, message, n_done, k = RunStatus.COMPLETED, "", n, 0
@@ -276,5 +347,7 @@ def fly_compiled(native, setup, bar=None) -> FlightRecord:
         log[f"outer_{key}"] = arr
     counters = flight.loop.counters()
     counters["plant_saturated_steps"] = int(np.count_nonzero(clog["sat"][:nd] & 2))
+    if estimation is not None:
+        counters.update(estimation.finish(log))
     u_last = log["u"][nd - 1].copy() if nd > 0 else setup.design.trim.u.copy()
     return FlightRecord(status, message, nd, u_last, counters, wall, "compiled")

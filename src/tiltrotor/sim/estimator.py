@@ -34,7 +34,7 @@ from functools import cache
 import numpy as np
 import scipy.stats
 
-from ..build.compiler import compile_native
+from ..build.compiler import compile_functions
 from ..model.dynamics import pack_parameters
 from ..model.estimation import (
     ACCEL_BIAS,
@@ -42,8 +42,6 @@ from ..model.estimation import (
     GYRO_BIAS,
     MEASUREMENTS,
     NE,
-    predict_function,
-    update_function,
 )
 from ..model.layout import (
     ATTITUDE_RATE,
@@ -57,6 +55,7 @@ from ..model.layout import (
     VELOCITY,
 )
 from ..model.params import PlantParameters
+from ..native.ekf import EKF_OPTIMIZE, EKF_STEM, KINDS, ekf_functions
 from ..scenario.sensors import EstimatorConfig
 
 __all__ = ["ExtendedKalmanFilter", "measured_kinds", "LOG_PREFIXES"]
@@ -82,13 +81,12 @@ def measured_kinds(rows) -> tuple[str, ...]:
 
 
 @cache
-def _predict(substeps: int):
-    return compile_native(predict_function(substeps), optimize="-O1")
-
-
-@cache
-def _update(kind: str):
-    return compile_native(update_function(kind), optimize="-O1")
+def _functions(substeps: int) -> dict:
+    """The filter's functions compiled (name -> callable), from the file the compiled loop's
+    library links (:func:`tiltrotor.native.ekf.ekf_functions`: one object for both)."""
+    funs = ekf_functions(substeps, KINDS)
+    compiled = compile_functions(EKF_STEM, funs, optimize=EKF_OPTIMIZE)
+    return {f.name(): c for f, c in zip(funs, compiled, strict=True)}
 
 
 @dataclass
@@ -122,8 +120,9 @@ class ExtendedKalmanFilter:
         self.config, self.Ts = config, Ts
         self.p = pack_parameters(params)
         self.kinds = measured_kinds(rows)
-        self._predict = _predict(config.substeps)
-        self._updates = {k: _update(k) for k in self.kinds}
+        functions = _functions(config.substeps)
+        self._predict = functions["tr_ekf_predict"]
+        self._updates = {k: functions[f"tr_ekf_update_{k}"] for k in self.kinds}
         self._gates = {
             k: scipy.stats.chi2.ppf(config.gate_probability, MEASUREMENTS[k].size)
             for k in self.kinds
@@ -174,6 +173,25 @@ class ExtendedKalmanFilter:
             f"estimator_{w}_{k}": 0 for k in self.kinds for w in ("accepted", "rejected")
         }
         self._counts["estimator_too_old"] = 0
+
+    def compiled_form(self, trim) -> dict:
+        """What the compiled loop's filter (:class:`tiltrotor.native.ekf.CompiledEstimator`)
+        starts from after ``reset(trim)``: the buffer's depth, the period, the substeps, the
+        noise, the gates by kind, the model's parameters and the start's state, covariance
+        and input."""
+        x = np.zeros(NE)
+        x[:NX] = np.asarray(trim.x, dtype=float)
+        return {
+            "depth": self.depth,
+            "Ts": self.Ts,
+            "substeps": self.config.substeps,
+            "q": self.q,
+            "gate": dict(self._gates),
+            "p": self.p,
+            "x": x,
+            "P": self.P0,
+            "u": np.asarray(trim.u, dtype=float),
+        }
 
     def step(self, t: float, y: dict, u: np.ndarray) -> tuple[np.ndarray, dict]:
         """The estimate at t = k Ts (20,) and ``info`` (its logs), from the readings arrived

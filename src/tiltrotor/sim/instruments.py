@@ -25,7 +25,7 @@ from typing import NamedTuple
 import numpy as np
 
 from ..build.compiler import compile_native
-from ..model.estimation import imu_function
+from ..model.estimation import MEASUREMENTS, imu_function
 from ..model.layout import ATTITUDE, LOAD, NQ, NX, POSITION, PSI, TILT
 from ..scenario.sensors import Imu, LoadEncoder, PositionFix, TiltEncoder
 
@@ -196,6 +196,72 @@ class SensorSuite:
         if self._imu is not None:
             out.append(self._imu_reading(k, u, d))
         return tuple(out)
+
+    def schedule(self, n: int) -> dict:
+        """Every reading of steps 0 .. n - 1 in the order :meth:`read` returns them, for a loop
+        that evaluates them itself from the true state (the compiled one, ``tr_ekf.c``): a
+        sampled reading's value is ``(s[source] + offset) + glitch`` with s the interpolated
+        state at its time, then quantised to ``resolution`` (> 0); an IMU reading's is
+        :meth:`_imu_reading`'s.
+
+        Returns
+        -------
+        dict
+            ``step`` (R,) int: the step it arrives at; ``kind`` (R,) int: its index in
+            :data:`~tiltrotor.model.estimation.MEASUREMENTS`; ``time`` (R,) [s]; ``offset``,
+            ``glitch``, ``variance`` (R, 6) (the first m entries used); ``resolution`` (R,);
+            ``history``: the steps of true state back that a reading may interpolate in; and
+            for the IMU (None without one) ``imu_bias``, ``imu_noise`` (n + 1, 6),
+            ``imu_limit`` (6,), ``imu_variance`` (6,).
+        """
+        kinds = list(MEASUREMENTS)
+        rows: list[tuple] = []
+        imu = self._imu is not None
+        for k in range(n):
+            for s in self._sampled:
+                i = s.due.get(k)
+                if i is not None:
+                    rows += [(k, *r) for r in self._sample_parts(s, i)]
+            if imu:
+                rows.append((k, "imu", k * self.Ts, 0.0, 0.0, self._imu[3] ** 2, 0.0))
+        out = {
+            "step": np.array([r[0] for r in rows], dtype=np.int32),
+            "kind": np.array([kinds.index(r[1]) for r in rows], dtype=np.int32),
+            "time": np.array([r[2] for r in rows], dtype=float),
+            "resolution": np.array([r[6] for r in rows], dtype=float),
+            "history": self._depth,
+        }
+        for j, name in ((3, "offset"), (4, "glitch"), (5, "variance")):
+            table = np.zeros((len(rows), 6))
+            for i, r in enumerate(rows):
+                v = np.ravel(r[j])
+                table[i, : v.size] = v
+            out[name] = table
+        if imu:
+            row, bias, noise, std = self._imu
+            out.update(imu_bias=bias[: n + 1], imu_noise=noise[: n + 1], imu_variance=std**2)
+            out["imu_limit"] = np.repeat([row.gyro_range, row.accel_range], 3).astype(float)
+        return out
+
+    def _sample_parts(self, s: _Sampled, i: int) -> list[tuple]:
+        """:meth:`_sample`'s readings of sample i as (kind, time, offset, glitch, variance,
+        resolution): the same numbers, the state left out."""
+        row, t, noise = s.row, float(s.times[i]), s.noise[i]
+        if isinstance(row, PositionFix):
+            jump = s.direction[i] * (s.glitch[i] < row.glitch_probability)
+            return [
+                ("position", t, np.asarray(row.noise) * noise[:3], row.glitch_position * jump,
+                 np.asarray(row.noise) ** 2, 0.0),
+                ("velocity", t, row.velocity_noise * noise[3:], row.glitch_velocity * jump,
+                 np.full(3, row.velocity_noise**2), 0.0),
+            ]  # fmt: skip
+        if row.type == "attitude":
+            return [("attitude", t, row.noise * noise, 0.0, np.full(3, row.noise**2), 0.0)]
+        if row.type == "heading":
+            return [("heading", t, row.noise * noise[:1], 0.0, np.array([row.noise**2]), 0.0)]
+        extra = row.noise if isinstance(row, LoadEncoder) else 0.0
+        var = np.full(2, extra**2 + row.resolution**2 / 12)
+        return [(row.type, t, extra * noise[:2], 0.0, var, row.resolution)]
 
     def _imu_reading(self, k: int, u, d) -> Reading:
         row, bias, noise, std = self._imu

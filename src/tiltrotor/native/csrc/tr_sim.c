@@ -9,6 +9,7 @@
 #include "tr_gen_plant.h"
 #include "tr_gen_actuated.h"
 #include "tr_gen_sensor.h"
+#include "tr_sim_ekf.h" /* generated: TR_SIM_EKF 1 when the library has the estimator */
 
 /* tr_sim (the call's inputs, logs and stop), TR_SIM_MAX_DELAY and the TR_SIM_* stop codes are
  * declared in tr_abi.h, generated from tiltrotor.native.abi with the ctypes side. */
@@ -100,7 +101,21 @@ int tr_sim_run(tiltrotor_ctx *c, tr_sim *s) {
             s->n_held += 1;
             memcpy(meas, s->held, sizeof meas);
         }
-        double t0 = now();
+        double t0 = now(), t_est = 0.0; /* the estimator's time counts as the inner loop's */
+#if TR_SIM_EKF
+        if (s->ekf) { /* the controller reads the estimate from the sensors' readings */
+            static const double at_rest[6] = {0.0};
+            const double *u_prev = k > 0 ? s->log_u + 4 * (k - 1) : ((tr_ekf *)s->ekf)->u0;
+            const double *d_prev = k > 0 ? s->log_d + 6 * (k - 1) : at_rest;
+            double x_hat[20];
+            if (tr_ekf_read(s->ekf, k, s->x, u_prev, d_prev, s->p, arg, res, iw, w) ||
+                tr_ekf_fuse(s->ekf, k, meas, u_prev, x_hat, arg, res, iw, w))
+                return stop(s, k, TR_SIM_CONTROLLER_FAULT, TR_ERR_EVALUATION);
+            memcpy(meas, x_hat, sizeof meas);
+            t_est = now() - t0;
+            t0 += t_est;
+        }
+#endif
         {
             double x_hat[20]; /* the delay the controller knows of, compensated */
             int pv = tiltrotor_predict(c, meas, x_hat);
@@ -133,8 +148,8 @@ int tr_sim_run(tiltrotor_ctx *c, tr_sim *s) {
         }
         int ev = tiltrotor_inner_step(c, meas, r, u, att);
         double t1 = now();
-        s->t_inner += t1 - t0;
-        s->log_ti[k] = t1 - t0;
+        s->t_inner += t1 - t0 + t_est;
+        s->log_ti[k] = t1 - t0 + t_est;
         if (ev < 0) return stop(s, k, TR_SIM_CONTROLLER_FAULT, ev);
         int sat = (ev & (TR_EV_THRUST_SATURATED | TR_EV_TORQUE_SATURATED)) != 0;
         for (int j = 0; j < 4; ++j) {

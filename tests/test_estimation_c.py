@@ -1,0 +1,83 @@
+"""The EKF in the compiled loop (``tr_ekf.c``) against the Python loop's filter (issue 32).
+
+The Python loop and :class:`~tiltrotor.sim.estimator.ExtendedKalmanFilter` are the reference;
+the compiled loop evaluates the same readings (their draws made in Python, handed in as
+tables) and runs the same generated functions, with its own buffer, re-run and gate in C.
+
+With the filter's own type subclassed, the Python loop flies it with the compiled cascade:
+then only the filter and the sensors differ between the loops, and every log must agree to
+1e-9 (in practice they are bit-identical). Against the Python cascade (DAQP), the loops differ
+by rounding from the first QP on, and the tilt encoder's quantisation without noise makes the
+closed loop amplify that (a 1e-12 change of the start grows about tenfold every 0.15 s on
+mocap-lab; with a 1e-12 rad resolution it does not grow): there they agree to 1e-9 on short
+flights only.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from tiltrotor._config import from_table
+from tiltrotor.model.params import load_parameters
+from tiltrotor.scenario.scenario import Scenario, load_scenario
+from tiltrotor.sim.closed_loop import run_closed_loop
+from tiltrotor.sim.estimator import ExtendedKalmanFilter
+
+TOL = 1e-9
+_LOGS = ("x", "estimate_", "innovation_", "nis_")
+
+
+class _SameFilter(ExtendedKalmanFilter):
+    """The built-in filter under another type: it flies the Python loop."""
+
+
+def _python_filter(scenario: Scenario):
+    """The run of ``scenario`` by the Python loop, its filter in Python, the cascade compiled."""
+    ekf = _SameFilter(scenario.estimator, scenario.sensors(), load_parameters(), 0.012)
+    return run_closed_loop(scenario, estimator=ekf)
+
+
+def _assert_agree(py, c, nis_rtol=0.0) -> None:
+    assert c.meta["loop"] == "compiled" and py.meta["loop"] == "python"
+    logs = sorted(k for k in py.arrays if k.startswith(_LOGS))
+    assert {"x_estimate", "estimate_variance", "estimate_extra", "nis_imu"} <= set(logs)
+    assert logs == sorted(k for k in c.arrays if k.startswith(_LOGS))
+    for key in [*logs, "u"]:
+        a, b = py[key], c[key]
+        assert a.shape == b.shape, key
+        assert np.array_equal(np.isnan(a), np.isnan(b)), f"{key}: other samples logged"
+        rtol = nis_rtol if key.startswith("nis_") else 0.0
+        np.testing.assert_allclose(
+            np.nan_to_num(b), np.nan_to_num(a), rtol=rtol, atol=TOL, err_msg=key
+        )
+    counters = py.meta["counters"]
+    counted = [k for k in counters if k.startswith(("estimator_", "imu_")) or "dropped" in k]
+    assert "estimator_rejected_velocity" in counted and "imu_saturated_readings" in counted
+    assert {k: counters[k] for k in counted} == {k: c.meta["counters"][k] for k in counted}
+
+
+@pytest.mark.parametrize(("name", "duration"), [("paper-mocap", 1.5), ("paper-rtk", 1.2)])
+def test_the_compiled_filter_is_the_python_filter_on_the_shipped_scenarios(name, duration):
+    sc = load_scenario(name).shortened(duration)
+    py, c = _python_filter(sc), run_closed_loop(sc)
+    _assert_agree(py, c)
+    assert c.meta["counters"]["estimator_accepted_imu"] == c["x"].shape[0] - 1
+    if name == "paper-rtk":  # fixes 110 ms late: fused at their own step, the filter run again
+        assert c.meta["counters"]["estimator_accepted_position"] >= 4
+
+
+def test_the_compiled_loop_flies_paper_mocap_as_the_python_loop():
+    sc = load_scenario("paper-mocap").shortened(0.6)
+    py, c = run_closed_loop(sc, loop="python"), run_closed_loop(sc, loop="compiled")
+    _assert_agree(py, c, nis_rtol=1e-6)  # the NIS divides by variances of 1e-7
+
+
+def test_glitches_are_gated_and_counted_alike_in_both_loops():
+    d = load_scenario("paper-mocap").shortened(1.0).to_dict()
+    row = dict(type="position", source="mocap", rate_hz=120.0, delay_ms=5.0, noise=[0.001] * 3)
+    d["sensor"] = [row | dict(velocity_noise=0.034, glitch_probability=0.1, glitch_velocity=5.0)]
+    sc = from_table(Scenario, d)
+    py, c = _python_filter(sc), run_closed_loop(sc)
+    _assert_agree(py, c)
+    assert c.meta["counters"]["estimator_rejected_velocity"] >= 3
