@@ -8,8 +8,12 @@ samples inside the 95 % two-sided chi-square bounds of one run. ``--outage T`` s
 position fix (and the attitude) for one second from T; ``--glitch P`` makes position-fix
 glitches of 5 m/s with probability P per sample.
 
+``--speed R`` measures instead the compiled loop's speed with the EKF in it (the paper scenario
+on the profile) against the compiled loop without an estimator (the paper scenario), R flights
+of each, alternated in one process: the real-time factors (median, min, max) and their ratio.
+
 Usage: python benchmarks/estimation.py [--profile mocap-lab] [--seeds 0 1 2] [--duration 50]
-       [--outage T] [--glitch P] [--load-encoder]
+       [--outage T] [--glitch P] [--load-encoder] [--speed R]
 """
 
 from __future__ import annotations
@@ -113,6 +117,26 @@ def ekf_bias(sc: Scenario, n: int) -> np.ndarray:
     return suite.imu_bias()[:n]
 
 
+def speed(args) -> dict:
+    """Real-time factors of the compiled loop with and without the EKF, alternated."""
+    plain = load_scenario().shortened(args.duration)
+    ekf = scenario(args, args.seeds[0])
+    for sc in (plain, ekf):  # build and load the libraries before timing
+        run_closed_loop(sc.shortened(0.24), loop="compiled")
+    rtf: dict[str, list[float]] = {"without": [], "with_ekf": []}
+    for _ in range(args.speed):
+        for key, sc in (("without", plain), ("with_ekf", ekf)):
+            res = run_closed_loop(sc, loop="compiled")
+            rtf[key].append(res.meta["timing"]["real_time_factor"])
+    out: dict = {"profile": args.profile, "duration_s": args.duration, "flights": args.speed}
+    for key, v in rtf.items():
+        out[f"rtf_{key}"] = {"median": float(np.median(v)), "min": min(v), "max": max(v)}
+    ratios = np.array(rtf["without"]) / np.array(rtf["with_ekf"])
+    out["slowdown"] = {"median": float(np.median(ratios)), "min": float(ratios.min())}
+    out["slowdown"]["max"] = float(ratios.max())
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--profile", default="mocap-lab", choices=sorted(sensor_profiles()))
@@ -121,7 +145,11 @@ def main() -> None:
     ap.add_argument("--outage", type=float, default=None)
     ap.add_argument("--glitch", type=float, default=None)
     ap.add_argument("--load-encoder", action="store_true")
+    ap.add_argument("--speed", type=int, default=0, help="time R flights of each loop")
     args = ap.parse_args()
+    if args.speed:
+        print(json.dumps(speed(args)), flush=True)
+        return
     for seed in args.seeds:
         print(json.dumps(fly(args, seed)), flush=True)
 
