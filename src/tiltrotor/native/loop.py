@@ -1,6 +1,7 @@
 """The closed loop in C (``csrc/tr_sim.c``): the cascade of :mod:`.library` every inner step,
-measurement noise and delay, the flown plant's actuator limits, state-independent forces plus
-wind drag, the RK4 plant and the safety envelope, flown in chunks by ``tr_sim_run``.
+measurement noise and delay, the extended Kalman filter if the run has one (:mod:`.ekf`), the
+flown plant's actuator limits, state-independent forces plus wind drag, the RK4 plant and the
+safety envelope, flown in chunks by ``tr_sim_run``.
 
 :func:`closed_loop_library` lowers a controller together with the plant into one library;
 :class:`CompiledLoop` owns the ``tr_sim`` struct (:data:`~.abi.SIM`) of one flight and flies

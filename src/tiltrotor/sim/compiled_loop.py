@@ -6,9 +6,12 @@ cascade and the plant, noise, forces, wind drag and safety envelope of
 :func:`lower_run` decides whether a run can use it, through the lowering seam
 (:mod:`tiltrotor.native.lowering`, exact types): the controller must have a registered compiled
 form (the built-in cascade and baselines do), and so must every disturbance (the built-in
-forces and noise register below, as a user's would; at most one wind). Anything else flies the
-Python loop, which stays the reference: the two agree on every logged state to 1e-9
-(``tests/test_compiled_loop.py``), and ``results.meta["loop"]`` says why one was chosen.
+forces and noise register below, as a user's would; at most one wind), and an estimator must
+be the built-in EKF on the scenario's sensors (:func:`estimator_lowering`: its buffer and gate
+in ``tr_ekf.c``, the readings' draws handed in as tables). Anything else flies the Python
+loop, which stays the reference: the two agree on every logged state to 1e-9
+(``tests/test_compiled_loop.py``, ``tests/test_estimation_c.py``), and
+``results.meta["loop"]`` says why one was chosen.
 """
 
 from __future__ import annotations
