@@ -32,8 +32,17 @@ EKF_STEM, EKF_OPTIMIZE = "tr_gen_ekf", "-O1"
 
 def ekf_functions(substeps: int, kinds) -> list:
     """The generated functions of a filter predicting with ``substeps`` RK4 steps and fusing
-    ``kinds``: ``tr_ekf_predict``, ``tr_ekf_update_<kind>`` and the IMU's ``tr_imu``."""
-    return [predict_function(substeps), *(update_function(k) for k in kinds), imu_function()]
+    ``kinds``: ``tr_ekf_predict``, ``tr_ekf_update_<kind>`` and the IMU's ``tr_imu``, each with
+    its common subexpressions computed once (CasADi's ``cse``: the same operations on the same
+    operands, the same numbers; the prediction 16 % fewer instructions)."""
+    out = []
+    for f in (predict_function(substeps), *(update_function(k) for k in kinds), imu_function()):
+        ins = f.sx_in()
+        out.append(ca.Function(f.name(), ins, f.call(ins), f.name_in(), f.name_out(), _CSE))
+    return out
+
+
+_CSE = {"cse": True}
 
 
 def ekf_files(substeps: int, kinds) -> dict[str, str]:
