@@ -13,6 +13,7 @@ field as ``section.key``.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import tomllib
 import typing
@@ -205,6 +206,14 @@ def _value(name: str, tp: Any, v: Any, meta: dict) -> Any:
     return _scalar_value(name, tp, v, meta)
 
 
+@functools.cache
+def _fields(cls: type) -> tuple[dict, dict]:
+    """The resolved annotations and the init fields (by name) of the dataclass ``cls``, once
+    per class: ``typing.get_type_hints`` evaluates every annotation string on each call (most
+    of the time of reading a table)."""
+    return typing.get_type_hints(cls), {f.name: f for f in dataclasses.fields(cls) if f.init}
+
+
 def from_table(cls: type, table: dict, prefix: str = "") -> Any:
     """Validate ``table`` into the frozen dataclass ``cls``.
 
@@ -215,8 +224,7 @@ def from_table(cls: type, table: dict, prefix: str = "") -> Any:
     """
     if not isinstance(table, dict):
         raise ConfigError(f"{prefix or '<root>'}: expected a table")
-    hints = typing.get_type_hints(cls)
-    fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
+    hints, fields = _fields(cls)
     for key in table:
         if key not in fields:
             raise ConfigError(f"{prefix + '.' if prefix else ''}{key}: unknown key")

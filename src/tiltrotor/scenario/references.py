@@ -15,6 +15,7 @@ compiled loop asks for) and ``ref(t)`` is ``sample([t])[0]``, so the two agree e
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -128,9 +129,15 @@ class SquareReference(ReferenceBase):
         return out
 
     def sample(self, times) -> np.ndarray:
-        """``__call__`` at every time at once (same terms, added in the same order)."""
-        c = self.cfg
+        """``__call__`` at every time at once (same terms, added in the same order); a new
+        array each call, computed once per process for the same configuration and times
+        (:func:`_square_samples`)."""
         t = np.asarray(times, dtype=float)
+        return _square_samples(self.cfg, t.shape, t.tobytes()).copy()
+
+    def _computed(self, t: np.ndarray) -> np.ndarray:
+        """The reference at the times ``t`` [s], computed: (t.size, 4, 5)."""
+        c = self.cfg
         out = np.zeros((t.size, 4, 5))
         out[:, 0:2, 0] = self.corners[0]
         started_all = np.ones(t.size, dtype=bool)
@@ -161,6 +168,22 @@ class SquareReference(ReferenceBase):
             if running.any():
                 out[running, 3] += (math.pi / 2) * smooth_step_jets(t[running], t_turn, c.turn_time)
         return out
+
+
+#: Reference blocks kept per process by :func:`_square_samples`: a 50 s flight's compiled
+#: loop asks for three (up to 2048 steps, 330 kB each), the scenario's checks for a few more.
+SQUARE_CACHE = 16
+
+
+@functools.lru_cache(maxsize=SQUARE_CACHE)
+def _square_samples(cfg, shape: tuple, times: bytes) -> np.ndarray:
+    """The square of ``cfg`` at the times ``times`` (float64 bytes of that shape), a read-only
+    array: every flight of a campaign on the paper's square asks for the same blocks (4 ms
+    each). Keyed by the configuration (a frozen dataclass) and the exact times."""
+    t = np.frombuffer(times, dtype=float).reshape(shape)
+    out = SquareReference(cfg)._computed(t)
+    out.flags.writeable = False
+    return out
 
 
 class HoverReference(ReferenceBase):

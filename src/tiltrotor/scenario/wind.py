@@ -8,10 +8,12 @@ seed: the disturbance is then a pure function of time and state, identical on re
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
 import scipy.signal
+from threadpoolctl import ThreadpoolController
 
 from ..build.compiler import compile_native
 from ..model.dynamics import load_velocity_function, pack_parameters
@@ -36,6 +38,31 @@ def dryden_parameters(intensity: str, height: float) -> tuple[np.ndarray, np.nda
     return np.array([sigma_uv, sigma_uv, sigma_w]), np.array([L_uv, L_uv, L_w])
 
 
+@functools.cache
+def _blas() -> ThreadpoolController:
+    """The process's BLAS thread pools (found once: a few milliseconds)."""
+    return ThreadpoolController()
+
+
+@functools.lru_cache(maxsize=64)
+def _zoh_filter(num: tuple, den: tuple, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """The transfer function num / den (coefficients, highest power first) discretised with a
+    zero-order hold over ``dt`` [s], as filter coefficients (b, a) (read-only arrays).
+
+    Cached by its exact inputs (a campaign's flights share their airspeeds, steps and scale
+    lengths often: two controllers fly every run). The ``expm`` inside runs on one BLAS
+    thread: on a loaded machine a pool's threads take ~20 ms to wake for these 2 x 2 and
+    3 x 3 matrices, and one thread gives the same numbers in microseconds."""
+    with _blas().limit(limits=1, user_api="blas"):
+        A, B, C, D, _ = scipy.signal.cont2discrete(
+            scipy.signal.tf2ss(list(num), list(den)), dt, "zoh"
+        )
+        b, a = scipy.signal.ss2tf(A, B, C, D)
+    b, a = b[0], np.asarray(a)
+    b.flags.writeable = a.flags.writeable = False
+    return b, a
+
+
 def dryden_series(n: int, dt: float, airspeed: float, intensity: str, height: float, rng):
     """Turbulence velocities (n, 3) [m/s] along the mean wind, across it and vertical."""
     sigma, L = dryden_parameters(intensity, height)
@@ -46,16 +73,15 @@ def dryden_series(n: int, dt: float, airspeed: float, intensity: str, height: fl
     for axis in range(3):
         tau = L[axis] / V
         if axis == 0:  # H_u = sigma sqrt(2 L / (pi V)) / (1 + tau s)
-            num, den = [sigma[0] * math.sqrt(2 * L[0] / (math.pi * V))], [tau, 1.0]
+            num, den = (sigma[0] * math.sqrt(2 * L[0] / (math.pi * V)),), (tau, 1.0)
         else:  # H_v, H_w = sigma sqrt(L / (pi V)) (1 + sqrt(3) tau s) / (1 + tau s)^2
             g = sigma[axis] * math.sqrt(L[axis] / (math.pi * V))
-            num, den = [g * math.sqrt(3) * tau, g], [tau * tau, 2 * tau, 1.0]
-        A, B, C, D, _ = scipy.signal.cont2discrete(scipy.signal.tf2ss(num, den), dt, "zoh")
-        b, a = scipy.signal.ss2tf(A, B, C, D)
+            num, den = (g * math.sqrt(3) * tau, g), (tau * tau, 2 * tau, 1.0)
+        b, a = _zoh_filter(tuple(map(float, num)), tuple(map(float, den)), float(dt))
         # The Dryden spectra are one-sided in omega (their integral over [0, inf) is sigma^2):
         # the white noise held over dt then has variance pi / dt.
         w = rng.standard_normal(n) * math.sqrt(math.pi / dt)
-        out[:, axis] = scipy.signal.lfilter(b[0], a, w)
+        out[:, axis] = scipy.signal.lfilter(b, a, w)
     return out
 
 
@@ -86,7 +112,7 @@ class WindDrag:
         self.k_body = 0.5 * params.air_density * params.drag_area_body
         self.k_load = 0.5 * params.air_density * params.drag_area_load
         self.packed_parameters = pack_parameters(params)  # the flown vehicle
-        self._v_load = compile_native(load_velocity_function())
+        self._v_load = None  # compiled at the first load_force (the Python loop's only)
 
     def velocity(self, t: float) -> np.ndarray:
         """Wind velocity at time t (inertial) [m/s]."""
@@ -103,5 +129,7 @@ class WindDrag:
         return self.k_body * np.linalg.norm(rel) * rel
 
     def load_force(self, t: float, x: np.ndarray) -> np.ndarray:
+        if self._v_load is None:
+            self._v_load = compile_native(load_velocity_function())
         rel = self.velocity(t) - self._v_load(x[Q_SLICE], x[DQ_SLICE], self.packed_parameters)
         return self.k_load * np.linalg.norm(rel) * rel

@@ -26,18 +26,23 @@ metadata a results file holds (``gamma_eq``, ``trim``, ``plant_parameters``, ``E
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 
+import casadi as ca
 import numpy as np
 
 from .._stats import clopper_pearson
-from ..model.kinematics import equivalent_load_angle_series
+from ..build.compiler import compile_native
+from ..model.kinematics import equivalent_load_angle_function
 from ..model.layout import (
     LOAD,
     N_ERROR,
+    NQ,
     PHI,
     POSITION,
     PSI,
+    Q_SLICE,
     REF_IN_Q,
     THETA,
     THRUST,
@@ -67,6 +72,7 @@ __all__ = [
     "run_metrics",
     "tube_metrics",
     "plant_state_errors",
+    "load_swing_series",
     "tube_residuals",
     "tube_containment",
     "recovery_metrics",
@@ -218,6 +224,52 @@ def high_frequency_rms(signals: np.ndarray, dt: float, cutoff: float = HF_CUTOFF
 # ---------------------------------------------------------------------------------------------
 
 
+#: States per call of the compiled load-angle map (:func:`load_swing_series`; the last call is
+#: padded): the paper scenario's 50 s of 12 ms inner steps are 5 calls, a few microseconds of
+#: call overhead each.
+SWING_ROWS = 1024
+
+
+@functools.cache
+def _swing_map():
+    """The load angles of :func:`~tiltrotor.model.kinematics.equivalent_load_angles` (no rates)
+    mapped over :data:`SWING_ROWS` states, compiled once per process (the C library from the
+    disk cache): (q (10, SWING_ROWS), dq, att_trim (2), length) -> gamma' (2, SWING_ROWS)."""
+    f = equivalent_load_angle_function()
+    ins = f.mx_in()
+    angles = ca.Function("equivalent_angles", ins, [f.call(ins)[0]])
+    # the trim attitude and the rope length are shared by every state (not repeated)
+    return compile_native(angles.map(f"{angles.name()}_rows", "serial", SWING_ROWS, [2, 3], []))
+
+
+def load_swing_series(x: np.ndarray, att_trim, length: float) -> np.ndarray:
+    """The load angles re-expressed at the trim attitude, gamma' [rad] (N, 2), for the states
+    ``x`` (N, >= 10) (only q is read): :func:`~tiltrotor.model.kinematics.
+    equivalent_load_angle_series` evaluated by compiled code, the same operations in the same
+    order (no fast-math, no FMA contraction: the same numbers; a 50 s flight's 4 168 states
+    in about 1 ms instead of 30 ms on CasADi's virtual machine).
+
+    Parameters
+    ----------
+    x : ndarray, shape (N, >= 10)
+    att_trim : (2,) [phi_tr, theta_tr] [rad]
+    length : float
+        Rope length [m].
+    """
+    q = np.atleast_2d(np.asarray(x, dtype=float))[:, Q_SLICE]
+    out = np.empty((q.shape[0], LOAD.stop - LOAD.start))
+    f = _swing_map()
+    att = np.asarray(att_trim, dtype=float)
+    block = np.zeros((NQ, SWING_ROWS))  # the states of one call, one per column
+    rates = np.zeros((NQ, SWING_ROWS))
+    for k0 in range(0, q.shape[0], SWING_ROWS):
+        m = min(SWING_ROWS, q.shape[0] - k0)
+        block[:, :m] = q[k0 : k0 + m].T
+        block[:, m:] = 0.0  # padding of the last call (its angles are dropped)
+        out[k0 : k0 + m] = np.asarray(f(block, rates, att, float(length))).T[:m]
+    return out
+
+
 def tube_residuals(arrays: dict) -> np.ndarray:
     """The realised disturbance of the outer model, w_k = e_{k+1} - prediction_k (n_out - 1,
     10): the error measured at each outer step minus what the outer model predicted for it one
@@ -267,7 +319,7 @@ def plant_state_errors(arrays: dict, meta: dict, T_so: float) -> np.ndarray:
     ex, ey = x[k, 0] - ref[k, 0], x[k, 1] - ref[k, 1]
     rope = meta["plant_parameters"]["geometry"]["rope_length"]
     trim = (meta["trim"]["phi"], meta["trim"]["theta"])
-    gam = equivalent_load_angle_series(x[k], trim, rope) - np.asarray(meta["gamma_eq"])
+    gam = load_swing_series(x[k], trim, rope) - np.asarray(meta["gamma_eq"])
     return np.column_stack([c * ex + s * ey, -s * ex + c * ey, gam])
 
 
@@ -390,7 +442,7 @@ def run_metrics(arrays: dict, meta: dict) -> dict:
     gdev = load_angle_deviation(x, g_eq)
     # The rope's swing itself: the load angles re-expressed at the trim attitude.
     rope = m["plant_parameters"]["geometry"]["rope_length"]
-    swing = equivalent_load_angle_series(x, (m["trim"]["phi"], m["trim"]["theta"]), rope)
+    swing = load_swing_series(x, (m["trim"]["phi"], m["trim"]["theta"]), rope)
     swing_dev = np.abs(swing - g_eq)
     # a plug-in controller may log no outer-loop data
     status = a.get("outer_status", np.zeros(0, dtype=np.int32))

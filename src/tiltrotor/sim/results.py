@@ -356,8 +356,11 @@ def _installed_versions() -> dict:
     return out
 
 
+@functools.cache
 def git_revision() -> str:
-    """The git revision of the source tree ("unknown" outside a checkout)."""
+    """The git revision of the source tree ("unknown" outside a checkout), asked of ``git``
+    once per process (a subprocess of ~10 ms, per flight before): the code a process flies
+    is the one it imported, whatever is committed later."""
     try:
         here = Path(__file__).resolve().parent
         r = subprocess.run(
