@@ -9,41 +9,66 @@ stored; the designs are prepared and the cluster started before, and reported ap
 ``throughput_over_single_flight`` is one worker's throughput in simulated seconds per second
 over the real-time factor of one compiled flight of the campaign's first run flown in this
 process (the same run of the campaign, its setup outside the timing, best of 3).
+``throughput_over_worker_flights`` divides the same throughput by the median real-time factor
+of the worker's own flights (their loops, timed in the worker while it ran the campaign): the
+share of the worker's time its loops take, which a shared machine's load changes far less than
+it changes a flight timed at another moment.
 
-Usage: python benchmarks/campaign.py [--json] [--out results/bench_campaign.json] (RUNS env var:
-flights per measurement, default 16)
+With ``--baseline SRC`` (a source tree, e.g. an archive of main's ``src``) every measurement
+runs in a child process, ours and the baseline's alternating ``--repeat`` times on the same
+machine load; the table gives each figure's median and range for both.
+
+Usage: python benchmarks/campaign.py [--json] [--out results/bench_campaign.json]
+[--baseline SRC] [--repeat N] (RUNS env var: flights per measurement, default 16)
 """
 
 from __future__ import annotations
 
+import argparse
+import json
 import os
+import platform
+import subprocess
+import sys
 import tempfile
 from pathlib import Path
 
+import numpy as np
 from _common import bench_main
 
-from tiltrotor._config import from_table
-from tiltrotor.campaign import Plan, load_campaign, run_campaign
-from tiltrotor.campaign.runner import build_controller, prepare
-from tiltrotor.model.params import PlantParameters
-from tiltrotor.scenario.scenario import Scenario
-from tiltrotor.sim.closed_loop import run_closed_loop
-
 RUNS = int(os.environ.get("RUNS", "16"))
+#: the figures compared between our tree and the baseline (median and range of the repeats)
+COMPARED = (
+    "throughput_over_single_flight",
+    "throughput_over_worker_flights",
+    "parallel_efficiency",
+    "runs_per_hour_1_worker",
+    "runs_per_hour_2_workers",
+    "single_flight_real_time_factor",
+    "worker_flights_real_time_factor",
+    "overhead_seconds_per_run",
+    "outside_loop_seconds_per_run",
+)
 
 
 def _measure(workers: int, root: Path) -> dict:
+    from tiltrotor.campaign import Plan, load_campaign, run_campaign
+
     campaign, base = load_campaign("montecarlo")
     plan = Plan(campaign, base, runs=RUNS)
     df = run_campaign(
         plan, root / f"w{workers}", workers=workers, progress=False, log=lambda m: None
     )
     t = df.attrs["timing"]
+    duration = float(plan.base_scenario["simulation"]["duration"])
+    rtf = df["real_time_factor"].to_numpy(dtype=float)
     return {
         "runs": len(df),
         "execute_seconds": t["execute_seconds"],
         "cluster_start_seconds": t["cluster_start_seconds"],
         "flight_seconds": float(df["wall_seconds"].sum()),
+        "loop_seconds": float(np.sum(duration / rtf)),
+        "flights_real_time_factor": float(np.median(rtf)),
         "runs_per_hour": 3600.0 * len(df) / t["execute_seconds"],
         "completed": int((df["status"] == "completed").sum()),
     }
@@ -51,6 +76,13 @@ def _measure(workers: int, root: Path) -> dict:
 
 def _single_flight() -> tuple[float, float]:
     """(real-time factor, simulated seconds) of the campaign's run 0 flown alone, best of 3."""
+    from tiltrotor._config import from_table
+    from tiltrotor.campaign import Plan, load_campaign
+    from tiltrotor.campaign.runner import build_controller, prepare
+    from tiltrotor.model.params import PlantParameters
+    from tiltrotor.scenario.scenario import Scenario
+    from tiltrotor.sim.closed_loop import run_closed_loop
+
     campaign, base = load_campaign("montecarlo")
     plan = Plan(campaign, base, runs=1)
     prepared = prepare(plan, log=lambda m: None)
@@ -68,28 +100,130 @@ def _single_flight() -> tuple[float, float]:
     return max(rtf), scenario.simulation.duration
 
 
-def run() -> dict:
+def measure() -> dict:
+    """One measurement in this process: 1 worker, the single flight, 2 workers."""
+    load_start = os.getloadavg()[0]
     with tempfile.TemporaryDirectory() as tmp:
         one = _measure(1, Path(tmp))
         single, duration = _single_flight()
         two = _measure(2, Path(tmp))
     throughput = one["runs_per_hour"] * duration / 3600.0  # simulated s per s, one worker
     return {
-        "machine_cores": os.cpu_count(),
         "runs_per_measurement": RUNS,
         "runs_per_hour_1_worker": one["runs_per_hour"],
         "runs_per_hour_2_workers": two["runs_per_hour"],
         "runs_per_hour": {"1": one["runs_per_hour"], "2": two["runs_per_hour"]},
         "parallel_efficiency": two["runs_per_hour"] / (2.0 * one["runs_per_hour"]),
         "overhead_seconds_per_run": (one["execute_seconds"] - one["flight_seconds"]) / one["runs"],
+        # a flight's own work outside its loop (setup, results, metrics), in the worker
+        "outside_loop_seconds_per_run": (one["flight_seconds"] - one["loop_seconds"]) / one["runs"],
         "flight_seconds_mean_1_worker": one["flight_seconds"] / one["runs"],
         "cluster_start_seconds": two["cluster_start_seconds"],
         "single_flight_real_time_factor": single,
+        "worker_flights_real_time_factor": one["flights_real_time_factor"],
         "throughput_real_time_factor_1_worker": throughput,
         "throughput_over_single_flight": throughput / single,
+        "throughput_over_worker_flights": throughput / one["flights_real_time_factor"],
         "completed": f"{one['completed']}/{one['runs']}, {two['completed']}/{two['runs']}",
+        "load_average": [load_start, os.getloadavg()[0]],
     }
 
 
+def _machine() -> dict:
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return {
+        "machine": cpu,
+        "machine_cores": os.cpu_count(),
+        "python": platform.python_version(),
+    }
+
+
+def _child(src: str) -> dict:
+    """:func:`measure` in a child process importing the package from ``src``."""
+    env = {**os.environ, "PYTHONPATH": os.path.abspath(src)}
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp, "one.json")
+        cmd = [sys.executable, __file__, "--measure-only", "--json", "--out", str(out)]
+        subprocess.run(cmd, env=env, check=True, stdout=subprocess.DEVNULL)
+        return json.loads(out.read_text())
+
+
+def _spread(values: list) -> dict:
+    return {"median": float(np.median(values)), "min": min(values), "max": max(values)}
+
+
+def run(args) -> dict:
+    if args.measure_only:
+        return measure()
+    if args.baseline is None and args.repeat == 1:
+        return {**_machine(), **measure()}
+    import tiltrotor
+
+    ours_src = str(Path(tiltrotor.__file__).resolve().parents[1])
+    trees = {"ours": ours_src}
+    if args.baseline is not None:
+        trees["baseline"] = args.baseline
+    measured: dict[str, list] = {k: [] for k in trees}
+    for _ in range(args.repeat):  # alternating: each tree sees the same machine load
+        for name, src in trees.items():
+            measured[name].append(_child(src))
+    out = {**_machine(), "runs_per_measurement": RUNS, "repeats": args.repeat}
+    for name, src in trees.items():
+        out[f"{name}_src"] = os.path.abspath(src)
+        for key in COMPARED:
+            out[f"{name}_{key}"] = _spread([m[key] for m in measured[name]])
+        out[f"{name}_completed"] = [m["completed"] for m in measured[name]]
+        out[f"{name}_load_average"] = [m["load_average"] for m in measured[name]]
+    if "baseline" in trees:
+        for key in ("throughput_over_single_flight", "runs_per_hour_1_worker"):
+            ratios = [
+                a[key] / b[key] for a, b in zip(measured["ours"], measured["baseline"], strict=True)
+            ]
+            out[f"{key}_ours_over_baseline"] = _spread(ratios)
+    return out
+
+
+def _table(res: dict) -> str:
+    if "ours_src" not in res:
+        lines = [f"{'quantity':<36} {'value':>14}"]
+        for k, v in res.items():
+            lines.append(f"{k:<36} {v:>14.4f}" if isinstance(v, float) else f"{k:<36} {v!s:>14}")
+        return "\n".join(lines)
+    trees = [t for t in ("ours", "baseline") if f"{t}_src" in res]
+    lines = [
+        f"{res['machine']}, {res['machine_cores']} cores; {res['runs_per_measurement']} flights "
+        f"per measurement, {res['repeats']} repeats (median [min, max])",
+        f"{'quantity':<34}" + "".join(f"{t:>30}" for t in trees),
+    ]
+    for key in COMPARED:
+        cells = []
+        for t in trees:
+            s = res[f"{t}_{key}"]
+            cells.append(f"{s['median']:.4g} [{s['min']:.4g}, {s['max']:.4g}]")
+        lines.append(f"{key:<34}" + "".join(f"{c:>30}" for c in cells))
+    for t in trees:
+        lines.append(f"{t}: {res[f'{t}_src']}, load {res[f'{t}_load_average']}")
+    for key in ("throughput_over_single_flight", "runs_per_hour_1_worker"):
+        if f"{key}_ours_over_baseline" in res:
+            s = res[f"{key}_ours_over_baseline"]
+            lines.append(
+                f"{key} ours / baseline: {s['median']:.3f} [{s['min']:.3f}, {s['max']:.3f}]"
+            )
+    return "\n".join(lines)
+
+
+def _arguments(ap) -> None:
+    ap.add_argument("--baseline", default=None, help="a source tree measured in the same run")
+    ap.add_argument("--repeat", type=int, default=1, help="measurements per tree, alternating")
+    ap.add_argument("--measure-only", action="store_true", help=argparse.SUPPRESS)
+
+
 if __name__ == "__main__":
-    bench_main(run, "campaign", __doc__)
+    bench_main(run, "campaign", __doc__, table=_table, arguments=_arguments)
