@@ -10,12 +10,12 @@ import numpy as np
 import pytest
 import scipy.signal
 
-from tiltrotor.interfaces import ConformanceError
+from tiltrotor.interfaces import ConformanceError, check_controller_once
 from tiltrotor.model.kinematics import equivalent_load_angle_series
 from tiltrotor.scenario import wind
 from tiltrotor.scenario.references import SquareReference, _square_samples
 from tiltrotor.scenario.scenario import load_scenario
-from tiltrotor.sim import closed_loop, results
+from tiltrotor.sim import results
 from tiltrotor.sim.criteria import SWING_ROWS, load_swing_series
 
 
@@ -121,17 +121,17 @@ _TRIM = SimpleNamespace(x=np.zeros(20), q=np.zeros(10))
 
 def test_controller_checked_once_per_object_trim_and_period():
     ctl = _Counting()
-    closed_loop._check_controller_once(ctl, _TRIM, 0.012)
+    check_controller_once(ctl, _TRIM, 0.012)
     assert ctl.resets == 2
-    closed_loop._check_controller_once(ctl, _TRIM, 0.012)
+    check_controller_once(ctl, _TRIM, 0.012)
     assert ctl.resets == 2  # the same object at the same trim and period: not again
-    closed_loop._check_controller_once(ctl, _TRIM, 0.006)
+    check_controller_once(ctl, _TRIM, 0.006)
     assert ctl.resets == 4  # another inner period: checked
     other = SimpleNamespace(x=np.full(20, 0.1), q=np.full(10, 0.1))
-    closed_loop._check_controller_once(ctl, other, 0.006)
+    check_controller_once(ctl, other, 0.006)
     assert ctl.resets == 6  # another trim: checked
     fresh = _Counting()
-    closed_loop._check_controller_once(fresh, _TRIM, 0.012)
+    check_controller_once(fresh, _TRIM, 0.012)
     assert fresh.resets == 2  # another object: checked
 
 
@@ -139,8 +139,8 @@ def test_failing_and_unhashable_controllers_checked_every_time():
     bad = _Counting(output=math.nan)
     for _ in range(2):
         with pytest.raises(ConformanceError, match="not finite"):
-            closed_loop._check_controller_once(bad, _TRIM, 0.012)
+            check_controller_once(bad, _TRIM, 0.012)
     loose = _Unhashable()
     for k in (1, 2):
-        closed_loop._check_controller_once(loose, _TRIM, 0.012)
+        check_controller_once(loose, _TRIM, 0.012)
         assert loose.resets == 2 * k

@@ -8,6 +8,7 @@ finiteness, smoothness, identical output on repeat). The built-ins use the same 
 
 from __future__ import annotations
 
+import weakref
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
@@ -51,6 +52,7 @@ __all__ = [
     "check_reference",
     "check_disturbance",
     "check_controller",
+    "check_controller_once",
     "check_outer_loop",
     "check_estimator",
     "check_plant",
@@ -427,6 +429,27 @@ def check_controller(
         NU,
         steps,
     )
+
+
+#: The controllers :func:`check_controller` passed in this process, with the (trim state,
+#: inner period) of the check: a campaign's worker flies one controller object in every run.
+_CHECKED: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def check_controller_once(controller, trim, dt: float) -> None:
+    """:func:`check_controller` at ``trim`` and ``dt`` [s], unless this object passed it there
+    before in this process (what :func:`tiltrotor.sim.closed_loop.run_closed_loop` calls: 24
+    steps of the cascade in Python, ~20 ms a run). A controller that cannot be weakly
+    referenced or hashed is checked every time."""
+    key = (np.asarray(trim.x, dtype=float).tobytes(), float(dt))
+    try:
+        if _CHECKED.get(controller) == key:
+            return
+    except TypeError:
+        check_controller(controller, trim, dt=dt)
+        return
+    check_controller(controller, trim, dt=dt)
+    _CHECKED[controller] = key
 
 
 def estimator_output(out: Any, t: float) -> tuple[np.ndarray, dict]:

@@ -18,7 +18,6 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
-import weakref
 from dataclasses import dataclass
 
 import numpy as np
@@ -35,7 +34,7 @@ from ..interfaces import (
     Estimator,
     PluginFault,
     Reference,
-    check_controller,
+    check_controller_once,
     check_disturbance,
     check_estimator,
     check_plant,
@@ -468,28 +467,8 @@ def _run_controller(controller, config, params, design, delay: int):
         config = compensated(config, delay)
         controller = default_controller(params, design, config)
     else:
-        _check_controller_once(controller, design.trim, config.inner.Ts)
+        check_controller_once(controller, design.trim, config.inner.Ts)
     return controller, config
-
-
-#: The controllers :func:`check_controller` passed in this process, with the (trim state,
-#: inner period) of the check: a campaign's worker flies one controller object in every run.
-_CHECKED: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
-
-
-def _check_controller_once(controller, trim, dt: float) -> None:
-    """:func:`check_controller` at ``trim`` and ``dt`` [s], unless this object passed it there
-    before (24 steps of the cascade in Python: ~20 ms a run). A controller that cannot be
-    weakly referenced or hashed is checked every run."""
-    key = (np.asarray(trim.x, dtype=float).tobytes(), float(dt))
-    try:
-        if _CHECKED.get(controller) == key:
-            return
-    except TypeError:
-        check_controller(controller, trim, dt=dt)
-        return
-    check_controller(controller, trim, dt=dt)
-    _CHECKED[controller] = key
 
 
 def _choose_loop(controller, disturbances, python_only, seam: str, loop: str):
