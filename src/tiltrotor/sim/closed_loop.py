@@ -34,7 +34,7 @@ from ..interfaces import (
     Estimator,
     PluginFault,
     Reference,
-    check_controller,
+    check_controller_once,
     check_disturbance,
     check_estimator,
     check_plant,
@@ -476,7 +476,7 @@ def _run_controller(controller, config, params, design, delay: int):
         config = compensated(config, delay)
         controller = default_controller(params, design, config)
     else:
-        check_controller(controller, design.trim, dt=config.inner.Ts)
+        check_controller_once(controller, design.trim, config.inner.Ts)
     return controller, config
 
 
