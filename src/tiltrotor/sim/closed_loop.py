@@ -79,7 +79,7 @@ from ..native import lowering
 from ..scenario.references import MAX_DURATION
 from ..scenario.scenario import Scenario, check_polytope, load_scenario
 from .compiled_loop import estimator_lowering, fly_compiled, lower_run
-from .estimator import LOG_PREFIXES, ExtendedKalmanFilter
+from .estimator import LOG_PREFIXES, ExtendedKalmanFilter, check_vehicle
 from .flown import actuator_logs, plant_interval, plant_start
 from .instruments import SensorSuite
 from .measuring import Sensor, measure
@@ -288,6 +288,8 @@ def prepare(
     user_plant, seam = _flown_plant(plant, scenario, plant_params, config, loop)
     if user_plant is not None and isinstance(getattr(user_plant, "params", None), PlantParameters):
         plant_params = user_plant.params
+    if estimator is None and scenario.sensors():  # before the design: a one-line refusal
+        check_vehicle(params)
     if design is None:
         design, _ = get_design(params, config)
     trim = design.trim

@@ -34,6 +34,7 @@ from functools import cache
 import numpy as np
 import scipy.stats
 
+from .._config import ConfigError
 from ..build.compiler import compile_functions
 from ..model.dynamics import pack_parameters
 from ..model.estimation import (
@@ -54,7 +55,7 @@ from ..model.layout import (
     TILT_RATE,
     VELOCITY,
 )
-from ..model.params import PlantParameters
+from ..model.params import PlantParameters, PositionServo
 from ..native.ekf import EKF_OPTIMIZE, EKF_STEM, KINDS, ekf_functions
 from ..scenario.sensors import EstimatorConfig
 
@@ -100,6 +101,17 @@ class _Step:
     post: tuple[np.ndarray, np.ndarray] | None = None
 
 
+def check_vehicle(params: PlantParameters) -> None:
+    """Refuse, in one line, a vehicle the built-in EKF cannot predict: its prediction steps
+    the paper's model, whose u[2:4] are joint torques, so on position servos (commanded angles)
+    it diverges (a NaN estimate at 0.37 s of the paper square)."""
+    if isinstance(params.tilt, PositionServo):
+        raise ConfigError(
+            "estimator.type: the built-in EKF predicts with torque-driven tilts; the "
+            "controller's vehicle has position servos (actuators.tilt.type = 'position')"
+        )
+
+
 class ExtendedKalmanFilter:
     """The EKF over the plant state, the IMU biases and a force on the vehicle (module
     docstring).
@@ -117,6 +129,7 @@ class ExtendedKalmanFilter:
     """
 
     def __init__(self, config: EstimatorConfig, rows, params: PlantParameters, Ts: float):
+        check_vehicle(params)
         self.config, self.Ts = config, Ts
         self.p = pack_parameters(params)
         self.kinds = measured_kinds(rows)
