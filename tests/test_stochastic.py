@@ -226,6 +226,36 @@ def test_recursively_feasible_under_any_disturbance(stochastic_design):
     assert outside > 0
 
 
+def test_the_fallback_from_z_stays_feasible_whatever_the_error_and_heading(stochastic_design):
+    """The recovery initialisation on the real step at hover (zeta = 0): each step the
+    measured state jumps (offsets far outside the tightened E) and the yaw turns at random.
+    The QP from the measured error is then often infeasible; the indirect-feedback QP from the
+    nominal state the last plan predicted (not rotated to the new heading) is feasible at every
+    step after the first feasible one: no soft problem, no fallback, no rate row dropped when
+    the rate rows are absent."""
+    d = stochastic_design
+    cfg = dataclasses.replace(d.outer.config, rate_limit=0.0)
+    outer = OuterController(load_parameters(), dataclasses.replace(d.outer, config=cfg))
+    rng = np.random.default_rng(3)
+    ref = np.zeros((2, 3))
+    recoveries = measured = 0
+    for k in range(60):
+        x = np.zeros(20)
+        x[:10] = d.trim.q
+        x[0:2] = rng.uniform(-1.5, 1.5, 2)  # planar offsets [m]
+        x[5] = rng.uniform(-np.pi, np.pi)  # yaw [rad]
+        x[8:10] += rng.uniform(-0.4, 0.4, 2)  # load angles [rad]
+        x[10:12] = rng.uniform(-1.0, 1.0, 2)  # planar velocity [m/s]
+        out = outer.step(x, ref, d.trim.u)
+        if k > 0 and (recoveries + measured) > 0:
+            assert out.solution.slack == 0.0 and out.solution.fallback == "", k
+        if out.solution.slack == 0.0 and not out.solution.fallback:
+            recoveries += int(out.recovery)
+            measured += int(not out.recovery)
+    assert recoveries > 5 and measured > 0
+    assert outer.stats.recoveries >= recoveries
+
+
 # ---------------------------------------------------------------- both loops
 
 
@@ -279,6 +309,19 @@ def test_loops_agree_in_the_stochastic_mode():
     a, b = _both(_hover(5.0, position=(0.5, -0.3, 0.0), load=(0.1, 0.0), disturbance=gust), cfg)
     _assert_agree(a, b)
     assert np.count_nonzero(a["outer_active"]) >= 1  # constraints acted
+
+
+def test_loops_agree_on_the_recovery_initialisation():
+    """A recovery whose QP from the measured error is infeasible at some steps (a strong gust
+    on a start far out): both loops take the fallback from z at the same steps, to 1e-9, and
+    the log and the metrics count it."""
+    cfg = _stochastic_config(0.9)
+    gust = [{"type": "step", "channel": "y", "start": 0.5, "ramp": 0.2, "amplitude": 6.0}]
+    a, b = _both(_hover(4.0, position=(0.9, -0.6, 0.0), load=(0.3, -0.2), disturbance=gust), cfg)
+    _assert_agree(a, b)
+    steps = int(a["outer_recovery"].sum())
+    assert steps >= 1
+    assert a.metrics["qp_recoveries"] == steps
 
 
 # ---------------------------------------------------------------- metrics and tables

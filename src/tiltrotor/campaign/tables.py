@@ -111,8 +111,9 @@ def _pooled_steps(d, constraint: str) -> tuple[int, int]:
 def _pooled_chance(flown) -> dict:
     """The compare table's chance-constraint columns: the worst constraint's per-step violation
     frequency pooled over the flown runs, with its 95 % Clopper-Pearson interval, the infeasible
-    QPs per run (the hard problem without its rate rows: solved soft or fallen back) and the
-    conservatism (median tightened fractions of E and V)."""
+    QPs per run (the hard problem without its rate rows: solved soft or fallen back), the
+    stochastic tube's recovery-initialisation fallbacks per run and the conservatism (median
+    tightened fractions of E and V)."""
     pooled = [_pooled_steps(flown, c) for c in CHANCE_CONSTRAINTS]
     k, n = max(pooled, key=lambda kn: kn[0] / kn[1] if kn[1] else -1.0)
     lo, hi = clopper_pearson(k, n)
@@ -127,6 +128,10 @@ def _pooled_chance(flown) -> dict:
         "step_violation_ci_low": lo,
         "step_violation_ci_high": hi,
         "infeasible_qps_per_run": float(per_run),
+        # the stochastic tube's steps planned from z (the QP from the error infeasible)
+        "recoveries_per_run": float(flown["qp_recoveries"].mean())
+        if "qp_recoveries" in flown and len(flown)
+        else math.nan,
         "tightened_E_fraction": median("tightened_E_fraction"),
         "tightened_V_fraction": median("tightened_V_fraction"),
     }

@@ -103,6 +103,7 @@ class TubeMPCOuterLoop:
             "demand": out.demand,
             "disturbance": out.disturbance,
             "slack": sol.slack,
+            "recovery": int(out.recovery),
         }
         return np.array([out.phi_d, out.theta_d]), info
 

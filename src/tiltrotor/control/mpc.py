@@ -281,6 +281,27 @@ class TubeMPC:
             sol = self._solve_soft(prob, px, x0, rate)
         return dataclasses.replace(sol, feasibility_lost=lost)
 
+    def solve_hard(self, o: dict, x0, rate=None) -> MPCSolution | None:
+        """The QP of ``o`` at x0 with its rate rows ``rate`` (see :meth:`solve_pre`) as it
+        is, nothing dropped, relaxed or fallen back: None when it is infeasible (the plan and
+        the feasibility record then as they were). The stochastic tube's recovery
+        initialisation asks it from the measured error first."""
+        prob = self.problem_from(o)
+        if rate is not None:
+            Cr, lo_r, up_r = self._rate_rows(rate, prob.C.shape[1])
+            prob = dataclasses.replace(
+                prob,
+                C=np.vstack([prob.C, Cr]),
+                lower=np.concatenate([prob.lower, lo_r]),
+                upper=np.concatenate([prob.upper, up_r]),
+            )
+        px = o["PhiX"].reshape(self.Np + 1, self.n)
+        sol = self._solve_problem(prob, px, x0, fall_back=False)
+        self.rate_dropped = False
+        if sol is not None:
+            self._hard_ok = True
+        return sol
+
     def _rate_rows(self, rate, n_cols: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The rows |g_0 - u_prev| <= du of ``rate = (u_prev, du)`` over ``n_cols`` variables
         (g first): (C, lower, upper)."""

@@ -248,6 +248,7 @@ class OuterStats:
     attitude_saturated: int = 0
     rate_dropped: int = 0
     soft_steps: int = 0  # infeasible QPs solved by the soft problem
+    recoveries: int = 0  # stochastic tube: steps planned from z (the QP from the error infeasible)
     feasibility_lost: int = 0  # hard problem infeasible right after a feasible step
     compute_seconds: list[float] = field(default_factory=list)
 
@@ -270,8 +271,9 @@ class OuterMemory:
     dhat : ndarray (2,)
         The disturbance estimate, inertial [N] (0 without ``disturbance_gain``).
     nominal : ndarray (10,)
-        The stochastic tube's nominal state for the next step, z+ = A z + B g_0, with its
-        planar pairs inertial (issue 34; kept, unused, by the other planners).
+        The stochastic tube's nominal state for the next step, z+ = A z + B g_0, in the
+        heading frame of the step that predicted it (issue 34; kept, unused, by the other
+        planners).
     """
 
     integral: np.ndarray = field(default_factory=lambda: np.zeros(2))
@@ -309,6 +311,7 @@ class OuterOutput:
     demand: np.ndarray  # (2,) K e_hat + g_0 before the V clip [N]
     disturbance: np.ndarray  # (2,) the disturbance estimate d_hat, inertial [N]
     rate_dropped: bool = False  # the QP was solved without its rate rows this step
+    recovery: bool = False  # stochastic tube: planned from z, the QP from the error infeasible
 
 
 #: The compiled step functions by what they are built from (a campaign builds a controller per
@@ -481,12 +484,12 @@ class OuterController:
         # QP bounds the change per outer step (a fallback is clipped to V only).
         rate = None
         if self.cfg.rate_limit > 0:
-            ref_rate = mem.delta_ups
-            if getattr(self.mpc, "stochastic", False):
-                # the applied K(zeta) (e - z) + g_0 is what the rate limit bounds
-                ref_rate = mem.delta_ups - o["K"] @ (err - o["x0"])
-            rate = (ref_rate, np.full(2, self.cfg.rate_limit))
-        sol = self.mpc.solve_pre(o, o["x0"], rate)
+            rate = (mem.delta_ups, np.full(2, self.cfg.rate_limit))
+        recovery = False
+        if getattr(self.mpc, "stochastic", False):
+            sol, recovery = self._solve_stochastic(o, rate)
+        else:
+            sol = self.mpc.solve_pre(o, o["x0"], rate)
         rate_dropped = bool(self.mpc.rate_dropped)
         # a fallback, or a plan found only without the rate rows, respects the rate limit too:
         # no command jump the inner loop cannot fly
@@ -527,6 +530,7 @@ class OuterController:
         st.qp_status.append(sol.status)
         st.fallbacks += int(bool(sol.fallback))
         st.rate_dropped += int(rate_dropped)
+        st.recoveries += int(recovery)
         st.soft_steps += int(sol.slack > 0)
         st.feasibility_lost += int(sol.feasibility_lost)
         st.zeta_clipped += int(o["clipped"][0] != 0)
@@ -545,4 +549,22 @@ class OuterController:
             demand,
             o["dhat"],
             rate_dropped,
+            recovery,
         )
+
+    def _solve_stochastic(self, o: dict, rate) -> tuple[MPCSolution, bool]:
+        """The stochastic tube's recovery initialisation (Hewing & Zeilinger, CDC 2018; ampyc's
+        ``RecoveryInitializationSMPC``): the QP from the measured error with its rate rows,
+        and only when that is infeasible the indirect-feedback QP from the nominal state z
+        (:data:`~tiltrotor.control.outer_step.NOMINAL_OUTPUTS`), which the shifted plan keeps
+        feasible, with the usual drop of the rate rows and soft problem. Returns (solution,
+        whether z was used)."""
+        sol = self.mpc.solve_hard(o, o["x0"], rate)
+        if sol is not None:
+            return sol, False
+        oz = {**o, **{k: o[f"{k}_z"] for k in ("f", "lower", "upper", "PhiX")}}
+        z = o["x0_z"]
+        if rate is not None:
+            # the applied K(zeta) (e - z) + g_0 is what the rate limit bounds
+            rate = (rate[0] - o["K"] @ (o["err"] - z), rate[1])
+        return self.mpc.solve_pre(oz, z, rate), True

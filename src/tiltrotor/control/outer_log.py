@@ -157,6 +157,16 @@ OUTER_LOG = (
     OuterField(
         "active", (), np.int32, "1", "QP constraints active at the optimum", "active", "n_active"
     ),
+    OuterField(
+        "recovery",
+        (),
+        np.int32,
+        "1",
+        "stochastic tube: 1 when the QP from the measured error was infeasible and the plan "
+        "started from the nominal state z (the recovery initialisation's fallback)",
+        "recov",
+        "recovery",
+    ),
 )
 #: The entries by name.
 OUTER_FIELDS = {f.name: f for f in OUTER_LOG}

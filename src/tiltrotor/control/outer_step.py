@@ -25,9 +25,6 @@ from ..model.dynamics import pack_parameters, symbolic_model
 from ..model.kinematics import equivalent_load_angles
 from ..model.layout import (
     DQ_SLICE,
-    E_INTEGRAL,
-    E_POSITION,
-    E_VELOCITY,
     GAMMA_1,
     GAMMA_2,
     MEM_DELTA_UPSILON,
@@ -58,6 +55,7 @@ from .outer_model import vertex_weight_expressions
 __all__ = [
     "PRE_OUTPUTS",
     "GAIN_OUTPUTS",
+    "NOMINAL_OUTPUTS",
     "POST_OUTPUTS",
     "clip",
     "mismatch_gain_expr",
@@ -90,6 +88,10 @@ PRE_OUTPUTS = (
 )
 #: The outputs of a planner without a QP (the gain-only K(zeta) e).
 GAIN_OUTPUTS = PRE_OUTPUTS[:10]
+#: The stochastic tube's further outputs: its QP from the propagated nominal state z (the
+#: recovery initialisation's fallback), which differs from the QP from the measured error
+#: (``x0``, ``f``, ``lower``, ``upper``, ``PhiX``) in these entries only.
+NOMINAL_OUTPUTS = ("x0_z", "f_z", "lower_z", "upper_z", "PhiX_z")
 #: Outputs of ``tr_outer_post``.
 POST_OUTPUTS = (
     "attitude",
@@ -162,15 +164,6 @@ def _heading(psi):
     return ca.vertcat(ca.horzcat(c, s), ca.horzcat(-s, c))
 
 
-def _heading_error(Rt):
-    """The rotation ``Rt`` (2 x 2) applied to the planar pairs of an error state (10 x 10):
-    position, velocity and integral; the load angles are not rotated."""
-    rot = ca.SX.eye(N_ERROR)
-    for pair in (E_POSITION, E_VELOCITY, E_INTEGRAL):
-        rot[pair, pair] = Rt
-    return rot
-
-
 def pre_function(outer) -> tuple[ca.Function, dict]:
     """``tr_outer_pre(x (20), planar (6), mem (19))`` of one outer controller, with the sizes the
     runtimes need (``nv``, ``ncon``, ``nF``, ``nafw`` and the terminal facets ``F``).
@@ -191,7 +184,10 @@ def pre_function(outer) -> tuple[ca.Function, dict]:
     ``rate_weight`` the QP's cost also weighs the change of the command, sum_j w_j (g_0,j -
     Delta Upsilon_prev,j)^2 (a damping of the command's step-to-step oscillation). A planner with ``qp_expressions(iota, x0)`` (the
     tube and the nominal MPC, :class:`~tiltrotor.control.mpc.TubeMPC`) adds its condensed QP;
-    one without (the gain-only planner) has :data:`GAIN_OUTPUTS` only.
+    one without (the gain-only planner) has :data:`GAIN_OUTPUTS` only. The stochastic tube
+    (issue 34) plans from the measured error and adds :data:`NOMINAL_OUTPUTS`, its QP from
+    the nominal state z the last plan predicted for now (``mem`` holds it; z = err before
+    the first step), which the runtimes solve only when the first QP is infeasible.
     """
     cfg, lpv = outer.cfg, outer.lpv
     x = ca.SX.sym("x", NX)
@@ -226,21 +222,27 @@ def pre_function(outer) -> tuple[ca.Function, dict]:
         err = A @ err + B @ (u_fl - ups_tr + d_hat)
     planner = outer.mpc
     stochastic = bool(getattr(planner, "stochastic", False))
-    if stochastic:
-        # indirect feedback (issue 34): the plan starts from the nominal state the previous
-        # plan predicted for now (kept with its planar pairs inertial), the first from err
-        z = _heading_error(Rt) @ mem[MEM_NOMINAL]
-        x0 = ca.if_else(in_flight, z, err)
-    else:
-        x0 = err if cfg.initial_condition == "measured" else ca.SX.zeros(N_ERROR)
+    # the stochastic tube plans from the measured error (recovery initialisation, issue 34);
+    # its fallback, the indirect-feedback QP, from the nominal state z
+    x0 = err if stochastic or cfg.initial_condition == "measured" else ca.SX.zeros(N_ERROR)
     outs = {"err": err, "x0": x0, "clipped": clipped, "err_meas": err_meas, "A": A, "B": B}
     outs["dhat"] = Rt.T @ d_hat
     qp = getattr(planner, "qp_expressions", None)
     if qp is not None:
         qiota, qx0, q = qp()
-        res = dict(zip(q, ca.Function("qp", [qiota, qx0], list(q.values()))(iota, x0), strict=True))
-        if stochastic:  # the cost on the prediction from the measured error
-            res["f"] = res["f"] + res["Fd"] @ (err - x0)
+        qfun = ca.Function("qp", [qiota, qx0], list(q.values()))
+        res = dict(zip(q, qfun(iota, x0), strict=True))
+        if stochastic:
+            # z is the state the previous plan predicted for now, in that plan's coordinates:
+            # not rotated to the new heading, so that the shifted plan stays feasible (rotating
+            # it moved z out of the feasible set in every loss of feasibility measured)
+            z = ca.if_else(in_flight, mem[MEM_NOMINAL], err)
+            rz = dict(zip(q, qfun(iota, z), strict=True))
+            outs["x0_z"] = z
+            # indirect feedback: the cost on the prediction from the measured error
+            outs["f_z"] = rz["f"] + rz["Fd"] @ (err - z)
+            for k in ("lower", "upper", "PhiX"):
+                outs[f"{k}_z"] = rz[k]
         outs.update({k: res[k] for k in PRE_OUTPUTS[3:] if k not in outs})
         weight = np.asarray(cfg.rate_weight, dtype=float)
         if np.any(weight > 0):  # the cost 0.5 g'Hg + f'g gains sum_j w_j (g_0,j - prev_j)^2
@@ -251,7 +253,12 @@ def pre_function(outer) -> tuple[ca.Function, dict]:
                 H[j, j] += 2 * weight[j]
                 f[j] -= 2 * weight[j] * mem[MEM_DELTA_UPSILON.start + j]
             outs["H"], outs["f"] = H, f
-        names = PRE_OUTPUTS
+            if stochastic:
+                f_z = ca.SX(outs["f_z"])
+                for j in range(m):
+                    f_z[j] -= 2 * weight[j] * mem[MEM_DELTA_UPSILON.start + j]
+                outs["f_z"] = f_z
+        names = PRE_OUTPUTS + (NOMINAL_OUTPUTS if stochastic else ())
     else:
         outs["K"] = mismatch_gain_expr(A, B, ca.DM(outer.design.P), ca.DM(outer.R))
         outs["tE"] = ca.DM(np.tile(cfg.E, cfg.Np + 1))
@@ -328,9 +335,9 @@ def post_function(outer, params: PlantParameters) -> ca.Function:
     # with the one-step delay, err is already the prediction of the next measured error (the
     # command in flight acts until then); without it, the command just computed acts
     prediction = err if cfg.delay_steps else A @ err + B @ d_ups
-    # the nominal state of the next step, z+ = A z + B g_0 (the stochastic tube's; its planar
-    # pairs inertial, as the memory keeps it)
-    nominal_next = _heading_error(Rt).T @ (A @ x_now + B @ g0)
+    # the nominal state of the next step, z+ = A z + B g_0 (the stochastic tube's, in this
+    # step's heading frame: the QP's own prediction)
+    nominal_next = A @ x_now + B @ g0
     return ca.Function(
         "tr_outer_post",
         [x, pr, u, err, x_now, g0, K, dprev, rclip, integral, A, B, dhat],

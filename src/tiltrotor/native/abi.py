@@ -237,6 +237,7 @@ OUTER_OUT = Struct(
         _i("fallback", 1, "0 none, 1 shifted plan, 2 feedback only"),
         _i("n_active", 1, "active QP constraints at the optimum"),
         _d("slack", 1, "sigma of the soft problem (0: the hard one was solved)"),
+        _i("recovery", 1, "stochastic tube: 1 planned from z (the QP from the error infeasible)"),
     ),
     "what one outer step computed",
 )

@@ -436,6 +436,9 @@ def run_metrics(arrays: dict, meta: dict) -> dict:
         "qp_fallbacks": int((fallback != 0).sum()),
         # infeasible QPs the soft problem solved, and its largest relative violation
         "qp_soft_steps": int((a["outer_slack"] > 0).sum()) if "outer_slack" in a else 0,
+        # stochastic tube: steps planned from the nominal state z (the QP from the error
+        # infeasible; the recovery initialisation's fallback, not an infeasible QP)
+        "qp_recoveries": int(a["outer_recovery"].sum()) if "outer_recovery" in a else 0,
         "max_slack": float(a["outer_slack"].max())
         if "outer_slack" in a and a["outer_slack"].size
         else 0.0,

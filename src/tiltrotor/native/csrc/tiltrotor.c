@@ -158,7 +158,7 @@ int tiltrotor_outer_step(tiltrotor_ctx *c, const double x[20], const double ref[
     double prediction[TR_N], demand[2], nominal[TR_N];
     double x_nom[TR_NXNOM];
     int status = TR_QP_OPTIMAL, fallback = 0, n_active = 0, events = 0, rate_dropped = 0;
-    int lost = 0;
+    int lost = 0, recovery = 0;
     double slack = 0.0;
     if (!all_finite(x, 20)) return TR_ERR_NONFINITE_INPUT;
     for (int k = 0; k < 3; ++k) {
@@ -190,6 +190,13 @@ int tiltrotor_outer_step(tiltrotor_ctx *c, const double x[20], const double ref[
                             c->pre.C,     c->pre.lower, c->pre.upper,    c->pre.PhiX,
                             c->pre.Gam,   c->pre.AfW};
         for (int i = 0; i < (TR_NV > 0 ? 18 : 10); ++i) c->res[i] = outs[i];
+#if TR_STOCH
+        c->res[18] = c->pre.x0_z;
+        c->res[19] = c->pre.f_z;
+        c->res[20] = c->pre.lower_z;
+        c->res[21] = c->pre.upper_z;
+        c->res[22] = c->pre.PhiX_z;
+#endif
     }
     if (tr_outer_pre(c->arg, c->res, c->iw, c->w, 0)) return TR_ERR_EVALUATION;
 #if TR_NF > 0
@@ -219,22 +226,41 @@ int tiltrotor_outer_step(tiltrotor_ctx *c, const double x[20], const double ref[
             for (int k = 0; k < TR_NF; ++k) h[k] += fabs(g[k]);
         }
         for (int k = 0; k < TR_NF; ++k) c->pre.upper[TR_NCON - TR_NF + k] -= h[k];
+#if TR_STOCH
+        for (int k = 0; k < TR_NF; ++k) c->pre.upper_z[TR_NCON - TR_NF + k] -= h[k];
+#endif
     }
 #endif
     memset(x_now, 0, sizeof x_now);
     memset(x_nom, 0, sizeof x_nom);
-    for (int i = 0; i < 2; ++i) {
-        double s = c->dups_prev[i];
-#if TR_STOCH
-        /* the applied K (err - z) + g_0 is what the rate limit bounds (z = x0) */
-        for (int j = 0; j < TR_N; ++j) s -= c->pre.K[i + 2 * j] * (c->pre.err[j] - c->pre.x0[j]);
-#endif
-        c->rate_ref[i] = s;
-    }
+    for (int i = 0; i < 2; ++i) c->rate_ref[i] = c->dups_prev[i];
 #if TR_NV > 0
     {
         int ok = 0;
+#if TR_STOCH
+        /* recovery initialisation (OuterController._solve_stochastic): the QP from the
+         * measured error with its rate rows; when infeasible, the one from the nominal state z
+         * with the usual rate drop and soft problem below */
+        status = solve(c, TR_RATE_LIMIT > 0, &n_active);
+        ok = status == TR_QP_OPTIMAL;
+        if (ok) {
+            c->hard_ok = 1;
+        } else {
+            recovery = 1;
+            memcpy(c->pre.x0, c->pre.x0_z, sizeof c->pre.x0_z);
+            memcpy(c->pre.f, c->pre.f_z, sizeof c->pre.f_z);
+            memcpy(c->pre.lower, c->pre.lower_z, sizeof c->pre.lower_z);
+            memcpy(c->pre.upper, c->pre.upper_z, sizeof c->pre.upper_z);
+            memcpy(c->pre.PhiX, c->pre.PhiX_z, sizeof c->pre.PhiX_z);
+            /* the applied K (err - z) + g_0 is what the rate limit bounds */
+            for (int i = 0; i < 2; ++i)
+                for (int j = 0; j < TR_N; ++j)
+                    c->rate_ref[i] -= c->pre.K[i + 2 * j] * (c->pre.err[j] - c->pre.x0[j]);
+        }
+        if (!ok && TR_RATE_LIMIT > 0) {
+#else
         if (TR_RATE_LIMIT > 0) {
+#endif
             status = solve(c, 1, &n_active);
             ok = status == TR_QP_OPTIMAL;
             rate_dropped = !ok;
@@ -356,6 +382,7 @@ int tiltrotor_outer_step(tiltrotor_ctx *c, const double x[20], const double ref[
         out->fallback = fallback;
         out->n_active = fallback ? 0 : n_active;
         out->slack = slack;
+        out->recovery = recovery;
     }
     return events;
 }

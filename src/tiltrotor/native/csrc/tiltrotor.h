@@ -61,6 +61,11 @@ typedef struct {
         double H[TR_NV * TR_NV + 1], f[TR_NV + 1], C[TR_NCON * TR_NV + 1];
         double lower[TR_NCON + 1], upper[TR_NCON + 1], PhiX[TR_NXNOM], Gam[TR_NXNOM * TR_NV + 1];
         double AfW[TR_N * TR_NAFW + 1];  /* generators of R_Np scaled by W, (10 x TR_NAFW) */
+#if TR_STOCH
+        /* the stochastic tube's QP from the nominal state z (NOMINAL_OUTPUTS) */
+        double x0_z[TR_N], f_z[TR_NV + 1], lower_z[TR_NCON + 1], upper_z[TR_NCON + 1];
+        double PhiX_z[TR_NXNOM];
+#endif
     } pre;
     /* the QP handed to the solver: the condensed rows plus the rate rows, or the soft problem
      * in [g; sigma] (every row relaxed, a two-sided one split, sigma >= 0, the rate rows) */
@@ -71,7 +76,7 @@ typedef struct {
     int qp_iwork[TR_QP_IWORK(TR_NV + 1)];
     int hard_ok;                  /* the previous step's hard problem was feasible */
     const double *arg[TR_SZ_ARG + 13];
-    double *res[TR_SZ_RES + 18];
+    double *res[TR_SZ_RES + 23];
     long long iw[TR_SZ_IW + 1];
     double w[TR_SZ_W + 1];
 } tiltrotor_ctx;

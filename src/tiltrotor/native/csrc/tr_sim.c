@@ -127,6 +127,7 @@ int tr_sim_run(tiltrotor_ctx *c, tr_sim *s) {
             s->o_fallback[j] = out.fallback;
             s->o_active[j] = out.n_active;
             s->o_slack[j] = out.slack;
+            s->o_recov[j] = out.recovery;
             s->o_sec[j] = t1 - t0;
             s->t_outer += t1 - t0;
             t0 = t1;
