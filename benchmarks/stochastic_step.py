@@ -2,8 +2,10 @@
 
 The paper scenario's first 10 s, flown in the compiled loop by the shipped (robust) tube and by
 the stochastic tubes at p = 0.9 and 0.99 (Chebyshev PRS), alternated ``--repeats`` times in one
-process, so that the machine's load falls on all three alike; prints each flight's median outer
-step [us] and their median.
+process, so that the machine's load falls on all three alike; prints each flight's median and
+99th percentile outer step [us], their medians, each against the robust tube's, and the
+fraction of the stochastic tube's steps whose QP from the measured error was infeasible (the
+recovery initialisation's second solve, from the nominal state).
 
 Usage: python benchmarks/stochastic_step.py [--repeats 5]
 """
@@ -20,6 +22,8 @@ from tiltrotor.sim import load_scenario, run_closed_loop
 
 #: The flight: the paper scenario's first seconds [s].
 DURATION = 10.0
+#: The tail percentile reported [%].
+TAIL = 99.0
 
 
 def main() -> None:
@@ -32,15 +36,24 @@ def main() -> None:
         over = {"outer.guarantee": "stochastic", "outer.chance_level": level}
         configs[f"stochastic{round(100 * level)}"] = configure(base, over, "benchmark")
     scenario = load_scenario().shortened(DURATION)
-    steps: dict[str, list[float]] = {name: [] for name in configs}
+    med: dict[str, list[float]] = {name: [] for name in configs}
+    tail: dict[str, list[float]] = {name: [] for name in configs}
+    second: dict[str, list[float]] = {name: [] for name in configs}
     for _ in range(args.repeats):
         for name, cfg in configs.items():
             res = run_closed_loop(scenario, cfg, loop="compiled")
-            steps[name].append(res.metrics["outer_step_us_median"])
-    for name, v in steps.items():
+            us = np.asarray(res["t_outer"]) * 1e6
+            med[name].append(float(np.median(us)))
+            tail[name].append(float(np.percentile(us, TAIL)))
+            second[name].append(float(np.mean(res["outer_recovery"])))
+    ref_med, ref_tail = np.median(med["robust"]), np.median(tail["robust"])
+    for name in configs:
+        m, t = np.median(med[name]), np.median(tail[name])
         print(
-            f"{name}: outer step median per flight [us] {np.round(v, 1).tolist()}, "
-            f"median {np.median(v):.1f}"
+            f"{name}: outer step per flight [us] median {np.round(med[name], 1).tolist()}, "
+            f"p{TAIL:g} {np.round(tail[name], 1).tolist()}; medians {m:.1f} ({m / ref_med:.2f} x "
+            f"robust), p{TAIL:g} {t:.1f} ({t / ref_tail:.2f} x robust); steps with a second "
+            f"solve {100 * np.mean(second[name]):.1f} %"
         )
 
 

@@ -104,6 +104,14 @@ class TubeMPC:
 
     #: weight of sigma^2 in the soft problem relative to the penalty (strict convexity only)
     SOFT_QUADRATIC = 1e-3
+    #: the stochastic tube's QP from the nominal state z: E, V and Omega widened by this
+    #: fraction (each row by it times :attr:`row_scale`, :func:`~.outer_step.pre_function`).
+    #: The terminal set is designed with the vertex gains K_i while the QP's terminal-controller
+    #: rows use K(zeta): over Omega, K(zeta) x exceeds its V row by up to 1.7e-6 N (LPs at four
+    #: zeta, issue 34), which breaks the shifted plan's feasibility at the 1e-9 level. Widened
+    #: so, (1 + eps) Omega is invariant, inside the widened E and, as eps (V - tightened V) >
+    #: 1.7e-6 N, inside the widened V rows: the shifted plan stays feasible.
+    NOMINAL_RELAX = 1e-5
 
     def __init__(
         self,
@@ -184,10 +192,20 @@ class TubeMPC:
         state rows, of V for the terminal controller's inputs beyond Nc, the facet's offset for
         the terminal rows, 0 (hard) for the inputs g_0 .. g_{Nc-1}, whose rows do not depend on
         the state (in the row order of :func:`symbolic_qp`)."""
+        s = self.row_scale
+        nE = self.nE * (self.Np - 1)
+        s[nE : nE + self.m * self.Nc] = 0.0  # the inputs g themselves stay in V (free of x0)
+        return s
+
+    @property
+    def row_scale(self) -> np.ndarray:
+        """The scale of each QP row (ncon,): the half-width of E for the state rows, of V for
+        the input rows, the facet's offset for the terminal rows (in the row order of
+        :func:`symbolic_qp`)."""
         n_v = self.Nc if self.policy != "terminal" else self.Np
-        v = np.tile(self.V, n_v)
-        v[: self.m * self.Nc] = 0.0  # the inputs g themselves stay in V (rows free of x0)
-        return np.concatenate([np.tile(self.E, self.Np - 1), v, np.maximum(self.fo, 1e-9)])
+        return np.concatenate(
+            [np.tile(self.E, self.Np - 1), np.tile(self.V, n_v), np.maximum(self.fo, 1e-9)]
+        )
 
     def evaluate(self, iota, x0, compiled: bool = True) -> dict:
         """All outputs of the step as numpy arrays, by name (see :func:`symbolic_qp`); with

@@ -241,8 +241,14 @@ def pre_function(outer) -> tuple[ca.Function, dict]:
             outs["x0_z"] = z
             # indirect feedback: the cost on the prediction from the measured error
             outs["f_z"] = rz["f"] + rz["Fd"] @ (err - z)
-            for k in ("lower", "upper", "PhiX"):
-                outs[f"{k}_z"] = rz[k]
+            # the shifted plan lies on this QP's boundary (its active rows stay active), up to
+            # the terminal set's vertex-gain design, which both solvers' feasibility tests call
+            # an infeasibility (measured on fragile-load flights): the rows are widened by a
+            # fixed fraction of their scale (TubeMPC.NOMINAL_RELAX), the same in both runtimes
+            widen = ca.DM(planner.NOMINAL_RELAX * planner.row_scale)
+            outs["lower_z"] = rz["lower"] - widen
+            outs["upper_z"] = rz["upper"] + widen
+            outs["PhiX_z"] = rz["PhiX"]
         outs.update({k: res[k] for k in PRE_OUTPUTS[3:] if k not in outs})
         weight = np.asarray(cfg.rate_weight, dtype=float)
         if np.any(weight > 0):  # the cost 0.5 g'Hg + f'g gains sum_j w_j (g_0,j - prev_j)^2
