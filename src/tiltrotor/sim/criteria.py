@@ -133,6 +133,7 @@ METRIC_UNITS = {
     "tube_containment_fraction": "1",
     "tube_containment_first": "1",
     "max_slack": "1",
+    "qp_recoveries": "outer steps",
     "chance_steps": "outer steps",
     "step_violation_frequency_max": "1",
     "step_violation_ci_low": "1",
