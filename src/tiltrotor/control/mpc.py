@@ -104,6 +104,14 @@ class TubeMPC:
 
     #: weight of sigma^2 in the soft problem relative to the penalty (strict convexity only)
     SOFT_QUADRATIC = 1e-3
+    #: the stochastic tube's QP from the nominal state z: E, V and Omega widened by this
+    #: fraction (each row by it times :attr:`row_scale`, :func:`~.outer_step.pre_function`).
+    #: The terminal set is designed with the vertex gains K_i while the QP's terminal-controller
+    #: rows use K(zeta): over Omega, K(zeta) x exceeds its V row by up to 1.7e-6 N (LPs at four
+    #: zeta, issue 34), which breaks the shifted plan's feasibility at the 1e-9 level. Widened
+    #: so, (1 + eps) Omega is invariant, inside the widened E and, as eps (V - tightened V) >
+    #: 1.7e-6 N, inside the widened V rows: the shifted plan stays feasible.
+    NOMINAL_RELAX = 1e-5
 
     def __init__(
         self,
@@ -184,10 +192,20 @@ class TubeMPC:
         state rows, of V for the terminal controller's inputs beyond Nc, the facet's offset for
         the terminal rows, 0 (hard) for the inputs g_0 .. g_{Nc-1}, whose rows do not depend on
         the state (in the row order of :func:`symbolic_qp`)."""
+        s = self.row_scale
+        nE = self.nE * (self.Np - 1)
+        s[nE : nE + self.m * self.Nc] = 0.0  # the inputs g themselves stay in V (free of x0)
+        return s
+
+    @property
+    def row_scale(self) -> np.ndarray:
+        """The scale of each QP row (ncon,): the half-width of E for the state rows, of V for
+        the input rows, the facet's offset for the terminal rows (in the row order of
+        :func:`symbolic_qp`)."""
         n_v = self.Nc if self.policy != "terminal" else self.Np
-        v = np.tile(self.V, n_v)
-        v[: self.m * self.Nc] = 0.0  # the inputs g themselves stay in V (rows free of x0)
-        return np.concatenate([np.tile(self.E, self.Np - 1), v, np.maximum(self.fo, 1e-9)])
+        return np.concatenate(
+            [np.tile(self.E, self.Np - 1), np.tile(self.V, n_v), np.maximum(self.fo, 1e-9)]
+        )
 
     def evaluate(self, iota, x0, compiled: bool = True) -> dict:
         """All outputs of the step as numpy arrays, by name (see :func:`symbolic_qp`); with
@@ -280,6 +298,27 @@ class TubeMPC:
         if sol is None:
             sol = self._solve_soft(prob, px, x0, rate)
         return dataclasses.replace(sol, feasibility_lost=lost)
+
+    def solve_hard(self, o: dict, x0, rate=None) -> MPCSolution | None:
+        """The QP of ``o`` at x0 with its rate rows ``rate`` (see :meth:`solve_pre`) as it
+        is, nothing dropped, relaxed or fallen back: None when it is infeasible (the plan and
+        the feasibility record then as they were). The stochastic tube's recovery
+        initialisation asks it from the measured error first."""
+        prob = self.problem_from(o)
+        if rate is not None:
+            Cr, lo_r, up_r = self._rate_rows(rate, prob.C.shape[1])
+            prob = dataclasses.replace(
+                prob,
+                C=np.vstack([prob.C, Cr]),
+                lower=np.concatenate([prob.lower, lo_r]),
+                upper=np.concatenate([prob.upper, up_r]),
+            )
+        px = o["PhiX"].reshape(self.Np + 1, self.n)
+        sol = self._solve_problem(prob, px, x0, fall_back=False)
+        self.rate_dropped = False
+        if sol is not None:
+            self._hard_ok = True
+        return sol
 
     def _rate_rows(self, rate, n_cols: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The rows |g_0 - u_prev| <= du of ``rate = (u_prev, du)`` over ``n_cols`` variables
