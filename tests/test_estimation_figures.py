@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from tiltrotor.model.layout import PSI, X
-from tiltrotor.plots.estimation import DRAWN_STATES, SIGMAS, estimation_error, has_estimate
+from tiltrotor.plots.estimate_error import DRAWN_STATES, SIGMAS, estimation_error, has_estimate
 from tiltrotor.plots.figures import ESTIMATION_FIGURE, figure_paths, plot_all
 from tiltrotor.plots.report import run_report
 from tiltrotor.scenario import load_scenario

@@ -270,6 +270,8 @@ def test_every_point_is_computed_once_in_order(monkeypatch):
 
     monkeypatch.setattr(margins, "_point_margins", point)
     names = [p.name for p in margins.operating_points()]
-    res = margins.run_margins(None, None, None, None)
+    from tiltrotor.model.params import load_parameters
+
+    res = margins.run_margins(None, None, load_parameters(), None)
     assert [r["point"]["name"] for r in res["points"]] == names
     assert res["all_meet_targets"]

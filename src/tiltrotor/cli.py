@@ -319,7 +319,7 @@ def _write_metrics(metrics: dict, out: Path, extra: str | None) -> None:
 
 def _cmd_plot(args) -> int:
 
-    from .plots.estimation import has_estimate
+    from .plots.estimate_error import has_estimate
     from .plots.figures import figure_paths, plot_all
     from .sim.results import Results
 

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from ..sim.results import Results, drawable
-from .estimation import SIGMAS, estimation_error, has_estimate
+from .estimate_error import SIGMAS, estimation_error, has_estimate
 
 __all__ = ["plot_all", "FIGURES", "ESTIMATION_FIGURE", "figure_paths"]
 

@@ -26,7 +26,7 @@ from ..model.plant import Plant
 from ..sim.criteria import ACCEPTANCE, METRIC_UNITS, acceptance
 from ..sim.results import AXES, Results, drawable
 from ..sim.thresholds import Thresholds
-from .estimation import SIGMAS, estimation_error, has_estimate
+from .estimate_error import SIGMAS, estimation_error, has_estimate
 
 __all__ = [
     "run_report",
@@ -390,7 +390,7 @@ def _estimate_figure(res: Results, s: int):
 
 def _estimation_figure(res: Results, s: int):
     """The estimation error of the position, the yaw and the load's angles with the
-    estimator's 3-sigma band (every ``s``-th sample; :mod:`tiltrotor.plots.estimation`)."""
+    estimator's 3-sigma band (every ``s``-th sample; :mod:`tiltrotor.plots.estimate_error`)."""
     go, make_subplots = _plotly()
     e = estimation_error(res)
     inside = e.inside_fraction()
