@@ -275,14 +275,7 @@ class TubeMPC:
         px = o["PhiX"].reshape(self.Np + 1, self.n)
         self.rate_dropped = False
         if rate is not None:
-            Cr, lo_r, up_r = self._rate_rows(rate, prob.C.shape[1])
-            rprob = dataclasses.replace(
-                prob,
-                C=np.vstack([prob.C, Cr]),
-                lower=np.concatenate([prob.lower, lo_r]),
-                upper=np.concatenate([prob.upper, up_r]),
-            )
-            sol = self._solve_problem(rprob, px, x0, fall_back=False)
+            sol = self._solve_problem(self._with_rate(prob, rate), px, x0, fall_back=False)
             if sol is not None:
                 self._hard_ok = True
                 return sol
@@ -299,6 +292,16 @@ class TubeMPC:
             sol = self._solve_soft(prob, px, x0, rate)
         return dataclasses.replace(sol, feasibility_lost=lost)
 
+    def _with_rate(self, prob, rate):
+        """``prob`` with the rate rows of ``rate = (u_prev, du)`` appended."""
+        Cr, lo_r, up_r = self._rate_rows(rate, prob.C.shape[1])
+        return dataclasses.replace(
+            prob,
+            C=np.vstack([prob.C, Cr]),
+            lower=np.concatenate([prob.lower, lo_r]),
+            upper=np.concatenate([prob.upper, up_r]),
+        )
+
     def solve_hard(self, o: dict, x0, rate=None) -> MPCSolution | None:
         """The QP of ``o`` at x0 with its rate rows ``rate`` (see :meth:`solve_pre`) as it
         is, nothing dropped, relaxed or fallen back: None when it is infeasible (the plan and
@@ -306,13 +309,7 @@ class TubeMPC:
         initialisation asks it from the measured error first."""
         prob = self.problem_from(o)
         if rate is not None:
-            Cr, lo_r, up_r = self._rate_rows(rate, prob.C.shape[1])
-            prob = dataclasses.replace(
-                prob,
-                C=np.vstack([prob.C, Cr]),
-                lower=np.concatenate([prob.lower, lo_r]),
-                upper=np.concatenate([prob.upper, up_r]),
-            )
+            prob = self._with_rate(prob, rate)
         px = o["PhiX"].reshape(self.Np + 1, self.n)
         sol = self._solve_problem(prob, px, x0, fall_back=False)
         self.rate_dropped = False
