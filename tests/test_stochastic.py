@@ -7,6 +7,7 @@ disturbance on the linear model, and the two loops against each other.
 
 import copy
 import dataclasses
+import shutil
 
 import numpy as np
 import pytest
@@ -311,17 +312,33 @@ def test_loops_agree_in_the_stochastic_mode():
     assert np.count_nonzero(a["outer_active"]) >= 1  # constraints acted
 
 
-def test_loops_agree_on_the_recovery_initialisation():
+def test_loops_and_the_export_agree_on_the_recovery_initialisation(tmp_path):
     """A recovery whose QP from the measured error is infeasible at some steps (a strong gust
     on a start far out): both loops take the fallback from z at the same steps, to 1e-9, and
-    the log and the metrics count it."""
+    the log and the metrics count it. ``export-c``'s library, fed that flight's states and
+    references, gives the Python controller's commands to 1e-9 (its ``make check``)."""
+    from tiltrotor.control.design import get_design
+    from tiltrotor.native.export import export_c, run_check
+
     cfg = _stochastic_config(0.9)
     gust = [{"type": "step", "channel": "y", "start": 0.5, "ramp": 0.2, "amplitude": 6.0}]
-    a, b = _both(_hover(4.0, position=(0.9, -0.6, 0.0), load=(0.3, -0.2), disturbance=gust), cfg)
+    sc = _hover(4.0, position=(0.9, -0.6, 0.0), load=(0.3, -0.2), disturbance=gust)
+    a, b = _both(sc, cfg)
     _assert_agree(a, b)
     steps = int(a["outer_recovery"].sum())
     assert steps >= 1
     assert a.metrics["qp_recoveries"] == steps
+    if shutil.which("cc") is None or shutil.which("make") is None:
+        pytest.skip("the export's check needs a C compiler (cc) and make")
+    params = load_parameters()
+    ref = sc.reference()
+    t = a["t"][:-1]
+    refs = np.array([ref(float(tk)) for tk in t])
+    export_c(tmp_path, params, get_design(params, cfg)[0], cfg, a["x"][:-1], refs)
+    report, log = run_check(tmp_path)
+    assert "warning:" not in log and "error:" not in log, log
+    assert report["faults"] == 0 and report["steps"] == t.size and report["active_steps"] >= 1
+    assert report["max_abs_difference"] <= TOL
 
 
 # ---------------------------------------------------------------- metrics and tables
