@@ -7,6 +7,7 @@ disturbance on the linear model, and the two loops against each other.
 
 import copy
 import dataclasses
+import math
 import shutil
 
 import numpy as np
@@ -356,11 +357,14 @@ def test_chance_metrics_count_each_constraint_and_its_interval():
     tE = np.tile(np.array([1.0, 0.2, 0.5, 0.5]), (n, 6, 1))
     tE[:, 1] *= 0.8
     tV = np.tile(np.array([7.0, 7.0]), (n, 5, 1))
+    dups = np.zeros((n, 2))
+    dups[::2] = (3.0, 4.0)  # |Delta Upsilon| = 5 N on half the steps
     arrays = {
         "outer_error_measured": meas,
         "outer_demand": demand,
         "outer_tight_E": tE,
         "outer_tight_V": tV,
+        "outer_delta_upsilon": dups,
     }
     meta = {"E": [1.0, 0.2, 0.5, 0.5], "V": [7.0, 7.0], "controller_config": {"outer": {}}}
     m = chance_metrics(arrays, meta)
@@ -371,9 +375,11 @@ def test_chance_metrics_count_each_constraint_and_its_interval():
     assert m["step_violation_ci_low"] == pytest.approx(ref.low, rel=1e-9)
     assert m["step_violation_ci_high"] == pytest.approx(ref.high, rel=1e-9)
     assert m["tightened_E_fraction"] == pytest.approx(0.8) and m["tightened_V_fraction"] == 1.0
-    del arrays["outer_demand"]  # a plug-in: V not judged
+    assert m["rms_delta_upsilon"] == pytest.approx(math.sqrt(25.0 / 2))  # the input effort
+    del arrays["outer_demand"], arrays["outer_delta_upsilon"]  # a plug-in: V not judged
     m = chance_metrics(arrays, meta)
     assert np.isnan(m["step_violations_V_1"]) and m["step_violation_frequency_max"] == 7 / n
+    assert np.isnan(m["rms_delta_upsilon"])
 
 
 def test_the_campaign_tables_pool_the_steps_of_every_flight():
@@ -394,6 +400,7 @@ def test_the_campaign_tables_pool_the_steps_of_every_flight():
                 ("rms_xy", "max_load_swing", "saturation_seconds", "outer_step_us_median"), 1.0
             )
             row |= {"tightened_E_fraction": 0.9, "tightened_V_fraction": 0.8}
+            row["rms_delta_upsilon"] = 1.0 + run  # 1, 2, 3 N: the median flight's is 2
             rows.append(row)
     df = pd.DataFrame(rows)
     ch = chance_table(df)
@@ -405,6 +412,7 @@ def test_the_campaign_tables_pool_the_steps_of_every_flight():
     assert t.loc["lqr", "step_violation_frequency_max"] == pytest.approx(42 / 300)
     assert t.loc["stochastic90", "infeasible_qps_per_run"] == pytest.approx(1.0)
     assert t.loc["stochastic90", "tightened_V_fraction"] == pytest.approx(0.8)
+    assert t.loc["lqr", "rms_delta_upsilon_median"] == pytest.approx(2.0)
 
 
 def test_identify_w_fits_the_second_moment_and_writes_it(tmp_path):

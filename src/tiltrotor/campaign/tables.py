@@ -112,8 +112,8 @@ def _pooled_chance(flown) -> dict:
     """The compare table's chance-constraint columns: the worst constraint's per-step violation
     frequency pooled over the flown runs, with its 95 % Clopper-Pearson interval, the infeasible
     QPs per run (the hard problem without its rate rows: solved soft or fallen back), the
-    stochastic tube's recovery-initialisation fallbacks per run and the conservatism (median
-    tightened fractions of E and V)."""
+    stochastic tube's recovery-initialisation fallbacks per run, the conservatism (median
+    tightened fractions of E and V) and the input effort (median rms Delta Upsilon)."""
     pooled = [_pooled_steps(flown, c) for c in CHANCE_CONSTRAINTS]
     k, n = max(pooled, key=lambda kn: kn[0] / kn[1] if kn[1] else -1.0)
     lo, hi = clopper_pearson(k, n)
@@ -134,6 +134,8 @@ def _pooled_chance(flown) -> dict:
         else math.nan,
         "tightened_E_fraction": median("tightened_E_fraction"),
         "tightened_V_fraction": median("tightened_V_fraction"),
+        # the input effort: the median flight's rms Delta Upsilon [N]
+        "rms_delta_upsilon_median": median("rms_delta_upsilon"),
     }
 
 

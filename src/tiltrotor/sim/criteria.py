@@ -146,6 +146,7 @@ METRIC_UNITS = {
     "step_violation_ci_high": "1",
     "tightened_E_fraction": "1",
     "tightened_V_fraction": "1",
+    "rms_delta_upsilon": "N",
 }
 #: ... and of the extra columns of a campaign row (:func:`recovery_metrics`).
 METRIC_UNITS |= {"max_position_error": "m", "position_settle_s": "s", "load_settle_s": "s"}
@@ -393,7 +394,9 @@ def chance_metrics(arrays: dict, meta: dict) -> dict:
     pool flights, :func:`tiltrotor.campaign.tables.chance_table`); and the conservatism, the
     median over the steps of the least tightened half-width of E and of V relative to the
     untightened one (``tightened_E_fraction``, ``tightened_V_fraction``; 1 without
-    tightening, NaN without the log)."""
+    tightening, NaN without the log); and the input effort, the rms over the outer steps of
+    the applied Delta Upsilon = K e + g_0, the MPC's input that V bounds
+    (``rms_delta_upsilon`` [N], the Euclidean norm of both axes; NaN without the log)."""
     cfg = meta.get("controller_config", {}).get("outer", {})
     E, V = np.array(meta["E"], dtype=float), np.array(meta["V"], dtype=float)
     meas = arrays.get("outer_error_measured", arrays.get("outer_error"))
@@ -426,6 +429,12 @@ def chance_metrics(arrays: dict, meta: dict) -> dict:
             if t is not None and t.ndim == 3 and t.shape[0] and t.shape[1] > 1
             else math.nan
         )
+    dups = arrays.get("outer_delta_upsilon")
+    out["rms_delta_upsilon"] = (
+        float(np.sqrt(np.mean(np.sum(dups**2, axis=1))))
+        if dups is not None and dups.ndim == 2 and dups.shape[0]
+        else math.nan
+    )
     return out
 
 
