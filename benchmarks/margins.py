@@ -3,7 +3,7 @@ the steady states, linearisation, disk and delay margins) timed in a fresh proce
 CPU seconds (the process and its workers), the design cached beforehand. With ``--reference
 SRC`` (another checkout's ``src``, e.g. the main branch's) that checkout's command runs in the
 same benchmark, alternating, and the figures of both are compared: the largest relative
-difference of every number, and of every number but the all-loops bound (``all_loops``).
+difference of every number both give (and the keys only one of them gives).
 ``--params hardware`` times the vehicle with actuator dynamics (issue 31) instead of the paper's
 (its own controller, as the command chooses it).
 
@@ -45,10 +45,11 @@ def _command(src: Path, args: list[str]) -> tuple[str, float, float]:
 
 
 def _differences(a, b, path=(), out=None) -> dict:
-    """The largest relative difference per number (keyed by its path without list indices)."""
+    """The largest relative difference per number (keyed by its path without list indices)
+    of the keys both give."""
     out = {} if out is None else out
     if isinstance(a, dict):
-        for k in a:
+        for k in a.keys() & b.keys():
             _differences(a[k], b[k], (*path, k), out)
     elif isinstance(a, list):
         for u, v in zip(a, b, strict=True):
@@ -58,6 +59,20 @@ def _differences(a, b, path=(), out=None) -> dict:
         r = 0.0 if same else abs(a - b) / max(abs(a), abs(b))
         key = "/".join(path)
         out[key] = max(out.get(key, 0.0), r)
+    return out
+
+
+def _only_in_one(a, b, path=(), out=None) -> set:
+    """The paths of the dict keys that only one of ``a`` and ``b`` has (a figure added or
+    removed between the checkouts)."""
+    out = set() if out is None else out
+    if isinstance(a, dict) and isinstance(b, dict):
+        out |= {"/".join((*path, k)) for k in a.keys() ^ b.keys()}
+        for k in a.keys() & b.keys():
+            _only_in_one(a[k], b[k], (*path, k), out)
+    elif isinstance(a, list) and isinstance(b, list):
+        for u, v in zip(a, b, strict=False):
+            _only_in_one(u, v, path, out)
     return out
 
 
@@ -93,9 +108,7 @@ def run(args) -> dict:
             "reference_wall_seconds_all": [w for w, _ in times["reference"]],
             "reference_cpu_seconds": min(c for _, c in times["reference"]),
             "max_relative_difference": max(diff.values()),
-            "max_relative_difference_but_all_loops": max(
-                v for k, v in diff.items() if "all_loops" not in k
-            ),
+            "keys_only_in_one": sorted(_only_in_one(figures["reference"], figures["ours"])),
         }
         out["speedup"] = out["reference_wall_seconds"] / out["wall_seconds"]
     return out | {

@@ -234,15 +234,13 @@ def test_the_sensitivity_peak_is_that_of_dense_inverses_where_those_are_well_pos
     for breaks, low in (((2,), 0.0), ((0, 1, 2, 3), 0.05)):
         Phi, Gam, Psi, D = hover_lin.lifted_loop(breaks)
         thetas = np.linspace(max(low, 1e-3), math.pi, 21)
-        ours, at = sensitivity_peak(Phi, Gam, Psi, D, thetas, len(breaks) == 1)
+        ours, at = sensitivity_peak(Phi, Gam, Psi, D, thetas)
         eye = np.eye(D.shape[0])
         dense = []
         for th in thetas:
             G = Psi @ np.linalg.solve(np.exp(1j * th) * np.eye(Phi.shape[0]) - Phi, Gam) + D
             M = np.linalg.inv(eye - G) - 0.5 * eye
-            dense.append(
-                np.abs(np.linalg.eigvals(M)).max() if len(breaks) == 1 else np.linalg.norm(M, 2)
-            )
+            dense.append(np.abs(np.linalg.eigvals(M)).max())
         assert ours == pytest.approx(max(dense), rel=1e-9)
         assert at == int(np.argmax(dense))
 

@@ -147,8 +147,8 @@ def plant_linearizations(
 def worst_case(cases: list[dict]) -> dict:
     """The worse of each figure of several plant linearisations' margins (each a
     :func:`~tiltrotor.analysis.margins.margins_at` dict): the largest spectral radius (and its
-    slowest modes), per loop the smallest disk (all its fields) and delay margin, the smallest
-    all-loops disk and sensor delay margin. The cases themselves under ``"cases"``."""
+    slowest modes), per loop the smallest disk (all its fields) and delay margin, and the
+    smallest sensor delay margin. The cases themselves under ``"cases"``."""
     worst = max(cases, key=lambda m: m["spectral_radius"])
     out = {
         "spectral_radius": worst["spectral_radius"],
@@ -161,6 +161,5 @@ def worst_case(cases: list[dict]) -> dict:
         loops = [m["loops"][name] for m in cases]
         disk = min(loops, key=lambda v: v["alpha"])
         out["loops"][name] = disk | {"delay_margin": min(v["delay_margin"] for v in loops)}
-    out["all_loops"] = min((m["all_loops"] for m in cases), key=lambda v: v["alpha"])
     out["sensor_delay_margin"] = min(m["sensor_delay_margin"] for m in cases)
     return out | {"cases": cases}

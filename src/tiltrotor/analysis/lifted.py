@@ -69,11 +69,10 @@ def sensitivity_peak(
     Psi: np.ndarray,
     D: np.ndarray,
     thetas: np.ndarray,
-    structured: bool,
 ) -> tuple[float, int]:
     """The peak over ``thetas`` [rad per sample] of the balanced-disk measure of the loop
-    w = G w (positive feedback, S = (I - G)^-1): rho(S - I/2) when ``structured`` (a repeated
-    scalar perturbation), else sigma_max(S - I/2) (unstructured).
+    w = G w (positive feedback, S = (I - G)^-1) under a repeated scalar perturbation: the
+    structured singular value rho(S - I/2).
 
     S is evaluated from the closed loop's own realization, S = E + E Psi (z I - Phi_cl)^-1 Gam E
     with E = (I - D)^-1 and Phi_cl = Phi + Gam E Psi (push-through identity), never as the
@@ -92,10 +91,7 @@ def sensitivity_peak(
     z = np.exp(1j * np.asarray(thetas, dtype=float))
     S = frequency_response(Phi + Gam @ E @ Psi, Gam @ E, E @ Psi, E, z)
     M = S - 0.5 * np.eye(D.shape[0])
-    if structured:
-        vals = np.abs(np.linalg.eigvals(M)).max(axis=1)
-    else:
-        vals = np.linalg.svd(M, compute_uv=False)[:, 0]
+    vals = np.abs(np.linalg.eigvals(M)).max(axis=1)
     i = int(np.argmax(vals))
     return float(vals[i]), i
 

@@ -23,9 +23,13 @@ radius, so the loop-at-a-time disk margin is exactly
     alpha = 1 / sup_theta rho(S(e^{j theta}) - I / 2)        (balanced disk, skew 0)
 
 with S the lifted sensitivity; with N = 1 this is the ordinary disk margin (checked against
-python-control's ``disk_margins`` in the tests). All loops at once uses the unstructured bound
-1 / sup sigma_max(S - I/2), which is conservative. Delay margins are found directly: a delay is
-inserted (exactly, fractional part included) and the closed-loop spectral radius swept.
+python-control's ``disk_margins`` in the tests). There is no "all loops at once" figure: with
+independent perturbations of the four channels the structure is four repeated scalars, whose
+structured singular value needs a D-scaled bound with a full-block scaling per channel (an LMI
+at every frequency); the unstructured bound 1 / sup sigma_max(S - I/2) it replaced was
+0.002-0.009 dB at every point, i.e. no information (issue 31). Delay margins are found
+directly: a delay is inserted (exactly, fractional part included) and the closed-loop spectral
+radius swept.
 """
 
 from __future__ import annotations
@@ -453,15 +457,16 @@ class LinearCascade:
         return Phi, Gam, Psi, D
 
     def disk_margin(self, breaks: tuple[int, ...], n_freq: int = 600) -> dict:
-        """Balanced disk margin of the loop broken at ``breaks`` (see the module docstring):
-        exact for one channel (repeated scalar), the unstructured bound for several."""
+        """Balanced disk margin of the loop broken at ``breaks`` (see the module docstring)
+        under one repeated scalar perturbation: exact for one channel; for several, the same
+        perturbation of all of them at once."""
         thetas = np.concatenate(
             [
                 np.logspace(-4, 0, n_freq // 2) * math.pi,
                 np.linspace(1e-3, 1.0, n_freq // 2) * math.pi,
             ]
         )
-        worst, i = sensitivity_peak(*self.lifted_loop(breaks), thetas, len(breaks) == 1)
+        worst, i = sensitivity_peak(*self.lifted_loop(breaks), thetas)
         w_at = thetas[i] / (self.ratio * self.Ts)
         alpha = 1.0 / worst
         return _disk(alpha) | {"frequency": w_at}
@@ -675,7 +680,7 @@ def linearizations(
 
 
 def margins_at(lin: LinearCascade) -> dict:
-    """Spectral radius, disk margins (loop at a time and all at once) and delay margins."""
+    """Spectral radius, disk margins (loop at a time) and delay margins."""
     rho = lin.spectral_radius()
     out = {
         "spectral_radius": rho,
@@ -687,13 +692,11 @@ def margins_at(lin: LinearCascade) -> dict:
     if rho >= 1.0:  # margins of an unstable loop mean nothing: all zero
         zero = {"alpha": 0.0, "gain_db": 0.0, "phase_deg": 0.0, "frequency": math.nan}
         out["loops"] = {name: zero | {"delay_margin": 0.0} for name in lin.inputs}
-        out["all_loops"] = zero
         out["sensor_delay_margin"] = 0.0
         return out
     for i, name in enumerate(lin.inputs):
         dm = lin.disk_margin((i,))
         out["loops"][name] = dm | {"delay_margin": lin.delay_margin(i)}
-    out["all_loops"] = lin.disk_margin(tuple(range(4)))
     out["sensor_delay_margin"] = lin.delay_margin(None)
     return out
 
@@ -771,6 +774,6 @@ def run_margins(
         "targets": dataclasses.asdict(targets),
         "all_meet_targets": all(r["meets_targets"] for r in rows),
         "method": "exact Jacobians at each steady state; lifted periodic loop (outer period); "
-        "disk margins loop at a time (repeated-scalar mu = spectral radius), all loops at once "
-        "(unstructured bound); delay margins by a closed-loop eigenvalue sweep",
+        "disk margins loop at a time (repeated-scalar mu = spectral radius); delay margins "
+        "by a closed-loop eigenvalue sweep",
     }
