@@ -26,8 +26,9 @@ with S the lifted sensitivity; with N = 1 this is the ordinary disk margin (chec
 python-control's ``disk_margins`` in the tests). There is no "all loops at once" figure: with
 independent perturbations of the four channels the structure is four repeated scalars, whose
 structured singular value needs a D-scaled bound with a full-block scaling per channel (an LMI
-at every frequency); the unstructured bound 1 / sup sigma_max(S - I/2) it replaced was
-0.002-0.009 dB at every point, i.e. no information (issue 31). Delay margins are found
+at every frequency); the unstructured bound 1 / sup sigma_max(S - I/2) it replaced (0.03-0.36
+dB on the paper vehicle, against 0.85-4.3 dB for its weakest loop alone) lets one perturbation
+mix the samples of an outer period, which no gain can (issue 31). Delay margins are found
 directly: a delay is inserted (exactly, fractional part included) and the closed-loop spectral
 radius swept.
 """
