@@ -76,6 +76,22 @@ def test_delay_sweep_agrees_with_the_phase_margin(hover_lin, channel):
     assert (m_pred - 1) * lin.Ts <= dm <= m_pred * lin.Ts + 1e-3
 
 
+def test_the_disk_curve_is_the_margin_at_every_frequency(hover_lin):
+    """The curve the margins figure draws: the disk size at each frequency of the grid, whose
+    minimum is the loop's margin, at the frequency reported, and whose gain conversion is the
+    margins' own."""
+    from tiltrotor.analysis.lifted import DISK_FREQUENCIES, disk_frequencies
+    from tiltrotor.plots.margin_figures import disk_gain_db
+
+    m = hover_lin.disk_margin((2,))
+    curve = np.array(m["curve"])
+    w = disk_frequencies(hover_lin.ratio * hover_lin.Ts)
+    assert curve.shape == w.shape == (DISK_FREQUENCIES,) and np.all(np.diff(w) >= 0)
+    assert curve.min() == m["alpha"] and w[int(np.argmin(curve))] == pytest.approx(m["frequency"])
+    assert disk_gain_db(m["alpha"]) == pytest.approx(m["gain_db"], rel=1e-12)
+    assert disk_gain_db([0.0, 2.0]).tolist() == [0.0, math.inf]
+
+
 def test_gain_margin_of_the_disk_is_respected_by_a_real_gain(hover_lin):
     """The disk margin guarantees stability for every gain inside it (a property of any disk
     margin): checked on the lifted periodic loop with a real gain on one channel."""
@@ -268,8 +284,9 @@ def test_every_point_is_computed_once_in_order(monkeypatch):
 
     monkeypatch.setattr(margins, "_point_margins", point)
     names = [p.name for p in margins.operating_points()]
+    from tiltrotor.control.config import load_controller_config
     from tiltrotor.model.params import load_parameters
 
-    res = margins.run_margins(None, None, load_parameters(), None)
+    res = margins.run_margins(None, load_controller_config(), load_parameters(), None)
     assert [r["point"]["name"] for r in res["points"]] == names
     assert res["all_meet_targets"]

@@ -135,6 +135,38 @@ def test_hover_is_linearised_with_the_actuator_states_and_the_worse_lag(hover):
     assert "a_c_R dB/deg/ms" in text and f"plant: {LINEARIZATION_NOTE}" in text
 
 
+def test_the_margins_figure_is_drawn_from_the_results_file_alone(
+    hover, tmp_path, capsys, monkeypatch
+):
+    """`tiltrotor margins --out F` writes F and its figure; `tiltrotor plot F` redraws the
+    figure from F alone (the no-simulation guard of the plots); anything else is refused in
+    one line (exit 2)."""
+    from tiltrotor.cli import _dumps, main
+    from tiltrotor.plots.margin_figures import margin_figure_paths
+
+    def forbidden(*a, **k):
+        raise AssertionError("plotting must not linearise")
+
+    monkeypatch.setattr(margins, "run_margins", forbidden)
+    monkeypatch.setattr(margins, "linearizations", forbidden)
+
+    res, row, _ = hover
+    w = np.array(res["disk_frequencies"])
+    for loop in row["loops"].values():  # the curve the figure draws has the loop's margin
+        assert len(loop["curve"]) == w.size and min(loop["curve"]) == loop["alpha"]
+    f = tmp_path / "hw.json"
+    f.write_text(_dumps(res, indent=2))
+    assert main(["plot", str(f), "--out", str(tmp_path / "figs")]) == 0
+    for p in margin_figure_paths(tmp_path / "figs", "hw"):
+        assert p.stat().st_size > 10_000, p
+    capsys.readouterr()
+    bad = tmp_path / "bad.json"
+    bad.write_text('{"points": []}')
+    assert main(["plot", str(bad), "--out", str(tmp_path / "figs")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "RESULTS" in err[0] and "margins" in err[0]
+
+
 def _hover_flight(design, duration, offset, delay_ms=0.0, plant=None, vehicle=None):
     """The compiled loop at the margins' hover point (1 m, yaw 0, no disturbance) from an
     ``offset`` [m] along x, the servo without dead band and encoder steps (as linearised; or

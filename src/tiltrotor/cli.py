@@ -324,12 +324,30 @@ def _cmd_plot(args) -> int:
     from .sim.results import Results
 
     out = Path(args.out) if args.out else Path(args.results).parent / "figures"
+    if Path(args.results).suffix == ".json":  # `tiltrotor margins --out`'s results
+        return _plot_margins(Path(args.results), out)
     res = Results.load(args.results)
     refuse_overwrite(
         {"RESULTS": args.results}, {"--out": figure_paths(out, estimate=has_estimate(res))}
     )
     check_writable_dir(out, "--out")
     paths = plot_all(res, out)
+    print(f"{len(paths)} figures written to {out}")
+    return 0
+
+
+def _plot_margins(results: Path, out: Path) -> int:
+    from .plots.margin_figures import is_margins_results, margin_figure_paths, plot_margins
+
+    try:
+        data = json.loads(results.read_text())
+    except (OSError, ValueError) as exc:
+        raise ValueError(f"RESULTS {results}: not a readable JSON file ({exc})") from None
+    if not is_margins_results(data):
+        raise ValueError(f"RESULTS {results}: not the results of `tiltrotor margins --out`")
+    refuse_overwrite({"RESULTS": results}, {"--out": margin_figure_paths(out, results.stem)})
+    check_writable_dir(out, "--out")
+    paths = plot_margins(data, out, results.stem)
     print(f"{len(paths)} figures written to {out}")
     return 0
 
@@ -492,18 +510,22 @@ def _cmd_margins(args) -> int:
     from .control.config import load_controller_config
     from .control.design import get_design
     from .model import load_parameters
+    from .plots.margin_figures import margin_figure_paths, plot_margins
     from .scenario.scenario import load_scenario
 
     base = load_scenario(args.scenario)
     config = load_controller_config(args.controller)
     params = load_parameters(args.params)
     if args.out:  # before the linearisations, so a bad path throws nothing away
-        refuse_overwrite(_config_inputs(args, base), {"--out": args.out})
-        check_writable_file(Path(args.out), "--out")
+        out = Path(args.out)
+        figs = margin_figure_paths(out.parent, out.stem)
+        refuse_overwrite(_config_inputs(args, base), {"--out": [out, *figs]})
+        check_writable_file(out, "--out")
     design, _ = get_design(params, config)
     res = run_margins(base, config, params, design, quick=args.quick, progress=not args.json)
     if args.out:
-        Path(args.out).write_text(_dumps(res, indent=2))
+        out.write_text(_dumps(res, indent=2))
+        plot_margins(res, out.parent, out.stem)  # the figure beside its results
     print(_dumps(res) if args.json else margins_text(res))
     return 0
 

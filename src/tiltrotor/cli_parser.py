@@ -142,7 +142,10 @@ def build_parser(
     )
 
     p = command("plot", help="regenerate every figure from a results file")
-    _results_argument(p)
+    p.add_argument(
+        "results",
+        help="results.nc written by 'tiltrotor run', or the JSON of 'tiltrotor margins --out'",
+    )
     p.add_argument("--out", default=None, help="directory (default: next to the results)")
 
     p = command("envelope", help="recoveries from errors, gusts and plant mismatch")
@@ -183,7 +186,11 @@ def build_parser(
     p.add_argument("--controller", default=None)
     p.add_argument("--quick", action="store_true", help="fewer operating points")
     p.add_argument("--json", action="store_true", help="print one JSON object")
-    p.add_argument("--out", default=None, help="also write the JSON to this file")
+    p.add_argument(
+        "--out",
+        default=None,
+        help="also write the JSON to this file, and its figure beside it (STEM.png, STEM.pdf)",
+    )
 
     p = command("robustness", help="perturbed plants and the literal eq. (33) variant")
     p.add_argument("scenario", nargs="?", default=None)

@@ -20,9 +20,16 @@ import scipy.linalg
 
 from ..model import layout
 
+#: Points of the disk margins' frequency grid (:func:`disk_thetas`).
+DISK_FREQUENCIES = 600
+
 __all__ = [
+    "DISK_FREQUENCIES",
+    "disk_thetas",
+    "disk_frequencies",
     "frequency_response",
     "sensitivity_peak",
+    "sensitivity_curve",
     "zoh",
     "DelayBuffers",
     "apply_delayed_input",
@@ -70,9 +77,23 @@ def sensitivity_peak(
     D: np.ndarray,
     thetas: np.ndarray,
 ) -> tuple[float, int]:
-    """The peak over ``thetas`` [rad per sample] of the balanced-disk measure of the loop
+    """The peak of :func:`sensitivity_curve` over ``thetas`` and the index of the first theta
+    where it occurs."""
+    vals = sensitivity_curve(Phi, Gam, Psi, D, thetas)
+    i = int(np.argmax(vals))
+    return float(vals[i]), i
+
+
+def sensitivity_curve(
+    Phi: np.ndarray,
+    Gam: np.ndarray,
+    Psi: np.ndarray,
+    D: np.ndarray,
+    thetas: np.ndarray,
+) -> np.ndarray:
+    """At each of ``thetas`` [rad per sample] the balanced-disk measure of the loop
     w = G w (positive feedback, S = (I - G)^-1) under a repeated scalar perturbation: the
-    structured singular value rho(S - I/2).
+    structured singular value rho(S - I/2), (F,); its inverse is the disk size alpha there.
 
     S is evaluated from the closed loop's own realization, S = E + E Psi (z I - Phi_cl)^-1 Gam E
     with E = (I - D)^-1 and Phi_cl = Phi + Gam E Psi (push-through identity), never as the
@@ -81,19 +102,30 @@ def sensitivity_peak(
     precision; Phi_cl is the stable loop, whose resolvent is well conditioned on the circle.
     D is strictly block lower triangular in the lift (an input acts from the step after), so
     I - D is invertible.
-
-    Returns
-    -------
-    (float, int)
-        The peak and the index of the first theta where it occurs.
     """
     E = np.linalg.inv(np.eye(D.shape[0]) - D)
     z = np.exp(1j * np.asarray(thetas, dtype=float))
     S = frequency_response(Phi + Gam @ E @ Psi, Gam @ E, E @ Psi, E, z)
     M = S - 0.5 * np.eye(D.shape[0])
-    vals = np.abs(np.linalg.eigvals(M)).max(axis=1)
-    i = int(np.argmax(vals))
-    return float(vals[i]), i
+    return np.abs(np.linalg.eigvals(M)).max(axis=1)
+
+
+def disk_thetas(n_freq: int) -> np.ndarray:
+    """The disk margins' frequencies [rad per outer period]: half log-spaced from 1e-4 pi,
+    half linear from 1e-3 pi, both up to the outer loop's Nyquist frequency pi."""
+    return np.concatenate(
+        [
+            np.logspace(-4, 0, n_freq // 2) * math.pi,
+            np.linspace(1e-3, 1.0, n_freq // 2) * math.pi,
+        ]
+    )
+
+
+def disk_frequencies(T_so: float, n_freq: int = DISK_FREQUENCIES) -> np.ndarray:
+    """The frequencies [rad/s] of
+    :meth:`~tiltrotor.analysis.margins.LinearCascade.disk_margin`'s ``curve``, ascending,
+    for an outer period ``T_so`` [s]."""
+    return np.sort(disk_thetas(n_freq)) / T_so
 
 
 # ------------------------------------------------ the augmented state of delays and holds

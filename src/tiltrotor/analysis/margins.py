@@ -66,9 +66,12 @@ from .actuated_plant import (
 )
 from .envelope import HELD
 from .lifted import (
+    DISK_FREQUENCIES,
     DelayBuffers,
     apply_delayed_input,
-    sensitivity_peak,
+    disk_frequencies,
+    disk_thetas,
+    sensitivity_curve,
     shift_measurement_buffers,
     zoh,
 )
@@ -457,20 +460,18 @@ class LinearCascade:
             Phi = A @ Phi
         return Phi, Gam, Psi, D
 
-    def disk_margin(self, breaks: tuple[int, ...], n_freq: int = 600) -> dict:
+    def disk_margin(self, breaks: tuple[int, ...], n_freq: int = DISK_FREQUENCIES) -> dict:
         """Balanced disk margin of the loop broken at ``breaks`` (see the module docstring)
         under one repeated scalar perturbation: exact for one channel; for several, the same
-        perturbation of all of them at once."""
-        thetas = np.concatenate(
-            [
-                np.logspace(-4, 0, n_freq // 2) * math.pi,
-                np.linspace(1e-3, 1.0, n_freq // 2) * math.pi,
-            ]
-        )
-        worst, i = sensitivity_peak(*self.lifted_loop(breaks), thetas)
+        perturbation of all of them at once. ``curve``: the disk size alpha at each frequency
+        of :func:`disk_frequencies` (the margin is its minimum)."""
+        thetas = disk_thetas(n_freq)
+        vals = sensitivity_curve(*self.lifted_loop(breaks), thetas)
+        i = int(np.argmax(vals))
         w_at = thetas[i] / (self.ratio * self.Ts)
-        alpha = 1.0 / worst
-        return _disk(alpha) | {"frequency": w_at}
+        alpha = 1.0 / float(vals[i])
+        order = np.argsort(thetas, kind="stable")
+        return _disk(alpha) | {"frequency": w_at, "curve": (1.0 / vals[order]).tolist()}
 
     def delay_margin(self, channel: int | None = None, step: float = 0.006, states=None) -> float:
         """Smallest delay [s] (up to DELAY_SCAN) at which the loop is unstable: at plant input
@@ -774,6 +775,10 @@ def run_margins(
         "points": rows,
         "targets": dataclasses.asdict(targets),
         "all_meet_targets": all(r["meets_targets"] for r in rows),
+        # the frequencies [rad/s] of every loop's disk-size curve (``curve``)
+        "disk_frequencies": disk_frequencies(
+            config.inner.Ts * config.inner_steps_per_outer
+        ).tolist(),
         "method": "exact Jacobians at each steady state; lifted periodic loop (outer period); "
         "disk margins loop at a time (repeated-scalar mu = spectral radius); delay margins "
         "by a closed-loop eigenvalue sweep",
