@@ -14,6 +14,7 @@ from ..model.params import PlantParameters
 from ..native.export import export_c
 from ..scenario.scenario import Scenario, load_scenario
 from .closed_loop import IncompleteRun, Sensor, compensated, run_closed_loop
+from .replay_ekf import check_estimator_exportable, export_ekf_with_replay
 from .results import Results
 
 __all__ = ["replay_source", "export_with_replay"]
@@ -55,7 +56,10 @@ def export_with_replay(
     """Export the designed cascade as C into ``out`` with the replay of a flight.
 
     The library exported is the one that flew: with the measurement delay of the scenario's
-    sensor compensated as :func:`~tiltrotor.sim.closed_loop.run_closed_loop` compensates it.
+    sensor compensated as :func:`~tiltrotor.sim.closed_loop.run_closed_loop` compensates it,
+    and with the scenario's extended Kalman filter in front of it when it has one
+    (:func:`~tiltrotor.sim.replay_ekf.export_ekf_with_replay`: the replay then feeds the
+    sensors' readings).
 
     Parameters
     ----------
@@ -81,6 +85,9 @@ def export_with_replay(
     """
     design = get_design(params, config)[0]
     config = compensated(config, Sensor.for_scenario(scenario).delay)
+    if check_estimator_exportable(scenario, flight):  # the EKF in front of the cascade
+        steps = export_ekf_with_replay(out, scenario, config, params, design, flight)
+        return steps, config.inner.predict_steps
     if flight is None:
         try:
             flight = run_closed_loop(scenario, config, params, design=design)
