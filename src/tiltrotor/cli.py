@@ -218,6 +218,7 @@ def _cmd_export_c(args) -> int:
     from .control.config import load_controller_config
     from .model import load_parameters
     from .native.export import LIBRARY_FILES, run_check
+    from .native.export_ekf import EKF_FILES
     from .sim.replay import export_with_replay, replay_source
 
     if args.flight and (args.scenario is not None or args.duration is not None):
@@ -230,7 +231,7 @@ def _cmd_export_c(args) -> int:
     params = load_parameters(args.params)
     out = Path(args.out)
     flight, scenario = replay_source(args.flight, args.scenario, args.duration)
-    names = [*LIBRARY_FILES, "Makefile", "harness.c", "README.md", "check/flight.txt"]
+    names = [*LIBRARY_FILES, *EKF_FILES, "Makefile", "harness.c", "README.md", "check/flight.txt"]
     inputs = {**_config_inputs(args, scenario), "--flight": _input_file(args.flight)}
     refuse_overwrite(inputs, {"--out": [out / n for n in names] + [out / EXPORT_MARKER]})
     check_export_dir(out, "--out", args.force)

@@ -1,0 +1,149 @@
+"""``tiltrotor export-c`` with the extended Kalman filter (issue 32): the exported flight computer
+(tiltrotor_fc.h) builds warning-free, needs nothing beyond libm, and fed the readings its filter
+was given in a flight of the compiled loop gives that flight's estimates and commands to 1e-9;
+the check fails when a reading or a tuning constant is not the flight's.
+
+The filter's generated functions (tr_gen_ekf.c, 8 MB) take a minute or two to compile: the
+export's text is the compiled loop's, so the object the flight's library compiled from it (the
+cache's, keyed by that text) is put next to it and make takes it as built; every other file is
+compiled by the export's Makefile with its flags."""
+
+import json
+import shutil
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from tiltrotor.build import compiler
+from tiltrotor.control.config import load_controller_config
+from tiltrotor.model import load_parameters
+from tiltrotor.native.ekf import EKF_OPTIMIZE, EKF_STEM
+from tiltrotor.native.export import run_check
+from tiltrotor.native.export_ekf import EKF_FILES, EKF_FLIGHT_FORMAT
+from tiltrotor.scenario.scenario import load_scenario
+from tiltrotor.sim.closed_loop import run_closed_loop
+from tiltrotor.sim.replay import export_with_replay
+
+pytestmark = pytest.mark.skipif(
+    shutil.which("cc") is None or shutil.which("make") is None or shutil.which("nm") is None,
+    reason="export-c checks need a C compiler (cc), make and nm; none found on PATH",
+)
+
+SECONDS = 2.0  # 167 steps: the flight computer moves its step window on 13 times
+
+
+def _seed_generated_ekf(out):
+    """The cache's object of the export's tr_gen_ekf.c (compiled for the flight), if any."""
+    name = f"{EKF_STEM}.c"
+    key = compiler._object_key(name, {name: (out / name).read_text()}, EKF_OPTIMIZE)
+    obj = compiler.cache_dir() / f"{EKF_STEM}_{key}.o"
+    if obj.is_file():
+        shutil.copy(obj, out / f"{EKF_STEM}.o")  # newer than the source: make keeps it
+
+
+@pytest.fixture(scope="module")
+def exported(tmp_path_factory, design):
+    out = tmp_path_factory.mktemp("export_ekf")
+    scenario = load_scenario("paper-mocap").shortened(SECONDS)
+    steps, delay = export_with_replay(out, scenario, load_controller_config(), load_parameters())
+    _seed_generated_ekf(out)
+    report, log = run_check(out)
+    return out, steps, report, log
+
+
+def _harness(out, flight):
+    proc = subprocess.run([str(out / "harness"), str(flight)], capture_output=True, text=True)
+    return proc.returncode, json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def test_the_export_replays_the_compiled_loop_with_its_filter(exported):
+    out, steps, report, log = exported
+    assert "warning:" not in log and "error:" not in log, log  # 0 compiler diagnostics
+    assert all((out / f).is_file() for f in EKF_FILES)
+    header = (out / "check" / "flight.txt").read_text().splitlines()[0].split()
+    assert header[:2] == EKF_FLIGHT_FORMAT.split() and int(header[2]) == steps == 167
+    assert report["pass"] and report["faults"] == 0 and report["refused"] == 0
+    assert report["steps"] == 167 and report["outer_steps"] == 17
+    # the IMU every step and the mocap's fixes: every reading fused, none too old
+    assert report["readings"] > 4 * steps and report["accepted"] == report["readings"]
+    assert report["estimate_difference"] <= 1e-9 and report["max_abs_difference"] <= 1e-9
+    assert report["static_ram_bytes"] >= report["context_bytes"] > 0
+    meta = json.loads((out / "check" / "export.json").read_text())
+    assert meta["estimator"]["kinds"] == ["imu", "position", "velocity", "attitude", "tilt"]
+
+
+def test_the_filter_is_not_the_state(exported):
+    """What the check compares is the filter's: the flight's estimate is not its true state."""
+    out, steps, _, _ = exported
+    res = run_closed_loop(load_scenario("paper-mocap").shortened(SECONDS))
+    assert res.meta["loop"] == "compiled"
+    error = np.abs(res["x_estimate"][:steps] - res["x"][:steps]).max(axis=0)
+    assert error[:3].max() > 1e-5  # mm noise on the fixes: the estimate is off by more
+
+
+def test_pedantic_c99_no_allocation_nothing_beyond_libm(exported):
+    out, _, _, _ = exported
+    for src in ("tiltrotor_fc.c", "tr_ekf.c", "harness.c"):
+        cmd = ["cc", "-std=c99", "-pedantic", "-Wall", "-Wextra", "-Werror", "-fsyntax-only"]
+        proc = subprocess.run([*cmd, src], cwd=out, capture_output=True, text=True)
+        assert proc.returncode == 0 and not proc.stderr, proc.stderr
+    objs = [str(out / f) for f in ("tiltrotor_fc.o", "tr_ekf.o")]
+    undefined = subprocess.run(["nm", "-u", *objs], capture_output=True, text=True).stdout
+    names = {ln.split()[-1] for ln in undefined.splitlines() if len(ln.split()) == 2}
+    assert not names & {"malloc", "calloc", "realloc", "free", "printf", "fprintf", "abort"}
+    assert subprocess.run(["make", "-s", "-C", str(out), "nm-check"]).returncode == 0
+
+
+def test_a_corrupted_reading_fails_the_check(exported, tmp_path):
+    out, _, _, _ = exported
+    lines = (out / "check" / "flight.txt").read_text().splitlines()
+    # a position fix (kind 1) a micrometre off
+    at = next(
+        i for i, ln in enumerate(lines) if i > 2 and ln.split()[0] == "1" and len(ln.split()) == 8
+    )
+    fields = lines[at].split()
+    fields[2] = repr(float(fields[2]) + 1e-6)
+    lines[at] = " ".join(fields)
+    bad = tmp_path / "flight.txt"
+    bad.write_text("\n".join(lines) + "\n")
+    code, report = _harness(out, bad)
+    assert code == 1 and not report["pass"] and report["estimate_difference"] > 1e-9
+    code, report = _harness(out, out / "check" / "flight.txt")  # the flight's own passes
+    assert code == 0 and report["pass"]
+
+
+def test_a_corrupted_tuning_constant_fails_the_check(exported, tmp_path):
+    """The position fixes' variance doubled in tr_fc_config.h: the build passes, the check not."""
+    out, _, _, _ = exported
+    copy = tmp_path / "export"
+    shutil.copytree(out, copy)  # the objects with their times: only what the header feeds rebuilds
+    config = copy / "tr_fc_config.h"
+    text = config.read_text()
+    line = next(
+        ln for ln in text.splitlines() if ln.startswith("static const double TR_FC_VARIANCE")
+    )
+    values = line.split("{")[1].rstrip("};").split(", ")
+    position = 6  # kind 1's first entry
+    values[position] = repr(2 * float(values[position]))
+    config.write_text(text.replace(line, line.split("{")[0] + "{" + ", ".join(values) + "};"))
+    with pytest.raises(RuntimeError, match='"pass": false'):
+        run_check(copy)
+
+
+def test_a_users_python_estimator_is_refused(tmp_path):
+    sys.path.insert(0, str(__import__("pathlib").Path(__file__).parent))
+    from test_estimator_seam import Passthrough
+
+    res = run_closed_loop(load_scenario().shortened(0.3), estimator=Passthrough())
+    flight = res.save(tmp_path / "flight.nc")
+    proc = subprocess.run(
+        [sys.executable, "-m", "tiltrotor.cli", "export-c", "--out", str(tmp_path / "c")]
+        + ["--flight", str(flight)],
+        capture_output=True,
+        text=True,
+    )
+    assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1, proc.stderr
+    assert "estimator" in proc.stderr and "Passthrough" in proc.stderr
+    assert not (tmp_path / "c" / "tiltrotor.h").exists()
