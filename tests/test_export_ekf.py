@@ -3,10 +3,13 @@
 was given in a flight of the compiled loop gives that flight's estimates and commands to 1e-9;
 the check fails when a reading or a tuning constant is not the flight's.
 
-The filter's generated functions (tr_gen_ekf.c, 8 MB) take a minute or two to compile: the
-export's text is the compiled loop's, so the object the flight's library compiled from it (the
-cache's, keyed by that text) is put next to it and make takes it as built; every other file is
-compiled by the export's Makefile with its flags."""
+The generated files take minutes to compile (the filter's tr_gen_ekf.c, 8 MB, one or two at
+-O1): their text is the compiled loop's, so the objects the flight's library compiled from them
+(the cache's, keyed by that text) are put next to them and make takes them as built; the
+hand-written files (the API, the filter's and the cascade's logic, the harness) are compiled by
+the export's Makefile with its flags. The generated outer and inner files build warning-free
+with those flags in tests/test_export.py; tr_gen_ekf.c does with -std=c99 -pedantic -Wall
+-Wextra -Werror at -O0 and -O1 (not repeated here: minutes)."""
 
 import json
 import shutil
@@ -34,13 +37,19 @@ pytestmark = pytest.mark.skipif(
 SECONDS = 2.0  # 167 steps: the flight computer moves its step window on 13 times
 
 
-def _seed_generated_ekf(out):
-    """The cache's object of the export's tr_gen_ekf.c (compiled for the flight), if any."""
-    name = f"{EKF_STEM}.c"
-    key = compiler._object_key(name, {name: (out / name).read_text()}, EKF_OPTIMIZE)
-    obj = compiler.cache_dir() / f"{EKF_STEM}_{key}.o"
-    if obj.is_file():
-        shutil.copy(obj, out / f"{EKF_STEM}.o")  # newer than the source: make keeps it
+#: The generated files and the optimisation the libraries of the package compile them at
+#: (:func:`tiltrotor.native.library.native_library`; None: the session's level).
+GENERATED = {"tr_gen_outer.c": "-O1", "tr_gen_inner.c": None, f"{EKF_STEM}.c": EKF_OPTIMIZE}
+
+
+def _seed_generated(out):
+    """The cache's objects of the export's generated files (each keyed by its text: compiled
+    for the flight's library), put where make finds them built."""
+    for name, opt in GENERATED.items():
+        key = compiler._object_key(name, {name: (out / name).read_text()}, opt)
+        obj = compiler.cache_dir() / f"{name[:-2]}_{key}.o"
+        if obj.is_file():
+            shutil.copy(obj, out / f"{name[:-2]}.o")  # newer than the source: make keeps it
 
 
 @pytest.fixture(scope="module")
@@ -48,7 +57,7 @@ def exported(tmp_path_factory, design):
     out = tmp_path_factory.mktemp("export_ekf")
     scenario = load_scenario("paper-mocap").shortened(SECONDS)
     steps, delay = export_with_replay(out, scenario, load_controller_config(), load_parameters())
-    _seed_generated_ekf(out)
+    _seed_generated(out)
     report, log = run_check(out)
     return out, steps, report, log
 
@@ -132,18 +141,18 @@ def test_a_corrupted_tuning_constant_fails_the_check(exported, tmp_path):
         run_check(copy)
 
 
-def test_a_users_python_estimator_is_refused(tmp_path):
+def test_a_users_python_estimator_is_refused(tmp_path, capsys):
+    """A flight whose controller read a user's Python estimator: one line naming the field and
+    the estimator, exit 2, nothing written."""
+    from tiltrotor.cli import main
+
     sys.path.insert(0, str(__import__("pathlib").Path(__file__).parent))
     from test_estimator_seam import Passthrough
 
-    res = run_closed_loop(load_scenario().shortened(0.3), estimator=Passthrough())
+    res = run_closed_loop(load_scenario().shortened(0.3), estimator=Passthrough(), loop="python")
     flight = res.save(tmp_path / "flight.nc")
-    proc = subprocess.run(
-        [sys.executable, "-m", "tiltrotor.cli", "export-c", "--out", str(tmp_path / "c")]
-        + ["--flight", str(flight)],
-        capture_output=True,
-        text=True,
-    )
-    assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1, proc.stderr
-    assert "estimator" in proc.stderr and "Passthrough" in proc.stderr
+    code = main(["export-c", "--out", str(tmp_path / "c"), "--flight", str(flight)])
+    err = capsys.readouterr().err
+    assert code == 2 and len(err.strip().splitlines()) == 1, err
+    assert "estimator" in err and "Passthrough" in err
     assert not (tmp_path / "c" / "tiltrotor.h").exists()

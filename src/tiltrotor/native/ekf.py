@@ -13,6 +13,7 @@ that both loops fuse the same measurements.
 from __future__ import annotations
 
 import ctypes
+from functools import cache
 
 import casadi as ca
 import numpy as np
@@ -30,16 +31,18 @@ KINDS = tuple(MEASUREMENTS)
 EKF_STEM, EKF_OPTIMIZE = "tr_gen_ekf", "-O1"
 
 
-def ekf_functions(substeps: int, kinds) -> list:
+@cache
+def ekf_functions(substeps: int, kinds: tuple) -> tuple:
     """The generated functions of a filter predicting with ``substeps`` RK4 steps and fusing
     ``kinds``: ``tr_ekf_predict``, ``tr_ekf_update_<kind>`` and the IMU's ``tr_imu``, each with
     its common subexpressions computed once (CasADi's ``cse``: the same operations on the same
-    operands, the same numbers; the prediction 16 % fewer instructions)."""
+    operands, the same numbers; the prediction 16 % fewer instructions). Built once per
+    process (about 9 s: the Python filter, the compiled loop and the export share them)."""
     out = []
     for f in (predict_function(substeps), *(update_function(k) for k in kinds), imu_function()):
         ins = f.sx_in()
         out.append(ca.Function(f.name(), ins, f.call(ins), f.name_in(), f.name_out(), _CSE))
-    return out
+    return tuple(out)
 
 
 _CSE = {"cse": True}

@@ -83,9 +83,10 @@ def export_with_replay(
     ConfigError
         If the flight holds no step to replay.
     """
+    with_ekf = check_estimator_exportable(scenario, flight)  # the EKF in front of the cascade
     design = get_design(params, config)[0]
     config = compensated(config, Sensor.for_scenario(scenario).delay)
-    if check_estimator_exportable(scenario, flight):  # the EKF in front of the cascade
+    if with_ekf:
         steps = export_ekf_with_replay(out, scenario, config, params, design, flight)
         return steps, config.inner.predict_steps
     if flight is None:
