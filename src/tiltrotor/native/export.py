@@ -25,7 +25,7 @@ from ..model.layout import NU, NX, REF_SIZE
 from ..model.params import PlantParameters
 from .library import NativeCascade
 
-__all__ = ["export_c", "replay_rows", "run_check", "FLIGHT_FORMAT"]
+__all__ = ["export_c", "replay_rows", "run_check", "write_if_changed", "FLIGHT_FORMAT"]
 
 #: First line of ``check/flight.txt``: magic, version, steps, inner steps per outer step.
 FLIGHT_FORMAT = "tiltrotor-flight 1"
@@ -112,10 +112,10 @@ def export_c(
     native = NativeCascade(params, design, config)
     predictor = tuple(n for n in PREDICTOR_FILES if n in native.sources.files)  # if configured
     for name in LIBRARY_FILES + predictor:
-        _write_if_changed(out / name, native.sources.files[name])
+        write_if_changed(out / name, native.sources.files[name])
     extras = resources.files("tiltrotor") / "native" / "csrc" / "export"
     for name in ("Makefile", "harness.c", "README.md"):
-        _write_if_changed(out / name, (extras / name).read_text())
+        write_if_changed(out / name, (extras / name).read_text())
     rows = replay_rows(params, design, config, states, references)
     with open(out / "check" / "flight.txt", "w") as fh:
         fh.write(f"{FLIGHT_FORMAT} {rows.shape[0]} {config.inner_steps_per_outer}\n")
@@ -131,7 +131,7 @@ def export_c(
     return out
 
 
-def _write_if_changed(path: Path, text: str) -> None:
+def write_if_changed(path: Path, text: str) -> None:
     """Leave an identical file alone, so that make rebuilds only what an export changed."""
     if not (path.is_file() and path.read_text() == text):
         path.write_text(text)

@@ -29,7 +29,7 @@ from ..model.estimation import MEASUREMENTS
 from ..model.layout import NX, POSITION, PSI
 from ..model.params import PlantParameters
 from .ekf import EKF_STEM, KINDS, ekf_files, ekf_functions
-from .export import LIBRARY_FILES, PREDICTOR_FILES, _write_if_changed, replay_rows
+from .export import LIBRARY_FILES, PREDICTOR_FILES, replay_rows, write_if_changed
 from .library import NativeCascade
 from .sources import read_glue
 
@@ -203,7 +203,7 @@ def export_c_ekf(
     ):
         files[dst] = (extras / src).read_text()
     for name, text in files.items():
-        _write_if_changed(out / name, text)
+        write_if_changed(out / name, text)
     estimates = np.asarray(flight["estimate"], dtype=float)
     rows = replay_rows(params, design, config, estimates, np.asarray(flight["references"]))
     text = _flight_text(flight, rows, config.inner_steps_per_outer)
