@@ -141,6 +141,22 @@ def test_a_corrupted_tuning_constant_fails_the_check(exported, tmp_path):
         run_check(copy)
 
 
+def test_the_window_keeps_the_readings_order(exported, tmp_path):
+    """RTK's fixes arrive 10 steps late, the IMU's reading of the same instant long before: the
+    flight computer's moves of its step window (every 39 steps here) keep their times equal
+    (with times moved by a sum of shifts, the order of the two flipped at step 93 and the
+    estimate was 5e-5 off)."""
+    out, _, _, _ = exported
+    copy = tmp_path / "export"
+    shutil.copytree(out, copy)  # the same cascade and filter: only the configuration changes
+    scenario = load_scenario("paper-rtk").shortened(1.5)
+    steps, _ = export_with_replay(copy, scenario, load_controller_config(), load_parameters())
+    assert "#define TR_FC_WINDOW 52" in (copy / "tr_fc_config.h").read_text()
+    report, _ = run_check(copy)
+    assert report["pass"] and report["steps"] == steps == 125 and report["too_old"] == 0
+    assert report["estimate_difference"] <= 1e-9 and report["max_abs_difference"] <= 1e-9
+
+
 def test_a_users_python_estimator_is_refused(tmp_path, capsys):
     """A flight whose controller read a user's Python estimator: one line naming the field and
     the estimator, exit 2, nothing written."""

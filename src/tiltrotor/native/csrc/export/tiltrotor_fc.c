@@ -6,7 +6,10 @@
  * its logs) by that count; the context holds TR_FC_WINDOW + 1 rows of them. When the count
  * reaches TR_FC_WINDOW it moves back to TR_FC_DEPTH (the buffer holds steps by their offset
  * from now, not by number), and the readings' times with it, by the same whole number of
- * periods: the filter flies on for ever on the same memory. */
+ * periods: the filter flies on for ever on the same memory. Every reading's time is its sample
+ * time less the same base time, computed alike: readings of one time keep one time (and
+ * their order, the IMU's last); the times in the buffer lie within a factor 2 of the base's,
+ * where the difference is exact (Sterbenz), so none changes its order either. */
 #include <math.h>
 #include <string.h>
 #include "tiltrotor_fc.h"
@@ -75,6 +78,7 @@ int tiltrotor_fc_reading(tiltrotor_fc *fc, int kind, double t, const double *val
     }
     const int r = (fc->k % (TR_FC_DEPTH + 1)) * TR_FC_STEP_READINGS + fc->n_new;
     fc->r_kind[r] = kind;
+    fc->r_sampled[r] = t;
     fc->r_time[r] = t - fc->base * TR_FC_TS;
     fc->r_decided[r] = -1;
     for (int c = 0; c < 6; ++c) {
@@ -91,9 +95,9 @@ static void next_step(tiltrotor_fc *fc) {
     fc->n_new = 0;
     fc->per_step[fc->k % TR_FC_DEPTH] = 0;
     if (fc->k - fc->base == TR_FC_WINDOW) {
-        const int shift = TR_FC_WINDOW - TR_FC_DEPTH;
-        fc->base += shift;
-        for (int r = 0; r < TR_FC_READINGS; ++r) fc->r_time[r] -= shift * TR_FC_TS;
+        fc->base += TR_FC_WINDOW - TR_FC_DEPTH;
+        for (int r = 0; r < TR_FC_READINGS; ++r)
+            fc->r_time[r] = fc->r_sampled[r] - fc->base * TR_FC_TS;
     }
 }
 

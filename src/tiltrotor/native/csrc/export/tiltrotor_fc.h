@@ -67,6 +67,7 @@ typedef struct {
     double mid[TR_FC_DEPTH * TR_FC_MAX_READINGS * TR_FC_SLOT];
     /* the readings of the last TR_FC_DEPTH + 1 steps, TR_FC_STEP_READINGS per step */
     int r_kind[TR_FC_READINGS], r_decided[TR_FC_READINGS];
+    double r_sampled[TR_FC_READINGS]; /* the sample times given; r_time: less the base's */
     double r_time[TR_FC_READINGS], r_var[6 * TR_FC_READINGS], r_value[6 * TR_FC_READINGS];
     /* per step of the window: where its readings start, the estimate, its variances, the
      * biases and force, the innovations and their normalised squares (tr_ekf's logs) */
