@@ -157,6 +157,49 @@ def test_the_window_keeps_the_readings_order(exported, tmp_path):
     assert report["estimate_difference"] <= 1e-9 and report["max_abs_difference"] <= 1e-9
 
 
+REFUSALS = r"""
+#include <math.h>
+#include <stdio.h>
+#include "tiltrotor_fc.h"
+static tiltrotor_fc fc;
+int main(void) {
+    const double launch[4] = {0.0, 0.0, 0.0, 0.0}, v[6] = {0.0}, bad[6] = {NAN};
+    tiltrotor_fc_init(&fc, launch);
+    printf("%d %d %d %d", tiltrotor_fc_reading(&fc, TR_FC_HEADING, 0.0, v),
+           tiltrotor_fc_reading(&fc, TR_FC_POSITION, TR_FC_TS, v),
+           tiltrotor_fc_reading(&fc, TR_FC_POSITION, 0.0, bad), tiltrotor_fc_reading(&fc, 99, 0.0, v));
+    int full = 0, n = 0;
+    while ((full = tiltrotor_fc_reading(&fc, TR_FC_POSITION, 0.0, v)) == 0) ++n;
+    printf(" %d %d\n", full, n);
+    return 0;
+}
+"""
+
+
+def test_readings_it_cannot_hold_are_refused(exported, tmp_path):
+    """A kind the sensors do not report, a reading from the future, a NaN, no such kind, and
+    more readings in one step than it holds: each refused with its code, nothing kept."""
+    out, _, _, _ = exported
+    (tmp_path / "refusals.c").write_text(REFUSALS)
+    exe = tmp_path / "refusals"
+    cmd = [
+        "cc",
+        "-std=c99",
+        "-Wall",
+        "-Wextra",
+        "-Werror",
+        f"-I{out}",
+        str(tmp_path / "refusals.c"),
+    ]
+    subprocess.run([*cmd, str(out / "libtiltrotor.a"), "-lm", "-o", str(exe)], check=True)
+    codes = [
+        int(c) for c in subprocess.run([str(exe)], capture_output=True, text=True).stdout.split()
+    ]
+    config = (out / "tr_fc_config.h").read_text()
+    per_step = int(config.split("#define TR_FC_STEP_READINGS ")[1].split()[0])
+    assert codes == [-11, -13, -1, -11, -12, per_step]  # TR_FC_ERR_KIND, _TIME, NONFINITE, _FULL
+
+
 def test_a_users_python_estimator_is_refused(tmp_path, capsys):
     """A flight whose controller read a user's Python estimator: one line naming the field and
     the estimator, exit 2, nothing written."""
