@@ -3,8 +3,6 @@ chance-constraint metrics of :mod:`tiltrotor.sim.criteria`)."""
 
 from __future__ import annotations
 
-from scipy import stats
-
 __all__ = ["CONFIDENCE", "clopper_pearson"]
 
 #: Confidence of the Clopper-Pearson intervals.
@@ -17,6 +15,8 @@ def clopper_pearson(k, n, confidence: float = CONFIDENCE) -> tuple[float, float]
     k, n = int(k), int(n)
     if n <= 0:
         return float("nan"), float("nan")
+    from scipy import stats  # here: two seconds of imports, for a campaign's tables only
+
     a = 0.5 * (1.0 - confidence)
     lo = 0.0 if k == 0 else float(stats.beta.ppf(a, k, n - k + 1))
     hi = 1.0 if k == n else float(stats.beta.ppf(1.0 - a, k + 1, n - k))

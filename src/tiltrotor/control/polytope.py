@@ -15,7 +15,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import linprog
 
 __all__ = ["SetComputationError", "Box", "Polytope"]
 
@@ -42,6 +41,8 @@ def lp_max(c: np.ndarray, A: np.ndarray, b: np.ndarray) -> tuple[int, float, np.
     x : (n,) ndarray or None
         Maximiser when optimal.
     """
+    from scipy.optimize import linprog  # here: the designs' import, not every flight's
+
     LP_CALLS[0] += 1
     res = None
     # Tight tolerances first. The RPI iteration produces nearly parallel rows (F A^k turns towards

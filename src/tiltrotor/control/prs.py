@@ -35,7 +35,6 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg as sla
-from scipy import stats
 
 from .._stats import clopper_pearson
 
@@ -69,6 +68,8 @@ def quantile_factor(level: float, form: str, n: int) -> float:
         raise ValueError(f"level: expected a probability in (0, 1), got {level}")
     if form == "chebyshev":
         return float(1.0 / np.sqrt(1.0 - level))
+    from scipy import stats  # here: two seconds of imports, for the stochastic tube only
+
     if form == "gaussian":
         return float(stats.norm.ppf(0.5 * (1.0 + level)))
     if form == "chi2":

@@ -14,7 +14,6 @@ from pathlib import Path
 
 import casadi as ca
 import numpy as np
-import scipy.optimize
 
 from ..build.compiler import VMFunction
 from .dynamics import NQ, NU, pack_parameters, symbolic_model
@@ -250,6 +249,8 @@ class Plant:
         def fun(z):
             r, jac, _ = fres(z, psi, self.p)
             return np.array(r).ravel(), np.array(jac)
+
+        import scipy.optimize  # here: the import costs more than a trim
 
         sol = scipy.optimize.root(fun, z0, jac=True, method="hybr", options={"xtol": 1e-14})
         z = sol.x

@@ -14,7 +14,6 @@ from functools import cache
 
 import casadi as ca
 import numpy as np
-import scipy.signal
 
 from .dynamics import NQ, NX
 
@@ -59,6 +58,8 @@ def biquad(order: int, cutoff_hz: float, h: float) -> np.ndarray:
     nyquist = 0.5 / h
     if not 0 < cutoff_hz < nyquist:
         raise ValueError(f"cutoff {cutoff_hz:g} Hz must lie in (0, {nyquist:g}) Hz at h = {h:g} s")
+    import scipy.signal  # here: a second of imports for a filter few flights have
+
     b, a = scipy.signal.butter(order, cutoff_hz, btype="low", fs=1.0 / h)
     b, a = np.pad(b, (0, 3 - b.size)), np.pad(a, (0, 3 - a.size))
     return np.array([b[0], b[1], b[2], a[1], a[2]]) / a[0]

@@ -12,7 +12,6 @@ from functools import cache
 
 import casadi as ca
 import numpy as np
-import scipy.integrate
 
 from ..build.compiler import compile_native
 from .dynamics import ND, NP, NU, NX, symbolic_model
@@ -239,6 +238,8 @@ class PlantSimulator:
         """The state after T [s] by scipy's DOP853 on ``f(x, *args)`` (the reference method)."""
         if not (np.isfinite(T) and T > 0):
             raise ValueError(f"T: the interval must be positive and finite, got {T} s")
+        import scipy.integrate  # here: only the reference method needs it
+
         sol = scipy.integrate.solve_ivp(
             lambda t, y: np.asarray(f(y, *args)).ravel(),
             (0.0, T),

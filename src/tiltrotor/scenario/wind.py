@@ -12,7 +12,6 @@ import functools
 import math
 
 import numpy as np
-import scipy.signal
 from threadpoolctl import ThreadpoolController
 
 from ..build.compiler import compile_native
@@ -53,6 +52,8 @@ def _zoh_filter(num: tuple, den: tuple, dt: float) -> tuple[np.ndarray, np.ndarr
     lengths often: two controllers fly every run). The ``expm`` inside runs on one BLAS
     thread: on a loaded machine a pool's threads take ~20 ms to wake for these 2 x 2 and
     3 x 3 matrices, and one thread gives the same numbers in microseconds."""
+    import scipy.signal  # here: a second of imports, for the turbulent scenarios only
+
     with _blas().limit(limits=1, user_api="blas"):
         A, B, C, D, _ = scipy.signal.cont2discrete(
             scipy.signal.tf2ss(list(num), list(den)), dt, "zoh"
@@ -65,6 +66,8 @@ def _zoh_filter(num: tuple, den: tuple, dt: float) -> tuple[np.ndarray, np.ndarr
 
 def dryden_series(n: int, dt: float, airspeed: float, intensity: str, height: float, rng):
     """Turbulence velocities (n, 3) [m/s] along the mean wind, across it and vertical."""
+    import scipy.signal
+
     sigma, L = dryden_parameters(intensity, height)
     V = max(airspeed, 1.0)
     out = np.zeros((n, 3))

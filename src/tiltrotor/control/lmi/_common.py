@@ -19,10 +19,13 @@ from __future__ import annotations
 import time
 import warnings
 from collections.abc import Mapping
+from typing import TYPE_CHECKING
 
-import cvxpy as cp
 import numpy as np
 import scipy.linalg as sla
+
+if TYPE_CHECKING:  # cvxpy's types in annotations; cvxpy is imported where an SDP is built
+    import cvxpy as cp
 
 Certificate = dict[str, tuple[float, float, bool]]
 
@@ -137,6 +140,8 @@ def solve_problem(
 
     Returns (wall-clock time of ``problem.solve`` in s, solver time in s).
     """
+    import cvxpy as cp
+
     opts = {**CLARABEL_DEFAULTS, **dict(solver_options or {})}
     t0 = time.perf_counter()
     try:

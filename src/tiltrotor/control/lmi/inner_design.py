@@ -7,7 +7,6 @@ import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
-import cvxpy as cp
 import numpy as np
 import scipy.linalg as sla
 from scipy.sparse import coo_matrix
@@ -411,6 +410,8 @@ def _decouple(A, Bu, Bpi, H, Du, Dpi) -> list[tuple[np.ndarray, ...]] | None:
 
 def _solve_mixed_block(A, Bu, Bpi, H, Du, Dpi, rho, epsilon, varpi, d, s, margin, solver_options):
     """Solve (39)-(42) for one block in the scaled coordinates; return original-coordinate data."""
+    import cvxpy as cp
+
     n, m = Bu.shape
     mp = Bpi.shape[1]
     nz = H.shape[0]
@@ -565,6 +566,8 @@ def design_mixed_h2_hinf(
         Solver status other than ``optimal`` (infeasible data such as a too small ``rho`` or an
         empty pole region give ``infeasible``), or a failed certificate check.
     """
+    import cvxpy as cp
+
     A, Bu, Bpi = as2d(A, "A"), as2d(Bu, "Bu"), as2d(Bpi, "Bpi")
     H, Du, Dpi = as2d(H, "H"), as2d(Du, "Du"), as2d(Dpi, "Dpi")
     n, m = Bu.shape

@@ -7,7 +7,6 @@ import math
 
 import numpy as np
 import scipy.linalg as sla
-from scipy.optimize import minimize_scalar
 
 from ._common import (
     as2d,
@@ -205,6 +204,8 @@ def hinf_norm_discrete(
     # local polish of the peak
     lo, hi = max(th_pk * 0.8 - 1e-9, 0.0), min(th_pk * 1.25 + 1e-9, np.pi)
     if hi > lo:
+        from scipy.optimize import minimize_scalar  # here: the designs' import only
+
         res = minimize_scalar(
             lambda t: -sig(t),
             bounds=(lo, hi),

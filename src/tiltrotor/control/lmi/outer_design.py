@@ -8,10 +8,13 @@ import math
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
-import cvxpy as cp
 import numpy as np
 import scipy.linalg as sla
+
+if TYPE_CHECKING:  # cvxpy's types in annotations; cvxpy is imported where an SDP is built
+    import cvxpy as cp
 
 from ._common import (
     Certificate,
@@ -518,6 +521,8 @@ def _outer_sdp(
     p_ref : float
         Reference value of ``trace(P)`` normalising the objective.
     """
+    import cvxpy as cp
+
     nv, n, _ = A.shape
     m = B.shape[2]
     As = A / e[None, :, None] * e[None, None, :]
@@ -573,6 +578,8 @@ class _TraceRun:
 
 def _minimize_trace(sdp: _OuterSDP, solver_options: Mapping | None) -> _TraceRun:
     """The direct minimisation of ``trace(P)`` (one solve; raises unless ``optimal``)."""
+    import cvxpy as cp
+
     prob = cp.Problem(cp.Minimize(sdp.trace_scaled), sdp.constraints)
     wall, stime = solve_problem(prob, solver_options, "design_outer_lyapunov")
     run = _TraceRun(solution=sdp.solution(), status=str(prob.status), wall=wall, stime=stime)
@@ -585,6 +592,8 @@ class _FeasibilityTrials:
     each trial timed and logged in ``run``."""
 
     def __init__(self, sdp: _OuterSDP, p_ref: float, solver_options: Mapping | None):
+        import cvxpy as cp
+
         self.sdp = sdp
         self.p_ref = p_ref
         self.solver_options = solver_options
@@ -650,6 +659,8 @@ def _bisect_trace(
     """The bisection on ``trace(P)`` (see :func:`design_outer_lyapunov`): bracket the optimum
     above the Riccati lower bound ``t_lb``, then halve the bracket until
     ``hi / lo - 1 <= opt_rtol``; the result is the best feasible trial."""
+    import cvxpy as cp
+
     trials = _FeasibilityTrials(sdp, p_ref, solver_options)
     sol, lo, hi = _first_feasible(trials, t_lb, opt_rtol)
     while hi / lo - 1.0 > opt_rtol:
