@@ -10,6 +10,7 @@ directory: a design or a library is built by one worker while the others wait fo
 
 import os
 import shutil
+import sys
 import tempfile
 
 _KEEP = os.environ.get("TILTROTOR_TEST_CACHE")
@@ -25,6 +26,17 @@ os.environ["TILTROTOR_CACHE"] = _CACHE  # before tiltrotor is imported anywhere
 # at any level; tests/test_cache.py compares the plant bit for bit); TILTROTOR_OPTIMIZE=-O3 (or
 # another level) in the environment overrides
 os.environ.setdefault("TILTROTOR_OPTIMIZE", "-O1")
+# Without bytecode caching (PYTHONDONTWRITEBYTECODE set, as in this machine's sessions) every
+# process the tests start (a CLI command, a campaign's Dask worker) compiles each module it
+# imports from source again: 7 of the 11.5 CPU-seconds of a one-second `tiltrotor run`. The
+# session keeps the bytecode in a directory of its own (PYTHONPYCACHEPREFIX; the workers and
+# every process they start inherit it), removed at the end: nothing is written beside the sources.
+_PYCACHE = os.environ.get("TILTROTOR_TEST_SESSION_PYCACHE")
+if sys.dont_write_bytecode and not sys.pycache_prefix:
+    _PYCACHE = _PYCACHE or tempfile.mkdtemp(prefix="tiltrotor-test-pycache-")
+    os.environ["TILTROTOR_TEST_SESSION_PYCACHE"] = os.environ["PYTHONPYCACHEPREFIX"] = _PYCACHE
+    os.environ.pop("PYTHONDONTWRITEBYTECODE", None)
+    sys.pycache_prefix, sys.dont_write_bytecode = _PYCACHE, False
 
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
@@ -33,8 +45,11 @@ from tiltrotor import load_plant  # noqa: E402
 
 
 def pytest_sessionfinish(session, exitstatus):
-    if not _KEEP and _WORKER is None:  # the controller (or a run without workers) cleans up
-        shutil.rmtree(_CACHE, ignore_errors=True)
+    if _WORKER is None:  # the controller (or a run without workers) cleans up
+        if not _KEEP:
+            shutil.rmtree(_CACHE, ignore_errors=True)
+        if _PYCACHE:
+            shutil.rmtree(_PYCACHE, ignore_errors=True)
 
 
 @pytest.fixture(scope="session")
