@@ -134,9 +134,7 @@ def _cmd_run(args) -> int:
     from .cli_output import metrics_table
     from .control.config import load_controller_config
     from .model import load_parameters
-    from .plots.figures import plot_all
     from .scenario.scenario import load_scenario
-    from .sim.closed_loop import IncompleteRun, run_closed_loop
 
     scenario = load_scenario(args.scenario)
     if args.duration is not None:
@@ -145,6 +143,10 @@ def _cmd_run(args) -> int:
     params = load_parameters(args.params)
     out = Path(args.out)
     _check_run_outputs(args, scenario, out)
+    # the loops (and the controllers, SciPy) imported once the inputs passed: a refused input
+    # exits in a second
+    from .sim.closed_loop import IncompleteRun, run_closed_loop
+
     try:
         res = run_closed_loop(scenario, config, params, progress=not args.quiet, loop=args.loop)
     except IncompleteRun as exc:
@@ -157,7 +159,11 @@ def _cmd_run(args) -> int:
     path = res.save(out / "results.nc")
     metrics = res.meta["metrics"]
     _write_metrics(metrics, out, args.metrics_json)
-    figs = [] if args.no_figures else plot_all(res, out / "figures")
+    figs = []
+    if not args.no_figures:
+        from .plots.figures import plot_all
+
+        figs = plot_all(res, out / "figures")
     if not args.quiet:
         print(metrics_table(metrics))
         print(f"\nresults: {path}")
