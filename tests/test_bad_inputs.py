@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tiltrotor.cli import _dumps
+from tiltrotor.cli_output import dumps as _dumps
 from tiltrotor.control.guards import ControllerInputError
 from tiltrotor.control.outer import OuterController
 from tiltrotor.model.params import default_parameter_path

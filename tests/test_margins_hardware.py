@@ -141,7 +141,8 @@ def test_the_margins_figure_is_drawn_from_the_results_file_alone(
     """`tiltrotor margins --out F` writes F and its figure; `tiltrotor plot F` redraws the
     figure from F alone (the no-simulation guard of the plots); anything else is refused in
     one line (exit 2)."""
-    from tiltrotor.cli import _dumps, main
+    from tiltrotor.cli import main
+    from tiltrotor.cli_output import dumps as _dumps
     from tiltrotor.plots.margin_figures import margin_figure_paths
 
     def forbidden(*a, **k):

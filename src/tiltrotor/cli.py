@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import math
 import os
 import signal
@@ -21,6 +20,8 @@ from ._paths import (
     refuse_overwrite,
     same_file,
 )
+from .cli_output import dumps as _dumps
+from .cli_output import json_safe as _json_safe
 from .cli_parser import build_parser, print_sources, vehicle_defaults
 
 __all__ = [
@@ -274,21 +275,6 @@ def _cmd_export_mjcf(args) -> int:
     return 0
 
 
-def _json_safe(obj):
-    """NaN and infinities become null: the output is strict JSON."""
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    if isinstance(obj, dict):
-        return {k: _json_safe(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [_json_safe(v) for v in obj]
-    return obj
-
-
-def _dumps(obj, **kw) -> str:
-    return json.dumps(_json_safe(obj), allow_nan=False, **kw)
-
-
 def _input_file(value) -> Path | None:
     """A command-line input that names a file (shipped names such as ``paper`` do not)."""
     return Path(value) if value is not None and Path(value).is_file() else None
@@ -344,14 +330,9 @@ def _cmd_plot(args) -> int:
 
 
 def _plot_margins(results: Path, out: Path) -> int:
-    from .plots.margin_figures import is_margins_results, margin_figure_paths, plot_margins
+    from .plots.margin_figures import load_margins_results, margin_figure_paths, plot_margins
 
-    try:
-        data = json.loads(results.read_text())
-    except (OSError, ValueError) as exc:
-        raise ValueError(f"RESULTS {results}: not a readable JSON file ({exc})") from None
-    if not is_margins_results(data):
-        raise ValueError(f"RESULTS {results}: not the results of `tiltrotor margins --out`")
+    data = load_margins_results(results)
     refuse_overwrite({"RESULTS": results}, {"--out": margin_figure_paths(out, results.stem)})
     check_writable_dir(out, "--out")
     paths = plot_margins(data, out, results.stem)

@@ -5,11 +5,15 @@ of its commands, built from what the library returns. Each function returns the 
 from __future__ import annotations
 
 import csv
+import json
+import math
 from pathlib import Path
 
 import numpy as np
 
 __all__ = [
+    "dumps",
+    "json_safe",
     "ENVELOPE_CSV_FIELDS",
     "metrics_table",
     "openloop_table",
@@ -20,6 +24,23 @@ __all__ = [
     "identification_text",
     "margins_text",
 ]
+
+
+def json_safe(obj):
+    """NaN and infinities become null: the output is strict JSON."""
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    if isinstance(obj, dict):
+        return {k: json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [json_safe(v) for v in obj]
+    return obj
+
+
+def dumps(obj, **kw) -> str:
+    """Strict JSON text of ``obj`` (:func:`json_safe`; ``kw`` as :func:`json.dumps`)."""
+    return json.dumps(json_safe(obj), allow_nan=False, **kw)
+
 
 #: The columns of ``envelope.csv``, one row per case.
 ENVELOPE_CSV_FIELDS = (

@@ -19,7 +19,13 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-__all__ = ["plot_margins", "disk_gain_db", "margin_figure_paths", "is_margins_results"]
+__all__ = [
+    "plot_margins",
+    "disk_gain_db",
+    "margin_figure_paths",
+    "is_margins_results",
+    "load_margins_results",
+]
 
 #: The formats :func:`plot_margins` writes.
 _FORMATS = (".png", ".pdf")
@@ -46,14 +52,24 @@ def margin_figure_paths(out_dir: str | Path, stem: str = "margins") -> list[Path
     return [Path(out_dir) / f"{stem}{ext}" for ext in _FORMATS]
 
 
+def load_margins_results(path: str | Path) -> dict:
+    """The JSON object ``tiltrotor margins --out`` wrote; a ValueError naming ``RESULTS`` for
+    a file that is not readable JSON or not such results."""
+    try:
+        data = json.loads(Path(path).read_text())
+    except (OSError, ValueError) as exc:
+        raise ValueError(f"RESULTS {path}: not a readable JSON file ({exc})") from None
+    if not is_margins_results(data):
+        raise ValueError(f"RESULTS {path}: not the results of `tiltrotor margins --out`")
+    return data
+
+
 def _load(results) -> dict:
     if isinstance(results, dict):
-        data = results
-    else:
-        data = json.loads(Path(results).read_text())
-    if not is_margins_results(data):
-        raise ValueError(f"{results}: not the results of `tiltrotor margins` (points, targets)")
-    return data
+        if not is_margins_results(results):
+            raise ValueError("not the results of `tiltrotor margins` (points, targets)")
+        return results
+    return load_margins_results(results)
 
 
 def _bars(ax, names, values, ok, target_of, label, unit_scale=1.0):
