@@ -281,7 +281,7 @@ def solve_qp(H, f, C, lower, upper) -> tuple[np.ndarray, int, np.ndarray, int]:
     lam = np.zeros(lo.size)
     na = ctypes.c_int()
     n = H.shape[0]
-    dwork = np.zeros(3 * n * n + 5 * n + 2 * lo.size)  # TR_QP_DWORK(n, nc)
+    dwork = np.zeros(3 * n * n + 5 * n + 3 * lo.size)  # TR_QP_DWORK(n, nc)
     iwork = np.zeros(max(n, 1), dtype=np.intc)  # TR_QP_IWORK(n)
     st = _QP.lib.tr_qp_solve(
         n,

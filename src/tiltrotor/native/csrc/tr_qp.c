@@ -13,8 +13,13 @@ typedef struct {
     double *d, *z, *r, *np;
     double *inv_norm;    /* 1 / |C_i| of every row once needed, -|C_i|^2 before; 0: zero row */
     double *v;           /* C x of every row */
+    double *aside;       /* 1: a row set aside as implied by the active rows (until x moves) */
     int *active;         /* 2 * row + side (side 0: lower bound, 1: upper) */
 } tr_qp_work;
+
+/* Whether a row misses its bound by raw (> 0: violated) beyond the tolerance, in its own
+ * units: TR_QP_FEAS_TOL (1 + |bound|). */
+static int beyond(double raw, double bound) { return raw > TR_QP_FEAS_TOL * (1.0 + fabs(bound)); }
 
 /* 1 / |C_i| of a nonzero row i, computed at its first use in a solve. */
 static double row_scale(tr_qp_work *w, int i) {
@@ -67,6 +72,95 @@ static void drop_constraint(tr_qp_work *w, int n, int q, int l) {
     for (int i = 0; i < n; ++i) w->R[IDX(i, q - 1, n)] = 0.0;
 }
 
+/* Step 1: the most violated row (its violation over its norm), not active and not set aside;
+ * -1 when every row holds (to TR_QP_FEAS_TOL). *side: 0 its lower bound, 1 its upper. */
+static int most_violated(tr_qp_work *w, int n, int nc, int q, const double *C, const double *lo,
+                         const double *up, const double *x, int *side) {
+    int p = -1, i, j, k;
+    double worst = 0.0;
+    /* C x, column by column (contiguous in column-major C) */
+    for (i = 0; i < nc; ++i) w->v[i] = 0.0;
+    for (j = 0; j < n; ++j) {
+        const double xj = x[j], *col = C + (long)nc * j;
+        for (i = 0; i < nc; ++i) w->v[i] += col[i] * xj;
+    }
+    for (i = 0; i < nc; ++i) {
+        int is_active = 0;
+        for (k = 0; k < q; ++k)
+            if (w->active[k] / 2 == i) is_active = 1;
+        if (is_active || w->aside[i] != 0.0) continue;
+        /* a row is violated beyond TR_QP_FEAS_TOL (1 + |bound|) in its own units; the most
+         * violated one, measured as a distance (over the row norm), enters first */
+        if (w->inv_norm[i] == 0.0) continue; /* a zero row: checked before the iterations */
+        double v = w->v[i];
+        if (lo[i] > -TR_QP_INF) {
+            double raw = lo[i] - v;
+            if (beyond(raw, lo[i])) {
+                const double s = row_scale(w, i);
+                if (raw * s > worst) {
+                    worst = raw * s; p = i; *side = 0;
+                }
+            }
+        }
+        if (up[i] < TR_QP_INF) {
+            double raw = v - up[i];
+            if (beyond(raw, up[i])) {
+                const double s = row_scale(w, i);
+                if (raw * s > worst) {
+                    worst = raw * s; p = i; *side = 1;
+                }
+            }
+        }
+    }
+    return p;
+}
+
+/* How far the violated half-space n+' x >= b+, dependent on the q active ones n_k' x >= b_k
+ * (n+ = N r + rho, rho the residual), is from being implied by them: the gap G = b+ - sum r_k
+ * b_k less what the rows' tolerances T = tol(b+) + sum |r_k| tol(b_k) and the residual over
+ * the iterate's norm account for. On the face n_k' x = b_k, n+' x = b+ - G + rho' x: <= 0, the
+ * row holds there to within the tolerances; > 0 with r <= 0, y = (1, -r) proves the rows
+ * infeasible. */
+static double excess(const tr_qp_work *w, int n, int nc, int q, const double *C,
+                     const double *lo, const double *up, double b, const double *x) {
+    double G = b, T = TR_QP_FEAS_TOL * (1.0 + fabs(b)), rho2 = 0.0, x2 = 0.0;
+    for (int k = 0; k < q; ++k) {
+        const int row = w->active[k] / 2, upper = w->active[k] % 2;
+        const double bk = upper ? -up[row] : lo[row];
+        G -= w->r[k] * bk;
+        T += fabs(w->r[k]) * TR_QP_FEAS_TOL * (1.0 + fabs(bk));
+    }
+    for (int j = 0; j < n; ++j) {
+        double rho = w->np[j];
+        for (int k = 0; k < q; ++k) {
+            const int row = w->active[k] / 2;
+            const double nk = (w->active[k] % 2 ? -1.0 : 1.0) * C[IDX(row, j, nc)];
+            rho -= w->r[k] * nk;
+        }
+        rho2 += rho * rho;
+        x2 += x[j] * x[j];
+    }
+    return G - T - sqrt(rho2 * x2);
+}
+
+/* Whether H x + f + C' lam = 0 to TR_QP_KKT_TOL of the largest of its terms (inf-norms): the
+ * multipliers an active set of nearly dependent rows leaves can be wrong by far more than
+ * rounding, and then so is x. w->d holds the residual. */
+static int stationary(tr_qp_work *w, int n, int nc, const double *H, const double *f,
+                      const double *C, const double *x, const double *lam) {
+    double scale = 0.0, worst = 0.0;
+    for (int i = 0; i < n; ++i) {
+        double hx = 0.0, cl = 0.0;
+        for (int j = 0; j < n; ++j) hx += H[IDX(i, j, n)] * x[j];
+        for (int k = 0; k < nc; ++k)
+            if (lam[k] != 0.0) cl += C[IDX(k, i, nc)] * lam[k];
+        w->d[i] = hx + f[i] + cl;
+        scale = fmax(scale, fmax(fabs(hx), fmax(fabs(f[i]), fabs(cl))));
+        worst = fmax(worst, fabs(w->d[i]));
+    }
+    return worst <= TR_QP_KKT_TOL * scale;
+}
+
 int tr_qp_solve(int n, int nc, const double *H, const double *f, const double *C,
                 const double *lo, const double *up, double *x, double *lam, int *n_active,
                 double *dwork, int *iwork) {
@@ -85,6 +179,7 @@ int tr_qp_solve(int n, int nc, const double *H, const double *f, const double *C
     w->np = w->r + n;
     w->inv_norm = w->np + n;
     w->v = w->inv_norm + nc;
+    w->aside = w->v + nc;
     w->active = iwork;
     for (i = 0; i < n * n; ++i)
         if (!isfinite(H[i])) return TR_QP_NONFINITE;
@@ -97,10 +192,14 @@ int tr_qp_solve(int n, int nc, const double *H, const double *f, const double *C
         if (lo[i] > up[i] || lo[i] == INFINITY || up[i] == -INFINITY) return TR_QP_INFEASIBLE;
         double nrm = 0.0;
         for (j = 0; j < n; ++j) nrm += C[IDX(i, j, nc)] * C[IDX(i, j, nc)];
-        if (nrm == 0.0 && (lo[i] > 0.0 || up[i] < 0.0)) return TR_QP_INFEASIBLE; /* 0 in [lo, up] */
+        /* a zero row holds when 0 is in [lo, up] to the tolerance every other row has: its
+         * bounds are differences of the data (a plan's active row shifted to a row free of the
+         * variables is 0 +- 1e-17) */
+        if (nrm == 0.0 && (beyond(lo[i], lo[i]) || beyond(-up[i], up[i]))) return TR_QP_INFEASIBLE;
         /* the square root and division wait for the first violation of the row: most rows
          * of a condensed tube-MPC problem are never violated in a solve */
         w->inv_norm[i] = -nrm;
+        w->aside[i] = 0.0;
     }
     /* H = L L' */
     for (j = 0; j < n; ++j) {
@@ -137,44 +236,11 @@ int tr_qp_solve(int n, int nc, const double *H, const double *f, const double *C
         x[i] = -s;
     }
     const int max_iter = 3 * (n + nc) + 10;
+    int n_aside = 0;
     for (int iter = 0; iter < max_iter; ++iter) {
         /* Step 1: the most violated constraint (violation over the row norm) */
-        int p = -1, side = 0;
-        double worst = 0.0;
-        /* C x, column by column (contiguous in column-major C) */
-        for (i = 0; i < nc; ++i) w->v[i] = 0.0;
-        for (j = 0; j < n; ++j) {
-            const double xj = x[j], *col = C + (long)nc * j;
-            for (i = 0; i < nc; ++i) w->v[i] += col[i] * xj;
-        }
-        for (i = 0; i < nc; ++i) {
-            int is_active = 0;
-            for (k = 0; k < q; ++k)
-                if (w->active[k] / 2 == i) is_active = 1;
-            if (is_active) continue;
-            /* a row is violated beyond 1e-12 (1 + |bound|) in its own units; the most
-             * violated one, measured as a distance (over the row norm), enters first */
-            if (w->inv_norm[i] == 0.0) continue; /* a zero row: checked above */
-            double v = w->v[i];
-            if (lo[i] > -TR_QP_INF) {
-                double raw = lo[i] - v;
-                if (raw > 1e-12 * (1.0 + fabs(lo[i]))) {
-                    const double s = row_scale(w, i);
-                    if (raw * s > worst) {
-                        worst = raw * s; p = i; side = 0;
-                    }
-                }
-            }
-            if (up[i] < TR_QP_INF) {
-                double raw = v - up[i];
-                if (raw > 1e-12 * (1.0 + fabs(up[i]))) {
-                    const double s = row_scale(w, i);
-                    if (raw * s > worst) {
-                        worst = raw * s; p = i; side = 1;
-                    }
-                }
-            }
-        }
+        int side = 0;
+        const int p = most_violated(w, n, nc, q, C, lo, up, x, &side);
         if (p < 0) {
             for (j = 0; j < n; ++j)
                 if (!isfinite(x[j])) return TR_QP_NONFINITE; /* overflow in H^-1 f */
@@ -183,7 +249,7 @@ int tr_qp_solve(int n, int nc, const double *H, const double *f, const double *C
                 lam[row] = (w->active[k] % 2) ? w->u[k] : -w->u[k];
             }
             *n_active = q;
-            return TR_QP_OPTIMAL;
+            return stationary(w, n, nc, H, f, C, x, lam) ? TR_QP_OPTIMAL : TR_QP_INACCURATE;
         }
         /* the violated half-space n+' x >= b */
         double sg = side ? -1.0 : 1.0, b = side ? -up[p] : lo[p];
@@ -223,11 +289,29 @@ int tr_qp_solve(int n, int nc, const double *H, const double *f, const double *C
                 zn += w->z[j] * w->np[j];
             }
             slack -= b;
-            double dnorm = 0.0;
+            double dnorm = 0.0, d2 = 0.0;
             for (k = 0; k < n; ++k) dnorm += w->d[k] * w->d[k];
-            if (znorm > 1e-24 * dnorm && zn > 0.0) t2 = -slack / zn;
+            for (k = q; k < n; ++k) d2 += w->d[k] * w->d[k];
+            /* n+ is independent of the active normals when its part outside their span, in
+             * the metric of H^-1, exceeds the rounding of J: |J2' n+| > TR_QP_DEP_TOL |J' n+| */
+            const int independent = d2 > TR_QP_DEP_TOL * TR_QP_DEP_TOL * dnorm;
+            if (!independent && u_plus == 0.0 && excess(w, n, nc, q, C, lo, up, b, x) <= 0.0) {
+                /* n+ = N r and b+ = sum r_k b_k to within the rows' tolerances (a duplicated
+                 * or combined row): on the active face it holds to within them, so it is set
+                 * aside (as satisfied) until the iterate moves */
+                w->aside[p] = 1.0;
+                ++n_aside;
+                break;
+            }
+            if (independent && zn > 0.0) t2 = -slack / zn;
             if (slack >= 0.0) t2 = 0.0; /* satisfied meanwhile: add it without a step */
-            if (!isfinite(t1) && !isfinite(t2)) return TR_QP_INFEASIBLE;
+            if (!isfinite(t1) && !isfinite(t2)) {
+                /* n+ = N r with r <= 0: y = (1, -r) >= 0 is a Farkas certificate when its gap
+                 * exceeds the tolerances; otherwise the rows are too nearly dependent for it
+                 * (after dual steps: u_plus > 0) to settle */
+                return excess(w, n, nc, q, C, lo, up, b, x) > 0.0 ? TR_QP_INFEASIBLE
+                                                                  : TR_QP_INACCURATE;
+            }
             if (!isfinite(t2)) {
                 /* Step 2(c) partial step in the dual space only, then drop */
                 for (k = 0; k < q; ++k) w->u[k] -= t1 * w->r[k];
@@ -240,6 +324,10 @@ int tr_qp_solve(int n, int nc, const double *H, const double *f, const double *C
             for (j = 0; j < n; ++j) x[j] += t * w->z[j];
             for (k = 0; k < q; ++k) w->u[k] -= t * w->r[k];
             u_plus += t;
+            if (n_aside > 0 && t > 0.0) { /* the iterate moved: every row is checked again */
+                for (i = 0; i < nc; ++i) w->aside[i] = 0.0;
+                n_aside = 0;
+            }
             if (t2 <= t1) {
                 /* full step: the constraint becomes active */
                 add_constraint(w, n, q);
