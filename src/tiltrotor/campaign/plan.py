@@ -164,6 +164,12 @@ class CampaignSettings:
     timeout: float = spec(600.0, gt=0, doc="s of wall time per run")
     trajectories: bool = spec(False, doc="also store every run as NetCDF")
     max_flights: int = spec(MAX_FLIGHTS, ge=1, doc="refuse a plan of more flights than this")
+    feasible_starts: bool = spec(
+        False,
+        doc="draw each run's samples again until it starts inside the flown controller's "
+        "feasible set X_N (its first QP has a solution); the row's draws counts them",
+    )
+    max_draws: int = spec(1000, ge=1, doc="draws per run at most (feasible_starts)")
     success: dict[str, float] = field(default_factory=dict)
 
 
@@ -271,6 +277,7 @@ class RunTask:
     design_key: str
     timeout: float
     trajectory: str  # NetCDF path, or "" for none
+    draws: int = 0  # draws until a start inside X_N (campaign.feasible_starts), else 0
 
 
 class Plan:
@@ -407,14 +414,19 @@ class Plan:
         its meaning when ``runs`` grows on resume."""
         return i % self.n_grid
 
-    def values(self, i: int) -> dict[str, float]:
-        """The sampled parameter values of run i, by path (grid axes first, in file order)."""
+    def values(self, i: int, draw: int = 0) -> dict[str, float]:
+        """The sampled parameter values of run i, by path (grid axes first, in file order); a
+        later ``draw`` (``campaign.feasible_starts``) samples from ``SeedSequence(seed,
+        spawn_key=(i, draw))`` instead of run i's own sequence, on the same grid point."""
         out: dict[str, float] = {}
         if self.axes:
             idx = np.unravel_index(self.grid_point(i), [len(p) for _, p in self.axes])
             for (path, pts), j in zip(self.axes, idx, strict=True):
                 out[path] = float(pts[j])
-        rng = np.random.default_rng(self.sequence(i))
+        seq = self.sequence(i)
+        if draw:
+            seq = np.random.SeedSequence(self.campaign.campaign.seed, spawn_key=(i, draw))
+        rng = np.random.default_rng(seq)
         for s in self.campaign.sample:
             out[s.path] = s.draw(rng)
         return out
@@ -450,8 +462,12 @@ class Plan:
         over = {p.partition(".")[2]: v for p, v in values.items() if p.startswith("controller.")}
         return configure(cfg, over, "controller.")
 
-    def task(self, i: int, controller: str, design_key: str, store: Path | None) -> RunTask:
-        values = self.values(i)
+    def task(
+        self, i: int, controller: str, design_key: str, store: Path | None, draw: int = -1
+    ) -> RunTask:
+        """Run i of ``controller``; ``draw`` >= 0 flies that draw of its samples (see
+        :meth:`values`) and records ``draw + 1`` draws."""
+        values = self.values(i, max(draw, 0))
         st = self.campaign.campaign
         traj = ""
         if st.trajectories and store is not None:
@@ -468,6 +484,7 @@ class Plan:
             design_key=design_key,
             timeout=st.timeout,
             trajectory=traj,
+            draws=draw + 1,
         )
 
     def description(self) -> dict:

@@ -30,6 +30,7 @@ from ..sim.closed_loop import (
     run_closed_loop,
 )
 from ..sim.criteria import recovery_metrics
+from ..sim.starts import starts_in_feasible_set
 from .plan import (
     FLUSH_ROWS,
     FLUSH_SECONDS,
@@ -80,6 +81,8 @@ def execute(task: RunTask, design: ControllerDesign, params_table: dict, metric_
         "seed": task.seed,
         **task.values,
     }
+    if task.draws:  # campaign.feasible_starts
+        row["draws"] = task.draws
     status, message, results = "completed", "", None
     try:
         params = _parsed(PlantParameters, params_table)
@@ -518,6 +521,8 @@ class _Flights:
         # set by connect: the client, the scattered designs, the window, the finishing tasks
         self.client = self.remote = self.params_table = self.running = None
         self.window = 0
+        feasible = plan.campaign.campaign.feasible_starts
+        self.starts = FeasibleStarts(plan, prepared) if feasible else None
 
     def check_disk_space(self) -> None:
         """Refuse a campaign whose rows (and trajectories, if kept: one file per row) would
@@ -564,7 +569,9 @@ class _Flights:
         """Submit the next row still to run; False when none is left."""
         plan, prepared = self.plan, self.prepared
         for i, c in self.todo:
-            task = plan.task(i, c, prepared.design_key(plan, c, plan.values(i)), self.path)
+            key = prepared.design_key(plan, c, plan.values(i))
+            draw = self.starts.draw(i, c, key) if self.starts is not None else -1
+            task = plan.task(i, c, key, self.path, draw)
             fut = self.client.submit(
                 execute,
                 task,
@@ -623,6 +630,39 @@ class _Flights:
         del self.buffer[:]
         self.target.append(rows)
         self.stored += len(rows)
+
+
+class FeasibleStarts:
+    """``campaign.feasible_starts``: the first draw of each run's samples that starts inside
+    the feasible set X_N of the controller flown (:func:`~tiltrotor.sim.starts.starts_in_feasible_set`),
+    checked in the submitting process on a controller built once per design. A controller
+    without a QP takes the first draw; a draw the scenario rejects is flown (its row says
+    ``invalid``); after ``campaign.max_draws`` draws outside the last one flies."""
+
+    def __init__(self, plan: Plan, prepared: Prepared):
+        self.plan, self.prepared = plan, prepared
+        self.controllers: dict[tuple[str, str], Any] = {}
+
+    def draw(self, i: int, controller: str, design_key: str) -> int:
+        """The draw run i of ``controller`` flies (0 its own samples)."""
+        plan = self.plan
+        design = self.prepared.designs[design_key]
+        ctl = self.controllers.get((controller, design_key))
+        if ctl is None:
+            cfg = plan.config_table(controller, plan.values(i))
+            ctl = build_controller(
+                controller, plan.specs[controller].factory, plan.params, design, cfg
+            )
+            self.controllers[(controller, design_key)] = ctl
+        last = plan.campaign.campaign.max_draws - 1
+        for draw in range(last):
+            try:
+                scenario = from_table(Scenario, plan.scenario_table(i, plan.values(i, draw)))
+            except ConfigError:
+                return draw
+            if starts_in_feasible_set(scenario, ctl, design) is not False:
+                return draw
+        return last
 
 
 def _shut_down(client, cluster, futures, quiet: bool) -> None:

@@ -180,8 +180,10 @@ def _digest(description: dict) -> str:
 
 
 def store_columns(plan: Plan, metric_names) -> list[str]:
-    """The columns of ``plan``'s rows, in their order in the store."""
-    return list(KEY_COLUMNS) + plan.columns + list(STATUS_COLUMNS) + list(metric_names)
+    """The columns of ``plan``'s rows, in their order in the store (``draws`` after the
+    sampled values with ``campaign.feasible_starts``)."""
+    draws = ["draws"] if plan.campaign.campaign.feasible_starts else []
+    return list(KEY_COLUMNS) + plan.columns + draws + list(STATUS_COLUMNS) + list(metric_names)
 
 
 def check_store(store: str | Path, plan: Plan, resume: bool) -> None:

@@ -317,6 +317,11 @@ class TubeMPC:
             self._hard_ok = True
         return sol
 
+    def has_solution(self, o: dict) -> bool:
+        """Whether the QP of ``o`` (as :meth:`solve_pre` takes it, without rate rows) is
+        feasible, by DAQP; nothing enters the plan or the feasibility record."""
+        return self._daqp(self.problem_from(o))[1] == 1
+
     def _rate_rows(self, rate, n_cols: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The rows |g_0 - u_prev| <= du of ``rate = (u_prev, du)`` over ``n_cols`` variables
         (g first): (C, lower, upper)."""

@@ -454,6 +454,18 @@ class OuterController:
         finally:
             self.memory = saved
 
+    def feasible_at(self, x: np.ndarray, ref: np.ndarray) -> bool | None:
+        """Whether the error at the measured state x (20,) and the planar reference ref (2, 3)
+        lies in the MPC's feasible set X_N: the QP of a first step (the memory of
+        :meth:`reset`; no rate rows, as :meth:`TubeMPC.feasible_set` has none) from the
+        measured error has a solution. None for a planner without a QP; the loop's memory and
+        plan are untouched."""
+        m_in = OuterMemory().vector()
+        o = dict(zip(self._pre_names, self._pre(x, np.ravel(ref), m_in), strict=True))
+        if "H" not in o:
+            return None
+        return self.mpc.has_solution(o)
+
     def step(self, x: np.ndarray, ref: np.ndarray, u: np.ndarray) -> OuterOutput:
         """One outer step: ``tr_outer_pre``, the planner's QP, ``tr_outer_post``
         (:mod:`~tiltrotor.control.outer_step`). Nothing changes if it raises.
