@@ -292,10 +292,11 @@ int tr_qp_solve(int n, int nc, const double *H, const double *f, const double *C
             double dnorm = 0.0, d2 = 0.0;
             for (k = 0; k < n; ++k) dnorm += w->d[k] * w->d[k];
             for (k = q; k < n; ++k) d2 += w->d[k] * w->d[k];
-            /* n+ is independent of the active normals when its part outside their span, in
-             * the metric of H^-1, exceeds the rounding of J: |J2' n+| > TR_QP_DEP_TOL |J' n+| */
-            const int independent = d2 > TR_QP_DEP_TOL * TR_QP_DEP_TOL * dnorm;
-            if (!independent && u_plus == 0.0 && excess(w, n, nc, q, C, lo, up, b, x) <= 0.0) {
+            /* n+ is (numerically) dependent on the active normals when its part outside
+             * their span, in the metric of H^-1, is within the rounding of J: |J2' n+| <=
+             * TR_QP_DEP_TOL |J' n+| */
+            const int dependent = !(d2 > TR_QP_DEP_TOL * TR_QP_DEP_TOL * dnorm);
+            if (dependent && u_plus == 0.0 && excess(w, n, nc, q, C, lo, up, b, x) <= 0.0) {
                 /* n+ = N r and b+ = sum r_k b_k to within the rows' tolerances (a duplicated
                  * or combined row): on the active face it holds to within them, so it is set
                  * aside (as satisfied) until the iterate moves */
@@ -303,7 +304,9 @@ int tr_qp_solve(int n, int nc, const double *H, const double *f, const double *C
                 ++n_aside;
                 break;
             }
-            if (independent && zn > 0.0) t2 = -slack / zn;
+            /* otherwise a primal step whenever z is not negligible: a nearly dependent row of
+             * the soft problem (|J2' n+| down to 1e-12 |J' n+|) is still a step */
+            if (znorm > 1e-24 * dnorm && zn > 0.0) t2 = -slack / zn;
             if (slack >= 0.0) t2 = 0.0; /* satisfied meanwhile: add it without a step */
             if (!isfinite(t1) && !isfinite(t2)) {
                 /* n+ = N r with r <= 0: y = (1, -r) >= 0 is a Farkas certificate when its gap

@@ -11,12 +11,13 @@
 #define TR_QP_INF 1e20
 /* A row is satisfied when it misses its bound by at most TR_QP_FEAS_TOL (1 + |bound|) */
 #define TR_QP_FEAS_TOL 1e-12
-/* A violated row is linearly dependent on the active ones when its part outside their span is
- * at most TR_QP_DEP_TOL of its length, in the metric of H^-1: above the rounding of the factors
- * (an exact duplicate leaves up to 1e-10), below the nearly parallel rows of the tube MPC's QPs
- * (down to 1e-7 on fragile-load flights). A dependent row that its active rows imply to within
- * their tolerances is set aside until the iterate moves. */
-#define TR_QP_DEP_TOL 1e-9
+/* A violated row is numerically dependent on the active ones when its part outside their span
+ * is at most TR_QP_DEP_TOL of its length, in the metric of H^-1 (an exact duplicate leaves up to
+ * 1e-10; the soft problem's nearly dependent rows go down to 1e-12, so the test alone cannot tell
+ * them apart): such a row that the active rows imply to within their tolerances is set aside
+ * until the iterate moves; any other one is stepped to as the method does (the primal step
+ * whenever |z|^2 > 1e-24 |J' n+|^2). */
+#define TR_QP_DEP_TOL 1e-10
 /* An optimum is returned only when H x + f + C' lam = 0 to TR_QP_KKT_TOL of its largest term */
 #define TR_QP_KKT_TOL 1e-6
 
