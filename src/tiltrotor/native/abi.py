@@ -329,7 +329,9 @@ EKF = Struct(
         Field("read_id", _IP, 1, "depth x max_readings: which, in time order"),
         Field("mid", _DP, 1, "depth x max_readings x (NE + NE^2): the state after each"),
         Field("valid", _IP, 1, "depth: how many of those hold (the rest to fuse again)"),
-        Field("r_first", _CIP, 1, "n + 1: the first reading arriving at each step, then R"),
+        Field(
+            "r_first", _CIP, 1, "n + 1 + imu_delay: the first reading arriving at each step, then R"
+        ),
         Field("r_kind", _CIP, 1, "R: the measurement kind"),
         Field("r_time", _CDP, 1, "R: sample time [s]"),
         Field("r_offset", _CDP, 1, "R x 6: noise added to the state's entries"),
@@ -337,7 +339,7 @@ EKF = Struct(
         Field("r_var", _CDP, 1, "R x 6: noise variances"),
         Field("r_res", _CDP, 1, "R: quantisation step (0: none)"),
         Field("r_value", _DP, 1, "R x 6: the values (written on arrival)"),
-        Field("r_decided", _IP, 1, "R: -1 not yet fused, 0 rejected, 1 accepted (in/out)"),
+        Field("r_decided", _IP, 1, "R: -1 not yet fused, 0 rejected, 1 accepted, 2 reset"),
         _i("imu", 1, "1: an IMU reads every step"),
         Field("imu_bias", _CDP, 1, "(n + 1) x 6 its biases"),
         Field("imu_noise", _CDP, 1, "(n + 1) x 6 its noise"),
@@ -355,6 +357,10 @@ EKF = Struct(
         _i("rejected", "TR_EKF_KINDS", "readings the gate rejected per kind"),
         _i("too_old", 1, "readings older than the buffer"),
         _i("imu_saturated", 1, "IMU readings clipped to its range"),
+        _d("reset_timeout", 1, "seconds a kind is rejected before a reading resets it"),
+        _d("last_good", "TR_EKF_KINDS", "sample time of each kind's last fused or reset [s]"),
+        _i("resets", "TR_EKF_KINDS", "readings that reset the state per kind"),
+        _i("imu_delay", 1, "inner steps from an IMU reading's sample to its arrival"),
     ),
     "the EKF of tiltrotor.sim.estimator in the compiled loop: its buffer, readings, logs",
 )

@@ -105,7 +105,7 @@ class CompiledEstimator:
     ----------
     filt : dict
         The filter: ``depth``, ``Ts`` [s], ``substeps``, ``q`` (NE,), ``gate`` (name -> the
-        chi-square gate), ``p`` (the model's packed parameters), ``x`` (NE,), ``P`` (NE, NE)
+        chi-square gate), ``reset_timeout`` [s], ``p`` (the model's packed parameters), ``x`` (NE,), ``P`` (NE, NE)
         and ``u`` (4,) at the start.
     readings : dict
         :meth:`~tiltrotor.sim.instruments.SensorSuite.schedule` of the flight's n steps, with
@@ -135,6 +135,7 @@ class CompiledEstimator:
         e.Ts, e.h = Ts, Ts / int(filt["substeps"])
         e.q[:] = filt["q"]
         e.gate[:] = [float(filt["gate"].get(k, np.inf)) for k in KINDS]
+        e.reset_timeout = float(filt["reset_timeout"])  # last_good: 0, the start
         put("p", filt["p"])
         slot = NE + NE * NE
         start = np.zeros((depth, slot))
@@ -150,7 +151,9 @@ class CompiledEstimator:
         put("mid", np.zeros((depth, e.max_readings, slot)))
         put("valid", np.zeros(depth), integer=True)
         arrive = _i32(readings["step"])
-        put("r_first", np.searchsorted(arrive, np.arange(n + 1)), integer=True)
+        # past step n, empty: an IMU reading sampled there would arrive after the run
+        late = int(readings.get("imu_delay", 0))
+        put("r_first", np.searchsorted(arrive, np.arange(n + 1 + late)), integer=True)
         put("r_kind", readings["kind"], integer=True)
         put("r_time", times)
         for field, key in (("r_offset", "offset"), ("r_glitch", "glitch"), ("r_var", "variance")):
@@ -159,7 +162,7 @@ class CompiledEstimator:
         put("r_value", np.zeros((times.size, 6)))
         put("r_decided", np.full(times.size, -1), integer=True)
         if "imu_bias" in readings:
-            e.imu = 1
+            e.imu, e.imu_delay = 1, int(readings["imu_delay"])
             put("imu_bias", readings["imu_bias"])
             put("imu_noise", readings["imu_noise"])
             e.imu_limit[:] = readings["imu_limit"]
@@ -187,3 +190,7 @@ class CompiledEstimator:
         accepted = {k: int(e.accepted[i]) for i, k in enumerate(KINDS)}
         rejected = {k: int(e.rejected[i]) for i, k in enumerate(KINDS)}
         return accepted, rejected, int(e.too_old), int(e.imu_saturated)
+
+    def resets(self) -> dict:
+        """Readings that reset the state per kind (name -> count)."""
+        return {k: int(self.struct.resets[i]) for i, k in enumerate(KINDS)}

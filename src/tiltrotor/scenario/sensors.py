@@ -27,6 +27,7 @@ fix also has glitches (a jump of its velocity and position with a probability pe
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from functools import cache
 from importlib import resources
@@ -47,6 +48,7 @@ __all__ = [
     "ESTIMATOR_TYPES",
     "sensor_profiles",
     "sensor_rows",
+    "delayed_rows",
     "profiles_path",
 ]
 
@@ -86,6 +88,12 @@ class Imu:
     accel_bias_walk: float = spec(ge=0, doc="m/s^3/sqrt(Hz): bias random walk")
     accel_bias_initial: float = spec(0.0, ge=0, doc="m/s^2: turn-on bias (std per axis)")
     accel_range: float = spec(gt=0, doc="m/s^2: full scale")
+    delay_ms: float = spec(
+        0.0,
+        ge=0,
+        le=MAX_DELAY_MS,
+        doc="ms: from sampling to arrival (PX4's other delays are relative to the IMU: 0)",
+    )
     type: str = spec("imu", choices=("imu",))
 
 
@@ -169,12 +177,32 @@ class EstimatorConfig:
     the accelerometer's turn-on bias, the force and a roll or pitch error are one unobservable
     combination at a constant attitude, so a loose prior (0.05 rad, 1 N) let a plain-GNSS flight start with a
     0.05 rad attitude error and be lost in 3.3 s.
+
+    ``reset_timeout``: PX4's EKF2 resets its position and velocity to the GNSS after
+    ``reset_timeout_max`` = 7 s without fusing them (``src/modules/ekf2/EKF/common.h``, a
+    constant, not a parameter; its gates are ``EKF2_GPS_P_GATE`` and ``EKF2_GPS_V_GATE``, 5
+    standard deviations). 7 s is PX4's budget of inertial dead reckoning between GNSS fixes;
+    here, on motion capture at 120 Hz, a body 20 % heavier than the model had its fixes
+    rejected from 0.5 s on and was lost at 7.1 s, so the default is the shorter 0.5 s (60
+    rejected fixes in a row; a glitch is one, a dropout rejects none).
+
+    ``initial_load``: without a load encoder nothing tells the filter where the load hangs at
+    the start, and a user does not know it either (the envelope starts it at up to 0.4 rad).
+    With 0.005 rad (a load at rest, hanging) a start at 0.3-0.4 rad took the filter, and so the
+    controller, 14-17 s to settle; with 0.1 rad 2-8 s, with 0.2 rad 2-3.5 s. A loose prior costs
+    the hanging start's estimate: on paper-mocap the load angles' rms error over 50 s went from
+    0.0009-0.0012 rad (0.005) to 0.009/0.004 rad (0.1) and 0.015/0.005 rad (0.2).
     """
 
     type: str = spec("none", choices=ESTIMATOR_TYPES)
     sensors: str = spec("", doc="a shipped sensor profile (params/sensors.toml), or none")
     gate_probability: float = spec(
         0.9999, gt=0, lt=1, doc="chi-square gate: a consistent innovation passes this often"
+    )
+    reset_timeout: float = spec(
+        0.5,
+        gt=0,
+        doc="s: a kind rejected this long resets to its reading (PX4 EKF2 reset_timeout_max)",
     )
     substeps: int = spec(1, int_range=(1, 9, "1..8"), doc="RK4 steps per inner period")
     velocity_noise: float = spec(0.001, gt=0, doc="m/s^2/sqrt(Hz) on the velocity")
@@ -190,7 +218,7 @@ class EstimatorConfig:
     )
     initial_rate: float = spec(0.05, gt=0, doc="m/s, rad/s: std of the rates at the start")
     initial_load: float = spec(
-        0.005, gt=0, doc="rad, rad/s: std of the load's angles and rates (at rest, hanging)"
+        0.1, gt=0, doc="rad, rad/s: std of the load's angles and rates (start unknown)"
     )
     initial_force: float = spec(0.2, gt=0, doc="N: std of the force at the start")
     initial_gyro_bias: float = spec(0.02, gt=0, doc="rad/s: std at the start")
@@ -223,6 +251,12 @@ def sensor_profiles() -> dict[str, tuple]:
             rows.append(from_table(SENSOR_TYPES[row["type"]], row, where))
         out[name] = tuple(rows)
     return out
+
+
+def delayed_rows(rows: tuple, delay_ms: float) -> tuple:
+    """The sensors ``rows`` with every reading arriving ``delay_ms`` later (the measurement
+    delay of a ``noise`` disturbance, on a vehicle that flies on sensors)."""
+    return tuple(dataclasses.replace(r, delay_ms=r.delay_ms + delay_ms) for r in rows)
 
 
 def sensor_rows(estimator: EstimatorConfig, rows: tuple) -> tuple:

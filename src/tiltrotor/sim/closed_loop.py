@@ -78,6 +78,7 @@ from ..model.simulate import SimulationError
 from ..native import lowering
 from ..scenario.references import MAX_DURATION
 from ..scenario.scenario import Scenario, check_polytope, load_scenario
+from ..scenario.sensors import delayed_rows
 from .compiled_loop import estimator_lowering, fly_compiled, lower_run
 from .estimator import LOG_PREFIXES, ExtendedKalmanFilter, check_vehicle
 from .flown import actuator_logs, plant_interval, plant_start
@@ -307,7 +308,10 @@ def prepare(
     if scenario.measurement:  # the spare last stream: the disturbances' draws stay as they were
         rng = np.random.default_rng(streams[-1])
         chain = SensorChain(scenario.measurement, n, Ts_i, scenario.simulation.plant_dt, rng)
-    controller, config = _run_controller(controller, config, params, design, sensor.delay)
+    # on sensors the delay is the readings' (each fused at its sample time): the estimate the
+    # controller reads is of now, and a predictor told the delay too lost the vehicle in 1 s
+    told = 0 if scenario.sensors() else sensor.delay
+    controller, config = _run_controller(controller, config, params, design, told)
     disturbances = [
         d.prepare(plant_params, scenario.simulation.duration, Ts_i, np.random.default_rng(s))
         if hasattr(d, "prepare")
@@ -315,7 +319,7 @@ def prepare(
         for d, s in zip(disturbances, streams, strict=False)
     ]
     instruments, estimator = _sensors_and_estimator(
-        scenario, estimator, params, plant_params, n, Ts_i, sensor_stream
+        scenario, estimator, params, plant_params, n, Ts_i, sensor_stream, sensor.delay
     )
     lowered_estimator = None  # the built-in EKF on the scenario's sensors flies compiled
     if estimator is not None:
@@ -372,14 +376,17 @@ def prepare(
     )
 
 
-def _sensors_and_estimator(scenario, estimator, params, plant_params, n, Ts, stream):
+def _sensors_and_estimator(scenario, estimator, params, plant_params, n, Ts, stream, delay=0):
     """The scenario's sensors (a :class:`~tiltrotor.sim.instruments.SensorSuite` drawing from
     ``stream``, or None) and the estimator the run flies: the user's, else the scenario's
     ``[estimator]`` (an :class:`~tiltrotor.sim.estimator.ExtendedKalmanFilter` on the nominal
-    ``params``), else None."""
+    ``params``), else None. A measurement ``delay`` [inner steps] (the ``noise``
+    disturbances') delays every sensor's readings: on sensors they are the measurement."""
     rows = scenario.sensors()
     if not rows:
         return None, estimator
+    if delay:
+        rows = delayed_rows(rows, delay * Ts * 1e3)
     for row in rows:
         if row.type == "imu" and row.rate_hz * Ts < 1.0 - 1e-9:
             raise ConfigError(

@@ -41,7 +41,7 @@ from ..native.loop import CompiledLoop, closed_loop_library
 from ..scenario.references import ReferenceBase
 from ..scenario.scenario import Noise, Pulse, Sine, Step
 from ..scenario.wind import WindDrag
-from .estimator import ExtendedKalmanFilter
+from .estimator import ExtendedKalmanFilter, resettable
 from .status import FlightRecord, RunStatus
 
 __all__ = ["lower_run", "estimator_lowering", "NativeFlight", "fly_compiled", "CHUNK_SECONDS"]
@@ -240,6 +240,8 @@ class _Estimation:
         for kind in self.kinds:
             out[f"estimator_accepted_{kind}"] = accepted[kind]
             out[f"estimator_rejected_{kind}"] = rejected[kind]
+        resets = self.compiled.resets()
+        out.update({f"estimator_reset_{k}": resets[k] for k in self.kinds if resettable(k)})
         out["estimator_too_old"] = too_old
         sensors = self.suite.counters()
         sensors["imu_saturated_readings"] = saturated

@@ -17,6 +17,16 @@ quantile of ``gate_probability`` with as many degrees of freedom as it has compo
 outside is rejected and counted (``estimator_rejected_<kind>``). The decision is taken once,
 when the reading is first fused, and kept in the re-runs.
 
+**Reset on a rejection timeout** (PX4's EKF2: after ``reset_timeout_max`` of failed fusion it
+resets the position and velocity to the measurement): a reading of a kind that measures state
+entries directly (all but the IMU) that fails the gate when no reading of its kind has been
+fused or reset for ``reset_timeout`` seconds (by sample time; from t = 0 at the start) resets
+those entries instead: the state moves by the innovation onto what the reading says (the angles'
+innovations wrapped, so an angle stays continuous), their covariance becomes the reading's
+variance with no correlation to the rest. Each reset is counted (``estimator_reset_<kind>``);
+without it a filter whose model is wrong (a body 20 % heavier than it thinks) trusted its own
+prediction over every fix and drifted 2.8 m from a position measured to 1 mm.
+
 **Initialisation**: at the hover trim, at the launch point: the position and the yaw of the
 first ``y["state"]`` (the vehicle at rest where it was put down, a surveyed pad or what the
 fixes averaged before take-off give), with the uncertainties ``initial_position`` and
@@ -49,6 +59,7 @@ from ..model.layout import (
     DQ_SLICE,
     LOAD,
     LOAD_RATE,
+    NQ,
     NX,
     POSITION,
     PSI,
@@ -59,7 +70,7 @@ from ..model.params import PlantParameters, PositionServo
 from ..native.ekf import EKF_OPTIMIZE, EKF_STEM, KINDS, ekf_functions
 from ..scenario.sensors import EstimatorConfig
 
-__all__ = ["ExtendedKalmanFilter", "measured_kinds", "LOG_PREFIXES"]
+__all__ = ["ExtendedKalmanFilter", "measured_kinds", "LOG_PREFIXES", "reset_state", "resettable"]
 
 #: Every per-sample log the filter writes starts with one of these (the loop truncates them
 #: with the state's).
@@ -88,6 +99,35 @@ def _functions(substeps: int) -> dict:
     funs = ekf_functions(substeps, KINDS)
     compiled = compile_functions(EKF_STEM, funs, optimize=EKF_OPTIMIZE)
     return {f.name(): c for f, c in zip(funs, compiled, strict=True)}
+
+
+#: A reading's gating decision, taken once (kept in the re-runs; the C filter's codes).
+REJECTED, ACCEPTED, RESET = 0, 1, 2
+_WORDS = {REJECTED: "rejected", ACCEPTED: "accepted", RESET: "reset"}
+
+
+def resettable(kind: str) -> bool:
+    """Whether readings of ``kind`` can reset the state entries they measure (module
+    docstring): those that measure entries directly, not the IMU."""
+    return MEASUREMENTS[kind].order is not None
+
+
+def _entries(kind: str) -> list[int]:
+    """The augmented state's entries a resettable kind measures."""
+    m = MEASUREMENTS[kind]
+    return [NQ * m.order + i for i in m.indices]
+
+
+def reset_state(x: np.ndarray, P: np.ndarray, kind: str, nu, variance):
+    """The state (NE,) and covariance (NE, NE) reset by a reading of ``kind`` with innovation
+    ``nu`` (m,) and noise ``variance`` (m,) (module docstring); new arrays."""
+    x, P = x.copy(), P.copy()
+    idx = _entries(kind)
+    x[idx] = x[idx] + np.asarray(nu, dtype=float).ravel()
+    P[idx, :] = 0.0
+    P[:, idx] = 0.0
+    P[idx, idx] = np.asarray(variance, dtype=float)
+    return x, P
 
 
 @dataclass
@@ -163,6 +203,7 @@ class ExtendedKalmanFilter:
         self._buffer: list[_Step] = []
         self._k = 0
         self._counts: dict[str, int] = {}
+        self._last_good: dict[str, float] = {}
 
     def logs(self) -> dict[str, tuple]:
         """The per-sample logs it fills (name -> the shape of one sample; ``info`` carries
@@ -174,7 +215,8 @@ class ExtendedKalmanFilter:
         return out
 
     def counters(self) -> dict[str, int]:
-        """Readings accepted and rejected per kind, and those too old for the buffer."""
+        """Readings accepted, rejected and (those that can) resetting per kind, and those too
+        old for the buffer."""
         return dict(self._counts)
 
     def reset(self, trim) -> None:
@@ -185,7 +227,9 @@ class ExtendedKalmanFilter:
         self._counts = {
             f"estimator_{w}_{k}": 0 for k in self.kinds for w in ("accepted", "rejected")
         }
+        self._counts.update({f"estimator_reset_{k}": 0 for k in self.kinds if resettable(k)})
         self._counts["estimator_too_old"] = 0
+        self._last_good = {k: 0.0 for k in self.kinds}  # the timeout counts from the start
 
     def compiled_form(self, trim) -> dict:
         """What the compiled loop's filter (:class:`tiltrotor.native.ekf.CompiledEstimator`)
@@ -200,6 +244,7 @@ class ExtendedKalmanFilter:
             "substeps": self.config.substeps,
             "q": self.q,
             "gate": dict(self._gates),
+            "reset_timeout": self.config.reset_timeout,
             "p": self.p,
             "x": x,
             "P": self.P0,
@@ -253,7 +298,7 @@ class ExtendedKalmanFilter:
         entry.readings.sort(key=lambda item: (item[0].time, item[0].kind == "imu"))
         for item in entry.readings:
             r, decided = item
-            if decided is False:
+            if decided == REJECTED:
                 continue
             u = entry.u_before if r.kind == "imu" else u_after
             xn, Pn, nu, nis = self._updates[r.kind](
@@ -261,12 +306,27 @@ class ExtendedKalmanFilter:
             )
             if decided is None:
                 nis = float(np.asarray(nis).ravel()[0])
-                item[1] = bool(nis <= self._gates[r.kind])  # kept for the re-runs
-                word = "accepted" if item[1] else "rejected"
-                self._counts[f"estimator_{word}_{r.kind}"] += 1
+                item[1] = decided = self._decide(r, nis)  # kept for the re-runs
                 info[f"innovation_{r.kind}"] = np.asarray(nu, dtype=float).ravel()
                 info[f"nis_{r.kind}"] = nis
-                if not item[1]:
+                if decided == REJECTED:
                     continue
-            x, P = np.asarray(xn, dtype=float).ravel(), np.asarray(Pn, dtype=float)
+            if decided == RESET:
+                x, P = reset_state(x, P, r.kind, nu, r.variance)
+            else:
+                x, P = np.asarray(xn, dtype=float).ravel(), np.asarray(Pn, dtype=float)
         entry.post = (x, P)
+
+    def _decide(self, r, nis: float) -> int:
+        """A reading's decision on its first fusion (module docstring: the gate, and the reset
+        after ``reset_timeout`` without a reading of its kind fused), counted."""
+        if nis <= self._gates[r.kind]:
+            decided = ACCEPTED
+        elif resettable(r.kind) and r.time - self._last_good[r.kind] >= self.config.reset_timeout:
+            decided = RESET
+        else:
+            decided = REJECTED
+        if decided != REJECTED:
+            self._last_good[r.kind] = r.time
+        self._counts[f"estimator_{_WORDS[decided]}_{r.kind}"] += 1
+        return decided

@@ -9,7 +9,9 @@ between the inner steps around it (cubic Hermite on the coordinates and their ra
 O(Ts^4)). The IMU reports at every inner step: the body rate and the specific force at t_k
 (:func:`tiltrotor.model.estimation.imu_function` on the flown vehicle's model, with the input
 and the forces of the period before), plus its bias and the white noise of the mean of its
-samples over one inner period (std = density / sqrt(Ts)), clipped to its range.
+samples over one inner period (std = density / sqrt(Ts)), clipped to its range; it arrives
+``delay_ms`` later, at the first inner step at or after that (none of PX4's: its other delays
+are relative to the IMU's; a delayed IMU is the envelope's measurement-delay case).
 
 Every random draw (noise, biases, dropouts, glitches) is made when the suite is built, per
 sensor from a stream of its own (``SeedSequence.spawn`` of the run's sensor stream, in row
@@ -109,13 +111,16 @@ class SensorSuite:
     """
 
     def __init__(self, rows, n: int, Ts: float, seed, p: np.ndarray):
-        self.Ts, self.p = Ts, np.asarray(p, dtype=float)
+        self.Ts, self.p, self.n = Ts, np.asarray(p, dtype=float), n
         self._imu: tuple | None = None
+        self.imu_delay = 0  # inner steps from an IMU reading's sample to its arrival
+        self._pending: dict[int, Reading] = {}  # IMU readings by the step they arrive at
         self._sampled: list[_Sampled] = []
         for row, child in zip(rows, seed.spawn(len(rows)), strict=True):
             rng = np.random.default_rng(child)
             if isinstance(row, Imu):
                 self._imu = (row, *self._imu_draws(row, n, rng))
+                self.imu_delay = math.ceil(round(row.delay_ms * 1e6) / round(Ts * _NS))
             else:
                 self._sampled.append(
                     _Sampled(row, n, Ts, rng, 6 if isinstance(row, PositionFix) else 3)
@@ -141,6 +146,7 @@ class SensorSuite:
         """At rest at x0 (20,) before t = 0."""
         self._x0 = np.asarray(x0, dtype=float)[:NX].copy()
         self._history = {}
+        self._pending = {}
         self.saturated = 0
 
     def imu_bias(self) -> np.ndarray:
@@ -194,7 +200,10 @@ class SensorSuite:
             if i is not None:
                 out += self._sample(s, i, k)
         if self._imu is not None:
-            out.append(self._imu_reading(k, u, d))
+            if k + self.imu_delay < self.n:  # it arrives within the run
+                self._pending[k + self.imu_delay] = self._imu_reading(k, u, d)
+            if k in self._pending:
+                out.append(self._pending.pop(k))
         return tuple(out)
 
     def schedule(self, n: int) -> dict:
@@ -212,7 +221,7 @@ class SensorSuite:
             ``glitch``, ``variance`` (R, 6) (the first m entries used); ``resolution`` (R,);
             ``history``: the steps of true state back that a reading may interpolate in; and
             for the IMU (None without one) ``imu_bias``, ``imu_noise`` (n + 1, 6),
-            ``imu_limit`` (6,), ``imu_variance`` (6,).
+            ``imu_limit`` (6,), ``imu_variance`` (6,) and ``imu_delay`` (steps).
         """
         kinds = list(MEASUREMENTS)
         rows: list[tuple] = []
@@ -222,8 +231,9 @@ class SensorSuite:
                 i = s.due.get(k)
                 if i is not None:
                     rows += [(k, *r) for r in self._sample_parts(s, i)]
-            if imu:
-                rows.append((k, "imu", k * self.Ts, 0.0, 0.0, self._imu[3] ** 2, 0.0))
+            if imu and k >= self.imu_delay:  # the reading sampled imu_delay steps before
+                t = (k - self.imu_delay) * self.Ts
+                rows.append((k, "imu", t, 0.0, 0.0, self._imu[3] ** 2, 0.0))
         out = {
             "step": np.array([r[0] for r in rows], dtype=np.int32),
             "kind": np.array([kinds.index(r[1]) for r in rows], dtype=np.int32),
@@ -240,6 +250,7 @@ class SensorSuite:
         if imu:
             row, bias, noise, std = self._imu
             out.update(imu_bias=bias[: n + 1], imu_noise=noise[: n + 1], imu_variance=std**2)
+            out["imu_delay"] = self.imu_delay
             out["imu_limit"] = np.repeat([row.gyro_range, row.accel_range], 3).astype(float)
         return out
 

@@ -1,7 +1,9 @@
 /* The extended Kalman filter of tiltrotor.sim.estimator, step for step, in C: the readings of
  * tiltrotor.sim.instruments evaluated from the true state (their draws come in the tables of
  * tr_ekf), the buffer of the last steps with each reading fused at its own step and the filter
- * run again from there to now, the chi-square gate decided once per reading and counted. The
+ * run again from there to now, the chi-square gate decided once per reading and counted (a
+ * reading of a kind that measures state entries resets them after reset_timeout of rejections:
+ * tiltrotor.sim.estimator, reset_state). The
  * filter's mathematics are the generated functions of tiltrotor.model.estimation (the same
  * CasADi source as the Python filter): tr_ekf_predict, tr_ekf_update_<kind>, tr_imu. Every
  * array is the caller's (no allocation). */
@@ -117,6 +119,40 @@ static void forget_after(tr_ekf *e, int i) {
     }
 }
 
+/* The decision on reading r of kind (tiltrotor.sim.estimator's codes: 0 rejected, 1 accepted,
+ * 2 reset) from its normalised innovation squared, counted. */
+static int decide(tr_ekf *e, int r, int kind, double nis) {
+    int d = 0;
+    if (nis <= e->gate[kind]) d = 1;
+    else if (kind != TR_EKF_IMU && e->r_time[r] - e->last_good[kind] >= e->reset_timeout) d = 2;
+    if (d == 1) e->accepted[kind] += 1;
+    else if (d == 2) e->resets[kind] += 1;
+    else e->rejected[kind] += 1;
+    if (d) e->last_good[kind] = e->r_time[r];
+    return d;
+}
+
+/* The state and covariance at next (SLOT) reset by reading r of kind, from cur (SLOT) and its
+ * innovation nu: the entries it measures moved by nu, their covariance its variance with no
+ * correlation to the others (CasADi's column-major P). */
+static void reset_to(const tr_ekf *e, int r, int kind, const double *cur, const double *nu,
+                     double *next) {
+    memcpy(next, cur, sizeof(double) * SLOT);
+    double *P = next + NE;
+    for (int c = 0; c < TR_EKF_M[kind]; ++c) {
+        const int a = TR_EKF_SRC[6 * kind + c];
+        next[a] = cur[a] + nu[c];
+        for (int j = 0; j < NE; ++j) {
+            P[a + NE * j] = 0.0;
+            P[j + NE * a] = 0.0;
+        }
+    }
+    for (int c = 0; c < TR_EKF_M[kind]; ++c) {
+        const int a = TR_EKF_SRC[6 * kind + c];
+        P[a + NE * a] = e->r_var[6 * r + c];
+    }
+}
+
 /* Buffer entry i (step s): predicted from the entry before unless it is the oldest or its
  * prior still holds (predict = 0: the entry before was not run again since), then each of its
  * readings fused in time order; the first decision on a reading is logged at row k. With its
@@ -166,15 +202,14 @@ static int run(tr_ekf *e, int i, int s, int k, int predict, const double **arg, 
             if (TR_EKF_UPDATE[kind](arg, res, iw, w, 0)) return 1;
         }
         if (e->r_decided[r] < 0) { /* kept for the re-runs */
-            e->r_decided[r] = nis <= e->gate[kind];
-            if (e->r_decided[r]) e->accepted[kind] += 1;
-            else e->rejected[kind] += 1;
+            e->r_decided[r] = decide(e, r, kind, nis);
             memcpy(e->log_nu + TR_EKF_NNU * k + TR_EKF_NU_AT[kind], nu,
                    sizeof(double) * (size_t)TR_EKF_M[kind]);
             e->log_nis[TR_EKF_KINDS * k + kind] = nis;
             keep = !e->r_decided[r];
         }
         if (keep) memcpy(next, cur, sizeof(double) * SLOT); /* not fused */
+        else if (e->r_decided[r] == 2) reset_to(e, r, kind, cur, nu, next);
         cur = next;
     }
     e->valid[sl] = e->n_read[sl];
@@ -187,7 +222,12 @@ int tr_ekf_read(tr_ekf *e, int k, const double *x, const double *u, const double
                 double *w) {
     memcpy(e->hist + 20 * (k % e->hist_depth), x, sizeof(double) * 20);
     for (int r = e->r_first[k]; r < e->r_first[k + 1]; ++r)
-        if (evaluate(e, r, k, x, u, d, p_plant, arg, res, iw, w)) return TR_ERR_EVALUATION;
+        if (e->r_kind[r] != TR_EKF_IMU && evaluate(e, r, k, x, u, d, p_plant, arg, res, iw, w))
+            return TR_ERR_EVALUATION;
+    const int a = k + e->imu_delay; /* the IMU reading sampled now arrives at step a */
+    for (int r = e->r_first[a]; r < e->r_first[a + 1]; ++r)
+        if (e->r_kind[r] == TR_EKF_IMU && evaluate(e, r, k, x, u, d, p_plant, arg, res, iw, w))
+            return TR_ERR_EVALUATION;
     return 0;
 }
 
