@@ -293,3 +293,75 @@ def test_the_ekf_on_position_servos_is_refused_in_one_line_before_any_design(
     assert main([*argv, "--no-figures", "--out", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "estimator.type" in err[0]
+
+
+def test_a_kind_rejected_for_the_timeout_resets_to_its_reading_not_before_and_is_counted():
+    from tiltrotor.sim.instruments import Reading
+
+    sc = _scenario(reset_timeout=0.1)
+    ekf = ExtendedKalmanFilter(sc.estimator, sc.sensors(), load_parameters(), TS)
+    trim = load_plant().trim()
+    ekf.reset(trim)
+    fix = trim.x[POSITION] + np.array([1.0, 0.0, 0.0])  # 10 prior sigmas off: outside the gate
+    var = np.full(3, 1e-6)
+    estimates, variances = [], []
+    for k in range(12):  # a fix sampled at each step's own time (fused with tau = 0)
+        reading = Reading("position", k * TS, fix, var)
+        x, info = ekf.step(k * TS, {"state": trim.x, "readings": (reading,)}, trim.u)
+        estimates.append(x[POSITION])
+        variances.append(info["estimate_variance"][POSITION])
+    first = int(np.ceil(0.1 / TS - 1e-9))  # the first fix 0.1 s after the start: step 9
+    counts = ekf.counters()
+    assert counts["estimator_rejected_position"] == first  # steps 0 .. 8
+    assert counts["estimator_reset_position"] == 1
+    assert counts["estimator_accepted_position"] == 12 - first - 1  # consistent after the reset
+    assert np.abs(np.array(estimates[:first]) - trim.x[POSITION]).max() < 1e-3  # not before
+    np.testing.assert_allclose(estimates[first], fix, atol=1e-12)
+    np.testing.assert_allclose(variances[first], var, rtol=1e-12)
+    assert "estimator_reset_imu" not in counts  # the IMU measures no entry: it never resets
+
+
+def test_the_reset_state_moves_by_the_innovation_and_decorrelates():
+    from tiltrotor.sim.estimator import reset_state
+
+    rng = np.random.default_rng(0)
+    a = rng.standard_normal((NE, NE))
+    P0 = a @ a.T + NE * np.eye(NE)
+    x0 = rng.standard_normal(NE)
+    x, P = reset_state(x0, P0, "velocity", [0.1, 0.2, 0.3], [1.0, 2.0, 3.0])
+    idx = [NX // 2 + i for i in range(3)]  # dx, dy, dz
+    np.testing.assert_allclose(x[idx], x0[idx] + [0.1, 0.2, 0.3])
+    rest = [i for i in range(NE) if i not in idx]
+    assert np.array_equal(x[rest], x0[rest]) and np.array_equal(
+        P[np.ix_(rest, rest)], P0[np.ix_(rest, rest)]
+    )
+    assert np.array_equal(P[np.ix_(idx, idx)], np.diag([1.0, 2.0, 3.0]))
+    assert not P[np.ix_(idx, rest)].any() and np.linalg.eigvalsh(P).min() > 0
+
+
+def test_a_measurement_delay_delays_every_sensor_reading():
+    from tiltrotor.scenario.sensors import delayed_rows
+
+    rows = sensor_profiles()["mocap-lab"]
+    n, seed = 150, np.random.SeedSequence(5)
+    plain = SensorSuite(rows, n, TS, seed, P).schedule(n)
+    late = SensorSuite(delayed_rows(rows, 2 * TS * 1e3), n, TS, seed, P).schedule(n)
+    for kind in {int(k) for k in plain["kind"]}:  # imu, position, velocity, attitude, tilt
+        a, b = plain["kind"] == kind, late["kind"] == kind
+        arrive = dict(zip(plain["time"][a], plain["step"][a], strict=True))
+        common = [
+            (t, s) for t, s in zip(late["time"][b], late["step"][b], strict=True) if t in arrive
+        ]
+        assert len(common) > 0.8 * b.sum() > 0  # the same samples, each two steps later
+        assert all(s == arrive[t] + 2 for t, s in common)
+    assert late["imu_delay"] == 2 and plain["imu_delay"] == 0
+
+
+def test_on_sensors_the_noise_delay_delays_the_readings_in_flight():
+    d = load_scenario("paper-mocap").shortened(0.3).to_dict()
+    d["disturbance"] = [{"type": "noise", "delay_steps": 2}]
+    res = run_closed_loop(from_table(Scenario, d), loop="python")
+    n = res["x"].shape[0] - 1
+    assert res.meta["counters"]["estimator_accepted_imu"] == n - 2  # the last two still in flight
+    # the estimate is of now (each reading fused at its own time): no predictor on top
+    assert res.meta["controller_config"]["inner"]["predict_steps"] == 0

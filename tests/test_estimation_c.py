@@ -21,7 +21,7 @@ import pytest
 from tiltrotor._config import from_table
 from tiltrotor.model.params import load_parameters
 from tiltrotor.scenario.scenario import Scenario, load_scenario
-from tiltrotor.sim.closed_loop import run_closed_loop
+from tiltrotor.sim.closed_loop import IncompleteRun, run_closed_loop
 from tiltrotor.sim.estimator import ExtendedKalmanFilter
 
 TOL = 1e-9
@@ -81,3 +81,38 @@ def test_glitches_are_gated_and_counted_alike_in_both_loops():
     py, c = _python_filter(sc), run_closed_loop(sc)
     _assert_agree(py, c)
     assert c.meta["counters"]["estimator_rejected_velocity"] >= 3
+
+
+def _mocap(duration: float, **changes) -> Scenario:
+    d = load_scenario("paper-mocap").shortened(duration).to_dict()
+    for key, value in changes.items():
+        d[key] = d.get(key, {}) | value if isinstance(value, dict) else value
+    return from_table(Scenario, d)
+
+
+def test_both_loops_reset_alike_on_a_body_heavier_than_the_model():
+    sc = _mocap(1.5, plant={"mass.main_body": 1.2}, estimator={"reset_timeout": 0.1})
+    py, c = _python_filter(sc), run_closed_loop(sc)
+    _assert_agree(py, c)
+    assert c.meta["counters"]["estimator_reset_position"] >= 1
+
+
+def test_both_loops_agree_with_the_sensors_delayed():
+    sc = _mocap(0.8, disturbance=[{"type": "noise", "delay_steps": 2}])
+    py, c = _python_filter(sc), run_closed_loop(sc)
+    _assert_agree(py, c)
+    assert c.meta["counters"]["estimator_accepted_imu"] == c["x"].shape[0] - 1 - 2
+
+
+@pytest.mark.parametrize("factor", [0.8, 1.2])
+def test_a_body_mass_off_by_20_percent_flies_on_mocap_lab(factor):
+    """Envelope case ``mass.main_body x0.8 / x1.2``: before the reset the filter rejected
+    every fix from about 1 s on and the vehicle was lost at 7.1-7.3 s."""
+    sc = _mocap(9.0, plant={"mass.main_body": factor})
+    res = run_closed_loop(sc)
+    assert res.meta["status"] == "completed"
+    assert res.meta["counters"]["estimator_reset_position"] >= 1
+    assert res.metrics["rms_xy"] <= 0.15  # the envelope's mismatch criterion
+    never = _mocap(9.0, plant={"mass.main_body": factor}, estimator={"reset_timeout": 1e3})
+    with pytest.raises(IncompleteRun):
+        run_closed_loop(never)
