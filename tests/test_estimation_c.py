@@ -21,6 +21,7 @@ import pytest
 from tiltrotor._config import from_table
 from tiltrotor.model.params import load_parameters
 from tiltrotor.scenario.scenario import Scenario, load_scenario
+from tiltrotor.scenario.sensors import delayed_rows
 from tiltrotor.sim.closed_loop import IncompleteRun, run_closed_loop
 from tiltrotor.sim.estimator import ExtendedKalmanFilter
 
@@ -32,9 +33,11 @@ class _SameFilter(ExtendedKalmanFilter):
     """The built-in filter under another type: it flies the Python loop."""
 
 
-def _python_filter(scenario: Scenario):
-    """The run of ``scenario`` by the Python loop, its filter in Python, the cascade compiled."""
-    ekf = _SameFilter(scenario.estimator, scenario.sensors(), load_parameters(), 0.012)
+def _python_filter(scenario: Scenario, delay_steps: int = 0):
+    """The run of ``scenario`` by the Python loop, its filter in Python, the cascade compiled
+    (its buffer as deep as the readings' delays, ``delay_steps`` of a noise entry's added)."""
+    rows = delayed_rows(scenario.sensors(), delay_steps * 12.0)  # [ms] at Ts = 12 ms
+    ekf = _SameFilter(scenario.estimator, rows, load_parameters(), 0.012)
     return run_closed_loop(scenario, estimator=ekf)
 
 
@@ -90,16 +93,21 @@ def _mocap(duration: float, **changes) -> Scenario:
     return from_table(Scenario, d)
 
 
-def test_both_loops_reset_alike_on_a_body_heavier_than_the_model():
-    sc = _mocap(1.5, plant={"mass.main_body": 1.2}, estimator={"reset_timeout": 0.1})
+def test_both_loops_reset_alike_on_fixes_the_gate_rejects():
+    # (nearly) every fix jumps 2 cm (20 sigmas) in a random direction: each is rejected until the
+    # timeout, then one resets the position, and so on
+    row = dict(type="position", source="mocap", rate_hz=120.0, delay_ms=5.0, noise=[0.001] * 3)
+    row |= dict(velocity_noise=0.034, glitch_probability=0.99, glitch_position=0.02)
+    sc = _mocap(0.8, sensor=[row], estimator={"reset_timeout": 0.1})
     py, c = _python_filter(sc), run_closed_loop(sc)
     _assert_agree(py, c)
-    assert c.meta["counters"]["estimator_reset_position"] >= 1
+    counters = c.meta["counters"]
+    assert counters["estimator_reset_position"] >= 4 and counters["estimator_rejected_position"]
 
 
 def test_both_loops_agree_with_the_sensors_delayed():
     sc = _mocap(0.8, disturbance=[{"type": "noise", "delay_steps": 2}])
-    py, c = _python_filter(sc), run_closed_loop(sc)
+    py, c = _python_filter(sc, delay_steps=2), run_closed_loop(sc)
     _assert_agree(py, c)
     assert c.meta["counters"]["estimator_accepted_imu"] == c["x"].shape[0] - 1 - 2
 

@@ -191,7 +191,10 @@ class EstimatorConfig:
     With 0.005 rad (a load at rest, hanging) a start at 0.3-0.4 rad took the filter, and so the
     controller, 14-17 s to settle; with 0.1 rad 2-8 s, with 0.2 rad 2-3.5 s. A loose prior costs
     the hanging start's estimate: on paper-mocap the load angles' rms error over 50 s went from
-    0.0009-0.0012 rad (0.005) to 0.009/0.004 rad (0.1) and 0.015/0.005 rad (0.2).
+    0.0009-0.0012 rad (0.005) to 0.009/0.004 rad (0.1) and 0.015/0.005 rad (0.2), and the state's
+    NEES inside its 95 % bounds from 86.8 % to 84.9 % of the samples (seed 0), 85.9 % with the
+    rates' prior kept at 0.005 rad/s (``initial_load_rate``: the envelope releases the load at
+    rest).
     """
 
     type: str = spec("none", choices=ESTIMATOR_TYPES)
@@ -217,8 +220,9 @@ class EstimatorConfig:
         0.01, gt=0, doc="rad: std of the other angles at the start (levelled at the trim)"
     )
     initial_rate: float = spec(0.05, gt=0, doc="m/s, rad/s: std of the rates at the start")
-    initial_load: float = spec(
-        0.1, gt=0, doc="rad, rad/s: std of the load's angles and rates (start unknown)"
+    initial_load: float = spec(0.1, gt=0, doc="rad: std of the load's angles (start unknown)")
+    initial_load_rate: float = spec(
+        0.005, gt=0, doc="rad/s: std of the load's rates at the start (released at rest)"
     )
     initial_force: float = spec(0.2, gt=0, doc="N: std of the force at the start")
     initial_gyro_bias: float = spec(0.02, gt=0, doc="rad/s: std at the start")

@@ -196,7 +196,7 @@ class ExtendedKalmanFilter:
         p0 = np.full(NE, c.initial_angle**2)
         p0[POSITION], p0[PSI] = c.initial_position**2, c.initial_yaw**2
         p0[DQ_SLICE] = c.initial_rate**2
-        p0[LOAD], p0[LOAD_RATE] = c.initial_load**2, c.initial_load**2
+        p0[LOAD], p0[LOAD_RATE] = c.initial_load**2, c.initial_load_rate**2
         p0[GYRO_BIAS], p0[ACCEL_BIAS] = c.initial_gyro_bias**2, c.initial_accel_bias**2
         p0[FORCE] = c.initial_force**2
         self.P0 = np.diag(p0)
