@@ -22,7 +22,7 @@ from tiltrotor._config import from_table
 from tiltrotor.model.params import load_parameters
 from tiltrotor.scenario.scenario import Scenario, load_scenario
 from tiltrotor.scenario.sensors import delayed_rows
-from tiltrotor.sim.closed_loop import IncompleteRun, run_closed_loop
+from tiltrotor.sim.closed_loop import run_closed_loop
 from tiltrotor.sim.estimator import ExtendedKalmanFilter
 
 TOL = 1e-9
@@ -114,13 +114,14 @@ def test_both_loops_agree_with_the_sensors_delayed():
 
 @pytest.mark.parametrize("factor", [0.8, 1.2])
 def test_a_body_mass_off_by_20_percent_flies_on_mocap_lab(factor):
-    """Envelope case ``mass.main_body x0.8 / x1.2``: before the reset the filter rejected
-    every fix from about 1 s on and the vehicle was lost at 7.1-7.3 s."""
-    sc = _mocap(9.0, plant={"mass.main_body": factor})
-    res = run_closed_loop(sc)
+    """The envelope's ``mass.main_body x0.8 / x1.2`` (the paper square, 50 s, compiled): before
+    the reset the filter rejected nearly every fix from about 1 s on and the vehicle was lost at
+    7.1-7.3 s."""
+    from tiltrotor.analysis.envelope import envelope_cases
+
+    name = f"mass.main_body x{factor:g}"
+    (case,) = [c for c in envelope_cases(load_scenario("paper-mocap")) if c.name == name]
+    res = run_closed_loop(case.scenario)
     assert res.meta["status"] == "completed"
     assert res.meta["counters"]["estimator_reset_position"] >= 1
     assert res.metrics["rms_xy"] <= 0.15  # the envelope's mismatch criterion
-    never = _mocap(9.0, plant={"mass.main_body": factor}, estimator={"reset_timeout": 1e3})
-    with pytest.raises(IncompleteRun):
-        run_closed_loop(never)

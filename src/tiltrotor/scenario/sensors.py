@@ -187,14 +187,14 @@ class EstimatorConfig:
     rejected fixes in a row; a glitch is one, a dropout rejects none).
 
     ``initial_load``: without a load encoder nothing tells the filter where the load hangs at
-    the start, and a user does not know it either (the envelope starts it at up to 0.4 rad).
-    With 0.005 rad (a load at rest, hanging) a start at 0.3-0.4 rad took the filter, and so the
-    controller, 14-17 s to settle; with 0.1 rad 2-8 s, with 0.2 rad 2-3.5 s. A loose prior costs
-    the hanging start's estimate: on paper-mocap the load angles' rms error over 50 s went from
-    0.0009-0.0012 rad (0.005) to 0.009/0.004 rad (0.1) and 0.015/0.005 rad (0.2), and the state's
-    NEES inside its 95 % bounds from 86.8 % to 84.9 % of the samples (seed 0), 85.9 % with the
-    rates' prior kept at 0.005 rad/s (``initial_load_rate``: the envelope releases the load at
-    rest).
+    the start. 0.005 rad (hanging at rest) is kept: with it a start at 0.3-0.4 rad took 14-17 s
+    to settle (the envelope's gamma_1 0.3, 0.4 and gamma_2 0.4 rad cases fail its 12 s); with
+    0.1 rad (0.005 rad/s on the rates) they settle in 2-8 s, but a body mass off by 20 % (the
+    envelope's mass.main_body x0.8, x1.2) then swings the load 0.59 / 0.63 rad (0.25 / 0.14 rad
+    with 0.005; its criterion 0.3 rad), the load angles' rms error of the paper-mocap flight
+    rises from 0.001 to 0.009 rad and the state's NEES inside its 95 % bounds falls from 86.8 %
+    to 85.9 % (seed 0). Ten times the velocity noise (0.01) makes both kinds of case recover,
+    at 76 % NEES.
     """
 
     type: str = spec("none", choices=ESTIMATOR_TYPES)
@@ -220,7 +220,7 @@ class EstimatorConfig:
         0.01, gt=0, doc="rad: std of the other angles at the start (levelled at the trim)"
     )
     initial_rate: float = spec(0.05, gt=0, doc="m/s, rad/s: std of the rates at the start")
-    initial_load: float = spec(0.1, gt=0, doc="rad: std of the load's angles (start unknown)")
+    initial_load: float = spec(0.005, gt=0, doc="rad: std of the load's angles (hanging)")
     initial_load_rate: float = spec(
         0.005, gt=0, doc="rad/s: std of the load's rates at the start (released at rest)"
     )
