@@ -94,6 +94,7 @@ def _fc_config(filt: dict, sensors: dict, work: list[int]) -> str:
         f"#define TR_FC_MAX_READINGS {int(sensors['max_readings'])} /* fused at one step */",
         f"#define TR_FC_STEP_READINGS {int(sensors['step_readings'])} /* arriving per step */",
         f"#define TR_FC_WINDOW {WINDOW_DEPTHS * depth} /* rows of the per-step arrays */",
+        f"#define TR_FC_RESET_TIMEOUT {float(filt['reset_timeout'])!r} /* [s] rejected, then reset */",
         *(
             f"#define TR_FC_SZ_{k} {v}"
             for k, v in zip(("ARG", "RES", "IW", "W"), work, strict=True)

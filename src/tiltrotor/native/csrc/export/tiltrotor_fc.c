@@ -33,6 +33,7 @@ int tiltrotor_fc_init(tiltrotor_fc *fc, const double launch[4]) {
     e->h = TR_FC_RK4_STEP;
     memcpy(e->q, TR_FC_Q, sizeof e->q);
     memcpy(e->gate, TR_FC_GATE, sizeof e->gate);
+    e->reset_timeout = TR_FC_RESET_TIMEOUT;
     e->p = TR_FC_PARAMETERS;
     memcpy(fc->prior, TR_FC_X0, sizeof TR_FC_X0); /* the oldest entry: the start */
     for (int j = 0; j < TR_EKF_NE; ++j) fc->prior[TR_EKF_NE + j * (TR_EKF_NE + 1)] = TR_FC_P0[j];
