@@ -21,6 +21,7 @@ import pytest
 from tiltrotor._config import from_table
 from tiltrotor.model.params import load_parameters
 from tiltrotor.scenario.scenario import Scenario, load_scenario
+from tiltrotor.scenario.sensors import delayed_rows
 from tiltrotor.sim.closed_loop import run_closed_loop
 from tiltrotor.sim.estimator import ExtendedKalmanFilter
 
@@ -32,9 +33,11 @@ class _SameFilter(ExtendedKalmanFilter):
     """The built-in filter under another type: it flies the Python loop."""
 
 
-def _python_filter(scenario: Scenario):
-    """The run of ``scenario`` by the Python loop, its filter in Python, the cascade compiled."""
-    ekf = _SameFilter(scenario.estimator, scenario.sensors(), load_parameters(), 0.012)
+def _python_filter(scenario: Scenario, delay_steps: int = 0):
+    """The run of ``scenario`` by the Python loop, its filter in Python, the cascade compiled
+    (its buffer as deep as the readings' delays, ``delay_steps`` of a noise entry's added)."""
+    rows = delayed_rows(scenario.sensors(), delay_steps * 12.0)  # [ms] at Ts = 12 ms
+    ekf = _SameFilter(scenario.estimator, rows, load_parameters(), 0.012)
     return run_closed_loop(scenario, estimator=ekf)
 
 
@@ -81,3 +84,44 @@ def test_glitches_are_gated_and_counted_alike_in_both_loops():
     py, c = _python_filter(sc), run_closed_loop(sc)
     _assert_agree(py, c)
     assert c.meta["counters"]["estimator_rejected_velocity"] >= 3
+
+
+def _mocap(duration: float, **changes) -> Scenario:
+    d = load_scenario("paper-mocap").shortened(duration).to_dict()
+    for key, value in changes.items():
+        d[key] = d.get(key, {}) | value if isinstance(value, dict) else value
+    return from_table(Scenario, d)
+
+
+def test_both_loops_reset_alike_on_fixes_the_gate_rejects():
+    # (nearly) every fix jumps 2 cm (20 sigmas) in a random direction: each is rejected until the
+    # timeout, then one resets the position, and so on
+    row = dict(type="position", source="mocap", rate_hz=120.0, delay_ms=5.0, noise=[0.001] * 3)
+    row |= dict(velocity_noise=0.034, glitch_probability=0.99, glitch_position=0.02)
+    sc = _mocap(0.8, sensor=[row], estimator={"reset_timeout": 0.1})
+    py, c = _python_filter(sc), run_closed_loop(sc)
+    _assert_agree(py, c)
+    counters = c.meta["counters"]
+    assert counters["estimator_reset_position"] >= 4 and counters["estimator_rejected_position"]
+
+
+def test_both_loops_agree_with_the_sensors_delayed():
+    sc = _mocap(0.8, disturbance=[{"type": "noise", "delay_steps": 2}])
+    py, c = _python_filter(sc, delay_steps=2), run_closed_loop(sc)
+    _assert_agree(py, c)
+    assert c.meta["counters"]["estimator_accepted_imu"] == c["x"].shape[0] - 1 - 2
+
+
+@pytest.mark.parametrize("factor", [0.8, 1.2])
+def test_a_body_mass_off_by_20_percent_flies_on_mocap_lab(factor):
+    """The envelope's ``mass.main_body x0.8 / x1.2`` (the paper square, 50 s, compiled): before
+    the reset the filter rejected nearly every fix from about 1 s on and the vehicle was lost at
+    7.1-7.3 s."""
+    from tiltrotor.analysis.envelope import envelope_cases
+
+    name = f"mass.main_body x{factor:g}"
+    (case,) = [c for c in envelope_cases(load_scenario("paper-mocap")) if c.name == name]
+    res = run_closed_loop(case.scenario)
+    assert res.meta["status"] == "completed"
+    assert res.meta["counters"]["estimator_reset_position"] >= 1
+    assert res.metrics["rms_xy"] <= 0.15  # the envelope's mismatch criterion

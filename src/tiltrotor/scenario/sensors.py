@@ -27,6 +27,7 @@ fix also has glitches (a jump of its velocity and position with a probability pe
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from functools import cache
 from importlib import resources
@@ -47,6 +48,7 @@ __all__ = [
     "ESTIMATOR_TYPES",
     "sensor_profiles",
     "sensor_rows",
+    "delayed_rows",
     "profiles_path",
 ]
 
@@ -86,6 +88,12 @@ class Imu:
     accel_bias_walk: float = spec(ge=0, doc="m/s^3/sqrt(Hz): bias random walk")
     accel_bias_initial: float = spec(0.0, ge=0, doc="m/s^2: turn-on bias (std per axis)")
     accel_range: float = spec(gt=0, doc="m/s^2: full scale")
+    delay_ms: float = spec(
+        0.0,
+        ge=0,
+        le=MAX_DELAY_MS,
+        doc="ms: from sampling to arrival (PX4's other delays are relative to the IMU: 0)",
+    )
     type: str = spec("imu", choices=("imu",))
 
 
@@ -169,12 +177,35 @@ class EstimatorConfig:
     the accelerometer's turn-on bias, the force and a roll or pitch error are one unobservable
     combination at a constant attitude, so a loose prior (0.05 rad, 1 N) let a plain-GNSS flight start with a
     0.05 rad attitude error and be lost in 3.3 s.
+
+    ``reset_timeout``: PX4's EKF2 resets its position and velocity to the GNSS after
+    ``reset_timeout_max`` = 7 s without fusing them (``src/modules/ekf2/EKF/common.h``, a
+    constant, not a parameter; its gates are ``EKF2_GPS_P_GATE`` and ``EKF2_GPS_V_GATE``, 5
+    standard deviations). 7 s is PX4's budget of inertial dead reckoning between GNSS fixes;
+    here, on motion capture at 120 Hz, a body 20 % heavier than the model had its fixes
+    rejected from 0.5 s on and was lost at 7.1 s, so the default is the shorter 0.5 s (60
+    rejected fixes in a row; a glitch is one, a dropout rejects none).
+
+    ``initial_load``: without a load encoder nothing tells the filter where the load hangs at
+    the start. 0.005 rad (hanging at rest) is kept: with it a start at 0.3-0.4 rad took 14-17 s
+    to settle (the envelope's gamma_1 0.3, 0.4 and gamma_2 0.4 rad cases fail its 12 s); with
+    0.1 rad (0.005 rad/s on the rates) they settle in 2-8 s, but a body mass off by 20 % (the
+    envelope's mass.main_body x0.8, x1.2) then swings the load 0.59 / 0.63 rad (0.25 / 0.14 rad
+    with 0.005; its criterion 0.3 rad), the load angles' rms error of the paper-mocap flight
+    rises from 0.001 to 0.009 rad and the state's NEES inside its 95 % bounds falls from 86.8 %
+    to 85.9 % (seed 0). Ten times the velocity noise (0.01) makes both kinds of case recover,
+    at 76 % NEES.
     """
 
     type: str = spec("none", choices=ESTIMATOR_TYPES)
     sensors: str = spec("", doc="a shipped sensor profile (params/sensors.toml), or none")
     gate_probability: float = spec(
         0.9999, gt=0, lt=1, doc="chi-square gate: a consistent innovation passes this often"
+    )
+    reset_timeout: float = spec(
+        0.5,
+        gt=0,
+        doc="s: a kind rejected this long resets to its reading (PX4 EKF2 reset_timeout_max)",
     )
     substeps: int = spec(1, int_range=(1, 9, "1..8"), doc="RK4 steps per inner period")
     velocity_noise: float = spec(0.001, gt=0, doc="m/s^2/sqrt(Hz) on the velocity")
@@ -189,8 +220,9 @@ class EstimatorConfig:
         0.01, gt=0, doc="rad: std of the other angles at the start (levelled at the trim)"
     )
     initial_rate: float = spec(0.05, gt=0, doc="m/s, rad/s: std of the rates at the start")
-    initial_load: float = spec(
-        0.005, gt=0, doc="rad, rad/s: std of the load's angles and rates (at rest, hanging)"
+    initial_load: float = spec(0.005, gt=0, doc="rad: std of the load's angles (hanging)")
+    initial_load_rate: float = spec(
+        0.005, gt=0, doc="rad/s: std of the load's rates at the start (released at rest)"
     )
     initial_force: float = spec(0.2, gt=0, doc="N: std of the force at the start")
     initial_gyro_bias: float = spec(0.02, gt=0, doc="rad/s: std at the start")
@@ -223,6 +255,12 @@ def sensor_profiles() -> dict[str, tuple]:
             rows.append(from_table(SENSOR_TYPES[row["type"]], row, where))
         out[name] = tuple(rows)
     return out
+
+
+def delayed_rows(rows: tuple, delay_ms: float) -> tuple:
+    """The sensors ``rows`` with every reading arriving ``delay_ms`` later (the measurement
+    delay of a ``noise`` disturbance, on a vehicle that flies on sensors)."""
+    return tuple(dataclasses.replace(r, delay_ms=r.delay_ms + delay_ms) for r in rows)
 
 
 def sensor_rows(estimator: EstimatorConfig, rows: tuple) -> tuple:
