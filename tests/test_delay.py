@@ -88,3 +88,14 @@ def test_the_export_carries_the_predictor_and_matches_python(tmp_path):
     assert "#define TR_PRED 2" in (tmp_path / "tr_config.h").read_text()
     report, _ = run_check(tmp_path)
     assert report["max_abs_difference"] <= 1e-9 and report["faults"] == 0
+
+
+def test_the_predictor_is_told_the_delay_only_without_sensors():
+    """One rule for the loops and the export's replay (``Sensor.told_delay``): a scenario that
+    reads the state through a noise delay tells its predictor that delay; a scenario with
+    sensors delays their readings instead and tells it nothing (the EKF's estimate is of now)."""
+    from tiltrotor.sim.measuring import Sensor
+
+    assert Sensor.told_delay(load_scenario(), 2) == 2
+    assert Sensor.told_delay(load_scenario("paper-mocap"), 2) == 0
+    assert Sensor.told_delay(load_scenario(), 0) == 0

@@ -308,9 +308,7 @@ def prepare(
     if scenario.measurement:  # the spare last stream: the disturbances' draws stay as they were
         rng = np.random.default_rng(streams[-1])
         chain = SensorChain(scenario.measurement, n, Ts_i, scenario.simulation.plant_dt, rng)
-    # on sensors the delay is the readings' (each fused at its sample time): the estimate the
-    # controller reads is of now, and a predictor told the delay too lost the vehicle in 1 s
-    told = 0 if scenario.sensors() else sensor.delay
+    told = Sensor.told_delay(scenario, sensor.delay)
     controller, config = _run_controller(controller, config, params, design, told)
     disturbances = [
         d.prepare(plant_params, scenario.simulation.duration, Ts_i, np.random.default_rng(s))

@@ -49,6 +49,15 @@ class Sensor:
         streams = np.random.SeedSequence(scenario.simulation.seed).spawn(len(disturbances) + 1)
         return cls.for_disturbances(disturbances, streams)
 
+    @staticmethod
+    def told_delay(scenario: Scenario, delay: int) -> int:
+        """The measurement delay [inner steps] the controller's predictor is told for a sensor
+        ``delay`` steps late in ``scenario``: the delay itself, or 0 when the scenario has
+        sensors. Their readings are then delayed instead and each is fused at its sample time,
+        so the estimate the controller reads is of now; a predictor told the delay too lost the
+        vehicle within 1 s (the envelope's delay cases on ``paper-mocap``)."""
+        return 0 if scenario.sensors() else delay
+
     def __init__(self, noises: list, streams: list):
         self.noises = [
             (n.std(), np.random.default_rng(s)) for n, s in zip(noises, streams, strict=True)

@@ -85,7 +85,7 @@ def export_with_replay(
     """
     with_ekf = check_estimator_exportable(scenario, flight)  # the EKF in front of the cascade
     design = get_design(params, config)[0]
-    config = compensated(config, Sensor.for_scenario(scenario).delay)
+    config = compensated(config, Sensor.told_delay(scenario, Sensor.for_scenario(scenario).delay))
     if with_ekf:
         steps = export_ekf_with_replay(out, scenario, config, params, design, flight)
         return steps, config.inner.predict_steps
