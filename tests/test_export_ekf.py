@@ -215,3 +215,32 @@ def test_a_users_python_estimator_is_refused(tmp_path, capsys):
     assert code == 2 and len(err.strip().splitlines()) == 1, err
     assert "estimator" in err and "Passthrough" in err
     assert not (tmp_path / "c" / "tiltrotor.h").exists()
+
+
+def test_a_late_imu_is_refused_before_anything_is_built(tmp_path, capsys):
+    """The exported filter steps on the IMU reading of now: an IMU with a delay_ms, and a noise
+    delay on a scenario with sensors (which delays the IMU too), are refused in one line
+    naming the field, exit 2, before any design or flight."""
+    import dataclasses
+
+    from tiltrotor._config import ConfigError, from_table
+    from tiltrotor.cli import main
+    from tiltrotor.scenario.scenario import Scenario
+    from tiltrotor.scenario.sensors import sensor_profiles
+    from tiltrotor.sim.replay_ekf import check_estimator_exportable
+
+    imu = next(r for r in sensor_profiles()["mocap-lab"] if r.type == "imu")
+    data = load_scenario("paper-mocap").to_dict()
+    data["sensor"] = [dataclasses.asdict(imu) | {"type": "imu", "delay_ms": 5.0}]
+    with pytest.raises(ConfigError, match=r"^sensor\[0\]\.delay_ms: "):
+        check_estimator_exportable(from_table(Scenario, data), None)
+    from importlib import resources
+
+    shipped = resources.files("tiltrotor") / "scenarios" / "paper-mocap.toml"
+    path = tmp_path / "late.toml"
+    path.write_text(shipped.read_text() + '\n[[disturbance]]\ntype = "noise"\ndelay_steps = 1\n')
+    code = main(["export-c", str(path), "--duration", "1", "--out", str(tmp_path / "c")])
+    err = capsys.readouterr().err
+    assert code == 2 and len(err.strip().splitlines()) == 1, err
+    assert "disturbance: a noise delay_steps" in err
+    assert not (tmp_path / "c" / "tiltrotor.h").exists()

@@ -28,6 +28,7 @@ def check_estimator_exportable(scenario: Scenario, flight: Results | None) -> bo
     one line, a recorded flight whose controller read a user's Python estimator (the export
     has no C form of it, and replaying the true states would not be the flight)."""
     if scenario.estimator.type == "ekf":
+        _check_imu_on_time(scenario)
         return True
     if flight is not None and "x_estimate" in flight.arrays:
         reason = flight.meta.get("loop_reason", "")
@@ -39,6 +40,25 @@ def check_estimator_exportable(scenario: Scenario, flight: Results | None) -> bo
             "export cannot carry; export-c exports the built-in EKF ([estimator] type = 'ekf')"
         )
     return False
+
+
+def _check_imu_on_time(scenario: Scenario) -> None:
+    """Refuse, in one line naming the field, an IMU whose readings arrive late: the exported
+    filter (``tiltrotor_fc``) steps on the IMU reading of now, as PX4 measures every delay
+    relative to the IMU; its replay check of such a flight failed (1.2e-2 in the estimate)."""
+    from .measuring import Sensor
+
+    if Sensor.for_scenario(scenario).delay:
+        raise ConfigError(
+            "disturbance: a noise delay_steps on a scenario with sensors delays the IMU too, "
+            "which the exported filter cannot carry (it steps on the IMU reading of now)"
+        )
+    for i, row in enumerate(scenario.sensors()):
+        if row.type == "imu" and row.delay_ms > 0:
+            raise ConfigError(
+                f"sensor[{i}].delay_ms: the exported filter steps on the IMU reading of now; "
+                "give the other sensors' delays relative to the IMU (PX4's convention)"
+            )
 
 
 def _sensor_sizes(rows) -> dict:
