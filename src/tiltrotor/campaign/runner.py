@@ -5,6 +5,7 @@ finish."""
 from __future__ import annotations
 
 import json
+import logging
 import math
 import os
 import time
@@ -267,8 +268,19 @@ class _Artifacts(WorkerPlugin):
         install_artifacts(self.bundle)
 
 
+class _SchedulerGone(logging.Filter):
+    """Drops a local worker's report that its scheduler went away: the scheduler of a
+    LocalCluster is this process's own and goes away only when this process closes it (after
+    Ctrl-C or SIGTERM too, where the command prints its one line). A heartbeat that fell in
+    the close printed 31 lines of traceback beside that line (a fresh CI run)."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return not record.getMessage().startswith("Failed to communicate with scheduler")
+
+
 class _QuietWorker(WorkerPlugin):
-    """Dask worker plugin of the local workers only: the worker process ignores SIGINT.
+    """Dask worker plugin of the local workers only: the worker process ignores SIGINT, and
+    does not report its scheduler's going away (:class:`_SchedulerGone`).
 
     A terminal sends Ctrl-C to its whole foreground process group, the LocalCluster's worker
     processes too; there each would end its event loop with a KeyboardInterrupt traceback. The
@@ -286,6 +298,7 @@ class _QuietWorker(WorkerPlugin):
 
         if threading.current_thread() is threading.main_thread():  # a worker's event loop
             signal.signal(signal.SIGINT, signal.SIG_IGN)
+        logging.getLogger("distributed.worker").addFilter(_SchedulerGone())
 
 
 def _spawn_without_sigint() -> None:
