@@ -178,3 +178,34 @@ def test_attitude_commands_stay_within_the_configured_tilt(design, plant):
     out = outer.step(x, np.zeros((2, 3)), design.trim.u)
     assert max(abs(out.phi_d), abs(out.theta_d)) <= 0.1 + 1e-15
     assert outer.stats.attitude_saturated == 1
+
+
+def test_a_released_swing_is_told_to_the_filter_as_its_prior_only():
+    """The envelope's load-angle starts widen an estimator's load prior to the deflection; its
+    estimate still starts hanging, every other case keeps the shipped prior, and a scenario
+    without an estimator is unchanged (the paper's envelope)."""
+    from tiltrotor.analysis.envelope import envelope_cases
+
+    base = load_scenario("paper-mocap")
+    shipped = base.estimator.initial_load
+    for case in envelope_cases(base, quick=True):
+        est = case.scenario.estimator
+        if case.kind == "load":
+            assert est.initial_load == pytest.approx(case.value)
+            assert case.scenario.initial.load_angles != (0.0, 0.0)
+        else:
+            assert est.initial_load == shipped, case.name
+    paper = load_scenario()
+    for case in envelope_cases(paper, quick=True):
+        assert case.scenario.estimator == paper.estimator, case.name
+
+
+def test_a_released_swing_settles_through_the_filter(design):
+    """gamma_1 0.4 rad on mocap-lab, no load sensor: with the shipped (hanging) prior the load
+    settled in 15-17 s, beyond the recovery criterion; told the deflection, it recovers."""
+    from tiltrotor.analysis.envelope import envelope_cases, run_case
+
+    base = load_scenario("paper-mocap")
+    case = next(c for c in envelope_cases(base, quick=True) if c.name == "gamma_1 0.4 rad")
+    row = run_case(case, design.config, design.params, design)
+    assert row["status"] == "completed" and row["recovered"], row

@@ -126,12 +126,23 @@ def _hover(base: Scenario, position=(0.0, 0.0, 0.0), gamma=(0.0, 0.0), gust=None
     data["initial"] = {"position": list(position), "load_angles": list(gamma)}
     data["disturbance"] = []
     data["plant"] = {}
+    _widen_load_prior(data["estimator"], max(abs(g) for g in gamma))
     sc = from_table(Scenario, data)
     if gust is not None:
         channel, amplitude = gust
         pulse = Pulse(channel, GUST_START, GUST_RAMP, GUST_HOLD, amplitude)
         sc = dataclasses.replace(sc, disturbance=(pulse,))
     return sc
+
+
+def _widen_load_prior(estimator: dict, deflection: float) -> None:
+    """A filter flying a load released ``deflection`` [rad] from hanging is told so: the std
+    of its load-angle prior (``initial_load``) becomes at least that deflection, never where
+    the load is (its estimate still starts hanging). Its shipped prior (5 mrad) says the load
+    hangs; a 0.4 rad start then took 15-17 s to settle instead of 3.6 s, because the filter
+    needed seconds to believe the swing it had ruled out."""
+    if estimator["type"] != "none" and deflection > estimator["initial_load"]:
+        estimator["initial_load"] = deflection
 
 
 def _flight(base: Scenario, trajectory: dict, disturbances: list, duration: float) -> Scenario:
