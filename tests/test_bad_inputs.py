@@ -1179,9 +1179,11 @@ def test_sigterm_keeps_the_results_like_ctrl_c(tmp_path, design):
     assert not list(out.glob("*.tmp"))
 
 
-@pytest.mark.parametrize("sig,code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
-def test_a_huge_campaign_starts_at_once_and_stops_within_seconds(tmp_path, design, sig, code):
-    # I7: --runs 1000000 stored nothing in 150 s, held 717 MB and ignored Ctrl-C for 120 s
+def test_a_huge_campaign_starts_at_once_and_stops_within_seconds(tmp_path, design):
+    # I7: --runs 1000000 stored nothing in 150 s, held 717 MB and ignored Ctrl-C for 120 s.
+    # Ctrl-C to the command alone; SIGTERM to it is test_quiet_interrupt's
+    # test_campaign_interrupted_mid_flight[sigterm-main] (a million runs, stopped within
+    # seconds, one line): one campaign command fewer to start
     import pandas as pd
 
     f = _campaign_file(tmp_path / "c.toml")
@@ -1199,15 +1201,14 @@ def test_a_huge_campaign_starts_at_once_and_stops_within_seconds(tmp_path, desig
         assert proc.poll() is None, proc.stderr.read()
         time.sleep(0.2)
     assert list(store.glob("part-*.parquet")), "no row stored"
-    proc.send_signal(sig)
+    proc.send_signal(signal.SIGINT)
     t0 = time.monotonic()
     _, err = proc.communicate(timeout=60)
     stopped = time.monotonic() - t0
-    assert proc.returncode == code, err
+    assert proc.returncode == 130, err
     assert stopped < 15, stopped
     lines = err.strip().splitlines()
-    word = " by SIGTERM" if sig == signal.SIGTERM else ""
-    assert len(lines) == 1 and lines[0].startswith(f"tiltrotor: interrupted{word}: "), err
+    assert len(lines) == 1 and lines[0].startswith("tiltrotor: interrupted: "), err
     rows = pd.read_parquet(store)
     assert len(rows) >= 1 and not rows["run"].duplicated().any()
     assert f"{len(rows)} of 1000000 rows stored" in lines[0]

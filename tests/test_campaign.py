@@ -170,7 +170,7 @@ def test_unknown_or_repeated_controller(tmp_path):
 # ---------------------------------------------------------------------------------------------
 
 
-def test_worker_count_and_order_do_not_change_the_flights(tmp_path, design):
+def test_worker_count_and_order_do_not_change_the_flights(tmp_path, design, shared):
     import shutil
 
     path = _campaign(tmp_path, runs=5)
@@ -188,8 +188,11 @@ def test_worker_count_and_order_do_not_change_the_flights(tmp_path, design):
     pd.DataFrame(store[store["run"] >= 3]).to_parquet(
         tmp_path / "two" / "part-0.parquet", index=False
     )
+    # two workers: the module's running 2-worker cluster (a campaign's own LocalCluster of two,
+    # `--workers 2`, is test_quiet_interrupt's Ctrl-C test; one more here costs the start of
+    # two worker processes, about 10 CPU-seconds)
     two = run_campaign(
-        _plan(path), tmp_path / "two", workers=2, resume=True, progress=False, log=lambda m: None
+        _plan(path), tmp_path / "two", **shared, resume=True, progress=False, log=lambda m: None
     )
     assert len(one) == len(two) == 5
     assert set(one["status"]) == {"completed"}
@@ -204,8 +207,11 @@ def test_sigkill_then_resume_gives_every_row_once(tmp_path, design, shared):
     path = _campaign(tmp_path, runs=runs, duration=30.0)
     store = tmp_path / "killed"
     cmd = [sys.executable, "-m", "tiltrotor.cli", "campaign", str(path), "--store", str(store)]
+    # the killed command with a LocalCluster of its own (one worker: the kill ends it as it
+    # ends two); the resume on the module's running cluster (`--scheduler`), which saves the
+    # start of another cluster and of its worker processes
     proc = subprocess.Popen(
-        [*cmd, "--workers", "2", "--quiet"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+        [*cmd, "--workers", "1", "--quiet"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
     )
     deadline = time.monotonic() + 240
     while not list(store.glob("part-*.parquet")) and time.monotonic() < deadline:
@@ -215,7 +221,10 @@ def test_sigkill_then_resume_gives_every_row_once(tmp_path, design, shared):
     before = len(read_store(store))
     assert 1 <= before < runs, before  # killed halfway
     done = subprocess.run(
-        [*cmd, "--workers", "2", "--quiet", "--resume"], capture_output=True, text=True, timeout=300
+        [*cmd, "--scheduler", shared["scheduler"], "--quiet", "--resume"],
+        capture_output=True,
+        text=True,
+        timeout=300,
     )
     assert done.returncode == 0, done.stderr
     resumed = pd.read_parquet(store)
@@ -273,7 +282,7 @@ def test_store_refuses_another_campaign(tmp_path, design, shared):
         run_campaign(_plan(path), tmp_path / "junk", workers=1, progress=False, log=lambda m: None)
 
 
-def test_cli_compare_and_report(tmp_path, design):
+def test_cli_compare_and_report(tmp_path, design, shared):
     path = _campaign(
         tmp_path,
         runs=2,
@@ -299,8 +308,10 @@ values = [0.0, 0.1]
             "tube,lqr,nominal",
             "--store",
             str(store),
-            "--workers",
-            "2",
+            # the module's running cluster: the command's own would start two more worker
+            # processes (about 10 CPU-seconds) for what a worker count does not change
+            "--scheduler",
+            shared["scheduler"],
             "--quiet",
         ],
         capture_output=True,

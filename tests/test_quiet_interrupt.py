@@ -31,8 +31,12 @@ from tiltrotor.campaign import store as smod
 from tiltrotor.campaign.plan import DISK_SAFETY
 
 CLI = [sys.executable, "-m", "tiltrotor.cli"]
-#: Far more flights than run before the signal (a paper flight takes ~0.5-3 s of wall time).
-RUNS = 10_000
+#: Far more flights than run before the signal (a paper flight takes ~0.5-3 s of wall time): a
+#: million, as in issue I7, where such a campaign stored nothing in 150 s and ignored Ctrl-C for
+#: 120 s (it must start at once and stop within seconds)
+RUNS = 1_000_000
+#: Seconds from the signal to the command's exit (I7: 120)
+STOP_SECONDS = 15.0
 NOISE = ("Traceback", "KeyboardInterrupt", "Exception", "Error")
 
 
@@ -168,27 +172,33 @@ def _one_interrupted_line(err: str, sig: int) -> tuple[int, int]:
 # ---------------------------------------------------------------------------------------------
 
 
+# Ctrl-C with two workers; the SIGTERMs with one: a signal reaches one worker as it reaches
+# two (the group's, or the command's close), and each worker process costs the suite about
+# 5 CPU-seconds to start (its imports and its controller)
 @pytest.mark.parametrize(
-    "sig, code, group",
+    "sig, code, group, workers",
     [
-        (signal.SIGINT, 130, True),  # Ctrl-C in a terminal
-        (signal.SIGTERM, 143, True),  # kill -TERM -PGID
-        (signal.SIGTERM, 143, False),  # timeout(1): the command alone
+        (signal.SIGINT, 130, True, 2),  # Ctrl-C in a terminal
+        (signal.SIGTERM, 143, True, 1),  # kill -TERM -PGID
+        (signal.SIGTERM, 143, False, 1),  # timeout(1): the command alone
     ],
     ids=["sigint-group", "sigterm-group", "sigterm-main"],
 )
-def test_campaign_interrupted_mid_flight(command, tmp_path, design, sig, code, group):
+def test_campaign_interrupted_mid_flight(command, tmp_path, design, sig, code, group, workers):
     store = tmp_path / "store"
     cmd = command(
-        "campaign", "montecarlo", "--runs", RUNS, "--workers", 2, "--store", store, "--quiet"
+        "campaign", "montecarlo", "--runs", RUNS, "--workers", workers, "--store", store, "--quiet"
     )
     cmd.wait_for(lambda: any(store.glob("part-*.parquet")), "stored row")
     time.sleep(0.5)  # the workers are flying the next ones
-    assert len(cmd.group_processes()) >= 3, "the workers run in the command's process group"
+    assert len(cmd.group_processes()) > workers, "the workers run in the command's process group"
+    t0 = time.monotonic()
     cmd.send(sig, group)
     rc, out, err = cmd.finish()
+    stopped = time.monotonic() - t0
     _assert_no_traceback(out, err)
     assert rc == code, err
+    assert stopped < STOP_SECONDS, stopped
     stored, total = _one_interrupted_line(err, sig)
     assert total == RUNS
     df = read_store(store)  # what --resume continues
