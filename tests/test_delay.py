@@ -3,6 +3,7 @@ measurement forward over the delay with its nominal model and the inputs it appl
 
 import copy
 import dataclasses
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -69,12 +70,14 @@ def test_both_loops_compensate_alike_under_wind_noise_and_gusts():
     assert np.abs(a["u"] - b["u"]).max() <= 1e-9 * max(1.0, np.abs(a["u"]).max())
 
 
-def test_the_export_carries_the_predictor_and_matches_python(tmp_path):
+def test_the_export_carries_the_predictor_and_matches_python(tmp_path, test_cache_dir):
     """The C99 export with the predictor builds warning-free and replays the Python
     controller's commands (the harness predicts as the library's callers must)."""
+    from export_support import run_check_reusing
+
     from tiltrotor.control.design import get_design
     from tiltrotor.model import load_parameters
-    from tiltrotor.native.export import PREDICTOR_FILES, export_c, run_check
+    from tiltrotor.native.export import PREDICTOR_FILES, export_c
 
     params, cfg = load_parameters(), _config(2)
     design, _ = get_design(params, cfg)
@@ -86,7 +89,8 @@ def test_the_export_carries_the_predictor_and_matches_python(tmp_path):
     export_c(tmp_path, params, design, cfg, res["x"][:-1], refs)
     assert all((tmp_path / f).exists() for f in PREDICTOR_FILES)
     assert "#define TR_PRED 2" in (tmp_path / "tr_config.h").read_text()
-    report, _ = run_check(tmp_path)
+    # the library's objects of the session's other paper-vehicle exports (export_support)
+    report, _ = run_check_reusing(tmp_path, Path(test_cache_dir) / "export-objects")
     assert report["max_abs_difference"] <= 1e-9 and report["faults"] == 0
 
 

@@ -6,9 +6,11 @@ import json
 import shutil
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
+from export_support import run_check_reusing
 
 from tiltrotor.control.config import load_controller_config
 from tiltrotor.model import load_parameters
@@ -30,17 +32,19 @@ def _flight(scenario):
 
 
 @pytest.fixture(scope="module")
-def exported(tmp_path_factory, design):
+def exported(tmp_path_factory, design, test_cache_dir):
     out = tmp_path_factory.mktemp("export")
     states, refs = _flight(load_scenario().shortened(4.0))
     export_c(out, load_parameters(), design, load_controller_config(), states, refs)
-    report, log = run_check(out)
+    # the library's objects of the session's other paper-vehicle exports (export_support)
+    report, log = run_check_reusing(out, Path(test_cache_dir) / "export-objects")
     return out, report, log
 
 
 def test_the_export_builds_without_warnings_and_matches_python(exported):
     out, report, log = exported
-    assert "warning:" not in log and "error:" not in log, log  # 0 compiler diagnostics
+    # 0 compiler diagnostics (an object reused from another export was compiled with -Werror)
+    assert "warning:" not in log and "error:" not in log, log
     assert report["faults"] == 0 and report["steps"] == 333 and report["outer_steps"] == 34
     assert report["max_abs_difference"] <= 1e-9
     assert report["text_bytes"] > 0 and report["static_ram_bytes"] >= report["context_bytes"]

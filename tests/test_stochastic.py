@@ -9,6 +9,7 @@ import copy
 import dataclasses
 import math
 import shutil
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -313,13 +314,15 @@ def test_loops_agree_in_the_stochastic_mode():
     assert np.count_nonzero(a["outer_active"]) >= 1  # constraints acted
 
 
-def test_loops_and_the_export_agree_on_the_recovery_initialisation(tmp_path):
+def test_loops_and_the_export_agree_on_the_recovery_initialisation(tmp_path, test_cache_dir):
     """A recovery whose QP from the measured error is infeasible at some steps (a strong gust
     on a start far out): both loops take the fallback from z at the same steps, to 1e-9, and
     the log and the metrics count it. ``export-c``'s library, fed that flight's states and
     references, gives the Python controller's commands to 1e-9 (its ``make check``)."""
+    from export_support import run_check_reusing
+
     from tiltrotor.control.design import get_design
-    from tiltrotor.native.export import export_c, run_check
+    from tiltrotor.native.export import export_c
 
     cfg = _stochastic_config(0.9)
     gust = [{"type": "step", "channel": "y", "start": 0.5, "ramp": 0.2, "amplitude": 6.0}]
@@ -336,7 +339,8 @@ def test_loops_and_the_export_agree_on_the_recovery_initialisation(tmp_path):
     t = a["t"][:-1]
     refs = np.array([ref(float(tk)) for tk in t])
     export_c(tmp_path, params, get_design(params, cfg)[0], cfg, a["x"][:-1], refs)
-    report, log = run_check(tmp_path)
+    # the library's objects of the session's other paper-vehicle exports (export_support)
+    report, log = run_check_reusing(tmp_path, Path(test_cache_dir) / "export-objects")
     assert "warning:" not in log and "error:" not in log, log
     assert report["faults"] == 0 and report["steps"] == t.size and report["active_steps"] >= 1
     assert report["max_abs_difference"] <= TOL
