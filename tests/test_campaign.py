@@ -622,3 +622,24 @@ def test_a_killed_worker_loses_only_its_flight(tmp_path, design, shared):
         _plan(path), tmp_path / "ref", **shared, progress=False, log=lambda m: None
     )
     pd.testing.assert_frame_equal(_flight_columns(df), _flight_columns(reference))
+
+
+def test_a_ctrl_c_while_rows_are_stored_counts_what_was_stored(tmp_path):
+    """Ctrl-C right after a part of the store is written (the signal lands between the write
+    and the count): the rows written are counted, and the interruption still stops the run.
+    Before, the command reported "0 of 1000000 rows stored" beside a stored row."""
+    from tiltrotor.campaign.runner import _Flights
+
+    class Target:
+        written: list = []
+
+        def append(self, rows):
+            self.written.extend(rows)
+            os.kill(os.getpid(), signal.SIGINT)  # delivered at the next bytecode of the main thread
+
+    flights = object.__new__(_Flights)
+    flights.buffer, flights.stored, flights.target = [{"run": 0}, {"run": 1}], 3, Target()
+    with pytest.raises(KeyboardInterrupt):
+        flights.flush()
+    assert Target.written == [{"run": 0}, {"run": 1}]
+    assert flights.stored == 5 and flights.buffer == []

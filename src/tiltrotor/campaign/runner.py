@@ -389,10 +389,11 @@ def _cluster(workers: int | None, scheduler: str | None, connect_timeout: float 
     return _uninterrupted(start, lambda made: _shut_down(made[0], made[1], [], quiet=True))
 
 
-def _uninterrupted(make, undo):
+def _uninterrupted(make, undo, name: str = "tiltrotor-cluster-start"):
     """``make()`` run to its end even when Ctrl-C (or the CLI's SIGTERM) arrives meanwhile: a
     cluster interrupted half-started leaves worker processes that keep the interpreter from
-    exiting. It runs in a helper thread; an interruption is re-raised once it is done, after
+    exiting, a part of the store written but not counted is misreported. It runs in a helper
+    thread (``name``); an interruption is re-raised once it is done, after
     ``undo(result)`` (and rather than an error of ``make``)."""
     import threading
 
@@ -407,7 +408,7 @@ def _uninterrupted(make, undo):
         finally:
             done.set()
 
-    threading.Thread(target=target, name="tiltrotor-cluster-start", daemon=True).start()
+    threading.Thread(target=target, name=name, daemon=True).start()
     interrupted = None
     while not done.is_set():
         try:
@@ -637,12 +638,18 @@ class _Flights:
         self.submit_next()
 
     def flush(self) -> None:
-        """Write the finished rows as one part (taken first: an interruption while writing
-        loses them to --resume, never stores them twice)."""
+        """Write the finished rows as one part (taken first: an interruption before the write
+        loses them to --resume, never stores them twice) and count them, both to their end
+        when Ctrl-C arrives meanwhile (then re-raised): a Ctrl-C between the two once made
+        the command report "0 of 1000000 rows stored" beside a stored row."""
         rows = self.buffer[:]
         del self.buffer[:]
-        self.target.append(rows)
-        self.stored += len(rows)
+
+        def write():
+            self.target.append(rows)
+            self.stored += len(rows)
+
+        _uninterrupted(write, lambda _: None, "tiltrotor-store")
 
 
 class FeasibleStarts:
