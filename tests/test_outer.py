@@ -509,14 +509,26 @@ def test_the_two_forms_of_eq_26_agree(outer_design):
 
 def test_the_zero_order_hold_model_designs_with_a_certified_terminal_set(plant, trim, outer_design):
     """outer.discretisation = "zoh": the RPI iteration has LPs that HiGHS with presolve stops
-    on ("Not Set", every method); without presolve they solve, and the set is certified."""
+    on ("Not Set", every method); without presolve they solve, and the set is certified. The
+    design reads none of the keys a cached design serves every value of."""
     import dataclasses
 
     from tiltrotor.control.config import load_controller_config
+    from tiltrotor.control.design import OUTER_RUN_TIME_KEYS
     from tiltrotor.control.outer import design_outer
 
-    cfg = load_controller_config().outer
-    d = design_outer(plant.params, trim.q, dataclasses.replace(cfg, discretisation="zoh"))
+    class Recording:  # the configuration, with the keys the design reads recorded
+        def __init__(self, cfg):
+            self.cfg, self.read = cfg, set()
+
+        def __getattr__(self, name):
+            self.read.add(name)
+            return getattr(self.cfg, name)
+
+    cfg = Recording(dataclasses.replace(load_controller_config().outer, discretisation="zoh"))
+    d = design_outer(plant.params, trim.q, cfg)
+    # a cached design serves every value of the run-time keys: the design must not read them
+    assert cfg.read and not cfg.read & set(OUTER_RUN_TIME_KEYS), cfg.read
     s = d.summary()
     assert s["terminal_certified"] and s["terminal_halfspaces"] > 0
     assert d.omega.polytope.contains(np.zeros(10))

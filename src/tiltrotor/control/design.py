@@ -100,7 +100,7 @@ DESIGN_TYPES = (
 #: Keys of the inner and outer configurations no offline design reads (the run reads them from
 #: its own configuration): a change of them reuses the cached design.
 RUN_TIME_KEYS = ("predict_steps", "predict_substeps", "predict_measured_delay")
-OUTER_RUN_TIME_KEYS = ("soft_penalty", "disturbance_gain")
+OUTER_RUN_TIME_KEYS = ("soft_penalty", "disturbance_gain", "rate_limit", "rate_weight")
 
 
 def design_key(params: PlantParameters, config: ControllerConfig) -> str:
