@@ -38,24 +38,23 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
+import multiprocessing
+import os
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-from ..control.baselines import cascade as default_controller
 from ..control.cascade import inner_reference, make_shaper
 from ..control.config import ControllerConfig
 from ..control.design import ControllerDesign
 from ..control.outer import OuterMemory
-from ..control.shaping import SMOOTH_STEP_PEAKS
 from ..model import layout
 from ..model.dynamics import pack_parameters, symbolic_model
 from ..model.params import PlantParameters
-from ..scenario.references import ReferenceBase, SpeedProfile
 from ..scenario.scenario import Scenario
-from ..sim.closed_loop import IncompleteRun, run_closed_loop
 from ..sim.thresholds import MarginTargets, Thresholds, shipped_thresholds, vehicle_thresholds
 from .actuated_plant import (
     LINEARIZATION_NOTE,
@@ -64,7 +63,6 @@ from .actuated_plant import (
     state_names,
     worst_case,
 )
-from .envelope import HELD
 from .lifted import (
     DISK_FREQUENCIES,
     DelayBuffers,
@@ -75,6 +73,7 @@ from .lifted import (
     shift_measurement_buffers,
     zoh,
 )
+from .steady_state import OperatingPoint, operating_points, settle
 
 __all__ = [
     "OperatingPoint",
@@ -105,78 +104,8 @@ STATE_GROUPS = {
 #: delay margin [s] at every point; disk margins loop at a time at hover and at every point
 #: (gain [dB], phase [deg]).
 MARGIN_TARGETS = dataclasses.asdict(shipped_thresholds().margins)
-SETTLE_SECONDS = 24.0  # flight to the steady state (a multiple of T_so)
-CRUISE_ACCEL = 0.5  # [m/s^2] peak acceleration of the speed ramp to a cruise point
 DELAY_SCAN = 0.12  # [s] longest delay the sweep looks at (10 inner steps)
 _FD = 1e-6
-
-
-@dataclass(frozen=True)
-class OperatingPoint:
-    """A steady state of the cascade: hover at ``position`` and ``yaw``, optionally cruising at
-    ``velocity`` [m/s] (after a C4 speed ramp), under a held ``force`` [N] on the vehicle (the
-    held-force case :data:`~tiltrotor.analysis.envelope.HELD`, flown to the steady state), with
-    the flown vehicle's parameters scaled by ``plant`` (the controller keeps the nominal ones)."""
-
-    name: str
-    velocity: tuple[float, float] = (0.0, 0.0)
-    force: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    yaw: float = 0.0
-    plant: tuple[tuple[str, float], ...] = ()
-
-
-def operating_points(quick: bool = False) -> list[OperatingPoint]:
-    """Hover; cruise at 0.5, 1, 1.5 m/s along x and y; held 4 N along x, y, the diagonal and
-    +-z; yaw 90 deg (also with 4 N along its nose); rope 0.5 and 2 m; load 0.5 and 3 x."""
-    f = HELD.magnitude
-    pts = [OperatingPoint("hover")]
-    speeds = (1.0,) if quick else (0.5, 1.0, 1.5)
-    for v in speeds:
-        pts.append(OperatingPoint(f"cruise x {v:g} m/s", velocity=(v, 0.0)))
-        pts.append(OperatingPoint(f"cruise y {v:g} m/s", velocity=(0.0, v)))
-    for k in ("+x", "-z") if quick else ("+x", "+y", "diagonal", "+z", "-z"):
-        pts.append(OperatingPoint(f"held {k} {f:g} N", force=HELD.along(k)))
-    pts.append(OperatingPoint("yaw 90 deg", yaw=math.pi / 2))
-    if not quick:
-        pts.append(
-            OperatingPoint(f"yaw 90 deg, held +y {f:g} N", force=HELD.along("+y"), yaw=math.pi / 2)
-        )
-        for key, vals in (("geometry.rope_length", (0.5, 2.0)), ("mass.load", (0.5, 3.0))):
-            for s in vals:
-                pts.append(OperatingPoint(f"{key} x{s:g}", plant=((key, s),)))
-    return pts
-
-
-class _Cruise(ReferenceBase):
-    """Reference: hover, then a C4 speed ramp to ``velocity`` held for ever (yaw fixed). The
-    loop's own steps (multiples of the inner period ``Ts`` [s] up to ``duration``) are sampled
-    once, vectorised, and looked up; any other time is computed."""
-
-    def __init__(self, velocity, yaw: float, duration: float, Ts: float, altitude: float = 1.0):
-        self.v = np.asarray(velocity, dtype=float)
-        speed = float(np.hypot(*self.v))
-        self.dir = self.v / speed if speed > 0 else np.zeros(2)
-        # the C4 ramp's acceleration peaks at SMOOTH_STEP_PEAKS[1] speed / ramp: at most
-        # CRUISE_ACCEL
-        ramp = max(3.0, SMOOTH_STEP_PEAKS[1] * speed / CRUISE_ACCEL)
-        self.profile = SpeedProfile(length=1e6, speed=max(speed, 1e-9), ramp=ramp, start=1.0)
-        self.yaw, self.altitude, self.duration, self.Ts = yaw, altitude, duration, Ts
-        self._steps = self.sample(np.arange(math.ceil(duration / Ts) + 1) * Ts)
-
-    def sample(self, times) -> np.ndarray:
-        t = np.asarray(times, dtype=float).ravel()
-        ref = np.zeros((t.size, 4, 5))
-        if np.any(self.dir):
-            s = self.profile.jets(t)
-            ref[:, 0], ref[:, 1] = self.dir[0] * s, self.dir[1] * s
-        ref[:, 2, 0], ref[:, 3, 0] = self.altitude, self.yaw
-        return ref
-
-    def __call__(self, t: float) -> np.ndarray:
-        k = round(t / self.Ts)
-        if 0 <= k < len(self._steps) and k * self.Ts == t:
-            return self._steps[k].copy()
-        return self.sample([t])[0]
 
 
 # ----------------------------------------------------------------------------- Jacobians
@@ -521,17 +450,6 @@ def _disk(alpha: float) -> dict:
 # ------------------------------------------------------------------------- linearisation
 
 
-def _scenario(base: Scenario, duration: float, force) -> Scenario:
-    data = base.to_dict()
-    data["simulation"]["duration"] = duration
-    data["disturbance"] = HELD.steps(force)
-    data["plant"] = {}
-    data["initial"] = {"position": [0.0, 0.0, 0.0], "load_angles": [0.0, 0.0]}
-    from .._config import from_table
-
-    return from_table(Scenario, data)
-
-
 def linearize(
     point: OperatingPoint,
     base: Scenario,
@@ -539,42 +457,12 @@ def linearize(
     params: PlantParameters,
     design: ControllerDesign,
 ) -> tuple[LinearCascade, dict]:
-    """Fly to the steady state of ``point`` (Python loop, the reference implementation) and
-    linearise the cascade there. Returns the linear model and facts about the point; for a
+    """Fly to the steady state of ``point`` (:func:`~.steady_state.settle`) and linearise the
+    cascade there. Returns the linear model and facts about the point; for a
     vehicle whose rotor lag has two time constants, the model at the first
     (:func:`linearizations` gives both)."""
     lins, facts = linearizations(point, base, config, params, design)
     return lins[0], facts
-
-
-def _settle(point: OperatingPoint, base: Scenario, config, params, design):
-    """Fly to the steady state of ``point``: (results, the controller, the scenario flown, its
-    reference, why the full flight was lost or '')."""
-    To = config.outer.Ts
-    duration = math.ceil(SETTLE_SECONDS / To) * To
-    sc = _scenario(base, duration, point.force)
-    if point.plant:
-        sc = dataclasses.replace(sc, plant=dict(point.plant))
-    ref = _Cruise(point.velocity, point.yaw, duration, config.inner.Ts)
-    lost = ""
-    for _ in range(4):
-        ctrl = default_controller(params, design, config)
-        try:
-            res = run_closed_loop(
-                sc, config, params, reference=ref, controller=ctrl,
-                design=design, loop="python",
-            )  # fmt: skip
-            break
-        except IncompleteRun as exc:
-            # an unstable loop: linearise at a state reached before it ran away (at 60 % of
-            # the time it took), where the flight was still near the equilibrium
-            lost = str(exc)
-            t_lost = float(exc.results.arrays["t"][-1])
-            duration = max(To, math.floor(0.6 * t_lost / To) * To)
-            sc = dataclasses.replace(
-                sc, simulation=dataclasses.replace(sc.simulation, duration=duration)
-            )
-    return res, ctrl, sc, ref, lost
 
 
 def _plant_cases(plant_params: PlantParameters, res, x, u, d6) -> list[tuple[str, tuple]]:
@@ -604,18 +492,26 @@ def linearizations(
     their own loop, the dead band and the encoder left out) once per rotor time constant
     (``facts["plant_cases"]`` names them). Returns the models and facts about the point."""
     ratio = config.inner_steps_per_outer
-    res, ctrl, sc, ref, lost = _settle(point, base, config, params, design)
+    flight = settle(point, base, config, params, design)
+    res, ctrl, sc, ref, lost = (
+        flight.results,
+        flight.controller,
+        flight.scenario,
+        flight.reference,
+        flight.lost,
+    )
     a = res.arrays
     x = a["x"][-1].copy()
     t_end = float(a["t"][-1])
-    u_applied = ctrl.inner.u
+    s_inner = flight.state.inner  # the inner state the flight ended in (12,)
+    u_applied = s_inner[layout.S_INPUT].copy()
     plant_params = params.scaled(dict(point.plant)) if point.plant else params
     d6 = np.concatenate([sum((d.force(t_end) for d in sc.disturbance), np.zeros(3)), np.zeros(3)])
     cases = _plant_cases(plant_params, res, x, u_applied, d6)
     # the inner step at z = [x, the inner reference (row-major), the inner state s]
     inner = ctrl.inner
     r_now = ref(t_end)
-    z0 = np.concatenate([x, inner_reference(r_now, ctrl.shaped_attitude()).ravel(), inner.state])
+    z0 = np.concatenate([x, inner_reference(r_now, flight.state.shaped_attitude).ravel(), s_inner])
     zc = np.cumsum([layout.NX, layout.REF_SIZE])  # where the reference and s start
 
     def inner_fun(z):
@@ -747,27 +643,27 @@ def run_margins(
     quick: bool = False,
     progress: bool = False,
     thresholds: Thresholds | None = None,
+    workers: int | None = None,
 ) -> dict:
     """Margins at every operating point of :func:`operating_points` and the verdict against
     the ``margins`` targets of ``thresholds`` (by default the vehicle's,
     :func:`~tiltrotor.sim.thresholds.vehicle_thresholds`: the shipped ones, or
     ``params/hardware-thresholds.toml``'s for position servos): delay margins at the sensor and
-    at every plant input; disk margins loop at a time."""
+    at every plant input; disk margins loop at a time. The points are computed by ``workers``
+    processes (default: one per core this process may run on; 1: here, one after the other);
+    a point's figures are the same whichever computes it."""
     pts = operating_points(quick)
     bar = None
     if progress:
         from tqdm import tqdm
 
         bar = tqdm(total=len(pts), unit="point", desc="margins")
-    rows = []
     targets = (thresholds or vehicle_thresholds(params)).margins
+    n = len(os.sched_getaffinity(0)) if workers is None else workers
     # the matrices are small (N <= 300): threads of BLAS would only wait on each other
     with threadpool_limits(limits=1, user_api="blas"):
         try:
-            for p in pts:
-                rows.append(_point_margins(p, base, config, params, design, targets))
-                if bar is not None:
-                    bar.update(1)
+            rows = _rows(pts, (base, config, params, design, targets), n, bar)
         finally:
             if bar is not None:
                 bar.close()
@@ -783,3 +679,47 @@ def run_margins(
         "disk margins loop at a time (repeated-scalar mu = spectral radius); delay margins "
         "by a closed-loop eigenvalue sweep",
     }
+
+
+#: The run a worker of :func:`_rows` computes rows of: (points, the other arguments of
+#: :func:`_point_margins`), set in the worker only.
+_JOB: tuple = ()
+
+
+def _start_worker(job: tuple) -> None:
+    global _JOB
+    _JOB = job
+
+
+def _worker_row(i: int) -> dict:
+    pts, args = _JOB
+    return _point_margins(pts[i], *args)
+
+
+def _rows(pts: list[OperatingPoint], args: tuple, workers: int, bar) -> list[dict]:
+    """:func:`_point_margins` of every point, in their order: here, one after the other, for
+    one worker (or where processes cannot be forked), else in ``workers`` processes forked
+    from this one (each inherits the design and the compiled code loaded here)."""
+    forked = workers > 1 and len(pts) > 1 and "fork" in multiprocessing.get_all_start_methods()
+    if not forked:
+        rows = []
+        for p in pts:
+            rows.append(_point_margins(p, *args))
+            if bar is not None:
+                bar.update(1)
+        return rows
+    pool = ProcessPoolExecutor(
+        min(workers, len(pts)),
+        mp_context=multiprocessing.get_context("fork"),
+        initializer=_start_worker,
+        initargs=((pts, args),),
+    )
+    try:
+        futures = [pool.submit(_worker_row, i) for i in range(len(pts))]
+        for f in as_completed(futures):
+            f.result()  # a point's error at once, not after the others
+            if bar is not None:
+                bar.update(1)
+        return [f.result() for f in futures]
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)

@@ -93,6 +93,7 @@ __all__ = [
     "prepare",
     "initial_state",
     "fly_python",
+    "fly_prepared",
     "RunSetup",
     "RunStatus",
     "compensated",
@@ -169,14 +170,18 @@ def run_closed_loop(
         what = "closed loop (compiled)" if setup.native is not None else "closed loop"
         bar = tqdm(total=setup.n, unit="step", desc=what, mininterval=0.5)
     try:
-        if setup.native is not None:
-            record = fly_compiled(setup.native, setup, bar)
-        else:
-            record = fly_python(setup, bar)
+        return fly_prepared(setup, bar)
     finally:
         if bar is not None:
             bar.close()
-    return _results(setup, record)
+
+
+def fly_prepared(setup: RunSetup, bar=None) -> Results:
+    """Fly the run :func:`prepare` made (:func:`run_closed_loop` after it; ``setup.native``, the
+    compiled loop's cascade, then holds the state it ended in). Raises as that does."""
+    if setup.native is not None:
+        return _results(setup, fly_compiled(setup.native, setup, bar))
+    return _results(setup, fly_python(setup, bar))
 
 
 @dataclass(kw_only=True)
