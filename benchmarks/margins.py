@@ -88,9 +88,11 @@ def run(args) -> dict:
     for src in checkouts.values():  # the design built and cached outside the timing
         _command(src, ["design", "--json", *vehicle])
     times = {k: [] for k in checkouts}
+    loads = {k: [] for k in checkouts}  # the 1-minute load average before each run
     figures = {}
     for _ in range(args.repeats):
         for name, src in checkouts.items():
+            loads[name].append(os.getloadavg()[0])
             stdout, wall, cpu = _command(src, ["margins", "--json", *vehicle])
             times[name].append((wall, cpu))
             figures[name] = json.loads(stdout)
@@ -100,6 +102,8 @@ def run(args) -> dict:
         "wall_seconds": min(w for w, _ in times["ours"]),
         "wall_seconds_all": [w for w, _ in times["ours"]],
         "cpu_seconds": min(c for _, c in times["ours"]),
+        "cpu_seconds_all": [c for _, c in times["ours"]],
+        "load_average_all": loads["ours"],
     }
     if args.reference:
         diff = _differences(figures["reference"], figures["ours"])
@@ -107,6 +111,8 @@ def run(args) -> dict:
             "reference_wall_seconds": min(w for w, _ in times["reference"]),
             "reference_wall_seconds_all": [w for w, _ in times["reference"]],
             "reference_cpu_seconds": min(c for _, c in times["reference"]),
+            "reference_cpu_seconds_all": [c for _, c in times["reference"]],
+            "reference_load_average_all": loads["reference"],
             "max_relative_difference": max(diff.values()),
             "keys_only_in_one": sorted(_only_in_one(figures["reference"], figures["ours"])),
         }

@@ -264,9 +264,9 @@ def test_the_sensitivity_peak_is_that_of_dense_inverses_where_those_are_well_pos
 def test_the_cruise_reference_looks_up_its_steps_bit_for_bit():
     """The operating points' cruise reference: its precomputed steps are what it computes at
     those times, and any other time is computed."""
-    from tiltrotor.analysis.margins import _Cruise
+    from tiltrotor.analysis.steady_state import Cruise
 
-    ref = _Cruise((0.6, -0.8), 0.3, 24.0, 0.012)
+    ref = Cruise((0.6, -0.8), 0.3, 24.0, 0.012)
     times = [k * 0.012 for k in (0, 1, 250, 2000)] + [0.0071, 5.5, 30.0]
     for t in times:
         np.testing.assert_array_equal(ref(t), ref.sample([t])[0])
