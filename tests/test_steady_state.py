@@ -83,8 +83,8 @@ def test_servos_that_quantise_fly_the_python_loop():
 
 
 def test_the_points_are_computed_in_forked_workers_in_their_order(monkeypatch):
-    """run_margins with two workers: every point once, in the order of operating_points,
-    computed in processes forked from this one; with one, here."""
+    """run_margins with two workers: every point once, in the order of operating_points, the
+    first here and the others in processes forked from this one; with one, all here."""
     from tiltrotor.analysis import margins
     from tiltrotor.control.config import load_controller_config
 
@@ -96,7 +96,8 @@ def test_the_points_are_computed_in_forked_workers_in_their_order(monkeypatch):
     args = (None, load_controller_config(), load_parameters(), None)
     forked = margins.run_margins(*args, workers=2)["points"]
     assert [r["point"]["name"] for r in forked] == names
-    assert os.getpid() not in {r["pid"] for r in forked}
+    assert forked[0]["pid"] == os.getpid()
+    assert os.getpid() not in {r["pid"] for r in forked[1:]}
     here = margins.run_margins(*args, workers=1)["points"]
     assert [r["point"]["name"] for r in here] == names
     assert {r["pid"] for r in here} == {os.getpid()}

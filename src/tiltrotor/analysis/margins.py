@@ -659,7 +659,8 @@ def run_margins(
 
         bar = tqdm(total=len(pts), unit="point", desc="margins")
     targets = (thresholds or vehicle_thresholds(params)).margins
-    n = len(os.sched_getaffinity(0)) if workers is None else workers
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    n = (cores or 1) if workers is None else workers
     # the matrices are small (N <= 300): threads of BLAS would only wait on each other
     with threadpool_limits(limits=1, user_api="blas"):
         try:
@@ -698,28 +699,30 @@ def _worker_row(i: int) -> dict:
 
 def _rows(pts: list[OperatingPoint], args: tuple, workers: int, bar) -> list[dict]:
     """:func:`_point_margins` of every point, in their order: here, one after the other, for
-    one worker (or where processes cannot be forked), else in ``workers`` processes forked
-    from this one (each inherits the design and the compiled code loaded here)."""
-    forked = workers > 1 and len(pts) > 1 and "fork" in multiprocessing.get_all_start_methods()
+    one worker (or where processes cannot be forked); else the first here and the others in
+    ``workers`` processes forked from this one then, each inheriting what the first point
+    generated and loaded (the compiled steps of the cascade and of the loop: seconds of CPU
+    that each worker would otherwise spend again)."""
+    forked = workers > 1 and len(pts) > 2 and "fork" in multiprocessing.get_all_start_methods()
+    rows = []
+    for p in pts if not forked else pts[:1]:
+        rows.append(_point_margins(p, *args))
+        if bar is not None:
+            bar.update(1)
     if not forked:
-        rows = []
-        for p in pts:
-            rows.append(_point_margins(p, *args))
-            if bar is not None:
-                bar.update(1)
         return rows
     pool = ProcessPoolExecutor(
-        min(workers, len(pts)),
+        min(workers, len(pts) - 1),
         mp_context=multiprocessing.get_context("fork"),
         initializer=_start_worker,
         initargs=((pts, args),),
     )
     try:
-        futures = [pool.submit(_worker_row, i) for i in range(len(pts))]
+        futures = [pool.submit(_worker_row, i) for i in range(1, len(pts))]
         for f in as_completed(futures):
             f.result()  # a point's error at once, not after the others
             if bar is not None:
                 bar.update(1)
-        return [f.result() for f in futures]
+        return rows + [f.result() for f in futures]
     finally:
         pool.shutdown(wait=True, cancel_futures=True)
