@@ -4,7 +4,6 @@ loop; the vehicles whose servos quantise fly the Python loop."""
 
 import dataclasses
 import math
-import os
 
 import numpy as np
 
@@ -80,24 +79,3 @@ def test_servos_that_quantise_fly_the_python_loop():
         **{"actuators.tilt.deadband_deg": 0.0, "actuators.tilt.encoder_resolution_deg": 0.0}
     )
     assert smooth_flight(exact)
-
-
-def test_the_points_are_computed_in_forked_workers_in_their_order(monkeypatch):
-    """run_margins with two workers: every point once, in the order of operating_points, the
-    first here and the others in processes forked from this one; with one, all here."""
-    from tiltrotor.analysis import margins
-    from tiltrotor.control.config import load_controller_config
-
-    def point(p, *job):
-        return {"point": {"name": p.name}, "pid": os.getpid(), "meets_targets": True}
-
-    monkeypatch.setattr(margins, "_point_margins", point)
-    names = [p.name for p in margins.operating_points()]
-    args = (None, load_controller_config(), load_parameters(), None)
-    forked = margins.run_margins(*args, workers=2)["points"]
-    assert [r["point"]["name"] for r in forked] == names
-    assert forked[0]["pid"] == os.getpid()
-    assert os.getpid() not in {r["pid"] for r in forked[1:]}
-    here = margins.run_margins(*args, workers=1)["points"]
-    assert [r["point"]["name"] for r in here] == names
-    assert {r["pid"] for r in here} == {os.getpid()}

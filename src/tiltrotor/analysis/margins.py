@@ -38,9 +38,6 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
-import multiprocessing
-import os
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 
 import casadi as ca
@@ -643,28 +640,27 @@ def run_margins(
     quick: bool = False,
     progress: bool = False,
     thresholds: Thresholds | None = None,
-    workers: int | None = None,
 ) -> dict:
     """Margins at every operating point of :func:`operating_points` and the verdict against
     the ``margins`` targets of ``thresholds`` (by default the vehicle's,
     :func:`~tiltrotor.sim.thresholds.vehicle_thresholds`: the shipped ones, or
     ``params/hardware-thresholds.toml``'s for position servos): delay margins at the sensor and
-    at every plant input; disk margins loop at a time. The points are computed by ``workers``
-    processes (default: one per core this process may run on; 1: here, one after the other);
-    a point's figures are the same whichever computes it."""
+    at every plant input; disk margins loop at a time."""
     pts = operating_points(quick)
     bar = None
     if progress:
         from tqdm import tqdm
 
         bar = tqdm(total=len(pts), unit="point", desc="margins")
+    rows = []
     targets = (thresholds or vehicle_thresholds(params)).margins
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-    n = (cores or 1) if workers is None else workers
     # the matrices are small (N <= 300): threads of BLAS would only wait on each other
     with threadpool_limits(limits=1, user_api="blas"):
         try:
-            rows = _rows(pts, (base, config, params, design, targets), n, bar)
+            for p in pts:
+                rows.append(_point_margins(p, base, config, params, design, targets))
+                if bar is not None:
+                    bar.update(1)
         finally:
             if bar is not None:
                 bar.close()
@@ -682,47 +678,3 @@ def run_margins(
     }
 
 
-#: The run a worker of :func:`_rows` computes rows of: (points, the other arguments of
-#: :func:`_point_margins`), set in the worker only.
-_JOB: tuple = ()
-
-
-def _start_worker(job: tuple) -> None:
-    global _JOB
-    _JOB = job
-
-
-def _worker_row(i: int) -> dict:
-    pts, args = _JOB
-    return _point_margins(pts[i], *args)
-
-
-def _rows(pts: list[OperatingPoint], args: tuple, workers: int, bar) -> list[dict]:
-    """:func:`_point_margins` of every point, in their order: here, one after the other, for
-    one worker (or where processes cannot be forked); else the first here and the others in
-    ``workers`` processes forked from this one then, each inheriting what the first point
-    generated and loaded (the compiled steps of the cascade and of the loop: seconds of CPU
-    that each worker would otherwise spend again)."""
-    forked = workers > 1 and len(pts) > 2 and "fork" in multiprocessing.get_all_start_methods()
-    rows = []
-    for p in pts if not forked else pts[:1]:
-        rows.append(_point_margins(p, *args))
-        if bar is not None:
-            bar.update(1)
-    if not forked:
-        return rows
-    pool = ProcessPoolExecutor(
-        min(workers, len(pts) - 1),
-        mp_context=multiprocessing.get_context("fork"),
-        initializer=_start_worker,
-        initargs=((pts, args),),
-    )
-    try:
-        futures = [pool.submit(_worker_row, i) for i in range(1, len(pts))]
-        for f in as_completed(futures):
-            f.result()  # a point's error at once, not after the others
-            if bar is not None:
-                bar.update(1)
-        return rows + [f.result() for f in futures]
-    finally:
-        pool.shutdown(wait=True, cancel_futures=True)
