@@ -13,7 +13,7 @@ from tiltrotor.analysis.steady_state import (
     OperatingPoint,
     settle,
     settle_scenario,
-    smooth_flight,
+    smooth_vehicle,
 )
 from tiltrotor.control.baselines import cascade
 from tiltrotor.model.params import load_parameters
@@ -71,11 +71,22 @@ def test_a_settle_flight_ends_where_the_cascade_state_says(design):
     np.testing.assert_array_equal(snap.dhat, flight.state.outer.dhat)
 
 
-def test_servos_that_quantise_fly_the_python_loop():
-    assert smooth_flight(load_parameters())
+def test_servos_that_quantise_settle_without_their_encoder_step_and_dead_band():
+    """The settle flights fly the vehicle the linearisation takes: a servo's encoder step and
+    dead band off, everything else the vehicle's own."""
+    paper = load_parameters()
+    assert smooth_vehicle(paper) is paper
     hw = load_parameters("hardware")
-    assert not smooth_flight(hw)
-    exact = hw.replace(
-        **{"actuators.tilt.deadband_deg": 0.0, "actuators.tilt.encoder_resolution_deg": 0.0}
+    smooth = smooth_vehicle(hw)
+    assert hw.tilt.encoder_resolution_deg > 0 and hw.tilt.deadband_deg > 0
+    assert smooth.tilt.encoder_resolution_deg == 0 and smooth.tilt.deadband_deg == 0
+    assert (
+        smooth.replace(
+            **{
+                "actuators.tilt.deadband_deg": hw.tilt.deadband_deg,
+                "actuators.tilt.encoder_resolution_deg": hw.tilt.encoder_resolution_deg,
+            }
+        )
+        == hw
     )
-    assert smooth_flight(exact)
+    assert smooth_vehicle(smooth) is smooth

@@ -7,11 +7,13 @@ on every state of these flights and is some twenty times faster), and the state 
 ends in is read out of the C context (:func:`~tiltrotor.native.cascade_state.read_state`): the
 linearisation takes the Python cascade's inner and outer maps from that state.
 
-A vehicle whose tilt servos quantise (an encoder step) or ignore small errors (a dead band) is
-flown by the Python loop (:func:`smooth_flight`): those discontinuities amplify round-off (on
-the shipped hardware vehicle the two loops part by 1e-12 at 2.3 s and by 1e-3 at 13.6 s of a
-held push), so the state at the end of the flight, and every margin taken there, is that of
-the loop that flew it; the Python loop is the reference.
+A vehicle whose tilt servos quantise (an encoder step) or ignore small errors (a dead band)
+flies to its steady state without them (:func:`smooth_vehicle`), as the linearisation leaves
+them out: the state the flight ends in is then the equilibrium of the model linearised, and it
+is the same in both loops. With them, the two loops part by 1e-12 at 2.3 s and by 1e-3 at
+13.6 s of a held push on the shipped hardware vehicle, and a figure taken there was that of
+the round-off of the loop that flew (held +y's spectral radius 0.9700 by the Python loop,
+0.9984 by the compiled one; a delay margin inf against 16.8 ms).
 """
 
 from __future__ import annotations
@@ -42,7 +44,7 @@ __all__ = [
     "settle_scenario",
     "Settled",
     "settle",
-    "smooth_flight",
+    "smooth_vehicle",
     "SETTLE_SECONDS",
     "CRUISE_ACCEL",
 ]
@@ -168,8 +170,9 @@ def settle(
     design: ControllerDesign,
 ) -> Settled:
     """Fly to the steady state of ``point`` (from ``base``'s settings, for
-    :data:`SETTLE_SECONDS`; the compiled loop for a :func:`smooth_flight`, else the Python one). A lost flight (an unstable loop) is flown again to 60 % of the time
-    it lasted, where it was still near the equilibrium (at most four times)."""
+    :data:`SETTLE_SECONDS`, by the compiled loop, on the :func:`smooth_vehicle`). A lost flight
+    (an unstable loop) is flown again to 60 % of the time it lasted, where it was still near
+    the equilibrium (at most four times)."""
     To = config.outer.Ts
     duration = math.ceil(SETTLE_SECONDS / To) * To
     sc = settle_scenario(base, duration, point.force)
@@ -177,11 +180,18 @@ def settle(
         sc = dataclasses.replace(sc, plant=dict(point.plant))
     ref = Cruise(point.velocity, point.yaw, duration, config.inner.Ts)
     lost = ""
-    loop = "compiled" if smooth_flight(params) else "python"
+    vehicle = smooth_vehicle(params)
     for _ in range(4):
         ctrl = default_controller(params, design, config)
         setup = prepare(
-            sc, config, params, reference=ref, controller=ctrl, design=design, loop=loop
+            sc,
+            config,
+            params,
+            reference=ref,
+            controller=ctrl,
+            design=design,
+            loop="compiled",
+            vehicle=vehicle,
         )
         try:
             res = fly_prepared(setup)
@@ -202,11 +212,12 @@ def settle(
     return Settled(res, sc, ref, lost, state, ctrl)
 
 
-def smooth_flight(params: PlantParameters) -> bool:
-    """Whether the flight of the vehicle ``params`` is smooth in its state (no tilt servo with
-    an encoder step or a dead band): the compiled loop then flies its settle flights (see the
-    module docstring)."""
+def smooth_vehicle(params: PlantParameters) -> PlantParameters:
+    """The vehicle ``params`` without its tilt servos' encoder step and dead band, the vehicle
+    the settle flights fly (see the module docstring); ``params`` itself when it has neither."""
     tilt = params.tilt
-    return not (
-        isinstance(tilt, PositionServo) and (tilt.encoder_resolution_deg or tilt.deadband_deg)
-    )
+    if isinstance(tilt, PositionServo) and (tilt.encoder_resolution_deg or tilt.deadband_deg):
+        return params.replace(
+            **{"actuators.tilt.deadband_deg": 0.0, "actuators.tilt.encoder_resolution_deg": 0.0}
+        )
+    return params
