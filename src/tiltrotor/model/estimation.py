@@ -26,8 +26,9 @@ Measurements (:data:`MEASUREMENTS`)
 Every function is a CasADi Function of numbers only (no Python callbacks), so that the C
 generation of the compiled loop can take them as they are: ``tr_ekf_predict`` and one
 ``tr_ekf_update_<kind>`` per measurement kind (:func:`predict_function`,
-:func:`update_function`). The update keeps the covariance symmetric positive definite by the
-Joseph form, P+ = (I - K H) P (I - K H)^T + K R K^T, symmetrised.
+:func:`update_function`). The covariance products are symmetric by construction: each is
+computed once per pair (i, j <= i) and mirrored (:func:`_symmetric`), half the code of the full
+product and its symmetrisation.
 """
 
 from __future__ import annotations
@@ -149,8 +150,9 @@ def predict_function(substeps: int) -> ca.Function:
     carried over ``substeps`` RK4 steps of h [s] with u held; its covariance through
     F = exp(A T) (its Taylor series to the third order, T = substeps h, A the model's Jacobian
     at xe), P' = F P F^T + diag(q) T (q: the white-noise intensities driving each entry,
-    [unit^2/s]), symmetrised. The Jacobian of the RK4 map itself would be exact but is six
-    times the code (about 700k instructions, minutes of C compilation)."""
+    [unit^2/s]), on the lower triangle (F P once, then its rows against F's). The Jacobian
+    of the RK4 map itself would be exact but is six times the code (about 700k instructions,
+    minutes of C compilation)."""
     xe, P = ca.SX.sym("xe", NE), ca.SX.sym("P", NE, NE)
     u, p, h, q = ca.SX.sym("u", NU), ca.SX.sym("p", NP), ca.SX.sym("h"), ca.SX.sym("q", NE)
     f = _xdot()
@@ -169,14 +171,22 @@ def predict_function(substeps: int) -> ca.Function:
     AT = ca.jacobian(rate(xe), xe) * T
     AT2 = AT @ AT
     F = ca.SX.eye(NE) + AT + AT2 / 2 + AT2 @ AT / 6
-    Pn = F @ P @ F.T + ca.diag(q) * T
+    FP = F @ P
+    Pn = _symmetric(lambda i, j: FP[i, :] @ F[j, :].T + (q[i] * T if i == j else 0))
     return ca.Function(
         "tr_ekf_predict",
         [xe, P, u, p, h, q],
-        [z, 0.5 * (Pn + Pn.T)],
+        [z, Pn],
         ["xe", "P", "u", "p", "h", "q"],
         ["xe_next", "P_next"],
     )
+
+
+def _symmetric(entry) -> ca.SX:
+    """The symmetric (NE, NE) matrix with entry(i, j) at (i, j) and (j, i), j <= i: a symmetric
+    product computed once per pair (half the code of the full product and its symmetrisation)."""
+    lower = [[entry(i, j) for j in range(i + 1)] for i in range(NE)]
+    return ca.blockcat([[lower[max(i, j)][min(i, j)] for j in range(NE)] for i in range(NE)])
 
 
 def _measurement(kind: str, xe, u, p, tau):
@@ -199,7 +209,10 @@ def update_function(kind: str) -> ca.Function:
     after the state xe (the input u (4) held then): the innovation nu = y - h(xe) (angles
     wrapped), its normalised square nis = nu^T S^-1 nu (chi-square with m degrees of freedom
     for a consistent filter; the caller gates on it and keeps xe, P for a rejected one), and
-    the Joseph-form update."""
+    the update P+ = P - K U with U = H P and K = (S^-1 U)^T, on the lower triangle: with this
+    gain it is the Joseph form (I - K H) P (I - K H)^T + K R K^T to rounding
+    (tests/test_estimation_algebra.py) in a quarter of its code (the position update), and
+    exactly symmetric."""
     m = MEASUREMENTS[kind]
     xe, P = ca.SX.sym("xe", NE), ca.SX.sym("P", NE, NE)
     y, r = ca.SX.sym("y", m.size), ca.SX.sym("r", m.size)
@@ -211,20 +224,16 @@ def update_function(kind: str) -> ca.Function:
         ca.atan2(ca.sin(nu[i]), ca.cos(nu[i])) if a else nu[i] for i, a in enumerate(m.angles)
     ]
     nu = ca.vertcat(*wrapped)
-    R = ca.diag(r)
-    HP = H @ P
-    S = HP @ H.T + R
+    U = H @ P
+    S = U @ H.T + ca.diag(r)
     S = 0.5 * (S + S.T)
-    K = cholesky_solve_columns(S, HP).T  # (S^-1 H P)^T
+    K = cholesky_solve_columns(S, U).T  # (S^-1 H P)^T
     nis = ca.dot(nu, cholesky_solve_columns(S, nu)[:, 0])
-    # the Joseph form (I - K H) P (I - K H)^T + K R K^T as two rank-m corrections: the same
-    # products associated so that no (NE, NE) matrix multiplies another (a third of the code)
-    AP = P - K @ HP
-    Pn = AP - (AP @ H.T) @ K.T + K @ R @ K.T
+    Pn = _symmetric(lambda i, j: P[i, j] - K[i, :] @ U[:, j])
     return ca.Function(
         f"tr_ekf_update_{kind}",
         [xe, P, y, r, u, p, tau],
-        [xe + K @ nu, 0.5 * (Pn + Pn.T), nu, nis],
+        [xe + K @ nu, Pn, nu, nis],
         ["xe", "P", "y", "r", "u", "p", "tau"],
         ["xe_next", "P_next", "nu", "nis"],
     )
