@@ -43,7 +43,7 @@ class Recorded(ExtendedKalmanFilter):
 
     def step(self, t, y, u):
         out = super().step(t, y, u)
-        x, P = self._buffer[-1].post
+        x, P, _ = self._buffer[-1].post
         self.states.append(x.copy())
         self.covariances.append(P.copy())
         return out

@@ -152,7 +152,8 @@ def test_the_joseph_update_is_the_kalman_update_and_keeps_p_symmetric_positive()
     Pm = A @ A.T / NE + 1e-3 * np.eye(NE)
     y, r, tau = np.array([0.1, -0.2, 0.3]), np.array([1e-2, 2e-2, 3e-2]), 0.004
     xn, Pn, nu, nis = (
-        np.asarray(v) for v in update_function("position")(xe, Pm, y, r, np.zeros(4), P, tau)
+        np.asarray(v)
+        for v in update_function("position")(xe, Pm, y, r, np.zeros(4), P, tau, np.zeros((3, NE)))
     )
     H = np.zeros((3, NE))
     H[:, POSITION] = np.eye(3)
@@ -173,7 +174,9 @@ def test_the_prediction_is_the_plants_step_and_its_covariance_grows_by_q():
     xe = np.zeros(NE)
     xe[:NX] = trim.x
     q = np.full(NE, 1e-4)
-    xn, Pn = (np.asarray(v) for v in predict_function(1)(xe, np.zeros((NE, NE)), trim.u, P, TS, q))
+    xn, Pn, _ = (
+        np.asarray(v) for v in predict_function(1)(xe, np.zeros((NE, NE)), trim.u, P, TS, q)
+    )
     np.testing.assert_allclose(xn.ravel()[:NX], trim.x, atol=1e-9)  # the trim: an equilibrium
     np.testing.assert_allclose(Pn, np.diag(q) * TS, atol=1e-15)
     assert set(MEASUREMENTS) == {

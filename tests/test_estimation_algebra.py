@@ -1,6 +1,8 @@
-"""The EKF's generated covariance algebra (tiltrotor.model.estimation) against the textbook
-forms evaluated in numpy at random states: the products it computes once per symmetric pair
-and the gain it reuses are the same numbers to rounding."""
+"""The EKF's generated algebra (tiltrotor.model.estimation) against the textbook forms
+evaluated in numpy at random states: the products it computes once per symmetric pair, the
+gain it reuses and the acceleration's Jacobian it shares between the prediction and the
+updates are, with that Jacobian exact, the same numbers to rounding as CasADi's Jacobians of
+the model itself."""
 
 from __future__ import annotations
 
@@ -51,8 +53,9 @@ def test_the_update_is_the_joseph_form_at_random_states(kind):
         h, H = (np.asarray(v) for v in _jacobian(kind)(xe, u, P_PLANT, tau))
         y = h.ravel() + 0.1 * rng.standard_normal(m)  # small: no angle wraps
         r = 1e-2 * (1 + rng.random(m))
+        J = predict_function(1)(xe, Pm, u, P_PLANT, 0.0, np.zeros(NE))[2]  # exact: H the model's
         xn, Pn, nu, nis = (
-            np.asarray(v) for v in update_function(kind)(xe, Pm, y, r, u, P_PLANT, tau)
+            np.asarray(v) for v in update_function(kind)(xe, Pm, y, r, u, P_PLANT, tau, J)
         )
         S = H @ Pm @ H.T + np.diag(r)
         K = Pm @ H.T @ np.linalg.inv(S)
@@ -74,9 +77,19 @@ def test_the_covariance_prediction_is_f_p_f_transposed_at_random_states():
     for substeps in (1, 2):
         xe, Pm, u0 = _state(rng)
         q = 1e-4 * (1 + rng.random(NE))
-        _, Pn = (np.asarray(v) for v in predict_function(substeps)(xe, Pm, u0, P_PLANT, TS, q))
-        AT = np.asarray(jac(xe, u0, P_PLANT)) * substeps * TS
+        out = predict_function(substeps)(xe, Pm, u0, P_PLANT, TS, q)
+        _, Pn, J = (np.asarray(v) for v in out)
+        A = np.asarray(jac(xe, u0, P_PLANT))
+        AT = A * substeps * TS
         F = np.eye(NE) + AT + AT @ AT / 2 + AT @ AT @ AT / 6
         expected = F @ Pm @ F.T + np.diag(q) * substeps * TS
         np.testing.assert_allclose(Pn, expected, rtol=1e-9, atol=1e-9 * np.abs(Pm).max())
         assert np.array_equal(Pn, Pn.T)
+        # the acceleration's Jacobian it hands the updates: the model's at the start
+        acceleration = A[NX // 2 : NX // 2 + 3]
+        assert np.abs(acceleration).max() > 1.0  # the test can see a wrong row
+        np.testing.assert_allclose(J, acceleration, rtol=1e-9, atol=1e-12)
+        # over no time (the start's J): the state and covariance as they are
+        x0, P0, J0 = (np.asarray(v) for v in predict_function(substeps)(xe, Pm, u0, P_PLANT, 0, q))
+        assert np.array_equal(x0.ravel(), xe) and np.array_equal(P0, Pm)
+        np.testing.assert_allclose(J0, acceleration, rtol=1e-9, atol=1e-12)

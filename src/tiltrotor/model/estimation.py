@@ -23,6 +23,13 @@ Measurements (:data:`MEASUREMENTS`)
   sample): h = q_I + tau dq_I (exact to O(tau^2)); angles' innovations are wrapped to (-pi, pi].
 - ``velocity``: rates of the position, h = dq_I + tau ddq_I.
 
+The IMU's and the velocity's Jacobians H need the acceleration's, d(d2xi/dt2)/dxe (3, NE): the
+filter keeps it with each step's state, the rows of the model Jacobian its prediction formed
+(:data:`NJ`; at the step's start, with its input), rather than differentiating the model again
+in every update (a third of the filter's code per step); h itself is the model's at the state
+it updates. The start's J is the prediction's over no time (h = 0: the state and covariance
+as they are).
+
 Every function is a CasADi Function of numbers only (no Python callbacks), so that the C
 generation of the compiled loop can take them as they are: ``tr_ekf_predict`` and one
 ``tr_ekf_update_<kind>`` per measurement kind (:func:`predict_function`,
@@ -50,6 +57,7 @@ __all__ = [
     "AUGMENTED_UNITS",
     "MEASUREMENTS",
     "Measured",
+    "NJ",
     "imu_function",
     "predict_function",
     "update_function",
@@ -59,6 +67,9 @@ GYRO_BIAS = slice(NX, NX + 3)
 ACCEL_BIAS = slice(NX + 3, NX + 6)
 FORCE = slice(NX + 6, NX + 9)
 NE = FORCE.stop
+#: The acceleration's Jacobian d(d2xi/dt2)/dxe kept with each state: (3, NE), column-major.
+NJ = 3 * NE
+_ACCELERATION = slice(NQ + POSITION.start, NQ + POSITION.stop)  # d2xi/dt2 in the rate
 _STATE_NAMES = (*Q_NAMES, *(f"d{q}" for q in Q_NAMES))
 _STATE_UNITS = (*Q_UNITS, *(f"{u}/s" for u in Q_UNITS))
 #: Names and units of the augmented state's entries.
@@ -131,12 +142,21 @@ def imu_function() -> ca.Function:
 
 
 def _imu(x, u, d, p):
+    return _imu_at(x, _xdot()(x, u, d, p)[_ACCELERATION], p)
+
+
+def _imu_at(x, a, p):
+    """The IMU's (gyro, specific force) at the state x (20) with the acceleration a (3)."""
     phi, theta, psi = x[PHI], x[THETA], x[PSI]
     gyro = euler_rate_matrix(phi, theta) @ x[NQ + PHI : NQ + PSI + 1]
-    ddq = _xdot()(x, u, d, p)[NQ:]
     g_z = p[0]  # the first entry of PARAM_LAYOUT
-    accel = body_to_inertial(phi, theta, psi).T @ (ddq[POSITION] + ca.vertcat(0, 0, g_z))
+    accel = body_to_inertial(phi, theta, psi).T @ (a + ca.vertcat(0, 0, g_z))
     return gyro, accel
+
+
+def _acceleration(xe, u, p):
+    """d2xi/dt2 (3,) of the model at the augmented state xe with the input u."""
+    return _xdot()(xe[:NX], u, _forces(xe), p)[_ACCELERATION]
 
 
 def _forces(xe):
@@ -146,13 +166,14 @@ def _forces(xe):
 
 @cache
 def predict_function(substeps: int) -> ca.Function:
-    """``tr_ekf_predict(xe (NE), P (NE, NE), u (4), p, h, q (NE)) -> (xe', P')``: the state
+    """``tr_ekf_predict(xe (NE), P (NE, NE), u (4), p, h, q (NE)) -> (xe', P', J')``: the state
     carried over ``substeps`` RK4 steps of h [s] with u held; its covariance through
     F = exp(A T) (its Taylor series to the third order, T = substeps h, A the model's Jacobian
     at xe), P' = F P F^T + diag(q) T (q: the white-noise intensities driving each entry,
     [unit^2/s]), on the lower triangle (F P once, then its rows against F's). The Jacobian
     of the RK4 map itself would be exact but is six times the code (about 700k instructions,
-    minutes of C compilation)."""
+    minutes of C compilation). J' (3, NE) are A's rows of the acceleration, d(d2xi/dt2)/dxe,
+    which the updates after it linearise with (module docstring)."""
     xe, P = ca.SX.sym("xe", NE), ca.SX.sym("P", NE, NE)
     u, p, h, q = ca.SX.sym("u", NU), ca.SX.sym("p", NP), ca.SX.sym("h"), ca.SX.sym("q", NE)
     f = _xdot()
@@ -168,7 +189,8 @@ def predict_function(substeps: int) -> ca.Function:
         k4 = rate(z + h * k3)
         z = z + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
     T = substeps * h
-    AT = ca.jacobian(rate(xe), xe) * T
+    A = ca.jacobian(rate(xe), xe)
+    AT = A * T
     AT2 = AT @ AT
     F = ca.SX.eye(NE) + AT + AT2 / 2 + AT2 @ AT / 6
     FP = F @ P
@@ -176,9 +198,9 @@ def predict_function(substeps: int) -> ca.Function:
     return ca.Function(
         "tr_ekf_predict",
         [xe, P, u, p, h, q],
-        [z, Pn],
+        [z, Pn, A[_ACCELERATION, :]],
         ["xe", "P", "u", "p", "h", "q"],
-        ["xe_next", "P_next"],
+        ["xe_next", "P_next", "J_next"],
     )
 
 
@@ -189,36 +211,51 @@ def _symmetric(entry) -> ca.SX:
     return ca.blockcat([[lower[max(i, j)][min(i, j)] for j in range(NE)] for i in range(NE)])
 
 
-def _measurement(kind: str, xe, u, p, tau):
-    """h(xe) of a measurement kind (module docstring)."""
+def _observation(kind: str, xe, a, p, tau):
+    """h of a measurement kind (module docstring) at xe with the acceleration d2xi/dt2 = a (3,)."""
     if kind == "imu":
-        gyro, accel = _imu(xe[:NX], u, _forces(xe), p)
+        gyro, accel = _imu_at(xe[:NX], a, p)
         return ca.vertcat(gyro + xe[GYRO_BIAS], accel + xe[ACCEL_BIAS])
     m = MEASUREMENTS[kind]
     idx = list(m.indices)
     if m.order == 0:
         return xe[idx] + tau * xe[[NQ + i for i in idx]]
-    ddq = _xdot()(xe[:NX], u, _forces(xe), p)[NQ:]
-    return xe[[NQ + i for i in idx]] + tau * ddq[idx]
+    return xe[[NQ + i for i in idx]] + tau * a[idx]  # order 1: rates of the position
+
+
+def _measurement(kind: str, xe, u, p, tau):
+    """h(xe) of a measurement kind, the model's acceleration in it."""
+    return _observation(kind, xe, _acceleration(xe, u, p), p, tau)
+
+
+def _linearized(kind: str, xe, u, p, tau, J):
+    """h(xe) and its Jacobian H (m, NE) with the acceleration's Jacobian J (3, NE) given:
+    dh/dxe + dh/da J at a = the model's acceleration."""
+    a = ca.SX.sym("a", 3)
+    h = _observation(kind, xe, a, p, tau)
+    H = ca.jacobian(h, xe) + ca.jacobian(h, a) @ J
+    acc = _acceleration(xe, u, p)
+    return ca.substitute(h, a, acc), ca.substitute(H, a, acc)
 
 
 @cache
 def update_function(kind: str) -> ca.Function:
-    """``tr_ekf_update_<kind>(xe, P, y, r, u, p, tau) -> (xe+, P+, nu, nis)``: the update with
-    the measurement y of ``kind`` (its size m) and its noise variances r (m,), sampled tau [s]
-    after the state xe (the input u (4) held then): the innovation nu = y - h(xe) (angles
-    wrapped), its normalised square nis = nu^T S^-1 nu (chi-square with m degrees of freedom
-    for a consistent filter; the caller gates on it and keeps xe, P for a rejected one), and
-    the update P+ = P - K U with U = H P and K = (S^-1 U)^T, on the lower triangle: with this
-    gain it is the Joseph form (I - K H) P (I - K H)^T + K R K^T to rounding
-    (tests/test_estimation_algebra.py) in a quarter of its code (the position update), and
-    exactly symmetric."""
+    """``tr_ekf_update_<kind>(xe, P, y, r, u, p, tau, J) -> (xe+, P+, nu, nis)``: the update
+    with the measurement y of ``kind`` (its size m) and its noise variances r (m,), sampled
+    tau [s] after the state xe (the input u (4) held then), linearised with the acceleration's
+    Jacobian J (3, NE) (module docstring; unused by the kinds that do not read it): the
+    innovation nu = y - h(xe) (angles wrapped), its normalised square nis = nu^T S^-1 nu
+    (chi-square with m degrees of freedom for a consistent filter; the caller gates on it and
+    keeps xe, P for a rejected one), and the update P+ = P - K U with U = H P and
+    K = (S^-1 U)^T, on the lower triangle: with this gain it is the Joseph form
+    (I - K H) P (I - K H)^T + K R K^T to rounding (tests/test_estimation_algebra.py) in a
+    quarter of its code (the position update), and exactly symmetric."""
     m = MEASUREMENTS[kind]
     xe, P = ca.SX.sym("xe", NE), ca.SX.sym("P", NE, NE)
     y, r = ca.SX.sym("y", m.size), ca.SX.sym("r", m.size)
     u, p, tau = ca.SX.sym("u", NU), ca.SX.sym("p", NP), ca.SX.sym("tau")
-    h = _measurement(kind, xe, u, p, tau)
-    H = ca.jacobian(h, xe)
+    J = ca.SX.sym("J", 3, NE)
+    h, H = _linearized(kind, xe, u, p, tau, J)
     nu = y - h
     wrapped = [
         ca.atan2(ca.sin(nu[i]), ca.cos(nu[i])) if a else nu[i] for i, a in enumerate(m.angles)
@@ -232,8 +269,8 @@ def update_function(kind: str) -> ca.Function:
     Pn = _symmetric(lambda i, j: P[i, j] - K[i, :] @ U[:, j])
     return ca.Function(
         f"tr_ekf_update_{kind}",
-        [xe, P, y, r, u, p, tau],
+        [xe, P, y, r, u, p, tau, J],
         [xe + K @ nu, Pn, nu, nis],
-        ["xe", "P", "y", "r", "u", "p", "tau"],
+        ["xe", "P", "y", "r", "u", "p", "tau", "J"],
         ["xe_next", "P_next", "nu", "nis"],
     )

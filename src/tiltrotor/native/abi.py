@@ -20,7 +20,7 @@ import numpy as np
 
 from ..build.compiler import CompileError
 from ..control.outer_log import OUTER_LOG
-from ..model.estimation import MEASUREMENTS, NE
+from ..model.estimation import MEASUREMENTS, NE, NJ
 from ..model.layout import NX
 
 __all__ = [
@@ -55,6 +55,7 @@ CONSTANTS = {
     "TR_SIM_MAX_DELAY": MAX_DELAY_STEPS,
     "TR_SIM_HELD": NX * (MAX_DELAY_STEPS + 1),  # the last delay + 1 measurements of the state
     "TR_EKF_NE": NE,  # the EKF's augmented state (tiltrotor.model.estimation)
+    "TR_EKF_NJ": NJ,  # the acceleration's Jacobian kept with each state, column-major
     "TR_EKF_KINDS": len(MEASUREMENTS),  # its measurement kinds, in MEASUREMENTS order
     "TR_EKF_NNU": sum(m.size for m in MEASUREMENTS.values()),  # their innovations, end to end
 }
@@ -322,12 +323,12 @@ EKF = Struct(
         _d("q", "TR_EKF_NE", "process noise intensities [unit^2/s]"),
         _d("gate", "TR_EKF_KINDS", "chi-square gate of each kind"),
         Field("p", _CDP, 1, "the model's packed parameters (the controller's nominal vehicle)"),
-        Field("prior", _DP, 1, "depth x (NE + NE^2): state and covariance before the updates"),
-        Field("post", _DP, 1, "depth x (NE + NE^2): after them"),
+        Field("prior", _DP, 1, "depth x (NE + NE^2 + NJ): state, covariance, J before the updates"),
+        Field("post", _DP, 1, "depth x (NE + NE^2 + NJ): after them"),
         Field("u_before", _DP, 1, "depth x 4: the input held over the period before"),
         Field("n_read", _IP, 1, "depth: readings of each step"),
         Field("read_id", _IP, 1, "depth x max_readings: which, in time order"),
-        Field("mid", _DP, 1, "depth x max_readings x (NE + NE^2): the state after each"),
+        Field("mid", _DP, 1, "depth x max_readings x (NE + NE^2 + NJ): the state after each"),
         Field("valid", _IP, 1, "depth: how many of those hold (the rest to fuse again)"),
         Field(
             "r_first", _CIP, 1, "n + 1 + imu_delay: the first reading arriving at each step, then R"

@@ -18,7 +18,14 @@ from functools import cache
 import casadi as ca
 import numpy as np
 
-from ..model.estimation import MEASUREMENTS, NE, imu_function, predict_function, update_function
+from ..model.estimation import (
+    MEASUREMENTS,
+    NE,
+    NJ,
+    imu_function,
+    predict_function,
+    update_function,
+)
 from ..model.layout import NQ, NX, POSITION, PSI
 from . import abi
 
@@ -27,7 +34,7 @@ __all__ = ["ekf_functions", "ekf_files", "CompiledEstimator", "KINDS", "EKF_STEM
 #: The measurement kinds in the order of the C tables (``TR_EKF_KINDS``).
 KINDS = tuple(MEASUREMENTS)
 #: The generated file of the filter's functions, and its optimisation: ``-O1`` compiles its
-#: 8 MB in about 100 s on the 2-core sandbox (``-O3`` takes minutes).
+#: 4.6 MB in about 60 s on the 2-core sandbox (``-O3`` takes minutes).
 EKF_STEM, EKF_OPTIMIZE = "tr_gen_ekf", "-O1"
 
 
@@ -140,10 +147,11 @@ class CompiledEstimator:
         e.gate[:] = [float(filt["gate"].get(k, np.inf)) for k in KINDS]
         e.reset_timeout = float(filt["reset_timeout"])  # last_good: 0, the start
         put("p", filt["p"])
-        slot = NE + NE * NE
+        slot = NE + NE * NE + NJ  # the state, its covariance, the acceleration's Jacobian
         start = np.zeros((depth, slot))
         start[0, :NE] = filt["x"]
-        start[0, NE:] = np.asarray(filt["P"], dtype=float).ravel(order="F")  # CasADi's layout
+        # P in CasADi's (column-major) layout; J: the filter's first step forms it
+        start[0, NE : NE + NE * NE] = np.asarray(filt["P"], dtype=float).ravel(order="F")
         put("prior", start)
         put("post", np.zeros((depth, slot)))
         ub = np.zeros((depth, 4))

@@ -135,10 +135,10 @@ class _Step:
     """One inner step of the buffer: the state before its updates, the input held over the
     period before it, its readings (with their gating decision once made) and the state after."""
 
-    prior: tuple[np.ndarray, np.ndarray]
+    prior: tuple[np.ndarray, np.ndarray, np.ndarray | None]  # x, P, J (model.estimation)
     u_before: np.ndarray
     readings: list = field(default_factory=list)
-    post: tuple[np.ndarray, np.ndarray] | None = None
+    post: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
 
 
 def check_vehicle(params: PlantParameters) -> None:
@@ -222,7 +222,8 @@ class ExtendedKalmanFilter:
     def reset(self, trim) -> None:
         x = np.zeros(NE)
         x[:NX] = np.asarray(trim.x, dtype=float)
-        self._buffer = [_Step((x, self.P0.copy()), np.asarray(trim.u, dtype=float).copy())]
+        u = np.asarray(trim.u, dtype=float).copy()
+        self._buffer = [_Step((x, self.P0.copy(), None), u)]  # J: at the launch point
         self._k = 0
         self._counts = {
             f"estimator_{w}_{k}": 0 for k in self.kinds for w in ("accepted", "rejected")
@@ -259,6 +260,10 @@ class ExtendedKalmanFilter:
             launch = np.asarray(y["state"], dtype=float)
             self._buffer[0].prior[0][POSITION] = launch[POSITION]
             self._buffer[0].prior[0][PSI] = launch[PSI]
+        if k == 0:  # the acceleration's Jacobian at the start: the prediction over no time
+            x0, P0, _ = self._buffer[0].prior
+            J = self._predict(x0, P0, self._buffer[0].u_before, self.p, 0.0, self.q)[2]
+            self._buffer[0].prior = (x0, P0, np.asarray(J, dtype=float))
         if k > 0:
             self._buffer.append(_Step(None, np.asarray(u, dtype=float).copy()))
             if len(self._buffer) > self.depth:
@@ -276,7 +281,7 @@ class ExtendedKalmanFilter:
         for s in range(start, k + 1):
             self._run(s - first, s, info)
         self._k += 1
-        x, P = self._buffer[-1].post
+        x, P, _ = self._buffer[-1].post
         info["estimate_variance"] = np.diag(P).copy()
         info["estimate_extra"] = x[NX:].copy()
         return x[:NX].copy(), info
@@ -286,14 +291,14 @@ class ExtendedKalmanFilter:
         whose prior is kept), then each of its readings fused in time order."""
         entry = self._buffer[i]
         if i > 0:  # the step before may have changed: predict again
-            x, P = self._buffer[i - 1].post
+            x, P, _ = self._buffer[i - 1].post
             entry.prior = tuple(
                 np.asarray(a, dtype=float)
                 for a in self._predict(
                     x, P, entry.u_before, self.p, self.Ts / self.config.substeps, self.q
                 )
             )
-        x, P = entry.prior
+        x, P, J = entry.prior
         u_after = self._buffer[i + 1].u_before if i + 1 < len(self._buffer) else entry.u_before
         entry.readings.sort(key=lambda item: (item[0].time, item[0].kind == "imu"))
         for item in entry.readings:
@@ -302,7 +307,7 @@ class ExtendedKalmanFilter:
                 continue
             u = entry.u_before if r.kind == "imu" else u_after
             xn, Pn, nu, nis = self._updates[r.kind](
-                x, P, r.value, r.variance, u, self.p, r.time - s * self.Ts
+                x, P, r.value, r.variance, u, self.p, r.time - s * self.Ts, J
             )
             if decided is None:
                 nis = float(np.asarray(nis).ravel()[0])
@@ -315,7 +320,7 @@ class ExtendedKalmanFilter:
                 x, P = reset_state(x, P, r.kind, nu, r.variance)
             else:
                 x, P = np.asarray(xn, dtype=float).ravel(), np.asarray(Pn, dtype=float)
-        entry.post = (x, P)
+        entry.post = (x, P, J)
 
     def _decide(self, r, nis: float) -> int:
         """A reading's decision on its first fusion (module docstring: the gate, and the reset

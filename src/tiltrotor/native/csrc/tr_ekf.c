@@ -5,7 +5,9 @@
  * reading of a kind that measures state entries resets them after reset_timeout of rejections:
  * tiltrotor.sim.estimator, reset_state). The
  * filter's mathematics are the generated functions of tiltrotor.model.estimation (the same
- * CasADi source as the Python filter): tr_ekf_predict, tr_ekf_update_<kind>, tr_imu. Every
+ * CasADi source as the Python filter): tr_ekf_predict, tr_ekf_update_<kind>,
+ * tr_imu; each slot keeps the acceleration's Jacobian its prediction formed, which its updates
+ * linearise with. Every
  * array is the caller's (no allocation). */
 #include <math.h>
 #include <string.h>
@@ -13,7 +15,8 @@
 #include "tr_ekf_conf.h"
 
 #define NE TR_EKF_NE
-#define SLOT (TR_EKF_NE + TR_EKF_NE * TR_EKF_NE) /* one state and its covariance */
+#define JAC (TR_EKF_NE + TR_EKF_NE * TR_EKF_NE) /* where a slot's J starts */
+#define SLOT (JAC + TR_EKF_NJ) /* one state, its covariance and its acceleration's Jacobian */
 
 /* The physical slot of buffer entry i (0: the oldest). */
 static int slot(const tr_ekf *e, int i) { return (e->head + i) % e->depth; }
@@ -174,6 +177,7 @@ static int run(tr_ekf *e, int i, int s, int k, int predict, const double **arg, 
         arg[5] = e->q;
         res[0] = prior;
         res[1] = prior + NE;
+        res[2] = prior + JAC;
         if (tr_ekf_predict(arg, res, iw, w, 0)) return 1;
         e->valid[sl] = 0;
     }
@@ -195,11 +199,13 @@ static int run(tr_ekf *e, int i, int s, int k, int predict, const double **arg, 
             arg[4] = kind == TR_EKF_IMU ? ub : u_after;
             arg[5] = e->p;
             arg[6] = &tau;
+            arg[7] = cur + JAC;
             res[0] = next;
             res[1] = next + NE;
             res[2] = nu;
             res[3] = &nis;
             if (TR_EKF_UPDATE[kind](arg, res, iw, w, 0)) return 1;
+            memcpy(next + JAC, cur + JAC, sizeof(double) * TR_EKF_NJ); /* the step's J */
         }
         if (e->r_decided[r] < 0) { /* kept for the re-runs */
             e->r_decided[r] = decide(e, r, kind, nis);
@@ -233,10 +239,21 @@ int tr_ekf_read(tr_ekf *e, int k, const double *x, const double *u, const double
 
 int tr_ekf_fuse(tr_ekf *e, int k, const double *launch, const double *u, double *x_hat,
                 const double **arg, double **res, long long *iw, double *w) {
-    if (k == 0) { /* the launch point: its position and yaw */
+    if (k == 0) { /* the launch point: its position and yaw, and J there */
         double *x0 = e->prior + SLOT * slot(e, 0);
+        const double none = 0.0; /* the prediction over no time: only its J */
         memcpy(x0 + TR_EKF_POSITION, launch + TR_EKF_POSITION, sizeof(double) * 3);
         x0[TR_EKF_PSI] = launch[TR_EKF_PSI];
+        arg[0] = x0;
+        arg[1] = x0 + NE;
+        arg[2] = e->u_before + 4 * slot(e, 0);
+        arg[3] = e->p;
+        arg[4] = &none;
+        arg[5] = e->q;
+        res[0] = 0;
+        res[1] = 0;
+        res[2] = x0 + JAC;
+        if (tr_ekf_predict(arg, res, iw, w, 0)) return TR_ERR_EVALUATION;
     }
     if (k > 0) {
         if (e->len == e->depth) { /* the oldest leaves */
