@@ -23,12 +23,13 @@ Measurements (:data:`MEASUREMENTS`)
   sample): h = q_I + tau dq_I (exact to O(tau^2)); angles' innovations are wrapped to (-pi, pi].
 - ``velocity``: rates of the position, h = dq_I + tau ddq_I.
 
-The IMU's and the velocity's Jacobians H need the acceleration's, d(d2xi/dt2)/dxe (3, NE): the
-filter keeps it with each step's state, the rows of the model Jacobian its prediction formed
-(:data:`NJ`; at the step's start, with its input), rather than differentiating the model again
-in every update (a third of the filter's code per step); h itself is the model's at the state
-it updates. The start's J is the prediction's over no time (h = 0: the state and covariance
-as they are).
+The IMU's Jacobian H needs the acceleration's, d(d2xi/dt2)/dxe (3, NE): the filter keeps it
+with each step's state, the rows of the model Jacobian its prediction formed (:data:`NJ`; at
+the step's start, with the input the IMU update holds too), rather than differentiating the
+model again in every IMU update; h itself is the model's at the state it updates. The start's
+J is the prediction's over no time (h = 0: the state and covariance as they are). The velocity
+update, fused with the input held after its step, differentiates the model itself
+(:data:`_SHARED_J`).
 
 Every function is a CasADi Function of numbers only (no Python callbacks), so that the C
 generation of the compiled loop can take them as they are: ``tr_ekf_predict`` and one
@@ -70,6 +71,10 @@ NE = FORCE.stop
 #: The acceleration's Jacobian d(d2xi/dt2)/dxe kept with each state: (3, NE), column-major.
 NJ = 3 * NE
 _ACCELERATION = slice(NQ + POSITION.start, NQ + POSITION.stop)  # d2xi/dt2 in the rate
+#: The kinds linearised with the kept J. Not the velocity: with its input (the one after its
+#: step) not J's, the paper square on mocap-lab with a 20 % heavier body (seed 0) tracked to
+#: rms_xy 0.18 m instead of 0.09 m.
+_SHARED_J = ("imu",)
 _STATE_NAMES = (*Q_NAMES, *(f"d{q}" for q in Q_NAMES))
 _STATE_UNITS = (*Q_UNITS, *(f"{u}/s" for u in Q_UNITS))
 #: Names and units of the augmented state's entries.
@@ -173,7 +178,7 @@ def predict_function(substeps: int) -> ca.Function:
     [unit^2/s]), on the lower triangle (F P once, then its rows against F's). The Jacobian
     of the RK4 map itself would be exact but is six times the code (about 700k instructions,
     minutes of C compilation). J' (3, NE) are A's rows of the acceleration, d(d2xi/dt2)/dxe,
-    which the updates after it linearise with (module docstring)."""
+    which the IMU updates after it linearise with (module docstring)."""
     xe, P = ca.SX.sym("xe", NE), ca.SX.sym("P", NE, NE)
     u, p, h, q = ca.SX.sym("u", NU), ca.SX.sym("p", NP), ca.SX.sym("h"), ca.SX.sym("q", NE)
     f = _xdot()
@@ -243,7 +248,7 @@ def update_function(kind: str) -> ca.Function:
     """``tr_ekf_update_<kind>(xe, P, y, r, u, p, tau, J) -> (xe+, P+, nu, nis)``: the update
     with the measurement y of ``kind`` (its size m) and its noise variances r (m,), sampled
     tau [s] after the state xe (the input u (4) held then), linearised with the acceleration's
-    Jacobian J (3, NE) (module docstring; unused by the kinds that do not read it): the
+    Jacobian J (3, NE) (module docstring; unused by the kinds not in :data:`_SHARED_J`): the
     innovation nu = y - h(xe) (angles wrapped), its normalised square nis = nu^T S^-1 nu
     (chi-square with m degrees of freedom for a consistent filter; the caller gates on it and
     keeps xe, P for a rejected one), and the update P+ = P - K U with U = H P and
@@ -255,7 +260,11 @@ def update_function(kind: str) -> ca.Function:
     y, r = ca.SX.sym("y", m.size), ca.SX.sym("r", m.size)
     u, p, tau = ca.SX.sym("u", NU), ca.SX.sym("p", NP), ca.SX.sym("tau")
     J = ca.SX.sym("J", 3, NE)
-    h, H = _linearized(kind, xe, u, p, tau, J)
+    if kind in _SHARED_J:
+        h, H = _linearized(kind, xe, u, p, tau, J)
+    else:
+        h = _measurement(kind, xe, u, p, tau)
+        H = ca.jacobian(h, xe)
     nu = y - h
     wrapped = [
         ca.atan2(ca.sin(nu[i]), ca.cos(nu[i])) if a else nu[i] for i, a in enumerate(m.angles)
