@@ -251,10 +251,11 @@ def update_function(kind: str) -> ca.Function:
     Jacobian J (3, NE) (module docstring; unused by the kinds not in :data:`_SHARED_J`): the
     innovation nu = y - h(xe) (angles wrapped), its normalised square nis = nu^T S^-1 nu
     (chi-square with m degrees of freedom for a consistent filter; the caller gates on it and
-    keeps xe, P for a rejected one), and the update P+ = P - K U with U = H P and
-    K = (S^-1 U)^T, on the lower triangle: with this gain it is the Joseph form
-    (I - K H) P (I - K H)^T + K R K^T to rounding (tests/test_estimation_algebra.py) in a
-    quarter of its code (the position update), and exactly symmetric."""
+    keeps xe, P for a rejected one), and the Joseph form (I - K H) P (I - K H)^T + K R K^T
+    with K = (S^-1 U)^T, U = H P, expanded as P - K U - (K U)^T + K S K^T on the lower
+    triangle (tests/test_estimation_algebra.py): half its code, exactly symmetric. (The
+    shorter P - K U, the same in exact arithmetic, took mocap-lab's NEES inside its 95 %
+    bounds from 0.86 to 0.83, seeds 0 and 1.)"""
     m = MEASUREMENTS[kind]
     xe, P = ca.SX.sym("xe", NE), ca.SX.sym("P", NE, NE)
     y, r = ca.SX.sym("y", m.size), ca.SX.sym("r", m.size)
@@ -275,7 +276,8 @@ def update_function(kind: str) -> ca.Function:
     S = 0.5 * (S + S.T)
     K = cholesky_solve_columns(S, U).T  # (S^-1 H P)^T
     nis = ca.dot(nu, cholesky_solve_columns(S, nu)[:, 0])
-    Pn = _symmetric(lambda i, j: P[i, j] - K[i, :] @ U[:, j])
+    KU, KS = K @ U, K @ S
+    Pn = _symmetric(lambda i, j: P[i, j] - KU[i, j] - KU[j, i] + KS[i, :] @ K[j, :].T)
     return ca.Function(
         f"tr_ekf_update_{kind}",
         [xe, P, y, r, u, p, tau, J],
