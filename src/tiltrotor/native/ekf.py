@@ -34,7 +34,7 @@ __all__ = ["ekf_functions", "ekf_files", "CompiledEstimator", "KINDS", "EKF_STEM
 #: The measurement kinds in the order of the C tables (``TR_EKF_KINDS``).
 KINDS = tuple(MEASUREMENTS)
 #: The generated file of the filter's functions, and its optimisation: ``-O1`` compiles its
-#: 4.6 MB in about 60 s on the 2-core sandbox (``-O3`` takes minutes).
+#: 5.3 MB in about 50 s on the 2-core sandbox (``-O3`` takes minutes).
 EKF_STEM, EKF_OPTIMIZE = "tr_gen_ekf", "-O1"
 
 
