@@ -1,6 +1,6 @@
 """The margins' flights to their steady states (issue 33): the state the compiled cascade ends
 in, read out of its C context, is the Python cascade's after the same flight in the Python
-loop; the vehicles whose servos quantise fly the Python loop."""
+loop; the vehicles whose servos quantise settle without their encoder step and dead band."""
 
 import dataclasses
 import math
@@ -90,3 +90,39 @@ def test_servos_that_quantise_settle_without_their_encoder_step_and_dead_band():
         == hw
     )
     assert smooth_vehicle(smooth) is smooth
+
+
+def test_a_settle_flight_lost_every_time_ends_in_one_line_and_ctrl_c_is_not_retried(
+    design, monkeypatch
+):
+    """A point whose settle flight is lost at every attempt raises LostControl naming the
+    point (it failed with a NameError); Ctrl-C during a settle flight is not taken for a lost
+    flight and flown again."""
+    import pytest
+
+    from tiltrotor.analysis import steady_state
+    from tiltrotor.analysis.steady_state import SETTLE_ATTEMPTS, operating_points
+    from tiltrotor.sim.closed_loop import LostControl, RunInterrupted
+
+    flights = []
+
+    def lost(setup):
+        flights.append(setup.scenario.simulation.duration)
+        res = fly_prepared(setup)  # a real flight's data, then the loss
+        raise LostControl("lost control at t = 1.000 s: tilt = 1.1 rad > 1 rad", res)
+
+    point = operating_points(quick=True)[0]
+    monkeypatch.setattr(steady_state, "fly_prepared", lost)
+    with pytest.raises(LostControl, match=f"{point.name!r} was lost {SETTLE_ATTEMPTS} times"):
+        settle(point, load_scenario(), design.config, design.params, design)
+    assert len(flights) == SETTLE_ATTEMPTS and flights == sorted(flights, reverse=True)
+
+    def interrupted(setup):
+        flights.append(None)
+        raise RunInterrupted("interrupted", None)
+
+    flights.clear()
+    monkeypatch.setattr(steady_state, "fly_prepared", interrupted)
+    with pytest.raises(RunInterrupted):
+        settle(point, load_scenario(), design.config, design.params, design)
+    assert flights == [None]

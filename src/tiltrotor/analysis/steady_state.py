@@ -33,7 +33,7 @@ from ..model.params import PlantParameters, PositionServo
 from ..native.cascade_state import CascadeState, read_state
 from ..scenario.references import ReferenceBase, SpeedProfile
 from ..scenario.scenario import Scenario
-from ..sim.closed_loop import IncompleteRun, fly_prepared, prepare
+from ..sim.closed_loop import LostControl, fly_prepared, prepare
 from ..sim.results import Results
 from .envelope import HELD
 
@@ -50,6 +50,7 @@ __all__ = [
 ]
 
 SETTLE_SECONDS = 24.0  # flight to the steady state (a multiple of T_so)
+SETTLE_ATTEMPTS = 4  # a lost settle flight is flown again, shorter, at most this often
 CRUISE_ACCEL = 0.5  # [m/s^2] peak acceleration of the speed ramp to a cruise point
 
 
@@ -172,7 +173,7 @@ def settle(
     """Fly to the steady state of ``point`` (from ``base``'s settings, for
     :data:`SETTLE_SECONDS`, by the compiled loop, on the :func:`smooth_vehicle`). A lost flight
     (an unstable loop) is flown again to 60 % of the time it lasted, where it was still near
-    the equilibrium (at most four times)."""
+    the equilibrium (at most :data:`SETTLE_ATTEMPTS` times; then :class:`LostControl`)."""
     To = config.outer.Ts
     duration = math.ceil(SETTLE_SECONDS / To) * To
     sc = settle_scenario(base, duration, point.force)
@@ -181,7 +182,7 @@ def settle(
     ref = Cruise(point.velocity, point.yaw, duration, config.inner.Ts)
     lost = ""
     vehicle = smooth_vehicle(params)
-    for _ in range(4):
+    for _ in range(SETTLE_ATTEMPTS):
         ctrl = default_controller(params, design, config)
         setup = prepare(
             sc,
@@ -196,13 +197,19 @@ def settle(
         try:
             res = fly_prepared(setup)
             break
-        except IncompleteRun as exc:
-            lost = str(exc)
-            t_lost = float(exc.results.arrays["t"][-1])
+        except LostControl as exc:  # Ctrl-C, a timeout or a plug-in's failure end the margins
+            lost, last = str(exc), exc.results
+            t_lost = float(last.arrays["t"][-1])
             duration = max(To, math.floor(0.6 * t_lost / To) * To)
             sc = dataclasses.replace(
                 sc, simulation=dataclasses.replace(sc.simulation, duration=duration)
             )
+    else:
+        raise LostControl(
+            f"margins: the flight to the steady state of {point.name!r} was lost "
+            f"{SETTLE_ATTEMPTS} times (the last: {lost})",
+            last,
+        )
     if setup.native is None:  # the Python cascade flew: its own state
         oc = ctrl.outer.controller
         state = CascadeState(ctrl.inner.state, ctrl.shaped_attitude(), oc.snapshot())
