@@ -7,12 +7,14 @@ stored; the designs are prepared and the cluster started before, and reported ap
 ``overhead_seconds_per_run`` is, at 1 worker, the execution time minus the flights' own wall time
 (measured inside the workers), per flight: scheduling, transfer and the Parquet writes.
 ``throughput_over_single_flight`` is one worker's throughput in simulated seconds per second
-over the real-time factor of one compiled flight of the campaign's first run flown in this
-process (the same run of the campaign, its setup outside the timing, best of 3).
-``throughput_over_worker_flights`` divides the same throughput by the median real-time factor
-of the worker's own flights (their loops, timed in the worker while it ran the campaign): the
-share of the worker's time its loops take, which a shared machine's load changes far less than
-it changes a flight timed at another moment.
+over the real-time factor of the same flights (runs 0 to RUNS - 1) flown one after another in
+this process by the worker's own function (total simulated time over the total time of their
+loops). The flights differ in cost (their vehicles, gusts and wind are drawn): a single run's best
+of 3, the reference before, compared one flight with the campaign's mix.
+``throughput_over_worker_flights`` divides the same throughput by the real-time factor of the
+worker's own flights (their loops, timed in the worker while it ran the campaign, aggregated the
+same way): the share of the worker's time its loops take, which a shared machine's load changes
+far less than it changes a flight timed at another moment.
 
 With ``--baseline SRC`` (a source tree, e.g. an archive of main's ``src``) every measurement
 runs in a child process, ours and the baseline's alternating ``--repeat`` times on the same
@@ -68,44 +70,41 @@ def _measure(workers: int, root: Path) -> dict:
         "cluster_start_seconds": t["cluster_start_seconds"],
         "flight_seconds": float(df["wall_seconds"].sum()),
         "loop_seconds": float(np.sum(duration / rtf)),
-        "flights_real_time_factor": float(np.median(rtf)),
+        # aggregate, as the single flights': total simulated time over total loop time
+        "flights_real_time_factor": len(df) * duration / float(np.sum(duration / rtf)),
         "runs_per_hour": 3600.0 * len(df) / t["execute_seconds"],
         "completed": int((df["status"] == "completed").sum()),
     }
 
 
-def _single_flight() -> tuple[float, float]:
-    """(real-time factor, simulated seconds) of the campaign's run 0 flown alone, best of 3."""
-    from tiltrotor._config import from_table
+def _single_flights() -> tuple[float, float]:
+    """(real-time factor, simulated seconds per flight) of the same flights the 1-worker
+    measurement flies (runs 0 to RUNS - 1), flown one after another in this process by the
+    worker's own function: total simulated time over the total time of their loops."""
     from tiltrotor.campaign import Plan, load_campaign
-    from tiltrotor.campaign.runner import build_controller, prepare
-    from tiltrotor.model.params import PlantParameters
-    from tiltrotor.scenario.scenario import Scenario
-    from tiltrotor.sim.closed_loop import run_closed_loop
+    from tiltrotor.campaign.runner import execute, prepare
 
     campaign, base = load_campaign("montecarlo")
-    plan = Plan(campaign, base, runs=1)
+    plan = Plan(campaign, base, runs=RUNS)
     prepared = prepare(plan, log=lambda m: None)
     name = plan.controller_names[0]
-    task = plan.task(0, name, prepared.design_key(plan, name, plan.values(0)), None)
-    design = prepared.designs[task.design_key]
-    config = plan.config_table(name, task.values)
-    ctl = build_controller(name, task.factory, plan.params, design, config)
-    params = PlantParameters.from_dict(plan.params.to_dict())
-    rtf = []
-    for _ in range(3):
-        scenario = from_table(Scenario, task.scenario)
-        res = run_closed_loop(scenario, config, params, controller=ctl, design=design)
-        rtf.append(res.meta["timing"]["real_time_factor"])
-    return max(rtf), scenario.simulation.duration
+    duration = float(plan.base_scenario["simulation"]["duration"])
+    loop_seconds = 0.0
+    for i in range(RUNS):
+        task = plan.task(i, name, prepared.design_key(plan, name, plan.values(i)), None)
+        row = execute(
+            task, prepared.designs[task.design_key], plan.params.to_dict(), prepared.metric_names
+        )
+        loop_seconds += duration / row["real_time_factor"]
+    return RUNS * duration / loop_seconds, duration
 
 
 def measure() -> dict:
-    """One measurement in this process: 1 worker, the single flight, 2 workers."""
+    """One measurement in this process: 1 worker, the same flights alone, 2 workers."""
     load_start = os.getloadavg()[0]
     with tempfile.TemporaryDirectory() as tmp:
         one = _measure(1, Path(tmp))
-        single, duration = _single_flight()
+        single, duration = _single_flights()
         two = _measure(2, Path(tmp))
     throughput = one["runs_per_hour"] * duration / 3600.0  # simulated s per s, one worker
     return {
