@@ -21,7 +21,7 @@ runs in a child process, ours and the baseline's alternating ``--repeat`` times 
 machine load; the table gives each figure's median and range for both.
 
 Usage: python benchmarks/campaign.py [--json] [--out results/bench_campaign.json]
-[--baseline SRC] [--repeat N] (RUNS env var: flights per measurement, default 16)
+[--baseline SRC] [--repeat N] (RUNS env var: flights per measurement, default 200)
 """
 
 from __future__ import annotations
@@ -38,7 +38,7 @@ from pathlib import Path
 import numpy as np
 from _common import bench_main
 
-RUNS = int(os.environ.get("RUNS", "16"))
+RUNS = int(os.environ.get("RUNS", "200"))  # the issue asks the efficiency on >= 200 flights
 #: the figures compared between our tree and the baseline (median and range of the repeats)
 COMPARED = (
     "throughput_over_single_flight",

@@ -4,6 +4,7 @@ finish."""
 
 from __future__ import annotations
 
+import gc
 import json
 import logging
 import math
@@ -54,12 +55,14 @@ _WORKER_TABLES: dict = {}
 
 
 def _controller(task: RunTask, params, design, config):
+    """The worker's controller for the task, and whether it was built now."""
     key = (task.factory, task.design_key, json.dumps(task.config, sort_keys=True))
     ctl = _WORKER_CONTROLLERS.get(key)
-    if ctl is None:
-        ctl = resolve_factory(task.factory)(params, design, config)
-        _WORKER_CONTROLLERS[key] = ctl
-    return ctl
+    if ctl is not None:
+        return ctl, False
+    ctl = resolve_factory(task.factory)(params, design, config)
+    _WORKER_CONTROLLERS[key] = ctl
+    return ctl, True
 
 
 def _parsed(kind, table: dict):
@@ -89,13 +92,19 @@ def execute(task: RunTask, design: ControllerDesign, params_table: dict, metric_
         params = _parsed(PlantParameters, params_table)
         scenario = from_table(Scenario, task.scenario)
         config = _parsed(ControllerConfig, task.config)
-        ctl = _controller(task, params, design, config)
+        ctl, built = _controller(task, params, design, config)
         # setup counts too; a budget spent in setup is the smallest one run_closed_loop takes
         # (> 0): the loop stops at its first check, a timeout with the flight until then
         budget = max(task.timeout - (time.perf_counter() - t0), math.ulp(0.0))
         results = run_closed_loop(
             scenario, config, params, controller=ctl, design=design, timeout=budget
         )
+        if built:
+            # the worker's modules, design, controller and compiled library (built by this first
+            # flight) live as long as it does: frozen, the collector's full collections stop
+            # walking them (115k objects: 7 ms of each 50 s flight, 0.1 ms frozen); they are
+            # still freed by their reference counts
+            gc.freeze()
         # the compiled loop checks the budget between chunks: a flight shorter than one chunk
         # completes even when it overran; it is still a run over its budget
         spent = time.perf_counter() - t0
