@@ -2,14 +2,27 @@
 Euler-Lagrange model (:mod:`tiltrotor.model.dynamics`), augmented with the IMU biases and an
 external force on the vehicle, and the sensors' measurement functions.
 
-Augmented state (:data:`NE`,)
------------------------------
+Augmented state (:func:`augmented_size`)
+----------------------------------------
 xe = [x (20): the plant state [q, dq];
       b_g (3): gyro bias [rad/s]; b_a (3): accelerometer bias [m/s^2];
-      f (3): external force on the vehicle, inertial frame [N]]
+      f (3): external force on the vehicle, inertial frame [N]]     (:data:`NE` = 29)
 
 The biases and the force are random walks; the plant state follows the model with the applied
 input held over the step and the force f on the vehicle (none on the load).
+
+**A vehicle with actuator dynamics** (``actuated``: rotor lag, position servos;
+:mod:`tiltrotor.model.actuators`) is predicted with its actuated plant model
+(:func:`~tiltrotor.model.actuators.actuated_xdot_function`), and the augmented state gains its
+rotor thrusts, xe = [..., f_R, f_L (2) [N]] (:data:`ROTOR`, :data:`NE_ACTUATED` = 31); the
+model's parameters are then [p (NP), a (NA)] (the packed actuators after the plant's). Its
+model leaves out the servo's dead band and encoder step (as
+:func:`tiltrotor.analysis.steady_state.smooth_vehicle` does for the settle flights: the
+filter's Jacobian sees no staircase and no flat band), and keeps the other limits as the plant
+has them (the commanded angle clamped to the mount's stops, the demanded rate to the slew, the
+torque to the servo's): each is a clip, whose Jacobian beyond the limit is zero in the
+saturated direction, as the saturated servo itself. The tilt encoders then measure the servo's
+output angle, q's alpha.
 
 Measurements (:data:`MEASUREMENTS`)
 -----------------------------------
@@ -17,7 +30,8 @@ Measurements (:data:`MEASUREMENTS`)
   origin in the body frame plus the biases: omega_B = W(phi, theta) d(phi, theta, psi)/dt,
   f_B = R^T (d2xi/dt2 + [0, 0, g_z]) with d2xi/dt2 from the model (the input of the period
   before, the force estimate). The simulated IMU evaluates the same function on the true state
-  with the true forces (:func:`imu_function`).
+  with the true forces (:func:`imu_function`; on a vehicle with actuator dynamics its actuated
+  model with the true actuators, dead band and encoder included, :func:`imu_actuated_function`).
 - ``position``, ``attitude``, ``heading``, ``tilt``, ``load``: coordinates of q, each sampled
   ``tau`` seconds after the state it is fused against (a buffered state, for a delayed
   sample): h = q_I + tau dq_I (exact to O(tau^2)); angles' innovations are wrapped to (-pi, pi].
@@ -34,7 +48,7 @@ update, fused with the input held after its step, differentiates the model itsel
 Every function is a CasADi Function of numbers only (no Python callbacks), so that the C
 generation of the compiled loop can take them as they are: ``tr_ekf_predict`` and one
 ``tr_ekf_update_<kind>`` per measurement kind (:func:`predict_function`,
-:func:`update_function`). The covariance products are symmetric by construction: each is
+:func:`update_function`), the actuated filter's under the same names and signatures. The covariance products are symmetric by construction: each is
 computed once per pair (i, j <= i) and mirrored (:func:`_symmetric`), half the code of the full
 product and its symmetrisation.
 """
@@ -45,12 +59,15 @@ from functools import cache
 
 import casadi as ca
 
-from .dynamics import NP, NQ, NU, NX, cholesky_solve_columns, symbolic_model
+from .actuators import ACTUATOR_LAYOUT, N_ROTOR, NA, NXA, actuated_xdot_function
+from .dynamics import ND, NP, NQ, NU, NX, cholesky_solve_columns, symbolic_model
 from .kinematics import body_to_inertial, euler_rate_matrix
 from .layout import ATTITUDE, GAMMA_1, GAMMA_2, PHI, POSITION, PSI, Q_NAMES, Q_UNITS, THETA, TILT
 
 __all__ = [
     "NE",
+    "NE_ACTUATED",
+    "ROTOR",
     "GYRO_BIAS",
     "ACCEL_BIAS",
     "FORCE",
@@ -59,7 +76,10 @@ __all__ = [
     "MEASUREMENTS",
     "Measured",
     "NJ",
+    "augmented_size",
+    "model_parameter_size",
     "imu_function",
+    "imu_actuated_function",
     "predict_function",
     "update_function",
 ]
@@ -68,8 +88,13 @@ GYRO_BIAS = slice(NX, NX + 3)
 ACCEL_BIAS = slice(NX + 3, NX + 6)
 FORCE = slice(NX + 6, NX + 9)
 NE = FORCE.stop
+#: The actuated filter's rotor thrusts [N] (module docstring), after the paper filter's entries.
+ROTOR = slice(NE, NE + N_ROTOR)
+NE_ACTUATED = ROTOR.stop
 #: The acceleration's Jacobian d(d2xi/dt2)/dxe kept with each state: (3, NE), column-major.
 NJ = 3 * NE
+#: The actuator entries the filter's model leaves out (module docstring): set to 0.
+_NOT_SMOOTH = ("resolution", "deadband")
 _ACCELERATION = slice(NQ + POSITION.start, NQ + POSITION.stop)  # d2xi/dt2 in the rate
 #: The kinds linearised with the kept J. Not the velocity: with its input (the one after its
 #: step) not J's, the paper square on mocap-lab with a 20 % heavier body (seed 0) tracked to
@@ -91,6 +116,17 @@ AUGMENTED_NAMES = (
     "f_z",
 )
 AUGMENTED_UNITS = (*_STATE_UNITS, *("rad/s",) * 3, *("m/s^2",) * 3, *("N",) * 3)
+
+
+def augmented_size(actuated: bool = False) -> int:
+    """The augmented state's size: :data:`NE` (29), or :data:`NE_ACTUATED` (31) with the rotor
+    thrusts of a vehicle with actuator dynamics."""
+    return NE_ACTUATED if actuated else NE
+
+
+def model_parameter_size(actuated: bool = False) -> int:
+    """The size of the model's parameter vector: NP, or NP + NA (the actuators packed after)."""
+    return NP + NA if actuated else NP
 
 
 class Measured:
@@ -146,6 +182,21 @@ def imu_function() -> ca.Function:
     return ca.Function("tr_imu", [x, u, d, p], [gyro, accel], ["x", "u", "d", "p"], ["w", "f"])
 
 
+@cache
+def imu_actuated_function() -> ca.Function:
+    """``tr_imu_act(xa (22), u (4), d (6), p, a (NA)) -> (gyro (3), specific force (3))``: the
+    IMU of :func:`imu_function` on a vehicle with actuator dynamics, its acceleration the
+    actuated plant's (:func:`~tiltrotor.model.actuators.actuated_xdot_function`) at the
+    actuated state xa = [x, f_R, f_L] with the actuators a as they are."""
+    xa, u = ca.SX.sym("xa", NXA), ca.SX.sym("u", NU)
+    d, p, a = ca.SX.sym("d", ND), ca.SX.sym("p", NP), ca.SX.sym("a", NA)
+    acc = actuated_xdot_function()(xa, u, d, p, a)[0][_ACCELERATION]
+    gyro, accel = _imu_at(xa[:NX], acc, p)
+    return ca.Function(
+        "tr_imu_act", [xa, u, d, p, a], [gyro, accel], ["xa", "u", "d", "p", "a"], ["w", "f"]
+    )
+
+
 def _imu(x, u, d, p):
     return _imu_at(x, _xdot()(x, u, d, p)[_ACCELERATION], p)
 
@@ -159,9 +210,27 @@ def _imu_at(x, a, p):
     return gyro, accel
 
 
-def _acceleration(xe, u, p):
+def _smooth(a):
+    """The actuator vector (NA,) the filter's model uses: without the servo's dead band and
+    encoder step (module docstring)."""
+    return ca.vertcat(*(0.0 if k in _NOT_SMOOTH else a[i] for i, k in enumerate(ACTUATOR_LAYOUT)))
+
+
+def _rate(z, u, p, actuated: bool):
+    """dxe/dt at the augmented state z with the input u held: the model's rates of the plant
+    state (and, actuated, of the rotor thrusts), none of the biases' and the force's."""
+    if not actuated:
+        return ca.vertcat(_xdot()(z[:NX], u, _forces(z), p), ca.SX.zeros(NE - NX))
+    xa = ca.vertcat(z[:NX], z[ROTOR])
+    xadot = actuated_xdot_function()(xa, u, _forces(z), p[:NP], _smooth(p[NP:]))[0]
+    return ca.vertcat(xadot[:NX], ca.SX.zeros(NE - NX), xadot[NX:])
+
+
+def _acceleration(xe, u, p, actuated: bool = False):
     """d2xi/dt2 (3,) of the model at the augmented state xe with the input u."""
-    return _xdot()(xe[:NX], u, _forces(xe), p)[_ACCELERATION]
+    if not actuated:
+        return _xdot()(xe[:NX], u, _forces(xe), p)[_ACCELERATION]
+    return _rate(xe, u, p, True)[_ACCELERATION]
 
 
 def _forces(xe):
@@ -170,7 +239,7 @@ def _forces(xe):
 
 
 @cache
-def predict_function(substeps: int) -> ca.Function:
+def predict_function(substeps: int, actuated: bool = False) -> ca.Function:
     """``tr_ekf_predict(xe (NE), P (NE, NE), u (4), p, h, q (NE)) -> (xe', P', J')``: the state
     carried over ``substeps`` RK4 steps of h [s] with u held; its covariance through
     F = exp(A T) (its Taylor series to the third order, T = substeps h, A the model's Jacobian
@@ -178,13 +247,15 @@ def predict_function(substeps: int) -> ca.Function:
     [unit^2/s]), on the lower triangle (F P once, then its rows against F's). The Jacobian
     of the RK4 map itself would be exact but is six times the code (about 700k instructions,
     minutes of C compilation). J' (3, NE) are A's rows of the acceleration, d(d2xi/dt2)/dxe,
-    which the IMU updates after it linearise with (module docstring)."""
-    xe, P = ca.SX.sym("xe", NE), ca.SX.sym("P", NE, NE)
-    u, p, h, q = ca.SX.sym("u", NU), ca.SX.sym("p", NP), ca.SX.sym("h"), ca.SX.sym("q", NE)
-    f = _xdot()
+    which the IMU updates after it linearise with (module docstring). ``actuated``: the
+    actuated filter (NE = :func:`augmented_size`, p of :func:`model_parameter_size`)."""
+    ne = augmented_size(actuated)
+    xe, P = ca.SX.sym("xe", ne), ca.SX.sym("P", ne, ne)
+    u, p = ca.SX.sym("u", NU), ca.SX.sym("p", model_parameter_size(actuated))
+    h, q = ca.SX.sym("h"), ca.SX.sym("q", ne)
 
     def rate(z):
-        return ca.vertcat(f(z[:NX], u, _forces(z), p), ca.SX.zeros(NE - NX))
+        return _rate(z, u, p, actuated)
 
     z = xe
     for _ in range(substeps):
@@ -197,9 +268,9 @@ def predict_function(substeps: int) -> ca.Function:
     A = ca.jacobian(rate(xe), xe)
     AT = A * T
     AT2 = AT @ AT
-    F = ca.SX.eye(NE) + AT + AT2 / 2 + AT2 @ AT / 6
+    F = ca.SX.eye(ne) + AT + AT2 / 2 + AT2 @ AT / 6
     FP = F @ P
-    Pn = _symmetric(lambda i, j: FP[i, :] @ F[j, :].T + (q[i] * T if i == j else 0))
+    Pn = _symmetric(lambda i, j: FP[i, :] @ F[j, :].T + (q[i] * T if i == j else 0), ne)
     return ca.Function(
         "tr_ekf_predict",
         [xe, P, u, p, h, q],
@@ -209,11 +280,11 @@ def predict_function(substeps: int) -> ca.Function:
     )
 
 
-def _symmetric(entry) -> ca.SX:
-    """The symmetric (NE, NE) matrix with entry(i, j) at (i, j) and (j, i), j <= i: a symmetric
+def _symmetric(entry, n: int) -> ca.SX:
+    """The symmetric (n, n) matrix with entry(i, j) at (i, j) and (j, i), j <= i: a symmetric
     product computed once per pair (half the code of the full product and its symmetrisation)."""
-    lower = [[entry(i, j) for j in range(i + 1)] for i in range(NE)]
-    return ca.blockcat([[lower[max(i, j)][min(i, j)] for j in range(NE)] for i in range(NE)])
+    lower = [[entry(i, j) for j in range(i + 1)] for i in range(n)]
+    return ca.blockcat([[lower[max(i, j)][min(i, j)] for j in range(n)] for i in range(n)])
 
 
 def _observation(kind: str, xe, a, p, tau):
@@ -228,23 +299,23 @@ def _observation(kind: str, xe, a, p, tau):
     return xe[[NQ + i for i in idx]] + tau * a[idx]  # order 1: rates of the position
 
 
-def _measurement(kind: str, xe, u, p, tau):
+def _measurement(kind: str, xe, u, p, tau, actuated: bool):
     """h(xe) of a measurement kind, the model's acceleration in it."""
-    return _observation(kind, xe, _acceleration(xe, u, p), p, tau)
+    return _observation(kind, xe, _acceleration(xe, u, p, actuated), p, tau)
 
 
-def _linearized(kind: str, xe, u, p, tau, J):
+def _linearized(kind: str, xe, u, p, tau, J, actuated: bool):
     """h(xe) and its Jacobian H (m, NE) with the acceleration's Jacobian J (3, NE) given:
     dh/dxe + dh/da J at a = the model's acceleration."""
     a = ca.SX.sym("a", 3)
     h = _observation(kind, xe, a, p, tau)
     H = ca.jacobian(h, xe) + ca.jacobian(h, a) @ J
-    acc = _acceleration(xe, u, p)
+    acc = _acceleration(xe, u, p, actuated)
     return ca.substitute(h, a, acc), ca.substitute(H, a, acc)
 
 
 @cache
-def update_function(kind: str) -> ca.Function:
+def update_function(kind: str, actuated: bool = False) -> ca.Function:
     """``tr_ekf_update_<kind>(xe, P, y, r, u, p, tau, J) -> (xe+, P+, nu, nis)``: the update
     with the measurement y of ``kind`` (its size m) and its noise variances r (m,), sampled
     tau [s] after the state xe (the input u (4) held then), linearised with the acceleration's
@@ -255,16 +326,19 @@ def update_function(kind: str) -> ca.Function:
     with K = (S^-1 U)^T, U = H P, expanded as P - K U - (K U)^T + K S K^T on the lower
     triangle (tests/test_estimation_algebra.py): half its code, exactly symmetric. (The
     shorter P - K U, the same in exact arithmetic, took mocap-lab's NEES inside its 95 %
-    bounds from 0.86 to 0.83, seeds 0 and 1.)"""
+    bounds from 0.86 to 0.83, seeds 0 and 1.) ``actuated``: the actuated filter's
+    (:func:`predict_function`)."""
     m = MEASUREMENTS[kind]
-    xe, P = ca.SX.sym("xe", NE), ca.SX.sym("P", NE, NE)
+    ne = augmented_size(actuated)
+    xe, P = ca.SX.sym("xe", ne), ca.SX.sym("P", ne, ne)
     y, r = ca.SX.sym("y", m.size), ca.SX.sym("r", m.size)
-    u, p, tau = ca.SX.sym("u", NU), ca.SX.sym("p", NP), ca.SX.sym("tau")
-    J = ca.SX.sym("J", 3, NE)
+    u, p = ca.SX.sym("u", NU), ca.SX.sym("p", model_parameter_size(actuated))
+    tau = ca.SX.sym("tau")
+    J = ca.SX.sym("J", 3, ne)
     if kind in _SHARED_J:
-        h, H = _linearized(kind, xe, u, p, tau, J)
+        h, H = _linearized(kind, xe, u, p, tau, J, actuated)
     else:
-        h = _measurement(kind, xe, u, p, tau)
+        h = _measurement(kind, xe, u, p, tau, actuated)
         H = ca.jacobian(h, xe)
     nu = y - h
     wrapped = [
@@ -277,7 +351,7 @@ def update_function(kind: str) -> ca.Function:
     K = cholesky_solve_columns(S, U).T  # (S^-1 H P)^T
     nis = ca.dot(nu, cholesky_solve_columns(S, nu)[:, 0])
     KU, KS = K @ U, K @ S
-    Pn = _symmetric(lambda i, j: P[i, j] - KU[i, j] - KU[j, i] + KS[i, :] @ K[j, :].T)
+    Pn = _symmetric(lambda i, j: P[i, j] - KU[i, j] - KU[j, i] + KS[i, :] @ K[j, :].T, ne)
     return ca.Function(
         f"tr_ekf_update_{kind}",
         [xe, P, y, r, u, p, tau, J],

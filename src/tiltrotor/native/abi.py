@@ -20,7 +20,7 @@ import numpy as np
 
 from ..build.compiler import CompileError
 from ..control.outer_log import OUTER_LOG
-from ..model.estimation import MEASUREMENTS, NE, NJ
+from ..model.estimation import MEASUREMENTS
 from ..model.layout import NX
 
 __all__ = [
@@ -54,8 +54,6 @@ MAX_DELAY_STEPS = 8
 CONSTANTS = {
     "TR_SIM_MAX_DELAY": MAX_DELAY_STEPS,
     "TR_SIM_HELD": NX * (MAX_DELAY_STEPS + 1),  # the last delay + 1 measurements of the state
-    "TR_EKF_NE": NE,  # the EKF's augmented state (tiltrotor.model.estimation)
-    "TR_EKF_NJ": NJ,  # the acceleration's Jacobian kept with each state, column-major
     "TR_EKF_KINDS": len(MEASUREMENTS),  # its measurement kinds, in MEASUREMENTS order
     "TR_EKF_NNU": sum(m.size for m in MEASUREMENTS.values()),  # their innovations, end to end
 }
@@ -320,7 +318,7 @@ EKF = Struct(
         _i("max_readings", 1, "readings one step of it holds"),
         _d("Ts", 1, "the inner period [s]"),
         _d("h", 1, "the prediction's RK4 step [s]"),
-        _d("q", "TR_EKF_NE", "process noise intensities [unit^2/s]"),
+        Field("q", _CDP, 1, "NE: process noise intensities [unit^2/s]"),
         _d("gate", "TR_EKF_KINDS", "chi-square gate of each kind"),
         Field("p", _CDP, 1, "the model's packed parameters (the controller's nominal vehicle)"),
         Field("prior", _DP, 1, "depth x (NE + NE^2 + NJ): state, covariance, J before the updates"),
@@ -350,8 +348,8 @@ EKF = Struct(
         _d("x0", NX, "the true state at rest before t = 0"),
         _d("u0", 4, "the input before t = 0"),
         Field("log_xe", _DP, 1, "(n + 1) x 20 the estimate"),
-        Field("log_var", _DP, 1, "(n + 1) x NE its variances"),
-        Field("log_extra", _DP, 1, "(n + 1) x (NE - 20) biases and force"),
+        Field("log_var", _DP, 1, "(n + 1) x TR_EKF_NLOG its variances (tr_ekf_size.h)"),
+        Field("log_extra", _DP, 1, "(n + 1) x (TR_EKF_NLOG - 20) biases and force"),
         Field("log_nu", _DP, 1, "(n + 1) x TR_EKF_NNU innovations (NaN: none)"),
         Field("log_nis", _DP, 1, "(n + 1) x TR_EKF_KINDS normalised innovations squared"),
         _i("accepted", "TR_EKF_KINDS", "readings fused per kind"),

@@ -48,6 +48,7 @@ EKF_FLIGHT_FORMAT = "tiltrotor-ekf-flight 1"
 EKF_FILES = (
     "tr_ekf.h",
     "tr_ekf.c",
+    "tr_ekf_size.h",
     "tr_ekf_conf.h",
     f"{EKF_STEM}.c",
     f"{EKF_STEM}.h",
@@ -112,7 +113,7 @@ def _fc_config(filt: dict, sensors: dict, work: list[int]) -> str:
     body += _c_doubles("TR_FC_Q", filt["q"])
     body += _c_doubles("TR_FC_X0", filt["x"])
     body += _c_doubles("TR_FC_P0", np.diag(P))
-    body += "/* the input before t = 0 (the trim) and the model's packed parameters */\n"
+    body += "/* the input before t = 0 (the trim) and the model's packed parameters (and actuators) */\n"
     body += _c_doubles("TR_FC_U0", filt["u"])
     body += _c_doubles("TR_FC_PARAMETERS", filt["p"])
     return body + "#endif\n"
@@ -186,10 +187,10 @@ def export_c_ekf(
     native = NativeCascade(params, design, config)
     predictor = tuple(f for f in PREDICTOR_FILES if f in native.sources.files)
     files = {name: native.sources.files[name] for name in LIBRARY_FILES + predictor}
-    substeps = int(filt["substeps"])
-    dense = [dense_function(f, f.name()) for f in ekf_functions(substeps, KINDS)]
+    substeps, actuated = int(filt["substeps"]), bool(filt["actuated"])
+    dense = [dense_function(f, f.name()) for f in ekf_functions(substeps, KINDS, actuated)]
     files.update(generate_group(EKF_STEM, dense))  # the text the compiled loop compiles
-    files.update(ekf_files(substeps, KINDS))
+    files.update(ekf_files(substeps, KINDS, actuated))
     del files["tr_sim_ekf.h"]  # the compiled loop's switch: no simulator here
     files.update({name: read_glue(name) for name in ("tr_ekf.h", "tr_ekf.c")})
     work = [max(getattr(f, k)() for f in dense) for k in ("sz_arg", "sz_res", "sz_iw", "sz_w")]
@@ -219,6 +220,7 @@ def export_c_ekf(
             "kinds": sorted(sensors["variance"], key=KINDS.index),
             "depth": int(filt["depth"]),
             "substeps": substeps,
+            "actuated": actuated,
         },
         "launch": {"position": list(flight["launch"][:3]), "yaw": float(flight["launch"][3])},
         "dims": {k: v for k, v in native.dims.items() if k.startswith("TR_")},

@@ -32,10 +32,13 @@ _I = ctypes.POINTER(ctypes.c_int)
 _STOPS = {c.value: c.key for c in abi.STOPS}
 
 
-def closed_loop_library(controller, ekf_substeps: int | None = None) -> lowering.Lowered:
+def closed_loop_library(
+    controller, ekf_substeps: int | None = None, ekf_actuated: bool = False
+) -> lowering.Lowered:
     """``controller`` lowered with the plant and ``tr_sim.c`` into one library (built once per
     controller object), or None with the reason. With ``ekf_substeps`` the library has the
-    extended Kalman filter (:mod:`.ekf`) predicting with that many RK4 steps."""
+    extended Kalman filter (:mod:`.ekf`) predicting with that many RK4 steps (``ekf_actuated``:
+    the filter of a vehicle with actuator dynamics)."""
     functions = {
         "tr_gen_plant": list(plant_step_functions()),
         "tr_gen_actuated": [actuated_step_function()],
@@ -43,9 +46,9 @@ def closed_loop_library(controller, ekf_substeps: int | None = None) -> lowering
     }
     files = {"tr_sim.c": read_glue("tr_sim.c"), **NO_EKF}
     if ekf_substeps is not None:
-        functions[EKF_STEM] = ekf_functions(ekf_substeps, KINDS)
+        functions[EKF_STEM] = ekf_functions(ekf_substeps, KINDS, ekf_actuated)
         files.update({name: read_glue(name) for name in ("tr_ekf.h", "tr_ekf.c")})
-        files.update(ekf_files(ekf_substeps, KINDS))
+        files.update(ekf_files(ekf_substeps, KINDS, ekf_actuated))
     lowered = lowering.lower(controller, extra_functions=functions, extra_files=files)
     if lowered.native is not None:
         lib = lowered.native.lib

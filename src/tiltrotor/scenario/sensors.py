@@ -225,6 +225,12 @@ class EstimatorConfig:
         0.005, gt=0, doc="rad/s: std of the load's rates at the start (released at rest)"
     )
     initial_force: float = spec(0.2, gt=0, doc="N: std of the force at the start")
+    thrust_noise: float = spec(
+        0.1, gt=0, doc="N/sqrt(s): on the rotor thrusts (a vehicle with actuator dynamics)"
+    )
+    initial_thrust: float = spec(
+        0.1, gt=0, doc="N: std of the rotor thrusts at the start (a vehicle with a rotor lag)"
+    )
     initial_gyro_bias: float = spec(0.02, gt=0, doc="rad/s: std at the start")
     initial_accel_bias: float = spec(0.2, gt=0, doc="m/s^2: std at the start")
 

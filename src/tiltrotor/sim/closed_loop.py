@@ -45,6 +45,7 @@ from ..interfaces import (
     reference_value,
 )
 from ..interfaces import Plant as PlantProtocol
+from ..model.actuators import pack_actuators
 from ..model.dynamics import pack_parameters
 from ..model.layout import (
     D_LOAD,
@@ -80,7 +81,7 @@ from ..scenario.references import MAX_DURATION
 from ..scenario.scenario import Scenario, check_polytope, load_scenario
 from ..scenario.sensors import delayed_rows
 from .compiled_loop import estimator_lowering, fly_compiled, lower_run
-from .estimator import LOG_PREFIXES, ExtendedKalmanFilter, check_vehicle
+from .estimator import LOG_PREFIXES, ExtendedKalmanFilter, trim_input
 from .flown import actuator_logs, plant_interval, plant_start
 from .instruments import SensorSuite
 from .measuring import Sensor, measure
@@ -294,8 +295,6 @@ def prepare(
     user_plant, seam = _flown_plant(plant, scenario, plant_params, config, loop)
     if user_plant is not None and isinstance(getattr(user_plant, "params", None), PlantParameters):
         plant_params = user_plant.params
-    if estimator is None and scenario.sensors():  # before the design: a one-line refusal
-        check_vehicle(params)
     if design is None:
         design, _ = get_design(params, config)
     trim = design.trim
@@ -326,7 +325,7 @@ def prepare(
     )
     lowered_estimator = None  # the built-in EKF on the scenario's sensors flies compiled
     if estimator is not None:
-        check_estimator(estimator, trim, dt=Ts_i)
+        check_estimator(estimator, trim_input(params, trim), dt=Ts_i)
         why = estimator_lowering(estimator, instruments)
         if why and loop == "compiled":
             raise ConfigError(f"loop: 'compiled' impossible here: {why}")
@@ -396,7 +395,8 @@ def _sensors_and_estimator(scenario, estimator, params, plant_params, n, Ts, str
                 f"sensor: the IMU's rate_hz {row.rate_hz:g} Hz is below the inner rate "
                 f"{1 / Ts:g} Hz (each reading is the mean of an inner period's samples)"
             )
-    suite = SensorSuite(rows, n, Ts, stream, pack_parameters(plant_params))
+    actuators = None if plant_params.ideal_actuators else pack_actuators(plant_params)
+    suite = SensorSuite(rows, n, Ts, stream, pack_parameters(plant_params), actuators)
     if estimator is None:
         estimator = ExtendedKalmanFilter(scenario.estimator, rows, params, Ts)
     return suite, estimator
@@ -587,7 +587,7 @@ def fly_python(setup: RunSetup, bar=None) -> FlightRecord:
     log, n, ratio, Ts_i = setup.log, setup.n, setup.ratio, setup.Ts
     controller, flown, sensor = setup.controller, setup.flown, setup.sensor
     reference, disturbances, monitor = setup.reference, setup.disturbances, setup.monitor
-    u = setup.design.trim.u.copy()
+    u = trim_input(setup.params, setup.design.trim).u.copy()  # as the actuators take it
     x = plant_start(flown, setup.x0)  # the rigid-body state, then any actuator states
     actuated = "effort" in log
     chain, estimator = setup.chain, setup.estimator

@@ -72,6 +72,8 @@ def estimator_lowering(estimator, instruments) -> str:
         return f"the estimator {type(estimator).__qualname__} has no compiled form"
     if instruments is None:
         return "the estimator reads no [[sensor]] (the compiled filter fuses only those)"
+    if estimator.actuated != (instruments.actuators is not None):  # one IMU model in its C
+        return "the filter's vehicle and the flown one differ in actuator dynamics"
     return ""
 
 
@@ -89,7 +91,9 @@ def lower_run(controller, disturbances, estimator=None) -> lowering.Lowered:
         kinds.append(fn(d))
     if kinds.count("wind") > 1:
         return lowering.Lowered(None, "more than one wind (the compiled loop drags one)")
-    return closed_loop_library(controller, None if estimator is None else estimator.config.substeps)
+    if estimator is None:
+        return closed_loop_library(controller)
+    return closed_loop_library(controller, estimator.config.substeps, estimator.actuated)
 
 
 class NativeFlight:

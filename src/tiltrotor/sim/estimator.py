@@ -37,6 +37,7 @@ and the vehicle was lost in 0.3 s. Afterwards ``y["state"]`` is never read.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 from functools import cache
@@ -44,8 +45,8 @@ from functools import cache
 import numpy as np
 import scipy.stats
 
-from .._config import ConfigError
 from ..build.compiler import compile_functions
+from ..model.actuators import pack_actuators
 from ..model.dynamics import pack_parameters
 from ..model.estimation import (
     ACCEL_BIAS,
@@ -53,6 +54,8 @@ from ..model.estimation import (
     GYRO_BIAS,
     MEASUREMENTS,
     NE,
+    ROTOR,
+    augmented_size,
 )
 from ..model.layout import (
     ATTITUDE_RATE,
@@ -63,6 +66,7 @@ from ..model.layout import (
     NX,
     POSITION,
     PSI,
+    TILT,
     TILT_RATE,
     VELOCITY,
 )
@@ -70,7 +74,15 @@ from ..model.params import PlantParameters, PositionServo
 from ..native.ekf import EKF_OPTIMIZE, EKF_STEM, KINDS, ekf_functions
 from ..scenario.sensors import EstimatorConfig
 
-__all__ = ["ExtendedKalmanFilter", "measured_kinds", "LOG_PREFIXES", "reset_state", "resettable"]
+__all__ = [
+    "ExtendedKalmanFilter",
+    "measured_kinds",
+    "LOG_PREFIXES",
+    "reset_state",
+    "resettable",
+    "model_parameters",
+    "trim_input",
+]
 
 #: Every per-sample log the filter writes starts with one of these (the loop truncates them
 #: with the state's).
@@ -93,10 +105,10 @@ def measured_kinds(rows) -> tuple[str, ...]:
 
 
 @cache
-def _functions(substeps: int) -> dict:
+def _functions(substeps: int, actuated: bool) -> dict:
     """The filter's functions compiled (name -> callable), from the file the compiled loop's
     library links (:func:`tiltrotor.native.ekf.ekf_functions`: one object for both)."""
-    funs = ekf_functions(substeps, KINDS)
+    funs = ekf_functions(substeps, KINDS, actuated)
     compiled = compile_functions(EKF_STEM, funs, optimize=EKF_OPTIMIZE)
     return {f.name(): c for f, c in zip(funs, compiled, strict=True)}
 
@@ -141,20 +153,30 @@ class _Step:
     post: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
 
 
-def check_vehicle(params: PlantParameters) -> None:
-    """Refuse, in one line, a vehicle the built-in EKF cannot predict: its prediction steps
-    the paper's model, whose u[2:4] are joint torques, so on position servos (commanded angles)
-    it diverges (a NaN estimate at 0.37 s of the paper square)."""
-    if isinstance(params.tilt, PositionServo):
-        raise ConfigError(
-            "estimator.type: the built-in EKF predicts with torque-driven tilts; the "
-            "controller's vehicle has position servos (actuators.tilt.type = 'position')"
-        )
+def trim_input(params: PlantParameters, trim):
+    """The hover ``trim`` with its input as the vehicle ``params`` takes it: with position
+    servos the tilt angles they hold [rad] in place of the holding torques (the rule of
+    :meth:`tiltrotor.model.plant.ModelPlant.trim`); ``trim`` itself otherwise. The input
+    before t = 0, which the filter's first step and the IMU reading of t = 0 hold."""
+    if not isinstance(params.tilt, PositionServo):
+        return trim
+    u = np.concatenate([np.asarray(trim.u, dtype=float)[:2], np.asarray(trim.q)[TILT]])
+    return dataclasses.replace(trim, u=u)
+
+
+def model_parameters(params: PlantParameters) -> np.ndarray:
+    """The filter's model parameters of the vehicle ``params``: its packed parameters, and on
+    a vehicle with actuator dynamics its packed actuators after them (the actuated filter,
+    :mod:`tiltrotor.model.estimation`)."""
+    p = pack_parameters(params)
+    return p if params.ideal_actuators else np.concatenate([p, pack_actuators(params)])
 
 
 class ExtendedKalmanFilter:
     """The EKF over the plant state, the IMU biases and a force on the vehicle (module
-    docstring).
+    docstring); on a vehicle with actuator dynamics (rotor lag, position servos) it predicts
+    with the actuated plant model and estimates the rotor thrusts too
+    (:mod:`tiltrotor.model.estimation`), starting from the trim's thrusts.
 
     Parameters
     ----------
@@ -169,11 +191,13 @@ class ExtendedKalmanFilter:
     """
 
     def __init__(self, config: EstimatorConfig, rows, params: PlantParameters, Ts: float):
-        check_vehicle(params)
         self.config, self.Ts = config, Ts
-        self.p = pack_parameters(params)
+        self.params = params
+        self.actuated = not params.ideal_actuators
+        self.ne = augmented_size(self.actuated)
+        self.p = model_parameters(params)
         self.kinds = measured_kinds(rows)
-        functions = _functions(config.substeps)
+        functions = _functions(config.substeps, self.actuated)
         self._predict = functions["tr_ekf_predict"]
         self._updates = {k: functions[f"tr_ekf_update_{k}"] for k in self.kinds}
         self._gates = {
@@ -183,7 +207,7 @@ class ExtendedKalmanFilter:
         delays = [getattr(r, "delay_ms", 0.0) * 1e-3 for r in rows]
         self.depth = math.ceil(max(delays, default=0.0) / Ts) + 3
         c = config
-        q = np.full(NE, c.angle_noise**2)
+        q = np.full(self.ne, c.angle_noise**2)
         q[VELOCITY] = c.velocity_noise**2
         q[ATTITUDE_RATE] = c.rate_noise**2
         q[TILT_RATE] = c.tilt_rate_noise**2
@@ -192,13 +216,15 @@ class ExtendedKalmanFilter:
         if imu is not None:  # its bias walks as its table says
             q[GYRO_BIAS], q[ACCEL_BIAS] = imu.gyro_bias_walk**2, imu.accel_bias_walk**2
         q[FORCE] = c.force_noise**2
+        q[ROTOR] = c.thrust_noise**2  # empty on the paper's vehicle
         self.q = q
-        p0 = np.full(NE, c.initial_angle**2)
+        p0 = np.full(self.ne, c.initial_angle**2)
         p0[POSITION], p0[PSI] = c.initial_position**2, c.initial_yaw**2
         p0[DQ_SLICE] = c.initial_rate**2
         p0[LOAD], p0[LOAD_RATE] = c.initial_load**2, c.initial_load_rate**2
         p0[GYRO_BIAS], p0[ACCEL_BIAS] = c.initial_gyro_bias**2, c.initial_accel_bias**2
         p0[FORCE] = c.initial_force**2
+        p0[ROTOR] = c.initial_thrust**2
         self.P0 = np.diag(p0)
         self._buffer: list[_Step] = []
         self._k = 0
@@ -207,7 +233,8 @@ class ExtendedKalmanFilter:
 
     def logs(self) -> dict[str, tuple]:
         """The per-sample logs it fills (name -> the shape of one sample; ``info`` carries
-        them each step)."""
+        them each step): of the augmented state the entries of the paper's vehicle
+        (:data:`~tiltrotor.model.estimation.NE`; not the actuated filter's rotor thrusts)."""
         out = {"estimate_variance": (NE,), "estimate_extra": (NE - NX,)}
         for k in self.kinds:
             out[f"innovation_{k}"] = (MEASUREMENTS[k].size,)
@@ -219,10 +246,18 @@ class ExtendedKalmanFilter:
         old for the buffer."""
         return dict(self._counts)
 
-    def reset(self, trim) -> None:
-        x = np.zeros(NE)
+    def _start(self, trim) -> np.ndarray:
+        """The augmented state at the trim (NE,): its state, no bias or force, and the
+        actuated filter's rotor thrusts at the trim's thrust commands."""
+        x = np.zeros(self.ne)
         x[:NX] = np.asarray(trim.x, dtype=float)
-        u = np.asarray(trim.u, dtype=float).copy()
+        if self.actuated:  # u's first entries: the thrust commands, the thrusts at rest
+            x[ROTOR] = np.asarray(trim.u, dtype=float)[: x[ROTOR].size]
+        return x
+
+    def reset(self, trim) -> None:
+        x = self._start(trim)
+        u = np.asarray(trim_input(self.params, trim).u, dtype=float).copy()
         self._buffer = [_Step((x, self.P0.copy(), None), u)]  # J: at the launch point
         self._k = 0
         self._counts = {
@@ -235,12 +270,12 @@ class ExtendedKalmanFilter:
     def compiled_form(self, trim) -> dict:
         """What the compiled loop's filter (:class:`tiltrotor.native.ekf.CompiledEstimator`)
         starts from after ``reset(trim)``: the buffer's depth, the period, the substeps, the
-        noise, the gates by kind, the model's parameters and the start's state, covariance
-        and input."""
-        x = np.zeros(NE)
-        x[:NX] = np.asarray(trim.x, dtype=float)
+        noise, the gates by kind, whether it is the actuated filter, the model's parameters and
+        the start's state, covariance and input."""
+        x = self._start(trim)
         return {
             "depth": self.depth,
+            "actuated": self.actuated,
             "Ts": self.Ts,
             "substeps": self.config.substeps,
             "q": self.q,
@@ -249,7 +284,7 @@ class ExtendedKalmanFilter:
             "p": self.p,
             "x": x,
             "P": self.P0,
-            "u": np.asarray(trim.u, dtype=float),
+            "u": np.asarray(trim_input(self.params, trim).u, dtype=float),
         }
 
     def step(self, t: float, y: dict, u: np.ndarray) -> tuple[np.ndarray, dict]:
@@ -282,8 +317,8 @@ class ExtendedKalmanFilter:
             self._run(s - first, s, info)
         self._k += 1
         x, P, _ = self._buffer[-1].post
-        info["estimate_variance"] = np.diag(P).copy()
-        info["estimate_extra"] = x[NX:].copy()
+        info["estimate_variance"] = np.diag(P)[:NE].copy()
+        info["estimate_extra"] = x[NX:NE].copy()
         return x[:NX].copy(), info
 
     def _run(self, i: int, s: int, info: dict) -> None:

@@ -8,7 +8,9 @@ inner rate is decimated). A sample's value is the true state at its own time, in
 between the inner steps around it (cubic Hermite on the coordinates and their rates: exact to
 O(Ts^4)). The IMU reports at every inner step: the body rate and the specific force at t_k
 (:func:`tiltrotor.model.estimation.imu_function` on the flown vehicle's model, with the input
-and the forces of the period before), plus its bias and the white noise of the mean of its
+and the forces of the period before; on a vehicle with actuator dynamics
+:func:`~tiltrotor.model.estimation.imu_actuated_function`, its actuated model at its rotor
+thrusts of t_k), plus its bias and the white noise of the mean of its
 samples over one inner period (std = density / sqrt(Ts)), clipped to its range; it arrives
 ``delay_ms`` later, at the first inner step at or after that (none of PX4's: its other delays
 are relative to the IMU's; a delayed IMU is the envelope's measurement-delay case).
@@ -27,7 +29,7 @@ from typing import NamedTuple
 import numpy as np
 
 from ..build.compiler import compile_native
-from ..model.estimation import MEASUREMENTS, imu_function
+from ..model.estimation import MEASUREMENTS, imu_actuated_function, imu_function
 from ..model.layout import ATTITUDE, LOAD, NQ, NX, POSITION, PSI, TILT
 from ..scenario.sensors import Imu, LoadEncoder, PositionFix, TiltEncoder
 
@@ -108,10 +110,14 @@ class SensorSuite:
         The run's sensor stream.
     p : ndarray
         The flown vehicle's packed parameters (the IMU's model of its acceleration).
+    actuators : ndarray, optional
+        The flown vehicle's packed actuators (:func:`~tiltrotor.model.actuators.pack_actuators`)
+        when it has actuator dynamics: the IMU's acceleration is then its actuated model's.
     """
 
-    def __init__(self, rows, n: int, Ts: float, seed, p: np.ndarray):
+    def __init__(self, rows, n: int, Ts: float, seed, p: np.ndarray, actuators=None):
         self.Ts, self.p, self.n = Ts, np.asarray(p, dtype=float), n
+        self.actuators = None if actuators is None else np.asarray(actuators, dtype=float)
         self._imu: tuple | None = None
         self.imu_delay = 0  # inner steps from an IMU reading's sample to its arrival
         self._pending: dict[int, Reading] = {}  # IMU readings by the step they arrive at
@@ -125,7 +131,9 @@ class SensorSuite:
                 self._sampled.append(
                     _Sampled(row, n, Ts, rng, 6 if isinstance(row, PositionFix) else 3)
                 )
-        self._imu_fn = compile_native(imu_function()) if self._imu is not None else None
+        imu_fn = imu_function() if actuators is None else imu_actuated_function()
+        self._imu_fn = compile_native(imu_fn) if self._imu is not None else None
+        self._thrust = np.zeros(2)  # the rotor thrusts of the step read (an actuated IMU)
         self._history: dict[int, np.ndarray] = {}
         self._x0 = np.zeros(NX)
         self.saturated = 0
@@ -191,8 +199,12 @@ class SensorSuite:
     def read(self, k: int, x: np.ndarray, u: np.ndarray, d: np.ndarray) -> tuple[Reading, ...]:
         """The readings that arrive at inner step k (t_k = k Ts), given the true state x (20,)
         at t_k, the input u (4,) and the forces d (6,) on the vehicle and the load [N] of the
-        period before."""
-        self._history[k] = np.asarray(x, dtype=float)[:NX].copy()
+        period before. x may carry the rotor thrusts after (22,: a rotor lag); without them
+        an actuated IMU takes u's thrust commands (the thrusts without a lag)."""
+        x = np.asarray(x, dtype=float)
+        self._history[k] = x[:NX].copy()
+        if self.actuators is not None:
+            self._thrust = (x[NX:] if x.size > NX else np.asarray(u, dtype=float)[:2]).copy()
         self._history.pop(k - self._depth, None)
         out = []
         for s in self._sampled:
@@ -276,7 +288,11 @@ class SensorSuite:
 
     def _imu_reading(self, k: int, u, d) -> Reading:
         row, bias, noise, std = self._imu
-        w, f = self._imu_fn(self._history[k], u, d, self.p)
+        if self.actuators is None:
+            w, f = self._imu_fn(self._history[k], u, d, self.p)
+        else:
+            xa = np.concatenate([self._history[k], self._thrust])
+            w, f = self._imu_fn(xa, u, d, self.p, self.actuators)
         value = np.concatenate([np.ravel(w), np.ravel(f)]) + bias[k] + noise[k]
         limit = np.repeat([row.gyro_range, row.accel_range], 3)
         clipped = np.clip(value, -limit, limit)

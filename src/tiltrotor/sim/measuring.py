@@ -93,7 +93,7 @@ def measure(
         if instruments is not None:
             before = max(k - 1, 0)  # the forces of the period before (none before t = 0)
             d = np.concatenate([log["d"][before], log["d_load"][before]]) if k else np.zeros(6)
-            y["readings"] = instruments.read(k, x[:NX], u, d)
+            y["readings"] = instruments.read(k, x, u, d)  # x: with any rotor thrusts
         seen, info = estimator_output(estimator.step(t, y, u.copy()), t)
         log["x_estimate"][k] = seen
         for name, value in info.items():

@@ -17,7 +17,7 @@ from ..model.params import PlantParameters
 from ..native.export_ekf import export_c_ekf, launch_point
 from ..scenario.scenario import Scenario
 from .closed_loop import IncompleteRun, prepare, run_closed_loop
-from .estimator import ExtendedKalmanFilter, measured_kinds
+from .estimator import ExtendedKalmanFilter, measured_kinds, trim_input
 from .results import Results
 
 __all__ = ["export_ekf_with_replay", "record_ekf_flight", "check_estimator_exportable"]
@@ -114,10 +114,12 @@ def record_ekf_flight(
     first = setup.x0[:NX] if setup.chain is None else _chain_first(setup.chain, setup.x0)
     launch = launch_point(setup.sensor(first))
     x, u, d, d_load = flight["x"], flight["u"], flight["d"], flight["d_load"]
+    if "rotor_thrust" in flight.arrays:  # a rotor lag: an actuated IMU reads its thrusts
+        x = np.concatenate([x, flight["rotor_thrust"]], axis=1)
     suite.reset(setup.x0)
     readings, u_applied, variance = [], np.zeros((n, 4)), {}
     for k in range(n):
-        u_applied[k] = design.trim.u if k == 0 else u[k - 1]
+        u_applied[k] = trim_input(params, design.trim).u if k == 0 else u[k - 1]
         forces = np.concatenate([d[k - 1], d_load[k - 1]]) if k else np.zeros(6)
         step = suite.read(k, x[k], u_applied[k], forces)
         readings.append([(r.kind, float(r.time), np.asarray(r.value, dtype=float)) for r in step])

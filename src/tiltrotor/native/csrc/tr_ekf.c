@@ -6,15 +6,16 @@
  * tiltrotor.sim.estimator, reset_state). The
  * filter's mathematics are the generated functions of tiltrotor.model.estimation (the same
  * CasADi source as the Python filter): tr_ekf_predict, tr_ekf_update_<kind>,
- * tr_imu; each slot keeps the acceleration's Jacobian its prediction formed, which its updates
- * linearise with. Every
+ * tr_imu (tr_imu_act on a vehicle with actuator dynamics, TR_EKF_ACTUATED; the sizes of the
+ * augmented state come from the generated tr_ekf_size.h); each slot keeps the acceleration's
+ * Jacobian its prediction formed, which its updates linearise with. Every
  * array is the caller's (no allocation). */
 #include <math.h>
 #include <string.h>
 #include "tr_ekf.h"
 #include "tr_ekf_conf.h"
 
-#define NE TR_EKF_NE
+#define NE TR_EKF_NE /* tr_ekf_size.h: the filter's or the actuated filter's */
 #define JAC (TR_EKF_NE + TR_EKF_NE * TR_EKF_NE) /* where a slot's J starts */
 #define SLOT (JAC + TR_EKF_NJ) /* one state, its covariance and its acceleration's Jacobian */
 
@@ -50,20 +51,36 @@ static void state_at(const tr_ekf *e, double t, int k, double *out) {
 }
 
 /* The value of reading r arriving at step k (SensorSuite.read). */
-static int evaluate(tr_ekf *e, int r, int k, const double *x, const double *u, const double *d,
+static int evaluate(tr_ekf *e, int r, int k, const double *x, const double *thrust,
+                    const double *a_plant, const double *u, const double *d,
                     const double *p_plant, const double **arg, double **res, long long *iw,
                     double *w) {
     const int kind = e->r_kind[r];
     double *value = e->r_value + 6 * r;
     if (kind == TR_EKF_IMU) {
         double v[6];
+#if TR_EKF_ACTUATED
+        double xa[22]; /* the actuated state: without a rotor lag the thrusts are unused */
+        memcpy(xa, x, sizeof(double) * 20);
+        xa[20] = thrust ? thrust[0] : u[0];
+        xa[21] = thrust ? thrust[1] : u[1];
+        arg[0] = xa;
+        arg[4] = a_plant;
+#else
+        (void)thrust;
+        (void)a_plant;
         arg[0] = x;
+#endif
         arg[1] = u;
         arg[2] = d;
         arg[3] = p_plant;
         res[0] = v;
         res[1] = v + 3;
+#if TR_EKF_ACTUATED
+        if (tr_imu_act(arg, res, iw, w, 0)) return 1;
+#else
         if (tr_imu(arg, res, iw, w, 0)) return 1;
+#endif
         int clipped = 0;
         for (int c = 0; c < 6; ++c) {
             const double raw = v[c] + e->imu_bias[6 * k + c] + e->imu_noise[6 * k + c];
@@ -223,16 +240,16 @@ static int run(tr_ekf *e, int i, int s, int k, int predict, const double **arg, 
     return 0;
 }
 
-int tr_ekf_read(tr_ekf *e, int k, const double *x, const double *u, const double *d,
-                const double *p_plant, const double **arg, double **res, long long *iw,
-                double *w) {
+int tr_ekf_read(tr_ekf *e, int k, const double *x, const double *thrust, const double *a_plant,
+                const double *u, const double *d, const double *p_plant, const double **arg,
+                double **res, long long *iw, double *w) {
     memcpy(e->hist + 20 * (k % e->hist_depth), x, sizeof(double) * 20);
     for (int r = e->r_first[k]; r < e->r_first[k + 1]; ++r)
-        if (e->r_kind[r] != TR_EKF_IMU && evaluate(e, r, k, x, u, d, p_plant, arg, res, iw, w))
+        if (e->r_kind[r] != TR_EKF_IMU && evaluate(e, r, k, x, thrust, a_plant, u, d, p_plant, arg, res, iw, w))
             return TR_ERR_EVALUATION;
     const int a = k + e->imu_delay; /* the IMU reading sampled now arrives at step a */
     for (int r = e->r_first[a]; r < e->r_first[a + 1]; ++r)
-        if (e->r_kind[r] == TR_EKF_IMU && evaluate(e, r, k, x, u, d, p_plant, arg, res, iw, w))
+        if (e->r_kind[r] == TR_EKF_IMU && evaluate(e, r, k, x, thrust, a_plant, u, d, p_plant, arg, res, iw, w))
             return TR_ERR_EVALUATION;
     return 0;
 }
@@ -285,7 +302,10 @@ int tr_ekf_fuse(tr_ekf *e, int k, const double *launch, const double *u, double 
     const double *now = e->post + SLOT * slot(e, e->len - 1);
     memcpy(x_hat, now, sizeof(double) * 20);
     memcpy(e->log_xe + 20 * k, now, sizeof(double) * 20);
-    for (int j = 0; j < NE; ++j) e->log_var[NE * k + j] = now[NE + j * (NE + 1)];
-    memcpy(e->log_extra + (NE - 20) * k, now + 20, sizeof(double) * (NE - 20));
+    /* the entries logged: the state, the biases and the force (not the rotor thrusts) */
+    for (int j = 0; j < TR_EKF_NLOG; ++j)
+        e->log_var[TR_EKF_NLOG * k + j] = now[NE + j * (NE + 1)];
+    memcpy(e->log_extra + (TR_EKF_NLOG - 20) * k, now + 20,
+           sizeof(double) * (TR_EKF_NLOG - 20));
     return 0;
 }

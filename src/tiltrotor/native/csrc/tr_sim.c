@@ -108,7 +108,9 @@ int tr_sim_run(tiltrotor_ctx *c, tr_sim *s) {
             const double *u_prev = k > 0 ? s->log_u + 4 * (k - 1) : ((tr_ekf *)s->ekf)->u0;
             const double *d_prev = k > 0 ? s->log_d + 6 * (k - 1) : at_rest;
             double x_hat[20];
-            if (tr_ekf_read(s->ekf, k, s->x, u_prev, d_prev, s->p, arg, res, iw, w) ||
+            const double *thrust = s->lagged ? s->xa : 0; /* an actuated IMU's (tr_ekf.h) */
+            if (tr_ekf_read(s->ekf, k, s->x, thrust, s->a, u_prev, d_prev, s->p, arg, res, iw,
+                            w) ||
                 tr_ekf_fuse(s->ekf, k, meas, u_prev, x_hat, arg, res, iw, w))
                 return stop(s, k, TR_SIM_CONTROLLER_FAULT, TR_ERR_EVALUATION);
             memcpy(meas, x_hat, sizeof meas);

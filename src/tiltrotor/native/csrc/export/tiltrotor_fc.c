@@ -31,7 +31,7 @@ int tiltrotor_fc_init(tiltrotor_fc *fc, const double launch[4]) {
     e->max_readings = TR_FC_MAX_READINGS;
     e->Ts = TR_FC_TS;
     e->h = TR_FC_RK4_STEP;
-    memcpy(e->q, TR_FC_Q, sizeof e->q);
+    e->q = TR_FC_Q;
     memcpy(e->gate, TR_FC_GATE, sizeof e->gate);
     e->reset_timeout = TR_FC_RESET_TIMEOUT;
     e->p = TR_FC_PARAMETERS;

@@ -72,8 +72,8 @@ typedef struct {
     /* per step of the window: where its readings start, the estimate, its variances, the
      * biases and force, the innovations and their normalised squares (tr_ekf's logs) */
     int r_first[TR_FC_WINDOW + 2];
-    double log_xe[20 * (TR_FC_WINDOW + 1)], log_var[TR_EKF_NE * (TR_FC_WINDOW + 1)];
-    double log_extra[(TR_EKF_NE - 20) * (TR_FC_WINDOW + 1)];
+    double log_xe[20 * (TR_FC_WINDOW + 1)], log_var[TR_EKF_NLOG * (TR_FC_WINDOW + 1)];
+    double log_extra[(TR_EKF_NLOG - 20) * (TR_FC_WINDOW + 1)];
     double log_nu[TR_EKF_NNU * (TR_FC_WINDOW + 1)], log_nis[TR_EKF_KINDS * (TR_FC_WINDOW + 1)];
     /* work of the filter's generated functions */
     const double *arg[TR_FC_SZ_ARG + 8];
@@ -93,7 +93,8 @@ int tiltrotor_fc_reading(tiltrotor_fc *fc, int kind, double t, const double *val
 int tiltrotor_fc_step(tiltrotor_fc *fc, const double ref[20], const double u_applied[4],
                       double u[4], double x_hat[20]);
 /* The filter's augmented estimate of now (TR_EKF_NE: the state, the IMU's gyro and
- * accelerometer biases, the force on the vehicle [N], inertial) and its variances. */
+ * accelerometer biases, the force on the vehicle [N], inertial, and on a vehicle with actuator
+ * dynamics its rotor thrusts [N]) and its variances. */
 void tiltrotor_fc_estimate(const tiltrotor_fc *fc, double xe[TR_EKF_NE], double var[TR_EKF_NE]);
 /* Size of the context in bytes (the flight computer's whole state). */
 unsigned long tiltrotor_fc_size(void);
