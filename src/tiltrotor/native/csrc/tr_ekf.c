@@ -245,11 +245,13 @@ int tr_ekf_read(tr_ekf *e, int k, const double *x, const double *thrust, const d
                 double **res, long long *iw, double *w) {
     memcpy(e->hist + 20 * (k % e->hist_depth), x, sizeof(double) * 20);
     for (int r = e->r_first[k]; r < e->r_first[k + 1]; ++r)
-        if (e->r_kind[r] != TR_EKF_IMU && evaluate(e, r, k, x, thrust, a_plant, u, d, p_plant, arg, res, iw, w))
+        if (e->r_kind[r] != TR_EKF_IMU &&
+            evaluate(e, r, k, x, thrust, a_plant, u, d, p_plant, arg, res, iw, w))
             return TR_ERR_EVALUATION;
     const int a = k + e->imu_delay; /* the IMU reading sampled now arrives at step a */
     for (int r = e->r_first[a]; r < e->r_first[a + 1]; ++r)
-        if (e->r_kind[r] == TR_EKF_IMU && evaluate(e, r, k, x, thrust, a_plant, u, d, p_plant, arg, res, iw, w))
+        if (e->r_kind[r] == TR_EKF_IMU &&
+            evaluate(e, r, k, x, thrust, a_plant, u, d, p_plant, arg, res, iw, w))
             return TR_ERR_EVALUATION;
     return 0;
 }
