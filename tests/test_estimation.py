@@ -277,27 +277,6 @@ def test_a_reading_older_than_the_buffer_is_counted_not_fused():
     assert np.isnan(info["nis_position"]) and np.abs(x[POSITION] - trim.x[POSITION]).max() < 1e-9
 
 
-def test_the_ekf_on_position_servos_is_refused_in_one_line_before_any_design(
-    tmp_path, capsys, monkeypatch
-):
-    import tiltrotor.sim.closed_loop as cl
-    from tiltrotor.cli import main
-
-    def no_design(*a, **k):
-        raise AssertionError("designed before refusing")
-
-    monkeypatch.setattr(cl, "get_design", no_design)
-    hardware = load_parameters("hardware")
-    with pytest.raises(ConfigError, match=r"^estimator\.type: .*position servos"):
-        run_closed_loop(load_scenario("paper-mocap").shortened(0.5), params=hardware)
-    with pytest.raises(ConfigError, match="position servos"):
-        ExtendedKalmanFilter(load_scenario("paper-mocap").estimator, (), hardware, 0.012)
-    argv = ["run", "paper-mocap", "--params", "hardware", "--duration", "0.5", "--quiet"]
-    assert main([*argv, "--no-figures", "--out", str(tmp_path / "o")]) == 2
-    err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "estimator.type" in err[0]
-
-
 def test_a_kind_rejected_for_the_timeout_resets_to_its_reading_not_before_and_is_counted():
     from tiltrotor.sim.instruments import Reading
 

@@ -14,14 +14,19 @@ input held over the step and the force f on the vehicle (none on the load).
 **A vehicle with actuator dynamics** (``actuated``: rotor lag, position servos;
 :mod:`tiltrotor.model.actuators`) is predicted with its actuated plant model
 (:func:`~tiltrotor.model.actuators.actuated_xdot_function`), and the augmented state gains its
-rotor thrusts, xe = [..., f_R, f_L (2) [N]] (:data:`ROTOR`, :data:`NE_ACTUATED` = 31); the
-model's parameters are then [p (NP), a (NA)] (the packed actuators after the plant's). Its
-model leaves out the servo's dead band and encoder step (as
-:func:`tiltrotor.analysis.steady_state.smooth_vehicle` does for the settle flights: the
-filter's Jacobian sees no staircase and no flat band), and keeps the other limits as the plant
+rotor thrusts and an offset of each tilt input, xe = [..., f_R, f_L (2) [N], b_R, b_L (2)]
+(:data:`ROTOR`, :data:`TILT_OFFSET`, :data:`NE_ACTUATED` = 33); the model's parameters are
+then [p (NP), a (NA)] (the packed actuators after the plant's). Its model leaves out the
+servo's dead band and encoder step (as :func:`tiltrotor.analysis.steady_state.smooth_vehicle`
+does for the settle flights: the filter's Jacobian sees no staircase and no flat band); what
+they do is the offset's: the servo stops anywhere within its dead band of the command (and
+reads its angle to its encoder's step), so the model's servo tracks the command plus the
+offset b, a random walk (the tilt inputs u[2:4] + b; with torque-driven tilts the filter keeps
+b at 0). Without it the filter trusted its servo model over the tilt encoders and rejected 78 %
+of their readings (the paper square on ``mocap-lab``). The other limits are kept as the plant
 has them (the commanded angle clamped to the mount's stops, the demanded rate to the slew, the
 torque to the servo's): each is a clip, whose Jacobian beyond the limit is zero in the
-saturated direction, as the saturated servo itself. The tilt encoders then measure the servo's
+saturated direction, as the saturated servo itself. The tilt encoders measure the servo's
 output angle, q's alpha.
 
 Measurements (:data:`MEASUREMENTS`)
@@ -68,6 +73,7 @@ __all__ = [
     "NE",
     "NE_ACTUATED",
     "ROTOR",
+    "TILT_OFFSET",
     "GYRO_BIAS",
     "ACCEL_BIAS",
     "FORCE",
@@ -90,7 +96,9 @@ FORCE = slice(NX + 6, NX + 9)
 NE = FORCE.stop
 #: The actuated filter's rotor thrusts [N] (module docstring), after the paper filter's entries.
 ROTOR = slice(NE, NE + N_ROTOR)
-NE_ACTUATED = ROTOR.stop
+#: Its offsets of the tilt inputs [rad with position servos] (module docstring).
+TILT_OFFSET = slice(ROTOR.stop, ROTOR.stop + 2)
+NE_ACTUATED = TILT_OFFSET.stop
 #: The acceleration's Jacobian d(d2xi/dt2)/dxe kept with each state: (3, NE), column-major.
 NJ = 3 * NE
 #: The actuator entries the filter's model leaves out (module docstring): set to 0.
@@ -119,8 +127,8 @@ AUGMENTED_UNITS = (*_STATE_UNITS, *("rad/s",) * 3, *("m/s^2",) * 3, *("N",) * 3)
 
 
 def augmented_size(actuated: bool = False) -> int:
-    """The augmented state's size: :data:`NE` (29), or :data:`NE_ACTUATED` (31) with the rotor
-    thrusts of a vehicle with actuator dynamics."""
+    """The augmented state's size: :data:`NE` (29), or :data:`NE_ACTUATED` (33) with the rotor
+    thrusts and tilt input offsets of a vehicle with actuator dynamics."""
     return NE_ACTUATED if actuated else NE
 
 
@@ -222,8 +230,9 @@ def _rate(z, u, p, actuated: bool):
     if not actuated:
         return ca.vertcat(_xdot()(z[:NX], u, _forces(z), p), ca.SX.zeros(NE - NX))
     xa = ca.vertcat(z[:NX], z[ROTOR])
-    xadot = actuated_xdot_function()(xa, u, _forces(z), p[:NP], _smooth(p[NP:]))[0]
-    return ca.vertcat(xadot[:NX], ca.SX.zeros(NE - NX), xadot[NX:])
+    held = ca.vertcat(u[0:2], u[2:4] + z[TILT_OFFSET])
+    xadot = actuated_xdot_function()(xa, held, _forces(z), p[:NP], _smooth(p[NP:]))[0]
+    return ca.vertcat(xadot[:NX], ca.SX.zeros(NE - NX), xadot[NX:], ca.SX.zeros(2))
 
 
 def _acceleration(xe, u, p, actuated: bool = False):

@@ -55,6 +55,7 @@ from ..model.estimation import (
     MEASUREMENTS,
     NE,
     ROTOR,
+    TILT_OFFSET,
     augmented_size,
 )
 from ..model.layout import (
@@ -82,6 +83,7 @@ __all__ = [
     "resettable",
     "model_parameters",
     "trim_input",
+    "tilt_offset_noise",
 ]
 
 #: Every per-sample log the filter writes starts with one of these (the loop truncates them
@@ -164,6 +166,22 @@ def trim_input(params: PlantParameters, trim):
     return dataclasses.replace(trim, u=u)
 
 
+def tilt_offset_noise(params: PlantParameters) -> tuple[float, float]:
+    """The actuated filter's tilt input offsets (:mod:`tiltrotor.model.estimation`): their
+    random walk's intensity [rad^2/s] and their variance at the start [rad^2], from the servo.
+
+    A position servo rests anywhere within w = 2 deadband + resolution of its command (its
+    dead band either side, its encoder's step): the start's offset is uniform over w
+    (w^2 / 12), and the offset crosses w in one servo time constant 1 / kp when the command
+    moves (w^2 kp). Torque-driven tilts have none: 0, 0 (the filter keeps b at 0)."""
+    t = params.tilt
+    if not isinstance(t, PositionServo):
+        return 0.0, 0.0
+    width = 2 * math.radians(t.deadband_deg) + math.radians(t.encoder_resolution_deg)
+    kp = t.response.gains()[0]
+    return width**2 * kp, width**2 / 12
+
+
 def model_parameters(params: PlantParameters) -> np.ndarray:
     """The filter's model parameters of the vehicle ``params``: its packed parameters, and on
     a vehicle with actuator dynamics its packed actuators after them (the actuated filter,
@@ -217,6 +235,7 @@ class ExtendedKalmanFilter:
             q[GYRO_BIAS], q[ACCEL_BIAS] = imu.gyro_bias_walk**2, imu.accel_bias_walk**2
         q[FORCE] = c.force_noise**2
         q[ROTOR] = c.thrust_noise**2  # empty on the paper's vehicle
+        q[TILT_OFFSET], offset0 = tilt_offset_noise(params)
         self.q = q
         p0 = np.full(self.ne, c.initial_angle**2)
         p0[POSITION], p0[PSI] = c.initial_position**2, c.initial_yaw**2
@@ -225,6 +244,7 @@ class ExtendedKalmanFilter:
         p0[GYRO_BIAS], p0[ACCEL_BIAS] = c.initial_gyro_bias**2, c.initial_accel_bias**2
         p0[FORCE] = c.initial_force**2
         p0[ROTOR] = c.initial_thrust**2
+        p0[TILT_OFFSET] = offset0
         self.P0 = np.diag(p0)
         self._buffer: list[_Step] = []
         self._k = 0
