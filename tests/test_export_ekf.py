@@ -244,3 +244,23 @@ def test_a_late_imu_is_refused_before_anything_is_built(tmp_path, capsys):
     assert code == 2 and len(err.strip().splitlines()) == 1, err
     assert "disturbance: a noise delay_steps" in err
     assert not (tmp_path / "c" / "tiltrotor.h").exists()
+
+
+def test_the_hardware_vehicles_filter_exports_and_replays(tmp_path):
+    """On position servos and lagging rotors the exported filter is the actuated one (33
+    entries, tr_ekf_size.h): its replay of the compiled loop's flight holds 1e-9."""
+    from tiltrotor.control.config import vehicle_controller
+
+    hardware = load_parameters("hardware")
+    config = load_controller_config(vehicle_controller(hardware))
+    scenario = load_scenario("paper-mocap").shortened(1.0)
+    out = tmp_path / "hw"
+    export_with_replay(out, scenario, config, hardware)
+    _seed_generated(out)
+    report, log = run_check(out)
+    assert "warning:" not in log and "error:" not in log, log
+    assert "#define TR_EKF_NE 33 " in (out / "tr_ekf_size.h").read_text()
+    assert json.loads((out / "check" / "export.json").read_text())["estimator"]["actuated"]
+    assert report["pass"] and report["faults"] == 0 and report["refused"] == 0
+    assert report["estimate_difference"] <= 1e-9 and report["max_abs_difference"] <= 1e-9
+    assert report["accepted"] >= 0.99 * report["readings"] > 0  # the tilts fused too
