@@ -186,6 +186,13 @@ class EstimatorConfig:
     rejected from 0.5 s on and was lost at 7.1 s, so the default is the shorter 0.5 s (60
     rejected fixes in a row; a glitch is one, a dropout rejects none).
 
+    ``thrust_noise`` and ``initial_thrust`` drive a vehicle with actuator dynamics' rotor
+    thrusts (:mod:`tiltrotor.model.estimation`); its model is the plant's lag, so the noise is
+    small: on the paper square with ``mocap-lab`` on the hardware vehicle (seed 0) 0.01, 0.1
+    and 1 N/sqrt(s) gave rms_xy 0.042 / 0.042 / 0.045 m and rms_psi 0.016 / 0.015 / 0.018 rad,
+    the load angles' estimate error rms 0.005-0.008 / 0.007 / 0.011-0.028 rad (0.01 let the
+    load's NEES reach 2.4). The start's thrusts are the trim's, known to 0.1 N.
+
     ``initial_load``: without a load encoder nothing tells the filter where the load hangs at
     the start. 0.005 rad (hanging at rest) is kept: with it a start at 0.3-0.4 rad took 14-17 s
     to settle (the envelope's gamma_1 0.3, 0.4 and gamma_2 0.4 rad cases fail its 12 s); with

@@ -27,6 +27,15 @@ variance with no correlation to the rest. Each reset is counted (``estimator_res
 without it a filter whose model is wrong (a body 20 % heavier than it thinks) trusted its own
 prediction over every fix and drifted 2.8 m from a position measured to 1 mm.
 
+**A vehicle with actuator dynamics** (the hardware vehicle: position servos, lagging rotors)
+is predicted with its actuated plant model, and the filter estimates its rotor thrusts and an
+offset of each tilt input too (:mod:`tiltrotor.model.estimation`: 33 entries; the logs keep the
+29 of the paper's vehicle). Its input is the one the actuators take (the servos' commanded
+angles); before t = 0 the servos hold the trim's angles (:func:`trim_input`). On the paper
+square with ``mocap-lab`` (seeds 0-4, compiled, 50 s) it flies with rms_xy 0.042-0.044 m and
+rms_psi 0.011-0.018 rad, as the state feedback on that vehicle (0.044, 0.018); the load angles'
+estimate error is 0.007-0.009 rad rms, the paper vehicle's 0.001.
+
 **Initialisation**: at the hover trim, at the launch point: the position and the yaw of the
 first ``y["state"]`` (the vehicle at rest where it was put down, a surveyed pad or what the
 fixes averaged before take-off give), with the uncertainties ``initial_position`` and
