@@ -11,6 +11,7 @@ actuators against the paper filter, and both loops on the hardware vehicle to 1e
 
 from __future__ import annotations
 
+import casadi as ca
 import numpy as np
 import pytest
 
@@ -27,13 +28,17 @@ from tiltrotor.model.actuators import (
 from tiltrotor.model.dynamics import pack_parameters
 from tiltrotor.model.estimation import (
     FORCE,
+    MEASUREMENTS,
     NE,
     NE_ACTUATED,
     ROTOR,
     TILT_OFFSET,
+    _measurement,
     imu_actuated_function,
     imu_function,
+    model_parameter_size,
     predict_function,
+    update_function,
 )
 from tiltrotor.model.layout import NX, TILT, TILT_RATE
 from tiltrotor.model.params import load_parameters
@@ -172,6 +177,40 @@ def test_the_filter_sizes_follow_the_vehicle():
     start = hw._buffer[0]
     assert np.array_equal(start.prior[0][ROTOR], trim.u[:2])  # the thrusts at rest
     assert np.array_equal(start.u_before[2:4], trim.x[TILT])  # the servos hold the trim
+
+
+@pytest.mark.parametrize("kind", ["imu", "velocity", "tilt"])
+def test_the_actuated_update_is_the_joseph_form_with_the_models_own_jacobian(kind):
+    """As tests/test_estimation_algebra.py for the paper filter: the actuated filter's update
+    (the IMU's H from the prediction's shared acceleration Jacobian) is the Joseph form with
+    CasADi's Jacobian of its measurement at random states."""
+    rng = np.random.default_rng(11)
+    trim, n = _trim(), NE_ACTUATED
+    p = np.r_[pack_parameters(HARDWARE), pack_actuators(HARDWARE)]
+    xs, us = ca.SX.sym("xe", n), ca.SX.sym("u", 4)
+    ps, ts = ca.SX.sym("p", model_parameter_size(True)), ca.SX.sym("t")
+    h_sym = _measurement(kind, xs, us, ps, ts, True)
+    jac = ca.Function("h", [xs, us, ps, ts], [h_sym, ca.jacobian(h_sym, xs)])
+    m = MEASUREMENTS[kind].size
+    for _ in range(2):
+        xe = _state(rng, trim)
+        A = rng.standard_normal((n, n))
+        Pm = A @ A.T / n + 1e-3 * np.eye(n)
+        u = trim_input(HARDWARE, trim).u + np.r_[rng.normal(0, 0.5, 2), rng.normal(0, 0.02, 2)]
+        tau = 0.01 * rng.random()
+        h, H = (np.asarray(v) for v in jac(xe, u, p, tau))
+        y = h.ravel() + 0.01 * rng.standard_normal(m)
+        r = 1e-2 * (1 + rng.random(m))
+        J = predict_function(1, True)(xe, Pm, u, p, 0.0, np.zeros(n))[2]
+        update = update_function(kind, True)
+        xn, Pn, nu, _ = (np.asarray(v) for v in update(xe, Pm, y, r, u, p, tau, J))
+        S = H @ Pm @ H.T + np.diag(r)
+        K = Pm @ H.T @ np.linalg.inv(S)
+        IKH = np.eye(n) - K @ H
+        joseph = IKH @ Pm @ IKH.T + K @ np.diag(r) @ K.T
+        np.testing.assert_allclose(nu.ravel(), y - h.ravel(), rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(xn.ravel(), xe + K @ (y - h.ravel()), rtol=1e-9, atol=1e-11)
+        np.testing.assert_allclose(Pn, joseph, rtol=1e-8, atol=1e-9 * np.abs(Pm).max())
 
 
 class _SameFilter(ExtendedKalmanFilter):

@@ -308,12 +308,12 @@ def _observation(kind: str, xe, a, p, tau):
     return xe[[NQ + i for i in idx]] + tau * a[idx]  # order 1: rates of the position
 
 
-def _measurement(kind: str, xe, u, p, tau, actuated: bool):
+def _measurement(kind: str, xe, u, p, tau, actuated: bool = False):
     """h(xe) of a measurement kind, the model's acceleration in it."""
     return _observation(kind, xe, _acceleration(xe, u, p, actuated), p, tau)
 
 
-def _linearized(kind: str, xe, u, p, tau, J, actuated: bool):
+def _linearized(kind: str, xe, u, p, tau, J, actuated: bool = False):
     """h(xe) and its Jacobian H (m, NE) with the acceleration's Jacobian J (3, NE) given:
     dh/dxe + dh/da J at a = the model's acceleration."""
     a = ca.SX.sym("a", 3)
