@@ -188,7 +188,8 @@ class EstimatorConfig:
 
     ``thrust_noise`` and ``initial_thrust`` drive a vehicle with actuator dynamics' rotor
     thrusts (:mod:`tiltrotor.model.estimation`); its model is the plant's lag, so the noise is
-    small: on the paper square with ``mocap-lab`` on the hardware vehicle (seed 0) 0.01, 0.1
+    small: on the paper square with ``mocap-lab`` on the hardware vehicle (seed 0, the tilt
+    offsets' walk crossing the servo's band in one time constant) 0.01, 0.1
     and 1 N/sqrt(s) gave rms_xy 0.042 / 0.042 / 0.045 m and rms_psi 0.016 / 0.015 / 0.018 rad,
     the load angles' estimate error rms 0.005-0.008 / 0.007 / 0.011-0.028 rad (0.01 let the
     load's NEES reach 2.4). The start's thrusts are the trim's, known to 0.1 N.

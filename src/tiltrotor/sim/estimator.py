@@ -33,8 +33,12 @@ offset of each tilt input too (:mod:`tiltrotor.model.estimation`: 33 entries; th
 29 of the paper's vehicle). Its input is the one the actuators take (the servos' commanded
 angles); before t = 0 the servos hold the trim's angles (:func:`trim_input`). On the paper
 square with ``mocap-lab`` (seeds 0-4, compiled, 50 s) it flies with rms_xy 0.042-0.044 m and
-rms_psi 0.011-0.018 rad, as the state feedback on that vehicle (0.044, 0.018); the load angles'
-estimate error is 0.007-0.009 rad rms, the paper vehicle's 0.001.
+rms_psi 0.015-0.018 rad, as the state feedback on that vehicle (0.044, 0.018), every tilt
+reading fused; the load angles' estimate error is 0.007-0.010 rad rms (the paper vehicle's
+0.001) and the state's NEES is inside its 95 % bounds on 87 % of the samples (20 s, seed 0;
+the paper vehicle 84 %), its mean 24 for 20 degrees of freedom (the paper vehicle 14): what
+is left is the pitch's, the servos' dead band (flown without it, the pitch's normalised
+squared error has mean 1.0 instead of 2.4-3.1).
 
 **Initialisation**: at the hover trim, at the launch point: the position and the yaw of the
 first ``y["state"]`` (the vehicle at rest where it was put down, a surveyed pad or what the
@@ -175,20 +179,30 @@ def trim_input(params: PlantParameters, trim):
     return dataclasses.replace(trim, u=u)
 
 
+#: Servo time constants in which the tilt offsets' random walk crosses the band a servo rests
+#: in (:func:`tilt_offset_noise`). On the paper square with ``mocap-lab`` on the hardware vehicle
+#: (seed 0) 1, 3, 10 and 30 gave the pitch's normalised squared error a mean of 4.2, 2.3, 2.1 and
+#: 1.8 and the tilts' 1.15, 1.2, 1.36 and 1.85 (100: 7), rms_xy 0.042-0.044 m throughout: 3 keeps
+#: both near their consistent 1 (the servo's stops change as its command reverses, slower than
+#: its response).
+OFFSET_CROSSING = 3.0
+
+
 def tilt_offset_noise(params: PlantParameters) -> tuple[float, float]:
     """The actuated filter's tilt input offsets (:mod:`tiltrotor.model.estimation`): their
     random walk's intensity [rad^2/s] and their variance at the start [rad^2], from the servo.
 
     A position servo rests anywhere within w = 2 deadband + resolution of its command (its
     dead band either side, its encoder's step): the start's offset is uniform over w
-    (w^2 / 12), and the offset crosses w in one servo time constant 1 / kp when the command
-    moves (w^2 kp). Torque-driven tilts have none: 0, 0 (the filter keeps b at 0)."""
+    (w^2 / 12), and the offset's walk crosses w in :data:`OFFSET_CROSSING` servo time
+    constants 1 / kp (w^2 kp / OFFSET_CROSSING). Torque-driven tilts have none: 0, 0 (the
+    filter keeps b at 0)."""
     t = params.tilt
     if not isinstance(t, PositionServo):
         return 0.0, 0.0
     width = 2 * math.radians(t.deadband_deg) + math.radians(t.encoder_resolution_deg)
     kp = t.response.gains()[0]
-    return width**2 * kp, width**2 / 12
+    return width**2 * kp / OFFSET_CROSSING, width**2 / 12
 
 
 def model_parameters(params: PlantParameters) -> np.ndarray:
