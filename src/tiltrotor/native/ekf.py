@@ -35,7 +35,8 @@ __all__ = ["ekf_functions", "ekf_files", "CompiledEstimator", "KINDS", "EKF_STEM
 #: The measurement kinds in the order of the C tables (``TR_EKF_KINDS``).
 KINDS = tuple(MEASUREMENTS)
 #: The generated file of the filter's functions, and its optimisation: ``-O1`` compiles its
-#: 5.3 MB in about 50 s on the 2-core sandbox (``-O3`` takes minutes).
+#: 5.3 MB in about 50 s on the 2-core sandbox (``-O3`` takes minutes); the actuated filter's is
+#: 8.0 MB (33 entries against 29).
 EKF_STEM, EKF_OPTIMIZE = "tr_gen_ekf", "-O1"
 
 
