@@ -123,8 +123,12 @@ def test_the_actuated_imu_is_the_rigid_body_imu_under_what_the_actuators_exert()
         xe = _state(rng, trim)
         xa, d = np.r_[xe[:NX], xe[ROTOR]], rng.normal(0.0, 0.5, 6)
         effort = np.asarray(actuated_xdot_function()(xa, u, d, p, a)[1]).ravel()
-        act = np.concatenate([np.ravel(v) for v in imu_actuated_function()(xa, u, d, p, a)])
-        rigid = np.concatenate([np.ravel(v) for v in imu_function()(xa[:NX], effort, d, p)])
+        act = np.concatenate(
+            [np.asarray(v).ravel() for v in imu_actuated_function()(xa, u, d, p, a)]
+        )
+        rigid = np.concatenate(
+            [np.asarray(v).ravel() for v in imu_function()(xa[:NX], effort, d, p)]
+        )
         np.testing.assert_allclose(act, rigid, rtol=1e-10, atol=1e-10)
 
 
