@@ -46,3 +46,35 @@ def test_config_header_carries_the_pattern(design, plant):
     start, rows = _afw_pattern(pre_function(outer)[0])
     assert np.array_equal(_int_array(text, "TR_AFW_START"), start)
     assert np.array_equal(_int_array(text, "TR_AFW_ROW"), rows)
+
+
+def test_the_terminal_rows_left_to_the_library_are_the_generated_ones_to_the_bit(
+    design, plant, rng
+):
+    """``tr_outer_pre`` without its terminal rows keeps every other output, and the rows the
+    library computes instead (``terminal_rows`` in ``tiltrotor.c``: F Gam_Np and f_o - F PhiX_Np,
+    each sum over the state index in ascending order) are the generated ones exactly."""
+    from tiltrotor.native.sources import _without_terminal_rows
+
+    outer = OuterController(plant.params, design.outer)
+    pre, dims = pre_function(outer)
+    cut, dropped = _without_terminal_rows(pre, dims)
+    assert dropped == 1 and cut.name_out() == pre.name_out()
+    F, n_f, n_con = dims["F"], dims["nF"], dims["ncon"]
+    head, last = n_con - n_f, outer.mpc.Np * 10
+    names = pre.name_out()
+    x0 = design.trim.x
+    for _ in range(10):
+        x = x0 + np.concatenate([rng.uniform(-0.3, 0.3, 10), rng.uniform(-0.5, 0.5, 10)])
+        planar, mem = rng.uniform(-1.0, 1.0, 6), rng.uniform(-0.1, 0.1, pre.size_in(2)[0])
+        full = dict(zip(names, (np.array(v) for v in pre(x, planar, mem)), strict=True))
+        part = dict(zip(names, (np.array(v) for v in cut(x, planar, mem)), strict=True))
+        for name in names:
+            rows = head if name in ("C", "upper") else None
+            assert np.array_equal(part[name], full[name][:rows]), name
+        columns = np.column_stack([full["Gam"][last:], full["PhiX"][last:]])
+        sums = np.zeros((n_f, columns.shape[1]))
+        for i in range(10):  # the C loop's order, one IEEE operation at a time
+            sums = sums + F[:, i : i + 1] * columns[i]
+        assert np.array_equal(sums[:, :-1], full["C"][head:])
+        assert np.array_equal(outer.mpc.fo - sums[:, -1], full["upper"][head:, 0])

@@ -3,7 +3,8 @@ of ``native/csrc/`` (the QP solver, the fallbacks, the shaper, the state kept be
 
 :func:`cascade_sources` returns every file of that C library for one design: the generated
 functions ``tr_outer_pre`` (errors, load angles, vertex weights, delay prediction, K(zeta),
-tightening and the condensed QP, terminal rows included), ``tr_outer_post`` (K(zeta) e_hat + g_0,
+tightening and the condensed QP but its terminal rows, which ``tiltrotor.c`` computes from its
+outputs), ``tr_outer_post`` (K(zeta) e_hat + g_0,
 the V and rate clips, eq. (13) with its tilt bound, the integral) and ``tr_inner`` (the fused IOFL
 step of :meth:`~tiltrotor.control.inner_model.InnerModel.controller_function`), and
 ``tr_config.h``, the design's dimensions and offline data as ``static const`` arrays. The same
@@ -16,6 +17,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from importlib import resources
 
+import casadi as ca
 import numpy as np
 
 from ..build.compiler import dense_function, generate_group
@@ -60,6 +62,11 @@ def _c_int_array(name: str, values) -> str:
     return f"static const int {name}[{max(len(v), 1)}] = {{{body}}};\n"
 
 
+#: Terminal facets per block of the runtime's products with F (``facet_products`` in
+#: ``tiltrotor.c``: four AVX2 vectors of sums kept in registers; 8 to 32 measured alike).
+FACET_BLOCK = 16
+
+
 def _afw_pattern(pre) -> tuple[np.ndarray, np.ndarray]:
     """Column starts (nafw + 1,) and rows of the structural nonzeros of ``pre``'s ``AfW``
     (compressed columns): the runtime's support sum skips the entries that are zero whatever
@@ -69,6 +76,23 @@ def _afw_pattern(pre) -> tuple[np.ndarray, np.ndarray]:
         return np.zeros(1, dtype=int), np.zeros(0, dtype=int)
     sp = pre.sparsity_out(pre.name_out().index("AfW"))
     return np.asarray(sp.colind(), dtype=int), np.asarray(sp.row(), dtype=int)
+
+
+def _without_terminal_rows(pre, dims: dict) -> tuple:
+    """``pre`` without the terminal rows of its ``C`` and ``upper`` (``F Gam_Np`` and
+    ``f_o - F PhiX_Np``, eq. (31) before the support of R_Np), and whether it dropped them: the
+    library computes them from ``Gam`` and ``PhiX`` in a loop over the facets
+    (``tiltrotor.c``), 70 % of the generated outer step otherwise (unrolled products with every
+    entry of F: 41,710 operations of the paper design's, 12,482 without). A planner without a
+    terminal set keeps its function as it is."""
+    if dims["nF"] == 0:
+        return pre, 0
+    names = pre.name_out()
+    outs = pre.call(pre.sx_in())
+    head = dims["ncon"] - dims["nF"]
+    for name in ("C", "upper"):
+        outs[names.index(name)] = outs[names.index(name)][:head, :]
+    return ca.Function(pre.name(), pre.sx_in(), outs, pre.name_in(), names), 1
 
 
 def cascade_sources(
@@ -102,6 +126,7 @@ def cascade_sources(
     """
     pre, dims = pre_function(outer)
     afw_start, afw_row = _afw_pattern(pre)
+    pre, terminal = _without_terminal_rows(pre, dims)
     post = post_function(outer, params)
     inner_fun = inner.controller_function()  # the paper's IOFL, or the one for position servos
     # One generated file per part that changes on its own (the outer loop with the design, the
@@ -156,6 +181,7 @@ def cascade_sources(
         "TR_RATIO": config.inner_steps_per_outer,
         "TR_NF": dims["nF"],
         "TR_NAFW": dims["nafw"],
+        "TR_TERMINAL": terminal,
         "TR_PRED": pred,
         "TR_PRED_SUB": config.inner.predict_substeps,
         "TR_SOFT": int(cfg.soft_penalty > 0 and dims["nv"] > 0),
@@ -178,7 +204,10 @@ def cascade_sources(
     lines += [f"#define {k} {float(v)!r}" for k, v in doubles.items()]
     body = "\n".join(lines) + "\n"
     body += _c_array("TR_SOFT_S", dims["soft_scale"])  # scale of each QP row when soft
-    body += _c_array("TR_OMEGA_F", dims["F"])  # terminal set facets, column-major (nF x 10)
+    # the terminal set's facets, column-major (nF x 10), padded for the runtime's blocks
+    body += f"#define TR_FB {FACET_BLOCK}\n"
+    body += _c_array("TR_OMEGA_F", np.append(np.ravel(dims["F"], order="F"), np.zeros(FACET_BLOCK)))
+    body += _c_array("TR_OMEGA_FO", outer.mpc.fo if terminal else np.zeros(0))  # their offsets
     body += _c_int_array("TR_AFW_START", afw_start)  # AfW's structural nonzeros (CCS)
     body += _c_int_array("TR_AFW_ROW", afw_row)
     body += _c_array("TR_INNER_K", inner.gain)  # column-major (4 x 20)

@@ -10,6 +10,12 @@
 #include "tr_gen_plant.h"
 #endif
 
+#if defined(__GNUC__)
+#define TR_NOINLINE __attribute__((noinline))
+#else
+#define TR_NOINLINE
+#endif
+
 static int all_finite(const double *v, int n) {
     for (int i = 0; i < n; ++i)
         if (!isfinite(v[i])) return 0;
@@ -151,6 +157,59 @@ static int solve_soft(tiltrotor_ctx *c, int rate, int *n_active, double *slack) 
 #endif
 #endif
 
+#if TR_NF > 0
+/* The terminal facets F times the columns of V (10 x m, column j at V + ld j): out (TR_NF x m,
+ * column j at out + TR_NCON j) = F V, or with abs_sum out (TR_NF) = sum_j |F V_j|, the sum in
+ * ascending j. With start (m + 1) and rows, column j has the structural nonzeros rows[start[j]
+ * .. start[j + 1]) only (ascending; a product with an exact zero changes no sum); without, it
+ * is dense. Each F_k V_j sums over the state index in ascending order, a block of TR_FB facets
+ * at a time (TR_OMEGA_F is padded for the last): a block's sums stay in registers over every
+ * column, and F's block is read once per column instead of every sum once per state. Kept out
+ * of the outer step: inlined there, gcc (-fPIC) spilled the sums and it ran 4 x slower. */
+TR_NOINLINE static void facet_products(const double *V, int ld, int m, const int *start, const int *rows,
+                           int abs_sum, double *out) {
+    for (int k0 = 0; k0 < TR_NF; k0 += TR_FB) {
+        const int nr = TR_NF - k0 < TR_FB ? TR_NF - k0 : TR_FB;
+        double h[TR_FB];
+        for (int r = 0; r < TR_FB; ++r) h[r] = 0.0;
+        for (int j = 0; j < m; ++j) {
+            double g[TR_FB];
+            for (int r = 0; r < TR_FB; ++r) g[r] = 0.0;
+            const int e0 = start ? start[j] : 0, e1 = start ? start[j + 1] : TR_N;
+            for (int e = e0; e < e1; ++e) {
+                const int i = rows ? rows[e] : e;
+                const double a = V[i + ld * j], *col = TR_OMEGA_F + TR_NF * i + k0;
+                for (int r = 0; r < TR_FB; ++r) g[r] += col[r] * a;
+            }
+            if (abs_sum)
+                for (int r = 0; r < TR_FB; ++r) h[r] += fabs(g[r]);
+            else
+                for (int r = 0; r < nr; ++r) out[k0 + r + TR_NCON * j] = g[r];
+        }
+        if (abs_sum)
+            for (int r = 0; r < nr; ++r) out[k0 + r] = h[r];
+    }
+}
+#endif
+
+#if TR_TERMINAL
+/* The terminal rows (31) of the condensed QP before the support of R_Np is subtracted: row k
+ * of C is F_k Gam_Np, its upper bound f_o,k - F_k PhiX_Np, from tr_outer_pre's Gam and PhiX
+ * (tr_outer_pre leaves them out: unrolled, they were most of its code). The sums run in the
+ * order of CasADi's product, so every row is the generated one to the bit (a zero of F adds
+ * an exact zero; CasADi skips it). The other rows of C come in c->qC, (TR_NCON - TR_NF) x
+ * TR_NV column-major. */
+static void terminal_rows(tiltrotor_ctx *c) {
+    enum { HEAD = TR_NCON - TR_NF, LAST = TR_NP * TR_N };
+    double s[TR_NF];
+    for (int j = 0; j < TR_NV; ++j)
+        for (int i = 0; i < HEAD; ++i) c->pre.C[i + TR_NCON * j] = c->qC[i + HEAD * j];
+    facet_products(c->pre.Gam + LAST, TR_NXNOM, TR_NV, NULL, NULL, 0, c->pre.C + HEAD);
+    facet_products(c->pre.PhiX + LAST, TR_N, 1, NULL, NULL, 0, s);
+    for (int k = 0; k < TR_NF; ++k) c->pre.upper[HEAD + k] = TR_OMEGA_FO[k] - s[k];
+}
+#endif
+
 int tiltrotor_outer_step(tiltrotor_ctx *c, const double x[20], const double ref[20],
                          tiltrotor_outer_out *out) {
     double planar[6], mem[TR_MEM], u[4], x_now[TR_N], g0[2] = {0.0, 0.0};
@@ -198,33 +257,19 @@ int tiltrotor_outer_step(tiltrotor_ctx *c, const double x[20], const double ref[
         c->res[22] = c->pre.PhiX_z;
 #endif
     }
+#if TR_TERMINAL
+    c->res[12] = c->qC; /* the rows before the terminal ones, spread into pre.C below */
+#endif
     if (tr_outer_pre(c->arg, c->res, c->iw, c->w, 0)) return TR_ERR_EVALUATION;
+#if TR_TERMINAL
+    terminal_rows(c);
+#endif
 #if TR_NF > 0
-    /* terminal rows (31): minus the support of R_Np, h_k = sum_j |F_k AfW_j|; the innermost
-     * loop runs down a column of F (contiguous), one generator at a time. A generator with
-     * structural zeros (TR_AFW_START, TR_AFW_ROW) adds its structural nonzeros only: a product
-     * with an exact zero changes no sum. */
     {
-        double h[TR_NF], g[TR_NF];
-        for (int k = 0; k < TR_NF; ++k) h[k] = 0.0;
-        for (int j = 0; j < TR_NAFW; ++j) {
-            for (int k = 0; k < TR_NF; ++k) g[k] = 0.0;
-            if (TR_AFW_START[j + 1] - TR_AFW_START[j] == TR_N) {
-                for (int i = 0; i < TR_N; ++i) {
-                    const double a = c->pre.AfW[i + TR_N * j];
-                    const double *col = TR_OMEGA_F + TR_NF * i;
-                    for (int k = 0; k < TR_NF; ++k) g[k] += col[k] * a;
-                }
-            } else {
-                for (int e = TR_AFW_START[j]; e < TR_AFW_START[j + 1]; ++e) {
-                    const int i = TR_AFW_ROW[e];
-                    const double a = c->pre.AfW[i + TR_N * j];
-                    const double *col = TR_OMEGA_F + TR_NF * i;
-                    for (int k = 0; k < TR_NF; ++k) g[k] += col[k] * a;
-                }
-            }
-            for (int k = 0; k < TR_NF; ++k) h[k] += fabs(g[k]);
-        }
+        /* terminal rows (31): minus the support of R_Np, h_k = sum_j |F_k AfW_j|, over the
+         * structural nonzeros of AfW (TR_AFW_START, TR_AFW_ROW) */
+        double h[TR_NF];
+        facet_products(c->pre.AfW, TR_N, TR_NAFW, TR_AFW_START, TR_AFW_ROW, 1, h);
         for (int k = 0; k < TR_NF; ++k) c->pre.upper[TR_NCON - TR_NF + k] -= h[k];
 #if TR_STOCH
         for (int k = 0; k < TR_NF; ++k) c->pre.upper_z[TR_NCON - TR_NF + k] -= h[k];
