@@ -58,8 +58,8 @@ def test_the_terminal_rows_left_to_the_library_are_the_generated_ones_to_the_bit
 
     outer = OuterController(plant.params, design.outer)
     pre, dims = pre_function(outer)
-    cut, dropped = _without_terminal_rows(pre, dims)
-    assert dropped == 1 and cut.name_out() == pre.name_out()
+    cut = _without_terminal_rows(pre, dims)
+    assert cut.name_out() == pre.name_out() and cut.n_instructions() < pre.n_instructions()
     F, n_f, n_con = dims["F"], dims["nF"], dims["ncon"]
     head, last = n_con - n_f, outer.mpc.Np * 10
     names = pre.name_out()

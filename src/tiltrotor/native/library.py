@@ -51,9 +51,10 @@ def native_library(sources: CascadeSources, name: str = "tiltrotor_cascade") -> 
     symbols += ("tiltrotor_predict",)
     symbols += ("tiltrotor_ctx_size", "tiltrotor_get_counters", "tr_abi_sizeof", "tr_abi_offsetof")
     symbols += ("tr_abi_fieldsize", "tr_abi_fieldname")
-    # the generated outer-loop file at -O1: compiled in seconds instead of half a minute, as fast
+    # the generated outer-loop file at -O2: without the terminal rows (tiltrotor.c computes
+    # them) it compiles in seconds at -O2 as at -O1, and its outer step runs 1.5 us faster
     # (the EKF's at its own level: the object the Python filter loads, shared)
-    optimize = {"tr_gen_outer.c": "-O1", f"{EKF_STEM}.c": EKF_OPTIMIZE}
+    optimize = {"tr_gen_outer.c": "-O2", f"{EKF_STEM}.c": EKF_OPTIMIZE}
     lib = load_library(name, sources.files, optimize, symbols)
     abi.check_layout(lib, sources.dims)
     vp = ctypes.c_void_p
@@ -282,7 +283,7 @@ def solve_qp(H, f, C, lower, upper) -> tuple[np.ndarray, int, np.ndarray, int]:
     na = ctypes.c_int()
     n = H.shape[0]
     dwork = np.zeros(3 * n * n + 5 * n + 3 * lo.size)  # TR_QP_DWORK(n, nc)
-    iwork = np.zeros(max(n, 1), dtype=np.intc)  # TR_QP_IWORK(n)
+    iwork = np.zeros(max(2 * n, 1), dtype=np.intc)  # TR_QP_IWORK(n)
     st = _QP.lib.tr_qp_solve(
         n,
         lo.size,

@@ -78,21 +78,20 @@ def _afw_pattern(pre) -> tuple[np.ndarray, np.ndarray]:
     return np.asarray(sp.colind(), dtype=int), np.asarray(sp.row(), dtype=int)
 
 
-def _without_terminal_rows(pre, dims: dict) -> tuple:
+def _without_terminal_rows(pre, dims: dict) -> ca.Function:
     """``pre`` without the terminal rows of its ``C`` and ``upper`` (``F Gam_Np`` and
-    ``f_o - F PhiX_Np``, eq. (31) before the support of R_Np), and whether it dropped them: the
-    library computes them from ``Gam`` and ``PhiX`` in a loop over the facets
+    ``f_o - F PhiX_Np``, eq. (31) before the support of R_Np): the library computes them from ``Gam`` and ``PhiX`` in a loop over the facets
     (``tiltrotor.c``), 70 % of the generated outer step otherwise (unrolled products with every
     entry of F: 41,710 operations of the paper design's, 12,482 without). A planner without a
     terminal set keeps its function as it is."""
     if dims["nF"] == 0:
-        return pre, 0
+        return pre
     names = pre.name_out()
     outs = pre.call(pre.sx_in())
     head = dims["ncon"] - dims["nF"]
     for name in ("C", "upper"):
         outs[names.index(name)] = outs[names.index(name)][:head, :]
-    return ca.Function(pre.name(), pre.sx_in(), outs, pre.name_in(), names), 1
+    return ca.Function(pre.name(), pre.sx_in(), outs, pre.name_in(), names)
 
 
 def cascade_sources(
@@ -126,7 +125,7 @@ def cascade_sources(
     """
     pre, dims = pre_function(outer)
     afw_start, afw_row = _afw_pattern(pre)
-    pre, terminal = _without_terminal_rows(pre, dims)
+    pre = _without_terminal_rows(pre, dims)
     post = post_function(outer, params)
     inner_fun = inner.controller_function()  # the paper's IOFL, or the one for position servos
     # One generated file per part that changes on its own (the outer loop with the design, the
@@ -181,7 +180,6 @@ def cascade_sources(
         "TR_RATIO": config.inner_steps_per_outer,
         "TR_NF": dims["nF"],
         "TR_NAFW": dims["nafw"],
-        "TR_TERMINAL": terminal,
         "TR_PRED": pred,
         "TR_PRED_SUB": config.inner.predict_substeps,
         "TR_SOFT": int(cfg.soft_penalty > 0 and dims["nv"] > 0),
@@ -207,7 +205,7 @@ def cascade_sources(
     # the terminal set's facets, column-major (nF x 10), padded for the runtime's blocks
     body += f"#define TR_FB {FACET_BLOCK}\n"
     body += _c_array("TR_OMEGA_F", np.append(np.ravel(dims["F"], order="F"), np.zeros(FACET_BLOCK)))
-    body += _c_array("TR_OMEGA_FO", outer.mpc.fo if terminal else np.zeros(0))  # their offsets
+    body += _c_array("TR_OMEGA_FO", outer.mpc.fo if dims["nF"] else np.zeros(0))  # their offsets
     body += _c_int_array("TR_AFW_START", afw_start)  # AfW's structural nonzeros (CCS)
     body += _c_int_array("TR_AFW_ROW", afw_row)
     body += _c_array("TR_INNER_K", inner.gain)  # column-major (4 x 20)

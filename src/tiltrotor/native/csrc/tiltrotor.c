@@ -158,55 +158,60 @@ static int solve_soft(tiltrotor_ctx *c, int rate, int *n_active, double *slack) 
 #endif
 
 #if TR_NF > 0
-/* The terminal facets F times the columns of V (10 x m, column j at V + ld j): out (TR_NF x m,
- * column j at out + TR_NCON j) = F V, or with abs_sum out (TR_NF) = sum_j |F V_j|, the sum in
- * ascending j. With start (m + 1) and rows, column j has the structural nonzeros rows[start[j]
- * .. start[j + 1]) only (ascending; a product with an exact zero changes no sum); without, it
- * is dense. Each F_k V_j sums over the state index in ascending order, a block of TR_FB facets
- * at a time (TR_OMEGA_F is padded for the last): a block's sums stay in registers over every
- * column, and F's block is read once per column instead of every sum once per state. Kept out
- * of the outer step: inlined there, gcc (-fPIC) spilled the sums and it ran 4 x slower. */
-TR_NOINLINE static void facet_products(const double *V, int ld, int m, const int *start, const int *rows,
-                           int abs_sum, double *out) {
+/* The terminal rows (31) of the condensed QP: row k of C is F_k Gam_Np, its upper bound
+ * f_o,k - F_k PhiX_Np - h_k with h_k = sum_j |F_k AfW_j| the support of R_Np, from
+ * tr_outer_pre's Gam, PhiX and AfW (tr_outer_pre leaves the rows out: unrolled, they were
+ * most of its code; the other rows of C come in c->qC, (TR_NCON - TR_NF) x TR_NV column-major).
+ * One pass over F, a block of TR_FB facets at a time (TR_OMEGA_F is padded for the last): a
+ * block's sums stay in registers over every column. Each F_k v sums over the state index in
+ * ascending order, as CasADi's product does, so the rows of C and f_o - F_k PhiX_Np are the
+ * generated ones to the bit (a zero of F adds an exact zero; CasADi skips it); h_k sums in
+ * ascending j, over the structural nonzeros of AfW only (TR_AFW_START, TR_AFW_ROW: a product
+ * with an exact zero changes no sum). Out of line: inlined into the outer step, gcc (-fPIC)
+ * spilled the sums and it ran 4 x slower. */
+TR_NOINLINE static void terminal_rows(tiltrotor_ctx *c) {
+    enum { HEAD = TR_NCON - TR_NF, LAST = TR_NP * TR_N, NT = TR_NV + 1 };
+    double v[TR_N * NT]; /* the columns of Gam_Np, then PhiX_Np */
+    for (int i = 0; i < TR_N; ++i) {
+        for (int j = 0; j < TR_NV; ++j) v[i + TR_N * j] = c->pre.Gam[LAST + i + TR_NXNOM * j];
+        v[i + TR_N * TR_NV] = c->pre.PhiX[LAST + i];
+    }
+    for (int j = 0; j < TR_NV; ++j)
+        for (int i = 0; i < HEAD; ++i) c->pre.C[i + TR_NCON * j] = c->qC[i + HEAD * j];
     for (int k0 = 0; k0 < TR_NF; k0 += TR_FB) {
         const int nr = TR_NF - k0 < TR_FB ? TR_NF - k0 : TR_FB;
         double h[TR_FB];
-        for (int r = 0; r < TR_FB; ++r) h[r] = 0.0;
-        for (int j = 0; j < m; ++j) {
+        for (int j = 0; j < NT; ++j) {
             double g[TR_FB];
             for (int r = 0; r < TR_FB; ++r) g[r] = 0.0;
-            const int e0 = start ? start[j] : 0, e1 = start ? start[j + 1] : TR_N;
-            for (int e = e0; e < e1; ++e) {
-                const int i = rows ? rows[e] : e;
-                const double a = V[i + ld * j], *col = TR_OMEGA_F + TR_NF * i + k0;
+            for (int i = 0; i < TR_N; ++i) {
+                const double a = v[i + TR_N * j], *col = TR_OMEGA_F + TR_NF * i + k0;
                 for (int r = 0; r < TR_FB; ++r) g[r] += col[r] * a;
             }
-            if (abs_sum)
-                for (int r = 0; r < TR_FB; ++r) h[r] += fabs(g[r]);
+            if (j < TR_NV)
+                for (int r = 0; r < nr; ++r) c->pre.C[HEAD + k0 + r + TR_NCON * j] = g[r];
             else
-                for (int r = 0; r < nr; ++r) out[k0 + r + TR_NCON * j] = g[r];
+                for (int r = 0; r < nr; ++r)
+                    c->pre.upper[HEAD + k0 + r] = TR_OMEGA_FO[k0 + r] - g[r];
         }
-        if (abs_sum)
-            for (int r = 0; r < nr; ++r) out[k0 + r] = h[r];
-    }
-}
+        for (int r = 0; r < TR_FB; ++r) h[r] = 0.0;
+        for (int j = 0; j < TR_NAFW; ++j) {
+            double g[TR_FB];
+            for (int r = 0; r < TR_FB; ++r) g[r] = 0.0;
+            for (int e = TR_AFW_START[j]; e < TR_AFW_START[j + 1]; ++e) {
+                const int i = TR_AFW_ROW[e];
+                const double a = c->pre.AfW[i + TR_N * j], *col = TR_OMEGA_F + TR_NF * i + k0;
+                for (int r = 0; r < TR_FB; ++r) g[r] += col[r] * a;
+            }
+            for (int r = 0; r < TR_FB; ++r) h[r] += fabs(g[r]);
+        }
+        for (int r = 0; r < nr; ++r) {
+            c->pre.upper[HEAD + k0 + r] -= h[r];
+#if TR_STOCH
+            c->pre.upper_z[HEAD + k0 + r] -= h[r];
 #endif
-
-#if TR_TERMINAL
-/* The terminal rows (31) of the condensed QP before the support of R_Np is subtracted: row k
- * of C is F_k Gam_Np, its upper bound f_o,k - F_k PhiX_Np, from tr_outer_pre's Gam and PhiX
- * (tr_outer_pre leaves them out: unrolled, they were most of its code). The sums run in the
- * order of CasADi's product, so every row is the generated one to the bit (a zero of F adds
- * an exact zero; CasADi skips it). The other rows of C come in c->qC, (TR_NCON - TR_NF) x
- * TR_NV column-major. */
-static void terminal_rows(tiltrotor_ctx *c) {
-    enum { HEAD = TR_NCON - TR_NF, LAST = TR_NP * TR_N };
-    double s[TR_NF];
-    for (int j = 0; j < TR_NV; ++j)
-        for (int i = 0; i < HEAD; ++i) c->pre.C[i + TR_NCON * j] = c->qC[i + HEAD * j];
-    facet_products(c->pre.Gam + LAST, TR_NXNOM, TR_NV, NULL, NULL, 0, c->pre.C + HEAD);
-    facet_products(c->pre.PhiX + LAST, TR_N, 1, NULL, NULL, 0, s);
-    for (int k = 0; k < TR_NF; ++k) c->pre.upper[HEAD + k] = TR_OMEGA_FO[k] - s[k];
+        }
+    }
 }
 #endif
 
@@ -257,24 +262,12 @@ int tiltrotor_outer_step(tiltrotor_ctx *c, const double x[20], const double ref[
         c->res[22] = c->pre.PhiX_z;
 #endif
     }
-#if TR_TERMINAL
+#if TR_NF > 0
     c->res[12] = c->qC; /* the rows before the terminal ones, spread into pre.C below */
 #endif
     if (tr_outer_pre(c->arg, c->res, c->iw, c->w, 0)) return TR_ERR_EVALUATION;
-#if TR_TERMINAL
-    terminal_rows(c);
-#endif
 #if TR_NF > 0
-    {
-        /* terminal rows (31): minus the support of R_Np, h_k = sum_j |F_k AfW_j|, over the
-         * structural nonzeros of AfW (TR_AFW_START, TR_AFW_ROW) */
-        double h[TR_NF];
-        facet_products(c->pre.AfW, TR_N, TR_NAFW, TR_AFW_START, TR_AFW_ROW, 1, h);
-        for (int k = 0; k < TR_NF; ++k) c->pre.upper[TR_NCON - TR_NF + k] -= h[k];
-#if TR_STOCH
-        for (int k = 0; k < TR_NF; ++k) c->pre.upper_z[TR_NCON - TR_NF + k] -= h[k];
-#endif
-    }
+    terminal_rows(c);
 #endif
     memset(x_now, 0, sizeof x_now);
     memset(x_nom, 0, sizeof x_nom);

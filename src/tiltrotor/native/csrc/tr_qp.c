@@ -146,14 +146,24 @@ static double excess(const tr_qp_work *w, int n, int nc, int q, const double *C,
 /* Whether H x + f + C' lam = 0 to TR_QP_KKT_TOL of the largest of its terms (inf-norms): the
  * multipliers an active set of nearly dependent rows leaves can be wrong by far more than
  * rounding, and then so is x. w->d holds the residual. */
-static int stationary(tr_qp_work *w, int n, int nc, const double *H, const double *f,
+static int stationary(tr_qp_work *w, int n, int nc, int q, const double *H, const double *f,
                       const double *C, const double *x, const double *lam) {
     double scale = 0.0, worst = 0.0;
+    /* the rows with a multiplier (active ones, lam != 0), each once, in ascending order: the
+     * sums C' lam skip the others exactly as a loop over every row testing lam would */
+    int *rows = w->active + n, nz = 0;
+    for (int k = 0; k < q; ++k) {
+        const int row = w->active[k] / 2;
+        int at = 0;
+        while (at < nz && rows[at] < row) ++at;
+        if (lam[row] == 0.0 || (at < nz && rows[at] == row)) continue;
+        for (int m = nz++; m > at; --m) rows[m] = rows[m - 1];
+        rows[at] = row;
+    }
     for (int i = 0; i < n; ++i) {
         double hx = 0.0, cl = 0.0;
         for (int j = 0; j < n; ++j) hx += H[IDX(i, j, n)] * x[j];
-        for (int k = 0; k < nc; ++k)
-            if (lam[k] != 0.0) cl += C[IDX(k, i, nc)] * lam[k];
+        for (int k = 0; k < nz; ++k) cl += C[IDX(rows[k], i, nc)] * lam[rows[k]];
         w->d[i] = hx + f[i] + cl;
         scale = fmax(scale, fmax(fabs(hx), fmax(fabs(f[i]), fabs(cl))));
         worst = fmax(worst, fabs(w->d[i]));
@@ -187,11 +197,17 @@ int tr_qp_solve(int n, int nc, const double *H, const double *f, const double *C
         if (!isfinite(f[i])) return TR_QP_NONFINITE;
     for (i = 0; i < nc * n; ++i)
         if (!isfinite(C[i])) return TR_QP_NONFINITE;
+    /* the squared row norms, column by column (contiguous): each sums over j in ascending
+     * order, as a row's own loop would */
+    for (i = 0; i < nc; ++i) w->v[i] = 0.0;
+    for (j = 0; j < n; ++j) {
+        const double *col = C + (long)nc * j;
+        for (i = 0; i < nc; ++i) w->v[i] += col[i] * col[i];
+    }
     for (i = 0; i < nc; ++i) {
         if (isnan(lo[i]) || isnan(up[i])) return TR_QP_NONFINITE;
         if (lo[i] > up[i] || lo[i] == INFINITY || up[i] == -INFINITY) return TR_QP_INFEASIBLE;
-        double nrm = 0.0;
-        for (j = 0; j < n; ++j) nrm += C[IDX(i, j, nc)] * C[IDX(i, j, nc)];
+        const double nrm = w->v[i];
         /* a zero row holds when 0 is in [lo, up] to the tolerance every other row has: its
          * bounds are differences of the data (a plan's active row shifted to a row free of the
          * variables is 0 +- 1e-17) */
@@ -249,7 +265,7 @@ int tr_qp_solve(int n, int nc, const double *H, const double *f, const double *C
                 lam[row] = (w->active[k] % 2) ? w->u[k] : -w->u[k];
             }
             *n_active = q;
-            return stationary(w, n, nc, H, f, C, x, lam) ? TR_QP_OPTIMAL : TR_QP_INACCURATE;
+            return stationary(w, n, nc, q, H, f, C, x, lam) ? TR_QP_OPTIMAL : TR_QP_INACCURATE;
         }
         /* the violated half-space n+' x >= b */
         double sg = side ? -1.0 : 1.0, b = side ? -up[p] : lo[p];

@@ -23,7 +23,7 @@
 
 /* Workspace sizes for n variables and nc rows: doubles and ints (the caller owns both). */
 #define TR_QP_DWORK(n, nc) (3 * (n) * (n) + 5 * (n) + 3 * (nc))
-#define TR_QP_IWORK(n) (n)
+#define TR_QP_IWORK(n) (2 * (n))
 
 /* Exit status */
 #define TR_QP_OPTIMAL 1

@@ -20,11 +20,6 @@ all: libtiltrotor.a harness
 %.o: %.c $(HEADERS)
 	$(CC) $(CFLAGS) -c $< -o $@
 
-# the generated outer step is long straight-line code: -O1 compiles it several times faster
-# than -O2 and it runs as fast (the library tiltrotor builds for itself does the same)
-tr_gen_outer.o: tr_gen_outer.c $(HEADERS)
-	$(CC) $(CFLAGS) -O1 -c $< -o $@
-
 libtiltrotor.a: $(OBJS)
 	$(AR) rcs $@ $(OBJS)
 
