@@ -456,7 +456,9 @@ static int shaper_step(tiltrotor_shaper *sh, const double u[2]) {
         double tau = (sh->t - sh->t0[k]) / TR_SH_DURATION;
         if (!(tau > 0.0)) continue; /* the later steps of a box have not started */
         double pw[10], S[5], scale = 1.0;
-        for (int e = 0; e < 10; ++e) pw[e] = pow(tau, (double)e);
+        pw[0] = 1.0; /* pow(tau, 0) and pow(tau, 1) exactly, without the library calls */
+        pw[1] = tau;
+        for (int e = 2; e < 10; ++e) pw[e] = pow(tau, (double)e);
         for (int d = 0; d < 5; ++d) {
             double s = 0.0;
             for (int e = 0; e < 10; ++e) s += pw[e] * TR_SH_POLY[e + 10 * d];
