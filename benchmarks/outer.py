@@ -5,7 +5,8 @@ Python reference step (numpy glue + DAQP), in the same run; plus the offline des
 the size of the terminal set.
 
 With ``--baseline SRC`` (a source tree such as ``/work/main/src``), the same library built with
-that tree's hand-written C files (``native/csrc``; the generated files are this tree's) steps
+that tree's hand-written C files (``native/csrc``; the generated files are this tree's, with
+the terminal rows generated for a tree whose C does not compute them) steps
 the same cases alternately with ours: its median and p99, ours over it, and whether every
 output of every case is bit-identical.
 
@@ -24,10 +25,11 @@ import numpy as np
 from _common import bench_main
 
 from tiltrotor import load_plant
-from tiltrotor.build.compiler import load_library
+from tiltrotor.build.compiler import dense_function, generate_group, load_library
 from tiltrotor.control.config import load_controller_config
 from tiltrotor.control.design import get_design
 from tiltrotor.control.outer import OuterController
+from tiltrotor.control.outer_step import post_function, pre_function
 from tiltrotor.native import abi
 from tiltrotor.native.library import NativeCascade, solve_qp
 from tiltrotor.native.sources import GLUE_FILES
@@ -81,11 +83,24 @@ def _states(design, outer, rng, n):
     return cases
 
 
-def _against_baseline(native, cases, src: str) -> dict:
+def _whole_outer_file(py: OuterController, params) -> dict:
+    """``tr_gen_outer.c`` and ``.h`` with the terminal rows generated (as trees before the
+    library computed them, ``terminal_rows`` in ``tiltrotor.c``, built it)."""
+    pre, post = pre_function(py)[0], post_function(py, params)
+    return generate_group(
+        "tr_gen_outer",
+        [dense_function(pre, "tr_outer_pre"), dense_function(post, "tr_outer_post")],
+    )
+
+
+def _against_baseline(native, cases, src: str, py: OuterController, params) -> dict:
     """Our outer step and the baseline's (its C glue) on every case, alternating, fastest of
     REPEATS calls each from a fresh context; whether their outputs are bit-identical."""
     files = dict(native.sources.files)
-    files.update({n: Path(src, "tiltrotor", "native", "csrc", n).read_text() for n in GLUE_FILES})
+    glue = {n: Path(src, "tiltrotor", "native", "csrc", n).read_text() for n in GLUE_FILES}
+    files.update(glue)
+    if "terminal_rows" not in glue["tiltrotor.c"]:
+        files.update(_whole_outer_file(py, params))
     base = load_library(
         "tiltrotor_cascade",
         files,
@@ -198,7 +213,7 @@ def run(args) -> dict:
     first_us = np.array(first) * 1e6
     theirs_us = np.array(theirs) * 1e6
     py_us = np.array(python) * 1e6
-    extra = _against_baseline(native, cases, args.baseline) if args.baseline else {}
+    extra = _against_baseline(native, cases, args.baseline, py, params) if args.baseline else {}
     return {
         **extra,
         "mpc_step_us_median": float(np.median(ours_us)),
