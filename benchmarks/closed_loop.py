@@ -1,6 +1,7 @@
 """Closed-loop benchmark: the full paper scenario (design cached) flown by the compiled loop and
 by the Python loop (the reference implementation) back to back, their real-time factors, the
-ratio, the largest difference between their logged states, and the split of wall time.
+ratio, the largest difference between their logged states, and the split of wall time (and the
+real-time factor the plant and the inner loop alone allow).
 
 The outer step in the loop: its median and p99 over the flight's outer steps [us], and against
 cvxpy + OSQP on the condensed QP of each of those steps (rebuilt from the logged error state and
@@ -140,6 +141,12 @@ def run(args) -> dict:
         out["max_abs_difference_vs_baseline"] = float(
             np.abs(np.asarray(based[0]["x"]) - np.asarray(c["x"])).max()
         )
+    # what the plant and the inner loop alone allow: the real-time factor were the outer step,
+    # the logging and the Python between chunks free
+    t = c.meta["timing"]
+    out["real_time_factor_plant_and_inner_only"] = scenario.simulation.duration / (
+        t["plant_seconds"] + t["inner_seconds"]
+    )
     out.update(_split(c.meta["timing"]))
     out.update({f"python_loop_{k}": v for k, v in _split(p.meta["timing"]).items()})
     out.update(
