@@ -84,6 +84,14 @@ static int most_violated(tr_qp_work *w, int n, int nc, int q, const double *C, c
         const double xj = x[j], *col = C + (long)nc * j;
         for (i = 0; i < nc; ++i) w->v[i] += col[i] * xj;
     }
+    /* most iterates violate nothing: one branch-free pass over the tests below says so */
+    int any = 0;
+    for (i = 0; i < nc; ++i) {
+        const double v = w->v[i];
+        any |= (lo[i] > -TR_QP_INF) & beyond(lo[i] - v, lo[i]);
+        any |= (up[i] < TR_QP_INF) & beyond(v - up[i], up[i]);
+    }
+    if (!any) return -1;
     for (i = 0; i < nc; ++i) {
         int is_active = 0;
         for (k = 0; k < q; ++k)
