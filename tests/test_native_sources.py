@@ -78,3 +78,61 @@ def test_the_terminal_rows_left_to_the_library_are_the_generated_ones_to_the_bit
             sums = sums + F[:, i : i + 1] * columns[i]
         assert np.array_equal(sums[:, :-1], full["C"][head:])
         assert np.array_equal(outer.mpc.fo - sums[:, -1], full["upper"][head:, 0])
+
+
+def test_the_support_bound_decides_the_qp_as_the_support_itself_does(design, plant, rng):
+    """The outer step with the first QP decided on a bound of the terminal support where that
+    can decide it (``TR_SUPPORT_BOUND``) against the same library always with the support:
+    every output of every step the same to the bit, over states and references that leave the
+    QP unconstrained, make rows active, or make it infeasible (the rate rows dropped, the soft
+    problem), in a sequence that carries plans and the rate rows' reference."""
+    import ctypes
+
+    from tiltrotor.build.compiler import load_library
+    from tiltrotor.control.config import load_controller_config
+    from tiltrotor.native import abi
+    from tiltrotor.native.library import EVENTS, NativeCascade
+
+    native = NativeCascade(plant.params, design, load_controller_config())
+    files = dict(native.sources.files)
+    line = "#define TR_SUPPORT_BOUND 1"
+    assert line in files["tiltrotor.c"]
+    files["tiltrotor.c"] = files["tiltrotor.c"].replace(line, "#define TR_SUPPORT_BOUND 0")
+    exact = load_library("tiltrotor_cascade", files, {"tr_gen_outer.c": "-O2"}, ())
+    d = ctypes.POINTER(ctypes.c_double)
+    libs = [native.lib, exact]
+    for lib in libs:
+        lib.tiltrotor_init.argtypes = [ctypes.c_void_p]
+        lib.tiltrotor_outer_step.argtypes = [ctypes.c_void_p, d, d, ctypes.c_void_p]
+    ctx = [ctypes.create_string_buffer(native.lib.tiltrotor_ctx_size()) for _ in libs]
+    for lib, c in zip(libs, ctx, strict=True):
+        lib.tiltrotor_init(c)
+    out_t = abi.OUTER_OUT.ctypes_class(native.dims)
+    amax = design.outer.config.accel_max
+    x, r = np.zeros(20), np.zeros(20)
+    events, actives = 0, set()
+    for k in range(300):
+        far = k % 25 in (10, 11, 12)  # infeasible steps in a row: the fallbacks
+        x[:] = design.trim.x
+        x[0:2] += rng.uniform(-2.0, 2.0, 2) if far else rng.uniform(-0.4, 0.4, 2)
+        x[5] += rng.uniform(-np.pi, np.pi)
+        x[8:10] += rng.uniform(-0.08, 0.08, 2)
+        x[10:12] += rng.uniform(-0.6, 0.6, 2)
+        ref = np.zeros((4, 5))
+        ref[0:2, 2] = 0.0 if k % 4 == 0 else rng.uniform(-amax, amax, 2)
+        ref[0:2, 1] = rng.uniform(-0.5, 0.5, 2)
+        r[:] = ref.ravel()
+        results = []
+        for lib, c in zip(libs, ctx, strict=True):
+            out = out_t()
+            ev = lib.tiltrotor_outer_step(
+                c, x.ctypes.data_as(d), r.ctypes.data_as(d), ctypes.byref(out)
+            )
+            results.append((ev, bytes(out)))
+            events |= ev
+            actives.add(int(out.n_active))
+        assert results[0] == results[1], k
+    # unconstrained QPs (decided on the bound), active rows, dropped rate rows, soft problems
+    assert (
+        {0, 1, 2} <= actives and events & EVENTS[0]["rate_dropped"] and events & EVENTS[0]["soft"]
+    )

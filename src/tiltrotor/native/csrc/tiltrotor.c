@@ -158,17 +158,15 @@ static int solve_soft(tiltrotor_ctx *c, int rate, int *n_active, double *slack) 
 #endif
 
 #if TR_NF > 0
-/* The terminal rows (31) of the condensed QP: row k of C is F_k Gam_Np, its upper bound
- * f_o,k - F_k PhiX_Np - h_k with h_k = sum_j |F_k AfW_j| the support of R_Np, from
- * tr_outer_pre's Gam, PhiX and AfW (tr_outer_pre leaves the rows out: unrolled, they were
- * most of its code; the other rows of C come in c->qC, (TR_NCON - TR_NF) x TR_NV column-major).
- * One pass over F, a block of TR_FB facets at a time (TR_OMEGA_F is padded for the last): a
- * block's sums stay in registers over every column. Each F_k v sums over the state index in
- * ascending order, as CasADi's product does, so the rows of C and f_o - F_k PhiX_Np are the
- * generated ones to the bit (a zero of F adds an exact zero; CasADi skips it); h_k sums in
- * ascending j, over the structural nonzeros of AfW only (TR_AFW_START, TR_AFW_ROW: a product
- * with an exact zero changes no sum). Out of line: inlined into the outer step, gcc (-fPIC)
- * spilled the sums and it ran 4 x slower. */
+/* The terminal rows (31) of the condensed QP before the support of R_Np: row k of C is
+ * F_k Gam_Np, its upper bound f_o,k - F_k PhiX_Np (c->term_base, and pre.upper until a support
+ * is subtracted), from tr_outer_pre's Gam and PhiX (tr_outer_pre leaves the rows out:
+ * unrolled, they were most of its code; the other rows of C come in c->qC,
+ * (TR_NCON - TR_NF) x TR_NV column-major). A block of TR_FB facets at a time (TR_OMEGA_F is
+ * padded for the last): a block's sums stay in registers over every column. Each F_k v sums
+ * over the state index in ascending order, as CasADi's product does, so every value is the
+ * generated one to the bit (a zero of F adds an exact zero; CasADi skips it). Out of line:
+ * inlined into the outer step, gcc (-fPIC) spilled the sums and it ran 4 x slower. */
 TR_NOINLINE static void terminal_rows(tiltrotor_ctx *c) {
     enum { HEAD = TR_NCON - TR_NF, LAST = TR_NP * TR_N, NT = TR_NV + 1 };
     double v[TR_N * NT]; /* the columns of Gam_Np, then PhiX_Np */
@@ -180,7 +178,6 @@ TR_NOINLINE static void terminal_rows(tiltrotor_ctx *c) {
         for (int i = 0; i < HEAD; ++i) c->pre.C[i + TR_NCON * j] = c->qC[i + HEAD * j];
     for (int k0 = 0; k0 < TR_NF; k0 += TR_FB) {
         const int nr = TR_NF - k0 < TR_FB ? TR_NF - k0 : TR_FB;
-        double h[TR_FB];
         for (int j = 0; j < NT; ++j) {
             double g[TR_FB];
             for (int r = 0; r < TR_FB; ++r) g[r] = 0.0;
@@ -191,9 +188,21 @@ TR_NOINLINE static void terminal_rows(tiltrotor_ctx *c) {
             if (j < TR_NV)
                 for (int r = 0; r < nr; ++r) c->pre.C[HEAD + k0 + r + TR_NCON * j] = g[r];
             else
-                for (int r = 0; r < nr; ++r)
-                    c->pre.upper[HEAD + k0 + r] = TR_OMEGA_FO[k0 + r] - g[r];
+                for (int r = 0; r < nr; ++r) c->term_base[k0 + r] = TR_OMEGA_FO[k0 + r] - g[r];
         }
+    }
+    memcpy(c->pre.upper + HEAD, c->term_base, sizeof(double) * TR_NF);
+}
+
+/* The terminal rows' upper bounds with the support of R_Np, h_k = sum_j |F_k AfW_j|, summed in
+ * ascending j over the structural nonzeros of AfW only (TR_AFW_START, TR_AFW_ROW: a product
+ * with an exact zero changes no sum), each F_k AfW_j over the state index in ascending order:
+ * pre.upper = term_base - h (and the stochastic tube's upper_z - h). */
+TR_NOINLINE static void terminal_support(tiltrotor_ctx *c) {
+    enum { HEAD = TR_NCON - TR_NF };
+    for (int k0 = 0; k0 < TR_NF; k0 += TR_FB) {
+        const int nr = TR_NF - k0 < TR_FB ? TR_NF - k0 : TR_FB;
+        double h[TR_FB];
         for (int r = 0; r < TR_FB; ++r) h[r] = 0.0;
         for (int j = 0; j < TR_NAFW; ++j) {
             double g[TR_FB];
@@ -206,13 +215,64 @@ TR_NOINLINE static void terminal_rows(tiltrotor_ctx *c) {
             for (int r = 0; r < TR_FB; ++r) h[r] += fabs(g[r]);
         }
         for (int r = 0; r < nr; ++r) {
-            c->pre.upper[HEAD + k0 + r] -= h[r];
+            c->pre.upper[HEAD + k0 + r] = c->term_base[k0 + r] - h[r];
 #if TR_STOCH
             c->pre.upper_z[HEAD + k0 + r] -= h[r];
 #endif
         }
     }
 }
+
+/* 1: the first QP is decided with a bound of the terminal support where that can decide it
+ * (terminal_bound, bound_decides); 0: always with the support itself (the same results: the
+ * tests compare the two) */
+#ifndef TR_SUPPORT_BOUND
+#define TR_SUPPORT_BOUND 1
+#endif
+
+#if !TR_STOCH && TR_NV > 0 && TR_SUPPORT_BOUND
+/* Relative margin of terminal_bound over the rounding of either sum (some 60 ulp). */
+#define TR_BOUND_MARGIN 1e-9
+
+/* The terminal rows' upper bounds with a bound of the support instead of it: hbar_k =
+ * sum_i |F_ki| sum_j |AfW_ij| (1 + TR_BOUND_MARGIN) >= h_k (the triangle inequality; the
+ * margin covers the rounding of both sums), pre.upper = term_base - hbar: at most the true
+ * bounds, from a tenth of the products. */
+TR_NOINLINE static void terminal_bound(tiltrotor_ctx *c) {
+    enum { HEAD = TR_NCON - TR_NF };
+    double a[TR_N] = {0.0};
+    for (int j = 0; j < TR_NAFW; ++j)
+        for (int e = TR_AFW_START[j]; e < TR_AFW_START[j + 1]; ++e)
+            a[TR_AFW_ROW[e]] += fabs(c->pre.AfW[TR_AFW_ROW[e] + TR_N * j]);
+    for (int k0 = 0; k0 < TR_NF; k0 += TR_FB) {
+        const int nr = TR_NF - k0 < TR_FB ? TR_NF - k0 : TR_FB;
+        double g[TR_FB];
+        for (int r = 0; r < TR_FB; ++r) g[r] = 0.0;
+        for (int i = 0; i < TR_N; ++i) {
+            const double *col = TR_OMEGA_F + TR_NF * i + k0;
+            for (int r = 0; r < TR_FB; ++r) g[r] += fabs(col[r]) * a[i];
+        }
+        for (int r = 0; r < nr; ++r)
+            c->pre.upper[HEAD + k0 + r] = c->term_base[k0 + r] - g[r] * (1.0 + TR_BOUND_MARGIN);
+    }
+}
+
+/* Whether the solution c->g (status, n_active) of the QP with terminal_bound's bounds is the
+ * solution of the QP with the true ones, to the bit: an optimum with no active row whose
+ * terminal rows hold with the bounded support (C_k g <= term_base_k - hbar_k, each C_k g summed
+ * as tr_qp_solve sums it) holds them with the true support (hbar_k >= h_k) with room, and the
+ * unconstrained optimum, the multipliers and the stationarity check do not depend on bounds. */
+static int bound_decides(const tiltrotor_ctx *c, int status, int n_active) {
+    enum { HEAD = TR_NCON - TR_NF };
+    if (status != TR_QP_OPTIMAL || n_active != 0) return 0;
+    for (int k = HEAD; k < TR_NCON; ++k) {
+        double v = 0.0;
+        for (int j = 0; j < TR_NV; ++j) v += c->pre.C[k + TR_NCON * j] * c->g[j];
+        if (!(v <= c->pre.upper[k])) return 0;
+    }
+    return 1;
+}
+#endif
 #endif
 
 int tiltrotor_outer_step(tiltrotor_ctx *c, const double x[20], const double ref[20],
@@ -268,6 +328,9 @@ int tiltrotor_outer_step(tiltrotor_ctx *c, const double x[20], const double ref[
     if (tr_outer_pre(c->arg, c->res, c->iw, c->w, 0)) return TR_ERR_EVALUATION;
 #if TR_NF > 0
     terminal_rows(c);
+#if TR_STOCH || TR_NV == 0 || !TR_SUPPORT_BOUND
+    terminal_support(c);
+#endif
 #endif
     memset(x_now, 0, sizeof x_now);
     memset(x_nom, 0, sizeof x_nom);
@@ -297,7 +360,16 @@ int tiltrotor_outer_step(tiltrotor_ctx *c, const double x[20], const double ref[
         }
         if (!ok && TR_RATE_LIMIT > 0) {
 #else
-        if (TR_RATE_LIMIT > 0) {
+#if TR_NF > 0 && TR_SUPPORT_BOUND
+        /* the first QP with a bound of the terminal support (terminal_bound): where that
+         * decides the QP (bound_decides, every step of the paper flight), the support itself
+         * is never needed; otherwise it is computed and the QP solved again */
+        terminal_bound(c);
+        status = solve(c, TR_RATE_LIMIT > 0, &n_active);
+        ok = bound_decides(c, status, n_active);
+        if (!ok) terminal_support(c);
+#endif
+        if (!ok && TR_RATE_LIMIT > 0) {
 #endif
             status = solve(c, 1, &n_active);
             ok = status == TR_QP_OPTIMAL;

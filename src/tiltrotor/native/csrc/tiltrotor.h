@@ -75,6 +75,7 @@ typedef struct {
     double qp_dwork[TR_QP_DWORK(TR_NV + 1, TR_QP_ROWS)];
     int qp_iwork[TR_QP_IWORK(TR_NV + 1)];
     int hard_ok;                  /* the previous step's hard problem was feasible */
+    double term_base[TR_NF + 1];  /* the terminal rows' f_o - F PhiX_Np, before the support */
     const double *arg[TR_SZ_ARG + 13];
     double *res[TR_SZ_RES + 23];
     long long iw[TR_SZ_IW + 1];
