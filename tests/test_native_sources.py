@@ -46,3 +46,93 @@ def test_config_header_carries_the_pattern(design, plant):
     start, rows = _afw_pattern(pre_function(outer)[0])
     assert np.array_equal(_int_array(text, "TR_AFW_START"), start)
     assert np.array_equal(_int_array(text, "TR_AFW_ROW"), rows)
+
+
+def test_the_terminal_rows_left_to_the_library_are_the_generated_ones_to_the_bit(
+    design, plant, rng
+):
+    """``tr_outer_pre`` without its terminal rows keeps every other output, and the rows the
+    library computes instead (``terminal_rows`` in ``tiltrotor.c``: F Gam_Np and f_o - F PhiX_Np,
+    each sum over the state index in ascending order) are the generated ones exactly."""
+    from tiltrotor.native.sources import _without_terminal_rows
+
+    outer = OuterController(plant.params, design.outer)
+    pre, dims = pre_function(outer)
+    cut = _without_terminal_rows(pre, dims)
+    assert cut.name_out() == pre.name_out() and cut.n_instructions() < pre.n_instructions()
+    F, n_f, n_con = dims["F"], dims["nF"], dims["ncon"]
+    head, last = n_con - n_f, outer.mpc.Np * 10
+    names = pre.name_out()
+    x0 = design.trim.x
+    for _ in range(10):
+        x = x0 + np.concatenate([rng.uniform(-0.3, 0.3, 10), rng.uniform(-0.5, 0.5, 10)])
+        planar, mem = rng.uniform(-1.0, 1.0, 6), rng.uniform(-0.1, 0.1, pre.size_in(2)[0])
+        full = dict(zip(names, (np.array(v) for v in pre(x, planar, mem)), strict=True))
+        part = dict(zip(names, (np.array(v) for v in cut(x, planar, mem)), strict=True))
+        for name in names:
+            rows = head if name in ("C", "upper") else None
+            assert np.array_equal(part[name], full[name][:rows]), name
+        columns = np.column_stack([full["Gam"][last:], full["PhiX"][last:]])
+        sums = np.zeros((n_f, columns.shape[1]))
+        for i in range(10):  # the C loop's order, one IEEE operation at a time
+            sums = sums + F[:, i : i + 1] * columns[i]
+        assert np.array_equal(sums[:, :-1], full["C"][head:])
+        assert np.array_equal(outer.mpc.fo - sums[:, -1], full["upper"][head:, 0])
+
+
+def test_the_support_bound_decides_the_qp_as_the_support_itself_does(design, plant, rng):
+    """The outer step with the first QP decided on a bound of the terminal support where that
+    can decide it (``TR_SUPPORT_BOUND``) against the same library always with the support:
+    every output of every step the same to the bit, over states and references that leave the
+    QP unconstrained, make rows active, or make it infeasible (the rate rows dropped, the soft
+    problem), in a sequence that carries plans and the rate rows' reference."""
+    import ctypes
+
+    from tiltrotor.build.compiler import load_library
+    from tiltrotor.control.config import load_controller_config
+    from tiltrotor.native import abi
+    from tiltrotor.native.library import EVENTS, NativeCascade
+
+    native = NativeCascade(plant.params, design, load_controller_config())
+    files = dict(native.sources.files)
+    line = "#define TR_SUPPORT_BOUND 1"
+    assert line in files["tiltrotor.c"]
+    files["tiltrotor.c"] = files["tiltrotor.c"].replace(line, "#define TR_SUPPORT_BOUND 0")
+    exact = load_library("tiltrotor_cascade", files, {"tr_gen_outer.c": "-O2"}, ())
+    d = ctypes.POINTER(ctypes.c_double)
+    libs = [native.lib, exact]
+    for lib in libs:
+        lib.tiltrotor_init.argtypes = [ctypes.c_void_p]
+        lib.tiltrotor_outer_step.argtypes = [ctypes.c_void_p, d, d, ctypes.c_void_p]
+    ctx = [ctypes.create_string_buffer(native.lib.tiltrotor_ctx_size()) for _ in libs]
+    for lib, c in zip(libs, ctx, strict=True):
+        lib.tiltrotor_init(c)
+    out_t = abi.OUTER_OUT.ctypes_class(native.dims)
+    amax = design.outer.config.accel_max
+    x, r = np.zeros(20), np.zeros(20)
+    events, actives = 0, set()
+    for k in range(300):
+        far = k % 25 in (10, 11, 12)  # infeasible steps in a row: the fallbacks
+        x[:] = design.trim.x
+        x[0:2] += rng.uniform(-2.0, 2.0, 2) if far else rng.uniform(-0.4, 0.4, 2)
+        x[5] += rng.uniform(-np.pi, np.pi)
+        x[8:10] += rng.uniform(-0.08, 0.08, 2)
+        x[10:12] += rng.uniform(-0.6, 0.6, 2)
+        ref = np.zeros((4, 5))
+        ref[0:2, 2] = 0.0 if k % 4 == 0 else rng.uniform(-amax, amax, 2)
+        ref[0:2, 1] = rng.uniform(-0.5, 0.5, 2)
+        r[:] = ref.ravel()
+        results = []
+        for lib, c in zip(libs, ctx, strict=True):
+            out = out_t()
+            ev = lib.tiltrotor_outer_step(
+                c, x.ctypes.data_as(d), r.ctypes.data_as(d), ctypes.byref(out)
+            )
+            results.append((ev, bytes(out)))
+            events |= ev
+            actives.add(int(out.n_active))
+        assert results[0] == results[1], k
+    # unconstrained QPs (decided on the bound), active rows, dropped rate rows, soft problems
+    assert (
+        {0, 1, 2} <= actives and events & EVENTS[0]["rate_dropped"] and events & EVENTS[0]["soft"]
+    )

@@ -10,6 +10,12 @@
 #include "tr_gen_plant.h"
 #endif
 
+#if defined(__GNUC__)
+#define TR_NOINLINE __attribute__((noinline))
+#else
+#define TR_NOINLINE
+#endif
+
 static int all_finite(const double *v, int n) {
     for (int i = 0; i < n; ++i)
         if (!isfinite(v[i])) return 0;
@@ -151,6 +157,124 @@ static int solve_soft(tiltrotor_ctx *c, int rate, int *n_active, double *slack) 
 #endif
 #endif
 
+#if TR_NF > 0
+/* The terminal rows (31) of the condensed QP before the support of R_Np: row k of C is
+ * F_k Gam_Np, its upper bound f_o,k - F_k PhiX_Np (c->term_base, and pre.upper until a support
+ * is subtracted), from tr_outer_pre's Gam and PhiX (tr_outer_pre leaves the rows out:
+ * unrolled, they were most of its code; the other rows of C come in c->qC,
+ * (TR_NCON - TR_NF) x TR_NV column-major). A block of TR_FB facets at a time (TR_OMEGA_F is
+ * padded for the last): a block's sums stay in registers over every column. Each F_k v sums
+ * over the state index in ascending order, as CasADi's product does, so every value is the
+ * generated one to the bit (a zero of F adds an exact zero; CasADi skips it). Out of line:
+ * inlined into the outer step, gcc (-fPIC) spilled the sums and it ran 4 x slower. */
+TR_NOINLINE static void terminal_rows(tiltrotor_ctx *c) {
+    enum { HEAD = TR_NCON - TR_NF, LAST = TR_NP * TR_N, NT = TR_NV + 1 };
+    double v[TR_N * NT]; /* the columns of Gam_Np, then PhiX_Np */
+    for (int i = 0; i < TR_N; ++i) {
+        for (int j = 0; j < TR_NV; ++j) v[i + TR_N * j] = c->pre.Gam[LAST + i + TR_NXNOM * j];
+        v[i + TR_N * TR_NV] = c->pre.PhiX[LAST + i];
+    }
+    for (int j = 0; j < TR_NV; ++j)
+        for (int i = 0; i < HEAD; ++i) c->pre.C[i + TR_NCON * j] = c->qC[i + HEAD * j];
+    for (int k0 = 0; k0 < TR_NF; k0 += TR_FB) {
+        const int nr = TR_NF - k0 < TR_FB ? TR_NF - k0 : TR_FB;
+        for (int j = 0; j < NT; ++j) {
+            double g[TR_FB];
+            for (int r = 0; r < TR_FB; ++r) g[r] = 0.0;
+            for (int i = 0; i < TR_N; ++i) {
+                const double a = v[i + TR_N * j], *col = TR_OMEGA_F + TR_NF * i + k0;
+                for (int r = 0; r < TR_FB; ++r) g[r] += col[r] * a;
+            }
+            if (j < TR_NV)
+                for (int r = 0; r < nr; ++r) c->pre.C[HEAD + k0 + r + TR_NCON * j] = g[r];
+            else
+                for (int r = 0; r < nr; ++r) c->term_base[k0 + r] = TR_OMEGA_FO[k0 + r] - g[r];
+        }
+    }
+    memcpy(c->pre.upper + HEAD, c->term_base, sizeof(double) * TR_NF);
+}
+
+/* The terminal rows' upper bounds with the support of R_Np, h_k = sum_j |F_k AfW_j|, summed in
+ * ascending j over the structural nonzeros of AfW only (TR_AFW_START, TR_AFW_ROW: a product
+ * with an exact zero changes no sum), each F_k AfW_j over the state index in ascending order:
+ * pre.upper = term_base - h (and the stochastic tube's upper_z - h). */
+TR_NOINLINE static void terminal_support(tiltrotor_ctx *c) {
+    enum { HEAD = TR_NCON - TR_NF };
+    for (int k0 = 0; k0 < TR_NF; k0 += TR_FB) {
+        const int nr = TR_NF - k0 < TR_FB ? TR_NF - k0 : TR_FB;
+        double h[TR_FB];
+        for (int r = 0; r < TR_FB; ++r) h[r] = 0.0;
+        for (int j = 0; j < TR_NAFW; ++j) {
+            double g[TR_FB];
+            for (int r = 0; r < TR_FB; ++r) g[r] = 0.0;
+            for (int e = TR_AFW_START[j]; e < TR_AFW_START[j + 1]; ++e) {
+                const int i = TR_AFW_ROW[e];
+                const double a = c->pre.AfW[i + TR_N * j], *col = TR_OMEGA_F + TR_NF * i + k0;
+                for (int r = 0; r < TR_FB; ++r) g[r] += col[r] * a;
+            }
+            for (int r = 0; r < TR_FB; ++r) h[r] += fabs(g[r]);
+        }
+        for (int r = 0; r < nr; ++r) {
+            c->pre.upper[HEAD + k0 + r] = c->term_base[k0 + r] - h[r];
+#if TR_STOCH
+            c->pre.upper_z[HEAD + k0 + r] -= h[r];
+#endif
+        }
+    }
+}
+
+/* 1: the first QP is decided with a bound of the terminal support where that can decide it
+ * (terminal_bound, bound_decides); 0: always with the support itself (the same results: the
+ * tests compare the two) */
+#ifndef TR_SUPPORT_BOUND
+#define TR_SUPPORT_BOUND 1
+#endif
+
+#if !TR_STOCH && TR_NV > 0 && TR_SUPPORT_BOUND
+/* Relative margin of terminal_bound over the rounding of either sum (some 60 ulp). */
+#define TR_BOUND_MARGIN 1e-9
+
+/* The terminal rows' upper bounds with a bound of the support instead of it: hbar_k =
+ * sum_i |F_ki| sum_j |AfW_ij| (1 + TR_BOUND_MARGIN) >= h_k (the triangle inequality; the
+ * margin covers the rounding of both sums), pre.upper = term_base - hbar: at most the true
+ * bounds, from a tenth of the products. */
+TR_NOINLINE static void terminal_bound(tiltrotor_ctx *c) {
+    enum { HEAD = TR_NCON - TR_NF };
+    double a[TR_N] = {0.0};
+    for (int j = 0; j < TR_NAFW; ++j)
+        for (int e = TR_AFW_START[j]; e < TR_AFW_START[j + 1]; ++e)
+            a[TR_AFW_ROW[e]] += fabs(c->pre.AfW[TR_AFW_ROW[e] + TR_N * j]);
+    for (int k0 = 0; k0 < TR_NF; k0 += TR_FB) {
+        const int nr = TR_NF - k0 < TR_FB ? TR_NF - k0 : TR_FB;
+        double g[TR_FB];
+        for (int r = 0; r < TR_FB; ++r) g[r] = 0.0;
+        for (int i = 0; i < TR_N; ++i) {
+            const double *col = TR_OMEGA_F + TR_NF * i + k0;
+            for (int r = 0; r < TR_FB; ++r) g[r] += fabs(col[r]) * a[i];
+        }
+        for (int r = 0; r < nr; ++r)
+            c->pre.upper[HEAD + k0 + r] = c->term_base[k0 + r] - g[r] * (1.0 + TR_BOUND_MARGIN);
+    }
+}
+
+/* Whether the solution c->g (status, n_active) of the QP with terminal_bound's bounds is the
+ * solution of the QP with the true ones, to the bit: an optimum with no active row whose
+ * terminal rows hold with the bounded support (C_k g <= term_base_k - hbar_k, each C_k g summed
+ * as tr_qp_solve sums it) holds them with the true support (hbar_k >= h_k) with room, and the
+ * unconstrained optimum, the multipliers and the stationarity check do not depend on bounds. */
+static int bound_decides(const tiltrotor_ctx *c, int status, int n_active) {
+    enum { HEAD = TR_NCON - TR_NF };
+    if (status != TR_QP_OPTIMAL || n_active != 0) return 0;
+    for (int k = HEAD; k < TR_NCON; ++k) {
+        double v = 0.0;
+        for (int j = 0; j < TR_NV; ++j) v += c->pre.C[k + TR_NCON * j] * c->g[j];
+        if (!(v <= c->pre.upper[k])) return 0;
+    }
+    return 1;
+}
+#endif
+#endif
+
 int tiltrotor_outer_step(tiltrotor_ctx *c, const double x[20], const double ref[20],
                          tiltrotor_outer_out *out) {
     double planar[6], mem[TR_MEM], u[4], x_now[TR_N], g0[2] = {0.0, 0.0};
@@ -198,38 +322,15 @@ int tiltrotor_outer_step(tiltrotor_ctx *c, const double x[20], const double ref[
         c->res[22] = c->pre.PhiX_z;
 #endif
     }
+#if TR_NF > 0
+    c->res[12] = c->qC; /* the rows before the terminal ones, spread into pre.C below */
+#endif
     if (tr_outer_pre(c->arg, c->res, c->iw, c->w, 0)) return TR_ERR_EVALUATION;
 #if TR_NF > 0
-    /* terminal rows (31): minus the support of R_Np, h_k = sum_j |F_k AfW_j|; the innermost
-     * loop runs down a column of F (contiguous), one generator at a time. A generator with
-     * structural zeros (TR_AFW_START, TR_AFW_ROW) adds its structural nonzeros only: a product
-     * with an exact zero changes no sum. */
-    {
-        double h[TR_NF], g[TR_NF];
-        for (int k = 0; k < TR_NF; ++k) h[k] = 0.0;
-        for (int j = 0; j < TR_NAFW; ++j) {
-            for (int k = 0; k < TR_NF; ++k) g[k] = 0.0;
-            if (TR_AFW_START[j + 1] - TR_AFW_START[j] == TR_N) {
-                for (int i = 0; i < TR_N; ++i) {
-                    const double a = c->pre.AfW[i + TR_N * j];
-                    const double *col = TR_OMEGA_F + TR_NF * i;
-                    for (int k = 0; k < TR_NF; ++k) g[k] += col[k] * a;
-                }
-            } else {
-                for (int e = TR_AFW_START[j]; e < TR_AFW_START[j + 1]; ++e) {
-                    const int i = TR_AFW_ROW[e];
-                    const double a = c->pre.AfW[i + TR_N * j];
-                    const double *col = TR_OMEGA_F + TR_NF * i;
-                    for (int k = 0; k < TR_NF; ++k) g[k] += col[k] * a;
-                }
-            }
-            for (int k = 0; k < TR_NF; ++k) h[k] += fabs(g[k]);
-        }
-        for (int k = 0; k < TR_NF; ++k) c->pre.upper[TR_NCON - TR_NF + k] -= h[k];
-#if TR_STOCH
-        for (int k = 0; k < TR_NF; ++k) c->pre.upper_z[TR_NCON - TR_NF + k] -= h[k];
+    terminal_rows(c);
+#if TR_STOCH || TR_NV == 0 || !TR_SUPPORT_BOUND
+    terminal_support(c);
 #endif
-    }
 #endif
     memset(x_now, 0, sizeof x_now);
     memset(x_nom, 0, sizeof x_nom);
@@ -259,7 +360,16 @@ int tiltrotor_outer_step(tiltrotor_ctx *c, const double x[20], const double ref[
         }
         if (!ok && TR_RATE_LIMIT > 0) {
 #else
-        if (TR_RATE_LIMIT > 0) {
+#if TR_NF > 0 && TR_SUPPORT_BOUND
+        /* the first QP with a bound of the terminal support (terminal_bound): where that
+         * decides the QP (bound_decides, every step of the paper flight), the support itself
+         * is never needed; otherwise it is computed and the QP solved again */
+        terminal_bound(c);
+        status = solve(c, TR_RATE_LIMIT > 0, &n_active);
+        ok = bound_decides(c, status, n_active);
+        if (!ok) terminal_support(c);
+#endif
+        if (!ok && TR_RATE_LIMIT > 0) {
 #endif
             status = solve(c, 1, &n_active);
             ok = status == TR_QP_OPTIMAL;
@@ -418,7 +528,9 @@ static int shaper_step(tiltrotor_shaper *sh, const double u[2]) {
         double tau = (sh->t - sh->t0[k]) / TR_SH_DURATION;
         if (!(tau > 0.0)) continue; /* the later steps of a box have not started */
         double pw[10], S[5], scale = 1.0;
-        for (int e = 0; e < 10; ++e) pw[e] = pow(tau, (double)e);
+        pw[0] = 1.0; /* pow(tau, 0) and pow(tau, 1) exactly, without the library calls */
+        pw[1] = tau;
+        for (int e = 2; e < 10; ++e) pw[e] = pow(tau, (double)e);
         for (int d = 0; d < 5; ++d) {
             double s = 0.0;
             for (int e = 0; e < 10; ++e) s += pw[e] * TR_SH_POLY[e + 10 * d];
