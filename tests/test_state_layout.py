@@ -146,7 +146,7 @@ def test_the_controller_states_are_partitioned():
         layout.MEM_HAS_UPSILON,
         layout.MEM_DELTA_UPSILON,
     )
-    memory += (layout.MEM_PREDICTION, layout.MEM_DHAT, layout.MEM_NOMINAL)
+    memory += (layout.MEM_PREDICTION, layout.MEM_DHAT, layout.MEM_NOMINAL, layout.MEM_HISTORY)
     assert _covered(memory, layout.MEMORY_SIZE) == list(range(layout.MEMORY_SIZE))
 
 

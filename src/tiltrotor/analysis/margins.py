@@ -523,16 +523,27 @@ def linearizations(
     # the disturbance estimate's memory (the last prediction and the estimate) is loop state
     # only when it acts: without it the estimate is a constant, a mode at 1 no input reaches
     estimate = oc.cfg.disturbance_gain > 0
+    # the response model's past commands (the ones its taps use) are loop state too
+    taps = oc.design.taps
+    n_hist = 0 if taps is None else max(taps.shape[0] - 2, 0)
     pieces = [x, u_applied, saved.integral, ups0, saved.delta_ups]
     pieces += [saved.prediction, saved.dhat] if estimate else []
+    pieces += [saved.history[:n_hist].ravel()] if n_hist else []
     y0 = np.concatenate(pieces)
     yc = np.cumsum([np.size(p) for p in pieces])[:-1]  # where each piece starts (after x)
+    names = ["integral", "ups", "delta_ups"] + (["prediction", "dhat"] if estimate else [])
 
     def outer_fun(y):
         x_y, u_y, *memory = np.split(y, yc)
-        out, m = oc.step_from(OuterMemory(*memory), x_y, planar, u_y)
+        kw = dict(zip(names, memory[: len(names)], strict=True))
+        if n_hist:
+            history = saved.history.copy()
+            history[:n_hist] = memory[-1].reshape(n_hist, 2)
+            kw["history"] = history
+        out, m = oc.step_from(OuterMemory(**kw), x_y, planar, u_y)
         parts = [[out.phi_d, out.theta_d], m.integral, m.ups, m.delta_ups]
-        return np.concatenate(parts + ([m.prediction, m.dhat] if estimate else []))
+        parts += [m.prediction, m.dhat] if estimate else []
+        return np.concatenate(parts + ([m.history[:n_hist].ravel()] if n_hist else []))
 
     base_out = outer_fun(y0)
     step_now, _ = oc.step_from(saved, x, planar, u_applied)
@@ -676,5 +687,3 @@ def run_margins(
         "disk margins loop at a time (repeated-scalar mu = spectral radius); delay margins "
         "by a closed-loop eigenvalue sweep",
     }
-
-

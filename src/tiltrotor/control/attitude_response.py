@@ -39,7 +39,7 @@ from .invariant import RPIResult, max_rpi
 from .lmi import design_outer_lyapunov, mismatch_gain
 from .mpc import TubeMPC
 from .outer import OuterController, OuterDesign
-from .outer_model import OuterLPV, vertex_weights
+from .outer_model import OuterLPV, extended_model, vertex_weights
 from .outer_step import post_function, pre_function
 from .polytope import Box, Polytope
 from .shaping import SmoothStepShaper
@@ -117,29 +117,6 @@ def inner_lag_taps(bandwidth: float, order: int, Ts: float):
     C = np.zeros((1, order))
     C[0, -1] = 1.0
     return E[:order, :order], E[:order, order:], C
-
-
-def extended_model(A: np.ndarray, B: np.ndarray, taps: np.ndarray):
-    """The outer model with the attitude response: (A_x (v, N, N), B_x (v, N, m)) of the
-    vertices (A (v, 10, 10), B (v, 10, m)), N = 10 + m (n - 1) for the taps (n,) (one response
-    for every input) or (n, m) (one per input channel)."""
-    v, n, _ = A.shape
-    m = B.shape[2]
-    taps = _per_channel(taps, m)
-    nh = taps.shape[0] - 1
-    N = n + m * nh
-    Ax = np.zeros((v, N, N))
-    Bx = np.zeros((v, N, m))
-    for i in range(v):
-        Ax[i, :n, :n] = A[i]
-        for j in range(1, nh + 1):
-            Ax[i, :n, n + m * (j - 1) : n + m * j] = B[i] * taps[j]
-        Bx[i, :n] = B[i] * taps[0]
-        if nh:
-            Bx[i, n : n + m] = np.eye(m)  # c_k becomes c_{k-1} at the next step
-            for j in range(1, nh):
-                Ax[i, n + m * j : n + m * (j + 1), n + m * (j - 1) : n + m * j] = np.eye(m)
-    return Ax, Bx
 
 
 def _per_channel(taps, m: int) -> np.ndarray:

@@ -111,7 +111,7 @@ class GainPlanner:
 
     def __init__(self, design: OuterDesign):
         cfg = design.config
-        self.n, self.m = design.lpv.A.shape[1], design.lpv.B.shape[2]
+        self.n, self.m = design.P.shape[0], design.lpv.B.shape[2]  # the planning state
         self.Np, self.Nc = cfg.Np, cfg.Nc
 
     def reset(self) -> None:

@@ -17,6 +17,7 @@ import numpy as np
 from .._config import ConfigError
 from ..interfaces import outer_output
 from ..model.layout import (
+    N_ERROR,
     OUT_PSI,
     OUT_ROLL_PITCH,
     OUT_Z,
@@ -88,9 +89,11 @@ class TubeMPCOuterLoop:
         sol = out.solution
         # the entries of :data:`~tiltrotor.control.outer_log.OUTER_LOG` (less the cascade's
         # cmd and seconds), where their values come from
+        # the log holds the error states of the planning state (the response model's past
+        # commands are the log's upsilon of the steps before)
         info = {
-            "error": out.error,
-            "x_nom": sol.x_nom,
+            "error": out.error[:N_ERROR],
+            "x_nom": sol.x_nom[:, :N_ERROR],
             "tight_E": sol.problem.tightened_E,
             "tight_V": sol.problem.tightened_V,
             "upsilon": out.upsilon,

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from .._config import ConfigError, from_table, merged_over, read_toml, spec, to_table
-from ..model.layout import N_ERROR
+from ..model.layout import N_ERROR, RESPONSE_TAPS_MAX
 from ..model.params import PlantParameters, PositionServo
 
 __all__ = [
@@ -100,6 +100,21 @@ class OuterConfig:
     rpi_max_iter: int = spec(ge=1, le=5000, doc="iterations; <= 5000")
     load_reference: str = spec(choices=("hover", "accelerated"))
     delay_steps: int = spec(ge=0, le=1, doc="outer steps the shaped attitude lags (predicted)")
+    prediction: str = spec(
+        choices=("delay", "response"),
+        doc="what the outer model takes the command in flight to do: delay (delay_steps of a "
+        "pure delay, the paper's model) or response (the realised attitude response_taps, the "
+        "past commands as states; delay_steps is then not used)",
+    )
+    response_taps: tuple[tuple[float, ...], ...] = spec(
+        min_len=1,
+        item_len=2,
+        doc="with prediction = response: the share of a command realised in each outer period "
+        f"after it, [Delta Upsilon_1, Delta Upsilon_2] per period, <= {RESPONSE_TAPS_MAX} periods",
+    )
+    history_weight: float = spec(
+        gt=0, doc="with prediction = response: Q on each past command, relative to R"
+    )
     rate_limit: float = spec(ge=0, doc="N per outer step: |change of Delta Upsilon| (0: none)")
     rate_weight: tuple[float, ...] = spec(
         len=2, ge=0, doc="1/N^2: QP cost on the change of Delta Upsilon per step"
@@ -145,6 +160,16 @@ class OuterConfig:
     )
 
     def validate(self, prefix: str) -> None:
+        if len(self.response_taps) > RESPONSE_TAPS_MAX:
+            raise ConfigError(
+                f"{prefix}.response_taps: at most {RESPONSE_TAPS_MAX} outer periods, got "
+                f"{len(self.response_taps)}"
+            )
+        if self.prediction == "response" and self.guarantee == "stochastic":
+            raise ConfigError(
+                f"{prefix}.prediction: the response model has no stochastic tube (its PRS and "
+                "second moment are of the 10 error states); use guarantee = robust"
+            )
         if self.Nc > self.Np:
             raise ConfigError(f"{prefix}.Nc: the control horizon must not exceed Np={self.Np}")
         M = np.array(self.w_second_moment, dtype=float)

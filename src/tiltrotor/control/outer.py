@@ -27,6 +27,7 @@ from ..model.layout import (
     MEM_DELTA_UPSILON,
     MEM_DHAT,
     MEM_HAS_UPSILON,
+    MEM_HISTORY,
     MEM_INTEGRAL,
     MEM_NOMINAL,
     MEM_PREDICTION,
@@ -37,6 +38,7 @@ from ..model.layout import (
     NX,
     PSI,
     Q_SLICE,
+    RESPONSE_TAPS_MAX,
 )
 from ..model.params import PlantParameters
 from .config import OuterConfig
@@ -44,7 +46,7 @@ from .guards import ControllerInputError, require_finite
 from .invariant import RPIResult, max_rpi
 from .lmi import design_outer_lyapunov, mismatch_gain
 from .mpc import MPCSolution, TubeMPC
-from .outer_model import OuterLPV, build_outer_lpv
+from .outer_model import OuterLPV, build_outer_lpv, extended_model
 from .outer_step import (
     attitude_inversion,
     known_terms_function,
@@ -62,6 +64,7 @@ __all__ = [
     "OuterMemory",
     "OuterOutput",
     "constraint_set",
+    "planning_weights",
     "ControllerInputError",
     "AttitudeInversion",
 ]
@@ -75,14 +78,18 @@ class OuterDesign:
     ----------
     config : OuterConfig
     lpv : OuterLPV
-    P : ndarray (10, 10)
-        Lyapunov matrix / terminal weight.
-    K_vertices : ndarray (4, 2, 10)
+    P : ndarray (N, N)
+        Lyapunov matrix / terminal weight, on the planning state (:meth:`model`: N = 10, or
+        10 + 2 (n - 1) with the attitude response).
+    K_vertices : ndarray (4, 2, N)
         Mismatch gains (26) at the vertices.
     lyapunov : object
         The LMI design result (with its certificate).
     omega : RPIResult
         Terminal set (30) with its LP certificate.
+    taps : ndarray (n, 2) or None
+        With ``prediction = "response"`` the attitude response the model carries (the share of
+        a command realised in each outer period, per channel), else None.
     """
 
     config: OuterConfig
@@ -93,10 +100,28 @@ class OuterDesign:
     omega: RPIResult
     q_trim: np.ndarray
     prs: PRSResult | None = None  # guarantee = "stochastic": the PRS; omega is then nominal
+    taps: np.ndarray | None = None
+
+    def model(self) -> tuple[np.ndarray, np.ndarray]:
+        """The vertex models the MPC plans with, (A (4, N, N), B (4, N, 2)): the LPV model's, or
+        with the attitude response its extension
+        (:func:`~tiltrotor.control.outer_model.extended_model`)."""
+        if self.taps is None:
+            return self.lpv.A, self.lpv.B
+        return extended_model(self.lpv.A, self.lpv.B, self.taps)
+
+    def weights(self) -> tuple[np.ndarray, np.ndarray]:
+        """(Q (N, N), R (2, 2)) of the planning state (:func:`planning_weights`)."""
+        return planning_weights(self.config, self.P.shape[0])
+
+    def disturbance_box(self) -> np.ndarray:
+        """W on the planning state (N,): the past commands of the response model are known."""
+        return np.concatenate([self.config.W, np.zeros(self.P.shape[0] - N_ERROR)])
 
     def summary(self) -> dict:
         ly = self.lyapunov
-        cl = [self.lpv.A[i] + self.lpv.B[i] @ self.K_vertices[i] for i in range(4)]
+        A, B = self.model()
+        cl = [A[i] + B[i] @ self.K_vertices[i] for i in range(4)]
         return {
             "trace_P": float(np.trace(self.P)),
             "lmi_certificate_margin": float(ly.lmi_certificate_margin),
@@ -110,14 +135,29 @@ class OuterDesign:
             "gamma_eq": self.lpv.gamma_eq.tolist(),
             "vertex_spread_A": float(np.abs(self.lpv.A - self.lpv.A.mean(0)).max()),
             "guarantee": self.config.guarantee,
+            "prediction": self.config.prediction,
+            "planning_states": int(self.P.shape[0]),
             **({"prs": self.prs.summary()} if self.prs is not None else {}),
         }
 
 
+def planning_weights(config: OuterConfig, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """(Q (n, n), R (2, 2)) of the MPC on a planning state of n entries: the configuration's on
+    the 10 error states, and ``history_weight`` R on each past command of the response model."""
+    R = np.diag(config.R)
+    Q = np.zeros((n, n))
+    Q[:N_ERROR, :N_ERROR] = np.diag(config.Q)
+    for j in range(N_ERROR, n, 2):
+        Q[j : j + 2, j : j + 2] = config.history_weight * R
+    return Q, R
+
+
 def constraint_set(config: OuterConfig, K_list, prs: PRSResult | None = None) -> Polytope:
-    """X = E intersected with {K_i x in V for every vertex i} (10-D, unbounded directions allowed);
-    with ``prs`` each half-width less its tightening (the nominal state's constraints)."""
-    n = N_ERROR
+    """X = E intersected with {K_i x in V for every vertex i} (unbounded directions allowed) on
+    the planning state (10, or with the response model's past commands, which were commands:
+    each in V too); with ``prs`` each half-width less its tightening (the nominal state's
+    constraints)."""
+    n = np.shape(K_list[0])[1]
     E = np.asarray(config.E, dtype=float)
     V = np.tile(np.asarray(config.V, dtype=float), (len(K_list), 1))
     if prs is not None:
@@ -128,6 +168,11 @@ def constraint_set(config: OuterConfig, K_list, prs: PRSResult | None = None) ->
         r[j] = 1.0
         rows += [r, -r]
         rhs += [e, e]
+    for j in range(N_ERROR, n, 2):  # the past commands of the response model
+        for i, v in enumerate(config.V):
+            r = np.eye(n)[j + i]
+            rows += [r, -r]
+            rhs += [v, v]
     for i, K in enumerate(K_list):
         for j, v in enumerate(V[i]):
             rows += [K[j], -K[j]]
@@ -174,14 +219,17 @@ def design_outer(params: PlantParameters, q_trim: np.ndarray, config: OuterConfi
         If the terminal set (30) is empty, unbounded or fails its LP certificate.
     """
     lpv = build_outer_lpv(params, q_trim, config.Ts, config.accel_max, config.discretisation)
-    Q = np.diag(config.Q)
-    R = np.diag(config.R)
-    ly = design_outer_lyapunov(list(lpv.A), list(lpv.B), Q, R)
+    # the response model (issue 31): the past commands as states, the design on the extension
+    taps = np.array(config.response_taps) if config.prediction == "response" else None
+    A, B = (lpv.A, lpv.B) if taps is None else extended_model(lpv.A, lpv.B, taps)
+    n = A.shape[1]
+    Q, R = planning_weights(config, n)
+    ly = design_outer_lyapunov(list(A), list(B), Q, R)
     P = np.asarray(ly.P)
-    K_v = np.array([mismatch_gain(lpv.A[i], lpv.B[i], P, R) for i in range(4)])
-    closed = [lpv.A[i] + lpv.B[i] @ K_v[i] for i in range(4)]
+    K_v = np.array([mismatch_gain(A[i], B[i], P, R) for i in range(4)])
+    closed = [A[i] + B[i] @ K_v[i] for i in range(4)]
     prs = None
-    W = np.array(config.W)
+    W = np.concatenate([config.W, np.zeros(n - N_ERROR)])
     if config.guarantee == "stochastic":
         # indirect feedback: the terminal set is the nominal one (W = 0) in the tightened set
         prs = _stochastic_prs(config, closed, K_v)
@@ -210,6 +258,7 @@ def design_outer(params: PlantParameters, q_trim: np.ndarray, config: OuterConfi
         omega=omega,
         q_trim=np.array(q_trim, dtype=float),
         prs=prs,
+        taps=taps,
     )
 
 
@@ -274,6 +323,10 @@ class OuterMemory:
         The stochastic tube's nominal state for the next step, z+ = A z + B g_0, in the
         heading frame of the step that predicted it (issue 34; kept, unused, by the other
         planners).
+    history : ndarray (RESPONSE_TAPS_MAX - 2, 2)
+        The inertial Upsilon of the steps before the one in flight, newest first [N] (0, the
+        hover trim's, before them): the response model's past commands (kept, unused, by the
+        delay model).
     """
 
     integral: np.ndarray = field(default_factory=lambda: np.zeros(2))
@@ -282,6 +335,7 @@ class OuterMemory:
     prediction: np.ndarray = field(default_factory=lambda: np.zeros(N_ERROR))
     dhat: np.ndarray = field(default_factory=lambda: np.zeros(2))
     nominal: np.ndarray = field(default_factory=lambda: np.zeros(N_ERROR))
+    history: np.ndarray = field(default_factory=lambda: np.zeros((RESPONSE_TAPS_MAX - 2, 2)))
 
     def vector(self) -> np.ndarray:
         """The ``mem`` argument of ``tr_outer_pre`` (:data:`~tiltrotor.model.layout.MEMORY_SIZE`)."""
@@ -294,7 +348,13 @@ class OuterMemory:
         mem[MEM_PREDICTION] = self.prediction
         mem[MEM_DHAT] = self.dhat
         mem[MEM_NOMINAL] = self.nominal
+        mem[MEM_HISTORY] = np.ravel(self.history)
         return mem
+
+    def shifted_history(self) -> np.ndarray:
+        """The history after a step: the Upsilon in flight now becomes the newest entry."""
+        newest = np.zeros(2) if self.ups is None else self.ups
+        return np.vstack([newest[None, :], self.history[:-1]])
 
 
 @dataclass(frozen=True)
@@ -303,7 +363,8 @@ class OuterOutput:
     theta_d: float
     upsilon: np.ndarray  # inertial [Upsilon_1, Upsilon_2] [N]
     delta_upsilon: np.ndarray  # heading-frame K e_hat + g_0 (the effective input, in V) [N]
-    error: np.ndarray  # (10,) heading-frame error state the plan starts from
+    error: np.ndarray  # (N,) the planning state the plan starts from: the heading-frame error
+    # (delay-predicted), with the response model the error measured now and the past commands
     solution: MPCSolution
     K: np.ndarray
     error_measured: np.ndarray  # (10,) the error measured now (before the delay prediction)
@@ -327,6 +388,7 @@ def _step_functions(outer: OuterController, params: PlantParameters):
     h = hashlib.sha256()
     planner = outer.mpc
     arrays = [d.P, d.lpv.A, d.lpv.B, d.q_trim, outer.S_gamma]
+    arrays += [] if d.taps is None else [d.taps]
     arrays += [
         getattr(planner, k)
         for k in ("W", "F", "fo", "Q", "R", "P", "prs_E", "prs_S")
@@ -393,17 +455,19 @@ class OuterController:
             return self._mpc(
                 design, np.zeros(N_ERROR), om.A, om.b, prs.tight_E, prs.factor**2 * prs.sigma
             )
-        return self._mpc(design, design.config.W, om.A, om.b)
+        return self._mpc(design, design.disturbance_box(), om.A, om.b)
 
     def _mpc(self, design: OuterDesign, W, Omega_A, Omega_b, prs_E=None, prs_S=None) -> TubeMPC:
         """The design's QP with the disturbance box W and the terminal set {Omega_A x <= b}
         (with ``prs_E``, ``prs_S`` the stochastic tube's, :class:`TubeMPC`)."""
         cfg = design.config
+        A, B = design.model()
+        Q, R = design.weights()
         return TubeMPC(
-            self.lpv.A,
-            self.lpv.B,
-            np.diag(cfg.Q),
-            self.R,
+            A,
+            B,
+            Q,
+            R,
             design.P,
             cfg.E,
             cfg.V,
@@ -435,6 +499,7 @@ class OuterController:
             prediction=np.array(m.prediction, dtype=float),
             dhat=np.array(m.dhat, dtype=float),
             nominal=np.array(m.nominal, dtype=float),
+            history=np.array(m.history, dtype=float),
         )
 
     def restore(self, memory: OuterMemory) -> None:
@@ -537,6 +602,7 @@ class OuterController:
             prediction=np.asarray(prediction, dtype=float).ravel(),
             dhat=np.asarray(o["dhat"], dtype=float).ravel(),
             nominal=np.asarray(nominal, dtype=float).ravel(),
+            history=mem.shifted_history(),
         )
         st.steps += 1
         st.qp_status.append(sol.status)

@@ -18,7 +18,7 @@ import casadi as ca
 import numpy as np
 
 from ..model.dynamics import pack_parameters, symbolic_model
-from ..model.layout import ALPHA_L, ALPHA_R, E_DQ2, E_LOAD, N_Q1, PHI, Q2, THETA
+from ..model.layout import ALPHA_L, ALPHA_R, E_DQ2, E_LOAD, N_ERROR, N_Q1, PHI, Q2, THETA
 from ..model.params import PlantParameters
 
 __all__ = [
@@ -30,6 +30,10 @@ __all__ = [
     "vertex_weight_expressions",
     "euler_with_integrators",
     "zoh_with_integrators",
+    "response_lift",
+    "extended_pair",
+    "extended_model",
+    "response_forcing",
 ]
 
 #: Vertices of the polytope Delta of reference accelerations, in units of accel_max: the one
@@ -222,3 +226,63 @@ def build_outer_lpv(
         total_mass=params.total_mass,
         upsilon_gain=gain,
     )
+
+
+def response_lift(taps) -> tuple[np.ndarray, ...]:
+    """The constant matrices of the outer model with the attitude response (issue 31).
+
+    With taps h_j (n, m) (the share of a command realised in outer period j after it, per input
+    channel) the model is e_{k+1} = A e_k + B (h_0 c_k + ... + h_{n-1} c_{k-n+1}) on the state
+    xi_k = [e_k, c_{k-1}, ..., c_{k-n+1}] (N = n_e + m (n - 1)), so that
+    A_x = T A T' + T B Hh + S and B_x = T B H0 + Sb, linear in (A, B). Returns (T (N, n_e)
+    placed for n_e = :data:`~tiltrotor.model.layout.N_ERROR`, Hh (m, N), H0 (m, m), S (N, N),
+    Sb (N, m)).
+    """
+    taps = np.asarray(taps, dtype=float)
+    n, m = taps.shape
+    N = N_ERROR + m * (n - 1)
+    T = np.eye(N, N_ERROR)
+    Hh = np.zeros((m, N))
+    S = np.zeros((N, N))
+    Sb = np.zeros((N, m))
+    for j in range(1, n):
+        Hh[:, N_ERROR + m * (j - 1) : N_ERROR + m * j] = np.diag(taps[j])
+    if n > 1:
+        Sb[N_ERROR : N_ERROR + m] = np.eye(m)  # c_k becomes c_{k-1} at the next step
+        for j in range(1, n - 1):
+            rows = slice(N_ERROR + m * j, N_ERROR + m * (j + 1))
+            S[rows, N_ERROR + m * (j - 1) : N_ERROR + m * j] = np.eye(m)
+    return T, Hh, np.diag(taps[0]), S, Sb
+
+
+def extended_pair(A, B, lift):
+    """(A_x, B_x) of one outer model (A, B) (numpy arrays or CasADi expressions) with the
+    attitude response of ``lift`` (:func:`response_lift`)."""
+    T, Hh, H0, S, Sb = lift
+    if isinstance(A, np.ndarray):
+        return T @ A @ T.T + T @ B @ Hh + S, T @ B @ H0 + Sb
+    T, Hh, H0, S, Sb = (ca.sparsify(ca.DM(a)) for a in lift)
+    return T @ A @ T.T + T @ B @ Hh + S, T @ B @ H0 + Sb
+
+
+def extended_model(A: np.ndarray, B: np.ndarray, taps) -> tuple[np.ndarray, np.ndarray]:
+    """The vertex models (A (v, 10, 10), B (v, 10, m)) with the attitude response of the taps
+    (n, m), or (n,) for every channel: (A_x (v, N, N), B_x (v, N, m)) (:func:`response_lift`)."""
+    taps = np.asarray(taps, dtype=float)
+    if taps.ndim == 1:
+        taps = np.tile(taps[:, None], (1, np.shape(B)[2]))
+    lift = response_lift(taps)
+    pairs = [extended_pair(np.asarray(a), np.asarray(b), lift) for a, b in zip(A, B, strict=True)]
+    return np.array([p[0] for p in pairs]), np.array([p[1] for p in pairs])
+
+
+def response_forcing(taps, c, xi):
+    """The force the response model applies over the next period, h_0 c + sum_j h_j c_{k-j}
+    (m,), for the input c (m,) and the state xi = [e, c_{k-1}, ...] (numpy or CasADi)."""
+    taps = np.asarray(taps, dtype=float)
+    n, m = taps.shape
+    const = np.asarray if isinstance(c, np.ndarray) else ca.DM
+    forced = const(taps[0]) * c
+    for j in range(1, n):
+        forced = forced + const(taps[j]) * xi[N_ERROR + m * (j - 1) : N_ERROR + m * j]
+    return forced

@@ -30,6 +30,7 @@ from ..model.layout import (
     MEM_DELTA_UPSILON,
     MEM_DHAT,
     MEM_HAS_UPSILON,
+    MEM_HISTORY,
     MEM_INTEGRAL,
     MEM_NOMINAL,
     MEM_PREDICTION,
@@ -50,7 +51,12 @@ from ..model.layout import (
     planar_entries,
 )
 from ..model.params import PlantParameters
-from .outer_model import vertex_weight_expressions
+from .outer_model import (
+    extended_pair,
+    response_forcing,
+    response_lift,
+    vertex_weight_expressions,
+)
 
 __all__ = [
     "PRE_OUTPUTS",
@@ -165,13 +171,20 @@ def _heading(psi):
 
 
 def pre_function(outer) -> tuple[ca.Function, dict]:
-    """``tr_outer_pre(x (20), planar (6), mem (19))`` of one outer controller, with the sizes the
+    """``tr_outer_pre(x (20), planar (6), mem)`` of one outer controller, with the sizes the
     runtimes need (``nv``, ``ncon``, ``nF``, ``nafw`` and the terminal facets ``F``).
 
     ``planar`` = [x, dx, d2x, y, dy, d2y] of the reference; ``mem`` = [integral (2), Upsilon in
     flight (2, inertial), whether it exists, the previous Delta Upsilon (2, heading frame), the
     previous step's ``prediction`` of the error measured now (10), the disturbance estimate
-    (2, inertial)] (:data:`MEMORY_SIZE`).
+    (2, inertial), the stochastic tube's nominal state (10), the Upsilon before the one in
+    flight (pairs, newest first)] (:data:`MEMORY_SIZE`).
+
+    With ``prediction = "delay"`` the planning state ``err`` is the error predicted
+    ``delay_steps`` ahead (10). With ``"response"`` (issue 31) it is the error measured now and
+    the past effective commands, [e, c_{k-1}, ..., c_{k-n+1}] (10 + 2 (n - 1) for n taps), the
+    state of the model the design extended
+    (:func:`~tiltrotor.control.outer_model.extended_model`).
 
     With ``disturbance_gain`` L > 0 (offset-free MPC, issue 21) the loop estimates a planar
     force d [N] that enters like Delta Upsilon, e+ = A e + B (Delta Upsilon + d) + w: the
@@ -214,17 +227,26 @@ def pre_function(outer) -> tuple[ca.Function, dict]:
         residual = err_meas - mem[MEM_PREDICTION]
         update = cfg.disturbance_gain * ca.solve(B.T @ B, B.T @ residual)
         d_hat = d_hat + ca.if_else(in_flight, update, ca.DM.zeros(2))  # none before a step
-    if cfg.delay_steps:
+    ups_tr = ca.DM(lpv.upsilon_gain) @ zeta
+    taps = outer.design.taps
+    if taps is not None:
+        # The response model (issue 31): no prediction; the plan starts from the error now and
+        # the past effective commands (the inertial Upsilon in the heading frame now, less
+        # the trim's, plus the estimate: the model's input), 0 before the first step.
+        past = [mem[MEM_UPSILON]]
+        past += [mem[MEM_HISTORY][2 * j : 2 * j + 2] for j in range(taps.shape[0] - 2)]
+        eff = [ca.if_else(in_flight, Rt @ c - ups_tr + d_hat, ca.DM.zeros(2)) for c in past]
+        err = ca.vertcat(err, *eff[: taps.shape[0] - 1])
+    elif cfg.delay_steps:
         # The command issued now is realised one outer step later (smooth-step shaper):
         # predict the error at that time with the outer model and the command in flight.
-        ups_tr = ca.DM(lpv.upsilon_gain) @ zeta
         u_fl = ca.if_else(in_flight, Rt @ mem[MEM_UPSILON], ups_tr)
         err = A @ err + B @ (u_fl - ups_tr + d_hat)
     planner = outer.mpc
     stochastic = bool(getattr(planner, "stochastic", False))
     # the stochastic tube plans from the measured error (recovery initialisation, issue 34);
     # its fallback, the indirect-feedback QP, from the nominal state z
-    x0 = err if stochastic or cfg.initial_condition == "measured" else ca.SX.zeros(N_ERROR)
+    x0 = err if stochastic or cfg.initial_condition == "measured" else ca.SX.zeros(err.shape[0])
     outs = {"err": err, "x0": x0, "clipped": clipped, "err_meas": err_meas, "A": A, "B": B}
     outs["dhat"] = Rt.T @ d_hat
     qp = getattr(planner, "qp_expressions", None)
@@ -266,7 +288,8 @@ def pre_function(outer) -> tuple[ca.Function, dict]:
                 outs["f_z"] = f_z
         names = PRE_OUTPUTS + (NOMINAL_OUTPUTS if stochastic else ())
     else:
-        outs["K"] = mismatch_gain_expr(A, B, ca.DM(outer.design.P), ca.DM(outer.R))
+        Ax, Bx = (A, B) if taps is None else extended_pair(A, B, response_lift(taps))
+        outs["K"] = mismatch_gain_expr(Ax, Bx, ca.DM(outer.design.P), ca.DM(outer.R))
         outs["tE"] = ca.DM(np.tile(cfg.E, cfg.Np + 1))
         outs["tV"] = ca.DM(np.tile(cfg.V, cfg.Np))
         names = GAIN_OUTPUTS
@@ -283,7 +306,7 @@ def pre_function(outer) -> tuple[ca.Function, dict]:
             "soft_scale": planner.soft_scale,
         }
     else:
-        dims = {"nv": 0, "ncon": 0, "nF": 0, "nafw": 0, "F": np.zeros((0, N_ERROR))}
+        dims = {"nv": 0, "ncon": 0, "nF": 0, "nafw": 0, "F": np.zeros((0, err.shape[0]))}
         dims["soft_scale"] = np.zeros(0)
     return fun, dims
 
@@ -308,13 +331,15 @@ def post_function(outer, params: PlantParameters) -> ca.Function:
     command rate limited always, as the MPC's are by their rate rows.
     """
     cfg, lpv = outer.cfg, outer.lpv
+    n = outer.design.P.shape[0]  # the planning state: 10, or with the response model's history
+    taps = outer.design.taps
     x = ca.SX.sym("x", NX)
     pr = ca.SX.sym("planar", PLANAR_SIZE)
     u = ca.SX.sym("u", NU)
-    err = ca.SX.sym("err", N_ERROR)
-    x_now = ca.SX.sym("x_now", N_ERROR)
+    err = ca.SX.sym("err", n)
+    x_now = ca.SX.sym("x_now", n)
     g0 = ca.SX.sym("g0", 2)
-    K = ca.SX.sym("K", 2, N_ERROR)
+    K = ca.SX.sym("K", 2, n)
     dprev = ca.SX.sym("dups_prev", 2)
     rclip = ca.SX.sym("rate_clip")
     integral = ca.SX.sym("integral", 2)
@@ -338,12 +363,18 @@ def post_function(outer, params: PlantParameters) -> ca.Function:
     # the inner loop is only asked for attitudes it can fly
     phi, theta, sat = attitude_inversion(ups, known, x[PSI], cfg.tilt_max)
     integral_new = integral + lpv.Ts * (x[PLANAR] - pr[planar_entries(0)])
-    # with the one-step delay, err is already the prediction of the next measured error (the
-    # command in flight acts until then); without it, the command just computed acts
-    prediction = err if cfg.delay_steps else A @ err + B @ d_ups
-    # the nominal state of the next step, z+ = A z + B g_0 (the stochastic tube's, in this
-    # step's heading frame: the QP's own prediction)
-    nominal_next = A @ x_now + B @ g0
+    if taps is not None:
+        # the response model: the command just computed and the past ones, each by its share
+        e = slice(0, N_ERROR)
+        prediction = A @ err[e] + B @ response_forcing(taps, d_ups, err)
+        nominal_next = A @ x_now[e] + B @ response_forcing(taps, g0, x_now)
+    else:
+        # with the one-step delay, err is already the prediction of the next measured error
+        # (the command in flight acts until then); without it, the command just computed acts
+        prediction = err if cfg.delay_steps else A @ err + B @ d_ups
+        # the nominal state of the next step, z+ = A z + B g_0 (the stochastic tube's, in this
+        # step's heading frame: the QP's own prediction)
+        nominal_next = A @ x_now + B @ g0
     return ca.Function(
         "tr_outer_post",
         [x, pr, u, err, x_now, g0, K, dprev, rclip, integral, A, B, dhat],

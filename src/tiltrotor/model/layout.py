@@ -113,6 +113,8 @@ __all__ = [
     "MEM_PREDICTION",
     "MEM_DHAT",
     "MEM_NOMINAL",
+    "RESPONSE_TAPS_MAX",
+    "MEM_HISTORY",
     "MEMORY_SIZE",
 ]
 
@@ -220,4 +222,10 @@ MEM_PREDICTION = slice(7, 7 + N_ERROR)  # the previous step's prediction of the 
 MEM_DHAT = slice(MEM_PREDICTION.stop, MEM_PREDICTION.stop + 2)  # disturbance estimate [N]
 # the stochastic tube's nominal state for now (issue 34), its planar pairs inertial
 MEM_NOMINAL = slice(MEM_DHAT.stop, MEM_DHAT.stop + N_ERROR)
-MEMORY_SIZE = MEM_NOMINAL.stop
+#: The most outer periods of attitude response the outer model may carry (``outer.prediction =
+#: "response"``, issue 31: the measured responses last 5 periods).
+RESPONSE_TAPS_MAX = 8
+# the inertial Upsilon of the steps before the one in flight, newest first [N] (pairs): the
+# command history of the response model (n taps use the first n - 2 pairs)
+MEM_HISTORY = slice(MEM_NOMINAL.stop, MEM_NOMINAL.stop + 2 * (RESPONSE_TAPS_MAX - 2))
+MEMORY_SIZE = MEM_HISTORY.stop

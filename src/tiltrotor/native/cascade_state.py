@@ -69,10 +69,11 @@ def _head(dims: dict) -> type[ctypes.Structure]:
             ("pred_prev", _D * n),
             ("dhat", _D * 2),
             ("nominal", _D * n),
+            ("hist", _D * (2 * int(dims["TR_NHIST"]))),
             ("rate_ref", _D * 2),
             ("have_plan", ctypes.c_int),
             ("g_prev", _D * (int(dims["TR_NV"]) + 1)),
-            ("xnom_prev", _D * int(dims["TR_NXNOM"])),
+            ("xnom_prev", _D * int(dims["TR_NXINOM"])),
             ("cmd", _D * 2),
             ("sh", Shaper),
             ("s", _D * NS),
@@ -99,5 +100,6 @@ def read_state(native) -> CascadeState:
         prediction=arr(h.pred_prev),
         dhat=arr(h.dhat),
         nominal=arr(h.nominal),
+        history=arr(h.hist).reshape(-1, 2),
     )
     return CascadeState(arr(h.s), arr(h.sh.state), memory)

@@ -24,7 +24,7 @@ from ..control.outer import OuterController
 from ..control.outer_step import post_function, pre_function
 from ..control.shaping import SHAPER_POLYNOMIAL, ReferenceFilter, SmoothStepShaper
 from ..model.dynamics import pack_parameters
-from ..model.layout import MEMORY_SIZE, NU, ROLL_PITCH
+from ..model.layout import MEMORY_SIZE, NU, RESPONSE_TAPS_MAX, ROLL_PITCH
 from ..model.simulate import plant_step_functions
 from .abi import abi_files
 
@@ -126,6 +126,7 @@ def cascade_sources(
     sz = [max(getattr(f, k)() for f in funs) for k in ("sz_arg", "sz_res", "sz_iw", "sz_w")]
     cfg = config.outer
     n, Np = 10, cfg.Np
+    n_xi = int(outer.design.P.shape[0])  # the planning state (with the response model's history)
     if isinstance(shaper, SmoothStepShaper):
         ratio = config.inner_steps_per_outer
         live = int(np.ceil((shaper.duration + shaper.box * shaper.Ts) / (ratio * shaper.Ts))) + 2
@@ -143,6 +144,9 @@ def cascade_sources(
         "TR_NV": dims["nv"],
         "TR_NCON": dims["ncon"],
         "TR_NXNOM": (Np + 1) * n,
+        "TR_NXI": n_xi,
+        "TR_NXINOM": (Np + 1) * n_xi,
+        "TR_NHIST": RESPONSE_TAPS_MAX - 2,
         "TR_NTE": (Np + 1) * len(cfg.E),
         "TR_NTV": Np * 2,
         "TR_MEM": MEMORY_SIZE,
@@ -178,7 +182,7 @@ def cascade_sources(
     lines += [f"#define {k} {float(v)!r}" for k, v in doubles.items()]
     body = "\n".join(lines) + "\n"
     body += _c_array("TR_SOFT_S", dims["soft_scale"])  # scale of each QP row when soft
-    body += _c_array("TR_OMEGA_F", dims["F"])  # terminal set facets, column-major (nF x 10)
+    body += _c_array("TR_OMEGA_F", dims["F"])  # terminal set facets, column-major (nF x TR_NXI)
     body += _c_int_array("TR_AFW_START", afw_start)  # AfW's structural nonzeros (CCS)
     body += _c_int_array("TR_AFW_ROW", afw_row)
     body += _c_array("TR_INNER_K", inner.gain)  # column-major (4 x 20)

@@ -370,7 +370,9 @@ def tube_metrics(arrays: dict, meta: dict) -> dict:
         out["w_in_W_worst"] = float(in_w.mean(axis=0).min())
     else:
         out["w_in_W_fraction"] = out["w_in_W_worst"] = float("nan")
-    inside = tube_containment(arrays, int(cfg.get("delay_steps", 0)), E)
+    # the response model plans from the error measured now (no delay prediction)
+    delay = int(cfg.get("delay_steps", 0)) if cfg.get("prediction", "delay") == "delay" else 0
+    inside = tube_containment(arrays, delay, E)
     if inside.size:
         out["tube_containment_fraction"] = float(inside.all(axis=1).mean())
         out["tube_containment_first"] = float(inside[:, 0].mean())

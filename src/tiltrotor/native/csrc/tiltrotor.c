@@ -153,10 +153,10 @@ static int solve_soft(tiltrotor_ctx *c, int rate, int *n_active, double *slack) 
 
 int tiltrotor_outer_step(tiltrotor_ctx *c, const double x[20], const double ref[20],
                          tiltrotor_outer_out *out) {
-    double planar[6], mem[TR_MEM], u[4], x_now[TR_N], g0[2] = {0.0, 0.0};
+    double planar[6], mem[TR_MEM], u[4], x_now[TR_NXI], g0[2] = {0.0, 0.0};
     double att[2], ups[2], dups[2], integral[2], sat, rate_clip = 0.0;
     double prediction[TR_N], demand[2], nominal[TR_N];
-    double x_nom[TR_NXNOM];
+    double x_nom[TR_NXINOM];
     int status = TR_QP_OPTIMAL, fallback = 0, n_active = 0, events = 0, rate_dropped = 0;
     int lost = 0, recovery = 0;
     double slack = 0.0;
@@ -178,6 +178,7 @@ int tiltrotor_outer_step(tiltrotor_ctx *c, const double x[20], const double ref[
     mem[7 + TR_N] = c->dhat[0];
     mem[8 + TR_N] = c->dhat[1];
     memcpy(mem + 9 + TR_N, c->nominal, sizeof c->nominal);
+    memcpy(mem + 9 + 2 * TR_N, c->hist, sizeof c->hist);
     c->arg[0] = x;
     c->arg[1] = planar;
     c->arg[2] = mem;
@@ -209,16 +210,16 @@ int tiltrotor_outer_step(tiltrotor_ctx *c, const double x[20], const double ref[
         for (int k = 0; k < TR_NF; ++k) h[k] = 0.0;
         for (int j = 0; j < TR_NAFW; ++j) {
             for (int k = 0; k < TR_NF; ++k) g[k] = 0.0;
-            if (TR_AFW_START[j + 1] - TR_AFW_START[j] == TR_N) {
-                for (int i = 0; i < TR_N; ++i) {
-                    const double a = c->pre.AfW[i + TR_N * j];
+            if (TR_AFW_START[j + 1] - TR_AFW_START[j] == TR_NXI) {
+                for (int i = 0; i < TR_NXI; ++i) {
+                    const double a = c->pre.AfW[i + TR_NXI * j];
                     const double *col = TR_OMEGA_F + TR_NF * i;
                     for (int k = 0; k < TR_NF; ++k) g[k] += col[k] * a;
                 }
             } else {
                 for (int e = TR_AFW_START[j]; e < TR_AFW_START[j + 1]; ++e) {
                     const int i = TR_AFW_ROW[e];
-                    const double a = c->pre.AfW[i + TR_N * j];
+                    const double a = c->pre.AfW[i + TR_NXI * j];
                     const double *col = TR_OMEGA_F + TR_NF * i;
                     for (int k = 0; k < TR_NF; ++k) g[k] += col[k] * a;
                 }
@@ -254,7 +255,7 @@ int tiltrotor_outer_step(tiltrotor_ctx *c, const double x[20], const double ref[
             memcpy(c->pre.PhiX, c->pre.PhiX_z, sizeof c->pre.PhiX_z);
             /* the applied K (err - z) + g_0 is what the rate limit bounds */
             for (int i = 0; i < 2; ++i)
-                for (int j = 0; j < TR_N; ++j)
+                for (int j = 0; j < TR_NXI; ++j)
                     c->rate_ref[i] -= c->pre.K[i + 2 * j] * (c->pre.err[j] - c->pre.x0[j]);
         }
         if (!ok && TR_RATE_LIMIT > 0) {
@@ -280,11 +281,11 @@ int tiltrotor_outer_step(tiltrotor_ctx *c, const double x[20], const double ref[
         }
 #endif
         if (ok) {
-            for (int i = 0; i < TR_N; ++i) x_now[i] = c->pre.x0[i];
+            for (int i = 0; i < TR_NXI; ++i) x_now[i] = c->pre.x0[i];
             /* x_nom[i][r] = PhiX[i n + r] + Gam[i n + r, :] g */
-            for (int row = 0; row < TR_NXNOM; ++row) {
+            for (int row = 0; row < TR_NXINOM; ++row) {
                 double s = c->pre.PhiX[row];
-                for (int j = 0; j < TR_NV; ++j) s += c->pre.Gam[row + TR_NXNOM * j] * c->g[j];
+                for (int j = 0; j < TR_NV; ++j) s += c->pre.Gam[row + TR_NXINOM * j] * c->g[j];
                 x_nom[row] = s;
             }
             g0[0] = c->g[0];
@@ -295,10 +296,11 @@ int tiltrotor_outer_step(tiltrotor_ctx *c, const double x[20], const double ref[
             const int off = TR_NV > 2 ? 2 : 0; /* g_1 of the old plan (g_0 if Nc = 1) */
             g0[0] = c->g_prev[off];
             g0[1] = c->g_prev[off + 1];
-            for (int i = 0; i < TR_N; ++i) x_now[i] = c->xnom_prev[TR_N + i];
-            for (int row = 0; row < TR_NXNOM - TR_N; ++row) x_nom[row] = c->xnom_prev[TR_N + row];
-            for (int i = 0; i < TR_N; ++i)
-                x_nom[TR_NXNOM - TR_N + i] = c->xnom_prev[TR_NXNOM - TR_N + i];
+            for (int i = 0; i < TR_NXI; ++i) x_now[i] = c->xnom_prev[TR_NXI + i];
+            for (int row = 0; row < TR_NXINOM - TR_NXI; ++row)
+                x_nom[row] = c->xnom_prev[TR_NXI + row];
+            for (int i = 0; i < TR_NXI; ++i)
+                x_nom[TR_NXINOM - TR_NXI + i] = c->xnom_prev[TR_NXINOM - TR_NXI + i];
         } else {
             fallback = 2;
         }
@@ -340,6 +342,9 @@ int tiltrotor_outer_step(tiltrotor_ctx *c, const double x[20], const double ref[
         c->have_plan = 0; /* a second failure in a row falls back to K e alone */
     }
 #endif
+    /* the Upsilon in flight becomes the newest of the history (0, the hover trim's, before) */
+    memmove(c->hist + 2, c->hist, sizeof c->hist - 2 * sizeof c->hist[0]);
+    for (int i = 0; i < 2; ++i) c->hist[i] = c->have_ups_prev ? c->ups_prev[i] : 0.0;
     for (int i = 0; i < 2; ++i) {
         c->dups_prev[i] = dups[i];
         c->ups_prev[i] = ups[i];
@@ -375,7 +380,9 @@ int tiltrotor_outer_step(tiltrotor_ctx *c, const double x[20], const double ref[
         memcpy(out->prediction, prediction, sizeof out->prediction);
         memcpy(out->demand, demand, sizeof out->demand);
         memcpy(out->disturbance, c->pre.dhat, sizeof out->disturbance);
-        memcpy(out->x_nom, x_nom, sizeof out->x_nom);
+        /* the error states of each planned step (the first TR_N of each TR_NXI) */
+        for (int k = 0; k <= TR_NP; ++k)
+            memcpy(out->x_nom + TR_N * k, x_nom + TR_NXI * k, TR_N * sizeof x_nom[0]);
         memcpy(out->tight_E, c->pre.tE, sizeof out->tight_E);
         memcpy(out->tight_V, c->pre.tV, sizeof out->tight_V);
         out->qp_status = status;

@@ -42,11 +42,13 @@ typedef struct {
     double pred_prev[TR_N];       /* the last prediction of the error measured now */
     double dhat[2];               /* disturbance estimate (inertial) [N] */
     double nominal[TR_N];         /* stochastic tube: nominal state for now (planar inertial) */
+    double hist[2 * TR_NHIST];    /* the inertial Upsilon before the one in flight, newest first
+                                     (the response model's past commands) */
     double rate_ref[2];           /* the rate rows' reference for g_0 (dups_prev; stochastic:
                                      less K (err - z)) */
     int have_plan;
     double g_prev[TR_NV + 1];
-    double xnom_prev[TR_NXNOM];
+    double xnom_prev[TR_NXINOM];  /* the last plan, (Np + 1) x TR_NXI */
     double cmd[2];                /* attitude command held for the shaper */
     tiltrotor_shaper sh;          /* attitude-reference shaper */
     /* inner loop: f_R, f_L, df_R, df_L, 4 integrals, the input held */
@@ -55,16 +57,18 @@ typedef struct {
     double u_hist[4 * (TR_PRED + 1)];
     tiltrotor_counters counters;
     /* work */
-    struct {  /* outputs of tr_outer_pre (dense, column-major) */
-        double err[TR_N], x0[TR_N], clipped, K[2 * TR_N], tE[TR_NTE], tV[TR_NTV];
+    struct {  /* outputs of tr_outer_pre (dense, column-major); err, x0, K and the plan are of
+               * the planning state (TR_NXI: the error, and the response model's history) */
+        double err[TR_NXI], x0[TR_NXI], clipped, K[2 * TR_NXI], tE[TR_NTE], tV[TR_NTV];
         double err_meas[TR_N], A[TR_N * TR_N], B[TR_N * 2], dhat[2];
         double H[TR_NV * TR_NV + 1], f[TR_NV + 1], C[TR_NCON * TR_NV + 1];
-        double lower[TR_NCON + 1], upper[TR_NCON + 1], PhiX[TR_NXNOM], Gam[TR_NXNOM * TR_NV + 1];
-        double AfW[TR_N * TR_NAFW + 1];  /* generators of R_Np scaled by W, (10 x TR_NAFW) */
+        double lower[TR_NCON + 1], upper[TR_NCON + 1], PhiX[TR_NXINOM];
+        double Gam[TR_NXINOM * TR_NV + 1];
+        double AfW[TR_NXI * TR_NAFW + 1];  /* generators of R_Np scaled by W (TR_NXI x TR_NAFW) */
 #if TR_STOCH
         /* the stochastic tube's QP from the nominal state z (NOMINAL_OUTPUTS) */
-        double x0_z[TR_N], f_z[TR_NV + 1], lower_z[TR_NCON + 1], upper_z[TR_NCON + 1];
-        double PhiX_z[TR_NXNOM];
+        double x0_z[TR_NXI], f_z[TR_NV + 1], lower_z[TR_NCON + 1], upper_z[TR_NCON + 1];
+        double PhiX_z[TR_NXINOM];
 #endif
     } pre;
     /* the QP handed to the solver: the condensed rows plus the rate rows, or the soft problem
