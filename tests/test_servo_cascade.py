@@ -23,15 +23,22 @@ def test_the_vehicle_names_its_controller():
     assert shipped_controller("paper") is None  # params/controller.toml itself
     assert str(shipped_controller("hardware")).endswith("hardware-controller.toml")
     table, keys = controller_table("hardware")
-    # only what the servos need differs from the paper's tuning
+    # only what the servos need differs from the paper's tuning (issue 31: the inner loop for
+    # the servos and the outer model with the attitude response they realise)
     assert sorted(keys) == [
+        "inner.bandwidths",
         "inner.epsilon",
         "inner.predict_measured_delay",
         "inner.shaper_box",
         "inner.shaper_duration",
+        "outer.R",
+        "outer.prediction",
+        "outer.response_taps",
     ]
     cfg = load_controller_config("hardware")
-    assert cfg.outer == load_controller_config().outer
+    paper = load_controller_config().outer
+    assert cfg.outer.prediction == "response" and paper.prediction == "delay"
+    assert np.allclose(cfg.outer.R, 2 * np.array(paper.R), rtol=1e-15)
     assert cfg.inner.epsilon < np.exp(-cfg.inner.Ts / HW.tilt.response.velocity_tau)
 
 
@@ -97,6 +104,16 @@ def test_both_loops_fly_the_hardware_vehicle_alike(flights):
     assert np.abs(x_py - x_c).max() <= 1e-9 * max(1.0, np.abs(x_py).max())
     assert np.abs(py.arrays["u"] - c.arrays["u"]).max() <= 1e-9 * np.abs(py.arrays["u"]).max()
     assert py.meta["metrics"]["status"] == "completed"
+    # the outer step of the response model (issue 31) alike in both: its log, plan, prediction
+    for key in ("outer_error", "outer_x_nom", "outer_prediction", "outer_upsilon"):
+        a, b = py.arrays[key], c.arrays[key]
+        assert np.abs(a - b).max() <= 1e-9 * max(1.0, np.abs(a).max()), key
+
+
+def test_the_hardware_controller_plans_with_the_attitude_response(hardware_design):
+    o = hardware_design.outer
+    assert o.config.prediction == "response" and o.taps.shape == (5, 2)
+    assert o.P.shape == (18, 18)
 
 
 def test_the_servos_take_angle_commands_they_track(flights, hardware_design):
