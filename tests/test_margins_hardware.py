@@ -168,11 +168,12 @@ def test_the_margins_figure_is_drawn_from_the_results_file_alone(
     assert len(err) == 1 and "RESULTS" in err[0] and "margins" in err[0]
 
 
-def _hover_flight(design, duration, offset, delay_ms=0.0, plant=None, vehicle=None):
+def _hover_flight(design, duration, offset, delay_ms=0.0, plant=None, vehicle=None, config=None):
     """The compiled loop at the margins' hover point (1 m, yaw 0, no disturbance) from an
     ``offset`` [m] along x, the servo without dead band and encoder steps (as linearised; or
     the ``vehicle`` given), scaled by ``plant`` (the scenario's overrides), every measurement
-    ``delay_ms`` late (unknown to the controller): (t, position error norm, whether the flight
+    ``delay_ms`` late (unknown to the controller), flown by ``config`` (the shipped hardware
+    controller by default) with ``design``: (t, position error norm, whether the flight
     completed)."""
     data = load_scenario("hover").to_dict()
     data["trajectory"] = {"type": "hover", "position": [0.0, 0.0, 1.0], "yaw": 0.0}
@@ -186,7 +187,12 @@ def _hover_flight(design, duration, offset, delay_ms=0.0, plant=None, vehicle=No
     vehicle = vehicle or HW.replace(**LINEAR_SERVO)
     try:
         r = run_closed_loop(
-            from_table(Scenario, data), CONFIG, HW, vehicle=vehicle, design=design, loop="compiled"
+            from_table(Scenario, data),
+            config or CONFIG,
+            HW,
+            vehicle=vehicle,
+            design=design,
+            loop="compiled",
         )
     except IncompleteRun as exc:  # lost: what was flown until then
         r = exc.results
@@ -202,46 +208,83 @@ def _peak(t, e, start: float, width: float = 4.0) -> float:
 
 
 def test_an_offset_decays_at_the_rate_of_the_dominant_eigenvalue(hover):
-    """A 5 cm offset flown by the compiled loop decays, once the fast modes are gone (after
-    10 s), at ln|lambda_max| / T_so: the slowest mode 0.976 per outer period (-0.205 /s, a
-    0.8 Hz load swing). The next modes are the disturbance estimate's 0.970 (-0.254 /s, 24 %
-    faster) and 0.949 (-0.43 /s); 10 % tells the dominant from them, and the flight's
-    nonlinearity at amplitudes of 1e-3 m and below moves the rate by far less."""
-    _, row, design = hover
-    lam = row["slowest_modes"][0][0]
-    predicted = math.log(lam) / CONFIG.outer.Ts
+    """A 5 cm offset along x flown by the compiled loop decays, once the fast modes are gone
+    (after 10 s), at ln|lambda| / T_so of the slowest mode the offset excites: its modal
+    expansion in the monodromy's eigenvectors, the modes whose share of x is at least 1 % of
+    the largest. With the response model (issue 31) that is a 0.30 Hz swing at 0.941 per outer
+    period (-0.51 /s); the two slower modes, 0.971 (a y mode) and 0.969 (an x mode), have 1e-9
+    and 3e-4 of the offset's share, and the second takes over only after 20 s (over 10-30 s the
+    rate is -0.476 /s), so the rate is measured over 10-20 s. 10 % tells the mode from the next
+    ones (0.934, -0.57 /s), and the flight's nonlinearity at amplitudes of 1e-3 m and below moves
+    the rate by far less."""
+    _, _, design = hover
+    lins, _ = margins.linearizations(
+        margins.OperatingPoint("hover"), load_scenario(), CONFIG, HW, design
+    )
+    predicted = []
+    for lin in lins:  # both rotor lags: the flown vehicle takes each in turn
+        w, V = np.linalg.eig(lin.monodromy())
+        x0 = np.zeros(w.size)
+        x0[0] = 0.05  # the plant's x, the first state of the linearised loop
+        share = np.abs(np.linalg.solve(V, x0)) * np.abs(V[0])
+        lam = np.abs(w[share >= 1e-2 * share.max()]).max()
+        predicted.append(math.log(lam) / CONFIG.outer.Ts)
     t, e, completed = _hover_flight(design, 34.0, 0.05)
     assert completed
-    first, last = _peak(t, e, 10.0), _peak(t, e, 30.0)
-    measured = math.log(last / first) / 20.0
-    assert measured == pytest.approx(predicted, rel=0.10)
+    first, mid, last = _peak(t, e, 10.0), _peak(t, e, 20.0), _peak(t, e, 30.0)
+    measured = math.log(mid / first) / 10.0
+    for p in predicted:
+        assert measured == pytest.approx(p, rel=0.10)
     assert last < 1e-3 * 0.05  # decayed three orders of magnitude: the linear regime
 
 
 def test_the_sensor_delay_margin_is_where_hover_stops_flying(hover):
     """Every measurement delayed, unknown to the controller: 5 % below the computed sensor
     delay margin the offset still decays, 5 % above it grows (the closed loop's eigenvalue has
-    crossed the circle)."""
+    crossed the circle). The margin is the worse rotor lag's (50 ms: 21.2 ms; 30 ms: 26.9 ms),
+    so the vehicle flown has that lag both ways (the shipped one, 30 ms up and 50 ms down, still
+    flies 1.2 x the margin and is lost at 1.5 x)."""
     _, row, design = hover
+    case = f"rotor lag {HW.rotor.tau_down * 1e3:g} ms"
+    assert row["plant_cases"][case]["sensor_delay_margin"] == row["sensor_delay_margin"]
     margin_ms = row["sensor_delay_margin"] * 1e3
+    slow = HW.replace(**LINEAR_SERVO, **_with_lag(HW.rotor.tau_down))
     ratios = {}
     for f in (0.95, 1.05):
-        t, e, completed = _hover_flight(design, 40.0, 0.05, delay_ms=f * margin_ms)
+        t, e, completed = _hover_flight(design, 40.0, 0.05, delay_ms=f * margin_ms, vehicle=slow)
         ratios[f] = _peak(t, e, 36.0) / _peak(t, e, 8.0) if completed else math.inf
     assert ratios[0.95] < 0.9 and ratios[1.05] > 1.2
 
 
-def test_a_point_the_analysis_finds_unstable_is_unstable_in_flight(hover):
-    """Half the rope length: the linearised loop is unstable (rho > 1 with either lag), and the
-    compiled loop flown there without the servo's dead band grows from a 2 cm offset until it
-    is lost; with the shipped dead band the same growth stops in a limit cycle of millimetres
-    (the servo sits still inside it), which a linear margin does not describe."""
-    _, _, design = hover
+def test_a_point_the_analysis_finds_unstable_is_unstable_in_flight():
+    """Half the rope length with the paper's outer model (``outer.prediction = "delay"``, the
+    paper's R and inner bandwidths; the shipped hardware controller before issue 31's response
+    model): the linearised loop is unstable (rho > 1 with either lag), and the compiled loop
+    flown there without the servo's dead band grows from a 2 cm offset until it is lost; with
+    the shipped dead band the same growth stops in a limit cycle of millimetres (the servo sits
+    still inside it), which a linear margin does not describe. The shipped controller is stable
+    there (and flies it)."""
+    import dataclasses
+
+    from tiltrotor.control.design import get_design
+
+    paper = load_controller_config()
+    config = dataclasses.replace(
+        CONFIG,
+        inner=dataclasses.replace(CONFIG.inner, bandwidths=paper.inner.bandwidths),
+        outer=dataclasses.replace(CONFIG.outer, prediction="delay", R=paper.outer.R),
+    )
+    design = get_design(HW, config)[0]
     point = margins.OperatingPoint("rope x0.5", plant=(("geometry.rope_length", 0.5),))
-    lins, _ = margins.linearizations(point, load_scenario(), CONFIG, HW, design)
+    lins, _ = margins.linearizations(point, load_scenario(), config, HW, design)
     assert all(lin.spectral_radius() > 1.01 for lin in lins)
     plant = dict(point.plant)
-    _, _, completed = _hover_flight(design, 30.0, 0.02, plant=plant)
+    _, _, completed = _hover_flight(design, 30.0, 0.02, plant=plant, config=config)
     assert not completed
-    t, e, completed = _hover_flight(design, 30.0, 0.02, plant=plant, vehicle=HW)
+    t, e, completed = _hover_flight(design, 30.0, 0.02, plant=plant, vehicle=HW, config=config)
     assert completed and _peak(t, e, 26.0) < 0.01
+    shipped = get_design(HW, CONFIG)[0]
+    lins, _ = margins.linearizations(point, load_scenario(), CONFIG, HW, shipped)
+    assert all(lin.spectral_radius() < 1 for lin in lins)
+    _, _, completed = _hover_flight(shipped, 30.0, 0.02, plant=plant)
+    assert completed
