@@ -157,3 +157,40 @@ def test_the_response_model_refuses_the_stochastic_tube():
     table["outer"]["response_taps"] = [[0.1, 0.1]] * (RESPONSE_TAPS_MAX + 1)
     with pytest.raises(ConfigError, match=r"^outer\.response_taps: at most"):
         from_table(ControllerConfig, table)
+
+
+def test_the_wired_step_is_the_research_prototype_s(hw_design):
+    """The research's prototype (control/attitude_response.py: its own planning state, QP call,
+    demand and prediction in numpy around the delay design's compiled step) flies the same
+    commands as the wired step on the same design, over turns and accelerating references."""
+    import dataclasses
+
+    from tiltrotor.control.attitude_response import AttitudeResponseOuterLoop, ResponseOuterDesign
+    from tiltrotor.control.design import get_design
+
+    o = hw_design.outer
+    cfg = hw_design.config
+    delay = dataclasses.replace(cfg, outer=dataclasses.replace(cfg.outer, prediction="delay"))
+    A, B = o.model()
+    Q, R = o.weights()
+    response = ResponseOuterDesign(
+        o.taps, A, B, Q, R, o.P, o.K_vertices, o.disturbance_box(), o.omega, o.lyapunov
+    )
+    proto = AttitudeResponseOuterLoop(HW, get_design(HW, delay)[0], response)
+    ctl = OuterController(HW, o)
+    trim = hw_design.trim
+    rng = np.random.default_rng(2)
+    for k in range(40):
+        x = trim.x.copy()
+        x[0:2] += rng.normal(0, 0.1, 2)
+        x[PSI] = 0.3 * np.sin(0.3 * k)
+        x[8:10] += rng.normal(0, 0.03, 2)
+        x[10:12] += rng.normal(0, 0.1, 2)
+        ref = np.column_stack(
+            [rng.normal(0, 0.05, 2), rng.normal(0, 0.2, 2), rng.normal(0, 0.5, 2)]
+        )
+        out = ctl.step(x, ref, trim.u)
+        att, info = proto.step(x, ref, trim.u)
+        np.testing.assert_allclose(att, [out.phi_d, out.theta_d], rtol=0, atol=1e-12)
+        np.testing.assert_allclose(info["prediction"], out.prediction, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(info["upsilon"], out.upsilon, rtol=0, atol=1e-12)

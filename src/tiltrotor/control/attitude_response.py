@@ -1,5 +1,10 @@
 """The outer model with the realised attitude response (issue 31, research prototype).
 
+The package runs this model as ``outer.prediction = "response"`` (:func:`~tiltrotor.control.
+outer.design_outer`, :mod:`~tiltrotor.control.outer_step`, both runtimes); this module keeps the
+research's tap estimates (:func:`shaper_taps`) and its prototype loop, which the scripts of
+``docs/research/issue31`` (section h7) run and the tests compare the wired step with.
+
 The shipped outer model predicts the command in flight as a pure delay of one outer step
 (``outer.delay_steps``): the command issued at step k acts, whole, over [k+1, k+2]. The shaper
 (:class:`~tiltrotor.control.shaping.SmoothStepShaper`) realises it instead as a smooth transition
@@ -332,7 +337,7 @@ class AttitudeResponseOuterLoop:
         demand = q["K"] @ (xi - sol.x_nom_now) + sol.g[0]
         clip_rate = float(cfg.rate_limit > 0 and (bool(sol.fallback) or self.mpc.rate_dropped))
         zero = np.zeros(N_ERROR)
-        att, ups, d_ups, integral, sat, _, _ = self._post(
+        att, ups, d_ups, integral, sat, *_ = self._post(
             x, planar, u, zero, zero, demand, np.zeros((2, N_ERROR)), mem.delta_ups,
             clip_rate, mem.integral, A, B, dhat_i,
         )  # fmt: skip
