@@ -66,12 +66,19 @@ OUTER_LOG = (
         _X,
         float,
         _E,
-        "heading-frame error state the plan starts from (delay-predicted)",
+        "heading-frame error state the plan starts from (delay-predicted; with the response "
+        "model the error measured now, the past commands it also starts from left out)",
         "err",
         "error",
     ),
     OuterField(
-        "x_nom", ("horizon", *_X), float, _E, "nominal prediction of the MPC", "xnom", "x_nom"
+        "x_nom",
+        ("horizon", *_X),
+        float,
+        _E,
+        "nominal prediction of the MPC (its error states)",
+        "xnom",
+        "x_nom",
     ),
     OuterField(
         "tight_E",
