@@ -23,6 +23,18 @@ def hw_design():
     return get_design(HW, load_controller_config("hardware"))[0]
 
 
+def _perturbed(trim, rng, k):
+    """Step k's state (the trim off in position, yaw, load angles and velocity) and reference
+    (planar position, velocity and acceleration)."""
+    x = trim.x.copy()
+    x[0:2] += rng.normal(0, 0.1, 2)
+    x[PSI] = 0.3 * np.sin(0.3 * k)
+    x[8:10] += rng.normal(0, 0.03, 2)
+    x[10:12] += rng.normal(0, 0.1, 2)
+    ref = np.column_stack([rng.normal(0, 0.05, 2), rng.normal(0, 0.2, 2), rng.normal(0, 0.5, 2)])
+    return x, ref
+
+
 def test_the_paper_keeps_the_delay_model(design):
     cfg = design.config.outer
     assert cfg.prediction == "delay" and cfg.delay_steps == 1
@@ -89,14 +101,7 @@ def test_the_step_plans_from_the_error_and_the_past_commands(hw_design):
     rng = np.random.default_rng(5)
     applied = []  # the inertial Upsilon of every step, oldest first
     for k in range(25):
-        x = trim.x.copy()
-        x[0:2] += rng.normal(0, 0.1, 2)
-        x[PSI] = 0.3 * np.sin(0.3 * k)
-        x[8:10] += rng.normal(0, 0.03, 2)
-        x[10:12] += rng.normal(0, 0.1, 2)
-        ref = np.column_stack(
-            [rng.normal(0, 0.05, 2), rng.normal(0, 0.2, 2), rng.normal(0, 0.5, 2)]
-        )
+        x, ref = _perturbed(trim, rng, k)
         before = ctl.snapshot()
         out = ctl.step(x, ref, trim.u)
         assert out.error.shape == (N_ERROR + 2 * n_hist,)
@@ -181,14 +186,7 @@ def test_the_wired_step_is_the_research_prototype_s(hw_design):
     trim = hw_design.trim
     rng = np.random.default_rng(2)
     for k in range(40):
-        x = trim.x.copy()
-        x[0:2] += rng.normal(0, 0.1, 2)
-        x[PSI] = 0.3 * np.sin(0.3 * k)
-        x[8:10] += rng.normal(0, 0.03, 2)
-        x[10:12] += rng.normal(0, 0.1, 2)
-        ref = np.column_stack(
-            [rng.normal(0, 0.05, 2), rng.normal(0, 0.2, 2), rng.normal(0, 0.5, 2)]
-        )
+        x, ref = _perturbed(trim, rng, k)
         out = ctl.step(x, ref, trim.u)
         att, info = proto.step(x, ref, trim.u)
         np.testing.assert_allclose(att, [out.phi_d, out.theta_d], rtol=0, atol=1e-12)
