@@ -64,6 +64,25 @@ def test_one_key_flies_exactly_the_shipped_controller(tmp_path):
     np.testing.assert_array_equal(a["u"], b["u"])
 
 
+def test_a_file_reads_over_the_controller_of_the_vehicle_it_flies(tmp_path):
+    # a one-key file on the hardware vehicle keeps its servo tuning (the paper's, read over a
+    # position-servo vehicle, has no certified servo inner loop); `extends` says it explicitly
+    hardware = load_parameters("hardware")
+    f = tmp_path / "c.toml"
+    f.write_text("[outer]\nNp = 5\n")
+    assert load_controller_config(f, hardware) == load_controller_config("hardware")
+    assert load_controller_config(f, load_parameters()) == load_controller_config()
+    assert controller_table(f, hardware)[1] == ["outer.Np"]
+    f.write_text('extends = "hardware"\n[outer]\nNp = 4\n')
+    mine = load_controller_config(f)
+    assert mine.outer.Np == 4 and mine.inner == load_controller_config("hardware").inner
+    f.write_text('extends = "paper"\n')  # the paper's tuning, whatever the vehicle
+    assert load_controller_config(f, hardware) == load_controller_config()
+    f.write_text('extends = "hardwre"\n')
+    with pytest.raises(ConfigError, match=r"extends: 'hardwre' is not a shipped controller"):
+        load_controller_config(f)
+
+
 @pytest.mark.parametrize(
     "text, field",
     [

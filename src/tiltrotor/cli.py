@@ -140,8 +140,8 @@ def _cmd_run(args) -> int:
     scenario = load_scenario(args.scenario)
     if args.duration is not None:
         scenario = scenario.shortened(args.duration)
-    config = load_controller_config(args.controller)
     params = load_parameters(args.params)
+    config = load_controller_config(args.controller, params)
     out = Path(args.out)
     _check_run_outputs(args, scenario, out)
     # the loops (and the controllers, SciPy) imported once the inputs passed: a refused input
@@ -234,8 +234,8 @@ def _cmd_export_c(args) -> int:
             f"{given}: cannot act with --flight (the flight replays its own scenario and "
             "length); give --flight or a SCENARIO, not both"
         )
-    config = load_controller_config(args.controller)
     params = load_parameters(args.params)
+    config = load_controller_config(args.controller, params)
     out = Path(args.out)
     flight, scenario = replay_source(args.flight, args.scenario, args.duration)
     names = [*LIBRARY_FILES, *EKF_FILES, "Makefile", "harness.c", "README.md", "check/flight.txt"]
@@ -393,7 +393,7 @@ def _cmd_hover(args) -> int:
     check_writable_dir(out, "--out")
     plant = load_plant(args.params)
     tr = plant.trim()
-    design = design_inner(load_controller_config(args.controller).inner)
+    design = design_inner(load_controller_config(args.controller, plant.params).inner)
     steps = [
         (0, 0.5, 1.5, 0.5),
         (3, 0.5, 1.5, np.deg2rad(30)),
@@ -417,7 +417,7 @@ def _cmd_design(args) -> int:
     from .model import load_parameters
 
     params = load_parameters(args.params)
-    cfg = load_controller_config(args.controller)
+    cfg = load_controller_config(args.controller, params)
     with budget(args.timeout):  # the design and the compiled step the summary evaluates
         design, cached = get_design(params, cfg, use_cache=not args.no_cache)
         summary = design.summary()
@@ -442,8 +442,8 @@ def _cmd_envelope(args) -> int:
     names = ("envelope.json", "envelope.csv", "roa.png", "roa.pdf")
     refuse_overwrite(_config_inputs(args, base), {"--out": [out / n for n in names]})
     check_writable_dir(out, "--out")
-    config = load_controller_config(args.controller)
     params = load_parameters(args.params)
+    config = load_controller_config(args.controller, params)
     design, _ = get_design(params, config)
     env = run_envelope(base, config, params, design, quick=args.quick, progress=not args.json)
     (out / "envelope.json").write_text(_dumps(env, indent=2))
@@ -465,8 +465,8 @@ def _cmd_identify_w(args) -> int:
         raise ValueError(f"--coverage: expected a fraction in (0, 1], got {args.coverage}")
     if args.store and not Path(args.store).is_dir():
         raise ValueError(f"STORE {args.store}: no such campaign store directory")
-    config = load_controller_config(args.controller)
     params = load_parameters(args.params)
+    config = load_controller_config(args.controller, params)
     source = Path(args.controller) if args.controller else default_controller_path()
     if args.out:  # before any flight, so a bad path throws nothing away
         refuse_overwrite({"--controller": source}, {"--out": args.out})
@@ -502,8 +502,8 @@ def _cmd_margins(args) -> int:
     from .scenario.scenario import load_scenario
 
     base = load_scenario(args.scenario)
-    config = load_controller_config(args.controller)
     params = load_parameters(args.params)
+    config = load_controller_config(args.controller, params)
     if args.out:  # before the linearisations, so a bad path throws nothing away
         out = Path(args.out)
         figs = margin_figure_paths(out.parent, out.stem)

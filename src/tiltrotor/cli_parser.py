@@ -270,10 +270,16 @@ def print_sources(args) -> None:
     is the shipped file's (the one source of defaults)."""
     from ._config import ConfigError
     from .control.config import controller_table, default_controller_path
-    from .model.params import default_parameter_path, parameter_table
+    from .model.params import default_parameter_path, load_parameters, parameter_table
 
+    vehicle = None
+    if getattr(args, "params", None):
+        try:
+            vehicle = load_parameters(args.params)
+        except (ConfigError, OSError):
+            pass  # the command itself reports the file
     for option, table, shipped in (
-        ("--controller", controller_table, default_controller_path()),
+        ("--controller", lambda p: controller_table(p, vehicle), default_controller_path()),
         ("--params", parameter_table, default_parameter_path()),
     ):
         path = getattr(args, option[2:], None)

@@ -211,7 +211,7 @@ def run_actuator_sweeps(
         if f not in FAMILIES:
             raise ValueError(f"--families: expected names among {sorted(FAMILIES)}, got {f!r}")
     params = load_parameters(params_path)
-    config = load_controller_config(controller_path)
+    config = load_controller_config(controller_path, params)
     flown = {}
     for name in scenarios:
         sc = load_scenario(name)

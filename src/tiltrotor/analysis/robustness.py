@@ -36,8 +36,8 @@ def robustness_table(
     scenario = load_scenario(scenario_path)
     if duration is not None:
         scenario = scenario.shortened(duration)
-    config = load_controller_config(controller_path)
     params = load_parameters(params_path)
+    config = load_controller_config(controller_path, params)
     literal = dataclasses.replace(
         config, outer=dataclasses.replace(config.outer, initial_condition="literal")
     )

@@ -229,29 +229,61 @@ def vehicle_controller(params: PlantParameters) -> str | None:
     return "hardware" if isinstance(params.tilt, PositionServo) else None
 
 
-def controller_table(path: str | Path | None = None) -> tuple[dict, list[str]]:
-    """The controller table a file gives: its keys over the shipped ``params/controller.toml``
-    (the one source of defaults), and the dotted keys the file set."""
+#: The top-level key of a user's controller file that names what it reads over: a shipped
+#: controller (:data:`SHIPPED_CONTROLLERS`). Without it, the controller of the vehicle it flies.
+EXTENDS = "extends"
+
+
+def _shipped_table(name: str | None) -> tuple[dict, list[str]]:
+    """The table of the shipped controller ``name`` (None: the paper's), read over the paper's
+    file, and the dotted keys its own file sets."""
     data = read_toml(default_controller_path())
-    path = shipped_controller(path)
-    if path is None:
-        return data, []
+    path = shipped_controller(name)
+    return (data, []) if path is None else merged_over(data, read_toml(path))
+
+
+def controller_table(
+    path: str | Path | None = None, vehicle: PlantParameters | None = None
+) -> tuple[dict, list[str]]:
+    """The controller table a file gives, and the dotted keys the file set.
+
+    A shipped name (:data:`SHIPPED_CONTROLLERS`) is that controller. A user's file reads over
+    the shipped controller its ``extends`` key names, or, without one, over the controller
+    ``vehicle`` flies when none is named (:func:`vehicle_controller`: a file that sets only
+    ``outer.Np`` keeps the hardware vehicle's servo tuning), the paper's when ``vehicle`` is
+    None. Every key is ultimately the shipped ``params/controller.toml``'s (the one source of
+    defaults)."""
+    if path is None or shipped_controller(path) != path:
+        return _shipped_table(None if path is None else str(path))
     user = read_toml(path)
+    base = user.pop(EXTENDS, None)
+    if base is not None and base not in SHIPPED_CONTROLLERS:
+        raise ConfigError(
+            f"{path}: {EXTENDS}: {base!r} is not a shipped controller "
+            f"(one of {', '.join(SHIPPED_CONTROLLERS)})"
+        )
+    if base is None and vehicle is not None:
+        base = vehicle_controller(vehicle)
     try:
-        return merged_over(data, user)
+        return merged_over(_shipped_table(base)[0], user)
     except ConfigError as exc:
         raise ConfigError(f"{path}: {exc}") from None
 
 
-def load_controller_config(path: str | Path | None = None) -> ControllerConfig:
+def load_controller_config(
+    path: str | Path | None = None, vehicle: PlantParameters | None = None
+) -> ControllerConfig:
     """Load and validate a controller configuration.
 
     Parameters
     ----------
     path : str or Path, optional
-        TOML file with the layout of the shipped ``params/controller.toml``; every key it omits
-        takes the shipped value (:func:`controller_table` says which keys it set), or the name of
-        a shipped controller (:data:`SHIPPED_CONTROLLERS`). The shipped configuration when
-        omitted.
+        TOML file with the layout of the shipped ``params/controller.toml``, or the name of a
+        shipped controller (:data:`SHIPPED_CONTROLLERS`). The paper's when omitted. Every key a
+        file omits comes from the controller it reads over (:func:`controller_table`, which
+        also says which keys it set).
+    vehicle : PlantParameters, optional
+        The vehicle the controller flies: a file without ``extends`` reads over this vehicle's
+        shipped controller.
     """
-    return from_table(ControllerConfig, controller_table(path)[0])
+    return from_table(ControllerConfig, controller_table(path, vehicle)[0])
