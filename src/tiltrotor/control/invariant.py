@@ -18,10 +18,11 @@ from .polytope import (
     LP_CALLS,
     LP_INFEASIBLE,
     LP_OPTIMAL,
+    LP_RETRIES,
     Box,
+    LinearProgram,
     Polytope,
     SetComputationError,
-    lp_max,
 )
 
 __all__ = ["RPIResult", "max_rpi"]
@@ -59,6 +60,9 @@ class RPIResult:
         Bounding box of ``polytope`` (inside ``spread_box``).
     n_lp : int
         Number of LPs solved.
+    n_lp_retries : int
+        Of those, the LPs the warm-started model left undecided and the cold ladder solved
+        (:data:`tiltrotor.control.lp.LP_RETRIES`).
     """
 
     polytope: Polytope
@@ -73,6 +77,7 @@ class RPIResult:
     spread_box: Box | None = None
     bounding_box: Box | None = None
     n_lp: int = 0
+    n_lp_retries: int = 0
 
     @property
     def A(self) -> np.ndarray:
@@ -179,10 +184,12 @@ def _max_rpi_iterate(A, h_dist, F, f, max_iter, tol, progress):
             ub = Gn @ box.center + np.abs(Gn) @ box.radius
             undecided = ub > rn
         new_rows = []
-        for j in np.flatnonzero(undecided):
-            Aj = np.vstack([cur_A, Gn[j]])
-            bj = np.concatenate([cur_b, [rn[j] + 1.0]])
-            status, val, _ = lp_max(Gn[j], Aj, bj)
+        todo = np.flatnonzero(undecided)
+        # the rows so far and a probe row, each candidate's in turn (relaxed by 1)
+        lp = LinearProgram(np.vstack([cur_A, Gn[todo[:1]]]), np.append(cur_b, np.inf))
+        for j in todo:
+            lp.set_row(-1, Gn[j], rn[j] + 1.0)
+            status, val, _ = lp.maximize(Gn[j])
             if status == LP_INFEASIBLE:
                 raise SetComputationError(f"maximal RPI set is empty (depth {k})")
             if val > rn[j] + tol:
@@ -212,10 +219,11 @@ def _certify(
     F, f = P.A, P.b
     hW = h_W(F)
     slack = np.empty(len(maps))
+    lp = LinearProgram(F, f)
     for i, Ai in enumerate(maps):
         worst = -np.inf
         for j in range(F.shape[0]):
-            status, val, _ = lp_max(F[j] @ Ai, F, f)
+            status, val, _ = lp.maximize(F[j] @ Ai)
             if status != LP_OPTIMAL:
                 raise SetComputationError("certificate LP failed (empty or unbounded set)")
             worst = max(worst, val + hW[j] - f[j])
@@ -227,7 +235,7 @@ def _certify(
         if ub[j] <= 0.0:  # the bounding box already lies inside the half-space
             cont = max(cont, ub[j])
             continue
-        status, val, _ = lp_max(XA[j], F, f)
+        status, val, _ = lp.maximize(XA[j])
         cont = max(cont, val - Xb[j])
     _, r = P.chebyshev_center()
     margin = float(np.min(f / np.linalg.norm(F, axis=1)))
@@ -421,7 +429,7 @@ def max_rpi(
         iteration does not converge within ``max_iter``.
     """
     t0 = time.perf_counter()
-    lp0 = LP_CALLS[0]
+    lp0, retries0 = LP_CALLS[0], LP_RETRIES[0]
     maps, h_W = _checked_maps(A_list, W, X)
     F, f = _interior_rows(X, tol)
     bbox: Box | None = None
@@ -458,4 +466,5 @@ def max_rpi(
         spread_box=B,
         bounding_box=bbox,
         n_lp=LP_CALLS[0] - lp0,
+        n_lp_retries=LP_RETRIES[0] - retries0,
     )

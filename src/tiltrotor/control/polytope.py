@@ -6,8 +6,8 @@ Conventions
   directions; a single direction has shape ``(n,)``.
 * A polytope is stored in half-space form ``{x : A x <= b}`` (:class:`Polytope`).
 * Support function: ``h_S(d) = sup_{x in S} d' x``.
-* All linear programs are solved with HiGHS through :func:`scipy.optimize.linprog`; a failed LP
-  raises :class:`SetComputationError` with HiGHS's status.
+* All linear programs are solved with HiGHS (:mod:`tiltrotor.control.lp`, one warm-started
+  model per constraint set); a failed LP raises :class:`SetComputationError` with HiGHS's status.
 """
 
 from __future__ import annotations
@@ -16,58 +16,18 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .lp import (  # noqa: F401  (the LP layer's names, re-exported for the set code)
+    LP_CALLS,
+    LP_INFEASIBLE,
+    LP_OPTIMAL,
+    LP_RETRIES,
+    LP_UNBOUNDED,
+    LinearProgram,
+    SetComputationError,
+    lp_max,
+)
+
 __all__ = ["SetComputationError", "Box", "Polytope"]
-
-
-class SetComputationError(RuntimeError):
-    """A set computation failed: empty or unbounded set, LP failure or no convergence."""
-
-
-_LP_OPTIONS = {"primal_feasibility_tolerance": 1e-10, "dual_feasibility_tolerance": 1e-10}
-LP_CALLS = [0]
-
-LP_OPTIMAL, LP_INFEASIBLE, LP_UNBOUNDED = 0, 2, 3
-
-
-def lp_max(c: np.ndarray, A: np.ndarray, b: np.ndarray) -> tuple[int, float, np.ndarray | None]:
-    """Solve ``max c'x s.t. A x <= b`` (free variables) with HiGHS.
-
-    Returns
-    -------
-    status : int
-        0 optimal, 2 infeasible, 3 unbounded.
-    value : float
-        Optimal value (``-inf`` if infeasible, ``+inf`` if unbounded).
-    x : (n,) ndarray or None
-        Maximiser when optimal.
-    """
-    from scipy.optimize import linprog  # here: the designs' import, not every flight's
-
-    LP_CALLS[0] += 1
-    res = None
-    # Tight tolerances first. The RPI iteration produces nearly parallel rows (F A^k turns towards
-    # the slowest left eigenvector; cosines 1 - 3e-12) and leaves lineality directions, on which
-    # HiGHS at 1e-10 feasibility tolerances can stop with model status "Not Set" (scipy status 4)
-    # in both simplex and IPM; its default tolerances solve the same LP. Retry with those.
-    # The zero-order-hold outer model's RPI iteration has LPs on which every one of those stops
-    # "Not Set" too; without presolve the simplex solves them (the result is still certified by
-    # the set's own LP certificate).
-    for method, options in (
-        ("highs-ds", _LP_OPTIONS),
-        ("highs-ipm", _LP_OPTIONS),
-        ("highs-ds", {}),
-        ("highs-ipm", {}),
-        ("highs-ds", {"presolve": False}),
-        ("highs-ipm", {"presolve": False}),
-    ):
-        res = linprog(-c, A_ub=A, b_ub=b, bounds=(None, None), method=method, options=options)
-        if res.status == 0:
-            return LP_OPTIMAL, float(-res.fun), res.x
-        if res.status == 2:
-            return LP_INFEASIBLE, -np.inf, None
-        if res.status == 3:
-            return LP_UNBOUNDED, np.inf, None
-    raise SetComputationError(f"LP failed (status {res.status}): {res.message}")
 
 
 def _as_directions(d: np.ndarray, n: int) -> tuple[np.ndarray, bool]:
@@ -303,8 +263,9 @@ class Polytope:
         """
         D, single = _as_directions(d, self.dim)
         out = np.empty(D.shape[0])
+        lp = LinearProgram(self.A, self.b)
         for k, dk in enumerate(D):
-            status, val, _ = lp_max(dk, self.A, self.b)
+            status, val, _ = lp.maximize(dk)
             if status == LP_INFEASIBLE:
                 raise SetComputationError("support of an empty polytope")
             out[k] = val
@@ -396,13 +357,12 @@ def _remove_redundant_rows(
     if interior is not None and q > n + 1:
         essential = _ray_shoot_irredundant(A, b, interior, 40 * n + 100, np.random.default_rng(0))
     kept = np.ones(q, dtype=bool)
+    lp = LinearProgram(A, b)  # row i relaxed by 1 while tested; a redundant row is dropped
     for i in np.flatnonzero(~essential):
-        kept[i] = False
-        Ai = np.vstack([A[kept], A[i]])
-        bi = np.concatenate([b[kept], [b[i] + 1.0]])
-        status, val, _ = lp_max(A[i], Ai, bi)
+        lp.set_bound(i, b[i] + 1.0)
+        status, val, _ = lp.maximize(A[i])
         if status == LP_INFEASIBLE:
             raise SetComputationError("polytope is empty")
-        if val > b[i] + tol:
-            kept[i] = True
+        kept[i] = val > b[i] + tol
+        lp.set_bound(i, b[i] if kept[i] else np.inf)
     return A[kept], b[kept]
