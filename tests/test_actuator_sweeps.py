@@ -33,6 +33,24 @@ def test_each_family_changes_what_it_names_and_nothing_else():
     v, sc = sweeps.flown_with("delay", 12.5, PAPER, SC)
     assert v is PAPER and sc.measurement[-1].delay_ms == 12.5 and sc.measurement[-1].group == "all"
     assert isinstance(sweeps.flown_with("servo_slew", 90.0, PAPER, SC), str)
+    v, sc = sweeps.flown_with("gyro_delay", 10.0, HW, SC)
+    *_, every, rates = sc.measurement  # the delay on all, then the gyro filter with it
+    assert v is HW and (every.group, every.delay_ms, every.filter_order) == ("all", 10.0, 0)
+    assert (rates.group, rates.delay_ms, rates.filter_order) == ("body_rates", 10.0, 2)
+    assert rates.filter_cutoff_hz == 40.0  # PX4's IMU_GYRO_CUTOFF (params/sensor-chains.toml)
+
+
+def test_an_unknown_or_bad_sensor_chain_is_refused_naming_it(tmp_path, monkeypatch):
+    from tiltrotor._config import ConfigError
+    from tiltrotor.scenario import measurement
+
+    with pytest.raises(ConfigError, match="sensor chain 'px5-gyro': expected one of px4-gyro"):
+        measurement.shipped_chain("px5-gyro")
+    bad = tmp_path / "chains.toml"
+    bad.write_text('[[mine]]\ngroup = "body_rates"\nfilter_order = 2\n')
+    monkeypatch.setattr(measurement, "SENSOR_CHAINS_PATH", bad)
+    with pytest.raises(ConfigError, match=r"mine\[0\]\.filter_cutoff_hz: a filter of order"):
+        measurement.shipped_chain("mine")
 
 
 def test_the_boundary_is_bisected_between_the_last_flight_and_the_first_loss(monkeypatch):

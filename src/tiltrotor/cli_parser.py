@@ -208,8 +208,9 @@ def build_parser(
     p.add_argument("--controller", default=None)
     p.add_argument(
         "--families",
-        default="servo_tau,servo_slew,rotor_lag,delay",
-        help="comma-separated: servo_tau, servo_slew, rotor_lag, delay",
+        default="servo_tau,servo_slew,rotor_lag,delay,gyro_delay",
+        help="comma-separated: servo_tau, servo_slew, rotor_lag, delay, gyro_delay (the delay "
+        "behind PX4's 40 Hz gyro filter, params/sensor-chains.toml)",
     )
     p.add_argument("--scenarios", default="paper,figure8,delivery", help="shipped scenarios")
     p.add_argument("--duration", type=float, default=None, help="shorten each scenario [s]")

@@ -13,7 +13,10 @@ nothing is redesigned):
     lag of its own, the hardware vehicle's ratio);
 ``delay``
     a transport delay [ms] on every measurement that the controller does not know of
-    (``[[measurement]] group = "all"``).
+    (``[[measurement]] group = "all"``);
+``gyro_delay``
+    the same delay behind PX4's default gyro filter on the body rates (the shipped sensor
+    chain ``px4-gyro`` of ``params/sensor-chains.toml``: 40 Hz, 2nd order).
 
 A family is flown on a grid of values in order, on every scenario; the first value that loses a
 scenario (the safety envelope, a non-finite state) ends the grid, and the boundary is bisected
@@ -28,6 +31,7 @@ from dataclasses import dataclass
 from .._config import from_table
 from ..model.params import FirstOrderResponse, PlantParameters, PositionServo
 from ..model.simulate import SimulationError
+from ..scenario.measurement import shipped_chain
 from ..scenario.scenario import Scenario
 from ..sim.closed_loop import IncompleteRun, run_closed_loop
 
@@ -67,7 +71,15 @@ FAMILIES = {
     "delay": Family(
         "delay", "ms", (0.0, 2.5, 5.0, 10.0, 15.0, 20.0, 30.0, 40.0), "unmodelled delay"
     ),
+    "gyro_delay": Family(
+        "gyro_delay",
+        "ms",
+        (0.0, 2.5, 5.0, 10.0, 15.0, 20.0, 30.0, 40.0),
+        "unmodelled delay behind the PX4 gyro filter",
+    ),
 }
+#: The sensor chain the ``gyro_delay`` family flies behind its delay.
+GYRO_CHAIN = "px4-gyro"
 
 
 def _servo(vehicle: PlantParameters) -> PositionServo | None:
@@ -102,9 +114,12 @@ def flown_with(
         if up == 0:
             keys["actuators.rotor.slew"] = 0.0
         return vehicle.replace(**keys), scenario
-    if family == "delay":
+    if family in ("delay", "gyro_delay"):
         data = scenario.to_dict()
-        data["measurement"] = [*data["measurement"], {"group": "all", "delay_ms": value}]
+        added = [{"group": "all", "delay_ms": value}]
+        if family == "gyro_delay":
+            added += shipped_chain(GYRO_CHAIN, delay_ms=value)
+        data["measurement"] = [*data["measurement"], *added]
         return vehicle, from_table(Scenario, data)
     raise ValueError(f"family: expected one of {sorted(FAMILIES)}, got {family!r}")
 

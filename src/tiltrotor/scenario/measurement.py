@@ -25,11 +25,23 @@ A later entry for a group overrides the earlier ones for it (so ``"all"`` can se
 from __future__ import annotations
 
 from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
 
-from .._config import ConfigError, spec
+from .._config import ConfigError, from_table, read_toml, spec, to_table
 from ..model.sensing import GROUPS, biquad
 
-__all__ = ["Measurement", "GROUP_NAMES", "MAX_DELAY_MS", "check_measurements"]
+__all__ = [
+    "Measurement",
+    "GROUP_NAMES",
+    "MAX_DELAY_MS",
+    "check_measurements",
+    "shipped_chain",
+    "SENSOR_CHAINS_PATH",
+]
+
+#: The shipped sensor chains by name (``[[name]]`` lists of measurement entries).
+SENSOR_CHAINS_PATH = Path(str(resources.files("tiltrotor") / "params" / "sensor-chains.toml"))
 
 GROUP_NAMES = ("all", *GROUPS)
 #: Longest transport delay [ms]: beyond it a measurement describes another flight.
@@ -74,3 +86,23 @@ def check_measurements(entries: tuple[Measurement, ...], plant_dt: float) -> Non
             biquad(m.filter_order, m.filter_cutoff_hz, plant_dt)
         except ValueError as exc:
             raise ConfigError(f"{name}.filter_cutoff_hz: {exc} (simulation.plant_dt)") from None
+
+
+def shipped_chain(name: str, delay_ms: float = 0.0) -> tuple[dict, ...]:
+    """The entries of the shipped sensor chain ``name`` (:data:`SENSOR_CHAINS_PATH`), each
+    validated, as scenario tables, with ``delay_ms`` [ms] of transport delay on each (an entry
+    for a group overrides an earlier ``"all"``, so a delay on everything must be on it too).
+
+    Raises
+    ------
+    ConfigError
+        An unknown name, or an entry that is not a valid measurement (naming the field).
+    """
+    chains = read_toml(SENSOR_CHAINS_PATH)
+    if name not in chains:
+        raise ConfigError(f"sensor chain {name!r}: expected one of {', '.join(sorted(chains))}")
+    out = []
+    for i, entry in enumerate(chains[name]):
+        m = from_table(Measurement, {**entry, "delay_ms": delay_ms}, prefix=f"{name}[{i}]")
+        out.append(to_table(m))
+    return tuple(out)
