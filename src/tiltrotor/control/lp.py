@@ -89,6 +89,16 @@ class LinearProgram:
         self._h.changeObjectiveSense(highspy.ObjSense.kMaximize)
         self._cols = np.arange(self.n, dtype=np.int32)
 
+    @property
+    def A(self) -> np.ndarray:
+        """The constraint rows as they are now, (m, n) (a copy)."""
+        return self._A.copy()
+
+    @property
+    def b(self) -> np.ndarray:
+        """The right-hand sides as they are now, (m,) (a copy; ``+inf``: a dropped row)."""
+        return self._b.copy()
+
     def set_bound(self, i: int, beta: float) -> None:
         """Row ``i``'s right-hand side becomes ``beta`` (``+inf`` drops the row)."""
         i = int(i) % self.m
