@@ -144,7 +144,7 @@ def actuated_xdot_function() -> ca.Function:
     torques [N m]). u holds the thrust commands and, by the tilt mode, the servo torques or
     the commanded tilt angles [rad]."""
     m = symbolic_model()
-    parts = m.function("parts", ["q", "dq", "u", "d", "p"], {"M": m.M, "rhs": m.rhs})
+    parts = m.function("parts", ["q", "dq", "u", "d", "p"], {"M": m.M_fd, "rhs": m.rhs})
     xa, u = ca.SX.sym("xa", NXA), ca.SX.sym("u", NU)
     d, p, av = ca.SX.sym("d", ND), ca.SX.sym("p", NP), ca.SX.sym("a", NA)
     a = {k: av[i] for i, k in enumerate(ACTUATOR_LAYOUT)}

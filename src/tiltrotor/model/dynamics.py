@@ -31,6 +31,7 @@ from .kinematics import (
     load_rotation,
     rot_x,
     rot_y,
+    skew,
 )
 from .layout import (
     ALPHA_L,
@@ -183,8 +184,11 @@ class SymbolicModel:
         Disturbance map of eq. (6).
     bias : casadi.SX, shape (10,)
         C(q, dq) dq computed without forming C (cheaper; equal by construction).
+    M_fd, bias_fd : casadi.SX, shapes (10, 10) and (10,)
+        M and C dq again, formed for the forward dynamics from the bodies' velocities
+        (:func:`_kane_terms`): equal to M and bias up to rounding, in a third of the operations.
     ddq : casadi.SX, shape (10,)
-        Forward dynamics M^-1 (B u - mu dq + Bd d - C dq - G).
+        Forward dynamics M^-1 (B u - mu dq + Bd d - C dq - G), from M_fd and bias_fd.
     """
 
     def __init__(self) -> None:
@@ -245,8 +249,17 @@ class SymbolicModel:
         J_load = ca.jacobian(positions[3], q)
         self.Bd = ca.horzcat(ca.vertcat(ca.SX.eye(3), ca.SX.zeros(7, 3)), J_load.T)
         self.generalized_force = self.B @ u - self.mu @ dq + self.Bd @ d
-        rhs = self.generalized_force - self.bias - self.G
-        self.ddq = cholesky_solve(M, rhs)
+        bodies = _Bodies(
+            R=R,
+            W=W,
+            rotations=(R_c2, R_c3, R_c4),
+            d_c4=d_c4,
+            L=ca.jacobian(d_c4, q[LOAD]),
+            P_rate=load_rate_matrix(g1),
+        )
+        self.M_fd, self.bias_fd = _kane_terms(P, bodies, q, dq)
+        rhs = self.generalized_force - self.bias_fd - self.G
+        self.ddq = cholesky_solve(self.M_fd, rhs)
         self.rhs = rhs
 
     @cached_property
@@ -327,6 +340,83 @@ class SymbolicModel:
         return ca.Function(
             name, [sym[i] for i in inputs], list(outputs.values()), inputs, list(outputs)
         )
+
+
+@dataclass(frozen=True)
+class _Bodies:
+    """Kinematic pieces of the bodies (CasADi SX) that :func:`_kane_terms` reads: R_B^I (3, 3),
+    W_eta (3, 3), (R_C2^B, R_C3^B, R_C4^B), d_C4^B (3,) [m], L = d d_C4^B / d gamma (3, 2) [m]
+    and the load's rate matrix P (3, 2)."""
+
+    R: ca.SX
+    W: ca.SX
+    rotations: tuple
+    d_c4: ca.SX
+    L: ca.SX
+    P_rate: ca.SX
+
+
+def _kane_terms(P: _P, b: _Bodies, q: ca.SX, dq: ca.SX) -> tuple[ca.SX, ca.SX]:
+    """M(q) (10, 10) and the velocity products C(q, dq) dq (10,) from the bodies' velocities.
+
+    The same quantities as the Hessian of T and the Euler-Lagrange bias of
+    :class:`SymbolicModel` (equal up to rounding: tests/test_model.py), formed without
+    differentiating the energy. With omega = W deta and c_i = omega x d_Ci (+ L dgamma for the
+    load) the body-frame velocity of body i relative to the origin, body i moves at
+    dxi + R c_i and turns at Omega_i = R_Ci' omega + its joint's rate. M is the sum of the
+    bodies' blocks in the quasi-velocities [dxi, omega, dalpha, dgamma], pulled back by
+    blockdiag(1, W, 1); the bias is Kane's: the velocity-product forces m_i (omega x c_i +
+    dc_i/dt) and moments I_i dOmega_i/dt + Omega_i x I_i Omega_i (the rates at ddq = 0)
+    projected on the partial velocities.
+    """
+    R_c2, R_c3, R_c4 = b.rotations
+    masses = (P.m1, P.m2, P.m3, P.m4)
+    offsets = (P.d_C1, P.d_C2, P.d_C3, b.d_c4)
+    first_moment = sum((m * d for m, d in zip(masses, offsets, strict=True)), ca.SX.zeros(3))
+    Mb = ca.SX.zeros(NQ, NQ)  # in [dxi, omega, dalpha_R, dalpha_L, dgamma]
+    Mb[POSITION, POSITION] = (P.m1 + P.m2 + P.m3 + P.m4) * ca.SX.eye(3)
+    Mb[POSITION, ATTITUDE] = -b.R @ skew(first_moment)
+    Mb[POSITION, LOAD] = P.m4 * (b.R @ b.L)
+    M_ww = P.I1 + R_c2 @ P.I2 @ R_c2.T + R_c3 @ P.I3 @ R_c3.T + R_c4 @ P.I4 @ R_c4.T
+    for m, d in zip(masses, offsets, strict=True):
+        M_ww += m * (skew(d).T @ skew(d))
+    Mb[ATTITUDE, ATTITUDE] = M_ww
+    Mb[ATTITUDE, ALPHA_R] = R_c2 @ P.I2[:, 1]
+    Mb[ATTITUDE, ALPHA_L] = R_c3 @ P.I3[:, 1]
+    Mb[ATTITUDE, LOAD] = P.m4 * (skew(b.d_c4) @ b.L) + R_c4 @ P.I4 @ b.P_rate
+    Mb[ALPHA_R, ALPHA_R] = P.I2[1, 1]
+    Mb[ALPHA_L, ALPHA_L] = P.I3[1, 1]
+    Mb[LOAD, LOAD] = P.m4 * (b.L.T @ b.L) + b.P_rate.T @ P.I4 @ b.P_rate
+    for i in range(NQ):  # symmetric: the upper triangle above
+        for k in range(i):
+            Mb[i, k] = Mb[k, i]
+    S = ca.SX.eye(NQ)
+    S[ATTITUDE, ATTITUDE] = b.W
+    M = S.T @ Mb @ S
+
+    omega = b.W @ dq[ATTITUDE]
+    j = ca.vertcat(0, 1, 0)
+    c = [ca.cross(omega, d) for d in offsets]
+    c[3] += b.L @ dq[LOAD]
+    spin = [
+        omega,
+        R_c2.T @ omega + j * dq[ALPHA_R],
+        R_c3.T @ omega + j * dq[ALPHA_L],
+        R_c4.T @ omega + b.P_rate @ dq[LOAD],
+    ]
+    inertias = (P.I1, P.I2, P.I3, P.I4)
+    forces = [
+        m * (ca.cross(omega, ci) + ca.jtimes(ci, q, dq)) for m, ci in zip(masses, c, strict=True)
+    ]
+    moments = [
+        inertia @ ca.jtimes(w, q, dq) + ca.cross(w, inertia @ w)
+        for inertia, w in zip(inertias, spin, strict=True)
+    ]
+    # J' F by one reverse sweep of the velocities (linear in dq); the translation rows are
+    # R times the summed body-frame forces
+    bias = ca.jtimes(ca.vertcat(*c, *spin), dq, ca.vertcat(*forces, *moments), True)
+    bias[POSITION] = b.R @ (forces[0] + forces[1] + forces[2] + forces[3])
+    return M, bias
 
 
 def cholesky_solve(A, b):
