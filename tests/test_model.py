@@ -160,3 +160,28 @@ def test_simulator_rejects_non_finite(plant, trim):
         sim.step(np.full(20, np.inf), trim.u, T=0.012)
     with pytest.raises(ValueError, match=r"^T: the interval \[s\] is required"):
         sim.step(trim.x, trim.u)
+
+
+@pytest.mark.parametrize("vehicle", ["paper", "hardware"])
+def test_forward_dynamics_terms_equal_the_energy_forms(vehicle, rng):
+    """The forward dynamics' M and velocity products (Kane, from the bodies' velocities) equal
+    the Hessian of T and the Euler-Lagrange bias differentiated from T, and their ordered
+    Cholesky solve equals a dense solve, to rounding, on random states of both vehicles."""
+    import casadi as ca
+
+    from tiltrotor.model import load_parameters
+    from tiltrotor.model.dynamics import pack_parameters, symbolic_model
+
+    m = symbolic_model()
+    terms = ca.Function("terms", [m.q, m.dq, m.p], [m.M, m.bias, m.M_fd, m.bias_fd])
+    solve = ca.Function("solve", [m.q, m.dq, m.u, m.d, m.p], [m.ddq, m.rhs])
+    p = pack_parameters(load_parameters(vehicle))
+    for _ in range(30):
+        q, dq = random_state(rng, scale_q=1.2, scale_dq=3.0)
+        M, bias, M_fd, bias_fd = (np.array(v) for v in terms(q, dq, p))
+        assert np.abs(M_fd - M).max() <= 1e-13 * np.abs(M).max()
+        assert np.abs(bias_fd - bias).max() <= 1e-13 * np.abs(bias).max()
+        u, d = rng.uniform([0, 0, -0.1, -0.1], [15, 15, 0.1, 0.1]), rng.uniform(-3, 3, 6)
+        ddq, rhs = (np.array(v).ravel() for v in solve(q, dq, u, d, p))
+        ref = np.linalg.solve(M, rhs)
+        assert np.abs(ddq - ref).max() <= 1e-12 * np.abs(ref).max()

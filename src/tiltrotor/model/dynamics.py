@@ -259,7 +259,7 @@ class SymbolicModel:
         )
         self.M_fd, self.bias_fd = _kane_terms(P, bodies, q, dq)
         rhs = self.generalized_force - self.bias_fd - self.G
-        self.ddq = cholesky_solve(self.M_fd, rhs)
+        self.ddq = _ordered_cholesky_solve(self.M_fd, rhs, _SOLVE_ORDER)
         self.rhs = rhs
 
     @cached_property
@@ -458,6 +458,52 @@ def cholesky_solve_columns(A, B):
             x[i] = s / L[i][i]
         cols.append(ca.vertcat(*x))
     return ca.horzcat(*cols)
+
+
+#: The order the forward dynamics factor M_fd in: the tilts and the position first (none of
+#: them couples to another: a diagonal leading block whose pivots do not wait on each other),
+#: then the load and the attitude, which fill in.
+_SOLVE_ORDER = (ALPHA_R, ALPHA_L, *range(3), GAMMA_1, GAMMA_2, PHI, THETA, PSI)
+
+
+def _ordered_cholesky_solve(A, b, order):
+    """A^-1 b (n,) for symmetric positive definite A (n, n), factored in the given order.
+
+    The same solution as :func:`cholesky_solve` up to rounding, with fewer operations on its
+    critical path: the order lets independent pivots run side by side, and each pivot's
+    reciprocal is formed once, so that the factor's columns and the two triangular solves
+    multiply instead of dividing (a division takes several times a multiplication's latency).
+    """
+    n = A.shape[0]
+    A, b = A[list(order), list(order)], b[list(order)]
+    L = [[None] * n for _ in range(n)]
+    inv = [None] * n
+    for j in range(n):
+        s = A[j, j]
+        for k in range(j):
+            s -= L[j][k] * L[j][k]
+        inv[j] = ca.sqrt(1.0 / s)  # CasADi turns a product with 1 / sqrt(s) back into a division
+        for i in range(j + 1, n):
+            s = A[i, j]
+            for k in range(j):
+                s -= L[i][k] * L[j][k]
+            L[i][j] = s * inv[j]
+    y = [None] * n
+    for i in range(n):
+        s = b[i]
+        for k in range(i):
+            s -= L[i][k] * y[k]
+        y[i] = s * inv[i]
+    x = [None] * n
+    for i in reversed(range(n)):
+        s = y[i]
+        for k in range(i + 1, n):
+            s -= L[k][i] * x[k]
+        x[i] = s * inv[i]
+    out = [None] * n
+    for i, k in enumerate(order):
+        out[k] = x[i]
+    return ca.vertcat(*out)
 
 
 _MODEL: SymbolicModel | None = None
