@@ -252,14 +252,18 @@ class SymbolicModel:
         bodies = _Bodies(
             R=R,
             W=W,
-            rotations=(R_c2, R_c3, R_c4),
+            rotations=(
+                (rot_x(-P.beta), rot_y(a_r)),
+                (rot_x(P.beta), rot_y(a_l)),
+                (rot_y(g2), rot_x(g1)),
+            ),
             d_c4=d_c4,
             L=ca.jacobian(d_c4, q[LOAD]),
             P_rate=load_rate_matrix(g1),
         )
         self.M_fd, self.bias_fd = _kane_terms(P, bodies, q, dq)
         rhs = self.generalized_force - self.bias_fd - self.G
-        self.ddq = _ordered_cholesky_solve(self.M_fd, rhs, _SOLVE_ORDER)
+        self.ddq = _ordered_ldl_solve(self.M_fd, rhs, _SOLVE_ORDER)
         self.rhs = rhs
 
     @cached_property
@@ -345,8 +349,9 @@ class SymbolicModel:
 @dataclass(frozen=True)
 class _Bodies:
     """Kinematic pieces of the bodies (CasADi SX) that :func:`_kane_terms` reads: R_B^I (3, 3),
-    W_eta (3, 3), (R_C2^B, R_C3^B, R_C4^B), d_C4^B (3,) [m], L = d d_C4^B / d gamma (3, 2) [m]
-    and the load's rate matrix P (3, 2)."""
+    W_eta (3, 3), R_C2^B, R_C3^B and R_C4^B each as its two elementary factors (applied one
+    after the other: fewer operations than their product), d_C4^B (3,) [m], L = d d_C4^B /
+    d gamma (3, 2) [m] and the load's rate matrix P (3, 2)."""
 
     R: ca.SX
     W: ca.SX
@@ -370,6 +375,16 @@ def _kane_terms(P: _P, b: _Bodies, q: ca.SX, dq: ca.SX) -> tuple[ca.SX, ca.SX]:
     projected on the partial velocities.
     """
     R_c2, R_c3, R_c4 = b.rotations
+
+    def turn(f, X):  # R_Ci X
+        return f[0] @ (f[1] @ X)
+
+    def turn_back(f, X):  # R_Ci' X
+        return f[1].T @ (f[0].T @ X)
+
+    def inertia_in_b(f, inertia):  # R_Ci I R_Ci'
+        return turn(f, turn(f, inertia).T)
+
     masses = (P.m1, P.m2, P.m3, P.m4)
     offsets = (P.d_C1, P.d_C2, P.d_C3, b.d_c4)
     first_moment = sum((m * d for m, d in zip(masses, offsets, strict=True)), ca.SX.zeros(3))
@@ -377,13 +392,13 @@ def _kane_terms(P: _P, b: _Bodies, q: ca.SX, dq: ca.SX) -> tuple[ca.SX, ca.SX]:
     Mb[POSITION, POSITION] = (P.m1 + P.m2 + P.m3 + P.m4) * ca.SX.eye(3)
     Mb[POSITION, ATTITUDE] = -b.R @ skew(first_moment)
     Mb[POSITION, LOAD] = P.m4 * (b.R @ b.L)
-    M_ww = P.I1 + R_c2 @ P.I2 @ R_c2.T + R_c3 @ P.I3 @ R_c3.T + R_c4 @ P.I4 @ R_c4.T
+    M_ww = P.I1 + inertia_in_b(R_c2, P.I2) + inertia_in_b(R_c3, P.I3) + inertia_in_b(R_c4, P.I4)
     for m, d in zip(masses, offsets, strict=True):
         M_ww += m * (skew(d).T @ skew(d))
     Mb[ATTITUDE, ATTITUDE] = M_ww
-    Mb[ATTITUDE, ALPHA_R] = R_c2 @ P.I2[:, 1]
-    Mb[ATTITUDE, ALPHA_L] = R_c3 @ P.I3[:, 1]
-    Mb[ATTITUDE, LOAD] = P.m4 * (skew(b.d_c4) @ b.L) + R_c4 @ P.I4 @ b.P_rate
+    Mb[ATTITUDE, ALPHA_R] = turn(R_c2, P.I2[:, 1])
+    Mb[ATTITUDE, ALPHA_L] = turn(R_c3, P.I3[:, 1])
+    Mb[ATTITUDE, LOAD] = P.m4 * (skew(b.d_c4) @ b.L) + turn(R_c4, P.I4 @ b.P_rate)
     Mb[ALPHA_R, ALPHA_R] = P.I2[1, 1]
     Mb[ALPHA_L, ALPHA_L] = P.I3[1, 1]
     Mb[LOAD, LOAD] = P.m4 * (b.L.T @ b.L) + b.P_rate.T @ P.I4 @ b.P_rate
@@ -400,21 +415,23 @@ def _kane_terms(P: _P, b: _Bodies, q: ca.SX, dq: ca.SX) -> tuple[ca.SX, ca.SX]:
     c[3] += b.L @ dq[LOAD]
     spin = [
         omega,
-        R_c2.T @ omega + j * dq[ALPHA_R],
-        R_c3.T @ omega + j * dq[ALPHA_L],
-        R_c4.T @ omega + b.P_rate @ dq[LOAD],
+        turn_back(R_c2, omega) + j * dq[ALPHA_R],
+        turn_back(R_c3, omega) + j * dq[ALPHA_L],
+        turn_back(R_c4, omega) + b.P_rate @ dq[LOAD],
     ]
     inertias = (P.I1, P.I2, P.I3, P.I4)
+    V = ca.vertcat(*c, *spin)
+    rates = ca.vertsplit(ca.jtimes(V, q, dq), 3)  # d/dt at ddq = 0: one forward sweep
     forces = [
-        m * (ca.cross(omega, ci) + ca.jtimes(ci, q, dq)) for m, ci in zip(masses, c, strict=True)
+        m * (ca.cross(omega, ci) + dc) for m, ci, dc in zip(masses, c, rates[:4], strict=True)
     ]
     moments = [
-        inertia @ ca.jtimes(w, q, dq) + ca.cross(w, inertia @ w)
-        for inertia, w in zip(inertias, spin, strict=True)
+        inertia @ dw + ca.cross(w, inertia @ w)
+        for inertia, w, dw in zip(inertias, spin, rates[4:], strict=True)
     ]
     # J' F by one reverse sweep of the velocities (linear in dq); the translation rows are
     # R times the summed body-frame forces
-    bias = ca.jtimes(ca.vertcat(*c, *spin), dq, ca.vertcat(*forces, *moments), True)
+    bias = ca.jtimes(V, dq, ca.vertcat(*forces, *moments), True)
     bias[POSITION] = b.R @ (forces[0] + forces[1] + forces[2] + forces[3])
     return M, bias
 
@@ -466,40 +483,41 @@ def cholesky_solve_columns(A, B):
 _SOLVE_ORDER = (ALPHA_R, ALPHA_L, *range(3), GAMMA_1, GAMMA_2, PHI, THETA, PSI)
 
 
-def _ordered_cholesky_solve(A, b, order):
-    """A^-1 b (n,) for symmetric positive definite A (n, n), factored in the given order.
+def _pairwise_sum(terms: list) -> ca.SX:
+    """Sum of SX scalars as a balanced tree (a chain of additions waits on each one in turn);
+    terms that are exactly zero are left out. 0 when none is left."""
+    terms = [t for t in terms if not t.is_zero()]
+    if not terms:
+        return ca.SX(0)
+    while len(terms) > 1:
+        pairs = [terms[i] + terms[i + 1] for i in range(0, len(terms) - 1, 2)]
+        terms = pairs + terms[len(terms) - len(terms) % 2 :]
+    return terms[0]
 
-    The same solution as :func:`cholesky_solve` up to rounding, with fewer operations on its
-    critical path: the order lets independent pivots run side by side, and each pivot's
-    reciprocal is formed once, so that the factor's columns and the two triangular solves
-    multiply instead of dividing (a division takes several times a multiplication's latency).
+
+def _ordered_ldl_solve(A, b, order):
+    """A^-1 b (n,) for symmetric positive definite A (n, n): A = L D L' in the given order.
+
+    The same solution as :func:`cholesky_solve` up to rounding, with a shorter critical path
+    (the forward dynamics wait on it): the order lets independent pivots run side by side,
+    there is no square root, and every inner product is summed as a tree.
     """
     n = A.shape[0]
     A, b = A[list(order), list(order)], b[list(order)]
-    L = [[None] * n for _ in range(n)]
-    inv = [None] * n
+    L = [[None] * n for _ in range(n)]  # unit lower triangular
+    Wd = [[None] * n for _ in range(n)]  # L D, below the diagonal
+    D = [None] * n
     for j in range(n):
-        s = A[j, j]
-        for k in range(j):
-            s -= L[j][k] * L[j][k]
-        inv[j] = ca.sqrt(1.0 / s)  # CasADi turns a product with 1 / sqrt(s) back into a division
+        D[j] = A[j, j] - _pairwise_sum([L[j][k] * Wd[j][k] for k in range(j)])
         for i in range(j + 1, n):
-            s = A[i, j]
-            for k in range(j):
-                s -= L[i][k] * L[j][k]
-            L[i][j] = s * inv[j]
+            Wd[i][j] = A[i, j] - _pairwise_sum([L[i][k] * Wd[j][k] for k in range(j)])
+            L[i][j] = Wd[i][j] / D[j]
     y = [None] * n
     for i in range(n):
-        s = b[i]
-        for k in range(i):
-            s -= L[i][k] * y[k]
-        y[i] = s * inv[i]
+        y[i] = b[i] - _pairwise_sum([L[i][k] * y[k] for k in range(i)])
     x = [None] * n
     for i in reversed(range(n)):
-        s = y[i]
-        for k in range(i + 1, n):
-            s -= L[k][i] * x[k]
-        x[i] = s * inv[i]
+        x[i] = y[i] / D[i] - _pairwise_sum([L[k][i] * x[k] for k in range(i + 1, n)])
     out = [None] * n
     for i, k in enumerate(order):
         out[k] = x[i]
