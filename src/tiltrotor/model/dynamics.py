@@ -2,8 +2,10 @@
 
 The kinetic and potential energies of the four bodies are written from the kinematics; CasADi then
 gives M(q) = d2T/d(dq)2, the Coriolis matrix from the Christoffel symbols of M, G(q) = dU/dq, and the
-forward dynamics. The physical parameters enter as a symbolic vector ``p`` so that one compiled
-function serves every parameter set (nominal or perturbed plants).
+forward dynamics (with M and C dq formed again from the bodies' velocities, Kane's equations: the
+same quantities in under a third of the operations). The physical parameters enter as a symbolic
+vector ``p`` so that one compiled function serves every parameter set (nominal or perturbed
+plants).
 
 Coordinates and signals (one signature throughout the package; the names, indices and slices
 in :mod:`tiltrotor.model.layout`)
@@ -186,7 +188,8 @@ class SymbolicModel:
         C(q, dq) dq computed without forming C (cheaper; equal by construction).
     M_fd, bias_fd : casadi.SX, shapes (10, 10) and (10,)
         M and C dq again, formed for the forward dynamics from the bodies' velocities
-        (:func:`_kane_terms`): equal to M and bias up to rounding, in a third of the operations.
+        (:func:`_kane_terms`): equal to M and bias up to rounding, in under a third of the
+        operations (the plant's xdot: 6531 -> 2128 instructions with the solve).
     ddq : casadi.SX, shape (10,)
         Forward dynamics M^-1 (B u - mu dq + Bd d - C dq - G), from M_fd and bias_fd.
     """
