@@ -2,8 +2,10 @@
 
 The kinetic and potential energies of the four bodies are written from the kinematics; CasADi then
 gives M(q) = d2T/d(dq)2, the Coriolis matrix from the Christoffel symbols of M, G(q) = dU/dq, and the
-forward dynamics. The physical parameters enter as a symbolic vector ``p`` so that one compiled
-function serves every parameter set (nominal or perturbed plants).
+forward dynamics (with M and C dq formed again from the bodies' velocities, Kane's equations: the
+same quantities in under a third of the operations). The physical parameters enter as a symbolic
+vector ``p`` so that one compiled function serves every parameter set (nominal or perturbed
+plants).
 
 Coordinates and signals (one signature throughout the package; the names, indices and slices
 in :mod:`tiltrotor.model.layout`)
@@ -31,6 +33,7 @@ from .kinematics import (
     load_rotation,
     rot_x,
     rot_y,
+    skew,
 )
 from .layout import (
     ALPHA_L,
@@ -183,8 +186,12 @@ class SymbolicModel:
         Disturbance map of eq. (6).
     bias : casadi.SX, shape (10,)
         C(q, dq) dq computed without forming C (cheaper; equal by construction).
+    M_fd, bias_fd : casadi.SX, shapes (10, 10) and (10,)
+        M and C dq again, formed for the forward dynamics from the bodies' velocities
+        (:func:`_kane_terms`): equal to M and bias up to rounding, in under a third of the
+        operations (the plant's xdot: 6531 -> 2128 instructions with the solve).
     ddq : casadi.SX, shape (10,)
-        Forward dynamics M^-1 (B u - mu dq + Bd d - C dq - G).
+        Forward dynamics M^-1 (B u - mu dq + Bd d - C dq - G), from M_fd and bias_fd.
     """
 
     def __init__(self) -> None:
@@ -245,8 +252,21 @@ class SymbolicModel:
         J_load = ca.jacobian(positions[3], q)
         self.Bd = ca.horzcat(ca.vertcat(ca.SX.eye(3), ca.SX.zeros(7, 3)), J_load.T)
         self.generalized_force = self.B @ u - self.mu @ dq + self.Bd @ d
-        rhs = self.generalized_force - self.bias - self.G
-        self.ddq = cholesky_solve(M, rhs)
+        bodies = _Bodies(
+            R=R,
+            W=W,
+            rotations=(
+                (rot_x(-P.beta), rot_y(a_r)),
+                (rot_x(P.beta), rot_y(a_l)),
+                (rot_y(g2), rot_x(g1)),
+            ),
+            d_c4=d_c4,
+            L=ca.jacobian(d_c4, q[LOAD]),
+            P_rate=load_rate_matrix(g1),
+        )
+        self.M_fd, self.bias_fd = _kane_terms(P, bodies, q, dq)
+        rhs = self.generalized_force - self.bias_fd - self.G
+        self.ddq = _ordered_ldl_solve(self.M_fd, rhs, _SOLVE_ORDER)
         self.rhs = rhs
 
     @cached_property
@@ -329,6 +349,96 @@ class SymbolicModel:
         )
 
 
+@dataclass(frozen=True)
+class _Bodies:
+    """Kinematic pieces of the bodies (CasADi SX) that :func:`_kane_terms` reads: R_B^I (3, 3),
+    W_eta (3, 3), R_C2^B, R_C3^B and R_C4^B each as its two elementary factors (applied one
+    after the other: fewer operations than their product), d_C4^B (3,) [m], L = d d_C4^B /
+    d gamma (3, 2) [m] and the load's rate matrix P (3, 2)."""
+
+    R: ca.SX
+    W: ca.SX
+    rotations: tuple
+    d_c4: ca.SX
+    L: ca.SX
+    P_rate: ca.SX
+
+
+def _kane_terms(P: _P, b: _Bodies, q: ca.SX, dq: ca.SX) -> tuple[ca.SX, ca.SX]:
+    """M(q) (10, 10) and the velocity products C(q, dq) dq (10,) from the bodies' velocities.
+
+    The same quantities as the Hessian of T and the Euler-Lagrange bias of
+    :class:`SymbolicModel` (equal up to rounding: tests/test_model.py), formed without
+    differentiating the energy. With omega = W deta and c_i = omega x d_Ci (+ L dgamma for the
+    load) the body-frame velocity of body i relative to the origin, body i moves at
+    dxi + R c_i and turns at Omega_i = R_Ci' omega + its joint's rate. M is the sum of the
+    bodies' blocks in the quasi-velocities [dxi, omega, dalpha, dgamma], pulled back by
+    blockdiag(1, W, 1); the bias is Kane's: the velocity-product forces m_i (omega x c_i +
+    dc_i/dt) and moments I_i dOmega_i/dt + Omega_i x I_i Omega_i (the rates at ddq = 0)
+    projected on the partial velocities.
+    """
+    R_c2, R_c3, R_c4 = b.rotations
+
+    def turn(f, X):  # R_Ci X
+        return f[0] @ (f[1] @ X)
+
+    def turn_back(f, X):  # R_Ci' X
+        return f[1].T @ (f[0].T @ X)
+
+    def inertia_in_b(f, inertia):  # R_Ci I R_Ci'
+        return turn(f, turn(f, inertia).T)
+
+    masses = (P.m1, P.m2, P.m3, P.m4)
+    offsets = (P.d_C1, P.d_C2, P.d_C3, b.d_c4)
+    first_moment = sum((m * d for m, d in zip(masses, offsets, strict=True)), ca.SX.zeros(3))
+    Mb = ca.SX.zeros(NQ, NQ)  # in [dxi, omega, dalpha_R, dalpha_L, dgamma]
+    Mb[POSITION, POSITION] = (P.m1 + P.m2 + P.m3 + P.m4) * ca.SX.eye(3)
+    Mb[POSITION, ATTITUDE] = -b.R @ skew(first_moment)
+    Mb[POSITION, LOAD] = P.m4 * (b.R @ b.L)
+    M_ww = P.I1 + inertia_in_b(R_c2, P.I2) + inertia_in_b(R_c3, P.I3) + inertia_in_b(R_c4, P.I4)
+    for m, d in zip(masses, offsets, strict=True):
+        M_ww += m * (skew(d).T @ skew(d))
+    Mb[ATTITUDE, ATTITUDE] = M_ww
+    Mb[ATTITUDE, ALPHA_R] = turn(R_c2, P.I2[:, 1])
+    Mb[ATTITUDE, ALPHA_L] = turn(R_c3, P.I3[:, 1])
+    Mb[ATTITUDE, LOAD] = P.m4 * (skew(b.d_c4) @ b.L) + turn(R_c4, P.I4 @ b.P_rate)
+    Mb[ALPHA_R, ALPHA_R] = P.I2[1, 1]
+    Mb[ALPHA_L, ALPHA_L] = P.I3[1, 1]
+    Mb[LOAD, LOAD] = P.m4 * (b.L.T @ b.L) + b.P_rate.T @ P.I4 @ b.P_rate
+    for i in range(NQ):  # symmetric: the upper triangle above
+        for k in range(i):
+            Mb[i, k] = Mb[k, i]
+    S = ca.SX.eye(NQ)
+    S[ATTITUDE, ATTITUDE] = b.W
+    M = S.T @ Mb @ S
+
+    omega = b.W @ dq[ATTITUDE]
+    j = ca.vertcat(0, 1, 0)
+    c = [ca.cross(omega, d) for d in offsets]
+    c[3] += b.L @ dq[LOAD]
+    spin = [
+        omega,
+        turn_back(R_c2, omega) + j * dq[ALPHA_R],
+        turn_back(R_c3, omega) + j * dq[ALPHA_L],
+        turn_back(R_c4, omega) + b.P_rate @ dq[LOAD],
+    ]
+    inertias = (P.I1, P.I2, P.I3, P.I4)
+    V = ca.vertcat(*c, *spin)
+    rates = ca.vertsplit(ca.jtimes(V, q, dq), 3)  # d/dt at ddq = 0: one forward sweep
+    forces = [
+        m * (ca.cross(omega, ci) + dc) for m, ci, dc in zip(masses, c, rates[:4], strict=True)
+    ]
+    moments = [
+        inertia @ dw + ca.cross(w, inertia @ w)
+        for inertia, w, dw in zip(inertias, spin, rates[4:], strict=True)
+    ]
+    # J' F by one reverse sweep of the velocities (linear in dq); the translation rows are
+    # R times the summed body-frame forces
+    bias = ca.jtimes(V, dq, ca.vertcat(*forces, *moments), True)
+    bias[POSITION] = b.R @ (forces[0] + forces[1] + forces[2] + forces[3])
+    return M, bias
+
+
 def cholesky_solve(A, b):
     """Solve A x = b for symmetric positive definite A by an unrolled Cholesky factorization.
 
@@ -368,6 +478,53 @@ def cholesky_solve_columns(A, B):
             x[i] = s / L[i][i]
         cols.append(ca.vertcat(*x))
     return ca.horzcat(*cols)
+
+
+#: The order the forward dynamics factor M_fd in: the tilts and the position first (none of
+#: them couples to another: a diagonal leading block whose pivots do not wait on each other),
+#: then the load and the attitude, which fill in.
+_SOLVE_ORDER = (ALPHA_R, ALPHA_L, *range(3), GAMMA_1, GAMMA_2, PHI, THETA, PSI)
+
+
+def _pairwise_sum(terms: list) -> ca.SX:
+    """Sum of SX scalars as a balanced tree (a chain of additions waits on each one in turn);
+    terms that are exactly zero are left out. 0 when none is left."""
+    terms = [t for t in terms if not t.is_zero()]
+    if not terms:
+        return ca.SX(0)
+    while len(terms) > 1:
+        pairs = [terms[i] + terms[i + 1] for i in range(0, len(terms) - 1, 2)]
+        terms = pairs + terms[len(terms) - len(terms) % 2 :]
+    return terms[0]
+
+
+def _ordered_ldl_solve(A, b, order):
+    """A^-1 b (n,) for symmetric positive definite A (n, n): A = L D L' in the given order.
+
+    The same solution as :func:`cholesky_solve` up to rounding, with a shorter critical path
+    (the forward dynamics wait on it): the order lets independent pivots run side by side,
+    there is no square root, and every inner product is summed as a tree.
+    """
+    n = A.shape[0]
+    A, b = A[list(order), list(order)], b[list(order)]
+    L = [[None] * n for _ in range(n)]  # unit lower triangular
+    Wd = [[None] * n for _ in range(n)]  # L D, below the diagonal
+    D = [None] * n
+    for j in range(n):
+        D[j] = A[j, j] - _pairwise_sum([L[j][k] * Wd[j][k] for k in range(j)])
+        for i in range(j + 1, n):
+            Wd[i][j] = A[i, j] - _pairwise_sum([L[i][k] * Wd[j][k] for k in range(j)])
+            L[i][j] = Wd[i][j] / D[j]
+    y = [None] * n
+    for i in range(n):
+        y[i] = b[i] - _pairwise_sum([L[i][k] * y[k] for k in range(i)])
+    x = [None] * n
+    for i in reversed(range(n)):
+        x[i] = y[i] / D[i] - _pairwise_sum([L[k][i] * x[k] for k in range(i + 1, n)])
+    out = [None] * n
+    for i, k in enumerate(order):
+        out[k] = x[i]
+    return ca.vertcat(*out)
 
 
 _MODEL: SymbolicModel | None = None
