@@ -175,7 +175,7 @@ def test_the_prediction_is_the_plants_step_and_its_covariance_grows_by_q():
     xe[:NX] = trim.x
     q = np.full(NE, 1e-4)
     xn, Pn, _ = (
-        np.asarray(v) for v in predict_function(1)(xe, np.zeros((NE, NE)), trim.u, P, TS, q)
+        np.asarray(v) for v in predict_function(1)(xe, np.zeros((NE, NE)), trim.u, P, TS, q, TS)
     )
     np.testing.assert_allclose(xn.ravel()[:NX], trim.x, atol=1e-9)  # the trim: an equilibrium
     np.testing.assert_allclose(Pn, np.diag(q) * TS, atol=1e-15)

@@ -99,7 +99,9 @@ def test_the_actuated_prediction_is_the_plants_own_rk4_of_the_smooth_vehicle():
         xe[TILT_RATE] = 0.0  # at rest in the dead band
         xe[TILT] = u[2:4] + xe[TILT_OFFSET] - 0.002
         z = np.zeros((NE_ACTUATED, NE_ACTUATED))
-        xn = np.asarray(predict(xe, z, u, np.r_[p, a], h, np.zeros(NE_ACTUATED))[0]).ravel()
+        xn = np.asarray(
+            predict(xe, z, u, np.r_[p, a], h, np.zeros(NE_ACTUATED), substeps * h)[0]
+        ).ravel()
         xa = np.r_[xe[:NX], xe[ROTOR]]
         d = np.r_[xe[FORCE], np.zeros(3)]
         held = np.r_[u[:2], u[2:4] + xe[TILT_OFFSET]]
@@ -147,9 +149,11 @@ def test_on_ideal_actuators_the_actuated_filter_predicts_as_the_paper_filter():
     P[NE:, :] = P[:, NE:] = 0.0
     q = rng.uniform(1e-6, 1e-3, NE_ACTUATED)
     u = np.array([10.0, 10.5, 0.01, -0.02])
-    xa, Pa, Ja = (np.asarray(v) for v in predict_function(1, True)(xe, P, u, np.r_[p, a], TS, q))
+    xa, Pa, Ja = (
+        np.asarray(v) for v in predict_function(1, True)(xe, P, u, np.r_[p, a], TS, q, TS)
+    )
     x0, P0, J0 = (
-        np.asarray(v) for v in predict_function(1)(xe[:NE], P[:NE, :NE], u, p, TS, q[:NE])
+        np.asarray(v) for v in predict_function(1)(xe[:NE], P[:NE, :NE], u, p, TS, q[:NE], TS)
     )
     np.testing.assert_allclose(xa.ravel()[:NE], x0.ravel(), rtol=0, atol=1e-12)
     np.testing.assert_allclose(Pa[:NE, :NE], P0, rtol=1e-10, atol=1e-14)
@@ -205,7 +209,7 @@ def test_the_actuated_update_is_the_joseph_form_with_the_models_own_jacobian(kin
         h, H = (np.asarray(v) for v in jac(xe, u, p, tau))
         y = h.ravel() + 0.01 * rng.standard_normal(m)
         r = 1e-2 * (1 + rng.random(m))
-        J = predict_function(1, True)(xe, Pm, u, p, 0.0, np.zeros(n))[2]
+        J = predict_function(1, True)(xe, Pm, u, p, 0.0, np.zeros(n), 0.0)[2]
         update = update_function(kind, True)
         xn, Pn, nu, _ = (np.asarray(v) for v in update(xe, Pm, y, r, u, p, tau, J))
         S = H @ Pm @ H.T + np.diag(r)

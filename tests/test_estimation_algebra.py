@@ -53,7 +53,9 @@ def test_the_update_is_the_joseph_form_at_random_states(kind):
         h, H = (np.asarray(v) for v in _jacobian(kind)(xe, u, P_PLANT, tau))
         y = h.ravel() + 0.1 * rng.standard_normal(m)  # small: no angle wraps
         r = 1e-2 * (1 + rng.random(m))
-        J = predict_function(1)(xe, Pm, u, P_PLANT, 0.0, np.zeros(NE))[2]  # exact: H the model's
+        J = predict_function(1)(xe, Pm, u, P_PLANT, 0.0, np.zeros(NE), 0.0)[
+            2
+        ]  # exact: H the model's
         xn, Pn, nu, nis = (
             np.asarray(v) for v in update_function(kind)(xe, Pm, y, r, u, P_PLANT, tau, J)
         )
@@ -77,7 +79,7 @@ def test_the_covariance_prediction_is_f_p_f_transposed_at_random_states():
     for substeps in (1, 2):
         xe, Pm, u0 = _state(rng)
         q = 1e-4 * (1 + rng.random(NE))
-        out = predict_function(substeps)(xe, Pm, u0, P_PLANT, TS, q)
+        out = predict_function(substeps)(xe, Pm, u0, P_PLANT, TS, q, substeps * TS)
         _, Pn, J = (np.asarray(v) for v in out)
         A = np.asarray(jac(xe, u0, P_PLANT))
         AT = A * substeps * TS
@@ -90,6 +92,8 @@ def test_the_covariance_prediction_is_f_p_f_transposed_at_random_states():
         assert np.abs(acceleration).max() > 1.0  # the test can see a wrong row
         np.testing.assert_allclose(J, acceleration, rtol=1e-9, atol=1e-12)
         # over no time (the start's J): the state and covariance as they are
-        x0, P0, J0 = (np.asarray(v) for v in predict_function(substeps)(xe, Pm, u0, P_PLANT, 0, q))
+        x0, P0, J0 = (
+            np.asarray(v) for v in predict_function(substeps)(xe, Pm, u0, P_PLANT, 0, q, 0)
+        )
         assert np.array_equal(x0.ravel(), xe) and np.array_equal(P0, Pm)
         np.testing.assert_allclose(J0, acceleration, rtol=1e-9, atol=1e-12)

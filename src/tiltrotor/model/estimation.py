@@ -38,22 +38,23 @@ Measurements (:data:`MEASUREMENTS`)
   with the true forces (:func:`imu_function`; on a vehicle with actuator dynamics its actuated
   model with the true actuators, dead band and encoder included, :func:`imu_actuated_function`).
 - ``position``, ``attitude``, ``heading``, ``tilt``, ``load``: coordinates of q, each sampled
-  ``tau`` seconds after the state it is fused against (a buffered state, for a delayed
-  sample): h = q_I + tau dq_I (exact to O(tau^2)); angles' innovations are wrapped to (-pi, pi].
+  ``tau`` seconds after the state it is fused against (tau in (-Ts, 0]: the step at or after
+  its sample, a buffered one for a delayed sample): h = q_I + tau dq_I (exact to O(tau^2));
+  angles' innovations are wrapped to (-pi, pi].
 - ``velocity``: rates of the position, h = dq_I + tau ddq_I.
 
-The IMU's Jacobian H needs the acceleration's, d(d2xi/dt2)/dxe (3, NE): the filter keeps it
-with each step's state, the rows of the model Jacobian its prediction formed (:data:`NJ`; at
-the step's start, with the input the IMU update holds too), rather than differentiating the
-model again in every IMU update; h itself is the model's at the state it updates. The start's
-J is the prediction's over no time (h = 0: the state and covariance as they are). The velocity
-update, fused with the input held after its step, differentiates the model itself
-(:data:`_SHARED_J`).
+The IMU's and the velocity's Jacobian H needs the acceleration's, d(d2xi/dt2)/dxe (3, NE): the
+filter keeps it with each step's state, the rows of the model Jacobian its last full prediction
+formed (:data:`NJ`; at that step's start, with the input the updates hold too), rather than
+differentiating the model again in every update (:data:`_SHARED_J`); h itself is the model's
+at the state it updates. The start's J is the prediction's over no time (h = T = 0: the state
+and covariance as they are).
 
 Every function is a CasADi Function of numbers only (no Python callbacks), so that the C
-generation of the compiled loop can take them as they are: ``tr_ekf_predict`` and one
-``tr_ekf_update_<kind>`` per measurement kind (:func:`predict_function`,
-:func:`update_function`), the actuated filter's under the same names and signatures. The covariance products are symmetric by construction: each is
+generation of the compiled loop can take them as they are: ``tr_ekf_predict``,
+``tr_ekf_predict_mean`` and one ``tr_ekf_update_<kind>`` per measurement kind
+(:func:`predict_function`, :func:`mean_function`, :func:`update_function`), the actuated
+filter's under the same names and signatures. The covariance products are symmetric by construction: each is
 computed once per pair (i, j <= i) and mirrored (:func:`_symmetric`), half the code of the full
 product and its symmetrisation.
 """
@@ -87,6 +88,7 @@ __all__ = [
     "imu_function",
     "imu_actuated_function",
     "predict_function",
+    "mean_function",
     "update_function",
 ]
 
@@ -104,10 +106,13 @@ NJ = 3 * NE
 #: The actuator entries the filter's model leaves out (module docstring): set to 0.
 _NOT_SMOOTH = ("resolution", "deadband")
 _ACCELERATION = slice(NQ + POSITION.start, NQ + POSITION.stop)  # d2xi/dt2 in the rate
-#: The kinds linearised with the kept J. Not the velocity: with its input (the one after its
-#: step) not J's, the paper square on mocap-lab with a 20 % heavier body (seed 0) tracked to
-#: rms_xy 0.18 m instead of 0.09 m.
-_SHARED_J = ("imu",)
+#: The kinds linearised with the kept J: each reading is fused against the step at or after its
+#: sample, with that step's input, J's (tiltrotor.sim.estimator). (When the velocity was fused
+#: against the step before its sample, with the input after that step, the kept J's was the
+#: wrong input: the paper square on mocap-lab with a 20 % heavier body (seed 0) tracked to
+#: rms_xy 0.18 m instead of 0.09 m; it differentiated the model itself, a third of the
+#: filter's time.)
+_SHARED_J = ("imu", "velocity")
 _STATE_NAMES = (*Q_NAMES, *(f"d{q}" for q in Q_NAMES))
 _STATE_UNITS = (*Q_UNITS, *(f"{u}/s" for u in Q_UNITS))
 #: Names and units of the augmented state's entries.
@@ -247,45 +252,87 @@ def _forces(xe):
     return ca.vertcat(xe[FORCE], ca.SX.zeros(3))
 
 
+def _rk4(xe, u, p, h, substeps: int, actuated: bool):
+    """xe carried over ``substeps`` RK4 steps of h [s] with u held."""
+    z = xe
+    for _ in range(substeps):
+        k1 = _rate(z, u, p, actuated)
+        k2 = _rate(z + h / 2 * k1, u, p, actuated)
+        k3 = _rate(z + h / 2 * k2, u, p, actuated)
+        k4 = _rate(z + h * k3, u, p, actuated)
+        z = z + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return z
+
+
 @cache
 def predict_function(substeps: int, actuated: bool = False) -> ca.Function:
-    """``tr_ekf_predict(xe (NE), P (NE, NE), u (4), p, h, q (NE)) -> (xe', P', J')``: the state
-    carried over ``substeps`` RK4 steps of h [s] with u held; its covariance through
-    F = exp(A T) (its Taylor series to the third order, T = substeps h, A the model's Jacobian
-    at xe), P' = F P F^T + diag(q) T (q: the white-noise intensities driving each entry,
-    [unit^2/s]), on the lower triangle (F P once, then its rows against F's). The Jacobian
+    """``tr_ekf_predict(xe (NE), P (NE, NE), u (4), p, h, q (NE), T) -> (xe', P', J')``: the
+    state carried over ``substeps`` RK4 steps of h [s] with u held (this step, t = substeps
+    h); its covariance carried over T >= t [s], the steps since it was last predicted so (the
+    steps before carried it by their kinematics alone, :func:`mean_function`), through
+    G = exp(A T) K(t - T) (the Taylor series of the exponential to the third order, A the
+    model's Jacobian at xe; K of :func:`_kinematic`, which undoes the steps before's),
+    P' = G P G^T + diag(q) t (q: the white-noise intensities driving each entry,
+    [unit^2/s]; the steps before added theirs), on the lower triangle (G P once, then its
+    rows against G's); T = t: F P F^T, G = F exactly. The Jacobian
     of the RK4 map itself would be exact but is six times the code (about 700k instructions,
     minutes of C compilation). J' (3, NE) are A's rows of the acceleration, d(d2xi/dt2)/dxe,
-    which the IMU updates after it linearise with (module docstring). ``actuated``: the
+    which the updates after it linearise with (module docstring). ``actuated``: the
     actuated filter (NE = :func:`augmented_size`, p of :func:`model_parameter_size`)."""
     ne = augmented_size(actuated)
     xe, P = ca.SX.sym("xe", ne), ca.SX.sym("P", ne, ne)
     u, p = ca.SX.sym("u", NU), ca.SX.sym("p", model_parameter_size(actuated))
-    h, q = ca.SX.sym("h"), ca.SX.sym("q", ne)
-
-    def rate(z):
-        return _rate(z, u, p, actuated)
-
-    z = xe
-    for _ in range(substeps):
-        k1 = rate(z)
-        k2 = rate(z + h / 2 * k1)
-        k3 = rate(z + h / 2 * k2)
-        k4 = rate(z + h * k3)
-        z = z + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-    T = substeps * h
-    A = ca.jacobian(rate(xe), xe)
+    h, q, T = ca.SX.sym("h"), ca.SX.sym("q", ne), ca.SX.sym("T")
+    z = _rk4(xe, u, p, h, substeps, actuated)
+    A = ca.jacobian(_rate(xe, u, p, actuated), xe)
     AT = A * T
     AT2 = AT @ AT
     F = ca.SX.eye(ne) + AT + AT2 / 2 + AT2 @ AT / 6
-    FP = F @ P
-    Pn = _symmetric(lambda i, j: FP[i, :] @ F[j, :].T + (q[i] * T if i == j else 0), ne)
+    step = substeps * h
+    G = F @ _kinematic(ne, step - T)
+    GP = G @ P
+    Pn = _symmetric(lambda i, j: GP[i, :] @ G[j, :].T + (q[i] * step if i == j else 0), ne)
     return ca.Function(
         "tr_ekf_predict",
-        [xe, P, u, p, h, q],
+        [xe, P, u, p, h, q, T],
         [z, Pn, A[_ACCELERATION, :]],
-        ["xe", "P", "u", "p", "h", "q"],
+        ["xe", "P", "u", "p", "h", "q", "T"],
         ["xe_next", "P_next", "J_next"],
+    )
+
+
+def _kinematic(ne: int, t):
+    """K(t) (ne, ne): the kinematic part of the transition over t [s], q += t dq (the identity
+    but for it; K(a) K(b) = K(a + b), K(-t) its inverse)."""
+    K = ca.SX.eye(ne)
+    for i in range(NQ):
+        K[i, NQ + i] = t
+    return K
+
+
+@cache
+def mean_function(substeps: int, actuated: bool = False) -> ca.Function:
+    """``tr_ekf_predict_mean(xe (NE), P (NE, NE), u (4), p, h, q (NE)) -> (xe', P')``: the
+    state of :func:`predict_function` (a fifth of its code), on the steps between its full
+    covariance predictions (the covariance predicted at a lower rate than the mean, as PX4's
+    EKF2 does): the covariance carried by the kinematics alone, P' = K P K^T + diag(q) t
+    (K = :func:`_kinematic` (t), t = substeps h: the positions' and angles' uncertainty grows
+    with their rates', which the fixes between see), the rest of the transition left to the
+    next full prediction (which undoes K); J is kept."""
+    ne = augmented_size(actuated)
+    xe, P = ca.SX.sym("xe", ne), ca.SX.sym("P", ne, ne)
+    u, p = ca.SX.sym("u", NU), ca.SX.sym("p", model_parameter_size(actuated))
+    h, q = ca.SX.sym("h"), ca.SX.sym("q", ne)
+    step = substeps * h
+    K = _kinematic(ne, step)
+    KP = K @ P
+    Pn = _symmetric(lambda i, j: KP[i, :] @ K[j, :].T + (q[i] * step if i == j else 0), ne)
+    return ca.Function(
+        "tr_ekf_predict_mean",
+        [xe, P, u, p, h, q],
+        [_rk4(xe, u, p, h, substeps, actuated), Pn],
+        ["xe", "P", "u", "p", "h", "q"],
+        ["xe_next", "P_next"],
     )
 
 
@@ -332,8 +379,9 @@ def update_function(kind: str, actuated: bool = False) -> ca.Function:
     innovation nu = y - h(xe) (angles wrapped), its normalised square nis = nu^T S^-1 nu
     (chi-square with m degrees of freedom for a consistent filter; the caller gates on it and
     keeps xe, P for a rejected one), and the Joseph form (I - K H) P (I - K H)^T + K R K^T
-    with K = (S^-1 U)^T, U = H P, expanded as P - K U - (K U)^T + K S K^T on the lower
-    triangle (tests/test_estimation_algebra.py): half its code, exactly symmetric. (The
+    with K = (S^-1 U)^T, U = H P, expanded as P - K U - (K U)^T + K S K^T = P - K U + E K^T
+    (E = K S - U^T) on the lower triangle (tests/test_estimation_algebra.py): half its code,
+    exactly symmetric. (The
     shorter P - K U, the same in exact arithmetic, took mocap-lab's NEES inside its 95 %
     bounds from 0.86 to 0.83, seeds 0 and 1.) ``actuated``: the actuated filter's
     (:func:`predict_function`)."""
@@ -359,8 +407,10 @@ def update_function(kind: str, actuated: bool = False) -> ca.Function:
     S = 0.5 * (S + S.T)
     K = cholesky_solve_columns(S, U).T  # (S^-1 H P)^T
     nis = ca.dot(nu, cholesky_solve_columns(S, nu)[:, 0])
-    KU, KS = K @ U, K @ S
-    Pn = _symmetric(lambda i, j: P[i, j] - KU[i, j] - KU[j, i] + KS[i, :] @ K[j, :].T, ne)
+    # -K U - (K U)^T + K S K^T = -K U + E K^T, E = K S - U^T (~0: the solve's residual), for
+    # any K: Joseph's form exactly, with one product per entry fewer
+    E = K @ S - U.T
+    Pn = _symmetric(lambda i, j: P[i, j] - K[i, :] @ U[:, j] + E[i, :] @ K[j, :].T, ne)
     return ca.Function(
         f"tr_ekf_update_{kind}",
         [xe, P, y, r, u, p, tau, J],

@@ -321,12 +321,12 @@ EKF = Struct(
         Field("q", _CDP, 1, "NE: process noise intensities [unit^2/s]"),
         _d("gate", "TR_EKF_KINDS", "chi-square gate of each kind"),
         Field("p", _CDP, 1, "the model's packed parameters (the controller's nominal vehicle)"),
-        Field("prior", _DP, 1, "depth x (NE + NE^2 + NJ): state, covariance, J before the updates"),
-        Field("post", _DP, 1, "depth x (NE + NE^2 + NJ): after them"),
+        Field("prior", _DP, 1, "depth x TR_EKF_SLOT: state, covariance, J, lag before the updates"),
+        Field("post", _DP, 1, "depth x TR_EKF_SLOT: after them"),
         Field("u_before", _DP, 1, "depth x 4: the input held over the period before"),
         Field("n_read", _IP, 1, "depth: readings of each step"),
         Field("read_id", _IP, 1, "depth x max_readings: which, in time order"),
-        Field("mid", _DP, 1, "depth x max_readings x (NE + NE^2 + NJ): the state after each"),
+        Field("mid", _DP, 1, "depth x max_readings x TR_EKF_SLOT: the state after each"),
         Field("valid", _IP, 1, "depth: how many of those hold (the rest to fuse again)"),
         Field(
             "r_first", _CIP, 1, "n + 1 + imu_delay: the first reading arriving at each step, then R"
@@ -360,6 +360,7 @@ EKF = Struct(
         _d("last_good", "TR_EKF_KINDS", "sample time of each kind's last fused or reset [s]"),
         _i("resets", "TR_EKF_KINDS", "readings that reset the state per kind"),
         _i("imu_delay", 1, "inner steps from an IMU reading's sample to its arrival"),
+        _i("cov_steps", 1, "steps a covariance prediction covers at least (1: every step)"),
     ),
     "the EKF of tiltrotor.sim.estimator in the compiled loop: its buffer, readings, logs",
 )

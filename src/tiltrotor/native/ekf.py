@@ -24,13 +24,23 @@ from ..model.estimation import (
     augmented_size,
     imu_actuated_function,
     imu_function,
+    mean_function,
     predict_function,
     update_function,
 )
 from ..model.layout import NQ, NX, POSITION, PSI
 from . import abi
 
-__all__ = ["ekf_functions", "ekf_files", "CompiledEstimator", "KINDS", "EKF_STEM", "EKF_OPTIMIZE"]
+__all__ = [
+    "ekf_functions",
+    "ekf_files",
+    "slot_size",
+    "fused_step",
+    "CompiledEstimator",
+    "KINDS",
+    "EKF_STEM",
+    "EKF_OPTIMIZE",
+]
 
 #: The measurement kinds in the order of the C tables (``TR_EKF_KINDS``).
 KINDS = tuple(MEASUREMENTS)
@@ -43,16 +53,17 @@ EKF_STEM, EKF_OPTIMIZE = "tr_gen_ekf", "-O1"
 @cache
 def ekf_functions(substeps: int, kinds: tuple, actuated: bool = False) -> tuple:
     """The generated functions of a filter predicting with ``substeps`` RK4 steps and fusing
-    ``kinds``: ``tr_ekf_predict``, ``tr_ekf_update_<kind>`` and the IMU's ``tr_imu``, each with
+    ``kinds``: ``tr_ekf_predict``, ``tr_ekf_predict_mean``, ``tr_ekf_update_<kind>`` and the
+    IMU's ``tr_imu``, each with
     its common subexpressions computed once (CasADi's ``cse``: the same operations on the same
     operands, the same numbers; the prediction 16 % fewer instructions). Built once per
     process (about 9 s: the Python filter, the compiled loop and the export share them).
     ``actuated``: the filter of a vehicle with actuator dynamics
     (:mod:`tiltrotor.model.estimation`), whose simulated IMU is ``tr_imu_act``."""
     imu = imu_actuated_function() if actuated else imu_function()
-    predict = predict_function(substeps, actuated)
+    predict = (predict_function(substeps, actuated), mean_function(substeps, actuated))
     out = []
-    for f in (predict, *(update_function(k, actuated) for k in kinds), imu):
+    for f in (*predict, *(update_function(k, actuated) for k in kinds), imu):
         ins = f.sx_in()
         out.append(ca.Function(f.name(), ins, f.call(ins), f.name_in(), f.name_out(), _CSE))
     return tuple(out)
@@ -62,17 +73,13 @@ _CSE = {"cse": True}
 
 
 def ekf_files(substeps: int, kinds, actuated: bool = False) -> dict[str, str]:
-    """``tr_ekf_size.h`` (the augmented state's size, the Jacobian's, the entries logged,
-    whether the filter is the actuated one), ``tr_ekf_conf.h`` (each kind's size, the state
-    entries it reads, where its innovation goes in the log, whether its update reads the input,
-    its update function or none) and ``tr_sim_ekf.h``, which switches the filter on in
-    ``tr_sim.c``."""
+    """``tr_ekf_size.h`` (the augmented state's size, the Jacobian's, a buffer slot's, the
+    entries logged, whether the filter is the actuated one), ``tr_ekf_conf.h`` (each kind's
+    size, the state entries it reads, where its innovation goes in the log, its update function
+    or none) and ``tr_sim_ekf.h``, which switches the filter on in ``tr_sim.c``."""
     sizes = [m.size for m in MEASUREMENTS.values()]
-    src, at, fns, uses = [], [], [], []
+    src, at, fns = [], [], []
     for name, m in MEASUREMENTS.items():
-        f = update_function(name, actuated)
-        u = f.sx_in(f.index_in("u"))
-        uses.append(int(any(ca.depends_on(out, u) for out in f.call(f.sx_in()))))
         state = [NQ * m.order + i for i in m.indices] if m.order is not None else []
         src += state + [0] * (6 - len(state))
         at.append(sum(sizes[: len(at)]))
@@ -89,8 +96,6 @@ def ekf_files(substeps: int, kinds, actuated: bool = False) -> dict[str, str]:
         f"static const int TR_EKF_M[TR_EKF_KINDS] = {{{', '.join(map(str, sizes))}}};",
         f"static const int TR_EKF_SRC[6 * TR_EKF_KINDS] = {{{', '.join(map(str, src))}}};",
         f"static const int TR_EKF_NU_AT[TR_EKF_KINDS] = {{{', '.join(map(str, at))}}};",
-        "/* whether a kind's update reads the input u */",
-        f"static const int TR_EKF_USES_U[TR_EKF_KINDS] = {{{', '.join(map(str, uses))}}};",
         "typedef int (*tr_ekf_fn)(const casadi_real **, casadi_real **, casadi_int *,",
         "                         casadi_real *, int);",
         f"static const tr_ekf_fn TR_EKF_UPDATE[TR_EKF_KINDS] = {{{', '.join(fns)}}};",
@@ -103,6 +108,7 @@ def ekf_files(substeps: int, kinds, actuated: bool = False) -> dict[str, str]:
         "#define TR_EKF_SIZE_H",
         f"#define TR_EKF_NE {ne} /* the augmented state */",
         f"#define TR_EKF_NJ {3 * ne} /* the acceleration's Jacobian kept with each, column-major */",
+        f"#define TR_EKF_SLOT {slot_size(actuated)} /* a buffer slot: the state, P, J, lag */",
         f"#define TR_EKF_NLOG {NE} /* the entries logged: the state, the biases, the force */",
         f"#define TR_EKF_ACTUATED {int(actuated)} /* 1: the actuated model, IMU tr_imu_act */",
         "#endif",
@@ -113,6 +119,22 @@ def ekf_files(substeps: int, kinds, actuated: bool = False) -> dict[str, str]:
         "tr_ekf_conf.h": "\n".join(lines) + "\n",
         "tr_sim_ekf.h": switch,
     }
+
+
+def fused_step(t, Ts: float):
+    """The step a reading sampled at t [s] is fused against: the first at or after it (tau =
+    t - step Ts in (-Ts, 0]: the step whose input was held when it was sampled, the one its
+    linearisation's J was formed with; tr_ekf.c and the flight computer compute it alike), not
+    before the start (int, or an int array for an array t)."""
+    return np.maximum(np.ceil(np.asarray(t, dtype=float) / Ts - 1e-9), 0).astype(int)
+
+
+def slot_size(actuated: bool = False) -> int:
+    """The doubles of one buffer slot (``TR_EKF_SLOT``): the augmented state (NE), its
+    covariance (NE^2, column-major), the acceleration's Jacobian (3 NE) and the steps of
+    prediction its covariance still owes (1: ``tr_ekf.c``, run)."""
+    ne = augmented_size(actuated)
+    return ne + ne * ne + 3 * ne + 1
 
 
 #: ``tr_sim_ekf.h`` of a library without the filter.
@@ -137,7 +159,7 @@ class CompiledEstimator:
     Parameters
     ----------
     filt : dict
-        The filter: ``depth``, ``Ts`` [s], ``substeps``, ``q`` (NE,), ``gate`` (name -> the
+        The filter: ``depth``, ``Ts`` [s], ``substeps``, ``covariance_steps``, ``q`` (NE,), ``gate`` (name -> the
         chi-square gate), ``reset_timeout`` [s], ``p`` (the model's packed parameters), ``x``
         (NE,), ``P`` (NE, NE) and ``u`` (4,) at the start (NE: its augmented state's size,
         :func:`~tiltrotor.model.estimation.augmented_size`).
@@ -162,17 +184,18 @@ class CompiledEstimator:
 
         depth, Ts = int(filt["depth"]), float(filt["Ts"])
         times = _f64(readings["time"])
-        steps = np.maximum(np.floor(times / Ts + 1e-9), 0).astype(int)  # where each is fused
+        steps = fused_step(times, Ts)
         per_step = np.bincount(steps) if steps.size else np.zeros(1, dtype=int)
         e.depth, e.len, e.head = depth, 1, 0
         e.max_readings = max(int(per_step.max()), 1)
         e.Ts, e.h = Ts, Ts / int(filt["substeps"])
+        e.cov_steps = int(filt["covariance_steps"])
         put("q", filt["q"])
         e.gate[:] = [float(filt["gate"].get(k, np.inf)) for k in KINDS]
         e.reset_timeout = float(filt["reset_timeout"])  # last_good: 0, the start
         put("p", filt["p"])
         ne = len(filt["x"])
-        slot = ne + ne * ne + 3 * ne  # the state, its covariance, the acceleration's Jacobian
+        slot = slot_size(ne == augmented_size(True))
         start = np.zeros((depth, slot))
         start[0, :ne] = filt["x"]
         # P in CasADi's (column-major) layout; J: the filter's first step forms it

@@ -91,6 +91,7 @@ def _fc_config(filt: dict, sensors: dict, work: list[int]) -> str:
         "#define TR_FC_CONFIG_H",
         f"#define TR_FC_TS {float(filt['Ts'])!r} /* the inner period [s] */",
         f"#define TR_FC_RK4_STEP {float(filt['Ts']) / int(filt['substeps'])!r} /* the RK4 step [s] */",
+        f"#define TR_FC_COV_STEPS {int(filt['covariance_steps'])} /* steps a covariance prediction covers */",
         f"#define TR_FC_DEPTH {depth} /* inner steps the buffer holds (the longest delay + 3) */",
         f"#define TR_FC_MAX_READINGS {int(sensors['max_readings'])} /* fused at one step */",
         f"#define TR_FC_STEP_READINGS {int(sensors['step_readings'])} /* arriving per step */",

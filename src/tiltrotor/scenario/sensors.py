@@ -216,6 +216,11 @@ class EstimatorConfig:
         doc="s: a kind rejected this long resets to its reading (PX4 EKF2 reset_timeout_max)",
     )
     substeps: int = spec(1, int_range=(1, 9, "1..8"), doc="RK4 steps per inner period")
+    covariance_steps: int = spec(
+        3,
+        int_range=(1, 9, "1..8"),
+        doc="inner steps one covariance prediction covers (the mean: every step)",
+    )
     velocity_noise: float = spec(0.001, gt=0, doc="m/s^2/sqrt(Hz) on the velocity")
     rate_noise: float = spec(0.1, gt=0, doc="rad/s^2/sqrt(Hz) on the body rates")
     tilt_rate_noise: float = spec(0.005, gt=0, doc="rad/s^2/sqrt(Hz) on the tilt rates")

@@ -7,10 +7,22 @@ plant's own model predicts, each reading updates.
 
 **Delayed measurements** are fused against the buffered state of their own time: the filter
 keeps, for the last inner steps, the state and covariance before that step's updates, the input
-held over the step and the readings that belong to it (those sampled in [t_j, t_j+1), fused at
-tau = t - t_j). A reading that arrives late joins its step's list, and the filter runs again from
-there to now with the inputs it applied (PX4's EKF2 instead fuses on a delayed time horizon and
-predicts the output forward; the re-run gives the estimate and covariance of now exactly).
+held over the period before it and the readings that belong to it (those sampled in
+(t_j-1, t_j], fused at tau = t - t_j <= 0 with that input, the one held when they were sampled:
+:func:`tiltrotor.native.ekf.fused_step`). A reading that arrives late joins its step's list, and
+the filter runs again from there to now with the inputs it applied (PX4's EKF2 instead fuses on
+a delayed time horizon and predicts the output forward; the re-run gives the estimate and
+covariance of now exactly). A fix less than one inner step old (mocap-lab's, 5 ms late, mostly)
+joins the newest step: nothing is run again.
+
+**The covariance is predicted at a lower rate than the mean** (``covariance_steps``; PX4's EKF2
+predicts its covariance at its filter rate, below the IMU's): the state every step, its
+covariance (and the acceleration's Jacobian J the IMU and velocity updates linearise with) every
+``covariance_steps`` steps, through the transition over all of them at once; on the steps
+between, the covariance is carried by the kinematics alone (the positions' and angles'
+uncertainty grows with their rates', the process noise is added) and the updates use it so. It stays symmetric positive
+definite as before (each prediction F P F^T + Q T, each update Joseph's form, both on the lower
+triangle mirrored).
 
 **Gating**: each reading's normalised innovation squared is tested against the chi-square
 quantile of ``gate_probability`` with as many degrees of freedom as it has components; a reading
@@ -85,7 +97,7 @@ from ..model.layout import (
     VELOCITY,
 )
 from ..model.params import PlantParameters, PositionServo
-from ..native.ekf import EKF_OPTIMIZE, EKF_STEM, KINDS, ekf_functions
+from ..native.ekf import EKF_OPTIMIZE, EKF_STEM, KINDS, ekf_functions, fused_step
 from ..scenario.sensors import EstimatorConfig
 
 __all__ = [
@@ -166,6 +178,7 @@ class _Step:
     u_before: np.ndarray
     readings: list = field(default_factory=list)
     post: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+    lag: int = 0  # the steps its covariance has not been predicted over
 
 
 def trim_input(params: PlantParameters, trim):
@@ -240,6 +253,7 @@ class ExtendedKalmanFilter:
         self.kinds = measured_kinds(rows)
         functions = _functions(config.substeps, self.actuated)
         self._predict = functions["tr_ekf_predict"]
+        self._predict_mean = functions["tr_ekf_predict_mean"]
         self._updates = {k: functions[f"tr_ekf_update_{k}"] for k in self.kinds}
         self._gates = {
             k: scipy.stats.chi2.ppf(config.gate_probability, MEASUREMENTS[k].size)
@@ -313,7 +327,7 @@ class ExtendedKalmanFilter:
     def compiled_form(self, trim) -> dict:
         """What the compiled loop's filter (:class:`tiltrotor.native.ekf.CompiledEstimator`)
         starts from after ``reset(trim)``: the buffer's depth, the period, the substeps, the
-        noise, the gates by kind, whether it is the actuated filter, the model's parameters and
+        noise, the covariance's steps, the gates by kind, whether it is the actuated filter, the model's parameters and
         the start's state, covariance and input."""
         x = self._start(trim)
         return {
@@ -321,6 +335,7 @@ class ExtendedKalmanFilter:
             "actuated": self.actuated,
             "Ts": self.Ts,
             "substeps": self.config.substeps,
+            "covariance_steps": self.config.covariance_steps,
             "q": self.q,
             "gate": dict(self._gates),
             "reset_timeout": self.config.reset_timeout,
@@ -340,7 +355,7 @@ class ExtendedKalmanFilter:
             self._buffer[0].prior[0][PSI] = launch[PSI]
         if k == 0:  # the acceleration's Jacobian at the start: the prediction over no time
             x0, P0, _ = self._buffer[0].prior
-            J = self._predict(x0, P0, self._buffer[0].u_before, self.p, 0.0, self.q)[2]
+            J = self._predict(x0, P0, self._buffer[0].u_before, self.p, 0.0, self.q, 0.0)[2]
             self._buffer[0].prior = (x0, P0, np.asarray(J, dtype=float))
         if k > 0:
             self._buffer.append(_Step(None, np.asarray(u, dtype=float).copy()))
@@ -349,7 +364,7 @@ class ExtendedKalmanFilter:
         first = k - len(self._buffer) + 1  # the step of buffer[0]
         start = k
         for r in y.get("readings", ()):
-            j = max(int(math.floor(r.time / self.Ts + 1e-9)), 0)
+            j = int(fused_step(r.time, self.Ts))
             if j < first:
                 self._counts["estimator_too_old"] += 1
                 continue
@@ -364,28 +379,36 @@ class ExtendedKalmanFilter:
         info["estimate_extra"] = x[NX:NE].copy()
         return x[:NX].copy(), info
 
+    def _prior(self, before: _Step, entry: _Step) -> None:
+        """entry's prior from the step before: its state predicted one step, its covariance
+        and J too once the steps it owes reach ``covariance_steps`` (through the transition over
+        all of them), else carried by the kinematics alone with one more step owed (module
+        docstring)."""
+        x, P, J = before.post
+        h, lag = self.Ts / self.config.substeps, before.lag + 1
+        if lag < self.config.covariance_steps:
+            xn, Pn = self._predict_mean(x, P, entry.u_before, self.p, h, self.q)
+            entry.prior = (np.asarray(xn, dtype=float), np.asarray(Pn, dtype=float), J)
+            entry.lag = lag
+            return
+        out = self._predict(x, P, entry.u_before, self.p, h, self.q, lag * self.Ts)
+        entry.prior = tuple(np.asarray(a, dtype=float) for a in out)
+        entry.lag = 0
+
     def _run(self, i: int, s: int, info: dict) -> None:
         """Buffer entry i (step s): predicted from the one before (unless it is the oldest,
         whose prior is kept), then each of its readings fused in time order."""
         entry = self._buffer[i]
         if i > 0:  # the step before may have changed: predict again
-            x, P, _ = self._buffer[i - 1].post
-            entry.prior = tuple(
-                np.asarray(a, dtype=float)
-                for a in self._predict(
-                    x, P, entry.u_before, self.p, self.Ts / self.config.substeps, self.q
-                )
-            )
+            self._prior(self._buffer[i - 1], entry)
         x, P, J = entry.prior
-        u_after = self._buffer[i + 1].u_before if i + 1 < len(self._buffer) else entry.u_before
         entry.readings.sort(key=lambda item: (item[0].time, item[0].kind == "imu"))
         for item in entry.readings:
             r, decided = item
             if decided == REJECTED:
                 continue
-            u = entry.u_before if r.kind == "imu" else u_after
             xn, Pn, nu, nis = self._updates[r.kind](
-                x, P, r.value, r.variance, u, self.p, r.time - s * self.Ts, J
+                x, P, r.value, r.variance, entry.u_before, self.p, r.time - s * self.Ts, J
             )
             if decided is None:
                 nis = float(np.asarray(nis).ravel()[0])

@@ -1,15 +1,17 @@
 /* The extended Kalman filter of tiltrotor.sim.estimator, step for step, in C: the readings of
  * tiltrotor.sim.instruments evaluated from the true state (their draws come in the tables of
- * tr_ekf), the buffer of the last steps with each reading fused at its own step and the filter
- * run again from there to now, the chi-square gate decided once per reading and counted (a
+ * tr_ekf), the buffer of the last steps with each reading fused at the step at or after its
+ * sample (tiltrotor.native.ekf.fused_step) and the filter run again from there to now, the chi-square gate decided once per reading and counted (a
  * reading of a kind that measures state entries resets them after reset_timeout of rejections:
  * tiltrotor.sim.estimator, reset_state). The
  * filter's mathematics are the generated functions of tiltrotor.model.estimation (the same
  * CasADi source as the Python filter): tr_ekf_predict, tr_ekf_update_<kind>,
- * tr_imu (tr_imu_act on a vehicle with actuator dynamics, TR_EKF_ACTUATED; the sizes of the
- * augmented state come from the generated tr_ekf_size.h); each slot keeps the acceleration's
- * Jacobian its prediction formed, which its updates linearise with. Every
- * array is the caller's (no allocation). */
+ * tr_ekf_predict_mean, tr_imu (tr_imu_act on a vehicle with actuator dynamics,
+ * TR_EKF_ACTUATED; the sizes of the augmented state come from the generated tr_ekf_size.h);
+ * each slot keeps the acceleration's Jacobian its last full prediction formed, which its
+ * updates linearise with, and the steps its covariance has not been predicted over (LAG: the
+ * covariance is predicted over cov_steps steps at once, the mean every step). Every array is
+ * the caller's (no allocation). */
 #include <math.h>
 #include <string.h>
 #include "tr_ekf.h"
@@ -17,7 +19,8 @@
 
 #define NE TR_EKF_NE /* tr_ekf_size.h: the filter's or the actuated filter's */
 #define JAC (TR_EKF_NE + TR_EKF_NE * TR_EKF_NE) /* where a slot's J starts */
-#define SLOT (JAC + TR_EKF_NJ) /* one state, its covariance and its acceleration's Jacobian */
+#define LAG (JAC + TR_EKF_NJ) /* where a slot's lag starts */
+#define SLOT TR_EKF_SLOT /* one state, its covariance, its acceleration's Jacobian, its lag */
 
 /* The physical slot of buffer entry i (0: the oldest). */
 static int slot(const tr_ekf *e, int i) { return (e->head + i) % e->depth; }
@@ -124,21 +127,6 @@ static int insert(tr_ekf *e, int i, int r) {
     return 0;
 }
 
-/* Entry i, the newest, gets a step after it: its readings fused with the input held after
- * them (u_after: the one the new step holds, no longer its own) give other states from the
- * first such reading on. */
-static void forget_after(tr_ekf *e, int i) {
-    const int sl = slot(e, i);
-    const int *ids = e->read_id + e->max_readings * sl;
-    for (int j = 0; j < e->valid[sl]; ++j) {
-        const int kind = e->r_kind[ids[j]];
-        if (kind != TR_EKF_IMU && TR_EKF_USES_U[kind]) {
-            e->valid[sl] = j;
-            return;
-        }
-    }
-}
-
 /* The decision on reading r of kind (tiltrotor.sim.estimator's codes: 0 rejected, 1 accepted,
  * 2 reset) from its normalised innovation squared, counted. */
 static int decide(tr_ekf *e, int r, int kind, double nis) {
@@ -173,35 +161,51 @@ static void reset_to(const tr_ekf *e, int r, int kind, const double *cur, const 
     }
 }
 
+/* The prior of buffer entry i > 0 (at slot sl) from the entry before: its state predicted one
+ * step; its covariance (and J) too when the steps it has not been predicted over reach
+ * cov_steps (through the transition over all of them at once), else carried by the
+ * kinematics alone (tr_ekf_predict_mean; J kept) with one step more of lag. */
+static int predict(tr_ekf *e, int i, int sl, const double **arg, double **res, long long *iw,
+                   double *w) {
+    const double *before = e->post + SLOT * slot(e, i - 1);
+    double *prior = e->prior + SLOT * sl;
+    const double lag = before[LAG] + 1.0;
+    const double T = lag * e->Ts;
+    const int full = lag >= e->cov_steps;
+    arg[0] = before;
+    arg[1] = before + NE;
+    arg[2] = e->u_before + 4 * sl;
+    arg[3] = e->p;
+    arg[4] = &e->h;
+    arg[5] = e->q;
+    arg[6] = &T;
+    res[0] = prior;
+    res[1] = prior + NE;
+    res[2] = prior + JAC;
+    if (full ? tr_ekf_predict(arg, res, iw, w, 0) : tr_ekf_predict_mean(arg, res, iw, w, 0))
+        return 1;
+    if (!full) memcpy(prior + JAC, before + JAC, sizeof(double) * TR_EKF_NJ); /* J kept */
+    prior[LAG] = full ? 0.0 : lag;
+    return 0;
+}
+
 /* Buffer entry i (step s): predicted from the entry before unless it is the oldest or its
  * prior still holds (predict = 0: the entry before was not run again since), then each of its
  * readings fused in time order; the first decision on a reading is logged at row k. With its
- * prior kept, the readings before the first one inserted since its last run (or fused with
- * another input since, forget_after) give what they gave then: their states (e->mid) are
- * taken as they are. */
-static int run(tr_ekf *e, int i, int s, int k, int predict, const double **arg, double **res,
+ * prior kept, the readings before the first one inserted since its last run give what they
+ * gave then: their states (e->mid) are taken as they are. */
+static int run(tr_ekf *e, int i, int s, int k, int again, const double **arg, double **res,
                long long *iw, double *w) {
     const int sl = slot(e, i);
     double *prior = e->prior + SLOT * sl, *ub = e->u_before + 4 * sl;
     double *mid = e->mid + (size_t)SLOT * (size_t)(e->max_readings * sl);
-    if (i > 0 && predict) {
-        const double *before = e->post + SLOT * slot(e, i - 1);
-        arg[0] = before;
-        arg[1] = before + NE;
-        arg[2] = ub;
-        arg[3] = e->p;
-        arg[4] = &e->h;
-        arg[5] = e->q;
-        res[0] = prior;
-        res[1] = prior + NE;
-        res[2] = prior + JAC;
-        if (tr_ekf_predict(arg, res, iw, w, 0)) return 1;
+    if (i > 0 && again) {
+        if (predict(e, i, sl, arg, res, iw, w)) return 1;
         e->valid[sl] = 0;
     }
     const int from = e->valid[sl];
     const double *cur = from > 0 ? mid + SLOT * (from - 1) : prior;
     double nu[6] = {0.0}, nis = 0.0;
-    const double *u_after = i + 1 < e->len ? e->u_before + 4 * slot(e, i + 1) : ub;
     const int *ids = e->read_id + e->max_readings * sl;
     for (int j = from; j < e->n_read[sl]; ++j) {
         const int r = ids[j], kind = e->r_kind[r];
@@ -213,7 +217,7 @@ static int run(tr_ekf *e, int i, int s, int k, int predict, const double **arg, 
             arg[1] = cur + NE;
             arg[2] = e->r_value + 6 * r;
             arg[3] = e->r_var + 6 * r;
-            arg[4] = kind == TR_EKF_IMU ? ub : u_after;
+            arg[4] = ub; /* held when it was sampled */
             arg[5] = e->p;
             arg[6] = &tau;
             arg[7] = cur + JAC;
@@ -222,7 +226,7 @@ static int run(tr_ekf *e, int i, int s, int k, int predict, const double **arg, 
             res[2] = nu;
             res[3] = &nis;
             if (TR_EKF_UPDATE[kind](arg, res, iw, w, 0)) return 1;
-            memcpy(next + JAC, cur + JAC, sizeof(double) * TR_EKF_NJ); /* the step's J */
+            memcpy(next + JAC, cur + JAC, sizeof(double) * (SLOT - JAC)); /* J and lag */
         }
         if (e->r_decided[r] < 0) { /* kept for the re-runs */
             e->r_decided[r] = decide(e, r, kind, nis);
@@ -260,7 +264,7 @@ int tr_ekf_fuse(tr_ekf *e, int k, const double *launch, const double *u, double 
                 const double **arg, double **res, long long *iw, double *w) {
     if (k == 0) { /* the launch point: its position and yaw, and J there */
         double *x0 = e->prior + SLOT * slot(e, 0);
-        const double none = 0.0; /* the prediction over no time: only its J */
+        const double none = 0.0; /* the prediction over no time: only its J (lag 0) */
         memcpy(x0 + TR_EKF_POSITION, launch + TR_EKF_POSITION, sizeof(double) * 3);
         x0[TR_EKF_PSI] = launch[TR_EKF_PSI];
         arg[0] = x0;
@@ -269,6 +273,7 @@ int tr_ekf_fuse(tr_ekf *e, int k, const double *launch, const double *u, double 
         arg[3] = e->p;
         arg[4] = &none;
         arg[5] = e->q;
+        arg[6] = &none;
         res[0] = 0;
         res[1] = 0;
         res[2] = x0 + JAC;
@@ -279,7 +284,6 @@ int tr_ekf_fuse(tr_ekf *e, int k, const double *launch, const double *u, double 
             e->head = (e->head + 1) % e->depth;
             e->len -= 1;
         }
-        forget_after(e, e->len - 1);
         const int sl = slot(e, e->len);
         memcpy(e->u_before + 4 * sl, u, sizeof(double) * 4);
         e->n_read[sl] = 0;
@@ -289,7 +293,7 @@ int tr_ekf_fuse(tr_ekf *e, int k, const double *launch, const double *u, double 
     const int first = k - e->len + 1; /* the step of the oldest entry */
     int start = k;
     for (int r = e->r_first[k]; r < e->r_first[k + 1]; ++r) {
-        int j = (int)floor(e->r_time[r] / e->Ts + 1e-9);
+        int j = (int)ceil(e->r_time[r] / e->Ts - 1e-9); /* fused_step */
         if (j < 0) j = 0;
         if (j < first) {
             e->too_old += 1;

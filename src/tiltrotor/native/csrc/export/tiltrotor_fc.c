@@ -31,6 +31,7 @@ int tiltrotor_fc_init(tiltrotor_fc *fc, const double launch[4]) {
     e->max_readings = TR_FC_MAX_READINGS;
     e->Ts = TR_FC_TS;
     e->h = TR_FC_RK4_STEP;
+    e->cov_steps = TR_FC_COV_STEPS;
     e->q = TR_FC_Q;
     memcpy(e->gate, TR_FC_GATE, sizeof e->gate);
     e->reset_timeout = TR_FC_RESET_TIMEOUT;
@@ -67,7 +68,7 @@ int tiltrotor_fc_reading(tiltrotor_fc *fc, int kind, double t, const double *val
     for (int c = 0; c < m; ++c) finite &= isfinite(value[c]) != 0;
     if (!finite) return TR_ERR_NONFINITE_INPUT;
     if (fc->n_new == TR_FC_STEP_READINGS) return TR_FC_ERR_FULL;
-    int j = (int)floor(t / TR_FC_TS + 1e-9); /* the step it is fused at (tr_ekf_fuse's rule) */
+    int j = (int)ceil(t / TR_FC_TS - 1e-9); /* the step it is fused at (tr_ekf_fuse's rule) */
     if (j < 0) j = 0;
     if (j > fc->k) return TR_FC_ERR_TIME;
     /* the oldest step the buffer holds once this step is in it; older readings are counted

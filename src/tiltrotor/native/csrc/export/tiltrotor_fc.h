@@ -45,7 +45,7 @@
 #define TR_FC_ERR_FULL (-12)  /* more readings in one step than the filter holds */
 #define TR_FC_ERR_TIME (-13)  /* a reading sampled after the step it is given to */
 
-#define TR_FC_SLOT (TR_EKF_NE + TR_EKF_NE * TR_EKF_NE + TR_EKF_NJ) /* a state, P, J */
+#define TR_FC_SLOT TR_EKF_SLOT /* a state, P, J, lag (tr_ekf_size.h) */
 #define TR_FC_READINGS ((TR_FC_DEPTH + 1) * TR_FC_STEP_READINGS) /* the readings kept */
 
 typedef struct {
