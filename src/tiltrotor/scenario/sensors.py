@@ -219,7 +219,7 @@ class EstimatorConfig:
     covariance_steps: int = spec(
         3,
         int_range=(1, 9, "1..8"),
-        doc="inner steps one covariance prediction covers (the mean: every step)",
+        doc="inner steps one covariance prediction covers (the mean: every step; 1 on a vehicle with actuator dynamics)",
     )
     velocity_noise: float = spec(0.001, gt=0, doc="m/s^2/sqrt(Hz) on the velocity")
     rate_noise: float = spec(0.1, gt=0, doc="rad/s^2/sqrt(Hz) on the body rates")

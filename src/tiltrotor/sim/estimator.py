@@ -249,6 +249,10 @@ class ExtendedKalmanFilter:
         self.params = params
         self.actuated = not params.ideal_actuators
         self.ne = augmented_size(self.actuated)
+        # the actuated model's servo and rotor modes are too fast for one covariance
+        # prediction over several steps (the hardware vehicle on mocap-lab with 3: IMU readings
+        # rejected in the first second): every step
+        self.covariance_steps = 1 if self.actuated else config.covariance_steps
         self.p = model_parameters(params)
         self.kinds = measured_kinds(rows)
         functions = _functions(config.substeps, self.actuated)
@@ -335,7 +339,7 @@ class ExtendedKalmanFilter:
             "actuated": self.actuated,
             "Ts": self.Ts,
             "substeps": self.config.substeps,
-            "covariance_steps": self.config.covariance_steps,
+            "covariance_steps": self.covariance_steps,
             "q": self.q,
             "gate": dict(self._gates),
             "reset_timeout": self.config.reset_timeout,
@@ -381,12 +385,12 @@ class ExtendedKalmanFilter:
 
     def _prior(self, before: _Step, entry: _Step) -> None:
         """entry's prior from the step before: its state predicted one step, its covariance
-        and J too once the steps it owes reach ``covariance_steps`` (through the transition over
+        and J too once the steps it owes reach its ``covariance_steps`` (through the transition over
         all of them), else carried by the kinematics alone with one more step owed (module
         docstring)."""
         x, P, J = before.post
         h, lag = self.Ts / self.config.substeps, before.lag + 1
-        if lag < self.config.covariance_steps:
+        if lag < self.covariance_steps:
             xn, Pn = self._predict_mean(x, P, entry.u_before, self.p, h, self.q)
             entry.prior = (np.asarray(xn, dtype=float), np.asarray(Pn, dtype=float), J)
             entry.lag = lag
