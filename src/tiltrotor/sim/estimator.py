@@ -48,7 +48,9 @@ square with ``mocap-lab`` (seeds 0-4, compiled, 50 s) it flies with rms_xy 0.042
 rms_psi 0.015-0.018 rad, as the state feedback on that vehicle (0.044, 0.018), every tilt
 reading fused; the load angles' estimate error is 0.007-0.010 rad rms (the paper vehicle's
 0.001) and the state's NEES is inside its 95 % bounds on 87 % of the samples (20 s, seed 0;
-the paper vehicle 84 %), its mean 24 for 20 degrees of freedom (the paper vehicle 14): what
+the paper vehicle 90 %, 84 % before its covariance was predicted every third step and the
+readings fused at the step after them), its mean 24 for 20 degrees of freedom (the paper
+vehicle 21, 14 before): what
 is left is the pitch's, the servos' dead band (flown without it, the pitch's normalised
 squared error has mean 1.0 instead of 2.4-3.1).
 
