@@ -24,7 +24,7 @@ from .polytope import (
     lp_max,
 )
 
-__all__ = ["RPIResult", "max_rpi"]
+__all__ = ["RPIResult", "dual_bound", "max_rpi"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -41,7 +41,9 @@ class RPIResult:
         Wall-clock time of the whole computation, including the certificate.
     slack : (n_maps,) ndarray
         Worst invariance slack per vertex map,
-        ``max_j [max_{x in Omega} F_j A_i x + h_W(F_j') - f_j]`` (``<= 0`` means invariant).
+        ``max_j [max_{x in Omega} F_j A_i x + h_W(F_j') - f_j]`` (``<= 0`` means invariant); each
+        maximum by LP, or where the LP reports a violation the smaller weak-duality bound
+        (:func:`dual_bound`).
     certified : bool
         All LP checks passed: ``slack <= cert_tol``, ``Omega subset X`` up to ``cert_tol``, origin in
         the interior.
@@ -200,6 +202,56 @@ def _max_rpi_iterate(A, h_dist, F, f, max_iter, tol, progress):
     raise SetComputationError(f"maximal RPI iteration did not converge in {max_iter} iterations")
 
 
+#: Distance [state units, unit-norm rows] within which a row counts as active at an LP's
+#: maximiser in :func:`dual_bound`: far above the LP's accuracy (5e-9), far below the facets'
+#: offsets (>= 0.26 on the hardware terminal set).
+ACTIVE_TOL = 1e-6
+
+
+def dual_bound(
+    c: np.ndarray, F: np.ndarray, f: np.ndarray, x: np.ndarray, x_abs: np.ndarray
+) -> float:
+    """Weak-duality upper bound of ``max c'x s.t. F x <= f`` over a set inside ``|x| <= x_abs``.
+
+    For any ``y >= 0``, ``c'x = y'F x + r'x <= y'f + |r|' x_abs`` with ``r = c - F'y``. ``y`` is
+    the non-negative least-squares fit of ``F_A' y = c`` on the rows ``A`` active (within
+    ``ACTIVE_TOL``) at the LP's maximiser ``x``. The bound holds whatever the accuracy of ``x``
+    (a wrong active set only makes it looser), where the LP's own optimum is only as accurate as
+    its solver: on the hardware design's terminal set (issue 31) HiGHS returns maximisers that
+    violate a unit-norm row by 5e-9, worth 1.2e-7 along an objective of norm 22.75, where this
+    bound is 1e-10.
+
+    Parameters
+    ----------
+    c : (n,) ndarray
+    F : (q, n) ndarray
+        Unit-norm rows.
+    f : (q,) ndarray
+    x : (n,) ndarray
+        The LP's maximiser.
+    x_abs : (n,) ndarray
+        Bound of ``|x|`` over the set (e.g. from its bounding box).
+    """
+    from scipy.optimize import nnls  # the designs' import, as in polytope.lp_max
+
+    act = np.flatnonzero(F @ x >= f - ACTIVE_TOL)
+    y, _ = nnls(F[act].T, c)
+    r = c - F[act].T @ y
+    return float(y @ f[act] + np.abs(r) @ x_abs)
+
+
+def _certified_max(c: np.ndarray, F: np.ndarray, f: np.ndarray, limit: float, x_abs) -> float:
+    """``max c'x`` over ``{F x <= f}`` by LP; where the LP's value exceeds ``limit`` (it reports
+    a violation), the smaller :func:`dual_bound`, an upper bound that does not rest on the
+    solver's accuracy."""
+    status, val, x = lp_max(c, F, f)
+    if status != LP_OPTIMAL:
+        raise SetComputationError("certificate LP failed (empty or unbounded set)")
+    if val > limit:
+        val = min(val, dual_bound(c, F, f, x, x_abs))
+    return val
+
+
 def _certify(
     P: Polytope,
     maps: np.ndarray,
@@ -208,16 +260,16 @@ def _certify(
     box: Box,
 ) -> tuple[np.ndarray, float, float, float]:
     """LP certificate: invariance slack per map, containment slack in ``X``, interior margin and
-    Chebyshev radius."""
+    Chebyshev radius. Each maximum the LP reports beyond its limit is checked by a weak-duality
+    bound (:func:`_certified_max`); ``box`` (doubled) bounds ``|x|`` for it."""
     F, f = P.A, P.b
     hW = h_W(F)
+    x_abs = np.abs(box.center) + 2.0 * box.radius
     slack = np.empty(len(maps))
     for i, Ai in enumerate(maps):
         worst = -np.inf
         for j in range(F.shape[0]):
-            status, val, _ = lp_max(F[j] @ Ai, F, f)
-            if status != LP_OPTIMAL:
-                raise SetComputationError("certificate LP failed (empty or unbounded set)")
+            val = _certified_max(F[j] @ Ai, F, f, f[j] - hW[j], x_abs)
             worst = max(worst, val + hW[j] - f[j])
         slack[i] = worst
     XA, Xb = X.A, X.b
@@ -227,7 +279,7 @@ def _certify(
         if ub[j] <= 0.0:  # the bounding box already lies inside the half-space
             cont = max(cont, ub[j])
             continue
-        status, val, _ = lp_max(XA[j], F, f)
+        val = _certified_max(XA[j], F, f, Xb[j], x_abs)
         cont = max(cont, val - Xb[j])
     _, r = P.chebyshev_center()
     margin = float(np.min(f / np.linalg.norm(F, axis=1)))
@@ -384,7 +436,8 @@ def max_rpi(
            LP per direction and map: tighter, about twice the time.
 
         Each pass adds only the rows ``F A_bar^k`` (one LP each), so the representation stays small.
-    The result is certified by LP for every map exactly:
+    The result is certified by LP for every map exactly (each LP maximum beyond its limit checked
+    by a weak-duality bound, :func:`dual_bound`):
     ``max_{x in Omega} F_j A_i x + h_W(F_j') <= f_j + cert_tol`` for all facets ``j`` and maps ``i``,
     ``Omega subset X`` and the origin in the interior.
 
