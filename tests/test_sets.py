@@ -21,7 +21,7 @@ from set_oracles import (
     polytope_vertices,
 )
 
-from tiltrotor.control.invariant import max_rpi
+from tiltrotor.control.invariant import dual_bound, max_rpi
 from tiltrotor.control.polytope import Box, Polytope, SetComputationError
 
 # ----------------------------------------------------------------------------------------------
@@ -385,3 +385,31 @@ def test_max_rpi_10d_stress_certified():
         x = np.einsum("kij,kj->ki", np.asarray(maps)[i], x)
         x = x + r * rng.choice([-1.0, 1.0], size=x.shape)
         assert np.all(P.contains(x, tol=1e-9)) and np.all(X.contains(x, tol=1e-9))
+
+
+def test_dual_bound_is_an_upper_bound_that_does_not_rest_on_the_lp_s_accuracy():
+    """dual_bound (the certificate's check of an LP maximum that reports a violation) against
+    the exact maximum over the vertices (cdd): never below it, and within 1e-9 of it, also from
+    a maximiser moved off its vertex as an inaccurate LP leaves it (5e-9 outside a facet). The
+    case that failed the hardware design's certificate (issue 31): an objective along a facet,
+    of norm 22.75, whose LP value overshoots by 22.75 x 5e-9 = 1.1e-7; the bound is exact."""
+    rng = np.random.default_rng(7)
+    for _ in range(20):
+        n = 3
+        A = np.vstack([np.eye(n), -np.eye(n), _unit_dirs(rng, 6, n)])
+        P = Polytope(A, np.concatenate([np.ones(2 * n), rng.uniform(0.3, 1.0, 6)])).normalized()
+        F, f = P.A, P.b
+        V = polytope_vertices(P)
+        x_abs = np.abs(V).max(axis=0)
+        for c in rng.standard_normal((5, n)) * 20.0:
+            exact = float(np.max(V @ c))
+            x = V[np.argmax(V @ c)]
+            off = x + 5e-9 * c / np.linalg.norm(c)  # outside the set, the LP's error
+            for xm in (x, off):
+                bound = dual_bound(c, F, f, xm, x_abs)
+                assert exact - 1e-12 <= bound <= exact + 1e-9
+        k = int(np.argmax(np.max(V @ F.T, axis=0) - f > -1e-9))  # a facet (attained)
+        c = 22.75 * F[k]
+        x = V[np.argmax(V @ c)] + 5e-9 * F[k]
+        assert c @ x - 22.75 * f[k] > 1e-7  # what the LP's value would claim
+        assert dual_bound(c, F, f, x, x_abs) == pytest.approx(22.75 * f[k], abs=1e-12)
