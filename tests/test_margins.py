@@ -211,7 +211,7 @@ def test_margins_and_the_envelope_hold_one_force_case():
 
     envelope = {c.name: c.scenario for c in margin_cases(load_scenario()) if c.kind == "held"}
     held = [p for p in operating_points() if any(p.force) and p.yaw == 0.0]
-    assert len(held) == 5
+    assert len(held) == 6
     for p in held:
         steps = envelope[p.name].disturbance
         assert {(s.start, s.ramp) for s in steps} == {(HELD.start, HELD.ramp)}

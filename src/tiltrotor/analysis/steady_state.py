@@ -69,15 +69,17 @@ class OperatingPoint:
 
 
 def operating_points(quick: bool = False) -> list[OperatingPoint]:
-    """Hover; cruise at 0.5, 1, 1.5 m/s along x and y; held 4 N along x, y, the diagonal and
-    +-z; yaw 90 deg (also with 4 N along its nose); rope 0.5 and 2 m; load 0.5 and 3 x."""
+    """Hover; cruise at 0.5, 1, 1.5 m/s along x and y; held 4 N along +-x, y, the diagonal and
+    +-z; yaw 90 deg (also with 4 N along its nose); rope 0.5 and 2 m; load 0.5 and 3 x. Held -x
+    is the hardware vehicle's worst held push in flight (issue 31: its yaw-roll mode lost it with
+    yaw at 12 rad/s), which the margins must see."""
     f = HELD.magnitude
     pts = [OperatingPoint("hover")]
     speeds = (1.0,) if quick else (0.5, 1.0, 1.5)
     for v in speeds:
         pts.append(OperatingPoint(f"cruise x {v:g} m/s", velocity=(v, 0.0)))
         pts.append(OperatingPoint(f"cruise y {v:g} m/s", velocity=(0.0, v)))
-    for k in ("+x", "-z") if quick else ("+x", "+y", "diagonal", "+z", "-z"):
+    for k in ("+x", "-z") if quick else ("+x", "-x", "+y", "diagonal", "+z", "-z"):
         pts.append(OperatingPoint(f"held {k} {f:g} N", force=HELD.along(k)))
     pts.append(OperatingPoint("yaw 90 deg", yaw=math.pi / 2))
     if not quick:
