@@ -24,7 +24,8 @@ def test_the_vehicle_names_its_controller():
     assert str(shipped_controller("hardware")).endswith("hardware-controller.toml")
     table, keys = controller_table("hardware")
     # only what the servos need differs from the paper's tuning (issue 31: the inner loop for
-    # the servos and the outer model with the attitude response they realise)
+    # the servos and the outer model with the attitude response they realise, and the faster
+    # disturbance estimate that model lets the held pushes have)
     assert sorted(keys) == [
         "inner.bandwidths",
         "inner.epsilon",
@@ -32,6 +33,7 @@ def test_the_vehicle_names_its_controller():
         "inner.shaper_box",
         "inner.shaper_duration",
         "outer.R",
+        "outer.disturbance_gain",
         "outer.prediction",
         "outer.response_taps",
     ]
