@@ -13,16 +13,17 @@ on the profile) against the compiled loop without an estimator (the paper scenar
 of each, alternated in one process: the real-time factors (median, min, max) and their ratio.
 
 Usage: python benchmarks/estimation.py [--profile mocap-lab] [--seeds 0 1 2] [--duration 50]
-       [--outage T] [--glitch P] [--load-encoder] [--speed R]
+       [--outage T] [--glitch P] [--load-encoder] [--speed R] [--json] [--out F]
 """
 
 from __future__ import annotations
 
 import argparse
-import json
+import platform
 
 import numpy as np
 import scipy.stats
+from _common import bench_main
 
 from tiltrotor._config import from_table, to_table
 from tiltrotor.model.estimation import NE
@@ -137,8 +138,7 @@ def speed(args) -> dict:
     return out
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def _arguments(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--profile", default="mocap-lab", choices=sorted(sensor_profiles()))
     ap.add_argument("--seeds", type=int, nargs="+", default=[0])
     ap.add_argument("--duration", type=float, default=50.0)
@@ -146,12 +146,26 @@ def main() -> None:
     ap.add_argument("--glitch", type=float, default=None)
     ap.add_argument("--load-encoder", action="store_true")
     ap.add_argument("--speed", type=int, default=0, help="time R flights of each loop")
-    args = ap.parse_args()
+
+
+def run(args) -> dict:
+    """:func:`speed` with ``--speed R``, else :func:`fly` of each seed; flat, one value per
+    quantity (``seed<k>_<quantity>``), with the machine."""
+    out: dict = {"machine": platform.machine(), "python": platform.python_version()}
     if args.speed:
-        print(json.dumps(speed(args)), flush=True)
-        return
+        for key, value in speed(args).items():
+            if isinstance(value, dict):
+                out.update({f"{key}_{k}": v for k, v in value.items()})
+            else:
+                out[key] = value
+        return out
     for seed in args.seeds:
-        print(json.dumps(fly(args, seed)), flush=True)
+        out.update({f"seed{seed}_{k}": v for k, v in fly(args, seed).items()})
+    return out
+
+
+def main() -> None:
+    bench_main(run, "estimation", __doc__.splitlines()[0], arguments=_arguments)
 
 
 if __name__ == "__main__":
