@@ -104,11 +104,17 @@ class _Recorded(ExtendedKalmanFilter):
         return out
 
 
+def _every(sc, steps: int):
+    """``sc`` with one covariance prediction per ``steps`` inner steps."""
+    return dataclasses.replace(
+        sc, estimator=dataclasses.replace(sc.estimator, covariance_steps=steps)
+    )
+
+
 def test_in_flight_the_covariance_stays_symmetric_positive_definite():
     """paper-mocap, 2 s, Python filter: every step's covariance (the steps predicted in full
     and those carried between) exactly symmetric with a positive smallest eigenvalue."""
-    sc = load_scenario("paper-mocap").shortened(2.0)
-    assert sc.estimator.covariance_steps > 1  # the shipped tuning: the lower rate flies
+    sc = _every(load_scenario("paper-mocap").shortened(2.0), 3)  # the lower rate, opt-in
     ekf = _Recorded(sc.estimator, sc.sensors(), load_parameters(), TS)
     res = run_closed_loop(sc, estimator=ekf)
     assert res.meta["status"] == "completed" and len(ekf.covariances) == res["x"].shape[0] - 1
@@ -118,10 +124,10 @@ def test_in_flight_the_covariance_stays_symmetric_positive_definite():
 
 
 def test_every_step_covariance_is_the_covariance_steps_1_filter():
-    """covariance_steps = 1 predicts the covariance in full at each step: its flight differs
-    from the shipped tuning's, and both track the square (2 s)."""
+    """covariance_steps = 1 (shipped) predicts the covariance in full at each step: its flight
+    differs from the lower rate's (3), and both track the square (2 s)."""
     sc = load_scenario("paper-mocap").shortened(2.0)
-    one = dataclasses.replace(sc, estimator=dataclasses.replace(sc.estimator, covariance_steps=1))
-    a, b = run_closed_loop(sc), run_closed_loop(one)
+    assert sc.estimator.covariance_steps == 1
+    a, b = run_closed_loop(_every(sc, 3)), run_closed_loop(sc)
     assert not np.array_equal(a["estimate_variance"], b["estimate_variance"])
     assert a.metrics["rms_xy"] <= 0.06 and b.metrics["rms_xy"] <= 0.06

@@ -217,9 +217,11 @@ class EstimatorConfig:
     )
     substeps: int = spec(1, int_range=(1, 9, "1..8"), doc="RK4 steps per inner period")
     covariance_steps: int = spec(
-        3,
+        1,
         int_range=(1, 9, "1..8"),
-        doc="inner steps one covariance prediction covers (the mean: every step; 1 on a vehicle with actuator dynamics)",
+        doc="inner steps one covariance prediction covers (the mean: every step; 1 on a vehicle "
+        "with actuator dynamics). 3 flies the paper on mocap-lab at 184-196x against 146-157x, "
+        "but on mocap-lab loses the mass x1.2 case's 0.15 m and the released swing's recovery",
     )
     velocity_noise: float = spec(0.001, gt=0, doc="m/s^2/sqrt(Hz) on the velocity")
     rate_noise: float = spec(0.1, gt=0, doc="rad/s^2/sqrt(Hz) on the body rates")
