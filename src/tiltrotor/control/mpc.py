@@ -44,6 +44,11 @@ from .outer_step import mismatch_gain_expr
 
 __all__ = ["MPCProblem", "MPCSolution", "TubeMPC", "symbolic_qp"]
 
+#: The QP functions of the designs flown last, by the hash of everything they depend on (most
+#: recently used last): a function of CasADi's is immutable, so controllers share it.
+_QP_FUNCTIONS: dict[str, ca.Function] = {}
+_MAX_QP_FUNCTIONS = 8
+
 _INF = 1e30
 _POLICIES = ("terminal", "zero", "hold")
 
@@ -154,7 +159,6 @@ class TubeMPC:
         self.stochastic = prs_E is not None
         self.prs_E = np.zeros(0) if prs_E is None else np.asarray(prs_E, dtype=float)
         self.prs_S = np.zeros((0, 0)) if prs_S is None else np.asarray(prs_S, dtype=float)
-        iota, x0, outs = self.qp_expressions()
         key = hashlib.sha256()
         for a in (
             self.A_list,
@@ -172,15 +176,23 @@ class TubeMPC:
         ):
             key.update(np.ascontiguousarray(a).tobytes())
         key.update(f"{self.Np},{self.Nc},{self.policy}".encode())
-        fun = ca.Function(
-            f"tube_mpc_{key.hexdigest()[:12]}",
-            [iota, x0],
-            list(outs.values()),
-            ["iota", "x0"],
-            list(outs),
-        )
+        # the same design's QP function for every controller built on it (a campaign builds
+        # one per flight: the symbolic QP took 25 ms of each 50 s flight's 120 ms)
+        fun = _QP_FUNCTIONS.pop(key.hexdigest(), None)
+        if fun is None:
+            iota, x0, outs = self.qp_expressions()
+            fun = ca.Function(
+                f"tube_mpc_{key.hexdigest()[:12]}",
+                [iota, x0],
+                list(outs.values()),
+                ["iota", "x0"],
+                list(outs),
+            )
+        _QP_FUNCTIONS[key.hexdigest()] = fun
+        while len(_QP_FUNCTIONS) > _MAX_QP_FUNCTIONS:
+            _QP_FUNCTIONS.pop(next(iter(_QP_FUNCTIONS)))
         self._fun, self._fn = fun, None  # compiled on first use (the C cascade never needs it)
-        self._names = list(outs)
+        self._names = fun.name_out()
 
     def reset(self) -> None:
         self._prev = None
