@@ -64,14 +64,16 @@ class LinearProgram:
         Constraint rows.
     b : (m,) array_like
         Right-hand sides (``+inf``: a row that constrains nothing).
+    options : dict, optional
+        HiGHS options (default: the tight feasibility tolerances).
     """
 
-    def __init__(self, A: np.ndarray, b: np.ndarray):
+    def __init__(self, A: np.ndarray, b: np.ndarray, options: dict | None = None):
         A = np.ascontiguousarray(A, dtype=float)
         b = np.asarray(b, dtype=float)
         self.m, self.n = A.shape
         self._A, self._b = A.copy(), b.copy()
-        self._h = _solver(_TIGHT)
+        self._h = _solver(_TIGHT if options is None else options)
         inf = highspy.kHighsInf
         lp = highspy.HighsLp()
         lp.num_col_, lp.num_row_ = self.n, self.m
@@ -129,6 +131,17 @@ class LinearProgram:
         """
         c = np.asarray(c, dtype=float)
         LP_CALLS[0] += 1
+        decided = self._run(c)
+        if decided is not None:
+            return decided
+        # "unbounded or infeasible" from presolve, or a stop short of a status: from scratch
+        self._h.clearSolver()
+        LP_RETRIES[0] += 1
+        keep = self._b < np.inf
+        return lp_max_cold(c, self._A[keep], self._b[keep])
+
+    def _run(self, c: np.ndarray) -> tuple[int, float, np.ndarray | None] | None:
+        """Solve for ``c``; the decided result, or None."""
         self._h.changeColsCost(self.n, self._cols, c)
         self._h.run()
         status = self._h.getModelStatus()
@@ -139,11 +152,7 @@ class LinearProgram:
             return LP_INFEASIBLE, -np.inf, None
         if status == _MS.kUnbounded:
             return LP_UNBOUNDED, np.inf, None
-        # "unbounded or infeasible" from presolve, or a stop short of a status: from scratch
-        self._h.clearSolver()
-        LP_RETRIES[0] += 1
-        keep = self._b < np.inf
-        return lp_max_cold(c, self._A[keep], self._b[keep])
+        return None
 
 
 def lp_max_cold(
@@ -159,36 +168,14 @@ def lp_max_cold(
     model's RPI iteration has LPs on which every one of those stops too; without presolve the
     simplex solves them (the result is still certified by the set's own LP certificate).
     """
-    status = None
+    c = np.asarray(c, dtype=float)
     for solver in ("simplex", "ipm"):
         for options in (_TIGHT, {}, {"presolve": "off"}):
-            h = _solver({**options, "solver": solver})
-            n = len(c)
-            inf = highspy.kHighsInf
-            h.addVars(n, np.full(n, -inf), np.full(n, inf))
-            rows, cols = np.nonzero(A)
-            m = A.shape[0]
-            start = np.searchsorted(rows, np.arange(m)).astype(np.int32)
-            h.addRows(
-                m,
-                np.full(m, -inf),
-                np.minimum(b, inf),
-                len(rows),
-                start,
-                cols.astype(np.int32),
-                A[rows, cols],
-            )
-            h.changeObjectiveSense(highspy.ObjSense.kMaximize)
-            h.changeColsCost(n, np.arange(n, dtype=np.int32), np.asarray(c, dtype=float))
-            h.run()
-            status = h.getModelStatus()
-            if status == _MS.kOptimal:
-                x = np.array(h.getSolution().col_value)
-                return LP_OPTIMAL, float(h.getInfo().objective_function_value), x
-            if status == _MS.kInfeasible:
-                return LP_INFEASIBLE, -np.inf, None
-            if status == _MS.kUnbounded:
-                return LP_UNBOUNDED, np.inf, None
+            lp = LinearProgram(A, b, {**options, "solver": solver})
+            decided = lp._run(c)
+            if decided is not None:
+                return decided
+    status = lp._h.getModelStatus()
     raise SetComputationError(f"LP failed (HiGHS model status {status})")
 
 
