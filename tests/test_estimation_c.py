@@ -26,7 +26,7 @@ from tiltrotor.sim.closed_loop import run_closed_loop
 from tiltrotor.sim.estimator import ExtendedKalmanFilter
 
 TOL = 1e-9
-_LOGS = ("x", "estimate_", "innovation_", "nis_")
+_LOGS = ("x", "estimate_", "innovation_", "nis_", "nees_")
 
 
 class _SameFilter(ExtendedKalmanFilter):
@@ -44,7 +44,9 @@ def _python_filter(scenario: Scenario, delay_steps: int = 0):
 def _assert_agree(py, c, nis_rtol=0.0) -> None:
     assert c.meta["loop"] == "compiled" and py.meta["loop"] == "python"
     logs = sorted(k for k in py.arrays if k.startswith(_LOGS))
-    assert {"x_estimate", "estimate_variance", "estimate_extra", "nis_imu"} <= set(logs)
+    assert {"x_estimate", "estimate_variance", "estimate_extra", "nis_imu", "nees_state"} <= set(
+        logs
+    )
     assert logs == sorted(k for k in c.arrays if k.startswith(_LOGS))
     for key in [*logs, "u"]:
         a, b = py[key], c[key]

@@ -564,13 +564,16 @@ def _execute_campaign(args, plan, store):
 
 def _cmd_campaign(args) -> int:
     """Run a campaign on Dask; print its summary."""
-    from .campaign import markdown_table, summary_table
+    from .campaign import consistency_table, markdown_table, summary_table
 
     plan, store = _plan(args)
     df = _execute_campaign(args, plan, store)
     if df is None:
         return _interrupted_exit()
     print(markdown_table(summary_table(df)))
+    consistency = consistency_table(df)
+    if len(consistency):  # the runs' estimator logged its NEES
+        print(markdown_table(consistency))
     print(f"store: {store} ({len(df)} rows; `tiltrotor campaign-report {store}`)")
     return 0
 

@@ -169,6 +169,45 @@ def chance_table(df):
     return pd.DataFrame(rows)
 
 
+def consistency_table(df, thresholds=None):
+    """Per controller whose runs logged an estimator's NEES (:func:`~tiltrotor.sim.criteria.
+    estimation_metrics`; an empty table if none did): the flights, the samples pooled over them
+    (``nees_samples``), the pooled fraction inside the chi-square interval (each flight's
+    ``nees_state_inside`` weighted by its samples), the least and the median flight's fraction,
+    the mean NEES over every sample, and whether the pooled fraction meets
+    ``consistency.inside_fraction`` of ``thresholds`` (the shipped ones by default)."""
+    import pandas as pd
+
+    from ..sim.thresholds import shipped_thresholds
+
+    target = (thresholds or shipped_thresholds()).consistency.inside_fraction
+    rows = []
+    if "nees_samples" not in df:
+        return pd.DataFrame(rows)
+    for name, g in df.groupby("controller", sort=False):
+        g = g[(g["nees_samples"] > 0) & np.isfinite(g["nees_state_inside"])]
+        if not len(g):
+            continue
+        n = g["nees_samples"].to_numpy(dtype=float)
+        inside = float(np.sum(g["nees_state_inside"].to_numpy(dtype=float) * n) / n.sum())
+        rows.append(
+            {
+                "controller": name,
+                "flights": len(g),
+                "samples": int(n.sum()),
+                "inside_fraction": inside,
+                "least_flight": float(g["nees_state_inside"].min()),
+                "median_flight": float(g["nees_state_inside"].median()),
+                "nees_mean": float(
+                    np.sum(g["nees_state_mean"].to_numpy(dtype=float) * n) / n.sum()
+                ),
+                "target": target,
+                "meets": inside >= target,
+            }
+        )
+    return pd.DataFrame(rows)
+
+
 def markdown_table(table) -> str:
     """A pandas table as GitHub markdown (no extra dependency), numbers to 4 significant
     digits."""

@@ -90,6 +90,7 @@ __all__ = [
     "predict_function",
     "mean_function",
     "update_function",
+    "nees_function",
 ]
 
 GYRO_BIAS = slice(NX, NX + 3)
@@ -418,3 +419,35 @@ def update_function(kind: str, actuated: bool = False) -> ca.Function:
         ["xe", "P", "y", "r", "u", "p", "tau", "J"],
         ["xe_next", "P_next", "nu", "nis"],
     )
+
+
+def nees_function(actuated: bool = False) -> ca.Function:
+    """``tr_ekf_nees(xe, P, x) -> nees``: the plant state's normalised estimation error squared
+    e^T P_xx^-1 e, e = xe[:20] - x, of the estimate xe (NE) with covariance P (NE, NE) against
+    the true state x (20): chi-square with 20 degrees of freedom for a consistent filter (Bar-
+    Shalom, Li and Kirubarajan, *Estimation with Applications to Tracking and Navigation*, 2001,
+    Sec. 5.4.2). Evaluated in flight (the true state is the simulation's, never the filter's),
+    as the squared norm of L^-1 e with P_xx = L L^T unrolled (a Cholesky factor: NaN for a
+    P_xx that is not positive definite). ``actuated``: over the actuated filter's state."""
+    ne = augmented_size(actuated)
+    xe, P, x = ca.SX.sym("xe", ne), ca.SX.sym("P", ne, ne), ca.SX.sym("x", NX)
+    e = xe[:NX] - x
+    return ca.Function(
+        "tr_ekf_nees", [xe, P, x], [_whitened_square(P[:NX, :NX], e)], ["xe", "P", "x"], ["nees"]
+    )
+
+
+def _whitened_square(A, b):
+    """b^T A^-1 b = |L^-1 b|^2 for symmetric positive definite A = L L^T (n, n) and b (n,):
+    the factor's lower triangle and one forward substitution, unrolled."""
+    n = A.shape[0]
+    L = [[None] * n for _ in range(n)]
+    for j in range(n):
+        s = A[j, j] - sum((L[j][k] * L[j][k] for k in range(j)), ca.SX(0))
+        L[j][j] = ca.sqrt(s)
+        for i in range(j + 1, n):
+            L[i][j] = (A[i, j] - sum((L[i][k] * L[j][k] for k in range(j)), ca.SX(0))) / L[j][j]
+    y = []
+    for i in range(n):
+        y.append((b[i] - sum((L[i][k] * y[k] for k in range(i)), ca.SX(0))) / L[i][i])
+    return sum((v * v for v in y), ca.SX(0))

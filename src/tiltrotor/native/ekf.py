@@ -25,6 +25,7 @@ from ..model.estimation import (
     imu_actuated_function,
     imu_function,
     mean_function,
+    nees_function,
     predict_function,
     update_function,
 )
@@ -51,10 +52,11 @@ EKF_STEM, EKF_OPTIMIZE = "tr_gen_ekf", "-O1"
 
 
 @cache
-def ekf_functions(substeps: int, kinds: tuple, actuated: bool = False) -> tuple:
+def ekf_functions(substeps: int, kinds: tuple, actuated: bool = False, nees: bool = True) -> tuple:
     """The generated functions of a filter predicting with ``substeps`` RK4 steps and fusing
-    ``kinds``: ``tr_ekf_predict``, ``tr_ekf_predict_mean``, ``tr_ekf_update_<kind>`` and the
-    IMU's ``tr_imu``, each with
+    ``kinds``: ``tr_ekf_predict``, ``tr_ekf_predict_mean``, ``tr_ekf_update_<kind>``, the
+    IMU's ``tr_imu`` and, with ``nees`` (a simulation's filter, which has the true state to
+    compare with; not the flight computer's), ``tr_ekf_nees``, each with
     its common subexpressions computed once (CasADi's ``cse``: the same operations on the same
     operands, the same numbers; the prediction 16 % fewer instructions). Built once per
     process (about 9 s: the Python filter, the compiled loop and the export share them).
@@ -63,7 +65,8 @@ def ekf_functions(substeps: int, kinds: tuple, actuated: bool = False) -> tuple:
     imu = imu_actuated_function() if actuated else imu_function()
     predict = (predict_function(substeps, actuated), mean_function(substeps, actuated))
     out = []
-    for f in (*predict, *(update_function(k, actuated) for k in kinds), imu):
+    extra = (nees_function(actuated),) if nees else ()
+    for f in (*predict, *(update_function(k, actuated) for k in kinds), imu, *extra):
         ins = f.sx_in()
         out.append(ca.Function(f.name(), ins, f.call(ins), f.name_in(), f.name_out(), _CSE))
     return tuple(out)
@@ -72,9 +75,10 @@ def ekf_functions(substeps: int, kinds: tuple, actuated: bool = False) -> tuple:
 _CSE = {"cse": True}
 
 
-def ekf_files(substeps: int, kinds, actuated: bool = False) -> dict[str, str]:
+def ekf_files(substeps: int, kinds, actuated: bool = False, nees: bool = True) -> dict[str, str]:
     """``tr_ekf_size.h`` (the augmented state's size, the Jacobian's, a buffer slot's, the
-    entries logged, whether the filter is the actuated one), ``tr_ekf_conf.h`` (each kind's
+    entries logged, whether the filter is the actuated one, whether it has ``tr_ekf_nees``:
+    :func:`ekf_functions`), ``tr_ekf_conf.h`` (each kind's
     size, the state entries it reads, where its innovation goes in the log, its update function
     or none) and ``tr_sim_ekf.h``, which switches the filter on in ``tr_sim.c``."""
     sizes = [m.size for m in MEASUREMENTS.values()]
@@ -111,6 +115,7 @@ def ekf_files(substeps: int, kinds, actuated: bool = False) -> dict[str, str]:
         f"#define TR_EKF_SLOT {slot_size(actuated)} /* a buffer slot: the state, P, J, lag */",
         f"#define TR_EKF_NLOG {NE} /* the entries logged: the state, the biases, the force */",
         f"#define TR_EKF_ACTUATED {int(actuated)} /* 1: the actuated model, IMU tr_imu_act */",
+        f"#define TR_EKF_NEES {int(nees)} /* 1: tr_ekf_nees, the NEES against the true state */",
         "#endif",
     ]
     switch = '#define TR_SIM_EKF 1\n#include "tr_ekf.h"\n'
@@ -170,7 +175,8 @@ class CompiledEstimator:
     logs : dict
         (n + 1, ·) float arrays it writes: ``x_estimate`` (20), ``estimate_variance`` (29:
         the entries of :data:`~tiltrotor.model.estimation.NE`), ``estimate_extra`` (9), ``innovations`` (``TR_EKF_NNU``: the kinds' end to end,
-        in :data:`KINDS` order) and ``nis`` (``TR_EKF_KINDS``).
+        in :data:`KINDS` order) and ``nis`` (``TR_EKF_KINDS``); ``nees_state`` (n + 1,): the plant state's NEES
+        against the true state (:func:`~tiltrotor.model.estimation.nees_function`).
     """
 
     def __init__(self, filt: dict, readings: dict, logs: dict):
@@ -235,6 +241,7 @@ class CompiledEstimator:
             ("log_extra", "estimate_extra"),
             ("log_nu", "innovations"),
             ("log_nis", "nis"),
+            ("log_nees", "nees_state"),
         ):
             arr = logs[key]
             if not (arr.flags.c_contiguous and arr.dtype == np.float64):

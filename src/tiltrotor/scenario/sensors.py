@@ -171,9 +171,16 @@ class EstimatorConfig:
     velocity, tilt and load rates the state's NEES was inside its 95 % bounds on 74-78 % of
     the samples (the filter overestimated its variance, most of all the velocity's and the
     tilt rates'); with 0.001, 0.005 and 0.0005, on 84-86 % (seeds 0-2, 50 s), and the load
-    angles' rms error fell from 0.004-0.008 to 0.0008-0.0011 rad. What is left is mostly the
-    load's angles: a steady load angle and a force on the vehicle are one combination at
-    hover, which the force's random walk keeps uncertain. The start's priors matter outdoors:
+    angles' rms error fell from 0.004-0.008 to 0.0008-0.0011 rad. The NEES of those (its mean
+    15 of 20) showed the filter still underconfident, most of all in its load angles and pitch.
+    A search over the six intensities (seeds 0-1, the NEES logged by the compiled loop,
+    ``nees_state``) and a check against the envelope's body mass x1.2 and x0.8 cases on 10 seeds
+    each chose 0.0005 on the velocity, 0.3 on the body rates, 0.00015 on the tilt rates and 1.0
+    N/sqrt(s) on the force: inside on 91.6 % of the samples of seeds 2-9 (0.88-0.95; before
+    87 %), rtk-outdoor 0.90-0.94, gnss-outdoor 0.90-0.93, the mass cases 10 and 5 of 10 seeds
+    flown as before. Lower velocity noise (3e-5) reached 93-95 % but lost x1.2 on one seed and
+    x0.8 on 7 (the filter trusting a model 20 % off); the force's 1.0 is what kept them.
+    The start's priors matter outdoors:
     the accelerometer's turn-on bias, the force and a roll or pitch error are one unobservable
     combination at a constant attitude, so a loose prior (0.05 rad, 1 N) let a plain-GNSS flight start with a
     0.05 rad attitude error and be lost in 3.3 s.
@@ -223,12 +230,12 @@ class EstimatorConfig:
         "with actuator dynamics). 3 flies the paper on mocap-lab at 184-196x against 146-157x, "
         "but on mocap-lab loses the mass x1.2 case's 0.15 m and the released swing's recovery",
     )
-    velocity_noise: float = spec(0.001, gt=0, doc="m/s^2/sqrt(Hz) on the velocity")
-    rate_noise: float = spec(0.1, gt=0, doc="rad/s^2/sqrt(Hz) on the body rates")
-    tilt_rate_noise: float = spec(0.005, gt=0, doc="rad/s^2/sqrt(Hz) on the tilt rates")
+    velocity_noise: float = spec(5e-4, gt=0, doc="m/s^2/sqrt(Hz) on the velocity")
+    rate_noise: float = spec(0.3, gt=0, doc="rad/s^2/sqrt(Hz) on the body rates")
+    tilt_rate_noise: float = spec(1.5e-4, gt=0, doc="rad/s^2/sqrt(Hz) on the tilt rates")
     load_rate_noise: float = spec(0.0005, gt=0, doc="rad/s^2/sqrt(Hz) on the load rates")
     angle_noise: float = spec(1e-4, gt=0, doc="m or rad/sqrt(Hz) on q (numerical floor)")
-    force_noise: float = spec(0.5, gt=0, doc="N/sqrt(s): random walk of the force")
+    force_noise: float = spec(1.0, gt=0, doc="N/sqrt(s): random walk of the force")
     initial_position: float = spec(0.1, gt=0, doc="m: std of the launch point")
     initial_yaw: float = spec(0.1, gt=0, doc="rad: std of the yaw at the launch point")
     initial_angle: float = spec(

@@ -226,6 +226,7 @@ class _Estimation:
             "estimate_extra": log["estimate_extra"],
             "innovations": np.full((n + 1, abi.CONSTANTS["TR_EKF_NNU"]), np.nan),
             "nis": np.full((n + 1, len(KINDS)), np.nan),
+            "nees_state": log["nees_state"],
         }
         self.compiled = CompiledEstimator(ekf.compiled_form(setup.design.trim), readings, self.logs)
 

@@ -381,6 +381,60 @@ def tube_metrics(arrays: dict, meta: dict) -> dict:
     return out
 
 
+METRIC_UNITS |= {
+    "estimate_rms_xy": "m",
+    "estimate_rms_psi": "rad",
+    "estimate_rms_load": "rad",
+    "nees_state_mean": "1",
+    "nees_state_inside": "1",
+    "nees_samples": "samples",
+}
+
+
+def estimation_metrics(arrays: dict, meta: dict, thresholds: Thresholds | None = None) -> dict:
+    """How well a run's estimator estimated (NaN, and no samples, without one): the rms errors
+    of its planar position ``estimate_rms_xy`` [m], its yaw ``estimate_rms_psi`` [rad] and its
+    worse load angle ``estimate_rms_load`` [rad] over the run; and its consistency from the
+    ``consistency.settle`` of ``thresholds`` on (the shipped ones by default): the plant state's
+    NEES (``nees_state``, 20 degrees of freedom) mean ``nees_state_mean`` and the fraction of
+    its samples inside the two-sided chi-square interval of ``consistency.probability``,
+    ``nees_state_inside``, of ``nees_samples`` (pool flights by these counts:
+    :func:`tiltrotor.campaign.tables.consistency_table`)."""
+    out = dict.fromkeys(("estimate_rms_xy", "estimate_rms_psi", "estimate_rms_load"), math.nan)
+    out |= {"nees_state_mean": math.nan, "nees_state_inside": math.nan, "nees_samples": 0}
+    if "x_estimate" not in arrays:
+        return out
+    x, xe, t = arrays["x"], arrays["x_estimate"], arrays["t"]
+    err = xe - x[:, : xe.shape[1]]
+    seen = np.isfinite(err).all(axis=1)
+    if seen.any():
+        e = err[seen]
+        out["estimate_rms_xy"] = float(np.sqrt(np.mean(e[:, X] ** 2 + e[:, Y] ** 2)))
+        out["estimate_rms_psi"] = float(np.sqrt(np.mean(e[:, PSI] ** 2)))
+        out["estimate_rms_load"] = float(np.sqrt(np.mean(e[:, LOAD] ** 2, axis=0)).max())
+    nees = arrays.get("nees_state")
+    if nees is None:
+        return out
+    c = (thresholds or _SHIPPED).consistency
+    kept = nees[(t >= c.settle) & np.isfinite(nees)]
+    if kept.size:
+        lo, hi = chi_square_interval(xe.shape[1], c.probability)
+        out["nees_state_mean"] = float(kept.mean())
+        out["nees_state_inside"] = float(np.mean((kept >= lo) & (kept <= hi)))
+        out["nees_samples"] = int(kept.size)
+    return out
+
+
+def chi_square_interval(dof: int, probability: float) -> tuple[float, float]:
+    """The two-sided interval a chi-square variable with ``dof`` degrees of freedom falls in
+    with ``probability`` (equal tails)."""
+    import scipy.stats
+
+    tail = 0.5 * (1.0 - probability)
+    lo, hi = scipy.stats.chi2.ppf([tail, 1.0 - tail], dof)
+    return float(lo), float(hi)
+
+
 #: The chance constraints of the stochastic tube (issue 34), one per E and V component: the
 #: measured error's |x|, |y|, |gamma_1|, |gamma_2| within E and the demand's |Upsilon_j| within V.
 CHANCE_CONSTRAINTS = ("E_x", "E_y", "E_gamma_1", "E_gamma_2", "V_1", "V_2")
@@ -511,6 +565,7 @@ def run_metrics(arrays: dict, meta: dict) -> dict:
         else 0.0,
         **tube_metrics(a, m),
         **chance_metrics(a, m),
+        **estimation_metrics(a, m),
         "no_nan": finite,
         "outer_step_us_median": float(np.median(t_out) * 1e6),
         "outer_step_us_max": float(np.max(t_out) * 1e6),

@@ -115,7 +115,7 @@ __all__ = [
 
 #: Every per-sample log the filter writes starts with one of these (the loop truncates them
 #: with the state's).
-LOG_PREFIXES = ("estimate_", "innovation_", "nis_")
+LOG_PREFIXES = ("estimate_", "innovation_", "nis_", "nees_")
 #: The measurement kinds each sensor type reports.
 _KINDS = {
     "imu": ("imu",),
@@ -260,6 +260,7 @@ class ExtendedKalmanFilter:
         functions = _functions(config.substeps, self.actuated)
         self._predict = functions["tr_ekf_predict"]
         self._predict_mean = functions["tr_ekf_predict_mean"]
+        self._nees = functions["tr_ekf_nees"]
         self._updates = {k: functions[f"tr_ekf_update_{k}"] for k in self.kinds}
         self._gates = {
             k: scipy.stats.chi2.ppf(config.gate_probability, MEASUREMENTS[k].size)
@@ -297,8 +298,9 @@ class ExtendedKalmanFilter:
     def logs(self) -> dict[str, tuple]:
         """The per-sample logs it fills (name -> the shape of one sample; ``info`` carries
         them each step): of the augmented state the entries of the paper's vehicle
-        (:data:`~tiltrotor.model.estimation.NE`; not the actuated filter's rotor thrusts)."""
-        out = {"estimate_variance": (NE,), "estimate_extra": (NE - NX,)}
+        (:data:`~tiltrotor.model.estimation.NE`; not the actuated filter's rotor thrusts), and
+        ``nees_state``, which the loop fills from :meth:`nees` (the true state is its)."""
+        out = {"estimate_variance": (NE,), "estimate_extra": (NE - NX,), "nees_state": ()}
         for k in self.kinds:
             out[f"innovation_{k}"] = (MEASUREMENTS[k].size,)
             out[f"nis_{k}"] = ()
@@ -384,6 +386,13 @@ class ExtendedKalmanFilter:
         info["estimate_variance"] = np.diag(P)[:NE].copy()
         info["estimate_extra"] = x[NX:NE].copy()
         return x[:NX].copy(), info
+
+    def nees(self, x: np.ndarray) -> float:
+        """The normalised estimation error squared of the newest estimate against the true
+        state x (20,) (:func:`tiltrotor.model.estimation.nees_function`, the compiled loop's
+        ``tr_ekf_nees``): for the simulation, which knows x; the filter itself never does."""
+        xe, P, _ = self._buffer[-1].post
+        return float(np.asarray(self._nees(xe, P, np.asarray(x, dtype=float)[:NX])).ravel()[0])
 
     def _prior(self, before: _Step, entry: _Step) -> None:
         """entry's prior from the step before: its state predicted one step, its covariance

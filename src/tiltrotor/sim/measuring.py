@@ -99,4 +99,6 @@ def measure(
         for name, value in info.items():
             if name in log and name != "x_estimate":
                 log[name][k] = value
+        if "nees_state" in log and callable(getattr(estimator, "nees", None)):  # vs the truth
+            log["nees_state"][k] = estimator.nees(x[:NX])
     return seen

@@ -100,6 +100,12 @@ VARIABLES = {
         "see augmented_units",
         "the estimator's covariance diagonal (plant state, IMU biases, force on the vehicle)",
     ),
+    "nees_state": (
+        ("time",),
+        "1",
+        "the plant state's normalised estimation error squared against the true state "
+        "(chi-square, 20 degrees of freedom, for a consistent filter)",
+    ),
     "estimate_extra": (
         ("time", "augmented_extra"),
         "see augmented_extra_units",

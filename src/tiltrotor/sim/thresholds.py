@@ -96,12 +96,22 @@ class MarginTargets:
 
 
 @dataclass(frozen=True)
+class Consistency:
+    """The estimator's consistency (issue 32): the NEES's interval and how often it holds."""
+
+    settle: float = spec(ge=0, doc="s: the filter's start, left out")
+    probability: float = spec(gt=0, lt=1, doc="1: the two-sided chi-square interval's")
+    inside_fraction: float = spec(gt=0, le=1, doc="1: of the samples, pooled over flights")
+
+
+@dataclass(frozen=True)
 class Thresholds:
     acceptance: Acceptance
     robustness: Robustness
     recovery: Recovery
     margin_cases: MarginCases
     margins: MarginTargets
+    consistency: Consistency
 
     @property
     def tracking_bounds(self) -> dict[str, float]:

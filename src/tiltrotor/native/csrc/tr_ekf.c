@@ -313,5 +313,14 @@ int tr_ekf_fuse(tr_ekf *e, int k, const double *launch, const double *u, double 
         e->log_var[TR_EKF_NLOG * k + j] = now[NE + j * (NE + 1)];
     memcpy(e->log_extra + (TR_EKF_NLOG - 20) * k, now + 20,
            sizeof(double) * (TR_EKF_NLOG - 20));
+#if TR_EKF_NEES
+    if (e->log_nees) { /* against the true state tr_ekf_read kept for step k */
+        arg[0] = now;
+        arg[1] = now + NE;
+        arg[2] = e->hist + 20 * (k % e->hist_depth);
+        res[0] = e->log_nees + k;
+        if (tr_ekf_nees(arg, res, iw, w, 0)) return TR_ERR_EVALUATION;
+    }
+#endif
     return 0;
 }
