@@ -115,18 +115,24 @@ class _Recorded(ExtendedKalmanFilter):
 
 
 def test_the_logged_nees_is_the_filter_s_error_against_the_flown_state():
-    """The NEES each step logs is e^T P^-1 e of that step's estimate and covariance against the
-    true state of the same step (not the step before or after), by numpy."""
+    """The NEES a step logs (every ``nees_every``-th from the first, NaN between) is e^T P^-1 e
+    of that step's estimate and covariance against the true state of the same step (not the
+    step before or after), by numpy."""
     sc = load_scenario("paper-mocap").shortened(1.2)
+    sc = dataclasses.replace(sc, estimator=dataclasses.replace(sc.estimator, nees_every=3))
     ekf = _Recorded(sc.estimator, sc.sensors(), load_parameters(), 0.012)
     res = run_closed_loop(sc, estimator=ekf)
     x, nees = res["x"], res["nees_state"]
     assert len(ekf.posts) == x.shape[0] - 1 and np.isnan(nees[-1])
     for k, (xe, P) in enumerate(ekf.posts):
+        if k % 3:
+            assert np.isnan(nees[k]), k
+            continue
         e = xe[:NX] - x[k]
         ref = e @ np.linalg.solve(P[:NX, :NX], e)
         assert nees[k] == pytest.approx(ref, rel=1e-8), k
     assert P.shape == (NE, NE)
+    assert np.isfinite(nees).sum() == math.ceil((x.shape[0] - 1) / 3)
 
 
 def test_the_shipped_filter_is_consistent_on_the_paper_square_and_deterministic():

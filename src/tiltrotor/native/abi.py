@@ -353,6 +353,7 @@ EKF = Struct(
         Field("log_nu", _DP, 1, "(n + 1) x TR_EKF_NNU innovations (NaN: none)"),
         Field("log_nis", _DP, 1, "(n + 1) x TR_EKF_KINDS normalised innovations squared"),
         Field("log_nees", _DP, 1, "(n + 1) the state's NEES against the true one, or NULL"),
+        _i("nees_every", 1, "steps between its samples (NaN between)"),
         _i("accepted", "TR_EKF_KINDS", "readings fused per kind"),
         _i("rejected", "TR_EKF_KINDS", "readings the gate rejected per kind"),
         _i("too_old", 1, "readings older than the buffer"),

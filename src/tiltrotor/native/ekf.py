@@ -164,9 +164,10 @@ class CompiledEstimator:
     Parameters
     ----------
     filt : dict
-        The filter: ``depth``, ``Ts`` [s], ``substeps``, ``covariance_steps``, ``q`` (NE,), ``gate`` (name -> the
-        chi-square gate), ``reset_timeout`` [s], ``p`` (the model's packed parameters), ``x``
-        (NE,), ``P`` (NE, NE) and ``u`` (4,) at the start (NE: its augmented state's size,
+        The filter: ``depth``, ``Ts`` [s], ``substeps``, ``covariance_steps``, ``q`` (NE,),
+        ``gate`` (name -> the chi-square gate), ``reset_timeout`` [s], ``nees_every`` (the
+        steps between the NEES's samples), ``p`` (the model's packed parameters), ``x`` (NE,),
+        ``P`` (NE, NE) and ``u`` (4,) at the start (NE: its augmented state's size,
         :func:`~tiltrotor.model.estimation.augmented_size`).
     readings : dict
         :meth:`~tiltrotor.sim.instruments.SensorSuite.schedule` of the flight's n steps, with
@@ -199,6 +200,7 @@ class CompiledEstimator:
         put("q", filt["q"])
         e.gate[:] = [float(filt["gate"].get(k, np.inf)) for k in KINDS]
         e.reset_timeout = float(filt["reset_timeout"])  # last_good: 0, the start
+        e.nees_every = int(filt["nees_every"])
         put("p", filt["p"])
         ne = len(filt["x"])
         slot = slot_size(ne == augmented_size(True))

@@ -253,6 +253,12 @@ class EstimatorConfig:
     initial_thrust: float = spec(
         0.1, gt=0, doc="N: std of the rotor thrusts at the start (a vehicle with a rotor lag)"
     )
+    nees_every: int = spec(
+        10,
+        int_range=(1, 1001, "1..1000"),
+        doc="inner steps between the samples of the state's NEES the run logs (its "
+        "consistency against the true state; 1: every step, 3 % of the compiled loop's time)",
+    )
     initial_gyro_bias: float = spec(0.02, gt=0, doc="rad/s: std at the start")
     initial_accel_bias: float = spec(0.2, gt=0, doc="m/s^2: std at the start")
 

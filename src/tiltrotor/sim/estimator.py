@@ -347,6 +347,7 @@ class ExtendedKalmanFilter:
             "q": self.q,
             "gate": dict(self._gates),
             "reset_timeout": self.config.reset_timeout,
+            "nees_every": self.config.nees_every,
             "p": self.p,
             "x": x,
             "P": self.P0,
@@ -389,8 +390,10 @@ class ExtendedKalmanFilter:
 
     def nees(self, x: np.ndarray) -> float:
         """The normalised estimation error squared of the newest estimate against the true
-        state x (20,) (:func:`tiltrotor.model.estimation.nees_function`, the compiled loop's
+        state x (20,), at the steps ``nees_every`` apart from the first (NaN between them) (:func:`tiltrotor.model.estimation.nees_function`, the compiled loop's
         ``tr_ekf_nees``): for the simulation, which knows x; the filter itself never does."""
+        if (self._k - 1) % self.config.nees_every:  # sampled every nees_every steps
+            return math.nan
         xe, P, _ = self._buffer[-1].post
         return float(np.asarray(self._nees(xe, P, np.asarray(x, dtype=float)[:NX])).ravel()[0])
 

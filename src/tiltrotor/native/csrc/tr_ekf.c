@@ -314,7 +314,7 @@ int tr_ekf_fuse(tr_ekf *e, int k, const double *launch, const double *u, double 
     memcpy(e->log_extra + (TR_EKF_NLOG - 20) * k, now + 20,
            sizeof(double) * (TR_EKF_NLOG - 20));
 #if TR_EKF_NEES
-    if (e->log_nees) { /* against the true state tr_ekf_read kept for step k */
+    if (e->log_nees && k % e->nees_every == 0) { /* against the true state of step k */
         arg[0] = now;
         arg[1] = now + NE;
         arg[2] = e->hist + 20 * (k % e->hist_depth);
