@@ -44,9 +44,9 @@ class Recorded(ExtendedKalmanFilter):
 
     def step(self, t, y, u):
         out = super().step(t, y, u)
-        x, P, _ = self._buffer[-1].post
-        self.states.append(x.copy())
-        self.covariances.append(P.copy())
+        x, P = self.posterior()
+        self.states.append(x)
+        self.covariances.append(P)
         return out
 
 

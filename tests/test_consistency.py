@@ -109,8 +109,7 @@ class _Recorded(ExtendedKalmanFilter):
 
     def step(self, t, y, u):
         out = super().step(t, y, u)
-        x, P, _ = self._buffer[-1].post
-        self.posts.append((x.copy(), P.copy()))
+        self.posts.append(self.posterior())
         return out
 
 

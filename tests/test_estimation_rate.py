@@ -100,7 +100,7 @@ class _Recorded(ExtendedKalmanFilter):
 
     def step(self, t, y, u):
         out = super().step(t, y, u)
-        self.covariances.append(self._buffer[-1].post[1].copy())
+        self.covariances.append(self.posterior()[1])
         return out
 
 

@@ -388,6 +388,12 @@ class ExtendedKalmanFilter:
         info["estimate_extra"] = x[NX:NE].copy()
         return x[:NX].copy(), info
 
+    def posterior(self) -> tuple[np.ndarray, np.ndarray]:
+        """The newest estimate of the augmented state (NE,) and its covariance (NE, NE), after
+        the last step's updates (copies)."""
+        x, P, _ = self._buffer[-1].post
+        return x.copy(), P.copy()
+
     def nees(self, x: np.ndarray) -> float:
         """The normalised estimation error squared of the newest estimate against the true
         state x (20,), at the steps ``nees_every`` apart from the first (NaN between them) (:func:`tiltrotor.model.estimation.nees_function`, the compiled loop's
