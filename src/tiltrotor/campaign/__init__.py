@@ -1,6 +1,7 @@
 """Many flights under sampled uncertainty on Dask: the plan (:mod:`.plan`: the campaign file
-and what run i flies), the Parquet store (:mod:`.store`), the runner (:mod:`.runner`: one
-flight on a worker, the cluster, the window of tasks) and the tables (:mod:`.tables`)."""
+and what run i flies), the Parquet store (:mod:`.store`), the runner (:mod:`.runner`: the
+cluster, its warm-up, the window of tasks), one flight on a worker (:mod:`.worker`) and the
+tables (:mod:`.tables`)."""
 
 from .plan import (
     FLUSH_ROWS,
@@ -18,7 +19,6 @@ from .runner import (
     CampaignInterrupted,
     build_controller,
     check_cluster_options,
-    execute,
     run_campaign,
 )
 from .store import Store, check_store, parquet_bytes, read_store, store_columns
@@ -30,6 +30,7 @@ from .tables import (
     markdown_table,
     summary_table,
 )
+from .worker import execute
 
 __all__ = [
     "Campaign",

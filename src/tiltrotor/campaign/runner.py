@@ -1,10 +1,10 @@
-"""Running a campaign: one flight on a worker (its row, never an exception), the Dask cluster
-(local or a scheduler), the window of tasks, Ctrl-C and SIGTERM, and the rows stored as they
-finish."""
+"""Running a campaign: the designs prepared, the Dask cluster (local or a scheduler) given the
+compiled libraries and the designs and its workers warmed up, the window of tasks (one flight
+each: :mod:`.worker`), Ctrl-C and SIGTERM, and the rows stored as they finish."""
 
 from __future__ import annotations
 
-import gc
+import dataclasses
 import json
 import logging
 import math
@@ -22,16 +22,8 @@ from .._config import ConfigError, from_table, to_table
 from ..control.baselines import resolve_factory
 from ..control.config import ControllerConfig
 from ..control.design import ControllerDesign, get_design
-from ..model.params import ParameterError, PlantParameters
 from ..scenario.scenario import Scenario
-from ..sim.closed_loop import (
-    IncompleteRun,
-    LostControl,
-    RunInterrupted,
-    RunTimeout,
-    run_closed_loop,
-)
-from ..sim.criteria import recovery_metrics
+from ..sim.closed_loop import IncompleteRun, RunInterrupted, run_closed_loop
 from ..sim.starts import starts_in_feasible_set
 from .plan import (
     FLUSH_ROWS,
@@ -43,112 +35,9 @@ from .plan import (
     RunTask,
 )
 from .store import Store, check_disk_space, check_store, read_store, store_columns
+from .worker import execute, row_metrics, warm_up
 
-# ---------------------------------------------------------------------------------------------
-# One flight (on a worker)
-# ---------------------------------------------------------------------------------------------
-
-_WORKER_CONTROLLERS: dict = {}  # built controllers of this worker process, reused after reset
-#: parsed tables of this worker process (frozen dataclasses), by their JSON: every task of a
-#: campaign carries the same vehicle table and few controller tables
-_WORKER_TABLES: dict = {}
-
-
-def _controller(task: RunTask, params, design, config):
-    """The worker's controller for the task, and whether it was built now."""
-    key = (task.factory, task.design_key, json.dumps(task.config, sort_keys=True))
-    ctl = _WORKER_CONTROLLERS.get(key)
-    if ctl is not None:
-        return ctl, False
-    ctl = resolve_factory(task.factory)(params, design, config)
-    _WORKER_CONTROLLERS[key] = ctl
-    return ctl, True
-
-
-def _parsed(kind, table: dict):
-    """``kind`` (PlantParameters or ControllerConfig) read from ``table``, once per process."""
-    key = (kind.__name__, json.dumps(table, sort_keys=True))
-    value = _WORKER_TABLES.get(key)
-    if value is None:
-        value = kind.from_dict(table) if kind is PlantParameters else from_table(kind, table)
-        _WORKER_TABLES[key] = value
-    return value
-
-
-def execute(task: RunTask, design: ControllerDesign, params_table: dict, metric_names) -> dict:
-    """Fly one task; always returns its row (a failure is a status, never an exception)."""
-    t0 = time.perf_counter()
-    row: dict[str, Any] = {
-        "run": task.run,
-        "controller": task.controller,
-        "grid_point": task.grid_point,
-        "seed": task.seed,
-        **task.values,
-    }
-    if task.draws:  # campaign.feasible_starts
-        row["draws"] = task.draws
-    status, message, results = "completed", "", None
-    try:
-        params = _parsed(PlantParameters, params_table)
-        scenario = from_table(Scenario, task.scenario)
-        config = _parsed(ControllerConfig, task.config)
-        ctl, built = _controller(task, params, design, config)
-        # setup counts too; a budget spent in setup is the smallest one run_closed_loop takes
-        # (> 0): the loop stops at its first check, a timeout with the flight until then
-        budget = max(task.timeout - (time.perf_counter() - t0), math.ulp(0.0))
-        results = run_closed_loop(
-            scenario, config, params, controller=ctl, design=design, timeout=budget
-        )
-        if built:
-            # the worker's modules, design, controller and compiled library (built by this first
-            # flight) live as long as it does: frozen, the collector's full collections stop
-            # walking them (115k objects: 7 ms of each 50 s flight, 0.1 ms frozen); they are
-            # still freed by their reference counts
-            gc.freeze()
-        # the compiled loop checks the budget between chunks: a flight shorter than one chunk
-        # completes even when it overran; it is still a run over its budget
-        spent = time.perf_counter() - t0
-        if spent > task.timeout:
-            status = "timeout"
-            message = f"timeout: {spent:.3g} s of wall time, over the {task.timeout:g} s budget"
-    except RunInterrupted:
-        raise
-    except (LostControl, RunTimeout) as exc:
-        results = exc.results
-        status, message = results.meta["status"], str(exc)
-        if isinstance(exc, RunTimeout):  # the task's budget, setup included (not the loop's)
-            spent = time.perf_counter() - t0
-            message = (
-                f"timeout: {spent:.3g} s of wall time, over the {task.timeout:g} s budget "
-                f"(stopped at t = {float(results.arrays['t'][-1]):.3f} s)"
-            )
-    except (ConfigError, ParameterError) as exc:
-        status, message = "invalid", str(exc)
-    except Exception as exc:  # noqa: BLE001 - a campaign records every failure as a row
-        status, message = "error", f"{type(exc).__name__}: {exc}"
-    metrics = dict.fromkeys(metric_names, math.nan)
-    if results is not None:
-        metrics.update(_row_metrics(results))
-        if task.trajectory:
-            try:
-                results.save(task.trajectory)
-            except OSError as exc:
-                message = (message + "; " if message else "") + f"trajectory not saved: {exc}"
-    row.update({k: float(metrics[k]) for k in metric_names})
-    row["status"] = status
-    row["message"] = message[:500]
-    # which closed loop flew it: "compiled" or "python" (plug-ins); "" when nothing flew
-    row["loop"] = results.meta.get("loop", "") if results is not None else ""
-    row["wall_seconds"] = time.perf_counter() - t0
-    return row
-
-
-def _row_metrics(results) -> dict:
-    """A row's metrics: the run's (:meth:`Results.compute_metrics`) and the recovery metrics
-    (:func:`tiltrotor.sim.criteria.recovery_metrics`), as floats."""
-    m = {k: v for k, v in results.metrics.items() if k != "status"}
-    m.update(recovery_metrics(results.arrays, results.meta))
-    return {k: float(v) for k, v in m.items()}
+__all__ = ["execute", "prepare", "run_campaign", "build_controller", "succeeded"]
 
 
 def succeeded(row: dict, success: dict[str, float]) -> bool:
@@ -186,10 +75,25 @@ class Prepared:
     #: a stored trajectory's bytes per second of flight [B/s], uncompressed (an upper bound:
     #: the NetCDF files are zlib-compressed), measured on the warm-up flight
     trajectory_rate: float = 0.0
+    #: (run, controller) of one run per controller configuration: the workers' warm-up flights
+    #: (:meth:`warm_tasks`)
+    warm_runs: tuple = ()
 
     def design_key(self, plan: Plan, controller: str, values: dict) -> str:
         """The design run ``values`` of ``controller`` flies with."""
         return self.design_keys[_config_key(controller, plan.config_table(controller, values))]
+
+    def warm_tasks(self, plan: Plan) -> list[RunTask]:
+        """The tasks a worker flies before its first flight (:func:`~.worker.warm_up`): one
+        per controller configuration, its run's controller and design on the base scenario
+        shortened to two outer steps (this process's own warm-up flight, :func:`prepare`)."""
+        tasks = []
+        for i, name in self.warm_runs:
+            task = plan.task(i, name, self.design_key(plan, name, plan.values(i)), None)
+            scenario = json.loads(json.dumps(plan.base_scenario))
+            scenario["simulation"]["duration"] = 2 * task.config["outer"]["Ts"]
+            tasks.append(dataclasses.replace(task, scenario=scenario, trajectory=""))
+        return tasks
 
 
 def prepare(plan: Plan, log=print) -> Prepared:
@@ -208,8 +112,8 @@ def prepare(plan: Plan, log=print) -> Prepared:
         values = plan.values(i)  # run i flies grid point i
         for name in plan.controller_names:
             cfg = plan.config_table(name, values)
-            configs.setdefault(_config_key(name, cfg), cfg)
-    for (name, cfg_key), cfg in configs.items():
+            configs.setdefault(_config_key(name, cfg), (i, cfg))
+    for (name, cfg_key), (_, cfg) in configs.items():
         t0 = time.perf_counter()
         design, cached = get_design(plan.params, cfg)
         if not cached:
@@ -225,13 +129,14 @@ def prepare(plan: Plan, log=print) -> Prepared:
                 raise
             res = exc.results
         if not metric_names:
-            metric_names = list(_row_metrics(res))
+            metric_names = list(row_metrics(res))
         t = np.asarray(res.arrays["t"], dtype=float)
         flown = float(t[-1] - t[0]) if t.size > 1 else 0.0
         if flown > 0:
             nbytes = sum(np.asarray(a).nbytes for a in res.arrays.values())
             rate = max(rate, nbytes / flown)
-    return Prepared(designs, keys, loaded_artifacts(), metric_names, rate)
+    warm = tuple((i, name) for (name, _), (i, _) in configs.items())
+    return Prepared(designs, keys, loaded_artifacts(), metric_names, rate, warm)
 
 
 def build_controller(name: str, factory: str, params, design, config):
@@ -365,6 +270,7 @@ def check_cluster_options(
 
 
 def _cluster(workers: int | None, scheduler: str | None, connect_timeout: float = 5.0):
+    import dask
     from dask.distributed import Client, LocalCluster
 
     if scheduler:
@@ -385,14 +291,18 @@ def _cluster(workers: int | None, scheduler: str | None, connect_timeout: float 
 
     def start():  # in a helper thread (see _uninterrupted)
         _spawn_without_sigint()  # Ctrl-C is the main process's to handle, not the workers'
-        cluster = LocalCluster(
-            n_workers=n,
-            threads_per_worker=1,
-            processes=True,
-            dashboard_address=dashboard,
-            silence_logs=logging.ERROR,
-            plugins=(_QuietWorker(),),
-        )
+        # without Dask's statistical profiler (the dashboard's profile page), which stopped
+        # the flying thread every 10 ms to read its stack: 1-2 ms of a 50 s flight's 17 ms of
+        # Python work outside its loop
+        with dask.config.set({"distributed.worker.profile.enabled": False}):
+            cluster = LocalCluster(
+                n_workers=n,
+                threads_per_worker=1,
+                processes=True,
+                dashboard_address=dashboard,
+                silence_logs=logging.ERROR,
+                plugins=(_QuietWorker(),),
+            )
         return Client(cluster), cluster
 
     return _uninterrupted(start, lambda made: _shut_down(made[0], made[1], [], quiet=True))
@@ -462,6 +372,14 @@ def run_campaign(
     resume : bool
         Continue a store that holds this campaign, skipping its rows.
 
+    Returns
+    -------
+    pandas.DataFrame
+        The store; ``attrs["timing"]`` holds the seconds of each phase of this call
+        (``prepare_seconds``, ``cluster_start_seconds``, ``warm_up_seconds``,
+        ``execute_seconds``: the flights, from the first task submitted to the last row
+        stored), ``rows_run`` and ``workers``.
+
     Raises
     ------
     CampaignInterrupted
@@ -487,6 +405,8 @@ def run_campaign(
         t_cluster = time.perf_counter()
         flights.open_store(resume)
         n_workers = flights.connect(client, log)
+        flights.warm_up()
+        t_warm = time.perf_counter()
         flights.fly(progress)
         t_end = time.perf_counter()
         flights.target.compact()  # one file per campaign rather than one per batch
@@ -504,7 +424,9 @@ def run_campaign(
     df.attrs["timing"] = {
         "prepare_seconds": t_prepared - t_start,
         "cluster_start_seconds": t_cluster - t_prepared,
-        "execute_seconds": t_end - t_cluster,
+        # the workers given the libraries and designs and warmed up, then the flights
+        "warm_up_seconds": t_warm - t_cluster,
+        "execute_seconds": t_end - t_warm,
         "rows_run": flights.n_todo,
         "workers": n_workers,
     }
@@ -587,6 +509,28 @@ class _Flights:
         self.window = WINDOW_PER_WORKER * max(n_workers, 1)
         self.running = as_completed(with_results=True, raise_errors=False)
         return n_workers
+
+    def warm_up(self) -> None:
+        """Warm every worker of the cluster up (:func:`~.worker.warm_up`), all at once, and
+        wait for them: each worker's first flight then flies as its others do. A worker that
+        joins later warms up in its first flight instead."""
+        from dask.distributed import wait
+
+        tasks = self.prepared.warm_tasks(self.plan)
+        args = (tasks, self.remote, self.params_table, self.prepared.metric_names)
+        for n, address in enumerate(self.client.scheduler_info()["workers"]):
+            # another worker takes it if this one leaves meanwhile (a restriction would wait)
+            fut = self.client.submit(
+                warm_up,
+                *args,
+                key=f"warm-up-{n}-{uuid.uuid4().hex[:6]}",
+                workers=[address],
+                allow_other_workers=True,
+                pure=False,
+            )
+            self.futures[fut.key] = fut  # cancelled with the flights on an interruption
+        wait(list(self.futures.values()))  # a warm-up that failed: its worker's first flight
+        self.futures.clear()
 
     def submit_next(self) -> bool:
         """Submit the next row still to run; False when none is left."""
