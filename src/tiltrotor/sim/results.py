@@ -11,8 +11,10 @@ from __future__ import annotations
 
 import functools
 import json
+import pickle
 import platform
 import subprocess
+import weakref
 from dataclasses import dataclass, field
 from importlib import metadata
 from pathlib import Path
@@ -371,6 +373,25 @@ def git_revision() -> str:
         return "unknown"
 
 
+#: The tables of the long-lived frozen objects a run records (a design's summary, a controller
+#: configuration), pickled once per object: (weak reference, bytes) by (id, what).
+_TABLES: dict[tuple[int, str], tuple[weakref.ref, bytes]] = {}
+
+
+def _table_of(obj, what: str, make) -> dict:
+    """``make()``, the table ``what`` of the frozen ``obj``, computed once per object and
+    returned as a new copy each time (a run's metadata is its own to change). A campaign's
+    worker records the same design and configuration with each flight: their summary and
+    table took 0.7 ms of each flight, a copy takes 0.02 ms."""
+    key = (id(obj), what)
+    entry = _TABLES.get(key)
+    if entry is None or entry[0]() is not obj:
+        # dropped with the object (its id may then be another's)
+        ref = weakref.ref(obj, lambda _, k=key: _TABLES.pop(k, None))
+        entry = _TABLES[key] = (ref, pickle.dumps(make(), protocol=pickle.HIGHEST_PROTOCOL))
+    return pickle.loads(entry[1])  # our own bytes, made above in this process
+
+
 @dataclass
 class Results:
     """Arrays by name (see :data:`VARIABLES`) and metadata (JSON-serialisable); the run as an
@@ -403,14 +424,14 @@ class Results:
             "loop": loop,  # which closed loop flew it: "compiled" or "python" (the reference)
             "loop_reason": loop_reason,  # why that one
             "scenario": scenario.to_dict(),
-            "controller_config": config.to_dict(),
+            "controller_config": _table_of(config, "to_dict", config.to_dict),
             "nominal_parameters": params.to_dict(),
             "plant_parameters": plant_params.to_dict(),
             "seed": scenario.simulation.seed,
             "versions": package_versions(),
             "git_revision": git_revision(),
             "design_key": design.key,
-            "design_summary": design.summary(),
+            "design_summary": _table_of(design, "summary", design.summary),
             "trim": design.trim.as_dict(),
             "gamma_eq": design.outer.lpv.gamma_eq.tolist(),
             "E": list(config.outer.E),
