@@ -2,21 +2,29 @@
 a number: each fast path against the computation it replaces, bit for bit, and each per-process
 cache against a fresh computation."""
 
+import dataclasses
+import gc
 import math
 import subprocess
+from dataclasses import dataclass, field
 from types import SimpleNamespace
 
 import numpy as np
 import pytest
 import scipy.signal
 
+from tiltrotor._config import from_table
+from tiltrotor.campaign import TIMING_COLUMNS, Plan, load_campaign, runner, worker
+from tiltrotor.control.config import ControllerConfig
 from tiltrotor.interfaces import ConformanceError, check_controller_once
 from tiltrotor.model.kinematics import equivalent_load_angle_series
 from tiltrotor.scenario import wind
 from tiltrotor.scenario.references import SquareReference, _square_samples
-from tiltrotor.scenario.scenario import load_scenario
-from tiltrotor.sim import results
+from tiltrotor.scenario.scenario import Scenario, load_scenario
+from tiltrotor.sim import criteria, results
+from tiltrotor.sim.closed_loop import run_closed_loop
 from tiltrotor.sim.criteria import SWING_ROWS, load_swing_series
+from tiltrotor.sim.results import Results
 
 
 @pytest.mark.parametrize("n", [0, 1, SWING_ROWS - 1, SWING_ROWS, 2 * SWING_ROWS + 3])
@@ -144,3 +152,115 @@ def test_failing_and_unhashable_controllers_checked_every_time():
     for k in (1, 2):
         check_controller_once(loose, _TRIM, 0.012)
         assert loose.resets == 2 * k
+
+
+@pytest.mark.parametrize("n", [4, 5, 97, 4096, 4167, 4168, 10007])
+def test_high_frequency_content_is_numpys_fft(n):
+    """The chatter metric through SciPy's FFT gives numpy's spectra and its value bit for bit,
+    on strided columns as the logs hold them, for lengths of every kind (powers of two, the
+    50 s flights' 4 167 and 4 168 samples, primes)."""
+    import scipy.fft
+
+    rng = np.random.default_rng(n)
+    signals = rng.normal(size=(n + 1, 3))[:-1, 1:]
+    s = signals - signals.mean(axis=0)
+    spectrum = np.fft.rfft(s, axis=0)
+    assert np.array_equal(scipy.fft.rfft(s, axis=0), spectrum)
+    spectrum[np.fft.rfftfreq(n, 0.012) < criteria.HF_CUTOFF] = 0.0
+    hf = np.fft.irfft(spectrum, n, axis=0)
+    assert np.array_equal(scipy.fft.irfft(spectrum, n, axis=0), hf)
+    expected = float(np.sqrt(np.mean(hf**2, axis=0)).max())
+    assert criteria.high_frequency_rms(signals, 0.012) == expected
+
+
+@dataclass(frozen=True)
+class _Recorded:
+    """A frozen object with a table, counting how often the table is made."""
+
+    value: float
+    made: list = field(default_factory=list, compare=False)
+
+    def table(self):
+        self.made.append(1)
+        return {"value": [self.value, {"scale": np.float64(1.5), "n": 3, "name": "x"}]}
+
+
+def test_recorded_tables_are_made_once_per_object_and_copied():
+    """A run's design summary and configuration table are made once per object (a campaign's
+    worker records the same ones for each flight) and each run gets its own copy, equal in
+    value and type to a fresh one; a new object gets its own table."""
+    obj = _Recorded(0.25)
+    first = results._table_of(obj, "table", obj.table)
+    second = results._table_of(obj, "table", obj.table)
+    assert len(obj.made) == 1
+    fresh = obj.table()
+    assert first == second == fresh and first is not second
+    assert type(second["value"][1]["scale"]) is np.float64
+    first["value"][1]["scale"] = 9.0  # one run's metadata changed: not the next run's
+    assert results._table_of(obj, "table", obj.table) == fresh
+    other = _Recorded(0.5)
+    assert results._table_of(other, "table", other.table)["value"][0] == 0.5
+    key = (id(other), "table")
+    del other
+    gc.collect()
+    assert key not in results._TABLES  # dropped with its object
+
+
+def _row_values(row):
+    """A row without the machine's timing columns."""
+    return {k: v for k, v in row.items() if k not in TIMING_COLUMNS}
+
+
+def _same(a, b) -> bool:
+    """Equal, NaN equal to NaN, and of the same type."""
+    both_nan = isinstance(a, float) and isinstance(b, float) and math.isnan(a) and math.isnan(b)
+    return type(a) is type(b) and (a == b or both_nan)
+
+
+def test_a_campaign_flight_is_the_same_flight_as_run_closed_loop(tmp_path, design):
+    """Two consecutive flights of the shipped Monte Carlo campaign through the worker's own
+    function (the second on the controller the first built) give the flights that
+    run_closed_loop flies from the tasks' scenarios on a new controller: their stored
+    trajectories bit for bit (every array but the wall times) and every metric of the row."""
+    campaign, base = load_campaign("montecarlo")
+    plan = Plan(campaign, base, runs=2)
+    names = None
+    for i in range(2):
+        task = plan.task(i, "tube", design.key, None)
+        task = dataclasses.replace(task, trajectory=str(tmp_path / f"run-{i}.nc"))
+        scenario = from_table(Scenario, task.scenario)
+        config = from_table(ControllerConfig, task.config)
+        reference = run_closed_loop(scenario, config, plan.params, design=design)
+        names = names or list(worker.row_metrics(reference))
+        row = worker.execute(task, design, plan.params.to_dict(), names)
+        assert row["status"] == "completed" and row["loop"] == "compiled"
+        expected = worker.row_metrics(reference)
+        assert all(_same(row[k], expected[k]) for k in names if k not in TIMING_COLUMNS)
+        stored = Results.load(task.trajectory).arrays
+        assert stored.keys() == reference.arrays.keys()
+        for key, arr in reference.arrays.items():
+            if key not in ("t_inner", "t_plant", "t_outer"):  # wall times
+                assert np.array_equal(stored[key], arr, equal_nan=arr.dtype.kind == "f"), key
+
+
+def test_a_warmed_up_worker_flies_its_first_flight_on_the_warm_up_controller(design):
+    """The warm-up flies one short flight per configuration (no trajectory) and builds the
+    controller the flights then reuse; the flight after it is the flight of a new controller."""
+    plan = Plan(*load_campaign("montecarlo"), runs=1)
+    prepared = runner.prepare(plan, log=lambda m: None)
+    tasks = prepared.warm_tasks(plan)
+    assert [(t.run, t.controller, t.trajectory) for t in tasks] == [(0, "tube", "")]
+    Ts = plan.config_table("tube", plan.values(0)).outer.Ts
+    assert tasks[0].scenario["simulation"]["duration"] == 2 * Ts
+    params = plan.params.to_dict()
+    task = plan.task(0, "tube", tasks[0].design_key, None)
+    worker._WORKER_CONTROLLERS.clear()
+    fresh = worker.execute(task, design, params, prepared.metric_names)
+    worker._WORKER_CONTROLLERS.clear()
+    assert worker.warm_up(tasks, prepared.designs, params, prepared.metric_names) > 0
+    (built,) = worker._WORKER_CONTROLLERS.values()
+    warmed = worker.execute(task, design, params, prepared.metric_names)
+    assert list(worker._WORKER_CONTROLLERS.values()) == [built]  # not built again
+    assert warmed["status"] == "completed"
+    assert _row_values(warmed).keys() == _row_values(fresh).keys()
+    assert all(_same(warmed[k], fresh[k]) for k in _row_values(fresh))
