@@ -3,7 +3,10 @@ the same flights (the shipped montecarlo campaign: 50 s paper-scenario flights w
 vehicle, gusts and wind), its parallel efficiency and the per-run overhead of Dask and storage.
 
 ``runs_per_hour`` counts flights over the execution phase (tasks submitted to the last row
-stored; the designs are prepared and the cluster started before, and reported apart).
+stored; the designs are prepared, the cluster started and its workers warmed up before, and
+reported apart: ``cluster_start_seconds``, ``warm_up_seconds``, the latter the workers given
+the compiled libraries and the designs and each flying a short flight that builds its
+controller and loads what a flight loads on first use).
 ``overhead_seconds_per_run`` is, at 1 worker, the execution time minus the flights' own wall time
 (measured inside the workers), per flight: scheduling, transfer and the Parquet writes.
 ``throughput_over_single_flight`` is one worker's throughput in simulated seconds per second
@@ -15,6 +18,9 @@ of 3, the reference before, compared one flight with the campaign's mix.
 worker's own flights (their loops, timed in the worker while it ran the campaign, aggregated the
 same way): the share of the worker's time its loops take, which a shared machine's load changes
 far less than it changes a flight timed at another moment.
+``throughput_over_single_flight_with_warm_up`` counts the warm-up as flying time (a source tree
+without the warm-up phase does that work in each worker's first flight, inside the execution
+phase: this figure compares the two trees on the same terms).
 
 With ``--baseline SRC`` (a source tree, e.g. an archive of main's ``src``) every measurement
 runs in a child process, ours and the baseline's alternating ``--repeat`` times on the same
@@ -43,6 +49,7 @@ RUNS = int(os.environ.get("RUNS", "200"))  # the issue asks the efficiency on >=
 COMPARED = (
     "throughput_over_single_flight",
     "throughput_over_worker_flights",
+    "throughput_over_single_flight_with_warm_up",
     "parallel_efficiency",
     "runs_per_hour_1_worker",
     "runs_per_hour_2_workers",
@@ -50,6 +57,7 @@ COMPARED = (
     "worker_flights_real_time_factor",
     "overhead_seconds_per_run",
     "outside_loop_seconds_per_run",
+    "warm_up_seconds",
 )
 
 
@@ -68,6 +76,8 @@ def _measure(workers: int, root: Path) -> dict:
         "runs": len(df),
         "execute_seconds": t["execute_seconds"],
         "cluster_start_seconds": t["cluster_start_seconds"],
+        # a tree without the phase warms its workers up in their first flights
+        "warm_up_seconds": t.get("warm_up_seconds", 0.0),
         "flight_seconds": float(df["wall_seconds"].sum()),
         "loop_seconds": float(np.sum(duration / rtf)),
         # aggregate, as the single flights': total simulated time over total loop time
@@ -107,6 +117,7 @@ def measure() -> dict:
         single, duration = _single_flights()
         two = _measure(2, Path(tmp))
     throughput = one["runs_per_hour"] * duration / 3600.0  # simulated s per s, one worker
+    warm = one["runs"] * duration / (one["execute_seconds"] + one["warm_up_seconds"])
     return {
         "runs_per_measurement": RUNS,
         "runs_per_hour_1_worker": one["runs_per_hour"],
@@ -118,11 +129,13 @@ def measure() -> dict:
         "outside_loop_seconds_per_run": (one["flight_seconds"] - one["loop_seconds"]) / one["runs"],
         "flight_seconds_mean_1_worker": one["flight_seconds"] / one["runs"],
         "cluster_start_seconds": two["cluster_start_seconds"],
+        "warm_up_seconds": one["warm_up_seconds"],
         "single_flight_real_time_factor": single,
         "worker_flights_real_time_factor": one["flights_real_time_factor"],
         "throughput_real_time_factor_1_worker": throughput,
         "throughput_over_single_flight": throughput / single,
         "throughput_over_worker_flights": throughput / one["flights_real_time_factor"],
+        "throughput_over_single_flight_with_warm_up": warm / single,
         "completed": f"{one['completed']}/{one['runs']}, {two['completed']}/{two['runs']}",
         "load_average": [load_start, os.getloadavg()[0]],
     }
@@ -181,7 +194,11 @@ def run(args) -> dict:
         out[f"{name}_completed"] = [m["completed"] for m in measured[name]]
         out[f"{name}_load_average"] = [m["load_average"] for m in measured[name]]
     if "baseline" in trees:
-        for key in ("throughput_over_single_flight", "runs_per_hour_1_worker"):
+        for key in (
+            "throughput_over_single_flight",
+            "throughput_over_single_flight_with_warm_up",
+            "runs_per_hour_1_worker",
+        ):
             ratios = [
                 a[key] / b[key] for a, b in zip(measured["ours"], measured["baseline"], strict=True)
             ]
@@ -191,25 +208,29 @@ def run(args) -> dict:
 
 def _table(res: dict) -> str:
     if "ours_src" not in res:
-        lines = [f"{'quantity':<36} {'value':>14}"]
+        lines = [f"{'quantity':<44} {'value':>14}"]
         for k, v in res.items():
-            lines.append(f"{k:<36} {v:>14.4f}" if isinstance(v, float) else f"{k:<36} {v!s:>14}")
+            lines.append(f"{k:<44} {v:>14.4f}" if isinstance(v, float) else f"{k:<44} {v!s:>14}")
         return "\n".join(lines)
     trees = [t for t in ("ours", "baseline") if f"{t}_src" in res]
     lines = [
         f"{res['machine']}, {res['machine_cores']} cores; {res['runs_per_measurement']} flights "
         f"per measurement, {res['repeats']} repeats (median [min, max])",
-        f"{'quantity':<34}" + "".join(f"{t:>30}" for t in trees),
+        f"{'quantity':<44}" + "".join(f"{t:>30}" for t in trees),
     ]
     for key in COMPARED:
         cells = []
         for t in trees:
             s = res[f"{t}_{key}"]
             cells.append(f"{s['median']:.4g} [{s['min']:.4g}, {s['max']:.4g}]")
-        lines.append(f"{key:<34}" + "".join(f"{c:>30}" for c in cells))
+        lines.append(f"{key:<44}" + "".join(f"{c:>30}" for c in cells))
     for t in trees:
         lines.append(f"{t}: {res[f'{t}_src']}, load {res[f'{t}_load_average']}")
-    for key in ("throughput_over_single_flight", "runs_per_hour_1_worker"):
+    for key in (
+        "throughput_over_single_flight",
+        "throughput_over_single_flight_with_warm_up",
+        "runs_per_hour_1_worker",
+    ):
         if f"{key}_ours_over_baseline" in res:
             s = res[f"{key}_ours_over_baseline"]
             lines.append(
