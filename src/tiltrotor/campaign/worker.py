@@ -132,9 +132,9 @@ def warm_up(tasks: list[RunTask], designs: dict, params_table: dict, metric_name
     """On a worker before its first flight: fly each of ``tasks`` (short flights, one per
     controller and design the campaign flies; their rows are dropped), which builds and keeps
     the controllers, loads the compiled libraries and imports what a flight imports on first
-    use: about 2 s of a fresh worker's work that its first flight did before (an eighth of
-    the flying time of 200 flights of 50 s). ``designs`` by design key. Returns the seconds
-    it took."""
+    use: about 2 s of a fresh worker's work that its first flight did before (10 ms a flight
+    over 200 flights of 50 s, each 70-100 ms of loop here). ``designs`` by design key. Returns
+    the seconds it took."""
     t0 = time.perf_counter()
     for task in tasks:
         execute(task, designs[task.design_key], params_table, metric_names)
