@@ -458,6 +458,7 @@ class _Flights:
         self.n_todo = self.total - n_done
         self.stored = n_done  # rows in the store, these included
         self.todo = ((i, c) for i in range(plan.n_runs) for c in names if (i, c) not in done)
+        self.keys: dict[tuple[int, str], str] = {}  # design keys by (grid point, controller)
         self.pending: dict[str, tuple[int, str]] = {}  # (run, controller) by task key
         self.futures: dict[str, Any] = {}  # in flight, by task key
         self.buffer: list[dict] = []  # finished rows not yet stored
@@ -536,7 +537,12 @@ class _Flights:
         """Submit the next row still to run; False when none is left."""
         plan, prepared = self.plan, self.prepared
         for i, c in self.todo:
-            key = prepared.design_key(plan, c, plan.values(i))
+            # a controller's configuration is its grid point's (samples never set one): its
+            # design key found once per point (0.5 ms of this process's work per task)
+            point = (plan.grid_point(i), c)
+            key = self.keys.get(point)
+            if key is None:
+                key = self.keys[point] = prepared.design_key(plan, c, plan.values(i))
             draw = self.starts.draw(i, c, key) if self.starts is not None else -1
             task = plan.task(i, c, key, self.path, draw)
             fut = self.client.submit(
