@@ -9,6 +9,8 @@ the compiled libraries and the designs and each flying a short flight that build
 controller and loads what a flight loads on first use).
 ``overhead_seconds_per_run`` is, at 1 worker, the execution time minus the flights' own wall time
 (measured inside the workers), per flight: scheduling, transfer and the Parquet writes.
+``outside_loop_seconds_per_run`` is a flight's wall time in the worker minus its loop's, the
+mean (a worker's first flight included), ``outside_loop_seconds_median`` the median flight's.
 ``throughput_over_single_flight`` is one worker's throughput in simulated seconds per second
 over the real-time factor of the same flights (runs 0 to RUNS - 1) flown one after another in
 this process by the worker's own function (total simulated time over the total time of their
@@ -57,6 +59,7 @@ COMPARED = (
     "worker_flights_real_time_factor",
     "overhead_seconds_per_run",
     "outside_loop_seconds_per_run",
+    "outside_loop_seconds_median",
     "warm_up_seconds",
 )
 
@@ -80,6 +83,10 @@ def _measure(workers: int, root: Path) -> dict:
         "warm_up_seconds": t.get("warm_up_seconds", 0.0),
         "flight_seconds": float(df["wall_seconds"].sum()),
         "loop_seconds": float(np.sum(duration / rtf)),
+        # a flight's own work outside its loop, the median flight (not a worker's first)
+        "outside_loop_median": float(
+            np.median(df["wall_seconds"].to_numpy(float) - duration / rtf)
+        ),
         # aggregate, as the single flights': total simulated time over total loop time
         "flights_real_time_factor": len(df) * duration / float(np.sum(duration / rtf)),
         "runs_per_hour": 3600.0 * len(df) / t["execute_seconds"],
@@ -127,6 +134,7 @@ def measure() -> dict:
         "overhead_seconds_per_run": (one["execute_seconds"] - one["flight_seconds"]) / one["runs"],
         # a flight's own work outside its loop (setup, results, metrics), in the worker
         "outside_loop_seconds_per_run": (one["flight_seconds"] - one["loop_seconds"]) / one["runs"],
+        "outside_loop_seconds_median": one["outside_loop_median"],
         "flight_seconds_mean_1_worker": one["flight_seconds"] / one["runs"],
         "cluster_start_seconds": two["cluster_start_seconds"],
         "warm_up_seconds": one["warm_up_seconds"],
