@@ -40,7 +40,7 @@ from functools import cache
 import casadi as ca
 import numpy as np
 
-from ..build.compiler import compile_native
+from ..build.compiler import compile_functions, compile_native, dense_function
 from ..model.dynamics import cholesky_solve, pack_parameters, symbolic_model
 from ..model.layout import (
     ALPHA_L,
@@ -371,6 +371,18 @@ class InnerModel:
         )
 
 
+#: The generated file of the inner step and the step's name in it: the C library's
+#: (:func:`~tiltrotor.native.sources.cascade_sources`) and the Python controller's, one object.
+INNER_STEM, INNER_FUNCTION = "tr_gen_inner", "tr_inner"
+
+
+def compile_controller(fun: ca.Function):
+    """The inner step ``fun`` compiled as the C library compiles it (:data:`INNER_STEM`: the
+    same generated text, so the Python controller and the library share one object file, a
+    large one for the full model; CasADi's virtual machine without a C compiler)."""
+    return compile_functions(INNER_STEM, [dense_function(fun, INNER_FUNCTION)])[0]
+
+
 @cache
 def _compiled(params: PlantParameters, decoupling: str, which: str):
     model = InnerModel(params, decoupling)
@@ -382,6 +394,8 @@ def _compiled(params: PlantParameters, decoupling: str, which: str):
     }[which]
     # the Lie derivatives and the model's drift serve analysis and tests, not flight: compiled
     # without optimisation (the full model's are large: seconds instead of half a minute)
+    if which == "controller":
+        return compile_controller(fun())
     return compile_native(fun(), optimize="-O0" if which in ("lie", "xdot") else None)
 
 

@@ -18,12 +18,12 @@ from functools import cache
 
 import numpy as np
 
-from ..build.compiler import compile_native
 from ..model.layout import S_INPUT, THRUST, TILT
 from ..model.params import PlantParameters, PositionServo
 from ..model.plant import Plant
 from .config import InnerConfig
 from .inner import InnerController, InnerDesign, InnerStats
+from .inner_model import compile_controller
 from .lmi import LMIDesignError
 from .lmi.actuated import design_actuated_inner
 from .servo_inner_model import ServoActuatorModel, ServoInnerModel, natural_dynamics, rest_state
@@ -73,7 +73,7 @@ def design_servo_inner(params: PlantParameters, config: InnerConfig) -> InnerDes
 
 @cache
 def _compiled(params: PlantParameters):
-    return compile_native(
+    return compile_controller(
         ServoInnerModel(params, ServoActuatorModel.of(params)).controller_function()
     )
 

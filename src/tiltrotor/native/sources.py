@@ -21,6 +21,7 @@ import casadi as ca
 import numpy as np
 
 from ..build.compiler import dense_function, generate_group
+from ..control.inner_model import INNER_FUNCTION, INNER_STEM
 from ..control.mpc import TubeMPC
 from ..control.outer import OuterController
 from ..control.outer_step import post_function, pre_function
@@ -135,7 +136,7 @@ def cascade_sources(
             dense_function(pre, "tr_outer_pre"),
             dense_function(post, "tr_outer_post"),
         ],
-        "tr_gen_inner": [dense_function(inner_fun, "tr_inner")],
+        INNER_STEM: [dense_function(inner_fun, INNER_FUNCTION)],
     }
     pred = config.inner.predict_steps
     if pred:  # the delay compensation: the model step CascadeController compiles (the same
