@@ -3,7 +3,8 @@
 The tests never read or write the user's ``~/.cache/tiltrotor`` (or ``$TILTROTOR_CACHE``): what
 they compile and design is built once per session in a temporary directory, removed at the end.
 Set ``TILTROTOR_TEST_CACHE`` to a directory to keep that cache between sessions while developing.
-The libraries are compiled at ``-O1`` (``TILTROTOR_OPTIMIZE``): quicker to build, the same numbers.
+The libraries are compiled at ``-O1`` (``TILTROTOR_OPTIMIZE``), the largest generated files at
+``-O0`` (``TILTROTOR_OPTIMIZE_FILES``): quicker to build, the same numbers.
 With ``pytest -n N`` (pytest-xdist, what ``make test`` runs) the workers share the controller's
 directory: a design or a library is built by one worker while the others wait for it.
 """
@@ -26,6 +27,13 @@ os.environ["TILTROTOR_CACHE"] = _CACHE  # before tiltrotor is imported anywhere
 # at any level; tests/test_cache.py compares the plant bit for bit); TILTROTOR_OPTIMIZE=-O3 (or
 # another level) in the environment overrides
 os.environ.setdefault("TILTROTOR_OPTIMIZE", "-O1")
+# the largest generated files at -O0 (their compiler time is what a fresh cache waits for; the
+# same numbers, as above): the hardware vehicle's inner step 56 -> 3 s, each filter 40-67 -> 8-20
+# s, the library's outer step (-O2) 4-22 -> 1-3 s; its flights run 2.2-2.5 x longer (a 20 s
+# paper flight 0.05 -> 0.125 s, with the filter 0.23 -> 0.49 s), what the suite flies is short
+os.environ.setdefault(
+    "TILTROTOR_OPTIMIZE_FILES", "tr_gen_inner.c=-O0,tr_gen_ekf.c=-O0,tr_gen_outer.c=-O0"
+)
 # Without bytecode caching (PYTHONDONTWRITEBYTECODE set, as in this machine's sessions) every
 # process the tests start (a CLI command, a campaign's Dask worker) compiles each module it
 # imports from source again: 7 of the 11.5 CPU-seconds of a one-second `tiltrotor run`. The

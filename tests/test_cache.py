@@ -144,6 +144,28 @@ def test_the_optimization_level_changes_no_number_of_the_plant(monkeypatch):
         compiled._cflags.__wrapped__()
 
 
+def test_a_named_source_compiles_at_its_own_level(tmp_path, monkeypatch):
+    """TILTROTOR_OPTIMIZE_FILES (the tests compile their largest generated files at -O0): the
+    named source's level replaces the one its caller asks for, in its object's key; the other
+    sources keep theirs; an item that is not name.c=level is refused, naming the variable."""
+    from tiltrotor.build import compiler as compiled
+
+    monkeypatch.setenv("TILTROTOR_CACHE", str(tmp_path))
+    files = {"one.c": "int one(void) { return 1; }\n", "two.c": "int two(void) { return 2; }\n"}
+    monkeypatch.setenv("TILTROTOR_OPTIMIZE_FILES", "")
+    compiled.compile_sources("probe", files, {"one.c": "-O2"})
+    before = {p.name for p in tmp_path.glob("*.o")}
+    monkeypatch.setenv("TILTROTOR_OPTIMIZE_FILES", "one.c=-O0")
+    compiled.compile_sources("probe", files, {"one.c": "-O2"})
+    new = {p.name for p in tmp_path.glob("*.o")} - before
+    assert [n.split("_")[0] for n in new] == ["one"]  # two.o reused, one.o at its own level
+    assert compiled._file_levels() == {"one.c": "-O0"}
+    for bad in ("one.c", "one.c=-Ofast", "one=-O0"):
+        monkeypatch.setenv("TILTROTOR_OPTIMIZE_FILES", bad)
+        with pytest.raises(compiled.CompileError, match="TILTROTOR_OPTIMIZE_FILES"):
+            compiled.compile_sources("probe", files)
+
+
 # -- concurrent processes (pytest -n, a campaign's local workers) share one cache ---------------
 
 #: Processes that build the same entry at once.

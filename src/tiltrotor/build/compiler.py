@@ -54,6 +54,8 @@ __all__ = [
 
 _BASE_CFLAGS = ("-O3", "-fPIC", "-shared", "-fno-math-errno")
 _LEVELS = ("", "-O0", "-O1", "-O2", "-O3")  # TILTROTOR_OPTIMIZE (empty: -O3)
+#: Per-source levels (``name.c=-O0,other.c=-O1``) over every other choice of that source's.
+_FILE_LEVELS = "TILTROTOR_OPTIMIZE_FILES"
 _WARNED = False
 #: Libraries this process has compiled or loaded, by file name (what a campaign ships to workers).
 _LOADED: dict[str, Path] = {}
@@ -96,7 +98,8 @@ def _cflags() -> tuple[str, ...]:
     out (libraries for a cluster of mixed CPUs). ``TILTROTOR_OPTIMIZE`` (``-O0`` .. ``-O3``)
     replaces ``-O3`` (the test suite sets ``-O1``: the generated plant compiles in a quarter
     less time, with the same numbers: no fast-math and no FMA contraction, so every operation
-    rounds as IEEE 754 says at any level); it is in every cache key."""
+    rounds as IEEE 754 says at any level); it is in every cache key. ``TILTROTOR_OPTIMIZE_FILES``
+    sets the level of named sources (:func:`_file_levels`)."""
     cc = _compiler()
     level = os.environ.get("TILTROTOR_OPTIMIZE", "")
     if level not in _LEVELS:
@@ -328,7 +331,7 @@ def compile_sources(name: str, files: dict[str, str], optimize: dict | None = No
     if cc is None:
         raise CompileError("no C compiler found (set CC)")
     sources = sorted(f for f in files if f.endswith(".c"))
-    optimize = optimize or {}
+    optimize = {**(optimize or {}), **_file_levels()}
     keys = {fname: _object_key(fname, files, optimize.get(fname)) for fname in sources}
     digest = hashlib.sha256(" ".join(_cflags()).encode() + ca.__version__.encode())
     for fname in sources:
@@ -340,6 +343,24 @@ def compile_sources(name: str, files: dict[str, str], optimize: dict | None = No
                 _link(cc, lib, name, sources, files, keys, optimize)
     _LOADED[lib.name] = lib
     return lib
+
+
+def _file_levels() -> dict[str, str]:
+    """``TILTROTOR_OPTIMIZE_FILES`` as ``{source: level}``: a level for a named source that
+    replaces both the default and the one its caller asks for (the test suite compiles its
+    largest generated files at ``-O0``: a fraction of the compiler time, and the same numbers,
+    no fast-math and no FMA contraction at any level). Part of every key it changes."""
+    value = os.environ.get(_FILE_LEVELS, "")
+    levels = {}
+    for item in filter(None, (v.strip() for v in value.split(","))):
+        fname, _, level = item.partition("=")
+        if not fname.endswith(".c") or level not in _LEVELS[1:]:
+            raise CompileError(
+                f"{_FILE_LEVELS}: expected name.c=level items (level one of "
+                f"{', '.join(_LEVELS[1:])}) separated by commas, got {item!r}"
+            )
+        levels[fname] = level
+    return levels
 
 
 def _link(cc, lib: Path, name: str, sources, files, keys, optimize) -> None:
