@@ -29,10 +29,12 @@ os.environ["TILTROTOR_CACHE"] = _CACHE  # before tiltrotor is imported anywhere
 os.environ.setdefault("TILTROTOR_OPTIMIZE", "-O1")
 # the largest generated files at -O0 (their compiler time is what a fresh cache waits for; the
 # same numbers, as above): the hardware vehicle's inner step 56 -> 3 s, each filter 40-67 -> 8-20
-# s, the library's outer step (-O2) 4-22 -> 1-3 s; its flights run 2.2-2.5 x longer (a 20 s
-# paper flight 0.05 -> 0.125 s, with the filter 0.23 -> 0.49 s), what the suite flies is short
+# s, the library's outer step (-O2) 4-22 -> 1-3 s, the inner oracle's step (inner_step.c, tests
+# only) 6-9 -> 1-2 s; the flights run 2.2-2.5 x longer (a 20 s paper flight 0.05 -> 0.125 s,
+# with the filter 0.23 -> 0.49 s), and what the suite flies is short
 os.environ.setdefault(
-    "TILTROTOR_OPTIMIZE_FILES", "tr_gen_inner.c=-O0,tr_gen_ekf.c=-O0,tr_gen_outer.c=-O0"
+    "TILTROTOR_OPTIMIZE_FILES",
+    "tr_gen_inner.c=-O0,tr_gen_ekf.c=-O0,tr_gen_outer.c=-O0,inner_step.c=-O0",
 )
 # Without bytecode caching (PYTHONDONTWRITEBYTECODE set, as in this machine's sessions) every
 # process the tests start (a CLI command, a campaign's Dask worker) compiles each module it
