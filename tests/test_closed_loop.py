@@ -52,7 +52,8 @@ def test_results_file_round_trip_and_plot_without_simulating(
 ):
     path = short_run.save(tmp_path / "r.nc")
     loaded = Results.load(path)
-    assert loaded.meta["metrics"] == short_run.meta["metrics"]
+    # every metric kept, a NaN (one not defined for the run: no estimator) as a NaN
+    np.testing.assert_equal(loaded.meta["metrics"], short_run.meta["metrics"])
     for k, v in short_run.arrays.items():
         np.testing.assert_array_equal(loaded[k], v)
     for key in (

@@ -45,7 +45,9 @@ GENERATED = {"tr_gen_outer.c": "-O1", "tr_gen_inner.c": None, f"{EKF_STEM}.c": E
 def _seed_generated(out):
     """The cache's objects of the export's generated files (each keyed by its text: compiled
     for the flight's library), put where make finds them built."""
+    levels = compiler._file_levels()  # the suite's levels of named files (tests/conftest.py)
     for name, opt in GENERATED.items():
+        opt = levels.get(name, opt)
         key = compiler._object_key(name, {name: (out / name).read_text()}, opt)
         obj = compiler.cache_dir() / f"{name[:-2]}_{key}.o"
         if obj.is_file():

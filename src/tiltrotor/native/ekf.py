@@ -40,11 +40,15 @@ __all__ = [
     "CompiledEstimator",
     "KINDS",
     "EKF_STEM",
+    "NEES_STEM",
+    "nees_functions",
     "EKF_OPTIMIZE",
 ]
 
 #: The measurement kinds in the order of the C tables (``TR_EKF_KINDS``).
 KINDS = tuple(MEASUREMENTS)
+#: The generated file of the simulation's NEES (:func:`nees_functions`).
+NEES_STEM = "tr_gen_nees"
 #: The generated file of the filter's functions, and its optimisation: ``-O1`` compiles its
 #: 5.3 MB in about 50 s on the 2-core sandbox (``-O3`` takes minutes); the actuated filter's is
 #: 8.0 MB (33 entries against 29).
@@ -52,11 +56,10 @@ EKF_STEM, EKF_OPTIMIZE = "tr_gen_ekf", "-O1"
 
 
 @cache
-def ekf_functions(substeps: int, kinds: tuple, actuated: bool = False, nees: bool = True) -> tuple:
+def ekf_functions(substeps: int, kinds: tuple, actuated: bool = False) -> tuple:
     """The generated functions of a filter predicting with ``substeps`` RK4 steps and fusing
-    ``kinds``: ``tr_ekf_predict``, ``tr_ekf_predict_mean``, ``tr_ekf_update_<kind>``, the
-    IMU's ``tr_imu`` and, with ``nees`` (a simulation's filter, which has the true state to
-    compare with; not the flight computer's), ``tr_ekf_nees``, each with
+    ``kinds``: ``tr_ekf_predict``, ``tr_ekf_predict_mean``, ``tr_ekf_update_<kind>`` and the
+    IMU's ``tr_imu``, each with
     its common subexpressions computed once (CasADi's ``cse``: the same operations on the same
     operands, the same numbers; the prediction 16 % fewer instructions). Built once per
     process (about 9 s: the Python filter, the compiled loop and the export share them).
@@ -65,14 +68,24 @@ def ekf_functions(substeps: int, kinds: tuple, actuated: bool = False, nees: boo
     imu = imu_actuated_function() if actuated else imu_function()
     predict = (predict_function(substeps, actuated), mean_function(substeps, actuated))
     out = []
-    extra = (nees_function(actuated),) if nees else ()
-    for f in (*predict, *(update_function(k, actuated) for k in kinds), imu, *extra):
+    for f in (*predict, *(update_function(k, actuated) for k in kinds), imu):
         ins = f.sx_in()
         out.append(ca.Function(f.name(), ins, f.call(ins), f.name_in(), f.name_out(), _CSE))
     return tuple(out)
 
 
 _CSE = {"cse": True}
+
+
+@cache
+def nees_functions(actuated: bool = False) -> tuple:
+    """``tr_ekf_nees`` (:func:`~tiltrotor.model.estimation.nees_function`), in a file of its own
+    (:data:`NEES_STEM`): a simulation's filter has the true state to compare with, the flight
+    computer's has not, and the filter's own file stays the text both compile (the export's
+    check reuses the loop's objects of it)."""
+    f = nees_function(actuated)
+    ins = f.sx_in()
+    return (ca.Function(f.name(), ins, f.call(ins), f.name_in(), f.name_out(), _CSE),)
 
 
 def ekf_files(substeps: int, kinds, actuated: bool = False, nees: bool = True) -> dict[str, str]:
@@ -93,6 +106,7 @@ def ekf_files(substeps: int, kinds, actuated: bool = False, nees: bool = True) -
         "#ifndef TR_EKF_CONF_H",
         "#define TR_EKF_CONF_H",
         '#include "tr_gen_ekf.h"',
+        *([f'#include "{NEES_STEM}.h"'] if nees else []),
         f"#define TR_EKF_IMU {KINDS.index('imu')}",
         f"#define TR_EKF_POSITION {POSITION.start} /* x, y, z in the state */",
         f"#define TR_EKF_PSI {PSI} /* the yaw */",
@@ -115,7 +129,7 @@ def ekf_files(substeps: int, kinds, actuated: bool = False, nees: bool = True) -
         f"#define TR_EKF_SLOT {slot_size(actuated)} /* a buffer slot: the state, P, J, lag */",
         f"#define TR_EKF_NLOG {NE} /* the entries logged: the state, the biases, the force */",
         f"#define TR_EKF_ACTUATED {int(actuated)} /* 1: the actuated model, IMU tr_imu_act */",
-        f"#define TR_EKF_NEES {int(nees)} /* 1: tr_ekf_nees, the NEES against the true state */",
+        f"#define TR_EKF_NEES {int(nees)} /* 1: tr_ekf_nees ({NEES_STEM}.h), the NEES vs the truth */",
         "#endif",
     ]
     switch = '#define TR_SIM_EKF 1\n#include "tr_ekf.h"\n'

@@ -189,9 +189,7 @@ def export_c_ekf(
     predictor = tuple(f for f in PREDICTOR_FILES if f in native.sources.files)
     files = {name: native.sources.files[name] for name in LIBRARY_FILES + predictor}
     substeps, actuated = int(filt["substeps"]), bool(filt["actuated"])
-    dense = [
-        dense_function(f, f.name()) for f in ekf_functions(substeps, KINDS, actuated, nees=False)
-    ]
+    dense = [dense_function(f, f.name()) for f in ekf_functions(substeps, KINDS, actuated)]
     files.update(generate_group(EKF_STEM, dense))  # the text the compiled loop compiles
     files.update(ekf_files(substeps, KINDS, actuated, nees=False))
     del files["tr_sim_ekf.h"]  # the compiled loop's switch: no simulator here

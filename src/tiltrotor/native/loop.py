@@ -21,7 +21,7 @@ from ..model.actuators import actuated_step_function
 from ..model.sensing import sensor_filter_function
 from ..model.simulate import plant_step_functions
 from . import abi, lowering
-from .ekf import EKF_STEM, KINDS, NO_EKF, ekf_files, ekf_functions
+from .ekf import EKF_STEM, KINDS, NEES_STEM, NO_EKF, ekf_files, ekf_functions, nees_functions
 from .library import FAULTS, counters_dict
 from .sources import read_glue
 
@@ -47,6 +47,7 @@ def closed_loop_library(
     files = {"tr_sim.c": read_glue("tr_sim.c"), **NO_EKF}
     if ekf_substeps is not None:
         functions[EKF_STEM] = ekf_functions(ekf_substeps, KINDS, ekf_actuated)
+        functions[NEES_STEM] = nees_functions(ekf_actuated)
         files.update({name: read_glue(name) for name in ("tr_ekf.h", "tr_ekf.c")})
         files.update(ekf_files(ekf_substeps, KINDS, ekf_actuated))
     lowered = lowering.lower(controller, extra_functions=functions, extra_files=files)

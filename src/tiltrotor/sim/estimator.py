@@ -99,7 +99,15 @@ from ..model.layout import (
     VELOCITY,
 )
 from ..model.params import PlantParameters, PositionServo
-from ..native.ekf import EKF_OPTIMIZE, EKF_STEM, KINDS, ekf_functions, fused_step
+from ..native.ekf import (
+    EKF_OPTIMIZE,
+    EKF_STEM,
+    KINDS,
+    NEES_STEM,
+    ekf_functions,
+    fused_step,
+    nees_functions,
+)
 from ..scenario.sensors import EstimatorConfig
 
 __all__ = [
@@ -139,7 +147,10 @@ def _functions(substeps: int, actuated: bool) -> dict:
     library links (:func:`tiltrotor.native.ekf.ekf_functions`: one object for both)."""
     funs = ekf_functions(substeps, KINDS, actuated)
     compiled = compile_functions(EKF_STEM, funs, optimize=EKF_OPTIMIZE)
-    return {f.name(): c for f, c in zip(funs, compiled, strict=True)}
+    out = {f.name(): c for f, c in zip(funs, compiled, strict=True)}
+    nees = nees_functions(actuated)  # the simulation's, in a file of its own
+    out |= {f.name(): c for f, c in zip(nees, compile_functions(NEES_STEM, nees), strict=True)}
+    return out
 
 
 #: A reading's gating decision, taken once (kept in the re-runs; the C filter's codes).
