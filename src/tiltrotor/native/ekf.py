@@ -90,8 +90,8 @@ def nees_functions(actuated: bool = False) -> tuple:
 
 def ekf_files(substeps: int, kinds, actuated: bool = False, nees: bool = True) -> dict[str, str]:
     """``tr_ekf_size.h`` (the augmented state's size, the Jacobian's, a buffer slot's, the
-    entries logged, whether the filter is the actuated one, whether it has ``tr_ekf_nees``:
-    :func:`ekf_functions`), ``tr_ekf_conf.h`` (each kind's
+    entries logged, whether the filter is the actuated one, whether the library has
+    ``tr_ekf_nees``: :func:`nees_functions`), ``tr_ekf_conf.h`` (each kind's
     size, the state entries it reads, where its innovation goes in the log, its update function
     or none) and ``tr_sim_ekf.h``, which switches the filter on in ``tr_sim.c``."""
     sizes = [m.size for m in MEASUREMENTS.values()]
@@ -190,8 +190,9 @@ class CompiledEstimator:
     logs : dict
         (n + 1, ·) float arrays it writes: ``x_estimate`` (20), ``estimate_variance`` (29:
         the entries of :data:`~tiltrotor.model.estimation.NE`), ``estimate_extra`` (9), ``innovations`` (``TR_EKF_NNU``: the kinds' end to end,
-        in :data:`KINDS` order) and ``nis`` (``TR_EKF_KINDS``); ``nees_state`` (n + 1,): the plant state's NEES
-        against the true state (:func:`~tiltrotor.model.estimation.nees_function`).
+        in :data:`KINDS` order) and ``nis`` (``TR_EKF_KINDS``); ``nees_state`` (n + 1,): the
+        plant state's NEES against the true state every ``nees_every`` steps (NaN between;
+        :func:`~tiltrotor.model.estimation.nees_function`).
     """
 
     def __init__(self, filt: dict, readings: dict, logs: dict):
