@@ -13,7 +13,7 @@ import dataclasses
 import daqp
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from tiltrotor._config import ConfigError, from_table
@@ -46,11 +46,16 @@ def _random_qp(seed: int, n: int, nc: int):
 
 @settings(max_examples=300, deadline=None)
 @given(seed=st.integers(0, 2**32 - 1), n=st.integers(1, 10), nc=st.integers(0, 60))
+@example(seed=1413, n=7, nc=17)  # DAQP at its default tolerance was 3.4e-7 from ours
 def test_qp_matches_daqp_and_its_kkt_certificate(seed, n, nc):
     H, f, C, lo, up = _random_qp(seed, n, nc)
     x, status, lam, n_active = solve_qp(H, f, C, lo, up)
     assert status == 1
-    ref, _, ref_status, _ = daqp.solve(H, f, C, up, lo, np.zeros(nc, dtype=np.int32))
+    # DAQP's default primal_tol (1e-6) accepts a point that far outside a weakly active row
+    # (seed 1413, n 7, nc 17: 4.2e-7 outside, 3.4e-7 from ours, which is feasible to 4e-16)
+    ref, _, ref_status, _ = daqp.solve(
+        H, f, C, up, lo, np.zeros(nc, dtype=np.int32), primal_tol=1e-12
+    )
     assert ref_status == 1
     scale = 1.0 + np.abs(ref).max()
     assert np.abs(x - ref).max() <= 1e-8 * scale
