@@ -84,6 +84,14 @@ def margin_summary(config, params, design, base) -> dict:
         "fails": [r["point"]["name"] for r in rows if not r["meets_targets"]],
         "least_disk": [worst["point"]["name"], round(g, 2), round(ph, 2), loop],
         "delay_margin_ms": [round(min(dms), 1), round(max(dms), 1)],
+        # h18: every point's weakest loop [dB, deg] and its least delay margin [ms]
+        "per_point": {
+            r["point"]["name"]: [
+                *(round(v, 2) for v in least_disk(r)[:2]),
+                round(1e3 * r["min_delay_margin"], 1),
+            ]
+            for r in rows
+        },
         "held_-x_margin": [
             round(gx, 2),
             round(phx, 1),
