@@ -235,7 +235,9 @@ def test_both_loops_fly_the_hardware_vehicle_on_mocap_lab_alike(python_cascade):
     if python_cascade:
         py = run_closed_loop(sc, params=HARDWARE, loop="python")
     else:
-        ekf = _SameFilter(sc.estimator, sc.sensors(), HARDWARE, TS)
+        # the filter steps at the inner period of the controller the vehicle flies
+        Ts = load_controller_config(vehicle_controller(HARDWARE)).inner.Ts
+        ekf = _SameFilter(sc.estimator, sc.sensors(), HARDWARE, Ts)
         py = run_closed_loop(sc, params=HARDWARE, estimator=ekf)
     assert c.meta["loop"] == "compiled" and py.meta["loop"] == "python"
     logs = sorted(k for k in py.arrays if k.startswith(("x", "estimate_", "innovation_", "nis_")))

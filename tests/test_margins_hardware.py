@@ -207,16 +207,27 @@ def _peak(t, e, start: float, width: float = 4.0) -> float:
     return float(e[(t >= start) & (t < start + width)].max())
 
 
+def _crest_rate(t, e, start: float, stop: float) -> float:
+    """The decay rate [1/s] of an oscillating decay over [start, stop] [s]: the slope of the log
+    of its crests (the local maxima of e) against their times, least squares. Unlike the
+    ratio of two windows' maxima it does not depend on where the crests fall in the windows (a
+    window that opens just after a crest takes its falling flank)."""
+    i = np.flatnonzero((e[1:-1] > e[:-2]) & (e[1:-1] >= e[2:])) + 1
+    i = i[(t[i] >= start) & (t[i] <= stop)]
+    assert i.size >= 3, "fewer than three crests to fit"
+    return float(np.polyfit(t[i], np.log(e[i]), 1)[0])
+
+
 def test_an_offset_decays_at_the_rate_of_the_dominant_eigenvalue(hover):
     """A 5 cm offset along x flown by the compiled loop decays, once the fast modes are gone
     (after 10 s), at ln|lambda| / T_so of the slowest mode the offset excites: its modal
     expansion in the monodromy's eigenvectors, the modes whose share of x is at least 1 % of
-    the largest. With the response model (issue 31) that is a 0.30 Hz swing at 0.941 per outer
-    period (-0.51 /s); the two slower modes, 0.971 (a y mode) and 0.969 (an x mode), have 1e-9
-    and 3e-4 of the offset's share, and the second takes over only after 20 s (over 10-30 s the
-    rate is -0.476 /s), so the rate is measured over 10-20 s. 10 % tells the mode from the next
-    ones (0.934, -0.57 /s), and the flight's nonlinearity at amplitudes of 1e-3 m and below moves
-    the rate by far less."""
+    the largest. With the response model (issue 31) at the 6 ms inner period that is a 0.23 Hz
+    swing at 0.935 per outer period (-0.56 /s), the slowest mode of the loop (the next the
+    offset has 1e-7 of, 0.916; the next with a share, 0.864, decays at -1.22 /s); the rate is
+    the crests' over 10-20 s (the 12 ms controller: a 0.30 Hz swing at 0.941, -0.51 /s, with two
+    slower modes of share 1e-9 and 3e-4). 10 % tells the mode from the next ones, and the
+    flight's nonlinearity at amplitudes of 1e-3 m and below moves the rate by far less."""
     _, _, design = hover
     lins, _ = margins.linearizations(
         margins.OperatingPoint("hover"), load_scenario(), CONFIG, HW, design
@@ -231,19 +242,18 @@ def test_an_offset_decays_at_the_rate_of_the_dominant_eigenvalue(hover):
         predicted.append(math.log(lam) / CONFIG.outer.Ts)
     t, e, completed = _hover_flight(design, 34.0, 0.05)
     assert completed
-    first, mid, last = _peak(t, e, 10.0), _peak(t, e, 20.0), _peak(t, e, 30.0)
-    measured = math.log(mid / first) / 10.0
+    measured = _crest_rate(t, e, 10.0, 20.0)
     for p in predicted:
         assert measured == pytest.approx(p, rel=0.10)
-    assert last < 1e-3 * 0.05  # decayed three orders of magnitude: the linear regime
+    assert _peak(t, e, 30.0) < 1e-3 * 0.05  # decayed three orders of magnitude: the linear regime
 
 
 def test_the_sensor_delay_margin_is_where_hover_stops_flying(hover):
     """Every measurement delayed, unknown to the controller: 5 % below the computed sensor
     delay margin the offset still decays, 5 % above it grows (the closed loop's eigenvalue has
-    crossed the circle). The margin is the worse rotor lag's (50 ms: 21.2 ms; 30 ms: 26.9 ms),
+    crossed the circle). The margin is the worse rotor lag's (50 ms: 23.2 ms; 30 ms: 26.6 ms),
     so the vehicle flown has that lag both ways (the shipped one, 30 ms up and 50 ms down, still
-    flies 1.2 x the margin and is lost at 1.5 x)."""
+    decays at 1.1 x the margin and grows at 1.15 x, past the 30 ms lag's)."""
     _, row, design = hover
     case = f"rotor lag {HW.rotor.tau_down * 1e3:g} ms"
     assert row["plant_cases"][case]["sensor_delay_margin"] == row["sensor_delay_margin"]
@@ -258,8 +268,8 @@ def test_the_sensor_delay_margin_is_where_hover_stops_flying(hover):
 
 def test_a_point_the_analysis_finds_unstable_is_unstable_in_flight():
     """Half the rope length with the paper's outer model (``outer.prediction = "delay"``, the
-    paper's R and inner bandwidths; the shipped hardware controller before issue 31's response
-    model): the linearised loop is unstable (rho > 1 with either lag), and the compiled loop
+    paper's R, inner bandwidths and inner period, the shaper's box of the same duration; the
+    shipped hardware controller before issue 31's response model): the linearised loop is unstable (rho > 1 with either lag), and the compiled loop
     flown there without the servo's dead band grows from a 2 cm offset until it is lost; with
     the shipped dead band the same growth stops in a limit cycle of millimetres (the servo sits
     still inside it), which a linear margin does not describe. The shipped controller is stable
@@ -269,9 +279,13 @@ def test_a_point_the_analysis_finds_unstable_is_unstable_in_flight():
     from tiltrotor.control.design import get_design
 
     paper = load_controller_config()
+    box = round(CONFIG.inner.shaper_box * CONFIG.inner.Ts / paper.inner.Ts)  # the same seconds
+    inner = dataclasses.replace(
+        CONFIG.inner, bandwidths=paper.inner.bandwidths, Ts=paper.inner.Ts, shaper_box=box
+    )
     config = dataclasses.replace(
         CONFIG,
-        inner=dataclasses.replace(CONFIG.inner, bandwidths=paper.inner.bandwidths),
+        inner=inner,
         outer=dataclasses.replace(CONFIG.outer, prediction="delay", R=paper.outer.R),
     )
     design = get_design(HW, config)[0]

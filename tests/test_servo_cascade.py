@@ -25,8 +25,10 @@ def test_the_vehicle_names_its_controller():
     table, keys = controller_table("hardware")
     # only what the servos need differs from the paper's tuning (issue 31: the inner loop for
     # the servos and the outer model with the attitude response they realise, and the faster
-    # disturbance estimate that model lets the held pushes have)
+    # disturbance estimate that model lets the held pushes have, and the faster inner period
+    # that leaves them their margins)
     assert sorted(keys) == [
+        "inner.Ts",
         "inner.bandwidths",
         "inner.epsilon",
         "inner.predict_measured_delay",
