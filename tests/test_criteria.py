@@ -174,6 +174,31 @@ def test_run_metrics_of_a_synthetic_flight():
     assert not within_bounds(worse) and within_bounds(worse, PERTURBED_RELAX)
 
 
+def test_servo_metrics_read_the_torques_the_servos_exerted():
+    """With actuator dynamics the servo metrics (content above 5 Hz, largest torque, torque at
+    its limit) read the logged ``effort``'s torques [N m], not the inputs: a position servo's
+    u[2:4] are angles [rad] (a 10 Hz chatter in the command, none in the torque, and a command
+    angle above tilt_torque_max). Without ``effort`` they read the inputs, the paper's torques."""
+    arrays, meta = _flight()
+    t = arrays["t"]
+    chatter = 0.01 * np.sin(2 * np.pi * 10.0 * t)
+    torque = dict(arrays, u=arrays["u"].copy())
+    torque["u"][:, 2] += chatter
+    assert run_metrics(torque, meta)["tilt_torque_hf_rms"] == pytest.approx(
+        0.01 / np.sqrt(2), rel=0.02
+    )
+    angles = dict(torque, u=torque["u"].copy())
+    angles["u"][:, 3] = 1.5  # [rad]: past tilt_torque_max = 1 if read as a torque
+    effort = np.zeros((t.size, 4))
+    effort[:, 2:] = 0.2  # held torques [N m]
+    angles["effort"] = effort
+    m = run_metrics(angles, meta)
+    assert m["tilt_torque_hf_rms"] < 1e-6 and m["max_abs_tilt_torque"] == pytest.approx(0.2)
+    assert m["saturation_seconds"] == 0.0
+    del angles["effort"]
+    assert run_metrics(angles, meta)["saturation_seconds"] > 0.0  # the angle read as a torque
+
+
 def test_recovery_metrics_of_a_synthetic_flight():
     arrays, meta = _flight()
     r = recovery_metrics(arrays, meta)

@@ -62,6 +62,7 @@ __all__ = [
     "MARGIN_CRITERIA",
     "METRIC_UNITS",
     "HF_CUTOFF",
+    "servo_torques",
     "within_bounds",
     "acceptance",
     "position_error",
@@ -499,6 +500,14 @@ def chance_metrics(arrays: dict, meta: dict) -> dict:
     return out
 
 
+def servo_torques(arrays: dict) -> np.ndarray:
+    """The joint torques the tilt servos exerted (n+1, 2) [N m]: the logged ``effort``'s with
+    actuator dynamics (a position servo's inputs ``u[:, 2:4]`` are angles [rad], its torque is
+    what its own loop exerts), else the inputs themselves (the paper's torque-driven tilts)."""
+    effort = arrays.get("effort")
+    return effort[:, TILT_TORQUE] if effort is not None else arrays["u"][:, TILT_TORQUE]
+
+
 def run_metrics(arrays: dict, meta: dict) -> dict:
     """Tracking, constraint and timing metrics of a run from its logged arrays and metadata
     (see :data:`tiltrotor.sim.results.VARIABLES` and ``REQUIRED_META``); units in
@@ -520,11 +529,12 @@ def run_metrics(arrays: dict, meta: dict) -> dict:
     fallback = a.get("outer_fallback", np.zeros(0, dtype=np.int32))
     lo, hi = m["thrust_limits"]
     tau_max = m["tilt_torque_max"]
+    tau = servo_torques(a)
     dt = float(t[1] - t[0]) if t.size > 1 else 0.0
     at_limit = (
         (u[:-1, THRUST] <= lo + 1e-9).any(axis=1)
         | (u[:-1, THRUST] >= hi - 1e-9).any(axis=1)
-        | (np.abs(u[:-1, TILT_TORQUE]) >= tau_max - 1e-12).any(axis=1)
+        | (np.abs(tau[:-1]) >= tau_max - 1e-12).any(axis=1)
         | a["saturated"][:-1]
     )
     # the flown state, the inputs and the position and yaw references the errors are taken
@@ -552,7 +562,7 @@ def run_metrics(arrays: dict, meta: dict) -> dict:
         "max_load_swing": float(swing_dev.max()),
         "max_thrust": float(u[:, THRUST].max()),
         "min_thrust": float(u[:, THRUST].min()),
-        "max_abs_tilt_torque": float(np.abs(u[:, TILT_TORQUE]).max()),
+        "max_abs_tilt_torque": float(np.abs(tau).max()),
         "saturation_seconds": float(at_limit.sum() * dt),
         "qp_optimal": int((status == 1).sum()),
         "qp_steps": int(status.size),
@@ -578,7 +588,7 @@ def run_metrics(arrays: dict, meta: dict) -> dict:
         "inner_step_us_max": float(np.max(t_in) * 1e6),
         "real_time_factor": float(timing.get("real_time_factor", float("nan"))),
         # servo chatter: content above HF_CUTOFF of the inner-rate samples, worst servo
-        "tilt_torque_hf_rms": high_frequency_rms(u[:-1, TILT_TORQUE], dt),
+        "tilt_torque_hf_rms": high_frequency_rms(tau[:-1], dt),
         "tilt_angle_hf_rms": high_frequency_rms(x[:, TILT], dt),
     }
 
