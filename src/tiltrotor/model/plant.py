@@ -15,7 +15,7 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from ..build.compiler import VMFunction
+from ..build.compiler import VMFunction, compile_native
 from .dynamics import NQ, NU, pack_parameters, symbolic_model
 from .params import PlantParameters, PositionServo, load_parameters
 from .simulate import external_forces
@@ -110,6 +110,15 @@ def _geometry(m) -> ca.Function:
     r_r, r_l = m.thrust_directions()
     pts = [m.q[0:3], *m.positions, m.R @ r_r, m.R @ r_l, m.R[:, 0], m.R[:, 1], m.R[:, 2]]
     return ca.Function("geometry", [m.q, m.p], [ca.horzcat(*pts).T])
+
+
+@cache
+def _native_trim_residual():
+    """The trim residual of :func:`_trim_residual` compiled (the same operations in the same
+    order: the same numbers as CasADi's virtual machine; the CasADi function without a C
+    compiler): 8 us a call instead of 52 us. Each flight checks that its vehicle trims
+    (a campaign draws the flown vehicle per run): the check's ~10 calls were half its time."""
+    return compile_native(_functions()["trim_res"])
 
 
 def _trim_residual(m) -> ca.Function:
@@ -242,7 +251,7 @@ class Plant:
             If Newton's method does not reach ``tol``, or a trim thrust lies outside the
             actuator limits (the vehicle cannot hover).
         """
-        fres = _functions()["trim_res"]
+        fres = _native_trim_residual()
         hover = self.params.total_mass * self.params.g_z / 2.0
         z0 = np.array([0, 0, 0, 0, 0, 0, hover, hover, 0, 0], dtype=float)
 
