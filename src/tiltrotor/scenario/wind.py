@@ -45,21 +45,37 @@ def _blas() -> ThreadpoolController:
 
 @functools.lru_cache(maxsize=64)
 def _zoh_filter(num: tuple, den: tuple, dt: float) -> tuple[np.ndarray, np.ndarray]:
-    """The transfer function num / den (coefficients, highest power first) discretised with a
-    zero-order hold over ``dt`` [s], as filter coefficients (b, a) (read-only arrays).
+    """The strictly proper transfer function num / den (nonzero coefficients, highest power
+    first, ``len(num) < len(den)``) discretised with a zero-order hold over ``dt`` [s], as
+    filter coefficients (b, a) (read-only arrays).
+
+    SciPy's ``cont2discrete(tf2ss(num, den), dt, "zoh")`` then ``ss2tf``, their operations
+    alone in their order (the same numbers, a test holds it; 0.15 ms instead of 0.4 ms of
+    argument checks each: a campaign draws its mean wind per run, three filters a flight):
+    the controllable canonical form of the normalised coefficients, the matrix exponential of
+    ``dt [[A, B], [0, 0]]``, and the characteristic polynomials of A_d and A_d - B_d C.
 
     Cached by its exact inputs (a campaign's flights share their airspeeds, steps and scale
     lengths often: two controllers fly every run). The ``expm`` inside runs on one BLAS
     thread: on a loaded machine a pool's threads take ~20 ms to wake for these 2 x 2 and
     3 x 3 matrices, and one thread gives the same numbers in microseconds."""
-    import scipy.signal  # here: a second of imports, for the turbulent scenarios only
+    import scipy.linalg  # here: for the turbulent scenarios only
 
+    d = np.asarray(den, dtype=float)
+    c = np.asarray(num, dtype=float) / d[0]
+    d = d / d[0]
+    n = d.size - 1  # states
+    em = np.zeros((n + 1, n + 1))  # [[A, B], [0, 0]]
+    em[0, :n] = -d[1:]
+    em[1:n, : n - 1] = np.eye(n - 1)
+    em[0, n] = 1.0
+    C = np.zeros((1, n))
+    C[0, n - c.size :] = c
     with _blas().limit(limits=1, user_api="blas"):
-        A, B, C, D, _ = scipy.signal.cont2discrete(
-            scipy.signal.tf2ss(list(num), list(den)), dt, "zoh"
-        )
-        b, a = scipy.signal.ss2tf(A, B, C, D)
-    b, a = b[0], np.asarray(a)
+        ms = scipy.linalg.expm(dt * em)
+        A, B = ms[:n, :n], ms[:n, n:]
+        a = np.poly(A)
+        b = np.poly(A - B @ C) - a
     b.flags.writeable = a.flags.writeable = False
     return b, a
 
