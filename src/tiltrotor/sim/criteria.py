@@ -499,6 +499,19 @@ def chance_metrics(arrays: dict, meta: dict) -> dict:
     return out
 
 
+def _at_limit(u: np.ndarray, saturated: np.ndarray, lo: float, hi: float, tau_max: float):
+    """Per step (n,), whether an input ``u`` (n, 4) was at a limit (a thrust at ``lo`` or
+    ``hi`` [N], a tilt torque at +-``tau_max`` [N m]) or the step ``saturated`` (n,) bools.
+    Column by column: numpy's ``any(axis=1)`` over two columns of 4 168 rows took 0.1 ms
+    each."""
+    out = np.array(saturated, dtype=bool)
+    for j in range(THRUST.start, THRUST.stop):
+        out |= (u[:, j] <= lo + 1e-9) | (u[:, j] >= hi - 1e-9)
+    for j in range(TILT_TORQUE.start, TILT_TORQUE.stop):
+        out |= np.abs(u[:, j]) >= tau_max - 1e-12
+    return out
+
+
 def run_metrics(arrays: dict, meta: dict) -> dict:
     """Tracking, constraint and timing metrics of a run from its logged arrays and metadata
     (see :data:`tiltrotor.sim.results.VARIABLES` and ``REQUIRED_META``); units in
@@ -521,12 +534,7 @@ def run_metrics(arrays: dict, meta: dict) -> dict:
     lo, hi = m["thrust_limits"]
     tau_max = m["tilt_torque_max"]
     dt = float(t[1] - t[0]) if t.size > 1 else 0.0
-    at_limit = (
-        (u[:-1, THRUST] <= lo + 1e-9).any(axis=1)
-        | (u[:-1, THRUST] >= hi - 1e-9).any(axis=1)
-        | (np.abs(u[:-1, TILT_TORQUE]) >= tau_max - 1e-12).any(axis=1)
-        | a["saturated"][:-1]
-    )
+    at_limit = _at_limit(u[:-1], a["saturated"][:-1], lo, hi, tau_max)
     # the flown state, the inputs and the position and yaw references the errors are taken
     # against (a metric is never NaN beside no_nan; the attitude references are NaN where a
     # plug-in controller logs none)
@@ -593,7 +601,8 @@ def recovery_metrics(arrays: dict, meta: dict, thresholds: Thresholds | None = N
     (inf: never, or a flight that stopped early)."""
     t, x, ref = arrays["t"], arrays["x"], arrays["ref"]
     epos = position_error(x, ref)
-    gdev = load_angle_deviation(x, meta["gamma_eq"]).max(axis=1)
+    dev = load_angle_deviation(x, meta["gamma_eq"])
+    gdev = np.maximum(dev[:, 0], dev[:, 1])  # the larger angle (max(axis=1): 3 x the time)
     tol = (thresholds or _SHIPPED).recovery
     out = {
         "max_position_error": float(epos.max()),
