@@ -12,6 +12,7 @@ chunks of it. What to feed it (references, forces, noise) is the simulator's bus
 from __future__ import annotations
 
 import ctypes
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -39,6 +40,20 @@ def closed_loop_library(
     controller object), or None with the reason. With ``ekf_substeps`` the library has the
     extended Kalman filter (:mod:`.ekf`) predicting with that many RK4 steps (``ekf_actuated``:
     the filter of a vehicle with actuator dynamics)."""
+    functions, files = _loop_extras(ekf_substeps, ekf_actuated)
+    lowered = lowering.lower(controller, extra_functions=functions, extra_files=files)
+    if lowered.native is not None:
+        lib = lowered.native.lib
+        lib.tr_sim_run.argtypes = [ctypes.c_void_p, ctypes.c_void_p]
+        lib.tr_sim_unsafe.argtypes = [ctypes.c_void_p, _D, _D]
+    return lowered
+
+
+@functools.cache
+def _loop_extras(ekf_substeps: int | None, ekf_actuated: bool) -> tuple[dict, dict]:
+    """The functions and files :func:`closed_loop_library` lowers with a controller, built
+    once per process (read only by :func:`~.lowering.lower`): every flight asks for its
+    library, and reading the glue from disk each time was 0.1 ms of a flight's setup."""
     functions = {
         "tr_gen_plant": list(plant_step_functions()),
         "tr_gen_actuated": [actuated_step_function()],
@@ -50,12 +65,7 @@ def closed_loop_library(
         functions[NEES_STEM] = nees_functions(ekf_actuated)
         files.update({name: read_glue(name) for name in ("tr_ekf.h", "tr_ekf.c")})
         files.update(ekf_files(ekf_substeps, KINDS, ekf_actuated))
-    lowered = lowering.lower(controller, extra_functions=functions, extra_files=files)
-    if lowered.native is not None:
-        lib = lowered.native.lib
-        lib.tr_sim_run.argtypes = [ctypes.c_void_p, ctypes.c_void_p]
-        lib.tr_sim_unsafe.argtypes = [ctypes.c_void_p, _D, _D]
-    return lowered
+    return functions, files
 
 
 @dataclass(frozen=True)
