@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 import scipy.signal
 
-from tiltrotor._config import from_table
+from tiltrotor._config import ConfigError, from_table
 from tiltrotor.campaign import TIMING_COLUMNS, Plan, load_campaign, runner, worker
 from tiltrotor.control.config import ControllerConfig
 from tiltrotor.interfaces import ConformanceError, check_controller_once
@@ -264,3 +264,121 @@ def test_a_warmed_up_worker_flies_its_first_flight_on_the_warm_up_controller(des
     assert warmed["status"] == "completed"
     assert _row_values(warmed).keys() == _row_values(fresh).keys()
     assert all(_same(warmed[k], fresh[k]) for k in _row_values(fresh))
+
+
+def test_compiled_trim_residual_is_the_virtual_machines():
+    """The compiled trim residual gives CasADi's VM's residual, Jacobian and term sizes bit for
+    bit (on vehicles a campaign draws and far from the trim), and so the same trim."""
+    from tiltrotor.build.compiler import VMFunction
+    from tiltrotor.model import load_parameters, plant
+
+    rng = np.random.default_rng(33)
+    vm = VMFunction(plant._functions()["trim_res"])
+    nominal = load_parameters()
+    for _ in range(5):
+        params = nominal.scaled(
+            {"mass.load": rng.uniform(0.5, 1.5), "geometry.rope_length": rng.uniform(0.6, 1.6)}
+        )
+        p = plant.pack_parameters(params)
+        for z, psi in ((rng.normal(size=10), rng.uniform(-3, 3)), (np.zeros(10), 0.0)):
+            fast = plant._native_trim_residual()(z, psi, p)
+            for a, b in zip(fast, vm(z, psi, p), strict=True):  # residual, Jacobian, sizes
+                assert np.array_equal(a, b)
+        tr = plant.Plant(params).trim(psi=0.4)
+        with pytest.MonkeyPatch.context() as mp:
+            mp.setattr(plant, "_native_trim_residual", lambda: vm)
+            ref = plant.Plant(params).trim(psi=0.4)
+        assert np.array_equal(tr.q, ref.q) and np.array_equal(tr.u, ref.u)
+        assert tr.residual == ref.residual
+
+
+@pytest.mark.parametrize("intensity", ["light", "severe"])
+@pytest.mark.parametrize("height", [1.0, 40.0, 500.0])
+def test_zero_order_hold_is_scipys(intensity, height):
+    """The Dryden filters' zero-order hold gives SciPy's cont2discrete and ss2tf coefficients
+    bit for bit, over airspeeds (the clamp at 1 m/s included), steps and both filter orders."""
+    sigma, L = wind.dryden_parameters(intensity, height)
+    for V in (1.0, 2.37, 7.0, 31.0):
+        for axis in range(3):
+            tau = L[axis] / V
+            if axis == 0:
+                num, den = (sigma[0] * math.sqrt(2 * L[0] / (math.pi * V)),), (tau, 1.0)
+            else:
+                g = sigma[axis] * math.sqrt(L[axis] / (math.pi * V))
+                num, den = (g * math.sqrt(3) * tau, g), (tau * tau, 2 * tau, 1.0)
+            for dt in (0.012, 0.004):
+                wind._zoh_filter.cache_clear()
+                b, a = wind._zoh_filter(num, den, dt)
+                sys_d = scipy.signal.cont2discrete(scipy.signal.tf2ss(num, den), dt, "zoh")
+                rb, ra = scipy.signal.ss2tf(*sys_d[:4])
+                assert np.array_equal(b, rb[0]) and np.array_equal(a, ra)
+
+
+def test_steps_at_a_limit_column_by_column():
+    """The saturation steps counted column by column are numpy's ``any(axis=1)`` of the same
+    comparisons, on inputs exactly at, just inside and beyond every limit, and NaN."""
+    rng = np.random.default_rng(5)
+    lo, hi, tau = 0.5, 9.0, 0.25
+    u = np.column_stack([rng.uniform(0, 10, (400, 2)), rng.uniform(-0.3, 0.3, (400, 2))])
+    u[::13, 0], u[::17, 1], u[::7, 2], u[::11, 3] = lo, hi, -tau, tau
+    u[::19, 0], u[::23, 3] = lo + 2e-9, np.nan
+    saturated = rng.uniform(size=400) < 0.05
+    expected = (
+        (u[:, 0:2] <= lo + 1e-9).any(axis=1)
+        | (u[:, 0:2] >= hi - 1e-9).any(axis=1)
+        | (np.abs(u[:, 2:4]) >= tau - 1e-12).any(axis=1)
+        | saturated
+    )
+    flags = saturated.copy()
+    got = criteria._at_limit(u, saturated, lo, hi, tau)
+    assert got.dtype == bool and np.array_equal(got, expected)
+    assert np.array_equal(saturated, flags)  # the logged flags untouched
+
+
+def _fresh_worker() -> None:
+    """A worker process's state as it starts: no controllers, tables or filters kept."""
+    worker._WORKER_CONTROLLERS.clear()
+    worker._WORKER_TABLES.clear()
+    wind._zoh_filter.cache_clear()
+
+
+def test_fresh_and_reused_workers_give_run_closed_loops_rows(design):
+    """Two tasks of the shipped Monte Carlo campaign and one whose vehicle cannot hover give
+    the same rows (status, message and every metric) flown each by a fresh worker and one
+    after another by one worker reusing what it keeps (the first task again last); and
+    run_closed_loop's metrics, flown directly from the tasks' scenarios on a new controller."""
+    plan = Plan(*load_campaign("montecarlo"), runs=2)
+    params = plan.params.to_dict()
+    tasks = []
+    for i in range(2):  # their first 12 s (a gust, the wind): the suite flies 50 s in 0.5 s
+        task = plan.task(i, "tube", design.key, None)
+        simulation = {**task.scenario["simulation"], "duration": 12.0}
+        tasks.append(
+            dataclasses.replace(task, scenario={**task.scenario, "simulation": simulation})
+        )
+    heavy = {**tasks[0].scenario, "plant": {"mass.load": 40.0}}  # beyond the thrust limits
+    tasks.append(dataclasses.replace(tasks[0], run=2, scenario=heavy))
+    expected = []
+    for task in tasks:
+        scenario = from_table(Scenario, task.scenario)
+        config = from_table(ControllerConfig, task.config)
+        try:
+            expected.append(worker.row_metrics(run_closed_loop(scenario, config, plan.params)))
+        except ConfigError:
+            expected.append(None)
+    names = list(expected[0])
+    fresh = []
+    for task in tasks:
+        _fresh_worker()
+        fresh.append(worker.execute(task, design, params, names))
+    _fresh_worker()
+    reused = [worker.execute(t, design, params, names) for t in [*tasks, tasks[0]]]
+    assert [r["status"] for r in fresh] == ["completed", "completed", "invalid"]
+    for i, row in enumerate(fresh):
+        for again in (reused[i], reused[-1]) if i == 0 else (reused[i],):
+            assert _row_values(again).keys() == _row_values(row).keys()
+            assert all(_same(again[k], row[k]) for k in _row_values(row))
+        if expected[i] is None:
+            assert all(math.isnan(row[k]) for k in names)
+        else:
+            assert all(_same(row[k], expected[i][k]) for k in names if k not in TIMING_COLUMNS)
