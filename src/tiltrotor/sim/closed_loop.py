@@ -82,7 +82,7 @@ from ..scenario.scenario import Scenario, check_polytope, load_scenario
 from ..scenario.sensors import delayed_rows
 from .compiled_loop import estimator_lowering, fly_compiled, lower_run
 from .estimator import LOG_PREFIXES, ExtendedKalmanFilter, trim_input
-from .flown import actuator_logs, plant_interval, plant_start
+from .flown import actuator_logs, flown_vehicle, plant_interval, plant_start
 from .instruments import SensorSuite
 from .measuring import Sensor, measure
 from .results import Results
@@ -452,12 +452,9 @@ def _flown_model(params: PlantParameters, scenario: Scenario) -> tuple[PlantPara
     overrides are invalid or the vehicle cannot trim.
     """
     try:
-        plant_params = params.scaled(scenario.plant) if scenario.plant else params
-        model = Plant(plant_params)
-        model.trim()
+        return flown_vehicle(params, scenario.plant)
     except (ParameterError, TrimError) as exc:
         raise ConfigError(f"scenario plant overrides: {exc}") from None
-    return plant_params, model
 
 
 def initial_state(trim, reference: Reference, scenario: Scenario) -> np.ndarray:
