@@ -50,8 +50,9 @@ def _zoh_filter(num: tuple, den: tuple, dt: float) -> tuple[np.ndarray, np.ndarr
     filter coefficients (b, a) (read-only arrays).
 
     SciPy's ``cont2discrete(tf2ss(num, den), dt, "zoh")`` then ``ss2tf``, their operations
-    alone in their order (the same numbers, a test holds it; 0.15 ms instead of 0.4 ms of
-    argument checks each: a campaign draws its mean wind per run, three filters a flight):
+    alone in their order (the same numbers, a test holds it; 0.2 ms instead of 0.35 ms, the
+    rest SciPy's handling of its arguments: a campaign draws its mean wind per run, three
+    filters a flight):
     the controllable canonical form of the normalised coefficients, the matrix exponential of
     ``dt [[A, B], [0, 0]]``, and the characteristic polynomials of A_d and A_d - B_d C.
 
