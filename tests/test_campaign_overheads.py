@@ -382,3 +382,32 @@ def test_fresh_and_reused_workers_give_run_closed_loops_rows(design):
             assert all(math.isnan(row[k]) for k in names)
         else:
             assert all(_same(row[k], expected[i][k]) for k in names if k not in TIMING_COLUMNS)
+
+
+def test_flown_vehicles_kept_by_nominal_vehicle_and_factors():
+    """The flown vehicle of a nominal vehicle and [plant] factors is computed once (in any
+    order of the factors) while kept, equal to a fresh one; other factors and an equal but
+    other nominal object get their own; an invalid vehicle raises every time; the oldest of
+    more than FLOWN_KEPT vehicles goes first."""
+    from tiltrotor.model import load_parameters
+    from tiltrotor.model.params import ParameterError, PlantParameters
+    from tiltrotor.sim import flown
+
+    flown._FLOWN.clear()
+    nominal = load_parameters()
+    factors = {"mass.load": 1.2, "geometry.rope_length": 0.8}
+    params, model = flown.flown_vehicle(nominal, factors)
+    assert params == nominal.scaled(factors) and model.params is params
+    again = flown.flown_vehicle(nominal, dict(reversed(factors.items())))
+    assert again[0] is params and again[1] is model
+    assert flown.flown_vehicle(nominal, {"mass.load": 1.3})[0] != params
+    twin = PlantParameters.from_dict(nominal.to_dict())
+    assert flown.flown_vehicle(twin, factors)[0] is not params
+    assert flown.flown_vehicle(nominal, {})[0] is nominal
+    for _ in range(2):  # not kept: raised again
+        with pytest.raises(ParameterError, match="cannot hover"):
+            flown.flown_vehicle(nominal, {"mass.load": 40.0})
+    for k in range(flown.FLOWN_KEPT):
+        flown.flown_vehicle(nominal, {"mass.load": 1.0 + 0.01 * k})
+    assert len(flown._FLOWN) == flown.FLOWN_KEPT
+    assert flown.flown_vehicle(nominal, factors)[0] is not params  # the oldest went first
