@@ -267,8 +267,10 @@ def load_swing_series(x: np.ndarray, att_trim, length: float) -> np.ndarray:
     out = np.empty((q.shape[0], LOAD.stop - LOAD.start))
     f = _swing_map()
     att = np.asarray(att_trim, dtype=float)
-    block = np.zeros((NQ, SWING_ROWS))  # the states of one call, one per column
-    rates = np.zeros((NQ, SWING_ROWS))
+    # the states of one call, one per column, in the column-major order the compiled function
+    # reads (a C-ordered block was transposed twice per call on its way in)
+    block = np.zeros((NQ, SWING_ROWS), order="F")
+    rates = np.zeros((NQ, SWING_ROWS), order="F")
     for k0 in range(0, q.shape[0], SWING_ROWS):
         m = min(SWING_ROWS, q.shape[0] - k0)
         block[:, :m] = q[k0 : k0 + m].T
