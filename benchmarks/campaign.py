@@ -20,6 +20,11 @@ of 3, the reference before, compared one flight with the campaign's mix.
 worker's own flights (their loops, timed in the worker while it ran the campaign, aggregated the
 same way): the share of the worker's time its loops take, which a shared machine's load changes
 far less than it changes a flight timed at another moment.
+``outside_loop_cpu_seconds_per_run`` (the mean) and ``outside_loop_cpu_seconds_median`` are
+the same figure on the CPU clock of the thread that flies: the first CPU_RUNS of those flights
+flown again in this process by the worker's function, the flight and its loop timed by
+``time.thread_time`` (another process's load, which stretches every wall time on a shared
+machine, leaves them nearly unchanged).
 ``throughput_over_single_flight_with_warm_up`` counts the warm-up as flying time (a source tree
 without the warm-up phase does that work in each worker's first flight, inside the execution
 phase: this figure compares the two trees on the same terms).
@@ -41,12 +46,14 @@ import platform
 import subprocess
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 import numpy as np
 from _common import bench_main
 
 RUNS = int(os.environ.get("RUNS", "200"))  # the issue asks the efficiency on >= 200 flights
+CPU_RUNS = 50  # flights timed on the thread's CPU clock (outside_loop_cpu_*)
 #: the figures compared between our tree and the baseline (median and range of the repeats)
 COMPARED = (
     "throughput_over_single_flight",
@@ -60,6 +67,8 @@ COMPARED = (
     "overhead_seconds_per_run",
     "outside_loop_seconds_per_run",
     "outside_loop_seconds_median",
+    "outside_loop_cpu_seconds_per_run",
+    "outside_loop_cpu_seconds_median",
     "warm_up_seconds",
 )
 
@@ -94,26 +103,52 @@ def _measure(workers: int, root: Path) -> dict:
     }
 
 
-def _single_flights() -> tuple[float, float]:
-    """(real-time factor, simulated seconds per flight) of the same flights the 1-worker
-    measurement flies (runs 0 to RUNS - 1), flown one after another in this process by the
-    worker's own function: total simulated time over the total time of their loops."""
+def _flights(runs: int) -> tuple[list[dict], float]:
+    """The rows of the 1-worker measurement's first ``runs`` flights, flown one after another
+    in this process by the worker's own function, and the simulated seconds per flight."""
     from tiltrotor.campaign import Plan, load_campaign
     from tiltrotor.campaign.runner import execute, prepare
 
     campaign, base = load_campaign("montecarlo")
-    plan = Plan(campaign, base, runs=RUNS)
+    plan = Plan(campaign, base, runs=runs)
     prepared = prepare(plan, log=lambda m: None)
     name = plan.controller_names[0]
-    duration = float(plan.base_scenario["simulation"]["duration"])
-    loop_seconds = 0.0
-    for i in range(RUNS):
+    rows = []
+    for i in range(runs):
         task = plan.task(i, name, prepared.design_key(plan, name, plan.values(i)), None)
-        row = execute(
-            task, prepared.designs[task.design_key], plan.params.to_dict(), prepared.metric_names
-        )
-        loop_seconds += duration / row["real_time_factor"]
+        design = prepared.designs[task.design_key]
+        rows.append(execute(task, design, plan.params.to_dict(), prepared.metric_names))
+    return rows, float(plan.base_scenario["simulation"]["duration"])
+
+
+def _single_flights() -> tuple[float, float]:
+    """(real-time factor, simulated seconds per flight) of the same flights the 1-worker
+    measurement flies (runs 0 to RUNS - 1), flown one after another in this process by the
+    worker's own function: total simulated time over the total time of their loops."""
+    rows, duration = _flights(RUNS)
+    loop_seconds = sum(duration / row["real_time_factor"] for row in rows)
     return RUNS * duration / loop_seconds, duration
+
+
+def _outside_loop_cpu() -> tuple[float, float]:
+    """(mean, median) CPU seconds of this thread a flight spends outside its loop, over the
+    first CPU_RUNS flights (:func:`_flights`, after one flown to warm up): the clocks of the
+    worker's function and of the compiled loop (their modules' ``time.perf_counter``) are
+    ``time.thread_time`` meanwhile, so a row's wall time and loop time are CPU times."""
+    import types
+
+    from tiltrotor.campaign import worker
+    from tiltrotor.sim import compiled_loop
+
+    clocks = worker.time, compiled_loop.time
+    worker.time = compiled_loop.time = types.SimpleNamespace(perf_counter=time.thread_time)
+    try:
+        _flights(1)
+        rows, duration = _flights(CPU_RUNS)
+    finally:
+        worker.time, compiled_loop.time = clocks
+    outside = [row["wall_seconds"] - duration / row["real_time_factor"] for row in rows]
+    return float(np.mean(outside)), float(np.median(outside))
 
 
 def measure() -> dict:
@@ -122,6 +157,7 @@ def measure() -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         one = _measure(1, Path(tmp))
         single, duration = _single_flights()
+        cpu_mean, cpu_median = _outside_loop_cpu()
         two = _measure(2, Path(tmp))
     throughput = one["runs_per_hour"] * duration / 3600.0  # simulated s per s, one worker
     warm = one["runs"] * duration / (one["execute_seconds"] + one["warm_up_seconds"])
@@ -135,6 +171,8 @@ def measure() -> dict:
         # a flight's own work outside its loop (setup, results, metrics), in the worker
         "outside_loop_seconds_per_run": (one["flight_seconds"] - one["loop_seconds"]) / one["runs"],
         "outside_loop_seconds_median": one["outside_loop_median"],
+        "outside_loop_cpu_seconds_per_run": cpu_mean,
+        "outside_loop_cpu_seconds_median": cpu_median,
         "flight_seconds_mean_1_worker": one["flight_seconds"] / one["runs"],
         "cluster_start_seconds": two["cluster_start_seconds"],
         "warm_up_seconds": one["warm_up_seconds"],
