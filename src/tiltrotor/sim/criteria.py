@@ -268,8 +268,10 @@ def load_swing_series(x: np.ndarray, att_trim, length: float) -> np.ndarray:
     out = np.empty((q.shape[0], LOAD.stop - LOAD.start))
     f = _swing_map()
     att = np.asarray(att_trim, dtype=float)
-    block = np.zeros((NQ, SWING_ROWS))  # the states of one call, one per column
-    rates = np.zeros((NQ, SWING_ROWS))
+    # the states of one call, one per column, in the column-major order the compiled function
+    # reads (a C-ordered block was transposed twice per call on its way in)
+    block = np.zeros((NQ, SWING_ROWS), order="F")
+    rates = np.zeros((NQ, SWING_ROWS), order="F")
     for k0 in range(0, q.shape[0], SWING_ROWS):
         m = min(SWING_ROWS, q.shape[0] - k0)
         block[:, :m] = q[k0 : k0 + m].T
@@ -508,6 +510,19 @@ def servo_torques(arrays: dict) -> np.ndarray:
     return effort[:, TILT_TORQUE] if effort is not None else arrays["u"][:, TILT_TORQUE]
 
 
+def _at_limit(thrust, torque, saturated, lo: float, hi: float, tau_max: float) -> np.ndarray:
+    """Per step (n,), whether a thrust of ``thrust`` (n, 2) was at ``lo`` or ``hi`` [N], a servo
+    torque of ``torque`` (n, 2) at +-``tau_max`` [N m], or the step ``saturated`` (n,) bools.
+    Column by column: numpy's ``any(axis=1)`` over two columns of 4 168 rows took 0.1 ms
+    each."""
+    out = np.array(saturated, dtype=bool)
+    for j in range(thrust.shape[1]):
+        out |= (thrust[:, j] <= lo + 1e-9) | (thrust[:, j] >= hi - 1e-9)
+    for j in range(torque.shape[1]):
+        out |= np.abs(torque[:, j]) >= tau_max - 1e-12
+    return out
+
+
 def run_metrics(arrays: dict, meta: dict) -> dict:
     """Tracking, constraint and timing metrics of a run from its logged arrays and metadata
     (see :data:`tiltrotor.sim.results.VARIABLES` and ``REQUIRED_META``); units in
@@ -531,12 +546,7 @@ def run_metrics(arrays: dict, meta: dict) -> dict:
     tau_max = m["tilt_torque_max"]
     tau = servo_torques(a)
     dt = float(t[1] - t[0]) if t.size > 1 else 0.0
-    at_limit = (
-        (u[:-1, THRUST] <= lo + 1e-9).any(axis=1)
-        | (u[:-1, THRUST] >= hi - 1e-9).any(axis=1)
-        | (np.abs(tau[:-1]) >= tau_max - 1e-12).any(axis=1)
-        | a["saturated"][:-1]
-    )
+    at_limit = _at_limit(u[:-1, THRUST], tau[:-1], a["saturated"][:-1], lo, hi, tau_max)
     # the flown state, the inputs and the position and yaw references the errors are taken
     # against (a metric is never NaN beside no_nan; the attitude references are NaN where a
     # plug-in controller logs none)
@@ -603,7 +613,8 @@ def recovery_metrics(arrays: dict, meta: dict, thresholds: Thresholds | None = N
     (inf: never, or a flight that stopped early)."""
     t, x, ref = arrays["t"], arrays["x"], arrays["ref"]
     epos = position_error(x, ref)
-    gdev = load_angle_deviation(x, meta["gamma_eq"]).max(axis=1)
+    dev = load_angle_deviation(x, meta["gamma_eq"])
+    gdev = np.maximum(dev[:, 0], dev[:, 1])  # the larger angle (max(axis=1): 3 x the time)
     tol = (thresholds or _SHIPPED).recovery
     out = {
         "max_position_error": float(epos.max()),
