@@ -4,6 +4,7 @@ cluster, its warm-up, the window of tasks), one flight on a worker (:mod:`.worke
 tables (:mod:`.tables`)."""
 
 from .plan import (
+    FLIGHTS_PER_TASK,
     FLUSH_ROWS,
     MAX_FLIGHTS,
     REPORT_DIR,
@@ -44,6 +45,7 @@ __all__ = [
     "TIMING_COLUMNS",
     "MAX_FLIGHTS",
     "WINDOW_PER_WORKER",
+    "FLIGHTS_PER_TASK",
     "check_cluster_options",
     "FLUSH_ROWS",
     "REPORT_DIR",

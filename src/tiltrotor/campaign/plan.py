@@ -67,6 +67,10 @@ MAX_FLIGHTS = 10_000_000
 #: Tasks in flight per worker: the campaign submits them in this window and stores rows as they
 #: finish, so memory stays flat and Ctrl-C stops within seconds whatever the campaign's size.
 WINDOW_PER_WORKER = 4
+#: Flights per task (at most; fewer as the last rows are submitted, so that the workers finish
+#: together): each Dask task costs its worker's event loop and the scheduler a few milliseconds
+#: beside the flight, which a 50 s flight flown at 700x (70 ms) feels.
+FLIGHTS_PER_TASK = 4
 #: Finished rows are written as one Parquet part at least this often [s] (or every
 #: FLUSH_ROWS rows): a kill loses at most this much work, and a long campaign leaves parts of
 #: many rows, not one file per flight.

@@ -26,6 +26,7 @@ from ..scenario.scenario import Scenario
 from ..sim.closed_loop import IncompleteRun, RunInterrupted, run_closed_loop
 from ..sim.starts import starts_in_feasible_set
 from .plan import (
+    FLIGHTS_PER_TASK,
     FLUSH_ROWS,
     FLUSH_SECONDS,
     MAX_WORKERS_PER_CORE,
@@ -35,7 +36,7 @@ from .plan import (
     RunTask,
 )
 from .store import Store, check_disk_space, check_store, read_store, store_columns
-from .worker import execute, row_metrics, warm_up
+from .worker import execute, execute_batch, row_metrics, warm_up
 
 __all__ = ["execute", "prepare", "run_campaign", "build_controller", "succeeded"]
 
@@ -459,7 +460,8 @@ class _Flights:
         self.stored = n_done  # rows in the store, these included
         self.todo = ((i, c) for i in range(plan.n_runs) for c in names if (i, c) not in done)
         self.keys: dict[tuple[int, str], str] = {}  # design keys by (grid point, controller)
-        self.pending: dict[str, tuple[int, str]] = {}  # (run, controller) by task key
+        self.pending: dict[str, list[tuple[int, str]]] = {}  # (run, controller)s by task key
+        self.unsubmitted = self.n_todo  # rows not yet in a task
         self.futures: dict[str, Any] = {}  # in flight, by task key
         self.buffer: list[dict] = []  # finished rows not yet stored
         self.target: Store | None = None  # the store, once opened
@@ -534,8 +536,12 @@ class _Flights:
         self.futures.clear()
 
     def submit_next(self) -> bool:
-        """Submit the next row still to run; False when none is left."""
+        """Submit the next rows still to run as one task (:data:`FLIGHTS_PER_TASK` at most,
+        fewer once fewer rows than that per task of the window are left); False when none
+        is left."""
         plan, prepared = self.plan, self.prepared
+        size = max(1, min(FLIGHTS_PER_TASK, self.unsubmitted // max(self.window, 1)))
+        tasks = []
         for i, c in self.todo:
             # a controller's configuration is its grid point's (samples never set one): its
             # design key found once per point (0.5 ms of this process's work per task)
@@ -544,22 +550,27 @@ class _Flights:
             if key is None:
                 key = self.keys[point] = prepared.design_key(plan, c, plan.values(i))
             draw = self.starts.draw(i, c, key) if self.starts is not None else -1
-            task = plan.task(i, c, key, self.path, draw)
-            fut = self.client.submit(
-                execute,
-                task,
-                self.remote[task.design_key],
-                self.params_table,
-                prepared.metric_names,
-                key=f"run-{i}-{c}-{uuid.uuid4().hex[:6]}",
-                priority=-i,
-                pure=False,
-            )
-            self.pending[fut.key] = (i, c)
-            self.futures[fut.key] = fut
-            self.running.add(fut)
-            return True
-        return False
+            tasks.append(plan.task(i, c, key, self.path, draw))
+            if len(tasks) == size:
+                break
+        if not tasks:
+            return False
+        first = tasks[0]
+        fut = self.client.submit(
+            execute_batch,
+            tasks,
+            {k: self.remote[k] for k in {t.design_key for t in tasks}},
+            self.params_table,
+            prepared.metric_names,
+            key=f"run-{first.run}-{first.controller}-{uuid.uuid4().hex[:6]}",
+            priority=-first.run,
+            pure=False,
+        )
+        self.pending[fut.key] = [(t.run, t.controller) for t in tasks]
+        self.unsubmitted -= len(tasks)
+        self.futures[fut.key] = fut
+        self.running.add(fut)
+        return True
 
     def fly(self, progress: bool) -> None:
         """Fill the window, then store the rows as they finish (the first at once, then in
@@ -574,27 +585,29 @@ class _Flights:
             self.bar = tqdm(total=self.total, initial=self.stored, unit="run", desc="campaign")
         last_flush = -math.inf  # the first rows at once, then every FLUSH_SECONDS
         for batch in self.running.batches():
-            for fut, result in batch:
-                self.collect(fut, result)
+            rows = sum(self.collect(fut, result) for fut, result in batch)
             if self.bar is not None:
-                self.bar.update(len(batch))
+                self.bar.update(rows)
             if len(self.buffer) >= FLUSH_ROWS or time.monotonic() - last_flush >= FLUSH_SECONDS:
                 self.flush()
                 last_flush = time.monotonic()
         self.flush()
 
-    def collect(self, fut, result) -> None:
-        """Buffer the row of a finished task, judged by the campaign's success criteria (a
-        lost row if it returned none), and submit the next task."""
+    def collect(self, fut, result) -> int:
+        """Buffer the rows of a finished task, each judged by the campaign's success criteria
+        (lost rows if it returned none), and submit the next task; returns how many rows."""
         plan = self.plan
-        i, c = self.pending.pop(fut.key)
+        ids = self.pending.pop(fut.key)
         self.futures.pop(fut.key, None)
-        if not isinstance(result, dict):
+        if not (isinstance(result, list) and len(result) == len(ids)):
             # the worker died running it (Dask retried it) or it was cancelled
-            result = _lost_row(plan, i, c, self.prepared.metric_names, result)
-        result["success"] = succeeded(result, plan.campaign.campaign.success)
-        self.buffer.append(result)
+            names = self.prepared.metric_names
+            result = [_lost_row(plan, i, c, names, result) for i, c in ids]
+        for row in result:
+            row["success"] = succeeded(row, plan.campaign.campaign.success)
+            self.buffer.append(row)
         self.submit_next()
+        return len(result)
 
     def flush(self) -> None:
         """Write the finished rows as one part (taken first: an interruption before the write

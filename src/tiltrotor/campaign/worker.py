@@ -20,7 +20,7 @@ from ..sim.closed_loop import LostControl, RunInterrupted, RunTimeout, run_close
 from ..sim.criteria import recovery_metrics
 from .plan import RunTask
 
-__all__ = ["execute", "row_metrics", "warm_up"]
+__all__ = ["execute", "execute_batch", "row_metrics", "warm_up"]
 
 _WORKER_CONTROLLERS: dict = {}  # built controllers of this worker process, reused after reset
 #: parsed tables of this worker process (frozen dataclasses), by their JSON: every task of a
@@ -118,6 +118,12 @@ def execute(task: RunTask, design: ControllerDesign, params_table: dict, metric_
     row["loop"] = results.meta.get("loop", "") if results is not None else ""
     row["wall_seconds"] = time.perf_counter() - t0
     return row
+
+
+def execute_batch(tasks: list[RunTask], designs: dict, params_table: dict, metric_names) -> list:
+    """Fly ``tasks`` one after another (one Dask task, :data:`~.plan.FLIGHTS_PER_TASK` at most);
+    their rows, in order. ``designs`` by design key."""
+    return [execute(t, designs[t.design_key], params_table, metric_names) for t in tasks]
 
 
 def row_metrics(results) -> dict:
