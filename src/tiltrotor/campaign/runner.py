@@ -540,7 +540,7 @@ class _Flights:
         fewer once fewer rows than that per task of the window are left); False when none
         is left."""
         plan, prepared = self.plan, self.prepared
-        size = max(1, min(FLIGHTS_PER_TASK, self.unsubmitted // max(self.window, 1)))
+        size = task_size(self.unsubmitted, self.window)
         tasks = []
         for i, c in self.todo:
             # a controller's configuration is its grid point's (samples never set one): its
@@ -693,6 +693,13 @@ def _shut_down(client, cluster, futures, quiet: bool) -> None:
         if not quiet:
             for name, level in levels.items():
                 logging.getLogger(name).setLevel(level)
+
+
+def task_size(unsubmitted: int, window: int) -> int:
+    """Flights in the next task: :data:`FLIGHTS_PER_TASK`, or fewer once fewer rows than that
+    are left per task of the ``window`` (so that the last tasks are single flights and the
+    workers finish together); at least 1."""
+    return max(1, min(FLIGHTS_PER_TASK, unsubmitted // max(window, 1)))
 
 
 def _lost_row(plan: Plan, i: int, c: str, metric_names, exc) -> dict:
