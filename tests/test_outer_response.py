@@ -68,6 +68,20 @@ def test_the_design_on_the_extended_model_is_certified(hw_design):
     assert o.disturbance_box()[N_ERROR:].sum() == 0  # the past commands are known
 
 
+def test_the_design_summary_tightens_the_extended_model(hw_design):
+    """``tiltrotor design`` summarises the response model's design: the QP at rest from the
+    extended state (the error and the past commands, all zero) gives E and V tightened per
+    step, which the paper's 10-entry error could not feed (the command failed in one line)."""
+    from tiltrotor.control.design import tightened_bounds
+
+    t = tightened_bounds(hw_design)
+    cfg = hw_design.config.outer
+    E, V = np.array(t["E_per_step"]), np.array(t["V_per_step"])
+    assert E.shape == (cfg.Np + 1, 4) and V.shape == (cfg.Np, 2) and t["terminal_rhs_min"] > 0
+    assert np.all(E <= np.array(cfg.E) + 1e-12) and np.all(V <= np.array(cfg.V) + 1e-12)
+    assert np.all(E > 0) and np.all(V > 0)
+
+
 def test_the_casadi_and_numpy_extensions_are_one_model(hw_design):
     """The gain-only planner extends A(zeta), B(zeta) symbolically; the design numerically."""
     o = hw_design.outer

@@ -28,7 +28,6 @@ from ..build.cache import (
     write_verified,
 )
 from ..build.progress import stage
-from ..model.layout import N_ERROR
 from ..model.params import (
     FirstOrderResponse,
     PlantParameters,
@@ -203,7 +202,8 @@ def design_mpc(design: ControllerDesign):
 def tightened_bounds(design: ControllerDesign) -> dict:
     """Tightened half-widths of E and V per prediction step at zeta = 0 (for the summary)."""
     iota, _ = design.outer.lpv.weights(np.zeros(2))
-    sol, _, _, _ = design_mpc(design).solve_at(iota, np.zeros(N_ERROR))
+    mpc = design_mpc(design)  # its state: the error (10,), with the response model and more
+    sol, _, _, _ = mpc.solve_at(iota, np.zeros(mpc.n))
     return {
         "E_per_step": sol.problem.tightened_E.tolist(),
         "V_per_step": sol.problem.tightened_V.tolist(),
