@@ -201,10 +201,11 @@ def test_worker_count_and_order_do_not_change_the_flights(tmp_path, design, shar
     assert one["rms_xy"].nunique() == 5
 
 
-def test_task_sizes_cover_every_row_and_shrink_to_balance_the_tail():
-    """FLIGHTS_PER_TASK flights per task while enough rows are left, then fewer: a task takes
-    at most its share of the rows left over the window (so the workers finish together), at
-    least one; every row in exactly one task, for any window."""
+def test_task_sizes_cover_every_row_and_shrink_at_both_ends():
+    """The first window of tasks are single flights (the first rows stored at once), each
+    later window's one flight more, up to FLIGHTS_PER_TASK; a task takes at most its share of
+    the rows left over the window (the workers finish together), at least one; every row in
+    exactly one task, for any window."""
     from tiltrotor.campaign import FLIGHTS_PER_TASK
     from tiltrotor.campaign.runner import task_size
 
@@ -212,13 +213,14 @@ def test_task_sizes_cover_every_row_and_shrink_to_balance_the_tail():
         for n in (1, 7, 33, 200, 1001):
             sizes, left = [], n
             while left:
-                size = task_size(left, window)
-                assert 1 <= size <= FLIGHTS_PER_TASK and (size == 1 or size * window <= left)
+                size = task_size(left, window, len(sizes))
+                assert 1 <= size <= min(FLIGHTS_PER_TASK, 1 + len(sizes) // window)
+                assert size == 1 or size * window <= left
                 sizes.append(size)
                 left -= size
-            assert sum(sizes) == n and sizes == sorted(sizes, reverse=True)
-            if n >= FLIGHTS_PER_TASK * window:
-                assert sizes[0] == FLIGHTS_PER_TASK
+            assert sum(sizes) == n and sizes[: min(window, n)] == [1] * min(window, n)
+            if n >= 4 * FLIGHTS_PER_TASK**2 * window:
+                assert max(sizes) == FLIGHTS_PER_TASK
             if n >= window > 1:
                 assert sizes[-1] == 1
 
@@ -227,8 +229,8 @@ def test_flights_batched_per_task_are_the_flights_flown_one_per_task(
     tmp_path, design, shared, monkeypatch
 ):
     """A campaign large enough for tasks of several flights (40 rows on the 2-worker window of
-    8 tasks: tasks of 4 down to 1) stores the rows the same campaign stores with one flight per
-    task."""
+    8 tasks: tasks of 1, then 2, then down to 1) stores the rows the same campaign stores with
+    one flight per task."""
     import tiltrotor.campaign.runner as runner
 
     path = _campaign(tmp_path, runs=40, duration=1.2)
@@ -236,13 +238,15 @@ def test_flights_batched_per_task_are_the_flights_flown_one_per_task(
     real = runner.task_size
     # recorded for the tasks submitted (the last call finds no row left)
     monkeypatch.setattr(
-        runner, "task_size", lambda n, w: (sizes.append(real(n, w)) if n else None) or real(n, w)
+        runner,
+        "task_size",
+        lambda n, w, k: (sizes.append(real(n, w, k)) if n else None) or real(n, w, k),
     )
     batched = run_campaign(
         _plan(path), tmp_path / "b", **shared, progress=False, log=lambda m: None
     )
-    assert max(sizes) == 4 and sum(sizes) == 40
-    monkeypatch.setattr(runner, "task_size", lambda n, w: 1)
+    assert max(sizes) >= 2 and sum(sizes) == 40
+    monkeypatch.setattr(runner, "task_size", lambda n, w, k: 1)
     single = run_campaign(_plan(path), tmp_path / "s", **shared, progress=False, log=lambda m: None)
     assert len(batched) == len(single) == 40 and set(batched["status"]) == {"completed"}
     pd.testing.assert_frame_equal(_flight_columns(batched), _flight_columns(single))

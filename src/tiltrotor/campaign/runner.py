@@ -462,6 +462,7 @@ class _Flights:
         self.keys: dict[tuple[int, str], str] = {}  # design keys by (grid point, controller)
         self.pending: dict[str, list[tuple[int, str]]] = {}  # (run, controller)s by task key
         self.unsubmitted = self.n_todo  # rows not yet in a task
+        self.submitted = 0  # tasks submitted
         self.futures: dict[str, Any] = {}  # in flight, by task key
         self.buffer: list[dict] = []  # finished rows not yet stored
         self.target: Store | None = None  # the store, once opened
@@ -536,11 +537,10 @@ class _Flights:
         self.futures.clear()
 
     def submit_next(self) -> bool:
-        """Submit the next rows still to run as one task (:data:`FLIGHTS_PER_TASK` at most,
-        fewer once fewer rows than that per task of the window are left); False when none
-        is left."""
+        """Submit the next rows still to run as one task (:func:`task_size` of them); False
+        when none is left."""
         plan, prepared = self.plan, self.prepared
-        size = task_size(self.unsubmitted, self.window)
+        size = task_size(self.unsubmitted, self.window, self.submitted)
         tasks = []
         for i, c in self.todo:
             # a controller's configuration is its grid point's (samples never set one): its
@@ -568,6 +568,7 @@ class _Flights:
         )
         self.pending[fut.key] = [(t.run, t.controller) for t in tasks]
         self.unsubmitted -= len(tasks)
+        self.submitted += 1
         self.futures[fut.key] = fut
         self.running.add(fut)
         return True
@@ -695,11 +696,15 @@ def _shut_down(client, cluster, futures, quiet: bool) -> None:
                 logging.getLogger(name).setLevel(level)
 
 
-def task_size(unsubmitted: int, window: int) -> int:
-    """Flights in the next task: :data:`FLIGHTS_PER_TASK`, or fewer once fewer rows than that
-    are left per task of the ``window`` (so that the last tasks are single flights and the
-    workers finish together); at least 1."""
-    return max(1, min(FLIGHTS_PER_TASK, unsubmitted // max(window, 1)))
+def task_size(unsubmitted: int, window: int, submitted: int) -> int:
+    """Flights in the next task: :data:`FLIGHTS_PER_TASK`, or fewer at both ends. After
+    ``submitted`` tasks, the k-th window of tasks (``window`` of them) flies k flights each, so
+    the first rows are stored as soon as single flights finish; once fewer than
+    FLIGHTS_PER_TASK rows are left per task of the window, a task takes its share of the
+    ``unsubmitted`` rows, so the last are single flights and the workers finish together. At
+    least 1."""
+    w = max(window, 1)
+    return max(1, min(FLIGHTS_PER_TASK, unsubmitted // w, 1 + submitted // w))
 
 
 def _lost_row(plan: Plan, i: int, c: str, metric_names, exc) -> dict:
