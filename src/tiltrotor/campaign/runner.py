@@ -1,6 +1,7 @@
 """Running a campaign: the designs prepared, the Dask cluster (local or a scheduler) given the
-compiled libraries and the designs and its workers warmed up, the window of tasks (one flight
-each: :mod:`.worker`), Ctrl-C and SIGTERM, and the rows stored as they finish."""
+compiled libraries and the designs and its workers warmed up, the window of tasks (a few
+flights each: :func:`task_size`, flown by :mod:`.worker`), Ctrl-C and SIGTERM, and the rows
+stored as they finish."""
 
 from __future__ import annotations
 

@@ -1,6 +1,6 @@
-"""What a campaign's worker process does: fly one task into its row (a failure is a status,
-never an exception), with the controllers, parsed tables and compiled libraries it keeps
-between its flights, and warm itself up before its first flight (:func:`warm_up`)."""
+"""What a campaign's worker process does: fly a task's flights, each into its row (a failure
+is a status, never an exception), with the controllers, parsed tables and compiled libraries it
+keeps between its flights, and warm itself up before its first flight (:func:`warm_up`)."""
 
 from __future__ import annotations
 
