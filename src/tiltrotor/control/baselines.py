@@ -31,7 +31,7 @@ import numpy as np
 
 from .._config import ConfigError, from_table, read_toml, set_path, spec, to_table
 from ..model.params import PlantParameters
-from .cascade import CascadeController, TubeMPCOuterLoop
+from .cascade import CascadeController
 from .config import ControllerConfig
 from .design import ControllerDesign
 from .mpc import MPCProblem, MPCSolution, TubeMPC
@@ -157,11 +157,9 @@ class NominalOuterController(OuterController):
 
 def gain_only(params: PlantParameters, design: ControllerDesign, config: ControllerConfig):
     """Baseline (a): the cascade whose outer loop is K(zeta) e alone."""
-    outer = TubeMPCOuterLoop(params, design, GainOnlyOuterController)
-    return CascadeController(params, design, config, outer=outer)
+    return CascadeController(params, design, config, planner=GainOnlyOuterController)
 
 
 def nominal_mpc(params: PlantParameters, design: ControllerDesign, config: ControllerConfig):
     """Baseline (b): the cascade with a nominal MPC (no tightening, no terminal set)."""
-    outer = TubeMPCOuterLoop(params, design, NominalOuterController)
-    return CascadeController(params, design, config, outer=outer)
+    return CascadeController(params, design, config, planner=NominalOuterController)

@@ -143,7 +143,11 @@ class CascadeController:
         The certified offline design (:func:`tiltrotor.control.design.get_design`).
     outer : OuterLoop, optional
         Replaces the tube MPC (e.g. a user's PD on the planar error); it must return attitude
-        commands that the inner loop can fly.
+        commands that the inner loop can fly (checked: :func:`~tiltrotor.interfaces.check_outer_loop`).
+    planner : type, optional
+        The planner of the built-in outer loop, :class:`~tiltrotor.control.outer.OuterController`
+        (the tube MPC) or a subclass (the baselines of :mod:`tiltrotor.control.baselines`);
+        ignored with ``outer``.
 
     ``step`` returns ``(u, info)``: ``info["saturated"]`` (an actuator limit hit in this step),
     ``info["attitude_reference"]`` (phi, theta references [rad]), ``info["inner_seconds"]`` and,
@@ -156,6 +160,7 @@ class CascadeController:
         design: ControllerDesign,
         config: ControllerConfig | None = None,
         outer=None,
+        planner: type[OuterController] = OuterController,
     ):
         config = config or design.config
         self.config = config
@@ -173,7 +178,7 @@ class CascadeController:
             from ..interfaces import check_outer_loop
 
             check_outer_loop(outer, design.trim)
-        self.outer = outer if outer is not None else TubeMPCOuterLoop(params, design)
+        self.outer = outer if outer is not None else TubeMPCOuterLoop(params, design, planner)
         self.shaper = make_shaper(config)
         self.ratio = config.inner_steps_per_outer
         self.Ts = config.inner.Ts

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 
@@ -127,7 +128,6 @@ class InnerController:
         self.design = design
         self.cfg = design.config
         self.Ts = self.cfg.Ts
-        self.step_function = compiled_inner(params, self.cfg.decoupling, "controller")
         self.gain = np.asarray(design.K, dtype=float)
         self.constants = np.array(
             [
@@ -142,6 +142,12 @@ class InnerController:
         self.stats = InnerStats()
         # [f_R, f_L, df_R, df_L, integrals of e (4), the input held (4)]
         self._s = np.zeros(NS)
+
+    @cached_property
+    def step_function(self):
+        """The compiled inner step (built at its first use, once per process and vehicle: a
+        flight of the compiled loop lowers this controller to C and never calls it)."""
+        return compiled_inner(self.params, self.cfg.decoupling, "controller")
 
     @property
     def f(self) -> np.ndarray:

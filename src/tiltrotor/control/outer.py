@@ -443,8 +443,22 @@ class OuterController:
             np.hstack([Ac[E_DQ2, E_LOAD], Bc[E_DQ2]]), np.vstack([np.eye(2), np.zeros((2, 2))])
         )
         self.S_gamma = ss[0:2] if cfg.load_reference == "accelerated" else np.zeros((2, 2))
-        self._pre_names, self.pre_dims, (self._pre, self._post) = _step_functions(self, params)
+        self._params = params
+        # built at the first Python step: a flight of the compiled loop lowers this controller
+        # to C (native.sources) and never calls them (their C: 2.2 CPU-s per design at -O0)
+        self._steps = None
         self.reset()
+
+    def _step_parts(self):
+        """(output names of tr_outer_pre, its sizes, (pre, post) compiled), built once."""
+        if self._steps is None:
+            self._steps = _step_functions(self, self._params)
+        return self._steps
+
+    @property
+    def pre_dims(self) -> dict:
+        """The sizes of ``tr_outer_pre`` (``nv``, ``ncon``, ``nF``, ``nafw``, ``F``)."""
+        return self._step_parts()[1]
 
     def _make_mpc(self, design: OuterDesign) -> TubeMPC:
         """The online MPC: the tube MPC of (32)-(34), tightened by W, with the terminal set; with
@@ -526,7 +540,8 @@ class OuterController:
         measured error has a solution. None for a planner without a QP; the loop's memory and
         plan are untouched."""
         m_in = OuterMemory().vector()
-        o = dict(zip(self._pre_names, self._pre(x, np.ravel(ref), m_in), strict=True))
+        names, _, (pre, _) = self._step_parts()
+        o = dict(zip(names, pre(x, np.ravel(ref), m_in), strict=True))
         if "H" not in o:
             return None
         return self.mpc.has_solution(o)
@@ -549,12 +564,13 @@ class OuterController:
         ControllerInputError
             A non-finite input, or a non-finite command computed (not applied).
         """
+        names, _, (pre, post) = self._step_parts()  # built before the step's clock starts
         t0 = time.perf_counter()
         require_finite("outer loop", x=x, reference=ref, u=u)
         mem, st = self.memory, self.stats
         planar = np.ravel(ref)
         m_in = mem.vector()
-        o = dict(zip(self._pre_names, self._pre(x, planar, m_in), strict=True))
+        o = dict(zip(names, pre(x, planar, m_in), strict=True))
         err = o["err"]
         # Rate constraint on the command: the shaper turns each change of Delta Upsilon into an
         # attitude transition of fixed duration whose servo torque grows with its size, so the
@@ -572,7 +588,7 @@ class OuterController:
         # no command jump the inner loop cannot fly
         clip_rate = float(self.cfg.rate_limit > 0 and (bool(sol.fallback) or rate_dropped))
         K = o["K"]
-        att, ups, d_ups, integral, sat, prediction, demand, nominal = self._post(
+        att, ups, d_ups, integral, sat, prediction, demand, nominal = post(
             x,
             planar,
             u,

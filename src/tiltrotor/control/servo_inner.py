@@ -14,7 +14,7 @@ has the interface of :class:`~tiltrotor.control.inner.InnerController` (``reset`
 from __future__ import annotations
 
 import math
-from functools import cache
+from functools import cache, cached_property
 
 import numpy as np
 
@@ -104,7 +104,6 @@ class ServoInnerController(InnerController):
         self.cfg = design.config
         self.Ts = self.cfg.Ts
         self.actuators = ServoActuatorModel.of(params)
-        self.step_function = _compiled(params)
         self.gain = np.asarray(design.K, dtype=float)
         t = params.tilt
         self.constants = np.array(
@@ -121,6 +120,11 @@ class ServoInnerController(InnerController):
         self._trim_angles = Plant(params).trim().q[TILT]
         self.stats = InnerStats()
         self._s = np.zeros(S_INPUT.stop)
+
+    @cached_property
+    def step_function(self):
+        """The compiled inner step (built at its first use, once per process and vehicle)."""
+        return _compiled(self.params)
 
     def controller_function(self):
         """The CasADi function :attr:`step_function` compiles (what the C library generates)."""

@@ -116,9 +116,7 @@ class NativeCascade:
         built = _BUILT.get(key)
         if built is None:
             if reference is None:
-                reference = CascadeController(
-                    params, design, config, outer=TubeMPCOuterLoop(params, design, outer_class)
-                )
+                reference = CascadeController(params, design, config, planner=outer_class)
             sources = cascade_sources(
                 reference.outer.controller,
                 reference.inner,
