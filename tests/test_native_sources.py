@@ -1,11 +1,17 @@
 """What the C library's sources take from the design: the structural nonzeros of the terminal
 rows' generators (``TR_AFW_START``, ``TR_AFW_ROW``), which the outer step's support sum walks
-instead of every entry."""
+instead of every entry; and the sources stored in the cache for the next process."""
 
+import json
 import re
+import warnings
+import zlib
+from pathlib import Path
 
 import numpy as np
+import pytest
 
+from tiltrotor.build.cache import CacheWarning
 from tiltrotor.control.outer import OuterController
 from tiltrotor.control.outer_step import pre_function
 from tiltrotor.native.sources import _afw_pattern
@@ -136,3 +142,83 @@ def test_the_support_bound_decides_the_qp_as_the_support_itself_does(design, pla
     assert (
         {0, 1, 2} <= actives and events & EVENTS[0]["rate_dropped"] and events & EVENTS[0]["soft"]
     )
+
+
+def _fresh_cascade(params, design, config, **kw):
+    """A NativeCascade built as a new process builds it (this process's libraries forgotten)."""
+    from tiltrotor.native import library
+
+    saved = dict(library._BUILT)
+    library._BUILT.clear()
+    try:
+        return library.NativeCascade(params, design, config, **kw)
+    finally:
+        library._BUILT.clear()
+        library._BUILT.update(saved)
+
+
+def _stored_entries(cache) -> set:
+    return {p.name for p in (Path(cache) / "cascades").glob("*.json.z")}
+
+
+def test_stored_sources_are_the_generated_ones_and_a_bad_entry_is_generated_again(
+    design, plant, test_cache_dir
+):
+    """A cascade's C files are stored once (``cascades/``) and read back by the next process
+    text for text; an entry that fails its HMAC, or that is verified but does not decode, is
+    warned about and generated again, equal to the first."""
+    from tiltrotor.build.cache import write_verified
+    from tiltrotor.control.cascade import CascadeController
+    from tiltrotor.control.config import load_controller_config
+    from tiltrotor.native.sources import cascade_sources
+
+    config = load_controller_config()
+    ref = CascadeController(plant.params, design, config)
+    generated = cascade_sources(
+        ref.outer.controller, ref.inner, ref.shaper, plant.params, config, design.trim
+    )
+    first = _fresh_cascade(plant.params, design, config).sources
+    assert first.files == generated.files and first.dims == generated.dims
+    text = json.dumps({"files": generated.files, "dims": generated.dims}).encode()
+    # this cascade's entry (with a kept test cache, those of earlier sources too: all damaged)
+    entries = [
+        p
+        for p in (Path(test_cache_dir) / "cascades").glob("*.json.z")
+        if zlib.decompress(p.read_bytes()) == text
+    ]
+    assert entries
+    again = _fresh_cascade(plant.params, design, config).sources
+    assert again.files == generated.files and again.dims == generated.dims
+    for damage, warning in (
+        (lambda e: e.write_bytes(e.read_bytes()[:-10]), "size or HMAC"),
+        (lambda e: write_verified(e, zlib.compress(b'{"files": 1}')), "unusable cascade"),
+        (lambda e: write_verified(e, b"not zlib"), "unusable cascade"),
+    ):
+        for entry in entries:
+            damage(entry)
+        with pytest.warns(CacheWarning, match=warning):
+            rebuilt = _fresh_cascade(plant.params, design, config).sources
+        assert rebuilt.files == generated.files and rebuilt.dims == generated.dims
+        # stored again, readable without a warning
+        with warnings.catch_warnings():
+            warnings.simplefilter("error", CacheWarning)
+            assert _fresh_cascade(plant.params, design, config).sources.files == generated.files
+
+
+def test_a_part_edited_in_memory_gets_sources_of_its_own(design, plant, test_cache_dir):
+    """The stored sources are keyed by the numbers the controller's parts carry: a controller
+    whose inner gain was edited after its construction is not given the stored files of the
+    unedited one, and its library carries the edited gain."""
+    from tiltrotor.control.cascade import CascadeController
+    from tiltrotor.control.config import load_controller_config
+
+    config = load_controller_config()
+    plain = _fresh_cascade(plant.params, design, config).sources
+    edited = CascadeController(plant.params, design, config)
+    edited.inner.gain = edited.inner.gain * 1.01
+    before = _stored_entries(test_cache_dir)
+    got = _fresh_cascade(plant.params, design, config, reference=edited).sources
+    assert got.files["tr_config.h"] != plain.files["tr_config.h"]
+    assert _stored_entries(test_cache_dir) - before  # stored under a key of its own
+    text = got.files["tr_config.h"]
+    assert repr(float(edited.inner.gain.ravel(order="F")[0])) in text

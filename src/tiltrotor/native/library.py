@@ -9,15 +9,20 @@ from __future__ import annotations
 
 import ctypes
 import hashlib
+import json
 import time
+import zlib
 
+import casadi as ca
 import numpy as np
 
+from .._codec import dumps
+from ..build.cache import cache_dir, discard, exclusive, read_verified, source_hash, write_verified
 from ..build.compiler import load_library
 from ..control.baselines import GainOnlyOuterController, NominalOuterController
 from ..control.cascade import CascadeController, TubeMPCOuterLoop
 from ..control.config import ControllerConfig
-from ..control.design import ControllerDesign
+from ..control.design import DESIGN_TYPES, ControllerDesign
 from ..control.guards import ControllerInputError
 from ..control.inner import InnerController
 from ..control.outer import OuterController
@@ -28,7 +33,7 @@ from ..model.layout import NU, NX, REF_SIZE, ROLL_PITCH
 from ..model.params import PlantParameters
 from . import abi, lowering
 from .ekf import EKF_OPTIMIZE, EKF_STEM
-from .sources import CascadeSources, cascade_sources
+from .sources import GLUE_FILES, CascadeSources, cascade_sources, read_glue
 
 __all__ = ["NativeCascade", "native_library", "EVENTS", "FAULTS", "counters_dict", "solve_qp"]
 
@@ -115,17 +120,24 @@ class NativeCascade:
         ).hexdigest()
         built = _BUILT.get(key)
         if built is None:
-            if reference is None:
-                reference = CascadeController(params, design, config, planner=outer_class)
-            sources = cascade_sources(
-                reference.outer.controller,
-                reference.inner,
-                reference.shaper,
-                params,
-                config,
-                design.trim,
-                extra_functions,
-                extra_files,
+
+            def generate() -> CascadeSources:
+                ref = reference
+                if ref is None:
+                    ref = CascadeController(params, design, config, planner=outer_class)
+                return cascade_sources(
+                    ref.outer.controller,
+                    ref.inner,
+                    ref.shaper,
+                    params,
+                    config,
+                    design.trim,
+                    extra_functions,
+                    extra_files,
+                )
+
+            sources = _stored_sources(
+                _stored_key(key, design, extra_functions, reference), generate
             )
             built = (sources, native_library(sources))
             if len(_BUILT) >= _MAX_BUILT:
@@ -235,6 +247,73 @@ def _design_digest(design: ControllerDesign) -> str:
     for a in arrays:
         h.update(np.ascontiguousarray(a, dtype=float).tobytes())
     return h.hexdigest()
+
+
+def _stored_key(key: str, design: ControllerDesign, extra_functions, reference) -> str:
+    """The key of a cascade's stored sources: the library's ``key`` in this process, the
+    package's Python and C sources, CasADi's version, the whole design (its stored bytes), the
+    sizes of the extra functions and, for a ``reference`` controller given, the numbers its
+    parts carry themselves (a part edited in memory gets sources of its own)."""
+    h = hashlib.sha256(key.encode() + source_hash().encode() + ca.__version__.encode())
+    for name in GLUE_FILES:
+        h.update(read_glue(name).encode())
+    h.update(dumps(design, DESIGN_TYPES))
+    for stem, fs in sorted((extra_functions or {}).items()):
+        h.update(repr([(stem, f.name(), f.nnz_in(), f.nnz_out()) for f in fs]).encode())
+    if reference is not None:
+        outer, inner, mpc = (
+            reference.outer.controller,
+            reference.inner,
+            reference.outer.controller.mpc,
+        )
+        arrays = [inner.gain, inner.constants, outer.S_gamma, outer.q_trim, outer.R]
+        arrays += [getattr(mpc, k, None) for k in _PLANNER_ARRAYS]
+        arrays += [getattr(reference.shaper, k, None) for k in ("Ad", "Bd")]
+        for a in arrays:
+            if a is not None:
+                h.update(np.ascontiguousarray(a, dtype=float).tobytes())
+    return h.hexdigest()[:32]
+
+
+#: The planner's numbers that the generated outer step bakes in (a TubeMPC's; a planner
+#: without one of them has none to bake).
+_PLANNER_ARRAYS = ("A_list", "B_list", "P", "Q", "R", "E", "V", "W", "F", "fo", "prs_E", "prs_S")
+
+
+def _stored_sources(key: str, generate) -> CascadeSources:
+    """The cascade's C files stored under ``key`` (:func:`_stored_key`) in the verified cache
+    (``cascades/``), else ``generate()`` d and stored: generating them is 0.5-1 s of every
+    process that flies a design (a CLI command, each campaign worker), reading them 10 ms.
+    What is read is data (zlib-compressed JSON of file texts and integer or float sizes),
+    checked before use; an entry that does not decode is discarded and generated again."""
+    path = cache_dir() / "cascades" / f"{key}.json.z"
+    with exclusive(path):  # one process generates, the others wait and read
+        data = read_verified(path, "cascade sources")
+        if data is not None:
+            try:
+                return _decoded_sources(data)
+            except (ValueError, zlib.error) as exc:  # verified but written by other code
+                discard(path, f"unusable cascade sources: {exc}")
+        sources = generate()
+        blob = json.dumps({"files": sources.files, "dims": sources.dims}).encode()
+        write_verified(path, zlib.compress(blob, 1))
+    return sources
+
+
+def _decoded_sources(data: bytes) -> CascadeSources:
+    tree = json.loads(zlib.decompress(data))
+    if not isinstance(tree, dict):
+        raise ValueError("not a table of files and sizes")
+    files, dims = tree.get("files"), tree.get("dims")
+    if not isinstance(files, dict) or not all(
+        isinstance(k, str) and isinstance(v, str) for k, v in files.items()
+    ):
+        raise ValueError("its files are not texts by name")
+    if not isinstance(dims, dict) or not all(
+        isinstance(k, str) and type(v) in (int, float) for k, v in dims.items()
+    ):
+        raise ValueError("its sizes are not numbers by name")
+    return CascadeSources(files=files, dims=dims)
 
 
 class _QPLibrary:
