@@ -45,3 +45,22 @@ def test_a_cached_design_loads_without_cvxpy(design):
         "assert get_design(load_parameters(), load_controller_config())[1]"
     )
     assert "cvxpy" not in _imported_after(code)
+
+
+def test_a_flight_and_a_campaign_worker_start_without_scipy_stats():
+    """The estimator's gates and the filter-consistency bounds take chi-square quantiles
+    without ``scipy.stats`` (1-2 s of imports in every process that flies): the same numbers."""
+    code = "import tiltrotor.sim.closed_loop, tiltrotor.sim.estimator, tiltrotor.campaign.worker"
+    probe = f"{code}\nimport sys\nprint('scipy.stats' in sys.modules)"
+    out = subprocess.run(
+        [sys.executable, "-c", probe], capture_output=True, text=True, check=True, timeout=300
+    ).stdout
+    assert out.split()[-1] == "False"
+    import numpy as np
+    import scipy.stats
+
+    from tiltrotor._stats import chi2_quantile
+
+    p = np.array([0.0, 1e-6, 0.025, 0.5, 0.9, 0.95, 0.975, 0.99, 0.999999, 1.0])
+    for dof in (1, 2, 3, 4, 6, 9, 20, 41):
+        np.testing.assert_array_equal(chi2_quantile(p, dof), scipy.stats.chi2.ppf(p, dof))

@@ -32,7 +32,7 @@ import math
 import casadi as ca
 import numpy as np
 
-from .._stats import clopper_pearson
+from .._stats import chi2_quantile, clopper_pearson
 from ..build.compiler import compile_native
 from ..model.kinematics import equivalent_load_angle_function
 from ..model.layout import (
@@ -436,10 +436,8 @@ def estimation_metrics(arrays: dict, meta: dict, thresholds: Thresholds | None =
 def chi_square_interval(dof: int, probability: float) -> tuple[float, float]:
     """The two-sided interval a chi-square variable with ``dof`` degrees of freedom falls in
     with ``probability`` (equal tails)."""
-    import scipy.stats
-
     tail = 0.5 * (1.0 - probability)
-    lo, hi = scipy.stats.chi2.ppf([tail, 1.0 - tail], dof)
+    lo, hi = chi2_quantile(np.array([tail, 1.0 - tail]), dof)
     return float(lo), float(hi)
 
 

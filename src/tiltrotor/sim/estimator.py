@@ -70,8 +70,8 @@ from dataclasses import dataclass, field
 from functools import cache
 
 import numpy as np
-import scipy.stats
 
+from .._stats import chi2_quantile
 from ..build.compiler import compile_functions
 from ..model.actuators import pack_actuators
 from ..model.dynamics import pack_parameters
@@ -274,8 +274,7 @@ class ExtendedKalmanFilter:
         self._nees = functions["tr_ekf_nees"]
         self._updates = {k: functions[f"tr_ekf_update_{k}"] for k in self.kinds}
         self._gates = {
-            k: scipy.stats.chi2.ppf(config.gate_probability, MEASUREMENTS[k].size)
-            for k in self.kinds
+            k: chi2_quantile(config.gate_probability, MEASUREMENTS[k].size) for k in self.kinds
         }
         delays = [getattr(r, "delay_ms", 0.0) * 1e-3 for r in rows]
         self.depth = math.ceil(max(delays, default=0.0) / Ts) + 3
