@@ -15,11 +15,16 @@ import pytest
 
 from tiltrotor.control.prs import error_second_moments, quantile_factor, row_tightening
 
-ampyc_sets = pytest.importorskip("ampyc.utils.set_computation")
+
+@pytest.fixture(scope="module")
+def ampyc_sets():
+    """ampyc's set computations, imported by the one worker that runs these tests (its
+    imports are 4 s, which every xdist worker paid at collection)."""
+    return pytest.importorskip("ampyc.utils.set_computation")
 
 
 @pytest.mark.parametrize("level", [0.8, 0.9, 0.99])
-def test_our_prs_tightening_is_ampycs_on_its_own_example(level):
+def test_our_prs_tightening_is_ampycs_on_its_own_example(level, ampyc_sets):
     from ampyc.params import SMPCParams
     from ampyc.systems import LinearSystem
 
