@@ -146,6 +146,7 @@ def build_controller(name: str, factory: str, params, design, config):
     that runs (like a Python configuration file); what it names must build a controller
     (:func:`tiltrotor.interfaces.check_controller`), else a ConfigError (or, for what is not
     a controller, a ConformanceError) names the field."""
+    from ..control.baselines import is_built_in
     from ..interfaces import ConformanceError, check_controller
 
     field_ = f"controllers.{name}.factory"
@@ -161,7 +162,8 @@ def build_controller(name: str, factory: str, params, design, config):
             f"factory(params, design, config) failed ({exc})"
         ) from None
     try:
-        check_controller(ctl, design.trim)
+        if not is_built_in(ctl):
+            check_controller(ctl, design.trim)
     except ConformanceError as exc:  # the same kind of error, naming the field
         raise ConformanceError(
             f"{field_}: {factory!r} did not build a controller ({type(ctl).__name__}: {exc})"

@@ -31,7 +31,7 @@ import numpy as np
 
 from .._config import ConfigError, from_table, read_toml, set_path, spec, to_table
 from ..model.params import PlantParameters
-from .cascade import CascadeController
+from .cascade import CascadeController, TubeMPCOuterLoop
 from .config import ControllerConfig
 from .design import ControllerDesign
 from .mpc import MPCProblem, MPCSolution, TubeMPC
@@ -45,6 +45,7 @@ __all__ = [
     "cascade",
     "gain_only",
     "nominal_mpc",
+    "is_built_in",
 ]
 
 
@@ -163,3 +164,26 @@ def gain_only(params: PlantParameters, design: ControllerDesign, config: Control
 def nominal_mpc(params: PlantParameters, design: ControllerDesign, config: ControllerConfig):
     """Baseline (b): the cascade with a nominal MPC (no tightening, no terminal set)."""
     return CascadeController(params, design, config, planner=NominalOuterController)
+
+
+def is_built_in(controller) -> bool:
+    """Whether ``controller`` is one of the built-in cascades, part for part of exactly our
+    types (:func:`cascade`, :func:`gain_only`, :func:`nominal_mpc`, on either inner loop and
+    either shaper). The runs and the campaigns check a user's controller against the
+    interface (:func:`~tiltrotor.interfaces.check_controller`: 24 Python steps, which build
+    the Python steps' C a compiled flight never calls); the built-ins are checked by the test
+    suite instead. A subclass of any part is a user's."""
+    from .inner import InnerController
+    from .servo_inner import ServoInnerController
+    from .shaping import ReferenceFilter, SmoothStepShaper
+
+    if type(controller) is not CascadeController:
+        return False
+    outer = controller.outer
+    return (
+        type(controller.inner) in (InnerController, ServoInnerController)
+        and type(outer) is TubeMPCOuterLoop
+        and type(outer.controller)
+        in (OuterController, GainOnlyOuterController, NominalOuterController)
+        and type(controller.shaper) in (SmoothStepShaper, ReferenceFilter)
+    )

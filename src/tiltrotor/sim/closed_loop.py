@@ -24,6 +24,7 @@ import numpy as np
 
 from .._config import ConfigError
 from ..control.baselines import cascade as default_controller
+from ..control.baselines import is_built_in
 from ..control.config import ControllerConfig, load_controller_config, vehicle_controller
 from ..control.design import ControllerDesign, get_design
 from ..control.guards import ControllerInputError
@@ -475,7 +476,8 @@ def initial_state(trim, reference: Reference, scenario: Scenario) -> np.ndarray:
 def _run_controller(controller, config, params, design, delay: int):
     """The controller the run flies and the configuration it runs with: the paper's cascade
     on the nominal ``params`` (its configuration :func:`compensated` for a sensor ``delay``
-    [inner steps]) if ``controller`` is None, else the user's, checked at the design's trim.
+    [inner steps]) if ``controller`` is None, else the one given, checked at the design's trim
+    unless it is a built-in (:func:`~tiltrotor.control.baselines.is_built_in`).
 
     Returns
     -------
@@ -484,7 +486,7 @@ def _run_controller(controller, config, params, design, delay: int):
     if controller is None:
         config = compensated(config, delay)
         controller = default_controller(params, design, config)
-    else:
+    elif not is_built_in(controller):
         check_controller_once(controller, design.trim, config.inner.Ts)
     return controller, config
 
