@@ -14,7 +14,9 @@ mean (a worker's first flight included), ``outside_loop_seconds_median`` the med
 ``throughput_over_single_flight`` is one worker's throughput in simulated seconds per second
 over the real-time factor of the same flights (runs 0 to RUNS - 1) flown one after another in
 this process by the worker's own function (total simulated time over the total time of their
-loops). The flights differ in cost (their vehicles, gusts and wind are drawn): a single run's best
+loops), right before and right after the 1-worker campaign (both sums together: a load that
+drifts during the measurement weighs on both sides; ``single_flight_real_time_factor_before``
+and ``_after`` give each). The flights differ in cost (their vehicles, gusts and wind are drawn): a single run's best
 of 3, the reference before, compared one flight with the campaign's mix.
 ``throughput_over_worker_flights`` divides the same throughput by the real-time factor of the
 worker's own flights (their loops, timed in the worker while it ran the campaign, aggregated the
@@ -122,12 +124,11 @@ def _flights(runs: int) -> tuple[list[dict], float]:
 
 
 def _single_flights() -> tuple[float, float]:
-    """(real-time factor, simulated seconds per flight) of the same flights the 1-worker
+    """(total loop seconds, simulated seconds per flight) of the same flights the 1-worker
     measurement flies (runs 0 to RUNS - 1), flown one after another in this process by the
-    worker's own function: total simulated time over the total time of their loops."""
+    worker's own function."""
     rows, duration = _flights(RUNS)
-    loop_seconds = sum(duration / row["real_time_factor"] for row in rows)
-    return RUNS * duration / loop_seconds, duration
+    return sum(duration / row["real_time_factor"] for row in rows), duration
 
 
 def _outside_loop_cpu() -> tuple[float, float]:
@@ -155,8 +156,12 @@ def measure() -> dict:
     """One measurement in this process: 1 worker, the same flights alone, 2 workers."""
     load_start = os.getloadavg()[0]
     with tempfile.TemporaryDirectory() as tmp:
+        # the single flights flown right before and right after the 1-worker campaign, their
+        # loops' times summed: a machine whose load drifts slows both sides alike
+        before, duration = _single_flights()
         one = _measure(1, Path(tmp))
-        single, duration = _single_flights()
+        after, _ = _single_flights()
+        single = 2 * RUNS * duration / (before + after)
         cpu_mean, cpu_median = _outside_loop_cpu()
         two = _measure(2, Path(tmp))
     throughput = one["runs_per_hour"] * duration / 3600.0  # simulated s per s, one worker
@@ -177,6 +182,8 @@ def measure() -> dict:
         "cluster_start_seconds": two["cluster_start_seconds"],
         "warm_up_seconds": one["warm_up_seconds"],
         "single_flight_real_time_factor": single,
+        "single_flight_real_time_factor_before": RUNS * duration / before,
+        "single_flight_real_time_factor_after": RUNS * duration / after,
         "worker_flights_real_time_factor": one["flights_real_time_factor"],
         "throughput_real_time_factor_1_worker": throughput,
         "throughput_over_single_flight": throughput / single,
