@@ -140,7 +140,7 @@ def test_controller_never_outputs_nonfinite(plant, trim, inner_design):
 # ("reaction" shares this step's code: its model is tested by the relative degree and against the
 # plant's accelerations, and compiling its optimised step would add a minute to the suite)
 @pytest.mark.parametrize("decoupling", ["coupled", "literal"])
-def test_compiled_step_equals_the_python_oracle(decoupling, plant, trim):
+def test_compiled_step_equals_the_python_oracle(decoupling, plant, trim, inner_design):
     """The one-call inner step against the step written out in Python, over random states and
     references large enough to saturate thrust and torque (and to trip the singular fallback
     near gimbal lock), step after step so that the internal states are compared too."""
@@ -148,11 +148,12 @@ def test_compiled_step_equals_the_python_oracle(decoupling, plant, trim):
 
     from inner_oracle import PythonInnerStep
 
-    from tiltrotor.control.config import load_controller_config
-    from tiltrotor.control.inner import InnerController, design_inner
+    from tiltrotor.control.inner import InnerController
 
-    cfg = load_controller_config().inner
-    design = design_inner(dataclasses.replace(cfg, decoupling=decoupling))
+    # the session's design read with this decoupling: both steps take the same gain K, and
+    # the LMIs (39)-(42) do not read the decoupling (a second solve would give the same K)
+    cfg = dataclasses.replace(inner_design.config, decoupling=decoupling)
+    design = dataclasses.replace(inner_design, config=cfg)
     ctl, oracle = InnerController(plant.params, design), PythonInnerStep(plant.params, design)
     rng = np.random.default_rng(7)
     ctl.reset(trim.u)

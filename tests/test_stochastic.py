@@ -303,15 +303,18 @@ def _assert_agree(a, b):
 
 def test_loops_agree_in_the_stochastic_mode():
     """The paper's square and a recovery with a gust (rate rows active, yaw turning) in both
-    loops, to 1e-9."""
-    cfg = _stochastic_config(0.99)
+    loops, to 1e-9. The level is the module's design's (0.9, no second design): the loops read
+    the level only through the design's PRS (its tightening and sigma), arrays at any level; the
+    gust (6 N) is the one that at 0.9 still drops the rate rows (4 N did at 0.99)."""
+    cfg = _stochastic_config(0.9)
     a, b = _both(load_scenario().shortened(8.0), cfg)
     _assert_agree(a, b)
     assert a.meta["status"] == "completed"
-    gust = [{"type": "step", "channel": "x", "start": 1.0, "amplitude": 4.0}]
+    gust = [{"type": "step", "channel": "x", "start": 1.0, "amplitude": 6.0}]
     a, b = _both(_hover(5.0, position=(0.5, -0.3, 0.0), load=(0.1, 0.0), disturbance=gust), cfg)
     _assert_agree(a, b)
     assert np.count_nonzero(a["outer_active"]) >= 1  # constraints acted
+    assert a.meta["counters"]["outer_rate_dropped"] >= 1  # the rate rows too
 
 
 def test_loops_and_the_export_agree_on_the_recovery_initialisation(tmp_path, test_cache_dir):
