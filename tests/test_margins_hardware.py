@@ -103,18 +103,29 @@ def test_the_two_lag_cases_are_the_flown_lag_s_one_sided_derivatives(trim_point)
 @pytest.fixture(scope="module")
 def hover():
     """`margins` of the hardware vehicle at hover, as the command computes it (its operating
-    points cut to hover): (result, the hover row, the design)."""
+    points cut to hover): (result, the hover row, the design, the linearisations the command
+    made there: `margins.linearizations` at hover, one per rotor lag)."""
     from tiltrotor.control.design import get_design
 
     design = get_design(HW, CONFIG)[0]
+    made = []
+    linearize = margins.linearizations
+
+    def recorded(*args, **kwargs):
+        out = linearize(*args, **kwargs)
+        made.append(out[0])
+        return out
+
     with pytest.MonkeyPatch.context() as mp:
         mp.setattr(margins, "operating_points", lambda quick: [margins.OperatingPoint("hover")])
+        mp.setattr(margins, "linearizations", recorded)
         res = margins.run_margins(load_scenario(), CONFIG, HW, design)
-    return res, res["points"][0], design
+    (lins,) = made  # the one operating point's
+    return res, res["points"][0], design, lins
 
 
 def test_hover_is_linearised_with_the_actuator_states_and_the_worse_lag(hover):
-    res, row, _ = hover
+    res, row, _, _ = hover
     assert not row["lost"] and not row["constraints_active"] and row["stable"]
     assert row["plant_states"] == 22
     assert row["linearization"] == LINEARIZATION_NOTE
@@ -151,7 +162,7 @@ def test_the_margins_figure_is_drawn_from_the_results_file_alone(
     monkeypatch.setattr(margins, "run_margins", forbidden)
     monkeypatch.setattr(margins, "linearizations", forbidden)
 
-    res, row, _ = hover
+    res, row, _, _ = hover
     w = np.array(res["disk_frequencies"])
     for loop in row["loops"].values():  # the curve the figure draws has the loop's margin
         assert len(loop["curve"]) == w.size and min(loop["curve"]) == loop["alpha"]
@@ -227,11 +238,9 @@ def test_an_offset_decays_at_the_rate_of_the_dominant_eigenvalue(hover):
     offset has 1e-7 of, 0.916; the next with a share, 0.864, decays at -1.22 /s); the rate is
     the crests' over 10-20 s (the 12 ms controller: a 0.30 Hz swing at 0.941, -0.51 /s, with two
     slower modes of share 1e-9 and 3e-4). 10 % tells the mode from the next ones, and the
-    flight's nonlinearity at amplitudes of 1e-3 m and below moves the rate by far less."""
-    _, _, design = hover
-    lins, _ = margins.linearizations(
-        margins.OperatingPoint("hover"), load_scenario(), CONFIG, HW, design
-    )
+    flight's nonlinearity at amplitudes of 1e-3 m and below moves the rate by far less. The
+    linearisations are the ones `margins` made at hover (the fixture's)."""
+    _, _, design, lins = hover
     predicted = []
     for lin in lins:  # both rotor lags: the flown vehicle takes each in turn
         w, V = np.linalg.eig(lin.monodromy())
@@ -254,7 +263,7 @@ def test_the_sensor_delay_margin_is_where_hover_stops_flying(hover):
     crossed the circle). The margin is the worse rotor lag's (50 ms: 23.2 ms; 30 ms: 26.6 ms),
     so the vehicle flown has that lag both ways (the shipped one, 30 ms up and 50 ms down, still
     decays at 1.1 x the margin and grows at 1.15 x, past the 30 ms lag's)."""
-    _, row, design = hover
+    _, row, design, _ = hover
     case = f"rotor lag {HW.rotor.tau_down * 1e3:g} ms"
     assert row["plant_cases"][case]["sensor_delay_margin"] == row["sensor_delay_margin"]
     margin_ms = row["sensor_delay_margin"] * 1e3
