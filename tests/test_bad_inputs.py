@@ -28,6 +28,17 @@ def _cli(*args, timeout=300):
     )
 
 
+def _cli_here(capsys, *args):
+    """``tiltrotor ARGS`` in this process, as a finished process: the same parser and commands
+    (``python -m tiltrotor.cli`` exits with what ``main`` returns) without the start of an
+    interpreter (1-2 CPU-seconds each). A fresh process's one line: test_bad_duration."""
+    from tiltrotor.cli import main
+
+    code = main([str(a) for a in args])
+    out, err = capsys.readouterr()
+    return subprocess.CompletedProcess(args, code, out, err)
+
+
 def _one_line_error(proc, *needles, code=2):
     assert proc.returncode == code, proc.stderr
     lines = proc.stderr.strip().splitlines()
@@ -63,9 +74,9 @@ def _scenario(tmp_path, old, new):
         ),
     ],
 )
-def test_bad_scenarios_fail_before_flying(tmp_path, old, new, field):
+def test_bad_scenarios_fail_before_flying(capsys, tmp_path, old, new, field):
     f = _scenario(tmp_path, old, new)
-    _one_line_error(_cli("run", f, "--out", tmp_path / "out", "--quiet"), field)
+    _one_line_error(_cli_here(capsys, "run", f, "--out", tmp_path / "out", "--quiet"), field)
     assert not (tmp_path / "out" / "results.nc").exists()
 
 
@@ -76,71 +87,47 @@ def test_bad_duration(tmp_path, value):
     )
 
 
-def test_vehicle_that_cannot_hover(tmp_path):
+def test_vehicle_that_cannot_hover(capsys, tmp_path):
     f = _edited(tmp_path, default_parameter_path(), "thrust_max = 15.0", "thrust_max = 5")
-    _one_line_error(_cli("run", "--params", f, "--quiet", "--out", tmp_path), str(f), "hover")
+    _one_line_error(
+        _cli_here(capsys, "run", "--params", f, "--quiet", "--out", tmp_path), str(f), "hover"
+    )
     g = _edited(tmp_path, default_parameter_path(), "beta_deg = 5.0", "beta_deg = 89.9", "b.toml")
-    _one_line_error(_cli("trim", "--params", g), "geometry.beta_deg", "cannot hover")
+    _one_line_error(_cli_here(capsys, "trim", "--params", g), "geometry.beta_deg", "cannot hover")
 
 
-def test_output_paths_checked_before_the_run(tmp_path):
+def test_output_paths_checked_before_the_run(capsys, tmp_path):
     blocker = tmp_path / "file"
     blocker.write_text("")
     t0 = time.perf_counter()
-    _one_line_error(_cli("run", "--out", blocker / "sub", "--quiet"), "--out")
+    _one_line_error(_cli_here(capsys, "run", "--out", blocker / "sub", "--quiet"), "--out")
     _one_line_error(
-        _cli("run", "--out", tmp_path / "o", "--metrics-json", tmp_path, "--quiet"),
+        _cli_here(capsys, "run", "--out", tmp_path / "o", "--metrics-json", tmp_path, "--quiet"),
         "--metrics-json",
     )
     # not a timing assertion on the product: a run of the paper scenario would take > 30 s
     assert time.perf_counter() - t0 < 30
 
 
-def test_infeasible_inner_rho_names_the_field(tmp_path):
+def test_infeasible_inner_rho_names_the_field(capsys, tmp_path):
     from tiltrotor.control.config import default_controller_path
 
     f = _edited(tmp_path, default_controller_path(), "rho = 9.0", "rho = 0.01")
     # a design that fails is exit 4 (EXIT_DESIGN_FAILED), not bad input (issue 19)
-    _one_line_error(_cli("design", "--controller", f), "inner.rho = 0.01", "infeasible", code=4)
+    _one_line_error(
+        _cli_here(capsys, "design", "--controller", f), "inner.rho = 0.01", "infeasible", code=4
+    )
 
 
-def test_plot_of_a_bad_file_names_it(tmp_path):
+def test_plot_of_a_bad_file_names_it(capsys, tmp_path):
     junk = tmp_path / "junk.nc"
     junk.write_bytes(b"not hdf5 at all")
-    _one_line_error(_cli("plot", junk), str(junk))
-    _one_line_error(_cli("plot", tmp_path / "missing.nc"), "missing.nc")
+    _one_line_error(_cli_here(capsys, "plot", junk), str(junk))
+    _one_line_error(_cli_here(capsys, "plot", tmp_path / "missing.nc"), "missing.nc")
 
 
-def test_interrupt_keeps_the_results(tmp_path, design):
-    out = tmp_path / "out"
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "tiltrotor.cli", "run", "--out", str(out), "--no-figures"]
-        + ["--duration", "3600"],  # an hour of flight: still running when interrupted
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-        # a suite started in the background inherits an ignored SIGINT, which Python keeps;
-        # a terminal's Ctrl-C is what the test imitates
-        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
-    )
-    # wait until the loop runs (the progress bar prints), then Ctrl-C
-    deadline = time.monotonic() + 240
-    seen = ""
-    while "closed loop" not in seen and time.monotonic() < deadline:
-        seen += os.read(proc.stderr.fileno(), 4096).decode(errors="replace")
-    time.sleep(1.0)
-    proc.send_signal(signal.SIGINT)
-    _, err = proc.communicate(timeout=60)
-    assert proc.returncode == 130, err
-    last = err.strip().splitlines()[-1]
-    assert last.startswith("tiltrotor: interrupted at t = ") and "Traceback" not in err
-    from tiltrotor.sim.results import Results
-
-    res = Results.load(out / "results.nc")
-    assert res.meta["status"] == "interrupted"
-    n = res["t"].size
-    assert 1 < n < 3600 / 0.012 and np.isfinite(res["x"]).all()
-    assert json.loads((out / "metrics.json").read_text())["status"] == "interrupted"
+# Ctrl-C and SIGTERM during a flight (exit 130 or 143, the results so far): test_quiet_interrupt's
+# test_run_interrupted_keeps_its_results
 
 
 def test_controllers_refuse_non_finite_inputs(design, plant):
@@ -193,16 +180,16 @@ def test_json_output_is_strict():
     assert json.loads(text) == {"a": None, "b": [1.0, None], "c": "x"}
 
 
-def test_open_loop_tumble_stops_cleanly_and_keeps_its_data(tmp_path):
+def test_open_loop_tumble_stops_cleanly_and_keeps_its_data(capsys, tmp_path):
     import xarray as xr
 
-    proc = _cli("openloop", "--out", tmp_path, "--duration", "3")
+    proc = _cli_here(capsys, "openloop", "--out", tmp_path, "--duration", "3")
     assert proc.returncode == 3 and "Traceback" not in proc.stderr
     assert proc.stderr.strip().startswith("tiltrotor: lost control at t = ")
     with xr.open_dataset(tmp_path / "openloop.nc") as ds:
         assert ds.attrs["status"] == "diverged" and list(ds["x"].dims) == ["time", "state"]
         assert np.isfinite(ds["x"].values).all() and ds["time"].size > 10
-    ok = _cli("openloop", "--out", tmp_path / "short", "--duration", "1")
+    ok = _cli_here(capsys, "openloop", "--out", tmp_path / "short", "--duration", "1")
     assert ok.returncode == 0, ok.stderr
 
 
@@ -1142,76 +1129,11 @@ def test_a_compiled_function_without_its_symbols_is_rebuilt(tmp_path, monkeypatc
     np.testing.assert_allclose(f([1.0, 2.0]), [2.0, 4.0])
 
 
-def _started(proc, marker: str, timeout: float = 240) -> None:
-    """Read the child's stderr until ``marker`` shows (the loop is running)."""
-    deadline = time.monotonic() + timeout
-    seen = ""
-    while marker not in seen and time.monotonic() < deadline:
-        chunk = os.read(proc.stderr.fileno(), 4096).decode(errors="replace")
-        if not chunk:
-            break
-        seen += chunk
-    assert marker in seen, seen
-
-
-def test_sigterm_keeps_the_results_like_ctrl_c(tmp_path, design):
-    # I4: a job scheduler's SIGTERM gave exit 143 and no results.nc
-    out = tmp_path / "out"
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "tiltrotor.cli", "run", "--out", str(out), "--no-figures"]
-        + ["--duration", "3600"],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
-    _started(proc, "closed loop")
-    time.sleep(1.0)
-    proc.send_signal(signal.SIGTERM)
-    _, err = proc.communicate(timeout=60)
-    assert proc.returncode == 143, err
-    last = err.strip().splitlines()[-1]
-    assert last.startswith("tiltrotor: interrupted at t = ") and "by SIGTERM" in last, err
-    assert "Traceback" not in err
-    from tiltrotor.sim.results import Results
-
-    res = Results.load(out / "results.nc")
-    assert res.meta["status"] == "interrupted" and res["t"].size > 1
-    assert not list(out.glob("*.tmp"))
-
-
-def test_a_huge_campaign_starts_at_once_and_stops_within_seconds(tmp_path, design):
-    # I7: --runs 1000000 stored nothing in 150 s, held 717 MB and ignored Ctrl-C for 120 s.
-    # Ctrl-C to the command alone; SIGTERM to it is test_quiet_interrupt's
-    # test_campaign_interrupted_mid_flight[sigterm-main] (a million runs, stopped within
-    # seconds, one line): one campaign command fewer to start
-    import pandas as pd
-
-    f = _campaign_file(tmp_path / "c.toml")
-    store = tmp_path / "st"
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "tiltrotor.cli", "campaign", str(f), "--runs", "1000000"]
-        + ["--workers", "1", "--store", str(store), "--quiet"],
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.PIPE,
-        text=True,
-        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
-    )
-    deadline = time.monotonic() + 180
-    while not list(store.glob("part-*.parquet")) and time.monotonic() < deadline:
-        assert proc.poll() is None, proc.stderr.read()
-        time.sleep(0.2)
-    assert list(store.glob("part-*.parquet")), "no row stored"
-    proc.send_signal(signal.SIGINT)
-    t0 = time.monotonic()
-    _, err = proc.communicate(timeout=60)
-    stopped = time.monotonic() - t0
-    assert proc.returncode == 130, err
-    assert stopped < 15, stopped
-    lines = err.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("tiltrotor: interrupted: "), err
-    rows = pd.read_parquet(store)
-    assert len(rows) >= 1 and not rows["run"].duplicated().any()
-    assert f"{len(rows)} of 1000000 rows stored" in lines[0]
+# I4 (SIGTERM gave exit 143 and no results.nc): test_quiet_interrupt's
+# test_run_interrupted_keeps_its_results. I7 (--runs 1000000 stored nothing in 150 s, held 717
+# MB and ignored Ctrl-C for 120 s): test_quiet_interrupt's test_campaign_interrupted_mid_flight,
+# a million runs interrupted mid-flight by Ctrl-C to the process group or SIGTERM to the group
+# or the command alone
 
 
 def test_a_closed_stdout_is_not_a_traceback(tmp_path):

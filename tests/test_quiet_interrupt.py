@@ -174,7 +174,10 @@ def _one_interrupted_line(err: str, sig: int) -> tuple[int, int]:
 
 # Ctrl-C with two workers; the SIGTERMs with one: a signal reaches one worker as it reaches
 # two (the group's, or the command's close), and each worker process costs the suite about
-# 5 CPU-seconds to start (its imports and its controller)
+# 5 CPU-seconds to start (its imports and its controller). Ctrl-C to the command alone (not its
+# group) is not flown: there the main process stops as on SIGTERM to it alone (sigterm-main:
+# its SIGTERM handler raises cli.Terminated, a KeyboardInterrupt, where Ctrl-C raises its own;
+# the workers get no signal), and the workers ignore Ctrl-C (sigint-group)
 @pytest.mark.parametrize(
     "sig, code, group, workers",
     [
@@ -237,19 +240,35 @@ def _steps(err: bytearray) -> int:
     return int(counts[-1]) if counts else 0
 
 
+# Ctrl-C in the Python loop, SIGTERM in the compiled loop (to the command alone, as timeout(1)
+# sends it; `run` has no process of its own in its group): each loop catches the
+# KeyboardInterrupt the signal raises in the main thread (SIGTERM's handler raises
+# cli.Terminated, a KeyboardInterrupt, where Ctrl-C raises its own), and the command words
+# the signal (its exit code, " by SIGTERM") whichever loop flew: the other two pairs would fly
+# the same code, each a command of about 4 CPU-seconds more
 @pytest.mark.parametrize(
-    "sig, code, word",
-    [(signal.SIGINT, 130, ""), (signal.SIGTERM, 143, " by SIGTERM")],
-    ids=["sigint", "sigterm"],
+    "sig, code, word, loop, duration, group",
+    [
+        (signal.SIGINT, 130, "", "python", 50.0, True),  # the paper scenario's duration
+        (signal.SIGTERM, 143, " by SIGTERM", "compiled", 3600.0, False),
+    ],
+    ids=["sigint-python", "sigterm-compiled"],
 )
-def test_run_interrupted_keeps_its_results(command, tmp_path, design, sig, code, word):
+def test_run_interrupted_keeps_its_results(
+    command, tmp_path, design, sig, code, word, loop, duration, group
+):
+    import json
+
+    import numpy as np
+
     from tiltrotor.sim.results import Results
 
     out_dir = tmp_path / "out"
-    # the Python loop: a flight of seconds, long enough to be interrupted halfway
-    cmd = command("run", "--loop", "python", "--no-figures", "--out", out_dir)
+    # a flight long enough to be interrupted halfway: the Python loop's paper flight, the
+    # compiled loop's hour
+    cmd = command("run", "--loop", loop, "--duration", duration, "--no-figures", "--out", out_dir)
     cmd.wait_for(lambda: _steps(cmd.err) >= 5, "flown step")
-    cmd.send(sig, group=True)
+    cmd.send(sig, group=group)
     rc, out, err = cmd.finish()
     _assert_no_traceback(out, err)
     assert rc == code, err
@@ -258,11 +277,14 @@ def test_run_interrupted_keeps_its_results(command, tmp_path, design, sig, code,
         rf"tiltrotor: interrupted at t = ([0-9.]+) s{word} \(results so far: (.+)\)", last
     )
     assert m, last
+    assert Path(m[2]).samefile(out_dir / "results.nc")
     res = Results.load(m[2])
     assert res.meta["status"] == "interrupted"
     t = res.arrays["t"]
-    duration = 50.0  # the paper scenario's
-    assert 0 < t[-1] < duration and abs(t[-1] - float(m[1])) <= 0.05 * duration
+    assert t.size > 1 and 0 < t[-1] < duration and abs(t[-1] - float(m[1])) <= 0.05 * duration
+    assert np.isfinite(res["x"]).all()
+    assert json.loads((out_dir / "metrics.json").read_text())["status"] == "interrupted"
+    assert not list(out_dir.glob("*.tmp"))  # the results written whole
 
 
 # ---------------------------------------------------------------------------------------------
