@@ -46,6 +46,7 @@ __all__ = [
     "pack_actuators",
     "actuated_xdot_function",
     "actuated_interval_function",
+    "actuated_rk4_step",
     "actuated_step_function",
 ]
 
@@ -173,9 +174,10 @@ def actuated_xdot_function() -> ca.Function:
     )
 
 
-def actuated_interval_function(n_sub: int) -> ca.Function:
-    """``(xa, u, d, p, a, h) -> (xa(t + n_sub h), effort at t)``: n_sub RK4 steps of h [s] with
-    u and d held (zero-order hold)."""
+@cache
+def actuated_rk4_step() -> ca.Function:
+    """``plant_act_rk4_step(xa, u, d, p, a, h) -> (xa(t + h), effort at t)``: one RK4 step of
+    h [s] with u and d held (SX)."""
     f = actuated_xdot_function()
     x, u = ca.SX.sym("xa", NXA), ca.SX.sym("u", NU)
     d, p, av, h = ca.SX.sym("d", ND), ca.SX.sym("p", NP), ca.SX.sym("a", NA), ca.SX.sym("h")
@@ -183,11 +185,17 @@ def actuated_interval_function(n_sub: int) -> ca.Function:
     k2 = f(x + h / 2 * k1, u, d, p, av)[0]
     k3 = f(x + h / 2 * k2, u, d, p, av)[0]
     k4 = f(x + h * k3, u, d, p, av)[0]
-    step = ca.Function(
+    return ca.Function(
         "plant_act_rk4_step",
         [x, u, d, p, av, h],
         [x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4), effort],
     )
+
+
+def actuated_interval_function(n_sub: int) -> ca.Function:
+    """``(xa, u, d, p, a, h) -> (xa(t + n_sub h), effort at t)``: n_sub RK4 steps of h [s] with
+    u and d held (zero-order hold)."""
+    step = actuated_rk4_step()
     X, U = ca.MX.sym("xa", NXA), ca.MX.sym("u", NU)
     D, P, A, H = ca.MX.sym("d", ND), ca.MX.sym("p", NP), ca.MX.sym("a", NA), ca.MX.sym("h")
     xk, effort0 = step(X, U, D, P, A, H)

@@ -13,13 +13,14 @@ from functools import cache
 import casadi as ca
 import numpy as np
 
-from ..build.compiler import compile_native
+from ..build.compiler import compile_native, compile_repeated
 from .dynamics import ND, NP, NU, NX, symbolic_model
 
 __all__ = ["PlantSimulator", "SimulationError", "rk4_interval_function", "MAX_SUBSTEPS"]
 
-#: Most RK4 steps in one interval: the fused function unrolls them, so its C code grows with the
-#: count (about 20 kB per step; 120,000 steps of 0.1 us in 12 ms made 23 MB and minutes of gcc).
+#: Most RK4 steps in one interval: the symbolic interval function unrolls them, so it grows with
+#: the count (compiled unrolled, 120,000 steps of 0.1 us in 12 ms once made 23 MB of C and
+#: minutes of gcc; the compiled one is now a loop over one step's object, build.compiler).
 MAX_SUBSTEPS = 400
 
 
@@ -51,8 +52,9 @@ def plant_step_functions() -> tuple[ca.Function, ca.Function]:
     return rk4, vel
 
 
-def rk4_interval_function(n_sub: int) -> ca.Function:
-    """Symbolic function ``(x, u, d, p, h) -> x(t + n_sub h)``: n_sub RK4 steps with ZOH u, d."""
+@cache
+def _rk4_step() -> ca.Function:
+    """``plant_rk4_step(x, u, d, p, h) -> x(t + h)``: one RK4 step with ZOH u, d (SX)."""
     f = _xdot_function()
     x = ca.SX.sym("x", NX)
     u = ca.SX.sym("u", NU)
@@ -63,7 +65,12 @@ def rk4_interval_function(n_sub: int) -> ca.Function:
     k2 = f(x + h / 2 * k1, u, d, p)
     k3 = f(x + h / 2 * k2, u, d, p)
     k4 = f(x + h * k3, u, d, p)
-    step = ca.Function("plant_rk4_step", [x, u, d, p, h], [x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)])
+    return ca.Function("plant_rk4_step", [x, u, d, p, h], [x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)])
+
+
+def rk4_interval_function(n_sub: int) -> ca.Function:
+    """Symbolic function ``(x, u, d, p, h) -> x(t + n_sub h)``: n_sub RK4 steps with ZOH u, d."""
+    step = _rk4_step()
     X = ca.MX.sym("x", NX)
     U = ca.MX.sym("u", NU)
     D = ca.MX.sym("d", ND)
@@ -79,7 +86,8 @@ def rk4_interval_function(n_sub: int) -> ca.Function:
 
 @cache
 def _native_interval(n_sub: int):
-    return compile_native(rk4_interval_function(n_sub))
+    # a loop over the step's own object, which every substep count shares
+    return compile_repeated(rk4_interval_function(n_sub), _rk4_step(), n_sub)
 
 
 @cache
@@ -89,9 +97,9 @@ def _native_xdot():
 
 @cache
 def _native_actuated_interval(n_sub: int):
-    from .actuators import actuated_interval_function
+    from .actuators import actuated_interval_function, actuated_rk4_step
 
-    return compile_native(actuated_interval_function(n_sub))
+    return compile_repeated(actuated_interval_function(n_sub), actuated_rk4_step(), n_sub)
 
 
 @cache
