@@ -253,20 +253,25 @@ def test_flights_batched_per_task_are_the_flights_flown_one_per_task(
 
 
 def test_sigkill_then_resume_gives_every_row_once(tmp_path, design, shared):
-    # enough flight time (compiled: ~0.1 s of wall time per 30 s flight) to kill it halfway
-    runs = 40
+    # enough flights to kill it halfway: the first row is stored as soon as it is flown (the
+    # next part FLUSH_SECONDS later), the other 15 take a second or more on the two workers
+    # (~0.1-0.3 s of wall time per 30 s flight on a warm worker)
+    runs = 16
     path = _campaign(tmp_path, runs=runs, duration=30.0)
     store = tmp_path / "killed"
     cmd = [sys.executable, "-m", "tiltrotor.cli", "campaign", str(path), "--store", str(store)]
-    # the killed command with a LocalCluster of its own (one worker: the kill ends it as it
-    # ends two); the resume on the module's running cluster (`--scheduler`), which saves the
-    # start of another cluster and of its worker processes
+    # both commands on the module's running cluster (`--scheduler`): the command alone writes
+    # the store, the workers of its cluster (its own LocalCluster, or a running one) fly its
+    # rows and never touch it; a cluster of its own would start a worker process and build
+    # its controllers for a few flights
     proc = subprocess.Popen(
-        [*cmd, "--workers", "1", "--quiet"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+        [*cmd, "--scheduler", shared["scheduler"], "--quiet"],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
     )
     deadline = time.monotonic() + 240
     while not list(store.glob("part-*.parquet")) and time.monotonic() < deadline:
-        time.sleep(0.1)
+        time.sleep(0.02)
     proc.send_signal(signal.SIGKILL)
     proc.wait()
     before = len(read_store(store))

@@ -146,7 +146,10 @@ def test_the_design_key_holds_the_stochastic_settings():
 
 
 def _qp_at(mpc, iota, z, x):
-    o = mpc.evaluate(iota, z)
+    # the CasADi function itself, as analyses read it (1 ms a call): the QP is what these tests
+    # check, and a compile of it (4-6 CPU-s in a fresh cache, a second for the robust variant)
+    # is the compiled wrapper's, which test_outer checks against this evaluation
+    o = mpc.evaluate(iota, z, compiled=False)
     o["f"] = o["f"] + o["Fd"] @ (x - z)
     return o
 
@@ -180,7 +183,7 @@ def test_the_qp_is_the_indirect_feedback_problem(stochastic_design):
     x = z + 0.05 * rng.normal(size=10)
     o = _qp_at(mpc, iota, z, x)
     robust = OuterController(load_parameters(), dataclasses.replace(d.outer, prs=None)).mpc
-    r = robust.evaluate(iota, z)
+    r = robust.evaluate(iota, z, compiled=False)
     np.testing.assert_array_equal(o["H"], r["H"])
     np.testing.assert_array_equal(o["C"], r["C"])
     o2 = _qp_at(mpc, iota, z, x + 0.3 * rng.normal(size=10))
