@@ -695,7 +695,13 @@ def test_a_ctrl_c_while_rows_are_stored_counts_what_was_stored(tmp_path):
 
     flights = object.__new__(_Flights)
     flights.buffer, flights.stored, flights.target = [{"run": 0}, {"run": 1}], 3, Target()
-    with pytest.raises(KeyboardInterrupt):
-        flights.flush()
+    # Python's own Ctrl-C handler, as in a terminal (a suite started in the background by a
+    # shell without job control inherits an ignored SIGINT)
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            flights.flush()
+    finally:
+        signal.signal(signal.SIGINT, previous)
     assert Target.written == [{"run": 0}, {"run": 1}]
     assert flights.stored == 5 and flights.buffer == []

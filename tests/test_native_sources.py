@@ -157,8 +157,23 @@ def _fresh_cascade(params, design, config, **kw):
         library._BUILT.update(saved)
 
 
-def _stored_entries(cache) -> set:
-    return {p.name for p in (Path(cache) / "cascades").glob("*.json.z")}
+def _payload(entry: Path) -> bytes | None:
+    """A stored cascade entry's JSON text, None where it does not decompress (a kept test
+    cache keeps entries the damage test below left under keys no later run rewrote)."""
+    try:
+        return zlib.decompress(entry.read_bytes())
+    except zlib.error:
+        return None
+
+
+def _entries_holding(cache, files: dict) -> set:
+    """The names of the stored cascade entries whose files are ``files`` (a kept test cache
+    holds those of earlier runs too)."""
+    return {
+        p.name
+        for p in (Path(cache) / "cascades").glob("*.json.z")
+        if (text := _payload(p)) is not None and json.loads(text)["files"] == files
+    }
 
 
 def test_stored_sources_are_the_generated_ones_and_a_bad_entry_is_generated_again(
@@ -182,9 +197,7 @@ def test_stored_sources_are_the_generated_ones_and_a_bad_entry_is_generated_agai
     text = json.dumps({"files": generated.files, "dims": generated.dims}).encode()
     # this cascade's entry (with a kept test cache, those of earlier sources too: all damaged)
     entries = [
-        p
-        for p in (Path(test_cache_dir) / "cascades").glob("*.json.z")
-        if zlib.decompress(p.read_bytes()) == text
+        p for p in (Path(test_cache_dir) / "cascades").glob("*.json.z") if _payload(p) == text
     ]
     assert entries
     again = _fresh_cascade(plant.params, design, config).sources
@@ -216,9 +229,10 @@ def test_a_part_edited_in_memory_gets_sources_of_its_own(design, plant, test_cac
     plain = _fresh_cascade(plant.params, design, config).sources
     edited = CascadeController(plant.params, design, config)
     edited.inner.gain = edited.inner.gain * 1.01
-    before = _stored_entries(test_cache_dir)
     got = _fresh_cascade(plant.params, design, config, reference=edited).sources
     assert got.files["tr_config.h"] != plain.files["tr_config.h"]
-    assert _stored_entries(test_cache_dir) - before  # stored under a key of its own
+    # stored under a key of its own, beside the unedited one's
+    assert _entries_holding(test_cache_dir, got.files)
+    assert _entries_holding(test_cache_dir, plain.files)
     text = got.files["tr_config.h"]
     assert repr(float(edited.inner.gain.ravel(order="F")[0])) in text

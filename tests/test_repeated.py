@@ -50,15 +50,15 @@ def test_another_count_compiles_only_its_loop(test_cache_dir):
     """The step's object is compiled once: a count not built before adds a loop object and no
     step object."""
 
-    def objects(stem: str) -> set:
-        return set(Path(test_cache_dir).glob(f"{stem}_*.o"))
+    def objects(stem: str = "") -> set:
+        return set(Path(test_cache_dir).glob(f"{stem}*.o"))
 
     compile_repeated(rk4_interval_function(2), _rk4_step(), 2)
-    steps = objects("plant_rk4_step")
-    assert len(steps) >= 1
-    loops = objects("plant_rk4_x37")
+    assert objects("plant_rk4_step_")
+    before = objects()
     f = compile_repeated(rk4_interval_function(37), _rk4_step(), 37)
-    assert objects("plant_rk4_step") == steps and objects("plant_rk4_x37") - loops
+    # the count's loop object, and nothing else new (a kept test cache may hold it already)
+    assert objects("plant_rk4_x37_") and objects() - before <= objects("plant_rk4_x37_")
     p = pack_parameters(load_parameters())
     x = np.zeros(20)
     x[[3, 4]] = 0.05
