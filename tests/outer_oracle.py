@@ -60,7 +60,9 @@ class NumpyOuterStep:
         has_qp = hasattr(planner, "qp_expressions")
         err_meas = self._measured
         if has_qp:
-            o = planner.evaluate(iota, x0)
+            # the QP's CasADi function itself (the numbers of its compiled wrapper, which
+            # test_outer checks; no compile of a wrapper per design for an oracle's steps)
+            o = planner.evaluate(iota, x0, compiled=False)
             w = np.asarray(cfg.rate_weight, dtype=float)
             if np.any(w > 0):  # the cost on the command's change: + sum_j w_j (g_0,j - prev_j)^2
                 o["H"] = o["H"] + np.diag(np.concatenate([2 * w, np.zeros(o["H"].shape[0] - 2)]))

@@ -130,7 +130,10 @@ def test_compiled_mpc_equals_uncondensed_oracle(outer_design, controller, hard, 
         x0 = rng.normal(0, 1, 10) * SCALE * 3
         iota, _ = outer_design.lpv.weights(zeta)
         mpc.reset()
-        sol, K, _, _ = mpc.solve_at(iota, x0)
+        # the compiled wrapper on the shipped planner; the CasADi function itself (the same
+        # numbers, 0.3 ms a call) on the other policies, each a planner of its own
+        o = mpc.evaluate(iota, x0, compiled=policy == "terminal")
+        sol, K = mpc.solve_pre(o, x0), o["K"]
         status, g, K_ref, hE, hV, t_rhs = _oracle_tube_mpc(outer_design, zeta, x0, policy)
         np.testing.assert_allclose(K, K_ref, rtol=1e-12, atol=1e-12 * np.abs(K_ref).max())
         np.testing.assert_allclose(sol.problem.tightened_E, np.array(m.E) - hE, atol=1e-12)

@@ -204,22 +204,26 @@ def test_a_long_step_shows_progress_after_two_seconds_on_a_terminal(monkeypatch)
     import sys
     import time
 
-    from tiltrotor.build.progress import SHOW_AFTER, stage
+    from tiltrotor.build import progress
+    from tiltrotor.build.progress import stage
 
     class Terminal(io.StringIO):
         def isatty(self):
             return True
 
+    assert progress.SHOW_AFTER == 2.0  # the shipped threshold; flown here at a tenth of it
+    after = progress.SHOW_AFTER / 10
+    monkeypatch.setattr(progress, "SHOW_AFTER", after)
     term = Terminal()
     monkeypatch.setattr(sys, "stderr", term)
     with stage("quick"):
         pass
     assert "quick" not in term.getvalue()
     with stage("slow step"):
-        time.sleep(SHOW_AFTER + 1.5)
+        time.sleep(after + 0.5)
     assert "slow step" in term.getvalue()
     log = io.StringIO()  # not a terminal: no progress lines
     monkeypatch.setattr(sys, "stderr", log)
     with stage("slow again"):
-        time.sleep(SHOW_AFTER + 1.5)
+        time.sleep(after + 0.5)
     assert log.getvalue() == ""
