@@ -532,3 +532,24 @@ def test_cli_falls_back_to_a_temporary_cache_with_one_warning(tmp_path):
     assert f"({blocker} is a file)" in lines[0] and f"temporary cache {tmp}" in lines[0]
     assert (tmp_path / "out" / "openloop.nc").exists()
     assert list(tmp.iterdir()) == []  # the temporary cache is removed at exit
+
+
+def test_a_damaged_entry_warns_from_python_c_code(tmp_path, monkeypatch):
+    """A damaged entry read by code run as ``python -c`` (whose ``__main__`` is loaded by the
+    built-in importer, which has no source to show) warns like any other caller: the warning
+    once asked that loader for its source line and raised ImportError instead."""
+    import importlib.machinery
+
+    monkeypatch.setenv("TILTROTOR_CACHE", str(tmp_path / "c"))
+    entry = cache_dir() / "entry.bin"
+    write_verified(entry, b"payload")
+    entry.write_bytes(b"damaged")
+    code = compile("read_verified(entry, 'an entry')", "<string>", "exec")
+    main = {  # the globals `python -c` runs its code in
+        "__name__": "__main__",
+        "__loader__": importlib.machinery.BuiltinImporter,
+        "read_verified": read_verified,
+        "entry": entry,
+    }
+    with pytest.warns(CacheWarning, match="damaged cache entry"):
+        exec(code, main)

@@ -85,7 +85,9 @@ def _warn(message: str) -> None:
     """Emit a :class:`CacheWarning` every time, attributed to the first caller outside the
     package. ``warnings.warn`` shows a message only once per location and text under Python's
     default filter, which hid the second damaged entry of a process; ``warn_explicit`` without a
-    registry keeps the user's filters (``-W error``, ``ignore``) and drops only that memory."""
+    registry keeps the user's filters (``-W error``, ``ignore``) and drops only that memory.
+    No ``module_globals``: for a caller in ``python -c`` code its ``__loader__`` (the built-in
+    importer) raises ImportError when asked for the source line."""
     frame = sys._getframe(1)
     while frame.f_back is not None and frame.f_code.co_filename.startswith(_PACKAGE_DIRS):
         frame = frame.f_back
@@ -96,7 +98,6 @@ def _warn(message: str) -> None:
         frame.f_lineno,
         module=frame.f_globals.get("__name__", "tiltrotor"),
         registry=None,
-        module_globals=frame.f_globals,
     )
 
 
