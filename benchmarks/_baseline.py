@@ -3,7 +3,8 @@ package from ``--baseline SRC`` (e.g. ``/work/main/src``, or a worktree of an ol
 prepares once, and flies on request, so that the two alternate on the same machine load.
 
 The child speaks one JSON line per request on stdout; what it runs is the public API
-(``run_closed_loop``), which every revision has.
+(``run_closed_loop``), which every revision has (``load_scenario`` in
+``tiltrotor.scenario`` or, before that package, ``tiltrotor.sim``).
 """
 
 from __future__ import annotations
@@ -19,7 +20,10 @@ import numpy as np
 from tiltrotor.control.config import load_controller_config
 from tiltrotor.control.design import get_design
 from tiltrotor.model import load_parameters
-from tiltrotor.scenario.scenario import load_scenario
+try:
+    from tiltrotor.scenario.scenario import load_scenario
+except ImportError:  # a tree from before the scenario package (issue 33's 17c633b)
+    from tiltrotor.sim.scenario import load_scenario
 from tiltrotor.sim.closed_loop import run_closed_loop
 scenario, params, config = load_scenario(), load_parameters(), load_controller_config()
 design, _ = get_design(params, config)

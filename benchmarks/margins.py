@@ -3,7 +3,8 @@ the steady states, linearisation, disk and delay margins) timed in a fresh proce
 CPU seconds (the process and its workers), the design cached beforehand. With ``--reference
 SRC`` (another checkout's ``src``, e.g. the main branch's) that checkout's command runs in the
 same benchmark, alternating, and the figures of both are compared: the largest relative
-difference of every number both give (and the keys only one of them gives).
+difference of every number both give (and the keys only one of them gives, and the lists
+whose lengths differ).
 ``--params hardware`` times the vehicle with actuator dynamics (issue 31) instead of the paper's
 (its own controller, as the command chooses it).
 
@@ -44,16 +45,21 @@ def _command(src: Path, args: list[str]) -> tuple[str, float, float]:
     return out.stdout, wall, cpu
 
 
-def _differences(a, b, path=(), out=None) -> dict:
+def _differences(a, b, path=(), out=None, uneven=None) -> dict:
     """The largest relative difference per number (keyed by its path without list indices)
-    of the keys both give."""
+    of the keys both give; the paths of lists of another length in the two go to ``uneven``
+    (a set), not compared."""
     out = {} if out is None else out
     if isinstance(a, dict):
         for k in a.keys() & b.keys():
-            _differences(a[k], b[k], (*path, k), out)
+            _differences(a[k], b[k], (*path, k), out, uneven)
     elif isinstance(a, list):
+        if not isinstance(b, list) or len(a) != len(b):
+            if uneven is not None:
+                uneven.add("/".join(path))
+            return out
         for u, v in zip(a, b, strict=True):
-            _differences(u, v, path, out)
+            _differences(u, v, path, out, uneven)
     elif isinstance(a, float | int) and not isinstance(a, bool):
         same = a == b or (math.isnan(a) and math.isnan(b))
         r = 0.0 if same else abs(a - b) / max(abs(a), abs(b))
@@ -106,7 +112,9 @@ def run(args) -> dict:
         "load_average_all": loads["ours"],
     }
     if args.reference:
-        diff = _differences(figures["reference"], figures["ours"])
+        uneven: set = set()
+        diff = _differences(figures["reference"], figures["ours"], uneven=uneven)
+        worst = sorted(diff.items(), key=lambda kv: -kv[1])[:8]
         out |= {
             "reference_wall_seconds": min(w for w, _ in times["reference"]),
             "reference_wall_seconds_all": [w for w, _ in times["reference"]],
@@ -114,6 +122,8 @@ def run(args) -> dict:
             "reference_cpu_seconds_all": [c for _, c in times["reference"]],
             "reference_load_average_all": loads["reference"],
             "max_relative_difference": max(diff.values()),
+            "largest_relative_differences": dict(worst),
+            "lists_of_another_length": sorted(uneven),
             "keys_only_in_one": sorted(_only_in_one(figures["reference"], figures["ours"])),
         }
         out["speedup"] = out["reference_wall_seconds"] / out["wall_seconds"]
