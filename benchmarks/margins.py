@@ -30,10 +30,20 @@ OURS = Path(__file__).resolve().parents[1] / "src"
 _CLI = "import sys; from tiltrotor.cli import main; sys.exit(main(sys.argv[1:]))"
 
 
-def _command(src: Path, args: list[str]) -> tuple[str, float, float]:
-    """Run ``tiltrotor ARGS`` with the package at ``src``: (stdout, wall [s], CPU [s] of the
-    process and its children)."""
+def _reference_cache() -> str:
+    """The reference checkout's cache: beside ours, not in it (another revision may name an
+    entry as ours does and store it in another form; sharing one directory, each would find
+    the other's entries damaged and rebuild them inside the timing)."""
+    ours = os.environ.get("TILTROTOR_CACHE") or str(Path.home() / ".cache" / "tiltrotor")
+    return ours.rstrip(os.sep) + "-reference"
+
+
+def _command(src: Path, args: list[str], cache: str | None = None) -> tuple[str, float, float]:
+    """Run ``tiltrotor ARGS`` with the package at ``src`` (and the cache directory ``cache``,
+    default ours): (stdout, wall [s], CPU [s] of the process and its children)."""
     env = dict(os.environ, PYTHONPATH=str(src))
+    if cache is not None:
+        env["TILTROTOR_CACHE"] = cache
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     out = subprocess.run(
@@ -48,11 +58,18 @@ def _command(src: Path, args: list[str]) -> tuple[str, float, float]:
 def _differences(a, b, path=(), out=None, uneven=None) -> dict:
     """The largest relative difference per number (keyed by its path without list indices)
     of the keys both give; the paths of lists of another length in the two go to ``uneven``
-    (a set), not compared."""
+    (a set), not compared. The operating points are paired by name (a point only one gives:
+    ``points/NAME`` in ``uneven``)."""
     out = {} if out is None else out
     if isinstance(a, dict):
         for k in a.keys() & b.keys():
             _differences(a[k], b[k], (*path, k), out, uneven)
+    elif path == ("points",) and isinstance(b, list):  # the operating points by name
+        ours, theirs = _by_name(a), _by_name(b)
+        if uneven is not None:
+            uneven.update(f"points/{k}" for k in ours.keys() ^ theirs.keys())
+        for k in ours.keys() & theirs.keys():
+            _differences(ours[k], theirs[k], path, out, uneven)
     elif isinstance(a, list):
         if not isinstance(b, list) or len(a) != len(b):
             if uneven is not None:
@@ -66,6 +83,14 @@ def _differences(a, b, path=(), out=None, uneven=None) -> dict:
         key = "/".join(path)
         out[key] = max(out.get(key, 0.0), r)
     return out
+
+
+def _by_name(points: list) -> dict:
+    """The operating points of a ``margins --json`` by their names."""
+    return {
+        str(p["point"]["name"] if isinstance(p.get("point"), dict) else p.get("point")): p
+        for p in points
+    }
 
 
 def _only_in_one(a, b, path=(), out=None) -> set:
@@ -91,15 +116,16 @@ def _arguments(ap) -> None:
 def run(args) -> dict:
     checkouts = {"ours": OURS} | ({"reference": args.reference} if args.reference else {})
     vehicle = ["--params", args.params] if args.params else []
-    for src in checkouts.values():  # the design built and cached outside the timing
-        _command(src, ["design", "--json", *vehicle])
+    caches = {"ours": None, "reference": _reference_cache()}
+    for name, src in checkouts.items():  # the design built and cached outside the timing
+        _command(src, ["design", "--json", *vehicle], caches[name])
     times = {k: [] for k in checkouts}
     loads = {k: [] for k in checkouts}  # the 1-minute load average before each run
     figures = {}
     for _ in range(args.repeats):
         for name, src in checkouts.items():
             loads[name].append(os.getloadavg()[0])
-            stdout, wall, cpu = _command(src, ["margins", "--json", *vehicle])
+            stdout, wall, cpu = _command(src, ["margins", "--json", *vehicle], caches[name])
             times[name].append((wall, cpu))
             figures[name] = json.loads(stdout)
     out = {
