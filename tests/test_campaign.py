@@ -705,3 +705,28 @@ def test_a_ctrl_c_while_rows_are_stored_counts_what_was_stored(tmp_path):
         signal.signal(signal.SIGINT, previous)
     assert Target.written == [{"run": 0}, {"run": 1}]
     assert flights.stored == 5 and flights.buffer == []
+
+
+def test_the_local_cluster_keeps_the_allocator_and_drops_the_profiler(monkeypatch):
+    """The campaign's own LocalCluster: its workers run without Dask's statistical profiler
+    and without the nanny's MALLOC_TRIM_THRESHOLD_ (which fixes glibc's mmap threshold: each
+    flight's logs were fresh pages, ~1,600 page faults a 50 s flight). The nanny's other
+    variables (one BLAS thread) stay."""
+    import dask
+
+    from tiltrotor.campaign.runner import _cluster, _shut_down
+
+    monkeypatch.delenv("MALLOC_TRIM_THRESHOLD_", raising=False)
+    assert "MALLOC_TRIM_THRESHOLD_" in dask.config.get("distributed.nanny.pre-spawn-environ")
+    client, cluster = _cluster(1, None)
+    try:
+        seen = client.run(
+            lambda: (
+                os.environ.get("MALLOC_TRIM_THRESHOLD_"),
+                os.environ.get("OMP_NUM_THREADS"),
+                __import__("dask").config.get("distributed.worker.profile.enabled"),
+            )
+        )
+    finally:
+        _shut_down(client, cluster, [], quiet=True)
+    assert list(seen.values()) == [(None, "1", False)]

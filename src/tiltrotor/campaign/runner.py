@@ -297,8 +297,16 @@ def _cluster(workers: int | None, scheduler: str | None, connect_timeout: float 
         _spawn_without_sigint()  # Ctrl-C is the main process's to handle, not the workers'
         # without Dask's statistical profiler (the dashboard's profile page), which stopped
         # the flying thread every 10 ms to read its stack: 1-2 ms of a 50 s flight's 17 ms of
-        # Python work outside its loop
-        with dask.config.set({"distributed.worker.profile.enabled": False}):
+        # Python work outside its loop; and with glibc's own malloc thresholds: the nanny's
+        # MALLOC_TRIM_THRESHOLD_ also fixes the mmap threshold at 128 KiB, so every flight's
+        # logs were fresh pages (about 1,600 page faults and 4 ms of kernel time of a 50 s
+        # flight's 80-110 ms: benchmarks/worker_allocator.py). None unsets a variable there;
+        # one in this process's environment is the user's, and the workers inherit it.
+        settings = {
+            "distributed.worker.profile.enabled": False,
+            "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None,
+        }
+        with dask.config.set(settings):
             cluster = LocalCluster(
                 n_workers=n,
                 threads_per_worker=1,
