@@ -170,6 +170,12 @@ def _heading(psi):
     return ca.vertcat(ca.horzcat(c, s), ca.horzcat(-s, c))
 
 
+#: Common subexpressions evaluated once: the same operations on the same operands, so the same
+#: numbers, and less C for the compiler to read: the paper design's pre step has 10 % fewer
+#: instructions (12,482 -> 11,252; at -O2 gcc finds them itself, the step is as fast).
+_CSE = {"cse": True}
+
+
 def pre_function(outer) -> tuple[ca.Function, dict]:
     """``tr_outer_pre(x (20), planar (6), mem)`` of one outer controller, with the sizes the
     runtimes need (``nv``, ``ncon``, ``nF``, ``nafw`` and the terminal facets ``F``).
@@ -294,7 +300,12 @@ def pre_function(outer) -> tuple[ca.Function, dict]:
         outs["tV"] = ca.DM(np.tile(cfg.V, cfg.Np))
         names = GAIN_OUTPUTS
     fun = ca.Function(
-        "tr_outer_pre", [x, pr, mem], [outs[k] for k in names], ["x", "planar", "mem"], list(names)
+        "tr_outer_pre",
+        [x, pr, mem],
+        [outs[k] for k in names],
+        ["x", "planar", "mem"],
+        list(names),
+        _CSE,
     )
     if qp is not None:
         dims = {
@@ -395,4 +406,5 @@ def post_function(outer, params: PlantParameters) -> ca.Function:
             "dhat",
         ],
         list(POST_OUTPUTS),
+        _CSE,
     )
