@@ -22,6 +22,11 @@ if _CACHE is None:
     _CACHE = tempfile.mkdtemp(prefix="tiltrotor-test-cache-")
     os.environ["TILTROTOR_TEST_SESSION_CACHE"] = _CACHE
 os.environ["TILTROTOR_CACHE"] = _CACHE  # before tiltrotor is imported anywhere
+# one BLAS thread per process (before numpy is imported; the processes the tests start inherit
+# it): the xdist workers are one per core, and two OpenBLAS threads each on 2 cores spin waiting
+# for the core the other worker holds (the margins, LMI and outer tests: 67-68 against 71-75
+# CPU-seconds, two runs each); OPENBLAS_NUM_THREADS in the environment overrides
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 # the generated C compiled at -O1: about a quarter less compiler time than -O3 (the plant: 6.1
 # against 7.9 CPU-seconds) and the same numbers (no fast-math, no FMA contraction: IEEE rounding
 # at any level; tests/test_cache.py compares the plant bit for bit); TILTROTOR_OPTIMIZE=-O3 (or
