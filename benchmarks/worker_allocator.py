@@ -1,14 +1,14 @@
 """Campaign worker allocator benchmark: the same flights (the montecarlo campaign's first FLIGHTS,
 50 s each) flown in a 1-worker LocalCluster whose nanny sets Dask's default
-``MALLOC_TRIM_THRESHOLD_`` (``trim``) and in one without it, as the campaign's own cluster runs
-(``keep``), alternating ``--repeat`` times. Per flight, inside the worker: wall time, the flying
-thread's CPU time, its system (kernel) share and its minor page faults (``getrusage(RUSAGE_THREAD)``), the real-time factor
-of the loops and the time outside them. Each cluster flies one flight first (the controller
+``MALLOC_TRIM_THRESHOLD_`` (``trim``) and in the campaign's own cluster, which unsets it
+(``keep``), alternating ``--repeat`` times. Per flight, inside the worker: wall time, the
+flying thread's CPU time, its system (kernel) share and its minor page faults
+(``getrusage(RUSAGE_THREAD)``), the real-time factor of the loops and the time outside them. Each cluster flies one flight first (the controller
 built, the libraries loaded) and then the FLIGHTS measured.
 
 glibc's malloc fixes its mmap threshold at 128 KiB once a trim threshold is set, so every
 flight's logs (each above it) come from fresh pages: the page faults per flight are the
-mechanism, the wall-time ratio its cost.
+mechanism, the kernel time their cost (the wall time moves more between clusters here).
 
 Usage: python benchmarks/worker_allocator.py [--json] [--repeat N]
 (FLIGHTS env var: flights per cluster, default 100)
@@ -58,18 +58,20 @@ def _one(kind: str) -> dict:
     import dask
     from dask.distributed import Client, LocalCluster
 
-    settings = {"distributed.worker.profile.enabled": False}
-    if kind == "keep":
-        settings[f"distributed.nanny.pre-spawn-environ.{TRIM}"] = None
-    with dask.config.set(settings):
-        cluster = LocalCluster(
-            n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None
-        )
+    from tiltrotor.campaign.runner import _cluster, _shut_down
+
+    if kind == "keep":  # the campaign's own cluster, as `tiltrotor campaign --workers 1` makes it
+        client, cluster = _cluster(1, None)
+    else:  # Dask's defaults but the profiler (which the campaign's cluster also turns off)
+        with dask.config.set({"distributed.worker.profile.enabled": False}):
+            cluster = LocalCluster(
+                n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None
+            )
+        client = Client(cluster)
     try:
-        with Client(cluster) as client:
-            return client.submit(_fly, FLIGHTS, pure=False).result()
+        return client.submit(_fly, FLIGHTS, pure=False).result()
     finally:
-        cluster.close()
+        _shut_down(client, cluster, [], quiet=True)
         # the nanny writes its variables into this process's environment, which the next
         # cluster's worker would inherit
         os.environ.pop(TRIM, None)
