@@ -515,8 +515,15 @@ def test_gain_only_uses_the_mpc_gain(design):
 
 
 def test_artifacts_reach_a_fresh_cache(tmp_path, monkeypatch, design):
+    import casadi as ca
+
     from tiltrotor.build import compiler as compiled
 
+    # a library of this test's own: alone in its process (an xdist worker's first test, the
+    # design fixture from a warm cache) it would otherwise find nothing loaded
+    x = ca.SX.sym("x")
+    probe = compiled.compile_native(ca.Function("artifact_probe", [x], [2 * x]))
+    assert np.asarray(probe(3.0)).ravel().tolist() == [6.0]
     bundle = compiled.loaded_artifacts()
     assert bundle["files"], "this process compiled nothing"
     monkeypatch.setenv("TILTROTOR_CACHE", str(tmp_path / "worker-cache"))
