@@ -155,22 +155,23 @@ def test_failing_and_unhashable_controllers_checked_every_time():
 
 
 @pytest.mark.parametrize("n", [4, 5, 97, 4096, 4167, 4168, 10007])
-def test_high_frequency_content_is_numpys_fft(n):
-    """The chatter metric through SciPy's FFT gives numpy's spectra and its value bit for bit,
-    on strided columns as the logs hold them, for lengths of every kind (powers of two, the
-    50 s flights' 4 167 and 4 168 samples, primes)."""
-    import scipy.fft
-
+@pytest.mark.parametrize("cutoff", [0.0, criteria.HF_CUTOFF, 41.0])
+def test_high_frequency_content_by_parseval_is_the_filtered_signals_rms(n, cutoff):
+    """The chatter metric, taken from the spectrum's power (Parseval), is the RMS of the signal
+    band-limited in the time domain (numpy's FFT, the band above ``cutoff`` transformed back),
+    to rounding, on strided columns as the logs hold them, for lengths of every kind (powers
+    of two, the 50 s flights' 4 167 and 4 168 samples, odd, primes) and cutoffs that keep
+    everything, the shipped band and only Nyquist's neighbourhood at 12 ms (41.67 Hz)."""
     rng = np.random.default_rng(n)
-    signals = rng.normal(size=(n + 1, 3))[:-1, 1:]
+    signals = rng.normal(size=(n + 1, 3))[:-1, 1:] * np.array([1.0, 1e-3])
+    signals[:, 1] += np.sin(2 * np.pi * 20.0 * 0.012 * np.arange(n))  # a tone in the band
     s = signals - signals.mean(axis=0)
     spectrum = np.fft.rfft(s, axis=0)
-    assert np.array_equal(scipy.fft.rfft(s, axis=0), spectrum)
-    spectrum[np.fft.rfftfreq(n, 0.012) < criteria.HF_CUTOFF] = 0.0
+    spectrum[np.fft.rfftfreq(n, 0.012) < cutoff] = 0.0
     hf = np.fft.irfft(spectrum, n, axis=0)
-    assert np.array_equal(scipy.fft.irfft(spectrum, n, axis=0), hf)
     expected = float(np.sqrt(np.mean(hf**2, axis=0)).max())
-    assert criteria.high_frequency_rms(signals, 0.012) == expected
+    assert expected > 0 or n == 5  # five samples have no bin above 41 Hz: both are 0
+    assert criteria.high_frequency_rms(signals, 0.012, cutoff) == pytest.approx(expected, rel=1e-12)
 
 
 @dataclass(frozen=True)

@@ -10,7 +10,7 @@ from tiltrotor._config import ConfigError, from_table
 from tiltrotor.interfaces import ConformanceError, Reference, check_reference
 from tiltrotor.scenario import jets
 from tiltrotor.scenario.references import SpeedProfile
-from tiltrotor.scenario.scenario import Scenario, peak_acceleration
+from tiltrotor.scenario.scenario import Pulse, Scenario, peak_acceleration
 from tiltrotor.sim import load_scenario, run_closed_loop
 
 
@@ -215,6 +215,22 @@ def test_disturbance_library_and_a_user_disturbance():
     for d in sc.disturbance:
         want = np.array([d.force(float(t), None) for t in ts])
         np.testing.assert_allclose(d.force_series(ts), want, rtol=0, atol=1e-15)
+    # a pulse's series is its scalar form bit for bit (the Python and compiled loops fly the
+    # same forces), for times in any order, at and beside its corners, with and without a hold
+    rng = np.random.default_rng(7)
+    for start, ramp, hold in ((0.0, 1.0, 1.0), (2.5, 0.3, 0.0), (1e-3, 0.012, 40.0)):
+        pulse = Pulse(channel="z", start=start, ramp=ramp, hold=hold, amplitude=-1.7)
+        corners = np.array([start, start + ramp, start + ramp + hold, start + 2 * ramp + hold])
+        ts = np.concatenate(
+            [
+                rng.uniform(-1, 45, 500),
+                corners,
+                np.nextafter(corners, -1),
+                np.nextafter(corners, 99),
+            ]
+        )
+        want = np.array([pulse.force(float(t), None) for t in ts])
+        np.testing.assert_array_equal(pulse.force_series(ts), want)
     assert {"pulse", "step", "sine", "wind", "noise"} <= set(DISTURBANCE_TYPES)
 
     class Gusty:

@@ -132,13 +132,13 @@ def _tuple_value(name: str, tp: Any, v: Any, meta: dict) -> tuple:
         raise ConfigError(f"{name}: expected {meta['len']} entries, got {len(v)}")
     if "min_len" in meta and len(v) < meta["min_len"]:
         raise ConfigError(f"{name}: expected at least {meta['min_len']} entries, got {len(v)}")
-    inner = typing.get_args(tp)[0]
+    inner = _args(tp)[0]
     if "item_len" in meta:  # a list of lists: the entries have a length of their own
         drop = ("len", "min_len", "item_len")
         meta = {k: x for k, x in meta.items() if k not in drop} | {"len": meta["item_len"]}
     if "variants" in meta:
         return tuple(_variant(f"{name}[{i}]", e, meta) for i, e in enumerate(v))
-    if dataclasses.is_dataclass(inner):
+    if _kind(inner) == "table":
         return tuple(from_table(inner, e, f"{name}[{i}]") for i, e in enumerate(v))
     return tuple(_value(f"{name}[{i}]", inner, e, meta) for i, e in enumerate(v))
 
@@ -159,7 +159,7 @@ def _dict_value(name: str, tp: Any, v: Any, meta: dict) -> dict:
     """
     if not isinstance(v, dict):
         raise ConfigError(f"{name}: expected a table")
-    value_type = typing.get_args(tp)[1]
+    value_type = _args(tp)[1]
     return {str(k): _value(f"{name}.{k}", value_type, x, meta) for k, x in v.items()}
 
 
@@ -194,24 +194,42 @@ def _scalar_value(name: str, tp: Any, v: Any, meta: dict) -> Any:
 def _value(name: str, tp: Any, v: Any, meta: dict) -> Any:
     """The TOML value ``v`` of the field ``name`` validated against its annotation ``tp``
     and its metadata ``meta``: dispatches on the kind of field."""
-    origin = typing.get_origin(tp)
-    if "variants" in meta and origin is not tuple:
+    kind = _kind(tp)
+    if "variants" in meta and kind != "tuple":
         return _variant(name, v, meta)
-    if dataclasses.is_dataclass(tp):
+    if kind == "table":
         return _table_value(name, tp, v)
-    if origin is tuple:
+    if kind == "tuple":
         return _tuple_value(name, tp, v, meta)
-    if origin is dict:
+    if kind == "dict":
         return _dict_value(name, tp, v, meta)
     return _scalar_value(name, tp, v, meta)
 
 
 @functools.cache
-def _fields(cls: type) -> tuple[dict, dict]:
-    """The resolved annotations and the init fields (by name) of the dataclass ``cls``, once
-    per class: ``typing.get_type_hints`` evaluates every annotation string on each call (most
-    of the time of reading a table)."""
-    return typing.get_type_hints(cls), {f.name: f for f in dataclasses.fields(cls) if f.init}
+def _kind(tp: Any) -> str:
+    """What kind of field the annotation ``tp`` is: ``"table"`` (a dataclass), ``"tuple"``,
+    ``"dict"`` or ``"scalar"``, once per annotation (a campaign's worker reads two tables a
+    flight, each hundreds of values)."""
+    if dataclasses.is_dataclass(tp):
+        return "table"
+    origin = typing.get_origin(tp)
+    return "tuple" if origin is tuple else "dict" if origin is dict else "scalar"
+
+
+@functools.cache
+def _args(tp: Any) -> tuple:
+    """``typing.get_args(tp)``, once per annotation."""
+    return typing.get_args(tp)
+
+
+@functools.cache
+def _fields(cls: type) -> tuple[dict, dict, dict]:
+    """The resolved annotations, the init fields (by name) and their metadata (as dicts) of the
+    dataclass ``cls``, once per class: ``typing.get_type_hints`` evaluates every annotation
+    string on each call (most of the time of reading a table)."""
+    fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
+    return typing.get_type_hints(cls), fields, {k: dict(f.metadata) for k, f in fields.items()}
 
 
 def from_table(cls: type, table: dict, prefix: str = "") -> Any:
@@ -224,7 +242,7 @@ def from_table(cls: type, table: dict, prefix: str = "") -> Any:
     """
     if not isinstance(table, dict):
         raise ConfigError(f"{prefix or '<root>'}: expected a table")
-    hints, fields = _fields(cls)
+    hints, fields, metas = _fields(cls)
     for key in table:
         if key not in fields:
             raise ConfigError(f"{prefix + '.' if prefix else ''}{key}: unknown key")
@@ -235,7 +253,7 @@ def from_table(cls: type, table: dict, prefix: str = "") -> Any:
             if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
                 raise ConfigError(f"{name}: missing key")
             continue
-        values[fname] = _value(name, hints[fname], table[fname], dict(f.metadata))
+        values[fname] = _value(name, hints[fname], table[fname], metas[fname])
     obj = cls(**values)
     check = getattr(obj, "validate", None)
     if check is not None:

@@ -343,22 +343,28 @@ class _Mass:
     load: float = spec(gt=0, doc="kg")
 
 
-def _check_inertia(name: str, rows) -> None:
-    inertia = np.array(rows, dtype=float)
-    scale = float(np.max(np.abs(inertia))) or 1.0
-    if not np.allclose(inertia, inertia.T, rtol=0.0, atol=1e-12 * scale):
-        raise ConfigError(f"{name}: inertia tensor must be symmetric")
-    eig = np.linalg.eigvalsh(inertia)
-    if eig[0] <= 0:
-        raise ConfigError(
-            f"{name}: inertia tensor must be positive definite (eigenvalues {eig.tolist()})"
-        )
-    # Principal moments of a real body satisfy I_a + I_b >= I_c.
-    if eig[0] + eig[1] < eig[2] - 1e-9 * float(eig.sum()):
-        raise ConfigError(
-            f"{name}: principal moments {eig.tolist()} violate the triangle inequality "
-            "I_a + I_b >= I_c (no physical body has this inertia)"
-        )
+def _check_inertias(names: list[str], tensors) -> None:
+    """Each of ``tensors`` (3 x 3 rows, named ``names``) is symmetric, positive definite and
+    satisfies the triangle inequality of principal moments; the first that is not raises
+    :class:`ConfigError`. One eigenvalue call for all (a campaign reads a vehicle a flight)."""
+    inertia = np.array(tensors, dtype=float).reshape(-1, 3, 3)
+    scale = np.max(np.abs(inertia), axis=(1, 2))
+    scale[scale == 0.0] = 1.0
+    asym = np.max(np.abs(inertia - inertia.transpose(0, 2, 1)), axis=(1, 2)) > 1e-12 * scale
+    # (eigvalsh reads one triangle: an asymmetric tensor is reported before its eigenvalues)
+    for name, bad, eig in zip(names, asym, np.linalg.eigvalsh(inertia), strict=True):
+        if bad:
+            raise ConfigError(f"{name}: inertia tensor must be symmetric")
+        if eig[0] <= 0:
+            raise ConfigError(
+                f"{name}: inertia tensor must be positive definite (eigenvalues {eig.tolist()})"
+            )
+        # Principal moments of a real body satisfy I_a + I_b >= I_c.
+        if eig[0] + eig[1] < eig[2] - 1e-9 * float(eig.sum()):
+            raise ConfigError(
+                f"{name}: principal moments {eig.tolist()} violate the triangle inequality "
+                "I_a + I_b >= I_c (no physical body has this inertia)"
+            )
 
 
 _MAT3 = {"len": 3, "doc": "kg m^2, [[xx, xy, xz], [xy, yy, yz], [xz, yz, zz]] in the body frame"}
@@ -372,8 +378,8 @@ class _Inertia:
     load: tuple[tuple[float, ...], ...] = spec(**_MAT3)
 
     def validate(self, prefix: str) -> None:
-        for f in dataclasses.fields(self):
-            _check_inertia(f"{prefix}.{f.name}", getattr(self, f.name))
+        names = [f.name for f in dataclasses.fields(self)]
+        _check_inertias([f"{prefix}.{n}" for n in names], [getattr(self, n) for n in names])
 
 
 @dataclass(frozen=True)

@@ -284,10 +284,13 @@ class Pulse:
         a, t1 = self.amplitude, self.start + self.ramp
         t2 = t1 + self.hold
         t3 = t2 + self.ramp
-        value = np.select(
-            [(t <= self.start) | (t >= t3), t < t1, t <= t2],
-            [0.0, a * (t - self.start) / self.ramp, a],
-            a * (t3 - t) / self.ramp,
+        value = np.zeros(t.shape)
+        # the branches of :meth:`value`, evaluated on the pulse's own samples only (a pulse is
+        # short: a 50 s flight's three pulses cost 0.13 ms each per block on every sample)
+        on = np.flatnonzero((t > self.start) & (t < t3))
+        w = t[on]
+        value[on] = np.select(
+            [w < t1, w <= t2], [a * (w - self.start) / self.ramp, a], a * (t3 - w) / self.ramp
         )
         return _on_channel(value, self.channel)
 

@@ -215,16 +215,20 @@ def high_frequency_rms(signals: np.ndarray, dt: float, cutoff: float = HF_CUTOFF
     """
     if signals.shape[0] < 4 or dt <= 0:
         return float("nan")
-    # SciPy's FFT is numpy's pocketfft (the same numbers, bit for bit) with its plans cached:
-    # a 50 s flight's 4 167 and 4 168 samples (prime factors 463 and 521) take 0.36 ms per
-    # transform instead of 0.52 ms
+    # SciPy's FFT is numpy's pocketfft with its plans cached: a 50 s flight's 4 167 and 4 168
+    # samples (prime factors 463 and 521) take 0.36 ms per transform instead of 0.52 ms
     import scipy.fft
 
+    n = signals.shape[0]
     s = signals - signals.mean(axis=0)
     F = scipy.fft.rfft(s, axis=0)
-    F[np.fft.rfftfreq(s.shape[0], dt) < cutoff] = 0.0
-    hf = scipy.fft.irfft(F, s.shape[0], axis=0)
-    return float(np.sqrt(np.mean(hf**2, axis=0)).max())
+    # Parseval, instead of transforming the high band back: mean(hf^2) = sum_k w_k |F_k|^2 / n^2
+    # over the kept bins, w_k = 2 for the bins that stand for a conjugate pair and 1 for DC and
+    # (even n) Nyquist's. The inverse transform was half the time; the values agree to rounding.
+    power = F.real**2 + F.imag**2
+    power[1 : (n + 1) // 2] *= 2.0
+    power[np.fft.rfftfreq(n, dt) < cutoff] = 0.0
+    return float(np.sqrt(power.sum(axis=0) / (n * n)).max())
 
 
 # ---------------------------------------------------------------------------------------------
