@@ -231,6 +231,11 @@ def test_disturbance_library_and_a_user_disturbance():
         )
         want = np.array([pulse.force(float(t), None) for t in ts])
         np.testing.assert_array_equal(pulse.force_series(ts), want)
+        # a NaN time gives a NaN force, as the scalar form does; a scalar time one row
+        np.testing.assert_array_equal(
+            pulse.force_series(np.array([np.nan]))[0], pulse.force(np.nan, None)
+        )
+        np.testing.assert_array_equal(pulse.force_series(start + ramp)[0], want[500 + 1])
     assert {"pulse", "step", "sine", "wind", "noise"} <= set(DISTURBANCE_TYPES)
 
     class Gusty:

@@ -280,14 +280,14 @@ class Pulse:
 
     def force_series(self, times: np.ndarray) -> np.ndarray:
         """:meth:`force` at many times at once, shape (m, 3) (the compiled loop's input)."""
-        t = np.asarray(times, dtype=float)
+        t = np.atleast_1d(np.asarray(times, dtype=float))
         a, t1 = self.amplitude, self.start + self.ramp
         t2 = t1 + self.hold
         t3 = t2 + self.ramp
         value = np.zeros(t.shape)
         # the branches of :meth:`value`, evaluated on the pulse's own samples only (a pulse is
         # short: a 50 s flight's three pulses cost 0.13 ms each per block on every sample)
-        on = np.flatnonzero((t > self.start) & (t < t3))
+        on = np.flatnonzero(~((t <= self.start) | (t >= t3)))  # a NaN time stays NaN
         w = t[on]
         value[on] = np.select(
             [w < t1, w <= t2], [a * (w - self.start) / self.ramp, a], a * (t3 - w) / self.ramp
