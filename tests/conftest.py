@@ -58,8 +58,42 @@ import pytest  # noqa: E402
 
 from tiltrotor import load_plant  # noqa: E402
 
+#: Designed in the background while the workers start (see pytest_sessionstart): the hardware
+#: vehicle's design, 26-36 s of one core on a fresh cache, which tests in both workers' halves
+#: of the suite need within their first minute.
+_PREBUILD = """
+from tiltrotor.control.config import load_controller_config
+from tiltrotor.control.design import get_design
+from tiltrotor.model import load_parameters
+
+get_design(load_parameters("hardware"), load_controller_config("hardware"))
+"""
+_PREBUILDER: list = []
+
+
+def pytest_sessionstart(session):
+    """With two or more xdist workers, the controller designs the hardware vehicle in a process
+    of its own: the first worker to need it held its lock for 26-36 s while the other waited
+    (a fresh-cache `.ci/run`: 14.7 and 36.4 s idle, two runs). The design cache's lock still
+    decides: a worker that needs it first waits for this process, or finds it stored."""
+    workers = getattr(session.config.option, "numprocesses", None)
+    if _WORKER is None and isinstance(workers, int) and workers >= 2:
+        import subprocess
+
+        _PREBUILDER.append(
+            subprocess.Popen(
+                [sys.executable, "-c", _PREBUILD],
+                stdout=subprocess.DEVNULL,
+                stderr=subprocess.DEVNULL,
+            )
+        )
+
 
 def pytest_sessionfinish(session, exitstatus):
+    for proc in _PREBUILDER:  # done long before the end, or stopped (a run cut short)
+        if proc.poll() is None:
+            proc.terminate()
+        proc.wait()
     if _WORKER is None:  # the controller (or a run without workers) cleans up
         if not _KEEP:
             shutil.rmtree(_CACHE, ignore_errors=True)
